@@ -1,0 +1,49 @@
+"""The baked light fields of one rigid object (ALGORITHM.md §1, layout in .notes/SLAB.md).
+
+Independent of where the object stands, of the lights and of the camera: a bundle holds one
+``ObjectFields`` per object and any arrangement of the objects renders from it unchanged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class SlabFields:
+    slab: int
+    """Index into scene.SLAB_NAMES (direction of travel)."""
+    ambient: np.ndarray
+    """(N_uv, N_uv, N_st, N_st, 4) uint8: sRGB-encoded albedo RGB, coverage × 255."""
+    geometry: np.ndarray
+    """(N_uv, N_uv, N_st, N_st, 4) uint16 unorm: depth (zn+1)/2, normal oct x, oct y, diffuse D."""
+
+
+@dataclass
+class ObjectFields:
+    name: str
+    mesh_hash: str
+    """ObjectMesh.content_hash of the mesh the fields were baked from (geometry + material)."""
+    box_center: np.ndarray
+    """(3,) float64: centre of the padded object-space box."""
+    box_half: np.ndarray
+    """(3,) float64: half extents of the padded box."""
+    uv: int
+    """Camera-plane (slope) samples per side, endpoints included."""
+    st: int
+    """Focal-plane samples per side (texel centres)."""
+    slabs: dict[int, SlabFields] = field(default_factory=dict)
+    """Baked slabs by slab index; a missing slab has no entry."""
+    supersample: int = 1
+    """Samples per side per focal-plane texel used for prefiltering."""
+    bake_seconds: float = 0.0
+
+    @property
+    def ray_count(self) -> int:
+        return len(self.slabs) * self.uv * self.uv * self.st * self.st
+
+    @property
+    def raw_bytes(self) -> int:
+        return sum(s.ambient.nbytes + s.geometry.nbytes for s in self.slabs.values())

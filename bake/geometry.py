@@ -1,0 +1,126 @@
+"""Small linear-algebra helpers shared by every renderer: quaternions, placements, cameras.
+
+Conventions (SCENE.md): right-handed, +y up, quaternions are (x, y, z, w), matrices are
+4x4 float64 NumPy arrays acting on column vectors (``M @ [x, y, z, 1]``). To upload a
+matrix to GLSL (column-major) use ``gl_bytes(M)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def normalize(v: np.ndarray) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64)
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.where(n > 0, n, 1.0)
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """3x3 rotation matrix of a unit quaternion (x, y, z, w)."""
+    x, y, z, w = (float(c) for c in normalize(np.asarray(q, dtype=np.float64)))
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quat(m: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of a 3x3 rotation matrix."""
+    m = np.asarray(m, dtype=np.float64)[:3, :3]
+    t = np.trace(m)
+    if t > 0:
+        s = np.sqrt(t + 1.0) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    q = normalize(np.array(q))
+    return q if q[3] >= 0 else -q
+
+
+def quat_slerp(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
+    """Spherical linear interpolation along the shorter arc."""
+    q0 = normalize(np.asarray(q0, dtype=np.float64))
+    q1 = normalize(np.asarray(q1, dtype=np.float64))
+    d = float(np.dot(q0, q1))
+    if d < 0:
+        q1, d = -q1, -d
+    if d > 0.9995:
+        return normalize(q0 + t * (q1 - q0))
+    theta = np.arccos(d)
+    return (np.sin((1 - t) * theta) * q0 + np.sin(t * theta) * q1) / np.sin(theta)
+
+
+def trs_matrix(translation, rotation, scale: float) -> np.ndarray:
+    """Model matrix T * R * S (uniform scale): object space -> world space."""
+    m = np.eye(4)
+    m[:3, :3] = quat_to_matrix(rotation) * float(scale)
+    m[:3, 3] = np.asarray(translation, dtype=np.float64)
+    return m
+
+
+def transform_points(m: np.ndarray, p: np.ndarray) -> np.ndarray:
+    p = np.asarray(p, dtype=np.float64)
+    return p @ m[:3, :3].T + m[:3, 3]
+
+
+def transform_dirs(m: np.ndarray, d: np.ndarray) -> np.ndarray:
+    return np.asarray(d, dtype=np.float64) @ m[:3, :3].T
+
+
+def look_at(eye, target, up) -> np.ndarray:
+    """World -> view matrix (camera looks down -z, +y up)."""
+    eye = np.asarray(eye, dtype=np.float64)
+    f = normalize(np.asarray(target, dtype=np.float64) - eye)
+    s = normalize(np.cross(f, np.asarray(up, dtype=np.float64)))
+    u = np.cross(s, f)
+    m = np.eye(4)
+    m[0, :3], m[1, :3], m[2, :3] = s, u, -f
+    m[:3, 3] = -m[:3, :3] @ eye
+    return m
+
+
+def perspective(fov_y_deg: float, aspect: float, near: float, far: float) -> np.ndarray:
+    """OpenGL clip matrix (view -> clip)."""
+    f = 1.0 / np.tan(np.radians(fov_y_deg) / 2)
+    m = np.zeros((4, 4))
+    m[0, 0] = f / aspect
+    m[1, 1] = f
+    m[2, 2] = (far + near) / (near - far)
+    m[2, 3] = 2 * far * near / (near - far)
+    m[3, 2] = -1.0
+    return m
+
+
+def pixel_rays(camera, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """World-space rays through every pixel centre (SCENE.md §2).
+
+    Pixel (i, j), row 0 at the top, looks through normalised image coordinates
+    ((j + 0.5) / W, (i + 0.5) / H). Returns (origins (H, W, 3), unit directions (H, W, 3)).
+    """
+    view = look_at(camera.position, camera.target, camera.up)
+    cam_to_world = np.linalg.inv(view)
+    tan_y = np.tan(np.radians(camera.fov_y_deg) / 2)
+    tan_x = tan_y * width / height
+    x = ((np.arange(width) + 0.5) / width * 2 - 1) * tan_x
+    y = (1 - (np.arange(height) + 0.5) / height * 2) * tan_y
+    xx, yy = np.meshgrid(x, y)
+    d_cam = np.stack([xx, yy, -np.ones_like(xx)], axis=-1)
+    d = normalize(d_cam @ cam_to_world[:3, :3].T)
+    o = np.broadcast_to(cam_to_world[:3, 3], d.shape).copy()
+    return o, d
+
+
+def gl_bytes(m: np.ndarray) -> bytes:
+    """Bytes of a 4x4 (or 3x3) matrix in GLSL's column-major order, float32."""
+    return np.ascontiguousarray(np.asarray(m, dtype=np.float32).T).tobytes()

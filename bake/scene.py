@@ -1,0 +1,140 @@
+"""The scene model of SCENE.md §1: typed dataclasses, and (in ``scene_load``) the TOML loader.
+
+Every renderer, the baker and the viewer consume these objects. Placement (translation,
+rotation, scale) never affects the light fields: a bundle depends only on ``ObjectDesc``'s
+mesh/primitive and albedo (see ``ObjectDesc.material_key``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .geometry import trs_matrix
+
+SLAB_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
+"""Directions of travel that can get a slab; index in this tuple = slab index."""
+
+
+@dataclass
+class Camera:
+    position: tuple[float, float, float] = (0.0, 1.2, 4.0)
+    """Eye position, world space."""
+    target: tuple[float, float, float] = (0.0, 0.8, 0.0)
+    """Point looked at."""
+    up: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    """Up hint; default +y."""
+    fov_y_deg: float = 45.0
+    """Vertical field of view in degrees."""
+    near: float = 0.05
+    """Near clip distance (GL renderers)."""
+    far: float = 100.0
+    """Far clip distance (GL renderers)."""
+
+
+@dataclass
+class Ambient:
+    color: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """Linear RGB."""
+    intensity: float = 0.15
+    """Scalar multiplier of ``color``."""
+
+
+@dataclass
+class BakeSettings:
+    uv: int = 16
+    """Camera-plane samples per side."""
+    st: int = 64
+    """Focal-plane samples per side."""
+    slabs: tuple[str, ...] = SLAB_NAMES
+    """Directions of travel (from ``SLAB_NAMES``) that get a slab."""
+
+
+@dataclass
+class Primitive:
+    type: str
+    """box, sphere, capsule, cylinder, torus or plane."""
+    params: dict[str, object] = field(default_factory=dict)
+    """The primitive's keys (extents, radius, subdivisions, height, major_radius, minor_radius, size)."""
+
+
+@dataclass
+class ObjectDesc:
+    name: str
+    """Unique, [A-Za-z0-9_-]+."""
+    mesh: Path | None = None
+    """Absolute path of the mesh file (resolved against the scene file), or None for a primitive."""
+    primitive: Primitive | None = None
+    """Built-in primitive, when ``mesh`` is None."""
+    albedo: tuple[float, float, float] = (0.8, 0.8, 0.8)
+    """Linear RGB; multiplies texture / vertex colours."""
+    translation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+    """Unit quaternion x y z w."""
+    scale: float = 1.0
+    """Uniform scale."""
+    bake: BakeSettings = field(default_factory=BakeSettings)
+
+    def model_matrix(self) -> np.ndarray:
+        """Object space -> world space."""
+        return trs_matrix(self.translation, self.rotation, self.scale)
+
+
+@dataclass
+class Light:
+    name: str
+    type: str = "point"
+    """"point" or "spot"."""
+    position: tuple[float, float, float] = (0.0, 3.0, 0.0)
+    color: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    intensity: float = 1.0
+    range: float = 0.0
+    """0 = unlimited."""
+    direction: tuple[float, float, float] = (0.0, -1.0, 0.0)
+    """Spot only: unit direction the spot points to."""
+    inner_cone_deg: float = 20.0
+    outer_cone_deg: float = 30.0
+
+
+@dataclass
+class AnimationKey:
+    target: str
+    """An object or light name."""
+    time: float
+    translation: tuple[float, float, float] | None = None
+    rotation: tuple[float, float, float, float] | None = None
+    color: tuple[float, float, float] | None = None
+    """Lights only."""
+    intensity: float | None = None
+    """Lights only."""
+
+
+@dataclass
+class Scene:
+    path: Path | None = None
+    """The TOML file the scene came from (None when built in code)."""
+    background: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    camera: Camera = field(default_factory=Camera)
+    ambient: Ambient = field(default_factory=Ambient)
+    objects: list[ObjectDesc] = field(default_factory=list)
+    lights: list[Light] = field(default_factory=list)
+    animation: list[AnimationKey] = field(default_factory=list)
+
+    def copy(self) -> Scene:
+        return dataclasses.replace(
+            self,
+            camera=dataclasses.replace(self.camera),
+            ambient=dataclasses.replace(self.ambient),
+            objects=[dataclasses.replace(o) for o in self.objects],
+            lights=[dataclasses.replace(lt) for lt in self.lights],
+            animation=list(self.animation),
+        )
+
+    def object(self, name: str) -> ObjectDesc:
+        for o in self.objects:
+            if o.name == name:
+                return o
+        raise KeyError(name)

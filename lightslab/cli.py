@@ -1,0 +1,231 @@
+"""The ``lightslab`` command: bake, render, view, bench, demo (SCENE.md §3).
+
+Exit status 0 on success, 2 on invalid input (one message on stderr), 1 on an internal failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import sys
+import traceback
+from pathlib import Path
+
+from lightslab.bake.errors import LightslabError
+
+DEMO = "@demo"
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--size: expected WxH such as 640x480, got {text!r}") from None
+    if not (1 <= w <= 16384 and 1 <= h <= 16384):
+        raise argparse.ArgumentTypeError(f"--size: width and height must be 1..16384, got {text!r}")
+    return w, h
+
+
+def _positive(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if n <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return n
+
+
+def load_any_scene(spec: str):
+    """A scene from a TOML file, a .glb/.gltf scene, or ``@demo`` (the shipped demo scene)."""
+    if spec == DEMO:
+        from lightslab.bake.demo import load_demo_scene
+
+        return load_demo_scene()
+    if spec.lower().endswith((".glb", ".gltf")):
+        from lightslab.bake.gltf_import import import_gltf_scene
+
+        return import_gltf_scene(spec)
+    from lightslab.bake.scene_load import load_scene
+
+    return load_scene(spec)
+
+
+def default_bundle_path(spec: str) -> Path:
+    """Where a bake lands when no ``--bundle``/``-o`` is given: a per-scene cache folder."""
+    root = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "lightslab" / "bundles"
+    key = spec if spec == DEMO else str(Path(spec).resolve())
+    stem = "demo" if spec == DEMO else Path(spec).stem
+    return root / f"{stem}-{hashlib.sha256(key.encode()).hexdigest()[:12]}.lsb"
+
+
+def cmd_bake(args: argparse.Namespace) -> int:
+    from lightslab.bake.baker import bake_scene
+    from lightslab.bake.bundle import update_bundle, write_bundle
+
+    scene = load_any_scene(args.scene)
+    objects = None
+    if args.objects:
+        objects = [s for s in args.objects.split(",") if s]
+        known = {o.name for o in scene.objects}
+        unknown = [n for n in objects if n not in known]
+        if unknown:
+            raise LightslabError(f"--objects: no object named {', '.join(unknown)} in {args.scene} (objects: {', '.join(sorted(known))})")
+    out = Path(args.output) if args.output else default_bundle_path(args.scene)
+    fields = bake_scene(scene, objects=objects, uv=args.uv, st=args.st, supersample=args.supersample)
+    if args.vq:
+        from lightslab.bake.vq import compress_fields
+
+        fields = compress_fields(fields, codewords=args.vq)
+    if objects and out.exists():
+        update_bundle(out, fields)
+    else:
+        write_bundle(out, fields)
+    print(f"bundle written: {out}", file=sys.stderr)
+    return 0
+
+
+def _ensure_bundle(args: argparse.Namespace, scene):
+    """The bundle for a light-field render: --bundle, or the cached bake (baked on demand)."""
+    from lightslab.bake.bundle import read_bundle
+
+    if args.bundle:
+        return read_bundle(args.bundle)
+    path = default_bundle_path(args.scene)
+    if not path.exists():
+        print(f"no --bundle given: baking {args.scene} into the cache {path}", file=sys.stderr)
+        from lightslab.bake.baker import bake_scene
+        from lightslab.bake.bundle import write_bundle
+
+        write_bundle(path, bake_scene(scene))
+    else:
+        print(f"no --bundle given: using the cached bake {path}", file=sys.stderr)
+    return read_bundle(path)
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from lightslab.viewer.imageio import write_image
+
+    scene = load_any_scene(args.scene)
+    if args.time is not None:
+        from lightslab.bake.animation import scene_at
+
+        scene = scene_at(scene, args.time)
+    w, h = args.size
+    if args.renderer == "truth":
+        from lightslab.viewer.truth import TruthRenderer
+
+        image = TruthRenderer().render(scene, w, h)
+    else:
+        from lightslab.viewer.gl import headless_context
+
+        ctx = headless_context()
+        if args.renderer == "raster":
+            from lightslab.viewer.raster import RasterRenderer
+
+            r = RasterRenderer(ctx, shadow_size=args.shadow_size)
+            image = r.render(scene, w, h)
+            r.release()
+        else:
+            from lightslab.viewer.lightfield import LightFieldRenderer
+
+            bundle = _ensure_bundle(args, scene)
+            r = LightFieldRenderer(ctx, bundle, scene, options=_lf_options(args))
+            image = r.render(scene, w, h)
+            r.release()
+    write_image(args.output, image)
+    print(f"wrote {args.output}", file=sys.stderr)
+    return 0
+
+
+def _lf_options(args: argparse.Namespace):
+    from lightslab.viewer.lightfield import LightFieldOptions
+
+    opts = LightFieldOptions()
+    if args.debug:
+        opts.debug = args.debug
+    return opts
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from lightslab.viewer.app import run_viewer
+
+    return run_viewer(args.scene, bundle=args.bundle)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from lightslab.viewer.app import run_demo
+
+    return run_demo(headless_output=args.headless)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from lightslab.bench.run import main as bench_main
+
+    return bench_main(quick=args.quick, out=args.out)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="lightslab", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    b = sub.add_parser("bake", help="bake per-object light fields into a bundle")
+    b.add_argument("scene", help="scene .toml, .glb/.gltf, or @demo")
+    b.add_argument("-o", "--output", help="bundle path (default: the per-scene cache)")
+    b.add_argument("--uv", type=_positive, help="camera-plane samples per side (all objects)")
+    b.add_argument("--st", type=_positive, help="focal-plane samples per side (all objects)")
+    b.add_argument("--objects", help="comma-separated names: bake only these")
+    b.add_argument("--supersample", type=_positive, help="samples per side per focal texel")
+    b.add_argument("--vq", type=_positive, metavar="CODEWORDS", help="vector-quantise the fields")
+    b.set_defaults(func=cmd_bake)
+
+    r = sub.add_parser("render", help="render one image headless")
+    r.add_argument("scene")
+    r.add_argument("-o", "--output", required=True, help=".png (8-bit sRGB), .npy or .exr (linear float)")
+    r.add_argument("--size", type=_size, default=(640, 480))
+    r.add_argument("--renderer", choices=["lightfield", "raster", "truth"], default="lightfield")
+    r.add_argument("--bundle")
+    r.add_argument("--time", type=float, help="animation time in seconds")
+    r.add_argument("--shadow-size", type=_positive, default=1024, help="raster: cube shadow map size")
+    r.add_argument("--debug", choices=["ambient", "diffuse", "shadow", "depth", "slab", "normal"], help="lightfield debug output")
+    r.set_defaults(func=cmd_render)
+
+    v = sub.add_parser("view", help="open the desktop viewer")
+    v.add_argument("scene")
+    v.add_argument("--bundle")
+    v.set_defaults(func=cmd_view)
+
+    d = sub.add_parser("demo", help="bake the shipped demo scene (cached) and open it")
+    d.add_argument("--headless", metavar="OUT.png", help="write a render instead of opening a window")
+    d.set_defaults(func=cmd_demo)
+
+    be = sub.add_parser("bench", help="speed against error: run the benchmark matrix")
+    be.add_argument("--quick", action="store_true", help="small matrix, few frames (CI)")
+    be.add_argument("--out", default="bench/results", help="report folder")
+    be.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # argparse exits 2 on bad usage, 0 on --help
+        return int(e.code or 0)
+    try:
+        return int(args.func(args) or 0)
+    except LightslabError as e:
+        print(f"lightslab: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("lightslab: interrupted", file=sys.stderr)
+        return 130
+    except Exception:
+        print("lightslab: internal error (please report):", file=sys.stderr)
+        traceback.print_exc()
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

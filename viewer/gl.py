@@ -1,0 +1,234 @@
+"""OpenGL contexts, device limits and GPU-synchronous timing.
+
+Every renderer (bake, raster, lightfield, viewer) gets its context here so that a missing or
+too old GL turns into one ``GLUnavailableError`` with a message saying what to install,
+never a raw traceback. Limits are queried from the device, never assumed: llvmpipe and a
+discrete GPU differ (array layers, 3D size, texture units).
+
+This module is imported by ``bake`` as well as ``viewer``; it must import nothing else from
+``viewer``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import moderngl
+
+from lightslab.bake.errors import GLUnavailableError
+
+__all__ = [
+    "GLLimits",
+    "GpuTimer",
+    "REQUIRED_GL",
+    "gl_description",
+    "gl_limits",
+    "gpu_timer",
+    "headless_context",
+    "release_headless_context",
+    "window_context",
+]
+
+REQUIRED_GL = 330
+"""OpenGL 3.3 core: what every shader of the project is written for (``#version 330 core``)."""
+
+_EGL_PACKAGES = "libegl1 libegl-mesa0 libgl1-mesa-dri"
+_headless: moderngl.Context | None = None
+
+
+def _version_text(code: int) -> str:
+    return f"{code // 100}.{(code // 10) % 10}"
+
+
+def _explain(exc: BaseException, what: str) -> str:
+    """One sentence for a context-creation failure: what is missing and how to get it."""
+    msg = str(exc).strip() or type(exc).__name__
+    got = re.search(r"got version (\d+)", msg)
+    if got:
+        return (
+            f"GL {_version_text(REQUIRED_GL)} core required, got {_version_text(int(got.group(1)))} "
+            f"({what}); update the GPU driver or Mesa"
+        )
+    if "libEGL" in msg or ("egl" in msg.lower() and "not found" in msg.lower()):
+        return (
+            f"no EGL: install Debian packages {_EGL_PACKAGES} (or the GPU vendor's EGL) "
+            f"({what}: {msg})"
+        )
+    if "egl" in msg.lower():
+        return (
+            f"EGL could not create a GL {_version_text(REQUIRED_GL)} core context: {msg}; "
+            f"install Debian packages {_EGL_PACKAGES} or a GPU driver with EGL"
+        )
+    if "cannot detect" in msg.lower() or "context" in msg.lower():
+        return f"no current OpenGL context to attach to ({what}: {msg})"
+    return f"OpenGL {_version_text(REQUIRED_GL)} core is unavailable ({what}: {msg})"
+
+
+def _checked(ctx: moderngl.Context, what: str) -> moderngl.Context:
+    """Refuse contexts below 3.3 even if the backend let them through."""
+    if ctx.version_code < REQUIRED_GL:
+        version = ctx.info.get("GL_VERSION", _version_text(ctx.version_code))
+        ctx.release()
+        raise GLUnavailableError(
+            f"GL {_version_text(REQUIRED_GL)} core required, got {version} ({what})"
+        )
+    return ctx
+
+
+def headless_context() -> moderngl.Context:
+    """The process's offscreen GL 3.3+ core context (EGL), created on first use and reused.
+
+    Reused because creating one costs ~50 ms and every test, bake and render would otherwise
+    pay it; GL objects of one context cannot be used from another anyway.
+    """
+    global _headless
+    if _headless is None:
+        what = "moderngl.create_standalone_context(backend='egl')"
+        try:
+            ctx = moderngl.create_standalone_context(backend="egl", require=REQUIRED_GL)
+        except Exception as exc:  # glcontext raises bare Exception / ValueError / moderngl.Error
+            raise GLUnavailableError(_explain(exc, what)) from None
+        _headless = _checked(ctx, what)
+    return _headless
+
+
+def release_headless_context() -> None:
+    """Release the cached headless context (tests; the next call creates a fresh one)."""
+    global _headless
+    if _headless is not None:
+        ctx, _headless = _headless, None
+        ctx.release()
+
+
+def window_context() -> moderngl.Context:
+    """A moderngl context on the window's GL context that is current on this thread (glfw)."""
+    what = "moderngl.create_context() on the current window"
+    try:
+        ctx = moderngl.create_context(require=REQUIRED_GL)
+    except Exception as exc:
+        raise GLUnavailableError(_explain(exc, what)) from None
+    return _checked(ctx, what)
+
+
+@dataclass(frozen=True)
+class GLLimits:
+    """Device limits that decide how light fields are laid out in textures."""
+
+    max_array_layers: int
+    """GL_MAX_ARRAY_TEXTURE_LAYERS: layers of one 2D array texture (slab views)."""
+    max_3d_size: int
+    """GL_MAX_3D_TEXTURE_SIZE: edge of a 3D texture."""
+    max_texture_size: int
+    """GL_MAX_TEXTURE_SIZE: edge of a 2D texture / array layer."""
+    max_texture_units: int
+    """GL_MAX_TEXTURE_IMAGE_UNITS: samplers one fragment shader can read."""
+    max_combined_units: int
+    """GL_MAX_COMBINED_TEXTURE_IMAGE_UNITS: samplers of all stages together."""
+    max_uniform_block_size: int
+    """GL_MAX_UNIFORM_BLOCK_SIZE in bytes (object and light tables)."""
+    max_color_attachments: int
+    """GL_MAX_COLOR_ATTACHMENTS of one framebuffer."""
+    max_draw_buffers: int
+    """GL_MAX_DRAW_BUFFERS: fragment outputs written at once."""
+    max_renderbuffer_size: int
+    """GL_MAX_RENDERBUFFER_SIZE: edge of a render target."""
+    max_samples: int
+    """GL_MAX_SAMPLES: MSAA samples."""
+    renderer: str
+    """GL_RENDERER, e.g. 'llvmpipe (LLVM 15.0.6, 256 bits)'."""
+    version: str
+    """GL_VERSION string."""
+    vendor: str
+    """GL_VENDOR string."""
+
+
+_LIMIT_KEYS = {
+    "max_array_layers": "GL_MAX_ARRAY_TEXTURE_LAYERS",
+    "max_3d_size": "GL_MAX_3D_TEXTURE_SIZE",
+    "max_texture_size": "GL_MAX_TEXTURE_SIZE",
+    "max_texture_units": "GL_MAX_TEXTURE_IMAGE_UNITS",
+    "max_combined_units": "GL_MAX_COMBINED_TEXTURE_IMAGE_UNITS",
+    "max_uniform_block_size": "GL_MAX_UNIFORM_BLOCK_SIZE",
+    "max_color_attachments": "GL_MAX_COLOR_ATTACHMENTS",
+    "max_draw_buffers": "GL_MAX_DRAW_BUFFERS",
+    "max_renderbuffer_size": "GL_MAX_RENDERBUFFER_SIZE",
+    "max_samples": "GL_MAX_SAMPLES",
+}
+
+
+def gl_limits(ctx: moderngl.Context) -> GLLimits:
+    """Query the device limits (glGet through ``ctx.info``)."""
+    info = ctx.info
+    values: dict[str, int] = {}
+    for field, key in _LIMIT_KEYS.items():
+        if key not in info:
+            raise GLUnavailableError(f"the GL driver does not report {key}")
+        values[field] = int(info[key])
+    return GLLimits(
+        **values,
+        renderer=str(info.get("GL_RENDERER", "")),
+        version=str(info.get("GL_VERSION", "")),
+        vendor=str(info.get("GL_VENDOR", "")),
+    )
+
+
+def gl_description(ctx: moderngl.Context) -> dict[str, str | None]:
+    """What a benchmark report must say about the device (llvmpipe timings depend on threads)."""
+    info = ctx.info
+    return {
+        "GL_RENDERER": str(info.get("GL_RENDERER", "")),
+        "GL_VERSION": str(info.get("GL_VERSION", "")),
+        "GL_VENDOR": str(info.get("GL_VENDOR", "")),
+        "LP_NUM_THREADS": os.environ.get("LP_NUM_THREADS"),
+    }
+
+
+@dataclass
+class GpuTimer:
+    """Result of ``gpu_timer``: filled in when the ``with`` block exits."""
+
+    seconds: float = 0.0
+    """Wall time from a finished pipeline to a finished pipeline (includes CPU submission)."""
+    gpu_seconds: float | None = None
+    """GL_TIME_ELAPSED of the block's commands, or None when timer queries are off/unsupported."""
+
+
+@contextmanager
+def gpu_timer(ctx: moderngl.Context, query: bool = True) -> Iterator[GpuTimer]:
+    """Time a block GPU-synchronously: ``ctx.finish()`` before and after, ``perf_counter``.
+
+    Without the finish() calls a GL driver returns before the work is done and timings
+    measure submission only. With ``query`` a GL timer query also measures GPU time alone;
+    such queries cannot nest, so use ``query=False`` inside another timed block.
+
+        with gpu_timer(ctx) as t:
+            renderer.render(...)
+        print(t.seconds, t.gpu_seconds)
+    """
+    result = GpuTimer()
+    timer = None
+    if query:
+        try:
+            timer = ctx.query(time=True)
+        except moderngl.Error:
+            timer = None
+    ctx.finish()
+    start = time.perf_counter()
+    try:
+        if timer is not None:
+            with timer:
+                yield result
+        else:
+            yield result
+        ctx.finish()
+        result.seconds = time.perf_counter() - start
+        if timer is not None:
+            result.gpu_seconds = timer.elapsed * 1e-9
+    finally:
+        if timer is not None:
+            timer.release()
