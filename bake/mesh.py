@@ -109,26 +109,36 @@ def primitive_mesh(prim: Primitive) -> tuple[np.ndarray, np.ndarray, np.ndarray]
         return _flat(trimesh.creation.box(extents=[float(x) for x in p["extents"]]))
     if t == "plane":
         size = p["size"]
-        sx, sz = (float(size), float(size)) if np.isscalar(size) else (float(size[0]), float(size[1]))
+        sx, sz = (
+            (float(size), float(size)) if np.isscalar(size) else (float(size[0]), float(size[1]))
+        )
         v = np.array([[-sx, 0, -sz], [sx, 0, -sz], [sx, 0, sz], [-sx, 0, sz]]) / 2
         f = np.array([[0, 2, 1], [0, 3, 2]])
         return v, np.tile([0.0, 1.0, 0.0], (4, 1)), f
     if t == "sphere":
-        m = trimesh.creation.icosphere(subdivisions=int(p.get("subdivisions", 3)), radius=float(p["radius"]))
+        m = trimesh.creation.icosphere(
+            subdivisions=int(p.get("subdivisions", 3)), radius=float(p["radius"])
+        )
         return m.vertices, m.vertices / float(p["radius"]), m.faces
     if t == "capsule":
-        m = trimesh.creation.capsule(height=float(p["height"]), radius=float(p["radius"]), count=[32, 32])
+        m = trimesh.creation.capsule(
+            height=float(p["height"]), radius=float(p["radius"]), count=[32, 32]
+        )
         m.apply_transform(_Y_UP)
         return m.vertices, m.vertex_normals, m.faces
     if t == "cylinder":
-        m = trimesh.creation.cylinder(radius=float(p["radius"]), height=float(p["height"]), sections=48)
+        m = trimesh.creation.cylinder(
+            radius=float(p["radius"]), height=float(p["height"]), sections=48
+        )
         m.apply_transform(_Y_UP)
         m = trimesh.graph.smooth_shade(m, angle=np.radians(30))
         return m.vertices, m.vertex_normals, m.faces
     if t == "torus":
         m = trimesh.creation.torus(
-            major_radius=float(p["major_radius"]), minor_radius=float(p["minor_radius"]),
-            major_sections=64, minor_sections=32,
+            major_radius=float(p["major_radius"]),
+            minor_radius=float(p["minor_radius"]),
+            major_sections=64,
+            minor_sections=32,
         )
         m.apply_transform(_Y_UP)
         return m.vertices, m.vertex_normals, m.faces
@@ -144,7 +154,9 @@ def _image_to_texture(img) -> np.ndarray | None:
     return np.ascontiguousarray(srgb_to_linear(a)[::-1])
 
 
-def _part_from_trimesh(m: trimesh.Trimesh, transform: np.ndarray, albedo, where: str) -> MeshPart | None:
+def _part_from_trimesh(
+    m: trimesh.Trimesh, transform: np.ndarray, albedo, where: str
+) -> MeshPart | None:
     if len(m.faces) == 0:
         return None
     v = np.asarray(m.vertices, dtype=np.float64)
@@ -200,7 +212,9 @@ def _finish(v, normals, uvs, colors, faces, texture, albedo) -> MeshPart:
         positions=np.ascontiguousarray(v, dtype=np.float32),
         normals=_unit(np.asarray(normals, dtype=np.float64)),
         uvs=None if uvs is None else np.ascontiguousarray(uvs, dtype=np.float32),
-        colors=np.ascontiguousarray(colors * np.asarray(albedo, dtype=np.float32), dtype=np.float32),
+        colors=np.ascontiguousarray(
+            colors * np.asarray(albedo, dtype=np.float32), dtype=np.float32
+        ),
         faces=np.ascontiguousarray(faces, dtype=np.uint32),
         texture=texture,
     )
@@ -245,22 +259,48 @@ def _load_file_cached(path: str, mtime: float, node: str | None, albedo: tuple) 
     return parts
 
 
-def load_object_mesh(obj: ObjectDesc) -> ObjectMesh:
-    """The object's mesh in its own frame (cached per file, node and albedo)."""
+def _mesh_key(obj: ObjectDesc) -> tuple:
     albedo = tuple(float(a) for a in obj.albedo)
     if obj.mesh is not None:
         file, node = _split_node(Path(obj.mesh))
         if not file.is_file():
             raise MeshError(f"{obj.name}: mesh file {file} does not exist")
-        parts = _load_file_cached(str(file.resolve()), os.path.getmtime(file), node, albedo)
-    elif obj.primitive is not None:
-        v, n, f = primitive_mesh(obj.primitive)
-        ones = np.ones((len(v), 3), dtype=np.float32)
-        parts = [_finish(v, n, None, ones, f, None, albedo)]
+        return ("file", str(file.resolve()), os.path.getmtime(file), node, albedo)
+    if obj.primitive is not None:
+        return ("primitive", obj.primitive.type, repr(sorted(obj.primitive.params.items())), albedo)
+    raise MeshError(f"{obj.name}: neither a mesh nor a primitive")
+
+
+_MESH_CACHE: dict[tuple, ObjectMesh] = {}
+
+
+def _load_uncached(key: tuple, prim: Primitive | None) -> ObjectMesh:
+    if key[0] == "file":
+        _, path, mtime, node, albedo = key
+        parts = _load_file_cached(path, mtime, node, albedo)
     else:
-        raise MeshError(f"{obj.name}: neither a mesh nor a primitive")
+        v, n, f = primitive_mesh(prim)
+        ones = np.ones((len(v), 3), dtype=np.float32)
+        parts = [_finish(v, n, None, ones, f, None, key[3])]
     allpos = np.concatenate([p.positions for p in parts])
     bounds = np.stack([allpos.min(axis=0), allpos.max(axis=0)]).astype(np.float64)
     if not np.all(np.isfinite(bounds)):
-        raise MeshError(f"{obj.name}: non-finite vertex positions")
-    return ObjectMesh(name=obj.name, parts=list(parts), bounds=bounds)
+        raise MeshError(f"{key[1]}: non-finite vertex positions")
+    return ObjectMesh(name=str(key[1]), parts=list(parts), bounds=bounds)
+
+
+def load_object_mesh(obj: ObjectDesc) -> ObjectMesh:
+    """The object's mesh in its own frame.
+
+    Cached per file (path, mtime, node) or primitive, and albedo: every renderer calls this
+    every frame, and the same ``ObjectMesh`` (treat it as read-only) comes back, so its
+    ``content_hash`` is computed once.
+    """
+    key = _mesh_key(obj)
+    mesh = _MESH_CACHE.get(key)
+    if mesh is None:
+        if len(_MESH_CACHE) >= 128:
+            _MESH_CACHE.pop(next(iter(_MESH_CACHE)))
+        mesh = _load_uncached(key, obj.primitive if key[0] == "primitive" else None)
+        _MESH_CACHE[key] = mesh
+    return mesh

@@ -1,5 +1,5 @@
-// Shared helpers for every lightslab shader. Include it, do not compile it alone:
-//     #include "common.glsl"
+// Shared helpers for every lightslab shader: include it (it has no version line of its
+// own), do not compile it alone.
 // The NumPy mirrors are lightslab.viewer.imageio.srgb_encode / srgb_decode (tested against
 // these at 1e-6 in tests/test_gl.py).
 

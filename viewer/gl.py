@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 import re
 import time
+import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -24,6 +25,7 @@ from lightslab.bake.errors import GLUnavailableError
 
 __all__ = [
     "GLLimits",
+    "bind_default_framebuffer",
     "GpuTimer",
     "REQUIRED_GL",
     "gl_description",
@@ -50,8 +52,9 @@ def _explain(exc: BaseException, what: str) -> str:
     msg = str(exc).strip() or type(exc).__name__
     got = re.search(r"got version (\d+)", msg)
     if got:
+        version = _version_text(int(got.group(1)))
         return (
-            f"GL {_version_text(REQUIRED_GL)} core required, got {_version_text(int(got.group(1)))} "
+            f"GL {_version_text(REQUIRED_GL)} core required, got {version} "
             f"({what}); update the GPU driver or Mesa"
         )
     if "libEGL" in msg or ("egl" in msg.lower() and "not found" in msg.lower()):
@@ -94,6 +97,7 @@ def headless_context() -> moderngl.Context:
         except Exception as exc:  # glcontext raises bare Exception / ValueError / moderngl.Error
             raise GLUnavailableError(_explain(exc, what)) from None
         _headless = _checked(ctx, what)
+        bind_default_framebuffer(_headless)
     return _headless
 
 
@@ -102,6 +106,13 @@ def release_headless_context() -> None:
     global _headless
     if _headless is not None:
         ctx, _headless = _headless, None
+        fbo = _parking.pop(ctx, None)
+        if fbo is not None:
+            attachments = list(fbo.color_attachments)
+            fbo.release()
+            for attachment in attachments:
+                attachment.release()
+        _timer_queries.pop(ctx, None)
         ctx.release()
 
 
@@ -188,6 +199,33 @@ def gl_description(ctx: moderngl.Context) -> dict[str, str | None]:
     }
 
 
+# A surfaceless EGL context has no usable framebuffer 0: every draw, even transform feedback
+# with rasterizer discard, fails with GL_INVALID_FRAMEBUFFER_OPERATION. Headless contexts
+# therefore keep a complete 1x1 framebuffer bound whenever nothing else is.
+_parking: weakref.WeakKeyDictionary[moderngl.Context, moderngl.Framebuffer] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def bind_default_framebuffer(ctx: moderngl.Context) -> None:
+    """Bind the window's framebuffer, or on a headless context a complete 1x1 one.
+
+    Call it before releasing a framebuffer that is bound: moderngl rebinds its last bound
+    framebuffer after creating the next one, and binding a deleted name is
+    GL_INVALID_OPERATION (found by the gl_clean fixture). ``headless_context()`` binds it
+    at creation so transform feedback works without a render target.
+    """
+    screen = ctx.screen
+    if screen is not None:
+        screen.use()
+        return
+    fbo = _parking.get(ctx)
+    if fbo is None:
+        fbo = ctx.framebuffer(color_attachments=[ctx.renderbuffer((1, 1))])
+        _parking[ctx] = fbo
+    fbo.use()
+
+
 @dataclass
 class GpuTimer:
     """Result of ``gpu_timer``: filled in when the ``with`` block exits."""
@@ -195,7 +233,28 @@ class GpuTimer:
     seconds: float = 0.0
     """Wall time from a finished pipeline to a finished pipeline (includes CPU submission)."""
     gpu_seconds: float | None = None
-    """GL_TIME_ELAPSED of the block's commands, or None when timer queries are off/unsupported."""
+    """GL_TIME_ELAPSED of the block's commands; None when queries are off, nested, unsupported,
+    invalid (llvmpipe sometimes) or the block took over 4 s (32-bit result)."""
+
+
+# One timer query per context, reused: moderngl 5.13 queries have no release(), so a query
+# per measurement would leak GL objects over a long benchmark. None while one is running.
+_timer_queries: weakref.WeakKeyDictionary[moderngl.Context, moderngl.Query | None] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def _take_query(ctx: moderngl.Context) -> moderngl.Query | None:
+    if ctx in _timer_queries:
+        query = _timer_queries[ctx]
+    else:
+        try:
+            query = ctx.query(time=True)
+        except moderngl.Error:
+            _timer_queries[ctx] = None
+            return None
+    _timer_queries[ctx] = None  # busy: a nested timer measures wall time only
+    return query
 
 
 @contextmanager
@@ -203,20 +262,16 @@ def gpu_timer(ctx: moderngl.Context, query: bool = True) -> Iterator[GpuTimer]:
     """Time a block GPU-synchronously: ``ctx.finish()`` before and after, ``perf_counter``.
 
     Without the finish() calls a GL driver returns before the work is done and timings
-    measure submission only. With ``query`` a GL timer query also measures GPU time alone;
-    such queries cannot nest, so use ``query=False`` inside another timed block.
+    measure submission only. With ``query`` a GL_TIME_ELAPSED query also measures the GPU
+    time of the block's commands; such queries cannot nest, so an inner timer reports
+    ``gpu_seconds = None``.
 
         with gpu_timer(ctx) as t:
             renderer.render(...)
         print(t.seconds, t.gpu_seconds)
     """
     result = GpuTimer()
-    timer = None
-    if query:
-        try:
-            timer = ctx.query(time=True)
-        except moderngl.Error:
-            timer = None
+    timer = _take_query(ctx) if query else None
     ctx.finish()
     start = time.perf_counter()
     try:
@@ -228,7 +283,11 @@ def gpu_timer(ctx: moderngl.Context, query: bool = True) -> Iterator[GpuTimer]:
         ctx.finish()
         result.seconds = time.perf_counter() - start
         if timer is not None:
-            result.gpu_seconds = timer.elapsed * 1e-9
+            elapsed = int(timer.elapsed)
+            # moderngl reads the result as a 32-bit GLuint: it wraps after 4.29 s, and llvmpipe
+            # sometimes reports 0xFFFFFFFF; neither is a measurement.
+            if 0 <= elapsed < 0xFFFFFFFF and result.seconds < 4.0:
+                result.gpu_seconds = elapsed * 1e-9
     finally:
         if timer is not None:
-            timer.release()
+            _timer_queries[ctx] = timer

@@ -10,6 +10,9 @@ what GLSL 330 lacks and nothing more:
 * ``#line LINE SOURCE`` directives keep compiler messages pointing at the right file and
   line. GLSL 330 numbers source strings instead of naming files, so each expansion keeps a
   table index -> file name, and ``ShaderCompileError`` maps messages back through it.
+  Mesa reports source string 0 for some errors (undeclared identifiers) while the line is
+  right, so the file index is also encoded in the line: line n of file i is emitted as
+  ``i * LINE_BASE + n`` (file 0, the top-level shader, keeps its own numbers).
 
 This module is imported by ``bake`` as well as ``viewer``; it must import nothing else from
 ``viewer``.
@@ -35,6 +38,7 @@ from lightslab.bake.errors import LightslabError
 
 __all__ = [
     "DEFINES_NAME",
+    "LINE_BASE",
     "Preprocessed",
     "ShaderCache",
     "ShaderCompileError",
@@ -47,6 +51,9 @@ __all__ = [
     "load_source",
     "run_fragment_test",
 ]
+
+LINE_BASE = 100_000
+"""Emitted line = file index * LINE_BASE + line in that file (see module docstring)."""
 
 DEFINES_NAME = "<defines>"
 """Pseudo file name under which injected ``#define`` lines appear in compiler messages."""
@@ -86,7 +93,7 @@ class ShaderCompileError(ShaderError):
 # --------------------------------------------------------------------------- sources
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _read_text(root: Traversable, name: str) -> str | None:
     """File text (cached: every program of a frame includes the same few files), or None."""
     node = root.joinpath(*name.split("/"))
@@ -144,14 +151,22 @@ class Preprocessed:
     sources: tuple[str, ...]
     """Source-string number -> that file's original text (for numbered excerpts)."""
 
+    def resolve(self, source_number: int, line: int) -> tuple[int, int]:
+        """(file index, line in that file) of a compiler-reported location."""
+        if line >= LINE_BASE:  # trust the line: Mesa sometimes reports source string 0
+            return line // LINE_BASE, line % LINE_BASE
+        return source_number, line
+
     def location(self, source_number: int, line: int) -> str:
         """``file:line`` for a compiler location, or the raw numbers when out of range."""
-        if 0 <= source_number < len(self.files):
-            return f"{self.files[source_number]}:{line}"
+        index, n = self.resolve(source_number, line)
+        if 0 <= index < len(self.files):
+            return f"{self.files[index]}:{n}"
         return f"{source_number}:{line}"
 
     def excerpt(self, source_number: int, line: int, context: int = 2) -> str:
         """Numbered lines around ``line`` of that file, the offending one marked with '>'."""
+        source_number, line = self.resolve(source_number, line)
         if not 0 <= source_number < len(self.sources):
             return ""
         lines = self.sources[source_number].splitlines()
@@ -172,7 +187,8 @@ class ShaderSource:
     """
 
     def __init__(self, *roots: Path | Traversable) -> None:
-        self.roots: tuple[Traversable, ...] = roots or (importlib.resources.files("lightslab.shaders"),)
+        package = importlib.resources.files("lightslab.shaders")
+        self.roots: tuple[Traversable, ...] = roots or (package,)
 
     def read(self, name: str, *, included_from: str | None = None) -> str:
         """Text of one file; a missing file names the file, who asked and where we looked."""
@@ -199,7 +215,7 @@ class ShaderSource:
         if define_lines:
             files.append(DEFINES_NAME)
             sources.append("\n".join(define_lines))
-            out.append(f"#line 1 {len(files) - 1}")
+            out.append(f"#line {(len(files) - 1) * LINE_BASE + 1} {len(files) - 1}")
             out.extend(define_lines)
         out.append("#line 2 0")
         included: set[str] = {name}
@@ -226,7 +242,9 @@ class ShaderSource:
                 )
             m = _INCLUDE_RE.match(line)
             if m is None:
-                out.append(line)
+                # moderngl substitutes '#include "x"' anywhere in the text (even in comments)
+                # from ctx.includes; defuse leftovers so only this preprocessor resolves them.
+                out.append(line.replace("#include", "# include") if "#include" in line else line)
                 continue
             arg = _INCLUDE_ARG_RE.match(m.group(1))
             if arg is None:
@@ -236,20 +254,20 @@ class ShaderSource:
                 cycle = " -> ".join([*stack[stack.index(child) :], child])
                 raise ShaderSourceError(f"{name}:{number}: #include cycle: {cycle}")
             if child in included:
-                out.append(f"// #include \"{child}\" (already included)")
+                out.append(f"// {child} already included")
                 continue
             child_text = self.read(child, included_from=f"{name}:{number}")
             included.add(child)
             files.append(child)
             sources.append(child_text)
             child_index = len(files) - 1
-            out.append(f"#line 1 {child_index}")
+            out.append(f"#line {child_index * LINE_BASE + 1} {child_index}")
             stack.append(child)
             self._expand(
                 child, child_text.splitlines(), 1, child_index, stack, included, files, sources, out
             )
             stack.pop()
-            out.append(f"#line {number + 1} {index}")
+            out.append(f"#line {index * LINE_BASE + number + 1} {index}")
 
 
 @functools.lru_cache(maxsize=1)
@@ -278,7 +296,7 @@ def _map_compile_error(message: str, stages: Mapping[str, Preprocessed]) -> Shad
 
     def repl(match: re.Match[str]) -> str:
         src, line = int(match.group("src")), int(match.group("line"))
-        if (src, line) not in refs:
+        if pre.resolve(src, line) not in [pre.resolve(*r) for r in refs]:
             refs.append((src, line))
         col = match.groupdict().get("col")
         return pre.location(src, line) + (f"({col})" if col else "")
@@ -312,7 +330,7 @@ class ShaderCache:
 
     def __init__(self, ctx: moderngl.Context, source: ShaderSource | None = None) -> None:
         self.ctx = ctx
-        self.source = source or default_source()
+        self.source = source if source is not None else default_source()
         self._programs: dict[_Key, moderngl.Program] = {}
         self._stale: set[_Key] = set()
         self._retired: list[moderngl.Program] = []
@@ -403,8 +421,9 @@ class ShaderCache:
             return self.ctx.program(**kwargs)
         except moderngl.Error as exc:
             raise _map_compile_error(str(exc), stages) from None
-        except KeyError as exc:  # moderngl raises KeyError for unknown varyings
-            raise ShaderCompileError(f"{vertex}: transform feedback varying {exc} not found") from None
+        except KeyError as exc:  # moderngl's own include pass or an unknown varying
+            names = ", ".join(pre.files[0] for pre in stages.values())
+            raise ShaderCompileError(f"{names}: moderngl refused the program: {exc}") from None
 
 
 # --------------------------------------------------------------------------- fragment tests
@@ -458,7 +477,8 @@ def run_fragment_test(
     if width <= 0 or height <= 0:
         raise ValueError(f"size must be positive (width, height), got {size}")
     own_cache = cache is None
-    cache = cache or ShaderCache(ctx, source)
+    if cache is None:
+        cache = ShaderCache(ctx, source)
     color = fbo = vao = None
     previous = ctx.fbo
     try:
@@ -480,10 +500,14 @@ def run_fragment_test(
         data = fbo.read(components=4, dtype="f4", attachment=0)
         return np.frombuffer(data, dtype=np.float32).reshape(height, width, 4).copy()
     finally:
+        # Rebind before releasing: moderngl rebinds its last bound framebuffer when it creates
+        # the next one, and binding a deleted name is GL_INVALID_OPERATION.
+        if previous is not None and not isinstance(previous.mglo, moderngl.InvalidObject):
+            previous.use()
+        else:  # standalone context: nothing was bound before (or it was released since)
+            ctx.detect_framebuffer(0).use()
         for obj in (vao, fbo, color):
             if obj is not None:
                 obj.release()
-        if previous is not None:
-            previous.use()
         if own_cache:
             cache.release()

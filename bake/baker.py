@@ -1,0 +1,533 @@
+"""The offline half of the method: bake each object's ambient, diffuse, depth and normal fields.
+
+ALGORITHM.md §4, with the slab parameterization of ``bake.slab`` (camera plane at infinity).
+For every baked slab and every camera-plane sample (slope (u, v)) the object is rendered alone,
+in object space, through an orthographic projection sheared along that slope onto the
+focal-plane window (``shaders/bake.vert``). One pass with two float colour targets writes
+albedo + hit flag and (zn, D, octahedral normal) (``shaders/bake.frag``).
+
+Batching: one instanced draw per mesh part renders many camera-plane samples at once, each
+instance (``gl_InstanceID`` → uv sample) into its own tile of a 2D atlas of
+(N_st · supersample)² texel tiles, clipped to its tile with ``gl_ClipDistance``. A slab is
+split into several batches only when its atlas would exceed the GL size limits or
+``memory_budget``; each batch is read back once.
+
+Supersampling (prefiltering) renders ss × ss samples per focal-plane texel and box-filters
+them in NumPy: coverage = fraction of samples that hit; albedo, normal and D = means over the
+hits only (a miss has no colour; averaging it in would darken silhouettes twice, once through
+coverage and once through the colour). Depth = mean over the *front cluster*: the hits within
+``DEPTH_CLUSTER_TEXELS`` focal-plane texels (in A) of the nearest hit. The plain mean of all
+hits would put a point in mid-air where a texel straddles a depth jump (an ear in front of the
+head: the mean lies between them and casts shadows where nothing is); the plain nearest hit
+is on a surface but biased toward the viewer on every slanted surface (it is the texel's near
+corner, not its centre). The front-cluster mean is on the front surface and unbiased on smooth
+surfaces. With supersample = 1 every value is the exact sample at the texel centre.
+
+Misses keep coverage 0 and get the albedo of their hit neighbours in (s, t), ``DILATE_RINGS``
+rings deep, so that bilinear lookups near silhouettes do not pull in black (SLAB.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import TextIO
+
+import moderngl
+import numpy as np
+
+from lightslab.viewer.gl import gl_limits, headless_context
+from lightslab.viewer.shaders import ShaderCache
+
+from . import slab as S
+from .errors import GLLimitError, LightslabError, SceneError
+from .fields import ObjectFields, SlabFields
+from .mesh import MeshPart, ObjectMesh, load_object_mesh
+from .scene import SLAB_NAMES, ObjectDesc, Scene
+
+__all__ = [
+    "BAKE_MEMORY_BUDGET",
+    "DEFAULT_SUPERSAMPLE",
+    "DEPTH_CLUSTER_TEXELS",
+    "DILATE_RINGS",
+    "ProgressFn",
+    "bake_object",
+    "bake_scene",
+    "linear_to_srgb",
+    "quantize_fields",
+    "resolve_supersamples",
+]
+
+BAKE_MEMORY_BUDGET = 256 * 2**20
+"""Bytes of render targets (two RGBA32F colour + depth, 36 B/texel) one batch may use."""
+
+DEFAULT_SUPERSAMPLE = 2
+"""Samples per side per focal-plane texel in ``bake_scene`` (``bake_object`` defaults to 1)."""
+
+DEPTH_CLUSTER_TEXELS = 2.0
+"""Depth of the front cluster in focal-plane texels (see the module docstring)."""
+
+DILATE_RINGS = 2
+"""Rings of missed texels around a silhouette that get their hit neighbours' albedo."""
+
+_TARGET_BYTES_PER_TEXEL = 2 * 16 + 4
+_FLOATS_PER_VERTEX = 11  # position 3, normal 3, texcoord 2, colour 3
+
+ProgressFn = Callable[[str, int, int], None]
+"""``progress(slab_name, done, total)``: camera-plane samples of that slab done so far."""
+
+
+# --------------------------------------------------------------------------- NumPy stages
+
+
+def linear_to_srgb(c: np.ndarray) -> np.ndarray:
+    """sRGB encoding (IEC 61966-2-1) of linear values in [0, 1] (same formula as common.glsl)."""
+    c = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
+    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1.0 / 2.4) - 0.055)
+
+
+@dataclass
+class _Resolved:
+    """Float fields of some tiles at the focal resolution (before quantisation)."""
+
+    albedo: np.ndarray  # (..., N, N, 3) linear, mean over hits
+    coverage: np.ndarray  # (..., N, N) fraction of samples that hit
+    zn: np.ndarray  # (..., N, N) normalised depth, +1 where nothing was hit
+    diffuse: np.ndarray  # (..., N, N) D
+    octa: np.ndarray  # (..., N, N, 2) octahedral normal, 0 where nothing was hit
+
+
+def resolve_supersamples(
+    albedo_hit: np.ndarray, geometry: np.ndarray, ss: int, cluster_zn: float
+) -> _Resolved:
+    """Box-filter (..., N·ss, N·ss, 4) samples down to (..., N, N) texels (module docstring).
+
+    ``albedo_hit`` = (r, g, b, hit flag), ``geometry`` = (zn, D, oct x, oct y) per sample as
+    the bake shader writes them, indexed [..., s sample, t sample, channel].
+    ``cluster_zn``: depth of the front cluster in zn units.
+    """
+    hit = albedo_hit[..., 3] > 0.5
+    if ss == 1:
+        zn = np.where(hit, geometry[..., 0], 1.0)
+        return _Resolved(
+            albedo=np.where(hit[..., None], albedo_hit[..., :3], 0.0),
+            coverage=hit.astype(np.float32),
+            zn=zn,
+            diffuse=np.where(hit, geometry[..., 1], 0.0),
+            octa=np.where(hit[..., None], geometry[..., 2:4], 0.0),
+        )
+    lead = albedo_hit.shape[:-3]
+    n = albedo_hit.shape[-3] // ss
+
+    def blocks(a: np.ndarray) -> np.ndarray:
+        # (..., N*ss, N*ss, C) -> (..., N, N, ss*ss, C)
+        c = a.shape[-1]
+        b = a.reshape(*lead, n, ss, n, ss, c)
+        k = len(lead)
+        b = b.transpose(*range(k), k, k + 2, k + 1, k + 3, k + 4)
+        return b.reshape(*lead, n, n, ss * ss, c)
+
+    ab = blocks(albedo_hit)
+    gb = blocks(geometry)
+    h = ab[..., 3] > 0.5
+    count = h.sum(axis=-1)
+    safe = np.maximum(count, 1)[..., None]
+    albedo = (ab[..., :3] * h[..., None]).sum(axis=-2) / safe
+    diffuse = (gb[..., 1] * h).sum(axis=-1) / safe[..., 0]
+    z = np.where(h, gb[..., 0], np.inf)
+    zmin = z.min(axis=-1, keepdims=True)
+    front = h & (z <= zmin + cluster_zn)
+    nfront = np.maximum(front.sum(axis=-1), 1)
+    zn = np.where(count > 0, np.where(front, gb[..., 0], 0.0).sum(axis=-1) / nfront, 1.0)
+    normals = S.oct_decode(gb[..., 2:4]) * h[..., None]
+    nsum = normals.sum(axis=-2)
+    norm = np.linalg.norm(nsum, axis=-1, keepdims=True)
+    # Opposite normals inside one texel (a thin sheet seen edge-on) cancel: keep the front one.
+    front_n = (S.oct_decode(gb[..., 2:4]) * front[..., None]).sum(axis=-2)
+    nsum = np.where(norm > 1e-3 * safe, nsum, front_n)
+    octa = np.where((count > 0)[..., None], S.oct_encode(nsum + (count == 0)[..., None]), 0.0)
+    return _Resolved(
+        albedo=albedo,
+        coverage=count / float(ss * ss),
+        zn=zn,
+        diffuse=diffuse,
+        octa=octa,
+    )
+
+
+def dilate_albedo(albedo: np.ndarray, coverage: np.ndarray, rings: int = DILATE_RINGS) -> None:
+    """Give missed texels the mean albedo of their filled 8-neighbours in (s, t), in place.
+
+    Arrays are (..., N, N, 3) and (..., N, N); each ring fills the texels next to the filled
+    ones, so ``rings`` = 2 covers the footprint of a bilinear lookup with a texel to spare.
+    """
+    filled = coverage > 0
+    for _ in range(rings):
+        if filled.all() or not filled.any():
+            return
+        pad_a = np.pad(albedo * filled[..., None], [(0, 0)] * (albedo.ndim - 3) + [(1, 1)] * 2 + [(0, 0)])
+        pad_w = np.pad(filled.astype(np.float32), [(0, 0)] * (filled.ndim - 2) + [(1, 1)] * 2)
+        n0, n1 = filled.shape[-2:]
+        acc = np.zeros_like(albedo)
+        wsum = np.zeros(filled.shape, dtype=np.float32)
+        for dy in (0, 1, 2):
+            for dx in (0, 1, 2):
+                if dx == 1 and dy == 1:
+                    continue
+                acc += pad_a[..., dy : dy + n0, dx : dx + n1, :]
+                wsum += pad_w[..., dy : dy + n0, dx : dx + n1]
+        grow = ~filled & (wsum > 0)
+        albedo[grow] = acc[grow] / wsum[grow][:, None]
+        filled = filled | grow
+
+
+def quantize_fields(r: _Resolved) -> tuple[np.ndarray, np.ndarray]:
+    """(ambient uint8, geometry uint16) in the layout of ``bake.fields.SlabFields``."""
+    ambient = np.empty(r.coverage.shape + (4,), dtype=np.uint8)
+    ambient[..., :3] = np.round(linear_to_srgb(r.albedo) * 255.0)
+    ambient[..., 3] = np.round(np.clip(r.coverage, 0.0, 1.0) * 255.0)
+    geometry = np.empty(r.coverage.shape + (4,), dtype=np.uint16)
+    hit = r.coverage > 0
+    geometry[..., 0] = np.where(hit, S.zn_to_unorm16(r.zn), 65535)
+    octa = np.where(hit[..., None], np.clip(r.octa, -1.0, 1.0), 0.0)
+    geometry[..., 1:3] = np.round((octa + 1.0) * 0.5 * 65535.0)
+    geometry[..., 3] = np.round(np.where(hit, np.clip(r.diffuse, 0.0, 1.0), 0.0) * 65535.0)
+    return ambient, geometry
+
+
+# --------------------------------------------------------------------------- GL side
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """How the N_uv² tiles of a slab are split into atlases."""
+
+    tile_px: int
+    columns: int
+    rows: int
+    per_batch: int
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.columns * self.tile_px, self.rows * self.tile_px
+
+
+def _layout(n_tiles: int, tile_px: int, limits, budget: int) -> _Layout:
+    edge = min(limits.max_texture_size, limits.max_renderbuffer_size)
+    if tile_px > edge:
+        which = (
+            "GL_MAX_TEXTURE_SIZE"
+            if limits.max_texture_size <= limits.max_renderbuffer_size
+            else "GL_MAX_RENDERBUFFER_SIZE"
+        )
+        raise GLLimitError(
+            f"bake: a focal-plane tile of st × supersample = {tile_px} texels exceeds "
+            f"{which} = {edge}; lower st or supersample"
+        )
+    fit = edge // tile_px
+    by_memory = max(1, budget // (_TARGET_BYTES_PER_TEXEL * tile_px * tile_px))
+    per_batch = max(1, min(n_tiles, fit * fit, by_memory))
+    columns = min(per_batch, fit, max(1, math.ceil(math.sqrt(per_batch))))
+    rows = math.ceil(per_batch / columns)
+    per_batch = min(per_batch, columns * rows)
+    return _Layout(tile_px=tile_px, columns=columns, rows=rows, per_batch=per_batch)
+
+
+class _GpuPart:
+    """One mesh part on the GPU: interleaved vertices, indices, base-colour texture."""
+
+    def __init__(self, ctx: moderngl.Context, program: moderngl.Program, part: MeshPart) -> None:
+        n = len(part.positions)
+        data = np.empty((n, _FLOATS_PER_VERTEX), dtype=np.float32)
+        data[:, 0:3] = part.positions
+        data[:, 3:6] = part.normals
+        data[:, 6:8] = 0.0 if part.uvs is None else part.uvs
+        data[:, 8:11] = part.colors
+        self.vbo = ctx.buffer(data.tobytes())
+        self.ibo = ctx.buffer(np.ascontiguousarray(part.faces, dtype=np.uint32).tobytes())
+        self.vao = ctx.vertex_array(
+            program,
+            [(self.vbo, "3f 3f 2f 3f", "in_position", "in_normal", "in_texcoord", "in_color")],
+            index_buffer=self.ibo,
+            index_element_size=4,
+        )
+        tex = part.texture if part.texture is not None and part.uvs is not None else None
+        if tex is None:
+            self.texture = ctx.texture((1, 1), 3, np.ones(3, dtype=np.float32).tobytes(), dtype="f4")
+            self.texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        else:
+            h, w = tex.shape[:2]
+            self.texture = ctx.texture((w, h), 3, np.ascontiguousarray(tex, np.float16).tobytes(), dtype="f2")
+            self.texture.build_mipmaps()
+            self.texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+            self.texture.anisotropy = 16.0
+        self.texture.repeat_x = self.texture.repeat_y = True
+
+    def release(self) -> None:
+        for obj in (self.vao, self.ibo, self.vbo, self.texture):
+            obj.release()
+
+
+class _Targets:
+    """Two RGBA32F colour renderbuffers and a depth buffer of one atlas size."""
+
+    def __init__(self, ctx: moderngl.Context, size: tuple[int, int]) -> None:
+        self.size = size
+        self.albedo = ctx.renderbuffer(size, 4, dtype="f4")
+        self.geometry = ctx.renderbuffer(size, 4, dtype="f4")
+        self.depth = ctx.depth_renderbuffer(size)
+        self.fbo = ctx.framebuffer([self.albedo, self.geometry], self.depth)
+
+    def read(self, attachment: int) -> np.ndarray:
+        w, h = self.size
+        raw = self.fbo.read(components=4, dtype="f4", attachment=attachment)
+        return np.frombuffer(raw, dtype=np.float32).reshape(h, w, 4)
+
+    def release(self) -> None:
+        for obj in (self.fbo, self.albedo, self.geometry, self.depth):
+            obj.release()
+
+
+def _slab_index(name) -> int:
+    if isinstance(name, int | np.integer) and 0 <= int(name) < len(SLAB_NAMES):
+        return int(name)
+    if name in SLAB_NAMES:
+        return SLAB_NAMES.index(name)
+    raise LightslabError(f"bake: slab {name!r}: expected one of {list(SLAB_NAMES)} or 0..5")
+
+
+def _check_int(what: str, value, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or int(value) < minimum:
+        raise LightslabError(f"bake: {what} = {value!r}: expected an integer >= {minimum}")
+    return int(value)
+
+
+def _tiles_to_fields(img: np.ndarray, layout: _Layout, count: int) -> np.ndarray:
+    """(H, W, 4) atlas (row 0 = t sample 0) -> (count, s sample, t sample, 4)."""
+    t = layout.tile_px
+    a = img.reshape(layout.rows, t, layout.columns, t, 4).transpose(0, 2, 3, 1, 4)
+    return a.reshape(layout.rows * layout.columns, t, t, 4)[:count]
+
+
+def bake_object(
+    ctx: moderngl.Context,
+    obj: ObjectDesc,
+    mesh: ObjectMesh,
+    *,
+    uv: int | None = None,
+    st: int | None = None,
+    slabs: Iterable[str | int] | None = None,
+    supersample: int = 1,
+    progress: ProgressFn | None = None,
+    memory_budget: int = BAKE_MEMORY_BUDGET,
+) -> ObjectFields:
+    """Bake the fields of one object (its mesh in object space; placement plays no part).
+
+    ``uv``, ``st`` and ``slabs`` default to ``obj.bake``; ``slabs`` are names from
+    ``SLAB_NAMES`` or indices. Raises GLLimitError (naming the limit) when a tile does not fit
+    the device, LightslabError for a bad resolution.
+    """
+    start = time.perf_counter()
+    n_uv = _check_int("uv", obj.bake.uv if uv is None else uv, 2)
+    n_st = _check_int("st", obj.bake.st if st is None else st, 1)
+    ss = _check_int("supersample", supersample, 1)
+    slab_ids = sorted({_slab_index(k) for k in (obj.bake.slabs if slabs is None else slabs)})
+    limits = gl_limits(ctx)
+    for value, name in (
+        (limits.max_draw_buffers, "GL_MAX_DRAW_BUFFERS"),
+        (limits.max_color_attachments, "GL_MAX_COLOR_ATTACHMENTS"),
+    ):
+        if value < 2:
+            raise GLLimitError(f"bake: needs 2 colour targets, {name} = {value}")
+    layout = _layout(n_uv * n_uv, n_st * ss, limits, int(memory_budget))
+    center, half = S.padded_box(mesh.bounds)
+    fields = ObjectFields(
+        name=obj.name,
+        mesh_hash=mesh.content_hash,
+        box_center=center,
+        box_half=half,
+        uv=n_uv,
+        st=n_st,
+        supersample=ss,
+    )
+    cache = ShaderCache(ctx)
+    parts: list[_GpuPart] = []
+    targets: _Targets | None = None
+    previous_fbo = ctx.fbo
+    try:
+        program = cache.program(vertex="bake.vert", fragment="bake.frag")
+        parts = [_GpuPart(ctx, program, p) for p in mesh.parts if len(p.faces)]
+        targets = _Targets(ctx, layout.size)
+        program["u_center"].value = tuple(float(x) for x in center)
+        program["u_half"].value = tuple(float(x) for x in half)
+        program["u_n_uv"].value = n_uv
+        program["u_columns"].value = layout.columns
+        program["u_tile_scale"].value = (1.0 / layout.columns, 1.0 / layout.rows)
+        program["u_texture"].value = 0
+        for k in slab_ids:
+            fields.slabs[k] = _bake_slab(
+                ctx, program, parts, targets, layout, k, n_uv, n_st, ss, half, progress
+            )
+    finally:
+        ctx.disable_direct(0x3000)  # GL_CLIP_DISTANCE0..3
+        ctx.disable_direct(0x3001)
+        ctx.disable_direct(0x3002)
+        ctx.disable_direct(0x3003)
+        if targets is not None:
+            targets.release()
+        for p in parts:
+            p.release()
+        cache.release()
+        if previous_fbo is not None:
+            previous_fbo.use()
+    fields.bake_seconds = time.perf_counter() - start
+    return fields
+
+
+def _bake_slab(
+    ctx: moderngl.Context,
+    program: moderngl.Program,
+    parts: Sequence[_GpuPart],
+    targets: _Targets,
+    layout: _Layout,
+    k: int,
+    n_uv: int,
+    n_st: int,
+    ss: int,
+    half: np.ndarray,
+    progress: ProgressFn | None,
+) -> SlabFields:
+    n_tiles = n_uv * n_uv
+    footprint = float(S.texel_footprint(half, k, n_st))
+    cluster_zn = DEPTH_CLUSTER_TEXELS * footprint / float(S.slab_depth_half(k, half))
+    resolved: list[_Resolved] = []
+    program["u_slab"].value = k
+    for first in range(0, n_tiles, layout.per_batch):
+        count = min(layout.per_batch, n_tiles - first)
+        program["u_first_sample"].value = first
+        targets.fbo.use()
+        targets.fbo.viewport = (0, 0, *targets.size)
+        ctx.enable_only(moderngl.DEPTH_TEST)
+        for cap in range(4):
+            ctx.enable_direct(0x3000 + cap)  # GL_CLIP_DISTANCE0 + cap
+        ctx.depth_func = "<"
+        targets.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        for part in parts:
+            part.texture.use(location=0)
+            part.vao.render(moderngl.TRIANGLES, instances=count)
+        albedo = _tiles_to_fields(targets.read(0), layout, count)
+        geometry = _tiles_to_fields(targets.read(1), layout, count)
+        resolved.append(resolve_supersamples(albedo, geometry, ss, cluster_zn))
+        if progress is not None:
+            progress(SLAB_NAMES[k], first + count, n_tiles)
+    r = _Resolved(
+        *(np.concatenate([getattr(x, f.name) for x in resolved]) for f in dataclasses.fields(_Resolved))
+    )
+    dilate_albedo(r.albedo, r.coverage)
+    ambient, geometry = quantize_fields(r)
+    shape = (n_uv, n_uv, n_st, n_st, 4)
+    return SlabFields(slab=k, ambient=ambient.reshape(shape), geometry=geometry.reshape(shape))
+
+
+# --------------------------------------------------------------------------- whole scenes
+
+
+class _ProgressBar:
+    """Per-object / per-slab text bar on a stream: \\r updates on a TTY, plain lines otherwise."""
+
+    WIDTH = 24
+
+    def __init__(self, stream: TextIO) -> None:
+        self.stream = stream
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self.label = ""
+
+    def start(self, label: str) -> None:
+        self.label = label
+
+    def __call__(self, slab_name: str, done: int, total: int) -> None:
+        fill = round(self.WIDTH * done / max(total, 1))
+        bar = "#" * fill + "." * (self.WIDTH - fill)
+        line = f"bake {self.label} slab {slab_name:>2} [{bar}] {done}/{total}"
+        if self.tty:
+            self.stream.write("\r" + line + ("\n" if done >= total else ""))
+            self.stream.flush()
+        elif done >= total:
+            self.stream.write(line + "\n")
+
+    def note(self, text: str) -> None:
+        self.stream.write(text + "\n")
+        self.stream.flush()
+
+
+def _summary(rows: list[tuple[str, int, int, float]]) -> str:
+    head = f"{'object':<20} {'rays':>12} {'raw bytes':>14} {'bake s':>8}"
+    lines = [head, "-" * len(head)]
+    for name, rays, nbytes, secs in rows:
+        lines.append(f"{name:<20} {rays:>12,} {nbytes:>14,} {secs:>8.2f}")
+    total = (sum(r[1] for r in rows), sum(r[2] for r in rows), sum(r[3] for r in rows))
+    lines.append("-" * len(head))
+    lines.append(f"{'total':<20} {total[0]:>12,} {total[1]:>14,} {total[2]:>8.2f}")
+    return "\n".join(lines)
+
+
+def bake_scene(
+    scene: Scene,
+    *,
+    objects: Iterable[str] | None = None,
+    uv: int | None = None,
+    st: int | None = None,
+    supersample: int | None = None,
+    ctx: moderngl.Context | None = None,
+    progress: bool = True,
+) -> dict[str, ObjectFields]:
+    """Fields of every object of ``scene`` (or of the named ``objects``), by object name.
+
+    ``uv``/``st`` override each object's ``[objects.bake]`` settings; ``supersample`` defaults
+    to ``DEFAULT_SUPERSAMPLE``. Objects with the same mesh content (geometry and material) and
+    the same bake settings are baked once and share the arrays (two identical arms). With
+    ``progress`` a bar and a summary table (object, rays, raw bytes, bake seconds) go to stderr.
+    """
+    names = [o.name for o in scene.objects]
+    if objects is not None:
+        wanted = list(objects)
+        for name in wanted:
+            if name not in names:
+                raise SceneError(
+                    str(scene.path or "<scene>"), "objects", f"an object name (one of {names}), got {name!r}"
+                )
+        chosen = [o for o in scene.objects if o.name in set(wanted)]
+    else:
+        chosen = list(scene.objects)
+    ss = DEFAULT_SUPERSAMPLE if supersample is None else supersample
+    ctx = ctx or headless_context()
+    bar = _ProgressBar(sys.stderr) if progress else None
+    done: dict[tuple, ObjectFields] = {}
+    out: dict[str, ObjectFields] = {}
+    rows: list[tuple[str, int, int, float]] = []
+    for obj in chosen:
+        mesh = load_object_mesh(obj)
+        n_uv = obj.bake.uv if uv is None else uv
+        n_st = obj.bake.st if st is None else st
+        slab_ids = tuple(sorted({_slab_index(k) for k in obj.bake.slabs}))
+        key = (mesh.content_hash, n_uv, n_st, slab_ids, ss)
+        if key in done:
+            out[obj.name] = dataclasses.replace(done[key], name=obj.name, bake_seconds=0.0)
+            if bar is not None:
+                bar.note(f"bake {obj.name}: same mesh and settings as {done[key].name}, shared")
+        else:
+            if bar is not None:
+                bar.start(obj.name)
+            fields = bake_object(
+                ctx, obj, mesh, uv=n_uv, st=n_st, slabs=slab_ids, supersample=ss, progress=bar
+            )
+            done[key] = out[obj.name] = fields
+        f = out[obj.name]
+        rows.append((obj.name, f.ray_count, f.raw_bytes, f.bake_seconds))
+    if bar is not None:
+        bar.note(_summary(rows))
+    return out

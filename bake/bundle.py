@@ -1,0 +1,609 @@
+"""Bundles: the baked light fields of a scene's objects on disk (SCENE.md §3).
+
+A bundle is a directory, conventionally ``NAME.lsb/``::
+
+    NAME.lsb/
+      manifest.json                  format, version, per object: metadata + component layout
+      objects/<name>.<digest>.lsf    one container per object
+
+Why a directory: re-baking one object (``lightslab bake --objects bunny``) writes one new
+container and swaps the manifest; the other objects' files stay untouched, byte for byte.
+The manifest swap (``os.replace``) is the single commit point. Containers are named by a
+digest of their content, so a write never overwrites a file the previous manifest names, and
+an interrupted write leaves the previous bundle whole (a first write goes to a staging
+directory beside the destination that is renamed into place).
+
+Container: a 64-byte header (magic, format version, component count, zeros), then the
+components in manifest order, each at a multiple of 64 bytes with zero padding between. A
+``raw`` component is its C-order little-endian bytes, mapped without a copy (``np.frombuffer``
+over ``mmap``); a ``zstd`` component is one zstd frame, decoded once at load. The manifest's
+component layout lists each one: name, slab (``null`` for per-object data such as a VQ
+codebook), dtype, shape, encoding, offset, stored and decoded bytes, SHA-256 of the stored
+bytes. New kinds of data (ALGORITHM.md §6: ``codebook``, ``indices``) are new names in that
+list, not a format break; the manifest's ``features`` list names whatever a reader must
+understand to render, and a reader refuses features it does not know.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import math
+import mmap
+import numbers
+import os
+import secrets
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import zstandard
+
+from .bundle_format import (
+    COMPONENT_NAME_RE,
+    CONTAINER_RE,
+    DIGEST_LEN,
+    DTYPES,
+    ENCODINGS,
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    HEADER_SIZE,
+    MANIFEST,
+    OBJECT_NAME_RE,
+    OBJECTS_DIR,
+    SLAB_COMPONENTS,
+    align,
+    container_header,
+    parse_manifest,
+    read_manifest_bytes,
+    rebake_hint,
+)
+from .errors import BundleError
+from .fields import ObjectFields, SlabFields
+from .scene import SLAB_NAMES, Scene
+
+_TMP = ".tmp-"
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX: writers are not serialised
+    fcntl = None
+
+
+@dataclass(frozen=True)
+class Component:
+    """One named array of an object beyond the slab fields (e.g. a VQ codebook or indices)."""
+
+    name: str
+    """[a-z][a-z0-9_]*; unique per (slab, name) within an object."""
+    array: np.ndarray
+    slab: int | None = None
+    """Slab index it belongs to, or None for per-object data."""
+    encoding: str = "raw"
+    """"raw" (mapped at load) or "zstd" (decoded once at load)."""
+
+
+@dataclass
+class Bundle:
+    path: Path
+    manifest: dict
+    """The parsed, validated manifest.json."""
+    objects: dict[str, ObjectFields]
+    """Loaded objects; arrays are read-only (memory-mapped for raw components)."""
+    components: dict[str, dict[tuple[str | None, str], np.ndarray]]
+    """Every component of every loaded object, keyed (slab name or None, component name)."""
+
+    def entry(self, name: str) -> dict:
+        """The manifest entry of one object (loaded or not)."""
+        for e in self.manifest["objects"]:
+            if e["name"] == name:
+                return e
+        raise KeyError(name)
+
+
+# --------------------------------------------------------------------------- writing
+
+
+@dataclass
+class _Prepared:
+    name: str
+    entry: dict
+    pieces: list[object]
+    """Buffers to write in order: header, padding, component data."""
+
+
+def _tool_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("lightslab")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def _finite_vec3(v: object, what: str) -> list[float]:
+    a = np.asarray(v, dtype=np.float64)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{what}: expected 3 finite numbers, got {v!r}")
+    return [float(x) for x in a]
+
+
+def _prepare(fields: ObjectFields, encoding: str, level: int, extras: Sequence[Component]):
+    """Validate and encode one object in memory (nothing touches the disk before all pass)."""
+    name = fields.name
+    where = f"object '{name}'"
+    if not isinstance(name, str) or not OBJECT_NAME_RE.fullmatch(name):
+        raise ValueError(f"object name {name!r}: expected [A-Za-z0-9_-]+")
+    if not isinstance(fields.mesh_hash, str) or not fields.mesh_hash:
+        raise ValueError(f"{where}: mesh_hash: expected a non-empty string")
+    for key, lo in (("uv", 2), ("st", 1), ("supersample", 1)):
+        v = getattr(fields, key)
+        if not isinstance(v, numbers.Integral) or isinstance(v, bool) or v < lo:
+            raise ValueError(f"{where}: {key}: expected an integer >= {lo}, got {v!r}")
+    half = _finite_vec3(fields.box_half, f"{where}: box_half")
+    if min(half) <= 0:
+        raise ValueError(f"{where}: box_half: expected positive half extents, got {half}")
+    seconds = float(fields.bake_seconds)
+    if not math.isfinite(seconds) or seconds < 0:
+        raise ValueError(f"{where}: bake_seconds: expected a finite number >= 0")
+    uv, st = int(fields.uv), int(fields.st)
+    shape = (uv, uv, st, st, 4)
+    comps: list[Component] = []
+    for k in sorted(fields.slabs):
+        sf = fields.slabs[k]
+        if k not in range(len(SLAB_NAMES)) or sf.slab != k:
+            raise ValueError(f"{where}: slab key {k!r} and SlabFields.slab {sf.slab!r} disagree")
+        for cname, dtype in SLAB_COMPONENTS.items():
+            a = np.asarray(getattr(sf, cname))
+            if a.shape != shape or a.dtype != dtype:
+                raise ValueError(
+                    f"{where}: slab {SLAB_NAMES[k]} {cname}: expected {dtype} {shape} "
+                    f"(uv={uv}, st={st}), got {a.dtype} {a.shape}"
+                )
+            comps.append(Component(cname, a, k, encoding))
+    seen = {(c.slab, c.name) for c in comps}
+    for c in extras:
+        if not COMPONENT_NAME_RE.fullmatch(c.name):
+            raise ValueError(f"{where}: component name {c.name!r}: expected [a-z][a-z0-9_]*")
+        if c.slab is not None and c.slab not in fields.slabs:
+            raise ValueError(f"{where}: component {c.name!r} names slab {c.slab}, not baked")
+        if (c.slab, c.name) in seen:
+            raise ValueError(f"{where}: component {c.name!r} (slab {c.slab}) given twice")
+        seen.add((c.slab, c.name))
+        comps.append(c)
+
+    entries, pieces, offset = [], [container_header(len(comps))], HEADER_SIZE
+    for c in comps:
+        if c.encoding not in ENCODINGS:
+            raise ValueError(f"{where}: component {c.name!r}: encoding {c.encoding!r}")
+        a = np.asarray(c.array)
+        a = np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<"))
+        if a.dtype.str not in DTYPES:
+            raise ValueError(f"{where}: component {c.name!r}: dtype {a.dtype} not storable")
+        data: object = a.reshape(-1).view(np.uint8).data
+        if c.encoding == "zstd":
+            cz = zstandard.ZstdCompressor(level=level, write_checksum=True)
+            data = cz.compress(data)
+        nbytes = memoryview(data).nbytes
+        start = align(offset)
+        pieces += [bytes(start - offset), data]
+        entries.append(
+            {
+                "name": c.name,
+                "slab": None if c.slab is None else SLAB_NAMES[c.slab],
+                "dtype": a.dtype.str,
+                "shape": list(a.shape),
+                "encoding": c.encoding,
+                "offset": start,
+                "nbytes": nbytes,
+                "raw_nbytes": a.nbytes,
+                "sha256": hashlib.sha256(data).hexdigest(),
+            }
+        )
+        offset = start + nbytes
+    # Content-addressed name: header and padding follow from the layout, which holds the hashes.
+    digest = hashlib.sha256(json.dumps(entries, sort_keys=True).encode()).hexdigest()
+    entry = {
+        "name": name,
+        "mesh_hash": fields.mesh_hash,
+        "box_center": _finite_vec3(fields.box_center, f"{where}: box_center"),
+        "box_half": half,
+        "uv": uv,
+        "st": st,
+        "supersample": int(fields.supersample),
+        "slabs": [SLAB_NAMES[k] for k in sorted(fields.slabs)],
+        "bake_seconds": seconds,
+        "rays": fields.ray_count,
+        "raw_bytes": fields.raw_bytes,
+        "file": f"{OBJECTS_DIR}/{name}.{digest[:DIGEST_LEN]}.lsf",
+        "file_bytes": offset,
+        "components": entries,
+    }
+    return _Prepared(name, entry, pieces)
+
+
+def _write_file(path: Path, pieces: Iterable[object]) -> None:
+    """Write a new file (never an existing one) and flush it to disk. Tests interrupt it."""
+    with open(path, "xb") as f:
+        for p in pieces:
+            f.write(p)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _fsync_dir(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    """Serialise writers of one bundle (flock on the directory itself: no lock file)."""
+    if fcntl is None:  # pragma: no cover
+        yield
+        return
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def _manifest_dict(entries: list[dict]) -> dict:
+    return {
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "features": [],
+        "tool": {"name": "lightslab", "version": _tool_version()},
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "objects": entries,
+    }
+
+
+def _manifest_bytes(manifest: dict) -> bytes:
+    return (json.dumps(manifest, indent=1, allow_nan=False) + "\n").encode()
+
+
+def _write_objects(root: Path, prepared: list[_Prepared], temps: list[Path], made: list[Path]):
+    """Each container goes to a temp name, then to its content name (made: new final names)."""
+    for p in prepared:
+        final = root / p.entry["file"]
+        tmp = root / OBJECTS_DIR / f"{_TMP}{secrets.token_hex(4)}-{p.name}.lsf"
+        temps.append(tmp)
+        _write_file(tmp, p.pieces)
+        existed = final.exists()
+        os.replace(tmp, final)  # same name means same bytes: replacing is harmless
+        temps.remove(tmp)
+        if not existed:
+            made.append(final)
+
+
+def _write_fresh(path: Path, prepared: list[_Prepared]) -> dict:
+    parent = path.parent
+    parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        staging = parent / f".{path.name}{_TMP}{secrets.token_hex(4)}"
+        try:
+            os.mkdir(staging)
+            break
+        except FileExistsError:  # pragma: no cover - 32 random bits collided
+            continue
+    try:
+        (staging / OBJECTS_DIR).mkdir()
+        _write_objects(staging, prepared, [], [])
+        manifest = _manifest_dict([p.entry for p in prepared])
+        _write_file(staging / MANIFEST, [_manifest_bytes(manifest)])
+        _fsync_dir(staging / OBJECTS_DIR)
+        _fsync_dir(staging)
+        try:
+            os.rename(staging, path)
+        except OSError as exc:
+            raise BundleError(f"{path}: appeared while this bundle was written ({exc})") from exc
+        _fsync_dir(parent)
+        return manifest
+    except BaseException:
+        _rmtree(staging)
+        raise
+
+
+def _rmtree(path: Path) -> None:
+    import shutil
+
+    shutil.rmtree(path, ignore_errors=True)
+
+
+def _write_in_place(path: Path, prepared: list[_Prepared], replace_objects: bool) -> dict:
+    mpath = path / MANIFEST
+    kept: list[dict] = []
+    if mpath.exists():
+        if not replace_objects:
+            kept = parse_manifest(path, read_manifest_bytes(path))["objects"]
+    elif any(p for p in path.iterdir() if not p.name.startswith(".")):
+        raise BundleError(
+            f"{path}: exists and is not a lightslab bundle (no {MANIFEST}); "
+            "refusing to write into it"
+        )
+    (path / OBJECTS_DIR).mkdir(exist_ok=True)
+    new = {p.name: p.entry for p in prepared}
+    entries = [new.pop(e["name"], e) for e in kept] + list(new.values())
+    temps: list[Path] = []
+    made: list[Path] = []
+    try:
+        _write_objects(path, prepared, temps, made)
+        _fsync_dir(path / OBJECTS_DIR)
+        manifest = _manifest_dict(entries)
+        tmp = path / f".{MANIFEST}{_TMP}{secrets.token_hex(4)}"
+        temps.append(tmp)
+        _write_file(tmp, [_manifest_bytes(manifest)])
+        os.replace(tmp, mpath)  # the commit point
+        temps.remove(tmp)
+        _fsync_dir(path)
+    except BaseException:
+        for f in temps + made:
+            with contextlib.suppress(OSError):
+                f.unlink()
+        raise
+    # Committed: drop containers no manifest names any more, and litter of killed writers.
+    referenced = {e["file"] for e in entries}
+    for f in (path / OBJECTS_DIR).iterdir():
+        rel = f"{OBJECTS_DIR}/{f.name}"
+        if rel not in referenced and (CONTAINER_RE.fullmatch(rel) or f.name.startswith(_TMP)):
+            with contextlib.suppress(OSError):
+                f.unlink()
+    for f in path.glob(f".{MANIFEST}{_TMP}*"):
+        with contextlib.suppress(OSError):
+            f.unlink()
+    return manifest
+
+
+def write_bundle(
+    path: str | os.PathLike[str],
+    fields: Mapping[str, ObjectFields],
+    *,
+    replace_objects: bool = True,
+    encoding: str = "raw",
+    zstd_level: int = 3,
+    extra_components: Mapping[str, Sequence[Component]] | None = None,
+) -> dict:
+    """Write ``fields`` as the bundle at ``path`` atomically; returns the manifest written.
+
+    replace_objects=True: the bundle then holds exactly ``fields`` (objects of a previous
+    bundle that are not in ``fields`` are dropped, whatever its version). False: objects of
+    the existing bundle that ``fields`` does not name are kept, files untouched. ``encoding``
+    ("raw" or "zstd") applies to the slab fields; ``extra_components`` adds named arrays per
+    object. Invalid fields raise ValueError (a baker bug) before anything is written.
+    """
+    path = Path(path)
+    if encoding not in ENCODINGS:
+        raise ValueError(f"encoding {encoding!r}: expected one of {ENCODINGS}")
+    extras = dict(extra_components or {})
+    for key in extras:
+        if key not in fields:
+            raise ValueError(f"extra_components names object {key!r}, which is not in fields")
+    prepared = []
+    for key, f in fields.items():
+        if key != f.name:
+            raise ValueError(f"fields key {key!r} differs from ObjectFields.name {f.name!r}")
+        prepared.append(_prepare(f, encoding, zstd_level, extras.get(key, ())))
+    if path.exists() and not path.is_dir():
+        raise BundleError(f"{path}: exists and is not a bundle directory; refusing to replace it")
+    if not path.exists():
+        return _write_fresh(path, prepared)
+    with _locked(path):
+        return _write_in_place(path, prepared, replace_objects)
+
+
+def update_bundle(
+    path: str | os.PathLike[str],
+    fields_subset: Mapping[str, ObjectFields],
+    *,
+    encoding: str = "raw",
+    zstd_level: int = 3,
+    extra_components: Mapping[str, Sequence[Component]] | None = None,
+) -> dict:
+    """Re-bake some objects of an existing bundle: their containers are replaced, the others'
+    files stay untouched, and the manifest is swapped at the end. Refuses (BundleError) a
+    missing bundle or one of another format version: that needs a full re-bake."""
+    path = Path(path)
+    parse_manifest(path, read_manifest_bytes(path))
+    return write_bundle(
+        path,
+        fields_subset,
+        replace_objects=False,
+        encoding=encoding,
+        zstd_level=zstd_level,
+        extra_components=extra_components,
+    )
+
+
+# --------------------------------------------------------------------------- reading
+
+
+class _Vanished(Exception):
+    """A container named by the manifest is missing (maybe swapped by a concurrent update)."""
+
+
+def _load_object(path: Path, e: dict, verify: bool):
+    name, rel = e["name"], e["file"]
+    where = f"{path}: object '{name}'"
+    try:
+        f = open(path / rel, "rb")  # closed below; the mmap outlives it
+    except FileNotFoundError:
+        raise _Vanished(f"{where}: {rel} is missing: {rebake_hint(name)}") from None
+    except OSError as exc:
+        raise BundleError(f"{where}: cannot open {rel}: {exc}") from exc
+    with f:
+        size = os.fstat(f.fileno()).st_size
+        want = e["file_bytes"]
+        if size != want:
+            what = "is truncated" if size < want else "is longer than written"
+            raise BundleError(
+                f"{where}: {rel} {what}: {size} bytes, the manifest says {want}: "
+                + rebake_hint(name)
+            )
+        mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+    comps = e["components"]
+    arrays: dict[tuple[str | None, str], np.ndarray] = {}
+    with memoryview(mm) as mv:
+        if mv[:HEADER_SIZE] != container_header(len(comps)):
+            raise BundleError(f"{where}: {rel} has a damaged header: {rebake_hint(name)}")
+        end = HEADER_SIZE
+        for c in comps:
+            off, n = c["offset"], c["nbytes"]
+            label = f"{c['slab']}/{c['name']}" if c["slab"] else c["name"]
+            bad = f"{where}: component {label} in {rel}"
+            if verify:
+                if any(mv[end:off]):
+                    raise BundleError(f"{bad}: damaged padding before it: {rebake_hint(name)}")
+                if hashlib.sha256(mv[off : off + n]).hexdigest() != c["sha256"]:
+                    raise BundleError(f"{bad}: checksum mismatch (corrupt): {rebake_hint(name)}")
+            end = off + n
+            dtype, shape = np.dtype(c["dtype"]), tuple(c["shape"])
+            if c["encoding"] == "raw":
+                count = math.prod(shape)
+                a = np.frombuffer(mm, dtype, count, off) if count else np.empty(0, dtype)
+            else:
+                a = _decode_zstd(mv[off : off + n], c["raw_nbytes"], dtype, bad, name)
+            a = a.reshape(shape)
+            a.flags.writeable = False
+            arrays[(c["slab"], c["name"])] = a
+    slabs = {
+        SLAB_NAMES.index(s): SlabFields(
+            SLAB_NAMES.index(s), arrays[(s, "ambient")], arrays[(s, "geometry")]
+        )
+        for s in e["slabs"]
+    }
+    fields = ObjectFields(
+        name=name,
+        mesh_hash=e["mesh_hash"],
+        box_center=np.array(e["box_center"], dtype=np.float64),
+        box_half=np.array(e["box_half"], dtype=np.float64),
+        uv=e["uv"],
+        st=e["st"],
+        slabs=dict(sorted(slabs.items())),
+        supersample=e["supersample"],
+        bake_seconds=float(e["bake_seconds"]),
+    )
+    return fields, arrays
+
+
+def _decode_zstd(data: memoryview, raw_nbytes: int, dtype: np.dtype, bad: str, name: str):
+    try:
+        size = zstandard.frame_content_size(data)
+        if size != raw_nbytes:  # checked first: a damaged size must not allocate gigabytes
+            raise BundleError(f"{bad}: decodes to {size} bytes, expected {raw_nbytes}")
+        out = zstandard.ZstdDecompressor().decompress(data)
+    except zstandard.ZstdError as exc:
+        raise BundleError(f"{bad}: undecodable zstd data ({exc}): {rebake_hint(name)}") from None
+    if len(out) != raw_nbytes:
+        raise BundleError(f"{bad}: decodes to {len(out)} bytes, expected {raw_nbytes}")
+    return np.frombuffer(out, dtype)
+
+
+def read_bundle(
+    path: str | os.PathLike[str], *, verify: bool = True, objects: Iterable[str] | None = None
+) -> Bundle:
+    """Load a bundle: raw components memory-mapped (no copy), zstd ones decoded once.
+
+    verify=True checks every component's SHA-256 and that header and padding are intact (every
+    byte of every container); verify=False (the viewer's hot reload) checks only the manifest,
+    the sizes and the headers. ``objects``: load only these (all by default). Any problem is a
+    BundleError naming the bundle, the object and the reason.
+    """
+    path = Path(path)
+    for _ in range(3):
+        data = read_manifest_bytes(path)
+        manifest = parse_manifest(path, data)
+        entries = manifest["objects"]
+        if objects is not None:
+            want = list(objects)
+            by_name = {e["name"]: e for e in entries}
+            for n in want:
+                if n not in by_name:
+                    raise BundleError(
+                        f"{path}: object '{n}' is not in the bundle (it holds "
+                        f"{', '.join(by_name) or 'no objects'})"
+                    )
+            entries = [by_name[n] for n in want]
+        try:
+            loaded = {e["name"]: _load_object(path, e, verify) for e in entries}
+        except _Vanished as exc:
+            # An update between reading the manifest and opening its files: read again.
+            with contextlib.suppress(BundleError):
+                if read_manifest_bytes(path) != data:
+                    continue
+            raise BundleError(str(exc)) from None
+        return Bundle(
+            path=path,
+            manifest=manifest,
+            objects={n: f for n, (f, _) in loaded.items()},
+            components={n: a for n, (_, a) in loaded.items()},
+        )
+    raise BundleError(f"{path}: the bundle kept changing while it was read; try again")
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def check_bundle_against_scene(
+    bundle: Bundle, scene: Scene, meshes: Mapping[str, str]
+) -> list[str]:
+    """Refuse a bundle that does not fit the scene (SCENE.md §3); returns harmless notes.
+
+    ``meshes``: scene object name -> ObjectMesh.content_hash of the mesh the scene names now.
+    Placement, lights and camera never matter; names and mesh/material hashes must match.
+    The scene's [objects.bake] uv/st may differ (``bake --uv`` overrides them): not checked.
+    """
+    by_name = {e["name"]: e for e in bundle.manifest["objects"]}
+    problems, notes = [], []
+    for o in scene.objects:
+        if o.name not in meshes:
+            raise ValueError(f"meshes has no content hash for scene object '{o.name}'")
+        e = by_name.get(o.name)
+        if e is None:
+            problems.append(
+                f"object '{o.name}' is not in the bundle (it holds "
+                f"{', '.join(by_name) or 'no objects'}): bake it with "
+                f"lightslab bake --objects {o.name}"
+            )
+        elif e["mesh_hash"] != meshes[o.name]:
+            problems.append(
+                f"object '{o.name}' was baked from another mesh or albedo: {rebake_hint(o.name)}"
+            )
+        else:
+            missing = [s for s in o.bake.slabs if s not in e["slabs"]]
+            if missing:
+                notes.append(f"object '{o.name}': slabs {missing} are not baked")
+    if problems:
+        raise BundleError(f"{bundle.path}: " + "; ".join(problems))
+    scene_names = {o.name for o in scene.objects}
+    notes += [
+        f"object '{n}' of the bundle is not in the scene" for n in by_name if n not in scene_names
+    ]
+    return notes
+
+
+def bundle_summary(bundle: Bundle) -> list[dict]:
+    """One row per object for the CLI's table: object, slabs, uv, st, rays, raw / disk bytes."""
+    return [
+        {
+            "object": e["name"],
+            "slabs": len(e["slabs"]),
+            "uv": e["uv"],
+            "st": e["st"],
+            "rays": e["rays"],
+            "raw_bytes": e["raw_bytes"],
+            "disk_bytes": e["file_bytes"],
+            "encoding": "+".join(sorted({c["encoding"] for c in e["components"]})) or "-",
+            "bake_seconds": e["bake_seconds"],
+        }
+        for e in bundle.manifest["objects"]
+    ]

@@ -1,0 +1,223 @@
+"""The bundle's on-disk format: constants, the container header, manifest validation.
+
+Kept apart from the reader and writer (``bundle.py``) so that the rules a manifest must obey
+are in one place; every rule broken becomes a BundleError naming the bundle and the key.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import struct
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import BundleError
+from .scene import SLAB_NAMES
+
+FORMAT_NAME = "lightslab-bundle"
+FORMAT_VERSION = 1
+"""Bumped only when the meaning of existing keys or bytes changes; new components are not."""
+KNOWN_FEATURES: frozenset[str] = frozenset()
+"""Features (manifest ``features``) this reader understands; e.g. a future "vq"."""
+MANIFEST = "manifest.json"
+OBJECTS_DIR = "objects"
+ALIGN = 64
+HEADER_SIZE = 64
+MAGIC = b"LSLABOBJ"
+ENCODINGS = ("raw", "zstd")
+SLAB_COMPONENTS = {"ambient": np.dtype(np.uint8), "geometry": np.dtype("<u2")}
+"""The components every baked slab has (layout in .notes/SLAB.md)."""
+
+# Little-endian plain numbers only: np.frombuffer of a manifest-chosen dtype must stay harmless.
+DTYPES = frozenset({"|u1", "|i1", "<u2", "<i2", "<u4", "<i4", "<u8", "<i8", "<f2", "<f4", "<f8"})
+OBJECT_NAME_RE = re.compile(r"[A-Za-z0-9_-]+")
+COMPONENT_NAME_RE = re.compile(r"[a-z][a-z0-9_]*")
+DIGEST_LEN = 16
+CONTAINER_RE = re.compile(OBJECTS_DIR + r"/([A-Za-z0-9_-]+)\.([0-9a-f]{16})\.lsf")
+_HEX64_RE = re.compile(r"[0-9a-f]{64}")
+
+
+def align(n: int) -> int:
+    """Offset of the next component: 64-byte aligned, so mapped arrays suit SIMD and GL uploads."""
+    return -(-n // ALIGN) * ALIGN
+
+
+def container_header(count: int) -> bytes:
+    """The 64 bytes a container starts with: magic, format version and component count (u32)."""
+    return MAGIC + struct.pack("<II", FORMAT_VERSION, count) + bytes(HEADER_SIZE - 16)
+
+
+def rebake_hint(name: str) -> str:
+    return f"re-bake with lightslab bake --objects {name}"
+
+
+def read_manifest_bytes(path: Path) -> bytes:
+    """manifest.json's bytes, or a BundleError saying why there is no bundle at ``path``."""
+    if not path.exists():
+        raise BundleError(f"{path}: no bundle here (bake one with lightslab bake SCENE -o {path})")
+    if not path.is_dir():
+        raise BundleError(f"{path}: not a bundle directory")
+    try:
+        return (path / MANIFEST).read_bytes()
+    except FileNotFoundError:
+        raise BundleError(
+            f"{path}: missing {MANIFEST}: not a lightslab bundle, or its write never finished"
+        ) from None
+    except OSError as exc:
+        raise BundleError(f"{path}: cannot read {MANIFEST}: {exc}") from exc
+
+
+class _Bad(Exception):
+    """A manifest key that fails validation; turned into BundleError with the path."""
+
+
+def _need(d: Any, key: str, kind: type | tuple[type, ...], where: str) -> Any:
+    if not isinstance(d, dict) or key not in d:
+        raise _Bad(f"{where}.{key}: missing")
+    v = d[key]
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    if isinstance(v, bool) and bool not in kinds or not isinstance(v, kinds):
+        raise _Bad(f"{where}.{key}: expected {'/'.join(k.__name__ for k in kinds)}, got {v!r}")
+    return v
+
+
+def _int(d: Any, key: str, where: str, lo: int = 0) -> int:
+    v = _need(d, key, int, where)
+    if v < lo:
+        raise _Bad(f"{where}.{key}: expected an integer >= {lo}, got {v}")
+    return v
+
+
+def _vec3(d: Any, key: str, where: str, positive: bool = False) -> list[float]:
+    v = _need(d, key, list, where)
+    ok = len(v) == 3 and all(
+        isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in v
+    )
+    if not ok or (positive and min(v) <= 0):
+        raise _Bad(f"{where}.{key}: expected 3 finite{' positive' if positive else ''} numbers")
+    return [float(x) for x in v]
+
+
+def _check_component(c: Any, where: str, slabs: list[str]) -> None:
+    name = _need(c, "name", str, where)
+    if not COMPONENT_NAME_RE.fullmatch(name):
+        raise _Bad(f"{where}.name: expected [a-z][a-z0-9_]*, got {name!r}")
+    slab = _need(c, "slab", (str, type(None)), where)
+    if slab is not None and slab not in slabs:
+        raise _Bad(f"{where}.slab: {slab!r} is not one of the object's slabs {slabs}")
+    dtype = _need(c, "dtype", str, where)
+    if dtype not in DTYPES:
+        raise _Bad(f"{where}.dtype: expected one of {sorted(DTYPES)}, got {dtype!r}")
+    shape = _need(c, "shape", list, where)
+    if not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape):
+        raise _Bad(f"{where}.shape: expected a list of integers >= 0, got {shape!r}")
+    enc = _need(c, "encoding", str, where)
+    if enc not in ENCODINGS:
+        raise _Bad(f"{where}.encoding: expected one of {ENCODINGS}, got {enc!r}")
+    raw = _int(c, "raw_nbytes", where)
+    if raw != math.prod(shape) * np.dtype(dtype).itemsize:
+        raise _Bad(f"{where}.raw_nbytes: {raw} does not match {dtype} {shape}")
+    nbytes = _int(c, "nbytes", where)
+    if enc == "raw" and nbytes != raw:
+        raise _Bad(f"{where}.nbytes: {nbytes}, a raw component must have raw_nbytes {raw}")
+    sha = _need(c, "sha256", str, where)
+    if not _HEX64_RE.fullmatch(sha):
+        raise _Bad(f"{where}.sha256: expected 64 lowercase hex digits")
+    _int(c, "offset", where, HEADER_SIZE)
+
+
+def _check_entry(e: Any, where: str) -> None:
+    name = _need(e, "name", str, where)
+    if not OBJECT_NAME_RE.fullmatch(name):
+        raise _Bad(f"{where}.name: expected [A-Za-z0-9_-]+, got {name!r}")
+    where = f"object '{name}'"
+    if not _need(e, "mesh_hash", str, where):
+        raise _Bad(f"{where}.mesh_hash: empty")
+    _vec3(e, "box_center", where)
+    _vec3(e, "box_half", where, positive=True)
+    uv, st = _int(e, "uv", where, 2), _int(e, "st", where, 1)
+    _int(e, "supersample", where, 1)
+    secs = _need(e, "bake_seconds", (int, float), where)
+    if not math.isfinite(secs) or secs < 0:
+        raise _Bad(f"{where}.bake_seconds: expected a finite number >= 0")
+    slabs = _need(e, "slabs", list, where)
+    ok = all(isinstance(s, str) for s in slabs)
+    if not ok or len(set(slabs)) != len(slabs) or not set(slabs) <= set(SLAB_NAMES):
+        raise _Bad(f"{where}.slabs: expected distinct names from {SLAB_NAMES}, got {slabs!r}")
+    file = _need(e, "file", str, where)
+    m = CONTAINER_RE.fullmatch(file)
+    if not m or m.group(1) != name:
+        raise _Bad(f"{where}.file: expected '{OBJECTS_DIR}/{name}.<digest>.lsf', got {file!r}")
+    file_bytes = _int(e, "file_bytes", where, HEADER_SIZE)
+    comps = _need(e, "components", list, where)
+    end, keys = HEADER_SIZE, set()
+    for i, c in enumerate(comps):
+        _check_component(c, f"{where}.components[{i}]", slabs)
+        if (c["slab"], c["name"]) in keys:
+            raise _Bad(f"{where}: component {c['slab']}/{c['name']} listed twice")
+        keys.add((c["slab"], c["name"]))
+        if c["offset"] != align(end):
+            raise _Bad(f"{where}.components[{i}].offset: {c['offset']}, expected {align(end)}")
+        end = c["offset"] + c["nbytes"]
+    if end != file_bytes:
+        raise _Bad(f"{where}.file_bytes: {file_bytes}, the components end at {end}")
+    shape = [uv, uv, st, st, 4]
+    for s in slabs:
+        for cname, dtype in SLAB_COMPONENTS.items():
+            c = next((c for c in comps if c["slab"] == s and c["name"] == cname), None)
+            if c is None:
+                raise _Bad(f"{where}: slab {s} has no {cname} component")
+            if c["shape"] != shape or c["dtype"] != dtype.str:
+                raise _Bad(
+                    f"{where}: slab {s} {cname} is {c['dtype']} {c['shape']}, inconsistent with "
+                    f"uv={uv}, st={st} (expected {dtype.str} {shape})"
+                )
+    if _int(e, "rays", where) != len(slabs) * uv * uv * st * st:
+        raise _Bad(f"{where}.rays: does not match slabs, uv and st")
+    if _int(e, "raw_bytes", where) != e["rays"] * 12:
+        raise _Bad(f"{where}.raw_bytes: does not match rays × 12 bytes")
+
+
+def parse_manifest(path: Path, data: bytes) -> dict:
+    """Decode and validate manifest.json; every problem becomes a BundleError naming the key."""
+    try:
+        m = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise BundleError(
+            f"{path}: {MANIFEST} is not valid JSON ({exc}): the bundle is corrupt"
+        ) from None
+    if not isinstance(m, dict) or m.get("format") != FORMAT_NAME:
+        fmt = m.get("format") if isinstance(m, dict) else None
+        raise BundleError(
+            f"{path}: not a lightslab bundle ({MANIFEST} format {fmt!r}, expected {FORMAT_NAME!r})"
+        )
+    version = m.get("version")
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise BundleError(f"{path}: {MANIFEST}: version: expected an integer, got {version!r}")
+    if version != FORMAT_VERSION:
+        raise BundleError(
+            f"{path}: bundle format {version}, this lightslab reads {FORMAT_VERSION}: re-bake "
+            f"(lightslab bake SCENE -o {path})"
+        )
+    try:
+        features = _need(m, "features", list, "manifest")
+        unknown = [f for f in features if f not in KNOWN_FEATURES]
+        if unknown:
+            raise BundleError(
+                f"{path}: the bundle uses features {unknown} that this lightslab does not read: "
+                "upgrade lightslab or re-bake"
+            )
+        objects = _need(m, "objects", list, "manifest")
+        names: set[str] = set()
+        for i, e in enumerate(objects):
+            _check_entry(e, f"objects[{i}]")
+            if e["name"] in names:
+                raise _Bad(f"objects[{i}].name: '{e['name']}' listed twice")
+            names.add(e["name"])
+    except _Bad as exc:
+        raise BundleError(f"{path}: {MANIFEST}: {exc}: the bundle is corrupt or foreign") from None
+    return m

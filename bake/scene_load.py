@@ -1,0 +1,698 @@
+"""Read and write scene files (SCENE.md §1): strict validation before any GL work.
+
+Every rule of the contract is checked here, so the baker, the renderers and the viewer can
+trust a ``Scene``: a bad file is refused with ``SceneError(file, key, expected)`` naming the
+key path (``objects[2].rotation``) and what was expected. Unknown keys are errors at every
+level: a typo must not silently change a render.
+
+Extensions to SCENE.md (all optional, nothing in the contract changes meaning):
+
+- Keys SCENE.md does not mark optional are required (camera position/target/fov_y_deg,
+  ambient color/intensity, object name + mesh or primitive, light name/type/position/color/
+  intensity, animation target/time). Every ``[objects.bake]`` key is optional.
+- ``mesh = "@assets/Duck.glb"``: resolved in the assets folder (``assets_dir`` argument, else
+  ``$LIGHTSLAB_ASSETS``, else ``<repo>/../shared/assets``), so the packaged demo scene works
+  from any install.
+- ``mesh = "truck.glb#Wheels"``: one node of a multi-node file (see ``gltf_import``); only the
+  file part must exist, and for glTF files the node must exist.
+- Spot cones: ``0 <= inner_cone_deg < outer_cone_deg <= 90`` (inner 0 is glTF's default; equal
+  cones would divide by zero in the falloff of SCENE.md §2). Spot keys on a point light are
+  refused (they would be silently ignored otherwise).
+- Primitive ``sphere.subdivisions`` is an integer in 1..7, default 3 (filled in on load).
+- A light's ``rotation`` key turns its file ``direction`` (see ``animation.scene_at``).
+- Two keys of one target at the same time setting the same property are refused (ambiguous).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import tempfile
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from .errors import SceneError
+from .scene import (
+    SLAB_NAMES,
+    Ambient,
+    AnimationKey,
+    BakeSettings,
+    Camera,
+    Light,
+    ObjectDesc,
+    Primitive,
+    Scene,
+)
+
+NAME_RE = re.compile(r"[A-Za-z0-9_-]+")
+ASSETS_PREFIX = "@assets/"
+QUAT_TOLERANCE = 1e-3
+UV_RANGE = (1, 256)
+ST_RANGE = (2, 1024)
+SUBDIVISIONS_RANGE = (1, 7)
+DEFAULT_SUBDIVISIONS = 3
+
+_TOP_KEYS = {"background", "camera", "ambient", "objects", "lights", "animation"}
+_CAMERA_KEYS = {"position", "target", "up", "fov_y_deg", "near", "far"}
+_AMBIENT_KEYS = {"color", "intensity"}
+_OBJECT_KEYS = {"name", "mesh", "primitive", "albedo", "translation", "rotation", "scale", "bake"}
+_BAKE_KEYS = {"uv", "st", "slabs"}
+_LIGHT_KEYS = {"name", "type", "position", "color", "intensity", "range"}
+_SPOT_KEYS = {"direction", "inner_cone_deg", "outer_cone_deg"}
+_ANIM_KEYS = {"target", "time", "translation", "rotation", "color", "intensity"}
+_ANIM_PROPS = ("translation", "rotation", "color", "intensity")
+
+# Primitive parameters: name -> (kind, required). Kinds: "pos" positive number, "vec3+" three
+# positive numbers, "size" positive number or two positive numbers [x, z], "subdiv" integer.
+_PRIMITIVES: dict[str, dict[str, tuple[str, bool]]] = {
+    "box": {"extents": ("vec3+", True)},
+    "sphere": {"radius": ("pos", True), "subdivisions": ("subdiv", False)},
+    "capsule": {"radius": ("pos", True), "height": ("pos", True)},
+    "cylinder": {"radius": ("pos", True), "height": ("pos", True)},
+    "torus": {"major_radius": ("pos", True), "minor_radius": ("pos", True)},
+    "plane": {"size": ("size", True)},
+}
+
+
+def find_assets_dir(explicit: str | Path | None = None) -> Path | None:
+    """The folder that ``@assets/`` mesh paths refer to, or None when none is found.
+
+    Order: ``explicit``, ``$LIGHTSLAB_ASSETS``, ``<repo>/../shared/assets`` next to the source
+    tree (an editable install). The packaged demo names its meshes this way because no path
+    relative to the installed TOML can reach the assets.
+    """
+    if explicit is not None:
+        return Path(explicit).expanduser().resolve()
+    env = os.environ.get("LIGHTSLAB_ASSETS")
+    if env:
+        return Path(env).expanduser().resolve()
+    guess = Path(__file__).resolve().parent.parent.parent / "shared" / "assets"
+    return guess if guess.is_dir() else None
+
+
+class _Checker:
+    """Validation helpers that know the file being read, so every error can name it."""
+
+    def __init__(self, file: Path, assets_dir: str | Path | None) -> None:
+        self.file = file
+        self.assets_arg = assets_dir
+
+    def fail(self, key: str, expected: str) -> SceneError:
+        return SceneError(str(self.file), key, expected)
+
+    # -- structure ---------------------------------------------------------------------------
+
+    def table(self, value: Any, key: str, allowed: set[str], required: tuple[str, ...] = ()):
+        if not isinstance(value, dict):
+            raise self.fail(key, f"expected a table, got {_type_name(value)}")
+        for k in value:
+            if k not in allowed:
+                raise self.fail(
+                    _join(key, k), f"unknown key; expected one of {', '.join(sorted(allowed))}"
+                )
+        for k in required:
+            if k not in value:
+                raise self.fail(_join(key, k), "missing; this key is required")
+        return value
+
+    def array_of_tables(self, value: Any, key: str) -> list[dict]:
+        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+            raise self.fail(key, f"expected an array of tables [[{key}]], got {_type_name(value)}")
+        return value
+
+    # -- scalars -----------------------------------------------------------------------------
+
+    def number(self, value: Any, key: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise self.fail(key, f"expected a number, got {_type_name(value)}")
+        v = float(value)
+        if not math.isfinite(v):
+            raise self.fail(key, f"expected a finite number, got {v}")
+        return v
+
+    def positive(self, value: Any, key: str) -> float:
+        v = self.number(value, key)
+        if v <= 0:
+            raise self.fail(key, f"expected a number > 0, got {v}")
+        return v
+
+    def non_negative(self, value: Any, key: str) -> float:
+        v = self.number(value, key)
+        if v < 0:
+            raise self.fail(key, f"expected a number >= 0, got {v}")
+        return v
+
+    def integer(self, value: Any, key: str, lo: int, hi: int) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(key, f"expected an integer in {lo}..{hi}, got {_type_name(value)}")
+        if not lo <= value <= hi:
+            raise self.fail(key, f"expected an integer in {lo}..{hi}, got {value}")
+        return value
+
+    def string(self, value: Any, key: str) -> str:
+        if not isinstance(value, str):
+            raise self.fail(key, f"expected a string, got {_type_name(value)}")
+        return value
+
+    def vector(self, value: Any, key: str, n: int, what: str = "") -> tuple[float, ...]:
+        label = what or f"a list of {n} numbers"
+        if not isinstance(value, list):
+            raise self.fail(key, f"expected {label}, got {_type_name(value)}")
+        if len(value) != n:
+            raise self.fail(key, f"expected {label}, got {len(value)} values")
+        out = []
+        for i, c in enumerate(value):
+            if isinstance(c, bool) or not isinstance(c, int | float):
+                raise self.fail(f"{key}[{i}]", f"expected a number, got {_type_name(c)}")
+            c = float(c)
+            if not math.isfinite(c):
+                raise self.fail(f"{key}[{i}]", f"expected a finite number, got {c}")
+            out.append(c)
+        return tuple(out)
+
+    def vec3(self, value: Any, key: str) -> tuple[float, float, float]:
+        return self.vector(value, key, 3, "a list of 3 numbers [x, y, z]")  # type: ignore[return-value]
+
+    def color(self, value: Any, key: str) -> tuple[float, float, float]:
+        c = self.vector(value, key, 3, "a linear RGB colour [r, g, b]")
+        if min(c) < 0:
+            raise self.fail(key, f"expected a linear RGB colour with components >= 0, got {list(c)}")
+        return c  # type: ignore[return-value]
+
+    def quaternion(self, value: Any, key: str) -> tuple[float, float, float, float]:
+        q = self.vector(value, key, 4, "a unit quaternion [x, y, z, w]")
+        norm = math.sqrt(sum(c * c for c in q))
+        if abs(norm - 1.0) > QUAT_TOLERANCE:
+            raise self.fail(key, f"expected a unit quaternion [x, y, z, w] (|q| = {norm:.6g})")
+        return q  # type: ignore[return-value]
+
+    def direction(self, value: Any, key: str) -> tuple[float, float, float]:
+        d = self.vec3(value, key)
+        if math.sqrt(sum(c * c for c in d)) < 1e-9:
+            raise self.fail(key, "expected a non-zero direction [x, y, z]")
+        return d
+
+    def name(self, value: Any, key: str) -> str:
+        s = self.string(value, key)
+        if not NAME_RE.fullmatch(s):
+            raise self.fail(key, f"expected a name of letters, digits, '_' or '-', got {s!r}")
+        return s
+
+    # -- meshes ------------------------------------------------------------------------------
+
+    def mesh_path(self, value: Any, key: str) -> Path:
+        s = self.string(value, key)
+        if not s:
+            raise self.fail(key, "expected a mesh file path, got an empty string")
+        if s.startswith(ASSETS_PREFIX):
+            assets = find_assets_dir(self.assets_arg)
+            if assets is None:
+                raise self.fail(
+                    key,
+                    f"expected an assets folder for {s!r}: pass assets_dir or set "
+                    "LIGHTSLAB_ASSETS (no <repo>/../shared/assets either)",
+                )
+            full = assets / s[len(ASSETS_PREFIX) :]
+        else:
+            p = Path(s).expanduser()
+            full = p if p.is_absolute() else self.file.parent / p
+        return self._existing_mesh(full, key)
+
+    def _existing_mesh(self, full: Path, key: str) -> Path:
+        resolved = full.resolve()
+        if resolved.is_file():
+            return resolved
+        text = str(full)
+        if "#" in text:
+            file_part, node = text.rsplit("#", 1)
+            file_res = Path(file_part).resolve()
+            if not node:
+                raise self.fail(key, f"expected a node name after '#' in {text!r}")
+            if not file_res.is_file():
+                raise self.fail(key, f"expected an existing mesh file ({file_res} not found)")
+            if file_res.suffix.lower() in (".glb", ".gltf"):
+                from .gltf_import import GltfError, gltf_node_names, resolve_node
+
+                try:
+                    resolve_node(file_res, node)
+                except GltfError as e:
+                    if e.node_missing:
+                        raise self.fail(
+                            key,
+                            f"expected a node of {file_res.name} after '#' (no node {node!r}; "
+                            f"nodes: {', '.join(gltf_node_names(file_res))})",
+                        ) from None
+                    # An unreadable file is reported by bake/mesh.py when the mesh is loaded.
+            return Path(f"{file_res}#{node}")
+        raise self.fail(key, f"expected an existing mesh file ({resolved} not found)")
+
+    def primitive(self, value: Any, key: str) -> Primitive:
+        if not isinstance(value, dict):
+            raise self.fail(key, f"expected a table {{ type = ..., ... }}, got {_type_name(value)}")
+        if "type" not in value:
+            raise self.fail(_join(key, "type"), f"missing; expected one of {', '.join(_PRIMITIVES)}")
+        ptype = self.string(value["type"], _join(key, "type"))
+        if ptype not in _PRIMITIVES:
+            raise self.fail(
+                _join(key, "type"), f"expected one of {', '.join(_PRIMITIVES)}, got {ptype!r}"
+            )
+        spec = _PRIMITIVES[ptype]
+        self.table(value, key, {"type", *spec}, tuple(k for k, (_, req) in spec.items() if req))
+        params: dict[str, object] = {}
+        for pname, (kind, _) in spec.items():
+            k = _join(key, pname)
+            if pname not in value:
+                if kind == "subdiv":
+                    params[pname] = DEFAULT_SUBDIVISIONS
+                continue
+            v = value[pname]
+            if kind == "pos":
+                params[pname] = self.positive(v, k)
+            elif kind == "vec3+":
+                params[pname] = self._positive_vector(v, k, 3, f"{ptype} {pname} [x, y, z] > 0")
+            elif kind == "size":
+                if isinstance(v, list):
+                    params[pname] = self._positive_vector(v, k, 2, "plane size [x, z] > 0")
+                else:
+                    params[pname] = self.positive(v, k)
+            elif kind == "subdiv":
+                params[pname] = self.integer(v, k, *SUBDIVISIONS_RANGE)
+        return Primitive(type=ptype, params=params)
+
+    def _positive_vector(self, v: Any, key: str, n: int, what: str) -> tuple[float, ...]:
+        vec = self.vector(v, key, n, f"{n} numbers: {what}")
+        if min(vec) <= 0:
+            raise self.fail(key, f"expected {what}, got {list(vec)}")
+        return vec
+
+
+def _type_name(v: Any) -> str:
+    if isinstance(v, bool):
+        return "a boolean"
+    if isinstance(v, int):
+        return f"an integer ({v})"
+    if isinstance(v, float):
+        return f"a number ({v})"
+    if isinstance(v, str):
+        return f"a string ({v!r})"
+    if isinstance(v, list):
+        return f"a list of {len(v)}" if v else "an empty list"
+    if isinstance(v, dict):
+        return "a table"
+    return type(v).__name__
+
+
+def _join(prefix: str, key: str) -> str:
+    return f"{prefix}.{key}" if prefix else key
+
+
+def _read_toml(file: Path) -> dict:
+    if not file.exists():
+        raise SceneError(str(file), "(file)", "expected an existing scene file (not found)")
+    if not file.is_file():
+        raise SceneError(str(file), "(file)", "expected a scene file, not a folder")
+    try:
+        text = file.read_bytes().decode("utf-8")
+    except OSError as e:
+        raise SceneError(str(file), "(file)", f"expected a readable file ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise SceneError(str(file), "(file)", f"expected UTF-8 text ({e.reason})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        msg = str(e)
+        m = re.search(r"at line (\d+)", msg)
+        where = f"line {m.group(1)}" if m else "(syntax)"
+        raise SceneError(str(file), where, f"expected valid TOML ({msg})") from None
+
+
+def load_scene(path: str | Path, assets_dir: str | Path | None = None) -> Scene:
+    """Read and fully validate a scene file; raise ``SceneError`` on any invalid input.
+
+    Mesh paths come back absolute (relative ones resolved against the scene file's folder,
+    ``@assets/`` ones against ``find_assets_dir(assets_dir)``). Nothing touches GL.
+    """
+    file = Path(path).expanduser().resolve()
+    data = _read_toml(file)
+    ck = _Checker(file, assets_dir)
+    ck.table(data, "", _TOP_KEYS, ("camera", "ambient"))
+
+    scene = Scene(path=file)
+    if "background" in data:
+        scene.background = ck.color(data["background"], "background")
+    scene.camera = _camera(ck, data["camera"])
+    amb = ck.table(data["ambient"], "ambient", _AMBIENT_KEYS, ("color", "intensity"))
+    scene.ambient = Ambient(
+        color=ck.color(amb["color"], "ambient.color"),
+        intensity=ck.non_negative(amb["intensity"], "ambient.intensity"),
+    )
+
+    names: dict[str, str] = {}  # name -> key path of its owner (objects and lights share them)
+
+    def claim(name: str, key: str) -> None:
+        if name in names:
+            raise ck.fail(key, f"expected a unique name ({name!r} is already used by {names[name]})")
+        names[name] = key.rsplit(".", 1)[0]
+
+    for i, raw in enumerate(ck.array_of_tables(data.get("objects", []), "objects")):
+        obj = _object(ck, raw, f"objects[{i}]")
+        claim(obj.name, f"objects[{i}].name")
+        scene.objects.append(obj)
+    for i, raw in enumerate(ck.array_of_tables(data.get("lights", []), "lights")):
+        light = _light(ck, raw, f"lights[{i}]")
+        claim(light.name, f"lights[{i}].name")
+        scene.lights.append(light)
+
+    light_names = {lt.name for lt in scene.lights}
+    seen: dict[tuple[str, float, str], int] = {}
+    for i, raw in enumerate(ck.array_of_tables(data.get("animation", []), "animation")):
+        key = _animation_key(ck, raw, f"animation[{i}]", names, light_names)
+        for prop in _ANIM_PROPS:
+            if getattr(key, prop) is None:
+                continue
+            slot = (key.target, key.time, prop)
+            if slot in seen:
+                raise ck.fail(
+                    f"animation[{i}].{prop}",
+                    f"expected one {prop} per target and time (animation[{seen[slot]}] already "
+                    f"sets {prop} of {key.target!r} at time {key.time})",
+                )
+            seen[slot] = i
+        scene.animation.append(key)
+    return scene
+
+
+def _camera(ck: _Checker, raw: Any) -> Camera:
+    c = ck.table(raw, "camera", _CAMERA_KEYS, ("position", "target", "fov_y_deg"))
+    cam = Camera(
+        position=ck.vec3(c["position"], "camera.position"),
+        target=ck.vec3(c["target"], "camera.target"),
+        fov_y_deg=ck.number(c["fov_y_deg"], "camera.fov_y_deg"),
+    )
+    if "up" in c:
+        cam.up = ck.direction(c["up"], "camera.up")
+    if "near" in c:
+        cam.near = ck.number(c["near"], "camera.near")
+    if "far" in c:
+        cam.far = ck.number(c["far"], "camera.far")
+    view = [t - p for t, p in zip(cam.target, cam.position, strict=True)]
+    view_len = math.sqrt(sum(v * v for v in view))
+    if view_len < 1e-9:
+        raise ck.fail("camera.target", f"expected a target different from position {list(cam.position)}")
+    up_len = math.sqrt(sum(u * u for u in cam.up))
+    cross = (
+        view[1] * cam.up[2] - view[2] * cam.up[1],
+        view[2] * cam.up[0] - view[0] * cam.up[2],
+        view[0] * cam.up[1] - view[1] * cam.up[0],
+    )
+    if math.sqrt(sum(x * x for x in cross)) < 1e-6 * view_len * up_len:
+        raise ck.fail("camera.up", "expected an up vector not parallel to the view direction")
+    if not 0 < cam.fov_y_deg < 180:
+        raise ck.fail("camera.fov_y_deg", f"expected degrees in (0, 180), got {cam.fov_y_deg}")
+    if cam.near <= 0:
+        raise ck.fail("camera.near", f"expected a distance > 0, got {cam.near}")
+    if cam.far <= cam.near:
+        raise ck.fail("camera.far", f"expected far > near ({cam.near}), got {cam.far}")
+    return cam
+
+
+def _object(ck: _Checker, raw: dict, key: str) -> ObjectDesc:
+    o = ck.table(raw, key, _OBJECT_KEYS, ("name",))
+    obj = ObjectDesc(name=ck.name(o["name"], f"{key}.name"))
+    if ("mesh" in o) == ("primitive" in o):
+        raise ck.fail(key, "expected exactly one of mesh or primitive")
+    if "mesh" in o:
+        obj.mesh = ck.mesh_path(o["mesh"], f"{key}.mesh")
+    else:
+        obj.primitive = ck.primitive(o["primitive"], f"{key}.primitive")
+    if "albedo" in o:
+        obj.albedo = ck.color(o["albedo"], f"{key}.albedo")
+    if "translation" in o:
+        obj.translation = ck.vec3(o["translation"], f"{key}.translation")
+    if "rotation" in o:
+        obj.rotation = ck.quaternion(o["rotation"], f"{key}.rotation")
+    if "scale" in o:
+        if isinstance(o["scale"], list):
+            raise ck.fail(
+                f"{key}.scale",
+                "expected one number > 0: uniform scale only (objects are rigid; a list scale "
+                "is not supported)",
+            )
+        obj.scale = ck.positive(o["scale"], f"{key}.scale")
+    if "bake" in o:
+        obj.bake = _bake(ck, o["bake"], f"{key}.bake")
+    return obj
+
+
+def _bake(ck: _Checker, raw: Any, key: str) -> BakeSettings:
+    b = ck.table(raw, key, _BAKE_KEYS)
+    bake = BakeSettings()
+    if "uv" in b:
+        bake.uv = ck.integer(b["uv"], f"{key}.uv", *UV_RANGE)
+    if "st" in b:
+        bake.st = ck.integer(b["st"], f"{key}.st", *ST_RANGE)
+    if "slabs" in b:
+        slabs = b["slabs"]
+        what = f"a non-empty list of distinct slab names from {list(SLAB_NAMES)}"
+        if not isinstance(slabs, list) or not slabs:
+            raise ck.fail(f"{key}.slabs", f"expected {what}, got {_type_name(slabs)}")
+        for j, s in enumerate(slabs):
+            if s not in SLAB_NAMES:
+                raise ck.fail(f"{key}.slabs[{j}]", f"expected one of {list(SLAB_NAMES)}, got {s!r}")
+            if s in slabs[:j]:
+                raise ck.fail(f"{key}.slabs[{j}]", f"expected {what} ({s!r} repeats)")
+        bake.slabs = tuple(s for s in SLAB_NAMES if s in slabs)  # canonical order = slab index
+    return bake
+
+
+def _light(ck: _Checker, raw: dict, key: str) -> Light:
+    lt = ck.table(
+        raw, key, _LIGHT_KEYS | _SPOT_KEYS, ("name", "type", "position", "color", "intensity")
+    )
+    light = Light(name=ck.name(lt["name"], f"{key}.name"))
+    light.type = ck.string(lt["type"], f"{key}.type")
+    if light.type not in ("point", "spot"):
+        raise ck.fail(f"{key}.type", f'expected "point" or "spot", got {light.type!r}')
+    light.position = ck.vec3(lt["position"], f"{key}.position")
+    light.color = ck.color(lt["color"], f"{key}.color")
+    light.intensity = ck.non_negative(lt["intensity"], f"{key}.intensity")
+    if "range" in lt:
+        light.range = ck.non_negative(lt["range"], f"{key}.range")
+    if light.type == "point":
+        spot_keys = sorted(_SPOT_KEYS & lt.keys())
+        if spot_keys:
+            raise ck.fail(
+                f"{key}.{spot_keys[0]}", 'expected only on a spot light (this light is "point")'
+            )
+        return light
+    if "direction" not in lt:
+        raise ck.fail(f"{key}.direction", "missing; a spot light needs a direction [x, y, z]")
+    light.direction = ck.direction(lt["direction"], f"{key}.direction")
+    if "inner_cone_deg" in lt:
+        light.inner_cone_deg = ck.number(lt["inner_cone_deg"], f"{key}.inner_cone_deg")
+    if "outer_cone_deg" in lt:
+        light.outer_cone_deg = ck.number(lt["outer_cone_deg"], f"{key}.outer_cone_deg")
+    if not 0 < light.outer_cone_deg <= 90:
+        raise ck.fail(
+            f"{key}.outer_cone_deg", f"expected degrees in (0, 90], got {light.outer_cone_deg}"
+        )
+    if not 0 <= light.inner_cone_deg < light.outer_cone_deg:
+        raise ck.fail(
+            f"{key}.inner_cone_deg",
+            f"expected degrees in [0, outer_cone_deg = {light.outer_cone_deg}): the inner cone "
+            f"must be narrower than the outer, got {light.inner_cone_deg}",
+        )
+    return light
+
+
+def _animation_key(
+    ck: _Checker, raw: dict, key: str, names: dict[str, str], light_names: set[str]
+) -> AnimationKey:
+    a = ck.table(raw, key, _ANIM_KEYS, ("target", "time"))
+    target = ck.string(a["target"], f"{key}.target")
+    if target not in names:
+        raise ck.fail(
+            f"{key}.target", f"expected the name of an object or light, got {target!r} (no such)"
+        )
+    time = ck.non_negative(a["time"], f"{key}.time")
+    k = AnimationKey(target=target, time=time)
+    if not any(p in a for p in _ANIM_PROPS):
+        raise ck.fail(key, f"expected at least one of {', '.join(_ANIM_PROPS)}")
+    if "translation" in a:
+        k.translation = ck.vec3(a["translation"], f"{key}.translation")
+    if "rotation" in a:
+        k.rotation = ck.quaternion(a["rotation"], f"{key}.rotation")
+    is_light = target in light_names
+    for prop in ("color", "intensity"):
+        if prop in a and not is_light:
+            raise ck.fail(
+                f"{key}.{prop}", f"expected only on a light target ({target!r} is an object)"
+            )
+    if "color" in a:
+        k.color = ck.color(a["color"], f"{key}.color")
+    if "intensity" in a:
+        k.intensity = ck.non_negative(a["intensity"], f"{key}.intensity")
+    return k
+
+
+# ---------------------------------------------------------------------------------------------
+# Writing
+
+
+def _toml_str(s: str) -> str:
+    out = ['"']
+    for ch in s:
+        o = ord(ch)
+        if ch == '"':
+            out.append('\\"')
+        elif ch == "\\":
+            out.append("\\\\")
+        elif ch == "\n":
+            out.append("\\n")
+        elif ch == "\t":
+            out.append("\\t")
+        elif o < 0x20 or o == 0x7F:
+            out.append(f"\\u{o:04X}")
+        else:
+            out.append(ch)
+    out.append('"')
+    return "".join(out)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            raise ValueError(f"cannot write the non-finite number {v}")
+        r = repr(v)
+        return r if any(c in r for c in ".e") else r + ".0"
+    if isinstance(v, str):
+        return _toml_str(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _floats(v) -> list[float]:
+    return [float(x) for x in v]
+
+
+def _mesh_text(mesh: Path, dest_dir: Path, assets_dir: Path | None) -> str:
+    text = str(mesh)
+    fp, sep, node = Path(text), "", ""
+    if "#" in text and not fp.is_file():  # a node reference: keep "#node" after the file part
+        file_part, sep, node = text.rpartition("#")
+        fp = Path(file_part)
+    if assets_dir is not None:
+        try:
+            rel = fp.resolve().relative_to(assets_dir.resolve())
+            return f"{ASSETS_PREFIX}{rel.as_posix()}{sep}{node}"
+        except ValueError:
+            pass
+    try:
+        rel_text = Path(os.path.relpath(fp.resolve(), dest_dir)).as_posix()
+    except ValueError:  # another drive (Windows): keep it absolute
+        rel_text = fp.resolve().as_posix()
+    return f"{rel_text}{sep}{node}"
+
+
+def scene_to_toml(
+    scene: Scene, dest: str | Path, assets_dir: str | Path | None = None, header: str = ""
+) -> str:
+    """The TOML text ``save_scene`` writes (mesh paths relative to ``dest``'s folder)."""
+    dest_dir = Path(dest).expanduser().resolve().parent
+    assets = Path(assets_dir) if assets_dir is not None else None
+    lines: list[str] = [f"# {h}".rstrip() for h in header.splitlines()]
+    if lines:
+        lines.append("")
+
+    def kv(k: str, v: Any) -> None:
+        lines.append(f"{k} = {_toml_value(v)}")
+
+    kv("background", _floats(scene.background))
+    cam = scene.camera
+    lines += ["", "[camera]"]
+    kv("position", _floats(cam.position))
+    kv("target", _floats(cam.target))
+    kv("up", _floats(cam.up))
+    kv("fov_y_deg", float(cam.fov_y_deg))
+    kv("near", float(cam.near))
+    kv("far", float(cam.far))
+    lines += ["", "[ambient]"]
+    kv("color", _floats(scene.ambient.color))
+    kv("intensity", float(scene.ambient.intensity))
+    for o in scene.objects:
+        lines += ["", "[[objects]]"]
+        kv("name", o.name)
+        if o.mesh is not None:
+            kv("mesh", _mesh_text(Path(o.mesh), dest_dir, assets))
+        elif o.primitive is not None:
+            params: dict[str, Any] = {"type": o.primitive.type}
+            for k, v in o.primitive.params.items():
+                if isinstance(v, list | tuple):
+                    params[k] = _floats(v)
+                elif isinstance(v, int) and not isinstance(v, bool) and k == "subdivisions":
+                    params[k] = v
+                else:
+                    params[k] = float(v)  # type: ignore[arg-type]
+            kv("primitive", params)
+        kv("albedo", _floats(o.albedo))
+        kv("translation", _floats(o.translation))
+        kv("rotation", _floats(o.rotation))
+        kv("scale", float(o.scale))
+        lines += ["", "[objects.bake]"]
+        kv("uv", int(o.bake.uv))
+        kv("st", int(o.bake.st))
+        kv("slabs", list(o.bake.slabs))
+    for lt in scene.lights:
+        lines += ["", "[[lights]]"]
+        kv("name", lt.name)
+        kv("type", lt.type)
+        kv("position", _floats(lt.position))
+        kv("color", _floats(lt.color))
+        kv("intensity", float(lt.intensity))
+        kv("range", float(lt.range))
+        if lt.type == "spot":
+            kv("direction", _floats(lt.direction))
+            kv("inner_cone_deg", float(lt.inner_cone_deg))
+            kv("outer_cone_deg", float(lt.outer_cone_deg))
+    for a in scene.animation:
+        lines += ["", "[[animation]]"]
+        kv("target", a.target)
+        kv("time", float(a.time))
+        for prop in _ANIM_PROPS:
+            v = getattr(a, prop)
+            if v is not None:
+                kv(prop, float(v) if prop == "intensity" else _floats(v))
+    return "\n".join(lines) + "\n"
+
+
+def save_scene(
+    scene: Scene, path: str | Path, assets_dir: str | Path | None = None, header: str = ""
+) -> None:
+    """Write ``scene`` as a TOML file that ``load_scene`` reads back to an equal Scene.
+
+    Atomic (temp file in the same folder, then ``os.replace``): a crash never leaves half a
+    file. Mesh paths are written relative to the destination; meshes inside ``assets_dir`` are
+    written as ``@assets/...``. ``header`` becomes leading comment lines.
+    """
+    dest = Path(path).expanduser().resolve()
+    text = scene_to_toml(scene, dest, assets_dir=assets_dir, header=header)
+    tomllib.loads(text)  # never write a file we could not read back
+    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, dest)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

@@ -1,0 +1,109 @@
+#include "slab.glsl"
+
+// Field lookups of the light-field renderer (ALGORITHM.md §5 steps 2, 4, 5).
+//
+// GPU layout (viewer/field_atlas.py): every baked slab of every object is one atlas of
+// N_uv x N_uv tiles of N_st x N_st texels, placed in a layer of two 2D texture arrays:
+//   u_ambient  RGBA8  : sRGB albedo (dilated into misses), diffuse D * coverage
+//   u_geometry RGBA16 : depth01 * c, coverage c, octahedral normal (slab frame) * c
+// Values are premultiplied by coverage, so a bilinear fetch divided by its coverage averages
+// over hit samples only: interpolation never mixes the no-hit depth into a surface (no
+// points invented in mid-air at silhouettes).
+
+uniform sampler2DArray u_ambient;
+uniform sampler2DArray u_geometry;
+uniform vec2 u_atlas_inv;   // 1 / atlas layer size in texels
+
+struct SlabRay {
+    int k;          // slab index (SLAB_NAMES order)
+    int rec;        // slab record, -1 when the slab was not baked
+    vec3 o;         // ray origin in the slab frame (A, B, E), relative to the box centre
+    vec2 slope;     // (u, v)
+    vec2 st;        // crossing of the focal plane A = 0
+    vec3 half_l;    // box half extents in the slab frame (h_a, h_b, h_e)
+    vec2 window;    // focal-plane half windows (W_b, W_e)
+};
+
+// One interpolation corner: a camera-plane sample and its weight.
+struct Corner {
+    ivec2 iuv;
+    float w;
+};
+
+SlabRay lf_slab_ray(ObjectRecord ob, int k, vec3 o_obj, vec3 d_obj) {
+    SlabRay r;
+    r.k = k;
+    r.rec = slab_record(ob, k);
+    r.o = slab_local(k, o_obj, ob.center_scale.xyz);
+    vec4 uvst = ray_to_uvst(k, o_obj, d_obj, ob.center_scale.xyz, ob.half_extent.xyz);
+    r.slope = uvst.xy;
+    r.st = uvst.zw;
+    r.half_l = slab_half(k, ob.half_extent.xyz);
+    r.window = slab_windows(k, ob.half_extent.xyz);
+    return r;
+}
+
+// Local (A, B, E) of the point at depth A on the ray.
+vec3 lf_point(SlabRay r, float depth_a) {
+    return vec3(depth_a, r.st + r.slope * depth_a);
+}
+
+// The four camera-plane samples around a slope, with bilinear weights.
+void lf_corners(vec2 slope, int n_uv, out Corner c[4]) {
+    vec2 f = clamp(uv_index(slope, n_uv), vec2(0.0), vec2(float(n_uv - 1)));
+    ivec2 i0 = min(ivec2(floor(f)), ivec2(n_uv - 2));
+    vec2 a = f - vec2(i0);
+    c[0] = Corner(i0, (1.0 - a.x) * (1.0 - a.y));
+    c[1] = Corner(i0 + ivec2(1, 0), a.x * (1.0 - a.y));
+    c[2] = Corner(i0 + ivec2(0, 1), (1.0 - a.x) * a.y);
+    c[3] = Corner(i0 + ivec2(1, 1), a.x * a.y);
+}
+
+vec2 lf_camera_slope(ivec2 iuv, int n_uv) {
+    return vec2(uv_value(float(iuv.x), n_uv), uv_value(float(iuv.y), n_uv));
+}
+
+// Atlas coordinate of focal-plane point st in the tile of camera sample iuv. Clamped half a
+// texel inside the tile, so bilinear filtering never reads the neighbouring tile.
+vec3 lf_atlas_coord(SlabRecord sr, ivec2 iuv, vec2 st, vec2 window, int n_st) {
+    vec2 tex = clamp(st_texel(st, window, n_st) + 0.5, vec2(0.5), vec2(float(n_st) - 0.5));
+    vec2 xy = vec2(sr.place.yz) + vec2(iuv) * float(n_st) + tex;
+    return vec3(xy * u_atlas_inv, float(sr.place.x));
+}
+
+bool lf_inside_window(vec2 st, vec2 window) {
+    return all(lessThanEqual(abs(st), window));
+}
+
+// Geometry fetch at one corner: x = coverage, y = slab-frame depth A, zw = oct normal code.
+vec4 lf_geometry(SlabRecord sr, ivec2 iuv, vec2 st, SlabRay r, int n_st) {
+    vec4 g = textureLod(u_geometry, lf_atlas_coord(sr, iuv, st, r.window, n_st), 0.0);
+    float c = g.y;
+    if (c < 1e-4) return vec4(0.0, r.half_l.x, 0.5, 0.5);
+    return vec4(c, slab_depth_a(g.x / c * 2.0 - 1.0, r.half_l.x), g.zw / c);
+}
+
+vec4 lf_ambient(SlabRecord sr, ivec2 iuv, vec2 st, SlabRay r, int n_st) {
+    return textureLod(u_ambient, lf_atlas_coord(sr, iuv, st, r.window, n_st), 0.0);
+}
+
+// Normal codes on the GPU are octahedral in the slab frame with the pole at -A (the bake's
+// viewing direction), so the normals that face the bake rays sit far from the fold and
+// bilinear filtering of codes stays continuous. Returns the local (A, B, E) normal.
+vec3 lf_normal_decode(vec2 code) {
+    vec3 v = oct_decode(code * 2.0 - 1.0);
+    return vec3(-v.z, v.x, v.y);
+}
+
+vec3 lf_srgb_decode(vec3 c) {
+    return mix(c / 12.92, pow((c + 0.055) / 1.055, vec3(2.4)), step(vec3(0.04045), c));
+}
+
+// Box of an object in object space: parametric [t0, t1] of o + t d inside the box.
+vec2 lf_box_interval(ObjectRecord ob, vec3 o, vec3 d) {
+    vec3 inv = 1.0 / d;
+    vec3 lo = (ob.center_scale.xyz - ob.half_extent.xyz - o) * inv;
+    vec3 hi = (ob.center_scale.xyz + ob.half_extent.xyz - o) * inv;
+    vec3 tmin = min(lo, hi), tmax = max(lo, hi);
+    return vec2(max(max(tmin.x, tmin.y), tmin.z), min(min(tmax.x, tmax.y), tmax.z));
+}

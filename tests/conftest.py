@@ -1,0 +1,129 @@
+"""Shared fixtures: one EGL context per session, GL error checks, seeded RNG, assets, diffs.
+
+Fixtures
+--------
+ctx            session-wide headless moderngl context (skips GL tests when EGL is missing)
+gl_clean       the same context, asserting ``ctx.error == "GL_NO_ERROR"`` before and after
+rng            ``np.random.default_rng(1234)``, fresh per test
+assets_dir     /work/shared/assets (or $LIGHTSLAB_ASSETS); skips when missing
+strict_fp      ``np.seterr(all="raise")`` for the test, so NaNs and overflows cannot hide
+run_fragment   ``run_fragment(fragment, uniforms=None, size=(4, 4), defines=None, **kw)``:
+               ``lightslab.viewer.shaders.run_fragment_test`` bound to the session context,
+               with a GL error check; extra roots for test shaders via ``source=``
+diff_on_failure  the ``write_diff_on_failure`` function below
+
+Helper
+------
+write_diff_on_failure(name, got, want, outdir=None) -> list[Path]
+    For golden tests: writes <name>_got.png, <name>_want.png, <name>_diff.png into
+    tests/_failures/ (git-ignored). Call it just before the failing assert.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lightslab.bake.errors import GLUnavailableError
+
+TESTS_DIR = Path(__file__).resolve().parent
+FAILURES_DIR = TESTS_DIR / "_failures"
+
+
+@pytest.fixture(scope="session")
+def ctx() -> Iterator[object]:
+    """One EGL context for the whole session (creating one per test would dominate runtime)."""
+    from lightslab.viewer.gl import headless_context, release_headless_context
+
+    try:
+        context = headless_context()
+    except GLUnavailableError as exc:
+        pytest.skip(f"no headless OpenGL: {exc}")
+    yield context
+    release_headless_context()
+
+
+@pytest.fixture
+def gl_clean(ctx):
+    """The session context, failing the test if it leaves a GL error behind."""
+    before = ctx.error
+    assert before == "GL_NO_ERROR", f"GL error left by an earlier test: {before}"
+    yield ctx
+    after = ctx.error
+    assert after == "GL_NO_ERROR", f"GL error during the test: {after}"
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(1234)
+
+
+@pytest.fixture
+def strict_fp() -> Iterator[None]:
+    old = np.seterr(all="raise")
+    try:
+        yield
+    finally:
+        np.seterr(**old)
+
+
+@pytest.fixture(scope="session")
+def assets_dir() -> Path:
+    """The shared real meshes: <repo>/../shared/assets, or $LIGHTSLAB_ASSETS."""
+    env = os.environ.get("LIGHTSLAB_ASSETS")
+    path = Path(env) if env else Path(__file__).resolve().parents[1].parent / "shared" / "assets"
+    if not path.is_dir():
+        pytest.skip(f"assets folder {path} not found (set LIGHTSLAB_ASSETS)")
+    return path
+
+
+@pytest.fixture
+def run_fragment(gl_clean) -> Callable[..., np.ndarray]:
+    from lightslab.viewer.shaders import run_fragment_test
+
+    def run(fragment: str, uniforms=None, size=(4, 4), defines=None, **kwargs) -> np.ndarray:
+        return run_fragment_test(gl_clean, fragment, uniforms, size, defines, **kwargs)
+
+    return run
+
+
+def _as_png8(image: np.ndarray) -> np.ndarray:
+    from lightslab.viewer.imageio import to_png8
+
+    arr = np.asarray(image)
+    if arr.dtype == np.uint8:
+        return arr
+    return to_png8(np.nan_to_num(arr.astype(np.float64), nan=1.0))
+
+
+def write_diff_on_failure(
+    name: str, got: np.ndarray, want: np.ndarray, outdir: Path | None = None
+) -> list[Path]:
+    """Write got / want / diff PNGs (linear float or uint8 sRGB inputs) for a failing test.
+
+    The diff is |got - want| on 8-bit values, stretched so the largest difference is white.
+    """
+    from PIL import Image
+
+    outdir = Path(outdir) if outdir is not None else FAILURES_DIR
+    outdir.mkdir(parents=True, exist_ok=True)
+    g, w = _as_png8(got), _as_png8(want)
+    paths = [outdir / f"{name}_got.png", outdir / f"{name}_want.png"]
+    Image.fromarray(g).save(paths[0])
+    Image.fromarray(w).save(paths[1])
+    if g.shape == w.shape:
+        diff = np.abs(g.astype(np.int16) - w.astype(np.int16))
+        scale = 255.0 / max(int(diff.max()), 1)
+        paths.append(outdir / f"{name}_diff.png")
+        Image.fromarray(np.clip(diff * scale, 0, 255).astype(np.uint8)).save(paths[2])
+    print("wrote", ", ".join(str(p) for p in paths))
+    return paths
+
+
+@pytest.fixture
+def diff_on_failure() -> Callable[..., list[Path]]:
+    return write_diff_on_failure

@@ -1,0 +1,4 @@
+// A helper with a deliberate error on line 3.
+float helper() {
+    return undeclared_thing;
+}

@@ -1,0 +1,154 @@
+"""GPU layout of the light fields (issue: every object's fields reachable in one draw).
+
+Each baked slab of each object is an atlas image of N_uv x N_uv tiles of N_st x N_st texels
+(x = iu * N_st + js, y = iv * N_st + jt). The atlases of all objects are shelf-packed into the
+layers of two 2D texture arrays, so the light-field shader reaches every object's fields
+with two samplers — step 6 of ALGORITHM.md §5 needs other objects' depth in the same draw:
+
+- ``ambient``  RGBA8:  sRGB albedo (dilated into misses by the bake), diffuse D x coverage;
+- ``geometry`` RGBA16: depth01 x c, coverage c, octahedral normal in the slab frame x c.
+
+Premultiplying by coverage is done here, at upload, so a hardware-bilinear fetch divided by
+its coverage averages hit samples only. Normals are re-encoded from the bundle's object-space
+octahedral codes into the slab frame with the pole at -A (see ``lf_fields.glsl``).
+
+Limits are queried (``gl_limits``); a bundle that does not fit is refused with GLLimitError.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import moderngl
+import numpy as np
+
+from lightslab.bake import slab as slabmath
+from lightslab.bake.errors import GLLimitError
+from lightslab.bake.fields import ObjectFields, SlabFields
+
+from .gl import GLLimits, gl_limits
+
+BYTES_PER_TEXEL = 4 + 8
+
+
+@dataclass
+class SlabPlace:
+    layer: int
+    x0: int
+    y0: int
+    side: int
+
+
+def _gpu_slab_images(sf: SlabFields, uv: int, st: int) -> tuple[np.ndarray, np.ndarray]:
+    """(ambient RGBA8, geometry RGBA16) atlas images of one slab, in the GPU layout."""
+    amb = np.asarray(sf.ambient)
+    geo = np.asarray(sf.geometry)
+    cov = amb[..., 3].astype(np.float32) / 255.0
+    diffuse = geo[..., 3].astype(np.float32) / 65535.0
+    n_obj = slabmath.oct_decode(geo[..., 1:3].astype(np.float32) / 65535.0 * 2.0 - 1.0)
+    n_loc = slabmath.slab_local_dir(sf.slab, n_obj)  # (A, B, E)
+    code = slabmath.oct_encode(np.stack([n_loc[..., 1], n_loc[..., 2], -n_loc[..., 0]], axis=-1))
+    code01 = (code + 1.0) * 0.5
+    depth01 = geo[..., 0].astype(np.float32) / 65535.0
+
+    out_a = np.empty(amb.shape, dtype=np.uint8)
+    out_a[..., :3] = amb[..., :3]
+    out_a[..., 3] = np.round(diffuse * cov * 255.0).astype(np.uint8)
+    out_g = np.empty(geo.shape, dtype=np.uint16)
+    out_g[..., 0] = np.round(depth01 * cov * 65535.0)
+    out_g[..., 1] = np.round(cov * 65535.0)
+    out_g[..., 2] = np.round(code01[..., 0] * cov * 65535.0)
+    out_g[..., 3] = np.round(code01[..., 1] * cov * 65535.0)
+
+    def atlas(a: np.ndarray) -> np.ndarray:
+        # [iu, iv, js, jt, c] -> image row y = iv * st + jt, column x = iu * st + js
+        return np.ascontiguousarray(a.transpose(1, 3, 0, 2, 4).reshape(uv * st, uv * st, 4))
+
+    return atlas(out_a), atlas(out_g)
+
+
+def _shelf_pack(sides: list[int], layer_size: int) -> list[tuple[int, int, int]]:
+    """(layer, x0, y0) for squares of the given sides, packed in order into square layers."""
+    places: list[tuple[int, int, int]] = []
+    layer, shelf_y, shelf_h, x = 0, 0, 0, 0
+    for side in sides:
+        if x + side > layer_size:  # next shelf
+            shelf_y, x, shelf_h = shelf_y + shelf_h, 0, 0
+        if shelf_y + side > layer_size:  # next layer
+            layer, shelf_y, x, shelf_h = layer + 1, 0, 0, 0
+        places.append((layer, x, shelf_y))
+        x += side
+        shelf_h = max(shelf_h, side)
+    return places
+
+
+class FieldAtlas:
+    """All objects' fields in two texture arrays, with the place of every slab."""
+
+    def __init__(
+        self, ctx: moderngl.Context, fields: dict[str, ObjectFields], limits: GLLimits | None = None
+    ) -> None:
+        self.ctx = ctx
+        limits = limits or gl_limits(ctx)
+        # Objects whose fields are the very same arrays (identical parts) share GPU memory.
+        unique: dict[int, ObjectFields] = {}
+        for f in fields.values():
+            unique.setdefault(id(f), f)
+        items: list[tuple[int, int, int]] = []  # (side, id, slab)
+        for fid, f in unique.items():
+            side = f.uv * f.st
+            if side > limits.max_texture_size:
+                raise GLLimitError(
+                    f"object {f.name!r}: a slab atlas of {f.uv}x{f.st} = {side} texels per side exceeds "
+                    f"GL_MAX_TEXTURE_SIZE {limits.max_texture_size} of {limits.renderer}; bake with smaller --uv/--st"
+                )
+            items += [(side, fid, k) for k in sorted(f.slabs)]
+        items.sort(key=lambda it: -it[0])
+        max_side = max((it[0] for it in items), default=1)
+        layer_size = min(limits.max_texture_size, max(max_side, 2048))
+        places = _shelf_pack([it[0] for it in items], layer_size)
+        layers = (max(p[0] for p in places) + 1) if places else 1
+        if layers > limits.max_array_layers:
+            raise GLLimitError(
+                f"the bundle needs {layers} texture-array layers of {layer_size}² but "
+                f"GL_MAX_ARRAY_TEXTURE_LAYERS is {limits.max_array_layers} on {limits.renderer}"
+            )
+        # Only as tall as the last layer needs (a shelf packer fills layers top-down).
+        height = (
+            layer_size
+            if layers > 1
+            else max((p[2] + it[0] for p, it in zip(places, items, strict=True)), default=1)
+        )
+        self.layer_size = layer_size
+        self.size = (layer_size, height, layers)
+        self.ambient = ctx.texture_array(self.size, 4, dtype="f1")
+        self.geometry = ctx.texture_array(self.size, 4, dtype="nu2")
+        for tex in (self.ambient, self.geometry):
+            tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
+            tex.repeat_x = tex.repeat_y = False
+        self.places: dict[tuple[int, int], SlabPlace] = {}
+        self.bytes_by_object: dict[str, int] = {}
+        for (side, fid, k), (layer, x0, y0) in zip(items, places, strict=True):
+            f = unique[fid]
+            amb, geo = _gpu_slab_images(f.slabs[k], f.uv, f.st)
+            vp = (x0, y0, layer, side, side, 1)
+            self.ambient.write(amb.tobytes(), viewport=vp)
+            self.geometry.write(geo.tobytes(), viewport=vp)
+            self.places[(fid, k)] = SlabPlace(layer, x0, y0, side)
+        for name, f in fields.items():
+            self.bytes_by_object[name] = sum(
+                self.places[(id(f), k)].side ** 2 * BYTES_PER_TEXEL for k in f.slabs
+            )
+        self._ids = {name: id(f) for name, f in fields.items()}
+
+    @property
+    def gpu_bytes(self) -> int:
+        w, h, n = self.size
+        return w * h * n * BYTES_PER_TEXEL
+
+    def place(self, name: str, slab: int) -> SlabPlace | None:
+        return self.places.get((self._ids[name], slab))
+
+    def release(self) -> None:
+        self.ambient.release()
+        self.geometry.release()
