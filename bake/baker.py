@@ -12,8 +12,9 @@ instance (``gl_InstanceID`` → uv sample) into its own tile of a 2D atlas of
 split into several batches only when its atlas would exceed the GL size limits or
 ``memory_budget``; each batch is read back once.
 
-Supersampling (prefiltering) renders ss × ss samples per focal-plane texel and box-filters
-them in NumPy: coverage = fraction of samples that hit; albedo, normal and D = means over the
+Supersampling (prefiltering) renders ss × ss samples per focal-plane texel; a second pass
+(``shaders/bake_resolve.frag``, mirrored by ``resolve_supersamples``) box-filters them on the
+GPU, so only focal-resolution texels are read back: coverage = fraction of samples that hit; albedo, normal and D = means over the
 hits only (a miss has no colour; averaging it in would darken silhouettes twice, once through
 coverage and once through the colour). Depth = mean over the *front cluster*: the hits within
 ``DEPTH_CLUSTER_TEXELS`` focal-plane texels (in A) of the nearest hit. The plain mean of all
@@ -24,7 +25,8 @@ corner, not its centre). The front-cluster mean is on the front surface and unbi
 surfaces. With supersample = 1 every value is the exact sample at the texel centre.
 
 Misses keep coverage 0 and get the albedo of their hit neighbours in (s, t), ``DILATE_RINGS``
-rings deep, so that bilinear lookups near silhouettes do not pull in black (SLAB.md).
+rings deep, so that bilinear lookups near silhouettes do not pull in black (SLAB.md); then
+``quantize_fields`` packs the uint8 / uint16 layout of ``bake.fields.SlabFields`` in NumPy.
 """
 
 from __future__ import annotations
@@ -74,8 +76,9 @@ DEPTH_CLUSTER_TEXELS = 2.0
 DILATE_RINGS = 2
 """Rings of missed texels around a silhouette that get their hit neighbours' albedo."""
 
-_TARGET_BYTES_PER_TEXEL = 2 * 16 + 4
-_FLOATS_PER_VERTEX = 11  # position 3, normal 3, texcoord 2, colour 3
+_TARGET_BYTES_PER_TEXEL = 2 * 16 + 4 + 2 * 16  # samples + depth, resolved (upper bound)
+_FLOATS_PER_VERTEX = 11
+_GL_CLIP_DISTANCE0 = 0x3000  # moderngl has no flag for it: glEnable through enable_direct  # position 3, normal 3, texcoord 2, colour 3
 
 ProgressFn = Callable[[str, int, int], None]
 """``progress(slab_name, done, total)``: camera-plane samples of that slab done so far."""
@@ -104,58 +107,44 @@ class _Resolved:
 def resolve_supersamples(
     albedo_hit: np.ndarray, geometry: np.ndarray, ss: int, cluster_zn: float
 ) -> _Resolved:
-    """Box-filter (..., N·ss, N·ss, 4) samples down to (..., N, N) texels (module docstring).
+    """NumPy mirror of ``shaders/bake_resolve.frag`` (which the bake uses; this is for tests).
 
-    ``albedo_hit`` = (r, g, b, hit flag), ``geometry`` = (zn, D, oct x, oct y) per sample as
-    the bake shader writes them, indexed [..., s sample, t sample, channel].
-    ``cluster_zn``: depth of the front cluster in zn units.
+    Box-filters (..., H·ss, W·ss, 4) samples, indexed [..., row, column, channel], down to
+    (..., H, W) texels: ``albedo_hit`` = (r, g, b, hit flag) and ``geometry`` = (zn, D, oct x,
+    oct y) as ``bake.frag`` writes them; ``cluster_zn`` is the depth of the front cluster.
     """
-    hit = albedo_hit[..., 3] > 0.5
-    if ss == 1:
-        zn = np.where(hit, geometry[..., 0], 1.0)
-        return _Resolved(
-            albedo=np.where(hit[..., None], albedo_hit[..., :3], 0.0),
-            coverage=hit.astype(np.float32),
-            zn=zn,
-            diffuse=np.where(hit, geometry[..., 1], 0.0),
-            octa=np.where(hit[..., None], geometry[..., 2:4], 0.0),
-        )
     lead = albedo_hit.shape[:-3]
-    n = albedo_hit.shape[-3] // ss
+    rows, cols = albedo_hit.shape[-3] // ss, albedo_hit.shape[-2] // ss
+    k = len(lead)
 
-    def blocks(a: np.ndarray) -> np.ndarray:
-        # (..., N*ss, N*ss, C) -> (..., N, N, ss*ss, C)
-        c = a.shape[-1]
-        b = a.reshape(*lead, n, ss, n, ss, c)
-        k = len(lead)
+    def blocks(a: np.ndarray) -> np.ndarray:  # -> (..., H, W, ss*ss, C)
+        b = a.reshape(*lead, rows, ss, cols, ss, a.shape[-1]).astype(np.float64)
         b = b.transpose(*range(k), k, k + 2, k + 1, k + 3, k + 4)
-        return b.reshape(*lead, n, n, ss * ss, c)
+        return b.reshape(*lead, rows, cols, ss * ss, a.shape[-1])
 
-    ab = blocks(albedo_hit)
-    gb = blocks(geometry)
+    ab, gb = blocks(albedo_hit), blocks(geometry)
     h = ab[..., 3] > 0.5
     count = h.sum(axis=-1)
-    safe = np.maximum(count, 1)[..., None]
-    albedo = (ab[..., :3] * h[..., None]).sum(axis=-2) / safe
-    diffuse = (gb[..., 1] * h).sum(axis=-1) / safe[..., 0]
+    any_hit = count > 0
+    safe = np.maximum(count, 1)
+    albedo = (ab[..., :3] * h[..., None]).sum(axis=-2) / safe[..., None]
+    diffuse = (gb[..., 1] * h).sum(axis=-1) / safe
     z = np.where(h, gb[..., 0], np.inf)
-    zmin = z.min(axis=-1, keepdims=True)
-    front = h & (z <= zmin + cluster_zn)
-    nfront = np.maximum(front.sum(axis=-1), 1)
-    zn = np.where(count > 0, np.where(front, gb[..., 0], 0.0).sum(axis=-1) / nfront, 1.0)
-    normals = S.oct_decode(gb[..., 2:4]) * h[..., None]
-    nsum = normals.sum(axis=-2)
-    norm = np.linalg.norm(nsum, axis=-1, keepdims=True)
-    # Opposite normals inside one texel (a thin sheet seen edge-on) cancel: keep the front one.
-    front_n = (S.oct_decode(gb[..., 2:4]) * front[..., None]).sum(axis=-2)
-    nsum = np.where(norm > 1e-3 * safe, nsum, front_n)
-    octa = np.where((count > 0)[..., None], S.oct_encode(nsum + (count == 0)[..., None]), 0.0)
+    front = h & (z <= z.min(axis=-1, keepdims=True) + cluster_zn)
+    zn = np.where(any_hit, (gb[..., 0] * front).sum(axis=-1) / np.maximum(front.sum(-1), 1), 1.0)
+    decoded = S.oct_decode(gb[..., 2:4])
+    normal = (decoded * h[..., None]).sum(axis=-2)
+    front_normal = (decoded * front[..., None]).sum(axis=-2)
+    cancel = np.linalg.norm(normal, axis=-1) <= 1e-3 * count
+    normal = np.where(cancel[..., None], front_normal, normal)
+    length = np.linalg.norm(normal, axis=-1, keepdims=True)
+    normal = np.where(length > 0, normal / np.where(length > 0, length, 1.0), [0.0, 0.0, 1.0])
     return _Resolved(
-        albedo=albedo,
+        albedo=np.where(any_hit[..., None], albedo, 0.0),
         coverage=count / float(ss * ss),
         zn=zn,
-        diffuse=diffuse,
-        octa=octa,
+        diffuse=np.where(any_hit, diffuse, 0.0),
+        octa=np.where(any_hit[..., None], S.oct_encode(normal), 0.0),
     )
 
 
@@ -264,7 +253,7 @@ class _GpuPart:
             self.texture = ctx.texture((w, h), 3, np.ascontiguousarray(tex, np.float16).tobytes(), dtype="f2")
             self.texture.build_mipmaps()
             self.texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
-            self.texture.anisotropy = 16.0
+            self.texture.anisotropy = 8.0
         self.texture.repeat_x = self.texture.repeat_y = True
 
     def release(self) -> None:
@@ -273,22 +262,32 @@ class _GpuPart:
 
 
 class _Targets:
-    """Two RGBA32F colour renderbuffers and a depth buffer of one atlas size."""
+    """The sample atlas (two RGBA32F colour textures + depth) and its resolved copy."""
 
-    def __init__(self, ctx: moderngl.Context, size: tuple[int, int]) -> None:
-        self.size = size
-        self.albedo = ctx.renderbuffer(size, 4, dtype="f4")
-        self.geometry = ctx.renderbuffer(size, 4, dtype="f4")
-        self.depth = ctx.depth_renderbuffer(size)
+    def __init__(self, ctx: moderngl.Context, layout: _Layout, ss: int) -> None:
+        self.size = layout.size
+        self.resolved_size = (self.size[0] // ss, self.size[1] // ss)
+        self.albedo = ctx.texture(self.size, 4, dtype="f4")
+        self.geometry = ctx.texture(self.size, 4, dtype="f4")
+        for tex in (self.albedo, self.geometry):
+            tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self.depth = ctx.depth_renderbuffer(self.size)
         self.fbo = ctx.framebuffer([self.albedo, self.geometry], self.depth)
+        self.out_albedo = ctx.renderbuffer(self.resolved_size, 4, dtype="f4")
+        self.out_geometry = ctx.renderbuffer(self.resolved_size, 4, dtype="f4")
+        self.out_fbo = ctx.framebuffer([self.out_albedo, self.out_geometry])
 
     def read(self, attachment: int) -> np.ndarray:
-        w, h = self.size
-        raw = self.fbo.read(components=4, dtype="f4", attachment=attachment)
+        """(H, W, 4) float32 of a resolved target, row 0 = bottom = t texel 0."""
+        w, h = self.resolved_size
+        raw = self.out_fbo.read(components=4, dtype="f4", attachment=attachment)
         return np.frombuffer(raw, dtype=np.float32).reshape(h, w, 4)
 
     def release(self) -> None:
-        for obj in (self.fbo, self.albedo, self.geometry, self.depth):
+        for obj in (
+            self.out_fbo, self.out_albedo, self.out_geometry,
+            self.fbo, self.albedo, self.geometry, self.depth,
+        ):
             obj.release()
 
 
@@ -306,9 +305,9 @@ def _check_int(what: str, value, minimum: int) -> int:
     return int(value)
 
 
-def _tiles_to_fields(img: np.ndarray, layout: _Layout, count: int) -> np.ndarray:
-    """(H, W, 4) atlas (row 0 = t sample 0) -> (count, s sample, t sample, 4)."""
-    t = layout.tile_px
+def _tiles_to_fields(img: np.ndarray, layout: _Layout, count: int, n_st: int) -> np.ndarray:
+    """(H, W, 4) resolved atlas (row 0 = t texel 0) -> (count, js, jt, 4)."""
+    t = n_st
     a = img.reshape(layout.rows, t, layout.columns, t, 4).transpose(0, 2, 3, 1, 4)
     return a.reshape(layout.rows * layout.columns, t, t, 4)[:count]
 
@@ -357,11 +356,17 @@ def bake_object(
     cache = ShaderCache(ctx)
     parts: list[_GpuPart] = []
     targets: _Targets | None = None
+    resolve_vao: moderngl.VertexArray | None = None
     previous_fbo = ctx.fbo
     try:
         program = cache.program(vertex="bake.vert", fragment="bake.frag")
+        resolve = cache.program(vertex="fullscreen_triangle.vert", fragment="bake_resolve.frag")
         parts = [_GpuPart(ctx, program, p) for p in mesh.parts if len(p.faces)]
-        targets = _Targets(ctx, layout.size)
+        targets = _Targets(ctx, layout, ss)
+        resolve_vao = ctx.vertex_array(resolve, [])
+        resolve["u_albedo"].value = 0
+        resolve["u_geometry"].value = 1
+        resolve["u_ss"].value = ss
         program["u_center"].value = tuple(float(x) for x in center)
         program["u_half"].value = tuple(float(x) for x in half)
         program["u_n_uv"].value = n_uv
@@ -370,13 +375,13 @@ def bake_object(
         program["u_texture"].value = 0
         for k in slab_ids:
             fields.slabs[k] = _bake_slab(
-                ctx, program, parts, targets, layout, k, n_uv, n_st, ss, half, progress
+                ctx, program, resolve_vao, parts, targets, layout, k, n_uv, n_st, half, progress
             )
     finally:
-        ctx.disable_direct(0x3000)  # GL_CLIP_DISTANCE0..3
-        ctx.disable_direct(0x3001)
-        ctx.disable_direct(0x3002)
-        ctx.disable_direct(0x3003)
+        if resolve_vao is not None:
+            resolve_vao.release()
+        for plane in range(4):
+            ctx.disable_direct(_GL_CLIP_DISTANCE0 + plane)
         if targets is not None:
             targets.release()
         for p in parts:
@@ -391,42 +396,54 @@ def bake_object(
 def _bake_slab(
     ctx: moderngl.Context,
     program: moderngl.Program,
+    resolve_vao: moderngl.VertexArray,
     parts: Sequence[_GpuPart],
     targets: _Targets,
     layout: _Layout,
     k: int,
     n_uv: int,
     n_st: int,
-    ss: int,
     half: np.ndarray,
     progress: ProgressFn | None,
 ) -> SlabFields:
     n_tiles = n_uv * n_uv
     footprint = float(S.texel_footprint(half, k, n_st))
-    cluster_zn = DEPTH_CLUSTER_TEXELS * footprint / float(S.slab_depth_half(k, half))
-    resolved: list[_Resolved] = []
+    resolve_vao.program["u_cluster_zn"].value = (
+        DEPTH_CLUSTER_TEXELS * footprint / float(S.slab_depth_half(k, half))
+    )
     program["u_slab"].value = k
+    albedo_parts: list[np.ndarray] = []
+    geometry_parts: list[np.ndarray] = []
     for first in range(0, n_tiles, layout.per_batch):
         count = min(layout.per_batch, n_tiles - first)
         program["u_first_sample"].value = first
+        # 1. every uv sample of the batch into its tile, ss x ss samples per texel
         targets.fbo.use()
         targets.fbo.viewport = (0, 0, *targets.size)
         ctx.enable_only(moderngl.DEPTH_TEST)
-        for cap in range(4):
-            ctx.enable_direct(0x3000 + cap)  # GL_CLIP_DISTANCE0 + cap
         ctx.depth_func = "<"
+        for plane in range(4):
+            ctx.enable_direct(_GL_CLIP_DISTANCE0 + plane)
         targets.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         for part in parts:
             part.texture.use(location=0)
             part.vao.render(moderngl.TRIANGLES, instances=count)
-        albedo = _tiles_to_fields(targets.read(0), layout, count)
-        geometry = _tiles_to_fields(targets.read(1), layout, count)
-        resolved.append(resolve_supersamples(albedo, geometry, ss, cluster_zn))
+        for plane in range(4):
+            ctx.disable_direct(_GL_CLIP_DISTANCE0 + plane)
+        # 2. resolve to focal resolution on the GPU, one read back per target
+        ctx.enable_only(moderngl.NOTHING)
+        targets.out_fbo.use()
+        targets.out_fbo.viewport = (0, 0, *targets.resolved_size)
+        targets.albedo.use(location=0)
+        targets.geometry.use(location=1)
+        resolve_vao.render(moderngl.TRIANGLES, vertices=3)
+        albedo_parts.append(_tiles_to_fields(targets.read(0), layout, count, n_st))
+        geometry_parts.append(_tiles_to_fields(targets.read(1), layout, count, n_st))
         if progress is not None:
             progress(SLAB_NAMES[k], first + count, n_tiles)
-    r = _Resolved(
-        *(np.concatenate([getattr(x, f.name) for x in resolved]) for f in dataclasses.fields(_Resolved))
-    )
+    a = np.concatenate(albedo_parts)
+    g = np.concatenate(geometry_parts)
+    r = _Resolved(albedo=a[..., :3], coverage=a[..., 3], zn=g[..., 0], diffuse=g[..., 1], octa=g[..., 2:4])
     dilate_albedo(r.albedo, r.coverage)
     ambient, geometry = quantize_fields(r)
     shape = (n_uv, n_uv, n_st, n_st, 4)

@@ -203,7 +203,7 @@ def build_demo_scene(assets_dir: Path) -> Scene:
         ObjectDesc(
             name="floor",
             primitive=Primitive("box", {"extents": (6.0, 0.1, 6.0)}),
-            albedo=(0.7, 0.7, 0.7),
+            albedo=(0.55, 0.55, 0.55),
             translation=(0.0, -0.05, 0.0),
             bake=BakeSettings(uv=16, st=64),
         )
@@ -239,13 +239,13 @@ def build_demo_scene(assets_dir: Path) -> Scene:
         _placed_mesh("bunny", assets_dir / "bunny.ply", 0.6, (-1.2, 0.5), 0.3, (0.9, 0.9, 0.9))
     )
     scene.lights = [
-        Light(name="key", type="point", position=_r(_key_light_position(0.0)), intensity=8.0),  # type: ignore[arg-type]
+        Light(name="key", type="point", position=_r(_key_light_position(0.0)), intensity=6.0),  # type: ignore[arg-type]
         Light(
             name="spot",
             type="spot",
             position=(-1.6, 3.4, 1.8),
             color=(1.0, 0.9, 0.75),
-            intensity=6.0,
+            intensity=5.0,
             direction=_r(np.array([0.3, 0.6, 0.0]) - np.array([-1.6, 3.4, 1.8])),  # type: ignore[arg-type]
             inner_cone_deg=18.0,
             outer_cone_deg=28.0,

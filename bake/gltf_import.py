@@ -263,7 +263,8 @@ def import_gltf_scene(path: str | Path) -> Scene:
     try:
         return _import(path)
     except GltfError as e:
-        raise SceneError(str(path), "(glTF)", f"expected a usable glTF 2.0 scene ({e})") from None
+        why = str(e).removeprefix(f"{path}: ")
+        raise SceneError(str(path), "(glTF)", f"expected a usable glTF 2.0 scene ({why})") from None
 
 
 def _import(path: Path) -> Scene:
@@ -366,7 +367,7 @@ def _lights(gltf, order, worlds, used, centre, radius) -> list[Light]:
                 outer = math.degrees(float(spot.get("outerConeAngle", math.pi / 4)))
                 inner = math.degrees(float(spot.get("innerConeAngle", 0.0)))
                 light.outer_cone_deg = min(max(outer, 1e-3), 90.0)
-                light.inner_cone_deg = min(max(inner, 0.0), light.outer_cone_deg * 0.999)
+                light.inner_cone_deg = min(max(inner, 0.0), light.outer_cone_deg)
         else:
             _warn(f"{gltf.path}: light {li} of unknown type {kind!r}; skipped")
             used.discard(light.name)
@@ -456,9 +457,7 @@ def load_gltf_node(path: str | Path, ref: str):
     header = _node_only_gltf(gltf, index)
     try:
         if gltf.binary is not None or path.suffix.lower() == ".glb":
-            loaded = trimesh.load(
-                io.BytesIO(_pack_glb(header, gltf.binary)), file_type="glb", force="scene"
-            )
+            loaded = trimesh.load(io.BytesIO(_pack_glb(header, gltf.binary)), file_type="glb", force="scene")
         else:
             resolver = trimesh.resolvers.FilePathResolver(str(path.parent))
             loaded = trimesh.load(

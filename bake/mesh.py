@@ -232,20 +232,27 @@ def _split_node(mesh_path: Path) -> tuple[Path, str | None]:
 def _load_file_cached(path: str, mtime: float, node: str | None, albedo: tuple) -> list[MeshPart]:
     where = path if node is None else f"{path}#{node}"
     try:
-        loaded = trimesh.load(path, force="scene")
+        if node is not None and path.lower().endswith((".glb", ".gltf")):
+            # Only the node's own geometry, in its own frame (its children are other objects).
+            from .gltf_import import load_gltf_node
+
+            loaded = load_gltf_node(path, node)
+        else:
+            loaded = trimesh.load(path, force="scene")
+    except MeshError:
+        raise
     except Exception as e:  # trimesh raises many types for unreadable files
         raise MeshError(f"{where}: cannot read mesh ({type(e).__name__}: {e})") from None
     parts: list[MeshPart] = []
     graph = loaded.graph
     names = list(graph.nodes_geometry)
-    if node is not None:
+    base_inv = np.eye(4)
+    if node is not None and not path.lower().endswith((".glb", ".gltf")):
         if node not in graph.nodes:
             raise MeshError(f"{where}: no node named {node!r} (nodes with geometry: {names})")
         base_inv = np.linalg.inv(graph.get(node)[0])
         below = set(graph.transforms.successors(node)) | {node}
         names = [n for n in names if n in below]
-    else:
-        base_inv = np.eye(4)
     for nname in names:
         transform, gname = graph[nname]
         geom = loaded.geometry[gname]

@@ -2,7 +2,7 @@
 
 Every renderer, the baker and the viewer consume these objects. Placement (translation,
 rotation, scale) never affects the light fields: a bundle depends only on ``ObjectDesc``'s
-mesh/primitive and albedo (see ``ObjectDesc.material_key``).
+mesh/primitive and albedo (see ``ObjectMesh.content_hash`` in mesh.py).
 """
 
 from __future__ import annotations

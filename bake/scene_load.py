@@ -15,9 +15,9 @@ Extensions to SCENE.md (all optional, nothing in the contract changes meaning):
   from any install.
 - ``mesh = "truck.glb#Wheels"``: one node of a multi-node file (see ``gltf_import``); only the
   file part must exist, and for glTF files the node must exist.
-- Spot cones: ``0 <= inner_cone_deg < outer_cone_deg <= 90`` (inner 0 is glTF's default; equal
-  cones would divide by zero in the falloff of SCENE.md §2). Spot keys on a point light are
-  refused (they would be silently ignored otherwise).
+- Spot cones: ``0 <= inner_cone_deg <= outer_cone_deg <= 90``, outer > 0 (inner 0 is glTF's
+  default; equal cones are a hard edge: renderers must guard the division in SCENE.md §2's
+  falloff). Spot keys on a point light are refused (they would be silently ignored).
 - Primitive ``sphere.subdivisions`` is an integer in 1..7, default 3 (filled in on load).
 - A light's ``rotation`` key turns its file ``direction`` (see ``animation.scene_at``).
 - Two keys of one target at the same time setting the same property are refused (ambiguous).
@@ -109,9 +109,7 @@ class _Checker:
             raise self.fail(key, f"expected a table, got {_type_name(value)}")
         for k in value:
             if k not in allowed:
-                raise self.fail(
-                    _join(key, k), f"unknown key; expected one of {', '.join(sorted(allowed))}"
-                )
+                raise self.fail(_join(key, k), f"unknown key; expected one of {', '.join(sorted(allowed))}")
         for k in required:
             if k not in value:
                 raise self.fail(_join(key, k), "missing; this key is required")
@@ -255,9 +253,7 @@ class _Checker:
             raise self.fail(_join(key, "type"), f"missing; expected one of {', '.join(_PRIMITIVES)}")
         ptype = self.string(value["type"], _join(key, "type"))
         if ptype not in _PRIMITIVES:
-            raise self.fail(
-                _join(key, "type"), f"expected one of {', '.join(_PRIMITIVES)}, got {ptype!r}"
-            )
+            raise self.fail(_join(key, "type"), f"expected one of {', '.join(_PRIMITIVES)}, got {ptype!r}")
         spec = _PRIMITIVES[ptype]
         self.table(value, key, {"type", *spec}, tuple(k for k, (_, req) in spec.items() if req))
         params: dict[str, object] = {}
@@ -468,9 +464,7 @@ def _bake(ck: _Checker, raw: Any, key: str) -> BakeSettings:
 
 
 def _light(ck: _Checker, raw: dict, key: str) -> Light:
-    lt = ck.table(
-        raw, key, _LIGHT_KEYS | _SPOT_KEYS, ("name", "type", "position", "color", "intensity")
-    )
+    lt = ck.table(raw, key, _LIGHT_KEYS | _SPOT_KEYS, ("name", "type", "position", "color", "intensity"))
     light = Light(name=ck.name(lt["name"], f"{key}.name"))
     light.type = ck.string(lt["type"], f"{key}.type")
     if light.type not in ("point", "spot"):
@@ -483,9 +477,7 @@ def _light(ck: _Checker, raw: dict, key: str) -> Light:
     if light.type == "point":
         spot_keys = sorted(_SPOT_KEYS & lt.keys())
         if spot_keys:
-            raise ck.fail(
-                f"{key}.{spot_keys[0]}", 'expected only on a spot light (this light is "point")'
-            )
+            raise ck.fail(f"{key}.{spot_keys[0]}", 'expected only on a spot light (this light is "point")')
         return light
     if "direction" not in lt:
         raise ck.fail(f"{key}.direction", "missing; a spot light needs a direction [x, y, z]")
@@ -495,14 +487,12 @@ def _light(ck: _Checker, raw: dict, key: str) -> Light:
     if "outer_cone_deg" in lt:
         light.outer_cone_deg = ck.number(lt["outer_cone_deg"], f"{key}.outer_cone_deg")
     if not 0 < light.outer_cone_deg <= 90:
-        raise ck.fail(
-            f"{key}.outer_cone_deg", f"expected degrees in (0, 90], got {light.outer_cone_deg}"
-        )
-    if not 0 <= light.inner_cone_deg < light.outer_cone_deg:
+        raise ck.fail(f"{key}.outer_cone_deg", f"expected degrees in (0, 90], got {light.outer_cone_deg}")
+    if not 0 <= light.inner_cone_deg <= light.outer_cone_deg:
         raise ck.fail(
             f"{key}.inner_cone_deg",
-            f"expected degrees in [0, outer_cone_deg = {light.outer_cone_deg}): the inner cone "
-            f"must be narrower than the outer, got {light.inner_cone_deg}",
+            f"expected degrees in [0, outer_cone_deg = {light.outer_cone_deg}]: the inner cone "
+            f"must not be wider than the outer, got {light.inner_cone_deg}",
         )
     return light
 
@@ -513,9 +503,7 @@ def _animation_key(
     a = ck.table(raw, key, _ANIM_KEYS, ("target", "time"))
     target = ck.string(a["target"], f"{key}.target")
     if target not in names:
-        raise ck.fail(
-            f"{key}.target", f"expected the name of an object or light, got {target!r} (no such)"
-        )
+        raise ck.fail(f"{key}.target", f"expected the name of an object or light, got {target!r} (no such)")
     time = ck.non_negative(a["time"], f"{key}.time")
     k = AnimationKey(target=target, time=time)
     if not any(p in a for p in _ANIM_PROPS):
@@ -527,9 +515,7 @@ def _animation_key(
     is_light = target in light_names
     for prop in ("color", "intensity"):
         if prop in a and not is_light:
-            raise ck.fail(
-                f"{key}.{prop}", f"expected only on a light target ({target!r} is an object)"
-            )
+            raise ck.fail(f"{key}.{prop}", f"expected only on a light target ({target!r} is an object)")
     if "color" in a:
         k.color = ck.color(a["color"], f"{key}.color")
     if "intensity" in a:
@@ -686,13 +672,19 @@ def save_scene(
     dest = Path(path).expanduser().resolve()
     text = scene_to_toml(scene, dest, assets_dir=assets_dir, header=header)
     tomllib.loads(text)  # never write a file we could not read back
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    except OSError as e:
+        raise SceneError(str(dest), "(file)", f"expected a writable folder ({e.strerror})") from None
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, dest)
+    except OSError as e:
+        Path(tmp).unlink(missing_ok=True)
+        raise SceneError(str(dest), "(file)", f"expected a writable file path ({e.strerror})") from None
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

@@ -40,6 +40,23 @@ struct Surface {
     int k;           // slab of the eye ray
 };
 
+// Depth-corrected lookup (the Lumigraph's): every camera-plane sample re-aimed at the point
+// of ray r at depth a, instead of reusing r's (s, t). Returns (coverage of the samples that see
+// that point, their mean depth); st/g receive each corner's focal-plane point and fetch.
+vec2 reaim(SlabRecord sr, SlabRay r, Corner c[4], int n_uv, int n_st, float a, float tol,
+           out vec2 st[4], out vec4 g[4]) {
+    vec3 q = lf_point(r, a);
+    float cov = 0.0, depth = 0.0;
+    for (int i = 0; i < 4; ++i) {
+        st[i] = q.yz - lf_camera_slope(c[i].iuv, n_uv) * q.x;
+        g[i] = lf_geometry(sr, c[i].iuv, st[i], r, n_st);
+        float w = c[i].w * g[i].x * step(abs(g[i].y - a), tol);
+        cov += w;
+        depth += w * g[i].y;
+    }
+    return vec2(cov, cov > 0.0 ? depth / cov : a);
+}
+
 // Eye ray -> surface (steps 2-3). False when the fields hold no surface along this ray.
 bool eye_lookup(ObjectRecord ob, vec3 o_obj, vec3 d_obj, out Surface s) {
     int k = slab_of(d_obj);
@@ -51,54 +68,52 @@ bool eye_lookup(ObjectRecord ob, vec3 o_obj, vec3 d_obj, out Surface s) {
     int n_uv = ob.slab_rec45.z, n_st = ob.slab_rec45.w;
     Corner c[4];
     lf_corners(r.slope, n_uv, c);
-
-    // Plain quadrilinear lookup: coverage and the hit-weighted depth.
-    float cov = 0.0, depth = 0.0;
+    vec2 st[4];
     vec4 g[4];
+    float depth;
+#if DEPTH_CORRECTION
+    // Candidate depths from the camera-plane samples at the query's own (s, t): the nearest
+    // and the farthest surface any of them sees. A candidate is accepted when the samples
+    // re-aimed at the query ray's point at that depth agree (coverage >= 1/2), so a thin
+    // face far from the focal plane is found even when no single sample sees it at (s, t),
+    // and a point in mid-air (a silhouette) is rejected.
+    float near_a = 1e30, far_a = -1e30;
     for (int i = 0; i < 4; ++i) {
+        vec4 g0 = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
+        if (g0.x > 0.25) {
+            near_a = min(near_a, g0.y);
+            far_a = max(far_a, g0.y);
+        }
+    }
+    if (near_a > 1e29) return false;
+    float texel = 2.0 * max(r.window.x, r.window.y) / float(n_st);
+    float tol = 4.0 * texel;
+    vec2 res = reaim(sr, r, c, n_uv, n_st, near_a, tol, st, g);
+    if (res.x < COVERAGE_HIT && far_a > near_a + tol)
+        res = reaim(sr, r, c, n_uv, n_st, far_a, tol, st, g);
+    if (res.x < COVERAGE_HIT) return false;
+    depth = res.y;
+    for (int i = 0; i < 4; ++i) c[i].w *= step(abs(g[i].y - depth), tol);
+#else
+    // The paper: plain quadrilinear lookup, coverage and the hit-weighted depth.
+    float cov = 0.0;
+    depth = 0.0;
+    for (int i = 0; i < 4; ++i) {
+        st[i] = r.st;
         g[i] = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
         cov += c[i].w * g[i].x;
         depth += c[i].w * g[i].x * g[i].y;
     }
     if (cov < COVERAGE_HIT) return false;
     depth /= cov;
-    if (depth < r.o.x) return false;   // the first surface of the line lies behind the camera
-
-    vec2 st[4];
-    float wsum = 0.0;
-    for (int i = 0; i < 4; ++i) st[i] = r.st;
-#if DEPTH_CORRECTION
-    // Lumigraph depth correction: aim each camera-plane sample at P instead of reusing the
-    // query's (s, t); keep only the samples that see P (visibility-aware blending).
-    vec3 p = lf_point(r, depth);
-    float texel = 2.0 * max(r.window.x, r.window.y) / float(n_st);
-    float tol = 3.0 * texel;
-    float d2 = 0.0;
-    vec4 gc[4];
-    for (int i = 0; i < 4; ++i) {
-        vec2 sl = lf_camera_slope(c[i].iuv, n_uv);
-        vec2 sti = p.yz - sl * p.x;
-        gc[i] = lf_geometry(sr, c[i].iuv, sti, r, n_st);
-        float w = c[i].w * gc[i].x * step(abs(gc[i].y - p.x), tol);
-        wsum += w;
-        d2 += w * gc[i].y;
-        st[i] = sti;
-    }
-    if (wsum > 1e-3) {
-        depth = d2 / wsum;
-        for (int i = 0; i < 4; ++i) {
-            g[i] = gc[i];
-            c[i].w *= step(abs(gc[i].y - p.x), tol);
-        }
-    } else {
-        for (int i = 0; i < 4; ++i) st[i] = r.st;
-    }
 #endif
+    if (depth < r.o.x) return false;   // the first surface of the line lies behind the camera
     vec3 albedo = vec3(0.0);
     vec3 normal = vec3(0.0);
-    wsum = 0.0;
+    float wsum = 0.0;
     for (int i = 0; i < 4; ++i) {
         float w = c[i].w * g[i].x;
+        if (w <= 0.0) continue;
         vec4 a = lf_ambient(sr, c[i].iuv, st[i], r, n_st);
         albedo += w * a.rgb;
         normal += w * lf_normal_decode(g[i].zw);
@@ -134,44 +149,46 @@ float light_lookup(ObjectRecord ob, vec3 l_obj, vec3 p_obj, bool self_object, fl
     float bias = u_bias_scale * texel * (self_object ? (1.0 + min(tan_theta, 8.0)) : 1.0);
     Corner c[4];
     lf_corners(r.slope, n_uv, c);
+    float occluded = 0.0;
+#if DEPTH_CORRECTION
+    // Depth-corrected: the nearest surface that any camera-plane sample sees at the light
+    // ray's (s, t) is the candidate occluder Q; re-aim every sample at Q on the light ray.
+    float cand = 1e30;
+    for (int i = 0; i < 4; ++i) {
+        vec4 g0 = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
+        if (g0.x > 0.25 && g0.y > a_light) cand = min(cand, g0.y);
+    }
+    if (cand > 1e29) return 1.0;    // nothing along this line
+    float tol = 3.0 * texel + bias;
+    vec2 st[4];
+    vec4 g[4];
+    vec2 res = reaim(sr, r, c, n_uv, n_st, cand, tol, st, g);
+    float a_hit = res.y;
+    if (want_diffuse && res.x > 1e-3) {
+        float dsum = 0.0;
+        for (int i = 0; i < 4; ++i) {
+            float agree = c[i].w * g[i].x * step(abs(g[i].y - cand), tol);
+            if (agree > 0.0) dsum += agree * lf_ambient(sr, c[i].iuv, st[i], r, n_st).a / g[i].x;
+        }
+        diffuse = dsum / res.x;
+    }
+#if SOFT_SHADOWS
+    for (int i = 0; i < 4; ++i)        // percentage-closer over the re-aimed corners
+        occluded += c[i].w * step(COVERAGE_HIT, g[i].x) * step(g[i].y, pl.x - bias) * step(a_light + bias, g[i].y);
+#else
+    occluded = step(COVERAGE_HIT, res.x) * step(a_hit, pl.x - bias) * step(a_light + bias, a_hit);
+#endif
+#else
     // The paper's lookup: depth of the first surface along the light ray, interpolated.
     float cov = 0.0, a_hit = 0.0, dsum = 0.0;
     for (int i = 0; i < 4; ++i) {
         vec4 g = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
         cov += c[i].w * g.x;
         a_hit += c[i].w * g.x * g.y;
-#if !DEPTH_CORRECTION
         if (want_diffuse) dsum += c[i].w * lf_ambient(sr, c[i].iuv, r.st, r, n_st).a;
-#endif
     }
     if (cov < 0.05) return 1.0;     // nothing along this line
     a_hit /= cov;
-    float occluded = 0.0;
-#if DEPTH_CORRECTION
-    // Depth-corrected: re-aim every camera-plane sample at Q, the first surface found on the
-    // light ray, so that each sample looks at the same point instead of a parallel ray.
-    vec3 q = lf_point(r, a_hit);
-    float tol = 3.0 * texel + bias;
-    float wsum = 0.0, a_ref = 0.0, occ_soft = 0.0, cov_ref = 0.0;
-    for (int i = 0; i < 4; ++i) {
-        vec2 sl = lf_camera_slope(c[i].iuv, n_uv);
-        vec2 sti = q.yz - sl * q.x;
-        vec4 g = lf_geometry(sr, c[i].iuv, sti, r, n_st);
-        float agree = g.x * step(abs(g.y - q.x), tol);
-        wsum += c[i].w * agree;
-        a_ref += c[i].w * agree * g.y;
-        cov_ref += c[i].w * g.x;
-        occ_soft += c[i].w * step(COVERAGE_HIT, g.x) * step(g.y, pl.x - bias) * step(a_light + bias, g.y);
-        if (want_diffuse) dsum += c[i].w * agree * lf_ambient(sr, c[i].iuv, sti, r, n_st).a / max(g.x, 1e-4);
-    }
-    if (want_diffuse) diffuse = wsum > 1e-3 ? dsum / wsum : 0.0;
-    if (wsum > 1e-3) a_hit = a_ref / wsum;
-#if SOFT_SHADOWS
-    occluded = occ_soft;                       // percentage-closer over the corners
-#else
-    occluded = step(COVERAGE_HIT, cov_ref) * step(a_hit, pl.x - bias) * step(a_light + bias, a_hit);
-#endif
-#else
     if (want_diffuse) diffuse = dsum / cov;
     float dm = 2.0 / float(n_uv - 1);
     // Plain interpolation across camera-plane samples errs by about (slope step) x distance

@@ -180,8 +180,7 @@ INVALID = [
     ("range-neg", [_set("lights.0.range", -2.0)], "lights[0].range", ">= 0"),
     ("ambient-neg", [_set("ambient.intensity", -0.1)], "ambient.intensity", ">= 0"),
     ("anim-intensity-neg", [_set("animation.2.intensity", -1.0)], "animation[2].intensity", ">= 0"),
-    ("cone-wider", [_set("lights.1.inner_cone_deg", 35.0)], "lights[1].inner_cone_deg", "narrower"),
-    ("cone-equal", [_set("lights.1.inner_cone_deg", 30.0)], "lights[1].inner_cone_deg", "narrower"),
+    ("cone-wider", [_set("lights.1.inner_cone_deg", 35.0)], "lights[1].inner_cone_deg", "not be wider"),
     ("cone-neg", [_set("lights.1.inner_cone_deg", -1.0)], "lights[1].inner_cone_deg", "[0,"),
     ("cone-big", [_set("lights.1.outer_cone_deg", 95.0)], "lights[1].outer_cone_deg", "(0, 90]"),
     ("cone-zero", [_set("lights.1.outer_cone_deg", 0.0)], "lights[1].outer_cone_deg", "(0, 90]"),
@@ -273,7 +272,7 @@ def test_missing_file(tmp_path: Path) -> None:
 
 def test_toml_syntax_error_names_line(scene_dir: Path) -> None:
     p = scene_dir / "bad.toml"
-    p.write_text('background = [0.0, 0.0, 0.0]\n[camera]\nposition = = [1]\n')
+    p.write_text("background = [0.0, 0.0, 0.0]\n[camera]\nposition = = [1]\n")
     with pytest.raises(SceneError) as info:
         load_scene(p)
     print(info.value)
@@ -308,6 +307,7 @@ def test_accepted_variants(scene_dir: Path) -> None:
     )
     d["objects"].append({"name": "sub", "mesh": "sub/../mesh.ply"})
     d["lights"][1]["inner_cone_deg"] = 0.0  # glTF's default inner cone
+    d["lights"].append(dict(d["lights"][1], name="hard", inner_cone_deg=25.0, outer_cone_deg=25.0))
     d["lights"][0]["range"] = 0.0
     del d["animation"]
     s = load_scene(write(scene_dir, d))
@@ -405,6 +405,17 @@ def test_save_is_atomic_on_failure(scene_dir: Path) -> None:
     assert sorted(p.name for p in scene_dir.iterdir()) == ["keep.toml", "mesh.ply", "scene.toml"]
 
 
+def test_save_to_bad_place(scene_dir: Path) -> None:
+    s = load_scene(write(scene_dir, BASE))
+    with pytest.raises(SceneError) as info:
+        save_scene(s, scene_dir / "no" / "such" / "dir.toml")
+    print(info.value)
+    (scene_dir / "adir").mkdir()
+    with pytest.raises(SceneError):
+        save_scene(s, scene_dir / "adir")
+    assert not [p for p in scene_dir.iterdir() if p.name.endswith(".tmp")]
+
+
 def test_save_assets_prefix(scene_dir: Path) -> None:
     assets = scene_dir / "assets"
     assets.mkdir()
@@ -497,7 +508,9 @@ def test_demo_figure_holds_together(demo) -> None:
                 anchor = top - (torso if limb.name.startswith("arm") else pelvis)
                 rest.setdefault(limb.name, anchor)
                 worst_anchor = max(worst_anchor, np.linalg.norm(anchor - rest[limb.name]))
-    print(f"worst elbow/knee gap {worst_joint * 1000:.3f} mm, shoulder/hip drift {worst_anchor * 1000:.3f} mm")
+    print(
+        f"worst elbow/knee gap {worst_joint * 1000:.3f} mm, shoulder/hip drift {worst_anchor * 1000:.3f} mm"
+    )
     assert worst_joint < 2e-3
     assert worst_anchor < 2e-3
 

@@ -280,6 +280,7 @@ class RasterRenderer:
         visible = [p for p in placed if _sphere_visible(planes, p.center, p.radius)]
         stats.objects_drawn = len(visible)
 
+        previous_fbo = ctx.fbo  # bound again at the end: the caller's binding survives a frame
         try:
             self._use(fbo, width, height, depth_mask=True)
             bg = [float(c) for c in scene.background]
@@ -320,6 +321,8 @@ class RasterRenderer:
             fbo.depth_mask = True
             ctx.disable(moderngl.BLEND)
             ctx.depth_func = "<"  # moderngl cannot read it back; "<" is its default
+            if previous_fbo is not None and previous_fbo is not fbo:
+                previous_fbo.use()
         self.stats = stats
 
     @staticmethod
