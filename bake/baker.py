@@ -59,6 +59,7 @@ __all__ = [
     "ProgressFn",
     "bake_object",
     "bake_scene",
+    "dilate_albedo",
     "linear_to_srgb",
     "quantize_fields",
     "resolve_supersamples",
@@ -229,10 +230,14 @@ def _layout(n_tiles: int, tile_px: int, limits, budget: int) -> _Layout:
 class _GpuPart:
     """One mesh part on the GPU: interleaved vertices, indices, base-colour texture."""
 
-    def __init__(self, ctx: moderngl.Context, program: moderngl.Program, part: MeshPart) -> None:
+    def __init__(
+        self, ctx: moderngl.Context, program: moderngl.Program, part: MeshPart, center: np.ndarray
+    ) -> None:
         n = len(part.positions)
         data = np.empty((n, _FLOATS_PER_VERTEX), dtype=np.float32)
-        data[:, 0:3] = part.positions
+        # Relative to the box centre, in float64: the shader then never subtracts two large
+        # float32 numbers (it gets c = 0).
+        data[:, 0:3] = part.positions.astype(np.float64) - center
         data[:, 3:6] = part.normals
         data[:, 6:8] = 0.0 if part.uvs is None else part.uvs
         data[:, 8:11] = part.colors
@@ -285,8 +290,13 @@ class _Targets:
 
     def release(self) -> None:
         for obj in (
-            self.out_fbo, self.out_albedo, self.out_geometry,
-            self.fbo, self.albedo, self.geometry, self.depth,
+            self.out_fbo,
+            self.out_albedo,
+            self.out_geometry,
+            self.fbo,
+            self.albedo,
+            self.geometry,
+            self.depth,
         ):
             obj.release()
 
@@ -361,13 +371,13 @@ def bake_object(
     try:
         program = cache.program(vertex="bake.vert", fragment="bake.frag")
         resolve = cache.program(vertex="fullscreen_triangle.vert", fragment="bake_resolve.frag")
-        parts = [_GpuPart(ctx, program, p) for p in mesh.parts if len(p.faces)]
+        parts = [_GpuPart(ctx, program, p, center) for p in mesh.parts if len(p.faces)]
         targets = _Targets(ctx, layout, ss)
         resolve_vao = ctx.vertex_array(resolve, [])
         resolve["u_albedo"].value = 0
         resolve["u_geometry"].value = 1
         resolve["u_ss"].value = ss
-        program["u_center"].value = tuple(float(x) for x in center)
+        program["u_center"].value = (0.0, 0.0, 0.0)  # vertices are uploaded relative to it
         program["u_half"].value = tuple(float(x) for x in half)
         program["u_n_uv"].value = n_uv
         program["u_columns"].value = layout.columns
@@ -481,14 +491,19 @@ class _ProgressBar:
         self.stream.flush()
 
 
-def _summary(rows: list[tuple[str, int, int, float]]) -> str:
+def _summary(rows: list[tuple[str, int, int, float, str | None]]) -> str:
+    """Table of (object, rays, raw bytes, bake seconds, baked-with); totals count each bake once."""
     head = f"{'object':<20} {'rays':>12} {'raw bytes':>14} {'bake s':>8}"
     lines = [head, "-" * len(head)]
-    for name, rays, nbytes, secs in rows:
-        lines.append(f"{name:<20} {rays:>12,} {nbytes:>14,} {secs:>8.2f}")
-    total = (sum(r[1] for r in rows), sum(r[2] for r in rows), sum(r[3] for r in rows))
+    for name, rays, nbytes, secs, shared in rows:
+        when = f"{secs:>8.2f}" if shared is None else f"  shares {shared}"
+        lines.append(f"{name:<20} {rays:>12,} {nbytes:>14,} {when}")
+    unique = [r for r in rows if r[4] is None]
     lines.append("-" * len(head))
-    lines.append(f"{'total':<20} {total[0]:>12,} {total[1]:>14,} {total[2]:>8.2f}")
+    lines.append(
+        f"{'total (baked once)':<20} {sum(r[1] for r in unique):>12,} "
+        f"{sum(r[2] for r in unique):>14,} {sum(r[3] for r in unique):>8.2f}"
+    )
     return "\n".join(lines)
 
 
@@ -525,17 +540,21 @@ def bake_scene(
     bar = _ProgressBar(sys.stderr) if progress else None
     done: dict[tuple, ObjectFields] = {}
     out: dict[str, ObjectFields] = {}
-    rows: list[tuple[str, int, int, float]] = []
+    rows: list[tuple[str, int, int, float, str | None]] = []
     for obj in chosen:
         mesh = load_object_mesh(obj)
         n_uv = obj.bake.uv if uv is None else uv
         n_st = obj.bake.st if st is None else st
         slab_ids = tuple(sorted({_slab_index(k) for k in obj.bake.slabs}))
         key = (mesh.content_hash, n_uv, n_st, slab_ids, ss)
-        if key in done:
-            out[obj.name] = dataclasses.replace(done[key], name=obj.name, bake_seconds=0.0)
+        shared = done[key].name if key in done else None
+        if shared is not None:
+            first = done[key]  # same arrays, own dict: editing one object's slabs spares the other
+            out[obj.name] = dataclasses.replace(
+                first, name=obj.name, slabs=dict(first.slabs), bake_seconds=0.0
+            )
             if bar is not None:
-                bar.note(f"bake {obj.name}: same mesh and settings as {done[key].name}, shared")
+                bar.note(f"bake {obj.name}: same mesh and settings as {shared}, shared")
         else:
             if bar is not None:
                 bar.start(obj.name)
@@ -544,7 +563,7 @@ def bake_scene(
             )
             done[key] = out[obj.name] = fields
         f = out[obj.name]
-        rows.append((obj.name, f.ray_count, f.raw_bytes, f.bake_seconds))
+        rows.append((obj.name, f.ray_count, f.raw_bytes, f.bake_seconds, shared))
     if bar is not None:
         bar.note(_summary(rows))
     return out

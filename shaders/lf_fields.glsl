@@ -83,6 +83,14 @@ vec4 lf_geometry(SlabRecord sr, ivec2 iuv, vec2 st, SlabRay r, int n_st) {
     return vec4(c, slab_depth_a(g.x / c * 2.0 - 1.0, r.half_l.x), g.zw / c);
 }
 
+// Union coverage at a focal-plane point: the largest coverage over every camera-plane sample
+// (the slab's union tile). Zero means every corner lookup at st would find nothing.
+float lf_union(SlabRecord sr, vec2 st, SlabRay r, int n_uv, int n_st) {
+    vec2 tex = clamp(st_texel(st, r.window, n_st) + 0.5, vec2(0.5), vec2(float(n_st) - 0.5));
+    vec2 xy = vec2(sr.union_place.yz) + tex;
+    return textureLod(u_geometry, vec3(xy * u_atlas_inv, float(sr.union_place.x)), 0.0).y;
+}
+
 vec4 lf_ambient(SlabRecord sr, ivec2 iuv, vec2 st, SlabRay r, int n_st) {
     return textureLod(u_ambient, lf_atlas_coord(sr, iuv, st, r.window, n_st), 0.0);
 }
@@ -106,4 +114,23 @@ vec2 lf_box_interval(ObjectRecord ob, vec3 o, vec3 d) {
     vec3 hi = (ob.center_scale.xyz + ob.half_extent.xyz - o) * inv;
     vec3 tmin = min(lo, hi), tmax = max(lo, hi);
     return vec2(max(max(tmin.x, tmin.y), tmin.z), min(min(tmax.x, tmax.y), tmax.z));
+}
+
+const float COVERAGE_HIT = 0.5;
+
+// Depth-corrected lookup (the Lumigraph's): every camera-plane sample re-aimed at the point
+// of ray r at depth a, instead of reusing r's (s, t). Returns (coverage of the samples that see
+// that point, their mean depth); st/g receive each corner's focal-plane point and fetch.
+vec2 reaim(SlabRecord sr, SlabRay r, Corner c[4], int n_uv, int n_st, float a, float tol,
+           out vec2 st[4], out vec4 g[4]) {
+    vec3 q = lf_point(r, a);
+    float cov = 0.0, depth = 0.0;
+    for (int i = 0; i < 4; ++i) {
+        st[i] = q.yz - lf_camera_slope(c[i].iuv, n_uv) * q.x;
+        g[i] = lf_geometry(sr, c[i].iuv, st[i], r, n_st);
+        float w = c[i].w * g[i].x * step(abs(g[i].y - a), tol);
+        cov += w;
+        depth += w * g[i].y;
+    }
+    return vec2(cov, cov > 0.0 ? depth / cov : a);
 }

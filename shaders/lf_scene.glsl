@@ -12,6 +12,7 @@ struct ObjectRecord {
 
 struct SlabRecord {
     ivec4 place;         // atlas layer, texel x0, texel y0, unused
+    ivec4 union_place;   // union tile layer, texel x0, texel y0, unused
 };
 
 struct LightRecord {

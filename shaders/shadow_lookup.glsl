@@ -12,6 +12,7 @@
 uniform sampler2D u_shadow_atlas;  // DEPTH_COMPONENT24, compare mode off, texelFetch only
 uniform int u_shadow_faces;        // 6: cube around a point (or wide spot); 1: spot frustum
 uniform int u_shadow_size;         // S, texels per tile side
+uniform int u_face_mask;           // bit f set: face f was drawn this frame (else nothing to hit)
 uniform vec3 u_face_right[6];
 uniform vec3 u_face_up[6];
 uniform vec3 u_face_fwd[6];
@@ -50,6 +51,9 @@ float shadow_depth_to_z(float depth) {
 // that plane depth may move from the receiver's depth (grazing planes), bias_z is subtracted.
 float shadow_tap(vec3 probe, vec3 receiver, vec3 ng, float bias_z, float plane_limit) {
     int f = shadow_face(probe);
+    if ((u_face_mask & (1 << f)) == 0) {
+        return 1.0;  // no caster in this face's frustum (its tile was not even cleared)
+    }
     vec3 right = u_face_right[f];
     vec3 up = u_face_up[f];
     vec3 fwd = u_face_fwd[f];

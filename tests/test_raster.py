@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import moderngl
 import numpy as np
 import pytest
 
@@ -156,16 +155,14 @@ def test_sphere_over_plane_matches_truth(ctx, raster, shaders, meshes, truth) ->
 
     a = agreement(img)
     print(f"shadow pixels {int(shadow.sum())}, agreement {a:.3f}, lit floor level {lit_level:.3f}")
-    assert p > 40.0 and f < 0.003 and a > 0.97
+    assert p > 45.0 and f < 0.001 and a > 0.98
 
     # The thresholds catch a missing or disabled shadow map.
     broken = [
         ("no shadows", RasterRenderer(ctx, shadows=False, shaders=shaders, meshes=meshes)),
         (
             "bias 1e5 texels",
-            RasterRenderer(
-                ctx, shadow_bias=ShadowBias(constant=1e5), shaders=shaders, meshes=meshes
-            ),
+            RasterRenderer(ctx, shadow_bias=ShadowBias(constant=1e5), shaders=shaders, meshes=meshes),
         ),
     ]
     for name, renderer in broken:
@@ -176,7 +173,7 @@ def test_sphere_over_plane_matches_truth(ctx, raster, shaders, meshes, truth) ->
         pb, fb = _figures(name, ref, bad)
         ab = agreement(bad)
         print(f"{name}: shadow agreement {ab:.3f}")
-        assert not (pb > 40.0 and fb < 0.003 and ab > 0.97)
+        assert not (pb > 45.0 and fb < 0.001 and ab > 0.98)
         assert ab < 0.2
 
 
@@ -194,14 +191,14 @@ def test_shadow_resolution_and_pcf(ctx, shaders, meshes, truth) -> None:  # noqa
             r.release()
         results[(size, pcf)] = _figures(f"shadow_size {size}, pcf {pcf}", ref, img)
     assert results[(2048, 0)][1] <= results[(256, 0)][1]
-    assert results[(256, 0)][0] > 35.0
-    assert results[(1024, 1)][0] > 38.0
+    assert results[(256, 0)][0] > 38.0
+    assert results[(1024, 1)][0] > 45.0
     assert ctx.error == "GL_NO_ERROR"
 
 
 @pytest.mark.parametrize(
     ("outer", "aim"),
-    [(25.0, (0.0, 0.0, 0.0)), (60.0, (-1.5, 0.0, -1.0))],
+    [(25.0, (0.4, 0.0, -0.3)), (60.0, (-1.5, 0.0, -1.0))],
     ids=["narrow-frustum", "wide-cube"],
 )
 def test_spot_cone_matches_truth(ctx, raster, truth, outer: float, aim) -> None:  # noqa: ANN001
@@ -222,10 +219,11 @@ def test_spot_cone_matches_truth(ctx, raster, truth, outer: float, aim) -> None:
     p, f = _figures(f"spot outer {outer}", ref, img)
     # One frustum for the narrow cone; the cube without the faces the wide cone cannot reach.
     assert faces == 1 if outer < 44 else 1 < faces < 6
-    assert p > 38.0 and f < 0.004
+    assert p > 45.0 and f < 0.001
     # Without the spot factor the image is far off: the thresholds see the cone.
     point = _ball_scene(position=pos, intensity=8.0)
     pp, fp = _figures("same light as a point", ref, raster.render(point, W, H))
+    assert not (pp > 45.0 and fp < 0.001)
     assert pp < 30.0 and fp > 0.02
     assert ctx.error == "GL_NO_ERROR"
 
@@ -236,7 +234,7 @@ def test_range_window_matches_truth(ctx, raster, truth) -> None:  # noqa: ANN001
     p, f = _figures("range 2.5", ref, raster.render(scene, W, H))
     unlimited = _ball_scene(position=(0.8, 1.6, 0.8), intensity=3.0)
     pu, fu = _figures("same light, unlimited", ref, raster.render(unlimited, W, H))
-    assert p > 40.0 and f < 0.003
+    assert p > 45.0 and f < 0.001
     assert pu < 30.0
     assert ctx.error == "GL_NO_ERROR"
 
@@ -261,7 +259,58 @@ def test_light_inside_closed_room(ctx, raster, truth) -> None:  # noqa: ANN001
     ref = truth.render(scene, W, H)
     img = raster.render(scene, W, H)
     p, f = _figures("light inside a room", ref, img)
-    assert p > 38.0 and f < 0.004
+    assert p > 40.0 and f < 0.003
+    assert ctx.error == "GL_NO_ERROR"
+
+
+def test_every_cube_face(ctx, raster, truth) -> None:  # noqa: ANN001
+    """An off-axis caster in each of the six cube faces, each seen on its own wall.
+
+    A face mapped to the wrong tile, or with its right/up flipped, moves or mirrors the shadow
+    on that wall only; one camera per wall sees each face's shadow.
+    """
+    axes = np.eye(3)
+    objects = [ObjectDesc("room", primitive=Primitive("box", {"extents": [6, 6, 6]}))]
+    views = []
+    for k in range(6):
+        axis = axes[k // 2] * (1 - 2 * (k % 2))
+        side_a, side_b = axes[(k // 2 + 1) % 3], axes[(k // 2 + 2) % 3]
+        center = 1.2 * axis + 0.35 * side_a + 0.15 * side_b
+        objects.append(
+            ObjectDesc(
+                f"caster{k}",
+                primitive=Primitive("sphere", {"radius": 0.3}),
+                translation=tuple(float(c) for c in center),
+            )
+        )
+        eye = -0.9 * side_a - 0.6 * side_b
+        up = (0.0, 0.0, 1.0) if k // 2 == 1 else (0.0, 1.0, 0.0)
+        camera = Camera(
+            position=tuple(float(c) for c in eye),
+            target=tuple(float(c) for c in eye + axis),
+            up=up,
+            fov_y_deg=80.0,
+        )
+        views.append(camera)
+    scene = Scene(
+        ambient=Ambient(intensity=0.05),
+        objects=objects,
+        lights=[Light("center", position=(0.0, 0.0, 0.0), intensity=4.0)],
+    )
+    for k, camera in enumerate(views):
+        scene.camera = camera
+        buffers = truth.render_buffers(scene, 64, 64, outputs=("color", "shadow", "object"))
+        ref = buffers["color"]
+        wall_shadow = (buffers["shadow"][0] == 0) & (buffers["object"] == 0)
+        img = raster.render(scene, 64, 64)
+        agree = float((np.abs(img - ref)[wall_shadow].max(axis=1) < 0.02).mean())
+        p = psnr(ref, img)
+        print(
+            f"face {k}: shadow pixels on the wall {int(wall_shadow.sum())}, "
+            f"agreement {agree:.3f}, PSNR {p:.1f} dB"
+        )
+        assert wall_shadow.sum() > 40, "the caster's shadow must be in view"
+        assert agree > 0.95 and p > 35.0
     assert ctx.error == "GL_NO_ERROR"
 
 
@@ -289,11 +338,13 @@ def test_sixteen_lights_finite_and_gl_clean(gl_clean, raster, truth, rng) -> Non
     img = raster.render(scene, W, H)
     assert np.isfinite(img).all() and img.min() >= 0.0
     stats = raster.raster_stats()
-    print(f"16 lights: {stats.lights_drawn} drawn, {stats.shadow_faces} shadow faces, "
-          f"{stats.frame_seconds:.3f} s")
+    print(
+        f"16 lights: {stats.lights_drawn} drawn, {stats.shadow_faces} shadow faces, "
+        f"{stats.frame_seconds:.3f} s"
+    )
     p, f = _figures("16 lights", ref, img)
     assert stats.lights_drawn >= 14
-    assert p > 36.0 and f < 0.006
+    assert p > 45.0 and f < 0.005
 
 
 def test_duck_texture(ctx, raster, shaders, truth, assets_dir) -> None:  # noqa: ANN001
@@ -315,7 +366,7 @@ def test_duck_texture(ctx, raster, shaders, truth, assets_dir) -> None:  # noqa:
     ref = truth.render(scene, W, H)
     img = raster.render(scene, W, H)
     p, f = _figures("Duck", ref, img)
-    assert p > 38.0 and f < 0.005
+    assert p > 40.0 and f < 0.004
 
     # The same renderer with the texture unbound: the shared white texture instead.
     cache = GpuMeshCache(ctx)
@@ -331,7 +382,7 @@ def test_duck_texture(ctx, raster, shaders, truth, assets_dir) -> None:  # noqa:
     finally:
         untextured.release()
         cache.release()
-    assert not (pu > 38.0 and fu < 0.005)
+    assert not (pu > 40.0 and fu < 0.004)
     assert ctx.error == "GL_NO_ERROR"
 
 
@@ -342,9 +393,7 @@ def test_row_zero_is_top(raster, truth) -> None:  # noqa: ANN001
         camera=Camera(position=(0.0, 0.0, 4.0), target=(0.0, 0.0, 0.0)),
         ambient=Ambient(intensity=1.0),
         objects=[
-            ObjectDesc(
-                "ball", primitive=Primitive("sphere", {"radius": 0.4}), translation=(0.0, 0.8, 0.0)
-            )
+            ObjectDesc("ball", primitive=Primitive("sphere", {"radius": 0.4}), translation=(0.0, 0.8, 0.0))
         ],
     )
     img = raster.render(scene, W, H)

@@ -37,10 +37,15 @@ class SlabPlace:
     x0: int
     y0: int
     side: int
+    """Side of the slab's atlas (N_uv * N_st)."""
+    union_layer: int
+    union_x0: int
+    union_y0: int
+    """Place of the slab's union tile (N_st x N_st, see ``_gpu_slab_images``)."""
 
 
-def _gpu_slab_images(sf: SlabFields, uv: int, st: int) -> tuple[np.ndarray, np.ndarray]:
-    """(ambient RGBA8, geometry RGBA16) atlas images of one slab, in the GPU layout."""
+def _gpu_slab_images(sf: SlabFields, uv: int, st: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ambient RGBA8, geometry RGBA16, union RGBA16) images of one slab, in the GPU layout."""
     amb = np.asarray(sf.ambient)
     geo = np.asarray(sf.geometry)
     cov = amb[..., 3].astype(np.float32) / 255.0
@@ -64,21 +69,27 @@ def _gpu_slab_images(sf: SlabFields, uv: int, st: int) -> tuple[np.ndarray, np.n
         # [iu, iv, js, jt, c] -> image row y = iv * st + jt, column x = iu * st + js
         return np.ascontiguousarray(a.transpose(1, 3, 0, 2, 4).reshape(uv * st, uv * st, 4))
 
-    return atlas(out_a), atlas(out_g)
+    # Union tile: the largest coverage over all camera-plane samples at each focal texel. A
+    # light ray whose 2x2 focal footprint is empty in the union misses the object in every
+    # sample, so one fetch there replaces the four corner fetches of a miss (most of the
+    # other-object shadow tests).
+    union = np.zeros((st, st, 4), dtype=np.uint16)
+    union[..., 1] = out_g[..., 1].max(axis=(0, 1)).T  # row jt, column js
+    return atlas(out_a), atlas(out_g), union
 
 
-def _shelf_pack(sides: list[int], layer_size: int) -> list[tuple[int, int, int]]:
-    """(layer, x0, y0) for squares of the given sides, packed in order into square layers."""
+def _shelf_pack(rects: list[tuple[int, int]], layer_size: int) -> list[tuple[int, int, int]]:
+    """(layer, x0, y0) for rectangles (w, h), packed in order into square layers."""
     places: list[tuple[int, int, int]] = []
     layer, shelf_y, shelf_h, x = 0, 0, 0, 0
-    for side in sides:
-        if x + side > layer_size:  # next shelf
+    for w, h in rects:
+        if x + w > layer_size:  # next shelf
             shelf_y, x, shelf_h = shelf_y + shelf_h, 0, 0
-        if shelf_y + side > layer_size:  # next layer
+        if shelf_y + h > layer_size:  # next layer
             layer, shelf_y, x, shelf_h = layer + 1, 0, 0, 0
         places.append((layer, x, shelf_y))
-        x += side
-        shelf_h = max(shelf_h, side)
+        x += w
+        shelf_h = max(shelf_h, h)
     return places
 
 
@@ -94,31 +105,30 @@ class FieldAtlas:
         unique: dict[int, ObjectFields] = {}
         for f in fields.values():
             unique.setdefault(id(f), f)
-        items: list[tuple[int, int, int]] = []  # (side, id, slab)
+        items: list[tuple[int, int, int]] = []  # (side, id, slab); union tiles have slab + 6
         for fid, f in unique.items():
             side = f.uv * f.st
             if side > limits.max_texture_size:
                 raise GLLimitError(
                     f"object {f.name!r}: a slab atlas of {f.uv}x{f.st} = {side} texels per side exceeds "
-                    f"GL_MAX_TEXTURE_SIZE {limits.max_texture_size} of {limits.renderer}; bake with smaller --uv/--st"
+                    f"GL_MAX_TEXTURE_SIZE {limits.max_texture_size} of {limits.renderer}; "
+                    "bake with smaller --uv/--st"
                 )
             items += [(side, fid, k) for k in sorted(f.slabs)]
+            items += [(f.st, fid, k + 6) for k in sorted(f.slabs)]
         items.sort(key=lambda it: -it[0])
         max_side = max((it[0] for it in items), default=1)
         layer_size = min(limits.max_texture_size, max(max_side, 2048))
-        places = _shelf_pack([it[0] for it in items], layer_size)
+        places = _shelf_pack([(it[0], it[0]) for it in items], layer_size)
         layers = (max(p[0] for p in places) + 1) if places else 1
         if layers > limits.max_array_layers:
             raise GLLimitError(
                 f"the bundle needs {layers} texture-array layers of {layer_size}² but "
                 f"GL_MAX_ARRAY_TEXTURE_LAYERS is {limits.max_array_layers} on {limits.renderer}"
             )
-        # Only as tall as the last layer needs (a shelf packer fills layers top-down).
-        height = (
-            layer_size
-            if layers > 1
-            else max((p[2] + it[0] for p, it in zip(places, items, strict=True)), default=1)
-        )
+        # One layer only needs to be as tall as what the shelf packer filled.
+        used = max((p[2] + it[0] for p, it in zip(places, items, strict=True)), default=1)
+        height = layer_size if layers > 1 else used
         self.layer_size = layer_size
         self.size = (layer_size, height, layers)
         self.ambient = ctx.texture_array(self.size, 4, dtype="f1")
@@ -126,18 +136,22 @@ class FieldAtlas:
         for tex in (self.ambient, self.geometry):
             tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
             tex.repeat_x = tex.repeat_y = False
+        at = {(fid, k): p for (_, fid, k), p in zip(items, places, strict=True)}
         self.places: dict[tuple[int, int], SlabPlace] = {}
         self.bytes_by_object: dict[str, int] = {}
-        for (side, fid, k), (layer, x0, y0) in zip(items, places, strict=True):
-            f = unique[fid]
-            amb, geo = _gpu_slab_images(f.slabs[k], f.uv, f.st)
-            vp = (x0, y0, layer, side, side, 1)
-            self.ambient.write(amb.tobytes(), viewport=vp)
-            self.geometry.write(geo.tobytes(), viewport=vp)
-            self.places[(fid, k)] = SlabPlace(layer, x0, y0, side)
+        for fid, f in unique.items():
+            side = f.uv * f.st
+            for k in sorted(f.slabs):
+                amb, geo, union = _gpu_slab_images(f.slabs[k], f.uv, f.st)
+                layer, x0, y0 = at[(fid, k)]
+                self.ambient.write(amb.tobytes(), viewport=(x0, y0, layer, side, side, 1))
+                self.geometry.write(geo.tobytes(), viewport=(x0, y0, layer, side, side, 1))
+                ul, ux, uy = at[(fid, k + 6)]
+                self.geometry.write(union.tobytes(), viewport=(ux, uy, ul, f.st, f.st, 1))
+                self.places[(fid, k)] = SlabPlace(layer, x0, y0, side, ul, ux, uy)
         for name, f in fields.items():
             self.bytes_by_object[name] = sum(
-                self.places[(id(f), k)].side ** 2 * BYTES_PER_TEXEL for k in f.slabs
+                (self.places[(id(f), k)].side ** 2 + f.st**2) * BYTES_PER_TEXEL for k in f.slabs
             )
         self._ids = {name: id(f) for name, f in fields.items()}
 

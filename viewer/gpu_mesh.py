@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import moderngl
 import numpy as np
 
-from lightslab.bake.mesh import ObjectMesh, load_object_mesh
+from lightslab.bake.mesh import MeshPart, ObjectMesh, load_object_mesh
 from lightslab.bake.scene import ObjectDesc
 
 __all__ = ["ATTRIBUTES", "GpuMesh", "GpuMeshCache", "GpuPart", "object_key"]
@@ -113,7 +113,7 @@ class GpuMesh:
             self.release()
             raise
 
-    def _upload(self, part, mipmaps: bool) -> GpuPart:  # noqa: ANN001 (MeshPart)
+    def _upload(self, part: MeshPart, mipmaps: bool) -> GpuPart:
         n = len(part.positions)
         data = np.empty((n, _STRIDE_FLOATS), dtype=np.float32)
         data[:, 0:3] = part.positions

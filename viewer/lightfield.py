@@ -24,11 +24,21 @@ from lightslab.bake.scene import Scene
 from .field_atlas import FieldAtlas
 from .gl import bind_default_framebuffer
 from .shaders import ShaderCache
+from .shadow_volumes import shadow_volume
 
 MAX_OBJECTS = 64
 MAX_LIGHTS = 16
 
-DEBUG_MODES = {None: 0, "ambient": 1, "diffuse": 2, "shadow": 3, "depth": 4, "slab": 5, "normal": 6}
+DEBUG_MODES = {
+    None: 0,
+    "ambient": 1,
+    "diffuse": 2,
+    "shadow": 3,
+    "depth": 4,
+    "slab": 5,
+    "normal": 6,
+    "cost": 7,
+}
 """Debug outputs: albedo only, direct light only, one light's shadow mask, distance, slab index, normal."""
 
 _OBJECT_DTYPE = np.dtype(
@@ -106,11 +116,16 @@ class LightFieldRenderer:
         self.shaders = ShaderCache(ctx)
         self._vbo = ctx.buffer(_cube().tobytes())
         self._ubo_objects = ctx.buffer(reserve=MAX_OBJECTS * _OBJECT_DTYPE.itemsize)
-        self._ubo_slabs = ctx.buffer(reserve=MAX_OBJECTS * 6 * 16)
+        self._ubo_slabs = ctx.buffer(reserve=MAX_OBJECTS * 6 * 32)
         self._ubo_lights = ctx.buffer(reserve=MAX_LIGHTS * _LIGHT_DTYPE.itemsize)
         self._vaos: dict[int, moderngl.VertexArray] = {}
         self._fbo: moderngl.Framebuffer | None = None
         self._fbo_size = (0, 0)
+        self._gbuf: moderngl.Framebuffer | None = None
+        self._gbuf_size = (0, 0)
+        self._vis: list[tuple[moderngl.Framebuffer, moderngl.Texture]] = []
+        self._vis_size = (0, 0)
+        self._tri_vbo: moderngl.Buffer | None = None
         self.last_stats: dict[str, float] = {}
         if scene is not None:
             self.check_scene(scene)
@@ -149,9 +164,9 @@ class LightFieldRenderer:
             "DEBUG_MODE": DEBUG_MODES[o.debug],
         }
 
-    def _upload_scene(self, scene: Scene) -> None:
+    def _upload_scene(self, scene: Scene) -> list[list[int]]:
         objs = np.zeros(MAX_OBJECTS, dtype=_OBJECT_DTYPE)
-        slabs = np.zeros((MAX_OBJECTS * 6, 4), dtype=np.int32)
+        slabs = np.zeros((MAX_OBJECTS * 6, 8), dtype=np.int32)
         world_spheres = []
         n_rec = 0
         for i, ob in enumerate(scene.objects):
@@ -165,7 +180,16 @@ class LightFieldRenderer:
             for k in range(6):
                 place = self.atlas.place(ob.name, k)
                 if place is not None:
-                    slabs[n_rec] = [place.layer, place.x0, place.y0, 0]
+                    slabs[n_rec] = [
+                        place.layer,
+                        place.x0,
+                        place.y0,
+                        0,
+                        place.union_layer,
+                        place.union_x0,
+                        place.union_y0,
+                        0,
+                    ]
                     rec[k] = n_rec
                     n_rec += 1
             objs[i]["slab_rec03"] = rec[:4]
@@ -184,6 +208,7 @@ class LightFieldRenderer:
         self._ubo_objects.write(objs.tobytes())
         self._ubo_slabs.write(slabs.tobytes())
         self._ubo_lights.write(lights.tobytes())
+        return [lights[i]["occluders"][:2].tolist() for i in range(len(scene.lights))]
 
     @staticmethod
     def _occluder_mask(light, spheres) -> list[int]:
@@ -207,70 +232,202 @@ class LightFieldRenderer:
                 hi |= 1 << (j - 32)
         return [lo, hi, 0, 0]
 
-    def _program(self, scene: Scene) -> moderngl.Program:
-        return self.shaders.program(
-            vertex="lightfield.vert", fragment="lightfield.frag", defines=self._defines(scene)
-        )
+    def _programs(self, scene: Scene) -> tuple[moderngl.Program, moderngl.Program, moderngl.Program]:
+        d = self._defines(scene)
+        gbuf = self.shaders.program(vertex="lightfield.vert", fragment="lf_gbuffer.frag", defines=d)
+        occl = self.shaders.program(vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines=d)
+        shade = self.shaders.program(vertex="fullscreen_triangle.vert", fragment="lf_shade.frag", defines=d)
+        return gbuf, occl, shade
 
-    # ------------------------------------------------------------------ drawing
-    def render_to(self, scene: Scene, fbo: moderngl.Framebuffer, width: int, height: int) -> None:
-        """Draw into ``fbo`` (already bound or not), clearing it to the background first."""
-        self.check_scene(scene)
-        prog = self._program(scene)
-        self._upload_scene(scene)
-        cam = scene.camera
-        view = look_at(cam.position, cam.target, cam.up)
-        proj = perspective(cam.fov_y_deg, width / height, cam.near, cam.far)
-        view_proj = proj @ view
-        prog["u_view_proj"].write(_gl_mat(view_proj).tobytes())
-        self._set(prog, "u_cam_pos", tuple(float(x) for x in cam.position))
-        amb = np.asarray(scene.ambient.color, dtype=np.float64) * scene.ambient.intensity
-        self._set(prog, "u_ambient_light", tuple(float(x) for x in amb))
-        self._set(prog, "u_num_objects", len(scene.objects))
-        self._set(prog, "u_bias_scale", float(self.options.bias_scale))
-        self._set(prog, "u_debug_light", int(self.options.debug_light))
-        self._set(
-            prog,
-            "u_depth_range",
-            float(np.linalg.norm(np.subtract(cam.position, cam.target)) * 2.0),
+    def _bind_blocks(self, prog: moderngl.Program) -> None:
+        blocks = (
+            ("ObjectBlock", self._ubo_objects),
+            ("SlabBlock", self._ubo_slabs),
+            ("LightBlock", self._ubo_lights),
         )
-        w, h, _ = self.atlas.size
-        self._set(prog, "u_atlas_inv", (1.0 / w, 1.0 / h))
-        self._set(prog, "u_ambient", 0)
-        self._set(prog, "u_geometry", 1)
-        for name, binding, buf in (
-            ("ObjectBlock", 0, self._ubo_objects),
-            ("SlabBlock", 1, self._ubo_slabs),
-            ("LightBlock", 2, self._ubo_lights),
-        ):
+        for binding, (name, buf) in enumerate(blocks):
             if name in prog:
                 prog[name].binding = binding
             buf.bind_to_uniform_block(binding)
+
+    # ------------------------------------------------------------------ drawing
+    def render_to(self, scene: Scene, fbo: moderngl.Framebuffer, width: int, height: int) -> None:
+        """Draw into ``fbo`` (clearing it to the background): G-buffer pass, then lighting pass."""
+        self.check_scene(scene)
+        gprog, oprog, sprog = self._programs(scene)
+        masks = self._upload_scene(scene)
+        cam = scene.camera
+        view = look_at(cam.position, cam.target, cam.up)
+        proj = perspective(cam.fov_y_deg, width / height, cam.near, cam.far)
+        view_proj = _gl_mat(proj @ view).tobytes()
+        cam_pos = tuple(float(x) for x in cam.position)
+        w, h, _ = self.atlas.size
+        defines = self._defines(scene)
+        for prog in (gprog, oprog, sprog):
+            self._bind_blocks(prog)
+            self._set(prog, "u_cam_pos", cam_pos)
+            self._set(prog, "u_num_objects", len(scene.objects))
+            self._set(prog, "u_atlas_inv", (1.0 / w, 1.0 / h))
+            self._set(prog, "u_ambient", 0)
+            self._set(prog, "u_geometry", 1)
+        gprog["u_view_proj"].write(view_proj)
+        self._set(oprog, "u_view_proj", view_proj, write=True)
+        self._set(oprog, "u_bias_scale", float(self.options.bias_scale))
+        self._set(oprog, "u_gposition", 2)
+        amb = np.asarray(scene.ambient.color, dtype=np.float64) * scene.ambient.intensity
+        self._set(sprog, "u_ambient_light", tuple(float(x) for x in amb))
+        self._set(sprog, "u_background", tuple(float(x) for x in scene.background))
+        self._set(sprog, "u_bias_scale", float(self.options.bias_scale))
+        self._set(sprog, "u_debug_light", int(self.options.debug_light))
+        self._set(sprog, "u_depth_range", float(np.linalg.norm(np.subtract(cam.position, cam.target)) * 2.0))
+        self._set(sprog, "u_gposition", 2)
+        self._set(sprog, "u_gnormal", 3)
+        self._set(sprog, "u_galbedo", 4)
         self.atlas.ambient.use(0)
         self.atlas.geometry.use(1)
-        vao = self._vaos.get(prog.glo)
-        if vao is None:
-            vao = self.ctx.vertex_array(prog, [(self._vbo, "3f", "in_corner")])
-            self._vaos[prog.glo] = vao
-        fbo.use()
+
+        # Pass 1: proxy boxes -> nearest surface per pixel.
+        gbuf = self._gbuffer(width, height)
+        gbuf.use()
         self.ctx.viewport = (0, 0, width, height)
-        bg = scene.background
-        fbo.clear(float(bg[0]), float(bg[1]), float(bg[2]), 1.0, depth=1.0)
+        gbuf.clear(0.0, 0.0, 0.0, -1.0, depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
         self.ctx.disable(moderngl.BLEND)
         self.ctx.front_face = "ccw"
         self.ctx.cull_face = "front"  # back faces: one fragment per pixel, even from inside a box
-        vao.render(moderngl.TRIANGLES, instances=len(scene.objects))
-        self.ctx.disable(moderngl.CULL_FACE)
+        self._vao(gprog, [(self._vbo, "3f", "in_corner")]).render(
+            moderngl.TRIANGLES, instances=len(scene.objects)
+        )
+        self.ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)
+
+        for unit, tex in zip((2, 3, 4), gbuf.color_attachments, strict=True):
+            tex.use(unit)
+
+        # Pass 2: shadows between objects, only where a (light, occluder) shadow volume covers.
+        if defines["SHADOWS"] == 2 and scene.lights:
+            self._occlusion_pass(scene, oprog, masks, view @ np.eye(4), cam.near, width, height)
+            for i, (vfbo, _) in enumerate(self._vis):
+                vfbo.color_attachments[0].use(5 + i)
+                self._set(sprog, f"u_vis{i}", 5 + i)
+
+        # Pass 3: lighting of the kept surfaces, once per pixel.
+        fbo.use()
+        self.ctx.viewport = (0, 0, width, height)
+        self._vao(sprog, []).render(moderngl.TRIANGLES, vertices=3)
+
+    def _vao(self, prog: moderngl.Program, content: list) -> moderngl.VertexArray:
+        vao = self._vaos.get(prog.glo)
+        if vao is None:
+            vao = self.ctx.vertex_array(prog, content)
+            self._vaos[prog.glo] = vao
+        return vao
+
+    def _gbuffer(self, width: int, height: int) -> moderngl.Framebuffer:
+        if self._gbuf is None or self._gbuf_size != (width, height):
+            self._release_fbo("_gbuf")
+            targets = [
+                self.ctx.texture((width, height), 4, dtype="f4"),  # world P, object index
+                self.ctx.texture((width, height), 4, dtype="f2"),  # normal, slab
+                self.ctx.texture((width, height), 4, dtype="f2"),  # albedo
+            ]
+            for t in targets:
+                t.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            self._gbuf = self.ctx.framebuffer(targets, self.ctx.depth_texture((width, height)))
+            self._gbuf_size = (width, height)
+        return self._gbuf
+
+    def _occlusion_pass(self, scene: Scene, prog, masks, view, near, width, height) -> None:
+        n_targets = (len(scene.lights) + 3) // 4
+        self._visibility_targets(n_targets, width, height)
+        for vfbo, _ in self._vis:
+            vfbo.color_mask = (True, True, True, True)
+            vfbo.clear(1.0, 1.0, 1.0, 1.0)
+        corners = [self._world_box(ob) for ob in scene.objects]
+        self.ctx.enable(moderngl.BLEND | moderngl.CULL_FACE)
+        self.ctx.blend_equation = moderngl.MIN
+        self.ctx.blend_func = moderngl.ONE, moderngl.ONE
+        self.ctx.cull_face = "back"
+        cam = np.asarray(scene.camera.position, dtype=np.float64)
+        drawn = fullscreen = 0
+        for li, lt in enumerate(scene.lights):
+            vfbo = self._vis[li // 4][0]
+            vfbo.color_mask = tuple(c == li % 4 for c in range(4))  # moderngl applies it at use()
+            vfbo.use()
+            self.ctx.viewport = (0, 0, width, height)
+            pos = np.asarray(lt.position, dtype=np.float64)
+            reach = max(float(np.max(np.linalg.norm(c - pos, axis=1))) for c in corners) * 1.01
+            self._set(prog, "u_light", li)
+            for j in range(len(scene.objects)):
+                if not (masks[li][j // 32] >> (j % 32)) & 1:
+                    continue
+                tris = shadow_volume(corners[j], pos, reach, cam, view, near)
+                self._set(prog, "u_occluder", j)
+                if tris is None:
+                    self._set(prog, "u_fullscreen", 1)
+                    data = np.array([[-1, -1, 0], [3, -1, 0], [-1, 3, 0]], dtype=np.float32)
+                    fullscreen += 1
+                else:
+                    self._set(prog, "u_fullscreen", 0)
+                    data = tris.astype(np.float32)
+                self._draw_world_triangles(prog, data)
+                drawn += 1
+        self.ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
+        self.ctx.blend_equation = moderngl.FUNC_ADD
+        self.last_stats.update(shadow_volumes=drawn, fullscreen_volumes=fullscreen)
+
+    def _draw_world_triangles(self, prog: moderngl.Program, data: np.ndarray) -> None:
+        nbytes = data.nbytes
+        if self._tri_vbo is None or self._tri_vbo.size < nbytes:
+            if self._tri_vbo is not None:
+                self._tri_vbo.release()
+                for key in [k for k in self._vaos if k == ("tri", prog.glo)]:
+                    self._vaos.pop(key).release()
+            self._tri_vbo = self.ctx.buffer(reserve=max(nbytes, 64 * 1024))
+            self._vaos.pop(("tri", prog.glo), None)
+        self._tri_vbo.write(data.tobytes())
+        key = ("tri", prog.glo)
+        vao = self._vaos.get(key)
+        if vao is None:
+            vao = self.ctx.vertex_array(prog, [(self._tri_vbo, "3f", "in_position")])
+            self._vaos[key] = vao
+        vao.render(moderngl.TRIANGLES, vertices=len(data))
+
+    def _visibility_targets(self, n: int, width: int, height: int) -> None:
+        if len(self._vis) >= n and self._vis_size == (width, height):
+            return
+        self._release_visibility()
+        for _ in range(max(n, 1)):
+            tex = self.ctx.texture((width, height), 4, dtype="f1")
+            tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            self._vis.append((self.ctx.framebuffer([tex]), tex))
+        self._vis_size = (width, height)
+
+    def _release_visibility(self) -> None:
+        if self._vis:
+            bind_default_framebuffer(self.ctx)
+        for vfbo, tex in self._vis:
+            vfbo.release()
+            tex.release()
+        self._vis = []
+
+    def _world_box(self, ob) -> np.ndarray:
+        f = self.fields[ob.name]
+        signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
+        local = f.box_center + signs * f.box_half
+        m = ob.model_matrix()
+        return local @ m[:3, :3].T + m[:3, 3]
 
     @staticmethod
-    def _set(prog: moderngl.Program, name: str, value: object) -> None:
+    def _set(prog: moderngl.Program, name: str, value: object, write: bool = False) -> None:
         if name in prog:
-            prog[name].value = value
+            if write:
+                prog[name].write(value)
+            else:
+                prog[name].value = value
 
     def _target(self, width: int, height: int) -> moderngl.Framebuffer:
         if self._fbo is None or self._fbo_size != (width, height):
-            self._release_target()
+            self._release_fbo("_fbo")
             color = self.ctx.texture((width, height), 4, dtype="f4")
             depth = self.ctx.depth_texture((width, height))
             self._fbo = self.ctx.framebuffer([color], depth)
@@ -284,16 +441,17 @@ class LightFieldRenderer:
         data = np.frombuffer(fbo.read(components=3, dtype="f4"), dtype=np.float32)
         return np.ascontiguousarray(data.reshape(height, width, 3)[::-1])
 
-    def _release_target(self) -> None:
-        if self._fbo is None:
+    def _release_fbo(self, attr: str) -> None:
+        fbo = getattr(self, attr)
+        if fbo is None:
             return
         # Unbind first: creating a framebuffer later restores the bound one, and a deleted
         # binding would raise GL_INVALID_OPERATION there.
         bind_default_framebuffer(self.ctx)
-        for a in (*self._fbo.color_attachments, self._fbo.depth_attachment):
+        for a in (*fbo.color_attachments, fbo.depth_attachment):
             a.release()
-        self._fbo.release()
-        self._fbo = None
+        fbo.release()
+        setattr(self, attr, None)
 
     def gpu_bytes_per_object(self) -> dict[str, int]:
         return dict(self.atlas.bytes_by_object)
@@ -302,7 +460,12 @@ class LightFieldRenderer:
         for vao in self._vaos.values():
             vao.release()
         self._vaos.clear()
-        self._release_target()
+        self._release_fbo("_fbo")
+        self._release_fbo("_gbuf")
+        self._release_visibility()
+        if self._tri_vbo is not None:
+            self._tri_vbo.release()
+            self._tri_vbo = None
         for b in (self._vbo, self._ubo_objects, self._ubo_slabs, self._ubo_lights):
             b.release()
         self.shaders.release()

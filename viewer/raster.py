@@ -28,6 +28,10 @@ normal and the light). Receivers are compared at the depth where their tangent p
 the texel centre's ray (receiver-plane depth), which removes most acne on flat surfaces
 without the large slope bias that would detach shadows from their casters.
 
+Known limit of the additive passes: two different surfaces at bit-identical depth in one pixel
+(coplanar overlapping faces, duplicated triangles) are both lit, where a single pass would
+show one; such geometry z-fights in any rasteriser.
+
 Culling: objects outside the camera frustum are skipped in camera passes, objects outside a
 light's range or spot cone in its pass, and per shadow face the objects outside its frustum.
 Textures are sampled as the exact renderer does (bilinear, repeat, no mipmaps by default).
@@ -43,7 +47,7 @@ import numpy as np
 
 from lightslab.bake.errors import GLLimitError, LightslabError
 from lightslab.bake.geometry import gl_bytes, look_at, normalize, perspective
-from lightslab.bake.scene import Light, Scene
+from lightslab.bake.scene import Light, ObjectDesc, Scene
 
 from .gl import gl_limits, gpu_timer
 from .gpu_mesh import GpuMesh, GpuMeshCache
@@ -71,7 +75,13 @@ _NEAR_FLOOR = 1e-3  # near >= far * this when a light stands inside an object's 
 
 @dataclass(frozen=True)
 class ShadowBias:
-    """Shadow-map bias in shadow texels at the receiver (scale-free; see the module doc)."""
+    """Shadow-map bias in shadow texels at the receiver (scale-free; see the module doc).
+
+    Defaults from a sweep against the exact renderer (ball, box under grazing light, quadknot,
+    bunny, spot, Duck; maps of 256, 1024 and 4096): with receiver-plane depth, any normal
+    offset cost 1-3 dB (it detaches contact shadows), no bias at all costs 15-20 dB (acne),
+    and constant/slope between 0.25 and 1 are within 0.5 dB of each other.
+    """
 
     constant: float = 0.5
     """Depth bias, texels."""
@@ -105,6 +115,7 @@ class RasterStats:
     gpu_seconds: float | None = None
     """GL timer-query time of the last timed frame, when ``time_queries`` is on."""
     per_light_faces: list[int] = field(default_factory=list)
+    """Shadow faces rendered per light, in ``scene.lights`` order (0: light skipped)."""
 
 
 @dataclass
@@ -300,6 +311,7 @@ class RasterRenderer:
             for light in scene.lights:
                 radiance = np.asarray(light.color, dtype=np.float64) * light.intensity
                 if not np.any(radiance > 0):
+                    stats.per_light_faces.append(0)
                     continue
                 lit = [p for p in placed if self._reaches(light, p)]
                 receivers = [p for p in lit if any(p is v for v in visible)]
@@ -331,13 +343,13 @@ class RasterRenderer:
         fbo.use()
         fbo.viewport = (0, 0, width, height)
 
-    def _place(self, obj) -> _Placed:  # noqa: ANN001 (ObjectDesc)
+    def _place(self, obj: ObjectDesc) -> _Placed:
         mesh = self.meshes.for_object(obj)
         model = obj.model_matrix()
         center, radius = mesh.world_sphere(model)
         return _Placed(mesh, model, center, radius, mesh.world_bounds(model))
 
-    def _draw_objects(self, program: moderngl.Program, objs: list[_Placed], stats) -> None:  # noqa: ANN001
+    def _draw_objects(self, program: moderngl.Program, objs: list[_Placed], stats: RasterStats) -> None:
         textured = program.get("u_albedo_texture", None) is not None
         for p in objs:
             program["u_model"].write(gl_bytes(p.model))
@@ -349,7 +361,7 @@ class RasterRenderer:
                 stats.triangles += part.triangle_count
 
     @staticmethod
-    def _set(program: moderngl.Program, name: str, value) -> None:  # noqa: ANN001
+    def _set(program: moderngl.Program, name: str, value: object) -> None:
         """Set a uniform the GLSL compiler may have removed (unused under some defines)."""
         member = program.get(name, None)
         if member is not None:
@@ -371,7 +383,14 @@ class RasterRenderer:
                 return False
         return True
 
-    def _set_light(self, program, light: Light, radiance, eye, shadow_uniforms: dict) -> None:  # noqa: ANN001
+    def _set_light(
+        self,
+        program: moderngl.Program,
+        light: Light,
+        radiance: np.ndarray,
+        eye: tuple[float, float, float],
+        shadow_uniforms: dict,
+    ) -> None:
         s = self._set
         s(program, "u_camera_position", tuple(float(c) for c in eye))
         s(program, "u_light.position", tuple(float(c) for c in light.position))
@@ -432,8 +451,6 @@ class RasterRenderer:
         fbo = self._atlas_fbo
         fbo.depth_mask = True
         fbo.use()
-        fbo.viewport = (0, 0, 3 * size, 2 * size)
-        fbo.clear(depth=1.0)
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
         ctx.depth_func = "<"
@@ -444,19 +461,22 @@ class RasterRenderer:
         fwd = np.zeros((6, 3))
         spot_dir = normalize(np.asarray(light.direction, dtype=np.float64))
         drawn = 0
+        mask = 0
         for f, (forward, hint) in enumerate(faces):
             view = look_at(lpos, lpos + forward, hint)
             right[f], up[f], fwd[f] = view[0, :3], view[1, :3], -view[2, :3]
             if light.type == "spot" and not single:
                 reach = light.outer_cone_deg + _FACE_HALF_DIAGONAL_DEG + _SPOT_MARGIN_DEG
                 if _angle_deg(forward, spot_dir) > reach:
-                    continue  # the cone cannot see this face: it stays cleared (lit, S = 0)
+                    continue  # the cone cannot reach this face (masked off: lit, S = 0)
             face_vp = proj @ view
             planes = _frustum_planes(face_vp)
             inside = [p for p in casters if _sphere_visible(planes, p.center, p.radius)]
             if not inside:
                 continue
-            fbo.viewport = ((f % 3) * size, (f // 3) * size, size, size)
+            tile = ((f % 3) * size, (f // 3) * size, size, size)
+            fbo.viewport = tile
+            fbo.clear(depth=1.0, viewport=tile)  # only faces drawn: the others are masked off
             program["u_face_view_proj"].write(gl_bytes(face_vp))
             for p in inside:
                 program["u_model"].write(gl_bytes(p.model))
@@ -465,6 +485,7 @@ class RasterRenderer:
                     stats.draw_calls += 1
                     stats.shadow_triangles += part.triangle_count
             drawn += 1
+            mask |= 1 << f
         stats.shadow_faces += drawn
         stats.per_light_faces.append(drawn)
         # Depth quantum of a 24-bit perspective depth at distance z along the face axis:
@@ -472,6 +493,7 @@ class RasterRenderer:
         quantum = 2.0 * (far - near) / (far * near) * 2.0**-_DEPTH_BITS
         return {
             "u_shadow_faces": 1 if single else 6,
+            "u_face_mask": mask,
             "u_shadow_size": size,
             "u_face_right": right,
             "u_face_up": up,
@@ -490,8 +512,7 @@ class RasterRenderer:
         limit = min(self.limits.max_texture_size, self.limits.max_renderbuffer_size)
         if width > limit or height > limit:
             raise GLLimitError(
-                f"image size {width}x{height}: over the render-target limit {limit} of "
-                f"{self.limits.renderer}"
+                f"image size {width}x{height}: over the render-target limit {limit} of {self.limits.renderer}"
             )
         if self._target is None or self._target_size != (width, height):
             self._release_target()

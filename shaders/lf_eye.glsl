@@ -1,0 +1,77 @@
+// Eye-ray lookup of the light-field renderer (ALGORITHM.md §5 steps 2-3).
+
+struct Surface {
+    vec3 p_obj;      // object space
+    vec3 albedo;     // linear
+    vec3 n_obj;      // unit, object space, toward the viewer
+    int k;           // slab of the eye ray
+};
+
+// Eye ray -> surface (steps 2-3). False when the fields hold no surface along this ray.
+bool eye_lookup(ObjectRecord ob, vec3 o_obj, vec3 d_obj, out Surface s) {
+    int k = slab_of(d_obj);
+    SlabRay r = lf_slab_ray(ob, k, o_obj, d_obj);
+    // A slab that was not baked shows nothing (documented fallback: the object is missing
+    // from those directions, never garbage).
+    if (r.rec < 0 || !lf_inside_window(r.st, r.window)) return false;
+    SlabRecord sr = slab_records[r.rec];
+    int n_uv = ob.slab_rec45.z, n_st = ob.slab_rec45.w;
+    Corner c[4];
+    lf_corners(r.slope, n_uv, c);
+    vec2 st[4];
+    vec4 g[4];
+    float depth;
+#if DEPTH_CORRECTION
+    // Candidate depths from the camera-plane samples at the query's own (s, t): the nearest
+    // and the farthest surface any of them sees. A candidate is accepted when the samples
+    // re-aimed at the query ray's point at that depth agree (coverage >= 1/2), so a thin
+    // face far from the focal plane is found even when no single sample sees it at (s, t),
+    // and a point in mid-air (a silhouette) is rejected.
+    float near_a = 1e30, far_a = -1e30;
+    for (int i = 0; i < 4; ++i) {
+        vec4 g0 = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
+        if (g0.x > 0.25) {
+            near_a = min(near_a, g0.y);
+            far_a = max(far_a, g0.y);
+        }
+    }
+    if (near_a > 1e29) return false;
+    float texel = 2.0 * max(r.window.x, r.window.y) / float(n_st);
+    float tol = 4.0 * texel;
+    vec2 res = reaim(sr, r, c, n_uv, n_st, near_a, tol, st, g);
+    if (res.x < COVERAGE_HIT && far_a > near_a + tol)
+        res = reaim(sr, r, c, n_uv, n_st, far_a, tol, st, g);
+    if (res.x < COVERAGE_HIT) return false;
+    depth = res.y;
+    for (int i = 0; i < 4; ++i) c[i].w *= step(abs(g[i].y - depth), tol);
+#else
+    // The paper: plain quadrilinear lookup, coverage and the hit-weighted depth.
+    float cov = 0.0;
+    depth = 0.0;
+    for (int i = 0; i < 4; ++i) {
+        st[i] = r.st;
+        g[i] = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
+        cov += c[i].w * g[i].x;
+        depth += c[i].w * g[i].x * g[i].y;
+    }
+    if (cov < COVERAGE_HIT) return false;
+    depth /= cov;
+#endif
+    if (depth < r.o.x) return false;   // the first surface of the line lies behind the camera
+    vec3 albedo = vec3(0.0);
+    vec3 normal = vec3(0.0);
+    float wsum = 0.0;
+    for (int i = 0; i < 4; ++i) {
+        float w = c[i].w * g[i].x;
+        if (w <= 0.0) continue;
+        vec4 a = lf_ambient(sr, c[i].iuv, st[i], r, n_st);
+        albedo += w * a.rgb;
+        normal += w * lf_normal_decode(g[i].zw);
+        wsum += w;
+    }
+    s.albedo = lf_srgb_decode(albedo / wsum);
+    s.p_obj = slab_object_offset(k, lf_point(r, depth)) + ob.center_scale.xyz;
+    s.n_obj = normalize(slab_object_dir(k, normal));
+    s.k = k;
+    return true;
+}

@@ -1,0 +1,40 @@
+#version 330 core
+// Light-field renderer, pass 1 (G-buffer): every pixel of an object's proxy box looks its eye
+// ray up in the object's fields (ALGORITHM.md §5 steps 1-3), finds the surface point P and
+// writes P's depth, so the z-buffer composites objects (it replaces the paper's per-frame
+// object sort). Only the nearest surface per pixel reaches the lighting pass, so shadows and
+// lights are paid once per pixel, not once per overlapping proxy box.
+//
+// Defines: MAX_OBJECTS, MAX_LIGHTS (uniform block sizes), DEPTH_CORRECTION (re-aim
+// camera-plane samples at P, the Lumigraph's correction, instead of plain quadrilinear).
+#include "lf_scene.glsl"
+#include "lf_fields.glsl"
+#include "lf_eye.glsl"
+
+flat in int v_obj;
+in vec3 v_world;
+
+uniform vec3 u_cam_pos;
+uniform mat4 u_view_proj;
+
+layout(location = 0) out vec4 g_position;   // world P, object index
+layout(location = 1) out vec4 g_normal;     // world normal toward the viewer, slab index
+layout(location = 2) out vec4 g_albedo;     // linear albedo
+
+void main() {
+    ObjectRecord ob = objects[v_obj];
+    vec3 dir_w = normalize(v_world - u_cam_pos);
+    vec3 o_obj = (ob.world_to_obj * vec4(u_cam_pos, 1.0)).xyz;
+    vec3 d_obj = normalize(mat3(ob.world_to_obj) * dir_w);
+    Surface s;
+    if (!eye_lookup(ob, o_obj, d_obj, s)) discard;
+    vec3 p_w = (ob.obj_to_world * vec4(s.p_obj, 1.0)).xyz;
+    vec4 clip = u_view_proj * vec4(p_w, 1.0);
+    if (clip.w <= 0.0) discard;
+    gl_FragDepth = clamp(clip.z / clip.w * 0.5 + 0.5, 0.0, 1.0);
+    vec3 n_w = normalize(mat3(ob.obj_to_world) * s.n_obj);
+    if (dot(n_w, dir_w) > 0.0) n_w = -n_w;   // two-sided: toward the viewer
+    g_position = vec4(p_w, float(v_obj));
+    g_normal = vec4(n_w, float(s.k));
+    g_albedo = vec4(s.albedo, 1.0);
+}

@@ -1,0 +1,88 @@
+// Light-ray lookups of the light-field renderer (ALGORITHM.md §5 steps 4-6): visibility through
+// an object's depth field and the paper's diffuse field along the light ray.
+
+uniform float u_bias_scale;     // multiplier of the slope-scaled shadow bias
+
+// Visibility of P from a light through object j's depth field (steps 5-6). Both points in
+// j's object space. With want_diffuse, also the paper's diffuse field D at P along the
+// light ray (only meaningful for the receiving object itself).
+float light_lookup(ObjectRecord ob, vec3 l_obj, vec3 p_obj, bool self_object, float tan_theta,
+                   bool want_diffuse, out float diffuse) {
+    diffuse = 0.0;
+    vec3 dir = p_obj - l_obj;
+    float len = length(dir);
+    if (len <= 0.0) return 1.0;
+    dir /= len;
+    int k = slab_of(dir);
+    SlabRay r = lf_slab_ray(ob, k, l_obj, dir);
+    if (r.rec < 0) return 1.0;      // not baked: casts no shadow (documented)
+    SlabRecord sr = slab_records[r.rec];
+    int n_uv = ob.slab_rec45.z, n_st = ob.slab_rec45.w;
+    vec3 pl = slab_local(k, p_obj, ob.center_scale.xyz);
+    float a_light = r.o.x;
+    float texel = 2.0 * max(r.window.x, r.window.y) / float(n_st);
+    // Slope-scaled bias: bilinear depth over a surface tilted by theta to the ray errs by
+    // about texel * tan(theta); other objects' surfaces only need the texel term.
+    float bias = u_bias_scale * texel * (self_object ? (1.0 + min(tan_theta, 8.0)) : 1.0);
+    Corner c[4];
+    lf_corners(r.slope, n_uv, c);
+    float occluded = 0.0;
+#if DEPTH_CORRECTION
+    // Depth-corrected: the nearest surface that any camera-plane sample sees at the light
+    // ray's (s, t) is the candidate occluder Q; re-aim every sample at Q on the light ray.
+    if (!self_object && lf_union(sr, r.st, r, n_uv, n_st) <= 0.0) return 1.0;
+    float cand = 1e30;
+    for (int i = 0; i < 4; ++i) {
+        vec4 g0 = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
+        if (g0.x > 0.25 && g0.y > a_light) cand = min(cand, g0.y);
+    }
+    if (cand > 1e29) return 1.0;    // nothing along this line
+    // The nearest surface any sample sees lies at P or beyond: lit, no need to re-aim
+    // (the paper's diffuse field still needs the re-aimed lookup).
+    if (!want_diffuse && cand >= pl.x - bias) return 1.0;
+    float tol = 3.0 * texel + bias;
+    vec2 st[4];
+    vec4 g[4];
+    vec2 res = reaim(sr, r, c, n_uv, n_st, cand, tol, st, g);
+    float a_hit = res.y;
+    if (want_diffuse && res.x > 1e-3) {
+        float dsum = 0.0;
+        for (int i = 0; i < 4; ++i) {
+            float agree = c[i].w * g[i].x * step(abs(g[i].y - cand), tol);
+            if (agree > 0.0) dsum += agree * lf_ambient(sr, c[i].iuv, st[i], r, n_st).a / g[i].x;
+        }
+        diffuse = dsum / res.x;
+    }
+#if SOFT_SHADOWS
+    for (int i = 0; i < 4; ++i)        // percentage-closer over the re-aimed corners
+        occluded += c[i].w * step(COVERAGE_HIT, g[i].x) * step(g[i].y, pl.x - bias) * step(a_light + bias, g[i].y);
+#else
+    occluded = step(COVERAGE_HIT, res.x) * step(a_hit, pl.x - bias) * step(a_light + bias, a_hit);
+#endif
+#else
+    // The paper's lookup: depth of the first surface along the light ray, interpolated.
+    float cov = 0.0, a_hit = 0.0, dsum = 0.0;
+    for (int i = 0; i < 4; ++i) {
+        vec4 g = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
+        cov += c[i].w * g.x;
+        a_hit += c[i].w * g.x * g.y;
+        if (want_diffuse) dsum += c[i].w * lf_ambient(sr, c[i].iuv, r.st, r, n_st).a;
+    }
+    if (cov < 0.05) return 1.0;     // nothing along this line
+    a_hit /= cov;
+    if (want_diffuse) diffuse = dsum / cov;
+    float dm = 2.0 / float(n_uv - 1);
+    // Plain interpolation across camera-plane samples errs by about (slope step) x distance
+    // from the focal plane: the paper's single comparison needs that in its bias too.
+    float b = bias + 0.5 * dm * abs(pl.x) * min(tan_theta, 8.0) * u_bias_scale;
+#if SOFT_SHADOWS
+    for (int i = 0; i < 4; ++i) {
+        vec4 g = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
+        occluded += c[i].w * step(COVERAGE_HIT, g.x) * step(g.y, pl.x - b) * step(a_light + b, g.y);
+    }
+#else
+    occluded = step(COVERAGE_HIT, cov) * step(a_hit, pl.x - b) * step(a_light + b, a_hit);
+#endif
+#endif
+    return 1.0 - occluded;
+}

@@ -1,0 +1,122 @@
+#version 330 core
+// Light-field renderer, pass 3 (lighting, one full-screen triangle): for the surface point P
+// each pixel kept in pass 1, sum the ambient term and every light (SCENE.md §2), with self
+// shadows looked up here and the shadows of other objects from pass 2 (ALGORITHM.md §5
+// steps 4-7).
+//
+// Defines: MAX_OBJECTS, MAX_LIGHTS, NUM_LIGHTS (loop bound), HAS_SPOT, SHADOWS (0 none, 1 self,
+// 2 self + other objects), DEPTH_CORRECTION, NORMAL_FIELD (diffuse from the normal field at P,
+// else the paper's diffuse field along the light ray), SOFT_SHADOWS (per-corner comparison),
+// DEBUG_MODE (0 shaded, 1 albedo, 2 direct light, 3 one light's shadow mask, 4 distance,
+// 5 slab, 6 normal).
+#include "lf_scene.glsl"
+#include "lf_fields.glsl"
+#include "lf_light.glsl"
+#include "shading.glsl"
+
+in vec2 v_uv;
+
+uniform sampler2D u_gposition;
+uniform sampler2D u_gnormal;
+uniform sampler2D u_galbedo;
+uniform vec3 u_cam_pos;
+uniform vec3 u_ambient_light;   // ambient color * intensity
+uniform vec3 u_background;
+uniform int u_debug_light;      // light whose shadow mask DEBUG_MODE 3 shows
+uniform float u_depth_range;    // DEBUG_MODE 4: world distance mapped to white
+#if SHADOWS == 2
+// Visibility of each light through the other objects, light l in channel l % 4 of u_vis[l / 4].
+uniform sampler2D u_vis0;
+uniform sampler2D u_vis1;
+uniform sampler2D u_vis2;
+uniform sampler2D u_vis3;
+
+float other_visibility(int l, ivec2 px) {
+    // GLSL 3.30 indexes sampler arrays only with constant expressions: pick by hand.
+    vec4 v = l < 4 ? texelFetch(u_vis0, px, 0)
+           : l < 8 ? texelFetch(u_vis1, px, 0)
+           : l < 12 ? texelFetch(u_vis2, px, 0) : texelFetch(u_vis3, px, 0);
+    return v[l % 4];
+}
+#endif
+
+layout(location = 0) out vec4 frag_color;
+
+vec3 slab_colour(int k) {
+    vec3 c[6] = vec3[6](vec3(1, 0.2, 0.2), vec3(0.5, 0, 0), vec3(0.2, 1, 0.2), vec3(0, 0.5, 0),
+                        vec3(0.3, 0.3, 1), vec3(0, 0, 0.5));
+    return c[k];
+}
+
+void main() {
+    ivec2 px = ivec2(gl_FragCoord.xy);
+    vec4 gp = texelFetch(u_gposition, px, 0);
+    if (gp.w < -0.5) {
+        frag_color = vec4(u_background, 1.0);
+        return;
+    }
+    int obj = int(gp.w + 0.5);
+    vec4 gn = texelFetch(u_gnormal, px, 0);
+    ObjectRecord ob = objects[obj];
+    vec3 p_w = gp.xyz;
+    vec3 n_w = normalize(gn.xyz);
+    vec3 albedo = texelFetch(u_galbedo, px, 0).rgb;
+    vec3 p_obj = (ob.world_to_obj * vec4(p_w, 1.0)).xyz;
+    vec3 ambient = albedo * u_ambient_light;
+    vec3 direct = vec3(0.0);
+    float mask = 1.0;
+    for (int l = 0; l < NUM_LIGHTS; ++l) {
+        LightRecord lt = lights[l];
+        vec3 to_l = lt.position_type.xyz - p_w;
+        float dist2 = dot(to_l, to_l);
+        float dist = sqrt(dist2);
+        vec3 w = to_l / max(dist, 1e-30);
+        float factor = range_window(dist, lt.radiance_range.w);
+#if HAS_SPOT
+        if (lt.position_type.w > 0.5)
+            factor *= spot_factor(lt.spot_dir_outer.xyz, w, lt.spot_inner.x, lt.spot_dir_outer.w);
+#endif
+        float ndotl = dot(n_w, w);
+        bool want_diffuse = NORMAL_FIELD == 0;
+        if (factor <= 0.0 || (NORMAL_FIELD == 1 && ndotl <= 0.0)) {
+            if (l == u_debug_light) mask = ndotl > 0.0 ? 1.0 : 0.0;
+            continue;
+        }
+        float cos_t = clamp(ndotl, 0.02, 1.0);
+        float tan_theta = sqrt(1.0 - cos_t * cos_t) / cos_t;
+        float vis = 1.0;
+        float paper_d = 0.0;
+        vec3 l_obj = (ob.world_to_obj * vec4(lt.position_type.xyz, 1.0)).xyz;
+#if SHADOWS >= 1 || NORMAL_FIELD == 0
+        vis = light_lookup(ob, l_obj, p_obj, true, tan_theta, want_diffuse, paper_d);
+#if SHADOWS == 0
+        vis = 1.0;
+#endif
+#endif
+#if SHADOWS == 2
+        vis = min(vis, other_visibility(l, px));   // from the occlusion passes (lf_occlude.frag)
+#endif
+#if NORMAL_FIELD
+        float lambert = max(ndotl, 0.0);
+#else
+        float lambert = paper_d;
+#endif
+        if (l == u_debug_light) mask = ndotl > 0.0 ? vis : 0.0;
+        direct += vis * factor * lambert / dist2 * lt.radiance_range.rgb;
+    }
+    vec3 color = ambient + albedo * direct;
+#if DEBUG_MODE == 1
+    color = albedo;
+#elif DEBUG_MODE == 2
+    color = direct;
+#elif DEBUG_MODE == 3
+    color = vec3(mask);
+#elif DEBUG_MODE == 4
+    color = vec3(length(p_w - u_cam_pos) / u_depth_range);
+#elif DEBUG_MODE == 5
+    color = slab_colour(int(gn.w + 0.5));
+#elif DEBUG_MODE == 6
+    color = n_w * 0.5 + 0.5;
+#endif
+    frag_color = vec4(color, 1.0);
+}

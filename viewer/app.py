@@ -1,0 +1,1256 @@
+"""The desktop viewer (``lightslab view``, ``lightslab demo``): one window, the project's own
+renderers, ImGui panels that edit the scene.
+
+Window and GUI come from imgui-bundle's runner (Hello ImGui on its bundled GLFW); a moderngl
+context is attached to the runner's GL context in ``post_init``. Each frame:
+
+1. ``pre_new_frame``: scripted input (tests, benchmarks) is injected into ImGui's input queue,
+   exactly where the GLFW backend puts real events, and the cursor is warped there.
+2. ``show_gui``: mouse and keys drive the camera (``camera_control``), picking
+   (``picking``), the gizmo (ImGuizmo); the panels (``panels``) edit ``app_state``.
+3. ``custom_background``: the same ``render_to`` the headless path calls draws the scene into
+   a float render target; ``blit.frag`` shows it on the window with the sRGB encode of
+   SCENE.md §2 (split slider, side by side, heat map). A frame whose inputs did not change
+   is not rendered again, only shown.
+4. ``before_swap``: a screenshot with the panels, if one was asked for.
+
+The exact renderer runs in a worker thread, progressively (``background``). Errors (a bad
+scene, a bundle that does not match, a shader that does not compile) go to the message panel
+and the last good state stays on screen.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+import traceback
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lightslab.bake.errors import BundleError, LightslabError
+from lightslab.bake.scene import Scene
+
+from . import camera_control as cc
+from .app_state import AppState, EditError, RecentFiles, Selection
+
+__all__ = ["ViewerOptions", "Viewer", "has_display", "run_demo", "run_viewer"]
+
+SHADER_POLL_SECONDS = 1.0
+"""How often the shader folder is checked for edits (hot reload during development)."""
+IDLE_REFINE_SECONDS = 0.3
+"""After this long without a change, a frame drawn at a reduced scale is redrawn in full."""
+
+
+def has_display() -> bool:
+    """Whether a window can be opened (an X11 or Wayland display is named)."""
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+@dataclass
+class ViewerOptions:
+    """How ``run_viewer`` runs: window size, scripted input for tests and benchmarks."""
+
+    size: tuple[int, int] = (1280, 720)
+    """Window size in screen pixels."""
+    script: Sequence[dict] | None = None
+    """Scripted actions, applied frame by frame (see ``ScriptDriver``)."""
+    exit_after_frames: int | None = None
+    """Close the window after this many frames (None: when the user closes it)."""
+    fixed_dt: float | None = None
+    """Advance the animation by this many seconds per frame instead of wall time."""
+    play: bool = False
+    """Start playing the animation."""
+    stats_out: str | None = None
+    """Write the per-frame timings as JSON here on exit (``bench/viewer_fps.py``)."""
+    recent: RecentFiles | None = None
+    """Recent-files list (default: the user's, in ``$XDG_CONFIG_HOME/lightslab``)."""
+    view: dict[str, Any] = field(default_factory=dict)
+    """Initial ``ViewSettings`` values, e.g. {"adaptive": False}."""
+    title: str = "lightslab"
+
+
+# ============================================================================ scripting
+
+
+_BUTTONS = {"left": 0, "right": 1, "middle": 2}
+
+
+class ScriptDriver:
+    """Turns a list of scripted actions into per-frame input events and calls.
+
+    Actions (dicts; all JSON-able except ``call``):
+
+    - ``{"wait": n}``: n frames with no input.
+    - ``{"move": [x, y]}``: cursor to window pixel (x, y).
+    - ``{"drag": [x0, y0, x1, y1], "button": "left"|"middle"|"right", "steps": 8,
+      "shift": false}``: press at the start, move in ``steps`` frames, release.
+    - ``{"click": [x, y], "button": "left"}``.
+    - ``{"wheel": [x, y, steps]}``: scroll at (x, y) (positive: toward the scene).
+    - ``{"key": "f", "ctrl": false, "shift": false}``: press and release a key (ImGui key
+      name: "f", "delete", "space", "f12", "z", ...).
+    - ``{"edit": "method", "args": [...], "kwargs": {...}}``: call ``AppState.method`` (what
+      a panel field does).
+    - ``{"view": {"renderer": "raster", ...}}``: set view settings.
+    - ``{"call": fn}``: ``fn(viewer)`` on the GUI thread.
+    - ``{"screenshot": "out.png", "gui": false}``: viewport only (default) or with panels.
+    - ``{"save_scene": "out.toml"}``, ``{"wait_exact": max_frames}`` (until the exact
+      renderer's full-resolution frame is shown), ``{"exit": true}``.
+    """
+
+    def __init__(self, actions: Sequence[dict]) -> None:
+        self._frames: Iterator[list[tuple]] = self._expand(list(actions))
+        self.done = False
+        self._waiting: tuple[str, int] | None = None
+
+    def _expand(self, actions: list[dict]) -> Iterator[list[tuple]]:
+        for a in actions:
+            if "wait" in a:
+                for _ in range(int(a["wait"])):
+                    yield []
+            elif "move" in a:
+                yield [("pos", *a["move"])]
+            elif "drag" in a:
+                x0, y0, x1, y1 = (float(v) for v in a["drag"])
+                b = _BUTTONS[a.get("button", "left")]
+                steps = max(int(a.get("steps", 8)), 1)
+                shift = bool(a.get("shift", False))
+                yield [("pos", x0, y0)] + ([("key", "left_shift", True)] if shift else [])
+                yield [("pos", x0, y0), ("button", b, True)]
+                for i in range(1, steps + 1):
+                    u = i / steps
+                    yield [("pos", x0 + (x1 - x0) * u, y0 + (y1 - y0) * u)]
+                yield [("pos", x1, y1), ("button", b, False)] + ([("key", "left_shift", False)] if shift else [])
+                yield []
+            elif "click" in a:
+                x, y = (float(v) for v in a["click"])
+                b = _BUTTONS[a.get("button", "left")]
+                yield [("pos", x, y)]
+                yield [("pos", x, y), ("button", b, True)]
+                yield [("pos", x, y), ("button", b, False)]
+                yield []
+            elif "wheel" in a:
+                x, y, steps = (float(v) for v in a["wheel"])
+                yield [("pos", x, y)]
+                yield [("pos", x, y), ("wheel", steps)]
+                yield []
+            elif "key" in a:
+                mods = [m for m in ("ctrl", "shift") if a.get(m)]
+                names = {"ctrl": "left_ctrl", "shift": "left_shift"}
+                yield [("key", names[m], True) for m in mods] + [("key", a["key"], True)]
+                yield [("key", a["key"], False)] + [("key", names[m], False) for m in mods]
+                yield []
+            elif "wait_exact" in a:
+                yield [("wait_exact", int(a["wait_exact"]))]
+            else:
+                yield [("action", a)]
+        self.done = True
+
+    def next_frame(self) -> list[tuple]:
+        """Events of the coming frame ([] once the script is over)."""
+        if self.done:
+            return []
+        try:
+            return next(self._frames)
+        except StopIteration:
+            self.done = True
+            return []
+
+
+# ============================================================================ GL targets
+
+
+class _Target:
+    """A float RGBA colour texture with a depth renderbuffer: what ``render_to`` draws into."""
+
+    def __init__(self, ctx: Any, width: int, height: int) -> None:
+        import moderngl
+
+        self.size = (width, height)
+        self.color = ctx.texture((width, height), 4, dtype="f4")
+        self.color.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self.depth = ctx.depth_renderbuffer((width, height))
+        self.fbo = ctx.framebuffer(color_attachments=[self.color], depth_attachment=self.depth)
+
+    def read(self) -> np.ndarray:
+        w, h = self.size
+        data = np.frombuffer(self.fbo.read(components=3, dtype="f4"), dtype=np.float32)
+        return np.ascontiguousarray(data.reshape(h, w, 3)[::-1])
+
+    def release(self) -> None:
+        self.fbo.release()
+        self.color.release()
+        self.depth.release()
+
+
+@dataclass
+class _Slot:
+    """One view of the window (the main image, or the second one of a comparison)."""
+
+    front: _Target | None = None
+    """Last good GL render (shown)."""
+    back: _Target | None = None
+    """Where the next GL render goes; swapped with front on success."""
+    image: Any = None
+    """Texture of the last exact (CPU) image, when this slot shows the exact renderer."""
+    image_key: object = None
+    image_divisor: int = 0
+    key: object = None
+    """Frame key of what the slot shows (None: nothing yet)."""
+    renderer: str = ""
+    changed_at: float = 0.0
+
+    def texture(self) -> Any:
+        if self.renderer == "exact":
+            return self.image
+        return self.front.color if self.front is not None else None
+
+    def release(self) -> None:
+        for t in (self.front, self.back):
+            if t is not None:
+                t.release()
+        if self.image is not None:
+            self.image.release()
+        self.front = self.back = self.image = None
+
+
+# ============================================================================ the viewer
+
+
+class Viewer:
+    """The running viewer: state, renderers, input handling, panels. One per window."""
+
+    def __init__(
+        self,
+        scene: Scene,
+        *,
+        spec: str | None = None,
+        bundle: Any = None,
+        bundle_error: str | None = None,
+        options: ViewerOptions | None = None,
+    ) -> None:
+        self.options = options or ViewerOptions()
+        self.spec = spec
+        self.state = AppState(scene, None if spec == "@demo" else scene.path)
+        for k, v in self.options.view.items():
+            if not hasattr(self.state.view, k):
+                raise LightslabError(f"unknown view setting {k!r}")
+            setattr(self.state.view, k, v)
+        self.state.playing = bool(self.options.play and scene.animation)
+        self.bundle = bundle
+        self.recent = self.options.recent if self.options.recent is not None else RecentFiles()
+        if scene.path is not None and spec != "@demo":
+            self.recent.add(scene.path)
+        if bundle_error:
+            self.state.log("error", bundle_error)
+        self.script = ScriptDriver(self.options.script) if self.options.script else None
+        self.frame = 0
+        self.internal_errors: list[str] = []
+        # GL side, made in post_init
+        self.ctx: Any = None
+        self.lf: Any = None
+        self.lf_error: str | None = bundle_error
+        self.raster: Any = None
+        self.picker: Any = None
+        self.meshes: Any = None
+        self.shaders: Any = None
+        self.slots = {"a": _Slot(), "b": _Slot()}
+        self.heat: dict[str, Any] | None = None
+        self.worker: Any = None
+        self._blit_vao: Any = None
+        self._blit_prog: Any = None
+        self._object_bounds: dict[str, np.ndarray] = {}
+        # per-frame bookkeeping
+        self.frame_times: deque[float] = deque(maxlen=240)
+        self.render_times: deque[float] = deque(maxlen=240)
+        self.gpu_times: deque[float] = deque(maxlen=240)
+        self.frame_log: list[dict] = []
+        self._last_frame_t: float | None = None
+        self._rendered_this_frame: dict[str, Any] = {}
+        self._drag: dict[str, Any] | None = None
+        self._gizmo_was_using = False
+        self._pending_screens: list[tuple[str, bool]] = []
+        self._pending_calls: list[tuple] = []
+        self._wait_exact: int | None = None
+        self._shader_stamp: tuple = ()
+        self._shader_checked = 0.0
+        self._shader_blocked: tuple | None = None
+        self.shader_error: str | None = None
+        self._dyn_scale = 1.0
+        self._last_change = time.perf_counter()
+        self._last_version: object = None
+        self.panels: Any = None
+        self.fb_size = self.options.size
+
+    # ------------------------------------------------------------------ errors
+    def _guard(self, fn: Callable[[], None], where: str) -> Callable[[], None]:
+        """Callbacks never raise into the runner: errors go to the message panel."""
+
+        def wrapped() -> None:
+            try:
+                fn()
+            except LightslabError as exc:
+                self.state.log("error", str(exc))
+            except Exception as exc:  # an internal error: keep the window alive, say so
+                text = f"internal error in {where}: {type(exc).__name__}: {exc}"
+                traceback.print_exc()
+                self.internal_errors.append(text)
+                self.state.log("error", text)
+
+        return wrapped
+
+    # ------------------------------------------------------------------ GL setup
+    def post_init(self) -> None:
+        from .gl import window_context
+        from .gpu_mesh import GpuMeshCache
+        from .picking import Picker
+        from .raster import RasterRenderer
+        from .shaders import ShaderCache
+
+        self.ctx = window_context()
+        self.shaders = ShaderCache(self.ctx)
+        self.meshes = GpuMeshCache(self.ctx)
+        self.raster = RasterRenderer(self.ctx, meshes=self.meshes, shaders=self.shaders)
+        self.picker = Picker(self.ctx, self.meshes, self.shaders)
+        self._blit_vao = None
+        self._load_meshes(self.state.scene)
+        if self.bundle is not None:
+            self._attach_bundle(self.bundle, self.state.scene)
+        if self.lf is None and self.state.view.renderer == "lightfield":
+            self.state.view.renderer = "raster"
+        from .background import ExactWorker
+
+        self.worker = ExactWorker()
+        from .panels import Panels
+
+        self.panels = Panels(self)
+        self._shader_stamp = self._shader_signature()
+        print(f"viewer: GL {self.ctx.info.get('GL_RENDERER')} ({self.ctx.info.get('GL_VERSION')})", file=sys.stderr)
+
+    def _load_meshes(self, scene: Scene) -> dict[str, str]:
+        """Upload every object's mesh (picking, raster, outlines); name -> content hash."""
+        hashes = {}
+        for obj in scene.objects:
+            gpu = self.meshes.for_object(obj)
+            hashes[obj.name] = gpu.content_hash
+            self._object_bounds[obj.name] = gpu.bounds
+        return hashes
+
+    def _attach_bundle(self, bundle: Any, scene: Scene) -> bool:
+        """Use ``bundle`` for the light-field renderer if it fits ``scene``; else say why and
+        keep what was there."""
+        from lightslab.bake.bundle import check_bundle_against_scene
+
+        from .lightfield import LightFieldOptions, LightFieldRenderer
+
+        try:
+            hashes = self._load_meshes(scene)
+            notes = check_bundle_against_scene(bundle, scene, hashes)
+            lf = LightFieldRenderer(self.ctx, bundle, scene, options=LightFieldOptions())
+        except LightslabError as exc:
+            self.state.log("error", f"light fields unavailable: {exc}")
+            self.lf_error = str(exc)
+            return False
+        for n in notes:
+            self.state.log("info", n)
+        if self.lf is not None:
+            self.lf.release()
+        self.lf, self.bundle, self.lf_error = lf, bundle, None
+        return True
+
+    def before_exit(self) -> None:
+        if self.worker is not None:
+            self.worker.close()
+        for slot in self.slots.values():
+            slot.release()
+        if self.heat is not None and self.heat.get("texture") is not None:
+            self.heat["texture"].release()
+        for r in (self.lf, self.raster, self.picker):
+            if r is not None:
+                r.release()
+        if self._blit_vao is not None:
+            self._blit_vao.release()
+        if self.meshes is not None:
+            self.meshes.release()
+        if self.shaders is not None:
+            self.shaders.release()
+        if self.options.stats_out:
+            self._write_stats(self.options.stats_out)
+
+    # ------------------------------------------------------------------ per frame: input
+    def pre_new_frame(self) -> None:
+        if self.script is None:
+            return
+        from imgui_bundle import imgui
+
+        io = imgui.get_io()
+        events = self.script.next_frame()
+        if self._wait_exact is not None:
+            events = []
+        for ev in events:
+            kind = ev[0]
+            if kind == "pos":
+                self._warp(ev[1], ev[2])
+                io.add_mouse_pos_event(float(ev[1]), float(ev[2]))
+            elif kind == "button":
+                io.add_mouse_button_event(int(ev[1]), bool(ev[2]))
+            elif kind == "wheel":
+                io.add_mouse_wheel_event(0.0, float(ev[1]))
+            elif kind == "key":
+                io.add_key_event(_imgui_key(ev[1]), bool(ev[2]))
+            elif kind == "wait_exact":
+                self._wait_exact = ev[1]
+            else:
+                self._pending_calls.append(ev)
+
+    @staticmethod
+    def _warp(x: float, y: float) -> None:
+        """Move the real cursor too: GLFW's backend polls it and would override the event."""
+        try:
+            import glfw
+            from imgui_bundle.glfw_utils import glfw_window_hello_imgui
+
+            glfw.set_cursor_pos(glfw_window_hello_imgui(), float(x), float(y))
+        except Exception:  # no GLFW window (another backend): the event alone must do
+            pass
+
+    def show_gui(self) -> None:
+        from imgui_bundle import imgui, imguizmo
+
+        gizmo = imguizmo.im_guizmo
+        io = imgui.get_io()
+        scale = io.display_framebuffer_scale
+        self.fb_size = (
+            max(1, int(round(io.display_size.x * scale.x))),
+            max(1, int(round(io.display_size.y * scale.y))),
+        )
+        gizmo.begin_frame()
+        self._run_script_calls()
+        dt = self.options.fixed_dt if self.options.fixed_dt is not None else io.delta_time
+        self.state.tick(dt)
+        self._poll_worker()
+        self._poll_shaders()
+        self._viewport_window()
+        if self.state.view.panels:
+            self.panels.draw()
+        else:
+            self.panels.draw_minimal()
+        self._handle_keys()
+        self._update_idling()
+
+    def _run_script_calls(self) -> None:
+        calls, self._pending_calls = self._pending_calls, []
+        for ev in calls:
+            a = ev[1]
+            try:
+                if "edit" in a:
+                    getattr(self.state, a["edit"])(*a.get("args", []), **a.get("kwargs", {}))
+                elif "view" in a:
+                    for k, v in a["view"].items():
+                        setattr(self.state.view, k, v)
+                    self.state.view_changed()
+                elif "call" in a:
+                    a["call"](self)
+                elif "screenshot" in a:
+                    self.request_screenshot(a["screenshot"], gui=bool(a.get("gui", False)))
+                elif "save_scene" in a:
+                    self.save_scene(a["save_scene"])
+                elif "exit" in a:
+                    self.quit()
+                else:
+                    raise LightslabError(f"unknown script action {a!r}")
+            except EditError as exc:
+                self.state.log("error", str(exc))
+                self.internal_errors.append(f"script edit failed: {exc}")
+
+    def _viewport_window(self) -> None:
+        """An invisible full-window ImGui window: overlays and the gizmo draw in it, and mouse
+        input that no panel takes drives the camera and picking."""
+        from imgui_bundle import ImVec2, imgui
+
+        from .overlay import draw_overlay
+
+        w, h = self.fb_size
+        flags = (
+            imgui.WindowFlags_.no_decoration
+            | imgui.WindowFlags_.no_background
+            | imgui.WindowFlags_.no_inputs
+            | imgui.WindowFlags_.no_nav
+            | imgui.WindowFlags_.no_bring_to_front_on_focus
+            | imgui.WindowFlags_.no_saved_settings
+            | imgui.WindowFlags_.no_focus_on_appearing
+        )
+        imgui.set_next_window_pos(ImVec2(0, 0))
+        imgui.set_next_window_size(ImVec2(float(w), float(h)))
+        imgui.push_style_var(imgui.StyleVar_.window_padding, ImVec2(0, 0))
+        imgui.begin("##viewport3d", None, flags)
+        imgui.pop_style_var()
+        scene = self.state.display_scene()
+        vw, vh = self.view_rect()[2:]
+        if self.state.view.markers:
+            draw_overlay(imgui.get_window_draw_list(), scene, vw, vh, self.state.selection, self._object_bounds)
+        gizmo_busy = self._gizmo(scene, vw, vh)
+        self._mouse(scene, vw, vh, gizmo_busy)
+        imgui.end()
+
+    def view_rect(self) -> tuple[int, int, int, int]:
+        """(x, y, w, h) of the view the camera, picking and gizmo refer to (the left half in
+        side-by-side mode), window pixels."""
+        w, h = self.fb_size
+        if self.state.view.compare == "side":
+            return (0, 0, max(1, w // 2), h)
+        return (0, 0, w, h)
+
+    def _gizmo(self, scene: Scene, vw: int, vh: int) -> bool:
+        from imgui_bundle import imguizmo
+
+        gizmo = imguizmo.im_guizmo
+        st = self.state
+        sel = st.selection
+        using = False
+        if sel is not None and st.view.gizmo != "off" and self.state.view.panels:
+            item = next(
+                (x for x in (scene.objects if sel.kind == "object" else scene.lights) if x.name == sel.name),
+                None,
+            )
+            animated = st.animate and bool(st.animated(sel.name) & {"translation", "rotation"})
+            if item is not None and not animated:
+                view, proj = cc.view_proj(scene.camera, vw, vh)
+                if sel.kind == "object":
+                    model = item.model_matrix()
+                    op = gizmo.OPERATION.rotate if st.view.gizmo == "rotate" else gizmo.OPERATION.translate
+                else:
+                    model = np.eye(4)
+                    model[:3, 3] = item.position
+                    op = gizmo.OPERATION.translate
+                gizmo.set_drawlist()
+                gizmo.set_rect(0.0, 0.0, float(vw), float(vh))
+                m16 = gizmo.Matrix16(_col_major(model))
+                changed = gizmo.manipulate(
+                    gizmo.Matrix16(_col_major(view)), gizmo.Matrix16(_col_major(proj)), op, gizmo.MODE.world, m16
+                )
+                if changed:
+                    new = np.asarray(m16.values, dtype=np.float64).reshape(4, 4).T
+                    try:
+                        if sel.kind == "object":
+                            st.set_object_matrix(sel.name, new, merge=("gizmo", sel.name))
+                        else:
+                            p = new[:3, 3]
+                            st.set_light(sel.name, position=(float(p[0]), float(p[1]), float(p[2])), merge=("gizmo", sel.name))
+                    except EditError as exc:
+                        st.log("error", str(exc))
+                using = bool(gizmo.is_using() or gizmo.is_over())
+        if self._gizmo_was_using and not using:
+            st.end_interaction()
+        self._gizmo_was_using = using
+        return using
+
+    def _mouse(self, scene: Scene, vw: int, vh: int, gizmo_busy: bool) -> None:
+        from imgui_bundle import imgui
+
+        io = imgui.get_io()
+        st = self.state
+        over_gui = io.want_capture_mouse
+        pos = (float(io.mouse_pos.x), float(io.mouse_pos.y))
+        if self._drag is None and not over_gui and not gizmo_busy:
+            for button in (0, 2, 1):
+                if imgui.is_mouse_clicked(button):
+                    self._drag = {"button": button, "start": pos, "moved": 0.0, "shift": io.key_shift}
+                    break
+            if io.mouse_wheel != 0.0 and 0 <= pos[0] < vw:
+                st.set_camera(cc.zoom(scene.camera, io.mouse_wheel))
+        if self._drag is None:
+            return
+        d = self._drag
+        dx, dy = float(io.mouse_delta.x), float(io.mouse_delta.y)
+        if not math.isfinite(dx) or not math.isfinite(dy):
+            dx = dy = 0.0
+        d["moved"] += abs(dx) + abs(dy)
+        if (dx or dy) and d["moved"] > 2.0:
+            cam = scene.camera
+            if d["button"] == 2 or (d["button"] == 0 and d["shift"]):
+                st.set_camera(cc.pan(cam, dx, dy, vh))
+            elif d["button"] == 0:
+                st.set_camera(cc.orbit(cam, dx, dy))
+        if not imgui.is_mouse_down(d["button"]):
+            if d["button"] == 0 and d["moved"] <= 2.0:
+                self.pick(*d["start"])
+            self._drag = None
+
+    def pick(self, x: float, y: float) -> Selection | None:
+        """Select what is under window pixel (x, y) (nothing: clear the selection)."""
+        vx, vy, vw, vh = self.view_rect()
+        if not (0 <= x - vx < vw and 0 <= y - vy < vh):
+            return None
+        pid = self.picker.pick(self.state.display_scene(), vw, vh, x - vx, y - vy)
+        return self.state.select_pick(pid)
+
+    def _handle_keys(self) -> None:
+        from imgui_bundle import imgui
+
+        io = imgui.get_io()
+        if io.want_text_input:
+            return
+        K = imgui.Key
+        st = self.state
+        ctrl, shift = io.key_ctrl, io.key_shift
+
+        def pressed(k: Any) -> bool:
+            return imgui.is_key_pressed(k, False)
+
+        if ctrl:
+            if pressed(K.z):
+                (st.redo if shift else st.undo)()
+            elif pressed(K.y):
+                st.redo()
+            elif pressed(K.d):
+                if (lt := st.selected_light()) is not None:
+                    st.duplicate_light(lt.name)
+            elif pressed(K.s):
+                if shift or st.path is None:
+                    self.panels.open_path_popup("save")
+                else:
+                    self.save_scene(st.path)
+            elif pressed(K.o):
+                self.panels.open_path_popup("open")
+            elif pressed(K.f12):
+                self.request_screenshot(None, gui=True)
+            return
+        if pressed(K.f):
+            self.frame_all() if shift else self.frame_selected()
+        elif pressed(K.h) or pressed(K.home):
+            self.frame_all()
+        elif pressed(K.delete):
+            st.delete_selection()
+        elif pressed(K.escape):
+            st.select(None)
+        elif pressed(K.space):
+            st.toggle_play()
+        elif pressed(K.w):
+            st.view.gizmo = "translate"
+        elif pressed(K.e):
+            st.view.gizmo = "rotate"
+        elif pressed(K.q):
+            st.view.gizmo = "off"
+        elif pressed(K.f12) or pressed(K.p):
+            self.request_screenshot(None, gui=False)
+        elif pressed(K.f1):
+            st.view.panels = not st.view.panels
+        elif pressed(K.f5):
+            self.reload_shaders()
+        else:
+            for key, name in ((K._1, "lightfield"), (K._2, "raster"), (K._3, "exact")):
+                if pressed(key):
+                    self.set_renderer(name)
+
+    # ------------------------------------------------------------------ actions
+    def set_renderer(self, name: str) -> None:
+        if name == "lightfield" and self.lf is None:
+            self.state.log("error", f"the light-field renderer is unavailable: {self.lf_error or 'no bundle'}")
+            return
+        self.state.view.renderer = name
+        self.state.view_changed()
+
+    def _world_boxes(self, scene: Scene, names: set[str] | None = None) -> list[np.ndarray]:
+        out = []
+        for obj in scene.objects:
+            if names is not None and obj.name not in names:
+                continue
+            gpu = self.meshes.for_object(obj)
+            out.append(gpu.world_bounds(obj.model_matrix()))
+        return out
+
+    def frame_all(self) -> None:
+        scene = self.state.display_scene()
+        sphere = cc.sphere_of_boxes(self._world_boxes(scene))
+        if sphere is not None:
+            self._frame(sphere)
+
+    def frame_selected(self) -> None:
+        st = self.state
+        scene = st.display_scene()
+        sel = st.selection
+        if sel is None:
+            self.frame_all()
+            return
+        if sel.kind == "object":
+            sphere = cc.sphere_of_boxes(self._world_boxes(scene, {sel.name}))
+        else:
+            lt = next(x for x in scene.lights if x.name == sel.name)
+            dist = float(np.linalg.norm(np.subtract(scene.camera.position, scene.camera.target)))
+            sphere = (np.asarray(lt.position, dtype=np.float64), 0.15 * dist)
+        if sphere is not None:
+            self._frame(sphere)
+
+    def _frame(self, sphere: tuple[np.ndarray, float]) -> None:
+        _, _, vw, vh = self.view_rect()
+        self.state.set_camera(cc.frame_sphere(self.state.scene.camera, sphere[0], sphere[1], vw / vh))
+
+    def request_screenshot(self, path: str | os.PathLike[str] | None, gui: bool = False) -> None:
+        """Save the next frame as PNG: the 3D view only, or with the panels (``gui``)."""
+        if path is None:
+            path = Path.cwd() / time.strftime("lightslab-%Y%m%d-%H%M%S.png")
+        self._pending_screens.append((str(path), gui))
+
+    def save_scene(self, path: str | os.PathLike[str]) -> bool:
+        """Write the edited scene as TOML (it loads again to the same scene)."""
+        from lightslab.bake.scene_load import find_assets_dir, save_scene
+
+        dest = Path(path).expanduser()
+        try:
+            assets = find_assets_dir() if self.spec == "@demo" else None
+            save_scene(self.state.scene, dest, assets_dir=assets, header="saved by the lightslab viewer")
+        except LightslabError as exc:
+            self.state.log("error", f"cannot save: {exc}")
+            return False
+        self.state.mark_saved(dest.resolve())
+        self.spec = str(dest.resolve())
+        self.recent.add(dest)
+        self.state.log("info", f"saved {dest}")
+        return True
+
+    def open_scene(self, path: str) -> bool:
+        """Open another scene; a bad file leaves the current scene as it is."""
+        from lightslab.cli import default_bundle_path, load_any_scene
+
+        try:
+            scene = load_any_scene(path)
+            self._load_meshes(scene)
+        except LightslabError as exc:
+            self.state.log("error", f"cannot open {path}: {exc}")
+            return False
+        bundle_path = default_bundle_path(path)
+        bundle, why = None, f"no baked light fields for {path}: run `lightslab bake {path}` (or Render > Bake now)"
+        if bundle_path.exists():
+            try:
+                from lightslab.bake.bundle import read_bundle
+
+                bundle = read_bundle(bundle_path)
+            except BundleError as exc:
+                why = str(exc)
+        self.state.replace_scene(scene, None if path == "@demo" else scene.path)
+        self.spec = path
+        self._object_bounds = {}
+        self._load_meshes(scene)
+        if path != "@demo":
+            self.recent.add(path)
+        if bundle is None or not self._attach_bundle(bundle, scene):
+            if self.lf is not None:
+                self.lf.release()
+                self.lf = None
+            self.lf_error = why if bundle is None else self.lf_error
+            if bundle is None:
+                self.state.log("warning", why)
+            if self.state.view.renderer == "lightfield":
+                self.state.view.renderer = "raster"
+        self.state.log("info", f"opened {path}")
+        return True
+
+    def open_bundle(self, path: str) -> bool:
+        """Use another bundle for the current scene; one that does not match is refused."""
+        from lightslab.bake.bundle import read_bundle
+
+        try:
+            bundle = read_bundle(path)
+        except LightslabError as exc:
+            self.state.log("error", f"cannot open bundle {path}: {exc}")
+            return False
+        return self._attach_bundle(bundle, self.state.scene)
+
+    def bake_now(self) -> None:
+        """Bake the current scene on the window's context (blocks the window meanwhile)."""
+        from lightslab.bake.baker import bake_scene
+        from lightslab.bake.bundle import read_bundle, write_bundle
+        from lightslab.cli import default_bundle_path
+
+        spec = self.spec or "@scene"
+        path = default_bundle_path(spec)
+        write_bundle(path, bake_scene(self.state.scene, ctx=self.ctx))
+        if self._attach_bundle(read_bundle(path), self.state.scene):
+            self.state.log("info", f"baked {path}")
+            self.set_renderer("lightfield")
+
+    def reload_shaders(self) -> None:
+        for cache in self._shader_caches():
+            cache.invalidate()
+        self._shader_blocked = None
+        self.state.view_changed()
+        self.state.log("info", "shaders reloaded")
+
+    def quit(self) -> None:
+        from imgui_bundle import hello_imgui
+
+        hello_imgui.get_runner_params().app_shall_exit = True
+
+    def _shader_caches(self) -> list[Any]:
+        caches = [self.shaders]
+        if self.lf is not None:
+            caches.append(self.lf.shaders)
+        return caches
+
+    @staticmethod
+    def _shader_signature() -> tuple:
+        import lightslab.shaders as pkg
+
+        root = Path(pkg.__file__).parent
+        return tuple(sorted((p.name, p.stat().st_mtime_ns) for p in root.iterdir() if p.suffix in (".glsl", ".vert", ".frag")))
+
+    def _poll_shaders(self) -> None:
+        """Hot reload: a shader file changed on disk -> recompile on the next frame."""
+        now = time.perf_counter()
+        if now - self._shader_checked < SHADER_POLL_SECONDS:
+            return
+        self._shader_checked = now
+        stamp = self._shader_signature()
+        if stamp != self._shader_stamp:
+            self._shader_stamp = stamp
+            for cache in self._shader_caches():
+                cache.invalidate()
+            self._shader_blocked = None
+            self.state.view_changed()
+
+    def _update_idling(self) -> None:
+        from imgui_bundle import hello_imgui
+
+        busy = (
+            self.state.playing
+            or (self.worker is not None and self.worker.busy)
+            or self.script is not None
+            or self._drag is not None
+            or time.perf_counter() - self._last_change < IDLE_REFINE_SECONDS * 2
+        )
+        hello_imgui.get_runner_params().fps_idling.enable_idling = not busy
+
+    # ------------------------------------------------------------------ per frame: render
+    def _poll_worker(self) -> None:
+        if self.worker is None:
+            return
+        for r in self.worker.poll():
+            if isinstance(r, tuple) and r[0] == "error":
+                self.state.log("error", r[1])
+                continue
+            from .background import ExactResult, HeatResult
+
+            if isinstance(r, ExactResult):
+                for slot in self.slots.values():
+                    if slot.renderer == "exact" and slot.key == r.key:
+                        self._upload_image(slot, r.image)
+                        slot.image_key, slot.image_divisor = r.key, r.divisor
+                if r.divisor == 1:
+                    self.render_times.append(r.seconds)
+            elif isinstance(r, HeatResult):
+                if self.heat is not None and self.heat.get("texture") is not None:
+                    self.heat["texture"].release()
+                tex = self._image_texture(r.heat_rgb)
+                self.heat = {"key": r.key, "texture": tex, "mean": r.mean_flip, "label": r.label, "seconds": r.seconds}
+                self.state.log("info", f"FLIP of {r.label} vs exact: mean {r.mean_flip:.4f} ({r.seconds:.1f} s)")
+
+    def _image_texture(self, image: np.ndarray) -> Any:
+        import moderngl
+
+        h, w = image.shape[:2]
+        data = np.ascontiguousarray(image[::-1], dtype=np.float32)
+        tex = self.ctx.texture((w, h), 3, data.tobytes(), dtype="f4")
+        tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        return tex
+
+    def _upload_image(self, slot: _Slot, image: np.ndarray) -> None:
+        if slot.image is not None:
+            slot.image.release()
+        slot.image = self._image_texture(image)
+
+    def _lf_options_key(self) -> tuple:
+        v = self.state.view
+        return (v.debug, v.debug_light)
+
+    def frame_key(self, renderer: str, size: tuple[int, int]) -> tuple:
+        """Everything a frame depends on: an unchanged key is not rendered again."""
+        st = self.state
+        return (st.version, renderer, size, self._lf_options_key() if renderer == "lightfield" else None)
+
+    def render_scale(self, changing: bool) -> float:
+        v = self.state.view
+        base = min(max(float(v.render_scale), 0.1), 1.0)
+        if not v.adaptive or not changing:
+            return base
+        return min(base, self._dyn_scale)
+
+    def _adapt(self, seconds: float, scale: float) -> None:
+        """Next interactive scale from the last frame's render time (render cost ~ pixels)."""
+        target = max(self.state.view.target_ms, 1.0) / 1000.0
+        if seconds <= 0:
+            return
+        s = scale * math.sqrt(target / seconds)
+        self._dyn_scale = min(1.0, max(0.2, 0.5 * self._dyn_scale + 0.5 * s))
+
+    def custom_background(self) -> None:
+        ctx = self.ctx
+        w, h = self.fb_size
+        st = self.state
+        view = st.view
+        now = time.perf_counter()
+        if st.version != self._last_version:
+            self._last_version = st.version
+            self._last_change = now
+        changing = now - self._last_change < IDLE_REFINE_SECONDS
+        scale = self.render_scale(changing)
+        if view.compare == "side":
+            rects = {"a": (0, 0, w // 2, h), "b": (w // 2, 0, w - w // 2, h)}
+        elif view.compare == "split":
+            rects = {"a": (0, 0, w, h), "b": (0, 0, w, h)}
+        else:
+            rects = {"a": (0, 0, w, h)}
+        scene = st.display_scene()
+        self._rendered_this_frame = {}
+        renderers = {"a": view.renderer, "b": view.compare_renderer}
+        for name, rect in rects.items():
+            rw, rh = max(1, int(round(rect[2] * scale))), max(1, int(round(rect[3] * scale)))
+            self._render_slot(self.slots[name], renderers[name], scene, rw, rh, scale)
+        self._blit(rects)
+        for path, gui in [s for s in self._pending_screens if not s[1]]:
+            self._save_screen(path, (0, 0, w, h))
+        self._pending_screens = [s for s in self._pending_screens if s[1]]
+        self._frame_stats(now)
+
+    def _render_slot(self, slot: _Slot, renderer: str, scene: Scene, rw: int, rh: int, scale: float) -> None:
+        from .gl import gpu_timer
+        from .shaders import ShaderError
+
+        if renderer == "lightfield" and self.lf is None:
+            renderer = "raster"
+        key = self.frame_key(renderer, (rw, rh))
+        if slot.key == key and slot.renderer == renderer:
+            return
+        if renderer == "exact":
+            if slot.renderer != "exact" or slot.key != key:
+                from .background import ExactJob
+
+                self.worker.submit_exact(ExactJob(key, scene, rw, rh))
+                slot.key, slot.renderer = key, "exact"
+            return
+        if self._shader_blocked is not None and self._shader_blocked == self._shader_stamp:
+            return  # the shaders on disk do not compile: keep the last good frame
+        if slot.back is None or slot.back.size != (rw, rh):
+            if slot.back is not None:
+                self._unbind()
+                slot.back.release()
+            slot.back = _Target(self.ctx, rw, rh)
+        try:
+            with gpu_timer(self.ctx) as t:
+                if renderer == "lightfield":
+                    self.lf.options.debug = self.state.view.debug
+                    self.lf.options.debug_light = int(self.state.view.debug_light)
+                    self.lf.render_to(scene, slot.back.fbo, rw, rh)
+                else:
+                    self.raster.render_to(scene, slot.back.fbo, rw, rh)
+        except ShaderError as exc:
+            self._shader_blocked = self._shader_stamp
+            if self.shader_error != str(exc):
+                self.state.log("error", f"shader error (showing the last good frame): {exc}")
+            self.shader_error = str(exc)
+            return
+        self.shader_error = None
+        slot.front, slot.back = slot.back, slot.front
+        slot.key, slot.renderer = key, renderer
+        self._rendered_this_frame[renderer] = (t.seconds, t.gpu_seconds, rw, rh)
+        self.render_times.append(t.seconds)
+        if t.gpu_seconds is not None:
+            self.gpu_times.append(t.gpu_seconds)
+        self._adapt(t.seconds, scale)
+
+    def _unbind(self) -> None:
+        from .gl import bind_default_framebuffer
+
+        bind_default_framebuffer(self.ctx)
+
+    def _blit_program(self) -> Any:
+        from .shaders import FULLSCREEN_VERTEX
+
+        prog, err = self.shaders.try_program(FULLSCREEN_VERTEX, "blit.frag")
+        if err is not None and self.shader_error != str(err):
+            self.shader_error = str(err)
+            self.state.log("error", f"shader error in blit.frag: {err}")
+        if prog is not None and prog is not self._blit_prog:
+            if self._blit_vao is not None:
+                self._blit_vao.release()
+            self._blit_vao = self.ctx.vertex_array(prog, [])
+            self._blit_prog = prog
+        return prog
+
+    def _blit(self, rects: dict[str, tuple[int, int, int, int]]) -> None:
+        import moderngl
+
+        ctx = self.ctx
+        w, h = self.fb_size
+        screen = ctx.screen
+        screen.use()
+        ctx.viewport = (0, 0, w, h)
+        bg = self.state.scene.background
+        from .imageio import srgb_encode
+
+        enc = [float(c) for c in srgb_encode(np.clip(np.asarray(bg, dtype=np.float64), 0, 1))]
+        ctx.clear(enc[0], enc[1], enc[2], 1.0)
+        prog = self._blit_program()
+        if prog is None:
+            return
+        ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND | moderngl.CULL_FACE)
+        view = self.state.view
+        heat_tex = None
+        if view.heat_map and self.heat is not None and self.heat["key"] == self.slots["a"].key:
+            heat_tex = self.heat["texture"]
+        a = self.slots["a"].texture()
+        if a is None:
+            return
+        a_encoded = heat_tex is not None
+        if heat_tex is not None:
+            a = heat_tex
+        passes: list[tuple[tuple[int, int, int, int], Any, bool, Any, int]] = []
+        if view.compare == "split":
+            b = self.slots["b"].texture() or a
+            passes.append((rects["a"], a, a_encoded, b, int(round(view.split * w))))
+        elif view.compare == "side":
+            b = self.slots["b"].texture() or a
+            passes.append((rects["a"], a, a_encoded, a, -1))
+            passes.append((rects["b"], b, False, b, -1))
+        else:
+            passes.append((rects["a"], a, a_encoded, a, -1))
+        for rect, ta, ta_enc, tb, split in passes:
+            for tex in (ta, tb):
+                same = tex.size == (rect[2], rect[3])
+                f = moderngl.NEAREST if same else moderngl.LINEAR
+                tex.filter = (f, f)
+            ta.use(0)
+            tb.use(1)
+            prog["u_a"].value = 0
+            if "u_b" in prog:
+                prog["u_b"].value = 1
+            prog["u_a_encoded"].value = bool(ta_enc)
+            if "u_b_encoded" in prog:
+                prog["u_b_encoded"].value = False
+            prog["u_split_px"].value = int(split)
+            # moderngl viewports are bottom-left based; our rects are top-left based (same rows here)
+            ctx.viewport = (rect[0], h - rect[1] - rect[3], rect[2], rect[3])
+            self._blit_vao.render(moderngl.TRIANGLES, vertices=3)
+        ctx.viewport = (0, 0, w, h)
+
+    def _save_screen(self, path: str, rect: tuple[int, int, int, int]) -> None:
+        """Read the window's back buffer (what is about to be shown) and write it as PNG."""
+        from PIL import Image
+
+        from .imageio import _atomic_write
+
+        x, y, w, h = rect
+        H = self.fb_size[1]
+        data = self.ctx.screen.read(viewport=(x, H - y - h, w, h), components=3, alignment=1)
+        img = np.frombuffer(data, dtype=np.uint8).reshape(h, w, 3)[::-1]
+        pil = Image.fromarray(np.ascontiguousarray(img))
+        _atomic_write(Path(path), lambda fh: pil.save(fh, format="PNG"))
+        self.state.log("info", f"screenshot {path}")
+        print(f"viewer: screenshot {path}", file=sys.stderr)
+
+    def before_swap(self) -> None:
+        shots = [s for s in self._pending_screens if s[1]]
+        self._pending_screens = [s for s in self._pending_screens if not s[1]]
+        w, h = self.fb_size
+        for path, _ in shots:
+            self._save_screen(path, (0, 0, w, h))
+
+    def after_swap(self) -> None:
+        self.frame += 1
+        if self._wait_exact is not None:
+            self._wait_exact -= 1
+            slot = self.slots["a"]
+            done = slot.renderer != "exact" or (slot.image_key == slot.key and slot.image_divisor == 1)
+            if done or self._wait_exact <= 0:
+                if not done:
+                    self.internal_errors.append("wait_exact: the exact frame did not finish in time")
+                self._wait_exact = None
+            else:
+                time.sleep(0.01)
+        ex = self.options.exit_after_frames
+        if (ex is not None and self.frame >= ex) or (
+            self.script is not None and self.script.done and not self._pending_calls and self._wait_exact is None and ex is None
+        ):
+            self.quit()
+
+    def _frame_stats(self, now: float) -> None:
+        if self._last_frame_t is not None:
+            self.frame_times.append(now - self._last_frame_t)
+        self._last_frame_t = now
+        if self.options.stats_out is not None:
+            rec: dict[str, Any] = {"frame": self.frame, "t": now}
+            for name, (sec, gpu, rw, rh) in self._rendered_this_frame.items():
+                rec[name] = {"seconds": sec, "gpu_seconds": gpu, "width": rw, "height": rh}
+            self.frame_log.append(rec)
+
+    def stats(self) -> dict[str, Any]:
+        """Figures for the stats panel: frame and render times, fps, field bytes, rays."""
+        ft = list(self.frame_times)[-30:]
+        rt = list(self.render_times)[-30:]
+        scene = self.state.display_scene()
+        slot = self.slots["a"]
+        size = slot.front.size if (slot.front is not None and slot.renderer != "exact") else self.fb_size
+        pixels = size[0] * size[1]
+        return {
+            "frame_ms": 1000 * float(np.mean(ft)) if ft else None,
+            "fps": 1.0 / float(np.mean(ft)) if ft and np.mean(ft) > 0 else None,
+            "render_ms": 1000 * float(np.median(rt)) if rt else None,
+            "gpu_ms": 1000 * float(np.median(list(self.gpu_times)[-30:])) if self.gpu_times else None,
+            "field_bytes": int(sum(self.lf.gpu_bytes_per_object().values())) if self.lf is not None else 0,
+            "eye_rays": pixels,
+            "shadow_rays": pixels * len(scene.lights),
+            "size": size,
+        }
+
+    def _write_stats(self, path: str) -> None:
+        import json
+
+        from .gl import gl_description
+
+        out = {
+            "gl": gl_description(self.ctx) if self.ctx is not None else None,
+            "window": list(self.fb_size),
+            "frames": self.frame_log,
+            "field_bytes": self.stats()["field_bytes"],
+        }
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(out, indent=1))
+
+    # ------------------------------------------------------------------ heat map
+    def compute_heat_map(self) -> None:
+        """FLIP of the main renderer's current frame against the exact image, in the worker."""
+        from .background import HeatJob
+
+        slot = self.slots["a"]
+        if slot.renderer == "exact" or slot.front is None:
+            self.state.log("warning", "the heat map compares the light-field or raster frame with the exact one: pick one of those")
+            return
+        image = slot.front.read()
+        self.worker.submit_heat(HeatJob(slot.key, self.state.display_scene(), image, slot.renderer))
+        self.state.view.heat_map = True
+        self.state.log("info", "heat map: rendering the exact image…")
+
+
+def _col_major(m: np.ndarray) -> list[float]:
+    return [float(v) for v in np.asarray(m, dtype=np.float64).T.reshape(16)]
+
+
+def _imgui_key(name: str) -> Any:
+    from imgui_bundle import imgui
+
+    n = str(name).lower()
+    if len(n) == 1 and n.isdigit():
+        n = "_" + n
+    try:
+        return getattr(imgui.Key, n)
+    except AttributeError:
+        raise LightslabError(f"script: unknown key {name!r}") from None
+
+
+# ============================================================================ entry points
+
+
+def _load_bundle_for(spec: str, scene: Scene, bundle: str | None) -> tuple[Any, str | None]:
+    """The bundle to view ``scene`` with: --bundle, else the per-scene cache (baked now when
+    missing). A bundle that cannot be read comes back as an error text for the GUI."""
+    from lightslab.bake.bundle import read_bundle, write_bundle
+    from lightslab.cli import default_bundle_path
+
+    path = Path(bundle) if bundle else default_bundle_path(spec)
+    if not bundle and not path.exists():
+        from lightslab.bake.baker import bake_scene
+
+        print(f"no --bundle given: baking {spec} into the cache {path}", file=sys.stderr)
+        write_bundle(path, bake_scene(scene))
+    try:
+        return read_bundle(path), None
+    except BundleError as exc:
+        return None, f"cannot use the bundle: {exc}"
+
+
+def run_viewer(
+    scene_spec: str,
+    bundle: str | None = None,
+    *,
+    options: ViewerOptions | None = None,
+    **kwargs: Any,
+) -> int:
+    """Open the viewer on a scene (.toml, .glb/.gltf or ``@demo``). Returns the exit status.
+
+    A scene that cannot be loaded raises (there is nothing to show); a bundle that cannot
+    be used opens the viewer with the raster renderer and the reason in the message panel.
+    ``kwargs`` are ``ViewerOptions`` fields.
+    """
+    import imgui_bundle  # noqa: F401  (before glfw: it bundles the GLFW the runner uses)
+
+    from lightslab.bake.errors import GLUnavailableError
+    from lightslab.cli import load_any_scene
+
+    opts = options or ViewerOptions(**kwargs)
+    if not has_display():
+        raise GLUnavailableError(
+            "no display: the viewer needs an X11 or Wayland session (or run it under xvfb-run); "
+            "`lightslab demo --headless OUT.png` and `lightslab render` work without one"
+        )
+    scene = load_any_scene(scene_spec)
+    fields, error = _load_bundle_for(scene_spec, scene, bundle)
+    viewer = Viewer(scene, spec=scene_spec, bundle=fields, bundle_error=error, options=opts)
+    return _run(viewer)
+
+
+def _run(viewer: Viewer) -> int:
+    from imgui_bundle import hello_imgui, immapp
+
+    rp = hello_imgui.RunnerParams()
+    rp.app_window_params.window_title = viewer.options.title
+    rp.app_window_params.window_geometry.size = tuple(viewer.options.size)
+    rp.imgui_window_params.default_imgui_window_type = hello_imgui.DefaultImGuiWindowType.no_default_window
+    rp.ini_disable = True
+    rp.fps_idling.enable_idling = False
+    cb = rp.callbacks
+    cb.post_init = viewer._guard(viewer.post_init, "startup")
+    cb.pre_new_frame = viewer._guard(viewer.pre_new_frame, "input")
+    cb.show_gui = viewer._guard(viewer.show_gui, "gui")
+    cb.custom_background = viewer._guard(viewer.custom_background, "render")
+    cb.before_swap = viewer._guard(viewer.before_swap, "screenshot")
+    cb.after_swap = viewer._guard(viewer.after_swap, "frame")
+    cb.before_exit = viewer._guard(viewer.before_exit, "exit")
+    immapp.run(rp)
+    if viewer.ctx is None:
+        raise LightslabError("the viewer could not start: " + "; ".join(m.text for m in viewer.state.messages))
+    return 1 if viewer.internal_errors else 0
+
+
+def run_demo(headless_output: str | None = None, **kwargs: Any) -> int:
+    """``lightslab demo``: bake the shipped demo scene if no bundle is cached, then open it
+    playing. Without a display, or with ``headless_output``, render it headless with the
+    light-field renderer to ``headless_output`` (default ``demo.png``) instead."""
+    from lightslab.bake.demo import load_demo_scene
+    from lightslab.cli import DEMO
+
+    if headless_output is None and has_display():
+        kwargs.setdefault("play", True)
+        return run_viewer(DEMO, None, **kwargs)
+    from .gl import headless_context
+    from .imageio import write_image
+    from .lightfield import LightFieldRenderer
+
+    scene = load_demo_scene()
+    fields, error = _load_bundle_for(DEMO, scene, None)
+    if fields is None:
+        raise BundleError(error or "the demo bundle cannot be read")
+    out = headless_output or "demo.png"
+    renderer = LightFieldRenderer(headless_context(), fields, scene)
+    try:
+        image = renderer.render(scene, 1280, 720)
+    finally:
+        renderer.release()
+    write_image(out, image)
+    print(f"demo rendered headless (no display) to {Path(out).resolve()}")
+    return 0

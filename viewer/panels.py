@@ -1,0 +1,525 @@
+"""The viewer's ImGui panels: menu bar, scene tree and inspector, lights, camera, ambient,
+render mode, stats, timeline and messages.
+
+Panels never change the scene themselves: every field calls an ``AppState`` method (validated,
+undoable) or a ``Viewer`` action. A drag of a field is one undo step (``merge`` key = the
+field; ``end_interaction`` when the field is released).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .app_state import (
+    COMPARE_MODES,
+    DEBUG_OUTPUTS,
+    RENDERERS,
+    EditError,
+    euler_deg_from_quat,
+    quat_from_euler_deg,
+)
+
+__all__ = ["Panels"]
+
+LEFT_W = 310.0
+RIGHT_W = 320.0
+TIMELINE_H = 64.0
+MENU_H = 22.0
+_RENDERER_LABELS = {"lightfield": "light field", "raster": "raster", "exact": "exact (ray traced)"}
+_COMPARE_LABELS = {"off": "single view", "split": "split slider", "side": "side by side"}
+
+
+def _f3(v: Any) -> list[float]:
+    return [float(x) for x in v]
+
+
+class Panels:
+    """Draws every panel each frame for one ``Viewer``."""
+
+    def __init__(self, viewer: Any) -> None:
+        self.v = viewer
+        self._popup: str | None = None
+        self._popup_open_pending = False
+        self._path_text = ""
+        self._show_messages = True
+        self._seen_messages = 0
+
+    # ------------------------------------------------------------------ helpers
+    def _edit(self, changed: bool, fn: Any, *args: Any, **kwargs: Any) -> None:
+        """Apply an edit when a field changed; close the undo step when it is released."""
+        from imgui_bundle import imgui
+
+        if changed:
+            try:
+                fn(*args, **kwargs)
+            except EditError as exc:
+                self.v.state.log("error", str(exc))
+        if imgui.is_item_deactivated():
+            self.v.state.end_interaction()
+
+    def open_path_popup(self, what: str) -> None:
+        """Ask for a path: "open" (scene), "bundle", "save" (scene as), "screenshot"."""
+        st = self.v.state
+        self._popup = what
+        self._popup_open_pending = True
+        if what == "save":
+            self._path_text = str(st.path) if st.path is not None else "scene.toml"
+        elif what == "screenshot":
+            self._path_text = "screenshot.png"
+        else:
+            self._path_text = ""
+
+    # ------------------------------------------------------------------ frame
+    def draw(self) -> None:
+        self._menu_bar()
+        self._scene_window()
+        self._render_window()
+        self._timeline_window()
+        self._messages_window()
+        self._status()
+        self._path_popup()
+
+    def draw_minimal(self) -> None:
+        """Panels hidden (F1): only the status line and a pending path prompt."""
+        self._status()
+        self._path_popup()
+
+    # ------------------------------------------------------------------ menu bar
+    def _menu_bar(self) -> None:
+        from imgui_bundle import imgui
+
+        v, st = self.v, self.v.state
+        if not imgui.begin_main_menu_bar():
+            return
+        if imgui.begin_menu("File"):
+            if imgui.menu_item_simple("Open scene...", "Ctrl+O"):
+                self.open_path_popup("open")
+            if imgui.menu_item_simple("Open demo scene"):
+                v.open_scene("@demo")
+            if imgui.begin_menu("Open recent", bool(v.recent.items)):
+                for p in list(v.recent.items):
+                    if imgui.menu_item_simple(p):
+                        v.open_scene(p)
+                imgui.separator()
+                if imgui.menu_item_simple("Clear list"):
+                    for p in list(v.recent.items):
+                        v.recent.remove(p)
+                imgui.end_menu()
+            if imgui.menu_item_simple("Open bundle..."):
+                self.open_path_popup("bundle")
+            imgui.separator()
+            if imgui.menu_item_simple("Save", "Ctrl+S", False, st.path is not None):
+                v.save_scene(st.path)
+            if imgui.menu_item_simple("Save as...", "Ctrl+Shift+S"):
+                self.open_path_popup("save")
+            imgui.separator()
+            if imgui.menu_item_simple("Screenshot (3D view)", "F12"):
+                v.request_screenshot(None, gui=False)
+            if imgui.menu_item_simple("Screenshot with panels", "Ctrl+F12"):
+                v.request_screenshot(None, gui=True)
+            if imgui.menu_item_simple("Screenshot as..."):
+                self.open_path_popup("screenshot")
+            imgui.separator()
+            if imgui.menu_item_simple("Reload shaders", "F5"):
+                v.reload_shaders()
+            if imgui.menu_item_simple("Quit"):
+                v.quit()
+            imgui.end_menu()
+        if imgui.begin_menu("Edit"):
+            if imgui.menu_item_simple(f"Undo {st.undo_label or ''}", "Ctrl+Z", False, st.undo_label is not None):
+                st.undo()
+            if imgui.menu_item_simple(f"Redo {st.redo_label or ''}", "Ctrl+Y", False, st.redo_label is not None):
+                st.redo()
+            imgui.separator()
+            if imgui.menu_item_simple("Add point light"):
+                st.add_light("point")
+            if imgui.menu_item_simple("Add spot light"):
+                st.add_light("spot")
+            light = st.selected_light()
+            if imgui.menu_item_simple("Duplicate light", "Ctrl+D", False, light is not None):
+                st.duplicate_light(light.name)
+            if imgui.menu_item_simple("Delete selection", "Delete", False, st.selection is not None):
+                st.delete_selection()
+            imgui.end_menu()
+        if imgui.begin_menu("View"):
+            if imgui.menu_item_simple("Frame all", "H"):
+                v.frame_all()
+            if imgui.menu_item_simple("Frame selection", "F"):
+                v.frame_selected()
+            imgui.separator()
+            for i, name in enumerate(RENDERERS):
+                enabled = name != "lightfield" or v.lf is not None
+                if imgui.menu_item_simple(_RENDERER_LABELS[name], str(i + 1), st.view.renderer == name, enabled):
+                    v.set_renderer(name)
+            imgui.separator()
+            _, st.view.markers = imgui.menu_item("Light markers", "", st.view.markers)
+            _, st.view.panels = imgui.menu_item("Panels", "F1", st.view.panels)
+            for mode, key in (("translate", "W"), ("rotate", "E"), ("off", "Q")):
+                if imgui.menu_item_simple(f"Gizmo: {mode}", key, st.view.gizmo == mode):
+                    st.view.gizmo = mode
+            imgui.end_menu()
+        title = (st.path.name if st.path is not None else (v.spec or "scene")) + (" *" if st.dirty else "")
+        imgui.same_line(imgui.get_window_width() - imgui.calc_text_size(title).x - 12)
+        imgui.text_disabled(title)
+        imgui.end_main_menu_bar()
+
+    # ------------------------------------------------------------------ scene
+    def _scene_window(self) -> None:
+        from imgui_bundle import ImVec2, imgui
+
+        v, st = self.v, self.v.state
+        h = v.fb_size[1]
+        imgui.set_next_window_pos(ImVec2(0, MENU_H), imgui.Cond_.first_use_ever)
+        imgui.set_next_window_size(ImVec2(LEFT_W, h - MENU_H - TIMELINE_H), imgui.Cond_.first_use_ever)
+        imgui.begin("Scene")
+        scene = st.scene
+        flags = imgui.TreeNodeFlags_.default_open
+        if imgui.tree_node_ex(f"Objects ({len(scene.objects)})", flags):
+            for o in scene.objects:
+                sel = st.selection is not None and st.selection.kind == "object" and st.selection.name == o.name
+                clicked, _ = imgui.selectable(f"{o.name}##obj", sel)
+                if clicked:
+                    st.select("object", o.name)
+            imgui.tree_pop()
+        if imgui.tree_node_ex(f"Lights ({len(scene.lights)})", flags):
+            for lt in scene.lights:
+                sel = st.selection is not None and st.selection.kind == "light" and st.selection.name == lt.name
+                clicked, _ = imgui.selectable(f"{lt.name} ({lt.type})##light", sel)
+                if clicked:
+                    st.select("light", lt.name)
+            if imgui.button("Add point"):
+                st.add_light("point")
+            imgui.same_line()
+            if imgui.button("Add spot"):
+                st.add_light("spot")
+            imgui.tree_pop()
+        imgui.separator()
+        if st.selected_object() is not None:
+            self._object_inspector(st.selected_object())
+        elif st.selected_light() is not None:
+            self._light_inspector(st.selected_light())
+        else:
+            imgui.text_disabled("Click an object or light to select it.")
+        if imgui.collapsing_header("Camera"):
+            self._camera_fields()
+        if imgui.collapsing_header("Ambient and background"):
+            amb = scene.ambient
+            ch, col = imgui.color_edit3("ambient colour", _f3(amb.color), imgui.ColorEditFlags_.float)
+            self._edit(ch, st.set_ambient, color=col, merge="ambient.color")
+            ch, val = imgui.drag_float("ambient intensity", float(amb.intensity), 0.005, 0.0, 1e6, "%.3f")
+            self._edit(ch, st.set_ambient, intensity=val, merge="ambient.intensity")
+            ch, col = imgui.color_edit3("background", _f3(scene.background), imgui.ColorEditFlags_.float)
+            self._edit(ch, st.set_background, col, merge="background")
+        imgui.end()
+
+    def _animated_note(self, name: str, props: set[str]) -> None:
+        from imgui_bundle import ImVec4, imgui
+
+        st = self.v.state
+        keyed = st.animated(name) & props
+        if keyed and st.animate:
+            imgui.text_colored(
+                ImVec4(1.0, 0.75, 0.3, 1.0),
+                f"key frames set {', '.join(sorted(keyed))}: untick Timeline > animate to edit them",
+            )
+
+    def _object_inspector(self, obj: Any) -> None:
+        from imgui_bundle import imgui
+
+        st = self.v.state
+        imgui.separator_text(f"object {obj.name}")
+        self._animated_note(obj.name, {"translation", "rotation"})
+        dist = float(np.linalg.norm(np.subtract(st.scene.camera.position, st.scene.camera.target)))
+        speed = max(dist * 0.002, 1e-5)
+        ch, t = imgui.drag_float3("translation", _f3(obj.translation), speed, 0.0, 0.0, "%.4f")
+        self._edit(ch, st.set_object, obj.name, translation=t, merge=("translation", obj.name))
+        ch, e = imgui.drag_float3("rotation (deg)", list(euler_deg_from_quat(obj.rotation)), 0.25, 0.0, 0.0, "%.2f")
+        self._edit(ch, st.set_object, obj.name, rotation=quat_from_euler_deg(e), merge=("rotation", obj.name))
+        ch, s = imgui.drag_float("scale", float(obj.scale), max(obj.scale * 0.002, 1e-6), 1e-6, 1e9, "%.5g")
+        self._edit(ch, st.set_object, obj.name, scale=s, merge=("scale", obj.name))
+        imgui.text_disabled("quaternion " + ", ".join(f"{c:.4f}" for c in obj.rotation))
+        if imgui.button("Frame (F)"):
+            self.v.frame_selected()
+        imgui.same_line()
+        if imgui.button("Delete object"):
+            st.remove_object(obj.name)
+
+    def _light_inspector(self, lt: Any) -> None:
+        from imgui_bundle import imgui
+
+        st = self.v.state
+        imgui.separator_text(f"light {lt.name}")
+        self._animated_note(lt.name, {"translation", "color", "intensity", "rotation"})
+        kinds = ["point", "spot"]
+        ch, idx = imgui.combo("type", kinds.index(lt.type), kinds)
+        self._edit(ch, st.set_light, lt.name, type=kinds[idx])
+        dist = float(np.linalg.norm(np.subtract(st.scene.camera.position, st.scene.camera.target)))
+        ch, p = imgui.drag_float3("position", _f3(lt.position), max(dist * 0.002, 1e-5), 0.0, 0.0, "%.3f")
+        self._edit(ch, st.set_light, lt.name, position=p, merge=("position", lt.name))
+        ch, c = imgui.color_edit3("colour", _f3(lt.color), imgui.ColorEditFlags_.float)
+        self._edit(ch, st.set_light, lt.name, color=c, merge=("color", lt.name))
+        ch, i = imgui.drag_float("intensity", float(lt.intensity), max(lt.intensity * 0.005, 0.01), 0.0, 1e9, "%.3f")
+        self._edit(ch, st.set_light, lt.name, intensity=i, merge=("intensity", lt.name))
+        ch, r = imgui.drag_float("range (0 = unlimited)", float(lt.range), max(dist * 0.005, 1e-4), 0.0, 1e9, "%.3f")
+        self._edit(ch, st.set_light, lt.name, range=r, merge=("range", lt.name))
+        if lt.type == "spot":
+            ch, d = imgui.drag_float3("direction", _f3(lt.direction), 0.005, -1.0, 1.0, "%.3f")
+            self._edit(ch, st.set_light, lt.name, direction=d, merge=("direction", lt.name))
+            ch, outer = imgui.slider_float("outer cone (deg)", float(lt.outer_cone_deg), 0.5, 90.0, "%.1f")
+            self._edit(
+                ch,
+                st.set_light,
+                lt.name,
+                outer_cone_deg=outer,
+                inner_cone_deg=min(lt.inner_cone_deg, outer),
+                merge=("outer", lt.name),
+            )
+            ch, inner = imgui.slider_float("inner cone (deg)", float(lt.inner_cone_deg), 0.0, float(lt.outer_cone_deg), "%.1f")
+            self._edit(ch, st.set_light, lt.name, inner_cone_deg=inner, merge=("inner", lt.name))
+        if imgui.button("Duplicate (Ctrl+D)"):
+            st.duplicate_light(lt.name)
+        imgui.same_line()
+        if imgui.button("Delete light"):
+            st.remove_light(lt.name)
+
+    def _camera_fields(self) -> None:
+        import dataclasses
+
+        from imgui_bundle import imgui
+
+        st = self.v.state
+        cam = st.scene.camera
+        ch, fov = imgui.slider_float("fov y (deg)", float(cam.fov_y_deg), 5.0, 120.0, "%.1f")
+        self._edit(ch, st.set_camera, dataclasses.replace(cam, fov_y_deg=fov), record=True, merge="camera.fov")
+        ch, near = imgui.drag_float("near", float(cam.near), max(cam.near * 0.01, 1e-6), 1e-6, 1e9, "%.4g")
+        self._edit(ch, st.set_camera, dataclasses.replace(cam, near=near), record=True, merge="camera.near")
+        ch, far = imgui.drag_float("far", float(cam.far), max(cam.far * 0.01, 1e-4), 1e-5, 1e12, "%.4g")
+        self._edit(ch, st.set_camera, dataclasses.replace(cam, far=far), record=True, merge="camera.far")
+        dist = float(np.linalg.norm(np.subtract(cam.position, cam.target)))
+        ch, p = imgui.drag_float3("position##cam", _f3(cam.position), max(dist * 0.002, 1e-5), 0.0, 0.0, "%.3f")
+        self._edit(ch, st.set_camera, dataclasses.replace(cam, position=tuple(p)), record=True, merge="camera.position")
+        ch, t = imgui.drag_float3("target##cam", _f3(cam.target), max(dist * 0.002, 1e-5), 0.0, 0.0, "%.3f")
+        self._edit(ch, st.set_camera, dataclasses.replace(cam, target=tuple(t)), record=True, merge="camera.target")
+        if imgui.button("Frame all (H)"):
+            self.v.frame_all()
+        imgui.same_line()
+        if imgui.button("Frame selection (F)"):
+            self.v.frame_selected()
+
+    # ------------------------------------------------------------------ render + stats
+    def _render_window(self) -> None:
+        from imgui_bundle import ImVec2, ImVec4, imgui
+
+        v, st = self.v, self.v.state
+        view = st.view
+        w, h = v.fb_size
+        imgui.set_next_window_pos(ImVec2(w - RIGHT_W, MENU_H), imgui.Cond_.first_use_ever)
+        imgui.set_next_window_size(ImVec2(RIGHT_W, h - MENU_H - TIMELINE_H), imgui.Cond_.first_use_ever)
+        imgui.begin("Render")
+        imgui.separator_text("renderer")
+        for i, name in enumerate(RENDERERS):
+            disabled = name == "lightfield" and v.lf is None
+            imgui.begin_disabled(disabled)
+            if imgui.radio_button(f"{_RENDERER_LABELS[name]} ({i + 1})", view.renderer == name):
+                v.set_renderer(name)
+            imgui.end_disabled()
+            if disabled:
+                imgui.set_item_tooltip(v.lf_error or "no bundle")
+        if v.lf is None:
+            imgui.text_colored(ImVec4(1.0, 0.5, 0.4, 1.0), "no light fields for this scene")
+            if imgui.button("Bake now (blocks the window)"):
+                v.bake_now()
+        modes = list(COMPARE_MODES)
+        ch, idx = imgui.combo("compare", modes.index(view.compare), [_COMPARE_LABELS[m] for m in modes])
+        if ch:
+            view.compare = modes[idx]
+            st.view_changed()
+        if view.compare != "off":
+            names = list(RENDERERS)
+            ch, idx = imgui.combo("with", names.index(view.compare_renderer), [_RENDERER_LABELS[n] for n in names])
+            if ch:
+                view.compare_renderer = names[idx]
+                st.view_changed()
+            if view.compare == "split":
+                ch, view.split = imgui.slider_float("split", float(view.split), 0.0, 1.0, "%.2f")
+        if view.renderer == "lightfield":
+            labels = ["shaded"] + [str(d) for d in DEBUG_OUTPUTS[1:]]
+            ch, idx = imgui.combo("debug output", DEBUG_OUTPUTS.index(view.debug), labels)
+            if ch:
+                view.debug = DEBUG_OUTPUTS[idx]
+                st.view_changed()
+            if view.debug == "shadow" and st.scene.lights:
+                ch, view.debug_light = imgui.slider_int("light", int(view.debug_light), 0, len(st.scene.lights) - 1)
+                if ch:
+                    st.view_changed()
+        ch, view.render_scale = imgui.slider_float("resolution", float(view.render_scale), 0.1, 1.0, "%.2f")
+        ch2, view.adaptive = imgui.checkbox("lower it while moving", view.adaptive)
+        if ch or ch2:
+            st.view_changed()
+        imgui.separator_text("error heat map")
+        if imgui.button("Compute vs exact"):
+            v.compute_heat_map()
+        if v.heat is not None:
+            imgui.same_line()
+            ch, view.heat_map = imgui.checkbox("show", view.heat_map)
+            fresh = v.heat["key"] == v.slots["a"].key
+            imgui.text(f"mean FLIP {v.heat['mean']:.4f} ({v.heat['label']})" + ("" if fresh else " (stale)"))
+        self._stats()
+        imgui.end()
+
+    def _stats(self) -> None:
+        from imgui_bundle import ImVec2, imgui
+
+        v = self.v
+        imgui.separator_text("stats")
+        s = v.stats()
+        times = np.asarray(list(v.frame_times), dtype=np.float32) * 1000.0
+        if s["frame_ms"] is not None:
+            imgui.text(f"frame {s['frame_ms']:.1f} ms   {s['fps']:.1f} fps")
+        if len(times):
+            imgui.plot_lines(
+                "##frametimes",
+                times,
+                overlay_text=f"frame time (ms), max {times.max():.0f}",
+                scale_min=0.0,
+                graph_size=ImVec2(RIGHT_W - 24, 60),
+            )
+        if s["render_ms"] is not None:
+            gpu = f", timer query {s['gpu_ms']:.1f} ms" if s["gpu_ms"] is not None else ""
+            imgui.text(f"render {s['render_ms']:.1f} ms (GPU-synchronous{gpu})")
+        imgui.text(f"render size {s['size'][0]} x {s['size'][1]}")
+        imgui.text(f"light fields on the GPU: {s['field_bytes'] / 2**20:.1f} MiB")
+        imgui.text(f"rays/frame: {s['eye_rays']:,} eye + {s['shadow_rays']:,} shadow")
+        if v.ctx is not None:
+            imgui.text_disabled(str(v.ctx.info.get("GL_RENDERER", "")))
+
+    # ------------------------------------------------------------------ timeline
+    def _timeline_window(self) -> None:
+        from imgui_bundle import ImVec2, imgui
+
+        v, st = self.v, self.v.state
+        w, h = v.fb_size
+        imgui.set_next_window_pos(ImVec2(0, h - TIMELINE_H), imgui.Cond_.first_use_ever)
+        imgui.set_next_window_size(ImVec2(w, TIMELINE_H), imgui.Cond_.first_use_ever)
+        imgui.begin("Timeline")
+        if not st.scene.animation:
+            imgui.text_disabled("this scene has no key frames")
+            imgui.end()
+            return
+        if imgui.button("Pause" if st.playing else "Play", ImVec2(60, 0)):
+            st.toggle_play()
+        imgui.same_line()
+        imgui.set_next_item_width(max(w - 520, 100))
+        ch, t = imgui.slider_float("##time", float(st.time), 0.0, float(st.duration), "%.3f s")
+        if ch:
+            st.playing = False
+            st.set_time(t)
+        imgui.same_line()
+        imgui.set_next_item_width(90)
+        _, st.speed = imgui.drag_float("speed", float(st.speed), 0.01, 0.0, 10.0, "%.2fx")
+        imgui.same_line()
+        _, st.loop = imgui.checkbox("loop", st.loop)
+        imgui.same_line()
+        ch, st.animate = imgui.checkbox("animate", st.animate)
+        if ch:
+            st.view_changed()
+        imgui.end()
+
+    # ------------------------------------------------------------------ messages, status
+    def _messages_window(self) -> None:
+        from imgui_bundle import ImVec2, ImVec4, imgui
+
+        st = self.v.state
+        if len(st.messages) > self._seen_messages:
+            if any(m.level == "error" for m in st.messages[self._seen_messages :]):
+                self._show_messages = True
+            self._seen_messages = len(st.messages)
+        if not st.messages or not self._show_messages:
+            return
+        w, h = self.v.fb_size
+        imgui.set_next_window_pos(ImVec2(LEFT_W + 10, h - TIMELINE_H - 150), imgui.Cond_.first_use_ever)
+        imgui.set_next_window_size(ImVec2(max(w - LEFT_W - RIGHT_W - 20, 200), 140), imgui.Cond_.first_use_ever)
+        _, keep = imgui.begin("Messages", True)
+        colors = {"error": ImVec4(1.0, 0.45, 0.4, 1.0), "warning": ImVec4(1.0, 0.8, 0.3, 1.0)}
+        for m in st.messages[-12:][::-1]:
+            imgui.push_text_wrap_pos(0.0)
+            imgui.text_colored(colors.get(m.level, ImVec4(0.8, 0.8, 0.8, 1.0)), f"[{m.level}] {m.text}")
+            imgui.pop_text_wrap_pos()
+        if imgui.button("Clear"):
+            st.messages.clear()
+            self._seen_messages = 0
+        imgui.end()
+        if keep is False:
+            self._show_messages = False
+
+    def _status(self) -> None:
+        """One line over the 3D view: progressive exact renders, reduced scale, shader errors."""
+        from imgui_bundle import ImVec2, imgui
+
+        v = self.v
+        parts = []
+        for name, slot in v.slots.items():
+            if name == "b" and v.state.view.compare == "off":
+                continue
+            if slot.renderer == "exact":
+                if slot.image_key != slot.key or slot.image_divisor != 1:
+                    div = slot.image_divisor
+                    parts.append("exact: rendering..." + (f" (showing 1/{div} resolution)" if div > 1 else ""))
+        front = v.slots["a"].front
+        if front is not None and v.slots["a"].renderer != "exact":
+            full = v.view_rect()[2]
+            if front.size[0] < full:
+                parts.append(f"resolution {100 * front.size[0] / full:.0f} %")
+        if v.shader_error:
+            parts.append("shader error: showing the last good frame (see Messages)")
+        if not parts:
+            return
+        text = "   ".join(parts)
+        dl = imgui.get_foreground_draw_list()
+        size = imgui.calc_text_size(text)
+        x = (v.fb_size[0] - size.x) / 2
+        y = MENU_H + 8
+        dl.add_rect_filled(ImVec2(x - 6, y - 3), ImVec2(x + size.x + 6, y + size.y + 3), 0xB0000000)
+        dl.add_text(ImVec2(x, y), 0xFF40D0FF, text)
+
+    def _path_popup(self) -> None:
+        from imgui_bundle import ImVec2, imgui
+
+        if self._popup is None:
+            return
+        title = {"open": "Open scene", "bundle": "Open bundle", "save": "Save scene as", "screenshot": "Screenshot as"}[
+            self._popup
+        ]
+        if self._popup_open_pending:
+            imgui.open_popup("path##io")
+            self._popup_open_pending = False
+        imgui.set_next_window_size(ImVec2(520, 0))
+        opened, _ = imgui.begin_popup_modal("path##io", None, imgui.WindowFlags_.always_auto_resize)
+        if not opened:
+            self._popup = None
+            return
+        imgui.text(title)
+        if imgui.is_window_appearing():
+            imgui.set_keyboard_focus_here()
+        imgui.set_next_item_width(500)
+        entered, self._path_text = imgui.input_text("##path", self._path_text, imgui.InputTextFlags_.enter_returns_true)
+        ok = imgui.button("OK") or entered
+        imgui.same_line()
+        cancel = imgui.button("Cancel")
+        if ok and self._path_text.strip():
+            path, what = self._path_text.strip(), self._popup
+            if what == "open":
+                self.v.open_scene(path)
+            elif what == "bundle":
+                self.v.open_bundle(path)
+            elif what == "save":
+                self.v.save_scene(path)
+            else:
+                self.v.request_screenshot(path, gui=False)
+            cancel = True
+        if cancel:
+            imgui.close_current_popup()
+            self._popup = None
+        imgui.end_popup()
