@@ -59,6 +59,19 @@ def load_demo_scene(assets_dir: Path | None = None) -> Scene:
     return load_scene(demo_scene_path(), assets_dir=found)
 
 
+def assets_scene_path() -> Path:
+    """The shipped scene of the real meshes of shared/assets (``bake/data/assets.toml``)."""
+    return Path(str(importlib.resources.files(__package__).joinpath("data", "assets.toml")))
+
+
+def load_assets_scene(assets_dir: Path | None = None) -> Scene:
+    """The real-assets scene (Duck, bunny, teapot, knot, fuze, truck on a floor)."""
+    found = find_assets_dir(assets_dir)
+    if found is None or not found.is_dir():
+        raise LightslabError("the assets scene needs the assets folder: set LIGHTSLAB_ASSETS")
+    return load_scene(assets_scene_path(), assets_dir=found)
+
+
 # ---------------------------------------------------------------------------------------------
 # The figure (rest pose, metres-ish units, figure faces +z, its left is +x)
 

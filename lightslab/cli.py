@@ -92,27 +92,45 @@ def cmd_bake(args: argparse.Namespace) -> int:
     return 0
 
 
+def _mesh_hashes(scene) -> dict[str, str]:
+    from lightslab.bake.mesh import load_object_mesh
+
+    return {o.name: load_object_mesh(o).content_hash for o in scene.objects}
+
+
 def _ensure_bundle(args: argparse.Namespace, scene):
-    """The bundle for a light-field render: --bundle, or the cached bake (baked on demand)."""
-    from lightslab.bake.bundle import read_bundle
+    """The bundle for a light-field render: --bundle (checked against the scene), or the
+    per-scene cache, baked on demand and re-baked when the scene's meshes changed."""
+    from lightslab.bake.bundle import check_bundle_against_scene, read_bundle, write_bundle
+    from lightslab.bake.errors import BundleError
 
+    meshes = _mesh_hashes(scene)
     if args.bundle:
-        return read_bundle(args.bundle)
+        bundle = read_bundle(args.bundle)
+        check_bundle_against_scene(bundle, scene, meshes)
+        return bundle
     path = default_bundle_path(args.scene)
-    if not path.exists():
-        print(f"no --bundle given: baking {args.scene} into the cache {path}", file=sys.stderr)
-        from lightslab.bake.baker import bake_scene
-        from lightslab.bake.bundle import write_bundle
-
-        write_bundle(path, bake_scene(scene))
+    if path.exists():
+        try:
+            bundle = read_bundle(path)
+            check_bundle_against_scene(bundle, scene, meshes)
+            print(f"no --bundle given: using the cached bake {path}", file=sys.stderr)
+            return bundle
+        except BundleError as e:
+            print(f"the cached bake does not match the scene ({e}); baking again", file=sys.stderr)
     else:
-        print(f"no --bundle given: using the cached bake {path}", file=sys.stderr)
+        print(f"no --bundle given: baking {args.scene} into the cache {path}", file=sys.stderr)
+    from lightslab.bake.baker import bake_scene
+
+    write_bundle(path, bake_scene(scene))
     return read_bundle(path)
 
 
 def cmd_render(args: argparse.Namespace) -> int:
     from lightslab.viewer.imageio import write_image
 
+    if (args.debug or args.paper) and args.renderer != "lightfield":
+        raise LightslabError("--debug and --paper belong to --renderer lightfield")
     scene = load_any_scene(args.scene)
     if args.time is not None:
         from lightslab.bake.animation import scene_at
@@ -140,6 +158,11 @@ def cmd_render(args: argparse.Namespace) -> int:
             r = LightFieldRenderer(ctx, bundle, scene, options=_lf_options(args))
             image = r.render(scene, w, h)
             r.release()
+            if args.debug == "difference":
+                from lightslab.viewer.metrics import difference_heatmap
+                from lightslab.viewer.truth import TruthRenderer
+
+                image = difference_heatmap(TruthRenderer().render(scene, w, h), image)
     write_image(args.output, image)
     print(f"wrote {args.output}", file=sys.stderr)
     return 0
@@ -148,9 +171,10 @@ def cmd_render(args: argparse.Namespace) -> int:
 def _lf_options(args: argparse.Namespace):
     from lightslab.viewer.lightfield import LightFieldOptions
 
-    opts = LightFieldOptions()
-    if args.debug:
+    opts = LightFieldOptions.paper() if args.paper else LightFieldOptions()
+    if args.debug and args.debug != "difference":
         opts.debug = args.debug
+        opts.debug_light = args.debug_light
     return opts
 
 
@@ -200,8 +224,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument(
         "--debug",
-        choices=["ambient", "diffuse", "shadow", "depth", "slab", "normal"],
-        help="lightfield debug output",
+        choices=["ambient", "diffuse", "shadow", "depth", "slab", "normal", "difference"],
+        help="lightfield debug output (difference: heat map of the FLIP error against the exact image)",
+    )
+    r.add_argument("--debug-light", type=int, default=0, help="the light whose shadow mask --debug shadow shows")
+    r.add_argument(
+        "--paper",
+        action="store_true",
+        help="lightfield: the paper's own path (plain quadrilinear lookups, the diffuse field along the "
+        "light ray, one depth comparison)",
     )
     r.set_defaults(func=cmd_render)
 

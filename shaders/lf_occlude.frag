@@ -10,6 +10,7 @@
 uniform sampler2D u_gposition;
 uniform int u_occluder;     // object index j
 uniform int u_light;        // light index l
+uniform uvec2 u_receivers;  // objects whose boxes the volume reaches (bits 0..31, 32..63)
 
 layout(location = 0) out vec4 vis_out;
 
@@ -18,6 +19,7 @@ void main() {
     vec4 gp = texelFetch(u_gposition, px, 0);
     int obj = int(gp.w + 0.5);
     if (gp.w < -0.5 || obj == u_occluder) discard;   // background, or the occluder itself
+    if (((obj < 32 ? u_receivers.x : u_receivers.y) & (1u << uint(obj % 32))) == 0u) discard;
     ObjectRecord oj = objects[u_occluder];
     vec3 lw = lights[u_light].position_type.xyz;
     vec3 lj = (oj.world_to_obj * vec4(lw, 1.0)).xyz;

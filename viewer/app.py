@@ -44,6 +44,8 @@ __all__ = ["ViewerOptions", "Viewer", "has_display", "run_demo", "run_viewer"]
 
 SHADER_POLL_SECONDS = 1.0
 """How often the shader folder is checked for edits (hot reload during development)."""
+SCRIPT_ENV = "LIGHTSLAB_VIEWER_SCRIPT"
+"""A JSON file of scripted actions (``ScriptDriver``) that ``run_viewer`` plays when set."""
 IDLE_REFINE_SECONDS = 0.3
 """After this long without a change, a frame drawn at a reduced scale is redrawn in full."""
 
@@ -82,6 +84,12 @@ class ViewerOptions:
 _BUTTONS = {"left": 0, "right": 1, "middle": 2}
 
 
+def _mod(name: str, down: bool) -> list[tuple]:
+    """A modifier as the GLFW backend sends it: the key and ImGui's modifier flag (which is
+    what ``io.key_ctrl`` / ``io.key_shift`` read)."""
+    return [("key", f"left_{name}", down), ("key", f"mod_{name}", down)]
+
+
 class ScriptDriver:
     """Turns a list of scripted actions into per-frame input events and calls.
 
@@ -100,8 +108,11 @@ class ScriptDriver:
     - ``{"view": {"renderer": "raster", ...}}``: set view settings.
     - ``{"call": fn}``: ``fn(viewer)`` on the GUI thread.
     - ``{"screenshot": "out.png", "gui": false}``: viewport only (default) or with panels.
-    - ``{"save_scene": "out.toml"}``, ``{"wait_exact": max_frames}`` (until the exact
-      renderer's full-resolution frame is shown), ``{"exit": true}``.
+    - ``{"save_scene": "out.toml"}``, ``{"open_scene": path}``, ``{"open_bundle": path}``,
+      ``{"dump_state": "state.json"}`` (``Viewer.dump_state``), ``{"heat_map": true}``.
+    - ``{"wait_exact": max_frames}``: until every exact view shows its full-resolution frame;
+      ``{"wait_idle": max_frames}``: until the background worker is idle (heat map done).
+    - ``{"exit": true}``.
     """
 
     def __init__(self, actions: Sequence[dict]) -> None:
@@ -121,12 +132,12 @@ class ScriptDriver:
                 b = _BUTTONS[a.get("button", "left")]
                 steps = max(int(a.get("steps", 8)), 1)
                 shift = bool(a.get("shift", False))
-                yield [("pos", x0, y0)] + ([("key", "left_shift", True)] if shift else [])
+                yield [("pos", x0, y0)] + (_mod("shift", True) if shift else [])
                 yield [("pos", x0, y0), ("button", b, True)]
                 for i in range(1, steps + 1):
                     u = i / steps
                     yield [("pos", x0 + (x1 - x0) * u, y0 + (y1 - y0) * u)]
-                yield [("pos", x1, y1), ("button", b, False)] + ([("key", "left_shift", False)] if shift else [])
+                yield [("pos", x1, y1), ("button", b, False)] + (_mod("shift", False) if shift else [])
                 yield []
             elif "click" in a:
                 x, y = (float(v) for v in a["click"])
@@ -142,12 +153,13 @@ class ScriptDriver:
                 yield []
             elif "key" in a:
                 mods = [m for m in ("ctrl", "shift") if a.get(m)]
-                names = {"ctrl": "left_ctrl", "shift": "left_shift"}
-                yield [("key", names[m], True) for m in mods] + [("key", a["key"], True)]
-                yield [("key", a["key"], False)] + [("key", names[m], False) for m in mods]
+                yield [e for m in mods for e in _mod(m, True)] + [("key", a["key"], True)]
+                yield [("key", a["key"], False)] + [e for m in mods for e in _mod(m, False)]
                 yield []
             elif "wait_exact" in a:
                 yield [("wait_exact", int(a["wait_exact"]))]
+            elif "wait_idle" in a:
+                yield [("wait_idle", int(a["wait_idle"]))]
             else:
                 yield [("action", a)]
         self.done = True
@@ -278,6 +290,7 @@ class Viewer:
         self._pending_screens: list[tuple[str, bool]] = []
         self._pending_calls: list[tuple] = []
         self._wait_exact: int | None = None
+        self._wait_kind = "wait_exact"
         self._shader_stamp: tuple = ()
         self._shader_checked = 0.0
         self._shader_blocked: tuple | None = None
@@ -390,10 +403,9 @@ class Viewer:
         from imgui_bundle import imgui
 
         io = imgui.get_io()
-        events = self.script.next_frame()
         if self._wait_exact is not None:
-            events = []
-        for ev in events:
+            return  # the script pauses until the background work is done
+        for ev in self.script.next_frame():
             kind = ev[0]
             if kind == "pos":
                 self._warp(ev[1], ev[2])
@@ -404,8 +416,9 @@ class Viewer:
                 io.add_mouse_wheel_event(0.0, float(ev[1]))
             elif kind == "key":
                 io.add_key_event(_imgui_key(ev[1]), bool(ev[2]))
-            elif kind == "wait_exact":
+            elif kind in ("wait_exact", "wait_idle"):
                 self._wait_exact = ev[1]
+                self._wait_kind = kind
             else:
                 self._pending_calls.append(ev)
 
@@ -461,6 +474,14 @@ class Viewer:
                     self.request_screenshot(a["screenshot"], gui=bool(a.get("gui", False)))
                 elif "save_scene" in a:
                     self.save_scene(a["save_scene"])
+                elif "open_scene" in a:
+                    self.open_scene(str(a["open_scene"]))
+                elif "open_bundle" in a:
+                    self.open_bundle(str(a["open_bundle"]))
+                elif "heat_map" in a:
+                    self.compute_heat_map()
+                elif "dump_state" in a:
+                    self.dump_state(a["dump_state"])
                 elif "exit" in a:
                     self.quit()
                 else:
@@ -514,7 +535,7 @@ class Viewer:
         st = self.state
         sel = st.selection
         using = False
-        if sel is not None and st.view.gizmo != "off" and self.state.view.panels:
+        if sel is not None and st.view.gizmo != "off":
             item = next(
                 (x for x in (scene.objects if sel.kind == "object" else scene.lights) if x.name == sel.name),
                 None,
@@ -530,6 +551,7 @@ class Viewer:
                     model[:3, 3] = item.position
                     op = gizmo.OPERATION.translate
                 gizmo.set_drawlist()
+                gizmo.allow_axis_flip(False)  # handles stay where a script (or a user) expects them
                 gizmo.set_rect(0.0, 0.0, float(vw), float(vh))
                 m16 = gizmo.Matrix16(_col_major(model))
                 changed = gizmo.manipulate(
@@ -538,11 +560,7 @@ class Viewer:
                 if changed:
                     new = np.asarray(m16.values, dtype=np.float64).reshape(4, 4).T
                     try:
-                        if sel.kind == "object":
-                            st.set_object_matrix(sel.name, new, merge=("gizmo", sel.name))
-                        else:
-                            p = new[:3, 3]
-                            st.set_light(sel.name, position=(float(p[0]), float(p[1]), float(p[2])), merge=("gizmo", sel.name))
+                        self._apply_gizmo(sel, item, new, st.view.gizmo == "rotate")
                     except EditError as exc:
                         st.log("error", str(exc))
                 using = bool(gizmo.is_using() or gizmo.is_over())
@@ -550,6 +568,23 @@ class Viewer:
             st.end_interaction()
         self._gizmo_was_using = using
         return using
+
+    def _apply_gizmo(self, sel: Selection, item: Any, new: np.ndarray, rotate: bool) -> None:
+        """Take only what the gizmo's operation changes, at float64: ImGuizmo works in
+        float32, and the untouched parts (and unmoved coordinates) must stay exactly as
+        they were, or a saved scene fills with 0.30000001192092896."""
+        st = self.state
+        merge = ("gizmo", sel.name)
+        if sel.kind == "light":
+            st.set_light(sel.name, position=_keep_unmoved(item.position, new[:3, 3]), merge=merge)
+        elif rotate:
+            cols = np.linalg.norm(new[:3, :3], axis=0)
+            from lightslab.bake.geometry import matrix_to_quat
+
+            q = matrix_to_quat(new[:3, :3] / cols)
+            st.set_object(sel.name, rotation=_keep_unmoved(item.rotation, q, 1e-6), merge=merge)
+        else:
+            st.set_object(sel.name, translation=_keep_unmoved(item.translation, new[:3, 3]), merge=merge)
 
     def _mouse(self, scene: Scene, vw: int, vh: int, gizmo_busy: bool) -> None:
         from imgui_bundle import imgui
@@ -1065,11 +1100,17 @@ class Viewer:
         self.frame += 1
         if self._wait_exact is not None:
             self._wait_exact -= 1
-            slot = self.slots["a"]
-            done = slot.renderer != "exact" or (slot.image_key == slot.key and slot.image_divisor == 1)
+            if self._wait_kind == "wait_idle":
+                done = not self.worker.busy
+            else:
+                done = all(
+                    s.renderer != "exact" or (s.image_key == s.key and s.image_divisor == 1)
+                    for name, s in self.slots.items()
+                    if name == "a" or self.state.view.compare != "off"
+                )
             if done or self._wait_exact <= 0:
                 if not done:
-                    self.internal_errors.append("wait_exact: the exact frame did not finish in time")
+                    self.internal_errors.append(f"{self._wait_kind}: the background work did not finish in time")
                 self._wait_exact = None
             else:
                 time.sleep(0.01)
@@ -1122,6 +1163,41 @@ class Viewer:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         Path(path).write_text(json.dumps(out, indent=1))
 
+    def dump_state(self, path: str | os.PathLike[str]) -> None:
+        """Write what a test needs to know about the state as JSON (script action)."""
+        import json
+
+        st = self.state
+        scene = st.scene
+        cam = scene.camera
+        out = {
+            "frame": self.frame,
+            "selection": None if st.selection is None else [st.selection.kind, st.selection.name],
+            "camera": {
+                "position": list(cam.position),
+                "target": list(cam.target),
+                "up": list(cam.up),
+                "fov_y_deg": cam.fov_y_deg,
+                "near": cam.near,
+                "far": cam.far,
+            },
+            "objects": {
+                o.name: {"translation": list(o.translation), "rotation": list(o.rotation), "scale": o.scale}
+                for o in scene.objects
+            },
+            "lights": [
+                {"name": lt.name, "type": lt.type, "position": list(lt.position), "intensity": lt.intensity}
+                for lt in scene.lights
+            ],
+            "messages": [[m.level, m.text] for m in st.messages],
+            "undo_label": st.undo_label,
+            "renderer": st.view.renderer,
+            "lightfield": self.lf is not None,
+            "dirty": st.dirty,
+            "path": None if st.path is None else str(st.path),
+        }
+        Path(path).write_text(json.dumps(out, indent=1))
+
     # ------------------------------------------------------------------ heat map
     def compute_heat_map(self) -> None:
         """FLIP of the main renderer's current frame against the exact image, in the worker."""
@@ -1135,6 +1211,15 @@ class Viewer:
         self.worker.submit_heat(HeatJob(slot.key, self.state.display_scene(), image, slot.renderer))
         self.state.view.heat_map = True
         self.state.log("info", "heat map: rendering the exact image…")
+
+
+def _keep_unmoved(old: Sequence[float], new: Sequence[float], tol: float = 1e-5) -> tuple[float, ...]:
+    """``new`` with the components that moved less than float32 noise set back to ``old``."""
+    out = []
+    for a, b in zip(old, new, strict=True):
+        a, b = float(a), float(b)
+        out.append(a if abs(a - b) <= tol * max(1.0, abs(a)) else b)
+    return tuple(out)
 
 
 def _col_major(m: np.ndarray) -> list[float]:
@@ -1193,6 +1278,9 @@ def run_viewer(
     from lightslab.cli import load_any_scene
 
     opts = options or ViewerOptions(**kwargs)
+    env_script = os.environ.get(SCRIPT_ENV)
+    if env_script and opts.script is None:
+        opts.script = _read_script(env_script)
     if not has_display():
         raise GLUnavailableError(
             "no display: the viewer needs an X11 or Wayland session (or run it under xvfb-run); "
@@ -1254,3 +1342,57 @@ def run_demo(headless_output: str | None = None, **kwargs: Any) -> int:
     write_image(out, image)
     print(f"demo rendered headless (no display) to {Path(out).resolve()}")
     return 0
+
+
+def _read_script(path: str) -> list[dict]:
+    import json
+
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise LightslabError(f"{path}: cannot read the viewer script: {exc}") from None
+    if isinstance(data, dict):
+        data = data.get("actions", [])
+    if not isinstance(data, list) or not all(isinstance(a, dict) for a in data):
+        raise LightslabError(f"{path}: expected a JSON list of action objects")
+    return data
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m lightslab.viewer.app SCENE [--bundle B] [--script S.json] ...``: the viewer
+    with the scripting and timing options the tests and the benchmark use."""
+    import argparse
+    import json
+
+    p = argparse.ArgumentParser(prog="python -m lightslab.viewer.app", description=main.__doc__)
+    p.add_argument("scene")
+    p.add_argument("--bundle")
+    p.add_argument("--script", help="JSON list of scripted actions")
+    p.add_argument("--size", default="1280x720")
+    p.add_argument("--exit-after", type=int, help="close after this many frames")
+    p.add_argument("--fixed-dt", type=float, help="animation seconds per frame")
+    p.add_argument("--play", action="store_true")
+    p.add_argument("--stats-out", help="per-frame timings (JSON)")
+    p.add_argument("--view", default="{}", help='initial view settings as JSON, e.g. \'{"adaptive": false}\'')
+    p.add_argument("--recent", help="recent-files list to use (default: the user's)")
+    args = p.parse_args(argv)
+    w, h = (int(x) for x in args.size.lower().split("x"))
+    opts = ViewerOptions(
+        size=(w, h),
+        script=_read_script(args.script) if args.script else None,
+        exit_after_frames=args.exit_after,
+        fixed_dt=args.fixed_dt,
+        play=args.play,
+        stats_out=args.stats_out,
+        view=json.loads(args.view),
+        recent=RecentFiles(args.recent) if args.recent else None,
+    )
+    try:
+        return run_viewer(args.scene, args.bundle, options=opts)
+    except LightslabError as exc:
+        print(f"lightslab viewer: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -120,7 +120,9 @@ class ViewSettings:
 
 
 def quat_from_euler_deg(angles: Sequence[float]) -> tuple[float, float, float, float]:
-    """Unit quaternion (x, y, z, w) of rotations about x, then y, then z (world axes), degrees."""
+    """Unit quaternion (x, y, z, w) of the angles (x, y, z) in degrees, composed as
+    R = Ry(y) · Rx(x) · Rz(z): yaw about +y (up), then pitch, then roll. With +y up a turn
+    on the floor is the y angle alone, which is what an editor's fields should show."""
     ax, ay, az = (math.radians(float(a)) for a in angles)
 
     def q(axis: int, a: float) -> np.ndarray:
@@ -141,22 +143,23 @@ def quat_from_euler_deg(angles: Sequence[float]) -> tuple[float, float, float, f
             ]
         )
 
-    r = normalize(mul(q(2, az), mul(q(1, ay), q(0, ax))))
+    r = normalize(mul(q(1, ay), mul(q(0, ax), q(2, az))))
     if r[3] < 0:
         r = -r
     return (float(r[0]), float(r[1]), float(r[2]), float(r[3]))
 
 
 def euler_deg_from_quat(rotation: Sequence[float]) -> tuple[float, float, float]:
-    """Inverse of ``quat_from_euler_deg`` (y in [-90, 90]; x and z in (-180, 180])."""
+    """Inverse of ``quat_from_euler_deg``: (x, y, z) degrees with x (pitch) in [-90, 90],
+    y and z in (-180, 180]."""
     m = quat_to_matrix(np.asarray(rotation, dtype=np.float64))
-    sy = -m[2, 0]
-    ay = math.asin(max(-1.0, min(1.0, sy)))
-    if abs(sy) < 1 - 1e-9:
-        ax = math.atan2(m[2, 1], m[2, 2])
-        az = math.atan2(m[1, 0], m[0, 0])
-    else:  # gimbal lock: put everything in x
-        ax = math.atan2(-m[1, 2], m[1, 1])
+    sx = -m[1, 2]
+    ax = math.asin(max(-1.0, min(1.0, sx)))
+    if abs(sx) < 1 - 1e-9:
+        ay = math.atan2(m[0, 2], m[2, 2])
+        az = math.atan2(m[1, 0], m[1, 1])
+    else:  # gimbal lock (pitch +-90): put the remaining turn in y
+        ay = math.atan2(-m[2, 0], m[0, 0])
         az = 0.0
     return (math.degrees(ax), math.degrees(ay), math.degrees(az))
 

@@ -9,6 +9,7 @@ the scene's features and recompiled only when those change (``ShaderCache``).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from dataclasses import fields as dc_fields
 from typing import Any
@@ -81,6 +82,12 @@ class LightFieldOptions:
     debug_light: int = 0
     """Light whose shadow mask the "shadow" debug output shows."""
 
+    @classmethod
+    def paper(cls) -> LightFieldOptions:
+        """The paper's own path: plain quadrilinear lookups, the diffuse field looked up along
+        the light ray, one depth comparison per shadow test."""
+        return cls(depth_correction=False, normal_field=False, soft_shadows=False)
+
     def key(self) -> tuple:
         return tuple(getattr(self, f.name) for f in dc_fields(self))
 
@@ -124,7 +131,7 @@ class LightFieldRenderer:
         self._gbuf: moderngl.Framebuffer | None = None
         self._gbuf_size = (0, 0)
         self._vis: list[tuple[moderngl.Framebuffer, moderngl.Texture]] = []
-        self._vis_size = (0, 0)
+        self._vis_depth = None
         self._tri_vbo: moderngl.Buffer | None = None
         self.last_stats: dict[str, float] = {}
         if scene is not None:
@@ -308,7 +315,10 @@ class LightFieldRenderer:
             self._occlusion_pass(scene, oprog, masks, view @ np.eye(4), cam.near, width, height)
             for i, (vfbo, _) in enumerate(self._vis):
                 vfbo.color_attachments[0].use(5 + i)
-                self._set(sprog, f"u_vis{i}", 5 + i)
+            # Every sampler gets a unit of its own type: an unset one would share unit 0 with
+            # the sampler2DArray of the fields, which the GL refuses at draw time.
+            for i in range(4):
+                self._set(sprog, f"u_vis{i}", 5 + min(i, len(self._vis) - 1))
 
         # Pass 3: lighting of the kept surfaces, once per pixel.
         fbo.use()
@@ -324,6 +334,7 @@ class LightFieldRenderer:
 
     def _gbuffer(self, width: int, height: int) -> moderngl.Framebuffer:
         if self._gbuf is None or self._gbuf_size != (width, height):
+            self._release_visibility()
             self._release_fbo("_gbuf")
             targets = [
                 self.ctx.texture((width, height), 4, dtype="f4"),  # world P, object index
@@ -338,7 +349,7 @@ class LightFieldRenderer:
 
     def _occlusion_pass(self, scene: Scene, prog, masks, view, near, width, height) -> None:
         n_targets = (len(scene.lights) + 3) // 4
-        self._visibility_targets(n_targets, width, height)
+        self._visibility_targets(n_targets, width, height, self._gbuf.depth_attachment)
         for vfbo, _ in self._vis:
             vfbo.color_mask = (True, True, True, True)
             vfbo.clear(1.0, 1.0, 1.0, 1.0)
@@ -348,10 +359,13 @@ class LightFieldRenderer:
         self.ctx.blend_func = moderngl.ONE, moderngl.ONE
         self.ctx.cull_face = "back"
         cam = np.asarray(scene.camera.position, dtype=np.float64)
-        drawn = fullscreen = 0
+        drawn = fullscreen = culled = 0
+        self.ctx.enable(moderngl.DEPTH_TEST)
+        self.ctx.depth_func = "<"  # the volume's front face must lie in front of the receiver
         for li, lt in enumerate(scene.lights):
             vfbo = self._vis[li // 4][0]
             vfbo.color_mask = tuple(c == li % 4 for c in range(4))  # moderngl applies it at use()
+            vfbo.depth_mask = False
             vfbo.use()
             self.ctx.viewport = (0, 0, width, height)
             pos = np.asarray(lt.position, dtype=np.float64)
@@ -360,20 +374,32 @@ class LightFieldRenderer:
             for j in range(len(scene.objects)):
                 if not (masks[li][j // 32] >> (j % 32)) & 1:
                     continue
-                tris = shadow_volume(corners[j], pos, reach, cam, view, near)
+                others = [k for k in range(len(scene.objects)) if k != j]
+                tris, reached = shadow_volume(
+                    corners[j], pos, reach, cam, view, near, [corners[k] for k in others]
+                )
+                bits = [0, 0]
+                for k, hit in zip(others, reached, strict=True):
+                    if hit:
+                        bits[k // 32] |= 1 << (k % 32)
+                if bits == [0, 0]:
+                    culled += 1
+                    continue  # the volume reaches no other object: nothing to shadow
                 self._set(prog, "u_occluder", j)
+                self._set(prog, "u_receivers", tuple(bits))
                 if tris is None:
                     self._set(prog, "u_fullscreen", 1)
-                    data = np.array([[-1, -1, 0], [3, -1, 0], [-1, 3, 0]], dtype=np.float32)
+                    data = np.array([[-1, -1, -1], [3, -1, -1], [-1, 3, -1]], dtype=np.float32)
                     fullscreen += 1
                 else:
                     self._set(prog, "u_fullscreen", 0)
                     data = tris.astype(np.float32)
                 self._draw_world_triangles(prog, data)
                 drawn += 1
-        self.ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
+        self.ctx.disable(moderngl.BLEND | moderngl.CULL_FACE | moderngl.DEPTH_TEST)
         self.ctx.blend_equation = moderngl.FUNC_ADD
-        self.last_stats.update(shadow_volumes=drawn, fullscreen_volumes=fullscreen)
+        self.ctx.depth_func = "<="
+        self.last_stats.update(shadow_volumes=drawn, fullscreen_volumes=fullscreen, culled_volumes=culled)
 
     def _draw_world_triangles(self, prog: moderngl.Program, data: np.ndarray) -> None:
         nbytes = data.nbytes
@@ -392,15 +418,16 @@ class LightFieldRenderer:
             self._vaos[key] = vao
         vao.render(moderngl.TRIANGLES, vertices=len(data))
 
-    def _visibility_targets(self, n: int, width: int, height: int) -> None:
-        if len(self._vis) >= n and self._vis_size == (width, height):
+    def _visibility_targets(self, n: int, width: int, height: int, depth) -> None:
+        """Visibility targets sharing the G-buffer's depth (read-only) for the depth test."""
+        if len(self._vis) >= n and self._vis_depth is depth:
             return
         self._release_visibility()
         for _ in range(max(n, 1)):
             tex = self.ctx.texture((width, height), 4, dtype="f1")
             tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
-            self._vis.append((self.ctx.framebuffer([tex]), tex))
-        self._vis_size = (width, height)
+            self._vis.append((self.ctx.framebuffer([tex], depth), tex))
+        self._vis_depth = depth
 
     def _release_visibility(self) -> None:
         if self._vis:
@@ -409,6 +436,7 @@ class LightFieldRenderer:
             vfbo.release()
             tex.release()
         self._vis = []
+        self._vis_depth = None
 
     def _world_box(self, ob) -> np.ndarray:
         f = self.fields[ob.name]
@@ -453,6 +481,24 @@ class LightFieldRenderer:
         fbo.release()
         setattr(self, attr, None)
 
+    def render_buffers(self, scene: Scene, width: int, height: int) -> dict[str, np.ndarray]:
+        """For tests and the benchmark: "color" (H, W, 3), "object" (H, W) int index into
+        scene.objects or -1, and "shadow" (L, H, W): each light's visibility mask (1 lit)."""
+        out = {"color": self.render(scene, width, height)}
+        gpos = np.frombuffer(self._gbuf.color_attachments[0].read(), dtype=np.float32)
+        gpos = gpos.reshape(height, width, 4)[::-1]
+        out["object"] = np.where(gpos[..., 3] < -0.5, -1, np.round(gpos[..., 3])).astype(np.int32)
+        saved = dataclasses.replace(self.options)
+        masks = []
+        try:
+            for li in range(len(scene.lights)):
+                self.options = dataclasses.replace(saved, debug="shadow", debug_light=li)
+                masks.append(self.render(scene, width, height)[..., 0])
+        finally:
+            self.options = saved
+        out["shadow"] = np.stack(masks) if masks else np.zeros((0, height, width), np.float32)
+        return out
+
     def gpu_bytes_per_object(self) -> dict[str, int]:
         return dict(self.atlas.bytes_by_object)
 
@@ -461,8 +507,8 @@ class LightFieldRenderer:
             vao.release()
         self._vaos.clear()
         self._release_fbo("_fbo")
-        self._release_fbo("_gbuf")
         self._release_visibility()
+        self._release_fbo("_gbuf")
         if self._tri_vbo is not None:
             self._tri_vbo.release()
             self._tri_vbo = None

@@ -104,3 +104,39 @@ def flip_map(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def compare(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
     """All three metrics of test ``b`` against reference ``a``: {"psnr", "ssim", "flip"}."""
     return {"psnr": psnr(a, b), "ssim": ssim(a, b), "flip": flip(a, b)}
+
+
+def difference_heatmap(reference: np.ndarray, image: np.ndarray) -> np.ndarray:
+    """Linear RGB heat map of the FLIP error of ``image`` against ``reference`` (magma-like ramp:
+    black = no visible difference, yellow-white = large), for the debug output and the viewer."""
+    err = np.clip(flip_map(reference, image), 0.0, 1.0)[..., None]
+    stops = np.array([[0.0, 0.0, 0.02], [0.25, 0.02, 0.35], [0.9, 0.2, 0.1], [1.0, 0.95, 0.5]])
+    x = err * (len(stops) - 1)
+    i = np.clip(np.floor(x).astype(int), 0, len(stops) - 2)
+    f = x - i
+    srgb = stops[i[..., 0]] * (1 - f) + stops[i[..., 0] + 1] * f
+    return np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def shadow_agreement(
+    truth: dict[str, np.ndarray], test_shadow: np.ndarray, test_object: np.ndarray, light_positions, grazing: float = 0.05
+) -> tuple[float, int]:
+    """Fraction of surface pixels where a renderer's per-light shadow masks agree with the exact
+    ones, and how many pixels were compared.
+
+    Compared: pixels where both renderers see the same object and, for each light, the exact
+    surface faces the light with cos > ``grazing`` (at the terminator, facets of a tessellated
+    mesh decide visibility, which no image-based method reproduces; elsewhere the light does
+    not reach the surface at all and the mask means nothing).
+    """
+    same = (truth["object"] >= 0) & (truth["object"] == test_object)
+    n = np.nan_to_num(truth["normal"])
+    p = np.nan_to_num(truth["position"])
+    agree = total = 0
+    for li, lpos in enumerate(light_positions):
+        w = np.asarray(lpos, dtype=np.float64) - p
+        cos = np.einsum("hwc,hwc->hw", n, w) / np.maximum(np.linalg.norm(w, axis=-1), 1e-30)
+        sel = same & (cos > grazing)
+        agree += int(np.count_nonzero((test_shadow[li] > 0.5)[sel] == (truth["shadow"][li] > 0.5)[sel]))
+        total += int(np.count_nonzero(sel))
+    return (agree / total if total else 1.0), total

@@ -23,8 +23,8 @@ from .app_state import (
 
 __all__ = ["Panels"]
 
-LEFT_W = 310.0
-RIGHT_W = 320.0
+LEFT_W = 290.0
+RIGHT_W = 300.0
 TIMELINE_H = 64.0
 MENU_H = 22.0
 _RENDERER_LABELS = {"lightfield": "light field", "raster": "raster", "exact": "exact (ray traced)"}
@@ -43,7 +43,7 @@ class Panels:
         self._popup: str | None = None
         self._popup_open_pending = False
         self._path_text = ""
-        self._show_messages = True
+        self._show_messages = False
         self._seen_messages = 0
 
     # ------------------------------------------------------------------ helpers
@@ -70,6 +70,10 @@ class Panels:
             self._path_text = "screenshot.png"
         else:
             self._path_text = ""
+
+    def _panel_height(self) -> float:
+        h = self.v.fb_size[1]
+        return h - MENU_H - (TIMELINE_H if self.v.state.scene.animation else 0.0)
 
     # ------------------------------------------------------------------ frame
     def draw(self) -> None:
@@ -172,7 +176,7 @@ class Panels:
         v, st = self.v, self.v.state
         h = v.fb_size[1]
         imgui.set_next_window_pos(ImVec2(0, MENU_H), imgui.Cond_.first_use_ever)
-        imgui.set_next_window_size(ImVec2(LEFT_W, h - MENU_H - TIMELINE_H), imgui.Cond_.first_use_ever)
+        imgui.set_next_window_size(ImVec2(LEFT_W, self._panel_height()), imgui.Cond_.first_use_ever)
         imgui.begin("Scene")
         scene = st.scene
         flags = imgui.TreeNodeFlags_.default_open
@@ -237,6 +241,7 @@ class Panels:
         self._edit(ch, st.set_object, obj.name, translation=t, merge=("translation", obj.name))
         ch, e = imgui.drag_float3("rotation (deg)", list(euler_deg_from_quat(obj.rotation)), 0.25, 0.0, 0.0, "%.2f")
         self._edit(ch, st.set_object, obj.name, rotation=quat_from_euler_deg(e), merge=("rotation", obj.name))
+        imgui.set_item_tooltip("angles about x, y, z; applied as yaw (y), then pitch (x), then roll (z)")
         ch, s = imgui.drag_float("scale", float(obj.scale), max(obj.scale * 0.002, 1e-6), 1e-6, 1e9, "%.5g")
         self._edit(ch, st.set_object, obj.name, scale=s, merge=("scale", obj.name))
         imgui.text_disabled("quaternion " + ", ".join(f"{c:.4f}" for c in obj.rotation))
@@ -316,7 +321,7 @@ class Panels:
         view = st.view
         w, h = v.fb_size
         imgui.set_next_window_pos(ImVec2(w - RIGHT_W, MENU_H), imgui.Cond_.first_use_ever)
-        imgui.set_next_window_size(ImVec2(RIGHT_W, h - MENU_H - TIMELINE_H), imgui.Cond_.first_use_ever)
+        imgui.set_next_window_size(ImVec2(RIGHT_W, self._panel_height()), imgui.Cond_.first_use_ever)
         imgui.begin("Render")
         imgui.separator_text("renderer")
         for i, name in enumerate(RENDERERS):
@@ -403,11 +408,9 @@ class Panels:
         w, h = v.fb_size
         imgui.set_next_window_pos(ImVec2(0, h - TIMELINE_H), imgui.Cond_.first_use_ever)
         imgui.set_next_window_size(ImVec2(w, TIMELINE_H), imgui.Cond_.first_use_ever)
-        imgui.begin("Timeline")
         if not st.scene.animation:
-            imgui.text_disabled("this scene has no key frames")
-            imgui.end()
             return
+        imgui.begin("Timeline")
         if imgui.button("Pause" if st.playing else "Play", ImVec2(60, 0)):
             st.toggle_play()
         imgui.same_line()
@@ -433,14 +436,15 @@ class Panels:
 
         st = self.v.state
         if len(st.messages) > self._seen_messages:
-            if any(m.level == "error" for m in st.messages[self._seen_messages :]):
+            if any(m.level in ("error", "warning") for m in st.messages[self._seen_messages :]):
                 self._show_messages = True
             self._seen_messages = len(st.messages)
         if not st.messages or not self._show_messages:
             return
         w, h = self.v.fb_size
-        imgui.set_next_window_pos(ImVec2(LEFT_W + 10, h - TIMELINE_H - 150), imgui.Cond_.first_use_ever)
-        imgui.set_next_window_size(ImVec2(max(w - LEFT_W - RIGHT_W - 20, 200), 140), imgui.Cond_.first_use_ever)
+        bottom = h - (TIMELINE_H if st.scene.animation else 0)
+        imgui.set_next_window_pos(ImVec2(LEFT_W + 10, bottom - 120), imgui.Cond_.first_use_ever)
+        imgui.set_next_window_size(ImVec2(max(w - LEFT_W - RIGHT_W - 20, 200), 110), imgui.Cond_.first_use_ever)
         _, keep = imgui.begin("Messages", True)
         colors = {"error": ImVec4(1.0, 0.45, 0.4, 1.0), "warning": ImVec4(1.0, 0.8, 0.3, 1.0)}
         for m in st.messages[-12:][::-1]:

@@ -1,0 +1,714 @@
+"""Vector quantisation of the light fields (ALGORITHM.md §6, the paper's §3.4).
+
+What is quantised: what the renderer reads. The GPU layout of ``viewer/field_atlas.py`` has
+eight channels per ray; the light-field shader reads seven of them and the eighth follows
+from the others:
+
+- geometry (premultiplied by coverage c): depth, coverage, octahedral normal (2, in the slab
+  frame with the pole at -A);
+- ambient: sRGB albedo (dilated into misses so that bilinear lookups near silhouettes do not
+  pull in black);
+- the diffuse field D·c is *not* stored: in this project D = max(0, -n·d) exactly (k_d/k_a = 1,
+  SLAB.md), so the decoder recomputes it from the decoded normal and the slope of the
+  camera-plane sample. One dimension less to quantise, and the default renderer path (normal
+  field) never pays for it.
+
+Blocks. Rays are grouped in blocks of ``block = (BU, BV, BS, BT)`` samples over (u, v, s, t)
+(default 2×2×2×2 as in the paper). A GPU lookup is a hardware-bilinear fetch in (s, t) at one
+camera-plane sample, and its 2×2 texel footprint straddles two or four blocks half of the
+time; so each codeword holds (BS+1)×(BT+1) texels per camera-plane sample: its block plus the
+first column and row of the next block. Every bilinear footprint of the block's range then
+lies inside one codeword: the shader decodes with one index fetch and one hardware-bilinear
+codebook fetch, with exactly the filtering of the uncompressed fields (the texels shared by
+two codewords differ only by the quantisation error). Texel weights in training follow how
+often a lookup uses each texel (½ at the overlap edges).
+
+Two codebooks per object (product VQ), one index each: geometry and ambient are nearly
+independent (texture against shape), so a joint codebook would have to hold their product.
+The depth of a block is split into a per-block offset ``d0`` (8 bits, stored with the
+indices) and the residual in the codeword, so codewords describe shapes, not positions.
+Geometry codewords are stored as signed normalised 16-bit values premultiplied by coverage:
+(c·(z - d0), c, c·ox, c·oy); dividing by c after filtering averages hit samples only, as in
+the uncompressed layout, and centring depth residual and normal code near zero keeps a small
+coverage error from turning into a depth or normal error. Ambient codewords are sRGB 8-bit.
+
+Weights ("components scaled so that errors weigh what they cost in the image"): the depth
+residual is measured in focal-plane texels of the object's finest slab (shadow tests compare
+depths with a bias of about one texel), the normal code in octahedral units (1° ≈ 0.011, a
+shading error of about 1.7 % of the light), coverage in its own units. Blocks whose rays all
+miss are not trained on and cost one shared, reserved code (0, all zeros).
+
+Training: faiss k-means on a sample of the object's non-empty blocks, then every block is
+assigned, the centroids are refined once on all assigned blocks (one Lloyd step on the full
+data) and the blocks are assigned again. Codebook size adapts to the object: at most
+``codewords`` (the paper's 16,384), at least ``MIN_CODEWORDS``, and one codeword per
+``blocks_per_codeword`` non-empty blocks; a small object does not carry a codebook as large
+as its own fields.
+
+On disk (``bundle_components``): per slab the geometry index (uint16), ambient index (uint16)
+and depth offset (uint8) planes, the offset delta-coded along t, all zstd-compressed; per
+object the two codebooks, zstd-compressed. The GPU layout packs the three planes into one
+32-bit word per block (``viewer/vq_atlas.py``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+import sys
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import TextIO
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from . import slab as S
+from .errors import BundleError, LightslabError
+from .fields import ObjectFields
+from .scene import SLAB_NAMES
+
+__all__ = [
+    "DEFAULT_BLOCK",
+    "DEFAULT_CODEWORDS",
+    "DEPTH_BITS",
+    "VQ_FEATURE",
+    "CompressedFields",
+    "VQCodebooks",
+    "VQSettings",
+    "VQSlab",
+    "bundle_components",
+    "compress_fields",
+    "compress_object",
+    "fields_from_components",
+    "gpu_bytes",
+    "parse_block",
+    "slab_channels",
+    "vq_manifest_entry",
+    "vq_summary",
+]
+
+VQ_FEATURE = "vq"
+"""The manifest feature a reader must understand to render compressed objects."""
+DEFAULT_CODEWORDS = 16384
+DEFAULT_BLOCK = (2, 2, 2, 2)
+DEPTH_BITS = 8
+"""Bits of the per-block depth offset d0 (in depth01 units, (zn+1)/2)."""
+MIN_CODEWORDS = 64
+INDEX_BITS = 32
+"""The GPU index word: geometry index | ambient index | depth offset."""
+SNORM = 32767.0
+
+# Bundle component names (per slab / per object).
+C_GEOMETRY_INDEX = "vq_geometry_index"
+C_AMBIENT_INDEX = "vq_ambient_index"
+C_DEPTH_OFFSET = "vq_depth_offset"
+C_GEOMETRY_BOOK = "vq_geometry_codebook"
+C_AMBIENT_BOOK = "vq_ambient_codebook"
+SLAB_VQ_COMPONENTS = (C_GEOMETRY_INDEX, C_AMBIENT_INDEX, C_DEPTH_OFFSET)
+OBJECT_VQ_COMPONENTS = (C_GEOMETRY_BOOK, C_AMBIENT_BOOK)
+
+
+@dataclass(frozen=True)
+class VQSettings:
+    """How ``compress_object`` quantises; every field can be changed from Python, the CLI sets
+    ``codewords`` and ``block``."""
+
+    codewords: int = DEFAULT_CODEWORDS
+    """Largest geometry codebook of one object (the paper: 16,384)."""
+    block: tuple[int, int, int, int] = DEFAULT_BLOCK
+    """Block shape (BU, BV, BS, BT) in camera-plane and focal-plane samples."""
+    blocks_per_codeword: float = 24.0
+    """Geometry codebook size = non-empty blocks / this (clamped to [MIN_CODEWORDS, codewords])."""
+    ambient_codewords: int = 1024
+    """Largest ambient codebook (also bounded by the bits left in the 32-bit index word)."""
+    ambient_blocks_per_codeword: float = 96.0
+    """Ambient codebook size = non-empty blocks / this (clamped like the geometry one)."""
+    sample: int = 120_000
+    """Non-empty blocks k-means trains on (a random sample when the object has more)."""
+    iterations: int = 12
+    """k-means iterations on the sample (then one refinement on all blocks)."""
+    seed: int = 1234
+    depth_weight: float = 0.25
+    """Weight of one focal-plane texel of depth error (the object's finest slab)."""
+    coverage_weight: float = 1.0
+    normal_weight: float = 2.0
+    """Weight of one octahedral unit of normal-code error (1° ≈ 0.011 units)."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.codewords, bool) or not isinstance(self.codewords, int):
+            raise LightslabError(f"--vq: expected an integer number of codewords, got {self.codewords!r}")
+        if not 2 <= self.codewords <= 65535:
+            raise LightslabError(f"--vq: codewords = {self.codewords}: expected 2..65535")
+        parse_block(self.block)
+
+
+@dataclass
+class VQCodebooks:
+    """The two codebooks of one object, in the GPU's texel layout."""
+
+    block: tuple[int, int, int, int]
+    geometry: np.ndarray
+    """(K_g, BU, BV, BS+1, BT+1, 4) int16 snorm: c·(z - d0), c, c·ox, c·oy; entry 0 = empty."""
+    ambient: np.ndarray
+    """(K_a, BU, BV, BS+1, BT+1, 4) uint8: sRGB albedo, 255."""
+    train_seconds: float = 0.0
+    """Wall time of training and encoding this object."""
+
+    @property
+    def key(self) -> str:
+        """Content digest: objects with equal keys (identical parts) share GPU memory."""
+        h = hashlib.sha256()
+        for a in (self.geometry, self.ambient):
+            h.update(repr((a.dtype.str, a.shape)).encode())
+            h.update(np.ascontiguousarray(a).data)
+        return h.hexdigest()
+
+
+@dataclass
+class VQSlab:
+    """One compressed slab: per block a geometry index, an ambient index and a depth offset.
+
+    ``ambient`` and ``geometry`` decode to the uncompressed layout on demand (tests, tools,
+    anything that wants raw arrays); the renderer never asks for them.
+    """
+
+    slab: int
+    geometry_index: np.ndarray
+    """(NBU, NBV, NBS, NBT) uint16; 0 = every ray of the block misses."""
+    ambient_index: np.ndarray
+    """(NBU, NBV, NBS, NBT) uint16."""
+    depth_offset: np.ndarray
+    """(NBU, NBV, NBS, NBT) uint8: d0 · 255, d0 in depth01 units."""
+    owner: CompressedFields | None = field(default=None, repr=False, compare=False)
+    _decoded: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False, compare=False)
+
+    def _decode(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._decoded is None:
+            if self.owner is None:
+                raise ValueError("VQSlab without its object: cannot decode")
+            self._decoded = decode_slab(self.owner, self)
+        return self._decoded
+
+    @property
+    def ambient(self) -> np.ndarray:
+        return self._decode()[0]
+
+    @property
+    def geometry(self) -> np.ndarray:
+        return self._decode()[1]
+
+
+@dataclass
+class CompressedFields(ObjectFields):
+    """An object whose fields are vector-quantised: ``slabs`` holds ``VQSlab``s."""
+
+    codebooks: VQCodebooks | None = None
+    gpu_bytes: int = 0
+    """Bytes of GPU textures this object needs (indices + codebooks, see ``gpu_bytes``)."""
+
+    @property
+    def raw_bytes(self) -> int:  # what the uncompressed fields would take (12 bytes per ray)
+        return self.ray_count * 12
+
+    @property
+    def block(self) -> tuple[int, int, int, int]:
+        assert self.codebooks is not None
+        return self.codebooks.block
+
+
+def parse_block(block: object) -> tuple[int, int, int, int]:
+    """(BU, BV, BS, BT) from a tuple or a "2x2x2x2" string; LightslabError otherwise."""
+    parts: list[object]
+    if isinstance(block, str):
+        parts = block.lower().replace(",", "x").split("x")
+    else:
+        parts = list(block)  # type: ignore[call-overload]
+    try:
+        vals = [int(p) for p in parts]  # type: ignore[call-overload]
+    except (TypeError, ValueError):
+        vals = []
+    if len(vals) != 4 or any(isinstance(p, bool) for p in parts) or not all(1 <= v <= 8 for v in vals):
+        raise LightslabError(
+            f"--block: expected four integers 1..8 (u, v, s, t samples, e.g. 2x2x2x2), got {block!r}"
+        )
+    return (vals[0], vals[1], vals[2], vals[3])
+
+
+# --------------------------------------------------------------------------- channels
+
+
+def slab_channels(sf, box_half: np.ndarray, n_uv: int) -> tuple[np.ndarray, ...]:
+    """What the renderer reads of one slab, straight (not premultiplied), float32.
+
+    Returns coverage c (U,V,S,T), depth01 z, octahedral normal code o (…, 2) in [-1, 1] in the
+    slab frame with the pole at -A (as ``viewer/field_atlas.py`` uploads it), sRGB albedo
+    (…, 3) in [0, 1].
+    """
+    amb = np.asarray(sf.ambient)
+    geo = np.asarray(sf.geometry)
+    c = amb[..., 3].astype(np.float32) / 255.0
+    z = geo[..., 0].astype(np.float32) / 65535.0
+    n_obj = S.oct_decode(geo[..., 1:3].astype(np.float64) / 65535.0 * 2.0 - 1.0)
+    n_loc = S.slab_local_dir(sf.slab, n_obj)
+    o = S.oct_encode(np.stack([n_loc[..., 1], n_loc[..., 2], -n_loc[..., 0]], axis=-1))
+    rgb = amb[..., :3].astype(np.float32) / 255.0
+    return c, z, o.astype(np.float32), rgb
+
+
+def _grid(shape: tuple[int, ...], block: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+    return tuple(-(-n // b) for n, b in zip(shape, block, strict=True))  # type: ignore[return-value]
+
+
+def _patches(a: np.ndarray, block: tuple[int, int, int, int]) -> np.ndarray:
+    """(U,V,S,T,C) -> (NBU,NBV,NBS,NBT, BU,BV,BS+1,BT+1, C): blocks with the overlap texels."""
+    bu, bv, bs, bt = block
+    nu, nv, ns, nt = _grid(a.shape[:4], block)
+    u, v, s, t = a.shape[:4]
+    pad = [(0, nu * bu - u), (0, nv * bv - v), (0, ns * bs + 1 - s), (0, nt * bt + 1 - t), (0, 0)]
+    a = np.pad(a, pad, mode="edge").reshape(nu, bu, nv, bv, ns * bs + 1, nt * bt + 1, a.shape[-1])
+    w = sliding_window_view(a, (bs + 1, bt + 1), axis=(4, 5))[:, :, :, :, ::bs, ::bt]
+    # (nu, bu, nv, bv, ns, nt, C, bs+1, bt+1) -> (nu, nv, ns, nt, bu, bv, bs+1, bt+1, C)
+    return np.ascontiguousarray(w.transpose(0, 2, 4, 5, 1, 3, 7, 8, 6))
+
+
+def _texel_weights(block: tuple[int, int, int, int]) -> np.ndarray:
+    """(BS+1, BT+1) sqrt of how much bilinear lookups in a block's range use each texel."""
+    _, _, bs, bt = block
+    ws = np.r_[0.5, np.ones(bs - 1), 0.5] if bs > 1 else np.array([0.5, 0.5])
+    wt = np.r_[0.5, np.ones(bt - 1), 0.5] if bt > 1 else np.array([0.5, 0.5])
+    return np.sqrt(ws[:, None] * wt[None, :]).astype(np.float32)
+
+
+def _dilated(hit: np.ndarray) -> np.ndarray:
+    """Texels within one ring (in s, t) of a hit: the ones a bilinear lookup of a hit uses."""
+    p = np.pad(hit, [(0, 0), (0, 0), (1, 1), (1, 1)])
+    s, t = hit.shape[2:]
+    out = np.zeros_like(hit)
+    for dy in range(3):
+        for dx in range(3):
+            out |= p[:, :, dy : dy + s, dx : dx + t]
+    return out
+
+
+def depth_texel(f: ObjectFields) -> float:
+    """The finest focal-plane texel of the object's slabs in depth01 units (2·h_a per unit)."""
+    taus = [
+        float(S.texel_footprint(f.box_half, k, f.st)) / (2.0 * float(S.slab_depth_half(k, f.box_half)))
+        for k in f.slabs
+    ]
+    return min(taus) if taus else 1.0
+
+
+@dataclass
+class _SlabBlocks:
+    slab: int
+    grid: tuple[int, int, int, int]
+    nonempty: np.ndarray  # (nb,) bool
+    d0q: np.ndarray  # (nb,) uint8
+    geo: np.ndarray  # (n_nonempty, BU,BV,BS+1,BT+1, 4) float32 stored values
+    rgb: np.ndarray  # (n_nonempty, BU,BV,BS+1,BT+1, 3) float32 (unused texels filled)
+
+
+def _slab_blocks(f: ObjectFields, k: int, block: tuple[int, int, int, int], tw: np.ndarray) -> _SlabBlocks:
+    c, z, o, rgb = slab_channels(f.slabs[k], f.box_half, f.uv)
+    used = _dilated(c > 0).astype(np.float32)
+    stack = np.concatenate([c[..., None], z[..., None], o, rgb, used[..., None]], axis=-1)
+    p = _patches(stack, block)
+    grid = p.shape[:4]
+    p = p.reshape(-1, *p.shape[4:])
+    pc = p[..., 0]
+    nonempty = pc.reshape(len(p), -1).max(axis=1) > 0
+    p = p[nonempty]
+    pc, pz, po, prgb, pused = p[..., 0], p[..., 1], p[..., 2:4], p[..., 4:7], p[..., 7]
+    w = pc * (tw * tw)
+    d0 = (w * pz).reshape(len(p), -1).sum(1) / np.maximum(w.reshape(len(p), -1).sum(1), 1e-12)
+    levels = (1 << DEPTH_BITS) - 1
+    d0q = np.clip(np.round(d0 * levels), 0, levels)
+    res = pz - (d0q / levels).astype(np.float32)[:, None, None, None, None]
+    geo = np.stack([pc * res, pc, pc * po[..., 0], pc * po[..., 1]], axis=-1).astype(np.float32)
+    # Albedo of texels no lookup of a hit uses: the block's mean, so that they cost nothing.
+    n_used = pused.reshape(len(p), -1).sum(1)
+    mean = (prgb * pused[..., None]).reshape(len(p), -1, 3).sum(1) / np.maximum(n_used, 1)[:, None]
+    prgb = np.where(pused[..., None] > 0, prgb, mean[:, None, None, None, None, :]).astype(np.float32)
+    full = np.zeros(len(nonempty), dtype=np.uint8)
+    full[nonempty] = d0q.astype(np.uint8)
+    return _SlabBlocks(k, grid, nonempty, full, geo, prgb)
+
+
+# --------------------------------------------------------------------------- training
+
+
+def _kmeans(x: np.ndarray, k: int, settings: VQSettings, rng: np.random.Generator) -> np.ndarray:
+    """Centroids (k', d) of x (n, d) float32: faiss k-means on a sample, refined on all of x."""
+    import faiss
+
+    uniq = np.unique(x, axis=0) if len(x) <= 4 * k else None
+    if uniq is not None and len(uniq) <= k:
+        return uniq.astype(np.float32)  # few distinct vectors: lossless
+    n_train = min(len(x), settings.sample)
+    sample = x[rng.choice(len(x), n_train, replace=False)] if n_train < len(x) else x
+    k = min(k, n_train)
+    km = faiss.Kmeans(
+        x.shape[1],
+        k,
+        niter=settings.iterations,
+        seed=settings.seed,
+        min_points_per_centroid=1,
+        max_points_per_centroid=1 << 30,
+        verbose=False,
+    )
+    km.train(np.ascontiguousarray(sample, dtype=np.float32))
+    cent = km.centroids.copy()
+    # One Lloyd step on all the data: the sample's centroids, moved to the mean of what they win.
+    assign = _assign(cent, x)
+    sums = np.zeros_like(cent, dtype=np.float64)
+    np.add.at(sums, assign, x)
+    counts = np.bincount(assign, minlength=len(cent))
+    used = counts > 0
+    cent[used] = (sums[used] / counts[used, None]).astype(np.float32)
+    return cent[used]
+
+
+def _assign(cent: np.ndarray, x: np.ndarray) -> np.ndarray:
+    import faiss
+
+    index = faiss.IndexFlatL2(cent.shape[1])
+    index.add(np.ascontiguousarray(cent, dtype=np.float32))
+    out = np.empty(len(x), dtype=np.int64)
+    step = 65536
+    for i in range(0, len(x), step):
+        _, idx = index.search(np.ascontiguousarray(x[i : i + step], dtype=np.float32), 1)
+        out[i : i + step] = idx[:, 0]
+    return out
+
+
+def _codebook_size(n: int, per: float, cap: int) -> int:
+    return int(max(1, min(cap, max(MIN_CODEWORDS, math.ceil(n / per)))))
+
+
+def ambient_cap(settings: VQSettings) -> int:
+    """Ambient codewords that fit the 32-bit index word beside the geometry index and d0."""
+    geo_bits = max(1, math.ceil(math.log2(settings.codewords + 1)))
+    return int(min(settings.ambient_codewords, 1 << (INDEX_BITS - DEPTH_BITS - geo_bits)))
+
+
+def compress_object(f: ObjectFields, settings: VQSettings | None = None) -> CompressedFields:
+    """Vector-quantise one object's fields (see the module docstring)."""
+    settings = settings or VQSettings()
+    start = time.perf_counter()
+    block = parse_block(settings.block)
+    tw = _texel_weights(block)
+    tau = depth_texel(f)
+    blocks = [_slab_blocks(f, k, block, tw) for k in sorted(f.slabs)]
+    geo = np.concatenate([b.geo for b in blocks]) if blocks else np.zeros((0, *block[:2], 1, 1, 4))
+    rgb = np.concatenate([b.rgb for b in blocks]) if blocks else np.zeros((0, *block[:2], 1, 1, 3))
+    n = len(geo)
+    rng = np.random.default_rng(settings.seed)
+    bu, bv, bs, bt = block
+    cshape = (bu, bv, bs + 1, bt + 1)
+
+    # Geometry: scaled so that squared distance measures image cost.
+    lam = np.array(
+        [settings.depth_weight / tau, settings.coverage_weight, settings.normal_weight, settings.normal_weight],
+        dtype=np.float32,
+    )
+    scale = (lam * tw[..., None]).astype(np.float32)  # (BS+1, BT+1, 4), broadcast over BU, BV
+    gbook = np.zeros((1, *cshape, 4), dtype=np.int16)  # entry 0: the empty block
+    ambook = np.zeros((1, *cshape, 4), dtype=np.uint8)
+    ambook[..., 3] = 255
+    gidx = np.zeros(n, dtype=np.int64)
+    aidx = np.zeros(n, dtype=np.int64)
+    if n:
+        x = (geo * scale).reshape(n, -1)
+        kg = _codebook_size(n, settings.blocks_per_codeword, settings.codewords)
+        cent = _kmeans(x, kg, settings, rng)
+        stored = _to_snorm(cent.reshape(-1, *cshape, 4) / scale)
+        # Assign against what the GPU will hold (the 16-bit codewords), not the float centroids.
+        gidx = _assign((stored.astype(np.float32) / SNORM * scale).reshape(len(stored), -1), x) + 1
+        gbook = np.concatenate([gbook, stored])
+
+        y = (rgb * tw[..., None]).reshape(n, -1)
+        ka = _codebook_size(n, settings.ambient_blocks_per_codeword, ambient_cap(settings))
+        acent = _kmeans(y, ka, settings, rng)
+        arg = np.clip(np.round(acent.reshape(-1, *cshape, 3) / tw[..., None] * 255.0), 0, 255).astype(np.uint8)
+        aidx = _assign((arg.astype(np.float32) / 255.0 * tw[..., None]).reshape(len(arg), -1), y) + 1
+        full = np.full((len(arg), *cshape, 4), 255, dtype=np.uint8)
+        full[..., :3] = arg
+        ambook = np.concatenate([ambook, full])
+
+    books = VQCodebooks(block=block, geometry=gbook, ambient=ambook)
+    out = CompressedFields(
+        name=f.name,
+        mesh_hash=f.mesh_hash,
+        box_center=np.asarray(f.box_center, dtype=np.float64),
+        box_half=np.asarray(f.box_half, dtype=np.float64),
+        uv=f.uv,
+        st=f.st,
+        supersample=f.supersample,
+        bake_seconds=f.bake_seconds,
+        codebooks=books,
+    )
+    at = 0
+    for b in blocks:
+        m = int(b.nonempty.sum())
+        g = np.zeros(len(b.nonempty), dtype=np.uint16)
+        a = np.zeros(len(b.nonempty), dtype=np.uint16)
+        g[b.nonempty] = gidx[at : at + m]
+        a[b.nonempty] = aidx[at : at + m]
+        at += m
+        out.slabs[b.slab] = VQSlab(
+            slab=b.slab,
+            geometry_index=g.reshape(b.grid),
+            ambient_index=a.reshape(b.grid),
+            depth_offset=b.d0q.reshape(b.grid),
+            owner=out,
+        )
+    books.train_seconds = time.perf_counter() - start
+    out.gpu_bytes = gpu_bytes(out)
+    return out
+
+
+def _to_snorm(a: np.ndarray) -> np.ndarray:
+    return np.clip(np.round(a * SNORM), -SNORM, SNORM).astype(np.int16)
+
+
+def compress_fields(
+    fields: Mapping[str, ObjectFields],
+    codewords: int = DEFAULT_CODEWORDS,
+    block: tuple[int, int, int, int] | str = DEFAULT_BLOCK,
+    *,
+    settings: VQSettings | None = None,
+    progress: TextIO | None = None,
+) -> dict[str, CompressedFields]:
+    """Vector-quantise every object; objects sharing the same baked arrays (identical parts, as
+    ``bake_scene`` shares them) are compressed once and share the result."""
+    settings = settings or VQSettings(codewords=codewords, block=parse_block(block))
+    done: dict[int, CompressedFields] = {}
+    out: dict[str, CompressedFields] = {}
+    for name, f in fields.items():
+        if isinstance(f, CompressedFields):
+            out[name] = f
+            continue
+        key = id(f.slabs)
+        if key in done:
+            out[name] = dataclasses.replace(done[key], name=f.name, bake_seconds=0.0)
+            if progress is not None:
+                progress.write(f"vq {name}: same fields as {done[key].name}, shared\n")
+            continue
+        c = compress_object(f, settings)
+        done[key] = out[name] = c
+        if progress is not None:
+            assert c.codebooks is not None
+            progress.write(
+                f"vq {name}: {len(c.codebooks.geometry) - 1} geometry + {len(c.codebooks.ambient) - 1} "
+                f"ambient codewords, {c.codebooks.train_seconds:.1f} s\n"
+            )
+            progress.flush()
+    return out
+
+
+# --------------------------------------------------------------------------- decoding (CPU)
+
+
+def _blocks_to_rays(a: np.ndarray, block: tuple[int, int, int, int], shape: tuple[int, ...]) -> np.ndarray:
+    """(NBU,NBV,NBS,NBT, BU,BV,BS,BT, C) -> (U,V,S,T,C), cropped to the slab's shape."""
+    nu, nv, ns, nt, bu, bv, bs, bt, ch = a.shape
+    r = a.transpose(0, 4, 1, 5, 2, 6, 3, 7, 8).reshape(nu * bu, nv * bv, ns * bs, nt * bt, ch)
+    return r[: shape[0], : shape[1], : shape[2], : shape[3]]
+
+
+def decode_channels(f: CompressedFields, vs: VQSlab) -> tuple[np.ndarray, ...]:
+    """Decoded (c, z, o, rgb) of one slab, the inverse of ``slab_channels`` up to the VQ error
+    (each texel from its own block's codeword, not from the overlap of the previous one)."""
+    assert f.codebooks is not None
+    bu, bv, bs, bt = block = f.codebooks.block
+    g = f.codebooks.geometry[vs.geometry_index][..., :bs, :bt, :].astype(np.float32) / SNORM
+    a = f.codebooks.ambient[vs.ambient_index][..., :bs, :bt, :3].astype(np.float32) / 255.0
+    shape = (f.uv, f.uv, f.st, f.st)
+    g = _blocks_to_rays(g, block, shape)
+    a = _blocks_to_rays(a, block, shape)
+    d0 = vs.depth_offset.astype(np.float32) / ((1 << DEPTH_BITS) - 1)
+    d0 = np.repeat(np.repeat(np.repeat(np.repeat(d0, bu, 0), bv, 1), bs, 2), bt, 3)
+    d0 = d0[: shape[0], : shape[1], : shape[2], : shape[3]]
+    c = np.clip(g[..., 1], 0.0, 1.0)
+    safe = np.where(c > 1e-6, c, 1.0)
+    z = np.where(c > 1e-6, g[..., 0] / safe + d0, 1.0)
+    o = np.where((c > 1e-6)[..., None], g[..., 2:4] / safe[..., None], 0.0)
+    return c, np.clip(z, 0.0, 1.0), np.clip(o, -1.0, 1.0), a
+
+
+def decode_slab(f: CompressedFields, vs: VQSlab) -> tuple[np.ndarray, np.ndarray]:
+    """(ambient uint8, geometry uint16) of one compressed slab in the bundle layout (SLAB.md)."""
+    c, z, o, rgb = decode_channels(f, vs)
+    c8 = np.round(c * 255.0).astype(np.uint8)
+    hit = c8 > 0
+    v = S.oct_decode(o)
+    n_loc = np.stack([-v[..., 2], v[..., 0], v[..., 1]], axis=-1)
+    n_obj = S.slab_object_dir(vs.slab, n_loc)
+    us = S.uv_samples(f.uv)
+    d = np.stack(np.broadcast_arrays(1.0, us[:, None], us[None, :]), axis=-1)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    diffuse = np.maximum(0.0, -np.einsum("uvstc,uvc->uvst", n_loc, d))
+    ambient = np.empty((*c.shape, 4), dtype=np.uint8)
+    ambient[..., :3] = np.round(rgb * 255.0)
+    ambient[..., 3] = c8
+    geometry = np.empty((*c.shape, 4), dtype=np.uint16)
+    geometry[..., 0] = np.where(hit, np.round(z * 65535.0), 65535)
+    octa = np.where(hit[..., None], S.oct_encode(n_obj), 0.0)
+    geometry[..., 1:3] = np.round((octa + 1.0) * 0.5 * 65535.0)
+    geometry[..., 3] = np.where(hit, np.round(np.clip(diffuse, 0.0, 1.0) * 65535.0), 0)
+    return ambient, geometry
+
+
+# --------------------------------------------------------------------------- sizes
+
+
+def gpu_bytes(f: CompressedFields) -> int:
+    """GPU texture bytes of one object in ``viewer/vq_atlas.py``'s layout: a 32-bit index per
+    block, RGBA16 snorm geometry and RGBA8 ambient codeword texels (packing slack excluded)."""
+    assert f.codebooks is not None
+    bu, bv, bs, bt = f.codebooks.block
+    index = sum(int(np.prod(s.geometry_index.shape)) * 4 for s in f.slabs.values())
+    texels = bu * (bs + 1) * bv * (bt + 1)
+    return index + texels * (8 * len(f.codebooks.geometry) + 4 * len(f.codebooks.ambient))
+
+
+# --------------------------------------------------------------------------- bundle
+
+
+def vq_manifest_entry(f: CompressedFields) -> dict:
+    """The object's ``vq`` manifest record (what a reader needs besides the components)."""
+    assert f.codebooks is not None
+    return {
+        "block": list(f.codebooks.block),
+        "depth_bits": DEPTH_BITS,
+        "geometry_codewords": len(f.codebooks.geometry),
+        "ambient_codewords": len(f.codebooks.ambient),
+        "train_seconds": round(float(f.codebooks.train_seconds), 3),
+    }
+
+
+def _delta_t(d0: np.ndarray) -> np.ndarray:
+    """Depth offsets delta-coded along t (mod 256): smooth surfaces become runs of small values."""
+    out = d0.copy()
+    out[..., 1:] = d0[..., 1:] - d0[..., :-1]  # uint8 arithmetic wraps
+    return out
+
+
+def _undelta_t(delta: np.ndarray) -> np.ndarray:
+    return np.cumsum(delta, axis=-1, dtype=np.uint8)
+
+
+def bundle_components(f: CompressedFields) -> list:
+    """The bundle components of one compressed object (all zstd; see the module docstring)."""
+    from .bundle import Component
+
+    assert f.codebooks is not None
+    comps = [
+        Component(C_GEOMETRY_BOOK, f.codebooks.geometry, None, "zstd"),
+        Component(C_AMBIENT_BOOK, f.codebooks.ambient, None, "zstd"),
+    ]
+    for k in sorted(f.slabs):
+        s = f.slabs[k]
+        comps += [
+            Component(C_GEOMETRY_INDEX, np.asarray(s.geometry_index, dtype=np.uint16), k, "zstd"),
+            Component(C_AMBIENT_INDEX, np.asarray(s.ambient_index, dtype=np.uint16), k, "zstd"),
+            Component(C_DEPTH_OFFSET, _delta_t(np.asarray(s.depth_offset, dtype=np.uint8)), k, "zstd"),
+        ]
+    return comps
+
+
+def fields_from_components(
+    entry: dict, arrays: Mapping[tuple[str | None, str], np.ndarray], where: str
+) -> CompressedFields:
+    """Rebuild a compressed object from its manifest entry and loaded components, refusing
+    (BundleError) codebooks and indices that do not fit each other."""
+    vq = entry["vq"]
+    block = tuple(vq["block"])
+    bu, bv, bs, bt = block
+    cshape = (bu, bv, bs + 1, bt + 1)
+    gbook = arrays[(None, C_GEOMETRY_BOOK)]
+    abook = arrays[(None, C_AMBIENT_BOOK)]
+    for what, book, dtype, kk in (
+        ("geometry", gbook, np.int16, vq["geometry_codewords"]),
+        ("ambient", abook, np.uint8, vq["ambient_codewords"]),
+    ):
+        if book.dtype != dtype or book.shape != (kk, *cshape, 4) or kk < 1:
+            raise BundleError(
+                f"{where}: {what} codebook is {book.dtype} {list(book.shape)}, expected "
+                f"{np.dtype(dtype)} {[kk, *cshape, 4]}: the codebook does not match the block shape"
+            )
+    if np.any(gbook[0]):
+        raise BundleError(f"{where}: geometry codeword 0 (the empty block) is not empty: corrupt codebook")
+    f = CompressedFields(
+        name=entry["name"],
+        mesh_hash=entry["mesh_hash"],
+        box_center=np.array(entry["box_center"], dtype=np.float64),
+        box_half=np.array(entry["box_half"], dtype=np.float64),
+        uv=entry["uv"],
+        st=entry["st"],
+        supersample=entry["supersample"],
+        bake_seconds=float(entry["bake_seconds"]),
+        codebooks=VQCodebooks(block, gbook, abook, float(vq.get("train_seconds", 0.0))),
+    )
+    grid = list(_grid((f.uv, f.uv, f.st, f.st), block))
+    for s in entry["slabs"]:
+        k = SLAB_NAMES.index(s)
+        g, a, d = (arrays[(s, c)] for c in SLAB_VQ_COMPONENTS)
+        for c, arr, dtype in zip(SLAB_VQ_COMPONENTS, (g, a, d), (np.uint16, np.uint16, np.uint8), strict=True):
+            if arr.dtype != dtype or list(arr.shape) != grid:
+                raise BundleError(
+                    f"{where}: slab {s} {c} is {arr.dtype} {list(arr.shape)}, expected "
+                    f"{np.dtype(dtype)} {grid} for uv={f.uv}, st={f.st}, block {list(block)}"
+                )
+        if g.size and int(g.max()) >= len(gbook):
+            raise BundleError(
+                f"{where}: slab {s}: geometry index {int(g.max())} but the codebook has "
+                f"{len(gbook)} codewords: indices and codebook do not match"
+            )
+        if a.size and int(a.max()) >= len(abook):
+            raise BundleError(
+                f"{where}: slab {s}: ambient index {int(a.max())} but the codebook has "
+                f"{len(abook)} codewords: indices and codebook do not match"
+            )
+        f.slabs[k] = VQSlab(k, g, a, _undelta_t(d), owner=f)
+    f.gpu_bytes = gpu_bytes(f)
+    return f
+
+
+# --------------------------------------------------------------------------- report
+
+
+def vq_summary(fields: Mapping[str, CompressedFields], disk_bytes: Mapping[str, int]) -> str:
+    """The bake's VQ table (the paper's Table 1): raw, GPU and disk bytes and the ratios."""
+    head = (
+        f"{'object':<14} {'codewords':>11} {'raw bytes':>13} {'GPU bytes':>11} {'GPU':>7} "
+        f"{'disk bytes':>11} {'disk':>7} {'train s':>8}"
+    )
+    lines = [head, "-" * len(head)]
+    tot = [0, 0, 0, 0.0]
+    for name, f in fields.items():
+        assert f.codebooks is not None
+        raw, gpu, disk = f.raw_bytes, f.gpu_bytes, int(disk_bytes.get(name, 0))
+        cw = f"{len(f.codebooks.geometry) - 1}+{len(f.codebooks.ambient) - 1}"
+        lines.append(
+            f"{name:<14} {cw:>11} {raw:>13,} {gpu:>11,} {raw / max(gpu, 1):>6.1f}: "
+            f"{disk:>11,} {raw / max(disk, 1):>6.1f}: {f.codebooks.train_seconds:>8.1f}"
+        )
+        tot[0] += raw
+        tot[1] += gpu
+        tot[2] += disk
+        tot[3] += f.codebooks.train_seconds
+    lines.append("-" * len(head))
+    lines.append(
+        f"{'total':<14} {'':>11} {tot[0]:>13,} {tot[1]:>11,} {tot[0] / max(tot[1], 1):>6.1f}: "
+        f"{tot[2]:>11,} {tot[0] / max(tot[2], 1):>6.1f}: {tot[3]:>8.1f}"
+    )
+    return "\n".join(lines)
+
+
+def print_summary(fields: Mapping[str, CompressedFields], disk_bytes: Mapping[str, int]) -> None:
+    sys.stderr.write(vq_summary(fields, disk_bytes) + "\n")

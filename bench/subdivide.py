@@ -1,0 +1,104 @@
+"""Meshes of growing triangle count for the cost-against-geometry sweep.
+
+The claim under test (ALGORITHM.md §5, last line): the light-field renderer's cost per pixel
+does not grow with triangle counts, the raster baseline's does. To show it the same object is
+drawn at several triangle counts with the *same surface*: midpoint subdivision
+(``trimesh.remesh.subdivide``) splits every triangle into four coplanar ones and interpolates
+the vertex normals, so the shape, the shading and therefore the exact image stay the same
+while the raster renderer has four times the triangles to draw per step. Each level is
+written to a PLY file (with normals), which any renderer of the project loads like any other
+mesh, and which the baker bakes anew (bake cost grows, render cost should not).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from lightslab.bake.errors import MeshError
+
+__all__ = ["SubdividedMesh", "load_base", "subdivide_levels", "subdivide_once"]
+
+
+@dataclass(frozen=True)
+class SubdividedMesh:
+    path: Path
+    """PLY file holding the level (positions, faces, unit vertex normals)."""
+    triangles: int
+    """Face count of the level."""
+    level: int
+    """Number of midpoint subdivisions applied to the base mesh (0 = the base itself)."""
+
+
+def load_base(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(vertices (N, 3) f64, faces (M, 3) i64, unit vertex normals (N, 3) f64) of one mesh file.
+
+    Multi-part files are merged (node transforms applied): the sweep needs one triangle soup.
+    """
+    try:
+        loaded = trimesh.load(str(path), force="mesh")
+    except Exception as e:  # trimesh raises many types for unreadable files
+        raise MeshError(f"{path}: cannot read mesh ({type(e).__name__}: {e})") from None
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+        raise MeshError(f"{path}: the file holds no triangles")
+    v = np.asarray(loaded.vertices, dtype=np.float64)
+    f = np.asarray(loaded.faces, dtype=np.int64)
+    n = np.asarray(loaded.vertex_normals, dtype=np.float64)
+    return v, f, n
+
+
+def subdivide_once(
+    vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One midpoint subdivision: 4x the faces, same surface, normals interpolated and renormalised."""
+    v, f, attrs = _subdivide(vertices, faces, normals)
+    n = attrs["normal"]
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    n = n / np.where(length > 1e-20, length, 1.0)
+    return v, f, n
+
+
+def _subdivide(vertices, faces, normals):
+    out = trimesh.remesh.subdivide(vertices, faces, vertex_attributes={"normal": normals})
+    v, f, attrs = out
+    return np.asarray(v), np.asarray(f, dtype=np.int64), attrs
+
+
+def _write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray) -> None:
+    """Binary PLY with normals, written atomically (temp file in the same folder, then rename)."""
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, vertex_normals=normals, process=False)
+    data = mesh.export(file_type="ply", vertex_normal=True, encoding="binary")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def subdivide_levels(base: Path, min_triangles: int, out_dir: Path) -> list[SubdividedMesh]:
+    """The base mesh and its midpoint subdivisions until a level has >= ``min_triangles`` faces.
+
+    Every level (the base too, re-written with its normals so all levels load the same way)
+    is a PLY in ``out_dir`` named ``<stem>_l<level>.ply``; returns them by growing count.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    v, f, n = load_base(Path(base))
+    levels: list[SubdividedMesh] = []
+    level = 0
+    while True:
+        path = out_dir / f"{Path(base).stem}_l{level}.ply"
+        _write_ply(path, v, f, n)
+        levels.append(SubdividedMesh(path=path, triangles=int(len(f)), level=level))
+        if len(f) >= min_triangles:
+            return levels
+        v, f, n = subdivide_once(v, f, n)
+        level += 1

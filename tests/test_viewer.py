@@ -1,0 +1,312 @@
+"""The desktop viewer, for real: picking headless, then the whole application under Xvfb driven
+by scripted input, its screenshot compared with the headless light-field renderer.
+
+The end-to-end test starts ``python -m lightslab.viewer.app`` on a small scene baked at tiny
+resolution (uv 4, st 16), clicks an object (ID-buffer picking), drags the gizmo's x arrow,
+undoes and redoes, orbits and zooms with the mouse, adds a light and edits a field, takes a
+screenshot of the 3D view from the window's framebuffer, saves the scene, then tries to open
+a bad scene and a bundle that does not match (both must be refused with a message and
+change nothing). The saved scene rendered headless must match the screenshot (8-bit both,
+FLIP), and differ clearly from the unedited scene.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lightslab.bake.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
+
+WIDTH, HEIGHT = 960, 540
+FLIP_MAX = 0.02
+
+
+def small_scene() -> Scene:
+    s = Scene(
+        background=(0.05, 0.06, 0.08),
+        camera=Camera(position=(0.0, 1.6, 4.0), target=(0.0, 0.5, 0.0), fov_y_deg=45.0),
+        ambient=Ambient(intensity=0.2),
+    )
+    s.objects = [
+        ObjectDesc(
+            "floor", primitive=Primitive("box", {"extents": (4.0, 0.1, 4.0)}), albedo=(0.6, 0.6, 0.6), translation=(0, -0.05, 0)
+        ),
+        ObjectDesc(
+            "ball",
+            primitive=Primitive("sphere", {"radius": 0.4, "subdivisions": 3}),
+            albedo=(0.8, 0.3, 0.2),
+            translation=(-0.8, 0.4, 0),
+        ),
+        ObjectDesc(
+            "crate", primitive=Primitive("box", {"extents": (0.6, 0.6, 0.6)}), albedo=(0.2, 0.5, 0.8), translation=(0.7, 0.3, 0.2)
+        ),
+    ]
+    s.lights = [Light("key", "point", position=(1.5, 3.0, 2.0), intensity=12.0)]
+    return s
+
+
+# --------------------------------------------------------------------------- picking (headless)
+
+
+def test_pick_matrix_maps_the_cursor_pixel_to_the_centre():
+    from lightslab.viewer.picking import WINDOW, pick_matrix
+
+    m = pick_matrix(100.7, 50.2, 640, 360)
+    # NDC of pixel (100, 50)'s centre -> (0, 0); one pixel to the right -> one target pixel
+    x = (100.5 / 640) * 2 - 1
+    y = 1 - (50.5 / 360) * 2
+    c = m @ np.array([x, y, 0.3, 1.0])
+    assert np.allclose(c[:2], 0, atol=1e-12)
+    c1 = m @ np.array([x + 2 / 640, y, 0.3, 1.0])
+    assert c1[0] == pytest.approx(2 / WINDOW)
+
+
+def test_picker_finds_objects_and_lights(gl_clean):
+    from lightslab.viewer import camera_control as cc
+    from lightslab.viewer.gpu_mesh import GpuMeshCache
+    from lightslab.viewer.picking import Picker
+    from lightslab.viewer.shaders import ShaderCache
+
+    ctx = gl_clean
+    scene = small_scene()
+    meshes, shaders = GpuMeshCache(ctx), ShaderCache(ctx)
+    picker = Picker(ctx, meshes, shaders)
+    try:
+        w, h = 320, 180
+        pts = np.array([o.translation for o in scene.objects[1:]] + [scene.lights[0].position])
+        xy, _ = cc.project(pts, scene.camera, w, h)
+        got = [picker.pick(scene, w, h, *p) for p in xy]
+        sky = picker.pick(scene, w, h, 5.0, 5.0)
+        near_light = picker.pick(scene, w, h, xy[2, 0] + 4, xy[2, 1] + 3)  # within the marker
+        print("picked ball, crate, light, sky, near light:", got, sky, near_light)
+        assert got == [2, 3, -1]
+        assert sky == 0
+        assert near_light == -1
+        floor = picker.pick(scene, w, h, w / 2, h - 3)
+        assert floor == 1
+    finally:
+        picker.release()
+        shaders.release()
+        meshes.release()
+
+
+# --------------------------------------------------------------------------- the real viewer
+
+
+def _xvfb_prefix() -> list[str] | None:
+    if shutil.which("xvfb-run"):
+        return ["xvfb-run", "-a", "-s", f"-screen 0 {WIDTH + 200}x{HEIGHT + 200}x24"]
+    if os.environ.get("DISPLAY"):
+        return []
+    return None
+
+
+@pytest.fixture(scope="module")
+def baked(tmp_path_factory):
+    """The small scene as TOML and a tiny bundle; a bundle of another scene; a bad scene."""
+    from lightslab.bake.baker import bake_scene
+    from lightslab.bake.bundle import write_bundle
+    from lightslab.bake.scene_load import load_scene, save_scene
+
+    d = tmp_path_factory.mktemp("viewer")
+    save_scene(small_scene(), d / "scene.toml")
+    scene = load_scene(d / "scene.toml")
+    write_bundle(d / "scene.lsb", bake_scene(scene, uv=4, st=16, progress=False))
+    other = Scene(objects=[ObjectDesc("ball", primitive=Primitive("sphere", {"radius": 1.0, "subdivisions": 2}))])
+    save_scene(other, d / "other.toml")
+    write_bundle(d / "other.lsb", bake_scene(load_scene(d / "other.toml"), uv=2, st=8, progress=False))
+    (d / "bad.toml").write_text((d / "scene.toml").read_text().replace("[ambient]", "[ambient]\nbrightness = 2.0"))
+    return d
+
+
+def test_viewer_scripted_session_matches_headless_render(baked, tmp_path, ctx, diff_on_failure):
+    from lightslab.bake.bundle import read_bundle
+    from lightslab.bake.scene_load import load_scene
+    from lightslab.viewer import camera_control as cc
+    from lightslab.viewer.imageio import read_png8, to_png8
+    from lightslab.viewer.lightfield import LightFieldRenderer
+    from lightslab.viewer.metrics import flip
+
+    prefix = _xvfb_prefix()
+    if prefix is None:
+        pytest.skip("no X display and no xvfb-run")
+    scene = load_scene(baked / "scene.toml")
+    cam0 = scene.camera
+    (crate_xy,), _ = cc.project(np.array([scene.object("crate").translation]), cam0, WIDTH, HEIGHT)
+    cx, cy = (float(v) for v in crate_xy)
+    out = tmp_path
+    script = [
+        {"wait": 3},
+        {"click": [cx, cy]},  # ID-buffer picking selects the crate
+        {"dump_state": str(out / "selected.json")},
+        {"drag": [cx + 18, cy, cx + 58, cy], "steps": 5},  # the translate gizmo's x arrow
+        {"dump_state": str(out / "gizmo.json")},
+        {"key": "z", "ctrl": True},
+        {"dump_state": str(out / "undone.json")},
+        {"key": "y", "ctrl": True},
+        {"drag": [480, 70, 540, 55], "steps": 6},  # orbit on empty background
+        {"wheel": [480, 70, 1]},  # zoom one step
+        {"edit": "add_light", "args": ["point"], "kwargs": {"name": "fill", "position": [-1.5, 2.0, 1.5], "intensity": 6.0}},
+        {"edit": "set_object", "args": ["ball"], "kwargs": {"translation": [-0.6, 0.4, 0.5]}},
+        {"wait": 3},
+        {"screenshot": str(out / "shot.png")},
+        {"save_scene": str(out / "edited.toml")},
+        {"open_scene": str(baked / "bad.toml")},  # refused: the edited scene stays
+        {"open_bundle": str(baked / "other.lsb")},  # refused: the light fields stay
+        {"wait": 2},
+        {"dump_state": str(out / "final.json")},
+        {"screenshot": str(out / "with_panels.png"), "gui": True},
+        {"exit": True},
+    ]
+    (out / "script.json").write_text(json.dumps(script))
+    cmd = prefix + [
+        sys.executable,
+        "-m",
+        "lightslab.viewer.app",
+        str(baked / "scene.toml"),
+        "--bundle",
+        str(baked / "scene.lsb"),
+        "--script",
+        str(out / "script.json"),
+        "--size",
+        f"{WIDTH}x{HEIGHT}",
+        "--view",
+        json.dumps({"adaptive": False}),
+        "--recent",
+        str(out / "recent.json"),
+    ]
+    env = dict(os.environ, XDG_CACHE_HOME=str(out / "cache"))
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=env)
+    print(proc.stderr[-3000:])
+    assert proc.returncode == 0, f"viewer exited with {proc.returncode}"
+
+    selected = json.loads((out / "selected.json").read_text())
+    gizmo = json.loads((out / "gizmo.json").read_text())
+    undone = json.loads((out / "undone.json").read_text())
+    final = json.loads((out / "final.json").read_text())
+    assert selected["selection"] == ["object", "crate"]
+    moved = gizmo["objects"]["crate"]["translation"]
+    print("crate after the gizmo drag:", moved)
+    assert moved[0] > 0.7 + 0.05  # dragged along +x
+    assert moved[1:] == [0.3, 0.2]  # and only along x
+    assert gizmo["undo_label"] == "transform crate"
+    assert undone["objects"]["crate"]["translation"] == [0.7, 0.3, 0.2]
+    assert final["objects"]["crate"]["translation"] == moved  # redone
+
+    cam = final["camera"]
+    d0 = float(np.linalg.norm(np.subtract(cam0.position, cam0.target)))
+    d1 = float(np.linalg.norm(np.subtract(cam["position"], cam["target"])))
+    print(f"camera {cam0.position} -> {cam['position']}, distance {d0:.4f} -> {d1:.4f}")
+    assert cam["target"] == pytest.approx(list(cam0.target), abs=1e-9)  # orbit and zoom keep it
+    assert d1 == pytest.approx(d0 * cc.ZOOM_PER_STEP, rel=1e-6)
+    assert np.linalg.norm(np.subtract(cam["position"], np.asarray(cam0.position) * cc.ZOOM_PER_STEP)) > 0.2
+    assert [lt["name"] for lt in final["lights"]] == ["key", "fill"]
+    errors = [t for lvl, t in final["messages"] if lvl == "error"]
+    print("messages shown:", errors)
+    assert any("bad.toml" in t and "brightness" in t for t in errors)
+    assert any("other.lsb" in t or "light fields unavailable" in t for t in errors)
+    assert final["lightfield"] and sorted(final["objects"]) == ["ball", "crate", "floor"]
+    assert final["path"] == str((out / "edited.toml").resolve()) and not final["dirty"]
+
+    # the screenshot is the headless renderer's image of the saved scene
+    edited = load_scene(out / "edited.toml")
+    bundle = read_bundle(baked / "scene.lsb")
+    renderer = LightFieldRenderer(ctx, bundle, edited)
+    try:
+        want = to_png8(renderer.render(edited, WIDTH, HEIGHT))
+        before = to_png8(renderer.render(scene, WIDTH, HEIGHT))
+    finally:
+        renderer.release()
+    shot = read_png8(out / "shot.png")
+    assert shot.shape == want.shape
+    diff = np.abs(shot.astype(np.int16) - want.astype(np.int16)).max(axis=2)
+    f_same = flip(want, shot)
+    f_before = flip(before, shot)
+    print(
+        f"screenshot vs headless render of the saved scene: FLIP {f_same:.5f}, max |diff| {diff.max()}, "
+        f"pixels > 2 LSB {np.mean(diff > 2):.5f}; vs the unedited scene: FLIP {f_before:.4f}"
+    )
+    if f_same > FLIP_MAX:
+        diff_on_failure("viewer_screenshot", shot, want)
+    assert f_same <= FLIP_MAX
+    assert f_before > 0.05  # the edits are visible: the comparison above can fail
+    gui = read_png8(out / "with_panels.png")
+    assert gui.shape == shot.shape and np.mean(np.any(gui != shot, axis=2)) > 0.2  # panels drawn on top
+
+
+# --------------------------------------------------------------------------- errors keep the last good state
+
+
+def test_shader_error_keeps_the_last_good_frame(gl_clean, tmp_path, monkeypatch):
+    """A shader that stops compiling (hot reload during development) must leave the last good
+    frame on screen and a message, and be retried only when the shader files change."""
+    from lightslab.viewer.app import Viewer, ViewerOptions, _Slot
+    from lightslab.viewer.app_state import RecentFiles
+    from lightslab.viewer.gpu_mesh import GpuMeshCache
+    from lightslab.viewer.raster import RasterRenderer
+    from lightslab.viewer.shaders import ShaderCache, ShaderCompileError
+
+    ctx = gl_clean
+    viewer = Viewer(small_scene(), options=ViewerOptions(recent=RecentFiles(tmp_path / "recent.json")))
+    viewer.ctx = ctx
+    viewer.shaders = ShaderCache(ctx)
+    viewer.meshes = GpuMeshCache(ctx)
+    viewer.raster = RasterRenderer(ctx, meshes=viewer.meshes, shaders=viewer.shaders)
+    slot = _Slot()
+    scene = viewer.state.display_scene()
+    try:
+        viewer._render_slot(slot, "raster", scene, 64, 36, 1.0)
+        good = slot.front
+        image = good.read()
+        assert image.mean() > 0.05
+        calls = []
+
+        def broken(*args, **kwargs):
+            calls.append(1)
+            raise ShaderCompileError("raster.frag:12: error: syntax error")
+
+        monkeypatch.setattr(viewer.raster, "render_to", broken)
+        viewer.state.set_object("crate", translation=(0.0, 0.3, 0.0))
+        scene = viewer.state.display_scene()
+        viewer._render_slot(slot, "raster", scene, 64, 36, 1.0)
+        viewer._render_slot(slot, "raster", scene, 64, 36, 1.0)
+        assert slot.front is good and np.array_equal(good.read(), image)
+        assert len(calls) == 1  # not recompiled every frame while the files are unchanged
+        assert viewer.shader_error and any("syntax error" in m.text for m in viewer.state.messages)
+        viewer._shader_stamp = ("edited",)  # a shader file changed on disk
+        monkeypatch.undo()
+        viewer._render_slot(slot, "raster", scene, 64, 36, 1.0)
+        assert viewer.shader_error is None and slot.front is not good
+        assert not np.array_equal(slot.front.read(), image)
+    finally:
+        slot.release()
+        viewer.raster.release()
+        viewer.meshes.release()
+        viewer.shaders.release()
+
+
+def test_demo_without_a_display_renders_headless(assets_dir, tmp_path, monkeypatch, ctx):
+    from lightslab.bake.baker import bake_scene
+    from lightslab.bake.bundle import write_bundle
+    from lightslab.bake.demo import load_demo_scene
+    from lightslab.cli import DEMO, default_bundle_path
+    from lightslab.viewer.app import run_demo
+    from lightslab.viewer.imageio import read_png8
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.chdir(tmp_path)
+    write_bundle(default_bundle_path(DEMO), bake_scene(load_demo_scene(), uv=4, st=16, progress=False))
+    assert run_demo(None) == 0
+    image = read_png8(tmp_path / "demo.png")
+    print("headless demo:", image.shape, "mean", image.mean())
+    assert image.shape == (720, 1280, 3)
+    assert 20 < image.mean() < 200
