@@ -23,9 +23,11 @@ Per object, in object space.
   [-1, 1]², sampled with endpoints included, u_i = -1 + 2 i / (N_uv - 1). (s, t) = (B, E) where
   the ray crosses the focal plane A = 0 (through the box centre): s = B_o - u A_o,
   t = E_o - v A_o. The ray is p(A) = (A, s + u A, t + v A) in local (A, B, E).
-* Windows: s ∈ [-W_b, W_b] with W_b = h_b + h_a, t ∈ [-W_e, W_e] with W_e = h_e + h_a (the face
-  grown by the box half length along a: every ray of slope at most 1 that meets the box crosses
-  the focal plane inside). Sampled at N_st texel centres s_j = -W_b + (j + 0.5) 2 W_b / N_st.
+* Windows: each camera-plane sample (u, v) has its own tight window s ∈ [-W_b, W_b] with
+  W_b = h_b + |u| h_a, t ∈ [-W_e, W_e] with W_e = h_e + |v| h_a: the box's shadow on the focal
+  plane along that direction, so every ray of that slope that meets the box crosses the focal
+  plane inside (ALGORITHM.md §8 "tight windows"; the widest, at |u| = |v| = 1, is the face grown
+  by the box half length). Sampled at N_st texel centres s_j = -W_b + (j + 0.5) 2 W_b / N_st.
 * Continuous indices (what the renderer's lookups use): fractional uv index
   (u + 1) / 2 (N_uv - 1) (0 and N_uv - 1 are the end samples); fractional st texel coordinate
   (s + W) / (2 W) N_st - 0.5 (integer values are texel centres, as in texelFetch).
@@ -156,13 +158,22 @@ def slab_object_dir(slab, ldir: np.ndarray) -> np.ndarray:
     return slab_object_point(slab, ldir, np.zeros(3))
 
 
-def windows(half: np.ndarray, slab) -> tuple[np.ndarray, np.ndarray]:
-    """Focal-plane half windows (W_b, W_e) = (h_b + h_a, h_e + h_a) of slab(s)."""
+def windows(half: np.ndarray, slab, u=None, v=None) -> tuple[np.ndarray, np.ndarray]:
+    """Focal-plane half windows (W_b, W_e) of slab(s).
+
+    Without slopes: the widest windows (h_b + h_a, h_e + h_a), which hold every ray of slope at
+    most 1 that meets the box. With slopes (u, v): the tight windows of that direction,
+    (h_b + |u| h_a, h_e + |v| h_a) — exactly the box's shadow on the focal plane along it. Each
+    camera-plane sample is baked over its own tight window (ALGORITHM.md §8 "tight windows"):
+    the same texels cover a smaller area, most of all for thin objects seen edge-on.
+    """
     h = np.asarray(half, dtype=np.float64)
     ax = _axes(slab)
     h, ax = np.broadcast_arrays(h, ax)
     hl = np.take_along_axis(h, ax, axis=-1)
-    return hl[..., 1] + hl[..., 0], hl[..., 2] + hl[..., 0]
+    au = 1.0 if u is None else np.abs(np.asarray(u, dtype=np.float64))
+    av = 1.0 if v is None else np.abs(np.asarray(v, dtype=np.float64))
+    return hl[..., 1] + au * hl[..., 0], hl[..., 2] + av * hl[..., 0]
 
 
 def slab_windows(slab, half: np.ndarray) -> np.ndarray:

@@ -21,9 +21,7 @@ def _size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(x) for x in text.lower().split("x"))
     except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"--size: expected WxH such as 640x480, got {text!r}"
-        ) from None
+        raise argparse.ArgumentTypeError(f"--size: expected WxH such as 640x480, got {text!r}") from None
     if not (1 <= w <= 16384 and 1 <= h <= 16384):
         raise argparse.ArgumentTypeError(f"--size: width and height must be 1..16384, got {text!r}")
     return w, h
@@ -77,9 +75,7 @@ def cmd_bake(args: argparse.Namespace) -> int:
                 f"--objects: no object named {', '.join(unknown)} in {args.scene} (objects: {', '.join(sorted(known))})"
             )
     out = Path(args.output) if args.output else default_bundle_path(args.scene)
-    fields = bake_scene(
-        scene, objects=objects, uv=args.uv, st=args.st, supersample=args.supersample
-    )
+    fields = bake_scene(scene, objects=objects, uv=args.uv, st=args.st, supersample=args.supersample)
     if args.vq:
         from lightslab.bake.vq import compress_fields
 
@@ -212,22 +208,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("render", help="render one image headless")
     r.add_argument("scene")
-    r.add_argument(
-        "-o", "--output", required=True, help=".png (8-bit sRGB), .npy or .exr (linear float)"
-    )
+    r.add_argument("-o", "--output", required=True, help=".png (8-bit sRGB), .npy or .exr (linear float)")
     r.add_argument("--size", type=_size, default=(640, 480))
     r.add_argument("--renderer", choices=["lightfield", "raster", "truth"], default="lightfield")
     r.add_argument("--bundle")
     r.add_argument("--time", type=float, help="animation time in seconds")
-    r.add_argument(
-        "--shadow-size", type=_positive, default=1024, help="raster: cube shadow map size"
-    )
+    r.add_argument("--shadow-size", type=_positive, default=1024, help="raster: cube shadow map size")
     r.add_argument(
         "--debug",
         choices=["ambient", "diffuse", "shadow", "depth", "slab", "normal", "difference"],
         help="lightfield debug output (difference: heat map of the FLIP error against the exact image)",
     )
-    r.add_argument("--debug-light", type=int, default=0, help="the light whose shadow mask --debug shadow shows")
+    r.add_argument(
+        "--debug-light", type=int, default=0, help="the light whose shadow mask --debug shadow shows"
+    )
     r.add_argument(
         "--paper",
         action="store_true",
@@ -242,9 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.set_defaults(func=cmd_view)
 
     d = sub.add_parser("demo", help="bake the shipped demo scene (cached) and open it")
-    d.add_argument(
-        "--headless", metavar="OUT.png", help="write a render instead of opening a window"
-    )
+    d.add_argument("--headless", metavar="OUT.png", help="write a render instead of opening a window")
     d.set_defaults(func=cmd_demo)
 
     be = sub.add_parser("bench", help="speed against error: run the benchmark matrix")

@@ -2,7 +2,7 @@
 // Bake of one slab (ALGORITHM.md §4): one instance per camera-plane sample (u_i, v_j).
 // The camera plane is at infinity, so each uv sample is a direction of slope (u, v); the
 // "camera" is an orthographic projection sheared along it: local (A, B, E) goes to the
-// focal-plane coordinates (s, t) = (B - u A, E - v A), scaled to the window [-W, W]², with A
+// focal-plane coordinates (s, t) = (B - u A, E - v A), scaled to the sample's tight window [-W, W]², with A
 // as depth. Each instance draws into its own tile of a 2D atlas; gl_ClipDistance keeps a
 // triangle inside its tile (every point of the box projects inside the window anyway, the
 // planes are a guard).
@@ -37,7 +37,7 @@ void main() {
 
     vec3 l = slab_local(u_slab, in_position, u_center);
     vec2 st = l.yz - slope * l.x;
-    vec2 ndc = st / slab_windows(u_slab, u_half);   // [-1, 1]² over the window
+    vec2 ndc = st / slab_windows_at(u_slab, u_half, slope);   // [-1, 1]² over its tight window
 
     gl_ClipDistance[0] = 1.0 + ndc.x;
     gl_ClipDistance[1] = 1.0 - ndc.x;

@@ -22,25 +22,26 @@ bool eye_lookup(ObjectRecord ob, vec3 o_obj, vec3 d_obj, out Surface s) {
     vec4 g[4];
     float depth;
 #if DEPTH_CORRECTION
-    // Candidate depths from the camera-plane samples at the query's own (s, t): the nearest
-    // and the farthest surface any of them sees. A candidate is accepted when the samples
-    // re-aimed at the query ray's point at that depth agree (coverage >= 1/2), so a thin
-    // face far from the focal plane is found even when no single sample sees it at (s, t),
-    // and a point in mid-air (a silhouette) is rejected.
-    float near_a = 1e30, far_a = -1e30;
+    // First guesses from the camera-plane samples at the query's own (s, t): their
+    // coverage-weighted depth and the nearest surface any of them sees. A guess is refined by
+    // re-aiming every sample at the query ray's point at that depth (one fixed-point step) and
+    // accepted when the re-aimed samples agree (coverage >= 1/2): a grazing surface far from
+    // the focal plane is found although no sample sees it at (s, t), a thin face seen by one
+    // sample only is found through the nearest guess, and a point in mid-air (a silhouette) is
+    // rejected.
+    float near_a = 1e30, cov0 = 0.0, mean0 = 0.0;
     for (int i = 0; i < 4; ++i) {
         vec4 g0 = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
-        if (g0.x > 0.25) {
-            near_a = min(near_a, g0.y);
-            far_a = max(far_a, g0.y);
-        }
+        cov0 += c[i].w * g0.x;
+        mean0 += c[i].w * g0.x * g0.y;
+        if (g0.x > 0.25) near_a = min(near_a, g0.y);
     }
     if (near_a > 1e29) return false;
     float texel = 2.0 * max(r.window.x, r.window.y) / float(n_st);
     float tol = 4.0 * texel;
-    vec2 res = reaim(sr, r, c, n_uv, n_st, near_a, tol, st, g);
-    if (res.x < COVERAGE_HIT && far_a > near_a + tol)
-        res = reaim(sr, r, c, n_uv, n_st, far_a, tol, st, g);
+    vec3 res = reaim(sr, r, c, n_uv, n_st, mean0 / cov0, tol, st, g);
+    res = reaim(sr, r, c, n_uv, n_st, res.z, tol, st, g);
+    if (res.x < COVERAGE_HIT) res = reaim(sr, r, c, n_uv, n_st, near_a, tol, st, g);
     if (res.x < COVERAGE_HIT) return false;
     depth = res.y;
     for (int i = 0; i < 4; ++i) c[i].w *= step(abs(g[i].y - depth), tol);

@@ -21,7 +21,8 @@ struct SlabRay {
     vec2 slope;     // (u, v)
     vec2 st;        // crossing of the focal plane A = 0
     vec3 half_l;    // box half extents in the slab frame (h_a, h_b, h_e)
-    vec2 window;    // focal-plane half windows (W_b, W_e)
+    vec2 window;    // tight focal-plane half windows (W_b, W_e) of this ray's own slope
+    int n_uv;       // camera-plane samples per side
 };
 
 // One interpolation corner: a camera-plane sample and its weight.
@@ -39,7 +40,8 @@ SlabRay lf_slab_ray(ObjectRecord ob, int k, vec3 o_obj, vec3 d_obj) {
     r.slope = uvst.xy;
     r.st = uvst.zw;
     r.half_l = slab_half(k, ob.half_extent.xyz);
-    r.window = slab_windows(k, ob.half_extent.xyz);
+    r.window = slab_windows_at(k, ob.half_extent.xyz, r.slope);
+    r.n_uv = ob.slab_rec45.z;
     return r;
 }
 
@@ -63,6 +65,12 @@ vec2 lf_camera_slope(ivec2 iuv, int n_uv) {
     return vec2(uv_value(float(iuv.x), n_uv), uv_value(float(iuv.y), n_uv));
 }
 
+// Tight window of camera sample iuv: every tile was baked over the box's own shadow along
+// its slope (slab_windows_at), so each corner maps st with its own window.
+vec2 lf_tile_window(SlabRay r, ivec2 iuv) {
+    return r.half_l.yz + abs(lf_camera_slope(iuv, r.n_uv)) * r.half_l.x;
+}
+
 // Atlas coordinate of focal-plane point st in the tile of camera sample iuv. Clamped half a
 // texel inside the tile, so bilinear filtering never reads the neighbouring tile.
 vec3 lf_atlas_coord(SlabRecord sr, ivec2 iuv, vec2 st, vec2 window, int n_st) {
@@ -77,22 +85,28 @@ bool lf_inside_window(vec2 st, vec2 window) {
 
 // Geometry fetch at one corner: x = coverage, y = slab-frame depth A, zw = oct normal code.
 vec4 lf_geometry(SlabRecord sr, ivec2 iuv, vec2 st, SlabRay r, int n_st) {
-    vec4 g = textureLod(u_geometry, lf_atlas_coord(sr, iuv, st, r.window, n_st), 0.0);
+    vec2 window = lf_tile_window(r, iuv);
+    // Outside the tile's window this slope's rays miss the box: no surface.
+    if (any(greaterThan(abs(st), window))) return vec4(0.0, r.half_l.x, 0.5, 0.5);
+    vec4 g = textureLod(u_geometry, lf_atlas_coord(sr, iuv, st, window, n_st), 0.0);
     float c = g.y;
     if (c < 1e-4) return vec4(0.0, r.half_l.x, 0.5, 0.5);
     return vec4(c, slab_depth_a(g.x / c * 2.0 - 1.0, r.half_l.x), g.zw / c);
 }
 
 // Union coverage at a focal-plane point: the largest coverage over every camera-plane sample
-// (the slab's union tile). Zero means every corner lookup at st would find nothing.
+// (the slab's union tile, over the widest window, dilated by a texel so that it is
+// conservative for every tile's tighter grid). Zero means every corner lookup at st would
+// find nothing.
 float lf_union(SlabRecord sr, vec2 st, SlabRay r, int n_uv, int n_st) {
-    vec2 tex = clamp(st_texel(st, r.window, n_st) + 0.5, vec2(0.5), vec2(float(n_st) - 0.5));
+    vec2 widest = r.half_l.yz + r.half_l.x;   // the union tile spans the widest window
+    vec2 tex = clamp(st_texel(st, widest, n_st) + 0.5, vec2(0.5), vec2(float(n_st) - 0.5));
     vec2 xy = vec2(sr.union_place.yz) + tex;
     return textureLod(u_geometry, vec3(xy * u_atlas_inv, float(sr.union_place.x)), 0.0).y;
 }
 
 vec4 lf_ambient(SlabRecord sr, ivec2 iuv, vec2 st, SlabRay r, int n_st) {
-    return textureLod(u_ambient, lf_atlas_coord(sr, iuv, st, r.window, n_st), 0.0);
+    return textureLod(u_ambient, lf_atlas_coord(sr, iuv, st, lf_tile_window(r, iuv), n_st), 0.0);
 }
 
 // Normal codes on the GPU are octahedral in the slab frame with the pole at -A (the bake's
@@ -120,17 +134,22 @@ const float COVERAGE_HIT = 0.5;
 
 // Depth-corrected lookup (the Lumigraph's): every camera-plane sample re-aimed at the point
 // of ray r at depth a, instead of reusing r's (s, t). Returns (coverage of the samples that see
-// that point, their mean depth); st/g receive each corner's focal-plane point and fetch.
-vec2 reaim(SlabRecord sr, SlabRay r, Corner c[4], int n_uv, int n_st, float a, float tol,
+// that point within tol, their mean depth, mean depth of every sample that sees a surface);
+// st/g receive each corner's focal-plane point and fetch. The third value is the next guess of
+// a fixed-point iteration: for a plane the error shrinks by the spread of the corner slopes
+// around the ray's (a factor well under 1), so one step mends a guess that is off.
+vec3 reaim(SlabRecord sr, SlabRay r, Corner c[4], int n_uv, int n_st, float a, float tol,
            out vec2 st[4], out vec4 g[4]) {
     vec3 q = lf_point(r, a);
-    float cov = 0.0, depth = 0.0;
+    float cov = 0.0, depth = 0.0, cov_all = 0.0, depth_all = 0.0;
     for (int i = 0; i < 4; ++i) {
         st[i] = q.yz - lf_camera_slope(c[i].iuv, n_uv) * q.x;
         g[i] = lf_geometry(sr, c[i].iuv, st[i], r, n_st);
         float w = c[i].w * g[i].x * step(abs(g[i].y - a), tol);
         cov += w;
         depth += w * g[i].y;
+        cov_all += c[i].w * g[i].x;
+        depth_all += c[i].w * g[i].x * g[i].y;
     }
-    return vec2(cov, cov > 0.0 ? depth / cov : a);
+    return vec3(cov, cov > 0.0 ? depth / cov : a, cov_all > 0.0 ? depth_all / cov_all : a);
 }

@@ -43,9 +43,16 @@ float light_lookup(ObjectRecord ob, vec3 l_obj, vec3 p_obj, bool self_object, fl
     float tol = 3.0 * texel + bias;
     vec2 st[4];
     vec4 g[4];
-    vec2 res = reaim(sr, r, c, n_uv, n_st, cand, tol, st, g);
+    vec3 res = reaim(sr, r, c, n_uv, n_st, cand, tol, st, g);
+    if (res.x < COVERAGE_HIT) {
+        // one fixed-point step (see reaim) when the samples re-aimed at Q disagree
+        cand = res.z;
+        res = reaim(sr, r, c, n_uv, n_st, cand, tol, st, g);
+    }
     float a_hit = res.y;
-    if (want_diffuse && res.x > 1e-3) {
+    if (want_diffuse && res.x > 1e-3 && abs(res.y - pl.x) < tol) {
+        // The diffuse field holds the response of the first surface on the light ray: it is
+        // P's only when that surface is P (otherwise P is in its own shadow: no diffuse).
         float dsum = 0.0;
         for (int i = 0; i < 4; ++i) {
             float agree = c[i].w * g[i].x * step(abs(g[i].y - cand), tol);
@@ -70,11 +77,12 @@ float light_lookup(ObjectRecord ob, vec3 l_obj, vec3 p_obj, bool self_object, fl
     }
     if (cov < 0.05) return 1.0;     // nothing along this line
     a_hit /= cov;
-    if (want_diffuse) diffuse = dsum / cov;
     float dm = 2.0 / float(n_uv - 1);
     // Plain interpolation across camera-plane samples errs by about (slope step) x distance
     // from the focal plane: the paper's single comparison needs that in its bias too.
     float b = bias + 0.5 * dm * abs(pl.x) * min(tan_theta, 8.0) * u_bias_scale;
+    // The diffuse field is P's only when the first surface on the light ray is P.
+    if (want_diffuse && a_hit > pl.x - b - 3.0 * texel) diffuse = dsum / cov;
 #if SOFT_SHADOWS
     for (int i = 0; i < 4; ++i) {
         vec4 g = lf_geometry(sr, c[i].iuv, r.st, r, n_st);

@@ -8,8 +8,9 @@
 // Local frame (A, B, E): A = σ (p_a - c_a) grows along travel; (b, e) = (y, z) for a = x,
 // (z, x) for a = y, (x, y) for a = z; B = p_b - c_b, E = p_e - c_e.
 // Camera plane at infinity: (u, v) = (d_b, d_e) / |d_a| in [-1, 1]² (slopes), sampled with
-// endpoints included. Focal plane A = 0: s = B_o - u A_o, t = E_o - v A_o, window
-// s in [-W_b, W_b], W_b = h_b + h_a (and W_e = h_e + h_a), N_st texel centres.
+// endpoints included. Focal plane A = 0: s = B_o - u A_o, t = E_o - v A_o. Each camera-plane
+// sample has its tight window s in [-W_b, W_b], W_b = h_b + |u| h_a (and W_e = h_e + |v| h_a),
+// sampled at N_st texel centres.
 // The ray is p(A) = (A, s + u A, t + v A) in local coordinates.
 // Depth field zn = A_hit / h_a (no hit: +1). Normals: octahedral encoding in [-1, 1]².
 // ("half" is a reserved word in GLSL, hence "half_ext".)
@@ -81,10 +82,17 @@ float slab_depth_half(int slab, vec3 half_ext) {
     return slab_half(slab, half_ext).x;
 }
 
-// Focal-plane half windows (W_b, W_e) = (h_b + h_a, h_e + h_a).
+// Widest focal-plane half windows (W_b, W_e) = (h_b + h_a, h_e + h_a): any slope |u|, |v| <= 1.
 vec2 slab_windows(int slab, vec3 half_ext) {
     vec3 h = slab_half(slab, half_ext);
     return h.yz + h.x;
+}
+
+// Tight half windows of slope (u, v): (h_b + |u| h_a, h_e + |v| h_a), the box's shadow on the
+// focal plane along that direction. Each camera-plane sample is baked over its own.
+vec2 slab_windows_at(int slab, vec3 half_ext, vec2 uv) {
+    vec3 h = slab_half(slab, half_ext);
+    return h.yz + abs(uv) * h.x;
 }
 
 // (u, v, s, t) of the ray (o, d) in slab k (d must travel along the slab: σ d_a > 0).

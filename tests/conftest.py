@@ -127,3 +127,30 @@ def write_diff_on_failure(
 @pytest.fixture
 def diff_on_failure() -> Callable[..., list[Path]]:
     return write_diff_on_failure
+
+
+@pytest.fixture(scope="session")
+def demo_bundle(tmp_path_factory, ctx):
+    """(scene, bundle) of the shipped demo scene, baked once per test session at its own
+    resolutions (the defaults a user gets)."""
+    from lightslab.bake.baker import bake_scene
+    from lightslab.bake.bundle import read_bundle, write_bundle
+    from lightslab.bake.demo import load_demo_scene
+
+    scene = load_demo_scene()
+    path = tmp_path_factory.mktemp("demo") / "demo.lsb"
+    write_bundle(path, bake_scene(scene, ctx=ctx, progress=False))
+    return scene, read_bundle(path)
+
+
+@pytest.fixture(scope="session")
+def assets_bundle(tmp_path_factory, ctx):
+    """(scene, bundle) of the real-assets scene, baked once per session at default resolutions."""
+    from lightslab.bake.baker import bake_scene
+    from lightslab.bake.bundle import read_bundle, write_bundle
+    from lightslab.bake.demo import load_assets_scene
+
+    scene = load_assets_scene()
+    path = tmp_path_factory.mktemp("assets") / "assets.lsb"
+    write_bundle(path, bake_scene(scene, ctx=ctx, progress=False))
+    return scene, read_bundle(path)

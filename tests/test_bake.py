@@ -82,7 +82,8 @@ def _trimesh(mesh: ObjectMesh) -> trimesh.Trimesh:
 def _lookup(fields: ObjectFields, k: np.ndarray, iu, iv, s, t):
     """Nearest and bilinear focal-plane lookups at uv sample (iu, iv) of slab k (per ray)."""
     n = fields.st
-    wb, we = S.windows(fields.box_half, k)
+    # every camera-plane sample has its own tight window (slab.windows with its slopes)
+    wb, we = S.windows(fields.box_half, k, S.uv_value(iu, fields.uv), S.uv_value(iv, fields.uv))
     fs, ft = S.st_texel(s, wb, n), S.st_texel(t, we, n)
     js = np.clip(np.round(fs).astype(int), 0, n - 1)
     jt = np.clip(np.round(ft).astype(int), 0, n - 1)
@@ -143,9 +144,9 @@ def test_coverage_and_depth_against_ray_casting(name, ss, baked, rng) -> None:
     # 1. The slab chosen for any ray through the object holds it: slopes and window.
     k = S.slab_of(d)
     uvst = S.ray_to_uvst(k, p - far * d, d, center, half)
-    wb, we = S.windows(half, k)
+    wb, we = S.windows(half, k, uvst[:, 0], uvst[:, 1])  # the tight windows of each ray's slope
     assert np.abs(uvst[:, :2]).max() <= 1.0 + 1e-12
-    assert np.all(np.abs(uvst[:, 2]) <= wb) and np.all(np.abs(uvst[:, 3]) <= we)
+    assert np.all(np.abs(uvst[:, 2]) <= wb + 1e-9) and np.all(np.abs(uvst[:, 3]) <= we + 1e-9)
 
     # 2. Snap each ray to its nearest camera-plane sample (through the same surface point) and
     #    compare the baked fields with the exact first hit.
@@ -196,9 +197,10 @@ def test_coverage_and_depth_against_ray_casting(name, ss, baked, rng) -> None:
 def _texel_rays(fields: ObjectFields, k: int):
     """(focal points, unit directions, (u, v, s, t)) of every texel of slab k: (uv, uv, st, st)."""
     n_uv, n_st = fields.uv, fields.st
-    wb, we = S.windows(fields.box_half, k)
     u = S.uv_samples(n_uv)
-    uu, vv, ss, tt = np.meshgrid(u, u, S.st_samples(n_st, wb), S.st_samples(n_st, we), indexing="ij")
+    uu, vv, js, jt = np.meshgrid(u, u, np.arange(n_st), np.arange(n_st), indexing="ij")
+    wb, we = S.windows(fields.box_half, k, uu, vv)  # each sample's tight window
+    ss, tt = S.st_value(js, wb, n_st), S.st_value(jt, we, n_st)
     p, d = S.uvst_to_ray(k, uu, vv, ss, tt, fields.box_center)
     return p, d, np.stack([uu, vv, ss, tt], axis=-1)
 
@@ -261,12 +263,12 @@ def test_supersampled_coverage_is_the_projected_area(gl_clean) -> None:
     errors = []
     partial = 0
     for k, sf in fields.slabs.items():
-        wb, we = S.windows(fields.box_half, k)
-        texel_area = (2 * wb / fields.st) * (2 * we / fields.st)
         cov = sf.ambient[..., 3] / 255.0
         partial += int(((cov > 0) & (cov < 1)).sum())
         u = S.uv_samples(fields.uv)
         uu, vv = np.meshgrid(u, u, indexing="ij")
+        wb, we = S.windows(fields.box_half, k, uu, vv)
+        texel_area = (2 * wb / fields.st) * (2 * we / fields.st)
         want = np.pi * r * r * np.sqrt(1 + uu**2 + vv**2)  # the sphere's shadow along (1, u, v)
         errors.append(np.abs(cov.sum(axis=(2, 3)) * texel_area / want - 1).max())
     print(f"supersample 3: coverage area error max {max(errors):.2%}, {partial} partial texels")

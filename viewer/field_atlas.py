@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import moderngl
 import numpy as np
+from scipy.ndimage import maximum_filter
 
 from lightslab.bake import slab as slabmath
 from lightslab.bake.errors import GLLimitError
@@ -44,7 +45,9 @@ class SlabPlace:
     """Place of the slab's union tile (N_st x N_st, see ``_gpu_slab_images``)."""
 
 
-def _gpu_slab_images(sf: SlabFields, uv: int, st: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _gpu_slab_images(
+    sf: SlabFields, uv: int, st: int, half: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(ambient RGBA8, geometry RGBA16, union RGBA16) images of one slab, in the GPU layout."""
     amb = np.asarray(sf.ambient)
     geo = np.asarray(sf.geometry)
@@ -74,8 +77,27 @@ def _gpu_slab_images(sf: SlabFields, uv: int, st: int) -> tuple[np.ndarray, np.n
     # sample, so one fetch there replaces the four corner fetches of a miss (most of the
     # other-object shadow tests).
     union = np.zeros((st, st, 4), dtype=np.uint16)
-    union[..., 1] = out_g[..., 1].max(axis=(0, 1)).T  # row jt, column js
+    union[..., 1] = union_coverage(out_g[..., 1], sf.slab, half, uv, st).T  # row jt, column js
     return atlas(out_a), atlas(out_g), union
+
+
+def union_coverage(cov: np.ndarray, slab: int, half: np.ndarray, uv: int, st: int) -> np.ndarray:
+    """(st, st) [js, jt] largest coverage over all camera-plane tiles, on the widest window's
+    grid. Each tile has its own tight window (slab.windows with its slopes): its texels are
+    binned into the wide grid, then dilated by one texel, so a bilinear fetch of the union at
+    any point is non-zero wherever some tile's bilinear fetch there could be."""
+    wide_b, wide_e = slabmath.windows(half, slab)
+    slopes = slabmath.uv_samples(uv)
+    union = np.zeros((st, st), dtype=cov.dtype)
+    centres = (np.arange(st) + 0.5) / st * 2.0 - 1.0  # texel centres in [-1, 1] of a window
+    for iu, u in enumerate(slopes):
+        wb, _ = slabmath.windows(half, slab, u, 0.0)
+        jb = np.clip(((centres * wb + wide_b) / (2 * wide_b) * st).astype(int), 0, st - 1)
+        for iv, v in enumerate(slopes):
+            _, we = slabmath.windows(half, slab, 0.0, v)
+            je = np.clip(((centres * we + wide_e) / (2 * wide_e) * st).astype(int), 0, st - 1)
+            np.maximum.at(union, (jb[:, None], je[None, :]), cov[iu, iv])
+    return maximum_filter(union, size=3, mode="nearest")
 
 
 def _shelf_pack(rects: list[tuple[int, int]], layer_size: int) -> list[tuple[int, int, int]]:
@@ -142,7 +164,7 @@ class FieldAtlas:
         for fid, f in unique.items():
             side = f.uv * f.st
             for k in sorted(f.slabs):
-                amb, geo, union = _gpu_slab_images(f.slabs[k], f.uv, f.st)
+                amb, geo, union = _gpu_slab_images(f.slabs[k], f.uv, f.st, f.box_half)
                 layer, x0, y0 = at[(fid, k)]
                 self.ambient.write(amb.tobytes(), viewport=(x0, y0, layer, side, side, 1))
                 self.geometry.write(geo.tobytes(), viewport=(x0, y0, layer, side, side, 1))

@@ -119,7 +119,11 @@ def difference_heatmap(reference: np.ndarray, image: np.ndarray) -> np.ndarray:
 
 
 def shadow_agreement(
-    truth: dict[str, np.ndarray], test_shadow: np.ndarray, test_object: np.ndarray, light_positions, grazing: float = 0.05
+    truth: dict[str, np.ndarray],
+    test_shadow: np.ndarray,
+    test_object: np.ndarray,
+    light_positions,
+    grazing: float = 0.05,
 ) -> tuple[float, int]:
     """Fraction of surface pixels where a renderer's per-light shadow masks agree with the exact
     ones, and how many pixels were compared.

@@ -1,0 +1,276 @@
+"""The light-field renderer against the exact renderer (issue: light-field renderer).
+
+Any placement of the baked objects, any lights, any camera, from the same bundle: the baked
+pose and three others per scene, at 640x480 with the default bake resolutions. Thresholds:
+mean FLIP <= 0.06, PSNR >= 28 dB, per-light shadow masks agreeing on >= 97% of the surface
+pixels that face the light (lightslab.viewer.metrics.shadow_agreement).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lightslab.bake.animation import scene_at
+from lightslab.bake.errors import BundleError, GLLimitError, LightslabError
+from lightslab.bake.geometry import quat_to_matrix
+from lightslab.bake.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
+from lightslab.viewer.lightfield import MAX_LIGHTS, LightFieldOptions, LightFieldRenderer
+from lightslab.viewer.metrics import compare, shadow_agreement
+from lightslab.viewer.truth import TruthRenderer
+
+W, H = 640, 480
+GOLDEN = Path(__file__).parent / "golden"
+
+
+def _quat_y(deg: float) -> tuple[float, float, float, float]:
+    a = np.radians(deg) / 2
+    return (0.0, float(np.sin(a)), 0.0, float(np.cos(a)))
+
+
+def _orbit(cam: Camera, deg: float, lift: float = 0.0) -> Camera:
+    target = np.asarray(cam.target)
+    off = np.asarray(cam.position) - target
+    off = quat_to_matrix(_quat_y(deg)) @ off + np.array([0.0, lift, 0.0])
+    return dataclasses.replace(cam, position=tuple(target + off))
+
+
+def demo_poses(scene: Scene) -> dict[str, Scene]:
+    baked = scene_at(scene, 0.0)
+    walk = scene_at(scene, 1.3)  # limbs swung, the key light moved
+    relit = scene_at(scene, 2.6)
+    for lt in relit.lights:
+        lt.color = (1.0, 0.75, 0.55)
+        lt.position = tuple(np.asarray(lt.position) + np.array([0.8, -0.4, 0.6]))
+    relit.lights.append(
+        Light("extra", type="spot", position=(-2.0, 2.5, 2.0), direction=(0.6, -0.6, -0.5), color=(0.5, 0.7, 1.0),
+              intensity=6.0, inner_cone_deg=15.0, outer_cone_deg=35.0)
+    )  # fmt: skip
+    moved = scene_at(scene, 3.4)
+    moved.camera = _orbit(moved.camera, 35.0, 0.6)
+    for ob in moved.objects:
+        if ob.name in ("duck", "bunny"):
+            ob.translation = tuple(np.asarray(ob.translation) + np.array([0.3, 0.0, -0.4]))
+            ob.rotation = _quat_y(70.0)
+    return {"baked": baked, "walk": walk, "relit": relit, "moved": moved}
+
+
+def assets_poses(scene: Scene) -> dict[str, Scene]:
+    baked = scene.copy()
+    moved = scene.copy()
+    for i, ob in enumerate(moved.objects[1:]):
+        ob.translation = tuple(
+            np.asarray(ob.translation) + np.array([0.25 * np.cos(i), 0.0, 0.25 * np.sin(i)])
+        )
+        q = quat_to_matrix(_quat_y(40.0 * (i + 1))) @ quat_to_matrix(ob.rotation)
+        from lightslab.bake.geometry import matrix_to_quat
+
+        ob.rotation = tuple(float(x) for x in matrix_to_quat(q))
+    relit = scene.copy()
+    relit.lights[0].position = (-2.5, 2.0, 2.0)
+    relit.lights[0].color = (0.6, 0.8, 1.0)
+    relit.lights.append(Light("warm", position=(2.5, 1.5, -1.0), color=(1.0, 0.7, 0.4), intensity=8.0))
+    camera = scene.copy()
+    camera.camera = _orbit(camera.camera, -50.0, 0.8)
+    return {"baked": baked, "moved": moved, "relit": relit, "camera": camera}
+
+
+def _check(ctx, scene_bundle, poses, name):
+    scene, bundle = scene_bundle
+    r = LightFieldRenderer(ctx, bundle, scene)
+    truth = TruthRenderer()
+    rows = []
+    try:
+        for pose, s in poses(scene).items():
+            tb = truth.render_buffers(s, W, H)
+            lb = r.render_buffers(s, W, H)
+            m = compare(tb["color"], lb["color"])
+            agree, n = shadow_agreement(tb, lb["shadow"], lb["object"], [lt.position for lt in s.lights])
+            rows.append((pose, m["psnr"], m["flip"], agree, n))
+            print(f"{name} {pose:7s}: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}, SSIM {m['ssim']:.4f}, "
+                  f"shadow agreement {100 * agree:.2f}% of {n} px")  # fmt: skip
+    finally:
+        r.release()
+    assert ctx.error == "GL_NO_ERROR"
+    for pose, p, f, a, _ in rows:
+        assert p >= 28.0, f"{name} {pose}: PSNR {p:.2f} dB < 28"
+        assert f <= 0.06, f"{name} {pose}: FLIP {f:.4f} > 0.06"
+        assert a >= 0.97, f"{name} {pose}: shadow agreement {a:.4f} < 0.97"
+
+
+def test_demo_scene_against_exact(ctx, demo_bundle):
+    _check(ctx, demo_bundle, demo_poses, "demo")
+
+
+def test_assets_scene_against_exact(ctx, assets_bundle):
+    _check(ctx, assets_bundle, assets_poses, "assets")
+
+
+# --------------------------------------------------------------------------- small scenes
+
+
+def small_scene() -> Scene:
+    return Scene(
+        camera=Camera(position=(0.0, 1.5, 3.5), target=(0.0, 0.4, 0.0)),
+        ambient=Ambient(intensity=0.1),
+        objects=[
+            ObjectDesc("ball", primitive=Primitive("sphere", {"radius": 0.5, "subdivisions": 4}),
+                       translation=(0.0, 0.5, 0.0), albedo=(0.8, 0.3, 0.2)),
+            ObjectDesc("floor", primitive=Primitive("box", {"extents": [3.0, 0.1, 3.0]}), translation=(0.0, -0.05, 0.0)),
+        ],
+        lights=[Light("key", position=(1.5, 2.5, 1.0), intensity=8.0),
+                Light("spot", type="spot", position=(-1.0, 2.0, 1.0), direction=(0.4, -1.0, -0.3), intensity=4.0,
+                      color=(0.6, 0.8, 1.0), inner_cone_deg=20.0, outer_cone_deg=35.0)],
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def small_fields(ctx):
+    from lightslab.bake.baker import bake_object
+    from lightslab.bake.mesh import load_object_mesh
+
+    return {
+        o.name: bake_object(ctx, o, load_object_mesh(o), uv=8, st=48, supersample=2)
+        for o in small_scene().objects
+    }
+
+
+@pytest.mark.parametrize("mode", ["ambient", "diffuse", "shadow", "depth", "slab", "normal"])
+def test_debug_output_golden(gl_clean, small_fields, mode, diff_on_failure):
+    """Debug outputs look as they did when reviewed (tests/golden; regenerate with
+    LIGHTSLAB_REGEN_GOLDEN=1). Compared on 8-bit values: <= 0.5% of pixels off by more than 2."""
+    from lightslab.viewer.imageio import read_png8, to_png8
+
+    scene = small_scene()
+    r = LightFieldRenderer(gl_clean, small_fields, scene, options=LightFieldOptions(debug=mode))
+    got = to_png8(np.clip(r.render(scene, 160, 120), 0, 1))
+    r.release()
+    path = GOLDEN / f"lf_debug_{mode}.png"
+    if os.environ.get("LIGHTSLAB_REGEN_GOLDEN") or not path.exists():
+        _write_png(path, got)
+    want = read_png8(path)
+    bad = np.mean(np.abs(got.astype(int) - want.astype(int)).max(axis=-1) > 2)
+    print(f"debug {mode}: {100 * bad:.3f}% of pixels differ by > 2")
+    if bad > 0.005:
+        diff_on_failure(f"lf_debug_{mode}", got, want)
+    assert bad <= 0.005
+
+
+def _write_png(path: Path, img8: np.ndarray) -> None:
+    from PIL import Image
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(img8).save(path)
+
+
+def test_debug_outputs_differ(gl_clean, small_fields):
+    """Each debug output shows something of its own (not the shaded image, not black)."""
+    scene = small_scene()
+    r = LightFieldRenderer(gl_clean, small_fields, scene)
+    shaded = r.render(scene, 96, 72)
+    outs = {}
+    for mode in ["ambient", "diffuse", "shadow", "depth", "slab", "normal"]:
+        r.options = LightFieldOptions(debug=mode)
+        outs[mode] = r.render(scene, 96, 72)
+    r.release()
+    for mode, img in outs.items():
+        assert img.max() > 0.05, mode
+        assert np.abs(img - shaded).mean() > 1e-3, mode
+    # the shadow mask of the key light: the ball's shadow on the floor is dark, the lit floor white
+    mask = outs["shadow"][..., 0]
+    assert 0.02 < np.mean(mask[outs["depth"][..., 0] > 0] < 0.5) < 0.5
+
+
+def test_options_all_render(gl_clean, small_fields):
+    """Every combination of the options renders; the normal field ones close to exact."""
+    scene = small_scene()
+    ref = TruthRenderer().render(scene, 160, 120)
+    for dc in (False, True):
+        for nf in (False, True):
+            for soft in (False, True):
+                opts = LightFieldOptions(depth_correction=dc, normal_field=nf, soft_shadows=soft)
+                r = LightFieldRenderer(gl_clean, small_fields, scene, options=opts)
+                m = compare(ref, r.render(scene, 160, 120))
+                r.release()
+                print(
+                    f"depth_correction={dc} normal_field={nf} soft={soft}: PSNR {m['psnr']:.2f} FLIP {m['flip']:.4f}"
+                )
+                if nf and dc:
+                    assert m["flip"] < 0.06 and m["psnr"] > 24
+                else:
+                    # plain quadrilinear lookups ghost the floor's thin front face, and the paper's
+                    # diffuse field along the light ray (cos theta interpolated across camera-plane
+                    # samples ~16 degrees apart) errs most near the terminator
+                    assert m["flip"] < 0.15 and m["psnr"] > 17
+
+
+def test_camera_inside_a_box(gl_clean, small_fields):
+    """The camera inside the floor's (padded) box above the floor still sees the ball and floor."""
+    scene = small_scene()
+    scene.camera = Camera(position=(1.0, 0.07, 1.2), target=(0.0, 0.4, 0.0), near=0.01)
+    ref = TruthRenderer().render(scene, 160, 120)
+    r = LightFieldRenderer(gl_clean, small_fields, scene)
+    img = r.render(scene, 160, 120)
+    r.release()
+    m = compare(ref, img)
+    print(f"camera inside the floor's box: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}")
+    assert m["flip"] < 0.08
+
+
+def test_refusals(gl_clean, small_fields, monkeypatch):
+    scene = small_scene()
+    with pytest.raises(BundleError, match="ghost"):
+        s = scene.copy()
+        s.objects.append(ObjectDesc("ghost", primitive=Primitive("sphere", {"radius": 1.0})))
+        LightFieldRenderer(gl_clean, small_fields, s)
+    r = LightFieldRenderer(gl_clean, small_fields, scene)
+    s = scene.copy()
+    s.lights = [Light(f"l{i}", position=(0.0, 3.0, float(i))) for i in range(MAX_LIGHTS + 1)]
+    with pytest.raises(LightslabError, match="at most 16 lights"):
+        r.render(s, 32, 32)
+    s = scene.copy()
+    s.objects = [dataclasses.replace(scene.objects[0], translation=(i * 0.1, 0.5, 0.0)) for i in range(65)]
+    with pytest.raises(LightslabError, match="at most 64 objects"):
+        r.render(s, 32, 32)
+    r.release()
+    # a device whose textures are too small for the fields: refused with the limit named
+    import lightslab.viewer.field_atlas as fa
+    from lightslab.viewer.gl import gl_limits
+
+    small = dataclasses.replace(gl_limits(gl_clean), max_texture_size=256)
+    monkeypatch.setattr(fa, "gl_limits", lambda ctx: small)
+    with pytest.raises(GLLimitError, match="GL_MAX_TEXTURE_SIZE"):
+        LightFieldRenderer(gl_clean, small_fields, scene)
+    few = dataclasses.replace(gl_limits(gl_clean), max_array_layers=1, max_texture_size=512)
+    monkeypatch.setattr(fa, "gl_limits", lambda ctx: few)
+    with pytest.raises(GLLimitError, match="GL_MAX_ARRAY_TEXTURE_LAYERS"):
+        LightFieldRenderer(gl_clean, small_fields, scene)
+
+
+def test_many_lights_and_objects_at_the_maxima(gl_clean, small_fields):
+    """16 lights and 64 objects (copies of the ball) render, finite, with no GL error."""
+    scene = small_scene()
+    ball = scene.objects[0]
+    scene.objects = [scene.objects[1]] + [
+        dataclasses.replace(ball, name=f"b{i}", translation=((i % 9 - 4) * 0.32, 0.5 + (i // 9) * 0.0, (i // 9 - 3) * 0.4), scale=0.3)
+        for i in range(63)
+    ]  # fmt: skip
+    fields = dict(small_fields)
+    for ob in scene.objects[1:]:
+        fields[ob.name] = small_fields["ball"]
+    scene.lights = [
+        Light(f"l{i}", position=(np.cos(i) * 2, 2.0 + 0.1 * i, np.sin(i) * 2), intensity=0.5)
+        for i in range(16)
+    ]
+    r = LightFieldRenderer(gl_clean, fields, scene)
+    img = r.render(scene, 160, 120)
+    gpu = r.gpu_bytes_per_object()
+    r.release()
+    assert np.isfinite(img).all() and img.min() >= 0 and img.max() > 0.1
+    # identical objects share their fields on the GPU
+    assert len({id(fields[o.name]) for o in scene.objects}) == 2
+    print(f"64 objects x 16 lights: mean {img.mean():.3f}; GPU bytes per object {gpu['b0']:,}")
