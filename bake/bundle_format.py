@@ -19,8 +19,9 @@ from .errors import BundleError
 from .scene import SLAB_NAMES
 
 FORMAT_NAME = "lightslab-bundle"
-FORMAT_VERSION = 1
-"""Bumped only when the meaning of existing keys or bytes changes; new components are not."""
+FORMAT_VERSION = 2
+"""Bumped only when the meaning of existing keys or bytes changes; new components are not.
+2: each camera-plane sample's focal-plane texels span its own tight window (slab.windows)."""
 KNOWN_FEATURES: frozenset[str] = frozenset()
 """Features (manifest ``features``) this reader understands; e.g. a future "vq"."""
 MANIFEST = "manifest.json"

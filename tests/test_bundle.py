@@ -220,9 +220,9 @@ def test_unknown_format_and_versions(tmp_path):
         err.value
     )
     edit_manifest(path, lambda m: m.update(version=0))
-    with pytest.raises(BundleError, match="bundle format 0, this lightslab reads 1: re-bake"):
+    with pytest.raises(BundleError, match=f"bundle format 0, this lightslab reads {FORMAT_VERSION}: re-bake"):
         read_bundle(path)
-    edit_manifest(path, lambda m: m.update(version=1, features=["vq"]))
+    edit_manifest(path, lambda m: m.update(version=FORMAT_VERSION, features=["vq"]))
     with pytest.raises(BundleError, match=r"features \['vq'\] that this lightslab does not read"):
         read_bundle(path)
     edit_manifest(path, lambda m: m.update(format="something-else"))
@@ -479,8 +479,8 @@ def test_rewrite_drops_objects_and_update_refusals(tmp_path):
 
     with pytest.raises(BundleError, match="no bundle here"):
         update_bundle(tmp_path / "none.lsb", {"cow": make_fields("cow", 5)})
-    edit_manifest(path, lambda m: m.update(version=2))
-    with pytest.raises(BundleError, match="bundle format 2, this lightslab reads 1"):
+    edit_manifest(path, lambda m: m.update(version=FORMAT_VERSION + 1))
+    with pytest.raises(BundleError, match=f"bundle format {FORMAT_VERSION + 1}, this lightslab reads {FORMAT_VERSION}"):
         update_bundle(path, {"cow": make_fields("cow", 6)})
     write_bundle(path, {"cow": make_fields("cow", 6)})  # a full re-bake replaces any version
     assert read_bundle(path).objects["cow"].bake_seconds == 7.25
