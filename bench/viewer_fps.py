@@ -109,7 +109,9 @@ def summarise(data: dict, warmup: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m lightslab.bench.viewer_fps", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m lightslab.bench.viewer_fps", description=__doc__.splitlines()[0]
+    )
     p.add_argument("--frames", type=int, default=90)
     p.add_argument("--warmup", type=int, default=10)
     p.add_argument("--size", default="1280x720")
@@ -125,12 +127,19 @@ def main(argv: list[str] | None = None) -> int:
         "frames": args.frames,
         "warmup": args.warmup,
         "fixed_dt": args.fixed_dt,
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version()},
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+        },
         "modes": {},
     }
     for mode in args.modes.split(","):
+        load_before = os.getloadavg()[0]
         data = run_mode(MODES[mode], args.frames + args.warmup, (w, h), args.fixed_dt, args.bundle)
         summary = summarise(data, args.warmup)
+        # other processes on the machine slow a software GL down: say how busy it was
+        summary["load_average_1min"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
         results["gl"] = data["gl"]
         results["field_bytes"] = data["field_bytes"]
         results["modes"][mode] = {"view": MODES[mode], **summary}
@@ -147,13 +156,14 @@ def main(argv: list[str] | None = None) -> int:
         f"GL: {gl.get('GL_RENDERER')} ({gl.get('GL_VERSION')}), LP_NUM_THREADS={gl.get('LP_NUM_THREADS')}, "
         f"{results['machine']['cpus']} CPUs; light fields on the GPU: {results['field_bytes'] / 2**20:.1f} MiB.",
         "",
-        "| mode | fps (median) | frame ms median | frame ms p90 | render ms (GPU-sync) | render pixels |",
-        "|---|---|---|---|---|---|",
+        "| mode | fps (median) | frame ms median | frame ms p90 | render ms (GPU-sync) | render pixels | load avg before/after |",
+        "|---|---|---|---|---|---|---|",
     ]
     for mode, r in results["modes"].items():
         lines.append(
             f"| {mode} | {r['fps_median']:.2f} | {r['frame_ms_median']:.0f} | {r['frame_ms_p90']:.0f} | "
-            f"{r['render_ms_median']:.0f} | {100 * (r['render_pixels_fraction_median'] or 0):.0f} % |"
+            f"{r['render_ms_median']:.0f} | {100 * (r['render_pixels_fraction_median'] or 0):.0f} % | "
+            f"{r['load_average_1min'][0]} / {r['load_average_1min'][1]} |"
         )
     (out / "viewer_fps.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {out / 'viewer_fps.json'} and {out / 'viewer_fps.md'}")

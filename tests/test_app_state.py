@@ -19,7 +19,6 @@ from lightslab.bake.animation import scene_at
 from lightslab.bake.scene import Ambient, AnimationKey, Camera, Light, ObjectDesc, Primitive, Scene
 from lightslab.bake.scene_load import load_scene, save_scene
 from lightslab.viewer import camera_control as cc
-from lightslab.viewer.app import ScriptDriver
 from lightslab.viewer.app_state import (
     AppState,
     EditError,
@@ -30,6 +29,7 @@ from lightslab.viewer.app_state import (
     quat_from_euler_deg,
 )
 from lightslab.viewer.background import ExactJob, ExactResult, ExactWorker, levels_for
+from lightslab.viewer.scripting import ScriptDriver
 
 
 def make_scene() -> Scene:
@@ -39,9 +39,17 @@ def make_scene() -> Scene:
         ambient=Ambient(intensity=0.2),
     )
     s.objects = [
-        ObjectDesc("floor", primitive=Primitive("box", {"extents": (4.0, 0.1, 4.0)}), translation=(0, -0.05, 0)),
-        ObjectDesc("ball", primitive=Primitive("sphere", {"radius": 0.4, "subdivisions": 3}), translation=(-0.8, 0.4, 0)),
-        ObjectDesc("crate", primitive=Primitive("box", {"extents": (0.6, 0.6, 0.6)}), translation=(0.7, 0.3, 0.2)),
+        ObjectDesc(
+            "floor", primitive=Primitive("box", {"extents": (4.0, 0.1, 4.0)}), translation=(0, -0.05, 0)
+        ),
+        ObjectDesc(
+            "ball",
+            primitive=Primitive("sphere", {"radius": 0.4, "subdivisions": 3}),
+            translation=(-0.8, 0.4, 0),
+        ),
+        ObjectDesc(
+            "crate", primitive=Primitive("box", {"extents": (0.6, 0.6, 0.6)}), translation=(0.7, 0.3, 0.2)
+        ),
     ]
     s.lights = [
         Light("key", "point", position=(1.5, 3.0, 2.0), intensity=12.0),
@@ -234,7 +242,9 @@ def test_animation_time_and_display_scene():
     st.tick(0.5)
     assert st.time == pytest.approx(0.5)
     shown = st.display_scene()
-    assert shown.object("ball").translation == pytest.approx(scene_at(st.scene, 0.5).object("ball").translation)
+    assert shown.object("ball").translation == pytest.approx(
+        scene_at(st.scene, 0.5).object("ball").translation
+    )
     assert st.display_scene() is shown  # cached until something changes
     st.tick(1.75)
     assert st.time == pytest.approx(0.25)  # looped
@@ -277,7 +287,13 @@ def test_edited_scene_saves_and_loads_back_equal(tmp_path):
     assert back.ambient == st.scene.ambient
     assert back.lights == st.scene.lights
     for a, b in zip(back.objects, st.scene.objects, strict=True):
-        assert (a.name, a.translation, a.rotation, a.scale, a.albedo) == (b.name, b.translation, b.rotation, b.scale, b.albedo)
+        assert (a.name, a.translation, a.rotation, a.scale, a.albedo) == (
+            b.name,
+            b.translation,
+            b.rotation,
+            b.scale,
+            b.albedo,
+        )
     assert len(back.animation) == len(st.scene.animation)
 
 
@@ -342,7 +358,12 @@ def test_zoom_and_frame():
         pts = np.array([center + s * radius * a for s in (1, -1) for a in (right, up)])
         xy, front = cc.project(pts, framed, w, h)
         assert front.all()
-        assert (xy[:, 0] >= 0).all() and (xy[:, 0] <= w).all() and (xy[:, 1] >= 0).all() and (xy[:, 1] <= h).all()
+        assert (
+            (xy[:, 0] >= 0).all()
+            and (xy[:, 0] <= w).all()
+            and (xy[:, 1] >= 0).all()
+            and (xy[:, 1] <= h).all()
+        )
         assert np.allclose(framed.target, center)
         assert framed.far > _dist(framed) + radius
     assert cc.sphere_of_boxes([]) is None
@@ -355,7 +376,12 @@ def test_zoom_and_frame():
 
 def test_script_driver_expands_actions():
     drv = ScriptDriver(
-        [{"wait": 2}, {"drag": [0, 0, 30, 0], "steps": 3, "shift": True}, {"key": "z", "ctrl": True}, {"exit": True}]
+        [
+            {"wait": 2},
+            {"drag": [0, 0, 30, 0], "steps": 3, "shift": True},
+            {"key": "z", "ctrl": True},
+            {"exit": True},
+        ]
     )
     frames = []
     while not drv.done:
@@ -364,7 +390,12 @@ def test_script_driver_expands_actions():
     assert frames[2] == [("pos", 0.0, 0.0), ("key", "left_shift", True), ("key", "mod_shift", True)]
     assert frames[3] == [("pos", 0.0, 0.0), ("button", 0, True)]
     assert [f[0][1] for f in frames[4:7]] == [10.0, 20.0, 30.0]
-    assert frames[7] == [("pos", 30.0, 0.0), ("button", 0, False), ("key", "left_shift", False), ("key", "mod_shift", False)]
+    assert frames[7] == [
+        ("pos", 30.0, 0.0),
+        ("button", 0, False),
+        ("key", "left_shift", False),
+        ("key", "mod_shift", False),
+    ]
     assert frames[9] == [("key", "left_ctrl", True), ("key", "mod_ctrl", True), ("key", "z", True)]
     assert frames[10] == [("key", "z", False), ("key", "left_ctrl", False), ("key", "mod_ctrl", False)]
     assert frames[12] == [("action", {"exit": True})]

@@ -17,7 +17,6 @@ import os
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -36,7 +35,10 @@ def small_scene() -> Scene:
     )
     s.objects = [
         ObjectDesc(
-            "floor", primitive=Primitive("box", {"extents": (4.0, 0.1, 4.0)}), albedo=(0.6, 0.6, 0.6), translation=(0, -0.05, 0)
+            "floor",
+            primitive=Primitive("box", {"extents": (4.0, 0.1, 4.0)}),
+            albedo=(0.6, 0.6, 0.6),
+            translation=(0, -0.05, 0),
         ),
         ObjectDesc(
             "ball",
@@ -45,7 +47,10 @@ def small_scene() -> Scene:
             translation=(-0.8, 0.4, 0),
         ),
         ObjectDesc(
-            "crate", primitive=Primitive("box", {"extents": (0.6, 0.6, 0.6)}), albedo=(0.2, 0.5, 0.8), translation=(0.7, 0.3, 0.2)
+            "crate",
+            primitive=Primitive("box", {"extents": (0.6, 0.6, 0.6)}),
+            albedo=(0.2, 0.5, 0.8),
+            translation=(0.7, 0.3, 0.2),
         ),
     ]
     s.lights = [Light("key", "point", position=(1.5, 3.0, 2.0), intensity=12.0)]
@@ -119,10 +124,14 @@ def baked(tmp_path_factory):
     save_scene(small_scene(), d / "scene.toml")
     scene = load_scene(d / "scene.toml")
     write_bundle(d / "scene.lsb", bake_scene(scene, uv=4, st=16, progress=False))
-    other = Scene(objects=[ObjectDesc("ball", primitive=Primitive("sphere", {"radius": 1.0, "subdivisions": 2}))])
+    other = Scene(
+        objects=[ObjectDesc("ball", primitive=Primitive("sphere", {"radius": 1.0, "subdivisions": 2}))]
+    )
     save_scene(other, d / "other.toml")
     write_bundle(d / "other.lsb", bake_scene(load_scene(d / "other.toml"), uv=2, st=8, progress=False))
-    (d / "bad.toml").write_text((d / "scene.toml").read_text().replace("[ambient]", "[ambient]\nbrightness = 2.0"))
+    (d / "bad.toml").write_text(
+        (d / "scene.toml").read_text().replace("[ambient]", "[ambient]\nbrightness = 2.0")
+    )
     return d
 
 
@@ -153,7 +162,11 @@ def test_viewer_scripted_session_matches_headless_render(baked, tmp_path, ctx, d
         {"key": "y", "ctrl": True},
         {"drag": [480, 70, 540, 55], "steps": 6},  # orbit on empty background
         {"wheel": [480, 70, 1]},  # zoom one step
-        {"edit": "add_light", "args": ["point"], "kwargs": {"name": "fill", "position": [-1.5, 2.0, 1.5], "intensity": 6.0}},
+        {
+            "edit": "add_light",
+            "args": ["point"],
+            "kwargs": {"name": "fill", "position": [-1.5, 2.0, 1.5], "intensity": 6.0},
+        },
         {"edit": "set_object", "args": ["ball"], "kwargs": {"translation": [-0.6, 0.4, 0.5]}},
         {"wait": 3},
         {"screenshot": str(out / "shot.png")},
@@ -247,7 +260,8 @@ def test_viewer_scripted_session_matches_headless_render(baked, tmp_path, ctx, d
 def test_shader_error_keeps_the_last_good_frame(gl_clean, tmp_path, monkeypatch):
     """A shader that stops compiling (hot reload during development) must leave the last good
     frame on screen and a message, and be retried only when the shader files change."""
-    from lightslab.viewer.app import Viewer, ViewerOptions, _Slot
+    from lightslab.viewer.app import Viewer, ViewerOptions
+    from lightslab.viewer.app_render import _Slot
     from lightslab.viewer.app_state import RecentFiles
     from lightslab.viewer.gpu_mesh import GpuMeshCache
     from lightslab.viewer.raster import RasterRenderer
@@ -310,3 +324,62 @@ def test_demo_without_a_display_renders_headless(assets_dir, tmp_path, monkeypat
     print("headless demo:", image.shape, "mean", image.mean())
     assert image.shape == (720, 1280, 3)
     assert 20 < image.mean() < 200
+
+
+def test_viewer_exact_progressive_split_and_heat_map(baked, tmp_path):
+    """The exact renderer in the window (background thread, progressive) shows the truth
+    image; split and side-by-side views and the FLIP heat map run without an error."""
+    from lightslab.bake.scene_load import load_scene
+    from lightslab.viewer.imageio import read_png8, to_png8
+    from lightslab.viewer.metrics import flip
+    from lightslab.viewer.truth import TruthRenderer
+
+    prefix = _xvfb_prefix()
+    if prefix is None:
+        pytest.skip("no X display and no xvfb-run")
+    w, h = 480, 270
+    out = tmp_path
+    script = [
+        {"wait": 2},
+        {"view": {"renderer": "exact"}},
+        {"wait_exact": 600},
+        {"screenshot": str(out / "exact.png")},
+        {"view": {"renderer": "lightfield", "compare": "split", "compare_renderer": "exact", "split": 0.5}},
+        {"wait_exact": 600},
+        {"screenshot": str(out / "split.png")},
+        {"view": {"compare": "side", "compare_renderer": "raster"}},
+        {"wait": 2},
+        {"screenshot": str(out / "side.png")},
+        {"view": {"compare": "off"}},
+        {"wait": 2},
+        {"heat_map": True},
+        {"wait_idle": 600},
+        {"wait": 2},
+        {"screenshot": str(out / "heat.png")},
+        {"dump_state": str(out / "state.json")},
+        {"exit": True},
+    ]
+    (out / "script.json").write_text(json.dumps(script))
+    cmd = prefix + [sys.executable, "-m", "lightslab.viewer.app", str(baked / "scene.toml")]
+    cmd += ["--bundle", str(baked / "scene.lsb"), "--script", str(out / "script.json"), "--size", f"{w}x{h}"]
+    cmd += ["--view", json.dumps({"adaptive": False}), "--recent", str(out / "recent.json")]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+    print(proc.stderr[-2000:])
+    assert proc.returncode == 0
+    truth = to_png8(TruthRenderer().render(load_scene(baked / "scene.toml"), w, h))
+    exact = read_png8(out / "exact.png")
+    f_exact = flip(truth, exact)
+    split = read_png8(out / "split.png")
+    f_split_right = flip(truth[:, w // 2 + 2 :], split[:, w // 2 + 2 :])
+    state = json.loads((out / "state.json").read_text())
+    heat_lines = [t for lvl, t in state["messages"] if t.startswith("FLIP of lightfield vs exact")]
+    print(
+        f"exact view vs TruthRenderer: FLIP {f_exact:.5f}; split's right half vs truth: {f_split_right:.5f}"
+    )
+    print("heat map:", heat_lines)
+    assert f_exact <= FLIP_MAX and f_split_right <= FLIP_MAX
+    assert heat_lines
+    heat = read_png8(out / "heat.png")
+    assert np.abs(heat.astype(int) - exact.astype(int)).mean() > 10  # the heat map is shown, not the image
+    side = read_png8(out / "side.png")
+    assert side.shape == (h, w, 3)

@@ -27,7 +27,7 @@ import sys
 import time
 import traceback
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,16 +38,14 @@ from lightslab.bake.errors import BundleError, LightslabError
 from lightslab.bake.scene import Scene
 
 from . import camera_control as cc
+from .app_render import IDLE_REFINE_SECONDS, FrameDrawing, _Slot
 from .app_state import AppState, EditError, RecentFiles, Selection
+from .scripting import SCRIPT_ENV, ScriptDriver, imgui_key, read_script
 
 __all__ = ["ViewerOptions", "Viewer", "has_display", "run_demo", "run_viewer"]
 
 SHADER_POLL_SECONDS = 1.0
 """How often the shader folder is checked for edits (hot reload during development)."""
-SCRIPT_ENV = "LIGHTSLAB_VIEWER_SCRIPT"
-"""A JSON file of scripted actions (``ScriptDriver``) that ``run_viewer`` plays when set."""
-IDLE_REFINE_SECONDS = 0.3
-"""After this long without a change, a frame drawn at a reduced scale is redrawn in full."""
 
 
 def has_display() -> bool:
@@ -78,165 +76,12 @@ class ViewerOptions:
     title: str = "lightslab"
 
 
-# ============================================================================ scripting
-
-
-_BUTTONS = {"left": 0, "right": 1, "middle": 2}
-
-
-def _mod(name: str, down: bool) -> list[tuple]:
-    """A modifier as the GLFW backend sends it: the key and ImGui's modifier flag (which is
-    what ``io.key_ctrl`` / ``io.key_shift`` read)."""
-    return [("key", f"left_{name}", down), ("key", f"mod_{name}", down)]
-
-
-class ScriptDriver:
-    """Turns a list of scripted actions into per-frame input events and calls.
-
-    Actions (dicts; all JSON-able except ``call``):
-
-    - ``{"wait": n}``: n frames with no input.
-    - ``{"move": [x, y]}``: cursor to window pixel (x, y).
-    - ``{"drag": [x0, y0, x1, y1], "button": "left"|"middle"|"right", "steps": 8,
-      "shift": false}``: press at the start, move in ``steps`` frames, release.
-    - ``{"click": [x, y], "button": "left"}``.
-    - ``{"wheel": [x, y, steps]}``: scroll at (x, y) (positive: toward the scene).
-    - ``{"key": "f", "ctrl": false, "shift": false}``: press and release a key (ImGui key
-      name: "f", "delete", "space", "f12", "z", ...).
-    - ``{"edit": "method", "args": [...], "kwargs": {...}}``: call ``AppState.method`` (what
-      a panel field does).
-    - ``{"view": {"renderer": "raster", ...}}``: set view settings.
-    - ``{"call": fn}``: ``fn(viewer)`` on the GUI thread.
-    - ``{"screenshot": "out.png", "gui": false}``: viewport only (default) or with panels.
-    - ``{"save_scene": "out.toml"}``, ``{"open_scene": path}``, ``{"open_bundle": path}``,
-      ``{"dump_state": "state.json"}`` (``Viewer.dump_state``), ``{"heat_map": true}``.
-    - ``{"wait_exact": max_frames}``: until every exact view shows its full-resolution frame;
-      ``{"wait_idle": max_frames}``: until the background worker is idle (heat map done).
-    - ``{"exit": true}``.
-    """
-
-    def __init__(self, actions: Sequence[dict]) -> None:
-        self._frames: Iterator[list[tuple]] = self._expand(list(actions))
-        self.done = False
-        self._waiting: tuple[str, int] | None = None
-
-    def _expand(self, actions: list[dict]) -> Iterator[list[tuple]]:
-        for a in actions:
-            if "wait" in a:
-                for _ in range(int(a["wait"])):
-                    yield []
-            elif "move" in a:
-                yield [("pos", *a["move"])]
-            elif "drag" in a:
-                x0, y0, x1, y1 = (float(v) for v in a["drag"])
-                b = _BUTTONS[a.get("button", "left")]
-                steps = max(int(a.get("steps", 8)), 1)
-                shift = bool(a.get("shift", False))
-                yield [("pos", x0, y0)] + (_mod("shift", True) if shift else [])
-                yield [("pos", x0, y0), ("button", b, True)]
-                for i in range(1, steps + 1):
-                    u = i / steps
-                    yield [("pos", x0 + (x1 - x0) * u, y0 + (y1 - y0) * u)]
-                yield [("pos", x1, y1), ("button", b, False)] + (_mod("shift", False) if shift else [])
-                yield []
-            elif "click" in a:
-                x, y = (float(v) for v in a["click"])
-                b = _BUTTONS[a.get("button", "left")]
-                yield [("pos", x, y)]
-                yield [("pos", x, y), ("button", b, True)]
-                yield [("pos", x, y), ("button", b, False)]
-                yield []
-            elif "wheel" in a:
-                x, y, steps = (float(v) for v in a["wheel"])
-                yield [("pos", x, y)]
-                yield [("pos", x, y), ("wheel", steps)]
-                yield []
-            elif "key" in a:
-                mods = [m for m in ("ctrl", "shift") if a.get(m)]
-                yield [e for m in mods for e in _mod(m, True)] + [("key", a["key"], True)]
-                yield [("key", a["key"], False)] + [e for m in mods for e in _mod(m, False)]
-                yield []
-            elif "wait_exact" in a:
-                yield [("wait_exact", int(a["wait_exact"]))]
-            elif "wait_idle" in a:
-                yield [("wait_idle", int(a["wait_idle"]))]
-            else:
-                yield [("action", a)]
-        self.done = True
-
-    def next_frame(self) -> list[tuple]:
-        """Events of the coming frame ([] once the script is over)."""
-        if self.done:
-            return []
-        try:
-            return next(self._frames)
-        except StopIteration:
-            self.done = True
-            return []
-
-
-# ============================================================================ GL targets
-
-
-class _Target:
-    """A float RGBA colour texture with a depth renderbuffer: what ``render_to`` draws into."""
-
-    def __init__(self, ctx: Any, width: int, height: int) -> None:
-        import moderngl
-
-        self.size = (width, height)
-        self.color = ctx.texture((width, height), 4, dtype="f4")
-        self.color.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        self.depth = ctx.depth_renderbuffer((width, height))
-        self.fbo = ctx.framebuffer(color_attachments=[self.color], depth_attachment=self.depth)
-
-    def read(self) -> np.ndarray:
-        w, h = self.size
-        data = np.frombuffer(self.fbo.read(components=3, dtype="f4"), dtype=np.float32)
-        return np.ascontiguousarray(data.reshape(h, w, 3)[::-1])
-
-    def release(self) -> None:
-        self.fbo.release()
-        self.color.release()
-        self.depth.release()
-
-
-@dataclass
-class _Slot:
-    """One view of the window (the main image, or the second one of a comparison)."""
-
-    front: _Target | None = None
-    """Last good GL render (shown)."""
-    back: _Target | None = None
-    """Where the next GL render goes; swapped with front on success."""
-    image: Any = None
-    """Texture of the last exact (CPU) image, when this slot shows the exact renderer."""
-    image_key: object = None
-    image_divisor: int = 0
-    key: object = None
-    """Frame key of what the slot shows (None: nothing yet)."""
-    renderer: str = ""
-    changed_at: float = 0.0
-
-    def texture(self) -> Any:
-        if self.renderer == "exact":
-            return self.image
-        return self.front.color if self.front is not None else None
-
-    def release(self) -> None:
-        for t in (self.front, self.back):
-            if t is not None:
-                t.release()
-        if self.image is not None:
-            self.image.release()
-        self.front = self.back = self.image = None
-
-
 # ============================================================================ the viewer
 
 
-class Viewer:
-    """The running viewer: state, renderers, input handling, panels. One per window."""
+class Viewer(FrameDrawing):
+    """The running viewer: state, renderers, input handling, panels. One per window (the
+    drawing itself is ``app_render.FrameDrawing``)."""
 
     def __init__(
         self,
@@ -296,6 +141,7 @@ class Viewer:
         self._shader_blocked: tuple | None = None
         self.shader_error: str | None = None
         self._dyn_scale = 1.0
+        self._gui_seconds = 0.0
         self._last_change = time.perf_counter()
         self._last_version: object = None
         self.panels: Any = None
@@ -344,7 +190,10 @@ class Viewer:
 
         self.panels = Panels(self)
         self._shader_stamp = self._shader_signature()
-        print(f"viewer: GL {self.ctx.info.get('GL_RENDERER')} ({self.ctx.info.get('GL_VERSION')})", file=sys.stderr)
+        print(
+            f"viewer: GL {self.ctx.info.get('GL_RENDERER')} ({self.ctx.info.get('GL_VERSION')})",
+            file=sys.stderr,
+        )
 
     def _load_meshes(self, scene: Scene) -> dict[str, str]:
         """Upload every object's mesh (picking, raster, outlines); name -> content hash."""
@@ -415,7 +264,7 @@ class Viewer:
             elif kind == "wheel":
                 io.add_mouse_wheel_event(0.0, float(ev[1]))
             elif kind == "key":
-                io.add_key_event(_imgui_key(ev[1]), bool(ev[2]))
+                io.add_key_event(imgui_key(ev[1]), bool(ev[2]))
             elif kind in ("wait_exact", "wait_idle"):
                 self._wait_exact = ev[1]
                 self._wait_kind = kind
@@ -434,6 +283,13 @@ class Viewer:
             pass
 
     def show_gui(self) -> None:
+        t0 = time.perf_counter()
+        try:
+            self._show_gui()
+        finally:
+            self._gui_seconds = time.perf_counter() - t0
+
+    def _show_gui(self) -> None:
         from imgui_bundle import imgui, imguizmo
 
         gizmo = imguizmo.im_guizmo
@@ -515,7 +371,9 @@ class Viewer:
         scene = self.state.display_scene()
         vw, vh = self.view_rect()[2:]
         if self.state.view.markers:
-            draw_overlay(imgui.get_window_draw_list(), scene, vw, vh, self.state.selection, self._object_bounds)
+            draw_overlay(
+                imgui.get_window_draw_list(), scene, vw, vh, self.state.selection, self._object_bounds
+            )
         gizmo_busy = self._gizmo(scene, vw, vh)
         self._mouse(scene, vw, vh, gizmo_busy)
         imgui.end()
@@ -555,7 +413,11 @@ class Viewer:
                 gizmo.set_rect(0.0, 0.0, float(vw), float(vh))
                 m16 = gizmo.Matrix16(_col_major(model))
                 changed = gizmo.manipulate(
-                    gizmo.Matrix16(_col_major(view)), gizmo.Matrix16(_col_major(proj)), op, gizmo.MODE.world, m16
+                    gizmo.Matrix16(_col_major(view)),
+                    gizmo.Matrix16(_col_major(proj)),
+                    op,
+                    gizmo.MODE.world,
+                    m16,
                 )
                 if changed:
                     new = np.asarray(m16.values, dtype=np.float64).reshape(4, 4).T
@@ -687,7 +549,9 @@ class Viewer:
     # ------------------------------------------------------------------ actions
     def set_renderer(self, name: str) -> None:
         if name == "lightfield" and self.lf is None:
-            self.state.log("error", f"the light-field renderer is unavailable: {self.lf_error or 'no bundle'}")
+            self.state.log(
+                "error", f"the light-field renderer is unavailable: {self.lf_error or 'no bundle'}"
+            )
             return
         self.state.view.renderer = name
         self.state.view_changed()
@@ -761,7 +625,10 @@ class Viewer:
             self.state.log("error", f"cannot open {path}: {exc}")
             return False
         bundle_path = default_bundle_path(path)
-        bundle, why = None, f"no baked light fields for {path}: run `lightslab bake {path}` (or Render > Bake now)"
+        bundle, why = (
+            None,
+            f"no baked light fields for {path}: run `lightslab bake {path}` (or Render > Bake now)",
+        )
         if bundle_path.exists():
             try:
                 from lightslab.bake.bundle import read_bundle
@@ -834,7 +701,13 @@ class Viewer:
         import lightslab.shaders as pkg
 
         root = Path(pkg.__file__).parent
-        return tuple(sorted((p.name, p.stat().st_mtime_ns) for p in root.iterdir() if p.suffix in (".glsl", ".vert", ".frag")))
+        return tuple(
+            sorted(
+                (p.name, p.stat().st_mtime_ns)
+                for p in root.iterdir()
+                if p.suffix in (".glsl", ".vert", ".frag")
+            )
+        )
 
     def _poll_shaders(self) -> None:
         """Hot reload: a shader file changed on disk -> recompile on the next frame."""
@@ -862,233 +735,7 @@ class Viewer:
         )
         hello_imgui.get_runner_params().fps_idling.enable_idling = not busy
 
-    # ------------------------------------------------------------------ per frame: render
-    def _poll_worker(self) -> None:
-        if self.worker is None:
-            return
-        for r in self.worker.poll():
-            if isinstance(r, tuple) and r[0] == "error":
-                self.state.log("error", r[1])
-                continue
-            from .background import ExactResult, HeatResult
-
-            if isinstance(r, ExactResult):
-                for slot in self.slots.values():
-                    if slot.renderer == "exact" and slot.key == r.key:
-                        self._upload_image(slot, r.image)
-                        slot.image_key, slot.image_divisor = r.key, r.divisor
-                if r.divisor == 1:
-                    self.render_times.append(r.seconds)
-            elif isinstance(r, HeatResult):
-                if self.heat is not None and self.heat.get("texture") is not None:
-                    self.heat["texture"].release()
-                tex = self._image_texture(r.heat_rgb)
-                self.heat = {"key": r.key, "texture": tex, "mean": r.mean_flip, "label": r.label, "seconds": r.seconds}
-                self.state.log("info", f"FLIP of {r.label} vs exact: mean {r.mean_flip:.4f} ({r.seconds:.1f} s)")
-
-    def _image_texture(self, image: np.ndarray) -> Any:
-        import moderngl
-
-        h, w = image.shape[:2]
-        data = np.ascontiguousarray(image[::-1], dtype=np.float32)
-        tex = self.ctx.texture((w, h), 3, data.tobytes(), dtype="f4")
-        tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        return tex
-
-    def _upload_image(self, slot: _Slot, image: np.ndarray) -> None:
-        if slot.image is not None:
-            slot.image.release()
-        slot.image = self._image_texture(image)
-
-    def _lf_options_key(self) -> tuple:
-        v = self.state.view
-        return (v.debug, v.debug_light)
-
-    def frame_key(self, renderer: str, size: tuple[int, int]) -> tuple:
-        """Everything a frame depends on: an unchanged key is not rendered again."""
-        st = self.state
-        return (st.version, renderer, size, self._lf_options_key() if renderer == "lightfield" else None)
-
-    def render_scale(self, changing: bool) -> float:
-        v = self.state.view
-        base = min(max(float(v.render_scale), 0.1), 1.0)
-        if not v.adaptive or not changing:
-            return base
-        return min(base, self._dyn_scale)
-
-    def _adapt(self, seconds: float, scale: float) -> None:
-        """Next interactive scale from the last frame's render time (render cost ~ pixels)."""
-        target = max(self.state.view.target_ms, 1.0) / 1000.0
-        if seconds <= 0:
-            return
-        s = scale * math.sqrt(target / seconds)
-        self._dyn_scale = min(1.0, max(0.2, 0.5 * self._dyn_scale + 0.5 * s))
-
-    def custom_background(self) -> None:
-        ctx = self.ctx
-        w, h = self.fb_size
-        st = self.state
-        view = st.view
-        now = time.perf_counter()
-        if st.version != self._last_version:
-            self._last_version = st.version
-            self._last_change = now
-        changing = now - self._last_change < IDLE_REFINE_SECONDS
-        scale = self.render_scale(changing)
-        if view.compare == "side":
-            rects = {"a": (0, 0, w // 2, h), "b": (w // 2, 0, w - w // 2, h)}
-        elif view.compare == "split":
-            rects = {"a": (0, 0, w, h), "b": (0, 0, w, h)}
-        else:
-            rects = {"a": (0, 0, w, h)}
-        scene = st.display_scene()
-        self._rendered_this_frame = {}
-        renderers = {"a": view.renderer, "b": view.compare_renderer}
-        for name, rect in rects.items():
-            rw, rh = max(1, int(round(rect[2] * scale))), max(1, int(round(rect[3] * scale)))
-            self._render_slot(self.slots[name], renderers[name], scene, rw, rh, scale)
-        self._blit(rects)
-        for path, gui in [s for s in self._pending_screens if not s[1]]:
-            self._save_screen(path, (0, 0, w, h))
-        self._pending_screens = [s for s in self._pending_screens if s[1]]
-        self._frame_stats(now)
-
-    def _render_slot(self, slot: _Slot, renderer: str, scene: Scene, rw: int, rh: int, scale: float) -> None:
-        from .gl import gpu_timer
-        from .shaders import ShaderError
-
-        if renderer == "lightfield" and self.lf is None:
-            renderer = "raster"
-        key = self.frame_key(renderer, (rw, rh))
-        if slot.key == key and slot.renderer == renderer:
-            return
-        if renderer == "exact":
-            if slot.renderer != "exact" or slot.key != key:
-                from .background import ExactJob
-
-                self.worker.submit_exact(ExactJob(key, scene, rw, rh))
-                slot.key, slot.renderer = key, "exact"
-            return
-        if self._shader_blocked is not None and self._shader_blocked == self._shader_stamp:
-            return  # the shaders on disk do not compile: keep the last good frame
-        if slot.back is None or slot.back.size != (rw, rh):
-            if slot.back is not None:
-                self._unbind()
-                slot.back.release()
-            slot.back = _Target(self.ctx, rw, rh)
-        try:
-            with gpu_timer(self.ctx) as t:
-                if renderer == "lightfield":
-                    self.lf.options.debug = self.state.view.debug
-                    self.lf.options.debug_light = int(self.state.view.debug_light)
-                    self.lf.render_to(scene, slot.back.fbo, rw, rh)
-                else:
-                    self.raster.render_to(scene, slot.back.fbo, rw, rh)
-        except ShaderError as exc:
-            self._shader_blocked = self._shader_stamp
-            if self.shader_error != str(exc):
-                self.state.log("error", f"shader error (showing the last good frame): {exc}")
-            self.shader_error = str(exc)
-            return
-        self.shader_error = None
-        slot.front, slot.back = slot.back, slot.front
-        slot.key, slot.renderer = key, renderer
-        self._rendered_this_frame[renderer] = (t.seconds, t.gpu_seconds, rw, rh)
-        self.render_times.append(t.seconds)
-        if t.gpu_seconds is not None:
-            self.gpu_times.append(t.gpu_seconds)
-        self._adapt(t.seconds, scale)
-
-    def _unbind(self) -> None:
-        from .gl import bind_default_framebuffer
-
-        bind_default_framebuffer(self.ctx)
-
-    def _blit_program(self) -> Any:
-        from .shaders import FULLSCREEN_VERTEX
-
-        prog, err = self.shaders.try_program(FULLSCREEN_VERTEX, "blit.frag")
-        if err is not None and self.shader_error != str(err):
-            self.shader_error = str(err)
-            self.state.log("error", f"shader error in blit.frag: {err}")
-        if prog is not None and prog is not self._blit_prog:
-            if self._blit_vao is not None:
-                self._blit_vao.release()
-            self._blit_vao = self.ctx.vertex_array(prog, [])
-            self._blit_prog = prog
-        return prog
-
-    def _blit(self, rects: dict[str, tuple[int, int, int, int]]) -> None:
-        import moderngl
-
-        ctx = self.ctx
-        w, h = self.fb_size
-        screen = ctx.screen
-        screen.use()
-        ctx.viewport = (0, 0, w, h)
-        bg = self.state.scene.background
-        from .imageio import srgb_encode
-
-        enc = [float(c) for c in srgb_encode(np.clip(np.asarray(bg, dtype=np.float64), 0, 1))]
-        ctx.clear(enc[0], enc[1], enc[2], 1.0)
-        prog = self._blit_program()
-        if prog is None:
-            return
-        ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND | moderngl.CULL_FACE)
-        view = self.state.view
-        heat_tex = None
-        if view.heat_map and self.heat is not None and self.heat["key"] == self.slots["a"].key:
-            heat_tex = self.heat["texture"]
-        a = self.slots["a"].texture()
-        if a is None:
-            return
-        a_encoded = heat_tex is not None
-        if heat_tex is not None:
-            a = heat_tex
-        passes: list[tuple[tuple[int, int, int, int], Any, bool, Any, int]] = []
-        if view.compare == "split":
-            b = self.slots["b"].texture() or a
-            passes.append((rects["a"], a, a_encoded, b, int(round(view.split * w))))
-        elif view.compare == "side":
-            b = self.slots["b"].texture() or a
-            passes.append((rects["a"], a, a_encoded, a, -1))
-            passes.append((rects["b"], b, False, b, -1))
-        else:
-            passes.append((rects["a"], a, a_encoded, a, -1))
-        for rect, ta, ta_enc, tb, split in passes:
-            for tex in (ta, tb):
-                same = tex.size == (rect[2], rect[3])
-                f = moderngl.NEAREST if same else moderngl.LINEAR
-                tex.filter = (f, f)
-            ta.use(0)
-            tb.use(1)
-            prog["u_a"].value = 0
-            if "u_b" in prog:
-                prog["u_b"].value = 1
-            prog["u_a_encoded"].value = bool(ta_enc)
-            if "u_b_encoded" in prog:
-                prog["u_b_encoded"].value = False
-            prog["u_split_px"].value = int(split)
-            # moderngl viewports are bottom-left based; our rects are top-left based (same rows here)
-            ctx.viewport = (rect[0], h - rect[1] - rect[3], rect[2], rect[3])
-            self._blit_vao.render(moderngl.TRIANGLES, vertices=3)
-        ctx.viewport = (0, 0, w, h)
-
-    def _save_screen(self, path: str, rect: tuple[int, int, int, int]) -> None:
-        """Read the window's back buffer (what is about to be shown) and write it as PNG."""
-        from PIL import Image
-
-        from .imageio import _atomic_write
-
-        x, y, w, h = rect
-        H = self.fb_size[1]
-        data = self.ctx.screen.read(viewport=(x, H - y - h, w, h), components=3, alignment=1)
-        img = np.frombuffer(data, dtype=np.uint8).reshape(h, w, 3)[::-1]
-        pil = Image.fromarray(np.ascontiguousarray(img))
-        _atomic_write(Path(path), lambda fh: pil.save(fh, format="PNG"))
-        self.state.log("info", f"screenshot {path}")
-        print(f"viewer: screenshot {path}", file=sys.stderr)
-
+    # ------------------------------------------------------------------ per frame: after drawing
     def before_swap(self) -> None:
         shots = [s for s in self._pending_screens if s[1]]
         self._pending_screens = [s for s in self._pending_screens if not s[1]]
@@ -1110,44 +757,21 @@ class Viewer:
                 )
             if done or self._wait_exact <= 0:
                 if not done:
-                    self.internal_errors.append(f"{self._wait_kind}: the background work did not finish in time")
+                    self.internal_errors.append(
+                        f"{self._wait_kind}: the background work did not finish in time"
+                    )
                 self._wait_exact = None
             else:
                 time.sleep(0.01)
         ex = self.options.exit_after_frames
         if (ex is not None and self.frame >= ex) or (
-            self.script is not None and self.script.done and not self._pending_calls and self._wait_exact is None and ex is None
+            self.script is not None
+            and self.script.done
+            and not self._pending_calls
+            and self._wait_exact is None
+            and ex is None
         ):
             self.quit()
-
-    def _frame_stats(self, now: float) -> None:
-        if self._last_frame_t is not None:
-            self.frame_times.append(now - self._last_frame_t)
-        self._last_frame_t = now
-        if self.options.stats_out is not None:
-            rec: dict[str, Any] = {"frame": self.frame, "t": now}
-            for name, (sec, gpu, rw, rh) in self._rendered_this_frame.items():
-                rec[name] = {"seconds": sec, "gpu_seconds": gpu, "width": rw, "height": rh}
-            self.frame_log.append(rec)
-
-    def stats(self) -> dict[str, Any]:
-        """Figures for the stats panel: frame and render times, fps, field bytes, rays."""
-        ft = list(self.frame_times)[-30:]
-        rt = list(self.render_times)[-30:]
-        scene = self.state.display_scene()
-        slot = self.slots["a"]
-        size = slot.front.size if (slot.front is not None and slot.renderer != "exact") else self.fb_size
-        pixels = size[0] * size[1]
-        return {
-            "frame_ms": 1000 * float(np.mean(ft)) if ft else None,
-            "fps": 1.0 / float(np.mean(ft)) if ft and np.mean(ft) > 0 else None,
-            "render_ms": 1000 * float(np.median(rt)) if rt else None,
-            "gpu_ms": 1000 * float(np.median(list(self.gpu_times)[-30:])) if self.gpu_times else None,
-            "field_bytes": int(sum(self.lf.gpu_bytes_per_object().values())) if self.lf is not None else 0,
-            "eye_rays": pixels,
-            "shadow_rays": pixels * len(scene.lights),
-            "size": size,
-        }
 
     def _write_stats(self, path: str) -> None:
         import json
@@ -1198,20 +822,6 @@ class Viewer:
         }
         Path(path).write_text(json.dumps(out, indent=1))
 
-    # ------------------------------------------------------------------ heat map
-    def compute_heat_map(self) -> None:
-        """FLIP of the main renderer's current frame against the exact image, in the worker."""
-        from .background import HeatJob
-
-        slot = self.slots["a"]
-        if slot.renderer == "exact" or slot.front is None:
-            self.state.log("warning", "the heat map compares the light-field or raster frame with the exact one: pick one of those")
-            return
-        image = slot.front.read()
-        self.worker.submit_heat(HeatJob(slot.key, self.state.display_scene(), image, slot.renderer))
-        self.state.view.heat_map = True
-        self.state.log("info", "heat map: rendering the exact image…")
-
 
 def _keep_unmoved(old: Sequence[float], new: Sequence[float], tol: float = 1e-5) -> tuple[float, ...]:
     """``new`` with the components that moved less than float32 noise set back to ``old``."""
@@ -1224,18 +834,6 @@ def _keep_unmoved(old: Sequence[float], new: Sequence[float], tol: float = 1e-5)
 
 def _col_major(m: np.ndarray) -> list[float]:
     return [float(v) for v in np.asarray(m, dtype=np.float64).T.reshape(16)]
-
-
-def _imgui_key(name: str) -> Any:
-    from imgui_bundle import imgui
-
-    n = str(name).lower()
-    if len(n) == 1 and n.isdigit():
-        n = "_" + n
-    try:
-        return getattr(imgui.Key, n)
-    except AttributeError:
-        raise LightslabError(f"script: unknown key {name!r}") from None
 
 
 # ============================================================================ entry points
@@ -1280,7 +878,7 @@ def run_viewer(
     opts = options or ViewerOptions(**kwargs)
     env_script = os.environ.get(SCRIPT_ENV)
     if env_script and opts.script is None:
-        opts.script = _read_script(env_script)
+        opts.script = read_script(env_script)
     if not has_display():
         raise GLUnavailableError(
             "no display: the viewer needs an X11 or Wayland session (or run it under xvfb-run); "
@@ -1311,7 +909,11 @@ def _run(viewer: Viewer) -> int:
     cb.before_exit = viewer._guard(viewer.before_exit, "exit")
     immapp.run(rp)
     if viewer.ctx is None:
-        raise LightslabError("the viewer could not start: " + "; ".join(m.text for m in viewer.state.messages))
+        raise LightslabError(
+            "the viewer could not start: " + "; ".join(m.text for m in viewer.state.messages)
+        )
+    for text in viewer.internal_errors:
+        print(f"viewer: {text}", file=sys.stderr)
     return 1 if viewer.internal_errors else 0
 
 
@@ -1340,22 +942,9 @@ def run_demo(headless_output: str | None = None, **kwargs: Any) -> int:
     finally:
         renderer.release()
     write_image(out, image)
-    print(f"demo rendered headless (no display) to {Path(out).resolve()}")
+    why = "" if headless_output else " (no display)"
+    print(f"demo rendered headless{why} to {Path(out).resolve()}")
     return 0
-
-
-def _read_script(path: str) -> list[dict]:
-    import json
-
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise LightslabError(f"{path}: cannot read the viewer script: {exc}") from None
-    if isinstance(data, dict):
-        data = data.get("actions", [])
-    if not isinstance(data, list) or not all(isinstance(a, dict) for a in data):
-        raise LightslabError(f"{path}: expected a JSON list of action objects")
-    return data
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -1373,13 +962,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fixed-dt", type=float, help="animation seconds per frame")
     p.add_argument("--play", action="store_true")
     p.add_argument("--stats-out", help="per-frame timings (JSON)")
-    p.add_argument("--view", default="{}", help='initial view settings as JSON, e.g. \'{"adaptive": false}\'')
+    p.add_argument("--view", default="{}", help="initial view settings as JSON, e.g. '{\"adaptive\": false}'")
     p.add_argument("--recent", help="recent-files list to use (default: the user's)")
     args = p.parse_args(argv)
     w, h = (int(x) for x in args.size.lower().split("x"))
     opts = ViewerOptions(
         size=(w, h),
-        script=_read_script(args.script) if args.script else None,
+        script=read_script(args.script) if args.script else None,
         exit_after_frames=args.exit_after,
         fixed_dt=args.fixed_dt,
         play=args.play,

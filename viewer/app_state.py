@@ -539,7 +539,16 @@ class AppState:
         self._changed()
 
     # ------------------------------------------------------------------ light edits
-    _LIGHT_FIELDS = ("type", "position", "color", "intensity", "range", "direction", "inner_cone_deg", "outer_cone_deg")
+    _LIGHT_FIELDS = (
+        "type",
+        "position",
+        "color",
+        "intensity",
+        "range",
+        "direction",
+        "inner_cone_deg",
+        "outer_cone_deg",
+    )
 
     def set_light(self, name: str, *, merge: object | None = None, **values: object) -> None:
         """Change light properties (any of ``_LIGHT_FIELDS``), validated as the scene loader
@@ -594,7 +603,9 @@ class AppState:
         a spot aims at the target."""
         if type not in ("point", "spot"):
             raise EditError(f'light type: expected "point" or "spot", got {type!r}')
-        pos = _finite(position, "light.position", 3) if position is not None else self._default_light_position()
+        pos = (
+            _finite(position, "light.position", 3) if position is not None else self._default_light_position()
+        )
         target = np.asarray(self.scene.camera.target, dtype=np.float64)
         d2 = float(np.sum((np.asarray(pos) - target) ** 2))
         light = Light(
@@ -604,7 +615,9 @@ class AppState:
             intensity=_number(intensity, "light.intensity", 0.0) if intensity is not None else max(d2, 1e-3),
         )
         if type == "spot":
-            light.direction = _direction(target - np.asarray(pos), "light.direction") if d2 > 0 else (0.0, -1.0, 0.0)
+            light.direction = (
+                _direction(target - np.asarray(pos), "light.direction") if d2 > 0 else (0.0, -1.0, 0.0)
+            )
         self.checkpoint(f"add light {light.name}")
         self.scene.lights.append(light)
         self.selection = Selection("light", light.name)
@@ -619,7 +632,9 @@ class AppState:
         right = normalize(np.cross(-offset, np.asarray(cam.up, dtype=np.float64)))
         step = 0.1 * float(np.linalg.norm(offset))
         p = np.asarray(src.position, dtype=np.float64) + right * step
-        copy = dataclasses.replace(src, name=self.unique_name(name), position=(float(p[0]), float(p[1]), float(p[2])))
+        copy = dataclasses.replace(
+            src, name=self.unique_name(name), position=(float(p[0]), float(p[1]), float(p[2]))
+        )
         self.checkpoint(f"duplicate light {name}")
         self.scene.lights.append(copy)
         self.selection = Selection("light", copy.name)

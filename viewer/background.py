@@ -193,7 +193,11 @@ class ExactWorker:
 
                     fmap = flip_map(reference, heat.test_image)
                     result = HeatResult(
-                        heat.key, heat.label, colormap_magma(fmap), float(fmap.mean()), time.perf_counter() - t0
+                        heat.key,
+                        heat.label,
+                        colormap_magma(fmap),
+                        float(fmap.mean()),
+                        time.perf_counter() - t0,
                     )
                     with self._lock:
                         self._results.append(result)

@@ -159,9 +159,7 @@ def sphere_of_boxes(boxes: Iterable[np.ndarray]) -> tuple[np.ndarray, float] | N
     return center, float(np.linalg.norm(hi - lo) / 2)
 
 
-def project(
-    points: np.ndarray, cam: Camera, width: int, height: int
-) -> tuple[np.ndarray, np.ndarray]:
+def project(points: np.ndarray, cam: Camera, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     """Window pixel coordinates (N, 2) (x right, y down) of world points (N, 3), and a mask
     of the points in front of the camera (beyond the near plane)."""
     view, proj = view_proj(cam, width, height)

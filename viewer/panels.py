@@ -132,9 +132,13 @@ class Panels:
                 v.quit()
             imgui.end_menu()
         if imgui.begin_menu("Edit"):
-            if imgui.menu_item_simple(f"Undo {st.undo_label or ''}", "Ctrl+Z", False, st.undo_label is not None):
+            if imgui.menu_item_simple(
+                f"Undo {st.undo_label or ''}", "Ctrl+Z", False, st.undo_label is not None
+            ):
                 st.undo()
-            if imgui.menu_item_simple(f"Redo {st.redo_label or ''}", "Ctrl+Y", False, st.redo_label is not None):
+            if imgui.menu_item_simple(
+                f"Redo {st.redo_label or ''}", "Ctrl+Y", False, st.redo_label is not None
+            ):
                 st.redo()
             imgui.separator()
             if imgui.menu_item_simple("Add point light"):
@@ -155,7 +159,9 @@ class Panels:
             imgui.separator()
             for i, name in enumerate(RENDERERS):
                 enabled = name != "lightfield" or v.lf is not None
-                if imgui.menu_item_simple(_RENDERER_LABELS[name], str(i + 1), st.view.renderer == name, enabled):
+                if imgui.menu_item_simple(
+                    _RENDERER_LABELS[name], str(i + 1), st.view.renderer == name, enabled
+                ):
                     v.set_renderer(name)
             imgui.separator()
             _, st.view.markers = imgui.menu_item("Light markers", "", st.view.markers)
@@ -173,8 +179,7 @@ class Panels:
     def _scene_window(self) -> None:
         from imgui_bundle import ImVec2, imgui
 
-        v, st = self.v, self.v.state
-        h = v.fb_size[1]
+        st = self.v.state
         imgui.set_next_window_pos(ImVec2(0, MENU_H), imgui.Cond_.first_use_ever)
         imgui.set_next_window_size(ImVec2(LEFT_W, self._panel_height()), imgui.Cond_.first_use_ever)
         imgui.begin("Scene")
@@ -182,14 +187,18 @@ class Panels:
         flags = imgui.TreeNodeFlags_.default_open
         if imgui.tree_node_ex(f"Objects ({len(scene.objects)})", flags):
             for o in scene.objects:
-                sel = st.selection is not None and st.selection.kind == "object" and st.selection.name == o.name
+                sel = (
+                    st.selection is not None and st.selection.kind == "object" and st.selection.name == o.name
+                )
                 clicked, _ = imgui.selectable(f"{o.name}##obj", sel)
                 if clicked:
                     st.select("object", o.name)
             imgui.tree_pop()
         if imgui.tree_node_ex(f"Lights ({len(scene.lights)})", flags):
             for lt in scene.lights:
-                sel = st.selection is not None and st.selection.kind == "light" and st.selection.name == lt.name
+                sel = (
+                    st.selection is not None and st.selection.kind == "light" and st.selection.name == lt.name
+                )
                 clicked, _ = imgui.selectable(f"{lt.name} ({lt.type})##light", sel)
                 if clicked:
                     st.select("light", lt.name)
@@ -239,7 +248,9 @@ class Panels:
         speed = max(dist * 0.002, 1e-5)
         ch, t = imgui.drag_float3("translation", _f3(obj.translation), speed, 0.0, 0.0, "%.4f")
         self._edit(ch, st.set_object, obj.name, translation=t, merge=("translation", obj.name))
-        ch, e = imgui.drag_float3("rotation (deg)", list(euler_deg_from_quat(obj.rotation)), 0.25, 0.0, 0.0, "%.2f")
+        ch, e = imgui.drag_float3(
+            "rotation (deg)", list(euler_deg_from_quat(obj.rotation)), 0.25, 0.0, 0.0, "%.2f"
+        )
         self._edit(ch, st.set_object, obj.name, rotation=quat_from_euler_deg(e), merge=("rotation", obj.name))
         imgui.set_item_tooltip("angles about x, y, z; applied as yaw (y), then pitch (x), then roll (z)")
         ch, s = imgui.drag_float("scale", float(obj.scale), max(obj.scale * 0.002, 1e-6), 1e-6, 1e9, "%.5g")
@@ -265,9 +276,13 @@ class Panels:
         self._edit(ch, st.set_light, lt.name, position=p, merge=("position", lt.name))
         ch, c = imgui.color_edit3("colour", _f3(lt.color), imgui.ColorEditFlags_.float)
         self._edit(ch, st.set_light, lt.name, color=c, merge=("color", lt.name))
-        ch, i = imgui.drag_float("intensity", float(lt.intensity), max(lt.intensity * 0.005, 0.01), 0.0, 1e9, "%.3f")
+        ch, i = imgui.drag_float(
+            "intensity", float(lt.intensity), max(lt.intensity * 0.005, 0.01), 0.0, 1e9, "%.3f"
+        )
         self._edit(ch, st.set_light, lt.name, intensity=i, merge=("intensity", lt.name))
-        ch, r = imgui.drag_float("range (0 = unlimited)", float(lt.range), max(dist * 0.005, 1e-4), 0.0, 1e9, "%.3f")
+        ch, r = imgui.drag_float(
+            "range (0 = unlimited)", float(lt.range), max(dist * 0.005, 1e-4), 0.0, 1e9, "%.3f"
+        )
         self._edit(ch, st.set_light, lt.name, range=r, merge=("range", lt.name))
         if lt.type == "spot":
             ch, d = imgui.drag_float3("direction", _f3(lt.direction), 0.005, -1.0, 1.0, "%.3f")
@@ -281,7 +296,9 @@ class Panels:
                 inner_cone_deg=min(lt.inner_cone_deg, outer),
                 merge=("outer", lt.name),
             )
-            ch, inner = imgui.slider_float("inner cone (deg)", float(lt.inner_cone_deg), 0.0, float(lt.outer_cone_deg), "%.1f")
+            ch, inner = imgui.slider_float(
+                "inner cone (deg)", float(lt.inner_cone_deg), 0.0, float(lt.outer_cone_deg), "%.1f"
+            )
             self._edit(ch, st.set_light, lt.name, inner_cone_deg=inner, merge=("inner", lt.name))
         if imgui.button("Duplicate (Ctrl+D)"):
             st.duplicate_light(lt.name)
@@ -297,16 +314,28 @@ class Panels:
         st = self.v.state
         cam = st.scene.camera
         ch, fov = imgui.slider_float("fov y (deg)", float(cam.fov_y_deg), 5.0, 120.0, "%.1f")
-        self._edit(ch, st.set_camera, dataclasses.replace(cam, fov_y_deg=fov), record=True, merge="camera.fov")
+        self._edit(
+            ch, st.set_camera, dataclasses.replace(cam, fov_y_deg=fov), record=True, merge="camera.fov"
+        )
         ch, near = imgui.drag_float("near", float(cam.near), max(cam.near * 0.01, 1e-6), 1e-6, 1e9, "%.4g")
         self._edit(ch, st.set_camera, dataclasses.replace(cam, near=near), record=True, merge="camera.near")
         ch, far = imgui.drag_float("far", float(cam.far), max(cam.far * 0.01, 1e-4), 1e-5, 1e12, "%.4g")
         self._edit(ch, st.set_camera, dataclasses.replace(cam, far=far), record=True, merge="camera.far")
         dist = float(np.linalg.norm(np.subtract(cam.position, cam.target)))
-        ch, p = imgui.drag_float3("position##cam", _f3(cam.position), max(dist * 0.002, 1e-5), 0.0, 0.0, "%.3f")
-        self._edit(ch, st.set_camera, dataclasses.replace(cam, position=tuple(p)), record=True, merge="camera.position")
+        ch, p = imgui.drag_float3(
+            "position##cam", _f3(cam.position), max(dist * 0.002, 1e-5), 0.0, 0.0, "%.3f"
+        )
+        self._edit(
+            ch,
+            st.set_camera,
+            dataclasses.replace(cam, position=tuple(p)),
+            record=True,
+            merge="camera.position",
+        )
         ch, t = imgui.drag_float3("target##cam", _f3(cam.target), max(dist * 0.002, 1e-5), 0.0, 0.0, "%.3f")
-        self._edit(ch, st.set_camera, dataclasses.replace(cam, target=tuple(t)), record=True, merge="camera.target")
+        self._edit(
+            ch, st.set_camera, dataclasses.replace(cam, target=tuple(t)), record=True, merge="camera.target"
+        )
         if imgui.button("Frame all (H)"):
             self.v.frame_all()
         imgui.same_line()
@@ -319,7 +348,7 @@ class Panels:
 
         v, st = self.v, self.v.state
         view = st.view
-        w, h = v.fb_size
+        w = v.fb_size[0]
         imgui.set_next_window_pos(ImVec2(w - RIGHT_W, MENU_H), imgui.Cond_.first_use_ever)
         imgui.set_next_window_size(ImVec2(RIGHT_W, self._panel_height()), imgui.Cond_.first_use_ever)
         imgui.begin("Render")
@@ -343,7 +372,9 @@ class Panels:
             st.view_changed()
         if view.compare != "off":
             names = list(RENDERERS)
-            ch, idx = imgui.combo("with", names.index(view.compare_renderer), [_RENDERER_LABELS[n] for n in names])
+            ch, idx = imgui.combo(
+                "with", names.index(view.compare_renderer), [_RENDERER_LABELS[n] for n in names]
+            )
             if ch:
                 view.compare_renderer = names[idx]
                 st.view_changed()
@@ -356,7 +387,9 @@ class Panels:
                 view.debug = DEBUG_OUTPUTS[idx]
                 st.view_changed()
             if view.debug == "shadow" and st.scene.lights:
-                ch, view.debug_light = imgui.slider_int("light", int(view.debug_light), 0, len(st.scene.lights) - 1)
+                ch, view.debug_light = imgui.slider_int(
+                    "light", int(view.debug_light), 0, len(st.scene.lights) - 1
+                )
                 if ch:
                     st.view_changed()
         ch, view.render_scale = imgui.slider_float("resolution", float(view.render_scale), 0.1, 1.0, "%.2f")
@@ -444,7 +477,9 @@ class Panels:
         w, h = self.v.fb_size
         bottom = h - (TIMELINE_H if st.scene.animation else 0)
         imgui.set_next_window_pos(ImVec2(LEFT_W + 10, bottom - 120), imgui.Cond_.first_use_ever)
-        imgui.set_next_window_size(ImVec2(max(w - LEFT_W - RIGHT_W - 20, 200), 110), imgui.Cond_.first_use_ever)
+        imgui.set_next_window_size(
+            ImVec2(max(w - LEFT_W - RIGHT_W - 20, 200), 110), imgui.Cond_.first_use_ever
+        )
         _, keep = imgui.begin("Messages", True)
         colors = {"error": ImVec4(1.0, 0.45, 0.4, 1.0), "warning": ImVec4(1.0, 0.8, 0.3, 1.0)}
         for m in st.messages[-12:][::-1]:
@@ -470,7 +505,9 @@ class Panels:
             if slot.renderer == "exact":
                 if slot.image_key != slot.key or slot.image_divisor != 1:
                     div = slot.image_divisor
-                    parts.append("exact: rendering..." + (f" (showing 1/{div} resolution)" if div > 1 else ""))
+                    parts.append(
+                        "exact: rendering..." + (f" (showing 1/{div} resolution)" if div > 1 else "")
+                    )
         front = v.slots["a"].front
         if front is not None and v.slots["a"].renderer != "exact":
             full = v.view_rect()[2]
@@ -493,9 +530,12 @@ class Panels:
 
         if self._popup is None:
             return
-        title = {"open": "Open scene", "bundle": "Open bundle", "save": "Save scene as", "screenshot": "Screenshot as"}[
-            self._popup
-        ]
+        title = {
+            "open": "Open scene",
+            "bundle": "Open bundle",
+            "save": "Save scene as",
+            "screenshot": "Screenshot as",
+        }[self._popup]
         if self._popup_open_pending:
             imgui.open_popup("path##io")
             self._popup_open_pending = False
@@ -508,7 +548,9 @@ class Panels:
         if imgui.is_window_appearing():
             imgui.set_keyboard_focus_here()
         imgui.set_next_item_width(500)
-        entered, self._path_text = imgui.input_text("##path", self._path_text, imgui.InputTextFlags_.enter_returns_true)
+        entered, self._path_text = imgui.input_text(
+            "##path", self._path_text, imgui.InputTextFlags_.enter_returns_true
+        )
         ok = imgui.button("OK") or entered
         imgui.same_line()
         cancel = imgui.button("Cancel")

@@ -140,7 +140,9 @@ class Picker:
                 bind_default_framebuffer(ctx)
         return np.ascontiguousarray(data[::-1])
 
-    def pick(self, scene: Scene, width: int, height: int, x: float, y: float, marker_px: float = MARKER_PX) -> int:
+    def pick(
+        self, scene: Scene, width: int, height: int, x: float, y: float, marker_px: float = MARKER_PX
+    ) -> int:
         """Id under window pixel (x, y) (y down): i + 1 for object i, -(j + 1) for light j,
         0 for nothing; the nearest hit within the window when the cursor's pixel is empty."""
         ids = self.id_window(scene, width, height, x, y, marker_px)
