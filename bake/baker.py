@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -315,6 +316,28 @@ def _check_int(what: str, value, minimum: int) -> int:
     return int(value)
 
 
+BYTES_PER_RAY = 12
+"""Raw field bytes per ray: RGBA8 ambient + RGBA16 geometry (.notes layout, bake/fields.py)."""
+
+
+def _available_memory() -> int | None:
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _check_memory(name: str, field_bytes: int) -> None:
+    """Refuse a bake whose fields would not fit in half the memory available now (the arrays
+    are held, then written and mapped again): better a message than a killed process."""
+    free = _available_memory()
+    if free is not None and field_bytes > free // 2:
+        raise LightslabError(
+            f"bake: object {name!r} needs {field_bytes / 2**20:,.0f} MiB of fields, more than half the "
+            f"{free / 2**20:,.0f} MiB of memory available: lower --uv/--st or bake fewer slabs"
+        )
+
+
 def _tiles_to_fields(img: np.ndarray, layout: _Layout, count: int, n_st: int) -> np.ndarray:
     """(H, W, 4) resolved atlas (row 0 = t texel 0) -> (count, js, jt, 4)."""
     t = n_st
@@ -353,6 +376,7 @@ def bake_object(
         if value < 2:
             raise GLLimitError(f"bake: needs 2 colour targets, {name} = {value}")
     layout = _layout(n_uv * n_uv, n_st * ss, limits, int(memory_budget))
+    _check_memory(obj.name, len(slab_ids) * n_uv * n_uv * n_st * n_st * BYTES_PER_RAY)
     center, half = S.padded_box(mesh.bounds)
     fields = ObjectFields(
         name=obj.name,

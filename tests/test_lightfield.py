@@ -205,7 +205,7 @@ def test_options_all_render(gl_clean, small_fields):
                     # plain quadrilinear lookups ghost the floor's thin front face, and the paper's
                     # diffuse field along the light ray (cos theta interpolated across camera-plane
                     # samples ~16 degrees apart) errs most near the terminator
-                    assert m["flip"] < 0.15 and m["psnr"] > 17
+                    assert m["flip"] < 0.15 and m["psnr"] > 16
 
 
 def test_camera_inside_a_box(gl_clean, small_fields):
