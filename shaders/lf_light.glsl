@@ -31,6 +31,18 @@ float light_lookup(ObjectRecord ob, vec3 l_obj, vec3 p_obj, bool self_object, fl
     // Depth-corrected: the nearest surface that any camera-plane sample sees at the light
     // ray's (s, t) is the candidate occluder Q; re-aim every sample at Q on the light ray.
     if (!self_object && lf_union(sr, r.st, r, n_uv, n_st) <= 0.0) return 1.0;
+#if SOFT_SHADOWS
+    if (self_object && !want_diffuse) {
+        // Self shadow: every camera-plane sample re-aimed at P itself; its ray passes through
+        // P, so its first surface is P when nothing of the object lies in front of it.
+        vec2 st_p[4];
+        vec4 g_p[4];
+        reaim(sr, r, c, n_uv, n_st, pl.x, 0.0, st_p, g_p);
+        for (int i = 0; i < 4; ++i)
+            occluded += c[i].w * step(COVERAGE_HIT, g_p[i].x) * step(g_p[i].y, pl.x - bias) * step(a_light + bias, g_p[i].y);
+        return 1.0 - occluded;
+    }
+#endif
     float cand = 1e30;
     for (int i = 0; i < 4; ++i) {
         vec4 g0 = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
