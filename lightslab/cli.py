@@ -6,15 +6,12 @@ Exit status 0 on success, 2 on invalid input (one message on stderr), 1 on an in
 from __future__ import annotations
 
 import argparse
-import hashlib
-import os
 import sys
 import traceback
 from pathlib import Path
 
+from lightslab.bake.cache import DEMO, bundle_for_scene, default_bundle_path
 from lightslab.bake.errors import LightslabError
-
-DEMO = "@demo"
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -52,14 +49,6 @@ def load_any_scene(spec: str):
     return load_scene(spec)
 
 
-def default_bundle_path(spec: str) -> Path:
-    """Where a bake lands when no ``--bundle``/``-o`` is given: a per-scene cache folder."""
-    root = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "lightslab" / "bundles"
-    key = spec if spec == DEMO else str(Path(spec).resolve())
-    stem = "demo" if spec == DEMO else Path(spec).stem
-    return root / f"{stem}-{hashlib.sha256(key.encode()).hexdigest()[:12]}.lsb"
-
-
 def cmd_bake(args: argparse.Namespace) -> int:
     from lightslab.bake.baker import bake_scene
     from lightslab.bake.bundle import update_bundle, write_bundle
@@ -86,40 +75,6 @@ def cmd_bake(args: argparse.Namespace) -> int:
         write_bundle(out, fields)
     print(f"bundle written: {out}", file=sys.stderr)
     return 0
-
-
-def _mesh_hashes(scene) -> dict[str, str]:
-    from lightslab.bake.mesh import load_object_mesh
-
-    return {o.name: load_object_mesh(o).content_hash for o in scene.objects}
-
-
-def _ensure_bundle(args: argparse.Namespace, scene):
-    """The bundle for a light-field render: --bundle (checked against the scene), or the
-    per-scene cache, baked on demand and re-baked when the scene's meshes changed."""
-    from lightslab.bake.bundle import check_bundle_against_scene, read_bundle, write_bundle
-    from lightslab.bake.errors import BundleError
-
-    meshes = _mesh_hashes(scene)
-    if args.bundle:
-        bundle = read_bundle(args.bundle)
-        check_bundle_against_scene(bundle, scene, meshes)
-        return bundle
-    path = default_bundle_path(args.scene)
-    if path.exists():
-        try:
-            bundle = read_bundle(path)
-            check_bundle_against_scene(bundle, scene, meshes)
-            print(f"no --bundle given: using the cached bake {path}", file=sys.stderr)
-            return bundle
-        except BundleError as e:
-            print(f"the cached bake does not match the scene ({e}); baking again", file=sys.stderr)
-    else:
-        print(f"no --bundle given: baking {args.scene} into the cache {path}", file=sys.stderr)
-    from lightslab.bake.baker import bake_scene
-
-    write_bundle(path, bake_scene(scene))
-    return read_bundle(path)
 
 
 def cmd_render(args: argparse.Namespace) -> int:
@@ -150,7 +105,7 @@ def cmd_render(args: argparse.Namespace) -> int:
         else:
             from lightslab.viewer.lightfield import LightFieldRenderer
 
-            bundle = _ensure_bundle(args, scene)
+            bundle = bundle_for_scene(args.scene, scene, args.bundle)
             r = LightFieldRenderer(ctx, bundle, scene, options=_lf_options(args))
             image = r.render(scene, w, h)
             r.release()

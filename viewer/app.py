@@ -616,7 +616,7 @@ class Viewer(FrameDrawing):
 
     def open_scene(self, path: str) -> bool:
         """Open another scene; a bad file leaves the current scene as it is."""
-        from lightslab.cli import default_bundle_path, load_any_scene
+        from lightslab.cli import load_any_scene
 
         try:
             scene = load_any_scene(path)
@@ -624,18 +624,11 @@ class Viewer(FrameDrawing):
         except LightslabError as exc:
             self.state.log("error", f"cannot open {path}: {exc}")
             return False
-        bundle_path = default_bundle_path(path)
-        bundle, why = (
-            None,
-            f"no baked light fields for {path}: run `lightslab bake {path}` (or Render > Bake now)",
-        )
-        if bundle_path.exists():
-            try:
-                from lightslab.bake.bundle import read_bundle
+        from lightslab.bake.cache import cached_bundle
 
-                bundle = read_bundle(bundle_path)
-            except BundleError as exc:
-                why = str(exc)
+        bundle, why = cached_bundle(path, scene)
+        if bundle is None:
+            why += " (or Render > Bake now)"
         self.state.replace_scene(scene, None if path == "@demo" else scene.path)
         self.spec = path
         self._object_bounds = {}
@@ -669,7 +662,7 @@ class Viewer(FrameDrawing):
         """Bake the current scene on the window's context (blocks the window meanwhile)."""
         from lightslab.bake.baker import bake_scene
         from lightslab.bake.bundle import read_bundle, write_bundle
-        from lightslab.cli import default_bundle_path
+        from lightslab.bake.cache import default_bundle_path
 
         spec = self.spec or "@scene"
         path = default_bundle_path(spec)
@@ -841,18 +834,11 @@ def _col_major(m: np.ndarray) -> list[float]:
 
 def _load_bundle_for(spec: str, scene: Scene, bundle: str | None) -> tuple[Any, str | None]:
     """The bundle to view ``scene`` with: --bundle, else the per-scene cache (baked now when
-    missing). A bundle that cannot be read comes back as an error text for the GUI."""
-    from lightslab.bake.bundle import read_bundle, write_bundle
-    from lightslab.cli import default_bundle_path
+    missing or stale). A bundle that cannot be used comes back as an error text for the GUI."""
+    from lightslab.bake.cache import bundle_for_scene
 
-    path = Path(bundle) if bundle else default_bundle_path(spec)
-    if not bundle and not path.exists():
-        from lightslab.bake.baker import bake_scene
-
-        print(f"no --bundle given: baking {spec} into the cache {path}", file=sys.stderr)
-        write_bundle(path, bake_scene(scene))
     try:
-        return read_bundle(path), None
+        return bundle_for_scene(spec, scene, bundle), None
     except BundleError as exc:
         return None, f"cannot use the bundle: {exc}"
 
