@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 import zstandard
 
+from . import vq
 from .bundle_format import (
     COMPONENT_NAME_RE,
     CONTAINER_RE,
@@ -64,6 +65,7 @@ from .bundle_format import (
 from .errors import BundleError
 from .fields import ObjectFields, SlabFields
 from .scene import SLAB_NAMES, Scene
+from .vq import CompressedFields
 
 _TMP = ".tmp-"
 
@@ -84,6 +86,8 @@ class Component:
     """Slab index it belongs to, or None for per-object data."""
     encoding: str = "raw"
     """"raw" (mapped at load) or "zstd" (decoded once at load)."""
+    level: int | None = None
+    """zstd level of this component (None: the writer's ``zstd_level``)."""
 
 
 @dataclass
@@ -152,11 +156,12 @@ def _prepare(fields: ObjectFields, encoding: str, level: int, extras: Sequence[C
     uv, st = int(fields.uv), int(fields.st)
     shape = (uv, uv, st, st, 4)
     comps: list[Component] = []
+    compressed = isinstance(fields, CompressedFields)
     for k in sorted(fields.slabs):
         sf = fields.slabs[k]
         if k not in range(len(SLAB_NAMES)) or sf.slab != k:
             raise ValueError(f"{where}: slab key {k!r} and SlabFields.slab {sf.slab!r} disagree")
-        for cname, dtype in SLAB_COMPONENTS.items():
+        for cname, dtype in () if compressed else SLAB_COMPONENTS.items():
             a = np.asarray(getattr(sf, cname))
             if a.shape != shape or a.dtype != dtype:
                 raise ValueError(
@@ -164,6 +169,8 @@ def _prepare(fields: ObjectFields, encoding: str, level: int, extras: Sequence[C
                     f"(uv={uv}, st={st}), got {a.dtype} {a.shape}"
                 )
             comps.append(Component(cname, a, k, encoding))
+    if compressed:  # indices and codebooks instead of the slab fields (ALGORITHM.md §6)
+        comps += vq.bundle_components(fields)
     seen = {(c.slab, c.name) for c in comps}
     for c in extras:
         if not COMPONENT_NAME_RE.fullmatch(c.name):
@@ -185,7 +192,7 @@ def _prepare(fields: ObjectFields, encoding: str, level: int, extras: Sequence[C
             raise ValueError(f"{where}: component {c.name!r}: dtype {a.dtype} not storable")
         data: object = a.reshape(-1).view(np.uint8).data
         if c.encoding == "zstd":
-            cz = zstandard.ZstdCompressor(level=level, write_checksum=True)
+            cz = zstandard.ZstdCompressor(level=level if c.level is None else c.level, write_checksum=True)
             data = cz.compress(data)
         nbytes = memoryview(data).nbytes
         start = align(offset)
@@ -222,6 +229,8 @@ def _prepare(fields: ObjectFields, encoding: str, level: int, extras: Sequence[C
         "file_bytes": offset,
         "components": entries,
     }
+    if compressed:
+        entry["vq"] = vq.vq_manifest_entry(fields)
     return _Prepared(name, entry, pieces)
 
 
@@ -261,7 +270,7 @@ def _manifest_dict(entries: list[dict]) -> dict:
     return {
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
-        "features": [],
+        "features": [vq.VQ_FEATURE] if any("vq" in e for e in entries) else [],
         "tool": {"name": "lightslab", "version": _tool_version()},
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "objects": entries,
@@ -475,6 +484,8 @@ def _load_object(path: Path, e: dict, verify: bool):
             a = a.reshape(shape)
             a.flags.writeable = False
             arrays[(c["slab"], c["name"])] = a
+    if "vq" in e:
+        return vq.fields_from_components(e, arrays, where), arrays
     slabs = {
         SLAB_NAMES.index(s): SlabFields(
             SLAB_NAMES.index(s), arrays[(s, "ambient")], arrays[(s, "geometry")]

@@ -22,8 +22,9 @@ FORMAT_NAME = "lightslab-bundle"
 FORMAT_VERSION = 2
 """Bumped only when the meaning of existing keys or bytes changes; new components are not.
 2: each camera-plane sample's focal-plane texels span its own tight window (slab.windows)."""
-KNOWN_FEATURES: frozenset[str] = frozenset()
-"""Features (manifest ``features``) this reader understands; e.g. a future "vq"."""
+KNOWN_FEATURES: frozenset[str] = frozenset({"vq"})
+"""Features (manifest ``features``) this reader understands: "vq" = some objects are
+vector-quantised (an entry with a ``vq`` record; components in ``VQ_COMPONENTS``)."""
 MANIFEST = "manifest.json"
 OBJECTS_DIR = "objects"
 ALIGN = 64
@@ -32,6 +33,11 @@ MAGIC = b"LSLABOBJ"
 ENCODINGS = ("raw", "zstd")
 SLAB_COMPONENTS = {"ambient": np.dtype(np.uint8), "geometry": np.dtype("<u2")}
 """The components every baked slab has (layout in .notes/SLAB.md)."""
+VQ_SLAB_COMPONENTS = {"vq_geometry_index": np.dtype("<u2"), "vq_ambient_index": np.dtype("<u2")}
+"""What every slab of a vector-quantised object has instead (``bake/vq.py``): (NBU, NBV, NBS,
+NBT) index planes, and ``vq_depth_offset`` uint8 (n,): one offset per non-empty block."""
+VQ_OBJECT_COMPONENTS = {"vq_geometry_codebook": np.dtype(np.uint8), "vq_ambient_codebook": np.dtype(np.uint8)}
+"""Per-object components (slab null) of a vector-quantised object, (4, K, BU, BV, BS+1, BT+1)."""
 
 # Little-endian plain numbers only: np.frombuffer of a manifest-chosen dtype must stay harmless.
 DTYPES = frozenset({"|u1", "|i1", "<u2", "<i2", "<u4", "<i4", "<u8", "<i8", "<f2", "<f4", "<f8"})
@@ -166,21 +172,66 @@ def _check_entry(e: Any, where: str) -> None:
         end = c["offset"] + c["nbytes"]
     if end != file_bytes:
         raise _Bad(f"{where}.file_bytes: {file_bytes}, the components end at {end}")
-    shape = [uv, uv, st, st, 4]
-    for s in slabs:
-        for cname, dtype in SLAB_COMPONENTS.items():
-            c = next((c for c in comps if c["slab"] == s and c["name"] == cname), None)
-            if c is None:
-                raise _Bad(f"{where}: slab {s} has no {cname} component")
-            if c["shape"] != shape or c["dtype"] != dtype.str:
-                raise _Bad(
-                    f"{where}: slab {s} {cname} is {c['dtype']} {c['shape']}, inconsistent with "
-                    f"uv={uv}, st={st} (expected {dtype.str} {shape})"
-                )
+    if "vq" in e:
+        _check_vq(e, comps, slabs, uv, st, where)
+    else:
+        shape = [uv, uv, st, st, 4]
+        for s in slabs:
+            for cname, dtype in SLAB_COMPONENTS.items():
+                c = next((c for c in comps if c["slab"] == s and c["name"] == cname), None)
+                if c is None:
+                    raise _Bad(f"{where}: slab {s} has no {cname} component")
+                if c["shape"] != shape or c["dtype"] != dtype.str:
+                    raise _Bad(
+                        f"{where}: slab {s} {cname} is {c['dtype']} {c['shape']}, inconsistent with "
+                        f"uv={uv}, st={st} (expected {dtype.str} {shape})"
+                    )
     if _int(e, "rays", where) != len(slabs) * uv * uv * st * st:
         raise _Bad(f"{where}.rays: does not match slabs, uv and st")
     if _int(e, "raw_bytes", where) != e["rays"] * 12:
         raise _Bad(f"{where}.raw_bytes: does not match rays × 12 bytes")
+
+
+def _check_vq(e: dict, comps: list, slabs: list[str], uv: int, st: int, where: str) -> None:
+    """The ``vq`` record and components of a vector-quantised object (``bake/vq.py``)."""
+    vq = _need(e, "vq", dict, where)
+    w = f"{where}.vq"
+    block = _need(vq, "block", list, w)
+    if len(block) != 4 or not all(isinstance(b, int) and not isinstance(b, bool) and 1 <= b <= 8 for b in block):
+        raise _Bad(f"{w}.block: expected 4 integers 1..8, got {block!r}")
+    if _int(vq, "depth_bits", w, 1) != 8:
+        raise _Bad(f"{w}.depth_bits: {vq['depth_bits']}, this lightslab decodes 8")
+    for key in ("depth_range_texels", "depth_unit_texels"):
+        x = _need(vq, key, (int, float), w)
+        if not math.isfinite(x) or x <= 0:
+            raise _Bad(f"{w}.{key}: expected a positive number, got {x!r}")
+    counts = {"vq_geometry_codebook": _int(vq, "geometry_codewords", w, 1)}
+    counts["vq_ambient_codebook"] = _int(vq, "ambient_codewords", w, 1)
+    bu, bv, bs, bt = block
+    grid = [-(-uv // bu), -(-uv // bv), -(-st // bs), -(-st // bt)]
+
+    def find(slab, name):
+        c = next((c for c in comps if c["slab"] == slab and c["name"] == name), None)
+        if c is None:
+            raise _Bad(f"{where}: {'slab ' + slab if slab else 'object'} has no {name} component")
+        return c
+
+    for name, dtype in VQ_OBJECT_COMPONENTS.items():
+        c = find(None, name)
+        want = [4, counts[name], bu, bv, bs + 1, bt + 1]
+        if c["shape"] != want or c["dtype"] != dtype.str:
+            raise _Bad(f"{where}: {name} is {c['dtype']} {c['shape']}, expected {dtype.str} {want}")
+    for s in slabs:
+        for name, dtype in VQ_SLAB_COMPONENTS.items():
+            c = find(s, name)
+            if c["shape"] != grid or c["dtype"] != dtype.str:
+                raise _Bad(
+                    f"{where}: slab {s} {name} is {c['dtype']} {c['shape']}, inconsistent with "
+                    f"uv={uv}, st={st}, block {block} (expected {dtype.str} {grid})"
+                )
+        c = find(s, "vq_depth_offset")
+        if c["dtype"] != "|u1" or len(c["shape"]) != 1 or c["shape"][0] > math.prod(grid):
+            raise _Bad(f"{where}: slab {s} vq_depth_offset is {c['dtype']} {c['shape']}, expected |u1 [n <= {math.prod(grid)}]")
 
 
 def parse_manifest(path: Path, data: bytes) -> dict:
@@ -213,6 +264,8 @@ def parse_manifest(path: Path, data: bytes) -> dict:
                 "upgrade lightslab or re-bake"
             )
         objects = _need(m, "objects", list, "manifest")
+        if "vq" not in features and any(isinstance(e, dict) and "vq" in e for e in objects):
+            raise _Bad("features: objects are vector-quantised but 'vq' is not listed")
         names: set[str] = set()
         for i, e in enumerate(objects):
             _check_entry(e, f"objects[{i}]")

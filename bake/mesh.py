@@ -167,7 +167,11 @@ def _part_from_trimesh(
     bad_n = ~np.all(np.isfinite(normals), axis=1) | (np.linalg.norm(normals, axis=1) < 1e-12)
     if bad_n.any():  # missing or degenerate normals: fall back to the area-weighted ones
         normals = normals.copy()
-        normals[bad_n] = [0.0, 1.0, 0.0]
+        # the normals trimesh computes for a mesh without any (angle-weighted face normals)
+        computed = trimesh.Trimesh(m.vertices, m.faces, process=False).vertex_normals
+        normals[bad_n] = computed[bad_n]
+        still = np.linalg.norm(normals, axis=1) < 1e-12  # a vertex of zero-area faces only
+        normals[still] = [0.0, 1.0, 0.0]
     v = trimesh.transformations.transform_points(v, transform)
     normals = normals @ np.linalg.inv(transform[:3, :3])  # inverse-transpose, row vectors
     n = len(v)
@@ -238,6 +242,14 @@ def _load_file_cached(path: str, mtime: float, node: str | None, albedo: tuple) 
 
             loaded = load_gltf_node(path, node)
         else:
+            # trimesh's processing silently drops NaN vertices (and their faces): look at the
+            # raw file first, so that such a mesh is refused instead of rendered with holes.
+            raw = trimesh.load(path, force="scene", process=False)
+            for gname, geom in raw.geometry.items():
+                v = np.asarray(getattr(geom, "vertices", np.zeros((0, 3))), dtype=np.float64)
+                if v.size and not np.all(np.isfinite(v)):
+                    bad = int(np.count_nonzero(~np.all(np.isfinite(v), axis=1)))
+                    raise MeshError(f"{where}: {bad} vertices of {gname!r} are NaN or infinite")
             loaded = trimesh.load(path, force="scene")
     except MeshError:
         raise

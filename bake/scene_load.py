@@ -49,6 +49,11 @@ from .scene import (
 NAME_RE = re.compile(r"[A-Za-z0-9_-]+")
 ASSETS_PREFIX = "@assets/"
 QUAT_TOLERANCE = 1e-3
+MAX_MAGNITUDE = 1e15
+"""Largest magnitude of any number (positions, colours, intensities): beyond it the float32
+of the GL renderers and the float64 of the exact one lose the scene (a camera at 1e300)."""
+MIN_POSITIVE = 1e-9
+"""Smallest positive size (radius, extents, scale...): smaller ones underflow in float32."""
 UV_RANGE = (1, 256)
 ST_RANGE = (2, 1024)
 SUBDIVISIONS_RANGE = (1, 7)
@@ -128,12 +133,16 @@ class _Checker:
         v = float(value)
         if not math.isfinite(v):
             raise self.fail(key, f"expected a finite number, got {v}")
+        if abs(v) > MAX_MAGNITUDE:
+            raise self.fail(key, f"expected a number of magnitude at most {MAX_MAGNITUDE:g}, got {v:g}")
         return v
 
     def positive(self, value: Any, key: str) -> float:
         v = self.number(value, key)
         if v <= 0:
             raise self.fail(key, f"expected a number > 0, got {v}")
+        if v < MIN_POSITIVE:
+            raise self.fail(key, f"expected a number >= {MIN_POSITIVE:g} (smaller sizes underflow), got {v:g}")
         return v
 
     def non_negative(self, value: Any, key: str) -> float:
@@ -167,6 +176,8 @@ class _Checker:
             c = float(c)
             if not math.isfinite(c):
                 raise self.fail(f"{key}[{i}]", f"expected a finite number, got {c}")
+            if abs(c) > MAX_MAGNITUDE:
+                raise self.fail(f"{key}[{i}]", f"expected a number of magnitude at most {MAX_MAGNITUDE:g}, got {c:g}")
             out.append(c)
         return tuple(out)
 

@@ -26,15 +26,21 @@ often a lookup uses each texel (½ at the overlap edges).
 Two codebooks per object (product VQ), one index each: geometry and ambient are nearly
 independent (texture against shape), so a joint codebook would have to hold their product.
 The depth of a block is split into a per-block offset ``d0`` (8 bits, stored with the
-indices) and the residual in the codeword, so codewords describe shapes, not positions.
-Geometry codewords are stored as signed normalised 16-bit values premultiplied by coverage:
-(c·(z - d0), c, c·ox, c·oy); dividing by c after filtering averages hit samples only, as in
-the uncompressed layout, and centring depth residual and normal code near zero keeps a small
-coverage error from turning into a depth or normal error. Ambient codewords are sRGB 8-bit.
+indices) and the residual in the codeword, measured in focal-plane texels of the sample's own
+(tight) window and clipped to ±``DEPTH_RANGE_TEXELS``: codewords describe shapes, not
+positions, and the same shape at another depth, slab or object scale is the same codeword.
+Geometry codewords are 8-bit, premultiplied by coverage and centred:
+(½ + ½·c·r, c, ½ + ½·c·ox, ½ + ½·c·oy) with r = (z - d0) / (R τ) the residual in units of R
+texels τ. The offset ½ is added after premultiplying, so it commutes with bilinear filtering
+(weights sum to one): dividing the filtered (2q - 1) by the filtered c averages hit samples
+only, as in the uncompressed layout, and a small coverage error scales the centred residual
+and normal code (near zero for surfaces facing the bake rays) instead of turning into a depth
+or normal error. 8-bit texels are what llvmpipe filters fastest (RGBA16 costs about three
+times as much per bilinear fetch). Ambient codewords are sRGB 8-bit.
 
 Weights ("components scaled so that errors weigh what they cost in the image"): the depth
-residual is measured in focal-plane texels of the object's finest slab (shadow tests compare
-depths with a bias of about one texel), the normal code in octahedral units (1° ≈ 0.011, a
+residual is measured in focal-plane texels (shadow tests compare depths with a bias of about
+one texel), the normal code in octahedral units (1° ≈ 0.011, a
 shading error of about 1.7 % of the light), coverage in its own units. Blocks whose rays all
 miss are not trained on and cost one shared, reserved code (0, all zeros).
 
@@ -67,7 +73,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from . import slab as S
 from .errors import BundleError, LightslabError
-from .fields import ObjectFields
+from .fields import ObjectFields, SlabFields
 from .scene import SLAB_NAMES
 
 __all__ = [
@@ -82,6 +88,7 @@ __all__ = [
     "bundle_components",
     "compress_fields",
     "compress_object",
+    "decompress_object",
     "fields_from_components",
     "gpu_bytes",
     "parse_block",
@@ -93,13 +100,19 @@ __all__ = [
 VQ_FEATURE = "vq"
 """The manifest feature a reader must understand to render compressed objects."""
 DEFAULT_CODEWORDS = 16384
-DEFAULT_BLOCK = (2, 2, 2, 2)
+DEFAULT_BLOCK = (1, 1, 4, 4)
 DEPTH_BITS = 8
 """Bits of the per-block depth offset d0 (in depth01 units, (zn+1)/2)."""
+DEPTH_UNIT_TEXELS = 0.5
+"""d0 is counted in units of this many focal-plane texels of the block's first camera-plane
+sample (but at least 1/255 of depth01, so that 8 bits span the box): finer than the
+codewords' residual needs, coarse enough that smooth surfaces give small, predictable steps."""
+DEPTH_RANGE_TEXELS = 8.0
+"""R: depth residuals beyond ±R focal-plane texels of the block's offset are clipped (8-bit
+codewords then resolve R / 127 ≈ 0.06 texel)."""
 MIN_CODEWORDS = 64
 INDEX_BITS = 32
 """The GPU index word: geometry index | ambient index | depth offset."""
-SNORM = 32767.0
 
 # Bundle component names (per slab / per object).
 C_GEOMETRY_INDEX = "vq_geometry_index"
@@ -107,6 +120,8 @@ C_AMBIENT_INDEX = "vq_ambient_index"
 C_DEPTH_OFFSET = "vq_depth_offset"
 C_GEOMETRY_BOOK = "vq_geometry_codebook"
 C_AMBIENT_BOOK = "vq_ambient_codebook"
+ZSTD_LEVEL = 19
+"""zstd level of the VQ components (a few megabytes: the strongest levels take seconds)."""
 SLAB_VQ_COMPONENTS = (C_GEOMETRY_INDEX, C_AMBIENT_INDEX, C_DEPTH_OFFSET)
 OBJECT_VQ_COMPONENTS = (C_GEOMETRY_BOOK, C_AMBIENT_BOOK)
 
@@ -117,22 +132,28 @@ class VQSettings:
     ``codewords`` and ``block``."""
 
     codewords: int = DEFAULT_CODEWORDS
-    """Largest geometry codebook of one object (the paper: 16,384)."""
+    """Largest geometry codebook of one object, the empty codeword included (the paper:
+    16,384 = 2^14, a 14-bit index)."""
     block: tuple[int, int, int, int] = DEFAULT_BLOCK
     """Block shape (BU, BV, BS, BT) in camera-plane and focal-plane samples."""
     blocks_per_codeword: float = 24.0
-    """Geometry codebook size = non-empty blocks / this (clamped to [MIN_CODEWORDS, codewords])."""
+    """Geometry codebook size = non-empty blocks / this × the object's difficulty (below)."""
+    reference_distortion: float = 2.3
+    """Difficulty: the object's distortion with a small probe codebook divided by this (0: off,
+    every object gets blocks / blocks_per_codeword). Complex objects get more codewords than
+    flat ones with as many blocks."""
     ambient_codewords: int = 1024
-    """Largest ambient codebook (also bounded by the bits left in the 32-bit index word)."""
-    ambient_blocks_per_codeword: float = 96.0
+    """Largest ambient codebook, the empty codeword included (also bounded by the bits left in
+    the 32-bit block word: 2^10 beside a 14-bit geometry index)."""
+    ambient_blocks_per_codeword: float = 16.0
     """Ambient codebook size = non-empty blocks / this (clamped like the geometry one)."""
-    sample: int = 120_000
+    sample: int = 64_000
     """Non-empty blocks k-means trains on (a random sample when the object has more)."""
-    iterations: int = 12
+    iterations: int = 8
     """k-means iterations on the sample (then one refinement on all blocks)."""
     seed: int = 1234
-    depth_weight: float = 0.25
-    """Weight of one focal-plane texel of depth error (the object's finest slab)."""
+    depth_weight: float = 0.5
+    """Weight of one focal-plane texel of depth error."""
     coverage_weight: float = 1.0
     normal_weight: float = 2.0
     """Weight of one octahedral unit of normal-code error (1° ≈ 0.011 units)."""
@@ -151,7 +172,7 @@ class VQCodebooks:
 
     block: tuple[int, int, int, int]
     geometry: np.ndarray
-    """(K_g, BU, BV, BS+1, BT+1, 4) int16 snorm: c·(z - d0), c, c·ox, c·oy; entry 0 = empty."""
+    """(K_g, BU, BV, BS+1, BT+1, 4) uint8: 128 + 127·(c·r, ·, c·ox, c·oy), 255·c; 0 = empty."""
     ambient: np.ndarray
     """(K_a, BU, BV, BS+1, BT+1, 4) uint8: sRGB albedo, 255."""
     train_seconds: float = 0.0
@@ -240,7 +261,27 @@ def parse_block(block: object) -> tuple[int, int, int, int]:
 # --------------------------------------------------------------------------- channels
 
 
-def slab_channels(sf, box_half: np.ndarray, n_uv: int) -> tuple[np.ndarray, ...]:
+def tile_texels(f: ObjectFields, slab: int) -> np.ndarray:
+    """(N_uv, N_uv) focal-plane texel of each camera-plane sample in depth01 units.
+
+    Each sample is baked over its own tight window (``slab.windows`` with its slopes); the
+    shader's texel is 2·max(W_b, W_e)/N_st, and depth01 = (A/h_a + 1)/2 spans 2·h_a.
+    """
+    us = S.uv_samples(f.uv)
+    wb, we = S.windows(f.box_half, slab, us[:, None], us[None, :])
+    return (np.maximum(wb, we) / (f.st * float(S.slab_depth_half(slab, f.box_half)))).astype(np.float32)
+
+
+def depth_units(f: ObjectFields, slab: int, block: tuple[int, int, int, int]) -> np.ndarray:
+    """(NBU, NBV, NBS, NBT) depth01 unit of each block's offset d0 (see DEPTH_UNIT_TEXELS)."""
+    bu, bv, bs, bt = block
+    first = tile_texels(f, slab)[::bu, ::bv]  # the block's first camera-plane sample
+    unit = np.maximum(DEPTH_UNIT_TEXELS * first, 1.0 / ((1 << DEPTH_BITS) - 1)).astype(np.float32)
+    nu, nv, ns, nt = _grid((f.uv, f.uv, f.st, f.st), block)
+    return np.broadcast_to(unit[:, :, None, None], (nu, nv, ns, nt))
+
+
+def slab_channels(sf, box_half: np.ndarray) -> tuple[np.ndarray, ...]:
     """What the renderer reads of one slab, straight (not premultiplied), float32.
 
     Returns coverage c (U,V,S,T), depth01 z, octahedral normal code o (…, 2) in [-1, 1] in the
@@ -275,10 +316,11 @@ def _patches(a: np.ndarray, block: tuple[int, int, int, int]) -> np.ndarray:
 
 
 def _texel_weights(block: tuple[int, int, int, int]) -> np.ndarray:
-    """(BS+1, BT+1) sqrt of how much bilinear lookups in a block's range use each texel."""
+    """(BS+1, BT+1): sqrt of how much the bilinear lookups of a block's range use each texel
+    (½ at the overlap edges, which the neighbouring block's range uses too)."""
     _, _, bs, bt = block
-    ws = np.r_[0.5, np.ones(bs - 1), 0.5] if bs > 1 else np.array([0.5, 0.5])
-    wt = np.r_[0.5, np.ones(bt - 1), 0.5] if bt > 1 else np.array([0.5, 0.5])
+    ws = np.r_[0.5, np.ones(bs - 1), 0.5]
+    wt = np.r_[0.5, np.ones(bt - 1), 0.5]
     return np.sqrt(ws[:, None] * wt[None, :]).astype(np.float32)
 
 
@@ -293,41 +335,33 @@ def _dilated(hit: np.ndarray) -> np.ndarray:
     return out
 
 
-def depth_texel(f: ObjectFields) -> float:
-    """The finest focal-plane texel of the object's slabs in depth01 units (2·h_a per unit)."""
-    taus = [
-        float(S.texel_footprint(f.box_half, k, f.st)) / (2.0 * float(S.slab_depth_half(k, f.box_half)))
-        for k in f.slabs
-    ]
-    return min(taus) if taus else 1.0
-
-
 @dataclass
 class _SlabBlocks:
     slab: int
     grid: tuple[int, int, int, int]
     nonempty: np.ndarray  # (nb,) bool
     d0q: np.ndarray  # (nb,) uint8
-    geo: np.ndarray  # (n_nonempty, BU,BV,BS+1,BT+1, 4) float32 stored values
+    geo: np.ndarray  # (n_nonempty, BU,BV,BS+1,BT+1, 4) float32: c·r, c, c·ox, c·oy in [-1, 1]
     rgb: np.ndarray  # (n_nonempty, BU,BV,BS+1,BT+1, 3) float32 (unused texels filled)
 
 
 def _slab_blocks(f: ObjectFields, k: int, block: tuple[int, int, int, int], tw: np.ndarray) -> _SlabBlocks:
-    c, z, o, rgb = slab_channels(f.slabs[k], f.box_half, f.uv)
+    c, z, o, rgb = slab_channels(f.slabs[k], f.box_half)
+    tau = np.broadcast_to(tile_texels(f, k)[:, :, None, None], c.shape)
     used = _dilated(c > 0).astype(np.float32)
-    stack = np.concatenate([c[..., None], z[..., None], o, rgb, used[..., None]], axis=-1)
+    stack = np.concatenate([c[..., None], z[..., None], o, rgb, used[..., None], tau[..., None]], axis=-1)
     p = _patches(stack, block)
     grid = p.shape[:4]
     p = p.reshape(-1, *p.shape[4:])
-    pc = p[..., 0]
-    nonempty = pc.reshape(len(p), -1).max(axis=1) > 0
+    nonempty = p[..., 0].reshape(len(p), -1).max(axis=1) > 0
     p = p[nonempty]
-    pc, pz, po, prgb, pused = p[..., 0], p[..., 1], p[..., 2:4], p[..., 4:7], p[..., 7]
+    pc, pz, po, prgb, pused, ptau = p[..., 0], p[..., 1], p[..., 2:4], p[..., 4:7], p[..., 7], p[..., 8]
     w = pc * (tw * tw)
     d0 = (w * pz).reshape(len(p), -1).sum(1) / np.maximum(w.reshape(len(p), -1).sum(1), 1e-12)
-    levels = (1 << DEPTH_BITS) - 1
-    d0q = np.clip(np.round(d0 * levels), 0, levels)
-    res = pz - (d0q / levels).astype(np.float32)[:, None, None, None, None]
+    unit = depth_units(f, k, block).reshape(-1)[nonempty]
+    d0q = np.clip(np.round(d0 / unit), 0, (1 << DEPTH_BITS) - 1)
+    res = (pz - (d0q * unit).astype(np.float32)[:, None, None, None, None]) / (DEPTH_RANGE_TEXELS * ptau)
+    res = np.clip(res, -1.0, 1.0)
     geo = np.stack([pc * res, pc, pc * po[..., 0], pc * po[..., 1]], axis=-1).astype(np.float32)
     # Albedo of texels no lookup of a hit uses: the block's mean, so that they cost nothing.
     n_used = pused.reshape(len(p), -1).sum(1)
@@ -338,38 +372,88 @@ def _slab_blocks(f: ObjectFields, k: int, block: tuple[int, int, int, int], tw: 
     return _SlabBlocks(k, grid, nonempty, full, geo, prgb)
 
 
+def _geometry_to_u8(v: np.ndarray) -> np.ndarray:
+    """Centred values in [-1, 1] (channels 0, 2, 3) and coverage in [0, 1] (channel 1) -> the
+    8-bit codebook texels: 128 + 127 v (zero exact) and 255 c."""
+    q = np.empty(v.shape, dtype=np.uint8)
+    centred = np.clip(np.round(128.0 + 127.0 * v), 1, 255)
+    q[..., 0], q[..., 2], q[..., 3] = centred[..., 0], centred[..., 2], centred[..., 3]
+    q[..., 1] = np.clip(np.round(255.0 * v[..., 1]), 0, 255)
+    return q
+
+
+def _geometry_from_u8(q: np.ndarray) -> np.ndarray:
+    v = (q.astype(np.float32) - 128.0) / 127.0
+    v[..., 1] = q[..., 1].astype(np.float32) / 255.0
+    return v
+
+
+EMPTY_GEOMETRY = np.array([128, 0, 128, 128], dtype=np.uint8)
+"""The texel of the empty codeword 0: no coverage, zero residual and normal."""
+
+
 # --------------------------------------------------------------------------- training
 
 
-def _kmeans(x: np.ndarray, k: int, settings: VQSettings, rng: np.random.Generator) -> np.ndarray:
-    """Centroids (k', d) of x (n, d) float32: faiss k-means on a sample, refined on all of x."""
+def _kmeans(
+    x: np.ndarray, k: int, settings: VQSettings, rng: np.random.Generator, store
+) -> tuple[np.ndarray, np.ndarray]:
+    """(stored codewords, assignment of every row of x) for x (n, d) float32.
+
+    faiss k-means on a sample (at most ``settings.sample`` rows), then every row is assigned to
+    the nearest *stored* codeword (``store`` maps float centroids to what the GPU holds and
+    back), and the codewords are moved to the mean of the rows they won and stored again (one
+    Lloyd step on all the data; the assignment is kept, as a second full pass would cost as
+    much as training and gain little).
+    """
     import faiss
 
-    uniq = np.unique(x, axis=0) if len(x) <= 4 * k else None
-    if uniq is not None and len(uniq) <= k:
-        return uniq.astype(np.float32)  # few distinct vectors: lossless
     n_train = min(len(x), settings.sample)
     sample = x[rng.choice(len(x), n_train, replace=False)] if n_train < len(x) else x
-    k = min(k, n_train)
-    km = faiss.Kmeans(
-        x.shape[1],
-        k,
-        niter=settings.iterations,
-        seed=settings.seed,
-        min_points_per_centroid=1,
-        max_points_per_centroid=1 << 30,
-        verbose=False,
-    )
-    km.train(np.ascontiguousarray(sample, dtype=np.float32))
-    cent = km.centroids.copy()
-    # One Lloyd step on all the data: the sample's centroids, moved to the mean of what they win.
-    assign = _assign(cent, x)
-    sums = np.zeros_like(cent, dtype=np.float64)
+    uniq = np.unique(sample, axis=0)
+    if len(uniq) <= k:  # few distinct vectors (a uniform albedo): exact, no training
+        cent = uniq.astype(np.float32)
+    else:
+        km = faiss.Kmeans(
+            x.shape[1],
+            min(k, len(uniq)),
+            niter=settings.iterations,
+            seed=settings.seed,
+            min_points_per_centroid=1,
+            max_points_per_centroid=1 << 30,
+            verbose=False,
+        )
+        km.train(np.ascontiguousarray(sample, dtype=np.float32))
+        cent = km.centroids.copy()
+    stored, back = store(cent)
+    assign = _assign(back, x)
+    sums = np.zeros(cent.shape, dtype=np.float64)
     np.add.at(sums, assign, x)
     counts = np.bincount(assign, minlength=len(cent))
     used = counts > 0
     cent[used] = (sums[used] / counts[used, None]).astype(np.float32)
-    return cent[used]
+    stored, _ = store(cent)
+    remap = np.cumsum(used) - 1  # drop codewords that won nothing
+    return stored[used], remap[assign]
+
+
+def _pca_order(book: np.ndarray) -> np.ndarray:
+    """Permutation of codewords 1.. along their first principal component (0, the empty
+    codeword, stays first): similar codewords get near indices and sit side by side on
+    disk, which zstd compresses about 10 % better."""
+    x = book[1:].reshape(len(book) - 1, -1).astype(np.float32)
+    if len(x) < 3:
+        return np.arange(len(book))
+    x = x - x.mean(axis=0)
+    _, _, vt = np.linalg.svd(x[:: max(1, len(x) // 8192)], full_matrices=False)
+    return np.r_[0, np.argsort(x @ vt[0], kind="stable") + 1]
+
+
+def _reorder(book: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    perm = _pca_order(book)
+    inverse = np.empty(len(perm), dtype=np.int64)
+    inverse[perm] = np.arange(len(perm))
+    return book[perm], inverse[idx]
 
 
 def _assign(cent: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -389,10 +473,28 @@ def _codebook_size(n: int, per: float, cap: int) -> int:
     return int(max(1, min(cap, max(MIN_CODEWORDS, math.ceil(n / per)))))
 
 
+PROBE_CODEWORDS = 256
+
+
+def _difficulty(x: np.ndarray, settings: VQSettings, rng: np.random.Generator) -> float:
+    """Mean distortion of a small probe codebook (PROBE_CODEWORDS) over a sample, relative to
+    ``reference_distortion``: how many codewords the object needs per block, relatively."""
+    import faiss
+
+    if settings.reference_distortion <= 0 or len(x) <= 4 * PROBE_CODEWORDS:
+        return 1.0
+    sample = x[rng.choice(len(x), min(len(x), 16 * PROBE_CODEWORDS * 4), replace=False)]
+    km = faiss.Kmeans(x.shape[1], PROBE_CODEWORDS, niter=6, seed=settings.seed, verbose=False)
+    km.train(np.ascontiguousarray(sample))
+    dist, _ = km.index.search(np.ascontiguousarray(sample), 1)
+    return float(np.mean(dist)) / settings.reference_distortion
+
+
 def ambient_cap(settings: VQSettings) -> int:
-    """Ambient codewords that fit the 32-bit index word beside the geometry index and d0."""
-    geo_bits = max(1, math.ceil(math.log2(settings.codewords + 1)))
-    return int(min(settings.ambient_codewords, 1 << (INDEX_BITS - DEPTH_BITS - geo_bits)))
+    """Trained ambient codewords that fit the 32-bit block word beside the geometry index and
+    d0 (the empty codeword 0 comes on top)."""
+    geo_bits = max(1, math.ceil(math.log2(settings.codewords)))
+    return int(min(settings.ambient_codewords, 1 << (INDEX_BITS - DEPTH_BITS - geo_bits)) - 1)
 
 
 def compress_object(f: ObjectFields, settings: VQSettings | None = None) -> CompressedFields:
@@ -401,44 +503,59 @@ def compress_object(f: ObjectFields, settings: VQSettings | None = None) -> Comp
     start = time.perf_counter()
     block = parse_block(settings.block)
     tw = _texel_weights(block)
-    tau = depth_texel(f)
     blocks = [_slab_blocks(f, k, block, tw) for k in sorted(f.slabs)]
-    geo = np.concatenate([b.geo for b in blocks]) if blocks else np.zeros((0, *block[:2], 1, 1, 4))
-    rgb = np.concatenate([b.rgb for b in blocks]) if blocks else np.zeros((0, *block[:2], 1, 1, 3))
-    n = len(geo)
-    rng = np.random.default_rng(settings.seed)
     bu, bv, bs, bt = block
     cshape = (bu, bv, bs + 1, bt + 1)
+    geo = np.concatenate([b.geo for b in blocks]) if blocks else np.zeros((0, *cshape, 4), np.float32)
+    rgb = np.concatenate([b.rgb for b in blocks]) if blocks else np.zeros((0, *cshape, 3), np.float32)
+    n = len(geo)
+    rng = np.random.default_rng(settings.seed)
 
-    # Geometry: scaled so that squared distance measures image cost.
+    # Geometry, scaled so that squared distance measures image cost: c·r·R is in texels.
     lam = np.array(
-        [settings.depth_weight / tau, settings.coverage_weight, settings.normal_weight, settings.normal_weight],
+        [
+            settings.depth_weight * DEPTH_RANGE_TEXELS,
+            settings.coverage_weight,
+            settings.normal_weight,
+            settings.normal_weight,
+        ],
         dtype=np.float32,
     )
     scale = (lam * tw[..., None]).astype(np.float32)  # (BS+1, BT+1, 4), broadcast over BU, BV
-    gbook = np.zeros((1, *cshape, 4), dtype=np.int16)  # entry 0: the empty block
+    gbook = np.broadcast_to(EMPTY_GEOMETRY, (1, *cshape, 4)).copy()  # entry 0: the empty block
     ambook = np.zeros((1, *cshape, 4), dtype=np.uint8)
     ambook[..., 3] = 255
     gidx = np.zeros(n, dtype=np.int64)
     aidx = np.zeros(n, dtype=np.int64)
     if n:
         x = (geo * scale).reshape(n, -1)
-        kg = _codebook_size(n, settings.blocks_per_codeword, settings.codewords)
-        cent = _kmeans(x, kg, settings, rng)
-        stored = _to_snorm(cent.reshape(-1, *cshape, 4) / scale)
-        # Assign against what the GPU will hold (the 16-bit codewords), not the float centroids.
-        gidx = _assign((stored.astype(np.float32) / SNORM * scale).reshape(len(stored), -1), x) + 1
+        difficulty = _difficulty(x, settings, rng)
+        kg = _codebook_size(n, settings.blocks_per_codeword / difficulty, settings.codewords - 1)
+
+        def store_geometry(cent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            q = _geometry_to_u8(cent.reshape(-1, *cshape, 4) / scale)
+            return q, (_geometry_from_u8(q) * scale).reshape(len(q), -1)
+
+        stored, gidx = _kmeans(x, kg, settings, rng, store_geometry)
+        gidx = gidx + 1
         gbook = np.concatenate([gbook, stored])
 
         y = (rgb * tw[..., None]).reshape(n, -1)
         ka = _codebook_size(n, settings.ambient_blocks_per_codeword, ambient_cap(settings))
-        acent = _kmeans(y, ka, settings, rng)
-        arg = np.clip(np.round(acent.reshape(-1, *cshape, 3) / tw[..., None] * 255.0), 0, 255).astype(np.uint8)
-        aidx = _assign((arg.astype(np.float32) / 255.0 * tw[..., None]).reshape(len(arg), -1), y) + 1
+
+        def store_ambient(cent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            q = np.clip(np.round(cent.reshape(-1, *cshape, 3) / tw[..., None] * 255.0), 0, 255)
+            q = q.astype(np.uint8)
+            return q, (q.astype(np.float32) / 255.0 * tw[..., None]).reshape(len(q), -1)
+
+        arg, aidx = _kmeans(y, ka, settings, rng, store_ambient)
+        aidx = aidx + 1
         full = np.full((len(arg), *cshape, 4), 255, dtype=np.uint8)
         full[..., :3] = arg
         ambook = np.concatenate([ambook, full])
 
+    gbook, gidx = _reorder(gbook, gidx)
+    ambook, aidx = _reorder(ambook, aidx)
     books = VQCodebooks(block=block, geometry=gbook, ambient=ambook)
     out = CompressedFields(
         name=f.name,
@@ -471,28 +588,29 @@ def compress_object(f: ObjectFields, settings: VQSettings | None = None) -> Comp
     return out
 
 
-def _to_snorm(a: np.ndarray) -> np.ndarray:
-    return np.clip(np.round(a * SNORM), -SNORM, SNORM).astype(np.int16)
-
-
 def compress_fields(
     fields: Mapping[str, ObjectFields],
     codewords: int = DEFAULT_CODEWORDS,
-    block: tuple[int, int, int, int] | str = DEFAULT_BLOCK,
+    block: tuple[int, int, int, int] | str | None = None,
     *,
     settings: VQSettings | None = None,
     progress: TextIO | None = None,
 ) -> dict[str, CompressedFields]:
-    """Vector-quantise every object; objects sharing the same baked arrays (identical parts, as
-    ``bake_scene`` shares them) are compressed once and share the result."""
-    settings = settings or VQSettings(codewords=codewords, block=parse_block(block))
-    done: dict[int, CompressedFields] = {}
+    """Vector-quantise every object (``lightslab bake --vq CODEWORDS --block BUxBVxBSxBT``).
+
+    ``codewords`` caps each object's geometry codebook; ``settings`` overrides everything.
+    Objects sharing the same baked arrays (identical parts, as ``bake_scene`` shares them) are
+    compressed once and share the result. Already compressed objects pass through.
+    """
+    if settings is None:
+        settings = VQSettings(codewords=codewords, block=DEFAULT_BLOCK if block is None else parse_block(block))
+    done: dict[tuple, CompressedFields] = {}
     out: dict[str, CompressedFields] = {}
     for name, f in fields.items():
         if isinstance(f, CompressedFields):
             out[name] = f
             continue
-        key = id(f.slabs)
+        key = tuple((k, id(sf.ambient), id(sf.geometry)) for k, sf in sorted(f.slabs.items()))
         if key in done:
             out[name] = dataclasses.replace(done[key], name=f.name, bake_seconds=0.0)
             if progress is not None:
@@ -525,18 +643,20 @@ def decode_channels(f: CompressedFields, vs: VQSlab) -> tuple[np.ndarray, ...]:
     (each texel from its own block's codeword, not from the overlap of the previous one)."""
     assert f.codebooks is not None
     bu, bv, bs, bt = block = f.codebooks.block
-    g = f.codebooks.geometry[vs.geometry_index][..., :bs, :bt, :].astype(np.float32) / SNORM
+    g = _geometry_from_u8(f.codebooks.geometry[vs.geometry_index][..., :bs, :bt, :])
     a = f.codebooks.ambient[vs.ambient_index][..., :bs, :bt, :3].astype(np.float32) / 255.0
     shape = (f.uv, f.uv, f.st, f.st)
     g = _blocks_to_rays(g, block, shape)
     a = _blocks_to_rays(a, block, shape)
-    d0 = vs.depth_offset.astype(np.float32) / ((1 << DEPTH_BITS) - 1)
+    d0 = vs.depth_offset.astype(np.float32) * depth_units(f, vs.slab, block)
     d0 = np.repeat(np.repeat(np.repeat(np.repeat(d0, bu, 0), bv, 1), bs, 2), bt, 3)
     d0 = d0[: shape[0], : shape[1], : shape[2], : shape[3]]
+    tau = tile_texels(f, vs.slab)[:, :, None, None]
     c = np.clip(g[..., 1], 0.0, 1.0)
-    safe = np.where(c > 1e-6, c, 1.0)
-    z = np.where(c > 1e-6, g[..., 0] / safe + d0, 1.0)
-    o = np.where((c > 1e-6)[..., None], g[..., 2:4] / safe[..., None], 0.0)
+    hit = c > 1e-6
+    safe = np.where(hit, c, 1.0)
+    z = np.where(hit, d0 + g[..., 0] / safe * (DEPTH_RANGE_TEXELS * tau), 1.0)
+    o = np.where(hit[..., None], g[..., 2:4] / safe[..., None], 0.0)
     return c, np.clip(z, 0.0, 1.0), np.clip(o, -1.0, 1.0), a
 
 
@@ -563,6 +683,33 @@ def decode_slab(f: CompressedFields, vs: VQSlab) -> tuple[np.ndarray, np.ndarray
     return ambient, geometry
 
 
+def decompress_object(f: CompressedFields) -> ObjectFields:
+    """The uncompressed fields a compressed object decodes to (each texel from its own
+    block's codeword): for tools and tests that want the plain layout."""
+    out = ObjectFields(
+        name=f.name,
+        mesh_hash=f.mesh_hash,
+        box_center=f.box_center,
+        box_half=f.box_half,
+        uv=f.uv,
+        st=f.st,
+        supersample=f.supersample,
+        bake_seconds=f.bake_seconds,
+    )
+    for k, vs in f.slabs.items():
+        ambient, geometry = decode_slab(f, vs)
+        out.slabs[k] = SlabFields(k, ambient, geometry)
+    return out
+
+
+def decode_coverage(f: CompressedFields, vs: VQSlab) -> np.ndarray:
+    """(U, V, S, T) float32 coverage of one compressed slab (cheap: one channel)."""
+    assert f.codebooks is not None
+    _, _, bs, bt = block = f.codebooks.block
+    c = f.codebooks.geometry[vs.geometry_index][..., :bs, :bt, 1:2].astype(np.float32) / 255.0
+    return _blocks_to_rays(c, block, (f.uv, f.uv, f.st, f.st))[..., 0]
+
+
 # --------------------------------------------------------------------------- sizes
 
 
@@ -573,7 +720,7 @@ def gpu_bytes(f: CompressedFields) -> int:
     bu, bv, bs, bt = f.codebooks.block
     index = sum(int(np.prod(s.geometry_index.shape)) * 4 for s in f.slabs.values())
     texels = bu * (bs + 1) * bv * (bt + 1)
-    return index + texels * (8 * len(f.codebooks.geometry) + 4 * len(f.codebooks.ambient))
+    return index + texels * 4 * (len(f.codebooks.geometry) + len(f.codebooks.ambient))
 
 
 # --------------------------------------------------------------------------- bundle
@@ -585,40 +732,54 @@ def vq_manifest_entry(f: CompressedFields) -> dict:
     return {
         "block": list(f.codebooks.block),
         "depth_bits": DEPTH_BITS,
+        "depth_range_texels": DEPTH_RANGE_TEXELS,
+        "depth_unit_texels": DEPTH_UNIT_TEXELS,
         "geometry_codewords": len(f.codebooks.geometry),
         "ambient_codewords": len(f.codebooks.ambient),
         "train_seconds": round(float(f.codebooks.train_seconds), 3),
     }
 
 
-def _delta_t(d0: np.ndarray) -> np.ndarray:
-    """Depth offsets delta-coded along t (mod 256): smooth surfaces become runs of small values."""
-    out = d0.copy()
-    out[..., 1:] = d0[..., 1:] - d0[..., :-1]  # uint8 arithmetic wraps
+def _pack_offsets(d0: np.ndarray, gidx: np.ndarray) -> np.ndarray:
+    """Depth offsets of the non-empty blocks only (empty ones are 0), in C order, delta-coded
+    (mod 256): neighbouring blocks of a smooth surface become runs of small steps."""
+    v = d0[gidx > 0].astype(np.uint8)
+    out = v.copy()
+    out[1:] = v[1:] - v[:-1]  # uint8 arithmetic wraps
     return out
 
 
-def _undelta_t(delta: np.ndarray) -> np.ndarray:
-    return np.cumsum(delta, axis=-1, dtype=np.uint8)
+def _unpack_offsets(packed: np.ndarray, gidx: np.ndarray) -> np.ndarray:
+    d0 = np.zeros(gidx.shape, dtype=np.uint8)
+    d0[gidx > 0] = np.cumsum(packed, dtype=np.uint8)
+    return d0
 
 
 def bundle_components(f: CompressedFields) -> list:
-    """The bundle components of one compressed object (all zstd; see the module docstring)."""
+    """The bundle components of one compressed object, all zstd: codebooks channel-planar
+    (4, K, BU, BV, BS+1, BT+1) (each channel's bytes together compress about 10 % better),
+    per slab the two index planes and the packed depth offsets (``_pack_offsets``)."""
     from .bundle import Component
 
     assert f.codebooks is not None
+    z = {"encoding": "zstd", "level": ZSTD_LEVEL}
     comps = [
-        Component(C_GEOMETRY_BOOK, f.codebooks.geometry, None, "zstd"),
-        Component(C_AMBIENT_BOOK, f.codebooks.ambient, None, "zstd"),
+        Component(C_GEOMETRY_BOOK, np.moveaxis(f.codebooks.geometry, -1, 0), None, **z),
+        Component(C_AMBIENT_BOOK, np.moveaxis(f.codebooks.ambient, -1, 0), None, **z),
     ]
     for k in sorted(f.slabs):
         s = f.slabs[k]
+        g = np.asarray(s.geometry_index, dtype=np.uint16)
         comps += [
-            Component(C_GEOMETRY_INDEX, np.asarray(s.geometry_index, dtype=np.uint16), k, "zstd"),
-            Component(C_AMBIENT_INDEX, np.asarray(s.ambient_index, dtype=np.uint16), k, "zstd"),
-            Component(C_DEPTH_OFFSET, _delta_t(np.asarray(s.depth_offset, dtype=np.uint8)), k, "zstd"),
+            Component(C_GEOMETRY_INDEX, g, k, **z),
+            Component(C_AMBIENT_INDEX, np.asarray(s.ambient_index, dtype=np.uint16), k, **z),
+            Component(C_DEPTH_OFFSET, _pack_offsets(np.asarray(s.depth_offset), g), k, **z),
         ]
     return comps
+
+
+def _hint(entry: dict) -> str:
+    return f"re-bake with lightslab bake --objects {entry.get('name')} --vq"
 
 
 def fields_from_components(
@@ -630,19 +791,28 @@ def fields_from_components(
     block = tuple(vq["block"])
     bu, bv, bs, bt = block
     cshape = (bu, bv, bs + 1, bt + 1)
-    gbook = arrays[(None, C_GEOMETRY_BOOK)]
-    abook = arrays[(None, C_AMBIENT_BOOK)]
+    gbook = np.moveaxis(arrays[(None, C_GEOMETRY_BOOK)], 0, -1)
+    abook = np.moveaxis(arrays[(None, C_AMBIENT_BOOK)], 0, -1)
+    if vq.get("depth_range_texels") != DEPTH_RANGE_TEXELS or vq.get("depth_unit_texels") != DEPTH_UNIT_TEXELS:
+        raise BundleError(
+            f"{where}: depth offsets in units of {vq.get('depth_unit_texels')} texels and residuals "
+            f"of ±{vq.get('depth_range_texels')} texels; this lightslab decodes {DEPTH_UNIT_TEXELS} "
+            f"and ±{DEPTH_RANGE_TEXELS}: {_hint(entry)}"
+        )
     for what, book, dtype, kk in (
-        ("geometry", gbook, np.int16, vq["geometry_codewords"]),
+        ("geometry", gbook, np.uint8, vq["geometry_codewords"]),
         ("ambient", abook, np.uint8, vq["ambient_codewords"]),
     ):
         if book.dtype != dtype or book.shape != (kk, *cshape, 4) or kk < 1:
             raise BundleError(
                 f"{where}: {what} codebook is {book.dtype} {list(book.shape)}, expected "
-                f"{np.dtype(dtype)} {[kk, *cshape, 4]}: the codebook does not match the block shape"
+                f"{np.dtype(dtype)} {[kk, *cshape, 4]}: the codebook does not match the block shape: "
+                + _hint(entry)
             )
-    if np.any(gbook[0]):
-        raise BundleError(f"{where}: geometry codeword 0 (the empty block) is not empty: corrupt codebook")
+    if np.any(gbook[0] != EMPTY_GEOMETRY):
+        raise BundleError(
+            f"{where}: geometry codeword 0 (the empty block) is not empty: corrupt codebook: {_hint(entry)}"
+        )
     f = CompressedFields(
         name=entry["name"],
         mesh_hash=entry["mesh_hash"],
@@ -658,23 +828,29 @@ def fields_from_components(
     for s in entry["slabs"]:
         k = SLAB_NAMES.index(s)
         g, a, d = (arrays[(s, c)] for c in SLAB_VQ_COMPONENTS)
-        for c, arr, dtype in zip(SLAB_VQ_COMPONENTS, (g, a, d), (np.uint16, np.uint16, np.uint8), strict=True):
+        for c, arr, dtype in zip(SLAB_VQ_COMPONENTS[:2], (g, a), (np.uint16, np.uint16), strict=True):
             if arr.dtype != dtype or list(arr.shape) != grid:
                 raise BundleError(
                     f"{where}: slab {s} {c} is {arr.dtype} {list(arr.shape)}, expected "
                     f"{np.dtype(dtype)} {grid} for uv={f.uv}, st={f.st}, block {list(block)}"
                 )
+        n_full = int(np.count_nonzero(g))
+        if d.dtype != np.uint8 or d.shape != (n_full,):
+            raise BundleError(
+                f"{where}: slab {s} {C_DEPTH_OFFSET} holds {d.size} offsets for {n_full} non-empty "
+                f"blocks: indices and offsets do not match: {_hint(entry)}"
+            )
         if g.size and int(g.max()) >= len(gbook):
             raise BundleError(
                 f"{where}: slab {s}: geometry index {int(g.max())} but the codebook has "
-                f"{len(gbook)} codewords: indices and codebook do not match"
+                f"{len(gbook)} codewords: indices and codebook do not match: {_hint(entry)}"
             )
         if a.size and int(a.max()) >= len(abook):
             raise BundleError(
                 f"{where}: slab {s}: ambient index {int(a.max())} but the codebook has "
-                f"{len(abook)} codewords: indices and codebook do not match"
+                f"{len(abook)} codewords: indices and codebook do not match: {_hint(entry)}"
             )
-        f.slabs[k] = VQSlab(k, g, a, _undelta_t(d), owner=f)
+        f.slabs[k] = VQSlab(k, g, a, _unpack_offsets(d, g), owner=f)
     f.gpu_bytes = gpu_bytes(f)
     return f
 
@@ -695,8 +871,8 @@ def vq_summary(fields: Mapping[str, CompressedFields], disk_bytes: Mapping[str, 
         raw, gpu, disk = f.raw_bytes, f.gpu_bytes, int(disk_bytes.get(name, 0))
         cw = f"{len(f.codebooks.geometry) - 1}+{len(f.codebooks.ambient) - 1}"
         lines.append(
-            f"{name:<14} {cw:>11} {raw:>13,} {gpu:>11,} {raw / max(gpu, 1):>6.1f}: "
-            f"{disk:>11,} {raw / max(disk, 1):>6.1f}: {f.codebooks.train_seconds:>8.1f}"
+            f"{name:<14} {cw:>11} {raw:>13,} {gpu:>11,} {raw / max(gpu, 1):>6.1f}:1 "
+            f"{disk:>11,} {raw / max(disk, 1):>6.1f}:1 {f.codebooks.train_seconds:>8.1f}"
         )
         tot[0] += raw
         tot[1] += gpu
@@ -704,8 +880,8 @@ def vq_summary(fields: Mapping[str, CompressedFields], disk_bytes: Mapping[str, 
         tot[3] += f.codebooks.train_seconds
     lines.append("-" * len(head))
     lines.append(
-        f"{'total':<14} {'':>11} {tot[0]:>13,} {tot[1]:>11,} {tot[0] / max(tot[1], 1):>6.1f}: "
-        f"{tot[2]:>11,} {tot[0] / max(tot[2], 1):>6.1f}: {tot[3]:>8.1f}"
+        f"{'total':<14} {'':>11} {tot[0]:>13,} {tot[1]:>11,} {tot[0] / max(tot[1], 1):>6.1f}:1 "
+        f"{tot[2]:>11,} {tot[0] / max(tot[2], 1):>6.1f}:1 {tot[3]:>8.1f}"
     )
     return "\n".join(lines)
 

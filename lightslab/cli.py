@@ -63,16 +63,23 @@ def cmd_bake(args: argparse.Namespace) -> int:
             raise LightslabError(
                 f"--objects: no object named {', '.join(unknown)} in {args.scene} (objects: {', '.join(sorted(known))})"
             )
+    if args.block and not args.vq:
+        raise LightslabError("--block: only meaningful with --vq CODEWORDS")
     out = Path(args.output) if args.output else default_bundle_path(args.scene)
     fields = bake_scene(scene, objects=objects, uv=args.uv, st=args.st, supersample=args.supersample)
     if args.vq:
         from lightslab.bake.vq import compress_fields
 
-        fields = compress_fields(fields, codewords=args.vq)
+        fields = compress_fields(fields, codewords=args.vq, block=args.block, progress=sys.stderr)
     if objects and out.exists():
-        update_bundle(out, fields)
+        manifest = update_bundle(out, fields)
     else:
-        write_bundle(out, fields)
+        manifest = write_bundle(out, fields)
+    if args.vq:
+        from lightslab.bake.vq import vq_summary
+
+        disk = {e["name"]: e["file_bytes"] for e in manifest["objects"]}
+        print(vq_summary(fields, disk), file=sys.stderr)
     print(f"bundle written: {out}", file=sys.stderr)
     return 0
 
@@ -158,7 +165,18 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--st", type=_positive, help="focal-plane samples per side (all objects)")
     b.add_argument("--objects", help="comma-separated names: bake only these")
     b.add_argument("--supersample", type=_positive, help="samples per side per focal texel")
-    b.add_argument("--vq", type=_positive, metavar="CODEWORDS", help="vector-quantise the fields")
+    b.add_argument(
+        "--vq",
+        type=_positive,
+        metavar="CODEWORDS",
+        help="vector-quantise the fields, at most CODEWORDS geometry codewords per object (paper: 16384)",
+    )
+    b.add_argument(
+        "--block",
+        default=None,
+        metavar="UxVxSxT",
+        help="with --vq: block of camera-plane x focal-plane samples per codeword (default 1x1x4x4)",
+    )
     b.set_defaults(func=cmd_bake)
 
     r = sub.add_parser("render", help="render one image headless")

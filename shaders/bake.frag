@@ -10,6 +10,7 @@ in vec3 v_normal;
 in vec2 v_texcoord;
 in vec3 v_color;
 in float v_zn;
+in vec3 v_pos;
 flat in vec3 v_dir;
 
 uniform sampler2D u_texture;   // the part's base colour (1x1 white when it has none)
@@ -22,10 +23,13 @@ void main() {
     vec3 n = v_normal;
     float len = length(n);
     n = len > 1e-20 ? n / len : -v_dir;
-    // Two-sided: turn the shading normal toward the viewer (SCENE.md §2).
-    if (dot(n, v_dir) > 0.0) {
-        n = -n;
-    }
+    // Two-sided as viewer/truth.py: the geometric normal toward the viewer, the shading
+    // normal to the geometric normal's side.
+    vec3 ng = cross(dFdx(v_pos), dFdy(v_pos));
+    float lg = length(ng);
+    ng = lg > 0.0 ? ng / lg : -v_dir;
+    if (dot(ng, v_dir) > 0.0) ng = -ng;
+    if (dot(n, ng) < 0.0) n = -n;
     float diffuse = max(0.0, dot(n, -v_dir));
     out_albedo = vec4(albedo, 1.0);
     out_geometry = vec4(v_zn, diffuse, oct_encode(n));

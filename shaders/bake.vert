@@ -25,6 +25,7 @@ out vec3 v_normal;
 out vec2 v_texcoord;
 out vec3 v_color;
 out float v_zn;
+out vec3 v_pos;         // object-space position, for the geometric normal
 flat out vec3 v_dir;        // unit object-space direction of travel of this tile's rays
 
 out float gl_ClipDistance[4];
@@ -49,6 +50,7 @@ void main() {
     v_zn = slab_zn(l.x, slab_depth_half(u_slab, u_half));
     gl_Position = vec4(atlas, v_zn, 1.0);
 
+    v_pos = in_position;
     v_normal = in_normal;
     v_texcoord = in_texcoord;
     v_color = in_color;

@@ -26,19 +26,22 @@ bool eye_lookup(ObjectRecord ob, vec3 o_obj, vec3 d_obj, out Surface s) {
     // coverage-weighted depth. It is refined by re-aiming every sample at the query ray's
     // point at that depth (one fixed-point step) and accepted when the re-aimed samples agree
     // (coverage >= 1/2): a grazing surface far from the focal plane is found although no
-    // sample sees it at (s, t), and a point in mid-air (a silhouette) is rejected. (A third
-    // try at the nearest sample's depth was measured: no gain, 4 more fetches.)
-    float cov0 = 0.0, mean0 = 0.0;
+    // sample sees it at (s, t), and a point in mid-air (a silhouette) is rejected.
+    float near_a = 1e30, cov0 = 0.0, mean0 = 0.0;
     for (int i = 0; i < 4; ++i) {
         vec4 g0 = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
         cov0 += c[i].w * g0.x;
         mean0 += c[i].w * g0.x * g0.y;
+        if (g0.x > 0.25) near_a = min(near_a, g0.y);
     }
     if (cov0 < 0.05) return false;
     float texel = 2.0 * max(r.window.x, r.window.y) / float(n_st);
     float tol = 4.0 * texel;
     vec3 res = reaim(sr, r, c, n_uv, n_st, mean0 / cov0, tol, st, g);
     res = reaim(sr, r, c, n_uv, n_st, res.z, tol, st, g);
+    // Self-occluding objects (the knot): the samples may see different layers; the nearest
+    // one is the last guess.
+    if (res.x < COVERAGE_HIT && near_a < 1e29) res = reaim(sr, r, c, n_uv, n_st, near_a, tol, st, g);
     if (res.x < COVERAGE_HIT) return false;
     depth = res.y;
     for (int i = 0; i < 4; ++i) c[i].w *= step(abs(g[i].y - depth), tol);

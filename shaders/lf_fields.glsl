@@ -1,5 +1,9 @@
 #include "slab.glsl"
 
+#ifndef COMPRESSED
+#define COMPRESSED 0   // 1: vector-quantised fields (viewer/vq_atlas.py, lf_vq.glsl)
+#endif
+
 // Field lookups of the light-field renderer (ALGORITHM.md §5 steps 2, 4, 5).
 //
 // GPU layout (viewer/field_atlas.py): every baked slab of every object is one atlas of
@@ -83,8 +87,15 @@ bool lf_inside_window(vec2 st, vec2 window) {
     return all(lessThanEqual(abs(st), window));
 }
 
+#if COMPRESSED
+#include "lf_vq.glsl"
+#endif
+
 // Geometry fetch at one corner: x = coverage, y = slab-frame depth A, zw = oct normal code.
 vec4 lf_geometry(SlabRecord sr, ivec2 iuv, vec2 st, SlabRay r, int n_st) {
+#if COMPRESSED
+    return vq_geometry(sr, iuv, st, r, n_st);
+#else
     vec2 window = lf_tile_window(r, iuv);
     // Outside the tile's window this slope's rays miss the box: no surface.
     if (any(greaterThan(abs(st), window))) return vec4(0.0, r.half_l.x, 0.5, 0.5);
@@ -92,6 +103,7 @@ vec4 lf_geometry(SlabRecord sr, ivec2 iuv, vec2 st, SlabRay r, int n_st) {
     float c = g.y;
     if (c < 1e-4) return vec4(0.0, r.half_l.x, 0.5, 0.5);
     return vec4(c, slab_depth_a(g.x / c * 2.0 - 1.0, r.half_l.x), g.zw / c);
+#endif
 }
 
 // Union coverage at a focal-plane point: the largest coverage over every camera-plane sample
@@ -99,14 +111,22 @@ vec4 lf_geometry(SlabRecord sr, ivec2 iuv, vec2 st, SlabRay r, int n_st) {
 // conservative for every tile's tighter grid). Zero means every corner lookup at st would
 // find nothing.
 float lf_union(SlabRecord sr, vec2 st, SlabRay r, int n_uv, int n_st) {
+#if COMPRESSED
+    return vq_union(sr, st, r, n_uv, n_st);
+#else
     vec2 widest = r.half_l.yz + r.half_l.x;   // the union tile spans the widest window
     vec2 tex = clamp(st_texel(st, widest, n_st) + 0.5, vec2(0.5), vec2(float(n_st) - 0.5));
     vec2 xy = vec2(sr.union_place.yz) + tex;
     return textureLod(u_geometry, vec3(xy * u_atlas_inv, float(sr.union_place.x)), 0.0).y;
+#endif
 }
 
 vec4 lf_ambient(SlabRecord sr, ivec2 iuv, vec2 st, SlabRay r, int n_st) {
+#if COMPRESSED
+    return vq_ambient(sr, iuv, st, r, n_st);
+#else
     return textureLod(u_ambient, lf_atlas_coord(sr, iuv, st, lf_tile_window(r, iuv), n_st), 0.0);
+#endif
 }
 
 // Normal codes on the GPU are octahedral in the slab frame with the pole at -A (the bake's

@@ -26,6 +26,26 @@ void main() {
     vec3 pj = (oj.world_to_obj * vec4(gp.xyz, 1.0)).xyz;
     vec2 iv = lf_box_interval(oj, lj, pj - lj);
     if (iv.x >= iv.y || iv.y <= 0.0 || iv.x >= 1.0) discard;   // the segment misses the box
+    // The field holds the first surface of the line only. When that surface lies behind the
+    // light, or within a texel of it (a light on or inside the occluder), it hides what lies
+    // between the light and P: look the segment up from P's end instead.
+    vec3 dir = normalize(pj - lj);
+    int k = slab_of(dir);
+    SlabRay r = lf_slab_ray(oj, k, lj, dir);
+    bool reverse = false;
+    if (r.rec >= 0) {
+        SlabRecord sr = slab_records[r.rec];
+        int n_uv = oj.slab_rec45.z, n_st = oj.slab_rec45.w;
+        float texel = 2.0 * max(r.window.x, r.window.y) / float(n_st);
+        Corner c[4];
+        lf_corners(r.slope, n_uv, c);
+        float first = 1e30;
+        for (int i = 0; i < 4; ++i) {
+            vec4 g0 = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
+            if (g0.x > 0.25) first = min(first, g0.y);
+        }
+        reverse = first < 1e29 && first <= r.o.x + u_bias_scale * texel;
+    }
     float unused;
-    vis_out = vec4(light_lookup(oj, lj, pj, false, 0.0, false, unused));
+    vis_out = vec4(light_lookup(oj, reverse ? pj : lj, reverse ? lj : pj, false, 0.0, false, unused));
 }

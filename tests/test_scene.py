@@ -387,7 +387,7 @@ def test_round_trip_awkward_values(scene_dir: Path) -> None:
     s.objects[1].translation = (1e-17, -3.0000000000000004, 12345678.9)
     s.objects[1].rotation = (0.0, 0.7071067811865476, 0.0, 0.7071067811865476)
     s.objects[0].primitive = Primitive("plane", {"size": (2.5, 1.0)})
-    s.lights[0].intensity = 1e20
+    s.lights[0].intensity = 1e14  # below MAX_MAGNITUDE (1e15)
     s.background = (0.1, 0.2, 0.30000000000000004)
     out = scene_dir / 'we"ird \\ name.toml'
     save_scene(s, out)

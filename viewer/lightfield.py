@@ -21,11 +21,13 @@ from lightslab.bake.errors import BundleError, LightslabError
 from lightslab.bake.fields import ObjectFields
 from lightslab.bake.geometry import look_at, perspective
 from lightslab.bake.scene import Scene
+from lightslab.bake.vq import CompressedFields
 
 from .field_atlas import FieldAtlas
 from .gl import bind_default_framebuffer
 from .shaders import ShaderCache
 from .shadow_volumes import shadow_volume
+from .vq_atlas import VQAtlas
 
 MAX_OBJECTS = 64
 MAX_LIGHTS = 16
@@ -102,6 +104,21 @@ def _cube() -> np.ndarray:
     return c[tris]
 
 
+def _make_atlas(ctx: moderngl.Context, fields: dict[str, ObjectFields]) -> FieldAtlas | VQAtlas:
+    """The uncompressed atlas, or the VQ atlas when the bundle is vector-quantised (one shader
+    path per draw: a bundle mixing both is refused)."""
+    compressed = [n for n, f in fields.items() if isinstance(f, CompressedFields)]
+    if not compressed:
+        return FieldAtlas(ctx, fields)
+    plain = [n for n in fields if n not in set(compressed)]
+    if plain:
+        raise BundleError(
+            f"the bundle mixes vector-quantised objects ({', '.join(compressed)}) with uncompressed "
+            f"ones ({', '.join(plain)}): re-bake all of them with or without --vq"
+        )
+    return VQAtlas(ctx, fields)  # type: ignore[arg-type]
+
+
 def _gl_mat(m: np.ndarray) -> np.ndarray:
     return np.asarray(m, dtype=np.float32).T.reshape(16)
 
@@ -119,7 +136,7 @@ class LightFieldRenderer:
         self.ctx = ctx
         self.fields: dict[str, ObjectFields] = dict(getattr(fields, "objects", fields))
         self.options = options or LightFieldOptions()
-        self.atlas = FieldAtlas(ctx, self.fields)
+        self.atlas = _make_atlas(ctx, self.fields)
         self.shaders = ShaderCache(ctx)
         self._vbo = ctx.buffer(_cube().tobytes())
         self._ubo_objects = ctx.buffer(reserve=MAX_OBJECTS * _OBJECT_DTYPE.itemsize)
@@ -169,6 +186,7 @@ class LightFieldRenderer:
             "NORMAL_FIELD": o.normal_field,
             "SOFT_SHADOWS": o.soft_shadows,
             "DEBUG_MODE": DEBUG_MODES[o.debug],
+            **getattr(self.atlas, "defines", dict)(),  # COMPRESSED and the VQ layout
         }
 
     def _upload_scene(self, scene: Scene) -> list[list[int]]:
@@ -191,11 +209,11 @@ class LightFieldRenderer:
                         place.layer,
                         place.x0,
                         place.y0,
-                        0,
+                        getattr(place, "geometry_base", 0),  # VQ: first codeword of the object
                         place.union_layer,
                         place.union_x0,
                         place.union_y0,
-                        0,
+                        getattr(place, "ambient_base", 0),
                     ]
                     rec[k] = n_rec
                     n_rec += 1
@@ -277,6 +295,8 @@ class LightFieldRenderer:
             self._set(prog, "u_atlas_inv", (1.0 / w, 1.0 / h))
             self._set(prog, "u_ambient", 0)
             self._set(prog, "u_geometry", 1)
+            if isinstance(self.atlas, VQAtlas):
+                self.atlas.bind(prog)
         gprog["u_view_proj"].write(view_proj)
         self._set(oprog, "u_view_proj", view_proj, write=True)
         self._set(oprog, "u_bias_scale", float(self.options.bias_scale))
@@ -292,6 +312,8 @@ class LightFieldRenderer:
         self._set(sprog, "u_galbedo", 4)
         self.atlas.ambient.use(0)
         self.atlas.geometry.use(1)
+        if isinstance(self.atlas, VQAtlas):
+            self.atlas.use()
 
         # Pass 1: proxy boxes -> nearest surface per pixel.
         gbuf = self._gbuffer(width, height)

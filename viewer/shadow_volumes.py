@@ -36,7 +36,14 @@ def shadow_volume(
     dist = np.linalg.norm(rel, axis=1)
     if np.any(dist < 1e-12) or _inside_box(light, box_corners):
         return None, everything
-    far = light + rel / dist[:, None] * max(reach, float(dist.max()) * 1.01)
+    u = rel / dist[:, None]
+    axis = u.mean(axis=0)
+    axis /= max(float(np.linalg.norm(axis)), 1e-30)
+    cos_min = float(np.min(u @ axis))
+    if cos_min < 0.1:  # a box that fills most of the light's view: cover the whole viewport
+        return None, everything
+    # The far cap is flat: put its corners at reach / cos so the whole cap lies beyond reach.
+    far = light + u * (max(reach, float(dist.max()) * 1.01) / cos_min)
     pts = np.concatenate([box_corners, far])
     try:
         hull = ConvexHull(pts)

@@ -1,0 +1,179 @@
+"""The command line (SCENE.md §3): bad input is exit status 2 with one message naming the file
+and key, nothing written; a real bake / render round trip works.
+
+Every invalid scene of tests/test_scene.py's INVALID list goes through
+``lightslab.cli.main(["render", ...])``; one run goes through the installed ``lightslab``
+console script in a subprocess (the exit status a shell sees, and no traceback).
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_scene import BASE, INVALID, dump
+
+from lightslab.cli import main
+
+SIZE = "8x8"
+
+
+def _render_truth(scene: Path, out: Path) -> int:
+    return main(["render", str(scene), "-o", str(out), "--renderer", "truth", "--size", SIZE])
+
+
+@pytest.fixture
+def scene_dir(tmp_path: Path) -> Path:
+    (tmp_path / "mesh.ply").write_bytes(b"not read by the loader, only checked to exist")
+    return tmp_path
+
+
+@pytest.mark.parametrize("case", INVALID, ids=[c[0] for c in INVALID])
+def test_invalid_scene_exit_status_2(scene_dir: Path, capsys, case) -> None:
+    """Exit status 2; stderr says "lightslab: error: FILE: KEY: ..." with the expectation; no
+    output file (nor a temporary one) appears."""
+    _, mutations, key, expected = case
+    d = copy.deepcopy(BASE)
+    for m in mutations:
+        m(d)
+    path = scene_dir / "scene.toml"
+    path.write_text(dump(d))
+    out_dir = scene_dir / "out"
+    out_dir.mkdir()
+    out = out_dir / "image.png"
+    rc = _render_truth(path, out)
+    err = capsys.readouterr().err
+    print(f"exit {rc}: {err.strip()}")
+    assert rc == 2
+    assert f"lightslab: error: {path.resolve()}: {key}: " in err
+    assert expected in err
+    assert "Traceback" not in err
+    assert list(out_dir.iterdir()) == []
+
+
+def test_missing_and_unreadable_scene_files(tmp_path: Path, capsys) -> None:
+    """A scene that does not exist, a folder, and a file that is not UTF-8: status 2 naming it."""
+    (tmp_path / "folder.toml").mkdir()
+    (tmp_path / "binary.toml").write_bytes(b"\xff\xfe\x00garbage")
+    for name in ("absent.toml", "folder.toml", "binary.toml"):
+        path = tmp_path / name
+        out = tmp_path / f"{name}.png"
+        rc = _render_truth(path, out)
+        err = capsys.readouterr().err
+        print(f"{name}: exit {rc}: {err.strip()}")
+        assert rc == 2 and str(path.resolve()) in err and "Traceback" not in err
+        assert not out.exists()
+
+
+def test_bad_arguments_exit_status_2(scene_dir: Path, capsys) -> None:
+    """argparse's own refusals (a bad --size, an unknown renderer) are status 2 as well."""
+    path = scene_dir / "scene.toml"
+    path.write_text(dump(BASE))
+    for argv in (["render", str(path), "-o", "x.png", "--size", "0x7"],
+                 ["render", str(path), "-o", "x.png", "--renderer", "pathtracer"],
+                 ["bake", str(path), "--uv", "-3"]):  # fmt: skip
+        rc = main(argv)
+        err = capsys.readouterr().err
+        print(f"{argv[2:]}: exit {rc}: {err.strip().splitlines()[-1]}")
+        assert rc == 2 and "Traceback" not in err
+
+
+def test_console_script_subprocess(scene_dir: Path) -> None:
+    """The installed ``lightslab`` command on an invalid scene: the shell sees exit status 2,
+    the message on stderr, no traceback, no image."""
+    exe = Path(sys.executable).with_name("lightslab")
+    if not exe.is_file():
+        pytest.skip(f"no console script next to {sys.executable}")
+    d = copy.deepcopy(BASE)
+    d["lights"][0]["intensity"] = -1.0
+    path = scene_dir / "scene.toml"
+    path.write_text(dump(d))
+    out = scene_dir / "image.png"
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    proc = subprocess.run(
+        [str(exe), "render", str(path), "-o", str(out), "--renderer", "truth", "--size", SIZE],
+        capture_output=True, text=True, timeout=120, env=env,
+    )  # fmt: skip
+    print(f"exit {proc.returncode}: {proc.stderr.strip()}")
+    assert proc.returncode == 2
+    assert f"{path.resolve()}: lights[0].intensity: " in proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+    assert not out.exists()
+
+
+# --------------------------------------------------------------------------- bake and render
+
+TINY = {
+    "background": [0.05, 0.05, 0.08],
+    "camera": {"position": [0.0, 1.2, 2.6], "target": [0.0, 0.3, 0.0], "fov_y_deg": 45.0},
+    "ambient": {"color": [1.0, 1.0, 1.0], "intensity": 0.2},
+    "objects": [
+        {"name": "floor", "primitive": {"type": "box", "extents": [2.0, 0.1, 2.0]}, "translation": [0.0, -0.05, 0.0]},
+        {"name": "ball", "primitive": {"type": "sphere", "radius": 0.35}, "translation": [0.0, 0.35, 0.0],
+         "albedo": [0.8, 0.3, 0.2]},
+    ],
+    "lights": [{"name": "key", "type": "point", "position": [1.0, 2.0, 1.0], "color": [1.0, 1.0, 1.0],
+                "intensity": 5.0}],
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def tiny_bundle(tmp_path_factory, ctx) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("cli")
+    scene = root / "tiny.toml"
+    scene.write_text(dump(TINY))
+    bundle = root / "tiny.lsb"
+    rc = main(["bake", str(scene), "-o", str(bundle), "--uv", "8", "--st", "32"])
+    assert rc == 0 and (bundle / "manifest.json").is_file()
+    return scene, bundle
+
+
+def test_bake_render_round_trip(tiny_bundle, tmp_path: Path) -> None:
+    """bake -> render --bundle (light field) and render --renderer truth, 64x48 float images:
+    FLIP <= 0.08 between the two; the PNG output is written too."""
+    from lightslab.viewer.metrics import compare
+
+    scene, bundle = tiny_bundle
+    lf, exact, png = tmp_path / "lf.npy", tmp_path / "exact.npy", tmp_path / "lf.png"
+    assert main(["render", str(scene), "-o", str(lf), "--bundle", str(bundle), "--size", "64x48"]) == 0
+    assert main(["render", str(scene), "-o", str(exact), "--renderer", "truth", "--size", "64x48"]) == 0
+    assert main(["render", str(scene), "-o", str(png), "--bundle", str(bundle), "--size", "64x48"]) == 0
+    a, b = np.load(exact), np.load(lf)
+    m = compare(a, b)
+    print(f"round trip: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}; PNG {png.stat().st_size} bytes")
+    assert a.shape == b.shape == (48, 64, 3) and np.isfinite(b).all()
+    assert m["flip"] <= 0.08
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_bake_unknown_objects_exit_status_2(tiny_bundle, tmp_path: Path, capsys) -> None:
+    """--objects naming an object the scene lacks: status 2 naming it (and the scene), no bundle."""
+    scene, _ = tiny_bundle
+    out = tmp_path / "new.lsb"
+    rc = main(["bake", str(scene), "-o", str(out), "--objects", "ball,ghost"])
+    err = capsys.readouterr().err
+    print(f"exit {rc}: {err.strip()}")
+    assert rc == 2 and "ghost" in err and str(scene) in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_render_with_a_bundle_of_another_scene(tiny_bundle, tmp_path: Path, capsys) -> None:
+    """A scene whose object the bundle does not hold, and one whose object was baked from
+    another mesh: status 2 naming the object, no image."""
+    _, bundle = tiny_bundle
+    for label, change in (("renamed", ("name", "globe")), ("other mesh", ("albedo", [0.1, 0.9, 0.1]))):
+        d = copy.deepcopy(TINY)
+        d["objects"][1][change[0]] = change[1]
+        scene = tmp_path / f"{label.replace(' ', '_')}.toml"
+        scene.write_text(dump(d))
+        out = tmp_path / f"{label.replace(' ', '_')}.png"
+        rc = main(["render", str(scene), "-o", str(out), "--bundle", str(bundle), "--size", SIZE])
+        err = capsys.readouterr().err
+        print(f"{label}: exit {rc}: {err.strip()}")
+        assert rc == 2 and ("globe" in err or "ball" in err) and str(bundle) in err
+        assert "Traceback" not in err and not out.exists()
