@@ -337,8 +337,7 @@ def _write_in_place(path: Path, prepared: list[_Prepared], replace_objects: bool
             kept = parse_manifest(path, read_manifest_bytes(path))["objects"]
     elif any(p for p in path.iterdir() if not p.name.startswith(".")):
         raise BundleError(
-            f"{path}: exists and is not a lightslab bundle (no {MANIFEST}); "
-            "refusing to write into it"
+            f"{path}: exists and is not a lightslab bundle (no {MANIFEST}); refusing to write into it"
         )
     (path / OBJECTS_DIR).mkdir(exist_ok=True)
     new = {p.name: p.entry for p in prepared}
@@ -455,8 +454,7 @@ def _load_object(path: Path, e: dict, verify: bool):
         if size != want:
             what = "is truncated" if size < want else "is longer than written"
             raise BundleError(
-                f"{where}: {rel} {what}: {size} bytes, the manifest says {want}: "
-                + rebake_hint(name)
+                f"{where}: {rel} {what}: {size} bytes, the manifest says {want}: " + rebake_hint(name)
             )
         mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
     comps = e["components"]
@@ -487,9 +485,7 @@ def _load_object(path: Path, e: dict, verify: bool):
     if "vq" in e:
         return vq.fields_from_components(e, arrays, where), arrays
     slabs = {
-        SLAB_NAMES.index(s): SlabFields(
-            SLAB_NAMES.index(s), arrays[(s, "ambient")], arrays[(s, "geometry")]
-        )
+        SLAB_NAMES.index(s): SlabFields(SLAB_NAMES.index(s), arrays[(s, "ambient")], arrays[(s, "geometry")])
         for s in e["slabs"]
     }
     fields = ObjectFields(
@@ -564,9 +560,7 @@ def read_bundle(
 # --------------------------------------------------------------------------- checks
 
 
-def check_bundle_against_scene(
-    bundle: Bundle, scene: Scene, meshes: Mapping[str, str]
-) -> list[str]:
+def check_bundle_against_scene(bundle: Bundle, scene: Scene, meshes: Mapping[str, str]) -> list[str]:
     """Refuse a bundle that does not fit the scene (SCENE.md §3); returns harmless notes.
 
     ``meshes``: scene object name -> ObjectMesh.content_hash of the mesh the scene names now.
@@ -586,9 +580,7 @@ def check_bundle_against_scene(
                 f"lightslab bake --objects {o.name}"
             )
         elif e["mesh_hash"] != meshes[o.name]:
-            problems.append(
-                f"object '{o.name}' was baked from another mesh or albedo: {rebake_hint(o.name)}"
-            )
+            problems.append(f"object '{o.name}' was baked from another mesh or albedo: {rebake_hint(o.name)}")
         else:
             missing = [s for s in o.bake.slabs if s not in e["slabs"]]
             if missing:
@@ -596,9 +588,7 @@ def check_bundle_against_scene(
     if problems:
         raise BundleError(f"{bundle.path}: " + "; ".join(problems))
     scene_names = {o.name for o in scene.objects}
-    notes += [
-        f"object '{n}' of the bundle is not in the scene" for n in by_name if n not in scene_names
-    ]
+    notes += [f"object '{n}' of the bundle is not in the scene" for n in by_name if n not in scene_names]
     return notes
 
 

@@ -33,11 +33,16 @@ MAGIC = b"LSLABOBJ"
 ENCODINGS = ("raw", "zstd")
 SLAB_COMPONENTS = {"ambient": np.dtype(np.uint8), "geometry": np.dtype("<u2")}
 """The components every baked slab has (layout in .notes/SLAB.md)."""
-VQ_SLAB_COMPONENTS = {"vq_geometry_index": np.dtype("<u2"), "vq_ambient_index": np.dtype("<u2")}
-"""What every slab of a vector-quantised object has instead (``bake/vq.py``): (NBU, NBV, NBS,
-NBT) index planes, and ``vq_depth_offset`` uint8 (n,): one offset per non-empty block."""
-VQ_OBJECT_COMPONENTS = {"vq_geometry_codebook": np.dtype(np.uint8), "vq_ambient_codebook": np.dtype(np.uint8)}
-"""Per-object components (slab null) of a vector-quantised object, (4, K, BU, BV, BS+1, BT+1)."""
+VQ_COMPONENTS = {
+    "vq_geometry_codebook": np.dtype(np.uint8),
+    "vq_ambient_codebook": np.dtype(np.uint8),
+    "vq_geometry_index": np.dtype("<u2"),
+    "vq_ambient_index": np.dtype("<u2"),
+    "vq_depth_offset": np.dtype(np.uint8),
+}
+"""What a vector-quantised object has instead of slab fields (``bake/vq.py``), all per object
+(slab null): codebooks (4, K, BU, BV, BS+1, BT+1), index planes (n_slabs, NBU, NBV, NBS, NBT),
+depth offsets (n,): one per non-empty block."""
 
 # Little-endian plain numbers only: np.frombuffer of a manifest-chosen dtype must stay harmless.
 DTYPES = frozenset({"|u1", "|i1", "<u2", "<i2", "<u4", "<i4", "<u8", "<i8", "<f2", "<f4", "<f8"})
@@ -197,7 +202,9 @@ def _check_vq(e: dict, comps: list, slabs: list[str], uv: int, st: int, where: s
     vq = _need(e, "vq", dict, where)
     w = f"{where}.vq"
     block = _need(vq, "block", list, w)
-    if len(block) != 4 or not all(isinstance(b, int) and not isinstance(b, bool) and 1 <= b <= 8 for b in block):
+    if len(block) != 4 or not all(
+        isinstance(b, int) and not isinstance(b, bool) and 1 <= b <= 8 for b in block
+    ):
         raise _Bad(f"{w}.block: expected 4 integers 1..8, got {block!r}")
     if _int(vq, "depth_bits", w, 1) != 8:
         raise _Bad(f"{w}.depth_bits: {vq['depth_bits']}, this lightslab decodes 8")
@@ -216,22 +223,25 @@ def _check_vq(e: dict, comps: list, slabs: list[str], uv: int, st: int, where: s
             raise _Bad(f"{where}: {'slab ' + slab if slab else 'object'} has no {name} component")
         return c
 
-    for name, dtype in VQ_OBJECT_COMPONENTS.items():
+    shapes = {
+        "vq_geometry_codebook": [4, counts["vq_geometry_codebook"], bu, bv, bs + 1, bt + 1],
+        "vq_ambient_codebook": [4, counts["vq_ambient_codebook"], bu, bv, bs + 1, bt + 1],
+        "vq_geometry_index": [len(slabs), *grid],
+        "vq_ambient_index": [len(slabs), *grid],
+    }
+    for name, dtype in VQ_COMPONENTS.items():
         c = find(None, name)
-        want = [4, counts[name], bu, bv, bs + 1, bt + 1]
-        if c["shape"] != want or c["dtype"] != dtype.str:
-            raise _Bad(f"{where}: {name} is {c['dtype']} {c['shape']}, expected {dtype.str} {want}")
-    for s in slabs:
-        for name, dtype in VQ_SLAB_COMPONENTS.items():
-            c = find(s, name)
-            if c["shape"] != grid or c["dtype"] != dtype.str:
-                raise _Bad(
-                    f"{where}: slab {s} {name} is {c['dtype']} {c['shape']}, inconsistent with "
-                    f"uv={uv}, st={st}, block {block} (expected {dtype.str} {grid})"
-                )
-        c = find(s, "vq_depth_offset")
-        if c["dtype"] != "|u1" or len(c["shape"]) != 1 or c["shape"][0] > math.prod(grid):
-            raise _Bad(f"{where}: slab {s} vq_depth_offset is {c['dtype']} {c['shape']}, expected |u1 [n <= {math.prod(grid)}]")
+        want = shapes.get(name)
+        ok = c["dtype"] == dtype.str and (
+            c["shape"] == want
+            if want
+            else len(c["shape"]) == 1 and c["shape"][0] <= len(slabs) * math.prod(grid)
+        )
+        if not ok:
+            raise _Bad(
+                f"{where}: {name} is {c['dtype']} {c['shape']}, inconsistent with {len(slabs)} slabs, "
+                f"uv={uv}, st={st}, block {block} (expected {dtype.str} {want or '[n]'})"
+            )
 
 
 def parse_manifest(path: Path, data: bytes) -> dict:
@@ -239,9 +249,7 @@ def parse_manifest(path: Path, data: bytes) -> dict:
     try:
         m = json.loads(data.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise BundleError(
-            f"{path}: {MANIFEST} is not valid JSON ({exc}): the bundle is corrupt"
-        ) from None
+        raise BundleError(f"{path}: {MANIFEST} is not valid JSON ({exc}): the bundle is corrupt") from None
     if not isinstance(m, dict) or m.get("format") != FORMAT_NAME:
         fmt = m.get("format") if isinstance(m, dict) else None
         raise BundleError(

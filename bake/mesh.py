@@ -109,27 +109,19 @@ def primitive_mesh(prim: Primitive) -> tuple[np.ndarray, np.ndarray, np.ndarray]
         return _flat(trimesh.creation.box(extents=[float(x) for x in p["extents"]]))
     if t == "plane":
         size = p["size"]
-        sx, sz = (
-            (float(size), float(size)) if np.isscalar(size) else (float(size[0]), float(size[1]))
-        )
+        sx, sz = (float(size), float(size)) if np.isscalar(size) else (float(size[0]), float(size[1]))
         v = np.array([[-sx, 0, -sz], [sx, 0, -sz], [sx, 0, sz], [-sx, 0, sz]]) / 2
         f = np.array([[0, 2, 1], [0, 3, 2]])
         return v, np.tile([0.0, 1.0, 0.0], (4, 1)), f
     if t == "sphere":
-        m = trimesh.creation.icosphere(
-            subdivisions=int(p.get("subdivisions", 3)), radius=float(p["radius"])
-        )
+        m = trimesh.creation.icosphere(subdivisions=int(p.get("subdivisions", 3)), radius=float(p["radius"]))
         return m.vertices, m.vertices / float(p["radius"]), m.faces
     if t == "capsule":
-        m = trimesh.creation.capsule(
-            height=float(p["height"]), radius=float(p["radius"]), count=[32, 32]
-        )
+        m = trimesh.creation.capsule(height=float(p["height"]), radius=float(p["radius"]), count=[32, 32])
         m.apply_transform(_Y_UP)
         return m.vertices, m.vertex_normals, m.faces
     if t == "cylinder":
-        m = trimesh.creation.cylinder(
-            radius=float(p["radius"]), height=float(p["height"]), sections=48
-        )
+        m = trimesh.creation.cylinder(radius=float(p["radius"]), height=float(p["height"]), sections=48)
         m.apply_transform(_Y_UP)
         m = trimesh.graph.smooth_shade(m, angle=np.radians(30))
         return m.vertices, m.vertex_normals, m.faces
@@ -154,9 +146,7 @@ def _image_to_texture(img) -> np.ndarray | None:
     return np.ascontiguousarray(srgb_to_linear(a)[::-1])
 
 
-def _part_from_trimesh(
-    m: trimesh.Trimesh, transform: np.ndarray, albedo, where: str
-) -> MeshPart | None:
+def _part_from_trimesh(m: trimesh.Trimesh, transform: np.ndarray, albedo, where: str) -> MeshPart | None:
     if len(m.faces) == 0:
         return None
     v = np.asarray(m.vertices, dtype=np.float64)
@@ -216,9 +206,7 @@ def _finish(v, normals, uvs, colors, faces, texture, albedo) -> MeshPart:
         positions=np.ascontiguousarray(v, dtype=np.float32),
         normals=_unit(np.asarray(normals, dtype=np.float64)),
         uvs=None if uvs is None else np.ascontiguousarray(uvs, dtype=np.float32),
-        colors=np.ascontiguousarray(
-            colors * np.asarray(albedo, dtype=np.float32), dtype=np.float32
-        ),
+        colors=np.ascontiguousarray(colors * np.asarray(albedo, dtype=np.float32), dtype=np.float32),
         faces=np.ascontiguousarray(faces, dtype=np.uint32),
         texture=texture,
     )

@@ -142,7 +142,9 @@ class _Checker:
         if v <= 0:
             raise self.fail(key, f"expected a number > 0, got {v}")
         if v < MIN_POSITIVE:
-            raise self.fail(key, f"expected a number >= {MIN_POSITIVE:g} (smaller sizes underflow), got {v:g}")
+            raise self.fail(
+                key, f"expected a number >= {MIN_POSITIVE:g} (smaller sizes underflow), got {v:g}"
+            )
         return v
 
     def non_negative(self, value: Any, key: str) -> float:
@@ -177,7 +179,9 @@ class _Checker:
             if not math.isfinite(c):
                 raise self.fail(f"{key}[{i}]", f"expected a finite number, got {c}")
             if abs(c) > MAX_MAGNITUDE:
-                raise self.fail(f"{key}[{i}]", f"expected a number of magnitude at most {MAX_MAGNITUDE:g}, got {c:g}")
+                raise self.fail(
+                    f"{key}[{i}]", f"expected a number of magnitude at most {MAX_MAGNITUDE:g}, got {c:g}"
+                )
             out.append(c)
         return tuple(out)
 

@@ -1,60 +1,61 @@
 """Vector quantisation of the light fields (ALGORITHM.md §6, the paper's §3.4).
 
 What is quantised: what the renderer reads. The GPU layout of ``viewer/field_atlas.py`` has
-eight channels per ray; the light-field shader reads seven of them and the eighth follows
-from the others:
+eight channels per ray; the light-field shader reads seven and the eighth follows from them:
 
-- geometry (premultiplied by coverage c): depth, coverage, octahedral normal (2, in the slab
-  frame with the pole at -A);
-- ambient: sRGB albedo (dilated into misses so that bilinear lookups near silhouettes do not
-  pull in black);
+- geometry, premultiplied by coverage c: depth, coverage, octahedral normal (2 components, in
+  the slab frame with the pole at -A, as the atlas uploads it);
+- ambient: sRGB albedo (dilated into misses, so bilinear lookups at silhouettes stay clean);
 - the diffuse field D·c is *not* stored: in this project D = max(0, -n·d) exactly (k_d/k_a = 1,
-  SLAB.md), so the decoder recomputes it from the decoded normal and the slope of the
-  camera-plane sample. One dimension less to quantise, and the default renderer path (normal
-  field) never pays for it.
+  SLAB.md), so the decoder computes it from the decoded normal and the camera sample's slope.
+  One dimension less to quantise, and the default path (normal field) never pays for it.
 
-Blocks. Rays are grouped in blocks of ``block = (BU, BV, BS, BT)`` samples over (u, v, s, t)
-(default 2×2×2×2 as in the paper). A GPU lookup is a hardware-bilinear fetch in (s, t) at one
-camera-plane sample, and its 2×2 texel footprint straddles two or four blocks half of the
-time; so each codeword holds (BS+1)×(BT+1) texels per camera-plane sample: its block plus the
-first column and row of the next block. Every bilinear footprint of the block's range then
-lies inside one codeword: the shader decodes with one index fetch and one hardware-bilinear
-codebook fetch, with exactly the filtering of the uncompressed fields (the texels shared by
-two codewords differ only by the quantisation error). Texel weights in training follow how
-often a lookup uses each texel (½ at the overlap edges).
+Blocks. Rays are grouped in blocks of ``block = (BU, BV, BS, BT)`` samples over (u, v, s, t).
+A GPU lookup is a hardware-bilinear fetch in (s, t) at one camera-plane sample whose 2×2
+footprint straddles two or four blocks at block edges; so each codeword holds (BS+1)×(BT+1)
+texels per camera-plane sample, its block plus the first column and row of the next one. Every
+footprint in the block's range then lies inside one codeword: the shader decodes with one index
+fetch and one bilinear codebook fetch, filtering exactly like the uncompressed atlas (the
+overlap texels are a second approximation of the next block's first texels; the two differ by
+the quantisation error, a faint seam every BS texels). Training weighs each texel by how often
+lookups use it (½ at the overlap edges). The default block is 1×1×4×4, not the paper's
+2×2×2×2: at the same index rate (16 rays per index) and the same codebook bytes it gave 25-30 %
+less error on the bunny and the duck (a 5×5 patch overlaps by 1.56×, a 2×2×3×3 one by 2.25×, and
+neighbouring camera samples see a surface shifted by about two texels, which a codebook can
+only learn as separate codewords).
 
 Two codebooks per object (product VQ), one index each: geometry and ambient are nearly
-independent (texture against shape), so a joint codebook would have to hold their product.
-The depth of a block is split into a per-block offset ``d0`` (8 bits, stored with the
-indices) and the residual in the codeword, measured in focal-plane texels of the sample's own
-(tight) window and clipped to ±``DEPTH_RANGE_TEXELS``: codewords describe shapes, not
-positions, and the same shape at another depth, slab or object scale is the same codeword.
-Geometry codewords are 8-bit, premultiplied by coverage and centred:
-(½ + ½·c·r, c, ½ + ½·c·ox, ½ + ½·c·oy) with r = (z - d0) / (R τ) the residual in units of R
-texels τ. The offset ½ is added after premultiplying, so it commutes with bilinear filtering
-(weights sum to one): dividing the filtered (2q - 1) by the filtered c averages hit samples
-only, as in the uncompressed layout, and a small coverage error scales the centred residual
-and normal code (near zero for surfaces facing the bake rays) instead of turning into a depth
-or normal error. 8-bit texels are what llvmpipe filters fastest (RGBA16 costs about three
-times as much per bilinear fetch). Ambient codewords are sRGB 8-bit.
+independent (texture against shape), a joint codebook would need their product. The depth of a
+block is split into an offset ``d0`` (8 bits beside the indices, in units of
+``DEPTH_UNIT_TEXELS`` texels) and a residual in the codeword in texels of the sample's own tight
+window, clipped to ±``DEPTH_RANGE_TEXELS``: codewords describe shapes, not positions, so one
+shape at another depth, slab or object scale is the same codeword. Geometry codewords are
+8-bit, premultiplied and centred: 128 + 127·(c·r, ·, c·ox, c·oy) and 255·c, r the residual in
+units of R texels. The centring is affine and so commutes with bilinear filtering: dividing the
+filtered values by the filtered c averages hit samples only, as in the uncompressed layout, and
+a small coverage error scales the (small) centred residual and normal instead of turning into a
+depth or normal error. 8-bit texels are also what llvmpipe filters fastest (an RGBA16 bilinear
+fetch costs about three times as much). Ambient codewords are sRGB 8-bit.
 
-Weights ("components scaled so that errors weigh what they cost in the image"): the depth
-residual is measured in focal-plane texels (shadow tests compare depths with a bias of about
-one texel), the normal code in octahedral units (1° ≈ 0.011, a
-shading error of about 1.7 % of the light), coverage in its own units. Blocks whose rays all
-miss are not trained on and cost one shared, reserved code (0, all zeros).
+Weights ("errors weigh what they cost in the image"): depth residual in focal-plane texels (the
+shadow tests compare depths with a bias of about a texel), normal code in octahedral units
+(1° ≈ 0.011: about 1.7 % of the light), coverage in its own units; ``VQSettings`` has the
+values, chosen on the demo scene's images. Blocks whose rays all miss are not trained on and
+cost one shared code (0, all zeros): more than half of all blocks.
 
-Training: faiss k-means on a sample of the object's non-empty blocks, then every block is
-assigned, the centroids are refined once on all assigned blocks (one Lloyd step on the full
-data) and the blocks are assigned again. Codebook size adapts to the object: at most
-``codewords`` (the paper's 16,384), at least ``MIN_CODEWORDS``, and one codeword per
-``blocks_per_codeword`` non-empty blocks; a small object does not carry a codebook as large
-as its own fields.
+Training: faiss k-means on a sample of the object's non-empty blocks, then ``refine`` Lloyd
+steps on all of them, against the 8-bit codewords the GPU holds. Codebook size adapts to the
+object: one codeword per ``blocks_per_codeword`` non-empty blocks, times the object's
+difficulty (the distortion of a small probe codebook relative to ``reference_distortion``), at
+most ``codewords`` (the paper's 16,384 = a 14-bit index) and at least ``MIN_CODEWORDS``; the
+ambient codebook gets the 10 bits left in the 32-bit block word. Codewords are sorted along
+their first principal component (similar codewords side by side compress better on disk).
 
-On disk (``bundle_components``): per slab the geometry index (uint16), ambient index (uint16)
-and depth offset (uint8) planes, the offset delta-coded along t, all zstd-compressed; per
-object the two codebooks, zstd-compressed. The GPU layout packs the three planes into one
-32-bit word per block (``viewer/vq_atlas.py``).
+On disk (``bundle_components``), all per object and zstd-compressed: the codebooks
+channel-planar, the index planes of all slabs in one frame each (an object's slabs look alike:
+a third smaller than a frame per slab), the depth offsets of non-empty blocks as residuals of a
+median predictor. The GPU layout packs index planes and offsets into one 32-bit word per block
+(``viewer/vq_atlas.py``); the shader is ``shaders/lf_vq.glsl``.
 """
 
 from __future__ import annotations
@@ -122,7 +123,7 @@ C_GEOMETRY_BOOK = "vq_geometry_codebook"
 C_AMBIENT_BOOK = "vq_ambient_codebook"
 ZSTD_LEVEL = 19
 """zstd level of the VQ components (a few megabytes: the strongest levels take seconds)."""
-SLAB_VQ_COMPONENTS = (C_GEOMETRY_INDEX, C_AMBIENT_INDEX, C_DEPTH_OFFSET)
+SLAB_VQ_COMPONENTS = (C_GEOMETRY_INDEX, C_AMBIENT_INDEX, C_DEPTH_OFFSET)  # per object, all slabs stacked
 OBJECT_VQ_COMPONENTS = (C_GEOMETRY_BOOK, C_AMBIENT_BOOK)
 
 
@@ -138,7 +139,7 @@ class VQSettings:
     """Block shape (BU, BV, BS, BT) in camera-plane and focal-plane samples."""
     blocks_per_codeword: float = 24.0
     """Geometry codebook size = non-empty blocks / this × the object's difficulty (below)."""
-    reference_distortion: float = 2.3
+    reference_distortion: float = 3.0
     """Difficulty: the object's distortion with a small probe codebook divided by this (0: off,
     every object gets blocks / blocks_per_codeword). Complex objects get more codewords than
     flat ones with as many blocks."""
@@ -150,12 +151,16 @@ class VQSettings:
     sample: int = 64_000
     """Non-empty blocks k-means trains on (a random sample when the object has more)."""
     iterations: int = 8
-    """k-means iterations on the sample (then one refinement on all blocks)."""
+    """k-means iterations on the sample."""
+    refine: int = 2
+    """Lloyd steps on all blocks after training on the sample (assign, move to the mean)."""
+    consistent_seams: bool = True
+    """Overlap texels continue the neighbours' decoded values (``_consistent_seams``)."""
     seed: int = 1234
     depth_weight: float = 0.5
     """Weight of one focal-plane texel of depth error."""
     coverage_weight: float = 1.0
-    normal_weight: float = 2.0
+    normal_weight: float = 3.0
     """Weight of one octahedral unit of normal-code error (1° ≈ 0.011 units)."""
 
     def __post_init__(self) -> None:
@@ -402,9 +407,8 @@ def _kmeans(
 
     faiss k-means on a sample (at most ``settings.sample`` rows), then every row is assigned to
     the nearest *stored* codeword (``store`` maps float centroids to what the GPU holds and
-    back), and the codewords are moved to the mean of the rows they won and stored again (one
-    Lloyd step on all the data; the assignment is kept, as a second full pass would cost as
-    much as training and gain little).
+    back), and the codewords are moved to the mean of the rows they won and stored again
+    (``settings.refine`` Lloyd steps on all the data; the last assignment is kept).
     """
     import faiss
 
@@ -425,13 +429,14 @@ def _kmeans(
         )
         km.train(np.ascontiguousarray(sample, dtype=np.float32))
         cent = km.centroids.copy()
-    stored, back = store(cent)
-    assign = _assign(back, x)
-    sums = np.zeros(cent.shape, dtype=np.float64)
-    np.add.at(sums, assign, x)
-    counts = np.bincount(assign, minlength=len(cent))
-    used = counts > 0
-    cent[used] = (sums[used] / counts[used, None]).astype(np.float32)
+    for _ in range(max(1, settings.refine)):
+        stored, back = store(cent)
+        assign = _assign(back, x)
+        sums = np.zeros(cent.shape, dtype=np.float64)
+        np.add.at(sums, assign, x)
+        counts = np.bincount(assign, minlength=len(cent))
+        used = counts > 0
+        cent[used] = (sums[used] / counts[used, None]).astype(np.float32)
     stored, _ = store(cent)
     remap = np.cumsum(used) - 1  # drop codewords that won nothing
     return stored[used], remap[assign]
@@ -484,7 +489,9 @@ def _difficulty(x: np.ndarray, settings: VQSettings, rng: np.random.Generator) -
     if settings.reference_distortion <= 0 or len(x) <= 4 * PROBE_CODEWORDS:
         return 1.0
     sample = x[rng.choice(len(x), min(len(x), 16 * PROBE_CODEWORDS * 4), replace=False)]
-    km = faiss.Kmeans(x.shape[1], PROBE_CODEWORDS, niter=6, seed=settings.seed, verbose=False)
+    km = faiss.Kmeans(
+        x.shape[1], PROBE_CODEWORDS, niter=6, seed=settings.seed, min_points_per_centroid=1, verbose=False
+    )
     km.train(np.ascontiguousarray(sample))
     dist, _ = km.index.search(np.ascontiguousarray(sample), 1)
     return float(np.mean(dist)) / settings.reference_distortion
@@ -495,6 +502,61 @@ def ambient_cap(settings: VQSettings) -> int:
     d0 (the empty codeword 0 comes on top)."""
     geo_bits = max(1, math.ceil(math.log2(settings.codewords)))
     return int(min(settings.ambient_codewords, 1 << (INDEX_BITS - DEPTH_BITS - geo_bits)) - 1)
+
+
+def _consistent_seams(
+    f: ObjectFields,
+    blocks: list[_SlabBlocks],
+    gbook: np.ndarray,
+    gidx: np.ndarray,
+    block: tuple[int, int, int, int],
+) -> np.ndarray:
+    """Overlap texels that continue the neighbours' decoded fields.
+
+    A codeword's last column and row (and corner) are what lookups between its block and the
+    next one interpolate towards. Trained, they approximate the true first texels of the next
+    blocks; but the next block shows *its* codeword's approximation, and the two differ by the
+    quantisation error: a seam every BS texels. Here each overlap texel becomes the mean, over
+    the blocks using the codeword, of the next block's decoded first texel (re-expressed
+    relative to this block's depth offset), so the shader's interpolation runs into what the
+    neighbour will show. Blocks at a tile's edge keep their trained values.
+    """
+    bu, bv, bs, bt = block
+    v = _geometry_from_u8(gbook).astype(np.float64)  # (K, BU, BV, BS+1, BT+1, 4)
+    sums = np.zeros_like(v)
+    counts = np.zeros(v.shape[:-1], dtype=np.float64)
+    at = 0
+    for b in blocks:
+        nu, nv, ns, nt = b.grid
+        g = np.zeros(len(b.nonempty), dtype=np.int64)
+        m = int(b.nonempty.sum())
+        g[b.nonempty] = gidx[at : at + m]
+        at += m
+        g = g.reshape(b.grid)
+        unit = depth_units(f, b.slab, block)  # (nu, nv, ns, nt)
+        tau = tile_texels(f, b.slab)  # (U, V), per camera-plane sample
+        tau = np.pad(tau, [(0, nu * bu - f.uv), (0, nv * bv - f.uv)], mode="edge")
+        tau = tau.reshape(nu, bu, nv, bv).transpose(0, 2, 1, 3)[:, :, None, None]  # (nu, nv, 1, 1, bu, bv)
+        d0 = b.d0q.reshape(b.grid).astype(np.float64)
+        own = v[g]  # (nu, nv, ns, nt, BU, BV, BS+1, BT+1, 4)
+        for ds, dt, sl_s, sl_t in ((1, 0, bs, slice(0, bt)), (0, 1, slice(0, bs), bt), (1, 1, bs, bt)):
+            src = own[:, :, ds:, dt:]  # the neighbour blocks
+            dst_g = g[:, :, : ns - ds, : nt - dt]
+            nb = src[..., 0 if ds else slice(0, bs), 0 if dt else slice(0, bt), :].copy()
+            shift = (d0[:, :, ds:, dt:] - d0[:, :, : ns - ds, : nt - dt]) * unit[:, :, : ns - ds, : nt - dt]
+            shift = shift[..., None, None] / (DEPTH_RANGE_TEXELS * tau)  # residual units of this block
+            extra = (nb.ndim - 1 - shift.ndim) * (None,)
+            nb[..., 0] = np.clip(nb[..., 0] + nb[..., 1] * shift[(...,) + extra], -1.0, 1.0)
+            keep = dst_g > 0
+            idx = dst_g[keep]
+            tgt = nb[keep]
+            np.add.at(sums, (idx, slice(None), slice(None), sl_s, sl_t), tgt)
+            np.add.at(counts, (idx, slice(None), slice(None), sl_s, sl_t), 1.0)
+    has = counts > 0
+    v[has] = sums[has] / counts[has][:, None]
+    out = _geometry_to_u8(v.astype(np.float32))
+    out[0] = gbook[0]
+    return out
 
 
 def compress_object(f: ObjectFields, settings: VQSettings | None = None) -> CompressedFields:
@@ -554,6 +616,8 @@ def compress_object(f: ObjectFields, settings: VQSettings | None = None) -> Comp
         full[..., :3] = arg
         ambook = np.concatenate([ambook, full])
 
+    if n and settings.consistent_seams:
+        gbook = _consistent_seams(f, blocks, gbook, gidx, block)
     gbook, gidx = _reorder(gbook, gidx)
     ambook, aidx = _reorder(ambook, aidx)
     books = VQCodebooks(block=block, geometry=gbook, ambient=ambook)
@@ -603,7 +667,9 @@ def compress_fields(
     compressed once and share the result. Already compressed objects pass through.
     """
     if settings is None:
-        settings = VQSettings(codewords=codewords, block=DEFAULT_BLOCK if block is None else parse_block(block))
+        settings = VQSettings(
+            codewords=codewords, block=DEFAULT_BLOCK if block is None else parse_block(block)
+        )
     done: dict[tuple, CompressedFields] = {}
     out: dict[str, CompressedFields] = {}
     for name, f in fields.items():
@@ -714,13 +780,15 @@ def decode_coverage(f: CompressedFields, vs: VQSlab) -> np.ndarray:
 
 
 def gpu_bytes(f: CompressedFields) -> int:
-    """GPU texture bytes of one object in ``viewer/vq_atlas.py``'s layout: a 32-bit index per
-    block, RGBA16 snorm geometry and RGBA8 ambient codeword texels (packing slack excluded)."""
+    """GPU texture bytes of one object in ``viewer/vq_atlas.py``'s layout (packing slack
+    excluded): a 32-bit word per block, RGBA8 geometry and ambient codeword texels, an R8 union
+    tile (N_st²) per slab."""
     assert f.codebooks is not None
     bu, bv, bs, bt = f.codebooks.block
     index = sum(int(np.prod(s.geometry_index.shape)) * 4 for s in f.slabs.values())
     texels = bu * (bs + 1) * bv * (bt + 1)
-    return index + texels * 4 * (len(f.codebooks.geometry) + len(f.codebooks.ambient))
+    unions = len(f.slabs) * f.st * f.st
+    return index + unions + texels * 4 * (len(f.codebooks.geometry) + len(f.codebooks.ambient))
 
 
 # --------------------------------------------------------------------------- bundle
@@ -740,42 +808,66 @@ def vq_manifest_entry(f: CompressedFields) -> dict:
     }
 
 
+def _median_prediction(d0: np.ndarray) -> np.ndarray:
+    """LOCO-I median predictor of each offset from its decoded neighbours in (s, t) (left,
+    above, above-left; 0 outside), over the last two axes, all other axes at once."""
+    a = np.zeros_like(d0)
+    b = np.zeros_like(d0)
+    c = np.zeros_like(d0)
+    a[..., :, 1:] = d0[..., :, :-1]
+    b[..., 1:, :] = d0[..., :-1, :]
+    c[..., 1:, 1:] = d0[..., :-1, :-1]
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    return np.where(c >= hi, lo, np.where(c <= lo, hi, a + b - c))
+
+
 def _pack_offsets(d0: np.ndarray, gidx: np.ndarray) -> np.ndarray:
-    """Depth offsets of the non-empty blocks only (empty ones are 0), in C order, delta-coded
-    (mod 256): neighbouring blocks of a smooth surface become runs of small steps."""
-    v = d0[gidx > 0].astype(np.uint8)
-    out = v.copy()
-    out[1:] = v[1:] - v[:-1]  # uint8 arithmetic wraps
-    return out
+    """Depth offsets as residuals (mod 256) of ``_median_prediction``, kept for the non-empty
+    blocks only (the empty ones are 0): a smooth surface's offsets become small numbers."""
+    d = d0.astype(np.int16)
+    return (d - _median_prediction(d))[gidx > 0].astype(np.uint8)
 
 
 def _unpack_offsets(packed: np.ndarray, gidx: np.ndarray) -> np.ndarray:
-    d0 = np.zeros(gidx.shape, dtype=np.uint8)
-    d0[gidx > 0] = np.cumsum(packed, dtype=np.uint8)
-    return d0
+    """Inverse of ``_pack_offsets``: one anti-diagonal of (s, t) at a time, every other axis
+    at once (a prediction uses only decoded neighbours)."""
+    full = gidx > 0
+    res = np.zeros(gidx.shape, dtype=np.int16)
+    res[full] = packed
+    d0 = np.zeros(gidx.shape, dtype=np.int16)
+    ns, nt = gidx.shape[-2:]
+    for i in range(ns):
+        for j in range(nt):
+            a = d0[..., i, j - 1] if j else 0
+            b = d0[..., i - 1, j] if i else 0
+            c = d0[..., i - 1, j - 1] if i and j else 0
+            lo, hi = np.minimum(a, b), np.maximum(a, b)
+            pred = np.where(c >= hi, lo, np.where(c <= lo, hi, a + b - c))
+            d0[..., i, j] = np.where(full[..., i, j], (pred + res[..., i, j]) % 256, 0)
+    return d0.astype(np.uint8)
 
 
 def bundle_components(f: CompressedFields) -> list:
-    """The bundle components of one compressed object, all zstd: codebooks channel-planar
-    (4, K, BU, BV, BS+1, BT+1) (each channel's bytes together compress about 10 % better),
-    per slab the two index planes and the packed depth offsets (``_pack_offsets``)."""
+    """The bundle components of one compressed object, all zstd, all per object (slab null):
+    the codebooks channel-planar (4, K, BU, BV, BS+1, BT+1), the index planes of every slab
+    stacked (n_slabs, NBU, NBV, NBS, NBT) in slab order, the depth offsets of the non-empty
+    blocks (``_pack_offsets``). One zstd frame for an object's six slabs compresses a third
+    better than six: the slabs of one object look alike."""
     from .bundle import Component
 
     assert f.codebooks is not None
     z = {"encoding": "zstd", "level": ZSTD_LEVEL}
-    comps = [
+    slabs = [f.slabs[k] for k in sorted(f.slabs)]
+    g = np.stack([np.asarray(s.geometry_index, dtype=np.uint16) for s in slabs])
+    a = np.stack([np.asarray(s.ambient_index, dtype=np.uint16) for s in slabs])
+    d = np.stack([np.asarray(s.depth_offset, dtype=np.uint8) for s in slabs])
+    return [
         Component(C_GEOMETRY_BOOK, np.moveaxis(f.codebooks.geometry, -1, 0), None, **z),
         Component(C_AMBIENT_BOOK, np.moveaxis(f.codebooks.ambient, -1, 0), None, **z),
+        Component(C_GEOMETRY_INDEX, g, None, **z),
+        Component(C_AMBIENT_INDEX, a, None, **z),
+        Component(C_DEPTH_OFFSET, _pack_offsets(d, g), None, **z),
     ]
-    for k in sorted(f.slabs):
-        s = f.slabs[k]
-        g = np.asarray(s.geometry_index, dtype=np.uint16)
-        comps += [
-            Component(C_GEOMETRY_INDEX, g, k, **z),
-            Component(C_AMBIENT_INDEX, np.asarray(s.ambient_index, dtype=np.uint16), k, **z),
-            Component(C_DEPTH_OFFSET, _pack_offsets(np.asarray(s.depth_offset), g), k, **z),
-        ]
-    return comps
 
 
 def _hint(entry: dict) -> str:
@@ -824,33 +916,30 @@ def fields_from_components(
         bake_seconds=float(entry["bake_seconds"]),
         codebooks=VQCodebooks(block, gbook, abook, float(vq.get("train_seconds", 0.0))),
     )
-    grid = list(_grid((f.uv, f.uv, f.st, f.st), block))
-    for s in entry["slabs"]:
-        k = SLAB_NAMES.index(s)
-        g, a, d = (arrays[(s, c)] for c in SLAB_VQ_COMPONENTS)
-        for c, arr, dtype in zip(SLAB_VQ_COMPONENTS[:2], (g, a), (np.uint16, np.uint16), strict=True):
-            if arr.dtype != dtype or list(arr.shape) != grid:
-                raise BundleError(
-                    f"{where}: slab {s} {c} is {arr.dtype} {list(arr.shape)}, expected "
-                    f"{np.dtype(dtype)} {grid} for uv={f.uv}, st={f.st}, block {list(block)}"
-                )
-        n_full = int(np.count_nonzero(g))
-        if d.dtype != np.uint8 or d.shape != (n_full,):
+    grid = [len(entry["slabs"]), *_grid((f.uv, f.uv, f.st, f.st), block)]
+    g, a, d = (arrays[(None, c)] for c in SLAB_VQ_COMPONENTS)
+    for c, arr in ((C_GEOMETRY_INDEX, g), (C_AMBIENT_INDEX, a)):
+        if arr.dtype != np.uint16 or list(arr.shape) != grid:
             raise BundleError(
-                f"{where}: slab {s} {C_DEPTH_OFFSET} holds {d.size} offsets for {n_full} non-empty "
-                f"blocks: indices and offsets do not match: {_hint(entry)}"
+                f"{where}: {c} is {arr.dtype} {list(arr.shape)}, expected uint16 {grid} for "
+                f"{grid[0]} slabs, uv={f.uv}, st={f.st}, block {list(block)}: {_hint(entry)}"
             )
-        if g.size and int(g.max()) >= len(gbook):
+    n_full = int(np.count_nonzero(g))
+    if d.dtype != np.uint8 or d.shape != (n_full,):
+        raise BundleError(
+            f"{where}: {C_DEPTH_OFFSET} holds {d.size} offsets for {n_full} non-empty blocks: "
+            f"indices and offsets do not match: {_hint(entry)}"
+        )
+    for what, idx, book in (("geometry", g, gbook), ("ambient", a, abook)):
+        if idx.size and int(idx.max()) >= len(book):
             raise BundleError(
-                f"{where}: slab {s}: geometry index {int(g.max())} but the codebook has "
-                f"{len(gbook)} codewords: indices and codebook do not match: {_hint(entry)}"
+                f"{where}: {what} index {int(idx.max())} but the codebook has {len(book)} "
+                f"codewords: indices and codebook do not match: {_hint(entry)}"
             )
-        if a.size and int(a.max()) >= len(abook):
-            raise BundleError(
-                f"{where}: slab {s}: ambient index {int(a.max())} but the codebook has "
-                f"{len(abook)} codewords: indices and codebook do not match: {_hint(entry)}"
-            )
-        f.slabs[k] = VQSlab(k, g, a, _unpack_offsets(d, g), owner=f)
+    d0 = _unpack_offsets(d, g)
+    for i, name in enumerate(entry["slabs"]):
+        k = SLAB_NAMES.index(name)
+        f.slabs[k] = VQSlab(k, g[i], a[i], d0[i], owner=f)
     f.gpu_bytes = gpu_bytes(f)
     return f
 

@@ -22,7 +22,15 @@ import trimesh
 
 from lightslab.bake.errors import MeshError
 
-__all__ = ["SubdividedMesh", "load_base", "subdivide_levels", "subdivide_once"]
+__all__ = [
+    "SubdividedMesh",
+    "centroid_split",
+    "level_plan",
+    "load_base",
+    "subdivide_levels",
+    "subdivide_once",
+    "sweep_levels",
+]
 
 
 @dataclass(frozen=True)
@@ -48,8 +56,12 @@ def load_base(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise MeshError(f"{path}: the file holds no triangles")
     v = np.asarray(loaded.vertices, dtype=np.float64)
     f = np.asarray(loaded.faces, dtype=np.int64)
-    n = np.asarray(loaded.vertex_normals, dtype=np.float64)
-    return v, f, n
+    n = np.asarray(loaded.vertex_normals, dtype=np.float64).copy()
+    # Degenerate normals (the bunny has 22, around zero-area faces) get +y, as bake/mesh.py
+    # gives them, so level 0 shades like the original file.
+    bad = ~np.all(np.isfinite(n), axis=1) | (np.linalg.norm(n, axis=1) < 1e-12)
+    n[bad] = [0.0, 1.0, 0.0]
+    return v, f, n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
 def subdivide_once(
@@ -102,3 +114,67 @@ def subdivide_levels(base: Path, min_triangles: int, out_dir: Path) -> list[Subd
             return levels
         v, f, n = subdivide_once(v, f, n)
         level += 1
+
+
+def centroid_split(
+    vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """1-to-3 split at every face centroid: 3x the faces, same surface, no T-junctions.
+
+    With midpoint subdivision (4x) it reaches counts between powers of four (16 k x 4² x 3² =
+    2.35 M) without a 4 M level that would cost the raster and bake sides twice as much.
+    """
+    n_v = len(vertices)
+    centres = vertices[faces].mean(axis=1)
+    cn = normals[faces].sum(axis=1)
+    length = np.linalg.norm(cn, axis=1, keepdims=True)
+    cn = cn / np.where(length > 1e-20, length, 1.0)
+    c = np.arange(n_v, n_v + len(faces))
+    a, b, d = faces[:, 0], faces[:, 1], faces[:, 2]
+    new_faces = np.concatenate([np.stack([a, b, c], 1), np.stack([b, d, c], 1), np.stack([d, a, c], 1)])
+    return np.concatenate([vertices, centres]), new_faces, np.concatenate([normals, cn])
+
+
+def level_plan(base_triangles: int, min_triangles: int) -> list[tuple[int, ...]]:
+    """Split sequences (4 = midpoint, 3 = centroid) of the sweep's levels, by growing count.
+
+    The last level is the smallest base x 4^a x 3^b >= ``min_triangles``; before it come the
+    base and its powers-of-four levels below that count.
+    """
+    if base_triangles >= min_triangles:
+        return [()]
+    best: tuple[int, tuple[int, ...]] | None = None
+    for a in range(12):
+        for b in range(8):
+            count = base_triangles * 4**a * 3**b
+            if count >= min_triangles and (best is None or count < best[0]):
+                best = (count, (4,) * a + (3,) * b)
+    assert best is not None
+    plan: list[tuple[int, ...]] = [()]
+    k = 1
+    while base_triangles * 4**k < best[0]:
+        plan.append((4,) * k)
+        k += 1
+    plan.append(best[1])
+    return plan
+
+
+def sweep_levels(base: Path, min_triangles: int, out_dir: Path) -> list[SubdividedMesh]:
+    """The sweep's meshes from ``level_plan``: PLY files ``<stem>_<splits>.ply`` in ``out_dir``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    v0, f0, n0 = load_base(Path(base))
+    made: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray, np.ndarray]] = {(): (v0, f0, n0)}
+    levels: list[SubdividedMesh] = []
+    for plan in level_plan(len(f0), min_triangles):
+        for i in range(1, len(plan) + 1):
+            key = plan[:i]
+            if key not in made:
+                split = subdivide_once if key[-1] == 4 else centroid_split
+                made[key] = split(*made[key[:-1]])
+        v, f, n = made[plan]
+        name = "x".join(str(s) for s in plan) or "base"
+        path = out_dir / f"{Path(base).stem}_{name}.ply"
+        _write_ply(path, v, f, n)
+        levels.append(SubdividedMesh(path=path, triangles=int(len(f)), level=len(plan)))
+    return levels

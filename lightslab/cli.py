@@ -65,6 +65,10 @@ def cmd_bake(args: argparse.Namespace) -> int:
             )
     if args.block and not args.vq:
         raise LightslabError("--block: only meaningful with --vq CODEWORDS")
+    if args.vq:  # refuse bad VQ options before the minutes of baking
+        from lightslab.bake.vq import VQSettings, parse_block
+
+        VQSettings(codewords=args.vq, block=parse_block(args.block or "1x1x4x4"))
     out = Path(args.output) if args.output else default_bundle_path(args.scene)
     fields = bake_scene(scene, objects=objects, uv=args.uv, st=args.st, supersample=args.supersample)
     if args.vq:

@@ -6,8 +6,9 @@
 //
 // Same kind of fetches: bilinear textureLod on the light-field atlas' own texture arrays
 // (geometry RGBA16, ambient RGBA8) and texelFetch on a screen-sized RGBA32F texture standing
-// for the G-buffer / visibility reads. The counts come from u_counts (one texelFetch more
-// per pixel than the renderer makes, stated in the report).
+// for the G-buffer / visibility reads; with VQ fields also texelFetch on the block-index
+// array and bilinear fetches on the union array. The counts come from u_counts (one
+// texelFetch more per pixel than the renderer makes, stated in the report).
 //
 // Addresses are the cheapest the renderer's pattern allows, so that the replay is a floor:
 // fetches come in groups of four, one per camera-plane corner (four neighbouring tiles of one
@@ -18,8 +19,10 @@
 
 uniform sampler2DArray u_ambient;
 uniform sampler2DArray u_geometry;
+uniform usampler2DArray u_index;   // VQ block words (R32UI), nearest
+uniform sampler2DArray u_union;    // VQ union tiles (R8), bilinear
 uniform sampler2D u_screen;
-uniform usampler2D u_counts;   // x geometry, y ambient, z screen fetches of this pixel
+uniform usampler2D u_counts;   // x geometry, y ambient, z screen, w VQ index | union << 16
 uniform vec3 u_atlas;          // atlas layer width, height (texels), layers
 uniform float u_tile;          // focal-plane texels per tile side (N_st)
 uniform float u_step;          // focal-plane texels per pixel
@@ -42,6 +45,15 @@ void main() {
         acc += textureLod(u_geometry, bench_corner(i, base, 0.5), 0.0);
     for (uint i = 0u; i < n.y; ++i)
         acc += textureLod(u_ambient, bench_corner(i, base, 0.5), 0.0);
+    uint n_index = n.w & 0xFFFFu, n_union = n.w >> 16u;
+    ivec3 isize = textureSize(u_index, 0);
+    uvec4 words = uvec4(0u);
+    for (uint i = 0u; i < n_index; ++i)
+        words += texelFetch(u_index, ivec3(min(px / 2 + ivec2(int(i & 3u), 0), isize.xy - 1), 0), 0);
+    acc += vec4(words & 1u);
+    vec2 usize = vec2(textureSize(u_union, 0).xy);
+    for (uint i = 0u; i < n_union; ++i)
+        acc += textureLod(u_union, vec3((base + float(i) * 0.5) / usize, 0.0), 0.0);
     ivec2 last = textureSize(u_screen, 0) - 1;
     for (uint i = 0u; i < n.z; ++i)   // a neighbour per iteration: no loop-invariant load to hoist
         acc += texelFetch(u_screen, min(px + ivec2(int(i & 1u), int((i >> 1u) & 1u)), last), 0);

@@ -41,12 +41,15 @@ uint vq_word(SlabRecord sr, ivec2 iuv, vec2 tex, int n_st, out vec2 local) {
 }
 
 // Codebook texture coordinate of position local inside codeword slot (inv: 1 / layer size).
+// Float arithmetic (exact below 2^24 codewords): integer division is slow on some devices.
 vec3 vq_book_coord(int slot, vec2 local, vec2 inv) {
-    int per_layer = u_vq_tiles.y;
-    int layer = slot / per_layer;
-    int rest = slot - layer * per_layer;
-    ivec2 tile = ivec2(rest % u_vq_tiles.x, rest / u_vq_tiles.x) * ivec2(VQ_BU, VQ_BV) * VQ_PATCH;
-    return vec3((vec2(tile) + local) * inv, float(layer));
+    float row = floor((float(slot) + 0.5) / float(u_vq_tiles.x));
+    float col = float(slot) - row * float(u_vq_tiles.x);
+    float rows_per_layer = float(u_vq_tiles.y / u_vq_tiles.x);
+    float layer = floor((row + 0.5) / rows_per_layer);
+    row -= layer * rows_per_layer;
+    vec2 tile = vec2(col, row) * vec2(ivec2(VQ_BU, VQ_BV) * VQ_PATCH);
+    return vec3((tile + local) * inv, layer);
 }
 
 // A focal-plane texel of a tile (window = its tight window) in depth01 units.

@@ -84,9 +84,7 @@ def two_objects() -> dict[str, ObjectFields]:
 
 
 def container(path: Path, name: str) -> Path:
-    entry = next(
-        e for e in json.loads((path / MANIFEST).read_text())["objects"] if e["name"] == name
-    )
+    entry = next(e for e in json.loads((path / MANIFEST).read_text())["objects"] if e["name"] == name)
     return path / entry["file"]
 
 
@@ -98,9 +96,7 @@ def edit_manifest(path: Path, edit) -> None:
 
 def snapshot(root: Path) -> dict[str, bytes]:
     """Every file under root (relative path -> bytes), hidden ones included."""
-    return {
-        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
-    }
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
 def mapped(a: np.ndarray) -> bool:
@@ -216,9 +212,7 @@ def test_unknown_format_and_versions(tmp_path):
     with pytest.raises(BundleError) as err:
         read_bundle(path)
     print(err.value)
-    assert f"a.lsb: bundle format 3, this lightslab reads {FORMAT_VERSION}: re-bake" in str(
-        err.value
-    )
+    assert f"a.lsb: bundle format 3, this lightslab reads {FORMAT_VERSION}: re-bake" in str(err.value)
     edit_manifest(path, lambda m: m.update(version=0))
     with pytest.raises(BundleError, match=f"bundle format 0, this lightslab reads {FORMAT_VERSION}: re-bake"):
         read_bundle(path)
@@ -251,9 +245,7 @@ def test_flipped_byte_names_object_and_component(tmp_path):
     path = tmp_path / "a.lsb"
     fields = two_objects()
     write_bundle(path, fields)
-    entry = next(
-        e for e in json.loads((path / MANIFEST).read_text())["objects"] if e["name"] == "bunny"
-    )
+    entry = next(e for e in json.loads((path / MANIFEST).read_text())["objects"] if e["name"] == "bunny")
     comp = next(c for c in entry["components"] if c["slab"] == "-x" and c["name"] == "geometry")
     f = container(path, "bunny")
     data = bytearray(f.read_bytes())
@@ -266,9 +258,7 @@ def test_flipped_byte_names_object_and_component(tmp_path):
     assert "object 'bunny': component -x/geometry" in msg and "checksum mismatch" in msg
     # The hot-reload path skips checksums: it loads, with the damaged value.
     b = read_bundle(path, verify=False)
-    assert not np.array_equal(
-        b.objects["bunny"].slabs[1].geometry, fields["bunny"].slabs[1].geometry
-    )
+    assert not np.array_equal(b.objects["bunny"].slabs[1].geometry, fields["bunny"].slabs[1].geometry)
 
 
 @pytest.mark.parametrize("where", ["header", "padding"])
@@ -277,17 +267,13 @@ def test_damage_outside_arrays_is_caught(tmp_path, where):
     write_bundle(path, two_objects())
     f = container(path, "duck")
     data = bytearray(f.read_bytes())
-    entry = next(
-        e for e in json.loads((path / MANIFEST).read_text())["objects"] if e["name"] == "duck"
-    )
+    entry = next(e for e in json.loads((path / MANIFEST).read_text())["objects"] if e["name"] == "duck")
     c0 = entry["components"][0]
     pos = 3 if where == "header" else c0["offset"] + c0["nbytes"]  # first padding byte
     assert where == "header" or entry["components"][1]["offset"] > pos
     data[pos] ^= 0x01
     f.write_bytes(bytes(data))
-    with pytest.raises(
-        BundleError, match=f"object 'duck'.*{'header' if where == 'header' else 'padding'}"
-    ):
+    with pytest.raises(BundleError, match=f"object 'duck'.*{'header' if where == 'header' else 'padding'}"):
         read_bundle(path)
 
 
@@ -295,9 +281,7 @@ def test_missing_container(tmp_path):
     path = tmp_path / "a.lsb"
     write_bundle(path, two_objects())
     container(path, "bunny").unlink()
-    with pytest.raises(
-        BundleError, match=r"object 'bunny': objects/bunny\.[0-9a-f]{16}\.lsf is missing"
-    ):
+    with pytest.raises(BundleError, match=r"object 'bunny': objects/bunny\.[0-9a-f]{16}\.lsf is missing"):
         read_bundle(path)
 
 
@@ -312,9 +296,7 @@ def test_shape_inconsistent_with_uv_st(tmp_path):
     with pytest.raises(BundleError) as err:
         read_bundle(path)
     print(err.value)
-    assert "object 'bunny': slab +x ambient is |u1 [3, 3, 4, 4, 4], inconsistent with uv=4" in str(
-        err.value
-    )
+    assert "object 'bunny': slab +x ambient is |u1 [3, 3, 4, 4, 4], inconsistent with uv=4" in str(err.value)
 
     def edit_dtype(m):
         m["objects"][0]["uv"] = 3
@@ -331,10 +313,7 @@ BAKED_SLABS = {"bunny": ("+x", "-x", "+z"), "duck": ("+y", "-y", "-z")}
 
 def scene_of(*names: str) -> Scene:
     return Scene(
-        objects=[
-            ObjectDesc(name=n, bake=BakeSettings(slabs=BAKED_SLABS.get(n, SLAB_NAMES)))
-            for n in names
-        ]
+        objects=[ObjectDesc(name=n, bake=BakeSettings(slabs=BAKED_SLABS.get(n, SLAB_NAMES))) for n in names]
     )
 
 
@@ -480,7 +459,9 @@ def test_rewrite_drops_objects_and_update_refusals(tmp_path):
     with pytest.raises(BundleError, match="no bundle here"):
         update_bundle(tmp_path / "none.lsb", {"cow": make_fields("cow", 5)})
     edit_manifest(path, lambda m: m.update(version=FORMAT_VERSION + 1))
-    with pytest.raises(BundleError, match=f"bundle format {FORMAT_VERSION + 1}, this lightslab reads {FORMAT_VERSION}"):
+    with pytest.raises(
+        BundleError, match=f"bundle format {FORMAT_VERSION + 1}, this lightslab reads {FORMAT_VERSION}"
+    ):
         update_bundle(path, {"cow": make_fields("cow", 6)})
     write_bundle(path, {"cow": make_fields("cow", 6)})  # a full re-bake replaces any version
     assert read_bundle(path).objects["cow"].bake_seconds == 7.25
@@ -505,9 +486,7 @@ def pristine(tmp_path_factory) -> Path:
     return path
 
 
-@settings(
-    max_examples=50, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
-)
+@settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
     which=hst.sampled_from(["bunny", "duck"]),
     cut=hst.floats(0.0, 1.0, exclude_max=True),

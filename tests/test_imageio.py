@@ -127,11 +127,7 @@ def test_exr_cross_check_with_openexr(tmp_path: Path, rng) -> None:
     write_image(tmp_path / "ours.exr", img)
     with openexr.File(str(tmp_path / "ours.exr")) as f:
         channels = f.channels()
-        rgb = (
-            channels["RGB"].pixels
-            if "RGB" in channels
-            else np.dstack([channels[c].pixels for c in "RGB"])
-        )
+        rgb = channels["RGB"].pixels if "RGB" in channels else np.dstack([channels[c].pixels for c in "RGB"])
     np.testing.assert_array_equal(rgb, img)
     header = {"compression": openexr.NO_COMPRESSION, "type": openexr.scanlineimage}
     with openexr.File(header, {"RGB": img}) as f:

@@ -70,9 +70,7 @@ def test_include_once(tmp_path: Path) -> None:
     src = write(
         tmp_path,
         {
-            "m.vert": (
-                '#version 330 core\n#include "x.glsl"\n#include "y.glsl"\n#include "x.glsl"\n'
-            ),
+            "m.vert": ('#version 330 core\n#include "x.glsl"\n#include "y.glsl"\n#include "x.glsl"\n'),
             "x.glsl": "float x;\n",
             "y.glsl": '#include "x.glsl"\nfloat y;\n',
         },
@@ -206,8 +204,7 @@ def test_compile_error_mapping(tmp_path: Path) -> None:
     pre = src.preprocess("m.frag", {"X": 1})
     index = pre.files.index("a.glsl")
     log = (
-        "GLSL Compiler failed\n\nfragment_shader\n===============\n"
-        f"{index}:3(7): error: `nope' undeclared\n"
+        f"GLSL Compiler failed\n\nfragment_shader\n===============\n{index}:3(7): error: `nope' undeclared\n"
     )
     err = _map_compile_error(log, {"fragment_shader": pre})
     print(err)
@@ -230,9 +227,7 @@ def test_compile_error_mapping_nvidia_format(tmp_path: Path) -> None:
 def test_package_loader_common_glsl() -> None:
     """The default source reads the package's shaders/ (common.glsl has no #version)."""
     text = load_source("fullscreen_triangle.vert", {"UNUSED": True})
-    assert text.startswith(
-        f"#version 330 core\n#line {LINE_BASE + 1} 1\n#define UNUSED 1\n#line 2 0\n"
-    )
+    assert text.startswith(f"#version 330 core\n#line {LINE_BASE + 1} 1\n#define UNUSED 1\n#line 2 0\n")
     with pytest.raises(ShaderSourceError, match="common.glsl:1: expected '#version"):
         load_source("common.glsl")
 

@@ -90,9 +90,7 @@ def _clear(mask: np.ndarray, radius: int = 2) -> np.ndarray:
     same = np.ones_like(mask, dtype=bool)
     for dy in range(-radius, radius + 1):
         for dx in range(-radius, radius + 1):
-            sh = pad[
-                radius + dy : radius + dy + mask.shape[0], radius + dx : radius + dx + mask.shape[1]
-            ]
+            sh = pad[radius + dy : radius + dy + mask.shape[0], radius + dx : radius + dx + mask.shape[1]]
             same &= sh == mask
     return same
 
@@ -155,9 +153,7 @@ def test_sphere_over_plane_shading_and_shadow(renderer):
     assert err_plane < TOL
 
     # Shadow over all plane pixels, band included: the tessellation moves the edge < 1 px.
-    all_agree = np.mean(
-        b["shadow"][0][plane_px & (b["object"] == 0)] == lit[plane_px & (b["object"] == 0)]
-    )
+    all_agree = np.mean(b["shadow"][0][plane_px & (b["object"] == 0)] == lit[plane_px & (b["object"] == 0)])
     print(f"plane shadow agreement incl. edge band: {all_agree:.4f}")
     assert all_agree > 0.99
 
@@ -203,9 +199,7 @@ def test_sphere_over_plane_shading_and_shadow(renderer):
 
 
 def _top_down(height: float = 5.0) -> Camera:
-    return Camera(
-        position=(0.0, height, 0.0), target=(0.0, 0.0, 0.0), up=(0.0, 0.0, -1.0), fov_y_deg=60.0
-    )
+    return Camera(position=(0.0, height, 0.0), target=(0.0, 0.0, 0.0), up=(0.0, 0.0, -1.0), fov_y_deg=60.0)
 
 
 def _check_plane_exact(renderer, scene: Scene, name: str) -> dict:
@@ -330,9 +324,7 @@ def test_scale_and_placement_no_acne(renderer):
             near=0.01 * scale,
             far=100 * scale,
         )
-        light = Light(
-            "k", position=tuple(c + scale * np.array([2.0, 2.5, 0.5])), intensity=10.0 * scale**2
-        )
+        light = Light("k", position=tuple(c + scale * np.array([2.0, 2.5, 0.5])), intensity=10.0 * scale**2)
         b = renderer.render_buffers(Scene(camera=cam, objects=[ball], lights=[light]), W, H)
         hit = b["object"] == 0
         pos = b["position"][hit].astype(float)
@@ -431,9 +423,7 @@ def _framed(obj: ObjectDesc, lights_rel=((1.5, 2.0, 1.2), (-1.5, 1.0, 1.5)), pow
         far=10 * size,
     )
     lights = [
-        Light(
-            f"l{i}", position=tuple(centre + size * np.asarray(r)), intensity=power * size**2 * 2.0
-        )
+        Light(f"l{i}", position=tuple(centre + size * np.asarray(r)), intensity=power * size**2 * 2.0)
         for i, r in enumerate(lights_rel)
     ]
     return Scene(camera=cam, objects=[obj], lights=lights)
@@ -477,9 +467,7 @@ def test_tiny_and_large_scales(renderer, mesh, scale):
 
 
 def test_timing_640x480(renderer):
-    bunny = ObjectDesc(
-        "bunny", mesh=ASSETS / "bunny.ply", scale=10.0, translation=(0.0, -0.33, 0.0)
-    )
+    bunny = ObjectDesc("bunny", mesh=ASSETS / "bunny.ply", scale=10.0, translation=(0.0, -0.33, 0.0))
     scene = Scene(
         camera=Camera(position=(0.0, 1.5, 3.0), target=(0.0, 0.8, 0.0)),
         objects=[bunny, _plane(size=6.0)],

@@ -58,10 +58,7 @@ def _explain(exc: BaseException, what: str) -> str:
             f"({what}); update the GPU driver or Mesa"
         )
     if "libEGL" in msg or ("egl" in msg.lower() and "not found" in msg.lower()):
-        return (
-            f"no EGL: install Debian packages {_EGL_PACKAGES} (or the GPU vendor's EGL) "
-            f"({what}: {msg})"
-        )
+        return f"no EGL: install Debian packages {_EGL_PACKAGES} (or the GPU vendor's EGL) ({what}: {msg})"
     if "egl" in msg.lower():
         return (
             f"EGL could not create a GL {_version_text(REQUIRED_GL)} core context: {msg}; "
@@ -77,9 +74,7 @@ def _checked(ctx: moderngl.Context, what: str) -> moderngl.Context:
     if ctx.version_code < REQUIRED_GL:
         version = ctx.info.get("GL_VERSION", _version_text(ctx.version_code))
         ctx.release()
-        raise GLUnavailableError(
-            f"GL {_version_text(REQUIRED_GL)} core required, got {version} ({what})"
-        )
+        raise GLUnavailableError(f"GL {_version_text(REQUIRED_GL)} core required, got {version} ({what})")
     return ctx
 
 
@@ -202,9 +197,7 @@ def gl_description(ctx: moderngl.Context) -> dict[str, str | None]:
 # A surfaceless EGL context has no usable framebuffer 0: every draw, even transform feedback
 # with rasterizer discard, fails with GL_INVALID_FRAMEBUFFER_OPERATION. Headless contexts
 # therefore keep a complete 1x1 framebuffer bound whenever nothing else is.
-_parking: weakref.WeakKeyDictionary[moderngl.Context, moderngl.Framebuffer] = (
-    weakref.WeakKeyDictionary()
-)
+_parking: weakref.WeakKeyDictionary[moderngl.Context, moderngl.Framebuffer] = weakref.WeakKeyDictionary()
 
 
 def bind_default_framebuffer(ctx: moderngl.Context) -> None:

@@ -98,9 +98,7 @@ _EXR_DTYPES = {_EXR_UINT: np.dtype("<u4"), _EXR_HALF: np.dtype("<f2"), _EXR_FLOA
 
 
 def _attr(name: str, type_name: str, value: bytes) -> bytes:
-    return (
-        name.encode() + b"\0" + type_name.encode() + b"\0" + struct.pack("<i", len(value)) + value
-    )
+    return name.encode() + b"\0" + type_name.encode() + b"\0" + struct.pack("<i", len(value)) + value
 
 
 def _encode_exr(image: np.ndarray, half: bool) -> bytes:
@@ -238,8 +236,7 @@ def _suffix(path: Path) -> str:
     suffix = path.suffix.lower()
     if suffix not in IMAGE_EXTENSIONS:
         raise LightslabError(
-            f"{path}: unknown image extension {path.suffix!r}; expected one of "
-            + ", ".join(IMAGE_EXTENSIONS)
+            f"{path}: unknown image extension {path.suffix!r}; expected one of " + ", ".join(IMAGE_EXTENSIONS)
         )
     return suffix
 
@@ -309,7 +306,5 @@ def read_image(path: str | os.PathLike[str]) -> np.ndarray:
     except ValueError as exc:  # np.load on a corrupt / pickled file
         raise LightslabError(f"{p}: not a valid .npy image: {exc}") from None
     if arr.ndim != 3 or arr.shape[2] != 3 or not np.issubdtype(arr.dtype, np.number):
-        raise LightslabError(
-            f"{p}: expected an (H, W, 3) numeric image, got {arr.shape} {arr.dtype}"
-        )
+        raise LightslabError(f"{p}: expected an (H, W, 3) numeric image, got {arr.shape} {arr.dtype}")
     return np.asarray(arr, dtype=np.float32)

@@ -263,9 +263,7 @@ class ShaderSource:
             child_index = len(files) - 1
             out.append(f"#line {child_index * LINE_BASE + 1} {child_index}")
             stack.append(child)
-            self._expand(
-                child, child_text.splitlines(), 1, child_index, stack, included, files, sources, out
-            )
+            self._expand(child, child_text.splitlines(), 1, child_index, stack, included, files, sources, out)
             stack.pop()
             out.append(f"#line {index * LINE_BASE + number + 1} {index}")
 
@@ -453,8 +451,7 @@ def run_fragment_test(
     size: tuple[int, int] = (4, 4),
     defines: Mapping[str, object] | None = None,
     *,
-    textures: Mapping[str, moderngl.Texture | moderngl.TextureArray | moderngl.Texture3D]
-    | None = None,
+    textures: Mapping[str, moderngl.Texture | moderngl.TextureArray | moderngl.Texture3D] | None = None,
     source: ShaderSource | None = None,
     cache: ShaderCache | None = None,
 ) -> np.ndarray:

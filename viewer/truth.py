@@ -73,10 +73,7 @@ class _ObjectData:
 
 def _object_data(mesh: ObjectMesh) -> _ObjectData:
     positions, faces, face_part = mesh.merged()
-    uvs = [
-        p.uvs if p.uvs is not None else np.zeros((len(p.positions), 2), np.float32)
-        for p in mesh.parts
-    ]
+    uvs = [p.uvs if p.uvs is not None else np.zeros((len(p.positions), 2), np.float32) for p in mesh.parts]
     textures = [p.texture if p.uvs is not None else None for p in mesh.parts]
     lo, hi = mesh.bounds
     corners = np.array([[(lo, hi)[(k >> a) & 1][a] for a in range(3)] for k in range(8)])
@@ -349,9 +346,7 @@ class TruthRenderer:
 
         amb = np.asarray(scene.ambient.color, np.float64) * float(scene.ambient.intensity)
         color = albedo * amb
-        offset = SHADOW_OFFSET_OBJECT * world["diag"][obj_i] + SHADOW_OFFSET_COORD * np.abs(p).max(
-            axis=1
-        )
+        offset = SHADOW_OFFSET_OBJECT * world["diag"][obj_i] + SHADOW_OFFSET_COORD * np.abs(p).max(axis=1)
         for li, light in enumerate(scene.lights):
             lpos = np.asarray(light.position, np.float64)
             to = lpos - p

@@ -1,0 +1,422 @@
+"""The hardware limit of the light-field renderer: what its texture fetches alone cost.
+
+The renderer's claim is "close to what the hardware can fetch": per pixel it does a handful
+of bilinear lookups in the field atlas and little arithmetic. To put a number on it, every
+benchmarked frame is also (1) *counted*: the renderer's own three passes run once with
+instrumented copies of their shaders that add every fetch to a per-pixel counter, and (2)
+*replayed*: ``shaders/bench_fetch.frag`` makes exactly that many fetches of the same kind at
+every pixel, and nothing else, timed like the renderer. The frame time divided by the replay
+time is the configuration's distance from the fetch limit.
+
+Counting (``CountingSource``): the renderer's sources are read from ``shaders/`` as they are
+at run time (so the count follows the shaders as they change), and only rewritten textually:
+
+- ``textureLod(u_geometry, ...)`` / ``textureLod(u_ambient, ...)`` (bilinear fetches on the
+  RGBA16 / RGBA8 texture arrays of ``viewer/field_atlas.py``) and ``texelFetch(...)``
+  (G-buffer and visibility reads, nearest) become calls of counting wrappers that
+  ``atomicAdd`` into a shader storage buffer indexed by pixel and pass, then fetch;
+- ``main`` becomes ``bench_main`` behind a ``main`` that counts the invocation;
+- ``#version 330 core`` becomes ``430 core`` for the storage buffer (the device is 4.5);
+  the occlusion pass gets ``layout(early_fragment_tests)``: its depth test (receiver in
+  front of the volume) then culls before the shader runs, as the plain shader allows, so
+  only fragments that do work are counted (a storage write would otherwise force late tests).
+
+Any other fetch call left in the sources is reported as ``uncounted``. What the sources do
+per fragment (read from lf_eye.glsl / lf_light.glsl / lf_fields.glsl, default options:
+depth correction, normal field, soft shadows, shadows between objects):
+
+- G-buffer pass, per proxy-box fragment (every box covering the pixel: ``gl_FragDepth`` rules
+  out early z): 0 fetches outside the slab window; 4 geometry fetches for the candidate
+  depths; a hit adds 4 (re-aim at the nearest candidate), possibly 4 more (farthest
+  candidate), and up to 4 ambient fetches: 4, 8, 12 or up to 16 in all.
+- Occlusion pass, per (light, occluder) shadow-volume fragment in front of a receiver: 1
+  texelFetch (G-buffer position), then on a receiver whose segment meets the box 1 geometry
+  fetch of the union tile, and where the union is non-empty 4 candidate fetches and, when a
+  candidate lies before P, 4 re-aimed ones.
+- Lighting pass, per pixel: 3 texelFetch (G-buffer), 1 texelFetch per light (visibility),
+  and per light facing P the self-shadow lookup: 4 candidate fetches, 4 more when a
+  candidate lies before P. The paper's diffuse field adds ambient fetches along the light
+  ray; plain interpolation has no re-aim but 4 more fetches for soft shadows.
+
+The replay reads the renderer's own atlas textures (same arrays, same formats, same size)
+and a screen-sized RGBA32F texture for the nearest fetches; addresses follow the renderer's
+pattern (groups of four neighbouring tiles, coherent between neighbouring pixels; see the
+shader). It reads its per-pixel counts with one texelFetch more per pixel than the renderer.
+It is one full-screen pass, so it also leaves out the renderer's pass and draw overheads:
+it is a floor, not an estimate.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from typing import Any
+
+import moderngl
+import numpy as np
+
+from lightslab.viewer.shaders import ShaderCache, ShaderSource
+
+__all__ = [
+    "FETCH_KINDS",
+    "PASSES",
+    "CountingSource",
+    "FetchCounter",
+    "FetchCounts",
+    "FetchLimit",
+    "LoadProbe",
+    "count_fetches",
+]
+
+PASSES = ("gbuffer", "occlude", "shade")
+"""The light-field renderer's fragment passes, by their main files below."""
+_MAIN_FILES = {"lf_gbuffer.frag": 0, "lf_occlude.frag": 1, "lf_shade.frag": 2}
+FETCH_KINDS = ("geometry", "ambient", "screen", "invocations", "vq_index", "vq_union")
+"""Counters per pixel and pass: bilinear fetches of the geometry array (RGBA16 atlas, or the
+VQ geometry codebook), bilinear fetches of the ambient array (RGBA8 atlas or codebook),
+nearest fetches of screen-sized textures (G-buffer, visibility), fragment-shader invocations,
+and with VQ fields nearest fetches of the R32UI block-index array and bilinear fetches of the
+R8 union array."""
+_KINDS = len(FETCH_KINDS)
+_BINDING = 5
+
+_FETCH_RE = {
+    "geometry": re.compile(r"\btextureLod\s*\(\s*u_geometry\b"),
+    "ambient": re.compile(r"\btextureLod\s*\(\s*u_ambient\b"),
+    "vq_union": re.compile(r"\btextureLod\s*\(\s*u_vq_union\b"),
+    "vq_index": re.compile(r"\btexelFetch\s*\(\s*u_vq_index\b"),
+    "screen": re.compile(r"\btexelFetch\s*\("),
+}
+_OTHER_FETCH_RE = re.compile(
+    r"\b(texture|textureLod|textureOffset|textureGrad|textureProj|textureGather|texelFetchOffset)\s*\("
+)
+_MAIN_RE = re.compile(r"\bvoid\s+main\s*\(\s*\)")
+_VERSION_330 = re.compile(r"^\s*#\s*version\s+330(\s+core)?\s*$")
+
+_PRELUDE = """\
+// ---- bench/fetch_limit.py: fetch counters (instrumented copy, never used for images)
+layout(std430, binding = {binding}) buffer BenchCounts {{ uint bench_counts[]; }};
+{early}const int BENCH_WIDTH = {width};
+const int BENCH_HEIGHT = {height};
+const int BENCH_PASS = {pass_index};
+void bench_count(int kind) {{
+    ivec2 p = ivec2(gl_FragCoord.xy);
+    if (p.x < 0 || p.y < 0 || p.x >= BENCH_WIDTH || p.y >= BENCH_HEIGHT) return;
+    atomicAdd(bench_counts[((p.y * BENCH_WIDTH + p.x) * 3 + BENCH_PASS) * {kinds} + kind], 1u);
+}}
+vec4 bench_fetch_geometry(sampler2DArray s, vec3 c, float lod) {{ bench_count(0); return textureLod(s, c, lod); }}
+vec4 bench_fetch_ambient(sampler2DArray s, vec3 c, float lod) {{ bench_count(1); return textureLod(s, c, lod); }}
+vec4 bench_fetch_screen(sampler2D s, ivec2 p, int lod) {{ bench_count(2); return texelFetch(s, p, lod); }}
+uvec4 bench_fetch_index(usampler2DArray s, ivec3 p, int lod) {{ bench_count(4); return texelFetch(s, p, lod); }}
+vec4 bench_fetch_union(sampler2DArray s, vec3 c, float lod) {{ bench_count(5); return textureLod(s, c, lod); }}
+// ----
+"""
+
+_MAIN_WRAPPER = """
+// ---- bench/fetch_limit.py: count the invocation, then run the renderer's own main
+void main() {
+    bench_count(3);
+    bench_main();
+}
+"""
+
+
+class CountingSource(ShaderSource):
+    """The project's shaders with every light-field fetch routed through a counter.
+
+    Only the light-field renderer's programs should be compiled from it (``count_fetches``
+    swaps it in for one frame).
+    """
+
+    def __init__(self, width: int, height: int) -> None:
+        super().__init__()
+        self.width = int(width)
+        self.height = int(height)
+        self.uncounted: dict[str, int] = {}
+        """File -> number of fetch calls the rewrite did not route through a counter."""
+
+    def read(self, name: str, *, included_from: str | None = None) -> str:
+        text = super().read(name, included_from=included_from)
+        lines = text.splitlines()
+        head = ""
+        if lines and _VERSION_330.match(lines[0]):
+            head = "#version 430 core\n"
+            lines = lines[1:]
+        body = "\n".join(lines)
+        body = _FETCH_RE["geometry"].sub("bench_fetch_geometry(u_geometry", body)
+        body = _FETCH_RE["ambient"].sub("bench_fetch_ambient(u_ambient", body)
+        body = _FETCH_RE["vq_union"].sub("bench_fetch_union(u_vq_union", body)
+        body = _FETCH_RE["vq_index"].sub("bench_fetch_index(u_vq_index", body)
+        if name.startswith("lf_") or name in _MAIN_FILES:
+            body = _FETCH_RE["screen"].sub("bench_fetch_screen(", body)
+            left = len(_OTHER_FETCH_RE.findall(_strip_comments(body)))
+            if left:
+                self.uncounted[name] = left
+        if name in _MAIN_FILES:
+            pass_index = _MAIN_FILES[name]
+            prelude = _PRELUDE.format(
+                binding=_BINDING,
+                early="layout(early_fragment_tests) in;\n" if PASSES[pass_index] == "occlude" else "",
+                width=self.width,
+                height=self.height,
+                pass_index=pass_index,
+                kinds=_KINDS,
+            )
+            body = prelude + _MAIN_RE.sub("void bench_main()", body, count=1) + _MAIN_WRAPPER
+        return head + body + "\n"
+
+
+def _strip_comments(text: str) -> str:
+    text = re.sub(r"/\*.*?\*/", "", text, flags=re.S)
+    return re.sub(r"//[^\n]*", "", text)
+
+
+@dataclass
+class FetchCounts:
+    """Per-pixel fetch counters of one frame, in GL order (row 0 at the bottom)."""
+
+    counts: np.ndarray
+    """(H, W, 3 passes, len(FETCH_KINDS)) uint32: see PASSES and FETCH_KINDS."""
+    uncounted: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def per_pixel(self) -> np.ndarray:
+        """(H, W, kinds) uint32 over all passes (kinds in FETCH_KINDS order)."""
+        return self.counts.sum(axis=2, dtype=np.uint64).astype(np.uint32)
+
+    def replay_counts(self) -> np.ndarray:
+        """(H, W, 4) uint32 for ``bench_fetch.frag``: geometry, ambient, screen, and
+        vq_index | vq_union << 16."""
+        t = self.per_pixel
+        out = np.empty(t.shape[:2] + (4,), dtype=np.uint32)
+        out[..., 0], out[..., 1], out[..., 2] = t[..., 0], t[..., 1], t[..., 2]
+        out[..., 3] = np.minimum(t[..., 4], 0xFFFF) | (np.minimum(t[..., 5], 0xFFFF) << 16)
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        """Means per pixel (all pixels, and pixels where the G-buffer pass ran), maxima, per pass."""
+        c = self.counts.astype(np.float64)
+        total = c.sum(axis=2)
+        covered = c[:, :, 0, 3] > 0
+        atlas = total[..., 0] + total[..., 1] + total[..., 5]
+        out: dict[str, Any] = {
+            "pixels": int(total.shape[0] * total.shape[1]),
+            "covered_pixels": int(covered.sum()),
+            "atlas_fetches_per_pixel": float(atlas.mean()),
+            "atlas_fetches_per_covered_pixel": float(atlas[covered].mean()) if covered.any() else 0.0,
+            "atlas_fetches_max": int(atlas.max()),
+            "uncounted_fetch_calls": dict(self.uncounted),
+            "per_pass": {},
+        }
+        for kind in (0, 1, 2, 4, 5):
+            out[f"{FETCH_KINDS[kind]}_per_pixel"] = float(total[..., kind].mean())
+        for p, name in enumerate(PASSES):
+            out["per_pass"][name] = {FETCH_KINDS[k]: float(c[:, :, p, k].mean()) for k in range(_KINDS)}
+        return out
+
+
+class FetchCounter:
+    """Counts the fetches of light-field frames; the counting programs are compiled once per
+    (options, scene features) and reused for every frame counted with this counter."""
+
+    def __init__(self, ctx: moderngl.Context, width: int, height: int) -> None:
+        self.ctx = ctx
+        self.width = int(width)
+        self.height = int(height)
+        self.source = CountingSource(width, height)
+        self.cache = ShaderCache(ctx, self.source)
+        self._buf = ctx.buffer(reserve=self.width * self.height * 3 * _KINDS * 4)
+        self._color = ctx.texture((self.width, self.height), 4, dtype="f4")
+        self._depth = ctx.depth_texture((self.width, self.height))
+        self._fbo = ctx.framebuffer([self._color], self._depth)
+
+    def count(self, renderer: Any, scene: Any) -> FetchCounts:
+        """Render one frame of ``scene`` with ``renderer`` (a LightFieldRenderer) through the
+        counting shaders: the renderer's shader cache is swapped for the counting one during
+        the frame and put back afterwards."""
+        original = renderer.shaders
+        try:
+            self._buf.clear()
+            self._buf.bind_to_storage_buffer(_BINDING)
+            renderer.shaders = self.cache
+            renderer.render_to(scene, self._fbo, self.width, self.height)
+            self.ctx.finish()
+            raw = self._buf.read()
+        finally:
+            renderer.shaders = original
+        counts = np.frombuffer(raw, dtype=np.uint32).reshape(self.height, self.width, 3, _KINDS).copy()
+        return FetchCounts(counts=counts, uncounted=dict(self.source.uncounted))
+
+    def detach(self, renderer: Any) -> None:
+        """Drop (and release) the renderer's vertex arrays of counting programs, so that a
+        program created after ``release`` cannot inherit one by its GL name."""
+        glos = {p.glo for p in self.cache._programs.values()}
+        for key in [k for k in renderer._vaos if k in glos or (isinstance(k, tuple) and k[-1] in glos)]:
+            renderer._vaos.pop(key).release()
+
+    def release(self) -> None:
+        from lightslab.viewer.gl import bind_default_framebuffer
+
+        bind_default_framebuffer(self.ctx)
+        self._fbo.release()
+        self._color.release()
+        self._depth.release()
+        self._buf.release()
+        self.cache.release()
+
+
+def count_fetches(renderer: Any, scene: Any, width: int, height: int) -> FetchCounts:
+    """Counters of one frame (a one-off ``FetchCounter``; reuse one to count many frames)."""
+    counter = FetchCounter(renderer.ctx, width, height)
+    try:
+        return counter.count(renderer, scene)
+    finally:
+        counter.detach(renderer)
+        counter.release()
+
+
+class FetchLimit:
+    """``shaders/bench_fetch.frag``: replays a frame's per-pixel fetch counts, nothing else."""
+
+    def __init__(self, ctx: moderngl.Context) -> None:
+        self.ctx = ctx
+        self.cache = ShaderCache(ctx)
+        self.program = self.cache.program("fullscreen_triangle.vert", "bench_fetch.frag")
+        self.vao = ctx.vertex_array(self.program, [])
+        self._screen: moderngl.Texture | None = None
+        self._target: tuple[moderngl.Framebuffer, moderngl.Texture] | None = None
+        self._size = (0, 0)
+        self._counts: moderngl.Texture | None = None
+        # Stand-ins for the VQ arrays when the fields are uncompressed (their counts are 0).
+        self._dummy_index = ctx.texture_array((1, 1, 1), 1, np.zeros(1, np.uint32).tobytes(), dtype="u4")
+        self._dummy_index.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self._dummy_union = ctx.texture_array((1, 1, 1), 1, np.zeros(1, np.uint8).tobytes(), dtype="f1")
+        self._arrays: tuple = ()
+        self._fbo: moderngl.Framebuffer | None = None
+        self._size_drawn = (0, 0)
+
+    def _resources(self, width: int, height: int) -> moderngl.Framebuffer:
+        if self._size != (width, height):
+            self._release_sized()
+            rng = np.random.default_rng(7)
+            data = rng.random((height, width, 4), dtype=np.float32)
+            self._screen = self.ctx.texture((width, height), 4, data.tobytes(), dtype="f4")
+            self._screen.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            color = self.ctx.texture((width, height), 4, dtype="f4")
+            self._target = (self.ctx.framebuffer([color]), color)
+            self._size = (width, height)
+        assert self._target is not None
+        return self._target[0]
+
+    def bind(
+        self,
+        counts: FetchCounts,
+        ambient: moderngl.TextureArray,
+        geometry: moderngl.TextureArray,
+        *,
+        tile: int,
+        step: float = 0.25,
+        index: moderngl.TextureArray | None = None,
+        union: moderngl.TextureArray | None = None,
+    ) -> None:
+        """Upload a frame's counts and choose the arrays to read: the renderer's own atlas
+        (``renderer.atlas.ambient`` / ``.geometry``, and with VQ fields ``.index`` / ``.union``);
+        ``tile``: focal-plane texels per tile side (N_st of the scene's finest object);
+        ``step``: focal-plane texels per pixel."""
+        self.unbind()
+        height, width = counts.counts.shape[:2]
+        self._fbo = self._resources(width, height)
+        replay = np.ascontiguousarray(counts.replay_counts())
+        self._counts = self.ctx.texture((width, height), 4, replay.tobytes(), dtype="u4")
+        self._counts.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self._arrays = (ambient, geometry, index or self._dummy_index, union or self._dummy_union)
+        w, h, layers = ambient.size
+        prog = self.program
+        prog["u_atlas"].value = (float(w), float(h), float(layers))
+        prog["u_tile"].value = float(max(tile, 4))
+        prog["u_step"].value = float(step)
+        prog["u_layer"].value = 0.0
+        names = ("u_ambient", "u_geometry", "u_index", "u_union", "u_screen", "u_counts")
+        for unit, name in enumerate(names):
+            if name in prog:
+                prog[name].value = unit
+        self._size_drawn = (width, height)
+
+    def draw(self) -> None:
+        """One replayed frame (not synchronised: time it between ``ctx.finish()`` calls).
+
+        Rebinds its textures and state every time: the renderer timed in between changes both.
+        """
+        if self._counts is None:
+            raise RuntimeError("FetchLimit.draw before bind")
+        for unit, tex in enumerate((*self._arrays, self._screen, self._counts)):
+            tex.use(unit)
+        self.ctx.disable(moderngl.BLEND | moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+        self._fbo.use()
+        self.ctx.viewport = (0, 0, *self._size_drawn)
+        self.vao.render(moderngl.TRIANGLES, vertices=3)
+
+    def unbind(self) -> None:
+        if self._counts is not None:
+            self._counts.release()
+            self._counts = None
+
+    def _release_sized(self) -> None:
+        from lightslab.viewer.gl import bind_default_framebuffer
+
+        if self._target is not None:
+            bind_default_framebuffer(self.ctx)
+            self._target[0].release()
+            self._target[1].release()
+            self._target = None
+        if self._screen is not None:
+            self._screen.release()
+            self._screen = None
+        self._size = (0, 0)
+
+    def release(self) -> None:
+        self.unbind()
+        self._release_sized()
+        self._dummy_index.release()
+        self._dummy_union.release()
+        self.vao.release()
+        self.cache.release()
+
+
+class LoadProbe:
+    """A fixed fetch-only workload timed beside every measurement: a yardstick for the load.
+
+    On a machine shared with other work the same frame takes two to four times longer when
+    the other processes are busy, which would make configurations measured minutes apart
+    incomparable. Every measured frame is therefore paired with a frame of this probe (same
+    interleaved loop); a configuration's cost relative to the probe cancels the load, and the
+    report turns it back into milliseconds at the probe time of the run's quietest moments.
+    """
+
+    COUNTS = (4, 1, 1)
+    """Geometry, ambient and screen fetches per pixel."""
+
+    def __init__(self, ctx: moderngl.Context, width: int, height: int) -> None:
+        self.ctx = ctx
+        rng = np.random.default_rng(11)
+        size = (1024, 1024, 1)
+        self.geometry = ctx.texture_array(
+            size, 4, rng.integers(0, 65535, (1024, 1024, 4), dtype=np.uint16).tobytes(), dtype="nu2"
+        )
+        self.ambient = ctx.texture_array(
+            size, 4, rng.integers(0, 255, (1024, 1024, 4), dtype=np.uint8).tobytes(), dtype="f1"
+        )
+        for tex in (self.ambient, self.geometry):
+            tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        counts = np.zeros((height, width, 3, _KINDS), dtype=np.uint32)
+        counts[:, :, 0, :3] = self.COUNTS
+        self.limit = FetchLimit(ctx)
+        self.limit.bind(FetchCounts(counts=counts), self.ambient, self.geometry, tile=64)
+
+    def draw(self) -> None:
+        self.limit.draw()
+
+    def release(self) -> None:
+        self.limit.release()
+        self.ambient.release()
+        self.geometry.release()

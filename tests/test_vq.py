@@ -1,0 +1,373 @@
+"""Vector quantisation of the light fields (bake/vq.py, viewer/vq_atlas.py, shaders/lf_vq.glsl).
+
+Small scene (a ball on a floor, uv 8, st 32) for the fast tests: encoder errors, bundle round
+trip and refusals, the shader decode against the CPU decode and against the uncompressed
+fields. The demo scene's figures (the issue's six numbers, frame time, training time) come
+from ``bench/vq_bench.py``; ``test_demo_scene_figures`` (slow) runs it and checks them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from lightslab.bake import slab as S
+from lightslab.bake import vq
+from lightslab.bake.bundle import read_bundle, write_bundle
+from lightslab.bake.errors import BundleError, LightslabError
+from lightslab.bake.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
+from lightslab.viewer.lightfield import LightFieldRenderer
+from lightslab.viewer.metrics import compare
+
+W, H = 160, 120
+
+
+def small_scene() -> Scene:
+    return Scene(
+        camera=Camera(position=(0.0, 1.5, 3.5), target=(0.0, 0.4, 0.0)),
+        ambient=Ambient(intensity=0.1),
+        objects=[
+            ObjectDesc("ball", primitive=Primitive("sphere", {"radius": 0.5, "subdivisions": 4}),
+                       translation=(0.0, 0.5, 0.0), albedo=(0.8, 0.3, 0.2)),
+            ObjectDesc("floor", primitive=Primitive("box", {"extents": [3.0, 0.1, 3.0]}), translation=(0.0, -0.05, 0.0)),
+        ],
+        lights=[Light("key", position=(1.5, 2.5, 1.0), intensity=8.0)],
+    )  # fmt: skip
+
+
+SETTINGS = vq.VQSettings(
+    codewords=2048, blocks_per_codeword=8.0, reference_distortion=0.0, sample=20_000, iterations=6
+)
+
+
+@pytest.fixture(scope="module")
+def small(ctx):
+    """(scene, plain fields, compressed fields) of the small scene."""
+    from lightslab.bake.baker import bake_object
+    from lightslab.bake.mesh import load_object_mesh
+
+    scene = small_scene()
+    plain = {
+        o.name: bake_object(ctx, o, load_object_mesh(o), uv=8, st=32, supersample=2) for o in scene.objects
+    }
+    return scene, plain, vq.compress_fields(plain, settings=SETTINGS)
+
+
+# --------------------------------------------------------------------------- encoder
+
+
+def test_patches_hold_the_next_blocks_first_texels(rng):
+    a = rng.normal(size=(4, 4, 8, 8, 2)).astype(np.float32)
+    p = vq._patches(a, (2, 2, 2, 2))
+    assert p.shape == (2, 2, 4, 4, 2, 2, 3, 3, 2)
+    # block (bs=1, bt=2) of camera sample (3, 0): texels s 2..4, t 4..6
+    np.testing.assert_array_equal(p[1, 0, 1, 2, 1, 0], a[3, 0, 2:5, 4:7])
+    # the last block's overlap texel repeats the edge
+    np.testing.assert_array_equal(p[0, 0, 3, 3, 0, 0, 2, 2], a[0, 0, 7, 7])
+    w = vq._texel_weights((1, 1, 4, 4)) ** 2
+    assert w.shape == (5, 5) and np.isclose(w.sum(), 16.0)  # a block's worth of lookups
+
+
+@pytest.mark.parametrize(
+    "text,want", [("2x2x2x2", (2, 2, 2, 2)), ("1x1x4x4", (1, 1, 4, 4)), ((1, 2, 3, 4), (1, 2, 3, 4))]
+)
+def test_parse_block(text, want):
+    assert vq.parse_block(text) == want
+
+
+@pytest.mark.parametrize("bad", ["2x2x2", "0x1x1x1", "9x1x1x1", "axbxcxd", (1, 1, 1, True)])
+def test_parse_block_refuses(bad):
+    with pytest.raises(LightslabError, match="--block"):
+        vq.parse_block(bad)
+
+
+def test_settings_refuse_bad_codewords():
+    with pytest.raises(LightslabError, match="--vq"):
+        vq.VQSettings(codewords=70000)
+
+
+def test_encoder_errors_are_small(small):
+    """Decoded fields against the baked ones on hit rays: coverage, depth (focal-plane texels),
+    normal angle, albedo. A uniform albedo is kept exactly (one codeword)."""
+    _, plain, comp = small
+    for name in plain:
+        f, c = plain[name], comp[name]
+        cov_agree, dz, ang, alb = [], [], [], []
+        for k, sf in f.slabs.items():
+            c0, z0, o0, rgb0 = vq.slab_channels(sf, f.box_half)
+            c1, z1, o1, rgb1 = vq.decode_channels(c, c.slabs[k])
+            tau = vq.tile_texels(f, k)[:, :, None, None]
+            hit = c0 > 0.99
+            cov_agree.append(np.mean((c0 > 0.5) == (c1 > 0.5)))
+            dz.append((np.abs(z1 - z0) / tau)[hit])
+            n0, n1 = S.oct_decode(o0[hit]), S.oct_decode(o1[hit])
+            ang.append(np.degrees(np.arccos(np.clip(np.sum(n0 * n1, -1), -1, 1))))
+            alb.append(np.abs(rgb1 - rgb0)[hit])
+        dz, ang, alb = (np.concatenate(x) for x in (dz, ang, alb))
+        print(
+            f"{name}: {len(c.codebooks.geometry) - 1} geometry + {len(c.codebooks.ambient) - 1} ambient "
+            f"codewords; coverage agreement {100 * np.mean(cov_agree):.2f}%, depth error mean "
+            f"{dz.mean():.3f} / p99 {np.percentile(dz, 99):.2f} texels, normal mean {ang.mean():.2f}° / "
+            f"p99 {np.percentile(ang, 99):.1f}°, albedo max {alb.max() * 255:.1f}/255"
+        )
+        assert np.mean(cov_agree) > 0.99
+        assert dz.mean() < 0.3 and np.percentile(dz, 99) < 2.5
+        assert ang.mean() < 6.0
+        assert alb.max() <= 1.5 / 255  # uniform albedo: exact but for 8-bit rounding
+        assert len(c.codebooks.ambient) <= 3
+
+
+def test_empty_blocks_cost_the_shared_code(small):
+    _, plain, comp = small
+    for name, c in comp.items():
+        for k, s in c.slabs.items():
+            cov = plain[name].slabs[k].ambient[..., 3]
+            empty = ~vq._patches(cov[..., None] > 0, c.block).reshape(*s.geometry_index.shape, -1).any(-1)
+            assert np.all(s.geometry_index[empty] == 0) and np.all(s.geometry_index[~empty] > 0)
+            assert np.all(s.depth_offset[empty] == 0)
+
+
+def test_identical_objects_share_one_compression(small):
+    _, plain, _ = small
+    ball = plain["ball"]
+    twin = dataclasses.replace(ball, name="twin", slabs=dict(ball.slabs))  # as bake_scene shares
+    out = vq.compress_fields({"ball": ball, "twin": twin}, settings=SETTINGS)
+    assert out["twin"].codebooks is out["ball"].codebooks and out["twin"].name == "twin"
+
+
+def test_depth_offsets_pack_exactly(rng):
+    g = rng.integers(0, 3, (2, 3, 5, 7)).astype(np.uint16)
+    d0 = np.where(g > 0, rng.integers(0, 256, g.shape), 0).astype(np.uint8)
+    packed = vq._pack_offsets(d0, g)
+    assert packed.shape == (np.count_nonzero(g),)
+    np.testing.assert_array_equal(vq._unpack_offsets(packed, g), d0)
+    smooth = np.broadcast_to((np.arange(7) * 3 + 40).astype(np.uint8), (2, 3, 5, 7))
+    ones = np.ones_like(g)
+    assert np.abs(vq._pack_offsets(smooth, ones).astype(np.int8)).max() <= 43  # edges only
+
+
+def test_raw_decode_is_the_bundle_layout(small):
+    _, plain, comp = small
+    f = vq.decompress_object(comp["ball"])
+    for k, s in f.slabs.items():
+        a, g = plain["ball"].slabs[k].ambient, plain["ball"].slabs[k].geometry
+        assert s.ambient.dtype == a.dtype and s.ambient.shape == a.shape
+        assert s.geometry.dtype == g.dtype and s.geometry.shape == g.shape
+        miss = s.ambient[..., 3] == 0
+        assert np.all(s.geometry[miss][:, 0] == 65535) and np.all(s.geometry[miss][:, 3] == 0)
+        hit = (a[..., 3] == 255) & (s.ambient[..., 3] == 255)
+        # D recomputed from the decoded normal: close to the baked headlight term
+        assert np.mean(np.abs(s.geometry[hit][:, 3].astype(float) - g[hit][:, 3]) / 65535) < 0.03
+
+
+# --------------------------------------------------------------------------- bundle
+
+
+def test_bundle_round_trip_and_sizes(tmp_path, small):
+    _, plain, comp = small
+    path = tmp_path / "vq.lsb"
+    manifest = write_bundle(path, comp)
+    assert manifest["features"] == ["vq"]
+    b = read_bundle(path)
+    for name, c in comp.items():
+        got = b.objects[name]
+        assert isinstance(got, vq.CompressedFields)
+        np.testing.assert_array_equal(got.codebooks.geometry, c.codebooks.geometry)
+        np.testing.assert_array_equal(got.codebooks.ambient, c.codebooks.ambient)
+        for k, s in c.slabs.items():
+            for a in ("geometry_index", "ambient_index", "depth_offset"):
+                np.testing.assert_array_equal(getattr(got.slabs[k], a), getattr(s, a))
+        e = b.entry(name)
+        raw, disk = plain[name].raw_bytes, e["file_bytes"]
+        assert e["raw_bytes"] == raw and got.raw_bytes == raw
+        print(
+            f"{name}: raw {raw:,} B, GPU {c.gpu_bytes:,} B ({raw / c.gpu_bytes:.1f}:1), disk {disk:,} B ({raw / disk:.1f}:1)"
+        )
+        assert raw / disk > 20
+
+
+def _edit(path, fn):
+    m = json.loads((path / "manifest.json").read_text())
+    fn(m)
+    (path / "manifest.json").write_text(json.dumps(m))
+
+
+def test_damaged_or_mismatched_codebooks_are_refused(tmp_path, small):
+    _, _, comp = small
+    path = tmp_path / "vq.lsb"
+    write_bundle(path, {"ball": comp["ball"]})
+    pristine = (path / "manifest.json").read_text()
+
+    def entry(m):
+        return m["objects"][0]
+
+    cases = {
+        "codebook count": (lambda m: entry(m)["vq"].update(geometry_codewords=3), "vq_geometry_codebook is"),
+        "block": (lambda m: entry(m)["vq"].update(block=[2, 2, 2, 2]), "expected"),
+        "no feature": (lambda m: m.update(features=[]), "'vq' is not listed"),
+        "depth bits": (lambda m: entry(m)["vq"].update(depth_bits=6), "depth_bits"),
+        "depth unit": (lambda m: entry(m)["vq"].update(depth_unit_texels=0.25), "depth offsets in units"),
+    }
+    for label, (fn, msg) in cases.items():
+        (path / "manifest.json").write_text(pristine)
+        _edit(path, fn)
+        with pytest.raises(BundleError, match=msg) as err:
+            read_bundle(path)
+        print(f"{label}: {err.value}")
+    (path / "manifest.json").write_text(pristine)
+    # A flipped byte in the stored codebook: caught by the component checksum.
+    e = json.loads(pristine)["objects"][0]
+    c = next(c for c in e["components"] if c["name"] == "vq_geometry_codebook")
+    blob = bytearray((path / e["file"]).read_bytes())
+    blob[c["offset"] + c["nbytes"] // 2] ^= 0x40
+    (path / e["file"]).write_bytes(bytes(blob))
+    with pytest.raises(BundleError, match="vq_geometry_codebook.*checksum mismatch"):
+        read_bundle(path)
+
+
+def test_indices_and_codebooks_that_disagree_are_refused(small):
+    _, _, comp = small
+    c = comp["ball"]
+    comps = {(None, x.name): np.asarray(x.array) for x in vq.bundle_components(c)}
+    assert all(x.slab is None for x in vq.bundle_components(c))
+    entry = {"name": "ball", "mesh_hash": "h", "box_center": list(c.box_center), "box_half": list(c.box_half),
+             "uv": c.uv, "st": c.st, "supersample": 2, "bake_seconds": 0.0,
+             "slabs": [S_NAME(k) for k in sorted(c.slabs)], "vq": vq.vq_manifest_entry(c)}  # fmt: skip
+    vq.fields_from_components(entry, comps, "ball")  # as written: fine
+    k0 = (None, vq.C_GEOMETRY_INDEX)
+    bad = dict(comps)
+    g = bad[k0].copy()
+    g.flat[np.argmax(g)] = len(c.codebooks.geometry)
+    bad[k0] = g
+    with pytest.raises(BundleError, match="geometry index .* codebook has"):
+        vq.fields_from_components(entry, bad, "ball")
+    bad = dict(comps)
+    g = bad[k0].copy()
+    g[g > 0] = 0  # fewer non-empty blocks than stored depth offsets
+    bad[k0] = g
+    with pytest.raises(BundleError, match="offsets for 0 non-empty blocks"):
+        vq.fields_from_components(entry, bad, "ball")
+    bad = dict(comps)
+    book = bad[(None, vq.C_GEOMETRY_BOOK)].copy()
+    book[:, 0] = 7  # the reserved empty codeword is no longer empty
+    bad[(None, vq.C_GEOMETRY_BOOK)] = book
+    with pytest.raises(BundleError, match="codeword 0"):
+        vq.fields_from_components(entry, bad, "ball")
+
+
+def S_NAME(k: int) -> str:
+    from lightslab.bake.scene import SLAB_NAMES
+
+    return SLAB_NAMES[k]
+
+
+# --------------------------------------------------------------------------- shader decode
+
+
+def _render(ctx, fields, scene, **kw):
+    r = LightFieldRenderer(ctx, fields, scene)
+    try:
+        return r.render(scene, W, H), r.atlas.gpu_bytes
+    finally:
+        r.release()
+
+
+def test_shader_decode(gl_clean, small):
+    """GPU decode against the CPU decode (rendered through the uncompressed atlas) and against
+    the uncompressed fields: same image up to the overlap texels and the VQ error."""
+    scene, plain, comp = small
+    img_plain, gpu_plain = _render(gl_clean, plain, scene)
+    img_cpu, _ = _render(gl_clean, {n: vq.decompress_object(c) for n, c in comp.items()}, scene)
+    img_gpu, gpu_vq = _render(gl_clean, comp, scene)
+    m_cpu = compare(img_cpu, img_gpu)
+    m_plain = compare(img_plain, img_gpu)
+    print(
+        f"GPU decode vs CPU decode: PSNR {m_cpu['psnr']:.2f} dB, FLIP {m_cpu['flip']:.4f}; vs uncompressed: "
+        f"PSNR {m_plain['psnr']:.2f} dB, FLIP {m_plain['flip']:.4f}; GPU bytes {gpu_plain:,} -> {gpu_vq:,}"
+    )
+    assert m_cpu["psnr"] > 31.0 and m_cpu["flip"] < 0.02  # seams of the overlap texels
+    assert m_plain["psnr"] > 28.0 and m_plain["flip"] < 0.03
+    assert gpu_vq * 10 < gpu_plain
+
+
+def test_mixed_bundle_refused(gl_clean, small):
+    scene, plain, comp = small
+    with pytest.raises(BundleError, match="mixes vector-quantised objects"):
+        LightFieldRenderer(gl_clean, {"ball": comp["ball"], "floor": plain["floor"]}, scene)
+
+
+def test_atlas_layout_and_sharing(gl_clean, small):
+    from lightslab.viewer.vq_atlas import VQAtlas
+
+    _, _, comp = small
+    twin = dataclasses.replace(comp["ball"], name="twin")
+    atlas = VQAtlas(gl_clean, {**comp, "twin": twin})
+    try:
+        assert atlas.place("twin", 0) is atlas.place("ball", 0)
+        per_object = sum(atlas.bytes_by_object[n] for n in comp)
+        print(f"atlas {atlas.gpu_bytes:,} B allocated for {per_object:,} B of indices and codebooks")
+        assert per_object <= atlas.gpu_bytes <= 2 * per_object
+        d = atlas.defines()
+        assert d["COMPRESSED"] == 1 and d["VQ_GEOMETRY_BITS"] + d["VQ_AMBIENT_BITS"] + vq.DEPTH_BITS <= 32
+    finally:
+        atlas.release()
+
+
+# --------------------------------------------------------------------------- the demo scene
+
+
+@pytest.mark.slow
+def test_demo_scene_figures(ctx, demo_bundle, tmp_path):
+    """The issue's acceptance figures on the demo scene (minutes: trains every codebook)."""
+    from lightslab.bench.vq_bench import run
+
+    report = run(ctx, demo_bundle, tmp_path, sizes=[(640, 480)])
+    t = report["totals"]
+    assert t["gpu_ratio"] >= 25.0 and t["disk_ratio"] >= 100.0
+    for row in report["images"]:
+        assert row["psnr_drop_db"] <= 1.0 and row["flip_rise"] <= 0.01
+    assert report["frame"]["ratio"] <= 1.5
+
+
+# --------------------------------------------------------------------------- command line
+
+
+def test_cli_bake_vq_then_render(tmp_path, capsys):
+    """``lightslab bake --vq`` writes a compressed bundle and prints the Table 1 summary; the
+    renderer takes the compressed bundle as any other."""
+    from lightslab.bake.scene_load import save_scene
+    from lightslab.cli import main
+
+    scene_path = tmp_path / "small.toml"
+    save_scene(small_scene(), scene_path)
+    out = tmp_path / "small.lsb"
+    rc = main(
+        [
+            "bake",
+            str(scene_path),
+            "-o",
+            str(out),
+            "--uv",
+            "6",
+            "--st",
+            "16",
+            "--vq",
+            "256",
+            "--block",
+            "1x1x4x4",
+        ]
+    )
+    err = capsys.readouterr().err
+    print(err[-900:])
+    assert rc == 0
+    assert "GPU bytes" in err and "disk bytes" in err and "total" in err
+    assert read_bundle(out).manifest["features"] == ["vq"]
+    png = tmp_path / "small.png"
+    assert main(["render", str(scene_path), "--bundle", str(out), "--size", "80x60", "-o", str(png)]) == 0
+    assert png.stat().st_size > 0
+    assert main(["bake", str(scene_path), "-o", str(out), "--block", "2x2x2x2"]) == 2
+    assert "--block: only meaningful with --vq" in capsys.readouterr().err
+    assert main(["bake", str(scene_path), "-o", str(out), "--vq", "256", "--block", "3x3"]) == 2
