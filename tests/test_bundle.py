@@ -216,8 +216,8 @@ def test_unknown_format_and_versions(tmp_path):
     edit_manifest(path, lambda m: m.update(version=0))
     with pytest.raises(BundleError, match=f"bundle format 0, this lightslab reads {FORMAT_VERSION}: re-bake"):
         read_bundle(path)
-    edit_manifest(path, lambda m: m.update(version=FORMAT_VERSION, features=["vq"]))
-    with pytest.raises(BundleError, match=r"features \['vq'\] that this lightslab does not read"):
+    edit_manifest(path, lambda m: m.update(version=FORMAT_VERSION, features=["holograms"]))
+    with pytest.raises(BundleError, match=r"features \['holograms'\] that this lightslab does not read"):
         read_bundle(path)
     edit_manifest(path, lambda m: m.update(format="something-else"))
     with pytest.raises(BundleError, match="not a lightslab bundle .*'something-else'"):
