@@ -108,9 +108,10 @@ DEPTH_UNIT_TEXELS = 0.5
 """d0 is counted in units of this many focal-plane texels of the block's first camera-plane
 sample (but at least 1/255 of depth01, so that 8 bits span the box): finer than the
 codewords' residual needs, coarse enough that smooth surfaces give small, predictable steps."""
-DEPTH_RANGE_TEXELS = 8.0
+DEPTH_RANGE_TEXELS = 16.0
 """R: depth residuals beyond ±R focal-plane texels of the block's offset are clipped (8-bit
-codewords then resolve R / 127 ≈ 0.06 texel)."""
+codewords then resolve R / 127 ≈ 0.13 texel). 8 clipped 1.8 % of the bunny's covered texels
+(steep and occluding edges inside a block), 16 clips 0.5 %."""
 MIN_CODEWORDS = 64
 INDEX_BITS = 32
 """The GPU index word: geometry index | ambient index | depth offset."""
@@ -154,7 +155,7 @@ class VQSettings:
     """k-means iterations on the sample."""
     refine: int = 2
     """Lloyd steps on all blocks after training on the sample (assign, move to the mean)."""
-    consistent_seams: bool = True
+    consistent_seams: bool = False
     """Overlap texels continue the neighbours' decoded values (``_consistent_seams``)."""
     seed: int = 1234
     depth_weight: float = 0.5
@@ -432,11 +433,12 @@ def _kmeans(
     for _ in range(max(1, settings.refine)):
         stored, back = store(cent)
         assign = _assign(back, x)
-        sums = np.zeros(cent.shape, dtype=np.float64)
-        np.add.at(sums, assign, x)
         counts = np.bincount(assign, minlength=len(cent))
         used = counts > 0
-        cent[used] = (sums[used] / counts[used, None]).astype(np.float32)
+        order = np.argsort(assign, kind="stable")
+        starts = np.r_[0, np.cumsum(counts)[:-1]][used]
+        sums = np.add.reduceat(x[order].astype(np.float64), starts, axis=0)
+        cent[used] = (sums / counts[used, None]).astype(np.float32)
     stored, _ = store(cent)
     remap = np.cumsum(used) - 1  # drop codewords that won nothing
     return stored[used], remap[assign]

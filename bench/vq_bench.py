@@ -83,9 +83,9 @@ def run(
         else:
             by_hash[key] = f
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     comp = vq.compress_fields(plain, settings=settings, progress=progress)
-    train_s = time.perf_counter() - t0
+    train_s, train_cpu = time.perf_counter() - t0, time.process_time() - c0
     path = Path(out_dir) / "demo_vq.lsb"
     manifest = write_bundle(path, comp)
     comp = dict(read_bundle(path).objects)  # what a user loads: verified, decoded from disk
@@ -123,6 +123,7 @@ def run(
             "disk_bytes": disk_total,
             "disk_ratio": raw_total / disk_total,
             "train_seconds": train_s,
+            "train_cpu_seconds": train_cpu,
         }
         for w, h in sizes:
             for t in POSES:
@@ -161,8 +162,12 @@ def run(
         lf_plain.release()
         lf_vq.release()
     limits = gl_limits(ctx)
+    import os
+
     return {
         "renderer": limits.renderer,
+        "cpus": os.cpu_count(),
+        "load": " ".join(f"{x:.1f}" for x in os.getloadavg()),
         "block": list(next(iter(comp.values())).block),
         "objects": rows,
         "totals": totals,
@@ -205,7 +210,8 @@ def write_report(report: dict, out: Path) -> None:
         f"**{t['gpu_ratio']:.1f}:1** | {t['disk_bytes']:,} | **{t['disk_ratio']:.1f}:1** | {t['train_seconds']:.1f} |",
         "",
         f"Uncompressed GPU atlas: {t['gpu_bytes_uncompressed']:,} bytes. Training time of all "
-        f"codebooks on this machine: **{t['train_seconds']:.0f} s** (identical parts trained once).",
+        f"codebooks on this machine: **{t['train_seconds']:.0f} s** wall, {t['train_cpu_seconds']:.0f} s "
+        f"CPU on {report.get('cpus', '?')} cores, load average {report.get('load', '?')} (identical parts trained once).",
         "",
         "| image | PSNR uncompressed | PSNR VQ | drop | FLIP uncompressed | FLIP VQ | rise |",
         "|---|---|---|---|---|---|---|",
