@@ -39,10 +39,12 @@ VQ_COMPONENTS = {
     "vq_geometry_index": np.dtype("<u2"),
     "vq_ambient_index": np.dtype("<u2"),
     "vq_depth_offset": np.dtype(np.uint8),
+    "vq_geometry_range": np.dtype(np.uint8),
 }
 """What a vector-quantised object has instead of slab fields (``bake/vq.py``), all per object
-(slab null): codebooks (4, K, BU, BV, BS+1, BT+1), index planes (n_slabs, NBU, NBV, NBS, NBT),
-depth offsets (n,): one per non-empty block."""
+(slab null): codebooks (4, K, BU, BV, BS+1, BT+1) and the geometry codewords' depth range
+classes (K_g,), index planes (n_slabs, NBU, NBV, NBS, NBT), depth offsets (n,): one per
+non-empty block."""
 
 # Little-endian plain numbers only: np.frombuffer of a manifest-chosen dtype must stay harmless.
 DTYPES = frozenset({"|u1", "|i1", "<u2", "<i2", "<u4", "<i4", "<u8", "<i8", "<f2", "<f4", "<f8"})
@@ -206,12 +208,16 @@ def _check_vq(e: dict, comps: list, slabs: list[str], uv: int, st: int, where: s
         isinstance(b, int) and not isinstance(b, bool) and 1 <= b <= 8 for b in block
     ):
         raise _Bad(f"{w}.block: expected 4 integers 1..8, got {block!r}")
-    if _int(vq, "depth_bits", w, 1) != 8:
-        raise _Bad(f"{w}.depth_bits: {vq['depth_bits']}, this lightslab decodes 8")
-    for key in ("depth_range_texels", "depth_unit_texels"):
-        x = _need(vq, key, (int, float), w)
-        if not math.isfinite(x) or x <= 0:
-            raise _Bad(f"{w}.{key}: expected a positive number, got {x!r}")
+    _int(vq, "depth_bits", w, 1)
+    _int(vq, "range_bits", w, 0)
+    x = _need(vq, "depth_unit_texels", (int, float), w)
+    if not math.isfinite(x) or x <= 0:
+        raise _Bad(f"{w}.depth_unit_texels: expected a positive number, got {x!r}")
+    ranges = _need(vq, "depth_ranges", list, w)
+    if not ranges or not all(
+        isinstance(r, int | float) and not isinstance(r, bool) and r > 0 for r in ranges
+    ):
+        raise _Bad(f"{w}.depth_ranges: expected positive numbers, got {ranges!r}")
     counts = {"vq_geometry_codebook": _int(vq, "geometry_codewords", w, 1)}
     counts["vq_ambient_codebook"] = _int(vq, "ambient_codewords", w, 1)
     bu, bv, bs, bt = block
@@ -228,6 +234,7 @@ def _check_vq(e: dict, comps: list, slabs: list[str], uv: int, st: int, where: s
         "vq_ambient_codebook": [4, counts["vq_ambient_codebook"], bu, bv, bs + 1, bt + 1],
         "vq_geometry_index": [len(slabs), *grid],
         "vq_ambient_index": [len(slabs), *grid],
+        "vq_geometry_range": [counts["vq_geometry_codebook"]],
     }
     for name, dtype in VQ_COMPONENTS.items():
         c = find(None, name)

@@ -26,16 +26,22 @@ only learn as separate codewords).
 
 Two codebooks per object (product VQ), one index each: geometry and ambient are nearly
 independent (texture against shape), a joint codebook would need their product. The depth of a
-block is split into an offset ``d0`` (8 bits beside the indices, in units of
-``DEPTH_UNIT_TEXELS`` texels) and a residual in the codeword in texels of the sample's own tight
-window, clipped to ±``DEPTH_RANGE_TEXELS``: codewords describe shapes, not positions, so one
-shape at another depth, slab or object scale is the same codeword. Geometry codewords are
-8-bit, premultiplied and centred: 128 + 127·(c·r, ·, c·ox, c·oy) and 255·c, r the residual in
-units of R texels. The centring is affine and so commutes with bilinear filtering: dividing the
-filtered values by the filtered c averages hit samples only, as in the uncompressed layout, and
-a small coverage error scales the (small) centred residual and normal instead of turning into a
-depth or normal error. 8-bit texels are also what llvmpipe filters fastest (an RGBA16 bilinear
-fetch costs about three times as much). Ambient codewords are sRGB 8-bit.
+block is split into an offset ``d0`` (6 bits in the block word, in units of
+``DEPTH_UNIT_TEXELS`` texels of its tile, at least 1/63 of the box) and a residual in the
+codeword, in texels of the sample's own tight window: codewords describe shapes, not
+positions, so one shape at another depth, slab or object scale is the same codeword.
+Geometry codewords are 8-bit, premultiplied and centred: 128 + 127·(c·r/R, ·, c·ox, c·oy) and
+255·c, where R is the codeword's own depth range (``DEPTH_RANGES``: 4, 8, 16 or 32 texels, the
+smallest that holds it; its 2-bit class is a function of the index, so it costs nothing on disk
+and travels in the block word to the shader). Smooth shapes are stored at 0.03-texel steps,
+occluding edges inside a block still fit; one fixed R is a poor compromise on the demo
+scene (8 texels clipped 1.8 % of the bunny's covered texels, 32 resolved only 0.25 texel:
+PSNR drops of 1.1 and 1.5 dB against 1.0 at 16 and 0.8-1.0 with the classes). The centring is
+affine and so commutes with bilinear filtering: dividing the filtered values by the filtered c
+averages hit samples only, as in the uncompressed layout, and a small coverage error scales the
+(small) centred residual and normal instead of turning into a depth or normal error. 8-bit
+texels are also what llvmpipe filters fastest (an RGBA16 bilinear fetch costs about three times
+as much). Ambient codewords are sRGB 8-bit.
 
 Weights ("errors weigh what they cost in the image"): depth residual in focal-plane texels (the
 shadow tests compare depths with a bias of about a texel), normal code in octahedral units
@@ -48,13 +54,13 @@ steps on all of them, against the 8-bit codewords the GPU holds. Codebook size a
 object: one codeword per ``blocks_per_codeword`` non-empty blocks, times the object's
 difficulty (the distortion of a small probe codebook relative to ``reference_distortion``), at
 most ``codewords`` (the paper's 16,384 = a 14-bit index) and at least ``MIN_CODEWORDS``; the
-ambient codebook gets the 10 bits left in the 32-bit block word. Codewords are sorted along
+ambient codebook gets the 10 bits left in the 32-bit block word (14 + 10 + 2 + 6). Codewords are sorted along
 their first principal component (similar codewords side by side compress better on disk).
 
 On disk (``bundle_components``), all per object and zstd-compressed: the codebooks
-channel-planar, the index planes of all slabs in one frame each (an object's slabs look alike:
-a third smaller than a frame per slab), the depth offsets of non-empty blocks as residuals of a
-median predictor. The GPU layout packs index planes and offsets into one 32-bit word per block
+channel-planar, the codewords' range classes, the index planes of all slabs in one frame each
+(an object's slabs look alike: a third smaller than a frame per slab), the depth offsets of
+non-empty blocks as residuals of a median predictor. The GPU layout packs index planes and offsets into one 32-bit word per block
 (``viewer/vq_atlas.py``); the shader is ``shaders/lf_vq.glsl``.
 """
 
@@ -102,16 +108,18 @@ VQ_FEATURE = "vq"
 """The manifest feature a reader must understand to render compressed objects."""
 DEFAULT_CODEWORDS = 16384
 DEFAULT_BLOCK = (1, 1, 4, 4)
-DEPTH_BITS = 8
-"""Bits of the per-block depth offset d0 (in depth01 units, (zn+1)/2)."""
+DEPTH_BITS = 6
+"""Bits of the per-block depth offset d0 (the block word's top byte also holds the range class)."""
+RANGE_BITS = 2
+"""Bits of the block's depth range class: residuals are in units of DEPTH_RANGES[class]."""
+DEPTH_RANGES = (4.0, 8.0, 16.0, 32.0)
+"""R per range class, in focal-plane texels: a geometry codeword takes the smallest that holds
+its depth residuals (see the module docstring); R of class k is 4·2^k (the shader's rule)."""
 DEPTH_UNIT_TEXELS = 0.5
 """d0 is counted in units of this many focal-plane texels of the block's first camera-plane
 sample (but at least 1/255 of depth01, so that 8 bits span the box): finer than the
 codewords' residual needs, coarse enough that smooth surfaces give small, predictable steps."""
-DEPTH_RANGE_TEXELS = 16.0
-"""R: depth residuals beyond ±R focal-plane texels of the block's offset are clipped (8-bit
-codewords then resolve R / 127 ≈ 0.13 texel). 8 clipped 1.8 % of the bunny's covered texels
-(steep and occluding edges inside a block), 16 clips 0.5 %."""
+assert DEPTH_RANGES == tuple(DEPTH_RANGES[0] * 2**k for k in range(1 << RANGE_BITS))  # the shader's rule
 MIN_CODEWORDS = 64
 INDEX_BITS = 32
 """The GPU index word: geometry index | ambient index | depth offset."""
@@ -120,6 +128,7 @@ INDEX_BITS = 32
 C_GEOMETRY_INDEX = "vq_geometry_index"
 C_AMBIENT_INDEX = "vq_ambient_index"
 C_DEPTH_OFFSET = "vq_depth_offset"
+C_DEPTH_RANGE = "vq_geometry_range"
 C_GEOMETRY_BOOK = "vq_geometry_codebook"
 C_AMBIENT_BOOK = "vq_ambient_codebook"
 ZSTD_LEVEL = 19
@@ -155,8 +164,6 @@ class VQSettings:
     """k-means iterations on the sample."""
     refine: int = 2
     """Lloyd steps on all blocks after training on the sample (assign, move to the mean)."""
-    consistent_seams: bool = False
-    """Overlap texels continue the neighbours' decoded values (``_consistent_seams``)."""
     seed: int = 1234
     depth_weight: float = 0.5
     """Weight of one focal-plane texel of depth error."""
@@ -178,9 +185,11 @@ class VQCodebooks:
 
     block: tuple[int, int, int, int]
     geometry: np.ndarray
-    """(K_g, BU, BV, BS+1, BT+1, 4) uint8: 128 + 127·(c·r, ·, c·ox, c·oy), 255·c; 0 = empty."""
+    """(K_g, BU, BV, BS+1, BT+1, 4) uint8: 128 + 127·(c·r/R, ·, c·ox, c·oy), 255·c; 0 = empty."""
     ambient: np.ndarray
     """(K_a, BU, BV, BS+1, BT+1, 4) uint8: sRGB albedo, 255."""
+    geometry_range: np.ndarray = field(default=None)  # type: ignore[assignment]
+    """(K_g,) uint8: each geometry codeword's depth range class (c·r in DEPTH_RANGES[class])."""
     train_seconds: float = 0.0
     """Wall time of training and encoding this object."""
 
@@ -188,7 +197,7 @@ class VQCodebooks:
     def key(self) -> str:
         """Content digest: objects with equal keys (identical parts) share GPU memory."""
         h = hashlib.sha256()
-        for a in (self.geometry, self.ambient):
+        for a in (self.geometry, self.ambient, self.geometry_range):
             h.update(repr((a.dtype.str, a.shape)).encode())
             h.update(np.ascontiguousarray(a).data)
         return h.hexdigest()
@@ -208,7 +217,7 @@ class VQSlab:
     ambient_index: np.ndarray
     """(NBU, NBV, NBS, NBT) uint16."""
     depth_offset: np.ndarray
-    """(NBU, NBV, NBS, NBT) uint8: d0 · 255, d0 in depth01 units."""
+    """(NBU, NBV, NBS, NBT) uint8 < 2^DEPTH_BITS: d0 in units of ``depth_units``."""
     owner: CompressedFields | None = field(default=None, repr=False, compare=False)
     _decoded: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False, compare=False)
 
@@ -218,6 +227,12 @@ class VQSlab:
                 raise ValueError("VQSlab without its object: cannot decode")
             self._decoded = decode_slab(self.owner, self)
         return self._decoded
+
+    @property
+    def depth_range(self) -> np.ndarray:
+        """(NBU, NBV, NBS, NBT) uint8: the depth range class of each block's codeword."""
+        assert self.owner is not None and self.owner.codebooks is not None
+        return self.owner.codebooks.geometry_range[self.geometry_index]
 
     @property
     def ambient(self) -> np.ndarray:
@@ -347,7 +362,7 @@ class _SlabBlocks:
     grid: tuple[int, int, int, int]
     nonempty: np.ndarray  # (nb,) bool
     d0q: np.ndarray  # (nb,) uint8
-    geo: np.ndarray  # (n_nonempty, BU,BV,BS+1,BT+1, 4) float32: c·r, c, c·ox, c·oy in [-1, 1]
+    geo: np.ndarray  # (n_nonempty, BU,BV,BS+1,BT+1, 4) float32: c·r (texels), c, c·ox, c·oy
     rgb: np.ndarray  # (n_nonempty, BU,BV,BS+1,BT+1, 3) float32 (unused texels filled)
 
 
@@ -366,8 +381,8 @@ def _slab_blocks(f: ObjectFields, k: int, block: tuple[int, int, int, int], tw: 
     d0 = (w * pz).reshape(len(p), -1).sum(1) / np.maximum(w.reshape(len(p), -1).sum(1), 1e-12)
     unit = depth_units(f, k, block).reshape(-1)[nonempty]
     d0q = np.clip(np.round(d0 / unit), 0, (1 << DEPTH_BITS) - 1)
-    res = (pz - (d0q * unit).astype(np.float32)[:, None, None, None, None]) / (DEPTH_RANGE_TEXELS * ptau)
-    res = np.clip(res, -1.0, 1.0)
+    res = (pz - (d0q * unit).astype(np.float32)[:, None, None, None, None]) / ptau  # texels
+    res = np.clip(res, -DEPTH_RANGES[-1], DEPTH_RANGES[-1])
     geo = np.stack([pc * res, pc, pc * po[..., 0], pc * po[..., 1]], axis=-1).astype(np.float32)
     # Albedo of texels no lookup of a hit uses: the block's mean, so that they cost nothing.
     n_used = pused.reshape(len(p), -1).sum(1)
@@ -378,9 +393,19 @@ def _slab_blocks(f: ObjectFields, k: int, block: tuple[int, int, int, int], tw: 
     return _SlabBlocks(k, grid, nonempty, full, geo, prgb)
 
 
-def _geometry_to_u8(v: np.ndarray) -> np.ndarray:
-    """Centred values in [-1, 1] (channels 0, 2, 3) and coverage in [0, 1] (channel 1) -> the
-    8-bit codebook texels: 128 + 127 v (zero exact) and 255 c."""
+def _range_classes(v: np.ndarray) -> np.ndarray:
+    """(K,) smallest class of DEPTH_RANGES holding each codeword's depth residual c·r (texels)."""
+    peak = np.abs(v[..., 0]).reshape(len(v), -1).max(axis=1)
+    ranges = np.asarray(DEPTH_RANGES, dtype=np.float32)
+    return np.minimum(np.searchsorted(ranges, peak), len(ranges) - 1).astype(np.uint8)
+
+
+def _geometry_to_u8(v: np.ndarray, classes: np.ndarray) -> np.ndarray:
+    """Codewords (K, ..., 4) of c·r in texels, c, c·ox, c·oy -> the 8-bit codebook texels:
+    128 + 127 x for the centred channels (zero exact; c·r divided by its class's range) and
+    255 c for coverage."""
+    v = v.copy()
+    v[..., 0] /= np.asarray(DEPTH_RANGES, dtype=np.float32)[classes].reshape(-1, *(1,) * (v.ndim - 2))
     q = np.empty(v.shape, dtype=np.uint8)
     centred = np.clip(np.round(128.0 + 127.0 * v), 1, 255)
     q[..., 0], q[..., 2], q[..., 3] = centred[..., 0], centred[..., 2], centred[..., 3]
@@ -388,9 +413,12 @@ def _geometry_to_u8(v: np.ndarray) -> np.ndarray:
     return q
 
 
-def _geometry_from_u8(q: np.ndarray) -> np.ndarray:
+def _geometry_from_u8(q: np.ndarray, classes: np.ndarray | None = None) -> np.ndarray:
+    """Inverse of ``_geometry_to_u8``; without classes c·r stays in units of its range."""
     v = (q.astype(np.float32) - 128.0) / 127.0
     v[..., 1] = q[..., 1].astype(np.float32) / 255.0
+    if classes is not None:
+        v[..., 0] *= np.asarray(DEPTH_RANGES, dtype=np.float32)[classes].reshape(-1, *(1,) * (v.ndim - 2))
     return v
 
 
@@ -404,12 +432,12 @@ EMPTY_GEOMETRY = np.array([128, 0, 128, 128], dtype=np.uint8)
 def _kmeans(
     x: np.ndarray, k: int, settings: VQSettings, rng: np.random.Generator, store
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(stored codewords, assignment of every row of x) for x (n, d) float32.
+    """(centroids, assignment of every row of x) for x (n, d) float32.
 
     faiss k-means on a sample (at most ``settings.sample`` rows), then every row is assigned to
     the nearest *stored* codeword (``store`` maps float centroids to what the GPU holds and
-    back), and the codewords are moved to the mean of the rows they won and stored again
-    (``settings.refine`` Lloyd steps on all the data; the last assignment is kept).
+    back), and the codewords are moved to the mean of the rows they won (``settings.refine``
+    Lloyd steps on all the data; the last assignment is kept).
     """
     import faiss
 
@@ -439,25 +467,24 @@ def _kmeans(
         starts = np.r_[0, np.cumsum(counts)[:-1]][used]
         sums = np.add.reduceat(x[order].astype(np.float64), starts, axis=0)
         cent[used] = (sums / counts[used, None]).astype(np.float32)
-    stored, _ = store(cent)
     remap = np.cumsum(used) - 1  # drop codewords that won nothing
-    return stored[used], remap[assign]
+    return cent[used], remap[assign]
 
 
 def _pca_order(book: np.ndarray) -> np.ndarray:
-    """Permutation of codewords 1.. along their first principal component (0, the empty
-    codeword, stays first): similar codewords get near indices and sit side by side on
-    disk, which zstd compresses about 10 % better."""
-    x = book[1:].reshape(len(book) - 1, -1).astype(np.float32)
+    """Permutation of codewords along their first principal component: similar codewords get
+    near indices and sit side by side on disk, which zstd compresses about 10 % better."""
+    x = book.reshape(len(book), -1).astype(np.float32)
     if len(x) < 3:
         return np.arange(len(book))
     x = x - x.mean(axis=0)
     _, _, vt = np.linalg.svd(x[:: max(1, len(x) // 8192)], full_matrices=False)
-    return np.r_[0, np.argsort(x @ vt[0], kind="stable") + 1]
+    return np.argsort(x @ vt[0], kind="stable")
 
 
 def _reorder(book: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    perm = _pca_order(book)
+    """``_pca_order`` of codewords 1.. (0, the reserved one, stays first), indices remapped."""
+    perm = np.r_[0, _pca_order(book[1:]) + 1]
     inverse = np.empty(len(perm), dtype=np.int64)
     inverse[perm] = np.arange(len(perm))
     return book[perm], inverse[idx]
@@ -503,62 +530,7 @@ def ambient_cap(settings: VQSettings) -> int:
     """Trained ambient codewords that fit the 32-bit block word beside the geometry index and
     d0 (the empty codeword 0 comes on top)."""
     geo_bits = max(1, math.ceil(math.log2(settings.codewords)))
-    return int(min(settings.ambient_codewords, 1 << (INDEX_BITS - DEPTH_BITS - geo_bits)) - 1)
-
-
-def _consistent_seams(
-    f: ObjectFields,
-    blocks: list[_SlabBlocks],
-    gbook: np.ndarray,
-    gidx: np.ndarray,
-    block: tuple[int, int, int, int],
-) -> np.ndarray:
-    """Overlap texels that continue the neighbours' decoded fields.
-
-    A codeword's last column and row (and corner) are what lookups between its block and the
-    next one interpolate towards. Trained, they approximate the true first texels of the next
-    blocks; but the next block shows *its* codeword's approximation, and the two differ by the
-    quantisation error: a seam every BS texels. Here each overlap texel becomes the mean, over
-    the blocks using the codeword, of the next block's decoded first texel (re-expressed
-    relative to this block's depth offset), so the shader's interpolation runs into what the
-    neighbour will show. Blocks at a tile's edge keep their trained values.
-    """
-    bu, bv, bs, bt = block
-    v = _geometry_from_u8(gbook).astype(np.float64)  # (K, BU, BV, BS+1, BT+1, 4)
-    sums = np.zeros_like(v)
-    counts = np.zeros(v.shape[:-1], dtype=np.float64)
-    at = 0
-    for b in blocks:
-        nu, nv, ns, nt = b.grid
-        g = np.zeros(len(b.nonempty), dtype=np.int64)
-        m = int(b.nonempty.sum())
-        g[b.nonempty] = gidx[at : at + m]
-        at += m
-        g = g.reshape(b.grid)
-        unit = depth_units(f, b.slab, block)  # (nu, nv, ns, nt)
-        tau = tile_texels(f, b.slab)  # (U, V), per camera-plane sample
-        tau = np.pad(tau, [(0, nu * bu - f.uv), (0, nv * bv - f.uv)], mode="edge")
-        tau = tau.reshape(nu, bu, nv, bv).transpose(0, 2, 1, 3)[:, :, None, None]  # (nu, nv, 1, 1, bu, bv)
-        d0 = b.d0q.reshape(b.grid).astype(np.float64)
-        own = v[g]  # (nu, nv, ns, nt, BU, BV, BS+1, BT+1, 4)
-        for ds, dt, sl_s, sl_t in ((1, 0, bs, slice(0, bt)), (0, 1, slice(0, bs), bt), (1, 1, bs, bt)):
-            src = own[:, :, ds:, dt:]  # the neighbour blocks
-            dst_g = g[:, :, : ns - ds, : nt - dt]
-            nb = src[..., 0 if ds else slice(0, bs), 0 if dt else slice(0, bt), :].copy()
-            shift = (d0[:, :, ds:, dt:] - d0[:, :, : ns - ds, : nt - dt]) * unit[:, :, : ns - ds, : nt - dt]
-            shift = shift[..., None, None] / (DEPTH_RANGE_TEXELS * tau)  # residual units of this block
-            extra = (nb.ndim - 1 - shift.ndim) * (None,)
-            nb[..., 0] = np.clip(nb[..., 0] + nb[..., 1] * shift[(...,) + extra], -1.0, 1.0)
-            keep = dst_g > 0
-            idx = dst_g[keep]
-            tgt = nb[keep]
-            np.add.at(sums, (idx, slice(None), slice(None), sl_s, sl_t), tgt)
-            np.add.at(counts, (idx, slice(None), slice(None), sl_s, sl_t), 1.0)
-    has = counts > 0
-    v[has] = sums[has] / counts[has][:, None]
-    out = _geometry_to_u8(v.astype(np.float32))
-    out[0] = gbook[0]
-    return out
+    return int(min(settings.ambient_codewords, 1 << (INDEX_BITS - DEPTH_BITS - RANGE_BITS - geo_bits)) - 1)
 
 
 def compress_object(f: ObjectFields, settings: VQSettings | None = None) -> CompressedFields:
@@ -575,18 +547,17 @@ def compress_object(f: ObjectFields, settings: VQSettings | None = None) -> Comp
     n = len(geo)
     rng = np.random.default_rng(settings.seed)
 
-    # Geometry, scaled so that squared distance measures image cost: c·r·R is in texels.
+    # Geometry, scaled so that squared distance measures image cost (c·r in texels). Each
+    # codeword then gets the smallest depth range that holds it (``_range_classes``): smooth
+    # shapes are stored at 0.03-texel steps, occluding edges still fit; the class travels in
+    # the block word (derived from the index, it costs nothing on disk).
     lam = np.array(
-        [
-            settings.depth_weight * DEPTH_RANGE_TEXELS,
-            settings.coverage_weight,
-            settings.normal_weight,
-            settings.normal_weight,
-        ],
+        [settings.depth_weight, settings.coverage_weight, settings.normal_weight, settings.normal_weight],
         dtype=np.float32,
     )
     scale = (lam * tw[..., None]).astype(np.float32)  # (BS+1, BT+1, 4), broadcast over BU, BV
     gbook = np.broadcast_to(EMPTY_GEOMETRY, (1, *cshape, 4)).copy()  # entry 0: the empty block
+    granges = np.zeros(1, dtype=np.uint8)
     ambook = np.zeros((1, *cshape, 4), dtype=np.uint8)
     ambook[..., 3] = 255
     gidx = np.zeros(n, dtype=np.int64)
@@ -597,12 +568,21 @@ def compress_object(f: ObjectFields, settings: VQSettings | None = None) -> Comp
         kg = _codebook_size(n, settings.blocks_per_codeword / difficulty, settings.codewords - 1)
 
         def store_geometry(cent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            q = _geometry_to_u8(cent.reshape(-1, *cshape, 4) / scale)
-            return q, (_geometry_from_u8(q) * scale).reshape(len(q), -1)
+            v = cent.reshape(-1, *cshape, 4) / scale
+            cls = _range_classes(v)
+            q = _geometry_to_u8(v, cls)
+            return q, (_geometry_from_u8(q, cls) * scale).reshape(len(q), -1)
 
-        stored, gidx = _kmeans(x, kg, settings, rng, store_geometry)
-        gidx = gidx + 1
-        gbook = np.concatenate([gbook, stored])
+        cent, gidx = _kmeans(x, kg, settings, rng, store_geometry)
+        v = cent.reshape(-1, *cshape, 4) / scale
+        cls = _range_classes(v)
+        stored = _geometry_to_u8(v, cls)
+        perm = _pca_order(stored)
+        inverse = np.empty(len(perm), dtype=np.int64)
+        inverse[perm] = np.arange(len(perm))
+        gidx = inverse[gidx] + 1
+        gbook = np.concatenate([gbook, stored[perm]])
+        granges = np.concatenate([granges, cls[perm]])
 
         y = (rgb * tw[..., None]).reshape(n, -1)
         ka = _codebook_size(n, settings.ambient_blocks_per_codeword, ambient_cap(settings))
@@ -612,17 +592,15 @@ def compress_object(f: ObjectFields, settings: VQSettings | None = None) -> Comp
             q = q.astype(np.uint8)
             return q, (q.astype(np.float32) / 255.0 * tw[..., None]).reshape(len(q), -1)
 
-        arg, aidx = _kmeans(y, ka, settings, rng, store_ambient)
+        acent, aidx = _kmeans(y, ka, settings, rng, store_ambient)
+        arg, _ = store_ambient(acent)
         aidx = aidx + 1
         full = np.full((len(arg), *cshape, 4), 255, dtype=np.uint8)
         full[..., :3] = arg
         ambook = np.concatenate([ambook, full])
 
-    if n and settings.consistent_seams:
-        gbook = _consistent_seams(f, blocks, gbook, gidx, block)
-    gbook, gidx = _reorder(gbook, gidx)
     ambook, aidx = _reorder(ambook, aidx)
-    books = VQCodebooks(block=block, geometry=gbook, ambient=ambook)
+    books = VQCodebooks(block=block, geometry=gbook, ambient=ambook, geometry_range=granges)
     out = CompressedFields(
         name=f.name,
         mesh_hash=f.mesh_hash,
@@ -712,6 +690,7 @@ def decode_channels(f: CompressedFields, vs: VQSlab) -> tuple[np.ndarray, ...]:
     assert f.codebooks is not None
     bu, bv, bs, bt = block = f.codebooks.block
     g = _geometry_from_u8(f.codebooks.geometry[vs.geometry_index][..., :bs, :bt, :])
+    g[..., 0] *= np.asarray(DEPTH_RANGES, dtype=np.float32)[vs.depth_range][..., None, None, None, None]
     a = f.codebooks.ambient[vs.ambient_index][..., :bs, :bt, :3].astype(np.float32) / 255.0
     shape = (f.uv, f.uv, f.st, f.st)
     g = _blocks_to_rays(g, block, shape)
@@ -723,7 +702,7 @@ def decode_channels(f: CompressedFields, vs: VQSlab) -> tuple[np.ndarray, ...]:
     c = np.clip(g[..., 1], 0.0, 1.0)
     hit = c > 1e-6
     safe = np.where(hit, c, 1.0)
-    z = np.where(hit, d0 + g[..., 0] / safe * (DEPTH_RANGE_TEXELS * tau), 1.0)
+    z = np.where(hit, d0 + g[..., 0] / safe * tau, 1.0)
     o = np.where(hit[..., None], g[..., 2:4] / safe[..., None], 0.0)
     return c, np.clip(z, 0.0, 1.0), np.clip(o, -1.0, 1.0), a
 
@@ -802,7 +781,8 @@ def vq_manifest_entry(f: CompressedFields) -> dict:
     return {
         "block": list(f.codebooks.block),
         "depth_bits": DEPTH_BITS,
-        "depth_range_texels": DEPTH_RANGE_TEXELS,
+        "range_bits": RANGE_BITS,
+        "depth_ranges": list(DEPTH_RANGES),
         "depth_unit_texels": DEPTH_UNIT_TEXELS,
         "geometry_codewords": len(f.codebooks.geometry),
         "ambient_codewords": len(f.codebooks.ambient),
@@ -869,6 +849,7 @@ def bundle_components(f: CompressedFields) -> list:
         Component(C_GEOMETRY_INDEX, g, None, **z),
         Component(C_AMBIENT_INDEX, a, None, **z),
         Component(C_DEPTH_OFFSET, _pack_offsets(d, g), None, **z),
+        Component(C_DEPTH_RANGE, np.asarray(f.codebooks.geometry_range, dtype=np.uint8), None, **z),
     ]
 
 
@@ -887,11 +868,16 @@ def fields_from_components(
     cshape = (bu, bv, bs + 1, bt + 1)
     gbook = np.moveaxis(arrays[(None, C_GEOMETRY_BOOK)], 0, -1)
     abook = np.moveaxis(arrays[(None, C_AMBIENT_BOOK)], 0, -1)
-    if vq.get("depth_range_texels") != DEPTH_RANGE_TEXELS or vq.get("depth_unit_texels") != DEPTH_UNIT_TEXELS:
+    if (
+        vq.get("depth_ranges") != list(DEPTH_RANGES)
+        or vq.get("depth_unit_texels") != DEPTH_UNIT_TEXELS
+        or vq.get("depth_bits") != DEPTH_BITS
+        or vq.get("range_bits") != RANGE_BITS
+    ):
         raise BundleError(
-            f"{where}: depth offsets in units of {vq.get('depth_unit_texels')} texels and residuals "
-            f"of ±{vq.get('depth_range_texels')} texels; this lightslab decodes {DEPTH_UNIT_TEXELS} "
-            f"and ±{DEPTH_RANGE_TEXELS}: {_hint(entry)}"
+            f"{where}: depth offsets of {vq.get('depth_bits')} bits in units of "
+            f"{vq.get('depth_unit_texels')} texels, residual ranges {vq.get('depth_ranges')}; this "
+            f"lightslab decodes {DEPTH_BITS} bits, {DEPTH_UNIT_TEXELS}, {list(DEPTH_RANGES)}: {_hint(entry)}"
         )
     for what, book, dtype, kk in (
         ("geometry", gbook, np.uint8, vq["geometry_codewords"]),
@@ -916,10 +902,21 @@ def fields_from_components(
         st=entry["st"],
         supersample=entry["supersample"],
         bake_seconds=float(entry["bake_seconds"]),
-        codebooks=VQCodebooks(block, gbook, abook, float(vq.get("train_seconds", 0.0))),
+        codebooks=VQCodebooks(block, gbook, abook, None, float(vq.get("train_seconds", 0.0))),
     )
     grid = [len(entry["slabs"]), *_grid((f.uv, f.uv, f.st, f.st), block)]
     g, a, d = (arrays[(None, c)] for c in SLAB_VQ_COMPONENTS)
+    granges = arrays[(None, C_DEPTH_RANGE)]
+    if granges.dtype != np.uint8 or granges.shape != (len(gbook),) or granges[0] != 0:
+        raise BundleError(
+            f"{where}: {C_DEPTH_RANGE} is {granges.dtype} {list(granges.shape)}, expected uint8 "
+            f"[{len(gbook)}] (one per geometry codeword): corrupt: {_hint(entry)}"
+        )
+    if int(granges.max()) >= len(DEPTH_RANGES):
+        raise BundleError(
+            f"{where}: depth range class {int(granges.max())} out of range: corrupt: {_hint(entry)}"
+        )
+    f.codebooks.geometry_range = granges
     for c, arr in ((C_GEOMETRY_INDEX, g), (C_AMBIENT_INDEX, a)):
         if arr.dtype != np.uint16 or list(arr.shape) != grid:
             raise BundleError(
@@ -929,8 +926,8 @@ def fields_from_components(
     n_full = int(np.count_nonzero(g))
     if d.dtype != np.uint8 or d.shape != (n_full,):
         raise BundleError(
-            f"{where}: {C_DEPTH_OFFSET} holds {d.size} offsets for {n_full} non-empty blocks: "
-            f"indices and offsets do not match: {_hint(entry)}"
+            f"{where}: {C_DEPTH_OFFSET} holds {d.size} values for {n_full} non-empty blocks: "
+            f"indices and depth offsets do not match: {_hint(entry)}"
         )
     for what, idx, book in (("geometry", g, gbook), ("ambient", a, abook)):
         if idx.size and int(idx.max()) >= len(book):
@@ -939,6 +936,10 @@ def fields_from_components(
                 f"codewords: indices and codebook do not match: {_hint(entry)}"
             )
     d0 = _unpack_offsets(d, g)
+    if d0.size and int(d0.max()) >= 1 << DEPTH_BITS:
+        raise BundleError(
+            f"{where}: depth offset {int(d0.max())} exceeds {DEPTH_BITS} bits: corrupt: {_hint(entry)}"
+        )
     for i, name in enumerate(entry["slabs"]):
         k = SLAB_NAMES.index(name)
         f.slabs[k] = VQSlab(k, g[i], a[i], d0[i], owner=f)

@@ -390,7 +390,7 @@ class LoadProbe:
     the other processes are busy, which would make configurations measured minutes apart
     incomparable. Every measured frame is therefore paired with a frame of this probe (same
     interleaved loop); a configuration's cost relative to the probe cancels the load, and the
-    report turns it back into milliseconds at the probe time of the run's quietest moments.
+    report turns it back into milliseconds at the run's median probe time.
     """
 
     COUNTS = (4, 1, 1)

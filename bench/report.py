@@ -61,9 +61,9 @@ def _mean(values: list) -> float | None:
 
 
 def probe_reference(results: dict) -> float | None:
-    """The load probe's reference time (ms), the unit of load-corrected frame times: its 10th
-    percentile over the run (the quietest moments), so corrected times are what the machine
-    does when the other work lets it."""
+    """The load probe's reference time (ms), the unit of load-corrected frame times: its median
+    over the run, so corrected times are at the run's typical load (a reference taken from the
+    quietest moments would extrapolate beyond what was observed)."""
     probe = results.get("load_probe") or {}
     return probe.get("reference_ms", probe.get("median_ms"))
 
@@ -294,6 +294,7 @@ def _atomic_write(path: Path, data: bytes) -> None:
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; a report is for everyone
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -588,6 +589,14 @@ def _images(images: dict[str, np.ndarray], out: Path) -> dict[str, Path]:
     return paths
 
 
+def _duration(results: dict) -> str:
+    total = results.get("run_seconds", 0.0) / 60
+    other = (results.get("stage_seconds") or {}).get("other_benches")
+    if not other:
+        return f"{total:.1f} min"
+    return f"{total - other / 60:.1f} min for this matrix, {other / 60:.1f} min more for the other benches"
+
+
 def _markdown(results: dict, plots: dict[str, Path], out: Path, snippet: bool) -> str:
     env = results["environment"]
     w, h = results["settings"]["width"], results["settings"]["height"]
@@ -596,7 +605,7 @@ def _markdown(results: dict, plots: dict[str, Path], out: Path, snippet: bool) -
     lines += [title, ""]
     lines.append(
         f"Measured by `lightslab bench{' --quick' if results['quick'] else ''}` on {env.get('date')} "
-        f"({'quick mode: NOT representative' if results['quick'] else 'full run'}, {results['run_seconds'] / 60:.1f} min), "
+        f"({'quick mode: NOT representative' if results['quick'] else 'full run'}, {_duration(results)}), "
         f"{w}x{h}, median of {results['settings']['frames']} GPU-synchronous frames after {results['settings']['warmup']} warm-up "
         f"frames per configuration and pose, {results['settings']['poses']} poses per scene. Machine: {_env_line(env)}; "
         f"commit {str(env.get('git_commit'))[:10]}{' with ' + str(env.get('git_dirty_files')) + ' uncommitted files' if env.get('git_dirty_files') else ''}."
@@ -606,12 +615,12 @@ def _markdown(results: dict, plots: dict[str, Path], out: Path, snippet: bool) -
         lines.append(
             "Timing on a shared machine: every measured frame is followed, in the same loop, by a frame of a "
             f"fixed fetch-only workload (the load probe: {probe['median_ms']:.1f} ms median over the run, "
-            f"reference {probe.get('reference_ms', probe['median_ms']):.1f} ms = its 10th percentile, "
             f"{probe['min_ms']:.1f} ms fastest, {probe['p90_ms']:.1f} ms 90th percentile). **Load-corrected ms** = "
-            "median over frames of (frame / probe frame) × the reference: it cancels the other "
-            "processes' load, so configurations measured minutes apart compare. Ratios within one loop "
-            "(light field / its fetch limit; raster / light field in the geometry sweep) use the raw times "
-            "of the same frames."
+            "median over frames of (frame / probe frame) × the run's median probe time: it cancels the "
+            "changes of the other processes' load during the run, so configurations measured minutes apart "
+            "compare, at this run's typical load (an idle machine is faster: see the fastest raw frames). "
+            "Ratios within one loop (light field / its fetch limit; raster / light field in the geometry "
+            "sweep) use the raw times of the same frames."
         )
     if results.get("bake_cache_hits"):
         lines.append(
@@ -691,7 +700,7 @@ def _markdown(results: dict, plots: dict[str, Path], out: Path, snippet: bool) -
         lines.append("")
     if snippet:
         lines += [
-            "Reproduce (about half an hour on a 2-core llvmpipe machine; writes `bench/results/`):",
+            f"Reproduce ({_duration(results)} on the machine above; writes `bench/results/`):",
             "",
             "```",
             ".venv/bin/lightslab bench --out bench/results",
@@ -728,3 +737,22 @@ def write_report(results: dict, images: dict[str, np.ndarray], out: Path) -> dic
     _atomic_write(snip, _markdown(results, paths, out, snippet=True).encode())
     paths["snippet"] = snip
     return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m lightslab.bench.report [DIR]``: rewrite a report from its ``results.json``
+    (after a change to this module; the measurements and sample images stay as they are)."""
+    import sys
+
+    args = sys.argv[1:] if argv is None else argv
+    out = Path(args[0] if args else "bench/results")
+    results = json.loads((out / "results.json").read_text())
+    for key in ("summary", "claims", "recommendation"):
+        results.pop(key, None)
+    for p in write_report(results, {}, out).values():
+        print(f"wrote {p}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -110,10 +110,6 @@ def _stats(seconds: list[float]) -> dict[str, float | int]:
     }
 
 
-def _percentile(values: list[float], q: float) -> float:
-    return float(np.percentile(np.asarray(values, dtype=np.float64), q))
-
-
 def _load(seconds: list[float], probe: list[float]) -> dict[str, float]:
     """Cost relative to the load probe timed in the same frames (see ``LoadProbe``)."""
     ratios = [a / b for a, b in zip(seconds, probe, strict=True) if b > 0]
@@ -761,10 +757,10 @@ def run_benchmark(quick: bool, out: Path | None = None) -> tuple[dict[str, Any],
         results["load_probe"] = {
             **_stats(runner.probe_samples),
             "fetches_per_pixel": list(LoadProbe.COUNTS),
-            "reference_ms": _percentile([s * 1000.0 for s in runner.probe_samples], 10),
+            "reference_ms": statistics.median(runner.probe_samples) * 1000.0,
             "what": "fixed fetch-only frame timed after every measured frame; load-corrected ms = "
-            "median(frame / probe) x reference_ms, the 10th percentile of all probe frames (the "
-            "run's quietest moments)",
+            "median(frame / probe) x reference_ms, the median of all probe frames (the run's "
+            "typical load)",
         }
     results["environment"]["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     results["run_seconds"] = time.perf_counter() - log.start

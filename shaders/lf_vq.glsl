@@ -11,9 +11,9 @@
 // atlas: u_geometry = geometry codewords, u_ambient = ambient codewords.
 //
 // Defines (viewer/vq_atlas.py VQAtlas.defines): VQ_BU, VQ_BV, VQ_BS, VQ_BT (block shape),
-// VQ_GEOMETRY_BITS, VQ_AMBIENT_BITS (block word = geometry | ambient << GB | d0 << (GB+AB)),
-// VQ_DEPTH_RANGE (R: the depth residual's range in focal-plane texels), VQ_DEPTH_UNIT (unit
-// of the block offset d0 in texels).
+// VQ_GEOMETRY_BITS, VQ_AMBIENT_BITS (block word = geometry | ambient << GB | range class <<
+// (GB+AB) | d0 << (GB+AB+2)), VQ_DEPTH_RANGE0 (the depth residual's range R of class 0 in
+// focal-plane texels; class k has 2^k R), VQ_DEPTH_UNIT (unit of the offset d0 in texels).
 
 uniform usampler2DArray u_vq_index;  // R32UI block words
 uniform sampler2DArray u_vq_union;   // R8 union coverage tiles
@@ -58,10 +58,10 @@ float vq_texel01(vec2 window, SlabRay r, int n_st) {
 }
 
 // Unit of a block's depth offset d0: VQ_DEPTH_UNIT texels of the block's first camera-plane
-// sample, at least 1/255 of depth01 (bake/vq.py depth_units).
+// sample, at least 1/63 of depth01 (6 bits span the box; bake/vq.py depth_units).
 float vq_depth_unit(SlabRay r, ivec2 iuv, int n_st) {
     ivec2 first = (iuv / ivec2(VQ_BU, VQ_BV)) * ivec2(VQ_BU, VQ_BV);
-    return max(VQ_DEPTH_UNIT * vq_texel01(lf_tile_window(r, first), r, n_st), 1.0 / 255.0);
+    return max(VQ_DEPTH_UNIT * vq_texel01(lf_tile_window(r, first), r, n_st), 1.0 / 63.0);
 }
 
 vec2 vq_tex(vec2 st, vec2 window, int n_st) {
@@ -80,8 +80,9 @@ vec4 vq_geometry(SlabRecord sr, ivec2 iuv, vec2 st, SlabRay r, int n_st) {
     // Centred channels: 128 + 127 v per texel, an affine map, so filtering commutes with it.
     vec3 cv = (g.xzw * 255.0 - 128.0) / 127.0;
     float texel01 = vq_texel01(window, r, n_st);
-    float depth01 = float(w >> uint(VQ_DEPTH_SHIFT)) * vq_depth_unit(r, iuv, n_st)
-                  + cv.x / c * VQ_DEPTH_RANGE * texel01;
+    uint depth_byte = w >> uint(VQ_DEPTH_SHIFT);   // range class (2 bits), d0 (6 bits)
+    float range = VQ_DEPTH_RANGE0 * float(1u << (depth_byte & 3u));
+    float depth01 = float(depth_byte >> 2u) * vq_depth_unit(r, iuv, n_st) + cv.x / c * range * texel01;
     return vec4(c, slab_depth_a(depth01 * 2.0 - 1.0, r.half_l.x), cv.yz / c * 0.5 + 0.5);
 }
 

@@ -127,7 +127,8 @@ def test_empty_blocks_cost_the_shared_code(small):
             cov = plain[name].slabs[k].ambient[..., 3]
             empty = ~vq._patches(cov[..., None] > 0, c.block).reshape(*s.geometry_index.shape, -1).any(-1)
             assert np.all(s.geometry_index[empty] == 0) and np.all(s.geometry_index[~empty] > 0)
-            assert np.all(s.depth_offset[empty] == 0)
+            assert np.all(s.depth_offset[empty] == 0) and np.all(s.depth_range[empty] == 0)
+            assert s.depth_offset.max() < 1 << vq.DEPTH_BITS and s.depth_range.max() < len(vq.DEPTH_RANGES)
 
 
 def test_identical_objects_share_one_compression(small):
@@ -178,7 +179,7 @@ def test_bundle_round_trip_and_sizes(tmp_path, small):
         np.testing.assert_array_equal(got.codebooks.geometry, c.codebooks.geometry)
         np.testing.assert_array_equal(got.codebooks.ambient, c.codebooks.ambient)
         for k, s in c.slabs.items():
-            for a in ("geometry_index", "ambient_index", "depth_offset"):
+            for a in ("geometry_index", "ambient_index", "depth_offset", "depth_range"):
                 np.testing.assert_array_equal(getattr(got.slabs[k], a), getattr(s, a))
         e = b.entry(name)
         raw, disk = plain[name].raw_bytes, e["file_bytes"]
@@ -208,8 +209,9 @@ def test_damaged_or_mismatched_codebooks_are_refused(tmp_path, small):
         "codebook count": (lambda m: entry(m)["vq"].update(geometry_codewords=3), "vq_geometry_codebook is"),
         "block": (lambda m: entry(m)["vq"].update(block=[2, 2, 2, 2]), "expected"),
         "no feature": (lambda m: m.update(features=[]), "'vq' is not listed"),
-        "depth bits": (lambda m: entry(m)["vq"].update(depth_bits=6), "depth_bits"),
-        "depth unit": (lambda m: entry(m)["vq"].update(depth_unit_texels=0.25), "depth offsets in units"),
+        "depth bits": (lambda m: entry(m)["vq"].update(depth_bits=8), "depth offsets of 8 bits"),
+        "depth unit": (lambda m: entry(m)["vq"].update(depth_unit_texels=0.25), "in units of 0.25 texels"),
+        "depth ranges": (lambda m: entry(m)["vq"].update(depth_ranges=[8, 16]), r"residual ranges \[8, 16\]"),
     }
     for label, (fn, msg) in cases.items():
         (path / "manifest.json").write_text(pristine)
@@ -248,7 +250,7 @@ def test_indices_and_codebooks_that_disagree_are_refused(small):
     g = bad[k0].copy()
     g[g > 0] = 0  # fewer non-empty blocks than stored depth offsets
     bad[k0] = g
-    with pytest.raises(BundleError, match="offsets for 0 non-empty blocks"):
+    with pytest.raises(BundleError, match="values for 0 non-empty blocks"):
         vq.fields_from_components(entry, bad, "ball")
     bad = dict(comps)
     book = bad[(None, vq.C_GEOMETRY_BOOK)].copy()
@@ -322,9 +324,11 @@ def test_atlas_layout_and_sharing(gl_clean, small):
 @pytest.mark.slow
 def test_demo_scene_figures(ctx, demo_bundle, tmp_path):
     """The issue's acceptance figures on the demo scene (minutes: trains every codebook)."""
-    from lightslab.bench.vq_bench import run
+    from lightslab.bench.vq_bench import run, write_report
 
     report = run(ctx, demo_bundle, tmp_path, sizes=[(640, 480)])
+    write_report(report, tmp_path)
+    print((tmp_path / "vq.md").read_text())
     t = report["totals"]
     assert t["gpu_ratio"] >= 25.0 and t["disk_ratio"] >= 100.0
     for row in report["images"]:

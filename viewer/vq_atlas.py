@@ -4,7 +4,8 @@ The GPU holds only indices and codebooks; ``shaders/lf_vq.glsl`` decodes in the 
 shader, behind the same ``lf_geometry`` / ``lf_ambient`` / ``lf_union`` functions as the
 uncompressed ``FieldAtlas`` (define ``COMPRESSED``):
 
-- ``index``  R32UI array: one word per block, ``geometry | ambient << GB | d0 << (GB + AB)``.
+- ``index``  R32UI array: one word per block,
+  ``geometry | ambient << GB | range class << (GB + AB) | d0 << (GB + AB + 2)``.
   A slab is an image of (N_uv/BU · N_st/BS) × (N_uv/BV · N_st/BT) words (x = block u · blocks
   per tile side + block s, as the uncompressed atlas lays out texels); slabs of every object
   are shelf-packed into the layers. Read with ``texelFetch`` (indices cannot be filtered).
@@ -87,7 +88,7 @@ class VQAtlas:
         kg = max((len(f.codebooks.geometry) for f in unique.values()), default=1)
         ka = max((len(f.codebooks.ambient) for f in unique.values()), default=1)
         self.geometry_bits, self.ambient_bits = _bits(kg), _bits(ka)
-        if self.geometry_bits + self.ambient_bits + vq.DEPTH_BITS > vq.INDEX_BITS:
+        if self.geometry_bits + self.ambient_bits + vq.DEPTH_BITS + vq.RANGE_BITS > vq.INDEX_BITS:
             raise LightslabError(
                 f"codebooks of {kg} geometry and {ka} ambient codewords do not fit the 32-bit "
                 "block word: re-bake with a smaller --vq"
@@ -156,7 +157,8 @@ class VQAtlas:
                 words = (
                     s.geometry_index.astype(np.uint32)
                     | (s.ambient_index.astype(np.uint32) << shift_a)
-                    | (s.depth_offset.astype(np.uint32) << shift_d)
+                    | (s.depth_range.astype(np.uint32) << shift_d)
+                    | (s.depth_offset.astype(np.uint32) << (shift_d + vq.RANGE_BITS))
                 )
                 nu, nv, ns, nt = words.shape
                 # [bu, bv, bs, bt] -> row y = bv * nt + bt, column x = bu * ns + bs
@@ -216,7 +218,7 @@ class VQAtlas:
             "VQ_BT": bt,
             "VQ_GEOMETRY_BITS": self.geometry_bits,
             "VQ_AMBIENT_BITS": self.ambient_bits,
-            "VQ_DEPTH_RANGE": float(vq.DEPTH_RANGE_TEXELS),
+            "VQ_DEPTH_RANGE0": float(vq.DEPTH_RANGES[0]),
             "VQ_DEPTH_UNIT": float(vq.DEPTH_UNIT_TEXELS),
         }
 
