@@ -29,10 +29,12 @@ depth correction, normal field, soft shadows, shadows between objects):
   out early z): 0 fetches outside the slab window; 4 geometry fetches for the candidate
   depths; a hit adds 4 (re-aim at the nearest candidate), possibly 4 more (farthest
   candidate), and up to 4 ambient fetches: 4, 8, 12 or up to 16 in all.
-- Occlusion pass, per (light, occluder) shadow-volume fragment in front of a receiver: 1
-  texelFetch (G-buffer position), then on a receiver whose segment meets the box 1 geometry
-  fetch of the union tile, and where the union is non-empty 4 candidate fetches and, when a
-  candidate lies before P, 4 re-aimed ones.
+- Occlusion pass: 1 texelFetch per pixel to give background pixels depth 0
+  (``lf_background_depth.frag``); then per (light, occluder) shadow-volume fragment in front
+  of a receiver: 1 texelFetch (G-buffer position), then on a receiver whose segment meets the
+  box 1 geometry fetch of the union tile, and where the union is non-empty 4 candidate
+  fetches (4 more when the first surface lies at the light: the lookup from P's end) and,
+  when a candidate lies before P, 4 re-aimed ones (4 more for a fixed-point step).
 - Lighting pass, per pixel: 3 texelFetch (G-buffer), 1 texelFetch per light (visibility),
   and per light facing P the self-shadow lookup: 4 candidate fetches, 4 more when a
   candidate lies before P. The paper's diffuse field adds ambient fetches along the light
@@ -70,7 +72,8 @@ __all__ = [
 
 PASSES = ("gbuffer", "occlude", "shade")
 """The light-field renderer's fragment passes, by their main files below."""
-_MAIN_FILES = {"lf_gbuffer.frag": 0, "lf_occlude.frag": 1, "lf_shade.frag": 2}
+_MAIN_FILES = {"lf_gbuffer.frag": 0, "lf_background_depth.frag": 1, "lf_occlude.frag": 1, "lf_shade.frag": 2}
+"""Main files and the pass they count in (the background-depth pass counts with the occlusion pass)."""
 FETCH_KINDS = ("geometry", "ambient", "screen", "invocations", "vq_index", "vq_union")
 """Counters per pixel and pass: bilinear fetches of the geometry array (RGBA16 atlas, or the
 VQ geometry codebook), bilinear fetches of the ambient array (RGBA8 atlas or codebook),
@@ -156,7 +159,7 @@ class CountingSource(ShaderSource):
             pass_index = _MAIN_FILES[name]
             prelude = _PRELUDE.format(
                 binding=_BINDING,
-                early="layout(early_fragment_tests) in;\n" if PASSES[pass_index] == "occlude" else "",
+                early="layout(early_fragment_tests) in;\n" if name == "lf_occlude.frag" else "",
                 width=self.width,
                 height=self.height,
                 pass_index=pass_index,

@@ -3,6 +3,53 @@
 
 uniform float u_bias_scale;     // multiplier of the slope-scaled shadow bias
 
+#if DEPTH_CORRECTION
+// The depth-corrected test of step 6 once the samples' fetches at the light ray's (s, t) are
+// known (g0, one per corner c): the nearest surface any of them sees after the light is the
+// candidate occluder Q; every sample is re-aimed at Q on the light ray. Returns the occluded
+// fraction of P (at slab depth p_a); with want_diffuse also the paper's diffuse field.
+float occlusion_at(SlabRecord sr, SlabRay r, Corner c[4], vec4 g0[4], int n_uv, int n_st,
+                   float p_a, float bias, float texel, bool want_diffuse, out float diffuse) {
+    diffuse = 0.0;
+    float a_light = r.o.x;
+    float occluded = 0.0;
+    float cand = 1e30;
+    for (int i = 0; i < 4; ++i)
+        if (g0[i].x > 0.25 && g0[i].y > a_light) cand = min(cand, g0[i].y);
+    if (cand > 1e29) return 0.0;    // nothing along this line
+    // The nearest surface any sample sees lies at P or beyond: lit, no need to re-aim
+    // (the paper's diffuse field still needs the re-aimed lookup).
+    if (!want_diffuse && cand >= p_a - bias) return 0.0;
+    float tol = 3.0 * texel + bias;
+    vec2 st[4];
+    vec4 g[4];
+    vec3 res = reaim(sr, r, c, n_uv, n_st, cand, tol, st, g);
+    if (res.x < COVERAGE_HIT) {
+        // one fixed-point step (see reaim) when the samples re-aimed at Q disagree
+        cand = res.z;
+        res = reaim(sr, r, c, n_uv, n_st, cand, tol, st, g);
+    }
+    float a_hit = res.y;
+    if (want_diffuse && res.x > 1e-3 && abs(res.y - p_a) < tol) {
+        // The diffuse field holds the response of the first surface on the light ray: it is
+        // P's only when that surface is P (otherwise P is in its own shadow: no diffuse).
+        float dsum = 0.0;
+        for (int i = 0; i < 4; ++i) {
+            float agree = c[i].w * g[i].x * step(abs(g[i].y - cand), tol);
+            if (agree > 0.0) dsum += agree * lf_ambient(sr, c[i].iuv, st[i], r, n_st).a / g[i].x;
+        }
+        diffuse = dsum / res.x;
+    }
+#if SOFT_SHADOWS
+    for (int i = 0; i < 4; ++i)        // percentage-closer over the re-aimed corners
+        occluded += c[i].w * step(COVERAGE_HIT, g[i].x) * step(g[i].y, p_a - bias) * step(a_light + bias, g[i].y);
+#else
+    occluded = step(COVERAGE_HIT, res.x) * step(a_hit, p_a - bias) * step(a_light + bias, a_hit);
+#endif
+    return occluded;
+}
+#endif
+
 // Visibility of P from a light through object j's depth field (steps 5-6). Both points in
 // j's object space. With want_diffuse, also the paper's diffuse field D at P along the
 // light ray (only meaningful for the receiving object itself).
@@ -43,41 +90,9 @@ float light_lookup(ObjectRecord ob, vec3 l_obj, vec3 p_obj, bool self_object, fl
         return 1.0 - occluded;
     }
 #endif
-    float cand = 1e30;
-    for (int i = 0; i < 4; ++i) {
-        vec4 g0 = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
-        if (g0.x > 0.25 && g0.y > a_light) cand = min(cand, g0.y);
-    }
-    if (cand > 1e29) return 1.0;    // nothing along this line
-    // The nearest surface any sample sees lies at P or beyond: lit, no need to re-aim
-    // (the paper's diffuse field still needs the re-aimed lookup).
-    if (!want_diffuse && cand >= pl.x - bias) return 1.0;
-    float tol = 3.0 * texel + bias;
-    vec2 st[4];
-    vec4 g[4];
-    vec3 res = reaim(sr, r, c, n_uv, n_st, cand, tol, st, g);
-    if (res.x < COVERAGE_HIT) {
-        // one fixed-point step (see reaim) when the samples re-aimed at Q disagree
-        cand = res.z;
-        res = reaim(sr, r, c, n_uv, n_st, cand, tol, st, g);
-    }
-    float a_hit = res.y;
-    if (want_diffuse && res.x > 1e-3 && abs(res.y - pl.x) < tol) {
-        // The diffuse field holds the response of the first surface on the light ray: it is
-        // P's only when that surface is P (otherwise P is in its own shadow: no diffuse).
-        float dsum = 0.0;
-        for (int i = 0; i < 4; ++i) {
-            float agree = c[i].w * g[i].x * step(abs(g[i].y - cand), tol);
-            if (agree > 0.0) dsum += agree * lf_ambient(sr, c[i].iuv, st[i], r, n_st).a / g[i].x;
-        }
-        diffuse = dsum / res.x;
-    }
-#if SOFT_SHADOWS
-    for (int i = 0; i < 4; ++i)        // percentage-closer over the re-aimed corners
-        occluded += c[i].w * step(COVERAGE_HIT, g[i].x) * step(g[i].y, pl.x - bias) * step(a_light + bias, g[i].y);
-#else
-    occluded = step(COVERAGE_HIT, res.x) * step(a_hit, pl.x - bias) * step(a_light + bias, a_hit);
-#endif
+    vec4 g0[4];
+    for (int i = 0; i < 4; ++i) g0[i] = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
+    return 1.0 - occlusion_at(sr, r, c, g0, n_uv, n_st, pl.x, bias, texel, want_diffuse, diffuse);
 #else
     // The paper's lookup: depth of the first surface along the light ray, interpolated.
     float cov = 0.0, a_hit = 0.0, dsum = 0.0;

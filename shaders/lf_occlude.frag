@@ -2,15 +2,15 @@
 // Light-field renderer, pass 2 (shadows between objects, ALGORITHM.md §5 step 6): for the
 // surface point P of each covered pixel (from the G-buffer) and one (light, occluder) pair,
 // look the segment P -> light up in the occluder's depth field. The result is blended with
-// MIN into the light's channel of a visibility target, so several occluders combine.
+// MIN into the light's channel of a visibility target (1 in the other channels), so several
+// occluders combine.
 #include "lf_scene.glsl"
 #include "lf_fields.glsl"
 #include "lf_light.glsl"
 
 uniform sampler2D u_gposition;
-uniform int u_occluder;     // object index j
-uniform int u_light;        // light index l
-uniform uvec2 u_receivers;  // objects whose boxes the volume reaches (bits 0..31, 32..63)
+flat in int v_occluder;     // object index j
+flat in int v_light;        // light index l
 
 layout(location = 0) out vec4 vis_out;
 
@@ -18,10 +18,9 @@ void main() {
     ivec2 px = ivec2(gl_FragCoord.xy);
     vec4 gp = texelFetch(u_gposition, px, 0);
     int obj = int(gp.w + 0.5);
-    if (gp.w < -0.5 || obj == u_occluder) discard;   // background, or the occluder itself
-    if (((obj < 32 ? u_receivers.x : u_receivers.y) & (1u << uint(obj % 32))) == 0u) discard;
-    ObjectRecord oj = objects[u_occluder];
-    vec3 lw = lights[u_light].position_type.xyz;
+    if (gp.w < -0.5 || obj == v_occluder) discard;   // background, or the occluder itself
+    ObjectRecord oj = objects[v_occluder];
+    vec3 lw = lights[v_light].position_type.xyz;
     vec3 lj = (oj.world_to_obj * vec4(lw, 1.0)).xyz;
     vec3 pj = (oj.world_to_obj * vec4(gp.xyz, 1.0)).xyz;
     vec2 iv = lf_box_interval(oj, lj, pj - lj);
@@ -32,20 +31,43 @@ void main() {
     vec3 dir = normalize(pj - lj);
     int k = slab_of(dir);
     SlabRay r = lf_slab_ray(oj, k, lj, dir);
-    bool reverse = false;
-    if (r.rec >= 0) {
-        SlabRecord sr = slab_records[r.rec];
-        int n_uv = oj.slab_rec45.z, n_st = oj.slab_rec45.w;
-        float texel = 2.0 * max(r.window.x, r.window.y) / float(n_st);
-        Corner c[4];
-        lf_corners(r.slope, n_uv, c);
-        float first = 1e30;
-        for (int i = 0; i < 4; ++i) {
-            vec4 g0 = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
-            if (g0.x > 0.25) first = min(first, g0.y);
-        }
-        reverse = first < 1e29 && first <= r.o.x + u_bias_scale * texel;
+    if (r.rec < 0) discard;   // not baked: casts no shadow (documented)
+    SlabRecord sr = slab_records[r.rec];
+    int n_uv = oj.slab_rec45.z, n_st = oj.slab_rec45.w;
+    // No sample of the object sees anything at the line's focal-plane point: nothing on it.
+    if (lf_union(sr, r.st, r, n_uv, n_st) <= 0.0) discard;
+    float texel = 2.0 * max(r.window.x, r.window.y) / float(n_st);
+    Corner c[4];
+    lf_corners(r.slope, n_uv, c);
+    vec4 g0[4];
+    float first = 1e30;
+    for (int i = 0; i < 4; ++i) {
+        g0[i] = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
+        if (g0[i].x > 0.25) first = min(first, g0[i].y);
     }
+    bool reverse = first < 1e29 && first <= r.o.x + u_bias_scale * texel;
     float unused;
-    vis_out = vec4(light_lookup(oj, reverse ? pj : lj, reverse ? lj : pj, false, 0.0, false, unused));
+#if DEPTH_CORRECTION
+    vec3 target = pj;
+    if (reverse) {
+        // rare: the ray from P toward the light, its own slab and fetches
+        target = lj;
+        k = slab_of(-dir);
+        r = lf_slab_ray(oj, k, pj, -dir);
+        if (r.rec < 0) discard;
+        sr = slab_records[r.rec];
+        texel = 2.0 * max(r.window.x, r.window.y) / float(n_st);
+        lf_corners(r.slope, n_uv, c);
+        for (int i = 0; i < 4; ++i) g0[i] = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
+    }
+    // the fetches of the reverse test serve the candidate search of the lookup
+    float p_a = slab_local(k, target, oj.center_scale.xyz).x;
+    float v = 1.0 - occlusion_at(sr, r, c, g0, n_uv, n_st, p_a, u_bias_scale * texel, texel, false, unused);
+#else
+    float v = light_lookup(oj, reverse ? pj : lj, reverse ? lj : pj, false, 0.0, false, unused);
+#endif
+    if (v >= 1.0) discard;   // lit: MIN with 1 changes nothing, skip the blend
+    vec4 out_v = vec4(1.0);
+    out_v[v_light % 4] = v;
+    vis_out = out_v;
 }

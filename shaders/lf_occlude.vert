@@ -1,13 +1,44 @@
 #version 330 core
-// Light-field renderer, pass 2 proxy: the shadow volume of one object's box for one light
-// (the box and its extrusion away from the light, as a convex hull built on the CPU). Only
-// the pixels it covers can be shadowed by that object, so the field lookups of ALGORITHM.md
-// §5 step 6 run there and nowhere else. Drawn with the depth test against the G-buffer's
-// depth: a receiver in front of the volume's front face cannot be inside it.
-in vec3 in_position;   // world space (or clip xy when u_fullscreen)
+// Light-field renderer, pass 2 proxy: the shadow volume of each occluder's box for one light,
+// extruded on the GPU (one instanced draw per visibility target, instance = (light, occluder)).
+// The box mesh has every edge doubled by a degenerate quad (viewer/lightfield.py
+// `_volume_mesh`); faces turned away from the light move to infinity (w = 0) along the rays
+// from the light, so the quads of the silhouette edges become the volume's sides. Drawn with
+// depth clamping (nothing is clipped at the far plane) and the depth test against the
+// G-buffer's depth: a receiver in front of the volume's front face cannot be inside it.
+// Only the pixels it covers can be shadowed by that occluder, so the field lookups of
+// ALGORITHM.md §5 step 6 run there and nowhere else.
+#include "lf_scene.glsl"
+
+in vec3 in_corner;   // corner of the box [-1, 1]^3
+in vec3 in_normal;   // outward normal of the face the corner belongs to
 uniform mat4 u_view_proj;
-uniform int u_fullscreen;   // 1: the pair may shadow any pixel, cover the whole viewport
+uniform int u_light_base;   // first light of the target; instance i is light base + i / n, object i % n
+uniform int u_pair;         // >= 0: draw this pair (light * 64 + object) as a full-screen triangle
+flat out int v_occluder;
+flat out int v_light;
 
 void main() {
-    gl_Position = u_fullscreen == 1 ? vec4(in_position, 1.0) : u_view_proj * vec4(in_position, 1.0);
+    if (u_pair >= 0) {
+        v_light = u_pair / MAX_OBJECTS;
+        v_occluder = u_pair % MAX_OBJECTS;
+        vec2 p = vec2(float((gl_VertexID & 1) * 4 - 1), float((gl_VertexID & 2) * 2 - 1));
+        gl_Position = gl_VertexID < 3 ? vec4(p, -1.0, 1.0) : vec4(2.0, 2.0, 2.0, 1.0);
+        return;
+    }
+    int l = u_light_base + gl_InstanceID / u_num_objects;
+    int j = gl_InstanceID % u_num_objects;
+    v_light = l;
+    v_occluder = j;
+    uvec4 occ = lights[l].occluders;   // xy: may shadow, zw: drawn full-screen instead
+    uint bit = 1u << uint(j % 32);
+    if ((((j < 32 ? occ.x : occ.y) & bit) == 0u) || (((j < 32 ? occ.z : occ.w) & bit) != 0u)) {
+        gl_Position = vec4(2.0, 2.0, 2.0, 1.0);   // culled: every vertex outside the view
+        return;
+    }
+    ObjectRecord ob = objects[j];
+    vec3 p_w = (ob.obj_to_world * vec4(ob.center_scale.xyz + in_corner * ob.half_extent.xyz, 1.0)).xyz;
+    vec3 n_w = mat3(ob.obj_to_world) * in_normal;   // rotation and uniform scale
+    vec3 away = p_w - lights[l].position_type.xyz;
+    gl_Position = dot(n_w, away) > 0.0 ? u_view_proj * vec4(away, 0.0) : u_view_proj * vec4(p_w, 1.0);
 }

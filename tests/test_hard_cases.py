@@ -519,6 +519,32 @@ def test_camera_inside_boxes_and_near_plane(gl_clean, bake, case):
     assert m["flip"] <= 0.08
 
 
+def test_camera_inside_a_shadow_volume(gl_clean, bake, monkeypatch):
+    """The camera under a raised ball, inside the ball's shadow volume (whose front faces then
+    lie behind it): the pair is drawn full-screen and the shadow masks agree with the exact
+    ones on >= 97% of the pixels facing the light. Without the full-screen pair the floor
+    shadow around the camera is lost, which the same bound catches."""
+    scene = Scene(
+        camera=Camera(position=(0.15, 0.35, 0.1), target=(0.5, 0.0, 0.35), near=0.01),
+        ambient=Ambient(intensity=0.1),
+        objects=[ball((0.0, 1.2, 0.0), radius=0.4), box("floor", (3.0, 0.1, 3.0), (0.0, -0.05, 0.0))],
+        lights=[Light("top", position=(0.0, 4.0, 0.0), intensity=16.0)],
+    )
+    fields = fields_of(bake, scene, uv=16, st=64)
+    tb = exact(scene)
+    lb = lf_buffers(gl_clean, fields, scene, depth=False)
+    agree, n = agreement(tb, lb, scene)
+    import lightslab.viewer.lightfield as lf
+
+    monkeypatch.setattr(lf, "_segment_meets_boxes", lambda a, b, inv, c, h: np.zeros(len(inv), dtype=bool))
+    broken, _ = agreement(tb, lf_buffers(gl_clean, fields, scene, depth=False), scene)
+    print(f"camera in a shadow volume: full-screen pairs {lb['stats']['fullscreen_volumes']}, "
+          f"agreement {100 * agree:.2f}% of {n} px (without the full-screen pair {100 * broken:.2f}%)")  # fmt: skip
+    assert lb["stats"]["fullscreen_volumes"] == 1
+    assert agree >= SHADOW_AGREEMENT
+    assert broken < SHADOW_AGREEMENT, "the scene does not exercise the full-screen pair"
+
+
 @pytest.mark.xfail(
     strict=True,
     reason="limitation: a light field holds the first surface along each whole line, so from a "

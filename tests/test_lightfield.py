@@ -274,3 +274,40 @@ def test_many_lights_and_objects_at_the_maxima(gl_clean, small_fields):
     # identical objects share their fields on the GPU
     assert len({id(fields[o.name]) for o in scene.objects}) == 2
     print(f"64 objects x 16 lights: mean {img.mean():.3f}; GPU bytes per object {gpu['b0']:,}")
+
+
+def test_identical_parts_share_the_atlas(ctx, demo_bundle):
+    """The demo's limb pairs are the same mesh baked with the same settings: after the bundle is
+    read back (separate arrays per object) they still share one place per slab in the atlas,
+    and a part whose fields differ does not."""
+    scene, bundle = demo_bundle
+    r = LightFieldRenderer(ctx, bundle, scene)
+    try:
+        atlas = r.atlas
+        for left in ("arm_upper_l", "forearm_l", "thigh_l", "shin_l"):
+            right = left[:-1] + "r"
+            assert all(atlas.place(left, k) == atlas.place(right, k) for k in range(6)), left
+        assert atlas.place("duck", 0) != atlas.place("bunny", 0)
+        places = {
+            (p.layer, p.x0, p.y0) for o in scene.objects for k in range(6) if (p := atlas.place(o.name, k))
+        }
+        print(f"demo: {len(places)} slab places for {len(scene.objects)} objects")
+        assert len(places) == 6 * (len(scene.objects) - 4)
+    finally:
+        r.release()
+
+
+def test_occlusion_pass_keeps_the_gbuffer_depth(gl_clean, small_fields):
+    """The visibility targets share the G-buffer's depth for the volumes' depth test: clearing
+    them must leave it as the G-buffer pass wrote it (depth < 1 on covered pixels), else every
+    volume fragment runs its shader (on the demo 3.0 instead of 1.35 per pixel, same image)."""
+    scene = small_scene()
+    r = LightFieldRenderer(gl_clean, small_fields, scene)
+    r.render(scene, W, H)
+    depth = np.frombuffer(r._gbuf.depth_attachment.read(), dtype=np.float32).reshape(H, W)[::-1]
+    gpos = np.frombuffer(r._gbuf.color_attachments[0].read(), dtype=np.float32).reshape(H, W, 4)[::-1]
+    covered = gpos[..., 3] > -0.5
+    assert covered.mean() > 0.2
+    assert (depth[covered] < 1.0).all()
+    assert (depth[~covered] == 0.0).all()  # background: culled before the volumes' shader runs
+    r.release()

@@ -115,6 +115,30 @@ def _shelf_pack(rects: list[tuple[int, int]], layer_size: int) -> list[tuple[int
     return places
 
 
+def _same_fields(a: ObjectFields, b: ObjectFields) -> bool:
+    """Whether two objects' fields are the same (cheap keys first, then the arrays)."""
+    if a is b:
+        return True
+    if (a.mesh_hash, a.uv, a.st, a.supersample, sorted(a.slabs)) != (
+        b.mesh_hash,
+        b.uv,
+        b.st,
+        b.supersample,
+        sorted(b.slabs),
+    ):
+        return False
+    if not (np.array_equal(a.box_center, b.box_center) and np.array_equal(a.box_half, b.box_half)):
+        return False
+    return all(
+        a.slabs[k] is b.slabs[k]
+        or (
+            np.array_equal(a.slabs[k].ambient, b.slabs[k].ambient)
+            and np.array_equal(a.slabs[k].geometry, b.slabs[k].geometry)
+        )
+        for k in a.slabs
+    )
+
+
 class FieldAtlas:
     """All objects' fields in two texture arrays, with the place of every slab."""
 
@@ -123,10 +147,15 @@ class FieldAtlas:
     ) -> None:
         self.ctx = ctx
         limits = limits or gl_limits(ctx)
-        # Objects whose fields are the very same arrays (identical parts) share GPU memory.
+        # Identical parts (the same mesh baked with the same settings, arrays equal) share GPU
+        # memory: fields are keyed by their representative's id.
         unique: dict[int, ObjectFields] = {}
-        for f in fields.values():
-            unique.setdefault(id(f), f)
+        rep: dict[str, int] = {}
+        for name, f in fields.items():
+            same = next((u for u in unique.values() if _same_fields(u, f)), None)
+            if same is None:
+                unique[id(f)] = same = f
+            rep[name] = id(same)
         items: list[tuple[int, int, int]] = []  # (side, id, slab); union tiles have slab + 6
         for fid, f in unique.items():
             side = f.uv * f.st
@@ -173,9 +202,9 @@ class FieldAtlas:
                 self.places[(fid, k)] = SlabPlace(layer, x0, y0, side, ul, ux, uy)
         for name, f in fields.items():
             self.bytes_by_object[name] = sum(
-                (self.places[(id(f), k)].side ** 2 + f.st**2) * BYTES_PER_TEXEL for k in f.slabs
+                (self.places[(rep[name], k)].side ** 2 + f.st**2) * BYTES_PER_TEXEL for k in f.slabs
             )
-        self._ids = {name: id(f) for name, f in fields.items()}
+        self._ids = rep
 
     @property
     def gpu_bytes(self) -> int:

@@ -10,6 +10,7 @@ the scene's features and recompiled only when those change (``ShaderCache``).
 from __future__ import annotations
 
 import dataclasses
+import time
 from dataclasses import dataclass
 from dataclasses import fields as dc_fields
 from typing import Any
@@ -26,10 +27,10 @@ from lightslab.bake.vq import CompressedFields
 from .field_atlas import FieldAtlas
 from .gl import bind_default_framebuffer
 from .shaders import ShaderCache
-from .shadow_volumes import shadow_volume
 from .vq_atlas import VQAtlas
 
 MAX_OBJECTS = 64
+_GL_DEPTH_CLAMP = 0x864F  # core since GL 3.2; moderngl has no flag for it
 MAX_LIGHTS = 16
 
 DEBUG_MODES = {
@@ -52,6 +53,7 @@ _OBJECT_DTYPE = np.dtype(
         ("half_extent", "<f4", (4,)),
         ("slab_rec03", "<i4", (4,)),
         ("slab_rec45", "<i4", (4,)),
+        ("world_sphere", "<f4", (4,)),
     ]
 )
 _LIGHT_DTYPE = np.dtype(
@@ -104,6 +106,36 @@ def _cube() -> np.ndarray:
     return c[tris]
 
 
+def _volume_mesh() -> np.ndarray:
+    """The unit box for GPU shadow volumes: (N, 6) float32 rows of corner and face normal.
+
+    The 12 triangles of the faces (counter-clockwise seen from outside), then for each of the
+    12 edges a degenerate quad joining the two faces' copies of it. When one of the two faces
+    is pushed away from the light the quad becomes a side of the volume; the quad (q_A, p_A,
+    p_B, q_B) of an edge that face A runs p -> q is outward in either case, so the volume is a
+    closed mesh with consistent winding whichever faces are pushed.
+    """
+    c = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float32)
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    normals = []
+    for a, b, cc, _ in quads:
+        n = np.cross(c[b] - c[a], c[cc] - c[a])
+        normals.append(n / np.linalg.norm(n))
+    rows = []
+    for f, (a, b, cc, d) in enumerate(quads):
+        rows += [(c[i], normals[f]) for i in (a, b, cc, a, cc, d)]
+    directed = {}
+    for f, q in enumerate(quads):
+        for i in range(4):
+            directed[(q[i], q[(i + 1) % 4])] = f
+    for (p, q), fa in directed.items():
+        fb = directed[(q, p)]
+        if fa < fb:
+            na, nb = normals[fa], normals[fb]
+            rows += [(c[q], na), (c[p], na), (c[p], nb), (c[q], na), (c[p], nb), (c[q], nb)]
+    return np.array([np.concatenate(r) for r in rows], dtype=np.float32)
+
+
 def _make_atlas(ctx: moderngl.Context, fields: dict[str, ObjectFields]) -> FieldAtlas | VQAtlas:
     """The uncompressed atlas, or the VQ atlas when the bundle is vector-quantised (one shader
     path per draw: a bundle mixing both is refused)."""
@@ -117,6 +149,49 @@ def _make_atlas(ctx: moderngl.Context, fields: dict[str, ObjectFields]) -> Field
             f"ones ({', '.join(plain)}): re-bake all of them with or without --vq"
         )
     return VQAtlas(ctx, fields)  # type: ignore[arg-type]
+
+
+def _segment_meets_boxes(a, b, inverse: list, centres: list, halves: list) -> np.ndarray:
+    """For each object box (world -> object matrix, padded box centre and half extents),
+    whether the world segment a -> b meets the box grown by 0.1 % (either end inside counts).
+
+    With a = the camera and b = a light: the camera lies in that occluder's shadow volume,
+    whose front faces are then behind it, so the pair is drawn full-screen instead.
+    """
+    if not inverse:
+        return np.zeros(0, dtype=bool)
+    m = np.asarray(inverse, dtype=np.float64)  # (n, 4, 4)
+    pa = m[:, :3, :3] @ np.asarray(a, dtype=np.float64) + m[:, :3, 3]
+    pb = m[:, :3, :3] @ np.asarray(b, dtype=np.float64) + m[:, :3, 3]
+    c = np.asarray(centres, dtype=np.float64)
+    h = np.asarray(halves, dtype=np.float64) * 1.001 + 1e-9 * np.abs(c).max(initial=1.0)
+    d = pb - pa
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(np.abs(d) > 0, 1.0 / np.where(d == 0, 1.0, d), np.inf)
+        t0 = (c - h - pa) * inv
+        t1 = (c + h - pa) * inv
+    tmin = np.where(np.abs(d) > 0, np.minimum(t0, t1), np.where(np.abs(pa - c) <= h, -np.inf, np.inf))
+    tmax = np.where(np.abs(d) > 0, np.maximum(t0, t1), np.where(np.abs(pa - c) <= h, np.inf, -np.inf))
+    lo = np.max(tmin, axis=1)
+    hi = np.min(tmax, axis=1)
+    return (lo <= hi) & (hi >= 0.0) & (lo <= 1.0)
+
+
+class _PassClock:
+    """Wall time of each pass, waited for, when ``stats`` is a dict; nothing otherwise."""
+
+    def __init__(self, ctx: moderngl.Context, stats: dict | None) -> None:
+        self.ctx, self.stats = ctx, stats
+        if stats is not None:
+            ctx.finish()
+            self.t = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        if self.stats is not None:
+            self.ctx.finish()
+            now = time.perf_counter()
+            self.stats[name] = (now - self.t) * 1e3
+            self.t = now
 
 
 def _gl_mat(m: np.ndarray) -> np.ndarray:
@@ -139,6 +214,7 @@ class LightFieldRenderer:
         self.atlas = _make_atlas(ctx, self.fields)
         self.shaders = ShaderCache(ctx)
         self._vbo = ctx.buffer(_cube().tobytes())
+        self._volume_vbo = ctx.buffer(_volume_mesh().tobytes())
         self._ubo_objects = ctx.buffer(reserve=MAX_OBJECTS * _OBJECT_DTYPE.itemsize)
         self._ubo_slabs = ctx.buffer(reserve=MAX_OBJECTS * 6 * 32)
         self._ubo_lights = ctx.buffer(reserve=MAX_LIGHTS * _LIGHT_DTYPE.itemsize)
@@ -149,8 +225,12 @@ class LightFieldRenderer:
         self._gbuf_size = (0, 0)
         self._vis: list[tuple[moderngl.Framebuffer, moderngl.Texture]] = []
         self._vis_depth = None
-        self._tri_vbo: moderngl.Buffer | None = None
+        self._fullscreen_pairs: list[tuple[int, int]] = []
+        self._n_pairs = 0
         self.last_stats: dict[str, float] = {}
+        self.time_passes = False
+        """When set, every pass is waited for and its wall time (ms) lands in last_stats
+        ("gbuffer_ms", "occlude_ms", "shade_ms"): for profiling, it serialises the GPU."""
         if scene is not None:
             self.check_scene(scene)
 
@@ -189,15 +269,19 @@ class LightFieldRenderer:
             **getattr(self.atlas, "defines", dict)(),  # COMPRESSED and the VQ layout
         }
 
-    def _upload_scene(self, scene: Scene) -> list[list[int]]:
+    def _upload_scene(self, scene: Scene) -> None:
         objs = np.zeros(MAX_OBJECTS, dtype=_OBJECT_DTYPE)
+        inverse, centres, halves = [], [], []
         slabs = np.zeros((MAX_OBJECTS * 6, 8), dtype=np.int32)
         world_spheres = []
         n_rec = 0
         for i, ob in enumerate(scene.objects):
             f = self.fields[ob.name]
             model = ob.model_matrix()
-            objs[i]["world_to_obj"] = _gl_mat(np.linalg.inv(model))
+            inverse.append(np.linalg.inv(model))
+            centres.append(f.box_center)
+            halves.append(f.box_half)
+            objs[i]["world_to_obj"] = _gl_mat(inverse[-1])
             objs[i]["obj_to_world"] = _gl_mat(model)
             objs[i]["center_scale"] = [*f.box_center, ob.scale]
             objs[i]["half_extent"] = [*f.box_half, 0.0]
@@ -220,8 +304,11 @@ class LightFieldRenderer:
             objs[i]["slab_rec03"] = rec[:4]
             objs[i]["slab_rec45"] = [rec[4], rec[5], f.uv, f.st]
             centre_w = model[:3, :3] @ f.box_center + model[:3, 3]
-            world_spheres.append((centre_w, float(np.linalg.norm(f.box_half)) * ob.scale))
+            radius_w = float(np.linalg.norm(f.box_half)) * ob.scale
+            objs[i]["world_sphere"] = [*centre_w, radius_w * 1.0001]
+            world_spheres.append((centre_w, radius_w))
         lights = np.zeros(MAX_LIGHTS, dtype=_LIGHT_DTYPE)
+        self._fullscreen_pairs, self._n_pairs = [], 0
         for i, lt in enumerate(scene.lights):
             lights[i]["position_type"] = [*lt.position, 1.0 if lt.type == "spot" else 0.0]
             lights[i]["radiance_range"] = [*(np.asarray(lt.color) * lt.intensity), lt.range]
@@ -229,14 +316,22 @@ class LightFieldRenderer:
             d = d / max(np.linalg.norm(d), 1e-30)
             lights[i]["spot_dir_outer"] = [*d, np.cos(np.radians(lt.outer_cone_deg))]
             lights[i]["spot_inner"] = [np.cos(np.radians(lt.inner_cone_deg)), 0, 0, 0]
-            lights[i]["occluders"] = self._occluder_mask(lt, world_spheres)
+            lo, hi = self._occluder_mask(lt, world_spheres)
+            full = _segment_meets_boxes(scene.camera.position, lt.position, inverse, centres, halves)
+            self._fullscreen_pairs += [
+                (i, j) for j in np.flatnonzero(full) if (lo, hi)[j // 32] >> (j % 32) & 1
+            ]
+            self._n_pairs += bin(lo).count("1") + bin(hi).count("1")
+            bits = [0, 0]
+            for _, j in (p for p in self._fullscreen_pairs if p[0] == i):
+                bits[j // 32] |= 1 << (j % 32)
+            lights[i]["occluders"] = [lo, hi, *bits]
         self._ubo_objects.write(objs.tobytes())
         self._ubo_slabs.write(slabs.tobytes())
         self._ubo_lights.write(lights.tobytes())
-        return [lights[i]["occluders"][:2].tolist() for i in range(len(scene.lights))]
 
     @staticmethod
-    def _occluder_mask(light, spheres) -> list[int]:
+    def _occluder_mask(light, spheres) -> tuple[int, int]:
         """Objects that may shadow something for this light: culls boxes out of range or cone."""
         lo = hi = 0
         pos = np.asarray(light.position, dtype=np.float64)
@@ -255,7 +350,7 @@ class LightFieldRenderer:
                 lo |= 1 << j
             else:
                 hi |= 1 << (j - 32)
-        return [lo, hi, 0, 0]
+        return lo, hi
 
     def _programs(self, scene: Scene) -> tuple[moderngl.Program, moderngl.Program, moderngl.Program]:
         d = self._defines(scene)
@@ -280,7 +375,7 @@ class LightFieldRenderer:
         """Draw into ``fbo`` (clearing it to the background): G-buffer pass, then lighting pass."""
         self.check_scene(scene)
         gprog, oprog, sprog = self._programs(scene)
-        masks = self._upload_scene(scene)
+        self._upload_scene(scene)
         cam = scene.camera
         view = look_at(cam.position, cam.target, cam.up)
         proj = perspective(cam.fov_y_deg, width / height, cam.near, cam.far)
@@ -315,6 +410,7 @@ class LightFieldRenderer:
         if isinstance(self.atlas, VQAtlas):
             self.atlas.use()
 
+        clock = _PassClock(self.ctx, self.last_stats if self.time_passes else None)
         # Pass 1: proxy boxes -> nearest surface per pixel.
         gbuf = self._gbuffer(width, height)
         gbuf.use()
@@ -329,23 +425,26 @@ class LightFieldRenderer:
         )
         self.ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)
 
+        clock.lap("gbuffer_ms")
         for unit, tex in zip((2, 3, 4), gbuf.color_attachments, strict=True):
             tex.use(unit)
 
         # Pass 2: shadows between objects, only where a (light, occluder) shadow volume covers.
         if defines["SHADOWS"] == 2 and scene.lights:
-            self._occlusion_pass(scene, oprog, masks, view @ np.eye(4), cam.near, width, height)
+            self._occlusion_pass(scene, oprog, width, height)
             for i, (vfbo, _) in enumerate(self._vis):
                 vfbo.color_attachments[0].use(5 + i)
             # Every sampler gets a unit of its own type: an unset one would share unit 0 with
             # the sampler2DArray of the fields, which the GL refuses at draw time.
             for i in range(4):
                 self._set(sprog, f"u_vis{i}", 5 + min(i, len(self._vis) - 1))
+        clock.lap("occlude_ms")
 
         # Pass 3: lighting of the kept surfaces, once per pixel.
         fbo.use()
         self.ctx.viewport = (0, 0, width, height)
         self._vao(sprog, []).render(moderngl.TRIANGLES, vertices=3)
+        clock.lap("shade_ms")
 
     def _vao(self, prog: moderngl.Program, content: list) -> moderngl.VertexArray:
         vao = self._vaos.get(prog.glo)
@@ -369,76 +468,56 @@ class LightFieldRenderer:
             self._gbuf_size = (width, height)
         return self._gbuf
 
-    def _occlusion_pass(self, scene: Scene, prog, masks, view, near, width, height) -> None:
+    def _occlusion_pass(self, scene: Scene, prog, width, height) -> None:
         n_targets = (len(scene.lights) + 3) // 4
         self._visibility_targets(n_targets, width, height, self._gbuf.depth_attachment)
         for vfbo, _ in self._vis:
-            vfbo.color_mask = (True, True, True, True)
+            # The targets share the G-buffer's depth: clear their colour only (clear() honours
+            # the depth mask), or the depth test below would cull nothing.
+            vfbo.depth_mask = False
             vfbo.clear(1.0, 1.0, 1.0, 1.0)
-        corners = [self._world_box(ob) for ob in scene.objects]
-        self.ctx.enable(moderngl.BLEND | moderngl.CULL_FACE)
+        n_obj = len(scene.objects)
+        # Background pixels: depth 0 in the G-buffer's depth, so no volume fragment runs there.
+        gbuf = self._gbuf
+        gbuf.color_mask = ((False,) * 4,) * 3  # depth only (applied at use())
+        gbuf.use()
+        self.ctx.enable(moderngl.DEPTH_TEST)
+        self.ctx.depth_func = "1"  # always
+        self._vao(self._background_program(), []).render(moderngl.TRIANGLES, vertices=3)
+        gbuf.color_mask = ((True,) * 4,) * 3
+        self.ctx.enable(moderngl.BLEND | moderngl.CULL_FACE | moderngl.DEPTH_TEST)
+        self.ctx.enable_direct(_GL_DEPTH_CLAMP)  # volumes reach infinity: no far-plane clipping
         self.ctx.blend_equation = moderngl.MIN
         self.ctx.blend_func = moderngl.ONE, moderngl.ONE
         self.ctx.cull_face = "back"
-        cam = np.asarray(scene.camera.position, dtype=np.float64)
-        drawn = fullscreen = culled = 0
-        self.ctx.enable(moderngl.DEPTH_TEST)
         self.ctx.depth_func = "<"  # the volume's front face must lie in front of the receiver
-        for li, lt in enumerate(scene.lights):
-            vfbo = self._vis[li // 4][0]
-            vfbo.color_mask = tuple(c == li % 4 for c in range(4))  # moderngl applies it at use()
+        vao = self._vao(prog, [(self._volume_vbo, "3f 3f", "in_corner", "in_normal")])
+        for t, (vfbo, _) in enumerate(self._vis):
             vfbo.depth_mask = False
             vfbo.use()
             self.ctx.viewport = (0, 0, width, height)
-            pos = np.asarray(lt.position, dtype=np.float64)
-            reach = max(float(np.max(np.linalg.norm(c - pos, axis=1))) for c in corners) * 1.01
-            self._set(prog, "u_light", li)
-            for j in range(len(scene.objects)):
-                if not (masks[li][j // 32] >> (j % 32)) & 1:
-                    continue
-                others = [k for k in range(len(scene.objects)) if k != j]
-                tris, reached = shadow_volume(
-                    corners[j], pos, reach, cam, view, near, [corners[k] for k in others]
-                )
-                bits = [0, 0]
-                for k, hit in zip(others, reached, strict=True):
-                    if hit:
-                        bits[k // 32] |= 1 << (k % 32)
-                if bits == [0, 0]:
-                    culled += 1
-                    continue  # the volume reaches no other object: nothing to shadow
-                self._set(prog, "u_occluder", j)
-                self._set(prog, "u_receivers", tuple(bits))
-                if tris is None:
-                    self._set(prog, "u_fullscreen", 1)
-                    data = np.array([[-1, -1, -1], [3, -1, -1], [-1, 3, -1]], dtype=np.float32)
-                    fullscreen += 1
-                else:
-                    self._set(prog, "u_fullscreen", 0)
-                    data = tris.astype(np.float32)
-                self._draw_world_triangles(prog, data)
-                drawn += 1
+            base = 4 * t
+            n_lights = min(4, len(scene.lights) - base)
+            self._set(prog, "u_light_base", base)
+            self._set(prog, "u_pair", -1)
+            vao.render(moderngl.TRIANGLES, instances=n_lights * n_obj)
+            for li, j in self._fullscreen_pairs:
+                if base <= li < base + n_lights:
+                    self._set(prog, "u_pair", li * MAX_OBJECTS + j)
+                    vao.render(moderngl.TRIANGLES, vertices=3)
         self.ctx.disable(moderngl.BLEND | moderngl.CULL_FACE | moderngl.DEPTH_TEST)
+        self.ctx.disable_direct(_GL_DEPTH_CLAMP)
         self.ctx.blend_equation = moderngl.FUNC_ADD
         self.ctx.depth_func = "<="
-        self.last_stats.update(shadow_volumes=drawn, fullscreen_volumes=fullscreen, culled_volumes=culled)
+        self.last_stats.update(
+            shadow_volumes=self._n_pairs - len(self._fullscreen_pairs),
+            fullscreen_volumes=len(self._fullscreen_pairs),
+        )
 
-    def _draw_world_triangles(self, prog: moderngl.Program, data: np.ndarray) -> None:
-        nbytes = data.nbytes
-        if self._tri_vbo is None or self._tri_vbo.size < nbytes:
-            if self._tri_vbo is not None:
-                self._tri_vbo.release()
-                for key in [k for k in self._vaos if k == ("tri", prog.glo)]:
-                    self._vaos.pop(key).release()
-            self._tri_vbo = self.ctx.buffer(reserve=max(nbytes, 64 * 1024))
-            self._vaos.pop(("tri", prog.glo), None)
-        self._tri_vbo.write(data.tobytes())
-        key = ("tri", prog.glo)
-        vao = self._vaos.get(key)
-        if vao is None:
-            vao = self.ctx.vertex_array(prog, [(self._tri_vbo, "3f", "in_position")])
-            self._vaos[key] = vao
-        vao.render(moderngl.TRIANGLES, vertices=len(data))
+    def _background_program(self) -> moderngl.Program:
+        prog = self.shaders.program(vertex="fullscreen_triangle.vert", fragment="lf_background_depth.frag")
+        self._set(prog, "u_gposition", 2)
+        return prog
 
     def _visibility_targets(self, n: int, width: int, height: int, depth) -> None:
         """Visibility targets sharing the G-buffer's depth (read-only) for the depth test."""
@@ -459,13 +538,6 @@ class LightFieldRenderer:
             tex.release()
         self._vis = []
         self._vis_depth = None
-
-    def _world_box(self, ob) -> np.ndarray:
-        f = self.fields[ob.name]
-        signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
-        local = f.box_center + signs * f.box_half
-        m = ob.model_matrix()
-        return local @ m[:3, :3].T + m[:3, 3]
 
     @staticmethod
     def _set(prog: moderngl.Program, name: str, value: object, write: bool = False) -> None:
@@ -531,10 +603,7 @@ class LightFieldRenderer:
         self._release_fbo("_fbo")
         self._release_visibility()
         self._release_fbo("_gbuf")
-        if self._tri_vbo is not None:
-            self._tri_vbo.release()
-            self._tri_vbo = None
-        for b in (self._vbo, self._ubo_objects, self._ubo_slabs, self._ubo_lights):
+        for b in (self._vbo, self._volume_vbo, self._ubo_objects, self._ubo_slabs, self._ubo_lights):
             b.release()
         self.shaders.release()
         self.atlas.release()
