@@ -8,7 +8,6 @@ struct ObjectRecord {
     vec4 half_extent;    // padded box half extents (object space), w unused
     ivec4 slab_rec03;    // index into slab records for slabs 0..3, -1 = not baked
     ivec4 slab_rec45;    // slabs 4, 5, then N_uv, N_st
-    vec4 world_sphere;   // world centre and radius of a sphere around the padded box
 };
 
 struct SlabRecord {

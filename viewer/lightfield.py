@@ -1,10 +1,14 @@
 """The light-field renderer (ALGORITHM.md §5): any arrangement of baked objects, any lights,
 any camera, drawn from the bundle alone.
 
-One instanced draw of every object's proxy box; the fragment shader (``lightfield.frag``)
-does the lookups. All dynamic state — transforms, lights, camera, ambient — lives in uniform
-blocks, so nothing is re-baked when a scene changes; the program is specialised by defines to
-the scene's features and recompiled only when those change (``ShaderCache``).
+Three passes: the G-buffer pass draws every object's proxy box (one instanced draw) and looks
+each eye ray up (``lf_gbuffer.frag``); the occlusion pass draws the shadow volume of every
+(light, occluder) box, extruded to infinity on the GPU, depth-tested against the G-buffer, and
+looks the segment P -> light up in the occluder's field where a volume begins in front of P
+(``lf_occlude.frag``); the lighting pass shades every pixel once, with self shadows
+(``lf_shade.frag``). All dynamic state — transforms, lights, camera, ambient — lives in
+uniform blocks, so nothing is re-baked when a scene changes; the programs are specialised by
+defines to the scene's features and recompiled only when those change (``ShaderCache``).
 """
 
 from __future__ import annotations
@@ -53,7 +57,6 @@ _OBJECT_DTYPE = np.dtype(
         ("half_extent", "<f4", (4,)),
         ("slab_rec03", "<i4", (4,)),
         ("slab_rec45", "<i4", (4,)),
-        ("world_sphere", "<f4", (4,)),
     ]
 )
 _LIGHT_DTYPE = np.dtype(
@@ -304,9 +307,7 @@ class LightFieldRenderer:
             objs[i]["slab_rec03"] = rec[:4]
             objs[i]["slab_rec45"] = [rec[4], rec[5], f.uv, f.st]
             centre_w = model[:3, :3] @ f.box_center + model[:3, 3]
-            radius_w = float(np.linalg.norm(f.box_half)) * ob.scale
-            objs[i]["world_sphere"] = [*centre_w, radius_w * 1.0001]
-            world_spheres.append((centre_w, radius_w))
+            world_spheres.append((centre_w, float(np.linalg.norm(f.box_half)) * ob.scale))
         lights = np.zeros(MAX_LIGHTS, dtype=_LIGHT_DTYPE)
         self._fullscreen_pairs, self._n_pairs = [], 0
         for i, lt in enumerate(scene.lights):
