@@ -205,11 +205,12 @@ def _placed_mesh(
     )
 
 
-def build_demo_scene(assets_dir: Path) -> Scene:
-    """The demo as a ``Scene`` (what ``_generate`` writes)."""
+def stage(camera: Camera) -> Scene:
+    """The demo's stage: dark background, white ambient light, a 6 x 6 floor at y = 0 (the
+    benchmark's asset scene stands on the same one)."""
     scene = Scene(
         background=(0.02, 0.025, 0.035),
-        camera=Camera(position=(0.0, 1.4, 4.5), target=(0.0, 0.9, 0.0), fov_y_deg=40.0),
+        camera=camera,
         ambient=Ambient(color=(1.0, 1.0, 1.0), intensity=0.15),
     )
     scene.objects.append(
@@ -221,6 +222,12 @@ def build_demo_scene(assets_dir: Path) -> Scene:
             bake=BakeSettings(uv=16, st=64),
         )
     )
+    return scene
+
+
+def build_demo_scene(assets_dir: Path) -> Scene:
+    """The demo as a ``Scene`` (what ``_generate`` writes)."""
+    scene = stage(Camera(position=(0.0, 1.4, 4.5), target=(0.0, 0.9, 0.0), fov_y_deg=40.0))
     rest = figure_pose(0.0)
     parts: list[tuple[str, Primitive, tuple[float, float, float], BakeSettings]] = [
         ("head", Primitive("sphere", {"radius": HEAD["radius"], "subdivisions": 3}), HEAD["albedo"],

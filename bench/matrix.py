@@ -29,9 +29,10 @@ from pathlib import Path
 import numpy as np
 
 from lightslab.bake.animation import scene_at
-from lightslab.bake.geometry import quat_to_matrix
+from lightslab.bake.demo import stage
+from lightslab.bake.geometry import quat_mul, quat_to_matrix
 from lightslab.bake.mesh import load_object_mesh
-from lightslab.bake.scene import Ambient, BakeSettings, Camera, Light, ObjectDesc, Primitive, Scene
+from lightslab.bake.scene import BakeSettings, Camera, Light, ObjectDesc, Scene
 
 __all__ = [
     "ASSET_LAYOUT",
@@ -275,7 +276,7 @@ def asset_poses(scene: Scene, count: int = 3) -> list[Pose]:
         yaw = 0.7 + 0.45 * i
         q = np.array([0.0, math.sin(yaw / 2), 0.0, math.cos(yaw / 2)])
         r0 = np.asarray(obj.rotation, dtype=np.float64)
-        rot = _quat_mul(q, r0)
+        rot = quat_mul(q, r0)
         # A yaw keeps the object standing on the floor; slide it toward the centre too.
         t = np.asarray(obj.translation) * 0.8 + np.array([0.15, 0.0, 0.1 * (i % 3)])
         obj.translation = tuple(float(v) for v in t)
@@ -290,20 +291,6 @@ def asset_poses(scene: Scene, count: int = 3) -> list[Pose]:
     orbited.camera = orbit(orbited.camera, -70.0, 1.0)
     poses.append(Pose("moved_orbit", orbited, "moved, camera orbited -70° and raised 1.0"))
     return poses[:count]
-
-
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a * b of (x, y, z, w) quaternions (rotation b, then a)."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ]
-    )
 
 
 # --------------------------------------------------------------------------- the asset scene
@@ -329,7 +316,7 @@ def _placed(name: str, path: Path, size: float, at: tuple[float, float], yaw: fl
     probe = ObjectDesc(name=name, mesh=path, albedo=(0.85, 0.85, 0.85))
     bounds = load_object_mesh(probe).bounds
     q_yaw = np.array([0.0, math.sin(yaw / 2), 0.0, math.cos(yaw / 2)])
-    q = _quat_mul(q_yaw, np.asarray(up, dtype=np.float64))
+    q = quat_mul(q_yaw, np.asarray(up, dtype=np.float64))
     q = q / np.linalg.norm(q)
     rot = quat_to_matrix(q)
     corners = np.array(
@@ -351,20 +338,7 @@ def _placed(name: str, path: Path, size: float, at: tuple[float, float], yaw: fl
 
 def asset_scene(assets_dir: Path) -> Scene:
     """Floor, the seven real meshes of ``ASSET_LAYOUT``, a point key light and a spot."""
-    scene = Scene(
-        background=(0.02, 0.025, 0.035),
-        camera=Camera(position=(0.0, 1.9, 4.4), target=(0.0, 0.3, 0.0), fov_y_deg=42.0),
-        ambient=Ambient(color=(1.0, 1.0, 1.0), intensity=0.15),
-    )
-    scene.objects.append(
-        ObjectDesc(
-            name="floor",
-            primitive=Primitive("box", {"extents": (6.0, 0.1, 6.0)}),
-            albedo=(0.55, 0.55, 0.55),
-            translation=(0.0, -0.05, 0.0),
-            bake=BakeSettings(uv=16, st=64),
-        )
-    )
+    scene = stage(Camera(position=(0.0, 1.9, 4.4), target=(0.0, 0.3, 0.0), fov_y_deg=42.0))
     for name, file, size, at, yaw, up in ASSET_LAYOUT:
         scene.objects.append(_placed(name, Path(assets_dir) / file, size, at, yaw, up))
     scene.lights = [

@@ -32,7 +32,7 @@ import numpy as np
 
 from lightslab.bake.animation import animation_duration, scene_at
 from lightslab.bake.errors import LightslabError
-from lightslab.bake.geometry import matrix_to_quat, normalize, quat_to_matrix
+from lightslab.bake.geometry import matrix_to_quat, normalize, quat_mul, quat_to_matrix
 from lightslab.bake.scene import Ambient, Camera, Light, ObjectDesc, Scene
 
 __all__ = [
@@ -131,19 +131,7 @@ def quat_from_euler_deg(angles: Sequence[float]) -> tuple[float, float, float, f
         v[3] = math.cos(a / 2)
         return v
 
-    def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        x1, y1, z1, w1 = a
-        x2, y2, z2, w2 = b
-        return np.array(
-            [
-                w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-                w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-                w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            ]
-        )
-
-    r = normalize(mul(q(1, ay), mul(q(0, ax), q(2, az))))
+    r = normalize(quat_mul(q(1, ay), quat_mul(q(0, ax), q(2, az))))
     if r[3] < 0:
         r = -r
     return (float(r[0]), float(r[1]), float(r[2]), float(r[3]))
