@@ -535,18 +535,14 @@ def _plots(results: dict, out: Path) -> dict[str, Path]:
                 if s in lv.get("raster", {})
             ]
             ax.plot([p[0] for p in pts], [p[1] for p in pts], "s-", label=f"raster, cube shadow maps {s}²")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("triangles of the bunny (the rest of the demo scene unchanged)")
-        ax.set_ylabel(f"frame time at {w}x{h}, ms, load-corrected (log)")
-        ax.set_title(f"demo scene, bunny subdivided: cost against geometry\n{device}", fontsize=9)
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        path = out / "triangles.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths["triangles"] = path
+        paths["triangles"] = _save_loglog(
+            fig,
+            ax,
+            "triangles of the bunny (the rest of the demo scene unchanged)",
+            f"frame time at {w}x{h}, ms, load-corrected (log)",
+            f"demo scene, bunny subdivided: cost against geometry\n{device}",
+            out / "triangles.png",
+        )
     bakes = [b for b in results.get("bakes", []) if not b.get("shared_with") and b["seconds"] > 0]
     if bakes:
         fig, ax = plt.subplots(figsize=(8, 5))
@@ -562,19 +558,32 @@ def _plots(results: dict, out: Path) -> dict[str, Path]:
                     label=scene_label,
                 )
         fig.colorbar(sc, ax=ax, label="log10 triangles")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("samples baked (rays x supersample²)")
-        ax.set_ylabel("bake seconds per object")
-        ax.set_title(f"bake time per object against resolution\n{device}", fontsize=9)
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        path = out / "bake_time.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths["bake_time"] = path
+        paths["bake_time"] = _save_loglog(
+            fig,
+            ax,
+            "samples baked (rays x supersample²)",
+            "bake seconds per object",
+            f"bake time per object against resolution\n{device}",
+            out / "bake_time.png",
+        )
     return paths
+
+
+def _save_loglog(fig, ax, xlabel: str, ylabel: str, title: str, path: Path) -> Path:
+    """Log-log axes, labels, grid and legend, written to ``path`` (the figure is closed)."""
+    import matplotlib.pyplot as plt
+
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _images(images: dict[str, np.ndarray], out: Path) -> dict[str, Path]:
