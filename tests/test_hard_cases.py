@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 import pytest
+from scenes import ball_on_floor
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
@@ -201,12 +202,7 @@ def box(name: str, extents, translation, albedo=(0.8, 0.8, 0.8)) -> ObjectDesc:
 
 def small_scene() -> Scene:
     """tests/test_lightfield.py's small scene with its key light only: a ball on a 3x3 floor."""
-    return Scene(
-        camera=Camera(position=(0.0, 1.5, 3.5), target=(0.0, 0.4, 0.0)),
-        ambient=Ambient(intensity=0.1),
-        objects=[ball(), box("floor", (3.0, 0.1, 3.0), (0.0, -0.05, 0.0))],
-        lights=[Light("key", position=(1.5, 2.5, 1.0), intensity=8.0)],
-    )
+    return ball_on_floor(spot=False)
 
 
 # --------------------------------------------------------------------------- 1. silhouettes

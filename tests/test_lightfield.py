@@ -14,11 +14,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scenes import ball_on_floor
 
 from lightslab.bake.animation import scene_at
 from lightslab.bake.errors import BundleError, GLLimitError, LightslabError
 from lightslab.bake.geometry import quat_to_matrix
-from lightslab.bake.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
+from lightslab.bake.scene import Camera, Light, ObjectDesc, Primitive, Scene
 from lightslab.viewer.lightfield import MAX_LIGHTS, LightFieldOptions, LightFieldRenderer
 from lightslab.viewer.metrics import compare, shadow_agreement
 from lightslab.viewer.truth import TruthRenderer
@@ -114,18 +115,7 @@ def test_assets_scene_against_exact(ctx, assets_bundle):
 
 
 def small_scene() -> Scene:
-    return Scene(
-        camera=Camera(position=(0.0, 1.5, 3.5), target=(0.0, 0.4, 0.0)),
-        ambient=Ambient(intensity=0.1),
-        objects=[
-            ObjectDesc("ball", primitive=Primitive("sphere", {"radius": 0.5, "subdivisions": 4}),
-                       translation=(0.0, 0.5, 0.0), albedo=(0.8, 0.3, 0.2)),
-            ObjectDesc("floor", primitive=Primitive("box", {"extents": [3.0, 0.1, 3.0]}), translation=(0.0, -0.05, 0.0)),
-        ],
-        lights=[Light("key", position=(1.5, 2.5, 1.0), intensity=8.0),
-                Light("spot", type="spot", position=(-1.0, 2.0, 1.0), direction=(0.4, -1.0, -0.3), intensity=4.0,
-                      color=(0.6, 0.8, 1.0), inner_cone_deg=20.0, outer_cone_deg=35.0)],
-    )  # fmt: skip
+    return ball_on_floor(spot=True)
 
 
 @pytest.fixture(scope="module")

@@ -13,12 +13,13 @@ import json
 
 import numpy as np
 import pytest
+from scenes import ball_on_floor
 
 from lightslab.bake import slab as S
 from lightslab.bake import vq
 from lightslab.bake.bundle import read_bundle, write_bundle
 from lightslab.bake.errors import BundleError, LightslabError
-from lightslab.bake.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
+from lightslab.bake.scene import Scene
 from lightslab.viewer.lightfield import LightFieldRenderer
 from lightslab.viewer.metrics import compare
 
@@ -26,16 +27,7 @@ W, H = 160, 120
 
 
 def small_scene() -> Scene:
-    return Scene(
-        camera=Camera(position=(0.0, 1.5, 3.5), target=(0.0, 0.4, 0.0)),
-        ambient=Ambient(intensity=0.1),
-        objects=[
-            ObjectDesc("ball", primitive=Primitive("sphere", {"radius": 0.5, "subdivisions": 4}),
-                       translation=(0.0, 0.5, 0.0), albedo=(0.8, 0.3, 0.2)),
-            ObjectDesc("floor", primitive=Primitive("box", {"extents": [3.0, 0.1, 3.0]}), translation=(0.0, -0.05, 0.0)),
-        ],
-        lights=[Light("key", position=(1.5, 2.5, 1.0), intensity=8.0)],
-    )  # fmt: skip
+    return ball_on_floor(spot=False)
 
 
 SETTINGS = vq.VQSettings(
