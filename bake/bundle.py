@@ -439,7 +439,10 @@ class _Vanished(Exception):
     """A container named by the manifest is missing (maybe swapped by a concurrent update)."""
 
 
-def _load_object(path: Path, e: dict, verify: bool):
+def _load_object(path: Path, e: dict, verify: bool, seen: dict[tuple, np.ndarray]):
+    """One object's fields and components. ``seen`` maps (sha256, dtype, shape) to arrays
+    already loaded: identical parts (two arms) get the very same arrays, so whatever keys by
+    identity downstream (the GPU atlases) stores them once."""
     name, rel = e["name"], e["file"]
     where = f"{path}: object '{name}'"
     try:
@@ -474,6 +477,10 @@ def _load_object(path: Path, e: dict, verify: bool):
                     raise BundleError(f"{bad}: checksum mismatch (corrupt): {rebake_hint(name)}")
             end = off + n
             dtype, shape = np.dtype(c["dtype"]), tuple(c["shape"])
+            same = (c["sha256"], dtype.str, shape)
+            if same in seen:
+                arrays[(c["slab"], c["name"])] = seen[same]
+                continue
             if c["encoding"] == "raw":
                 count = math.prod(shape)
                 a = np.frombuffer(mm, dtype, count, off) if count else np.empty(0, dtype)
@@ -481,7 +488,7 @@ def _load_object(path: Path, e: dict, verify: bool):
                 a = _decode_zstd(mv[off : off + n], c["raw_nbytes"], dtype, bad, name)
             a = a.reshape(shape)
             a.flags.writeable = False
-            arrays[(c["slab"], c["name"])] = a
+            arrays[(c["slab"], c["name"])] = seen[same] = a
     if "vq" in e:
         return vq.fields_from_components(e, arrays, where), arrays
     slabs = {
@@ -541,7 +548,8 @@ def read_bundle(
                     )
             entries = [by_name[n] for n in want]
         try:
-            loaded = {e["name"]: _load_object(path, e, verify) for e in entries}
+            seen: dict[tuple, np.ndarray] = {}
+            loaded = {e["name"]: _load_object(path, e, verify, seen) for e in entries}
         except _Vanished as exc:
             # An update between reading the manifest and opening its files: read again.
             with contextlib.suppress(BundleError):

@@ -171,19 +171,7 @@ class _Checker:
             raise self.fail(key, f"expected {label}, got {_type_name(value)}")
         if len(value) != n:
             raise self.fail(key, f"expected {label}, got {len(value)} values")
-        out = []
-        for i, c in enumerate(value):
-            if isinstance(c, bool) or not isinstance(c, int | float):
-                raise self.fail(f"{key}[{i}]", f"expected a number, got {_type_name(c)}")
-            c = float(c)
-            if not math.isfinite(c):
-                raise self.fail(f"{key}[{i}]", f"expected a finite number, got {c}")
-            if abs(c) > MAX_MAGNITUDE:
-                raise self.fail(
-                    f"{key}[{i}]", f"expected a number of magnitude at most {MAX_MAGNITUDE:g}, got {c:g}"
-                )
-            out.append(c)
-        return tuple(out)
+        return tuple(self.number(c, f"{key}[{i}]") for i, c in enumerate(value))
 
     def vec3(self, value: Any, key: str) -> tuple[float, float, float]:
         return self.vector(value, key, 3, "a list of 3 numbers [x, y, z]")  # type: ignore[return-value]

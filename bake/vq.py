@@ -67,7 +67,6 @@ non-empty blocks as residuals of a median predictor. The GPU layout packs index 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import math
 import sys
 import time
@@ -192,15 +191,6 @@ class VQCodebooks:
     """(K_g,) uint8: each geometry codeword's depth range class (c·r in DEPTH_RANGES[class])."""
     train_seconds: float = 0.0
     """Wall time of training and encoding this object."""
-
-    @property
-    def key(self) -> str:
-        """Content digest: objects with equal keys (identical parts) share GPU memory."""
-        h = hashlib.sha256()
-        for a in (self.geometry, self.ambient, self.geometry_range):
-            h.update(repr((a.dtype.str, a.shape)).encode())
-            h.update(np.ascontiguousarray(a).data)
-        return h.hexdigest()
 
 
 @dataclass

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -363,21 +363,3 @@ def with_mesh(scene: Scene, name: str, mesh: Path) -> Scene:
     i = [o.name for o in out.objects].index(name)
     out.objects[i] = dataclasses.replace(out.objects[i], mesh=Path(mesh), primitive=None)
     return out
-
-
-@dataclass
-class BakeRecord:
-    """Bake time of one object at one resolution (the bake issue's table)."""
-
-    scene: str
-    object: str
-    triangles: int
-    uv: int
-    st: int
-    supersample: int
-    slabs: int
-    rays: int
-    raw_bytes: int
-    seconds: float
-    shared_with: str | None = None
-    extra: dict = field(default_factory=dict)

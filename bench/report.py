@@ -22,13 +22,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import statistics
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from lightslab.viewer.imageio import atomic_write
 
 __all__ = ["aggregate", "claims", "pareto_front", "recommend", "write_report"]
 
@@ -286,19 +286,6 @@ def claims(results: dict) -> list[dict]:
 
 
 # --------------------------------------------------------------------------- files
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; a report is for everyone
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _fmt(v: Any, spec: str, none: str = "–") -> str:
@@ -735,15 +722,15 @@ def write_report(results: dict, images: dict[str, np.ndarray], out: Path) -> dic
     results["recommendation"] = recommend(results["summary"].get("demo", []))
     paths: dict[str, Path] = {}
     json_path = out / "results.json"
-    _atomic_write(json_path, json.dumps(_clean(results), indent=1, allow_nan=False).encode())
+    atomic_write(json_path, json.dumps(_clean(results), indent=1, allow_nan=False).encode())
     paths["json"] = json_path
     paths.update(_plots(results, out))
     paths.update(_images(images, out))
     md = out / "report.md"
-    _atomic_write(md, _markdown(results, paths, out, snippet=False).encode())
+    atomic_write(md, _markdown(results, paths, out, snippet=False).encode())
     paths["markdown"] = md
     snip = out / "README_SNIPPET.md"
-    _atomic_write(snip, _markdown(results, paths, out, snippet=True).encode())
+    atomic_write(snip, _markdown(results, paths, out, snippet=True).encode())
     paths["snippet"] = snip
     return paths
 

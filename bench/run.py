@@ -46,6 +46,8 @@ from typing import Any
 
 import numpy as np
 
+from lightslab.viewer.imageio import atomic_write
+
 from . import matrix as M
 from .fetch_limit import FetchCounter, FetchLimit, LoadProbe
 
@@ -236,11 +238,7 @@ class _Bakes:
             fields = bake_scene(scaled, ctx=self.ctx, supersample=cfg.supersample, progress=False)
             self.log(f"baked {label} {cfg.bake_key} in {time.perf_counter() - start:.1f} s")
             if path is not None:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = path.with_suffix(".tmp")
-                with tmp.open("wb") as fh:
-                    pickle.dump(fields, fh, protocol=pickle.HIGHEST_PROTOCOL)
-                os.replace(tmp, path)
+                atomic_write(path, lambda fh: pickle.dump(fields, fh, protocol=pickle.HIGHEST_PROTOCOL))
         self._record(label, scaled, fields, cached)
         self.memo[key] = fields
         return fields

@@ -12,8 +12,6 @@ mesh, and which the baker bakes anew (bake cost grows, render cost should not).
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,13 +19,13 @@ import numpy as np
 import trimesh
 
 from lightslab.bake.errors import MeshError
+from lightslab.viewer.imageio import atomic_write
 
 __all__ = [
     "SubdividedMesh",
     "centroid_split",
     "level_plan",
     "load_base",
-    "subdivide_levels",
     "subdivide_once",
     "sweep_levels",
 ]
@@ -85,35 +83,7 @@ def _write_ply(path: Path, vertices: np.ndarray, faces: np.ndarray, normals: np.
     """Binary PLY with normals, written atomically (temp file in the same folder, then rename)."""
     mesh = trimesh.Trimesh(vertices=vertices, faces=faces, vertex_normals=normals, process=False)
     data = mesh.export(file_type="ply", vertex_normal=True, encoding="binary")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def subdivide_levels(base: Path, min_triangles: int, out_dir: Path) -> list[SubdividedMesh]:
-    """The base mesh and its midpoint subdivisions until a level has >= ``min_triangles`` faces.
-
-    Every level (the base too, re-written with its normals so all levels load the same way)
-    is a PLY in ``out_dir`` named ``<stem>_l<level>.ply``; returns them by growing count.
-    """
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    v, f, n = load_base(Path(base))
-    levels: list[SubdividedMesh] = []
-    level = 0
-    while True:
-        path = out_dir / f"{Path(base).stem}_l{level}.ply"
-        _write_ply(path, v, f, n)
-        levels.append(SubdividedMesh(path=path, triangles=int(len(f)), level=level))
-        if len(f) >= min_triangles:
-            return levels
-        v, f, n = subdivide_once(v, f, n)
-        level += 1
+    atomic_write(path, data)
 
 
 def centroid_split(

@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lightslab.viewer.imageio import atomic_write
+
 __all__ = ["main", "run_mode", "summarise"]
 
 MODES = {
@@ -148,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
               f"at {100 * (summary['render_pixels_fraction_median'] or 0):.0f} % of the pixels)")  # fmt: skip
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "viewer_fps.json").write_text(json.dumps(results, indent=1))
+    atomic_write(out / "viewer_fps.json", json.dumps(results, indent=1).encode())
     gl = results.get("gl") or {}
     lines = [
         f"# Viewer frame rate: demo scene playing, {w}x{h}",
@@ -165,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['render_ms_median']:.0f} | {100 * (r['render_pixels_fraction_median'] or 0):.0f} % | "
             f"{r['load_average_1min'][0]} / {r['load_average_1min'][1]} |"
         )
-    (out / "viewer_fps.md").write_text("\n".join(lines) + "\n")
+    atomic_write(out / "viewer_fps.md", ("\n".join(lines) + "\n").encode())
     print(f"wrote {out / 'viewer_fps.json'} and {out / 'viewer_fps.md'}")
     return 0
 

@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lightslab.viewer.imageio import atomic_write
+
 __all__ = ["main", "run"]
 
 POSES = (0.0, 1.3, 2.6)
@@ -188,7 +190,7 @@ def _fmt(x: float) -> str:
 
 def write_report(report: dict, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    (out / "vq.json").write_text(json.dumps(report, indent=1, default=str) + "\n")
+    atomic_write(out / "vq.json", (json.dumps(report, indent=1, default=str) + "\n").encode())
     t, fr = report["totals"], report["frame"]
     lines = [
         "# Vector quantisation on the demo scene",
@@ -228,7 +230,7 @@ def write_report(report: dict, out: Path) -> None:
         f"{fr['uncompressed_ms']:.1f} ms, VQ {fr['vq_ms']:.1f} ms: **{fr['ratio']:.2f}x**.",
         "",
     ]
-    (out / "vq.md").write_text("\n".join(lines))
+    atomic_write(out / "vq.md", "\n".join(lines).encode())
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -65,16 +65,19 @@ def cmd_bake(args: argparse.Namespace) -> int:
             )
     if args.block and not args.vq:
         raise LightslabError("--block: only meaningful with --vq CODEWORDS")
+    settings = None
     if args.vq:  # refuse bad VQ options before the minutes of baking
-        from lightslab.bake.vq import VQSettings, parse_block
+        from lightslab.bake.vq import DEFAULT_BLOCK, VQSettings, parse_block
 
-        VQSettings(codewords=args.vq, block=parse_block(args.block or "1x1x4x4"))
+        settings = VQSettings(
+            codewords=args.vq, block=parse_block(args.block) if args.block else DEFAULT_BLOCK
+        )
     out = Path(args.output) if args.output else default_bundle_path(args.scene)
     fields = bake_scene(scene, objects=objects, uv=args.uv, st=args.st, supersample=args.supersample)
-    if args.vq:
+    if settings is not None:
         from lightslab.bake.vq import compress_fields
 
-        fields = compress_fields(fields, codewords=args.vq, block=args.block, progress=sys.stderr)
+        fields = compress_fields(fields, settings=settings, progress=sys.stderr)
     if objects and out.exists():
         manifest = update_bundle(out, fields)
     else:

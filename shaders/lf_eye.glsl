@@ -35,7 +35,7 @@ bool eye_lookup(ObjectRecord ob, vec3 o_obj, vec3 d_obj, out Surface s) {
         if (g0.x > 0.25) near_a = min(near_a, g0.y);
     }
     if (cov0 < 0.05) return false;
-    float texel = 2.0 * max(r.window.x, r.window.y) / float(n_st);
+    float texel = lf_texel(r, n_st);
     float tol = 4.0 * texel;
     vec3 res = reaim(sr, r, c, n_uv, n_st, mean0 / cov0, tol, st, g);
     res = reaim(sr, r, c, n_uv, n_st, res.z, tol, st, g);

@@ -110,6 +110,11 @@ vec4 lf_geometry(SlabRecord sr, ivec2 iuv, vec2 st, SlabRay r, int n_st) {
 // (the slab's union tile, over the widest window, dilated by a texel so that it is
 // conservative for every tile's tighter grid). Zero means every corner lookup at st would
 // find nothing.
+// One focal-plane texel of ray r's window, in slab units (the unit of biases and tolerances).
+float lf_texel(SlabRay r, int n_st) {
+    return 2.0 * max(r.window.x, r.window.y) / float(n_st);
+}
+
 float lf_union(SlabRecord sr, vec2 st, SlabRay r, int n_uv, int n_st) {
 #if COMPRESSED
     return vq_union(sr, st, r, n_uv, n_st);
@@ -119,6 +124,11 @@ float lf_union(SlabRecord sr, vec2 st, SlabRay r, int n_uv, int n_st) {
     vec2 xy = vec2(sr.union_place.yz) + tex;
     return textureLod(u_geometry, vec3(xy * u_atlas_inv, float(sr.union_place.x)), 0.0).y;
 #endif
+}
+
+// The four camera-plane corners' geometry at ray r's own (s, t).
+void lf_geometry_at_st(SlabRecord sr, SlabRay r, Corner c[4], int n_st, out vec4 g[4]) {
+    for (int i = 0; i < 4; ++i) g[i] = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
 }
 
 vec4 lf_ambient(SlabRecord sr, ivec2 iuv, vec2 st, SlabRay r, int n_st) {

@@ -67,7 +67,7 @@ float light_lookup(ObjectRecord ob, vec3 l_obj, vec3 p_obj, bool self_object, fl
     int n_uv = ob.slab_rec45.z, n_st = ob.slab_rec45.w;
     vec3 pl = slab_local(k, p_obj, ob.center_scale.xyz);
     float a_light = r.o.x;
-    float texel = 2.0 * max(r.window.x, r.window.y) / float(n_st);
+    float texel = lf_texel(r, n_st);
     // Slope-scaled bias: bilinear depth over a surface tilted by theta to the ray errs by
     // about texel * tan(theta); other objects' surfaces only need the texel term.
     float bias = u_bias_scale * texel * (self_object ? (1.0 + min(tan_theta, 8.0)) : 1.0);
@@ -91,7 +91,7 @@ float light_lookup(ObjectRecord ob, vec3 l_obj, vec3 p_obj, bool self_object, fl
     }
 #endif
     vec4 g0[4];
-    for (int i = 0; i < 4; ++i) g0[i] = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
+    lf_geometry_at_st(sr, r, c, n_st, g0);
     return 1.0 - occlusion_at(sr, r, c, g0, n_uv, n_st, pl.x, bias, texel, want_diffuse, diffuse);
 #else
     // The paper's lookup: depth of the first surface along the light ray, interpolated.

@@ -11,6 +11,7 @@
 uniform sampler2D u_gposition;
 flat in int v_occluder;     // object index j
 flat in int v_light;        // light index l
+flat in vec3 v_light_obj;   // the light in j's object space
 
 layout(location = 0) out vec4 vis_out;
 
@@ -20,8 +21,7 @@ void main() {
     int obj = int(gp.w + 0.5);
     if (gp.w < -0.5 || obj == v_occluder) discard;   // background, or the occluder itself
     ObjectRecord oj = objects[v_occluder];
-    vec3 lw = lights[v_light].position_type.xyz;
-    vec3 lj = (oj.world_to_obj * vec4(lw, 1.0)).xyz;
+    vec3 lj = v_light_obj;
     vec3 pj = (oj.world_to_obj * vec4(gp.xyz, 1.0)).xyz;
     vec2 iv = lf_box_interval(oj, lj, pj - lj);
     if (iv.x >= iv.y || iv.y <= 0.0 || iv.x >= 1.0) discard;   // the segment misses the box
@@ -36,15 +36,14 @@ void main() {
     int n_uv = oj.slab_rec45.z, n_st = oj.slab_rec45.w;
     // No sample of the object sees anything at the line's focal-plane point: nothing on it.
     if (lf_union(sr, r.st, r, n_uv, n_st) <= 0.0) discard;
-    float texel = 2.0 * max(r.window.x, r.window.y) / float(n_st);
+    float texel = lf_texel(r, n_st);
     Corner c[4];
     lf_corners(r.slope, n_uv, c);
     vec4 g0[4];
+    lf_geometry_at_st(sr, r, c, n_st, g0);
     float first = 1e30;
-    for (int i = 0; i < 4; ++i) {
-        g0[i] = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
+    for (int i = 0; i < 4; ++i)
         if (g0[i].x > 0.25) first = min(first, g0[i].y);
-    }
     bool reverse = first < 1e29 && first <= r.o.x + u_bias_scale * texel;
     float unused;
 #if DEPTH_CORRECTION
@@ -56,9 +55,9 @@ void main() {
         r = lf_slab_ray(oj, k, pj, -dir);
         if (r.rec < 0) discard;
         sr = slab_records[r.rec];
-        texel = 2.0 * max(r.window.x, r.window.y) / float(n_st);
+        texel = lf_texel(r, n_st);
         lf_corners(r.slope, n_uv, c);
-        for (int i = 0; i < 4; ++i) g0[i] = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
+        lf_geometry_at_st(sr, r, c, n_st, g0);
     }
     // the fetches of the reverse test serve the candidate search of the lookup
     float p_a = slab_local(k, target, oj.center_scale.xyz).x;

@@ -17,11 +17,13 @@ uniform int u_light_base;   // first light of the target; instance i is light ba
 uniform int u_pair;         // >= 0: draw this pair (light * 64 + object) as a full-screen triangle
 flat out int v_occluder;
 flat out int v_light;
+flat out vec3 v_light_obj;   // the light in the occluder's object space (once per pair, not per pixel)
 
 void main() {
     if (u_pair >= 0) {
         v_light = u_pair / MAX_OBJECTS;
         v_occluder = u_pair % MAX_OBJECTS;
+        v_light_obj = (objects[v_occluder].world_to_obj * vec4(lights[v_light].position_type.xyz, 1.0)).xyz;
         vec2 p = vec2(float((gl_VertexID & 1) * 4 - 1), float((gl_VertexID & 2) * 2 - 1));
         gl_Position = gl_VertexID < 3 ? vec4(p, -1.0, 1.0) : vec4(2.0, 2.0, 2.0, 1.0);
         return;
@@ -37,6 +39,7 @@ void main() {
         return;
     }
     ObjectRecord ob = objects[j];
+    v_light_obj = (ob.world_to_obj * vec4(lights[l].position_type.xyz, 1.0)).xyz;
     vec3 p_w = (ob.obj_to_world * vec4(ob.center_scale.xyz + in_corner * ob.half_extent.xyz, 1.0)).xyz;
     vec3 n_w = mat3(ob.obj_to_world) * in_normal;   // rotation and uniform scale
     vec3 away = p_w - lights[l].position_type.xyz;

@@ -234,10 +234,28 @@ ops = st.lists(
 )
 
 
+def _render_scene_file(data: bytes, capfd, what: str) -> tuple[int, str, Path]:
+    """``data`` as scene.toml beside the fuzz meshes, rendered by the exact renderer through the
+    CLI, the outcome checked by check_outcome: (exit status, stderr, the scene file's path)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        _scene_dir(root)
+        scene = root / "scene.toml"
+        scene.write_bytes(data)
+        out = root / "out" / "image.npy"
+        out.parent.mkdir()
+        rc, err = run_cli(
+            ["render", str(scene), "-o", str(out), "--renderer", "truth", "--size", "x".join(SIZE)], capfd
+        )
+        check_outcome(rc, err, out, what)
+    return rc, err, scene
+
+
 @FUZZ
 @given(ops=ops)
 # Found by longer runs of this test (1,500 examples, random seeds), kept as fixed examples:
-# finite numbers beyond what the float32 renderers hold. Each breaks the property today.
+# finite numbers beyond what the float32 renderers hold. Each broke the property before the
+# magnitude bounds of bake/scene_load.py (now refused, exit 2).
 @example(ops=[("set", ("background", 0), 3.4028235677973366e38)])  # inf in the image
 @example(ops=[("set", ("camera", "position"), [0.0, 0.0, 1e300])])  # LinAlgError: exit 1
 @example(ops=[("set", ("objects", 1, "primitive", "radius"), 2.393333699158928e-40)])  # no file/key
@@ -245,20 +263,10 @@ def test_fuzzed_scene_files(capfd, tally, ops):
     """Up to four mutations of a valid scene (a key set to any value, deleted, or an unknown
     key added; numbers and vectors replaced by others of the same shape), rendered with the
     exact renderer. A refusal names the scene (or mesh) file."""
-    with tempfile.TemporaryDirectory() as tmp:
-        root = Path(tmp)
-        _scene_dir(root)
-        scene = root / "scene.toml"
-        scene.write_text(dump(_mutated(ops)))
-        out = root / "out" / "image.npy"
-        out.parent.mkdir()
-        rc, err = run_cli(
-            ["render", str(scene), "-o", str(out), "--renderer", "truth", "--size", "x".join(SIZE)], capfd
-        )
-        check_outcome(rc, err, out, f"mutations {ops}")
-        _count(tally, "fuzzed scene files", rc)
-        if rc == 2:
-            assert str(scene) in err or "scene.toml" in err or "tri.ply" in err or "garbage.ply" in err, err
+    rc, err, scene = _render_scene_file(dump(_mutated(ops)).encode(), capfd, f"mutations {ops}")
+    _count(tally, "fuzzed scene files", rc)
+    if rc == 2:
+        assert str(scene) in err or "scene.toml" in err or "tri.ply" in err or "garbage.ply" in err, err
 
 
 @FUZZ
@@ -272,18 +280,8 @@ def test_fuzzed_scene_bytes(capfd, tally, data):
         if raw:
             byte = st.one_of(st.sampled_from(b"0123456789.-e "), st.integers(0, 255))
             raw[data.draw(st.integers(0, len(raw) - 1))] = data.draw(byte)
-    with tempfile.TemporaryDirectory() as tmp:
-        root = Path(tmp)
-        _scene_dir(root)
-        scene = root / "scene.toml"
-        scene.write_bytes(bytes(raw))
-        out = root / "out" / "image.npy"
-        out.parent.mkdir()
-        rc, err = run_cli(
-            ["render", str(scene), "-o", str(out), "--renderer", "truth", "--size", "x".join(SIZE)], capfd
-        )
-        check_outcome(rc, err, out, f"bytes cut at {cut}")
-        _count(tally, "fuzzed scene bytes", rc)
+    rc, _, _ = _render_scene_file(bytes(raw), capfd, f"bytes cut at {cut}")
+    _count(tally, "fuzzed scene bytes", rc)
 
 
 # --------------------------------------------------------------------------- bundles

@@ -367,3 +367,15 @@ def test_cli_bake_vq_then_render(tmp_path, capsys):
     assert main(["bake", str(scene_path), "-o", str(out), "--block", "2x2x2x2"]) == 2
     assert "--block: only meaningful with --vq" in capsys.readouterr().err
     assert main(["bake", str(scene_path), "-o", str(out), "--vq", "256", "--block", "3x3"]) == 2
+
+
+def test_block_word_images_taller_than_wide_fit_their_layer(gl_clean):
+    """Non-square blocks (--block 1x1x4x2) make word images taller than wide: the packer must
+    pick square layers that hold their height too, not only their width."""
+    from lightslab.viewer.gl import gl_limits
+    from lightslab.viewer.vq_atlas import _best_pack
+
+    rects = [(256, 512)] * 6
+    places, (w, h, layers) = _best_pack(rects, gl_limits(gl_clean), "block words")
+    for (layer, x0, y0), (rw, rh) in zip(places, rects, strict=True):
+        assert layer < layers and x0 + rw <= w and y0 + rh <= h, (layer, x0, y0, w, h)

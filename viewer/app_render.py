@@ -326,14 +326,14 @@ class FrameDrawing:
         """Read the window's back buffer (what is about to be shown) and write it as PNG."""
         from PIL import Image
 
-        from .imageio import _atomic_write
+        from .imageio import atomic_write
 
         x, y, w, h = rect
         H = self.fb_size[1]
         data = self.ctx.screen.read(viewport=(x, H - y - h, w, h), components=3, alignment=1)
         img = np.frombuffer(data, dtype=np.uint8).reshape(h, w, 3)[::-1]
         pil = Image.fromarray(np.ascontiguousarray(img))
-        _atomic_write(Path(path), lambda fh: pil.save(fh, format="PNG"))
+        atomic_write(Path(path), lambda fh: pil.save(fh, format="PNG"))
         self.state.log("info", f"screenshot {path}")
         print(f"viewer: screenshot {path}", file=sys.stderr)
 

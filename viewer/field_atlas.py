@@ -115,28 +115,11 @@ def _shelf_pack(rects: list[tuple[int, int]], layer_size: int) -> list[tuple[int
     return places
 
 
-def _same_fields(a: ObjectFields, b: ObjectFields) -> bool:
-    """Whether two objects' fields are the same (cheap keys first, then the arrays)."""
-    if a is b:
-        return True
-    if (a.mesh_hash, a.uv, a.st, a.supersample, sorted(a.slabs)) != (
-        b.mesh_hash,
-        b.uv,
-        b.st,
-        b.supersample,
-        sorted(b.slabs),
-    ):
-        return False
-    if not (np.array_equal(a.box_center, b.box_center) and np.array_equal(a.box_half, b.box_half)):
-        return False
-    return all(
-        a.slabs[k] is b.slabs[k]
-        or (
-            np.array_equal(a.slabs[k].ambient, b.slabs[k].ambient)
-            and np.array_equal(a.slabs[k].geometry, b.slabs[k].geometry)
-        )
-        for k in a.slabs
-    )
+def _share_key(f: ObjectFields) -> tuple:
+    """Objects with the same key have the same fields: the same arrays (bake_scene shares them
+    between identical parts, read_bundle shares identical components) in the same box."""
+    arrays = tuple((k, id(s.ambient), id(s.geometry)) for k, s in sorted(f.slabs.items()))
+    return (f.uv, f.st, tuple(f.box_center), tuple(f.box_half), arrays)
 
 
 class FieldAtlas:
@@ -147,15 +130,12 @@ class FieldAtlas:
     ) -> None:
         self.ctx = ctx
         limits = limits or gl_limits(ctx)
-        # Identical parts (the same mesh baked with the same settings, arrays equal) share GPU
-        # memory: fields are keyed by their representative's id.
-        unique: dict[int, ObjectFields] = {}
-        rep: dict[str, int] = {}
-        for name, f in fields.items():
-            same = next((u for u in unique.values() if _same_fields(u, f)), None)
-            if same is None:
-                unique[id(f)] = same = f
-            rep[name] = id(same)
+        # Identical parts share GPU memory: fields are keyed by their representative's id.
+        first: dict[tuple, ObjectFields] = {}
+        for f in fields.values():
+            first.setdefault(_share_key(f), f)
+        unique = {id(f): f for f in first.values()}
+        rep = {name: id(first[_share_key(f)]) for name, f in fields.items()}
         items: list[tuple[int, int, int]] = []  # (side, id, slab); union tiles have slab + 6
         for fid, f in unique.items():
             side = f.uv * f.st

@@ -213,13 +213,17 @@ def _decode_exr(data: bytes, path: str) -> np.ndarray:
 # --------------------------------------------------------------------------- files
 
 
-def _atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> None:
-    """Write through a temp file in the same folder, then rename over ``path``."""
+def atomic_write(path: Path, write: Callable[[BinaryIO], None] | bytes) -> None:
+    """Write through a temp file in the same folder, then rename over ``path``: ``write`` is
+    the bytes, or a function writing them to the open file. Nothing is left half-written."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
-            write(fh)
+            if isinstance(write, bytes):
+                fh.write(write)
+            else:
+                write(fh)
             fh.flush()
             os.fsync(fh.fileno())
         umask = os.umask(0)
@@ -244,7 +248,7 @@ def _suffix(path: Path) -> str:
 def write_exr(path: str | os.PathLike[str], linear_rgb: np.ndarray, half: bool = False) -> None:
     """Linear RGB as an uncompressed scanline OpenEXR (FLOAT, or HALF with ``half``)."""
     data = _encode_exr(np.asarray(linear_rgb, dtype=np.float32), half)
-    _atomic_write(Path(path), lambda fh: fh.write(data))
+    atomic_write(Path(path), data)
 
 
 def write_image(path: str | os.PathLike[str], linear_rgb: np.ndarray) -> None:
@@ -257,10 +261,10 @@ def write_image(path: str | os.PathLike[str], linear_rgb: np.ndarray) -> None:
             from PIL import Image
 
             png = Image.fromarray(to_png8(image))
-            _atomic_write(p, lambda fh: png.save(fh, format="PNG"))
+            atomic_write(p, lambda fh: png.save(fh, format="PNG"))
         elif suffix == ".npy":
             arr = np.ascontiguousarray(image, dtype=np.float32)
-            _atomic_write(p, lambda fh: np.save(fh, arr, allow_pickle=False))
+            atomic_write(p, lambda fh: np.save(fh, arr, allow_pickle=False))
         else:
             write_exr(p, image)
     except OSError as exc:

@@ -34,8 +34,8 @@ from .shaders import ShaderCache
 from .vq_atlas import VQAtlas
 
 MAX_OBJECTS = 64
-_GL_DEPTH_CLAMP = 0x864F  # core since GL 3.2; moderngl has no flag for it
 MAX_LIGHTS = 16
+_GL_DEPTH_CLAMP = 0x864F  # core since GL 3.2; moderngl has no flag for it
 
 DEBUG_MODES = {
     None: 0,
@@ -99,14 +99,15 @@ class LightFieldOptions:
         return tuple(getattr(self, f.name) for f in dc_fields(self))
 
 
+_CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float32)
+"""The 8 corners of the unit cube [-1, 1]^3, x-major."""
+_FACES = ((0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3))
+"""Its 6 faces as corner indices, counter-clockwise seen from outside."""
+
+
 def _cube() -> np.ndarray:
     """36 corners of the unit cube [-1, 1]^3, counter-clockwise seen from outside."""
-    c = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float32)
-    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
-    tris = []
-    for a, b, cc, d in quads:
-        tris += [a, b, cc, a, cc, d]
-    return c[tris]
+    return _CORNERS[[i for a, b, c, d in _FACES for i in (a, b, c, a, c, d)]]
 
 
 def _volume_mesh() -> np.ndarray:
@@ -118,17 +119,14 @@ def _volume_mesh() -> np.ndarray:
     p_B, q_B) of an edge that face A runs p -> q is outward in either case, so the volume is a
     closed mesh with consistent winding whichever faces are pushed.
     """
-    c = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float32)
-    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
-    normals = []
-    for a, b, cc, _ in quads:
-        n = np.cross(c[b] - c[a], c[cc] - c[a])
-        normals.append(n / np.linalg.norm(n))
+    c = _CORNERS
+    normals = [np.cross(c[b] - c[a], c[cc] - c[a]) for a, b, cc, _ in _FACES]
+    normals = [n / np.linalg.norm(n) for n in normals]
     rows = []
-    for f, (a, b, cc, d) in enumerate(quads):
+    for f, (a, b, cc, d) in enumerate(_FACES):
         rows += [(c[i], normals[f]) for i in (a, b, cc, a, cc, d)]
     directed = {}
-    for f, q in enumerate(quads):
+    for f, q in enumerate(_FACES):
         for i in range(4):
             directed[(q[i], q[(i + 1) % 4])] = f
     for (p, q), fa in directed.items():
@@ -169,14 +167,12 @@ def _segment_meets_boxes(a, b, inverse: list, centres: list, halves: list) -> np
     c = np.asarray(centres, dtype=np.float64)
     h = np.asarray(halves, dtype=np.float64) * 1.001 + 1e-9 * np.abs(c).max(initial=1.0)
     d = pb - pa
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = np.where(np.abs(d) > 0, 1.0 / np.where(d == 0, 1.0, d), np.inf)
-        t0 = (c - h - pa) * inv
-        t1 = (c + h - pa) * inv
-    tmin = np.where(np.abs(d) > 0, np.minimum(t0, t1), np.where(np.abs(pa - c) <= h, -np.inf, np.inf))
-    tmax = np.where(np.abs(d) > 0, np.maximum(t0, t1), np.where(np.abs(pa - c) <= h, np.inf, -np.inf))
-    lo = np.max(tmin, axis=1)
-    hi = np.min(tmax, axis=1)
+    d = np.where(d == 0.0, 1e-300, d)  # a segment parallel to a face: slab bounds at +-inf
+    with np.errstate(over="ignore"):
+        t0 = (c - h - pa) / d
+        t1 = (c + h - pa) / d
+    lo = np.max(np.minimum(t0, t1), axis=1)
+    hi = np.min(np.maximum(t0, t1), axis=1)
     return (lo <= hi) & (hi >= 0.0) & (lo <= 1.0)
 
 
@@ -319,14 +315,12 @@ class LightFieldRenderer:
             lights[i]["spot_inner"] = [np.cos(np.radians(lt.inner_cone_deg)), 0, 0, 0]
             lo, hi = self._occluder_mask(lt, world_spheres)
             full = _segment_meets_boxes(scene.camera.position, lt.position, inverse, centres, halves)
-            self._fullscreen_pairs += [
-                (i, j) for j in np.flatnonzero(full) if (lo, hi)[j // 32] >> (j % 32) & 1
-            ]
+            pairs = [j for j in np.flatnonzero(full) if (lo, hi)[j // 32] >> (j % 32) & 1]
+            self._fullscreen_pairs += [(i, j) for j in pairs]
             self._n_pairs += bin(lo).count("1") + bin(hi).count("1")
-            bits = [0, 0]
-            for _, j in (p for p in self._fullscreen_pairs if p[0] == i):
-                bits[j // 32] |= 1 << (j % 32)
-            lights[i]["occluders"] = [lo, hi, *bits]
+            full_lo = sum(1 << j for j in pairs if j < 32)
+            full_hi = sum(1 << (j - 32) for j in pairs if j >= 32)
+            lights[i]["occluders"] = [lo, hi, full_lo, full_hi]
         self._ubo_objects.write(objs.tobytes())
         self._ubo_slabs.write(slabs.tobytes())
         self._ubo_lights.write(lights.tobytes())
@@ -353,8 +347,7 @@ class LightFieldRenderer:
                 hi |= 1 << (j - 32)
         return lo, hi
 
-    def _programs(self, scene: Scene) -> tuple[moderngl.Program, moderngl.Program, moderngl.Program]:
-        d = self._defines(scene)
+    def _programs(self, d: dict[str, object]) -> tuple[moderngl.Program, moderngl.Program, moderngl.Program]:
         gbuf = self.shaders.program(vertex="lightfield.vert", fragment="lf_gbuffer.frag", defines=d)
         occl = self.shaders.program(vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines=d)
         shade = self.shaders.program(vertex="fullscreen_triangle.vert", fragment="lf_shade.frag", defines=d)
@@ -375,7 +368,8 @@ class LightFieldRenderer:
     def render_to(self, scene: Scene, fbo: moderngl.Framebuffer, width: int, height: int) -> None:
         """Draw into ``fbo`` (clearing it to the background): G-buffer pass, then lighting pass."""
         self.check_scene(scene)
-        gprog, oprog, sprog = self._programs(scene)
+        defines = self._defines(scene)
+        gprog, oprog, sprog = self._programs(defines)
         self._upload_scene(scene)
         cam = scene.camera
         view = look_at(cam.position, cam.target, cam.up)
@@ -383,7 +377,6 @@ class LightFieldRenderer:
         view_proj = _gl_mat(proj @ view).tobytes()
         cam_pos = tuple(float(x) for x in cam.position)
         w, h, _ = self.atlas.size
-        defines = self._defines(scene)
         for prog in (gprog, oprog, sprog):
             self._bind_blocks(prog)
             self._set(prog, "u_cam_pos", cam_pos)
@@ -473,10 +466,7 @@ class LightFieldRenderer:
         n_targets = (len(scene.lights) + 3) // 4
         self._visibility_targets(n_targets, width, height, self._gbuf.depth_attachment)
         for vfbo, _ in self._vis:
-            # The targets share the G-buffer's depth: clear their colour only (clear() honours
-            # the depth mask), or the depth test below would cull nothing.
-            vfbo.depth_mask = False
-            vfbo.clear(1.0, 1.0, 1.0, 1.0)
+            vfbo.clear(1.0, 1.0, 1.0, 1.0)  # colour only: their depth mask is off
         n_obj = len(scene.objects)
         # Background pixels: depth 0 in the G-buffer's depth, so no volume fragment runs there.
         gbuf = self._gbuf
@@ -494,7 +484,6 @@ class LightFieldRenderer:
         self.ctx.depth_func = "<"  # the volume's front face must lie in front of the receiver
         vao = self._vao(prog, [(self._volume_vbo, "3f 3f", "in_corner", "in_normal")])
         for t, (vfbo, _) in enumerate(self._vis):
-            vfbo.depth_mask = False
             vfbo.use()
             self.ctx.viewport = (0, 0, width, height)
             base = 4 * t
@@ -528,7 +517,11 @@ class LightFieldRenderer:
         for _ in range(max(n, 1)):
             tex = self.ctx.texture((width, height), 4, dtype="f1")
             tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
-            self._vis.append((self.ctx.framebuffer([tex], depth), tex))
+            vfbo = self.ctx.framebuffer([tex], depth)
+            # The G-buffer's depth is read only here: with the mask off, clear() leaves it too
+            # (clearing it would make the volumes' depth test cull nothing).
+            vfbo.depth_mask = False
+            self._vis.append((vfbo, tex))
         self._vis_depth = depth
 
     def _release_visibility(self) -> None:

@@ -79,8 +79,8 @@ class VQAtlas:
         bu, bv, bs, bt = self.block
         self.tile = (bu * (bs + 1), bv * (bt + 1))
         # Identical objects (same codebooks and indices) share GPU memory.
-        unique: dict[str, CompressedFields] = {}
-        self._keys: dict[str, str] = {}
+        unique: dict[tuple, CompressedFields] = {}
+        self._keys: dict[str, tuple] = {}
         for name, f in fields.items():
             key = _content_key(f)
             unique.setdefault(key, f)
@@ -147,7 +147,7 @@ class VQAtlas:
             tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
         for tex in (self.index, self.geometry, self.ambient, self.union):
             tex.repeat_x = tex.repeat_y = False
-        self._write_books(unique, g_base, a_base)
+        self._write_books(unique)
 
         self.places: dict[tuple[str, int], VQSlabPlace] = {}
         shift_a, shift_d = self.geometry_bits, self.geometry_bits + self.ambient_bits
@@ -172,22 +172,14 @@ class VQAtlas:
                 self.union.write(u8.tobytes(), viewport=(ux, uy, ul, f.st, f.st, 1))
                 self.places[(key, k)] = VQSlabPlace(layer, x0, y0, ul, ux, uy, g_base[key], a_base[key])
 
-        texel_bytes = self.tile[0] * self.tile[1] * 4
-        self.bytes_by_object = {}
-        for name, f in fields.items():
-            words = sum(int(np.prod(s.geometry_index.shape)) * 4 for s in f.slabs.values())
-            unions = len(f.slabs) * f.st * f.st
-            books = (len(f.codebooks.geometry) + len(f.codebooks.ambient)) * texel_bytes
-            self.bytes_by_object[name] = words + unions + books
+        self.bytes_by_object = {name: vq.gpu_bytes(f) for name, f in fields.items()}
 
-    def _write_books(self, unique, g_base, a_base) -> None:
+    def _write_books(self, unique) -> None:
+        """Every object's codebooks, concatenated in ``unique``'s order (the order of the bases)."""
         tw, th = self.tile
-        for tex, attr, base in ((self.geometry, "geometry", g_base), (self.ambient, "ambient", a_base)):
-            books = [(base[key], getattr(f.codebooks, attr)) for key, f in unique.items()]
-            total = sum(len(b) for _, b in books)
-            allbooks = (
-                np.concatenate([b for _, b in books]) if books else np.zeros((0, 1, 1, 1, 1, 4), np.uint8)
-            )
+        for tex, attr in ((self.geometry, "geometry"), (self.ambient, "ambient")):
+            books = [getattr(f.codebooks, attr) for f in unique.values()]
+            allbooks = np.concatenate(books) if books else np.zeros((0, 1, 1, 1, 1, 4), np.uint8)
             # (K, BU, BV, BS+1, BT+1, 4) -> tiles: row y = bv * (BT+1) + t, column x = bu * (BS+1) + s
             k = len(allbooks)
             tiles = allbooks.transpose(0, 2, 4, 1, 3, 5).reshape(k, th, tw, 4)
@@ -205,7 +197,6 @@ class VQAtlas:
                     grid.transpose(0, 2, 1, 3, 4).reshape(rows * th, self.tiles_per_row * tw, 4)
                 )
                 tex.write(img.tobytes(), viewport=(0, 0, layer, img.shape[1], img.shape[0], 1))
-            assert total == k
 
     # ------------------------------------------------------------------ renderer interface
     def defines(self) -> dict[str, object]:
@@ -259,22 +250,22 @@ class VQAtlas:
             tex.release()
 
 
-def _content_key(f: CompressedFields) -> str:
-    import hashlib
-
-    h = hashlib.sha256(f.codebooks.key.encode())
-    h.update(repr((f.uv, f.st, f.box_center.tolist(), f.box_half.tolist(), sorted(f.slabs))).encode())
-    for k in sorted(f.slabs):
-        s = f.slabs[k]
-        for a in (s.geometry_index, s.ambient_index, s.depth_offset):
-            h.update(np.ascontiguousarray(a).data)
-    return h.hexdigest()
+def _content_key(f: CompressedFields) -> tuple:
+    """Objects with the same key have the same compressed fields: the same arrays (shared by
+    compress_fields between identical parts and by read_bundle between identical components)."""
+    books = f.codebooks
+    arrays = tuple(
+        (k, id(sl.geometry_index), id(sl.ambient_index), id(sl.depth_offset))
+        for k, sl in sorted(f.slabs.items())
+    )
+    return (f.uv, f.st, tuple(f.box_center), tuple(f.box_half), id(books.geometry), id(books.ambient),
+            id(books.geometry_range), arrays)  # fmt: skip
 
 
 def _best_pack(rects: list[tuple[int, int]], limits: GLLimits, what: str):
     """Shelf-pack (w, h) rectangles (sorted by height) into the layers of a texture array,
     trying several layer widths and keeping the smallest area: (places, (w, h, layers))."""
-    biggest = max([w for w, _ in rects] + [1])
+    biggest = max([max(w, h) for w, h in rects] + [1])  # layers are square: the taller side too
     best = None
     for width in sorted({min(limits.max_texture_size, x) for x in (256, 512, 1024, 1536, 2048, 3072, 4096)}):
         if width < biggest:
