@@ -59,6 +59,7 @@ __all__ = [
     "oct_decode",
     "oct_encode",
     "padded_box",
+    "unpadded_half",
     "ray_to_uvst",
     "slab_axis",
     "slab_of",
@@ -102,6 +103,19 @@ def padded_box(bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     center = (b[0] + b[1]) / 2
     half = (b[1] - b[0]) / 2 + BOX_PAD * diag
     return center, half
+
+
+def unpadded_half(half: np.ndarray) -> np.ndarray:
+    """Half extents of the mesh bounds inside a padded box (the inverse of ``padded_box``).
+
+    With D the bounds' diagonal, half = h + BOX_PAD D and D = 2 |h|: D solves
+    (1 - 12 p²) D² + 8 p (Σ half) D - 4 Σ half² = 0.
+    """
+    h = np.asarray(half, dtype=np.float64)
+    p = BOX_PAD
+    a, b, c = 1.0 - 12.0 * p * p, 8.0 * p * h.sum(axis=-1), -4.0 * (h * h).sum(axis=-1)
+    diag = (-b + np.sqrt(b * b - 4.0 * a * c)) / (2.0 * a)
+    return np.maximum(h - p * np.asarray(diag)[..., None], 0.0)
 
 
 def slab_axis(slab) -> np.ndarray:

@@ -60,6 +60,7 @@ import numpy as np
 from lightslab.viewer.shaders import ShaderCache, ShaderSource
 
 __all__ = [
+    "EARLY_DEPTH_TEST",
     "FETCH_KINDS",
     "PASSES",
     "CountingSource",
@@ -74,6 +75,10 @@ PASSES = ("gbuffer", "occlude", "shade")
 """The light-field renderer's fragment passes, by their main files below."""
 _MAIN_FILES = {"lf_gbuffer.frag": 0, "lf_background_depth.frag": 1, "lf_occlude.frag": 1, "lf_shade.frag": 2}
 """Main files and the pass they count in (the background-depth pass counts with the occlusion pass)."""
+EARLY_DEPTH_TEST = ("lf_occlude.frag", "lf_shade.frag")
+"""Passes the renderer culls by the depth test before their shader runs. Their counting copies
+declare early fragment tests, which their image stores would otherwise turn off: the counts
+are those of the fragments the renderer runs."""
 FETCH_KINDS = ("geometry", "ambient", "screen", "invocations", "vq_index", "vq_union")
 """Counters per pixel and pass: bilinear fetches of the geometry array (RGBA16 atlas, or the
 VQ geometry codebook), bilinear fetches of the ambient array (RGBA8 atlas or codebook),
@@ -159,7 +164,7 @@ class CountingSource(ShaderSource):
             pass_index = _MAIN_FILES[name]
             prelude = _PRELUDE.format(
                 binding=_BINDING,
-                early="layout(early_fragment_tests) in;\n" if name == "lf_occlude.frag" else "",
+                early="layout(early_fragment_tests) in;\n" if name in EARLY_DEPTH_TEST else "",
                 width=self.width,
                 height=self.height,
                 pass_index=pass_index,

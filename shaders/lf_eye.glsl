@@ -37,11 +37,15 @@ bool eye_lookup(ObjectRecord ob, vec3 o_obj, vec3 d_obj, out Surface s) {
     if (cov0 < 0.05) return false;
     float texel = lf_texel(r, n_st);
     float tol = 4.0 * texel;
-    vec3 res = reaim(sr, r, c, n_uv, n_st, mean0 / cov0, tol, st, g);
-    res = reaim(sr, r, c, n_uv, n_st, res.z, tol, st, g);
     // Self-occluding objects (the knot): the samples may see different layers; the nearest
-    // one is the last guess.
-    if (res.x < COVERAGE_HIT && near_a < 1e29) res = reaim(sr, r, c, n_uv, n_st, near_a, tol, st, g);
+    // one is the last guess, a third pass (PASSES, lf_fields.glsl).
+    float guess = mean0 / cov0;
+    vec3 res;
+    for (int pass = 0; pass < PASSES(3); ++pass) {
+        res = reaim(sr, r, c, n_uv, n_st, guess, tol, st, g);
+        if (pass == 2 || (pass == 1 && !(res.x < COVERAGE_HIT && near_a < 1e29))) break;
+        guess = pass == 0 ? res.z : near_a;
+    }
     if (res.x < COVERAGE_HIT) return false;
     depth = res.y;
     for (int i = 0; i < 4; ++i) c[i].w *= step(abs(g[i].y - depth), tol);

@@ -14,6 +14,14 @@
 // over hit samples only: interpolation never mixes the no-hit depth into a surface (no
 // points invented in mid-air at silhouettes).
 
+// Loops that a SIMD group leaves early: both sides of an if run for a whole group of
+// fragments (llvmpipe masks them; GPUs diverge alike), but a loop ends once no fragment of
+// the group is still in it. A rare retry written as one more pass of a loop is therefore
+// paid only by the groups that need it, provided the compiler does not unroll the loop:
+// PASSES(n) hides the trip count behind a uniform that is never set (always 0).
+uniform int u_passes_offset;
+#define PASSES(n) ((n) + u_passes_offset)
+
 uniform sampler2DArray u_ambient;
 uniform sampler2DArray u_geometry;
 uniform vec2 u_atlas_inv;   // 1 / atlas layer size in texels

@@ -23,11 +23,13 @@ float occlusion_at(SlabRecord sr, SlabRay r, Corner c[4], vec4 g0[4], int n_uv, 
     float tol = 3.0 * texel + bias;
     vec2 st[4];
     vec4 g[4];
-    vec3 res = reaim(sr, r, c, n_uv, n_st, cand, tol, st, g);
-    if (res.x < COVERAGE_HIT) {
-        // one fixed-point step (see reaim) when the samples re-aimed at Q disagree
-        cand = res.z;
+    vec3 res;
+    // One fixed-point step (see reaim) when the samples re-aimed at Q disagree: a second pass
+    // (PASSES, lf_fields.glsl).
+    for (int pass = 0; pass < PASSES(2); ++pass) {
         res = reaim(sr, r, c, n_uv, n_st, cand, tol, st, g);
+        if (res.x >= COVERAGE_HIT || pass == 1) break;
+        cand = res.z;
     }
     float a_hit = res.y;
     if (want_diffuse && res.x > 1e-3 && abs(res.y - p_a) < tol) {

@@ -38,28 +38,31 @@ void main() {
     if (lf_union(sr, r.st, r, n_uv, n_st) <= 0.0) discard;
     float texel = lf_texel(r, n_st);
     Corner c[4];
-    lf_corners(r.slope, n_uv, c);
     vec4 g0[4];
-    lf_geometry_at_st(sr, r, c, n_st, g0);
-    float first = 1e30;
-    for (int i = 0; i < 4; ++i)
-        if (g0[i].x > 0.25) first = min(first, g0[i].y);
-    bool reverse = first < 1e29 && first <= r.o.x + u_bias_scale * texel;
+    vec3 target = pj;
+    bool reverse = false;
+    // When the first surface lies behind the light or within a texel of it (see above), the
+    // segment is looked up from P's end: a second pass of the loop (PASSES, lf_fields.glsl).
+    for (int pass = 0; pass < PASSES(2); ++pass) {
+        if (pass == 1) {
+            target = lj;
+            k = slab_of(-dir);
+            r = lf_slab_ray(oj, k, pj, -dir);
+            if (r.rec < 0) discard;
+            sr = slab_records[r.rec];
+            texel = lf_texel(r, n_st);
+        }
+        lf_corners(r.slope, n_uv, c);
+        lf_geometry_at_st(sr, r, c, n_st, g0);   // they serve the candidate search too
+        if (pass == 1) break;
+        float first = 1e30;
+        for (int i = 0; i < 4; ++i)
+            if (g0[i].x > 0.25) first = min(first, g0[i].y);
+        reverse = first < 1e29 && first <= r.o.x + u_bias_scale * texel;
+        if (!reverse || DEPTH_CORRECTION == 0) break;
+    }
     float unused;
 #if DEPTH_CORRECTION
-    vec3 target = pj;
-    if (reverse) {
-        // rare: the ray from P toward the light, its own slab and fetches
-        target = lj;
-        k = slab_of(-dir);
-        r = lf_slab_ray(oj, k, pj, -dir);
-        if (r.rec < 0) discard;
-        sr = slab_records[r.rec];
-        texel = lf_texel(r, n_st);
-        lf_corners(r.slope, n_uv, c);
-        lf_geometry_at_st(sr, r, c, n_st, g0);
-    }
-    // the fetches of the reverse test serve the candidate search of the lookup
     float p_a = slab_local(k, target, oj.center_scale.xyz).x;
     float v = 1.0 - occlusion_at(sr, r, c, g0, n_uv, n_st, p_a, u_bias_scale * texel, texel, false, unused);
 #else

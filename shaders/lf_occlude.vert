@@ -40,7 +40,9 @@ void main() {
     }
     ObjectRecord ob = objects[j];
     v_light_obj = (ob.world_to_obj * vec4(lights[l].position_type.xyz, 1.0)).xyz;
-    vec3 p_w = (ob.obj_to_world * vec4(ob.center_scale.xyz + in_corner * ob.half_extent.xyz, 1.0)).xyz;
+    // The mesh bounds, a hair inside (half_extent.w): what can shadow lies within them.
+    vec3 bounds = max(ob.half_extent.xyz - ob.half_extent.w, vec3(0.0));
+    vec3 p_w = (ob.obj_to_world * vec4(ob.center_scale.xyz + in_corner * bounds, 1.0)).xyz;
     vec3 n_w = mat3(ob.obj_to_world) * in_normal;   // rotation and uniform scale
     vec3 away = p_w - lights[l].position_type.xyz;
     gl_Position = dot(n_w, away) > 0.0 ? u_view_proj * vec4(away, 0.0) : u_view_proj * vec4(p_w, 1.0);

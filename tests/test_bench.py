@@ -115,7 +115,7 @@ def test_subdivision_keeps_the_surface(tmp_path, assets_dir):
 
 
 def test_counting_source_routes_every_fetch():
-    from lightslab.bench.fetch_limit import CountingSource
+    from lightslab.bench.fetch_limit import EARLY_DEPTH_TEST, CountingSource
 
     src = CountingSource(64, 48)
     for name, compressed in [
@@ -134,7 +134,7 @@ def test_counting_source_routes_every_fetch():
         code = "\n".join(line.split("//")[0] for line in (head + rest).splitlines())
         for call in ("textureLod(u_geometry", "textureLod(u_ambient", "textureLod(u_vq_union", "texelFetch("):
             assert call not in code.replace(" ", ""), f"{name}: {call} left uncounted"
-        assert ("early_fragment_tests" in text) == (name == "lf_occlude.frag")
+        assert ("early_fragment_tests" in text) == (name in EARLY_DEPTH_TEST)
     assert src.uncounted == {}, src.uncounted
 
 

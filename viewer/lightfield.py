@@ -26,6 +26,7 @@ from lightslab.bake.errors import BundleError, LightslabError
 from lightslab.bake.fields import ObjectFields
 from lightslab.bake.geometry import look_at, perspective
 from lightslab.bake.scene import Scene
+from lightslab.bake.slab import unpadded_half
 from lightslab.bake.vq import CompressedFields
 
 from .field_atlas import FieldAtlas
@@ -224,6 +225,7 @@ class LightFieldRenderer:
         self._gbuf_size = (0, 0)
         self._vis: list[tuple[moderngl.Framebuffer, moderngl.Texture]] = []
         self._vis_depth = None
+        self._shade: moderngl.Framebuffer | None = None
         self._fullscreen_pairs: list[tuple[int, int]] = []
         self._n_pairs = 0
         self.last_stats: dict[str, float] = {}
@@ -270,7 +272,7 @@ class LightFieldRenderer:
 
     def _upload_scene(self, scene: Scene) -> None:
         objs = np.zeros(MAX_OBJECTS, dtype=_OBJECT_DTYPE)
-        inverse, centres, halves = [], [], []
+        inverse, centres, halves, bounds = [], [], [], []
         slabs = np.zeros((MAX_OBJECTS * 6, 8), dtype=np.int32)
         world_spheres = []
         n_rec = 0
@@ -280,10 +282,16 @@ class LightFieldRenderer:
             inverse.append(np.linalg.inv(model))
             centres.append(f.box_center)
             halves.append(f.box_half)
+            bounds.append(unpadded_half(f.box_half))
             objs[i]["world_to_obj"] = _gl_mat(inverse[-1])
             objs[i]["obj_to_world"] = _gl_mat(model)
             objs[i]["center_scale"] = [*f.box_center, ob.scale]
-            objs[i]["half_extent"] = [*f.box_half, 0.0]
+            # w: padding of the box around the mesh bounds, plus 1e-4 of their diagonal: the
+            # shadow volumes are built on the bounds shrunk that little, so that an occluder's
+            # own surface on its bounds (a floor's top) lies in front of the volume's cap and
+            # is culled by the depth test (its fragments would all be discarded).
+            pad = float(np.max(f.box_half - bounds[-1])) + 1e-4 * float(np.linalg.norm(2.0 * bounds[-1]))
+            objs[i]["half_extent"] = [*f.box_half, pad]
             rec = [-1] * 6
             for k in range(6):
                 place = self.atlas.place(ob.name, k)
@@ -350,7 +358,11 @@ class LightFieldRenderer:
     def _programs(self, d: dict[str, object]) -> tuple[moderngl.Program, moderngl.Program, moderngl.Program]:
         gbuf = self.shaders.program(vertex="lightfield.vert", fragment="lf_gbuffer.frag", defines=d)
         occl = self.shaders.program(vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines=d)
-        shade = self.shaders.program(vertex="fullscreen_triangle.vert", fragment="lf_shade.frag", defines=d)
+        # At window depth 0 behind a depth test "<": the background's pixels (depth 0, see
+        # _background_depth) are culled before the lighting shader runs.
+        shade = self.shaders.program(
+            vertex="fullscreen_triangle.vert", fragment="lf_shade.frag", defines={**d, "FULLSCREEN_Z": -1.0}
+        )
         return gbuf, occl, shade
 
     def _bind_blocks(self, prog: moderngl.Program) -> None:
@@ -419,9 +431,10 @@ class LightFieldRenderer:
         )
         self.ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)
 
-        clock.lap("gbuffer_ms")
         for unit, tex in zip((2, 3, 4), gbuf.color_attachments, strict=True):
             tex.use(unit)
+        self._background_depth()
+        clock.lap("gbuffer_ms")
 
         # Pass 2: shadows between objects, only where a (light, occluder) shadow volume covers.
         if defines["SHADOWS"] == 2 and scene.lights:
@@ -434,10 +447,19 @@ class LightFieldRenderer:
                 self._set(sprog, f"u_vis{i}", 5 + min(i, len(self._vis) - 1))
         clock.lap("occlude_ms")
 
-        # Pass 3: lighting of the kept surfaces, once per pixel.
-        fbo.use()
+        # Pass 3: lighting of the kept surfaces, once per covered pixel. llvmpipe runs every
+        # instruction of a shader for every fragment (branches and discards only mask), so the
+        # background is left to the clear and culled by the depth test, then copied to fbo.
+        shaded = self._shade_target(width, height)
+        shaded.use()
         self.ctx.viewport = (0, 0, width, height)
+        shaded.clear(*(float(x) for x in scene.background), 1.0)
+        self.ctx.enable(moderngl.DEPTH_TEST)
+        self.ctx.depth_func = "<"
         self._vao(sprog, []).render(moderngl.TRIANGLES, vertices=3)
+        self.ctx.disable(moderngl.DEPTH_TEST)
+        self.ctx.depth_func = "<="
+        self.ctx.copy_framebuffer(fbo, shaded)
         clock.lap("shade_ms")
 
     def _vao(self, prog: moderngl.Program, content: list) -> moderngl.VertexArray:
@@ -450,6 +472,7 @@ class LightFieldRenderer:
     def _gbuffer(self, width: int, height: int) -> moderngl.Framebuffer:
         if self._gbuf is None or self._gbuf_size != (width, height):
             self._release_visibility()
+            self._release_shade()
             self._release_fbo("_gbuf")
             targets = [
                 self.ctx.texture((width, height), 4, dtype="f4"),  # world P, object index
@@ -468,14 +491,6 @@ class LightFieldRenderer:
         for vfbo, _ in self._vis:
             vfbo.clear(1.0, 1.0, 1.0, 1.0)  # colour only: their depth mask is off
         n_obj = len(scene.objects)
-        # Background pixels: depth 0 in the G-buffer's depth, so no volume fragment runs there.
-        gbuf = self._gbuf
-        gbuf.color_mask = ((False,) * 4,) * 3  # depth only (applied at use())
-        gbuf.use()
-        self.ctx.enable(moderngl.DEPTH_TEST)
-        self.ctx.depth_func = "1"  # always
-        self._vao(self._background_program(), []).render(moderngl.TRIANGLES, vertices=3)
-        gbuf.color_mask = ((True,) * 4,) * 3
         self.ctx.enable(moderngl.BLEND | moderngl.CULL_FACE | moderngl.DEPTH_TEST)
         self.ctx.enable_direct(_GL_DEPTH_CLAMP)  # volumes reach infinity: no far-plane clipping
         self.ctx.blend_equation = moderngl.MIN
@@ -503,6 +518,36 @@ class LightFieldRenderer:
             shadow_volumes=self._n_pairs - len(self._fullscreen_pairs),
             fullscreen_volumes=len(self._fullscreen_pairs),
         )
+
+    def _background_depth(self) -> None:
+        """Background pixels get depth 0 in the G-buffer's depth: the shadow volumes (depth
+        test "<") and the lighting pass (drawn at depth 0, test "<") are culled there."""
+        gbuf = self._gbuf
+        gbuf.color_mask = ((False,) * 4,) * 3  # depth only (applied at use())
+        gbuf.use()
+        self.ctx.enable(moderngl.DEPTH_TEST)
+        self.ctx.depth_func = "1"  # always
+        self._vao(self._background_program(), []).render(moderngl.TRIANGLES, vertices=3)
+        gbuf.color_mask = ((True,) * 4,) * 3
+        self.ctx.disable(moderngl.DEPTH_TEST)
+        self.ctx.depth_func = "<="
+
+    def _shade_target(self, width: int, height: int) -> moderngl.Framebuffer:
+        """Colour target of the lighting pass, on the G-buffer's depth (read only)."""
+        depth = self._gbuf.depth_attachment
+        if self._shade is None or self._shade.depth_attachment is not depth:
+            self._release_shade()
+            color = self.ctx.texture((width, height), 4, dtype="f4")
+            self._shade = self.ctx.framebuffer([color], depth)
+            self._shade.depth_mask = False
+        return self._shade
+
+    def _release_shade(self) -> None:
+        if self._shade is not None:
+            bind_default_framebuffer(self.ctx)
+            self._shade.color_attachments[0].release()
+            self._shade.release()
+            self._shade = None
 
     def _background_program(self) -> moderngl.Program:
         prog = self.shaders.program(vertex="fullscreen_triangle.vert", fragment="lf_background_depth.frag")
@@ -596,6 +641,7 @@ class LightFieldRenderer:
         self._vaos.clear()
         self._release_fbo("_fbo")
         self._release_visibility()
+        self._release_shade()
         self._release_fbo("_gbuf")
         for b in (self._vbo, self._volume_vbo, self._ubo_objects, self._ubo_slabs, self._ubo_lights):
             b.release()
