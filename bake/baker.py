@@ -49,6 +49,7 @@ from lightslab.viewer.shaders import ShaderCache
 from . import slab as S
 from .errors import GLLimitError, LightslabError, SceneError
 from .fields import ObjectFields, SlabFields
+from .hull import dop_extents
 from .mesh import MeshPart, ObjectMesh, load_object_mesh
 from .scene import SLAB_NAMES, ObjectDesc, Scene
 
@@ -379,6 +380,7 @@ def bake_object(
     _check_memory(obj.name, len(slab_ids) * n_uv * n_uv * n_st * n_st * BYTES_PER_RAY)
     center, half = S.padded_box(mesh.bounds)
     fields = ObjectFields(
+        hull=dop_extents(mesh.merged()[0]),
         name=obj.name,
         mesh_hash=mesh.content_hash,
         box_center=center,

@@ -58,6 +58,8 @@ from .bundle_format import (
     SLAB_COMPONENTS,
     align,
     container_header,
+    hull_extents,
+    hull_of_entry,
     parse_manifest,
     read_manifest_bytes,
     rebake_hint,
@@ -133,6 +135,14 @@ def _finite_vec3(v: object, what: str) -> list[float]:
     if a.shape != (3,) or not np.all(np.isfinite(a)):
         raise ValueError(f"{what}: expected 3 finite numbers, got {v!r}")
     return [float(x) for x in a]
+
+
+def _hull_entry(hull: object, where: str) -> list[list[float]] | None:
+    try:
+        a = hull_extents(hull)
+    except ValueError as err:
+        raise ValueError(f"{where}: {err}") from None
+    return None if a is None else a.tolist()
 
 
 def _prepare(fields: ObjectFields, encoding: str, level: int, extras: Sequence[Component]):
@@ -221,6 +231,7 @@ def _prepare(fields: ObjectFields, encoding: str, level: int, extras: Sequence[C
         "uv": uv,
         "st": st,
         "supersample": int(fields.supersample),
+        "hull": _hull_entry(fields.hull, where),
         "slabs": [SLAB_NAMES[k] for k in sorted(fields.slabs)],
         "bake_seconds": seconds,
         "rays": fields.ray_count,
@@ -505,6 +516,7 @@ def _load_object(path: Path, e: dict, verify: bool, seen: dict[tuple, np.ndarray
         slabs=dict(sorted(slabs.items())),
         supersample=e["supersample"],
         bake_seconds=float(e["bake_seconds"]),
+        hull=hull_of_entry(e),
     )
     return fields, arrays
 

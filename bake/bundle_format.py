@@ -116,6 +116,33 @@ def _vec3(d: Any, key: str, where: str, positive: bool = False) -> list[float]:
     return [float(x) for x in v]
 
 
+HULL_EXTENTS = 13
+"""Pairs in an object's optional "hull": its extents along bake.hull.DOP_DIRECTIONS."""
+
+
+def hull_extents(v: Any) -> np.ndarray | None:
+    """(13, 2) float64 from a manifest's or an object's "hull" (None stays None); ValueError
+    unless 13 (min, max) pairs of finite numbers with min <= max."""
+    if v is None:
+        return None
+    ok = isinstance(v, list | tuple | np.ndarray) and len(v) == HULL_EXTENTS
+    ok = ok and all(
+        isinstance(p, list | tuple | np.ndarray)
+        and len(p) == 2
+        and all(isinstance(x, int | float | np.floating) and not isinstance(x, bool) for x in p)
+        for p in v
+    )
+    a = np.asarray(v, dtype=np.float64) if ok else None
+    if a is None or not np.all(np.isfinite(a)) or np.any(a[:, 1] < a[:, 0]):
+        raise ValueError(f"hull: expected {HULL_EXTENTS} (min, max) pairs of finite numbers, min <= max")
+    return a
+
+
+def hull_of_entry(e: dict) -> np.ndarray | None:
+    """The checked "hull" of a parsed manifest entry (absent in bundles from before: None)."""
+    return hull_extents(e.get("hull"))
+
+
 def _check_component(c: Any, where: str, slabs: list[str]) -> None:
     name = _need(c, "name", str, where)
     if not COMPONENT_NAME_RE.fullmatch(name):
@@ -153,6 +180,10 @@ def _check_entry(e: Any, where: str) -> None:
         raise _Bad(f"{where}.mesh_hash: empty")
     _vec3(e, "box_center", where)
     _vec3(e, "box_half", where, positive=True)
+    try:
+        hull_extents(e.get("hull"))
+    except ValueError as err:
+        raise _Bad(f"{where}.{err}") from None
     uv, st = _int(e, "uv", where, 2), _int(e, "st", where, 1)
     _int(e, "supersample", where, 1)
     secs = _need(e, "bake_seconds", (int, float), where)

@@ -39,6 +39,10 @@ class ObjectFields:
     supersample: int = 1
     """Samples per side per focal-plane texel used for prefiltering."""
     bake_seconds: float = 0.0
+    hull: np.ndarray | None = None
+    """(13, 2) float64: the mesh's extents along bake.hull.DOP_DIRECTIONS, object space (a
+    tight convex bound for the shadow volumes), or None (a bundle from before: the bounds
+    inside the padded box serve)."""
 
     @property
     def ray_count(self) -> int:

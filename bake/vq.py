@@ -78,6 +78,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from . import slab as S
+from .bundle_format import hull_of_entry
 from .errors import BundleError, LightslabError
 from .fields import ObjectFields, SlabFields
 from .scene import SLAB_NAMES
@@ -600,6 +601,7 @@ def compress_object(f: ObjectFields, settings: VQSettings | None = None) -> Comp
         st=f.st,
         supersample=f.supersample,
         bake_seconds=f.bake_seconds,
+        hull=f.hull,
         codebooks=books,
     )
     at = 0
@@ -732,6 +734,7 @@ def decompress_object(f: CompressedFields) -> ObjectFields:
         st=f.st,
         supersample=f.supersample,
         bake_seconds=f.bake_seconds,
+        hull=f.hull,
     )
     for k, vs in f.slabs.items():
         ambient, geometry = decode_slab(f, vs)
@@ -892,6 +895,7 @@ def fields_from_components(
         st=entry["st"],
         supersample=entry["supersample"],
         bake_seconds=float(entry["bake_seconds"]),
+        hull=hull_of_entry(entry),
         codebooks=VQCodebooks(block, gbook, abook, None, float(vq.get("train_seconds", 0.0))),
     )
     grid = [len(entry["slabs"]), *_grid((f.uv, f.uv, f.st, f.st), block)]

@@ -155,7 +155,8 @@ class CountingSource(ShaderSource):
         body = _FETCH_RE["ambient"].sub("bench_fetch_ambient(u_ambient", body)
         body = _FETCH_RE["vq_union"].sub("bench_fetch_union(u_vq_union", body)
         body = _FETCH_RE["vq_index"].sub("bench_fetch_index(u_vq_index", body)
-        if name.startswith("lf_") or name in _MAIN_FILES:
+        # fragment stages only: the vertex stage's fetches (the volume meshes) are per vertex
+        if (name.startswith("lf_") and not name.endswith(".vert")) or name in _MAIN_FILES:
             body = _FETCH_RE["screen"].sub("bench_fetch_screen(", body)
             left = len(_OTHER_FETCH_RE.findall(_strip_comments(body)))
             if left:

@@ -1,17 +1,18 @@
 #version 330 core
-// Light-field renderer, pass 2 proxy: the shadow volume of each occluder's box for one light,
-// extruded on the GPU (one instanced draw per visibility target, instance = (light, occluder)).
-// The box mesh has every edge doubled by a degenerate quad (viewer/lightfield.py
-// `_volume_mesh`); faces turned away from the light move to infinity (w = 0) along the rays
-// from the light, so the quads of the silhouette edges become the volume's sides. Drawn with
-// depth clamping (nothing is clipped at the far plane) and the depth test against the
-// G-buffer's depth: a receiver in front of the volume's front face cannot be inside it.
+// Light-field renderer, pass 2 proxy: the shadow volume of each occluder's convex bound (its
+// k-DOP, bake/hull.py) for one light, extruded on the GPU (one instanced draw per visibility
+// target, instance = (light, occluder)). The bound's mesh has every edge doubled by a
+// degenerate quad (viewer/lightfield.py `_volume_mesh`); faces turned away from the light move
+// to infinity (w = 0) along the rays from the light, so the quads of the silhouette edges
+// become the volume's sides. Drawn with depth clamping (nothing is clipped at the far plane)
+// and the depth test against the G-buffer's depth: a receiver in front of the volume's front
+// face cannot be inside it.
 // Only the pixels it covers can be shadowed by that occluder, so the field lookups of
 // ALGORITHM.md §5 step 6 run there and nowhere else.
 #include "lf_scene.glsl"
 
-in vec3 in_corner;   // corner of the box [-1, 1]^3
-in vec3 in_normal;   // outward normal of the face the corner belongs to
+uniform sampler2D u_volumes;   // per object u_volume_verts vertices, two texels each: corner, normal
+uniform int u_volume_verts;
 uniform mat4 u_view_proj;
 uniform int u_light_base;   // first light of the target; instance i is light base + i / n, object i % n
 uniform int u_pair;         // >= 0: draw this pair (light * 64 + object) as a full-screen triangle
@@ -40,9 +41,11 @@ void main() {
     }
     ObjectRecord ob = objects[j];
     v_light_obj = (ob.world_to_obj * vec4(lights[l].position_type.xyz, 1.0)).xyz;
-    // The mesh bounds, a hair inside (half_extent.w): what can shadow lies within them.
-    vec3 bounds = max(ob.half_extent.xyz - ob.half_extent.w, vec3(0.0));
-    vec3 p_w = (ob.obj_to_world * vec4(ob.center_scale.xyz + in_corner * bounds, 1.0)).xyz;
+    // the occluder's convex bound (viewer/lightfield.py _volume_mesh), object space
+    int t = 2 * (j * u_volume_verts + gl_VertexID);
+    vec3 in_corner = texelFetch(u_volumes, ivec2(t % VOLUME_WIDTH, t / VOLUME_WIDTH), 0).xyz;
+    vec3 in_normal = texelFetch(u_volumes, ivec2((t + 1) % VOLUME_WIDTH, (t + 1) / VOLUME_WIDTH), 0).xyz;
+    vec3 p_w = (ob.obj_to_world * vec4(in_corner, 1.0)).xyz;
     vec3 n_w = mat3(ob.obj_to_world) * in_normal;   // rotation and uniform scale
     vec3 away = p_w - lights[l].position_type.xyz;
     gl_Position = dot(n_w, away) > 0.0 ? u_view_proj * vec4(away, 0.0) : u_view_proj * vec4(p_w, 1.0);

@@ -5,7 +5,7 @@ struct ObjectRecord {
     mat4 world_to_obj;
     mat4 obj_to_world;
     vec4 center_scale;   // padded box centre (object space), world scale of the object
-    vec4 half_extent;    // padded box half extents (object space), w: padding (see lf_occlude.vert)
+    vec4 half_extent;    // padded box half extents (object space), w unused
     ivec4 slab_rec03;    // index into slab records for slabs 0..3, -1 = not baked
     ivec4 slab_rec45;    // slabs 4, 5, then N_uv, N_st
 };

@@ -25,6 +25,7 @@ import numpy as np
 from lightslab.bake.errors import BundleError, LightslabError
 from lightslab.bake.fields import ObjectFields
 from lightslab.bake.geometry import look_at, perspective
+from lightslab.bake.hull import dop_extents, dop_polytope
 from lightslab.bake.scene import Scene
 from lightslab.bake.slab import unpadded_half
 from lightslab.bake.vq import CompressedFields
@@ -100,6 +101,12 @@ class LightFieldOptions:
         return tuple(getattr(self, f.name) for f in dc_fields(self))
 
 
+VOLUME_UNIT = 14
+"""Texture unit of the shadow-volume meshes (the others: 0-1 fields, 2-11 G-buffer and
+visibility, 12-13 VQ index and union)."""
+VOLUME_WIDTH = 1024
+"""Texels per row of the volume-mesh texture (two per vertex: corner, normal)."""
+
 _CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float32)
 """The 8 corners of the unit cube [-1, 1]^3, x-major."""
 _FACES = ((0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3))
@@ -111,31 +118,39 @@ def _cube() -> np.ndarray:
     return _CORNERS[[i for a, b, c, d in _FACES for i in (a, b, c, a, c, d)]]
 
 
-def _volume_mesh() -> np.ndarray:
-    """The unit box for GPU shadow volumes: (N, 6) float32 rows of corner and face normal.
+def _volume_mesh(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """A convex polytope for GPU shadow volumes: (N, 6) float32 rows of corner and face normal.
 
-    The 12 triangles of the faces (counter-clockwise seen from outside), then for each of the
-    12 edges a degenerate quad joining the two faces' copies of it. When one of the two faces
-    is pushed away from the light the quad becomes a side of the volume; the quad (q_A, p_A,
-    p_B, q_B) of an edge that face A runs p -> q is outward in either case, so the volume is a
-    closed mesh with consistent winding whichever faces are pushed.
+    Its triangles (counter-clockwise seen from outside), then for each edge a degenerate quad
+    joining the two triangles' copies of it. When one of the two is pushed away from the light
+    the quad becomes a side of the volume; the quad (q_A, p_A, p_B, q_B) of an edge that
+    triangle A runs p -> q is outward in either case, so the volume is a closed mesh with
+    consistent winding whichever triangles are pushed.
     """
-    c = _CORNERS
-    normals = [np.cross(c[b] - c[a], c[cc] - c[a]) for a, b, cc, _ in _FACES]
-    normals = [n / np.linalg.norm(n) for n in normals]
-    rows = []
-    for f, (a, b, cc, d) in enumerate(_FACES):
-        rows += [(c[i], normals[f]) for i in (a, b, cc, a, cc, d)]
-    directed = {}
-    for f, q in enumerate(_FACES):
-        for i in range(4):
-            directed[(q[i], q[(i + 1) % 4])] = f
+    c = np.asarray(points, dtype=np.float64)
+    tri = np.asarray(triangles)
+    normals = np.cross(c[tri[:, 1]] - c[tri[:, 0]], c[tri[:, 2]] - c[tri[:, 0]])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    rows = [(c[i], normals[f]) for f, t in enumerate(tri) for i in t]
+    directed = {(int(t[i]), int(t[(i + 1) % 3])): f for f, t in enumerate(tri) for i in range(3)}
     for (p, q), fa in directed.items():
         fb = directed[(q, p)]
-        if fa < fb:
-            na, nb = normals[fa], normals[fb]
+        na, nb = normals[fa], normals[fb]
+        if fa < fb and np.dot(na, nb) < 1.0 - 1e-9:  # coplanar neighbours are pushed together
             rows += [(c[q], na), (c[p], na), (c[p], nb), (c[q], na), (c[p], nb), (c[q], nb)]
     return np.array([np.concatenate(r) for r in rows], dtype=np.float32)
+
+
+def _hull_volume(f: ObjectFields) -> np.ndarray:
+    """The volume mesh of an object's convex bound (object space): its k-DOP from the bundle,
+    else the mesh bounds inside the padded box; a hair inside (1e-4 of the diagonal), so that
+    the occluder's own surface on its bound (a floor's top, a ball's sides) lies in front of
+    the volume and is culled by the depth test (its fragments would all be discarded)."""
+    extents = f.hull
+    if extents is None:
+        half = unpadded_half(f.box_half)
+        extents = dop_extents(np.asarray(f.box_center) + _CORNERS * half)
+    return _volume_mesh(*dop_polytope(extents, shrink=1e-4))
 
 
 def _make_atlas(ctx: moderngl.Context, fields: dict[str, ObjectFields]) -> FieldAtlas | VQAtlas:
@@ -214,7 +229,9 @@ class LightFieldRenderer:
         self.atlas = _make_atlas(ctx, self.fields)
         self.shaders = ShaderCache(ctx)
         self._vbo = ctx.buffer(_cube().tobytes())
-        self._volume_vbo = ctx.buffer(_volume_mesh().tobytes())
+        self._volumes = {name: _hull_volume(f) for name, f in self.fields.items()}
+        self._volume_tex: moderngl.Texture | None = None
+        self._volume_key: tuple[str, ...] = ()
         self._ubo_objects = ctx.buffer(reserve=MAX_OBJECTS * _OBJECT_DTYPE.itemsize)
         self._ubo_slabs = ctx.buffer(reserve=MAX_OBJECTS * 6 * 32)
         self._ubo_lights = ctx.buffer(reserve=MAX_LIGHTS * _LIGHT_DTYPE.itemsize)
@@ -272,7 +289,7 @@ class LightFieldRenderer:
 
     def _upload_scene(self, scene: Scene) -> None:
         objs = np.zeros(MAX_OBJECTS, dtype=_OBJECT_DTYPE)
-        inverse, centres, halves, bounds = [], [], [], []
+        inverse, centres, halves = [], [], []
         slabs = np.zeros((MAX_OBJECTS * 6, 8), dtype=np.int32)
         world_spheres = []
         n_rec = 0
@@ -282,16 +299,10 @@ class LightFieldRenderer:
             inverse.append(np.linalg.inv(model))
             centres.append(f.box_center)
             halves.append(f.box_half)
-            bounds.append(unpadded_half(f.box_half))
             objs[i]["world_to_obj"] = _gl_mat(inverse[-1])
             objs[i]["obj_to_world"] = _gl_mat(model)
             objs[i]["center_scale"] = [*f.box_center, ob.scale]
-            # w: padding of the box around the mesh bounds, plus 1e-4 of their diagonal: the
-            # shadow volumes are built on the bounds shrunk that little, so that an occluder's
-            # own surface on its bounds (a floor's top) lies in front of the volume's cap and
-            # is culled by the depth test (its fragments would all be discarded).
-            pad = float(np.max(f.box_half - bounds[-1])) + 1e-4 * float(np.linalg.norm(2.0 * bounds[-1]))
-            objs[i]["half_extent"] = [*f.box_half, pad]
+            objs[i]["half_extent"] = [*f.box_half, 0.0]
             rec = [-1] * 6
             for k in range(6):
                 place = self.atlas.place(ob.name, k)
@@ -357,7 +368,9 @@ class LightFieldRenderer:
 
     def _programs(self, d: dict[str, object]) -> tuple[moderngl.Program, moderngl.Program, moderngl.Program]:
         gbuf = self.shaders.program(vertex="lightfield.vert", fragment="lf_gbuffer.frag", defines=d)
-        occl = self.shaders.program(vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines=d)
+        occl = self.shaders.program(
+            vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines={**d, "VOLUME_WIDTH": VOLUME_WIDTH}
+        )
         # At window depth 0 behind a depth test "<": the background's pixels (depth 0, see
         # _background_depth) are culled before the lighting shader runs.
         shade = self.shaders.program(
@@ -497,7 +510,10 @@ class LightFieldRenderer:
         self.ctx.blend_func = moderngl.ONE, moderngl.ONE
         self.ctx.cull_face = "back"
         self.ctx.depth_func = "<"  # the volume's front face must lie in front of the receiver
-        vao = self._vao(prog, [(self._volume_vbo, "3f 3f", "in_corner", "in_normal")])
+        n_verts = self._volume_texture(scene)
+        self._set(prog, "u_volumes", VOLUME_UNIT)
+        self._set(prog, "u_volume_verts", n_verts)
+        vao = self._vao(prog, [])
         for t, (vfbo, _) in enumerate(self._vis):
             vfbo.use()
             self.ctx.viewport = (0, 0, width, height)
@@ -505,7 +521,7 @@ class LightFieldRenderer:
             n_lights = min(4, len(scene.lights) - base)
             self._set(prog, "u_light_base", base)
             self._set(prog, "u_pair", -1)
-            vao.render(moderngl.TRIANGLES, instances=n_lights * n_obj)
+            vao.render(moderngl.TRIANGLES, vertices=n_verts, instances=n_lights * n_obj)
             for li, j in self._fullscreen_pairs:
                 if base <= li < base + n_lights:
                     self._set(prog, "u_pair", li * MAX_OBJECTS + j)
@@ -518,6 +534,29 @@ class LightFieldRenderer:
             shadow_volumes=self._n_pairs - len(self._fullscreen_pairs),
             fullscreen_volumes=len(self._fullscreen_pairs),
         )
+
+    def _volume_texture(self, scene: Scene) -> int:
+        """Bind the volume meshes of the scene's objects (``lf_occlude.vert`` pulls them by
+        object and vertex); returns the vertices per object (shorter meshes end in repeats of
+        their last vertex: empty triangles)."""
+        key = tuple(o.name for o in scene.objects)
+        meshes = [self._volumes[name] for name in key]
+        n = max(len(m) for m in meshes)
+        if self._volume_tex is None or key != self._volume_key:
+            rows = np.concatenate(
+                [np.concatenate([m, np.repeat(m[-1:], n - len(m), axis=0)]) for m in meshes]
+            )
+            texels = np.zeros((-(-2 * len(rows) // VOLUME_WIDTH) * VOLUME_WIDTH, 4), dtype=np.float32)
+            texels[0 : 2 * len(rows) : 2, :3] = rows[:, :3]
+            texels[1 : 2 * len(rows) : 2, :3] = rows[:, 3:]
+            if self._volume_tex is not None:
+                self._volume_tex.release()
+            size = (VOLUME_WIDTH, len(texels) // VOLUME_WIDTH)
+            self._volume_tex = self.ctx.texture(size, 4, texels.tobytes(), dtype="f4")
+            self._volume_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            self._volume_key = key
+        self._volume_tex.use(VOLUME_UNIT)
+        return n
 
     def _background_depth(self) -> None:
         """Background pixels get depth 0 in the G-buffer's depth: the shadow volumes (depth
@@ -643,7 +682,9 @@ class LightFieldRenderer:
         self._release_visibility()
         self._release_shade()
         self._release_fbo("_gbuf")
-        for b in (self._vbo, self._volume_vbo, self._ubo_objects, self._ubo_slabs, self._ubo_lights):
+        if self._volume_tex is not None:
+            self._volume_tex.release()
+        for b in (self._vbo, self._ubo_objects, self._ubo_slabs, self._ubo_lights):
             b.release()
         self.shaders.release()
         self.atlas.release()
