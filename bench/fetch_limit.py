@@ -17,9 +17,14 @@ at run time (so the count follows the shaders as they change), and only rewritte
   ``atomicAdd`` into a shader storage buffer indexed by pixel and pass, then fetch;
 - ``main`` becomes ``bench_main`` behind a ``main`` that counts the invocation;
 - ``#version 330 core`` becomes ``430 core`` for the storage buffer (the device is 4.5);
-  the occlusion pass gets ``layout(early_fragment_tests)``: its depth test (receiver in
-  front of the volume) then culls before the shader runs, as the plain shader allows, so
-  only fragments that do work are counted (a storage write would otherwise force late tests).
+  the occlusion and lighting passes get ``layout(early_fragment_tests)``: their depth tests
+  (receiver behind the volume's face; no surface at the pixel) then cull before the shader
+  runs, as the plain shaders allow, so only fragments that do work are counted (a storage
+  write would otherwise force late tests).
+
+The counts are the fetches whose results the renderer uses. llvmpipe runs both sides of
+every branch for a whole SIMD group (only loops end early), so it executes more than that:
+the ratio to the limit includes that cost.
 
 Any other fetch call left in the sources is reported as ``uncounted``. What the sources do
 per fragment (read from lf_eye.glsl / lf_light.glsl / lf_fields.glsl, default options:
@@ -27,15 +32,15 @@ depth correction, normal field, soft shadows, shadows between objects):
 
 - G-buffer pass, per proxy-box fragment (every box covering the pixel: ``gl_FragDepth`` rules
   out early z): 0 fetches outside the slab window; 4 geometry fetches for the candidate
-  depths; a hit adds 4 (re-aim at the nearest candidate), possibly 4 more (farthest
-  candidate), and up to 4 ambient fetches: 4, 8, 12 or up to 16 in all.
+  depths; a hit adds 8 (re-aimed at their mean depth, then once more: a fixed-point step),
+  possibly 4 more (the nearest layer), and up to 4 ambient fetches: up to 20 in all.
 - Occlusion pass: 1 texelFetch per pixel to give background pixels depth 0
   (``lf_background_depth.frag``); then per (light, occluder) shadow-volume fragment in front
-  of a receiver: 1 texelFetch (G-buffer position), then on a receiver whose segment meets the
-  box 1 geometry fetch of the union tile, and where the union is non-empty 4 candidate
+  of a receiver (volumes of each occluder's k-DOP, bake/hull.py): 1 texelFetch (G-buffer
+  position), then on a receiver whose segment meets the box 1 geometry fetch of the union tile, and where the union is non-empty 4 candidate
   fetches (4 more when the first surface lies at the light: the lookup from P's end) and,
   when a candidate lies before P, 4 re-aimed ones (4 more for a fixed-point step).
-- Lighting pass, per pixel: 3 texelFetch (G-buffer), 1 texelFetch per light (visibility),
+- Lighting pass, per pixel with a surface: 3 texelFetch (G-buffer), 1 texelFetch per light (visibility),
   and per light facing P the self-shadow lookup: 4 candidate fetches, 4 more when a
   candidate lies before P. The paper's diffuse field adds ambient fetches along the light
   ray; plain interpolation has no re-aim but 4 more fetches for soft shadows.
