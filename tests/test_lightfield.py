@@ -301,3 +301,45 @@ def test_occlusion_pass_keeps_the_gbuffer_depth(gl_clean, small_fields):
     assert (depth[covered] < 1.0).all()
     assert (depth[~covered] == 0.0).all()  # background: culled before the volumes' shader runs
     r.release()
+
+
+def test_volumes_skip_the_occluders_own_surface(gl_clean, small_fields, monkeypatch):
+    """Shadow volumes are built on each occluder's k-DOP, a hair inside: the floor's own top
+    (on its bound) is culled by the depth test instead of running the occlusion shader to be
+    discarded (but where the field's depth errs by more than the hair, 4.7 % here; the floor's
+    sides facing away from the light are in its volume), and the ball's volumes from its k-DOP
+    hold fewer fragments than from its box (the fallback of bundles without a hull)."""
+    import dataclasses
+
+    from lightslab.bench.fetch_limit import FetchCounter
+
+    scene = small_scene()
+    names = [o.name for o in scene.objects]
+
+    def volume_fragments(fields, occluder: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        j = names.index(occluder)
+        monkeypatch.setattr(
+            LightFieldRenderer, "_occluder_mask", staticmethod(lambda light, spheres: (1 << j, 0))
+        )
+        r = LightFieldRenderer(gl_clean, fields, scene)
+        counter = FetchCounter(gl_clean, W, H)
+        try:
+            counts = counter.count(r, scene)
+            gpos = np.frombuffer(r._gbuf.color_attachments[0].read(), dtype=np.float32).reshape(H, W, 4)
+        finally:
+            counter.detach(r)
+            counter.release()
+            r.release()
+        occlude = counts.counts[..., 1, 3].astype(np.int64) - 1  # the background pass runs once per pixel
+        return occlude, np.where(gpos[..., 3] < -0.5, -1, np.round(gpos[..., 3])).astype(int), gpos
+
+    occlude, obj, gpos = volume_fragments(small_fields, "floor")
+    top = (obj == names.index("floor")) & (gpos[..., 1] > -0.002)  # the floor's top is at y = 0
+    assert top.sum() > 0.2 * W * H
+    print(f"floor's top: {(occlude[top] > 0).mean():.2%} of its pixels in its own volumes")
+    assert (occlude[top] > 0).mean() < 0.1
+    with_hull = volume_fragments(small_fields, "ball")[0].sum()
+    boxed = {n: dataclasses.replace(f, hull=None) for n, f in small_fields.items()}
+    with_box = volume_fragments(boxed, "ball")[0].sum()
+    print(f"ball's volume fragments: {with_hull} from its k-DOP, {with_box} from its box")
+    assert 0 < with_hull < 0.9 * with_box  # 0.82 measured
