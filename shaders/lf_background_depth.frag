@@ -1,6 +1,7 @@
 #version 330 core
-// Light-field renderer, between passes 1 and 2: pixels with no surface get depth 0, so the
-// shadow volumes of pass 2 (depth test "<") are culled there before their shader runs.
+// Light-field renderer, after pass 1: pixels with no surface get depth 0, so the shadow
+// volumes of pass 2 and the lighting pass (both depth test "<") are culled there before
+// their shader runs.
 uniform sampler2D u_gposition;
 
 void main() {

@@ -144,7 +144,7 @@ def _volume_mesh(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
 def _hull_volume(f: ObjectFields) -> np.ndarray:
     """The volume mesh of an object's convex bound (object space): its k-DOP from the bundle,
     else the mesh bounds inside the padded box; a hair inside (1e-4 of the diagonal), so that
-    the occluder's own surface on its bound (a floor's top, a ball's sides) lies in front of
+    the occluder's own surface on its bound (a floor's top, a box's faces) lies in front of
     the volume and is culled by the depth test (its fragments would all be discarded)."""
     extents = f.hull
     if extents is None:
