@@ -450,10 +450,11 @@ class _Vanished(Exception):
     """A container named by the manifest is missing (maybe swapped by a concurrent update)."""
 
 
-def _load_object(path: Path, e: dict, verify: bool, seen: dict[tuple, np.ndarray]):
+def _load_object(path: Path, e: dict, verify: bool, seen: dict[tuple, np.ndarray], decoded: dict):
     """One object's fields and components. ``seen`` maps (sha256, dtype, shape) to arrays
     already loaded: identical parts (two arms) get the very same arrays, so whatever keys by
-    identity downstream (the GPU atlases) stores them once."""
+    identity downstream (the GPU atlases) stores them once; ``decoded`` does the same for
+    what a compressed object's arrays decode to (``vq.fields_from_components``)."""
     name, rel = e["name"], e["file"]
     where = f"{path}: object '{name}'"
     try:
@@ -501,7 +502,7 @@ def _load_object(path: Path, e: dict, verify: bool, seen: dict[tuple, np.ndarray
             a.flags.writeable = False
             arrays[(c["slab"], c["name"])] = seen[same] = a
     if "vq" in e:
-        return vq.fields_from_components(e, arrays, where), arrays
+        return vq.fields_from_components(e, arrays, where, decoded), arrays
     slabs = {
         SLAB_NAMES.index(s): SlabFields(SLAB_NAMES.index(s), arrays[(s, "ambient")], arrays[(s, "geometry")])
         for s in e["slabs"]
@@ -561,7 +562,8 @@ def read_bundle(
             entries = [by_name[n] for n in want]
         try:
             seen: dict[tuple, np.ndarray] = {}
-            loaded = {e["name"]: _load_object(path, e, verify, seen) for e in entries}
+            decoded: dict[tuple, tuple] = {}
+            loaded = {e["name"]: _load_object(path, e, verify, seen, decoded) for e in entries}
         except _Vanished as exc:
             # An update between reading the manifest and opening its files: read again.
             with contextlib.suppress(BundleError):

@@ -851,10 +851,17 @@ def _hint(entry: dict) -> str:
 
 
 def fields_from_components(
-    entry: dict, arrays: Mapping[tuple[str | None, str], np.ndarray], where: str
+    entry: dict,
+    arrays: Mapping[tuple[str | None, str], np.ndarray],
+    where: str,
+    decoded: dict[tuple, tuple] | None = None,
 ) -> CompressedFields:
     """Rebuild a compressed object from its manifest entry and loaded components, refusing
-    (BundleError) codebooks and indices that do not fit each other."""
+    (BundleError) codebooks and indices that do not fit each other.
+
+    ``decoded`` (one dict over a bundle's objects): objects whose components are the very same
+    arrays (identical parts, shared by read_bundle) get the very same codebooks and slab
+    arrays too, so the VQ atlas, which keys by identity, stores them once."""
     vq = entry["vq"]
     block = tuple(vq["block"])
     bu, bv, bs, bt = block
@@ -929,14 +936,23 @@ def fields_from_components(
                 f"{where}: {what} index {int(idx.max())} but the codebook has {len(book)} "
                 f"codewords: indices and codebook do not match: {_hint(entry)}"
             )
-    d0 = _unpack_offsets(d, g)
-    if d0.size and int(d0.max()) >= 1 << DEPTH_BITS:
-        raise BundleError(
-            f"{where}: depth offset {int(d0.max())} exceeds {DEPTH_BITS} bits: corrupt: {_hint(entry)}"
-        )
+    books_in = (arrays[(None, C_GEOMETRY_BOOK)], arrays[(None, C_AMBIENT_BOOK)])
+    key = (*(id(x) for x in (*books_in, g, a, d, granges)), block, f.uv, f.st, tuple(entry["slabs"]))
+    hit = None if decoded is None else decoded.get(key)
+    if hit is not None:
+        f.codebooks, views = hit
+    else:
+        d0 = _unpack_offsets(d, g)
+        if d0.size and int(d0.max()) >= 1 << DEPTH_BITS:
+            raise BundleError(
+                f"{where}: depth offset {int(d0.max())} exceeds {DEPTH_BITS} bits: corrupt: {_hint(entry)}"
+            )
+        views = [(g[i], a[i], d0[i]) for i in range(len(entry["slabs"]))]
+        if decoded is not None:
+            decoded[key] = (f.codebooks, views)
     for i, name in enumerate(entry["slabs"]):
         k = SLAB_NAMES.index(name)
-        f.slabs[k] = VQSlab(k, g[i], a[i], d0[i], owner=f)
+        f.slabs[k] = VQSlab(k, *views[i], owner=f)
     f.gpu_bytes = gpu_bytes(f)
     return f
 

@@ -310,6 +310,31 @@ def test_atlas_layout_and_sharing(gl_clean, small):
         atlas.release()
 
 
+def test_identical_parts_share_the_atlas_after_a_bundle_round_trip(gl_clean, small, tmp_path):
+    """Read back from a bundle, two identical parts get the very same decoded arrays and
+    codebooks, so the VQ atlas stores them once (it did not: every object decoded its own
+    views, and the demo's atlas held 14 objects instead of 10, 15.3 MB instead of 14.1 MB)."""
+    from lightslab.bake.bundle import read_bundle, write_bundle
+    from lightslab.viewer.vq_atlas import VQAtlas
+
+    _, plain, _ = small
+    ball = plain["ball"]
+    twin = dataclasses.replace(ball, name="twin", slabs=dict(ball.slabs))
+    write_bundle(tmp_path / "t.lsb", vq.compress_fields({"ball": ball, "twin": twin}, settings=SETTINGS))
+    back = read_bundle(tmp_path / "t.lsb").objects
+    assert back["twin"].codebooks is back["ball"].codebooks
+    for k, s in back["ball"].slabs.items():
+        assert back["twin"].slabs[k].depth_offset is s.depth_offset
+    single = VQAtlas(gl_clean, {"ball": back["ball"]})
+    both = VQAtlas(gl_clean, back)
+    try:
+        assert both.place("twin", 0) is both.place("ball", 0)
+        assert both.gpu_bytes == single.gpu_bytes
+    finally:
+        single.release()
+        both.release()
+
+
 # --------------------------------------------------------------------------- the demo scene
 
 
