@@ -1,18 +1,22 @@
 #version 330 core
 // Proxy geometry of the light-field renderer (ALGORITHM.md §5 step 1): one instance per
-// object, the unit cube scaled to the object's padded box and placed by its model matrix.
+// object, its convex bound (the k-DOP of bake/hull.py, as the shadow volumes use it: its
+// triangles, then edge quads that have no area here) placed by its model matrix. Every eye
+// ray that meets the mesh crosses it; a pixel whose ray misses it shows no surface of the
+// object, so the fields' blur outside the object's hull (a halo at silhouettes) is not drawn.
 #include "lf_scene.glsl"
 
-in vec3 in_corner;          // unit cube corner in [-1, 1]^3
+uniform sampler2D u_volumes;   // per object u_volume_verts vertices, two texels each: corner, normal
+uniform int u_volume_verts;
+uniform mat4 u_view_proj;
 flat out int v_obj;
 out vec3 v_world;
-
-uniform mat4 u_view_proj;
 
 void main() {
     v_obj = gl_InstanceID;
     ObjectRecord o = objects[v_obj];
-    vec3 p_obj = o.center_scale.xyz + in_corner * o.half_extent.xyz;
+    int t = 2 * (v_obj * u_volume_verts + gl_VertexID);
+    vec3 p_obj = texelFetch(u_volumes, ivec2(t % VOLUME_WIDTH, t / VOLUME_WIDTH), 0).xyz;
     vec4 world = o.obj_to_world * vec4(p_obj, 1.0);
     v_world = world.xyz;
     gl_Position = u_view_proj * world;

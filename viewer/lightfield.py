@@ -109,13 +109,6 @@ VOLUME_WIDTH = 1024
 
 _CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float32)
 """The 8 corners of the unit cube [-1, 1]^3, x-major."""
-_FACES = ((0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3))
-"""Its 6 faces as corner indices, counter-clockwise seen from outside."""
-
-
-def _cube() -> np.ndarray:
-    """36 corners of the unit cube [-1, 1]^3, counter-clockwise seen from outside."""
-    return _CORNERS[[i for a, b, c, d in _FACES for i in (a, b, c, a, c, d)]]
 
 
 def _volume_mesh(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
@@ -228,7 +221,6 @@ class LightFieldRenderer:
         self.options = options or LightFieldOptions()
         self.atlas = _make_atlas(ctx, self.fields)
         self.shaders = ShaderCache(ctx)
-        self._vbo = ctx.buffer(_cube().tobytes())
         self._volumes = {name: _hull_volume(f) for name, f in self.fields.items()}
         self._volume_tex: moderngl.Texture | None = None
         self._volume_key: tuple[str, ...] = ()
@@ -367,10 +359,9 @@ class LightFieldRenderer:
         return lo, hi
 
     def _programs(self, d: dict[str, object]) -> tuple[moderngl.Program, moderngl.Program, moderngl.Program]:
-        gbuf = self.shaders.program(vertex="lightfield.vert", fragment="lf_gbuffer.frag", defines=d)
-        occl = self.shaders.program(
-            vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines={**d, "VOLUME_WIDTH": VOLUME_WIDTH}
-        )
+        dv = {**d, "VOLUME_WIDTH": VOLUME_WIDTH}
+        gbuf = self.shaders.program(vertex="lightfield.vert", fragment="lf_gbuffer.frag", defines=dv)
+        occl = self.shaders.program(vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines=dv)
         # At window depth 0 behind a depth test "<": the background's pixels (depth 0, see
         # _background_depth) are culled before the lighting shader runs.
         shade = self.shaders.program(
@@ -430,7 +421,7 @@ class LightFieldRenderer:
             self.atlas.use()
 
         clock = _PassClock(self.ctx, self.last_stats if self.time_passes else None)
-        # Pass 1: proxy boxes -> nearest surface per pixel.
+        # Pass 1: proxies (each object's k-DOP) -> nearest surface per pixel.
         gbuf = self._gbuffer(width, height)
         gbuf.use()
         self.ctx.viewport = (0, 0, width, height)
@@ -439,9 +430,10 @@ class LightFieldRenderer:
         self.ctx.disable(moderngl.BLEND)
         self.ctx.front_face = "ccw"
         self.ctx.cull_face = "front"  # back faces: one fragment per pixel, even from inside a box
-        self._vao(gprog, [(self._vbo, "3f", "in_corner")]).render(
-            moderngl.TRIANGLES, instances=len(scene.objects)
-        )
+        n_verts = self._volume_texture(scene)  # the bounds of the shadow volumes serve as proxies
+        self._set(gprog, "u_volumes", VOLUME_UNIT)
+        self._set(gprog, "u_volume_verts", n_verts)
+        self._vao(gprog, []).render(moderngl.TRIANGLES, vertices=n_verts, instances=len(scene.objects))
         self.ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)
 
         for unit, tex in zip((2, 3, 4), gbuf.color_attachments, strict=True):
@@ -684,7 +676,7 @@ class LightFieldRenderer:
         self._release_fbo("_gbuf")
         if self._volume_tex is not None:
             self._volume_tex.release()
-        for b in (self._vbo, self._ubo_objects, self._ubo_slabs, self._ubo_lights):
+        for b in (self._ubo_objects, self._ubo_slabs, self._ubo_lights):
             b.release()
         self.shaders.release()
         self.atlas.release()
