@@ -30,7 +30,7 @@ Any other fetch call left in the sources is reported as ``uncounted``. What the 
 per fragment (read from lf_eye.glsl / lf_light.glsl / lf_fields.glsl, default options:
 depth correction, normal field, soft shadows, shadows between objects):
 
-- G-buffer pass, per proxy-box fragment (every box covering the pixel: ``gl_FragDepth`` rules
+- G-buffer pass, per proxy fragment (every k-DOP covering the pixel: ``gl_FragDepth`` rules
   out early z): 0 fetches outside the slab window; 4 geometry fetches for the candidate
   depths; a hit adds 8 (re-aimed at their mean depth, then once more: a fixed-point step),
   possibly 4 more (the nearest layer), and up to 4 ambient fetches: up to 20 in all.
