@@ -2,8 +2,8 @@
 // Light-field renderer, pass 1 (G-buffer): every pixel of an object's proxy (its k-DOP) looks
 // its eye ray up in the object's fields (ALGORITHM.md §5 steps 1-3), finds the surface point
 // P and writes P's depth, so the z-buffer composites objects (it replaces the paper's
-// per-frame object sort). Only the nearest surface per pixel reaches the lighting pass, so shadows and
-// lights are paid once per pixel, not once per overlapping proxy.
+// per-frame object sort). Only the nearest surface per pixel reaches the lighting pass, so
+// shadows and lights are paid once per pixel, not once per overlapping proxy.
 //
 // Defines: MAX_OBJECTS, MAX_LIGHTS (uniform block sizes), DEPTH_CORRECTION (re-aim
 // camera-plane samples at P, the Lumigraph's correction, instead of plain quadrilinear).

@@ -10,9 +10,8 @@
 // Only the pixels it covers can be shadowed by that occluder, so the field lookups of
 // ALGORITHM.md §5 step 6 run there and nowhere else.
 #include "lf_scene.glsl"
+#include "bound_mesh.glsl"
 
-uniform sampler2D u_volumes;   // per object u_volume_verts vertices, two texels each: corner, normal
-uniform int u_volume_verts;
 uniform mat4 u_view_proj;
 uniform int u_light_base;   // first light of the target; instance i is light base + i / n, object i % n
 uniform int u_pair;         // >= 0: draw this pair (light * 64 + object) as a full-screen triangle
@@ -42,11 +41,8 @@ void main() {
     ObjectRecord ob = objects[j];
     v_light_obj = (ob.world_to_obj * vec4(lights[l].position_type.xyz, 1.0)).xyz;
     // the occluder's convex bound (viewer/lightfield.py _volume_mesh), object space
-    int t = 2 * (j * u_volume_verts + gl_VertexID);
-    vec3 in_corner = texelFetch(u_volumes, ivec2(t % VOLUME_WIDTH, t / VOLUME_WIDTH), 0).xyz;
-    vec3 in_normal = texelFetch(u_volumes, ivec2((t + 1) % VOLUME_WIDTH, (t + 1) / VOLUME_WIDTH), 0).xyz;
-    vec3 p_w = (ob.obj_to_world * vec4(in_corner, 1.0)).xyz;
-    vec3 n_w = mat3(ob.obj_to_world) * in_normal;   // rotation and uniform scale
+    vec3 p_w = (ob.obj_to_world * vec4(bound_texel(j, gl_VertexID, 0), 1.0)).xyz;
+    vec3 n_w = mat3(ob.obj_to_world) * bound_texel(j, gl_VertexID, 1);   // rotation and uniform scale
     vec3 away = p_w - lights[l].position_type.xyz;
     gl_Position = dot(n_w, away) > 0.0 ? u_view_proj * vec4(away, 0.0) : u_view_proj * vec4(p_w, 1.0);
 }

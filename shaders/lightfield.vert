@@ -5,9 +5,8 @@
 // ray that meets the mesh crosses it; a pixel whose ray misses it shows no surface of the
 // object, so the fields' blur outside the object's hull (a halo at silhouettes) is not drawn.
 #include "lf_scene.glsl"
+#include "bound_mesh.glsl"
 
-uniform sampler2D u_volumes;   // per object u_volume_verts vertices, two texels each: corner, normal
-uniform int u_volume_verts;
 uniform mat4 u_view_proj;
 flat out int v_obj;
 out vec3 v_world;
@@ -15,8 +14,7 @@ out vec3 v_world;
 void main() {
     v_obj = gl_InstanceID;
     ObjectRecord o = objects[v_obj];
-    int t = 2 * (v_obj * u_volume_verts + gl_VertexID);
-    vec3 p_obj = texelFetch(u_volumes, ivec2(t % VOLUME_WIDTH, t / VOLUME_WIDTH), 0).xyz;
+    vec3 p_obj = bound_texel(v_obj, gl_VertexID, 0);
     vec4 world = o.obj_to_world * vec4(p_obj, 1.0);
     v_world = world.xyz;
     gl_Position = u_view_proj * world;

@@ -1,12 +1,12 @@
 """The light-field renderer (ALGORITHM.md §5): any arrangement of baked objects, any lights,
 any camera, drawn from the bundle alone.
 
-Three passes: the G-buffer pass draws every object's proxy box (one instanced draw) and looks
-each eye ray up (``lf_gbuffer.frag``); the occlusion pass draws the shadow volume of every
-(light, occluder) box, extruded to infinity on the GPU, depth-tested against the G-buffer, and
-looks the segment P -> light up in the occluder's field where a volume begins in front of P
-(``lf_occlude.frag``); the lighting pass shades every pixel once, with self shadows
-(``lf_shade.frag``). All dynamic state — transforms, lights, camera, ambient — lives in
+Three passes: the G-buffer pass draws every object's proxy, its k-DOP (one instanced draw),
+and looks each eye ray up (``lf_gbuffer.frag``); the occlusion pass draws the shadow volume of
+every (light, occluder) k-DOP, extruded to infinity on the GPU, depth-tested against the
+G-buffer, and looks the segment P -> light up in the occluder's field where a volume begins in
+front of P (``lf_occlude.frag``); the lighting pass shades every pixel with a surface once,
+with self shadows (``lf_shade.frag``). All dynamic state — transforms, lights, camera, ambient — lives in
 uniform blocks, so nothing is re-baked when a scene changes; the programs are specialised by
 defines to the scene's features and recompiled only when those change (``ShaderCache``).
 """
@@ -134,16 +134,21 @@ def _volume_mesh(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return np.array([np.concatenate(r) for r in rows], dtype=np.float32)
 
 
-def _hull_volume(f: ObjectFields) -> np.ndarray:
-    """The volume mesh of an object's convex bound (object space): its k-DOP from the bundle,
+def _hull_polytope(f: ObjectFields) -> tuple[np.ndarray, np.ndarray]:
+    """An object's convex bound (object space; vertices, triangles): its k-DOP from the bundle,
     else the mesh bounds inside the padded box; a hair inside (1e-4 of the diagonal), so that
     the occluder's own surface on its bound (a floor's top, a box's faces) lies in front of
-    the volume and is culled by the depth test (its fragments would all be discarded)."""
+    its shadow volume and is culled by the depth test (its fragments would all be discarded)."""
     extents = f.hull
     if extents is None:
         half = unpadded_half(f.box_half)
         extents = dop_extents(np.asarray(f.box_center) + _CORNERS * half)
-    return _volume_mesh(*dop_polytope(extents, shrink=1e-4))
+    return dop_polytope(extents, shrink=1e-4)
+
+
+def _hull_volume(f: ObjectFields) -> np.ndarray:
+    """The volume mesh (``_volume_mesh``) of an object's convex bound (``_hull_polytope``)."""
+    return _volume_mesh(*_hull_polytope(f))
 
 
 def _make_atlas(ctx: moderngl.Context, fields: dict[str, ObjectFields]) -> FieldAtlas | VQAtlas:
@@ -221,7 +226,9 @@ class LightFieldRenderer:
         self.options = options or LightFieldOptions()
         self.atlas = _make_atlas(ctx, self.fields)
         self.shaders = ShaderCache(ctx)
-        self._volumes = {name: _hull_volume(f) for name, f in self.fields.items()}
+        bounds = {name: _hull_polytope(f) for name, f in self.fields.items()}
+        self._volumes = {name: _volume_mesh(*b) for name, b in bounds.items()}
+        self._proxy_rows = {name: 3 * len(b[1]) for name, b in bounds.items()}  # triangles first
         self._volume_tex: moderngl.Texture | None = None
         self._volume_key: tuple[str, ...] = ()
         self._ubo_objects = ctx.buffer(reserve=MAX_OBJECTS * _OBJECT_DTYPE.itemsize)
@@ -430,10 +437,12 @@ class LightFieldRenderer:
         self.ctx.disable(moderngl.BLEND)
         self.ctx.front_face = "ccw"
         self.ctx.cull_face = "front"  # back faces: one fragment per pixel, even from inside a box
-        n_verts = self._volume_texture(scene)  # the bounds of the shadow volumes serve as proxies
-        self._set(gprog, "u_volumes", VOLUME_UNIT)
-        self._set(gprog, "u_volume_verts", n_verts)
-        self._vao(gprog, []).render(moderngl.TRIANGLES, vertices=n_verts, instances=len(scene.objects))
+        # the triangles of the shadow volumes' bounds (their edge quads follow, with no area)
+        n_verts, n_proxy = self._volume_texture(scene)
+        for prog in (gprog, oprog):
+            self._set(prog, "u_volumes", VOLUME_UNIT)
+            self._set(prog, "u_volume_verts", n_verts)
+        self._vao(gprog, []).render(moderngl.TRIANGLES, vertices=n_proxy, instances=len(scene.objects))
         self.ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)
 
         for unit, tex in zip((2, 3, 4), gbuf.color_attachments, strict=True):
@@ -443,7 +452,7 @@ class LightFieldRenderer:
 
         # Pass 2: shadows between objects, only where a (light, occluder) shadow volume covers.
         if defines["SHADOWS"] == 2 and scene.lights:
-            self._occlusion_pass(scene, oprog, width, height)
+            self._occlusion_pass(scene, oprog, width, height, n_verts)
             for i, (vfbo, _) in enumerate(self._vis):
                 vfbo.color_attachments[0].use(5 + i)
             # Every sampler gets a unit of its own type: an unset one would share unit 0 with
@@ -490,7 +499,7 @@ class LightFieldRenderer:
             self._gbuf_size = (width, height)
         return self._gbuf
 
-    def _occlusion_pass(self, scene: Scene, prog, width, height) -> None:
+    def _occlusion_pass(self, scene: Scene, prog, width, height, n_verts: int) -> None:
         n_targets = (len(scene.lights) + 3) // 4
         self._visibility_targets(n_targets, width, height, self._gbuf.depth_attachment)
         for vfbo, _ in self._vis:
@@ -502,9 +511,6 @@ class LightFieldRenderer:
         self.ctx.blend_func = moderngl.ONE, moderngl.ONE
         self.ctx.cull_face = "back"
         self.ctx.depth_func = "<"  # the volume's front face must lie in front of the receiver
-        n_verts = self._volume_texture(scene)
-        self._set(prog, "u_volumes", VOLUME_UNIT)
-        self._set(prog, "u_volume_verts", n_verts)
         vao = self._vao(prog, [])
         for t, (vfbo, _) in enumerate(self._vis):
             vfbo.use()
@@ -527,10 +533,11 @@ class LightFieldRenderer:
             fullscreen_volumes=len(self._fullscreen_pairs),
         )
 
-    def _volume_texture(self, scene: Scene) -> int:
-        """Bind the volume meshes of the scene's objects (``lf_occlude.vert`` pulls them by
+    def _volume_texture(self, scene: Scene) -> tuple[int, int]:
+        """Bind the volume meshes of the scene's objects (``bound_mesh.glsl`` pulls them by
         object and vertex); returns the vertices per object (shorter meshes end in repeats of
-        their last vertex: empty triangles)."""
+        their last vertex: empty triangles) and how many of them hold every object's triangles
+        (the proxies; past its own, an object's rows are edge quads with no area)."""
         key = tuple(o.name for o in scene.objects)
         meshes = [self._volumes[name] for name in key]
         n = max(len(m) for m in meshes)
@@ -548,7 +555,7 @@ class LightFieldRenderer:
             self._volume_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self._volume_key = key
         self._volume_tex.use(VOLUME_UNIT)
-        return n
+        return n, max(self._proxy_rows[name] for name in key)
 
     def _background_depth(self) -> None:
         """Background pixels get depth 0 in the G-buffer's depth: the shadow volumes (depth

@@ -1,0 +1,11 @@
+// The objects' convex bounds as meshes (viewer/lightfield.py `_volume_texture`): object j's
+// vertex v at texels 2 (j u_volume_verts + v) and the next of u_volumes (corner, outward face
+// normal; object space), VOLUME_WIDTH texels per row. The first rows of each object are its
+// triangles (the G-buffer proxy), the rest the degenerate edge quads of its shadow volume.
+uniform sampler2D u_volumes;
+uniform int u_volume_verts;
+
+vec3 bound_texel(int obj, int vertex, int which) {
+    int t = 2 * (obj * u_volume_verts + vertex) + which;
+    return texelFetch(u_volumes, ivec2(t % VOLUME_WIDTH, t / VOLUME_WIDTH), 0).xyz;
+}
