@@ -431,14 +431,14 @@ class _Runner:
         for name, f in fields.items():
             first = next(iter(f.slabs.values())).ambient if f.slabs else f
             groups.setdefault(id(first), []).append(name)
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         try:
             unique = compress_fields(
                 {names[0]: fields[names[0]] for names in groups.values()}, codewords=codewords
             )
         except Exception as e:  # the VQ module is work in progress elsewhere: record, go on
             return None, {"error": f"compress_fields failed: {type(e).__name__}: {e}"}
-        seconds = time.perf_counter() - start
+        seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
         out = {}
         for names in groups.values():
             c = unique[names[0]]
@@ -447,11 +447,22 @@ class _Runner:
         info = {
             "codewords": codewords,
             "train_seconds": seconds,
+            "train_cpu_seconds": cpu,
             "vq_gpu_bytes": int(sum(int(getattr(f, "gpu_bytes", 0)) for f in unique.values())),
         }
         self.log(f"VQ {codewords} codewords: {seconds:.1f} s for {len(unique)} unique objects")
         self._vq_memo[key] = (out, info)
         return out, info
+
+    def trained_vq(self, fields: dict) -> tuple[dict, float, float] | None:
+        """``fields`` compressed at the default codewords earlier in this run (objects, training
+        wall and CPU seconds), or None."""
+        from lightslab.bake.vq import DEFAULT_CODEWORDS
+
+        out, info = self._vq_memo.get((id(fields), DEFAULT_CODEWORDS), (None, None))
+        if out is None:
+            return None
+        return out, info["train_seconds"], info["train_cpu_seconds"]
 
     # -- raster
     def raster_config(self, label: str, poses, refs, cfg: M.RasterConfig, images: dict | None = None) -> dict:
@@ -641,10 +652,12 @@ def _unique_bytes(fields: dict, attr: str) -> int:
     return sum(seen.values())
 
 
-def _optional_benches(out: Path, log: _Log, bundle: Path | None) -> dict[str, Any]:
+def _optional_benches(out: Path, log: _Log, bundle: Path | None, vq: tuple | None = None) -> dict[str, Any]:
     """The other benches of ``bench/`` (interactive fps, VQ), when they exist: full mode only.
 
-    They get this run's default bake of the demo as ``--bundle``, so they do not bake it again.
+    They get this run's default bake of the demo as ``--bundle``, so they do not bake it again,
+    and the VQ bench gets ``vq`` (the matrix's compression of that bake at the default
+    codewords, with its training seconds), so it does not train it again.
     """
     found: dict[str, Any] = {}
     extra = ["--bundle", str(bundle)] if bundle is not None else []
@@ -659,7 +672,7 @@ def _optional_benches(out: Path, log: _Log, bundle: Path | None) -> dict[str, An
             continue
         start = time.perf_counter()
         try:
-            rc = mod.main(argv)
+            rc = mod.main(argv, compressed=vq) if name == "vq_bench" and vq is not None else mod.main(argv)
             found[name] = {"exit_status": rc, "seconds": time.perf_counter() - start}
         except SystemExit as e:
             found[name] = {"exit_status": e.code, "seconds": time.perf_counter() - start}
@@ -743,7 +756,9 @@ def run_benchmark(quick: bool, out: Path | None = None) -> tuple[dict[str, Any],
             with tempfile.TemporaryDirectory(prefix="lightslab-bench-") as tmp:
                 bundle = Path(tmp) / "demo.lsb"
                 write_bundle(bundle, default_fields)
-                results["other_benches"] = _optional_benches(out, log, bundle)
+                results["other_benches"] = _optional_benches(
+                    out, log, bundle, runner.trained_vq(default_fields)
+                )
             stage_seconds["other_benches"] = time.perf_counter() - t0
         del default_fields
         results["bakes"] = runner.bake_records

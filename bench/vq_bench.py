@@ -62,9 +62,14 @@ def run(
     frames: int = 12,
     settings=None,
     progress=None,
+    compressed: tuple[dict, float, float] | None = None,
 ) -> dict:
     """Compress the bundle's objects, write and read the compressed bundle in ``out_dir``,
-    measure sizes, images and frame times; returns the report (also see ``main``)."""
+    measure sizes, images and frame times; returns the report (also see ``main``).
+
+    ``compressed``: the bundle's objects already compressed with ``settings`` in this run, with
+    the training's wall and CPU seconds (``lightslab bench`` trains them for its matrix), so
+    they are not trained twice."""
     from lightslab.bake import vq
     from lightslab.bake.animation import scene_at
     from lightslab.bake.bundle import read_bundle, write_bundle
@@ -85,9 +90,14 @@ def run(
         else:
             by_hash[key] = f
 
-    t0, c0 = time.perf_counter(), time.process_time()
-    comp = vq.compress_fields(plain, settings=settings, progress=progress)
-    train_s, train_cpu = time.perf_counter() - t0, time.process_time() - c0
+    if compressed is None:
+        t0, c0 = time.perf_counter(), time.process_time()
+        comp = vq.compress_fields(plain, settings=settings, progress=progress)
+        train_s, train_cpu = time.perf_counter() - t0, time.process_time() - c0
+    else:
+        comp, train_s, train_cpu = compressed
+        if set(comp) != set(plain):
+            raise ValueError(f"compressed objects {sorted(comp)} are not the bundle's {sorted(plain)}")
     path = Path(out_dir) / "demo_vq.lsb"
     manifest = write_bundle(path, comp)
     comp = dict(read_bundle(path).objects)  # what a user loads: verified, decoded from disk
@@ -233,7 +243,8 @@ def write_report(report: dict, out: Path) -> None:
     atomic_write(out / "vq.md", "\n".join(lines).encode())
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, compressed: tuple[dict, float, float] | None = None) -> int:
+    """The command line; ``compressed`` as in ``run`` (from ``lightslab bench``, with ``--bundle``)."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--bundle", help="an uncompressed bundle of the demo scene (default: bake it)")
     p.add_argument("--frames", type=int, default=12)
@@ -256,7 +267,15 @@ def main(argv: list[str] | None = None) -> int:
 
             write_bundle(Path(tmp) / "demo.lsb", bake_scene(scene, ctx=ctx, progress=False))
             bundle = read_bundle(Path(tmp) / "demo.lsb")
-        report = run(ctx, (scene, bundle), Path(tmp), sizes=[(w, h)], frames=args.frames, progress=sys.stderr)
+        report = run(
+            ctx,
+            (scene, bundle),
+            Path(tmp),
+            sizes=[(w, h)],
+            frames=args.frames,
+            progress=sys.stderr,
+            compressed=compressed,
+        )
         if args.keep:
             import shutil
 

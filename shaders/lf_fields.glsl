@@ -18,7 +18,10 @@
 // fragments (llvmpipe masks them; GPUs diverge alike), but a loop ends once no fragment of
 // the group is still in it. A rare retry written as one more pass of a loop is therefore
 // paid only by the groups that need it, provided the compiler does not unroll the loop:
-// PASSES(n) hides the trip count behind a uniform that is never set (always 0).
+// PASSES(n) hides the trip count behind a uniform that is never set (always 0). The first
+// pass runs for every group, even one no fragment enters (llvmpipe tests the mask at the end
+// of a pass): measured, a loop over the occluders of each light's segment, in place of the
+// shadow-volume pass, cost 20 ms of first passes on the demo, more than the volumes.
 uniform int u_passes_offset;
 #define PASSES(n) ((n) + u_passes_offset)
 

@@ -335,6 +335,30 @@ def test_identical_parts_share_the_atlas_after_a_bundle_round_trip(gl_clean, sma
         both.release()
 
 
+def test_vq_bench_reuses_codebooks_trained_in_the_run(gl_clean, small, tmp_path, monkeypatch):
+    """``lightslab bench`` hands the VQ bench the codebooks its matrix trained: they are not
+    trained again, their training time is the one reported, and fields of other objects are
+    refused."""
+    from types import SimpleNamespace
+
+    from lightslab.bench import vq_bench
+
+    scene, plain, comp = small
+    bundle = SimpleNamespace(objects=dict(plain))  # run reads only the objects
+
+    def trains(*a, **k):
+        raise AssertionError("trained again")
+
+    monkeypatch.setattr(vq, "compress_fields", trains)
+    report = vq_bench.run(
+        gl_clean, (scene, bundle), tmp_path, sizes=[(W, H)], frames=1, compressed=(comp, 12.5, 20.0)
+    )
+    assert report["totals"]["train_seconds"] == 12.5 and report["totals"]["train_cpu_seconds"] == 20.0
+    assert report["totals"]["gpu_ratio"] > 1.0 and len(report["images"]) == len(vq_bench.POSES)
+    with pytest.raises(ValueError, match="not the bundle's"):
+        vq_bench.run(gl_clean, (scene, bundle), tmp_path, sizes=[(W, H)], frames=1, compressed=({}, 1.0, 1.0))
+
+
 # --------------------------------------------------------------------------- the demo scene
 
 
