@@ -4,6 +4,28 @@
 uniform float u_bias_scale;     // multiplier of the slope-scaled shadow bias
 
 #if DEPTH_CORRECTION
+// The candidate occluder Q of step 6: the nearest surface any sample (fetches g) sees after
+// the light (slab depth a_light); 1e30 when none does.
+float first_after(vec4 g[4], float a_light) {
+    float cand = 1e30;
+    for (int i = 0; i < 4; ++i)
+        if (g[i].x > 0.25 && g[i].y > a_light) cand = min(cand, g[i].y);
+    return cand;
+}
+
+// The occluded fraction of P (slab depth p_a) once the samples are re-aimed at Q (fetches g,
+// reaim's result res): percentage-closer over the corners, or one comparison.
+float occluded_fraction(Corner c[4], vec4 g[4], vec3 res, float p_a, float bias, float a_light) {
+#if SOFT_SHADOWS
+    float occluded = 0.0;
+    for (int i = 0; i < 4; ++i)
+        occluded += c[i].w * step(COVERAGE_HIT, g[i].x) * step(g[i].y, p_a - bias) * step(a_light + bias, g[i].y);
+    return occluded;
+#else
+    return step(COVERAGE_HIT, res.x) * step(res.y, p_a - bias) * step(a_light + bias, res.y);
+#endif
+}
+
 // The depth-corrected test of step 6 once the samples' fetches at the light ray's (s, t) are
 // known (g0, one per corner c): the nearest surface any of them sees after the light is the
 // candidate occluder Q; every sample is re-aimed at Q on the light ray. Returns the occluded
@@ -12,10 +34,7 @@ float occlusion_at(SlabRecord sr, SlabRay r, Corner c[4], vec4 g0[4], int n_uv, 
                    float p_a, float bias, float texel, bool want_diffuse, out float diffuse) {
     diffuse = 0.0;
     float a_light = r.o.x;
-    float occluded = 0.0;
-    float cand = 1e30;
-    for (int i = 0; i < 4; ++i)
-        if (g0[i].x > 0.25 && g0[i].y > a_light) cand = min(cand, g0[i].y);
+    float cand = first_after(g0, a_light);
     if (cand > 1e29) return 0.0;    // nothing along this line
     // The nearest surface any sample sees lies at P or beyond: lit, no need to re-aim
     // (the paper's diffuse field still needs the re-aimed lookup).
@@ -31,7 +50,6 @@ float occlusion_at(SlabRecord sr, SlabRay r, Corner c[4], vec4 g0[4], int n_uv, 
         if (res.x >= COVERAGE_HIT || pass == 1) break;
         cand = res.z;
     }
-    float a_hit = res.y;
     if (want_diffuse && res.x > 1e-3 && abs(res.y - p_a) < tol) {
         // The diffuse field holds the response of the first surface on the light ray: it is
         // P's only when that surface is P (otherwise P is in its own shadow: no diffuse).
@@ -42,13 +60,7 @@ float occlusion_at(SlabRecord sr, SlabRay r, Corner c[4], vec4 g0[4], int n_uv, 
         }
         diffuse = dsum / res.x;
     }
-#if SOFT_SHADOWS
-    for (int i = 0; i < 4; ++i)        // percentage-closer over the re-aimed corners
-        occluded += c[i].w * step(COVERAGE_HIT, g[i].x) * step(g[i].y, p_a - bias) * step(a_light + bias, g[i].y);
-#else
-    occluded = step(COVERAGE_HIT, res.x) * step(a_hit, p_a - bias) * step(a_light + bias, a_hit);
-#endif
-    return occluded;
+    return occluded_fraction(c, g, res, p_a, bias, a_light);
 }
 #endif
 

@@ -38,34 +38,63 @@ void main() {
     if (lf_union(sr, r.st, r, n_uv, n_st) <= 0.0) discard;
     float texel = lf_texel(r, n_st);
     Corner c[4];
-    vec4 g0[4];
+    lf_corners(r.slope, n_uv, c);
     vec3 target = pj;
-    bool reverse = false;
-    // When the first surface lies behind the light or within a texel of it (see above), the
-    // segment is looked up from P's end: a second pass of the loop (PASSES, lf_fields.glsl).
-    for (int pass = 0; pass < PASSES(2); ++pass) {
-        if (pass == 1) {
-            target = lj;
-            k = slab_of(-dir);
-            r = lf_slab_ray(oj, k, pj, -dir);
-            if (r.rec < 0) discard;
-            sr = slab_records[r.rec];
-            texel = lf_texel(r, n_st);
-        }
-        lf_corners(r.slope, n_uv, c);
-        lf_geometry_at_st(sr, r, c, n_st, g0);   // they serve the candidate search too
-        if (pass == 1) break;
-        float first = 1e30;
-        for (int i = 0; i < 4; ++i)
-            if (g0[i].x > 0.25) first = min(first, g0[i].y);
-        reverse = first < 1e29 && first <= r.o.x + u_bias_scale * texel;
-        if (!reverse || DEPTH_CORRECTION == 0) break;
-    }
-    float unused;
 #if DEPTH_CORRECTION
-    float p_a = slab_local(k, target, oj.center_scale.xyz).x;
-    float v = 1.0 - occlusion_at(sr, r, c, g0, n_uv, n_st, p_a, u_bias_scale * texel, texel, false, unused);
+    // The lookup (lf_light.glsl occlusion_at) as passes of one loop, each fetching the four
+    // samples re-aimed at a depth `aim` (at 0, the focal plane: the light ray's own (s, t),
+    // whose fetches give the candidate Q). llvmpipe runs an if's body for every fragment, but
+    // a SIMD group leaves a loop once none of its fragments is in it: the passes re-aimed at Q
+    // are paid only by groups with a fragment whose candidate lies before P, most fragments
+    // of a volume being lit. Steps: 0 candidates, 1 re-aimed at Q, 2 once more (a fixed-point
+    // step, when the samples disagree on Q).
+    float v = 1.0;
+    int stage = 0;
+    bool reverse = false;
+    float aim = 0.0, tol = 0.0, p_a = 0.0, bias = u_bias_scale * texel;
+    vec2 st[4];
+    vec4 g[4];
+    for (int pass = 0; pass < PASSES(4); ++pass) {
+        vec3 res = reaim(sr, r, c, n_uv, n_st, aim, tol, st, g);
+        if (stage == 0) {
+            float first = 1e30;
+            for (int i = 0; i < 4; ++i)
+                if (g[i].x > 0.25) first = min(first, g[i].y);
+            if (!reverse && first < 1e29 && first <= r.o.x + bias) {
+                // The first surface lies behind the light or within a texel of it (see
+                // above): the segment is looked up from P's end, its candidates next pass.
+                reverse = true;
+                target = lj;
+                k = slab_of(-dir);
+                r = lf_slab_ray(oj, k, pj, -dir);
+                if (r.rec < 0) discard;
+                sr = slab_records[r.rec];
+                texel = lf_texel(r, n_st);
+                bias = u_bias_scale * texel;
+                lf_corners(r.slope, n_uv, c);
+                continue;
+            }
+            p_a = slab_local(k, target, oj.center_scale.xyz).x;
+            aim = first_after(g, r.o.x);
+            if (aim > 1e29 || aim >= p_a - bias) discard;   // nothing before P: lit
+            tol = 3.0 * texel + bias;
+            stage = 1;
+        } else if (stage == 1 && res.x < COVERAGE_HIT) {
+            aim = res.z;
+            stage = 2;
+        } else {
+            v = 1.0 - occluded_fraction(c, g, res, p_a, bias, r.o.x);
+            break;
+        }
+    }
 #else
+    vec4 g0[4];
+    lf_geometry_at_st(sr, r, c, n_st, g0);
+    float first = 1e30;
+    for (int i = 0; i < 4; ++i)
+        if (g0[i].x > 0.25) first = min(first, g0[i].y);
+    bool reverse = first < 1e29 && first <= r.o.x + u_bias_scale * texel;
+    float unused;
     float v = light_lookup(oj, reverse ? pj : lj, reverse ? lj : pj, false, 0.0, false, unused);
 #endif
     if (v >= 1.0) discard;   // lit: MIN with 1 changes nothing, skip the blend
