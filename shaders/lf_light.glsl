@@ -98,10 +98,8 @@ float light_lookup(ObjectRecord ob, vec3 l_obj, vec3 p_obj, bool self_object, fl
         // P, so its first surface is P when nothing of the object lies in front of it.
         vec2 st_p[4];
         vec4 g_p[4];
-        reaim(sr, r, c, n_uv, n_st, pl.x, 0.0, st_p, g_p);
-        for (int i = 0; i < 4; ++i)
-            occluded += c[i].w * step(COVERAGE_HIT, g_p[i].x) * step(g_p[i].y, pl.x - bias) * step(a_light + bias, g_p[i].y);
-        return 1.0 - occluded;
+        vec3 res = reaim(sr, r, c, n_uv, n_st, pl.x, 0.0, st_p, g_p);
+        return 1.0 - occluded_fraction(c, g_p, res, pl.x, bias, a_light);
     }
 #endif
     vec4 g0[4];
