@@ -661,9 +661,9 @@ def _optional_benches(out: Path, log: _Log, bundle: Path | None, vq: tuple | Non
     """
     found: dict[str, Any] = {}
     extra = ["--bundle", str(bundle)] if bundle is not None else []
-    for name, argv in (
-        ("viewer_fps", ["--out", str(out), *extra]),
-        ("vq_bench", ["--out", str(out), *extra]),
+    for name, argv, kwargs in (
+        ("viewer_fps", ["--out", str(out), *extra], {}),
+        ("vq_bench", ["--out", str(out), *extra], {} if vq is None else {"compressed": vq}),
     ):
         try:
             mod = __import__(f"lightslab.bench.{name}", fromlist=["main"])
@@ -672,7 +672,7 @@ def _optional_benches(out: Path, log: _Log, bundle: Path | None, vq: tuple | Non
             continue
         start = time.perf_counter()
         try:
-            rc = mod.main(argv, compressed=vq) if name == "vq_bench" and vq is not None else mod.main(argv)
+            rc = mod.main(argv, **kwargs)
             found[name] = {"exit_status": rc, "seconds": time.perf_counter() - start}
         except SystemExit as e:
             found[name] = {"exit_status": e.code, "seconds": time.perf_counter() - start}
