@@ -26,7 +26,7 @@ surfaces. With supersample = 1 every value is the exact sample at the texel cent
 
 Misses keep coverage 0 and get the albedo of their hit neighbours in (s, t), ``DILATE_RINGS``
 rings deep, so that bilinear lookups near silhouettes do not pull in black (SLAB.md); then
-``quantize_fields`` packs the uint8 / uint16 layout of ``bake.fields.SlabFields`` in NumPy.
+``quantize_fields`` packs the uint16 layout of ``bake.fields.SlabFields`` in NumPy.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ from lightslab.viewer.shaders import ShaderCache
 
 from . import slab as S
 from .errors import GLLimitError, LightslabError, SceneError
-from .fields import ObjectFields, SlabFields
+from .fields import BYTES_PER_RAY, ObjectFields, SlabFields
 from .hull import dop_extents
 from .mesh import MeshPart, ObjectMesh, load_object_mesh
 from .scene import SLAB_NAMES, ObjectDesc, Scene
@@ -178,10 +178,13 @@ def dilate_albedo(albedo: np.ndarray, coverage: np.ndarray, rings: int = DILATE_
 
 
 def quantize_fields(r: _Resolved) -> tuple[np.ndarray, np.ndarray]:
-    """(ambient uint8, geometry uint16) in the layout of ``bake.fields.SlabFields``."""
-    ambient = np.empty(r.coverage.shape + (4,), dtype=np.uint8)
-    ambient[..., :3] = np.round(linear_to_srgb(r.albedo) * 255.0)
-    ambient[..., 3] = np.round(np.clip(r.coverage, 0.0, 1.0) * 255.0)
+    """(ambient uint16, geometry uint16) in the layout of ``bake.fields.SlabFields``.
+
+    The albedo gets 16 bits: 8-bit sRGB steps are ~1 % of a bright albedo, which alone costs
+    0.0048 mean FLIP on the demo's exact image (16 bits: 0.00004)."""
+    ambient = np.empty(r.coverage.shape + (4,), dtype=np.uint16)
+    ambient[..., :3] = np.round(linear_to_srgb(r.albedo) * 65535.0)
+    ambient[..., 3] = np.round(np.clip(r.coverage, 0.0, 1.0) * 65535.0)
     geometry = np.empty(r.coverage.shape + (4,), dtype=np.uint16)
     hit = r.coverage > 0
     geometry[..., 0] = np.where(hit, S.zn_to_unorm16(r.zn), 65535)
@@ -317,8 +320,6 @@ def _check_int(what: str, value, minimum: int) -> int:
     return int(value)
 
 
-BYTES_PER_RAY = 12
-"""Raw field bytes per ray: RGBA8 ambient + RGBA16 geometry (.notes layout, bake/fields.py)."""
 
 
 def _available_memory() -> int | None:

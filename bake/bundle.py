@@ -63,6 +63,7 @@ from .bundle_format import (
     parse_manifest,
     read_manifest_bytes,
     rebake_hint,
+    slab_dtypes,
 )
 from .errors import BundleError
 from .fields import ObjectFields, SlabFields
@@ -171,14 +172,18 @@ def _prepare(fields: ObjectFields, encoding: str, level: int, extras: Sequence[C
         sf = fields.slabs[k]
         if k not in range(len(SLAB_NAMES)) or sf.slab != k:
             raise ValueError(f"{where}: slab key {k!r} and SlabFields.slab {sf.slab!r} disagree")
-        for cname, dtype in () if compressed else SLAB_COMPONENTS.items():
+        for cname in () if compressed else SLAB_COMPONENTS:
             a = np.asarray(getattr(sf, cname))
-            if a.shape != shape or a.dtype != dtype:
+            allowed = slab_dtypes(cname)
+            if a.shape != shape or a.dtype not in allowed:
                 raise ValueError(
-                    f"{where}: slab {SLAB_NAMES[k]} {cname}: expected {dtype} {shape} "
-                    f"(uv={uv}, st={st}), got {a.dtype} {a.shape}"
+                    f"{where}: slab {SLAB_NAMES[k]} {cname}: expected {' or '.join(map(str, allowed))} "
+                    f"{shape} (uv={uv}, st={st}), got {a.dtype} {a.shape}"
                 )
             comps.append(Component(cname, a, k, encoding))
+    kinds = {c.array.dtype.str for c in comps if c.name == "ambient"}
+    if len(kinds) > 1:
+        raise ValueError(f"{where}: the slabs' ambient arrays mix dtypes {sorted(kinds)}")
     if compressed:  # indices and codebooks instead of the slab fields (ALGORITHM.md §6)
         comps += vq.bundle_components(fields)
     seen = {(c.slab, c.name) for c in comps}

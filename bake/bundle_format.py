@@ -31,8 +31,21 @@ ALIGN = 64
 HEADER_SIZE = 64
 MAGIC = b"LSLABOBJ"
 ENCODINGS = ("raw", "zstd")
-SLAB_COMPONENTS = {"ambient": np.dtype(np.uint8), "geometry": np.dtype("<u2")}
+SLAB_COMPONENTS = {"ambient": np.dtype("<u2"), "geometry": np.dtype("<u2")}
 """The components every baked slab has (layout in .notes/SLAB.md)."""
+OLDER_SLAB_DTYPES = {"ambient": (np.dtype(np.uint8),)}
+"""Dtypes a component also has in bundles from before (read as they are: ``fields.unorm``
+gives every unorm dtype the same meaning, so these are not another format version)."""
+
+
+def slab_dtypes(name: str) -> tuple[np.dtype, ...]:
+    """The dtypes a slab component may have: the current one first."""
+    return (SLAB_COMPONENTS[name], *OLDER_SLAB_DTYPES.get(name, ()))
+
+
+def ray_bytes(ambient_dtype: np.dtype) -> int:
+    """Raw field bytes per ray of a slab whose ambient component has ``ambient_dtype``."""
+    return 4 * (np.dtype(ambient_dtype).itemsize + SLAB_COMPONENTS["geometry"].itemsize)
 VQ_COMPONENTS = {
     "vq_geometry_codebook": np.dtype(np.uint8),
     "vq_ambient_codebook": np.dtype(np.uint8),
@@ -214,20 +227,30 @@ def _check_entry(e: Any, where: str) -> None:
         _check_vq(e, comps, slabs, uv, st, where)
     else:
         shape = [uv, uv, st, st, 4]
+        ambient = set()
         for s in slabs:
-            for cname, dtype in SLAB_COMPONENTS.items():
+            for cname in SLAB_COMPONENTS:
                 c = next((c for c in comps if c["slab"] == s and c["name"] == cname), None)
                 if c is None:
                     raise _Bad(f"{where}: slab {s} has no {cname} component")
-                if c["shape"] != shape or c["dtype"] != dtype.str:
+                allowed = [d.str for d in slab_dtypes(cname)]
+                if c["shape"] != shape or c["dtype"] not in allowed:
                     raise _Bad(
                         f"{where}: slab {s} {cname} is {c['dtype']} {c['shape']}, inconsistent with "
-                        f"uv={uv}, st={st} (expected {dtype.str} {shape})"
+                        f"uv={uv}, st={st} (expected {' or '.join(allowed)} {shape})"
                     )
+                if cname == "ambient":
+                    ambient.add(c["dtype"])
+        if len(ambient) > 1:
+            raise _Bad(f"{where}: the slabs' ambient components mix dtypes {sorted(ambient)}")
     if _int(e, "rays", where) != len(slabs) * uv * uv * st * st:
         raise _Bad(f"{where}.rays: does not match slabs, uv and st")
-    if _int(e, "raw_bytes", where) != e["rays"] * 12:
-        raise _Bad(f"{where}.raw_bytes: does not match rays × 12 bytes")
+    if "vq" in e or not slabs:  # what the uncompressed fields take (or took, before 16-bit ambient)
+        per_ray = [ray_bytes(d) for d in slab_dtypes("ambient")]
+    else:
+        per_ray = [ray_bytes(np.dtype(next(iter(ambient))))]
+    if _int(e, "raw_bytes", where) not in [e["rays"] * b for b in per_ray]:
+        raise _Bad(f"{where}.raw_bytes: does not match rays × {' or '.join(map(str, per_ray))} bytes")
 
 
 def _check_vq(e: dict, comps: list, slabs: list[str], uv: int, st: int, where: str) -> None:

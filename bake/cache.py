@@ -14,9 +14,11 @@ import sys
 from pathlib import Path
 
 from .bundle import Bundle, check_bundle_against_scene, read_bundle, write_bundle
+from .bundle_format import SLAB_COMPONENTS
 from .errors import BundleError
 from .mesh import load_object_mesh
 from .scene import Scene
+from .vq import CompressedFields
 
 DEMO = "@demo"
 """Scene spec of the shipped demo scene."""
@@ -47,9 +49,20 @@ def cached_bundle(spec: str, scene: Scene) -> tuple[Bundle | None, str]:
     if not path.exists():
         return None, f"no baked light fields for {spec} (cache {path}): run `lightslab bake {spec}`"
     try:
-        return open_bundle(path, scene), f"using the cached bake {path}"
+        found = open_bundle(path, scene)
     except BundleError as e:
         return None, f"the cached bake does not match the scene ({e})"
+    older = sorted(n for n, f in found.objects.items() if _older_ambient(f))
+    if older:  # a bundle given by name is used as it is; the cache is brought up to date
+        return None, f"the cached bake has 8-bit ambient fields ({', '.join(older)}), baked before 16-bit"
+    return found, f"using the cached bake {path}"
+
+
+def _older_ambient(f) -> bool:
+    """Uncompressed fields baked before 16-bit ambient (VQ codebooks keep 8 bits)."""
+    if isinstance(f, CompressedFields):
+        return False
+    return any(sf.ambient.dtype != SLAB_COMPONENTS["ambient"] for sf in f.slabs.values())
 
 
 def bundle_for_scene(spec: str, scene: Scene, bundle: str | Path | None = None, *, ctx=None) -> Bundle:

@@ -10,13 +10,23 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+BYTES_PER_RAY = 16
+"""Raw field bytes per ray as baked now: RGBA16 ambient + RGBA16 geometry (.notes/SLAB.md)."""
+
+
+def unorm(a: np.ndarray) -> np.ndarray:
+    """float32 values in [0, 1] of an unsigned-integer unorm array (uint8 or uint16)."""
+    a = np.asarray(a)
+    return a.astype(np.float32) / np.float32(np.iinfo(a.dtype).max)
+
 
 @dataclass
 class SlabFields:
     slab: int
     """Index into scene.SLAB_NAMES (direction of travel)."""
     ambient: np.ndarray
-    """(N_uv, N_uv, N_st, N_st, 4) uint8: sRGB-encoded albedo RGB, coverage × 255."""
+    """(N_uv, N_uv, N_st, N_st, 4) uint16 unorm: sRGB-encoded albedo RGB, coverage (uint8 in
+    bundles baked before 16-bit ambient: 8 bits cost 0.005 FLIP on the demo, ``unorm``)."""
     geometry: np.ndarray
     """(N_uv, N_uv, N_st, N_st, 4) uint16 unorm: depth (zn+1)/2, normal oct x, oct y, diffuse D."""
 

@@ -36,8 +36,9 @@ Per object, in object space.
 * Normal field: object-space unit normal turned toward the viewer, octahedral-encoded.
 
 Stored layout per slab (``bake.fields.SlabFields``): index order [iu, iv, js, jt], shape
-(N_uv, N_uv, N_st, N_st, 4); ``ambient`` uint8 (sRGB albedo, coverage·255), ``geometry``
-uint16 unorm (depth (zn+1)/2, oct x (o+1)/2, oct y, D): 12 bytes per ray.
+(N_uv, N_uv, N_st, N_st, 4); ``ambient`` uint16 unorm (sRGB albedo, coverage; uint8 in bundles
+from before), ``geometry`` uint16 unorm (depth (zn+1)/2, oct x (o+1)/2, oct y, D): 16 bytes
+per ray.
 
 Every function here is vectorised: slab indices, points and directions broadcast (points and
 directions have the 3 components in the last axis).

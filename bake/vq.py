@@ -80,7 +80,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from . import slab as S
 from .bundle_format import hull_of_entry
 from .errors import BundleError, LightslabError
-from .fields import ObjectFields, SlabFields
+from .fields import BYTES_PER_RAY, ObjectFields, SlabFields, unorm
 from .scene import SLAB_NAMES
 
 __all__ = [
@@ -243,8 +243,8 @@ class CompressedFields(ObjectFields):
     """Bytes of GPU textures this object needs (indices + codebooks, see ``gpu_bytes``)."""
 
     @property
-    def raw_bytes(self) -> int:  # what the uncompressed fields would take (12 bytes per ray)
-        return self.ray_count * 12
+    def raw_bytes(self) -> int:  # what the uncompressed fields would take, as baked now
+        return self.ray_count * BYTES_PER_RAY
 
     @property
     def block(self) -> tuple[int, int, int, int]:
@@ -302,12 +302,12 @@ def slab_channels(sf, box_half: np.ndarray) -> tuple[np.ndarray, ...]:
     """
     amb = np.asarray(sf.ambient)
     geo = np.asarray(sf.geometry)
-    c = amb[..., 3].astype(np.float32) / 255.0
+    c = unorm(amb[..., 3])
     z = geo[..., 0].astype(np.float32) / 65535.0
     n_obj = S.oct_decode(geo[..., 1:3].astype(np.float64) / 65535.0 * 2.0 - 1.0)
     n_loc = S.slab_local_dir(sf.slab, n_obj)
     o = S.oct_encode(np.stack([n_loc[..., 1], n_loc[..., 2], -n_loc[..., 0]], axis=-1))
-    rgb = amb[..., :3].astype(np.float32) / 255.0
+    rgb = unorm(amb[..., :3])
     return c, z, o.astype(np.float32), rgb
 
 
@@ -700,10 +700,10 @@ def decode_channels(f: CompressedFields, vs: VQSlab) -> tuple[np.ndarray, ...]:
 
 
 def decode_slab(f: CompressedFields, vs: VQSlab) -> tuple[np.ndarray, np.ndarray]:
-    """(ambient uint8, geometry uint16) of one compressed slab in the bundle layout (SLAB.md)."""
+    """(ambient uint16, geometry uint16) of one compressed slab in the bundle layout (SLAB.md)."""
     c, z, o, rgb = decode_channels(f, vs)
-    c8 = np.round(c * 255.0).astype(np.uint8)
-    hit = c8 > 0
+    c16 = np.round(c * 65535.0).astype(np.uint16)
+    hit = c16 > 0
     v = S.oct_decode(o)
     n_loc = np.stack([-v[..., 2], v[..., 0], v[..., 1]], axis=-1)
     n_obj = S.slab_object_dir(vs.slab, n_loc)
@@ -711,9 +711,9 @@ def decode_slab(f: CompressedFields, vs: VQSlab) -> tuple[np.ndarray, np.ndarray
     d = np.stack(np.broadcast_arrays(1.0, us[:, None], us[None, :]), axis=-1)
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
     diffuse = np.maximum(0.0, -np.einsum("uvstc,uvc->uvst", n_loc, d))
-    ambient = np.empty((*c.shape, 4), dtype=np.uint8)
-    ambient[..., :3] = np.round(rgb * 255.0)
-    ambient[..., 3] = c8
+    ambient = np.empty((*c.shape, 4), dtype=np.uint16)
+    ambient[..., :3] = np.round(rgb * 65535.0)
+    ambient[..., 3] = c16
     geometry = np.empty((*c.shape, 4), dtype=np.uint16)
     geometry[..., 0] = np.where(hit, np.round(z * 65535.0), 65535)
     octa = np.where(hit[..., None], S.oct_encode(n_obj), 0.0)

@@ -12,7 +12,7 @@ Counting (``CountingSource``): the renderer's sources are read from ``shaders/``
 at run time (so the count follows the shaders as they change), and only rewritten textually:
 
 - ``textureLod(u_geometry, ...)`` / ``textureLod(u_ambient, ...)`` (bilinear fetches on the
-  RGBA16 / RGBA8 texture arrays of ``viewer/field_atlas.py``) and ``texelFetch(...)``
+  RGBA16 texture arrays of ``viewer/field_atlas.py``) and ``texelFetch(...)``
   (G-buffer and visibility reads, nearest) become calls of counting wrappers that
   ``atomicAdd`` into a shader storage buffer indexed by pixel and pass, then fetch;
 - ``main`` becomes ``bench_main`` behind a ``main`` that counts the invocation;
@@ -86,7 +86,7 @@ declare early fragment tests, which their image stores would otherwise turn off:
 are those of the fragments the renderer runs."""
 FETCH_KINDS = ("geometry", "ambient", "screen", "invocations", "vq_index", "vq_union")
 """Counters per pixel and pass: bilinear fetches of the geometry array (RGBA16 atlas, or the
-VQ geometry codebook), bilinear fetches of the ambient array (RGBA8 atlas or codebook),
+VQ geometry codebook), bilinear fetches of the ambient array (RGBA16 atlas, RGBA8 codebook),
 nearest fetches of screen-sized textures (G-buffer, visibility), fragment-shader invocations,
 and with VQ fields nearest fetches of the R32UI block-index array and bilinear fetches of the
 R8 union array."""

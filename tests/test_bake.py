@@ -16,7 +16,7 @@ from lightslab.bake import baker
 from lightslab.bake import slab as S
 from lightslab.bake.baker import bake_object, bake_scene, linear_to_srgb, resolve_supersamples
 from lightslab.bake.errors import GLLimitError, LightslabError, SceneError
-from lightslab.bake.fields import ObjectFields
+from lightslab.bake.fields import ObjectFields, unorm
 from lightslab.bake.mesh import ObjectMesh, load_object_mesh
 from lightslab.bake.scene import SLAB_NAMES, BakeSettings, ObjectDesc, Primitive, Scene
 from lightslab.viewer.gl import gl_limits
@@ -96,13 +96,13 @@ def _lookup(fields: ObjectFields, k: np.ndarray, iu, iv, s, t):
     for slab in np.unique(k):
         m = k == slab
         sf = fields.slabs[int(slab)]
-        a = sf.ambient[iu[m], iv[m], js[m], jt[m]].astype(float)
-        amb[m] = a
-        cov[m] = a[:, 3] / 255
+        a = unorm(sf.ambient[iu[m], iv[m], js[m], jt[m]])
+        amb[m] = a * 255  # sRGB8 units
+        cov[m] = a[:, 3]
         for c, (ds, dt) in enumerate(((0, 0), (1, 0), (0, 1), (1, 1))):
             cs = np.clip(s0[m] + ds, 0, n - 1)
             ct = np.clip(t0[m] + dt, 0, n - 1)
-            covc[m, c] = sf.ambient[iu[m], iv[m], cs, ct, 3] / 255
+            covc[m, c] = unorm(sf.ambient[iu[m], iv[m], cs, ct, 3])
             zc[m, c] = S.unorm16_to_zn(sf.geometry[iu[m], iv[m], cs, ct, 0])
     w = np.stack([(1 - ws) * (1 - wt), ws * (1 - wt), (1 - ws) * wt, ws * wt], axis=1)
     return cov, amb, covc, zc, (zc * w).sum(axis=1)
@@ -215,7 +215,7 @@ def test_sphere_closed_form(gl_clean) -> None:
     )
     mesh = load_object_mesh(obj)
     fields = bake_object(gl_clean, obj, mesh)
-    want_rgb = np.round(linear_to_srgb(np.array(albedo)) * 255)
+    want_rgb = linear_to_srgb(np.array(albedo))
     worst = {"rgb": 0.0, "D": 0.0, "depth": 0.0, "normal_deg": 0.0}
     texels = 0
     for k, sf in fields.slabs.items():
@@ -228,8 +228,8 @@ def test_sphere_closed_form(gl_clean) -> None:
         cos = np.sum(n * -d, axis=-1)
         sel = (disc > 0) & (cos > 0.3)
         texels += int(sel.sum())
-        amb, geo = sf.ambient[sel].astype(float), sf.geometry[sel].astype(float)
-        assert np.all(amb[:, 3] == 255)
+        amb, geo = unorm(sf.ambient[sel]), sf.geometry[sel].astype(float)
+        assert np.all(amb[:, 3] == 1.0)
         worst["rgb"] = max(worst["rgb"], np.abs(amb[:, :3] - want_rgb).max())
         worst["D"] = max(worst["D"], np.abs(geo[:, 3] / 65535 - cos[sel]).max())
         a_true = S.slab_local(k, x[sel], fields.box_center)[:, 0]
@@ -244,11 +244,11 @@ def test_sphere_closed_form(gl_clean) -> None:
         assert np.all(sf.ambient[miss][:, 3] == 0)
         assert np.all(sf.geometry[miss] == np.array([65535, 32768, 32768, 0]))
     print(
-        f"sphere closed form over {texels:,} texels (cos θ > 0.3): max |Δ sRGB8| {worst['rgb']:.0f}, "
+        f"sphere closed form over {texels:,} texels (cos θ > 0.3): max |Δ sRGB| {worst['rgb']:.1e}, "
         f"max |ΔD| {worst['D']:.2e}, max |Δdepth| {worst['depth']:.2e} r, "
         f"max normal error {worst['normal_deg']:.3f}°; bake {fields.bake_seconds:.2f} s"
     )
-    assert worst["rgb"] <= 1  # 8-bit quantisation
+    assert worst["rgb"] <= 1 / 65535  # 16-bit quantisation
     # icosphere subdivision 6: faces lie within 1.2e-4 r of the sphere (chord sag)
     assert worst["D"] < 2e-3
     assert worst["depth"] < 1e-3
@@ -263,7 +263,7 @@ def test_supersampled_coverage_is_the_projected_area(gl_clean) -> None:
     errors = []
     partial = 0
     for k, sf in fields.slabs.items():
-        cov = sf.ambient[..., 3] / 255.0
+        cov = unorm(sf.ambient[..., 3])
         partial += int(((cov > 0) & (cov < 1)).sum())
         u = S.uv_samples(fields.uv)
         uu, vv = np.meshgrid(u, u, indexing="ij")

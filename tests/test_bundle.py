@@ -32,9 +32,16 @@ from lightslab.bake.scene import SLAB_NAMES, BakeSettings, ObjectDesc, Scene
 
 
 def make_fields(
-    name: str, seed: int, uv: int = 3, st: int = 4, slabs=(0, 1, 4), mesh_hash: str | None = None
+    name: str,
+    seed: int,
+    uv: int = 3,
+    st: int = 4,
+    slabs=(0, 1, 4),
+    mesh_hash: str | None = None,
+    ambient=np.uint16,
 ) -> ObjectFields:
-    """Random fields in the SLAB.md layout (small sizes)."""
+    """Random fields in the SLAB.md layout (small sizes); ``ambient=np.uint8``: as bundles
+    from before 16-bit ambient hold them."""
     rng = np.random.default_rng(seed)
     shape = (uv, uv, st, st, 4)
     return ObjectFields(
@@ -47,7 +54,7 @@ def make_fields(
         slabs={
             k: SlabFields(
                 k,
-                rng.integers(0, 256, shape, dtype=np.uint8),
+                rng.integers(0, np.iinfo(ambient).max + 1, shape, dtype=ambient),
                 rng.integers(0, 65536, shape, dtype=np.uint16),
             )
             for k in slabs
@@ -181,6 +188,23 @@ def test_read_subset_of_objects(tmp_path):
         read_bundle(tmp_path / "a.lsb", objects=["cow"])
 
 
+def test_bundles_with_8_bit_ambient_still_read(tmp_path):
+    """Bundles baked before 16-bit ambient hold uint8 there (same meaning: ``unorm``)."""
+    old = {"bunny": make_fields("bunny", 1, ambient=np.uint8), "duck": make_fields("duck", 2)}
+    write_bundle(tmp_path / "a.lsb", old)
+    b = read_bundle(tmp_path / "a.lsb", verify=True)
+    for name, f in old.items():
+        for k, sf in f.slabs.items():
+            got = b.objects[name].slabs[k].ambient
+            assert got.dtype == sf.ambient.dtype and np.array_equal(got, sf.ambient)
+    assert b.entry("bunny")["raw_bytes"] == old["bunny"].ray_count * 12
+    assert b.entry("duck")["raw_bytes"] == old["duck"].ray_count * 16
+    mixed = make_fields("bunny", 1)
+    mixed.slabs[1].ambient = make_fields("bunny", 1, ambient=np.uint8).slabs[1].ambient
+    with pytest.raises(ValueError, match=r"ambient arrays mix dtypes \['<u2', '\|u1'\]"):
+        write_bundle(tmp_path / "b.lsb", {"bunny": mixed})
+
+
 def test_invalid_fields_are_a_bug_not_a_bundle(tmp_path):
     f = make_fields("bunny", 1)
     f.slabs[0].geometry = f.slabs[0].geometry.astype(np.uint8)
@@ -296,7 +320,7 @@ def test_shape_inconsistent_with_uv_st(tmp_path):
     with pytest.raises(BundleError) as err:
         read_bundle(path)
     print(err.value)
-    assert "object 'bunny': slab +x ambient is |u1 [3, 3, 4, 4, 4], inconsistent with uv=4" in str(err.value)
+    assert "object 'bunny': slab +x ambient is <u2 [3, 3, 4, 4, 4], inconsistent with uv=4" in str(err.value)
 
     def edit_dtype(m):
         m["objects"][0]["uv"] = 3

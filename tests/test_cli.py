@@ -177,3 +177,35 @@ def test_render_with_a_bundle_of_another_scene(tiny_bundle, tmp_path: Path, caps
         print(f"{label}: exit {rc}: {err.strip()}")
         assert rc == 2 and ("globe" in err or "ball" in err) and str(bundle) in err
         assert "Traceback" not in err and not out.exists()
+
+
+def test_a_cached_bake_with_8_bit_ambient_is_baked_again(tiny_bundle, tmp_path: Path, monkeypatch, capsys):
+    """The cache holds a bake from before 16-bit ambient fields: rendering without --bundle
+    says so and bakes again (a bundle named with --bundle is used as it is)."""
+    import dataclasses
+
+    from lightslab.bake.bundle import read_bundle, write_bundle
+    from lightslab.bake.cache import default_bundle_path
+    from lightslab.bake.fields import unorm
+
+    scene, bundle = tiny_bundle
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    old = {}
+    for name, f in read_bundle(bundle).objects.items():
+        slabs = {
+            k: dataclasses.replace(sf, ambient=np.round(unorm(sf.ambient) * 255).astype(np.uint8))
+            for k, sf in f.slabs.items()
+        }
+        old[name] = dataclasses.replace(f, slabs=slabs)
+    cache = default_bundle_path(str(scene))
+    write_bundle(cache, old)
+    out = tmp_path / "a.npy"
+    assert main(["render", str(scene), "-o", str(out), "--size", SIZE, "--bundle", str(cache)]) == 0
+    assert "baking" not in capsys.readouterr().err
+    assert main(["render", str(scene), "-o", str(out), "--size", SIZE]) == 0
+    err = capsys.readouterr().err
+    assert "the cached bake has 8-bit ambient fields" in err and "baking" in err
+    for f in read_bundle(cache).objects.values():
+        assert all(sf.ambient.dtype == np.uint16 for sf in f.slabs.values())
+    assert main(["render", str(scene), "-o", str(out), "--size", SIZE]) == 0
+    assert "using the cached bake" in capsys.readouterr().err

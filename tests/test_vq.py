@@ -151,7 +151,7 @@ def test_raw_decode_is_the_bundle_layout(small):
         assert s.geometry.dtype == g.dtype and s.geometry.shape == g.shape
         miss = s.ambient[..., 3] == 0
         assert np.all(s.geometry[miss][:, 0] == 65535) and np.all(s.geometry[miss][:, 3] == 0)
-        hit = (a[..., 3] == 255) & (s.ambient[..., 3] == 255)
+        hit = (a[..., 3] == 65535) & (s.ambient[..., 3] == 65535)
         # D recomputed from the decoded normal: close to the baked headlight term
         assert np.mean(np.abs(s.geometry[hit][:, 3].astype(float) - g[hit][:, 3]) / 65535) < 0.03
 

@@ -5,7 +5,8 @@ Each baked slab of each object is an atlas image of N_uv x N_uv tiles of N_st x 
 layers of two 2D texture arrays, so the light-field shader reaches every object's fields
 with two samplers — step 6 of ALGORITHM.md §5 needs other objects' depth in the same draw:
 
-- ``ambient``  RGBA8:  sRGB albedo (dilated into misses by the bake), diffuse D x coverage;
+- ``ambient``  RGBA16: sRGB albedo (dilated into misses by the bake), diffuse D x coverage
+  (16 bits: 8-bit albedo steps alone cost 0.0048 FLIP on the demo, see ``bake.baker``);
 - ``geometry`` RGBA16: depth01 x c, coverage c, octahedral normal in the slab frame x c.
 
 Premultiplying by coverage is done here, at upload, so a hardware-bilinear fetch divided by
@@ -25,11 +26,11 @@ from scipy.ndimage import maximum_filter
 
 from lightslab.bake import slab as slabmath
 from lightslab.bake.errors import GLLimitError
-from lightslab.bake.fields import ObjectFields, SlabFields
+from lightslab.bake.fields import ObjectFields, SlabFields, unorm
 
 from .gl import GLLimits, gl_limits
 
-BYTES_PER_TEXEL = 4 + 8
+BYTES_PER_TEXEL = 8 + 8
 
 
 @dataclass
@@ -48,10 +49,10 @@ class SlabPlace:
 def _gpu_slab_images(
     sf: SlabFields, uv: int, st: int, half: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(ambient RGBA8, geometry RGBA16, union RGBA16) images of one slab, in the GPU layout."""
+    """(ambient RGBA16, geometry RGBA16, union RGBA16) images of one slab, in the GPU layout."""
     amb = np.asarray(sf.ambient)
     geo = np.asarray(sf.geometry)
-    cov = amb[..., 3].astype(np.float32) / 255.0
+    cov = unorm(amb[..., 3])
     diffuse = geo[..., 3].astype(np.float32) / 65535.0
     n_obj = slabmath.oct_decode(geo[..., 1:3].astype(np.float32) / 65535.0 * 2.0 - 1.0)
     n_loc = slabmath.slab_local_dir(sf.slab, n_obj)  # (A, B, E)
@@ -59,9 +60,9 @@ def _gpu_slab_images(
     code01 = (code + 1.0) * 0.5
     depth01 = geo[..., 0].astype(np.float32) / 65535.0
 
-    out_a = np.empty(amb.shape, dtype=np.uint8)
-    out_a[..., :3] = amb[..., :3]
-    out_a[..., 3] = np.round(diffuse * cov * 255.0).astype(np.uint8)
+    out_a = np.empty(amb.shape, dtype=np.uint16)
+    out_a[..., :3] = np.round(unorm(amb[..., :3]) * 65535.0)
+    out_a[..., 3] = np.round(diffuse * cov * 65535.0)
     out_g = np.empty(geo.shape, dtype=np.uint16)
     out_g[..., 0] = np.round(depth01 * cov * 65535.0)
     out_g[..., 1] = np.round(cov * 65535.0)
@@ -162,7 +163,7 @@ class FieldAtlas:
         height = layer_size if layers > 1 else used
         self.layer_size = layer_size
         self.size = (layer_size, height, layers)
-        self.ambient = ctx.texture_array(self.size, 4, dtype="f1")
+        self.ambient = ctx.texture_array(self.size, 4, dtype="nu2")
         self.geometry = ctx.texture_array(self.size, 4, dtype="nu2")
         for tex in (self.ambient, self.geometry):
             tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
