@@ -320,8 +320,6 @@ def _check_int(what: str, value, minimum: int) -> int:
     return int(value)
 
 
-
-
 def _available_memory() -> int | None:
     try:
         return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))

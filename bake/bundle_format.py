@@ -46,6 +46,8 @@ def slab_dtypes(name: str) -> tuple[np.dtype, ...]:
 def ray_bytes(ambient_dtype: np.dtype) -> int:
     """Raw field bytes per ray of a slab whose ambient component has ``ambient_dtype``."""
     return 4 * (np.dtype(ambient_dtype).itemsize + SLAB_COMPONENTS["geometry"].itemsize)
+
+
 VQ_COMPONENTS = {
     "vq_geometry_codebook": np.dtype(np.uint8),
     "vq_ambient_codebook": np.dtype(np.uint8),
