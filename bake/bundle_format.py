@@ -50,7 +50,7 @@ def ray_bytes(ambient_dtype: np.dtype) -> int:
 
 VQ_COMPONENTS = {
     "vq_geometry_codebook": np.dtype(np.uint8),
-    "vq_ambient_codebook": np.dtype(np.uint8),
+    "vq_ambient_codebook": np.dtype("<u2"),
     "vq_geometry_index": np.dtype("<u2"),
     "vq_ambient_index": np.dtype("<u2"),
     "vq_depth_offset": np.dtype(np.uint8),
@@ -60,6 +60,9 @@ VQ_COMPONENTS = {
 (slab null): codebooks (4, K, BU, BV, BS+1, BT+1) and the geometry codewords' depth range
 classes (K_g,), index planes (n_slabs, NBU, NBV, NBS, NBT), depth offsets (n,): one per
 non-empty block."""
+
+OLDER_VQ_DTYPES = {"vq_ambient_codebook": (np.dtype(np.uint8),)}
+"""As ``OLDER_SLAB_DTYPES``, for the VQ components."""
 
 # Little-endian plain numbers only: np.frombuffer of a manifest-chosen dtype must stay harmless.
 DTYPES = frozenset({"|u1", "|i1", "<u2", "<i2", "<u4", "<i4", "<u8", "<i8", "<f2", "<f4", "<f8"})
@@ -295,7 +298,8 @@ def _check_vq(e: dict, comps: list, slabs: list[str], uv: int, st: int, where: s
     for name, dtype in VQ_COMPONENTS.items():
         c = find(None, name)
         want = shapes.get(name)
-        ok = c["dtype"] == dtype.str and (
+        older = [d.str for d in OLDER_VQ_DTYPES.get(name, ())]
+        ok = c["dtype"] in [dtype.str, *older] and (
             c["shape"] == want
             if want
             else len(c["shape"]) == 1 and c["shape"][0] <= len(slabs) * math.prod(grid)

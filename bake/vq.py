@@ -187,7 +187,8 @@ class VQCodebooks:
     geometry: np.ndarray
     """(K_g, BU, BV, BS+1, BT+1, 4) uint8: 128 + 127·(c·r/R, ·, c·ox, c·oy), 255·c; 0 = empty."""
     ambient: np.ndarray
-    """(K_a, BU, BV, BS+1, BT+1, 4) uint8: sRGB albedo, 255."""
+    """(K_a, BU, BV, BS+1, BT+1, 4) uint16 unorm: sRGB albedo, 1 (uint8 in bundles from before
+    16-bit ambient: same meaning, ``fields.unorm``)."""
     geometry_range: np.ndarray = field(default=None)  # type: ignore[assignment]
     """(K_g,) uint8: each geometry codeword's depth range class (c·r in DEPTH_RANGES[class])."""
     train_seconds: float = 0.0
@@ -549,8 +550,8 @@ def compress_object(f: ObjectFields, settings: VQSettings | None = None) -> Comp
     scale = (lam * tw[..., None]).astype(np.float32)  # (BS+1, BT+1, 4), broadcast over BU, BV
     gbook = np.broadcast_to(EMPTY_GEOMETRY, (1, *cshape, 4)).copy()  # entry 0: the empty block
     granges = np.zeros(1, dtype=np.uint8)
-    ambook = np.zeros((1, *cshape, 4), dtype=np.uint8)
-    ambook[..., 3] = 255
+    ambook = np.zeros((1, *cshape, 4), dtype=np.uint16)
+    ambook[..., 3] = 65535
     gidx = np.zeros(n, dtype=np.int64)
     aidx = np.zeros(n, dtype=np.int64)
     if n:
@@ -579,14 +580,14 @@ def compress_object(f: ObjectFields, settings: VQSettings | None = None) -> Comp
         ka = _codebook_size(n, settings.ambient_blocks_per_codeword, ambient_cap(settings))
 
         def store_ambient(cent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            q = np.clip(np.round(cent.reshape(-1, *cshape, 3) / tw[..., None] * 255.0), 0, 255)
-            q = q.astype(np.uint8)
-            return q, (q.astype(np.float32) / 255.0 * tw[..., None]).reshape(len(q), -1)
+            q = np.clip(np.round(cent.reshape(-1, *cshape, 3) / tw[..., None] * 65535.0), 0, 65535)
+            q = q.astype(np.uint16)
+            return q, (unorm(q) * tw[..., None]).reshape(len(q), -1)
 
         acent, aidx = _kmeans(y, ka, settings, rng, store_ambient)
         arg, _ = store_ambient(acent)
         aidx = aidx + 1
-        full = np.full((len(arg), *cshape, 4), 255, dtype=np.uint8)
+        full = np.full((len(arg), *cshape, 4), 65535, dtype=np.uint16)
         full[..., :3] = arg
         ambook = np.concatenate([ambook, full])
 
@@ -683,7 +684,7 @@ def decode_channels(f: CompressedFields, vs: VQSlab) -> tuple[np.ndarray, ...]:
     bu, bv, bs, bt = block = f.codebooks.block
     g = _geometry_from_u8(f.codebooks.geometry[vs.geometry_index][..., :bs, :bt, :])
     g[..., 0] *= np.asarray(DEPTH_RANGES, dtype=np.float32)[vs.depth_range][..., None, None, None, None]
-    a = f.codebooks.ambient[vs.ambient_index][..., :bs, :bt, :3].astype(np.float32) / 255.0
+    a = unorm(f.codebooks.ambient[vs.ambient_index][..., :bs, :bt, :3])
     shape = (f.uv, f.uv, f.st, f.st)
     g = _blocks_to_rays(g, block, shape)
     a = _blocks_to_rays(a, block, shape)
@@ -755,14 +756,14 @@ def decode_coverage(f: CompressedFields, vs: VQSlab) -> np.ndarray:
 
 def gpu_bytes(f: CompressedFields) -> int:
     """GPU texture bytes of one object in ``viewer/vq_atlas.py``'s layout (packing slack
-    excluded): a 32-bit word per block, RGBA8 geometry and ambient codeword texels, an R8 union
-    tile (N_st²) per slab."""
+    excluded): a 32-bit word per block, RGBA8 geometry and RGBA16 ambient codeword texels, an R8
+    union tile (N_st²) per slab."""
     assert f.codebooks is not None
     bu, bv, bs, bt = f.codebooks.block
     index = sum(int(np.prod(s.geometry_index.shape)) * 4 for s in f.slabs.values())
     texels = bu * (bs + 1) * bv * (bt + 1)
     unions = len(f.slabs) * f.st * f.st
-    return index + unions + texels * 4 * (len(f.codebooks.geometry) + len(f.codebooks.ambient))
+    return index + unions + texels * 4 * (len(f.codebooks.geometry) + 2 * len(f.codebooks.ambient))
 
 
 # --------------------------------------------------------------------------- bundle
@@ -879,14 +880,14 @@ def fields_from_components(
             f"{vq.get('depth_unit_texels')} texels, residual ranges {vq.get('depth_ranges')}; this "
             f"lightslab decodes {DEPTH_BITS} bits, {DEPTH_UNIT_TEXELS}, {list(DEPTH_RANGES)}: {_hint(entry)}"
         )
-    for what, book, dtype, kk in (
-        ("geometry", gbook, np.uint8, vq["geometry_codewords"]),
-        ("ambient", abook, np.uint8, vq["ambient_codewords"]),
+    for what, book, dtypes, kk in (
+        ("geometry", gbook, (np.uint8,), vq["geometry_codewords"]),
+        ("ambient", abook, (np.uint16, np.uint8), vq["ambient_codewords"]),  # uint8: from before
     ):
-        if book.dtype != dtype or book.shape != (kk, *cshape, 4) or kk < 1:
+        if book.dtype not in dtypes or book.shape != (kk, *cshape, 4) or kk < 1:
             raise BundleError(
                 f"{where}: {what} codebook is {book.dtype} {list(book.shape)}, expected "
-                f"{np.dtype(dtype)} {[kk, *cshape, 4]}: the codebook does not match the block shape: "
+                f"{np.dtype(dtypes[0])} {[kk, *cshape, 4]}: the codebook does not match the block shape: "
                 + _hint(entry)
             )
     if np.any(gbook[0] != EMPTY_GEOMETRY):

@@ -103,12 +103,12 @@ def test_encoder_errors_are_small(small):
             f"{name}: {len(c.codebooks.geometry) - 1} geometry + {len(c.codebooks.ambient) - 1} ambient "
             f"codewords; coverage agreement {100 * np.mean(cov_agree):.2f}%, depth error mean "
             f"{dz.mean():.3f} / p99 {np.percentile(dz, 99):.2f} texels, normal mean {ang.mean():.2f}° / "
-            f"p99 {np.percentile(ang, 99):.1f}°, albedo max {alb.max() * 255:.1f}/255"
+            f"p99 {np.percentile(ang, 99):.1f}°, albedo max {alb.max() * 65535:.1f}/65535"
         )
         assert np.mean(cov_agree) > 0.99
         assert dz.mean() < 0.3 and np.percentile(dz, 99) < 2.5
         assert ang.mean() < 6.0
-        assert alb.max() <= 1.5 / 255  # uniform albedo: exact but for 8-bit rounding
+        assert alb.max() <= 1.5 / 65535  # uniform albedo: exact but for 16-bit rounding
         assert len(c.codebooks.ambient) <= 3
 
 
@@ -285,6 +285,31 @@ def test_shader_decode(gl_clean, small):
     assert m_cpu["psnr"] > 31.0 and m_cpu["flip"] < 0.02  # seams of the overlap texels
     assert m_plain["psnr"] > 28.0 and m_plain["flip"] < 0.03
     assert gpu_vq * 10 < gpu_plain
+
+
+def test_8_bit_ambient_codebooks_from_before_still_render(gl_clean, small, tmp_path):
+    """A VQ bundle written before 16-bit ambient (uint8 ambient codebook) reads, and renders as
+    its codebook converted to 16 bits exactly (× 257) does."""
+    from lightslab.bake.fields import unorm
+
+    scene, _, comp = small
+    old = {}
+    for name, c in comp.items():
+        books = dataclasses.replace(
+            c.codebooks, ambient=np.round(unorm(c.codebooks.ambient) * 255).astype(np.uint8)
+        )
+        old[name] = dataclasses.replace(c, codebooks=books)
+    write_bundle(tmp_path / "old.lsb", old)
+    back = read_bundle(tmp_path / "old.lsb").objects
+    assert all(f.codebooks.ambient.dtype == np.uint8 for f in back.values())
+    wide = {}
+    for name, c in back.items():
+        books = dataclasses.replace(c.codebooks, ambient=c.codebooks.ambient.astype(np.uint16) * 257)
+        wide[name] = dataclasses.replace(c, codebooks=books)
+    img_old, _ = _render(gl_clean, back, scene)
+    img_wide, _ = _render(gl_clean, wide, scene)
+    assert np.isfinite(img_old).all() and img_old.max() > 0.05
+    np.testing.assert_array_equal(img_old, img_wide)
 
 
 def test_mixed_bundle_refused(gl_clean, small):

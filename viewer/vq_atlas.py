@@ -12,7 +12,8 @@ uncompressed ``FieldAtlas`` (define ``COMPRESSED``):
 - ``geometry`` RGBA8 array: geometry codewords as tiles of BU·(BS+1) × BV·(BT+1) texels (per
   camera-plane sample a patch of the block plus one overlap row and column), so that one
   hardware-bilinear fetch inside a tile filters exactly like the uncompressed atlas.
-- ``ambient`` RGBA8 array: ambient codewords, same tiling.
+- ``ambient`` RGBA16 array: ambient codewords, same tiling (16 bits, as the uncompressed
+  atlas: 8-bit albedo steps alone cost 0.0048 FLIP on the demo).
 - ``union`` R8 array: each slab's union coverage tile (``field_atlas.union_coverage`` of the
   decoded coverage), which lets shadow tests skip objects a light ray misses.
 
@@ -41,6 +42,15 @@ UNION_UNIT = 13
 """Texture units of the index and union textures (0 and 1 hold the codebooks, as the
 uncompressed atlas's ambient and geometry; the renderer's G-buffer and visibility use 2..11)."""
 BOOK_WIDTH = 2048
+
+
+def _as_unorm(book: np.ndarray, dtype) -> np.ndarray:
+    """``book`` as the unorm ``dtype`` of its texture (uint8 ambient codebooks from before
+    16-bit ambient become uint16: × 257 is exact)."""
+    if book.dtype == dtype:
+        return book
+    assert book.dtype == np.uint8 and dtype == np.uint16, (book.dtype, dtype)
+    return book.astype(np.uint16) * np.uint16(257)
 
 
 @dataclass
@@ -140,7 +150,7 @@ class VQAtlas:
 
         self.index = ctx.texture_array(self.size, 1, dtype="u4")
         self.geometry = ctx.texture_array(self.book_size, 4, dtype="f1")
-        self.ambient = ctx.texture_array(self.ambient_size, 4, dtype="f1")
+        self.ambient = ctx.texture_array(self.ambient_size, 4, dtype="nu2")
         self.union = ctx.texture_array(self.union_size, 1, dtype="f1")
         self.index.filter = (moderngl.NEAREST, moderngl.NEAREST)
         for tex in (self.geometry, self.ambient, self.union):
@@ -177,9 +187,9 @@ class VQAtlas:
     def _write_books(self, unique) -> None:
         """Every object's codebooks, concatenated in ``unique``'s order (the order of the bases)."""
         tw, th = self.tile
-        for tex, attr in ((self.geometry, "geometry"), (self.ambient, "ambient")):
-            books = [getattr(f.codebooks, attr) for f in unique.values()]
-            allbooks = np.concatenate(books) if books else np.zeros((0, 1, 1, 1, 1, 4), np.uint8)
+        for tex, attr, dtype in ((self.geometry, "geometry", np.uint8), (self.ambient, "ambient", np.uint16)):
+            books = [_as_unorm(getattr(f.codebooks, attr), dtype) for f in unique.values()]
+            allbooks = np.concatenate(books) if books else np.zeros((0, 1, 1, 1, 1, 4), dtype)
             # (K, BU, BV, BS+1, BT+1, 4) -> tiles: row y = bv * (BT+1) + t, column x = bu * (BS+1) + s
             k = len(allbooks)
             tiles = allbooks.transpose(0, 2, 4, 1, 3, 5).reshape(k, th, tw, 4)
@@ -191,7 +201,7 @@ class VQAtlas:
                 if n == 0:
                     break
                 rows = -(-n // self.tiles_per_row)
-                pad = np.zeros((rows * self.tiles_per_row - n, th, tw, 4), np.uint8)
+                pad = np.zeros((rows * self.tiles_per_row - n, th, tw, 4), dtype)
                 grid = np.concatenate([chunk, pad]).reshape(rows, self.tiles_per_row, th, tw, 4)
                 img = np.ascontiguousarray(
                     grid.transpose(0, 2, 1, 3, 4).reshape(rows * th, self.tiles_per_row * tw, 4)
@@ -238,7 +248,7 @@ class VQAtlas:
     def gpu_bytes(self) -> int:
         """Bytes of the four textures as allocated (packing slack included)."""
         w, h, n = self.size
-        books = sum(bw * bh * bn * 4 for bw, bh, bn in (self.book_size, self.ambient_size))
+        books = sum(bw * bh * bn * b for (bw, bh, bn), b in ((self.book_size, 4), (self.ambient_size, 8)))
         uw, uh, un = self.union_size
         return w * h * n * 4 + books + uw * uh * un
 
