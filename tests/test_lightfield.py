@@ -80,7 +80,7 @@ def assets_poses(scene: Scene) -> dict[str, Scene]:
     return {"baked": baked, "moved": moved, "relit": relit, "camera": camera}
 
 
-def _check(ctx, scene_bundle, poses, name):
+def _check(ctx, scene_bundle, poses, name, max_flip):
     scene, bundle = scene_bundle
     r = LightFieldRenderer(ctx, bundle, scene)
     truth = TruthRenderer()
@@ -99,16 +99,18 @@ def _check(ctx, scene_bundle, poses, name):
     assert ctx.error == "GL_NO_ERROR"
     for pose, p, f, a, _ in rows:
         assert p >= 28.0, f"{name} {pose}: PSNR {p:.2f} dB < 28"
-        assert f <= 0.06, f"{name} {pose}: FLIP {f:.4f} > 0.06"
+        assert f <= max_flip, f"{name} {pose}: FLIP {f:.4f} > {max_flip}"
         assert a >= 0.97, f"{name} {pose}: shadow agreement {a:.4f} < 0.97"
 
 
 def test_demo_scene_against_exact(ctx, demo_bundle):
-    _check(ctx, demo_bundle, demo_poses, "demo")
+    # 16-bit albedo: 0.0067-0.0081 (8-bit albedo gave 0.0096-0.0110)
+    _check(ctx, demo_bundle, demo_poses, "demo", max_flip=0.009)
 
 
 def test_assets_scene_against_exact(ctx, assets_bundle):
-    _check(ctx, assets_bundle, assets_poses, "assets")
+    # 16-bit albedo: 0.0162-0.0206 (8-bit albedo gave 0.0218-0.0258)
+    _check(ctx, assets_bundle, assets_poses, "assets", max_flip=0.0215)
 
 
 # --------------------------------------------------------------------------- small scenes
