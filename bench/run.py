@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import importlib
 import importlib.metadata
 import math
 import os
@@ -423,10 +424,8 @@ class _Runner:
         key = (id(fields), codewords)
         if key in self._vq_memo:
             return self._vq_memo[key]
-        try:
-            from lightslab.bake.vq import compress_fields
-        except ImportError as e:
-            return None, {"error": f"VQ not available ({e})"}
+        from lightslab.bake.vq import compress_fields
+
         groups: dict[int, list[str]] = {}
         for name, f in fields.items():
             first = next(iter(f.slabs.values())).ambient if f.slabs else f
@@ -436,7 +435,7 @@ class _Runner:
             unique = compress_fields(
                 {names[0]: fields[names[0]] for names in groups.values()}, codewords=codewords
             )
-        except Exception as e:  # the VQ module is work in progress elsewhere: record, go on
+        except Exception as e:  # a failed compression (faiss missing, say) is recorded; the run goes on
             return None, {"error": f"compress_fields failed: {type(e).__name__}: {e}"}
         seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
         out = {}
@@ -653,7 +652,7 @@ def _unique_bytes(fields: dict, attr: str) -> int:
 
 
 def _optional_benches(out: Path, log: _Log, bundle: Path | None, vq: tuple | None = None) -> dict[str, Any]:
-    """The other benches of ``bench/`` (interactive fps, VQ), when they exist: full mode only.
+    """The other benches of ``bench/`` (interactive fps, VQ): full mode only.
 
     They get this run's default bake of the demo as ``--bundle``, so they do not bake it again,
     and the VQ bench gets ``vq`` (the matrix's compression of that bake at the default
@@ -665,18 +664,14 @@ def _optional_benches(out: Path, log: _Log, bundle: Path | None, vq: tuple | Non
         ("viewer_fps", ["--out", str(out), *extra], {}),
         ("vq_bench", ["--out", str(out), *extra], {} if vq is None else {"compressed": vq}),
     ):
-        try:
-            mod = __import__(f"lightslab.bench.{name}", fromlist=["main"])
-        except ImportError as e:
-            found[name] = f"not available ({e})"
-            continue
+        mod = importlib.import_module(f"lightslab.bench.{name}")
         start = time.perf_counter()
         try:
             rc = mod.main(argv, **kwargs)
             found[name] = {"exit_status": rc, "seconds": time.perf_counter() - start}
         except SystemExit as e:
             found[name] = {"exit_status": e.code, "seconds": time.perf_counter() - start}
-        except Exception as e:  # another helper's bench failing must not lose this report
+        except Exception as e:  # a failing bench must not lose the matrix's report
             found[name] = f"failed: {type(e).__name__}: {e}"
         log(f"{name}: {found[name]}")
     return found

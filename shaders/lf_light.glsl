@@ -3,7 +3,6 @@
 
 uniform float u_bias_scale;     // multiplier of the slope-scaled shadow bias
 
-#if DEPTH_CORRECTION
 // The candidate occluder Q of step 6: the nearest surface any sample (fetches g) sees after
 // the light (slab depth a_light); 1e30 when none does.
 float first_after(vec4 g[4], float a_light) {
@@ -12,6 +11,8 @@ float first_after(vec4 g[4], float a_light) {
         if (g[i].x > 0.25 && g[i].y > a_light) cand = min(cand, g[i].y);
     return cand;
 }
+
+#if DEPTH_CORRECTION
 
 // The occluded fraction of P (slab depth p_a) once the samples are re-aimed at Q (fetches g,
 // reaim's result res): percentage-closer over the corners, or one comparison.

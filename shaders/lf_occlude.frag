@@ -57,9 +57,7 @@ void main() {
     for (int pass = 0; pass < PASSES(4); ++pass) {
         vec3 res = reaim(sr, r, c, n_uv, n_st, aim, tol, st, g);
         if (stage == 0) {
-            float first = 1e30;
-            for (int i = 0; i < 4; ++i)
-                if (g[i].x > 0.25) first = min(first, g[i].y);
+            float first = first_after(g, -1e30);   // the nearest surface the samples see
             if (!reverse && first < 1e29 && first <= r.o.x + bias) {
                 // The first surface lies behind the light or within a texel of it (see
                 // above): the segment is looked up from P's end, its candidates next pass.
@@ -90,9 +88,7 @@ void main() {
 #else
     vec4 g0[4];
     lf_geometry_at_st(sr, r, c, n_st, g0);
-    float first = 1e30;
-    for (int i = 0; i < 4; ++i)
-        if (g0[i].x > 0.25) first = min(first, g0[i].y);
+    float first = first_after(g0, -1e30);   // the nearest surface the samples see
     bool reverse = first < 1e29 && first <= r.o.x + u_bias_scale * texel;
     float unused;
     float v = light_lookup(oj, reverse ? pj : lj, reverse ? lj : pj, false, 0.0, false, unused);
