@@ -272,6 +272,22 @@ def claims(results: dict) -> list[dict]:
             "holds": _t(default) <= 50.0,
         }
     )
+    cheapest = by.get(("shadow_256", "raster"))
+    if cheapest is not None and default.get("per_pose_flip") and cheapest.get("per_pose_flip"):
+        both = [
+            (pose, f, cheapest["per_pose_flip"].get(pose))
+            for pose, f in default["per_pose_flip"].items()
+            if f is not None and cheapest["per_pose_flip"].get(pose) is not None
+        ]
+        out.append(
+            {
+                "claim": "demo scene, pose by pose: FLIP of the light field (default) against raster "
+                "with the cheapest shadows (256²)",
+                "measured": "; ".join(f"{pose} {f:.4f} vs {r:.4f}" for pose, f, r in both)
+                + f" (light field lower on {sum(f <= r for _, f, r in both)} of {len(both)})",
+                "holds": None,
+            }
+        )
     raster = by.get(("shadow_1024", "raster"))
     if raster is not None:
         out.append(

@@ -164,3 +164,24 @@ def test_pareto_front_and_claims():
     assert list(got.values()) == [True, True, True], got
     res["sweep"]["levels"][-1]["raster"]["1024"]["flip"] = 0.01  # raster now more accurate
     assert claims(res)[2]["holds"] is False
+
+
+def test_per_pose_flip_row_against_the_cheapest_shadows():
+    from lightslab.bench.report import claims
+
+    def config(name, renderer, flips):
+        poses = [{"pose": p, "flip": f, "time": {"median_ms": 10.0, "min_ms": 9.0}} for p, f in flips.items()]
+        return {"config": name, "renderer": renderer, "poses": poses}
+
+    res = {
+        "settings": {"width": 64, "height": 48},
+        "demo": {
+            "configs": [
+                config("default", "lightfield", {"baked": 0.007, "moved": 0.009}),
+                config("shadow_256", "raster", {"baked": 0.004, "moved": 0.011}),
+            ]
+        },
+    }
+    row = next(c for c in claims(res) if "pose by pose" in c["claim"])
+    assert row["measured"] == "baked 0.0070 vs 0.0040; moved 0.0090 vs 0.0110 (light field lower on 1 of 2)"
+    assert row["holds"] is None
