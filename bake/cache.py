@@ -59,7 +59,8 @@ def cached_bundle(spec: str, scene: Scene) -> tuple[Bundle | None, str]:
 
 
 def _older_ambient(f) -> bool:
-    """Uncompressed fields baked before 16-bit ambient (VQ codebooks keep 8 bits)."""
+    """Uncompressed fields baked before 16-bit ambient (the cache holds ``bake_scene``'s
+    uncompressed bakes only; a VQ bundle is always named by the user)."""
     if isinstance(f, CompressedFields):
         return False
     return any(sf.ambient.dtype != SLAB_COMPONENTS["ambient"] for sf in f.slabs.values())

@@ -26,7 +26,7 @@ class SlabFields:
     """Index into scene.SLAB_NAMES (direction of travel)."""
     ambient: np.ndarray
     """(N_uv, N_uv, N_st, N_st, 4) uint16 unorm: sRGB-encoded albedo RGB, coverage (uint8 in
-    bundles baked before 16-bit ambient: 8 bits cost 0.005 FLIP on the demo, ``unorm``)."""
+    bundles baked before 16-bit ambient: 8 bits cost 0.0048 FLIP on the demo; ``unorm``)."""
     geometry: np.ndarray
     """(N_uv, N_uv, N_st, N_st, 4) uint16 unorm: depth (zn+1)/2, normal oct x, oct y, diffuse D."""
 

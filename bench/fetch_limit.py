@@ -86,7 +86,7 @@ declare early fragment tests, which their image stores would otherwise turn off:
 are those of the fragments the renderer runs."""
 FETCH_KINDS = ("geometry", "ambient", "screen", "invocations", "vq_index", "vq_union")
 """Counters per pixel and pass: bilinear fetches of the geometry array (RGBA16 atlas, or the
-VQ geometry codebook), bilinear fetches of the ambient array (RGBA16 atlas, RGBA8 codebook),
+VQ geometry codebook), bilinear fetches of the ambient array (RGBA16 atlas or codebook),
 nearest fetches of screen-sized textures (G-buffer, visibility), fragment-shader invocations,
 and with VQ fields nearest fetches of the R32UI block-index array and bilinear fetches of the
 R8 union array."""

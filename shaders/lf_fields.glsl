@@ -8,7 +8,7 @@
 //
 // GPU layout (viewer/field_atlas.py): every baked slab of every object is one atlas of
 // N_uv x N_uv tiles of N_st x N_st texels, placed in a layer of two 2D texture arrays:
-//   u_ambient  RGBA16 : sRGB albedo (dilated into misses), diffuse D * coverage (VQ: RGBA8)
+//   u_ambient  RGBA16 : sRGB albedo (dilated into misses), diffuse D * coverage
 //   u_geometry RGBA16 : depth01 * c, coverage c, octahedral normal (slab frame) * c
 // Values are premultiplied by coverage, so a bilinear fetch divided by its coverage averages
 // over hit samples only: interpolation never mixes the no-hit depth into a surface (no

@@ -13,7 +13,6 @@ float first_after(vec4 g[4], float a_light) {
 }
 
 #if DEPTH_CORRECTION
-
 // The occluded fraction of P (slab depth p_a) once the samples are re-aimed at Q (fetches g,
 // reaim's result res): percentage-closer over the corners, or one comparison.
 float occluded_fraction(Corner c[4], vec4 g[4], vec3 res, float p_a, float bias, float a_light) {
