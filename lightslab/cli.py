@@ -78,10 +78,11 @@ def cmd_bake(args: argparse.Namespace) -> int:
         from lightslab.bake.vq import compress_fields
 
         fields = compress_fields(fields, settings=settings, progress=sys.stderr)
+    encoding = "zstd" if args.zstd else "raw"
     if objects and out.exists():
-        manifest = update_bundle(out, fields)
+        manifest = update_bundle(out, fields, encoding=encoding)
     else:
-        manifest = write_bundle(out, fields)
+        manifest = write_bundle(out, fields, encoding=encoding)
     if args.vq:
         from lightslab.bake.vq import vq_summary
 
@@ -183,6 +184,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="UxVxSxT",
         help="with --vq: block of camera-plane x focal-plane samples per codeword (default 1x1x4x4)",
+    )
+    b.add_argument(
+        "--zstd",
+        action="store_true",
+        help="compress the fields on disk (the demo: 529 -> 80 MB); loading then decodes them into "
+        "memory instead of mapping the files",
     )
     b.set_defaults(func=cmd_bake)
 

@@ -209,3 +209,25 @@ def test_a_cached_bake_with_8_bit_ambient_is_baked_again(tiny_bundle, tmp_path: 
         assert all(sf.ambient.dtype == np.uint16 for sf in f.slabs.values())
     assert main(["render", str(scene), "-o", str(out), "--size", SIZE]) == 0
     assert "using the cached bake" in capsys.readouterr().err
+
+
+def test_bake_zstd_renders_as_the_raw_bundle(tiny_bundle, tmp_path: Path) -> None:
+    """--zstd: every slab component is zstd on disk, the bundle is smaller and renders the
+    same image as the raw one."""
+    import json
+
+    scene, raw = tiny_bundle
+    packed = tmp_path / "tiny-z.lsb"
+    assert main(["bake", str(scene), "-o", str(packed), "--uv", "8", "--st", "32", "--zstd"]) == 0
+    entries = json.loads((packed / "manifest.json").read_text())["objects"]
+    assert all(c["encoding"] == "zstd" for e in entries for c in e["components"])
+
+    def size(p: Path) -> int:
+        return sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
+
+    print(f"tiny bundle: raw {size(raw):,} bytes, zstd {size(packed):,}")
+    assert size(packed) < size(raw)
+    a, b = tmp_path / "raw.npy", tmp_path / "z.npy"
+    assert main(["render", str(scene), "-o", str(a), "--bundle", str(raw), "--size", "64x48"]) == 0
+    assert main(["render", str(scene), "-o", str(b), "--bundle", str(packed), "--size", "64x48"]) == 0
+    np.testing.assert_array_equal(np.load(a), np.load(b))
