@@ -57,13 +57,13 @@ from .bundle_format import (
     OBJECTS_DIR,
     SLAB_COMPONENTS,
     align,
+    component_dtypes,
     container_header,
     hull_extents,
     hull_of_entry,
     parse_manifest,
     read_manifest_bytes,
     rebake_hint,
-    slab_dtypes,
 )
 from .errors import BundleError
 from .fields import ObjectFields, SlabFields
@@ -174,7 +174,7 @@ def _prepare(fields: ObjectFields, encoding: str, level: int, extras: Sequence[C
             raise ValueError(f"{where}: slab key {k!r} and SlabFields.slab {sf.slab!r} disagree")
         for cname in () if compressed else SLAB_COMPONENTS:
             a = np.asarray(getattr(sf, cname))
-            allowed = slab_dtypes(cname)
+            allowed = component_dtypes(cname)
             if a.shape != shape or a.dtype not in allowed:
                 raise ValueError(
                     f"{where}: slab {SLAB_NAMES[k]} {cname}: expected {' or '.join(map(str, allowed))} "

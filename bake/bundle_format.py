@@ -33,14 +33,6 @@ MAGIC = b"LSLABOBJ"
 ENCODINGS = ("raw", "zstd")
 SLAB_COMPONENTS = {"ambient": np.dtype("<u2"), "geometry": np.dtype("<u2")}
 """The components every baked slab has (layout in .notes/SLAB.md)."""
-OLDER_SLAB_DTYPES = {"ambient": (np.dtype(np.uint8),)}
-"""Dtypes a component also has in bundles from before (read as they are: ``fields.unorm``
-gives every unorm dtype the same meaning, so these are not another format version)."""
-
-
-def slab_dtypes(name: str) -> tuple[np.dtype, ...]:
-    """The dtypes a slab component may have: the current one first."""
-    return (SLAB_COMPONENTS[name], *OLDER_SLAB_DTYPES.get(name, ()))
 
 
 def ray_bytes(ambient_dtype: np.dtype) -> int:
@@ -60,9 +52,17 @@ VQ_COMPONENTS = {
 (slab null): codebooks (4, K, BU, BV, BS+1, BT+1) and the geometry codewords' depth range
 classes (K_g,), index planes (n_slabs, NBU, NBV, NBS, NBT), depth offsets (n,): one per
 non-empty block."""
+OLDER_DTYPES = {"ambient": (np.dtype(np.uint8),), "vq_ambient_codebook": (np.dtype(np.uint8),)}
+"""Dtypes a slab or VQ component also has in bundles from before 16-bit ambient (read as they
+are: ``fields.unorm`` gives every unorm dtype the same meaning, so these are not another format
+version)."""
 
-OLDER_VQ_DTYPES = {"vq_ambient_codebook": (np.dtype(np.uint8),)}
-"""As ``OLDER_SLAB_DTYPES``, for the VQ components."""
+
+def component_dtypes(name: str) -> tuple[np.dtype, ...]:
+    """The dtypes a slab or VQ component may have: the current one first."""
+    current = SLAB_COMPONENTS[name] if name in SLAB_COMPONENTS else VQ_COMPONENTS[name]
+    return (current, *OLDER_DTYPES.get(name, ()))
+
 
 # Little-endian plain numbers only: np.frombuffer of a manifest-chosen dtype must stay harmless.
 DTYPES = frozenset({"|u1", "|i1", "<u2", "<i2", "<u4", "<i4", "<u8", "<i8", "<f2", "<f4", "<f8"})
@@ -238,7 +238,7 @@ def _check_entry(e: Any, where: str) -> None:
                 c = next((c for c in comps if c["slab"] == s and c["name"] == cname), None)
                 if c is None:
                     raise _Bad(f"{where}: slab {s} has no {cname} component")
-                allowed = [d.str for d in slab_dtypes(cname)]
+                allowed = [d.str for d in component_dtypes(cname)]
                 if c["shape"] != shape or c["dtype"] not in allowed:
                     raise _Bad(
                         f"{where}: slab {s} {cname} is {c['dtype']} {c['shape']}, inconsistent with "
@@ -251,7 +251,7 @@ def _check_entry(e: Any, where: str) -> None:
     if _int(e, "rays", where) != len(slabs) * uv * uv * st * st:
         raise _Bad(f"{where}.rays: does not match slabs, uv and st")
     if "vq" in e or not slabs:  # what the uncompressed fields take (or took, before 16-bit ambient)
-        per_ray = [ray_bytes(d) for d in slab_dtypes("ambient")]
+        per_ray = [ray_bytes(d) for d in component_dtypes("ambient")]
     else:
         per_ray = [ray_bytes(np.dtype(next(iter(ambient))))]
     if _int(e, "raw_bytes", where) not in [e["rays"] * b for b in per_ray]:
@@ -298,8 +298,7 @@ def _check_vq(e: dict, comps: list, slabs: list[str], uv: int, st: int, where: s
     for name, dtype in VQ_COMPONENTS.items():
         c = find(None, name)
         want = shapes.get(name)
-        older = [d.str for d in OLDER_VQ_DTYPES.get(name, ())]
-        ok = c["dtype"] in [dtype.str, *older] and (
+        ok = c["dtype"] in [d.str for d in component_dtypes(name)] and (
             c["shape"] == want
             if want
             else len(c["shape"]) == 1 and c["shape"][0] <= len(slabs) * math.prod(grid)

@@ -20,6 +20,16 @@ def unorm(a: np.ndarray) -> np.ndarray:
     return a.astype(np.float32) / np.float32(np.iinfo(a.dtype).max)
 
 
+def unorm16(a: np.ndarray) -> np.ndarray:
+    """A uint8 or uint16 unorm array as uint16 unorm: uint16 as it is, uint8 × 257 (exact)."""
+    a = np.asarray(a)
+    if a.dtype == np.uint16:
+        return a
+    if a.dtype != np.uint8:
+        raise TypeError(f"unorm16: expected uint8 or uint16, got {a.dtype}")
+    return a.astype(np.uint16) * np.uint16(257)
+
+
 @dataclass
 class SlabFields:
     slab: int

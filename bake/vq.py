@@ -78,7 +78,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from . import slab as S
-from .bundle_format import hull_of_entry
+from .bundle_format import component_dtypes, hull_of_entry
 from .errors import BundleError, LightslabError
 from .fields import BYTES_PER_RAY, ObjectFields, SlabFields, unorm
 from .scene import SLAB_NAMES
@@ -881,8 +881,8 @@ def fields_from_components(
             f"lightslab decodes {DEPTH_BITS} bits, {DEPTH_UNIT_TEXELS}, {list(DEPTH_RANGES)}: {_hint(entry)}"
         )
     for what, book, dtypes, kk in (
-        ("geometry", gbook, (np.uint8,), vq["geometry_codewords"]),
-        ("ambient", abook, (np.uint16, np.uint8), vq["ambient_codewords"]),  # uint8: from before
+        ("geometry", gbook, component_dtypes(C_GEOMETRY_BOOK), vq["geometry_codewords"]),
+        ("ambient", abook, component_dtypes(C_AMBIENT_BOOK), vq["ambient_codewords"]),
     ):
         if book.dtype not in dtypes or book.shape != (kk, *cshape, 4) or kk < 1:
             raise BundleError(

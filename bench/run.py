@@ -419,30 +419,21 @@ class _Runner:
         """Fields vector-quantised at ``codewords`` (remembered per bake for the run).
 
         Objects that share their baked arrays (``bake_scene`` bakes identical parts once) are
-        compressed once, and their training time is counted once.
+        compressed once by ``compress_fields`` and share its codebooks; their training time
+        and GPU bytes are counted once.
         """
         key = (id(fields), codewords)
         if key in self._vq_memo:
             return self._vq_memo[key]
         from lightslab.bake.vq import compress_fields
 
-        groups: dict[int, list[str]] = {}
-        for name, f in fields.items():
-            first = next(iter(f.slabs.values())).ambient if f.slabs else f
-            groups.setdefault(id(first), []).append(name)
         start, cpu = time.perf_counter(), time.process_time()
         try:
-            unique = compress_fields(
-                {names[0]: fields[names[0]] for names in groups.values()}, codewords=codewords
-            )
+            out = compress_fields(fields, codewords=codewords)
         except Exception as e:  # a failed compression (faiss missing, say) is recorded; the run goes on
             return None, {"error": f"compress_fields failed: {type(e).__name__}: {e}"}
         seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
-        out = {}
-        for names in groups.values():
-            c = unique[names[0]]
-            for name in names:
-                out[name] = c if name == names[0] else dataclasses.replace(c, name=name, bake_seconds=0.0)
+        unique = {id(c.codebooks): c for c in out.values()}
         info = {
             "codewords": codewords,
             "train_seconds": seconds,

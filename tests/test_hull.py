@@ -16,7 +16,7 @@ from lightslab.bake.errors import BundleError, MeshError
 from lightslab.bake.fields import ObjectFields
 from lightslab.bake.hull import DOP_DIRECTIONS, dop_extents, dop_polytope
 from lightslab.bake.slab import padded_box
-from lightslab.viewer.lightfield import _hull_volume, _volume_mesh
+from lightslab.viewer.lightfield import _hull_polytope, _volume_mesh
 
 
 def _mesh(points, tri) -> trimesh.Trimesh:
@@ -106,13 +106,13 @@ def test_hull_volume_falls_back_to_the_bounds():
     ball = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
     c, h = padded_box(ball.bounds)
     f = ObjectFields(name="ball", mesh_hash="x", box_center=c, box_half=h, uv=2, st=2)
-    box_rows = _hull_volume(f)
+    box_rows = _volume_mesh(*_hull_polytope(f))
     lo, hi = box_rows[:, :3].min(axis=0), box_rows[:, :3].max(axis=0)
     np.testing.assert_allclose(
         hi - lo, (ball.bounds[1] - ball.bounds[0]) * (1 - 2e-4 * np.sqrt(3)), rtol=1e-5
     )
     f.hull = dop_extents(ball.vertices)
-    rows = _hull_volume(f)
+    rows = _volume_mesh(*_hull_polytope(f))
 
     def volume(r):
         t = r[:, :3].astype(np.float64).reshape(-1, 3, 3)

@@ -26,7 +26,7 @@ from scipy.ndimage import maximum_filter
 
 from lightslab.bake import slab as slabmath
 from lightslab.bake.errors import GLLimitError
-from lightslab.bake.fields import ObjectFields, SlabFields, unorm
+from lightslab.bake.fields import ObjectFields, SlabFields, unorm, unorm16
 
 from .gl import GLLimits, gl_limits
 
@@ -61,7 +61,7 @@ def _gpu_slab_images(
     depth01 = geo[..., 0].astype(np.float32) / 65535.0
 
     out_a = np.empty(amb.shape, dtype=np.uint16)
-    out_a[..., :3] = np.round(unorm(amb[..., :3]) * 65535.0)
+    out_a[..., :3] = unorm16(amb[..., :3])
     out_a[..., 3] = np.round(diffuse * cov * 65535.0)
     out_g = np.empty(geo.shape, dtype=np.uint16)
     out_g[..., 0] = np.round(depth01 * cov * 65535.0)

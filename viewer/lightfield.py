@@ -146,11 +146,6 @@ def _hull_polytope(f: ObjectFields) -> tuple[np.ndarray, np.ndarray]:
     return dop_polytope(extents, shrink=1e-4)
 
 
-def _hull_volume(f: ObjectFields) -> np.ndarray:
-    """The volume mesh (``_volume_mesh``) of an object's convex bound (``_hull_polytope``)."""
-    return _volume_mesh(*_hull_polytope(f))
-
-
 def _make_atlas(ctx: moderngl.Context, fields: dict[str, ObjectFields]) -> FieldAtlas | VQAtlas:
     """The uncompressed atlas, or the VQ atlas when the bundle is vector-quantised (one shader
     path per draw: a bundle mixing both is refused)."""

@@ -32,6 +32,7 @@ import numpy as np
 
 from lightslab.bake import vq
 from lightslab.bake.errors import GLLimitError, LightslabError
+from lightslab.bake.fields import unorm16
 from lightslab.bake.vq import CompressedFields
 
 from .field_atlas import _shelf_pack, union_coverage
@@ -42,15 +43,6 @@ UNION_UNIT = 13
 """Texture units of the index and union textures (0 and 1 hold the codebooks, as the
 uncompressed atlas's ambient and geometry; the renderer's G-buffer and visibility use 2..11)."""
 BOOK_WIDTH = 2048
-
-
-def _as_unorm(book: np.ndarray, dtype) -> np.ndarray:
-    """``book`` as the unorm ``dtype`` of its texture (uint8 ambient codebooks from before
-    16-bit ambient become uint16: × 257 is exact)."""
-    if book.dtype == dtype:
-        return book
-    assert book.dtype == np.uint8 and dtype == np.uint16, (book.dtype, dtype)
-    return book.astype(np.uint16) * np.uint16(257)
 
 
 @dataclass
@@ -187,8 +179,11 @@ class VQAtlas:
     def _write_books(self, unique) -> None:
         """Every object's codebooks, concatenated in ``unique``'s order (the order of the bases)."""
         tw, th = self.tile
-        for tex, attr, dtype in ((self.geometry, "geometry", np.uint8), (self.ambient, "ambient", np.uint16)):
-            books = [_as_unorm(getattr(f.codebooks, attr), dtype) for f in unique.values()]
+        for tex, books, dtype in (
+            (self.geometry, [f.codebooks.geometry for f in unique.values()], np.uint8),
+            # uint8 ambient codebooks (bundles from before 16-bit ambient) become uint16
+            (self.ambient, [unorm16(f.codebooks.ambient) for f in unique.values()], np.uint16),
+        ):
             allbooks = np.concatenate(books) if books else np.zeros((0, 1, 1, 1, 1, 4), dtype)
             # (K, BU, BV, BS+1, BT+1, 4) -> tiles: row y = bv * (BT+1) + t, column x = bu * (BS+1) + s
             k = len(allbooks)
