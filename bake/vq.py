@@ -305,11 +305,9 @@ def slab_channels(sf, box_half: np.ndarray) -> tuple[np.ndarray, ...]:
     geo = np.asarray(sf.geometry)
     c = unorm(amb[..., 3])
     z = geo[..., 0].astype(np.float32) / 65535.0
-    n_obj = S.oct_decode(geo[..., 1:3].astype(np.float64) / 65535.0 * 2.0 - 1.0)
-    n_loc = S.slab_local_dir(sf.slab, n_obj)
-    o = S.oct_encode(np.stack([n_loc[..., 1], n_loc[..., 2], -n_loc[..., 0]], axis=-1))
+    o = np.stack(S.slab_frame_codes(geo[..., 1:3], sf.slab), axis=-1)
     rgb = unorm(amb[..., :3])
-    return c, z, o.astype(np.float32), rgb
+    return c, z, o, rgb
 
 
 def _grid(shape: tuple[int, ...], block: tuple[int, int, int, int]) -> tuple[int, int, int, int]:

@@ -140,6 +140,22 @@ def test_oct_round_trip(rng: np.random.Generator) -> None:
     assert err16 < 0.01
 
 
+def test_slab_frame_codes_match_decode_rotate_encode(rng: np.random.Generator) -> None:
+    """The fast float32 re-encode used at upload equals the float64 composition it replaces."""
+    n = rng.normal(size=(20000, 3))
+    n = np.concatenate([n, np.eye(3), -np.eye(3), TIES])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    codes = np.round((S.oct_encode(n) + 1) / 2 * 65535).astype(np.uint16)
+    codes = np.concatenate([codes, np.array([[0, 0], [65535, 65535], [0, 65535], [32768, 0]], np.uint16)])
+    for k in range(6):
+        loc = S.slab_local_dir(k, S.oct_decode(codes / 65535.0 * 2.0 - 1.0))
+        want = S.oct_encode(np.stack([loc[:, 1], loc[:, 2], -loc[:, 0]], axis=-1))
+        cx, cy = S.slab_frame_codes(codes, k)
+        assert cx.dtype == np.float32
+        err = np.abs(np.stack([cx, cy], axis=-1) - want).max()
+        assert err < 1e-6, f"slab {k}: {err:.2e}"
+
+
 def test_depth_unorm_round_trip() -> None:
     zn = np.linspace(-1, 1, 1001)
     back = S.unorm16_to_zn(S.zn_to_unorm16(zn))

@@ -52,22 +52,21 @@ def _gpu_slab_images(
     """(ambient RGBA16, geometry RGBA16, union RGBA16) images of one slab, in the GPU layout."""
     amb = np.asarray(sf.ambient)
     geo = np.asarray(sf.geometry)
-    cov = unorm(amb[..., 3])
-    diffuse = geo[..., 3].astype(np.float32) / 65535.0
-    n_obj = slabmath.oct_decode(geo[..., 1:3].astype(np.float32) / 65535.0 * 2.0 - 1.0)
-    n_loc = slabmath.slab_local_dir(sf.slab, n_obj)  # (A, B, E)
-    code = slabmath.oct_encode(np.stack([n_loc[..., 1], n_loc[..., 2], -n_loc[..., 0]], axis=-1))
-    code01 = (code + 1.0) * 0.5
-    depth01 = geo[..., 0].astype(np.float32) / 65535.0
+    scale = unorm(amb[..., 3]) * np.float32(65535.0)  # coverage, premultiplied into unorm16
 
+    def premultiplied(x: np.ndarray) -> np.ndarray:
+        return np.round(x * scale)
+
+    code_x, code_y = slabmath.slab_frame_codes(geo[..., 1:3], sf.slab)
+    half_ = np.float32(0.5)
     out_a = np.empty(amb.shape, dtype=np.uint16)
     out_a[..., :3] = unorm16(amb[..., :3])
-    out_a[..., 3] = np.round(diffuse * cov * 65535.0)
+    out_a[..., 3] = premultiplied(unorm(geo[..., 3]))  # diffuse D
     out_g = np.empty(geo.shape, dtype=np.uint16)
-    out_g[..., 0] = np.round(depth01 * cov * 65535.0)
-    out_g[..., 1] = np.round(cov * 65535.0)
-    out_g[..., 2] = np.round(code01[..., 0] * cov * 65535.0)
-    out_g[..., 3] = np.round(code01[..., 1] * cov * 65535.0)
+    out_g[..., 0] = premultiplied(unorm(geo[..., 0]))  # depth01
+    out_g[..., 1] = np.round(scale)
+    out_g[..., 2] = premultiplied((code_x + 1.0) * half_)
+    out_g[..., 3] = premultiplied((code_y + 1.0) * half_)
 
     def atlas(a: np.ndarray) -> np.ndarray:
         # [iu, iv, js, jt, c] -> image row y = iv * st + jt, column x = iu * st + js
@@ -89,15 +88,17 @@ def union_coverage(cov: np.ndarray, slab: int, half: np.ndarray, uv: int, st: in
     any point is non-zero wherever some tile's bilinear fetch there could be."""
     wide_b, wide_e = slabmath.windows(half, slab)
     slopes = slabmath.uv_samples(uv)
-    union = np.zeros((st, st), dtype=cov.dtype)
     centres = (np.arange(st) + 0.5) / st * 2.0 - 1.0  # texel centres in [-1, 1] of a window
-    for iu, u in enumerate(slopes):
-        wb, _ = slabmath.windows(half, slab, u, 0.0)
-        jb = np.clip(((centres * wb + wide_b) / (2 * wide_b) * st).astype(int), 0, st - 1)
-        for iv, v in enumerate(slopes):
-            _, we = slabmath.windows(half, slab, 0.0, v)
-            je = np.clip(((centres * we + wide_e) / (2 * wide_e) * st).astype(int), 0, st - 1)
-            np.maximum.at(union, (jb[:, None], je[None, :]), cov[iu, iv])
+    # Wide-grid column of every tile texel (iu, js) and row of every (iv, jt): tile windows
+    # are narrower, so several texels of a tile may land in one wide texel.
+    wb = np.array([slabmath.windows(half, slab, u, 0.0)[0] for u in slopes])
+    we = np.array([slabmath.windows(half, slab, 0.0, v)[1] for v in slopes])
+    jb = np.clip(((centres * wb[:, None] + wide_b) / (2 * wide_b) * st).astype(int), 0, st - 1)
+    je = np.clip(((centres * we[:, None] + wide_e) / (2 * wide_e) * st).astype(int), 0, st - 1)
+    cell = jb[:, None, :, None] * st + je[None, :, None, :]  # (iu, iv, js, jt) -> wide texel
+    union = np.zeros(st * st, dtype=cov.dtype)
+    np.maximum.at(union, cell.ravel(), np.asarray(cov).ravel())
+    union = union.reshape(st, st)
     return maximum_filter(union, size=3, mode="nearest")
 
 
