@@ -182,7 +182,7 @@ def _r(v, nd: int = 6) -> tuple[float, ...]:
 
 
 def _placed_mesh(
-    name: str, path: Path, size: float, at: tuple[float, float], yaw: float, albedo
+    name: str, path: Path, size: float, at: tuple[float, float], yaw: float, albedo, bake: BakeSettings
 ) -> ObjectDesc:
     """A mesh scaled so its largest side is ``size``, standing on y = 0 at (x, z) = ``at``."""
     import trimesh
@@ -201,7 +201,7 @@ def _placed_mesh(
         translation=_r(translation),  # type: ignore[arg-type]
         rotation=_r(q),  # type: ignore[arg-type]
         scale=round(scale, 6),
-        bake=BakeSettings(uv=16, st=64),
+        bake=bake,
     )
 
 
@@ -252,11 +252,30 @@ def build_demo_scene(assets_dir: Path) -> Scene:
                 bake=bake,
             )
         )
+    # Focal-plane resolution where the detail is: the Duck's texture (eyes, beak edge) and the
+    # bunny's fine normals. Against 64 for both, in the benchmark's three demo poses: mean FLIP
+    # 0.0080 -> 0.0064, GPU fields 504 -> 984 MiB, frame +4 % (session 6, llvmpipe).
     scene.objects.append(
-        _placed_mesh("duck", assets_dir / "Duck.glb", 0.8, (1.3, 0.4), -2.03, (1.0, 1.0, 1.0))
+        _placed_mesh(
+            "duck",
+            assets_dir / "Duck.glb",
+            0.8,
+            (1.3, 0.4),
+            -2.03,
+            (1.0, 1.0, 1.0),
+            BakeSettings(uv=16, st=128),
+        )
     )
     scene.objects.append(
-        _placed_mesh("bunny", assets_dir / "bunny.ply", 0.6, (-1.2, 0.5), 0.3, (0.9, 0.9, 0.9))
+        _placed_mesh(
+            "bunny",
+            assets_dir / "bunny.ply",
+            0.6,
+            (-1.2, 0.5),
+            0.3,
+            (0.9, 0.9, 0.9),
+            BakeSettings(uv=16, st=96),
+        )
     )
     scene.lights = [
         Light(name="key", type="point", position=_r(_key_light_position(0.0)), intensity=6.0),  # type: ignore[arg-type]

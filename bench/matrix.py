@@ -9,8 +9,8 @@ budget on llvmpipe and says little more), plus the paper's own configuration:
   codebook sizes, and shadows off / self shadows only (where the time goes);
 - raster baseline: cube shadow maps of 256 to 4096 texels per face, and no shadows;
 - geometry sweep: the demo scene with the bunny midpoint-subdivided from 16 k to over 2 M
-  triangles (``bench/subdivide.py``), the same surface at every level; the light-field side
-  bakes every level anew at the same (cheaper) sweep settings.
+  triangles (``bench/subdivide.py``), the same surface at every level, in the demo's poses;
+  the light-field side bakes every level anew as the scene bakes the bunny.
 
 Scenes: the demo (``bake/data/demo.toml``) and a scene of the real assets of
 ``shared/assets`` (seven meshes of wildly different scales, placed and scaled here). Poses:
@@ -186,14 +186,17 @@ class SweepSettings:
     object: str = "bunny"
     min_triangles: int = 2_000_000
     """Subdivide until a level has at least this many triangles."""
-    uv: int = 8
-    st: int = 64
-    supersample: int = 1
+    uv: int | None = None
+    st: int | None = None
+    supersample: int | None = None
+    """Bake of every level; None: as the scene bakes the object (its ``[objects.bake]`` uv and
+    st, ``bake_scene``'s supersampling), so the first level is the demo's own light field and
+    the FLIP comparison with raster is the one the scene's user gets. The rest of the scene
+    keeps the default bake. The bake's cost is triangles x uv² x slabs (it draws the whole mesh
+    for every camera-plane sample): the 2.3 M-triangle level takes minutes."""
     slabs: tuple[str, ...] = ("+x", "-x", "-y", "+z", "-z")
-    """Bake of every level (the rest of the scene keeps the default bake). Cheaper than the
-    default because the bake re-draws the whole mesh per camera-plane sample: its cost is
-    triangles x uv² x slabs. No "+y" slab: in the sweep's pose every eye and light ray that
-    reaches the bunny travels downward (camera and lights above it), so it is never read."""
+    """No "+y" slab: in the demo's poses every eye and light ray that reaches the bunny travels
+    downward (camera and lights above it), so it is never read."""
     raster: tuple[int, ...] = (256,)
     """Shadow-map sizes timed at every level: 256, the least accurate and cheapest raster
     configuration, is the fairest opponent for "faster at equal or lower FLIP" (at millions of
@@ -225,7 +228,9 @@ def settings(quick: bool) -> Settings:
             height=120,
             frames=3,
             warmup=1,
-            sweep=SweepSettings(min_triangles=60_000, uv=4, st=16, raster=(256,), raster_top=()),
+            sweep=SweepSettings(
+                min_triangles=60_000, uv=4, st=16, supersample=1, raster=(256,), raster_top=()
+            ),
             poses=2,
         )
     return Settings(quick=False, width=640, height=480, frames=30, warmup=3, sweep=SweepSettings())

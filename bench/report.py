@@ -232,13 +232,21 @@ def _sweep_claims(results: dict, ref: float | None) -> list[dict]:
     if best is not None:
         fair, speed, tris, size, lf_flip, r_flip, lf, r = best
         note = "" if fair else " — the light-field FLIP is higher than every raster configuration's"
+        poses = lf.get("per_pose_flip") or {}
+        by_pose = "; ".join(
+            f"{pose} {f:.4f} vs {r['per_pose_flip'][pose]:.4f}"
+            for pose, f in poses.items()
+            if f is not None and r.get("per_pose_flip", {}).get(pose) is not None
+        )
+        mean = f"mean FLIP over {len(poses)} poses " if len(poses) > 1 else "FLIP "
         out.append(
             {
                 "claim": "at >= 1 M triangles the light field is >= 10x faster than raster with shadows, "
                 "at equal or lower FLIP",
                 "measured": f"{tris:,} triangles: light field {lf['time']['median_ms']:.0f} ms, raster "
-                f"(shadow {size}) {r['time']['median_ms']:.0f} ms in the same frames: x{speed:.1f}; FLIP "
-                f"{lf_flip:.4f} vs {r_flip:.4f}{note}",
+                f"(shadow {size}) {r['time']['median_ms']:.0f} ms in the same frames: x{speed:.1f}; {mean}"
+                f"{lf_flip:.4f} vs {r_flip:.4f}{note}"
+                + (f" (pose by pose: {by_pose})" if len(poses) > 1 else ""),
                 "holds": bool(fair and speed >= 10.0),
             }
         )
@@ -341,6 +349,11 @@ def _scene_table(rows: list[dict], front: set[str]) -> list[str]:
             f"{_fmt(r['ssim'], '.4f')} | {gpu_txt} | {_fmt(r.get('bake_seconds'), '.1f')} | {'★' if _key(r) in front else ''} |"
         )
     return lines
+
+
+def _poses_text(sweep: dict) -> str:
+    poses = sweep.get("poses") or ["baked"]
+    return ("poses " + ", ".join(poses)) if len(poses) > 1 else f"{poses[0]} pose"
 
 
 def _sweep_table(sweep: dict, ref: float | None) -> list[str]:
@@ -693,9 +706,11 @@ def _markdown(results: dict, plots: dict[str, Path], out: Path, snippet: bool) -
         lines += [
             "### Cost against geometry",
             "",
-            f"The demo scene (baked pose) with the {sw['object']} subdivided (midpoint 1→4 and centroid 1→3 splits: the same "
-            f"surface at every level, so the exact image does not change); each level baked anew at uv {sw['bake']['uv']}, "
-            f"st {sw['bake']['st']}, supersample {sw['bake']['supersample']} (the rest of the scene keeps its default bake).",
+            f"The demo scene ({_poses_text(sw)}) with the {sw['object']} subdivided (midpoint 1→4 and centroid 1→3 "
+            f"splits: the same surface at every level, so the exact image does not change); each level baked anew at uv "
+            f"{sw['bake']['uv']}, st {sw['bake']['st']}, supersample {sw['bake']['supersample']} (the rest of the scene keeps "
+            "its default bake). Times are the median of the poses' medians, errors the mean over the poses, as in the "
+            "scene tables.",
             "",
         ]
         if "triangles" in plots:

@@ -11,7 +11,8 @@ One run measures, in one process and on one GL device (``bench/matrix.py`` lists
    i of the renderer, then frame i of the replay), so the ratio holds even when the shared
    CPU's load changes during the run;
 3. the geometry sweep: the demo's bunny subdivided from 16 k to over 2 M triangles, each level
-   baked anew; light field and raster timed at every level.
+   baked anew as the scene bakes the bunny; light field and raster timed at every level, in
+   the demo's poses.
 
 Timing: ``ctx.finish()`` before and after every frame, wall clock between them (llvmpipe's
 timer queries are unreliable); median and minimum are reported; GL_RENDERER and
@@ -547,64 +548,92 @@ class _Runner:
         return out
 
     # -- geometry sweep
-    def sweep(self, scene, default_fields: dict, tmp: Path) -> dict:
+    def sweep(self, demo, default_fields: dict, tmp: Path) -> dict:
+        """Every level of the sweep object in the demo's bench poses: light field, its fetch
+        limit and the raster sizes timed in the same interleaved frames, pose by pose, then
+        combined as the scene matrix combines poses (``_combine``)."""
+        from lightslab.bake.baker import DEFAULT_SUPERSAMPLE
         from lightslab.viewer.lightfield import LightFieldOptions, LightFieldRenderer
         from lightslab.viewer.raster import RasterRenderer
+        from lightslab.viewer.truth import TruthRenderer
 
         from .subdivide import sweep_levels
 
         sw = self.s.sweep
-        base_obj = scene.object(sw.object)
+        base_obj = demo.object(sw.object)
+        uv = sw.uv or base_obj.bake.uv
+        st = sw.st or base_obj.bake.st
+        ss = sw.supersample or DEFAULT_SUPERSAMPLE
         levels = sweep_levels(Path(base_obj.mesh), sw.min_triangles, tmp)
         w, h = self.s.width, self.s.height
         rows = []
         for lv in levels:
-            pose_scene = M.with_mesh(scene, sw.object, lv.path)
-            pose = M.Pose("baked", pose_scene)
-            from lightslab.viewer.truth import TruthRenderer
-
-            start = time.perf_counter()
-            ref = TruthRenderer().render(pose_scene, w, h)
-            truth_s = time.perf_counter() - start
+            poses = M.demo_poses(M.with_mesh(demo, sw.object, lv.path), self.s.poses)
+            truth = TruthRenderer()
+            refs, truth_s = {}, []
+            for p in poses:
+                start = time.perf_counter()
+                refs[p.name] = truth.render(p.scene, w, h)
+                truth_s.append(time.perf_counter() - start)
             row: dict[str, Any] = {
                 "triangles_object": lv.triangles,
-                "truth_seconds": truth_s,
+                "truth_seconds": statistics.fmean(truth_s),
                 "level": lv.path.stem,
+                "triangles_scene": _triangles(poses[0].scene),
             }
-            row["triangles_scene"] = _triangles(pose_scene)
             obj_fields, _ = self.bakes.object_fields(
-                "sweep",
-                pose_scene.object(sw.object),
-                uv=sw.uv,
-                st=sw.st,
-                supersample=sw.supersample,
-                slabs=sw.slabs,
+                "sweep", poses[0].scene.object(sw.object), uv=uv, st=st, supersample=ss, slabs=sw.slabs
             )
             row["bake_seconds"] = float(obj_fields.bake_seconds)
             fields = dict(default_fields)
             fields[sw.object] = obj_fields
             sizes = list(sw.raster) + (list(sw.raster_top) if lv is levels[-1] else [])
             rasters = {str(size): RasterRenderer(self.ctx, shadow_size=size) for size in sizes}
-            lf = LightFieldRenderer(self.ctx, fields, pose_scene, options=LightFieldOptions())
+            lf = LightFieldRenderer(self.ctx, fields, poses[0].scene, options=LightFieldOptions())
             counter = FetchCounter(self.ctx, w, h)
+            per_pose = []
             try:
-                row["raster"] = {}
-                for name, r in rasters.items():
-                    img = r.render(pose_scene, w, h)
-                    stats = r.raster_stats()
-                    row["raster"][name] = {
-                        **_metrics(ref, img),
-                        "triangles": int(stats.triangles),
-                        "shadow_triangles": int(stats.shadow_triangles),
-                        "gpu_bytes": int(stats.mesh_bytes + r.shadow_map_bytes),
+                for p in poses:
+                    rrows: dict[str, dict] = {}
+                    for name, r in rasters.items():
+                        img = r.render(p.scene, w, h)
+                        stats = r.raster_stats()
+                        rrows[name] = {
+                            "pose": p.name,
+                            **_metrics(refs[p.name], img),
+                            "triangles": int(stats.triangles),
+                            "shadow_triangles": int(stats.shadow_triangles),
+                            "gpu_bytes": int(stats.mesh_bytes + r.shadow_map_bytes),
+                        }
+                    # Light field, its fetch limit and the raster sizes in the same frames.
+                    lfrow = self.lf_measure(lf, p, refs[p.name], counter, raster=rasters)
+                    for name, (times, probe) in lfrow.pop("interleaved").items():
+                        rrows[name]["time"] = _stats(times)
+                        rrows[name]["load"] = _load(times, probe)
+                    per_pose.append({"pose": p.name, "lightfield": lfrow, "raster": rrows})
+                    self.log(
+                        f"sweep {lv.triangles:,} tris, {p.name}: lf {lfrow['time']['median_ms']:.1f} ms "
+                        f"FLIP {lfrow['flip']:.4f}; "
+                        + ", ".join(
+                            f"raster {k} {v['time']['median_ms']:.1f} ms FLIP {v['flip']:.4f}"
+                            for k, v in rrows.items()
+                        )
+                    )
+                row["lightfield"] = {
+                    **_combine([pp["lightfield"] for pp in per_pose]),
+                    "gpu_bytes": int(lf.atlas.gpu_bytes),
+                }
+                row["raster"] = {
+                    name: {
+                        **_combine([pp["raster"][name] for pp in per_pose]),
+                        **{
+                            k: per_pose[0]["raster"][name][k]
+                            for k in ("triangles", "shadow_triangles", "gpu_bytes")
+                        },
                     }
-                # Light field, its fetch limit and the raster sizes in the same interleaved frames.
-                lfrow = self.lf_measure(lf, pose, ref, counter, raster=rasters)
-                for name, (times, probe) in lfrow.pop("interleaved").items():
-                    row["raster"][name]["time"] = _stats(times)
-                    row["raster"][name]["load"] = _load(times, probe)
-                lfrow["gpu_bytes"] = int(lf.atlas.gpu_bytes)
-                row["lightfield"] = lfrow
+                    for name in rasters
+                }
+                row["poses"] = per_pose
             finally:
                 lf.release()
                 counter.release()
@@ -612,7 +641,7 @@ class _Runner:
                     r.release()
             del fields, obj_fields
             self.log(
-                f"sweep {lv.triangles:,} tris: lf {row['lightfield']['time']['median_ms']:.1f} ms "
+                f"sweep {lv.triangles:,} tris, {len(poses)} poses: lf {row['lightfield']['time']['median_ms']:.1f} ms "
                 f"FLIP {row['lightfield']['flip']:.4f}, bake {row['bake_seconds']:.1f} s; "
                 + ", ".join(
                     f"raster {k} {v['time']['median_ms']:.1f} ms FLIP {v['flip']:.4f}"
@@ -623,9 +652,35 @@ class _Runner:
             lv.path.unlink(missing_ok=True)
         return {
             "object": sw.object,
-            "bake": {"uv": sw.uv, "st": sw.st, "supersample": sw.supersample, "slabs": list(sw.slabs)},
+            "bake": {"uv": uv, "st": st, "supersample": ss, "slabs": list(sw.slabs)},
+            "poses": [p.name for p in poses] if levels else [],
             "levels": rows,
         }
+
+
+def _combine(rows: list[dict]) -> dict[str, Any]:
+    """One measurement of several poses, as ``report.aggregate`` combines a configuration's:
+    time the median of the poses' medians, errors their mean, and each pose's FLIP."""
+    out: dict[str, Any] = {
+        "time": {
+            "median_ms": statistics.median(r["time"]["median_ms"] for r in rows),
+            "min_ms": min(r["time"]["min_ms"] for r in rows),
+            "frames": sum(r["time"]["frames"] for r in rows),
+        },
+        "load": {
+            "probe_ratio": statistics.median(r["load"]["probe_ratio"] for r in rows),
+            "probe_ms": statistics.median(r["load"]["probe_ms"] for r in rows),
+        },
+        "per_pose_flip": {r["pose"]: r.get("flip") for r in rows},
+        "per_pose_ms": {r["pose"]: r["time"]["median_ms"] for r in rows},
+    }
+    for k in ("psnr", "ssim", "flip"):
+        vals = [r[k] for r in rows if r.get(k) is not None]
+        out[k] = statistics.fmean(vals) if vals else None
+    if all(r.get("limit_multiple") for r in rows):
+        out["limit_multiple"] = statistics.median(r["limit_multiple"] for r in rows)
+        out["limit_time"] = {"median_ms": statistics.median(r["limit_time"]["median_ms"] for r in rows)}
+    return out
 
 
 def _triangles(scene) -> int:
@@ -722,7 +777,7 @@ def run_benchmark(quick: bool, out: Path | None = None) -> tuple[dict[str, Any],
         t0 = time.perf_counter()
         if not only or "sweep" in names:
             with tempfile.TemporaryDirectory(prefix="lightslab-sweep-") as tmp:
-                results["sweep"] = runner.sweep(M.demo_poses(demo, 1)[0].scene, default_fields, Path(tmp))
+                results["sweep"] = runner.sweep(demo, default_fields, Path(tmp))
             stage_seconds["sweep"] = time.perf_counter() - t0
         runner.bakes.memo.clear()
         if st.asset_scene and (not only or "assets" in names):

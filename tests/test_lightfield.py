@@ -104,8 +104,9 @@ def _check(ctx, scene_bundle, poses, name, max_flip):
 
 
 def test_demo_scene_against_exact(ctx, demo_bundle):
-    # 16-bit albedo: 0.0067-0.0081 (8-bit albedo gave 0.0096-0.0110)
-    _check(ctx, demo_bundle, demo_poses, "demo", max_flip=0.009)
+    # duck at st 128, bunny at st 96: 0.0055-0.0066 (st 64 for both gave 0.0067-0.0081;
+    # 8-bit albedo 0.0096-0.0110)
+    _check(ctx, demo_bundle, demo_poses, "demo", max_flip=0.0075)
 
 
 def test_assets_scene_against_exact(ctx, assets_bundle):
@@ -241,6 +242,34 @@ def test_refusals(gl_clean, small_fields, monkeypatch):
     monkeypatch.setattr(fa, "gl_limits", lambda ctx: few)
     with pytest.raises(GLLimitError, match="GL_MAX_ARRAY_TEXTURE_LAYERS"):
         LightFieldRenderer(gl_clean, small_fields, scene)
+
+
+def test_atlas_layers_are_sized_to_the_fields(gl_clean):
+    """The atlas packs slab squares into the layer size that wastes least, without overlap."""
+    from lightslab.viewer.field_atlas import _pack_layers, _shelf_pack
+    from lightslab.viewer.gl import gl_limits
+
+    limits = dataclasses.replace(gl_limits(gl_clean), max_texture_size=16384, max_array_layers=2048)
+    # the demo with the duck at 16 x 128 and the bunny at 16 x 96 (slab atlases, then unions)
+    sides = [2048] * 6 + [1536] * 6 + [1024] * 6 + [768] * 12 + [512] * 6 + [128] * 6 + [96] * 6
+    sides += [64] * 6 + [48] * 12 + [32] * 6
+    size, places, layers, height = _pack_layers(sides, limits)
+    raw = sum(s * s for s in sides)
+    fixed = _shelf_pack([(s, s) for s in sides], 2048)
+    print(f"{layers} layer(s) of {size} x {height}: {size * height * layers / raw:.3f} x the fields "
+          f"(2048² layers: {(max(p[0] for p in fixed) + 1) * 2048**2 / raw:.3f})")  # fmt: skip
+    assert size * height * layers <= 1.15 * raw
+    for layer in range(layers):
+        rects = [(x, y, s) for (ly, x, y), s in zip(places, sides, strict=True) if ly == layer]
+        for x, y, s in rects:
+            assert 0 <= x and x + s <= size and 0 <= y and y + s <= height
+        for i, (x, y, s) in enumerate(rects):
+            for x2, y2, s2 in rects[i + 1 :]:
+                assert x + s <= x2 or x2 + s2 <= x or y + s <= y2 or y2 + s2 <= y, "overlap"
+    # on a device of small textures the layers multiply; refusing them is FieldAtlas's part
+    small = dataclasses.replace(limits, max_texture_size=2048, max_array_layers=4)
+    size, _, layers, _ = _pack_layers(sides, small)
+    assert size == 2048 and layers > 4
 
 
 def test_many_lights_and_objects_at_the_maxima(gl_clean, small_fields):
