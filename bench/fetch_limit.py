@@ -32,8 +32,9 @@ depth correction, normal field, soft shadows, shadows between objects):
 
 - G-buffer pass, per proxy fragment (every k-DOP covering the pixel: ``gl_FragDepth`` rules
   out early z): 0 fetches outside the slab window; 4 geometry fetches for the candidate
-  depths; a hit adds 8 (re-aimed at their mean depth, then once more: a fixed-point step),
-  possibly 4 more (the nearest layer), and up to 4 ambient fetches: up to 20 in all.
+  depths; a hit adds 4 (re-aimed at their mean depth), 4 more unless the re-aimed samples
+  agree with that depth (a fixed-point step), possibly 4 more (the nearest layer), and up to
+  4 ambient fetches: up to 20 in all.
 - Occlusion pass: 1 texelFetch per pixel to give background pixels depth 0
   (``lf_background_depth.frag``); then per (light, occluder) shadow-volume fragment in front
   of a receiver (volumes of each occluder's k-DOP, bake/hull.py): 1 texelFetch (G-buffer

@@ -44,6 +44,11 @@ bool eye_lookup(ObjectRecord ob, vec3 o_obj, vec3 d_obj, out Surface s) {
     for (int pass = 0; pass < PASSES(3); ++pass) {
         res = reaim(sr, r, c, n_uv, n_st, guess, tol, st, g);
         if (pass == 2 || (pass == 1 && !(res.x < COVERAGE_HIT && near_a < 1e29))) break;
+        // Converged: the re-aimed samples' depth agrees with the guess to an eighth of a
+        // texel, so a second step would move their focal-plane points by a sliver of one
+        // (slopes differ by < 1). A SIMD group whose fragments all converge skips the pass:
+        // G-buffer 25.6 -> 22.5 ms on the demo, FLIP within 0.00001 (session 6).
+        if (pass == 0 && res.x >= COVERAGE_HIT && abs(res.z - guess) < 0.125 * texel) break;
         guess = pass == 0 ? res.z : near_a;
     }
     if (res.x < COVERAGE_HIT) return false;
