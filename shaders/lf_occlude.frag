@@ -8,6 +8,14 @@
 #include "lf_fields.glsl"
 #include "lf_light.glsl"
 
+#ifndef REVERSE_LOOKUP
+#define REVERSE_LOOKUP 1
+#endif
+// REVERSE_LOOKUP 0: the program of the (light, occluder) pairs whose light lies far outside
+// the occluder's box (viewer/lightfield.py _near_masks), where the lookup from P's end below
+// can never be taken. llvmpipe runs an if's body whether or not a fragment takes it, so the
+// branch is compiled out for them: occlusion pass 18.0 -> 15.1 ms on the demo (session 6).
+
 uniform sampler2D u_gposition;
 flat in int v_occluder;     // object index j
 flat in int v_light;        // light index l
@@ -57,6 +65,7 @@ void main() {
     for (int pass = 0; pass < PASSES(4); ++pass) {
         vec3 res = reaim(sr, r, c, n_uv, n_st, aim, tol, st, g);
         if (stage == 0) {
+#if REVERSE_LOOKUP
             float first = first_after(g, -1e30);   // the nearest surface the samples see
             if (!reverse && first < 1e29 && first <= r.o.x + bias) {
                 // The first surface lies behind the light or within a texel of it (see
@@ -72,6 +81,7 @@ void main() {
                 lf_corners(r.slope, n_uv, c);
                 continue;
             }
+#endif
             p_a = slab_local(k, target, oj.center_scale.xyz).x;
             aim = first_after(g, r.o.x);
             if (aim > 1e29 || aim >= p_a - bias) discard;   // nothing before P: lit

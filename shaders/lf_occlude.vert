@@ -15,6 +15,7 @@
 uniform mat4 u_view_proj;
 uniform int u_light_base;   // first light of the target; instance i is light base + i / n, object i % n
 uniform int u_pair;         // >= 0: draw this pair (light * 64 + object) as a full-screen triangle
+uniform int u_near_pass;    // instanced draw: 1 draws only the pairs in lights[l].near, 0 only the others
 flat out int v_occluder;
 flat out int v_light;
 flat out vec3 v_light_obj;   // the light in the occluder's object space (once per pair, not per pixel)
@@ -34,7 +35,9 @@ void main() {
     v_occluder = j;
     uvec4 occ = lights[l].occluders;   // xy: may shadow, zw: drawn full-screen instead
     uint bit = 1u << uint(j % 32);
-    if ((((j < 32 ? occ.x : occ.y) & bit) == 0u) || (((j < 32 ? occ.z : occ.w) & bit) != 0u)) {
+    bool near = ((j < 32 ? lights[l].near.x : lights[l].near.y) & bit) != 0u;
+    if ((((j < 32 ? occ.x : occ.y) & bit) == 0u) || (((j < 32 ? occ.z : occ.w) & bit) != 0u)
+        || near != (u_near_pass != 0)) {
         gl_Position = vec4(2.0, 2.0, 2.0, 1.0);   // culled: every vertex outside the view
         return;
     }

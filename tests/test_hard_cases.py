@@ -348,6 +348,37 @@ def test_light_positions(gl_clean, bake, case):
     assert agree >= SHADOW_AGREEMENT, f"{case}: shadow agreement {agree:.4f} < {SHADOW_AGREEMENT}"
 
 
+def test_pairs_drawn_without_the_reverse_lookup_render_the_same(gl_clean, bake, monkeypatch):
+    """Pairs whose light is far outside the occluder's box are drawn by the occlusion program
+    without the lookup from P's end (lightfield._near_light): every hard light position, and a
+    light above the ball, renders bit for bit as when every pair takes the full program; a
+    light 2 cm above the ball needs that lookup (without it 4,848 pixels change)."""
+    import lightslab.viewer.lightfield as lf
+
+    scene = small_scene()
+    fields = fields_of(bake, scene, uv=16, st=64)
+    grazing_top = (0.0, 1.02, 0.0)  # within a texel of the ball's top: the reverse lookup's case
+    positions = [p for p, _ in LIGHT_CASES.values()] + [(0.2, 3.0, 0.4), (3.0, 0.5, 0.0), grazing_top]
+    drawn_far = 0
+    for pos in positions:
+        s = scene.copy()
+        s.lights = [Light("l", position=tuple(float(x) for x in pos), intensity=8.0)]
+        split = lf_image(gl_clean, fields, s)
+        stats = _renderer(gl_clean, fields).last_stats
+        drawn_far += stats["shadow_volumes"] - stats["near_volumes"]
+        with monkeypatch.context() as m:
+            m.setattr(lf, "_near_light", lambda light, inverse, *a: np.ones(len(inverse), dtype=bool))
+            full = lf_image(gl_clean, fields, s)
+        assert np.array_equal(split, full), f"light at {pos}: the split changed the image"
+        if pos == grazing_top:
+            with monkeypatch.context() as m:
+                m.setattr(lf, "_near_light", lambda light, inverse, *a: np.zeros(len(inverse), dtype=bool))
+                assert not np.array_equal(lf_image(gl_clean, fields, s), split), (
+                    "the case needs no reverse lookup"
+                )
+    assert drawn_far > 0, "no pair was drawn by the program without the reverse lookup"
+
+
 # --------------------------------------------------------------------------- 4. acne and leaks
 
 _BIG_FLOOR = ((30.0, 0.2, 30.0), (0.0, -0.1, 0.0))

@@ -272,6 +272,25 @@ def test_atlas_layers_are_sized_to_the_fields(gl_clean):
     assert size == 2048 and layers > 4
 
 
+def test_which_pairs_may_need_the_reverse_lookup():
+    """lightfield._near_light: True unless the light is provably far outside the box."""
+    from lightslab.viewer.lightfield import _near_light
+
+    def near(light, half=(0.5, 0.5, 0.5), inverse=None):
+        inverse = np.eye(4) if inverse is None else inverse
+        return bool(_near_light(light, [inverse], [np.zeros(3)], [np.asarray(half, float)], [64], 1.0)[0])
+
+    assert near((0.0, 0.0, 0.0))  # inside
+    assert near((0.0, 0.51, 0.0))  # within a texel of the top face
+    assert not near((0.0, 3.0, 0.0)) and not near((5.0, 0.2, 0.0))  # far above, far beside
+    # above a wide floor: rays to its far edges run along x, within its x range
+    assert near((0.0, 2.6, 0.0), half=(3.0, 0.05, 3.0))
+    assert not near((0.0, 2.6, 0.0), half=(0.3, 0.05, 0.3))
+    a = np.radians(45.0)
+    rot = np.array([[np.cos(a), 0, np.sin(a), 0], [0, 1, 0, 0], [-np.sin(a), 0, np.cos(a), 0], [0, 0, 0, 1]])
+    assert not near((3.0, 0.0, 0.0), inverse=rot)  # outside along both object axes x and z
+
+
 def test_many_lights_and_objects_at_the_maxima(gl_clean, small_fields):
     """16 lights and 64 objects (copies of the ball) render, finite, with no GL error."""
     scene = small_scene()

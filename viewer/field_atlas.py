@@ -121,9 +121,7 @@ LAYER_STEP = 256
 """Layer sizes tried by ``_pack_layers`` are multiples of this."""
 
 
-def _pack_layers(
-    sides: list[int], limits: GLLimits
-) -> tuple[int, list[tuple[int, int, int]], int, int]:
+def _pack_layers(sides: list[int], limits: GLLimits) -> tuple[int, list[tuple[int, int, int]], int, int]:
     """(layer size, (layer, x0, y0) per square, layers, layer height) of the smallest array.
 
     Slab atlases are squares of N_uv·N_st texels and come in a few sizes; in square layers of

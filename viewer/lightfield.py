@@ -68,6 +68,7 @@ _LIGHT_DTYPE = np.dtype(
         ("spot_dir_outer", "<f4", (4,)),
         ("spot_inner", "<f4", (4,)),
         ("occluders", "<u4", (4,)),
+        ("near", "<u4", (4,)),
     ]
 )
 
@@ -185,6 +186,44 @@ def _segment_meets_boxes(a, b, inverse: list, centres: list, halves: list) -> np
     return (lo <= hi) & (hi >= 0.0) & (lo <= 1.0)
 
 
+def _near_light(
+    light, inverse: list, centres: list, halves: list, n_st: list, bias_scale: float
+) -> np.ndarray:
+    """For each object box, whether the occlusion lookup from P's end (lf_occlude.frag) could
+    be taken for this light: False only when it provably cannot, so those pairs are drawn by
+    the program without it (REVERSE_LOOKUP 0) and render the same.
+
+    The lookup is taken when the nearest surface the light ray's samples see lies before the
+    light or within ``bias`` of it, in the slab slab_of picks for the ray: the slab along the
+    ray's dominant object axis a. Every sample's depth lies in the padded box (A >= -h_a), and
+    a light outside the box along a by o_a sits at A = -(o_a + h_a), so the lookup cannot be
+    taken in that slab when o_a exceeds the largest bias (bias_scale x the largest texel,
+    2 (max(h_b, h_e) + h_a) / N_st). Otherwise no ray from the light into the box may be
+    dominated by a: the box's farthest reach along a, |q_a| + h_a, must fall short of how far
+    outside it the light lies along another axis.
+    """
+    if not inverse:
+        return np.zeros(0, dtype=bool)
+    m = np.asarray(inverse, dtype=np.float64)
+    q = np.abs(m[:, :3, :3] @ np.asarray(light, dtype=np.float64) + m[:, :3, 3] - np.asarray(centres))
+    h = np.asarray(halves, dtype=np.float64)
+    outside = np.maximum(q - h, 0.0)
+    reach = q + h
+    near = np.zeros(len(q), dtype=bool)
+    for a in range(3):
+        b, e = (a + 1) % 3, (a + 2) % 3
+        bias = max(bias_scale, 0.0) * 2.0 * (np.maximum(h[:, b], h[:, e]) + h[:, a]) / np.asarray(n_st)
+        clear = outside[:, a] > bias * 1.01 + 1e-9 * (q.max(axis=1) + h.max(axis=1))
+        dominated = reach[:, a] >= np.maximum(outside[:, b], outside[:, e])
+        near |= ~clear & dominated
+    return near
+
+
+def _bits(flags: np.ndarray, first: int) -> int:
+    """The 32-bit mask of flags[first : first + 32]."""
+    return sum(1 << (j - first) for j in np.flatnonzero(flags) if first <= j < first + 32)
+
+
 class _PassClock:
     """Wall time of each pass, waited for, when ``stats`` is a dict; nothing otherwise."""
 
@@ -239,6 +278,8 @@ class LightFieldRenderer:
         self._shade: moderngl.Framebuffer | None = None
         self._fullscreen_pairs: list[tuple[int, int]] = []
         self._n_pairs = 0
+        self._n_near = 0
+        self._near_lights: set[int] = set()
         self.last_stats: dict[str, float] = {}
         self.time_passes = False
         """When set, every pass is waited for and its wall time (ms) lands in last_stats
@@ -318,7 +359,8 @@ class LightFieldRenderer:
             centre_w = model[:3, :3] @ f.box_center + model[:3, 3]
             world_spheres.append((centre_w, float(np.linalg.norm(f.box_half)) * ob.scale))
         lights = np.zeros(MAX_LIGHTS, dtype=_LIGHT_DTYPE)
-        self._fullscreen_pairs, self._n_pairs = [], 0
+        self._fullscreen_pairs, self._n_pairs, self._n_near = [], 0, 0
+        self._near_lights: set[int] = set()
         for i, lt in enumerate(scene.lights):
             lights[i]["position_type"] = [*lt.position, 1.0 if lt.type == "spot" else 0.0]
             lights[i]["radiance_range"] = [*(np.asarray(lt.color) * lt.intensity), lt.range]
@@ -334,6 +376,13 @@ class LightFieldRenderer:
             full_lo = sum(1 << j for j in pairs if j < 32)
             full_hi = sum(1 << (j - 32) for j in pairs if j >= 32)
             lights[i]["occluders"] = [lo, hi, full_lo, full_hi]
+            near = _near_light(lt.position, inverse, centres, halves, [self.fields[o.name].st for o in scene.objects],
+                               float(self.options.bias_scale))  # fmt: skip
+            lights[i]["near"] = [_bits(near, 0), _bits(near, 32), 0, 0]
+            near_lo, near_hi = lo & ~full_lo & _bits(near, 0), hi & ~full_hi & _bits(near, 32)
+            if near_lo or near_hi:
+                self._near_lights.add(i)
+            self._n_near += bin(near_lo).count("1") + bin(near_hi).count("1")
         self._ubo_objects.write(objs.tobytes())
         self._ubo_slabs.write(slabs.tobytes())
         self._ubo_lights.write(lights.tobytes())
@@ -360,16 +409,20 @@ class LightFieldRenderer:
                 hi |= 1 << (j - 32)
         return lo, hi
 
-    def _programs(self, d: dict[str, object]) -> tuple[moderngl.Program, moderngl.Program, moderngl.Program]:
+    def _programs(self, d: dict[str, object]) -> tuple[moderngl.Program, ...]:
+        """G-buffer, occlusion (with the lookup from P's end, and without), lighting programs."""
         dv = {**d, "VOLUME_WIDTH": VOLUME_WIDTH}
         gbuf = self.shaders.program(vertex="lightfield.vert", fragment="lf_gbuffer.frag", defines=dv)
         occl = self.shaders.program(vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines=dv)
+        occl_far = self.shaders.program(
+            vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines={**dv, "REVERSE_LOOKUP": 0}
+        )
         # At window depth 0 behind a depth test "<": the background's pixels (depth 0, see
         # _background_depth) are culled before the lighting shader runs.
         shade = self.shaders.program(
             vertex="fullscreen_triangle.vert", fragment="lf_shade.frag", defines={**d, "FULLSCREEN_Z": -1.0}
         )
-        return gbuf, occl, shade
+        return gbuf, occl, occl_far, shade
 
     def _bind_blocks(self, prog: moderngl.Program) -> None:
         blocks = (
@@ -387,7 +440,7 @@ class LightFieldRenderer:
         """Draw into ``fbo`` (clearing it to the background): G-buffer pass, then lighting pass."""
         self.check_scene(scene)
         defines = self._defines(scene)
-        gprog, oprog, sprog = self._programs(defines)
+        gprog, oprog, ofar, sprog = self._programs(defines)
         self._upload_scene(scene)
         cam = scene.camera
         view = look_at(cam.position, cam.target, cam.up)
@@ -395,7 +448,7 @@ class LightFieldRenderer:
         view_proj = _gl_mat(proj @ view).tobytes()
         cam_pos = tuple(float(x) for x in cam.position)
         w, h, _ = self.atlas.size
-        for prog in (gprog, oprog, sprog):
+        for prog in (gprog, oprog, ofar, sprog):
             self._bind_blocks(prog)
             self._set(prog, "u_cam_pos", cam_pos)
             self._set(prog, "u_num_objects", len(scene.objects))
@@ -405,9 +458,10 @@ class LightFieldRenderer:
             if isinstance(self.atlas, VQAtlas):
                 self.atlas.bind(prog)
         gprog["u_view_proj"].write(view_proj)
-        self._set(oprog, "u_view_proj", view_proj, write=True)
-        self._set(oprog, "u_bias_scale", float(self.options.bias_scale))
-        self._set(oprog, "u_gposition", 2)
+        for prog in (oprog, ofar):
+            self._set(prog, "u_view_proj", view_proj, write=True)
+            self._set(prog, "u_bias_scale", float(self.options.bias_scale))
+            self._set(prog, "u_gposition", 2)
         amb = np.asarray(scene.ambient.color, dtype=np.float64) * scene.ambient.intensity
         self._set(sprog, "u_ambient_light", tuple(float(x) for x in amb))
         self._set(sprog, "u_background", tuple(float(x) for x in scene.background))
@@ -434,7 +488,7 @@ class LightFieldRenderer:
         self.ctx.cull_face = "front"  # back faces: one fragment per pixel, even from inside a box
         # the triangles of the shadow volumes' bounds (their edge quads follow, with no area)
         n_verts, n_proxy = self._volume_texture(scene)
-        for prog in (gprog, oprog):
+        for prog in (gprog, oprog, ofar):
             self._set(prog, "u_volumes", VOLUME_UNIT)
             self._set(prog, "u_volume_verts", n_verts)
         self._vao(gprog, []).render(moderngl.TRIANGLES, vertices=n_proxy, instances=len(scene.objects))
@@ -447,7 +501,7 @@ class LightFieldRenderer:
 
         # Pass 2: shadows between objects, only where a (light, occluder) shadow volume covers.
         if defines["SHADOWS"] == 2 and scene.lights:
-            self._occlusion_pass(scene, oprog, width, height, n_verts)
+            self._occlusion_pass(scene, oprog, ofar, width, height, n_verts)
             for i, (vfbo, _) in enumerate(self._vis):
                 vfbo.color_attachments[0].use(5 + i)
             # Every sampler gets a unit of its own type: an unset one would share unit 0 with
@@ -494,7 +548,10 @@ class LightFieldRenderer:
             self._gbuf_size = (width, height)
         return self._gbuf
 
-    def _occlusion_pass(self, scene: Scene, prog, width, height, n_verts: int) -> None:
+    def _occlusion_pass(self, scene: Scene, prog, far_prog, width, height, n_verts: int) -> None:
+        """Shadow volumes of every (light, occluder) pair: the pairs whose light is far outside
+        the occluder's box (``_near_light``) by ``far_prog``, the rest, and the pairs drawn
+        full-screen, by ``prog``."""
         n_targets = (len(scene.lights) + 3) // 4
         self._visibility_targets(n_targets, width, height, self._gbuf.depth_attachment)
         for vfbo, _ in self._vis:
@@ -512,9 +569,13 @@ class LightFieldRenderer:
             self.ctx.viewport = (0, 0, width, height)
             base = 4 * t
             n_lights = min(4, len(scene.lights) - base)
-            self._set(prog, "u_light_base", base)
-            self._set(prog, "u_pair", -1)
-            vao.render(moderngl.TRIANGLES, vertices=n_verts, instances=n_lights * n_obj)
+            for p, near in ((far_prog, 0), (prog, 1)):
+                if near and not any(base <= li < base + n_lights for li in self._near_lights):
+                    continue
+                self._set(p, "u_light_base", base)
+                self._set(p, "u_pair", -1)
+                self._set(p, "u_near_pass", near)
+                self._vao(p, []).render(moderngl.TRIANGLES, vertices=n_verts, instances=n_lights * n_obj)
             for li, j in self._fullscreen_pairs:
                 if base <= li < base + n_lights:
                     self._set(prog, "u_pair", li * MAX_OBJECTS + j)
@@ -525,6 +586,7 @@ class LightFieldRenderer:
         self.ctx.depth_func = "<="
         self.last_stats.update(
             shadow_volumes=self._n_pairs - len(self._fullscreen_pairs),
+            near_volumes=self._n_near,
             fullscreen_volumes=len(self._fullscreen_pairs),
         )
 
