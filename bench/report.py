@@ -437,7 +437,7 @@ def _fetch_lines(rows: list[dict], scene: dict) -> list[str]:
         + (f". Uncounted fetch calls: {f['uncounted_fetch_calls']}" if f.get("uncounted_fetch_calls") else "")
         + ". The fetch-limit shader replays exactly these counts per pixel (plus one texelFetch of the count map) "
         "and nothing else. From the shader source (default options), per fragment: G-buffer pass 4 geometry "
-        "fetches for the candidate depths, a hit 8 more to re-aim (4 more when the nearest layer is tried) and "
+        "fetches for the candidate depths, a hit 4 more to re-aim, 4 more for a fixed-point step unless the re-aimed samples agree with the guess, 4 more when the nearest layer is tried and "
         "up to 4 ambient fetches (up to 20 in all, once per proxy covering the pixel); occlusion pass, per "
         "(light, occluder) volume fragment: 1 G-buffer fetch, 1 union-tile fetch, 4 candidate fetches where the "
         "union is not empty and 4 re-aimed ones where a candidate lies before P; lighting pass: 3 G-buffer + 1 "
