@@ -254,7 +254,8 @@ def build_demo_scene(assets_dir: Path) -> Scene:
         )
     # Focal-plane resolution where the detail is: the Duck's texture (eyes, beak edge) and the
     # bunny's fine normals. Against 64 for both, in the benchmark's three demo poses: mean FLIP
-    # 0.0080 -> 0.0064, GPU fields 504 -> 984 MiB, frame +4 % (session 6, llvmpipe).
+    # 0.0080 -> 0.0064, GPU fields 504 -> 984 MiB, frame time the same within noise (67.6 vs
+    # 68.9 ms interleaved; session 6, llvmpipe).
     scene.objects.append(
         _placed_mesh(
             "duck",

@@ -309,8 +309,8 @@ def slab_frame_codes(codes: np.ndarray, slab: int) -> tuple[np.ndarray, np.ndarr
     [0, 65535]); the result encodes the local normal (B, E, -A), so the pole sits at -A, the
     bake's viewing direction (the GPU layout of ``viewer/field_atlas.py``). It equals
     ``oct_encode`` of ``slab_local_dir`` of ``oct_decode`` to float32 precision, component by
-    component and without the float64 temporaries: the demo's fields convert in 0.3 s
-    instead of 6 s at every renderer start. Slab frames permute and flip object axes, so no
+    component and without the float64 temporaries: the demo's fields convert in 0.8 s
+    instead of 6.4 s (profiled) at every renderer start. Slab frames permute and flip object axes, so no
     normalisation is needed between decode and encode (the encode divides by the L1 norm).
     """
     one = np.float32(1.0)

@@ -11,10 +11,11 @@
 #ifndef REVERSE_LOOKUP
 #define REVERSE_LOOKUP 1
 #endif
-// REVERSE_LOOKUP 0: the program of the (light, occluder) pairs whose light lies far outside
-// the occluder's box (viewer/lightfield.py _near_masks), where the lookup from P's end below
-// can never be taken. llvmpipe runs an if's body whether or not a fragment takes it, so the
-// branch is compiled out for them: occlusion pass 18.0 -> 15.1 ms on the demo (session 6).
+// REVERSE_LOOKUP 0: the program of the (light, occluder) pairs whose light lies provably far
+// outside the occluder's box (viewer/lightfield.py _near_light), where the depth-corrected
+// lookup's start from P's end below can never be taken. llvmpipe runs an if's body whether or
+// not a fragment takes it, so the branch is compiled out for them: occlusion pass 23.9 -> 20.9
+// ms on the demo, images bit-identical (session 6).
 
 uniform sampler2D u_gposition;
 flat in int v_occluder;     // object index j

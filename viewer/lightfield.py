@@ -360,7 +360,7 @@ class LightFieldRenderer:
             world_spheres.append((centre_w, float(np.linalg.norm(f.box_half)) * ob.scale))
         lights = np.zeros(MAX_LIGHTS, dtype=_LIGHT_DTYPE)
         self._fullscreen_pairs, self._n_pairs, self._n_near = [], 0, 0
-        self._near_lights: set[int] = set()
+        self._near_lights = set()
         for i, lt in enumerate(scene.lights):
             lights[i]["position_type"] = [*lt.position, 1.0 if lt.type == "spot" else 0.0]
             lights[i]["radiance_range"] = [*(np.asarray(lt.color) * lt.intensity), lt.range]
@@ -376,9 +376,10 @@ class LightFieldRenderer:
             full_lo = sum(1 << j for j in pairs if j < 32)
             full_hi = sum(1 << (j - 32) for j in pairs if j >= 32)
             lights[i]["occluders"] = [lo, hi, full_lo, full_hi]
-            near = _near_light(lt.position, inverse, centres, halves, [self.fields[o.name].st for o in scene.objects],
-                               float(self.options.bias_scale))  # fmt: skip
+            n_st = [self.fields[o.name].st for o in scene.objects]
+            near = _near_light(lt.position, inverse, centres, halves, n_st, float(self.options.bias_scale))
             lights[i]["near"] = [_bits(near, 0), _bits(near, 32), 0, 0]
+            # instanced pairs (not full-screen) drawn by the program with the reverse lookup
             near_lo, near_hi = lo & ~full_lo & _bits(near, 0), hi & ~full_hi & _bits(near, 32)
             if near_lo or near_hi:
                 self._near_lights.add(i)
