@@ -43,8 +43,9 @@ depth correction, normal field, soft shadows, shadows between objects):
   when a candidate lies before P, 4 re-aimed ones (4 more for a fixed-point step).
 - Lighting pass, per pixel with a surface: 3 texelFetch (G-buffer), 1 texelFetch per light (visibility),
   and per light facing P the self-shadow lookup: 4 candidate fetches, 4 more when a
-  candidate lies before P. The paper's diffuse field adds ambient fetches along the light
-  ray; plain interpolation has no re-aim but 4 more fetches for soft shadows.
+  candidate lies before P; none for the objects that cannot shadow themselves, whose pixels a
+  draw without the lookup lights (``lf_shade_class.frag`` sorts them: 1 texelFetch per
+  pixel). The paper's diffuse field adds ambient fetches along the light ray; plain interpolation has no re-aim but 4 more fetches for soft shadows.
 
 The replay reads the renderer's own atlas textures (same arrays, same formats, same size)
 and a screen-sized RGBA32F texture for the nearest fetches; addresses follow the renderer's
@@ -79,8 +80,15 @@ __all__ = [
 
 PASSES = ("gbuffer", "occlude", "shade")
 """The light-field renderer's fragment passes, by their main files below."""
-_MAIN_FILES = {"lf_gbuffer.frag": 0, "lf_background_depth.frag": 1, "lf_occlude.frag": 1, "lf_shade.frag": 2}
-"""Main files and the pass they count in (the background-depth pass counts with the occlusion pass)."""
+_MAIN_FILES = {
+    "lf_gbuffer.frag": 0,
+    "lf_background_depth.frag": 1,
+    "lf_occlude.frag": 1,
+    "lf_shade_class.frag": 2,
+    "lf_shade.frag": 2,
+}
+"""Main files and the pass they count in (the background-depth pass counts with the occlusion
+pass, the lighting classes with the lighting pass)."""
 EARLY_DEPTH_TEST = ("lf_occlude.frag", "lf_shade.frag")
 """Passes the renderer culls by the depth test before their shader runs. Their counting copies
 declare early fragment tests, which their image stores would otherwise turn off: the counts

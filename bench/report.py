@@ -441,7 +441,9 @@ def _fetch_lines(rows: list[dict], scene: dict) -> list[str]:
         "up to 4 ambient fetches (up to 20 in all, once per proxy covering the pixel); occlusion pass, per "
         "(light, occluder) volume fragment: 1 G-buffer fetch, 1 union-tile fetch, 4 candidate fetches where the "
         "union is not empty and 4 re-aimed ones where a candidate lies before P; lighting pass: 3 G-buffer + 1 "
-        "visibility fetch per light, and per light facing P 4 self-shadow candidate fetches (+4 re-aimed). "
+        "visibility fetch per light, and per light facing P 4 self-shadow candidate fetches (+4 re-aimed), none on "
+        "objects that cannot shadow themselves (convex primitives seen from outside: 1 classifying fetch per pixel "
+        "instead). "
         "These are the fetches whose results are used: llvmpipe runs both sides of every branch for a whole "
         "SIMD group (only loops end early), so the renderer executes more, and its multiple of the limit "
         "includes that.",

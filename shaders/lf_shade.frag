@@ -14,6 +14,14 @@
 #include "lf_light.glsl"
 #include "shading.glsl"
 
+#ifndef SELF_SHADOW_LOOKUP
+#define SELF_SHADOW_LOOKUP 1
+#endif
+// SELF_SHADOW_LOOKUP 0: the draw of the pixels whose object cannot shadow itself (a convex
+// primitive seen from outside, a plane: viewer/lightfield.py _no_self_shadow), culled to them
+// by the depth classes of lf_shade_class.frag. Exact there, and llvmpipe would run the lookup
+// for every fragment of the draw whether a fragment needs it or not.
+
 in vec2 v_uv;
 
 uniform sampler2D u_gposition;
@@ -87,9 +95,9 @@ void main() {
         float vis = 1.0;
         float paper_d = 0.0;
         vec3 l_obj = (ob.world_to_obj * vec4(lt.position_type.xyz, 1.0)).xyz;
-#if SHADOWS >= 1 || NORMAL_FIELD == 0
+#if (SHADOWS >= 1 && SELF_SHADOW_LOOKUP) || NORMAL_FIELD == 0
         vis = light_lookup(ob, l_obj, p_obj, true, tan_theta, want_diffuse, paper_d);
-#if SHADOWS == 0
+#if SHADOWS == 0 || !SELF_SHADOW_LOOKUP
         vis = 1.0;
 #endif
 #endif

@@ -291,6 +291,48 @@ def test_which_pairs_may_need_the_reverse_lookup():
     assert not near((3.0, 0.0, 0.0), inverse=rot)  # outside along both object axes x and z
 
 
+def test_which_objects_cannot_shadow_themselves():
+    """lightfield._no_self_shadow: planes, and closed convex primitives seen from outside."""
+    from lightslab.viewer.lightfield import _no_self_shadow
+
+    objs = [
+        ObjectDesc("s", primitive=Primitive("sphere", {"radius": 0.5})),
+        ObjectDesc("p", primitive=Primitive("plane", {"size": 2.0})),
+        ObjectDesc("t", primitive=Primitive("torus", {"major_radius": 0.5, "minor_radius": 0.1})),
+        ObjectDesc("m", mesh=Path("bunny.ply")),
+    ]
+    box = ([np.eye(4)] * 4, [np.zeros(3)] * 4, [np.full(3, 0.51)] * 4)
+    assert _no_self_shadow(objs, (0.0, 0.0, 3.0), *box).tolist() == [True, True, False, False]
+    assert _no_self_shadow(objs, (0.0, 0.1, 0.2), *box).tolist() == [False, True, False, False]
+
+
+def test_lighting_without_the_self_shadow_lookup_where_none_can_fall(gl_clean, small_fields, monkeypatch):
+    """The ball and the floor are convex: their pixels are lit by the draw without the
+    self-shadow lookup. Against the exact image that is no worse than looking it up."""
+    import lightslab.viewer.lightfield as lf
+
+    scene = small_scene()
+    truth = TruthRenderer().render_buffers(scene, 160, 120)
+    r = LightFieldRenderer(gl_clean, small_fields, scene)
+    split = r.render_buffers(scene, 160, 120)
+    assert r._no_self.all()
+    monkeypatch.setattr(lf, "_no_self_shadow", lambda objects, *a: np.zeros(len(objects), dtype=bool))
+    full = r.render_buffers(scene, 160, 120)
+    monkeypatch.setattr(
+        lf, "_no_self_shadow", lambda objects, *a: np.arange(len(objects)) == 0
+    )  # mixed draws
+    mixed = r.render_buffers(scene, 160, 120)
+    r.release()
+    f_split, f_full, f_mixed = (compare(truth["color"], b["color"])["flip"] for b in (split, full, mixed))
+    lights = [lt.position for lt in scene.lights]
+    a_split, a_full = (shadow_agreement(truth, b["shadow"], b["object"], lights)[0] for b in (split, full))
+    print(f"FLIP without the lookup {f_split:.5f}, with it {f_full:.5f}, mixed {f_mixed:.5f}; "
+          f"shadow agreement {a_split:.4f} vs {a_full:.4f}")  # fmt: skip
+    assert f_split <= f_full + 1e-4 and a_split >= a_full - 1e-3
+    assert min(f_split, f_full) - 1e-4 <= f_mixed <= max(f_split, f_full) + 1e-4
+    assert np.array_equal(split["object"], full["object"])
+
+
 def test_many_lights_and_objects_at_the_maxima(gl_clean, small_fields):
     """16 lights and 64 objects (copies of the ball) render, finite, with no GL error."""
     scene = small_scene()

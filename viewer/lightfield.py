@@ -219,6 +219,27 @@ def _near_light(
     return near
 
 
+NO_SELF_SHADOW = {"box", "sphere", "capsule", "cylinder"}
+"""Closed convex primitives: seen from outside, every visible point faces outward, and the
+segment from a point that faces the light to the light leaves the solid at once."""
+
+
+def _no_self_shadow(objects, camera, inverse: list, centres: list, halves: list) -> np.ndarray:
+    """For each object, whether it provably casts no shadow on what the camera sees of it: a
+    plane, or a closed convex primitive with the camera outside its padded box (from inside,
+    two-sided shading lights the inner faces, which the solid does shadow)."""
+    out = np.zeros(len(objects), dtype=bool)
+    for j, ob in enumerate(objects):
+        kind = ob.primitive.type if ob.primitive is not None else None
+        if kind == "plane":
+            out[j] = True
+        elif kind in NO_SELF_SHADOW:
+            m = np.asarray(inverse[j], dtype=np.float64)
+            q = m[:3, :3] @ np.asarray(camera, dtype=np.float64) + m[:3, 3] - np.asarray(centres[j])
+            out[j] = bool(np.any(np.abs(q) > np.asarray(halves[j]) * 1.001))
+    return out
+
+
 def _bits(flags: np.ndarray, first: int) -> int:
     """The 32-bit mask of flags[first : first + 32]."""
     return sum(1 << (j - first) for j in np.flatnonzero(flags) if first <= j < first + 32)
@@ -280,6 +301,7 @@ class LightFieldRenderer:
         self._n_pairs = 0
         self._n_near = 0
         self._near_lights: set[int] = set()
+        self._no_self = np.zeros(0, dtype=bool)
         self.last_stats: dict[str, float] = {}
         self.time_passes = False
         """When set, every pass is waited for and its wall time (ms) lands in last_stats
@@ -384,6 +406,7 @@ class LightFieldRenderer:
             if near_lo or near_hi:
                 self._near_lights.add(i)
             self._n_near += bin(near_lo).count("1") + bin(near_hi).count("1")
+        self._no_self = _no_self_shadow(scene.objects, scene.camera.position, inverse, centres, halves)
         self._ubo_objects.write(objs.tobytes())
         self._ubo_slabs.write(slabs.tobytes())
         self._ubo_lights.write(lights.tobytes())
@@ -425,6 +448,44 @@ class LightFieldRenderer:
         )
         return gbuf, occl, occl_far, shade
 
+    def _shade_draws(
+        self, d: dict[str, object], full: moderngl.Program
+    ) -> list[tuple[moderngl.Program, str]]:
+        """(program, depth test) of each lighting draw. Where some objects cannot shadow
+        themselves (``_no_self_shadow``) and the lighting has self shadows to look up, their
+        pixels get a draw without the lookup: alone, on the background's depth 0 like the full
+        draw; with other objects, each draw at a depth between the classes that
+        ``_shade_classes`` writes (0.25 without, 0.5 background, 0.75 with the lookup)."""
+        skip = self._no_self
+        if not (d["NORMAL_FIELD"] and d["SHADOWS"] >= 1 and skip.any()):
+            return [(full, "<")]
+
+        def variant(z: float, lookup: int) -> moderngl.Program:
+            defines = {**d, "FULLSCREEN_Z": z, "SELF_SHADOW_LOOKUP": lookup}
+            return self.shaders.program(
+                vertex="fullscreen_triangle.vert", fragment="lf_shade.frag", defines=defines
+            )
+
+        if skip.all():
+            return [(variant(-1.0, 0), "<")]
+        # window depths 0.375 and 0.625: ">" passes only class 0.25, "<" only class 0.75
+        return [(variant(-0.25, 0), ">"), (variant(0.25, 1), "<")]
+
+    def _shade_classes(self) -> None:
+        """The G-buffer's depth becomes each pixel's lighting class (lf_shade_class.frag)."""
+        prog = self.shaders.program(vertex="fullscreen_triangle.vert", fragment="lf_shade_class.frag")
+        self._set(prog, "u_gposition", 2)
+        self._set(prog, "u_skip", (_bits(self._no_self, 0), _bits(self._no_self, 32)))
+        gbuf = self._gbuf
+        gbuf.color_mask = ((False,) * 4,) * 3  # depth only (applied at use())
+        gbuf.use()
+        self.ctx.enable(moderngl.DEPTH_TEST)
+        self.ctx.depth_func = "1"  # always
+        self._vao(prog, []).render(moderngl.TRIANGLES, vertices=3)
+        gbuf.color_mask = ((True,) * 4,) * 3
+        self.ctx.disable(moderngl.DEPTH_TEST)
+        self.ctx.depth_func = "<="
+
     def _bind_blocks(self, prog: moderngl.Program) -> None:
         blocks = (
             ("ObjectBlock", self._ubo_objects),
@@ -441,15 +502,17 @@ class LightFieldRenderer:
         """Draw into ``fbo`` (clearing it to the background): G-buffer pass, then lighting pass."""
         self.check_scene(scene)
         defines = self._defines(scene)
-        gprog, oprog, ofar, sprog = self._programs(defines)
+        gprog, oprog, ofar, sfull = self._programs(defines)
         self._upload_scene(scene)
+        shade_draws = self._shade_draws(defines, sfull)
+        sprogs = [p for p, _ in shade_draws]
         cam = scene.camera
         view = look_at(cam.position, cam.target, cam.up)
         proj = perspective(cam.fov_y_deg, width / height, cam.near, cam.far)
         view_proj = _gl_mat(proj @ view).tobytes()
         cam_pos = tuple(float(x) for x in cam.position)
         w, h, _ = self.atlas.size
-        for prog in (gprog, oprog, ofar, sprog):
+        for prog in (gprog, oprog, ofar, *sprogs):
             self._bind_blocks(prog)
             self._set(prog, "u_cam_pos", cam_pos)
             self._set(prog, "u_num_objects", len(scene.objects))
@@ -464,14 +527,17 @@ class LightFieldRenderer:
             self._set(prog, "u_bias_scale", float(self.options.bias_scale))
             self._set(prog, "u_gposition", 2)
         amb = np.asarray(scene.ambient.color, dtype=np.float64) * scene.ambient.intensity
-        self._set(sprog, "u_ambient_light", tuple(float(x) for x in amb))
-        self._set(sprog, "u_background", tuple(float(x) for x in scene.background))
-        self._set(sprog, "u_bias_scale", float(self.options.bias_scale))
-        self._set(sprog, "u_debug_light", int(self.options.debug_light))
-        self._set(sprog, "u_depth_range", float(np.linalg.norm(np.subtract(cam.position, cam.target)) * 2.0))
-        self._set(sprog, "u_gposition", 2)
-        self._set(sprog, "u_gnormal", 3)
-        self._set(sprog, "u_galbedo", 4)
+        for sprog in sprogs:
+            self._set(sprog, "u_ambient_light", tuple(float(x) for x in amb))
+            self._set(sprog, "u_background", tuple(float(x) for x in scene.background))
+            self._set(sprog, "u_bias_scale", float(self.options.bias_scale))
+            self._set(sprog, "u_debug_light", int(self.options.debug_light))
+            self._set(
+                sprog, "u_depth_range", float(np.linalg.norm(np.subtract(cam.position, cam.target)) * 2.0)
+            )
+            self._set(sprog, "u_gposition", 2)
+            self._set(sprog, "u_gnormal", 3)
+            self._set(sprog, "u_galbedo", 4)
         self.atlas.ambient.use(0)
         self.atlas.geometry.use(1)
         if isinstance(self.atlas, VQAtlas):
@@ -508,19 +574,23 @@ class LightFieldRenderer:
             # Every sampler gets a unit of its own type: an unset one would share unit 0 with
             # the sampler2DArray of the fields, which the GL refuses at draw time.
             for i in range(4):
-                self._set(sprog, f"u_vis{i}", 5 + min(i, len(self._vis) - 1))
+                for sprog in sprogs:
+                    self._set(sprog, f"u_vis{i}", 5 + min(i, len(self._vis) - 1))
         clock.lap("occlude_ms")
 
         # Pass 3: lighting of the kept surfaces, once per covered pixel. llvmpipe runs every
         # instruction of a shader for every fragment (branches and discards only mask), so the
         # background is left to the clear and culled by the depth test, then copied to fbo.
+        if len(shade_draws) > 1:
+            self._shade_classes()
         shaded = self._shade_target(width, height)
         shaded.use()
         self.ctx.viewport = (0, 0, width, height)
         shaded.clear(*(float(x) for x in scene.background), 1.0)
         self.ctx.enable(moderngl.DEPTH_TEST)
-        self.ctx.depth_func = "<"
-        self._vao(sprog, []).render(moderngl.TRIANGLES, vertices=3)
+        for sprog, test in shade_draws:
+            self.ctx.depth_func = test
+            self._vao(sprog, []).render(moderngl.TRIANGLES, vertices=3)
         self.ctx.disable(moderngl.DEPTH_TEST)
         self.ctx.depth_func = "<="
         self.ctx.copy_framebuffer(fbo, shaded)
