@@ -555,7 +555,6 @@ class _Runner:
         from lightslab.bake.baker import DEFAULT_SUPERSAMPLE
         from lightslab.viewer.lightfield import LightFieldOptions, LightFieldRenderer
         from lightslab.viewer.raster import RasterRenderer
-        from lightslab.viewer.truth import TruthRenderer
 
         from .subdivide import sweep_levels
 
@@ -569,15 +568,11 @@ class _Runner:
         rows = []
         for lv in levels:
             poses = M.demo_poses(M.with_mesh(demo, sw.object, lv.path), self.s.poses)
-            truth = TruthRenderer()
-            refs, truth_s = {}, []
-            for p in poses:
-                start = time.perf_counter()
-                refs[p.name] = truth.render(p.scene, w, h)
-                truth_s.append(time.perf_counter() - start)
+            found = self.references(poses)
+            refs = {name: r["image"] for name, r in found.items()}
             row: dict[str, Any] = {
                 "triangles_object": lv.triangles,
-                "truth_seconds": statistics.fmean(truth_s),
+                "truth_seconds": statistics.fmean(r["seconds"] for r in found.values()),
                 "level": lv.path.stem,
                 "triangles_scene": _triangles(poses[0].scene),
             }

@@ -162,6 +162,12 @@ def _make_atlas(ctx: moderngl.Context, fields: dict[str, ObjectFields]) -> Field
     return VQAtlas(ctx, fields)  # type: ignore[arg-type]
 
 
+def _in_object_spaces(point, inverse: list) -> np.ndarray:
+    """(n, 3) world point in each object's space (world -> object matrices)."""
+    m = np.asarray(inverse, dtype=np.float64)  # (n, 4, 4)
+    return m[:, :3, :3] @ np.asarray(point, dtype=np.float64) + m[:, :3, 3]
+
+
 def _segment_meets_boxes(a, b, inverse: list, centres: list, halves: list) -> np.ndarray:
     """For each object box (world -> object matrix, padded box centre and half extents),
     whether the world segment a -> b meets the box grown by 0.1 % (either end inside counts).
@@ -171,9 +177,7 @@ def _segment_meets_boxes(a, b, inverse: list, centres: list, halves: list) -> np
     """
     if not inverse:
         return np.zeros(0, dtype=bool)
-    m = np.asarray(inverse, dtype=np.float64)  # (n, 4, 4)
-    pa = m[:, :3, :3] @ np.asarray(a, dtype=np.float64) + m[:, :3, 3]
-    pb = m[:, :3, :3] @ np.asarray(b, dtype=np.float64) + m[:, :3, 3]
+    pa, pb = _in_object_spaces(a, inverse), _in_object_spaces(b, inverse)
     c = np.asarray(centres, dtype=np.float64)
     h = np.asarray(halves, dtype=np.float64) * 1.001 + 1e-9 * np.abs(c).max(initial=1.0)
     d = pb - pa
@@ -204,8 +208,7 @@ def _near_light(
     """
     if not inverse:
         return np.zeros(0, dtype=bool)
-    m = np.asarray(inverse, dtype=np.float64)
-    q = np.abs(m[:, :3, :3] @ np.asarray(light, dtype=np.float64) + m[:, :3, 3] - np.asarray(centres))
+    q = np.abs(_in_object_spaces(light, inverse) - np.asarray(centres))
     h = np.asarray(halves, dtype=np.float64)
     outside = np.maximum(q - h, 0.0)
     reach = q + h
@@ -228,16 +231,15 @@ def _no_self_shadow(objects, camera, inverse: list, centres: list, halves: list)
     """For each object, whether it provably casts no shadow on what the camera sees of it: a
     plane, or a closed convex primitive with the camera outside its padded box (from inside,
     two-sided shading lights the inner faces, which the solid does shadow)."""
-    out = np.zeros(len(objects), dtype=bool)
-    for j, ob in enumerate(objects):
-        kind = ob.primitive.type if ob.primitive is not None else None
-        if kind == "plane":
-            out[j] = True
-        elif kind in NO_SELF_SHADOW:
-            m = np.asarray(inverse[j], dtype=np.float64)
-            q = m[:3, :3] @ np.asarray(camera, dtype=np.float64) + m[:3, 3] - np.asarray(centres[j])
-            out[j] = bool(np.any(np.abs(q) > np.asarray(halves[j]) * 1.001))
-    return out
+    if not objects:
+        return np.zeros(0, dtype=bool)
+    kinds = [ob.primitive.type if ob.primitive is not None else None for ob in objects]
+    outside = np.any(
+        np.abs(_in_object_spaces(camera, inverse) - np.asarray(centres)) > np.asarray(halves) * 1.001, axis=1
+    )
+    return np.array(
+        [k == "plane" or (k in NO_SELF_SHADOW and bool(o)) for k, o in zip(kinds, outside, strict=True)]
+    )
 
 
 def _bits(flags: np.ndarray, first: int) -> int:
@@ -383,6 +385,7 @@ class LightFieldRenderer:
         lights = np.zeros(MAX_LIGHTS, dtype=_LIGHT_DTYPE)
         self._fullscreen_pairs, self._n_pairs, self._n_near = [], 0, 0
         self._near_lights = set()
+        n_st = [self.fields[o.name].st for o in scene.objects]
         for i, lt in enumerate(scene.lights):
             lights[i]["position_type"] = [*lt.position, 1.0 if lt.type == "spot" else 0.0]
             lights[i]["radiance_range"] = [*(np.asarray(lt.color) * lt.intensity), lt.range]
@@ -392,17 +395,17 @@ class LightFieldRenderer:
             lights[i]["spot_inner"] = [np.cos(np.radians(lt.inner_cone_deg)), 0, 0, 0]
             lo, hi = self._occluder_mask(lt, world_spheres)
             full = _segment_meets_boxes(scene.camera.position, lt.position, inverse, centres, halves)
-            pairs = [j for j in np.flatnonzero(full) if (lo, hi)[j // 32] >> (j % 32) & 1]
-            self._fullscreen_pairs += [(i, j) for j in pairs]
+            may = np.array([bool((lo, hi)[j // 32] >> (j % 32) & 1) for j in range(len(full))], dtype=bool)
+            fullscreen = full & may
+            self._fullscreen_pairs += [(i, int(j)) for j in np.flatnonzero(fullscreen)]
             self._n_pairs += bin(lo).count("1") + bin(hi).count("1")
-            full_lo = sum(1 << j for j in pairs if j < 32)
-            full_hi = sum(1 << (j - 32) for j in pairs if j >= 32)
+            full_lo, full_hi = _bits(fullscreen, 0), _bits(fullscreen, 32)
             lights[i]["occluders"] = [lo, hi, full_lo, full_hi]
-            n_st = [self.fields[o.name].st for o in scene.objects]
             near = _near_light(lt.position, inverse, centres, halves, n_st, float(self.options.bias_scale))
-            lights[i]["near"] = [_bits(near, 0), _bits(near, 32), 0, 0]
+            near_bits = _bits(near, 0), _bits(near, 32)
+            lights[i]["near"] = [*near_bits, 0, 0]
             # instanced pairs (not full-screen) drawn by the program with the reverse lookup
-            near_lo, near_hi = lo & ~full_lo & _bits(near, 0), hi & ~full_hi & _bits(near, 32)
+            near_lo, near_hi = lo & ~full_lo & near_bits[0], hi & ~full_hi & near_bits[1]
             if near_lo or near_hi:
                 self._near_lights.add(i)
             self._n_near += bin(near_lo).count("1") + bin(near_hi).count("1")
@@ -476,15 +479,7 @@ class LightFieldRenderer:
         prog = self.shaders.program(vertex="fullscreen_triangle.vert", fragment="lf_shade_class.frag")
         self._set(prog, "u_gposition", 2)
         self._set(prog, "u_skip", (_bits(self._no_self, 0), _bits(self._no_self, 32)))
-        gbuf = self._gbuf
-        gbuf.color_mask = ((False,) * 4,) * 3  # depth only (applied at use())
-        gbuf.use()
-        self.ctx.enable(moderngl.DEPTH_TEST)
-        self.ctx.depth_func = "1"  # always
-        self._vao(prog, []).render(moderngl.TRIANGLES, vertices=3)
-        gbuf.color_mask = ((True,) * 4,) * 3
-        self.ctx.disable(moderngl.DEPTH_TEST)
-        self.ctx.depth_func = "<="
+        self._depth_pass(prog)
 
     def _bind_blocks(self, prog: moderngl.Program) -> None:
         blocks = (
@@ -688,12 +683,16 @@ class LightFieldRenderer:
     def _background_depth(self) -> None:
         """Background pixels get depth 0 in the G-buffer's depth: the shadow volumes (depth
         test "<") and the lighting pass (drawn at depth 0, test "<") are culled there."""
+        self._depth_pass(self._background_program())
+
+    def _depth_pass(self, prog: moderngl.Program) -> None:
+        """One full-screen draw of ``prog`` into the G-buffer's depth alone (depth test always)."""
         gbuf = self._gbuf
         gbuf.color_mask = ((False,) * 4,) * 3  # depth only (applied at use())
         gbuf.use()
         self.ctx.enable(moderngl.DEPTH_TEST)
         self.ctx.depth_func = "1"  # always
-        self._vao(self._background_program(), []).render(moderngl.TRIANGLES, vertices=3)
+        self._vao(prog, []).render(moderngl.TRIANGLES, vertices=3)
         gbuf.color_mask = ((True,) * 4,) * 3
         self.ctx.disable(moderngl.DEPTH_TEST)
         self.ctx.depth_func = "<="
