@@ -49,7 +49,61 @@ void main() {
     Corner c[4];
     lf_corners(r.slope, n_uv, c);
     vec3 target = pj;
-#if DEPTH_CORRECTION
+#if DEPTH_CORRECTION && !REVERSE_LOOKUP
+    // The lookup (lf_light.glsl occlusion_at) one camera-plane sample per pass of one loop:
+    // four passes fetch the samples re-aimed at a depth `aim` (at 0, the focal plane: the light
+    // ray's own (s, t), whose fetches give the candidate Q), then the step ends. llvmpipe runs
+    // a loop's first pass for every fragment that gets here, needed or not, and most fragments
+    // of a volume end after the candidates (nothing before P) or never reach the lookup (an
+    // if's body runs for them all the same): a pass of one fetch instead of four is what they
+    // pay. Same samples, same order, same sums as reaim and occluded_fraction.
+    // Steps: 0 candidates, 1 re-aimed at Q, 2 once more (a fixed-point step, when the samples
+    // disagree on Q).
+    float v = 1.0;
+    int stage = 0, i = 0;
+    float aim = 0.0, tol = 0.0, bias = u_bias_scale * texel, a_light = r.o.x;
+    float p_a = slab_local(k, target, oj.center_scale.xyz).x;
+    vec3 q = vec3(0.0, r.st);   // lf_point(r, aim)
+    float cov = 0.0, depth = 0.0, cov_all = 0.0, depth_all = 0.0, occluded = 0.0, cand = 1e30;
+    for (int pass = 0; pass < PASSES(12); ++pass) {
+        Corner ci = i == 0 ? c[0] : i == 1 ? c[1] : i == 2 ? c[2] : c[3];
+        vec2 st_i = q.yz - lf_camera_slope(ci.iuv, n_uv) * q.x;
+        vec4 g = lf_geometry(sr, ci.iuv, st_i, r, n_st);
+        float w = ci.w * g.x * step(abs(g.y - aim), tol);
+        cov += w;
+        depth += w * g.y;
+        cov_all += ci.w * g.x;
+        depth_all += ci.w * g.x * g.y;
+        if (g.x > 0.25 && g.y > a_light) cand = min(cand, g.y);   // first_after
+#if SOFT_SHADOWS
+        occluded += ci.w * step(COVERAGE_HIT, g.x) * step(g.y, p_a - bias) * step(a_light + bias, g.y);
+#endif
+        if (i < 3) {
+            ++i;
+            continue;
+        }
+        vec3 res = vec3(cov, cov > 0.0 ? depth / cov : aim, cov_all > 0.0 ? depth_all / cov_all : aim);
+        if (stage == 0) {
+            aim = cand;
+            if (aim > 1e29 || aim >= p_a - bias) break;   // nothing before P: lit
+            tol = 3.0 * texel + bias;
+            stage = 1;
+        } else if (stage == 1 && res.x < COVERAGE_HIT) {
+            aim = res.z;
+            stage = 2;
+        } else {
+#if SOFT_SHADOWS
+            v = 1.0 - occluded;
+#else
+            v = 1.0 - step(COVERAGE_HIT, res.x) * step(res.y, p_a - bias) * step(a_light + bias, res.y);
+#endif
+            break;
+        }
+        q = lf_point(r, aim);
+        i = 0;
+        cov = depth = cov_all = depth_all = occluded = 0.0;
+    }
+#elif DEPTH_CORRECTION
     // The lookup (lf_light.glsl occlusion_at) as passes of one loop, each fetching the four
     // samples re-aimed at a depth `aim` (at 0, the focal plane: the light ray's own (s, t),
     // whose fetches give the candidate Q). llvmpipe runs an if's body for every fragment, but

@@ -102,6 +102,9 @@ class LightFieldOptions:
         return tuple(getattr(self, f.name) for f in dc_fields(self))
 
 
+_DIRECT_TARGETS = 4
+"""Callers' colour textures the lighting pass keeps a framebuffer for (_shade_target)."""
+
 VOLUME_UNIT = 14
 """Texture unit of the shadow-volume meshes (the others: 0-1 fields, 2-11 G-buffer and
 visibility, 12-13 VQ index and union)."""
@@ -295,10 +298,13 @@ class LightFieldRenderer:
         self._fbo: moderngl.Framebuffer | None = None
         self._fbo_size = (0, 0)
         self._gbuf: moderngl.Framebuffer | None = None
+        self._depth_fbo: moderngl.Framebuffer | None = None
         self._gbuf_size = (0, 0)
         self._vis: list[tuple[moderngl.Framebuffer, moderngl.Texture]] = []
         self._vis_depth = None
         self._shade: moderngl.Framebuffer | None = None
+        self._direct: list[tuple[moderngl.Texture, moderngl.Framebuffer]] = []
+        """Lighting targets on callers' colour textures (newest first), see _shade_target."""
         self._fullscreen_pairs: list[tuple[int, int]] = []
         self._n_pairs = 0
         self._n_near = 0
@@ -575,10 +581,10 @@ class LightFieldRenderer:
 
         # Pass 3: lighting of the kept surfaces, once per covered pixel. llvmpipe runs every
         # instruction of a shader for every fragment (branches and discards only mask), so the
-        # background is left to the clear and culled by the depth test, then copied to fbo.
+        # background is left to the clear and culled by the depth test.
         if len(shade_draws) > 1:
             self._shade_classes()
-        shaded = self._shade_target(width, height)
+        shaded = self._shade_target(width, height, fbo)
         shaded.use()
         self.ctx.viewport = (0, 0, width, height)
         shaded.clear(*(float(x) for x in scene.background), 1.0)
@@ -588,7 +594,8 @@ class LightFieldRenderer:
             self._vao(sprog, []).render(moderngl.TRIANGLES, vertices=3)
         self.ctx.disable(moderngl.DEPTH_TEST)
         self.ctx.depth_func = "<="
-        self.ctx.copy_framebuffer(fbo, shaded)
+        if shaded is self._shade:
+            self.ctx.copy_framebuffer(fbo, shaded)
         clock.lap("shade_ms")
 
     def _vao(self, prog: moderngl.Program, content: list) -> moderngl.VertexArray:
@@ -602,6 +609,7 @@ class LightFieldRenderer:
         if self._gbuf is None or self._gbuf_size != (width, height):
             self._release_visibility()
             self._release_shade()
+            self._release_depth_fbo()
             self._release_fbo("_gbuf")
             targets = [
                 self.ctx.texture((width, height), 4, dtype="f4"),  # world P, object index
@@ -611,6 +619,9 @@ class LightFieldRenderer:
             for t in targets:
                 t.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self._gbuf = self.ctx.framebuffer(targets, self.ctx.depth_texture((width, height)))
+            # The same depth alone, for the full-screen depth passes: with the colour targets
+            # attached (masked), llvmpipe costs 0.35 ms more per pass at 640x480.
+            self._depth_fbo = self.ctx.framebuffer(depth_attachment=self._gbuf.depth_attachment)
             self._gbuf_size = (width, height)
         return self._gbuf
 
@@ -687,19 +698,43 @@ class LightFieldRenderer:
 
     def _depth_pass(self, prog: moderngl.Program) -> None:
         """One full-screen draw of ``prog`` into the G-buffer's depth alone (depth test always)."""
-        gbuf = self._gbuf
-        gbuf.color_mask = ((False,) * 4,) * 3  # depth only (applied at use())
-        gbuf.use()
+        self._depth_fbo.use()
         self.ctx.enable(moderngl.DEPTH_TEST)
         self.ctx.depth_func = "1"  # always
         self._vao(prog, []).render(moderngl.TRIANGLES, vertices=3)
-        gbuf.color_mask = ((True,) * 4,) * 3
         self.ctx.disable(moderngl.DEPTH_TEST)
         self.ctx.depth_func = "<="
 
-    def _shade_target(self, width: int, height: int) -> moderngl.Framebuffer:
-        """Colour target of the lighting pass, on the G-buffer's depth (read only)."""
+    def _release_depth_fbo(self) -> None:
+        if self._depth_fbo is not None:
+            bind_default_framebuffer(self.ctx)
+            self._depth_fbo.release()  # its depth is the G-buffer's, released with it
+            self._depth_fbo = None
+
+    def _shade_target(self, width: int, height: int, out: moderngl.Framebuffer) -> moderngl.Framebuffer:
+        """Colour target of the lighting pass, on the G-buffer's depth (read only): ``out``'s
+        own colour texture when it has one of this size (nothing to copy afterwards: 0.5-0.9 ms
+        at 640x480 on llvmpipe), else the renderer's own texture, copied to ``out``."""
         depth = self._gbuf.depth_attachment
+        colors = out.color_attachments
+        if (
+            len(colors) == 1
+            and isinstance(colors[0], moderngl.Texture)
+            and colors[0].size == (width, height)
+            and colors[0].samples == 0
+        ):
+            for tex, fb in self._direct:
+                if tex is colors[0] and fb.depth_attachment is depth:
+                    return fb
+            fb = self.ctx.framebuffer([colors[0]], depth)
+            fb.depth_mask = False
+            # The viewer alternates two targets; a few more are kept for other callers.
+            self._direct.insert(0, (colors[0], fb))
+            for _, old in self._direct[_DIRECT_TARGETS:]:
+                bind_default_framebuffer(self.ctx)
+                old.release()
+            del self._direct[_DIRECT_TARGETS:]
+            return fb
         if self._shade is None or self._shade.depth_attachment is not depth:
             self._release_shade()
             color = self.ctx.texture((width, height), 4, dtype="f4")
@@ -708,11 +743,15 @@ class LightFieldRenderer:
         return self._shade
 
     def _release_shade(self) -> None:
-        if self._shade is not None:
+        if self._shade is not None or self._direct:
             bind_default_framebuffer(self.ctx)
+        if self._shade is not None:
             self._shade.color_attachments[0].release()
             self._shade.release()
             self._shade = None
+        for _, fb in self._direct:
+            fb.release()  # the colour texture is the caller's
+        self._direct = []
 
     def _background_program(self) -> moderngl.Program:
         prog = self.shaders.program(vertex="fullscreen_triangle.vert", fragment="lf_background_depth.frag")
@@ -807,6 +846,7 @@ class LightFieldRenderer:
         self._release_fbo("_fbo")
         self._release_visibility()
         self._release_shade()
+        self._release_depth_fbo()
         self._release_fbo("_gbuf")
         if self._volume_tex is not None:
             self._volume_tex.release()
