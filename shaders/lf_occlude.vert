@@ -1,10 +1,10 @@
 #version 330 core
 // Light-field renderer, pass 2 proxy: the shadow volume of each occluder's convex bound (its
-// k-DOP, bake/hull.py) for one light, extruded on the GPU (one instanced draw per visibility
-// target, instance = (light, occluder)). The bound's mesh has every edge doubled by a
-// degenerate quad (viewer/lightfield.py `_volume_mesh`); faces turned away from the light move
-// to infinity (w = 0) along the rays from the light, so the quads of the silhouette edges
-// become the volume's sides. Drawn with depth clamping (nothing is clipped at the far plane)
+// k-DOP, bake/hull.py) for one light, extruded on the GPU (instanced draws per visibility
+// target, an instance per (light, occluder) pair of the CPU's list). The bound's mesh has every
+// edge doubled by a degenerate quad (viewer/lightfield.py `_volume_mesh`); faces turned away
+// from the light move to infinity (w = 0) along the rays from the light, so the quads of the
+// silhouette edges become the volume's sides. Drawn with depth clamping (nothing is clipped at the far plane)
 // and the depth test against the G-buffer's depth: a receiver in front of the volume's front
 // face cannot be inside it.
 // Only the pixels it covers can be shadowed by that occluder, so the field lookups of
@@ -13,9 +13,9 @@
 #include "bound_mesh.glsl"
 
 uniform mat4 u_view_proj;
-uniform int u_light_base;   // first light of the target; instance i is light base + i / n, object i % n
-uniform int u_pair;         // >= 0: draw this pair (light * 64 + object) as a full-screen triangle
-uniform int u_near_pass;    // instanced draw: 1 draws only the pairs in lights[l].near, 0 only the others
+uniform isampler2D u_pairs;   // the pairs (light * MAX_OBJECTS + object) of the instanced draws
+uniform int u_pair_first;     // instance i draws pair u_pairs[u_pair_first + i]
+uniform int u_pair;           // >= 0: draw this pair as a full-screen triangle instead
 flat out int v_occluder;
 flat out int v_light;
 flat out vec3 v_light_obj;   // the light in the occluder's object space (once per pair, not per pixel)
@@ -29,18 +29,13 @@ void main() {
         gl_Position = gl_VertexID < 3 ? vec4(p, -1.0, 1.0) : vec4(2.0, 2.0, 2.0, 1.0);
         return;
     }
-    int l = u_light_base + gl_InstanceID / u_num_objects;
-    int j = gl_InstanceID % u_num_objects;
+    // The CPU lists the pairs that may shadow something, not drawn full-screen, by program
+    // (viewer/lightfield.py _upload_pairs).
+    int pair = texelFetch(u_pairs, ivec2(u_pair_first + gl_InstanceID, 0), 0).x;
+    int l = pair / MAX_OBJECTS;
+    int j = pair % MAX_OBJECTS;
     v_light = l;
     v_occluder = j;
-    uvec4 occ = lights[l].occluders;   // xy: may shadow, zw: drawn full-screen instead
-    uint bit = 1u << uint(j % 32);
-    bool near = ((j < 32 ? lights[l].near.x : lights[l].near.y) & bit) != 0u;
-    if ((((j < 32 ? occ.x : occ.y) & bit) == 0u) || (((j < 32 ? occ.z : occ.w) & bit) != 0u)
-        || near != (u_near_pass != 0)) {
-        gl_Position = vec4(2.0, 2.0, 2.0, 1.0);   // culled: every vertex outside the view
-        return;
-    }
     ObjectRecord ob = objects[j];
     v_light_obj = (ob.world_to_obj * vec4(lights[l].position_type.xyz, 1.0)).xyz;
     // the occluder's convex bound (viewer/lightfield.py _volume_mesh), object space

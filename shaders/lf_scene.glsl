@@ -20,8 +20,6 @@ struct LightRecord {
     vec4 radiance_range;  // color * intensity, range (0 = unlimited)
     vec4 spot_dir_outer;  // unit spot direction, cos(outer cone)
     vec4 spot_inner;      // cos(inner cone), unused...
-    uvec4 occluders;      // bit masks of the objects that may shadow this light (x: 0..31, y: 32..63)
-    uvec4 near;           // x, y: occluders whose box the light may be in or near (lf_occlude.frag REVERSE_LOOKUP)
 };
 
 layout(std140) uniform ObjectBlock { ObjectRecord objects[MAX_OBJECTS]; };

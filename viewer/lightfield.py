@@ -67,8 +67,6 @@ _LIGHT_DTYPE = np.dtype(
         ("radiance_range", "<f4", (4,)),
         ("spot_dir_outer", "<f4", (4,)),
         ("spot_inner", "<f4", (4,)),
-        ("occluders", "<u4", (4,)),
-        ("near", "<u4", (4,)),
     ]
 )
 
@@ -105,6 +103,8 @@ class LightFieldOptions:
 _DIRECT_TARGETS = 4
 """Callers' colour textures the lighting pass keeps a framebuffer for (_shade_target)."""
 
+PAIR_UNIT = 15
+"""Texture unit of the shadow-volume pair list (lf_occlude.vert u_pairs)."""
 VOLUME_UNIT = 14
 """Texture unit of the shadow-volume meshes (the others: 0-1 fields, 2-11 G-buffer and
 visibility, 12-13 VQ index and union)."""
@@ -290,6 +290,9 @@ class LightFieldRenderer:
         self._volumes = {name: _volume_mesh(*b) for name, b in bounds.items()}
         self._proxy_rows = {name: 3 * len(b[1]) for name, b in bounds.items()}  # triangles first
         self._volume_tex: moderngl.Texture | None = None
+        self._pair_tex: moderngl.Texture | None = None
+        self._pair_draws: list[tuple[tuple[int, int], tuple[int, int]]] = []
+        """Per visibility target: (first, count) in u_pairs of its far and of its near pairs."""
         self._volume_key: tuple[str, ...] = ()
         self._ubo_objects = ctx.buffer(reserve=MAX_OBJECTS * _OBJECT_DTYPE.itemsize)
         self._ubo_slabs = ctx.buffer(reserve=MAX_OBJECTS * 6 * 32)
@@ -308,7 +311,6 @@ class LightFieldRenderer:
         self._fullscreen_pairs: list[tuple[int, int]] = []
         self._n_pairs = 0
         self._n_near = 0
-        self._near_lights: set[int] = set()
         self._no_self = np.zeros(0, dtype=bool)
         self.last_stats: dict[str, float] = {}
         self.time_passes = False
@@ -390,7 +392,8 @@ class LightFieldRenderer:
             world_spheres.append((centre_w, float(np.linalg.norm(f.box_half)) * ob.scale))
         lights = np.zeros(MAX_LIGHTS, dtype=_LIGHT_DTYPE)
         self._fullscreen_pairs, self._n_pairs, self._n_near = [], 0, 0
-        self._near_lights = set()
+        far_pairs: list[list[int]] = [[] for _ in range(-(-len(scene.lights) // 4))]
+        near_pairs: list[list[int]] = [[] for _ in far_pairs]
         n_st = [self.fields[o.name].st for o in scene.objects]
         for i, lt in enumerate(scene.lights):
             lights[i]["position_type"] = [*lt.position, 1.0 if lt.type == "spot" else 0.0]
@@ -404,21 +407,37 @@ class LightFieldRenderer:
             may = np.array([bool((lo, hi)[j // 32] >> (j % 32) & 1) for j in range(len(full))], dtype=bool)
             fullscreen = full & may
             self._fullscreen_pairs += [(i, int(j)) for j in np.flatnonzero(fullscreen)]
-            self._n_pairs += bin(lo).count("1") + bin(hi).count("1")
-            full_lo, full_hi = _bits(fullscreen, 0), _bits(fullscreen, 32)
-            lights[i]["occluders"] = [lo, hi, full_lo, full_hi]
+            self._n_pairs += int(may.sum())
             near = _near_light(lt.position, inverse, centres, halves, n_st, float(self.options.bias_scale))
-            near_bits = _bits(near, 0), _bits(near, 32)
-            lights[i]["near"] = [*near_bits, 0, 0]
-            # instanced pairs (not full-screen) drawn by the program with the reverse lookup
-            near_lo, near_hi = lo & ~full_lo & near_bits[0], hi & ~full_hi & near_bits[1]
-            if near_lo or near_hi:
-                self._near_lights.add(i)
-            self._n_near += bin(near_lo).count("1") + bin(near_hi).count("1")
+            # The instanced pairs (not full-screen), by program: with the lookup from P's end
+            # (the light near the occluder's box) or without.
+            for j in np.flatnonzero(may & ~fullscreen):
+                (near_pairs if near[j] else far_pairs)[i // 4].append(i * MAX_OBJECTS + int(j))
+            self._n_near += int((may & ~fullscreen & near).sum())
+        self._upload_pairs(far_pairs, near_pairs)
         self._no_self = _no_self_shadow(scene.objects, scene.camera.position, inverse, centres, halves)
         self._ubo_objects.write(objs.tobytes())
         self._ubo_slabs.write(slabs.tobytes())
         self._ubo_lights.write(lights.tobytes())
+
+    def _upload_pairs(self, far_pairs: list[list[int]], near_pairs: list[list[int]]) -> None:
+        """The instanced shadow-volume pairs (light * MAX_OBJECTS + object) of every visibility
+        target, its far then its near ones, into one row of ``u_pairs``: each instance of a
+        draw is one pair, so no vertex is processed for a pair that casts nothing (llvmpipe
+        runs vertex shaders on one thread, before rasterising)."""
+        rows: list[int] = []
+        self._pair_draws = []
+        for far, near in zip(far_pairs, near_pairs, strict=True):
+            self._pair_draws.append(((len(rows), len(far)), (len(rows) + len(far), len(near))))
+            rows += far + near
+        data = np.asarray(rows or [0], dtype=np.int32)
+        if self._pair_tex is None or self._pair_tex.width < len(data):
+            if self._pair_tex is not None:
+                self._pair_tex.release()
+            width = max(len(data), 64)
+            self._pair_tex = self.ctx.texture((width, 1), 1, dtype="i4")
+            self._pair_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self._pair_tex.write(data.tobytes(), viewport=(0, 0, len(data), 1))
 
     @staticmethod
     def _occluder_mask(light, spheres) -> tuple[int, int]:
@@ -633,7 +652,6 @@ class LightFieldRenderer:
         self._visibility_targets(n_targets, width, height, self._gbuf.depth_attachment)
         for vfbo, _ in self._vis:
             vfbo.clear(1.0, 1.0, 1.0, 1.0)  # colour only: their depth mask is off
-        n_obj = len(scene.objects)
         self.ctx.enable(moderngl.BLEND | moderngl.CULL_FACE | moderngl.DEPTH_TEST)
         self.ctx.enable_direct(_GL_DEPTH_CLAMP)  # volumes reach infinity: no far-plane clipping
         self.ctx.blend_equation = moderngl.MIN
@@ -641,18 +659,18 @@ class LightFieldRenderer:
         self.ctx.cull_face = "back"
         self.ctx.depth_func = "<"  # the volume's front face must lie in front of the receiver
         vao = self._vao(prog, [])
+        self._pair_tex.use(PAIR_UNIT)
         for t, (vfbo, _) in enumerate(self._vis):
             vfbo.use()
             self.ctx.viewport = (0, 0, width, height)
             base = 4 * t
             n_lights = min(4, len(scene.lights) - base)
-            for p, near in ((far_prog, 0), (prog, 1)):
-                if near and not any(base <= li < base + n_lights for li in self._near_lights):
-                    continue
-                self._set(p, "u_light_base", base)
-                self._set(p, "u_pair", -1)
-                self._set(p, "u_near_pass", near)
-                self._vao(p, []).render(moderngl.TRIANGLES, vertices=n_verts, instances=n_lights * n_obj)
+            for p, (first, count) in zip((far_prog, prog), self._pair_draws[t], strict=True):
+                if count:
+                    self._set(p, "u_pairs", PAIR_UNIT)
+                    self._set(p, "u_pair_first", first)
+                    self._set(p, "u_pair", -1)
+                    self._vao(p, []).render(moderngl.TRIANGLES, vertices=n_verts, instances=count)
             for li, j in self._fullscreen_pairs:
                 if base <= li < base + n_lights:
                     self._set(prog, "u_pair", li * MAX_OBJECTS + j)
@@ -850,6 +868,8 @@ class LightFieldRenderer:
         self._release_fbo("_gbuf")
         if self._volume_tex is not None:
             self._volume_tex.release()
+        if self._pair_tex is not None:
+            self._pair_tex.release()
         for b in (self._ubo_objects, self._ubo_slabs, self._ubo_lights):
             b.release()
         self.shaders.release()
