@@ -302,6 +302,7 @@ class LightFieldRenderer:
         self._fbo_size = (0, 0)
         self._gbuf: moderngl.Framebuffer | None = None
         self._depth_fbo: moderngl.Framebuffer | None = None
+        self._clear_fbo: moderngl.Framebuffer | None = None
         self._gbuf_size = (0, 0)
         self._vis: list[tuple[moderngl.Framebuffer, moderngl.Texture]] = []
         self._vis_depth = None
@@ -566,9 +567,9 @@ class LightFieldRenderer:
         clock = _PassClock(self.ctx, self.last_stats if self.time_passes else None)
         # Pass 1: proxies (each object's k-DOP) -> nearest surface per pixel.
         gbuf = self._gbuffer(width, height)
+        self._clear_fbo.clear(0.0, 0.0, 0.0, -1.0, depth=1.0)
         gbuf.use()
         self.ctx.viewport = (0, 0, width, height)
-        gbuf.clear(0.0, 0.0, 0.0, -1.0, depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
         self.ctx.disable(moderngl.BLEND)
         self.ctx.front_face = "ccw"
@@ -639,8 +640,11 @@ class LightFieldRenderer:
                 t.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self._gbuf = self.ctx.framebuffer(targets, self.ctx.depth_texture((width, height)))
             # The same depth alone, for the full-screen depth passes: with the colour targets
-            # attached (masked), llvmpipe costs 0.35 ms more per pass at 640x480.
+            # attached (masked), llvmpipe costs 0.35 ms more per pass at 640x480. And with the
+            # position alone, for the clear: only its w (-1, no surface) is read where no proxy
+            # drew, the other targets are not.
             self._depth_fbo = self.ctx.framebuffer(depth_attachment=self._gbuf.depth_attachment)
+            self._clear_fbo = self.ctx.framebuffer(targets[:1], self._gbuf.depth_attachment)
             self._gbuf_size = (width, height)
         return self._gbuf
 
@@ -726,8 +730,10 @@ class LightFieldRenderer:
     def _release_depth_fbo(self) -> None:
         if self._depth_fbo is not None:
             bind_default_framebuffer(self.ctx)
-            self._depth_fbo.release()  # its depth is the G-buffer's, released with it
-            self._depth_fbo = None
+            # their attachments are the G-buffer's, released with it
+            self._depth_fbo.release()
+            self._clear_fbo.release()
+            self._depth_fbo = self._clear_fbo = None
 
     def _shade_target(self, width: int, height: int, out: moderngl.Framebuffer) -> moderngl.Framebuffer:
         """Colour target of the lighting pass, on the G-buffer's depth (read only): ``out``'s
