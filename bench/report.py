@@ -693,7 +693,9 @@ def _markdown(results: dict, plots: dict[str, Path], out: Path, snippet: bool) -
             "",
             f"{sc['objects']} objects, {sc['triangles']:,} triangles, {sc['lights']} lights. Poses: {poses}. "
             "Frame time: median over poses of each pose's median (min: fastest frame); errors: mean over poses; "
-            "× fetch limit: frame time over the fetch-only replay of the same frame (interleaved); ★ on the Pareto front.",
+            "× fetch limit: frame time over the fetch-only replay of the same frame (interleaved; the replay "
+            "makes one fetch of every kind at every pixel even where the frame made none, so the limit errs in "
+            "the renderer's favour); ★ on the Pareto front.",
             "",
         ]
         if f"pareto_{label}" in plots:
