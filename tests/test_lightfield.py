@@ -358,6 +358,48 @@ def test_many_lights_and_objects_at_the_maxima(gl_clean, small_fields):
     print(f"64 objects x 16 lights: mean {img.mean():.3f}; GPU bytes per object {gpu['b0']:,}")
 
 
+def test_fewer_lights_after_more_on_one_renderer(gl_clean, small_fields):
+    """A renderer that drew six lights (two visibility targets) and then one draws that one
+    light as a fresh renderer does: the targets kept from the larger scene draw nothing, and
+    the lighting into the caller's framebuffer and into the renderer's own agree."""
+    scene = small_scene()
+    many = dataclasses.replace(
+        scene,
+        lights=[
+            Light(f"l{i}", position=(np.cos(i) * 2, 2.0 + 0.1 * i, np.sin(i) * 2), intensity=2.0)
+            for i in range(6)
+        ],
+    )
+    one = dataclasses.replace(scene, lights=[many.lights[0]])
+    reused = LightFieldRenderer(gl_clean, small_fields, scene)
+    fresh = LightFieldRenderer(gl_clean, small_fields, scene)
+    try:
+        reused.render(many, 160, 120)
+        again = reused.render(one, 160, 120)
+        expected = fresh.render(one, 160, 120)
+        # the same frame drawn into a framebuffer with a depth buffer of its own (copied)
+        color = gl_clean.texture((160, 120), 4, dtype="f4")
+        depth = gl_clean.depth_renderbuffer((160, 120))
+        fbo = gl_clean.framebuffer([color], depth)
+        big = gl_clean.texture((320, 240), 4, dtype="f4")
+        big_fbo = gl_clean.framebuffer([big])
+        try:
+            fresh.render_to(one, fbo, 160, 120)
+            direct = np.frombuffer(color.read(), np.float32).reshape(120, 160, 4)[::-1, :, :3]
+            fresh.render_to(one, big_fbo, 160, 120)  # not the frame's size: drawn, then copied
+            copied = np.frombuffer(big.read(), np.float32).reshape(240, 320, 4)[::-1][-120:, :160, :3]
+        finally:
+            for o in (fbo, big_fbo, color, depth, big):
+                o.release()
+    finally:
+        reused.release()
+        fresh.release()
+    assert np.array_equal(again, expected)
+    assert np.array_equal(direct, expected)
+    assert np.array_equal(copied, expected)
+    assert expected.max() > 0.05
+
+
 def test_identical_parts_share_the_atlas(ctx, demo_bundle):
     """The demo's limb pairs are the same mesh baked with the same settings: after the bundle is
     read back (separate arrays per object) they still share one place per slab in the atlas,

@@ -664,7 +664,8 @@ class LightFieldRenderer:
         self.ctx.depth_func = "<"  # the volume's front face must lie in front of the receiver
         vao = self._vao(prog, [])
         self._pair_tex.use(PAIR_UNIT)
-        for t, (vfbo, _) in enumerate(self._vis):
+        # (targets kept from a scene with more lights have nothing to draw)
+        for t, (vfbo, _) in enumerate(self._vis[: len(self._pair_draws)]):
             vfbo.use()
             self.ctx.viewport = (0, 0, width, height)
             base = 4 * t
