@@ -10,7 +10,9 @@
 // array and bilinear fetches on the union array. The counts come from u_counts (one
 // texelFetch more per pixel than the renderer makes, stated in the report).
 //
-// Addresses are the cheapest the renderer's pattern allows, so that the replay is a floor:
+// Addresses are the cheapest the renderer's pattern allows, so that the replay is a floor (a
+// loose one on llvmpipe, in the renderer's favour: each loop below runs its first pass at
+// every pixel, count or no count; bench/fetch_limit.py):
 // fetches come in groups of four, one per camera-plane corner (four neighbouring tiles of one
 // layer), at a focal-plane point that moves u_step texels per pixel (neighbouring pixels read
 // neighbouring texels, as a real lookup does); each further group of a pixel reads the same
