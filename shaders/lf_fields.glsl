@@ -179,18 +179,28 @@ const float COVERAGE_HIT = 0.5;
 // st/g receive each corner's focal-plane point and fetch. The third value is the next guess of
 // a fixed-point iteration: for a plane the error shrinks by the spread of the corner slopes
 // around the ray's (a factor well under 1), so one step mends a guess that is off.
+// One corner of reaim: its sample re-aimed at q (the point of ray r at depth a), fetched (st,
+// g), and added to sums = (coverage within tol of a, its depth sum, coverage, depth sum).
+void reaim_sample(SlabRecord sr, SlabRay r, Corner c, int n_uv, int n_st, vec3 q, float a, float tol,
+                  out vec2 st, out vec4 g, inout vec4 sums) {
+    st = q.yz - lf_camera_slope(c.iuv, n_uv) * q.x;
+    g = lf_geometry(sr, c.iuv, st, r, n_st);
+    float w = c.w * g.x * step(abs(g.y - a), tol);
+    sums.x += w;
+    sums.y += w * g.y;
+    sums.z += c.w * g.x;
+    sums.w += c.w * g.x * g.y;
+}
+
+// reaim's result from its sums.
+vec3 reaim_result(vec4 sums, float a) {
+    return vec3(sums.x, sums.x > 0.0 ? sums.y / sums.x : a, sums.z > 0.0 ? sums.w / sums.z : a);
+}
+
 vec3 reaim(SlabRecord sr, SlabRay r, Corner c[4], int n_uv, int n_st, float a, float tol,
            out vec2 st[4], out vec4 g[4]) {
     vec3 q = lf_point(r, a);
-    float cov = 0.0, depth = 0.0, cov_all = 0.0, depth_all = 0.0;
-    for (int i = 0; i < 4; ++i) {
-        st[i] = q.yz - lf_camera_slope(c[i].iuv, n_uv) * q.x;
-        g[i] = lf_geometry(sr, c[i].iuv, st[i], r, n_st);
-        float w = c[i].w * g[i].x * step(abs(g[i].y - a), tol);
-        cov += w;
-        depth += w * g[i].y;
-        cov_all += c[i].w * g[i].x;
-        depth_all += c[i].w * g[i].x * g[i].y;
-    }
-    return vec3(cov, cov > 0.0 ? depth / cov : a, cov_all > 0.0 ? depth_all / cov_all : a);
+    vec4 sums = vec4(0.0);
+    for (int i = 0; i < 4; ++i) reaim_sample(sr, r, c[i], n_uv, n_st, q, a, tol, st[i], g[i], sums);
+    return reaim_result(sums, a);
 }

@@ -5,21 +5,28 @@ uniform float u_bias_scale;     // multiplier of the slope-scaled shadow bias
 
 // The candidate occluder Q of step 6: the nearest surface any sample (fetches g) sees after
 // the light (slab depth a_light); 1e30 when none does.
+float first_after(float cand, vec4 g, float a_light) {   // one sample's part
+    return g.x > 0.25 && g.y > a_light ? min(cand, g.y) : cand;
+}
+
 float first_after(vec4 g[4], float a_light) {
     float cand = 1e30;
-    for (int i = 0; i < 4; ++i)
-        if (g[i].x > 0.25 && g[i].y > a_light) cand = min(cand, g[i].y);
+    for (int i = 0; i < 4; ++i) cand = first_after(cand, g[i], a_light);
     return cand;
 }
 
 #if DEPTH_CORRECTION
+// One corner's part of the percentage-closer occluded fraction below.
+float occluded_sample(Corner c, vec4 g, float p_a, float bias, float a_light) {
+    return c.w * step(COVERAGE_HIT, g.x) * step(g.y, p_a - bias) * step(a_light + bias, g.y);
+}
+
 // The occluded fraction of P (slab depth p_a) once the samples are re-aimed at Q (fetches g,
 // reaim's result res): percentage-closer over the corners, or one comparison.
 float occluded_fraction(Corner c[4], vec4 g[4], vec3 res, float p_a, float bias, float a_light) {
 #if SOFT_SHADOWS
     float occluded = 0.0;
-    for (int i = 0; i < 4; ++i)
-        occluded += c[i].w * step(COVERAGE_HIT, g[i].x) * step(g[i].y, p_a - bias) * step(a_light + bias, g[i].y);
+    for (int i = 0; i < 4; ++i) occluded += occluded_sample(c[i], g[i], p_a, bias, a_light);
     return occluded;
 #else
     return step(COVERAGE_HIT, res.x) * step(res.y, p_a - bias) * step(a_light + bias, res.y);

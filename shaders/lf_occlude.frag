@@ -56,7 +56,8 @@ void main() {
     // a loop's first pass for every fragment that gets here, needed or not, and most fragments
     // of a volume end after the candidates (nothing before P) or never reach the lookup (an
     // if's body runs for them all the same): a pass of one fetch instead of four is what they
-    // pay. Same samples, same order, same sums as reaim and occluded_fraction.
+    // pay. The same samples and sums as reaim, first_after and occluded_fraction, a corner at a
+    // time.
     // Steps: 0 candidates, 1 re-aimed at Q, 2 once more (a fixed-point step, when the samples
     // disagree on Q).
     float v = 1.0;
@@ -64,25 +65,22 @@ void main() {
     float aim = 0.0, tol = 0.0, bias = u_bias_scale * texel, a_light = r.o.x;
     float p_a = slab_local(k, target, oj.center_scale.xyz).x;
     vec3 q = vec3(0.0, r.st);   // lf_point(r, aim)
-    float cov = 0.0, depth = 0.0, cov_all = 0.0, depth_all = 0.0, occluded = 0.0, cand = 1e30;
+    vec4 sums = vec4(0.0);      // reaim's
+    float occluded = 0.0, cand = 1e30;
     for (int pass = 0; pass < PASSES(12); ++pass) {
         Corner ci = i == 0 ? c[0] : i == 1 ? c[1] : i == 2 ? c[2] : c[3];
-        vec2 st_i = q.yz - lf_camera_slope(ci.iuv, n_uv) * q.x;
-        vec4 g = lf_geometry(sr, ci.iuv, st_i, r, n_st);
-        float w = ci.w * g.x * step(abs(g.y - aim), tol);
-        cov += w;
-        depth += w * g.y;
-        cov_all += ci.w * g.x;
-        depth_all += ci.w * g.x * g.y;
-        if (g.x > 0.25 && g.y > a_light) cand = min(cand, g.y);   // first_after
+        vec2 st_i;
+        vec4 g;
+        reaim_sample(sr, r, ci, n_uv, n_st, q, aim, tol, st_i, g, sums);
+        cand = first_after(cand, g, a_light);
 #if SOFT_SHADOWS
-        occluded += ci.w * step(COVERAGE_HIT, g.x) * step(g.y, p_a - bias) * step(a_light + bias, g.y);
+        occluded += occluded_sample(ci, g, p_a, bias, a_light);
 #endif
         if (i < 3) {
             ++i;
             continue;
         }
-        vec3 res = vec3(cov, cov > 0.0 ? depth / cov : aim, cov_all > 0.0 ? depth_all / cov_all : aim);
+        vec3 res = reaim_result(sums, aim);
         if (stage == 0) {
             aim = cand;
             if (aim > 1e29 || aim >= p_a - bias) break;   // nothing before P: lit
@@ -101,7 +99,8 @@ void main() {
         }
         q = lf_point(r, aim);
         i = 0;
-        cov = depth = cov_all = depth_all = occluded = 0.0;
+        sums = vec4(0.0);
+        occluded = 0.0;
     }
 #elif DEPTH_CORRECTION
     // The lookup (lf_light.glsl occlusion_at) as passes of one loop, each fetching the four
