@@ -391,6 +391,20 @@ def test_fewer_lights_after_more_on_one_renderer(gl_clean, small_fields):
         finally:
             for o in (fbo, big_fbo, color, depth, big):
                 o.release()
+        # a released target's framebuffer is let go when the next target comes (render() draws
+        # into the renderer's own target, which stays)
+        own = fresh._fbo.color_attachments[0]
+        assert [tex for tex, _ in fresh._direct] == [color, own]
+        other = gl_clean.texture((160, 120), 4, dtype="f4")
+        other_fbo = gl_clean.framebuffer([other])
+        try:
+            fresh.render_to(one, other_fbo, 160, 120)
+            assert [tex for tex, _ in fresh._direct] == [other, own]
+            redrawn = np.frombuffer(other.read(), np.float32).reshape(120, 160, 4)[::-1, :, :3]
+        finally:
+            other_fbo.release()
+            other.release()
+        assert np.array_equal(redrawn, expected)
     finally:
         reused.release()
         fresh.release()

@@ -751,6 +751,14 @@ class LightFieldRenderer:
             for tex, fb in self._direct:
                 if tex is colors[0] and fb.depth_attachment is depth:
                     return fb
+            # A caller's texture released since (the viewer's targets on a resize) stays alive
+            # in GL while a framebuffer holds it: let those go first.
+            gone = [(tex, fb) for tex, fb in self._direct if isinstance(tex.mglo, moderngl.InvalidObject)]
+            if gone:
+                bind_default_framebuffer(self.ctx)
+                for entry in gone:
+                    entry[1].release()
+                    self._direct.remove(entry)
             fb = self.ctx.framebuffer([colors[0]], depth)
             fb.depth_mask = False
             # The viewer alternates two targets; a few more are kept for other callers.
@@ -761,22 +769,24 @@ class LightFieldRenderer:
             del self._direct[_DIRECT_TARGETS:]
             return fb
         if self._shade is None or self._shade.depth_attachment is not depth:
-            self._release_shade()
+            self._release_shade(direct=False)
             color = self.ctx.texture((width, height), 4, dtype="f4")
             self._shade = self.ctx.framebuffer([color], depth)
             self._shade.depth_mask = False
         return self._shade
 
-    def _release_shade(self) -> None:
-        if self._shade is not None or self._direct:
+    def _release_shade(self, direct: bool = True) -> None:
+        """The renderer's own lighting target, and (``direct``) those on callers' textures."""
+        if self._shade is not None or (direct and self._direct):
             bind_default_framebuffer(self.ctx)
         if self._shade is not None:
             self._shade.color_attachments[0].release()
             self._shade.release()
             self._shade = None
-        for _, fb in self._direct:
-            fb.release()  # the colour texture is the caller's
-        self._direct = []
+        if direct:
+            for _, fb in self._direct:
+                fb.release()  # the colour texture is the caller's
+            self._direct = []
 
     def _background_program(self) -> moderngl.Program:
         prog = self.shaders.program(vertex="fullscreen_triangle.vert", fragment="lf_background_depth.frag")
