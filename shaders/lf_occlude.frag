@@ -49,30 +49,34 @@ void main() {
     Corner c[4];
     lf_corners(r.slope, n_uv, c);
     vec3 target = pj;
-#if DEPTH_CORRECTION && !REVERSE_LOOKUP
+#if DEPTH_CORRECTION
     // The lookup (lf_light.glsl occlusion_at) one camera-plane sample per pass of one loop:
     // four passes fetch the samples re-aimed at a depth `aim` (at 0, the focal plane: the light
     // ray's own (s, t), whose fetches give the candidate Q), then the step ends. llvmpipe runs
     // a loop's first pass for every fragment that gets here, needed or not, and most fragments
     // of a volume end after the candidates (nothing before P) or never reach the lookup (an
     // if's body runs for them all the same): a pass of one fetch instead of four is what they
-    // pay. The same samples and sums as reaim, first_after and occluded_fraction, a corner at a
-    // time.
-    // Steps: 0 candidates, 1 re-aimed at Q, 2 once more (a fixed-point step, when the samples
-    // disagree on Q).
+    // pay (occlusion pass 19.3 -> 16.4 ms on the demo, session 7). The same samples and sums
+    // as reaim, first_after and occluded_fraction, a corner at a time.
+    // Steps: 0 candidates (again from P's end, see above, when the first surface lies at the
+    // light), 1 re-aimed at Q, 2 once more (a fixed-point step, when the samples disagree on Q).
     float v = 1.0;
     int stage = 0, i = 0;
+    bool reverse = false;
     float aim = 0.0, tol = 0.0, bias = u_bias_scale * texel, a_light = r.o.x;
     float p_a = slab_local(k, target, oj.center_scale.xyz).x;
     vec3 q = vec3(0.0, r.st);   // lf_point(r, aim)
     vec4 sums = vec4(0.0);      // reaim's
-    float occluded = 0.0, cand = 1e30;
-    for (int pass = 0; pass < PASSES(12); ++pass) {
+    float occluded = 0.0, cand = 1e30, first = 1e30;
+    for (int pass = 0; pass < PASSES(4 * (3 + REVERSE_LOOKUP)); ++pass) {
         Corner ci = i == 0 ? c[0] : i == 1 ? c[1] : i == 2 ? c[2] : c[3];
         vec2 st_i;
         vec4 g;
         reaim_sample(sr, r, ci, n_uv, n_st, q, aim, tol, st_i, g, sums);
         cand = first_after(cand, g, a_light);
+#if REVERSE_LOOKUP
+        first = first_after(first, g, -1e30);   // the nearest surface the samples see
+#endif
 #if SOFT_SHADOWS
         occluded += occluded_sample(ci, g, p_a, bias, a_light);
 #endif
@@ -81,7 +85,31 @@ void main() {
             continue;
         }
         vec3 res = reaim_result(sums, aim);
+        float step_occluded = occluded;
+        i = 0;   // the next step's samples
+        sums = vec4(0.0);
+        occluded = 0.0;
         if (stage == 0) {
+#if REVERSE_LOOKUP
+            if (!reverse && first < 1e29 && first <= a_light + bias) {
+                // The first surface lies behind the light or within a texel of it (see
+                // above): the segment is looked up from P's end, its candidates next.
+                reverse = true;
+                target = lj;
+                k = slab_of(-dir);
+                r = lf_slab_ray(oj, k, pj, -dir);
+                if (r.rec < 0) discard;
+                sr = slab_records[r.rec];
+                texel = lf_texel(r, n_st);
+                bias = u_bias_scale * texel;
+                a_light = r.o.x;
+                p_a = slab_local(k, target, oj.center_scale.xyz).x;
+                lf_corners(r.slope, n_uv, c);
+                q = vec3(0.0, r.st);
+                cand = 1e30;
+                continue;
+            }
+#endif
             aim = cand;
             if (aim > 1e29 || aim >= p_a - bias) break;   // nothing before P: lit
             tol = 3.0 * texel + bias;
@@ -91,63 +119,13 @@ void main() {
             stage = 2;
         } else {
 #if SOFT_SHADOWS
-            v = 1.0 - occluded;
+            v = 1.0 - step_occluded;
 #else
             v = 1.0 - step(COVERAGE_HIT, res.x) * step(res.y, p_a - bias) * step(a_light + bias, res.y);
 #endif
             break;
         }
         q = lf_point(r, aim);
-        i = 0;
-        sums = vec4(0.0);
-        occluded = 0.0;
-    }
-#elif DEPTH_CORRECTION
-    // The lookup (lf_light.glsl occlusion_at) as passes of one loop, each fetching the four
-    // samples re-aimed at a depth `aim` (at 0, the focal plane: the light ray's own (s, t),
-    // whose fetches give the candidate Q). llvmpipe runs an if's body for every fragment, but
-    // a SIMD group leaves a loop once none of its fragments is in it: the passes re-aimed at Q
-    // are paid only by groups with a fragment whose candidate lies before P, most fragments
-    // of a volume being lit. Steps: 0 candidates, 1 re-aimed at Q, 2 once more (a fixed-point
-    // step, when the samples disagree on Q).
-    float v = 1.0;
-    int stage = 0;
-    bool reverse = false;
-    float aim = 0.0, tol = 0.0, p_a = 0.0, bias = u_bias_scale * texel;
-    vec2 st[4];
-    vec4 g[4];
-    for (int pass = 0; pass < PASSES(4); ++pass) {
-        vec3 res = reaim(sr, r, c, n_uv, n_st, aim, tol, st, g);
-        if (stage == 0) {
-#if REVERSE_LOOKUP
-            float first = first_after(g, -1e30);   // the nearest surface the samples see
-            if (!reverse && first < 1e29 && first <= r.o.x + bias) {
-                // The first surface lies behind the light or within a texel of it (see
-                // above): the segment is looked up from P's end, its candidates next pass.
-                reverse = true;
-                target = lj;
-                k = slab_of(-dir);
-                r = lf_slab_ray(oj, k, pj, -dir);
-                if (r.rec < 0) discard;
-                sr = slab_records[r.rec];
-                texel = lf_texel(r, n_st);
-                bias = u_bias_scale * texel;
-                lf_corners(r.slope, n_uv, c);
-                continue;
-            }
-#endif
-            p_a = slab_local(k, target, oj.center_scale.xyz).x;
-            aim = first_after(g, r.o.x);
-            if (aim > 1e29 || aim >= p_a - bias) discard;   // nothing before P: lit
-            tol = 3.0 * texel + bias;
-            stage = 1;
-        } else if (stage == 1 && res.x < COVERAGE_HIT) {
-            aim = res.z;
-            stage = 2;
-        } else {
-            v = 1.0 - occluded_fraction(c, g, res, p_a, bias, r.o.x);
-            break;
-        }
     }
 #else
     vec4 g0[4];

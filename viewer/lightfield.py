@@ -547,6 +547,7 @@ class LightFieldRenderer:
             self._set(prog, "u_view_proj", view_proj, write=True)
             self._set(prog, "u_bias_scale", float(self.options.bias_scale))
             self._set(prog, "u_gposition", 2)
+            self._set(prog, "u_pairs", PAIR_UNIT)
         amb = np.asarray(scene.ambient.color, dtype=np.float64) * scene.ambient.intensity
         for sprog in sprogs:
             self._set(sprog, "u_ambient_light", tuple(float(x) for x in amb))
@@ -672,7 +673,6 @@ class LightFieldRenderer:
             n_lights = min(4, len(scene.lights) - base)
             for p, (first, count) in zip((far_prog, prog), self._pair_draws[t], strict=True):
                 if count:
-                    self._set(p, "u_pairs", PAIR_UNIT)
                     self._set(p, "u_pair_first", first)
                     self._set(p, "u_pair", -1)
                     self._vao(p, []).render(moderngl.TRIANGLES, vertices=n_verts, instances=count)
@@ -738,8 +738,9 @@ class LightFieldRenderer:
 
     def _shade_target(self, width: int, height: int, out: moderngl.Framebuffer) -> moderngl.Framebuffer:
         """Colour target of the lighting pass, on the G-buffer's depth (read only): ``out``'s
-        own colour texture when it has one of this size (nothing to copy afterwards: 0.5-0.9 ms
-        at 640x480 on llvmpipe), else the renderer's own texture, copied to ``out``."""
+        own colour texture when it has one of this size (no copy afterwards; the copy cost
+        0.45 ms alone, 0.9 ms within a frame, at 640x480 on llvmpipe), else the renderer's own
+        texture, copied to ``out``."""
         depth = self._gbuf.depth_attachment
         colors = out.color_attachments
         if (
@@ -751,42 +752,41 @@ class LightFieldRenderer:
             for tex, fb in self._direct:
                 if tex is colors[0] and fb.depth_attachment is depth:
                     return fb
-            # A caller's texture released since (the viewer's targets on a resize) stays alive
-            # in GL while a framebuffer holds it: let those go first.
-            gone = [(tex, fb) for tex, fb in self._direct if isinstance(tex.mglo, moderngl.InvalidObject)]
-            if gone:
-                bind_default_framebuffer(self.ctx)
-                for entry in gone:
-                    entry[1].release()
-                    self._direct.remove(entry)
             fb = self.ctx.framebuffer([colors[0]], depth)
             fb.depth_mask = False
-            # The viewer alternates two targets; a few more are kept for other callers.
-            self._direct.insert(0, (colors[0], fb))
-            for _, old in self._direct[_DIRECT_TARGETS:]:
-                bind_default_framebuffer(self.ctx)
-                old.release()
-            del self._direct[_DIRECT_TARGETS:]
+            # Newest first. The viewer alternates two targets; a few more are kept for other
+            # callers. One whose texture was released since (the viewer's on a resize) goes:
+            # GL keeps a released texture alive while a framebuffer holds it.
+            released = [e for e in self._direct if isinstance(e[0].mglo, moderngl.InvalidObject)]
+            live = [e for e in self._direct if not isinstance(e[0].mglo, moderngl.InvalidObject)]
+            self._drop_direct(released + live[_DIRECT_TARGETS - 1 :])
+            self._direct = [(colors[0], fb), *live[: _DIRECT_TARGETS - 1]]
             return fb
         if self._shade is None or self._shade.depth_attachment is not depth:
-            self._release_shade(direct=False)
+            self._release_own_shade()
             color = self.ctx.texture((width, height), 4, dtype="f4")
             self._shade = self.ctx.framebuffer([color], depth)
             self._shade.depth_mask = False
         return self._shade
 
-    def _release_shade(self, direct: bool = True) -> None:
-        """The renderer's own lighting target, and (``direct``) those on callers' textures."""
-        if self._shade is not None or (direct and self._direct):
-            bind_default_framebuffer(self.ctx)
+    def _release_own_shade(self) -> None:
         if self._shade is not None:
+            bind_default_framebuffer(self.ctx)
             self._shade.color_attachments[0].release()
             self._shade.release()
             self._shade = None
-        if direct:
-            for _, fb in self._direct:
-                fb.release()  # the colour texture is the caller's
-            self._direct = []
+
+    def _drop_direct(self, entries: list[tuple[moderngl.Texture, moderngl.Framebuffer]]) -> None:
+        if entries:
+            bind_default_framebuffer(self.ctx)
+        for _, fb in entries:
+            fb.release()  # the colour texture is the caller's
+
+    def _release_shade(self) -> None:
+        """The lighting targets: the renderer's own and those on callers' textures."""
+        self._release_own_shade()
+        self._drop_direct(self._direct)
+        self._direct = []
 
     def _background_program(self) -> moderngl.Program:
         prog = self.shaders.program(vertex="fullscreen_triangle.vert", fragment="lf_background_depth.frag")
