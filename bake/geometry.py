@@ -83,6 +83,22 @@ def trs_matrix(translation, rotation, scale: float) -> np.ndarray:
     return m
 
 
+def trs_matrices(translations, rotations, scales) -> np.ndarray:
+    """(n, 4, 4) model matrices of n placements at once: ``trs_matrix`` of each, the same
+    numbers (the renderers call it every frame for every object)."""
+    t = np.asarray(translations, dtype=np.float64).reshape(-1, 3)
+    x, y, z, w = normalize(np.asarray(rotations, dtype=np.float64).reshape(-1, 4)).T
+    r = np.empty((len(t), 3, 3))
+    r[:, 0, 0], r[:, 0, 1], r[:, 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
+    r[:, 1, 0], r[:, 1, 1], r[:, 1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
+    r[:, 2, 0], r[:, 2, 1], r[:, 2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+    m = np.zeros((len(t), 4, 4))
+    m[:, :3, :3] = r * np.asarray(scales, dtype=np.float64).reshape(-1, 1, 1)
+    m[:, :3, 3] = t
+    m[:, 3, 3] = 1.0
+    return m
+
+
 def transform_points(m: np.ndarray, p: np.ndarray) -> np.ndarray:
     p = np.asarray(p, dtype=np.float64)
     return p @ m[:3, :3].T + m[:3, 3]

@@ -24,7 +24,7 @@ import numpy as np
 
 from lightslab.bake.errors import BundleError, LightslabError
 from lightslab.bake.fields import ObjectFields
-from lightslab.bake.geometry import look_at, perspective
+from lightslab.bake.geometry import look_at, perspective, trs_matrices
 from lightslab.bake.hull import dop_extents, dop_polytope
 from lightslab.bake.scene import Scene
 from lightslab.bake.slab import unpadded_half
@@ -178,7 +178,7 @@ def _segment_meets_boxes(a, b, inverse: list, centres: list, halves: list) -> np
     With a = the camera and b = a light: the camera lies in that occluder's shadow volume,
     whose front faces are then behind it, so the pair is drawn full-screen instead.
     """
-    if not inverse:
+    if len(inverse) == 0:
         return np.zeros(0, dtype=bool)
     pa, pb = _in_object_spaces(a, inverse), _in_object_spaces(b, inverse)
     c = np.asarray(centres, dtype=np.float64)
@@ -209,7 +209,7 @@ def _near_light(
     dominated by a: the box's farthest reach along a, |q_a| + h_a, must fall short of how far
     outside it the light lies along another axis.
     """
-    if not inverse:
+    if len(inverse) == 0:
         return np.zeros(0, dtype=bool)
     q = np.abs(_in_object_spaces(light, inverse) - np.asarray(centres))
     h = np.asarray(halves, dtype=np.float64)
@@ -248,6 +248,31 @@ def _no_self_shadow(objects, camera, inverse: list, centres: list, halves: list)
 def _bits(flags: np.ndarray, first: int) -> int:
     """The 32-bit mask of flags[first : first + 32]."""
     return sum(1 << (j - first) for j in np.flatnonzero(flags) if first <= j < first + 32)
+
+
+def _model_matrices(objects) -> np.ndarray:
+    """(n, 4, 4) object -> world matrices of the scene's objects."""
+    return trs_matrices(
+        [o.translation for o in objects], [o.rotation for o in objects], [o.scale for o in objects]
+    )
+
+
+@dataclass
+class _ObjectTable:
+    """The objects' rows of the GPU tables that do not move (``_object_table``)."""
+
+    objs: np.ndarray
+    """ObjectBlock rows with the half extents and slab records filled in."""
+    slabs: bytes
+    """SlabBlock."""
+    centres: np.ndarray
+    """(n, 3) padded box centres, object space."""
+    halves: np.ndarray
+    """(n, 3) padded box half extents."""
+    radii: np.ndarray
+    """(n,) radius of each box's bounding sphere, object space."""
+    n_st: np.ndarray
+    """(n,) focal-plane resolution."""
 
 
 class _PassClock:
@@ -313,6 +338,8 @@ class LightFieldRenderer:
         self._n_pairs = 0
         self._n_near = 0
         self._no_self = np.zeros(0, dtype=bool)
+        self._tables: dict[tuple[str, ...], _ObjectTable] = {}
+        self._slab_names: tuple[str, ...] | None = None
         self.last_stats: dict[str, float] = {}
         self.time_passes = False
         """When set, every pass is waited for and its wall time (ms) lands in last_stats
@@ -355,25 +382,22 @@ class LightFieldRenderer:
             **getattr(self.atlas, "defines", dict)(),  # COMPRESSED and the VQ layout
         }
 
-    def _upload_scene(self, scene: Scene) -> None:
+    def _object_table(self, names: tuple[str, ...]) -> _ObjectTable:
+        """What the GPU tables hold of the objects that does not move: boxes, slab records,
+        resolutions (cached by the scene's object names; the atlas never changes)."""
+        table = self._tables.get(names)
+        if table is not None:
+            return table
+        n = len(names)
         objs = np.zeros(MAX_OBJECTS, dtype=_OBJECT_DTYPE)
-        inverse, centres, halves = [], [], []
         slabs = np.zeros((MAX_OBJECTS * 6, 8), dtype=np.int32)
-        world_spheres = []
         n_rec = 0
-        for i, ob in enumerate(scene.objects):
-            f = self.fields[ob.name]
-            model = ob.model_matrix()
-            inverse.append(np.linalg.inv(model))
-            centres.append(f.box_center)
-            halves.append(f.box_half)
-            objs[i]["world_to_obj"] = _gl_mat(inverse[-1])
-            objs[i]["obj_to_world"] = _gl_mat(model)
-            objs[i]["center_scale"] = [*f.box_center, ob.scale]
+        for i, name in enumerate(names):
+            f = self.fields[name]
             objs[i]["half_extent"] = [*f.box_half, 0.0]
             rec = [-1] * 6
             for k in range(6):
-                place = self.atlas.place(ob.name, k)
+                place = self.atlas.place(name, k)
                 if place is not None:
                     slabs[n_rec] = [
                         place.layer,
@@ -389,36 +413,71 @@ class LightFieldRenderer:
                     n_rec += 1
             objs[i]["slab_rec03"] = rec[:4]
             objs[i]["slab_rec45"] = [rec[4], rec[5], f.uv, f.st]
-            centre_w = model[:3, :3] @ f.box_center + model[:3, 3]
-            world_spheres.append((centre_w, float(np.linalg.norm(f.box_half)) * ob.scale))
+        centres = np.array([self.fields[name].box_center for name in names], dtype=np.float64).reshape(n, 3)
+        halves = np.array([self.fields[name].box_half for name in names], dtype=np.float64).reshape(n, 3)
+        table = _ObjectTable(
+            objs=objs,
+            slabs=slabs.tobytes(),
+            centres=centres,
+            halves=halves,
+            radii=np.linalg.norm(halves, axis=1),
+            n_st=np.array([self.fields[name].st for name in names]),
+        )
+        if len(self._tables) >= 8:
+            self._tables.clear()
+        self._tables[names] = table
+        return table
+
+    def _upload_scene(self, scene: Scene) -> None:
+        names = tuple(o.name for o in scene.objects)
+        table = self._object_table(names)
+        if names != self._slab_names:
+            self._ubo_slabs.write(table.slabs)
+            self._slab_names = names
+        n = len(names)
+        model = _model_matrices(scene.objects)
+        inverse = np.linalg.inv(model) if n else np.zeros((0, 4, 4))
+        centres, halves = table.centres, table.halves
+        objs = table.objs.copy()
+        if n:
+            scales = np.array([ob.scale for ob in scene.objects], dtype=np.float64)
+            objs["world_to_obj"][:n] = inverse.transpose(0, 2, 1).reshape(n, 16)
+            objs["obj_to_world"][:n] = model.transpose(0, 2, 1).reshape(n, 16)
+            objs["center_scale"][:n, :3] = centres
+            objs["center_scale"][:n, 3] = scales
+            centres_w = np.einsum("nij,nj->ni", model[:, :3, :3], centres) + model[:, :3, 3]
+            radii_w = table.radii * scales
+        else:
+            centres_w, radii_w = np.zeros((0, 3)), np.zeros(0)
         lights = np.zeros(MAX_LIGHTS, dtype=_LIGHT_DTYPE)
         self._fullscreen_pairs, self._n_pairs, self._n_near = [], 0, 0
         far_pairs: list[list[int]] = [[] for _ in range(-(-len(scene.lights) // 4))]
         near_pairs: list[list[int]] = [[] for _ in far_pairs]
-        n_st = [self.fields[o.name].st for o in scene.objects]
         for i, lt in enumerate(scene.lights):
-            lights[i]["position_type"] = [*lt.position, 1.0 if lt.type == "spot" else 0.0]
-            lights[i]["radiance_range"] = [*(np.asarray(lt.color) * lt.intensity), lt.range]
             d = np.asarray(lt.direction, dtype=np.float64)
             d = d / max(np.linalg.norm(d), 1e-30)
-            lights[i]["spot_dir_outer"] = [*d, np.cos(np.radians(lt.outer_cone_deg))]
-            lights[i]["spot_inner"] = [np.cos(np.radians(lt.inner_cone_deg)), 0, 0, 0]
-            lo, hi = self._occluder_mask(lt, world_spheres)
+            lights[i] = (
+                (*lt.position, 1.0 if lt.type == "spot" else 0.0),
+                (*(np.asarray(lt.color) * lt.intensity), lt.range),
+                (*d, np.cos(np.radians(lt.outer_cone_deg))),
+                (np.cos(np.radians(lt.inner_cone_deg)), 0, 0, 0),
+            )
+            may = self._occluder_mask(lt, centres_w, radii_w)
             full = _segment_meets_boxes(scene.camera.position, lt.position, inverse, centres, halves)
-            may = np.array([bool((lo, hi)[j // 32] >> (j % 32) & 1) for j in range(len(full))], dtype=bool)
             fullscreen = full & may
             self._fullscreen_pairs += [(i, int(j)) for j in np.flatnonzero(fullscreen)]
             self._n_pairs += int(may.sum())
-            near = _near_light(lt.position, inverse, centres, halves, n_st, float(self.options.bias_scale))
+            near = _near_light(lt.position, inverse, centres, halves, table.n_st, float(self.options.bias_scale))
             # The instanced pairs (not full-screen), by program: with the lookup from P's end
             # (the light near the occluder's box) or without.
-            for j in np.flatnonzero(may & ~fullscreen):
-                (near_pairs if near[j] else far_pairs)[i // 4].append(i * MAX_OBJECTS + int(j))
-            self._n_near += int((may & ~fullscreen & near).sum())
+            drawn = may & ~fullscreen
+            pairs = i * MAX_OBJECTS + np.flatnonzero(drawn)
+            far_pairs[i // 4] += pairs[~near[drawn]].tolist()
+            near_pairs[i // 4] += pairs[near[drawn]].tolist()
+            self._n_near += int((drawn & near).sum())
         self._upload_pairs(far_pairs, near_pairs)
         self._no_self = _no_self_shadow(scene.objects, scene.camera.position, inverse, centres, halves)
         self._ubo_objects.write(objs.tobytes())
-        self._ubo_slabs.write(slabs.tobytes())
         self._ubo_lights.write(lights.tobytes())
 
     def _upload_pairs(self, far_pairs: list[list[int]], near_pairs: list[list[int]]) -> None:
@@ -441,26 +500,24 @@ class LightFieldRenderer:
         self._pair_tex.write(data.tobytes(), viewport=(0, 0, len(data), 1))
 
     @staticmethod
-    def _occluder_mask(light, spheres) -> tuple[int, int]:
-        """Objects that may shadow something for this light: culls boxes out of range or cone."""
-        lo = hi = 0
+    def _occluder_mask(light, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Objects that may shadow something for this light (world bounding spheres): culls
+        those out of range or outside the cone."""
         pos = np.asarray(light.position, dtype=np.float64)
-        for j, (c, r) in enumerate(spheres):
-            v = c - pos
-            dist = float(np.linalg.norm(v))
-            if light.range > 0 and dist - r > light.range:
-                continue
-            if light.type == "spot" and dist > r:
-                d = np.asarray(light.direction, dtype=np.float64)
-                d = d / max(np.linalg.norm(d), 1e-30)
-                ang = np.arccos(np.clip(np.dot(v / dist, d), -1, 1)) - np.arcsin(min(r / dist, 1.0))
-                if ang > np.radians(light.outer_cone_deg):
-                    continue
-            if j < 32:
-                lo |= 1 << j
-            else:
-                hi |= 1 << (j - 32)
-        return lo, hi
+        v = np.asarray(centres, dtype=np.float64).reshape(-1, 3) - pos
+        dist = np.linalg.norm(v, axis=1)
+        may = np.ones(len(v), dtype=bool)
+        if light.range > 0:
+            may &= ~(dist - radii > light.range)
+        if light.type == "spot":
+            d = np.asarray(light.direction, dtype=np.float64)
+            d = d / max(np.linalg.norm(d), 1e-30)
+            outside = dist > radii
+            with np.errstate(divide="ignore", invalid="ignore"):
+                cos = np.clip((v @ d) / dist, -1, 1)
+                ang = np.arccos(cos) - np.arcsin(np.minimum(radii / dist, 1.0))
+            may &= ~(outside & (ang > np.radians(light.outer_cone_deg)))
+        return may
 
     def _programs(self, d: dict[str, object]) -> tuple[moderngl.Program, ...]:
         """G-buffer, occlusion (with the lookup from P's end, and without), lighting programs."""
