@@ -467,7 +467,9 @@ def test_volumes_skip_the_occluders_own_surface(gl_clean, small_fields, monkeypa
     def volume_fragments(fields, occluder: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         j = names.index(occluder)
         monkeypatch.setattr(
-            LightFieldRenderer, "_occluder_mask", staticmethod(lambda light, centres, radii: np.arange(len(radii)) == j)
+            LightFieldRenderer,
+            "_occluder_mask",
+            staticmethod(lambda light, centres, radii: np.arange(len(radii)) == j),
         )
         r = LightFieldRenderer(gl_clean, fields, scene)
         counter = FetchCounter(gl_clean, W, H)

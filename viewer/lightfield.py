@@ -467,7 +467,9 @@ class LightFieldRenderer:
             fullscreen = full & may
             self._fullscreen_pairs += [(i, int(j)) for j in np.flatnonzero(fullscreen)]
             self._n_pairs += int(may.sum())
-            near = _near_light(lt.position, inverse, centres, halves, table.n_st, float(self.options.bias_scale))
+            near = _near_light(
+                lt.position, inverse, centres, halves, table.n_st, float(self.options.bias_scale)
+            )
             # The instanced pairs (not full-screen), by program: with the lookup from P's end
             # (the light near the occluder's box) or without.
             drawn = may & ~fullscreen
