@@ -258,6 +258,19 @@ def _model_matrices(objects) -> np.ndarray:
 
 
 @dataclass
+class _Placed:
+    """The scene's objects where this frame puts them (``_upload_objects``)."""
+
+    table: _ObjectTable
+    inverse: np.ndarray
+    """(n, 4, 4) world -> object matrices."""
+    centres_w: np.ndarray
+    """(n, 3) box centres, world space."""
+    radii_w: np.ndarray
+    """(n,) bounding-sphere radii, world space."""
+
+
+@dataclass
 class _ObjectTable:
     """The objects' rows of the GPU tables that do not move (``_object_table``)."""
 
@@ -428,7 +441,8 @@ class LightFieldRenderer:
         self._tables[names] = table
         return table
 
-    def _upload_scene(self, scene: Scene) -> None:
+    def _upload_objects(self, scene: Scene) -> _Placed:
+        """The object and slab tables (all the G-buffer pass reads of the scene)."""
         names = tuple(o.name for o in scene.objects)
         table = self._object_table(names)
         if names != self._slab_names:
@@ -437,7 +451,7 @@ class LightFieldRenderer:
         n = len(names)
         model = _model_matrices(scene.objects)
         inverse = np.linalg.inv(model) if n else np.zeros((0, 4, 4))
-        centres, halves = table.centres, table.halves
+        centres = table.centres
         objs = table.objs.copy()
         if n:
             scales = np.array([ob.scale for ob in scene.objects], dtype=np.float64)
@@ -449,6 +463,13 @@ class LightFieldRenderer:
             radii_w = table.radii * scales
         else:
             centres_w, radii_w = np.zeros((0, 3)), np.zeros(0)
+        self._ubo_objects.write(objs.tobytes())
+        return _Placed(table, inverse, centres_w, radii_w)
+
+    def _upload_lights(self, scene: Scene, placed: _Placed) -> None:
+        """The light table, the shadow-volume pairs and the lighting classes."""
+        table, inverse = placed.table, placed.inverse
+        centres, halves = table.centres, table.halves
         lights = np.zeros(MAX_LIGHTS, dtype=_LIGHT_DTYPE)
         self._fullscreen_pairs, self._n_pairs, self._n_near = [], 0, 0
         far_pairs: list[list[int]] = [[] for _ in range(-(-len(scene.lights) // 4))]
@@ -462,7 +483,7 @@ class LightFieldRenderer:
                 (*d, np.cos(np.radians(lt.outer_cone_deg))),
                 (np.cos(np.radians(lt.inner_cone_deg)), 0, 0, 0),
             )
-            may = self._occluder_mask(lt, centres_w, radii_w)
+            may = self._occluder_mask(lt, placed.centres_w, placed.radii_w)
             full = _segment_meets_boxes(scene.camera.position, lt.position, inverse, centres, halves)
             fullscreen = full & may
             self._fullscreen_pairs += [(i, int(j)) for j in np.flatnonzero(fullscreen)]
@@ -479,7 +500,6 @@ class LightFieldRenderer:
             self._n_near += int((drawn & near).sum())
         self._upload_pairs(far_pairs, near_pairs)
         self._no_self = _no_self_shadow(scene.objects, scene.camera.position, inverse, centres, halves)
-        self._ubo_objects.write(objs.tobytes())
         self._ubo_lights.write(lights.tobytes())
 
     def _upload_pairs(self, far_pairs: list[list[int]], near_pairs: list[list[int]]) -> None:
@@ -583,16 +603,14 @@ class LightFieldRenderer:
         self.check_scene(scene)
         defines = self._defines(scene)
         gprog, oprog, ofar, sfull = self._programs(defines)
-        self._upload_scene(scene)
-        shade_draws = self._shade_draws(defines, sfull)
-        sprogs = [p for p, _ in shade_draws]
         cam = scene.camera
         view = look_at(cam.position, cam.target, cam.up)
         proj = perspective(cam.fov_y_deg, width / height, cam.near, cam.far)
         view_proj = _gl_mat(proj @ view).tobytes()
         cam_pos = tuple(float(x) for x in cam.position)
         w, h, _ = self.atlas.size
-        for prog in (gprog, oprog, ofar, *sprogs):
+
+        def common(prog: moderngl.Program) -> None:
             self._bind_blocks(prog)
             self._set(prog, "u_cam_pos", cam_pos)
             self._set(prog, "u_num_objects", len(scene.objects))
@@ -601,7 +619,39 @@ class LightFieldRenderer:
             self._set(prog, "u_geometry", 1)
             if isinstance(self.atlas, VQAtlas):
                 self.atlas.bind(prog)
+
+        clock = _PassClock(self.ctx, self.last_stats if self.time_passes else None)
+        # Pass 1: proxies (each object's k-DOP) -> nearest surface per pixel. It needs the
+        # objects alone. (Running the lights' set-up while llvmpipe rasterises it, after a
+        # glFlush, saved nothing: x1.00 interleaved, the 2 cores are busy rasterising.)
+        placed = self._upload_objects(scene)
+        common(gprog)
         gprog["u_view_proj"].write(view_proj)
+        self.atlas.ambient.use(0)
+        self.atlas.geometry.use(1)
+        if isinstance(self.atlas, VQAtlas):
+            self.atlas.use()
+        gbuf = self._gbuffer(width, height)
+        self._clear_fbo.clear(0.0, 0.0, 0.0, -1.0, depth=1.0)
+        gbuf.use()
+        self.ctx.viewport = (0, 0, width, height)
+        self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+        self.ctx.disable(moderngl.BLEND)
+        self.ctx.front_face = "ccw"
+        self.ctx.cull_face = "front"  # back faces: one fragment per pixel, even from inside a box
+        # the triangles of the shadow volumes' bounds (their edge quads follow, with no area)
+        n_verts, n_proxy = self._volume_texture(scene)
+        for prog in (gprog, oprog, ofar):
+            self._set(prog, "u_volumes", VOLUME_UNIT)
+            self._set(prog, "u_volume_verts", n_verts)
+        self._vao(gprog, []).render(moderngl.TRIANGLES, vertices=n_proxy, instances=len(scene.objects))
+        self.ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)
+
+        self._upload_lights(scene, placed)
+        shade_draws = self._shade_draws(defines, sfull)
+        sprogs = [p for p, _ in shade_draws]
+        for prog in (oprog, ofar, *sprogs):
+            common(prog)
         for prog in (oprog, ofar):
             self._set(prog, "u_view_proj", view_proj, write=True)
             self._set(prog, "u_bias_scale", float(self.options.bias_scale))
@@ -619,29 +669,6 @@ class LightFieldRenderer:
             self._set(sprog, "u_gposition", 2)
             self._set(sprog, "u_gnormal", 3)
             self._set(sprog, "u_galbedo", 4)
-        self.atlas.ambient.use(0)
-        self.atlas.geometry.use(1)
-        if isinstance(self.atlas, VQAtlas):
-            self.atlas.use()
-
-        clock = _PassClock(self.ctx, self.last_stats if self.time_passes else None)
-        # Pass 1: proxies (each object's k-DOP) -> nearest surface per pixel.
-        gbuf = self._gbuffer(width, height)
-        self._clear_fbo.clear(0.0, 0.0, 0.0, -1.0, depth=1.0)
-        gbuf.use()
-        self.ctx.viewport = (0, 0, width, height)
-        self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
-        self.ctx.disable(moderngl.BLEND)
-        self.ctx.front_face = "ccw"
-        self.ctx.cull_face = "front"  # back faces: one fragment per pixel, even from inside a box
-        # the triangles of the shadow volumes' bounds (their edge quads follow, with no area)
-        n_verts, n_proxy = self._volume_texture(scene)
-        for prog in (gprog, oprog, ofar):
-            self._set(prog, "u_volumes", VOLUME_UNIT)
-            self._set(prog, "u_volume_verts", n_verts)
-        self._vao(gprog, []).render(moderngl.TRIANGLES, vertices=n_proxy, instances=len(scene.objects))
-        self.ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)
-
         for unit, tex in zip((2, 3, 4), gbuf.color_attachments, strict=True):
             tex.use(unit)
         self._background_depth()
@@ -878,11 +905,12 @@ class LightFieldRenderer:
 
     @staticmethod
     def _set(prog: moderngl.Program, name: str, value: object, write: bool = False) -> None:
-        if name in prog:
+        member = prog.get(name, None)  # (`name in prog` walks every member)
+        if member is not None:
             if write:
-                prog[name].write(value)
+                member.write(value)
             else:
-                prog[name].value = value
+                member.value = value
 
     def _target(self, width: int, height: int) -> moderngl.Framebuffer:
         if self._fbo is None or self._fbo_size != (width, height):
