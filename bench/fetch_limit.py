@@ -17,10 +17,10 @@ at run time (so the count follows the shaders as they change), and only rewritte
   ``atomicAdd`` into a shader storage buffer indexed by pixel and pass, then fetch;
 - ``main`` becomes ``bench_main`` behind a ``main`` that counts the invocation;
 - ``#version 330 core`` becomes ``430 core`` for the storage buffer (the device is 4.5);
-  the occlusion and lighting passes get ``layout(early_fragment_tests)``: their depth tests
-  (receiver behind the volume's face; no surface at the pixel) then cull before the shader
-  runs, as the plain shaders allow, so only fragments that do work are counted (a storage
-  write would otherwise force late tests).
+  the occlusion and lighting passes get ``layout(early_fragment_tests)``: their depth and
+  stencil tests (receiver behind the volume's face; a surface at the pixel, of the draw's
+  lighting class) then cull before the shader runs, as the plain shaders allow, so only
+  fragments that do work are counted (a storage write would otherwise force late tests).
 
 The counts are the fetches whose results the renderer uses. llvmpipe runs both sides of
 every branch for a whole SIMD group (only loops end early), so it executes more than that:
@@ -35,17 +35,14 @@ depth correction, normal field, soft shadows, shadows between objects):
   depths; a hit adds 4 (re-aimed at their mean depth), 4 more unless the re-aimed samples
   agree with that depth (a fixed-point step), possibly 4 more (the nearest layer), and up to
   4 ambient fetches: up to 20 in all.
-- Occlusion pass: 1 texelFetch per pixel to give background pixels depth 0
-  (``lf_background_depth.frag``); then per (light, occluder) shadow-volume fragment in front
-  of a receiver (volumes of each occluder's k-DOP, bake/hull.py): 1 texelFetch (G-buffer
+- Occlusion pass, per (light, occluder) shadow-volume fragment in front of a receiver (volumes of each occluder's k-DOP, bake/hull.py): 1 texelFetch (G-buffer
   position), then on a receiver whose segment meets the box 1 geometry fetch of the union tile, and where the union is non-empty 4 candidate
   fetches (4 more when the first surface lies at the light: the lookup from P's end) and,
   when a candidate lies before P, 4 re-aimed ones (4 more for a fixed-point step).
 - Lighting pass, per pixel with a surface: 3 texelFetch (G-buffer), 1 texelFetch per light (visibility),
   and per light facing P the self-shadow lookup: 4 candidate fetches, 4 more when a
   candidate lies before P; none for the objects that cannot shadow themselves, whose pixels a
-  draw without the lookup lights (``lf_shade_class.frag`` sorts them: 1 texelFetch per
-  pixel). The paper's diffuse field adds ambient fetches along the light ray; plain interpolation has no re-aim but 4 more fetches for soft shadows.
+  draw without the lookup lights (the G-buffer pass sorts them by stencil value, no fetch). The paper's diffuse field adds ambient fetches along the light ray; plain interpolation has no re-aim but 4 more fetches for soft shadows.
 
 The replay reads the renderer's own atlas textures (same arrays, same formats, same size)
 and a screen-sized RGBA32F texture for the nearest fetches; addresses follow the renderer's
@@ -85,15 +82,12 @@ PASSES = ("gbuffer", "occlude", "shade")
 """The light-field renderer's fragment passes, by their main files below."""
 _MAIN_FILES = {
     "lf_gbuffer.frag": 0,
-    "lf_background_depth.frag": 1,
     "lf_occlude.frag": 1,
-    "lf_shade_class.frag": 2,
     "lf_shade.frag": 2,
 }
-"""Main files and the pass they count in (the background-depth pass counts with the occlusion
-pass, the lighting classes with the lighting pass)."""
+"""Main files and the pass they count in."""
 EARLY_DEPTH_TEST = ("lf_occlude.frag", "lf_shade.frag")
-"""Passes the renderer culls by the depth test before their shader runs. Their counting copies
+"""Passes the renderer culls by the depth and stencil tests before their shader runs. Their counting copies
 declare early fragment tests, which their image stores would otherwise turn off: the counts
 are those of the fragments the renderer runs."""
 FETCH_KINDS = ("geometry", "ambient", "screen", "invocations", "vq_index", "vq_union")

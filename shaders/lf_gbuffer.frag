@@ -31,8 +31,7 @@ void main() {
     vec3 p_w = (ob.obj_to_world * vec4(s.p_obj, 1.0)).xyz;
     vec4 clip = u_view_proj * vec4(p_w, 1.0);
     if (clip.w <= 0.0) discard;
-    // Depth 0 is kept for the background (lf_background_depth.frag): a surface in front of
-    // the near plane (a box the near plane cuts) stays just behind it.
+    // A surface in front of the near plane (a box the near plane cuts) stays just behind it.
     gl_FragDepth = clamp(clip.z / clip.w * 0.5 + 0.5, 1e-6, 1.0);
     vec3 n_w = normalize(mat3(ob.obj_to_world) * s.n_obj);
     // Two-sided: the bake turned the normal to the side its (nearly parallel) rays saw, by the

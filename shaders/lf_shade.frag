@@ -19,7 +19,7 @@
 #endif
 // SELF_SHADOW_LOOKUP 0: the draw of the pixels whose object cannot shadow itself (a convex
 // primitive seen from outside, a plane: viewer/lightfield.py _no_self_shadow), culled to them
-// by the depth classes of lf_shade_class.frag. Exact there, and llvmpipe would run the lookup
+// by their stencil value (the G-buffer pass writes it per object). Exact there, and llvmpipe would run the lookup
 // for every fragment of the draw whether a fragment needs it or not.
 
 in vec2 v_uv;

@@ -8,11 +8,15 @@
 #include "bound_mesh.glsl"
 
 uniform mat4 u_view_proj;
+// The objects of this draw: instance i is object u_draw_objects[u_draw_first + i] (the renderer
+// draws the objects of each stencil class apart, viewer/lightfield.py).
+uniform int u_draw_objects[MAX_OBJECTS];
+uniform int u_draw_first;
 flat out int v_obj;
 out vec3 v_world;
 
 void main() {
-    v_obj = gl_InstanceID;
+    v_obj = u_draw_objects[u_draw_first + gl_InstanceID];
     ObjectRecord o = objects[v_obj];
     vec3 p_obj = bound_texel(v_obj, gl_VertexID, 0);
     vec4 world = o.obj_to_world * vec4(p_obj, 1.0);

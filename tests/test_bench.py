@@ -119,9 +119,7 @@ def test_counting_source_routes_every_fetch():
 
     src = CountingSource(64, 48)
     for name, compressed in [
-        (n, c)
-        for n in ("lf_gbuffer.frag", "lf_background_depth.frag", "lf_occlude.frag", "lf_shade.frag")
-        for c in (0, 1)
+        (n, c) for n in ("lf_gbuffer.frag", "lf_occlude.frag", "lf_shade.frag") for c in (0, 1)
     ]:
         pre = src.preprocess(
             name, {"MAX_OBJECTS": 64, "MAX_LIGHTS": 16, "NUM_LIGHTS": 1, "COMPRESSED": compressed}

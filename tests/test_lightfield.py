@@ -436,18 +436,31 @@ def test_identical_parts_share_the_atlas(ctx, demo_bundle):
 
 
 def test_occlusion_pass_keeps_the_gbuffer_depth(gl_clean, small_fields):
-    """The visibility targets share the G-buffer's depth for the volumes' depth test: clearing
-    them must leave it as the G-buffer pass wrote it (depth < 1 on covered pixels), else every
-    volume fragment runs its shader (on the demo 3.0 instead of 1.35 per pixel, same image)."""
+    """The visibility targets share the G-buffer's depth and stencil for the volumes' tests:
+    clearing them must leave both as the G-buffer pass wrote them (depth < 1 on covered
+    pixels, stencil 0 on the background), else volume fragments run their shader where they
+    cannot shadow anything (on the demo 3.0 instead of 1.35 per pixel, same image)."""
+    from lightslab.bench.fetch_limit import FetchCounter
+
     scene = small_scene()
     r = LightFieldRenderer(gl_clean, small_fields, scene)
-    r.render(scene, W, H)
-    depth = np.frombuffer(r._gbuf.depth_attachment.read(), dtype=np.float32).reshape(H, W)[::-1]
-    gpos = np.frombuffer(r._gbuf.color_attachments[0].read(), dtype=np.float32).reshape(H, W, 4)[::-1]
+    counter = FetchCounter(gl_clean, W, H)
+    try:
+        counts = counter.count(r, scene)
+        depth = np.frombuffer(r._gbuf.depth_attachment.read(), dtype=np.float32).reshape(H, W)
+        gpos = np.frombuffer(r._gbuf.color_attachments[0].read(), dtype=np.float32).reshape(H, W, 4)
+    finally:
+        counter.detach(r)
+        counter.release()
     covered = gpos[..., 3] > -0.5
     assert covered.mean() > 0.2
     assert (depth[covered] < 1.0).all()
-    assert (depth[~covered] == 0.0).all()  # background: culled before the volumes' shader runs
+    assert (depth[~covered] == 1.0).all()
+    occlude = counts.counts[..., 1, 3]  # occlusion shader invocations per pixel
+    assert occlude[covered].sum() > 0
+    assert occlude[~covered].max() == 0  # background: culled by the stencil test
+    shade = counts.counts[..., 2, 3]
+    assert (shade[covered] >= 1).all() and shade[~covered].max() == 0
     r.release()
 
 
@@ -480,7 +493,7 @@ def test_volumes_skip_the_occluders_own_surface(gl_clean, small_fields, monkeypa
             counter.detach(r)
             counter.release()
             r.release()
-        occlude = counts.counts[..., 1, 3].astype(np.int64) - 1  # the background pass runs once per pixel
+        occlude = counts.counts[..., 1, 3].astype(np.int64)
         return occlude, np.where(gpos[..., 3] < -0.5, -1, np.round(gpos[..., 3])).astype(int), gpos
 
     occlude, obj, gpos = volume_fragments(small_fields, "floor")

@@ -1,8 +1,10 @@
 """The light-field renderer (ALGORITHM.md §5): any arrangement of baked objects, any lights,
 any camera, drawn from the bundle alone.
 
-Three passes: the G-buffer pass draws every object's proxy, its k-DOP (one instanced draw),
-and looks each eye ray up (``lf_gbuffer.frag``); the occlusion pass draws the shadow volume of
+Three passes: the G-buffer pass draws every object's proxy, its k-DOP (an instanced draw per
+lighting class), looks each eye ray up (``lf_gbuffer.frag``) and writes each surface's class
+into the stencil (``viewer/stencil.py``), which culls the later passes to their pixels; the
+occlusion pass draws the shadow volume of
 every (light, occluder) k-DOP, extruded to infinity on the GPU, depth-tested against the
 G-buffer, and looks the segment P -> light up in the occluder's field where a volume begins in
 front of P (``lf_occlude.frag``); the lighting pass shades every pixel with a surface once,
@@ -33,6 +35,7 @@ from lightslab.bake.vq import CompressedFields
 from .field_atlas import FieldAtlas
 from .gl import bind_default_framebuffer
 from .shaders import ShaderCache
+from .stencil import stencil_gl
 from .vq_atlas import VQAtlas
 
 MAX_OBJECTS = 64
@@ -101,6 +104,10 @@ class LightFieldOptions:
 
 
 _DIRECT_TARGETS = 4
+
+STENCIL_BACKGROUND, STENCIL_SKIP, STENCIL_LOOKUP = 0, 1, 2
+"""Stencil of a pixel after the G-buffer pass: no surface; a surface lit without the self-shadow
+lookup (its object cannot shadow itself, ``_no_self_shadow``); any other surface."""
 """Callers' colour textures the lighting pass keeps a framebuffer for (_shade_target)."""
 
 PAIR_UNIT = 15
@@ -245,11 +252,6 @@ def _no_self_shadow(objects, camera, inverse: list, centres: list, halves: list)
     )
 
 
-def _bits(flags: np.ndarray, first: int) -> int:
-    """The 32-bit mask of flags[first : first + 32]."""
-    return sum(1 << (j - first) for j in np.flatnonzero(flags) if first <= j < first + 32)
-
-
 def _model_matrices(objects) -> np.ndarray:
     """(n, 4, 4) object -> world matrices of the scene's objects."""
     return trs_matrices(
@@ -339,7 +341,6 @@ class LightFieldRenderer:
         self._fbo: moderngl.Framebuffer | None = None
         self._fbo_size = (0, 0)
         self._gbuf: moderngl.Framebuffer | None = None
-        self._depth_fbo: moderngl.Framebuffer | None = None
         self._clear_fbo: moderngl.Framebuffer | None = None
         self._gbuf_size = (0, 0)
         self._vis: list[tuple[moderngl.Framebuffer, moderngl.Texture]] = []
@@ -352,6 +353,9 @@ class LightFieldRenderer:
         self._n_near = 0
         self._no_self = np.zeros(0, dtype=bool)
         self._tables: dict[tuple[str, ...], _ObjectTable] = {}
+        self._draw_objects: list[int] = []
+        """The objects in the order the G-buffer draws them (``_gbuffer_draws``)."""
+        self._stencil = stencil_gl()
         self._slab_names: tuple[str, ...] | None = None
         self.last_stats: dict[str, float] = {}
         self.time_passes = False
@@ -464,6 +468,7 @@ class LightFieldRenderer:
         else:
             centres_w, radii_w = np.zeros((0, 3)), np.zeros(0)
         self._ubo_objects.write(objs.tobytes())
+        self._no_self = _no_self_shadow(scene.objects, scene.camera.position, inverse, centres, table.halves)
         return _Placed(table, inverse, centres_w, radii_w)
 
     def _upload_lights(self, scene: Scene, placed: _Placed) -> None:
@@ -499,7 +504,6 @@ class LightFieldRenderer:
             near_pairs[i // 4] += pairs[near[drawn]].tolist()
             self._n_near += int((drawn & near).sum())
         self._upload_pairs(far_pairs, near_pairs)
-        self._no_self = _no_self_shadow(scene.objects, scene.camera.position, inverse, centres, halves)
         self._ubo_lights.write(lights.tobytes())
 
     def _upload_pairs(self, far_pairs: list[list[int]], near_pairs: list[list[int]]) -> None:
@@ -549,42 +553,40 @@ class LightFieldRenderer:
         occl_far = self.shaders.program(
             vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines={**dv, "REVERSE_LOOKUP": 0}
         )
-        # At window depth 0 behind a depth test "<": the background's pixels (depth 0, see
-        # _background_depth) are culled before the lighting shader runs.
-        shade = self.shaders.program(
-            vertex="fullscreen_triangle.vert", fragment="lf_shade.frag", defines={**d, "FULLSCREEN_Z": -1.0}
-        )
+        shade = self.shaders.program(vertex="fullscreen_triangle.vert", fragment="lf_shade.frag", defines=d)
         return gbuf, occl, occl_far, shade
 
     def _shade_draws(
         self, d: dict[str, object], full: moderngl.Program
-    ) -> list[tuple[moderngl.Program, str]]:
-        """(program, depth test) of each lighting draw. Where some objects cannot shadow
-        themselves (``_no_self_shadow``) and the lighting has self shadows to look up, their
-        pixels get a draw without the lookup: alone, on the background's depth 0 like the full
-        draw; with other objects, each draw at a depth between the classes that
-        ``_shade_classes`` writes (0.25 without, 0.5 background, 0.75 with the lookup)."""
+    ) -> list[tuple[moderngl.Program, str, int]]:
+        """(program, stencil test, reference) of each lighting draw. Where some objects cannot
+        shadow themselves (``_no_self_shadow``) and the lighting has self shadows to look up,
+        their pixels (stencil ``STENCIL_SKIP``, written by the G-buffer pass) get a draw without
+        the lookup, the others' (``STENCIL_LOOKUP``) one with it; else one draw lights every
+        surface (stencil not 0, the background)."""
         skip = self._no_self
         if not (d["NORMAL_FIELD"] and d["SHADOWS"] >= 1 and skip.any()):
-            return [(full, "<")]
-
-        def variant(z: float, lookup: int) -> moderngl.Program:
-            defines = {**d, "FULLSCREEN_Z": z, "SELF_SHADOW_LOOKUP": lookup}
-            return self.shaders.program(
-                vertex="fullscreen_triangle.vert", fragment="lf_shade.frag", defines=defines
-            )
-
+            return [(full, "!=", 0)]
+        without = self.shaders.program(
+            vertex="fullscreen_triangle.vert",
+            fragment="lf_shade.frag",
+            defines={**d, "SELF_SHADOW_LOOKUP": 0},
+        )
         if skip.all():
-            return [(variant(-1.0, 0), "<")]
-        # window depths 0.375 and 0.625: ">" passes only class 0.25, "<" only class 0.75
-        return [(variant(-0.25, 0), ">"), (variant(0.25, 1), "<")]
+            return [(without, "!=", 0)]
+        return [(without, "==", STENCIL_SKIP), (full, "==", STENCIL_LOOKUP)]
 
-    def _shade_classes(self) -> None:
-        """The G-buffer's depth becomes each pixel's lighting class (lf_shade_class.frag)."""
-        prog = self.shaders.program(vertex="fullscreen_triangle.vert", fragment="lf_shade_class.frag")
-        self._set(prog, "u_gposition", 2)
-        self._set(prog, "u_skip", (_bits(self._no_self, 0), _bits(self._no_self, 32)))
-        self._depth_pass(prog)
+    def _gbuffer_draws(self, split: bool) -> list[tuple[int, int, int]]:
+        """(first, count, stencil reference) of the G-buffer draws, over ``_draw_objects``: the
+        objects without the self-shadow lookup, then the others, when the lighting is split."""
+        n = len(self._no_self)
+        if not split:
+            self._draw_objects = list(range(n))
+            return [(0, n, STENCIL_LOOKUP)] if n else []
+        skip = [int(j) for j in np.flatnonzero(self._no_self)]
+        rest = [int(j) for j in np.flatnonzero(~self._no_self)]
+        self._draw_objects = skip + rest
+        return [(0, len(skip), STENCIL_SKIP), (len(skip), len(rest), STENCIL_LOOKUP)]
 
     def _bind_blocks(self, prog: moderngl.Program) -> None:
         blocks = (
@@ -625,8 +627,15 @@ class LightFieldRenderer:
         # objects alone. (Running the lights' set-up while llvmpipe rasterises it, after a
         # glFlush, saved nothing: x1.00 interleaved, the 2 cores are busy rasterising.)
         placed = self._upload_objects(scene)
+        shade_draws = self._shade_draws(defines, sfull)
+        gbuffer_draws = self._gbuffer_draws(split=len(shade_draws) > 1)
         common(gprog)
         gprog["u_view_proj"].write(view_proj)
+        order = gprog.get("u_draw_objects", None)
+        if order is not None:
+            rows = np.zeros(order.array_length, dtype=np.int32)
+            rows[: len(self._draw_objects)] = self._draw_objects
+            order.write(rows.tobytes())
         self.atlas.ambient.use(0)
         self.atlas.geometry.use(1)
         if isinstance(self.atlas, VQAtlas):
@@ -634,6 +643,7 @@ class LightFieldRenderer:
         gbuf = self._gbuffer(width, height)
         self._clear_fbo.clear(0.0, 0.0, 0.0, -1.0, depth=1.0)
         gbuf.use()
+        self._stencil.clear(STENCIL_BACKGROUND)
         self.ctx.viewport = (0, 0, width, height)
         self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
         self.ctx.disable(moderngl.BLEND)
@@ -644,12 +654,18 @@ class LightFieldRenderer:
         for prog in (gprog, oprog, ofar):
             self._set(prog, "u_volumes", VOLUME_UNIT)
             self._set(prog, "u_volume_verts", n_verts)
-        self._vao(gprog, []).render(moderngl.TRIANGLES, vertices=n_proxy, instances=len(scene.objects))
+        # Each surface's stencil says how it is lit (STENCIL_SKIP / STENCIL_LOOKUP; the
+        # background keeps STENCIL_BACKGROUND): the later passes are culled to their pixels by
+        # the stencil test before their shaders run.
+        for first, count, ref in gbuffer_draws:
+            if count:
+                self._stencil.write(ref)
+                self._set(gprog, "u_draw_first", first)
+                self._vao(gprog, []).render(moderngl.TRIANGLES, vertices=n_proxy, instances=count)
         self.ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)
 
         self._upload_lights(scene, placed)
-        shade_draws = self._shade_draws(defines, sfull)
-        sprogs = [p for p, _ in shade_draws]
+        sprogs = [p for p, _, _ in shade_draws]
         for prog in (oprog, ofar, *sprogs):
             common(prog)
         for prog in (oprog, ofar):
@@ -671,7 +687,6 @@ class LightFieldRenderer:
             self._set(sprog, "u_galbedo", 4)
         for unit, tex in zip((2, 3, 4), gbuf.color_attachments, strict=True):
             tex.use(unit)
-        self._background_depth()
         clock.lap("gbuffer_ms")
 
         # Pass 2: shadows between objects, only where a (light, occluder) shadow volume covers.
@@ -688,19 +703,16 @@ class LightFieldRenderer:
 
         # Pass 3: lighting of the kept surfaces, once per covered pixel. llvmpipe runs every
         # instruction of a shader for every fragment (branches and discards only mask), so the
-        # background is left to the clear and culled by the depth test.
-        if len(shade_draws) > 1:
-            self._shade_classes()
+        # background is left to the clear, and each draw is culled to its own pixels by the
+        # stencil test.
         shaded = self._shade_target(width, height, fbo)
         shaded.use()
         self.ctx.viewport = (0, 0, width, height)
         shaded.clear(*(float(x) for x in scene.background), 1.0)
-        self.ctx.enable(moderngl.DEPTH_TEST)
-        for sprog, test in shade_draws:
-            self.ctx.depth_func = test
+        for sprog, func, ref in shade_draws:
+            self._stencil.test(func, ref)
             self._vao(sprog, []).render(moderngl.TRIANGLES, vertices=3)
-        self.ctx.disable(moderngl.DEPTH_TEST)
-        self.ctx.depth_func = "<="
+        self._stencil.off()
         if shaded is self._shade:
             self.ctx.copy_framebuffer(fbo, shaded)
         clock.lap("shade_ms")
@@ -716,7 +728,7 @@ class LightFieldRenderer:
         if self._gbuf is None or self._gbuf_size != (width, height):
             self._release_visibility()
             self._release_shade()
-            self._release_depth_fbo()
+            self._release_clear_fbo()
             self._release_fbo("_gbuf")
             targets = [
                 self.ctx.texture((width, height), 4, dtype="f4"),  # world P, object index
@@ -725,13 +737,13 @@ class LightFieldRenderer:
             ]
             for t in targets:
                 t.filter = (moderngl.NEAREST, moderngl.NEAREST)
-            self._gbuf = self.ctx.framebuffer(targets, self.ctx.depth_texture((width, height)))
-            # The same depth alone, for the full-screen depth passes: with the colour targets
-            # attached (masked), llvmpipe costs 0.35 ms more per pass at 640x480. And with the
-            # position alone, for the clear: only its w (-1, no surface) is read where no proxy
-            # drew, the other targets are not.
-            self._depth_fbo = self.ctx.framebuffer(depth_attachment=self._gbuf.depth_attachment)
-            self._clear_fbo = self.ctx.framebuffer(targets[:1], self._gbuf.depth_attachment)
+            depth = self.ctx.depth_texture((width, height))
+            self._stencil.make_depth_stencil(depth)  # each pixel's lighting class (render_to)
+            self._gbuf = self.ctx.framebuffer(targets, depth)
+            self._stencil.attach(self._gbuf, depth)
+            # The same depth with the position alone, for the clear: only its w (-1, no
+            # surface) is read where no proxy drew, the other targets are not.
+            self._clear_fbo = self.ctx.framebuffer(targets[:1], depth)
             self._gbuf_size = (width, height)
         return self._gbuf
 
@@ -749,6 +761,7 @@ class LightFieldRenderer:
         self.ctx.blend_func = moderngl.ONE, moderngl.ONE
         self.ctx.cull_face = "back"
         self.ctx.depth_func = "<"  # the volume's front face must lie in front of the receiver
+        self._stencil.test("!=", STENCIL_BACKGROUND)  # and a surface there
         vao = self._vao(prog, [])
         self._pair_tex.use(PAIR_UNIT)
         # (targets kept from a scene with more lights have nothing to draw)
@@ -767,6 +780,7 @@ class LightFieldRenderer:
                     self._set(prog, "u_pair", li * MAX_OBJECTS + j)
                     vao.render(moderngl.TRIANGLES, vertices=3)
         self.ctx.disable(moderngl.BLEND | moderngl.CULL_FACE | moderngl.DEPTH_TEST)
+        self._stencil.off()
         self.ctx.disable_direct(_GL_DEPTH_CLAMP)
         self.ctx.blend_equation = moderngl.FUNC_ADD
         self.ctx.depth_func = "<="
@@ -800,27 +814,11 @@ class LightFieldRenderer:
         self._volume_tex.use(VOLUME_UNIT)
         return n, max(self._proxy_rows[name] for name in key)
 
-    def _background_depth(self) -> None:
-        """Background pixels get depth 0 in the G-buffer's depth: the shadow volumes (depth
-        test "<") and the lighting pass (drawn at depth 0, test "<") are culled there."""
-        self._depth_pass(self._background_program())
-
-    def _depth_pass(self, prog: moderngl.Program) -> None:
-        """One full-screen draw of ``prog`` into the G-buffer's depth alone (depth test always)."""
-        self._depth_fbo.use()
-        self.ctx.enable(moderngl.DEPTH_TEST)
-        self.ctx.depth_func = "1"  # always
-        self._vao(prog, []).render(moderngl.TRIANGLES, vertices=3)
-        self.ctx.disable(moderngl.DEPTH_TEST)
-        self.ctx.depth_func = "<="
-
-    def _release_depth_fbo(self) -> None:
-        if self._depth_fbo is not None:
+    def _release_clear_fbo(self) -> None:
+        if self._clear_fbo is not None:
             bind_default_framebuffer(self.ctx)
-            # their attachments are the G-buffer's, released with it
-            self._depth_fbo.release()
-            self._clear_fbo.release()
-            self._depth_fbo = self._clear_fbo = None
+            self._clear_fbo.release()  # its attachments are the G-buffer's, released with it
+            self._clear_fbo = None
 
     def _shade_target(self, width: int, height: int, out: moderngl.Framebuffer) -> moderngl.Framebuffer:
         """Colour target of the lighting pass, on the G-buffer's depth (read only): ``out``'s
@@ -840,6 +838,7 @@ class LightFieldRenderer:
                     return fb
             fb = self.ctx.framebuffer([colors[0]], depth)
             fb.depth_mask = False
+            self._stencil.attach(fb, depth)
             # Newest first. The viewer alternates two targets; a few more are kept for other
             # callers. One whose texture was released since (the viewer's on a resize) goes:
             # GL keeps a released texture alive while a framebuffer holds it.
@@ -853,6 +852,7 @@ class LightFieldRenderer:
             color = self.ctx.texture((width, height), 4, dtype="f4")
             self._shade = self.ctx.framebuffer([color], depth)
             self._shade.depth_mask = False
+            self._stencil.attach(self._shade, depth)
         return self._shade
 
     def _release_own_shade(self) -> None:
@@ -874,11 +874,6 @@ class LightFieldRenderer:
         self._drop_direct(self._direct)
         self._direct = []
 
-    def _background_program(self) -> moderngl.Program:
-        prog = self.shaders.program(vertex="fullscreen_triangle.vert", fragment="lf_background_depth.frag")
-        self._set(prog, "u_gposition", 2)
-        return prog
-
     def _visibility_targets(self, n: int, width: int, height: int, depth) -> None:
         """Visibility targets sharing the G-buffer's depth (read-only) for the depth test."""
         if len(self._vis) >= n and self._vis_depth is depth:
@@ -891,6 +886,7 @@ class LightFieldRenderer:
             # The G-buffer's depth is read only here: with the mask off, clear() leaves it too
             # (clearing it would make the volumes' depth test cull nothing).
             vfbo.depth_mask = False
+            self._stencil.attach(vfbo, depth)
             self._vis.append((vfbo, tex))
         self._vis_depth = depth
 
@@ -968,7 +964,7 @@ class LightFieldRenderer:
         self._release_fbo("_fbo")
         self._release_visibility()
         self._release_shade()
-        self._release_depth_fbo()
+        self._release_clear_fbo()
         self._release_fbo("_gbuf")
         if self._volume_tex is not None:
             self._volume_tex.release()

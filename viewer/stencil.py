@@ -1,0 +1,164 @@
+"""The stencil buffer, which moderngl 5 does not expose: a few core GL 3.3 calls made directly.
+
+The light-field renderer sorts pixels by stencil value (background, objects that cannot
+shadow themselves, the rest) in its G-buffer pass, so that the shadow volumes and the two
+lighting draws are culled to their pixels by the stencil test before their shaders run,
+without full-screen passes that write a class per pixel into the depth buffer (on llvmpipe
+each such pass costs a full-screen draw, 1.8 to 2.1 ms at 640x480).
+
+moderngl keeps owning every object: a depth texture it created is given depth-and-stencil
+storage of the same size (``glTexImage2D`` with ``GL_DEPTH24_STENCIL8``: moderngl still reads
+and clears its depth as before), and attached as the stencil of framebuffers that already
+have it as their depth. moderngl never touches stencil state, so what is set here stays set;
+``StencilGL.off`` restores the GL default (test disabled, all bits writable).
+
+Entry points come from the GL of the current context: ``glXGetProcAddressARB`` when a GLX
+context is current (a window on X11), else ``eglGetProcAddress`` (headless EGL, Wayland).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+
+import moderngl
+
+from lightslab.bake.errors import GLUnavailableError
+
+__all__ = ["StencilGL", "stencil_gl"]
+
+GL_TEXTURE_2D = 0x0DE1
+GL_DEPTH24_STENCIL8 = 0x88F0
+GL_DEPTH_STENCIL = 0x84F9
+GL_UNSIGNED_INT_24_8 = 0x84FA
+GL_FRAMEBUFFER = 0x8D40
+GL_STENCIL_ATTACHMENT = 0x8D20
+GL_FRAMEBUFFER_COMPLETE = 0x8CD5
+GL_STENCIL_TEST = 0x0B90
+GL_STENCIL_BUFFER_BIT = 0x0400
+GL_KEEP = 0x1E00
+GL_REPLACE = 0x1E01
+GL_TEXTURE_BINDING_2D = 0x8069
+
+FUNCS = {
+    "never": 0x0200,
+    "<": 0x0201,
+    "==": 0x0202,
+    "<=": 0x0203,
+    ">": 0x0204,
+    "!=": 0x0205,
+    ">=": 0x0206,
+    "always": 0x0207,
+}
+"""Stencil comparisons by moderngl's depth_func names: the test passes when ``ref FUNC stencil``."""
+
+_U = ctypes.c_uint
+_I = ctypes.c_int
+_SIGNATURES = {
+    "glBindTexture": (None, _U, _U),
+    "glTexImage2D": (None, _U, _I, _I, _I, _I, _I, _U, _U, ctypes.c_void_p),
+    "glGetIntegerv": (None, _U, ctypes.POINTER(_I)),
+    "glFramebufferTexture2D": (None, _U, _U, _U, _U, _I),
+    "glCheckFramebufferStatus": (_U, _U),
+    "glEnable": (None, _U),
+    "glDisable": (None, _U),
+    "glStencilFunc": (None, _U, _I, _U),
+    "glStencilOp": (None, _U, _U, _U),
+    "glStencilMask": (None, _U),
+    "glClearStencil": (None, _I),
+    "glClear": (None, _U),
+}
+
+
+def _proc_address_loader():
+    """name -> address in the GL of the current context, or None when none is found."""
+    gl_name = ctypes.util.find_library("GL")
+    if gl_name:
+        try:
+            libgl = ctypes.CDLL(gl_name)
+            libgl.glXGetCurrentContext.restype = ctypes.c_void_p
+            if libgl.glXGetCurrentContext():
+                get = libgl.glXGetProcAddressARB
+                get.restype = ctypes.c_void_p
+                get.argtypes = [ctypes.c_char_p]
+                return lambda name: get(name.encode())
+        except (OSError, AttributeError):
+            pass
+    egl_name = ctypes.util.find_library("EGL") or "libEGL.so.1"
+    try:
+        egl = ctypes.CDLL(egl_name)
+        get = egl.eglGetProcAddress
+    except (OSError, AttributeError):
+        return None
+    get.restype = ctypes.c_void_p
+    get.argtypes = [ctypes.c_char_p]
+    return lambda name: get(name.encode())
+
+
+class StencilGL:
+    """The stencil calls of one GL (use it while its context is current)."""
+
+    def __init__(self, load) -> None:
+        self._f = {}
+        for name, (res, *args) in _SIGNATURES.items():
+            address = load(name)
+            if not address:
+                raise GLUnavailableError(
+                    f"the GL driver has no {name} (core since GL 3.0): no stencil buffer"
+                )
+            self._f[name] = ctypes.CFUNCTYPE(res, *args)(address)
+
+    def make_depth_stencil(self, depth: moderngl.Texture) -> None:
+        """Give moderngl's depth texture ``depth`` 24-bit depth and 8-bit stencil storage."""
+        f = self._f
+        bound = _I(0)
+        f["glGetIntegerv"](GL_TEXTURE_BINDING_2D, ctypes.byref(bound))
+        f["glBindTexture"](GL_TEXTURE_2D, depth.glo)
+        w, h = depth.size
+        f["glTexImage2D"](
+            GL_TEXTURE_2D, 0, GL_DEPTH24_STENCIL8, w, h, 0, GL_DEPTH_STENCIL, GL_UNSIGNED_INT_24_8, None
+        )
+        f["glBindTexture"](GL_TEXTURE_2D, bound.value)
+
+    def attach(self, fbo: moderngl.Framebuffer, depth: moderngl.Texture) -> None:
+        """Attach ``depth`` (after ``make_depth_stencil``; ``fbo``'s depth attachment) as its stencil."""
+        fbo.use()
+        self._f["glFramebufferTexture2D"](GL_FRAMEBUFFER, GL_STENCIL_ATTACHMENT, GL_TEXTURE_2D, depth.glo, 0)
+        status = self._f["glCheckFramebufferStatus"](GL_FRAMEBUFFER)
+        if status != GL_FRAMEBUFFER_COMPLETE:
+            raise GLUnavailableError(f"a depth-and-stencil framebuffer is incomplete (status 0x{status:04X})")
+
+    def clear(self, value: int = 0) -> None:
+        """Clear the bound framebuffer's stencil to ``value`` (every bit)."""
+        self._f["glStencilMask"](0xFF)
+        self._f["glClearStencil"](value)
+        self._f["glClear"](GL_STENCIL_BUFFER_BIT)
+
+    def write(self, ref: int) -> None:
+        """Test on, always passing; a fragment that passes the depth test writes ``ref``."""
+        self._f["glEnable"](GL_STENCIL_TEST)
+        self._f["glStencilMask"](0xFF)
+        self._f["glStencilFunc"](FUNCS["always"], ref, 0xFF)
+        self._f["glStencilOp"](GL_KEEP, GL_KEEP, GL_REPLACE)
+
+    def test(self, func: str, ref: int) -> None:
+        """Test on, read only: fragments pass where ``ref func stencil``."""
+        self._f["glEnable"](GL_STENCIL_TEST)
+        self._f["glStencilMask"](0)
+        self._f["glStencilFunc"](FUNCS[func], ref, 0xFF)
+        self._f["glStencilOp"](GL_KEEP, GL_KEEP, GL_KEEP)
+
+    def off(self) -> None:
+        """Test off, every bit writable (the GL default, as other code expects it)."""
+        self._f["glDisable"](GL_STENCIL_TEST)
+        self._f["glStencilMask"](0xFF)
+        self._f["glStencilFunc"](FUNCS["always"], 0, 0xFF)
+        self._f["glStencilOp"](GL_KEEP, GL_KEEP, GL_KEEP)
+
+
+def stencil_gl() -> StencilGL:
+    """The stencil calls of the current context's GL; GLUnavailableError when it has none."""
+    load = _proc_address_loader()
+    if load is None:
+        raise GLUnavailableError("neither libGL (GLX) nor libEGL could be loaded to reach the stencil calls")
+    return StencilGL(load)
