@@ -31,8 +31,9 @@ void main() {
     vec3 p_w = (ob.obj_to_world * vec4(s.p_obj, 1.0)).xyz;
     vec4 clip = u_view_proj * vec4(p_w, 1.0);
     if (clip.w <= 0.0) discard;
-    // A surface in front of the near plane (a box the near plane cuts) stays just behind it.
-    gl_FragDepth = clamp(clip.z / clip.w * 0.5 + 0.5, 1e-6, 1.0);
+    // A surface in front of the near plane (a box the near plane cuts) stays just behind it,
+    // one beyond the far plane just before it: depth 1 (the clear) is the background's.
+    gl_FragDepth = clamp(clip.z / clip.w * 0.5 + 0.5, 1e-6, 1.0 - 1.0 / 8388608.0);
     vec3 n_w = normalize(mat3(ob.obj_to_world) * s.n_obj);
     // Two-sided: the bake turned the normal to the side its (nearly parallel) rays saw, by the
     // geometric normal as viewer/truth.py does; flipping it again by the eye ray would undo that.

@@ -28,7 +28,7 @@ void main() {
     ivec2 px = ivec2(gl_FragCoord.xy);
     vec4 gp = texelFetch(u_gposition, px, 0);
     int obj = int(gp.w + 0.5);
-    if (gp.w < -0.5 || obj == v_occluder) discard;   // background, or the occluder itself
+    if (obj == v_occluder) discard;   // the occluder itself (the background is culled: stencil)
     ObjectRecord oj = objects[v_occluder];
     vec3 lj = v_light_obj;
     vec3 pj = (oj.world_to_obj * vec4(gp.xyz, 1.0)).xyz;

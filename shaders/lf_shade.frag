@@ -29,7 +29,6 @@ uniform sampler2D u_gnormal;
 uniform sampler2D u_galbedo;
 uniform vec3 u_cam_pos;
 uniform vec3 u_ambient_light;   // ambient color * intensity
-uniform vec3 u_background;
 uniform int u_debug_light;      // light whose shadow mask DEBUG_MODE 3 shows
 uniform float u_depth_range;    // DEBUG_MODE 4: world distance mapped to white
 #if SHADOWS == 2
@@ -58,11 +57,7 @@ vec3 slab_colour(int k) {
 
 void main() {
     ivec2 px = ivec2(gl_FragCoord.xy);
-    vec4 gp = texelFetch(u_gposition, px, 0);
-    if (gp.w < -0.5) {
-        frag_color = vec4(u_background, 1.0);
-        return;
-    }
+    vec4 gp = texelFetch(u_gposition, px, 0);   // a surface: the background is culled (stencil)
     int obj = int(gp.w + 0.5);
     vec4 gn = texelFetch(u_gnormal, px, 0);
     ObjectRecord ob = objects[obj];

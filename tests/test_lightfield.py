@@ -452,10 +452,9 @@ def test_occlusion_pass_keeps_the_gbuffer_depth(gl_clean, small_fields):
     finally:
         counter.detach(r)
         counter.release()
-    covered = gpos[..., 3] > -0.5
+    covered = depth < 1.0
     assert covered.mean() > 0.2
-    assert (depth[covered] < 1.0).all()
-    assert (depth[~covered] == 1.0).all()
+    assert (gpos[covered, 3] > -0.5).all()
     occlude = counts.counts[..., 1, 3]  # occlusion shader invocations per pixel
     assert occlude[covered].sum() > 0
     assert occlude[~covered].max() == 0  # background: culled by the stencil test
@@ -489,12 +488,13 @@ def test_volumes_skip_the_occluders_own_surface(gl_clean, small_fields, monkeypa
         try:
             counts = counter.count(r, scene)
             gpos = np.frombuffer(r._gbuf.color_attachments[0].read(), dtype=np.float32).reshape(H, W, 4)
+            depth = np.frombuffer(r._gbuf.depth_attachment.read(), dtype=np.float32).reshape(H, W)
         finally:
             counter.detach(r)
             counter.release()
             r.release()
         occlude = counts.counts[..., 1, 3].astype(np.int64)
-        return occlude, np.where(gpos[..., 3] < -0.5, -1, np.round(gpos[..., 3])).astype(int), gpos
+        return occlude, np.where(depth >= 1.0, -1, np.round(gpos[..., 3])).astype(int), gpos
 
     occlude, obj, gpos = volume_fragments(small_fields, "floor")
     top = (obj == names.index("floor")) & (gpos[..., 1] > -0.002)  # the floor's top is at y = 0

@@ -641,11 +641,13 @@ class LightFieldRenderer:
         if isinstance(self.atlas, VQAtlas):
             self.atlas.use()
         gbuf = self._gbuffer(width, height)
-        self._clear_fbo.clear(0.0, 0.0, 0.0, -1.0, depth=1.0)
-        gbuf.use()
+        self._clear_fbo.use()
+        self._clear_fbo.clear(depth=1.0)
         self._stencil.clear(STENCIL_BACKGROUND)
+        gbuf.use()
         self.ctx.viewport = (0, 0, width, height)
         self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+        self.ctx.depth_func = "<="  # (surfaces stay below 1, the cleared depth: lf_gbuffer.frag)
         self.ctx.disable(moderngl.BLEND)
         self.ctx.front_face = "ccw"
         self.ctx.cull_face = "front"  # back faces: one fragment per pixel, even from inside a box
@@ -676,7 +678,6 @@ class LightFieldRenderer:
         amb = np.asarray(scene.ambient.color, dtype=np.float64) * scene.ambient.intensity
         for sprog in sprogs:
             self._set(sprog, "u_ambient_light", tuple(float(x) for x in amb))
-            self._set(sprog, "u_background", tuple(float(x) for x in scene.background))
             self._set(sprog, "u_bias_scale", float(self.options.bias_scale))
             self._set(sprog, "u_debug_light", int(self.options.debug_light))
             self._set(
@@ -741,9 +742,11 @@ class LightFieldRenderer:
             self._stencil.make_depth_stencil(depth)  # each pixel's lighting class (render_to)
             self._gbuf = self.ctx.framebuffer(targets, depth)
             self._stencil.attach(self._gbuf, depth)
-            # The same depth with the position alone, for the clear: only its w (-1, no
-            # surface) is read where no proxy drew, the other targets are not.
-            self._clear_fbo = self.ctx.framebuffer(targets[:1], depth)
+            # The same depth alone, for the clear: no colour target is read where no proxy
+            # drew (the stencil culls every later pass there; render_buffers tells the
+            # background by its depth, 1), so none is cleared (0.7 ms for the position's).
+            self._clear_fbo = self.ctx.framebuffer(depth_attachment=depth)
+            self._stencil.attach(self._clear_fbo, depth)
             self._gbuf_size = (width, height)
         return self._gbuf
 
@@ -942,7 +945,9 @@ class LightFieldRenderer:
         out = {"color": self.render(scene, width, height)}
         gpos = np.frombuffer(self._gbuf.color_attachments[0].read(), dtype=np.float32)
         gpos = gpos.reshape(height, width, 4)[::-1]
-        out["object"] = np.where(gpos[..., 3] < -0.5, -1, np.round(gpos[..., 3])).astype(np.int32)
+        depth = np.frombuffer(self._gbuf.depth_attachment.read(), dtype=np.float32)
+        background = depth.reshape(height, width)[::-1] >= 1.0  # (colour targets are not cleared)
+        out["object"] = np.where(background, -1, np.round(gpos[..., 3])).astype(np.int32)
         saved = dataclasses.replace(self.options)
         masks = []
         try:
