@@ -602,6 +602,12 @@ class LightFieldRenderer:
     # ------------------------------------------------------------------ drawing
     def render_to(self, scene: Scene, fbo: moderngl.Framebuffer, width: int, height: int) -> None:
         """Draw into ``fbo`` (clearing it to the background): G-buffer pass, then lighting pass."""
+        try:
+            self._render_to(scene, fbo, width, height)
+        finally:
+            self._stencil.off()  # (after a shader error too: other code draws with the GL default)
+
+    def _render_to(self, scene: Scene, fbo: moderngl.Framebuffer, width: int, height: int) -> None:
         self.check_scene(scene)
         defines = self._defines(scene)
         gprog, oprog, ofar, sfull = self._programs(defines)
