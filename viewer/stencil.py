@@ -121,10 +121,14 @@ class StencilGL:
         f["glBindTexture"](GL_TEXTURE_2D, bound.value)
 
     def attach(self, fbo: moderngl.Framebuffer, depth: moderngl.Texture) -> None:
-        """Attach ``depth`` (after ``make_depth_stencil``; ``fbo``'s depth attachment) as its stencil."""
+        """Attach ``depth`` (after ``make_depth_stencil``; ``fbo``'s depth attachment) as its
+        stencil. The framebuffer bound before stays bound (moderngl's record of it too)."""
+        previous = fbo.ctx.fbo
         fbo.use()
         self._f["glFramebufferTexture2D"](GL_FRAMEBUFFER, GL_STENCIL_ATTACHMENT, GL_TEXTURE_2D, depth.glo, 0)
         status = self._f["glCheckFramebufferStatus"](GL_FRAMEBUFFER)
+        if previous is not None and not isinstance(previous.mglo, moderngl.InvalidObject):
+            previous.use()
         if status != GL_FRAMEBUFFER_COMPLETE:
             raise GLUnavailableError(f"a depth-and-stencil framebuffer is incomplete (status 0x{status:04X})")
 
