@@ -16,16 +16,19 @@ def normalize(v: np.ndarray) -> np.ndarray:
     return v / np.where(n > 0, n, 1.0)
 
 
+def quat_to_matrices(q: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) rotation matrices of n quaternions (x, y, z, w), each normalised first."""
+    x, y, z, w = normalize(np.asarray(q, dtype=np.float64).reshape(-1, 4)).T
+    r = np.empty((len(x), 3, 3))
+    r[:, 0, 0], r[:, 0, 1], r[:, 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
+    r[:, 1, 0], r[:, 1, 1], r[:, 1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
+    r[:, 2, 0], r[:, 2, 1], r[:, 2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+    return r
+
+
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """3x3 rotation matrix of a unit quaternion (x, y, z, w)."""
-    x, y, z, w = (float(c) for c in normalize(np.asarray(q, dtype=np.float64)))
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return quat_to_matrices(q)[0]
 
 
 def matrix_to_quat(m: np.ndarray) -> np.ndarray:
@@ -75,28 +78,20 @@ def quat_slerp(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
     return (np.sin((1 - t) * theta) * q0 + np.sin(t * theta) * q1) / np.sin(theta)
 
 
-def trs_matrix(translation, rotation, scale: float) -> np.ndarray:
-    """Model matrix T * R * S (uniform scale): object space -> world space."""
-    m = np.eye(4)
-    m[:3, :3] = quat_to_matrix(rotation) * float(scale)
-    m[:3, 3] = np.asarray(translation, dtype=np.float64)
-    return m
-
-
 def trs_matrices(translations, rotations, scales) -> np.ndarray:
-    """(n, 4, 4) model matrices of n placements at once: ``trs_matrix`` of each, the same
-    numbers (the renderers call it every frame for every object)."""
+    """(n, 4, 4) model matrices T * R * S (uniform scale) of n placements at once: object
+    space -> world space (the renderers place every object every frame)."""
     t = np.asarray(translations, dtype=np.float64).reshape(-1, 3)
-    x, y, z, w = normalize(np.asarray(rotations, dtype=np.float64).reshape(-1, 4)).T
-    r = np.empty((len(t), 3, 3))
-    r[:, 0, 0], r[:, 0, 1], r[:, 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
-    r[:, 1, 0], r[:, 1, 1], r[:, 1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
-    r[:, 2, 0], r[:, 2, 1], r[:, 2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
     m = np.zeros((len(t), 4, 4))
-    m[:, :3, :3] = r * np.asarray(scales, dtype=np.float64).reshape(-1, 1, 1)
+    m[:, :3, :3] = quat_to_matrices(rotations) * np.asarray(scales, dtype=np.float64).reshape(-1, 1, 1)
     m[:, :3, 3] = t
     m[:, 3, 3] = 1.0
     return m
+
+
+def trs_matrix(translation, rotation, scale: float) -> np.ndarray:
+    """Model matrix T * R * S (uniform scale): object space -> world space."""
+    return trs_matrices([translation], [rotation], [scale])[0]
 
 
 def transform_points(m: np.ndarray, p: np.ndarray) -> np.ndarray:

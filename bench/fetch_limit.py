@@ -35,14 +35,17 @@ depth correction, normal field, soft shadows, shadows between objects):
   depths; a hit adds 4 (re-aimed at their mean depth), 4 more unless the re-aimed samples
   agree with that depth (a fixed-point step), possibly 4 more (the nearest layer), and up to
   4 ambient fetches: up to 20 in all.
-- Occlusion pass, per (light, occluder) shadow-volume fragment in front of a receiver (volumes of each occluder's k-DOP, bake/hull.py): 1 texelFetch (G-buffer
-  position), then on a receiver whose segment meets the box 1 geometry fetch of the union tile, and where the union is non-empty 4 candidate
-  fetches (4 more when the first surface lies at the light: the lookup from P's end) and,
+- Occlusion pass, per (light, occluder) shadow-volume fragment in front of a receiver
+  (volumes of each occluder's k-DOP, bake/hull.py): 1 texelFetch (G-buffer position), then on
+  a receiver whose segment meets the box 1 geometry fetch of the union tile, and where the
+  union is non-empty 4 candidate fetches (4 more when the first surface lies at the light: the lookup from P's end) and,
   when a candidate lies before P, 4 re-aimed ones (4 more for a fixed-point step).
 - Lighting pass, per pixel with a surface: 3 texelFetch (G-buffer), 1 texelFetch per light (visibility),
   and per light facing P the self-shadow lookup: 4 candidate fetches, 4 more when a
   candidate lies before P; none for the objects that cannot shadow themselves, whose pixels a
-  draw without the lookup lights (the G-buffer pass sorts them by stencil value, no fetch). The paper's diffuse field adds ambient fetches along the light ray; plain interpolation has no re-aim but 4 more fetches for soft shadows.
+  draw without the lookup lights (the G-buffer pass sorts them by stencil value, no fetch).
+  The paper's diffuse field adds ambient fetches along the light ray; plain interpolation has
+  no re-aim but 4 more fetches for soft shadows.
 
 The replay reads the renderer's own atlas textures (same arrays, same formats, same size)
 and a screen-sized RGBA32F texture for the nearest fetches; addresses follow the renderer's

@@ -104,11 +104,11 @@ class LightFieldOptions:
 
 
 _DIRECT_TARGETS = 4
+"""Callers' colour textures the lighting pass keeps a framebuffer for (_shade_target)."""
 
 STENCIL_BACKGROUND, STENCIL_SKIP, STENCIL_LOOKUP = 0, 1, 2
 """Stencil of a pixel after the G-buffer pass: no surface; a surface lit without the self-shadow
 lookup (its object cannot shadow itself, ``_no_self_shadow``); any other surface."""
-"""Callers' colour textures the lighting pass keeps a framebuffer for (_shade_target)."""
 
 PAIR_UNIT = 15
 """Texture unit of the shadow-volume pair list (lf_occlude.vert u_pairs)."""
@@ -411,6 +411,7 @@ class LightFieldRenderer:
         n_rec = 0
         for i, name in enumerate(names):
             f = self.fields[name]
+            objs[i]["center_scale"][:3] = f.box_center  # (w, the scale, is the frame's)
             objs[i]["half_extent"] = [*f.box_half, 0.0]
             rec = [-1] * 6
             for k in range(6):
@@ -446,7 +447,8 @@ class LightFieldRenderer:
         return table
 
     def _upload_objects(self, scene: Scene) -> _Placed:
-        """The object and slab tables (all the G-buffer pass reads of the scene)."""
+        """The object and slab tables (all the G-buffer pass reads of the scene) and the
+        objects' lighting classes (``_no_self``)."""
         names = tuple(o.name for o in scene.objects)
         table = self._object_table(names)
         if names != self._slab_names:
@@ -455,24 +457,24 @@ class LightFieldRenderer:
         n = len(names)
         model = _model_matrices(scene.objects)
         inverse = np.linalg.inv(model) if n else np.zeros((0, 4, 4))
-        centres = table.centres
         objs = table.objs.copy()
         if n:
             scales = np.array([ob.scale for ob in scene.objects], dtype=np.float64)
             objs["world_to_obj"][:n] = inverse.transpose(0, 2, 1).reshape(n, 16)
             objs["obj_to_world"][:n] = model.transpose(0, 2, 1).reshape(n, 16)
-            objs["center_scale"][:n, :3] = centres
             objs["center_scale"][:n, 3] = scales
-            centres_w = np.einsum("nij,nj->ni", model[:, :3, :3], centres) + model[:, :3, 3]
+            centres_w = np.einsum("nij,nj->ni", model[:, :3, :3], table.centres) + model[:, :3, 3]
             radii_w = table.radii * scales
         else:
             centres_w, radii_w = np.zeros((0, 3)), np.zeros(0)
         self._ubo_objects.write(objs.tobytes())
-        self._no_self = _no_self_shadow(scene.objects, scene.camera.position, inverse, centres, table.halves)
+        self._no_self = _no_self_shadow(
+            scene.objects, scene.camera.position, inverse, table.centres, table.halves
+        )
         return _Placed(table, inverse, centres_w, radii_w)
 
     def _upload_lights(self, scene: Scene, placed: _Placed) -> None:
-        """The light table, the shadow-volume pairs and the lighting classes."""
+        """The light table and the shadow-volume pairs."""
         table, inverse = placed.table, placed.inverse
         centres, halves = table.centres, table.halves
         lights = np.zeros(MAX_LIGHTS, dtype=_LIGHT_DTYPE)
@@ -750,7 +752,8 @@ class LightFieldRenderer:
             self._stencil.attach(self._gbuf, depth)
             # The same depth alone, for the clear: no colour target is read where no proxy
             # drew (the stencil culls every later pass there; render_buffers tells the
-            # background by its depth, 1), so none is cleared (0.7 ms for the position's).
+            # background by its depth, 1), so none is cleared (the position's took 0.85 ms
+            # with the depth against 0.2 for the depth alone, 640x480).
             self._clear_fbo = self.ctx.framebuffer(depth_attachment=depth)
             self._stencil.attach(self._clear_fbo, depth)
             self._gbuf_size = (width, height)
@@ -845,9 +848,7 @@ class LightFieldRenderer:
             for tex, fb in self._direct:
                 if tex is colors[0] and fb.depth_attachment is depth:
                     return fb
-            fb = self.ctx.framebuffer([colors[0]], depth)
-            fb.depth_mask = False
-            self._stencil.attach(fb, depth)
+            fb = self._on_gbuffer_depth(colors[0])
             # Newest first. The viewer alternates two targets; a few more are kept for other
             # callers. One whose texture was released since (the viewer's on a resize) goes:
             # GL keeps a released texture alive while a framebuffer holds it.
@@ -858,11 +859,19 @@ class LightFieldRenderer:
             return fb
         if self._shade is None or self._shade.depth_attachment is not depth:
             self._release_own_shade()
-            color = self.ctx.texture((width, height), 4, dtype="f4")
-            self._shade = self.ctx.framebuffer([color], depth)
-            self._shade.depth_mask = False
-            self._stencil.attach(self._shade, depth)
+            self._shade = self._on_gbuffer_depth(self.ctx.texture((width, height), 4, dtype="f4"))
         return self._shade
+
+    def _on_gbuffer_depth(self, color: moderngl.Texture) -> moderngl.Framebuffer:
+        """A framebuffer of ``color`` on the G-buffer's depth and stencil, both read only: the
+        later passes' depth and stencil tests read what the G-buffer pass wrote (with the depth
+        mask off, clear() leaves the depth too; clearing it would make the volumes' depth test
+        cull nothing; moderngl never clears a stencil)."""
+        depth = self._gbuf.depth_attachment
+        fb = self.ctx.framebuffer([color], depth)
+        fb.depth_mask = False
+        self._stencil.attach(fb, depth)
+        return fb
 
     def _release_own_shade(self) -> None:
         if self._shade is not None:
@@ -884,19 +893,14 @@ class LightFieldRenderer:
         self._direct = []
 
     def _visibility_targets(self, n: int, width: int, height: int, depth) -> None:
-        """Visibility targets sharing the G-buffer's depth (read-only) for the depth test."""
+        """Visibility targets on the G-buffer's depth and stencil (read only, for the tests)."""
         if len(self._vis) >= n and self._vis_depth is depth:
             return
         self._release_visibility()
         for _ in range(max(n, 1)):
             tex = self.ctx.texture((width, height), 4, dtype="f1")
             tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
-            vfbo = self.ctx.framebuffer([tex], depth)
-            # The G-buffer's depth is read only here: with the mask off, clear() leaves it too
-            # (clearing it would make the volumes' depth test cull nothing).
-            vfbo.depth_mask = False
-            self._stencil.attach(vfbo, depth)
-            self._vis.append((vfbo, tex))
+            self._vis.append((self._on_gbuffer_depth(tex), tex))
         self._vis_depth = depth
 
     def _release_visibility(self) -> None:
