@@ -40,7 +40,7 @@ depth correction, normal field, soft shadows, shadows between objects):
   a receiver whose segment meets the box 1 geometry fetch of the union tile, and where the
   union is non-empty 4 candidate fetches (4 more when the first surface lies at the light: the lookup from P's end) and,
   when a candidate lies before P, 4 re-aimed ones (4 more for a fixed-point step).
-- Lighting pass, per pixel with a surface: 3 texelFetch (G-buffer), 1 texelFetch per light (visibility),
+- Lighting pass, per pixel with a surface: 3 texelFetch (G-buffer), 1 texelFetch per 4 lights (visibility),
   and per light facing P the self-shadow lookup: 4 candidate fetches, 4 more when a
   candidate lies before P; none for the objects that cannot shadow themselves, whose pixels a
   draw without the lookup lights (the G-buffer pass sorts them by stencil value, no fetch).

@@ -38,12 +38,14 @@ uniform sampler2D u_vis1;
 uniform sampler2D u_vis2;
 uniform sampler2D u_vis3;
 
-float other_visibility(int l, ivec2 px) {
-    // GLSL 3.30 indexes sampler arrays only with constant expressions: pick by hand.
-    vec4 v = l < 4 ? texelFetch(u_vis0, px, 0)
-           : l < 8 ? texelFetch(u_vis1, px, 0)
-           : l < 12 ? texelFetch(u_vis2, px, 0) : texelFetch(u_vis3, px, 0);
-    return v[l % 4];
+// Each visibility target is read once per pixel, before the light loop. A fetch per light
+// inside the loop, picked by a chain of conditions on the light's index, cost the lighting
+// pass 11.7 against 9.4 ms on the demo (2 lights, interleaved, images bit-identical; session 9).
+void read_visibility(ivec2 px, out vec4 vis[4]) {
+    vis[0] = texelFetch(u_vis0, px, 0);
+    vis[1] = NUM_LIGHTS > 4 ? texelFetch(u_vis1, px, 0) : vec4(1.0);
+    vis[2] = NUM_LIGHTS > 8 ? texelFetch(u_vis2, px, 0) : vec4(1.0);
+    vis[3] = NUM_LIGHTS > 12 ? texelFetch(u_vis3, px, 0) : vec4(1.0);
 }
 #endif
 
@@ -68,6 +70,10 @@ void main() {
     vec3 ambient = albedo * u_ambient_light;
     vec3 direct = vec3(0.0);
     float mask = 1.0;
+#if SHADOWS == 2
+    vec4 vis_other[4];
+    read_visibility(px, vis_other);
+#endif
     for (int l = 0; l < NUM_LIGHTS; ++l) {
         LightRecord lt = lights[l];
         vec3 to_l = lt.position_type.xyz - p_w;
@@ -97,7 +103,7 @@ void main() {
 #endif
 #endif
 #if SHADOWS == 2
-        vis = min(vis, other_visibility(l, px));   // from the occlusion passes (lf_occlude.frag)
+        vis = min(vis, vis_other[l / 4][l % 4]);   // from the occlusion passes (lf_occlude.frag)
 #endif
 #if NORMAL_FIELD
         float lambert = max(ndotl, 0.0);
