@@ -3,8 +3,8 @@
 // k-DOP, bake/hull.py) for one light, extruded on the GPU (instanced draws per visibility
 // target, an instance per (light, occluder) pair of the CPU's list). The bound's mesh has every
 // edge doubled by a degenerate quad (viewer/lightfield.py `_volume_mesh`); faces turned away
-// from the light move to infinity (w = 0) along the rays from the light, so the quads of the
-// silhouette edges become the volume's sides. Drawn with depth clamping (nothing is clipped at the far plane)
+// from the light move along the rays from the light, to infinity (w = 0) or onto the pair's
+// far-cap plane, so the quads of the silhouette edges become the volume's sides. Drawn with depth clamping (nothing is clipped at the far plane)
 // and the depth test against the G-buffer's depth: a receiver in front of the volume's front
 // face cannot be inside it.
 // Only the pixels it covers can be shadowed by that occluder, so the field lookups of
@@ -16,6 +16,7 @@ uniform mat4 u_view_proj;
 uniform isampler2D u_pairs;   // the pairs (light * MAX_OBJECTS + object) of the instanced draws
 uniform int u_pair_first;     // instance i draws pair u_pairs[u_pair_first + i]
 uniform int u_pair;           // >= 0: draw this pair as a full-screen triangle instead
+uniform sampler2D u_pair_caps;   // each pair's far-cap plane (n, d), n = 0: none, at infinity
 flat out int v_occluder;
 flat out int v_light;
 flat out vec3 v_light_obj;   // the light in the occluder's object space (once per pair, not per pixel)
@@ -42,5 +43,11 @@ void main() {
     vec3 p_w = (ob.obj_to_world * vec4(bound_texel(j, gl_VertexID, 0), 1.0)).xyz;
     vec3 n_w = mat3(ob.obj_to_world) * bound_texel(j, gl_VertexID, 1);   // rotation and uniform scale
     vec3 away = p_w - lights[l].position_type.xyz;
-    gl_Position = dot(n_w, away) > 0.0 ? u_view_proj * vec4(away, 0.0) : u_view_proj * vec4(p_w, 1.0);
+    // Faces turned from the light move along the rays from it: onto the pair's far-cap plane,
+    // beyond which no receiver lies (viewer/lightfield.py _far_caps), or to infinity.
+    vec4 cap = texelFetch(u_pair_caps, ivec2(u_pair_first + gl_InstanceID, 0), 0);
+    vec3 lp = lights[l].position_type.xyz;
+    vec4 far = cap.xyz == vec3(0.0) ? vec4(away, 0.0)
+             : vec4(lp + away * ((cap.w - dot(cap.xyz, lp)) / dot(cap.xyz, away)), 1.0);
+    gl_Position = u_view_proj * (dot(n_w, away) > 0.0 ? far : vec4(p_w, 1.0));
 }

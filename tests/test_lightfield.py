@@ -506,3 +506,48 @@ def test_volumes_skip_the_occluders_own_surface(gl_clean, small_fields, monkeypa
     with_box = volume_fragments(boxed, "ball")[0].sum()
     print(f"ball's volume fragments: {with_hull} from its k-DOP, {with_box} from its box")
     assert 0 < with_hull < 0.9 * with_box  # 0.82 measured
+
+
+def test_volumes_end_at_the_scene_box(gl_clean, small_fields, monkeypatch):
+    """lightfield._far_caps: each shadow volume may end at a face plane of the scene box (the
+    objects' world boxes) that has the whole box and the light on its inner side and that every
+    ray from the light through the occluder's box runs towards; the plane reached soonest is
+    taken, none where no face qualifies (the volume reaches infinity). Volumes that end there
+    render the same image as volumes to infinity."""
+    import lightslab.viewer.lightfield as lf
+
+    centres = np.array([[0.0, -0.05, 0.0], [0.0, 0.5, 0.0]])  # a floor slab and a box on it
+    halves = np.array([[3.0, 0.05, 3.0], [0.2, 0.2, 0.2]])
+    lights = np.array([[-1.0, 2.5, 0.5], [0.0, 0.5, 0.0], [5.0, 0.45, 0.0]])  # above, inside, beside
+    caps = lf._far_caps(lights, centres, halves)
+    lo, hi = (centres - halves).min(0), (centres + halves).max(0)
+    corners_box = np.array(
+        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+    )
+    np.testing.assert_allclose(caps[0, 1], [0.0, -1.0, 0.0, -lo[1] + lf.CAP_MARGIN * np.linalg.norm(hi - lo)],
+                               rtol=1e-5)  # fmt: skip
+    assert not caps[1, 1, :3].any()  # the light inside the occluder: to infinity
+    assert caps[2, 1, :3].tolist() == [-1.0, 0.0, 0.0]  # beside the box, level with it: its far side
+    for li, light in enumerate(lights):
+        for j in range(len(centres)):
+            n, d = caps[li, j, :3].astype(np.float64), float(caps[li, j, 3])
+            if not n.any():
+                continue
+            assert (corners_box @ n < d).all() and light @ n < d
+            occ = centres[j] + lf._CORNERS * halves[j]
+            assert ((occ - light) @ n > 0).all()
+
+    scene = small_scene()
+    r = LightFieldRenderer(gl_clean, small_fields, scene)
+    try:
+        capped = r.render(scene, W, H)
+        assert r._cap_tex is not None
+        monkeypatch.setattr(
+            lf, "_far_caps", lambda lights, c, h: np.zeros((len(lights), len(c), 4), np.float32)
+        )
+        infinite = r.render(scene, W, H)
+    finally:
+        r.release()
+    differ = int((np.abs(capped - infinite).max(axis=2) > 0).sum())
+    print(f"volumes ending at the scene box: {differ} pixels differ from volumes to infinity")
+    assert differ <= 2

@@ -112,9 +112,14 @@ lookup (its object cannot shadow itself, ``_no_self_shadow``); any other surface
 
 PAIR_UNIT = 15
 """Texture unit of the shadow-volume pair list (lf_occlude.vert u_pairs)."""
+CAP_UNIT = 11
+"""Texture unit of the pairs' far-cap planes (lf_occlude.vert u_pair_caps)."""
 VOLUME_UNIT = 14
-"""Texture unit of the shadow-volume meshes (the others: 0-1 fields, 2-11 G-buffer and
+"""Texture unit of the shadow-volume meshes (the others: 0-1 fields, 2-8 G-buffer and
 visibility, 12-13 VQ index and union)."""
+CAP_MARGIN = 0.005
+"""How far beyond the objects' boxes (a fraction of the scene box's diagonal) a shadow volume
+is still kept whole (``_far_caps``)."""
 VOLUME_WIDTH = 1024
 """Texels per row of the volume-mesh texture (two per vertex: corner, normal)."""
 
@@ -252,6 +257,49 @@ def _no_self_shadow(objects, camera, inverse: list, centres: list, halves: list)
     )
 
 
+def _far_caps(lights: np.ndarray, centres_w: np.ndarray, halves_w: np.ndarray) -> np.ndarray:
+    """(n_lights, n_objects, 4) far-cap plane (n, d) of each (light, occluder) shadow volume,
+    world space; n = 0 where the volume has to reach infinity.
+
+    Every receiver lies in the scene box (the world boxes around the objects' boxes, grown by
+    ``CAP_MARGIN`` of its diagonal), so a volume may end at a plane that has the whole box on
+    the light's side: lf_occlude.vert moves the vertices of faces turned from the light along
+    their rays from the light onto that plane instead of to infinity. Inside the box the
+    volume is the same, so is every receiver's test; outside it the volume covered screen
+    area that only receivers beyond the box could use (demo: 809 k -> 590 k front-face
+    fragments, the floor's thickness and what lies under it). The plane is one of the box's
+    faces: the light strictly on its inner side and every corner of the occluder's world box
+    moving towards it along its ray from the light (then each vertex meets it beyond itself);
+    of those, the one reached soonest.
+    """
+    n_l, n = len(lights), len(centres_w)
+    caps = np.zeros((n_l, n, 4), dtype=np.float32)
+    if n_l == 0 or n == 0:
+        return caps
+    lo = (centres_w - halves_w).min(axis=0)
+    hi = (centres_w + halves_w).max(axis=0)
+    grow = CAP_MARGIN * float(np.linalg.norm(hi - lo)) + 1e-9 * float(np.abs(np.concatenate([lo, hi])).max())
+    lo, hi = lo - grow, hi + grow
+    normals = np.concatenate([np.eye(3), -np.eye(3)])  # (6, 3) outward normals of the box faces
+    dist = np.concatenate([hi, -lo])  # n . x <= d inside the box
+    corners = centres_w[:, None, :] + _CORNERS[None, :, :] * halves_w[:, None, :]  # (n, 8, 3)
+    light = np.asarray(lights, dtype=np.float64)
+    ahead = dist[None, :] - light @ normals.T  # (n_l, 6): how far before each face the light is
+    rays = corners[None, :, :, :] - light[:, None, None, :]  # (n_l, n, 8, 3)
+    toward = np.einsum("lnck,fk->lnfc", rays, normals)  # (n_l, n, 6, 8)
+    length = np.linalg.norm(rays, axis=-1)[:, :, None, :]
+    ok = (ahead[:, None, :] > 0.0) & np.all(toward > 1e-6 * length, axis=-1)  # (n_l, n, 6)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        reach = np.where(
+            ok, np.max(ahead[:, None, :, None] / np.where(toward > 0, toward, 1.0), axis=-1), np.inf
+        )
+    best = np.argmin(reach, axis=-1)  # (n_l, n)
+    found = np.isfinite(np.take_along_axis(reach, best[..., None], axis=-1)[..., 0])
+    caps[..., :3] = np.where(found[..., None], normals[best], 0.0)
+    caps[..., 3] = np.where(found, dist[best], 0.0)
+    return caps
+
+
 def _model_matrices(objects) -> np.ndarray:
     """(n, 4, 4) object -> world matrices of the scene's objects."""
     return trs_matrices(
@@ -270,6 +318,8 @@ class _Placed:
     """(n, 3) box centres, world space."""
     radii_w: np.ndarray
     """(n,) bounding-sphere radii, world space."""
+    halves_w: np.ndarray
+    """(n, 3) half extents of the world boxes around the objects' boxes."""
 
 
 @dataclass
@@ -331,6 +381,7 @@ class LightFieldRenderer:
         self._proxy_rows = {name: 3 * len(b[1]) for name, b in bounds.items()}  # triangles first
         self._volume_tex: moderngl.Texture | None = None
         self._pair_tex: moderngl.Texture | None = None
+        self._cap_tex: moderngl.Texture | None = None
         self._pair_draws: list[tuple[tuple[int, int], tuple[int, int]]] = []
         """Per visibility target: (first, count) in u_pairs of its far and of its near pairs."""
         self._volume_key: tuple[str, ...] = ()
@@ -465,13 +516,14 @@ class LightFieldRenderer:
             objs["center_scale"][:n, 3] = scales
             centres_w = np.einsum("nij,nj->ni", model[:, :3, :3], table.centres) + model[:, :3, 3]
             radii_w = table.radii * scales
+            halves_w = np.einsum("nij,nj->ni", np.abs(model[:, :3, :3]), table.halves)
         else:
-            centres_w, radii_w = np.zeros((0, 3)), np.zeros(0)
+            centres_w, radii_w, halves_w = np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
         self._ubo_objects.write(objs.tobytes())
         self._no_self = _no_self_shadow(
             scene.objects, scene.camera.position, inverse, table.centres, table.halves
         )
-        return _Placed(table, inverse, centres_w, radii_w)
+        return _Placed(table, inverse, centres_w, radii_w, halves_w)
 
     def _upload_lights(self, scene: Scene, placed: _Placed) -> None:
         """The light table and the shadow-volume pairs."""
@@ -505,14 +557,19 @@ class LightFieldRenderer:
             far_pairs[i // 4] += pairs[~near[drawn]].tolist()
             near_pairs[i // 4] += pairs[near[drawn]].tolist()
             self._n_near += int((drawn & near).sum())
-        self._upload_pairs(far_pairs, near_pairs)
+        positions = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(-1, 3)
+        caps = _far_caps(positions, placed.centres_w, placed.halves_w)
+        self._upload_pairs(far_pairs, near_pairs, caps)
         self._ubo_lights.write(lights.tobytes())
 
-    def _upload_pairs(self, far_pairs: list[list[int]], near_pairs: list[list[int]]) -> None:
+    def _upload_pairs(
+        self, far_pairs: list[list[int]], near_pairs: list[list[int]], caps: np.ndarray
+    ) -> None:
         """The instanced shadow-volume pairs (light * MAX_OBJECTS + object) of every visibility
         target, its far then its near ones, into one row of ``u_pairs``: each instance of a
         draw is one pair, so no vertex is processed for a pair that casts nothing (llvmpipe
-        runs vertex shaders on one thread, before rasterising)."""
+        runs vertex shaders on one thread, before rasterising). Their far-cap planes
+        (``_far_caps``, (light, object) -> plane) go to the same texel of ``u_pair_caps``."""
         rows: list[int] = []
         self._pair_draws = []
         for far, near in zip(far_pairs, near_pairs, strict=True):
@@ -520,12 +577,21 @@ class LightFieldRenderer:
             rows += far + near
         data = np.asarray(rows or [0], dtype=np.int32)
         if self._pair_tex is None or self._pair_tex.width < len(data):
-            if self._pair_tex is not None:
-                self._pair_tex.release()
+            for tex in (self._pair_tex, self._cap_tex):
+                if tex is not None:
+                    tex.release()
             width = max(len(data), 64)
             self._pair_tex = self.ctx.texture((width, 1), 1, dtype="i4")
-            self._pair_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            self._cap_tex = self.ctx.texture((width, 1), 4, dtype="f4")
+            for tex in (self._pair_tex, self._cap_tex):
+                tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self._pair_tex.write(data.tobytes(), viewport=(0, 0, len(data), 1))
+        planes = np.zeros((len(data), 4), dtype=np.float32)
+        if rows:
+            light, obj = np.divmod(np.asarray(rows), MAX_OBJECTS)
+            planes[:] = caps[light, obj]
+        assert self._cap_tex is not None
+        self._cap_tex.write(planes.tobytes(), viewport=(0, 0, len(data), 1))
 
     @staticmethod
     def _occluder_mask(light, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
@@ -683,6 +749,7 @@ class LightFieldRenderer:
             self._set(prog, "u_bias_scale", float(self.options.bias_scale))
             self._set(prog, "u_gposition", 2)
             self._set(prog, "u_pairs", PAIR_UNIT)
+            self._set(prog, "u_pair_caps", CAP_UNIT)
         amb = np.asarray(scene.ambient.color, dtype=np.float64) * scene.ambient.intensity
         for sprog in sprogs:
             self._set(sprog, "u_ambient_light", tuple(float(x) for x in amb))
@@ -776,6 +843,7 @@ class LightFieldRenderer:
         self._stencil.test("!=", STENCIL_BACKGROUND)  # and a surface there
         vao = self._vao(prog, [])
         self._pair_tex.use(PAIR_UNIT)
+        self._cap_tex.use(CAP_UNIT)
         # (targets kept from a scene with more lights have nothing to draw)
         for t, (vfbo, _) in enumerate(self._vis[: len(self._pair_draws)]):
             vfbo.use()
@@ -983,8 +1051,9 @@ class LightFieldRenderer:
         self._release_fbo("_gbuf")
         if self._volume_tex is not None:
             self._volume_tex.release()
-        if self._pair_tex is not None:
-            self._pair_tex.release()
+        for tex in (self._pair_tex, self._cap_tex):
+            if tex is not None:
+                tex.release()
         for b in (self._ubo_objects, self._ubo_slabs, self._ubo_lights):
             b.release()
         self.shaders.release()
