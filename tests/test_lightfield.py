@@ -551,3 +551,66 @@ def test_volumes_end_at_the_scene_box(gl_clean, small_fields, monkeypatch):
     differ = int((np.abs(capped - infinite).max(axis=2) > 0).sum())
     print(f"volumes ending at the scene box: {differ} pixels differ from volumes to infinity")
     assert differ <= 2
+
+
+def test_stencil_codes_cull_each_occluders_own_pixels(gl_clean, small_fields, monkeypatch):
+    """lightfield._stencil_codes: the stencil test of occluder j's volumes, (stencil & mask_j)
+    != 0, fails on the background and on j's own pixels and passes on every other object's,
+    with the lighting classes in the top bits when split, past the codes' count too. In a
+    frame no occlusion shader runs on its occluder's own pixels, and the image is the one
+    drawn without that culling."""
+    import lightslab.viewer.lightfield as lf
+
+    for n_skip, n_lookup in ((12, 2), (25, 23), (0, 64), (64, 0)):
+        no_self = np.array([True] * n_skip + [False] * n_lookup)
+        for split in (True, False):
+            codes, masks = lf._stencil_codes(no_self, split)
+            assert (codes > 0).all() and (codes <= 0xFF).all()
+            passes = (codes[None, :] & masks[:, None]) != 0  # [j, k]: j's volumes pass on k's pixels
+            culled = masks != 0xFF
+            assert not (passes.diagonal()[culled]).any()  # own pixels culled where coded
+            off = ~np.eye(len(codes), dtype=bool)
+            assert passes[off].all()  # every other object's pixels kept
+            assert ((0 & masks) == 0).all()  # the background culled
+            if split:
+                cls = codes & lf.STENCIL_CLASS_MASK
+                assert (cls[no_self] == lf.STENCIL_SKIP).all() and (cls[~no_self] == lf.STENCIL_LOOKUP).all()
+            assert culled.sum() == (min(n_skip, 20) + min(n_lookup, 20) if split else min(len(codes), 70))
+
+    from lightslab.bench.fetch_limit import FetchCounter
+
+    scene = small_scene()
+
+    def frame():
+        r = LightFieldRenderer(gl_clean, small_fields, scene)
+        counter = FetchCounter(gl_clean, W, H)
+        try:
+            counts = counter.count(r, scene)
+            obj = np.round(
+                np.frombuffer(r._gbuf.color_attachments[0].read(), np.float32).reshape(H, W, 4)[..., 3]
+            )
+            depth = np.frombuffer(r._gbuf.depth_attachment.read(), dtype=np.float32).reshape(H, W)
+            image = r.render(scene, W, H)
+        finally:
+            counter.detach(r)
+            counter.release()
+            r.release()
+        return counts.counts[..., 1, 3], np.where(depth >= 1.0, -1, obj).astype(int), image
+
+    ball = [o.name for o in scene.objects].index("ball")
+    monkeypatch.setattr(
+        LightFieldRenderer, "_occluder_mask", staticmethod(lambda l, c, radii: np.arange(len(radii)) == ball)
+    )
+    occlude, obj, culled = frame()
+    assert (obj == ball).sum() > 1000 and occlude[obj == ball].max() == 0
+    assert occlude[obj != ball].sum() > 0
+    codes = lf._stencil_codes
+    monkeypatch.setattr(
+        lf, "_stencil_codes", lambda no_self, split: (codes(no_self, split)[0], np.full(len(no_self), 0xFF))
+    )
+    occlude_all, _, kept = frame()
+    print(
+        f"ball's volumes: {occlude_all[obj == ball].sum()} fragments on the ball itself without the culling"
+    )
+    assert occlude_all[obj == ball].sum() > 0
+    assert np.array_equal(culled, kept)

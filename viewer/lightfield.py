@@ -1,21 +1,24 @@
 """The light-field renderer (ALGORITHM.md §5): any arrangement of baked objects, any lights,
 any camera, drawn from the bundle alone.
 
-Three passes: the G-buffer pass draws every object's proxy, its k-DOP (an instanced draw per
-lighting class), looks each eye ray up (``lf_gbuffer.frag``) and writes each surface's class
-into the stencil (``viewer/stencil.py``), which culls the later passes to their pixels; the
-occlusion pass draws the shadow volume of
-every (light, occluder) k-DOP, extruded to infinity on the GPU, depth-tested against the
-G-buffer, and looks the segment P -> light up in the occluder's field where a volume begins in
-front of P (``lf_occlude.frag``); the lighting pass shades every pixel with a surface once,
-with self shadows (``lf_shade.frag``). All dynamic state — transforms, lights, camera, ambient — lives in
-uniform blocks, so nothing is re-baked when a scene changes; the programs are specialised by
-defines to the scene's features and recompiled only when those change (``ShaderCache``).
+Three passes: the G-buffer pass draws every object's proxy, its k-DOP (a draw per object),
+looks each eye ray up (``lf_gbuffer.frag``) and writes each surface's object code into the
+stencil (``viewer/stencil.py``, ``_stencil_codes``), which culls the later passes to their
+pixels; the occlusion pass draws the shadow volume of every (light, occluder) k-DOP, extruded
+on the GPU to the far side of the scene's box (``_far_caps``) or to infinity, depth-tested
+against the G-buffer and stencil-tested off the background and the occluder's own pixels, and
+looks the segment P -> light up in the occluder's field where a volume begins in front of P
+(``lf_occlude.frag``); the lighting pass shades every pixel with a surface once, with self
+shadows, a draw per lighting class (``lf_shade.frag``). All dynamic state — transforms,
+lights, camera, ambient — lives in uniform blocks, so nothing is re-baked when a scene
+changes; the programs are specialised by defines to the scene's features and recompiled only
+when those change (``ShaderCache``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import time
 from dataclasses import dataclass
 from dataclasses import fields as dc_fields
@@ -106,9 +109,60 @@ class LightFieldOptions:
 _DIRECT_TARGETS = 4
 """Callers' colour textures the lighting pass keeps a framebuffer for (_shade_target)."""
 
-STENCIL_BACKGROUND, STENCIL_SKIP, STENCIL_LOOKUP = 0, 1, 2
-"""Stencil of a pixel after the G-buffer pass: no surface; a surface lit without the self-shadow
-lookup (its object cannot shadow itself, ``_no_self_shadow``); any other surface."""
+STENCIL_BACKGROUND = 0
+"""Stencil of a pixel with no surface after the G-buffer pass. A surface's is its object's
+code (``_stencil_codes``), whose top two bits are its lighting class when the lighting is
+split in two draws (``_shade_draws``)."""
+STENCIL_CLASS_MASK, STENCIL_SKIP, STENCIL_LOOKUP = 0xC0, 0x80, 0x40
+"""Lighting classes in the stencil: a surface lit without the self-shadow lookup (its object
+cannot shadow itself, ``_no_self_shadow``); any other surface."""
+
+
+def _antichain(bits: int) -> list[int]:
+    """Every ``bits``-bit value with half its bits set: none has its set bits within another's."""
+    return [sum(1 << b for b in c) for c in itertools.combinations(range(bits), bits // 2)]
+
+
+_CODES_ONE_CLASS = _antichain(8)  # 70
+_CODES_PER_CLASS = _antichain(6)  # 20 under each class's two bits
+
+
+def _stencil_codes(no_self: np.ndarray, split: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(stencil code, own-surface mask) of each object.
+
+    The G-buffer pass writes each object's code at its pixels. A shadow volume of occluder j
+    is then drawn with the stencil test ``(stencil & mask_j) != 0``, mask_j = ~code_j: it fails
+    on the background (0) and on j's own pixels, which its occlusion shader would discard,
+    and passes on every other object's, because no code's bits lie within another's (an
+    antichain: all values with half their bits set). Demo: 45 k of the volumes' 158 k
+    fragments were on their own occluder. With the lighting split, the top two bits are the
+    class (``STENCIL_SKIP`` / ``STENCIL_LOOKUP``) and 20 codes fit in each; else 70 codes.
+    Objects beyond those get the class's all-ones code (a subset of no other code) and the
+    mask 0xFF: their volumes only skip the background.
+    """
+    n = len(no_self)
+    codes = np.zeros(n, dtype=np.int64)
+    masks = np.full(n, 0xFF, dtype=np.int64)
+    if split:
+        for cls, members in (
+            (STENCIL_SKIP, np.flatnonzero(no_self)),
+            (STENCIL_LOOKUP, np.flatnonzero(~no_self)),
+        ):
+            for k, j in enumerate(members):
+                if k < len(_CODES_PER_CLASS):
+                    codes[j] = cls | _CODES_PER_CLASS[k]
+                    masks[j] = ~codes[j] & 0xFF
+                else:
+                    codes[j] = cls | 0x3F
+    else:
+        for j in range(n):
+            if j < len(_CODES_ONE_CLASS):
+                codes[j] = _CODES_ONE_CLASS[j]
+                masks[j] = ~codes[j] & 0xFF
+            else:
+                codes[j] = 0xFF
+    return codes, masks
+
 
 PAIR_UNIT = 15
 """Texture unit of the shadow-volume pair list (lf_occlude.vert u_pairs)."""
@@ -404,8 +458,10 @@ class LightFieldRenderer:
         self._n_near = 0
         self._no_self = np.zeros(0, dtype=bool)
         self._tables: dict[tuple[str, ...], _ObjectTable] = {}
-        self._draw_objects: list[int] = []
-        """The objects in the order the G-buffer draws them (``_gbuffer_draws``)."""
+        self._own_masks = np.zeros(0, dtype=np.int64)
+        """Per object, the stencil mask of its shadow volumes' test (``_stencil_codes``)."""
+        self._pair_rows: list[int] = []
+        """The pairs (light * MAX_OBJECTS + object) in the order of ``u_pairs``."""
         self._stencil = stencil_gl()
         self._slab_names: tuple[str, ...] | None = None
         self.last_stats: dict[str, float] = {}
@@ -575,6 +631,7 @@ class LightFieldRenderer:
         for far, near in zip(far_pairs, near_pairs, strict=True):
             self._pair_draws.append(((len(rows), len(far)), (len(rows) + len(far), len(near))))
             rows += far + near
+        self._pair_rows = rows
         data = np.asarray(rows or [0], dtype=np.int32)
         if self._pair_tex is None or self._pair_tex.width < len(data):
             for tex in (self._pair_tex, self._cap_tex):
@@ -626,35 +683,26 @@ class LightFieldRenderer:
 
     def _shade_draws(
         self, d: dict[str, object], full: moderngl.Program
-    ) -> list[tuple[moderngl.Program, str, int]]:
-        """(program, stencil test, reference) of each lighting draw. Where some objects cannot
-        shadow themselves (``_no_self_shadow``) and the lighting has self shadows to look up,
-        their pixels (stencil ``STENCIL_SKIP``, written by the G-buffer pass) get a draw without
-        the lookup, the others' (``STENCIL_LOOKUP``) one with it; else one draw lights every
-        surface (stencil not 0, the background)."""
+    ) -> list[tuple[moderngl.Program, str, int, int]]:
+        """(program, stencil test, reference, mask) of each lighting draw. Where some objects
+        cannot shadow themselves (``_no_self_shadow``) and the lighting has self shadows to look
+        up, their pixels (class ``STENCIL_SKIP`` in their stencil codes) get a draw without the
+        lookup, the others' (``STENCIL_LOOKUP``) one with it; else one draw lights every surface
+        (stencil not 0, the background)."""
         skip = self._no_self
         if not (d["NORMAL_FIELD"] and d["SHADOWS"] >= 1 and skip.any()):
-            return [(full, "!=", 0)]
+            return [(full, "!=", STENCIL_BACKGROUND, 0xFF)]
         without = self.shaders.program(
             vertex="fullscreen_triangle.vert",
             fragment="lf_shade.frag",
             defines={**d, "SELF_SHADOW_LOOKUP": 0},
         )
         if skip.all():
-            return [(without, "!=", 0)]
-        return [(without, "==", STENCIL_SKIP), (full, "==", STENCIL_LOOKUP)]
-
-    def _gbuffer_draws(self, split: bool) -> list[tuple[int, int, int]]:
-        """(first, count, stencil reference) of the G-buffer draws, over ``_draw_objects``: the
-        objects without the self-shadow lookup, then the others, when the lighting is split."""
-        n = len(self._no_self)
-        if not split:
-            self._draw_objects = list(range(n))
-            return [(0, n, STENCIL_LOOKUP)] if n else []
-        skip = [int(j) for j in np.flatnonzero(self._no_self)]
-        rest = [int(j) for j in np.flatnonzero(~self._no_self)]
-        self._draw_objects = skip + rest
-        return [(0, len(skip), STENCIL_SKIP), (len(skip), len(rest), STENCIL_LOOKUP)]
+            return [(without, "!=", STENCIL_BACKGROUND, 0xFF)]
+        return [
+            (without, "==", STENCIL_SKIP, STENCIL_CLASS_MASK),
+            (full, "==", STENCIL_LOOKUP, STENCIL_CLASS_MASK),
+        ]
 
     def _bind_blocks(self, prog: moderngl.Program) -> None:
         blocks = (
@@ -702,14 +750,9 @@ class LightFieldRenderer:
         # glFlush, saved nothing: x1.00 interleaved, the 2 cores are busy rasterising.)
         placed = self._upload_objects(scene)
         shade_draws = self._shade_draws(defines, sfull)
-        gbuffer_draws = self._gbuffer_draws(split=len(shade_draws) > 1)
+        codes, self._own_masks = _stencil_codes(self._no_self, split=len(shade_draws) > 1)
         common(gprog)
         gprog["u_view_proj"].write(view_proj)
-        order = gprog.get("u_draw_objects", None)
-        if order is not None:
-            rows = np.zeros(order.array_length, dtype=np.int32)
-            rows[: len(self._draw_objects)] = self._draw_objects
-            order.write(rows.tobytes())
         self.atlas.ambient.use(0)
         self.atlas.geometry.use(1)
         if isinstance(self.atlas, VQAtlas):
@@ -730,18 +773,17 @@ class LightFieldRenderer:
         for prog in (gprog, oprog, ofar):
             self._set(prog, "u_volumes", VOLUME_UNIT)
             self._set(prog, "u_volume_verts", n_verts)
-        # Each surface's stencil says how it is lit (STENCIL_SKIP / STENCIL_LOOKUP; the
-        # background keeps STENCIL_BACKGROUND): the later passes are culled to their pixels by
-        # the stencil test before their shaders run.
-        for first, count, ref in gbuffer_draws:
-            if count:
-                self._stencil.write(ref)
-                self._set(gprog, "u_draw_first", first)
-                self._vao(gprog, []).render(moderngl.TRIANGLES, vertices=n_proxy, instances=count)
+        # Each surface's stencil is its object's code (_stencil_codes): its lighting class, and
+        # which occluder's volumes may skip it; the background keeps STENCIL_BACKGROUND. The
+        # later passes are culled to their pixels by the stencil test before their shaders run.
+        for j, code in enumerate(codes):
+            self._stencil.write(int(code))
+            self._set(gprog, "u_draw_object", j)
+            self._vao(gprog, []).render(moderngl.TRIANGLES, vertices=n_proxy)
         self.ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)
 
         self._upload_lights(scene, placed)
-        sprogs = [p for p, _, _ in shade_draws]
+        sprogs = [p for p, _, _, _ in shade_draws]
         for prog in (oprog, ofar, *sprogs):
             common(prog)
         for prog in (oprog, ofar):
@@ -785,8 +827,8 @@ class LightFieldRenderer:
         shaded.use()
         self.ctx.viewport = (0, 0, width, height)
         shaded.clear(*(float(x) for x in scene.background), 1.0)
-        for sprog, func, ref in shade_draws:
-            self._stencil.test(func, ref)
+        for sprog, func, ref, mask in shade_draws:
+            self._stencil.test(func, ref, mask)
             self._vao(sprog, []).render(moderngl.TRIANGLES, vertices=3)
         self._stencil.off()
         if shaded is self._shade:
@@ -840,8 +882,9 @@ class LightFieldRenderer:
         self.ctx.blend_func = moderngl.ONE, moderngl.ONE
         self.ctx.cull_face = "back"
         self.ctx.depth_func = "<"  # the volume's front face must lie in front of the receiver
-        self._stencil.test("!=", STENCIL_BACKGROUND)  # and a surface there
+        # and a surface there, not the occluder's own (_stencil_codes): set per pair below
         vao = self._vao(prog, [])
+        own = self._own_masks
         self._pair_tex.use(PAIR_UNIT)
         self._cap_tex.use(CAP_UNIT)
         # (targets kept from a scene with more lights have nothing to draw)
@@ -851,12 +894,16 @@ class LightFieldRenderer:
             base = 4 * t
             n_lights = min(4, len(scene.lights) - base)
             for p, (first, count) in zip((far_prog, prog), self._pair_draws[t], strict=True):
-                if count:
-                    self._set(p, "u_pair_first", first)
-                    self._set(p, "u_pair", -1)
-                    self._vao(p, []).render(moderngl.TRIANGLES, vertices=n_verts, instances=count)
+                self._set(p, "u_pair", -1)
+                # a draw per pair: its test culls its occluder's pixels (a draw is no dearer
+                # than an instance on llvmpipe: the same vertices are shaded either way)
+                for row in range(first, first + count):
+                    self._stencil.test("!=", STENCIL_BACKGROUND, int(own[self._pair_rows[row] % MAX_OBJECTS]))
+                    self._set(p, "u_pair_first", row)
+                    self._vao(p, []).render(moderngl.TRIANGLES, vertices=n_verts)
             for li, j in self._fullscreen_pairs:
                 if base <= li < base + n_lights:
+                    self._stencil.test("!=", STENCIL_BACKGROUND, int(own[j]))
                     self._set(prog, "u_pair", li * MAX_OBJECTS + j)
                     vao.render(moderngl.TRIANGLES, vertices=3)
         self.ctx.disable(moderngl.BLEND | moderngl.CULL_FACE | moderngl.DEPTH_TEST)

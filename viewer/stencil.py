@@ -1,10 +1,11 @@
 """The stencil buffer, which moderngl 5 does not expose: a few core GL 3.3 calls made directly.
 
-The light-field renderer sorts pixels by stencil value (background, objects that cannot
-shadow themselves, the rest) in its G-buffer pass, so that the shadow volumes and the two
-lighting draws are culled to their pixels by the stencil test before their shaders run,
-without full-screen passes that write a class per pixel into the depth buffer (on llvmpipe
-each such pass costs a full-screen draw, 1.8 to 2.1 ms at 640x480).
+The light-field renderer writes each surface's object code into the stencil in its G-buffer
+pass (``lightfield._stencil_codes``: the object's lighting class in its top bits, 0 for the
+background), so that the shadow volumes (off the background and their occluder's own pixels)
+and the lighting draws (one per class) are culled to their pixels by the stencil test before
+their shaders run, without full-screen passes that write a class per pixel into the depth
+buffer (on llvmpipe each such pass costs a full-screen draw, 1.8 to 2.1 ms at 640x480).
 
 moderngl keeps owning every object: a depth texture it created is given depth-and-stencil
 storage of the same size (``glTexImage2D`` with ``GL_DEPTH24_STENCIL8``: moderngl still reads
@@ -145,11 +146,11 @@ class StencilGL:
         self._f["glStencilFunc"](FUNCS["always"], ref, 0xFF)
         self._f["glStencilOp"](GL_KEEP, GL_KEEP, GL_REPLACE)
 
-    def test(self, func: str, ref: int) -> None:
-        """Test on, read only: fragments pass where ``ref func stencil``."""
+    def test(self, func: str, ref: int, mask: int = 0xFF) -> None:
+        """Test on, read only: fragments pass where ``(ref & mask) func (stencil & mask)``."""
         self._f["glEnable"](GL_STENCIL_TEST)
         self._f["glStencilMask"](0)
-        self._f["glStencilFunc"](FUNCS[func], ref, 0xFF)
+        self._f["glStencilFunc"](FUNCS[func], ref, mask)
         self._f["glStencilOp"](GL_KEEP, GL_KEEP, GL_KEEP)
 
     def off(self) -> None:
