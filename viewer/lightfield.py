@@ -204,6 +204,33 @@ def _volume_mesh(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return np.array([np.concatenate(r) for r in rows], dtype=np.float32)
 
 
+def _indexed(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A mesh's distinct rows (corner and face normal, in first-seen order) and each vertex's
+    index among them. A volume mesh's edge quads repeat its triangles' rows (708 vertices,
+    227 distinct, for the demo's bunny): drawn indexed, llvmpipe shades each distinct vertex
+    once per draw, on its one vertex thread."""
+    distinct, first, inverse = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return distinct[order], rank[inverse.reshape(-1)].astype(np.int32)
+
+
+@dataclass
+class _Meshes:
+    """The scene's bound meshes as drawn (``_volume_texture``): indexed, an object's indices at
+    ``j * stride`` in the index buffer."""
+
+    rows: int
+    """Texture rows per object (u_volume_verts)."""
+    stride: int
+    """Indices per object in the index buffer."""
+    proxy: list[int]
+    """Per object, the indices of its triangles (the G-buffer proxy; they come first)."""
+    volume: list[int]
+    """Per object, all its indices (triangles and edge quads: the shadow volume)."""
+
+
 def _hull_polytope(f: ObjectFields) -> tuple[np.ndarray, np.ndarray]:
     """An object's convex bound (object space; vertices, triangles): its k-DOP from the bundle,
     else the mesh bounds inside the padded box; a hair inside (1e-4 of the diagonal), so that
@@ -431,9 +458,10 @@ class LightFieldRenderer:
         self.atlas = _make_atlas(ctx, self.fields)
         self.shaders = ShaderCache(ctx)
         bounds = {name: _hull_polytope(f) for name, f in self.fields.items()}
-        self._volumes = {name: _volume_mesh(*b) for name, b in bounds.items()}
+        self._volumes = {name: _indexed(_volume_mesh(*b)) for name, b in bounds.items()}
         self._proxy_rows = {name: 3 * len(b[1]) for name, b in bounds.items()}  # triangles first
         self._volume_tex: moderngl.Texture | None = None
+        self._volume_ibo: moderngl.Buffer | None = None
         self._pair_tex: moderngl.Texture | None = None
         self._cap_tex: moderngl.Texture | None = None
         self._pair_draws: list[tuple[tuple[int, int], tuple[int, int]]] = []
@@ -769,17 +797,19 @@ class LightFieldRenderer:
         self.ctx.front_face = "ccw"
         self.ctx.cull_face = "front"  # back faces: one fragment per pixel, even from inside a box
         # the triangles of the shadow volumes' bounds (their edge quads follow, with no area)
-        n_verts, n_proxy = self._volume_texture(scene)
+        meshes = self._volume_texture(scene)
         for prog in (gprog, oprog, ofar):
             self._set(prog, "u_volumes", VOLUME_UNIT)
-            self._set(prog, "u_volume_verts", n_verts)
+            self._set(prog, "u_volume_verts", meshes.rows)
         # Each surface's stencil is its object's code (_stencil_codes): its lighting class, and
         # which occluder's volumes may skip it; the background keeps STENCIL_BACKGROUND. The
         # later passes are culled to their pixels by the stencil test before their shaders run.
         for j, code in enumerate(codes):
             self._stencil.write(int(code))
             self._set(gprog, "u_draw_object", j)
-            self._vao(gprog, []).render(moderngl.TRIANGLES, vertices=n_proxy)
+            self._mesh_vao(gprog).render(
+                moderngl.TRIANGLES, vertices=meshes.proxy[j], first=j * meshes.stride
+            )
         self.ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)
 
         self._upload_lights(scene, placed)
@@ -809,7 +839,7 @@ class LightFieldRenderer:
 
         # Pass 2: shadows between objects, only where a (light, occluder) shadow volume covers.
         if defines["SHADOWS"] == 2 and scene.lights:
-            self._occlusion_pass(scene, oprog, ofar, width, height, n_verts)
+            self._occlusion_pass(scene, oprog, ofar, width, height, meshes)
             for i, (vfbo, _) in enumerate(self._vis):
                 vfbo.color_attachments[0].use(5 + i)
             # Every sampler gets a unit of its own type: an unset one would share unit 0 with
@@ -868,7 +898,7 @@ class LightFieldRenderer:
             self._gbuf_size = (width, height)
         return self._gbuf
 
-    def _occlusion_pass(self, scene: Scene, prog, far_prog, width, height, n_verts: int) -> None:
+    def _occlusion_pass(self, scene: Scene, prog, far_prog, width, height, meshes: _Meshes) -> None:
         """Shadow volumes of every (light, occluder) pair: the pairs whose light is far outside
         the occluder's box (``_near_light``) by ``far_prog``, the rest, and the pairs drawn
         full-screen, by ``prog``."""
@@ -898,9 +928,12 @@ class LightFieldRenderer:
                 # a draw per pair: its test culls its occluder's pixels (a draw is no dearer
                 # than an instance on llvmpipe: the same vertices are shaded either way)
                 for row in range(first, first + count):
-                    self._stencil.test("!=", STENCIL_BACKGROUND, int(own[self._pair_rows[row] % MAX_OBJECTS]))
+                    j = self._pair_rows[row] % MAX_OBJECTS
+                    self._stencil.test("!=", STENCIL_BACKGROUND, int(own[j]))
                     self._set(p, "u_pair_first", row)
-                    self._vao(p, []).render(moderngl.TRIANGLES, vertices=n_verts)
+                    self._mesh_vao(p).render(
+                        moderngl.TRIANGLES, vertices=meshes.volume[j], first=j * meshes.stride
+                    )
             for li, j in self._fullscreen_pairs:
                 if base <= li < base + n_lights:
                     self._stencil.test("!=", STENCIL_BACKGROUND, int(own[j]))
@@ -917,29 +950,51 @@ class LightFieldRenderer:
             fullscreen_volumes=len(self._fullscreen_pairs),
         )
 
-    def _volume_texture(self, scene: Scene) -> tuple[int, int]:
-        """Bind the volume meshes of the scene's objects (``bound_mesh.glsl`` pulls them by
-        object and vertex); returns the vertices per object (shorter meshes end in repeats of
-        their last vertex: empty triangles) and how many of them hold every object's triangles
-        (the proxies; past its own, an object's rows are edge quads with no area)."""
+    def _volume_texture(self, scene: Scene) -> _Meshes:
+        """Bind the bound meshes of the scene's objects (``bound_mesh.glsl`` pulls them by
+        object and index): their distinct rows in the texture (shorter lists end in repeats of
+        their last row), their indices in the index buffer of ``_mesh_vao``."""
         key = tuple(o.name for o in scene.objects)
         meshes = [self._volumes[name] for name in key]
-        n = max(len(m) for m in meshes)
+        n = max(len(rows) for rows, _ in meshes)
+        stride = max(len(index) for _, index in meshes)
         if self._volume_tex is None or key != self._volume_key:
             rows = np.concatenate(
-                [np.concatenate([m, np.repeat(m[-1:], n - len(m), axis=0)]) for m in meshes]
+                [np.concatenate([m, np.repeat(m[-1:], n - len(m), axis=0)]) for m, _ in meshes]
             )
             texels = np.zeros((-(-2 * len(rows) // VOLUME_WIDTH) * VOLUME_WIDTH, 4), dtype=np.float32)
             texels[0 : 2 * len(rows) : 2, :3] = rows[:, :3]
             texels[1 : 2 * len(rows) : 2, :3] = rows[:, 3:]
-            if self._volume_tex is not None:
-                self._volume_tex.release()
+            index = np.concatenate([np.pad(i, (0, stride - len(i)), mode="edge") for _, i in meshes])
+            self._release_meshes()
             size = (VOLUME_WIDTH, len(texels) // VOLUME_WIDTH)
             self._volume_tex = self.ctx.texture(size, 4, texels.tobytes(), dtype="f4")
             self._volume_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            self._volume_ibo = self.ctx.buffer(index.astype(np.int32).tobytes())
             self._volume_key = key
         self._volume_tex.use(VOLUME_UNIT)
-        return n, max(self._proxy_rows[name] for name in key)
+        return _Meshes(
+            rows=n,
+            stride=stride,
+            proxy=[self._proxy_rows[name] for name in key],
+            volume=[len(index) for _, index in meshes],
+        )
+
+    def _mesh_vao(self, prog: moderngl.Program) -> moderngl.VertexArray:
+        """``prog``'s vertex array on the bound meshes' index buffer (``_volume_texture``)."""
+        vao = self._vaos.get(("mesh", prog.glo))
+        if vao is None:
+            vao = self.ctx.vertex_array(prog, [], index_buffer=self._volume_ibo, index_element_size=4)
+            self._vaos[("mesh", prog.glo)] = vao
+        return vao
+
+    def _release_meshes(self) -> None:
+        for key in [k for k in self._vaos if isinstance(k, tuple) and k[0] == "mesh"]:
+            self._vaos.pop(key).release()
+        for res in (self._volume_tex, self._volume_ibo):
+            if res is not None:
+                res.release()
+        self._volume_tex = self._volume_ibo = None
 
     def _release_clear_fbo(self) -> None:
         if self._clear_fbo is not None:
@@ -1096,8 +1151,7 @@ class LightFieldRenderer:
         self._release_shade()
         self._release_clear_fbo()
         self._release_fbo("_gbuf")
-        if self._volume_tex is not None:
-            self._volume_tex.release()
+        self._release_meshes()
         for tex in (self._pair_tex, self._cap_tex):
             if tex is not None:
                 tex.release()
