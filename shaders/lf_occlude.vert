@@ -1,20 +1,20 @@
 #version 330 core
 // Light-field renderer, pass 2 proxy: the shadow volume of each occluder's convex bound (its
-// k-DOP, bake/hull.py) for one light, extruded on the GPU (instanced draws per visibility
-// target, an instance per (light, occluder) pair of the CPU's list). The bound's mesh has every
-// edge doubled by a degenerate quad (viewer/lightfield.py `_volume_mesh`); faces turned away
-// from the light move along the rays from the light, to infinity (w = 0) or onto the pair's
-// far-cap plane, so the quads of the silhouette edges become the volume's sides. Drawn with depth clamping (nothing is clipped at the far plane)
-// and the depth test against the G-buffer's depth: a receiver in front of the volume's front
-// face cannot be inside it.
+// k-DOP, bake/hull.py) for one light, extruded on the GPU (a draw per (light, occluder) pair of
+// the CPU's list). The bound's mesh has every edge doubled by a degenerate quad
+// (viewer/lightfield.py `_volume_mesh`); faces turned away from the light move along the rays
+// from the light, to infinity (w = 0) or onto the pair's far-cap plane, so the quads of the
+// silhouette edges become the volume's sides. Drawn with depth clamping (nothing is clipped at
+// the far plane) and the depth test against the G-buffer's depth: a receiver in front of the
+// volume's front face cannot be inside it.
 // Only the pixels it covers can be shadowed by that occluder, so the field lookups of
 // ALGORITHM.md §5 step 6 run there and nowhere else.
 #include "lf_scene.glsl"
 #include "bound_mesh.glsl"
 
 uniform mat4 u_view_proj;
-uniform isampler2D u_pairs;   // the pairs (light * MAX_OBJECTS + object) of the instanced draws
-uniform int u_pair_first;     // instance i draws pair u_pairs[u_pair_first + i]
+uniform isampler2D u_pairs;   // the listed pairs (light * MAX_OBJECTS + object), a draw each
+uniform int u_pair_row;       // this draw's pair: u_pairs[u_pair_row]
 uniform int u_pair;           // >= 0: draw this pair as a full-screen triangle instead
 uniform sampler2D u_pair_caps;   // each pair's far-cap plane (n, d), n = 0: none, at infinity
 flat out int v_occluder;
@@ -32,7 +32,7 @@ void main() {
     }
     // The CPU lists the pairs that may shadow something, not drawn full-screen, by program
     // (viewer/lightfield.py _upload_pairs).
-    int pair = texelFetch(u_pairs, ivec2(u_pair_first + gl_InstanceID, 0), 0).x;
+    int pair = texelFetch(u_pairs, ivec2(u_pair_row, 0), 0).x;
     int l = pair / MAX_OBJECTS;
     int j = pair % MAX_OBJECTS;
     v_light = l;
@@ -45,7 +45,7 @@ void main() {
     vec3 away = p_w - lights[l].position_type.xyz;
     // Faces turned from the light move along the rays from it: onto the pair's far-cap plane,
     // beyond which no receiver lies (viewer/lightfield.py _far_caps), or to infinity.
-    vec4 cap = texelFetch(u_pair_caps, ivec2(u_pair_first + gl_InstanceID, 0), 0);
+    vec4 cap = texelFetch(u_pair_caps, ivec2(u_pair_row, 0), 0);
     vec3 lp = lights[l].position_type.xyz;
     vec4 far = cap.xyz == vec3(0.0) ? vec4(away, 0.0)
              : vec4(lp + away * ((cap.w - dot(cap.xyz, lp)) / dot(cap.xyz, away)), 1.0);

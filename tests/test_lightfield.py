@@ -463,6 +463,27 @@ def test_occlusion_pass_keeps_the_gbuffer_depth(gl_clean, small_fields):
     r.release()
 
 
+def _counted_frame(gl, fields, scene, image: bool = False):
+    """One frame through the fetch counters (``bench.fetch_limit.FetchCounter``): occlusion-shader
+    invocations per pixel, the G-buffer's object per pixel (-1: background), its positions, and
+    with ``image`` the renderer's plain image of the scene."""
+    from lightslab.bench.fetch_limit import FetchCounter
+
+    r = LightFieldRenderer(gl, fields, scene)
+    counter = FetchCounter(gl, W, H)
+    try:
+        counts = counter.count(r, scene)
+        gpos = np.frombuffer(r._gbuf.color_attachments[0].read(), dtype=np.float32).reshape(H, W, 4)
+        depth = np.frombuffer(r._gbuf.depth_attachment.read(), dtype=np.float32).reshape(H, W)
+        picture = r.render(scene, W, H) if image else None
+    finally:
+        counter.detach(r)
+        counter.release()
+        r.release()
+    obj = np.where(depth >= 1.0, -1, np.round(gpos[..., 3])).astype(int)
+    return counts.counts[..., 1, 3].astype(np.int64), obj, gpos, picture
+
+
 def test_volumes_skip_the_occluders_own_surface(gl_clean, small_fields, monkeypatch):
     """Shadow volumes are built on each occluder's k-DOP, a hair inside: the floor's own top
     (on its bound) is culled by the depth test instead of running the occlusion shader to be
@@ -470,8 +491,6 @@ def test_volumes_skip_the_occluders_own_surface(gl_clean, small_fields, monkeypa
     sides facing away from the light are in its volume), and the ball's volumes from its k-DOP
     hold fewer fragments than from its box (the fallback of bundles without a hull)."""
     import dataclasses
-
-    from lightslab.bench.fetch_limit import FetchCounter
 
     scene = small_scene()
     names = [o.name for o in scene.objects]
@@ -483,18 +502,8 @@ def test_volumes_skip_the_occluders_own_surface(gl_clean, small_fields, monkeypa
             "_occluder_mask",
             staticmethod(lambda light, centres, radii: np.arange(len(radii)) == j),
         )
-        r = LightFieldRenderer(gl_clean, fields, scene)
-        counter = FetchCounter(gl_clean, W, H)
-        try:
-            counts = counter.count(r, scene)
-            gpos = np.frombuffer(r._gbuf.color_attachments[0].read(), dtype=np.float32).reshape(H, W, 4)
-            depth = np.frombuffer(r._gbuf.depth_attachment.read(), dtype=np.float32).reshape(H, W)
-        finally:
-            counter.detach(r)
-            counter.release()
-            r.release()
-        occlude = counts.counts[..., 1, 3].astype(np.int64)
-        return occlude, np.where(depth >= 1.0, -1, np.round(gpos[..., 3])).astype(int), gpos
+        occlude, obj, gpos, _ = _counted_frame(gl_clean, fields, scene)
+        return occlude, obj, gpos
 
     occlude, obj, gpos = volume_fragments(small_fields, "floor")
     top = (obj == names.index("floor")) & (gpos[..., 1] > -0.002)  # the floor's top is at y = 0
@@ -577,25 +586,11 @@ def test_stencil_codes_cull_each_occluders_own_pixels(gl_clean, small_fields, mo
                 assert (cls[no_self] == lf.STENCIL_SKIP).all() and (cls[~no_self] == lf.STENCIL_LOOKUP).all()
             assert culled.sum() == (min(n_skip, 20) + min(n_lookup, 20) if split else min(len(codes), 70))
 
-    from lightslab.bench.fetch_limit import FetchCounter
-
     scene = small_scene()
 
     def frame():
-        r = LightFieldRenderer(gl_clean, small_fields, scene)
-        counter = FetchCounter(gl_clean, W, H)
-        try:
-            counts = counter.count(r, scene)
-            obj = np.round(
-                np.frombuffer(r._gbuf.color_attachments[0].read(), np.float32).reshape(H, W, 4)[..., 3]
-            )
-            depth = np.frombuffer(r._gbuf.depth_attachment.read(), dtype=np.float32).reshape(H, W)
-            image = r.render(scene, W, H)
-        finally:
-            counter.detach(r)
-            counter.release()
-            r.release()
-        return counts.counts[..., 1, 3], np.where(depth >= 1.0, -1, obj).astype(int), image
+        occlude, obj, _, image = _counted_frame(gl_clean, small_fields, scene, image=True)
+        return occlude, obj, image
 
     ball = [o.name for o in scene.objects].index("ball")
     monkeypatch.setattr(

@@ -143,24 +143,20 @@ def _stencil_codes(no_self: np.ndarray, split: bool) -> tuple[np.ndarray, np.nda
     n = len(no_self)
     codes = np.zeros(n, dtype=np.int64)
     masks = np.full(n, 0xFF, dtype=np.int64)
-    if split:
-        for cls, members in (
-            (STENCIL_SKIP, np.flatnonzero(no_self)),
-            (STENCIL_LOOKUP, np.flatnonzero(~no_self)),
-        ):
-            for k, j in enumerate(members):
-                if k < len(_CODES_PER_CLASS):
-                    codes[j] = cls | _CODES_PER_CLASS[k]
-                    masks[j] = ~codes[j] & 0xFF
-                else:
-                    codes[j] = cls | 0x3F
+    if split:  # (class bits, its objects, their codes, the overflow code)
+        groups = [
+            (STENCIL_SKIP, np.flatnonzero(no_self), _CODES_PER_CLASS, 0x3F),
+            (STENCIL_LOOKUP, np.flatnonzero(~no_self), _CODES_PER_CLASS, 0x3F),
+        ]
     else:
-        for j in range(n):
-            if j < len(_CODES_ONE_CLASS):
-                codes[j] = _CODES_ONE_CLASS[j]
+        groups = [(0, np.arange(n), _CODES_ONE_CLASS, 0xFF)]
+    for cls, members, family, overflow in groups:
+        for k, j in enumerate(members):
+            if k < len(family):
+                codes[j] = cls | family[k]
                 masks[j] = ~codes[j] & 0xFF
             else:
-                codes[j] = 0xFF
+                codes[j] = cls | overflow
     return codes, masks
 
 
@@ -347,7 +343,7 @@ def _far_caps(lights: np.ndarray, centres_w: np.ndarray, halves_w: np.ndarray) -
     the light's side: lf_occlude.vert moves the vertices of faces turned from the light along
     their rays from the light onto that plane instead of to infinity. Inside the box the
     volume is the same, so is every receiver's test; outside it the volume covered screen
-    area that only receivers beyond the box could use (demo: 809 k -> 590 k front-face
+    area that only receivers beyond the box could use (demo: 809 k -> 601 k front-face
     fragments, the floor's thickness and what lies under it). The plane is one of the box's
     faces: the light strictly on its inner side and every corner of the occluder's world box
     moving towards it along its ray from the light (then each vertex meets it beyond itself);
@@ -458,8 +454,9 @@ class LightFieldRenderer:
         self.atlas = _make_atlas(ctx, self.fields)
         self.shaders = ShaderCache(ctx)
         bounds = {name: _hull_polytope(f) for name, f in self.fields.items()}
-        self._volumes = {name: _indexed(_volume_mesh(*b)) for name, b in bounds.items()}
-        self._proxy_rows = {name: 3 * len(b[1]) for name, b in bounds.items()}  # triangles first
+        # name -> (distinct rows, indices, how many indices are its triangles: they come first)
+        self._volumes = {name: (*_indexed(_volume_mesh(*b)), 3 * len(b[1])) for name, b in bounds.items()}
+        self._meshes: _Meshes | None = None
         self._volume_tex: moderngl.Texture | None = None
         self._volume_ibo: moderngl.Buffer | None = None
         self._pair_tex: moderngl.Texture | None = None
@@ -649,10 +646,10 @@ class LightFieldRenderer:
     def _upload_pairs(
         self, far_pairs: list[list[int]], near_pairs: list[list[int]], caps: np.ndarray
     ) -> None:
-        """The instanced shadow-volume pairs (light * MAX_OBJECTS + object) of every visibility
-        target, its far then its near ones, into one row of ``u_pairs``: each instance of a
-        draw is one pair, so no vertex is processed for a pair that casts nothing (llvmpipe
-        runs vertex shaders on one thread, before rasterising). Their far-cap planes
+        """The shadow-volume pairs (light * MAX_OBJECTS + object) of every visibility target,
+        its far then its near ones, into one row of ``u_pairs``: a draw per listed pair (its
+        row in ``u_pair_row``), so no vertex is processed for a pair that casts nothing
+        (llvmpipe runs vertex shaders on one thread, before rasterising). Their far-cap planes
         (``_far_caps``, (light, object) -> plane) go to the same texel of ``u_pair_caps``."""
         rows: list[int] = []
         self._pair_draws = []
@@ -930,7 +927,7 @@ class LightFieldRenderer:
                 for row in range(first, first + count):
                     j = self._pair_rows[row] % MAX_OBJECTS
                     self._stencil.test("!=", STENCIL_BACKGROUND, int(own[j]))
-                    self._set(p, "u_pair_first", row)
+                    self._set(p, "u_pair_row", row)
                     self._mesh_vao(p).render(
                         moderngl.TRIANGLES, vertices=meshes.volume[j], first=j * meshes.stride
                     )
@@ -953,32 +950,34 @@ class LightFieldRenderer:
     def _volume_texture(self, scene: Scene) -> _Meshes:
         """Bind the bound meshes of the scene's objects (``bound_mesh.glsl`` pulls them by
         object and index): their distinct rows in the texture (shorter lists end in repeats of
-        their last row), their indices in the index buffer of ``_mesh_vao``."""
+        their last row), their indices in the index buffer of ``_mesh_vao``; both, and their
+        layout, made once per set of objects."""
         key = tuple(o.name for o in scene.objects)
-        meshes = [self._volumes[name] for name in key]
-        n = max(len(rows) for rows, _ in meshes)
-        stride = max(len(index) for _, index in meshes)
-        if self._volume_tex is None or key != self._volume_key:
+        if self._volume_tex is None or self._meshes is None or key != self._volume_key:
+            meshes = [self._volumes[name] for name in key]
+            n = max(len(rows) for rows, _, _ in meshes)
+            stride = max(len(index) for _, index, _ in meshes)
             rows = np.concatenate(
-                [np.concatenate([m, np.repeat(m[-1:], n - len(m), axis=0)]) for m, _ in meshes]
+                [np.concatenate([m, np.repeat(m[-1:], n - len(m), axis=0)]) for m, _, _ in meshes]
             )
             texels = np.zeros((-(-2 * len(rows) // VOLUME_WIDTH) * VOLUME_WIDTH, 4), dtype=np.float32)
             texels[0 : 2 * len(rows) : 2, :3] = rows[:, :3]
             texels[1 : 2 * len(rows) : 2, :3] = rows[:, 3:]
-            index = np.concatenate([np.pad(i, (0, stride - len(i)), mode="edge") for _, i in meshes])
+            index = np.concatenate([np.pad(i, (0, stride - len(i)), mode="edge") for _, i, _ in meshes])
             self._release_meshes()
             size = (VOLUME_WIDTH, len(texels) // VOLUME_WIDTH)
             self._volume_tex = self.ctx.texture(size, 4, texels.tobytes(), dtype="f4")
             self._volume_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self._volume_ibo = self.ctx.buffer(index.astype(np.int32).tobytes())
             self._volume_key = key
+            self._meshes = _Meshes(
+                rows=n,
+                stride=stride,
+                proxy=[proxy for _, _, proxy in meshes],
+                volume=[len(index) for _, index, _ in meshes],
+            )
         self._volume_tex.use(VOLUME_UNIT)
-        return _Meshes(
-            rows=n,
-            stride=stride,
-            proxy=[self._proxy_rows[name] for name in key],
-            volume=[len(index) for _, index in meshes],
-        )
+        return self._meshes
 
     def _mesh_vao(self, prog: moderngl.Program) -> moderngl.VertexArray:
         """``prog``'s vertex array on the bound meshes' index buffer (``_volume_texture``)."""
@@ -995,6 +994,7 @@ class LightFieldRenderer:
             if res is not None:
                 res.release()
         self._volume_tex = self._volume_ibo = None
+        self._meshes = None
 
     def _release_clear_fbo(self) -> None:
         if self._clear_fbo is not None:
