@@ -27,19 +27,36 @@ bool eye_lookup(ObjectRecord ob, vec3 o_obj, vec3 d_obj, out Surface s) {
     // point at that depth (one fixed-point step) and accepted when the re-aimed samples agree
     // (coverage >= 1/2): a grazing surface far from the focal plane is found although no
     // sample sees it at (s, t), and a point in mid-air (a silhouette) is rejected.
-    float near_a = 1e30, cov0 = 0.0, mean0 = 0.0;
+    float near_a = 1e30, far_a = -1e30, cov0 = 0.0, mean0 = 0.0, min_c = 1.0;
+    vec4 inv;   // each sample's inverse depth
     for (int i = 0; i < 4; ++i) {
         vec4 g0 = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
         cov0 += c[i].w * g0.x;
         mean0 += c[i].w * g0.x * g0.y;
-        if (g0.x > 0.25) near_a = min(near_a, g0.y);
+        inv[i] = 1.0 / g0.y;
+        min_c = min(min_c, g0.x);
+        if (g0.x > 0.25) {
+            near_a = min(near_a, g0.y);
+            far_a = max(far_a, g0.y);
+        }
     }
     if (cov0 < 0.05) return false;
     float texel = lf_texel(r, n_st);
     float tol = 4.0 * texel;
+    // The first guess: where the four samples see one plane, their depths interpolated as
+    // inverses. Along the rays through one focal-plane point, a plane's depth is
+    // K / (a + b u + c v): its inverse is linear in the slope (u, v), so the bilinear weights
+    // give it exactly, and the four inverses satisfy inv0 + inv3 = inv1 + inv2 (the corners
+    // of a grid cell), while the mean of the depths is off by about the slopes' spread times
+    // the depth. Demo floor, seen along slabs whose focal plane crosses it: 60 % -> 4 % of its
+    // pixels needed the fixed-point step (session 10). Elsewhere (silhouettes, several
+    // surfaces, samples on both sides of the focal plane) the coverage-weighted mean.
+    float spread = max(max(inv.x, inv.y), max(inv.z, inv.w)) - min(min(inv.x, inv.y), min(inv.z, inv.w));
+    bool plane = min_c > COVERAGE_HIT && (near_a > texel || far_a < -texel)
+              && abs(inv.x + inv.w - inv.y - inv.z) <= 0.125 * spread;
     // Self-occluding objects (the knot): the samples may see different layers; the nearest
     // one is the last guess, a third pass (PASSES, lf_fields.glsl).
-    float guess = mean0 / cov0;
+    float guess = plane ? 1.0 / dot(vec4(c[0].w, c[1].w, c[2].w, c[3].w), inv) : mean0 / cov0;
     vec3 res;
     for (int pass = 0; pass < PASSES(3); ++pass) {
         res = reaim(sr, r, c, n_uv, n_st, guess, tol, st, g);
