@@ -580,7 +580,8 @@ def test_stencil_codes_cull_each_occluders_own_pixels(gl_clean, small_fields, mo
             assert not (passes.diagonal()[culled]).any()  # own pixels culled where coded
             off = ~np.eye(len(codes), dtype=bool)
             assert passes[off].all()  # every other object's pixels kept
-            assert ((0 & masks) == 0).all()  # the background culled
+            # the background fails (BG & mask) != (BG & mask); passes above compares with 0
+            assert ((lf.STENCIL_BACKGROUND & masks) == 0).all()
             if split:
                 cls = codes & lf.STENCIL_CLASS_MASK
                 assert (cls[no_self] == lf.STENCIL_SKIP).all() and (cls[~no_self] == lf.STENCIL_LOOKUP).all()
