@@ -48,12 +48,15 @@ bool eye_lookup(ObjectRecord ob, vec3 o_obj, vec3 d_obj, out Surface s) {
     // K / (a + b u + c v): its inverse is linear in the slope (u, v), so the bilinear weights
     // give it exactly, and the four inverses satisfy inv0 + inv3 = inv1 + inv2 (the corners
     // of a grid cell), while the mean of the depths is off by about the slopes' spread times
-    // the depth. Demo floor, seen along slabs whose focal plane crosses it: 60 % -> 4 % of its
-    // pixels needed the fixed-point step (session 10). Elsewhere (silhouettes, several
-    // surfaces, samples on both sides of the focal plane) the coverage-weighted mean.
+    // the depth. Demo floor, seen along slabs whose focal plane crosses it: 49 % -> 5 % of its
+    // pixels needed the fixed-point step (session 10). Elsewhere (curved surfaces, where the
+    // mean agrees better with the sampled field's fixed point: with an eighth of the spread
+    // as the tolerance the small test scene's ball went from 37 % to 88 % of its pixels;
+    // silhouettes, several surfaces, samples on both sides of the focal plane) the
+    // coverage-weighted mean.
     float spread = max(max(inv.x, inv.y), max(inv.z, inv.w)) - min(min(inv.x, inv.y), min(inv.z, inv.w));
     bool plane = min_c > COVERAGE_HIT && (near_a > texel || far_a < -texel)
-              && abs(inv.x + inv.w - inv.y - inv.z) <= 0.125 * spread;
+              && abs(inv.x + inv.w - inv.y - inv.z) <= spread * (1.0 / 1024.0);
     // Self-occluding objects (the knot): the samples may see different layers; the nearest
     // one is the last guess, a third pass (PASSES, lf_fields.glsl).
     float guess = plane ? 1.0 / dot(vec4(c[0].w, c[1].w, c[2].w, c[3].w), inv) : mean0 / cov0;

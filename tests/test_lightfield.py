@@ -517,6 +517,35 @@ def test_volumes_skip_the_occluders_own_surface(gl_clean, small_fields, monkeypa
     assert 0 < with_hull < 0.9 * with_box  # 0.82 measured
 
 
+def test_eye_lookup_first_guess_needs_no_step_on_planes(gl_clean, small_fields):
+    """lf_eye.glsl's first depth guess: where the four camera-plane samples see one plane it
+    interpolates their depths as inverses (exact for a plane), so the floor, seen along slabs
+    whose focal plane crosses it, mostly skips the fixed-point step (81 % of its pixels took
+    it with the depths' mean: 8 geometry fetches for a pixel that converges at once, 12 with
+    the step); on the curved ball the mean stays (37 % of its pixels; 88 % when a looser
+    planarity test let the ball in)."""
+    from lightslab.bench.fetch_limit import FetchCounter
+
+    scene = small_scene()
+    r = LightFieldRenderer(gl_clean, small_fields, scene)
+    counter = FetchCounter(gl_clean, W, H)
+    try:
+        counts = counter.count(r, scene).counts
+        obj = r.render_buffers(scene, W, H)["object"][::-1]  # (GL order, as the counts)
+    finally:
+        counter.detach(r)
+        counter.release()
+        r.release()
+    geometry, invocations = counts[..., 0, 0], counts[..., 0, 3]
+    stepped = {}
+    for k, o in enumerate(scene.objects):
+        alone = (obj == k) & (invocations == 1)  # one proxy fragment: its count is its lookup's
+        stepped[o.name] = float((geometry[alone] > 8).mean())
+    print(f"pixels that took the fixed-point step: {stepped}")
+    assert stepped["floor"] < 0.6
+    assert stepped["ball"] < 0.45
+
+
 def test_volumes_end_at_the_scene_box(gl_clean, small_fields, monkeypatch):
     """lightfield._far_caps: each shadow volume may end at a face plane of the scene box (the
     objects' world boxes) that has the whole box and the light on its inner side and that every
