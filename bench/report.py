@@ -627,6 +627,18 @@ def _duration(results: dict) -> str:
     return f"{total - other / 60:.1f} min for this matrix, {other / 60:.1f} min more for the other benches"
 
 
+def failed_benches(results: dict) -> dict[str, str]:
+    """The other benches of the run (viewer frame rate, VQ) that did not finish: name -> why."""
+    out: dict[str, str] = {}
+    for name, v in (results.get("other_benches") or {}).items():
+        if isinstance(v, str):
+            out[name] = v
+        elif isinstance(v, dict) and v.get("exit_status") not in (0, None):
+            status = v["exit_status"]
+            out[name] = status if isinstance(status, str) else f"exit status {status}"
+    return out
+
+
 def _markdown(results: dict, plots: dict[str, Path], out: Path, snippet: bool) -> str:
     env = results["environment"]
     w, h = results["settings"]["width"], results["settings"]["height"]
@@ -655,6 +667,13 @@ def _markdown(results: dict, plots: dict[str, Path], out: Path, snippet: bool) -
     if results.get("bake_cache_hits"):
         lines.append(
             f"**{results['bake_cache_hits']} bakes came from the development cache** (LIGHTSLAB_BENCH_CACHE)."
+        )
+    failed = failed_benches(results)
+    if failed:
+        lines.append(
+            "**Not measured in this run**: "
+            + "; ".join(f"{name} ({why})" for name, why in failed.items())
+            + " — figures of those benches elsewhere come from other runs."
         )
     lines.append("")
     rel = (lambda p: f"bench/results/{p.name}") if snippet else (lambda p: p.name)

@@ -164,6 +164,27 @@ def test_pareto_front_and_claims():
     assert claims(res)[2]["holds"] is False
 
 
+def test_benches_that_did_not_run_are_named():
+    """A viewer or VQ bench that exits with a message (no display, no xvfb-run), a status or
+    an exception is named by the report, its reason with it; finished ones are not."""
+    from lightslab.bench.report import failed_benches
+
+    res = {
+        "other_benches": {
+            "viewer_fps": {"exit_status": "no display and no xvfb-run", "seconds": 0.0},
+            "vq_bench": {"exit_status": 0, "seconds": 21.4},
+            "other": "failed: RuntimeError: boom",
+            "status": {"exit_status": 2, "seconds": 1.0},
+        }
+    }
+    assert failed_benches(res) == {
+        "viewer_fps": "no display and no xvfb-run",
+        "other": "failed: RuntimeError: boom",
+        "status": "exit status 2",
+    }
+    assert failed_benches({}) == {}
+
+
 def test_per_pose_flip_row_against_the_cheapest_shadows():
     from lightslab.bench.report import claims
 
