@@ -42,11 +42,11 @@ void main() {
     // the occluder's convex bound (viewer/lightfield.py _volume_mesh), object space
     vec3 p_w = (ob.obj_to_world * vec4(bound_texel(j, gl_VertexID, 0), 1.0)).xyz;
     vec3 n_w = mat3(ob.obj_to_world) * bound_texel(j, gl_VertexID, 1);   // rotation and uniform scale
-    vec3 away = p_w - lights[l].position_type.xyz;
+    vec3 lp = lights[l].position_type.xyz;
+    vec3 away = p_w - lp;
     // Faces turned from the light move along the rays from it: onto the pair's far-cap plane,
     // beyond which no receiver lies (viewer/lightfield.py _far_caps), or to infinity.
     vec4 cap = texelFetch(u_pair_caps, ivec2(u_pair_row, 0), 0);
-    vec3 lp = lights[l].position_type.xyz;
     vec4 far = cap.xyz == vec3(0.0) ? vec4(away, 0.0)
              : vec4(lp + away * ((cap.w - dot(cap.xyz, lp)) / dot(cap.xyz, away)), 1.0);
     gl_Position = u_view_proj * (dot(n_w, away) > 0.0 ? far : vec4(p_w, 1.0));

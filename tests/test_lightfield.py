@@ -464,9 +464,9 @@ def test_occlusion_pass_keeps_the_gbuffer_depth(gl_clean, small_fields):
 
 
 def _counted_frame(gl, fields, scene, image: bool = False):
-    """One frame through the fetch counters (``bench.fetch_limit.FetchCounter``): occlusion-shader
-    invocations per pixel, the G-buffer's object per pixel (-1: background), its positions, and
-    with ``image`` the renderer's plain image of the scene."""
+    """One frame through the fetch counters (``bench.fetch_limit.FetchCounter``): its counts
+    (H, W, pass, kind; GL order), the G-buffer's object per pixel (-1: background), its
+    positions, and with ``image`` the renderer's plain image of the scene."""
     from lightslab.bench.fetch_limit import FetchCounter
 
     r = LightFieldRenderer(gl, fields, scene)
@@ -481,7 +481,7 @@ def _counted_frame(gl, fields, scene, image: bool = False):
         counter.release()
         r.release()
     obj = np.where(depth >= 1.0, -1, np.round(gpos[..., 3])).astype(int)
-    return counts.counts[..., 1, 3].astype(np.int64), obj, gpos, picture
+    return counts.counts.astype(np.int64), obj, gpos, picture
 
 
 def test_volumes_skip_the_occluders_own_surface(gl_clean, small_fields, monkeypatch):
@@ -502,8 +502,8 @@ def test_volumes_skip_the_occluders_own_surface(gl_clean, small_fields, monkeypa
             "_occluder_mask",
             staticmethod(lambda light, centres, radii: np.arange(len(radii)) == j),
         )
-        occlude, obj, gpos, _ = _counted_frame(gl_clean, fields, scene)
-        return occlude, obj, gpos
+        counts, obj, gpos, _ = _counted_frame(gl_clean, fields, scene)
+        return counts[..., 1, 3], obj, gpos  # occlusion-shader invocations
 
     occlude, obj, gpos = volume_fragments(small_fields, "floor")
     top = (obj == names.index("floor")) & (gpos[..., 1] > -0.002)  # the floor's top is at y = 0
@@ -524,18 +524,8 @@ def test_eye_lookup_first_guess_needs_no_step_on_planes(gl_clean, small_fields):
     it with the depths' mean: 8 geometry fetches for a pixel that converges at once, 12 with
     the step); on the curved ball the mean stays (37 % of its pixels; 88 % when a looser
     planarity test let the ball in)."""
-    from lightslab.bench.fetch_limit import FetchCounter
-
     scene = small_scene()
-    r = LightFieldRenderer(gl_clean, small_fields, scene)
-    counter = FetchCounter(gl_clean, W, H)
-    try:
-        counts = counter.count(r, scene).counts
-        obj = r.render_buffers(scene, W, H)["object"][::-1]  # (GL order, as the counts)
-    finally:
-        counter.detach(r)
-        counter.release()
-        r.release()
+    counts, obj, _, _ = _counted_frame(gl_clean, small_fields, scene)
     geometry, invocations = counts[..., 0, 0], counts[..., 0, 3]
     stepped = {}
     for k, o in enumerate(scene.objects):
@@ -619,8 +609,8 @@ def test_stencil_codes_cull_each_occluders_own_pixels(gl_clean, small_fields, mo
     scene = small_scene()
 
     def frame():
-        occlude, obj, _, image = _counted_frame(gl_clean, small_fields, scene, image=True)
-        return occlude, obj, image
+        counts, obj, _, image = _counted_frame(gl_clean, small_fields, scene, image=True)
+        return counts[..., 1, 3], obj, image  # occlusion-shader invocations
 
     ball = [o.name for o in scene.objects].index("ball")
     monkeypatch.setattr(
