@@ -569,7 +569,7 @@ def test_volumes_end_at_the_scene_box(gl_clean, small_fields, monkeypatch):
     r = LightFieldRenderer(gl_clean, small_fields, scene)
     try:
         capped = r.render(scene, W, H)
-        assert r._cap_tex is not None
+        assert any(any(c[:3]) for c in r._pair_caps), "no drawn pair has a far cap"
         monkeypatch.setattr(
             lf, "_far_caps", lambda lights, c, h: np.zeros((len(lights), len(c), 4), np.float32)
         )

@@ -160,10 +160,6 @@ def _stencil_codes(no_self: np.ndarray, split: bool) -> tuple[np.ndarray, np.nda
     return codes, masks
 
 
-PAIR_UNIT = 15
-"""Texture unit of the shadow-volume pair list (lf_occlude.vert u_pairs)."""
-CAP_UNIT = 11
-"""Texture unit of the pairs' far-cap planes (lf_occlude.vert u_pair_caps)."""
 VOLUME_UNIT = 14
 """Texture unit of the shadow-volume meshes (the others: 0-1 fields, 2-8 G-buffer and
 visibility, 12-13 VQ index and union)."""
@@ -361,14 +357,14 @@ def _far_caps(lights: np.ndarray, centres_w: np.ndarray, halves_w: np.ndarray) -
     dist = np.concatenate([hi, -lo])  # n . x <= d inside the box
     corners = centres_w[:, None, :] + _CORNERS[None, :, :] * halves_w[:, None, :]  # (n, 8, 3)
     light = np.asarray(lights, dtype=np.float64)
-    ahead = dist[None, :] - light @ normals.T  # (n_l, 6): how far before each face the light is
-    rays = corners[None, :, :, :] - light[:, None, None, :]  # (n_l, n, 8, 3)
-    toward = np.einsum("lnck,fk->lnfc", rays, normals)  # (n_l, n, 6, 8)
-    length = np.linalg.norm(rays, axis=-1)[:, :, None, :]
-    ok = (ahead[:, None, :] > 0.0) & np.all(toward > 1e-6 * length, axis=-1)  # (n_l, n, 6)
+    ahead = dist[None, :] - np.concatenate([light, -light], axis=1)  # (n_l, 6): n . L before each face
+    rays = corners[None] - light[:, None, None, :]  # (n_l, n, 8, 3)
+    toward = np.concatenate([rays, -rays], axis=-1)  # (n_l, n, 8, 6): n . ray (the normals are +-axes)
+    length = np.sqrt(np.einsum("lnck,lnck->lnc", rays, rays))[..., None]
+    ok = (ahead[:, None, :] > 0.0) & np.all(toward > 1e-6 * length, axis=2)  # (n_l, n, 6)
     with np.errstate(divide="ignore", invalid="ignore"):
         reach = np.where(
-            ok, np.max(ahead[:, None, :, None] / np.where(toward > 0, toward, 1.0), axis=-1), np.inf
+            ok, np.max(ahead[:, None, None, :] / np.where(toward > 0, toward, 1.0), axis=2), np.inf
         )
     best = np.argmin(reach, axis=-1)  # (n_l, n)
     found = np.isfinite(np.take_along_axis(reach, best[..., None], axis=-1)[..., 0])
@@ -459,10 +455,10 @@ class LightFieldRenderer:
         self._meshes: _Meshes | None = None
         self._volume_tex: moderngl.Texture | None = None
         self._volume_ibo: moderngl.Buffer | None = None
-        self._pair_tex: moderngl.Texture | None = None
-        self._cap_tex: moderngl.Texture | None = None
+        self._pair_caps: list[tuple[float, ...]] = []
+        """Far-cap plane (n, d) of each listed pair (``_pair_rows``), n = 0: none."""
         self._pair_draws: list[tuple[tuple[int, int], tuple[int, int]]] = []
-        """Per visibility target: (first, count) in u_pairs of its far and of its near pairs."""
+        """Per visibility target: (first, count) in ``_pair_rows`` of its far and of its near pairs."""
         self._volume_key: tuple[str, ...] = ()
         self._ubo_objects = ctx.buffer(reserve=MAX_OBJECTS * _OBJECT_DTYPE.itemsize)
         self._ubo_slabs = ctx.buffer(reserve=MAX_OBJECTS * 6 * 32)
@@ -485,8 +481,9 @@ class LightFieldRenderer:
         self._tables: dict[tuple[str, ...], _ObjectTable] = {}
         self._own_masks = np.zeros(0, dtype=np.int64)
         """Per object, the stencil mask of its shadow volumes' test (``_stencil_codes``)."""
+        self._codes_cache: dict[tuple[bytes, bool], tuple[np.ndarray, np.ndarray]] = {}
         self._pair_rows: list[int] = []
-        """The pairs (light * MAX_OBJECTS + object) in the order of ``u_pairs``."""
+        """The listed pairs (light * MAX_OBJECTS + object), in the order they are drawn."""
         self._stencil = stencil_gl()
         self._slab_names: tuple[str, ...] | None = None
         self.last_stats: dict[str, float] = {}
@@ -647,33 +644,18 @@ class LightFieldRenderer:
         self, far_pairs: list[list[int]], near_pairs: list[list[int]], caps: np.ndarray
     ) -> None:
         """The shadow-volume pairs (light * MAX_OBJECTS + object) of every visibility target,
-        its far then its near ones, into one row of ``u_pairs``: a draw per listed pair (its
-        row in ``u_pair_row``), so no vertex is processed for a pair that casts nothing
-        (llvmpipe runs vertex shaders on one thread, before rasterising). Their far-cap planes
-        (``_far_caps``, (light, object) -> plane) go to the same texel of ``u_pair_caps``."""
+        its far then its near ones, in the order they are drawn: a draw per listed pair, its
+        pair and far-cap plane (``_far_caps``, (light, object) -> plane) in uniforms, so no
+        vertex is processed for a pair that casts nothing (llvmpipe runs vertex shaders on one
+        thread, before rasterising)."""
         rows: list[int] = []
         self._pair_draws = []
         for far, near in zip(far_pairs, near_pairs, strict=True):
             self._pair_draws.append(((len(rows), len(far)), (len(rows) + len(far), len(near))))
             rows += far + near
         self._pair_rows = rows
-        data = np.asarray(rows or [0], dtype=np.int32)
-        if self._pair_tex is None or self._pair_tex.width < len(data):
-            for tex in (self._pair_tex, self._cap_tex):
-                if tex is not None:
-                    tex.release()
-            width = max(len(data), 64)
-            self._pair_tex = self.ctx.texture((width, 1), 1, dtype="i4")
-            self._cap_tex = self.ctx.texture((width, 1), 4, dtype="f4")
-            for tex in (self._pair_tex, self._cap_tex):
-                tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        self._pair_tex.write(data.tobytes(), viewport=(0, 0, len(data), 1))
-        planes = np.zeros((len(data), 4), dtype=np.float32)
-        if rows:
-            light, obj = np.divmod(np.asarray(rows), MAX_OBJECTS)
-            planes[:] = caps[light, obj]
-        assert self._cap_tex is not None
-        self._cap_tex.write(planes.tobytes(), viewport=(0, 0, len(data), 1))
+        light, obj = np.divmod(np.asarray(rows, dtype=np.int64), MAX_OBJECTS)
+        self._pair_caps = [tuple(c) for c in caps[light, obj].astype(np.float64).tolist()]
 
     @staticmethod
     def _occluder_mask(light, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
@@ -775,7 +757,10 @@ class LightFieldRenderer:
         # glFlush, saved nothing: x1.00 interleaved, the 2 cores are busy rasterising.)
         placed = self._upload_objects(scene)
         shade_draws = self._shade_draws(defines, sfull)
-        codes, self._own_masks = _stencil_codes(self._no_self, split=len(shade_draws) > 1)
+        key = (self._no_self.tobytes(), len(shade_draws) > 1)  # (they change with the classes only)
+        if key not in self._codes_cache:
+            self._codes_cache = {key: _stencil_codes(self._no_self, split=key[1])}
+        codes, self._own_masks = self._codes_cache[key]
         common(gprog)
         gprog["u_view_proj"].write(view_proj)
         self.atlas.ambient.use(0)
@@ -817,8 +802,6 @@ class LightFieldRenderer:
             self._set(prog, "u_view_proj", view_proj, write=True)
             self._set(prog, "u_bias_scale", float(self.options.bias_scale))
             self._set(prog, "u_gposition", 2)
-            self._set(prog, "u_pairs", PAIR_UNIT)
-            self._set(prog, "u_pair_caps", CAP_UNIT)
         amb = np.asarray(scene.ambient.color, dtype=np.float64) * scene.ambient.intensity
         for sprog in sprogs:
             self._set(sprog, "u_ambient_light", tuple(float(x) for x in amb))
@@ -912,8 +895,6 @@ class LightFieldRenderer:
         # and a surface there, not the occluder's own (_stencil_codes): set per pair below
         vao = self._vao(prog, [])
         own = self._own_masks
-        self._pair_tex.use(PAIR_UNIT)
-        self._cap_tex.use(CAP_UNIT)
         # (targets kept from a scene with more lights have nothing to draw)
         for t, (vfbo, _) in enumerate(self._vis[: len(self._pair_draws)]):
             vfbo.use()
@@ -921,19 +902,21 @@ class LightFieldRenderer:
             base = 4 * t
             n_lights = min(4, len(scene.lights) - base)
             for p, (first, count) in zip((far_prog, prog), self._pair_draws[t], strict=True):
-                self._set(p, "u_pair", -1)
+                self._set(p, "u_fullscreen", 0)
                 # a draw per pair: its test culls its occluder's pixels (a draw is no dearer
                 # than an instance on llvmpipe: the same vertices are shaded either way)
                 for row in range(first, first + count):
                     j = self._pair_rows[row] % MAX_OBJECTS
                     self._stencil.test("!=", STENCIL_BACKGROUND, int(own[j]))
-                    self._set(p, "u_pair_row", row)
+                    self._set(p, "u_pair", self._pair_rows[row])
+                    self._set(p, "u_cap", self._pair_caps[row])
                     self._mesh_vao(p).render(
                         moderngl.TRIANGLES, vertices=meshes.volume[j], first=j * meshes.stride
                     )
             for li, j in self._fullscreen_pairs:
                 if base <= li < base + n_lights:
                     self._stencil.test("!=", STENCIL_BACKGROUND, int(own[j]))
+                    self._set(prog, "u_fullscreen", 1)
                     self._set(prog, "u_pair", li * MAX_OBJECTS + j)
                     vao.render(moderngl.TRIANGLES, vertices=3)
         self.ctx.disable(moderngl.BLEND | moderngl.CULL_FACE | moderngl.DEPTH_TEST)
@@ -1152,9 +1135,6 @@ class LightFieldRenderer:
         self._release_clear_fbo()
         self._release_fbo("_gbuf")
         self._release_meshes()
-        for tex in (self._pair_tex, self._cap_tex):
-            if tex is not None:
-                tex.release()
         for b in (self._ubo_objects, self._ubo_slabs, self._ubo_lights):
             b.release()
         self.shaders.release()
