@@ -197,13 +197,23 @@ def _sweep_claims(results: dict, ref: float | None) -> list[dict]:
         return out
     lo, hi = sweep[0], sweep[-1]
     lf_lo, lf_hi = corrected_ms(lo["lightfield"], ref), corrected_ms(hi["lightfield"], ref)
+    loads = f"{lf_lo:.1f} ms -> {lf_hi:.1f} ms load-corrected, x{lf_hi / lf_lo:.2f}; raw " + (
+        f"{lo['lightfield']['time']['median_ms']:.1f} -> {hi['lightfield']['time']['median_ms']:.1f} ms"
+    )
+    same = hi["lightfield"].get("first_level_ratio")
+    if same is not None:  # both levels in the same interleaved frames (run.sweep)
+        per_pose = ", ".join(
+            f"{pp['pose']} x{pp['lightfield']['first_level']['ratio']:.3f}" for pp in hi.get("poses", [])
+        )
+        measured, ratio = f"x{same:.3f} in the same frames (median over poses: {per_pose}); {loads}", same
+    else:  # (runs before session 11: the levels minutes apart, load-corrected)
+        measured, ratio = f"x{lf_hi / lf_lo:.2f} ({loads})", lf_hi / lf_lo
     out.append(
         {
             "claim": f"light-field frame time at {hi['triangles_object']:,} bunny triangles within 10% "
             f"of that at {lo['triangles_object']:,}",
-            "measured": f"{lf_lo:.1f} ms -> {lf_hi:.1f} ms (x{lf_hi / lf_lo:.2f}, load-corrected; raw "
-            f"{lo['lightfield']['time']['median_ms']:.1f} -> {hi['lightfield']['time']['median_ms']:.1f} ms)",
-            "holds": lf_hi / lf_lo <= 1.10,
+            "measured": measured,
+            "holds": abs(ratio - 1.0) <= 0.10,
         }
     )
     common = [s for s in lo.get("raster", {}) if s in hi.get("raster", {})]
@@ -628,14 +638,18 @@ def _duration(results: dict) -> str:
 
 
 def failed_benches(results: dict) -> dict[str, str]:
-    """The other benches of the run (viewer frame rate, VQ) that did not finish: name -> why."""
+    """The other benches of the run (viewer frame rate, VQ) that did not finish: name -> why.
+
+    Each is recorded as ``{"exit_status": int, "error": message or None, "seconds": s}``
+    (``run._optional_benches``); runs before session 11 recorded a message as the exit
+    status, or a bare ``"failed: ..."`` string: those read the same."""
     out: dict[str, str] = {}
     for name, v in (results.get("other_benches") or {}).items():
-        if isinstance(v, str):
+        if isinstance(v, str):  # (older runs)
             out[name] = v
-        elif isinstance(v, dict) and v.get("exit_status") not in (0, None):
-            status = v["exit_status"]
-            out[name] = status if isinstance(status, str) else f"exit status {status}"
+        elif isinstance(v, dict) and (v.get("error") or v.get("exit_status") not in (0, None)):
+            status = v.get("exit_status")
+            out[name] = v.get("error") or (status if isinstance(status, str) else f"exit status {status}")
     return out
 
 

@@ -365,6 +365,11 @@ class _Runner:
         ratios = [a / b for a, b in zip(times[0], times[1], strict=True) if b > 0]
         row["limit_multiple"] = statistics.median(ratios) if ratios else None
         row["interleaved"] = {name: (times[2 + i], probe) for i, name in enumerate(names)}
+        # this frame over each interleaved draw's, frame by frame (the sweep's first level)
+        row["over_interleaved"] = {
+            name: statistics.median(a / b for a, b in zip(times[0], times[2 + i], strict=True) if b > 0)
+            for i, name in enumerate(names)
+        }
         row["renderer_stats"] = {k: v for k, v in lf.last_stats.items() if isinstance(v, int | float)}
         return row
 
@@ -551,106 +556,174 @@ class _Runner:
     def sweep(self, demo, default_fields: dict, tmp: Path) -> dict:
         """Every level of the sweep object in the demo's bench poses: light field, its fetch
         limit and the raster sizes timed in the same interleaved frames, pose by pose, then
-        combined as the scene matrix combines poses (``_combine``)."""
+        combined as the scene matrix combines poses (``_combine``).
+
+        The first level's light field stays and is timed in the same interleaved frames as
+        every later level's (``first_level``: this level's frame over the first level's, frame
+        by frame): "within 10 % of the first level" is then a ratio within one loop, immune to
+        the machine's load drifting between levels minutes apart, as the raster / light-field
+        ratio is.
+        """
         from lightslab.bake.baker import DEFAULT_SUPERSAMPLE
-        from lightslab.viewer.lightfield import LightFieldOptions, LightFieldRenderer
-        from lightslab.viewer.raster import RasterRenderer
 
         from .subdivide import sweep_levels
 
         sw = self.s.sweep
         base_obj = demo.object(sw.object)
-        uv = sw.uv or base_obj.bake.uv
-        st = sw.st or base_obj.bake.st
-        ss = sw.supersample or DEFAULT_SUPERSAMPLE
+        bake = (sw.uv or base_obj.bake.uv, sw.st or base_obj.bake.st, sw.supersample or DEFAULT_SUPERSAMPLE)
         levels = sweep_levels(Path(base_obj.mesh), sw.min_triangles, tmp)
-        w, h = self.s.width, self.s.height
-        rows = []
-        for lv in levels:
-            poses = M.demo_poses(M.with_mesh(demo, sw.object, lv.path), self.s.poses)
-            found = self.references(poses)
-            refs = {name: r["image"] for name, r in found.items()}
-            row: dict[str, Any] = {
-                "triangles_object": lv.triangles,
-                "truth_seconds": statistics.fmean(r["seconds"] for r in found.values()),
-                "level": lv.path.stem,
-                "triangles_scene": _triangles(poses[0].scene),
-            }
-            obj_fields, _ = self.bakes.object_fields(
-                "sweep", poses[0].scene.object(sw.object), uv=uv, st=st, supersample=ss, slabs=sw.slabs
-            )
-            row["bake_seconds"] = float(obj_fields.bake_seconds)
-            fields = dict(default_fields)
-            fields[sw.object] = obj_fields
-            sizes = list(sw.raster) + (list(sw.raster_top) if lv is levels[-1] else [])
-            rasters = {str(size): RasterRenderer(self.ctx, shadow_size=size) for size in sizes}
-            lf = LightFieldRenderer(self.ctx, fields, poses[0].scene, options=LightFieldOptions())
-            counter = FetchCounter(self.ctx, w, h)
-            per_pose = []
-            try:
-                for p in poses:
-                    rrows: dict[str, dict] = {}
-                    for name, r in rasters.items():
-                        img = r.render(p.scene, w, h)
-                        stats = r.raster_stats()
-                        rrows[name] = {
-                            "pose": p.name,
-                            **_metrics(refs[p.name], img),
-                            "triangles": int(stats.triangles),
-                            "shadow_triangles": int(stats.shadow_triangles),
-                            "gpu_bytes": int(stats.mesh_bytes + r.shadow_map_bytes),
-                        }
-                    # Light field, its fetch limit and the raster sizes in the same frames.
-                    lfrow = self.lf_measure(lf, p, refs[p.name], counter, raster=rasters)
-                    for name, (times, probe) in lfrow.pop("interleaved").items():
-                        rrows[name]["time"] = _stats(times)
-                        rrows[name]["load"] = _load(times, probe)
-                    per_pose.append({"pose": p.name, "lightfield": lfrow, "raster": rrows})
-                    self.log(
-                        f"sweep {lv.triangles:,} tris, {p.name}: lf {lfrow['time']['median_ms']:.1f} ms "
-                        f"FLIP {lfrow['flip']:.4f}; "
-                        + ", ".join(
-                            f"raster {k} {v['time']['median_ms']:.1f} ms FLIP {v['flip']:.4f}"
-                            for k, v in rrows.items()
-                        )
-                    )
-                row["lightfield"] = {
-                    **_combine([pp["lightfield"] for pp in per_pose]),
-                    "gpu_bytes": int(lf.atlas.gpu_bytes),
-                }
-                row["raster"] = {
-                    name: {
-                        **_combine([pp["raster"][name] for pp in per_pose]),
-                        **{
-                            k: per_pose[0]["raster"][name][k]
-                            for k in ("triangles", "shadow_triangles", "gpu_bytes")
-                        },
-                    }
-                    for name in rasters
-                }
-                row["poses"] = per_pose
-            finally:
-                lf.release()
-                counter.release()
-                for r in rasters.values():
-                    r.release()
-            del fields, obj_fields
-            self.log(
-                f"sweep {lv.triangles:,} tris, {len(poses)} poses: lf {row['lightfield']['time']['median_ms']:.1f} ms "
-                f"FLIP {row['lightfield']['flip']:.4f}, bake {row['bake_seconds']:.1f} s; "
-                + ", ".join(
-                    f"raster {k} {v['time']['median_ms']:.1f} ms FLIP {v['flip']:.4f}"
-                    for k, v in row["raster"].items()
-                )
-            )
-            rows.append(row)
-            lv.path.unlink(missing_ok=True)
+        rows: list[dict] = []
+        first: _FirstLevel | None = None
+        try:
+            for lv in levels:
+                row, kept = self._sweep_level(lv, lv is levels[-1], demo, default_fields, bake, first)
+                rows.append(row)
+                first = first or kept
+                lv.path.unlink(missing_ok=True)
+        finally:
+            if first is not None:
+                first.renderer.release()
         return {
             "object": sw.object,
-            "bake": {"uv": uv, "st": st, "supersample": ss, "slabs": list(sw.slabs)},
-            "poses": [p.name for p in poses] if levels else [],
+            "bake": {"uv": bake[0], "st": bake[1], "supersample": bake[2], "slabs": list(sw.slabs)},
+            "poses": [pp["pose"] for pp in rows[0]["poses"]] if rows else [],
             "levels": rows,
         }
+
+    def _sweep_level(
+        self, lv, last: bool, demo, default_fields: dict, bake: tuple, first: _FirstLevel | None
+    ) -> tuple[dict, _FirstLevel | None]:
+        """One level of ``sweep``: its row, and for the first level (``first`` None) its light
+        field kept for the later levels (released by ``sweep``)."""
+        from lightslab.viewer.lightfield import LightFieldOptions, LightFieldRenderer
+        from lightslab.viewer.raster import RasterRenderer
+
+        sw = self.s.sweep
+        uv, st, ss = bake
+        w, h = self.s.width, self.s.height
+        poses = M.demo_poses(M.with_mesh(demo, sw.object, lv.path), self.s.poses)
+        found = self.references(poses)
+        refs = {name: r["image"] for name, r in found.items()}
+        row: dict[str, Any] = {
+            "triangles_object": lv.triangles,
+            "truth_seconds": statistics.fmean(r["seconds"] for r in found.values()),
+            "level": lv.path.stem,
+            "triangles_scene": _triangles(poses[0].scene),
+        }
+        obj_fields, _ = self.bakes.object_fields(
+            "sweep", poses[0].scene.object(sw.object), uv=uv, st=st, supersample=ss, slabs=sw.slabs
+        )
+        row["bake_seconds"] = float(obj_fields.bake_seconds)
+        fields = dict(default_fields)
+        fields[sw.object] = obj_fields
+        sizes = list(sw.raster) + (list(sw.raster_top) if last else [])
+        rasters = {str(size): RasterRenderer(self.ctx, shadow_size=size) for size in sizes}
+        lf = LightFieldRenderer(self.ctx, fields, poses[0].scene, options=LightFieldOptions())
+        counter = FetchCounter(self.ctx, w, h)
+        per_pose = []
+        keep = first is None
+        try:
+            for p in poses:
+                rrows: dict[str, dict] = {}
+                for name, r in rasters.items():
+                    img = r.render(p.scene, w, h)
+                    stats = r.raster_stats()
+                    rrows[name] = {
+                        "pose": p.name,
+                        **_metrics(refs[p.name], img),
+                        "triangles": int(stats.triangles),
+                        "shadow_triangles": int(stats.shadow_triangles),
+                        "gpu_bytes": int(stats.mesh_bytes + r.shadow_map_bytes),
+                    }
+                # Light field, its fetch limit, the raster sizes and the first level's light
+                # field in the same frames.
+                timed = dict(rasters)
+                if first is not None:
+                    timed[_FIRST_LEVEL] = first.at(p.name)
+                lfrow = self.lf_measure(lf, p, refs[p.name], counter, raster=timed)
+                over = lfrow.pop("over_interleaved")
+                for name, (times, probe) in lfrow.pop("interleaved").items():
+                    if name == _FIRST_LEVEL:
+                        lfrow["first_level"] = {"time": _stats(times), "ratio": over[name]}
+                        continue
+                    rrows[name]["time"] = _stats(times)
+                    rrows[name]["load"] = _load(times, probe)
+                per_pose.append({"pose": p.name, "lightfield": lfrow, "raster": rrows})
+                self.log(
+                    f"sweep {lv.triangles:,} tris, {p.name}: lf {lfrow['time']['median_ms']:.1f} ms "
+                    f"FLIP {lfrow['flip']:.4f}"
+                    + (
+                        f" (x{lfrow['first_level']['ratio']:.3f} the first level's)"
+                        if "first_level" in lfrow
+                        else ""
+                    )
+                    + "; "
+                    + ", ".join(
+                        f"raster {k} {v['time']['median_ms']:.1f} ms FLIP {v['flip']:.4f}"
+                        for k, v in rrows.items()
+                    )
+                )
+            row["lightfield"] = {
+                **_combine([pp["lightfield"] for pp in per_pose]),
+                "gpu_bytes": int(lf.atlas.gpu_bytes),
+            }
+            if first is not None:
+                row["lightfield"]["first_level_ratio"] = statistics.median(
+                    pp["lightfield"]["first_level"]["ratio"] for pp in per_pose
+                )
+            row["raster"] = {
+                name: {
+                    **_combine([pp["raster"][name] for pp in per_pose]),
+                    **{
+                        k: per_pose[0]["raster"][name][k]
+                        for k in ("triangles", "shadow_triangles", "gpu_bytes")
+                    },
+                }
+                for name in rasters
+            }
+            row["poses"] = per_pose
+        finally:
+            counter.detach(lf)  # (the counting programs' vertex arrays; the kept renderer goes on)
+            counter.release()
+            if not keep:
+                lf.release()
+            for r in rasters.values():
+                r.release()
+        self.log(
+            f"sweep {lv.triangles:,} tris, {len(poses)} poses: lf {row['lightfield']['time']['median_ms']:.1f} ms "
+            f"FLIP {row['lightfield']['flip']:.4f}, bake {row['bake_seconds']:.1f} s; "
+            + ", ".join(
+                f"raster {k} {v['time']['median_ms']:.1f} ms FLIP {v['flip']:.4f}"
+                for k, v in row["raster"].items()
+            )
+        )
+        return row, (_FirstLevel(lf, {p.name: p.scene for p in poses}) if keep else None)
+
+
+_FIRST_LEVEL = "lightfield_first_level"
+
+
+@dataclasses.dataclass
+class _Pinned:
+    """A renderer drawn at a fixed scene, whatever scene it is handed (``lf_measure`` hands
+    its interleaved draws the level's)."""
+
+    renderer: Any
+    scene: Any
+
+    def render_to(self, scene, fbo, width: int, height: int) -> None:
+        self.renderer.render_to(self.scene, fbo, width, height)
+
+
+@dataclasses.dataclass
+class _FirstLevel:
+    """The sweep's first level's light field and its poses' scenes."""
+
+    renderer: Any
+    scenes: dict[str, Any]
+
+    def at(self, pose: str) -> _Pinned:
+        return _Pinned(self.renderer, self.scenes[pose])
 
 
 def _combine(rows: list[dict]) -> dict[str, Any]:
@@ -707,13 +780,15 @@ def _optional_benches(out: Path, log: _Log, bundle: Path | None, vq: tuple | Non
     ):
         mod = importlib.import_module(f"lightslab.bench.{name}")
         start = time.perf_counter()
+        status, error = 0, None
         try:
-            rc = mod.main(argv, **kwargs)
-            found[name] = {"exit_status": rc, "seconds": time.perf_counter() - start}
-        except SystemExit as e:
-            found[name] = {"exit_status": e.code, "seconds": time.perf_counter() - start}
+            status = mod.main(argv, **kwargs) or 0
+        except SystemExit as e:  # sys.exit(message) exits with status 1, the message to stderr
+            status, error = (e.code or 0, None) if isinstance(e.code, int | None) else (1, str(e.code))
         except Exception as e:  # a failing bench must not lose the matrix's report
-            found[name] = f"failed: {type(e).__name__}: {e}"
+            status, error = 1, f"{type(e).__name__}: {e}"
+        # one shape: exit status (0: finished), the message it failed with (or None), seconds
+        found[name] = {"exit_status": int(status), "error": error, "seconds": time.perf_counter() - start}
         log(f"{name}: {found[name]}")
     return found
 

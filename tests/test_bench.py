@@ -74,6 +74,11 @@ def test_quick_mode_writes_a_parsable_report(quick_report):
     # The same surface at every level: the exact image, hence the raster error, barely moves.
     flips = [lv["raster"]["256"]["flip"] for lv in levels]
     assert max(flips) - min(flips) < 0.01, flips
+    # every later level's light field was timed with the first level's in the same frames
+    assert "first_level_ratio" not in levels[0]["lightfield"]
+    for lv in levels[1:]:
+        assert lv["lightfield"]["first_level_ratio"] > 0
+        assert all(pp["lightfield"]["first_level"]["time"]["frames"] == frames for pp in lv["poses"])
     assert data["bakes"] and all(b["seconds"] >= 0 for b in data["bakes"])
     assert {c["claim"] for c in data["claims"]}
     assert data["recommendation"]["config"]
@@ -162,6 +167,16 @@ def test_pareto_front_and_claims():
     assert list(got.values()) == [True, True, True], got
     res["sweep"]["levels"][-1]["raster"]["1024"]["flip"] = 0.01  # raster now more accurate
     assert claims(res)[2]["holds"] is False
+    # "within 10 %" both ways: a light field 12 % faster at 2 M fails as a 12 % slower one does
+    res["sweep"]["levels"][-1]["raster"]["1024"]["flip"] = 0.03
+    for lf_ms in (17.6, 22.4):
+        res["sweep"]["levels"][-1]["lightfield"]["time"]["median_ms"] = lf_ms
+        assert claims(res)[0]["holds"] is False, lf_ms
+    # with both levels in the same frames, that ratio decides, not the medians minutes apart
+    res["sweep"]["levels"][-1]["lightfield"]["first_level_ratio"] = 1.04
+    assert claims(res)[0]["holds"] is True and "x1.040 in the same frames" in claims(res)[0]["measured"]
+    res["sweep"]["levels"][-1]["lightfield"]["first_level_ratio"] = 0.89
+    assert claims(res)[0]["holds"] is False
 
 
 def test_benches_that_did_not_run_are_named():
@@ -171,18 +186,53 @@ def test_benches_that_did_not_run_are_named():
 
     res = {
         "other_benches": {
-            "viewer_fps": {"exit_status": "no display and no xvfb-run", "seconds": 0.0},
-            "vq_bench": {"exit_status": 0, "seconds": 21.4},
-            "other": "failed: RuntimeError: boom",
-            "status": {"exit_status": 2, "seconds": 1.0},
+            "viewer_fps": {"exit_status": 1, "error": "no display and no xvfb-run", "seconds": 0.0},
+            "vq_bench": {"exit_status": 0, "error": None, "seconds": 21.4},
+            "other": {"exit_status": 1, "error": "RuntimeError: boom", "seconds": 0.5},
+            "status": {"exit_status": 2, "error": None, "seconds": 1.0},
         }
     }
     assert failed_benches(res) == {
         "viewer_fps": "no display and no xvfb-run",
-        "other": "failed: RuntimeError: boom",
+        "other": "RuntimeError: boom",
         "status": "exit status 2",
     }
     assert failed_benches({}) == {}
+    # the records of runs before session 11 (a message as the status, a bare string) read alike
+    old = {"other_benches": {"a": {"exit_status": "no display", "seconds": 0.0}, "b": "failed: X: y"}}
+    assert failed_benches(old) == {"a": "no display", "b": "failed: X: y"}
+
+
+def test_other_benches_are_recorded_in_one_shape(monkeypatch, tmp_path):
+    """run._optional_benches records a bench that returns, exits with a status or a message,
+    or raises, as the same dict: exit status, error message (or None), seconds."""
+    import sys
+    import types
+
+    from lightslab.bench import run
+
+    outcomes = {"viewer_fps": lambda: 0, "vq_bench": lambda: sys.exit("no display and no xvfb-run")}
+    for name, act in outcomes.items():
+        mod = types.SimpleNamespace(main=lambda argv, _act=act, **kw: _act())
+        monkeypatch.setitem(sys.modules, f"lightslab.bench.{name}", mod)
+    found = run._optional_benches(tmp_path, lambda msg: None, None)
+    assert {k: (v["exit_status"], v["error"]) for k, v in found.items()} == {
+        "viewer_fps": (0, None),
+        "vq_bench": (1, "no display and no xvfb-run"),
+    }
+
+    def boom():
+        raise RuntimeError("boom")
+
+    for name, act in {"viewer_fps": lambda: sys.exit(3), "vq_bench": boom}.items():
+        mod = types.SimpleNamespace(main=lambda argv, _act=act, **kw: _act())
+        monkeypatch.setitem(sys.modules, f"lightslab.bench.{name}", mod)
+    found = run._optional_benches(tmp_path, lambda msg: None, None)
+    assert {k: (v["exit_status"], v["error"]) for k, v in found.items()} == {
+        "viewer_fps": (3, None),
+        "vq_bench": (1, "RuntimeError: boom"),
+    }
+    assert all(set(v) == {"exit_status", "error", "seconds"} for v in found.values())
 
 
 def test_per_pose_flip_row_against_the_cheapest_shadows():
@@ -204,3 +254,47 @@ def test_per_pose_flip_row_against_the_cheapest_shadows():
     row = next(c for c in claims(res) if "pose by pose" in c["claim"])
     assert row["measured"] == "baked 0.0070 vs 0.0040; moved 0.0090 vs 0.0110 (light field lower on 1 of 2)"
     assert row["holds"] is None
+
+
+def test_work_split_ratios():
+    """bench/work_split.split: wall, rasterizer-work and all-work ratios of a frame to its
+    replay, and the idle time each leaves on the rasterizer threads."""
+    from lightslab.bench.work_split import split
+
+    frame = {"wall": 30.0, "main": 4.0, "raster": 50.0}
+    replay = {"wall": 15.0, "main": 0.5, "raster": 29.0}
+    got = split(frame, replay, threads=2)
+    assert got["wall_ratio"] == pytest.approx(2.0)
+    assert got["raster_ratio"] == pytest.approx(50.0 / 29.0)
+    assert got["work_ratio"] == pytest.approx(54.0 / 29.5)
+    assert got["frame_idle_ms"] == pytest.approx(6.0) and got["replay_idle_ms"] == pytest.approx(0.5)
+
+
+def test_work_split_measures_the_rasterizer_threads(ctx):
+    """On llvmpipe the rasterizer threads are found and a frame of the small scene costs them
+    CPU time; frame and replay are both measured, and the frame does more work than its
+    fetches alone."""
+    from scenes import ball_on_floor
+
+    from lightslab.bake.baker import bake_object
+    from lightslab.bake.mesh import load_object_mesh
+    from lightslab.bench.matrix import Pose
+    from lightslab.bench.work_split import RasterThreads, measure
+
+    if "llvmpipe" not in ctx.info.get("GL_RENDERER", ""):
+        pytest.skip("not llvmpipe: no rasterizer threads to measure")
+    scene = ball_on_floor()
+    fields = {
+        o.name: bake_object(ctx, o, load_object_mesh(o), uv=8, st=32, supersample=1) for o in scene.objects
+    }
+    threads = RasterThreads()
+    try:
+        assert len(threads) >= 1
+    finally:
+        threads.close()
+    res = measure(ctx, fields, [Pose("baked", scene)], 160, 120, frames=3, warmup=1)
+    (row,) = res["poses"]
+    assert res["raster_threads"] >= 1
+    assert row["frame"]["raster"] > 0.0 and row["replay"]["raster"] > 0.0
+    assert row["frame"]["wall"] > 0.0 and row["frame"]["main"] > 0.0
+    assert row["raster_ratio"] > 1.0 and row["work_ratio"] > 1.0
