@@ -766,7 +766,8 @@ def _unique_bytes(fields: dict, attr: str) -> int:
 
 
 def _optional_benches(out: Path, log: _Log, bundle: Path | None, vq: tuple | None = None) -> dict[str, Any]:
-    """The other benches of ``bench/`` (interactive fps, VQ): full mode only.
+    """The other benches of ``bench/`` (interactive fps, VQ, the frame's work against its
+    fetch-only replay): full mode only.
 
     They get this run's default bake of the demo as ``--bundle``, so they do not bake it again,
     and the VQ bench gets ``vq`` (the matrix's compression of that bake at the default
@@ -777,6 +778,7 @@ def _optional_benches(out: Path, log: _Log, bundle: Path | None, vq: tuple | Non
     for name, argv, kwargs in (
         ("viewer_fps", ["--out", str(out), *extra], {}),
         ("vq_bench", ["--out", str(out), *extra], {} if vq is None else {"compressed": vq}),
+        ("work_split", ["--out", str(out), *extra], {}),
     ):
         mod = importlib.import_module(f"lightslab.bench.{name}")
         start = time.perf_counter()

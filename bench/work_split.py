@@ -47,12 +47,24 @@ class RasterThreads:
     def __len__(self) -> int:
         return len(self._files)
 
-    def ns(self) -> int:
-        total = 0
+    def keep_busy(self, draw) -> None:
+        """Keep only the threads that run ``draw`` (another context's idle rasterizers in the
+        same process would count in the idle time)."""
+        before = [self._read(f) for f in self._files]
+        draw()
+        busy = [f for f, b in zip(self._files, before, strict=True) if self._read(f) > b]
         for f in self._files:
-            f.seek(0)
-            total += int(f.read().split()[0])
-        return total
+            if f not in busy:
+                f.close()
+        self._files = busy
+
+    @staticmethod
+    def _read(f) -> int:
+        f.seek(0)
+        return int(f.read().split()[0])
+
+    def ns(self) -> int:
+        return sum(self._read(f) for f in self._files)
 
     def close(self) -> None:
         for f in self._files:
@@ -96,6 +108,12 @@ def measure(
     depth = ctx.depth_texture((width, height))
     fbo = ctx.framebuffer([color], depth)
     tile = max(f.st for f in renderer.fields.values())
+
+    def warm() -> None:
+        renderer.render_to(poses[0].scene, fbo, width, height)
+        ctx.finish()
+
+    threads.keep_busy(warm)
     n_threads = len(threads)
     rows = []
     try:

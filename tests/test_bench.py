@@ -211,7 +211,11 @@ def test_other_benches_are_recorded_in_one_shape(monkeypatch, tmp_path):
 
     from lightslab.bench import run
 
-    outcomes = {"viewer_fps": lambda: 0, "vq_bench": lambda: sys.exit("no display and no xvfb-run")}
+    outcomes = {
+        "viewer_fps": lambda: 0,
+        "vq_bench": lambda: sys.exit("no display and no xvfb-run"),
+        "work_split": lambda: None,
+    }
     for name, act in outcomes.items():
         mod = types.SimpleNamespace(main=lambda argv, _act=act, **kw: _act())
         monkeypatch.setitem(sys.modules, f"lightslab.bench.{name}", mod)
@@ -219,18 +223,24 @@ def test_other_benches_are_recorded_in_one_shape(monkeypatch, tmp_path):
     assert {k: (v["exit_status"], v["error"]) for k, v in found.items()} == {
         "viewer_fps": (0, None),
         "vq_bench": (1, "no display and no xvfb-run"),
+        "work_split": (0, None),
     }
 
     def boom():
         raise RuntimeError("boom")
 
-    for name, act in {"viewer_fps": lambda: sys.exit(3), "vq_bench": boom}.items():
+    for name, act in {
+        "viewer_fps": lambda: sys.exit(3),
+        "vq_bench": boom,
+        "work_split": lambda: sys.exit(0),
+    }.items():
         mod = types.SimpleNamespace(main=lambda argv, _act=act, **kw: _act())
         monkeypatch.setitem(sys.modules, f"lightslab.bench.{name}", mod)
     found = run._optional_benches(tmp_path, lambda msg: None, None)
     assert {k: (v["exit_status"], v["error"]) for k, v in found.items()} == {
         "viewer_fps": (3, None),
         "vq_bench": (1, "RuntimeError: boom"),
+        "work_split": (0, None),
     }
     assert all(set(v) == {"exit_status", "error", "seconds"} for v in found.values())
 
