@@ -211,38 +211,32 @@ def test_other_benches_are_recorded_in_one_shape(monkeypatch, tmp_path):
 
     from lightslab.bench import run
 
-    outcomes = {
-        "viewer_fps": lambda: 0,
-        "vq_bench": lambda: sys.exit("no display and no xvfb-run"),
-        "work_split": lambda: None,
-    }
-    for name, act in outcomes.items():
-        mod = types.SimpleNamespace(main=lambda argv, _act=act, **kw: _act())
-        monkeypatch.setitem(sys.modules, f"lightslab.bench.{name}", mod)
-    found = run._optional_benches(tmp_path, lambda msg: None, None)
-    assert {k: (v["exit_status"], v["error"]) for k, v in found.items()} == {
-        "viewer_fps": (0, None),
-        "vq_bench": (1, "no display and no xvfb-run"),
-        "work_split": (0, None),
-    }
+    def record(outcomes: dict) -> dict:
+        """(exit status, error) of each bench, its ``main`` replaced by ``outcomes[name]``."""
+        for name, act in outcomes.items():
+            mod = types.SimpleNamespace(main=lambda argv, _act=act, **kw: _act())
+            monkeypatch.setitem(sys.modules, f"lightslab.bench.{name}", mod)
+        found = run._optional_benches(tmp_path, lambda msg: None, None)
+        assert all(set(v) == {"exit_status", "error", "seconds"} for v in found.values())
+        return {k: (v["exit_status"], v["error"]) for k, v in found.items()}
 
     def boom():
         raise RuntimeError("boom")
 
-    for name, act in {
-        "viewer_fps": lambda: sys.exit(3),
-        "vq_bench": boom,
-        "work_split": lambda: sys.exit(0),
-    }.items():
-        mod = types.SimpleNamespace(main=lambda argv, _act=act, **kw: _act())
-        monkeypatch.setitem(sys.modules, f"lightslab.bench.{name}", mod)
-    found = run._optional_benches(tmp_path, lambda msg: None, None)
-    assert {k: (v["exit_status"], v["error"]) for k, v in found.items()} == {
+    assert record(
+        {
+            "viewer_fps": lambda: 0,
+            "vq_bench": lambda: sys.exit("no display and no xvfb-run"),
+            "work_split": lambda: None,
+        }
+    ) == {"viewer_fps": (0, None), "vq_bench": (1, "no display and no xvfb-run"), "work_split": (0, None)}
+    assert record(
+        {"viewer_fps": lambda: sys.exit(3), "vq_bench": boom, "work_split": lambda: sys.exit(0)}
+    ) == {
         "viewer_fps": (3, None),
         "vq_bench": (1, "RuntimeError: boom"),
         "work_split": (0, None),
     }
-    assert all(set(v) == {"exit_status", "error", "seconds"} for v in found.values())
 
 
 def test_per_pose_flip_row_against_the_cheapest_shadows():
