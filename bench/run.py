@@ -364,10 +364,14 @@ class _Runner:
         row["limit_time"] = _stats(times[1])
         ratios = [a / b for a, b in zip(times[0], times[1], strict=True) if b > 0]
         row["limit_multiple"] = statistics.median(ratios) if ratios else None
-        row["interleaved"] = {name: (times[2 + i], probe) for i, name in enumerate(names)}
-        # this frame over each interleaved draw's, frame by frame (the sweep's first level)
-        row["over_interleaved"] = {
-            name: statistics.median(a / b for a, b in zip(times[0], times[2 + i], strict=True) if b > 0)
+        # each interleaved draw's times, the probe's, and this frame over that draw's, frame by
+        # frame (the sweep's first level)
+        row["interleaved"] = {
+            name: (
+                times[2 + i],
+                probe,
+                statistics.median(a / b for a, b in zip(times[0], times[2 + i], strict=True) if b > 0),
+            )
             for i, name in enumerate(names)
         }
         row["renderer_stats"] = {k: v for k, v in lf.last_stats.items() if isinstance(v, int | float)}
@@ -641,10 +645,9 @@ class _Runner:
                 if first is not None:
                     timed[_FIRST_LEVEL] = first.at(p.name)
                 lfrow = self.lf_measure(lf, p, refs[p.name], counter, raster=timed)
-                over = lfrow.pop("over_interleaved")
-                for name, (times, probe) in lfrow.pop("interleaved").items():
+                for name, (times, probe, over) in lfrow.pop("interleaved").items():
                     if name == _FIRST_LEVEL:
-                        lfrow["first_level"] = {"time": _stats(times), "ratio": over[name]}
+                        lfrow["first_level"] = {"time": _stats(times), "ratio": over}
                         continue
                     rrows[name]["time"] = _stats(times)
                     rrows[name]["load"] = _load(times, probe)

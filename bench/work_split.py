@@ -95,6 +95,7 @@ def measure(
     """Frame and replay of every pose (``bench.matrix.Pose``), interleaved; see the module.
     ``fields``: what ``LightFieldRenderer`` takes (a bundle or a dict of fields)."""
     from lightslab.bench.fetch_limit import FetchCounter, FetchLimit
+    from lightslab.bench.run import _release_target, _target
     from lightslab.viewer.lightfield import LightFieldRenderer
 
     threads = RasterThreads()
@@ -104,9 +105,8 @@ def measure(
     renderer = LightFieldRenderer(ctx, fields, poses[0].scene)
     counter = FetchCounter(ctx, width, height)
     limit = FetchLimit(ctx)
-    color = ctx.texture((width, height), 4, dtype="f4")
-    depth = ctx.depth_texture((width, height))
-    fbo = ctx.framebuffer([color], depth)
+    target = _target(ctx, width, height)
+    fbo = target[0]
     tile = max(f.st for f in renderer.fields.values())
 
     def warm() -> None:
@@ -155,8 +155,7 @@ def measure(
         counter.detach(renderer)
         counter.release()
         renderer.release()
-        for res in (fbo, color, depth):
-            res.release()
+        _release_target(ctx, target)
         threads.close()
     return {"raster_threads": n_threads, "frames": frames, "size": [width, height], "poses": rows}
 

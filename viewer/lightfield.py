@@ -481,7 +481,9 @@ class LightFieldRenderer:
         self._tables: dict[tuple[str, ...], _ObjectTable] = {}
         self._own_masks = np.zeros(0, dtype=np.int64)
         """Per object, the stencil mask of its shadow volumes' test (``_stencil_codes``)."""
-        self._codes_cache: dict[tuple[bytes, bool], tuple[np.ndarray, np.ndarray]] = {}
+        self._codes_key: tuple[bytes, bool] | None = None
+        """What ``_codes`` were made for: the lighting classes (``_no_self``) and the split."""
+        self._codes = np.zeros(0, dtype=np.int64)
         self._pair_rows: list[int] = []
         """The listed pairs (light * MAX_OBJECTS + object), in the order they are drawn."""
         self._stencil = stencil_gl()
@@ -637,12 +639,10 @@ class LightFieldRenderer:
             self._n_near += int((drawn & near).sum())
         positions = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(-1, 3)
         caps = _far_caps(positions, placed.centres_w, placed.halves_w)
-        self._upload_pairs(far_pairs, near_pairs, caps)
+        self._list_pairs(far_pairs, near_pairs, caps)
         self._ubo_lights.write(lights.tobytes())
 
-    def _upload_pairs(
-        self, far_pairs: list[list[int]], near_pairs: list[list[int]], caps: np.ndarray
-    ) -> None:
+    def _list_pairs(self, far_pairs: list[list[int]], near_pairs: list[list[int]], caps: np.ndarray) -> None:
         """The shadow-volume pairs (light * MAX_OBJECTS + object) of every visibility target,
         its far then its near ones, in the order they are drawn: a draw per listed pair, its
         pair and far-cap plane (``_far_caps``, (light, object) -> plane) in uniforms, so no
@@ -758,9 +758,10 @@ class LightFieldRenderer:
         placed = self._upload_objects(scene)
         shade_draws = self._shade_draws(defines, sfull)
         key = (self._no_self.tobytes(), len(shade_draws) > 1)  # (they change with the classes only)
-        if key not in self._codes_cache:
-            self._codes_cache = {key: _stencil_codes(self._no_self, split=key[1])}
-        codes, self._own_masks = self._codes_cache[key]
+        if key != self._codes_key:
+            self._codes, self._own_masks = _stencil_codes(self._no_self, split=key[1])
+            self._codes_key = key
+        codes = self._codes
         common(gprog)
         gprog["u_view_proj"].write(view_proj)
         self.atlas.ambient.use(0)
