@@ -11,8 +11,8 @@ Extensions to SCENE.md (all optional, nothing in the contract changes meaning):
   ambient color/intensity, object name + mesh or primitive, light name/type/position/color/
   intensity, animation target/time). Every ``[objects.bake]`` key is optional.
 - ``mesh = "@assets/Duck.glb"``: resolved in the assets folder (``assets_dir`` argument, else
-  ``$LIGHTSLAB_ASSETS``, else ``<repo>/../shared/assets``), so the packaged demo scene works
-  from any install.
+  ``$LIGHTSLAB_ASSETS``, else the meshes shipped in ``lightslab/assets``), so the packaged demo
+  scene works from any install.
 - ``mesh = "truck.glb#Wheels"``: one node of a multi-node file (see ``gltf_import``); only the
   file part must exist, and for glTF files the node must exist.
 - Spot cones: ``0 <= inner_cone_deg <= outer_cone_deg <= 90``, outer > 0 (inner 0 is glTF's
@@ -25,6 +25,7 @@ Extensions to SCENE.md (all optional, nothing in the contract changes meaning):
 
 from __future__ import annotations
 
+import importlib.resources
 import math
 import os
 import re
@@ -81,20 +82,24 @@ _PRIMITIVES: dict[str, dict[str, tuple[str, bool]]] = {
 }
 
 
-def find_assets_dir(explicit: str | Path | None = None) -> Path | None:
-    """The folder that ``@assets/`` mesh paths refer to, or None when none is found.
+def packaged_assets_dir() -> Path:
+    """The meshes shipped inside the package (``lightslab/assets``, see its NOTICE.md)."""
+    return Path(str(importlib.resources.files("lightslab").joinpath("assets")))
 
-    Order: ``explicit``, ``$LIGHTSLAB_ASSETS``, ``<repo>/../shared/assets`` next to the source
-    tree (an editable install). The packaged demo names its meshes this way because no path
-    relative to the installed TOML can reach the assets.
+
+def find_assets_dir(explicit: str | Path | None = None) -> Path:
+    """The folder that ``@assets/`` mesh paths refer to.
+
+    Order: ``explicit``, ``$LIGHTSLAB_ASSETS``, else the meshes shipped with the package. The
+    packaged demo names its meshes this way because no path relative to the installed TOML can
+    be relied on.
     """
     if explicit is not None:
         return Path(explicit).expanduser().resolve()
     env = os.environ.get("LIGHTSLAB_ASSETS")
     if env:
         return Path(env).expanduser().resolve()
-    guess = Path(__file__).resolve().parent.parent.parent / "shared" / "assets"
-    return guess if guess.is_dir() else None
+    return packaged_assets_dir()
 
 
 class _Checker:
@@ -209,11 +214,11 @@ class _Checker:
             raise self.fail(key, "expected a mesh file path, got an empty string")
         if s.startswith(ASSETS_PREFIX):
             assets = find_assets_dir(self.assets_arg)
-            if assets is None:
+            if not assets.is_dir():
                 raise self.fail(
                     key,
-                    f"expected an assets folder for {s!r}: pass assets_dir or set "
-                    "LIGHTSLAB_ASSETS (no <repo>/../shared/assets either)",
+                    f"expected an assets folder for {s!r}: {assets} is not a folder "
+                    "(pass assets_dir or set LIGHTSLAB_ASSETS)",
                 )
             full = assets / s[len(ASSETS_PREFIX) :]
         else:

@@ -12,8 +12,8 @@ budget on llvmpipe and says little more), plus the paper's own configuration:
   triangles (``bench/subdivide.py``), the same surface at every level, in the demo's poses;
   the light-field side bakes every level anew as the scene bakes the bunny.
 
-Scenes: the demo (``bake/data/demo.toml``) and a scene of the real assets of
-``shared/assets`` (seven meshes of wildly different scales, placed and scaled here). Poses:
+Scenes: the demo (``bake/data/demo.toml``) and a scene of the real meshes
+shipped in ``lightslab/assets`` (seven meshes of wildly different scales, placed and scaled here). Poses:
 the scene as baked (the file's placement) and moved poses: animation times that move the
 figure's limbs and the key light, objects moved and turned, the camera orbited and raised.
 The light fields never change between poses (SCENE.md §3): that is the point.

@@ -2,18 +2,22 @@
 
 Fixtures
 --------
-ctx            session-wide headless moderngl context (skips GL tests when EGL is missing)
+ctx            session-wide headless moderngl context (see ``need`` when EGL is missing)
 gl_clean       the same context, asserting ``ctx.error == "GL_NO_ERROR"`` before and after
 rng            ``np.random.default_rng(1234)``, fresh per test
-assets_dir     /work/shared/assets (or $LIGHTSLAB_ASSETS); skips when missing
+assets_dir     the meshes shipped with the package (or $LIGHTSLAB_ASSETS)
 strict_fp      ``np.seterr(all="raise")`` for the test, so NaNs and overflows cannot hide
 run_fragment   ``run_fragment(fragment, uniforms=None, size=(4, 4), defines=None, **kw)``:
                ``lightslab.viewer.shaders.run_fragment_test`` bound to the session context,
                with a GL error check; extra roots for test shaders via ``source=``
 diff_on_failure  the ``write_diff_on_failure`` function below
 
-Helper
-------
+Helpers
+-------
+need(capability, detail)
+    For a test that cannot run without something of the machine (GL, Xvfb, the console
+    script): outside CI it skips with "missing <capability>: <detail>"; under CI (``CI`` set
+    and not "false"/"0") it fails the test, so a broken CI machine cannot pass by skipping.
 write_diff_on_failure(name, got, want, outdir=None) -> list[Path]
     For golden tests: writes <name>_got.png, <name>_want.png, <name>_diff.png into
     tests/_failures/ (git-ignored). Call it just before the failing assert.
@@ -34,6 +38,32 @@ TESTS_DIR = Path(__file__).resolve().parent
 FAILURES_DIR = TESTS_DIR / "_failures"
 
 
+def in_ci() -> bool:
+    """True on a CI run (``CI`` set to anything but an empty string, "0" or "false")."""
+    return os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
+
+
+def need(capability: str, detail: str) -> None:
+    """Skip (outside CI) or fail (under CI) a test that lacks ``capability`` of the machine."""
+    message = f"missing {capability}: {detail}"
+    if in_ci():
+        pytest.fail(f"{message} (CI must provide it; see .ci/run)", pytrace=False)
+    pytest.skip(message)
+
+
+def pytest_sessionfinish(session, exitstatus) -> None:
+    """Under CI a skipped test is a failure of the run: green must mean everything ran."""
+    if not in_ci() or exitstatus != 0:
+        return
+    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    skipped = reporter.stats.get("skipped", []) if reporter is not None else []
+    if skipped:
+        for report in skipped:
+            reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+            print(f"\nCI: skipped test {report.nodeid}: {reason}")
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
 @pytest.fixture(scope="session")
 def ctx() -> Iterator[object]:
     """One EGL context for the whole session (creating one per test would dominate runtime)."""
@@ -42,7 +72,7 @@ def ctx() -> Iterator[object]:
     try:
         context = headless_context()
     except GLUnavailableError as exc:
-        pytest.skip(f"no headless OpenGL: {exc}")
+        need("headless OpenGL", str(exc))
     yield context
     release_headless_context()
 
@@ -73,11 +103,11 @@ def strict_fp() -> Iterator[None]:
 
 @pytest.fixture(scope="session")
 def assets_dir() -> Path:
-    """The shared real meshes: <repo>/../shared/assets, or $LIGHTSLAB_ASSETS."""
-    env = os.environ.get("LIGHTSLAB_ASSETS")
-    path = Path(env) if env else Path(__file__).resolve().parents[1].parent / "shared" / "assets"
-    if not path.is_dir():
-        pytest.skip(f"assets folder {path} not found (set LIGHTSLAB_ASSETS)")
+    """The real meshes the package ships (or $LIGHTSLAB_ASSETS); a missing folder is an error."""
+    from lightslab.bake.scene_load import find_assets_dir
+
+    path = find_assets_dir()
+    assert path.is_dir(), f"assets folder {path} not found"
     return path
 
 

@@ -170,8 +170,6 @@ def agreement(tb, lb, scene: Scene) -> tuple[float, int]:
 def knot_object(offset=(0.0, 0.0, 0.0), name: str = "knot") -> ObjectDesc:
     """The shared quadknot (170 units wide) scaled to 0.85 units and centred at ``offset``."""
     path = _assets() / "quadknot.obj"
-    if not path.is_file():
-        pytest.skip(f"{path} not found")
     probe = ObjectDesc(name, mesh=path)
     centre = load_object_mesh(probe).bounds.mean(axis=0)
     t = np.asarray(offset, dtype=np.float64) - centre * 0.005
@@ -181,11 +179,9 @@ def knot_object(offset=(0.0, 0.0, 0.0), name: str = "knot") -> ObjectDesc:
 
 
 def _assets():
-    from pathlib import Path
-
     from lightslab.bake.scene_load import find_assets_dir
 
-    return find_assets_dir() or Path("/nonexistent")
+    return find_assets_dir()
 
 
 def ball(

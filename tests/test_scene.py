@@ -435,10 +435,7 @@ def demo(request):
     from lightslab.bake.demo import load_demo_scene
     from lightslab.bake.scene_load import find_assets_dir
 
-    assets = find_assets_dir()
-    if assets is None:
-        pytest.skip("assets folder not found (set LIGHTSLAB_ASSETS)")
-    return load_demo_scene(assets)
+    return load_demo_scene(find_assets_dir())
 
 
 def test_demo_scene_is_valid(demo) -> None:

@@ -12,7 +12,6 @@ directions equals the interpolated normal exactly (p = Σ wᵢ vᵢ ⇒ p − c 
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,11 +20,10 @@ from PIL import Image
 from lightslab.bake.geometry import pixel_rays
 from lightslab.bake.mesh import load_object_mesh
 from lightslab.bake.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
+from lightslab.bake.scene_load import packaged_assets_dir
 from lightslab.viewer.truth import TruthRenderer, sample_texture
 
-ASSETS = Path(__file__).resolve().parents[2] / "shared" / "assets"
-if not ASSETS.is_dir():
-    ASSETS = Path("/work/shared/assets")
+ASSETS = packaged_assets_dir()
 
 W, H = 160, 120
 TOL = 1e-4
