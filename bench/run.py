@@ -896,11 +896,28 @@ def run_benchmark(quick: bool, out: Path | None = None) -> tuple[dict[str, Any],
     return results, images
 
 
-def main(quick: bool = False, out: str | os.PathLike[str] = "bench/results") -> int:
-    """``lightslab bench [--quick] [--out DIR]``: run the matrix and write the report to ``out``."""
+FULL_RESULTS = Path("bench/results")
+"""Where a full run writes its report when no ``--out`` is given (the committed results)."""
+
+
+def report_folder(quick: bool, out: str | os.PathLike[str] | None) -> Path:
+    """``out`` when given; else ``bench/results`` for a full run, a new temp folder for quick."""
+    if out is not None:
+        return Path(out)
+    if quick:
+        return Path(tempfile.mkdtemp(prefix="lightslab-bench-quick-"))
+    return FULL_RESULTS
+
+
+def main(quick: bool = False, out: str | os.PathLike[str] | None = None) -> int:
+    """``lightslab bench [--quick] [--out DIR]``: run the matrix and write the report to ``out``.
+
+    Without ``out`` a full run replaces ``bench/results``; a quick run (CI's smoke check)
+    writes to a new temporary folder, so it never overwrites the committed full report.
+    """
     from .report import write_report
 
-    out_dir = Path(out)
+    out_dir = report_folder(quick, out)
     out_dir.mkdir(parents=True, exist_ok=True)
     results, images = run_benchmark(quick, out_dir)
     paths = write_report(results, images, out_dir)

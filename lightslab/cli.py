@@ -228,7 +228,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     be = sub.add_parser("bench", help="speed against error: run the benchmark matrix")
     be.add_argument("--quick", action="store_true", help="small matrix, few frames (CI)")
-    be.add_argument("--out", default="bench/results", help="report folder")
+    be.add_argument(
+        "--out",
+        default=None,
+        help="report folder (default: bench/results for a full run, a new temporary folder for --quick)",
+    )
     be.set_defaults(func=cmd_bench)
     return p
 

@@ -51,6 +51,20 @@ def need(capability: str, detail: str) -> None:
     pytest.skip(message)
 
 
+def pytest_configure(config) -> None:
+    """Tests never read or write the user's config folder (the viewer keeps its layout there)."""
+    import tempfile
+
+    config.lightslab_config_home = tempfile.mkdtemp(prefix="lightslab-test-config-")
+    os.environ["XDG_CONFIG_HOME"] = config.lightslab_config_home
+
+
+def pytest_unconfigure(config) -> None:
+    import shutil
+
+    shutil.rmtree(getattr(config, "lightslab_config_home", ""), ignore_errors=True)
+
+
 def pytest_sessionfinish(session, exitstatus) -> None:
     """Under CI a skipped test is a failure of the run: green must mean everything ran."""
     if not in_ci() or exitstatus != 0:

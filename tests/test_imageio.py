@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import struct
 from pathlib import Path
 
 import numpy as np
@@ -111,28 +110,42 @@ def test_png_rows_top_first(tmp_path: Path) -> None:
 
 
 def test_exr_half_and_layout(tmp_path: Path, rng) -> None:
+    """``half`` stores HALF channels (values rounded to float16), ZIP-compressed scanlines."""
+    import OpenEXR
+
     img = (rng.random((6, 9, 3)) * 8).astype(np.float32)
     write_exr(tmp_path / "h.exr", img, half=True)
     back = read_exr(tmp_path / "h.exr")
     np.testing.assert_array_equal(back, img.astype(np.float16).astype(np.float32))
-    data = (tmp_path / "h.exr").read_bytes()
-    assert struct.unpack_from("<ii", data, 0) == (20000630, 2)
-    assert b"channels\0chlist\0" in data and b"compression\0compression\0\x01\0\0\0\0" in data
+    with OpenEXR.File(str(tmp_path / "h.exr")) as f:
+        assert f.channels()["RGB"].pixels.dtype == np.float16
+        assert f.header()["compression"] == OpenEXR.ZIP_COMPRESSION
+        assert f.header()["type"] == OpenEXR.scanlineimage
+    assert (tmp_path / "h.exr").read_bytes()[:4] == (20000630).to_bytes(4, "little")
 
 
-def test_exr_cross_check_with_openexr(tmp_path: Path, rng) -> None:
-    """When the OpenEXR bindings are importable, both directions must agree with them."""
-    openexr = pytest.importorskip("OpenEXR")
+def test_exr_reads_files_written_by_openexr(tmp_path: Path, rng) -> None:
+    """Files OpenEXR writes in other layouts read back: separate R, G, B (+A) channels,
+    other compressions; and what we write reads back in OpenEXR unchanged."""
+    import OpenEXR
+
     img = (rng.random((5, 7, 3)) * 4).astype(np.float32)
     write_image(tmp_path / "ours.exr", img)
-    with openexr.File(str(tmp_path / "ours.exr")) as f:
-        channels = f.channels()
-        rgb = channels["RGB"].pixels if "RGB" in channels else np.dstack([channels[c].pixels for c in "RGB"])
-    np.testing.assert_array_equal(rgb, img)
-    header = {"compression": openexr.NO_COMPRESSION, "type": openexr.scanlineimage}
-    with openexr.File(header, {"RGB": img}) as f:
-        f.write(str(tmp_path / "theirs.exr"))
-    np.testing.assert_array_equal(read_image(tmp_path / "theirs.exr"), img)
+    with OpenEXR.File(str(tmp_path / "ours.exr")) as f:
+        np.testing.assert_array_equal(f.channels()["RGB"].pixels, img)
+    planes = {c: np.ascontiguousarray(img[..., i]) for i, c in enumerate("RGB")}
+    planes["A"] = np.ones(img.shape[:2], np.float32)
+    for name, header in {
+        "planes": {"compression": OpenEXR.NO_COMPRESSION, "type": OpenEXR.scanlineimage},
+        "piz": {"compression": OpenEXR.PIZ_COMPRESSION, "type": OpenEXR.scanlineimage},
+    }.items():
+        with OpenEXR.File(header, planes) as f:
+            f.write(str(tmp_path / f"{name}.exr"))
+        np.testing.assert_array_equal(read_image(tmp_path / f"{name}.exr"), img)
+    with OpenEXR.File({"type": OpenEXR.scanlineimage}, {"Y": img[..., 0].copy()}) as f:
+        f.write(str(tmp_path / "grey.exr"))
+    with pytest.raises(LightslabError, match=r"grey\.exr: cannot read EXR: expected R, G, B channels"):
+        read_image(tmp_path / "grey.exr")
 
 
 def test_bad_files_name_the_path(tmp_path: Path) -> None:
@@ -142,12 +155,14 @@ def test_bad_files_name_the_path(tmp_path: Path) -> None:
     with pytest.raises(LightslabError, match=r"none\.png: cannot read PNG"):
         read_image(tmp_path / "none.png")
     (tmp_path / "junk.exr").write_bytes(b"not an exr at all")
-    with pytest.raises(LightslabError, match=r"junk\.exr: cannot read EXR: not an OpenEXR"):
+    with pytest.raises(LightslabError, match=r"junk\.exr: cannot read EXR"):
         read_image(tmp_path / "junk.exr")
+    with pytest.raises(LightslabError, match=r"gone\.exr: cannot read image: no such file"):
+        read_image(tmp_path / "gone.exr")
     write_exr(tmp_path / "t.exr", img)
     data = (tmp_path / "t.exr").read_bytes()
     (tmp_path / "t.exr").write_bytes(data[:-5])
-    with pytest.raises(LightslabError, match=r"t\.exr: cannot read EXR: truncated"):
+    with pytest.raises(LightslabError, match=r"t\.exr: cannot read EXR"):
         read_image(tmp_path / "t.exr")
     np.save(tmp_path / "g.npy", np.zeros((2, 2)))
     with pytest.raises(LightslabError, match=r"g\.npy: expected an \(H, W, 3\)"):

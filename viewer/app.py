@@ -883,7 +883,12 @@ def _run(viewer: Viewer) -> int:
     rp.app_window_params.window_title = viewer.options.title
     rp.app_window_params.window_geometry.size = tuple(viewer.options.size)
     rp.imgui_window_params.default_imgui_window_type = hello_imgui.DefaultImGuiWindowType.no_default_window
-    rp.ini_disable = True
+    # Window layout persists in the user's config folder (~/.config/lightslab/viewer.ini on
+    # Linux, the platform's equivalent elsewhere), never in the current folder.
+    rp.ini_folder_type = hello_imgui.IniFolderType.app_user_config_folder
+    rp.ini_filename = "lightslab/viewer.ini"
+    config = Path(hello_imgui.ini_folder_location(rp.ini_folder_type)) / "lightslab"
+    config.mkdir(parents=True, exist_ok=True)
     rp.fps_idling.enable_idling = False
     cb = rp.callbacks
     cb.post_init = viewer._guard(viewer.post_init, "startup")

@@ -6,8 +6,9 @@ chooses what is stored:
 * ``.png``: ``round(srgb_encode(clamp(C, 0, 1)) * 255)``, 8-bit sRGB (what SCENE.md §2 calls
   *the image written*);
 * ``.npy``: linear float32, before the encode (precise comparisons);
-* ``.exr``: linear float32 (or half) RGB, scanline, NO_COMPRESSION. No OpenEXR library is
-  installed, so a minimal writer and reader of exactly that layout live here.
+* ``.exr``: linear float32 (or half) RGB, scanline, ZIP-compressed (lossless), through the
+  OpenEXR project's own Python bindings (``openexr`` on PyPI); any scanline or tiled file with
+  R, G, B channels (or RGB / RGBA) reads back.
 
 Files are written atomically (temp file in the same folder, then ``os.replace``) so a crash
 never leaves half an image under the final name.
@@ -15,9 +16,7 @@ never leaves half an image under the final name.
 
 from __future__ import annotations
 
-import io
 import os
-import struct
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -90,127 +89,15 @@ def to_png8(linear: np.ndarray) -> np.ndarray:
     return np.floor(encoded * 255.0 + 0.5).astype(np.uint8)
 
 
-# --------------------------------------------------------------------------- OpenEXR
-
-_EXR_MAGIC = 20000630
-_EXR_HALF, _EXR_FLOAT, _EXR_UINT = 1, 2, 0
-_EXR_DTYPES = {_EXR_UINT: np.dtype("<u4"), _EXR_HALF: np.dtype("<f2"), _EXR_FLOAT: np.dtype("<f4")}
-
-
-def _attr(name: str, type_name: str, value: bytes) -> bytes:
-    return name.encode() + b"\0" + type_name.encode() + b"\0" + struct.pack("<i", len(value)) + value
-
-
-def _encode_exr(image: np.ndarray, half: bool) -> bytes:
-    """Single-part scanline OpenEXR 2.0, channels B, G, R, NO_COMPRESSION, INCREASING_Y."""
-    arr = _check_rgb(image, "EXR")
-    height, width = arr.shape[:2]
-    pixel_type = _EXR_HALF if half else _EXR_FLOAT
-    dtype = _EXR_DTYPES[pixel_type]
-    channels = b"".join(
-        name + b"\0" + struct.pack("<iB3xii", pixel_type, 0, 1, 1) for name in (b"B", b"G", b"R")
-    )
-    window = struct.pack("<iiii", 0, 0, width - 1, height - 1)
-    header = b"".join(
-        [
-            struct.pack("<ii", _EXR_MAGIC, 2),
-            _attr("channels", "chlist", channels + b"\0"),
-            _attr("compression", "compression", b"\0"),
-            _attr("dataWindow", "box2i", window),
-            _attr("displayWindow", "box2i", window),
-            _attr("lineOrder", "lineOrder", b"\0"),
-            _attr("pixelAspectRatio", "float", struct.pack("<f", 1.0)),
-            _attr("screenWindowCenter", "v2f", struct.pack("<ff", 0.0, 0.0)),
-            _attr("screenWindowWidth", "float", struct.pack("<f", 1.0)),
-            b"\0",
-        ]
-    )
-    # Per scanline: B, G, R planes of W values each (channels in alphabetical order).
-    planes = np.ascontiguousarray(arr[:, :, ::-1].transpose(0, 2, 1), dtype=dtype)
-    line_bytes = 3 * width * dtype.itemsize
-    first = len(header) + 8 * height
-    offsets = first + np.arange(height, dtype=np.uint64) * np.uint64(8 + line_bytes)
-    chunks = io.BytesIO()
-    for y in range(height):
-        chunks.write(struct.pack("<ii", y, line_bytes))
-        chunks.write(planes[y].tobytes())
-    return header + offsets.astype("<u8").tobytes() + chunks.getvalue()
-
-
-def _decode_exr(data: bytes, path: str) -> np.ndarray:
-    """Reader for the layout ``_encode_exr`` writes (any HALF/FLOAT/UINT R, G, B channels)."""
-
-    def fail(why: str) -> LightslabError:
-        return LightslabError(f"{path}: cannot read EXR: {why}")
-
-    if len(data) < 8 or struct.unpack_from("<i", data, 0)[0] != _EXR_MAGIC:
-        raise fail("not an OpenEXR file (bad magic number)")
-    version = struct.unpack_from("<i", data, 4)[0]
-    if version & 0xFF != 2:
-        raise fail(f"unsupported OpenEXR version {version & 0xFF}")
-    if version & (0x200 | 0x800 | 0x1000):
-        raise fail("tiled, deep and multi-part files are not supported (scanline only)")
-    pos = 8
-    attrs: dict[str, tuple[str, bytes]] = {}
-    try:
-        while data[pos] != 0:
-            end = data.index(b"\0", pos)
-            name = data[pos:end].decode()
-            tend = data.index(b"\0", end + 1)
-            type_name = data[end + 1 : tend].decode()
-            (size,) = struct.unpack_from("<i", data, tend + 1)
-            value = data[tend + 5 : tend + 5 + size]
-            if len(value) != size:
-                raise fail("truncated header")
-            attrs[name] = (type_name, value)
-            pos = tend + 5 + size
-        pos += 1
-    except (IndexError, ValueError, struct.error, UnicodeDecodeError):
-        raise fail("truncated or corrupt header") from None
-    for required in ("channels", "compression", "dataWindow"):
-        if required not in attrs:
-            raise fail(f"header has no {required!r} attribute")
-    compression = attrs["compression"][1][0]
-    if compression != 0:
-        raise fail(f"compression {compression} is not supported (only NO_COMPRESSION)")
-    x0, y0, x1, y1 = struct.unpack("<iiii", attrs["dataWindow"][1])
-    width, height = x1 - x0 + 1, y1 - y0 + 1
-    channels: list[tuple[str, np.dtype]] = []
-    cl, cpos = attrs["channels"][1], 0
-    while cpos < len(cl) and cl[cpos] != 0:
-        end = cl.index(b"\0", cpos)
-        pixel_type, _, xs, ys = struct.unpack_from("<iB3xii", cl, end + 1)
-        if pixel_type not in _EXR_DTYPES or (xs, ys) != (1, 1):
-            raise fail("only unsubsampled HALF/FLOAT/UINT channels are supported")
-        channels.append((cl[cpos:end].decode(), _EXR_DTYPES[pixel_type]))
-        cpos = end + 17
-    names = [name for name, _ in channels]
-    if not {"R", "G", "B"} <= set(names):
-        raise fail(f"expected channels R, G, B, found {names}")
-    line_bytes = sum(dt.itemsize for _, dt in channels) * width
-    try:
-        offsets = np.frombuffer(data, dtype="<u8", count=height, offset=pos)
-    except ValueError:
-        raise fail("truncated offset table") from None
-    out = np.empty((height, width, 3), dtype=np.float32)
-    for offset in offsets:
-        start = int(offset)
-        if start + 8 + line_bytes > len(data):
-            raise fail("truncated scanline data")
-        y, size = struct.unpack_from("<ii", data, start)
-        row = y - y0
-        if size != line_bytes or not 0 <= row < height:
-            raise fail(f"bad scanline block at offset {start}")
-        cursor = start + 8
-        for name, dt in channels:
-            values = np.frombuffer(data, dtype=dt, count=width, offset=cursor)
-            cursor += width * dt.itemsize
-            if name in ("R", "G", "B"):
-                out[row, :, "RGB".index(name)] = values
-    return out
-
-
 # --------------------------------------------------------------------------- files
+
+
+def _publish(tmp: str, path: Path) -> None:
+    """Give a finished temp file ordinary permissions (mkstemp makes 0600), then rename it."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    os.replace(tmp, path)
 
 
 def atomic_write(path: Path, write: Callable[[BinaryIO], None] | bytes) -> None:
@@ -226,10 +113,7 @@ def atomic_write(path: Path, write: Callable[[BinaryIO], None] | bytes) -> None:
                 write(fh)
             fh.flush()
             os.fsync(fh.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; outputs are ordinary files
-        os.replace(tmp, path)
+        _publish(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -246,9 +130,25 @@ def _suffix(path: Path) -> str:
 
 
 def write_exr(path: str | os.PathLike[str], linear_rgb: np.ndarray, half: bool = False) -> None:
-    """Linear RGB as an uncompressed scanline OpenEXR (FLOAT, or HALF with ``half``)."""
-    data = _encode_exr(np.asarray(linear_rgb, dtype=np.float32), half)
-    atomic_write(Path(path), data)
+    """Linear RGB as a ZIP-compressed scanline OpenEXR (FLOAT, or HALF with ``half``)."""
+    import OpenEXR
+
+    p = Path(path)
+    image = _check_rgb(np.asarray(linear_rgb), str(p))
+    pixels = np.ascontiguousarray(image, dtype=np.float16 if half else np.float32)
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    # OpenEXR writes to a path: write a temp file beside the target, then rename it over.
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp.exr", dir=p.parent)
+    os.close(fd)
+    try:
+        with OpenEXR.File(header, {"RGB": pixels}) as f:
+            f.write(tmp)
+        _publish(tmp, p)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def write_image(path: str | os.PathLike[str], linear_rgb: np.ndarray) -> None:
@@ -286,12 +186,24 @@ def read_png8(path: str | os.PathLike[str]) -> np.ndarray:
 
 
 def read_exr(path: str | os.PathLike[str]) -> np.ndarray:
-    """A scanline, uncompressed OpenEXR as linear float32 (H, W, 3) (R, G, B channels)."""
+    """An OpenEXR file's R, G, B channels as linear float32 (H, W, 3)."""
+    import OpenEXR
+
     p = Path(path)
+    if not p.is_file():
+        raise LightslabError(f"{p}: cannot read image: no such file")
     try:
-        return _decode_exr(p.read_bytes(), str(p))
-    except OSError as exc:
-        raise LightslabError(f"{p}: cannot read image: {exc.strerror or exc}") from None
+        with OpenEXR.File(str(p)) as f:
+            channels = {name: c.pixels for name, c in f.channels().items()}
+    except (RuntimeError, ValueError, OSError) as exc:
+        raise LightslabError(f"{p}: cannot read EXR: {exc}") from None
+    if "RGB" in channels or "RGBA" in channels:
+        rgb = channels.get("RGB", channels.get("RGBA"))[..., :3]
+    elif {"R", "G", "B"} <= channels.keys():
+        rgb = np.dstack([channels[c] for c in "RGB"])
+    else:
+        raise LightslabError(f"{p}: cannot read EXR: expected R, G, B channels, found {sorted(channels)}")
+    return np.asarray(rgb, dtype=np.float32)
 
 
 def read_image(path: str | os.PathLike[str]) -> np.ndarray:
