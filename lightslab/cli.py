@@ -1,4 +1,4 @@
-"""The ``lightslab`` command: bake, render, view, bench, demo (SCENE.md §3).
+"""The lightslab command: bake, render, view, demo, bench (docs/SCENE.md, section 3 "Command line").
 
 Exit status 0 on success, 2 on invalid input (one message on stderr), 1 on an internal failure.
 """
@@ -163,7 +163,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="lightslab", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="lightslab",
+        description=__doc__.splitlines()[0],
+        epilog="Scene files, the shading model and every option: docs/SCENE.md. The method: "
+        "docs/METHOD.md. Exit status 0 on success, 2 on invalid input, 1 on an internal failure.",
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
     b = sub.add_parser("bake", help="bake per-object light fields into a bundle")
@@ -172,7 +177,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--uv", type=_positive, help="camera-plane samples per side (all objects)")
     b.add_argument("--st", type=_positive, help="focal-plane samples per side (all objects)")
     b.add_argument("--objects", help="comma-separated names: bake only these")
-    b.add_argument("--supersample", type=_positive, help="samples per side per focal texel")
+    b.add_argument(
+        "--supersample", type=_positive, help="samples per side in each focal-plane texel (default 2)"
+    )
     b.add_argument(
         "--vq",
         type=_positive,
@@ -188,17 +195,25 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument(
         "--zstd",
         action="store_true",
-        help="compress the fields on disk (the demo: 529 -> 80 MB); loading then decodes them into "
+        help="store the fields zstd-compressed on disk (lossless); loading then decodes them into "
         "memory instead of mapping the files",
     )
     b.set_defaults(func=cmd_bake)
 
     r = sub.add_parser("render", help="render one image headless")
-    r.add_argument("scene")
+    r.add_argument("scene", help="scene .toml, .glb/.gltf, or @demo")
     r.add_argument("-o", "--output", required=True, help=".png (8-bit sRGB), .npy or .exr (linear float)")
-    r.add_argument("--size", type=_size, default=(640, 480))
-    r.add_argument("--renderer", choices=["lightfield", "raster", "truth"], default="lightfield")
-    r.add_argument("--bundle")
+    r.add_argument("--size", type=_size, default=(640, 480), help="image size WxH (default 640x480)")
+    r.add_argument(
+        "--renderer",
+        choices=["lightfield", "raster", "truth"],
+        default="lightfield",
+        help="lightfield: the method, from a bundle (default); raster: meshes and shadow maps; "
+        "truth: the exact image of docs/SCENE.md section 2, Shading model (ray traced)",
+    )
+    r.add_argument(
+        "--bundle", help="light fields to render from (default: the per-scene cache, baked when missing)"
+    )
     r.add_argument("--time", type=float, help="animation time in seconds")
     r.add_argument("--shadow-size", type=_positive, default=1024, help="raster: cube shadow map size")
     r.add_argument(
@@ -213,21 +228,29 @@ def build_parser() -> argparse.ArgumentParser:
         "--paper",
         action="store_true",
         help="lightfield: the paper's own path (plain quadrilinear lookups, the diffuse field along the "
-        "light ray, one depth comparison)",
+        "light ray, one depth comparison; docs/METHOD.md section 8, Options beyond the paper)",
     )
     r.set_defaults(func=cmd_render)
 
     v = sub.add_parser("view", help="open the desktop viewer")
-    v.add_argument("scene")
-    v.add_argument("--bundle")
+    v.add_argument("scene", help="scene .toml, .glb/.gltf, or @demo")
+    v.add_argument("--bundle", help="light fields to view (default: the per-scene cache, baked when missing)")
     v.set_defaults(func=cmd_view)
 
     d = sub.add_parser("demo", help="bake the shipped demo scene (cached) and open it")
-    d.add_argument("--headless", metavar="OUT.png", help="write a render instead of opening a window")
+    d.add_argument(
+        "--headless",
+        metavar="OUT.png",
+        help="write a 1280x720 render instead of opening a window (the default without a display: demo.png)",
+    )
     d.set_defaults(func=cmd_demo)
 
     be = sub.add_parser("bench", help="speed against error: run the benchmark matrix")
-    be.add_argument("--quick", action="store_true", help="small matrix, few frames (CI)")
+    be.add_argument(
+        "--quick",
+        action="store_true",
+        help="small matrix, few frames: checks the harness (CI), not the figures",
+    )
     be.add_argument(
         "--out",
         default=None,

@@ -945,13 +945,13 @@ def main(argv: list[str] | None = None) -> int:
     import json
 
     p = argparse.ArgumentParser(prog="python -m lightslab.viewer.app", description=main.__doc__)
-    p.add_argument("scene")
-    p.add_argument("--bundle")
-    p.add_argument("--script", help="JSON list of scripted actions")
-    p.add_argument("--size", default="1280x720")
+    p.add_argument("scene", help="scene .toml, .glb/.gltf, or @demo")
+    p.add_argument("--bundle", help="light fields to view (default: the per-scene cache, baked when missing)")
+    p.add_argument("--script", help="JSON list of scripted actions (docs/VIEWER.md, Scripting)")
+    p.add_argument("--size", default="1280x720", help="window size WxH (default 1280x720)")
     p.add_argument("--exit-after", type=int, help="close after this many frames")
     p.add_argument("--fixed-dt", type=float, help="animation seconds per frame")
-    p.add_argument("--play", action="store_true")
+    p.add_argument("--play", action="store_true", help="start with the animation playing")
     p.add_argument("--stats-out", help="per-frame timings (JSON)")
     p.add_argument("--view", default="{}", help="initial view settings as JSON, e.g. '{\"adaptive\": false}'")
     p.add_argument("--recent", help="recent-files list to use (default: the user's)")
