@@ -25,7 +25,7 @@ corner, not its centre). The front-cluster mean is on the front surface and unbi
 surfaces. With supersample = 1 every value is the exact sample at the texel centre.
 
 Misses keep coverage 0 and get the albedo of their hit neighbours in (s, t), ``DILATE_RINGS``
-rings deep, so that bilinear lookups near silhouettes do not pull in black (SLAB.md); then
+rings deep, so that bilinear lookups near silhouettes do not pull in black (docs/SLAB.md); then
 ``quantize_fields`` packs the uint16 layout of ``bake.fields.SlabFields`` in NumPy.
 """
 

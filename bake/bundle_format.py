@@ -32,7 +32,7 @@ HEADER_SIZE = 64
 MAGIC = b"LSLABOBJ"
 ENCODINGS = ("raw", "zstd")
 SLAB_COMPONENTS = {"ambient": np.dtype("<u2"), "geometry": np.dtype("<u2")}
-"""The components every baked slab has (layout in .notes/SLAB.md)."""
+"""The components every baked slab has (layout in docs/SLAB.md)."""
 
 
 def ray_bytes(ambient_dtype: np.dtype) -> int:

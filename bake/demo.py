@@ -252,9 +252,8 @@ def build_demo_scene(assets_dir: Path) -> Scene:
             )
         )
     # Focal-plane resolution where the detail is: the Duck's texture (eyes, beak edge) and the
-    # bunny's fine normals. Against 64 for both, in the benchmark's three demo poses: mean FLIP
-    # 0.0080 -> 0.0064, GPU fields 504 -> 984 MiB, frame time the same within noise (67.6 vs
-    # 68.9 ms interleaved; session 6, llvmpipe).
+    # bunny's fine normals need more texels than the figure's primitives; the frame time does
+    # not depend on it (the fetch count per pixel is the same), only the fields' memory does.
     scene.objects.append(
         _placed_mesh(
             "duck",

@@ -1,4 +1,4 @@
-"""The baked light fields of one rigid object (ALGORITHM.md §1, layout in .notes/SLAB.md).
+"""The baked light fields of one rigid object (ALGORITHM.md §1, layout in docs/SLAB.md).
 
 Independent of where the object stands, of the lights and of the camera: a bundle holds one
 ``ObjectFields`` per object and any arrangement of the objects renders from it unchanged.
@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 BYTES_PER_RAY = 16
-"""Raw field bytes per ray as baked now: RGBA16 ambient + RGBA16 geometry (.notes/SLAB.md)."""
+"""Raw field bytes per ray as baked now: RGBA16 ambient + RGBA16 geometry (docs/SLAB.md)."""
 
 
 def unorm(a: np.ndarray) -> np.ndarray:

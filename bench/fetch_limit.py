@@ -54,8 +54,7 @@ shader). It reads its per-pixel counts with one texelFetch more per pixel than t
 It is one full-screen pass, so it also leaves out the renderer's pass and draw overheads.
 It is not a tight floor, though, and errs in the renderer's favour: llvmpipe runs the first
 pass of each of its loops at every pixel, so a pixel whose count of a kind is zero still pays
-one fetch of that kind (demo, session 7: 10.3 ms at zero counts against 19.4 ms with the
-frame's; .notes/LLVMPIPE.md).
+one fetch of that kind.
 """
 
 from __future__ import annotations

@@ -206,7 +206,7 @@ def _sweep_claims(results: dict, ref: float | None) -> list[dict]:
             f"{pp['pose']} x{pp['lightfield']['first_level']['ratio']:.3f}" for pp in hi.get("poses", [])
         )
         measured, ratio = f"x{same:.3f} in the same frames (median over poses: {per_pose}); {loads}", same
-    else:  # (runs before session 11: the levels minutes apart, load-corrected)
+    else:  # (a results file without the same-frame ratio: the levels timed apart, load-corrected)
         measured, ratio = f"x{lf_hi / lf_lo:.2f} ({loads})", lf_hi / lf_lo
     out.append(
         {
@@ -641,8 +641,8 @@ def failed_benches(results: dict) -> dict[str, str]:
     """The other benches of the run (viewer frame rate, VQ) that did not finish: name -> why.
 
     Each is recorded as ``{"exit_status": int, "error": message or None, "seconds": s}``
-    (``run._optional_benches``); runs before session 11 recorded a message as the exit
-    status, or a bare ``"failed: ..."`` string: those read the same."""
+    (``run._optional_benches``); a results file may also hold a message as the exit status,
+    or a bare ``"failed: ..."`` string: those read the same."""
     out: dict[str, str] = {}
     for name, v in (results.get("other_benches") or {}).items():
         if isinstance(v, str):  # (older runs)

@@ -7,7 +7,7 @@ apart: per frame, the rasterizer threads' CPU time (``/proc/self/task/*/schedsta
 ``llvmpipe-N`` threads), the main thread's CPU time (binning, vertex shading, Python), and
 what is left of (threads x wall), the time rasterizer threads wait for the main thread or
 for each other at the end of a pass. The replay is one full-screen pass; the frame is three
-passes, each of which waits for the one before (``.notes/LLVMPIPE.md``, session 11).
+passes, each of which waits for the one before.
 
 For each pose of the demo scene at the default options: frame and replay interleaved,
 ``--frames`` each after warm-up, GPU-synchronous; medians of wall ms, main-thread CPU ms and

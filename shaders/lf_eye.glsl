@@ -48,12 +48,11 @@ bool eye_lookup(ObjectRecord ob, vec3 o_obj, vec3 d_obj, out Surface s) {
     // K / (a + b u + c v): its inverse is linear in the slope (u, v), so the bilinear weights
     // give it exactly, and the four inverses satisfy inv0 + inv3 = inv1 + inv2 (the corners
     // of a grid cell), while the mean of the depths is off by about the slopes' spread times
-    // the depth. Demo floor, seen along slabs whose focal plane crosses it: 49 % -> 5 % of its
-    // pixels needed the fixed-point step (session 10). Elsewhere (curved surfaces, where the
-    // mean agrees better with the sampled field's fixed point: with an eighth of the spread
-    // as the tolerance the small test scene's ball went from 37 % to 88 % of its pixels;
-    // silhouettes, several surfaces, samples on both sides of the focal plane) the
-    // coverage-weighted mean.
+    // the depth: on planes (the demo floor, seen along slabs whose focal plane crosses it) the
+    // inverse guess spares most pixels the fixed-point step. Elsewhere (curved surfaces,
+    // where the mean agrees better with the sampled field's fixed point, hence the tight
+    // planarity test; silhouettes, several surfaces, samples on both sides of the focal
+    // plane) the coverage-weighted mean.
     float spread = max(max(inv.x, inv.y), max(inv.z, inv.w)) - min(min(inv.x, inv.y), min(inv.z, inv.w));
     bool plane = min_c > COVERAGE_HIT && (near_a > texel || far_a < -texel)
               && abs(inv.x + inv.w - inv.y - inv.z) <= spread * (1.0 / 1024.0);
@@ -66,8 +65,7 @@ bool eye_lookup(ObjectRecord ob, vec3 o_obj, vec3 d_obj, out Surface s) {
         if (pass == 2 || (pass == 1 && !(res.x < COVERAGE_HIT && near_a < 1e29))) break;
         // Converged: the re-aimed samples' depth agrees with the guess to an eighth of a
         // texel, so a second step would move their focal-plane points by a sliver of one
-        // (slopes differ by < 1). A SIMD group whose fragments all converge skips the pass:
-        // G-buffer 25.6 -> 22.5 ms on the demo, FLIP within 0.00001 (session 6).
+        // (slopes differ by < 1). A SIMD group whose fragments all converge skips the pass.
         if (pass == 0 && res.x >= COVERAGE_HIT && abs(res.z - guess) < 0.125 * texel) break;
         guess = pass == 0 ? res.z : near_a;
     }

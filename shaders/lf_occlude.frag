@@ -13,9 +13,8 @@
 #endif
 // REVERSE_LOOKUP 0: the program of the (light, occluder) pairs whose light lies provably far
 // outside the occluder's box (viewer/lightfield.py _near_light), where the depth-corrected
-// lookup's start from P's end below can never be taken. llvmpipe runs an if's body whether or
-// not a fragment takes it, so the branch is compiled out for them: occlusion pass 23.9 -> 20.9
-// ms on the demo, images bit-identical (session 6).
+// lookup's start from P's end below can never be taken. A SIMD machine runs an if's body
+// whenever one fragment of the group takes it, so the branch is compiled out for them.
 
 uniform sampler2D u_gposition;
 flat in int v_occluder;     // object index j
@@ -56,7 +55,7 @@ void main() {
     // a loop's first pass for every fragment that gets here, needed or not, and most fragments
     // of a volume end after the candidates (nothing before P) or never reach the lookup (an
     // if's body runs for them all the same): a pass of one fetch instead of four is what they
-    // pay (occlusion pass 19.3 -> 16.4 ms on the demo, session 7). The same samples and sums
+    // pay. The same samples and sums
     // as reaim, first_after and occluded_fraction, a corner at a time.
     // Steps: 0 candidates (again from P's end, see above, when the first surface lies at the
     // light), 1 re-aimed at Q, 2 once more (a fixed-point step, when the samples disagree on Q).

@@ -38,9 +38,8 @@ uniform sampler2D u_vis1;
 uniform sampler2D u_vis2;
 uniform sampler2D u_vis3;
 
-// Each visibility target is read once per pixel, before the light loop. A fetch per light
-// inside the loop, picked by a chain of conditions on the light's index, cost the lighting
-// pass 11.7 against 9.4 ms on the demo (2 lights, interleaved, images bit-identical; session 9).
+// Each visibility target is read once per pixel, before the light loop: four independent
+// fetches, not a fetch per light picked by a chain of conditions on the light's index.
 void read_visibility(ivec2 px, out vec4 vis[4]) {
     vis[0] = texelFetch(u_vis0, px, 0);
     vis[1] = NUM_LIGHTS > 4 ? texelFetch(u_vis1, px, 0) : vec4(1.0);

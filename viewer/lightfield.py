@@ -753,8 +753,7 @@ class LightFieldRenderer:
 
         clock = _PassClock(self.ctx, self.last_stats if self.time_passes else None)
         # Pass 1: proxies (each object's k-DOP) -> nearest surface per pixel. It needs the
-        # objects alone. (Running the lights' set-up while llvmpipe rasterises it, after a
-        # glFlush, saved nothing: x1.00 interleaved, the 2 cores are busy rasterising.)
+        # objects alone.
         placed = self._upload_objects(scene)
         shade_draws = self._shade_draws(defines, sfull)
         key = (self._no_self.tobytes(), len(shade_draws) > 1)  # (they change with the classes only)
