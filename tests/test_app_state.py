@@ -411,19 +411,23 @@ def test_levels():
 
 
 def test_exact_worker_is_progressive_and_newest_wins():
-    gate = threading.Event()
+    """A job superseded while its first level renders publishes nothing; the newer one
+    publishes its three levels. The first job's render signals when it has started and waits
+    until the newer job is queued, so the superseding always happens mid-render."""
+    started, gate = threading.Event(), threading.Event()
     calls = []
 
     def render(scene, w, h):
         calls.append((scene.background, w, h))
         if scene.background == (1.0, 0.0, 0.0):
-            gate.wait(5)  # hold the first job until a newer one is queued
+            started.set()
+            assert gate.wait(10), "the newer job was never queued"
         return np.full((h, w, 3), scene.background[0], np.float32)
 
     worker = ExactWorker(render)
     try:
         worker.submit_exact(ExactJob("old", Scene(background=(1.0, 0.0, 0.0)), 400, 200))
-        time.sleep(0.1)
+        assert started.wait(10), "the worker never started the first job"
         worker.submit_exact(ExactJob("new", Scene(background=(0.5, 0.0, 0.0)), 400, 200))
         gate.set()
         results: list[ExactResult] = []
@@ -437,7 +441,9 @@ def test_exact_worker_is_progressive_and_newest_wins():
     assert [r.key for r in results] == ["new", "new", "new"]  # the stale job published nothing
     assert [r.divisor for r in results] == [4, 2, 1]
     assert results[-1].image.shape == (200, 400, 3) and results[0].image.shape == (50, 100, 3)
-    assert calls[0][1:] == (100, 50)
+    # the old job rendered its first level only (dropped mid-render), then the new one's three
+    assert calls == [((1.0, 0.0, 0.0), 100, 50), ((0.5, 0.0, 0.0), 100, 50), ((0.5, 0.0, 0.0), 200, 100),
+                     ((0.5, 0.0, 0.0), 400, 200)]  # fmt: skip
 
 
 def test_exact_worker_reports_errors():

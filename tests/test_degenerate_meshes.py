@@ -4,8 +4,9 @@ Small PLY / OBJ files written into temporary folders: zero-area triangles, missi
 inverted normals, NaN vertices (refused with a message naming the file, exit status 2 from
 the CLI), a mesh that is not watertight, a single triangle. Each mesh that loads is baked
 (uv 8, st 48), rendered over a floor with the light-field and the exact renderer at 160x120,
-and must render finite, without holes inside the exact coverage, with FLIP <= 0.08 and shadow
-masks agreeing on >= 97% (the renderer issue's bound). docs/HARD_CASES.md has the figures.
+and must render finite, without holes inside the exact coverage, with FLIP and shadow-mask
+agreement within its mesh's bounds (``BOUNDS``: a little beyond the figures measured on
+llvmpipe, whose renders are deterministic). docs/HARD_CASES.md has the figures.
 """
 
 from __future__ import annotations
@@ -69,6 +70,16 @@ def write_ply(path: Path, verts, faces) -> Path:
     return path
 
 
+BOUNDS = {
+    # mesh: (largest FLIP, least shadow agreement). Measured on llvmpipe, after each: FLIP and
+    # agreement; the FLIP bounds are 1.3x the measured, the agreement bounds leave 1.3x the
+    # measured disagreeing pixels.
+    "cube": (0.021, 0.9954),  # 0.0160, 99.65% of 9427 px (the cube with or without normals)
+    "open box": (0.046, 0.9828),  # 0.0355, 98.68% of 12323 px
+    "open box, smooth normals": (0.057, 0.981),  # 0.0435, 98.54% of 11268 px
+    "single triangle": (0.014, 0.9983),  # 0.0108, 99.87% of 9014 px
+}
+
 FLOOR = ObjectDesc(
     "floor", primitive=Primitive("box", {"extents": [3.0, 0.1, 3.0]}), translation=(0.0, -0.05, 0.0)
 )
@@ -110,8 +121,9 @@ def render_both(ctx, bake, scene: Scene):
     return tb, lb
 
 
-def check_against_exact(ctx, bake, scene: Scene, label: str) -> dict[str, float]:
-    """Finite, no holes inside the (eroded) exact coverage, FLIP <= 0.08, shadows >= 97%."""
+def check_against_exact(ctx, bake, scene: Scene, label: str, bounds: str) -> dict[str, float]:
+    """Finite, no holes inside the (eroded) exact coverage, FLIP and shadow agreement within
+    ``BOUNDS[bounds]``."""
     tb, lb = render_both(ctx, bake, scene)
     assert np.isfinite(tb["color"]).all(), "exact image not finite"
     assert np.isfinite(lb["color"]).all() and lb["color"].min() >= 0.0
@@ -121,11 +133,12 @@ def check_against_exact(ctx, bake, scene: Scene, label: str) -> dict[str, float]
     agree, n = shadow_agreement(tb, lb["shadow"], lb["object"], [lt.position for lt in scene.lights])
     thing = int(np.count_nonzero(tb["object"] == 0))
     print(f"{label}: {thing} px of the mesh, holes {holes}, PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}, "
-          f"shadow agreement {100 * agree:.2f}% of {n} px")  # fmt: skip
+          f"shadow agreement {100 * agree:.3f}% of {n} px ({round((1 - agree) * n)} off)")  # fmt: skip
+    max_flip, min_agree = BOUNDS[bounds]
     assert thing > 300, "the mesh is barely in view"
     assert holes == 0
-    assert m["flip"] <= 0.08
-    assert agree >= 0.97
+    assert m["flip"] <= max_flip
+    assert agree >= min_agree
     return {"flip": m["flip"], "psnr": m["psnr"], "agree": agree}
 
 
@@ -138,20 +151,20 @@ def test_zero_area_triangles(gl_clean, bake, tmp_path):
     verts = list(CUBE_V) + [(0.0, 1.0, 0.4)]  # 8: middle of the edge 3-7
     faces = cube_faces() + [(0, 0, 1), (3, 8, 7), (5, 5, 5), (2, 2, 6)]
     path = write_obj(tmp_path / "degenerate.obj", verts, faces)
-    check_against_exact(gl_clean, bake, scene_with(path), "zero-area triangles")
+    check_against_exact(gl_clean, bake, scene_with(path), "zero-area triangles", "cube")
 
 
 def test_missing_normals(gl_clean, bake, tmp_path):
     """A PLY and an OBJ without normals (the loader computes them)."""
     for path in (write_ply(tmp_path / "cube.ply", CUBE_V, cube_faces()),
                  write_obj(tmp_path / "cube.obj", CUBE_V, cube_faces())):  # fmt: skip
-        check_against_exact(gl_clean, bake, scene_with(path), f"no normals ({path.suffix})")
+        check_against_exact(gl_clean, bake, scene_with(path), f"no normals ({path.suffix})", "cube")
 
 
 def test_zero_length_normals_fall_back_to_computed_ones(gl_clean, tmp_path):
     """An OBJ whose vertex normals are all (0, 0, 0) renders like the same mesh without
-    normals (computed ones), not with an arbitrary fixed direction: exact images within
-    1/255 on every pixel."""
+    normals (computed ones), not with an arbitrary fixed direction: identical exact images
+    (the loader computes the same normals for both)."""
     verts = [(0.0, 0.2, 0.0), (0.8, 0.2, 0.0), (0.0, 1.0, 0.0), (0.0, 0.2, 0.8)]
     faces = [(0, 2, 1), (0, 1, 3), (0, 3, 2), (1, 2, 3)]
     zero = write_obj(tmp_path / "zero_normals.obj", verts, faces, normals=[(0.0, 0.0, 0.0)] * 4)
@@ -163,25 +176,26 @@ def test_zero_length_normals_fall_back_to_computed_ones(gl_clean, tmp_path):
     print(f"zero-length normals: loaded normals {np.round(m0.parts[0].normals[:2], 3).tolist()} "
           f"(computed: {np.round(m1.parts[0].normals[:2], 3).tolist()}); largest image difference {diff:.4f}")  # fmt: skip
     assert np.isfinite(a).all()
-    assert diff <= 1.0 / 255.0
+    assert np.array_equal(m0.parts[0].normals, m1.parts[0].normals)
+    assert diff == 0.0
 
 
 def test_inverted_normals(gl_clean, bake, tmp_path):
     """The cube wound clockwise with inward normals renders as the cube (two-sided shading,
     SCENE.md §2): against exact, and the light-field image within 1/255 of the outward cube's
-    on 99.5% of the pixels."""
+    on all but one pixel (measured: one of 19,200 on llvmpipe)."""
     out_n = [tuple(float(c) for c in np.sign(np.subtract(v, (0.0, 0.6, 0.0)))) for v in CUBE_V]
     normal = write_obj(tmp_path / "cube_out.obj", CUBE_V, cube_faces(), normals=out_n)
     inverted = write_obj(tmp_path / "cube_in.obj", CUBE_V, [f[::-1] for f in cube_faces()],
                          normals=[tuple(-c for c in n) for n in out_n])  # fmt: skip
-    check_against_exact(gl_clean, bake, scene_with(inverted), "inverted normals")
+    check_against_exact(gl_clean, bake, scene_with(inverted), "inverted normals", "cube")
     images = []
     for path in (normal, inverted):
         _, lb = render_both(gl_clean, bake, scene_with(path))
         images.append(lb["color"])
-    same = np.mean(np.abs(images[0] - images[1]).max(axis=-1) <= 1.0 / 255.0)
-    print(f"inverted normals: {100 * same:.2f}% of the pixels within 1/255 of the outward cube")
-    assert same >= 0.995
+    off = int(np.count_nonzero(np.abs(images[0] - images[1]).max(axis=-1) > 1.0 / 255.0))
+    print(f"inverted normals: {off} of {W * H} pixels beyond 1/255 of the outward cube")
+    assert off <= 1
 
 
 def flat_obj(path: Path, faces) -> Path:
@@ -204,7 +218,7 @@ def test_not_watertight(gl_clean, bake, tmp_path):
     """An open box (the cube without its top, face normals) seen from above, lit from above:
     its inside shows and shadows itself."""
     path = flat_obj(tmp_path / "open_box.obj", cube_faces(skip=("+y",)))
-    check_against_exact(gl_clean, bake, scene_with(path, _OPEN_CAMERA), "open box")
+    check_against_exact(gl_clean, bake, scene_with(path, _OPEN_CAMERA), "open box", "open box")
 
 
 def test_open_mesh_with_smooth_normals_seen_from_inside(gl_clean, bake, tmp_path):
@@ -214,7 +228,8 @@ def test_open_mesh_with_smooth_normals_seen_from_inside(gl_clean, bake, tmp_path
     keeps it on the seen side of the geometric normal (viewer/truth.py's convention, which
     "other renderers must match"); the light field must too."""
     path = write_obj(tmp_path / "open_box_smooth.obj", CUBE_V, cube_faces(skip=("+y",)))
-    check_against_exact(gl_clean, bake, scene_with(path, _OPEN_CAMERA), "open box, smooth normals")
+    check_against_exact(gl_clean, bake, scene_with(path, _OPEN_CAMERA), "open box, smooth normals",
+                        "open box, smooth normals")  # fmt: skip
 
 
 def test_single_triangle(gl_clean, bake, tmp_path):
@@ -222,7 +237,9 @@ def test_single_triangle(gl_clean, bake, tmp_path):
     verts = [(-0.6, 0.4, -0.3), (0.6, 0.5, -0.4), (0.0, 1.1, 0.5)]
     for path in (write_obj(tmp_path / "tri.obj", verts, [(0, 1, 2)]),
                  write_ply(tmp_path / "tri.ply", verts, [(0, 1, 2)])):  # fmt: skip
-        check_against_exact(gl_clean, bake, scene_with(path), f"single triangle ({path.suffix})")
+        check_against_exact(
+            gl_clean, bake, scene_with(path), f"single triangle ({path.suffix})", "single triangle"
+        )
 
 
 # --------------------------------------------------------------------------- meshes refused

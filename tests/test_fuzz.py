@@ -5,14 +5,16 @@ mutated scene files and over flipped or truncated bundle bytes: every run either
 0, a finite image of the requested size) or exits with status 2 and one clear message on
 stderr -- never status 1, a traceback, a hang (each run has an alarm) or a half-written output
 (no image and no temporary file left when it fails). Bounded: at most 40 examples per test, 16x12
-images with the exact renderer, and a bundle of uv 2 / st 8 for the light-field runs.
+images with the exact renderer, and a bundle of uv 2 / st 8 for the light-field runs. Each
+fuzzed test also asserts that its runs reached both outcomes: a fuzzer that only ever hits
+refusals tests half of the property.
 """
 
 from __future__ import annotations
 
 import contextlib
 import copy
-import math
+import json
 import shutil
 import signal
 import tempfile
@@ -160,19 +162,19 @@ def _alarm(seconds: int):
         signal.signal(signal.SIGALRM, old)
 
 
-@pytest.fixture(scope="module")
-def tally():
-    """Outcomes per test (exit status -> runs), printed when the module ends: a fuzzer that
-    only ever hits refusals would test half of the property."""
-    counts: dict[str, dict[int, int]] = {}
-    yield counts
-    for name, c in counts.items():
-        print(f"{name}: {sum(c.values())} runs, " + ", ".join(f"exit {k}: {v}" for k, v in sorted(c.items())))
-
-
-def _count(tally, name: str, rc: int) -> None:
-    tally.setdefault(name, {}).setdefault(rc, 0)
-    tally[name][rc] += 1
+def check_both_outcomes(name: str, outcomes: dict[int, int]) -> None:
+    """A fuzzed test's runs (exit status -> runs) rendered at least once and were refused at
+    least once (check_outcome already allows no other status)."""
+    print(
+        f"{name}: {sum(outcomes.values())} runs, "
+        + ", ".join(f"exit {k}: {v}" for k, v in sorted(outcomes.items()))
+    )
+    assert outcomes.get(0, 0) > 0, (
+        f"{name}: no run rendered: the rendering half of the property went untested"
+    )
+    assert outcomes.get(2, 0) > 0, (
+        f"{name}: no run was refused: the refusal half of the property went untested"
+    )
 
 
 def run_cli(argv: list[str], capfd) -> tuple[int, str]:
@@ -207,7 +209,7 @@ FUZZ = settings(
     deadline=None,
     derandomize=True,
     database=None,
-    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+    suppress_health_check=[HealthCheck.too_slow],
 )
 
 tweaks = st.one_of(  # same shape, other numbers: mostly valid scenes with unusual values
@@ -251,37 +253,51 @@ def _render_scene_file(data: bytes, capfd, what: str) -> tuple[int, str, Path]:
     return rc, err, scene
 
 
-@FUZZ
-@given(ops=ops)
-# Found by longer runs of this test (1,500 examples, random seeds), kept as fixed examples:
-# finite numbers beyond what the float32 renderers hold. Each broke the property before the
-# magnitude bounds of bake/scene_load.py (now refused, exit 2).
-@example(ops=[("set", ("background", 0), 3.4028235677973366e38)])  # inf in the image
-@example(ops=[("set", ("camera", "position"), [0.0, 0.0, 1e300])])  # LinAlgError: exit 1
-@example(ops=[("set", ("objects", 1, "primitive", "radius"), 2.393333699158928e-40)])  # no file/key
-def test_fuzzed_scene_files(capfd, tally, ops):
+def test_fuzzed_scene_files(capfd):
     """Up to four mutations of a valid scene (a key set to any value, deleted, or an unknown
     key added; numbers and vectors replaced by others of the same shape), rendered with the
     exact renderer. A refusal names the scene (or mesh) file."""
-    rc, err, scene = _render_scene_file(dump(_mutated(ops)).encode(), capfd, f"mutations {ops}")
-    _count(tally, "fuzzed scene files", rc)
-    if rc == 2:
-        assert str(scene) in err or "scene.toml" in err or "tri.ply" in err or "garbage.ply" in err, err
+    outcomes: dict[int, int] = {}
+
+    @FUZZ
+    @given(ops=ops)
+    # Found by longer runs of this test (1,500 examples, random seeds), kept as fixed examples:
+    # finite numbers beyond what the float32 renderers hold, refused (exit 2) by the magnitude
+    # bounds of bake/scene_load.py.
+    @example(ops=[("set", ("background", 0), 3.4028235677973366e38)])  # would put inf in the image
+    @example(ops=[("set", ("camera", "position"), [0.0, 0.0, 1e300])])  # would raise LinAlgError (exit 1)
+    @example(
+        ops=[("set", ("objects", 1, "primitive", "radius"), 2.393333699158928e-40)]
+    )  # a message naming no file or key
+    def run(ops):
+        rc, err, scene = _render_scene_file(dump(_mutated(ops)).encode(), capfd, f"mutations {ops}")
+        outcomes[rc] = outcomes.get(rc, 0) + 1
+        if rc == 2:
+            assert str(scene) in err or "scene.toml" in err or "tri.ply" in err or "garbage.ply" in err, err
+
+    run()
+    check_both_outcomes("fuzzed scene files", outcomes)
 
 
-@FUZZ
-@given(data=st.data())
-def test_fuzzed_scene_bytes(capfd, tally, data):
+def test_fuzzed_scene_bytes(capfd):
     """The valid scene's text truncated anywhere, or with bytes replaced by arbitrary ones."""
+    outcomes: dict[int, int] = {}
     text = dump(BASE).encode()
-    cut = data.draw(st.one_of(st.just(len(text)), st.integers(0, len(text))), label="cut")
-    raw = bytearray(text[:cut])
-    for _ in range(data.draw(st.integers(0, 3), label="n_bytes")):
-        if raw:
-            byte = st.one_of(st.sampled_from(b"0123456789.-e "), st.integers(0, 255))
-            raw[data.draw(st.integers(0, len(raw) - 1))] = data.draw(byte)
-    rc, _, _ = _render_scene_file(bytes(raw), capfd, f"bytes cut at {cut}")
-    _count(tally, "fuzzed scene bytes", rc)
+
+    @FUZZ
+    @given(data=st.data())
+    def run(data):
+        cut = data.draw(st.one_of(st.just(len(text)), st.integers(0, len(text))), label="cut")
+        raw = bytearray(text[:cut])
+        for _ in range(data.draw(st.integers(0, 3), label="n_bytes")):
+            if raw:
+                byte = st.one_of(st.sampled_from(b"0123456789.-e "), st.integers(0, 255))
+                raw[data.draw(st.integers(0, len(raw) - 1))] = data.draw(byte)
+        rc, _, _ = _render_scene_file(bytes(raw), capfd, f"bytes cut at {cut}")
+        outcomes[rc] = outcomes.get(rc, 0) + 1
+
+    run()
+    check_both_outcomes("fuzzed scene bytes", outcomes)
 
 
 # --------------------------------------------------------------------------- bundles
@@ -304,41 +320,68 @@ def bundle(tmp_path_factory, ctx):
     return scene, path, sorted(p.relative_to(path) for p in path.rglob("*") if p.is_file())
 
 
-@FUZZ
-@given(data=st.data())
-def test_fuzzed_bundle_bytes(capfd, tally, bundle, data):
+def _informational_span(manifest: bytes) -> tuple[int, int]:
+    """Byte range of the manifest's "created" timestamp: information for people, which no
+    render reads (a bundle whose timestamp took a flipped bit still renders, where the flip
+    leaves valid JSON)."""
+    value = json.loads(manifest)["created"]
+    start = manifest.index(b'"created": "') + len(b'"created": "')
+    assert manifest[start : start + len(value)].decode() == value
+    return start, start + len(value)
+
+
+def test_fuzzed_bundle_bytes(capfd, bundle):
     """One file of the bundle (the manifest or an object's container) with 1-3 flipped bits or
-    truncated at any length, then a light-field render with --bundle."""
+    truncated at any length, or 1-3 bits of the manifest's timestamp flipped, then a light-field
+    render with --bundle. The bundle's data is checksummed, so the renders come from the
+    timestamp flips."""
     scene, path, files = bundle
-    rel = data.draw(st.sampled_from(files), label="file")
-    with tempfile.TemporaryDirectory() as tmp:
-        root = Path(tmp)
-        copy_path = root / "b.lsb"
-        shutil.copytree(path, copy_path)
-        target = copy_path / rel
-        raw = bytearray(target.read_bytes())
-        if data.draw(st.booleans(), label="truncate"):
-            raw = raw[: data.draw(st.integers(0, max(len(raw) - 1, 0)), label="length")]
-        else:
-            for _ in range(data.draw(st.integers(1, 3), label="n_flips")):
-                i = data.draw(st.integers(0, len(raw) - 1), label="offset")
-                raw[i] ^= 1 << data.draw(st.integers(0, 7), label="bit")
-        target.write_bytes(bytes(raw))
-        out = root / "out" / "image.npy"
-        out.parent.mkdir()
-        argv = ["render", str(scene), "-o", str(out), "--renderer", "lightfield", "--bundle", str(copy_path),
-                "--size", "x".join(SIZE)]  # fmt: skip
-        rc, err = run_cli(argv, capfd)
-        check_outcome(rc, err, out, f"{rel} damaged")
-        _count(tally, "fuzzed bundle bytes", rc)
-        if rc == 2:
-            assert str(copy_path) in err, err
+    outcomes: dict[int, int] = {}
+
+    @FUZZ
+    @given(data=st.data())
+    def run(data):
+        # one kind in eight flips the timestamp, the only damage that renders: a render (with
+        # its shader compiles) costs many refusals. Not at an end of the list, which hypothesis
+        # draws more often (3 of the 40 runs render; 15 with it last).
+        kinds = ["flip", "truncate"] * 3 + ["timestamp", "flip"]
+        kind = data.draw(st.sampled_from(kinds), label="kind")
+        rel = (
+            Path("manifest.json") if kind == "timestamp" else data.draw(st.sampled_from(files), label="file")
+        )
+        with tempfile.TemporaryDirectory() as tmp:
+            root = Path(tmp)
+            copy_path = root / "b.lsb"
+            shutil.copytree(path, copy_path)
+            target = copy_path / rel
+            raw = bytearray(target.read_bytes())
+            if kind == "truncate":
+                raw = raw[: data.draw(st.integers(0, max(len(raw) - 1, 0)), label="length")]
+            else:
+                lo, hi = _informational_span(bytes(raw)) if kind == "timestamp" else (0, len(raw))
+                for _ in range(data.draw(st.integers(1, 3), label="n_flips")):
+                    i = data.draw(st.integers(lo, hi - 1), label="offset")
+                    raw[i] ^= 1 << data.draw(st.integers(0, 7), label="bit")
+            target.write_bytes(bytes(raw))
+            out = root / "out" / "image.npy"
+            out.parent.mkdir()
+            argv = ["render", str(scene), "-o", str(out), "--renderer", "lightfield", "--bundle", str(copy_path),
+                    "--size", "x".join(SIZE)]  # fmt: skip
+            rc, err = run_cli(argv, capfd)
+            check_outcome(rc, err, out, f"{rel} damaged ({kind})")
+            outcomes[rc] = outcomes.get(rc, 0) + 1
+            if rc == 2:
+                assert str(copy_path) in err, err
+
+    run()
+    check_both_outcomes("fuzzed bundle bytes", outcomes)
 
 
 def test_damaged_bundle_figures(capfd, bundle):
-    """Deterministic companions of the fuzzed bundle test, printed: a flipped byte in every
-    64-byte block of each file, and truncation to every eighth of each file, all refused or
-    rendered as above."""
+    """Deterministic companions of the fuzzed bundle test: a flipped bit (0x10) at every 24th of
+    each file (at least 64 bytes apart), and truncation to every eighth of each file, each
+    refused with status 2 (measured: all 132 runs; the containers are checksummed, and none of
+    these offsets lands in the manifest's timestamp, the one field no render reads)."""
     scene, path, files = bundle
     outcomes = {0: 0, 2: 0}
     for rel in files:
@@ -374,4 +417,4 @@ def test_damaged_bundle_figures(capfd, bundle):
                 outcomes[rc] += 1
     total = sum(outcomes.values())
     print(f"damaged bundles: {total} runs, {outcomes[2]} refused with status 2, {outcomes[0]} rendered")
-    assert outcomes[2] >= math.ceil(0.5 * total)
+    assert outcomes[2] == total

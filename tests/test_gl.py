@@ -113,15 +113,21 @@ def test_gl_limits_queried(gl_clean) -> None:
         limits.max_3d_size = 1  # type: ignore[misc]
 
 
-def test_gl_description_reports_threads(gl_clean, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("LP_NUM_THREADS", "2")
+def test_gl_description_names_the_device(gl_clean) -> None:
+    """What a benchmark report records: the context's own renderer, version and vendor strings
+    (not another context's or a default), and the llvmpipe thread setting."""
     desc = gl_description(gl_clean)
-    assert desc["LP_NUM_THREADS"] == "2"
-    assert desc["GL_RENDERER"] and desc["GL_VERSION"].startswith(str(gl_clean.version_code // 100))
+    info = gl_clean.info
+    assert set(desc) == {"GL_RENDERER", "GL_VERSION", "GL_VENDOR", "LP_NUM_THREADS"}
+    for key in ("GL_RENDERER", "GL_VERSION", "GL_VENDOR"):
+        assert desc[key] == info[key] and desc[key], key
+    assert desc["GL_VERSION"].startswith(str(gl_clean.version_code // 100))
 
 
 def test_gpu_timer_measures_rendering(gl_clean) -> None:
-    """A 256x bigger pass must take longer: the timer waits for the GPU to finish."""
+    """The timer's results, not its speed (timings live in bench/): a pass measured with a
+    query has a GPU time, positive and within the wall time around it; without a query, or
+    nested inside another timer (queries cannot nest), only the wall time."""
     cache = ShaderCache(gl_clean, shader_source())
 
     def timed(size: int) -> GpuTimer:
@@ -138,13 +144,9 @@ def test_gpu_timer_measures_rendering(gl_clean) -> None:
 
     try:
         timed(32)  # warm-up: compiles the program (llvmpipe reports no valid query here)
-        small = min((timed(32) for _ in range(3)), key=lambda t: t.seconds)
-        big = min((timed(512) for _ in range(3)), key=lambda t: t.seconds)
-        print(f"32x32: {small}\n512x512: {big}")
-        assert big.seconds > small.seconds
-        for t in (small, big):
-            assert t.gpu_seconds is not None and 0 < t.gpu_seconds <= t.seconds + 1e-3
-        assert big.gpu_seconds > small.gpu_seconds
+        t = timed(256)
+        print(f"256x256: {t}")
+        assert t.gpu_seconds is not None and 0 < t.gpu_seconds <= t.seconds + 1e-3
         with gpu_timer(gl_clean, query=False) as t:
             pass
         assert t.gpu_seconds is None and t.seconds >= 0
@@ -253,8 +255,8 @@ def test_fragment_writes_define_exactly(run_fragment) -> None:
         np.abs(out[..., 2] - (y + 0.5) / height).max(),
     )
     print(f"define error {err_r:.2e}, uv error {err_uv:.2e}")
-    assert err_r <= 1e-6
-    assert err_uv <= 1e-6
+    assert err_r == 0.0  # a float32 define times 2: exact
+    assert err_uv <= 1e-7  # measured 7.75e-8 on llvmpipe
     # GL order: row y of the array is gl_FragCoord.y = y + 0.5 (row 0 at the bottom)
     np.testing.assert_array_equal(out[..., 3], (x + 0.5) + 1000.0 * (y + 0.5))
 
@@ -282,7 +284,7 @@ def test_glsl_srgb_matches_numpy(run_fragment, gl_clean, rng) -> None:
     err_dec = np.abs(out[..., 1] - srgb_decode(v64)).max()
     err_vec = np.abs(out[..., 2] - out[..., 0]).max()
     print(f"GLSL vs NumPy: encode {err_enc:.2e}, decode {err_dec:.2e}, vec3 {err_vec:.1e}")
-    assert err_enc <= 1e-6
-    assert err_dec <= 1e-6
+    assert err_enc <= 3e-7  # measured 2.05e-7 on llvmpipe
+    assert err_dec <= 4e-7  # measured 3.19e-7
     assert err_vec == 0.0
     assert np.all(out[..., 3] == np.float32(1e-6))

@@ -4,7 +4,12 @@ tests/test_fuzz.py; docs/HARD_CASES.md lists every case with its scene, bound an
 
 Every test renders small images (160x120) of small bakes (uv 8, st 48, supersample 2 unless a
 case says why it needs more) with the light-field renderer and with the exact one, and prints
-the figure it checks. Definitions used throughout:
+the figure it checks. Each bound sits a little above the figure measured on llvmpipe (Mesa
+renders are deterministic on one Mesa version), and the important ones -- depth with the
+depth-corrected lookup, slab seams, shadow agreement, the light's falloff -- have a negative
+control: the same measurement on a deliberately broken path (a renderer option, or the
+package's shaders with one line changed, ``edited_shaders``) must break the bound.
+Definitions used throughout:
 
 - *silhouette ring*: pixels whose 3x3 neighbourhood in the exact image holds another object
   (or the background) or a depth jump of more than 5% of the pixel's depth: one pixel on each
@@ -34,11 +39,10 @@ from lightslab.bake.mesh import load_object_mesh
 from lightslab.bake.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
 from lightslab.viewer.lightfield import MAX_LIGHTS, MAX_OBJECTS, LightFieldOptions, LightFieldRenderer
 from lightslab.viewer.metrics import compare, shadow_agreement, to_display
+from lightslab.viewer.shaders import ShaderCache, ShaderSource, default_source
 from lightslab.viewer.truth import TruthRenderer
 
 W, H = 160, 120
-SHADOW_AGREEMENT = 0.97
-"""The renderer issue's bound on per-light shadow masks (tests/test_lightfield.py)."""
 
 
 # --------------------------------------------------------------------------- helpers
@@ -47,6 +51,8 @@ SHADOW_AGREEMENT = 0.97
 _RENDERERS: dict[tuple, LightFieldRenderer] = {}
 """Light-field renderers by the fields they hold: building one uploads (and re-encodes) every
 field, so the tests of this module share them (any scene of those objects renders)."""
+_EXACT: dict[str, dict[str, np.ndarray]] = {}
+"""Exact buffers by the scene's repr: a negative control measures the scene of its test."""
 
 
 @pytest.fixture(scope="module")
@@ -66,6 +72,7 @@ def bake(ctx):
     for r in _RENDERERS.values():
         r.release()
     _RENDERERS.clear()
+    _EXACT.clear()
 
 
 def fields_of(bake, scene: Scene, **kw) -> dict:
@@ -80,11 +87,32 @@ def _renderer(ctx, fields: dict) -> LightFieldRenderer:
     return r
 
 
-def lf_buffers(ctx, fields, scene: Scene, options: LightFieldOptions | None = None, depth: bool = True):
+def edited_shaders(tmp_path, edits: dict[str, tuple[str, str]]) -> ShaderSource:
+    """The package's shaders with ``edits`` (file -> (text, replacement)) applied, for the
+    negative controls; each text must occur once in its file, so a control cannot silently
+    test the unbroken path when the shader changes."""
+    for name, (old, new) in edits.items():
+        text = default_source().read(name)
+        assert text.count(old) == 1, f"shaders/{name} no longer holds (once) the line to break: {old!r}"
+        (tmp_path / name).write_text(text.replace(old, new))
+    return ShaderSource(tmp_path, *default_source().roots)
+
+
+def broken_renderer(ctx, fields: dict, source: ShaderSource) -> LightFieldRenderer:
+    """A light-field renderer compiling its programs from ``source`` (``edited_shaders``)."""
+    r = LightFieldRenderer(ctx, fields)
+    r.shaders.release()
+    r.shaders = ShaderCache(ctx, source)
+    return r
+
+
+def lf_buffers(ctx, fields, scene: Scene, options: LightFieldOptions | None = None, depth: bool = True,
+               r: LightFieldRenderer | None = None):  # fmt: skip
     """The light field's color, object and shadow buffers, and (depth=True) the distance from
     the camera to the surface of each pixel (inf where nothing), from the "depth" debug output
-    (distance / (2 |position - target|), see LightFieldRenderer.render_to)."""
-    r = _renderer(ctx, fields)
+    (distance / (2 |position - target|), see LightFieldRenderer.render_to). ``r``: that
+    renderer instead of the module's shared one."""
+    r = r or _renderer(ctx, fields)
     r.options = options or LightFieldOptions()
     out = r.render_buffers(scene, W, H)
     if depth:
@@ -98,14 +126,19 @@ def lf_buffers(ctx, fields, scene: Scene, options: LightFieldOptions | None = No
     return out
 
 
-def lf_image(ctx, fields, scene: Scene, options: LightFieldOptions | None = None) -> np.ndarray:
-    r = _renderer(ctx, fields)
+def lf_image(ctx, fields, scene: Scene, options: LightFieldOptions | None = None,
+             r: LightFieldRenderer | None = None) -> np.ndarray:  # fmt: skip
+    r = r or _renderer(ctx, fields)
     r.options = options or LightFieldOptions()
     return r.render(scene, W, H)
 
 
 def exact(scene: Scene) -> dict[str, np.ndarray]:
-    return TruthRenderer().render_buffers(scene, W, H)
+    """The exact renderer's buffers (cached: callers only read them)."""
+    key = repr(scene)
+    if key not in _EXACT:
+        _EXACT[key] = TruthRenderer().render_buffers(scene, W, H)
+    return _EXACT[key]
 
 
 def footprint(fields, obj: ObjectDesc) -> float:
@@ -217,39 +250,74 @@ def silhouette_scene() -> Scene:
     )
 
 
-def test_silhouettes_no_floating_pixels_and_exact_depth(gl_clean, bake):
+SILHOUETTE_FLOATING = 20
+"""Floating / halo pixels allowed: measured 16 (0.083% of the image) on llvmpipe; bound 1.25x."""
+SILHOUETTE_DEPTH = {"ball": 0.40, "knot": 1.0, "floor": 0.0004}
+"""Largest depth error off the ring, in texel footprints. Measured on llvmpipe: ball 0.296,
+knot 0.922, floor 0.00029 (bounds 1.35x, 1.08x, 1.4x). The knot's is the case's own claim,
+one footprint: its render is deterministic, and without the depth-corrected lookup it is 11."""
+
+
+@pytest.fixture(scope="module")
+def silhouette_case(bake):
+    """(scene, fields, exact buffers) of the silhouette scene; the knot baked at st 128."""
+    scene = silhouette_scene()
+    fields = fields_of(bake, scene)
+    fields["knot"] = bake(scene.objects[1], st=128)
+    return scene, fields, exact(scene)
+
+
+def silhouette_figures(ctx, case, options: LightFieldOptions) -> tuple[int, int, dict[str, float]]:
+    """(floating pixels, holes, {object: largest depth error off the ring in texel footprints}).
+    The light field's object and depth maps do not depend on the lights: they are rendered
+    without any (no shadow masks to draw, fewer programs to compile)."""
+    scene, fields, tb = case
+    lb = lf_buffers(ctx, fields, dataclasses.replace(scene, lights=[]), options)
+    floating = int(floating_pixels(tb, lb, scene, fields).sum())
+    n_holes = int(holes(tb, lb).sum())
+    same = (tb["object"] >= 0) & (tb["object"] == lb["object"]) & ~silhouette_ring(tb)
+    with np.errstate(invalid="ignore"):  # inf - inf where neither sees anything
+        err = np.abs(lb["depth"] - tb["depth"])
+    worst = {}
+    for i, o in enumerate(scene.objects):
+        sel = same & (tb["object"] == i)
+        fp = footprint(fields[o.name], o)
+        worst[o.name] = float(err[sel].max()) / fp
+        print(f"  {o.name}: depth error off the ring max {err[sel].max():.6f} = {worst[o.name]:.5f} texel "
+              f"footprints ({fp:.4f}) over {sel.sum()} px")  # fmt: skip
+    print(f"silhouettes (depth correction {options.depth_correction}): floating/halo pixels {floating} = "
+          f"{100 * floating / (W * H):.3f}% of the image; holes {n_holes}")  # fmt: skip
+    return floating, n_holes, worst
+
+
+def test_silhouettes_no_floating_pixels_and_exact_depth(gl_clean, silhouette_case):
     """A sphere and the knot in front of a floor 6 units below: pixels the exact image does not
-    explain (mid-air points, halos) <= 0.1% of the image; off the silhouette ring, the depth
-    of every pixel within one texel footprint of the exact depth.
+    explain (mid-air points, halos) <= SILHOUETTE_FLOATING; off the silhouette ring, the depth
+    of every pixel within SILHOUETTE_DEPTH texel footprints of the exact depth (the knot's: one).
 
     The knot needs st 128 (3x the default): a one-pixel ring presumes texels no larger than a
     pixel, and at st 48 a knot texel spans 2.4 pixels of this image, so its self-occlusion
     edges (placed within a texel) reach 2 pixels past the ring (measured: 6 pixels at 2.2
     footprints). Holes next to those edges are printed, not bounded (docs/HARD_CASES.md)."""
-    scene = silhouette_scene()
-    fields = fields_of(bake, scene)
-    fields["knot"] = bake(scene.objects[1], st=128)
-    tb, lb = exact(scene), lf_buffers(gl_clean, fields, scene)
-    floating = floating_pixels(tb, lb, scene, fields)
-    frac = floating.sum() / floating.size
-    ring = silhouette_ring(tb)
-    same = (tb["object"] >= 0) & (tb["object"] == lb["object"]) & ~ring
-    with np.errstate(invalid="ignore"):  # inf - inf where neither sees anything
-        err = np.abs(lb["depth"] - tb["depth"])
-    print(f"silhouettes: floating/halo pixels {floating.sum()} = {100 * frac:.3f}% of the image; "
-          f"holes {holes(tb, lb).sum()}")  # fmt: skip
-    worst = []
-    for i, o in enumerate(scene.objects):
-        sel = same & (tb["object"] == i)
-        fp = footprint(fields[o.name], o)
-        e = err[sel]
-        worst.append((o.name, float(e.max()) / fp, int(np.count_nonzero(e > fp)), int(sel.sum())))
-        print(f"  {o.name}: depth error off the ring max {e.max():.4f} = {e.max() / fp:.2f} texel "
-              f"footprints ({fp:.4f}), {worst[-1][2]} of {sel.sum()} px beyond one")  # fmt: skip
-    assert frac <= 0.001, f"{floating.sum()} floating pixels"
-    for name, ratio, n_bad, _ in worst:
-        assert n_bad == 0, (
-            f"{name}: {n_bad} pixels off the ring with depth error > 1 footprint (max {ratio:.2f})"
+    floating, _, worst = silhouette_figures(gl_clean, silhouette_case, LightFieldOptions())
+    assert floating <= SILHOUETTE_FLOATING, f"{floating} floating pixels"
+    for name, ratio in worst.items():
+        assert ratio <= SILHOUETTE_DEPTH[name], (
+            f"{name}: depth error {ratio:.4f} texel footprints off the ring"
+        )
+
+
+def test_silhouette_bounds_fail_without_depth_correction(gl_clean, silhouette_case):
+    """Negative control: the plain quadrilinear lookup (no depth correction) breaks every bound
+    of the silhouette test (measured: 248 floating pixels; depth errors ball 0.63, knot 11.2,
+    floor 0.71 footprints)."""
+    floating, _, worst = silhouette_figures(
+        gl_clean, silhouette_case, LightFieldOptions(depth_correction=False)
+    )
+    assert floating > SILHOUETTE_FLOATING
+    for name, ratio in worst.items():
+        assert ratio > SILHOUETTE_DEPTH[name], (
+            f"{name}: {ratio:.4f} footprints within the bound without correction"
         )
 
 
@@ -270,23 +338,27 @@ def _seams(scene: Scene, obj: ObjectDesc) -> np.ndarray:
     return seam
 
 
-def test_slab_seams_orbit(gl_clean, bake):
-    """The knot seen from the 8 directions (±1, ±1, ±1): each view holds the corner where three
-    slabs meet, so the orbit crosses all 12 slab boundaries. No holes inside the exact coverage;
-    mean error at seam pixels (off the silhouette ring) <= 2x the mean over the object.
+SEAM_RATIO = 2.4
+"""Mean error at seam pixels over the object's mean: measured 1.99 in the worst view (1, -1, -1),
+0.54-1.79 in the others, on llvmpipe; bound 1.2x the worst."""
 
-    Needs uv 16 (bake 4x the default): at uv 8 the depth-corrected lookup loses pixels next to
-    the knot's self-occlusion edges (docs/HARD_CASES.md, case 2), which are not seams."""
+
+def _seam_views():
+    """The 8 corner views of the knot (one light each): every slab boundary is seen."""
     knot = knot_object()
-    fields = {"knot": bake(knot, uv=16, st=48)}
-    rows = []
     for corner in [(x, y, z) for x in (1, -1) for y in (1, -1) for z in (1, -1)]:
         eye = np.asarray(corner, dtype=np.float64) / math.sqrt(3.0) * 1.7
-        scene = Scene(camera=Camera(position=tuple(eye), target=(0.0, 0.0, 0.0), fov_y_deg=40.0),
-                      ambient=Ambient(intensity=0.2), objects=[knot],
-                      lights=[Light("key", position=tuple(eye * 2 + [1.0, 2.0, 0.5]), intensity=20.0)])  # fmt: skip
-        tb, lb = exact(scene), lf_buffers(gl_clean, fields, scene, depth=False)
-        seam = _seams(scene, knot)
+        yield corner, Scene(camera=Camera(position=tuple(eye), target=(0.0, 0.0, 0.0), fov_y_deg=40.0),
+                            ambient=Ambient(intensity=0.2), objects=[knot],
+                            lights=[Light("key", position=tuple(eye * 2 + [1.0, 2.0, 0.5]), intensity=20.0)])  # fmt: skip
+
+
+def seam_figures(ctx, fields, r: LightFieldRenderer | None = None) -> list[tuple]:
+    """(corner, holes, seam-over-mean error ratio, seam pixels) of each corner view."""
+    rows = []
+    for corner, scene in _seam_views():
+        tb, lb = exact(scene), lf_buffers(ctx, fields, scene, depth=False, r=r)
+        seam = _seams(scene, scene.objects[0])
         both = (tb["object"] >= 0) & (lb["object"] >= 0) & ~silhouette_ring(tb)
         err = np.abs(to_display(tb["color"]) - to_display(lb["color"])).mean(axis=-1)
         at_seam = both & seam
@@ -294,11 +366,37 @@ def test_slab_seams_orbit(gl_clean, bake):
         n_holes = int(holes(tb, lb).sum())
         rows.append((corner, n_holes, ratio, int(at_seam.sum())))
         print(f"seams {corner}: holes {n_holes}, seam error {err[at_seam].mean():.4f} over {at_seam.sum()} px, "
-              f"object mean {err[both].mean():.4f}: ratio {ratio:.2f}")  # fmt: skip
-    for corner, n_holes, ratio, n_seam in rows:
+              f"object mean {err[both].mean():.4f}: ratio {ratio:.3f}")  # fmt: skip
+    return rows
+
+
+def test_slab_seams_orbit(gl_clean, bake):
+    """The knot seen from the 8 directions (±1, ±1, ±1): each view holds the corner where three
+    slabs meet, so the orbit crosses all 12 slab boundaries. No holes inside the exact coverage;
+    mean error at seam pixels (off the silhouette ring) <= SEAM_RATIO x the mean over the object.
+
+    Needs uv 16 (bake 4x the default): at uv 8 the depth-corrected lookup loses pixels next to
+    the knot's self-occlusion edges (docs/HARD_CASES.md, case 2), which are not seams."""
+    fields = {"knot": bake(knot_object(), uv=16, st=48)}
+    for corner, n_holes, ratio, n_seam in seam_figures(gl_clean, fields):
         assert n_seam > 50, f"{corner}: the view holds no seam"
         assert n_holes == 0, f"{corner}: {n_holes} holes inside the exact coverage"
-        assert ratio <= 2.0, f"{corner}: seam error {ratio:.2f}x the image mean"
+        assert ratio <= SEAM_RATIO, f"{corner}: seam error {ratio:.2f}x the image mean"
+
+
+def test_seam_bound_fails_on_a_synthetic_seam(gl_clean, bake, tmp_path):
+    """Negative control: eye rays within about 1 degree of a slab boundary (slope beyond 0.98)
+    looked up one focal-plane texel off -- a seam -- break the seam bound (measured: ratio
+    2.5-7.7 in every view, and holes in six)."""
+    fields = {"knot": bake(knot_object(), uv=16, st=48)}
+    old = "    SlabRay r = lf_slab_ray(ob, k, o_obj, d_obj);\n"
+    shift = "    if (max(abs(r.slope.x), abs(r.slope.y)) > 0.98) r.st += 2.0 * r.window / float(ob.slab_rec45.w);\n"
+    r = broken_renderer(gl_clean, fields, edited_shaders(tmp_path, {"lf_eye.glsl": (old, old + shift)}))
+    try:
+        rows = seam_figures(gl_clean, fields, r)
+    finally:
+        r.release()
+    assert max(ratio for _, _, ratio, _ in rows) > SEAM_RATIO
 
 
 # --------------------------------------------------------------------------- 3. lights
@@ -320,28 +418,110 @@ LIGHT_CASES = {
 }
 
 
-@pytest.mark.parametrize("case", list(LIGHT_CASES), ids=list(LIGHT_CASES))
-def test_light_positions(gl_clean, bake, case):
-    """Each hard light position: no NaN or Inf, no negative light (colour and direct light
-    >= 0), shadow masks agreeing with the exact ones on >= 97% of the pixels that face the
-    light (metrics.shadow_agreement).
+LIGHT_BOUNDS = {
+    # name: (least shadow agreement, largest mean Lambert error (``lambert_error``); None where
+    # no pixel is lit in the exact image). Measured on llvmpipe, after each: the disagreeing
+    # pixels and the Lambert error.
+    "grazing_floor_height_far": (1.0, 0.006),  # 0 of 1554 px; 0.00459
+    "grazing_just_above_far": (1.0, 0.006),  # 0 of 1554 px; 0.00455
+    "behind_the_floor": (1.0, None),  # 0 of 224 px; no lit pixel
+    "behind_the_ball": (0.985, 0.0021),  # 72 of 6358 px (98.87%); 0.00164
+    "on_the_floor": (0.976, 0.00045),  # 11 of 607 px (98.19%); 0.00035
+    "on_the_ball": (0.9991, None),  # 4 of 6358 px (99.94%); no lit pixel
+    "inside_the_ball_box": (0.9969, 0.016),  # 16 of 6883 px (99.77%); 0.01231
+    "inside_the_floor_box": (1.0, 0.0002),  # 0 of 1427 px; 0.00015
+    "at_the_camera": (1.0, 0.016),  # 0 of 8430 px; 0.01240
+    "1e6_away": (0.994, 0.017),  # 37 of 8137 px (99.55%); 0.01284
+}
+"""The agreement bounds leave about 1.3x the measured disagreeing pixels (none where none
+disagree), the Lambert bounds 1.3x the measured error."""
 
-    Baked at the renderer issue's resolutions (uv 16, st 64), where its 97% bound was set:
-    with low lights the shadow edges stretch over the floor, and at uv 8 / st 48 the light
-    behind the ball reaches only 96.9% (98.9% at 16 / 64) from edge placement alone."""
+
+def light_scene(case: str) -> Scene:
     pos, intensity = LIGHT_CASES[case]
     scene = small_scene()
     scene.lights = [Light("l", position=tuple(float(x) for x in pos), intensity=intensity)]
+    return scene
+
+
+def lambert_error(tb, lb, direct: np.ndarray, light: Light) -> tuple[float, int]:
+    """(mean error of the Lambert factor, pixels): |direct - I max(0, n.w) / d^2| / (I / d^2),
+    SCENE.md §2 for a white light with V = 1 from the exact surface point and normal, over
+    pixels both images light, off the silhouette ring, facing the light (cos > 0.05). Divided
+    by I / d^2, it is the error of max(0, n.w) whatever the light's distance; a wrong falloff
+    shows whole."""
+    n, p = np.nan_to_num(tb["normal"]), np.nan_to_num(tb["position"])
+    w = np.asarray(light.position, dtype=np.float64) - p
+    d2 = np.maximum(np.einsum("hwc,hwc->hw", w, w), 1e-300)
+    cos = np.einsum("hwc,hwc->hw", n, w) / np.sqrt(d2)
+    sel = (tb["object"] >= 0) & (tb["object"] == lb["object"]) & ~silhouette_ring(tb) & (cos > 0.05)
+    sel &= (tb["shadow"][0] > 0.5) & (lb["shadow"][0] > 0.5)
+    if not sel.any():
+        return math.nan, 0
+    err = np.abs(direct[..., 0] * d2 / light.intensity - np.maximum(cos, 0.0))
+    return float(err[sel].mean()), int(sel.sum())
+
+
+@pytest.mark.parametrize("case", list(LIGHT_CASES), ids=list(LIGHT_CASES))
+def test_light_positions(gl_clean, bake, case):
+    """Each hard light position: no NaN or Inf, no negative light (colour and direct light
+    >= 0), shadow masks agreeing with the exact ones (metrics.shadow_agreement) and the direct
+    light following SCENE.md §2's falloff (``lambert_error``) within LIGHT_BOUNDS.
+
+    Baked at the renderer issue's resolutions (uv 16, st 64): with low lights the shadow edges
+    stretch over the floor, and at uv 8 / st 48 the light behind the ball reaches only 96.9%
+    (98.9% at 16 / 64) from edge placement alone."""
+    scene = light_scene(case)
     fields = fields_of(bake, scene, uv=16, st=64)
     tb, lb = exact(scene), lf_buffers(gl_clean, fields, scene, depth=False)
     direct = lf_image(gl_clean, fields, scene, LightFieldOptions(debug="diffuse"))
     color = lb["color"]
     agree, n = agreement(tb, lb, scene)
-    print(f"light {case}: finite {bool(np.isfinite(color).all())}, min colour {color.min():.3g}, "
-          f"min direct {direct.min():.3g}, shadow agreement {100 * agree:.2f}% of {n} px")  # fmt: skip
+    lam, n_lam = lambert_error(tb, lb, direct, scene.lights[0])
+    print(f"light {case}: min colour {color.min():.3g}, min direct {direct.min():.3g}, shadow agreement "
+          f"{100 * agree:.3f}% of {n} px ({round((1 - agree) * n)} off), Lambert error {lam:.5f} over {n_lam} px")  # fmt: skip
+    min_agree, max_lambert = LIGHT_BOUNDS[case]
     assert np.isfinite(color).all() and np.isfinite(direct).all()
     assert color.min() >= 0.0 and direct.min() >= 0.0
-    assert agree >= SHADOW_AGREEMENT, f"{case}: shadow agreement {agree:.4f} < {SHADOW_AGREEMENT}"
+    assert agree >= min_agree, f"{case}: shadow agreement {agree:.5f} < {min_agree}"
+    if max_lambert is None:
+        assert n_lam == 0, f"{case}: {n_lam} lit pixels have no Lambert bound"
+    else:
+        assert lam <= max_lambert, f"{case}: Lambert error {lam:.5f} > {max_lambert}"
+
+
+def test_shadow_agreement_bounds_fail_without_cast_shadows(gl_clean, bake):
+    """Negative control: with the shadows one object casts on another left out (shadows=1),
+    the ball's shadow on the floor is lost and the agreement bounds of the lights behind the
+    ball, inside its box and 10^6 away fail (measured 66.66%, 82.25%, 96.29%)."""
+    for case in ("behind_the_ball", "inside_the_ball_box", "1e6_away"):
+        scene = light_scene(case)
+        fields = fields_of(bake, scene, uv=16, st=64)
+        tb, lb = exact(scene), lf_buffers(gl_clean, fields, scene, depth=False)
+        mask = lf_image(gl_clean, fields, scene, LightFieldOptions(shadows=1, debug="shadow"))[..., 0]
+        agree, n = shadow_agreement(tb, mask[None], lb["object"], [scene.lights[0].position])
+        print(f"light {case} without cast shadows: agreement {100 * agree:.2f}% of {n} px")
+        assert agree < LIGHT_BOUNDS[case][0], case
+
+
+def test_falloff_bound_fails_with_a_clamped_distance(gl_clean, bake, tmp_path):
+    """Negative control: a falloff that clamps d^2 at 10^8 (lights within 10^4 units unchanged)
+    renders the light 10^6 away 10^4 times too bright, which the Lambert bound catches (the
+    image is finite and positive: the other checks pass)."""
+    scene = light_scene("1e6_away")
+    fields = fields_of(bake, scene, uv=16, st=64)
+    tb, lb = exact(scene), lf_buffers(gl_clean, fields, scene, depth=False)
+    line = "direct += vis * factor * lambert / dist2 * lt.radiance_range.rgb;"
+    clamped = line.replace("/ dist2", "/ min(dist2, 1e8)")
+    r = broken_renderer(gl_clean, fields, edited_shaders(tmp_path, {"lf_shade.frag": (line, clamped)}))
+    try:
+        direct = lf_image(gl_clean, fields, scene, LightFieldOptions(debug="diffuse"), r=r)
+    finally:
+        r.release()
+    lam, n_lam = lambert_error(tb, lb, direct, scene.lights[0])
+    print(f"light 1e6_away, d^2 clamped at 1e8: Lambert error {lam:.4g} over {n_lam} px")
+    assert np.isfinite(direct).all() and direct.min() >= 0.0
+    assert lam > LIGHT_BOUNDS["1e6_away"][1]
 
 
 def test_pairs_drawn_without_the_reverse_lookup_render_the_same(gl_clean, bake, monkeypatch):
@@ -382,10 +562,10 @@ _BIG_FLOOR = ((30.0, 0.2, 30.0), (0.0, -0.1, 0.0))
 
 def test_no_acne_on_a_large_floor_under_grazing_light(gl_clean, bake):
     """A 30 x 0.2 x 30 floor alone under four grazing lights (cos down to 0.008): every pixel
-    is lit in the exact image; wrongly shadowed ones <= 0.5% of the lit pixels."""
+    is lit in the exact image; none is wrongly shadowed (measured: none of 17,280 under each
+    light on llvmpipe)."""
     floor = box("floor", *_BIG_FLOOR, albedo=(0.7, 0.7, 0.7))
     fields = {"floor": bake(floor)}
-    worst = 0.0
     for pos in [(12.0, 0.8, 3.0), (8.0, 0.4, 2.0), (6.0, 1.5, 0.0), (20.0, 0.3, 5.0)]:
         d2 = float(np.dot(pos, pos))
         scene = Scene(camera=Camera(position=(0.0, 3.0, 6.0), target=(0.0, 0.0, 0.0)),
@@ -395,20 +575,18 @@ def test_no_acne_on_a_large_floor_under_grazing_light(gl_clean, bake):
         cos = cos_to_light(tb, pos)
         lit = (tb["object"] == 0) & (lb["object"] == 0) & (tb["shadow"][0] > 0.5) & (cos > 0)
         wrong = lit & (lb["shadow"][0] < 0.5)
-        frac = wrong.sum() / max(lit.sum(), 1)
-        worst = max(worst, frac)
         print(f"acne, light {pos}: cos {cos[lit].min():.4f}..{cos[lit].max():.4f}, wrongly shadowed "
-              f"{wrong.sum()} of {lit.sum()} lit px = {100 * frac:.3f}%")  # fmt: skip
+              f"{wrong.sum()} of {lit.sum()} lit px")  # fmt: skip
         assert lit.sum() > 0.5 * W * H
-    assert worst <= 0.005
+        assert wrong.sum() == 0, f"light {pos}: {wrong.sum()} wrongly shadowed pixels"
 
 
 def test_thin_plate_no_leaks_no_acne(gl_clean, bake):
     """A 1 x 0.005 x 1 plate (0.5% of its size) 0.6 above the large floor, lit from above and
-    from low angles: floor pixels in the exact umbra that the light field lights <= 0.5% of the
-    umbra (the umbra shrunk by one occluder texel footprint projected onto the floor: a shadow
-    edge moved by less than a texel is no leak), and wrongly shadowed pixels on the lit top of
-    the plate <= 0.5%.
+    from low angles: no floor pixel in the exact umbra that the light field lights (the umbra
+    shrunk by one occluder texel footprint projected onto the floor: a shadow edge moved by
+    less than a texel is no leak), and no wrongly shadowed pixel on the lit top of the plate
+    (measured: none of 2,257 umbra and 1,998 top pixels on llvmpipe).
 
     The plate needs uv 16: seen by a low light, a thin plate's outline changes faster across
     the 16 degrees between uv 8 camera-plane samples than the depth-corrected lookup follows,
@@ -418,6 +596,7 @@ def test_thin_plate_no_leaks_no_acne(gl_clean, bake):
     plate = box("plate", (1.0, 0.005, 1.0), (0.0, 0.6, 0.0), albedo=(0.8, 0.6, 0.3))
     fields = {"floor": bake(floor), "plate": bake(plate, uv=16)}
     fp_plate = footprint(fields["plate"], plate)
+    n_deep = 0
     for pos in [(0.3, 3.0, 0.2), (2.0, 1.2, 0.5), (4.0, 0.9, 1.0)]:
         scene = Scene(camera=Camera(position=(0.0, 3.0, 3.5), target=(0.0, 0.3, 0.0)),
                       ambient=Ambient(intensity=0.1), objects=[floor, plate],
@@ -441,14 +620,14 @@ def test_thin_plate_no_leaks_no_acne(gl_clean, bake):
         leak = deep & (lb["shadow"][0] > 0.5)
         top = same & (tb["object"] == 1) & (tb["shadow"][0] > 0.5)
         acne = top & (lb["shadow"][0] < 0.5)
-        leak_frac = leak.sum() / max(deep.sum(), 1)
-        acne_frac = acne.sum() / max(top.sum(), 1)
-        print(f"plate, light {pos}: leaks {leak.sum()} of {deep.sum()} umbra px = {100 * leak_frac:.3f}% "
+        n_deep += int(deep.sum())
+        print(f"plate, light {pos}: leaks {leak.sum()} of {deep.sum()} umbra px "
               f"(all umbra: {np.count_nonzero(umbra & (lb['shadow'][0] > 0.5))} of {umbra.sum()}); "
-              f"acne on the top {acne.sum()} of {top.sum()} = {100 * acne_frac:.3f}%")  # fmt: skip
+              f"acne on the top {acne.sum()} of {top.sum()}")  # fmt: skip
         assert top.sum() > 300
-        assert leak_frac <= 0.005
-        assert acne_frac <= 0.005
+        assert leak.sum() == 0, f"light {pos}: {leak.sum()} leaking umbra pixels"
+        assert acne.sum() == 0, f"light {pos}: {acne.sum()} wrongly shadowed pixels on the top"
+    assert n_deep > 1000, "the views hold too little umbra to look for leaks in"
 
 
 # --------------------------------------------------------------------------- 5. dark albedo
@@ -465,22 +644,27 @@ def _direct_error(ctx, fields, scene, tb, options) -> tuple[float, np.ndarray, n
     return float(err[sel].mean()), d, de
 
 
+DARK_ALBEDO_ERROR = 7e-6
+"""Largest linear albedo error off the ring, dark scene: measured 5.49e-6 on llvmpipe (1.3x)."""
+
+
 @pytest.mark.parametrize("paper", [False, True], ids=["default", "paper"])
 def test_dark_albedo(gl_clean, bake, paper):
     """Ball albedo 0.01, floor albedo 0: no NaN anywhere (colour, direct light, the debug
-    outputs); the direct light's error equals the bright scene's (<= 1.05x + 0.002): the
-    diffuse field does not depend on albedo (D is computed from the normal, not as a 0/0
-    ratio); albedo within 0.002 (linear) of exact off the silhouette ring."""
+    outputs); the direct light is the bright scene's, bit for bit, and so is its error against
+    exact: the diffuse field does not depend on albedo (D is computed from the normal, not as
+    a 0/0 ratio); albedo within DARK_ALBEDO_ERROR (linear) of exact off the silhouette ring."""
     options = LightFieldOptions.paper() if paper else LightFieldOptions()
     bright = small_scene()
     dark = small_scene()
     dark.objects[0].albedo = (0.01, 0.01, 0.01)
     dark.objects[1].albedo = (0.0, 0.0, 0.0)
-    errs = {}
+    errs, directs = {}, {}
     for name, scene in (("bright", bright), ("dark", dark)):
         fields = fields_of(bake, scene)
         tb = exact(scene)
         errs[name], direct, _ = _direct_error(gl_clean, fields, scene, tb, options)
+        directs[name] = direct
         assert np.isfinite(direct).all()
         if name == "dark" and not paper:  # the rest does not depend on the diffuse path
             color = lf_image(gl_clean, fields, scene, options)
@@ -492,32 +676,40 @@ def test_dark_albedo(gl_clean, bake, paper):
             lb = lf_buffers(gl_clean, fields, scene, options, depth=False)
             inner = (tb["object"] >= 0) & (tb["object"] == lb["object"]) & ~silhouette_ring(tb)
             alb_err = float(np.abs(albedo - tb["albedo"])[inner].max())
-            print(f"dark albedo: colour max {color.max():.4f}, albedo error off the ring {alb_err:.5f}")
-            assert alb_err <= 0.002
-    print(f"dark albedo ({'paper' if paper else 'default'}): direct-light error bright {errs['bright']:.4f}, "
-          f"dark {errs['dark']:.4f}")  # fmt: skip
-    assert errs["dark"] <= 1.05 * errs["bright"] + 0.002
+            print(f"dark albedo: colour max {color.max():.4f}, albedo error off the ring {alb_err:.3g}")
+            assert alb_err <= DARK_ALBEDO_ERROR
+    diff = float(np.abs(directs["dark"] - directs["bright"]).max())
+    print(f"dark albedo ({'paper' if paper else 'default'}): direct-light error bright {errs['bright']:.6f}, "
+          f"dark {errs['dark']:.6f}; direct light differs by at most {diff:.3g}")  # fmt: skip
+    assert diff == 0.0
+    assert errs["dark"] == errs["bright"]
 
 
 # --------------------------------------------------------------------------- 6. camera in a box
 
 CAMERA_CASES = {
-    # name: camera -- inside the (padded) box of an object, or the near plane cutting a box
-    "inside_ball_box_looking_out": Camera(position=(0.45, 0.95, 0.45), target=(1.0, 0.0, -0.5), near=0.01),
-    "inside_ball_box_looking_at_ball": Camera(position=(0.46, 0.96, 0.46), target=(0.0, 0.5, 0.0), near=0.01),
-    "inside_floor_box": Camera(position=(1.0, 0.02, 1.2), target=(0.0, 0.4, 0.0), near=0.01),
-    "near_plane_cuts_both_boxes": Camera(position=(0.0, 0.5, 0.9), target=(0.0, 0.5, 0.0), near=0.45),
-    "near_plane_cuts_both_looking_down": Camera(position=(0.4, 0.9, 1.2), target=(0.0, 0.0, 0.0), near=0.9),
-}
+    # name: (camera -- inside the (padded) box of an object, or the near plane cutting a box --,
+    # largest FLIP: 1.3x the measured on llvmpipe, given after it)
+    "inside_ball_box_looking_out": (Camera(position=(0.45, 0.95, 0.45), target=(1.0, 0.0, -0.5), near=0.01),
+                                    0.029),  # 0.0221
+    "inside_ball_box_looking_at_ball": (Camera(position=(0.46, 0.96, 0.46), target=(0.0, 0.5, 0.0), near=0.01),
+                                        0.012),  # 0.0094
+    "inside_floor_box": (Camera(position=(1.0, 0.02, 1.2), target=(0.0, 0.4, 0.0), near=0.01), 0.066),  # 0.0505
+    "near_plane_cuts_both_boxes": (Camera(position=(0.0, 0.5, 0.9), target=(0.0, 0.5, 0.0), near=0.45),
+                                   0.012),  # 0.0094
+    "near_plane_cuts_both_looking_down": (Camera(position=(0.4, 0.9, 1.2), target=(0.0, 0.0, 0.0), near=0.9),
+                                          0.033),  # 0.0251
+}  # fmt: skip
 
 
 @pytest.mark.parametrize("case", list(CAMERA_CASES), ids=list(CAMERA_CASES))
 def test_camera_inside_boxes_and_near_plane(gl_clean, bake, case):
     """Camera inside a convex object's box, or a box straddling the near plane: no holes inside
-    the exact coverage, wrong objects off the silhouette ring <= 0.1% of the image, FLIP <=
-    0.08 (tests/test_lightfield.py's bound for a camera inside the floor's box)."""
+    the exact coverage, no wrong object off the silhouette ring (measured: none in any case),
+    FLIP within the case's bound."""
     scene = small_scene()
-    scene.camera = cam = CAMERA_CASES[case]
+    cam, max_flip = CAMERA_CASES[case]
+    scene.camera = cam
     fields = fields_of(bake, scene)
     view = look_at(cam.position, cam.target, cam.up)
     for o in scene.objects:  # the scenario is what its name says
@@ -538,15 +730,16 @@ def test_camera_inside_boxes_and_near_plane(gl_clean, bake, case):
     print(f"camera {case}: holes {n_holes} of {(tb['object'] >= 0).sum()} covered px, wrong object "
           f"{wrong.sum()}, PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}")  # fmt: skip
     assert n_holes == 0
-    assert wrong.sum() <= 0.001 * W * H
-    assert m["flip"] <= 0.08
+    assert wrong.sum() == 0
+    assert m["flip"] <= max_flip
 
 
 def test_camera_inside_a_shadow_volume(gl_clean, bake, monkeypatch):
     """The camera under a raised ball, inside the ball's shadow volume (whose front faces then
     lie behind it): the pair is drawn full-screen and the shadow masks agree with the exact
-    ones on >= 97% of the pixels facing the light. Without the full-screen pair the floor
-    shadow around the camera is lost, which the same bound catches."""
+    ones on >= 98.9% of the pixels facing the light (measured 99.21% on llvmpipe: 1.3x the
+    disagreeing pixels). Without the full-screen pair the floor shadow around the camera is
+    lost, which the same bound catches (measured 58.4%)."""
     scene = Scene(
         camera=Camera(position=(0.15, 0.35, 0.1), target=(0.5, 0.0, 0.35), near=0.01),
         ambient=Ambient(intensity=0.1),
@@ -564,12 +757,13 @@ def test_camera_inside_a_shadow_volume(gl_clean, bake, monkeypatch):
     print(f"camera in a shadow volume: full-screen pairs {lb['stats']['fullscreen_volumes']}, "
           f"agreement {100 * agree:.2f}% of {n} px (without the full-screen pair {100 * broken:.2f}%)")  # fmt: skip
     assert lb["stats"]["fullscreen_volumes"] == 1
-    assert agree >= SHADOW_AGREEMENT
-    assert broken < SHADOW_AGREEMENT, "the scene does not exercise the full-screen pair"
+    assert agree >= 0.989
+    assert broken < 0.989, "the scene does not exercise the full-screen pair"
 
 
 @pytest.mark.xfail(
     strict=True,
+    raises=AssertionError,
     reason="limitation: a light field holds the first surface along each whole line, so from a "
     "camera inside a concave object's box a surface in front of the camera is lost where the "
     "line's first surface lies behind it (docs/HARD_CASES.md, case 6)",
@@ -636,9 +830,9 @@ def arm_scene(eye) -> Scene:
 
 
 def test_interpenetrating_objects_z_order(gl_clean, bake):
-    """Five views of the elbow: pixels where the light field shows another object than the
-    exact image, off the silhouette ring (which includes the curve where the two surfaces
-    cross), <= 0.1% of the image; depth within one texel footprint there."""
+    """Five views of the elbow: no pixel where the light field shows another object than the
+    exact image off the silhouette ring (which includes the curve where the two surfaces
+    cross; measured: none in any view on llvmpipe); depth within one texel footprint there."""
     for eye in [(0.8, 1.0, 0.8), (-1.0, 0.6, 0.2), (0.2, 0.3, 1.1), (0.0, 1.6, 0.4), (0.9, 0.9, -0.5)]:
         scene = arm_scene(eye)
         fields = fields_of(bake, scene)
@@ -653,7 +847,7 @@ def test_interpenetrating_objects_z_order(gl_clean, bake):
         print(f"elbow from {eye}: wrong object {wrong.sum()} px ({off.sum()} off the ring = "
               f"{100 * off.sum() / off.size:.3f}%) of {both.sum()}; depth beyond 1 footprint {depth_bad.sum()}")  # fmt: skip
         assert (tb["object"] == 1).sum() > 200 and (tb["object"] == 0).sum() > 200
-        assert off.sum() <= 0.001 * W * H
+        assert off.sum() == 0
         assert depth_bad.sum() == 0
 
 
@@ -686,18 +880,28 @@ def scaled(scene: Scene, k: float, in_mesh: bool) -> Scene:
     return s
 
 
+SCALE_TOLERANCE = {"psnr": 1.2e-4, "flip": 3.4e-7, "agreement": 0.0}
+"""Largest change from scale 1 of each figure against exact: measured 8.2e-5 dB, 2.3e-7 and
+none (the same pixels agree) on llvmpipe; bounds 1.5x."""
+SCALE_SAME_PSNR = 108.0
+"""PSNR of a scaled light-field image against the scale-1 one: measured 110.5 dB at the least
+on llvmpipe (the bound an rms difference 1.3x the measured)."""
+
+
 def test_scale_invariance(gl_clean, bake):
     """The small scene with both lights scaled by 0.01 and by 100, through the objects' scale
     (same bundle) and through the meshes (new bakes): each image against exact as good as at
-    scale 1 (PSNR within 0.2 dB, FLIP within 0.002, shadow agreement >= 97%), and the same
-    image as at scale 1 (PSNR >= 50 dB between the two light-field images)."""
+    scale 1 (PSNR and FLIP within SCALE_TOLERANCE of scale 1's, shadow agreement within
+    SCALE_TOLERANCE of scale 1's), and the same image as at scale 1 (PSNR >= SCALE_SAME_PSNR
+    between the two light-field images)."""
     base = small_scene()
     base.lights.append(Light("spot", type="spot", position=(-1.0, 2.0, 1.0), direction=(0.4, -1.0, -0.3),
                              intensity=4.0, color=(0.6, 0.8, 1.0), inner_cone_deg=20.0, outer_cone_deg=35.0))  # fmt: skip
     f1 = fields_of(bake, base)
     tb1, lb1 = exact(base), lf_buffers(gl_clean, f1, base, depth=False)
     m1 = compare(tb1["color"], lb1["color"])
-    print(f"scale 1: PSNR {m1['psnr']:.2f} dB, FLIP {m1['flip']:.4f}")
+    agree1, _ = agreement(tb1, lb1, base)
+    print(f"scale 1: PSNR {m1['psnr']:.4f} dB, FLIP {m1['flip']:.6f}, shadow agreement {100 * agree1:.4f}%")
     for k in (0.01, 100.0):
         for in_mesh in (False, True):
             s = scaled(base, k, in_mesh)
@@ -707,25 +911,23 @@ def test_scale_invariance(gl_clean, bake):
             agree, _ = agreement(tb, lb, s)
             same = compare(lb1["color"], lb["color"])["psnr"]
             how = "meshes" if in_mesh else "placement"
-            print(f"scale {k:g} ({how}): PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}, shadow agreement "
-                  f"{100 * agree:.2f}%; against the scale-1 light field {same:.1f} dB")  # fmt: skip
-            assert m["psnr"] >= m1["psnr"] - 0.2 and m["flip"] <= m1["flip"] + 0.002
-            assert agree >= SHADOW_AGREEMENT
-            assert same >= 50.0
+            print(f"scale {k:g} ({how}): PSNR {m['psnr']:.4f} dB ({m['psnr'] - m1['psnr']:+.2e}), FLIP "
+                  f"{m['flip']:.6f} ({m['flip'] - m1['flip']:+.2e}), shadow agreement {100 * agree:.4f}% "
+                  f"({agree - agree1:+.2e}); against the scale-1 light field {same:.1f} dB")  # fmt: skip
+            assert abs(m["psnr"] - m1["psnr"]) <= SCALE_TOLERANCE["psnr"]
+            assert abs(m["flip"] - m1["flip"]) <= SCALE_TOLERANCE["flip"]
+            assert abs(agree - agree1) <= SCALE_TOLERANCE["agreement"]
+            assert same >= SCALE_SAME_PSNR
 
 
 def test_depth_precision_over_a_large_box(gl_clean, bake):
     """Depth is stored as 16-bit unorm over each slab's box length (not half float): one step
-    is 2 h_a / 65535 <= N_st / 65535 of a texel footprint for any box, so no float format is
-    needed. Checked on the format and measured on a 200 x 0.5 x 200 floor seen to its far end:
-    depth within one texel footprint of exact off the silhouette ring."""
+    is 2 h_a / 65535, at most N_st / 65535 of a texel footprint for any box, so no float format
+    is needed. Measured on a 200 x 0.5 x 200 floor seen to its far end: depth within half a
+    texel footprint of exact off the silhouette ring (measured 0.399 on llvmpipe)."""
     floor = box("floor", (200.0, 0.5, 200.0), (0.0, -0.25, 0.0), albedo=(0.7, 0.7, 0.7))
     f = bake(floor)
-    for k in f.slabs:
-        h_a = float(S.slab_depth_half(k, f.box_half))
-        step = 2.0 * h_a / 65535.0
-        assert step <= f.st / 65535.0 * float(S.texel_footprint(f.box_half, k, f.st))
-    assert f.slabs[0].geometry.dtype == np.uint16
+    assert all(sl.geometry.dtype == np.uint16 for sl in f.slabs.values())
     scene = Scene(camera=Camera(position=(0.0, 4.0, 95.0), target=(0.0, 0.0, 60.0), far=500.0),
                   ambient=Ambient(intensity=0.2), objects=[floor],
                   lights=[Light("k", position=(10.0, 30.0, 50.0), intensity=900.0)])  # fmt: skip
@@ -733,11 +935,11 @@ def test_depth_precision_over_a_large_box(gl_clean, bake):
     fp = footprint(f, floor)
     sel = (tb["object"] == 0) & (lb["object"] == 0) & ~silhouette_ring(tb)
     err = np.abs(lb["depth"] - tb["depth"])[sel]
-    print(f"large box: depth error max {err.max():.4f} over {sel.sum()} px (depths "
-          f"{tb['depth'][sel].min():.1f}..{tb['depth'][sel].max():.1f}), texel footprint {fp:.3f}, "
+    print(f"large box: depth error max {err.max():.4f} = {err.max() / fp:.4f} texel footprints ({fp:.3f}) "
+          f"over {sel.sum()} px (depths {tb['depth'][sel].min():.1f}..{tb['depth'][sel].max():.1f}), "
           f"depth step {2 * max(f.box_half) / 65535:.5f}")  # fmt: skip
     assert sel.sum() > 0.3 * W * H
-    assert err.max() <= fp
+    assert err.max() <= 0.5 * fp
 
 
 # --------------------------------------------------------------------------- 9. lights and objects
@@ -745,8 +947,13 @@ def test_depth_precision_over_a_large_box(gl_clean, bake):
 
 def test_maxima_64_objects_16_lights(gl_clean, bake):
     """64 objects (the floor and 63 balls sharing one bake) under 16 lights, the supported
-    maxima: finite, FLIP <= 0.06 against exact (the renderer issue's bound), the shadow mask of
-    light 15 (the last channel of the last visibility target) agreeing on >= 97%."""
+    maxima: finite, FLIP <= 0.027 against exact (measured 0.0211 on llvmpipe), and light 15
+    (the last channel of the last visibility target) lighting the pixels the exact image lights
+    on >= 98.7% of those facing it (measured 99.05%: 1.3x the disagreeing pixels).
+
+    Light 15's mask is read from the colour image: its part of the image (this image less the
+    one with light 15 at intensity 0, a uniform change) over what SCENE.md §2 gives it unshadowed
+    at the exact surface point, which is its visibility."""
     scene = small_scene()
     b = scene.objects[0]
     scene.objects = [scene.objects[1]] + [
@@ -755,36 +962,40 @@ def test_maxima_64_objects_16_lights(gl_clean, bake):
     ]  # fmt: skip
     scene.lights = [Light(f"l{i}", position=(math.cos(i) * 2, 2.0 + 0.1 * i, math.sin(i) * 2), intensity=0.5,
                           color=(1.0, 0.8, 0.6)) for i in range(MAX_LIGHTS)]  # fmt: skip
+    li = MAX_LIGHTS - 1
+    without = scene.copy()
+    without.lights[li].intensity = 0.0
     shared = bake(b)  # one ObjectFields for every ball: the GPU holds their fields once
     fields = {"floor": bake(scene.objects[0]), **{o.name: shared for o in scene.objects[1:]}}
     tb = exact(scene)
     r = LightFieldRenderer(gl_clean, fields, scene)
     try:
         color = r.render(scene, W, H)
-        masks = {}
-        for li in (15,):
-            r.options = LightFieldOptions(debug="shadow", debug_light=li)
-            masks[li] = r.render(scene, W, H)[..., 0]
+        part = color - r.render(without, W, H)
     finally:
         r.release()
+    lt = scene.lights[li]
+    w = np.asarray(lt.position, dtype=np.float64) - np.nan_to_num(tb["position"])
+    d2 = np.maximum(np.einsum("hwc,hwc->hw", w, w), 1e-30)
+    cos = np.maximum(np.einsum("hwc,hwc->hw", np.nan_to_num(tb["normal"]), w) / np.sqrt(d2), 0.0)
+    unshadowed = np.nan_to_num(tb["albedo"]) * np.asarray(lt.color) * (lt.intensity * cos / d2)[..., None]
+    mask = part.sum(axis=-1) / np.maximum(unshadowed.sum(axis=-1), 1e-30)
     m = compare(tb["color"], color)
-    agrees = {}
-    for li, mask in masks.items():
-        # compared on every exact pixel facing the light (the exact object map stands in for
-        # the light field's: stricter than shadow_agreement's "same object" pixels)
-        one = {k: (v[li : li + 1] if k in ("shadow",) else v) for k, v in tb.items()}
-        agrees[li], _ = shadow_agreement(one, mask[None], tb["object"], [scene.lights[li].position])
-    print(f"64 objects x 16 lights: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}, shadow agreement "
-          + ", ".join(f"light {li} {100 * a:.2f}%" for li, a in agrees.items()))  # fmt: skip
+    # compared on every exact pixel facing the light (the exact object map stands in for the
+    # light field's: stricter than shadow_agreement's "same object" pixels)
+    one = {k: (v[li : li + 1] if k == "shadow" else v) for k, v in tb.items()}
+    agree, n = shadow_agreement(one, mask[None], tb["object"], [lt.position])
+    print(f"64 objects x 16 lights: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}, light {li} lighting the "
+          f"exact image's pixels on {100 * agree:.3f}% of {n} px")  # fmt: skip
     assert np.isfinite(color).all() and color.min() >= 0
-    assert m["flip"] <= 0.06
-    for li, a in agrees.items():
-        assert a >= SHADOW_AGREEMENT, f"light {li}: {a:.4f}"
+    assert m["flip"] <= 0.027
+    assert agree >= 0.987, f"light {li}: {agree:.4f}"
 
 
 def test_zero_lights_and_zero_intensity(gl_clean, bake):
-    """No lights: the ambient image (PSNR >= 28 dB against exact, finite). A light of
-    intensity 0 added to the scene changes nothing (identical float images)."""
+    """No lights: the ambient image (PSNR >= 41.5 dB against exact, finite: measured 43.88 dB on
+    llvmpipe, the bound an rms error 1.3x the measured). A light of intensity 0 added to the
+    scene changes nothing (identical float images)."""
     scene = small_scene()
     fields = fields_of(bake, scene)
     dark = scene.copy()
@@ -799,14 +1010,15 @@ def test_zero_lights_and_zero_intensity(gl_clean, bake):
     print(f"zero lights: PSNR {m['psnr']:.2f} dB, max {lb['color'].max():.4f}; a light of intensity 0 "
           f"changes the image by at most {diff:.2g}")  # fmt: skip
     assert np.isfinite(lb["color"]).all() and np.isfinite(b).all()
-    assert m["psnr"] >= 28.0
+    assert m["psnr"] >= 41.5
     assert diff == 0.0
 
 
 def test_hdr_light_and_ambient_colours(gl_clean, bake):
     """Light colour (4, 2.5, 1.5) and ambient colour 3: the float output is not clamped -- the
-    image is linear in the light colour to 1e-3 (relative) -- and its error against exact is
-    the white-light scene's (mean relative error within 1.1x + 0.002)."""
+    image is linear in the light colour to 1e-7 (relative; measured 7.5e-8 on llvmpipe) -- and
+    its error against exact is the white-light scene's (mean relative error within 1.1x + 0.002
+    of it: measured 0.0236 against 0.0243, the bound 1.22x the measured)."""
     white = small_scene()
     fields = fields_of(bake, white)
     hdr = white.copy()
@@ -828,12 +1040,13 @@ def test_hdr_light_and_ambient_colours(gl_clean, bake):
           f"{100 * (img['hdr'] > 1).any(-1).mean():.1f}%; linearity error {lin:.2e}; mean relative error "
           f"white {errs['white']:.4f}, HDR {errs['hdr']:.4f}")  # fmt: skip
     assert img["hdr"].max() > 3.0 and np.isfinite(img["hdr"]).all()
-    assert lin <= 1e-3
+    assert lin <= 1e-7
     assert errs["hdr"] <= 1.1 * errs["white"] + 0.002
 
 
 @pytest.mark.xfail(
     strict=True,
+    raises=AssertionError,
     reason="limitation: the ambient field stores albedo as 8-bit sRGB in [0, 1], so an albedo "
     "above 1 (accepted by the scene loader) is clamped at bake time (docs/HARD_CASES.md, case 9)",
 )

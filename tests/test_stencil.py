@@ -52,7 +52,11 @@ def test_stencil_marks_and_culls(gl_clean):
         # the depth is moderngl's to read, as before
         d = np.frombuffer(depth.read(), dtype=np.float32).reshape(H, W)
         small = np.isclose(d, 0.25, atol=1e-4)
-        assert 0.01 < small.mean() < 0.2 and np.isclose(d[~small], 0.75, atol=1e-4).all()
+        # the small triangle's pixels: centres inside (24, 18), (56, 18), (24, 42) in window
+        # coordinates (rows from the bottom, as GL reads); none lies on an edge
+        y, x = np.mgrid[0:H, 0:W] + 0.5
+        inside = (x > 24) & (y > 18) & (3 * (x - 24) + 4 * (y - 18) < 96)
+        assert np.array_equal(small, inside) and np.isclose(d[~small], 0.75, atol=1e-4).all()
         for func, ref, expect in (("==", 1, small), ("==", 2, ~small), ("!=", 0, np.ones_like(small))):
             fbo.clear(0.0, 0.0, 0.0, 0.0)  # (moderngl clears colour and depth, never the stencil)
             st.test(func, ref)

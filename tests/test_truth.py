@@ -11,8 +11,6 @@ directions equals the interpolated normal exactly (p = Σ wᵢ vᵢ ⇒ p − c 
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 from PIL import Image
@@ -26,7 +24,9 @@ from lightslab.viewer.truth import TruthRenderer, sample_texture
 ASSETS = packaged_assets_dir()
 
 W, H = 160, 120
-TOL = 1e-4
+TOL = 2.5e-7
+"""Largest |error| of a shaded colour against the closed form: float32 rounding; measured
+1.9e-7 at the most (the sphere; the planes 0.4-1.0e-7) on this machine, bound 1.3x."""
 
 
 @pytest.fixture(scope="module")
@@ -150,10 +150,12 @@ def test_sphere_over_plane_shading_and_shadow(renderer):
     assert shadow_agree == 1.0
     assert err_plane < TOL
 
-    # Shadow over all plane pixels, band included: the tessellation moves the edge < 1 px.
-    all_agree = np.mean(b["shadow"][0][plane_px & (b["object"] == 0)] == lit[plane_px & (b["object"] == 0)])
-    print(f"plane shadow agreement incl. edge band: {all_agree:.4f}")
-    assert all_agree > 0.99
+    # Shadow over all plane pixels, band included: the tessellation moves the edge < 1 px, and
+    # no pixel centre falls between the two edges here (measured: none differs).
+    on = plane_px & (b["object"] == 0)
+    n_off = int(np.count_nonzero(b["shadow"][0][on] != lit[on]))
+    print(f"plane shadow incl. edge band: {n_off} of {on.sum()} px differ from the analytic shadow")
+    assert n_off == 0
 
     # Coverage: object ids away from the analytic silhouette.
     sil_clear = _clear(sphere_px)
@@ -170,7 +172,7 @@ def test_sphere_over_plane_shading_and_shadow(renderer):
         f"depth vs analytic max {depth_err:.2e}"
     )
     assert rad.min() > r * (1 - 3e-4) and rad.max() < r * (1 + 1e-6)
-    assert depth_err < 2e-3 * r
+    assert depth_err < 7e-4 * r  # measured 5.2e-4 r; bound 1.35x
     # ... and are shaded by §2 with the analytic normal at that point (V = 1 facing the light:
     # a convex ball above the plane; V irrelevant facing away).
     n_an = (pos - c) / rad[:, None]
@@ -210,9 +212,12 @@ def _check_plane_exact(renderer, scene: Scene, name: str) -> dict:
     want = _lit(p, n, scene.objects[0].albedo, scene)
     err = np.abs(b["color"] - want).max()
     derr = np.abs(b["depth"] - t).max()
-    print(f"\n{name}: max |err| {err:.2e}, depth max |err| {derr:.2e}")
+    ulp = float(np.spacing(np.float32(t.max())))
+    print(
+        f"\n{name}: max |err| {err:.2e}, depth max |err| {derr:.2e} = {derr / ulp:.2f} float32 ulp of the farthest"
+    )
     assert err < TOL
-    assert derr < 1e-5 * t.max()
+    assert derr <= 0.75 * ulp  # measured 0.5 ulp (the float32 rounding of the depth)
     assert np.all(b["shadow"] == 1)
     return b
 
@@ -282,7 +287,7 @@ def test_ambient_only_and_background(renderer):
     err = np.abs(b["color"][hit] - want).max()
     print(f"\nambient only: {hit.sum()} px, max |err| {err:.2e}")
     assert 1000 < hit.sum() < W * H - 1000
-    assert err < 1e-6
+    assert err <= 3e-8  # two float32 ulp of the colour (0.2); measured 0
     assert np.all(b["color"][~hit] == np.float32(scene.background))
     assert b["shadow"].shape == (0, H, W) and b["diffuse"].shape == (0, H, W)
     # Nothing in the scene at all: all background.
@@ -301,7 +306,7 @@ def test_two_sided_plane_seen_from_below(renderer):
     scene2 = Scene(camera=cam, objects=[_plane(size=20.0)], lights=[above])
     c2 = renderer.render(scene2, W, H)
     want = np.float32(np.asarray(_plane().albedo) * 0.15)
-    assert np.abs(c2 - want).max() < 1e-6
+    assert np.abs(c2 - want).max() <= 1e-8  # measured 7.5e-9 (one float32 ulp of 0.12)
 
 
 def test_scale_and_placement_no_acne(renderer):
@@ -405,7 +410,7 @@ def test_textured_quad_orientation(renderer, tmp_path):
         i, j = np.unravel_index(np.argmin(dist), dist.shape)
         worst = max(worst, float(np.abs(b["albedo"][i, j] - lin(colours[key])).max()))
     print(f"\ntextured quad: max |albedo err| at quadrant centres {worst:.2e}")
-    assert worst < 1e-5
+    assert worst <= 1e-7  # the texel's own value: measured 0
 
 
 def _framed(obj: ObjectDesc, lights_rel=((1.5, 2.0, 1.2), (-1.5, 1.0, 1.5)), power=1.0) -> Scene:
@@ -456,15 +461,23 @@ def test_truck_parts(renderer):
     assert len(parts) >= 3
 
 
-@pytest.mark.parametrize(
-    ("mesh", "scale"),
-    [("bunny.ply", 1.0), ("teapot.stl", 1.0), ("bunny.ply", 400.0), ("teapot.stl", 0.001)],
-)
+@pytest.mark.parametrize(("mesh", "scale"), [("bunny.ply", 400.0), ("teapot.stl", 0.001)])
 def test_tiny_and_large_scales(renderer, mesh, scale):
-    _check_lit(renderer, ObjectDesc(mesh, mesh=ASSETS / mesh, scale=scale), f"{mesh} × {scale}")
+    """A mesh scaled by 400 or by 0.001 with the camera and lights placed relative to its size
+    (``_framed``: intensity by the size squared) is the unscaled image: every pixel within 1e-6
+    (measured: identical images on this machine), the same object coverage."""
+    one = _check_lit(renderer, ObjectDesc(mesh, mesh=ASSETS / mesh), f"{mesh} × 1")
+    big = _check_lit(renderer, ObjectDesc(mesh, mesh=ASSETS / mesh, scale=scale), f"{mesh} × {scale}")
+    diff = float(np.abs(big["color"] - one["color"]).max())
+    print(f"{mesh} × {scale} against × 1: largest difference {diff:.3g}")
+    assert np.array_equal(big["object"], one["object"])
+    assert diff <= 1e-6
 
 
-def test_timing_640x480(renderer):
+def test_640x480_samples_pixel_centres(renderer):
+    """SCENE.md §2's one sample through each pixel centre, at a large size: the 640x480 image of
+    a 16 k-triangle scene with two lights, sampled at every fifth pixel from (2, 2), is the
+    128x96 image (pixel centre (5 j + 2.5) / 640 = (j + 0.5) / 128): identical values."""
     bunny = ObjectDesc("bunny", mesh=ASSETS / "bunny.ply", scale=10.0, translation=(0.0, -0.33, 0.0))
     scene = Scene(
         camera=Camera(position=(0.0, 1.5, 3.0), target=(0.0, 0.8, 0.0)),
@@ -481,10 +494,11 @@ def test_timing_640x480(renderer):
         ],
     )
     tris = load_object_mesh(bunny).triangle_count + 2
-    renderer.render(scene, 64, 48)  # warm the mesh cache
-    t0 = time.perf_counter()
     img = renderer.render(scene, 640, 480)
-    dt = time.perf_counter() - t0
-    print(f"\ntiming: 640x480, {tris} triangles, 2 lights: {dt:.2f} s")
+    small = renderer.render(scene, 128, 96)
+    diff = float(np.abs(img[2::5, 2::5] - small).max())
+    print(
+        f"\n640x480, {tris} triangles, 2 lights: every fifth pixel against 128x96: largest difference {diff:.3g}"
+    )
     assert img.shape == (480, 640, 3) and np.all(np.isfinite(img))
-    assert dt < 10.0
+    assert diff == 0.0
