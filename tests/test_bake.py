@@ -32,9 +32,11 @@ CASES = ("sphere", "box", "capsule", "bunny", "duck", "knot")
 SUPERSAMPLED = ("bunny", "duck", "knot")
 """Also checked at supersample 2 (bake_scene's default): the front-cluster depth. A prefiltered
 depth is the mean over the texel's area, not the depth of its centre ray, so on the bunny's fine
-relief (0.15 units under 64 texels) 1-1.5% of interior rays land beyond one texel; measured
-at 2 samples per side: front-cluster 98.9%, plain mean of hits 98.7%, nearest hit 97.6%."""
-WITHIN_ONE_TEXEL = {1: 0.99, 2: 0.985}
+relief (0.15 units under 64 texels) some interior rays land beyond one texel."""
+WITHIN_ONE_TEXEL = {1: 0.99, 2: 0.988}
+"""Share of interior rays whose baked depth is within one focal-plane texel of the exact hit,
+per supersampling: measured on llvmpipe 99.30 % (bunny) to 100 % at 1, 99.24 % (bunny) to
+99.77 % at 2; bounds at 1.5x the misses."""
 
 
 def _desc(name: str, assets: Path) -> ObjectDesc:
@@ -186,12 +188,12 @@ def test_coverage_and_depth_against_ray_casting(name, ss, baked, rng) -> None:
         want = np.round(linear_to_srgb(_albedo_at_hits(mesh, hit_tri, hit)) * 255)
         diff = np.abs(amb[:, :3] - want).max(axis=1)[interior & (cov == 1)]
         line += f"; albedo |Δ| sRGB8 median {np.median(diff):.1f}, p90 {np.quantile(diff, 0.9):.1f}"
-        assert np.median(diff) <= 6.0
+        assert np.median(diff) <= 0.6  # measured 0.1 (bunny), 0.4 (duck)
     print(line)
     assert interior.mean() > 0.3
     assert held_interior >= 0.999
     assert within.mean() >= WITHIN_ONE_TEXEL[ss]
-    assert np.median(err[interior]) < 0.1  # catches a half-texel misregistration
+    assert np.median(err[interior]) < 0.05  # measured 0.000-0.034; a half-texel misregistration is 0.5
 
 
 def _texel_rays(fields: ObjectFields, k: int):
@@ -249,10 +251,11 @@ def test_sphere_closed_form(gl_clean) -> None:
         f"max normal error {worst['normal_deg']:.3f}°; bake {fields.bake_seconds:.2f} s"
     )
     assert worst["rgb"] <= 1 / 65535  # 16-bit quantisation
-    # icosphere subdivision 6: faces lie within 1.2e-4 r of the sphere (chord sag)
-    assert worst["D"] < 2e-3
-    assert worst["depth"] < 1e-3
-    assert worst["normal_deg"] < 0.5
+    # icosphere subdivision 6: faces lie within 1.2e-4 r of the sphere (chord sag); measured
+    # on llvmpipe |ΔD| 2.14e-4, |Δdepth| 2.18e-4 r, normals 0.014°
+    assert worst["D"] < 3e-4
+    assert worst["depth"] < 3e-4
+    assert worst["normal_deg"] < 0.02
 
 
 def test_supersampled_coverage_is_the_projected_area(gl_clean) -> None:
@@ -273,7 +276,7 @@ def test_supersampled_coverage_is_the_projected_area(gl_clean) -> None:
         errors.append(np.abs(cov.sum(axis=(2, 3)) * texel_area / want - 1).max())
     print(f"supersample 3: coverage area error max {max(errors):.2%}, {partial} partial texels")
     assert partial > 0
-    assert max(errors) < 0.01
+    assert max(errors) < 0.005  # measured 0.36 % on llvmpipe
 
 
 def test_resolve_shader_matches_numpy(gl_clean, rng) -> None:
@@ -324,7 +327,7 @@ def test_resolve_shader_matches_numpy(gl_clean, rng) -> None:
         "oct": np.abs(got[1][..., 2:4] - want.octa).max(),
     }
     print("resolve GLSL vs NumPy:", ", ".join(f"{k} {v:.1e}" for k, v in err.items()))
-    assert max(err.values()) < 1e-5
+    assert max(err.values()) < 3e-7  # measured 1.8e-7 (oct) on llvmpipe: float32 rounding
     # the depth jump: front cluster only, never the mean of both surfaces
     assert np.all(np.isin(np.round(want.zn[:, : n // 2][want.coverage[:, : n // 2] > 0], 4), [-0.5, 0.4]))
 

@@ -1,8 +1,9 @@
 """The benchmark harness (``lightslab bench``): it runs, its output parses, its parts are right.
 
 The quick mode runs the whole pipeline (bake, exact images, light field with fetch counting
-and the fetch-limit replay, raster, the geometry sweep, the report) on a tiny matrix; the
-figures it produces are not representative and are only checked for sanity. The pieces
+and the fetch-limit replay, raster, the geometry sweep, the report) on a tiny matrix; its
+records are checked for their form, its image figures against its sample images and against
+the order of the configurations' accuracy (never its times). The pieces
 that decide what the report claims (subdivision keeps the surface, the fetch counter sees
 every fetch, the Pareto front, the claim checks) are tested on their own.
 """
@@ -11,32 +12,25 @@ from __future__ import annotations
 
 import json
 import math
-import time
 
 import numpy as np
 import pytest
+from conftest import need
 
 
 @pytest.fixture(scope="module")
-def quick_report(tmp_path_factory, assets_dir):
+def quick_report(tmp_path_factory, assets_dir, ctx):
+    """The quick bench's output folder (``ctx``: the session's context, or ``need`` when there
+    is no headless OpenGL; the bench draws with the same one)."""
     from lightslab.bench.run import main
-    from lightslab.viewer.gl import headless_context
 
-    try:
-        headless_context()
-    except Exception as exc:  # noqa: BLE001 - GLUnavailableError and friends
-        pytest.skip(f"no headless OpenGL: {exc}")
     out = tmp_path_factory.mktemp("bench")
-    start = time.perf_counter()
-    rc = main(quick=True, out=str(out))
-    seconds = time.perf_counter() - start
-    print(f"quick bench: {seconds:.1f} s")
-    assert rc == 0
-    return out, seconds
+    assert main(quick=True, out=str(out)) == 0
+    return out
 
 
 def test_quick_mode_writes_a_parsable_report(quick_report):
-    out, seconds = quick_report
+    out = quick_report
     data = json.loads((out / "results.json").read_text())
     env = data["environment"]
     print("GL_RENDERER", env["GL_RENDERER"], "LP_NUM_THREADS", env["LP_NUM_THREADS"])
@@ -54,7 +48,6 @@ def test_quick_mode_writes_a_parsable_report(quick_report):
             for p in c["poses"]:
                 assert p["time"]["frames"] == frames
                 assert 0 < p["time"]["min_ms"] <= p["time"]["median_ms"]
-                assert 0.0 <= p["flip"] <= 1.0 and -1.0 <= p["ssim"] <= 1.0
         for c in lf:
             for p in c["poses"]:
                 f = p["fetches"]
@@ -71,9 +64,13 @@ def test_quick_mode_writes_a_parsable_report(quick_report):
     levels = data["sweep"]["levels"]
     tris = [lv["triangles_object"] for lv in levels]
     assert len(levels) >= 2 and tris == sorted(tris) and tris[-1] >= 4 * tris[0]
-    # The same surface at every level: the exact image, hence the raster error, barely moves.
-    flips = [lv["raster"]["256"]["flip"] for lv in levels]
-    assert max(flips) - min(flips) < 0.01, flips
+    # The same surface at every level: the exact image, hence both renderers' error, barely
+    # moves (measured: within 2e-7 for raster, 4e-6 for the light field, on llvmpipe).
+    for flips in (
+        [lv["raster"]["256"]["flip"] for lv in levels],
+        [lv["lightfield"]["flip"] for lv in levels],
+    ):
+        assert max(flips) - min(flips) < 1e-3, flips
     # every later level's light field was timed with the first level's in the same frames
     assert "first_level_ratio" not in levels[0]["lightfield"]
     for lv in levels[1:]:
@@ -86,7 +83,58 @@ def test_quick_mode_writes_a_parsable_report(quick_report):
         assert (out / name).stat().st_size > 100, name
     md = (out / "report.md").read_text()
     assert "llvmpipe" in md or env["GL_RENDERER"] in md
-    print(f"quick bench took {seconds:.1f} s")
+
+
+def _config(data: dict, label: str, renderer: str, name: str) -> dict:
+    (found,) = [c for c in data[label]["configs"] if c["renderer"] == renderer and c["config"] == name]
+    return found
+
+
+def test_quick_mode_figures_are_those_of_its_images(quick_report):
+    """The recorded PSNR, SSIM and FLIP of a configuration's first pose are those of its sample
+    image against the exact one (both as written, 8-bit: the record is of the float frames, so
+    they differ by the rounding: measured FLIP within 2.8 %, PSNR 0.024 dB, SSIM 0.0007)."""
+    from lightslab.viewer.imageio import read_png8
+    from lightslab.viewer.metrics import compare
+
+    data = json.loads((quick_report / "results.json").read_text())
+    images = quick_report / "images"
+    checked = []
+    for label, renderer, name in (("demo", "lightfield", "default"), ("demo", "raster", "shadow_1024"),
+                                  ("assets", "lightfield", "default")):  # fmt: skip
+        rec = _config(data, label, renderer, name)["poses"][0]
+        got = compare(
+            read_png8(images / f"{label}_truth.png"), read_png8(images / f"{label}_{renderer}_{name}.png")
+        )
+        print(f"{label} {renderer} {name} {rec['pose']}: recorded FLIP {rec['flip']:.5f} PSNR {rec['psnr']:.3f} "
+              f"SSIM {rec['ssim']:.5f}; from the images {got['flip']:.5f} {got['psnr']:.3f} {got['ssim']:.5f}")  # fmt: skip
+        assert got["flip"] == pytest.approx(rec["flip"], rel=0.04)
+        assert got["psnr"] == pytest.approx(rec["psnr"], abs=0.04)
+        assert got["ssim"] == pytest.approx(rec["ssim"], abs=0.001)
+        checked.append(name)
+    assert len(checked) == 3
+
+
+def test_quick_mode_figures_rank_the_configurations(quick_report):
+    """Pose by pose, the paper's path and the VQ-compressed fields err more than the default
+    light field, and the 1024 shadow map less than the 256 one (measured FLIP on llvmpipe:
+    default 0.038 / 0.039, paper 0.112 / 0.092, VQ 0.056; shadow maps 0.0023 / 0.0082 against
+    0.0045 / 0.0105)."""
+    data = json.loads((quick_report / "results.json").read_text())
+
+    def flips(renderer: str, name: str) -> dict[str, float]:
+        return {p["pose"]: p["flip"] for p in _config(data, "demo", renderer, name)["poses"]}
+
+    default = flips("lightfield", "default")
+    for worse, better in (
+        (flips("lightfield", "paper"), default),
+        (flips("lightfield", "vq_1024"), default),
+        (flips("raster", "shadow_256"), flips("raster", "shadow_1024")),
+    ):
+        shared = set(worse) & set(better)
+        assert shared, (worse, better)
+        for pose in shared:
+            assert worse[pose] > better[pose], (pose, worse, better)
 
 
 def test_subdivision_keeps_the_surface(tmp_path, assets_dir):
@@ -198,7 +246,7 @@ def test_benches_that_did_not_run_are_named():
         "status": "exit status 2",
     }
     assert failed_benches({}) == {}
-    # the records of runs before session 11 (a message as the status, a bare string) read alike
+    # older records (a message as the status, a bare string) read alike
     old = {"other_benches": {"a": {"exit_status": "no display", "seconds": 0.0}, "b": "failed: X: y"}}
     assert failed_benches(old) == {"a": "no display", "b": "failed: X: y"}
 
@@ -274,31 +322,77 @@ def test_work_split_ratios():
     assert got["frame_idle_ms"] == pytest.approx(6.0) and got["replay_idle_ms"] == pytest.approx(0.5)
 
 
-def test_work_split_measures_the_rasterizer_threads(ctx):
-    """On llvmpipe the rasterizer threads are found and a frame of the small scene costs them
-    CPU time; frame and replay are both measured, and the frame does more work than its
-    fetches alone."""
+def _small_fields(ctx):
     from scenes import ball_on_floor
 
     from lightslab.bake.baker import bake_object
     from lightslab.bake.mesh import load_object_mesh
+
+    scene = ball_on_floor()
+    return scene, {
+        o.name: bake_object(ctx, o, load_object_mesh(o), uv=4, st=16, supersample=1) for o in scene.objects
+    }
+
+
+def test_work_split_measure_records_frame_and_replay(ctx, monkeypatch):
+    """bench/work_split.measure runs the frame and its replay of each pose and records their
+    medians and the ratios ``split`` makes of them. The rasterizer threads are a stand-in (any
+    GL): each reading advances by 1 ms, so every draw counts exactly 1 ms of rasterizer work."""
+    from lightslab.bench import work_split
     from lightslab.bench.matrix import Pose
-    from lightslab.bench.work_split import RasterThreads, measure
+
+    class Threads:
+        def __init__(self) -> None:
+            self.t, self.busy = 0, 0
+
+        def __len__(self) -> int:
+            return 2
+
+        def keep_busy(self, draw) -> None:
+            draw()
+            self.busy += 1
+
+        def ns(self) -> int:
+            self.t += 1_000_000
+            return self.t
+
+        def close(self) -> None:
+            pass
+
+    threads = Threads()
+    monkeypatch.setattr(work_split, "RasterThreads", lambda: threads)
+    scene, fields = _small_fields(ctx)
+    res = work_split.measure(ctx, fields, [Pose("baked", scene)], 64, 48, frames=2, warmup=1)
+    assert threads.busy == 1
+    assert res["raster_threads"] == 2 and res["frames"] == 2 and res["size"] == [64, 48]
+    (row,) = res["poses"]
+    assert row["pose"] == "baked"
+    for name in ("frame", "replay"):
+        assert set(row[name]) == {"wall", "main", "raster"}
+        assert row[name]["raster"] == pytest.approx(1.0)
+    assert row == {"pose": "baked", "frame": row["frame"], "replay": row["replay"],
+                   **work_split.split(row["frame"], row["replay"], 2)}  # fmt: skip
+
+
+def test_raster_threads_are_the_llvmpipe_threads_that_draw(ctx):
+    """work_split.RasterThreads finds this process's llvmpipe rasterizer threads and keeps
+    those that run a draw."""
+    from lightslab.bench.work_split import RasterThreads
+    from lightslab.viewer.lightfield import LightFieldRenderer
 
     if "llvmpipe" not in ctx.info.get("GL_RENDERER", ""):
-        pytest.skip("not llvmpipe: no rasterizer threads to measure")
-    scene = ball_on_floor()
-    fields = {
-        o.name: bake_object(ctx, o, load_object_mesh(o), uv=8, st=32, supersample=1) for o in scene.objects
-    }
+        need(
+            "llvmpipe",
+            f"RasterThreads reads llvmpipe's threads; GL_RENDERER is {ctx.info.get('GL_RENDERER')!r}",
+        )
+    scene, fields = _small_fields(ctx)
+    r = LightFieldRenderer(ctx, fields, scene)
     threads = RasterThreads()
     try:
-        assert len(threads) >= 1
+        found = len(threads)
+        threads.keep_busy(lambda: (r.render(scene, 64, 48), ctx.finish()))
+        print(f"llvmpipe threads: {found} in the process, {len(threads)} ran the draw")
+        assert 1 <= len(threads) <= found
     finally:
         threads.close()
-    res = measure(ctx, fields, [Pose("baked", scene)], 160, 120, frames=3, warmup=1)
-    (row,) = res["poses"]
-    assert res["raster_threads"] >= 1
-    assert row["frame"]["raster"] > 0.0 and row["replay"]["raster"] > 0.0
-    assert row["frame"]["wall"] > 0.0 and row["frame"]["main"] > 0.0
-    assert row["raster_ratio"] > 1.0 and row["work_ratio"] > 1.0
+        r.release()

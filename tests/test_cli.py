@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import need
 from test_scene import BASE, INVALID, dump
 
 from lightslab.cli import main
@@ -88,7 +89,7 @@ def test_console_script_subprocess(scene_dir: Path) -> None:
     the message on stderr, no traceback, no image."""
     exe = Path(sys.executable).with_name("lightslab")
     if not exe.is_file():
-        pytest.skip(f"no console script next to {sys.executable}")
+        need("the lightslab console script", f"no {exe} (install the package: pip install -e .)")
     d = copy.deepcopy(BASE)
     d["lights"][0]["intensity"] = -1.0
     path = scene_dir / "scene.toml"
@@ -134,8 +135,9 @@ def tiny_bundle(tmp_path_factory, ctx) -> tuple[Path, Path]:
 
 
 def test_bake_render_round_trip(tiny_bundle, tmp_path: Path) -> None:
-    """bake -> render --bundle (light field) and render --renderer truth, 64x48 float images:
-    FLIP <= 0.08 between the two; the PNG output is written too."""
+    """bake -> render --bundle (light field) and render --renderer truth, 64x48 float images
+    close to each other; the PNG output is the light-field image too."""
+    from lightslab.viewer.imageio import read_png8, to_png8
     from lightslab.viewer.metrics import compare
 
     scene, bundle = tiny_bundle
@@ -146,9 +148,9 @@ def test_bake_render_round_trip(tiny_bundle, tmp_path: Path) -> None:
     a, b = np.load(exact), np.load(lf)
     m = compare(a, b)
     print(f"round trip: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}; PNG {png.stat().st_size} bytes")
-    assert a.shape == b.shape == (48, 64, 3) and np.isfinite(b).all()
-    assert m["flip"] <= 0.08
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert a.shape == b.shape == (48, 64, 3)
+    assert m["psnr"] >= 30.6 and m["flip"] <= 0.029  # measured 32.16 dB, 0.0228 on llvmpipe
+    assert np.array_equal(read_png8(png), to_png8(b))
 
 
 def test_bake_unknown_objects_exit_status_2(tiny_bundle, tmp_path: Path, capsys) -> None:

@@ -1,9 +1,11 @@
 """The light-field renderer against the exact renderer (issue: light-field renderer).
 
 Any placement of the baked objects, any lights, any camera, from the same bundle: the baked
-pose and three others per scene, at 640x480 with the default bake resolutions. Thresholds:
-mean FLIP <= 0.06, PSNR >= 28 dB, per-light shadow masks agreeing on >= 97% of the surface
-pixels that face the light (lightslab.viewer.metrics.shadow_agreement).
+pose and three others per scene, at 640x480 with the default bake resolutions. Each pose has
+its own bounds on PSNR, mean FLIP and the per-light shadow masks' agreement on the surface
+pixels that face the light (lightslab.viewer.metrics.shadow_agreement), set from the figures
+measured on llvmpipe; the same frame without depth correction, or without the shadows of
+other objects, must fail them.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import in_ci
 from scenes import ball_on_floor
 
 from lightslab.bake.animation import scene_at
@@ -80,38 +83,89 @@ def assets_poses(scene: Scene) -> dict[str, Scene]:
     return {"baked": baked, "moved": moved, "relit": relit, "camera": camera}
 
 
-def _check(ctx, scene_bundle, poses, name, max_flip):
+def _measure(truth_buffers, lf_buffers, scene) -> tuple[float, float, float, int]:
+    """(PSNR, mean FLIP, shadow agreement, pixels it was taken over) of a light-field frame."""
+    m = compare(truth_buffers["color"], lf_buffers["color"])
+    lights = [lt.position for lt in scene.lights]
+    agree, n = shadow_agreement(truth_buffers, lf_buffers["shadow"], lf_buffers["object"], lights)
+    return m["psnr"], m["flip"], agree, n
+
+
+def _failures(bounds: tuple[float, float, float], psnr: float, flip: float, agree: float) -> list[str]:
+    min_psnr, max_flip, min_agree = bounds
+    out = []
+    if psnr < min_psnr:
+        out.append(f"PSNR {psnr:.2f} dB < {min_psnr}")
+    if flip > max_flip:
+        out.append(f"FLIP {flip:.4f} > {max_flip}")
+    if agree < min_agree:
+        out.append(f"shadow agreement {agree:.4f} < {min_agree}")
+    return out
+
+
+BROKEN = {
+    "no depth correction": (LightFieldOptions(depth_correction=False), "FLIP"),
+    "no shadows from other objects": (LightFieldOptions(shadows=1), "shadow agreement"),
+}
+"""Negative controls: paths that must fail the baked pose's bounds, and the figure that fails."""
+
+
+def _check(ctx, scene_bundle, poses, name, bounds):
+    """Every pose of ``poses(scene)`` within its ``bounds`` (pose -> (PSNR at least, FLIP at
+    most, shadow agreement at least)); the first pose drawn by each path of BROKEN fails them."""
     scene, bundle = scene_bundle
     r = LightFieldRenderer(ctx, bundle, scene)
     truth = TruthRenderer()
-    rows = []
+    failed, first, broken = [], None, {}
     try:
         for pose, s in poses(scene).items():
             tb = truth.render_buffers(s, W, H)
-            lb = r.render_buffers(s, W, H)
-            m = compare(tb["color"], lb["color"])
-            agree, n = shadow_agreement(tb, lb["shadow"], lb["object"], [lt.position for lt in s.lights])
-            rows.append((pose, m["psnr"], m["flip"], agree, n))
-            print(f"{name} {pose:7s}: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}, SSIM {m['ssim']:.4f}, "
-                  f"shadow agreement {100 * agree:.2f}% of {n} px")  # fmt: skip
+            first = first or (pose, s, tb)
+            p, f, a, n = _measure(tb, r.render_buffers(s, W, H), s)
+            print(
+                f"{name} {pose:7s}: PSNR {p:.2f} dB, FLIP {f:.4f}, shadow agreement {100 * a:.2f}% of {n} px"
+            )
+            failed += [f"{name} {pose}: {msg}" for msg in _failures(bounds[pose], p, f, a)]
+        pose, s, tb = first
+        for label, (options, _) in BROKEN.items():
+            r.options = options
+            broken[label] = _measure(tb, r.render_buffers(s, W, H), s)
     finally:
         r.release()
+    for label, (p, f, a, _) in broken.items():
+        why = _failures(bounds[pose], p, f, a)
+        print(f"{name} {pose} with {label}: PSNR {p:.2f} dB, FLIP {f:.4f}, shadow agreement "
+              f"{100 * a:.2f}%: fails {why}")  # fmt: skip
+        figure = BROKEN[label][1]
+        assert any(msg.startswith(figure) for msg in why), (
+            f"{name} {pose} with {label} passes the {figure} bound"
+        )
     assert ctx.error == "GL_NO_ERROR"
-    for pose, p, f, a, _ in rows:
-        assert p >= 28.0, f"{name} {pose}: PSNR {p:.2f} dB < 28"
-        assert f <= max_flip, f"{name} {pose}: FLIP {f:.4f} > {max_flip}"
-        assert a >= 0.97, f"{name} {pose}: shadow agreement {a:.4f} < 0.97"
+    assert not failed, "; ".join(failed)
 
 
 def test_demo_scene_against_exact(ctx, demo_bundle):
-    # duck at st 128, bunny at st 96: 0.0055-0.0066 (st 64 for both gave 0.0067-0.0081;
-    # 8-bit albedo 0.0096-0.0110)
-    _check(ctx, demo_bundle, demo_poses, "demo", max_flip=0.0075)
+    _check(ctx, demo_bundle, demo_poses, "demo", DEMO_BOUNDS)
 
 
 def test_assets_scene_against_exact(ctx, assets_bundle):
-    # 16-bit albedo: 0.0162-0.0206 (8-bit albedo gave 0.0218-0.0258)
-    _check(ctx, assets_bundle, assets_poses, "assets", max_flip=0.0215)
+    _check(ctx, assets_bundle, assets_poses, "assets", ASSETS_BOUNDS)
+
+
+# pose -> (PSNR at least [dB], mean FLIP at most, shadow agreement at least), from figures
+# measured on llvmpipe (Mesa 22.3): PSNR 1.5 dB below, FLIP 1.25x, disagreement 1.5x.
+DEMO_BOUNDS = {
+    "baked": (36.3, 0.0069, 0.9917),  # measured 37.88 dB, 0.0055, 99.45 %
+    "walk": (35.6, 0.0083, 0.9917),  # measured 37.18 dB, 0.0066, 99.45 %
+    "relit": (36.4, 0.0079, 0.9905),  # measured 37.98 dB, 0.0063, 99.37 %
+    "moved": (36.1, 0.0073, 0.9947),  # measured 37.69 dB, 0.0058, 99.65 %
+}
+ASSETS_BOUNDS = {
+    "baked": (30.2, 0.0203, 0.9910),  # measured 31.78 dB, 0.0162, 99.40 %
+    "moved": (29.6, 0.0215, 0.9898),  # measured 31.19 dB, 0.0172, 99.32 %
+    "relit": (28.1, 0.0259, 0.9877),  # measured 29.62 dB, 0.0207, 99.18 %
+    "camera": (28.3, 0.0256, 0.9901),  # measured 29.82 dB, 0.0205, 99.34 %
+}
 
 
 # --------------------------------------------------------------------------- small scenes
@@ -132,25 +186,128 @@ def small_fields(ctx):
     }
 
 
-@pytest.mark.parametrize("mode", ["ambient", "diffuse", "shadow", "depth", "slab", "normal"])
-def test_debug_output_golden(gl_clean, small_fields, mode, diff_on_failure):
-    """Debug outputs look as they did when reviewed (tests/golden; regenerate with
-    LIGHTSLAB_REGEN_GOLDEN=1). Compared on 8-bit values: <= 0.5% of pixels off by more than 2."""
-    from lightslab.viewer.imageio import read_png8, to_png8
+# --------------------------------------------------------------------------- debug goldens
 
+WRITE_GOLDENS = "LIGHTSLAB_WRITE_GOLDENS"
+GOLDEN_COMMAND = f"{WRITE_GOLDENS}=1 .venv/bin/python -m pytest tests/test_lightfield.py -k golden"
+GOLDEN_TOLERANCE = 0.005
+"""Share of pixels whose 8-bit value may differ from the golden by more than 2."""
+GOLDEN_MODES = ["ambient", "diffuse", "shadow", "depth", "slab", "normal"]
+
+
+def _quat(axis, deg: float) -> tuple[float, float, float, float]:
+    a = np.radians(deg) / 2
+    ax = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    return (*(float(c) for c in ax * np.sin(a)), float(np.cos(a)))
+
+
+def golden_scene(assets_dir: Path) -> Scene:
+    """The debug goldens' view: the small scene's floor and ball, three more copies of the ball
+    and the Duck (textured), close up through a wide lens. The eye rays' slab changes across
+    the floor (-x at the left, -y near, -z far) and inside the Duck and two of the balls, each
+    turned about y to put its seam between the -x and -z slabs through it; the centre ball,
+    turned half way round, is seen through its +z slab, the one on the right, turned a quarter
+    round, through its +x slab."""
     scene = small_scene()
-    r = LightFieldRenderer(gl_clean, small_fields, scene, options=LightFieldOptions(debug=mode))
-    got = to_png8(np.clip(r.render(scene, 160, 120), 0, 1))
-    r.release()
+    ball = scene.objects[0]
+    scene.objects[0] = dataclasses.replace(ball, rotation=_quat((0, 1, 0), 180.0))
+    scene.objects += [
+        dataclasses.replace(ball, name="ball_l", translation=(-1.0, 0.3, -0.4), scale=0.6, rotation=_quat((0, 1, 0), -20.0)),
+        dataclasses.replace(ball, name="ball_r", translation=(0.9, 0.35, 0.4), scale=0.7, rotation=_quat((0, 1, 0), 90.0)),
+        dataclasses.replace(ball, name="ball_b", translation=(0.8, 0.25, -0.9), scale=0.5, rotation=_quat((0, 1, 0), -54.0)),
+        ObjectDesc("duck", mesh=assets_dir / "Duck.glb", albedo=(1.0, 1.0, 1.0), translation=(-0.6, 0.0, 0.7),
+                   rotation=_quat((0, 1, 0), -17.0), scale=0.5),
+    ]  # fmt: skip
+    scene.camera = Camera(position=(0.3, 1.3, 2.4), target=(0.0, 0.2, -0.3), fov_y_deg=75.0)
+    return scene
+
+
+@pytest.fixture(scope="module")
+def golden_fields(ctx, small_fields, assets_dir):
+    """(scene, fields) of the goldens: the balls share the small scene's ball, the Duck is baked
+    small (uv 8, st 32)."""
+    from lightslab.bake.baker import bake_object
+    from lightslab.bake.mesh import load_object_mesh
+
+    scene = golden_scene(assets_dir)
+    fields = {o.name: small_fields["ball"] for o in scene.objects if o.name.startswith("ball")}
+    fields["floor"] = small_fields["floor"]
+    duck = scene.object("duck")
+    fields["duck"] = bake_object(ctx, duck, load_object_mesh(duck), uv=8, st=32, supersample=1)
+    return scene, fields
+
+
+def _debug_image(gl, scene_fields, mode: str, shaders=None) -> np.ndarray:
+    """The 8-bit debug output ``mode`` of the goldens' scene at 160 x 120 (``shaders``: a
+    ShaderCache to render with instead of the renderer's own)."""
+    from lightslab.viewer.imageio import to_png8
+
+    scene, fields = scene_fields
+    r = LightFieldRenderer(gl, fields, scene, options=LightFieldOptions(debug=mode))
+    try:
+        if shaders is not None:
+            r.shaders.release()
+            r.shaders = shaders
+        return to_png8(np.clip(r.render(scene, 160, 120), 0, 1))
+    finally:
+        r.release()
+
+
+def _golden(mode: str) -> np.ndarray:
+    """The reviewed image of debug output ``mode``; a missing one fails the test."""
+    from lightslab.viewer.imageio import read_png8
+
     path = GOLDEN / f"lf_debug_{mode}.png"
-    if os.environ.get("LIGHTSLAB_REGEN_GOLDEN") or not path.exists():
+    if not path.exists():
+        pytest.fail(
+            f"golden image {path} is missing: write it on purpose with `{GOLDEN_COMMAND}` "
+            "and look at it before committing it",
+            pytrace=False,
+        )
+    return read_png8(path)
+
+
+def _mismatch(got: np.ndarray, want: np.ndarray) -> float:
+    """Share of pixels whose 8-bit value differs by more than 2 in a channel."""
+    assert got.shape == want.shape, f"image {got.shape} against golden {want.shape}"
+    return float(np.mean(np.abs(got.astype(int) - want.astype(int)).max(axis=-1) > 2))
+
+
+@pytest.mark.parametrize("mode", GOLDEN_MODES)
+def test_debug_output_golden(gl_clean, golden_fields, mode, diff_on_failure):
+    """Debug outputs look as they did when reviewed (tests/golden/lf_debug_<mode>.png; written
+    only on purpose, with the command in GOLDEN_COMMAND). Compared on 8-bit values: at most
+    GOLDEN_TOLERANCE of the pixels off by more than 2."""
+    got = _debug_image(gl_clean, golden_fields, mode)
+    if os.environ.get(WRITE_GOLDENS, "") not in ("", "0"):
+        if in_ci():
+            pytest.fail(f"{WRITE_GOLDENS} is set under CI: goldens are written by hand, never by CI")
+        path = GOLDEN / f"lf_debug_{mode}.png"
         _write_png(path, got)
-    want = read_png8(path)
-    bad = np.mean(np.abs(got.astype(int) - want.astype(int)).max(axis=-1) > 2)
+        pytest.skip(f"wrote {path} ({WRITE_GOLDENS} set): look at it before committing it")
+    want = _golden(mode)
+    bad = _mismatch(got, want)
     print(f"debug {mode}: {100 * bad:.3f}% of pixels differ by > 2")
-    if bad > 0.005:
+    if bad > GOLDEN_TOLERANCE:
         diff_on_failure(f"lf_debug_{mode}", got, want)
-    assert bad <= 0.005
+    assert bad <= GOLDEN_TOLERANCE
+
+
+def test_slab_golden_sees_a_shifted_seam(gl_clean, golden_fields, tmp_path):
+    """The slab golden catches eye rays that take the wrong slab near a seam: with slab_of
+    preferring the x axis up to a slope of 1.2 (the seams around the x slabs shifted by about
+    5 degrees) far more pixels than the tolerance differ from it."""
+    from lightslab.viewer.shaders import ShaderCache, ShaderSource, default_source
+
+    text = default_source().read("slab.glsl")
+    shifted = text.replace("m.x >= m.y && m.x >= m.z", "1.2 * m.x >= m.y && 1.2 * m.x >= m.z")
+    assert shifted != text, "slab.glsl's slab_of changed: update the shifted seam here"
+    (tmp_path / "slab.glsl").write_text(shifted)
+    cache = ShaderCache(gl_clean, ShaderSource(tmp_path, *default_source().roots))
+    got = _debug_image(gl_clean, golden_fields, "slab", shaders=cache)
+    bad = _mismatch(got, _golden("slab"))
+    print(f"slab output with a shifted seam: {100 * bad:.2f}% of pixels differ from the golden by > 2")
+    assert bad > 4 * GOLDEN_TOLERANCE
 
 
 def _write_png(path: Path, img8: np.ndarray) -> None:
@@ -178,27 +335,52 @@ def test_debug_outputs_differ(gl_clean, small_fields):
     assert 0.02 < np.mean(mask[outs["depth"][..., 0] > 0] < 0.5) < 0.5
 
 
+OPTION_BOUNDS = {
+    # (depth_correction, normal_field, soft_shadows) -> (PSNR at least [dB], FLIP at most), from
+    # the figures measured on llvmpipe (Mesa 22.3): PSNR 1.5 dB below, FLIP 1.25x
+    (False, False, False): (17.9, 0.119),  # measured 19.40 dB, 0.0950
+    (False, False, True): (17.8, 0.120),  # measured 19.39 dB, 0.0954
+    (False, True, False): (19.9, 0.087),  # measured 21.45 dB, 0.0695
+    (False, True, True): (19.9, 0.088),  # measured 21.43 dB, 0.0704
+    (True, False, False): (16.9, 0.122),  # measured 18.49 dB, 0.0969
+    (True, False, True): (16.9, 0.122),  # measured 18.48 dB, 0.0976
+    (True, True, False): (26.9, 0.0223),  # measured 28.48 dB, 0.0178
+    (True, True, True): (26.8, 0.0242),  # measured 28.36 dB, 0.0193
+}
+"""Plain quadrilinear lookups ghost the floor's thin front face, and the paper's diffuse field
+along the light ray (cos theta interpolated across camera-plane samples ~16 degrees apart)
+errs most near the terminator: the sets without both depth correction and the normal field
+are far from exact, and each fails the defaults' FLIP bound."""
+
+
 def test_options_all_render(gl_clean, small_fields):
-    """Every combination of the options renders; the normal field ones close to exact."""
+    """Every combination of the options renders within its own bounds against the exact image;
+    the combinations without depth correction or without the normal field fail the bound of the
+    defaults (both, with soft shadows)."""
     scene = small_scene()
     ref = TruthRenderer().render(scene, 160, 120)
-    for dc in (False, True):
-        for nf in (False, True):
-            for soft in (False, True):
-                opts = LightFieldOptions(depth_correction=dc, normal_field=nf, soft_shadows=soft)
-                r = LightFieldRenderer(gl_clean, small_fields, scene, options=opts)
-                m = compare(ref, r.render(scene, 160, 120))
-                r.release()
-                print(
-                    f"depth_correction={dc} normal_field={nf} soft={soft}: PSNR {m['psnr']:.2f} FLIP {m['flip']:.4f}"
-                )
-                if nf and dc:
-                    assert m["flip"] < 0.06 and m["psnr"] > 24
-                else:
-                    # plain quadrilinear lookups ghost the floor's thin front face, and the paper's
-                    # diffuse field along the light ray (cos theta interpolated across camera-plane
-                    # samples ~16 degrees apart) errs most near the terminator
-                    assert m["flip"] < 0.15 and m["psnr"] > 16
+    r = LightFieldRenderer(gl_clean, small_fields, scene)
+    figures = {}
+    try:
+        for key in OPTION_BOUNDS:
+            dc, nf, soft = key
+            r.options = LightFieldOptions(depth_correction=dc, normal_field=nf, soft_shadows=soft)
+            m = compare(ref, r.render(scene, 160, 120))
+            figures[key] = (m["psnr"], m["flip"])
+            print(
+                f"depth_correction={dc} normal_field={nf} soft={soft}: PSNR {m['psnr']:.2f} FLIP {m['flip']:.4f}"
+            )
+    finally:
+        r.release()
+    for key, (p, f) in figures.items():
+        min_psnr, max_flip = OPTION_BOUNDS[key]
+        assert p >= min_psnr and f <= max_flip, (
+            f"{key}: PSNR {p:.2f} dB, FLIP {f:.4f} against {OPTION_BOUNDS[key]}"
+        )
+    default_flip = OPTION_BOUNDS[(True, True, True)][1]
+    for key, (_, f) in figures.items():
+        if not (key[0] and key[1]):
+            assert f > default_flip, f"{key} passes the defaults' FLIP bound: FLIP {f:.4f}"
 
 
 def test_camera_inside_a_box(gl_clean, small_fields):
@@ -211,7 +393,7 @@ def test_camera_inside_a_box(gl_clean, small_fields):
     r.release()
     m = compare(ref, img)
     print(f"camera inside the floor's box: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}")
-    assert m["flip"] < 0.08
+    assert m["psnr"] >= 21.0 and m["flip"] <= 0.070  # measured 22.57 dB, 0.0560 on llvmpipe
 
 
 def test_refusals(gl_clean, small_fields, monkeypatch):
@@ -334,7 +516,9 @@ def test_lighting_without_the_self_shadow_lookup_where_none_can_fall(gl_clean, s
 
 
 def test_many_lights_and_objects_at_the_maxima(gl_clean, small_fields):
-    """16 lights and 64 objects (copies of the ball) render, finite, with no GL error."""
+    """16 lights and 64 objects (the floor and 63 copies of the ball) render close to the exact
+    image; the copies share one place per slab in the atlas, and each object's GPU bytes are its
+    own fields' texels: per slab the (uv st)^2 image and the st^2 union, in two RGBA16 textures."""
     scene = small_scene()
     ball = scene.objects[0]
     scene.objects = [scene.objects[1]] + [
@@ -349,13 +533,28 @@ def test_many_lights_and_objects_at_the_maxima(gl_clean, small_fields):
         for i in range(16)
     ]
     r = LightFieldRenderer(gl_clean, fields, scene)
-    img = r.render(scene, 160, 120)
-    gpu = r.gpu_bytes_per_object()
-    r.release()
-    assert np.isfinite(img).all() and img.min() >= 0 and img.max() > 0.1
-    # identical objects share their fields on the GPU
-    assert len({id(fields[o.name]) for o in scene.objects}) == 2
-    print(f"64 objects x 16 lights: mean {img.mean():.3f}; GPU bytes per object {gpu['b0']:,}")
+    try:
+        img = r.render(scene, 160, 120)
+        gpu = r.gpu_bytes_per_object()
+        places = {
+            (p.layer, p.x0, p.y0) for o in scene.objects for k in range(6) if (p := r.atlas.place(o.name, k))
+        }
+        atlas_bytes = r.atlas.gpu_bytes
+    finally:
+        r.release()
+    m = compare(TruthRenderer().render(scene, 160, 120), img)
+
+    def texel_bytes(f) -> int:
+        return len(f.slabs) * ((f.uv * f.st) ** 2 + f.st**2) * 2 * 4 * 2
+
+    want = {name: texel_bytes(f) for name, f in fields.items()}
+    unique = texel_bytes(small_fields["ball"]) + texel_bytes(small_fields["floor"])
+    print(f"64 objects x 16 lights: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}; GPU bytes per ball "
+          f"{gpu['b0']:,}, atlas {atlas_bytes:,} for {unique:,} bytes of distinct fields")  # fmt: skip
+    assert m["psnr"] >= 30.0 and m["flip"] <= 0.031  # measured 31.46 dB, 0.0246 on llvmpipe
+    assert gpu == want
+    assert len(places) == 2 * 6  # the ball's six slabs and the floor's, once each
+    assert unique <= atlas_bytes <= 1.15 * unique  # measured 1.026x
 
 
 def test_fewer_lights_after_more_on_one_renderer(gl_clean, small_fields):
@@ -514,7 +713,7 @@ def test_volumes_skip_the_occluders_own_surface(gl_clean, small_fields, monkeypa
     boxed = {n: dataclasses.replace(f, hull=None) for n, f in small_fields.items()}
     with_box = volume_fragments(boxed, "ball")[0].sum()
     print(f"ball's volume fragments: {with_hull} from its k-DOP, {with_box} from its box")
-    assert 0 < with_hull < 0.9 * with_box  # 0.82 measured
+    assert 0 < with_hull < 0.8 * with_box  # measured 0.63 on llvmpipe
 
 
 def test_eye_lookup_first_guess_needs_no_step_on_planes(gl_clean, small_fields):

@@ -88,6 +88,15 @@ def _figures(name: str, ref: np.ndarray, img: np.ndarray) -> tuple[float, float]
     return p, f
 
 
+def _within(figures: tuple[float, float], bounds: tuple[float, float]) -> bool:
+    """(PSNR, FLIP) within (PSNR at least, FLIP at most)."""
+    return figures[0] >= bounds[0] and figures[1] <= bounds[1]
+
+
+# Bounds (PSNR at least [dB], mean FLIP at most) from the figures measured on llvmpipe (Mesa
+# 22.3): PSNR 1.5 dB below, FLIP 1.3x.
+
+
 # --------------------------------------------------------------------------- shading.glsl
 
 
@@ -129,7 +138,7 @@ def test_shading_glsl_matches_numpy(run_fragment) -> None:  # noqa: ANN001
     print(f"shading.glsl vs NumPy: spot {err_s:.2e}, range {err_r:.2e}, geometry {err_g:.2e}")
     # The grid covers the inside, the blend and the outside of the cone.
     assert s.min() == 0.0 and s.max() == 1.0 and ((s > 0) & (s < 1)).sum() >= 20
-    assert err_s < 1e-5 and err_r < 1e-5 and err_g < 1e-4
+    assert err_s < 2e-6 and err_r < 2e-7 and err_g < 2e-5  # measured 1.37e-6, 7.7e-8, 1.36e-5
 
 
 # --------------------------------------------------------------------------- accuracy
@@ -154,8 +163,9 @@ def test_sphere_over_plane_matches_truth(ctx, raster, shaders, meshes, truth) ->
         return float((np.abs(image - ref)[shadow].max(axis=1) < 0.02).mean())
 
     a = agreement(img)
-    print(f"shadow pixels {int(shadow.sum())}, agreement {a:.3f}, lit floor level {lit_level:.3f}")
-    assert p > 45.0 and f < 0.001 and a > 0.98
+    print(f"shadow pixels {int(shadow.sum())}, agreement {a:.4f}, lit floor level {lit_level:.3f}")
+    bounds, min_agree = (54.8, 0.0002), 0.997  # measured 56.38 dB, 0.00015, agreement 0.9986
+    assert _within((p, f), bounds) and a >= min_agree
 
     # The thresholds catch a missing or disabled shadow map.
     broken = [
@@ -172,9 +182,8 @@ def test_sphere_over_plane_matches_truth(ctx, raster, shaders, meshes, truth) ->
             renderer.release()
         pb, fb = _figures(name, ref, bad)
         ab = agreement(bad)
-        print(f"{name}: shadow agreement {ab:.3f}")
-        assert not (pb > 45.0 and fb < 0.001 and ab > 0.98)
-        assert ab < 0.2
+        print(f"{name}: shadow agreement {ab:.4f}")
+        assert not _within((pb, fb), bounds) and ab < min_agree
 
 
 def test_shadow_resolution_and_pcf(ctx, shaders, meshes, truth) -> None:  # noqa: ANN001
@@ -191,17 +200,26 @@ def test_shadow_resolution_and_pcf(ctx, shaders, meshes, truth) -> None:  # noqa
             r.release()
         results[(size, pcf)] = _figures(f"shadow_size {size}, pcf {pcf}", ref, img)
     assert results[(2048, 0)][1] <= results[(256, 0)][1]
-    assert results[(256, 0)][0] > 38.0
-    assert results[(1024, 1)][0] > 45.0
+    bounds = {
+        (256, 0): (42.0, 0.0013),  # measured 43.57 dB, 0.00099
+        (2048, 0): (53.3, 0.0002),  # measured 54.84 dB, 0.00015
+        (1024, 1): (50.0, 0.00094),  # measured 51.54 dB, 0.00072
+    }
+    for key, figures in results.items():
+        assert _within(figures, bounds[key]), (key, figures, bounds[key])
+    assert not _within(results[(256, 0)], bounds[(2048, 0)])  # the finest map's bound sees 256
     assert ctx.error == "GL_NO_ERROR"
 
 
 @pytest.mark.parametrize(
-    ("outer", "aim"),
-    [(25.0, (0.4, 0.0, -0.3)), (60.0, (-1.5, 0.0, -1.0))],
+    ("outer", "aim", "bounds"),
+    [
+        (25.0, (0.4, 0.0, -0.3), (59.4, 0.00013)),  # measured 60.99 dB, 0.00010
+        (60.0, (-1.5, 0.0, -1.0), (47.2, 0.00027)),  # measured 48.77 dB, 0.00021
+    ],
     ids=["narrow-frustum", "wide-cube"],
 )
-def test_spot_cone_matches_truth(ctx, raster, truth, outer: float, aim) -> None:  # noqa: ANN001
+def test_spot_cone_matches_truth(ctx, raster, truth, outer: float, aim, bounds) -> None:  # noqa: ANN001
     """A narrow spot uses one frustum, a wide one the cube: both match, a point light does not."""
     pos = (0.5, 3.0, 0.5)
     spot = {
@@ -219,12 +237,11 @@ def test_spot_cone_matches_truth(ctx, raster, truth, outer: float, aim) -> None:
     p, f = _figures(f"spot outer {outer}", ref, img)
     # One frustum for the narrow cone; the cube without the faces the wide cone cannot reach.
     assert faces == 1 if outer < 44 else 1 < faces < 6
-    assert p > 45.0 and f < 0.001
-    # Without the spot factor the image is far off: the thresholds see the cone.
+    assert _within((p, f), bounds)
+    # Without the spot factor the image is far off: the bounds see the cone.
     point = _ball_scene(position=pos, intensity=8.0)
     pp, fp = _figures("same light as a point", ref, raster.render(point, W, H))
-    assert not (pp > 45.0 and fp < 0.001)
-    assert pp < 30.0 and fp > 0.02
+    assert pp < bounds[0] and fp > bounds[1]
     assert ctx.error == "GL_NO_ERROR"
 
 
@@ -234,8 +251,9 @@ def test_range_window_matches_truth(ctx, raster, truth) -> None:  # noqa: ANN001
     p, f = _figures("range 2.5", ref, raster.render(scene, W, H))
     unlimited = _ball_scene(position=(0.8, 1.6, 0.8), intensity=3.0)
     pu, fu = _figures("same light, unlimited", ref, raster.render(unlimited, W, H))
-    assert p > 45.0 and f < 0.001
-    assert pu < 30.0
+    bounds = (61.5, 0.0002)  # measured 63.01 dB, 0.00015
+    assert _within((p, f), bounds)
+    assert pu < bounds[0] and fu > bounds[1]
     assert ctx.error == "GL_NO_ERROR"
 
 
@@ -259,7 +277,7 @@ def test_light_inside_closed_room(ctx, raster, truth) -> None:  # noqa: ANN001
     ref = truth.render(scene, W, H)
     img = raster.render(scene, W, H)
     p, f = _figures("light inside a room", ref, img)
-    assert p > 40.0 and f < 0.003
+    assert _within((p, f), (45.6, 0.0014))  # measured 47.15 dB, 0.00104
     assert ctx.error == "GL_NO_ERROR"
 
 
@@ -307,10 +325,10 @@ def test_every_cube_face(ctx, raster, truth) -> None:  # noqa: ANN001
         p = psnr(ref, img)
         print(
             f"face {k}: shadow pixels on the wall {int(wall_shadow.sum())}, "
-            f"agreement {agree:.3f}, PSNR {p:.1f} dB"
+            f"agreement {agree:.4f}, PSNR {p:.2f} dB"
         )
         assert wall_shadow.sum() > 40, "the caster's shadow must be in view"
-        assert agree > 0.95 and p > 35.0
+        assert agree >= 0.99 and p >= 42.3  # measured 1.0000 (294 pixels), 43.8 dB on every face
     assert ctx.error == "GL_NO_ERROR"
 
 
@@ -344,7 +362,7 @@ def test_sixteen_lights_finite_and_gl_clean(gl_clean, raster, truth, rng) -> Non
     )
     p, f = _figures("16 lights", ref, img)
     assert stats.lights_drawn >= 14
-    assert p > 45.0 and f < 0.005
+    assert _within((p, f), (56.5, 0.003))  # measured 58.03 dB, 0.00229
 
 
 def test_duck_texture(ctx, raster, shaders, truth, assets_dir) -> None:  # noqa: ANN001
@@ -366,7 +384,8 @@ def test_duck_texture(ctx, raster, shaders, truth, assets_dir) -> None:  # noqa:
     ref = truth.render(scene, W, H)
     img = raster.render(scene, W, H)
     p, f = _figures("Duck", ref, img)
-    assert p > 40.0 and f < 0.004
+    bounds = (42.7, 0.0023)  # measured 44.21 dB, 0.00178
+    assert _within((p, f), bounds)
 
     # The same renderer with the texture unbound: the shared white texture instead.
     cache = GpuMeshCache(ctx)
@@ -382,7 +401,7 @@ def test_duck_texture(ctx, raster, shaders, truth, assets_dir) -> None:  # noqa:
     finally:
         untextured.release()
         cache.release()
-    assert not (pu > 40.0 and fu < 0.004)
+    assert pu < bounds[0] and fu > bounds[1]
     assert ctx.error == "GL_NO_ERROR"
 
 
@@ -400,9 +419,10 @@ def test_row_zero_is_top(raster, truth) -> None:  # noqa: ANN001
     ref = truth.render(scene, W, H)
     covered = img.max(axis=2) > 0
     rows = np.nonzero(covered.any(axis=1))[0]
-    print(f"covered rows {rows.min()}..{rows.max()} of {H}")
+    same = (covered == (ref.max(axis=2) > 0)).mean()
+    print(f"covered rows {rows.min()}..{rows.max()} of {H}; coverage as exact on {same:.2%} of the pixels")
     assert rows.size > 10 and rows.max() < H // 2
-    assert (covered == (ref.max(axis=2) > 0)).mean() > 0.995
+    assert same >= 0.999  # measured 100.00 % on llvmpipe
 
 
 def test_background_and_render_to(ctx, raster) -> None:  # noqa: ANN001

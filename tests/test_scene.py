@@ -508,8 +508,8 @@ def test_demo_figure_holds_together(demo) -> None:
     print(
         f"worst elbow/knee gap {worst_joint * 1000:.3f} mm, shoulder/hip drift {worst_anchor * 1000:.3f} mm"
     )
-    assert worst_joint < 2e-3
-    assert worst_anchor < 2e-3
+    assert worst_joint < 8e-4  # measured 0.592 mm
+    assert worst_anchor < 8e-4  # measured 0.554 mm
 
 
 def test_demo_parts_touch_and_stand(demo) -> None:

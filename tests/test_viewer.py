@@ -7,7 +7,7 @@ undoes and redoes, orbits and zooms with the mouse, adds a light and edits a fie
 screenshot of the 3D view from the window's framebuffer, saves the scene, then tries to open
 a bad scene and a bundle that does not match (both must be refused with a message and
 change nothing). The saved scene rendered headless must match the screenshot (8-bit both,
-FLIP), and differ clearly from the unedited scene.
+within MAX_LSB), and differ clearly from the unedited scene.
 """
 
 from __future__ import annotations
@@ -20,11 +20,21 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import need
 
 from lightslab.bake.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
 
 WIDTH, HEIGHT = 960, 540
-FLIP_MAX = 0.02
+MAX_LSB = 2
+"""Largest 8-bit difference allowed between the window's pixels and the same renderer's
+headless image of the same scene and view (measured 1 on llvmpipe: the window's blit encodes
+sRGB on the GPU, to_png8 in NumPy)."""
+
+
+def _max_lsb(a: np.ndarray, b: np.ndarray) -> int:
+    """Largest difference between two 8-bit images of one shape."""
+    assert a.shape == b.shape, f"{a.shape} against {b.shape}"
+    return int(np.abs(a.astype(np.int16) - b.astype(np.int16)).max())
 
 
 def small_scene() -> Scene:
@@ -105,12 +115,14 @@ def test_picker_finds_objects_and_lights(gl_clean):
 # --------------------------------------------------------------------------- the real viewer
 
 
-def _xvfb_prefix() -> list[str] | None:
+def _xvfb_prefix() -> list[str]:
+    """The command prefix that gives the viewer a display: xvfb-run, else the X display set."""
     if shutil.which("xvfb-run"):
         return ["xvfb-run", "-a", "-s", f"-screen 0 {WIDTH + 200}x{HEIGHT + 200}x24"]
     if os.environ.get("DISPLAY"):
         return []
-    return None
+    need("xvfb-run", "no xvfb-run on PATH and no X display (DISPLAY unset)")
+    raise AssertionError("unreachable")  # need() skips or fails
 
 
 @pytest.fixture(scope="module")
@@ -144,8 +156,6 @@ def test_viewer_scripted_session_matches_headless_render(baked, tmp_path, ctx, d
     from lightslab.viewer.metrics import flip
 
     prefix = _xvfb_prefix()
-    if prefix is None:
-        pytest.skip("no X display and no xvfb-run")
     scene = load_scene(baked / "scene.toml")
     cam0 = scene.camera
     (crate_xy,), _ = cc.project(np.array([scene.object("crate").translation]), cam0, WIDTH, HEIGHT)
@@ -238,18 +248,18 @@ def test_viewer_scripted_session_matches_headless_render(baked, tmp_path, ctx, d
     finally:
         renderer.release()
     shot = read_png8(out / "shot.png")
-    assert shot.shape == want.shape
-    diff = np.abs(shot.astype(np.int16) - want.astype(np.int16)).max(axis=2)
+    same = _max_lsb(shot, want)
     f_same = flip(want, shot)
     f_before = flip(before, shot)
     print(
-        f"screenshot vs headless render of the saved scene: FLIP {f_same:.5f}, max |diff| {diff.max()}, "
-        f"pixels > 2 LSB {np.mean(diff > 2):.5f}; vs the unedited scene: FLIP {f_before:.4f}"
+        f"screenshot vs headless render of the saved scene: FLIP {f_same:.5f}, max |diff| {same}; "
+        f"vs the unedited scene: FLIP {f_before:.4f}, max |diff| {_max_lsb(shot, before)}"
     )
-    if f_same > FLIP_MAX:
+    if same > MAX_LSB:
         diff_on_failure("viewer_screenshot", shot, want)
-    assert f_same <= FLIP_MAX
-    assert f_before > 0.05  # the edits are visible: the comparison above can fail
+    assert same <= MAX_LSB
+    assert f_before > 0.05  # the edits are visible (measured 0.24): the comparison above can fail
+    assert _max_lsb(shot, before) > 10 * MAX_LSB
     gui = read_png8(out / "with_panels.png")
     assert gui.shape == shot.shape and np.mean(np.any(gui != shot, axis=2)) > 0.2  # panels drawn on top
 
@@ -307,36 +317,54 @@ def test_shader_error_keeps_the_last_good_frame(gl_clean, tmp_path, monkeypatch)
 
 
 def test_demo_without_a_display_renders_headless(assets_dir, tmp_path, monkeypatch, ctx):
+    """``lightslab demo`` without a display writes demo.png: the light-field renderer's image
+    of the demo scene from its cached bake, as rendered here from the same bundle."""
     from lightslab.bake.baker import bake_scene
-    from lightslab.bake.bundle import write_bundle
+    from lightslab.bake.bundle import read_bundle, write_bundle
     from lightslab.bake.demo import load_demo_scene
     from lightslab.cli import DEMO, default_bundle_path
     from lightslab.viewer.app import run_demo
-    from lightslab.viewer.imageio import read_png8
+    from lightslab.viewer.imageio import read_png8, to_png8
+    from lightslab.viewer.lightfield import LightFieldRenderer
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     monkeypatch.chdir(tmp_path)
-    write_bundle(default_bundle_path(DEMO), bake_scene(load_demo_scene(), uv=4, st=16, progress=False))
+    bundle = default_bundle_path(DEMO)
+    write_bundle(bundle, bake_scene(load_demo_scene(), uv=2, st=8, progress=False))
     assert run_demo(None) == 0
     image = read_png8(tmp_path / "demo.png")
-    print("headless demo:", image.shape, "mean", image.mean())
-    assert image.shape == (720, 1280, 3)
-    assert 20 < image.mean() < 200
+    scene = load_demo_scene()
+    r = LightFieldRenderer(ctx, read_bundle(bundle), scene)
+    try:
+        want = to_png8(r.render(scene, 1280, 720))
+    finally:
+        r.release()
+    lsb = _max_lsb(image, want)
+    print(
+        f"headless demo {image.shape}: max |diff| {lsb} from the image rendered here; mean {image.mean():.1f}"
+    )
+    covered = float(np.mean(np.any(image != image[0, 0], axis=2)))  # not the background's colour
+    print(f"{covered:.1%} of the pixels are not the background's colour")
+    assert lsb == 0
+    assert covered > 0.3  # a picture of the scene, not a cleared frame
 
 
-def test_viewer_exact_progressive_split_and_heat_map(baked, tmp_path):
+def test_viewer_exact_progressive_split_and_heat_map(baked, tmp_path, ctx):
     """The exact renderer in the window (background thread, progressive) shows the truth
-    image; split and side-by-side views and the FLIP heat map run without an error."""
+    image; the split view shows the light field left of the line and the exact image right of
+    it, the side-by-side view the light field and the raster renderer, each at half the width;
+    the FLIP heat map is shown and its mean is the FLIP of the two images."""
+    from lightslab.bake.bundle import read_bundle
     from lightslab.bake.scene_load import load_scene
     from lightslab.viewer.imageio import read_png8, to_png8
+    from lightslab.viewer.lightfield import LightFieldRenderer
     from lightslab.viewer.metrics import flip
+    from lightslab.viewer.raster import RasterRenderer
     from lightslab.viewer.truth import TruthRenderer
 
     prefix = _xvfb_prefix()
-    if prefix is None:
-        pytest.skip("no X display and no xvfb-run")
     w, h = 480, 270
     out = tmp_path
     script = [
@@ -366,20 +394,39 @@ def test_viewer_exact_progressive_split_and_heat_map(baked, tmp_path):
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
     print(proc.stderr[-2000:])
     assert proc.returncode == 0
-    truth = to_png8(TruthRenderer().render(load_scene(baked / "scene.toml"), w, h))
+    scene = load_scene(baked / "scene.toml")
+    truth_f = TruthRenderer().render(scene, w, h)
+    lf_r, raster_r = LightFieldRenderer(ctx, read_bundle(baked / "scene.lsb"), scene), RasterRenderer(ctx)
+    try:
+        lf_f = lf_r.render(scene, w, h)
+        lf_half = to_png8(lf_r.render(scene, w // 2, h))
+        raster_half = to_png8(raster_r.render(scene, w - w // 2, h))
+    finally:
+        lf_r.release()
+        raster_r.release()
+    truth, lf = to_png8(truth_f), to_png8(lf_f)
     exact = read_png8(out / "exact.png")
-    f_exact = flip(truth, exact)
     split = read_png8(out / "split.png")
-    f_split_right = flip(truth[:, w // 2 + 2 :], split[:, w // 2 + 2 :])
+    side = read_png8(out / "side.png")
+    got = {
+        "exact view vs TruthRenderer": _max_lsb(truth, exact),
+        "split, left of the line, vs the light field": _max_lsb(lf[:, : w // 2 - 2], split[:, : w // 2 - 2]),
+        "split, right of the line, vs TruthRenderer": _max_lsb(
+            truth[:, w // 2 + 2 :], split[:, w // 2 + 2 :]
+        ),
+        "side by side, left half, vs the light field": _max_lsb(lf_half, side[:, : w // 2]),
+        "side by side, right half, vs the raster renderer": _max_lsb(raster_half, side[:, w // 2 :]),
+    }
     state = json.loads((out / "state.json").read_text())
     heat_lines = [t for lvl, t in state["messages"] if t.startswith("FLIP of lightfield vs exact")]
-    print(
-        f"exact view vs TruthRenderer: FLIP {f_exact:.5f}; split's right half vs truth: {f_split_right:.5f}"
-    )
-    print("heat map:", heat_lines)
-    assert f_exact <= FLIP_MAX and f_split_right <= FLIP_MAX
-    assert heat_lines
+    for what, lsb in got.items():
+        print(f"{what}: max |diff| {lsb}")
+    print("heat map:", heat_lines, f"; FLIP of the headless images {flip(truth_f, lf_f):.4f}")
+    assert all(lsb <= MAX_LSB for lsb in got.values()), got
+    # the two halves differ: comparing each with its own renderer can fail
+    assert _max_lsb(lf_half, raster_half) > 10 * MAX_LSB
+    assert len(heat_lines) == 1
+    mean = float(heat_lines[0].split("mean ")[1].split()[0])
+    assert mean == pytest.approx(flip(truth_f, lf_f), abs=5e-4)
     heat = read_png8(out / "heat.png")
     assert np.abs(heat.astype(int) - exact.astype(int)).mean() > 10  # the heat map is shown, not the image
-    side = read_png8(out / "side.png")
-    assert side.shape == (h, w, 3)
