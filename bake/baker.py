@@ -43,15 +43,14 @@ from typing import TextIO
 import moderngl
 import numpy as np
 
-from lightslab.viewer.gl import gl_limits, headless_context
-from lightslab.viewer.shaders import ShaderCache
-
-from . import slab as S
-from .errors import GLLimitError, LightslabError, SceneError
-from .fields import BYTES_PER_RAY, ObjectFields, SlabFields
-from .hull import dop_extents
-from .mesh import MeshPart, ObjectMesh, load_object_mesh
-from .scene import SLAB_NAMES, ObjectDesc, Scene
+from lightslab.bake.fields import BYTES_PER_RAY, ObjectFields, SlabFields
+from lightslab.core import slab as S
+from lightslab.core.errors import GLLimitError, LightslabError, SceneError
+from lightslab.core.hull import dop_extents
+from lightslab.core.mesh import MeshPart, ObjectMesh, load_object_mesh
+from lightslab.core.scene import SLAB_NAMES, ObjectDesc, Scene
+from lightslab.gl.context import gl_limits, headless_context
+from lightslab.gl.shaders import ShaderCache
 
 __all__ = [
     "BAKE_MEMORY_BUDGET",

@@ -42,8 +42,8 @@ from pathlib import Path
 import numpy as np
 import zstandard
 
-from . import vq
-from .bundle_format import (
+from lightslab.bake import vq
+from lightslab.bake.bundle_format import (
     COMPONENT_NAME_RE,
     CONTAINER_RE,
     DIGEST_LEN,
@@ -56,6 +56,7 @@ from .bundle_format import (
     OBJECT_NAME_RE,
     OBJECTS_DIR,
     SLAB_COMPONENTS,
+    Component,
     align,
     component_dtypes,
     container_header,
@@ -65,10 +66,10 @@ from .bundle_format import (
     read_manifest_bytes,
     rebake_hint,
 )
-from .errors import BundleError
-from .fields import ObjectFields, SlabFields
-from .scene import SLAB_NAMES, Scene
-from .vq import CompressedFields
+from lightslab.bake.fields import ObjectFields, SlabFields
+from lightslab.bake.vq import CompressedFields
+from lightslab.core.errors import BundleError
+from lightslab.core.scene import SLAB_NAMES, Scene
 
 _TMP = ".tmp-"
 
@@ -76,21 +77,6 @@ try:
     import fcntl
 except ImportError:  # pragma: no cover - not POSIX: writers are not serialised
     fcntl = None
-
-
-@dataclass(frozen=True)
-class Component:
-    """One named array of an object beyond the slab fields (e.g. a VQ codebook or indices)."""
-
-    name: str
-    """[a-z][a-z0-9_]*; unique per (slab, name) within an object."""
-    array: np.ndarray
-    slab: int | None = None
-    """Slab index it belongs to, or None for per-object data."""
-    encoding: str = "raw"
-    """"raw" (mapped at load) or "zstd" (decoded once at load)."""
-    level: int | None = None
-    """zstd level of this component (None: the writer's ``zstd_level``)."""
 
 
 @dataclass

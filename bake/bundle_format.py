@@ -10,13 +10,14 @@ import json
 import math
 import re
 import struct
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .errors import BundleError
-from .scene import SLAB_NAMES
+from lightslab.core.errors import BundleError
+from lightslab.core.scene import SLAB_NAMES
 
 FORMAT_NAME = "lightslab-bundle"
 FORMAT_VERSION = 2
@@ -349,3 +350,18 @@ def parse_manifest(path: Path, data: bytes) -> dict:
     except _Bad as exc:
         raise BundleError(f"{path}: {MANIFEST}: {exc}: the bundle is corrupt or foreign") from None
     return m
+
+
+@dataclass(frozen=True)
+class Component:
+    """One named array of an object beyond the slab fields (e.g. a VQ codebook or indices)."""
+
+    name: str
+    """[a-z][a-z0-9_]*; unique per (slab, name) within an object."""
+    array: np.ndarray
+    slab: int | None = None
+    """Slab index it belongs to, or None for per-object data."""
+    encoding: str = "raw"
+    """"raw" (mapped at load) or "zstd" (decoded once at load)."""
+    level: int | None = None
+    """zstd level of this component (None: the writer's ``zstd_level``)."""

@@ -13,14 +13,15 @@ import os
 import sys
 from pathlib import Path
 
-from .bundle import Bundle, check_bundle_against_scene, read_bundle, write_bundle
-from .bundle_format import SLAB_COMPONENTS
-from .errors import BundleError
-from .mesh import load_object_mesh
-from .scene import Scene
-from .vq import CompressedFields
+from lightslab.bake.baker import bake_scene
+from lightslab.bake.bundle import Bundle, check_bundle_against_scene, read_bundle, write_bundle
+from lightslab.bake.bundle_format import SLAB_COMPONENTS
+from lightslab.bake.vq import CompressedFields
+from lightslab.core.demo import DEMO
+from lightslab.core.errors import BundleError
+from lightslab.core.mesh import load_object_mesh
+from lightslab.core.scene import Scene
 
-DEMO = "@demo"
 """Scene spec of the shipped demo scene."""
 
 
@@ -77,7 +78,6 @@ def bundle_for_scene(spec: str, scene: Scene, bundle: str | Path | None = None, 
         return found
     path = default_bundle_path(spec)
     print(f"{why}; baking {spec} into the cache {path}", file=sys.stderr)
-    from .baker import bake_scene
 
     write_bundle(path, bake_scene(scene, ctx=ctx))
     return open_bundle(path, scene)

@@ -12,7 +12,7 @@ Counting (``CountingSource``): the renderer's sources are read from ``shaders/``
 at run time (so the count follows the shaders as they change), and only rewritten textually:
 
 - ``textureLod(u_geometry, ...)`` / ``textureLod(u_ambient, ...)`` (bilinear fetches on the
-  RGBA16 texture arrays of ``viewer/field_atlas.py``) and ``texelFetch(...)``
+  RGBA16 texture arrays of ``render/field_atlas.py``) and ``texelFetch(...)``
   (G-buffer and visibility reads, nearest) become calls of counting wrappers that
   ``atomicAdd`` into a shader storage buffer indexed by pixel and pass, then fetch;
 - ``main`` becomes ``bench_main`` behind a ``main`` that counts the invocation;
@@ -36,7 +36,7 @@ depth correction, normal field, soft shadows, shadows between objects):
   agree with that depth (a fixed-point step), possibly 4 more (the nearest layer), and up to
   4 ambient fetches: up to 20 in all.
 - Occlusion pass, per (light, occluder) shadow-volume fragment in front of a receiver
-  (volumes of each occluder's k-DOP, bake/hull.py): 1 texelFetch (G-buffer position), then on
+  (volumes of each occluder's k-DOP, core/hull.py): 1 texelFetch (G-buffer position), then on
   a receiver whose segment meets the box 1 geometry fetch of the union tile, and where the
   union is non-empty 4 candidate fetches (4 more when the first surface lies at the light: the lookup from P's end) and,
   when a candidate lies before P, 4 re-aimed ones (4 more for a fixed-point step).
@@ -66,7 +66,8 @@ from typing import Any
 import moderngl
 import numpy as np
 
-from lightslab.viewer.shaders import ShaderCache, ShaderSource
+from lightslab.gl.context import bind_default_framebuffer
+from lightslab.gl.shaders import ShaderCache, ShaderSource
 
 __all__ = [
     "EARLY_DEPTH_TEST",
@@ -273,11 +274,9 @@ class FetchCounter:
         """Drop (and release) the renderer's vertex arrays of counting programs, so that a
         program created after ``release`` cannot inherit one by its GL name."""
         glos = {p.glo for p in self.cache._programs.values()}
-        for key in [k for k in renderer._vaos if k in glos or (isinstance(k, tuple) and k[-1] in glos)]:
-            renderer._vaos.pop(key).release()
+        renderer.forget_programs(glos)
 
     def release(self) -> None:
-        from lightslab.viewer.gl import bind_default_framebuffer
 
         bind_default_framebuffer(self.ctx)
         self._fbo.release()
@@ -384,7 +383,6 @@ class FetchLimit:
             self._counts = None
 
     def _release_sized(self) -> None:
-        from lightslab.viewer.gl import bind_default_framebuffer
 
         if self._target is not None:
             bind_default_framebuffer(self.ctx)

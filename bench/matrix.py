@@ -12,7 +12,7 @@ budget on llvmpipe and says little more), plus the paper's own configuration:
   triangles (``bench/subdivide.py``), the same surface at every level, in the demo's poses;
   the light-field side bakes every level anew as the scene bakes the bunny.
 
-Scenes: the demo (``bake/data/demo.toml``) and a scene of the real meshes
+Scenes: the demo (``core/data/demo.toml``) and a scene of the real meshes
 shipped in ``lightslab/assets`` (seven meshes of wildly different scales, placed and scaled here). Poses:
 the scene as baked (the file's placement) and moved poses: animation times that move the
 figure's limbs and the key light, objects moved and turned, the camera orbited and raised.
@@ -28,11 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
-from lightslab.bake.animation import scene_at
-from lightslab.bake.demo import stage
-from lightslab.bake.geometry import quat_mul, quat_to_matrix
-from lightslab.bake.mesh import load_object_mesh
-from lightslab.bake.scene import BakeSettings, Camera, Light, ObjectDesc, Scene
+from lightslab.core.animation import scene_at
+from lightslab.core.demo import stage
+from lightslab.core.geometry import quat_mul, quat_to_matrix
+from lightslab.core.mesh import load_object_mesh
+from lightslab.core.scene import BakeSettings, Camera, Light, ObjectDesc, Scene
 
 __all__ = [
     "ASSET_LAYOUT",

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from lightslab.viewer.imageio import atomic_write
+from lightslab.image.imageio import atomic_write, write_image
 
 __all__ = ["aggregate", "claims", "pareto_front", "recommend", "write_report"]
 
@@ -618,7 +618,6 @@ def _save_loglog(fig, ax, xlabel: str, ylabel: str, title: str, path: Path) -> P
 
 
 def _images(images: dict[str, np.ndarray], out: Path) -> dict[str, Path]:
-    from lightslab.viewer.imageio import write_image
 
     paths = {}
     for name, img in images.items():

@@ -3,7 +3,7 @@
 One run measures, in one process and on one GL device (``bench/matrix.py`` lists what):
 
 1. the demo scene and the asset scene, several poses each: the exact image once per pose
-   (ray traced, ``viewer/truth.py``; its time is recorded for scale), then every light-field
+   (ray traced, ``render/truth.py``; its time is recorded for scale), then every light-field
    and raster configuration: PSNR / SSIM / mean FLIP against the exact image, GPU bytes, bake
    time, and the median GPU-synchronous frame time over ``frames`` frames after ``warmup``;
 2. the hardware limit (``bench/fetch_limit.py``): every light-field frame's fetches counted
@@ -48,10 +48,22 @@ from typing import Any
 
 import numpy as np
 
-from lightslab.viewer.imageio import atomic_write
-
-from . import matrix as M
-from .fetch_limit import FetchCounter, FetchLimit, LoadProbe
+from lightslab.bake.baker import DEFAULT_SUPERSAMPLE, bake_object, bake_scene
+from lightslab.bake.bundle import write_bundle
+from lightslab.bake.vq import DEFAULT_CODEWORDS, compress_fields
+from lightslab.bench import matrix as M
+from lightslab.bench.fetch_limit import FetchCounter, FetchLimit, LoadProbe
+from lightslab.bench.report import write_report
+from lightslab.bench.subdivide import sweep_levels
+from lightslab.core.demo import load_demo_scene
+from lightslab.core.mesh import load_object_mesh
+from lightslab.core.scene_load import find_assets_dir
+from lightslab.gl.context import bind_default_framebuffer, gl_description, headless_context
+from lightslab.image.imageio import atomic_write
+from lightslab.image.metrics import compare
+from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
+from lightslab.render.raster import RasterRenderer
+from lightslab.render.truth import TruthRenderer
 
 __all__ = ["environment", "main", "run_benchmark", "time_frames"]
 
@@ -121,20 +133,18 @@ def _load(seconds: list[float], probe: list[float]) -> dict[str, float]:
 
 
 def _metrics(ref: np.ndarray, img: np.ndarray) -> dict[str, float | None]:
-    from lightslab.viewer.metrics import compare
 
     m = compare(ref, img)
     return {k: (None if not math.isfinite(v) else float(v)) for k, v in m.items()}
 
 
-def _target(ctx: Any, width: int, height: int):
+def offscreen_target(ctx: Any, width: int, height: int):
     color = ctx.texture((width, height), 4, dtype="f4")
     depth = ctx.depth_texture((width, height))
     return ctx.framebuffer([color], depth), (color, depth)
 
 
-def _release_target(ctx: Any, target) -> None:
-    from lightslab.viewer.gl import bind_default_framebuffer
+def release_target(ctx: Any, target) -> None:
 
     fbo, attachments = target
     bind_default_framebuffer(ctx)
@@ -164,7 +174,6 @@ def _git(*args: str) -> str | None:
 
 def environment(ctx: Any) -> dict[str, Any]:
     """What every figure depends on: the GL device, the CPU, threads, load, package versions."""
-    from lightslab.viewer.gl import gl_description
 
     versions = {}
     for name in _PACKAGES:
@@ -206,7 +215,6 @@ class _Bakes:
     def _cache_path(self, scene, key: tuple) -> Path | None:
         if self.cache_dir is None:
             return None
-        from lightslab.bake.mesh import load_object_mesh
 
         h = hashlib.sha256(repr(key).encode())
         for o in scene.objects:
@@ -218,7 +226,6 @@ class _Bakes:
         key = (label, cfg.bake_key)
         if key in self.memo:
             return self.memo[key]
-        from lightslab.bake.baker import bake_scene
 
         scaled = scene.copy()
         for o in scaled.objects:
@@ -247,8 +254,6 @@ class _Bakes:
 
     def object_fields(self, label: str, obj, *, uv: int, st: int, supersample: int, slabs=None):
         """One object baked alone (the sweep's levels)."""
-        from lightslab.bake.baker import bake_object
-        from lightslab.bake.mesh import load_object_mesh
 
         mesh = load_object_mesh(obj)
         f = bake_object(self.ctx, obj, mesh, uv=uv, st=st, supersample=supersample, slabs=slabs)
@@ -272,7 +277,6 @@ class _Bakes:
         }
 
     def _record(self, label, scene, fields, cached) -> None:
-        from lightslab.bake.mesh import load_object_mesh
 
         first: dict[int, str] = {}
         for o in scene.objects:
@@ -299,13 +303,13 @@ class _Runner:
         self.probe_samples: list[float] = []
         self.bake_records: list[dict] = []
         self.bakes = _Bakes(ctx, log, self.bake_records)
-        self.target = _target(ctx, st.width, st.height)
+        self.target = offscreen_target(ctx, st.width, st.height)
         self._vq_memo: dict[tuple, tuple] = {}
 
     def release(self) -> None:
         self.limit.release()
         self.probe.release()
-        _release_target(self.ctx, self.target)
+        release_target(self.ctx, self.target)
 
     def timed(self, draws: list[Callable[[], None]]) -> tuple[list[list[float]], list[float]]:
         """``time_frames`` of ``draws`` with the load probe as the last draw of every frame."""
@@ -315,7 +319,6 @@ class _Runner:
 
     # -- exact images
     def references(self, poses: list[M.Pose]) -> dict[str, dict]:
-        from lightslab.viewer.truth import TruthRenderer
 
         truth = TruthRenderer()
         out = {}
@@ -378,7 +381,6 @@ class _Runner:
         return row
 
     def lf_config(self, label: str, scene, poses, refs, cfg: M.LFConfig, images: dict | None = None) -> dict:
-        from lightslab.viewer.lightfield import LightFieldOptions, LightFieldRenderer
 
         fields = self.bakes.scene_fields(label, scene, cfg)
         bake_seconds = float(sum(f.bake_seconds for f in fields.values()))
@@ -435,7 +437,6 @@ class _Runner:
         key = (id(fields), codewords)
         if key in self._vq_memo:
             return self._vq_memo[key]
-        from lightslab.bake.vq import compress_fields
 
         start, cpu = time.perf_counter(), time.process_time()
         try:
@@ -457,7 +458,6 @@ class _Runner:
     def trained_vq(self, fields: dict) -> tuple[dict, float, float] | None:
         """``fields`` compressed at the default codewords earlier in this run (objects, training
         wall and CPU seconds), or None."""
-        from lightslab.bake.vq import DEFAULT_CODEWORDS
 
         out, info = self._vq_memo.get((id(fields), DEFAULT_CODEWORDS), (None, None))
         if out is None:
@@ -466,7 +466,6 @@ class _Runner:
 
     # -- raster
     def raster_config(self, label: str, poses, refs, cfg: M.RasterConfig, images: dict | None = None) -> dict:
-        from lightslab.viewer.raster import RasterRenderer
 
         w, h = self.s.width, self.s.height
         r = RasterRenderer(self.ctx, shadow_size=cfg.shadow_size, pcf=cfg.pcf, shadows=cfg.shadows)
@@ -568,9 +567,6 @@ class _Runner:
         the machine's load drifting between levels minutes apart, as the raster / light-field
         ratio is.
         """
-        from lightslab.bake.baker import DEFAULT_SUPERSAMPLE
-
-        from .subdivide import sweep_levels
 
         sw = self.s.sweep
         base_obj = demo.object(sw.object)
@@ -599,8 +595,6 @@ class _Runner:
     ) -> tuple[dict, _FirstLevel | None]:
         """One level of ``sweep``: its row, and for the first level (``first`` None) its light
         field kept for the later levels (released by ``sweep``)."""
-        from lightslab.viewer.lightfield import LightFieldOptions, LightFieldRenderer
-        from lightslab.viewer.raster import RasterRenderer
 
         sw = self.s.sweep
         uv, st, ss = bake
@@ -755,7 +749,6 @@ def _combine(rows: list[dict]) -> dict[str, Any]:
 
 
 def _triangles(scene) -> int:
-    from lightslab.bake.mesh import load_object_mesh
 
     return int(sum(load_object_mesh(o).triangle_count for o in scene.objects))
 
@@ -804,9 +797,6 @@ def _optional_benches(out: Path, log: _Log, bundle: Path | None, vq: tuple | Non
 def run_benchmark(quick: bool, out: Path | None = None) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Measure everything; returns (results, images to save). In full mode the other benches
     of ``bench/`` run too (``out``: where they write)."""
-    from lightslab.bake.demo import load_demo_scene
-    from lightslab.bake.scene_load import find_assets_dir
-    from lightslab.viewer.gl import headless_context
 
     log = _Log()
     st = M.settings(quick)
@@ -866,8 +856,6 @@ def run_benchmark(quick: bool, out: Path | None = None) -> tuple[dict[str, Any],
             stage_seconds["assets"] = time.perf_counter() - t0
             runner.bakes.memo.clear()
         if not quick and out is not None and not only:
-            from lightslab.bake.bundle import write_bundle
-
             t0 = time.perf_counter()
             with tempfile.TemporaryDirectory(prefix="lightslab-bench-") as tmp:
                 bundle = Path(tmp) / "demo.lsb"
@@ -915,7 +903,6 @@ def main(quick: bool = False, out: str | os.PathLike[str] | None = None) -> int:
     Without ``out`` a full run replaces ``bench/results``; a quick run (CI's smoke check)
     writes to a new temporary folder, so it never overwrites the committed full report.
     """
-    from .report import write_report
 
     out_dir = report_folder(quick, out)
     out_dir.mkdir(parents=True, exist_ok=True)

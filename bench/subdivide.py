@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from lightslab.bake.errors import MeshError
-from lightslab.viewer.imageio import atomic_write
+from lightslab.core.errors import MeshError
+from lightslab.image.imageio import atomic_write
 
 __all__ = [
     "SubdividedMesh",
@@ -55,7 +55,7 @@ def load_base(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     v = np.asarray(loaded.vertices, dtype=np.float64)
     f = np.asarray(loaded.faces, dtype=np.int64)
     n = np.asarray(loaded.vertex_normals, dtype=np.float64).copy()
-    # Degenerate normals (the bunny has 22, around zero-area faces) get +y, as bake/mesh.py
+    # Degenerate normals (the bunny has 22, around zero-area faces) get +y, as core/mesh.py
     # gives them, so level 0 shades like the original file.
     bad = ~np.all(np.isfinite(n), axis=1) | (np.linalg.norm(n, axis=1) < 1e-12)
     n[bad] = [0.0, 1.0, 0.0]

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lightslab.viewer.imageio import atomic_write
+from lightslab.image.imageio import atomic_write
 
 __all__ = ["main", "run_mode", "summarise"]
 

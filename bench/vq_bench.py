@@ -33,7 +33,16 @@ from pathlib import Path
 
 import numpy as np
 
-from lightslab.viewer.imageio import atomic_write
+from lightslab.bake import vq
+from lightslab.bake.baker import bake_scene
+from lightslab.bake.bundle import read_bundle, write_bundle
+from lightslab.core.animation import scene_at
+from lightslab.core.demo import load_demo_scene
+from lightslab.gl.context import gl_limits, headless_context
+from lightslab.image.imageio import atomic_write
+from lightslab.image.metrics import compare
+from lightslab.render.lightfield import LightFieldRenderer
+from lightslab.render.truth import TruthRenderer
 
 __all__ = ["main", "run"]
 
@@ -70,13 +79,6 @@ def run(
     ``compressed``: the bundle's objects already compressed with ``settings`` in this run, with
     the training's wall and CPU seconds (``lightslab bench`` trains them for its matrix), so
     they are not trained twice."""
-    from lightslab.bake import vq
-    from lightslab.bake.animation import scene_at
-    from lightslab.bake.bundle import read_bundle, write_bundle
-    from lightslab.viewer.gl import gl_limits
-    from lightslab.viewer.lightfield import LightFieldRenderer
-    from lightslab.viewer.metrics import compare
-    from lightslab.viewer.truth import TruthRenderer
 
     scene, bundle = scene_bundle
     sizes = sizes or [(640, 480)]
@@ -252,9 +254,6 @@ def main(argv: list[str] | None = None, compressed: tuple[dict, float, float] | 
     p.add_argument("--out", default="bench/results")
     p.add_argument("--keep", help="also keep the compressed bundle here")
     args = p.parse_args(argv)
-    from lightslab.bake.bundle import read_bundle, write_bundle
-    from lightslab.bake.demo import load_demo_scene
-    from lightslab.viewer.gl import headless_context
 
     ctx = headless_context()
     scene = load_demo_scene()
@@ -263,8 +262,6 @@ def main(argv: list[str] | None = None, compressed: tuple[dict, float, float] | 
         if args.bundle:
             bundle = read_bundle(args.bundle)
         else:
-            from lightslab.bake.baker import bake_scene
-
             write_bundle(Path(tmp) / "demo.lsb", bake_scene(scene, ctx=ctx, progress=False))
             bundle = read_bundle(Path(tmp) / "demo.lsb")
         report = run(

@@ -26,7 +26,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from lightslab.viewer.imageio import atomic_write
+from lightslab.bake.cache import DEMO, bundle_for_scene
+from lightslab.bench.fetch_limit import FetchCounter, FetchLimit
+from lightslab.bench.matrix import demo_poses
+from lightslab.bench.run import environment, offscreen_target, release_target
+from lightslab.core.demo import load_demo_scene
+from lightslab.gl.context import headless_context
+from lightslab.image.imageio import atomic_write
+from lightslab.render.lightfield import LightFieldRenderer
 
 __all__ = ["RasterThreads", "main", "measure", "split"]
 
@@ -94,9 +101,6 @@ def measure(
 ) -> dict:
     """Frame and replay of every pose (``bench.matrix.Pose``), interleaved; see the module.
     ``fields``: what ``LightFieldRenderer`` takes (a bundle or a dict of fields)."""
-    from lightslab.bench.fetch_limit import FetchCounter, FetchLimit
-    from lightslab.bench.run import _release_target, _target
-    from lightslab.viewer.lightfield import LightFieldRenderer
 
     threads = RasterThreads()
     if not len(threads):
@@ -105,7 +109,7 @@ def measure(
     renderer = LightFieldRenderer(ctx, fields, poses[0].scene)
     counter = FetchCounter(ctx, width, height)
     limit = FetchLimit(ctx)
-    target = _target(ctx, width, height)
+    target = offscreen_target(ctx, width, height)
     fbo = target[0]
     tile = max(f.st for f in renderer.fields.values())
 
@@ -155,7 +159,7 @@ def measure(
         counter.detach(renderer)
         counter.release()
         renderer.release()
-        _release_target(ctx, target)
+        release_target(ctx, target)
         threads.close()
     return {"raster_threads": n_threads, "frames": frames, "size": [width, height], "poses": rows}
 
@@ -201,11 +205,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--size", default="640x480")
     p.add_argument("--out", default="bench/results")
     args = p.parse_args(argv)
-    from lightslab.bake.cache import DEMO, bundle_for_scene
-    from lightslab.bake.demo import load_demo_scene
-    from lightslab.bench.matrix import demo_poses
-    from lightslab.bench.run import environment
-    from lightslab.viewer.gl import headless_context
 
     ctx = headless_context()
     scene = load_demo_scene()

@@ -10,8 +10,21 @@ import sys
 import traceback
 from pathlib import Path
 
-from lightslab.bake.cache import DEMO, bundle_for_scene, default_bundle_path
-from lightslab.bake.errors import LightslabError
+from lightslab.bake.baker import bake_scene
+from lightslab.bake.bundle import update_bundle, write_bundle
+from lightslab.bake.cache import bundle_for_scene, default_bundle_path
+from lightslab.bake.vq import DEFAULT_BLOCK, VQSettings, compress_fields, parse_block, vq_summary
+from lightslab.bench.run import main as bench_main
+from lightslab.core.animation import scene_at
+from lightslab.core.demo import load_any_scene
+from lightslab.core.errors import LightslabError
+from lightslab.gl.context import headless_context
+from lightslab.image.imageio import write_image
+from lightslab.image.metrics import difference_heatmap
+from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
+from lightslab.render.raster import RasterRenderer
+from lightslab.render.truth import TruthRenderer
+from lightslab.viewer.app import run_demo, run_viewer
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -34,24 +47,7 @@ def _positive(text: str) -> int:
     return n
 
 
-def load_any_scene(spec: str):
-    """A scene from a TOML file, a .glb/.gltf scene, or ``@demo`` (the shipped demo scene)."""
-    if spec == DEMO:
-        from lightslab.bake.demo import load_demo_scene
-
-        return load_demo_scene()
-    if spec.lower().endswith((".glb", ".gltf")):
-        from lightslab.bake.gltf_import import import_gltf_scene
-
-        return import_gltf_scene(spec)
-    from lightslab.bake.scene_load import load_scene
-
-    return load_scene(spec)
-
-
 def cmd_bake(args: argparse.Namespace) -> int:
-    from lightslab.bake.baker import bake_scene
-    from lightslab.bake.bundle import update_bundle, write_bundle
 
     scene = load_any_scene(args.scene)
     objects = None
@@ -67,16 +63,12 @@ def cmd_bake(args: argparse.Namespace) -> int:
         raise LightslabError("--block: only meaningful with --vq CODEWORDS")
     settings = None
     if args.vq:  # refuse bad VQ options before the minutes of baking
-        from lightslab.bake.vq import DEFAULT_BLOCK, VQSettings, parse_block
-
         settings = VQSettings(
             codewords=args.vq, block=parse_block(args.block) if args.block else DEFAULT_BLOCK
         )
     out = Path(args.output) if args.output else default_bundle_path(args.scene)
     fields = bake_scene(scene, objects=objects, uv=args.uv, st=args.st, supersample=args.supersample)
     if settings is not None:
-        from lightslab.bake.vq import compress_fields
-
         fields = compress_fields(fields, settings=settings, progress=sys.stderr)
     encoding = "zstd" if args.zstd else "raw"
     if objects and out.exists():
@@ -84,8 +76,6 @@ def cmd_bake(args: argparse.Namespace) -> int:
     else:
         manifest = write_bundle(out, fields, encoding=encoding)
     if args.vq:
-        from lightslab.bake.vq import vq_summary
-
         disk = {e["name"]: e["file_bytes"] for e in manifest["objects"]}
         print(vq_summary(fields, disk), file=sys.stderr)
     print(f"bundle written: {out}", file=sys.stderr)
@@ -93,41 +83,27 @@ def cmd_bake(args: argparse.Namespace) -> int:
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from lightslab.viewer.imageio import write_image
 
     if (args.debug or args.paper) and args.renderer != "lightfield":
         raise LightslabError("--debug and --paper belong to --renderer lightfield")
     scene = load_any_scene(args.scene)
     if args.time is not None:
-        from lightslab.bake.animation import scene_at
-
         scene = scene_at(scene, args.time)
     w, h = args.size
     if args.renderer == "truth":
-        from lightslab.viewer.truth import TruthRenderer
-
         image = TruthRenderer().render(scene, w, h)
     else:
-        from lightslab.viewer.gl import headless_context
-
         ctx = headless_context()
         if args.renderer == "raster":
-            from lightslab.viewer.raster import RasterRenderer
-
             r = RasterRenderer(ctx, shadow_size=args.shadow_size)
             image = r.render(scene, w, h)
             r.release()
         else:
-            from lightslab.viewer.lightfield import LightFieldRenderer
-
             bundle = bundle_for_scene(args.scene, scene, args.bundle)
             r = LightFieldRenderer(ctx, bundle, scene, options=_lf_options(args))
             image = r.render(scene, w, h)
             r.release()
             if args.debug == "difference":
-                from lightslab.viewer.metrics import difference_heatmap
-                from lightslab.viewer.truth import TruthRenderer
-
                 image = difference_heatmap(TruthRenderer().render(scene, w, h), image)
     write_image(args.output, image)
     print(f"wrote {args.output}", file=sys.stderr)
@@ -135,7 +111,6 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def _lf_options(args: argparse.Namespace):
-    from lightslab.viewer.lightfield import LightFieldOptions
 
     opts = LightFieldOptions.paper() if args.paper else LightFieldOptions()
     if args.debug and args.debug != "difference":
@@ -145,19 +120,16 @@ def _lf_options(args: argparse.Namespace):
 
 
 def cmd_view(args: argparse.Namespace) -> int:
-    from lightslab.viewer.app import run_viewer
 
     return run_viewer(args.scene, bundle=args.bundle)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from lightslab.viewer.app import run_demo
 
     return run_demo(headless_output=args.headless)
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from lightslab.bench.run import main as bench_main
 
     return bench_main(quick=args.quick, out=args.out)
 

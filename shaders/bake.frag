@@ -23,7 +23,7 @@ void main() {
     vec3 n = v_normal;
     float len = length(n);
     n = len > 1e-20 ? n / len : -v_dir;
-    // Two-sided as viewer/truth.py: the geometric normal toward the viewer, the shading
+    // Two-sided as render/truth.py: the geometric normal toward the viewer, the shading
     // normal to the geometric normal's side.
     vec3 ng = cross(dFdx(v_pos), dFdy(v_pos));
     float lg = length(ng);

@@ -1,4 +1,4 @@
-// The objects' convex bounds as indexed meshes (viewer/lightfield.py `_volume_texture`):
+// The objects' convex bounds as indexed meshes (render/lightfield.py `_volume_texture`):
 // object j's distinct vertex v (gl_VertexID, an index of the draw's index buffer) at texels
 // 2 (j u_volume_verts + v) and the next of u_volumes (corner, outward face normal; object
 // space), VOLUME_WIDTH texels per row. The first indices of each object are its triangles (the

@@ -1,12 +1,12 @@
 #include "slab.glsl"
 
 #ifndef COMPRESSED
-#define COMPRESSED 0   // 1: vector-quantised fields (viewer/vq_atlas.py, lf_vq.glsl)
+#define COMPRESSED 0   // 1: vector-quantised fields (render/vq_atlas.py, lf_vq.glsl)
 #endif
 
 // Field lookups of the light-field renderer (ALGORITHM.md §5 steps 2, 4, 5).
 //
-// GPU layout (viewer/field_atlas.py): every baked slab of every object is one atlas of
+// GPU layout (render/field_atlas.py): every baked slab of every object is one atlas of
 // N_uv x N_uv tiles of N_st x N_st texels, placed in a layer of two 2D texture arrays:
 //   u_ambient  RGBA16 : sRGB albedo (dilated into misses), diffuse D * coverage
 //   u_geometry RGBA16 : depth01 * c, coverage c, octahedral normal (slab frame) * c

@@ -36,7 +36,7 @@ void main() {
     gl_FragDepth = clamp(clip.z / clip.w * 0.5 + 0.5, 1e-6, 1.0 - 1.0 / 8388608.0);
     vec3 n_w = normalize(mat3(ob.obj_to_world) * s.n_obj);
     // Two-sided: the bake turned the normal to the side its (nearly parallel) rays saw, by the
-    // geometric normal as viewer/truth.py does; flipping it again by the eye ray would undo that.
+    // geometric normal as render/truth.py does; flipping it again by the eye ray would undo that.
     g_position = vec4(p_w, float(v_obj));
     g_normal = vec4(n_w, float(s.k));
     g_albedo = vec4(s.albedo, 1.0);

@@ -12,7 +12,7 @@
 #define REVERSE_LOOKUP 1
 #endif
 // REVERSE_LOOKUP 0: the program of the (light, occluder) pairs whose light lies provably far
-// outside the occluder's box (viewer/lightfield.py _near_light), where the depth-corrected
+// outside the occluder's box (render/lightfield.py _near_light), where the depth-corrected
 // lookup's start from P's end below can never be taken. A SIMD machine runs an if's body
 // whenever one fragment of the group takes it, so the branch is compiled out for them.
 

@@ -18,7 +18,7 @@
 #define SELF_SHADOW_LOOKUP 1
 #endif
 // SELF_SHADOW_LOOKUP 0: the draw of the pixels whose object cannot shadow itself (a convex
-// primitive seen from outside, a plane: viewer/lightfield.py _no_self_shadow), culled to them
+// primitive seen from outside, a plane: render/lightfield.py _no_self_shadow), culled to them
 // by their stencil value (the G-buffer pass writes it per object). Exact there, and llvmpipe would run the lookup
 // for every fragment of the draw whether a fragment needs it or not.
 

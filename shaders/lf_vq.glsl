@@ -1,4 +1,4 @@
-// Decoding of vector-quantised light fields (ALGORITHM.md §6; layout in viewer/vq_atlas.py,
+// Decoding of vector-quantised light fields (ALGORITHM.md §6; layout in render/vq_atlas.py,
 // encoder in bake/vq.py). Included by lf_fields.glsl when COMPRESSED is set: lf_geometry,
 // lf_ambient and lf_union then call these, so every lookup of the renderer (eye rays, light
 // rays, other objects' depth) decodes with the same interpolation as the uncompressed fields.
@@ -10,7 +10,7 @@
 // next block's first texels). Codebook samplers take the names and units of the uncompressed
 // atlas: u_geometry = geometry codewords, u_ambient = ambient codewords.
 //
-// Defines (viewer/vq_atlas.py VQAtlas.defines): VQ_BU, VQ_BV, VQ_BS, VQ_BT (block shape),
+// Defines (render/vq_atlas.py VQAtlas.defines): VQ_BU, VQ_BV, VQ_BS, VQ_BT (block shape),
 // VQ_GEOMETRY_BITS, VQ_AMBIENT_BITS (block word = geometry | ambient << GB | range class <<
 // (GB+AB) | d0 << (GB+AB+2)), VQ_DEPTH_RANGE0 (the depth residual's range R of class 0 in
 // focal-plane texels; class k has 2^k R), VQ_DEPTH_UNIT (unit of the offset d0 in texels).

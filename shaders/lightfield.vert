@@ -1,6 +1,6 @@
 #version 330 core
 // Proxy geometry of the light-field renderer (ALGORITHM.md §5 step 1): a draw per object, its
-// convex bound (the k-DOP of bake/hull.py, as the shadow volumes use it: its triangles, then
+// convex bound (the k-DOP of core/hull.py, as the shadow volumes use it: its triangles, then
 // edge quads that have no area here) placed by its model matrix. Every eye
 // ray that meets the mesh crosses it; a pixel whose ray misses it shows no surface of the
 // object, so the fields' blur outside the object's hull (a halo at silhouettes) is not drawn.
@@ -9,7 +9,7 @@
 
 uniform mat4 u_view_proj;
 // The object of this draw: one draw per object, each writing its own stencil code
-// (viewer/lightfield.py _stencil_codes).
+// (render/lightfield.py _stencil_codes).
 uniform int u_draw_object;
 flat out int v_obj;
 out vec3 v_world;

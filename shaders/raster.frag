@@ -3,7 +3,7 @@
 //   AMBIENT_PASS 1: a * ambient.color * ambient.intensity, alpha 1 (writes depth);
 //   AMBIENT_PASS 0: one light, V * S * R * a * radiance * max(0, dot(n, w)) / d^2, alpha 0,
 //                   blended ONE + ONE onto the ambient pass (depth LEQUAL, no depth write).
-// Two-sided exactly as the exact renderer (viewer/truth.py): the geometric normal (from
+// Two-sided exactly as the exact renderer (render/truth.py): the geometric normal (from
 // screen-space derivatives of the world position) is turned toward the eye, and the
 // interpolated shading normal is flipped to the same side.
 #include "shading.glsl"

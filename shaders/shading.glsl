@@ -3,7 +3,7 @@
 //          + sum over lights of V * S * R * a * light.color * light.intensity * max(0, n.w) / d^2
 // (w: unit vector from p to the light, d: distance to it; V is the renderer's business).
 // Self-contained (no includes, no uniforms): include it, do not compile it alone.
-// The NumPy mirror is lightslab.viewer.truth.spot_factor / range_window.
+// The NumPy mirror is lightslab.render.truth.spot_factor / range_window.
 #ifndef LIGHTSLAB_SHADING_GLSL
 #define LIGHTSLAB_SHADING_GLSL
 

@@ -1,5 +1,5 @@
 // Visibility V of SCENE.md section 2 from a light's shadow atlas (raster baseline).
-// Include it, do not compile it alone; needs the uniforms below (set by viewer/raster.py).
+// Include it, do not compile it alone; needs the uniforms below (set by render/raster.py).
 //
 // Layout: face f (0..5 = +x, -x, +y, -y, +z, -z for a cube; 0 only for a spot frustum) is the
 // S x S tile at texel offset ((f % 3) * S, (f / 3) * S) of a 3S x 2S depth texture. Face f has

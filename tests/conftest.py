@@ -8,7 +8,7 @@ rng            ``np.random.default_rng(1234)``, fresh per test
 assets_dir     the meshes shipped with the package (or $LIGHTSLAB_ASSETS)
 strict_fp      ``np.seterr(all="raise")`` for the test, so NaNs and overflows cannot hide
 run_fragment   ``run_fragment(fragment, uniforms=None, size=(4, 4), defines=None, **kw)``:
-               ``lightslab.viewer.shaders.run_fragment_test`` bound to the session context,
+               ``lightslab.gl.shaders.run_fragment_test`` bound to the session context,
                with a GL error check; extra roots for test shaders via ``source=``
 diff_on_failure  the ``write_diff_on_failure`` function below
 
@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lightslab.bake.errors import GLUnavailableError
+from lightslab.core.errors import GLUnavailableError
 
 TESTS_DIR = Path(__file__).resolve().parent
 FAILURES_DIR = TESTS_DIR / "_failures"
@@ -81,7 +81,7 @@ def pytest_sessionfinish(session, exitstatus) -> None:
 @pytest.fixture(scope="session")
 def ctx() -> Iterator[object]:
     """One EGL context for the whole session (creating one per test would dominate runtime)."""
-    from lightslab.viewer.gl import headless_context, release_headless_context
+    from lightslab.gl.context import headless_context, release_headless_context
 
     try:
         context = headless_context()
@@ -118,7 +118,7 @@ def strict_fp() -> Iterator[None]:
 @pytest.fixture(scope="session")
 def assets_dir() -> Path:
     """The real meshes the package ships (or $LIGHTSLAB_ASSETS); a missing folder is an error."""
-    from lightslab.bake.scene_load import find_assets_dir
+    from lightslab.core.scene_load import find_assets_dir
 
     path = find_assets_dir()
     assert path.is_dir(), f"assets folder {path} not found"
@@ -127,7 +127,7 @@ def assets_dir() -> Path:
 
 @pytest.fixture
 def run_fragment(gl_clean) -> Callable[..., np.ndarray]:
-    from lightslab.viewer.shaders import run_fragment_test
+    from lightslab.gl.shaders import run_fragment_test
 
     def run(fragment: str, uniforms=None, size=(4, 4), defines=None, **kwargs) -> np.ndarray:
         return run_fragment_test(gl_clean, fragment, uniforms, size, defines, **kwargs)
@@ -136,7 +136,7 @@ def run_fragment(gl_clean) -> Callable[..., np.ndarray]:
 
 
 def _as_png8(image: np.ndarray) -> np.ndarray:
-    from lightslab.viewer.imageio import to_png8
+    from lightslab.image.imageio import to_png8
 
     arr = np.asarray(image)
     if arr.dtype == np.uint8:
@@ -179,7 +179,7 @@ def demo_bundle(tmp_path_factory, ctx):
     resolutions (the defaults a user gets)."""
     from lightslab.bake.baker import bake_scene
     from lightslab.bake.bundle import read_bundle, write_bundle
-    from lightslab.bake.demo import load_demo_scene
+    from lightslab.core.demo import load_demo_scene
 
     scene = load_demo_scene()
     path = tmp_path_factory.mktemp("demo") / "demo.lsb"
@@ -192,7 +192,7 @@ def assets_bundle(tmp_path_factory, ctx):
     """(scene, bundle) of the real-assets scene, baked once per session at default resolutions."""
     from lightslab.bake.baker import bake_scene
     from lightslab.bake.bundle import read_bundle, write_bundle
-    from lightslab.bake.demo import load_assets_scene
+    from lightslab.core.demo import load_assets_scene
 
     scene = load_assets_scene()
     path = tmp_path_factory.mktemp("assets") / "assets.lsb"

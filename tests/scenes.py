@@ -3,7 +3,7 @@ tests/test_vq.py's and tests/test_hard_cases.py's)."""
 
 from __future__ import annotations
 
-from lightslab.bake.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
+from lightslab.core.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
 
 
 def ball_on_floor(spot: bool = True) -> Scene:

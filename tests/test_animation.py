@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lightslab.bake.animation import animation_duration, scene_at
-from lightslab.bake.scene import AnimationKey, Light, ObjectDesc, Primitive, Scene
+from lightslab.core.animation import animation_duration, scene_at
+from lightslab.core.scene import AnimationKey, Light, ObjectDesc, Primitive, Scene
 
 
 def _qy(deg: float) -> tuple[float, float, float, float]:

@@ -15,9 +15,9 @@ import time
 import numpy as np
 import pytest
 
-from lightslab.bake.animation import scene_at
-from lightslab.bake.scene import Ambient, AnimationKey, Camera, Light, ObjectDesc, Primitive, Scene
-from lightslab.bake.scene_load import load_scene, save_scene
+from lightslab.core.animation import scene_at
+from lightslab.core.scene import Ambient, AnimationKey, Camera, Light, ObjectDesc, Primitive, Scene
+from lightslab.core.scene_load import load_scene, save_scene
 from lightslab.viewer import camera_control as cc
 from lightslab.viewer.app_state import (
     AppState,

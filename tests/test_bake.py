@@ -13,14 +13,14 @@ import trimesh
 from trimesh.ray.ray_pyembree import RayMeshIntersector
 
 from lightslab.bake import baker
-from lightslab.bake import slab as S
 from lightslab.bake.baker import bake_object, bake_scene, linear_to_srgb, resolve_supersamples
-from lightslab.bake.errors import GLLimitError, LightslabError, SceneError
 from lightslab.bake.fields import ObjectFields, unorm
-from lightslab.bake.mesh import ObjectMesh, load_object_mesh
-from lightslab.bake.scene import SLAB_NAMES, BakeSettings, ObjectDesc, Primitive, Scene
-from lightslab.viewer.gl import gl_limits
-from lightslab.viewer.shaders import ShaderCache
+from lightslab.core import slab as S
+from lightslab.core.errors import GLLimitError, LightslabError, SceneError
+from lightslab.core.mesh import ObjectMesh, load_object_mesh
+from lightslab.core.scene import SLAB_NAMES, BakeSettings, ObjectDesc, Primitive, Scene
+from lightslab.gl.context import gl_limits
+from lightslab.gl.shaders import ShaderCache
 
 N_UV, N_ST = 8, 64
 RAYS = 3000

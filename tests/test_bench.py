@@ -94,8 +94,8 @@ def test_quick_mode_figures_are_those_of_its_images(quick_report):
     """The recorded PSNR, SSIM and FLIP of a configuration's first pose are those of its sample
     image against the exact one (both as written, 8-bit: the record is of the float frames, so
     they differ by the rounding: measured FLIP within 2.8 %, PSNR 0.024 dB, SSIM 0.0007)."""
-    from lightslab.viewer.imageio import read_png8
-    from lightslab.viewer.metrics import compare
+    from lightslab.image.imageio import read_png8
+    from lightslab.image.metrics import compare
 
     data = json.loads((quick_report / "results.json").read_text())
     images = quick_report / "images"
@@ -326,7 +326,7 @@ def _small_fields(ctx):
     from scenes import ball_on_floor
 
     from lightslab.bake.baker import bake_object
-    from lightslab.bake.mesh import load_object_mesh
+    from lightslab.core.mesh import load_object_mesh
 
     scene = ball_on_floor()
     return scene, {
@@ -378,7 +378,7 @@ def test_raster_threads_are_the_llvmpipe_threads_that_draw(ctx):
     """work_split.RasterThreads finds this process's llvmpipe rasterizer threads and keeps
     those that run a draw."""
     from lightslab.bench.work_split import RasterThreads
-    from lightslab.viewer.lightfield import LightFieldRenderer
+    from lightslab.render.lightfield import LightFieldRenderer
 
     if "llvmpipe" not in ctx.info.get("GL_RENDERER", ""):
         need(

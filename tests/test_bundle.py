@@ -26,9 +26,9 @@ from lightslab.bake.bundle import (
     update_bundle,
     write_bundle,
 )
-from lightslab.bake.errors import BundleError
 from lightslab.bake.fields import ObjectFields, SlabFields
-from lightslab.bake.scene import SLAB_NAMES, BakeSettings, ObjectDesc, Scene
+from lightslab.core.errors import BundleError
+from lightslab.core.scene import SLAB_NAMES, BakeSettings, ObjectDesc, Scene
 
 
 def make_fields(

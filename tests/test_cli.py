@@ -137,8 +137,8 @@ def tiny_bundle(tmp_path_factory, ctx) -> tuple[Path, Path]:
 def test_bake_render_round_trip(tiny_bundle, tmp_path: Path) -> None:
     """bake -> render --bundle (light field) and render --renderer truth, 64x48 float images
     close to each other; the PNG output is the light-field image too."""
-    from lightslab.viewer.imageio import read_png8, to_png8
-    from lightslab.viewer.metrics import compare
+    from lightslab.image.imageio import read_png8, to_png8
+    from lightslab.image.metrics import compare
 
     scene, bundle = tiny_bundle
     lf, exact, png = tmp_path / "lf.npy", tmp_path / "exact.npy", tmp_path / "lf.png"

@@ -19,12 +19,12 @@ import pytest
 from scipy import ndimage
 
 from lightslab.bake.baker import bake_object
-from lightslab.bake.errors import MeshError
-from lightslab.bake.mesh import load_object_mesh
-from lightslab.bake.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
-from lightslab.viewer.lightfield import LightFieldRenderer
-from lightslab.viewer.metrics import compare, shadow_agreement
-from lightslab.viewer.truth import TruthRenderer
+from lightslab.core.errors import MeshError
+from lightslab.core.mesh import load_object_mesh
+from lightslab.core.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
+from lightslab.image.metrics import compare, shadow_agreement
+from lightslab.render.lightfield import LightFieldRenderer
+from lightslab.render.truth import TruthRenderer
 
 W, H = 160, 120
 
@@ -225,7 +225,7 @@ def test_open_mesh_with_smooth_normals_seen_from_inside(gl_clean, bake, tmp_path
     """The same open box without normals in the file: the loader averages them over the
     corners (54.7 degrees off each face), and the walls are seen from inside, where such a
     shading normal can face away from the eye although its face is seen. The exact renderer
-    keeps it on the seen side of the geometric normal (viewer/truth.py's convention, which
+    keeps it on the seen side of the geometric normal (render/truth.py's convention, which
     "other renderers must match"); the light field must too."""
     path = write_obj(tmp_path / "open_box_smooth.obj", CUBE_V, cube_faces(skip=("+y",)))
     check_against_exact(gl_clean, bake, scene_with(path, _OPEN_CAMERA), "open box, smooth normals",

@@ -20,9 +20,9 @@ import pytest
 from PIL import Image
 
 from lightslab.bench.matrix import demo_poses
-from lightslab.viewer.gl import gl_description
-from lightslab.viewer.imageio import read_png8, to_png8
-from lightslab.viewer.lightfield import LightFieldOptions, LightFieldRenderer
+from lightslab.gl.context import gl_description
+from lightslab.image.imageio import read_png8, to_png8
+from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 RECORD = GOLDEN / "demo_frames.json"
@@ -55,7 +55,9 @@ def test_demo_frames_are_unchanged(ctx, frames, diff_on_failure) -> None:
     if WRITE:
         for key, image in frames.items():
             Image.fromarray(image).save(GOLDEN / f"demo_{key}.png")
-        RECORD.write_text(json.dumps({"gl_renderer": renderer, "size": SIZE, "frames": sorted(frames)}, indent=1))
+        RECORD.write_text(
+            json.dumps({"gl_renderer": renderer, "size": SIZE, "frames": sorted(frames)}, indent=1)
+        )
     assert RECORD.is_file(), (
         f"{RECORD} is missing: write the goldens on purpose with "
         "LIGHTSLAB_WRITE_GOLDENS=1 python -m pytest tests/test_frame_unchanged.py"
@@ -78,5 +80,6 @@ def test_demo_frames_are_unchanged(ctx, frames, diff_on_failure) -> None:
             ok = (diff > 2).mean() <= 0.002
         if not ok:
             diff_on_failure(f"demo_{key}", got, want)
-        assert ok, f"{key}: {int((diff > 0).sum())} pixels differ from {path.name} (largest {int(diff.max())})"
-
+        assert ok, (
+            f"{key}: {int((diff > 0).sum())} pixels differ from {path.name} (largest {int(diff.max())})"
+        )

@@ -263,7 +263,7 @@ def test_fuzzed_scene_files(capfd):
     @given(ops=ops)
     # Found by longer runs of this test (1,500 examples, random seeds), kept as fixed examples:
     # finite numbers beyond what the float32 renderers hold, refused (exit 2) by the magnitude
-    # bounds of bake/scene_load.py.
+    # bounds of core/scene_load.py.
     @example(ops=[("set", ("background", 0), 3.4028235677973366e38)])  # would put inf in the image
     @example(ops=[("set", ("camera", "position"), [0.0, 0.0, 1e300])])  # would raise LinAlgError (exit 1)
     @example(

@@ -9,23 +9,23 @@ import moderngl
 import numpy as np
 import pytest
 
-from lightslab.bake.errors import GLUnavailableError
-from lightslab.viewer import gl as glmod
-from lightslab.viewer.gl import (
+from lightslab.core.errors import GLUnavailableError
+from lightslab.gl import context as glmod
+from lightslab.gl.context import (
     GpuTimer,
     gl_description,
     gl_limits,
     gpu_timer,
     headless_context,
 )
-from lightslab.viewer.imageio import srgb_decode, srgb_encode
-from lightslab.viewer.shaders import (
+from lightslab.gl.shaders import (
     ShaderCache,
     ShaderCompileError,
     ShaderSource,
     default_source,
     run_fragment_test,
 )
+from lightslab.image.imageio import srgb_decode, srgb_encode
 
 TEST_SHADERS = Path(__file__).resolve().parent / "shaders"
 

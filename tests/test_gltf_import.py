@@ -13,15 +13,15 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from lightslab.bake.errors import SceneError
-from lightslab.bake.gltf_import import (
+from lightslab.core.errors import SceneError
+from lightslab.core.gltf_import import (
     import_gltf_scene,
     load_gltf_node,
     read_gltf,
     scene_nodes,
     split_placement,
 )
-from lightslab.bake.scene_load import load_scene, save_scene
+from lightslab.core.scene_load import load_scene, save_scene
 
 
 def _ref(obj) -> str:
@@ -242,7 +242,7 @@ def test_import_refuses_unusable_file(tmp_path: Path) -> None:
 
 
 def test_mesh_loader_uses_node_own_geometry(assets_dir: Path) -> None:
-    from lightslab.bake.mesh import load_object_mesh
+    from lightslab.core.mesh import load_object_mesh
 
     scene = import_gltf_scene(assets_dir / "CesiumMilkTruck.glb")
     counts = [load_object_mesh(o).triangle_count for o in scene.objects]

@@ -32,15 +32,16 @@ from scenes import ball_on_floor
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from lightslab.bake import slab as S
 from lightslab.bake.baker import bake_object
-from lightslab.bake.geometry import look_at, pixel_rays, quat_to_matrix
-from lightslab.bake.mesh import load_object_mesh
-from lightslab.bake.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
-from lightslab.viewer.lightfield import MAX_LIGHTS, MAX_OBJECTS, LightFieldOptions, LightFieldRenderer
-from lightslab.viewer.metrics import compare, shadow_agreement, to_display
-from lightslab.viewer.shaders import ShaderCache, ShaderSource, default_source
-from lightslab.viewer.truth import TruthRenderer
+from lightslab.core import slab as S
+from lightslab.core.geometry import look_at, pixel_rays, quat_to_matrix
+from lightslab.core.mesh import load_object_mesh
+from lightslab.core.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
+from lightslab.gl.shaders import ShaderCache, ShaderSource, default_source
+from lightslab.image.metrics import compare, shadow_agreement, to_display
+from lightslab.render import lf_geometry
+from lightslab.render.lightfield import MAX_LIGHTS, MAX_OBJECTS, LightFieldOptions, LightFieldRenderer
+from lightslab.render.truth import TruthRenderer
 
 W, H = 160, 120
 
@@ -212,7 +213,7 @@ def knot_object(offset=(0.0, 0.0, 0.0), name: str = "knot") -> ObjectDesc:
 
 
 def _assets():
-    from lightslab.bake.scene_load import find_assets_dir
+    from lightslab.core.scene_load import find_assets_dir
 
     return find_assets_dir()
 
@@ -526,10 +527,9 @@ def test_falloff_bound_fails_with_a_clamped_distance(gl_clean, bake, tmp_path):
 
 def test_pairs_drawn_without_the_reverse_lookup_render_the_same(gl_clean, bake, monkeypatch):
     """Pairs whose light is far outside the occluder's box are drawn by the occlusion program
-    without the lookup from P's end (lightfield._near_light): every hard light position, and a
+    without the lookup from P's end (lf_geometry.near_light): every hard light position, and a
     light above the ball, renders bit for bit as when every pair takes the full program; a
     light 2 cm above the ball needs that lookup (without it 4,848 pixels change)."""
-    import lightslab.viewer.lightfield as lf
 
     scene = small_scene()
     fields = fields_of(bake, scene, uv=16, st=64)
@@ -543,12 +543,14 @@ def test_pairs_drawn_without_the_reverse_lookup_render_the_same(gl_clean, bake, 
         stats = _renderer(gl_clean, fields).last_stats
         drawn_far += stats["shadow_volumes"] - stats["near_volumes"]
         with monkeypatch.context() as m:
-            m.setattr(lf, "_near_light", lambda light, inverse, *a: np.ones(len(inverse), dtype=bool))
+            m.setattr(lf_geometry, "near_light", lambda light, inverse, *a: np.ones(len(inverse), dtype=bool))
             full = lf_image(gl_clean, fields, s)
         assert np.array_equal(split, full), f"light at {pos}: the split changed the image"
         if pos == grazing_top:
             with monkeypatch.context() as m:
-                m.setattr(lf, "_near_light", lambda light, inverse, *a: np.zeros(len(inverse), dtype=bool))
+                m.setattr(
+                    lf_geometry, "near_light", lambda light, inverse, *a: np.zeros(len(inverse), dtype=bool)
+                )
                 assert not np.array_equal(lf_image(gl_clean, fields, s), split), (
                     "the case needs no reverse lookup"
                 )
@@ -750,9 +752,10 @@ def test_camera_inside_a_shadow_volume(gl_clean, bake, monkeypatch):
     tb = exact(scene)
     lb = lf_buffers(gl_clean, fields, scene, depth=False)
     agree, n = agreement(tb, lb, scene)
-    import lightslab.viewer.lightfield as lf
 
-    monkeypatch.setattr(lf, "_segment_meets_boxes", lambda a, b, inv, c, h: np.zeros(len(inv), dtype=bool))
+    monkeypatch.setattr(
+        lf_geometry, "segment_meets_boxes", lambda a, b, inv, c, h: np.zeros(len(inv), dtype=bool)
+    )
     broken, _ = agreement(tb, lf_buffers(gl_clean, fields, scene, depth=False), scene)
     print(f"camera in a shadow volume: full-screen pairs {lb['stats']['fullscreen_volumes']}, "
           f"agreement {100 * agree:.2f}% of {n} px (without the full-screen pair {100 * broken:.2f}%)")  # fmt: skip

@@ -1,5 +1,5 @@
-"""The convex bounds of the shadow volumes (bake/hull.py), their volume meshes
-(viewer/lightfield.py) and their place in the bundle."""
+"""The convex bounds of the shadow volumes (core/hull.py), their volume meshes
+(render/lightfield.py) and their place in the bundle."""
 
 from __future__ import annotations
 
@@ -12,11 +12,11 @@ from test_bundle import make_fields
 
 from lightslab.bake.bundle import read_bundle, write_bundle
 from lightslab.bake.bundle_format import MANIFEST
-from lightslab.bake.errors import BundleError, MeshError
 from lightslab.bake.fields import ObjectFields
-from lightslab.bake.hull import DOP_DIRECTIONS, dop_extents, dop_polytope
-from lightslab.bake.slab import padded_box
-from lightslab.viewer.lightfield import _hull_polytope, _volume_mesh
+from lightslab.core.errors import BundleError, MeshError
+from lightslab.core.hull import DOP_DIRECTIONS, dop_extents, dop_polytope
+from lightslab.core.slab import padded_box
+from lightslab.render.lf_geometry import hull_polytope, volume_mesh
 
 
 def _mesh(points, tri) -> trimesh.Trimesh:
@@ -84,7 +84,7 @@ def test_volume_mesh_closes_whichever_faces_are_pushed(light):
     wound volume holding the polytope."""
     ball = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
     pts, tri = dop_polytope(dop_extents(ball.vertices))
-    rows = _volume_mesh(pts, tri)
+    rows = volume_mesh(pts, tri)
     rest = rows[:, :3].astype(np.float64).reshape(-1, 3, 3)
     area = np.linalg.norm(np.cross(rest[:, 1] - rest[:, 0], rest[:, 2] - rest[:, 0]), axis=1)
     assert np.all(area[len(tri) :] < 1e-6)
@@ -106,13 +106,13 @@ def test_hull_volume_falls_back_to_the_bounds():
     ball = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
     c, h = padded_box(ball.bounds)
     f = ObjectFields(name="ball", mesh_hash="x", box_center=c, box_half=h, uv=2, st=2)
-    box_rows = _volume_mesh(*_hull_polytope(f))
+    box_rows = volume_mesh(*hull_polytope(f))
     lo, hi = box_rows[:, :3].min(axis=0), box_rows[:, :3].max(axis=0)
     np.testing.assert_allclose(
         hi - lo, (ball.bounds[1] - ball.bounds[0]) * (1 - 2e-4 * np.sqrt(3)), rtol=1e-5
     )
     f.hull = dop_extents(ball.vertices)
-    rows = _volume_mesh(*_hull_polytope(f))
+    rows = volume_mesh(*hull_polytope(f))
 
     def volume(r):
         t = r[:, :3].astype(np.float64).reshape(-1, 3, 3)

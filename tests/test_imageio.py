@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lightslab.bake.errors import LightslabError
-from lightslab.viewer.imageio import (
+from lightslab.core.errors import LightslabError
+from lightslab.image.imageio import (
     read_exr,
     read_image,
     read_png8,

@@ -3,7 +3,7 @@
 Any placement of the baked objects, any lights, any camera, from the same bundle: the baked
 pose and three others per scene, at 640x480 with the default bake resolutions. Each pose has
 its own bounds on PSNR, mean FLIP and the per-light shadow masks' agreement on the surface
-pixels that face the light (lightslab.viewer.metrics.shadow_agreement), set from the figures
+pixels that face the light (lightslab.image.metrics.shadow_agreement), set from the figures
 measured on llvmpipe; the same frame without depth correction, or without the shadows of
 other objects, must fail them.
 """
@@ -19,13 +19,14 @@ import pytest
 from conftest import in_ci
 from scenes import ball_on_floor
 
-from lightslab.bake.animation import scene_at
-from lightslab.bake.errors import BundleError, GLLimitError, LightslabError
-from lightslab.bake.geometry import quat_to_matrix
-from lightslab.bake.scene import Camera, Light, ObjectDesc, Primitive, Scene
-from lightslab.viewer.lightfield import MAX_LIGHTS, LightFieldOptions, LightFieldRenderer
-from lightslab.viewer.metrics import compare, shadow_agreement
-from lightslab.viewer.truth import TruthRenderer
+from lightslab.core.animation import scene_at
+from lightslab.core.errors import BundleError, GLLimitError, LightslabError
+from lightslab.core.geometry import quat_to_matrix
+from lightslab.core.scene import Camera, Light, ObjectDesc, Primitive, Scene
+from lightslab.image.metrics import compare, shadow_agreement
+from lightslab.render import lf_gbuffer, lf_geometry
+from lightslab.render.lightfield import MAX_LIGHTS, LightFieldOptions, LightFieldRenderer
+from lightslab.render.truth import TruthRenderer
 
 W, H = 640, 480
 GOLDEN = Path(__file__).parent / "golden"
@@ -71,7 +72,7 @@ def assets_poses(scene: Scene) -> dict[str, Scene]:
             np.asarray(ob.translation) + np.array([0.25 * np.cos(i), 0.0, 0.25 * np.sin(i)])
         )
         q = quat_to_matrix(_quat_y(40.0 * (i + 1))) @ quat_to_matrix(ob.rotation)
-        from lightslab.bake.geometry import matrix_to_quat
+        from lightslab.core.geometry import matrix_to_quat
 
         ob.rotation = tuple(float(x) for x in matrix_to_quat(q))
     relit = scene.copy()
@@ -178,7 +179,7 @@ def small_scene() -> Scene:
 @pytest.fixture(scope="module")
 def small_fields(ctx):
     from lightslab.bake.baker import bake_object
-    from lightslab.bake.mesh import load_object_mesh
+    from lightslab.core.mesh import load_object_mesh
 
     return {
         o.name: bake_object(ctx, o, load_object_mesh(o), uv=8, st=48, supersample=2)
@@ -227,7 +228,7 @@ def golden_fields(ctx, small_fields, assets_dir):
     """(scene, fields) of the goldens: the balls share the small scene's ball, the Duck is baked
     small (uv 8, st 32)."""
     from lightslab.bake.baker import bake_object
-    from lightslab.bake.mesh import load_object_mesh
+    from lightslab.core.mesh import load_object_mesh
 
     scene = golden_scene(assets_dir)
     fields = {o.name: small_fields["ball"] for o in scene.objects if o.name.startswith("ball")}
@@ -240,7 +241,7 @@ def golden_fields(ctx, small_fields, assets_dir):
 def _debug_image(gl, scene_fields, mode: str, shaders=None) -> np.ndarray:
     """The 8-bit debug output ``mode`` of the goldens' scene at 160 x 120 (``shaders``: a
     ShaderCache to render with instead of the renderer's own)."""
-    from lightslab.viewer.imageio import to_png8
+    from lightslab.image.imageio import to_png8
 
     scene, fields = scene_fields
     r = LightFieldRenderer(gl, fields, scene, options=LightFieldOptions(debug=mode))
@@ -255,7 +256,7 @@ def _debug_image(gl, scene_fields, mode: str, shaders=None) -> np.ndarray:
 
 def _golden(mode: str) -> np.ndarray:
     """The reviewed image of debug output ``mode``; a missing one fails the test."""
-    from lightslab.viewer.imageio import read_png8
+    from lightslab.image.imageio import read_png8
 
     path = GOLDEN / f"lf_debug_{mode}.png"
     if not path.exists():
@@ -297,7 +298,7 @@ def test_slab_golden_sees_a_shifted_seam(gl_clean, golden_fields, tmp_path):
     """The slab golden catches eye rays that take the wrong slab near a seam: with slab_of
     preferring the x axis up to a slope of 1.2 (the seams around the x slabs shifted by about
     5 degrees) far more pixels than the tolerance differ from it."""
-    from lightslab.viewer.shaders import ShaderCache, ShaderSource, default_source
+    from lightslab.gl.shaders import ShaderCache, ShaderSource, default_source
 
     text = default_source().read("slab.glsl")
     shifted = text.replace("m.x >= m.y && m.x >= m.z", "1.2 * m.x >= m.y && 1.2 * m.x >= m.z")
@@ -413,8 +414,8 @@ def test_refusals(gl_clean, small_fields, monkeypatch):
         r.render(s, 32, 32)
     r.release()
     # a device whose textures are too small for the fields: refused with the limit named
-    import lightslab.viewer.field_atlas as fa
-    from lightslab.viewer.gl import gl_limits
+    import lightslab.render.field_atlas as fa
+    from lightslab.gl.context import gl_limits
 
     small = dataclasses.replace(gl_limits(gl_clean), max_texture_size=256)
     monkeypatch.setattr(fa, "gl_limits", lambda ctx: small)
@@ -428,8 +429,8 @@ def test_refusals(gl_clean, small_fields, monkeypatch):
 
 def test_atlas_layers_are_sized_to_the_fields(gl_clean):
     """The atlas packs slab squares into the layer size that wastes least, without overlap."""
-    from lightslab.viewer.field_atlas import _pack_layers, _shelf_pack
-    from lightslab.viewer.gl import gl_limits
+    from lightslab.gl.context import gl_limits
+    from lightslab.render.field_atlas import _pack_layers, shelf_pack
 
     limits = dataclasses.replace(gl_limits(gl_clean), max_texture_size=16384, max_array_layers=2048)
     # the demo with the duck at 16 x 128 and the bunny at 16 x 96 (slab atlases, then unions)
@@ -437,7 +438,7 @@ def test_atlas_layers_are_sized_to_the_fields(gl_clean):
     sides += [64] * 6 + [48] * 12 + [32] * 6
     size, places, layers, height = _pack_layers(sides, limits)
     raw = sum(s * s for s in sides)
-    fixed = _shelf_pack([(s, s) for s in sides], 2048)
+    fixed = shelf_pack([(s, s) for s in sides], 2048)
     print(f"{layers} layer(s) of {size} x {height}: {size * height * layers / raw:.3f} x the fields "
           f"(2048² layers: {(max(p[0] for p in fixed) + 1) * 2048**2 / raw:.3f})")  # fmt: skip
     assert size * height * layers <= 1.15 * raw
@@ -455,12 +456,12 @@ def test_atlas_layers_are_sized_to_the_fields(gl_clean):
 
 
 def test_which_pairs_may_need_the_reverse_lookup():
-    """lightfield._near_light: True unless the light is provably far outside the box."""
-    from lightslab.viewer.lightfield import _near_light
+    """lf_geometry.near_light: True unless the light is provably far outside the box."""
+    from lightslab.render.lf_geometry import near_light
 
     def near(light, half=(0.5, 0.5, 0.5), inverse=None):
         inverse = np.eye(4) if inverse is None else inverse
-        return bool(_near_light(light, [inverse], [np.zeros(3)], [np.asarray(half, float)], [64], 1.0)[0])
+        return bool(near_light(light, [inverse], [np.zeros(3)], [np.asarray(half, float)], [64], 1.0)[0])
 
     assert near((0.0, 0.0, 0.0))  # inside
     assert near((0.0, 0.51, 0.0))  # within a texel of the top face
@@ -474,8 +475,8 @@ def test_which_pairs_may_need_the_reverse_lookup():
 
 
 def test_which_objects_cannot_shadow_themselves():
-    """lightfield._no_self_shadow: planes, and closed convex primitives seen from outside."""
-    from lightslab.viewer.lightfield import _no_self_shadow
+    """lf_geometry.no_self_shadow: planes, and closed convex primitives seen from outside."""
+    from lightslab.render.lf_geometry import no_self_shadow
 
     objs = [
         ObjectDesc("s", primitive=Primitive("sphere", {"radius": 0.5})),
@@ -484,24 +485,23 @@ def test_which_objects_cannot_shadow_themselves():
         ObjectDesc("m", mesh=Path("bunny.ply")),
     ]
     box = ([np.eye(4)] * 4, [np.zeros(3)] * 4, [np.full(3, 0.51)] * 4)
-    assert _no_self_shadow(objs, (0.0, 0.0, 3.0), *box).tolist() == [True, True, False, False]
-    assert _no_self_shadow(objs, (0.0, 0.1, 0.2), *box).tolist() == [False, True, False, False]
+    assert no_self_shadow(objs, (0.0, 0.0, 3.0), *box).tolist() == [True, True, False, False]
+    assert no_self_shadow(objs, (0.0, 0.1, 0.2), *box).tolist() == [False, True, False, False]
 
 
 def test_lighting_without_the_self_shadow_lookup_where_none_can_fall(gl_clean, small_fields, monkeypatch):
     """The ball and the floor are convex: their pixels are lit by the draw without the
     self-shadow lookup. Against the exact image that is no worse than looking it up."""
-    import lightslab.viewer.lightfield as lf
 
     scene = small_scene()
     truth = TruthRenderer().render_buffers(scene, 160, 120)
     r = LightFieldRenderer(gl_clean, small_fields, scene)
     split = r.render_buffers(scene, 160, 120)
-    assert r._no_self.all()
-    monkeypatch.setattr(lf, "_no_self_shadow", lambda objects, *a: np.zeros(len(objects), dtype=bool))
+    assert r.no_self.all()
+    monkeypatch.setattr(lf_geometry, "no_self_shadow", lambda objects, *a: np.zeros(len(objects), dtype=bool))
     full = r.render_buffers(scene, 160, 120)
     monkeypatch.setattr(
-        lf, "_no_self_shadow", lambda objects, *a: np.arange(len(objects)) == 0
+        lf_geometry, "no_self_shadow", lambda objects, *a: np.arange(len(objects)) == 0
     )  # mixed draws
     mixed = r.render_buffers(scene, 160, 120)
     r.release()
@@ -593,12 +593,12 @@ def test_fewer_lights_after_more_on_one_renderer(gl_clean, small_fields):
         # a released target's framebuffer is let go when the next target comes (render() draws
         # into the renderer's own target, which stays)
         own = fresh._fbo.color_attachments[0]
-        assert [tex for tex, _ in fresh._direct] == [color, own]
+        assert [tex for tex, _ in fresh.shading.direct] == [color, own]
         other = gl_clean.texture((160, 120), 4, dtype="f4")
         other_fbo = gl_clean.framebuffer([other])
         try:
             fresh.render_to(one, other_fbo, 160, 120)
-            assert [tex for tex, _ in fresh._direct] == [other, own]
+            assert [tex for tex, _ in fresh.shading.direct] == [other, own]
             redrawn = np.frombuffer(other.read(), np.float32).reshape(120, 160, 4)[::-1, :, :3]
         finally:
             other_fbo.release()
@@ -646,8 +646,10 @@ def test_occlusion_pass_keeps_the_gbuffer_depth(gl_clean, small_fields):
     counter = FetchCounter(gl_clean, W, H)
     try:
         counts = counter.count(r, scene)
-        depth = np.frombuffer(r._gbuf.depth_attachment.read(), dtype=np.float32).reshape(H, W)
-        gpos = np.frombuffer(r._gbuf.color_attachments[0].read(), dtype=np.float32).reshape(H, W, 4)
+        depth = np.frombuffer(r.gbuffer.framebuffer.depth_attachment.read(), dtype=np.float32).reshape(H, W)
+        gpos = np.frombuffer(r.gbuffer.framebuffer.color_attachments[0].read(), dtype=np.float32).reshape(
+            H, W, 4
+        )
     finally:
         counter.detach(r)
         counter.release()
@@ -672,8 +674,10 @@ def _counted_frame(gl, fields, scene, image: bool = False):
     counter = FetchCounter(gl, W, H)
     try:
         counts = counter.count(r, scene)
-        gpos = np.frombuffer(r._gbuf.color_attachments[0].read(), dtype=np.float32).reshape(H, W, 4)
-        depth = np.frombuffer(r._gbuf.depth_attachment.read(), dtype=np.float32).reshape(H, W)
+        gpos = np.frombuffer(r.gbuffer.framebuffer.color_attachments[0].read(), dtype=np.float32).reshape(
+            H, W, 4
+        )
+        depth = np.frombuffer(r.gbuffer.framebuffer.depth_attachment.read(), dtype=np.float32).reshape(H, W)
         picture = r.render(scene, W, H) if image else None
     finally:
         counter.detach(r)
@@ -697,9 +701,9 @@ def test_volumes_skip_the_occluders_own_surface(gl_clean, small_fields, monkeypa
     def volume_fragments(fields, occluder: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         j = names.index(occluder)
         monkeypatch.setattr(
-            LightFieldRenderer,
-            "_occluder_mask",
-            staticmethod(lambda light, centres, radii: np.arange(len(radii)) == j),
+            lf_geometry,
+            "occluder_mask",
+            lambda light, centres, radii: np.arange(len(radii)) == j,
         )
         counts, obj, gpos, _ = _counted_frame(gl_clean, fields, scene)
         return counts[..., 1, 3], obj, gpos  # occlusion-shader invocations
@@ -736,22 +740,21 @@ def test_eye_lookup_first_guess_needs_no_step_on_planes(gl_clean, small_fields):
 
 
 def test_volumes_end_at_the_scene_box(gl_clean, small_fields, monkeypatch):
-    """lightfield._far_caps: each shadow volume may end at a face plane of the scene box (the
+    """lf_geometry.far_caps: each shadow volume may end at a face plane of the scene box (the
     objects' world boxes) that has the whole box and the light on its inner side and that every
     ray from the light through the occluder's box runs towards; the plane reached soonest is
     taken, none where no face qualifies (the volume reaches infinity). Volumes that end there
     render the same image as volumes to infinity."""
-    import lightslab.viewer.lightfield as lf
 
     centres = np.array([[0.0, -0.05, 0.0], [0.0, 0.5, 0.0]])  # a floor slab and a box on it
     halves = np.array([[3.0, 0.05, 3.0], [0.2, 0.2, 0.2]])
     lights = np.array([[-1.0, 2.5, 0.5], [0.0, 0.5, 0.0], [5.0, 0.45, 0.0]])  # above, inside, beside
-    caps = lf._far_caps(lights, centres, halves)
+    caps = lf_geometry.far_caps(lights, centres, halves)
     lo, hi = (centres - halves).min(0), (centres + halves).max(0)
     corners_box = np.array(
         [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
     )
-    np.testing.assert_allclose(caps[0, 1], [0.0, -1.0, 0.0, -lo[1] + lf.CAP_MARGIN * np.linalg.norm(hi - lo)],
+    np.testing.assert_allclose(caps[0, 1], [0.0, -1.0, 0.0, -lo[1] + lf_geometry.CAP_MARGIN * np.linalg.norm(hi - lo)],
                                rtol=1e-5)  # fmt: skip
     assert not caps[1, 1, :3].any()  # the light inside the occluder: to infinity
     assert caps[2, 1, :3].tolist() == [-1.0, 0.0, 0.0]  # beside the box, level with it: its far side
@@ -761,16 +764,16 @@ def test_volumes_end_at_the_scene_box(gl_clean, small_fields, monkeypatch):
             if not n.any():
                 continue
             assert (corners_box @ n < d).all() and light @ n < d
-            occ = centres[j] + lf._CORNERS * halves[j]
+            occ = centres[j] + lf_geometry.CORNERS * halves[j]
             assert ((occ - light) @ n > 0).all()
 
     scene = small_scene()
     r = LightFieldRenderer(gl_clean, small_fields, scene)
     try:
         capped = r.render(scene, W, H)
-        assert any(any(c[:3]) for c in r._pair_caps), "no drawn pair has a far cap"
+        assert any(any(c[:3]) for c in r.occlusion.pair_caps), "no drawn pair has a far cap"
         monkeypatch.setattr(
-            lf, "_far_caps", lambda lights, c, h: np.zeros((len(lights), len(c), 4), np.float32)
+            lf_geometry, "far_caps", lambda lights, c, h: np.zeros((len(lights), len(c), 4), np.float32)
         )
         infinite = r.render(scene, W, H)
     finally:
@@ -781,17 +784,16 @@ def test_volumes_end_at_the_scene_box(gl_clean, small_fields, monkeypatch):
 
 
 def test_stencil_codes_cull_each_occluders_own_pixels(gl_clean, small_fields, monkeypatch):
-    """lightfield._stencil_codes: the stencil test of occluder j's volumes, (stencil & mask_j)
+    """lf_gbuffer.stencil_codes: the stencil test of occluder j's volumes, (stencil & mask_j)
     != 0, fails on the background and on j's own pixels and passes on every other object's,
     with the lighting classes in the top bits when split, past the codes' count too. In a
     frame no occlusion shader runs on its occluder's own pixels, and the image is the one
     drawn without that culling."""
-    import lightslab.viewer.lightfield as lf
 
     for n_skip, n_lookup in ((12, 2), (25, 23), (0, 64), (64, 0)):
         no_self = np.array([True] * n_skip + [False] * n_lookup)
         for split in (True, False):
-            codes, masks = lf._stencil_codes(no_self, split)
+            codes, masks = lf_gbuffer.stencil_codes(no_self, split)
             assert (codes > 0).all() and (codes <= 0xFF).all()
             passes = (codes[None, :] & masks[:, None]) != 0  # [j, k]: j's volumes pass on k's pixels
             culled = masks != 0xFF
@@ -799,10 +801,12 @@ def test_stencil_codes_cull_each_occluders_own_pixels(gl_clean, small_fields, mo
             off = ~np.eye(len(codes), dtype=bool)
             assert passes[off].all()  # every other object's pixels kept
             # the background fails (BG & mask) != (BG & mask); passes above compares with 0
-            assert ((lf.STENCIL_BACKGROUND & masks) == 0).all()
+            assert ((lf_gbuffer.STENCIL_BACKGROUND & masks) == 0).all()
             if split:
-                cls = codes & lf.STENCIL_CLASS_MASK
-                assert (cls[no_self] == lf.STENCIL_SKIP).all() and (cls[~no_self] == lf.STENCIL_LOOKUP).all()
+                cls = codes & lf_gbuffer.STENCIL_CLASS_MASK
+                assert (cls[no_self] == lf_gbuffer.STENCIL_SKIP).all() and (
+                    cls[~no_self] == lf_gbuffer.STENCIL_LOOKUP
+                ).all()
             assert culled.sum() == (min(n_skip, 20) + min(n_lookup, 20) if split else min(len(codes), 70))
 
     scene = small_scene()
@@ -812,15 +816,15 @@ def test_stencil_codes_cull_each_occluders_own_pixels(gl_clean, small_fields, mo
         return counts[..., 1, 3], obj, image  # occlusion-shader invocations
 
     ball = [o.name for o in scene.objects].index("ball")
-    monkeypatch.setattr(
-        LightFieldRenderer, "_occluder_mask", staticmethod(lambda l, c, radii: np.arange(len(radii)) == ball)
-    )
+    monkeypatch.setattr(lf_geometry, "occluder_mask", lambda l, c, radii: np.arange(len(radii)) == ball)
     occlude, obj, culled = frame()
     assert (obj == ball).sum() > 1000 and occlude[obj == ball].max() == 0
     assert occlude[obj != ball].sum() > 0
-    codes = lf._stencil_codes
+    codes = lf_gbuffer.stencil_codes
     monkeypatch.setattr(
-        lf, "_stencil_codes", lambda no_self, split: (codes(no_self, split)[0], np.full(len(no_self), 0xFF))
+        lf_gbuffer,
+        "stencil_codes",
+        lambda no_self, split: (codes(no_self, split)[0], np.full(len(no_self), 0xFF)),
     )
     occlude_all, _, kept = frame()
     print(

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.ndimage import gaussian_filter
 
-from lightslab.viewer.imageio import srgb_decode, srgb_encode, to_png8
-from lightslab.viewer.metrics import compare, flip, flip_map, psnr, ssim, to_display
+from lightslab.image.imageio import srgb_decode, srgb_encode, to_png8
+from lightslab.image.metrics import compare, flip, flip_map, psnr, ssim, to_display
 
 H, W = 120, 160
 

@@ -13,14 +13,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lightslab.bake.errors import GLLimitError, LightslabError
-from lightslab.bake.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
-from lightslab.viewer.gl import gl_limits
-from lightslab.viewer.gpu_mesh import GpuMeshCache
-from lightslab.viewer.metrics import flip, psnr
-from lightslab.viewer.raster import RasterRenderer, ShadowBias
-from lightslab.viewer.shaders import ShaderCache, ShaderSource, default_source
-from lightslab.viewer.truth import TruthRenderer, range_window, spot_factor
+from lightslab.core.errors import GLLimitError, LightslabError
+from lightslab.core.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
+from lightslab.gl.context import gl_limits
+from lightslab.gl.gpu_mesh import GpuMeshCache
+from lightslab.gl.shaders import ShaderCache, ShaderSource, default_source
+from lightslab.image.metrics import flip, psnr
+from lightslab.render.raster import RasterRenderer, ShadowBias
+from lightslab.render.truth import TruthRenderer, range_window, spot_factor
 
 W, H = 160, 120
 TEST_SHADERS = Path(__file__).resolve().parent / "shaders"

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lightslab.bake.errors import SceneError
-from lightslab.bake.scene import SLAB_NAMES, Primitive
-from lightslab.bake.scene_load import load_scene, save_scene, scene_to_toml
+from lightslab.core.errors import SceneError
+from lightslab.core.scene import SLAB_NAMES, Primitive
+from lightslab.core.scene_load import load_scene, save_scene, scene_to_toml
 
 BASE = {
     "background": [0.0, 0.0, 0.0],
@@ -432,15 +432,15 @@ def test_save_assets_prefix(scene_dir: Path) -> None:
 
 @pytest.fixture(scope="module")
 def demo(request):
-    from lightslab.bake.demo import load_demo_scene
-    from lightslab.bake.scene_load import find_assets_dir
+    from lightslab.core.demo import load_demo_scene
+    from lightslab.core.scene_load import find_assets_dir
 
     return load_demo_scene(find_assets_dir())
 
 
 def test_demo_scene_is_valid(demo) -> None:
-    from lightslab.bake.animation import animation_duration
-    from lightslab.bake.demo import LIMBS, demo_scene_path
+    from lightslab.core.animation import animation_duration
+    from lightslab.core.demo import LIMBS, demo_scene_path
 
     names = [o.name for o in demo.objects]
     figure = [n for n in names if n not in ("floor", "duck", "bunny")]
@@ -455,8 +455,8 @@ def test_demo_scene_is_valid(demo) -> None:
 
 def test_demo_toml_matches_generator(demo) -> None:
     """The packaged TOML is what ``_generate`` writes now (regenerate after editing demo.py)."""
-    from lightslab.bake.demo import build_demo_scene
-    from lightslab.bake.scene_load import find_assets_dir
+    from lightslab.core.demo import build_demo_scene
+    from lightslab.core.scene_load import find_assets_dir
 
     built = build_demo_scene(find_assets_dir())
     for o in built.objects:
@@ -471,14 +471,14 @@ def test_demo_toml_matches_generator(demo) -> None:
 
 
 def _world_points(obj, mesh) -> np.ndarray:
-    from lightslab.bake.geometry import transform_points
+    from lightslab.core.geometry import transform_points
 
     return np.concatenate([transform_points(obj.model_matrix(), p.positions) for p in mesh.parts])
 
 
 def _cap(obj, sign: float) -> np.ndarray:
     """World position of a capsule's top (+1) or bottom (-1) cap centre."""
-    from lightslab.bake.geometry import quat_to_matrix
+    from lightslab.core.geometry import quat_to_matrix
 
     h = float(obj.primitive.params["height"])
     return np.asarray(obj.translation) + quat_to_matrix(obj.rotation) @ [0.0, sign * h / 2, 0.0]
@@ -486,8 +486,8 @@ def _cap(obj, sign: float) -> np.ndarray:
 
 def test_demo_figure_holds_together(demo) -> None:
     """Joints coincide at and between keys; shoulders and hips stay fixed on the torso."""
-    from lightslab.bake.animation import scene_at
-    from lightslab.bake.demo import LIMBS
+    from lightslab.core.animation import scene_at
+    from lightslab.core.demo import LIMBS
 
     worst_joint, worst_anchor = 0.0, 0.0
     rest = {}
@@ -515,9 +515,9 @@ def test_demo_figure_holds_together(demo) -> None:
 def test_demo_parts_touch_and_stand(demo) -> None:
     """Neighbouring parts' boxes touch (gap below a tolerance from the primitive sizes), no part
     sinks into the floor, a foot is on it, and the meshes have the requested sizes."""
-    from lightslab.bake.animation import scene_at
-    from lightslab.bake.demo import NEIGHBOURS
-    from lightslab.bake.mesh import load_object_mesh
+    from lightslab.core.animation import scene_at
+    from lightslab.core.demo import NEIGHBOURS
+    from lightslab.core.mesh import load_object_mesh
 
     meshes = {o.name: load_object_mesh(o) for o in demo.objects}
     worst_gap, lowest, highest_low = 0.0, math.inf, -math.inf

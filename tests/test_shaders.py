@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from lightslab.viewer.shaders import (
+from lightslab.gl.shaders import (
     DEFINES_NAME,
     LINE_BASE,
     ShaderCompileError,

@@ -8,9 +8,9 @@ import moderngl
 import numpy as np
 import pytest
 
-from lightslab.bake import slab as S
-from lightslab.bake.errors import MeshError
-from lightslab.viewer.shaders import ShaderSource, default_source
+from lightslab.core import slab as S
+from lightslab.core.errors import MeshError
+from lightslab.gl.shaders import ShaderSource, default_source
 
 TEST_SHADERS = Path(__file__).resolve().parent / "shaders"
 CENTER = np.array([0.3, -1.2, 0.7])

@@ -1,11 +1,11 @@
-"""viewer/stencil.py: moderngl's depth texture with stencil storage, and the stencil test."""
+"""gl/stencil.py: moderngl's depth texture with stencil storage, and the stencil test."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from lightslab.viewer.gl import bind_default_framebuffer
-from lightslab.viewer.stencil import stencil_gl
+from lightslab.gl.context import bind_default_framebuffer
+from lightslab.gl.stencil import stencil_gl
 
 W, H = 64, 48
 
@@ -70,7 +70,7 @@ def test_stencil_marks_and_culls(gl_clean):
         assert (np.frombuffer(color.read(), dtype=np.float32).reshape(H, W, 4)[..., 0] > 0.5).all()
     finally:
         st.off()
-        bind_default_framebuffer(ctx)  # (never release the bound framebuffer: see viewer/gl.py)
+        bind_default_framebuffer(ctx)  # (never release the bound framebuffer: see gl/context.py)
         vao.release()
         prog.release()
         fbo.release()

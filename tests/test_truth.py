@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from lightslab.bake.geometry import pixel_rays
-from lightslab.bake.mesh import load_object_mesh
-from lightslab.bake.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
-from lightslab.bake.scene_load import packaged_assets_dir
-from lightslab.viewer.truth import TruthRenderer, sample_texture
+from lightslab.core.geometry import pixel_rays
+from lightslab.core.mesh import load_object_mesh
+from lightslab.core.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
+from lightslab.core.scene_load import packaged_assets_dir
+from lightslab.render.truth import TruthRenderer, sample_texture
 
 ASSETS = packaged_assets_dir()
 

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from conftest import need
 
-from lightslab.bake.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
+from lightslab.core.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
 
 WIDTH, HEIGHT = 960, 540
 MAX_LSB = 2
@@ -84,10 +84,10 @@ def test_pick_matrix_maps_the_cursor_pixel_to_the_centre():
 
 
 def test_picker_finds_objects_and_lights(gl_clean):
+    from lightslab.gl.gpu_mesh import GpuMeshCache
+    from lightslab.gl.shaders import ShaderCache
     from lightslab.viewer import camera_control as cc
-    from lightslab.viewer.gpu_mesh import GpuMeshCache
     from lightslab.viewer.picking import Picker
-    from lightslab.viewer.shaders import ShaderCache
 
     ctx = gl_clean
     scene = small_scene()
@@ -130,7 +130,7 @@ def baked(tmp_path_factory):
     """The small scene as TOML and a tiny bundle; a bundle of another scene; a bad scene."""
     from lightslab.bake.baker import bake_scene
     from lightslab.bake.bundle import write_bundle
-    from lightslab.bake.scene_load import load_scene, save_scene
+    from lightslab.core.scene_load import load_scene, save_scene
 
     d = tmp_path_factory.mktemp("viewer")
     save_scene(small_scene(), d / "scene.toml")
@@ -149,11 +149,11 @@ def baked(tmp_path_factory):
 
 def test_viewer_scripted_session_matches_headless_render(baked, tmp_path, ctx, diff_on_failure):
     from lightslab.bake.bundle import read_bundle
-    from lightslab.bake.scene_load import load_scene
+    from lightslab.core.scene_load import load_scene
+    from lightslab.image.imageio import read_png8, to_png8
+    from lightslab.image.metrics import flip
+    from lightslab.render.lightfield import LightFieldRenderer
     from lightslab.viewer import camera_control as cc
-    from lightslab.viewer.imageio import read_png8, to_png8
-    from lightslab.viewer.lightfield import LightFieldRenderer
-    from lightslab.viewer.metrics import flip
 
     prefix = _xvfb_prefix()
     scene = load_scene(baked / "scene.toml")
@@ -270,12 +270,12 @@ def test_viewer_scripted_session_matches_headless_render(baked, tmp_path, ctx, d
 def test_shader_error_keeps_the_last_good_frame(gl_clean, tmp_path, monkeypatch):
     """A shader that stops compiling (hot reload during development) must leave the last good
     frame on screen and a message, and be retried only when the shader files change."""
+    from lightslab.gl.gpu_mesh import GpuMeshCache
+    from lightslab.gl.shaders import ShaderCache, ShaderCompileError
+    from lightslab.render.raster import RasterRenderer
     from lightslab.viewer.app import Viewer, ViewerOptions
-    from lightslab.viewer.app_render import _Slot
+    from lightslab.viewer.app_render import Slot
     from lightslab.viewer.app_state import RecentFiles
-    from lightslab.viewer.gpu_mesh import GpuMeshCache
-    from lightslab.viewer.raster import RasterRenderer
-    from lightslab.viewer.shaders import ShaderCache, ShaderCompileError
 
     ctx = gl_clean
     viewer = Viewer(small_scene(), options=ViewerOptions(recent=RecentFiles(tmp_path / "recent.json")))
@@ -283,7 +283,7 @@ def test_shader_error_keeps_the_last_good_frame(gl_clean, tmp_path, monkeypatch)
     viewer.shaders = ShaderCache(ctx)
     viewer.meshes = GpuMeshCache(ctx)
     viewer.raster = RasterRenderer(ctx, meshes=viewer.meshes, shaders=viewer.shaders)
-    slot = _Slot()
+    slot = Slot()
     scene = viewer.state.display_scene()
     try:
         viewer._render_slot(slot, "raster", scene, 64, 36, 1.0)
@@ -321,11 +321,11 @@ def test_demo_without_a_display_renders_headless(assets_dir, tmp_path, monkeypat
     of the demo scene from its cached bake, as rendered here from the same bundle."""
     from lightslab.bake.baker import bake_scene
     from lightslab.bake.bundle import read_bundle, write_bundle
-    from lightslab.bake.demo import load_demo_scene
-    from lightslab.cli import DEMO, default_bundle_path
+    from lightslab.bake.cache import default_bundle_path
+    from lightslab.core.demo import DEMO, load_demo_scene
+    from lightslab.image.imageio import read_png8, to_png8
+    from lightslab.render.lightfield import LightFieldRenderer
     from lightslab.viewer.app import run_demo
-    from lightslab.viewer.imageio import read_png8, to_png8
-    from lightslab.viewer.lightfield import LightFieldRenderer
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     monkeypatch.delenv("DISPLAY", raising=False)
@@ -357,12 +357,12 @@ def test_viewer_exact_progressive_split_and_heat_map(baked, tmp_path, ctx):
     it, the side-by-side view the light field and the raster renderer, each at half the width;
     the FLIP heat map is shown and its mean is the FLIP of the two images."""
     from lightslab.bake.bundle import read_bundle
-    from lightslab.bake.scene_load import load_scene
-    from lightslab.viewer.imageio import read_png8, to_png8
-    from lightslab.viewer.lightfield import LightFieldRenderer
-    from lightslab.viewer.metrics import flip
-    from lightslab.viewer.raster import RasterRenderer
-    from lightslab.viewer.truth import TruthRenderer
+    from lightslab.core.scene_load import load_scene
+    from lightslab.image.imageio import read_png8, to_png8
+    from lightslab.image.metrics import flip
+    from lightslab.render.lightfield import LightFieldRenderer
+    from lightslab.render.raster import RasterRenderer
+    from lightslab.render.truth import TruthRenderer
 
     prefix = _xvfb_prefix()
     w, h = 480, 270

@@ -34,13 +34,28 @@ from typing import Any
 
 import numpy as np
 
-from lightslab.bake.errors import BundleError, LightslabError
-from lightslab.bake.scene import Scene
-
-from . import camera_control as cc
-from .app_render import IDLE_REFINE_SECONDS, FrameDrawing, _Slot
-from .app_state import AppState, EditError, RecentFiles, Selection
-from .scripting import SCRIPT_ENV, ScriptDriver, imgui_key, read_script
+from lightslab.bake.baker import bake_scene
+from lightslab.bake.bundle import check_bundle_against_scene, read_bundle, write_bundle
+from lightslab.bake.cache import bundle_for_scene, cached_bundle, default_bundle_path
+from lightslab.core.demo import DEMO, load_any_scene, load_demo_scene
+from lightslab.core.errors import BundleError, GLUnavailableError, LightslabError
+from lightslab.core.geometry import matrix_to_quat
+from lightslab.core.scene import Scene
+from lightslab.core.scene_load import find_assets_dir, save_scene
+from lightslab.gl.context import gl_description, headless_context, window_context
+from lightslab.gl.gpu_mesh import GpuMeshCache
+from lightslab.gl.shaders import ShaderCache, shader_folder
+from lightslab.image.imageio import write_image
+from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
+from lightslab.render.raster import RasterRenderer
+from lightslab.viewer import camera_control as cc
+from lightslab.viewer.app_render import IDLE_REFINE_SECONDS, FrameDrawing, Slot
+from lightslab.viewer.app_state import AppState, EditError, RecentFiles, Selection
+from lightslab.viewer.background import ExactWorker
+from lightslab.viewer.overlay import draw_overlay
+from lightslab.viewer.panels import Panels
+from lightslab.viewer.picking import Picker
+from lightslab.viewer.scripting import SCRIPT_ENV, ScriptDriver, imgui_key, read_script
 
 __all__ = ["ViewerOptions", "Viewer", "has_display", "run_demo", "run_viewer"]
 
@@ -117,7 +132,7 @@ class Viewer(FrameDrawing):
         self.picker: Any = None
         self.meshes: Any = None
         self.shaders: Any = None
-        self.slots = {"a": _Slot(), "b": _Slot()}
+        self.slots = {"a": Slot(), "b": Slot()}
         self.heat: dict[str, Any] | None = None
         self.worker: Any = None
         self._blit_vao: Any = None
@@ -166,11 +181,6 @@ class Viewer(FrameDrawing):
 
     # ------------------------------------------------------------------ GL setup
     def post_init(self) -> None:
-        from .gl import window_context
-        from .gpu_mesh import GpuMeshCache
-        from .picking import Picker
-        from .raster import RasterRenderer
-        from .shaders import ShaderCache
 
         self.ctx = window_context()
         self.shaders = ShaderCache(self.ctx)
@@ -183,10 +193,8 @@ class Viewer(FrameDrawing):
             self._attach_bundle(self.bundle, self.state.scene)
         if self.lf is None and self.state.view.renderer == "lightfield":
             self.state.view.renderer = "raster"
-        from .background import ExactWorker
 
         self.worker = ExactWorker()
-        from .panels import Panels
 
         self.panels = Panels(self)
         self._shader_stamp = self._shader_signature()
@@ -207,9 +215,6 @@ class Viewer(FrameDrawing):
     def _attach_bundle(self, bundle: Any, scene: Scene) -> bool:
         """Use ``bundle`` for the light-field renderer if it fits ``scene``; else say why and
         keep what was there."""
-        from lightslab.bake.bundle import check_bundle_against_scene
-
-        from .lightfield import LightFieldOptions, LightFieldRenderer
 
         try:
             hashes = self._load_meshes(scene)
@@ -351,8 +356,6 @@ class Viewer(FrameDrawing):
         input that no panel takes drives the camera and picking."""
         from imgui_bundle import ImVec2, imgui
 
-        from .overlay import draw_overlay
-
         w, h = self.fb_size
         flags = (
             imgui.WindowFlags_.no_decoration
@@ -441,7 +444,6 @@ class Viewer(FrameDrawing):
             st.set_light(sel.name, position=_keep_unmoved(item.position, new[:3, 3]), merge=merge)
         elif rotate:
             cols = np.linalg.norm(new[:3, :3], axis=0)
-            from lightslab.bake.geometry import matrix_to_quat
 
             q = matrix_to_quat(new[:3, :3] / cols)
             st.set_object(sel.name, rotation=_keep_unmoved(item.rotation, q, 1e-6), merge=merge)
@@ -599,7 +601,6 @@ class Viewer(FrameDrawing):
 
     def save_scene(self, path: str | os.PathLike[str]) -> bool:
         """Write the edited scene as TOML (it loads again to the same scene)."""
-        from lightslab.bake.scene_load import find_assets_dir, save_scene
 
         dest = Path(path).expanduser()
         try:
@@ -616,7 +617,6 @@ class Viewer(FrameDrawing):
 
     def open_scene(self, path: str) -> bool:
         """Open another scene; a bad file leaves the current scene as it is."""
-        from lightslab.cli import load_any_scene
 
         try:
             scene = load_any_scene(path)
@@ -624,7 +624,6 @@ class Viewer(FrameDrawing):
         except LightslabError as exc:
             self.state.log("error", f"cannot open {path}: {exc}")
             return False
-        from lightslab.bake.cache import cached_bundle
 
         bundle, why = cached_bundle(path, scene)
         if bundle is None:
@@ -649,7 +648,6 @@ class Viewer(FrameDrawing):
 
     def open_bundle(self, path: str) -> bool:
         """Use another bundle for the current scene; one that does not match is refused."""
-        from lightslab.bake.bundle import read_bundle
 
         try:
             bundle = read_bundle(path)
@@ -660,9 +658,6 @@ class Viewer(FrameDrawing):
 
     def bake_now(self) -> None:
         """Bake the current scene on the window's context (blocks the window meanwhile)."""
-        from lightslab.bake.baker import bake_scene
-        from lightslab.bake.bundle import read_bundle, write_bundle
-        from lightslab.bake.cache import default_bundle_path
 
         spec = self.spec or "@scene"
         path = default_bundle_path(spec)
@@ -691,9 +686,8 @@ class Viewer(FrameDrawing):
 
     @staticmethod
     def _shader_signature() -> tuple:
-        import lightslab.shaders as pkg
 
-        root = Path(pkg.__file__).parent
+        root = shader_folder()
         return tuple(
             sorted(
                 (p.name, p.stat().st_mtime_ns)
@@ -769,8 +763,6 @@ class Viewer(FrameDrawing):
     def _write_stats(self, path: str) -> None:
         import json
 
-        from .gl import gl_description
-
         out = {
             "gl": gl_description(self.ctx) if self.ctx is not None else None,
             "window": list(self.fb_size),
@@ -835,7 +827,6 @@ def _col_major(m: np.ndarray) -> list[float]:
 def _load_bundle_for(spec: str, scene: Scene, bundle: str | None) -> tuple[Any, str | None]:
     """The bundle to view ``scene`` with: --bundle, else the per-scene cache (baked now when
     missing or stale). A bundle that cannot be used comes back as an error text for the GUI."""
-    from lightslab.bake.cache import bundle_for_scene
 
     try:
         return bundle_for_scene(spec, scene, bundle), None
@@ -857,9 +848,6 @@ def run_viewer(
     ``kwargs`` are ``ViewerOptions`` fields.
     """
     import imgui_bundle  # noqa: F401  (before glfw: it bundles the GLFW the runner uses)
-
-    from lightslab.bake.errors import GLUnavailableError
-    from lightslab.cli import load_any_scene
 
     opts = options or ViewerOptions(**kwargs)
     env_script = os.environ.get(SCRIPT_ENV)
@@ -912,15 +900,10 @@ def run_demo(headless_output: str | None = None, **kwargs: Any) -> int:
     """``lightslab demo``: bake the shipped demo scene if no bundle is cached, then open it
     playing. Without a display, or with ``headless_output``, render it headless with the
     light-field renderer to ``headless_output`` (default ``demo.png``) instead."""
-    from lightslab.bake.demo import load_demo_scene
-    from lightslab.cli import DEMO
 
     if headless_output is None and has_display():
         kwargs.setdefault("play", True)
         return run_viewer(DEMO, None, **kwargs)
-    from .gl import headless_context
-    from .imageio import write_image
-    from .lightfield import LightFieldRenderer
 
     scene = load_demo_scene()
     fields, error = _load_bundle_for(DEMO, scene, None)

@@ -1,7 +1,7 @@
 """The drawing half of the viewer: render targets, the per-frame render, the blit to the
 window, screenshots and frame statistics (``FrameDrawing``, a base class of ``app.Viewer``).
 
-Each view (the main image, and the second one of a comparison) is a ``_Slot``: the renderers'
+Each view (the main image, and the second one of a comparison) is a ``Slot``: the renderers'
 ``render_to`` draws into a float target that is swapped in only when the frame succeeded, so
 a renderer failing (a shader that does not compile during development) leaves the last good
 frame on screen. A slot whose frame key (state version, renderer, size, debug output) has not
@@ -24,7 +24,11 @@ from typing import Any
 
 import numpy as np
 
-from lightslab.bake.scene import Scene
+from lightslab.core.scene import Scene
+from lightslab.gl.context import bind_default_framebuffer, gpu_timer
+from lightslab.gl.shaders import FULLSCREEN_VERTEX, ShaderError
+from lightslab.image.imageio import atomic_write, srgb_encode
+from lightslab.viewer.background import ExactJob, ExactResult, HeatJob, HeatResult
 
 __all__ = ["IDLE_REFINE_SECONDS", "MIN_ADAPTIVE_SCALE", "FrameDrawing"]
 
@@ -58,7 +62,7 @@ class _Target:
 
 
 @dataclass
-class _Slot:
+class Slot:
     """One view of the window (the main image, or the second one of a comparison)."""
 
     front: _Target | None = None
@@ -97,7 +101,7 @@ class FrameDrawing:
     raster: Any
     shaders: Any
     worker: Any
-    slots: dict[str, _Slot]
+    slots: dict[str, Slot]
     heat: dict[str, Any] | None
 
     def _poll_worker(self) -> None:
@@ -107,7 +111,6 @@ class FrameDrawing:
             if isinstance(r, tuple) and r[0] == "error":
                 self.state.log("error", r[1])
                 continue
-            from .background import ExactResult, HeatResult
 
             if isinstance(r, ExactResult):
                 for slot in self.slots.values():
@@ -140,7 +143,7 @@ class FrameDrawing:
         tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
         return tex
 
-    def _upload_image(self, slot: _Slot, image: np.ndarray) -> None:
+    def _upload_image(self, slot: Slot, image: np.ndarray) -> None:
         if slot.image is not None:
             slot.image.release()
         slot.image = self._image_texture(image)
@@ -200,9 +203,7 @@ class FrameDrawing:
         self._pending_screens = [s for s in self._pending_screens if s[1]]
         self._frame_stats(now, time.perf_counter() - now)
 
-    def _render_slot(self, slot: _Slot, renderer: str, scene: Scene, rw: int, rh: int, scale: float) -> None:
-        from .gl import gpu_timer
-        from .shaders import ShaderError
+    def _render_slot(self, slot: Slot, renderer: str, scene: Scene, rw: int, rh: int, scale: float) -> None:
 
         if renderer == "lightfield" and self.lf is None:
             renderer = "raster"
@@ -211,8 +212,6 @@ class FrameDrawing:
             return
         if renderer == "exact":
             if slot.renderer != "exact" or slot.key != key:
-                from .background import ExactJob
-
                 # a copy: the GUI thread edits the document's dataclasses in place
                 self.worker.submit_exact(ExactJob(key, scene.copy(), rw, rh))
                 slot.key, slot.renderer = key, "exact"
@@ -248,12 +247,10 @@ class FrameDrawing:
         self._adapt(t.seconds, scale)
 
     def _unbind(self) -> None:
-        from .gl import bind_default_framebuffer
 
         bind_default_framebuffer(self.ctx)
 
     def _blit_program(self) -> Any:
-        from .shaders import FULLSCREEN_VERTEX
 
         prog, err = self.shaders.try_program(FULLSCREEN_VERTEX, "blit.frag")
         if err is not None and self.shader_error != str(err):
@@ -275,7 +272,6 @@ class FrameDrawing:
         screen.use()
         ctx.viewport = (0, 0, w, h)
         bg = self.state.scene.background
-        from .imageio import srgb_encode
 
         prog = self._blit_program()
         a = self.slots["a"].texture()
@@ -326,8 +322,6 @@ class FrameDrawing:
         """Read the window's back buffer (what is about to be shown) and write it as PNG."""
         from PIL import Image
 
-        from .imageio import atomic_write
-
         x, y, w, h = rect
         H = self.fb_size[1]
         data = self.ctx.screen.read(viewport=(x, H - y - h, w, h), components=3, alignment=1)
@@ -373,7 +367,6 @@ class FrameDrawing:
 
     def compute_heat_map(self) -> None:
         """FLIP of the main renderer's current frame against the exact image, in the worker."""
-        from .background import HeatJob
 
         slot = self.slots["a"]
         if slot.renderer == "exact" or slot.front is None:

@@ -30,10 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from lightslab.bake.animation import animation_duration, scene_at
-from lightslab.bake.errors import LightslabError
-from lightslab.bake.geometry import matrix_to_quat, normalize, quat_mul, quat_to_matrix
-from lightslab.bake.scene import Ambient, Camera, Light, ObjectDesc, Scene
+from lightslab.core.animation import animation_duration, scene_at
+from lightslab.core.errors import LightslabError
+from lightslab.core.geometry import matrix_to_quat, normalize, quat_mul, quat_to_matrix
+from lightslab.core.scene import Ambient, Camera, Light, ObjectDesc, Scene
 
 __all__ = [
     "COMPARE_MODES",

@@ -20,7 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lightslab.bake.scene import Scene
+from lightslab.core.scene import Scene
+from lightslab.image.metrics import flip_map
+from lightslab.render.truth import TruthRenderer
 
 __all__ = ["ExactJob", "ExactResult", "ExactWorker", "HeatJob", "HeatResult", "colormap_magma", "levels_for"]
 
@@ -143,8 +145,6 @@ class ExactWorker:
         if self._render_fn is not None:
             return self._render_fn(scene, width, height)
         if self._truth is None:
-            from .truth import TruthRenderer
-
             self._truth = TruthRenderer()
         return self._truth.render(scene, width, height)
 
@@ -189,7 +189,6 @@ class ExactWorker:
                         reference = full[1]
                     else:
                         reference = self._render(heat.scene, w, h)
-                    from .metrics import flip_map
 
                     fmap = flip_map(reference, heat.test_image)
                     result = HeatResult(

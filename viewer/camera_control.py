@@ -19,8 +19,8 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from lightslab.bake.geometry import look_at, normalize, perspective
-from lightslab.bake.scene import Camera
+from lightslab.core.geometry import look_at, normalize, perspective
+from lightslab.core.scene import Camera
 
 __all__ = [
     "MAX_PITCH_DEG",

@@ -9,10 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from lightslab.bake.scene import Scene
-
-from .app_state import Selection
-from .camera_control import project
+from lightslab.core.scene import Scene
+from lightslab.viewer.app_state import Selection
+from lightslab.viewer.camera_control import project
 
 __all__ = ["box_edges", "draw_overlay"]
 

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from .app_state import (
+from lightslab.viewer.app_state import (
     COMPARE_MODES,
     DEBUG_OUTPUTS,
     RENDERERS,

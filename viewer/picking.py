@@ -21,13 +21,12 @@ import math
 import moderngl
 import numpy as np
 
-from lightslab.bake.geometry import gl_bytes
-from lightslab.bake.scene import Scene
-
-from .camera_control import view_proj
-from .gl import bind_default_framebuffer
-from .gpu_mesh import GpuMeshCache
-from .shaders import ShaderCache
+from lightslab.core.geometry import gl_bytes
+from lightslab.core.scene import Scene
+from lightslab.gl.context import bind_default_framebuffer
+from lightslab.gl.gpu_mesh import GpuMeshCache
+from lightslab.gl.shaders import ShaderCache
+from lightslab.viewer.camera_control import view_proj
 
 __all__ = ["Picker", "pick_matrix", "uv_sphere"]
 

@@ -13,7 +13,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from lightslab.bake.errors import LightslabError
+from lightslab.core.errors import LightslabError
 
 __all__ = ["SCRIPT_ENV", "ScriptDriver", "imgui_key", "read_script"]
 

@@ -45,13 +45,12 @@ from dataclasses import dataclass, field
 import moderngl
 import numpy as np
 
-from lightslab.bake.errors import GLLimitError, LightslabError
-from lightslab.bake.geometry import gl_bytes, look_at, normalize, perspective
-from lightslab.bake.scene import Light, ObjectDesc, Scene
-
-from .gl import gl_limits, gpu_timer
-from .gpu_mesh import GpuMesh, GpuMeshCache
-from .shaders import ShaderCache
+from lightslab.core.errors import GLLimitError, LightslabError
+from lightslab.core.geometry import gl_bytes, look_at, normalize, perspective
+from lightslab.core.scene import Light, ObjectDesc, Scene
+from lightslab.gl.context import gl_limits, gpu_timer
+from lightslab.gl.gpu_mesh import GpuMesh, GpuMeshCache
+from lightslab.gl.shaders import ShaderCache
 
 __all__ = ["CUBE_FACES", "RasterRenderer", "RasterStats", "ShadowBias"]
 

@@ -19,8 +19,8 @@ import math
 
 import numpy as np
 
-from .geometry import quat_slerp, quat_to_matrix
-from .scene import AnimationKey, Scene
+from lightslab.core.geometry import quat_slerp, quat_to_matrix
+from lightslab.core.scene import AnimationKey, Scene
 
 _PROPS = ("translation", "rotation", "color", "intensity")
 

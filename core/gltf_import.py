@@ -37,9 +37,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import MeshError, SceneError
-from .geometry import matrix_to_quat, normalize, quat_to_matrix
-from .scene import Camera, Light, ObjectDesc, Scene
+from lightslab.core.errors import MeshError, SceneError
+from lightslab.core.geometry import matrix_to_quat, normalize, quat_to_matrix
+from lightslab.core.scene import Camera, Light, ObjectDesc, Scene
 
 _GLB_MAGIC = 0x46546C67  # "glTF"
 _CHUNK_JSON = 0x4E4F534A

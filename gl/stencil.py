@@ -24,7 +24,7 @@ import ctypes.util
 
 import moderngl
 
-from lightslab.bake.errors import GLUnavailableError
+from lightslab.core.errors import GLUnavailableError
 
 __all__ = ["StencilGL", "stencil_gl"]
 

@@ -34,7 +34,7 @@ from typing import Any
 import moderngl
 import numpy as np
 
-from lightslab.bake.errors import LightslabError
+from lightslab.core.errors import LightslabError
 
 __all__ = [
     "DEFINES_NAME",
@@ -176,6 +176,11 @@ class Preprocessed:
             mark = ">" if n == line else " "
             out.append(f"  {mark}{n:5d} | {lines[n - 1]}")
         return "\n".join(out)
+
+
+def shader_folder() -> Path:
+    """The folder of the project's GLSL files (the ``lightslab.shaders`` package)."""
+    return Path(str(importlib.resources.files("lightslab.shaders")))
 
 
 class ShaderSource:

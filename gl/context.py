@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import moderngl
 
-from lightslab.bake.errors import GLUnavailableError
+from lightslab.core.errors import GLUnavailableError
 
 __all__ = [
     "GLLimits",

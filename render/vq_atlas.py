@@ -31,15 +31,15 @@ import moderngl
 import numpy as np
 
 from lightslab.bake import vq
-from lightslab.bake.errors import GLLimitError, LightslabError
 from lightslab.bake.fields import unorm16
 from lightslab.bake.vq import CompressedFields
+from lightslab.core.errors import GLLimitError, LightslabError
+from lightslab.gl.context import GLLimits, gl_limits
+from lightslab.render.field_atlas import shelf_pack, union_coverage
+from lightslab.render.lf_common import Unit
 
-from .field_atlas import _shelf_pack, union_coverage
-from .gl import GLLimits, gl_limits
-
-INDEX_UNIT = 12
-UNION_UNIT = 13
+INDEX_UNIT = Unit.VQ_INDEX
+UNION_UNIT = Unit.VQ_UNION
 """Texture units of the index and union textures (0 and 1 hold the codebooks, as the
 uncompressed atlas's ambient and geometry; the renderer's G-buffer and visibility use 2..11)."""
 BOOK_WIDTH = 2048
@@ -276,7 +276,7 @@ def _best_pack(rects: list[tuple[int, int]], limits: GLLimits, what: str):
         if width < biggest:
             continue
         layer_size = width
-        packed = _shelf_pack(rects, layer_size)
+        packed = shelf_pack(rects, layer_size)
         layers = (max(p[0] for p in packed) + 1) if packed else 1
         used_h = max((p[2] + r[1] for p, r in zip(packed, rects, strict=True)), default=1)
         used_w = max((p[1] + r[0] for p, r in zip(packed, rects, strict=True)), default=1)

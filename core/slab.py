@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import MeshError
+from lightslab.core.errors import MeshError
 
 __all__ = [
     "BOX_PAD",
@@ -307,7 +307,7 @@ def slab_frame_codes(codes: np.ndarray, slab: int) -> tuple[np.ndarray, np.ndarr
 
     ``codes`` (..., 2) are the bundle's uint16 object-space codes (``oct_encode`` scaled to
     [0, 65535]); the result encodes the local normal (B, E, -A), so the pole sits at -A, the
-    bake's viewing direction (the GPU layout of ``viewer/field_atlas.py``). It equals
+    bake's viewing direction (the GPU layout of ``render/field_atlas.py``). It equals
     ``oct_encode`` of ``slab_local_dir`` of ``oct_decode`` to float32 precision, component by
     component and without the float64 temporaries: the demo's fields convert in 0.8 s
     instead of 6.4 s (profiled) at every renderer start. Slab frames permute and flip object axes, so no

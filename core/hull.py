@@ -1,6 +1,6 @@
 """A tight convex bound of each object's mesh: its 26-sided discrete-orientation polytope.
 
-The shadow volumes of the light-field renderer (viewer/lightfield.py, pass 2) are extruded from
+The shadow volumes of the light-field renderer (render/lightfield.py, pass 2) are extruded from
 a convex bound of the occluder: whatever can shadow lies inside it. The box around the mesh is
 loose for round shapes (a ball's box holds 1.9 times the ball); the k-DOP, the intersection of
 the mesh's extents along 13 directions (the 3 axes, the 6 face diagonals and the 4 body
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import MeshError
+from lightslab.core.errors import MeshError
 
 __all__ = ["DOP_DIRECTIONS", "dop_extents", "dop_polytope"]
 

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from .imageio import srgb_encode
+from lightslab.image.imageio import srgb_encode
 
 __all__ = ["compare", "flip", "flip_map", "psnr", "ssim", "to_display"]
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .geometry import trs_matrix
+from lightslab.core.geometry import trs_matrix
 
 SLAB_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
 """Directions of travel that can get a slab; index in this tuple = slab index."""

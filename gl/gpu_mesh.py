@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 import moderngl
 import numpy as np
 
-from lightslab.bake.mesh import MeshPart, ObjectMesh, load_object_mesh
-from lightslab.bake.scene import ObjectDesc
+from lightslab.core.mesh import MeshPart, ObjectMesh, load_object_mesh
+from lightslab.core.scene import ObjectDesc
 
 __all__ = ["ATTRIBUTES", "GpuMesh", "GpuMeshCache", "GpuPart", "object_key"]
 

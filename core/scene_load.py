@@ -34,8 +34,9 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from .errors import SceneError
-from .scene import (
+from lightslab.core.errors import SceneError
+from lightslab.core.gltf_import import GltfError, gltf_node_names, resolve_node
+from lightslab.core.scene import (
     SLAB_NAMES,
     Ambient,
     AnimationKey,
@@ -239,8 +240,6 @@ class _Checker:
             if not file_res.is_file():
                 raise self.fail(key, f"expected an existing mesh file ({file_res} not found)")
             if file_res.suffix.lower() in (".glb", ".gltf"):
-                from .gltf_import import GltfError, gltf_node_names, resolve_node
-
                 try:
                     resolve_node(file_res, node)
                 except GltfError as e:
@@ -250,7 +249,7 @@ class _Checker:
                             f"expected a node of {file_res.name} after '#' (no node {node!r}; "
                             f"nodes: {', '.join(gltf_node_names(file_res))})",
                         ) from None
-                    # An unreadable file is reported by bake/mesh.py when the mesh is loaded.
+                    # An unreadable file is reported by core/mesh.py when the mesh is loaded.
             return Path(f"{file_res}#{node}")
         raise self.fail(key, f"expected an existing mesh file ({resolved} not found)")
 

@@ -24,11 +24,10 @@ import moderngl
 import numpy as np
 from scipy.ndimage import maximum_filter
 
-from lightslab.bake import slab as slabmath
-from lightslab.bake.errors import GLLimitError
 from lightslab.bake.fields import ObjectFields, SlabFields, unorm, unorm16
-
-from .gl import GLLimits, gl_limits
+from lightslab.core import slab as slabmath
+from lightslab.core.errors import GLLimitError
+from lightslab.gl.context import GLLimits, gl_limits
 
 BYTES_PER_TEXEL = 8 + 8
 
@@ -102,7 +101,7 @@ def union_coverage(cov: np.ndarray, slab: int, half: np.ndarray, uv: int, st: in
     return maximum_filter(union, size=3, mode="nearest")
 
 
-def _shelf_pack(rects: list[tuple[int, int]], layer_size: int) -> list[tuple[int, int, int]]:
+def shelf_pack(rects: list[tuple[int, int]], layer_size: int) -> list[tuple[int, int, int]]:
     """(layer, x0, y0) for rectangles (w, h), packed in order into square layers."""
     places: list[tuple[int, int, int]] = []
     layer, shelf_y, shelf_h, x = 0, 0, 0, 0
@@ -138,7 +137,7 @@ def _pack_layers(sides: list[int], limits: GLLimits) -> tuple[int, list[tuple[in
     best = None
     for size in [max_side, *range(start, top + 1, LAYER_STEP)]:
         size = min(size, top)
-        places = _shelf_pack([(s, s) for s in sides], size)
+        places = shelf_pack([(s, s) for s in sides], size)
         layers = (max(p[0] for p in places) + 1) if places else 1
         used = max((p[2] + s for p, s in zip(places, sides, strict=True)), default=1)
         height = size if layers > 1 else used

@@ -24,8 +24,9 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from .errors import MeshError
-from .scene import ObjectDesc, Primitive
+from lightslab.core.errors import MeshError
+from lightslab.core.gltf_import import load_gltf_node
+from lightslab.core.scene import ObjectDesc, Primitive
 
 _Y_UP = trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0])  # +z axis -> +y axis
 _TRIMESH_DEFAULT_DIFFUSE = (102, 102, 102)
@@ -226,7 +227,6 @@ def _load_file_cached(path: str, mtime: float, node: str | None, albedo: tuple) 
     try:
         if node is not None and path.lower().endswith((".glb", ".gltf")):
             # Only the node's own geometry, in its own frame (its children are other objects).
-            from .gltf_import import load_gltf_node
 
             loaded = load_gltf_node(path, node)
         else:

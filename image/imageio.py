@@ -24,7 +24,7 @@ from typing import BinaryIO
 
 import numpy as np
 
-from lightslab.bake.errors import LightslabError
+from lightslab.core.errors import LightslabError
 
 __all__ = [
     "IMAGE_EXTENSIONS",

@@ -30,9 +30,9 @@ import numpy as np
 from embreex import rtcore_scene as rtcs
 from embreex.mesh_construction import TriangleMesh
 
-from lightslab.bake.geometry import pixel_rays
-from lightslab.bake.mesh import ObjectMesh, load_object_mesh
-from lightslab.bake.scene import Light, Scene
+from lightslab.core.geometry import pixel_rays
+from lightslab.core.mesh import ObjectMesh, load_object_mesh
+from lightslab.core.scene import Light, Scene
 
 SHADOW_OFFSET_OBJECT = 1e-5
 """Shadow-ray origin offset, relative to the diagonal of the hit object's world bounds."""

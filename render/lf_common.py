@@ -1,0 +1,99 @@
+"""What the light-field frame's passes share: the texture units, uniform setting, the
+full-screen vertex arrays, framebuffers on the G-buffer's depth, and the per-pass clock."""
+
+from __future__ import annotations
+
+import time
+from enum import IntEnum
+
+import moderngl
+
+from lightslab.gl.stencil import StencilGL
+
+
+class Unit(IntEnum):
+    """Texture units of the light-field frame: one map, so no two passes claim one unit."""
+
+    AMBIENT = 0
+    """Field atlas: ambient (or the VQ ambient codebook)."""
+    GEOMETRY = 1
+    """Field atlas: geometry (or the VQ geometry codebook)."""
+    GPOSITION = 2
+    """G-buffer: world position and object index."""
+    GNORMAL = 3
+    """G-buffer: normal and slab."""
+    GALBEDO = 4
+    """G-buffer: albedo."""
+    VISIBILITY = 5
+    """First of the visibility targets (5..8, four lights each)."""
+    VQ_INDEX = 12
+    """VQ atlas: block indices."""
+    VQ_UNION = 13
+    """VQ atlas: union coverage."""
+    VOLUMES = 14
+    """The objects' bound meshes (shadow volumes and proxies)."""
+
+
+def set_uniform(prog: moderngl.Program, name: str, value: object, write: bool = False) -> None:
+    """Set ``name`` on ``prog`` when the program has it (the compiler drops unused ones)."""
+    member = prog.get(name, None)  # (`name in prog` walks every member)
+    if member is not None:
+        if write:
+            member.write(value)
+        else:
+            member.value = value
+
+
+class ProgramVaos:
+    """One vertex array per program (attribute-less draws: full-screen triangles), kept."""
+
+    def __init__(self, ctx: moderngl.Context) -> None:
+        self.ctx = ctx
+        self._vaos: dict[int, moderngl.VertexArray] = {}
+
+    def get(self, prog: moderngl.Program) -> moderngl.VertexArray:
+        vao = self._vaos.get(prog.glo)
+        if vao is None:
+            vao = self.ctx.vertex_array(prog, [])
+            self._vaos[prog.glo] = vao
+        return vao
+
+    def drop(self, glos: set[int]) -> None:
+        """Release the vertex arrays of these programs (by GL name)."""
+        for glo in [g for g in self._vaos if g in glos]:
+            self._vaos.pop(glo).release()
+
+    def release(self) -> None:
+        for vao in self._vaos.values():
+            vao.release()
+        self._vaos.clear()
+
+
+def on_depth(
+    ctx: moderngl.Context, stencil: StencilGL, color: moderngl.Texture, depth: moderngl.Texture
+) -> moderngl.Framebuffer:
+    """A framebuffer of ``color`` on the G-buffer's depth and stencil, both read only: the
+    later passes' depth and stencil tests read what the G-buffer pass wrote (with the depth
+    mask off, clear() leaves the depth too; clearing it would make the volumes' depth test
+    cull nothing; moderngl never clears a stencil)."""
+    fb = ctx.framebuffer([color], depth)
+    fb.depth_mask = False
+    stencil.attach(fb, depth)
+    return fb
+
+
+class PassClock:
+    """Wall time of each pass, waited for, when ``stats`` is a dict; nothing otherwise."""
+
+    def __init__(self, ctx: moderngl.Context, stats: dict | None) -> None:
+        self.ctx, self.stats = ctx, stats
+        if stats is not None:
+            ctx.finish()
+            self.t = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        if self.stats is not None:
+            self.ctx.finish()
+            now = time.perf_counter()
+            self.stats[name] = (now - self.t) * 1e3
+            self.t = now

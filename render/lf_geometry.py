@@ -1,0 +1,217 @@
+"""The scene's geometry as the light-field frame needs it, on the CPU: the objects' convex
+bounds and their shadow-volume meshes, which (light, occluder) pairs cast, where a volume may
+end, and which objects cannot shadow themselves. Plain NumPy, no GL."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lightslab.bake.fields import ObjectFields
+from lightslab.core.geometry import trs_matrices
+from lightslab.core.hull import dop_extents, dop_polytope
+from lightslab.core.slab import unpadded_half
+
+CAP_MARGIN = 0.005
+"""How far beyond the objects' boxes (a fraction of the scene box's diagonal) a shadow volume
+is still kept whole (``far_caps``)."""
+
+
+CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float32)
+"""The 8 corners of the unit cube [-1, 1]^3, x-major."""
+
+
+def volume_mesh(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """A convex polytope for GPU shadow volumes: (N, 6) float32 rows of corner and face normal.
+
+    Its triangles (counter-clockwise seen from outside), then for each edge a degenerate quad
+    joining the two triangles' copies of it. When one of the two is pushed away from the light
+    the quad becomes a side of the volume; the quad (q_A, p_A, p_B, q_B) of an edge that
+    triangle A runs p -> q is outward in either case, so the volume is a closed mesh with
+    consistent winding whichever triangles are pushed.
+    """
+    c = np.asarray(points, dtype=np.float64)
+    tri = np.asarray(triangles)
+    normals = np.cross(c[tri[:, 1]] - c[tri[:, 0]], c[tri[:, 2]] - c[tri[:, 0]])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    rows = [(c[i], normals[f]) for f, t in enumerate(tri) for i in t]
+    directed = {(int(t[i]), int(t[(i + 1) % 3])): f for f, t in enumerate(tri) for i in range(3)}
+    for (p, q), fa in directed.items():
+        fb = directed[(q, p)]
+        na, nb = normals[fa], normals[fb]
+        if fa < fb and np.dot(na, nb) < 1.0 - 1e-9:  # coplanar neighbours are pushed together
+            rows += [(c[q], na), (c[p], na), (c[p], nb), (c[q], na), (c[p], nb), (c[q], nb)]
+    return np.array([np.concatenate(r) for r in rows], dtype=np.float32)
+
+
+def indexed(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A mesh's distinct rows (corner and face normal, in first-seen order) and each vertex's
+    index among them. A volume mesh's edge quads repeat its triangles' rows (708 vertices,
+    227 distinct, for the demo's bunny): drawn indexed, llvmpipe shades each distinct vertex
+    once per draw, on its one vertex thread."""
+    distinct, first, inverse = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return distinct[order], rank[inverse.reshape(-1)].astype(np.int32)
+
+
+def hull_polytope(f: ObjectFields) -> tuple[np.ndarray, np.ndarray]:
+    """An object's convex bound (object space; vertices, triangles): its k-DOP from the bundle,
+    else the mesh bounds inside the padded box; a hair inside (1e-4 of the diagonal), so that
+    the occluder's own surface on its bound (a floor's top, a box's faces) lies in front of
+    its shadow volume and is culled by the depth test (its fragments would all be discarded)."""
+    extents = f.hull
+    if extents is None:
+        half = unpadded_half(f.box_half)
+        extents = dop_extents(np.asarray(f.box_center) + CORNERS * half)
+    return dop_polytope(extents, shrink=1e-4)
+
+
+def in_object_spaces(point, inverse: list) -> np.ndarray:
+    """(n, 3) world point in each object's space (world -> object matrices)."""
+    m = np.asarray(inverse, dtype=np.float64)  # (n, 4, 4)
+    return m[:, :3, :3] @ np.asarray(point, dtype=np.float64) + m[:, :3, 3]
+
+
+def segment_meets_boxes(a, b, inverse: list, centres: list, halves: list) -> np.ndarray:
+    """For each object box (world -> object matrix, padded box centre and half extents),
+    whether the world segment a -> b meets the box grown by 0.1 % (either end inside counts).
+
+    With a = the camera and b = a light: the camera lies in that occluder's shadow volume,
+    whose front faces are then behind it, so the pair is drawn full-screen instead.
+    """
+    if len(inverse) == 0:
+        return np.zeros(0, dtype=bool)
+    pa, pb = in_object_spaces(a, inverse), in_object_spaces(b, inverse)
+    c = np.asarray(centres, dtype=np.float64)
+    h = np.asarray(halves, dtype=np.float64) * 1.001 + 1e-9 * np.abs(c).max(initial=1.0)
+    d = pb - pa
+    d = np.where(d == 0.0, 1e-300, d)  # a segment parallel to a face: slab bounds at +-inf
+    with np.errstate(over="ignore"):
+        t0 = (c - h - pa) / d
+        t1 = (c + h - pa) / d
+    lo = np.max(np.minimum(t0, t1), axis=1)
+    hi = np.min(np.maximum(t0, t1), axis=1)
+    return (lo <= hi) & (hi >= 0.0) & (lo <= 1.0)
+
+
+def near_light(
+    light, inverse: list, centres: list, halves: list, n_st: list, bias_scale: float
+) -> np.ndarray:
+    """For each object box, whether the occlusion lookup from P's end (lf_occlude.frag) could
+    be taken for this light: False only when it provably cannot, so those pairs are drawn by
+    the program without it (REVERSE_LOOKUP 0) and render the same.
+
+    The lookup is taken when the nearest surface the light ray's samples see lies before the
+    light or within ``bias`` of it, in the slab slab_of picks for the ray: the slab along the
+    ray's dominant object axis a. Every sample's depth lies in the padded box (A >= -h_a), and
+    a light outside the box along a by o_a sits at A = -(o_a + h_a), so the lookup cannot be
+    taken in that slab when o_a exceeds the largest bias (bias_scale x the largest texel,
+    2 (max(h_b, h_e) + h_a) / N_st). Otherwise no ray from the light into the box may be
+    dominated by a: the box's farthest reach along a, |q_a| + h_a, must fall short of how far
+    outside it the light lies along another axis.
+    """
+    if len(inverse) == 0:
+        return np.zeros(0, dtype=bool)
+    q = np.abs(in_object_spaces(light, inverse) - np.asarray(centres))
+    h = np.asarray(halves, dtype=np.float64)
+    outside = np.maximum(q - h, 0.0)
+    reach = q + h
+    near = np.zeros(len(q), dtype=bool)
+    for a in range(3):
+        b, e = (a + 1) % 3, (a + 2) % 3
+        bias = max(bias_scale, 0.0) * 2.0 * (np.maximum(h[:, b], h[:, e]) + h[:, a]) / np.asarray(n_st)
+        clear = outside[:, a] > bias * 1.01 + 1e-9 * (q.max(axis=1) + h.max(axis=1))
+        dominated = reach[:, a] >= np.maximum(outside[:, b], outside[:, e])
+        near |= ~clear & dominated
+    return near
+
+
+def occluder_mask(light, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Objects that may shadow something for this light (world bounding spheres): culls
+    those out of range or outside the cone."""
+    pos = np.asarray(light.position, dtype=np.float64)
+    v = np.asarray(centres, dtype=np.float64).reshape(-1, 3) - pos
+    dist = np.linalg.norm(v, axis=1)
+    may = np.ones(len(v), dtype=bool)
+    if light.range > 0:
+        may &= ~(dist - radii > light.range)
+    if light.type == "spot":
+        d = np.asarray(light.direction, dtype=np.float64)
+        d = d / max(np.linalg.norm(d), 1e-30)
+        outside = dist > radii
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cos = np.clip((v @ d) / dist, -1, 1)
+            ang = np.arccos(cos) - np.arcsin(np.minimum(radii / dist, 1.0))
+        may &= ~(outside & (ang > np.radians(light.outer_cone_deg)))
+    return may
+
+
+NO_SELF_SHADOW = {"box", "sphere", "capsule", "cylinder"}
+"""Closed convex primitives: seen from outside, every visible point faces outward, and the
+segment from a point that faces the light to the light leaves the solid at once."""
+
+
+def no_self_shadow(objects, camera, inverse: list, centres: list, halves: list) -> np.ndarray:
+    """For each object, whether it provably casts no shadow on what the camera sees of it: a
+    plane, or a closed convex primitive with the camera outside its padded box (from inside,
+    two-sided shading lights the inner faces, which the solid does shadow)."""
+    if not objects:
+        return np.zeros(0, dtype=bool)
+    kinds = [ob.primitive.type if ob.primitive is not None else None for ob in objects]
+    outside = np.any(
+        np.abs(in_object_spaces(camera, inverse) - np.asarray(centres)) > np.asarray(halves) * 1.001, axis=1
+    )
+    return np.array(
+        [k == "plane" or (k in NO_SELF_SHADOW and bool(o)) for k, o in zip(kinds, outside, strict=True)]
+    )
+
+
+def far_caps(lights: np.ndarray, centres_w: np.ndarray, halves_w: np.ndarray) -> np.ndarray:
+    """(n_lights, n_objects, 4) far-cap plane (n, d) of each (light, occluder) shadow volume,
+    world space; n = 0 where the volume has to reach infinity.
+
+    Every receiver lies in the scene box (the world boxes around the objects' boxes, grown by
+    ``CAP_MARGIN`` of its diagonal), so a volume may end at a plane that has the whole box on
+    the light's side: lf_occlude.vert moves the vertices of faces turned from the light along
+    their rays from the light onto that plane instead of to infinity. Inside the box the
+    volume is the same, so is every receiver's test; outside it the volume covered screen
+    area that only receivers beyond the box could use (demo: 809 k -> 601 k front-face
+    fragments, the floor's thickness and what lies under it). The plane is one of the box's
+    faces: the light strictly on its inner side and every corner of the occluder's world box
+    moving towards it along its ray from the light (then each vertex meets it beyond itself);
+    of those, the one reached soonest.
+    """
+    n_l, n = len(lights), len(centres_w)
+    caps = np.zeros((n_l, n, 4), dtype=np.float32)
+    if n_l == 0 or n == 0:
+        return caps
+    lo = (centres_w - halves_w).min(axis=0)
+    hi = (centres_w + halves_w).max(axis=0)
+    grow = CAP_MARGIN * float(np.linalg.norm(hi - lo)) + 1e-9 * float(np.abs(np.concatenate([lo, hi])).max())
+    lo, hi = lo - grow, hi + grow
+    normals = np.concatenate([np.eye(3), -np.eye(3)])  # (6, 3) outward normals of the box faces
+    dist = np.concatenate([hi, -lo])  # n . x <= d inside the box
+    corners = centres_w[:, None, :] + CORNERS[None, :, :] * halves_w[:, None, :]  # (n, 8, 3)
+    light = np.asarray(lights, dtype=np.float64)
+    ahead = dist[None, :] - np.concatenate([light, -light], axis=1)  # (n_l, 6): n . L before each face
+    rays = corners[None] - light[:, None, None, :]  # (n_l, n, 8, 3)
+    toward = np.concatenate([rays, -rays], axis=-1)  # (n_l, n, 8, 6): n . ray (the normals are +-axes)
+    length = np.sqrt(np.einsum("lnck,lnck->lnc", rays, rays))[..., None]
+    ok = (ahead[:, None, :] > 0.0) & np.all(toward > 1e-6 * length, axis=2)  # (n_l, n, 6)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        reach = np.where(
+            ok, np.max(ahead[:, None, None, :] / np.where(toward > 0, toward, 1.0), axis=2), np.inf
+        )
+    best = np.argmin(reach, axis=-1)  # (n_l, n)
+    found = np.isfinite(np.take_along_axis(reach, best[..., None], axis=-1)[..., 0])
+    caps[..., :3] = np.where(found[..., None], normals[best], 0.0)
+    caps[..., 3] = np.where(found, dist[best], 0.0)
+    return caps
+
+
+def model_matrices(objects) -> np.ndarray:
+    """(n, 4, 4) object -> world matrices of the scene's objects."""
+    return trs_matrices(
+        [o.translation for o in objects], [o.rotation for o in objects], [o.scale for o in objects]
+    )
