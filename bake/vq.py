@@ -1,6 +1,6 @@
 """Vector quantisation of the light fields (ALGORITHM.md §6, the paper's §3.4).
 
-What is quantised: what the renderer reads. The GPU layout of ``viewer/field_atlas.py`` has
+What is quantised: what the renderer reads. The GPU layout of ``render/field_atlas.py`` has
 eight channels per ray; the light-field shader reads seven and the eighth follows from them:
 
 - geometry, premultiplied by coverage c: depth, coverage, octahedral normal (2 components, in
@@ -61,7 +61,7 @@ On disk (``bundle_components``), all per object and zstd-compressed: the codeboo
 channel-planar, the codewords' range classes, the index planes of all slabs in one frame each
 (an object's slabs look alike: a third smaller than a frame per slab), the depth offsets of
 non-empty blocks as residuals of a median predictor. The GPU layout packs index planes and offsets into one 32-bit word per block
-(``viewer/vq_atlas.py``); the shader is ``shaders/lf_vq.glsl``.
+(``render/vq_atlas.py``); the shader is ``shaders/lf_vq.glsl``.
 """
 
 from __future__ import annotations
@@ -77,11 +77,11 @@ from typing import TextIO
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from . import slab as S
-from .bundle_format import component_dtypes, hull_of_entry
-from .errors import BundleError, LightslabError
-from .fields import BYTES_PER_RAY, ObjectFields, SlabFields, unorm
-from .scene import SLAB_NAMES
+from lightslab.bake.bundle_format import Component, component_dtypes, hull_of_entry
+from lightslab.bake.fields import BYTES_PER_RAY, ObjectFields, SlabFields, unorm
+from lightslab.core import slab as S
+from lightslab.core.errors import BundleError, LightslabError
+from lightslab.core.scene import SLAB_NAMES
 
 __all__ = [
     "DEFAULT_BLOCK",
@@ -298,7 +298,7 @@ def slab_channels(sf, box_half: np.ndarray) -> tuple[np.ndarray, ...]:
     """What the renderer reads of one slab, straight (not premultiplied), float32.
 
     Returns coverage c (U,V,S,T), depth01 z, octahedral normal code o (…, 2) in [-1, 1] in the
-    slab frame with the pole at -A (as ``viewer/field_atlas.py`` uploads it), sRGB albedo
+    slab frame with the pole at -A (as ``render/field_atlas.py`` uploads it), sRGB albedo
     (…, 3) in [0, 1].
     """
     amb = np.asarray(sf.ambient)
@@ -753,7 +753,7 @@ def decode_coverage(f: CompressedFields, vs: VQSlab) -> np.ndarray:
 
 
 def gpu_bytes(f: CompressedFields) -> int:
-    """GPU texture bytes of one object in ``viewer/vq_atlas.py``'s layout (packing slack
+    """GPU texture bytes of one object in ``render/vq_atlas.py``'s layout (packing slack
     excluded): a 32-bit word per block, RGBA8 geometry and RGBA16 ambient codeword texels, an R8
     union tile (N_st²) per slab."""
     assert f.codebooks is not None
@@ -827,7 +827,6 @@ def bundle_components(f: CompressedFields) -> list:
     stacked (n_slabs, NBU, NBV, NBS, NBT) in slab order, the depth offsets of the non-empty
     blocks (``_pack_offsets``). One zstd frame for an object's six slabs compresses a third
     better than six: the slabs of one object look alike."""
-    from .bundle import Component
 
     assert f.codebooks is not None
     z = {"encoding": "zstd", "level": ZSTD_LEVEL}

@@ -1,4 +1,4 @@
-"""Vector quantisation of the light fields (bake/vq.py, viewer/vq_atlas.py, shaders/lf_vq.glsl).
+"""Vector quantisation of the light fields (bake/vq.py, render/vq_atlas.py, shaders/lf_vq.glsl).
 
 Small scene (a ball on a floor, uv 8, st 32) for the fast tests: encoder errors, bundle round
 trip and refusals, the shader decode against the CPU decode and against the uncompressed
@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 from scenes import ball_on_floor
 
-from lightslab.bake import slab as S
 from lightslab.bake import vq
 from lightslab.bake.bundle import read_bundle, write_bundle
-from lightslab.bake.errors import BundleError, LightslabError
-from lightslab.bake.scene import Scene
-from lightslab.viewer.lightfield import LightFieldRenderer
-from lightslab.viewer.metrics import compare
+from lightslab.core import slab as S
+from lightslab.core.errors import BundleError, LightslabError
+from lightslab.core.scene import Scene
+from lightslab.image.metrics import compare
+from lightslab.render.lightfield import LightFieldRenderer
 
 W, H = 160, 120
 
@@ -39,7 +39,7 @@ SETTINGS = vq.VQSettings(
 def small(ctx):
     """(scene, plain fields, compressed fields) of the small scene."""
     from lightslab.bake.baker import bake_object
-    from lightslab.bake.mesh import load_object_mesh
+    from lightslab.core.mesh import load_object_mesh
 
     scene = small_scene()
     plain = {
@@ -253,7 +253,7 @@ def test_indices_and_codebooks_that_disagree_are_refused(small):
 
 
 def S_NAME(k: int) -> str:
-    from lightslab.bake.scene import SLAB_NAMES
+    from lightslab.core.scene import SLAB_NAMES
 
     return SLAB_NAMES[k]
 
@@ -319,7 +319,7 @@ def test_mixed_bundle_refused(gl_clean, small):
 
 
 def test_atlas_layout_and_sharing(gl_clean, small):
-    from lightslab.viewer.vq_atlas import VQAtlas
+    from lightslab.render.vq_atlas import VQAtlas
 
     _, _, comp = small
     twin = dataclasses.replace(comp["ball"], name="twin")
@@ -340,7 +340,7 @@ def test_identical_parts_share_the_atlas_after_a_bundle_round_trip(gl_clean, sma
     codebooks, so the VQ atlas stores them once (it did not: every object decoded its own
     views, and the demo's atlas held 14 objects instead of 10, 15.3 MB instead of 14.1 MB)."""
     from lightslab.bake.bundle import read_bundle, write_bundle
-    from lightslab.viewer.vq_atlas import VQAtlas
+    from lightslab.render.vq_atlas import VQAtlas
 
     _, plain, _ = small
     ball = plain["ball"]
@@ -408,8 +408,8 @@ def test_demo_scene_figures(ctx, demo_bundle, tmp_path):
 def test_cli_bake_vq_then_render(tmp_path, capsys):
     """``lightslab bake --vq`` writes a compressed bundle and prints the Table 1 summary; the
     renderer takes the compressed bundle as any other."""
-    from lightslab.bake.scene_load import save_scene
     from lightslab.cli import main
+    from lightslab.core.scene_load import save_scene
 
     scene_path = tmp_path / "small.toml"
     save_scene(small_scene(), scene_path)
@@ -446,8 +446,8 @@ def test_cli_bake_vq_then_render(tmp_path, capsys):
 def test_block_word_images_taller_than_wide_fit_their_layer(gl_clean):
     """Non-square blocks (--block 1x1x4x2) make word images taller than wide: the packer must
     pick square layers that hold their height too, not only their width."""
-    from lightslab.viewer.gl import gl_limits
-    from lightslab.viewer.vq_atlas import _best_pack
+    from lightslab.gl.context import gl_limits
+    from lightslab.render.vq_atlas import _best_pack
 
     rects = [(256, 512)] * 6
     places, (w, h, layers) = _best_pack(rects, gl_limits(gl_clean), "block words")
