@@ -24,8 +24,11 @@ depend on the CPU cores).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
+import os
+import shutil
 import sys
 import tempfile
 import time
@@ -176,8 +179,6 @@ def run(
         lf_plain.release()
         lf_vq.release()
     limits = gl_limits(ctx)
-    import os
-
     return {
         "renderer": limits.renderer,
         "cpus": os.cpu_count(),
@@ -191,8 +192,6 @@ def run(
 
 
 def _alias(f, name: str):
-    import dataclasses
-
     return dataclasses.replace(f, name=name, bake_seconds=0.0)
 
 
@@ -274,8 +273,6 @@ def main(argv: list[str] | None = None, compressed: tuple[dict, float, float] | 
             compressed=compressed,
         )
         if args.keep:
-            import shutil
-
             shutil.rmtree(args.keep, ignore_errors=True)
             shutil.copytree(Path(tmp) / "demo_vq.lsb", args.keep)
     write_report(report, Path(args.out))

@@ -29,7 +29,7 @@ from typing import Any
 from lightslab.bake.cache import DEMO, bundle_for_scene
 from lightslab.bench.fetch_limit import FetchCounter, FetchLimit
 from lightslab.bench.matrix import demo_poses
-from lightslab.bench.run import environment, offscreen_target, release_target
+from lightslab.bench.timing import environment, offscreen_target, release_target
 from lightslab.core.demo import load_demo_scene
 from lightslab.gl.context import headless_context
 from lightslab.image.imageio import atomic_write

@@ -190,7 +190,7 @@ def test_counting_source_routes_every_fetch():
 
 
 def test_pareto_front_and_claims():
-    from lightslab.bench.report import claims, pareto_front
+    from lightslab.bench.summary import claims, pareto_front
 
     rows = [
         {"config": "a", "renderer": "lightfield", "median_ms": 10.0, "flip": 0.05},
@@ -230,7 +230,7 @@ def test_pareto_front_and_claims():
 def test_benches_that_did_not_run_are_named():
     """A viewer or VQ bench that exits with a message (no display, no xvfb-run), a status or
     an exception is named by the report, its reason with it; finished ones are not."""
-    from lightslab.bench.report import failed_benches
+    from lightslab.bench.report_text import failed_benches
 
     res = {
         "other_benches": {
@@ -252,19 +252,17 @@ def test_benches_that_did_not_run_are_named():
 
 
 def test_other_benches_are_recorded_in_one_shape(monkeypatch, tmp_path):
-    """run._optional_benches records a bench that returns, exits with a status or a message,
+    """run.optional_benches records a bench that returns, exits with a status or a message,
     or raises, as the same dict: exit status, error message (or None), seconds."""
     import sys
-    import types
 
     from lightslab.bench import run
 
     def record(outcomes: dict) -> dict:
         """(exit status, error) of each bench, its ``main`` replaced by ``outcomes[name]``."""
         for name, act in outcomes.items():
-            mod = types.SimpleNamespace(main=lambda argv, _act=act, **kw: _act())
-            monkeypatch.setitem(sys.modules, f"lightslab.bench.{name}", mod)
-        found = run._optional_benches(tmp_path, lambda msg: None, None)
+            monkeypatch.setattr(getattr(run, name), "main", lambda argv, _act=act, **kw: _act())
+        found = run.optional_benches(tmp_path, lambda msg: None, None)
         assert all(set(v) == {"exit_status", "error", "seconds"} for v in found.values())
         return {k: (v["exit_status"], v["error"]) for k, v in found.items()}
 
@@ -288,7 +286,7 @@ def test_other_benches_are_recorded_in_one_shape(monkeypatch, tmp_path):
 
 
 def test_per_pose_flip_row_against_the_cheapest_shadows():
-    from lightslab.bench.report import claims
+    from lightslab.bench.summary import claims
 
     def config(name, renderer, flips):
         poses = [{"pose": p, "flip": f, "time": {"median_ms": 10.0, "min_ms": 9.0}} for p, f in flips.items()]
