@@ -1,6 +1,6 @@
 """Interactive frame rate of the desktop viewer on the demo scene (default 1280x720).
 
-Runs the real viewer (``python -m lightslab.viewer.app @demo``), under ``xvfb-run`` when no
+Runs the real viewer (``python -m lightslab.cli view @demo``), under ``xvfb-run`` when no
 display is named, with the animation playing at a fixed step per frame, so every frame moves
 the figure and the key light and has to be rendered anew: the worst case of interaction.
 Two runs:
@@ -52,14 +52,15 @@ def _prefix(width: int, height: int) -> list[str]:
 
 
 def run_mode(view: dict, frames: int, size: tuple[int, int], fixed_dt: float, bundle: str | None) -> dict:
-    """Run the viewer once; the per-frame log it wrote (``Viewer._write_stats``)."""
+    """Run the viewer once; the per-frame log it wrote (``Viewer.write_stats``)."""
     w, h = size
     with tempfile.TemporaryDirectory() as tmp:
         stats = Path(tmp) / "stats.json"
         cmd = _prefix(w, h) + [
             sys.executable,
             "-m",
-            "lightslab.viewer.app",
+            "lightslab.cli",
+            "view",
             "@demo",
             "--size",
             f"{w}x{h}",

@@ -6,6 +6,8 @@ Exit status 0 on success, 2 on invalid input (one message on stderr), 1 on an in
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
 import traceback
 from pathlib import Path
@@ -24,7 +26,10 @@ from lightslab.image.metrics import difference_heatmap
 from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
 from lightslab.render.raster import RasterRenderer
 from lightslab.render.truth import TruthRenderer
-from lightslab.viewer.app import run_demo, run_viewer
+from lightslab.viewer.app import ViewerOptions
+from lightslab.viewer.launch import run_demo, run_viewer
+from lightslab.viewer.recent import RecentFiles
+from lightslab.viewer.scripting import read_script
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -35,6 +40,28 @@ def _size(text: str) -> tuple[int, int]:
     if not (1 <= w <= 16384 and 1 <= h <= 16384):
         raise argparse.ArgumentTypeError(f"--size: width and height must be 1..16384, got {text!r}")
     return w, h
+
+
+def _json_object(text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}: {exc}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(
+            f"expected a JSON object such as '{{\"adaptive\": false}}', got {text!r}"
+        )
+    return value
+
+
+def _seconds(text: str) -> float:
+    try:
+        t = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds (a number >= 0), got {text!r}") from None
+    if not (t >= 0 and math.isfinite(t)):
+        raise argparse.ArgumentTypeError(f"expected seconds (a number >= 0), got {text!r}")
+    return t
 
 
 def _positive(text: str) -> int:
@@ -121,7 +148,17 @@ def _lf_options(args: argparse.Namespace):
 
 def cmd_view(args: argparse.Namespace) -> int:
 
-    return run_viewer(args.scene, bundle=args.bundle)
+    options = ViewerOptions(
+        size=args.size,
+        script=read_script(args.script) if args.script else None,
+        exit_after_frames=args.exit_after,
+        fixed_dt=args.fixed_dt,
+        play=args.play,
+        stats_out=args.stats_out,
+        view=args.view or {},
+        recent=RecentFiles(args.recent) if args.recent else None,
+    )
+    return run_viewer(args.scene, bundle=args.bundle, options=options)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -207,6 +244,16 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("view", help="open the desktop viewer")
     v.add_argument("scene", help="scene .toml, .glb/.gltf, or @demo")
     v.add_argument("--bundle", help="light fields to view (default: the per-scene cache, baked when missing)")
+    v.add_argument("--size", type=_size, default=(1280, 720), help="window size WxH (default 1280x720)")
+    v.add_argument("--play", action="store_true", help="start with the animation playing")
+    # Scripting and timing, for the tests and the benchmark (docs/VIEWER.md, Scripting):
+    # hidden from --help.
+    v.add_argument("--script", help=argparse.SUPPRESS)  # JSON list of scripted actions
+    v.add_argument("--exit-after", type=_positive, help=argparse.SUPPRESS)  # close after N frames
+    v.add_argument("--fixed-dt", type=_seconds, help=argparse.SUPPRESS)  # animation seconds per frame
+    v.add_argument("--stats-out", help=argparse.SUPPRESS)  # per-frame timings (JSON) on exit
+    v.add_argument("--view", type=_json_object, help=argparse.SUPPRESS)  # ViewSettings
+    v.add_argument("--recent", help=argparse.SUPPRESS)  # recent-files list (default: the user's)
     v.set_defaults(func=cmd_view)
 
     d = sub.add_parser("demo", help="bake the shipped demo scene (cached) and open it")

@@ -19,16 +19,10 @@ from lightslab.core.animation import scene_at
 from lightslab.core.scene import Ambient, AnimationKey, Camera, Light, ObjectDesc, Primitive, Scene
 from lightslab.core.scene_load import load_scene, save_scene
 from lightslab.viewer import camera_control as cc
-from lightslab.viewer.app_state import (
-    AppState,
-    EditError,
-    RecentFiles,
-    Selection,
-    euler_deg_from_quat,
-    pick_id_of,
-    quat_from_euler_deg,
-)
+from lightslab.viewer.app_state import AppState, Selection, pick_id_of
 from lightslab.viewer.background import ExactJob, ExactResult, ExactWorker, levels_for
+from lightslab.viewer.edit_values import EditError, euler_deg_from_quat, quat_from_euler_deg
+from lightslab.viewer.recent import RecentFiles
 from lightslab.viewer.scripting import ScriptDriver
 
 

@@ -1,7 +1,7 @@
 """The desktop viewer, for real: picking headless, then the whole application under Xvfb driven
 by scripted input, its screenshot compared with the headless light-field renderer.
 
-The end-to-end test starts ``python -m lightslab.viewer.app`` on a small scene baked at tiny
+The end-to-end test starts ``python -m lightslab.cli view`` on a small scene baked at tiny
 resolution (uv 4, st 16), clicks an object (ID-buffer picking), drags the gizmo's x arrow,
 undoes and redoes, orbits and zooms with the mouse, adds a light and edits a field, takes a
 screenshot of the 3D view from the window's framebuffer, saves the scene, then tries to open
@@ -192,7 +192,8 @@ def test_viewer_scripted_session_matches_headless_render(baked, tmp_path, ctx, d
     cmd = prefix + [
         sys.executable,
         "-m",
-        "lightslab.viewer.app",
+        "lightslab.cli",
+        "view",
         str(baked / "scene.toml"),
         "--bundle",
         str(baked / "scene.lsb"),
@@ -275,7 +276,7 @@ def test_shader_error_keeps_the_last_good_frame(gl_clean, tmp_path, monkeypatch)
     from lightslab.render.raster import RasterRenderer
     from lightslab.viewer.app import Viewer, ViewerOptions
     from lightslab.viewer.app_render import Slot
-    from lightslab.viewer.app_state import RecentFiles
+    from lightslab.viewer.recent import RecentFiles
 
     ctx = gl_clean
     viewer = Viewer(small_scene(), options=ViewerOptions(recent=RecentFiles(tmp_path / "recent.json")))
@@ -286,7 +287,7 @@ def test_shader_error_keeps_the_last_good_frame(gl_clean, tmp_path, monkeypatch)
     slot = Slot()
     scene = viewer.state.display_scene()
     try:
-        viewer._render_slot(slot, "raster", scene, 64, 36, 1.0)
+        viewer.render_slot(slot, "raster", scene, 64, 36, 1.0)
         good = slot.front
         image = good.read()
         assert image.mean() > 0.05
@@ -299,14 +300,14 @@ def test_shader_error_keeps_the_last_good_frame(gl_clean, tmp_path, monkeypatch)
         monkeypatch.setattr(viewer.raster, "render_to", broken)
         viewer.state.set_object("crate", translation=(0.0, 0.3, 0.0))
         scene = viewer.state.display_scene()
-        viewer._render_slot(slot, "raster", scene, 64, 36, 1.0)
-        viewer._render_slot(slot, "raster", scene, 64, 36, 1.0)
+        viewer.render_slot(slot, "raster", scene, 64, 36, 1.0)
+        viewer.render_slot(slot, "raster", scene, 64, 36, 1.0)
         assert slot.front is good and np.array_equal(good.read(), image)
         assert len(calls) == 1  # not recompiled every frame while the files are unchanged
         assert viewer.shader_error and any("syntax error" in m.text for m in viewer.state.messages)
-        viewer._shader_stamp = ("edited",)  # a shader file changed on disk
+        viewer.shader_stamp = ("edited",)  # a shader file changed on disk
         monkeypatch.undo()
-        viewer._render_slot(slot, "raster", scene, 64, 36, 1.0)
+        viewer.render_slot(slot, "raster", scene, 64, 36, 1.0)
         assert viewer.shader_error is None and slot.front is not good
         assert not np.array_equal(slot.front.read(), image)
     finally:
@@ -325,7 +326,7 @@ def test_demo_without_a_display_renders_headless(assets_dir, tmp_path, monkeypat
     from lightslab.core.demo import DEMO, load_demo_scene
     from lightslab.image.imageio import read_png8, to_png8
     from lightslab.render.lightfield import LightFieldRenderer
-    from lightslab.viewer.app import run_demo
+    from lightslab.viewer.launch import run_demo
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     monkeypatch.delenv("DISPLAY", raising=False)
@@ -388,7 +389,7 @@ def test_viewer_exact_progressive_split_and_heat_map(baked, tmp_path, ctx):
         {"exit": True},
     ]
     (out / "script.json").write_text(json.dumps(script))
-    cmd = prefix + [sys.executable, "-m", "lightslab.viewer.app", str(baked / "scene.toml")]
+    cmd = prefix + [sys.executable, "-m", "lightslab.cli", "view", str(baked / "scene.toml")]
     cmd += ["--bundle", str(baked / "scene.lsb"), "--script", str(out / "script.json"), "--size", f"{w}x{h}"]
     cmd += ["--view", json.dumps({"adaptive": False}), "--recent", str(out / "recent.json")]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240)

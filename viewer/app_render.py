@@ -1,5 +1,5 @@
-"""The drawing half of the viewer: render targets, the per-frame render, the blit to the
-window, screenshots and frame statistics (``FrameDrawing``, a base class of ``app.Viewer``).
+"""The drawing of the viewer (``FrameDrawing``, a base class of ``app.Viewer``): render
+targets, the per-frame render, the blit to the window, screenshots and frame statistics.
 
 Each view (the main image, and the second one of a comparison) is a ``Slot``: the renderers'
 ``render_to`` draws into a float target that is swapped in only when the frame succeeded, so
@@ -15,9 +15,12 @@ plus a timer query): without it a GL driver returns before the work is done.
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,12 +28,12 @@ from typing import Any
 import numpy as np
 
 from lightslab.core.scene import Scene
-from lightslab.gl.context import bind_default_framebuffer, gpu_timer
+from lightslab.gl.context import bind_default_framebuffer, gl_description, gpu_timer
 from lightslab.gl.shaders import FULLSCREEN_VERTEX, ShaderError
 from lightslab.image.imageio import atomic_write, srgb_encode
 from lightslab.viewer.background import ExactJob, ExactResult, HeatJob, HeatResult
 
-__all__ = ["IDLE_REFINE_SECONDS", "MIN_ADAPTIVE_SCALE", "FrameDrawing"]
+__all__ = ["IDLE_REFINE_SECONDS", "MIN_ADAPTIVE_SCALE", "FrameDrawing", "Slot"]
 
 MIN_ADAPTIVE_SCALE = 0.35
 """Lowest resolution scale the adaptive mode uses while the scene changes."""
@@ -93,18 +96,59 @@ class Slot:
 
 
 class FrameDrawing:
-    """Rendering, blit and statistics of ``Viewer`` (the attributes are set up there)."""
+    """Rendering, blit, screenshots and statistics of ``Viewer`` (the attributes annotated
+    here are set up there)."""
 
     ctx: Any
     state: Any
+    options: Any
     lf: Any
     raster: Any
     shaders: Any
     worker: Any
-    slots: dict[str, Slot]
-    heat: dict[str, Any] | None
+    frame: int
+    fb_size: tuple[int, int]
+    gui_seconds: float
+    shader_stamp: tuple
+    shader_blocked: tuple | None
 
-    def _poll_worker(self) -> None:
+    def __init__(self) -> None:
+        super().__init__()
+        self.slots = {"a": Slot(), "b": Slot()}
+        """The main view, and the second one of a comparison."""
+        self.heat: dict[str, Any] | None = None
+        """The last FLIP heat map: its frame key, texture, mean, label and seconds."""
+        self.shader_error: str | None = None
+        """The message of the shader that does not compile (None: all compile)."""
+        self.frame_times: deque[float] = deque(maxlen=240)
+        self.render_times: deque[float] = deque(maxlen=240)
+        self.gpu_times: deque[float] = deque(maxlen=240)
+        self.frame_log: list[dict] = []
+        """Per-frame timings, kept when ``options.stats_out`` is set."""
+        self._blit_vao: Any = None
+        self._blit_prog: Any = None
+        self._last_frame_t: float | None = None
+        self._rendered_this_frame: dict[str, Any] = {}
+        self._pending_screens: list[tuple[str, bool]] = []
+        self._dyn_scale = 1.0
+        self._last_change = time.perf_counter()
+        self._last_version: object = None
+
+    def release_frames(self) -> None:
+        """Free the render targets, images and the blit's vertex array."""
+        for slot in self.slots.values():
+            slot.release()
+        if self.heat is not None and self.heat.get("texture") is not None:
+            self.heat["texture"].release()
+        if self._blit_vao is not None:
+            self._blit_vao.release()
+
+    def seconds_since_change(self) -> float:
+        """Seconds since the state last changed (what the renderers draw)."""
+        return time.perf_counter() - self._last_change
+
+    def poll_worker(self) -> None:
+        """Take the exact images and heat maps the background worker finished."""
         if self.worker is None:
             return
         for r in self.worker.poll():
@@ -176,6 +220,7 @@ class FrameDrawing:
         self._dyn_scale = min(1.0, max(MIN_ADAPTIVE_SCALE, scale * step))
 
     def custom_background(self) -> None:
+        """Runner callback before the GUI is drawn: render the views and show them."""
         w, h = self.fb_size
         st = self.state
         view = st.view
@@ -196,15 +241,16 @@ class FrameDrawing:
         renderers = {"a": view.renderer, "b": view.compare_renderer}
         for name, rect in rects.items():
             rw, rh = max(1, int(round(rect[2] * scale))), max(1, int(round(rect[3] * scale)))
-            self._render_slot(self.slots[name], renderers[name], scene, rw, rh, scale)
+            self.render_slot(self.slots[name], renderers[name], scene, rw, rh, scale)
         self._blit(rects)
         for path, _ in [s for s in self._pending_screens if not s[1]]:
             self._save_screen(path, (0, 0, w, h))
         self._pending_screens = [s for s in self._pending_screens if s[1]]
         self._frame_stats(now, time.perf_counter() - now)
 
-    def _render_slot(self, slot: Slot, renderer: str, scene: Scene, rw: int, rh: int, scale: float) -> None:
-
+    def render_slot(self, slot: Slot, renderer: str, scene: Scene, rw: int, rh: int, scale: float) -> None:
+        """Draw ``scene`` with ``renderer`` into ``slot`` at rw x rh, unless the slot already
+        shows that frame; the exact renderer is handed to the background worker."""
         if renderer == "lightfield" and self.lf is None:
             renderer = "raster"
         key = self.frame_key(renderer, (rw, rh))
@@ -216,7 +262,7 @@ class FrameDrawing:
                 self.worker.submit_exact(ExactJob(key, scene.copy(), rw, rh))
                 slot.key, slot.renderer = key, "exact"
             return
-        if self._shader_blocked is not None and self._shader_blocked == self._shader_stamp:
+        if self.shader_blocked is not None and self.shader_blocked == self.shader_stamp:
             return  # the shaders on disk do not compile: keep the last good frame
         if slot.back is None or slot.back.size != (rw, rh):
             if slot.back is not None:
@@ -232,7 +278,7 @@ class FrameDrawing:
                 else:
                     self.raster.render_to(scene, slot.back.fbo, rw, rh)
         except ShaderError as exc:
-            self._shader_blocked = self._shader_stamp
+            self.shader_blocked = self.shader_stamp
             if self.shader_error != str(exc):
                 self.state.log("error", f"shader error (showing the last good frame): {exc}")
             self.shader_error = str(exc)
@@ -318,6 +364,20 @@ class FrameDrawing:
             self._blit_vao.render(moderngl.TRIANGLES, vertices=3)
         ctx.viewport = (0, 0, w, h)
 
+    def request_screenshot(self, path: str | os.PathLike[str] | None, gui: bool = False) -> None:
+        """Save the next frame as PNG: the 3D view only, or with the panels (``gui``)."""
+        if path is None:
+            path = Path.cwd() / time.strftime("lightslab-%Y%m%d-%H%M%S.png")
+        self._pending_screens.append((str(path), gui))
+
+    def before_swap(self) -> None:
+        """Runner callback after the panels are drawn: the screenshots with the panels."""
+        shots = [s for s in self._pending_screens if s[1]]
+        self._pending_screens = [s for s in self._pending_screens if not s[1]]
+        w, h = self.fb_size
+        for path, _ in shots:
+            self._save_screen(path, (0, 0, w, h))
+
     def _save_screen(self, path: str, rect: tuple[int, int, int, int]) -> None:
         """Read the window's back buffer (what is about to be shown) and write it as PNG."""
         from PIL import Image
@@ -339,12 +399,23 @@ class FrameDrawing:
             rec: dict[str, Any] = {
                 "frame": self.frame,
                 "t": now,
-                "gui_seconds": self._gui_seconds,
+                "gui_seconds": self.gui_seconds,
                 "background_seconds": background_seconds,
             }
             for name, (sec, gpu, rw, rh) in self._rendered_this_frame.items():
                 rec[name] = {"seconds": sec, "gpu_seconds": gpu, "width": rw, "height": rh}
             self.frame_log.append(rec)
+
+    def write_stats(self, path: str) -> None:
+        """Write the per-frame timings as JSON (``bench/viewer_fps.py`` reads them)."""
+        out = {
+            "gl": gl_description(self.ctx) if self.ctx is not None else None,
+            "window": list(self.fb_size),
+            "frames": self.frame_log,
+            "field_bytes": self.stats()["field_bytes"],
+        }
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(out, indent=1))
 
     def stats(self) -> dict[str, Any]:
         """Figures for the stats panel: frame and render times, fps, field bytes, rays."""

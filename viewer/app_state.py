@@ -1,12 +1,12 @@
 """The viewer's state machine: the edited scene, the selection, undo / redo, animation time and
-the view settings. Pure Python (no window, no GL), so every edit the GUI can make is
+the view settings (``view_settings``). Pure Python (no window, no GL), so every edit the GUI can make is
 unit-tested without a display (``tests/test_app_state.py``).
 
 The scene being edited is the *document*: what File > Save writes and what every renderer
 draws (through ``display_scene``, which applies the animation at the current time). Edits are
 methods here, never direct assignments from the GUI, so that each one is validated the way
-the scene loader validates a file (a value ``load_scene`` would refuse is refused here with
-the same rule), recorded for undo, and bumps ``version`` (what the renderers compare to skip
+the scene loader validates a file (a value ``load_scene`` would refuse is refused with the
+same rule, by the checks of ``edit_values``), recorded for undo, and bumps ``version`` (what the renderers compare to skip
 re-rendering an unchanged frame).
 
 Undo keeps whole-scene snapshots (a scene is a few dozen small dataclasses). A continuous
@@ -18,54 +18,28 @@ Camera navigation (orbit, pan, zoom) is not recorded: undo is for the scene's co
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import re
-import tempfile
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from lightslab.core.animation import animation_duration, scene_at
-from lightslab.core.errors import LightslabError
-from lightslab.core.geometry import matrix_to_quat, normalize, quat_mul, quat_to_matrix
+from lightslab.core.geometry import matrix_to_quat, normalize
 from lightslab.core.scene import Ambient, Camera, Light, ObjectDesc, Scene
+from lightslab.viewer import edit_values as ev
+from lightslab.viewer.edit_values import EditError, checked_camera, checked_light
+from lightslab.viewer.view_settings import ViewSettings
 
-__all__ = [
-    "COMPARE_MODES",
-    "DEBUG_OUTPUTS",
-    "EditError",
-    "AppState",
-    "Message",
-    "RENDERERS",
-    "RecentFiles",
-    "Selection",
-    "UNDO_DEPTH",
-    "ViewSettings",
-    "euler_deg_from_quat",
-    "pick_id_of",
-    "quat_from_euler_deg",
-]
+__all__ = ["UNDO_DEPTH", "AppState", "Message", "Selection", "pick_id_of"]
 
-RENDERERS = ("lightfield", "raster", "exact")
-"""Renderers the viewer can show (SCENE.md §3: lightfield, raster, truth = exact)."""
-COMPARE_MODES = ("off", "split", "side")
-"""One renderer; a split slider between two; two side by side."""
-DEBUG_OUTPUTS = (None, "ambient", "diffuse", "shadow", "depth", "slab", "normal")
-"""The light-field renderer's debug outputs (``lightfield.DEBUG_MODES``)."""
-GIZMO_MODES = ("translate", "rotate", "off")
 UNDO_DEPTH = 200
 """Undo steps kept; the oldest are dropped."""
 _NAME_RE = re.compile(r"[A-Za-z0-9_-]+")
-_QUAT_TOLERANCE = 1e-3
-
-
-class EditError(LightslabError):
-    """An edit the scene contract does not allow (the GUI shows the message, nothing changes)."""
 
 
 @dataclass(frozen=True)
@@ -83,75 +57,6 @@ class Message:
     time: float = field(default_factory=time.time)
 
 
-@dataclass
-class ViewSettings:
-    """How the scene is shown: not part of the document, not undone, not saved in the scene."""
-
-    renderer: str = "lightfield"
-    """Main renderer, one of RENDERERS."""
-    compare: str = "off"
-    """One of COMPARE_MODES."""
-    compare_renderer: str = "exact"
-    """Second renderer of a split or side-by-side view."""
-    split: float = 0.5
-    """Split slider position, fraction of the width from the left."""
-    debug: str | None = None
-    """Light-field debug output (None = the shaded image)."""
-    debug_light: int = 0
-    """Light whose shadow mask the "shadow" debug output shows."""
-    heat_map: bool = False
-    """Show the FLIP error map of the main renderer against the exact image (when computed)."""
-    render_scale: float = 1.0
-    """Fraction of the window resolution the 3D view renders at (upscaled when shown)."""
-    adaptive: bool = True
-    """Lower the render scale while the scene changes so a frame stays near ``target_ms``;
-    render at ``render_scale`` again once it stops changing."""
-    target_ms: float = 50.0
-    """Frame-time goal of the adaptive scale."""
-    markers: bool = True
-    """Draw light markers and the selection outline."""
-    gizmo: str = "translate"
-    """One of GIZMO_MODES."""
-    panels: bool = True
-    """Show the GUI panels (Tab hides them)."""
-
-
-# --------------------------------------------------------------------------- rotations
-
-
-def quat_from_euler_deg(angles: Sequence[float]) -> tuple[float, float, float, float]:
-    """Unit quaternion (x, y, z, w) of the angles (x, y, z) in degrees, composed as
-    R = Ry(y) · Rx(x) · Rz(z): yaw about +y (up), then pitch, then roll. With +y up a turn
-    on the floor is the y angle alone, which is what an editor's fields should show."""
-    ax, ay, az = (math.radians(float(a)) for a in angles)
-
-    def q(axis: int, a: float) -> np.ndarray:
-        v = np.zeros(4)
-        v[axis] = math.sin(a / 2)
-        v[3] = math.cos(a / 2)
-        return v
-
-    r = normalize(quat_mul(q(1, ay), quat_mul(q(0, ax), q(2, az))))
-    if r[3] < 0:
-        r = -r
-    return (float(r[0]), float(r[1]), float(r[2]), float(r[3]))
-
-
-def euler_deg_from_quat(rotation: Sequence[float]) -> tuple[float, float, float]:
-    """Inverse of ``quat_from_euler_deg``: (x, y, z) degrees with x (pitch) in [-90, 90],
-    y and z in (-180, 180]."""
-    m = quat_to_matrix(np.asarray(rotation, dtype=np.float64))
-    sx = -m[1, 2]
-    ax = math.asin(max(-1.0, min(1.0, sx)))
-    if abs(sx) < 1 - 1e-9:
-        ay = math.atan2(m[0, 2], m[2, 2])
-        az = math.atan2(m[1, 0], m[1, 1])
-    else:  # gimbal lock (pitch +-90): put the remaining turn in y
-        ay = math.atan2(-m[2, 0], m[0, 0])
-        az = 0.0
-    return (math.degrees(ax), math.degrees(ay), math.degrees(az))
-
-
 def pick_id_of(scene: Scene, selection: Selection | None) -> int:
     """The ID-buffer value of a scene item (``picking``): objects i + 1, lights -(j + 1)."""
     if selection is None:
@@ -161,111 +66,6 @@ def pick_id_of(scene: Scene, selection: Selection | None) -> int:
         if item.name == selection.name:
             return i + 1 if selection.kind == "object" else -(i + 1)
     return 0
-
-
-# --------------------------------------------------------------------------- validation
-
-
-def _finite(values: Iterable[float], what: str, n: int) -> tuple[float, ...]:
-    try:
-        out = tuple(float(v) for v in values)
-    except (TypeError, ValueError):
-        raise EditError(f"{what}: expected {n} numbers") from None
-    if len(out) != n:
-        raise EditError(f"{what}: expected {n} numbers, got {len(out)}")
-    if not all(math.isfinite(v) for v in out):
-        raise EditError(f"{what}: expected finite numbers, got {list(out)}")
-    return out
-
-
-def _number(value: float, what: str, lo: float | None = None, lo_open: bool = False) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise EditError(f"{what}: expected a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise EditError(f"{what}: expected a finite number, got {v}")
-    if lo is not None and (v < lo or (lo_open and v == lo)):
-        raise EditError(f"{what}: expected a number {'>' if lo_open else '>='} {lo}, got {v}")
-    return v
-
-
-def _color(value: Iterable[float], what: str) -> tuple[float, float, float]:
-    c = _finite(value, what, 3)
-    if min(c) < 0:
-        raise EditError(f"{what}: expected non-negative linear RGB, got {list(c)}")
-    return c  # type: ignore[return-value]
-
-
-def _unit_quat(value: Iterable[float], what: str) -> tuple[float, float, float, float]:
-    q = np.asarray(_finite(value, what, 4))
-    n = float(np.linalg.norm(q))
-    if n < 1e-9:
-        raise EditError(f"{what}: expected a unit quaternion (x, y, z, w), got a zero vector")
-    q = q / n  # drift from editing is renormalised here; the file rule (1e-3) then holds
-    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
-
-
-def _direction(value: Iterable[float], what: str) -> tuple[float, float, float]:
-    d = np.asarray(_finite(value, what, 3))
-    n = float(np.linalg.norm(d))
-    if n < 1e-9:
-        raise EditError(f"{what}: expected a non-zero direction, got {d.tolist()}")
-    d = d / n
-    return (float(d[0]), float(d[1]), float(d[2]))
-
-
-def _check_cones(inner: float, outer: float, what: str) -> None:
-    if not 0 < outer <= 90:
-        raise EditError(f"{what}.outer_cone_deg: expected degrees in (0, 90], got {outer}")
-    if not 0 <= inner <= outer:
-        raise EditError(
-            f"{what}.inner_cone_deg: expected degrees in [0, outer_cone_deg = {outer}] "
-            f"(the inner cone must not be wider than the outer), got {inner}"
-        )
-
-
-# --------------------------------------------------------------------------- recent files
-
-
-class RecentFiles:
-    """Most recently opened or saved scene files, newest first, kept in a small JSON file
-    (``$XDG_CONFIG_HOME/lightslab/recent.json`` by default), written atomically."""
-
-    def __init__(self, path: str | os.PathLike[str] | None = None, limit: int = 8) -> None:
-        if path is None:
-            root = Path(os.environ.get("XDG_CONFIG_HOME", Path.home() / ".config"))
-            path = root / "lightslab" / "recent.json"
-        self.path = Path(path)
-        self.limit = limit
-        self.items: list[str] = []
-        try:
-            data = json.loads(self.path.read_text(encoding="utf-8"))
-            if isinstance(data, list):
-                self.items = [str(x) for x in data if isinstance(x, str)][:limit]
-        except (OSError, ValueError):
-            self.items = []  # a missing or damaged list is only an empty menu
-
-    def add(self, path: str | os.PathLike[str]) -> None:
-        """Move ``path`` (made absolute) to the front and save the list."""
-        p = str(Path(path).expanduser().resolve())
-        self.items = [p] + [x for x in self.items if x != p]
-        del self.items[self.limit :]
-        self._save()
-
-    def remove(self, path: str) -> None:
-        self.items = [x for x in self.items if x != path]
-        self._save()
-
-    def _save(self) -> None:
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=".recent.", suffix=".tmp", dir=self.path.parent)
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                json.dump(self.items, f, indent=1)
-            os.replace(tmp, self.path)
-        except OSError:
-            pass  # an unwritable config folder must not stop the viewer
 
 
 # --------------------------------------------------------------------------- the state
@@ -492,9 +292,9 @@ class AppState:
         """Move, turn or scale an object (validated as ``load_scene`` would; rotation is
         renormalised, scale uniform and > 0)."""
         obj = self._object(name)
-        t = _finite(translation, f"{name}.translation", 3) if translation is not None else obj.translation
-        r = _unit_quat(rotation, f"{name}.rotation") if rotation is not None else obj.rotation
-        s = _number(scale, f"{name}.scale", 0.0, lo_open=True) if scale is not None else obj.scale
+        t = ev.finite(translation, f"{name}.translation", 3) if translation is not None else obj.translation
+        r = ev.unit_quat(rotation, f"{name}.rotation") if rotation is not None else obj.rotation
+        s = ev.number(scale, f"{name}.scale", 0.0, lo_open=True) if scale is not None else obj.scale
         if (t, r, s) == (obj.translation, obj.rotation, obj.scale):
             return
         self.checkpoint(f"transform {name}", merge)
@@ -527,43 +327,11 @@ class AppState:
         self._changed()
 
     # ------------------------------------------------------------------ light edits
-    _LIGHT_FIELDS = (
-        "type",
-        "position",
-        "color",
-        "intensity",
-        "range",
-        "direction",
-        "inner_cone_deg",
-        "outer_cone_deg",
-    )
-
     def set_light(self, name: str, *, merge: object | None = None, **values: object) -> None:
-        """Change light properties (any of ``_LIGHT_FIELDS``), validated as the scene loader
-        does: intensity and range >= 0, 0 <= inner <= outer <= 90, outer > 0."""
+        """Change light properties (any of ``edit_values.LIGHT_FIELDS``), validated as the
+        scene loader does: intensity and range >= 0, 0 <= inner <= outer <= 90, outer > 0."""
         light = self._light(name)
-        unknown = set(values) - set(self._LIGHT_FIELDS)
-        if unknown:
-            raise EditError(f"{name}: unknown light properties {sorted(unknown)}")
-        new = dataclasses.replace(light)
-        for key, v in values.items():
-            what = f"{name}.{key}"
-            if key == "type":
-                if v not in ("point", "spot"):
-                    raise EditError(f'{what}: expected "point" or "spot", got {v!r}')
-                new.type = str(v)
-            elif key == "position":
-                new.position = _finite(v, what, 3)  # type: ignore[arg-type,assignment]
-            elif key == "color":
-                new.color = _color(v, what)  # type: ignore[arg-type]
-            elif key in ("intensity", "range"):
-                setattr(new, key, _number(v, what, 0.0))  # type: ignore[arg-type]
-            elif key == "direction":
-                new.direction = _direction(v, what)  # type: ignore[arg-type]
-            else:
-                setattr(new, key, _number(v, what))  # type: ignore[arg-type]
-        if new.type == "spot":
-            _check_cones(new.inner_cone_deg, new.outer_cone_deg, name)
+        new = checked_light(light, values)
         if new == light:
             return
         self.checkpoint(f"edit light {name}", merge)
@@ -592,7 +360,9 @@ class AppState:
         if type not in ("point", "spot"):
             raise EditError(f'light type: expected "point" or "spot", got {type!r}')
         pos = (
-            _finite(position, "light.position", 3) if position is not None else self._default_light_position()
+            ev.finite(position, "light.position", 3)
+            if position is not None
+            else self._default_light_position()
         )
         target = np.asarray(self.scene.camera.target, dtype=np.float64)
         d2 = float(np.sum((np.asarray(pos) - target) ** 2))
@@ -600,11 +370,13 @@ class AppState:
             name=self.unique_name(name or type),
             type=type,
             position=pos,  # type: ignore[arg-type]
-            intensity=_number(intensity, "light.intensity", 0.0) if intensity is not None else max(d2, 1e-3),
+            intensity=ev.number(intensity, "light.intensity", 0.0)
+            if intensity is not None
+            else max(d2, 1e-3),
         )
         if type == "spot":
             light.direction = (
-                _direction(target - np.asarray(pos), "light.direction") if d2 > 0 else (0.0, -1.0, 0.0)
+                ev.direction(target - np.asarray(pos), "light.direction") if d2 > 0 else (0.0, -1.0, 0.0)
             )
         self.checkpoint(f"add light {light.name}")
         self.scene.lights.append(light)
@@ -652,7 +424,7 @@ class AppState:
 
     def translate_selection(self, delta: Sequence[float], merge: object | None = None) -> None:
         """Move the selected object or light by ``delta`` (world units)."""
-        d = np.asarray(_finite(delta, "delta", 3))
+        d = np.asarray(ev.finite(delta, "delta", 3))
         if (obj := self.selected_object()) is not None:
             self.set_object(obj.name, translation=np.asarray(obj.translation) + d, merge=merge)
         elif (light := self.selected_light()) is not None:
@@ -663,24 +435,7 @@ class AppState:
     def set_camera(self, camera: Camera, *, record: bool = False, merge: object | None = None) -> None:
         """Replace the camera. Navigation passes ``record=False`` (not undone, but it is part
         of the document and saved); panel edits pass ``record=True``."""
-        cam = dataclasses.replace(
-            camera,
-            position=_finite(camera.position, "camera.position", 3),  # type: ignore[arg-type]
-            target=_finite(camera.target, "camera.target", 3),  # type: ignore[arg-type]
-            up=_direction(camera.up, "camera.up"),
-            fov_y_deg=_number(camera.fov_y_deg, "camera.fov_y_deg", 0.0, lo_open=True),
-            near=_number(camera.near, "camera.near", 0.0, lo_open=True),
-            far=_number(camera.far, "camera.far", 0.0, lo_open=True),
-        )
-        if not cam.fov_y_deg < 180:
-            raise EditError(f"camera.fov_y_deg: expected degrees in (0, 180), got {cam.fov_y_deg}")
-        if not cam.far > cam.near:
-            raise EditError(f"camera.far: expected more than near = {cam.near}, got {cam.far}")
-        view = np.subtract(cam.target, cam.position)
-        if float(np.linalg.norm(view)) < 1e-9:
-            raise EditError("camera.target: expected a target different from the position")
-        if float(np.linalg.norm(np.cross(normalize(view), cam.up))) < 1e-6:
-            raise EditError("camera.up: expected an up vector not parallel to the view direction")
+        cam = checked_camera(camera)
         if cam == self.scene.camera:
             return
         if record:
@@ -695,8 +450,8 @@ class AppState:
         merge: object | None = None,
     ) -> None:
         amb = Ambient(
-            color=_color(color, "ambient.color") if color is not None else self.scene.ambient.color,
-            intensity=_number(intensity, "ambient.intensity", 0.0)
+            color=ev.color(color, "ambient.color") if color is not None else self.scene.ambient.color,
+            intensity=ev.number(intensity, "ambient.intensity", 0.0)
             if intensity is not None
             else self.scene.ambient.intensity,
         )
@@ -707,7 +462,7 @@ class AppState:
         self._changed()
 
     def set_background(self, color: Sequence[float], merge: object | None = None) -> None:
-        c = _color(color, "background")
+        c = ev.color(color, "background")
         if c == tuple(self.scene.background):
             return
         self.checkpoint("background", merge)
@@ -717,7 +472,7 @@ class AppState:
     # ------------------------------------------------------------------ animation
     def set_time(self, t: float) -> None:
         """Scrub: clamp to [0, duration]."""
-        t = min(max(_number(t, "time"), 0.0), self.duration)
+        t = min(max(ev.number(t, "time"), 0.0), self.duration)
         if t != self.time:
             self.time = t
             self._changed(content=False)
