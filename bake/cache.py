@@ -2,7 +2,7 @@
 
 ``lightslab render --renderer lightfield``, ``lightslab view`` and ``lightslab demo`` without
 ``--bundle`` use a per-scene cache folder. A cached bake is used only when it still matches
-the scene's meshes and materials (``bundle.check_bundle_against_scene``); otherwise it is
+the scene's meshes and materials (``bundle_read.check_bundle_against_scene``); otherwise it is
 baked again, and stderr says which happened.
 """
 
@@ -14,8 +14,9 @@ import sys
 from pathlib import Path
 
 from lightslab.bake.baker import bake_scene
-from lightslab.bake.bundle import Bundle, check_bundle_against_scene, read_bundle, write_bundle
+from lightslab.bake.bundle import write_bundle
 from lightslab.bake.bundle_format import SLAB_COMPONENTS
+from lightslab.bake.bundle_read import Bundle, check_bundle_against_scene, read_bundle
 from lightslab.bake.vq import CompressedFields
 from lightslab.core.demo import DEMO
 from lightslab.core.errors import BundleError

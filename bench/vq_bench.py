@@ -38,7 +38,8 @@ import numpy as np
 
 from lightslab.bake import vq
 from lightslab.bake.baker import bake_scene
-from lightslab.bake.bundle import read_bundle, write_bundle
+from lightslab.bake.bundle import write_bundle
+from lightslab.bake.bundle_read import read_bundle
 from lightslab.core.animation import scene_at
 from lightslab.core.demo import load_demo_scene
 from lightslab.gl.context import gl_limits, headless_context

@@ -40,7 +40,8 @@ from lightslab.core.scene import (
     Primitive,
     Scene,
 )
-from lightslab.core.scene_load import find_assets_dir, load_scene, save_scene
+from lightslab.core.scene_load import find_assets_dir, load_scene
+from lightslab.core.scene_save import save_scene
 
 DURATION = 4.0
 """Seconds of animation."""

@@ -1,4 +1,4 @@
-"""Read and write scene files (SCENE.md §1): strict validation before any GL work.
+"""Read scene files (SCENE.md §1): strict validation before any GL work.
 
 Every rule of the contract is checked here, so the baker, the renderers and the viewer can
 trust a ``Scene``: a bad file is refused with ``SceneError(file, key, expected)`` naming the
@@ -21,6 +21,8 @@ Extensions to SCENE.md (all optional, nothing in the contract changes meaning):
 - Primitive ``sphere.subdivisions`` is an integer in 1..7, default 3 (filled in on load).
 - A light's ``rotation`` key turns its file ``direction`` (see ``animation.scene_at``).
 - Two keys of one target at the same time setting the same property are refused (ambiguous).
+
+The keys and bounds live in ``scene_keys``; ``scene_save`` writes scenes back to TOML.
 """
 
 from __future__ import annotations
@@ -29,7 +31,6 @@ import importlib.resources
 import math
 import os
 import re
-import tempfile
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -47,40 +48,28 @@ from lightslab.core.scene import (
     Primitive,
     Scene,
 )
-
-NAME_RE = re.compile(r"[A-Za-z0-9_-]+")
-ASSETS_PREFIX = "@assets/"
-QUAT_TOLERANCE = 1e-3
-MAX_MAGNITUDE = 1e15
-"""Largest magnitude of any number (positions, colours, intensities): beyond it the float32
-of the GL renderers and the float64 of the exact one lose the scene (a camera at 1e300)."""
-MIN_POSITIVE = 1e-9
-"""Smallest positive size (radius, extents, scale...): smaller ones underflow in float32."""
-UV_RANGE = (1, 256)
-ST_RANGE = (2, 1024)
-SUBDIVISIONS_RANGE = (1, 7)
-DEFAULT_SUBDIVISIONS = 3
-
-_TOP_KEYS = {"background", "camera", "ambient", "objects", "lights", "animation"}
-_CAMERA_KEYS = {"position", "target", "up", "fov_y_deg", "near", "far"}
-_AMBIENT_KEYS = {"color", "intensity"}
-_OBJECT_KEYS = {"name", "mesh", "primitive", "albedo", "translation", "rotation", "scale", "bake"}
-_BAKE_KEYS = {"uv", "st", "slabs"}
-_LIGHT_KEYS = {"name", "type", "position", "color", "intensity", "range"}
-_SPOT_KEYS = {"direction", "inner_cone_deg", "outer_cone_deg"}
-_ANIM_KEYS = {"target", "time", "translation", "rotation", "color", "intensity"}
-_ANIM_PROPS = ("translation", "rotation", "color", "intensity")
-
-# Primitive parameters: name -> (kind, required). Kinds: "pos" positive number, "vec3+" three
-# positive numbers, "size" positive number or two positive numbers [x, z], "subdiv" integer.
-_PRIMITIVES: dict[str, dict[str, tuple[str, bool]]] = {
-    "box": {"extents": ("vec3+", True)},
-    "sphere": {"radius": ("pos", True), "subdivisions": ("subdiv", False)},
-    "capsule": {"radius": ("pos", True), "height": ("pos", True)},
-    "cylinder": {"radius": ("pos", True), "height": ("pos", True)},
-    "torus": {"major_radius": ("pos", True), "minor_radius": ("pos", True)},
-    "plane": {"size": ("size", True)},
-}
+from lightslab.core.scene_keys import (
+    AMBIENT_KEYS,
+    ANIM_KEYS,
+    ANIM_PROPS,
+    ASSETS_PREFIX,
+    BAKE_KEYS,
+    CAMERA_KEYS,
+    DEFAULT_SUBDIVISIONS,
+    LIGHT_KEYS,
+    MAX_MAGNITUDE,
+    MIN_POSITIVE,
+    NAME_RE,
+    OBJECT_KEYS,
+    PRIMITIVES,
+    QUAT_TOLERANCE,
+    SPOT_KEYS,
+    ST_RANGE,
+    SUBDIVISIONS_RANGE,
+    TOP_KEYS,
+    UV_RANGE,
+)
+from lightslab.core.scene_save import save_scene as save_scene  # re-exported for its callers
 
 
 def packaged_assets_dir() -> Path:
@@ -257,11 +246,11 @@ class _Checker:
         if not isinstance(value, dict):
             raise self.fail(key, f"expected a table {{ type = ..., ... }}, got {_type_name(value)}")
         if "type" not in value:
-            raise self.fail(_join(key, "type"), f"missing; expected one of {', '.join(_PRIMITIVES)}")
+            raise self.fail(_join(key, "type"), f"missing; expected one of {', '.join(PRIMITIVES)}")
         ptype = self.string(value["type"], _join(key, "type"))
-        if ptype not in _PRIMITIVES:
-            raise self.fail(_join(key, "type"), f"expected one of {', '.join(_PRIMITIVES)}, got {ptype!r}")
-        spec = _PRIMITIVES[ptype]
+        if ptype not in PRIMITIVES:
+            raise self.fail(_join(key, "type"), f"expected one of {', '.join(PRIMITIVES)}, got {ptype!r}")
+        spec = PRIMITIVES[ptype]
         self.table(value, key, {"type", *spec}, tuple(k for k, (_, req) in spec.items() if req))
         params: dict[str, object] = {}
         for pname, (kind, _) in spec.items():
@@ -340,13 +329,13 @@ def load_scene(path: str | Path, assets_dir: str | Path | None = None) -> Scene:
     file = Path(path).expanduser().resolve()
     data = _read_toml(file)
     ck = _Checker(file, assets_dir)
-    ck.table(data, "", _TOP_KEYS, ("camera", "ambient"))
+    ck.table(data, "", TOP_KEYS, ("camera", "ambient"))
 
     scene = Scene(path=file)
     if "background" in data:
         scene.background = ck.color(data["background"], "background")
     scene.camera = _camera(ck, data["camera"])
-    amb = ck.table(data["ambient"], "ambient", _AMBIENT_KEYS, ("color", "intensity"))
+    amb = ck.table(data["ambient"], "ambient", AMBIENT_KEYS, ("color", "intensity"))
     scene.ambient = Ambient(
         color=ck.color(amb["color"], "ambient.color"),
         intensity=ck.non_negative(amb["intensity"], "ambient.intensity"),
@@ -372,7 +361,7 @@ def load_scene(path: str | Path, assets_dir: str | Path | None = None) -> Scene:
     seen: dict[tuple[str, float, str], int] = {}
     for i, raw in enumerate(ck.array_of_tables(data.get("animation", []), "animation")):
         key = _animation_key(ck, raw, f"animation[{i}]", names, light_names)
-        for prop in _ANIM_PROPS:
+        for prop in ANIM_PROPS:
             if getattr(key, prop) is None:
                 continue
             slot = (key.target, key.time, prop)
@@ -388,7 +377,7 @@ def load_scene(path: str | Path, assets_dir: str | Path | None = None) -> Scene:
 
 
 def _camera(ck: _Checker, raw: Any) -> Camera:
-    c = ck.table(raw, "camera", _CAMERA_KEYS, ("position", "target", "fov_y_deg"))
+    c = ck.table(raw, "camera", CAMERA_KEYS, ("position", "target", "fov_y_deg"))
     cam = Camera(
         position=ck.vec3(c["position"], "camera.position"),
         target=ck.vec3(c["target"], "camera.target"),
@@ -422,7 +411,7 @@ def _camera(ck: _Checker, raw: Any) -> Camera:
 
 
 def _object(ck: _Checker, raw: dict, key: str) -> ObjectDesc:
-    o = ck.table(raw, key, _OBJECT_KEYS, ("name",))
+    o = ck.table(raw, key, OBJECT_KEYS, ("name",))
     obj = ObjectDesc(name=ck.name(o["name"], f"{key}.name"))
     if ("mesh" in o) == ("primitive" in o):
         raise ck.fail(key, "expected exactly one of mesh or primitive")
@@ -450,7 +439,7 @@ def _object(ck: _Checker, raw: dict, key: str) -> ObjectDesc:
 
 
 def _bake(ck: _Checker, raw: Any, key: str) -> BakeSettings:
-    b = ck.table(raw, key, _BAKE_KEYS)
+    b = ck.table(raw, key, BAKE_KEYS)
     bake = BakeSettings()
     if "uv" in b:
         bake.uv = ck.integer(b["uv"], f"{key}.uv", *UV_RANGE)
@@ -471,7 +460,7 @@ def _bake(ck: _Checker, raw: Any, key: str) -> BakeSettings:
 
 
 def _light(ck: _Checker, raw: dict, key: str) -> Light:
-    lt = ck.table(raw, key, _LIGHT_KEYS | _SPOT_KEYS, ("name", "type", "position", "color", "intensity"))
+    lt = ck.table(raw, key, LIGHT_KEYS | SPOT_KEYS, ("name", "type", "position", "color", "intensity"))
     light = Light(name=ck.name(lt["name"], f"{key}.name"))
     light.type = ck.string(lt["type"], f"{key}.type")
     if light.type not in ("point", "spot"):
@@ -482,7 +471,7 @@ def _light(ck: _Checker, raw: dict, key: str) -> Light:
     if "range" in lt:
         light.range = ck.non_negative(lt["range"], f"{key}.range")
     if light.type == "point":
-        spot_keys = sorted(_SPOT_KEYS & lt.keys())
+        spot_keys = sorted(SPOT_KEYS & lt.keys())
         if spot_keys:
             raise ck.fail(f"{key}.{spot_keys[0]}", 'expected only on a spot light (this light is "point")')
         return light
@@ -507,14 +496,14 @@ def _light(ck: _Checker, raw: dict, key: str) -> Light:
 def _animation_key(
     ck: _Checker, raw: dict, key: str, names: dict[str, str], light_names: set[str]
 ) -> AnimationKey:
-    a = ck.table(raw, key, _ANIM_KEYS, ("target", "time"))
+    a = ck.table(raw, key, ANIM_KEYS, ("target", "time"))
     target = ck.string(a["target"], f"{key}.target")
     if target not in names:
         raise ck.fail(f"{key}.target", f"expected the name of an object or light, got {target!r} (no such)")
     time = ck.non_negative(a["time"], f"{key}.time")
     k = AnimationKey(target=target, time=time)
-    if not any(p in a for p in _ANIM_PROPS):
-        raise ck.fail(key, f"expected at least one of {', '.join(_ANIM_PROPS)}")
+    if not any(p in a for p in ANIM_PROPS):
+        raise ck.fail(key, f"expected at least one of {', '.join(ANIM_PROPS)}")
     if "translation" in a:
         k.translation = ck.vec3(a["translation"], f"{key}.translation")
     if "rotation" in a:
@@ -528,170 +517,3 @@ def _animation_key(
     if "intensity" in a:
         k.intensity = ck.non_negative(a["intensity"], f"{key}.intensity")
     return k
-
-
-# ---------------------------------------------------------------------------------------------
-# Writing
-
-
-def _toml_str(s: str) -> str:
-    out = ['"']
-    for ch in s:
-        o = ord(ch)
-        if ch == '"':
-            out.append('\\"')
-        elif ch == "\\":
-            out.append("\\\\")
-        elif ch == "\n":
-            out.append("\\n")
-        elif ch == "\t":
-            out.append("\\t")
-        elif o < 0x20 or o == 0x7F:
-            out.append(f"\\u{o:04X}")
-        else:
-            out.append(ch)
-    out.append('"')
-    return "".join(out)
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if not math.isfinite(v):
-            raise ValueError(f"cannot write the non-finite number {v}")
-        r = repr(v)
-        return r if any(c in r for c in ".e") else r + ".0"
-    if isinstance(v, str):
-        return _toml_str(v)
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
-def _floats(v) -> list[float]:
-    return [float(x) for x in v]
-
-
-def _mesh_text(mesh: Path, dest_dir: Path, assets_dir: Path | None) -> str:
-    text = str(mesh)
-    fp, sep, node = Path(text), "", ""
-    if "#" in text and not fp.is_file():  # a node reference: keep "#node" after the file part
-        file_part, sep, node = text.rpartition("#")
-        fp = Path(file_part)
-    if assets_dir is not None:
-        try:
-            rel = fp.resolve().relative_to(assets_dir.resolve())
-            return f"{ASSETS_PREFIX}{rel.as_posix()}{sep}{node}"
-        except ValueError:
-            pass
-    try:
-        rel_text = Path(os.path.relpath(fp.resolve(), dest_dir)).as_posix()
-    except ValueError:  # another drive (Windows): keep it absolute
-        rel_text = fp.resolve().as_posix()
-    return f"{rel_text}{sep}{node}"
-
-
-def scene_to_toml(
-    scene: Scene, dest: str | Path, assets_dir: str | Path | None = None, header: str = ""
-) -> str:
-    """The TOML text ``save_scene`` writes (mesh paths relative to ``dest``'s folder)."""
-    dest_dir = Path(dest).expanduser().resolve().parent
-    assets = Path(assets_dir) if assets_dir is not None else None
-    lines: list[str] = [f"# {h}".rstrip() for h in header.splitlines()]
-    if lines:
-        lines.append("")
-
-    def kv(k: str, v: Any) -> None:
-        lines.append(f"{k} = {_toml_value(v)}")
-
-    kv("background", _floats(scene.background))
-    cam = scene.camera
-    lines += ["", "[camera]"]
-    kv("position", _floats(cam.position))
-    kv("target", _floats(cam.target))
-    kv("up", _floats(cam.up))
-    kv("fov_y_deg", float(cam.fov_y_deg))
-    kv("near", float(cam.near))
-    kv("far", float(cam.far))
-    lines += ["", "[ambient]"]
-    kv("color", _floats(scene.ambient.color))
-    kv("intensity", float(scene.ambient.intensity))
-    for o in scene.objects:
-        lines += ["", "[[objects]]"]
-        kv("name", o.name)
-        if o.mesh is not None:
-            kv("mesh", _mesh_text(Path(o.mesh), dest_dir, assets))
-        elif o.primitive is not None:
-            params: dict[str, Any] = {"type": o.primitive.type}
-            for k, v in o.primitive.params.items():
-                if isinstance(v, list | tuple):
-                    params[k] = _floats(v)
-                elif isinstance(v, int) and not isinstance(v, bool) and k == "subdivisions":
-                    params[k] = v
-                else:
-                    params[k] = float(v)  # type: ignore[arg-type]
-            kv("primitive", params)
-        kv("albedo", _floats(o.albedo))
-        kv("translation", _floats(o.translation))
-        kv("rotation", _floats(o.rotation))
-        kv("scale", float(o.scale))
-        lines += ["", "[objects.bake]"]
-        kv("uv", int(o.bake.uv))
-        kv("st", int(o.bake.st))
-        kv("slabs", list(o.bake.slabs))
-    for lt in scene.lights:
-        lines += ["", "[[lights]]"]
-        kv("name", lt.name)
-        kv("type", lt.type)
-        kv("position", _floats(lt.position))
-        kv("color", _floats(lt.color))
-        kv("intensity", float(lt.intensity))
-        kv("range", float(lt.range))
-        if lt.type == "spot":
-            kv("direction", _floats(lt.direction))
-            kv("inner_cone_deg", float(lt.inner_cone_deg))
-            kv("outer_cone_deg", float(lt.outer_cone_deg))
-    for a in scene.animation:
-        lines += ["", "[[animation]]"]
-        kv("target", a.target)
-        kv("time", float(a.time))
-        for prop in _ANIM_PROPS:
-            v = getattr(a, prop)
-            if v is not None:
-                kv(prop, float(v) if prop == "intensity" else _floats(v))
-    return "\n".join(lines) + "\n"
-
-
-def save_scene(
-    scene: Scene, path: str | Path, assets_dir: str | Path | None = None, header: str = ""
-) -> None:
-    """Write ``scene`` as a TOML file that ``load_scene`` reads back to an equal Scene.
-
-    Atomic (temp file in the same folder, then ``os.replace``): a crash never leaves half a
-    file. Mesh paths are written relative to the destination; meshes inside ``assets_dir`` are
-    written as ``@assets/...``. ``header`` becomes leading comment lines.
-    """
-    dest = Path(path).expanduser().resolve()
-    text = scene_to_toml(scene, dest, assets_dir=assets_dir, header=header)
-    tomllib.loads(text)  # never write a file we could not read back
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
-    except OSError as e:
-        raise SceneError(str(dest), "(file)", f"expected a writable folder ({e.strerror})") from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, dest)
-    except OSError as e:
-        Path(tmp).unlink(missing_ok=True)
-        raise SceneError(str(dest), "(file)", f"expected a writable file path ({e.strerror})") from None
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

@@ -16,16 +16,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as hst
 
 from lightslab.bake import bundle as bundle_mod
+from lightslab.bake import bundle_read as bundle_read_mod
 from lightslab.bake.bundle import (
     FORMAT_VERSION,
     MANIFEST,
     Component,
-    bundle_summary,
-    check_bundle_against_scene,
-    read_bundle,
     update_bundle,
     write_bundle,
 )
+from lightslab.bake.bundle_read import bundle_summary, check_bundle_against_scene, read_bundle
 from lightslab.bake.fields import ObjectFields, SlabFields
 from lightslab.core.errors import BundleError
 from lightslab.core.scene import SLAB_NAMES, BakeSettings, ObjectDesc, Scene
@@ -456,14 +455,14 @@ def test_reader_retries_when_an_update_swaps_the_manifest(tmp_path, monkeypatch)
     stale = (path / MANIFEST).read_bytes()
     new_bunny = make_fields("bunny", 31)
     update_bundle(path, {"bunny": new_bunny})  # deletes the container `stale` names
-    real = bundle_mod.read_manifest_bytes
+    real = bundle_read_mod.read_manifest_bytes
     calls = {"n": 0}
 
     def first_stale(p):
         calls["n"] += 1
         return stale if calls["n"] == 1 else real(p)
 
-    monkeypatch.setattr(bundle_mod, "read_manifest_bytes", first_stale)
+    monkeypatch.setattr(bundle_read_mod, "read_manifest_bytes", first_stale)
     b = read_bundle(path)
     assert calls["n"] >= 2
     assert_fields_equal(new_bunny, b.objects["bunny"])

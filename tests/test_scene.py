@@ -13,7 +13,8 @@ import pytest
 
 from lightslab.core.errors import SceneError
 from lightslab.core.scene import SLAB_NAMES, Primitive
-from lightslab.core.scene_load import load_scene, save_scene, scene_to_toml
+from lightslab.core.scene_load import load_scene
+from lightslab.core.scene_save import save_scene, scene_to_toml
 
 BASE = {
     "background": [0.0, 0.0, 0.0],

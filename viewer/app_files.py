@@ -18,12 +18,14 @@ from typing import Any
 import numpy as np
 
 from lightslab.bake.baker import bake_scene
-from lightslab.bake.bundle import check_bundle_against_scene, read_bundle, write_bundle
+from lightslab.bake.bundle import write_bundle
+from lightslab.bake.bundle_read import check_bundle_against_scene, read_bundle
 from lightslab.bake.cache import cached_bundle, default_bundle_path
 from lightslab.core.demo import load_any_scene
 from lightslab.core.errors import LightslabError
 from lightslab.core.scene import Scene
-from lightslab.core.scene_load import find_assets_dir, save_scene
+from lightslab.core.scene_load import find_assets_dir
+from lightslab.core.scene_save import save_scene
 from lightslab.gl.shaders import shader_folder
 from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
 
