@@ -8,26 +8,24 @@ instrumented copies of their shaders that add every fetch to a per-pixel counter
 every pixel, and nothing else, timed like the renderer. The frame time divided by the replay
 time is the configuration's distance from the fetch limit.
 
-Counting (``CountingSource``): the renderer's sources are read from ``shaders/`` as they are
-at run time (so the count follows the shaders as they change), and only rewritten textually:
-
-- ``textureLod(u_geometry, ...)`` / ``textureLod(u_ambient, ...)`` (bilinear fetches on the
-  RGBA16 texture arrays of ``render/field_atlas.py``) and ``texelFetch(...)``
-  (G-buffer and visibility reads, nearest) become calls of counting wrappers that
-  ``atomicAdd`` into a shader storage buffer indexed by pixel and pass, then fetch;
-- ``main`` becomes ``bench_main`` behind a ``main`` that counts the invocation;
-- ``#version 330 core`` becomes ``430 core`` for the storage buffer (the device is 4.5);
-  the occlusion and lighting passes get ``layout(early_fragment_tests)``: their depth and
-  stencil tests (receiver behind the volume's face; a surface at the pixel, of the draw's
-  lighting class) then cull before the shader runs, as the plain shaders allow, so only
-  fragments that do work are counted (a storage write would otherwise force late tests).
+Counting: every fetch of the renderer's light-field fragment shaders goes through a macro of
+``shaders/lf_fetch.glsl`` (one per kind of fetch, and ``LF_COUNT_INVOCATION()`` at the top of
+each pass's ``main``), which is the plain call in the renderer's programs. ``FetchCounter``
+compiles the same files with ``BENCH_COUNT_FETCHES`` set, at ``#version 430 core`` (a shader
+storage buffer), so the macros come from ``shaders/bench_count.glsl``: each adds one to a
+counter of its pixel, pass and kind (``atomicAdd``), then fetches. The occlusion and lighting
+passes declare ``layout(early_fragment_tests)`` there: their depth and stencil tests (receiver
+behind the volume's face; a surface at the pixel, of the draw's lighting class) then cull
+before the shader runs, as the plain shaders allow, so only fragments that do work are counted
+(a storage write would otherwise force late tests). The counts follow the shaders as they
+change; a fetch outside the macros is a test failure (``tests/test_shaders.py``), and the bench
+records any it finds in the counting programs as ``uncounted_fetch_calls``.
 
 The counts are the fetches whose results the renderer uses. llvmpipe runs both sides of
 every branch for a whole SIMD group (only loops end early), so it executes more than that:
 the ratio to the limit includes that cost.
 
-Any other fetch call left in the sources is reported as ``uncounted``. What the sources do
-per fragment (read from lf_eye.glsl / lf_light.glsl / lf_fields.glsl, default options:
+What the sources do per fragment (read from lf_eye.glsl / lf_light.glsl / lf_fields.glsl, default options:
 depth correction, normal field, soft shadows, shadows between objects):
 
 - G-buffer pass, per proxy fragment (every k-DOP covering the pixel: ``gl_FragDepth`` rules
@@ -66,132 +64,73 @@ from typing import Any
 import moderngl
 import numpy as np
 
+from lightslab.core.errors import LightslabError
 from lightslab.gl.context import bind_default_framebuffer
-from lightslab.gl.shaders import ShaderCache, ShaderSource
+from lightslab.gl.shaders import DEFINES_NAME, Preprocessed, ShaderCache
 
 __all__ = [
-    "EARLY_DEPTH_TEST",
+    "COUNTING_VERSION",
     "FETCH_KINDS",
+    "FETCH_MACRO_FILES",
     "PASSES",
-    "CountingSource",
+    "FetchCountUnavailable",
     "FetchCounter",
     "FetchCounts",
     "FetchLimit",
     "LoadProbe",
     "count_fetches",
+    "counting_defines",
+    "uncounted_fetches",
 ]
 
 PASSES = ("gbuffer", "occlude", "shade")
-"""The light-field renderer's fragment passes, by their main files below."""
-_MAIN_FILES = {
-    "lf_gbuffer.frag": 0,
-    "lf_occlude.frag": 1,
-    "lf_shade.frag": 2,
-}
-"""Main files and the pass they count in."""
-EARLY_DEPTH_TEST = ("lf_occlude.frag", "lf_shade.frag")
-"""Passes the renderer culls by the depth and stencil tests before their shader runs. Their counting copies
-declare early fragment tests, which their image stores would otherwise turn off: the counts
-are those of the fragments the renderer runs."""
+"""The light-field renderer's fragment passes, in the order of their ``LF_PASS_INDEX``."""
 FETCH_KINDS = ("geometry", "ambient", "screen", "invocations", "vq_index", "vq_union")
 """Counters per pixel and pass: bilinear fetches of the geometry array (RGBA16 atlas, or the
 VQ geometry codebook), bilinear fetches of the ambient array (RGBA16 atlas or codebook),
 nearest fetches of screen-sized textures (G-buffer, visibility), fragment-shader invocations,
 and with VQ fields nearest fetches of the R32UI block-index array and bilinear fetches of the
-R8 union array."""
+R8 union array (the kind indices of ``shaders/bench_count.glsl``)."""
+COUNTING_VERSION = "430 core"
+"""GLSL version of the counting programs: shader storage buffers and ``atomicAdd`` on them."""
+FETCH_MACRO_FILES = ("lf_fetch.glsl", "bench_count.glsl")
+"""The only files whose fetches are not light-field fetches to count: the macros' own."""
 _KINDS = len(FETCH_KINDS)
 _BINDING = 5
 
-_FETCH_RE = {
-    "geometry": re.compile(r"\btextureLod\s*\(\s*u_geometry\b"),
-    "ambient": re.compile(r"\btextureLod\s*\(\s*u_ambient\b"),
-    "vq_union": re.compile(r"\btextureLod\s*\(\s*u_vq_union\b"),
-    "vq_index": re.compile(r"\btexelFetch\s*\(\s*u_vq_index\b"),
-    "screen": re.compile(r"\btexelFetch\s*\("),
-}
-_OTHER_FETCH_RE = re.compile(
-    r"\b(texture|textureLod|textureOffset|textureGrad|textureProj|textureGather|texelFetchOffset)\s*\("
-)
-_MAIN_RE = re.compile(r"\bvoid\s+main\s*\(\s*\)")
-_VERSION_330 = re.compile(r"^\s*#\s*version\s+330(\s+core)?\s*$")
-
-_PRELUDE = """\
-// ---- bench/fetch_limit.py: fetch counters (instrumented copy, never used for images)
-layout(std430, binding = {binding}) buffer BenchCounts {{ uint bench_counts[]; }};
-{early}const int BENCH_WIDTH = {width};
-const int BENCH_HEIGHT = {height};
-const int BENCH_PASS = {pass_index};
-void bench_count(int kind) {{
-    ivec2 p = ivec2(gl_FragCoord.xy);
-    if (p.x < 0 || p.y < 0 || p.x >= BENCH_WIDTH || p.y >= BENCH_HEIGHT) return;
-    atomicAdd(bench_counts[((p.y * BENCH_WIDTH + p.x) * 3 + BENCH_PASS) * {kinds} + kind], 1u);
-}}
-vec4 bench_fetch_geometry(sampler2DArray s, vec3 c, float lod) {{ bench_count(0); return textureLod(s, c, lod); }}
-vec4 bench_fetch_ambient(sampler2DArray s, vec3 c, float lod) {{ bench_count(1); return textureLod(s, c, lod); }}
-vec4 bench_fetch_screen(sampler2D s, ivec2 p, int lod) {{ bench_count(2); return texelFetch(s, p, lod); }}
-uvec4 bench_fetch_index(usampler2DArray s, ivec3 p, int lod) {{ bench_count(4); return texelFetch(s, p, lod); }}
-vec4 bench_fetch_union(sampler2DArray s, vec3 c, float lod) {{ bench_count(5); return textureLod(s, c, lod); }}
-// ----
-"""
-
-_MAIN_WRAPPER = """
-// ---- bench/fetch_limit.py: count the invocation, then run the renderer's own main
-void main() {
-    bench_count(3);
-    bench_main();
-}
-"""
+# A fetch call (texture, textureLod, texelFetch, ... but not the size and level queries).
+_FETCH_CALL_RE = re.compile(r"\b(texelFetch\w*|texture(?!Size|QueryLevels|QueryLod|Samples)\w*)\s*\(")
+_COMMENT_RE = re.compile(r"/\*.*?\*/|//[^\n]*", re.S)
 
 
-class CountingSource(ShaderSource):
-    """The project's shaders with every light-field fetch routed through a counter.
-
-    Only the light-field renderer's programs should be compiled from it (``count_fetches``
-    swaps it in for one frame).
-    """
-
-    def __init__(self, width: int, height: int) -> None:
-        super().__init__()
-        self.width = int(width)
-        self.height = int(height)
-        self.uncounted: dict[str, int] = {}
-        """File -> number of fetch calls the rewrite did not route through a counter."""
-
-    def read(self, name: str, *, included_from: str | None = None) -> str:
-        text = super().read(name, included_from=included_from)
-        lines = text.splitlines()
-        head = ""
-        if lines and _VERSION_330.match(lines[0]):
-            head = "#version 430 core\n"
-            lines = lines[1:]
-        body = "\n".join(lines)
-        body = _FETCH_RE["geometry"].sub("bench_fetch_geometry(u_geometry", body)
-        body = _FETCH_RE["ambient"].sub("bench_fetch_ambient(u_ambient", body)
-        body = _FETCH_RE["vq_union"].sub("bench_fetch_union(u_vq_union", body)
-        body = _FETCH_RE["vq_index"].sub("bench_fetch_index(u_vq_index", body)
-        # fragment stages only: the vertex stage's fetches (the volume meshes) are per vertex
-        if (name.startswith("lf_") and not name.endswith(".vert")) or name in _MAIN_FILES:
-            body = _FETCH_RE["screen"].sub("bench_fetch_screen(", body)
-            left = len(_OTHER_FETCH_RE.findall(_strip_comments(body)))
-            if left:
-                self.uncounted[name] = left
-        if name in _MAIN_FILES:
-            pass_index = _MAIN_FILES[name]
-            prelude = _PRELUDE.format(
-                binding=_BINDING,
-                early="layout(early_fragment_tests) in;\n" if name in EARLY_DEPTH_TEST else "",
-                width=self.width,
-                height=self.height,
-                pass_index=pass_index,
-                kinds=_KINDS,
-            )
-            body = prelude + _MAIN_RE.sub("void bench_main()", body, count=1) + _MAIN_WRAPPER
-        return head + body + "\n"
+class FetchCountUnavailable(LightslabError):
+    """The device cannot run the counting programs (no OpenGL 4.3)."""
 
 
-def _strip_comments(text: str) -> str:
-    text = re.sub(r"/\*.*?\*/", "", text, flags=re.S)
-    return re.sub(r"//[^\n]*", "", text)
+def counting_defines(width: int, height: int) -> dict[str, int]:
+    """Defines of the counting programs (see ``shaders/bench_count.glsl``)."""
+    return {
+        "BENCH_COUNT_FETCHES": 1,
+        "BENCH_WIDTH": int(width),
+        "BENCH_HEIGHT": int(height),
+        "BENCH_PASSES": len(PASSES),
+        "BENCH_KINDS": _KINDS,
+        "BENCH_BINDING": _BINDING,
+    }
+
+
+def uncounted_fetches(pre: Preprocessed) -> dict[str, int]:
+    """File -> fetch calls (comments aside) of a preprocessed stage outside the fetch macros'
+    own files: fetches a counting program would not count."""
+    by_file: dict[str, list[str]] = {}
+    for name, _, line in pre.file_lines():
+        if name not in FETCH_MACRO_FILES and name != DEFINES_NAME:
+            by_file.setdefault(name, []).append(line)
+    found = {
+        name: len(_FETCH_CALL_RE.findall(_COMMENT_RE.sub("", "\n".join(lines))))
+        for name, lines in by_file.items()
+    }
+    return {name: n for name, n in found.items() if n}
 
 
 @dataclass
@@ -201,6 +140,7 @@ class FetchCounts:
     counts: np.ndarray
     """(H, W, 3 passes, len(FETCH_KINDS)) uint32: see PASSES and FETCH_KINDS."""
     uncounted: dict[str, int] = field(default_factory=dict)
+    """File -> fetch calls the counting programs make outside the macros (not counted)."""
 
     @property
     def per_pixel(self) -> np.ndarray:
@@ -243,20 +183,25 @@ class FetchCounter:
     (options, scene features) and reused for every frame counted with this counter."""
 
     def __init__(self, ctx: moderngl.Context, width: int, height: int) -> None:
+        if ctx.version_code < 430:
+            got = ctx.info.get("GL_VERSION", str(ctx.version_code))
+            raise FetchCountUnavailable(
+                f"fetch counting needs OpenGL 4.3 (shader storage buffers), this device has {got}: "
+                "no fetch counts and no fetch limit on it"
+            )
         self.ctx = ctx
         self.width = int(width)
         self.height = int(height)
-        self.source = CountingSource(width, height)
-        self.cache = ShaderCache(ctx, self.source)
-        self._buf = ctx.buffer(reserve=self.width * self.height * 3 * _KINDS * 4)
+        self.cache = ShaderCache(ctx, defines=counting_defines(width, height), version=COUNTING_VERSION)
+        self._buf = ctx.buffer(reserve=self.width * self.height * len(PASSES) * _KINDS * 4)
         self._color = ctx.texture((self.width, self.height), 4, dtype="f4")
         self._depth = ctx.depth_texture((self.width, self.height))
         self._fbo = ctx.framebuffer([self._color], self._depth)
 
     def count(self, renderer: Any, scene: Any) -> FetchCounts:
         """Render one frame of ``scene`` with ``renderer`` (a LightFieldRenderer) through the
-        counting shaders: the renderer's shader cache is swapped for the counting one during
-        the frame and put back afterwards."""
+        counting programs: the renderer's shader cache is swapped for this counter's (the same
+        requests, compiled with the counting defines) during the frame and put back afterwards."""
         original = renderer.shaders
         try:
             self._buf.clear()
@@ -267,13 +212,24 @@ class FetchCounter:
             raw = self._buf.read()
         finally:
             renderer.shaders = original
-        counts = np.frombuffer(raw, dtype=np.uint32).reshape(self.height, self.width, 3, _KINDS).copy()
-        return FetchCounts(counts=counts, uncounted=dict(self.source.uncounted))
+        shape = (self.height, self.width, len(PASSES), _KINDS)
+        counts = np.frombuffer(raw, dtype=np.uint32).reshape(shape).copy()
+        return FetchCounts(counts=counts, uncounted=self.uncounted())
+
+    def uncounted(self) -> dict[str, int]:
+        """File -> fetch calls outside the macros in the counting programs' fragment stages
+        (vertex stages fetch per vertex, not per pixel)."""
+        out: dict[str, int] = {}
+        for stages in self.cache.preprocessed():
+            if "fragment_shader" in stages:
+                for name, n in uncounted_fetches(stages["fragment_shader"]).items():
+                    out[name] = max(out.get(name, 0), n)
+        return out
 
     def detach(self, renderer: Any) -> None:
         """Drop (and release) the renderer's vertex arrays of counting programs, so that a
         program created after ``release`` cannot inherit one by its GL name."""
-        glos = {p.glo for p in self.cache._programs.values()}
+        glos = {p.glo for p in self.cache.compiled()}
         renderer.forget_programs(glos)
 
     def release(self) -> None:

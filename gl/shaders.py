@@ -4,7 +4,9 @@ GLSL lives in files, never in Python strings, so every shader is loaded by name 
 ``ShaderSource`` (``importlib.resources`` on ``lightslab.shaders``). The preprocessor does
 what GLSL 330 lacks and nothing more:
 
-* ``#version`` must be line 1 of the top-level file (the GL requires it first);
+* ``#version`` must be line 1 of the top-level file (the GL requires it first); a program
+  request may name another version (``version="430 core"``), which then replaces that line,
+  so one file serves programs of several GLSL versions (the shaders are written for 330 core);
 * defines are injected right after it (feature switches are defines, not string edits);
 * ``#include "name.glsl"`` is resolved recursively, once per file, with a cycle guard;
 * ``#line LINE SOURCE`` directives keep compiler messages pointing at the right file and
@@ -25,7 +27,7 @@ import importlib.resources
 import math
 import numbers
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from importlib.resources.abc import Traversable
 from pathlib import Path
@@ -65,6 +67,8 @@ _VERSION_RE = re.compile(r"^\s*#\s*version\b")
 _INCLUDE_RE = re.compile(r"^\s*#\s*include\b(.*)$")
 _INCLUDE_ARG_RE = re.compile(r'^\s*"([^"]+)"\s*(//.*)?$')
 _IDENT_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_VERSION_ARG_RE = re.compile(r"^[1-9][0-9]{2}( (core|compatibility|es))?$")
+_LINE_RE = re.compile(r"^#line (\d+) (\d+)$")
 # Compiler message locations: Mesa "0:12(5):", NVIDIA "0(12) :", AMD / Intel "ERROR: 0:12:".
 _LOCATION_RES = (
     re.compile(r"(?P<src>\d+):(?P<line>\d+)\((?P<col>\d+)\)"),
@@ -133,6 +137,15 @@ def format_define(name: str, value: object) -> str:
     return f"#define {name} {text}".rstrip()
 
 
+def _checked_version(version: str | None) -> str | None:
+    """``version`` as the text after ``#version`` (e.g. "430 core"), or None to keep line 1."""
+    if version is None:
+        return None
+    if not isinstance(version, str) or not _VERSION_ARG_RE.match(version.strip()):
+        raise ShaderSourceError(f"version {version!r}: expected a GLSL version such as '430 core'")
+    return version.strip()
+
+
 def _normalized_defines(defines: Mapping[str, object] | None) -> tuple[tuple[str, str], ...]:
     """Defines as sorted (name, line) pairs: a stable text and a hashable cache key."""
     if not defines:
@@ -177,6 +190,17 @@ class Preprocessed:
             out.append(f"  {mark}{n:5d} | {lines[n - 1]}")
         return "\n".join(out)
 
+    def file_lines(self) -> Iterator[tuple[str, int, str]]:
+        """Every line of ``text`` but the ``#line`` markers, as (file, line in that file, line)."""
+        index, number = 0, 1
+        for line in self.text.splitlines():
+            m = _LINE_RE.match(line)
+            if m is not None:
+                index, number = int(m.group(2)), int(m.group(1)) % LINE_BASE
+                continue
+            yield self.files[index], number, line
+            number += 1
+
 
 def shader_folder() -> Path:
     """The folder of the project's GLSL files (the ``lightslab.shaders`` package)."""
@@ -207,15 +231,19 @@ class ShaderSource:
         asker = f"{included_from}: #include " if included_from else "shader "
         raise ShaderSourceError(f'{asker}"{name}": file not found (searched {where})')
 
-    def preprocess(self, name: str, defines: Mapping[str, object] | None = None) -> Preprocessed:
-        """Expand ``name``: ``#version`` line, defines, then includes with ``#line`` markers."""
+    def preprocess(
+        self, name: str, defines: Mapping[str, object] | None = None, version: str | None = None
+    ) -> Preprocessed:
+        """Expand ``name``: ``#version`` line (``version``, e.g. "430 core", replaces the file's),
+        defines, then includes with ``#line`` markers."""
+        version = _checked_version(version)
         text = self.read(name)
         lines = text.splitlines()
         if not lines or not _VERSION_RE.match(lines[0]):
             raise ShaderSourceError(f"{name}:1: expected '#version ...' as the first line")
         files: list[str] = [name]
         sources: list[str] = [text]
-        out: list[str] = [lines[0].strip()]
+        out: list[str] = [f"#version {version}" if version else lines[0].strip()]
         define_lines = [line for _, line in _normalized_defines(defines)]
         if define_lines:
             files.append(DEFINES_NAME)
@@ -279,9 +307,9 @@ def default_source() -> ShaderSource:
     return ShaderSource()
 
 
-def load_source(name: str, defines: Mapping[str, object] | None = None) -> str:
+def load_source(name: str, defines: Mapping[str, object] | None = None, version: str | None = None) -> str:
     """Preprocessed text of ``shaders/<name>`` with ``defines`` (see module docstring)."""
-    return default_source().preprocess(name, defines).text
+    return default_source().preprocess(name, defines, version).text
 
 
 # --------------------------------------------------------------------------- compile errors
@@ -319,25 +347,46 @@ def _map_compile_error(message: str, stages: Mapping[str, Preprocessed]) -> Shad
 
 # --------------------------------------------------------------------------- program cache
 
-_Key = tuple[str | None, str | None, str | None, tuple[tuple[str, str], ...], tuple[str, ...]]
+_Key = tuple[str | None, str | None, str | None, tuple[tuple[str, str], ...], tuple[str, ...], str | None]
 
 
 class ShaderCache:
-    """Compiled programs of one context, cached by (files, defines, varyings).
+    """Compiled programs of one context, cached by (files, defines, varyings, version).
 
     Programs are owned by the cache: callers never release them; ``release()`` does. For hot
     reload, ``invalidate()`` marks everything stale and rereads files on the next request; the
     previous program stays valid (and is returned by ``try_program`` while the new one fails)
     until ``release()``. Rebuild vertex arrays when ``program()`` returns a new object.
+
+    ``defines`` are added to every program's (a request's define of the same name keeps its
+    value) and ``version`` is the ``#version`` of every program whose request names none: a
+    cache swapped in for a renderer's compiles that renderer's programs in another variant.
     """
 
-    def __init__(self, ctx: moderngl.Context, source: ShaderSource | None = None) -> None:
+    def __init__(
+        self,
+        ctx: moderngl.Context,
+        source: ShaderSource | None = None,
+        *,
+        defines: Mapping[str, object] | None = None,
+        version: str | None = None,
+    ) -> None:
         self.ctx = ctx
         self.source = source if source is not None else default_source()
+        _normalized_defines(defines)  # a bad define fails here, not at the first program
+        self.defines: dict[str, object] = dict(defines or {})
+        self.version = _checked_version(version)
         self._programs: dict[_Key, moderngl.Program] = {}
+        self._stages: dict[_Key, dict[str, Preprocessed]] = {}
         self._keys: dict[tuple, _Key] = {}
         self._stale: set[_Key] = set()
         self._retired: list[moderngl.Program] = []
+
+    def _request(self, defines: Mapping[str, object] | None, version: str | None) -> tuple[Any, str | None]:
+        """A request's defines and version with the cache's own added."""
+        if self.defines:
+            defines = {**self.defines, **(defines or {})}
+        return defines, version or self.version
 
     def _key(
         self,
@@ -345,20 +394,21 @@ class ShaderCache:
         fragment: str | None,
         geometry: str | None,
         defines: Mapping[str, object] | None,
+        version: str | None,
         varyings: Sequence[str] | None,
     ) -> _Key:
         # The renderers ask for the same few programs every frame: the defines' text is made
         # once per distinct set (formatting them took 0.18 ms a frame for the light field's four).
         # (with each value's type: 1, 1.0 and True are equal keys but different text)
         items = tuple((k, type(v), v) for k, v in defines.items()) if defines else ()
-        raw = (vertex, fragment, geometry, items, tuple(varyings or ()))
+        raw = (vertex, fragment, geometry, items, tuple(varyings or ()), version)
         try:
             return self._keys[raw]
         except KeyError:
             pass
         except TypeError:  # an unhashable define value: formatting reports it
             raw = None
-        key = (vertex, fragment, geometry, _normalized_defines(defines), tuple(varyings or ()))
+        key = (vertex, fragment, geometry, _normalized_defines(defines), tuple(varyings or ()), version)
         if raw is not None:
             if len(self._keys) > 256:
                 self._keys.clear()
@@ -372,20 +422,24 @@ class ShaderCache:
         geometry: str | None = None,
         defines: Mapping[str, object] | None = None,
         varyings: Sequence[str] | None = None,
+        version: str | None = None,
     ) -> moderngl.Program:
         """The program for these files and defines, compiled on first use.
 
         ``fragment`` may be None for transform-feedback programs (then give ``varyings``).
+        ``version`` (e.g. "430 core") replaces the ``#version`` line of every stage.
         Raises ShaderSourceError / ShaderCompileError with file:line messages.
         """
-        key = self._key(vertex, fragment, geometry, defines, varyings)
+        defines, version = self._request(defines, version)
+        key = self._key(vertex, fragment, geometry, defines, version, varyings)
         cached = self._programs.get(key)
         if cached is not None and key not in self._stale:
             return cached
-        program = self._compile(vertex, fragment, geometry, defines, varyings)
+        program, stages = self._compile(vertex, fragment, geometry, defines, varyings, version)
         if cached is not None:
             self._retired.append(cached)
         self._programs[key] = program
+        self._stages[key] = stages
         self._stale.discard(key)
         return program
 
@@ -396,13 +450,14 @@ class ShaderCache:
         geometry: str | None = None,
         defines: Mapping[str, object] | None = None,
         varyings: Sequence[str] | None = None,
+        version: str | None = None,
     ) -> tuple[moderngl.Program | None, ShaderError | None]:
         """Like ``program`` but never raises a ShaderError: (program, None) on success,
         (last good program or None, error) on failure, so the viewer keeps drawing."""
         try:
-            return self.program(vertex, fragment, geometry, defines, varyings), None
+            return self.program(vertex, fragment, geometry, defines, varyings, version), None
         except ShaderError as err:
-            key = self._key(vertex, fragment, geometry, defines, varyings)
+            key = self._key(vertex, fragment, geometry, *self._request(defines, version), varyings)
             return self._programs.get(key), err
 
     def invalidate(self) -> None:
@@ -415,11 +470,20 @@ class ShaderCache:
         for program in [*self._programs.values(), *self._retired]:
             program.release()
         self._programs.clear()
+        self._stages.clear()
         self._retired.clear()
         self._stale.clear()
 
     def __len__(self) -> int:
         return len(self._programs)
+
+    def compiled(self) -> list[moderngl.Program]:
+        """The current program of every request made (replaced ones excluded)."""
+        return list(self._programs.values())
+
+    def preprocessed(self) -> list[dict[str, Preprocessed]]:
+        """Per current program, its stages as handed to the GL ("vertex_shader": ...)."""
+        return [dict(stages) for stages in self._stages.values()]
 
     def _compile(
         self,
@@ -428,17 +492,16 @@ class ShaderCache:
         geometry: str | None,
         defines: Mapping[str, object] | None,
         varyings: Sequence[str] | None,
-    ) -> moderngl.Program:
-        stages: dict[str, Preprocessed] = {"vertex_shader": self.source.preprocess(vertex, defines)}
-        if fragment is not None:
-            stages["fragment_shader"] = self.source.preprocess(fragment, defines)
-        if geometry is not None:
-            stages["geometry_shader"] = self.source.preprocess(geometry, defines)
+        version: str | None,
+    ) -> tuple[moderngl.Program, dict[str, Preprocessed]]:
+        files = {"vertex_shader": vertex, "fragment_shader": fragment, "geometry_shader": geometry}
+        expand = self.source.preprocess
+        stages = {stage: expand(name, defines, version) for stage, name in files.items() if name is not None}
         kwargs: dict[str, Any] = {stage: pre.text for stage, pre in stages.items()}
         if varyings:
             kwargs["varyings"] = list(varyings)
         try:
-            return self.ctx.program(**kwargs)
+            return self.ctx.program(**kwargs), stages
         except moderngl.Error as exc:
             raise _map_compile_error(str(exc), stages) from None
         except KeyError as exc:  # moderngl's own include pass or an unknown varying

@@ -1,4 +1,5 @@
 #include "slab.glsl"
+#include "lf_fetch.glsl"
 
 #ifndef COMPRESSED
 #define COMPRESSED 0   // 1: vector-quantised fields (render/vq_atlas.py, lf_vq.glsl)
@@ -110,7 +111,7 @@ vec4 lf_geometry(SlabRecord sr, ivec2 iuv, vec2 st, SlabRay r, int n_st) {
     vec2 window = lf_tile_window(r, iuv);
     // Outside the tile's window this slope's rays miss the box: no surface.
     if (any(greaterThan(abs(st), window))) return vec4(0.0, r.half_l.x, 0.5, 0.5);
-    vec4 g = textureLod(u_geometry, lf_atlas_coord(sr, iuv, st, window, n_st), 0.0);
+    vec4 g = LF_FETCH_GEOMETRY(u_geometry, lf_atlas_coord(sr, iuv, st, window, n_st), 0.0);
     float c = g.y;
     if (c < 1e-4) return vec4(0.0, r.half_l.x, 0.5, 0.5);
     return vec4(c, slab_depth_a(g.x / c * 2.0 - 1.0, r.half_l.x), g.zw / c);
@@ -133,7 +134,7 @@ float lf_union(SlabRecord sr, vec2 st, SlabRay r, int n_uv, int n_st) {
     vec2 widest = r.half_l.yz + r.half_l.x;   // the union tile spans the widest window
     vec2 tex = clamp(st_texel(st, widest, n_st) + 0.5, vec2(0.5), vec2(float(n_st) - 0.5));
     vec2 xy = vec2(sr.union_place.yz) + tex;
-    return textureLod(u_geometry, vec3(xy * u_atlas_inv, float(sr.union_place.x)), 0.0).y;
+    return LF_FETCH_GEOMETRY(u_geometry, vec3(xy * u_atlas_inv, float(sr.union_place.x)), 0.0).y;
 #endif
 }
 
@@ -146,7 +147,7 @@ vec4 lf_ambient(SlabRecord sr, ivec2 iuv, vec2 st, SlabRay r, int n_st) {
 #if COMPRESSED
     return vq_ambient(sr, iuv, st, r, n_st);
 #else
-    return textureLod(u_ambient, lf_atlas_coord(sr, iuv, st, lf_tile_window(r, iuv), n_st), 0.0);
+    return LF_FETCH_AMBIENT(u_ambient, lf_atlas_coord(sr, iuv, st, lf_tile_window(r, iuv), n_st), 0.0);
 #endif
 }
 

@@ -7,6 +7,9 @@
 //
 // Defines: MAX_OBJECTS, MAX_LIGHTS (uniform block sizes), DEPTH_CORRECTION (re-aim
 // camera-plane samples at P, the Lumigraph's correction, instead of plain quadrilinear).
+#define LF_PASS_INDEX 0             // lf_fetch.glsl
+#define LF_EARLY_FRAGMENT_TESTS 0   // it writes gl_FragDepth: the depth test runs after it
+#include "lf_fetch.glsl"
 #include "lf_scene.glsl"
 #include "lf_fields.glsl"
 #include "lf_eye.glsl"
@@ -22,6 +25,7 @@ layout(location = 1) out vec4 g_normal;     // world normal toward the viewer, s
 layout(location = 2) out vec4 g_albedo;     // linear albedo
 
 void main() {
+    LF_COUNT_INVOCATION();
     ObjectRecord ob = objects[v_obj];
     vec3 dir_w = normalize(v_world - u_cam_pos);
     vec3 o_obj = (ob.world_to_obj * vec4(u_cam_pos, 1.0)).xyz;

@@ -4,6 +4,9 @@
 // look the segment P -> light up in the occluder's depth field. The result is blended with
 // MIN into the light's channel of a visibility target (1 in the other channels), so several
 // occluders combine.
+#define LF_PASS_INDEX 1             // lf_fetch.glsl
+#define LF_EARLY_FRAGMENT_TESTS 1   // depth and stencil tests cull the volumes' fragments first
+#include "lf_fetch.glsl"
 #include "lf_scene.glsl"
 #include "lf_fields.glsl"
 #include "lf_light.glsl"
@@ -24,8 +27,9 @@ flat in vec3 v_light_obj;   // the light in j's object space
 layout(location = 0) out vec4 vis_out;
 
 void main() {
+    LF_COUNT_INVOCATION();
     ivec2 px = ivec2(gl_FragCoord.xy);
-    vec4 gp = texelFetch(u_gposition, px, 0);
+    vec4 gp = LF_FETCH_SCREEN(u_gposition, px, 0);
     int obj = int(gp.w + 0.5);
     if (obj == v_occluder) discard;   // the occluder itself (the background is culled: stencil)
     ObjectRecord oj = objects[v_occluder];

@@ -9,6 +9,9 @@
 // else the paper's diffuse field along the light ray), SOFT_SHADOWS (per-corner comparison),
 // DEBUG_MODE (0 shaded, 1 albedo, 2 direct light, 3 one light's shadow mask, 4 distance,
 // 5 slab, 6 normal).
+#define LF_PASS_INDEX 2             // lf_fetch.glsl
+#define LF_EARLY_FRAGMENT_TESTS 1   // the stencil test culls the background first
+#include "lf_fetch.glsl"
 #include "lf_scene.glsl"
 #include "lf_fields.glsl"
 #include "lf_light.glsl"
@@ -41,10 +44,10 @@ uniform sampler2D u_vis3;
 // Each visibility target is read once per pixel, before the light loop: four independent
 // fetches, not a fetch per light picked by a chain of conditions on the light's index.
 void read_visibility(ivec2 px, out vec4 vis[4]) {
-    vis[0] = texelFetch(u_vis0, px, 0);
-    vis[1] = NUM_LIGHTS > 4 ? texelFetch(u_vis1, px, 0) : vec4(1.0);
-    vis[2] = NUM_LIGHTS > 8 ? texelFetch(u_vis2, px, 0) : vec4(1.0);
-    vis[3] = NUM_LIGHTS > 12 ? texelFetch(u_vis3, px, 0) : vec4(1.0);
+    vis[0] = LF_FETCH_SCREEN(u_vis0, px, 0);
+    vis[1] = NUM_LIGHTS > 4 ? LF_FETCH_SCREEN(u_vis1, px, 0) : vec4(1.0);
+    vis[2] = NUM_LIGHTS > 8 ? LF_FETCH_SCREEN(u_vis2, px, 0) : vec4(1.0);
+    vis[3] = NUM_LIGHTS > 12 ? LF_FETCH_SCREEN(u_vis3, px, 0) : vec4(1.0);
 }
 #endif
 
@@ -57,14 +60,15 @@ vec3 slab_colour(int k) {
 }
 
 void main() {
+    LF_COUNT_INVOCATION();
     ivec2 px = ivec2(gl_FragCoord.xy);
-    vec4 gp = texelFetch(u_gposition, px, 0);   // a surface: the background is culled (stencil)
+    vec4 gp = LF_FETCH_SCREEN(u_gposition, px, 0);   // a surface: the background is culled (stencil)
     int obj = int(gp.w + 0.5);
-    vec4 gn = texelFetch(u_gnormal, px, 0);
+    vec4 gn = LF_FETCH_SCREEN(u_gnormal, px, 0);
     ObjectRecord ob = objects[obj];
     vec3 p_w = gp.xyz;
     vec3 n_w = normalize(gn.xyz);
-    vec3 albedo = texelFetch(u_galbedo, px, 0).rgb;
+    vec3 albedo = LF_FETCH_SCREEN(u_galbedo, px, 0).rgb;
     vec3 p_obj = (ob.world_to_obj * vec4(p_w, 1.0)).xyz;
     vec3 ambient = albedo * u_ambient_light;
     vec3 direct = vec3(0.0);

@@ -15,6 +15,8 @@
 // (GB+AB) | d0 << (GB+AB+2)), VQ_DEPTH_RANGE0 (the depth residual's range R of class 0 in
 // focal-plane texels; class k has 2^k R), VQ_DEPTH_UNIT (unit of the offset d0 in texels).
 
+#include "lf_fetch.glsl"
+
 uniform usampler2DArray u_vq_index;  // R32UI block words
 uniform sampler2DArray u_vq_union;   // R8 union coverage tiles
 uniform vec2 u_vq_book_inv;          // 1 / geometry codebook layer size in texels
@@ -37,7 +39,7 @@ uint vq_word(SlabRecord sr, ivec2 iuv, vec2 tex, int n_st, out vec2 local) {
     ivec2 ub = iuv / ivec2(VQ_BU, VQ_BV);
     ivec2 sub = iuv - ub * ivec2(VQ_BU, VQ_BV);
     local = vec2(sub * VQ_PATCH) + tex - vec2(b * ivec2(VQ_BS, VQ_BT));
-    return texelFetch(u_vq_index, ivec3(sr.place.yz + ub * nb + b, sr.place.x), 0).r;
+    return LF_FETCH_VQ_INDEX(u_vq_index, ivec3(sr.place.yz + ub * nb + b, sr.place.x), 0).r;
 }
 
 // Codebook texture coordinate of position local inside codeword slot (inv: 1 / layer size).
@@ -74,7 +76,7 @@ vec4 vq_geometry(SlabRecord sr, ivec2 iuv, vec2 st, SlabRay r, int n_st) {
     if (any(greaterThan(abs(st), window))) return vec4(0.0, r.half_l.x, 0.5, 0.5);
     vec2 local;
     uint w = vq_word(sr, iuv, vq_tex(st, window, n_st), n_st, local);
-    vec4 g = textureLod(u_geometry, vq_book_coord(sr.place.w + int(w & VQ_GEOMETRY_MASK), local, u_vq_book_inv), 0.0);
+    vec4 g = LF_FETCH_GEOMETRY(u_geometry, vq_book_coord(sr.place.w + int(w & VQ_GEOMETRY_MASK), local, u_vq_book_inv), 0.0);
     float c = g.y;
     if (c < 1e-4) return vec4(0.0, r.half_l.x, 0.5, 0.5);
     // Centred channels: 128 + 127 v per texel, an affine map, so filtering commutes with it.
@@ -94,7 +96,7 @@ vec4 vq_ambient(SlabRecord sr, ivec2 iuv, vec2 st, SlabRay r, int n_st) {
     vec2 local;
     uint w = vq_word(sr, iuv, vq_tex(st, window, n_st), n_st, local);
     int slot = sr.union_place.w + int((w >> uint(VQ_GEOMETRY_BITS)) & VQ_AMBIENT_MASK);
-    vec3 rgb = textureLod(u_ambient, vq_book_coord(slot, local, u_vq_ambient_inv), 0.0).rgb;
+    vec3 rgb = LF_FETCH_AMBIENT(u_ambient, vq_book_coord(slot, local, u_vq_ambient_inv), 0.0).rgb;
     vec4 g = vq_geometry(sr, iuv, st, r, n_st);
     vec3 d = normalize(vec3(1.0, lf_camera_slope(iuv, r.n_uv)));
     float diffuse = max(0.0, -dot(lf_normal_decode(g.zw), d));
@@ -105,5 +107,5 @@ vec4 vq_ambient(SlabRecord sr, ivec2 iuv, vec2 st, SlabRay r, int n_st) {
 float vq_union(SlabRecord sr, vec2 st, SlabRay r, int n_uv, int n_st) {
     vec2 widest = r.half_l.yz + r.half_l.x;
     vec2 xy = vec2(sr.union_place.yz) + vq_tex(st, widest, n_st);
-    return textureLod(u_vq_union, vec3(xy * u_vq_union_inv, float(sr.union_place.x)), 0.0).r;
+    return LF_FETCH_VQ_UNION(u_vq_union, vec3(xy * u_vq_union_inv, float(sr.union_place.x)), 0.0).r;
 }

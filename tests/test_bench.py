@@ -167,26 +167,16 @@ def test_subdivision_keeps_the_surface(tmp_path, assets_dir):
     assert all(lv.path.stat().st_size > 0 for lv in levels)
 
 
-def test_counting_source_routes_every_fetch():
-    from lightslab.bench.fetch_limit import EARLY_DEPTH_TEST, CountingSource
+def test_fetch_counter_needs_gl_43():
+    """The counting programs are GLSL 4.30 (a storage buffer): on a device without OpenGL 4.3
+    the counter refuses with a message saying so, before it compiles or allocates anything."""
+    from types import SimpleNamespace
 
-    src = CountingSource(64, 48)
-    for name, compressed in [
-        (n, c) for n in ("lf_gbuffer.frag", "lf_occlude.frag", "lf_shade.frag") for c in (0, 1)
-    ]:
-        pre = src.preprocess(
-            name, {"MAX_OBJECTS": 64, "MAX_LIGHTS": 16, "NUM_LIGHTS": 1, "COMPRESSED": compressed}
-        )
-        text = pre.text
-        assert text.startswith("#version 430 core")
-        assert "void bench_main()" in text and "bench_count(3);" in text
-        head, _, rest = text.partition("// ---- bench/fetch_limit.py: fetch counters")
-        rest = rest.split("// ----\n", 1)[1]  # the counting wrappers themselves do fetch
-        code = "\n".join(line.split("//")[0] for line in (head + rest).splitlines())
-        for call in ("textureLod(u_geometry", "textureLod(u_ambient", "textureLod(u_vq_union", "texelFetch("):
-            assert call not in code.replace(" ", ""), f"{name}: {call} left uncounted"
-        assert ("early_fragment_tests" in text) == (name in EARLY_DEPTH_TEST)
-    assert src.uncounted == {}, src.uncounted
+    from lightslab.bench.fetch_limit import FetchCounter, FetchCountUnavailable
+
+    gl33 = SimpleNamespace(version_code=330, info={"GL_VERSION": "3.3 (Core Profile) Mesa 22.3.6"})
+    with pytest.raises(FetchCountUnavailable, match=r"needs OpenGL 4\.3 .*this device has 3\.3"):
+        FetchCounter(gl33, 64, 48)
 
 
 def test_pareto_front_and_claims():

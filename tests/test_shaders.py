@@ -1,4 +1,5 @@
-"""The GLSL preprocessor, without GL: includes, cycles, defines, #version, line mapping."""
+"""The GLSL preprocessor, without GL: includes, cycles, defines, #version, line mapping; and
+the light-field shaders' fetches, which all go through the macros of lf_fetch.glsl."""
 
 from __future__ import annotations
 
@@ -7,6 +8,12 @@ from pathlib import Path
 
 import pytest
 
+from lightslab.bench.fetch_limit import (
+    COUNTING_VERSION,
+    FETCH_KINDS,
+    counting_defines,
+    uncounted_fetches,
+)
 from lightslab.gl.shaders import (
     DEFINES_NAME,
     LINE_BASE,
@@ -17,6 +24,7 @@ from lightslab.gl.shaders import (
     clear_source_cache,
     format_define,
     load_source,
+    shader_folder,
 )
 
 
@@ -64,6 +72,7 @@ def test_include_nested_and_line_mapping(tmp_path: Path) -> None:
     assert mapped["float a3;"] == ("a.glsl", 3)
     assert mapped["void main() {}"] == ("main.frag", 4)
     assert pre.text.splitlines()[0] == "#version 330 core"
+    assert list(pre.file_lines()) == resolve(pre.text, pre.files)
 
 
 def test_include_once(tmp_path: Path) -> None:
@@ -145,6 +154,19 @@ def test_version_in_include_refused(tmp_path: Path) -> None:
     )
     with pytest.raises(ShaderSourceError, match="v.glsl:1: '#version' is allowed only"):
         src.preprocess("m.frag")
+
+
+def test_requested_version_replaces_line_one(tmp_path: Path) -> None:
+    src = write(tmp_path, {"m.frag": "#version 330 core\nfloat v;\n"})
+    pre = src.preprocess("m.frag", {"X": 1}, version="430 core")
+    print(pre.text)
+    assert pre.text.splitlines()[0] == "#version 430 core"
+    assert src.preprocess("m.frag").text.splitlines()[0] == "#version 330 core"
+    mapped = {code: (f, n) for f, n, code in resolve(pre.text, pre.files)}
+    assert mapped["float v;"] == ("m.frag", 2)
+    for bad in ("430 core\nvoid main() {}", "4.3", "core", "430 cor"):
+        with pytest.raises(ShaderSourceError, match="expected a GLSL version"):
+            src.preprocess("m.frag", version=bad)
 
 
 def test_defines_after_version_with_mapping(tmp_path: Path) -> None:
@@ -253,3 +275,59 @@ def test_compile_error_mapping_trusts_encoded_line(tmp_path: Path) -> None:
     print(err)
     assert "a.glsl:2(9): error" in str(err)
     assert ">    2 | float bad = nope;" in str(err)
+
+
+# --------------------------------------------------------------------------- light-field fetches
+
+LF_DEFINES = {"MAX_OBJECTS": 64, "MAX_LIGHTS": 16, "NUM_LIGHTS": 5, "COMPRESSED": 1}
+LF_FRAGMENTS = sorted(p.name for p in shader_folder().glob("lf_*.frag"))
+
+
+def test_uncounted_fetches_finds_bare_fetches(tmp_path: Path) -> None:
+    """The scan behind the test below and the bench's ``uncounted_fetch_calls``: a fetch call
+    of any form in any included file is found; the macros, the size queries, comments and the
+    macro files' own calls are not."""
+    src = write(
+        tmp_path,
+        {
+            "m.frag": '#version 330 core\n#include "lf_fetch.glsl"\n#include "a.glsl"\n'
+            "void main() { vec4 x = LF_FETCH_SCREEN(s, p, 0); ivec2 n = textureSize(s, 0); }\n",
+            "a.glsl": "vec4 f() {\n    // textureLod(u_geometry, c, 0.0) in a comment\n"
+            "    /* texelFetch(s, p, 0) */\n    return textureLod (u_ambient, c, 0.0) + texelFetch(s, p, 0)"
+            " + texture(s, uv) + textureGather(s, uv);\n}\n",
+            "lf_fetch.glsl": "#define LF_FETCH_SCREEN(s, p, lod) texelFetch(s, p, lod)\n",
+        },
+    )
+    assert uncounted_fetches(src.preprocess("m.frag")) == {"a.glsl": 4}
+
+
+@pytest.mark.parametrize("name", LF_FRAGMENTS)
+def test_light_field_fetches_go_through_the_macros(name: str) -> None:
+    """Every fetch of a light-field fragment shader (the pass and every file it includes, both
+    sides of every #if: the preprocessor expands them all) is a macro of lf_fetch.glsl, so the
+    bench's counting programs (BENCH_COUNT_FETCHES) count it; each main counts its invocation
+    first. The counting program is GLSL 4.30, the renderer's 3.30."""
+    assert set(LF_FRAGMENTS) >= {"lf_gbuffer.frag", "lf_occlude.frag", "lf_shade.frag"}
+    counting = load_source(name, {**LF_DEFINES, **counting_defines(8, 4)}, version=COUNTING_VERSION)
+    plain = load_source(name, LF_DEFINES)
+    assert counting.startswith(f"#version {COUNTING_VERSION}\n") and plain.startswith("#version 330 core\n")
+    pre = ShaderSource().preprocess(name, LF_DEFINES)
+    assert {"lf_fetch.glsl", "bench_count.glsl", "lf_fields.glsl", "lf_vq.glsl"} <= set(pre.files)
+    assert uncounted_fetches(pre) == {}
+    text = ShaderSource().read(name)
+    main = re.search(r"void main\(\) \{\n\s*(\S[^\n]*)", text)
+    assert main is not None and main.group(1) == "LF_COUNT_INVOCATION();", f"{name}: main must count first"
+    first_include = text.index("#include")
+    for define in ("LF_PASS_INDEX", "LF_EARLY_FRAGMENT_TESTS"):
+        assert -1 < text.find(f"#define {define} ") < first_include, f"{name}: {define} before the includes"
+
+
+def test_counter_kinds_are_fetch_kinds() -> None:
+    """bench_count.glsl adds each macro's fetch to the counter of its kind in FETCH_KINDS order
+    (the bench reads the counters by those names)."""
+    text = ShaderSource().read("bench_count.glsl")
+    wrappers = dict(re.findall(r"bench_fetch_(\w+)\([^)]*\) \{ bench_count\((\d)\);", text))
+    assert {k: int(v) for k, v in wrappers.items()} == {
+        k: i for i, k in enumerate(FETCH_KINDS) if k != "invocations"
+    }
+    assert f"#define LF_COUNT_INVOCATION() bench_count({FETCH_KINDS.index('invocations')})" in text
