@@ -1,8 +1,11 @@
-"""Small scenes shared by the tests: a ball on a 3 x 3 floor (tests/test_lightfield.py's,
-tests/test_vq.py's and tests/test_hard_cases.py's)."""
+"""Small scenes and fields shared by the tests: a ball on a 3 x 3 floor (the light-field, VQ
+and hard-case tests'), and random fields in the bundle layout (the bundle and hull tests')."""
 
 from __future__ import annotations
 
+import numpy as np
+
+from lightslab.bake.fields import ObjectFields, SlabFields
 from lightslab.core.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
 
 
@@ -24,3 +27,36 @@ def ball_on_floor(spot: bool = True) -> Scene:
         ],
         lights=lights,
     )  # fmt: skip
+
+
+def make_fields(
+    name: str,
+    seed: int,
+    uv: int = 3,
+    st: int = 4,
+    slabs=(0, 1, 4),
+    mesh_hash: str | None = None,
+    ambient=np.uint16,
+) -> ObjectFields:
+    """Random fields in the docs/SLAB.md layout (small sizes); ``ambient=np.uint8``: as bundles
+    from before 16-bit ambient hold them."""
+    rng = np.random.default_rng(seed)
+    shape = (uv, uv, st, st, 4)
+    return ObjectFields(
+        name=name,
+        mesh_hash=mesh_hash or f"hash-{name}-{seed}",
+        box_center=rng.normal(size=3),
+        box_half=rng.uniform(0.1, 2.0, size=3),
+        uv=uv,
+        st=st,
+        slabs={
+            k: SlabFields(
+                k,
+                rng.integers(0, np.iinfo(ambient).max + 1, shape, dtype=ambient),
+                rng.integers(0, 65536, shape, dtype=np.uint16),
+            )
+            for k in slabs
+        },
+        supersample=2,
+        bake_seconds=1.25 + seed,
+    )

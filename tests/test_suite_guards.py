@@ -22,10 +22,10 @@ def _pytest(args: list[str], cwd: Path, **env: str) -> subprocess.CompletedProce
 
 def test_no_gl_driver_fails_under_ci_and_skips_outside() -> None:
     nowhere = {"__EGL_VENDOR_LIBRARY_FILENAMES": "/nonexistent.json"}
-    ci = _pytest([str(TESTS / "test_stencil.py")], TESTS.parent, CI="true", **nowhere)
+    ci = _pytest([str(TESTS / "gl" / "test_stencil.py")], TESTS.parent, CI="true", **nowhere)
     print(ci.stdout[-400:])
     assert ci.returncode != 0 and "missing headless OpenGL" in ci.stdout
-    local = _pytest([str(TESTS / "test_stencil.py"), "-rs"], TESTS.parent, CI="", **nowhere)
+    local = _pytest([str(TESTS / "gl" / "test_stencil.py"), "-rs"], TESTS.parent, CI="", **nowhere)
     assert local.returncode == 0 and "SKIPPED" in local.stdout and "missing headless OpenGL" in local.stdout
 
 

@@ -1,7 +1,7 @@
 #version 330 core
 // Test harness for shaders/shading.glsl: pixel (x, y) evaluates the section 2 light terms for
 // the angle alpha = (x + 0.5) / W * u_max_angle between the spot axis and -omega, and for the
-// distance d = (y + 0.5) / H * u_max_dist (tests/test_raster.py mirrors it with NumPy).
+// distance d = (y + 0.5) / H * u_max_dist (tests/render/test_raster.py mirrors it with NumPy).
 #include "shading.glsl"
 
 uniform float u_max_angle;   // radians

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 import trimesh
-from test_bundle import make_fields
+from scenes import make_fields
 
 from lightslab.bake.bundle import read_bundle, write_bundle
 from lightslab.bake.bundle_format import MANIFEST

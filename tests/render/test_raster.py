@@ -23,7 +23,7 @@ from lightslab.render.raster import RasterRenderer, ShadowBias
 from lightslab.render.truth import TruthRenderer, range_window, spot_factor
 
 W, H = 160, 120
-TEST_SHADERS = Path(__file__).resolve().parent / "shaders"
+TEST_SHADERS = Path(__file__).resolve().parents[1] / "shaders"
 
 
 # --------------------------------------------------------------------------- fixtures

@@ -3,7 +3,7 @@
 A refactoring of the renderer (passes, tables, units) must not change a single 8-bit value:
 this compares against goldens written on purpose with
 
-    LIGHTSLAB_WRITE_GOLDENS=1 python -m pytest tests/test_frame_unchanged.py
+    LIGHTSLAB_WRITE_GOLDENS=1 python -m pytest tests/render/test_frame_unchanged.py
 
 on Mesa llvmpipe (the renderer named in ``demo_frames.json``). A missing golden fails. On
 another GL renderer the images are compared with a tolerance instead (rounding differs).
@@ -24,7 +24,7 @@ from lightslab.gl.context import gl_description
 from lightslab.image.imageio import read_png8, to_png8
 from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
 
-GOLDEN = Path(__file__).resolve().parent / "golden"
+GOLDEN = Path(__file__).resolve().parents[1] / "golden"
 RECORD = GOLDEN / "demo_frames.json"
 SIZE = (320, 240)
 OPTIONS = {
@@ -60,7 +60,7 @@ def test_demo_frames_are_unchanged(ctx, frames, diff_on_failure) -> None:
         )
     assert RECORD.is_file(), (
         f"{RECORD} is missing: write the goldens on purpose with "
-        "LIGHTSLAB_WRITE_GOLDENS=1 python -m pytest tests/test_frame_unchanged.py"
+        "LIGHTSLAB_WRITE_GOLDENS=1 python -m pytest tests/render/test_frame_unchanged.py"
     )
     record = json.loads(RECORD.read_text())
     assert sorted(frames) == record["frames"]
@@ -69,7 +69,7 @@ def test_demo_frames_are_unchanged(ctx, frames, diff_on_failure) -> None:
         path = GOLDEN / f"demo_{key}.png"
         assert path.is_file(), (
             f"{path} is missing: write it on purpose with "
-            "LIGHTSLAB_WRITE_GOLDENS=1 python -m pytest tests/test_frame_unchanged.py"
+            "LIGHTSLAB_WRITE_GOLDENS=1 python -m pytest tests/render/test_frame_unchanged.py"
         )
         want = read_png8(path)
         diff = np.abs(got.astype(np.int16) - want.astype(np.int16)).max(axis=2)

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
-from test_scene import DEL, dump
+from scene_cases import DEL, dump
 
 from lightslab.cli import main
 

@@ -1,6 +1,6 @@
 """Hard cases of ALGORITHM.md §7 against the exact renderer (issue: numerical stability on hard
-cases, and bad input), cases 1-9. Case 10 is tests/test_degenerate_meshes.py, case 11
-tests/test_fuzz.py; docs/HARD_CASES.md lists every case with its scene, bound and figure.
+cases, and bad input), cases 1-9. Case 10 is tests/core/test_degenerate_meshes.py, case 11
+tests/cli/test_fuzz.py; docs/HARD_CASES.md lists every case with its scene, bound and figure.
 
 Every test renders small images (160x120) of small bakes (uv 8, st 48, supersample 2 unless a
 case says why it needs more) with the light-field renderer and with the exact one, and prints
@@ -231,7 +231,7 @@ def box(name: str, extents, translation, albedo=(0.8, 0.8, 0.8)) -> ObjectDesc:
 
 
 def small_scene() -> Scene:
-    """tests/test_lightfield.py's small scene with its key light only: a ball on a 3x3 floor."""
+    """tests/render/test_lightfield.py's small scene with its key light only: a ball on a 3x3 floor."""
     return ball_on_floor(spot=False)
 
 

@@ -29,7 +29,7 @@ from lightslab.render.lightfield import MAX_LIGHTS, LightFieldOptions, LightFiel
 from lightslab.render.truth import TruthRenderer
 
 W, H = 640, 480
-GOLDEN = Path(__file__).parent / "golden"
+GOLDEN = Path(__file__).resolve().parents[1] / "golden"
 
 
 def _quat_y(deg: float) -> tuple[float, float, float, float]:
@@ -190,7 +190,7 @@ def small_fields(ctx):
 # --------------------------------------------------------------------------- debug goldens
 
 WRITE_GOLDENS = "LIGHTSLAB_WRITE_GOLDENS"
-GOLDEN_COMMAND = f"{WRITE_GOLDENS}=1 .venv/bin/python -m pytest tests/test_lightfield.py -k golden"
+GOLDEN_COMMAND = f"{WRITE_GOLDENS}=1 .venv/bin/python -m pytest tests/render/test_lightfield.py -k golden"
 GOLDEN_TOLERANCE = 0.005
 """Share of pixels whose 8-bit value may differ from the golden by more than 2."""
 GOLDEN_MODES = ["ambient", "diffuse", "shadow", "depth", "slab", "normal"]

@@ -12,7 +12,7 @@ from lightslab.core import slab as S
 from lightslab.core.errors import MeshError
 from lightslab.gl.shaders import ShaderSource, default_source
 
-TEST_SHADERS = Path(__file__).resolve().parent / "shaders"
+TEST_SHADERS = Path(__file__).resolve().parents[1] / "shaders"
 CENTER = np.array([0.3, -1.2, 0.7])
 HALF = np.array([1.5, 0.4, 2.5])
 N_UV, N_ST = 16, 64

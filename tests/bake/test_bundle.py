@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as hst
+from scenes import make_fields
 
 from lightslab.bake import bundle as bundle_mod
 from lightslab.bake import bundle_read as bundle_read_mod
@@ -25,42 +26,9 @@ from lightslab.bake.bundle import (
     write_bundle,
 )
 from lightslab.bake.bundle_read import bundle_summary, check_bundle_against_scene, read_bundle
-from lightslab.bake.fields import ObjectFields, SlabFields
+from lightslab.bake.fields import ObjectFields
 from lightslab.core.errors import BundleError
 from lightslab.core.scene import SLAB_NAMES, BakeSettings, ObjectDesc, Scene
-
-
-def make_fields(
-    name: str,
-    seed: int,
-    uv: int = 3,
-    st: int = 4,
-    slabs=(0, 1, 4),
-    mesh_hash: str | None = None,
-    ambient=np.uint16,
-) -> ObjectFields:
-    """Random fields in the SLAB.md layout (small sizes); ``ambient=np.uint8``: as bundles
-    from before 16-bit ambient hold them."""
-    rng = np.random.default_rng(seed)
-    shape = (uv, uv, st, st, 4)
-    return ObjectFields(
-        name=name,
-        mesh_hash=mesh_hash or f"hash-{name}-{seed}",
-        box_center=rng.normal(size=3),
-        box_half=rng.uniform(0.1, 2.0, size=3),
-        uv=uv,
-        st=st,
-        slabs={
-            k: SlabFields(
-                k,
-                rng.integers(0, np.iinfo(ambient).max + 1, shape, dtype=ambient),
-                rng.integers(0, 65536, shape, dtype=np.uint16),
-            )
-            for k in slabs
-        },
-        supersample=2,
-        bake_seconds=1.25 + seed,
-    )
 
 
 def assert_fields_equal(a: ObjectFields, b: ObjectFields) -> None:

@@ -27,7 +27,7 @@ from lightslab.gl.shaders import (
 )
 from lightslab.image.imageio import srgb_decode, srgb_encode
 
-TEST_SHADERS = Path(__file__).resolve().parent / "shaders"
+TEST_SHADERS = Path(__file__).resolve().parents[1] / "shaders"
 
 
 def shader_source() -> ShaderSource:

@@ -1,7 +1,7 @@
 """The command line (SCENE.md §3): bad input is exit status 2 with one message naming the file
 and key, nothing written; a real bake / render round trip works.
 
-Every invalid scene of tests/test_scene.py's INVALID list goes through
+Every invalid scene of tests/core/test_scene.py's INVALID list goes through
 ``lightslab.cli.main(["render", ...])``; one run goes through the installed ``lightslab``
 console script in a subprocess (the exit status a shell sees, and no traceback).
 """
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import need
-from test_scene import BASE, INVALID, dump
+from scene_cases import BASE, INVALID, dump
 
 from lightslab.cli import main
 
