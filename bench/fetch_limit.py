@@ -18,7 +18,7 @@ passes declare ``layout(early_fragment_tests)`` there: their depth and stencil t
 behind the volume's face; a surface at the pixel, of the draw's lighting class) then cull
 before the shader runs, as the plain shaders allow, so only fragments that do work are counted
 (a storage write would otherwise force late tests). The counts follow the shaders as they
-change; a fetch outside the macros is a test failure (``tests/test_shaders.py``), and the bench
+change; a fetch outside the macros is a test failure (``tests/gl/test_shaders.py``), and the bench
 records any it finds in the counting programs as ``uncounted_fetch_calls``.
 
 The counts are the fetches whose results the renderer uses. llvmpipe runs both sides of

@@ -1,7 +1,7 @@
 """Slab math in NumPy: the mirror of ``shaders/slab.glsl`` (ALGORITHM.md §3).
 
 ``shaders/slab.glsl`` is the source of truth: the bake and the render shaders include it.
-This mirror exists so that tests can check the shader (``tests/test_slab.py`` compares both at
+This mirror exists so that tests can check the shader (``tests/core/test_slab.py`` compares both at
 1e-5 of the window) and so that the bake can set up windows and samples on the CPU. Keep the
 two in step: same names, same formulas, same tie rules.
 

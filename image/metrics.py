@@ -7,7 +7,7 @@ not quantised), or uint8 images (H, W, 3) that are already 8-bit sRGB (a PNG rea
 
 Compare like with like. When one side is 8-bit and the other float, the 8-bit rounding alone
 costs 0.007 to 0.013 mean FLIP (content-dependent; smooth gradients are worst) and
-caps PSNR near 59 dB (uniform rounding: MSE = (1/255)^2 / 12; see tests/test_metrics.py), so write
+caps PSNR near 59 dB (uniform rounding: MSE = (1/255)^2 / 12; see tests/image/test_metrics.py), so write
 both as float (``.npy``/``.exr``) or both as PNG.
 
 ``a`` is the reference, ``b`` the test image: FLIP is not symmetric.

@@ -1,7 +1,7 @@
 // Shared helpers for every lightslab shader: include it (it has no version line of its
 // own), do not compile it alone.
 // The NumPy mirrors are lightslab.image.imageio.srgb_encode / srgb_decode (tested against
-// these at 1e-6 in tests/test_gl.py).
+// these at 1e-6 in tests/gl/test_gl.py).
 
 // Guard for divisions and normalisations (lengths, d^2, w) that may reach zero.
 const float LS_EPS = 1e-6;

@@ -1,5 +1,5 @@
 // Every texture fetch of the light-field fragment shaders goes through one of these macros,
-// one per kind of fetch (tests/test_shaders.py fails on a fetch that does not):
+// one per kind of fetch (tests/gl/test_shaders.py fails on a fetch that does not):
 //   LF_FETCH_GEOMETRY(s, c, lod)  textureLod of the geometry array: the atlas (its union tiles
 //                                 too) or, with VQ fields, the geometry codebook
 //   LF_FETCH_AMBIENT(s, c, lod)   textureLod of the ambient array: atlas or ambient codebook

@@ -1,6 +1,6 @@
 // Slab math (ALGORITHM.md §3): THE definition shared by the bake and the render shaders.
 // Include it, do not compile it alone:  #include "slab.glsl"
-// NumPy mirror: lightslab.core.slab (same names; tests/test_slab.py compares both at 1e-5).
+// NumPy mirror: lightslab.core.slab (same names; tests/core/test_slab.py compares both at 1e-5).
 //
 // Per object, in object space; box centre c, half extents h (padded mesh bounds).
 // Slab k in 0..5 = +x -x +y -y +z -z: axis a = k / 2, sign σ = +1 (even k) or -1 (odd k).
