@@ -1,6 +1,6 @@
 """The viewer's state machine: the edited scene, the selection, undo / redo, animation time and
 the view settings (``view_settings``). Pure Python (no window, no GL), so every edit the GUI can make is
-unit-tested without a display (``tests/test_app_state.py``).
+unit-tested without a display (``tests/viewer/test_app_state.py``).
 
 The scene being edited is the *document*: what File > Save writes and what every renderer
 draws (through ``display_scene``, which applies the animation at the current time). Edits are
