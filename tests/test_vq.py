@@ -83,7 +83,7 @@ def test_settings_refuse_bad_codewords():
 
 def test_encoder_errors_are_small(small):
     """Decoded fields against the baked ones on hit rays: coverage, depth (focal-plane texels),
-    normal angle, albedo. A uniform albedo is kept exactly (one codeword)."""
+    normal angle, albedo. A uniform albedo is kept exactly, in exactly one codeword."""
     _, plain, comp = small
     for name in plain:
         f, c = plain[name], comp[name]
@@ -105,11 +105,42 @@ def test_encoder_errors_are_small(small):
             f"{dz.mean():.3f} / p99 {np.percentile(dz, 99):.2f} texels, normal mean {ang.mean():.2f}° / "
             f"p99 {np.percentile(ang, 99):.1f}°, albedo max {alb.max() * 65535:.1f}/65535"
         )
-        assert np.mean(cov_agree) > 0.99
-        assert dz.mean() < 0.3 and np.percentile(dz, 99) < 2.5
-        assert ang.mean() < 6.0
-        assert alb.max() <= 1.5 / 65535  # uniform albedo: exact but for 16-bit rounding
-        assert len(c.codebooks.ambient) <= 3
+        # Measured on llvmpipe (Mesa 22.3.6), worst of ball and floor: coverage agreement 99.62 %,
+        # depth error mean 0.045 / p99 0.31 texels, normal mean 1.26° / p99 6.5°; bounds ~1.35x
+        # (disagreement, errors).
+        assert np.mean(cov_agree) > 0.9949
+        assert dz.mean() < 0.06 and np.percentile(dz, 99) < 0.42
+        assert ang.mean() < 1.7 and np.percentile(ang, 99) < 8.8
+        assert alb.max() == 0.0  # uniform albedo: the codeword is the baked 16-bit value
+        assert len(c.codebooks.ambient) == 2  # the empty codeword 0 and the albedo's one
+
+
+def test_identical_blocks_share_one_codeword(rng):
+    """Blocks that are the same vector take one codeword, however many are allowed; blocks
+    that store as the same codeword (here: a grid of 0.01) end up in one codeword too."""
+    base = np.round(rng.normal(size=(5, 12)) * 100).astype(np.float32) / 100
+    x = base[rng.integers(0, 5, 4000)]
+    settings = vq.VQSettings(sample=1000, iterations=4)
+    cent, assign = vq._kmeans(x, 64, settings, np.random.default_rng(1), lambda c: (c, c))
+    assert len(cent) == 5
+    np.testing.assert_array_equal(cent[assign], x)
+
+    def grid(c):
+        q = np.round(c * 100)
+        return q, (q / 100).astype(np.float32)
+
+    y = x + rng.uniform(-0.002, 0.002, x.shape).astype(np.float32)  # 4000 distinct vectors
+    cent, assign = vq._kmeans(y, 64, settings, np.random.default_rng(1), grid)
+    assert len(cent) == 5
+    np.testing.assert_array_equal(grid(cent)[1][assign], x)
+    # 40 variants of one ambient block a few float32 steps apart (a uniform albedo after float
+    # rounding), as many codewords allowed as the ambient codebook has: one codeword, although
+    # a float32 search may split the rows among the identical stored codewords.
+    v = np.round(rng.uniform(0, 1, 75) * 100).astype(np.float32) / 100
+    variants = v + rng.integers(-3, 4, (40, 75)).astype(np.float32) * np.float32(1e-7)
+    z = variants[rng.integers(0, 40, 20000)]
+    cent, assign = vq._kmeans(z, 1023, vq.VQSettings(), np.random.default_rng(1), grid)
+    assert len(cent) == 1 and np.all(grid(cent)[1] == v)
 
 
 def test_empty_blocks_cost_the_shared_code(small):
@@ -137,9 +168,11 @@ def test_depth_offsets_pack_exactly(rng):
     packed = vq._pack_offsets(d0, g)
     assert packed.shape == (np.count_nonzero(g),)
     np.testing.assert_array_equal(vq._unpack_offsets(packed, g), d0)
+    # A ramp along t: the corner is predicted from zeros, the first row from its left
+    # neighbour (a step of 3), every other block exactly.
     smooth = np.broadcast_to((np.arange(7) * 3 + 40).astype(np.uint8), (2, 3, 5, 7))
-    ones = np.ones_like(g)
-    assert np.abs(vq._pack_offsets(smooth, ones).astype(np.int8)).max() <= 43  # edges only
+    res = vq._pack_offsets(smooth, np.ones_like(g)).astype(np.int8).reshape(smooth.shape)
+    assert np.all(res[..., 0, 0] == 40) and np.all(res[..., 0, 1:] == 3) and np.all(res[..., 1:, :] == 0)
 
 
 def test_raw_decode_is_the_bundle_layout(small):
@@ -153,7 +186,9 @@ def test_raw_decode_is_the_bundle_layout(small):
         assert np.all(s.geometry[miss][:, 0] == 65535) and np.all(s.geometry[miss][:, 3] == 0)
         hit = (a[..., 3] == 65535) & (s.ambient[..., 3] == 65535)
         # D recomputed from the decoded normal: close to the baked headlight term
-        assert np.mean(np.abs(s.geometry[hit][:, 3].astype(float) - g[hit][:, 3]) / 65535) < 0.03
+        err = np.mean(np.abs(s.geometry[hit][:, 3].astype(float) - g[hit][:, 3]) / 65535)
+        print(f"slab {k}: mean D error {err:.5f}")
+        assert err < 0.013  # measured 0.0097 on every slab on llvmpipe (Mesa 22.3.6); bound ~1.35x
 
 
 # --------------------------------------------------------------------------- bundle
@@ -179,7 +214,9 @@ def test_bundle_round_trip_and_sizes(tmp_path, small):
         print(
             f"{name}: raw {raw:,} B, GPU {c.gpu_bytes:,} B ({raw / c.gpu_bytes:.1f}:1), disk {disk:,} B ({raw / disk:.1f}:1)"
         )
-        assert raw / disk > 20
+        # measured on llvmpipe (Mesa 22.3.6): GPU 21.2:1 (ball) and 20.3:1 (floor), disk 64.9:1
+        # and 123.2:1; bounds ~1.3x below the smaller
+        assert raw / c.gpu_bytes > 15.5 and raw / disk > 50
 
 
 def _edit(path, fn):
@@ -282,9 +319,12 @@ def test_shader_decode(gl_clean, small):
         f"GPU decode vs CPU decode: PSNR {m_cpu['psnr']:.2f} dB, FLIP {m_cpu['flip']:.4f}; vs uncompressed: "
         f"PSNR {m_plain['psnr']:.2f} dB, FLIP {m_plain['flip']:.4f}; GPU bytes {gpu_plain:,} -> {gpu_vq:,}"
     )
-    assert m_cpu["psnr"] > 31.0 and m_cpu["flip"] < 0.02  # seams of the overlap texels
-    assert m_plain["psnr"] > 28.0 and m_plain["flip"] < 0.03
-    assert gpu_vq * 10 < gpu_plain
+    # Measured on llvmpipe (Mesa 22.3.6): against the CPU decode (seams of the overlap texels)
+    # 50.4 dB, FLIP 0.0026; against the uncompressed fields 38.7 dB, FLIP 0.0049; GPU bytes
+    # 18.7:1. Bounds: 3 dB below, FLIP and bytes ~1.3x.
+    assert m_cpu["psnr"] > 47.4 and m_cpu["flip"] < 0.0034
+    assert m_plain["psnr"] > 35.7 and m_plain["flip"] < 0.0063
+    assert gpu_vq * 14.5 < gpu_plain
 
 
 def test_8_bit_ambient_codebooks_from_before_still_render(gl_clean, small, tmp_path):
@@ -308,7 +348,8 @@ def test_8_bit_ambient_codebooks_from_before_still_render(gl_clean, small, tmp_p
         wide[name] = dataclasses.replace(c, codebooks=books)
     img_old, _ = _render(gl_clean, back, scene)
     img_wide, _ = _render(gl_clean, wide, scene)
-    assert np.isfinite(img_old).all() and img_old.max() > 0.05
+    print(f"brightest value {img_old.max():.4f}")
+    assert np.isfinite(img_old).all() and img_old.max() > 1.0  # lit: measured 1.41 (linear) on llvmpipe
     np.testing.assert_array_equal(img_old, img_wide)
 
 
@@ -328,7 +369,8 @@ def test_atlas_layout_and_sharing(gl_clean, small):
         assert atlas.place("twin", 0) is atlas.place("ball", 0)
         per_object = sum(atlas.bytes_by_object[n] for n in comp)
         print(f"atlas {atlas.gpu_bytes:,} B allocated for {per_object:,} B of indices and codebooks")
-        assert per_object <= atlas.gpu_bytes <= 2 * per_object
+        # measured 1.156x (packing slack) on the small scene; bound ~1.2x that
+        assert per_object <= atlas.gpu_bytes <= 1.4 * per_object
         d = atlas.defines()
         assert d["COMPRESSED"] == 1 and d["VQ_GEOMETRY_BITS"] + d["VQ_AMBIENT_BITS"] + vq.DEPTH_BITS <= 32
     finally:
@@ -379,7 +421,9 @@ def test_vq_bench_reuses_codebooks_trained_in_the_run(gl_clean, small, tmp_path,
         gl_clean, (scene, bundle), tmp_path, sizes=[(W, H)], frames=1, compressed=(comp, 12.5, 20.0)
     )
     assert report["totals"]["train_seconds"] == 12.5 and report["totals"]["train_cpu_seconds"] == 20.0
-    assert report["totals"]["gpu_ratio"] > 1.0 and len(report["images"]) == len(vq_bench.POSES)
+    print(f"GPU ratio {report['totals']['gpu_ratio']:.2f}")
+    # measured 17.98 (the atlas's real allocation) on llvmpipe (Mesa 22.3.6); bound ~1.33x below
+    assert report["totals"]["gpu_ratio"] > 13.5 and len(report["images"]) == len(vq_bench.POSES)
     with pytest.raises(ValueError, match="not the bundle's"):
         vq_bench.run(gl_clean, (scene, bundle), tmp_path, sizes=[(W, H)], frames=1, compressed=({}, 1.0, 1.0))
 
