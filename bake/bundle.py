@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 import zstandard
 
-from lightslab.bake import vq
+from lightslab.bake import vq_io as vq
 from lightslab.bake.bundle_format import (
     COMPONENT_NAME_RE,
     CONTAINER_RE,
@@ -67,7 +67,7 @@ from lightslab.bake.bundle_format import (
 )
 from lightslab.bake.bundle_read import read_bundle as read_bundle  # re-exported for its callers
 from lightslab.bake.fields import ObjectFields
-from lightslab.bake.vq import CompressedFields
+from lightslab.bake.vq_codec import CompressedFields
 from lightslab.core.errors import BundleError
 from lightslab.core.scene import SLAB_NAMES
 

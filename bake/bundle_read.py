@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import zstandard
 
-from lightslab.bake import vq
+from lightslab.bake import vq_io as vq
 from lightslab.bake.bundle_format import (
     HEADER_SIZE,
     container_header,

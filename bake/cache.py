@@ -17,7 +17,7 @@ from lightslab.bake.baker import bake_scene
 from lightslab.bake.bundle import write_bundle
 from lightslab.bake.bundle_format import SLAB_COMPONENTS
 from lightslab.bake.bundle_read import Bundle, check_bundle_against_scene, read_bundle
-from lightslab.bake.vq import CompressedFields
+from lightslab.bake.vq_codec import CompressedFields
 from lightslab.core.demo import DEMO
 from lightslab.core.errors import BundleError
 from lightslab.core.mesh import load_object_mesh

@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from lightslab.bake.baker import DEFAULT_SUPERSAMPLE
-from lightslab.bake.vq import DEFAULT_CODEWORDS, compress_fields
+from lightslab.bake.vq import compress_fields
+from lightslab.bake.vq_codec import DEFAULT_CODEWORDS
 from lightslab.bench import matrix as M
 from lightslab.bench.bakes import Bakes
 from lightslab.bench.fetch_limit import FetchCounter, FetchLimit, LoadProbe

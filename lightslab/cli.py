@@ -15,7 +15,9 @@ from pathlib import Path
 from lightslab.bake.baker import bake_scene
 from lightslab.bake.bundle import update_bundle, write_bundle
 from lightslab.bake.cache import bundle_for_scene, default_bundle_path
-from lightslab.bake.vq import DEFAULT_BLOCK, VQSettings, compress_fields, parse_block, vq_summary
+from lightslab.bake.vq import compress_fields, vq_summary
+from lightslab.bake.vq_codec import DEFAULT_BLOCK, parse_block
+from lightslab.bake.vq_train import VQSettings
 from lightslab.bench.run import main as bench_main
 from lightslab.core.animation import scene_at
 from lightslab.core.demo import load_any_scene

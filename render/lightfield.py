@@ -26,7 +26,7 @@ import moderngl
 import numpy as np
 
 from lightslab.bake.fields import ObjectFields
-from lightslab.bake.vq import CompressedFields
+from lightslab.bake.vq_codec import CompressedFields
 from lightslab.core.errors import BundleError, LightslabError
 from lightslab.core.geometry import look_at, perspective
 from lightslab.core.scene import Scene

@@ -30,9 +30,9 @@ from dataclasses import dataclass
 import moderngl
 import numpy as np
 
-from lightslab.bake import vq
+from lightslab.bake import vq_codec as vq
 from lightslab.bake.fields import unorm16
-from lightslab.bake.vq import CompressedFields
+from lightslab.bake.vq_codec import CompressedFields
 from lightslab.core.errors import GLLimitError, LightslabError
 from lightslab.gl.context import GLLimits, gl_limits
 from lightslab.render.field_atlas import shelf_pack, union_coverage

@@ -60,7 +60,7 @@ float vq_texel01(vec2 window, SlabRay r, int n_st) {
 }
 
 // Unit of a block's depth offset d0: VQ_DEPTH_UNIT texels of the block's first camera-plane
-// sample, at least 1/63 of depth01 (6 bits span the box; bake/vq.py depth_units).
+// sample, at least 1/63 of depth01 (6 bits span the box; bake/vq_codec.py depth_units).
 float vq_depth_unit(SlabRay r, ivec2 iuv, int n_st) {
     ivec2 first = (iuv / ivec2(VQ_BU, VQ_BV)) * ivec2(VQ_BU, VQ_BV);
     return max(VQ_DEPTH_UNIT * vq_texel01(lf_tile_window(r, first), r, n_st), 1.0 / 63.0);

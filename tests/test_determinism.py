@@ -7,7 +7,7 @@ in every pool, and one in this process, must give bundles with the same componen
 names). The VQ pair also covers the codebook training (faiss and BLAS searches).
 
 Across machines the float32 nearest-codeword search rounds differently (BLAS kernels, SIMD
-width, FMA); ``bake.vq._nearest`` decides every row whose two best distances lie within the
+width, FMA); ``bake.vq_train._nearest`` decides every row whose two best distances lie within the
 rounding bound on exact integer distances. The last tests stand in for another machine: a
 search whose distances are off by up to that bound must give the same assignment.
 """
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lightslab.bake import vq
+from lightslab.bake import vq, vq_io, vq_train
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "LP_NUM_THREADS")
 SMALL = ["--uv", "4", "--st", "16"]
@@ -57,7 +57,7 @@ def _bake(out: Path, threads: int, extra: list[str]) -> dict:
     return _checksums(out)
 
 
-def _bake_here(out: Path, ctx, settings: vq.VQSettings | None) -> dict:
+def _bake_here(out: Path, ctx, settings: vq_train.VQSettings | None) -> dict:
     from lightslab.bake.baker import bake_scene
     from lightslab.bake.bundle import write_bundle
     from lightslab.core.demo import load_demo_scene
@@ -88,9 +88,9 @@ def test_plain_bakes_are_identical_at_any_thread_count(tmp_path, ctx):
 
 def test_vq_bakes_are_identical_at_any_thread_count(tmp_path, ctx):
     bundles = {f"{n} thread(s)": _bake(tmp_path / f"t{n}.lsb", n, VQ) for n in (1, 2)}
-    bundles["in process"] = _bake_here(tmp_path / "here.lsb", ctx, vq.VQSettings(codewords=256))
+    bundles["in process"] = _bake_here(tmp_path / "here.lsb", ctx, vq_train.VQSettings(codewords=256))
     a = bundles["1 thread(s)"]
-    assert sum(k[1] == vq.C_GEOMETRY_BOOK for k in a) == 14
+    assert sum(k[1] == vq_io.C_GEOMETRY_BOOK for k in a) == 14
     _same(bundles)
 
 
@@ -150,18 +150,18 @@ def test_nearest_codeword_does_not_depend_on_float_rounding(rng, monkeypatch):
 
     p, c = _near_ties(rng)
     want = _exact_nearest(p, c)
-    got, dist = vq._nearest(p, c)
+    got, dist = vq_train._nearest(p, c)
     np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(dist, ((p.astype(np.float64) - c[want].astype(np.float64)) ** 2).sum(1))
     assert not np.isin(got, [7, 20]).any() and np.count_nonzero(got[:100] == 0) == 100
 
     sloppy = _SloppyIndex(np.random.default_rng(7), -1.0, 1.0)
     monkeypatch.setattr(faiss, "IndexFlatL2", sloppy)
-    np.testing.assert_array_equal(vq._nearest(p, c)[0], want)
+    np.testing.assert_array_equal(vq_train._nearest(p, c)[0], want)
     # The sloppy search is wrong on its own: without the exact decision it would change the result.
     reps = np.r_[0:7, 8:20, 21 : len(c)]
     sloppy.add(c[reps])
-    _, lab = sloppy.search(p, vq.NEAREST_CANDIDATES)
+    _, lab = sloppy.search(p, vq_train.NEAREST_CANDIDATES)
     wrong = np.count_nonzero(reps[lab[:, 0]] != want)
     missed = np.count_nonzero(~(reps[lab] == want[:, None]).any(axis=1))
     print(
@@ -178,4 +178,4 @@ def test_nearest_codeword_trusts_only_the_bound(rng, monkeypatch):
 
     p, c = _near_ties(rng)
     monkeypatch.setattr(faiss, "IndexFlatL2", _SloppyIndex(np.random.default_rng(7), 0.0, 8.0))
-    assert np.count_nonzero(vq._nearest(p, c)[0] != _exact_nearest(p, c)) > 0
+    assert np.count_nonzero(vq_train._nearest(p, c)[0] != _exact_nearest(p, c)) > 0

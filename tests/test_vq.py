@@ -1,4 +1,4 @@
-"""Vector quantisation of the light fields (bake/vq.py, render/vq_atlas.py, shaders/lf_vq.glsl).
+"""Vector quantisation of the light fields (bake/vq*.py, render/vq_atlas.py, shaders/lf_vq.glsl).
 
 Small scene (a ball on a floor, uv 8, st 32) for the fast tests: encoder errors, bundle round
 trip and refusals, the shader decode against the CPU decode and against the uncompressed
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from scenes import ball_on_floor
 
-from lightslab.bake import vq
+from lightslab.bake import vq, vq_codec, vq_io, vq_train
 from lightslab.bake.bundle import read_bundle, write_bundle
 from lightslab.core import slab as S
 from lightslab.core.errors import BundleError, LightslabError
@@ -30,7 +30,7 @@ def small_scene() -> Scene:
     return ball_on_floor(spot=False)
 
 
-SETTINGS = vq.VQSettings(
+SETTINGS = vq_train.VQSettings(
     codewords=2048, blocks_per_codeword=8.0, reference_distortion=0.0, sample=20_000, iterations=6
 )
 
@@ -53,13 +53,13 @@ def small(ctx):
 
 def test_patches_hold_the_next_blocks_first_texels(rng):
     a = rng.normal(size=(4, 4, 8, 8, 2)).astype(np.float32)
-    p = vq._patches(a, (2, 2, 2, 2))
+    p = vq_codec._patches(a, (2, 2, 2, 2))
     assert p.shape == (2, 2, 4, 4, 2, 2, 3, 3, 2)
     # block (bs=1, bt=2) of camera sample (3, 0): texels s 2..4, t 4..6
     np.testing.assert_array_equal(p[1, 0, 1, 2, 1, 0], a[3, 0, 2:5, 4:7])
     # the last block's overlap texel repeats the edge
     np.testing.assert_array_equal(p[0, 0, 3, 3, 0, 0, 2, 2], a[0, 0, 7, 7])
-    w = vq._texel_weights((1, 1, 4, 4)) ** 2
+    w = vq_codec.texel_weights((1, 1, 4, 4)) ** 2
     assert w.shape == (5, 5) and np.isclose(w.sum(), 16.0)  # a block's worth of lookups
 
 
@@ -67,18 +67,18 @@ def test_patches_hold_the_next_blocks_first_texels(rng):
     "text,want", [("2x2x2x2", (2, 2, 2, 2)), ("1x1x4x4", (1, 1, 4, 4)), ((1, 2, 3, 4), (1, 2, 3, 4))]
 )
 def test_parse_block(text, want):
-    assert vq.parse_block(text) == want
+    assert vq_codec.parse_block(text) == want
 
 
 @pytest.mark.parametrize("bad", ["2x2x2", "0x1x1x1", "9x1x1x1", "axbxcxd", (1, 1, 1, True)])
 def test_parse_block_refuses(bad):
     with pytest.raises(LightslabError, match="--block"):
-        vq.parse_block(bad)
+        vq_codec.parse_block(bad)
 
 
 def test_settings_refuse_bad_codewords():
     with pytest.raises(LightslabError, match="--vq"):
-        vq.VQSettings(codewords=70000)
+        vq_train.VQSettings(codewords=70000)
 
 
 def test_encoder_errors_are_small(small):
@@ -89,9 +89,9 @@ def test_encoder_errors_are_small(small):
         f, c = plain[name], comp[name]
         cov_agree, dz, ang, alb = [], [], [], []
         for k, sf in f.slabs.items():
-            c0, z0, o0, rgb0 = vq.slab_channels(sf, f.box_half)
-            c1, z1, o1, rgb1 = vq.decode_channels(c, c.slabs[k])
-            tau = vq.tile_texels(f, k)[:, :, None, None]
+            c0, z0, o0, rgb0 = vq_codec.slab_channels(sf, f.box_half)
+            c1, z1, o1, rgb1 = vq_codec.decode_channels(c, c.slabs[k])
+            tau = vq_codec.tile_texels(f, k)[:, :, None, None]
             hit = c0 > 0.99
             cov_agree.append(np.mean((c0 > 0.5) == (c1 > 0.5)))
             dz.append((np.abs(z1 - z0) / tau)[hit])
@@ -120,8 +120,8 @@ def test_identical_blocks_share_one_codeword(rng):
     that store as the same codeword (here: a grid of 0.01) end up in one codeword too."""
     base = np.round(rng.normal(size=(5, 12)) * 100).astype(np.float32) / 100
     x = base[rng.integers(0, 5, 4000)]
-    settings = vq.VQSettings(sample=1000, iterations=4)
-    cent, assign = vq._kmeans(x, 64, settings, np.random.default_rng(1), lambda c: (c, c))
+    settings = vq_train.VQSettings(sample=1000, iterations=4)
+    cent, assign = vq_train.kmeans(x, 64, settings, np.random.default_rng(1), lambda c: (c, c))
     assert len(cent) == 5
     np.testing.assert_array_equal(cent[assign], x)
 
@@ -130,7 +130,7 @@ def test_identical_blocks_share_one_codeword(rng):
         return q, (q / 100).astype(np.float32)
 
     y = x + rng.uniform(-0.002, 0.002, x.shape).astype(np.float32)  # 4000 distinct vectors
-    cent, assign = vq._kmeans(y, 64, settings, np.random.default_rng(1), grid)
+    cent, assign = vq_train.kmeans(y, 64, settings, np.random.default_rng(1), grid)
     assert len(cent) == 5
     np.testing.assert_array_equal(grid(cent)[1][assign], x)
     # 40 variants of one ambient block a few float32 steps apart (a uniform albedo after float
@@ -139,7 +139,7 @@ def test_identical_blocks_share_one_codeword(rng):
     v = np.round(rng.uniform(0, 1, 75) * 100).astype(np.float32) / 100
     variants = v + rng.integers(-3, 4, (40, 75)).astype(np.float32) * np.float32(1e-7)
     z = variants[rng.integers(0, 40, 20000)]
-    cent, assign = vq._kmeans(z, 1023, vq.VQSettings(), np.random.default_rng(1), grid)
+    cent, assign = vq_train.kmeans(z, 1023, vq_train.VQSettings(), np.random.default_rng(1), grid)
     assert len(cent) == 1 and np.all(grid(cent)[1] == v)
 
 
@@ -148,10 +148,14 @@ def test_empty_blocks_cost_the_shared_code(small):
     for name, c in comp.items():
         for k, s in c.slabs.items():
             cov = plain[name].slabs[k].ambient[..., 3]
-            empty = ~vq._patches(cov[..., None] > 0, c.block).reshape(*s.geometry_index.shape, -1).any(-1)
+            empty = ~vq_codec._patches(cov[..., None] > 0, c.block).reshape(*s.geometry_index.shape, -1).any(
+                -1
+            )
             assert np.all(s.geometry_index[empty] == 0) and np.all(s.geometry_index[~empty] > 0)
             assert np.all(s.depth_offset[empty] == 0) and np.all(s.depth_range[empty] == 0)
-            assert s.depth_offset.max() < 1 << vq.DEPTH_BITS and s.depth_range.max() < len(vq.DEPTH_RANGES)
+            assert s.depth_offset.max() < 1 << vq_codec.DEPTH_BITS and s.depth_range.max() < len(
+                vq_codec.DEPTH_RANGES
+            )
 
 
 def test_identical_objects_share_one_compression(small):
@@ -165,19 +169,19 @@ def test_identical_objects_share_one_compression(small):
 def test_depth_offsets_pack_exactly(rng):
     g = rng.integers(0, 3, (2, 3, 5, 7)).astype(np.uint16)
     d0 = np.where(g > 0, rng.integers(0, 256, g.shape), 0).astype(np.uint8)
-    packed = vq._pack_offsets(d0, g)
+    packed = vq_io._pack_offsets(d0, g)
     assert packed.shape == (np.count_nonzero(g),)
-    np.testing.assert_array_equal(vq._unpack_offsets(packed, g), d0)
+    np.testing.assert_array_equal(vq_io._unpack_offsets(packed, g), d0)
     # A ramp along t: the corner is predicted from zeros, the first row from its left
     # neighbour (a step of 3), every other block exactly.
     smooth = np.broadcast_to((np.arange(7) * 3 + 40).astype(np.uint8), (2, 3, 5, 7))
-    res = vq._pack_offsets(smooth, np.ones_like(g)).astype(np.int8).reshape(smooth.shape)
+    res = vq_io._pack_offsets(smooth, np.ones_like(g)).astype(np.int8).reshape(smooth.shape)
     assert np.all(res[..., 0, 0] == 40) and np.all(res[..., 0, 1:] == 3) and np.all(res[..., 1:, :] == 0)
 
 
 def test_raw_decode_is_the_bundle_layout(small):
     _, plain, comp = small
-    f = vq.decompress_object(comp["ball"])
+    f = vq_codec.decompress_object(comp["ball"])
     for k, s in f.slabs.items():
         a, g = plain["ball"].slabs[k].ambient, plain["ball"].slabs[k].geometry
         assert s.ambient.dtype == a.dtype and s.ambient.shape == a.shape
@@ -202,7 +206,7 @@ def test_bundle_round_trip_and_sizes(tmp_path, small):
     b = read_bundle(path)
     for name, c in comp.items():
         got = b.objects[name]
-        assert isinstance(got, vq.CompressedFields)
+        assert isinstance(got, vq_codec.CompressedFields)
         np.testing.assert_array_equal(got.codebooks.geometry, c.codebooks.geometry)
         np.testing.assert_array_equal(got.codebooks.ambient, c.codebooks.ambient)
         for k, s in c.slabs.items():
@@ -262,31 +266,31 @@ def test_damaged_or_mismatched_codebooks_are_refused(tmp_path, small):
 def test_indices_and_codebooks_that_disagree_are_refused(small):
     _, _, comp = small
     c = comp["ball"]
-    comps = {(None, x.name): np.asarray(x.array) for x in vq.bundle_components(c)}
-    assert all(x.slab is None for x in vq.bundle_components(c))
+    comps = {(None, x.name): np.asarray(x.array) for x in vq_io.bundle_components(c)}
+    assert all(x.slab is None for x in vq_io.bundle_components(c))
     entry = {"name": "ball", "mesh_hash": "h", "box_center": list(c.box_center), "box_half": list(c.box_half),
              "uv": c.uv, "st": c.st, "supersample": 2, "bake_seconds": 0.0,
-             "slabs": [S_NAME(k) for k in sorted(c.slabs)], "vq": vq.vq_manifest_entry(c)}  # fmt: skip
-    vq.fields_from_components(entry, comps, "ball")  # as written: fine
-    k0 = (None, vq.C_GEOMETRY_INDEX)
+             "slabs": [S_NAME(k) for k in sorted(c.slabs)], "vq": vq_io.vq_manifest_entry(c)}  # fmt: skip
+    vq_io.fields_from_components(entry, comps, "ball")  # as written: fine
+    k0 = (None, vq_io.C_GEOMETRY_INDEX)
     bad = dict(comps)
     g = bad[k0].copy()
     g.flat[np.argmax(g)] = len(c.codebooks.geometry)
     bad[k0] = g
     with pytest.raises(BundleError, match="geometry index .* codebook has"):
-        vq.fields_from_components(entry, bad, "ball")
+        vq_io.fields_from_components(entry, bad, "ball")
     bad = dict(comps)
     g = bad[k0].copy()
     g[g > 0] = 0  # fewer non-empty blocks than stored depth offsets
     bad[k0] = g
     with pytest.raises(BundleError, match="values for 0 non-empty blocks"):
-        vq.fields_from_components(entry, bad, "ball")
+        vq_io.fields_from_components(entry, bad, "ball")
     bad = dict(comps)
-    book = bad[(None, vq.C_GEOMETRY_BOOK)].copy()
+    book = bad[(None, vq_io.C_GEOMETRY_BOOK)].copy()
     book[:, 0] = 7  # the reserved empty codeword is no longer empty
-    bad[(None, vq.C_GEOMETRY_BOOK)] = book
+    bad[(None, vq_io.C_GEOMETRY_BOOK)] = book
     with pytest.raises(BundleError, match="codeword 0"):
-        vq.fields_from_components(entry, bad, "ball")
+        vq_io.fields_from_components(entry, bad, "ball")
 
 
 def S_NAME(k: int) -> str:
@@ -311,7 +315,7 @@ def test_shader_decode(gl_clean, small):
     the uncompressed fields: same image up to the overlap texels and the VQ error."""
     scene, plain, comp = small
     img_plain, gpu_plain = _render(gl_clean, plain, scene)
-    img_cpu, _ = _render(gl_clean, {n: vq.decompress_object(c) for n, c in comp.items()}, scene)
+    img_cpu, _ = _render(gl_clean, {n: vq_codec.decompress_object(c) for n, c in comp.items()}, scene)
     img_gpu, gpu_vq = _render(gl_clean, comp, scene)
     m_cpu = compare(img_cpu, img_gpu)
     m_plain = compare(img_plain, img_gpu)
@@ -372,7 +376,9 @@ def test_atlas_layout_and_sharing(gl_clean, small):
         # measured 1.156x (packing slack) on the small scene; bound ~1.2x that
         assert per_object <= atlas.gpu_bytes <= 1.4 * per_object
         d = atlas.defines()
-        assert d["COMPRESSED"] == 1 and d["VQ_GEOMETRY_BITS"] + d["VQ_AMBIENT_BITS"] + vq.DEPTH_BITS <= 32
+        assert (
+            d["COMPRESSED"] == 1 and d["VQ_GEOMETRY_BITS"] + d["VQ_AMBIENT_BITS"] + vq_codec.DEPTH_BITS <= 32
+        )
     finally:
         atlas.release()
 
