@@ -65,7 +65,6 @@ from lightslab.bake.bundle_format import (
     parse_manifest,
     read_manifest_bytes,
 )
-from lightslab.bake.bundle_read import read_bundle as read_bundle  # re-exported for its callers
 from lightslab.bake.fields import ObjectFields
 from lightslab.bake.vq_codec import CompressedFields
 from lightslab.core.errors import BundleError

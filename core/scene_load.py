@@ -69,7 +69,6 @@ from lightslab.core.scene_keys import (
     TOP_KEYS,
     UV_RANGE,
 )
-from lightslab.core.scene_save import save_scene as save_scene  # re-exported for its callers
 
 
 def packaged_assets_dir() -> Path:

@@ -45,16 +45,21 @@ def set_uniform(prog: moderngl.Program, name: str, value: object, write: bool = 
 
 
 class ProgramVaos:
-    """One vertex array per program (attribute-less draws: full-screen triangles), kept."""
+    """One attribute-less vertex array per program, kept: full-screen triangles, or vertices
+    pulled by index from ``index_buffer`` (32-bit) when one is given."""
 
-    def __init__(self, ctx: moderngl.Context) -> None:
+    def __init__(self, ctx: moderngl.Context, index_buffer: moderngl.Buffer | None = None) -> None:
         self.ctx = ctx
+        self.index_buffer = index_buffer
         self._vaos: dict[int, moderngl.VertexArray] = {}
 
     def get(self, prog: moderngl.Program) -> moderngl.VertexArray:
         vao = self._vaos.get(prog.glo)
         if vao is None:
-            vao = self.ctx.vertex_array(prog, [])
+            if self.index_buffer is None:
+                vao = self.ctx.vertex_array(prog, [])
+            else:
+                vao = self.ctx.vertex_array(prog, [], index_buffer=self.index_buffer, index_element_size=4)
             self._vaos[prog.glo] = vao
         return vao
 

@@ -18,7 +18,7 @@ from lightslab.core.scene import Scene
 from lightslab.gl.context import bind_default_framebuffer
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
-from lightslab.render.lf_common import Unit
+from lightslab.render.lf_common import ProgramVaos, Unit
 
 VOLUME_WIDTH = 1024
 """Texels per row of the volume-mesh texture (two per vertex: corner, normal)."""
@@ -105,7 +105,7 @@ class BoundMeshes:
         self._tex: moderngl.Texture | None = None
         self._ibo: moderngl.Buffer | None = None
         self._key: tuple[str, ...] = ()
-        self._vaos: dict[int, moderngl.VertexArray] = {}
+        self._vaos: ProgramVaos | None = None
 
     def bind(self, scene: Scene) -> Meshes:
         """Bind the bound meshes of the scene's objects: their distinct rows in the texture
@@ -128,6 +128,7 @@ class BoundMeshes:
             self._tex = self.ctx.texture(size, 4, texels.tobytes(), dtype="f4")
             self._tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self._ibo = self.ctx.buffer(index.astype(np.int32).tobytes())
+            self._vaos = ProgramVaos(self.ctx, self._ibo)
             self._key = key
             self.meshes = Meshes(
                 rows=n,
@@ -140,21 +141,17 @@ class BoundMeshes:
 
     def vao(self, prog: moderngl.Program) -> moderngl.VertexArray:
         """``prog``'s vertex array on the bound meshes' index buffer (``bind``)."""
-        vao = self._vaos.get(prog.glo)
-        if vao is None:
-            vao = self.ctx.vertex_array(prog, [], index_buffer=self._ibo, index_element_size=4)
-            self._vaos[prog.glo] = vao
-        return vao
+        return self._vaos.get(prog)
 
     def drop(self, glos: set[int]) -> None:
         """Release the vertex arrays of these programs (by GL name)."""
-        for glo in [g for g in self._vaos if g in glos]:
-            self._vaos.pop(glo).release()
+        if self._vaos is not None:
+            self._vaos.drop(glos)
 
     def release(self) -> None:
-        for vao in self._vaos.values():
-            vao.release()
-        self._vaos.clear()
+        if self._vaos is not None:
+            self._vaos.release()
+            self._vaos = None
         for res in (self._tex, self._ibo):
             if res is not None:
                 res.release()

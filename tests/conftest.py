@@ -178,7 +178,8 @@ def demo_bundle(tmp_path_factory, ctx):
     """(scene, bundle) of the shipped demo scene, baked once per test session at its own
     resolutions (the defaults a user gets)."""
     from lightslab.bake.baker import bake_scene
-    from lightslab.bake.bundle import read_bundle, write_bundle
+    from lightslab.bake.bundle import write_bundle
+    from lightslab.bake.bundle_read import read_bundle
     from lightslab.core.demo import load_demo_scene
 
     scene = load_demo_scene()
@@ -191,7 +192,8 @@ def demo_bundle(tmp_path_factory, ctx):
 def assets_bundle(tmp_path_factory, ctx):
     """(scene, bundle) of the real-assets scene, baked once per session at default resolutions."""
     from lightslab.bake.baker import bake_scene
-    from lightslab.bake.bundle import read_bundle, write_bundle
+    from lightslab.bake.bundle import write_bundle
+    from lightslab.bake.bundle_read import read_bundle
     from lightslab.core.demo import load_assets_scene
 
     scene = load_assets_scene()

@@ -16,7 +16,8 @@ import pytest
 from scenes import ball_on_floor
 
 from lightslab.bake import vq, vq_codec, vq_io, vq_train
-from lightslab.bake.bundle import read_bundle, write_bundle
+from lightslab.bake.bundle import write_bundle
+from lightslab.bake.bundle_read import read_bundle
 from lightslab.core import slab as S
 from lightslab.core.errors import BundleError, LightslabError
 from lightslab.core.scene import Scene
@@ -387,7 +388,8 @@ def test_identical_parts_share_the_atlas_after_a_bundle_round_trip(gl_clean, sma
     """Read back from a bundle, two identical parts get the very same decoded arrays and
     codebooks, so the VQ atlas stores them once (it did not: every object decoded its own
     views, and the demo's atlas held 14 objects instead of 10, 15.3 MB instead of 14.1 MB)."""
-    from lightslab.bake.bundle import read_bundle, write_bundle
+    from lightslab.bake.bundle import write_bundle
+    from lightslab.bake.bundle_read import read_bundle
     from lightslab.render.vq_atlas import VQAtlas
 
     _, plain, _ = small
@@ -459,7 +461,7 @@ def test_cli_bake_vq_then_render(tmp_path, capsys):
     """``lightslab bake --vq`` writes a compressed bundle and prints the Table 1 summary; the
     renderer takes the compressed bundle as any other."""
     from lightslab.cli import main
-    from lightslab.core.scene_load import save_scene
+    from lightslab.core.scene_save import save_scene
 
     scene_path = tmp_path / "small.toml"
     save_scene(small_scene(), scene_path)

@@ -186,7 +186,8 @@ def test_a_cached_bake_with_8_bit_ambient_is_baked_again(tiny_bundle, tmp_path: 
     says so and bakes again (a bundle named with --bundle is used as it is)."""
     import dataclasses
 
-    from lightslab.bake.bundle import read_bundle, write_bundle
+    from lightslab.bake.bundle import write_bundle
+    from lightslab.bake.bundle_read import read_bundle
     from lightslab.bake.cache import default_bundle_path
     from lightslab.bake.fields import unorm
 

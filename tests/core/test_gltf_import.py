@@ -21,7 +21,8 @@ from lightslab.core.gltf_import import (
     scene_nodes,
     split_placement,
 )
-from lightslab.core.scene_load import load_scene, save_scene
+from lightslab.core.scene_load import load_scene
+from lightslab.core.scene_save import save_scene
 
 
 def _ref(obj) -> str:

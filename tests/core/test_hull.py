@@ -10,8 +10,9 @@ import pytest
 import trimesh
 from scenes import make_fields
 
-from lightslab.bake.bundle import read_bundle, write_bundle
+from lightslab.bake.bundle import write_bundle
 from lightslab.bake.bundle_format import MANIFEST
+from lightslab.bake.bundle_read import read_bundle
 from lightslab.bake.fields import ObjectFields
 from lightslab.core.errors import BundleError, MeshError
 from lightslab.core.hull import DOP_DIRECTIONS, dop_extents, dop_polytope

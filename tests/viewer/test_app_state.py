@@ -17,7 +17,8 @@ import pytest
 
 from lightslab.core.animation import scene_at
 from lightslab.core.scene import Ambient, AnimationKey, Camera, Light, ObjectDesc, Primitive, Scene
-from lightslab.core.scene_load import load_scene, save_scene
+from lightslab.core.scene_load import load_scene
+from lightslab.core.scene_save import save_scene
 from lightslab.viewer import camera_control as cc
 from lightslab.viewer.app_state import AppState, Selection, pick_id_of
 from lightslab.viewer.background import ExactJob, ExactResult, ExactWorker, levels_for

@@ -130,7 +130,8 @@ def baked(tmp_path_factory):
     """The small scene as TOML and a tiny bundle; a bundle of another scene; a bad scene."""
     from lightslab.bake.baker import bake_scene
     from lightslab.bake.bundle import write_bundle
-    from lightslab.core.scene_load import load_scene, save_scene
+    from lightslab.core.scene_load import load_scene
+    from lightslab.core.scene_save import save_scene
 
     d = tmp_path_factory.mktemp("viewer")
     save_scene(small_scene(), d / "scene.toml")
@@ -148,7 +149,7 @@ def baked(tmp_path_factory):
 
 
 def test_viewer_scripted_session_matches_headless_render(baked, tmp_path, ctx, diff_on_failure):
-    from lightslab.bake.bundle import read_bundle
+    from lightslab.bake.bundle_read import read_bundle
     from lightslab.core.scene_load import load_scene
     from lightslab.image.imageio import read_png8, to_png8
     from lightslab.image.metrics import flip
@@ -321,7 +322,8 @@ def test_demo_without_a_display_renders_headless(assets_dir, tmp_path, monkeypat
     """``lightslab demo`` without a display writes demo.png: the light-field renderer's image
     of the demo scene from its cached bake, as rendered here from the same bundle."""
     from lightslab.bake.baker import bake_scene
-    from lightslab.bake.bundle import read_bundle, write_bundle
+    from lightslab.bake.bundle import write_bundle
+    from lightslab.bake.bundle_read import read_bundle
     from lightslab.bake.cache import default_bundle_path
     from lightslab.core.demo import DEMO, load_demo_scene
     from lightslab.image.imageio import read_png8, to_png8
@@ -357,7 +359,7 @@ def test_viewer_exact_progressive_split_and_heat_map(baked, tmp_path, ctx):
     image; the split view shows the light field left of the line and the exact image right of
     it, the side-by-side view the light field and the raster renderer, each at half the width;
     the FLIP heat map is shown and its mean is the FLIP of the two images."""
-    from lightslab.bake.bundle import read_bundle
+    from lightslab.bake.bundle_read import read_bundle
     from lightslab.core.scene_load import load_scene
     from lightslab.image.imageio import read_png8, to_png8
     from lightslab.image.metrics import flip
