@@ -65,7 +65,7 @@ def pytest_unconfigure(config) -> None:
     shutil.rmtree(getattr(config, "lightslab_config_home", ""), ignore_errors=True)
 
 
-def pytest_sessionfinish(session, exitstatus) -> None:
+def pytest_sessionfinish(exitstatus, session) -> None:
     """Under CI a skipped test is a failure of the run: green must mean everything ran."""
     if not in_ci() or exitstatus != 0:
         return
