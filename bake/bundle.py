@@ -35,9 +35,11 @@ import math
 import numbers
 import os
 import secrets
+import shutil
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
@@ -87,7 +89,6 @@ class _Prepared:
 
 
 def _tool_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
 
     try:
         return version("lightslab")
@@ -304,7 +305,6 @@ def _write_fresh(path: Path, prepared: list[_Prepared]) -> dict:
 
 
 def _rmtree(path: Path) -> None:
-    import shutil
 
     shutil.rmtree(path, ignore_errors=True)
 

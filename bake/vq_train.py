@@ -178,6 +178,7 @@ def _nearest(p: np.ndarray, c: np.ndarray, distances: bool = True) -> tuple[np.n
     distance minus E exceeds the best exact one), and among all codewords when not.
     Identical codewords: the first one wins.
     """
+    # faiss (heavy) loads only when codebooks train
     import faiss
 
     n, d = p.shape

@@ -21,6 +21,7 @@ def write_plots(results: dict, out: Path) -> dict[str, Path]:
     import matplotlib
 
     matplotlib.use("Agg")
+    # matplotlib (heavy) loads only when a plot is drawn
     import matplotlib.pyplot as plt
 
     paths: dict[str, Path] = {}

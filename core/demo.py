@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
 from lightslab.core.errors import LightslabError
 from lightslab.core.geometry import quat_to_matrix
@@ -208,7 +209,6 @@ def _placed_mesh(
     name: str, path: Path, size: float, at: tuple[float, float], yaw: float, albedo, bake: BakeSettings
 ) -> ObjectDesc:
     """A mesh scaled so its largest side is ``size``, standing on y = 0 at (x, z) = ``at``."""
-    import trimesh
 
     bounds = np.asarray(trimesh.load(str(path), force="scene").bounds, dtype=np.float64)
     scale = size / float(np.max(bounds[1] - bounds[0]))

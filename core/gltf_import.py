@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
 from lightslab.core.errors import MeshError, SceneError
 from lightslab.core.geometry import matrix_to_quat, normalize, quat_to_matrix
@@ -308,8 +309,6 @@ def _import(path: Path) -> Scene:
 
     bounds = _world_bounds(placed_bounds)
     if bounds is None:
-        import trimesh
-
         bounds = np.asarray(trimesh.load(str(path), force="scene").bounds, dtype=np.float64)
     centre = bounds.mean(axis=0)
     radius = max(float(np.linalg.norm(bounds[1] - bounds[0])) / 2, 1e-6)
@@ -445,7 +444,6 @@ def load_gltf_node(path: str | Path, ref: str):
     ``split_placement`` is applied, so ``ObjectDesc.model_matrix() @ geometry`` equals the
     node's world-space geometry. Materials and textures come through trimesh unchanged.
     """
-    import trimesh
 
     path = Path(path)
     gltf = read_gltf(path)

@@ -43,7 +43,10 @@ def dop_polytope(extents: np.ndarray, shrink: float = 0.0) -> tuple[np.ndarray, 
     thin for it keeps a thickness of 1e-6 of the diagonal, so a flat mesh gives a thin
     polytope, never an empty one).
     """
+    # scipy loads only when a hull is fitted
     from scipy.optimize import linprog
+
+    # scipy loads only when a hull is fitted
     from scipy.spatial import ConvexHull, HalfspaceIntersection
 
     e = np.asarray(extents, dtype=np.float64).reshape(len(DOP_DIRECTIONS), 2)

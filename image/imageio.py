@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
+from PIL import Image, UnidentifiedImageError
 
 from lightslab.core.errors import LightslabError
 
@@ -131,6 +132,7 @@ def _suffix(path: Path) -> str:
 
 def write_exr(path: str | os.PathLike[str], linear_rgb: np.ndarray, half: bool = False) -> None:
     """Linear RGB as a ZIP-compressed scanline OpenEXR (FLOAT, or HALF with ``half``)."""
+    # OpenEXR loads only when an .exr file is read or written
     import OpenEXR
 
     p = Path(path)
@@ -158,8 +160,6 @@ def write_image(path: str | os.PathLike[str], linear_rgb: np.ndarray) -> None:
     image = _check_rgb(linear_rgb, str(p))
     try:
         if suffix == ".png":
-            from PIL import Image
-
             png = Image.fromarray(to_png8(image))
             atomic_write(p, lambda fh: png.save(fh, format="PNG"))
         elif suffix == ".npy":
@@ -173,7 +173,6 @@ def write_image(path: str | os.PathLike[str], linear_rgb: np.ndarray) -> None:
 
 def read_png8(path: str | os.PathLike[str]) -> np.ndarray:
     """An 8-bit PNG as stored: uint8 (H, W, 3) sRGB (grey and alpha converted to RGB)."""
-    from PIL import Image, UnidentifiedImageError
 
     p = Path(path)
     try:
@@ -187,6 +186,7 @@ def read_png8(path: str | os.PathLike[str]) -> np.ndarray:
 
 def read_exr(path: str | os.PathLike[str]) -> np.ndarray:
     """An OpenEXR file's R, G, B channels as linear float32 (H, W, 3)."""
+    # OpenEXR loads only when an .exr file is read or written
     import OpenEXR
 
     p = Path(path)

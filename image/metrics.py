@@ -62,6 +62,7 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
 def ssim(a: np.ndarray, b: np.ndarray) -> float:
     """Mean structural similarity (Wang et al. 2004: 11x11 Gaussian window, sigma 1.5) on
     sRGB values in [0, 1], averaged over channels. Images must be at least 7x7."""
+    # scikit-image (heavy) loads only when SSIM is computed
     from skimage.metrics import structural_similarity
 
     da, db = _pair(a, b)
@@ -81,6 +82,7 @@ def ssim(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _flip(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
+    # flip-evaluator (heavy) loads only when FLIP is computed
     import flip_evaluator
 
     da, db = _pair(a, b)

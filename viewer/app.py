@@ -183,6 +183,7 @@ class Viewer(ScriptedSession, InputHandling, FileActions, FrameDrawing):
             self.gui_seconds = time.perf_counter() - t0
 
     def _show_gui(self) -> None:
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import imgui, imguizmo
 
         gizmo = imguizmo.im_guizmo
@@ -208,6 +209,7 @@ class Viewer(ScriptedSession, InputHandling, FileActions, FrameDrawing):
 
     def _update_idling(self) -> None:
         """Let the runner sleep between events only when nothing moves on its own."""
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import hello_imgui
 
         busy = (
@@ -241,6 +243,7 @@ class Viewer(ScriptedSession, InputHandling, FileActions, FrameDrawing):
 
     def quit(self) -> None:
         """Close the window after this frame."""
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import hello_imgui
 
         hello_imgui.get_runner_params().app_shall_exit = True

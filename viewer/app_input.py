@@ -57,6 +57,7 @@ class InputHandling:
     def viewport_window(self) -> None:
         """An invisible full-window ImGui window: overlays and the gizmo draw in it, and mouse
         input that no panel takes drives the camera and picking."""
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import ImVec2, imgui
 
         w, h = self.fb_size
@@ -93,6 +94,7 @@ class InputHandling:
         return (0, 0, w, h)
 
     def _gizmo(self, scene: Scene, vw: int, vh: int) -> bool:
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import imguizmo
 
         gizmo = imguizmo.im_guizmo
@@ -154,6 +156,7 @@ class InputHandling:
             st.set_object(sel.name, translation=_keep_unmoved(item.translation, new[:3, 3]), merge=merge)
 
     def _mouse(self, scene: Scene, vw: int, vh: int, gizmo_busy: bool) -> None:
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import imgui
 
         io = imgui.get_io()
@@ -194,6 +197,7 @@ class InputHandling:
         return self.state.select_pick(pid)
 
     def handle_keys(self) -> None:
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import imgui
 
         io = imgui.get_io()

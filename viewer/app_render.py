@@ -25,7 +25,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import moderngl
 import numpy as np
+from PIL import Image
 
 from lightslab.core.scene import Scene
 from lightslab.gl.context import bind_default_framebuffer, gl_description, gpu_timer
@@ -45,7 +47,6 @@ class _Target:
     """A float RGBA colour texture with a depth renderbuffer: what ``render_to`` draws into."""
 
     def __init__(self, ctx: Any, width: int, height: int) -> None:
-        import moderngl
 
         self.size = (width, height)
         self.color = ctx.texture((width, height), 4, dtype="f4")
@@ -179,7 +180,6 @@ class FrameDrawing:
                 )
 
     def _image_texture(self, image: np.ndarray) -> Any:
-        import moderngl
 
         h, w = image.shape[:2]
         data = np.ascontiguousarray(image[::-1], dtype=np.float32)
@@ -310,7 +310,6 @@ class FrameDrawing:
         return prog
 
     def _blit(self, rects: dict[str, tuple[int, int, int, int]]) -> None:
-        import moderngl
 
         ctx = self.ctx
         w, h = self.fb_size
@@ -380,7 +379,6 @@ class FrameDrawing:
 
     def _save_screen(self, path: str, rect: tuple[int, int, int, int]) -> None:
         """Read the window's back buffer (what is about to be shown) and write it as PNG."""
-        from PIL import Image
 
         x, y, w, h = rect
         H = self.fb_size[1]

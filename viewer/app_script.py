@@ -52,6 +52,7 @@ class ScriptedSession:
         """Runner callback before ImGui's frame: this frame's scripted input events."""
         if self.script is None:
             return
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import imgui
 
         io = imgui.get_io()
@@ -78,7 +79,10 @@ class ScriptedSession:
     def _warp(x: float, y: float) -> None:
         """Move the real cursor too: GLFW's backend polls it and would override the event."""
         try:
+            # glfw after imgui_bundle, and only with the GUI
             import glfw
+
+            # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
             from imgui_bundle.glfw_utils import glfw_window_hello_imgui
 
             glfw.set_cursor_pos(glfw_window_hello_imgui(), float(x), float(y))

@@ -14,6 +14,7 @@ Results are plain NumPy images; the GL upload happens on the GUI thread (``poll`
 from __future__ import annotations
 
 import threading
+import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -75,6 +76,7 @@ class HeatResult:
 
 def colormap_magma(values: np.ndarray) -> np.ndarray:
     """FLIP's usual magma colour map of values in [0, 1]: float32 (..., 3) display values."""
+    # matplotlib (heavy) loads only when a plot is drawn
     from matplotlib import colormaps
 
     rgba = colormaps["magma"](np.clip(np.asarray(values, dtype=np.float64), 0.0, 1.0))
@@ -153,7 +155,6 @@ class ExactWorker:
             return self._stop or (self._exact is not None and self._exact is not job)
 
     def _run(self) -> None:
-        import time
 
         while True:
             with self._lock:

@@ -74,6 +74,7 @@ def run_viewer(
 
 def _run(viewer: Viewer) -> int:
     """Run the window until it closes; 1 when an internal error happened, else 0."""
+    # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
     from imgui_bundle import hello_imgui, immapp
 
     rp = hello_imgui.RunnerParams()

@@ -40,6 +40,7 @@ def draw_overlay(
 ) -> None:
     """Markers of every light (a ring; spots get their direction), and the selected object's
     oriented bounding box. ``object_bounds``: object name -> object-space (2, 3) bounds."""
+    # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
     from imgui_bundle import ImVec2
 
     cam = scene.camera

@@ -31,6 +31,7 @@ class ScenePanel:
 
     def _edit(self, changed: bool, fn: Any, *args: Any, **kwargs: Any) -> None:
         """Apply an edit when a field changed; close the undo step when it is released."""
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import imgui
 
         if changed:
@@ -43,6 +44,7 @@ class ScenePanel:
 
     def draw(self, pos: tuple[float, float], size: tuple[float, float]) -> None:
         """The window, placed at ``pos`` with ``size`` (pixels) until the user moves it."""
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import ImVec2, imgui
 
         st = self.v.state
@@ -94,6 +96,7 @@ class ScenePanel:
         imgui.end()
 
     def _animated_note(self, name: str, props: set[str]) -> None:
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import ImVec4, imgui
 
         st = self.v.state
@@ -105,6 +108,7 @@ class ScenePanel:
             )
 
     def _object_inspector(self, obj: Any) -> None:
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import imgui
 
         st = self.v.state
@@ -129,6 +133,7 @@ class ScenePanel:
             st.remove_object(obj.name)
 
     def _light_inspector(self, lt: Any) -> None:
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import imgui
 
         st = self.v.state
@@ -173,6 +178,7 @@ class ScenePanel:
             st.remove_light(lt.name)
 
     def _camera_fields(self) -> None:
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import imgui
 
         st = self.v.state

@@ -71,6 +71,7 @@ class Panels:
 
     # ------------------------------------------------------------------ menu bar
     def _menu_bar(self) -> None:
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import imgui
 
         v, st = self.v, self.v.state
@@ -156,6 +157,7 @@ class Panels:
 
     # ------------------------------------------------------------------ render + stats
     def _render_window(self) -> None:
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import ImVec2, ImVec4, imgui
 
         v, st = self.v, self.v.state
@@ -220,6 +222,7 @@ class Panels:
         imgui.end()
 
     def _stats(self) -> None:
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import ImVec2, imgui
 
         v = self.v
@@ -247,6 +250,7 @@ class Panels:
 
     # ------------------------------------------------------------------ timeline
     def _timeline_window(self) -> None:
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import ImVec2, imgui
 
         v, st = self.v, self.v.state
@@ -277,6 +281,7 @@ class Panels:
 
     # ------------------------------------------------------------------ messages, status
     def _messages_window(self) -> None:
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import ImVec2, ImVec4, imgui
 
         st = self.v.state
@@ -307,6 +312,7 @@ class Panels:
 
     def _status(self) -> None:
         """One line over the 3D view: progressive exact renders, reduced scale, shader errors."""
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import ImVec2, imgui
 
         v = self.v
@@ -338,6 +344,7 @@ class Panels:
         dl.add_text(ImVec2(x, y), 0xFF40D0FF, text)
 
     def _path_popup(self) -> None:
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import ImVec2, imgui
 
         if self._popup is None:

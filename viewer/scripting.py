@@ -116,6 +116,7 @@ class ScriptDriver:
 
 def imgui_key(name: str) -> Any:
     """The ``imgui.Key`` of a script key name ("f", "delete", "1", "left_ctrl"...)."""
+    # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
     from imgui_bundle import imgui
 
     n = str(name).lower()
