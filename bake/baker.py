@@ -45,6 +45,7 @@ import numpy as np
 
 from lightslab.bake.fields import BYTES_PER_RAY, ObjectFields, SlabFields
 from lightslab.core import slab as S
+from lightslab.core.color import srgb_encode
 from lightslab.core.errors import GLLimitError, LightslabError, SceneError
 from lightslab.core.hull import dop_extents
 from lightslab.core.mesh import MeshPart, ObjectMesh, load_object_mesh
@@ -61,7 +62,6 @@ __all__ = [
     "bake_object",
     "bake_scene",
     "dilate_albedo",
-    "linear_to_srgb",
     "quantize_fields",
     "resolve_supersamples",
 ]
@@ -87,12 +87,6 @@ ProgressFn = Callable[[str, int, int], None]
 
 
 # --------------------------------------------------------------------------- NumPy stages
-
-
-def linear_to_srgb(c: np.ndarray) -> np.ndarray:
-    """sRGB encoding (IEC 61966-2-1) of linear values in [0, 1] (same formula as common.glsl)."""
-    c = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
-    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1.0 / 2.4) - 0.055)
 
 
 @dataclass
@@ -182,7 +176,9 @@ def quantize_fields(r: _Resolved) -> tuple[np.ndarray, np.ndarray]:
     The albedo gets 16 bits: 8-bit sRGB steps are ~1 % of a bright albedo, which alone costs
     0.0048 mean FLIP on the demo's exact image (16 bits: 0.00004)."""
     ambient = np.empty(r.coverage.shape + (4,), dtype=np.uint16)
-    ambient[..., :3] = np.round(linear_to_srgb(r.albedo) * 65535.0)
+    ambient[..., :3] = np.round(
+        srgb_encode(np.clip(np.asarray(r.albedo, dtype=np.float64), 0.0, 1.0)) * 65535.0
+    )
     ambient[..., 3] = np.round(np.clip(r.coverage, 0.0, 1.0) * 65535.0)
     geometry = np.empty(r.coverage.shape + (4,), dtype=np.uint16)
     hit = r.coverage > 0

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from lightslab.core.color import srgb_decode
 from lightslab.core.errors import MeshError
 from lightslab.core.gltf_import import load_gltf_node
 from lightslab.core.scene import ObjectDesc, Primitive
@@ -85,8 +86,8 @@ class ObjectMesh:
 
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    c = np.asarray(c, dtype=np.float32)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
+    """Colours stored as sRGB (textures, vertex colours, glTF factors), decoded in float32."""
+    return srgb_decode(np.asarray(c, dtype=np.float32))
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

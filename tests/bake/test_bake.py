@@ -13,9 +13,10 @@ import trimesh
 from trimesh.ray.ray_pyembree import RayMeshIntersector
 
 from lightslab.bake import baker
-from lightslab.bake.baker import bake_object, bake_scene, linear_to_srgb, resolve_supersamples
+from lightslab.bake.baker import bake_object, bake_scene, resolve_supersamples
 from lightslab.bake.fields import ObjectFields, unorm
 from lightslab.core import slab as S
+from lightslab.core.color import srgb_encode
 from lightslab.core.errors import GLLimitError, LightslabError, SceneError
 from lightslab.core.mesh import ObjectMesh, load_object_mesh
 from lightslab.core.scene import SLAB_NAMES, BakeSettings, ObjectDesc, Primitive, Scene
@@ -185,7 +186,7 @@ def test_coverage_and_depth_against_ray_casting(name, ss, baked, rng) -> None:
     )
     textured = any(part.texture is not None for part in mesh.parts)
     if (textured or name == "bunny") and ss == 1:  # texture or vertex colours: check the ambient field too
-        want = np.round(linear_to_srgb(_albedo_at_hits(mesh, hit_tri, hit)) * 255)
+        want = np.round(srgb_encode(np.clip(np.asarray(_albedo_at_hits(mesh, hit_tri, hit), dtype=np.float64), 0.0, 1.0)) * 255)
         diff = np.abs(amb[:, :3] - want).max(axis=1)[interior & (cov == 1)]
         line += f"; albedo |Δ| sRGB8 median {np.median(diff):.1f}, p90 {np.quantile(diff, 0.9):.1f}"
         assert np.median(diff) <= 0.6  # measured 0.1 (bunny), 0.4 (duck)
@@ -217,7 +218,7 @@ def test_sphere_closed_form(gl_clean) -> None:
     )
     mesh = load_object_mesh(obj)
     fields = bake_object(gl_clean, obj, mesh)
-    want_rgb = linear_to_srgb(np.array(albedo))
+    want_rgb = srgb_encode(np.clip(np.array(albedo, dtype=np.float64), 0.0, 1.0))
     worst = {"rgb": 0.0, "D": 0.0, "depth": 0.0, "normal_deg": 0.0}
     texels = 0
     for k, sf in fields.slabs.items():
