@@ -54,7 +54,6 @@ C_AMBIENT_BOOK = "vq_ambient_codebook"
 ZSTD_LEVEL = 19
 """zstd level of the VQ components (a few megabytes: the strongest levels take seconds)."""
 SLAB_VQ_COMPONENTS = (C_GEOMETRY_INDEX, C_AMBIENT_INDEX, C_DEPTH_OFFSET)  # per object, all slabs stacked
-OBJECT_VQ_COMPONENTS = (C_GEOMETRY_BOOK, C_AMBIENT_BOOK)
 
 
 def vq_manifest_entry(f: CompressedFields) -> dict:

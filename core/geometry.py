@@ -99,10 +99,6 @@ def transform_points(m: np.ndarray, p: np.ndarray) -> np.ndarray:
     return p @ m[:3, :3].T + m[:3, 3]
 
 
-def transform_dirs(m: np.ndarray, d: np.ndarray) -> np.ndarray:
-    return np.asarray(d, dtype=np.float64) @ m[:3, :3].T
-
-
 def look_at(eye, target, up) -> np.ndarray:
     """World -> view matrix (camera looks down -z, +y up)."""
     eye = np.asarray(eye, dtype=np.float64)
