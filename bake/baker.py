@@ -1,6 +1,6 @@
 """The offline half of the method: bake each object's ambient, diffuse, depth and normal fields.
 
-ALGORITHM.md §4, with the slab parameterization of ``bake.slab`` (camera plane at infinity).
+docs/METHOD.md §4, with the slab parameterization of ``bake.slab`` (camera plane at infinity).
 For every baked slab and every camera-plane sample (slope (u, v)) the object is rendered alone,
 in object space, through an orthographic projection sheared along that slope onto the
 focal-plane window (``shaders/bake.vert``). One pass with two float colour targets writes

@@ -1,4 +1,4 @@
-"""Bundles: the baked light fields of a scene's objects on disk (SCENE.md §3).
+"""Bundles: the baked light fields of a scene's objects on disk (docs/SCENE.md §3).
 
 A bundle is a directory, conventionally ``NAME.lsb/``::
 
@@ -19,7 +19,7 @@ components in manifest order, each at a multiple of 64 bytes with zero padding b
 over ``mmap``); a ``zstd`` component is one zstd frame, decoded once at load. The manifest's
 component layout lists each one: name, slab (``null`` for per-object data such as a VQ
 codebook), dtype, shape, encoding, offset, stored and decoded bytes, SHA-256 of the stored
-bytes. New kinds of data (ALGORITHM.md §6: ``codebook``, ``indices``) are new names in that
+bytes. New kinds of data (docs/METHOD.md §6: ``codebook``, ``indices``) are new names in that
 list, not a format break; the manifest's ``features`` list names whatever a reader must
 understand to render, and a reader refuses features it does not know.
 
@@ -149,7 +149,7 @@ def _prepare(fields: ObjectFields, encoding: str, level: int, extras: Sequence[C
     kinds = {c.array.dtype.str for c in comps if c.name == "ambient"}
     if len(kinds) > 1:
         raise ValueError(f"{where}: the slabs' ambient arrays mix dtypes {sorted(kinds)}")
-    if compressed:  # indices and codebooks instead of the slab fields (ALGORITHM.md §6)
+    if compressed:  # indices and codebooks instead of the slab fields (docs/METHOD.md §6)
         comps += vq.bundle_components(fields)
     seen = {(c.slab, c.name) for c in comps}
     for c in extras:

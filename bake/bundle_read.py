@@ -1,4 +1,4 @@
-"""Read and verify bundles (SCENE.md §3; the layout is described in ``bundle``).
+"""Read and verify bundles (docs/SCENE.md §3; the layout is described in ``bundle``).
 
 ``read_bundle`` maps raw components without a copy and decodes zstd ones once, checking sizes,
 headers and (with ``verify``) every byte's SHA-256; ``check_bundle_against_scene`` refuses a
@@ -188,7 +188,7 @@ def read_bundle(
 
 
 def check_bundle_against_scene(bundle: Bundle, scene: Scene, meshes: Mapping[str, str]) -> list[str]:
-    """Refuse a bundle that does not fit the scene (SCENE.md §3); returns harmless notes.
+    """Refuse a bundle that does not fit the scene (docs/SCENE.md §3); returns harmless notes.
 
     ``meshes``: scene object name -> ObjectMesh.content_hash of the mesh the scene names now.
     Placement, lights and camera never matter; names and mesh/material hashes must match.

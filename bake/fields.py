@@ -1,4 +1,4 @@
-"""The baked light fields of one rigid object (ALGORITHM.md §1, layout in docs/SLAB.md).
+"""The baked light fields of one rigid object (docs/METHOD.md §1, layout in docs/SLAB.md).
 
 Independent of where the object stands, of the lights and of the camera: a bundle holds one
 ``ObjectFields`` per object and any arrangement of the objects renders from it unchanged.

@@ -1,4 +1,4 @@
-"""Vector quantisation of the light fields (ALGORITHM.md §6, the paper's §3.4).
+"""Vector quantisation of the light fields (docs/METHOD.md §6, the paper's §3.4).
 
 What is quantised: what the renderer reads. The GPU layout of ``render/field_atlas.py`` has
 eight channels per ray; the light-field shader reads seven and the eighth follows from them:

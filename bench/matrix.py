@@ -16,7 +16,7 @@ Scenes: the demo (``core/data/demo.toml``) and a scene of the real meshes
 shipped in ``lightslab/assets`` (seven meshes of wildly different scales, placed and scaled here). Poses:
 the scene as baked (the file's placement) and moved poses: animation times that move the
 figure's limbs and the key light, objects moved and turned, the camera orbited and raised.
-The light fields never change between poses (SCENE.md §3): that is the point.
+The light fields never change between poses (docs/SCENE.md §3): that is the point.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Meshes of growing triangle count for the cost-against-geometry sweep.
 
-The claim under test (ALGORITHM.md §5, last line): the light-field renderer's cost per pixel
+The claim under test (docs/METHOD.md §5, last line): the light-field renderer's cost per pixel
 does not grow with triangle counts, the raster baseline's does. To show it the same object is
 drawn at several triangle counts with the *same surface*: midpoint subdivision
 (``trimesh.remesh.subdivide``) splits every triangle into four coplanar ones and interpolates

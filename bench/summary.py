@@ -13,7 +13,7 @@ differ from the default only in bake resolution or interpolation (all shadows, n
 soft visibility, uncompressed) and whose fields fit ``MEMORY_BUDGET`` on the GPU, take those
 on their own time-FLIP front and pick the knee: the smallest FLIP / best FLIP + time / best
 time (each relative to the best measured, so the choice does not depend on units). Memory is
-a budget, not a third axis: ALGORITHM.md §9 calls it the binding constraint, and a GPU holds
+a budget, not a third axis: docs/METHOD.md §9 calls it the binding constraint, and a GPU holds
 the fields of every object of a scene at once.
 """
 

@@ -1,5 +1,5 @@
 """Vector quantisation on the demo scene: the paper's Table 1 for this project, its image cost
-and its frame-time cost (issue: compression, ALGORITHM.md §6).
+and its frame-time cost (issue: compression, docs/METHOD.md §6).
 
 One run, one machine, one GL context:
 

@@ -1,4 +1,4 @@
-"""Key-frame animation of SCENE.md §1: the scene at time t.
+"""Key-frame animation of docs/SCENE.md §1: the scene at time t.
 
 Objects are rigid and their light fields do not depend on placement, so animating a scene
 only moves objects and lights; the bundle is reused as it is (the paper's dynamic scenes).
@@ -9,7 +9,7 @@ intensity linearly, rotation by slerp; before the first and after the last of th
 end key holds. A target property with no key keeps the scene file's value.
 
 On a light, ``translation`` sets its position and ``rotation`` turns the file's spot
-``direction`` (a light has no orientation of its own in SCENE.md).
+``direction`` (a light has no orientation of its own in docs/SCENE.md).
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ def _float_dtype(x: np.ndarray) -> np.dtype:
 def srgb_encode(linear: np.ndarray | float) -> np.ndarray:
     """Exact sRGB OETF (IEC 61966-2-1): 12.92 x below 0.0031308, else 1.055 x^(1/2.4) - 0.055.
 
-    Not clamped (callers clamp, as SCENE.md §2 does). float64 in -> float64 out, otherwise
+    Not clamped (callers clamp, as docs/SCENE.md §2 does). float64 in -> float64 out, otherwise
     float32.
     """
     x = np.asarray(linear)

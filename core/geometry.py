@@ -1,6 +1,6 @@
 """Small linear-algebra helpers shared by every renderer: quaternions, placements, cameras.
 
-Conventions (SCENE.md): right-handed, +y up, quaternions are (x, y, z, w), matrices are
+Conventions (docs/SCENE.md): right-handed, +y up, quaternions are (x, y, z, w), matrices are
 4x4 float64 NumPy arrays acting on column vectors (``M @ [x, y, z, 1]``). To upload a
 matrix to GLSL (column-major) use ``gl_bytes(M)``.
 """
@@ -124,7 +124,7 @@ def perspective(fov_y_deg: float, aspect: float, near: float, far: float) -> np.
 
 
 def pixel_rays(camera, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-    """World-space rays through every pixel centre (SCENE.md §2).
+    """World-space rays through every pixel centre (docs/SCENE.md §2).
 
     Pixel (i, j), row 0 at the top, looks through normalised image coordinates
     ((j + 0.5) / W, (i + 0.5) / H). Returns (origins (H, W, 3), unit directions (H, W, 3)).

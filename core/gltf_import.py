@@ -10,7 +10,7 @@ scene graph. ``load_gltf_node(file, ref)`` returns *only that node's own geometr
 primitives, not its children's), in the node's local frame, so that ``model_matrix()`` of
 the imported object reproduces the node's world placement.
 
-Scale. An object's scale is uniform (SCENE.md), a glTF node's world transform need not be.
+Scale. An object's scale is uniform (docs/SCENE.md), a glTF node's world transform need not be.
 The world linear part L is split by polar decomposition L = R · s · K (R a rotation, s > 0
 uniform, K symmetric with det 1, times a mirror when det L < 0). R and s go to the object; a
 non-identity K (non-uniform scale, shear or mirror) is applied to the node geometry by

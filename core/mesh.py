@@ -6,7 +6,7 @@ placement not). Albedo at a surface point = interpolated ``colors`` × ``texture
 ``colors`` already holds the object albedo × vertex colour × material base colour, so every
 renderer and the baker shade from the same numbers.
 
-Primitive conventions (extending SCENE.md): every primitive is centred at the origin;
+Primitive conventions (extending docs/SCENE.md): every primitive is centred at the origin;
 capsule and cylinder stand along +y (``height`` is the capsule's distance between its cap
 centres, as in trimesh, so its total height is ``height + 2 * radius``; the cylinder's
 ``height`` is its total height); the torus lies in the xz plane; the plane lies in xz at

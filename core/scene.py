@@ -1,4 +1,4 @@
-"""The scene model of SCENE.md §1: typed dataclasses, and (in ``scene_load``) the TOML loader.
+"""The scene model of docs/SCENE.md §1: typed dataclasses, and (in ``scene_load``) the TOML loader.
 
 Every renderer, the baker and the viewer consume these objects. Placement (translation,
 rotation, scale) never affects the light fields: a bundle depends only on ``ObjectDesc``'s

@@ -1,4 +1,4 @@
-"""The vocabulary of scene files (SCENE.md §1): the keys each table may hold and the bounds
+"""The vocabulary of scene files (docs/SCENE.md §1): the keys each table may hold and the bounds
 of their values, shared by the reader (``scene_load``) and the writer (``scene_save``)."""
 
 from __future__ import annotations

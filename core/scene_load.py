@@ -1,13 +1,13 @@
-"""Read scene files (SCENE.md §1): strict validation before any GL work.
+"""Read scene files (docs/SCENE.md §1): strict validation before any GL work.
 
 Every rule of the contract is checked here, so the baker, the renderers and the viewer can
 trust a ``Scene``: a bad file is refused with ``SceneError(file, key, expected)`` naming the
 key path (``objects[2].rotation``) and what was expected. Unknown keys are errors at every
 level: a typo must not silently change a render.
 
-Extensions to SCENE.md (all optional, nothing in the contract changes meaning):
+Extensions to docs/SCENE.md (all optional, nothing in the contract changes meaning):
 
-- Keys SCENE.md does not mark optional are required (camera position/target/fov_y_deg,
+- Keys docs/SCENE.md does not mark optional are required (camera position/target/fov_y_deg,
   ambient color/intensity, object name + mesh or primitive, light name/type/position/color/
   intensity, animation target/time). Every ``[objects.bake]`` key is optional.
 - ``mesh = "@assets/Duck.glb"``: resolved in the assets folder (``assets_dir`` argument, else
@@ -16,7 +16,7 @@ Extensions to SCENE.md (all optional, nothing in the contract changes meaning):
 - ``mesh = "truck.glb#Wheels"``: one node of a multi-node file (see ``gltf_import``); only the
   file part must exist, and for glTF files the node must exist.
 - Spot cones: ``0 <= inner_cone_deg <= outer_cone_deg <= 90``, outer > 0 (inner 0 is glTF's
-  default; equal cones are a hard edge: renderers must guard the division in SCENE.md §2's
+  default; equal cones are a hard edge: renderers must guard the division in docs/SCENE.md §2's
   falloff). Spot keys on a point light are refused (they would be silently ignored).
 - Primitive ``sphere.subdivisions`` is an integer in 1..7, default 3 (filled in on load).
 - A light's ``rotation`` key turns its file ``direction`` (see ``animation.scene_at``).

@@ -1,4 +1,4 @@
-"""Write scene files (SCENE.md §1) that ``scene_load.load_scene`` reads back to an equal Scene.
+"""Write scene files (docs/SCENE.md §1) that ``scene_load.load_scene`` reads back to an equal Scene.
 
 ``scene_to_toml`` formats a ``Scene`` as TOML text; ``save_scene`` writes it atomically. Mesh
 paths become relative to the destination, or ``@assets/...`` for meshes in the assets folder.

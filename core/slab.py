@@ -1,4 +1,4 @@
-"""Slab math in NumPy: the mirror of ``shaders/slab.glsl`` (ALGORITHM.md §3).
+"""Slab math in NumPy: the mirror of ``shaders/slab.glsl`` (docs/METHOD.md §3).
 
 ``shaders/slab.glsl`` is the source of truth: the bake and the render shaders include it.
 This mirror exists so that tests can check the shader (``tests/core/test_slab.py`` compares both at
@@ -26,7 +26,7 @@ Per object, in object space.
 * Windows: each camera-plane sample (u, v) has its own tight window s ∈ [-W_b, W_b] with
   W_b = h_b + |u| h_a, t ∈ [-W_e, W_e] with W_e = h_e + |v| h_a: the box's shadow on the focal
   plane along that direction, so every ray of that slope that meets the box crosses the focal
-  plane inside (ALGORITHM.md §8 "tight windows"; the widest, at |u| = |v| = 1, is the face grown
+  plane inside (docs/METHOD.md §8 "tight windows"; the widest, at |u| = |v| = 1, is the face grown
   by the box half length). Sampled at N_st texel centres s_j = -W_b + (j + 0.5) 2 W_b / N_st.
 * Continuous indices (what the renderer's lookups use): fractional uv index
   (u + 1) / 2 (N_uv - 1) (0 and N_uv - 1 are the end samples); fractional st texel coordinate
@@ -180,7 +180,7 @@ def windows(half: np.ndarray, slab, u=None, v=None) -> tuple[np.ndarray, np.ndar
     Without slopes: the widest windows (h_b + h_a, h_e + h_a), which hold every ray of slope at
     most 1 that meets the box. With slopes (u, v): the tight windows of that direction,
     (h_b + |u| h_a, h_e + |v| h_a) — exactly the box's shadow on the focal plane along it. Each
-    camera-plane sample is baked over its own tight window (ALGORITHM.md §8 "tight windows"):
+    camera-plane sample is baked over its own tight window (docs/METHOD.md §8 "tight windows"):
     the same texels cover a smaller area, most of all for thin objects seen edge-on.
     """
     h = np.asarray(half, dtype=np.float64)

@@ -1,9 +1,9 @@
-"""Images on disk: the sRGB encode of SCENE.md §2, PNG / NPY / EXR files, atomic writes.
+"""Images on disk: the sRGB encode of docs/SCENE.md §2, PNG / NPY / EXR files, atomic writes.
 
 Renderers produce LINEAR float (H, W, 3) images, row 0 at the top. The file's extension
 chooses what is stored:
 
-* ``.png``: ``round(srgb_encode(clamp(C, 0, 1)) * 255)``, 8-bit sRGB (what SCENE.md §2 calls
+* ``.png``: ``round(srgb_encode(clamp(C, 0, 1)) * 255)``, 8-bit sRGB (what docs/SCENE.md §2 calls
   *the image written*);
 * ``.npy``: linear float32, before the encode (precise comparisons);
 * ``.exr``: linear float32 (or half) RGB, scanline, ZIP-compressed (lossless), through the
@@ -51,7 +51,7 @@ def _check_rgb(image: np.ndarray, what: str) -> np.ndarray:
 
 
 def to_png8(linear: np.ndarray) -> np.ndarray:
-    """The 8-bit image of SCENE.md §2: ``round(srgb_encode(clamp(C, 0, 1)) * 255)``.
+    """The 8-bit image of docs/SCENE.md §2: ``round(srgb_encode(clamp(C, 0, 1)) * 255)``.
 
     Computed in float64 and rounded half up, so the result does not depend on the input
     precision. NaN is refused: it would become an arbitrary byte and hide a renderer bug.

@@ -3,7 +3,7 @@
 Each baked slab of each object is an atlas image of N_uv x N_uv tiles of N_st x N_st texels
 (x = iu * N_st + js, y = iv * N_st + jt). The atlases of all objects are shelf-packed into the
 layers of two 2D texture arrays, so the light-field shader reaches every object's fields
-with two samplers — step 6 of ALGORITHM.md §5 needs other objects' depth in the same draw:
+with two samplers — step 6 of docs/METHOD.md §5 needs other objects' depth in the same draw:
 
 - ``ambient``  RGBA16: sRGB albedo (dilated into misses by the bake), diffuse D x coverage
   (16 bits: 8-bit albedo steps alone cost 0.0048 FLIP on the demo, see ``bake.baker``);

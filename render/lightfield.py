@@ -1,4 +1,4 @@
-"""The light-field renderer (ALGORITHM.md §5): any arrangement of baked objects, any lights,
+"""The light-field renderer (docs/METHOD.md §5): any arrangement of baked objects, any lights,
 any camera, drawn from the bundle alone.
 
 Three passes: the G-buffer pass draws every object's proxy, its k-DOP (a draw per object),
@@ -59,7 +59,7 @@ DEBUG_MODES = {
 
 @dataclass
 class LightFieldOptions:
-    """Choices beside the paper's own path (ALGORITHM.md §8); the benchmark picks defaults."""
+    """Choices beside the paper's own path (docs/METHOD.md §8); the benchmark picks defaults."""
 
     depth_correction: bool = True
     """Re-aim camera-plane samples at P (Lumigraph) instead of plain quadrilinear lookup."""

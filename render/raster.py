@@ -1,6 +1,6 @@
 """The raster baseline (``--renderer raster``): what a user would pick instead of light fields.
 
-Rasterised meshes, shaded by SCENE.md §2 (``shaders/shading.glsl``), with hard shadows from
+Rasterised meshes, shaded by docs/SCENE.md §2 (``shaders/shading.glsl``), with hard shadows from
 per-light shadow maps recomputed every frame (objects and lights move). Forward multi-pass:
 
 1. Ambient pass: every visible object once, writing depth and ``a ⊙ ambient``.
@@ -147,7 +147,7 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 
 
 class RasterRenderer:
-    """Rasterised SCENE.md §2 with shadow maps; ``render`` for files, ``render_to`` for the viewer.
+    """Rasterised docs/SCENE.md §2 with shadow maps; ``render`` for files, ``render_to`` for the viewer.
 
     ``shadow_size``: texels per shadow face side (S); the atlas is 3S × 2S, so S may reach a
     third of GL_MAX_TEXTURE_SIZE. ``pcf``: percentage-closer filtering radius in texels, 0 for

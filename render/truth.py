@@ -1,4 +1,4 @@
-"""The exact renderer (``--renderer truth``): SCENE.md §2 by ray casting, the project's oracle.
+"""The exact renderer (``--renderer truth``): docs/SCENE.md §2 by ray casting, the project's oracle.
 
 One eye ray through each pixel centre (``geometry.pixel_rays``), the first hit over all
 objects, and per light a hard shadow ray. Embree (``embreex``, float32) only finds *which*
@@ -113,7 +113,7 @@ def sample_texture(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
 
 
 def spot_factor(light: Light, omega: np.ndarray) -> np.ndarray:
-    """S of SCENE.md §2 (glTF KHR_lights_punctual): t² with t the clamped cone blend."""
+    """S of docs/SCENE.md §2 (glTF KHR_lights_punctual): t² with t the clamped cone blend."""
     if light.type != "spot":
         return np.ones(len(omega))
     axis = np.asarray(light.direction, dtype=np.float64)
@@ -127,7 +127,7 @@ def spot_factor(light: Light, omega: np.ndarray) -> np.ndarray:
 
 
 def range_window(light: Light, dist: np.ndarray) -> np.ndarray:
-    """R of SCENE.md §2: 1 for range 0, else clamp(1 − (d/range)⁴, 0, 1)²."""
+    """R of docs/SCENE.md §2: 1 for range 0, else clamp(1 − (d/range)⁴, 0, 1)²."""
     if light.range <= 0:
         return np.ones(len(dist))
     return np.clip(1.0 - (dist / light.range) ** 4, 0.0, 1.0) ** 2
@@ -142,7 +142,7 @@ def _unit_rows(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
 
 
 class TruthRenderer:
-    """Ray-cast reference images of SCENE.md §2 (CPU, Embree).
+    """Ray-cast reference images of docs/SCENE.md §2 (CPU, Embree).
 
     Keeps the per-mesh attribute arrays between renders (keyed by the mesh's content hash);
     the Embree scene is rebuilt in world space for every render, since placements change

@@ -1,4 +1,4 @@
-"""GPU layout of vector-quantised light fields (ALGORITHM.md §6; encoder in ``bake/vq.py``).
+"""GPU layout of vector-quantised light fields (docs/METHOD.md §6; encoder in ``bake/vq.py``).
 
 The GPU holds only indices and codebooks; ``shaders/lf_vq.glsl`` decodes in the fragment
 shader, behind the same ``lf_geometry`` / ``lf_ambient`` / ``lf_union`` functions as the

@@ -1,9 +1,9 @@
 #version 330 core
-// Bake fragment: everything one slab sample needs, in one pass (ALGORITHM.md §4).
+// Bake fragment: everything one slab sample needs, in one pass (docs/METHOD.md §4).
 // Target 0: albedo (texture × colors, linear) and a hit flag; target 1: the depth field zn,
 // the diffuse field D and the octahedral normal. D is computed here from the normal and the
 // ray (the headlight sits on the ray: D = max(0, n · -d) with n turned toward the viewer),
-// never as a ratio of two rendered images (ill-conditioned for dark albedo, ALGORITHM.md §2).
+// never as a ratio of two rendered images (ill-conditioned for dark albedo, docs/METHOD.md §2).
 #include "slab.glsl"
 
 in vec3 v_normal;

@@ -1,5 +1,5 @@
 #version 330 core
-// Bake of one slab (ALGORITHM.md §4): one instance per camera-plane sample (u_i, v_j).
+// Bake of one slab (docs/METHOD.md §4): one instance per camera-plane sample (u_i, v_j).
 // The camera plane is at infinity, so each uv sample is a direction of slope (u, v); the
 // "camera" is an orthographic projection sheared along it: local (A, B, E) goes to the
 // focal-plane coordinates (s, t) = (B - u A, E - v A), scaled to the sample's tight window [-W, W]², with A

@@ -1,6 +1,6 @@
 #version 330 core
 // Shows the viewer's linear float render targets on the window (viewer/app.py): the sRGB
-// encode of SCENE.md §2 (srgb_encode(clamp(C, 0, 1))), a split slider between two renders,
+// encode of docs/SCENE.md §2 (srgb_encode(clamp(C, 0, 1))), a split slider between two renders,
 // and images that are already display-encoded (the FLIP heat map).
 
 #include "common.glsl"

@@ -8,7 +8,7 @@ const float LS_EPS = 1e-6;
 const float LS_PI = 3.14159265358979;
 
 // Exact sRGB OETF (IEC 61966-2-1), linear [0,1] -> encoded [0,1]. Not clamped: callers
-// clamp (SCENE.md §2 writes srgb_encode(clamp(C, 0, 1))).
+// clamp (docs/SCENE.md §2 writes srgb_encode(clamp(C, 0, 1))).
 float srgb_encode(float c) {
     return c <= 0.0031308 ? 12.92 * c : 1.055 * pow(max(c, 0.0031308), 1.0 / 2.4) - 0.055;
 }

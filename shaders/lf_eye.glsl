@@ -1,4 +1,4 @@
-// Eye-ray lookup of the light-field renderer (ALGORITHM.md §5 steps 2-3).
+// Eye-ray lookup of the light-field renderer (docs/METHOD.md §5 steps 2-3).
 
 struct Surface {
     vec3 p_obj;      // object space

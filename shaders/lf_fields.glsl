@@ -5,7 +5,7 @@
 #define COMPRESSED 0   // 1: vector-quantised fields (render/vq_atlas.py, lf_vq.glsl)
 #endif
 
-// Field lookups of the light-field renderer (ALGORITHM.md §5 steps 2, 4, 5).
+// Field lookups of the light-field renderer (docs/METHOD.md §5 steps 2, 4, 5).
 //
 // GPU layout (render/field_atlas.py): every baked slab of every object is one atlas of
 // N_uv x N_uv tiles of N_st x N_st texels, placed in a layer of two 2D texture arrays:

@@ -1,6 +1,6 @@
 #version 330 core
 // Light-field renderer, pass 1 (G-buffer): every pixel of an object's proxy (its k-DOP) looks
-// its eye ray up in the object's fields (ALGORITHM.md §5 steps 1-3), finds the surface point
+// its eye ray up in the object's fields (docs/METHOD.md §5 steps 1-3), finds the surface point
 // P and writes P's depth, so the z-buffer composites objects (it replaces the paper's
 // per-frame object sort). Only the nearest surface per pixel reaches the lighting pass, so
 // shadows and lights are paid once per pixel, not once per overlapping proxy.

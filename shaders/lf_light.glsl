@@ -1,4 +1,4 @@
-// Light-ray lookups of the light-field renderer (ALGORITHM.md §5 steps 4-6): visibility through
+// Light-ray lookups of the light-field renderer (docs/METHOD.md §5 steps 4-6): visibility through
 // an object's depth field and the paper's diffuse field along the light ray.
 
 uniform float u_bias_scale;     // multiplier of the slope-scaled shadow bias

@@ -1,5 +1,5 @@
 #version 330 core
-// Light-field renderer, pass 2 (shadows between objects, ALGORITHM.md §5 step 6): for the
+// Light-field renderer, pass 2 (shadows between objects, docs/METHOD.md §5 step 6): for the
 // surface point P of each covered pixel (from the G-buffer) and one (light, occluder) pair,
 // look the segment P -> light up in the occluder's depth field. The result is blended with
 // MIN into the light's channel of a visibility target (1 in the other channels), so several

@@ -8,7 +8,7 @@
 // the far plane) and the depth test against the G-buffer's depth: a receiver in front of the
 // volume's front face cannot be inside it.
 // Only the pixels it covers can be shadowed by that occluder, so the field lookups of
-// ALGORITHM.md §5 step 6 run there and nowhere else.
+// docs/METHOD.md §5 step 6 run there and nowhere else.
 #include "lf_scene.glsl"
 #include "bound_mesh.glsl"
 

@@ -1,7 +1,7 @@
 #version 330 core
 // Light-field renderer, pass 3 (lighting, one full-screen triangle): for the surface point P
-// each pixel kept in pass 1, sum the ambient term and every light (SCENE.md §2), with self
-// shadows looked up here and the shadows of other objects from pass 2 (ALGORITHM.md §5
+// each pixel kept in pass 1, sum the ambient term and every light (docs/SCENE.md §2), with self
+// shadows looked up here and the shadows of other objects from pass 2 (docs/METHOD.md §5
 // steps 4-7).
 //
 // Defines: MAX_OBJECTS, MAX_LIGHTS, NUM_LIGHTS (loop bound), HAS_SPOT, SHADOWS (0 none, 1 self,

@@ -1,4 +1,4 @@
-// Decoding of vector-quantised light fields (ALGORITHM.md §6; layout in render/vq_atlas.py,
+// Decoding of vector-quantised light fields (docs/METHOD.md §6; layout in render/vq_atlas.py,
 // encoder in bake/vq.py). Included by lf_fields.glsl when COMPRESSED is set: lf_geometry,
 // lf_ambient and lf_union then call these, so every lookup of the renderer (eye rays, light
 // rays, other objects' depth) decodes with the same interpolation as the uncompressed fields.

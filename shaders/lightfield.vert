@@ -1,5 +1,5 @@
 #version 330 core
-// Proxy geometry of the light-field renderer (ALGORITHM.md §5 step 1): a draw per object, its
+// Proxy geometry of the light-field renderer (docs/METHOD.md §5 step 1): a draw per object, its
 // convex bound (the k-DOP of core/hull.py, as the shadow volumes use it: its triangles, then
 // edge quads that have no area here) placed by its model matrix. Every eye
 // ray that meets the mesh crosses it; a pixel whose ray misses it shows no surface of the

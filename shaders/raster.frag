@@ -1,5 +1,5 @@
 #version 330 core
-// Raster baseline shading (SCENE.md section 2), one pass per term:
+// Raster baseline shading (docs/SCENE.md section 2), one pass per term:
 //   AMBIENT_PASS 1: a * ambient.color * ambient.intensity, alpha 1 (writes depth);
 //   AMBIENT_PASS 0: one light, V * S * R * a * radiance * max(0, dot(n, w)) / d^2, alpha 0,
 //                   blended ONE + ONE onto the ambient pass (depth LEQUAL, no depth write).

@@ -1,4 +1,4 @@
-// SCENE.md section 2 light terms, shared by the raster baseline and the light-field renderer:
+// docs/SCENE.md section 2 light terms, shared by the raster baseline and the light-field renderer:
 //     C(p) = a * ambient
 //          + sum over lights of V * S * R * a * light.color * light.intensity * max(0, n.w) / d^2
 // (w: unit vector from p to the light, d: distance to it; V is the renderer's business).

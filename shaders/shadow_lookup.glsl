@@ -1,4 +1,4 @@
-// Visibility V of SCENE.md section 2 from a light's shadow atlas (raster baseline).
+// Visibility V of docs/SCENE.md section 2 from a light's shadow atlas (raster baseline).
 // Include it, do not compile it alone; needs the uniforms below (set by render/raster.py).
 //
 // Layout: face f (0..5 = +x, -x, +y, -y, +z, -z for a cube; 0 only for a spot frustum) is the

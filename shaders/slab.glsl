@@ -1,4 +1,4 @@
-// Slab math (ALGORITHM.md §3): THE definition shared by the bake and the render shaders.
+// Slab math (docs/METHOD.md §3): THE definition shared by the bake and the render shaders.
 // Include it, do not compile it alone:  #include "slab.glsl"
 // NumPy mirror: lightslab.core.slab (same names; tests/core/test_slab.py compares both at 1e-5).
 //

@@ -12,7 +12,7 @@ Window and GUI come from imgui-bundle's runner (Hello ImGui on its bundled GLFW;
    opened and saved, and shaders reloaded, by ``app_files.FileActions``.
 3. ``custom_background``: the same ``render_to`` the headless path calls draws the scene into
    a float render target; ``blit.frag`` shows it on the window with the sRGB encode of
-   SCENE.md §2 (split slider, side by side, heat map). A frame whose inputs did not change
+   docs/SCENE.md §2 (split slider, side by side, heat map). A frame whose inputs did not change
    is not rendered again, only shown (``app_render.FrameDrawing``).
 4. ``before_swap``: a screenshot with the panels, if one was asked for.
 

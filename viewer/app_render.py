@@ -7,7 +7,7 @@ a renderer failing (a shader that does not compile during development) leaves th
 frame on screen. A slot whose frame key (state version, renderer, size, debug output) has not
 changed is not rendered again. The exact renderer's slot shows CPU images from the background
 worker, at growing resolution. ``blit.frag`` shows the slots on the window with the sRGB
-encode of SCENE.md §2.
+encode of docs/SCENE.md §2.
 
 Frame time is measured GPU-synchronously (``gl.gpu_timer``: ``ctx.finish()`` before and after,
 plus a timer query): without it a GL driver returns before the work is done.

@@ -268,7 +268,7 @@ class AppState:
 
     def unique_name(self, base: str) -> str:
         """``base``, or ``base_2``, ``base_3``... whichever is free (objects and lights share
-        one namespace, SCENE.md §1)."""
+        one namespace, docs/SCENE.md §1)."""
         base = "".join(c if _NAME_RE.fullmatch(c) else "_" for c in base) or "light"
         names = self._names()
         if base not in names:

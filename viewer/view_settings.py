@@ -8,7 +8,7 @@ from dataclasses import dataclass
 __all__ = ["COMPARE_MODES", "DEBUG_OUTPUTS", "GIZMO_MODES", "RENDERERS", "ViewSettings"]
 
 RENDERERS = ("lightfield", "raster", "exact")
-"""Renderers the viewer can show (SCENE.md §3: lightfield, raster, truth = exact)."""
+"""Renderers the viewer can show (docs/SCENE.md §3: lightfield, raster, truth = exact)."""
 COMPARE_MODES = ("off", "split", "side")
 """One renderer; a split slider between two; two side by side."""
 DEBUG_OUTPUTS = (None, "ambient", "diffuse", "shadow", "depth", "slab", "normal")

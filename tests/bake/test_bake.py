@@ -186,7 +186,10 @@ def test_coverage_and_depth_against_ray_casting(name, ss, baked, rng) -> None:
     )
     textured = any(part.texture is not None for part in mesh.parts)
     if (textured or name == "bunny") and ss == 1:  # texture or vertex colours: check the ambient field too
-        want = np.round(srgb_encode(np.clip(np.asarray(_albedo_at_hits(mesh, hit_tri, hit), dtype=np.float64), 0.0, 1.0)) * 255)
+        want = np.round(
+            srgb_encode(np.clip(np.asarray(_albedo_at_hits(mesh, hit_tri, hit), dtype=np.float64), 0.0, 1.0))
+            * 255
+        )
         diff = np.abs(amb[:, :3] - want).max(axis=1)[interior & (cov == 1)]
         line += f"; albedo |Δ| sRGB8 median {np.median(diff):.1f}, p90 {np.quantile(diff, 0.9):.1f}"
         assert np.median(diff) <= 0.6  # measured 0.1 (bunny), 0.4 (duck)

@@ -1,4 +1,4 @@
-"""The command line (SCENE.md §3): bad input is exit status 2 with one message naming the file
+"""The command line (docs/SCENE.md §3): bad input is exit status 2 with one message naming the file
 and key, nothing written; a real bake / render round trip works.
 
 Every invalid scene of tests/core/test_scene.py's INVALID list goes through

@@ -1,4 +1,4 @@
-"""Key-frame animation (SCENE.md §1): linear translation/colour/intensity, slerped rotation,
+"""Key-frame animation (docs/SCENE.md §1): linear translation/colour/intensity, slerped rotation,
 end keys hold, each property interpolated only among the keys that set it."""
 
 from __future__ import annotations

@@ -182,7 +182,7 @@ def test_zero_length_normals_fall_back_to_computed_ones(gl_clean, tmp_path):
 
 def test_inverted_normals(gl_clean, bake, tmp_path):
     """The cube wound clockwise with inward normals renders as the cube (two-sided shading,
-    SCENE.md §2): against exact, and the light-field image within 1/255 of the outward cube's
+    docs/SCENE.md §2): against exact, and the light-field image within 1/255 of the outward cube's
     on all but one pixel (measured: one of 19,200 on llvmpipe)."""
     out_n = [tuple(float(c) for c in np.sign(np.subtract(v, (0.0, 0.6, 0.0)))) for v in CUBE_V]
     normal = write_obj(tmp_path / "cube_out.obj", CUBE_V, cube_faces(), normals=out_n)

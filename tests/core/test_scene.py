@@ -1,4 +1,4 @@
-"""Scene files (SCENE.md §1): every invalid input is refused with file, key and expectation;
+"""Scene files (docs/SCENE.md §1): every invalid input is refused with file, key and expectation;
 save -> load is the identity; the demo scene is valid and its figure holds together."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""sRGB transfer functions, the 8-bit encode of SCENE.md §2, PNG / NPY / EXR round trips."""
+"""sRGB transfer functions, the 8-bit encode of docs/SCENE.md §2, PNG / NPY / EXR round trips."""
 
 from __future__ import annotations
 
@@ -98,7 +98,7 @@ def test_round_trip(tmp_path: Path, rng, ext: str) -> None:
 
 
 def test_png_rows_top_first(tmp_path: Path) -> None:
-    """Row 0 of the array is the top row of the PNG (SCENE.md §2)."""
+    """Row 0 of the array is the top row of the PNG (docs/SCENE.md §2)."""
     from PIL import Image
 
     img = np.zeros((4, 3, 3))

@@ -1,4 +1,4 @@
-"""Hard cases of ALGORITHM.md §7 against the exact renderer (issue: numerical stability on hard
+"""Hard cases of docs/METHOD.md §7 against the exact renderer (issue: numerical stability on hard
 cases, and bad input), cases 1-9. Case 10 is tests/core/test_degenerate_meshes.py, case 11
 tests/cli/test_fuzz.py; docs/HARD_CASES.md lists every case with its scene, bound and figure.
 
@@ -447,7 +447,7 @@ def light_scene(case: str) -> Scene:
 
 def lambert_error(tb, lb, direct: np.ndarray, light: Light) -> tuple[float, int]:
     """(mean error of the Lambert factor, pixels): |direct - I max(0, n.w) / d^2| / (I / d^2),
-    SCENE.md §2 for a white light with V = 1 from the exact surface point and normal, over
+    docs/SCENE.md §2 for a white light with V = 1 from the exact surface point and normal, over
     pixels both images light, off the silhouette ring, facing the light (cos > 0.05). Divided
     by I / d^2, it is the error of max(0, n.w) whatever the light's distance; a wrong falloff
     shows whole."""
@@ -467,7 +467,7 @@ def lambert_error(tb, lb, direct: np.ndarray, light: Light) -> tuple[float, int]
 def test_light_positions(gl_clean, bake, case):
     """Each hard light position: no NaN or Inf, no negative light (colour and direct light
     >= 0), shadow masks agreeing with the exact ones (metrics.shadow_agreement) and the direct
-    light following SCENE.md §2's falloff (``lambert_error``) within LIGHT_BOUNDS.
+    light following docs/SCENE.md §2's falloff (``lambert_error``) within LIGHT_BOUNDS.
 
     Baked at the renderer issue's resolutions (uv 16, st 64): with low lights the shadow edges
     stretch over the floor, and at uv 8 / st 48 the light behind the ball reaches only 96.9%
@@ -955,7 +955,7 @@ def test_maxima_64_objects_16_lights(gl_clean, bake):
     on >= 98.7% of those facing it (measured 99.05%: 1.3x the disagreeing pixels).
 
     Light 15's mask is read from the colour image: its part of the image (this image less the
-    one with light 15 at intensity 0, a uniform change) over what SCENE.md §2 gives it unshadowed
+    one with light 15 at intensity 0, a uniform change) over what docs/SCENE.md §2 gives it unshadowed
     at the exact surface point, which is its visibility."""
     scene = small_scene()
     b = scene.objects[0]
@@ -1054,7 +1054,7 @@ def test_hdr_light_and_ambient_colours(gl_clean, bake):
     "above 1 (accepted by the scene loader) is clamped at bake time (docs/HARD_CASES.md, case 9)",
 )
 def test_albedo_above_one(gl_clean, bake):
-    """Albedo (1.6, 1.2, 1.0), which SCENE.md's "linear RGB, >= 0" admits: the light field's
+    """Albedo (1.6, 1.2, 1.0), which docs/SCENE.md's "linear RGB, >= 0" admits: the light field's
     albedo within 2% of exact off the silhouette ring."""
     scene = small_scene()
     scene.objects[0].albedo = (1.6, 1.2, 1.0)

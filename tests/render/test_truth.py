@@ -1,4 +1,4 @@
-"""The exact renderer against closed forms of SCENE.md §2 (planes, an analytic sphere, spots).
+"""The exact renderer against closed forms of docs/SCENE.md §2 (planes, an analytic sphere, spots).
 
 The plane figures are exact (the plane is two triangles, its normal is exact). The sphere is
 an icosphere (subdivisions 5), so its silhouette and shadow differ from the analytic sphere by
@@ -475,7 +475,7 @@ def test_tiny_and_large_scales(renderer, mesh, scale):
 
 
 def test_640x480_samples_pixel_centres(renderer):
-    """SCENE.md §2's one sample through each pixel centre, at a large size: the 640x480 image of
+    """docs/SCENE.md §2's one sample through each pixel centre, at a large size: the 640x480 image of
     a 16 k-triangle scene with two lights, sampled at every fifth pixel from (2, 2), is the
     128x96 image (pixel centre (5 j + 2.5) / 640 = (j + 0.5) / 128): identical values."""
     bunny = ObjectDesc("bunny", mesh=ASSETS / "bunny.ply", scale=10.0, translation=(0.0, -0.33, 0.0))

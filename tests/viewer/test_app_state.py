@@ -1,7 +1,7 @@
 """The viewer's pure parts, without a window: state machine (selection, undo, edits, animation),
 camera navigation math, the script driver and the background worker.
 
-Edits are checked against the scene contract (SCENE.md §1): anything the loader would refuse
+Edits are checked against the scene contract (docs/SCENE.md §1): anything the loader would refuse
 is refused here too, and a saved edited scene loads back equal.
 """
 
