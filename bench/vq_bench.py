@@ -6,7 +6,7 @@ One run, one machine, one GL context:
 1. the demo scene is baked at its own (default) resolutions, or ``--bundle`` is read;
 2. every codebook is trained (wall time = "training time on this machine"), the compressed
    bundle is written and read back (verified), so disk bytes are the files' bytes;
-3. per object: raw bytes (12 per ray), GPU bytes (the object's indices, codebooks and union
+3. per object: raw bytes (16 per ray), GPU bytes (the object's indices, codebooks and union
    tiles in ``VQAtlas``) and disk bytes (its container), with the ratios; totals also give the
    atlas's real allocation (packing slack included) against the uncompressed ``FieldAtlas``;
 4. images at 640x480 (the CLI's default size) for several poses of the demo animation: the

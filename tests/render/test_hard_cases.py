@@ -1050,7 +1050,7 @@ def test_hdr_light_and_ambient_colours(gl_clean, bake):
 @pytest.mark.xfail(
     strict=True,
     raises=AssertionError,
-    reason="limitation: the ambient field stores albedo as 8-bit sRGB in [0, 1], so an albedo "
+    reason="limitation: the ambient field stores albedo as 16-bit unorm sRGB in [0, 1], so an albedo "
     "above 1 (accepted by the scene loader) is clamped at bake time (docs/HARD_CASES.md, case 9)",
 )
 def test_albedo_above_one(gl_clean, bake):
