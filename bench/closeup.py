@@ -1,0 +1,183 @@
+"""Close-ups, silhouettes and thin parts (``python -m lightslab.bench.closeup``).
+
+Bakes the scene of ``closeup_scenes`` at its default settings (or reads ``--bundle``), then
+compares the light field and the raster baseline with the exact renderer:
+
+- PSNR and mean FLIP of the overview (640x480) and of each close-up (1280x720);
+- thin parts shown: of the exact image's thin pixels of the chair and the fence (those an
+  opening with a 5x5 square removes from the object's silhouette), the fraction where the
+  object makes up at least a quarter of the colour, there or in an adjacent pixel
+  (``image.detail``), in the overview and the chair's close-up;
+- silhouettes at 4x magnification: the overview's camera with a quarter of its field of view,
+  aimed at the gear; the fraction of the exact silhouette within 1 pixel of the test's;
+- flicker on a slow fly-by (``closeup_scenes.flyby``) against the exact renderer's.
+
+Writes ``closeup.json`` and ``closeup.md`` (and PNGs of every view: exact, light field,
+raster, difference) into ``--out`` (default ``bench/results``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lightslab.bake.baker import bake_scene
+from lightslab.bake.bundle import write_bundle
+from lightslab.bake.bundle_read import read_bundle
+from lightslab.bench import closeup_scenes as C
+from lightslab.core.scene import Camera, Scene
+from lightslab.gl.context import gl_description, headless_context
+from lightslab.image import detail
+from lightslab.image.imageio import write_image
+from lightslab.image.metrics import difference_heatmap, flip, psnr
+from lightslab.render.lightfield import LightFieldRenderer
+from lightslab.render.raster import RasterRenderer
+from lightslab.render.truth import TruthRenderer
+
+THIN_OBJECTS = ("chair", "fence")
+
+
+def magnified(scene: Scene, target: str, factor: float = 4.0) -> Scene:
+    """The overview's camera aimed at ``target`` with 1/factor of its field of view."""
+    cam = C.VIEWS["overview"]
+    obj = next(o for o in scene.objects if o.name == target)
+    centre = tuple(float(x) for x in np.asarray(obj.translation))
+    fov = float(np.degrees(2 * np.arctan(np.tan(np.radians(cam.fov_y_deg) / 2) / factor)))
+    return dataclasses.replace(scene, camera=Camera(position=cam.position, target=centre, fov_y_deg=fov))
+
+
+def without(scene: Scene, name: str) -> Scene:
+    return dataclasses.replace(scene, objects=[o for o in scene.objects if o.name != name])
+
+
+class Renders:
+    def __init__(self, ctx, fields) -> None:
+        self.truth = TruthRenderer()
+        self.lf = LightFieldRenderer(ctx, fields)
+        self.raster = RasterRenderer(ctx)
+
+    def all(self, scene: Scene, size: tuple[int, int]) -> dict[str, np.ndarray]:
+        w, h = size
+        return {
+            "exact": self.truth.render(scene, w, h),
+            "lightfield": self.lf.render(scene, w, h),
+            "raster": self.raster.render(scene, w, h),
+        }
+
+    def object_mask(self, scene: Scene, size: tuple[int, int], name: str) -> np.ndarray:
+        idx = [o.name for o in scene.objects].index(name)
+        return self.truth.render_buffers(scene, *size, outputs=("object",))["object"] == idx
+
+
+def _images(out: Path, label: str, imgs: dict[str, np.ndarray]) -> None:
+    for k, v in imgs.items():
+        write_image(out / f"closeup_{label}_{k}.png", v)
+    write_image(
+        out / f"closeup_{label}_diff_lightfield.png", difference_heatmap(imgs["exact"], imgs["lightfield"])
+    )
+
+
+def measure(fields, scene: Scene, out: Path, log=print) -> dict:
+    ctx = headless_context()
+    r = Renders(ctx, fields)
+    res: dict = {"gl": gl_description(ctx), "views": {}, "thin": {}, "silhouette": {}, "flicker": {}}
+    for name in C.VIEWS:
+        size = C.OVERVIEW if name == "overview" else C.CLOSEUP
+        s = C.view(scene, name)
+        imgs = r.all(s, size)
+        _images(out, name, imgs)
+        res["views"][name] = {
+            k: {"psnr": psnr(imgs["exact"], imgs[k]), "flip": flip(imgs["exact"], imgs[k])}
+            for k in ("lightfield", "raster")
+        }
+        log(
+            f"{name:14s} "
+            + "  ".join(f"{k} {v['psnr']:.2f} dB FLIP {v['flip']:.4f}" for k, v in res["views"][name].items())
+        )
+        if name in ("overview", "closeup_chair", "closeup_fence"):
+            for obj in THIN_OBJECTS:
+                mask = r.object_mask(s, size, obj)
+                thin = detail.thin_mask(mask)
+                if not thin.any():
+                    continue
+                gone = r.all(without(s, obj), size)
+                entry = {}
+                exact = detail.contrast(imgs["exact"], gone["exact"])
+                for k in ("lightfield", "raster"):
+                    frac, n = detail.thin_shown(detail.contrast(imgs[k], gone[k]), exact, thin)
+                    entry[k] = {"shown": frac, "pixels": n}
+                res["thin"][f"{name}/{obj}"] = entry
+                log(
+                    f"  thin {obj:6s} lightfield {entry['lightfield']['shown']:.3f} raster {entry['raster']['shown']:.3f} of {entry['lightfield']['pixels']} px"
+                )
+    s = magnified(scene, "gear")
+    size = C.OVERVIEW
+    imgs = r.all(s, size)
+    _images(out, "magnified_gear", imgs)
+    gone = r.all(without(s, "gear"), size)
+    mask = r.object_mask(s, size, "gear")
+    exact = detail.contrast(imgs["exact"], gone["exact"])
+    for k in ("lightfield", "raster"):
+        frac, n = detail.silhouette_within(mask, detail.contrast(imgs[k], gone[k]), exact)
+        res["silhouette"][k] = {"within_1px": frac, "pixels": n}
+    log(
+        f"silhouette 4x  lightfield {res['silhouette']['lightfield']['within_1px']:.3f} raster {res['silhouette']['raster']['within_1px']:.3f}"
+    )
+    frames: dict[str, list] = {"exact": [], "lightfield": [], "raster": []}
+    for sc in C.flyby(scene):
+        for k, v in r.all(sc, (320, 240)).items():
+            frames[k].append(v)
+    base = detail.flicker(frames["exact"])
+    for k in ("lightfield", "raster"):
+        f = detail.flicker(frames[k])
+        res["flicker"][k] = {"flicker": f, "ratio_to_exact": f / base}
+    res["flicker"]["exact"] = {"flicker": base}
+    log(
+        f"flicker        lightfield x{res['flicker']['lightfield']['ratio_to_exact']:.2f} raster x{res['flicker']['raster']['ratio_to_exact']:.2f} of exact"
+    )
+    r.lf.release()
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m lightslab.bench.closeup", description=__doc__.splitlines()[0]
+    )
+    ap.add_argument("--out", type=Path, default=Path("bench/results"))
+    ap.add_argument("--bundle", type=Path, help="bundle of the close-up scene (default: bake it)")
+    ap.add_argument("--meshes", type=Path, help="folder for the generated meshes (default: a temp folder)")
+    a = ap.parse_args(argv)
+    a.out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        scene = C.closeup_scene(a.meshes or Path(tmp) / "meshes")
+        ctx = headless_context()
+        if a.bundle and a.bundle.exists():
+            fields = read_bundle(a.bundle).objects
+            bake_s = None
+        else:
+            t0 = time.perf_counter()
+            fields = bake_scene(scene)
+            bake_s = time.perf_counter() - t0
+            if a.bundle:
+                write_bundle(a.bundle, fields)
+        del ctx
+        res = measure(fields, scene, a.out)
+        res["bake_seconds"] = bake_s
+        res["field_bytes"] = int(sum(f.raw_bytes for f in fields.values()))
+    (a.out / "closeup.json").write_text(json.dumps(res, indent=1, default=float))
+    print(
+        json.dumps({k: res[k] for k in ("views", "thin", "silhouette", "flicker")}, indent=1, default=float),
+        file=sys.stderr,
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
