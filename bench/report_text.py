@@ -212,6 +212,10 @@ def markdown(results: dict, plots: dict[str, Path], out: Path, snippet: bool) ->
             "Ratios within one loop (light field / its fetch limit; raster / light field in the geometry "
             "sweep) use the raw times of the same frames."
         )
+    if results.get("fetch_counts_unavailable"):
+        lines.append(
+            f"**No fetch counts and no fetch limit** (× fetch limit: –): {results['fetch_counts_unavailable']}."
+        )
     if results.get("bake_cache_hits"):
         lines.append(
             f"**{results['bake_cache_hits']} bakes came from the development cache** (LIGHTSLAB_BENCH_CACHE)."

@@ -158,6 +158,8 @@ def run_benchmark(quick: bool, out: Path | None = None) -> tuple[dict[str, Any],
                 )
             stage_seconds["other_benches"] = time.perf_counter() - t0
         del default_fields
+        if runner.fetch_unavailable:  # GL < 4.3: light fields timed, fetches not counted
+            results["fetch_counts_unavailable"] = runner.fetch_unavailable
         results["bakes"] = runner.bake_records
         results["bake_cache_hits"] = runner.bakes.cache_hits
     finally:

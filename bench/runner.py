@@ -1,7 +1,9 @@
 """The measuring of one bench run: exact images, every light-field and raster configuration
 of a scene, and the geometry sweep, each timed GPU-synchronously with the load probe
 (``bench/timing.py``) and, for the light field, against its fetch limit
-(``bench/fetch_limit.py``).
+(``bench/fetch_limit.py``). The fetch counter needs GL 4.3; on an older GL (macOS's 4.1) the
+light field is still timed, without fetch counts and fetch limit, and each row says why
+(``fetches_unavailable``).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from lightslab.bake.vq import compress_fields
 from lightslab.bake.vq_codec import DEFAULT_CODEWORDS
 from lightslab.bench import matrix as M
 from lightslab.bench.bakes import Bakes
-from lightslab.bench.fetch_limit import FetchCounter, FetchLimit, LoadProbe
+from lightslab.bench.fetch_limit import FetchCounter, FetchCountUnavailable, FetchLimit, LoadProbe
 from lightslab.bench.subdivide import sweep_levels
 from lightslab.bench.timing import (
     Log,
@@ -53,6 +55,19 @@ class Runner:
         self.bakes = Bakes(ctx, log, self.bake_records)
         self.target = offscreen_target(ctx, st.width, st.height)
         self._vq_memo: dict[tuple, tuple] = {}
+        self.fetch_unavailable: str | None = None
+        """Why this device counts no fetches (GL < 4.3), once a counter was refused."""
+
+    def counter(self, width: int, height: int) -> FetchCounter | None:
+        """A fetch counter, or None on a device that cannot count (GL < 4.3): the light field
+        is then timed without fetch counts and fetch limit (logged once)."""
+        try:
+            return FetchCounter(self.ctx, width, height)
+        except FetchCountUnavailable as e:
+            if self.fetch_unavailable is None:
+                self.log(f"{e}; light-field frames are timed without them")
+            self.fetch_unavailable = str(e)
+            return None
 
     def release(self) -> None:
         self.limit.release()
@@ -78,10 +93,11 @@ class Runner:
 
     # -- light field
     def lf_measure(
-        self, lf, pose: M.Pose, ref: np.ndarray, counter: FetchCounter, raster: dict | None = None
+        self, lf, pose: M.Pose, ref: np.ndarray, counter: FetchCounter | None, raster: dict | None = None
     ) -> dict:
         """Errors, fetch counts and frame times of one light-field pose; ``raster`` (name ->
-        RasterRenderer) are timed in the same interleaved frames (the geometry sweep)."""
+        RasterRenderer) are timed in the same interleaved frames (the geometry sweep). Without
+        ``counter`` (GL < 4.3) no fetch counts and no fetch limit: ``fetches_unavailable``."""
         w, h = self.s.width, self.s.height
         img = lf.render(pose.scene, w, h)
         row: dict[str, Any] = {"pose": pose.name, **image_metrics(ref, img)}
@@ -90,19 +106,24 @@ class Runner:
         def frame() -> None:
             lf.render_to(pose.scene, fbo, w, h)
 
-        counts = counter.count(lf, pose.scene)
-        row["fetches"] = counts.summary()
-        tile = max(f.st for f in lf.fields.values())
-        atlas = lf.atlas
-        self.limit.bind(
-            counts,
-            atlas.ambient,
-            atlas.geometry,
-            tile=tile,
-            index=getattr(atlas, "index", None),
-            union=getattr(atlas, "union", None),
-        )
-        draws = [frame, self.limit.draw]
+        draws = [frame]
+        if counter is not None:
+            counts = counter.count(lf, pose.scene)
+            row["fetches"] = counts.summary()
+            tile = max(f.st for f in lf.fields.values())
+            atlas = lf.atlas
+            self.limit.bind(
+                counts,
+                atlas.ambient,
+                atlas.geometry,
+                tile=tile,
+                index=getattr(atlas, "index", None),
+                union=getattr(atlas, "union", None),
+            )
+            draws.append(self.limit.draw)
+        else:
+            row["fetches_unavailable"] = self.fetch_unavailable
+        first_raster = len(draws)
         names = list(raster or {})
         for name in names:
             draws.append(lambda r=raster[name]: r.render_to(pose.scene, fbo, w, h))
@@ -112,16 +133,19 @@ class Runner:
             self.limit.unbind()
         row["time"] = frame_stats(times[0])
         row["load"] = probe_load(times[0], probe)
-        row["limit_time"] = frame_stats(times[1])
-        ratios = [a / b for a, b in zip(times[0], times[1], strict=True) if b > 0]
-        row["limit_multiple"] = statistics.median(ratios) if ratios else None
+        if counter is not None:
+            row["limit_time"] = frame_stats(times[1])
+            ratios = [a / b for a, b in zip(times[0], times[1], strict=True) if b > 0]
+            row["limit_multiple"] = statistics.median(ratios) if ratios else None
         # each interleaved draw's times, the probe's, and this frame over that draw's, frame by
         # frame (the sweep's first level)
         row["interleaved"] = {
             name: (
-                times[2 + i],
+                times[first_raster + i],
                 probe,
-                statistics.median(a / b for a, b in zip(times[0], times[2 + i], strict=True) if b > 0),
+                statistics.median(
+                    a / b for a, b in zip(times[0], times[first_raster + i], strict=True) if b > 0
+                ),
             )
             for i, name in enumerate(names)
         }
@@ -152,7 +176,7 @@ class Runner:
         lf = LightFieldRenderer(self.ctx, fields, poses[0].scene, options=LightFieldOptions(**cfg.options()))
         if vq_info:
             result["vq_info"] = {**vq_info, "decoded_on_gpu": type(lf.atlas).__name__ == "VQAtlas"}
-        counter = FetchCounter(self.ctx, self.s.width, self.s.height)
+        counter = self.counter(self.s.width, self.s.height)
         if cfg.poses:
             poses = poses[: cfg.poses]
         try:
@@ -165,14 +189,16 @@ class Runner:
                 rows.append(row)
                 self.log(
                     f"{label} lf {cfg.name} {p.name}: {row['time']['median_ms']:.1f} ms "
-                    f"(limit x{row.get('limit_multiple') or float('nan'):.2f}) FLIP {row['flip']:.4f}"
+                    + (f"(limit x{row['limit_multiple']:.2f}) " if row.get("limit_multiple") else "")
+                    + f"FLIP {row['flip']:.4f}"
                 )
                 if images is not None and p.name == poses[0].name:
                     images[f"{label}_lightfield_{cfg.name}"] = lf.render(p.scene, self.s.width, self.s.height)
             result["poses"] = rows
         finally:
             lf.release()  # releases the counting programs' vertex arrays too
-            counter.release()
+            if counter is not None:
+                counter.release()
         return result
 
     def _vq(self, fields: dict, codewords: int):
@@ -365,7 +391,7 @@ class Runner:
         sizes = list(sw.raster) + (list(sw.raster_top) if last else [])
         rasters = {str(size): RasterRenderer(self.ctx, shadow_size=size) for size in sizes}
         lf = LightFieldRenderer(self.ctx, fields, poses[0].scene, options=LightFieldOptions())
-        counter = FetchCounter(self.ctx, w, h)
+        counter = self.counter(w, h)
         per_pose = []
         keep = first is None
         try:
@@ -428,8 +454,9 @@ class Runner:
             }
             row["poses"] = per_pose
         finally:
-            counter.detach(lf)  # (the counting programs' vertex arrays; the kept renderer goes on)
-            counter.release()
+            if counter is not None:
+                counter.detach(lf)  # (the counting programs' vertex arrays; the kept renderer goes on)
+                counter.release()
             if not keep:
                 lf.release()
             for r in rasters.values():

@@ -5,6 +5,11 @@ too old GL turns into one ``GLUnavailableError`` with a message saying what to i
 never a raw traceback. Limits are queried from the device, never assumed: llvmpipe and a
 discrete GPU differ (array layers, 3D size, texture units).
 
+Headless contexts are chosen per platform, through glcontext (the library moderngl creates
+its contexts with): EGL on Linux (no display needed), GLX on an X display when
+``LIGHTSLAB_GL_CONTEXT=glx``, WGL on Windows and CGL on macOS. Nothing needs more than GL 3.3
+core, so macOS's GL 4.1 core is enough; only the bench's fetch counter needs GL 4.3 and says so.
+
 This module is imported by ``bake`` as well as ``viewer``; it must import nothing else from
 ``viewer``.
 """
@@ -13,6 +18,7 @@ from __future__ import annotations
 
 import os
 import re
+import sys
 import time
 import weakref
 from collections.abc import Iterator
@@ -22,8 +28,10 @@ from dataclasses import dataclass
 import moderngl
 
 from lightslab.core.errors import GLUnavailableError
+from lightslab.gl.loader import context_kind
 
 __all__ = [
+    "CONTEXT_ENV",
     "GLLimits",
     "bind_default_framebuffer",
     "GpuTimer",
@@ -32,6 +40,8 @@ __all__ = [
     "gl_limits",
     "gpu_timer",
     "headless_context",
+    "headless_kind",
+    "headless_kinds",
     "release_headless_context",
     "window_context",
 ]
@@ -39,17 +49,48 @@ __all__ = [
 REQUIRED_GL = 330
 """OpenGL 3.3 core: what every shader of the project is written for (``#version 330 core``)."""
 
+CONTEXT_ENV = "LIGHTSLAB_GL_CONTEXT"
+"""Environment variable choosing the headless context kind (see ``headless_kinds``)."""
+
 _EGL_PACKAGES = "libegl1 libegl-mesa0 libgl1-mesa-dri"
+_GLX_PACKAGES = "libgl1 libglx-mesa0 libgl1-mesa-dri"
 _headless: moderngl.Context | None = None
+
+
+def headless_kinds(platform: str | None = None) -> tuple[str, ...]:
+    """The headless context kinds of ``platform`` (``sys.platform``), the default first:
+    "wgl" on Windows, "cgl" on macOS, else "egl" (no display) and "glx" (an X display)."""
+    platform = sys.platform if platform is None else platform
+    if platform.startswith("win32"):
+        return ("wgl",)
+    if platform.startswith("darwin"):
+        return ("cgl",)
+    return ("egl", "glx")
+
+
+def headless_kind() -> str:
+    """The kind ``headless_context`` creates: ``$LIGHTSLAB_GL_CONTEXT``, else the platform's
+    default; GLUnavailableError for a kind this platform has not."""
+    kinds = headless_kinds()
+    wanted = os.environ.get(CONTEXT_ENV, "").strip().lower()
+    if not wanted:
+        return kinds[0]
+    if wanted not in kinds:
+        raise GLUnavailableError(
+            f"{CONTEXT_ENV}={os.environ[CONTEXT_ENV]!r}: this platform ({sys.platform}) has "
+            f"headless contexts {', '.join(kinds)}; set one of them or unset {CONTEXT_ENV}"
+        )
+    return wanted
 
 
 def _version_text(code: int) -> str:
     return f"{code // 100}.{(code // 10) % 10}"
 
 
-def _explain(exc: BaseException, what: str) -> str:
+def _explain(exc: BaseException, what: str, kind: str = "egl") -> str:
     """One sentence for a context-creation failure: what is missing and how to get it."""
     msg = str(exc).strip() or type(exc).__name__
+    low = msg.lower()
     got = re.search(r"got version (\d+)", msg)
     if got:
         version = _version_text(int(got.group(1)))
@@ -57,14 +98,30 @@ def _explain(exc: BaseException, what: str) -> str:
             f"GL {_version_text(REQUIRED_GL)} core required, got {version} "
             f"({what}); update the GPU driver or Mesa"
         )
-    if "libEGL" in msg or ("egl" in msg.lower() and "not found" in msg.lower()):
+    if kind == "glx":
+        if "display" in low:
+            return (
+                f"{CONTEXT_ENV}=glx: cannot open the X display {os.environ.get('DISPLAY')!r} ({msg}); "
+                f"start an X server (e.g. run under xvfb-run -a) or use {CONTEXT_ENV}=egl"
+            )
+        return (
+            f"GLX could not create a GL {_version_text(REQUIRED_GL)} core context: {msg}; "
+            f"install Debian packages {_GLX_PACKAGES} or a GPU driver with GLX ({what})"
+        )
+    if kind in ("wgl", "cgl"):
+        return (
+            f"{kind.upper()} could not create a GL {_version_text(REQUIRED_GL)} core context ({what}: "
+            f"{msg}); update the GPU driver"
+        )
+    if "libegl" in low or ("egl" in low and "not found" in low):
         return f"no EGL: install Debian packages {_EGL_PACKAGES} (or the GPU vendor's EGL) ({what}: {msg})"
-    if "egl" in msg.lower():
+    if "egl" in low or (kind == "egl" and "devices" in low):
         return (
             f"EGL could not create a GL {_version_text(REQUIRED_GL)} core context: {msg}; "
             f"install Debian packages {_EGL_PACKAGES} or a GPU driver with EGL"
+            + (f", or use {CONTEXT_ENV}=glx on this X display" if os.environ.get("DISPLAY") else "")
         )
-    if "cannot detect" in msg.lower() or "context" in msg.lower():
+    if "cannot detect" in low or "context" in low:
         return f"no current OpenGL context to attach to ({what}: {msg})"
     return f"OpenGL {_version_text(REQUIRED_GL)} core is unavailable ({what}: {msg})"
 
@@ -79,18 +136,31 @@ def _checked(ctx: moderngl.Context, what: str) -> moderngl.Context:
 
 
 def headless_context() -> moderngl.Context:
-    """The process's offscreen GL 3.3+ core context (EGL), created on first use and reused.
+    """The process's offscreen GL 3.3+ core context, created on first use and reused.
 
-    Reused because creating one costs ~50 ms and every test, bake and render would otherwise
-    pay it; GL objects of one context cannot be used from another anyway.
+    Its kind is ``headless_kind()``: EGL by default on Linux, GLX with
+    ``LIGHTSLAB_GL_CONTEXT=glx`` (needs ``DISPLAY``), WGL on Windows, CGL on macOS (GL 4.1
+    core there). Reused because creating one costs ~50 ms and every test, bake and render
+    would otherwise pay it; GL objects of one context cannot be used from another anyway.
     """
     global _headless
     if _headless is None:
-        what = "moderngl.create_standalone_context(backend='egl')"
+        kind = headless_kind()
+        if kind == "egl":
+            what = "moderngl.create_standalone_context(backend='egl')"
+            kwargs = {"backend": "egl"}
+        else:  # glcontext's default backend of the platform: GLX (x11), WGL or CGL (darwin)
+            what = f"moderngl.create_standalone_context() ({kind.upper()})"
+            kwargs = {}
+        if kind == "glx" and not os.environ.get("DISPLAY"):
+            raise GLUnavailableError(
+                f"{CONTEXT_ENV}=glx needs an X display and DISPLAY is not set: run under an X "
+                f"server (e.g. xvfb-run -a ...) or use {CONTEXT_ENV}=egl"
+            )
         try:
-            ctx = moderngl.create_standalone_context(backend="egl", require=REQUIRED_GL)
+            ctx = moderngl.create_standalone_context(require=REQUIRED_GL, **kwargs)
         except Exception as exc:  # glcontext raises bare Exception / ValueError / moderngl.Error
-            raise GLUnavailableError(_explain(exc, what)) from None
+            raise GLUnavailableError(_explain(exc, what, kind)) from None
         _headless = _checked(ctx, what)
         bind_default_framebuffer(_headless)
     return _headless
@@ -190,6 +260,7 @@ def gl_description(ctx: moderngl.Context) -> dict[str, str | None]:
         "GL_RENDERER": str(info.get("GL_RENDERER", "")),
         "GL_VERSION": str(info.get("GL_VERSION", "")),
         "GL_VENDOR": str(info.get("GL_VENDOR", "")),
+        "GL_CONTEXT": context_kind(ctx),
         "LP_NUM_THREADS": os.environ.get("LP_NUM_THREADS"),
     }
 

@@ -13,18 +13,21 @@ and clears its depth as before), and attached as the stencil of framebuffers tha
 have it as their depth. moderngl never touches stencil state, so what is set here stays set;
 ``StencilGL.off`` restores the GL default (test disabled, all bits writable).
 
-Entry points come from the GL of the current context: ``glXGetProcAddressARB`` when a GLX
-context is current (a window on X11), else ``eglGetProcAddress`` (headless EGL, Wayland).
+Entry points come from the loader moderngl itself uses for the context (``gl/loader.py``):
+EGL, GLX, WGL or CGL, whichever made it; no GL library is loaded here by name. All the calls
+are core since GL 3.0, so a GL 4.1 core context (macOS) has them.
 """
 
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
+import sys
+from collections.abc import Callable
 
 import moderngl
 
 from lightslab.core.errors import GLUnavailableError
+from lightslab.gl.loader import gl_loader
 
 __all__ = ["StencilGL", "stencil_gl"]
 
@@ -71,35 +74,14 @@ _SIGNATURES = {
 }
 
 
-def _proc_address_loader():
-    """name -> address in the GL of the current context, or None when none is found."""
-    gl_name = ctypes.util.find_library("GL")
-    if gl_name:
-        try:
-            libgl = ctypes.CDLL(gl_name)
-            libgl.glXGetCurrentContext.restype = ctypes.c_void_p
-            if libgl.glXGetCurrentContext():
-                get = libgl.glXGetProcAddressARB
-                get.restype = ctypes.c_void_p
-                get.argtypes = [ctypes.c_char_p]
-                return lambda name: get(name.encode())
-        except (OSError, AttributeError):
-            pass
-    egl_name = ctypes.util.find_library("EGL") or "libEGL.so.1"
-    try:
-        egl = ctypes.CDLL(egl_name)
-        get = egl.eglGetProcAddress
-    except (OSError, AttributeError):
-        return None
-    get.restype = ctypes.c_void_p
-    get.argtypes = [ctypes.c_char_p]
-    return lambda name: get(name.encode())
+# GL's calling convention (APIENTRY): __stdcall on 32-bit Windows, the C one everywhere else.
+_FUNCTYPE = ctypes.WINFUNCTYPE if sys.platform == "win32" else ctypes.CFUNCTYPE
 
 
 class StencilGL:
     """The stencil calls of one GL (use it while its context is current)."""
 
-    def __init__(self, load) -> None:
+    def __init__(self, load: Callable[[str], int]) -> None:
         self._f = {}
         for name, (res, *args) in _SIGNATURES.items():
             address = load(name)
@@ -107,7 +89,7 @@ class StencilGL:
                 raise GLUnavailableError(
                     f"the GL driver has no {name} (core since GL 3.0): no stencil buffer"
                 )
-            self._f[name] = ctypes.CFUNCTYPE(res, *args)(address)
+            self._f[name] = _FUNCTYPE(res, *args)(address)
 
     def make_depth_stencil(self, depth: moderngl.Texture) -> None:
         """Give moderngl's depth texture ``depth`` 24-bit depth and 8-bit stencil storage."""
@@ -161,9 +143,6 @@ class StencilGL:
         self._f["glStencilOp"](GL_KEEP, GL_KEEP, GL_KEEP)
 
 
-def stencil_gl() -> StencilGL:
-    """The stencil calls of the current context's GL; GLUnavailableError when it has none."""
-    load = _proc_address_loader()
-    if load is None:
-        raise GLUnavailableError("neither libGL (GLX) nor libEGL could be loaded to reach the stencil calls")
-    return StencilGL(load)
+def stencil_gl(ctx: moderngl.Context) -> StencilGL:
+    """The stencil calls of ``ctx``'s GL; GLUnavailableError when it lacks one."""
+    return StencilGL(gl_loader(ctx))

@@ -131,7 +131,7 @@ class LightFieldRenderer:
                 for name, b in bounds.items()
             },
         )
-        stencil = stencil_gl()
+        stencil = stencil_gl(ctx)
         self._stencil = stencil
         self.gbuffer = GBufferPass(ctx, self._shaders, stencil)
         self.occlusion = OcclusionPass(ctx, self._shaders, stencil)

@@ -64,6 +64,7 @@ def test_headless_failure_is_one_clear_error(
         raise raised
 
     monkeypatch.setattr(glmod, "_headless", None)  # the session context stays untouched
+    monkeypatch.setattr(glmod, "headless_kind", lambda: "egl")  # the messages of an EGL failure
     monkeypatch.setattr(moderngl, "create_standalone_context", fail)
     with pytest.raises(GLUnavailableError) as err:
         headless_context()
@@ -83,6 +84,7 @@ def test_headless_too_old_version_refused(monkeypatch: pytest.MonkeyPatch) -> No
             OldContext.released = True
 
     monkeypatch.setattr(glmod, "_headless", None)
+    monkeypatch.setattr(glmod, "headless_kind", lambda: "egl")
     monkeypatch.setattr(moderngl, "create_standalone_context", lambda **kw: OldContext())
     with pytest.raises(GLUnavailableError, match=r"GL 3.3 core required, got 3.2 Mesa"):
         headless_context()
@@ -118,9 +120,10 @@ def test_gl_description_names_the_device(gl_clean) -> None:
     (not another context's or a default), and the llvmpipe thread setting."""
     desc = gl_description(gl_clean)
     info = gl_clean.info
-    assert set(desc) == {"GL_RENDERER", "GL_VERSION", "GL_VENDOR", "LP_NUM_THREADS"}
+    assert set(desc) == {"GL_RENDERER", "GL_VERSION", "GL_VENDOR", "GL_CONTEXT", "LP_NUM_THREADS"}
     for key in ("GL_RENDERER", "GL_VERSION", "GL_VENDOR"):
         assert desc[key] == info[key] and desc[key], key
+    assert desc["GL_CONTEXT"] == glmod.headless_kind()  # the kind asked for is the kind made
     assert desc["GL_VERSION"].startswith(str(gl_clean.version_code // 100))
 
 

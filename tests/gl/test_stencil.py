@@ -26,7 +26,7 @@ void main() { color = u_color; }
 
 def test_stencil_marks_and_culls(gl_clean):
     ctx = gl_clean
-    st = stencil_gl()
+    st = stencil_gl(ctx)
     depth = ctx.depth_texture((W, H))
     st.make_depth_stencil(depth)
     color = ctx.texture((W, H), 4, dtype="f4")
