@@ -38,12 +38,13 @@ import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import TextIO
 
 import moderngl
 import numpy as np
 
+from lightslab.bake.bake_progress import NOTE_EACH_SHARED, ProgressBar, summary
 from lightslab.bake.fields import BYTES_PER_RAY, ObjectFields, SlabFields
+from lightslab.bake.sharing import bake_identity, share_equal_geometry
 from lightslab.core import slab as S
 from lightslab.core.color import srgb_encode
 from lightslab.core.errors import GLLimitError, LightslabError, SceneError
@@ -483,50 +484,6 @@ def _bake_slab(
 # --------------------------------------------------------------------------- whole scenes
 
 
-class _ProgressBar:
-    """Per-object / per-slab text bar on a stream: \\r updates on a TTY, plain lines otherwise."""
-
-    WIDTH = 24
-
-    def __init__(self, stream: TextIO) -> None:
-        self.stream = stream
-        self.tty = bool(getattr(stream, "isatty", lambda: False)())
-        self.label = ""
-
-    def start(self, label: str) -> None:
-        self.label = label
-
-    def __call__(self, slab_name: str, done: int, total: int) -> None:
-        fill = round(self.WIDTH * done / max(total, 1))
-        bar = "#" * fill + "." * (self.WIDTH - fill)
-        line = f"bake {self.label} slab {slab_name:>2} [{bar}] {done}/{total}"
-        if self.tty:
-            self.stream.write("\r" + line + ("\n" if done >= total else ""))
-            self.stream.flush()
-        elif done >= total:
-            self.stream.write(line + "\n")
-
-    def note(self, text: str) -> None:
-        self.stream.write(text + "\n")
-        self.stream.flush()
-
-
-def _summary(rows: list[tuple[str, int, int, float, str | None]]) -> str:
-    """Table of (object, rays, raw bytes, bake seconds, baked-with); totals count each bake once."""
-    head = f"{'object':<20} {'rays':>12} {'raw bytes':>14} {'bake s':>8}"
-    lines = [head, "-" * len(head)]
-    for name, rays, nbytes, secs, shared in rows:
-        when = f"{secs:>8.2f}" if shared is None else f"  shares {shared}"
-        lines.append(f"{name:<20} {rays:>12,} {nbytes:>14,} {when}")
-    unique = [r for r in rows if r[4] is None]
-    lines.append("-" * len(head))
-    lines.append(
-        f"{'total (baked once)':<20} {sum(r[1] for r in unique):>12,} "
-        f"{sum(r[2] for r in unique):>14,} {sum(r[3] for r in unique):>8.2f}"
-    )
-    return "\n".join(lines)
-
-
 def bake_scene(
     scene: Scene,
     *,
@@ -541,8 +498,11 @@ def bake_scene(
 
     ``uv``/``st`` override each object's ``[objects.bake]`` settings; ``supersample`` defaults
     to ``DEFAULT_SUPERSAMPLE``. Objects with the same mesh content (geometry and material) and
-    the same bake settings are baked once and share the arrays (two identical arms). With
-    ``progress`` a bar and a summary table (object, rays, raw bytes, bake seconds) go to stderr.
+    the same bake settings are baked once and share the arrays (two identical arms). A mesh of
+    one uniform colour is baked white and gets its colour as ``ObjectFields.tint``, so objects
+    of one geometry in any uniform colours share one bake; a textured object keeps its own
+    ambient field and shares identical geometry arrays (``bake.sharing``). With ``progress`` a
+    bar and a summary table (object, rays, raw bytes, bake seconds) go to stderr.
     """
     names = [o.name for o in scene.objects]
     if objects is not None:
@@ -557,8 +517,9 @@ def bake_scene(
         chosen = list(scene.objects)
     ss = DEFAULT_SUPERSAMPLE if supersample is None else supersample
     ctx = ctx or headless_context()
-    bar = _ProgressBar(sys.stderr) if progress else None
+    bar = ProgressBar(sys.stderr) if progress else None
     done: dict[tuple, ObjectFields] = {}
+    geometry_done: dict[tuple, ObjectFields] = {}
     out: dict[str, ObjectFields] = {}
     rows: list[tuple[str, int, int, float, str | None]] = []
     for obj in chosen:
@@ -566,24 +527,29 @@ def bake_scene(
         n_uv = obj.bake.uv if uv is None else uv
         n_st = obj.bake.st if st is None else st
         slab_ids = tuple(sorted({_slab_index(k) for k in obj.bake.slabs}))
-        key = (mesh.content_hash, n_uv, n_st, slab_ids, ss)
+        ident = bake_identity(mesh)  # a uniform colour is baked white and becomes the tint
+        key = (ident.hash, n_uv, n_st, slab_ids, ss)
         shared = done[key].name if key in done else None
         if shared is not None:
             first = done[key]  # same arrays, own dict: editing one object's slabs spares the other
             out[obj.name] = dataclasses.replace(
-                first, name=obj.name, slabs=dict(first.slabs), bake_seconds=0.0
+                first, name=obj.name, slabs=dict(first.slabs), bake_seconds=0.0, tint=ident.tint
             )
-            if bar is not None:
+            if bar is not None and len(chosen) <= NOTE_EACH_SHARED:
                 bar.note(f"bake {obj.name}: same mesh and settings as {shared}, shared")
         else:
             if bar is not None:
                 bar.start(obj.name)
             fields = bake_object(
-                ctx, obj, mesh, uv=n_uv, st=n_st, slabs=slab_ids, supersample=ss, progress=bar
+                ctx, obj, ident.mesh, uv=n_uv, st=n_st, slabs=slab_ids, supersample=ss, progress=bar
             )
+            fields.tint = ident.tint
+            geo_key = (ident.geometry, *key[1:])
+            share_equal_geometry(fields, geometry_done.get(geo_key))
+            geometry_done.setdefault(geo_key, fields)
             done[key] = out[obj.name] = fields
         f = out[obj.name]
         rows.append((obj.name, f.ray_count, f.raw_bytes, f.bake_seconds, shared))
     if bar is not None:
-        bar.note(_summary(rows))
+        bar.note(summary(rows))
     return out

@@ -6,6 +6,9 @@ A bundle is a directory, conventionally ``NAME.lsb/``::
       manifest.json                  format, version, per object: metadata + component layout
       objects/<name>.<digest>.lsf    one container per object
 
+Objects whose fields are identical (instances of one mesh, ``bake.sharing``) name one
+container, named by the first of them; their entries differ in name and ``tint``.
+
 Why a directory: re-baking one object (``lightslab bake --objects bunny``) writes one new
 container and swaps the manifest; the other objects' files stay untouched, byte for byte.
 The manifest swap (``os.replace``) is the single commit point. Containers are named by a
@@ -68,6 +71,7 @@ from lightslab.bake.bundle_format import (
     read_manifest_bytes,
 )
 from lightslab.bake.fields import ObjectFields
+from lightslab.bake.sharing import instance_features, share_containers
 from lightslab.bake.vq_codec import CompressedFields
 from lightslab.core.errors import BundleError
 from lightslab.core.scene import SLAB_NAMES
@@ -84,8 +88,9 @@ except ImportError:  # pragma: no cover - not POSIX: writers are not serialised
 class _Prepared:
     name: str
     entry: dict
-    pieces: list[object]
-    """Buffers to write in order: header, padding, component data."""
+    pieces: list[object] | None
+    """Buffers to write in order: header, padding, component data (None: the container is
+    another object's, ``bake.sharing.share_containers``)."""
 
 
 def _tool_version() -> str:
@@ -111,8 +116,17 @@ def _hull_entry(hull: object, where: str) -> list[list[float]] | None:
     return None if a is None else a.tolist()
 
 
-def _prepare(fields: ObjectFields, encoding: str, level: int, extras: Sequence[Component]):
-    """Validate and encode one object in memory (nothing touches the disk before all pass)."""
+def _prepare(
+    fields: ObjectFields,
+    encoding: str,
+    level: int,
+    extras: Sequence[Component],
+    memo: dict | None = None,
+):
+    """Validate and encode one object in memory (nothing touches the disk before all pass).
+
+    ``memo`` (shared by the objects of one write) encodes and hashes an array that several
+    objects share (instances, ``bake.sharing``) once."""
     name = fields.name
     where = f"object '{name}'"
     if not isinstance(name, str) or not OBJECT_NAME_RE.fullmatch(name):
@@ -163,17 +177,24 @@ def _prepare(fields: ObjectFields, encoding: str, level: int, extras: Sequence[C
         comps.append(c)
 
     entries, pieces, offset = [], [container_header(len(comps))], HEADER_SIZE
+    memo = {} if memo is None else memo
     for c in comps:
         if c.encoding not in ENCODINGS:
             raise ValueError(f"{where}: component {c.name!r}: encoding {c.encoding!r}")
-        a = np.asarray(c.array)
-        a = np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<"))
-        if a.dtype.str not in DTYPES:
-            raise ValueError(f"{where}: component {c.name!r}: dtype {a.dtype} not storable")
-        data: object = a.reshape(-1).view(np.uint8).data
-        if c.encoding == "zstd":
-            cz = zstandard.ZstdCompressor(level=level if c.level is None else c.level, write_checksum=True)
-            data = cz.compress(data)
+        key = (id(c.array), c.encoding, level if c.level is None else c.level)
+        if key in memo:
+            _, a, data, sha = memo[key]
+        else:
+            a = np.asarray(c.array)
+            a = np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<"))
+            if a.dtype.str not in DTYPES:
+                raise ValueError(f"{where}: component {c.name!r}: dtype {a.dtype} not storable")
+            data = a.reshape(-1).view(np.uint8).data
+            if c.encoding == "zstd":
+                cz = zstandard.ZstdCompressor(level=key[2], write_checksum=True)
+                data = cz.compress(data)
+            sha = hashlib.sha256(data).hexdigest()
+            memo[key] = (c.array, a, data, sha)  # c.array kept: its id stays unique meanwhile
         nbytes = memoryview(data).nbytes
         start = align(offset)
         pieces += [bytes(start - offset), data]
@@ -187,7 +208,7 @@ def _prepare(fields: ObjectFields, encoding: str, level: int, extras: Sequence[C
                 "offset": start,
                 "nbytes": nbytes,
                 "raw_nbytes": a.nbytes,
-                "sha256": hashlib.sha256(data).hexdigest(),
+                "sha256": sha,
             }
         )
         offset = start + nbytes
@@ -204,6 +225,7 @@ def _prepare(fields: ObjectFields, encoding: str, level: int, extras: Sequence[C
         "hull": _hull_entry(fields.hull, where),
         "slabs": [SLAB_NAMES[k] for k in sorted(fields.slabs)],
         "bake_seconds": seconds,
+        "tint": _tint_entry(fields.tint, where),
         "rays": fields.ray_count,
         "raw_bytes": fields.raw_bytes,
         "file": f"{OBJECTS_DIR}/{name}.{digest[:DIGEST_LEN]}.lsf",
@@ -213,6 +235,13 @@ def _prepare(fields: ObjectFields, encoding: str, level: int, extras: Sequence[C
     if compressed:
         entry["vq"] = vq.vq_manifest_entry(fields)
     return _Prepared(name, entry, pieces)
+
+
+def _tint_entry(tint: object, where: str) -> list[float]:
+    t = _finite_vec3(tint, f"{where}: tint")
+    if min(t) < 0:
+        raise ValueError(f"{where}: tint: expected components >= 0, got {t}")
+    return t
 
 
 def _write_file(path: Path, pieces: Iterable[object]) -> None:
@@ -251,7 +280,7 @@ def _manifest_dict(entries: list[dict]) -> dict:
     return {
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
-        "features": [vq.VQ_FEATURE] if any("vq" in e for e in entries) else [],
+        "features": ([vq.VQ_FEATURE] if any("vq" in e for e in entries) else []) + instance_features(entries),
         "tool": {"name": "lightslab", "version": _tool_version()},
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "objects": entries,
@@ -265,6 +294,8 @@ def _manifest_bytes(manifest: dict) -> bytes:
 def _write_objects(root: Path, prepared: list[_Prepared], temps: list[Path], made: list[Path]):
     """Each container goes to a temp name, then to its content name (made: new final names)."""
     for p in prepared:
+        if p.pieces is None:  # another object's container (bake.sharing.share_containers)
+            continue
         final = root / p.entry["file"]
         tmp = root / OBJECTS_DIR / f"{_TMP}{secrets.token_hex(4)}-{p.name}.lsf"
         temps.append(tmp)
@@ -286,6 +317,7 @@ def _write_fresh(path: Path, prepared: list[_Prepared]) -> dict:
             break
         except FileExistsError:  # pragma: no cover - 32 random bits collided
             continue
+    share_containers(prepared)
     try:
         (staging / OBJECTS_DIR).mkdir()
         _write_objects(staging, prepared, [], [])
@@ -304,6 +336,11 @@ def _write_fresh(path: Path, prepared: list[_Prepared]) -> dict:
         raise
 
 
+def _kept_containers(kept: list[dict]) -> dict[str, str]:
+    """Content digest -> container file of the entries an update keeps."""
+    return {CONTAINER_RE.fullmatch(e["file"]).group(2): e["file"] for e in kept}
+
+
 def _rmtree(path: Path) -> None:
 
     shutil.rmtree(path, ignore_errors=True)
@@ -320,6 +357,7 @@ def _write_in_place(path: Path, prepared: list[_Prepared], replace_objects: bool
             f"{path}: exists and is not a lightslab bundle (no {MANIFEST}); refusing to write into it"
         )
     (path / OBJECTS_DIR).mkdir(exist_ok=True)
+    share_containers(prepared, _kept_containers(kept))
     new = {p.name: p.entry for p in prepared}
     entries = [new.pop(e["name"], e) for e in kept] + list(new.values())
     temps: list[Path] = []
@@ -376,11 +414,11 @@ def write_bundle(
     for key in extras:
         if key not in fields:
             raise ValueError(f"extra_components names object {key!r}, which is not in fields")
-    prepared = []
+    prepared, memo = [], {}
     for key, f in fields.items():
         if key != f.name:
             raise ValueError(f"fields key {key!r} differs from ObjectFields.name {f.name!r}")
-        prepared.append(_prepare(f, encoding, zstd_level, extras.get(key, ())))
+        prepared.append(_prepare(f, encoding, zstd_level, extras.get(key, ()), memo))
     if path.exists() and not path.is_dir():
         raise BundleError(f"{path}: exists and is not a bundle directory; refusing to replace it")
     if not path.exists():
@@ -410,3 +448,51 @@ def update_bundle(
         zstd_level=zstd_level,
         extra_components=extra_components,
     )
+
+
+# --------------------------------------------------------------------------- staged writers
+# What ``bake.cluster_store`` (a bake that writes objects as they finish and the manifest at
+# the end) needs of this writer, so that its containers and manifest are this module's bytes.
+
+TMP_PREFIX = _TMP
+"""Start of the temporary names writers use; a committed writer deletes them as litter."""
+
+
+def prepare_objects(
+    fields: Sequence[ObjectFields], encoding: str = "raw", zstd_level: int = 3
+) -> list[_Prepared]:
+    """Validate and encode objects in memory as ``write_bundle`` does: each has ``entry`` (its
+    manifest entry) and ``pieces`` (the container's buffers, None for an instance that names
+    an earlier object's container)."""
+    memo: dict = {}
+    prepared = [_prepare(f, encoding, zstd_level, (), memo) for f in fields]
+    share_containers(prepared)
+    return prepared
+
+
+def write_new_file(path: Path, pieces: Iterable[object]) -> None:
+    """Write a file that must not exist yet and flush it to disk."""
+    _write_file(path, pieces)
+
+
+def fsync_dir(path: Path) -> None:
+    _fsync_dir(path)
+
+
+def bundle_lock(path: Path):
+    """Context manager serialising writers of the bundle directory ``path``."""
+    return _locked(path)
+
+
+def new_manifest(entries: list[dict]) -> dict:
+    """The manifest of a bundle holding ``entries``."""
+    return _manifest_dict(entries)
+
+
+def manifest_bytes(manifest: dict) -> bytes:
+    return _manifest_bytes(manifest)
+
+
+def tool_version() -> str:
+    """The installed lightslab version (recorded in manifests)."""
+    return _tool_version()

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from lightslab.bake.sharing import INSTANCES_FEATURE
 from lightslab.core.errors import BundleError
 from lightslab.core.scene import SLAB_NAMES
 
@@ -23,9 +24,11 @@ FORMAT_NAME = "lightslab-bundle"
 FORMAT_VERSION = 2
 """Bumped only when the meaning of existing keys or bytes changes; new components are not.
 2: each camera-plane sample's focal-plane texels span its own tight window (slab.windows)."""
-KNOWN_FEATURES: frozenset[str] = frozenset({"vq"})
+KNOWN_FEATURES: frozenset[str] = frozenset({"vq", "instances"})
 """Features (manifest ``features``) this reader understands: "vq" = some objects are
-vector-quantised (an entry with a ``vq`` record; components in ``VQ_COMPONENTS``)."""
+vector-quantised (an entry with a ``vq`` record; components in ``VQ_COMPONENTS``);
+"instances" = some objects have a ``tint`` other than 1 or a container not named for them
+(``bake.sharing``)."""
 MANIFEST = "manifest.json"
 OBJECTS_DIR = "objects"
 ALIGN = 64
@@ -190,7 +193,25 @@ def _check_component(c: Any, where: str, slabs: list[str]) -> None:
     _int(c, "offset", where, HEADER_SIZE)
 
 
-def _check_entry(e: Any, where: str) -> None:
+_CONTAINER_KEYS = (
+    "hull",
+    "uv",
+    "st",
+    "supersample",
+    "slabs",
+    "file",
+    "file_bytes",
+    "components",
+    "vq",
+    "rays",
+    "raw_bytes",
+)
+"""The keys of an entry that describe its container; ``_check_entry`` checks them only once for
+entries that agree on all of them (the instances of one bake)."""
+
+
+def _check_object_keys(e: Any, where: str, instances: bool) -> str:
+    """The keys of one object's own (name, hashes, box, tint, file name); its ``where``."""
     name = _need(e, "name", str, where)
     if not OBJECT_NAME_RE.fullmatch(name):
         raise _Bad(f"{where}.name: expected [A-Za-z0-9_-]+, got {name!r}")
@@ -199,23 +220,34 @@ def _check_entry(e: Any, where: str) -> None:
         raise _Bad(f"{where}.mesh_hash: empty")
     _vec3(e, "box_center", where)
     _vec3(e, "box_half", where, positive=True)
+    secs = _need(e, "bake_seconds", (int, float), where)
+    if not math.isfinite(secs) or secs < 0:
+        raise _Bad(f"{where}.bake_seconds: expected a finite number >= 0")
+    file = _need(e, "file", str, where)
+    m = CONTAINER_RE.fullmatch(file)
+    if not m or (m.group(1) != name and not instances):
+        raise _Bad(f"{where}.file: expected '{OBJECTS_DIR}/{name}.<digest>.lsf', got {file!r}")
+    if "tint" in e and min(_vec3(e, "tint", where)) < 0:
+        raise _Bad(f"{where}.tint: expected 3 finite numbers >= 0")
+    return where
+
+
+def _check_entry(e: Any, where: str, instances: bool = False, checked: set | None = None) -> None:
+    """One manifest entry; ``checked`` holds the container keys of entries already checked."""
+    where = _check_object_keys(e, where, instances)
+    key = repr([e.get(k) for k in _CONTAINER_KEYS])
+    if checked is not None and key in checked:
+        return
     try:
         hull_extents(e.get("hull"))
     except ValueError as err:
         raise _Bad(f"{where}.{err}") from None
     uv, st = _int(e, "uv", where, 2), _int(e, "st", where, 1)
     _int(e, "supersample", where, 1)
-    secs = _need(e, "bake_seconds", (int, float), where)
-    if not math.isfinite(secs) or secs < 0:
-        raise _Bad(f"{where}.bake_seconds: expected a finite number >= 0")
     slabs = _need(e, "slabs", list, where)
     ok = all(isinstance(s, str) for s in slabs)
     if not ok or len(set(slabs)) != len(slabs) or not set(slabs) <= set(SLAB_NAMES):
         raise _Bad(f"{where}.slabs: expected distinct names from {SLAB_NAMES}, got {slabs!r}")
-    file = _need(e, "file", str, where)
-    m = CONTAINER_RE.fullmatch(file)
-    if not m or m.group(1) != name:
-        raise _Bad(f"{where}.file: expected '{OBJECTS_DIR}/{name}.<digest>.lsf', got {file!r}")
     file_bytes = _int(e, "file_bytes", where, HEADER_SIZE)
     comps = _need(e, "components", list, where)
     end, keys = HEADER_SIZE, set()
@@ -257,6 +289,8 @@ def _check_entry(e: Any, where: str) -> None:
         per_ray = [ray_bytes(np.dtype(next(iter(ambient))))]
     if _int(e, "raw_bytes", where) not in [e["rays"] * b for b in per_ray]:
         raise _Bad(f"{where}.raw_bytes: does not match rays × {' or '.join(map(str, per_ray))} bytes")
+    if checked is not None:
+        checked.add(key)
 
 
 def _check_vq(e: dict, comps: list, slabs: list[str], uv: int, st: int, where: str) -> None:
@@ -342,8 +376,9 @@ def parse_manifest(path: Path, data: bytes) -> dict:
         if "vq" not in features and any(isinstance(e, dict) and "vq" in e for e in objects):
             raise _Bad("features: objects are vector-quantised but 'vq' is not listed")
         names: set[str] = set()
+        checked: set[str] = set()
         for i, e in enumerate(objects):
-            _check_entry(e, f"objects[{i}]")
+            _check_entry(e, f"objects[{i}]", INSTANCES_FEATURE in features, checked)
             if e["name"] in names:
                 raise _Bad(f"objects[{i}].name: '{e['name']}' listed twice")
             names.add(e["name"])

@@ -29,6 +29,7 @@ from lightslab.bake.bundle_format import (
     rebake_hint,
 )
 from lightslab.bake.fields import ObjectFields, SlabFields
+from lightslab.bake.sharing import WHITE, entry_tint
 from lightslab.core.errors import BundleError
 from lightslab.core.scene import SLAB_NAMES, Scene
 
@@ -55,13 +56,26 @@ class _Vanished(Exception):
     """A container named by the manifest is missing (maybe swapped by a concurrent update)."""
 
 
-def _load_object(path: Path, e: dict, verify: bool, seen: dict[tuple, np.ndarray], decoded: dict):
+def _load_object(
+    path: Path, e: dict, verify: bool, seen: dict[tuple, np.ndarray], decoded: dict, files: dict
+):
     """One object's fields and components. ``seen`` maps (sha256, dtype, shape) to arrays
     already loaded: identical parts (two arms) get the very same arrays, so whatever keys by
     identity downstream (the GPU atlases) stores them once; ``decoded`` does the same for
-    what a compressed object's arrays decode to (``vq.fields_from_components``)."""
+    what a compressed object's arrays decode to (``vq.fields_from_components``). ``files``
+    maps a container already read (and verified) with its layout to its arrays: instances
+    naming one container read it once."""
     name, rel = e["name"], e["file"]
     where = f"{path}: object '{name}'"
+    layout = (rel, e["file_bytes"], repr(e["components"]))
+    if layout in files:
+        return _fields_of(e, dict(files[layout]), where, decoded)
+    arrays = files[layout] = _read_container(path, e, verify, seen, where)
+    return _fields_of(e, dict(arrays), where, decoded)
+
+
+def _read_container(path: Path, e: dict, verify: bool, seen: dict[tuple, np.ndarray], where: str):
+    name, rel = e["name"], e["file"]
     try:
         f = open(path / rel, "rb")  # closed below; the mmap outlives it
     except FileNotFoundError:
@@ -106,8 +120,16 @@ def _load_object(path: Path, e: dict, verify: bool, seen: dict[tuple, np.ndarray
             a = a.reshape(shape)
             a.flags.writeable = False
             arrays[(c["slab"], c["name"])] = seen[same] = a
+    return arrays
+
+
+def _fields_of(e: dict, arrays: dict, where: str, decoded: dict):
+    name = e["name"]
+    tint = tuple(float(x) for x in e.get("tint", WHITE))  # bundles from before tints: 1
     if "vq" in e:
-        return vq.fields_from_components(e, arrays, where, decoded), arrays
+        fields = vq.fields_from_components(e, arrays, where, decoded)
+        fields.tint = tint
+        return fields, arrays
     slabs = {
         SLAB_NAMES.index(s): SlabFields(SLAB_NAMES.index(s), arrays[(s, "ambient")], arrays[(s, "geometry")])
         for s in e["slabs"]
@@ -123,6 +145,7 @@ def _load_object(path: Path, e: dict, verify: bool, seen: dict[tuple, np.ndarray
         supersample=e["supersample"],
         bake_seconds=float(e["bake_seconds"]),
         hull=hull_of_entry(e),
+        tint=tint,
     )
     return fields, arrays
 
@@ -168,7 +191,8 @@ def read_bundle(
         try:
             seen: dict[tuple, np.ndarray] = {}
             decoded: dict[tuple, tuple] = {}
-            loaded = {e["name"]: _load_object(path, e, verify, seen, decoded) for e in entries}
+            files: dict[tuple, dict] = {}
+            loaded = {e["name"]: _load_object(path, e, verify, seen, decoded, files) for e in entries}
         except _Vanished as exc:
             # An update between reading the manifest and opening its files: read again.
             with contextlib.suppress(BundleError):
@@ -192,10 +216,14 @@ def check_bundle_against_scene(bundle: Bundle, scene: Scene, meshes: Mapping[str
 
     ``meshes``: scene object name -> ObjectMesh.content_hash of the mesh the scene names now.
     Placement, lights and camera never matter; names and mesh/material hashes must match.
+    Fields baked white (``bake.sharing``) fit an object of the same geometry whose colour is
+    uniform, whatever the colour: each such loaded object's ``tint`` is set to the scene's
+    colour here, so a colour change needs no bake.
     The scene's [objects.bake] uv/st may differ (``bake --uv`` overrides them): not checked.
     """
     by_name = {e["name"]: e for e in bundle.manifest["objects"]}
     problems, notes = [], []
+    tints: dict[str, tuple[float, float, float]] = {}
     for o in scene.objects:
         if o.name not in meshes:
             raise ValueError(f"meshes has no content hash for scene object '{o.name}'")
@@ -206,14 +234,19 @@ def check_bundle_against_scene(bundle: Bundle, scene: Scene, meshes: Mapping[str
                 f"{', '.join(by_name) or 'no objects'}): bake it with "
                 f"lightslab bake --objects {o.name}"
             )
-        elif e["mesh_hash"] != meshes[o.name]:
+        elif e["mesh_hash"] != meshes[o.name] and (tint := entry_tint(e["mesh_hash"], o)) is None:
             problems.append(f"object '{o.name}' was baked from another mesh or albedo: {rebake_hint(o.name)}")
         else:
+            if e["mesh_hash"] != meshes[o.name]:
+                tints[o.name] = tint
             missing = [s for s in o.bake.slabs if s not in e["slabs"]]
             if missing:
                 notes.append(f"object '{o.name}': slabs {missing} are not baked")
     if problems:
         raise BundleError(f"{bundle.path}: " + "; ".join(problems))
+    for name, tint in tints.items():
+        if name in bundle.objects:
+            bundle.objects[name].tint = tint
     scene_names = {o.name for o in scene.objects}
     notes += [f"object '{n}' of the bundle is not in the scene" for n in by_name if n not in scene_names]
     return notes

@@ -45,7 +45,8 @@ class SlabFields:
 class ObjectFields:
     name: str
     mesh_hash: str
-    """ObjectMesh.content_hash of the mesh the fields were baked from (geometry + material)."""
+    """ObjectMesh.content_hash of the mesh the fields were baked from (geometry + material); for
+    fields baked white (a uniform colour, carried by ``tint``) ``bake.sharing.geometry_hash``."""
     box_center: np.ndarray
     """(3,) float64: centre of the padded object-space box."""
     box_half: np.ndarray
@@ -63,6 +64,9 @@ class ObjectFields:
     """(13, 2) float64: the mesh's extents along bake.hull.DOP_DIRECTIONS, object space (a
     tight convex bound for the shadow volumes), or None (a bundle from before: the bounds
     inside the padded box serve)."""
+    tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """Linear RGB factor the renderer applies to the decoded albedo of this object. Objects of one
+    mesh whose material is a uniform colour share fields baked white, each with its colour here."""
 
     @property
     def ray_count(self) -> int:

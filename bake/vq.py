@@ -191,6 +191,7 @@ def compress_object(f: ObjectFields, settings: VQSettings | None = None) -> Comp
         bake_seconds=f.bake_seconds,
         hull=f.hull,
         codebooks=books,
+        tint=f.tint,
     )
     at = 0
     for b in blocks:
@@ -238,7 +239,7 @@ def compress_fields(
             continue
         key = tuple((k, id(sf.ambient), id(sf.geometry)) for k, sf in sorted(f.slabs.items()))
         if key in done:
-            out[name] = dataclasses.replace(done[key], name=f.name, bake_seconds=0.0)
+            out[name] = dataclasses.replace(done[key], name=f.name, bake_seconds=0.0, tint=f.tint)
             if progress is not None:
                 progress.write(f"vq {name}: same fields as {done[key].name}, shared\n")
             continue

@@ -374,6 +374,7 @@ def decompress_object(f: CompressedFields) -> ObjectFields:
         supersample=f.supersample,
         bake_seconds=f.bake_seconds,
         hull=f.hull,
+        tint=f.tint,
     )
     for k, vs in f.slabs.items():
         ambient, geometry = decode_slab(f, vs)

@@ -9,7 +9,8 @@ compares the light field and the raster baseline with the exact renderer:
   object makes up at least a quarter of the colour, there or in an adjacent pixel
   (``image.detail``), in the overview and the chair's close-up;
 - silhouettes at 4x magnification: the overview's camera with a quarter of its field of view,
-  aimed at the gear; the fraction of the exact silhouette within 1 pixel of the test's;
+  aimed at the gear, the chair and the bracket, each alone against the background; the
+  fraction of the exact silhouette within 1 pixel of the test's;
 - flicker on a slow fly-by (``closeup_scenes.flyby``) against the exact renderer's.
 
 Writes ``closeup.json`` and ``closeup.md`` (and PNGs of every view: exact, light field,
@@ -37,7 +38,7 @@ from lightslab.gl.context import gl_description, headless_context
 from lightslab.image import detail
 from lightslab.image.imageio import write_image
 from lightslab.image.metrics import difference_heatmap, flip, psnr
-from lightslab.render.lightfield import LightFieldRenderer
+from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
 from lightslab.render.raster import RasterRenderer
 from lightslab.render.truth import TruthRenderer
 
@@ -51,6 +52,12 @@ def magnified(scene: Scene, target: str, factor: float = 4.0) -> Scene:
     centre = tuple(float(x) for x in np.asarray(obj.translation))
     fov = float(np.degrees(2 * np.arctan(np.tan(np.radians(cam.fov_y_deg) / 2) / factor)))
     return dataclasses.replace(scene, camera=Camera(position=cam.position, target=centre, fov_y_deg=fov))
+
+
+def alone(scene: Scene, name: str) -> Scene:
+    """Only the object ``name``: its silhouette against the background, with no shadow it casts
+    on others to blur where it ends."""
+    return dataclasses.replace(scene, objects=[o for o in scene.objects if o.name == name])
 
 
 def without(scene: Scene, name: str) -> Scene:
@@ -84,9 +91,11 @@ def _images(out: Path, label: str, imgs: dict[str, np.ndarray]) -> None:
     )
 
 
-def measure(fields, scene: Scene, out: Path, log=print) -> dict:
+def measure(fields, scene: Scene, out: Path, log=print, options: LightFieldOptions | None = None) -> dict:
     ctx = headless_context()
     r = Renders(ctx, fields)
+    if options is not None:
+        r.lf.options = options
     res: dict = {"gl": gl_description(ctx), "views": {}, "thin": {}, "silhouette": {}, "flicker": {}}
     for name in C.VIEWS:
         size = C.OVERVIEW if name == "overview" else C.CLOSEUP
@@ -117,19 +126,22 @@ def measure(fields, scene: Scene, out: Path, log=print) -> dict:
                 log(
                     f"  thin {obj:6s} lightfield {entry['lightfield']['shown']:.3f} raster {entry['raster']['shown']:.3f} of {entry['lightfield']['pixels']} px"
                 )
-    s = magnified(scene, "gear")
-    size = C.OVERVIEW
-    imgs = r.all(s, size)
-    _images(out, "magnified_gear", imgs)
-    gone = r.all(without(s, "gear"), size)
-    mask = r.object_mask(s, size, "gear")
-    exact = detail.contrast(imgs["exact"], gone["exact"])
-    for k in ("lightfield", "raster"):
-        frac, n = detail.silhouette_within(mask, detail.contrast(imgs[k], gone[k]), exact)
-        res["silhouette"][k] = {"within_1px": frac, "pixels": n}
-    log(
-        f"silhouette 4x  lightfield {res['silhouette']['lightfield']['within_1px']:.3f} raster {res['silhouette']['raster']['within_1px']:.3f}"
-    )
+    for obj in ("gear", "chair", "bracket"):
+        s = alone(magnified(scene, obj), obj)
+        imgs = r.all(s, C.OVERVIEW)
+        _images(out, f"magnified_{obj}", imgs)
+        bg = np.broadcast_to(np.float32(s.background), imgs["exact"].shape)
+        gone = {k: bg for k in imgs}  # nothing else in the scene: the background
+        mask = r.object_mask(s, C.OVERVIEW, obj)
+        exact = detail.contrast(imgs["exact"], gone["exact"])
+        entry = {}
+        for k in ("lightfield", "raster"):
+            frac, n = detail.silhouette_within(mask, detail.contrast(imgs[k], gone[k]), exact)
+            entry[k] = {"within_1px": frac, "pixels": n}
+        res["silhouette"][obj] = entry
+        log(
+            f"silhouette 4x {obj:8s} lightfield {entry['lightfield']['within_1px']:.3f} raster {entry['raster']['within_1px']:.3f} of {entry['lightfield']['pixels']} px"
+        )
     frames: dict[str, list] = {"exact": [], "lightfield": [], "raster": []}
     for sc in C.flyby(scene):
         for k, v in r.all(sc, (320, 240)).items():

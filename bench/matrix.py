@@ -62,7 +62,7 @@ class LFConfig:
     name: str
     axis: str
     """Which axis of the matrix this configuration varies ("default", "resolution",
-    "interpolation", "diffuse", "visibility", "shadows", "vq", "paper")."""
+    "interpolation", "diffuse", "visibility", "shadows", "vq", "paper", "closeups")."""
     uv_scale: float = 1.0
     """Camera-plane samples = round(object's uv x this) (at least 2)."""
     st_scale: float = 1.0
@@ -73,6 +73,9 @@ class LFConfig:
     normal_field: bool = True
     soft_shadows: bool = True
     shadows: int = 2
+    mesh_closeups: bool = False
+    """Draw objects whose field texels span several pixels as their meshes (the renderer's
+    default). Off in every configuration but "meshes": the matrix measures the fields."""
     vq: int | None = None
     """VQ codebook size (largest geometry codebook per object), None = uncompressed."""
     uv_override: int | None = None
@@ -93,6 +96,7 @@ class LFConfig:
             "normal_field": self.normal_field,
             "soft_shadows": self.soft_shadows,
             "shadows": self.shadows,
+            "mesh_closeups": self.mesh_closeups,
         }
 
     def resolution(self, bake: BakeSettings) -> tuple[int, int]:
@@ -138,9 +142,11 @@ def lf_configs(quick: bool) -> list[LFConfig]:
             LFConfig("default", "default", **q),
             LFConfig("paper", "paper", depth_correction=False, normal_field=False, soft_shadows=False, **q),
             LFConfig("vq_1024", "vq", vq=1024, poses=1, **q),
+            LFConfig("meshes", "closeups", mesh_closeups=True, poses=1, **q),
         ]
     return [
         LFConfig("default", "default"),
+        LFConfig("meshes", "closeups", mesh_closeups=True),
         LFConfig("uv_x0.5", "resolution", uv_scale=0.5),
         LFConfig("uv_x1.5", "resolution", uv_scale=1.5),
         LFConfig("st_x0.5", "resolution", st_scale=0.5),

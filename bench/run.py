@@ -42,8 +42,8 @@ from typing import Any
 import numpy as np
 
 from lightslab.bake.bundle import write_bundle
+from lightslab.bench import closeup, crowd, viewer_fps, vq_bench, work_split
 from lightslab.bench import matrix as M
-from lightslab.bench import viewer_fps, vq_bench, work_split
 from lightslab.bench.fetch_limit import LoadProbe
 from lightslab.bench.report import write_report
 from lightslab.bench.runner import Runner
@@ -57,7 +57,7 @@ __all__ = ["FULL_RESULTS", "main", "optional_benches", "report_folder", "run_ben
 
 def optional_benches(out: Path, log: Log, bundle: Path | None, vq: tuple | None = None) -> dict[str, Any]:
     """The other benches of ``bench/`` (interactive fps, VQ, the frame's work against its
-    fetch-only replay): full mode only.
+    fetch-only replay, close-ups and thin parts, crowds): full mode only.
 
     They get this run's default bake of the demo as ``--bundle``, so they do not bake it again,
     and the VQ bench gets ``vq`` (the matrix's compression of that bake at the default
@@ -69,6 +69,8 @@ def optional_benches(out: Path, log: Log, bundle: Path | None, vq: tuple | None 
         (viewer_fps, ["--out", str(out), *extra], {}),
         (vq_bench, ["--out", str(out), *extra], {} if vq is None else {"compressed": vq}),
         (work_split, ["--out", str(out), *extra], {}),
+        (closeup, ["--out", str(out)], {}),
+        (crowd, ["--out", str(out)], {}),
     ):
         name = mod.__name__.rsplit(".", 1)[-1]
         start = time.perf_counter()

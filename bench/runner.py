@@ -390,7 +390,10 @@ class Runner:
         fields[sw.object] = obj_fields
         sizes = list(sw.raster) + (list(sw.raster_top) if last else [])
         rasters = {str(size): RasterRenderer(self.ctx, shadow_size=size) for size in sizes}
-        lf = LightFieldRenderer(self.ctx, fields, poses[0].scene, options=LightFieldOptions())
+        # the fields alone: the sweep measures that their cost does not follow the triangles
+        lf = LightFieldRenderer(
+            self.ctx, fields, poses[0].scene, options=LightFieldOptions(mesh_closeups=False)
+        )
         counter = self.counter(w, h)
         per_pose = []
         keep = first is None

@@ -45,7 +45,7 @@ from lightslab.core.demo import load_demo_scene
 from lightslab.gl.context import gl_limits, headless_context
 from lightslab.image.imageio import atomic_write
 from lightslab.image.metrics import compare
-from lightslab.render.lightfield import LightFieldRenderer
+from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
 from lightslab.render.truth import TruthRenderer
 
 __all__ = ["main", "run"]
@@ -109,8 +109,9 @@ def run(
     comp = dict(read_bundle(path).objects)  # what a user loads: verified, decoded from disk
     disk = {e["name"]: e["file_bytes"] for e in manifest["objects"]}
 
-    lf_plain = LightFieldRenderer(ctx, plain, scene)
-    lf_vq = LightFieldRenderer(ctx, comp, scene)
+    field_only = LightFieldOptions(mesh_closeups=False)  # compare the fields, not meshes drawn for both
+    lf_plain = LightFieldRenderer(ctx, plain, scene, field_only)
+    lf_vq = LightFieldRenderer(ctx, comp, scene, field_only)
     truth = TruthRenderer()
     rows, images = [], []
     try:

@@ -33,7 +33,7 @@ from lightslab.bench.timing import environment, offscreen_target, release_target
 from lightslab.core.demo import load_demo_scene
 from lightslab.gl.context import headless_context
 from lightslab.image.imageio import atomic_write
-from lightslab.render.lightfield import LightFieldRenderer
+from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
 
 __all__ = ["RasterThreads", "main", "measure", "split"]
 
@@ -106,7 +106,7 @@ def measure(
     if not len(threads):
         threads.close()
         raise SystemExit("work_split: no llvmpipe rasterizer threads in this process (not software GL)")
-    renderer = LightFieldRenderer(ctx, fields, poses[0].scene)
+    renderer = LightFieldRenderer(ctx, fields, poses[0].scene, LightFieldOptions(mesh_closeups=False))
     counter = FetchCounter(ctx, width, height)
     limit = FetchLimit(ctx)
     target = offscreen_target(ctx, width, height)

@@ -233,6 +233,13 @@ class GpuMeshCache:
         for gpu in self._by_hash.values():
             gpu.forget_program(program)
 
+    def drop(self, glos: set[int]) -> None:
+        """Drop every VAO made for the programs of these GL names (before they are released)."""
+        for gpu in self._by_hash.values():
+            for part in gpu.parts:
+                for glo in glos & part._vaos.keys():
+                    part._vaos.pop(glo).release()
+
     @property
     def byte_size(self) -> int:
         return sum(g.byte_size for g in self._by_hash.values())

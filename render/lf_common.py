@@ -1,5 +1,6 @@
 """What the light-field frame's passes share: the texture units, uniform setting, the
-full-screen vertex arrays, framebuffers on the G-buffer's depth, and the per-pass clock."""
+full-screen vertex arrays, framebuffers on the G-buffer's depth, the draw counter and the
+per-pass clock."""
 
 from __future__ import annotations
 
@@ -24,14 +25,34 @@ class Unit(IntEnum):
     """G-buffer: normal and slab."""
     GALBEDO = 4
     """G-buffer: albedo."""
-    VISIBILITY = 5
-    """First of the visibility targets (5..8, four lights each)."""
+    MESH_ALBEDO = 5
+    """Albedo texture of a mesh part drawn into the G-buffer (``lf_meshes``)."""
     VQ_INDEX = 12
     """VQ atlas: block indices."""
     VQ_UNION = 13
     """VQ atlas: union coverage."""
     VOLUMES = 14
-    """The objects' bound meshes (shadow volumes and proxies)."""
+    """The fields' bound meshes (shadow volumes and proxies)."""
+    PAIRS = 15
+    """The occlusion pass's (light, occluder) pairs."""
+    VISIBILITY = 16
+    """First of the visibility targets (four lights each, up to ``MAX_VISIBILITY``)."""
+
+
+MAX_VISIBILITY = 16
+"""Visibility targets at most (64 lights); the device may allow fewer (texture units)."""
+
+
+class DrawCounter:
+    """GL draw and clear calls of a frame (``LightFieldRenderer.last_frame_stats``)."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+        self.prep_ms = 0.0
+        """CPU time of the frame's preparation before its first draw."""
+
+    def add(self, n: int = 1) -> None:
+        self.calls += n
 
 
 def set_uniform(prog: moderngl.Program, name: str, value: object, write: bool = False) -> None:
@@ -75,13 +96,16 @@ class ProgramVaos:
 
 
 def on_depth(
-    ctx: moderngl.Context, stencil: StencilGL, color: moderngl.Texture, depth: moderngl.Texture
+    ctx: moderngl.Context,
+    stencil: StencilGL,
+    color: moderngl.Texture | list[moderngl.Texture],
+    depth: moderngl.Texture,
 ) -> moderngl.Framebuffer:
     """A framebuffer of ``color`` on the G-buffer's depth and stencil, both read only: the
     later passes' depth and stencil tests read what the G-buffer pass wrote (with the depth
     mask off, clear() leaves the depth too; clearing it would make the volumes' depth test
     cull nothing; moderngl never clears a stencil)."""
-    fb = ctx.framebuffer([color], depth)
+    fb = ctx.framebuffer(color if isinstance(color, list) else [color], depth)
     fb.depth_mask = False
     stencil.attach(fb, depth)
     return fb

@@ -1,9 +1,10 @@
 """Pass 1 of the light-field frame, the G-buffer: every object's proxy (its convex bound)
 drawn with the eye-ray lookup (``lightfield.vert``, ``lf_gbuffer.frag``), the nearest surface
-per pixel written with its object's stencil code.
+per pixel written with its object's index and its lighting class in the stencil; all objects of
+a class in one draw.
 
-Also here: the objects' bound meshes on the GPU (``BoundMeshes``), which the G-buffer draws as
-proxies and the occlusion pass extrudes into shadow volumes, and the stencil codes.
+Also here: the distinct fields' bound meshes on the GPU (``BoundMeshes``), which the G-buffer
+draws as proxies and the occlusion pass extrudes into shadow volumes.
 """
 
 from __future__ import annotations
@@ -14,106 +15,123 @@ from dataclasses import dataclass
 import moderngl
 import numpy as np
 
-from lightslab.core.scene import Scene
 from lightslab.gl.context import bind_default_framebuffer
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
-from lightslab.render.lf_common import ProgramVaos, Unit
+from lightslab.render.lf_common import DrawCounter, ProgramVaos, Unit
 
 VOLUME_WIDTH = 1024
 """Texels per row of the volume-mesh texture (two per vertex: corner, normal)."""
 
 STENCIL_BACKGROUND = 0
-"""Stencil of a pixel with no surface after the G-buffer pass. A surface's is its object's
-code (``stencil_codes``), whose top two bits are its lighting class when the lighting is
-split in two draws (``ShadingPass.draws``)."""
+"""Stencil of a pixel with no surface after the G-buffer pass. A surface's is its lighting
+class (``STENCIL_SKIP`` or ``STENCIL_LOOKUP``) and its object's code (``stencil_plan``)."""
 
 
 STENCIL_CLASS_MASK, STENCIL_SKIP, STENCIL_LOOKUP = 0xC0, 0x80, 0x40
 """Lighting classes in the stencil: a surface lit without the self-shadow lookup (its object
 cannot shadow itself, ``lf_geometry.no_self_shadow``); any other surface."""
 
+STENCIL_OVERFLOW = 0x3F
+"""The low bits of an object without a code of its own (``stencil_plan``)."""
 
-def _antichain(bits: int) -> list[int]:
-    """Every ``bits``-bit value with half its bits set: none has its set bits within another's."""
-    return [sum(1 << b for b in c) for c in itertools.combinations(range(bits), bits // 2)]
+CODES = [sum(1 << b for b in c) for c in itertools.combinations(range(6), 3)]
+"""The 20 six-bit values with three bits set: none has its set bits within another's."""
 
-
-_CODES_ONE_CLASS = _antichain(8)  # 70
-
-
-_CODES_PER_CLASS = _antichain(6)  # 20 under each class's two bits
+CODED_OCCLUDERS = 6
+"""Occluders given a stencil code of their own each frame (``stencil_plan``)."""
 
 
-def stencil_codes(no_self: np.ndarray, split: bool) -> tuple[np.ndarray, np.ndarray]:
-    """(stencil code, own-surface mask) of each object.
+def stencil_plan(
+    classes: list[tuple[int, np.ndarray]], coded: np.ndarray, n: int
+) -> tuple[list[tuple[int, np.ndarray, np.ndarray]], np.ndarray]:
+    """Per lighting class (its stencil bits, its objects) each object's stencil value, and
+    each object's own-surface mask.
 
-    The G-buffer pass writes each object's code at its pixels. A shadow volume of occluder j
-    is then drawn with the stencil test ``(stencil & mask_j) != 0``, mask_j = ~code_j: it fails
-    on the background (0) and on j's own pixels, which its occlusion shader would discard,
-    and passes on every other object's, because no code's bits lie within another's (an
-    antichain: all values with half their bits set). Demo: 45 k of the volumes' 158 k
-    fragments were on their own occluder. With the lighting split, the top two bits are the
-    class (``STENCIL_SKIP`` / ``STENCIL_LOOKUP``) and 20 codes fit in each; else 70 codes.
-    Objects beyond those get the class's all-ones code (a subset of no other code) and the
-    mask 0xFF: their volumes only skip the background.
+    The objects in ``coded`` (at most 20) get a code of their own in the low six bits under
+    their class's bits; every other object of a class gets ``STENCIL_OVERFLOW``. A shadow
+    volume of occluder j is drawn with the stencil test ``(stencil & mask_j) != 0``: mask_j
+    = ~code_j for a coded occluder fails on the background (0) and on j's own pixels, which
+    its occlusion shader would discard, and passes on every other object's (no code's bits lie
+    within another's, nor within the overflow's or another class's); 0xFF for the others,
+    which only skips the background. So a bounded number of draws culls the own pixels of the
+    occluders that have the most (the renderer picks them; demo: 45 k of its volumes' 158 k
+    fragments), whatever the number of objects.
     """
-    n = len(no_self)
-    codes = np.zeros(n, dtype=np.int64)
     masks = np.full(n, 0xFF, dtype=np.int64)
-    if split:  # (class bits, its objects, their codes, the overflow code)
-        groups = [
-            (STENCIL_SKIP, np.flatnonzero(no_self), _CODES_PER_CLASS, 0x3F),
-            (STENCIL_LOOKUP, np.flatnonzero(~no_self), _CODES_PER_CLASS, 0x3F),
-        ]
-    else:
-        groups = [(0, np.arange(n), _CODES_ONE_CLASS, 0xFF)]
-    for cls, members, family, overflow in groups:
-        for k, j in enumerate(members):
-            if k < len(family):
-                codes[j] = cls | family[k]
-                masks[j] = ~codes[j] & 0xFF
-            else:
-                codes[j] = cls | overflow
-    return codes, masks
+    code_of = {int(j): CODES[k] for k, j in enumerate(coded[: len(CODES)])}
+    plan = []
+    for value, members in classes:
+        values = np.full(len(members), value | STENCIL_OVERFLOW, dtype=np.int64)
+        for i, j in enumerate(members.tolist()):
+            if j in code_of:
+                values[i] = value | code_of[j]
+                masks[j] = ~values[i] & 0xFF
+        plan.append((value, members, values))
+    return plan, masks
 
 
 @dataclass
 class Meshes:
-    """The scene's bound meshes as drawn (``BoundMeshes.bind``): indexed, an object's indices at
-    ``j * stride`` in the index buffer."""
+    """The scene's bound meshes as drawn (``BoundMeshes.bind``): the distinct fields' meshes,
+    field f's indices at ``f * stride`` in the volume index buffer."""
 
     rows: int
-    """Texture rows per object (u_volume_verts)."""
+    """Texture rows per mesh (u_volume_verts)."""
     stride: int
-    """Indices per object in the index buffer."""
-    proxy: list[int]
-    """Per object, the indices of its triangles (the G-buffer proxy; they come first)."""
-    volume: list[int]
-    """Per object, all its indices (triangles and edge quads: the shadow volume)."""
+    """Indices per mesh in the volume index buffer."""
+    volume: np.ndarray
+    """(2 n_fields,) all indices of each mesh (triangles and edge quads: the shadow volume):
+    the fields' k-DOPs, then their boxes (mesh ``n_fields + f``)."""
+    n_fields: int
+    """Distinct fields: the offset of the box meshes."""
+    field_of: np.ndarray
+    """(n_objects,) each object's field."""
+
+
+def _by_corner(rows: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """``index`` with every row replaced by the first row of the same corner: the proxy
+    reads corners only, so each distinct corner is one vertex of the draw (a k-DOP's rows
+    repeat a corner once per face, with that face's normal)."""
+    _, first, inverse = np.unique(rows[:, :3], axis=0, return_index=True, return_inverse=True)
+    return first[inverse.reshape(-1)][index]
 
 
 class BoundMeshes:
-    """The scene's objects' bound meshes in a texture and an index buffer (``bound_mesh.glsl``
-    pulls them by object and index), and each program's vertex array on that index buffer."""
+    """The distinct fields' bound meshes in a texture and an index buffer (``bound_mesh.glsl``
+    pulls them by mesh and index): each field's k-DOP, then each field's box; and the proxy
+    index buffer of the G-buffer's draws (the k-DOPs' triangles)."""
 
-    def __init__(self, ctx: moderngl.Context, volumes: dict[str, tuple[np.ndarray, np.ndarray, int]]):
+    def __init__(
+        self,
+        ctx: moderngl.Context,
+        volumes: dict[str, tuple[np.ndarray, np.ndarray, int]],
+        boxes: dict[str, tuple[np.ndarray, np.ndarray, int]],
+    ):
         self.ctx = ctx
         self.volumes = volumes
         """name -> (distinct rows, indices, how many indices are its triangles: they come first)."""
+        self.boxes = boxes
+        """name -> the same of the field's box (``lf_geometry.box_polytope``)."""
         self.meshes: Meshes | None = None
         self._tex: moderngl.Texture | None = None
         self._ibo: moderngl.Buffer | None = None
-        self._key: tuple[str, ...] = ()
+        self._key: tuple = ()
         self._vaos: ProgramVaos | None = None
+        self._proxy: moderngl.Buffer | None = None
+        self._proxy_key: tuple = ()
+        self._proxy_vaos: ProgramVaos | None = None
+        self._proxy_pad = np.zeros((0, 0), dtype=np.int64)
+        self.proxy_counts: list[int] = []
+        """Indices of each lighting class's draw in the proxy index buffer (``proxies``)."""
 
-    def bind(self, scene: Scene) -> Meshes:
-        """Bind the bound meshes of the scene's objects: their distinct rows in the texture
+    def bind(self, field_names: list[str], field_of: np.ndarray) -> Meshes:
+        """Bind the bound meshes of these distinct fields: their distinct rows in the texture
         (shorter lists end in repeats of their last row), their indices in the index buffer of
-        ``vao``; both, and their layout, made once per set of objects."""
-        key = tuple(o.name for o in scene.objects)
+        ``vao``; both, and their layout, made once per set of fields."""
+        key = tuple(field_names)
         if self._tex is None or self.meshes is None or key != self._key:
-            meshes = [self.volumes[name] for name in key]
+            meshes = [self.volumes[name] for name in key] + [self.boxes[name] for name in key]
             n = max(len(rows) for rows, _, _ in meshes)
             stride = max(len(index) for _, index, _ in meshes)
             rows = np.concatenate(
@@ -130,25 +148,75 @@ class BoundMeshes:
             self._ibo = self.ctx.buffer(index.astype(np.int32).tobytes())
             self._vaos = ProgramVaos(self.ctx, self._ibo)
             self._key = key
+            # each field's proxy triangles, padded to one length by degenerate triangles
+            kdops = meshes[: len(key)]
+            width = max(proxy for _, _, proxy in kdops)
+            self._proxy_pad = np.stack(
+                [np.pad(_by_corner(m, i[:proxy]), (0, width - proxy), mode="edge") for m, i, proxy in kdops]
+            ).astype(np.int64)
             self.meshes = Meshes(
                 rows=n,
                 stride=stride,
-                proxy=[proxy for _, _, proxy in meshes],
-                volume=[len(index) for _, index, _ in meshes],
+                volume=np.array([len(index) for _, index, _ in meshes]),
+                field_of=field_of,
+                n_fields=len(key),
             )
+        self.meshes.field_of = field_of
         self._tex.use(Unit.VOLUMES)
         return self.meshes
 
+    def proxies(self, classes: list[np.ndarray]) -> list[int]:
+        """The proxy index buffer for these lighting classes (objects, in order, of each): per
+        class, the triangles of its objects' bounds, each index j * rows + v (object j, vertex
+        v of its field's mesh: ``lightfield.vert``). Made anew only when the classes change;
+        returns each class's index count."""
+        meshes = self.meshes
+        key = (self._key, *(c.tobytes() for c in classes), meshes.field_of.tobytes())
+        if self._proxy is None or key != self._proxy_key:
+            parts = [
+                (j[:, None] * meshes.rows + self._proxy_pad[meshes.field_of[j]]).reshape(-1) for j in classes
+            ]
+            self._release_proxy()
+            data = np.concatenate(parts).astype(np.int32) if parts else np.zeros(0, np.int32)
+            self._proxy = self.ctx.buffer(data.tobytes() if len(data) else b"\0" * 4)
+            self._proxy_vaos = ProgramVaos(self.ctx, self._proxy)
+            self._proxy_key = key
+            self.proxy_counts = [len(p) for p in parts]
+        return self.proxy_counts
+
+    def box_topology(self) -> np.ndarray | None:
+        """The one index list every bound field's box volume has (they are built alike:
+        ``lf_geometry.box_polytope``), or None when two differ."""
+        lists = [self.boxes[name][1] for name in self._key]
+        if lists and all(np.array_equal(lists[0], i) for i in lists[1:]):
+            return lists[0]
+        return None
+
     def vao(self, prog: moderngl.Program) -> moderngl.VertexArray:
-        """``prog``'s vertex array on the bound meshes' index buffer (``bind``)."""
+        """``prog``'s vertex array on the volume index buffer (``bind``)."""
         return self._vaos.get(prog)
+
+    def proxy_vao(self, prog: moderngl.Program) -> moderngl.VertexArray:
+        """``prog``'s vertex array on the proxy index buffer (``proxies``)."""
+        return self._proxy_vaos.get(prog)
 
     def drop(self, glos: set[int]) -> None:
         """Release the vertex arrays of these programs (by GL name)."""
-        if self._vaos is not None:
-            self._vaos.drop(glos)
+        for vaos in (self._vaos, self._proxy_vaos):
+            if vaos is not None:
+                vaos.drop(glos)
+
+    def _release_proxy(self) -> None:
+        if self._proxy_vaos is not None:
+            self._proxy_vaos.release()
+            self._proxy_vaos = None
+        if self._proxy is not None:
+            self._proxy.release()
+            self._proxy = None
+        self._proxy_key = ()
 
     def release(self) -> None:
+        self._release_proxy()
         if self._vaos is not None:
             self._vaos.release()
             self._vaos = None
@@ -161,7 +229,7 @@ class BoundMeshes:
 
 class GBufferPass:
     """Targets and draws of pass 1: position and object, normal and slab, albedo; a depth and
-    stencil texture whose stencil holds each surface's code (``stencil_codes``)."""
+    stencil texture whose stencil holds each surface's lighting class."""
 
     def __init__(self, ctx: moderngl.Context, shaders: ShaderCache, stencil: StencilGL) -> None:
         self.ctx, self.shaders, self.stencil = ctx, shaders, stencil
@@ -207,19 +275,22 @@ class GBufferPass:
         self,
         prog: moderngl.Program,
         bound: BoundMeshes,
-        meshes: Meshes,
-        codes: np.ndarray,
+        plan: list[tuple[int, np.ndarray, np.ndarray]],
         width: int,
         height: int,
+        counter: DrawCounter,
     ) -> None:
-        """Clear depth and stencil, then draw each object's proxy writing its stencil code:
-        its lighting class, and which occluder's volumes may skip it; the background keeps
-        ``STENCIL_BACKGROUND``. The later passes are culled to their pixels by the stencil
-        test before their shaders run."""
+        """Clear depth and stencil, then draw the proxies of each lighting class of ``plan``
+        (``stencil_plan``: its objects and their stencil values), a draw per run of objects
+        with one value (its class's bits and its own code or the overflow); the background
+        keeps ``STENCIL_BACKGROUND``. The later passes are culled to their pixels by the
+        stencil test before their shaders run, and tell objects apart by the index in
+        ``g_position.w``."""
         gbuf = self.framebuffer
         self._clear.use()
         self._clear.clear(depth=1.0)
         self.stencil.clear(STENCIL_BACKGROUND)
+        counter.add(2)
         gbuf.use()
         self.ctx.viewport = (0, 0, width, height)
         self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
@@ -227,14 +298,19 @@ class GBufferPass:
         self.ctx.disable(moderngl.BLEND)
         self.ctx.front_face = "ccw"
         self.ctx.cull_face = "front"  # back faces: one fragment per pixel, even from inside a box
-        vao = bound.vao(prog)
-        draw_object = prog.get("u_draw_object", None)
-        for j, code in enumerate(codes):
-            self.stencil.write(int(code))
-            if draw_object is not None:
-                draw_object.value = j
-            # the triangles of the bounds (their edge quads follow, with no area)
-            vao.render(moderngl.TRIANGLES, vertices=meshes.proxy[j], first=j * meshes.stride)
+        counts = bound.proxies([members for _, members, _ in plan])
+        vao = bound.proxy_vao(prog)
+        first = 0
+        for (_, members, values), count in zip(plan, counts, strict=True):
+            # runs of objects with one stencil value, in the class's order in the buffer
+            per = count // max(len(members), 1)  # (every proxy is padded to one length)
+            starts = np.flatnonzero(np.r_[True, values[1:] != values[:-1]]) if len(values) else []
+            ends = np.r_[starts[1:], len(values)] if len(values) else []
+            for a, b in zip(starts, ends, strict=True):
+                self.stencil.write(int(values[a]))
+                vao.render(moderngl.TRIANGLES, vertices=int(b - a) * per, first=first + int(a) * per)
+                counter.add()
+            first += count
         self.ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)
 
     def textures(self) -> None:

@@ -67,21 +67,55 @@ def hull_polytope(f: ObjectFields) -> tuple[np.ndarray, np.ndarray]:
     return dop_polytope(extents, shrink=1e-4)
 
 
+BOX_TRIANGLES = np.array(
+    [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+     [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]],
+    dtype=np.int64,
+)  # fmt: skip
+"""The 12 triangles of ``CORNERS`` (x-major), counter-clockwise seen from outside."""
+
+
+def box_polytope(f: ObjectFields) -> tuple[np.ndarray, np.ndarray]:
+    """An object's bounding box as a polytope (object space; 8 vertices, 12 triangles): the
+    axis extents of its k-DOP (the mesh bounds), else of the padded box, a hair inside as
+    ``hull_polytope``. A looser bound than the k-DOP with a tenth of its vertices: the shadow
+    volumes of many small occluders (``LightFieldOptions.volumes``)."""
+    if f.hull is not None:
+        e = np.asarray(f.hull, dtype=np.float64)[:3]
+    else:
+        half = unpadded_half(f.box_half)
+        c = np.asarray(f.box_center, dtype=np.float64)
+        e = np.stack([c - half, c + half], axis=1)
+    diag = float(np.linalg.norm(e[:, 1] - e[:, 0]))
+    lo, hi = e[:, 0] + 1e-4 * diag, e[:, 1] - 1e-4 * diag
+    mid = 0.5 * (e[:, 0] + e[:, 1])
+    thin = 1e-6 * max(diag, 1e-30)
+    narrow = hi - lo < thin
+    lo, hi = np.where(narrow, mid - 0.5 * thin, lo), np.where(narrow, mid + 0.5 * thin, hi)
+    corners = np.where(CORNERS > 0, hi, lo)
+    return corners, BOX_TRIANGLES.copy()
+
+
 def in_object_spaces(point, inverse: list) -> np.ndarray:
-    """(n, 3) world point in each object's space (world -> object matrices)."""
+    """(n, 3) world point in each object's space (world -> object matrices); (L, n, 3) for
+    (L, 3) points."""
     m = np.asarray(inverse, dtype=np.float64)  # (n, 4, 4)
-    return m[:, :3, :3] @ np.asarray(point, dtype=np.float64) + m[:, :3, 3]
+    p = np.asarray(point, dtype=np.float64)
+    if p.ndim == 1:
+        return m[:, :3, :3] @ p + m[:, :3, 3]
+    return np.tensordot(p, m[:, :3, :3], axes=([1], [2])) + m[:, :3, 3]  # one product for all
 
 
 def segment_meets_boxes(a, b, inverse: list, centres: list, halves: list) -> np.ndarray:
     """For each object box (world -> object matrix, padded box centre and half extents),
-    whether the world segment a -> b meets the box grown by 0.1 % (either end inside counts).
+    whether the world segment a -> b meets the box grown by 0.1 % (either end inside counts);
+    (L, n) for L ends b at once.
 
     With a = the camera and b = a light: the camera lies in that occluder's shadow volume,
     whose front faces are then behind it, so the pair is drawn full-screen instead.
     """
     if len(inverse) == 0:
-        return np.zeros(0, dtype=bool)
+        return np.zeros(np.shape(b)[:-1] + (0,), dtype=bool)
     pa, pb = in_object_spaces(a, inverse), in_object_spaces(b, inverse)
     c = np.asarray(centres, dtype=np.float64)
     h = np.asarray(halves, dtype=np.float64) * 1.001 + 1e-9 * np.abs(c).max(initial=1.0)
@@ -90,8 +124,8 @@ def segment_meets_boxes(a, b, inverse: list, centres: list, halves: list) -> np.
     with np.errstate(over="ignore"):
         t0 = (c - h - pa) / d
         t1 = (c + h - pa) / d
-    lo = np.max(np.minimum(t0, t1), axis=1)
-    hi = np.min(np.maximum(t0, t1), axis=1)
+    lo = np.max(np.minimum(t0, t1), axis=-1)
+    hi = np.min(np.maximum(t0, t1), axis=-1)
     return (lo <= hi) & (hi >= 0.0) & (lo <= 1.0)
 
 
@@ -117,33 +151,36 @@ def near_light(
     h = np.asarray(halves, dtype=np.float64)
     outside = np.maximum(q - h, 0.0)
     reach = q + h
-    near = np.zeros(len(q), dtype=bool)
+    near = np.zeros(q.shape[:-1], dtype=bool)
     for a in range(3):
         b, e = (a + 1) % 3, (a + 2) % 3
         bias = max(bias_scale, 0.0) * 2.0 * (np.maximum(h[:, b], h[:, e]) + h[:, a]) / np.asarray(n_st)
-        clear = outside[:, a] > bias * 1.01 + 1e-9 * (q.max(axis=1) + h.max(axis=1))
-        dominated = reach[:, a] >= np.maximum(outside[:, b], outside[:, e])
+        clear = outside[..., a] > bias * 1.01 + 1e-9 * (q.max(axis=-1) + h.max(axis=-1))
+        dominated = reach[..., a] >= np.maximum(outside[..., b], outside[..., e])
         near |= ~clear & dominated
     return near
 
 
-def occluder_mask(light, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """Objects that may shadow something for this light (world bounding spheres): culls
-    those out of range or outside the cone."""
-    pos = np.asarray(light.position, dtype=np.float64)
-    v = np.asarray(centres, dtype=np.float64).reshape(-1, 3) - pos
-    dist = np.linalg.norm(v, axis=1)
-    may = np.ones(len(v), dtype=bool)
-    if light.range > 0:
-        may &= ~(dist - radii > light.range)
-    if light.type == "spot":
-        d = np.asarray(light.direction, dtype=np.float64)
-        d = d / max(np.linalg.norm(d), 1e-30)
+def occluder_mask(lights: list, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """(L, n): objects that may shadow something for each light (world bounding spheres):
+    culls those out of range or outside the cone, all pairs at once."""
+    n_l = len(lights)
+    pos = np.array([lt.position for lt in lights], dtype=np.float64).reshape(n_l, 3)
+    v = np.asarray(centres, dtype=np.float64).reshape(1, -1, 3) - pos[:, None, :]  # (L, n, 3)
+    dist = np.linalg.norm(v, axis=-1)
+    may = np.ones(dist.shape, dtype=bool)
+    rng = np.array([lt.range for lt in lights], dtype=np.float64).reshape(n_l, 1)
+    may &= ~((rng > 0) & (dist - radii > rng))
+    spot = np.array([lt.type == "spot" for lt in lights], dtype=bool)
+    if spot.any():
+        d = np.array([lt.direction for lt in lights], dtype=np.float64).reshape(n_l, 3)
+        d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-30)
+        outer = np.radians([lt.outer_cone_deg for lt in lights]).reshape(n_l, 1)
         outside = dist > radii
         with np.errstate(divide="ignore", invalid="ignore"):
-            cos = np.clip((v @ d) / dist, -1, 1)
+            cos = np.clip(np.einsum("lnk,lk->ln", v, d) / dist, -1, 1)
             ang = np.arccos(cos) - np.arcsin(np.minimum(radii / dist, 1.0))
-        may &= ~(outside & (ang > np.radians(light.outer_cone_deg)))
+        may &= ~(spot[:, None] & outside & (ang > outer))
     return may
 
 
@@ -192,17 +229,19 @@ def far_caps(lights: np.ndarray, centres_w: np.ndarray, halves_w: np.ndarray) ->
     lo, hi = lo - grow, hi + grow
     normals = np.concatenate([np.eye(3), -np.eye(3)])  # (6, 3) outward normals of the box faces
     dist = np.concatenate([hi, -lo])  # n . x <= d inside the box
-    corners = centres_w[:, None, :] + CORNERS[None, :, :] * halves_w[:, None, :]  # (n, 8, 3)
     light = np.asarray(lights, dtype=np.float64)
     ahead = dist[None, :] - np.concatenate([light, -light], axis=1)  # (n_l, 6): n . L before each face
-    rays = corners[None] - light[:, None, None, :]  # (n_l, n, 8, 3)
-    toward = np.concatenate([rays, -rays], axis=-1)  # (n_l, n, 8, 6): n . ray (the normals are +-axes)
-    length = np.sqrt(np.einsum("lnck,lnck->lnc", rays, rays))[..., None]
-    ok = (ahead[:, None, :] > 0.0) & np.all(toward > 1e-6 * length, axis=2)  # (n_l, n, 6)
+    # Along face normal +-e_a every corner of the occluder's world box runs towards the face
+    # when its nearest corner does: the least n . (corner - L) over the corners, and the
+    # farthest corner bounds every ray's length.
+    occ_lo, occ_hi = centres_w - halves_w, centres_w + halves_w  # (n, 3)
+    rel_lo = occ_lo[None] - light[:, None, :]  # (n_l, n, 3)
+    rel_hi = occ_hi[None] - light[:, None, :]
+    toward = np.concatenate([rel_lo, -rel_hi], axis=-1)  # (n_l, n, 6): least n . ray
+    length = np.sqrt(np.sum(np.maximum(np.abs(rel_lo), np.abs(rel_hi)) ** 2, axis=-1, keepdims=True))
+    ok = (ahead[:, None, :] > 0.0) & (toward > 1e-6 * length)
     with np.errstate(divide="ignore", invalid="ignore"):
-        reach = np.where(
-            ok, np.max(ahead[:, None, None, :] / np.where(toward > 0, toward, 1.0), axis=2), np.inf
-        )
+        reach = np.where(ok, ahead[:, None, :] / np.where(ok, toward, 1.0), np.inf)
     best = np.argmin(reach, axis=-1)  # (n_l, n)
     found = np.isfinite(np.take_along_axis(reach, best[..., None], axis=-1)[..., 0])
     caps[..., :3] = np.where(found[..., None], normals[best], 0.0)

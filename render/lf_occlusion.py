@@ -1,10 +1,14 @@
 """Pass 2 of the light-field frame: shadows between objects. The shadow volume of every
 (light, occluder) pair that may cast, extruded on the GPU from the occluder's bound to the far
 side of the scene's box or to infinity (``lf_occlude.vert``), depth-tested against the
-G-buffer and stencil-tested off the background and the occluder's own pixels; where a volume
-begins in front of a surface point P, the segment P -> light is looked up in the occluder's
-field (``lf_occlude.frag``). Visibility lands in RGBA8 targets, four lights each, by MIN
-blending.
+G-buffer and stencil-tested off the background; where a volume begins in front of a surface
+point P of another object, the segment P -> light is looked up in the occluder's field
+(``lf_occlude.frag``). Visibility lands in RGBA8 targets, four lights each, by MIN blending,
+up to GL_MAX_DRAW_BUFFERS targets written by one draw.
+
+The pairs are culled for all lights and objects at once (NumPy over the (light, object)
+table), listed in a texture, and drawn instanced: a draw per (target group, program, field
+mesh), whatever the number of pairs.
 """
 
 from __future__ import annotations
@@ -12,16 +16,24 @@ from __future__ import annotations
 import moderngl
 import numpy as np
 
+from lightslab.core.errors import LightslabError
 from lightslab.core.scene import Scene
 from lightslab.gl.context import bind_default_framebuffer
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
 from lightslab.render import lf_geometry
-from lightslab.render.lf_common import ProgramVaos, Unit, on_depth, set_uniform
+from lightslab.render.lf_common import MAX_VISIBILITY, DrawCounter, ProgramVaos, Unit, on_depth, set_uniform
 from lightslab.render.lf_gbuffer import STENCIL_BACKGROUND, VOLUME_WIDTH, BoundMeshes, Meshes
-from lightslab.render.lf_tables import MAX_OBJECTS, Placed
+from lightslab.render.lf_tables import Placed
 
 GL_DEPTH_CLAMP = 0x864F  # core since GL 3.2; moderngl has no flag for it
+
+PAIR_WIDTH = 1024
+"""Texels per row of the pair texture (two per pair: light and occluder, far-cap plane)."""
+
+BOX_VOLUMES_FROM = 512
+"""Drawn pairs from which ``volumes="auto"`` extrudes the occluders' boxes instead of their
+k-DOPs (docs/METHOD.md §5, pass 2: the crossover measured on the crowd scenes)."""
 
 
 class OcclusionPass:
@@ -29,69 +41,137 @@ class OcclusionPass:
 
     def __init__(self, ctx: moderngl.Context, shaders: ShaderCache, stencil: StencilGL) -> None:
         self.ctx, self.shaders, self.stencil = ctx, shaders, stencil
-        self.visibility: list[tuple[moderngl.Framebuffer, moderngl.Texture]] = []
+        info = ctx.info
+        self.draw_buffers = max(
+            1, min(8, int(info.get("GL_MAX_DRAW_BUFFERS", 1)), int(info.get("GL_MAX_COLOR_ATTACHMENTS", 1)))
+        )
+        """Visibility targets one draw writes (GL_MAX_DRAW_BUFFERS, GL_MAX_COLOR_ATTACHMENTS)."""
+        self.visibility: list[moderngl.Texture] = []
+        self.groups: list[moderngl.Framebuffer] = []
+        """Framebuffers of up to ``draw_buffers`` visibility targets each, on the G-buffer's depth."""
         self._vis_depth = None
-        self.pair_rows: list[int] = []
-        """The listed pairs (light * MAX_OBJECTS + object), in the order they are drawn."""
-        self.pair_caps: list[tuple[float, ...]] = []
+        self._pairs: moderngl.Texture | None = None
+        self.pair_rows = np.zeros((0, 2), dtype=np.int64)
+        """The listed pairs (light, object), in the order of the pair texture."""
+        self.pair_caps = np.zeros((0, 4), dtype=np.float32)
         """Far-cap plane (n, d) of each listed pair, n = 0: none."""
-        self.pair_draws: list[tuple[tuple[int, int], tuple[int, int]]] = []
-        """Per visibility target: (first, count) in ``pair_rows`` of its far and of its near pairs."""
-        self.fullscreen_pairs: list[tuple[int, int]] = []
+        self.segments: list[tuple[int, int, int, int, int, int]] = []
+        """The draws: (group, program 0 far / 1 near / 2 full-screen, mesh, stencil mask of
+        the occluders, first row, count)."""
+        self.pairs_of = np.zeros(0, dtype=np.int64)
+        self.boxes = False
+        """Whether the last frame's volumes were the occluders' boxes (``list_pairs``)."""
         self.n_pairs = 0
         self.n_near = 0
+        self.n_fullscreen = 0
+
+    def targets_for(self, n_lights: int) -> int:
+        """Visibility targets one draw writes for this many lights."""
+        return max(1, min(self.draw_buffers, -(-n_lights // 4)))
 
     def programs(self, defines: dict[str, object]) -> tuple[moderngl.Program, moderngl.Program]:
         """The occlusion programs with the lookup from P's end, and without (``near_light``)."""
-        dv = {**defines, "VOLUME_WIDTH": VOLUME_WIDTH}
+        dv = {
+            **defines,
+            "VOLUME_WIDTH": VOLUME_WIDTH,
+            "PAIR_WIDTH": PAIR_WIDTH,
+            "VIS_TARGETS": self.targets_for(int(defines["NUM_LIGHTS"])),
+        }
         occl = self.shaders.program(vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines=dv)
         occl_far = self.shaders.program(
             vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines={**dv, "REVERSE_LOOKUP": 0}
         )
         return occl, occl_far
 
-    def list_pairs(self, scene: Scene, placed: Placed, bias_scale: float) -> None:
-        """The (light, occluder) pairs that may cast, culled by range and cone; those whose
-        segment camera -> light meets the occluder's box are drawn full-screen (the camera is
-        inside their volume), the rest as volumes, by program: with the lookup from P's end
-        (the light near the occluder's box) or without."""
+    def list_pairs(
+        self, scene: Scene, placed: Placed, bias_scale: float, meshes: Meshes, volumes: str = "auto"
+    ) -> None:
+        """The (light, occluder) pairs that may cast, culled by range and cone, for all lights
+        at once; those whose segment camera -> light meets the occluder's box are drawn
+        full-screen (the camera is inside their volume), the rest as volumes, by program: with
+        the lookup from P's end (the light near the occluder's box) or without. Sorted into
+        draws by visibility target group, program and field mesh, and written to the pair
+        texture. ``volumes``: extrude each occluder's k-DOP ("kdop"), its box ("box"), or the
+        boxes from ``BOX_VOLUMES_FROM`` drawn pairs on ("auto")."""
+        if volumes not in ("auto", "kdop", "box"):
+            raise LightslabError(f"unknown shadow volumes {volumes!r}; expected 'auto', 'kdop' or 'box'")
         table, inverse = placed.table, placed.inverse
-        centres, halves = table.centres, table.halves
-        self.fullscreen_pairs, self.n_pairs, self.n_near = [], 0, 0
-        far_pairs: list[list[int]] = [[] for _ in range(-(-len(scene.lights) // 4))]
-        near_pairs: list[list[int]] = [[] for _ in far_pairs]
-        for i, lt in enumerate(scene.lights):
-            may = lf_geometry.occluder_mask(lt, placed.centres_w, placed.radii_w)
-            full = lf_geometry.segment_meets_boxes(
-                scene.camera.position, lt.position, inverse, centres, halves
+        n_l, n = len(scene.lights), len(scene.objects)
+        positions = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(n_l, 3)
+        shape = (n_l, n)
+        if n_l == 0 or n == 0:
+            may = full = near = np.zeros(shape, dtype=bool)
+            caps = np.zeros((*shape, 4), dtype=np.float32)
+        else:
+            may = np.broadcast_to(
+                lf_geometry.occluder_mask(scene.lights, placed.centres_w, placed.radii_w), shape
             )
-            fullscreen = full & may
-            self.fullscreen_pairs += [(i, int(j)) for j in np.flatnonzero(fullscreen)]
-            self.n_pairs += int(may.sum())
-            near = lf_geometry.near_light(
-                lt.position, inverse, centres, halves, table.n_st, float(bias_scale)
+            meets = lf_geometry.segment_meets_boxes(
+                scene.camera.position, positions, inverse, table.centres, table.halves
             )
-            drawn = may & ~fullscreen
-            pairs = i * MAX_OBJECTS + np.flatnonzero(drawn)
-            far_pairs[i // 4] += pairs[~near[drawn]].tolist()
-            near_pairs[i // 4] += pairs[near[drawn]].tolist()
-            self.n_near += int((drawn & near).sum())
-        positions = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(-1, 3)
-        caps = lf_geometry.far_caps(positions, placed.centres_w, placed.halves_w)
-        self._order(far_pairs, near_pairs, caps)
+            full = np.broadcast_to(meets, shape) & may
+            near = np.broadcast_to(
+                lf_geometry.near_light(
+                    positions, inverse, table.centres, table.halves, table.n_st, float(bias_scale)
+                ),
+                shape,
+            )
+            caps = lf_geometry.far_caps(positions, placed.centres_w, placed.halves_w)
+        drawn = may & ~full
+        self.n_pairs = int(may.sum())
+        self.n_near = int((drawn & near).sum())
+        self.n_fullscreen = int(full.sum())
+        per_group = 4 * self.targets_for(n_l)
+        fields = meshes.field_of
+        li, oj = np.nonzero(drawn)
+        kind = near[li, oj].astype(np.int64)
+        self.boxes = volumes == "box" or (volumes == "auto" and len(li) >= BOX_VOLUMES_FROM)
+        # the mesh extruded; the boxes all in one draw (``_box_pairs``)
+        fi = np.full(len(li), meshes.n_fields) if self.boxes else fields[oj]
+        lf_, of_ = np.nonzero(full)
+        li = np.concatenate([li, lf_])
+        oj = np.concatenate([oj, of_])
+        kind = np.concatenate([kind, np.full(len(lf_), 2, dtype=np.int64)])
+        fi = np.concatenate([fi, np.zeros(len(lf_), dtype=np.int64)])
+        self._listed = (li, oj, kind, fi, li // per_group, caps, 2 * meshes.n_fields)
+        self.pairs_of = np.bincount(oj, minlength=n)
+        """Per object, the pairs drawn with it as the occluder."""
 
-    def _order(self, far_pairs: list[list[int]], near_pairs: list[list[int]], caps: np.ndarray) -> None:
-        """Every visibility target's pairs, its far then its near ones, in the order they are
-        drawn: a draw per listed pair, its pair and far-cap plane ((light, object) -> plane)
-        in uniforms, so no vertex is processed for a pair that casts nothing."""
-        rows: list[int] = []
-        self.pair_draws = []
-        for far, near in zip(far_pairs, near_pairs, strict=True):
-            self.pair_draws.append(((len(rows), len(far)), (len(rows) + len(far), len(near))))
-            rows += far + near
-        self.pair_rows = rows
-        light, obj = np.divmod(np.asarray(rows, dtype=np.int64), MAX_OBJECTS)
-        self.pair_caps = [tuple(c) for c in caps[light, obj].astype(np.float64).tolist()]
+    def arrange(self, own_masks: np.ndarray) -> None:
+        """Sort the listed pairs into draws by visibility group, program, mesh and the
+        occluder's stencil mask (``lf_gbuffer.stencil_plan``), and write the pair texture."""
+        li, oj, kind, fi, group, caps, n_meshes = self._listed
+        mask = own_masks[oj]
+        order = np.lexsort((oj, li, mask, fi, kind, group))
+        li, oj, kind, fi, group, mask = (a[order] for a in (li, oj, kind, fi, group, mask))
+        self.pair_rows = np.column_stack([li, oj])
+        self.pair_caps = caps[li, oj]
+        self.segments = []
+        if len(li):
+            code = ((group * 3 + kind) * n_meshes + fi) * 256 + mask
+            starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]])
+            counts = np.diff(np.r_[starts, len(code)])
+            self.segments = [
+                (int(group[s]), int(kind[s]), int(fi[s]), int(mask[s]), int(s), int(c))
+                for s, c in zip(starts, counts, strict=True)
+            ]
+        self._upload(li, oj)
+
+    def _upload(self, li: np.ndarray, oj: np.ndarray) -> None:
+        """The pair texture: per pair (light, occluder) and its far-cap plane."""
+        texels = np.zeros((max(len(li), 1), 2, 4), dtype=np.float32)
+        texels[: len(li), 0, 0] = li
+        texels[: len(li), 0, 1] = oj
+        texels[: len(li), 1] = self.pair_caps
+        rows = -(-2 * len(texels) // PAIR_WIDTH)
+        flat = np.zeros((rows * PAIR_WIDTH, 4), dtype=np.float32)
+        flat[: 2 * len(texels)] = texels.reshape(-1, 4)
+        if self._pairs is None or self._pairs.size[1] < rows:
+            if self._pairs is not None:
+                self._pairs.release()
+            self._pairs = self.ctx.texture((PAIR_WIDTH, 2 * rows), 4, dtype="f4")
+            self._pairs.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self._pairs.write(flat.tobytes(), viewport=(0, 0, PAIR_WIDTH, rows))
 
     def draw(
         self,
@@ -99,90 +179,165 @@ class OcclusionPass:
         progs: tuple[moderngl.Program, moderngl.Program],
         bound: BoundMeshes,
         meshes: Meshes,
-        own_masks: np.ndarray,
         fullscreen: ProgramVaos,
         depth: moderngl.Texture,
         width: int,
         height: int,
+        counter: DrawCounter,
     ) -> None:
-        """Shadow volumes of every listed pair into the visibility targets: the pairs whose
-        light is far outside the occluder's box by the program without the lookup from P's
-        end, the rest, and the pairs drawn full-screen, by the one with it."""
+        """Shadow volumes of every listed pair into the visibility targets, instanced: the
+        pairs whose light is far outside the occluder's box by the program without the lookup
+        from P's end, the rest, and the pairs drawn full-screen, by the one with it."""
         prog, far_prog = progs
-        n_targets = (len(scene.lights) + 3) // 4
-        self._targets(n_targets, width, height, depth)
-        for vfbo, _ in self.visibility:
+        n_targets = -(-len(scene.lights) // 4)
+        self._targets(n_targets, self.targets_for(len(scene.lights)), width, height, depth)
+        for vfbo in self.groups:
             vfbo.clear(1.0, 1.0, 1.0, 1.0)  # colour only: their depth mask is off
+            counter.add()
         self.ctx.enable(moderngl.BLEND | moderngl.CULL_FACE | moderngl.DEPTH_TEST)
         self.ctx.enable_direct(GL_DEPTH_CLAMP)  # volumes reach infinity: no far-plane clipping
         self.ctx.blend_equation = moderngl.MIN
         self.ctx.blend_func = moderngl.ONE, moderngl.ONE
         self.ctx.cull_face = "back"
         self.ctx.depth_func = "<"  # the volume's front face must lie in front of the receiver
-        # and a surface there, not the occluder's own (stencil_codes): set per pair below
-        vao = fullscreen.get(prog)
-        # (targets kept from a scene with more lights have nothing to draw)
-        for t, (vfbo, _) in enumerate(self.visibility[: len(self.pair_draws)]):
-            vfbo.use()
-            self.ctx.viewport = (0, 0, width, height)
-            base = 4 * t
-            n_lights = min(4, len(scene.lights) - base)
-            for p, (first, count) in zip((far_prog, prog), self.pair_draws[t], strict=True):
+        # and a surface there: the occluder's own pixels are culled by the stencil test where
+        # it has a code (stencil_plan), else discarded by their object index
+        self._pairs.use(Unit.PAIRS)
+        for p in progs:
+            set_uniform(p, "u_pairs", Unit.PAIRS)
+        current = -1
+        for group, kind, field, mask, first, count in self.segments:
+            self.stencil.test("!=", STENCIL_BACKGROUND, mask)  # and the occluders' own pixels
+            if group >= len(self.groups):
+                continue  # (targets kept from a scene with more lights have nothing to draw)
+            if group != current:
+                self.groups[group].use()
+                self.ctx.viewport = (0, 0, width, height)
+                current = group
+            p = far_prog if kind == 0 else prog
+            set_uniform(p, "u_pair_base", first)
+            if kind == 2:
+                set_uniform(p, "u_fullscreen", 1)
+                fullscreen.get(p).render(moderngl.TRIANGLES, vertices=3, instances=count)
+            elif field >= meshes.n_fields:  # boxes: every pair's vertices in one index list
                 set_uniform(p, "u_fullscreen", 0)
-                # a draw per pair: its test culls its occluder's pixels
-                for row in range(first, first + count):
-                    j = self.pair_rows[row] % MAX_OBJECTS
-                    self.stencil.test("!=", STENCIL_BACKGROUND, int(own_masks[j]))
-                    set_uniform(p, "u_pair", self.pair_rows[row])
-                    set_uniform(p, "u_cap", self.pair_caps[row])
-                    bound.vao(p).render(
-                        moderngl.TRIANGLES, vertices=meshes.volume[j], first=j * meshes.stride
-                    )
-            for li, j in self.fullscreen_pairs:
-                if base <= li < base + n_lights:
-                    self.stencil.test("!=", STENCIL_BACKGROUND, int(own_masks[j]))
-                    set_uniform(prog, "u_fullscreen", 1)
-                    set_uniform(prog, "u_pair", li * MAX_OBJECTS + j)
-                    vao.render(moderngl.TRIANGLES, vertices=3)
+                set_uniform(p, "u_mesh_offset", meshes.n_fields)
+                vao, rows, per_pair = self._box_pairs(bound, p, first + count)
+                set_uniform(p, "u_box_rows", rows)
+                vao.render(moderngl.TRIANGLES, vertices=count * per_pair, first=first * per_pair)
+            else:
+                set_uniform(p, "u_fullscreen", 0)
+                set_uniform(p, "u_mesh_offset", 0)
+                set_uniform(p, "u_box_rows", 0)
+                bound.vao(p).render(
+                    moderngl.TRIANGLES,
+                    vertices=int(meshes.volume[field]),
+                    first=field * meshes.stride,
+                    instances=count,
+                )
+            counter.add()
         self.ctx.disable(moderngl.BLEND | moderngl.CULL_FACE | moderngl.DEPTH_TEST)
         self.stencil.off()
         self.ctx.disable_direct(GL_DEPTH_CLAMP)
         self.ctx.blend_equation = moderngl.FUNC_ADD
         self.ctx.depth_func = "<="
 
+    def _box_pairs(
+        self, bound: BoundMeshes, prog: moderngl.Program, pairs: int
+    ) -> tuple[moderngl.VertexArray, int, int]:
+        """(vertex array, rows per box, indices per pair) of the box volumes drawn without
+        instancing: index p * rows + v for pair row p and vertex v of the boxes' one topology,
+        so llvmpipe processes a draw's pairs as one vertex stream (an instance costs it more
+        than a box's 24 vertices). Made for at least ``pairs`` pairs; grown by doubling."""
+        topology = bound.box_topology()
+        if topology is None:
+            raise LightslabError("the fields' box volumes differ in topology (lf_geometry.box_polytope)")
+        rows = int(topology.max()) + 1
+        if (
+            self._box_ibo is None
+            or self._box_capacity < pairs
+            or self._box_topology_key != topology.tobytes()
+        ):
+            capacity = max(pairs, 2 * self._box_capacity, 256)
+            index = (np.arange(capacity, dtype=np.int64)[:, None] * rows + topology[None, :]).astype(np.int32)
+            self._release_box()
+            self._box_ibo = self.ctx.buffer(index.tobytes())
+            self._box_vaos = ProgramVaos(self.ctx, self._box_ibo)
+            self._box_capacity = capacity
+            self._box_topology_key = topology.tobytes()
+        return self._box_vaos.get(prog), rows, len(topology)
+
+    _box_ibo: moderngl.Buffer | None = None
+    _box_vaos: ProgramVaos | None = None
+    _box_capacity = 0
+    _box_topology_key = b""
+
+    def _release_box(self) -> None:
+        if self._box_vaos is not None:
+            self._box_vaos.release()
+            self._box_vaos = None
+        if self._box_ibo is not None:
+            self._box_ibo.release()
+            self._box_ibo = None
+        self._box_capacity = 0
+
+    def drop(self, glos: set[int]) -> None:
+        """Release the vertex arrays of these programs (by GL name)."""
+        if self._box_vaos is not None:
+            self._box_vaos.drop(glos)
+
     def stats(self) -> dict[str, int]:
         return {
-            "shadow_volumes": self.n_pairs - len(self.fullscreen_pairs),
+            "shadow_volumes": self.n_pairs - self.n_fullscreen,
             "near_volumes": self.n_near,
-            "fullscreen_volumes": len(self.fullscreen_pairs),
+            "fullscreen_volumes": self.n_fullscreen,
+            "box_volumes": int(self.boxes),
         }
 
     def textures(self, shade_progs: list[moderngl.Program]) -> None:
         """Bind the visibility targets for the lighting pass. Every sampler gets a unit of its
         own type: an unset one would share unit 0 with the sampler2DArray of the fields, which
         the GL refuses at draw time."""
-        for i, (vfbo, _) in enumerate(self.visibility):
-            vfbo.color_attachments[0].use(Unit.VISIBILITY + i)
-        for i in range(4):
+        for i, tex in enumerate(self.visibility):
+            tex.use(Unit.VISIBILITY + i)
+        last = max(len(self.visibility) - 1, 0)
+        for i in range(MAX_VISIBILITY):
             for sprog in shade_progs:
-                set_uniform(sprog, f"u_vis{i}", Unit.VISIBILITY + min(i, len(self.visibility) - 1))
+                set_uniform(sprog, f"u_vis{i}", Unit.VISIBILITY + min(i, last))
 
-    def _targets(self, n: int, width: int, height: int, depth) -> None:
-        """Visibility targets on the G-buffer's depth and stencil (read only, for the tests)."""
-        if len(self.visibility) >= n and self._vis_depth is depth:
+    def _targets(self, n: int, per_group: int, width: int, height: int, depth) -> None:
+        """Visibility targets on the G-buffer's depth and stencil (read only, for the tests),
+        ``per_group`` to a framebuffer."""
+        n = max(n, 1)
+        if len(self.visibility) >= n and self._vis_depth is depth and self._per_group == per_group:
             return
         self.release()
-        for _ in range(max(n, 1)):
+        for _ in range(n):
             tex = self.ctx.texture((width, height), 4, dtype="f1")
             tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
-            self.visibility.append((on_depth(self.ctx, self.stencil, tex, depth), tex))
+            self.visibility.append(tex)
+        for g in range(0, n, per_group):
+            self.groups.append(on_depth(self.ctx, self.stencil, self.visibility[g : g + per_group], depth))
         self._vis_depth = depth
+        self._per_group = per_group
+
+    _per_group = 0
 
     def release(self) -> None:
-        if self.visibility:
+        if self.groups:
             bind_default_framebuffer(self.ctx)
-        for vfbo, tex in self.visibility:
+        for vfbo in self.groups:
             vfbo.release()
+        for tex in self.visibility:
             tex.release()
         self.visibility = []
+        self.groups = []
         self._vis_depth = None
+
+    def release_all(self) -> None:
+        """The targets and the pair texture."""
+        self.release()
+        self._release_box()
+        if self._pairs is not None:
+            self._pairs.release()
+            self._pairs = None

@@ -11,7 +11,7 @@ import numpy as np
 from lightslab.gl.context import bind_default_framebuffer
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
-from lightslab.render.lf_common import ProgramVaos, on_depth
+from lightslab.render.lf_common import DrawCounter, ProgramVaos, on_depth
 from lightslab.render.lf_gbuffer import STENCIL_BACKGROUND, STENCIL_CLASS_MASK, STENCIL_LOOKUP, STENCIL_SKIP
 
 DIRECT_TARGETS = 4
@@ -61,6 +61,7 @@ class ShadingPass:
         background: tuple[float, ...],
         width: int,
         height: int,
+        counter: DrawCounter,
     ) -> None:
         """Light the kept surfaces, once per covered pixel, into ``out``. A shader runs for
         every fragment it is started for (branches and discards only mask), so the background
@@ -69,12 +70,15 @@ class ShadingPass:
         shaded.use()
         self.ctx.viewport = (0, 0, width, height)
         shaded.clear(*(float(x) for x in background), 1.0)
+        counter.add()
         for sprog, func, ref, mask in draws:
             self.stencil.test(func, ref, mask)
             fullscreen.get(sprog).render(moderngl.TRIANGLES, vertices=3)
+            counter.add()
         self.stencil.off()
         if shaded is self.own:
             self.ctx.copy_framebuffer(out, shaded)
+            counter.add()
 
     def target(
         self, width: int, height: int, out: moderngl.Framebuffer, depth: moderngl.Texture

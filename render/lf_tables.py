@@ -1,8 +1,14 @@
-"""The scene as the light-field shaders read it: the object, slab and light tables in
-uniform blocks (``ObjectBlock``, ``SlabBlock``, ``LightBlock`` of ``lf_scene.glsl``).
+"""The scene as the light-field shaders read it: uniform blocks of ``lf_scene.glsl``, sized from
+the device's GL_MAX_UNIFORM_BLOCK_SIZE (``Capacity``).
 
-What never moves (boxes, slab records into the atlas, resolutions) is built once per set of
-objects; each frame writes the placements and the lights.
+- per object instance: ``InverseBlock`` (world -> object), ``ModelBlock`` (object -> world),
+  ``InstanceBlock`` (tint, field index);
+- per distinct field (objects that share a mesh's fields share one row): ``FieldBlock`` (box,
+  slab records, resolutions) and ``SlabBlock`` (each slab's place in the atlas);
+- ``LightBlock``.
+
+What never moves (fields, slab records) is built once per set of objects; each frame writes
+the placements and the lights, one buffer write each.
 """
 
 from __future__ import annotations
@@ -13,24 +19,18 @@ import moderngl
 import numpy as np
 
 from lightslab.bake.fields import ObjectFields
+from lightslab.core.errors import LightslabError
 from lightslab.core.scene import Scene
 from lightslab.render.field_atlas import FieldAtlas
 from lightslab.render.lf_geometry import model_matrices
 from lightslab.render.vq_atlas import VQAtlas
 
-MAX_OBJECTS = 64
-MAX_LIGHTS = 16
+MAX_OBJECTS = 1024
+"""Objects the renderer draws at most: the instance blocks' rows at 64 KiB of uniform block
+(64 bytes a matrix); a device with smaller blocks allows fewer (``Capacity``)."""
+MAX_LIGHTS = 64
+"""Lights the renderer lights with at most; the device may allow fewer (``Capacity``)."""
 
-OBJECT_DTYPE = np.dtype(
-    [
-        ("world_to_obj", "<f4", (16,)),
-        ("obj_to_world", "<f4", (16,)),
-        ("center_scale", "<f4", (4,)),
-        ("half_extent", "<f4", (4,)),
-        ("slab_rec03", "<i4", (4,)),
-        ("slab_rec45", "<i4", (4,)),
-    ]
-)
 LIGHT_DTYPE = np.dtype(
     [
         ("position_type", "<f4", (4,)),
@@ -39,14 +39,85 @@ LIGHT_DTYPE = np.dtype(
         ("spot_inner", "<f4", (4,)),
     ]
 )
+SLAB_RECORD_BYTES = 32
+FIELD_ROW_BYTES = 64  # FieldBlock: centre, half extent, slab records 0..3, 4..5 and resolutions
+MATRIX_BYTES = 64
+
+
+@dataclass(frozen=True)
+class Capacity:
+    """How many rows each block holds on this device (``capacity``)."""
+
+    objects: int
+    fields: int
+    slabs: int
+    lights: int
+    block_bytes: int
+    """GL_MAX_UNIFORM_BLOCK_SIZE."""
+
+    def defines(self) -> dict[str, int]:
+        return {
+            "MAX_OBJECTS": self.objects,
+            "MAX_FIELDS": self.fields,
+            "MAX_SLABS": self.slabs,
+            "MAX_LIGHTS": self.lights,
+        }
+
+
+def capacity(ctx: moderngl.Context) -> Capacity:
+    """Rows of each uniform block on this device (``capacity_for`` its
+    GL_MAX_UNIFORM_BLOCK_SIZE)."""
+    return capacity_for(int(ctx.info.get("GL_MAX_UNIFORM_BLOCK_SIZE", 16384)))
+
+
+def capacity_for(size: int) -> Capacity:
+    """Rows of each uniform block of ``size`` bytes at most, at most MAX_OBJECTS objects and
+    MAX_LIGHTS lights."""
+    return Capacity(
+        objects=min(MAX_OBJECTS, size // MATRIX_BYTES),
+        fields=min(MAX_OBJECTS, size // FIELD_ROW_BYTES),
+        slabs=min(6 * MAX_OBJECTS, size // SLAB_RECORD_BYTES),
+        lights=min(MAX_LIGHTS, size // LIGHT_DTYPE.itemsize),
+        block_bytes=size,
+    )
+
+
+def field_key(f: ObjectFields, atlas: FieldAtlas | VQAtlas, name: str) -> tuple:
+    """What makes two objects' fields one row of FieldBlock: the same slabs in the atlas, the
+    same box, resolutions and bound (the tint is the instance's)."""
+    places = []
+    for k in range(6):
+        p = atlas.place(name, k)
+        places.append(
+            None
+            if p is None
+            else (
+                p.layer,
+                p.x0,
+                p.y0,
+                getattr(p, "geometry_base", 0),
+                p.union_layer,
+                p.union_x0,
+                p.union_y0,
+                getattr(p, "ambient_base", 0),
+            )
+        )
+    hull = None if f.hull is None else np.asarray(f.hull, dtype=np.float64).tobytes()
+    return (tuple(places), tuple(map(float, f.box_center)), tuple(map(float, f.box_half)), f.uv, f.st, hull)
 
 
 @dataclass
 class ObjectTable:
     """The objects' rows of the GPU tables that do not move (``SceneTables.object_table``)."""
 
-    objs: np.ndarray
-    """ObjectBlock rows with the half extents and slab records filled in."""
+    field_of: np.ndarray
+    """(n,) each object's row in FieldBlock (its distinct field)."""
+    field_names: list[str]
+    """Per distinct field, the name that stands for it (``SceneTables.field_rep``)."""
+    instances: np.ndarray
+    """(capacity, 4) float32 InstanceBlock rows: tint, field index."""
+    fields: bytes
+    """FieldBlock."""
     slabs: bytes
     """SlabBlock."""
     centres: np.ndarray
@@ -75,52 +146,108 @@ class Placed:
 
 
 class SceneTables:
-    """The three uniform blocks and the cache of the objects' static rows."""
+    """The uniform blocks and the cache of the objects' static rows."""
+
+    BLOCKS = (
+        "InverseBlock",
+        "ModelBlock",
+        "InstanceBlock",
+        "FieldBlock",
+        "SlabBlock",
+        "LightBlock",
+        "MeshBlock",
+    )
 
     def __init__(self, ctx: moderngl.Context, fields: dict[str, ObjectFields], atlas: FieldAtlas | VQAtlas):
         self.fields, self.atlas = fields, atlas
-        self.objects = ctx.buffer(reserve=MAX_OBJECTS * OBJECT_DTYPE.itemsize)
-        self.slabs = ctx.buffer(reserve=MAX_OBJECTS * 6 * 32)
-        self.lights = ctx.buffer(reserve=MAX_LIGHTS * LIGHT_DTYPE.itemsize)
+        self.capacity = cap = capacity(ctx)
+        """Rows of each block on this device."""
+        self.inverse = ctx.buffer(reserve=cap.objects * MATRIX_BYTES)
+        self.model = ctx.buffer(reserve=cap.objects * MATRIX_BYTES)
+        self.instances = ctx.buffer(reserve=cap.objects * 16)
+        self.field_rows = ctx.buffer(reserve=cap.fields * FIELD_ROW_BYTES)
+        self.slabs = ctx.buffer(reserve=cap.slabs * SLAB_RECORD_BYTES)
+        self.lights = ctx.buffer(reserve=cap.lights * LIGHT_DTYPE.itemsize)
+        self.mesh_share = ctx.buffer(reserve=-(-cap.objects // 4) * 16)
+        """MeshBlock: per object, the share of its pixels drawn as its mesh (``lf_meshes``)."""
+        self._buffers = (
+            self.inverse, self.model, self.instances, self.field_rows, self.slabs, self.lights, self.mesh_share
+        )  # fmt: skip
+        self.field_keys = {name: field_key(f, atlas, name) for name, f in fields.items()}
+        self.field_rep: dict[tuple, str] = {}
+        """Per distinct field, the first name in ``fields`` that has it (its bound meshes')."""
+        for name, key in self.field_keys.items():
+            self.field_rep.setdefault(key, name)
         self._tables: dict[tuple[str, ...], ObjectTable] = {}
-        self._slab_names: tuple[str, ...] | None = None
+        self._static_names: tuple[str, ...] | None = None
+
+    def check(self, n_objects: int, n_lights: int) -> None:
+        """Refuse a scene beyond the blocks' rows, naming the limit."""
+        cap = self.capacity
+        if n_objects > cap.objects:
+            raise LightslabError(
+                f"the light-field renderer draws at most {cap.objects} objects on this device "
+                f"(GL_MAX_UNIFORM_BLOCK_SIZE {cap.block_bytes} bytes, {MATRIX_BYTES} a matrix; the "
+                f"renderer's own limit is {MAX_OBJECTS}); the scene has {n_objects}"
+            )
+        if n_lights > cap.lights:
+            raise LightslabError(
+                f"the light-field renderer supports at most {cap.lights} lights on this device "
+                f"(GL_MAX_UNIFORM_BLOCK_SIZE {cap.block_bytes} bytes; the renderer's own limit is "
+                f"{MAX_LIGHTS}); the scene has {n_lights}"
+            )
 
     def object_table(self, names: tuple[str, ...]) -> ObjectTable:
-        """What the GPU tables hold of the objects that does not move: boxes, slab records,
-        resolutions (cached by the scene's object names; the atlas never changes)."""
+        """What the GPU tables hold of the objects that does not move: per distinct field its
+        box, slab records and resolutions, per object its tint and field (cached by the
+        scene's object names; the atlas never changes)."""
         table = self._tables.get(names)
         if table is not None:
             return table
+        cap = self.capacity
         n = len(names)
-        objs = np.zeros(MAX_OBJECTS, dtype=OBJECT_DTYPE)
-        slabs = np.zeros((MAX_OBJECTS * 6, 8), dtype=np.int32)
-        n_rec = 0
+        rows: dict[tuple, int] = {}
+        field_of = np.zeros(n, dtype=np.int64)
+        field_names: list[str] = []
         for i, name in enumerate(names):
+            key = self.field_keys[name]
+            if key not in rows:
+                rows[key] = len(field_names)
+                field_names.append(self.field_rep[key])
+            field_of[i] = rows[key]
+        n_slabs = sum(sum(p is not None for p in self.field_keys[name][0]) for name in field_names)
+        if len(field_names) > cap.fields or n_slabs > cap.slabs:
+            raise LightslabError(
+                f"the light-field renderer holds at most {cap.fields} distinct fields and "
+                f"{cap.slabs} slabs on this device (GL_MAX_UNIFORM_BLOCK_SIZE {cap.block_bytes} "
+                f"bytes); the scene's objects have {len(field_names)} fields of {n_slabs} slabs"
+            )
+        centre = np.zeros((cap.fields, 4), dtype=np.float32)
+        half = np.zeros((cap.fields, 4), dtype=np.float32)
+        recs = np.full((cap.fields, 8), -1, dtype=np.int32)
+        slabs = np.zeros((cap.slabs, 8), dtype=np.int32)
+        n_rec = 0
+        for r, name in enumerate(field_names):
             f = self.fields[name]
-            objs[i]["center_scale"][:3] = f.box_center  # (w, the scale, is the frame's)
-            objs[i]["half_extent"] = [*f.box_half, 0.0]
-            rec = [-1] * 6
-            for k in range(6):
-                place = self.atlas.place(name, k)
+            centre[r, :3] = f.box_center
+            half[r, :3] = f.box_half
+            for k, place in enumerate(self.field_keys[name][0]):
                 if place is not None:
-                    slabs[n_rec] = [
-                        place.layer,
-                        place.x0,
-                        place.y0,
-                        getattr(place, "geometry_base", 0),  # VQ: first codeword of the object
-                        place.union_layer,
-                        place.union_x0,
-                        place.union_y0,
-                        getattr(place, "ambient_base", 0),
-                    ]
-                    rec[k] = n_rec
+                    slabs[n_rec] = place
+                    recs[r, k] = n_rec
                     n_rec += 1
-            objs[i]["slab_rec03"] = rec[:4]
-            objs[i]["slab_rec45"] = [rec[4], rec[5], f.uv, f.st]
+            recs[r, 6:] = [f.uv, f.st]
+        instances = np.zeros((cap.objects, 4), dtype=np.float32)
+        if n:
+            instances[:n, :3] = [self.fields[name].tint for name in names]
+            instances[:n, 3] = field_of
         centres = np.array([self.fields[name].box_center for name in names], dtype=np.float64).reshape(n, 3)
         halves = np.array([self.fields[name].box_half for name in names], dtype=np.float64).reshape(n, 3)
         table = ObjectTable(
-            objs=objs,
+            field_of=field_of,
+            field_names=field_names,
+            instances=instances,
+            fields=centre.tobytes() + half.tobytes() + recs.reshape(-1, 2, 4).transpose(1, 0, 2).tobytes(),
             slabs=slabs.tobytes(),
             centres=centres,
             halves=halves,
@@ -133,50 +260,63 @@ class SceneTables:
         return table
 
     def upload_objects(self, scene: Scene) -> Placed:
-        """The object and slab tables (all the G-buffer pass reads of the scene)."""
+        """The object tables (all the G-buffer pass reads of the scene)."""
         names = tuple(o.name for o in scene.objects)
         table = self.object_table(names)
-        if names != self._slab_names:
+        if names != self._static_names:
+            self.field_rows.write(table.fields)
             self.slabs.write(table.slabs)
-            self._slab_names = names
+            self.instances.write(table.instances.tobytes())
+            self._static_names = names
         n = len(names)
-        model = model_matrices(scene.objects)
-        inverse = np.linalg.inv(model) if n else np.zeros((0, 4, 4))
-        objs = table.objs.copy()
         if n:
+            model = model_matrices(scene.objects)
+            inverse = np.linalg.inv(model)
             scales = np.array([ob.scale for ob in scene.objects], dtype=np.float64)
-            objs["world_to_obj"][:n] = inverse.transpose(0, 2, 1).reshape(n, 16)
-            objs["obj_to_world"][:n] = model.transpose(0, 2, 1).reshape(n, 16)
-            objs["center_scale"][:n, 3] = scales
+            # column-major mat4 rows of std140 arrays
+            self.inverse.write(inverse.transpose(0, 2, 1).astype(np.float32).tobytes())
+            self.model.write(model.transpose(0, 2, 1).astype(np.float32).tobytes())
             centres_w = np.einsum("nij,nj->ni", model[:, :3, :3], table.centres) + model[:, :3, 3]
             radii_w = table.radii * scales
             halves_w = np.einsum("nij,nj->ni", np.abs(model[:, :3, :3]), table.halves)
         else:
+            inverse = np.zeros((0, 4, 4))
             centres_w, radii_w, halves_w = np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
-        self.objects.write(objs.tobytes())
         return Placed(table, inverse, centres_w, radii_w, halves_w)
 
-    def upload_lights(self, scene: Scene) -> None:
-        """The light table: position and type, radiance and range, spot cone."""
-        lights = np.zeros(MAX_LIGHTS, dtype=LIGHT_DTYPE)
-        for i, lt in enumerate(scene.lights):
-            d = np.asarray(lt.direction, dtype=np.float64)
-            d = d / max(np.linalg.norm(d), 1e-30)
-            lights[i] = (
-                (*lt.position, 1.0 if lt.type == "spot" else 0.0),
-                (*(np.asarray(lt.color) * lt.intensity), lt.range),
-                (*d, np.cos(np.radians(lt.outer_cone_deg))),
-                (np.cos(np.radians(lt.inner_cone_deg)), 0, 0, 0),
-            )
-        self.lights.write(lights.tobytes())
+    def upload_lights(self, scene: Scene) -> np.ndarray:
+        """The light table: position and type, radiance and range, spot cone. Returns the
+        rows written ((n_lights,) LIGHT_DTYPE)."""
+        n = len(scene.lights)
+        lights = np.zeros(n, dtype=LIGHT_DTYPE)
+        if n:
+            d = np.array([lt.direction for lt in scene.lights], dtype=np.float64).reshape(n, 3)
+            d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-30)
+            pos = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(n, 3)
+            spot = np.array([lt.type == "spot" for lt in scene.lights], dtype=np.float64)
+            rad = np.array([np.asarray(lt.color) * lt.intensity for lt in scene.lights], dtype=np.float64)
+            rng = np.array([lt.range for lt in scene.lights], dtype=np.float64)
+            outer = np.cos(np.radians([lt.outer_cone_deg for lt in scene.lights]))
+            inner = np.cos(np.radians([lt.inner_cone_deg for lt in scene.lights]))
+            lights["position_type"] = np.column_stack([pos, spot])
+            lights["radiance_range"] = np.column_stack([rad.reshape(n, 3), rng])
+            lights["spot_dir_outer"] = np.column_stack([d, outer])
+            lights["spot_inner"][:, 0] = inner
+            self.lights.write(lights.tobytes())
+        return lights
+
+    def upload_mesh_share(self, share: np.ndarray) -> None:
+        """MeshBlock: each object's share of pixels drawn as its mesh, four floats a row."""
+        rows = np.zeros(-(-max(len(share), 1) // 4) * 4, dtype=np.float32)
+        rows[: len(share)] = share
+        self.mesh_share.write(rows.tobytes())
 
     def bind_blocks(self, prog: moderngl.Program) -> None:
-        blocks = (("ObjectBlock", self.objects), ("SlabBlock", self.slabs), ("LightBlock", self.lights))
-        for binding, (name, buf) in enumerate(blocks):
+        for binding, (name, buf) in enumerate(zip(self.BLOCKS, self._buffers, strict=True)):
             if name in prog:
                 prog[name].binding = binding
             buf.bind_to_uniform_block(binding)
 
     def release(self) -> None:
-        for b in (self.objects, self.slabs, self.lights):
+        for b in self._buffers:
             b.release()

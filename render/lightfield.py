@@ -1,23 +1,27 @@
 """The light-field renderer (docs/METHOD.md §5): any arrangement of baked objects, any lights,
 any camera, drawn from the bundle alone.
 
-Three passes: the G-buffer pass draws every object's proxy, its k-DOP (a draw per object),
-looks each eye ray up (``lf_gbuffer.frag``) and writes each surface's object code into the
-stencil (``gl/stencil.py``, ``lf_gbuffer.stencil_codes``), which culls the later passes to their
-pixels; the occlusion pass draws the shadow volume of every (light, occluder) k-DOP, extruded
-on the GPU to the far side of the scene's box (``lf_geometry.far_caps``) or to infinity, depth-tested
-against the G-buffer and stencil-tested off the background and the occluder's own pixels, and
-looks the segment P -> light up in the occluder's field where a volume begins in front of P
+Three passes: the G-buffer pass draws every object's proxy, its k-DOP (all objects of a
+lighting class and stencil code in one draw), looks each eye ray up (``lf_gbuffer.frag``),
+writes each surface's object index, and its lighting class and code into the stencil (``gl/stencil.py``,
+``lf_gbuffer.stencil_plan``), which culls the later passes to their pixels; the occlusion pass
+draws the shadow volume of every (light, occluder) bound, instanced (a draw per visibility
+group, program, mesh and code), extruded on the GPU to the far side of the scene's box
+(``lf_geometry.far_caps``) or to infinity, depth-tested against the G-buffer and
+stencil-tested off the background and the own pixels of the coded occluders, and looks
+the segment P -> light up in the occluder's field where a volume begins in front of P
 (``lf_occlude.frag``); the lighting pass shades every pixel with a surface once, with self
 shadows, a draw per lighting class (``lf_shade.frag``). All dynamic state — transforms,
-lights, camera, ambient — lives in uniform blocks, so nothing is re-baked when a scene
-changes; the programs are specialised by defines to the scene's features and recompiled only
+lights, camera, ambient — lives in uniform blocks sized from the device's limits, so nothing
+is re-baked when a scene changes and the draw calls of a frame do not grow with objects or
+lights; the programs are specialised by defines to the scene's features and recompiled only
 when those change (``ShaderCache``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import time
 from dataclasses import dataclass
 from dataclasses import fields as dc_fields
 from typing import Any
@@ -35,8 +39,9 @@ from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import stencil_gl
 from lightslab.render import lf_gbuffer, lf_geometry
 from lightslab.render.field_atlas import FieldAtlas
-from lightslab.render.lf_common import PassClock, ProgramVaos, Unit, set_uniform
-from lightslab.render.lf_gbuffer import BoundMeshes, GBufferPass
+from lightslab.render.lf_common import MAX_VISIBILITY, DrawCounter, PassClock, ProgramVaos, Unit, set_uniform
+from lightslab.render.lf_gbuffer import STENCIL_LOOKUP, STENCIL_SKIP, BoundMeshes, GBufferPass
+from lightslab.render.lf_meshes import MeshCloseups, MeshPass, texel_pixels
 from lightslab.render.lf_occlusion import OcclusionPass
 from lightslab.render.lf_shading import ShadingPass
 from lightslab.render.lf_tables import MAX_LIGHTS, MAX_OBJECTS, SceneTables
@@ -53,8 +58,10 @@ DEBUG_MODES = {
     "slab": 5,
     "normal": 6,
     "cost": 7,
+    "mesh": 8,
 }
-"""Debug outputs: albedo only, direct light only, one light's shadow mask, distance, slab index, normal."""
+"""Debug outputs: albedo only, direct light only, one light's shadow mask, distance, slab index,
+normal, fetch cost, and the shaded image with the pixels drawn as mesh (``lf_meshes``) tinted."""
 
 
 @dataclass
@@ -71,16 +78,26 @@ class LightFieldOptions:
     """0 none, 1 self shadows only, 2 self shadows and shadows from other objects."""
     bias_scale: float = 1.0
     """Multiplier of the slope-scaled shadow bias (in focal-plane texels)."""
+    volumes: str = "auto"
+    """Shadow volumes of the occluders' k-DOPs ("kdop"), of their boxes ("box": a tenth of
+    the vertices, more fragments), or boxes from ``lf_occlusion.BOX_VOLUMES_FROM`` drawn
+    pairs on ("auto")."""
     debug: str | None = None
     """One of DEBUG_MODES' keys."""
     debug_light: int = 0
     """Light whose shadow mask the "shadow" debug output shows."""
+    mesh_closeups: bool = True
+    """Draw objects whose field texels span several pixels as their meshes (``lf_meshes``)."""
+    mesh_start_px: float = 2.0
+    """Texel footprint on screen (pixels) where an object starts to dissolve into its mesh."""
+    mesh_full_px: float = 4.0
+    """Texel footprint on screen (pixels) from which an object is drawn as its mesh alone."""
 
     @classmethod
     def paper(cls) -> LightFieldOptions:
         """The paper's own path: plain quadrilinear lookups, the diffuse field looked up along
-        the light ray, one depth comparison per shadow test."""
-        return cls(depth_correction=False, normal_field=False, soft_shadows=False)
+        the light ray, one depth comparison per shadow test, every object drawn from its field."""
+        return cls(depth_correction=False, normal_field=False, soft_shadows=False, mesh_closeups=False)
 
     def key(self) -> tuple:
         return tuple(getattr(self, f.name) for f in dc_fields(self))
@@ -122,32 +139,44 @@ class LightFieldRenderer:
         self.atlas = make_atlas(ctx, self.fields)
         self._shaders = ShaderCache(ctx)
         self.tables = SceneTables(ctx, self.fields, self.atlas)
-        bounds = {name: lf_geometry.hull_polytope(f) for name, f in self.fields.items()}
-        # name -> (distinct rows, indices, how many indices are its triangles: they come first)
-        self.bounds = BoundMeshes(
-            ctx,
-            {
-                name: (*lf_geometry.indexed(lf_geometry.volume_mesh(*b)), 3 * len(b[1]))
-                for name, b in bounds.items()
-            },
-        )
+        # one bound mesh per distinct field (objects sharing fields share it), by the name
+        # that stands for it
+        names = list(self.tables.field_rep.values())
+
+        def meshes(polytope) -> dict[str, tuple[np.ndarray, np.ndarray, int]]:
+            # name -> (distinct rows, indices, how many indices are its triangles: they come first)
+            out = {}
+            for name in names:
+                points, triangles = polytope(self.fields[name])
+                out[name] = (
+                    *lf_geometry.indexed(lf_geometry.volume_mesh(points, triangles)),
+                    3 * len(triangles),
+                )
+            return out
+
+        self.bounds = BoundMeshes(ctx, meshes(lf_geometry.hull_polytope), meshes(lf_geometry.box_polytope))
         stencil = stencil_gl(ctx)
         self._stencil = stencil
         self.gbuffer = GBufferPass(ctx, self._shaders, stencil)
         self.occlusion = OcclusionPass(ctx, self._shaders, stencil)
         self.shading = ShadingPass(ctx, self._shaders, stencil)
+        self.mesh_pass = MeshPass(ctx, stencil)
         self._fullscreen = ProgramVaos(ctx)
         self._fbo: moderngl.Framebuffer | None = None
         self._fbo_size = (0, 0)
         self.no_self = np.zeros(0, dtype=bool)
         """Per object of the last frame, whether it provably casts no shadow on what the camera
         sees of it (``lf_geometry.no_self_shadow``): its pixels skip the self-shadow lookup."""
-        self._codes_key: tuple[bytes, bool] | None = None
-        """What ``_codes`` were made for: the lighting classes (``no_self``) and the split."""
-        self._codes = np.zeros(0, dtype=np.int64)
-        self._own_masks = np.zeros(0, dtype=np.int64)
-        """Per object, the stencil mask of its shadow volumes' test (``stencil_codes``)."""
         self.last_stats: dict[str, float] = {}
+        self.last_frame_stats: dict[str, float] = {}
+        """Of the last ``render_to``: "draws", the GL draw and clear calls it issued (flat in
+        objects and lights: a draw per lighting class, per visibility group and program and
+        field mesh of the volumes); "cpu_ms", the CPU time of the calling thread in it
+        (``time.thread_time``: the renderer's Python and NumPy and the driver's work in that
+        thread; on llvmpipe that includes vertex processing, which runs in the calling
+        thread); "wall_ms", its wall time (no final wait for the GPU, but llvmpipe waits for
+        a pass's rendering when the next one reads it); "prep_ms", the CPU time of its
+        preparation before the first draw: tables, pair culling and lists, stencil plan."""
         self.time_passes = False
         """When set, every pass is waited for and its wall time (ms) lands in last_stats
         ("gbuffer_ms", "occlude_ms", "shade_ms"): for profiling, it serialises the GPU."""
@@ -170,6 +199,8 @@ class LightFieldRenderer:
         """Release the vertex arrays made for these programs (by GL name) before they go."""
         self._fullscreen.drop(glos)
         self.bounds.drop(glos)
+        self.mesh_pass.meshes.drop(glos)
+        self.occlusion.drop(glos)
 
     # ------------------------------------------------------------------ scene -> GPU state
     def check_scene(self, scene: Scene) -> None:
@@ -178,14 +209,24 @@ class LightFieldRenderer:
             raise BundleError(
                 f"the bundle holds no fields for object(s) {', '.join(missing)}: bake them (lightslab bake --objects {','.join(missing)})"
             )
-        if len(scene.objects) > MAX_OBJECTS:
+        self.tables.check(len(scene.objects), len(scene.lights))
+        max_lights = self.max_lights()
+        if len(scene.lights) > max_lights:
+            info = self.ctx.info
             raise LightslabError(
-                f"the light-field renderer draws at most {MAX_OBJECTS} objects; the scene has {len(scene.objects)}"
+                f"the light-field renderer supports at most {max_lights} lights on this device "
+                f"(GL_MAX_TEXTURE_IMAGE_UNITS {info.get('GL_MAX_TEXTURE_IMAGE_UNITS')}, "
+                f"GL_MAX_COMBINED_TEXTURE_IMAGE_UNITS {info.get('GL_MAX_COMBINED_TEXTURE_IMAGE_UNITS')}: "
+                f"a visibility target of four lights each); the scene has {len(scene.lights)}"
             )
-        if len(scene.lights) > MAX_LIGHTS:
-            raise LightslabError(
-                f"the light-field renderer supports at most {MAX_LIGHTS} lights; the scene has {len(scene.lights)}"
-            )
+
+    def max_lights(self) -> int:
+        """Lights this device can light with: the light block's rows, and the visibility
+        targets the lighting pass can read beside its other samplers."""
+        info = self.ctx.info
+        fragment = int(info.get("GL_MAX_TEXTURE_IMAGE_UNITS", 16)) - 7  # fields, G-buffer, VQ
+        combined = int(info.get("GL_MAX_COMBINED_TEXTURE_IMAGE_UNITS", 48)) - int(Unit.VISIBILITY)
+        return min(self.tables.capacity.lights, 4 * max(0, min(MAX_VISIBILITY, fragment, combined)))
 
     def _defines(self, scene: Scene) -> dict[str, object]:
         o = self.options
@@ -194,8 +235,7 @@ class LightFieldRenderer:
                 f"unknown debug output {o.debug!r}; expected one of {[k for k in DEBUG_MODES if k]}"
             )
         return {
-            "MAX_OBJECTS": MAX_OBJECTS,
-            "MAX_LIGHTS": MAX_LIGHTS,
+            **self.tables.capacity.defines(),
             "NUM_LIGHTS": len(scene.lights),
             "HAS_SPOT": any(lt.type == "spot" for lt in scene.lights),
             "SHADOWS": int(o.shadows) if len(scene.objects) > 1 else min(int(o.shadows), 1),
@@ -221,12 +261,22 @@ class LightFieldRenderer:
     # ------------------------------------------------------------------ drawing
     def render_to(self, scene: Scene, fbo: moderngl.Framebuffer, width: int, height: int) -> None:
         """Draw into ``fbo`` (clearing it to the background): G-buffer pass, then lighting pass."""
+        start, cpu = time.perf_counter(), time.thread_time()
+        counter = DrawCounter()
         try:
-            self._render_to(scene, fbo, width, height)
+            self._render_to(scene, fbo, width, height, counter)
         finally:
             self._stencil.off()  # (after a shader error too: other code draws with the GL default)
+        self.last_frame_stats = {
+            "draws": counter.calls,
+            "cpu_ms": (time.thread_time() - cpu) * 1e3,
+            "wall_ms": (time.perf_counter() - start) * 1e3,
+            "prep_ms": counter.prep_ms,
+        }
 
-    def _render_to(self, scene: Scene, fbo: moderngl.Framebuffer, width: int, height: int) -> None:
+    def _render_to(
+        self, scene: Scene, fbo: moderngl.Framebuffer, width: int, height: int, counter: DrawCounter
+    ) -> None:
         self.check_scene(scene)
         defines = self._defines(scene)
         gprog = self.gbuffer.program(defines)
@@ -237,6 +287,7 @@ class LightFieldRenderer:
         proj = perspective(cam.fov_y_deg, width / height, cam.near, cam.far)
         view_proj = _gl_mat(proj @ view).tobytes()
         clock = PassClock(self.ctx, self.last_stats if self.time_passes else None)
+        prep = time.thread_time()
 
         # Pass 1: proxies (each object's convex bound) -> nearest surface per pixel. It needs
         # the objects alone.
@@ -245,10 +296,36 @@ class LightFieldRenderer:
             scene.objects, scene.camera.position, placed.inverse, placed.table.centres, placed.table.halves
         )
         shade_draws = self.shading.draws(defines, sfull, self.no_self)
-        key = (self.no_self.tobytes(), len(shade_draws) > 1)  # (they change with the classes only)
-        if key != self._codes_key:
-            self._codes, self._own_masks = lf_gbuffer.stencil_codes(self.no_self, split=key[1])
-            self._codes_key = key
+        if len(shade_draws) > 1:  # (the classes' stencil values: ShadingPass.draws)
+            classes = [
+                (STENCIL_SKIP, np.flatnonzero(self.no_self)),
+                (STENCIL_LOOKUP, np.flatnonzero(~self.no_self)),
+            ]
+        else:
+            classes = [(STENCIL_LOOKUP, np.arange(len(scene.objects)))]
+        meshes = self.bounds.bind(placed.table.field_names, placed.table.field_of)
+        self.tables.upload_lights(scene)
+        self.occlusion.list_pairs(scene, placed, self.options.bias_scale, meshes, self.options.volumes)
+        # the occluders with the most own pixels in their volumes (screen size x volumes) get
+        # stencil codes of their own
+        dist = np.linalg.norm(placed.centres_w - np.asarray(cam.position, dtype=np.float64), axis=1)
+        score = (placed.radii_w / np.maximum(dist, placed.radii_w + 1e-30)) ** 2 * self.occlusion.pairs_of
+        coded = np.argsort(-score, kind="stable")[: min(lf_gbuffer.CODED_OCCLUDERS, int((score > 0).sum()))]
+        gdraws, own_masks = lf_gbuffer.stencil_plan(classes, coded, len(scene.objects))
+        o = self.options
+        share = MeshCloseups(o.mesh_closeups, o.mesh_start_px, o.mesh_full_px).share(
+            texel_pixels(
+                cam, height, placed.centres_w, placed.radii_w, self.mesh_pass.texels(scene, self.fields)
+            )
+        )
+        share = self.mesh_pass.usable(scene, share)
+        self.tables.upload_mesh_share(share)
+        stencil_of = np.zeros(len(scene.objects), dtype=np.int64)
+        for _, members, values in gdraws:
+            stencil_of[members] = values
+        if (share >= 1.0).any():  # objects drawn as their meshes alone have no proxies
+            gdraws = [(v, m[share[m] < 1.0], x[share[m] < 1.0]) for v, m, x in gdraws]
+        self.occlusion.arrange(own_masks)
         self._common(gprog, scene)
         gprog["u_view_proj"].write(view_proj)
         self.atlas.ambient.use(Unit.AMBIENT)
@@ -260,14 +337,20 @@ class LightFieldRenderer:
             self.shading.release()
         self.gbuffer.targets(width, height)
         depth = self.gbuffer.framebuffer.depth_attachment
-        meshes = self.bounds.bind(scene)
         for prog in (gprog, *oprogs):
             set_uniform(prog, "u_volumes", Unit.VOLUMES)
             set_uniform(prog, "u_volume_verts", meshes.rows)
-        self.gbuffer.draw(gprog, self.bounds, meshes, self._codes, width, height)
+        counter.prep_ms = (time.thread_time() - prep) * 1e3
+        self.gbuffer.draw(gprog, self.bounds, gdraws, width, height, counter)
+        self.last_stats["mesh_objects"] = int(np.count_nonzero(share))
+        self.last_stats["mesh_triangles"] = 0
+        if share.any():
+            mprog = self.mesh_pass.program(defines)
+            self.tables.bind_blocks(mprog)
+            self.last_stats["mesh_triangles"] = self.mesh_pass.draw(
+                mprog, scene, share, stencil_of, view_proj, counter
+            )
 
-        self.tables.upload_lights(scene)
-        self.occlusion.list_pairs(scene, placed, self.options.bias_scale)
         sprogs = [p for p, _, _, _ in shade_draws]
         for prog in (*oprogs, *sprogs):
             self._common(prog, scene)
@@ -292,14 +375,14 @@ class LightFieldRenderer:
         # Pass 2: shadows between objects, only where a (light, occluder) shadow volume covers.
         if defines["SHADOWS"] == 2 and scene.lights:
             self.occlusion.draw(
-                scene, oprogs, self.bounds, meshes, self._own_masks, self._fullscreen, depth, width, height
+                scene, oprogs, self.bounds, meshes, self._fullscreen, depth, width, height, counter
             )
             self.last_stats.update(self.occlusion.stats())
             self.occlusion.textures(sprogs)
         clock.lap("occlude_ms")
 
         # Pass 3: lighting of the kept surfaces, once per covered pixel.
-        self.shading.draw(shade_draws, self._fullscreen, fbo, depth, scene.background, width, height)
+        self.shading.draw(shade_draws, self._fullscreen, fbo, depth, scene.background, width, height, counter)
         clock.lap("shade_ms")
 
     def _target(self, width: int, height: int) -> moderngl.Framebuffer:
@@ -356,9 +439,10 @@ class LightFieldRenderer:
     def release(self) -> None:
         self._fullscreen.release()
         self._release_fbo()
-        self.occlusion.release()
+        self.occlusion.release_all()
         self.shading.release()
         self.gbuffer.release()
+        self.mesh_pass.release()
         self.bounds.release()
         self.tables.release()
         self.shaders.release()

@@ -5,7 +5,7 @@
 // per-frame object sort). Only the nearest surface per pixel reaches the lighting pass, so
 // shadows and lights are paid once per pixel, not once per overlapping proxy.
 //
-// Defines: MAX_OBJECTS, MAX_LIGHTS (uniform block sizes), DEPTH_CORRECTION (re-aim
+// Defines: MAX_OBJECTS, MAX_FIELDS, MAX_SLABS, MAX_LIGHTS (uniform block rows), DEPTH_CORRECTION (re-aim
 // camera-plane samples at P, the Lumigraph's correction, instead of plain quadrilinear).
 #define LF_PASS_INDEX 0             // lf_fetch.glsl
 #define LF_EARLY_FRAGMENT_TESTS 0   // it writes gl_FragDepth: the depth test runs after it
@@ -13,6 +13,7 @@
 #include "lf_scene.glsl"
 #include "lf_fields.glsl"
 #include "lf_eye.glsl"
+#include "lf_dither.glsl"
 
 flat in int v_obj;
 in vec3 v_world;
@@ -22,11 +23,13 @@ uniform mat4 u_view_proj;
 
 layout(location = 0) out vec4 g_position;   // world P, object index
 layout(location = 1) out vec4 g_normal;     // world normal toward the viewer, slab index
-layout(location = 2) out vec4 g_albedo;     // linear albedo
+layout(location = 2) out vec4 g_albedo;     // linear albedo, times the object's tint
 
 void main() {
     LF_COUNT_INVOCATION();
-    ObjectRecord ob = objects[v_obj];
+    // the pixels its mesh draws while the object dissolves into it (render/lf_meshes.py)
+    if (lf_dither_mesh(gl_FragCoord.xy, object_mesh_share(v_obj))) discard;
+    ObjectRecord ob = object_record(v_obj);
     vec3 dir_w = normalize(v_world - u_cam_pos);
     vec3 o_obj = (ob.world_to_obj * vec4(u_cam_pos, 1.0)).xyz;
     vec3 d_obj = normalize(mat3(ob.world_to_obj) * dir_w);
@@ -43,5 +46,5 @@ void main() {
     // geometric normal as render/truth.py does; flipping it again by the eye ray would undo that.
     g_position = vec4(p_w, float(v_obj));
     g_normal = vec4(n_w, float(s.k));
-    g_albedo = vec4(s.albedo, 1.0);
+    g_albedo = vec4(s.albedo * object_tint(v_obj), 1.0);
 }

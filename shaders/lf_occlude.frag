@@ -2,8 +2,8 @@
 // Light-field renderer, pass 2 (shadows between objects, docs/METHOD.md §5 step 6): for the
 // surface point P of each covered pixel (from the G-buffer) and one (light, occluder) pair,
 // look the segment P -> light up in the occluder's depth field. The result is blended with
-// MIN into the light's channel of a visibility target (1 in the other channels), so several
-// occluders combine.
+// MIN into the light's channel of its visibility target (1 in the other channels and in the
+// other VIS_TARGETS targets of the draw), so several occluders combine.
 #define LF_PASS_INDEX 1             // lf_fetch.glsl
 #define LF_EARLY_FRAGMENT_TESTS 1   // depth and stencil tests cull the volumes' fragments first
 #include "lf_fetch.glsl"
@@ -24,7 +24,33 @@ flat in int v_occluder;     // object index j
 flat in int v_light;        // light index l
 flat in vec3 v_light_obj;   // the light in j's object space
 
-layout(location = 0) out vec4 vis_out;
+#ifndef VIS_TARGETS
+#define VIS_TARGETS 1
+#endif
+// The draw's visibility targets (render/lf_occlusion.py: four lights each, light l in channel
+// l % 4 of target (l / 4) % VIS_TARGETS of its group).
+layout(location = 0) out vec4 vis_out0;
+#if VIS_TARGETS > 1
+layout(location = 1) out vec4 vis_out1;
+#endif
+#if VIS_TARGETS > 2
+layout(location = 2) out vec4 vis_out2;
+#endif
+#if VIS_TARGETS > 3
+layout(location = 3) out vec4 vis_out3;
+#endif
+#if VIS_TARGETS > 4
+layout(location = 4) out vec4 vis_out4;
+#endif
+#if VIS_TARGETS > 5
+layout(location = 5) out vec4 vis_out5;
+#endif
+#if VIS_TARGETS > 6
+layout(location = 6) out vec4 vis_out6;
+#endif
+#if VIS_TARGETS > 7
+layout(location = 7) out vec4 vis_out7;
+#endif
 
 void main() {
     LF_COUNT_INVOCATION();
@@ -32,7 +58,7 @@ void main() {
     vec4 gp = LF_FETCH_SCREEN(u_gposition, px, 0);
     int obj = int(gp.w + 0.5);
     if (obj == v_occluder) discard;   // the occluder itself (the background is culled: stencil)
-    ObjectRecord oj = objects[v_occluder];
+    ObjectRecord oj = object_record(v_occluder);
     vec3 lj = v_light_obj;
     vec3 pj = (oj.world_to_obj * vec4(gp.xyz, 1.0)).xyz;
     vec2 iv = lf_box_interval(oj, lj, pj - lj);
@@ -141,5 +167,27 @@ void main() {
     if (v >= 1.0) discard;   // lit: MIN with 1 changes nothing, skip the blend
     vec4 out_v = vec4(1.0);
     out_v[v_light % 4] = v;
-    vis_out = out_v;
+    int slot = (v_light / 4) % VIS_TARGETS;
+    vis_out0 = slot == 0 ? out_v : vec4(1.0);
+#if VIS_TARGETS > 1
+    vis_out1 = slot == 1 ? out_v : vec4(1.0);
+#endif
+#if VIS_TARGETS > 2
+    vis_out2 = slot == 2 ? out_v : vec4(1.0);
+#endif
+#if VIS_TARGETS > 3
+    vis_out3 = slot == 3 ? out_v : vec4(1.0);
+#endif
+#if VIS_TARGETS > 4
+    vis_out4 = slot == 4 ? out_v : vec4(1.0);
+#endif
+#if VIS_TARGETS > 5
+    vis_out5 = slot == 5 ? out_v : vec4(1.0);
+#endif
+#if VIS_TARGETS > 6
+    vis_out6 = slot == 6 ? out_v : vec4(1.0);
+#endif
+#if VIS_TARGETS > 7
+    vis_out7 = slot == 7 ? out_v : vec4(1.0);
+#endif
 }

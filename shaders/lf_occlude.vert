@@ -1,48 +1,64 @@
 #version 330 core
-// Light-field renderer, pass 2 proxy: the shadow volume of each occluder's convex bound (its
-// k-DOP, core/hull.py) for one light, extruded on the GPU (a draw per (light, occluder) pair of
-// the CPU's list). The bound's mesh has every edge doubled by a degenerate quad
-// (render/lightfield.py `_volume_mesh`); faces turned away from the light move along the rays
-// from the light, to infinity (w = 0) or onto the pair's far-cap plane, so the quads of the
-// silhouette edges become the volume's sides. Drawn with depth clamping (nothing is clipped at
-// the far plane) and the depth test against the G-buffer's depth: a receiver in front of the
-// volume's front face cannot be inside it.
+// Light-field renderer, pass 2 proxy: the shadow volume of an occluder's convex bound (its
+// k-DOP, core/hull.py, or its box) for one light, extruded on the GPU. K-DOPs are instanced:
+// instance i is the pair at row u_pair_base + i of the pair texture (render/lf_occlusion.py
+// list_pairs: light, occluder, far-cap plane), all instances of a draw with the same field
+// mesh. Boxes, which share one topology, are one vertex stream: index p * u_box_rows + v is
+// vertex v of the box of the pair at row p. The bound's mesh has every
+// edge doubled by a degenerate quad (render/lf_geometry.py volume_mesh); faces turned away from
+// the light move along the rays from the light, to infinity (w = 0) or onto the pair's far-cap
+// plane, so the quads of the silhouette edges become the volume's sides. Drawn with depth
+// clamping (nothing is clipped at the far plane) and the depth test against the G-buffer's
+// depth: a receiver in front of the volume's front face cannot be inside it.
 // Only the pixels it covers can be shadowed by that occluder, so the field lookups of
 // docs/METHOD.md §5 step 6 run there and nowhere else.
 #include "lf_scene.glsl"
 #include "bound_mesh.glsl"
 
 uniform mat4 u_view_proj;
-uniform int u_pair;         // this draw's pair: light * MAX_OBJECTS + occluder
+uniform sampler2D u_pairs;  // two texels a pair, PAIR_WIDTH a row: (light, occluder), cap (n, d)
+uniform int u_pair_base;    // this draw's first row of the pair texture
 uniform int u_fullscreen;   // 1: draw it as a full-screen triangle (the camera is in its volume)
-uniform vec4 u_cap;         // its far-cap plane (n, d), n = 0: none, at infinity
+uniform int u_mesh_offset;  // 0: the occluders' k-DOPs; the number of fields: their boxes
+uniform int u_box_rows;     // > 0: not instanced, index = pair row * u_box_rows + box vertex
 flat out int v_occluder;
 flat out int v_light;
 flat out vec3 v_light_obj;   // the light in the occluder's object space (once per pair, not per pixel)
 
+vec4 pair_texel(int t) {
+    return texelFetch(u_pairs, ivec2(t % PAIR_WIDTH, t / PAIR_WIDTH), 0);
+}
+
 void main() {
-    int l = u_pair / MAX_OBJECTS;
-    int j = u_pair % MAX_OBJECTS;
+    int row = u_pair_base + gl_InstanceID;
+    int vertex = gl_VertexID;
+    if (u_box_rows > 0 && u_fullscreen == 0) {
+        row = gl_VertexID / u_box_rows;
+        vertex = gl_VertexID - row * u_box_rows;
+    }
+    vec4 pair = pair_texel(2 * row);
+    int l = int(pair.x);
+    int j = int(pair.y);
     v_light = l;
     v_occluder = j;
+    vec3 lp = lights[l].position_type.xyz;
+    mat4 world_to_obj = world_to_obj_of[j];
+    v_light_obj = (world_to_obj * vec4(lp, 1.0)).xyz;
     if (u_fullscreen != 0) {
-        v_light_obj = (objects[j].world_to_obj * vec4(lights[l].position_type.xyz, 1.0)).xyz;
         vec2 p = vec2(float((gl_VertexID & 1) * 4 - 1), float((gl_VertexID & 2) * 2 - 1));
         gl_Position = gl_VertexID < 3 ? vec4(p, -1.0, 1.0) : vec4(2.0, 2.0, 2.0, 1.0);
         return;
     }
-    // A draw per pair that may shadow something, not drawn full-screen, by program
-    // (render/lightfield.py _upload_lights).
-    ObjectRecord ob = objects[j];
-    vec3 lp = lights[l].position_type.xyz;
-    v_light_obj = (ob.world_to_obj * vec4(lp, 1.0)).xyz;
-    // the occluder's convex bound (render/lightfield.py _volume_mesh), object space
-    vec3 p_w = (ob.obj_to_world * vec4(bound_texel(j, gl_VertexID, 0), 1.0)).xyz;
-    vec3 n_w = mat3(ob.obj_to_world) * bound_texel(j, gl_VertexID, 1);   // rotation and uniform scale
+    vec4 cap = pair_texel(2 * row + 1);   // far-cap plane (n, d), n = 0: none, at infinity
+    mat4 obj_to_world = obj_to_world_of[j];
+    int f = object_field(j) + u_mesh_offset;
+    // the occluder's convex bound (render/lf_geometry.py volume_mesh), object space
+    vec3 p_w = (obj_to_world * vec4(bound_texel(f, vertex, 0), 1.0)).xyz;
+    vec3 n_w = mat3(obj_to_world) * bound_texel(f, vertex, 1);   // rotation and uniform scale
     vec3 away = p_w - lp;
     // Faces turned from the light move along the rays from it: onto the pair's far-cap plane,
-    // beyond which no receiver lies (render/lightfield.py _far_caps), or to infinity.
-    vec4 far = u_cap.xyz == vec3(0.0) ? vec4(away, 0.0)
-             : vec4(lp + away * ((u_cap.w - dot(u_cap.xyz, lp)) / dot(u_cap.xyz, away)), 1.0);
+    // beyond which no receiver lies (render/lf_geometry.py far_caps), or to infinity.
+    vec4 far = cap.xyz == vec3(0.0) ? vec4(away, 0.0)
+             : vec4(lp + away * ((cap.w - dot(cap.xyz, lp)) / dot(cap.xyz, away)), 1.0);
     gl_Position = u_view_proj * (dot(n_w, away) > 0.0 ? far : vec4(p_w, 1.0));
 }

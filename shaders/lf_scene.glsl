@@ -1,10 +1,12 @@
-// Scene records of the light-field renderer: objects, their slabs in the field atlas, and
-// lights, in std140 uniform blocks (64 objects, 16 lights; all dynamic state, no re-bake).
+// Scene records of the light-field renderer in std140 uniform blocks (render/lf_tables.py), each
+// sized from the device's GL_MAX_UNIFORM_BLOCK_SIZE (MAX_OBJECTS, MAX_FIELDS, MAX_SLABS,
+// MAX_LIGHTS): per object instance its matrices, tint and field; per distinct field (objects of
+// one mesh share it) its box and slabs; the lights. All dynamic state, no re-bake.
 
 struct ObjectRecord {
     mat4 world_to_obj;
     mat4 obj_to_world;
-    vec4 center_scale;   // padded box centre (object space), world scale of the object
+    vec4 center_scale;   // padded box centre (object space), w unused
     vec4 half_extent;    // padded box half extents (object space), w unused
     ivec4 slab_rec03;    // index into slab records for slabs 0..3, -1 = not baked
     ivec4 slab_rec45;    // slabs 4, 5, then N_uv, N_st
@@ -22,11 +24,48 @@ struct LightRecord {
     vec4 spot_inner;      // cos(inner cone), unused...
 };
 
-layout(std140) uniform ObjectBlock { ObjectRecord objects[MAX_OBJECTS]; };
-layout(std140) uniform SlabBlock { SlabRecord slab_records[MAX_OBJECTS * 6]; };
+layout(std140) uniform InverseBlock { mat4 world_to_obj_of[MAX_OBJECTS]; };
+layout(std140) uniform ModelBlock { mat4 obj_to_world_of[MAX_OBJECTS]; };
+layout(std140) uniform InstanceBlock { vec4 instance_of[MAX_OBJECTS]; };   // tint, field index
+layout(std140) uniform FieldBlock {
+    vec4 field_center[MAX_FIELDS];
+    vec4 field_half[MAX_FIELDS];
+    ivec4 field_rec03[MAX_FIELDS];
+    ivec4 field_rec45[MAX_FIELDS];
+};
+layout(std140) uniform SlabBlock { SlabRecord slab_records[MAX_SLABS]; };
 layout(std140) uniform LightBlock { LightRecord lights[MAX_LIGHTS]; };
+// Per object, the share of its pixels drawn as its mesh (render/lf_meshes.py), four a row.
+layout(std140) uniform MeshBlock { vec4 mesh_share_of[(MAX_OBJECTS + 3) / 4]; };
 
 uniform int u_num_objects;
+
+// The row of FieldBlock (and of the bound meshes, bound_mesh.glsl) of object j.
+int object_field(int j) {
+    return int(instance_of[j].w);
+}
+
+vec3 object_tint(int j) {
+    return instance_of[j].rgb;
+}
+
+float object_mesh_share(int j) {
+    return mesh_share_of[j >> 2][j & 3];
+}
+
+// Object j's record: its matrices and its field's box and slabs (what is not read is not
+// loaded: the compiler drops unused members).
+ObjectRecord object_record(int j) {
+    int f = object_field(j);
+    ObjectRecord o;
+    o.world_to_obj = world_to_obj_of[j];
+    o.obj_to_world = obj_to_world_of[j];
+    o.center_scale = field_center[f];
+    o.half_extent = field_half[f];
+    o.slab_rec03 = field_rec03[f];
+    o.slab_rec45 = field_rec45[f];
+    return o;
+}
 
 int slab_record(ObjectRecord o, int k) {
     return k < 4 ? o.slab_rec03[k] : o.slab_rec45[k - 4];

@@ -4,11 +4,12 @@
 // shadows looked up here and the shadows of other objects from pass 2 (docs/METHOD.md §5
 // steps 4-7).
 //
-// Defines: MAX_OBJECTS, MAX_LIGHTS, NUM_LIGHTS (loop bound), HAS_SPOT, SHADOWS (0 none, 1 self,
-// 2 self + other objects), DEPTH_CORRECTION, NORMAL_FIELD (diffuse from the normal field at P,
-// else the paper's diffuse field along the light ray), SOFT_SHADOWS (per-corner comparison),
+// Defines: MAX_OBJECTS, MAX_FIELDS, MAX_SLABS, MAX_LIGHTS (uniform block rows), NUM_LIGHTS
+// (loop bound), HAS_SPOT, SHADOWS (0 none, 1 self, 2 self + other objects), DEPTH_CORRECTION,
+// NORMAL_FIELD (diffuse from the normal field at P, else the paper's diffuse field along the
+// light ray), SOFT_SHADOWS (per-corner comparison),
 // DEBUG_MODE (0 shaded, 1 albedo, 2 direct light, 3 one light's shadow mask, 4 distance,
-// 5 slab, 6 normal).
+// 5 slab, 6 normal, 8 the pixels drawn as mesh tinted green).
 #define LF_PASS_INDEX 2             // lf_fetch.glsl
 #define LF_EARLY_FRAGMENT_TESTS 1   // the stencil test culls the background first
 #include "lf_fetch.glsl"
@@ -35,19 +36,44 @@ uniform vec3 u_ambient_light;   // ambient color * intensity
 uniform int u_debug_light;      // light whose shadow mask DEBUG_MODE 3 shows
 uniform float u_depth_range;    // DEBUG_MODE 4: world distance mapped to white
 #if SHADOWS == 2
-// Visibility of each light through the other objects, light l in channel l % 4 of u_vis[l / 4].
+// Visibility of each light through the other objects, light l in channel l % 4 of u_vis[l / 4]
+// (render/lf_occlusion.py: up to 16 targets).
 uniform sampler2D u_vis0;
 uniform sampler2D u_vis1;
 uniform sampler2D u_vis2;
 uniform sampler2D u_vis3;
+uniform sampler2D u_vis4;
+uniform sampler2D u_vis5;
+uniform sampler2D u_vis6;
+uniform sampler2D u_vis7;
+uniform sampler2D u_vis8;
+uniform sampler2D u_vis9;
+uniform sampler2D u_vis10;
+uniform sampler2D u_vis11;
+uniform sampler2D u_vis12;
+uniform sampler2D u_vis13;
+uniform sampler2D u_vis14;
+uniform sampler2D u_vis15;
 
-// Each visibility target is read once per pixel, before the light loop: four independent
-// fetches, not a fetch per light picked by a chain of conditions on the light's index.
-void read_visibility(ivec2 px, out vec4 vis[4]) {
+// Each visibility target is read once per pixel, before the light loop: independent fetches,
+// not a fetch per light picked by a chain of conditions on the light's index.
+void read_visibility(ivec2 px, out vec4 vis[16]) {
     vis[0] = LF_FETCH_SCREEN(u_vis0, px, 0);
     vis[1] = NUM_LIGHTS > 4 ? LF_FETCH_SCREEN(u_vis1, px, 0) : vec4(1.0);
     vis[2] = NUM_LIGHTS > 8 ? LF_FETCH_SCREEN(u_vis2, px, 0) : vec4(1.0);
     vis[3] = NUM_LIGHTS > 12 ? LF_FETCH_SCREEN(u_vis3, px, 0) : vec4(1.0);
+    vis[4] = NUM_LIGHTS > 16 ? LF_FETCH_SCREEN(u_vis4, px, 0) : vec4(1.0);
+    vis[5] = NUM_LIGHTS > 20 ? LF_FETCH_SCREEN(u_vis5, px, 0) : vec4(1.0);
+    vis[6] = NUM_LIGHTS > 24 ? LF_FETCH_SCREEN(u_vis6, px, 0) : vec4(1.0);
+    vis[7] = NUM_LIGHTS > 28 ? LF_FETCH_SCREEN(u_vis7, px, 0) : vec4(1.0);
+    vis[8] = NUM_LIGHTS > 32 ? LF_FETCH_SCREEN(u_vis8, px, 0) : vec4(1.0);
+    vis[9] = NUM_LIGHTS > 36 ? LF_FETCH_SCREEN(u_vis9, px, 0) : vec4(1.0);
+    vis[10] = NUM_LIGHTS > 40 ? LF_FETCH_SCREEN(u_vis10, px, 0) : vec4(1.0);
+    vis[11] = NUM_LIGHTS > 44 ? LF_FETCH_SCREEN(u_vis11, px, 0) : vec4(1.0);
+    vis[12] = NUM_LIGHTS > 48 ? LF_FETCH_SCREEN(u_vis12, px, 0) : vec4(1.0);
+    vis[13] = NUM_LIGHTS > 52 ? LF_FETCH_SCREEN(u_vis13, px, 0) : vec4(1.0);
+    vis[14] = NUM_LIGHTS > 56 ? LF_FETCH_SCREEN(u_vis14, px, 0) : vec4(1.0);
+    vis[15] = NUM_LIGHTS > 60 ? LF_FETCH_SCREEN(u_vis15, px, 0) : vec4(1.0);
 }
 #endif
 
@@ -65,7 +91,7 @@ void main() {
     vec4 gp = LF_FETCH_SCREEN(u_gposition, px, 0);   // a surface: the background is culled (stencil)
     int obj = int(gp.w + 0.5);
     vec4 gn = LF_FETCH_SCREEN(u_gnormal, px, 0);
-    ObjectRecord ob = objects[obj];
+    ObjectRecord ob = object_record(obj);
     vec3 p_w = gp.xyz;
     vec3 n_w = normalize(gn.xyz);
     vec3 albedo = LF_FETCH_SCREEN(u_galbedo, px, 0).rgb;
@@ -74,7 +100,7 @@ void main() {
     vec3 direct = vec3(0.0);
     float mask = 1.0;
 #if SHADOWS == 2
-    vec4 vis_other[4];
+    vec4 vis_other[16];
     read_visibility(px, vis_other);
 #endif
     for (int l = 0; l < NUM_LIGHTS; ++l) {
@@ -126,9 +152,12 @@ void main() {
 #elif DEBUG_MODE == 4
     color = vec3(length(p_w - u_cam_pos) / u_depth_range);
 #elif DEBUG_MODE == 5
-    color = slab_colour(int(gn.w + 0.5));
+    color = slab_colour(int(gn.w + 0.5) & 7);
 #elif DEBUG_MODE == 6
     color = n_w * 0.5 + 0.5;
+#elif DEBUG_MODE == 8
+    // Pixels drawn as mesh (render/lf_meshes.py: slab index + 8) tinted green.
+    if (int(gn.w + 0.5) >= 8) color = mix(color, vec3(0.1, 0.9, 0.2), 0.5);
 #endif
     frag_color = vec4(color, 1.0);
 }

@@ -9,8 +9,10 @@ changed is not rendered again. The exact renderer's slot shows CPU images from t
 worker, at growing resolution. ``blit.frag`` shows the slots on the window with the sRGB
 encode of docs/SCENE.md §2.
 
-Frame time is measured GPU-synchronously (``gl.gpu_timer``: ``ctx.finish()`` before and after,
-plus a timer query): without it a GL driver returns before the work is done.
+Frame time is measured without waiting for the GPU (``render.frame_timer.FrameTimer``: the
+submission's wall time at once, the GPU time by a timer query read frames later), and
+GPU-synchronously in a benchmark run (``stats_out``; ``gl.gpu_timer``: ``ctx.finish()`` before
+and after).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from lightslab.core.scene import Scene
 from lightslab.gl.context import bind_default_framebuffer, gl_description, gpu_timer
 from lightslab.gl.shaders import FULLSCREEN_VERTEX, ShaderError
 from lightslab.image.imageio import atomic_write, srgb_encode
+from lightslab.render.frame_timer import FrameTimer
 from lightslab.viewer.background import ExactJob, ExactResult, HeatJob, HeatResult
 
 __all__ = ["IDLE_REFINE_SECONDS", "MIN_ADAPTIVE_SCALE", "FrameDrawing", "Slot"]
@@ -194,7 +197,7 @@ class FrameDrawing:
 
     def _lf_options_key(self) -> tuple:
         v = self.state.view
-        return (v.debug, v.debug_light)
+        return (v.debug, v.debug_light, v.mesh_closeups)
 
     def frame_key(self, renderer: str, size: tuple[int, int]) -> tuple:
         """Everything a frame depends on: an unchanged key is not rendered again."""
@@ -270,10 +273,11 @@ class FrameDrawing:
                 slot.back.release()
             slot.back = _Target(self.ctx, rw, rh)
         try:
-            with gpu_timer(self.ctx) as t:
+            with self._frame_clock(renderer) as t:
                 if renderer == "lightfield":
                     self.lf.options.debug = self.state.view.debug
                     self.lf.options.debug_light = int(self.state.view.debug_light)
+                    self.lf.options.mesh_closeups = bool(self.state.view.mesh_closeups)
                     self.lf.render_to(scene, slot.back.fbo, rw, rh)
                 else:
                     self.raster.render_to(scene, slot.back.fbo, rw, rh)
@@ -286,11 +290,30 @@ class FrameDrawing:
         self.shader_error = None
         slot.front, slot.back = slot.back, slot.front
         slot.key, slot.renderer = key, renderer
-        self._rendered_this_frame[renderer] = (t.seconds, t.gpu_seconds, rw, rh)
+        gpu = getattr(t, "gpu_seconds", None)
+        for _, seconds in self.frame_timer.poll() if self.options.stats_out is None else ():
+            gpu = seconds  # (an earlier frame's, frames late: FrameTimer)
+        self._rendered_this_frame[renderer] = (t.seconds, gpu, rw, rh)
         self.render_times.append(t.seconds)
-        if t.gpu_seconds is not None:
-            self.gpu_times.append(t.gpu_seconds)
-        self._adapt(t.seconds, scale)
+        if gpu is not None:
+            self.gpu_times.append(gpu)
+        self._adapt(max(t.seconds, gpu or 0.0), scale)
+
+    @property
+    def frame_timer(self) -> FrameTimer:
+        """The asynchronous frame timer of the interactive viewer (made on first use)."""
+        timer = self.__dict__.get("_frame_timer")
+        if timer is None or timer.ctx is not self.ctx:
+            timer = self.__dict__["_frame_timer"] = FrameTimer(self.ctx)
+        return timer
+
+    def _frame_clock(self, renderer: str):
+        """Interactive: the frame's submission time now and its GPU time frames later, so the
+        CPU never waits for the GPU (``FrameTimer``). With ``stats_out`` (a benchmark run)
+        GPU-synchronous (``gl.gpu_timer``), so each recorded frame time is complete."""
+        if self.options.stats_out is not None:
+            return gpu_timer(self.ctx)
+        return self.frame_timer.measure(renderer)
 
     def _unbind(self) -> None:
 

@@ -206,6 +206,14 @@ class Panels:
                 )
                 if ch:
                     st.view_changed()
+            ch, view.mesh_closeups = imgui.checkbox("meshes for close-ups", view.mesh_closeups)
+            if ch:
+                st.view_changed()
+            if imgui.is_item_hovered():
+                imgui.set_tooltip(
+                    "Objects whose field texels span more than 2 pixels dissolve into their meshes\n"
+                    "(lighting and shadows stay the fields'); debug output 'mesh' tints them."
+                )
         ch, view.render_scale = imgui.slider_float("resolution", float(view.render_scale), 0.1, 1.0, "%.2f")
         ch2, view.adaptive = imgui.checkbox("lower it while moving", view.adaptive)
         if ch or ch2:

@@ -11,7 +11,7 @@ RENDERERS = ("lightfield", "raster", "exact")
 """Renderers the viewer can show (docs/SCENE.md §3: lightfield, raster, truth = exact)."""
 COMPARE_MODES = ("off", "split", "side")
 """One renderer; a split slider between two; two side by side."""
-DEBUG_OUTPUTS = (None, "ambient", "diffuse", "shadow", "depth", "slab", "normal")
+DEBUG_OUTPUTS = (None, "ambient", "diffuse", "shadow", "depth", "slab", "normal", "mesh")
 """The light-field renderer's debug outputs (``lightfield.DEBUG_MODES``)."""
 GIZMO_MODES = ("translate", "rotate", "off")
 """What the gizmo does to the selection (lights only translate)."""
@@ -33,6 +33,9 @@ class ViewSettings:
     """Light-field debug output (None = the shaded image)."""
     debug_light: int = 0
     """Light whose shadow mask the "shadow" debug output shows."""
+    mesh_closeups: bool = True
+    """Draw objects whose field texels span several pixels as their meshes (the "mesh" debug
+    output tints those pixels)."""
     heat_map: bool = False
     """Show the FLIP error map of the main renderer against the exact image (when computed)."""
     render_scale: float = 1.0

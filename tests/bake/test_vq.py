@@ -486,7 +486,8 @@ def test_cli_bake_vq_then_render(tmp_path, capsys):
     print(err[-900:])
     assert rc == 0
     assert "GPU bytes" in err and "disk bytes" in err and "total" in err
-    assert read_bundle(out).manifest["features"] == ["vq"]
+    # uniform colours are tints of white bakes (docs/SCENE.md §3, Instances)
+    assert set(read_bundle(out).manifest["features"]) == {"vq", "instances"}
     png = tmp_path / "small.png"
     assert main(["render", str(scene_path), "--bundle", str(out), "--size", "80x60", "-o", str(png)]) == 0
     assert png.stat().st_size > 0

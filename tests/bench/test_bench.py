@@ -264,14 +264,30 @@ def test_other_benches_are_recorded_in_one_shape(monkeypatch, tmp_path):
             "viewer_fps": lambda: 0,
             "vq_bench": lambda: sys.exit("no display and no xvfb-run"),
             "work_split": lambda: None,
+            "closeup": lambda: 0,
+            "crowd": lambda: 0,
         }
-    ) == {"viewer_fps": (0, None), "vq_bench": (1, "no display and no xvfb-run"), "work_split": (0, None)}
+    ) == {
+        "viewer_fps": (0, None),
+        "vq_bench": (1, "no display and no xvfb-run"),
+        "work_split": (0, None),
+        "closeup": (0, None),
+        "crowd": (0, None),
+    }
     assert record(
-        {"viewer_fps": lambda: sys.exit(3), "vq_bench": boom, "work_split": lambda: sys.exit(0)}
+        {
+            "viewer_fps": lambda: sys.exit(3),
+            "vq_bench": boom,
+            "work_split": lambda: sys.exit(0),
+            "closeup": lambda: sys.exit("no GL"),
+            "crowd": lambda: None,
+        }
     ) == {
         "viewer_fps": (3, None),
         "vq_bench": (1, "RuntimeError: boom"),
         "work_split": (0, None),
+        "closeup": (1, "no GL"),
+        "crowd": (0, None),
     }
 
 

@@ -43,6 +43,18 @@ from lightslab.render import lf_geometry
 from lightslab.render.lightfield import MAX_LIGHTS, MAX_OBJECTS, LightFieldOptions, LightFieldRenderer
 from lightslab.render.truth import TruthRenderer
 
+
+def FieldOptions(**kw) -> LightFieldOptions:  # noqa: N802 (reads as the options it makes)
+    """Options of the fields alone: these tests measure the fields, so no object is drawn as its
+    mesh (render/lf_meshes.py; the fallback for close-ups has tests/render/test_closeups.py)."""
+    return LightFieldOptions(**{"mesh_closeups": False, **kw})
+
+
+def FieldRenderer(ctx, fields, scene=None, options=None) -> LightFieldRenderer:  # noqa: N802
+    """A light-field renderer drawing every object from its fields (``FieldOptions``)."""
+    return LightFieldRenderer(ctx, fields, scene, options=options or FieldOptions())
+
+
 W, H = 160, 120
 
 
@@ -84,7 +96,7 @@ def _renderer(ctx, fields: dict) -> LightFieldRenderer:
     key = tuple(sorted((n, f.mesh_hash, f.uv, f.st, f.supersample) for n, f in fields.items()))
     r = _RENDERERS.get(key)
     if r is None:
-        r = _RENDERERS[key] = LightFieldRenderer(ctx, fields)
+        r = _RENDERERS[key] = FieldRenderer(ctx, fields)
     return r
 
 
@@ -101,7 +113,7 @@ def edited_shaders(tmp_path, edits: dict[str, tuple[str, str]]) -> ShaderSource:
 
 def broken_renderer(ctx, fields: dict, source: ShaderSource) -> LightFieldRenderer:
     """A light-field renderer compiling its programs from ``source`` (``edited_shaders``)."""
-    r = LightFieldRenderer(ctx, fields)
+    r = FieldRenderer(ctx, fields)
     r.shaders.release()
     r.shaders = ShaderCache(ctx, source)
     return r
@@ -114,7 +126,7 @@ def lf_buffers(ctx, fields, scene: Scene, options: LightFieldOptions | None = No
     (distance / (2 |position - target|), see LightFieldRenderer.render_to). ``r``: that
     renderer instead of the module's shared one."""
     r = r or _renderer(ctx, fields)
-    r.options = options or LightFieldOptions()
+    r.options = options or FieldOptions()
     out = r.render_buffers(scene, W, H)
     if depth:
         r.options = dataclasses.replace(r.options, debug="depth")
@@ -130,7 +142,7 @@ def lf_buffers(ctx, fields, scene: Scene, options: LightFieldOptions | None = No
 def lf_image(ctx, fields, scene: Scene, options: LightFieldOptions | None = None,
              r: LightFieldRenderer | None = None) -> np.ndarray:  # fmt: skip
     r = r or _renderer(ctx, fields)
-    r.options = options or LightFieldOptions()
+    r.options = options or FieldOptions()
     return r.render(scene, W, H)
 
 
@@ -300,7 +312,7 @@ def test_silhouettes_no_floating_pixels_and_exact_depth(gl_clean, silhouette_cas
     pixel, and at st 48 a knot texel spans 2.4 pixels of this image, so its self-occlusion
     edges (placed within a texel) reach 2 pixels past the ring (measured: 6 pixels at 2.2
     footprints). Holes next to those edges are printed, not bounded (docs/HARD_CASES.md)."""
-    floating, _, worst = silhouette_figures(gl_clean, silhouette_case, LightFieldOptions())
+    floating, _, worst = silhouette_figures(gl_clean, silhouette_case, FieldOptions())
     assert floating <= SILHOUETTE_FLOATING, f"{floating} floating pixels"
     for name, ratio in worst.items():
         assert ratio <= SILHOUETTE_DEPTH[name], (
@@ -312,9 +324,7 @@ def test_silhouette_bounds_fail_without_depth_correction(gl_clean, silhouette_ca
     """Negative control: the plain quadrilinear lookup (no depth correction) breaks every bound
     of the silhouette test (measured: 248 floating pixels; depth errors ball 0.63, knot 11.2,
     floor 0.71 footprints)."""
-    floating, _, worst = silhouette_figures(
-        gl_clean, silhouette_case, LightFieldOptions(depth_correction=False)
-    )
+    floating, _, worst = silhouette_figures(gl_clean, silhouette_case, FieldOptions(depth_correction=False))
     assert floating > SILHOUETTE_FLOATING
     for name, ratio in worst.items():
         assert ratio > SILHOUETTE_DEPTH[name], (
@@ -475,7 +485,7 @@ def test_light_positions(gl_clean, bake, case):
     scene = light_scene(case)
     fields = fields_of(bake, scene, uv=16, st=64)
     tb, lb = exact(scene), lf_buffers(gl_clean, fields, scene, depth=False)
-    direct = lf_image(gl_clean, fields, scene, LightFieldOptions(debug="diffuse"))
+    direct = lf_image(gl_clean, fields, scene, FieldOptions(debug="diffuse"))
     color = lb["color"]
     agree, n = agreement(tb, lb, scene)
     lam, n_lam = lambert_error(tb, lb, direct, scene.lights[0])
@@ -499,7 +509,7 @@ def test_shadow_agreement_bounds_fail_without_cast_shadows(gl_clean, bake):
         scene = light_scene(case)
         fields = fields_of(bake, scene, uv=16, st=64)
         tb, lb = exact(scene), lf_buffers(gl_clean, fields, scene, depth=False)
-        mask = lf_image(gl_clean, fields, scene, LightFieldOptions(shadows=1, debug="shadow"))[..., 0]
+        mask = lf_image(gl_clean, fields, scene, FieldOptions(shadows=1, debug="shadow"))[..., 0]
         agree, n = shadow_agreement(tb, mask[None], lb["object"], [scene.lights[0].position])
         print(f"light {case} without cast shadows: agreement {100 * agree:.2f}% of {n} px")
         assert agree < LIGHT_BOUNDS[case][0], case
@@ -516,7 +526,7 @@ def test_falloff_bound_fails_with_a_clamped_distance(gl_clean, bake, tmp_path):
     clamped = line.replace("/ dist2", "/ min(dist2, 1e8)")
     r = broken_renderer(gl_clean, fields, edited_shaders(tmp_path, {"lf_shade.frag": (line, clamped)}))
     try:
-        direct = lf_image(gl_clean, fields, scene, LightFieldOptions(debug="diffuse"), r=r)
+        direct = lf_image(gl_clean, fields, scene, FieldOptions(debug="diffuse"), r=r)
     finally:
         r.release()
     lam, n_lam = lambert_error(tb, lb, direct, scene.lights[0])
@@ -656,7 +666,7 @@ def test_dark_albedo(gl_clean, bake, paper):
     outputs); the direct light is the bright scene's, bit for bit, and so is its error against
     exact: the diffuse field does not depend on albedo (D is computed from the normal, not as
     a 0/0 ratio); albedo within DARK_ALBEDO_ERROR (linear) of exact off the silhouette ring."""
-    options = LightFieldOptions.paper() if paper else LightFieldOptions()
+    options = LightFieldOptions.paper() if paper else FieldOptions()
     bright = small_scene()
     dark = small_scene()
     dark.objects[0].albedo = (0.01, 0.01, 0.01)
@@ -971,7 +981,7 @@ def test_maxima_64_objects_16_lights(gl_clean, bake):
     shared = bake(b)  # one ObjectFields for every ball: the GPU holds their fields once
     fields = {"floor": bake(scene.objects[0]), **{o.name: shared for o in scene.objects[1:]}}
     tb = exact(scene)
-    r = LightFieldRenderer(gl_clean, fields, scene)
+    r = FieldRenderer(gl_clean, fields, scene)
     try:
         color = r.render(scene, W, H)
         part = color - r.render(without, W, H)
@@ -1060,7 +1070,7 @@ def test_albedo_above_one(gl_clean, bake):
     scene.objects[0].albedo = (1.6, 1.2, 1.0)
     fields = fields_of(bake, scene)
     tb = exact(scene)
-    albedo = lf_image(gl_clean, fields, scene, LightFieldOptions(debug="ambient"))
+    albedo = lf_image(gl_clean, fields, scene, FieldOptions(debug="ambient"))
     lb = lf_buffers(gl_clean, fields, scene, depth=False)
     sel = (tb["object"] == 0) & (lb["object"] == 0) & ~silhouette_ring(tb)
     rel = float((np.abs(albedo - tb["albedo"]) / np.maximum(tb["albedo"], 1e-6))[sel].max())

@@ -24,9 +24,21 @@ from lightslab.core.errors import BundleError, GLLimitError, LightslabError
 from lightslab.core.geometry import quat_to_matrix
 from lightslab.core.scene import Camera, Light, ObjectDesc, Primitive, Scene
 from lightslab.image.metrics import compare, shadow_agreement
-from lightslab.render import lf_gbuffer, lf_geometry
-from lightslab.render.lightfield import MAX_LIGHTS, LightFieldOptions, LightFieldRenderer
+from lightslab.render import lf_gbuffer, lf_geometry, lf_tables
+from lightslab.render.lightfield import MAX_LIGHTS, MAX_OBJECTS, LightFieldOptions, LightFieldRenderer
 from lightslab.render.truth import TruthRenderer
+
+
+def FieldOptions(**kw) -> LightFieldOptions:  # noqa: N802 (reads as the options it makes)
+    """Options of the fields alone: these tests measure the fields, so no object is drawn as its
+    mesh (render/lf_meshes.py; the fallback for close-ups has tests/render/test_closeups.py)."""
+    return LightFieldOptions(**{"mesh_closeups": False, **kw})
+
+
+def FieldRenderer(ctx, fields, scene=None, options=None) -> LightFieldRenderer:  # noqa: N802
+    """A light-field renderer drawing every object from its fields (``FieldOptions``)."""
+    return LightFieldRenderer(ctx, fields, scene, options=options or FieldOptions())
+
 
 W, H = 640, 480
 GOLDEN = Path(__file__).resolve().parents[1] / "golden"
@@ -105,8 +117,8 @@ def _failures(bounds: tuple[float, float, float], psnr: float, flip: float, agre
 
 
 BROKEN = {
-    "no depth correction": (LightFieldOptions(depth_correction=False), "FLIP"),
-    "no shadows from other objects": (LightFieldOptions(shadows=1), "shadow agreement"),
+    "no depth correction": (FieldOptions(depth_correction=False), "FLIP"),
+    "no shadows from other objects": (FieldOptions(shadows=1), "shadow agreement"),
 }
 """Negative controls: paths that must fail the baked pose's bounds, and the figure that fails."""
 
@@ -115,7 +127,7 @@ def _check(ctx, scene_bundle, poses, name, bounds):
     """Every pose of ``poses(scene)`` within its ``bounds`` (pose -> (PSNR at least, FLIP at
     most, shadow agreement at least)); the first pose drawn by each path of BROKEN fails them."""
     scene, bundle = scene_bundle
-    r = LightFieldRenderer(ctx, bundle, scene)
+    r = FieldRenderer(ctx, bundle, scene)
     truth = TruthRenderer()
     failed, first, broken = [], None, {}
     try:
@@ -244,7 +256,7 @@ def _debug_image(gl, scene_fields, mode: str, shaders=None) -> np.ndarray:
     from lightslab.image.imageio import to_png8
 
     scene, fields = scene_fields
-    r = LightFieldRenderer(gl, fields, scene, options=LightFieldOptions(debug=mode))
+    r = FieldRenderer(gl, fields, scene, options=FieldOptions(debug=mode))
     try:
         if shaders is not None:
             r.shaders.release()
@@ -321,11 +333,11 @@ def _write_png(path: Path, img8: np.ndarray) -> None:
 def test_debug_outputs_differ(gl_clean, small_fields):
     """Each debug output shows something of its own (not the shaded image, not black)."""
     scene = small_scene()
-    r = LightFieldRenderer(gl_clean, small_fields, scene)
+    r = FieldRenderer(gl_clean, small_fields, scene)
     shaded = r.render(scene, 96, 72)
     outs = {}
     for mode in ["ambient", "diffuse", "shadow", "depth", "slab", "normal"]:
-        r.options = LightFieldOptions(debug=mode)
+        r.options = FieldOptions(debug=mode)
         outs[mode] = r.render(scene, 96, 72)
     r.release()
     for mode, img in outs.items():
@@ -360,12 +372,12 @@ def test_options_all_render(gl_clean, small_fields):
     defaults (both, with soft shadows)."""
     scene = small_scene()
     ref = TruthRenderer().render(scene, 160, 120)
-    r = LightFieldRenderer(gl_clean, small_fields, scene)
+    r = FieldRenderer(gl_clean, small_fields, scene)
     figures = {}
     try:
         for key in OPTION_BOUNDS:
             dc, nf, soft = key
-            r.options = LightFieldOptions(depth_correction=dc, normal_field=nf, soft_shadows=soft)
+            r.options = FieldOptions(depth_correction=dc, normal_field=nf, soft_shadows=soft)
             m = compare(ref, r.render(scene, 160, 120))
             figures[key] = (m["psnr"], m["flip"])
             print(
@@ -389,7 +401,7 @@ def test_camera_inside_a_box(gl_clean, small_fields):
     scene = small_scene()
     scene.camera = Camera(position=(1.0, 0.07, 1.2), target=(0.0, 0.4, 0.0), near=0.01)
     ref = TruthRenderer().render(scene, 160, 120)
-    r = LightFieldRenderer(gl_clean, small_fields, scene)
+    r = FieldRenderer(gl_clean, small_fields, scene)
     img = r.render(scene, 160, 120)
     r.release()
     m = compare(ref, img)
@@ -402,17 +414,33 @@ def test_refusals(gl_clean, small_fields, monkeypatch):
     with pytest.raises(BundleError, match="ghost"):
         s = scene.copy()
         s.objects.append(ObjectDesc("ghost", primitive=Primitive("sphere", {"radius": 1.0})))
-        LightFieldRenderer(gl_clean, small_fields, s)
-    r = LightFieldRenderer(gl_clean, small_fields, scene)
+        FieldRenderer(gl_clean, small_fields, s)
+    r = FieldRenderer(gl_clean, small_fields, scene)
+    n_lights, n_objects = r.max_lights(), r.tables.capacity.objects
+    assert (n_lights, n_objects) == (MAX_LIGHTS, MAX_OBJECTS)  # llvmpipe: 64 KiB blocks, 32 units
     s = scene.copy()
-    s.lights = [Light(f"l{i}", position=(0.0, 3.0, float(i))) for i in range(MAX_LIGHTS + 1)]
-    with pytest.raises(LightslabError, match="at most 16 lights"):
+    s.lights = [Light(f"l{i}", position=(0.0, 3.0, float(i))) for i in range(n_lights + 1)]
+    with pytest.raises(LightslabError, match=f"at most {n_lights} lights.*the scene has {n_lights + 1}"):
         r.render(s, 32, 32)
     s = scene.copy()
-    s.objects = [dataclasses.replace(scene.objects[0], translation=(i * 0.1, 0.5, 0.0)) for i in range(65)]
-    with pytest.raises(LightslabError, match="at most 64 objects"):
+    s.objects = [
+        dataclasses.replace(scene.objects[0], translation=(i * 0.01, 0.5, 0.0)) for i in range(n_objects + 1)
+    ]
+    with pytest.raises(LightslabError, match=f"at most {n_objects} objects.*the scene has {n_objects + 1}"):
         r.render(s, 32, 32)
     r.release()
+    # a device at GL's smallest uniform blocks (16 KiB): 256 objects, the limit named
+    monkeypatch.setattr(lf_tables, "capacity", lambda ctx: lf_tables.capacity_for(16384))
+    r = FieldRenderer(gl_clean, small_fields, scene)
+    try:
+        s.objects = s.objects[:257]
+        with pytest.raises(LightslabError, match="at most 256 objects.*GL_MAX_UNIFORM_BLOCK_SIZE 16384"):
+            r.render(s, 32, 32)
+        s.objects = s.objects[:256]
+        assert np.isfinite(r.render(s, 32, 32)).all()
+    finally:
+        r.release()
+    monkeypatch.undo()
     # a device whose textures are too small for the fields: refused with the limit named
     import lightslab.render.field_atlas as fa
     from lightslab.gl.context import gl_limits
@@ -420,11 +448,11 @@ def test_refusals(gl_clean, small_fields, monkeypatch):
     small = dataclasses.replace(gl_limits(gl_clean), max_texture_size=256)
     monkeypatch.setattr(fa, "gl_limits", lambda ctx: small)
     with pytest.raises(GLLimitError, match="GL_MAX_TEXTURE_SIZE"):
-        LightFieldRenderer(gl_clean, small_fields, scene)
+        FieldRenderer(gl_clean, small_fields, scene)
     few = dataclasses.replace(gl_limits(gl_clean), max_array_layers=1, max_texture_size=512)
     monkeypatch.setattr(fa, "gl_limits", lambda ctx: few)
     with pytest.raises(GLLimitError, match="GL_MAX_ARRAY_TEXTURE_LAYERS"):
-        LightFieldRenderer(gl_clean, small_fields, scene)
+        FieldRenderer(gl_clean, small_fields, scene)
 
 
 def test_atlas_layers_are_sized_to_the_fields(gl_clean):
@@ -495,7 +523,7 @@ def test_lighting_without_the_self_shadow_lookup_where_none_can_fall(gl_clean, s
 
     scene = small_scene()
     truth = TruthRenderer().render_buffers(scene, 160, 120)
-    r = LightFieldRenderer(gl_clean, small_fields, scene)
+    r = FieldRenderer(gl_clean, small_fields, scene)
     split = r.render_buffers(scene, 160, 120)
     assert r.no_self.all()
     monkeypatch.setattr(lf_geometry, "no_self_shadow", lambda objects, *a: np.zeros(len(objects), dtype=bool))
@@ -532,7 +560,7 @@ def test_many_lights_and_objects_at_the_maxima(gl_clean, small_fields):
         Light(f"l{i}", position=(np.cos(i) * 2, 2.0 + 0.1 * i, np.sin(i) * 2), intensity=0.5)
         for i in range(16)
     ]
-    r = LightFieldRenderer(gl_clean, fields, scene)
+    r = FieldRenderer(gl_clean, fields, scene)
     try:
         img = r.render(scene, 160, 120)
         gpu = r.gpu_bytes_per_object()
@@ -570,8 +598,8 @@ def test_fewer_lights_after_more_on_one_renderer(gl_clean, small_fields):
         ],
     )
     one = dataclasses.replace(scene, lights=[many.lights[0]])
-    reused = LightFieldRenderer(gl_clean, small_fields, scene)
-    fresh = LightFieldRenderer(gl_clean, small_fields, scene)
+    reused = FieldRenderer(gl_clean, small_fields, scene)
+    fresh = FieldRenderer(gl_clean, small_fields, scene)
     try:
         reused.render(many, 160, 120)
         again = reused.render(one, 160, 120)
@@ -618,7 +646,7 @@ def test_identical_parts_share_the_atlas(ctx, demo_bundle):
     read back (separate arrays per object) they still share one place per slab in the atlas,
     and a part whose fields differ does not."""
     scene, bundle = demo_bundle
-    r = LightFieldRenderer(ctx, bundle, scene)
+    r = FieldRenderer(ctx, bundle, scene)
     try:
         atlas = r.atlas
         for left in ("arm_upper_l", "forearm_l", "thigh_l", "shin_l"):
@@ -642,7 +670,7 @@ def test_occlusion_pass_keeps_the_gbuffer_depth(gl_clean, small_fields):
     from lightslab.bench.fetch_limit import FetchCounter
 
     scene = small_scene()
-    r = LightFieldRenderer(gl_clean, small_fields, scene)
+    r = FieldRenderer(gl_clean, small_fields, scene)
     counter = FetchCounter(gl_clean, W, H)
     try:
         counts = counter.count(r, scene)
@@ -670,7 +698,7 @@ def _counted_frame(gl, fields, scene, image: bool = False):
     positions, and with ``image`` the renderer's plain image of the scene."""
     from lightslab.bench.fetch_limit import FetchCounter
 
-    r = LightFieldRenderer(gl, fields, scene)
+    r = FieldRenderer(gl, fields, scene)
     counter = FetchCounter(gl, W, H)
     try:
         counts = counter.count(r, scene)
@@ -713,10 +741,12 @@ def test_volumes_skip_the_occluders_own_surface(gl_clean, small_fields, monkeypa
     assert top.sum() > 0.2 * W * H
     print(f"floor's top: {(occlude[top] > 0).mean():.2%} of its pixels in its own volumes")
     assert (occlude[top] > 0).mean() < 0.1
-    with_hull = volume_fragments(small_fields, "ball")[0].sum()
+    # (on other objects' pixels: on its own the shader discards them by the object index)
+    others = obj != names.index("ball")
+    with_hull = volume_fragments(small_fields, "ball")[0][others].sum()
     boxed = {n: dataclasses.replace(f, hull=None) for n, f in small_fields.items()}
-    with_box = volume_fragments(boxed, "ball")[0].sum()
-    print(f"ball's volume fragments: {with_hull} from its k-DOP, {with_box} from its box")
+    with_box = volume_fragments(boxed, "ball")[0][others].sum()
+    print(f"ball's volume fragments on other objects: {with_hull} from its k-DOP, {with_box} from its box")
     assert 0 < with_hull < 0.8 * with_box  # measured 0.63 on llvmpipe
 
 
@@ -768,7 +798,7 @@ def test_volumes_end_at_the_scene_box(gl_clean, small_fields, monkeypatch):
             assert ((occ - light) @ n > 0).all()
 
     scene = small_scene()
-    r = LightFieldRenderer(gl_clean, small_fields, scene)
+    r = FieldRenderer(gl_clean, small_fields, scene)
     try:
         capped = r.render(scene, W, H)
         assert any(any(c[:3]) for c in r.occlusion.pair_caps), "no drawn pair has a far cap"
@@ -783,52 +813,46 @@ def test_volumes_end_at_the_scene_box(gl_clean, small_fields, monkeypatch):
     assert differ <= 2
 
 
-def test_stencil_codes_cull_each_occluders_own_pixels(gl_clean, small_fields, monkeypatch):
-    """lf_gbuffer.stencil_codes: the stencil test of occluder j's volumes, (stencil & mask_j)
-    != 0, fails on the background and on j's own pixels and passes on every other object's,
-    with the lighting classes in the top bits when split, past the codes' count too. In a
-    frame no occlusion shader runs on its occluder's own pixels, and the image is the one
-    drawn without that culling."""
-
+def test_volumes_leave_the_occluders_own_pixels(gl_clean, small_fields, monkeypatch):
+    """lf_gbuffer.stencil_plan: the stencil test of a coded occluder j's volumes, (stencil &
+    mask_j) != 0, fails on the background and on j's own pixels and passes on every other
+    object's, under either class, coded or not; so no occlusion shader runs on the ball's own
+    pixels when the ball is the only occluder (it is coded). Without codes the shader leaves
+    them by the object index: the same image, with its invocations there."""
     for n_skip, n_lookup in ((12, 2), (25, 23), (0, 64), (64, 0)):
         no_self = np.array([True] * n_skip + [False] * n_lookup)
-        for split in (True, False):
-            codes, masks = lf_gbuffer.stencil_codes(no_self, split)
-            assert (codes > 0).all() and (codes <= 0xFF).all()
-            passes = (codes[None, :] & masks[:, None]) != 0  # [j, k]: j's volumes pass on k's pixels
-            culled = masks != 0xFF
-            assert not (passes.diagonal()[culled]).any()  # own pixels culled where coded
-            off = ~np.eye(len(codes), dtype=bool)
-            assert passes[off].all()  # every other object's pixels kept
-            # the background fails (BG & mask) != (BG & mask); passes above compares with 0
-            assert ((lf_gbuffer.STENCIL_BACKGROUND & masks) == 0).all()
-            if split:
-                cls = codes & lf_gbuffer.STENCIL_CLASS_MASK
-                assert (cls[no_self] == lf_gbuffer.STENCIL_SKIP).all() and (
-                    cls[~no_self] == lf_gbuffer.STENCIL_LOOKUP
-                ).all()
-            assert culled.sum() == (min(n_skip, 20) + min(n_lookup, 20) if split else min(len(codes), 70))
+        classes = [
+            (lf_gbuffer.STENCIL_SKIP, np.flatnonzero(no_self)),
+            (lf_gbuffer.STENCIL_LOOKUP, np.flatnonzero(~no_self)),
+        ]
+        coded = np.array([j for j in (0, 13, 5, 40, 63, 30) if j < len(no_self)])
+        plan, masks = lf_gbuffer.stencil_plan(classes, coded, len(no_self))
+        values = np.zeros(len(no_self), dtype=np.int64)
+        for _, members, v in plan:
+            values[members] = v
+        assert (values > 0).all() and (values <= 0xFF).all()
+        passes = (values[None, :] & masks[:, None]) != 0  # [j, k]: j's volumes pass on k's pixels
+        assert not passes.diagonal()[coded].any()  # coded occluders' own pixels culled
+        assert passes[~np.eye(len(values), dtype=bool)].all()  # every other object's kept
+        assert ((lf_gbuffer.STENCIL_BACKGROUND & masks) == 0).all()  # the background culled
+        cls = values & lf_gbuffer.STENCIL_CLASS_MASK
+        assert (cls[no_self] == lf_gbuffer.STENCIL_SKIP).all() and (
+            cls[~no_self] == lf_gbuffer.STENCIL_LOOKUP
+        ).all()
 
     scene = small_scene()
+    ball = [o.name for o in scene.objects].index("ball")
+    monkeypatch.setattr(lf_geometry, "occluder_mask", lambda l, c, radii: np.arange(len(radii)) == ball)
 
     def frame():
         counts, obj, _, image = _counted_frame(gl_clean, small_fields, scene, image=True)
         return counts[..., 1, 3], obj, image  # occlusion-shader invocations
 
-    ball = [o.name for o in scene.objects].index("ball")
-    monkeypatch.setattr(lf_geometry, "occluder_mask", lambda l, c, radii: np.arange(len(radii)) == ball)
     occlude, obj, culled = frame()
     assert (obj == ball).sum() > 1000 and occlude[obj == ball].max() == 0
     assert occlude[obj != ball].sum() > 0
-    codes = lf_gbuffer.stencil_codes
-    monkeypatch.setattr(
-        lf_gbuffer,
-        "stencil_codes",
-        lambda no_self, split: (codes(no_self, split)[0], np.full(len(no_self), 0xFF)),
-    )
+    monkeypatch.setattr(lf_gbuffer, "CODED_OCCLUDERS", 0)
     occlude_all, _, kept = frame()
-    print(
-        f"ball's volumes: {occlude_all[obj == ball].sum()} fragments on the ball itself without the culling"
-    )
+    print(f"ball's volumes: {occlude_all[obj == ball].sum()} invocations on the ball itself without a code")
     assert occlude_all[obj == ball].sum() > 0
     assert np.array_equal(culled, kept)

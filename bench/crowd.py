@@ -1,0 +1,406 @@
+"""The crowd sweep: how the light-field frame scales with the number of objects and lights.
+
+Scenes from ``bench/crowd_scene.py`` (a floor of small objects of four meshes in eight colours
+under a ring of point lights; any count covers the same share of the floor), over objects x
+lights. The fields are baked once: the largest crowd's bake holds every smaller crowd's
+objects (object ``i`` has the same mesh and colour in every crowd), and its objects of one mesh
+share one bake (``bake.sharing``), so the whole sweep bakes five fields (four meshes and the
+floor). Per scene, after warm-up, GPU-synchronous (``ctx.finish()`` before and after):
+
+- frame ms: median and minimum wall time of the frame;
+- CPU ms: the main thread's CPU time (``time.thread_time``) inside the frame's calls, before
+  the closing ``ctx.finish()`` (on llvmpipe this includes vertex processing and binning,
+  which Mesa runs on the calling thread);
+- draws: draw calls of the frame, from the renderer's ``last_frame_stats["draws"]`` (None
+  when the renderer does not count them);
+- atlas bytes: GPU bytes of the field atlas.
+
+A scene the renderer refuses (more objects or lights than it draws) is a row
+``refused: <message>``. The pair (``CrowdSettings.pair``: few vs many objects under the same
+lights) is also timed interleaved, frame by frame, and both are compared with the exact image
+(mean FLIP). The bake of the crowd is timed against a bake of its distinct meshes alone, and
+the crowd's bundle is written once to count its bytes and containers.
+
+    python -m lightslab.bench.crowd [--quick] [--out DIR] [--frames N] [--size WxH]
+
+Writes ``crowd.json`` and ``crowd.md`` to ``--out`` (default ``bench/results``; with
+``--quick`` a new temporary folder) and prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from lightslab.bake.baker import bake_scene
+from lightslab.bake.bundle import write_bundle
+from lightslab.bake.fields import ObjectFields
+from lightslab.bench.crowd_scene import crowd_scene
+from lightslab.bench.timing import (
+    Log,
+    environment,
+    image_metrics,
+    offscreen_target,
+    release_target,
+    time_frames,
+)
+from lightslab.core.errors import LightslabError
+from lightslab.core.scene import BakeSettings
+from lightslab.gl.context import headless_context
+from lightslab.image.imageio import atomic_write
+from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
+from lightslab.render.truth import TruthRenderer
+
+__all__ = ["FULL", "QUICK", "CrowdSettings", "main", "markdown", "run_crowd"]
+
+
+@dataclass(frozen=True)
+class CrowdSettings:
+    objects: tuple[int, ...]
+    lights: tuple[int, ...]
+    width: int
+    height: int
+    frames: int
+    warmup: int
+    uv: int
+    st: int
+    supersample: int
+    pair: tuple[int, int, int] | None
+    """(few objects, many objects, lights): timed interleaved and compared with the exact image."""
+    bake_meshes_alone: bool = True
+    """Also bake the distinct meshes alone (the crowd's bake time against theirs)."""
+    row_seconds: float = 40.0
+    """Timing budget of one row: a scene whose warm-up frame is slow gets fewer timed frames
+    (at least ``MIN_FRAMES``; the row's ``frames`` says how many), so the full sweep stays
+    within about 20 minutes."""
+
+
+MIN_FRAMES = 3
+
+
+FULL = CrowdSettings(
+    objects=(16, 63, 250, 1000),
+    lights=(1, 4, 16, 64),
+    width=640,
+    height=480,
+    frames=10,
+    warmup=2,
+    uv=8,
+    st=32,
+    supersample=2,
+    pair=(16, 1000, 16),
+)
+QUICK = CrowdSettings(
+    objects=(16, 250),
+    lights=(1, 16),
+    width=160,
+    height=120,
+    frames=2,
+    warmup=1,
+    uv=4,
+    st=16,
+    supersample=1,
+    pair=(16, 250, 16),
+    bake_meshes_alone=False,
+)
+
+
+def _scene(n: int, lights: int, s: CrowdSettings):
+    return crowd_scene(n, lights, bake=BakeSettings(uv=s.uv, st=s.st))
+
+
+def _distinct(fields: Mapping[str, ObjectFields]) -> int:
+    return len({tuple(id(sf.ambient) for sf in f.slabs.values()) for f in fields.values()})
+
+
+def _bake(s: CrowdSettings, log: Log, ctx) -> tuple[dict[str, ObjectFields], dict[str, Any]]:
+    """The largest crowd's fields (every smaller crowd's objects among them) and the bake's figures."""
+    n = max(s.objects + ((s.pair[1],) if s.pair else ()))
+    scene = _scene(n, 1, s)
+    start = time.perf_counter()
+    fields = bake_scene(scene, ctx=ctx, supersample=s.supersample, progress=False)
+    seconds = time.perf_counter() - start
+    info: dict[str, Any] = {
+        "objects": len(scene.objects),
+        "distinct_fields": _distinct(fields),
+        "seconds": seconds,
+        "uv": s.uv,
+        "st": s.st,
+        "supersample": s.supersample,
+    }
+    log(
+        f"baked the crowd of {n} objects (+ floor): {info['distinct_fields']} distinct fields, {seconds:.1f} s"
+    )
+    if s.bake_meshes_alone:
+        alone = _scene(4, 1, s)  # the floor and one object of each mesh
+        start = time.perf_counter()
+        bake_scene(alone, ctx=ctx, supersample=s.supersample, progress=False)
+        info["meshes_alone_objects"] = len(alone.objects)
+        info["meshes_alone_seconds"] = time.perf_counter() - start
+    with tempfile.TemporaryDirectory(prefix="lightslab-crowd-") as tmp:
+        path = Path(tmp) / "crowd.lsb"
+        manifest = write_bundle(path, fields)
+        info["bundle_bytes"] = sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+        info["manifest_bytes"] = (path / "manifest.json").stat().st_size
+        info["containers"] = len({e["file"] for e in manifest["objects"]})
+        info["field_bytes"] = sum(
+            f.raw_bytes
+            for f in {id(f.slabs[next(iter(f.slabs))].ambient): f for f in fields.values()}.values()
+        )
+    return fields, info
+
+
+def _renderer(ctx, fields: Mapping[str, ObjectFields], scene):
+    """The renderer of the fields alone: close objects are not drawn as meshes, so the sweep
+    measures how the fields' passes scale (a 16-object crowd's objects are large enough on
+    screen that the default would draw them as meshes)."""
+    return LightFieldRenderer(
+        ctx, {o.name: fields[o.name] for o in scene.objects}, scene, LightFieldOptions(mesh_closeups=False)
+    )
+
+
+def _frame_stats(r) -> dict | None:
+    stats = getattr(r, "last_frame_stats", None)
+    return dict(stats) if isinstance(stats, Mapping) else None
+
+
+def _median(values: list) -> float | None:
+    known = [v for v in values if v is not None]
+    return statistics.median(known) if known else None
+
+
+def measure(ctx, fields: Mapping[str, ObjectFields], n: int, lights: int, s: CrowdSettings) -> dict[str, Any]:
+    """One row of the sweep: frame ms, main-thread CPU ms, draws, atlas bytes (or refused)."""
+    scene = _scene(n, lights, s)
+    row: dict[str, Any] = {"objects": n, "lights": lights, "scene_objects": len(scene.objects)}
+    try:
+        r = _renderer(ctx, fields, scene)
+    except LightslabError as e:
+        row["refused"] = str(e)
+        return row
+    target = offscreen_target(ctx, s.width, s.height)
+    fbo = target[0]
+    wall, cpu, draws, own_cpu = [], [], [], []
+    try:
+        warm = 0.0
+        for _ in range(s.warmup):
+            t0 = time.perf_counter()
+            r.render_to(scene, fbo, s.width, s.height)
+            ctx.finish()
+            warm = time.perf_counter() - t0
+        frames = s.frames if warm <= 0 else min(s.frames, max(MIN_FRAMES, int(s.row_seconds / warm)))
+        for _ in range(frames):
+            ctx.finish()
+            t0, c0 = time.perf_counter(), time.thread_time()
+            r.render_to(scene, fbo, s.width, s.height)
+            c1 = time.thread_time()
+            ctx.finish()
+            wall.append(time.perf_counter() - t0)
+            cpu.append(c1 - c0)
+            stats = _frame_stats(r)
+            draws.append(None if stats is None else stats.get("draws"))
+            own_cpu.append(None if stats is None else stats.get("cpu_ms"))
+        row.update(
+            frame_ms=statistics.median(wall) * 1000.0,
+            min_ms=min(wall) * 1000.0,
+            cpu_ms=statistics.median(cpu) * 1000.0,
+            draws=_median(draws),
+            renderer_cpu_ms=_median(own_cpu),
+            atlas_bytes=getattr(r.atlas, "gpu_bytes", None),
+            frames=len(wall),
+        )
+    except LightslabError as e:
+        row["refused"] = str(e)
+    finally:
+        release_target(ctx, target)
+        r.release()
+    return row
+
+
+def measure_pair(ctx, fields: Mapping[str, ObjectFields], s: CrowdSettings, log: Log) -> dict[str, Any]:
+    """Few vs many objects under the same lights: interleaved frame times, FLIP against the exact image."""
+    few, many, lights = s.pair
+    out: dict[str, Any] = {"few": few, "many": many, "lights": lights}
+    scenes = [_scene(n, lights, s) for n in (few, many)]
+    renderers = []
+    try:
+        for sc in scenes:
+            renderers.append(_renderer(ctx, fields, sc))
+    except LightslabError as e:
+        for r in renderers:
+            r.release()
+        out["refused"] = str(e)
+        return out
+    target = offscreen_target(ctx, s.width, s.height)
+    try:
+        draws = [
+            (lambda r=r, sc=sc: r.render_to(sc, target[0], s.width, s.height))
+            for r, sc in zip(renderers, scenes, strict=True)
+        ]
+        t0 = time.perf_counter()
+        for draw in draws:  # the first warm-up frame, timed for the budget
+            draw()
+            ctx.finish()
+        warm = time.perf_counter() - t0
+        frames = min(s.frames, max(MIN_FRAMES, int(2 * s.row_seconds / max(warm, 1e-9))))
+        secs = time_frames(ctx, draws, frames, max(0, s.warmup - 1))
+        out["frames"] = frames
+        for label, r, sc, t in zip(("few", "many"), renderers, scenes, secs, strict=True):
+            out[f"{label}_frame_ms"] = statistics.median(t) * 1000.0
+            start = time.perf_counter()
+            exact = TruthRenderer().render(sc, s.width, s.height)
+            log(
+                f"exact image of {len(sc.objects)} objects, {lights} lights: {time.perf_counter() - start:.1f} s"
+            )
+            out[f"{label}_flip"] = image_metrics(exact, r.render(sc, s.width, s.height))["flip"]
+        out["ratio"] = out["many_frame_ms"] / out["few_frame_ms"]
+    finally:
+        release_target(ctx, target)
+        for r in renderers:
+            r.release()
+    return out
+
+
+def _spread(rows: list[dict], key: str, axis: str, other: str) -> dict[str, float | None]:
+    """max / min of ``key`` along ``axis`` at each value of ``other`` (rows that were measured)."""
+    out: dict[str, float | None] = {}
+    for v in sorted({r[other] for r in rows}):
+        vals = [r[key] for r in rows if r[other] == v and r.get(key) is not None]
+        out[str(v)] = max(vals) / min(vals) if len(vals) > 1 and min(vals) > 0 else None
+    return out
+
+
+def run_crowd(s: CrowdSettings, log: Log | None = None, ctx=None) -> dict[str, Any]:
+    """Bake once, then measure every (objects, lights) of ``s`` and the pair."""
+    log = log or Log()
+    ctx = ctx or headless_context()
+    res: dict[str, Any] = {"settings": asdict(s), "environment": environment(ctx)}
+    log(f"crowd sweep on {res['environment'].get('GL_RENDERER')}")
+    fields, res["bake"] = _bake(s, log, ctx)
+    rows = []
+    for n in s.objects:
+        for lights in s.lights:
+            row = measure(ctx, fields, n, lights, s)
+            rows.append(row)
+            log(f"{n} objects, {lights} lights: " + (row.get("refused") or f"{row['frame_ms']:.1f} ms"))
+    res["rows"] = rows
+    measured = [r for r in rows if "refused" not in r]
+    res["spread"] = {
+        key: {"over_objects": _spread(measured, key, "objects", "lights"),
+              "over_lights": _spread(measured, key, "lights", "objects")}
+        for key in ("cpu_ms", "draws", "frame_ms")
+    }  # fmt: skip
+    if s.pair is not None:
+        res["pair"] = measure_pair(ctx, fields, s, log)
+    return res
+
+
+def _fmt(v, digits: int = 1) -> str:
+    if v is None:
+        return "—"
+    return f"{v:,.{digits}f}"
+
+
+def markdown(res: dict[str, Any]) -> str:
+    env, b, s = res["environment"], res["bake"], res["settings"]
+    lines = [
+        "# Crowd sweep",
+        "",
+        f"GL_RENDERER: {env.get('GL_RENDERER')}; {env.get('cpu')} ({env.get('cpu_count')} CPUs); "
+        f"{s['width']}x{s['height']}, median of {s['frames']} frames after {s['warmup']} warm-up, "
+        f"bake uv {s['uv']} st {s['st']} supersample {s['supersample']}; load average at the start "
+        f"{_fmt((env.get('load_average_start') or [None])[0], 2)} (a shared machine: compare ratios).",
+        "",
+        f"Bake: {b['objects']} objects, {b['distinct_fields']} distinct fields, {b['seconds']:.1f} s"
+        + (
+            f" (the {b['meshes_alone_objects']} distinct meshes alone: {b['meshes_alone_seconds']:.1f} s)"
+            if "meshes_alone_seconds" in b
+            else ""
+        )
+        + f"; bundle {b['bundle_bytes']:,} bytes in {b['containers']} containers "
+        f"(manifest {b['manifest_bytes']:,} bytes, fields {b['field_bytes']:,} bytes).",
+        "",
+        "| objects | lights | frame ms | min ms | CPU ms | draws | atlas MiB | note |",
+        "|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for r in res["rows"]:
+        if "refused" in r:
+            lines.append(f"| {r['objects']} | {r['lights']} | | | | | | refused: {r['refused']} |")
+            continue
+        mib = None if r["atlas_bytes"] is None else r["atlas_bytes"] / 2**20
+        lines.append(
+            f"| {r['objects']} | {r['lights']} | {_fmt(r['frame_ms'])} | {_fmt(r['min_ms'])} | "
+            f"{_fmt(r['cpu_ms'], 2)} | {_fmt(r['draws'], 0)} | {_fmt(mib)} | |"
+        )
+    lines += [
+        "",
+        "CPU ms: main-thread CPU time inside the frame's calls (on llvmpipe it includes vertex "
+        "processing and binning); draws: the renderer's own count (— where it does not count).",
+        "",
+        "Spread (max / min) of CPU ms and draws per frame:",
+        "",
+    ]
+    for key in ("cpu_ms", "draws"):
+        for axis in ("over_objects", "over_lights"):
+            at = "lights" if axis == "over_objects" else "objects"
+            vals = ", ".join(f"{at} {k}: {_fmt(v, 2)}" for k, v in res["spread"][key][axis].items())
+            lines.append(f"- {key} {axis.replace('_', ' ')}: {vals or '—'}")
+    p = res.get("pair")
+    if p is not None:
+        lines.append("")
+        if "refused" in p:
+            lines.append(
+                f"Pair {p['few']} vs {p['many']} objects, {p['lights']} lights: refused: {p['refused']}"
+            )
+        else:
+            lines.append(
+                f"Pair, timed interleaved: {p['few']} objects {p['few_frame_ms']:.1f} ms (FLIP {_fmt(p['few_flip'], 4)}), "
+                f"{p['many']} objects {p['many_frame_ms']:.1f} ms (FLIP {_fmt(p['many_flip'], 4)}), "
+                f"{p['lights']} lights: ratio {p['ratio']:.2f}."
+            )
+    return "\n".join(lines) + "\n"
+
+
+def _size(text: str) -> tuple[int, int]:
+    w, h = (int(x) for x in text.lower().split("x"))
+    return w, h
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m lightslab.bench.crowd", description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="two crowds x two light counts, small and fast")
+    p.add_argument("--out", help="report folder (default bench/results; --quick: a new temporary folder)")
+    p.add_argument("--frames", type=int, help="timed frames per scene")
+    p.add_argument("--size", type=_size, help="image size WxH")
+    args = p.parse_args(argv)
+    s = QUICK if args.quick else FULL
+    if args.frames:
+        s = replace(s, frames=args.frames)
+    if args.size:
+        s = replace(s, width=args.size[0], height=args.size[1])
+    if args.out:
+        out = Path(args.out)
+    elif args.quick:
+        out = Path(tempfile.mkdtemp(prefix="lightslab-crowd-quick-"))
+    else:
+        out = Path("bench/results")
+    res = run_crowd(s)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write(out / "crowd.json", json.dumps(res, indent=1).encode())
+    text = markdown(res)
+    atomic_write(out / "crowd.md", text.encode())
+    print(text)
+    print(f"wrote {out / 'crowd.json'} and {out / 'crowd.md'}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

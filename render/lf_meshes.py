@@ -1,0 +1,163 @@
+"""Close-ups: objects whose field is coarser than the screen drawn as their meshes in pass 1.
+
+A field blurs whatever is smaller than one of its focal-plane texels. When an object comes so
+close that a texel spans several pixels, its silhouettes and texture show texel steps; there
+its mesh is drawn into the G-buffer instead of its proxy (``mesh_gbuffer.frag``: surface
+point, normal and material albedo from the triangles), and lighting and shadows still come
+from the fields. The cost then grows with the triangles of the close objects only.
+
+The switch follows the object's *texel footprint on screen*: its widest focal-plane texel, at
+the nearest point of its bounding sphere, in pixels. Between ``MeshCloseups.start`` and
+``full`` pixels the object dissolves from field to mesh by an ordered dither
+(``lf_dither.glsl``), so no frame switches a whole object at once.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+
+import moderngl
+import numpy as np
+
+from lightslab.bake.fields import ObjectFields
+from lightslab.core import slab as S
+from lightslab.core.errors import LightslabError
+from lightslab.core.scene import Camera, Scene
+from lightslab.gl.gpu_mesh import GpuMeshCache
+from lightslab.gl.shaders import ShaderCache
+from lightslab.gl.stencil import StencilGL
+from lightslab.render.lf_common import Unit, set_uniform
+
+__all__ = ["MeshCloseups", "MeshPass", "field_texel", "scene_texel_pixels", "texel_pixels"]
+
+GL_DEPTH_CLAMP = 0x864F  # core since GL 3.2; moderngl has no flag for it
+
+
+@dataclass
+class MeshCloseups:
+    """When objects are drawn as meshes: footprints in pixels (0 < start < full)."""
+
+    enabled: bool = True
+    start: float = 2.0
+    """Texel footprint (pixels) where the first pixels of an object switch to its mesh."""
+    full: float = 4.0
+    """Texel footprint (pixels) from which the whole object is its mesh."""
+
+    def share(self, footprint: np.ndarray) -> np.ndarray:
+        """Share of each object's pixels drawn as mesh, from its texel footprint in pixels."""
+        if not self.enabled:
+            return np.zeros_like(footprint)
+        return np.clip((footprint - self.start) / (self.full - self.start), 0.0, 1.0)
+
+
+def field_texel(f: ObjectFields) -> float:
+    """The widest focal-plane texel of an object's baked slabs, in object units."""
+    return max(float(np.max(S.texel_footprint(f.box_half, k, f.st))) for k in f.slabs)
+
+
+def texel_pixels(cam: Camera, height: int, centres: np.ndarray, radii: np.ndarray,
+                 texels: np.ndarray) -> np.ndarray:  # fmt: skip
+    """(n,) each object's field texel on screen, in pixels, at the nearest point of its bounding
+    sphere (world ``centres``, ``radii``; the camera's near distance where the camera is inside
+    it). ``texels``: each object's widest field texel in world units."""
+    per_unit = height / (2.0 * math.tan(math.radians(cam.fov_y_deg) / 2.0))  # pixels at distance 1
+    d = np.linalg.norm(
+        np.asarray(centres, dtype=np.float64) - np.asarray(cam.position, dtype=np.float64), axis=1
+    )
+    return np.asarray(texels, dtype=np.float64) * per_unit / np.maximum(d - radii, cam.near)
+
+
+def scene_texel_pixels(scene: Scene, fields: dict[str, ObjectFields], height: int) -> np.ndarray:
+    """``texel_pixels`` of every object of ``scene`` (for tests and tools; the renderer uses the
+    world boxes it has placed)."""
+    centres, radii, texels = [], [], []
+    for o in scene.objects:
+        f = fields[o.name]
+        m = o.model_matrix()
+        centres.append(m[:3, :3] @ np.asarray(f.box_center, dtype=np.float64) + m[:3, 3])
+        radii.append(float(np.linalg.norm(f.box_half)) * o.scale)
+        texels.append(field_texel(f) * o.scale)
+    return texel_pixels(scene.camera, height, np.reshape(centres, (-1, 3)), np.array(radii), np.array(texels))
+
+
+class MeshPass:
+    """The meshes of the objects drawn as such, uploaded on first need (``GpuMeshCache``)."""
+
+    def __init__(self, ctx: moderngl.Context, stencil: StencilGL) -> None:
+        self.ctx, self.stencil = ctx, stencil
+        self.shaders = ShaderCache(ctx)
+        """Its own programs: they fetch no fields, so the bench's fetch counter, which swaps the
+        other passes' cache (``LightFieldRenderer.shaders``), leaves them alone."""
+        self.meshes = GpuMeshCache(ctx)
+        self._texel: dict[str, float] = {}
+        self._missing: set[str] = set()
+        """Objects whose mesh could not be loaded (``usable``)."""
+
+    def program(self, defines: dict[str, object]) -> moderngl.Program:
+        keep = {k: v for k, v in defines.items() if k.startswith("MAX_")}  # the blocks' sizes
+        return self.shaders.program(vertex="raster.vert", fragment="mesh_gbuffer.frag", defines=keep)
+
+    def usable(self, scene: Scene, share: np.ndarray) -> np.ndarray:
+        """``share`` with 0 for the objects whose mesh cannot be loaded (a bundle rendered
+        without its mesh files): those stay fields, and stderr says so once per object."""
+        out = share.copy()
+        for j in np.flatnonzero(share > 0.0):
+            o = scene.objects[j]
+            if o.name in self._missing:
+                out[j] = 0.0
+                continue
+            try:
+                self.meshes.for_object(o)
+            except LightslabError as e:
+                self._missing.add(o.name)
+                out[j] = 0.0
+                print(f"lightslab: {o.name} stays drawn from its fields in close-ups: {e}", file=sys.stderr)
+        return out
+
+    def texels(self, scene: Scene, fields: dict[str, ObjectFields]) -> np.ndarray:
+        """Each object's widest field texel in world units (per field, remembered)."""
+        out = np.empty(len(scene.objects))
+        for j, o in enumerate(scene.objects):
+            t = self._texel.get(o.name)
+            if t is None:
+                t = self._texel[o.name] = field_texel(fields[o.name])
+            out[j] = t * o.scale
+        return out
+
+    def draw(self, prog: moderngl.Program, scene: Scene, share: np.ndarray, stencil_of: np.ndarray,
+             view_proj: bytes, counter) -> int:  # fmt: skip
+        """Draw every object with a mesh share into the bound G-buffer, each writing its stencil
+        value (``stencil_of``: the G-buffer pass's, per object). Returns the triangles drawn."""
+        triangles = 0
+        set_uniform(prog, "u_view_proj", view_proj, write=True)
+        set_uniform(prog, "u_cam_pos", tuple(float(x) for x in scene.camera.position))
+        set_uniform(prog, "u_albedo_texture", Unit.MESH_ALBEDO)
+        self.ctx.enable(moderngl.DEPTH_TEST)
+        self.ctx.depth_func = "<="
+        self.ctx.disable(moderngl.CULL_FACE)  # two-sided, as the exact renderer
+        # No near-plane clipping: a surface in front of the near plane stays at depth 0, drawn,
+        # as the proxies' lookup keeps it (lf_gbuffer.frag) and the exact renderer shows it.
+        self.ctx.enable_direct(GL_DEPTH_CLAMP)
+        for j in np.flatnonzero(share > 0.0):
+            o = scene.objects[j]
+            gpu = self.meshes.for_object(o)
+            self.stencil.write(int(stencil_of[j]))
+            set_uniform(prog, "u_model", o.model_matrix().astype(np.float32).T.tobytes(), write=True)
+            set_uniform(prog, "u_draw_object", int(j))
+            for part in gpu.parts:
+                (part.texture or self.meshes.white).use(location=Unit.MESH_ALBEDO)
+                part.vertex_array(self.ctx, prog).render(moderngl.TRIANGLES)
+                counter.add()
+            triangles += gpu.triangle_count
+        self.ctx.disable_direct(GL_DEPTH_CLAMP)
+        self.ctx.disable(moderngl.DEPTH_TEST)
+        return triangles
+
+    def forget_program(self, prog: moderngl.Program) -> None:
+        self.meshes.forget_program(prog)
+
+    def release(self) -> None:
+        self.meshes.release()
+        self.shaders.release()

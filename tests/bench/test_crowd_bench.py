@@ -1,0 +1,74 @@
+"""The crowd sweep (bench/crowd.py) on a tiny configuration: it bakes each distinct mesh once,
+writes every row's fields, records scenes the renderer refuses as rows with the message, and
+``main`` writes crowd.json and crowd.md. The figures themselves are not checked."""
+
+from __future__ import annotations
+
+import json
+
+from lightslab.bench import crowd
+from lightslab.bench.crowd_scene import crowd_scene
+from lightslab.core.errors import LightslabError
+from lightslab.render.lightfield import LightFieldRenderer
+
+TINY = crowd.CrowdSettings(
+    objects=(2, 5),
+    lights=(1, 3),
+    width=32,
+    height=24,
+    frames=2,
+    warmup=1,
+    uv=4,
+    st=16,
+    supersample=1,
+    pair=(2, 3, 1),
+    bake_meshes_alone=False,
+)
+LIMIT = 4
+"""Scene objects (the floor included) the test's renderer draws: 5 objects and the floor are refused."""
+
+
+def _refusing(monkeypatch) -> None:
+    real = LightFieldRenderer.check_scene
+
+    def check(self, scene) -> None:
+        if len(scene.objects) > LIMIT:
+            raise LightslabError(
+                f"the test renderer draws at most {LIMIT} objects; the scene has {len(scene.objects)}"
+            )
+        real(self, scene)
+
+    monkeypatch.setattr(LightFieldRenderer, "check_scene", check)
+
+
+def test_crowd_sweep_rows_and_refusals(ctx, monkeypatch, tmp_path) -> None:
+    _refusing(monkeypatch)
+    monkeypatch.setattr(crowd, "QUICK", TINY)
+    assert crowd.main(["--quick", "--out", str(tmp_path)]) == 0
+    res = json.loads((tmp_path / "crowd.json").read_text())
+    md = (tmp_path / "crowd.md").read_text()
+    assert res["environment"]["GL_RENDERER"]
+    bake = res["bake"]
+    assert bake["objects"] == 6 and bake["distinct_fields"] == 5 and bake["containers"] == 5
+    # containers: each distinct field once, with a 64-byte header and < 64 bytes of padding
+    # before each of its 12 components (6 slabs x ambient, geometry)
+    stored = bake["bundle_bytes"] - bake["manifest_bytes"]
+    assert bake["field_bytes"] <= stored < bake["field_bytes"] + 5 * 13 * 64
+    rows = {(r["objects"], r["lights"]): r for r in res["rows"]}
+    assert set(rows) == {(n, m) for n in TINY.objects for m in TINY.lights}
+    for (n, m), r in rows.items():
+        assert r["scene_objects"] == len(crowd_scene(n, m).objects) == n + 1
+        if n + 1 > LIMIT:
+            assert r["refused"].startswith("the test renderer draws at most 4 objects")
+            assert f"refused: {r['refused']}" in md
+            continue
+        assert "refused" not in r
+        assert r["frames"] == TINY.frames
+        assert 0 < r["min_ms"] <= r["frame_ms"] and r["cpu_ms"] > 0
+        assert r["atlas_bytes"] > 0
+        assert r["draws"] is None or r["draws"] >= 1
+    assert set(res["spread"]) == {"cpu_ms", "draws", "frame_ms"}
+    pair = res["pair"]
+    assert pair["few"] == 2 and pair["many"] == 3
+    assert 0 <= pair["few_flip"] <= 1 and 0 <= pair["many_flip"] <= 1 and pair["ratio"] > 0
+    assert "| objects | lights | frame ms |" in md

@@ -1,0 +1,161 @@
+"""Close-ups, silhouettes and thin parts at viewing resolution, against the exact renderer.
+
+The scene is bench/closeup_scenes.py's (a chair with 6 mm wire legs, a fence of 3 mm wires, a
+gear, an L-bracket on a floor), baked at the default settings. Each figure is measured as
+``python -m lightslab.bench.closeup`` measures it (image/detail.py); each bound sits a little
+beyond the figure measured on llvmpipe (Mesa 22.3), and the bounds the fallback to meshes
+(render/lf_meshes.py) is needed for have a negative control: the field alone breaks them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from lightslab.bake.baker import bake_scene
+from lightslab.bench import closeup as B
+from lightslab.bench import closeup_scenes as C
+from lightslab.image import detail
+from lightslab.image.metrics import flip, psnr
+from lightslab.render.lf_meshes import MeshCloseups, scene_texel_pixels
+from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
+from lightslab.render.truth import TruthRenderer
+
+FIELD_ONLY = LightFieldOptions(mesh_closeups=False)
+
+
+@pytest.fixture(scope="module")
+def closeups(ctx, tmp_path_factory):
+    scene = C.closeup_scene(tmp_path_factory.mktemp("meshes"))
+    fields = bake_scene(scene, ctx=ctx, progress=False)
+    r = LightFieldRenderer(ctx, fields)
+    yield scene, fields, r
+    r.release()
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return TruthRenderer()
+
+
+def _lf(r, scene, size, options=None):
+    r.options = options or LightFieldOptions()
+    return r.render(scene, *size)
+
+
+@pytest.mark.parametrize("name", ["closeup_gear", "closeup_chair", "closeup_fence"])
+def test_closeup_at_1280x720(closeups, truth, name):
+    scene, _, r = closeups
+    s = C.view(scene, name)
+    ref = truth.render(s, *C.CLOSEUP)
+    img = _lf(r, s, C.CLOSEUP)
+    p, f = psnr(ref, img), flip(ref, img)
+    print(f"{name}: {p:.2f} dB, FLIP {f:.4f}, {r.last_stats['mesh_objects']} objects as meshes")
+    # measured 31.1 / 30.1 / 32.4 dB and FLIP 0.026 / 0.027 / 0.022
+    assert f <= 0.03
+    assert p >= 29.5
+    assert r.last_stats["mesh_objects"] >= 1
+
+
+def _thin_shown(r, truth, scene, obj, options=None):
+    size = C.OVERVIEW
+    mask = truth.render_buffers(scene, *size, outputs=("object",))["object"] == [
+        o.name for o in scene.objects
+    ].index(obj)
+    thin = detail.thin_mask(mask)
+    gone = B.without(scene, obj)
+    exact = detail.contrast(truth.render(scene, *size), truth.render(gone, *size))
+    test = detail.contrast(_lf(r, scene, size, options), _lf(r, gone, size, options))
+    return detail.thin_shown(test, exact, thin)
+
+
+@pytest.mark.parametrize("obj", ["chair", "fence"])
+def test_thin_parts_shown_in_the_overview(closeups, truth, obj):
+    scene, _, r = closeups
+    s = C.view(scene, "overview")
+    shown, n = _thin_shown(r, truth, s, obj)
+    field, _ = _thin_shown(r, truth, s, obj, FIELD_ONLY)
+    print(f"{obj}: {shown:.3f} of {n} thin pixels shown (field alone {field:.3f})")
+    assert n > 500
+    assert shown >= 0.9  # measured 1.000
+    assert field < 0.9  # measured 0.757 (chair), 0.125 (fence)
+
+
+@pytest.mark.parametrize("obj", ["gear", "chair", "bracket"])
+def test_silhouettes_at_4x_magnification(closeups, truth, obj):
+    scene, _, r = closeups
+    s = B.alone(B.magnified(scene, obj), obj)
+    size = C.OVERVIEW
+    mask = truth.render_buffers(s, *size, outputs=("object",))["object"] == 0
+    bg = np.broadcast_to(np.float32(s.background), (size[1], size[0], 3))
+    exact = detail.contrast(truth.render(s, *size), bg)
+    within, n = detail.silhouette_within(mask, detail.contrast(_lf(r, s, size), bg), exact)
+    field, _ = detail.silhouette_within(mask, detail.contrast(_lf(r, s, size, FIELD_ONLY), bg), exact)
+    print(f"{obj}: {within:.3f} of {n} silhouette pixels within 1 px (field alone {field:.3f})")
+    assert within >= 0.95  # measured 0.996 / 0.998 / 0.998
+    assert field < 0.95  # measured 0.882 / 0.867 / 0.901
+
+
+def test_flyby_flicker(closeups, truth):
+    scene, _, r = closeups
+    frames = C.flyby(scene)
+    exact = detail.flicker([truth.render(s, 320, 240) for s in frames])
+    lf = detail.flicker([_lf(r, s, (320, 240)) for s in frames])
+    print(f"flicker: light field {lf:.4f}, exact {exact:.4f} (x{lf / exact:.2f})")
+    assert lf <= 1.5 * exact  # measured x0.93
+
+
+def test_switch_follows_the_texel_footprint(closeups):
+    scene, fields, r = closeups
+    c = MeshCloseups()
+    fp = np.array([0.5, c.start, (c.start + c.full) / 2, c.full, 50.0])
+    assert np.allclose(c.share(fp), [0.0, 0.0, 0.5, 1.0, 1.0])
+    assert not MeshCloseups(enabled=False).share(fp).any()
+    # Moving the camera away shrinks every footprint in proportion (no jumps).
+    near = C.view(scene, "closeup_gear")
+    cam = near.camera
+    far = dataclasses.replace(
+        near,
+        camera=dataclasses.replace(
+            cam, position=tuple(np.add(cam.target, 4.0 * np.subtract(cam.position, cam.target)))
+        ),
+    )
+    a, b = scene_texel_pixels(near, fields, 720), scene_texel_pixels(far, fields, 720)
+    gear = [o.name for o in scene.objects].index("gear")
+    assert a[gear] > 3.5 * b[gear] and b[gear] > 0
+
+
+def test_mesh_debug_output_marks_the_mesh_pixels(closeups):
+    scene, fields, r = closeups
+    s = B.alone(B.magnified(scene, "gear"), "gear")
+    shaded = _lf(r, s, C.OVERVIEW)
+    marked = _lf(r, s, C.OVERVIEW, LightFieldOptions(debug="mesh"))
+    field = _lf(r, s, C.OVERVIEW, dataclasses.replace(FIELD_ONLY, debug="mesh"))
+    tinted = np.any(np.abs(marked - shaded) > 1e-3, axis=-1)
+    assert r.last_stats["mesh_objects"] == 0  # the last render: field alone
+    surface = np.any(shaded != np.float32(s.background), axis=-1)
+    assert np.count_nonzero(tinted & ~surface) == 0
+    assert tinted.sum() > 0.99 * surface.sum()  # the gear's footprint: mesh everywhere
+    assert np.array_equal(field, _lf(r, s, C.OVERVIEW, FIELD_ONLY))
+
+
+def test_an_object_without_its_mesh_file_stays_a_field(ctx, tmp_path, capsys):
+    """Rendering from a bundle whose mesh files are gone: the close object is drawn from its
+    fields (stderr says so once), not refused."""
+    scene = C.closeup_scene(tmp_path / "meshes")
+    scene = dataclasses.replace(scene, objects=[o for o in scene.objects if o.name == "bracket"])
+    fields = bake_scene(scene, ctx=ctx, uv=4, st=16, progress=False)
+    (tmp_path / "meshes" / "bracket.ply").unlink()
+    s = B.magnified(scene, "bracket")
+    r = LightFieldRenderer(ctx, fields)
+    try:
+        img = r.render(s, 160, 120)
+        again = r.render(s, 160, 120)
+    finally:
+        r.release()
+    err = capsys.readouterr().err
+    assert err.count("bracket stays drawn from its fields") == 1
+    assert r.last_stats["mesh_objects"] == 0
+    assert np.array_equal(img, again) and np.any(img != np.float32(s.background))

@@ -1,0 +1,178 @@
+"""Crowds in the light-field renderer (docs/METHOD.md §5): a floor of 1,000 small objects of four
+meshes under 16 point lights (``bench.crowd_scene``) renders close to the exact image, with the
+same GL calls per frame as 16 objects, and 64 lights with barely more than one; objects that
+share a mesh share its fields, each with its colour as a tint; scenes beyond the device's
+limits are refused with the limit named.
+
+The bakes are tiny (objects at uv 4, st 16; the floor at uv 8, st 64), the images small.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from lightslab.bake.baker import bake_scene
+from lightslab.bench.crowd_scene import crowd_scene
+from lightslab.core.errors import LightslabError
+from lightslab.core.scene import BakeSettings
+from lightslab.image.metrics import compare
+from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
+from lightslab.render.truth import TruthRenderer
+
+W, H = 256, 192
+
+
+def crowd(n: int, lights: int):
+    scene = crowd_scene(n, lights, bake=BakeSettings(uv=4, st=16))
+    scene.objects[0].bake = BakeSettings(uv=8, st=64)  # the floor: 8 m across
+    return scene
+
+
+@pytest.fixture(scope="module")
+def crowds(ctx):
+    """(scene, fields) of 1,000 and of 16 objects over the same floor, under 16 lights."""
+    out = {}
+    for n in (1000, 16):
+        scene = crowd(n, 16)
+        bundle = bake_scene(scene, ctx=ctx, progress=False)
+        out[n] = (scene, dict(getattr(bundle, "objects", bundle)))
+    return out
+
+
+def test_a_thousand_objects_under_16_lights(gl_clean, crowds):
+    """1,000 objects (the floor and 4 meshes in 8 colours: 5 distinct fields on the GPU) under
+    16 lights: mean FLIP against exact <= 0.06 (measured 0.0438 on llvmpipe), the shadow
+    volumes of the occluders' boxes (16,016 pairs, past the crossover), and GL calls within
+    1.5x of the frame of 16 objects (measured 26 and 26 on llvmpipe)."""
+    draws = {}
+    for n in (16, 1000):
+        scene, fields = crowds[n]
+        r = LightFieldRenderer(gl_clean, fields, scene)
+        try:
+            img = r.render(scene, W, H)
+            draws[n] = r.last_frame_stats["draws"]
+            table = r.tables.object_table(tuple(o.name for o in scene.objects))
+            stats = dict(r.last_stats)
+        finally:
+            r.release()
+        if n == 1000:
+            m = compare(TruthRenderer().render(scene, W, H), img)
+            print(f"1,000 objects x 16 lights: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}, {stats}")
+            assert m["flip"] <= 0.06
+            assert len(table.field_names) == 5
+            assert stats["shadow_volumes"] > 16000 and stats["box_volumes"] == 1
+    print(f"GL calls per frame: {draws}")
+    assert max(draws.values()) <= 1.5 * min(draws.values())
+
+
+def test_64_lights(gl_clean, crowds):
+    """16 objects under 64 lights (16 visibility targets, two draws' worth of eight) agree
+    with exact as closely as under 4 or 16 (FLIP <= 0.06: measured 0.0522, and 0.0581, 0.0538
+    under 4 and 16 lights on llvmpipe; 0.134 without the shadows between objects), and issue at
+    most 1.5x the GL calls of one light (measured 31 and 26)."""
+    calls = {}
+    base, fields = crowds[16]
+    for n_lights in (1, 64):
+        scene = base.copy()
+        scene.lights = crowd(16, n_lights).lights  # (the same objects: lights come last)
+        r = LightFieldRenderer(gl_clean, fields, scene)
+        try:
+            img = r.render(scene, W, H)
+            calls[n_lights] = r.last_frame_stats["draws"]
+        finally:
+            r.release()
+    m = compare(TruthRenderer().render(scene, W, H), img)
+    print(f"16 objects x 64 lights: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}; GL calls {calls}")
+    assert m["flip"] <= 0.06
+    assert max(calls.values()) <= 1.5 * min(calls.values())
+
+
+def test_instances_share_fields_with_a_tint(gl_clean, crowds):
+    """Objects whose fields differ only in their tint draw the same albedo times the tint
+    (the G-buffer's half floats: within 0.2 %), and hold one set of fields on the GPU."""
+    scene, fields = crowds[16]
+    scene = scene.copy()
+    name = scene.objects[1].name
+    tint = (0.5, 0.25, 1.0)
+    opts = LightFieldOptions(debug="ambient", mesh_closeups=False)  # the fields' albedo, tinted
+    plain = {**fields, name: dataclasses.replace(fields[name], tint=(1.0, 1.0, 1.0))}
+    tinted = {**fields, name: dataclasses.replace(fields[name], tint=tint)}
+    images = []
+    for f in (plain, tinted):
+        r = LightFieldRenderer(gl_clean, f, scene, opts)
+        try:
+            out = r.render_buffers(scene, W, H)
+            images.append((out["color"], out["object"]))
+            n_fields = len(r.tables.object_table(tuple(o.name for o in scene.objects)).field_names)
+        finally:
+            r.release()
+        assert n_fields == 5
+    (a, obj), (b, _) = images
+    mask = obj == 1
+    assert mask.sum() > 50
+    ratio = b[mask] / np.maximum(a[mask], 1e-6)
+    keep = a[mask] > 0.05
+    np.testing.assert_allclose(ratio[keep[:, 0], 0], tint[0], rtol=2e-3)
+    np.testing.assert_allclose(ratio[keep[:, 1], 1], tint[1], rtol=2e-3)
+    np.testing.assert_allclose(ratio[keep[:, 2], 2], tint[2], rtol=2e-3)
+    assert np.array_equal(a[obj != 1], b[obj != 1])
+
+
+def test_beyond_the_device_limits_refused(gl_clean, crowds):
+    """A crowd above the device's object limit (GL_MAX_UNIFORM_BLOCK_SIZE: 1,024 objects at
+    64 KiB) or its light limit is refused with the limit named and the scene's count."""
+    scene, fields = crowds[1000]
+    r = LightFieldRenderer(gl_clean, fields, scene)
+    try:
+        cap = r.tables.capacity
+        big = scene.copy()
+        extra = [
+            dataclasses.replace(o, name=f"{o.name}_copy")
+            for o in scene.objects[1 : cap.objects + 2 - len(scene.objects)]
+        ]
+        big.objects += extra
+        more = {**fields, **{o.name: fields[o.name.removesuffix("_copy")] for o in extra}}
+        r2 = LightFieldRenderer(gl_clean, more)
+        try:
+            with pytest.raises(
+                LightslabError, match=rf"at most {cap.objects} objects.*GL_MAX_UNIFORM_BLOCK_SIZE"
+            ):
+                r2.render(big, 32, 24)
+        finally:
+            r2.release()
+        many = scene.copy()
+        many.lights = crowd(4, r.max_lights() + 1).lights
+        with pytest.raises(
+            LightslabError, match=rf"at most {r.max_lights()} lights.*has {r.max_lights() + 1}"
+        ):
+            r.render(many, 32, 24)
+    finally:
+        r.release()
+
+
+def test_frame_timer_reads_results_without_waiting(gl_clean, crowds):
+    """``FrameTimer``: a frame's submission time at once, its GPU time from a timer query once
+    GL has it (after ``finish`` here; in the viewer frames later), never waited for."""
+    from lightslab.render.frame_timer import FrameTimer
+
+    scene, fields = crowds[16]
+    timer = FrameTimer(gl_clean, depth=2)
+    r = LightFieldRenderer(gl_clean, fields, scene)
+    try:
+        assert timer.available
+        with timer.measure("lightfield") as t:
+            r.render(scene, 64, 48)
+        with timer.measure("second"), timer.measure("nested") as inner:  # no query: wall time only
+            r.render(scene, 64, 48)
+        assert t.seconds > 0 and inner.seconds > 0
+        gl_clean.finish()
+        got = timer.poll()
+        assert [tag for tag, _ in got] == ["lightfield", "second"]
+        assert all(s >= 0 for _, s in got)
+        assert timer.poll() == []
+    finally:
+        r.release()
+        timer.release()
