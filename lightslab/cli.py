@@ -8,17 +8,19 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import statistics
 import sys
 import traceback
 from pathlib import Path
+from types import SimpleNamespace
 
-from lightslab.bake.baker import bake_scene
-from lightslab.bake.bundle import update_bundle, write_bundle
 from lightslab.bake.cache import bundle_for_scene, default_bundle_path
-from lightslab.bake.vq import compress_fields, vq_summary
+from lightslab.bake.cluster import BakeOptions, bake_bundle, plan_in_background, vq_table
+from lightslab.bake.cluster_ray import RayPool
 from lightslab.bake.vq_codec import DEFAULT_BLOCK, parse_block
 from lightslab.bake.vq_train import VQSettings
 from lightslab.bench.run import main as bench_main
+from lightslab.bench.timing import offscreen_target, release_target, time_frames
 from lightslab.core.animation import scene_at
 from lightslab.core.demo import load_any_scene
 from lightslab.core.errors import LightslabError
@@ -95,18 +97,26 @@ def cmd_bake(args: argparse.Namespace) -> int:
         settings = VQSettings(
             codewords=args.vq, block=parse_block(args.block) if args.block else DEFAULT_BLOCK
         )
+    if args.workers is not None and args.ray is not None:
+        raise LightslabError("--workers and --ray: give one (--workers N starts a local Ray cluster)")
     out = Path(args.output) if args.output else default_bundle_path(args.scene)
-    fields = bake_scene(scene, objects=objects, uv=args.uv, st=args.st, supersample=args.supersample)
-    if settings is not None:
-        fields = compress_fields(fields, settings=settings, progress=sys.stderr)
-    encoding = "zstd" if args.zstd else "raw"
-    if objects and out.exists():
-        manifest = update_bundle(out, fields, encoding=encoding)
+    options = BakeOptions(
+        uv=args.uv,
+        st=args.st,
+        supersample=args.supersample,
+        vq=settings,
+        encoding="zstd" if args.zstd else "raw",
+        force=args.force,
+    )
+    if args.workers is None and args.ray is None:
+        report = bake_bundle(scene, out, objects=objects, options=options)
     else:
-        manifest = write_bundle(out, fields, encoding=encoding)
-    if args.vq:
-        disk = {e["name"]: e["file_bytes"] for e in manifest["objects"]}
-        print(vq_summary(fields, disk), file=sys.stderr)
+        pool = RayPool(workers=args.workers, address=args.ray)  # no Ray: says how to install it
+        plan = plan_in_background(scene, objects, options)  # hashes the meshes while Ray starts
+        with pool:
+            report = bake_bundle(scene, out, objects=objects, options=options, pool=pool, plan=plan)
+    if report.vq:
+        print(vq_table(report), file=sys.stderr)
     print(f"bundle written: {out}", file=sys.stderr)
     return 0
 
@@ -120,28 +130,55 @@ def cmd_render(args: argparse.Namespace) -> int:
         scene = scene_at(scene, args.time)
     w, h = args.size
     if args.renderer == "truth":
-        image = TruthRenderer().render(scene, w, h)
+        truth = TruthRenderer()
+        image = truth.render(scene, w, h)
+        if args.repeat:
+            _print_frame_times(None, lambda _fbo: truth.render(scene, w, h), w, h, args.repeat)
     else:
         ctx = headless_context()
         if args.renderer == "raster":
             r = RasterRenderer(ctx, shadow_size=args.shadow_size)
-            image = r.render(scene, w, h)
-            r.release()
         else:
             bundle = bundle_for_scene(args.scene, scene, args.bundle)
             r = LightFieldRenderer(ctx, bundle, scene, options=_lf_options(args))
+        try:
             image = r.render(scene, w, h)
+            if args.repeat:
+                _print_frame_times(ctx, lambda fbo: r.render_to(scene, fbo, w, h), w, h, args.repeat)
+        finally:
             r.release()
-            if args.debug == "difference":
-                image = difference_heatmap(TruthRenderer().render(scene, w, h), image)
+        if args.debug == "difference":
+            image = difference_heatmap(TruthRenderer().render(scene, w, h), image)
     write_image(args.output, image)
     print(f"wrote {args.output}", file=sys.stderr)
     return 0
 
 
+REPEAT_WARMUP = 2
+"""Frames ``render --repeat`` draws before it starts timing."""
+
+
+def _print_frame_times(ctx, draw, w: int, h: int, frames: int) -> None:
+    """``render --repeat``: ``frames`` frames after ``REPEAT_WARMUP``, each between two
+    ``ctx.finish()`` (the GPU work counted, none left over), into an offscreen target with no
+    read back; prints the median and minimum in ms on stdout."""
+    target = None if ctx is None else offscreen_target(ctx, w, h)
+    sync = ctx if ctx is not None else SimpleNamespace(finish=lambda: None)
+    try:
+        seconds = time_frames(
+            sync, [lambda: draw(None if target is None else target[0])], frames, REPEAT_WARMUP
+        )[0]
+    finally:
+        if target is not None:
+            release_target(ctx, target)
+    ms = sorted(s * 1000.0 for s in seconds)
+    print(f"frame ms: median {statistics.median(ms):.2f}, min {ms[0]:.2f}, over {len(ms)} frames")
+
+
 def _lf_options(args: argparse.Namespace):
 
     opts = LightFieldOptions.paper() if args.paper else LightFieldOptions()
+    opts.mesh_closeups = opts.mesh_closeups and not args.no_mesh_closeups
     if args.debug and args.debug != "difference":
         opts.debug = args.debug
         opts.debug_light = args.debug_light
@@ -209,6 +246,25 @@ def build_parser() -> argparse.ArgumentParser:
         help="store the fields zstd-compressed on disk (lossless); loading then decodes them into "
         "memory instead of mapping the files",
     )
+    b.add_argument(
+        "--force",
+        action="store_true",
+        help="bake every object named again (default: objects of the bundle whose mesh, material and "
+        "settings are unchanged are kept, and an interrupted bake resumes)",
+    )
+    b.add_argument(
+        "--workers",
+        type=_positive,
+        metavar="N",
+        help="bake on a local Ray cluster of N workers, started and stopped by the command "
+        "(needs pip install 'lightslab[ray]')",
+    )
+    b.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        help="bake on the running Ray cluster at ADDRESS (host:port of a `ray start --head`); "
+        "the scene, meshes and bundle folder must be at the same paths on every node",
+    )
     b.set_defaults(func=cmd_bake)
 
     r = sub.add_parser("render", help="render one image headless")
@@ -228,8 +284,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--time", type=float, help="animation time in seconds")
     r.add_argument("--shadow-size", type=_positive, default=1024, help="raster: cube shadow map size")
     r.add_argument(
+        "--repeat",
+        type=_positive,
+        metavar="N",
+        help="after the image, time N more frames (after a warm-up, GPU-synchronous) and print "
+        "'frame ms: median M, min m, over N frames'",
+    )
+    r.add_argument(
         "--debug",
-        choices=["ambient", "diffuse", "shadow", "depth", "slab", "normal", "difference"],
+        choices=["ambient", "diffuse", "shadow", "depth", "slab", "normal", "mesh", "difference"],
         help="lightfield debug output (difference: heat map of the FLIP error against the exact image)",
     )
     r.add_argument(
@@ -240,6 +303,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="lightfield: the paper's own path (plain quadrilinear lookups, the diffuse field along the "
         "light ray, one depth comparison; docs/METHOD.md section 8, Options beyond the paper)",
+    )
+    r.add_argument(
+        "--no-mesh-closeups",
+        action="store_true",
+        help="lightfield: draw every object from its fields, however close (default: objects whose "
+        "field texels span more than 2 pixels dissolve into their meshes; --debug mesh shows them)",
     )
     r.set_defaults(func=cmd_render)
 

@@ -168,7 +168,10 @@ def test_render_with_a_bundle_of_another_scene(tiny_bundle, tmp_path: Path, caps
     """A scene whose object the bundle does not hold, and one whose object was baked from
     another mesh: status 2 naming the object, no image."""
     _, bundle = tiny_bundle
-    for label, change in (("renamed", ("name", "globe")), ("other mesh", ("albedo", [0.1, 0.9, 0.1]))):
+    for label, change in (
+        ("renamed", ("name", "globe")),
+        ("other mesh", ("primitive", {"type": "sphere", "radius": 0.3})),
+    ):
         d = copy.deepcopy(TINY)
         d["objects"][1][change[0]] = change[1]
         scene = tmp_path / f"{label.replace(' ', '_')}.toml"
@@ -179,6 +182,47 @@ def test_render_with_a_bundle_of_another_scene(tiny_bundle, tmp_path: Path, caps
         print(f"{label}: exit {rc}: {err.strip()}")
         assert rc == 2 and ("globe" in err or "ball" in err) and str(bundle) in err
         assert "Traceback" not in err and not out.exists()
+
+
+def test_no_mesh_closeups_draws_every_object_from_its_fields(tiny_bundle, tmp_path: Path) -> None:
+    """--debug mesh tints the pixels of objects drawn as meshes (the floor, seen from close, is
+    one); with --no-mesh-closeups none is, and the image is the plain field render's."""
+    scene, bundle = tiny_bundle
+    out = {}
+    for label, extra in (
+        ("marked", ["--debug", "mesh"]),
+        ("field_marked", ["--debug", "mesh", "--no-mesh-closeups"]),
+        ("field", ["--no-mesh-closeups"]),
+        ("default", []),
+    ):
+        path = tmp_path / f"{label}.npy"
+        argv = ["render", str(scene), "-o", str(path), "--bundle", str(bundle), "--size", "160x120", *extra]
+        assert main(argv) == 0
+        out[label] = np.load(path)
+    assert np.array_equal(out["field_marked"], out["field"])
+    tinted = np.any(np.abs(out["marked"] - out["default"]) > 1e-3, axis=-1)
+    print(f"{tinted.mean():.3f} of the pixels drawn as meshes")
+    assert tinted.mean() > 0.1
+
+
+def test_a_new_uniform_colour_needs_no_new_bake(tiny_bundle, tmp_path: Path) -> None:
+    """The ball's fields are baked white with its colour as a tint (docs/SCENE.md §3,
+    Instances): the same bundle renders it in another colour as a bake of that colour does."""
+    _, bundle = tiny_bundle
+    d = copy.deepcopy(TINY)
+    d["objects"][1]["albedo"] = [0.1, 0.9, 0.1]
+    scene = tmp_path / "green.toml"
+    scene.write_text(dump(d))
+    reused, fresh = tmp_path / "reused.npy", tmp_path / "fresh.npy"
+    assert main(["render", str(scene), "-o", str(reused), "--bundle", str(bundle), "--size", SIZE]) == 0
+    own = tmp_path / "green.lsb"
+    assert main(["bake", str(scene), "-o", str(own), "--uv", "8", "--st", "32"]) == 0
+    assert main(["render", str(scene), "-o", str(fresh), "--bundle", str(own), "--size", SIZE]) == 0
+    a, b = np.load(reused), np.load(fresh)
+    print(f"max difference {np.abs(a - b).max():.2e}")
+    assert np.abs(a - b).max() < 1e-3
+    green = a[..., 1] > 2 * a[..., 0] + 0.05
+    assert green.sum() > 0.05 * green.size  # the ball is green, not the bundle's red
 
 
 def test_a_cached_bake_with_8_bit_ambient_is_baked_again(tiny_bundle, tmp_path: Path, monkeypatch, capsys):
