@@ -322,18 +322,24 @@ def _write_fresh(path: Path, prepared: list[_Prepared]) -> dict:
         (staging / OBJECTS_DIR).mkdir()
         _write_objects(staging, prepared, [], [])
         manifest = _manifest_dict([p.entry for p in prepared])
-        _write_file(staging / MANIFEST, [_manifest_bytes(manifest)])
-        _fsync_dir(staging / OBJECTS_DIR)
-        _fsync_dir(staging)
-        try:
-            os.rename(staging, path)
-        except OSError as exc:
-            raise BundleError(f"{path}: appeared while this bundle was written ({exc})") from exc
-        _fsync_dir(parent)
+        publish_staging(staging, manifest, path)
         return manifest
     except BaseException:
         _rmtree(staging)
         raise
+
+
+def publish_staging(staging: Path, manifest: dict, path: Path) -> None:
+    """Write ``manifest`` into the staging folder of a first write (its containers already
+    there), flush both, and rename the folder to ``path``: the one commit point."""
+    _write_file(staging / MANIFEST, [_manifest_bytes(manifest)])
+    _fsync_dir(staging / OBJECTS_DIR)
+    _fsync_dir(staging)
+    try:
+        os.rename(staging, path)
+    except OSError as exc:
+        raise BundleError(f"{path}: appeared while this bundle was written ({exc})") from exc
+    _fsync_dir(path.parent)
 
 
 def _kept_containers(kept: list[dict]) -> dict[str, str]:

@@ -40,6 +40,7 @@ from lightslab.bake.bundle import (
     manifest_bytes,
     new_manifest,
     prepare_objects,
+    publish_staging,
     tool_version,
     write_new_file,
 )
@@ -227,14 +228,7 @@ def commit(out: Path, staging: Path, entries: list[dict], staged: set[str]) -> d
             if f"{OBJECTS_DIR}/{f.name}" not in referenced:
                 f.unlink()
         shutil.rmtree(staging / DONE_DIR)
-        write_new_file(staging / MANIFEST, [manifest_bytes(manifest)])
-        fsync_dir(staging / OBJECTS_DIR)
-        fsync_dir(staging)
-        try:
-            os.rename(staging, out)
-        except OSError as exc:
-            raise BundleError(f"{out}: appeared while this bundle was written ({exc})") from exc
-        fsync_dir(out.parent)
+        publish_staging(staging, manifest, out)
         return manifest
     with bundle_lock(out):
         (out / OBJECTS_DIR).mkdir(exist_ok=True)

@@ -13,8 +13,10 @@ compares the light field and the raster baseline with the exact renderer:
   fraction of the exact silhouette within 1 pixel of the test's;
 - flicker on a slow fly-by (``closeup_scenes.flyby``) against the exact renderer's.
 
-Writes ``closeup.json`` and ``closeup.md`` (and PNGs of every view: exact, light field,
-raster, difference) into ``--out`` (default ``bench/results``).
+Each figure is given for the light field (its defaults: close objects drawn as meshes), the
+same fields with no mesh (``--no-mesh-closeups``) and raster. Writes ``closeup.json`` and
+``closeup.md`` into ``--out`` (default ``bench/results``), and with ``--images`` PNGs of every
+view (exact, light field, fields alone, raster, difference).
 """
 
 from __future__ import annotations
@@ -22,7 +24,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -43,6 +44,10 @@ from lightslab.render.raster import RasterRenderer
 from lightslab.render.truth import TruthRenderer
 
 THIN_OBJECTS = ("chair", "fence")
+TESTED = ("lightfield", "field", "raster")
+"""The renderers compared with the exact one: the light field with its defaults, the same
+fields with no object drawn as its mesh, raster."""
+FIELD_ONLY = LightFieldOptions(mesh_closeups=False)
 
 
 def magnified(scene: Scene, target: str, factor: float = 4.0) -> Scene:
@@ -69,21 +74,26 @@ class Renders:
         self.truth = TruthRenderer()
         self.lf = LightFieldRenderer(ctx, fields)
         self.raster = RasterRenderer(ctx)
+        self.options = LightFieldOptions()
 
     def all(self, scene: Scene, size: tuple[int, int]) -> dict[str, np.ndarray]:
+        """Exact, light field (defaults: close objects as meshes), the fields alone, raster."""
         w, h = size
-        return {
-            "exact": self.truth.render(scene, w, h),
-            "lightfield": self.lf.render(scene, w, h),
-            "raster": self.raster.render(scene, w, h),
-        }
+        out = {"exact": self.truth.render(scene, w, h)}
+        for name, options in (("lightfield", self.options), ("field", FIELD_ONLY)):
+            self.lf.options = options
+            out[name] = self.lf.render(scene, w, h)
+        out["raster"] = self.raster.render(scene, w, h)
+        return out
 
     def object_mask(self, scene: Scene, size: tuple[int, int], name: str) -> np.ndarray:
         idx = [o.name for o in scene.objects].index(name)
         return self.truth.render_buffers(scene, *size, outputs=("object",))["object"] == idx
 
 
-def _images(out: Path, label: str, imgs: dict[str, np.ndarray]) -> None:
+def _images(out: Path | None, label: str, imgs: dict[str, np.ndarray]) -> None:
+    if out is None:
+        return
     for k, v in imgs.items():
         write_image(out / f"closeup_{label}_{k}.png", v)
     write_image(
@@ -91,20 +101,20 @@ def _images(out: Path, label: str, imgs: dict[str, np.ndarray]) -> None:
     )
 
 
-def measure(fields, scene: Scene, out: Path, log=print, options: LightFieldOptions | None = None) -> dict:
+def measure(fields, scene: Scene, images: Path | None = None, log=print,
+            options: LightFieldOptions | None = None) -> dict:  # fmt: skip
+    """Every figure of the module docstring; PNGs of each view into ``images`` when given."""
     ctx = headless_context()
     r = Renders(ctx, fields)
-    if options is not None:
-        r.lf.options = options
+    r.options = options or LightFieldOptions()
     res: dict = {"gl": gl_description(ctx), "views": {}, "thin": {}, "silhouette": {}, "flicker": {}}
     for name in C.VIEWS:
         size = C.OVERVIEW if name == "overview" else C.CLOSEUP
         s = C.view(scene, name)
         imgs = r.all(s, size)
-        _images(out, name, imgs)
+        _images(images, name, imgs)
         res["views"][name] = {
-            k: {"psnr": psnr(imgs["exact"], imgs[k]), "flip": flip(imgs["exact"], imgs[k])}
-            for k in ("lightfield", "raster")
+            k: {"psnr": psnr(imgs["exact"], imgs[k]), "flip": flip(imgs["exact"], imgs[k])} for k in TESTED
         }
         log(
             f"{name:14s} "
@@ -119,43 +129,94 @@ def measure(fields, scene: Scene, out: Path, log=print, options: LightFieldOptio
                 gone = r.all(without(s, obj), size)
                 entry = {}
                 exact = detail.contrast(imgs["exact"], gone["exact"])
-                for k in ("lightfield", "raster"):
+                for k in TESTED:
                     frac, n = detail.thin_shown(detail.contrast(imgs[k], gone[k]), exact, thin)
                     entry[k] = {"shown": frac, "pixels": n}
                 res["thin"][f"{name}/{obj}"] = entry
                 log(
-                    f"  thin {obj:6s} lightfield {entry['lightfield']['shown']:.3f} raster {entry['raster']['shown']:.3f} of {entry['lightfield']['pixels']} px"
+                    f"  thin {obj:6s} "
+                    + "  ".join(f"{k} {entry[k]['shown']:.3f}" for k in TESTED)
+                    + f" of {n} px"
                 )
     for obj in ("gear", "chair", "bracket"):
         s = alone(magnified(scene, obj), obj)
         imgs = r.all(s, C.OVERVIEW)
-        _images(out, f"magnified_{obj}", imgs)
+        _images(images, f"magnified_{obj}", imgs)
         bg = np.broadcast_to(np.float32(s.background), imgs["exact"].shape)
         gone = {k: bg for k in imgs}  # nothing else in the scene: the background
         mask = r.object_mask(s, C.OVERVIEW, obj)
         exact = detail.contrast(imgs["exact"], gone["exact"])
         entry = {}
-        for k in ("lightfield", "raster"):
+        for k in TESTED:
             frac, n = detail.silhouette_within(mask, detail.contrast(imgs[k], gone[k]), exact)
             entry[k] = {"within_1px": frac, "pixels": n}
         res["silhouette"][obj] = entry
         log(
-            f"silhouette 4x {obj:8s} lightfield {entry['lightfield']['within_1px']:.3f} raster {entry['raster']['within_1px']:.3f} of {entry['lightfield']['pixels']} px"
+            f"silhouette 4x {obj:8s} "
+            + "  ".join(f"{k} {entry[k]['within_1px']:.3f}" for k in TESTED)
+            + f" of {n} px"
         )
-    frames: dict[str, list] = {"exact": [], "lightfield": [], "raster": []}
+    frames: dict[str, list] = {"exact": [], **{k: [] for k in TESTED}}
     for sc in C.flyby(scene):
         for k, v in r.all(sc, (320, 240)).items():
             frames[k].append(v)
     base = detail.flicker(frames["exact"])
-    for k in ("lightfield", "raster"):
+    for k in TESTED:
         f = detail.flicker(frames[k])
         res["flicker"][k] = {"flicker": f, "ratio_to_exact": f / base}
     res["flicker"]["exact"] = {"flicker": base}
     log(
-        f"flicker        lightfield x{res['flicker']['lightfield']['ratio_to_exact']:.2f} raster x{res['flicker']['raster']['ratio_to_exact']:.2f} of exact"
+        "flicker        "
+        + "  ".join(f"{k} x{res['flicker'][k]['ratio_to_exact']:.2f}" for k in TESTED)
+        + " of exact"
     )
     r.lf.release()
+    r.raster.release()
     return res
+
+
+def markdown(res: dict) -> str:
+    """closeup.md: each figure for the light field, the fields alone and raster."""
+    gl = res["gl"]
+    lines = [
+        "# Close-ups and thin parts",
+        "",
+        f"`python -m lightslab.bench.closeup`; {gl.get('GL_RENDERER')} ({gl.get('GL_VERSION')}); default bakes "
+        f"({res['field_bytes'] / 2**20:.0f} MiB of fields"
+        + (f", baked in {res['bake_seconds']:.0f} s" if res.get("bake_seconds") else "")
+        + "). Light field: "
+        "the defaults (objects whose field texels span more than 2 pixels dissolve into their meshes); "
+        "fields alone: `--no-mesh-closeups`.",
+        "",
+        "| figure | light field | fields alone | raster |",
+        "|---|---|---|---|",
+    ]
+    for name, v in res["views"].items():
+        size = "640×480" if name == "overview" else "1280×720"
+        lines.append(
+            f"| {name} {size}: PSNR dB / FLIP | "
+            + " | ".join(f"{v[k]['psnr']:.2f} / {v[k]['flip']:.4f}" for k in TESTED)
+            + " |"
+        )
+    for key, v in res["thin"].items():
+        lines.append(
+            f"| {key}: thin pixels shown ({v['lightfield']['pixels']} px) | "
+            + " | ".join(f"{v[k]['shown']:.3f}" for k in TESTED)
+            + " |"
+        )
+    for obj, v in res["silhouette"].items():
+        lines.append(
+            f"| {obj} at 4× magnification: silhouette within 1 px | "
+            + " | ".join(f"{v[k]['within_1px']:.3f}" for k in TESTED)
+            + " |"
+        )
+    f = res["flicker"]
+    lines.append(
+        "| fly-by flicker, × the exact renderer's | "
+        + " | ".join(f"×{f[k]['ratio_to_exact']:.2f}" for k in TESTED)
+        + " |"
+    )
+    return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -165,6 +226,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("bench/results"))
     ap.add_argument("--bundle", type=Path, help="bundle of the close-up scene (default: bake it)")
     ap.add_argument("--meshes", type=Path, help="folder for the generated meshes (default: a temp folder)")
+    ap.add_argument(
+        "--images",
+        type=Path,
+        help="also write every view's PNGs (exact, light field, fields alone, raster, difference) here",
+    )
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
@@ -180,14 +246,14 @@ def main(argv: list[str] | None = None) -> int:
             if a.bundle:
                 write_bundle(a.bundle, fields)
         del ctx
-        res = measure(fields, scene, a.out)
+        if a.images:
+            a.images.mkdir(parents=True, exist_ok=True)
+        res = measure(fields, scene, a.images)
         res["bake_seconds"] = bake_s
         res["field_bytes"] = int(sum(f.raw_bytes for f in fields.values()))
     (a.out / "closeup.json").write_text(json.dumps(res, indent=1, default=float))
-    print(
-        json.dumps({k: res[k] for k in ("views", "thin", "silhouette", "flicker")}, indent=1, default=float),
-        file=sys.stderr,
-    )
+    (a.out / "closeup.md").write_text(markdown(res))
+    print(markdown(res))
     return 0
 
 

@@ -958,14 +958,14 @@ def test_depth_precision_over_a_large_box(gl_clean, bake):
 # --------------------------------------------------------------------------- 9. lights and objects
 
 
-def test_maxima_64_objects_16_lights(gl_clean, bake):
-    """64 objects (the floor and 63 balls sharing one bake) under 16 lights, the supported
-    maxima: finite, FLIP <= 0.027 against exact (measured 0.0211 on llvmpipe), and light 15
-    (the last channel of the last visibility target) lighting the pixels the exact image lights
-    on >= 98.7% of those facing it (measured 99.05%: 1.3x the disagreeing pixels).
+def test_maxima_objects_and_lights(gl_clean, bake):
+    """MAX_OBJECTS objects (the floor and 1,023 balls sharing one bake) under MAX_LIGHTS (64)
+    lights, the renderer's maxima: finite, FLIP <= 0.027 against exact (measured 0.0145 on
+    llvmpipe), and the last light (the last channel of the last visibility target) lighting
+    the pixels the exact image lights on >= 98.7% of those facing it (measured 99.64%).
 
-    Light 15's mask is read from the colour image: its part of the image (this image less the
-    one with light 15 at intensity 0, a uniform change) over what docs/SCENE.md §2 gives it unshadowed
+    The last light's mask is read from the colour image: its part of the image (this image less the
+    one with it at intensity 0, a uniform change) over what docs/SCENE.md §2 gives it unshadowed
     at the exact surface point, which is its visibility."""
     scene = small_scene()
     b = scene.objects[0]
@@ -998,7 +998,7 @@ def test_maxima_64_objects_16_lights(gl_clean, bake):
     # light field's: stricter than shadow_agreement's "same object" pixels)
     one = {k: (v[li : li + 1] if k == "shadow" else v) for k, v in tb.items()}
     agree, n = shadow_agreement(one, mask[None], tb["object"], [lt.position])
-    print(f"64 objects x 16 lights: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}, light {li} lighting the "
+    print(f"{len(scene.objects)} objects x {len(scene.lights)} lights: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}, light {li} lighting the "
           f"exact image's pixels on {100 * agree:.3f}% of {n} px")  # fmt: skip
     assert np.isfinite(color).all() and color.min() >= 0
     assert m["flip"] <= 0.027
