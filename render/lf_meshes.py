@@ -22,15 +22,15 @@ import moderngl
 import numpy as np
 
 from lightslab.bake.fields import ObjectFields
-from lightslab.core import slab as S
 from lightslab.core.errors import LightslabError
 from lightslab.core.scene import Camera, Scene
 from lightslab.gl.gpu_mesh import GpuMeshCache
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
 from lightslab.render.lf_common import Unit, set_uniform
+from lightslab.render.lf_tables import field_texel
 
-__all__ = ["MeshCloseups", "MeshPass", "field_texel", "scene_texel_pixels", "texel_pixels"]
+__all__ = ["MeshCloseups", "MeshPass", "scene_texel_pixels", "texel_pixels"]
 
 GL_DEPTH_CLAMP = 0x864F  # core since GL 3.2; moderngl has no flag for it
 
@@ -50,11 +50,6 @@ class MeshCloseups:
         if not self.enabled:
             return np.zeros_like(footprint)
         return np.clip((footprint - self.start) / (self.full - self.start), 0.0, 1.0)
-
-
-def field_texel(f: ObjectFields) -> float:
-    """The widest focal-plane texel of an object's baked slabs, in object units."""
-    return max(float(np.max(S.texel_footprint(f.box_half, k, f.st))) for k in f.slabs)
 
 
 def texel_pixels(cam: Camera, height: int, centres: np.ndarray, radii: np.ndarray,
@@ -91,7 +86,6 @@ class MeshPass:
         """Its own programs: they fetch no fields, so the bench's fetch counter, which swaps the
         other passes' cache (``LightFieldRenderer.shaders``), leaves them alone."""
         self.meshes = GpuMeshCache(ctx)
-        self._texel: dict[str, float] = {}
         self._missing: set[str] = set()
         """Objects whose mesh could not be loaded (``usable``)."""
 
@@ -114,16 +108,6 @@ class MeshPass:
                 self._missing.add(o.name)
                 out[j] = 0.0
                 print(f"lightslab: {o.name} stays drawn from its fields in close-ups: {e}", file=sys.stderr)
-        return out
-
-    def texels(self, scene: Scene, fields: dict[str, ObjectFields]) -> np.ndarray:
-        """Each object's widest field texel in world units (per field, remembered)."""
-        out = np.empty(len(scene.objects))
-        for j, o in enumerate(scene.objects):
-            t = self._texel.get(o.name)
-            if t is None:
-                t = self._texel[o.name] = field_texel(fields[o.name])
-            out[j] = t * o.scale
         return out
 
     def draw(self, prog: moderngl.Program, scene: Scene, share: np.ndarray, stencil_of: np.ndarray,

@@ -19,6 +19,7 @@ import moderngl
 import numpy as np
 
 from lightslab.bake.fields import ObjectFields
+from lightslab.core import slab as S
 from lightslab.core.errors import LightslabError
 from lightslab.core.scene import Scene
 from lightslab.render.field_atlas import FieldAtlas
@@ -128,6 +129,13 @@ class ObjectTable:
     """(n,) radius of each box's bounding sphere, object space."""
     n_st: np.ndarray
     """(n,) focal-plane resolution."""
+    texels: np.ndarray
+    """(n,) widest focal-plane texel of each object's field, object space (``field_texel``)."""
+
+
+def field_texel(f: ObjectFields) -> float:
+    """The widest focal-plane texel of an object's baked slabs, in object units."""
+    return max(float(np.max(S.texel_footprint(f.box_half, k, f.st))) for k in f.slabs)
 
 
 @dataclass
@@ -143,6 +151,8 @@ class Placed:
     """(n,) bounding-sphere radii, world space."""
     halves_w: np.ndarray
     """(n, 3) half extents of the world boxes around the objects' boxes."""
+    texels_w: np.ndarray
+    """(n,) widest field texel of each object, world units."""
 
 
 class SceneTables:
@@ -253,6 +263,7 @@ class SceneTables:
             halves=halves,
             radii=np.linalg.norm(halves, axis=1),
             n_st=np.array([self.fields[name].st for name in names]),
+            texels=np.array([field_texel(self.fields[name]) for name in names], dtype=np.float64),
         )
         if len(self._tables) >= 8:
             self._tables.clear()
@@ -278,11 +289,13 @@ class SceneTables:
             self.model.write(model.transpose(0, 2, 1).astype(np.float32).tobytes())
             centres_w = np.einsum("nij,nj->ni", model[:, :3, :3], table.centres) + model[:, :3, 3]
             radii_w = table.radii * scales
+            texels_w = table.texels * scales
             halves_w = np.einsum("nij,nj->ni", np.abs(model[:, :3, :3]), table.halves)
         else:
             inverse = np.zeros((0, 4, 4))
             centres_w, radii_w, halves_w = np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
-        return Placed(table, inverse, centres_w, radii_w, halves_w)
+            texels_w = np.zeros(0)
+        return Placed(table, inverse, centres_w, radii_w, halves_w, texels_w)
 
     def upload_lights(self, scene: Scene) -> np.ndarray:
         """The light table: position and type, radiance and range, spot cone. Returns the

@@ -314,9 +314,7 @@ class LightFieldRenderer:
         gdraws, own_masks = lf_gbuffer.stencil_plan(classes, coded, len(scene.objects))
         o = self.options
         share = MeshCloseups(o.mesh_closeups, o.mesh_start_px, o.mesh_full_px).share(
-            texel_pixels(
-                cam, height, placed.centres_w, placed.radii_w, self.mesh_pass.texels(scene, self.fields)
-            )
+            texel_pixels(cam, height, placed.centres_w, placed.radii_w, placed.texels_w)
         )
         share = self.mesh_pass.usable(scene, share)
         self.tables.upload_mesh_share(share)
