@@ -229,6 +229,8 @@ def _check_object_keys(e: Any, where: str, instances: bool) -> str:
         raise _Bad(f"{where}.file: expected '{OBJECTS_DIR}/{name}.<digest>.lsf', got {file!r}")
     if "tint" in e and min(_vec3(e, "tint", where)) < 0:
         raise _Bad(f"{where}.tint: expected 3 finite numbers >= 0")
+    if "bake_key" in e and not (isinstance(e["bake_key"], str) and _HEX64_RE.fullmatch(e["bake_key"])):
+        raise _Bad(f"{where}.bake_key: expected 64 lowercase hex digits (the digest of its bake)")
     return where
 
 
