@@ -52,6 +52,7 @@ from lightslab.core.errors import MeshError
 
 __all__ = [
     "BOX_PAD",
+    "box_interval",
     "slab_depth_half",
     "slab_frame_codes",
     "SLAB_AXES",
@@ -87,6 +88,22 @@ BOX_PAD = 0.01
 
 SLAB_AXES = np.array([[0, 1, 2], [1, 2, 0], [2, 0, 1]])
 """Row a: object axes (a, b, e) of the local frame (A, B, E) of slabs along axis a."""
+
+
+def box_interval(lo: np.ndarray, hi: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(..., 2) parametric [t0, t1] of the points o + t d inside the box [lo, hi] (t0 >= t1:
+    none), as slab.glsl ``box_interval``: a component of d under 1e-20 is parallel to that
+    pair of faces (no bound when o lies between them, an empty interval when it does not)."""
+    o, d = np.asarray(o, dtype=np.float64), np.asarray(d, dtype=np.float64)
+    parallel = np.abs(d) < 1e-20
+    inv = 1.0 / np.where(parallel, 1.0, d)
+    a, b = (lo - o) * inv, (hi - o) * inv
+    tmin = np.where(parallel, -1e30, np.minimum(a, b))
+    tmax = np.where(parallel, 1e30, np.maximum(a, b))
+    miss = np.any(parallel & ((o < lo) | (o > hi)), axis=-1)
+    out = np.stack([tmin.max(axis=-1), tmax.min(axis=-1)], axis=-1)
+    out[miss] = (1e30, -1e30)
+    return out
 
 
 def padded_box(bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -33,7 +33,7 @@ bool eye_lookup(ObjectRecord ob, vec3 o_obj, vec3 d_obj, out Surface s) {
         vec4 g0 = lf_geometry(sr, c[i].iuv, r.st, r, n_st);
         cov0 += c[i].w * g0.x;
         mean0 += c[i].w * g0.x * g0.y;
-        inv[i] = 1.0 / g0.y;
+        inv[i] = 1.0 / (abs(g0.y) > 1e-20 ? g0.y : 1e-20);   // (read only for a plane off the focal plane)
         min_c = min(min_c, g0.x);
         if (g0.x > 0.25) {
             near_a = min(near_a, g0.y);

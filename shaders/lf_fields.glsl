@@ -160,16 +160,12 @@ vec3 lf_normal_decode(vec2 code) {
 }
 
 vec3 lf_srgb_decode(vec3 c) {
-    return mix(c / 12.92, pow((c + 0.055) / 1.055, vec3(2.4)), step(vec3(0.04045), c));
+    return mix(c / 12.92, pow((max(c, vec3(0.0)) + 0.055) / 1.055, vec3(2.4)), step(vec3(0.04045), c));
 }
 
 // Box of an object in object space: parametric [t0, t1] of o + t d inside the box.
 vec2 lf_box_interval(ObjectRecord ob, vec3 o, vec3 d) {
-    vec3 inv = 1.0 / d;
-    vec3 lo = (ob.center_scale.xyz - ob.half_extent.xyz - o) * inv;
-    vec3 hi = (ob.center_scale.xyz + ob.half_extent.xyz - o) * inv;
-    vec3 tmin = min(lo, hi), tmax = max(lo, hi);
-    return vec2(max(max(tmin.x, tmin.y), tmin.z), min(min(tmax.x, tmax.y), tmax.z));
+    return box_interval(ob.center_scale.xyz - ob.half_extent.xyz, ob.center_scale.xyz + ob.half_extent.xyz, o, d);
 }
 
 const float COVERAGE_HIT = 0.5;

@@ -61,6 +61,7 @@ void main() {
     ObjectRecord oj = object_record(v_occluder);
     vec3 lj = v_light_obj;
     vec3 pj = (oj.world_to_obj * vec4(gp.xyz, 1.0)).xyz;
+    if (pj == lj) discard;   // P at the light: no segment (nor a direction to normalize)
     vec2 iv = lf_box_interval(oj, lj, pj - lj);
     if (iv.x >= iv.y || iv.y <= 0.0 || iv.x >= 1.0) discard;   // the segment misses the box
     // The field holds the first surface of the line only. When that surface lies behind the
@@ -79,44 +80,37 @@ void main() {
     lf_corners(r.slope, n_uv, c);
     vec3 target = pj;
 #if DEPTH_CORRECTION
-    // The lookup (lf_light.glsl occlusion_at) one camera-plane sample per pass of one loop:
-    // four passes fetch the samples re-aimed at a depth `aim` (at 0, the focal plane: the light
-    // ray's own (s, t), whose fetches give the candidate Q), then the step ends. llvmpipe runs
-    // a loop's first pass for every fragment that gets here, needed or not, and most fragments
-    // of a volume end after the candidates (nothing before P) or never reach the lookup (an
-    // if's body runs for them all the same): a pass of one fetch instead of four is what they
-    // pay. The same samples and sums
-    // as reaim, first_after and occluded_fraction, a corner at a time.
+    // The lookup (lf_light.glsl occlusion_at) as one loop, a step per pass: each fetches the
+    // four samples re-aimed at a depth `aim` (at 0, the focal plane: the light ray's own
+    // (s, t), whose fetches give the candidate Q). The four fetches of a step are independent
+    // of each other (a GPU overlaps their latency); a step depends on the one before. The
+    // same samples and sums as reaim, first_after and occluded_fraction, a corner at a time.
     // Steps: 0 candidates (again from P's end, see above, when the first surface lies at the
     // light), 1 re-aimed at Q, 2 once more (a fixed-point step, when the samples disagree on Q).
     float v = 1.0;
-    int stage = 0, i = 0;
+    int stage = 0;
     bool reverse = false;
     float aim = 0.0, tol = 0.0, bias = u_bias_scale * texel, a_light = r.o.x;
     float p_a = slab_local(k, target, oj.center_scale.xyz).x;
     vec3 q = vec3(0.0, r.st);   // lf_point(r, aim)
     vec4 sums = vec4(0.0);      // reaim's
     float occluded = 0.0, cand = 1e30, first = 1e30;
-    for (int pass = 0; pass < PASSES(4 * (3 + REVERSE_LOOKUP)); ++pass) {
-        Corner ci = i == 0 ? c[0] : i == 1 ? c[1] : i == 2 ? c[2] : c[3];
-        vec2 st_i;
-        vec4 g;
-        reaim_sample(sr, r, ci, n_uv, n_st, q, aim, tol, st_i, g, sums);
-        cand = first_after(cand, g, a_light);
+    for (int pass = 0; pass < PASSES(3 + REVERSE_LOOKUP); ++pass) {
+        for (int i = 0; i < 4; ++i) {   // a constant trip count: unrolled
+            vec2 st_i;
+            vec4 g;
+            reaim_sample(sr, r, c[i], n_uv, n_st, q, aim, tol, st_i, g, sums);
+            cand = first_after(cand, g, a_light);
 #if REVERSE_LOOKUP
-        first = first_after(first, g, -1e30);   // the nearest surface the samples see
+            first = first_after(first, g, -1e30);   // the nearest surface the samples see
 #endif
 #if SOFT_SHADOWS
-        occluded += occluded_sample(ci, g, p_a, bias, a_light);
+            occluded += occluded_sample(c[i], g, p_a, bias, a_light);
 #endif
-        if (i < 3) {
-            ++i;
-            continue;
         }
         vec3 res = reaim_result(sums, aim);
         float step_occluded = occluded;
-        i = 0;   // the next step's samples
-        sums = vec4(0.0);
+        sums = vec4(0.0);   // the next step's
         occluded = 0.0;
         if (stage == 0) {
 #if REVERSE_LOOKUP

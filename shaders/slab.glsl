@@ -174,3 +174,20 @@ vec3 oct_decode(vec2 p) {
     n.xy -= f * oct_sign_not_zero(n.xy);
     return normalize(n);
 }
+
+// Parametric [t0, t1] of the points o + t d inside the box [lo, hi] (t0 >= t1: none). A
+// component of d under 1e-20 makes the ray parallel to that pair of faces: no bound there
+// when o lies between them, no point at all when it does not. Written out rather than left
+// to 1 / 0 = inf and min/max of 0 * inf = NaN, which GLSL does not define (fast-math GPUs
+// differ). NumPy mirror: lightslab.core.slab.box_interval.
+vec2 box_interval(vec3 lo, vec3 hi, vec3 o, vec3 d) {
+    bvec3 parallel = lessThan(abs(d), vec3(1e-20));
+    vec3 inv = 1.0 / mix(d, vec3(1.0), parallel);
+    vec3 a = (lo - o) * inv;
+    vec3 b = (hi - o) * inv;
+    vec3 tmin = mix(min(a, b), vec3(-1e30), parallel);
+    vec3 tmax = mix(max(a, b), vec3(1e30), parallel);
+    vec3 outside = vec3(lessThan(o, lo)) + vec3(greaterThan(o, hi));
+    if (dot(vec3(parallel), outside) > 0.0) return vec2(1e30, -1e30);
+    return vec2(max(max(tmin.x, tmin.y), tmin.z), min(min(tmax.x, tmax.y), tmax.z));
+}

@@ -239,3 +239,50 @@ def test_glsl_matches_numpy(ctx, run_fragment, rng: np.random.Generator) -> None
     print("GLSL vs NumPy, max error relative to the window:")
     for name, value in figures.items():
         print(f"  {name:<20} {value:.2e}")
+
+
+def test_box_interval_glsl_matches_numpy(ctx, run_fragment, rng: np.random.Generator) -> None:
+    """slab.glsl box_interval against its NumPy mirror, with rays parallel to faces (zero
+    direction components) and origins on faces among them: defined results, no inf or NaN."""
+    side = 64
+    n = side * side
+    f32 = np.float32
+    lo = (CENTER.astype(f32) - HALF.astype(f32)).astype(np.float64)
+    hi = (CENTER.astype(f32) + HALF.astype(f32)).astype(np.float64)
+    o = CENTER + rng.uniform(-2, 2, (n, 3)) * HALF
+    d = rng.normal(size=(n, 3))
+    rows = np.arange(n)
+    one = rows % 4 == 1  # one component zero
+    two = rows % 8 == 2  # two components zero
+    axis = rng.integers(0, 3, n)
+    d[one, axis[one]] = 0.0
+    d[two, axis[two]] = 0.0
+    d[two, (axis[two] + 1) % 3] = 0.0
+    on_face = rows % 3 == 0  # origin exactly on a face plane of the axis it is parallel to
+    pick = on_face & (one | two)
+    o[pick, axis[pick]] = np.where(rng.random(int(pick.sum())) < 0.5, lo[axis[pick]], hi[axis[pick]])
+    o4 = np.zeros((n, 4))
+    o4[:, :3] = o
+    d4 = np.zeros((n, 4))
+    d4[:, :3] = d
+    o4 = o4.astype(f32).astype(np.float64)
+    d4 = d4.astype(f32).astype(np.float64)
+    got = _run_mirror(ctx, run_fragment, 9, o4.reshape(side, side, 4), d4.reshape(side, side, 4)).reshape(
+        -1, 4
+    )
+    want = S.box_interval(lo, hi, o4[:, :3], d4[:, :3])
+    assert np.isfinite(got).all()
+    assert int(pick.sum()) > 100 and int((one | two).sum()) > 1000
+    hit_want = want[:, 0] < want[:, 1]
+    hit_got = got[:, 0] < got[:, 1]
+    clear = np.abs(want[:, 0] - want[:, 1]) > 1e-4 * np.maximum(1.0, np.abs(want).min(axis=1))
+    assert (hit_got == hit_want)[clear].all(), (
+        f"{int((hit_got != hit_want)[clear].sum())} rays disagree on hit"
+    )
+    both = hit_want & clear
+    for c in range(2):
+        w, g = want[both, c], got[both, c]
+        bounded = np.abs(w) < 1e29
+        assert np.array_equal(np.abs(g) >= 1e29, ~bounded)
+        rel = np.abs(g[bounded] - w[bounded]) / np.maximum(1.0, np.abs(w[bounded]))
+        assert rel.max() < 1e-5, f"t{c}: GLSL differs from NumPy by {rel.max():.2e}"

@@ -44,6 +44,8 @@ void main() {
     out_color = vec4(oct_decode(oct_encode(normalize(d))), 0.0);
 #elif MODE == 8
     out_color = vec4(slab_frame(slab) * (o - u_center) - slab_local(slab, o, u_center), 0.0);
+#elif MODE == 9
+    out_color = vec4(box_interval(u_center - u_half, u_center + u_half, o, d), 0.0, 0.0);
 #endif
     // Keeps every input active in every mode (the GL drops unused uniforms); never true.
     if (isnan(dot(o + d, u_center + u_half) + ow.w + float(u_n_uv + u_n_st))) {
