@@ -1,15 +1,17 @@
-"""What the light-field frame's passes share: the texture units, uniform setting, the
-full-screen vertex arrays, framebuffers on the G-buffer's depth, the draw counter and the
-per-pass clock."""
+"""What the light-field frame's passes share: the texture units and their binding, uniform
+setting, the full-screen vertex arrays, framebuffers on the G-buffer's depth, the draw counter
+and the per-pass clock."""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable, Mapping
 from enum import IntEnum
 
 import moderngl
 
 from lightslab.gl.stencil import StencilGL
+from lightslab.gl.units import SAMPLER_TARGETS, TextureUnits
 
 
 class Unit(IntEnum):
@@ -41,6 +43,70 @@ class Unit(IntEnum):
 
 MAX_VISIBILITY = 16
 """Visibility targets at most (64 lights); the device may allow fewer (texture units)."""
+
+
+FRAME_UNITS = tuple(range(Unit.VISIBILITY + MAX_VISIBILITY))
+"""The units a light-field frame may bind (``Unit``), and those between them."""
+
+
+def samplers(prog: moderngl.Program) -> list[moderngl.Uniform]:
+    """``prog``'s active sampler uniforms."""
+    out = []
+    for name in prog:
+        member = prog[name]
+        if isinstance(member, moderngl.Uniform) and member.gl_type in SAMPLER_TARGETS:
+            out.append(member)
+    return out
+
+
+class PassUnits:
+    """The frame's texture bindings: each pass binds the textures its programs read, and every
+    other unit the frame bound is unbound first (``gl/units.py``: nothing of an earlier pass
+    stays bound where the next program declares no sampler, such as a target it renders to).
+
+    moderngl binds a texture it creates or writes to ``ctx.default_texture_unit`` (by default
+    the last fragment unit, one of the visibility targets' here): that unit is moved past
+    ``FRAME_UNITS`` where the device has units to spare, and unbound before each pass too."""
+
+    def __init__(self, ctx: moderngl.Context) -> None:
+        self.ctx = ctx
+        self.gl = TextureUnits(ctx)
+        combined = int(ctx.info.get("GL_MAX_COMBINED_TEXTURE_IMAGE_UNITS", 48))
+        if ctx.default_texture_unit in FRAME_UNITS and combined > max(FRAME_UNITS) + 1:
+            ctx.default_texture_unit = combined - 1
+        self.bound: set[int] = set(FRAME_UNITS)
+        """Units that may hold a texture (all of them until ``begin`` has unbound them)."""
+        self._samplers: dict[int, list[moderngl.Uniform]] = {}
+
+    def begin(self) -> None:
+        """Start a frame: unbind every unit of the frame (other code may have bound any since
+        the last frame: the viewer's, the raster renderer's)."""
+        self.gl.unbind(sorted(set(FRAME_UNITS) | {self.ctx.default_texture_unit}))
+        self.bound = set()
+
+    def reads(self, prog: moderngl.Program) -> frozenset[int]:
+        """The units ``prog``'s samplers read now (their uniforms, found once per program)."""
+        members = self._samplers.get(prog.glo)
+        if members is None:
+            members = self._samplers[prog.glo] = samplers(prog)
+        return frozenset(int(m.value) for m in members)
+
+    def use(self, progs: Iterable[moderngl.Program], textures: Mapping[int, moderngl.Texture]) -> None:
+        """Before a pass drawing with ``progs``: unbind what they do not read, then bind those
+        of ``textures`` (unit -> texture) that they do."""
+        reads = frozenset().union(*(self.reads(p) for p in progs))
+        default = self.ctx.default_texture_unit
+        self.gl.unbind(sorted((self.bound - reads) | ({default} - reads)))
+        self.bound &= reads
+        for unit, tex in textures.items():
+            if unit in reads:
+                tex.use(unit)
+                self.bound.add(unit)
+
+    def forget(self, glos: set[int]) -> None:
+        """Drop what is kept of these programs (by GL name) before they go."""
+        for glo in glos:
+            self._samplers.pop(glo, None)
 
 
 class DrawCounter:

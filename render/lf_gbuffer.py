@@ -162,8 +162,12 @@ class BoundMeshes:
                 n_fields=len(key),
             )
         self.meshes.field_of = field_of
-        self._tex.use(Unit.VOLUMES)
         return self.meshes
+
+    @property
+    def texture(self) -> moderngl.Texture:
+        """The bound meshes' texture (``bind``), read on ``Unit.VOLUMES``."""
+        return self._tex
 
     def proxies(self, classes: list[np.ndarray]) -> list[int]:
         """The proxy index buffer for these lighting classes (objects, in order, of each): per
@@ -227,6 +231,25 @@ class BoundMeshes:
         self.meshes = None
 
 
+def from_inside(
+    camera_pos: np.ndarray, near_radius: float, centres_w: np.ndarray, halves_w: np.ndarray
+) -> np.ndarray:
+    """(n,) per object, whether its proxy may hold the camera or meet the near plane: the
+    camera within its world box grown by ``near_radius`` (the distance from the camera to the
+    near plane's corners: ``near_radius()``), all objects at once. Conservative: the box holds
+    the proxy, and every point of the near plane's rectangle lies within ``near_radius``."""
+    if len(centres_w) == 0:
+        return np.zeros(0, dtype=bool)
+    gap = np.abs(np.asarray(camera_pos, dtype=np.float64) - centres_w) - halves_w
+    return np.linalg.norm(np.maximum(gap, 0.0), axis=1) <= near_radius * 1.001
+
+
+def near_radius(near: float, fov_y_deg: float, aspect: float) -> float:
+    """Distance from the camera to the corners of its near plane's rectangle."""
+    t = np.tan(np.radians(fov_y_deg) / 2.0)
+    return float(near * np.sqrt(1.0 + t * t * (1.0 + aspect * aspect)))
+
+
 class GBufferPass:
     """Targets and draws of pass 1: position and object, normal and slab, albedo; a depth and
     stencil texture whose stencil holds each surface's lighting class."""
@@ -236,12 +259,21 @@ class GBufferPass:
         self.framebuffer: moderngl.Framebuffer | None = None
         self._clear: moderngl.Framebuffer | None = None
         self.size = (0, 0)
+        self.conservative_depth = "GL_ARB_conservative_depth" in ctx.extensions
+        """Whether the front faces' program declares its depth conservative (lf_gbuffer.frag)."""
 
-    def program(self, defines: dict[str, object]) -> moderngl.Program:
+    def program(self, defines: dict[str, object], front: bool = True) -> moderngl.Program:
+        """The proxies' program for their front faces (every object) or their back faces (the
+        objects that may hold the camera: ``from_inside``)."""
         return self.shaders.program(
             vertex="lightfield.vert",
             fragment="lf_gbuffer.frag",
-            defines={**defines, "VOLUME_WIDTH": VOLUME_WIDTH},
+            defines={
+                **defines,
+                "VOLUME_WIDTH": VOLUME_WIDTH,
+                "FRONT_FACES": int(front),
+                "CONSERVATIVE_DEPTH": int(front and self.conservative_depth),
+            },
         )
 
     def targets(self, width: int, height: int) -> moderngl.Framebuffer:
@@ -273,9 +305,10 @@ class GBufferPass:
 
     def draw(
         self,
-        prog: moderngl.Program,
+        progs: tuple[moderngl.Program, moderngl.Program | None],
         bound: BoundMeshes,
         plan: list[tuple[int, np.ndarray, np.ndarray]],
+        inside: np.ndarray,
         width: int,
         height: int,
         counter: DrawCounter,
@@ -285,7 +318,13 @@ class GBufferPass:
         with one value (its class's bits and its own code or the overflow); the background
         keeps ``STENCIL_BACKGROUND``. The later passes are culled to their pixels by the
         stencil test before their shaders run, and tell objects apart by the index in
-        ``g_position.w``."""
+        ``g_position.w``.
+
+        ``progs``: the front faces' program and the back faces' (``program``). Every proxy's
+        front faces are drawn; then the back faces of the objects ``inside`` flags
+        (``from_inside``), a draw per run of them, which the front faces miss where the
+        camera is inside the proxy or the near plane cuts it (elsewhere both find the same
+        surface, at the same depth)."""
         gbuf = self.framebuffer
         self._clear.use()
         self._clear.clear(depth=1.0)
@@ -297,28 +336,35 @@ class GBufferPass:
         self.ctx.depth_func = "<="  # (surfaces stay below 1, the cleared depth: lf_gbuffer.frag)
         self.ctx.disable(moderngl.BLEND)
         self.ctx.front_face = "ccw"
-        self.ctx.cull_face = "front"  # back faces: one fragment per pixel, even from inside a box
         counts = bound.proxies([members for _, members, _ in plan])
-        vao = bound.proxy_vao(prog)
-        first = 0
-        for (_, members, values), count in zip(plan, counts, strict=True):
-            # runs of objects with one stencil value, in the class's order in the buffer
-            per = count // max(len(members), 1)  # (every proxy is padded to one length)
-            starts = np.flatnonzero(np.r_[True, values[1:] != values[:-1]]) if len(values) else []
-            ends = np.r_[starts[1:], len(values)] if len(values) else []
-            for a, b in zip(starts, ends, strict=True):
-                self.stencil.write(int(values[a]))
-                vao.render(moderngl.TRIANGLES, vertices=int(b - a) * per, first=first + int(a) * per)
-                counter.add()
-            first += count
+        for front in (True, False):
+            self.ctx.cull_face = "back" if front else "front"
+            prog = progs[0 if front else 1]
+            vao = None
+            first = 0
+            for (_, members, values), count in zip(plan, counts, strict=True):
+                per = count // max(len(members), 1)  # (every proxy is padded to one length)
+                # runs of objects with one stencil value (and, for the back faces, inside), in
+                # the class's order in the buffer
+                drawn = np.ones(len(members), dtype=bool) if front else inside[members]
+                key = np.where(drawn, values, -1)
+                starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else []
+                ends = np.r_[starts[1:], len(key)] if len(key) else []
+                for a, b in zip(starts, ends, strict=True):
+                    if not drawn[a]:
+                        continue
+                    if vao is None:
+                        vao = bound.proxy_vao(prog)
+                    self.stencil.write(int(values[a]))
+                    vao.render(moderngl.TRIANGLES, vertices=int(b - a) * per, first=first + int(a) * per)
+                    counter.add()
+                first += count
         self.ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)
 
-    def textures(self) -> None:
-        """Bind the G-buffer's colour targets for the later passes."""
-        for unit, tex in zip(
-            (Unit.GPOSITION, Unit.GNORMAL, Unit.GALBEDO), self.framebuffer.color_attachments, strict=True
-        ):
-            tex.use(unit)
+    def textures(self) -> dict[int, moderngl.Texture]:
+        """The G-buffer's colour targets by the units the later passes read them on."""
+        units = (Unit.GPOSITION, Unit.GNORMAL, Unit.GALBEDO)
+        return dict(zip(units, self.framebuffer.color_attachments, strict=True))
 
     def release(self) -> None:
         if self._clear is not None:

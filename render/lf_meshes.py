@@ -27,7 +27,7 @@ from lightslab.core.scene import Camera, Scene
 from lightslab.gl.gpu_mesh import GpuMeshCache
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
-from lightslab.render.lf_common import Unit, set_uniform
+from lightslab.render.lf_common import PassUnits, Unit, set_uniform
 from lightslab.render.lf_tables import field_texel
 
 __all__ = ["MeshCloseups", "MeshPass", "scene_texel_pixels", "texel_pixels"]
@@ -111,9 +111,10 @@ class MeshPass:
         return out
 
     def draw(self, prog: moderngl.Program, scene: Scene, share: np.ndarray, stencil_of: np.ndarray,
-             view_proj: bytes, counter) -> int:  # fmt: skip
+             view_proj: bytes, units: PassUnits, counter) -> int:  # fmt: skip
         """Draw every object with a mesh share into the bound G-buffer, each writing its stencil
-        value (``stencil_of``: the G-buffer pass's, per object). Returns the triangles drawn."""
+        value (``stencil_of``: the G-buffer pass's, per object), each part's albedo texture
+        bound through ``units``. Returns the triangles drawn."""
         triangles = 0
         set_uniform(prog, "u_view_proj", view_proj, write=True)
         set_uniform(prog, "u_cam_pos", tuple(float(x) for x in scene.camera.position))
@@ -131,7 +132,7 @@ class MeshPass:
             set_uniform(prog, "u_model", o.model_matrix().astype(np.float32).T.tobytes(), write=True)
             set_uniform(prog, "u_draw_object", int(j))
             for part in gpu.parts:
-                (part.texture or self.meshes.white).use(location=Unit.MESH_ALBEDO)
+                units.use((prog,), {Unit.MESH_ALBEDO: part.texture or self.meshes.white})
                 part.vertex_array(self.ctx, prog).render(moderngl.TRIANGLES)
                 counter.add()
             triangles += gpu.triangle_count

@@ -22,7 +22,15 @@ from lightslab.gl.context import bind_default_framebuffer
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
 from lightslab.render import lf_geometry
-from lightslab.render.lf_common import MAX_VISIBILITY, DrawCounter, ProgramVaos, Unit, on_depth, set_uniform
+from lightslab.render.lf_common import (
+    MAX_VISIBILITY,
+    DrawCounter,
+    PassUnits,
+    ProgramVaos,
+    Unit,
+    on_depth,
+    set_uniform,
+)
 from lightslab.render.lf_gbuffer import STENCIL_BACKGROUND, VOLUME_WIDTH, BoundMeshes, Meshes
 from lightslab.render.lf_tables import Placed
 
@@ -184,10 +192,14 @@ class OcclusionPass:
         width: int,
         height: int,
         counter: DrawCounter,
+        units: PassUnits,
+        textures: dict[int, moderngl.Texture],
     ) -> None:
         """Shadow volumes of every listed pair into the visibility targets, instanced: the
         pairs whose light is far outside the occluder's box by the program without the lookup
-        from P's end, the rest, and the pairs drawn full-screen, by the one with it."""
+        from P's end, the rest, and the pairs drawn full-screen, by the one with it.
+        ``textures``: what the programs read (fields, G-buffer, bound meshes) by unit; the
+        pair texture is added."""
         prog, far_prog = progs
         n_targets = -(-len(scene.lights) // 4)
         self._targets(n_targets, self.targets_for(len(scene.lights)), width, height, depth)
@@ -202,9 +214,9 @@ class OcclusionPass:
         self.ctx.depth_func = "<"  # the volume's front face must lie in front of the receiver
         # and a surface there: the occluder's own pixels are culled by the stencil test where
         # it has a code (stencil_plan), else discarded by their object index
-        self._pairs.use(Unit.PAIRS)
         for p in progs:
             set_uniform(p, "u_pairs", Unit.PAIRS)
+        units.use(progs, {**textures, Unit.PAIRS: self._pairs})
         current = -1
         for group, kind, field, mask, first, count in self.segments:
             self.stencil.test("!=", STENCIL_BACKGROUND, mask)  # and the occluders' own pixels
@@ -294,16 +306,15 @@ class OcclusionPass:
             "box_volumes": int(self.boxes),
         }
 
-    def textures(self, shade_progs: list[moderngl.Program]) -> None:
-        """Bind the visibility targets for the lighting pass. Every sampler gets a unit of its
-        own type: an unset one would share unit 0 with the sampler2DArray of the fields, which
-        the GL refuses at draw time."""
-        for i, tex in enumerate(self.visibility):
-            tex.use(Unit.VISIBILITY + i)
+    def textures(self, shade_progs: list[moderngl.Program]) -> dict[int, moderngl.Texture]:
+        """The visibility targets by the units the lighting pass reads them on, its samplers
+        set. Every sampler gets a unit of its own type: an unset one would share unit 0 with
+        the sampler2DArray of the fields, which the GL refuses at draw time."""
         last = max(len(self.visibility) - 1, 0)
         for i in range(MAX_VISIBILITY):
             for sprog in shade_progs:
                 set_uniform(sprog, f"u_vis{i}", Unit.VISIBILITY + min(i, last))
+        return {Unit.VISIBILITY + i: tex for i, tex in enumerate(self.visibility)}
 
     def _targets(self, n: int, per_group: int, width: int, height: int, depth) -> None:
         """Visibility targets on the G-buffer's depth and stencil (read only, for the tests),

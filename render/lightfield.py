@@ -39,7 +39,15 @@ from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import stencil_gl
 from lightslab.render import lf_gbuffer, lf_geometry
 from lightslab.render.field_atlas import FieldAtlas
-from lightslab.render.lf_common import MAX_VISIBILITY, DrawCounter, PassClock, ProgramVaos, Unit, set_uniform
+from lightslab.render.lf_common import (
+    MAX_VISIBILITY,
+    DrawCounter,
+    PassClock,
+    PassUnits,
+    ProgramVaos,
+    Unit,
+    set_uniform,
+)
 from lightslab.render.lf_gbuffer import STENCIL_LOOKUP, STENCIL_SKIP, BoundMeshes, GBufferPass
 from lightslab.render.lf_meshes import MeshCloseups, MeshPass, texel_pixels
 from lightslab.render.lf_occlusion import OcclusionPass
@@ -161,6 +169,7 @@ class LightFieldRenderer:
         self.occlusion = OcclusionPass(ctx, self._shaders, stencil)
         self.shading = ShadingPass(ctx, self._shaders, stencil)
         self.mesh_pass = MeshPass(ctx, stencil)
+        self.units = PassUnits(ctx)
         self._fullscreen = ProgramVaos(ctx)
         self._fbo: moderngl.Framebuffer | None = None
         self._fbo_size = (0, 0)
@@ -198,6 +207,7 @@ class LightFieldRenderer:
     def forget_programs(self, glos: set[int]) -> None:
         """Release the vertex arrays made for these programs (by GL name) before they go."""
         self._fullscreen.drop(glos)
+        self.units.forget(glos)
         self.bounds.drop(glos)
         self.mesh_pass.meshes.drop(glos)
         self.occlusion.drop(glos)
@@ -324,29 +334,41 @@ class LightFieldRenderer:
         if (share >= 1.0).any():  # objects drawn as their meshes alone have no proxies
             gdraws = [(v, m[share[m] < 1.0], x[share[m] < 1.0]) for v, m, x in gdraws]
         self.occlusion.arrange(own_masks)
-        self._common(gprog, scene)
-        gprog["u_view_proj"].write(view_proj)
-        self.atlas.ambient.use(Unit.AMBIENT)
-        self.atlas.geometry.use(Unit.GEOMETRY)
+        inside = lf_gbuffer.from_inside(
+            np.asarray(cam.position, dtype=np.float64),
+            lf_gbuffer.near_radius(cam.near, cam.fov_y_deg, width / height),
+            placed.centres_w,
+            placed.halves_w,
+        )
+        inside &= share < 1.0
+        gprogs = (gprog, self.gbuffer.program(defines, front=False) if inside.any() else None)
+        for prog in {p.glo: p for p in gprogs if p is not None}.values():
+            self._common(prog, scene)
+            prog["u_view_proj"].write(view_proj)
+        fields_tex = {Unit.AMBIENT: self.atlas.ambient, Unit.GEOMETRY: self.atlas.geometry}
         if isinstance(self.atlas, VQAtlas):
-            self.atlas.use()
+            fields_tex.update(self.atlas.textures())
         if self.gbuffer.resized(width, height):
             self.occlusion.release()
             self.shading.release()
         self.gbuffer.targets(width, height)
         depth = self.gbuffer.framebuffer.depth_attachment
-        for prog in (gprog, *oprogs):
+        for prog in (*(p for p in gprogs if p is not None), *oprogs):
             set_uniform(prog, "u_volumes", Unit.VOLUMES)
             set_uniform(prog, "u_volume_verts", meshes.rows)
         counter.prep_ms = (time.thread_time() - prep) * 1e3
-        self.gbuffer.draw(gprog, self.bounds, gdraws, width, height, counter)
+        self.units.begin()
+        self.units.use(
+            [p for p in gprogs if p is not None], {**fields_tex, Unit.VOLUMES: self.bounds.texture}
+        )
+        self.gbuffer.draw(gprogs, self.bounds, gdraws, inside, width, height, counter)
         self.last_stats["mesh_objects"] = int(np.count_nonzero(share))
         self.last_stats["mesh_triangles"] = 0
         if share.any():
             mprog = self.mesh_pass.program(defines)
             self.tables.bind_blocks(mprog)
             self.last_stats["mesh_triangles"] = self.mesh_pass.draw(
-                mprog, scene, share, stencil_of, view_proj, counter
+                mprog, scene, share, stencil_of, view_proj, self.units, counter
             )
 
         sprogs = [p for p, _, _, _ in shade_draws]
@@ -367,19 +389,30 @@ class LightFieldRenderer:
             set_uniform(sprog, "u_gposition", Unit.GPOSITION)
             set_uniform(sprog, "u_gnormal", Unit.GNORMAL)
             set_uniform(sprog, "u_galbedo", Unit.GALBEDO)
-        self.gbuffer.textures()
+        read_tex = {**fields_tex, **self.gbuffer.textures()}
         clock.lap("gbuffer_ms")
 
         # Pass 2: shadows between objects, only where a (light, occluder) shadow volume covers.
         if defines["SHADOWS"] == 2 and scene.lights:
             self.occlusion.draw(
-                scene, oprogs, self.bounds, meshes, self._fullscreen, depth, width, height, counter
+                scene,
+                oprogs,
+                self.bounds,
+                meshes,
+                self._fullscreen,
+                depth,
+                width,
+                height,
+                counter,
+                self.units,
+                {**read_tex, Unit.VOLUMES: self.bounds.texture},
             )
             self.last_stats.update(self.occlusion.stats())
-            self.occlusion.textures(sprogs)
+            read_tex.update(self.occlusion.textures(sprogs))
         clock.lap("occlude_ms")
 
         # Pass 3: lighting of the kept surfaces, once per covered pixel.
+        self.units.use(sprogs, read_tex)
         self.shading.draw(shade_draws, self._fullscreen, fbo, depth, scene.background, width, height, counter)
         clock.lap("shade_ms")
 

@@ -233,11 +233,14 @@ class VQAtlas:
             if name in prog:
                 prog[name].value = value
 
-    def use(self) -> None:
-        self.ambient.use(0)
-        self.geometry.use(1)
-        self.index.use(INDEX_UNIT)
-        self.union.use(UNION_UNIT)
+    def textures(self) -> dict[int, moderngl.Texture]:
+        """The four textures by the units the programs read them on (``bind``)."""
+        return {
+            Unit.AMBIENT: self.ambient,
+            Unit.GEOMETRY: self.geometry,
+            INDEX_UNIT: self.index,
+            UNION_UNIT: self.union,
+        }
 
     @property
     def gpu_bytes(self) -> int:
