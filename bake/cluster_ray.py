@@ -9,14 +9,29 @@ error raised by the bake itself is not retried and reaches the driver as it was 
 On a cluster of several machines the scene, its meshes and the bundle's folder must be at the
 same paths on every node (a shared file system): workers read the meshes and write their
 objects' containers themselves.
+
+A local cluster's processes inherit ``LP_NUM_THREADS`` (``local_environment``, unless the user
+set it; the driver's environment is restored once they are started): Mesa's llvmpipe otherwise
+gives every worker a rasterizer thread per core, so N workers oversubscribe the cores N times
+over, and the extra threads cost more CPU than they save (the asset scene baked in one process
+on 2 cores: 72 CPU seconds with one thread, 78 with two). Each worker gets ``cores // N``
+threads, at least one. The pixels are the same: the threads split the framebuffer into tiles,
+each rasterized alike. GPU drivers ignore the variable.
+
+Stopping a local cluster ends its autoscaler monitor first (``_end_monitor``): ``ray.shutdown``
+stops the processes one by one, the monitor after the GCS, and the monitor's SIGTERM handler
+then waits for the stopped GCS until ``ray.shutdown`` kills it a second later. A local cluster
+never autoscales; nothing is lost.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import socket
-from collections.abc import Callable, Iterable
+import subprocess
+from collections.abc import Callable, Iterable, Iterator
 
 from lightslab.bake.cluster_task import bake_group
 from lightslab.core.errors import LightslabError
@@ -28,6 +43,38 @@ CONNECT_SECONDS = 5.0
 """How long ``--ray`` waits for the head's port to answer."""
 OBJECT_STORE_BYTES = 100 * 2**20
 """Object store of a local cluster: tasks return only manifest entries, a few kB."""
+
+
+def local_environment(workers: int, cores: int | None = None) -> dict[str, str]:
+    """What a local cluster of ``workers`` adds to its environment (module doc)."""
+    if "LP_NUM_THREADS" in os.environ:
+        return {}
+    threads = max(1, (cores or os.cpu_count() or 1) // max(1, workers))
+    return {"LP_NUM_THREADS": str(threads)}
+
+
+@contextlib.contextmanager
+def _environment(extra: dict[str, str]) -> Iterator[None]:
+    """``os.environ`` with ``extra`` added while the cluster's processes start."""
+    os.environ.update(extra)
+    try:
+        yield
+    finally:
+        for k in extra:
+            os.environ.pop(k, None)
+
+
+def _end_monitor(ray) -> None:
+    """Kill the autoscaler monitor of the local cluster (module doc); no-op where this Ray
+    keeps its processes elsewhere (``ray.shutdown`` then stops it as usual)."""
+    try:
+        infos = ray._private.worker._global_node.all_processes.get("monitor", [])
+    except AttributeError:
+        return
+    for info in infos:
+        with contextlib.suppress(OSError, subprocess.TimeoutExpired):
+            info.process.kill()
+            info.process.wait(timeout=1)
 
 
 def import_ray():
@@ -77,17 +124,18 @@ class RayPool:
         common = {"log_to_driver": False, "logging_level": logging.WARNING}
         try:
             if self.local:
-                ray.init(
-                    address="local",
-                    num_cpus=self.workers,
-                    num_gpus=0,
-                    object_store_memory=OBJECT_STORE_BYTES,
-                    include_dashboard=False,
-                    # The workers bake for the command in the foreground: Ray's default
-                    # niceness (15) would give them less CPU than the one-process bake gets.
-                    _system_config={"worker_niceness": 0},
-                    **common,
-                )
+                with _environment(local_environment(self.workers)):
+                    ray.init(
+                        address="local",
+                        num_cpus=self.workers,
+                        num_gpus=0,
+                        object_store_memory=OBJECT_STORE_BYTES,
+                        include_dashboard=False,
+                        # The workers bake for the command in the foreground: Ray's default
+                        # niceness (15) would give them less CPU than the one-process bake gets.
+                        _system_config={"worker_niceness": 0},
+                        **common,
+                    )
             else:
                 _check_reachable(self.address)
                 ray.init(address=self.address, **common)
@@ -114,6 +162,8 @@ class RayPool:
         return self
 
     def __exit__(self, *exc) -> None:
+        if self.local:
+            _end_monitor(self.ray)
         self.ray.shutdown()
 
     def run(self, calls: Iterable[dict], on_done: Callable[[int, dict], None]) -> None:

@@ -12,7 +12,10 @@ and stop, baking, writing and committing the bundle included), the variants inte
 by round so that a load change on the machine hits them alike. It records the median wall
 time, the baked rays per second (rays / wall time) and the ratio to the one-process median in
 ``bench/results/bake_throughput.json`` and ``.md``, with GL_RENDERER, the core count and the
-load average before and after (other work on the machine slows every variant).
+load average before and after. Per run it also records (Linux) the CPU seconds of the bake's
+own processes (its session: the driver, Ray's processes and workers, sampled every 0.2 s) and
+those of everything else on the machine meanwhile: other work slows every variant, and a run
+with much other CPU is not a fair one.
 """
 
 from __future__ import annotations
@@ -40,14 +43,52 @@ def _renderer() -> dict:
     return gl_description(headless_context())
 
 
-def _bake(scene: str, out: Path, flags: list[str], extra: list[str], env: dict) -> tuple[float, dict]:
+def _busy_cpu() -> float | None:
+    """CPU seconds the whole machine has been busy (Linux ``/proc/stat``), None elsewhere."""
+    try:
+        with open("/proc/stat") as f:
+            ticks = [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return (sum(ticks) - ticks[3] - ticks[4]) / os.sysconf("SC_CLK_TCK")  # less idle, iowait
+
+
+def _sample_session(sid: int, seen: dict) -> None:
+    """utime + stime of every live process of session ``sid`` into ``seen`` (by pid, start)."""
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except (OSError, IndexError):
+                continue
+            if int(fields[3]) == sid:
+                seen[(d, fields[19])] = int(fields[11]) + int(fields[12])
+
+
+def _bake(scene: str, out: Path, flags: list[str], extra: list[str], env: dict):
+    """Wall seconds, manifest, own CPU seconds and other CPU seconds (None: not measurable)."""
     cmd = [sys.executable, "-m", "lightslab.cli", "bake", scene, "-o", str(out), "--force", *extra, *flags]
+    seen: dict = {}
+    busy = _busy_cpu()
     start = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
-    wall = time.perf_counter() - start
-    if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
-    return wall, json.loads((out / MANIFEST).read_text())
+    with tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(
+            cmd, stdout=subprocess.DEVNULL, stderr=err, text=True, env=env, start_new_session=True
+        )
+        while proc.poll() is None:
+            if busy is not None:
+                _sample_session(proc.pid, seen)
+            time.sleep(0.2)
+        wall = time.perf_counter() - start
+        if proc.returncode != 0:
+            err.seek(0)
+            raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{err.read()[-3000:]}")
+    own = other = None
+    if busy is not None:
+        own = sum(seen.values()) / os.sysconf("SC_CLK_TCK")
+        other = max(0.0, _busy_cpu() - busy - own)
+    return wall, json.loads((out / MANIFEST).read_text()), own, other
 
 
 def _sums(manifest: dict) -> list:
@@ -58,14 +99,19 @@ def run(scene: str, repeats: int, extra: list[str], variants: list[str]) -> dict
     env = dict(os.environ)
     load_before = os.getloadavg()
     walls: dict[str, list[float]] = {v: [] for v in variants}
+    cpus: dict[str, list] = {v: [] for v in variants}
+    others: dict[str, list] = {v: [] for v in variants}
     rays = None
     sums = None
     with tempfile.TemporaryDirectory(prefix="lightslab-bake-bench-") as tmp:
         for r in range(repeats):
             for v in variants:
                 out = Path(tmp) / f"{r}-{v.replace(' ', '_')}.lsb"
-                wall, manifest = _bake(scene, out, VARIANTS[v], extra, env)
+                wall, manifest, own, other = _bake(scene, out, VARIANTS[v], extra, env)
                 walls[v].append(wall)
+                own, other = (None if x is None else round(x, 1) for x in (own, other))
+                cpus[v].append(own)
+                others[v].append(other)
                 baked = {}
                 for e in manifest["objects"]:  # a shared bake (same arrays) counts once
                     baked.setdefault(e["file"].split(".")[1], e["rays"])
@@ -76,13 +122,18 @@ def run(scene: str, repeats: int, extra: list[str], variants: list[str]) -> dict
                 elif got != sums:
                     raise RuntimeError(f"{v}: component checksums differ from the first bake")
                 shutil.rmtree(out)
-                print(f"bake_throughput: round {r + 1}/{repeats} {v}: {wall:.1f} s", file=sys.stderr)
+                print(
+                    f"bake_throughput: round {r + 1}/{repeats} {v}: {wall:.1f} s, own CPU {own} s, other CPU {other} s",
+                    file=sys.stderr,
+                )
     base = statistics.median(walls[variants[0]])
     rows = {}
     for v in variants:
         med = statistics.median(walls[v])
         rows[v] = {
             "wall_s": [round(w, 2) for w in walls[v]],
+            "cpu_s": cpus[v],
+            "other_cpu_s": others[v],
             "median_wall_s": round(med, 2),
             "rays_per_s": round(rays / med),
             "ratio_to_one_process": round(med / base, 3),
@@ -101,6 +152,10 @@ def run(scene: str, repeats: int, extra: list[str], variants: list[str]) -> dict
     }
 
 
+def _list(values: list) -> str:
+    return ", ".join("-" if x is None else f"{x:.1f}" for x in values)
+
+
 def markdown(res: dict) -> str:
     lines = [
         "# Bake throughput",
@@ -110,15 +165,19 @@ def markdown(res: dict) -> str:
         f"{res['cores']} cores, {res['gl'].get('GL_RENDERER')}, load average before "
         f"{res['load_average_before'][0]}, after {res['load_average_after'][0]}.",
         "",
-        "| variant | median wall s | rays/s | x one process | runs (s) |",
-        "|---|---:|---:|---:|---|",
+        "| variant | median wall s | rays/s | x one process | runs (s) | own CPU s | other CPU s |",
+        "|---|---:|---:|---:|---|---|---|",
     ]
     for v, r in res["variants"].items():
         lines.append(
             f"| {v} | {r['median_wall_s']:.1f} | {r['rays_per_s']:,} | {r['ratio_to_one_process']:.2f} | "
-            f"{', '.join(f'{w:.1f}' for w in r['wall_s'])} |"
+            f"{', '.join(f'{w:.1f}' for w in r['wall_s'])} | {_list(r['cpu_s'])} | {_list(r['other_cpu_s'])} |"
         )
-    lines += ["", "Every bake gave the same component checksums."]
+    lines += [
+        "",
+        "Every bake gave the same component checksums. Own CPU: the bake's processes (Ray's "
+        "included); other CPU: everything else on the machine during the run.",
+    ]
     return "\n".join(lines) + "\n"
 
 

@@ -132,8 +132,10 @@ def test_workers_2_give_the_bytes_of_one_process(scene_file, one_process, tmp_pa
     ray = _need_ray()
     out = tmp_path / "w2.lsb"
     capsys.readouterr()
+    threads = os.environ.get("LP_NUM_THREADS")
     assert main(["bake", str(scene_file), "-o", str(out), *TINY, "--workers", "2"]) == 0
     err = capsys.readouterr().err
+    assert os.environ.get("LP_NUM_THREADS") == threads  # the workers' setting stays theirs
     assert _sums(out) == _sums(one_process)
     for name in (o["name"] for o in OBJECTS):
         assert f"bake {name}: " in err and f"/{len(OBJECTS)} done" in err, err
@@ -141,6 +143,20 @@ def test_workers_2_give_the_bytes_of_one_process(scene_file, one_process, tmp_pa
     assert not ray.is_initialized()
     assert not (tmp_path / ".w2.lsb.partial").exists()
     read_bundle(out)  # every checksum verifies
+
+
+def test_local_workers_share_the_cores_between_their_rasterizers(monkeypatch) -> None:
+    """Each local worker's llvmpipe gets cores // workers threads, at least one; a user's
+    LP_NUM_THREADS is left alone."""
+    from lightslab.bake.cluster_ray import local_environment
+
+    monkeypatch.delenv("LP_NUM_THREADS", raising=False)
+    assert local_environment(2, cores=2) == {"LP_NUM_THREADS": "1"}
+    assert local_environment(3, cores=2) == {"LP_NUM_THREADS": "1"}
+    assert local_environment(1, cores=2) == {"LP_NUM_THREADS": "2"}
+    assert local_environment(2, cores=16) == {"LP_NUM_THREADS": "8"}
+    monkeypatch.setenv("LP_NUM_THREADS", "3")
+    assert local_environment(2, cores=2) == {}
 
 
 def test_ray_address_gives_the_bytes_of_one_process(scene_file, one_process, ray_head, tmp_path) -> None:
