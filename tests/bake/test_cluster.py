@@ -214,6 +214,40 @@ def test_an_interrupted_bake_keeps_the_bundle_and_resumes(
     assert not (tmp_path / ".out.lsb.partial").exists()
 
 
+def test_a_driver_killed_mid_bake_leaves_the_bundle_and_resumes(scene_file, one_process, ray_head, tmp_path):
+    """SIGKILL of the ``lightslab bake --ray`` process once a first object is finished (no
+    cleanup runs): the earlier bundle at OUT is whole and unchanged, and the next bake keeps
+    the finished objects and gives the bytes of a clean bake."""
+    out = tmp_path / "out.lsb"
+    shutil.copytree(one_process, out)
+    before = _sums(out)
+    done = tmp_path / ".out.lsb.partial" / "done"
+    cmd = [sys.executable, "-m", "lightslab.cli", "bake", str(scene_file), "-o", str(out), "--uv", "5", "--st", "16",
+           "--ray", ray_head]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while proc.poll() is None and not list(done.glob("*.json")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    killed = proc.poll() is None
+    proc.kill()
+    err = proc.communicate()[1]
+    assert killed, f"the bake ended before it could be killed:\n{err[-2000:]}"
+    assert _sums(out) == before
+    read_bundle(out)  # every checksum of the earlier bundle verifies
+    assert list(done.glob("*.json"))
+
+    rerun = subprocess.run(
+        [*cmd[:-2], "--ray", ray_head], capture_output=True, text=True, timeout=300, env=dict(os.environ)
+    )
+    assert rerun.returncode == 0, rerun.stderr[-3000:]
+    resumed = rerun.stderr.count("baked by an earlier, unfinished bake, kept")
+    assert resumed >= 1 and _baked(rerun.stderr) == len(OBJECTS) - resumed
+    clean = tmp_path / "clean.lsb"
+    assert main(["bake", str(scene_file), "-o", str(clean), "--uv", "5", "--st", "16"]) == 0
+    assert _sums(out) == _sums(clean)
+    assert not (tmp_path / ".out.lsb.partial").exists()
+
+
 def test_a_re_bake_bakes_only_what_changed(scene_file, one_process, ray_head, tmp_path, capsys) -> None:
     """Same scene and settings: nothing is baked, on Ray or here (the keys agree). A new
     uniform colour: no bake either, the entry's tint changes. A changed mesh: that object
