@@ -123,6 +123,8 @@ class BoundMeshes:
         self._proxy_vaos: ProgramVaos | None = None
         self._proxy_pad = np.zeros((0, 0), dtype=np.int64)
         self.proxy_counts: list[int] = []
+        self._topology: np.ndarray | None = None
+        self._topology_key: tuple | None = None
         """Indices of each lighting class's draw in the proxy index buffer (``proxies``)."""
 
     def bind(self, field_names: list[str], field_of: np.ndarray) -> Meshes:
@@ -190,11 +192,13 @@ class BoundMeshes:
 
     def box_topology(self) -> np.ndarray | None:
         """The one index list every bound field's box volume has (they are built alike:
-        ``lf_geometry.box_polytope``), or None when two differ."""
-        lists = [self.boxes[name][1] for name in self._key]
-        if lists and all(np.array_equal(lists[0], i) for i in lists[1:]):
-            return lists[0]
-        return None
+        ``lf_geometry.box_polytope``), or None when two differ; found once per set of fields."""
+        if self._topology_key != self._key:
+            lists = [self.boxes[name][1] for name in self._key]
+            same = lists and all(np.array_equal(lists[0], i) for i in lists[1:])
+            self._topology = lists[0] if same else None
+            self._topology_key = self._key
+        return self._topology
 
     def vao(self, prog: moderngl.Program) -> moderngl.VertexArray:
         """``prog``'s vertex array on the volume index buffer (``bind``)."""
