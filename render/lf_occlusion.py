@@ -41,7 +41,7 @@ PAIR_WIDTH = 1024
 
 BOX_VOLUMES_FROM = 512
 """Drawn pairs from which ``volumes="auto"`` extrudes the occluders' boxes instead of their
-k-DOPs (docs/METHOD.md §5, pass 2: the crossover measured on the crowd scenes)."""
+k-DOPs (docs/METHOD.md §5, pass 2: why there)."""
 
 
 class OcclusionPass:
