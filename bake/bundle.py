@@ -93,8 +93,8 @@ class _Prepared:
     another object's, ``bake.sharing.share_containers``)."""
 
 
-def _tool_version() -> str:
-
+def tool_version() -> str:
+    """The installed lightslab version (recorded in manifests)."""
     try:
         return version("lightslab")
     except PackageNotFoundError:
@@ -244,7 +244,7 @@ def _tint_entry(tint: object, where: str) -> list[float]:
     return t
 
 
-def _write_file(path: Path, pieces: Iterable[object]) -> None:
+def write_new_file(path: Path, pieces: Iterable[object]) -> None:
     """Write a new file (never an existing one) and flush it to disk. Tests interrupt it."""
     with open(path, "xb") as f:
         for p in pieces:
@@ -253,7 +253,7 @@ def _write_file(path: Path, pieces: Iterable[object]) -> None:
         os.fsync(f.fileno())
 
 
-def _fsync_dir(path: Path) -> None:
+def fsync_dir(path: Path) -> None:
     with contextlib.suppress(OSError):
         fd = os.open(path, os.O_RDONLY)
         try:
@@ -263,7 +263,7 @@ def _fsync_dir(path: Path) -> None:
 
 
 @contextlib.contextmanager
-def _locked(path: Path) -> Iterator[None]:
+def bundle_lock(path: Path) -> Iterator[None]:
     """Serialise writers of one bundle (flock on the directory itself: no lock file)."""
     if fcntl is None:  # pragma: no cover
         yield
@@ -276,18 +276,18 @@ def _locked(path: Path) -> Iterator[None]:
         os.close(fd)
 
 
-def _manifest_dict(entries: list[dict]) -> dict:
+def new_manifest(entries: list[dict]) -> dict:
     return {
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
         "features": ([vq.VQ_FEATURE] if any("vq" in e for e in entries) else []) + instance_features(entries),
-        "tool": {"name": "lightslab", "version": _tool_version()},
+        "tool": {"name": "lightslab", "version": tool_version()},
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "objects": entries,
     }
 
 
-def _manifest_bytes(manifest: dict) -> bytes:
+def manifest_bytes(manifest: dict) -> bytes:
     return (json.dumps(manifest, indent=1, allow_nan=False) + "\n").encode()
 
 
@@ -299,7 +299,7 @@ def _write_objects(root: Path, prepared: list[_Prepared], temps: list[Path], mad
         final = root / p.entry["file"]
         tmp = root / OBJECTS_DIR / f"{_TMP}{secrets.token_hex(4)}-{p.name}.lsf"
         temps.append(tmp)
-        _write_file(tmp, p.pieces)
+        write_new_file(tmp, p.pieces)
         existed = final.exists()
         os.replace(tmp, final)  # same name means same bytes: replacing is harmless
         temps.remove(tmp)
@@ -321,7 +321,7 @@ def _write_fresh(path: Path, prepared: list[_Prepared]) -> dict:
     try:
         (staging / OBJECTS_DIR).mkdir()
         _write_objects(staging, prepared, [], [])
-        manifest = _manifest_dict([p.entry for p in prepared])
+        manifest = new_manifest([p.entry for p in prepared])
         publish_staging(staging, manifest, path)
         return manifest
     except BaseException:
@@ -332,14 +332,14 @@ def _write_fresh(path: Path, prepared: list[_Prepared]) -> dict:
 def publish_staging(staging: Path, manifest: dict, path: Path) -> None:
     """Write ``manifest`` into the staging folder of a first write (its containers already
     there), flush both, and rename the folder to ``path``: the one commit point."""
-    _write_file(staging / MANIFEST, [_manifest_bytes(manifest)])
-    _fsync_dir(staging / OBJECTS_DIR)
-    _fsync_dir(staging)
+    write_new_file(staging / MANIFEST, [manifest_bytes(manifest)])
+    fsync_dir(staging / OBJECTS_DIR)
+    fsync_dir(staging)
     try:
         os.rename(staging, path)
     except OSError as exc:
         raise BundleError(f"{path}: appeared while this bundle was written ({exc})") from exc
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
 
 
 def _kept_containers(kept: list[dict]) -> dict[str, str]:
@@ -370,14 +370,14 @@ def _write_in_place(path: Path, prepared: list[_Prepared], replace_objects: bool
     made: list[Path] = []
     try:
         _write_objects(path, prepared, temps, made)
-        _fsync_dir(path / OBJECTS_DIR)
-        manifest = _manifest_dict(entries)
+        fsync_dir(path / OBJECTS_DIR)
+        manifest = new_manifest(entries)
         tmp = path / f".{MANIFEST}{_TMP}{secrets.token_hex(4)}"
         temps.append(tmp)
-        _write_file(tmp, [_manifest_bytes(manifest)])
+        write_new_file(tmp, [manifest_bytes(manifest)])
         os.replace(tmp, mpath)  # the commit point
         temps.remove(tmp)
-        _fsync_dir(path)
+        fsync_dir(path)
     except BaseException:
         for f in temps + made:
             with contextlib.suppress(OSError):
@@ -429,7 +429,7 @@ def write_bundle(
         raise BundleError(f"{path}: exists and is not a bundle directory; refusing to replace it")
     if not path.exists():
         return _write_fresh(path, prepared)
-    with _locked(path):
+    with bundle_lock(path):
         return _write_in_place(path, prepared, replace_objects)
 
 
@@ -474,31 +474,3 @@ def prepare_objects(
     prepared = [_prepare(f, encoding, zstd_level, (), memo) for f in fields]
     share_containers(prepared)
     return prepared
-
-
-def write_new_file(path: Path, pieces: Iterable[object]) -> None:
-    """Write a file that must not exist yet and flush it to disk."""
-    _write_file(path, pieces)
-
-
-def fsync_dir(path: Path) -> None:
-    _fsync_dir(path)
-
-
-def bundle_lock(path: Path):
-    """Context manager serialising writers of the bundle directory ``path``."""
-    return _locked(path)
-
-
-def new_manifest(entries: list[dict]) -> dict:
-    """The manifest of a bundle holding ``entries``."""
-    return _manifest_dict(entries)
-
-
-def manifest_bytes(manifest: dict) -> bytes:
-    return _manifest_bytes(manifest)
-
-
-def tool_version() -> str:
-    """The installed lightslab version (recorded in manifests)."""
-    return _tool_version()

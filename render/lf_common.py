@@ -9,6 +9,7 @@ from collections.abc import Iterable, Mapping
 from enum import IntEnum
 
 import moderngl
+import numpy as np
 
 from lightslab.gl.stencil import StencilGL
 from lightslab.gl.units import SAMPLER_TARGETS, TextureUnits
@@ -76,7 +77,7 @@ class PassUnits:
             ctx.default_texture_unit = combined - 1
         self.bound: set[int] = set(FRAME_UNITS)
         """Units that may hold a texture (all of them until ``begin`` has unbound them)."""
-        self._samplers: dict[int, list[moderngl.Uniform]] = {}
+        self._reads: dict[int, frozenset[int]] = {}
 
     def begin(self) -> None:
         """Start a frame: unbind every unit of the frame (other code may have bound any since
@@ -85,11 +86,13 @@ class PassUnits:
         self.bound = set()
 
     def reads(self, prog: moderngl.Program) -> frozenset[int]:
-        """The units ``prog``'s samplers read now (their uniforms, found once per program)."""
-        members = self._samplers.get(prog.glo)
-        if members is None:
-            members = self._samplers[prog.glo] = samplers(prog)
-        return frozenset(int(m.value) for m in members)
+        """The units ``prog``'s active samplers read, asked of the GL once per program (at its
+        first pass, its samplers set): the renderer gives each active sampler one unit for
+        good, so no query runs per frame (a glGet may stall a threaded driver)."""
+        units = self._reads.get(prog.glo)
+        if units is None:
+            units = self._reads[prog.glo] = frozenset(int(m.value) for m in samplers(prog))
+        return units
 
     def use(self, progs: Iterable[moderngl.Program], textures: Mapping[int, moderngl.Texture]) -> None:
         """Before a pass drawing with ``progs``: unbind what they do not read, then bind those
@@ -106,7 +109,7 @@ class PassUnits:
     def forget(self, glos: set[int]) -> None:
         """Drop what is kept of these programs (by GL name) before they go."""
         for glo in glos:
-            self._samplers.pop(glo, None)
+            self._reads.pop(glo, None)
 
 
 class DrawCounter:
@@ -133,11 +136,15 @@ def set_uniform(prog: moderngl.Program, name: str, value: object, write: bool = 
 
 class ProgramVaos:
     """One attribute-less vertex array per program, kept: full-screen triangles, or vertices
-    pulled by index from ``index_buffer`` (32-bit) when one is given."""
+    pulled by index from an index buffer of ``indices`` (32-bit) when they are given, which
+    it owns (``release`` releases it with the vertex arrays)."""
 
-    def __init__(self, ctx: moderngl.Context, index_buffer: moderngl.Buffer | None = None) -> None:
+    def __init__(self, ctx: moderngl.Context, indices: np.ndarray | None = None) -> None:
         self.ctx = ctx
-        self.index_buffer = index_buffer
+        self.index_buffer = None
+        if indices is not None:
+            data = np.asarray(indices, dtype=np.int32)
+            self.index_buffer = ctx.buffer(data.tobytes() if len(data) else b"\0" * 4)
         self._vaos: dict[int, moderngl.VertexArray] = {}
 
     def get(self, prog: moderngl.Program) -> moderngl.VertexArray:
@@ -159,6 +166,9 @@ class ProgramVaos:
         for vao in self._vaos.values():
             vao.release()
         self._vaos.clear()
+        if self.index_buffer is not None:
+            self.index_buffer.release()
+            self.index_buffer = None
 
 
 def on_depth(

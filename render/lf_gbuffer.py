@@ -115,17 +115,15 @@ class BoundMeshes:
         """name -> the same of the field's box (``lf_geometry.box_polytope``)."""
         self.meshes: Meshes | None = None
         self._tex: moderngl.Texture | None = None
-        self._ibo: moderngl.Buffer | None = None
         self._key: tuple = ()
         self._vaos: ProgramVaos | None = None
-        self._proxy: moderngl.Buffer | None = None
         self._proxy_key: tuple = ()
         self._proxy_vaos: ProgramVaos | None = None
         self._proxy_pad = np.zeros((0, 0), dtype=np.int64)
         self.proxy_counts: list[int] = []
+        """Indices of each lighting class's draw in the proxy index buffer (``proxies``)."""
         self._topology: np.ndarray | None = None
         self._topology_key: tuple | None = None
-        """Indices of each lighting class's draw in the proxy index buffer (``proxies``)."""
 
     def bind(self, field_names: list[str], field_of: np.ndarray) -> Meshes:
         """Bind the bound meshes of these distinct fields: their distinct rows in the texture
@@ -147,8 +145,7 @@ class BoundMeshes:
             size = (VOLUME_WIDTH, len(texels) // VOLUME_WIDTH)
             self._tex = self.ctx.texture(size, 4, texels.tobytes(), dtype="f4")
             self._tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
-            self._ibo = self.ctx.buffer(index.astype(np.int32).tobytes())
-            self._vaos = ProgramVaos(self.ctx, self._ibo)
+            self._vaos = ProgramVaos(self.ctx, index)
             self._key = key
             # each field's proxy triangles, padded to one length by degenerate triangles
             kdops = meshes[: len(key)]
@@ -178,14 +175,12 @@ class BoundMeshes:
         returns each class's index count."""
         meshes = self.meshes
         key = (self._key, *(c.tobytes() for c in classes), meshes.field_of.tobytes())
-        if self._proxy is None or key != self._proxy_key:
+        if self._proxy_vaos is None or key != self._proxy_key:
             parts = [
                 (j[:, None] * meshes.rows + self._proxy_pad[meshes.field_of[j]]).reshape(-1) for j in classes
             ]
             self._release_proxy()
-            data = np.concatenate(parts).astype(np.int32) if parts else np.zeros(0, np.int32)
-            self._proxy = self.ctx.buffer(data.tobytes() if len(data) else b"\0" * 4)
-            self._proxy_vaos = ProgramVaos(self.ctx, self._proxy)
+            self._proxy_vaos = ProgramVaos(self.ctx, np.concatenate(parts) if parts else np.zeros(0))
             self._proxy_key = key
             self.proxy_counts = [len(p) for p in parts]
         return self.proxy_counts
@@ -218,9 +213,6 @@ class BoundMeshes:
         if self._proxy_vaos is not None:
             self._proxy_vaos.release()
             self._proxy_vaos = None
-        if self._proxy is not None:
-            self._proxy.release()
-            self._proxy = None
         self._proxy_key = ()
 
     def release(self) -> None:
@@ -228,24 +220,23 @@ class BoundMeshes:
         if self._vaos is not None:
             self._vaos.release()
             self._vaos = None
-        for res in (self._tex, self._ibo):
-            if res is not None:
-                res.release()
-        self._tex = self._ibo = None
+        if self._tex is not None:
+            self._tex.release()
+            self._tex = None
         self.meshes = None
 
 
 def from_inside(
-    camera_pos: np.ndarray, near_radius: float, centres_w: np.ndarray, halves_w: np.ndarray
+    camera_pos: np.ndarray, reach: float, centres_w: np.ndarray, halves_w: np.ndarray
 ) -> np.ndarray:
     """(n,) per object, whether its proxy may hold the camera or meet the near plane: the
-    camera within its world box grown by ``near_radius`` (the distance from the camera to the
-    near plane's corners: ``near_radius()``), all objects at once. Conservative: the box holds
-    the proxy, and every point of the near plane's rectangle lies within ``near_radius``."""
+    camera within its world box grown by ``reach`` (the distance from the camera to the near
+    plane's corners, ``near_radius``), all objects at once. Conservative: the box holds the
+    proxy, and every point of the near plane's rectangle lies within ``reach``."""
     if len(centres_w) == 0:
         return np.zeros(0, dtype=bool)
     gap = np.abs(np.asarray(camera_pos, dtype=np.float64) - centres_w) - halves_w
-    return np.linalg.norm(np.maximum(gap, 0.0), axis=1) <= near_radius * 1.001
+    return np.linalg.norm(np.maximum(gap, 0.0), axis=1) <= reach * 1.001
 
 
 def near_radius(near: float, fov_y_deg: float, aspect: float) -> float:
@@ -309,7 +300,8 @@ class GBufferPass:
 
     def draw(
         self,
-        progs: tuple[moderngl.Program, moderngl.Program | None],
+        front_prog: moderngl.Program,
+        back_prog: moderngl.Program | None,
         bound: BoundMeshes,
         plan: list[tuple[int, np.ndarray, np.ndarray]],
         inside: np.ndarray,
@@ -324,8 +316,8 @@ class GBufferPass:
         stencil test before their shaders run, and tell objects apart by the index in
         ``g_position.w``.
 
-        ``progs``: the front faces' program and the back faces' (``program``). Every proxy's
-        front faces are drawn; then the back faces of the objects ``inside`` flags
+        Every proxy's front faces are drawn by ``front_prog``; then, by ``back_prog`` (None
+        where ``inside`` flags no object), the back faces of the objects ``inside`` flags
         (``from_inside``), a draw per run of them, which the front faces miss where the
         camera is inside the proxy or the near plane cuts it (elsewhere both find the same
         surface, at the same depth)."""
@@ -341,9 +333,10 @@ class GBufferPass:
         self.ctx.disable(moderngl.BLEND)
         self.ctx.front_face = "ccw"
         counts = bound.proxies([members for _, members, _ in plan])
-        for front in (True, False):
+        for front, prog in ((True, front_prog), (False, back_prog)):
+            if prog is None:
+                continue
             self.ctx.cull_face = "back" if front else "front"
-            prog = progs[0 if front else 1]
             vao = None
             first = 0
             for (_, members, values), count in zip(plan, counts, strict=True):

@@ -110,11 +110,12 @@ class MeshPass:
                 print(f"lightslab: {o.name} stays drawn from its fields in close-ups: {e}", file=sys.stderr)
         return out
 
-    def draw(self, prog: moderngl.Program, scene: Scene, share: np.ndarray, stencil_of: np.ndarray,
-             view_proj: bytes, units: PassUnits, counter) -> int:  # fmt: skip
+    def draw(self, prog: moderngl.Program, scene: Scene, model: np.ndarray, share: np.ndarray,
+             stencil_of: np.ndarray, view_proj: bytes, units: PassUnits, counter) -> int:  # fmt: skip
         """Draw every object with a mesh share into the bound G-buffer, each writing its stencil
-        value (``stencil_of``: the G-buffer pass's, per object), each part's albedo texture
-        bound through ``units``. Returns the triangles drawn."""
+        value (``stencil_of``: the G-buffer pass's, per object), placed by its matrix of
+        ``model`` (the frame's object -> world matrices), each part's albedo texture bound
+        through ``units``. Returns the triangles drawn."""
         triangles = 0
         set_uniform(prog, "u_view_proj", view_proj, write=True)
         set_uniform(prog, "u_cam_pos", tuple(float(x) for x in scene.camera.position))
@@ -129,7 +130,7 @@ class MeshPass:
             o = scene.objects[j]
             gpu = self.meshes.for_object(o)
             self.stencil.write(int(stencil_of[j]))
-            set_uniform(prog, "u_model", o.model_matrix().astype(np.float32).T.tobytes(), write=True)
+            set_uniform(prog, "u_model", model[j].astype(np.float32).T.tobytes(), write=True)
             set_uniform(prog, "u_draw_object", int(j))
             for part in gpu.parts:
                 units.use((prog,), {Unit.MESH_ALBEDO: part.texture or self.meshes.white})

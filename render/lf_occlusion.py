@@ -266,20 +266,18 @@ class OcclusionPass:
             raise LightslabError("the fields' box volumes differ in topology (lf_geometry.box_polytope)")
         rows = int(topology.max()) + 1
         if (
-            self._box_ibo is None
+            self._box_vaos is None
             or self._box_capacity < pairs
             or self._box_topology_key != topology.tobytes()
         ):
             capacity = max(pairs, 2 * self._box_capacity, 256)
-            index = (np.arange(capacity, dtype=np.int64)[:, None] * rows + topology[None, :]).astype(np.int32)
+            index = np.arange(capacity, dtype=np.int64)[:, None] * rows + topology[None, :]
             self._release_box()
-            self._box_ibo = self.ctx.buffer(index.tobytes())
-            self._box_vaos = ProgramVaos(self.ctx, self._box_ibo)
+            self._box_vaos = ProgramVaos(self.ctx, index.reshape(-1))
             self._box_capacity = capacity
             self._box_topology_key = topology.tobytes()
         return self._box_vaos.get(prog), rows, len(topology)
 
-    _box_ibo: moderngl.Buffer | None = None
     _box_vaos: ProgramVaos | None = None
     _box_capacity = 0
     _box_topology_key = b""
@@ -288,9 +286,6 @@ class OcclusionPass:
         if self._box_vaos is not None:
             self._box_vaos.release()
             self._box_vaos = None
-        if self._box_ibo is not None:
-            self._box_ibo.release()
-            self._box_ibo = None
         self._box_capacity = 0
 
     def drop(self, glos: set[int]) -> None:

@@ -143,6 +143,8 @@ class Placed:
     """The scene's objects where this frame puts them (``SceneTables.upload_objects``)."""
 
     table: ObjectTable
+    model: np.ndarray
+    """(n, 4, 4) object -> world matrices."""
     inverse: np.ndarray
     """(n, 4, 4) world -> object matrices."""
     centres_w: np.ndarray
@@ -292,10 +294,10 @@ class SceneTables:
             texels_w = table.texels * scales
             halves_w = np.einsum("nij,nj->ni", np.abs(model[:, :3, :3]), table.halves)
         else:
-            inverse = np.zeros((0, 4, 4))
+            model = inverse = np.zeros((0, 4, 4))
             centres_w, radii_w, halves_w = np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
             texels_w = np.zeros(0)
-        return Placed(table, inverse, centres_w, radii_w, halves_w, texels_w)
+        return Placed(table, model, inverse, centres_w, radii_w, halves_w, texels_w)
 
     def upload_lights(self, scene: Scene) -> np.ndarray:
         """The light table: position and type, radiance and range, spot cone. Returns the

@@ -341,8 +341,9 @@ class LightFieldRenderer:
             placed.halves_w,
         )
         inside &= share < 1.0
-        gprogs = (gprog, self.gbuffer.program(defines, front=False) if inside.any() else None)
-        for prog in {p.glo: p for p in gprogs if p is not None}.values():
+        gback = self.gbuffer.program(defines, front=False) if inside.any() else None
+        gprogs = [gprog] if gback is None else [gprog, gback]
+        for prog in gprogs:
             self._common(prog, scene)
             prog["u_view_proj"].write(view_proj)
         fields_tex = {Unit.AMBIENT: self.atlas.ambient, Unit.GEOMETRY: self.atlas.geometry}
@@ -353,22 +354,20 @@ class LightFieldRenderer:
             self.shading.release()
         self.gbuffer.targets(width, height)
         depth = self.gbuffer.framebuffer.depth_attachment
-        for prog in (*(p for p in gprogs if p is not None), *oprogs):
+        for prog in (*gprogs, *oprogs):
             set_uniform(prog, "u_volumes", Unit.VOLUMES)
             set_uniform(prog, "u_volume_verts", meshes.rows)
         counter.prep_ms = (time.thread_time() - prep) * 1e3
         self.units.begin()
-        self.units.use(
-            [p for p in gprogs if p is not None], {**fields_tex, Unit.VOLUMES: self.bounds.texture}
-        )
-        self.gbuffer.draw(gprogs, self.bounds, gdraws, inside, width, height, counter)
+        self.units.use(gprogs, {**fields_tex, Unit.VOLUMES: self.bounds.texture})
+        self.gbuffer.draw(gprog, gback, self.bounds, gdraws, inside, width, height, counter)
         self.last_stats["mesh_objects"] = int(np.count_nonzero(share))
         self.last_stats["mesh_triangles"] = 0
         if share.any():
             mprog = self.mesh_pass.program(defines)
             self.tables.bind_blocks(mprog)
             self.last_stats["mesh_triangles"] = self.mesh_pass.draw(
-                mprog, scene, share, stencil_of, view_proj, self.units, counter
+                mprog, scene, placed.model, share, stencil_of, view_proj, self.units, counter
             )
 
         sprogs = [p for p, _, _, _ in shade_draws]

@@ -347,7 +347,7 @@ class Interrupt(RuntimeError):
 
 def interrupt_write(monkeypatch, at_call: int) -> None:
     """Make the at_call-th file write stop halfway (a full disk, a kill) by raising."""
-    real = bundle_mod._write_file
+    real = bundle_mod.write_new_file
     calls = {"n": 0}
 
     def flaky(path, pieces):
@@ -360,7 +360,7 @@ def interrupt_write(monkeypatch, at_call: int) -> None:
                 f.write(p)
         raise Interrupt(f"interrupted writing {path}")
 
-    monkeypatch.setattr(bundle_mod, "_write_file", flaky)
+    monkeypatch.setattr(bundle_mod, "write_new_file", flaky)
 
 
 @pytest.mark.parametrize("at_call", [1, 2, 3])  # 1st container, 2nd container, manifest

@@ -58,9 +58,9 @@ def test_a_crowd_of_1000_bakes_and_stores_its_4_meshes_once(ctx, tmp_path, monke
 
     path = tmp_path / "crowd.lsb"
     written = []
-    real_write = bundle._write_file
+    real_write = bundle.write_new_file
     monkeypatch.setattr(
-        bundle, "_write_file", lambda f, pieces: (written.append(f.name), real_write(f, pieces))
+        bundle, "write_new_file", lambda f, pieces: (written.append(f.name), real_write(f, pieces))
     )
     manifest = write_bundle(path, fields)
     assert len(written) == 5  # 4 containers, then the manifest
