@@ -13,8 +13,9 @@ compares the light field and the raster baseline with the exact renderer:
   fraction of the exact silhouette within 1 pixel of the test's;
 - flicker on a slow fly-by (``closeup_scenes.flyby``) against the exact renderer's.
 
-Each figure is given for the light field (its defaults: close objects drawn as meshes), the
-same fields with no mesh (``--no-mesh-closeups``) and raster. Writes ``closeup.json`` and
+Each figure is given for the light field (its defaults: close objects drawn as meshes, their
+shadows from shadow maps of the meshes), the same with those shadows from the fields
+(``--no-mesh-shadows``), the same fields with no mesh (``--no-mesh-closeups``) and raster. Writes ``closeup.json`` and
 ``closeup.md`` into ``--out`` (default ``bench/results``), and with ``--images`` PNGs of every
 view (exact, light field, fields alone, raster, difference).
 """
@@ -44,10 +45,12 @@ from lightslab.render.raster import RasterRenderer
 from lightslab.render.truth import TruthRenderer
 
 THIN_OBJECTS = ("chair", "fence")
-TESTED = ("lightfield", "field", "raster")
+TESTED = ("lightfield", "field_shadows", "field", "raster")
 """The renderers compared with the exact one: the light field with its defaults, the same
-fields with no object drawn as its mesh, raster."""
+with the shadows of the objects drawn as meshes from their fields, the fields with no object
+drawn as its mesh, raster."""
 FIELD_ONLY = LightFieldOptions(mesh_closeups=False)
+FIELD_SHADOWS = LightFieldOptions(mesh_shadows=False)
 
 
 def magnified(scene: Scene, target: str, factor: float = 4.0) -> Scene:
@@ -77,10 +80,15 @@ class Renders:
         self.options = LightFieldOptions()
 
     def all(self, scene: Scene, size: tuple[int, int]) -> dict[str, np.ndarray]:
-        """Exact, light field (defaults: close objects as meshes), the fields alone, raster."""
+        """Exact, light field (defaults: close objects as meshes, casting from their meshes),
+        the same casting from their fields, the fields alone, raster."""
         w, h = size
         out = {"exact": self.truth.render(scene, w, h)}
-        for name, options in (("lightfield", self.options), ("field", FIELD_ONLY)):
+        for name, options in (
+            ("lightfield", self.options),
+            ("field_shadows", FIELD_SHADOWS),
+            ("field", FIELD_ONLY),
+        ):
             self.lf.options = options
             out[name] = self.lf.render(scene, w, h)
         out["raster"] = self.raster.render(scene, w, h)
@@ -185,11 +193,12 @@ def markdown(res: dict) -> str:
         f"({res['field_bytes'] / 2**20:.0f} MiB of fields"
         + (f", baked in {res['bake_seconds']:.0f} s" if res.get("bake_seconds") else "")
         + "). Light field: "
-        "the defaults (objects whose field texels span more than 2 pixels dissolve into their meshes); "
-        "fields alone: `--no-mesh-closeups`.",
+        "the defaults (objects whose field texels span more than 2 pixels dissolve into their meshes and "
+        "cast their shadows from them); field shadows: `--no-mesh-shadows`; fields alone: "
+        "`--no-mesh-closeups`.",
         "",
-        "| figure | light field | fields alone | raster |",
-        "|---|---|---|---|",
+        "| figure | light field | field shadows | fields alone | raster |",
+        "|---|---|---|---|---|",
     ]
     for name, v in res["views"].items():
         size = "640×480" if name == "overview" else "1280×720"

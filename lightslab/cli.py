@@ -179,6 +179,7 @@ def _lf_options(args: argparse.Namespace):
 
     opts = LightFieldOptions.paper() if args.paper else LightFieldOptions()
     opts.mesh_closeups = opts.mesh_closeups and not args.no_mesh_closeups
+    opts.mesh_shadows = opts.mesh_shadows and not args.no_mesh_shadows
     if args.debug and args.debug != "difference":
         opts.debug = args.debug
         opts.debug_light = args.debug_light
@@ -309,6 +310,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="lightfield: draw every object from its fields, however close (default: objects whose "
         "field texels span more than 2 pixels dissolve into their meshes; --debug mesh shows them)",
+    )
+    r.add_argument(
+        "--no-mesh-shadows",
+        action="store_true",
+        help="lightfield: objects drawn as their meshes cast their shadows from their fields (default: "
+        "from their meshes, through shadow maps of the lights)",
     )
     r.set_defaults(func=cmd_render)
 

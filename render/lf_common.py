@@ -30,6 +30,10 @@ class Unit(IntEnum):
     """G-buffer: albedo."""
     MESH_ALBEDO = 5
     """Albedo texture of a mesh part drawn into the G-buffer (``lf_meshes``)."""
+    MESH_SHADOW = 6
+    """The lights' shadow maps of the objects drawn as meshes (``lf_mesh_shadows``)."""
+    MESH_SHADOW_DRAWS = 7
+    """Their instances: (caster, tile)."""
     VQ_INDEX = 12
     """VQ atlas: block indices."""
     VQ_UNION = 13
@@ -117,11 +121,16 @@ class DrawCounter:
 
     def __init__(self) -> None:
         self.calls = 0
+        self.mesh_calls = 0
+        """Of ``calls``, those that draw the objects drawn as their meshes (``lf_meshes``,
+        ``lf_mesh_shadows``): they grow with the close objects by design."""
         self.prep_ms = 0.0
         """CPU time of the frame's preparation before its first draw."""
 
-    def add(self, n: int = 1) -> None:
+    def add(self, n: int = 1, mesh: bool = False) -> None:
         self.calls += n
+        if mesh:
+            self.mesh_calls += n
 
 
 def set_uniform(prog: moderngl.Program, name: str, value: object, write: bool = False) -> None:

@@ -72,13 +72,16 @@ class OcclusionPass:
         self.n_pairs = 0
         self.n_near = 0
         self.n_fullscreen = 0
+        self.n_mesh = 0
 
     def targets_for(self, n_lights: int) -> int:
         """Visibility targets one draw writes for this many lights."""
         return max(1, min(self.draw_buffers, -(-n_lights // 4)))
 
-    def programs(self, defines: dict[str, object]) -> tuple[moderngl.Program, moderngl.Program]:
-        """The occlusion programs with the lookup from P's end, and without (``near_light``)."""
+    def programs(self, defines: dict[str, object]) -> tuple[moderngl.Program, ...]:
+        """The occlusion programs with the lookup from P's end, and without (``near_light``),
+        and with MESH_SHADOWS the one that tests P against the mesh casters' shadow maps
+        (``lf_mesh_shadows``)."""
         dv = {
             **defines,
             "VOLUME_WIDTH": VOLUME_WIDTH,
@@ -89,10 +92,22 @@ class OcclusionPass:
         occl_far = self.shaders.program(
             vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines={**dv, "REVERSE_LOOKUP": 0}
         )
-        return occl, occl_far
+        if not defines.get("MESH_SHADOWS"):
+            return occl, occl_far
+        mesh = self.shaders.program(
+            vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines={**dv, "MESH_TEST": 1}
+        )
+        return occl, occl_far, mesh
 
     def list_pairs(
-        self, scene: Scene, placed: Placed, bias_scale: float, meshes: Meshes, volumes: str = "auto"
+        self,
+        scene: Scene,
+        placed: Placed,
+        bias_scale: float,
+        meshes: Meshes,
+        volumes: str = "auto",
+        mesh_pairs: np.ndarray | None = None,
+        mesh_only: np.ndarray | None = None,
     ) -> None:
         """The (light, occluder) pairs that may cast, culled by range and cone, for all lights
         at once; those whose segment camera -> light meets the occluder's box are drawn
@@ -100,7 +115,10 @@ class OcclusionPass:
         the lookup from P's end (the light near the occluder's box) or without. Sorted into
         draws by visibility target group, program and field mesh, and written to the pair
         texture. ``volumes``: extrude each occluder's k-DOP ("kdop"), its box ("box"), or the
-        boxes from ``BOX_VOLUMES_FROM`` drawn pairs on ("auto")."""
+        boxes from ``BOX_VOLUMES_FROM`` drawn pairs on ("auto"). ``mesh_pairs``: per (light,
+        object), whether the pair casts from the object's mesh (``lf_mesh_shadows``: drawn
+        again by the map-test program); ``mesh_only``: of those, the ones with no field
+        pixels left (the object drawn as its mesh alone: no field lookup)."""
         if volumes not in ("auto", "kdop", "box"):
             raise LightslabError(f"unknown shadow volumes {volumes!r}; expected 'auto', 'kdop' or 'box'")
         table, inverse = placed.table, placed.inverse
@@ -125,22 +143,30 @@ class OcclusionPass:
                 shape,
             )
             caps = lf_geometry.far_caps(positions, placed.centres_w, placed.halves_w)
+        mesh = np.zeros(shape, dtype=bool) if mesh_pairs is None else np.broadcast_to(mesh_pairs, shape) & may
+        field = may if mesh_only is None else may & ~(mesh & np.broadcast_to(mesh_only, shape))
         drawn = may & ~full
         self.n_pairs = int(may.sum())
         self.n_near = int((drawn & near).sum())
         self.n_fullscreen = int(full.sum())
+        self.n_mesh = int(mesh.sum())
         per_group = 4 * self.targets_for(n_l)
         fields = meshes.field_of
-        li, oj = np.nonzero(drawn)
-        kind = near[li, oj].astype(np.int64)
-        self.boxes = volumes == "box" or (volumes == "auto" and len(li) >= BOX_VOLUMES_FROM)
-        # the mesh extruded; the boxes all in one draw (``_box_pairs``)
-        fi = np.full(len(li), meshes.n_fields) if self.boxes else fields[oj]
-        lf_, of_ = np.nonzero(full)
-        li = np.concatenate([li, lf_])
-        oj = np.concatenate([oj, of_])
-        kind = np.concatenate([kind, np.full(len(lf_), 2, dtype=np.int64)])
-        fi = np.concatenate([fi, np.zeros(len(lf_), dtype=np.int64)])
+        self.boxes = volumes == "box" or (volumes == "auto" and int(drawn.sum()) >= BOX_VOLUMES_FROM)
+        # kinds: 0 and 1 volumes without and with the lookup from P's end, 2 full-screen, 3 and
+        # 4 the map test's volumes and full-screen
+        parts = []
+        for select, kinds in ((drawn & field, None), (full & field, 2), (drawn & mesh, 3), (full & mesh, 4)):
+            li_, oj_ = np.nonzero(select)
+            kind_ = (
+                near[li_, oj_].astype(np.int64) if kinds is None else np.full(len(li_), kinds, dtype=np.int64)
+            )
+            if kinds in (2, 4):
+                fi_ = np.zeros(len(li_), dtype=np.int64)
+            else:  # the mesh extruded; the boxes all in one draw (``_box_pairs``)
+                fi_ = np.full(len(li_), meshes.n_fields) if self.boxes else fields[oj_]
+            parts.append((li_, oj_, kind_, fi_))
+        li, oj, kind, fi = (np.concatenate([p[i] for p in parts]) for i in range(4))
         self._listed = (li, oj, kind, fi, li // per_group, caps, 2 * meshes.n_fields)
         self.pairs_of = np.bincount(oj, minlength=n)
         """Per object, the pairs drawn with it as the occluder."""
@@ -156,7 +182,7 @@ class OcclusionPass:
         self.pair_caps = caps[li, oj]
         self.segments = []
         if len(li):
-            code = ((group * 3 + kind) * n_meshes + fi) * 256 + mask
+            code = ((group * 5 + kind) * n_meshes + fi) * 256 + mask
             starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]])
             counts = np.diff(np.r_[starts, len(code)])
             self.segments = [
@@ -184,7 +210,7 @@ class OcclusionPass:
     def draw(
         self,
         scene: Scene,
-        progs: tuple[moderngl.Program, moderngl.Program],
+        progs: tuple[moderngl.Program, ...],
         bound: BoundMeshes,
         meshes: Meshes,
         fullscreen: ProgramVaos,
@@ -197,10 +223,12 @@ class OcclusionPass:
     ) -> None:
         """Shadow volumes of every listed pair into the visibility targets, instanced: the
         pairs whose light is far outside the occluder's box by the program without the lookup
-        from P's end, the rest, and the pairs drawn full-screen, by the one with it.
+        from P's end, the rest, and the pairs drawn full-screen, by the one with it; the pairs
+        that cast from the occluder's mesh by the map-test program (``programs``' third).
         ``textures``: what the programs read (fields, G-buffer, bound meshes) by unit; the
         pair texture is added."""
-        prog, far_prog = progs
+        prog, far_prog = progs[:2]
+        mesh_prog = progs[2] if len(progs) > 2 else None
         n_targets = -(-len(scene.lights) // 4)
         self._targets(n_targets, self.targets_for(len(scene.lights)), width, height, depth)
         for vfbo in self.groups:
@@ -216,7 +244,9 @@ class OcclusionPass:
         # it has a code (stencil_plan), else discarded by their object index
         for p in progs:
             set_uniform(p, "u_pairs", Unit.PAIRS)
-        units.use(progs, {**textures, Unit.PAIRS: self._pairs})
+        textures = {**textures, Unit.PAIRS: self._pairs}
+        field_progs = (prog, far_prog)
+        using = None  # the programs whose textures are bound: the lookups' or the map test's
         current = -1
         for group, kind, field, mask, first, count in self.segments:
             self.stencil.test("!=", STENCIL_BACKGROUND, mask)  # and the occluders' own pixels
@@ -226,9 +256,13 @@ class OcclusionPass:
                 self.groups[group].use()
                 self.ctx.viewport = (0, 0, width, height)
                 current = group
-            p = far_prog if kind == 0 else prog
+            p = far_prog if kind == 0 else mesh_prog if kind >= 3 else prog
+            wanted = (mesh_prog,) if kind >= 3 else field_progs
+            if wanted is not using:
+                units.use(wanted, textures)
+                using = wanted
             set_uniform(p, "u_pair_base", first)
-            if kind == 2:
+            if kind in (2, 4):
                 set_uniform(p, "u_fullscreen", 1)
                 fullscreen.get(p).render(moderngl.TRIANGLES, vertices=3, instances=count)
             elif field >= meshes.n_fields:  # boxes: every pair's vertices in one index list
@@ -298,6 +332,7 @@ class OcclusionPass:
             "shadow_volumes": self.n_pairs - self.n_fullscreen,
             "near_volumes": self.n_near,
             "fullscreen_volumes": self.n_fullscreen,
+            "mesh_volumes": self.n_mesh,
             "box_volumes": int(self.boxes),
         }
 

@@ -320,10 +320,11 @@ class SceneTables:
             self.lights.write(lights.tobytes())
         return lights
 
-    def upload_mesh_share(self, share: np.ndarray) -> None:
-        """MeshBlock: each object's share of pixels drawn as its mesh, four floats a row."""
+    def upload_mesh_share(self, share: np.ndarray, mesh_cast: np.ndarray | None = None) -> None:
+        """MeshBlock: each object's share of pixels drawn as its mesh, four floats a row,
+        negated where ``mesh_cast`` is False (it casts from its field: ``lf_mesh_shadows``)."""
         rows = np.zeros(-(-max(len(share), 1) // 4) * 4, dtype=np.float32)
-        rows[: len(share)] = share
+        rows[: len(share)] = share if mesh_cast is None else np.where(mesh_cast, share, -share)
         self.mesh_share.write(rows.tobytes())
 
     def bind_blocks(self, prog: moderngl.Program) -> None:

@@ -37,7 +37,7 @@ from lightslab.core.scene import Scene
 from lightslab.gl.context import bind_default_framebuffer
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import stencil_gl
-from lightslab.render import lf_gbuffer, lf_geometry
+from lightslab.render import lf_gbuffer, lf_geometry, lf_mesh_shadows
 from lightslab.render.field_atlas import FieldAtlas
 from lightslab.render.lf_common import (
     MAX_VISIBILITY,
@@ -49,7 +49,8 @@ from lightslab.render.lf_common import (
     set_uniform,
 )
 from lightslab.render.lf_gbuffer import STENCIL_LOOKUP, STENCIL_SKIP, BoundMeshes, GBufferPass
-from lightslab.render.lf_meshes import MeshCloseups, MeshPass, texel_pixels
+from lightslab.render.lf_mesh_shadows import MeshShadowPass
+from lightslab.render.lf_meshes import MeshCloseups, MeshPass, screen_radius, texel_pixels
 from lightslab.render.lf_occlusion import OcclusionPass
 from lightslab.render.lf_shading import ShadingPass
 from lightslab.render.lf_tables import MAX_LIGHTS, MAX_OBJECTS, SceneTables
@@ -100,6 +101,12 @@ class LightFieldOptions:
     """Texel footprint on screen (pixels) where an object starts to dissolve into its mesh."""
     mesh_full_px: float = 4.0
     """Texel footprint on screen (pixels) from which an object is drawn as its mesh alone."""
+    mesh_shadows: bool = True
+    """Objects drawn as their meshes cast their shadows from their meshes too, through
+    shadow maps of the lights (``lf_mesh_shadows``); False = from their fields."""
+    mesh_shadow_triangles: int = 2_000_000
+    """Triangles the shadow maps may draw per frame; the lights past it, in the order they
+    light the close objects, keep the fields' shadows."""
 
     @classmethod
     def paper(cls) -> LightFieldOptions:
@@ -169,6 +176,7 @@ class LightFieldRenderer:
         self.occlusion = OcclusionPass(ctx, self._shaders, stencil)
         self.shading = ShadingPass(ctx, self._shaders, stencil)
         self.mesh_pass = MeshPass(ctx, stencil)
+        self.mesh_shadows = MeshShadowPass(ctx, self.mesh_pass.meshes)
         self.units = PassUnits(ctx)
         self._fullscreen = ProgramVaos(ctx)
         self._fbo: moderngl.Framebuffer | None = None
@@ -180,7 +188,9 @@ class LightFieldRenderer:
         self.last_frame_stats: dict[str, float] = {}
         """Of the last ``render_to``: "draws", the GL draw and clear calls it issued (flat in
         objects and lights: a draw per lighting class, per visibility group and program and
-        field mesh of the volumes); "cpu_ms", the CPU time of the calling thread in it
+        field mesh of the volumes); "mesh_draws", those of them that draw the objects drawn
+        as their meshes and their shadow maps (per distinct mesh part: they grow with the
+        close objects); "cpu_ms", the CPU time of the calling thread in it
         (``time.thread_time``: the renderer's Python and NumPy and the driver's work in that
         thread; on llvmpipe that includes vertex processing, which runs in the calling
         thread); "wall_ms", its wall time (no final wait for the GPU, but llvmpipe waits for
@@ -234,7 +244,7 @@ class LightFieldRenderer:
         """Lights this device can light with: the light block's rows, and the visibility
         targets the lighting pass can read beside its other samplers."""
         info = self.ctx.info
-        fragment = int(info.get("GL_MAX_TEXTURE_IMAGE_UNITS", 16)) - 7  # fields, G-buffer, VQ
+        fragment = int(info.get("GL_MAX_TEXTURE_IMAGE_UNITS", 16)) - 8  # fields, G-buffer, VQ, mesh map
         combined = int(info.get("GL_MAX_COMBINED_TEXTURE_IMAGE_UNITS", 48)) - int(Unit.VISIBILITY)
         return min(self.tables.capacity.lights, 4 * max(0, min(MAX_VISIBILITY, fragment, combined)))
 
@@ -252,9 +262,15 @@ class LightFieldRenderer:
             "DEPTH_CORRECTION": o.depth_correction,
             "NORMAL_FIELD": o.normal_field,
             "SOFT_SHADOWS": o.soft_shadows,
+            "MESH_SHADOWS": self._mesh_shadows(scene),
             "DEBUG_MODE": DEBUG_MODES[o.debug],
             **getattr(self.atlas, "defines", dict)(),  # COMPRESSED and the VQ layout
         }
+
+    def _mesh_shadows(self, scene: Scene) -> bool:
+        """Whether the mesh-drawn objects' shadows come from their meshes this frame."""
+        o = self.options
+        return bool(o.mesh_closeups and o.mesh_shadows and o.shadows == 2 and len(scene.objects) > 1)
 
     def _common(self, prog: moderngl.Program, scene: Scene) -> None:
         """What every program of the frame reads: the tables, the camera, the atlas."""
@@ -279,6 +295,7 @@ class LightFieldRenderer:
             self._stencil.off()  # (after a shader error too: other code draws with the GL default)
         self.last_frame_stats = {
             "draws": counter.calls,
+            "mesh_draws": counter.mesh_calls,
             "cpu_ms": (time.thread_time() - cpu) * 1e3,
             "wall_ms": (time.perf_counter() - start) * 1e3,
             "prep_ms": counter.prep_ms,
@@ -315,19 +332,44 @@ class LightFieldRenderer:
             classes = [(STENCIL_LOOKUP, np.arange(len(scene.objects)))]
         meshes = self.bounds.bind(placed.table.field_names, placed.table.field_of)
         self.tables.upload_lights(scene)
-        self.occlusion.list_pairs(scene, placed, self.options.bias_scale, meshes, self.options.volumes)
+        o = self.options
+        share = MeshCloseups(o.mesh_closeups, o.mesh_start_px, o.mesh_full_px).share(
+            texel_pixels(cam, height, placed.centres_w, placed.radii_w, placed.texels_w)
+        )
+        share = self.mesh_pass.usable(scene, share)
+        cast = np.zeros(len(share), dtype=bool)
+        if defines["MESH_SHADOWS"] and scene.lights:
+            lights = np.array([lt.position for lt in scene.lights], dtype=np.float64)
+            cast = lf_mesh_shadows.mesh_casters(lights, share, placed.centres_w, placed.radii_w)
+        triangles = np.zeros(len(share), dtype=np.int64)
+        for j in np.flatnonzero(cast):
+            triangles[j] = self.mesh_pass.meshes.for_object(scene.objects[j]).triangle_count
+        shadow_plan = lf_mesh_shadows.plan(
+            scene,
+            cast,
+            placed.centres_w,
+            placed.radii_w,
+            triangles,
+            screen_radius(cam, height, placed.centres_w, placed.radii_w),
+            o.mesh_shadow_triangles,
+        )
+        self.tables.upload_mesh_share(share, cast)
+        # pairs whose occluder casts from its mesh for a light with a tile test its map
+        self.occlusion.list_pairs(
+            scene,
+            placed,
+            self.options.bias_scale,
+            meshes,
+            self.options.volumes,
+            mesh_pairs=shadow_plan.mapped[:, None] & cast[None, :],
+            mesh_only=share >= 1.0,
+        )
         # the occluders with the most own pixels in their volumes (screen size x volumes) get
         # stencil codes of their own
         dist = np.linalg.norm(placed.centres_w - np.asarray(cam.position, dtype=np.float64), axis=1)
         score = (placed.radii_w / np.maximum(dist, placed.radii_w + 1e-30)) ** 2 * self.occlusion.pairs_of
         coded = np.argsort(-score, kind="stable")[: min(lf_gbuffer.CODED_OCCLUDERS, int((score > 0).sum()))]
         gdraws, own_masks = lf_gbuffer.stencil_plan(classes, coded, len(scene.objects))
-        o = self.options
-        share = MeshCloseups(o.mesh_closeups, o.mesh_start_px, o.mesh_full_px).share(
-            texel_pixels(cam, height, placed.centres_w, placed.radii_w, placed.texels_w)
-        )
-        share = self.mesh_pass.usable(scene, share)
-        self.tables.upload_mesh_share(share)
         stencil_of = np.zeros(len(scene.objects), dtype=np.int64)
         for _, members, values in gdraws:
             stencil_of[members] = values
@@ -373,10 +415,13 @@ class LightFieldRenderer:
         sprogs = [p for p, _, _, _ in shade_draws]
         for prog in (*oprogs, *sprogs):
             self._common(prog, scene)
+        for prog in (*oprogs, *sprogs):
+            set_uniform(prog, "u_mesh_lights", shadow_plan.bits())
         for prog in oprogs:
             set_uniform(prog, "u_view_proj", view_proj, write=True)
             set_uniform(prog, "u_bias_scale", float(self.options.bias_scale))
             set_uniform(prog, "u_gposition", Unit.GPOSITION)
+            set_uniform(prog, "u_gnormal", Unit.GNORMAL)
         amb = np.asarray(scene.ambient.color, dtype=np.float64) * scene.ambient.intensity
         for sprog in sprogs:
             set_uniform(sprog, "u_ambient_light", tuple(float(x) for x in amb))
@@ -390,6 +435,24 @@ class LightFieldRenderer:
             set_uniform(sprog, "u_galbedo", Unit.GALBEDO)
         read_tex = {**fields_tex, **self.gbuffer.textures()}
         clock.lap("gbuffer_ms")
+
+        # The shadow maps of the objects that cast from their meshes (lf_mesh_shadows).
+        self.last_stats["mesh_shadow_triangles"] = 0
+        self.last_stats["mesh_shadow_lights"] = int(shadow_plan.mapped.sum())
+        self.last_stats["mesh_shadow_maps_kept"] = 0
+        if defines["MESH_SHADOWS"]:
+            self.last_stats["mesh_shadow_triangles"] = self.mesh_shadows.draw(
+                scene,
+                shadow_plan,
+                share,
+                placed.model,
+                self.mesh_shadows.program(defines),
+                self.tables.bind_blocks,
+                self.units,
+                counter,
+            )
+            self.last_stats["mesh_shadow_maps_kept"] = int(self.mesh_shadows.kept)
+            read_tex.update(self.mesh_shadows.bind((*oprogs, *sprogs)))
 
         # Pass 2: shadows between objects, only where a (light, occluder) shadow volume covers.
         if defines["SHADOWS"] == 2 and scene.lights:
@@ -472,6 +535,7 @@ class LightFieldRenderer:
         self.occlusion.release_all()
         self.shading.release()
         self.gbuffer.release()
+        self.mesh_shadows.release()
         self.mesh_pass.release()
         self.bounds.release()
         self.tables.release()

@@ -3,7 +3,7 @@
 //   LF_FETCH_GEOMETRY(s, c, lod)  textureLod of the geometry array: the atlas (its union tiles
 //                                 too) or, with VQ fields, the geometry codebook
 //   LF_FETCH_AMBIENT(s, c, lod)   textureLod of the ambient array: atlas or ambient codebook
-//   LF_FETCH_SCREEN(s, p, lod)    texelFetch of a screen-sized target (G-buffer, visibility)
+//   LF_FETCH_SCREEN(s, p, lod)    texelFetch of a target: G-buffer, visibility, mesh shadow map
 //   LF_FETCH_VQ_INDEX(s, p, lod)  texelFetch of the VQ block words
 //   LF_FETCH_VQ_UNION(s, c, lod)  textureLod of the VQ union tiles
 //   LF_COUNT_INVOCATION()         the first statement of each light-field fragment main

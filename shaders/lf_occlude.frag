@@ -10,6 +10,22 @@
 #include "lf_scene.glsl"
 #include "lf_fields.glsl"
 #include "lf_light.glsl"
+#include "lf_dither.glsl"
+
+#ifndef MESH_SHADOWS
+#define MESH_SHADOWS 0
+#endif
+#ifndef MESH_TEST
+#define MESH_TEST 0
+#endif
+// MESH_SHADOWS 1: an occluder that casts from its mesh does so at the pixels where its mesh
+// would be drawn (lf_dither.glsl), for the lights with a tile in the shadow maps of
+// render/lf_mesh_shadows.py: this program skips those pixels, and the program with
+// MESH_TEST 1, drawn over the same pairs' volumes, tests P against the light's map there.
+#if MESH_TEST
+#include "mesh_shadow.glsl"
+uniform sampler2D u_gnormal;
+#endif
 
 #ifndef REVERSE_LOOKUP
 #define REVERSE_LOOKUP 1
@@ -52,12 +68,52 @@ layout(location = 6) out vec4 vis_out6;
 layout(location = 7) out vec4 vis_out7;
 #endif
 
+// The visibility v of light v_light into its channel, 1 elsewhere (MIN-blended).
+void write_visibility(float v) {
+    vec4 out_v = vec4(1.0);
+    out_v[v_light % 4] = v;
+    int slot = (v_light / 4) % VIS_TARGETS;
+    vis_out0 = slot == 0 ? out_v : vec4(1.0);
+#if VIS_TARGETS > 1
+    vis_out1 = slot == 1 ? out_v : vec4(1.0);
+#endif
+#if VIS_TARGETS > 2
+    vis_out2 = slot == 2 ? out_v : vec4(1.0);
+#endif
+#if VIS_TARGETS > 3
+    vis_out3 = slot == 3 ? out_v : vec4(1.0);
+#endif
+#if VIS_TARGETS > 4
+    vis_out4 = slot == 4 ? out_v : vec4(1.0);
+#endif
+#if VIS_TARGETS > 5
+    vis_out5 = slot == 5 ? out_v : vec4(1.0);
+#endif
+#if VIS_TARGETS > 6
+    vis_out6 = slot == 6 ? out_v : vec4(1.0);
+#endif
+#if VIS_TARGETS > 7
+    vis_out7 = slot == 7 ? out_v : vec4(1.0);
+#endif
+}
+
 void main() {
     LF_COUNT_INVOCATION();
     ivec2 px = ivec2(gl_FragCoord.xy);
     vec4 gp = LF_FETCH_SCREEN(u_gposition, px, 0);
     int obj = int(gp.w + 0.5);
     if (obj == v_occluder) discard;   // the occluder itself (the background is culled: stencil)
+#if MESH_TEST
+    // The pairs of an occluder that casts from its mesh, for a light with a tile: P against
+    // the light's map where the dither draws the occluder's mesh.
+    float thr = lf_dither_threshold(gl_FragCoord.xy);
+    if (!(thr < object_mesh_cast(v_occluder))) discard;   // the field's pixels (the other draw)
+    vec3 n = LF_FETCH_SCREEN(u_gnormal, px, 0).xyz;
+    float v = mesh_visibility(v_light, gp.xyz, n / max(length(n), 1e-30), thr);
+#else
+#if MESH_SHADOWS
+    if (mesh_light(v_light) && lf_dither_mesh(gl_FragCoord.xy, object_mesh_cast(v_occluder))) discard;
+#endif
     ObjectRecord oj = object_record(v_occluder);
     vec3 lj = v_light_obj;
     vec3 pj = (oj.world_to_obj * vec4(gp.xyz, 1.0)).xyz;
@@ -158,30 +214,7 @@ void main() {
     float unused;
     float v = light_lookup(oj, reverse ? pj : lj, reverse ? lj : pj, false, 0.0, false, unused);
 #endif
+#endif
     if (v >= 1.0) discard;   // lit: MIN with 1 changes nothing, skip the blend
-    vec4 out_v = vec4(1.0);
-    out_v[v_light % 4] = v;
-    int slot = (v_light / 4) % VIS_TARGETS;
-    vis_out0 = slot == 0 ? out_v : vec4(1.0);
-#if VIS_TARGETS > 1
-    vis_out1 = slot == 1 ? out_v : vec4(1.0);
-#endif
-#if VIS_TARGETS > 2
-    vis_out2 = slot == 2 ? out_v : vec4(1.0);
-#endif
-#if VIS_TARGETS > 3
-    vis_out3 = slot == 3 ? out_v : vec4(1.0);
-#endif
-#if VIS_TARGETS > 4
-    vis_out4 = slot == 4 ? out_v : vec4(1.0);
-#endif
-#if VIS_TARGETS > 5
-    vis_out5 = slot == 5 ? out_v : vec4(1.0);
-#endif
-#if VIS_TARGETS > 6
-    vis_out6 = slot == 6 ? out_v : vec4(1.0);
-#endif
-#if VIS_TARGETS > 7
-    vis_out7 = slot == 7 ? out_v : vec4(1.0);
-#endif
+    write_visibility(v);
 }

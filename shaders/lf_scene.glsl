@@ -49,8 +49,23 @@ vec3 object_tint(int j) {
     return instance_of[j].rgb;
 }
 
+// MeshBlock holds each object's share of pixels drawn as its mesh (render/lf_meshes.py),
+// negated for an object that still casts its shadows from its field (render/lf_mesh_shadows.py).
 float object_mesh_share(int j) {
-    return mesh_share_of[j >> 2][j & 3];
+    return abs(mesh_share_of[j >> 2][j & 3]);
+}
+
+// The share of pixels where object j casts its shadows from its mesh's shadow maps.
+float object_mesh_cast(int j) {
+    return max(mesh_share_of[j >> 2][j & 3], 0.0);
+}
+
+// The lights with a tile in the mesh casters' shadow maps (bit l of lights 0-31, 32-63).
+uniform uvec2 u_mesh_lights;
+
+bool mesh_light(int l) {
+    uint bits = l < 32 ? u_mesh_lights.x : u_mesh_lights.y;
+    return ((bits >> uint(l & 31)) & 1u) != 0u;
 }
 
 // Object j's record: its matrices and its field's box and slabs (what is not read is not

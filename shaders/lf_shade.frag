@@ -8,6 +8,8 @@
 // (loop bound), HAS_SPOT, SHADOWS (0 none, 1 self, 2 self + other objects), DEPTH_CORRECTION,
 // NORMAL_FIELD (diffuse from the normal field at P, else the paper's diffuse field along the
 // light ray), SOFT_SHADOWS (per-corner comparison),
+// MESH_SHADOWS (an object that casts from its mesh shadows itself through its mesh's shadow
+// map where the dither draws its mesh: render/lf_mesh_shadows.py),
 // DEBUG_MODE (0 shaded, 1 albedo, 2 direct light, 3 one light's shadow mask, 4 distance,
 // 5 slab, 6 normal, 8 the pixels drawn as mesh tinted green).
 #define LF_PASS_INDEX 2             // lf_fetch.glsl
@@ -17,6 +19,14 @@
 #include "lf_fields.glsl"
 #include "lf_light.glsl"
 #include "shading.glsl"
+#include "lf_dither.glsl"
+
+#ifndef MESH_SHADOWS
+#define MESH_SHADOWS 0
+#endif
+#if MESH_SHADOWS
+#include "mesh_shadow.glsl"
+#endif
 
 #ifndef SELF_SHADOW_LOOKUP
 #define SELF_SHADOW_LOOKUP 1
@@ -103,6 +113,10 @@ void main() {
     vec4 vis_other[16];
     read_visibility(px, vis_other);
 #endif
+#if MESH_SHADOWS
+    float mesh_thr = lf_dither_threshold(gl_FragCoord.xy);
+    bool mesh_self = mesh_thr < object_mesh_cast(obj);   // shadows itself from its mesh's map
+#endif
     for (int l = 0; l < NUM_LIGHTS; ++l) {
         LightRecord lt = lights[l];
         vec3 to_l = lt.position_type.xyz - p_w;
@@ -126,9 +140,17 @@ void main() {
         float paper_d = 0.0;
         vec3 l_obj = (ob.world_to_obj * vec4(lt.position_type.xyz, 1.0)).xyz;
 #if (SHADOWS >= 1 && SELF_SHADOW_LOOKUP) || NORMAL_FIELD == 0
+#if MESH_SHADOWS && SELF_SHADOW_LOOKUP && NORMAL_FIELD
+        if (mesh_self && mesh_light(l))
+            vis = mesh_visibility(l, p_w, n_w, mesh_thr);   // through its mesh's map
+        else
+#endif
         vis = light_lookup(ob, l_obj, p_obj, true, tan_theta, want_diffuse, paper_d);
 #if SHADOWS == 0 || !SELF_SHADOW_LOOKUP
         vis = 1.0;
+#endif
+#if MESH_SHADOWS && SELF_SHADOW_LOOKUP && !NORMAL_FIELD
+        if (mesh_self && mesh_light(l)) vis = mesh_visibility(l, p_w, n_w, mesh_thr);   // (D: the field's)
 #endif
 #endif
 #if SHADOWS == 2

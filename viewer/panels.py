@@ -25,6 +25,23 @@ _RENDERER_LABELS = {"lightfield": "light field", "raster": "raster", "exact": "e
 _COMPARE_LABELS = {"off": "single view", "split": "split slider", "side": "side by side"}
 
 
+MESH_SWITCHES = (
+    (
+        "mesh_closeups",
+        "meshes for close-ups",
+        "Objects whose field texels span more than 2 pixels dissolve into their meshes\n"
+        "(lighting stays the fields'); debug output 'mesh' tints them.",
+    ),
+    (
+        "mesh_shadows",
+        "their shadows from their meshes",
+        "Objects drawn as their meshes cast their shadows through shadow maps of the\n"
+        "lights (sharp wires, gear teeth); off: from their fields.",
+    ),
+)
+"""The light field's close-up switches: view setting, checkbox label, tooltip."""
+
+
 class Panels:
     """Draws every panel each frame for one ``Viewer``."""
 
@@ -206,14 +223,13 @@ class Panels:
                 )
                 if ch:
                     st.view_changed()
-            ch, view.mesh_closeups = imgui.checkbox("meshes for close-ups", view.mesh_closeups)
-            if ch:
-                st.view_changed()
-            if imgui.is_item_hovered():
-                imgui.set_tooltip(
-                    "Objects whose field texels span more than 2 pixels dissolve into their meshes\n"
-                    "(lighting and shadows stay the fields'); debug output 'mesh' tints them."
-                )
+            for attr, label, tip in MESH_SWITCHES:
+                ch, value = imgui.checkbox(label, bool(getattr(view, attr)))
+                if ch:
+                    setattr(view, attr, value)
+                    st.view_changed()
+                if imgui.is_item_hovered():
+                    imgui.set_tooltip(tip)
         ch, view.render_scale = imgui.slider_float("resolution", float(view.render_scale), 0.1, 1.0, "%.2f")
         ch2, view.adaptive = imgui.checkbox("lower it while moving", view.adaptive)
         if ch or ch2:

@@ -36,6 +36,8 @@ class ViewSettings:
     mesh_closeups: bool = True
     """Draw objects whose field texels span several pixels as their meshes (the "mesh" debug
     output tints those pixels)."""
+    mesh_shadows: bool = True
+    """Objects drawn as their meshes cast their shadows from their meshes (shadow maps)."""
     heat_map: bool = False
     """Show the FLIP error map of the main renderer against the exact image (when computed)."""
     render_scale: float = 1.0

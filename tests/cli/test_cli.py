@@ -205,6 +205,35 @@ def test_no_mesh_closeups_draws_every_object_from_its_fields(tiny_bundle, tmp_pa
     assert tinted.mean() > 0.1
 
 
+def test_no_mesh_shadows_renders_the_fields_shadows(tiny_bundle, tmp_path: Path) -> None:
+    """--no-mesh-shadows gives the image of LightFieldOptions(mesh_shadows=False): the objects
+    drawn as meshes cast through their fields; the ball, seen from near, casts from its mesh
+    by default, so the two images differ in its shadow."""
+    from lightslab.bake.bundle_read import read_bundle
+    from lightslab.core.scene_load import load_scene
+    from lightslab.gl.context import headless_context
+    from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
+
+    scene, bundle = tiny_bundle
+    out = {}
+    for label, extra in (("maps", []), ("fields", ["--no-mesh-shadows"])):
+        path = tmp_path / f"{label}.npy"
+        argv = ["render", str(scene), "-o", str(path), "--bundle", str(bundle), "--size", "160x120", *extra]
+        assert main(argv) == 0
+        out[label] = np.load(path)
+    r = LightFieldRenderer(
+        headless_context(), read_bundle(bundle), options=LightFieldOptions(mesh_shadows=False)
+    )
+    try:
+        direct = r.render(load_scene(scene), 160, 120)
+    finally:
+        r.release()
+    changed = np.any(np.abs(out["maps"] - out["fields"]) > 1e-3, axis=-1).mean()
+    print(f"{changed:.4f} of the pixels change with the mesh shadows")
+    assert np.abs(out["fields"] - direct).max() < 1e-6
+    assert changed > 0.001
+
+
 def test_a_new_uniform_colour_needs_no_new_bake(tiny_bundle, tmp_path: Path) -> None:
     """The ball's fields are baked white with its colour as a tint (docs/SCENE.md §3,
     Instances): the same bundle renders it in another colour as a bake of that colour does."""

@@ -52,11 +52,52 @@ def test_closeup_at_1280x720(closeups, truth, name):
     ref = truth.render(s, *C.CLOSEUP)
     img = _lf(r, s, C.CLOSEUP)
     p, f = psnr(ref, img), flip(ref, img)
-    print(f"{name}: {p:.2f} dB, FLIP {f:.4f}, {r.last_stats['mesh_objects']} objects as meshes")
-    # measured 31.1 / 30.1 / 32.4 dB and FLIP 0.026 / 0.027 / 0.022
+    mesh_objects, shadow_tris = r.last_stats["mesh_objects"], r.last_stats.get("mesh_shadow_triangles", 0)
+    field_shadows = _lf(r, s, C.CLOSEUP, LightFieldOptions(mesh_shadows=False))
+    pf = psnr(ref, field_shadows)
+    print(
+        f"{name}: {p:.2f} dB, FLIP {f:.4f}, {mesh_objects} objects as meshes, {shadow_tris} shadow-map "
+        f"triangles; shadows from the fields: {pf:.2f} dB"
+    )
+    # measured 36.6 / 38.9 / 41.7 dB and FLIP 0.012 / 0.009 / 0.006
     assert f <= 0.03
-    assert p >= 29.5
-    assert r.last_stats["mesh_objects"] >= 1
+    assert p >= 34.0
+    assert mesh_objects >= 1 and shadow_tris > 0
+    assert pf < 34.0  # the negative control: measured 31.1 / 30.1 / 32.4 dB
+
+
+def _shadowed(with_obj: np.ndarray, without: np.ndarray) -> np.ndarray:
+    """Pixels that an object darkens by more than a fifth (its shadow, and itself)."""
+    lum = lambda a: a[..., :3].mean(axis=-1)  # noqa: E731
+    return lum(with_obj) < 0.8 * lum(without)
+
+
+def test_a_dissolving_caster_keeps_its_shadows(closeups, truth):
+    """The chair half way between its field and its mesh (share 0.5: the dither gives half of
+    each pixel block to each): its shadows come from the field at half the pixels and from
+    the mesh at the others, so the shadowed pixels stay as many as the exact image's, none
+    lit twice over or left out."""
+    scene, fields, r = closeups
+    s = C.view(scene, "closeup_chair")
+    chair = [o.name for o in s.objects].index("chair")
+    fp = float(scene_texel_pixels(s, fields, C.CLOSEUP[1])[chair])
+    half = LightFieldOptions(mesh_start_px=fp - 1.0, mesh_full_px=fp + 1.0)
+    gone = B.without(s, "chair")
+    floor = truth.render_buffers(s, *C.CLOSEUP, outputs=("object",))["object"] == 0
+    exact = _shadowed(truth.render(s, *C.CLOSEUP), truth.render(gone, *C.CLOSEUP)) & floor
+    shown = {}
+    for label, opts in (("half", half), ("mesh", LightFieldOptions()), ("field", FIELD_ONLY)):
+        test = _shadowed(_lf(r, s, C.CLOSEUP, opts), _lf(r, gone, C.CLOSEUP, opts)) & floor
+        shown[label] = (
+            np.count_nonzero(test & exact) / exact.sum(),
+            np.count_nonzero(test & ~exact) / exact.sum(),
+        )
+    print({k: f"{a:.3f} of the exact shadow, {b:.3f} beyond" for k, (a, b) in shown.items()}, exact.sum())
+    assert exact.sum() > 20000
+    assert shown["mesh"][0] >= 0.95 and shown["mesh"][1] <= 0.05
+    # each pixel takes one of the two: as much of the shadow as the worse of the two shows
+    assert shown["half"][0] >= min(shown["mesh"][0], shown["field"][0]) - 0.02
+    assert shown["half"][1] <= max(shown["mesh"][1], shown["field"][1]) + 0.02
 
 
 def _thin_shown(r, truth, scene, obj, options=None):

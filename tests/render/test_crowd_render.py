@@ -45,15 +45,19 @@ def crowds(ctx):
 def test_a_thousand_objects_under_16_lights(gl_clean, crowds):
     """1,000 objects (the floor and 4 meshes in 8 colours: 5 distinct fields on the GPU) under
     16 lights: mean FLIP against exact <= 0.06 (measured 0.0438 on llvmpipe), the shadow
-    volumes of the occluders' boxes (16,016 pairs, past the crossover), and GL calls within
-    1.5x of the frame of 16 objects (measured 26 and 26 on llvmpipe)."""
-    draws = {}
+    volumes of the occluders' boxes (16,016 pairs, past the crossover), and the GL calls of
+    the fields' passes within 1.5x of the frame of 16 objects (measured 25 and 24 on
+    llvmpipe). The 16 larger objects are close enough to be drawn as their meshes, with
+    their shadow maps: those calls, a few per distinct mesh part, grow with the close
+    objects by design (measured 23 more)."""
+    draws, mesh_draws = {}, {}
     for n in (16, 1000):
         scene, fields = crowds[n]
         r = LightFieldRenderer(gl_clean, fields, scene)
         try:
             img = r.render(scene, W, H)
-            draws[n] = r.last_frame_stats["draws"]
+            draws[n] = r.last_frame_stats["draws"] - r.last_frame_stats["mesh_draws"]
+            mesh_draws[n] = r.last_frame_stats["mesh_draws"]
             table = r.tables.object_table(tuple(o.name for o in scene.objects))
             stats = dict(r.last_stats)
         finally:
@@ -64,15 +68,17 @@ def test_a_thousand_objects_under_16_lights(gl_clean, crowds):
             assert m["flip"] <= 0.06
             assert len(table.field_names) == 5
             assert stats["shadow_volumes"] > 16000 and stats["box_volumes"] == 1
-    print(f"GL calls per frame: {draws}")
+    print(f"GL calls per frame of the fields' passes: {draws}; of the meshes: {mesh_draws}")
     assert max(draws.values()) <= 1.5 * min(draws.values())
+    assert mesh_draws[16] <= 2 * 17 + 8  # per mesh object, and per distinct part of the maps
 
 
 def test_64_lights(gl_clean, crowds):
     """16 objects under 64 lights (16 visibility targets, two draws' worth of eight) agree
-    with exact as closely as under 4 or 16 (FLIP <= 0.06: measured 0.0522, and 0.0581, 0.0538
-    under 4 and 16 lights on llvmpipe; 0.134 without the shadows between objects), and issue at
-    most 1.5x the GL calls of one light (measured 31 and 26)."""
+    with exact (FLIP <= 0.06: measured 0.0307 on llvmpipe, the 16 objects close enough to
+    cast from their meshes for the 16 lights that light them most; 0.134 without the
+    shadows between objects), and issue at most 1.5x the GL calls of one light (measured 46
+    and 48)."""
     calls = {}
     base, fields = crowds[16]
     for n_lights in (1, 64):

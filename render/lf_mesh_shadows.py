@@ -1,0 +1,409 @@
+"""Shadows cast by the objects drawn as their meshes (close-ups, ``lf_meshes``).
+
+Where an object's field texels span several pixels, its field's depth is too coarse for the
+shadows it casts as well: a wire's shadow breaks into dots, a gear's teeth smear their own
+shadows. So the lights get shadow maps of those objects' meshes (per texel: the nearest
+caster's distance to the light and its mesh share), tiles of one atlas drawn before pass 2.
+Inside such a caster's shadow volumes, pass 2 (``lf_occlude.frag``) tests the surface point P
+against the light's map instead of looking the caster's field up, and pass 3
+(``lf_shade.frag``) tests the caster's own pixels for its self shadow (``mesh_shadow.glsl``).
+
+A caster's shadow at a pixel comes from its mesh where the 4x4 dither of ``lf_dither.glsl``
+draws its mesh and from its field elsewhere, so an object dissolving into its mesh moves its
+shadows over with it, no pixel shadowed twice or not at all. Only objects small enough as
+seen from every light cast from their meshes (``mesh_casters``): a floor around the lights
+keeps its field's shadows.
+
+Each light's tile is fitted to its casters: one perspective frustum around their bounding
+spheres when they fit a cone of ``FIT_HALF_ANGLE_DEG``, else the six faces of a cube. The
+lights get tiles in the order they light the casters most, while the triangles drawn into
+the tiles (each caster into the tiles it meets) stay within a budget, and at most
+``MAX_MAPPED_LIGHTS``; the others keep the fields' shadows. Tiles shrink by halves until all
+fit the atlas.
+
+GL calls per frame: one instanced draw per distinct mesh part of the casters (instances:
+each caster of that geometry in each tile it meets, placed by the scene's model block and
+clipped to its tile by clip distances) and a clear, none when the maps of the last frame
+still hold. The cost grows with the close objects' triangles times the tiles they meet.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, field
+
+import moderngl
+import numpy as np
+
+from lightslab.core.errors import LightslabError
+from lightslab.core.geometry import look_at, perspective
+from lightslab.core.scene import Scene
+from lightslab.gl.gpu_mesh import GpuMeshCache, object_key
+from lightslab.gl.shaders import ShaderCache
+from lightslab.render.lf_common import DrawCounter, PassUnits, Unit, set_uniform
+from lightslab.render.raster import CUBE_FACES
+
+ATLAS = (4096, 2048)
+"""The maps' texture (texels): two 16-bit channels and a 24-bit depth, 64 MiB."""
+FIT = 2048
+"""Texels per side of a fitted frustum's tile, before the atlas is shared out."""
+FACE = 1024
+"""Texels per side of each cube face's tile, likewise."""
+MIN_TILE = 512
+"""The smallest tile: a small object's shadow edges on the floor stay within a pixel of the
+exact ones (tests/core/test_degenerate_meshes.py's single triangle), for a megabyte."""
+SCREEN_DENSITY = 4.0
+"""Map texels across a caster per pixel across it on screen (shadows fall stretched on
+receivers at a slant: a margin over 1)."""
+FIT_HALF_ANGLE_DEG = 60.0
+"""Casters within this half angle of one axis from the light get a fitted frustum."""
+CASTER_HALF_ANGLE_DEG = 35.0
+"""An object casts from its mesh only where its bounding sphere fits this half angle seen
+from every light (a floor or a wall around the lights keeps its field's shadows: a plane's
+field is exact), so the tiles stay sharp for the objects in front of the camera."""
+MAX_MAPPED_LIGHTS = 16
+"""Lights with a tile at most (the lights past it cast through the fields)."""
+TILE_ROWS = 6
+"""vec4 rows per tile: view-projection columns, rect, (near, far, texel per unit distance,
+light index)."""
+MAX_TILES = 6 * MAX_MAPPED_LIGHTS
+BLOCK_LIGHTS = 64
+"""Lights the block's per-light rows cover (the renderer's most: ``MAX_VISIBILITY`` x 4)."""
+BLOCK_BYTES = MAX_TILES * TILE_ROWS * 16 + BLOCK_LIGHTS * 16
+"""``MeshShadowBlock`` (mesh_shadow.glsl): 10 KiB, within GL's 16 KiB minimum block size."""
+BLOCK_BINDING = 7
+"""Its binding point, after the scene's blocks (``SceneTables.BLOCKS``)."""
+DRAW_WIDTH = 4096
+"""Texels per row of the instance texture (one per caster and tile)."""
+
+GL_CLIP_DISTANCE0 = 0x3000
+
+
+def mesh_casters(lights: np.ndarray, share: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Per object, whether it casts its shadows from its mesh: drawn as its mesh in part
+    (``share``), and small enough as seen from every light (``CASTER_HALF_ANGLE_DEG``)."""
+    lights = np.asarray(lights, dtype=np.float64).reshape(-1, 3)
+    d = np.linalg.norm(np.asarray(centres, dtype=np.float64)[None, :, :] - lights[:, None, :], axis=2)
+    fits = np.asarray(radii, dtype=np.float64)[None, :] <= d * math.sin(math.radians(CASTER_HALF_ANGLE_DEG))
+    return (np.asarray(share) > 0.0) & fits.all(axis=0)
+
+
+def light_frustums(light: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> tuple[list[np.ndarray], float, float, float]:  # fmt: skip
+    """A light's map around the casters' bounding spheres: (world -> clip matrices: one fitted
+    frustum, or six cube faces in ``CUBE_FACES`` order; near; far; the tangent of the
+    half angle of each frustum)."""
+    light = np.asarray(light, dtype=np.float64)
+    rel = np.asarray(centres, dtype=np.float64) - light
+    d = np.linalg.norm(rel, axis=1)
+    radii = np.asarray(radii, dtype=np.float64)
+    far = float(np.max(d + radii)) * 1.01 + 1e-6
+    closest = float(np.min(d - radii))
+    if closest > 0.0:
+        axis = (rel / d[:, None]).sum(axis=0)
+        if np.linalg.norm(axis) > 1e-9:
+            axis /= np.linalg.norm(axis)
+            cos_c = np.clip((rel @ axis) / d, -1.0, 1.0)
+            half = float(np.max(np.arccos(cos_c) + np.arcsin(np.clip(radii / d, 0.0, 1.0))))
+            if half <= math.radians(FIT_HALF_ANGLE_DEG):
+                half = half * 1.02 + 1e-4
+                up = (0.0, 1.0, 0.0) if abs(axis[1]) < 0.9 else (1.0, 0.0, 0.0)
+                view = look_at(light, light + axis, up)
+                near = 0.5 * closest
+                return (
+                    [perspective(math.degrees(2.0 * half), 1.0, near, far) @ view],
+                    near,
+                    far,
+                    math.tan(half),
+                )
+    near = 0.5 * closest if closest > 0.0 else max(1e-4 * far, 1e-6)
+    proj = perspective(90.0, 1.0, near, far)
+    faces = [proj @ look_at(light, light + np.asarray(f, dtype=np.float64), u) for f, u in CUBE_FACES]
+    return faces, near, far, 1.0
+
+
+def pack_squares(sizes: list[int], atlas: tuple[int, int] = ATLAS) -> list[tuple[int, int]] | None:
+    """Corners of squares of power-of-two ``sizes`` (each at most the atlas' height) packed
+    into the atlas by halving free squares, in the given order (largest first packs whenever
+    the areas fit); None when they do not fit."""
+    side = atlas[1]
+    free = [(x, 0, side) for x in range(0, atlas[0], side)]
+    out = []
+    for s in sizes:
+        fits = [f for f in free if f[2] >= s]
+        if not fits:
+            return None
+        best = min(fits, key=lambda f: (f[2], f[1], f[0]))
+        free.remove(best)
+        x, y, n = best
+        while n > s:
+            n //= 2
+            free += [(x + n, y, n), (x, y + n, n), (x + n, y + n, n)]
+        out.append((x, y))
+    return out
+
+
+@dataclass
+class MeshShadowPlan:
+    """A frame's tiles: which lights have one, and what the draws read."""
+
+    mapped: np.ndarray
+    """Per light, whether it has a tile (its mesh casters skip the field lookups)."""
+    tiles: np.ndarray = field(default_factory=lambda: np.zeros((0, TILE_ROWS, 4), dtype=np.float32))
+    light_tiles: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), dtype=np.float32))
+    """Per light: (first tile, number of tiles: 0, 1 or 6)."""
+    instances: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
+    """(caster, tile) of every caster drawn into a tile it meets."""
+    triangles: int = 0
+    """Triangles the maps draw."""
+
+    def block(self) -> bytes:
+        """``MeshShadowBlock``'s bytes (std140: the tiles' matrices, rects and ranges, then
+        each light's first tile and number of tiles)."""
+        n = len(self.tiles)
+        vp = np.zeros((MAX_TILES, 4, 4), dtype=np.float32)
+        rect = np.zeros((MAX_TILES, 4), dtype=np.float32)
+        rng = np.zeros((MAX_TILES, 4), dtype=np.float32)
+        vp[:n], rect[:n], rng[:n] = self.tiles[:, 0:4], self.tiles[:, 4], self.tiles[:, 5]
+        lights = np.zeros((BLOCK_LIGHTS, 4), dtype=np.int32)
+        lights[: len(self.light_tiles)] = self.light_tiles
+        return vp.tobytes() + rect.tobytes() + rng.tobytes() + lights.tobytes()
+
+    def bits(self) -> tuple[int, int]:
+        """``mapped`` as the shaders' ``u_mesh_lights`` (lights 0-31, 32-63)."""
+        v = sum(1 << int(i) for i in np.flatnonzero(self.mapped))
+        return v & 0xFFFFFFFF, (v >> 32) & 0xFFFFFFFF
+
+
+def frustum_planes(view_proj: np.ndarray) -> np.ndarray:
+    """(6, 4) inward planes (normal, offset; unit normals) of a world -> clip matrix."""
+    m = np.asarray(view_proj, dtype=np.float64)
+    planes = np.array([m[3] + m[0], m[3] - m[0], m[3] + m[1], m[3] - m[1], m[3] + m[2], m[3] - m[2]])
+    return planes / np.linalg.norm(planes[:, :3], axis=1, keepdims=True)
+
+
+def spheres_in(view_proj: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Per sphere, whether it meets the frustum of ``view_proj`` (conservative)."""
+    planes = frustum_planes(view_proj)
+    dist = np.asarray(centres, dtype=np.float64) @ planes[:, :3].T + planes[:, 3]
+    return (dist >= -np.asarray(radii, dtype=np.float64)[:, None]).all(axis=1)
+
+
+def tile_size(screen_radius: np.ndarray, radii: np.ndarray, distance: np.ndarray, tan_half: float,
+              base: int) -> int:  # fmt: skip
+    """Texels per side of a tile whose frustum (half angle atan ``tan_half``) gives each of its
+    casters at least ``SCREEN_DENSITY`` times the texels across it that the screen gives it
+    (``screen_radius`` in pixels; the casters' ``radii`` at ``distance`` from the light), as a
+    power of two within [MIN_TILE, base]."""
+    angle = np.arcsin(np.clip(radii / np.maximum(distance, 1e-12), 0.0, 1.0))  # each one's half angle
+    need = float(np.max(SCREEN_DENSITY * screen_radius * math.atan(tan_half) / np.maximum(angle, 1e-9)))
+    return int(min(base, max(MIN_TILE, 2 ** math.ceil(math.log2(max(need, 1.0))))))
+
+
+def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray, triangles: np.ndarray,
+         screen_radius: np.ndarray, budget: int = 2_000_000) -> MeshShadowPlan:  # fmt: skip
+    """The tiles of a frame: lights in the order they light the casters (``cast``) most, a
+    fitted frustum or a cube each, while the casters' ``triangles`` drawn into the tiles they
+    meet stay within ``budget`` (at most ``MAX_MAPPED_LIGHTS`` lights); each tile as fine as
+    its casters are on screen (``screen_radius``: each object's bounding sphere's radius in
+    pixels, ``tile_size``), all shrunk by halves until they share the atlas. Lights past the
+    budget keep the fields' shadows."""
+    n_l = len(scene.lights)
+    casters = np.flatnonzero(cast)
+    out = MeshShadowPlan(mapped=np.zeros(n_l, dtype=bool), light_tiles=np.zeros((n_l, 4), dtype=np.float32))
+    if not len(casters) or not n_l:
+        return out
+    c, r = centres[casters], radii[casters]
+    tri = np.asarray(triangles, dtype=np.int64)[casters]
+    on_screen = np.asarray(screen_radius, dtype=np.float64)[casters]
+    pos = np.array([lt.position for lt in scene.lights], dtype=np.float64)
+    power = np.array([lt.intensity * max(lt.color) for lt in scene.lights], dtype=np.float64)
+    d2 = np.maximum(((pos[:, None, :] - c[None, :, :]) ** 2).sum(axis=2), 1e-12)
+    chosen, frusta, spent = [], [], 0
+    for li in np.argsort(-(power[:, None] / d2).sum(axis=1), kind="stable"):
+        faces, near, far, tan_half = light_frustums(pos[li], c, r)
+        meets = [spheres_in(vp, c, r) for vp in faces]
+        cost = int(sum(tri[m].sum() for m in meets))
+        if spent + cost > budget or len(chosen) == MAX_MAPPED_LIGHTS:
+            break
+        spent += cost
+        chosen.append(int(li))
+        dist = np.linalg.norm(c - pos[li], axis=1)
+        base = FIT if len(faces) == 1 else FACE
+        frusta.append((faces, near, far, tan_half, meets, tile_size(on_screen, r, dist, tan_half, base)))
+    if not chosen:
+        return out
+    order = np.argsort(chosen, kind="stable")  # tiles in light order
+    chosen = [chosen[i] for i in order]
+    frusta = [frusta[i] for i in order]
+    scale = 1
+    while True:
+        sizes = []
+        for faces, *_, size in frusta:
+            sizes += [max(MIN_TILE, size // scale)] * len(faces)
+        rank = np.argsort(-np.array(sizes), kind="stable")
+        corners = pack_squares([sizes[i] for i in rank])
+        if corners is not None or min(sizes) <= MIN_TILE:
+            break
+        scale *= 2
+    if corners is None:  # more tiles than the atlas holds (MAX_MAPPED_LIGHTS cubes at MIN_TILE)
+        raise LightslabError(f"{len(sizes)} shadow-map tiles of {MIN_TILE} texels do not fit {ATLAS}")
+    place = [(0, 0)] * len(sizes)
+    for k, i in enumerate(rank):
+        place[i] = corners[k]
+    tiles = np.zeros((len(sizes), TILE_ROWS, 4), dtype=np.float32)
+    instances = []
+    t = 0
+    for li, (faces, near, far, tan_half, meets, _) in zip(chosen, frusta, strict=True):
+        out.light_tiles[li] = (t, len(faces), 0, 0)
+        for vp, m in zip(faces, meets, strict=True):
+            s = sizes[t]
+            tiles[t, 0:4] = np.asarray(vp, dtype=np.float64).T  # columns
+            tiles[t, 4] = (*place[t], s, s)
+            tiles[t, 5] = (near, far, 2.0 * tan_half / s, li)
+            instances += [(int(j), t) for j in casters[m]]
+            t += 1
+    out.mapped[chosen] = True
+    out.tiles = tiles
+    out.instances = np.array(instances, dtype=np.int64).reshape(-1, 2)
+    out.triangles = spent
+    return out
+
+
+class MeshShadowPass:
+    """The atlas of the lights' maps of the mesh-drawn casters, and the block of their tiles."""
+
+    def __init__(self, ctx: moderngl.Context, meshes: GpuMeshCache) -> None:
+        self.ctx, self.meshes = ctx, meshes
+        self.shaders = ShaderCache(ctx)
+        """Its own programs (as ``MeshPass``: they fetch no fields)."""
+        self.map: moderngl.Texture | None = None
+        self._depth: moderngl.Renderbuffer | None = None
+        self._fbo: moderngl.Framebuffer | None = None
+        self._block = ctx.buffer(reserve=BLOCK_BYTES)
+        self._key: bytes | None = None
+        """What the atlas holds (``draw``)."""
+        self._drawn_triangles = 0
+        self._placeholder: moderngl.Texture | None = None
+        self.kept = False
+        """Whether the last frame kept the maps of the one before."""
+        self._draws: moderngl.Texture | None = None
+
+    def program(self, defines: dict[str, object]) -> moderngl.Program:
+        """The map program (the scene blocks sized by ``defines``' MAX_ values)."""
+        keep = {k: v for k, v in defines.items() if k.startswith("MAX_")}
+        return self.shaders.program(
+            vertex="mesh_shadow_map.vert", fragment="mesh_shadow_map.frag", defines=keep
+        )
+
+    def _target(self) -> moderngl.Framebuffer:
+        if self._fbo is None:
+            self.map = self.ctx.texture(ATLAS, 2, dtype="nu2")
+            self.map.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            self._depth = self.ctx.depth_renderbuffer(ATLAS)
+            self._fbo = self.ctx.framebuffer([self.map], self._depth)
+        return self._fbo
+
+    def _texture(self, old: moderngl.Texture | None, data: np.ndarray, width: int) -> moderngl.Texture:
+        """A float RGBA texture of ``data`` (n, 4) rows ``width`` texels wide, reused when big enough."""
+        rows = max(1, -(-len(data) // width))
+        flat = np.zeros((rows * width, 4), dtype=np.float32)
+        flat[: len(data)] = data
+        if old is None or old.size[1] < rows or old.size[0] != width:
+            if old is not None:
+                old.release()
+            old = self.ctx.texture((width, rows), 4, dtype="f4")
+            old.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        old.write(flat.tobytes(), viewport=(0, 0, width, rows))
+        return old
+
+    def draw(self, scene: Scene, p: MeshShadowPlan, share: np.ndarray, model: np.ndarray,
+             map_prog: moderngl.Program, bind_blocks, units: PassUnits, counter: DrawCounter) -> int:  # fmt: skip
+        """The maps of plan ``p`` (``share``, ``model``: the objects' mesh shares and object ->
+        world matrices), and its block bound for the lookups of passes 2 and 3 (``bind``).
+        The maps are kept from the last frame when these, the tiles and the instances are the
+        same (a still scene seen from a moving camera: ``kept``). ``bind_blocks``: binds the
+        scene's uniform blocks to a program. Returns the triangles the maps hold."""
+        self._block.write(p.block())
+        self._block.bind_to_uniform_block(BLOCK_BINDING)
+        self.kept = False
+        if not p.mapped.any():
+            return 0
+        bind_blocks(map_prog)
+        map_prog["MeshShadowBlock"].binding = BLOCK_BINDING
+        # one draw per distinct geometry (objects of one mesh in other colours share it: only
+        # positions are drawn), its instances every (caster, tile) of that geometry
+        geometry = [object_key(scene.objects[j])[:-1] for j in p.instances[:, 0]]
+        order = sorted(range(len(geometry)), key=lambda i: (repr(geometry[i]), i))
+        instances, draws = [], []
+        for i in order:
+            if not draws or draws[-1][0] != geometry[i]:
+                draws.append(
+                    [geometry[i], self.meshes.for_object(scene.objects[p.instances[i, 0]]), len(instances), 0]
+                )
+            instances.append((*p.instances[i], 0, 0))
+            draws[-1][3] += 1
+        casters = np.unique(p.instances[:, 0])
+        key = hashlib.sha256(
+            p.block() + p.instances.tobytes() + model[casters].tobytes() + share[casters].tobytes()
+            + repr([d[0] for d in draws]).encode()
+        ).digest()  # fmt: skip
+        self.kept = key == self._key and self._fbo is not None
+        if not self.kept:
+            self._draws = self._texture(self._draws, np.array(instances, dtype=np.float32), DRAW_WIDTH)
+            set_uniform(map_prog, "u_draws", Unit.MESH_SHADOW_DRAWS)
+            set_uniform(map_prog, "u_atlas_size", tuple(float(x) for x in ATLAS))
+            self._drawn_triangles = self._draw_maps(p, map_prog, draws, units, counter)
+            self._key = key
+        return self._drawn_triangles
+
+    def bind(self, progs) -> dict[int, moderngl.Texture]:
+        """Point the lookups of ``progs`` (the occlusion and lighting programs) at the maps'
+        block and unit; returns the map by unit (a 1x1 placeholder before the first map, so
+        that the programs' sampler has a texture of its type)."""
+        for prog in progs:
+            if "MeshShadowBlock" in prog:
+                prog["MeshShadowBlock"].binding = BLOCK_BINDING
+            set_uniform(prog, "u_mesh_map", Unit.MESH_SHADOW)
+        self._block.bind_to_uniform_block(BLOCK_BINDING)
+        if self.map is None and self._placeholder is None:
+            self._placeholder = self.ctx.texture((1, 1), 2, dtype="nu2")
+        return {Unit.MESH_SHADOW: self.map if self.map is not None else self._placeholder}
+
+    def _draw_maps(self, p: MeshShadowPlan, map_prog: moderngl.Program, draws: list, units: PassUnits,
+                   counter: DrawCounter) -> int:  # fmt: skip
+        """Clear the tiles' part of the atlas and draw every (caster, tile) instance into it."""
+        fbo = self._target()
+        fbo.use()
+        self.ctx.viewport = (0, 0, *ATLAS)
+        used = (p.tiles[:, 4, 0] + p.tiles[:, 4, 2]).max(), (p.tiles[:, 4, 1] + p.tiles[:, 4, 3]).max()
+        fbo.clear(
+            1.0, 0.0, 0.0, 0.0, depth=1.0, viewport=(0, 0, int(used[0]), int(used[1]))
+        )  # far, no caster
+        counter.add(mesh=True)
+        self.ctx.enable(moderngl.DEPTH_TEST)
+        self.ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)  # two-sided casters
+        self.ctx.depth_func = "<"
+        for i in range(4):
+            self.ctx.enable_direct(GL_CLIP_DISTANCE0 + i)  # each instance inside its tile
+        units.use((map_prog,), {Unit.MESH_SHADOW_DRAWS: self._draws})
+        triangles = 0
+        for _, gpu, first, count in draws:
+            set_uniform(map_prog, "u_draw_base", first)
+            for part in gpu.parts:
+                part.vertex_array(self.ctx, map_prog).render(moderngl.TRIANGLES, instances=count)
+                counter.add(mesh=True)
+            triangles += gpu.triangle_count * count
+        for i in range(4):
+            self.ctx.disable_direct(GL_CLIP_DISTANCE0 + i)
+        self.ctx.disable(moderngl.DEPTH_TEST)
+        self.ctx.depth_func = "<="
+        return triangles
+
+    def release(self) -> None:
+        for x in (self._fbo, self.map, self._depth, self._draws, self._block, self._placeholder):
+            if x is not None:
+                x.release()
+        self._fbo = self.map = self._depth = self._draws = self._block = self._placeholder = None
+        self._key = None
+        self.shaders.release()

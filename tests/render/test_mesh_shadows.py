@@ -1,0 +1,118 @@
+"""The shadow maps of the objects drawn as their meshes (render/lf_mesh_shadows.py): tiles
+that fit the atlas, frustums that hold their casters, the choice of casters and lights."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lightslab.core.scene import Light, Scene
+from lightslab.render import lf_mesh_shadows as M
+
+
+def _overlap(a, b) -> bool:
+    (ax, ay, s), (bx, by, t) = a, b
+    return ax < bx + t and bx < ax + s and ay < by + t and by < ay + s
+
+
+def test_squares_pack_without_overlap_or_refuse():
+    sizes = [2048, 1024, 1024, 512, 512, 512, 512, 256, 256, 256, 256]
+    corners = M.pack_squares(sizes)
+    assert corners is not None
+    squares = [(x, y, s) for (x, y), s in zip(corners, sizes, strict=True)]
+    for i, a in enumerate(squares):
+        assert a[0] + a[2] <= M.ATLAS[0] and a[1] + a[2] <= M.ATLAS[1]
+        assert not any(_overlap(a, b) for b in squares[i + 1 :])
+    assert M.pack_squares([2048, 2048]) is not None
+    assert M.pack_squares([2048, 2048, 64]) is None  # more than the atlas' area
+
+
+def _inside(vp: np.ndarray, points: np.ndarray) -> np.ndarray:
+    clip = np.c_[points, np.ones(len(points))] @ vp.T
+    ndc = clip[:, :3] / clip[:, 3:]
+    return (clip[:, 3] > 0) & (np.abs(ndc) <= 1.0 + 1e-9).all(axis=1)
+
+
+def test_a_fitted_frustum_holds_its_casters_and_a_cube_the_rest():
+    rng = np.random.default_rng(1)
+    centres = np.array([[0.0, 0.0, 0.0], [0.6, 0.0, 0.2], [-0.3, 0.4, 0.0]])
+    radii = np.array([0.2, 0.1, 0.15])
+    light = np.array([1.0, 3.0, 1.5])
+    faces, near, far, tan_half = M.light_frustums(light, centres, radii)
+    assert len(faces) == 1 and 0 < near < far and 0 < tan_half < np.tan(np.radians(M.FIT_HALF_ANGLE_DEG + 2))
+    # every point of every bounding sphere projects into the one frustum
+    dirs = rng.normal(size=(200, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    points = (centres[:, None, :] + radii[:, None, None] * dirs[None]).reshape(-1, 3)
+    assert _inside(faces[0], points).all()
+    # a light among the casters: the cube's six faces, each point in one of them at least
+    faces, *_ = M.light_frustums(np.array([0.2, 0.0, 0.0]), centres, radii)
+    assert len(faces) == 6
+    far_points = points[np.linalg.norm(points - [0.2, 0.0, 0.0], axis=1) > 1e-3]
+    assert np.logical_or.reduce([_inside(f, far_points) for f in faces]).all()
+
+
+def test_casters_are_the_mesh_drawn_objects_small_from_every_light():
+    lights = np.array([[0.0, 2.0, 0.0], [3.0, 1.0, 0.0]])
+    centres = np.array([[0.0, 0.0, 0.0], [0.0, -0.5, 0.0], [1.0, 0.0, 0.0]])
+    radii = np.array([0.3, 6.0, 0.3])  # a chair, a floor, a chair drawn from its field
+    share = np.array([1.0, 1.0, 0.0])
+    assert M.mesh_casters(lights, share, centres, radii).tolist() == [True, False, False]
+
+
+def _scene(n_lights: int) -> Scene:
+    lights = [
+        Light(f"l{i}", position=(3.0 * np.cos(i), 2.0, 3.0 * np.sin(i)), intensity=1.0 + i)
+        for i in range(n_lights)
+    ]
+    return Scene(objects=[], lights=lights)
+
+
+SCREEN = np.array([400.0, 400.0])  # the casters' radii on screen, pixels
+
+
+def test_tiles_are_as_fine_as_the_casters_on_screen():
+    r, d = np.array([0.3]), np.array([3.0])
+    half = np.arcsin(0.1)  # one caster filling the frustum
+    px = 1000.0 / M.SCREEN_DENSITY  # its radius on screen: 1,000 texels wanted across its radius
+    assert M.tile_size(np.array([px]), r, d, np.tan(half), M.FIT) == 1024
+    assert M.tile_size(np.array([30 * px]), r, d, np.tan(half), M.FIT) == M.FIT
+    assert M.tile_size(np.array([0.01]), r, d, np.tan(half), M.FIT) == M.MIN_TILE
+    # a small caster among others gets its share of the tile's texels
+    assert M.tile_size(np.array([px / 4]), r, d, np.tan(half), M.FIT) == M.MIN_TILE
+    assert M.tile_size(np.array([px / 4]), r, d, np.tan(4 * half), M.FIT) == 1024
+
+
+def test_lights_get_tiles_brightest_first_within_the_triangle_budget():
+    centres = np.array([[0.0, 0.3, 0.0], [0.5, 0.3, 0.0]])
+    radii = np.array([0.3, 0.3])
+    cast = np.array([True, True])
+    tris = np.array([1000, 3000])
+    scene = _scene(5)
+    full = M.plan(scene, cast, centres, radii, tris, SCREEN, budget=10**9)
+    assert full.mapped.all() and full.triangles == 5 * 4000
+    assert len(full.instances) == 5 * 2  # fitted frustums: each caster once per light
+    tight = M.plan(scene, cast, centres, radii, tris, SCREEN, budget=2 * 4000)
+    assert tight.mapped.tolist() == [False, False, False, True, True]  # the two brightest
+    none = M.plan(scene, cast, centres, radii, tris, SCREEN, budget=100)
+    assert not none.mapped.any() and none.bits() == (0, 0)
+    assert M.plan(scene, cast, centres, radii, tris, SCREEN).bits() == (0b11111, 0)
+    # tiles: inside the atlas, no two overlapping
+    rects = [tuple(int(v) for v in t[4][[0, 1, 2]]) for t in full.tiles]
+    for i, a in enumerate(rects):
+        assert not any(_overlap(a, b) for b in rects[i + 1 :])
+
+
+def test_many_lights_share_the_atlas_in_smaller_tiles():
+    centres = np.array([[0.0, 0.3, 0.0]])
+    p = M.plan(_scene(16), np.array([True]), centres, np.array([0.3]), np.array([10]), np.array([1000.0]))
+    assert p.mapped.all()
+    sizes = {int(t[4][2]) for t in p.tiles}
+    assert max(sizes) < M.FIT and sum(s * s for s in sizes) <= M.ATLAS[0] * M.ATLAS[1]
+
+
+@pytest.mark.parametrize("n", [33, 64])
+def test_bits_name_lights_past_32(n):
+    p = M.MeshShadowPlan(mapped=np.zeros(n, dtype=bool))
+    p.mapped[n - 1] = True
+    assert p.bits() == (0, 1 << (n - 33))
