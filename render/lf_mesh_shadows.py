@@ -36,7 +36,6 @@ from dataclasses import dataclass, field
 import moderngl
 import numpy as np
 
-from lightslab.core.errors import LightslabError
 from lightslab.core.geometry import look_at, perspective
 from lightslab.core.scene import Scene
 from lightslab.gl.gpu_mesh import GpuMeshCache, object_key
@@ -51,8 +50,11 @@ FIT = 2048
 FACE = 1024
 """Texels per side of each cube face's tile, likewise."""
 MIN_TILE = 512
-"""The smallest tile: a small object's shadow edges on the floor stay within a pixel of the
-exact ones (tests/core/test_degenerate_meshes.py's single triangle), for a megabyte."""
+"""The smallest tile a light's casters get from their size on screen: a small object's
+shadow edges on the floor stay within a pixel of the exact ones (the single triangle of
+tests/core/test_degenerate_meshes.py), for a megabyte."""
+SHARED_MIN_TILE = 128
+"""The smallest tile when many lights share the atlas (16 cubes fit at 256)."""
 SCREEN_DENSITY = 4.0
 """Map texels across a caster per pixel across it on screen (shadows fall stretched on
 receivers at a slant: a margin over 1)."""
@@ -206,8 +208,9 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
     fitted frustum or a cube each, while the casters' ``triangles`` drawn into the tiles they
     meet stay within ``budget`` (at most ``MAX_MAPPED_LIGHTS`` lights); each tile as fine as
     its casters are on screen (``screen_radius``: each object's bounding sphere's radius in
-    pixels, ``tile_size``), all shrunk by halves until they share the atlas. Lights past the
-    budget keep the fields' shadows."""
+    pixels, ``tile_size``), all shrunk by halves until they share the atlas (the least bright
+    lights left out when even ``SHARED_MIN_TILE`` does not fit). Lights past the budget keep
+    the fields' shadows."""
     n_l = len(scene.lights)
     casters = np.flatnonzero(cast)
     out = MeshShadowPlan(mapped=np.zeros(n_l, dtype=bool), light_tiles=np.zeros((n_l, 4), dtype=np.float32))
@@ -231,23 +234,28 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
         dist = np.linalg.norm(c - pos[li], axis=1)
         base = FIT if len(faces) == 1 else FACE
         frusta.append((faces, near, far, tan_half, meets, tile_size(on_screen, r, dist, tan_half, base)))
+    # share the atlas: every tile halved until all fit, down to SHARED_MIN_TILE; past that the
+    # least bright lights give their tiles up
+    while chosen:
+        order = np.argsort(chosen, kind="stable")  # tiles in light order
+        lights_in, frusta_in = [chosen[i] for i in order], [frusta[i] for i in order]
+        scale = 1
+        while True:
+            sizes = []
+            for faces, *_, size in frusta_in:
+                sizes += [max(SHARED_MIN_TILE, size // scale)] * len(faces)
+            rank = np.argsort(-np.array(sizes), kind="stable")
+            corners = pack_squares([sizes[i] for i in rank])
+            if corners is not None or max(sizes) <= SHARED_MIN_TILE:
+                break
+            scale *= 2
+        if corners is not None:
+            break
+        spent -= int(sum(tri[m].sum() for m in frusta[-1][4]))
+        chosen, frusta = chosen[:-1], frusta[:-1]
     if not chosen:
         return out
-    order = np.argsort(chosen, kind="stable")  # tiles in light order
-    chosen = [chosen[i] for i in order]
-    frusta = [frusta[i] for i in order]
-    scale = 1
-    while True:
-        sizes = []
-        for faces, *_, size in frusta:
-            sizes += [max(MIN_TILE, size // scale)] * len(faces)
-        rank = np.argsort(-np.array(sizes), kind="stable")
-        corners = pack_squares([sizes[i] for i in rank])
-        if corners is not None or min(sizes) <= MIN_TILE:
-            break
-        scale *= 2
-    if corners is None:  # more tiles than the atlas holds (MAX_MAPPED_LIGHTS cubes at MIN_TILE)
-        raise LightslabError(f"{len(sizes)} shadow-map tiles of {MIN_TILE} texels do not fit {ATLAS}")
+    chosen, frusta = lights_in, frusta_in
     place = [(0, 0)] * len(sizes)
     for k, i in enumerate(rank):
         place[i] = corners[k]

@@ -116,3 +116,17 @@ def test_bits_name_lights_past_32(n):
     p = M.MeshShadowPlan(mapped=np.zeros(n, dtype=bool))
     p.mapped[n - 1] = True
     assert p.bits() == (0, 1 << (n - 33))
+
+
+def test_sixteen_cubes_share_the_atlas():
+    """Lights among the casters get cubes (six tiles each); sixteen of them fit at smaller
+    tiles rather than being refused."""
+    centres = np.array([[3.0 * np.cos(i), 2.0, 3.0 * np.sin(i)] for i in range(16)])  # at the lights
+    n = len(centres)
+    p = M.plan(_scene(16), np.ones(n, bool), centres, np.full(n, 0.3), np.full(n, 10), np.full(n, 500.0))
+    assert p.mapped.all() and len(p.tiles) == 96
+    rects = [tuple(int(v) for v in t[4][[0, 1, 2]]) for t in p.tiles]
+    assert max(r[2] for r in rects) <= 256 and min(r[2] for r in rects) >= M.SHARED_MIN_TILE
+    for i, a in enumerate(rects):
+        assert a[0] + a[2] <= M.ATLAS[0] and a[1] + a[2] <= M.ATLAS[1]
+        assert not any(_overlap(a, b) for b in rects[i + 1 :])
