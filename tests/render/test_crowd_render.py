@@ -44,12 +44,12 @@ def crowds(ctx):
 
 def test_a_thousand_objects_under_16_lights(gl_clean, crowds):
     """1,000 objects (the floor and 4 meshes in 8 colours: 5 distinct fields on the GPU) under
-    16 lights: mean FLIP against exact <= 0.06 (measured 0.0438 on llvmpipe), the shadow
+    16 lights: mean FLIP against exact <= 0.06 (measured 0.0369 on llvmpipe), the shadow
     volumes of the occluders' boxes (16,016 pairs, past the crossover), and the GL calls of
-    the fields' passes within 1.5x of the frame of 16 objects (measured 25 and 24 on
+    the fields' passes within 1.5x of the frame of 16 objects (measured 25 and 29 on
     llvmpipe). The 16 larger objects are close enough to be drawn as their meshes, with
     their shadow maps: those calls, a few per distinct mesh part, grow with the close
-    objects by design (measured 23 more)."""
+    objects by design (measured 22 more)."""
     draws, mesh_draws = {}, {}
     for n in (16, 1000):
         scene, fields = crowds[n]
@@ -75,10 +75,11 @@ def test_a_thousand_objects_under_16_lights(gl_clean, crowds):
 
 def test_64_lights(gl_clean, crowds):
     """16 objects under 64 lights (16 visibility targets, two draws' worth of eight) agree
-    with exact (FLIP <= 0.06: measured 0.0307 on llvmpipe, the 16 objects close enough to
-    cast from their meshes for the 16 lights that light them most; 0.134 without the
-    shadows between objects), and issue at most 1.5x the GL calls of one light (measured 46
-    and 48)."""
+    with exact (FLIP <= 0.06: measured 0.0312 on llvmpipe, the 16 objects close enough to
+    cast from their meshes for the lights that light them most, within the maps' budget;
+    0.134 without the
+    shadows between objects), and issue at most 1.5x the GL calls of one light (measured 50
+    and 53)."""
     calls = {}
     base, fields = crowds[16]
     for n_lights in (1, 64):
