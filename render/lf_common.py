@@ -133,6 +133,23 @@ class DrawCounter:
             self.mesh_calls += n
 
 
+def row_texture(ctx: moderngl.Context, old: moderngl.Texture | None, texels: np.ndarray, width: int,
+                headroom: int = 1) -> moderngl.Texture:  # fmt: skip
+    """An RGBA32F texture of ``texels`` ((n, 4), ``width`` a row, nearest filtering): ``old``
+    rewritten when it is tall enough, else a new one ``headroom`` times the rows needed (the
+    old one released)."""
+    rows = max(1, -(-len(texels) // width))
+    flat = np.zeros((rows * width, 4), dtype=np.float32)
+    flat[: len(texels)] = texels
+    if old is None or old.size[1] < rows or old.size[0] != width:
+        if old is not None:
+            old.release()
+        old = ctx.texture((width, headroom * rows), 4, dtype="f4")
+        old.filter = (moderngl.NEAREST, moderngl.NEAREST)
+    old.write(flat.tobytes(), viewport=(0, 0, width, rows))
+    return old
+
+
 def set_uniform(prog: moderngl.Program, name: str, value: object, write: bool = False) -> None:
     """Set ``name`` on ``prog`` when the program has it (the compiler drops unused ones)."""
     member = prog.get(name, None)  # (`name in prog` walks every member)

@@ -40,7 +40,7 @@ from lightslab.core.geometry import look_at, perspective
 from lightslab.core.scene import Scene
 from lightslab.gl.gpu_mesh import GpuMeshCache, object_key
 from lightslab.gl.shaders import ShaderCache
-from lightslab.render.lf_common import DrawCounter, PassUnits, Unit, set_uniform
+from lightslab.render.lf_common import DrawCounter, PassUnits, Unit, row_texture, set_uniform
 from lightslab.render.raster import CUBE_FACES
 
 ATLAS = (4096, 2048)
@@ -312,19 +312,6 @@ class MeshShadowPass:
             self._fbo = self.ctx.framebuffer([self.map], self._depth)
         return self._fbo
 
-    def _texture(self, old: moderngl.Texture | None, data: np.ndarray, width: int) -> moderngl.Texture:
-        """A float RGBA texture of ``data`` (n, 4) rows ``width`` texels wide, reused when big enough."""
-        rows = max(1, -(-len(data) // width))
-        flat = np.zeros((rows * width, 4), dtype=np.float32)
-        flat[: len(data)] = data
-        if old is None or old.size[1] < rows or old.size[0] != width:
-            if old is not None:
-                old.release()
-            old = self.ctx.texture((width, rows), 4, dtype="f4")
-            old.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        old.write(flat.tobytes(), viewport=(0, 0, width, rows))
-        return old
-
     def draw(self, scene: Scene, p: MeshShadowPlan, share: np.ndarray, model: np.ndarray,
              map_prog: moderngl.Program, bind_blocks, units: PassUnits, counter: DrawCounter) -> int:  # fmt: skip
         """The maps of plan ``p`` (``share``, ``model``: the objects' mesh shares and object ->
@@ -332,7 +319,8 @@ class MeshShadowPass:
         The maps are kept from the last frame when these, the tiles and the instances are the
         same (a still scene seen from a moving camera: ``kept``). ``bind_blocks``: binds the
         scene's uniform blocks to a program. Returns the triangles the maps hold."""
-        self._block.write(p.block())
+        block = p.block()
+        self._block.write(block)
         self._block.bind_to_uniform_block(BLOCK_BINDING)
         self.kept = False
         if not p.mapped.any():
@@ -341,24 +329,25 @@ class MeshShadowPass:
         map_prog["MeshShadowBlock"].binding = BLOCK_BINDING
         # one draw per distinct geometry (objects of one mesh in other colours share it: only
         # positions are drawn), its instances every (caster, tile) of that geometry
-        geometry = [object_key(scene.objects[j])[:-1] for j in p.instances[:, 0]]
-        order = sorted(range(len(geometry)), key=lambda i: (repr(geometry[i]), i))
+        casters = np.unique(p.instances[:, 0])
+        geometry = {int(j): object_key(scene.objects[j])[:-1] for j in casters}
+        order = sorted(range(len(p.instances)), key=lambda i: (repr(geometry[int(p.instances[i, 0])]), i))
         instances, draws = [], []
         for i in order:
-            if not draws or draws[-1][0] != geometry[i]:
-                draws.append(
-                    [geometry[i], self.meshes.for_object(scene.objects[p.instances[i, 0]]), len(instances), 0]
-                )
+            j = int(p.instances[i, 0])
+            if not draws or draws[-1][0] != geometry[j]:
+                draws.append([geometry[j], self.meshes.for_object(scene.objects[j]), len(instances), 0])
             instances.append((*p.instances[i], 0, 0))
             draws[-1][3] += 1
-        casters = np.unique(p.instances[:, 0])
         key = hashlib.sha256(
-            p.block() + p.instances.tobytes() + model[casters].tobytes() + share[casters].tobytes()
+            block + p.instances.tobytes() + model[casters].tobytes() + share[casters].tobytes()
             + repr([d[0] for d in draws]).encode()
         ).digest()  # fmt: skip
         self.kept = key == self._key and self._fbo is not None
         if not self.kept:
-            self._draws = self._texture(self._draws, np.array(instances, dtype=np.float32), DRAW_WIDTH)
+            self._draws = row_texture(
+                self.ctx, self._draws, np.array(instances, dtype=np.float32), DRAW_WIDTH
+            )
             set_uniform(map_prog, "u_draws", Unit.MESH_SHADOW_DRAWS)
             set_uniform(map_prog, "u_atlas_size", tuple(float(x) for x in ATLAS))
             self._drawn_triangles = self._draw_maps(p, map_prog, draws, units, counter)
@@ -367,13 +356,12 @@ class MeshShadowPass:
 
     def bind(self, progs) -> dict[int, moderngl.Texture]:
         """Point the lookups of ``progs`` (the occlusion and lighting programs) at the maps'
-        block and unit; returns the map by unit (a 1x1 placeholder before the first map, so
+        block (bound by ``draw``) and unit; returns the map by unit (a 1x1 placeholder before the first map, so
         that the programs' sampler has a texture of its type)."""
         for prog in progs:
             if "MeshShadowBlock" in prog:
                 prog["MeshShadowBlock"].binding = BLOCK_BINDING
             set_uniform(prog, "u_mesh_map", Unit.MESH_SHADOW)
-        self._block.bind_to_uniform_block(BLOCK_BINDING)
         if self.map is None and self._placeholder is None:
             self._placeholder = self.ctx.texture((1, 1), 2, dtype="nu2")
         return {Unit.MESH_SHADOW: self.map if self.map is not None else self._placeholder}

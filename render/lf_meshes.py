@@ -56,24 +56,17 @@ def texel_pixels(cam: Camera, height: int, centres: np.ndarray, radii: np.ndarra
                  texels: np.ndarray) -> np.ndarray:  # fmt: skip
     """(n,) each object's field texel on screen, in pixels, at the nearest point of its bounding
     sphere (world ``centres``, ``radii``; the camera's near distance where the camera is inside
-    it). ``texels``: each object's widest field texel in world units."""
-    return pixels_at_nearest(cam, height, centres, radii, texels)
-
-
-def screen_radius(cam: Camera, height: int, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """(n,) each object's bounding sphere's radius on screen, in pixels, at its nearest point
-    (as ``texel_pixels``)."""
-    return pixels_at_nearest(cam, height, centres, radii, radii)
-
-
-def pixels_at_nearest(cam: Camera, height: int, centres: np.ndarray, radii: np.ndarray,
-                      lengths: np.ndarray) -> np.ndarray:  # fmt: skip
-    """(n,) world ``lengths`` in pixels at the nearest point of each bounding sphere."""
+    it). ``texels``: each object's widest field texel in world units (any world lengths)."""
     per_unit = height / (2.0 * math.tan(math.radians(cam.fov_y_deg) / 2.0))  # pixels at distance 1
     d = np.linalg.norm(
         np.asarray(centres, dtype=np.float64) - np.asarray(cam.position, dtype=np.float64), axis=1
     )
-    return np.asarray(lengths, dtype=np.float64) * per_unit / np.maximum(d - np.asarray(radii), cam.near)
+    return np.asarray(texels, dtype=np.float64) * per_unit / np.maximum(d - radii, cam.near)
+
+
+def screen_radius(cam: Camera, height: int, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """(n,) each object's bounding sphere's radius on screen, in pixels, at its nearest point."""
+    return texel_pixels(cam, height, centres, radii, radii)
 
 
 def scene_texel_pixels(scene: Scene, fields: dict[str, ObjectFields], height: int) -> np.ndarray:

@@ -29,6 +29,7 @@ from lightslab.render.lf_common import (
     ProgramVaos,
     Unit,
     on_depth,
+    row_texture,
     set_uniform,
 )
 from lightslab.render.lf_gbuffer import STENCIL_BACKGROUND, VOLUME_WIDTH, BoundMeshes, Meshes
@@ -197,15 +198,7 @@ class OcclusionPass:
         texels[: len(li), 0, 0] = li
         texels[: len(li), 0, 1] = oj
         texels[: len(li), 1] = self.pair_caps
-        rows = -(-2 * len(texels) // PAIR_WIDTH)
-        flat = np.zeros((rows * PAIR_WIDTH, 4), dtype=np.float32)
-        flat[: 2 * len(texels)] = texels.reshape(-1, 4)
-        if self._pairs is None or self._pairs.size[1] < rows:
-            if self._pairs is not None:
-                self._pairs.release()
-            self._pairs = self.ctx.texture((PAIR_WIDTH, 2 * rows), 4, dtype="f4")
-            self._pairs.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        self._pairs.write(flat.tobytes(), viewport=(0, 0, PAIR_WIDTH, rows))
+        self._pairs = row_texture(self.ctx, self._pairs, texels.reshape(-1, 4), PAIR_WIDTH, headroom=2)
 
     def draw(
         self,

@@ -413,10 +413,10 @@ class LightFieldRenderer:
             )
 
         sprogs = [p for p, _, _, _ in shade_draws]
+        mesh_lights = shadow_plan.bits()
         for prog in (*oprogs, *sprogs):
             self._common(prog, scene)
-        for prog in (*oprogs, *sprogs):
-            set_uniform(prog, "u_mesh_lights", shadow_plan.bits())
+            set_uniform(prog, "u_mesh_lights", mesh_lights)
         for prog in oprogs:
             set_uniform(prog, "u_view_proj", view_proj, write=True)
             set_uniform(prog, "u_bias_scale", float(self.options.bias_scale))
