@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from lightslab.bake.baker import bake_scene
+from lightslab.bake.budget import fit_budget
 from lightslab.bake.bundle import write_bundle
 from lightslab.bake.bundle_format import SLAB_COMPONENTS
 from lightslab.bake.bundle_read import Bundle, check_bundle_against_scene, read_bundle
@@ -80,5 +81,5 @@ def bundle_for_scene(spec: str, scene: Scene, bundle: str | Path | None = None, 
     path = default_bundle_path(spec)
     print(f"{why}; baking {spec} into the cache {path}", file=sys.stderr)
 
-    write_bundle(path, bake_scene(scene, ctx=ctx))
+    write_bundle(path, bake_scene(fit_budget(scene, None)[0], ctx=ctx))
     return open_bundle(path, scene)

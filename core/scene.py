@@ -49,6 +49,8 @@ class BakeSettings:
     """Camera-plane samples per side."""
     st: int = 64
     """Focal-plane samples per side."""
+    st_given: bool = field(default=False, compare=False)
+    """Whether the scene file sets ``st`` (``lightslab bake --budget`` chooses it otherwise)."""
     slabs: tuple[str, ...] = SLAB_NAMES
     """Directions of travel (from ``SLAB_NAMES``) that get a slab."""
 

@@ -444,6 +444,7 @@ def _bake(ck: _Checker, raw: Any, key: str) -> BakeSettings:
         bake.uv = ck.integer(b["uv"], f"{key}.uv", *UV_RANGE)
     if "st" in b:
         bake.st = ck.integer(b["st"], f"{key}.st", *ST_RANGE)
+        bake.st_given = True
     if "slabs" in b:
         slabs = b["slabs"]
         what = f"a non-empty list of distinct slab names from {list(SLAB_NAMES)}"

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from lightslab.core.errors import SceneError
-from lightslab.core.scene import Scene
+from lightslab.core.scene import BakeSettings, Scene
 from lightslab.core.scene_keys import ANIM_PROPS, ASSETS_PREFIX
 
 
@@ -126,7 +126,8 @@ def scene_to_toml(
         kv("scale", float(o.scale))
         lines += ["", "[objects.bake]"]
         kv("uv", int(o.bake.uv))
-        kv("st", int(o.bake.st))
+        if o.bake.st_given or o.bake.st != BakeSettings.st:  # else --budget may choose it
+            kv("st", int(o.bake.st))
         kv("slabs", list(o.bake.slabs))
     for lt in scene.lights:
         lines += ["", "[[lights]]"]

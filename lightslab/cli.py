@@ -14,6 +14,7 @@ import traceback
 from pathlib import Path
 from types import SimpleNamespace
 
+from lightslab.bake.budget import DEFAULT_BUDGET_MIB, budget_table, fit_budget
 from lightslab.bake.cache import bundle_for_scene, default_bundle_path
 from lightslab.bake.cluster import BakeOptions, bake_bundle, plan_in_background, vq_table
 from lightslab.bake.cluster_ray import RayPool
@@ -78,6 +79,16 @@ def _positive(text: str) -> int:
     return n
 
 
+def _positive_float(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not (x > 0 and math.isfinite(x)):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return x
+
+
 def cmd_bake(args: argparse.Namespace) -> int:
 
     scene = load_any_scene(args.scene)
@@ -99,6 +110,21 @@ def cmd_bake(args: argparse.Namespace) -> int:
         )
     if args.workers is not None and args.ray is not None:
         raise LightslabError("--workers and --ray: give one (--workers N starts a local Ray cluster)")
+    if args.budget is not None and args.st is not None:
+        raise LightslabError("--budget and --st: give one (--budget chooses each object's --st)")
+    if args.budget is not None and args.vq:
+        raise LightslabError("--budget sizes uncompressed fields: with --vq, choose the resolution with --st")
+    if args.st is None and not args.vq:
+        scene, groups = fit_budget(scene, args.budget, uv=args.uv)
+        if groups is not None:
+            budget = DEFAULT_BUDGET_MIB if args.budget is None else args.budget
+            if args.budget is None:
+                print(
+                    f"bake: the fields at the scene's settings exceed {DEFAULT_BUDGET_MIB} MiB; each "
+                    "object's st is chosen to fit (give --budget MiB or --st N to choose)",
+                    file=sys.stderr,
+                )
+            print(budget_table(groups, budget), file=sys.stderr)
     out = Path(args.output) if args.output else default_bundle_path(args.scene)
     options = BakeOptions(
         uv=args.uv,
@@ -226,6 +252,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--uv", type=_positive, help="camera-plane samples per side (all objects)")
     b.add_argument("--st", type=_positive, help="focal-plane samples per side (all objects)")
     b.add_argument("--objects", help="comma-separated names: bake only these")
+    b.add_argument(
+        "--budget",
+        type=_positive_float,
+        metavar="MiB",
+        help="GPU memory for the fields: each object's st is chosen from its geometry to fit (objects "
+        f"whose [objects.bake] sets st keep it); default: the scene's settings, fitted to {DEFAULT_BUDGET_MIB} "
+        "MiB when they exceed it",
+    )
     b.add_argument(
         "--supersample", type=_positive, help="samples per side in each focal-plane texel (default 2)"
     )

@@ -27,6 +27,7 @@ from scipy.ndimage import maximum_filter
 from lightslab.bake.fields import ObjectFields, SlabFields, unorm, unorm16
 from lightslab.core import slab as slabmath
 from lightslab.core.errors import GLLimitError
+from lightslab.core.packing import pack_layers
 from lightslab.gl.context import GLLimits, gl_limits
 
 BYTES_PER_TEXEL = 8 + 8
@@ -101,54 +102,6 @@ def union_coverage(cov: np.ndarray, slab: int, half: np.ndarray, uv: int, st: in
     return maximum_filter(union, size=3, mode="nearest")
 
 
-def shelf_pack(rects: list[tuple[int, int]], layer_size: int) -> list[tuple[int, int, int]]:
-    """(layer, x0, y0) for rectangles (w, h), packed in order into square layers."""
-    places: list[tuple[int, int, int]] = []
-    layer, shelf_y, shelf_h, x = 0, 0, 0, 0
-    for w, h in rects:
-        if x + w > layer_size:  # next shelf
-            shelf_y, x, shelf_h = shelf_y + shelf_h, 0, 0
-        if shelf_y + h > layer_size:  # next layer
-            layer, shelf_y, x, shelf_h = layer + 1, 0, 0, 0
-        places.append((layer, x, shelf_y))
-        x += w
-        shelf_h = max(shelf_h, h)
-    return places
-
-
-LAYER_STEP = 256
-"""Layer sizes tried by ``_pack_layers`` are multiples of this."""
-
-
-def _pack_layers(sides: list[int], limits: GLLimits) -> tuple[int, list[tuple[int, int, int]], int, int]:
-    """(layer size, (layer, x0, y0) per square, layers, layer height) of the smallest array.
-
-    Slab atlases are squares of N_uv·N_st texels and come in a few sizes; in square layers of
-    one fixed size most of a layer can stay empty (the demo with the duck at 16 x 128 and the
-    bunny at 16 x 96: 1152 MiB in 2048² layers for 886 MiB of fields). Every layer size from
-    the largest square up to GL_MAX_TEXTURE_SIZE, in steps of LAYER_STEP, is shelf-packed and
-    the one with the fewest texels kept (a single layer is only as tall as what it holds);
-    ties go to the smaller size. Arrays over GL_MAX_ARRAY_TEXTURE_LAYERS are the caller's to
-    refuse.
-    """
-    max_side = max(sides, default=1)
-    top = max(limits.max_texture_size, max_side)
-    start = -(-max_side // LAYER_STEP) * LAYER_STEP
-    best = None
-    for size in [max_side, *range(start, top + 1, LAYER_STEP)]:
-        size = min(size, top)
-        places = shelf_pack([(s, s) for s in sides], size)
-        layers = (max(p[0] for p in places) + 1) if places else 1
-        used = max((p[2] + s for p, s in zip(places, sides, strict=True)), default=1)
-        height = size if layers > 1 else used
-        texels = size * height * layers
-        fits = layers <= limits.max_array_layers
-        key = (not fits, texels, size)
-        if best is None or key < best[0]:
-            best = (key, (size, places, layers, height))
-    return best[1]
-
-
 def _share_key(f: ObjectFields) -> tuple:
     """Objects with the same key have the same fields: the same arrays (bake_scene shares them
     between identical parts, read_bundle shares identical components) in the same box."""
@@ -182,7 +135,9 @@ class FieldAtlas:
             items += [(side, fid, k) for k in sorted(f.slabs)]
             items += [(f.st, fid, k + 6) for k in sorted(f.slabs)]
         items.sort(key=lambda it: -it[0])
-        layer_size, places, layers, height = _pack_layers([it[0] for it in items], limits)
+        layer_size, places, layers, height = pack_layers(
+            [it[0] for it in items], limits.max_texture_size, limits.max_array_layers
+        )
         if layers > limits.max_array_layers:
             raise GLLimitError(
                 f"the bundle needs {layers} texture-array layers of {layer_size}² but "

@@ -34,8 +34,9 @@ from lightslab.bake import vq_codec as vq
 from lightslab.bake.fields import unorm16
 from lightslab.bake.vq_codec import CompressedFields
 from lightslab.core.errors import GLLimitError, LightslabError
+from lightslab.core.packing import shelf_pack
 from lightslab.gl.context import GLLimits, gl_limits
-from lightslab.render.field_atlas import shelf_pack, union_coverage
+from lightslab.render.field_atlas import union_coverage
 from lightslab.render.lf_common import Unit
 
 INDEX_UNIT = Unit.VQ_INDEX

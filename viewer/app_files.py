@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from lightslab.bake.baker import bake_scene
+from lightslab.bake.budget import fit_budget
 from lightslab.bake.bundle import write_bundle
 from lightslab.bake.bundle_read import check_bundle_against_scene, read_bundle
 from lightslab.bake.cache import cached_bundle, default_bundle_path
@@ -152,7 +153,7 @@ class FileActions:
 
         spec = self.spec or "@scene"
         path = default_bundle_path(spec)
-        write_bundle(path, bake_scene(self.state.scene, ctx=self.ctx))
+        write_bundle(path, bake_scene(fit_budget(self.state.scene, None)[0], ctx=self.ctx))
         if self.attach_bundle(read_bundle(path), self.state.scene):
             self.state.log("info", f"baked {path}")
             self.set_renderer("lightfield")

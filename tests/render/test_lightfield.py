@@ -455,16 +455,14 @@ def test_refusals(gl_clean, small_fields, monkeypatch):
         FieldRenderer(gl_clean, small_fields, scene)
 
 
-def test_atlas_layers_are_sized_to_the_fields(gl_clean):
+def test_atlas_layers_are_sized_to_the_fields():
     """The atlas packs slab squares into the layer size that wastes least, without overlap."""
-    from lightslab.gl.context import gl_limits
-    from lightslab.render.field_atlas import _pack_layers, shelf_pack
+    from lightslab.core.packing import pack_layers, shelf_pack
 
-    limits = dataclasses.replace(gl_limits(gl_clean), max_texture_size=16384, max_array_layers=2048)
     # the demo with the duck at 16 x 128 and the bunny at 16 x 96 (slab atlases, then unions)
     sides = [2048] * 6 + [1536] * 6 + [1024] * 6 + [768] * 12 + [512] * 6 + [128] * 6 + [96] * 6
     sides += [64] * 6 + [48] * 12 + [32] * 6
-    size, places, layers, height = _pack_layers(sides, limits)
+    size, places, layers, height = pack_layers(sides, 16384, 2048)
     raw = sum(s * s for s in sides)
     fixed = shelf_pack([(s, s) for s in sides], 2048)
     print(f"{layers} layer(s) of {size} x {height}: {size * height * layers / raw:.3f} x the fields "
@@ -478,8 +476,7 @@ def test_atlas_layers_are_sized_to_the_fields(gl_clean):
             for x2, y2, s2 in rects[i + 1 :]:
                 assert x + s <= x2 or x2 + s2 <= x or y + s <= y2 or y2 + s2 <= y, "overlap"
     # on a device of small textures the layers multiply; refusing them is FieldAtlas's part
-    small = dataclasses.replace(limits, max_texture_size=2048, max_array_layers=4)
-    size, _, layers, _ = _pack_layers(sides, small)
+    size, _, layers, _ = pack_layers(sides, 2048, 4)
     assert size == 2048 and layers > 4
 
 

@@ -1,0 +1,331 @@
+"""Resolution where the detail is: each object's focal-plane resolution chosen from its geometry
+under a GPU-memory budget (``lightslab bake --budget MiB``, docs/METHOD.md §4).
+
+A field blurs what is smaller than its focal-plane texel, and a part narrower than a texel
+vanishes (a wire leg, a fence, a gear's teeth). How much an object loses at a resolution is
+measured from its mesh alone, before any ray is baked:
+
+- **Views.** For each baked slab axis the mesh is projected onto the slab's focal plane along
+  five slopes (head-on and four diagonals at slope 1/2), over each slope's tight window
+  (``core.slab.windows``): the rays the field stores. Each projection is rasterised at
+  ``GRID``² pixel centres in float64 NumPy, so the result is the same on every machine.
+- **Loss at N_st.** With a texel of k = ``GRID`` / N_st pixels: the pixels an opening with a
+  k x k square removes (parts thinner than a texel) plus those a closing adds (gaps and holes
+  narrower than a texel), weighted by ``THIN_WEIGHT``; plus a quarter texel along the
+  silhouette's length (the band an edge is blurred over). Each view's loss is a fraction of
+  its silhouette's area: a user frames what they look at, so an object is judged at its own
+  size on screen, and a floor's soft rim does not outweigh a chair's vanished legs. The
+  views' mean is summed over the objects that share the mesh's fields.
+- **Allocation.** Every object starts at the lowest level of ``ST_LEVELS``; the step with the
+  largest loss saved per byte is taken while it fits the budget. Objects that share fields
+  move together; an object whose ``[objects.bake]`` sets ``st`` keeps it and its bytes count
+  first. The camera-plane resolution ``uv`` stays as set.
+
+Without ``--budget``, objects keep their settings while the scene's fields fit
+``DEFAULT_BUDGET_MIB``; a larger scene is fitted to it, and the command says so.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from lightslab.bake.sharing import bake_identity
+from lightslab.core import slab as S
+from lightslab.core.errors import LightslabError
+from lightslab.core.mesh import ObjectMesh, load_object_mesh
+from lightslab.core.packing import pack_layers
+from lightslab.core.scene import SLAB_NAMES, Scene
+
+__all__ = [
+    "DEFAULT_BUDGET_MIB",
+    "GRID",
+    "ST_LEVELS",
+    "Allocation",
+    "allocate",
+    "atlas_bytes",
+    "budget_table",
+    "field_bytes",
+    "fit_budget",
+    "silhouette",
+    "silhouette_loss",
+]
+
+ST_LEVELS = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384)
+"""Focal-plane resolutions the budget chooses from (about √2 apart)."""
+
+GRID = 384
+"""Pixels per side of each projection; a texel of the finest level spans one pixel."""
+
+SLOPES = ((0.0, 0.0), (0.5, 0.5), (-0.5, 0.5), (0.5, -0.5), (-0.5, -0.5))
+"""Slopes (u, v) of the views of each slab axis."""
+
+THIN_WEIGHT = 4.0
+"""Weight of a part that vanishes (or a gap that closes) against the same area of blurred
+edge: a missing leg changes what the object is, a soft edge only how sharp it looks."""
+
+EDGE_BAND = 0.25
+"""Mean width, in texels, of the band along a silhouette that a texel-sized blur gets wrong."""
+
+DEFAULT_BUDGET_MIB = 4096
+"""The budget a bake without ``--budget`` fits a scene into when its settings exceed it."""
+
+GPU_BYTES_PER_TEXEL = 16
+"""Bytes of one focal-plane texel of one camera-plane sample on the GPU (two RGBA16 arrays)."""
+
+
+ATLAS_LIMITS = (16384, 2048)
+"""GL_MAX_TEXTURE_SIZE and GL_MAX_ARRAY_TEXTURE_LAYERS the budget packs the atlas for: what
+desktop GPUs of the last decade report (the renderer packs for the device's own)."""
+
+
+def atlas_bytes(groups: list[Allocation]) -> int:
+    """GPU bytes of the atlas that holds the groups' fields, packed as ``render/field_atlas.py``
+    packs them (its layers waste some texels between squares of different sizes)."""
+    sides = []
+    for g in groups:
+        sides += [g.uv * g.st] * g.slabs + [g.st] * g.slabs
+    sides.sort(reverse=True)
+    size, _, layers, height = pack_layers(sides, *ATLAS_LIMITS)
+    return size * height * layers * GPU_BYTES_PER_TEXEL
+
+
+def field_bytes(uv: int, st: int, slabs: int) -> int:
+    """GPU bytes of one object's fields: per slab the uv² tiles of st² texels and the union tile
+    (``render/field_atlas.py``), before the atlas packs them into layers."""
+    return slabs * (uv * uv + 1) * st * st * GPU_BYTES_PER_TEXEL
+
+
+def silhouette(tri: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(height, width) bool: pixel centres (i + 0.5, j + 0.5) inside or on any of the 2D
+    triangles ``tri`` (T, 3, 2), given in pixel units. Each triangle covers, in each pixel row
+    it spans, one run of pixels: the row's centre line cut by its three edges, in float64."""
+    tri = np.asarray(tri, dtype=np.float64)
+    x, y = tri[..., 0], tri[..., 1]
+    area = (x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (x[:, 2] - x[:, 0]) * (y[:, 1] - y[:, 0])
+    keep = area != 0.0
+    x, y, sign = x[keep], y[keep], np.sign(area[keep])
+    r0 = np.maximum(np.ceil(y.min(axis=1) - 0.5), 0).astype(np.int64)
+    r1 = np.minimum(np.floor(y.max(axis=1) - 0.5), height - 1).astype(np.int64)
+    rows = np.maximum(r1 - r0 + 1, 0)
+    idx = np.repeat(np.arange(len(rows)), rows)
+    row = r0[idx] + np.arange(int(rows.sum())) - np.repeat(np.cumsum(rows) - rows, rows)
+    yc = row + 0.5
+    lo = np.full(len(idx), -np.inf)
+    hi = np.full(len(idx), np.inf)
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        # inside: sign * ((xb - xa) (y - ya) - (yb - ya) (x - xa)) >= 0, linear in x
+        xa, ya, xb, yb = x[idx, a], y[idx, a], x[idx, b], y[idx, b]
+        slope = -(yb - ya) * sign[idx]
+        const = ((xb - xa) * (yc - ya) + (yb - ya) * xa) * sign[idx]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cut = -const / slope
+        lo = np.where(slope > 0, np.maximum(lo, cut), lo)
+        hi = np.where(slope < 0, np.minimum(hi, cut), hi)
+        empty = (slope == 0) & (const < 0)
+        hi = np.where(empty, -np.inf, hi)
+    c0 = np.maximum(np.ceil(lo - 0.5), 0)
+    c1 = np.minimum(np.floor(hi - 0.5), width - 1)
+    run = c1 >= c0
+    row, c0, c1 = row[run], c0[run].astype(np.int64), c1[run].astype(np.int64)
+    starts = np.zeros((height, width + 1), dtype=np.int32)
+    np.add.at(starts, (row, c0), 1)
+    np.add.at(starts, (row, c1 + 1), -1)
+    return np.cumsum(starts, axis=1)[:, :width] > 0
+
+
+def _views(mesh: ObjectMesh, slabs: Iterable[int]) -> list[np.ndarray]:
+    """The silhouette mask of each view of the baked slab axes, over the view's window."""
+    center, half = S.padded_box(mesh.bounds)
+    pos, faces, _ = mesh.merged()
+    pos = np.asarray(pos, dtype=np.float64)
+    out = []
+    for axis in sorted({k // 2 for k in slabs}):
+        slab = 2 * axis
+        loc = S.slab_local(slab, pos, center)
+        for u, v in SLOPES:
+            wb, we = S.windows(half, slab, u, v)
+            s = loc[:, 1] - u * loc[:, 0]
+            t = loc[:, 2] - v * loc[:, 0]
+            xy = np.stack([(s + wb) / (2 * wb) * GRID, (t + we) / (2 * we) * GRID], axis=-1)
+            mask = silhouette(xy[faces], GRID, GRID)
+            out.append(mask)
+    return out
+
+
+def opening(mask: np.ndarray, k: int, outside: bool = False) -> np.ndarray:
+    """The union of the k x k squares that fit inside ``mask``; beyond its edges ``mask`` is
+    taken to be ``outside``. (An erosion then a dilation, the dilation's window reflected.)"""
+    pad = np.pad(mask, k, constant_values=outside).view(np.uint8)
+    eroded = ndimage.minimum_filter(pad, size=k, mode="constant", cval=int(outside))
+    origin = -1 if k % 2 == 0 else 0
+    opened = ndimage.maximum_filter(eroded, size=k, mode="constant", cval=0, origin=origin)
+    return opened[k:-k, k:-k].astype(bool)
+
+
+def silhouette_loss(mesh: ObjectMesh, slabs: Iterable[int], levels=ST_LEVELS) -> np.ndarray:
+    """(len(levels),) the mesh's estimated loss at each focal-plane resolution, as a fraction
+    of its silhouette's area, averaged over the views (see the module doc)."""
+    loss = np.zeros(len(levels))
+    views = 0
+    for mask in _views(mesh, slabs):
+        area = np.count_nonzero(mask)
+        if area == 0:
+            continue  # seen edge on: the other views measure it
+        views += 1
+        inner = mask & ~ndimage.binary_erosion(mask, border_value=0)
+        length = float(np.count_nonzero(inner))  # silhouette length, in pixels
+        for i, st in enumerate(levels):
+            k = GRID / st
+            side = int(round(k))
+            lost = 0
+            if side >= 2:
+                lost = np.count_nonzero(mask & ~opening(mask, side))  # thinner than a texel
+                lost += np.count_nonzero(~opening(~mask, side, outside=True) & ~mask)  # gaps
+            loss[i] += (THIN_WEIGHT * lost + EDGE_BAND * k * length) / area
+    return loss / max(views, 1)
+
+
+@dataclass
+class Allocation:
+    """One group of objects that share fields: its settings, loss curve and chosen level."""
+
+    names: list[str]
+    uv: int
+    slabs: int
+    loss: np.ndarray | None
+    """Loss per level of ``ST_LEVELS`` (None: the resolution is fixed)."""
+    st: int
+    fixed: bool
+
+    @property
+    def bytes(self) -> int:
+        return field_bytes(self.uv, self.st, self.slabs)
+
+
+def allocate(groups: list[Allocation], budget: int) -> bool:
+    """Choose each free group's ``st`` from ``ST_LEVELS`` in place: greedy by loss saved per
+    byte, within ``budget`` bytes of fields (the fixed groups' counted first). Ties go to the
+    group listed first, so the result depends on the scene alone. False when even the lowest
+    level does not fit (the groups are left there)."""
+    level = {}
+    used = 0
+    for i, g in enumerate(groups):
+        if not g.fixed:
+            g.st, level[i] = ST_LEVELS[0], 0
+        used += g.bytes
+    if used > budget:
+        return False
+
+    def step(i: int) -> tuple[float, int, int] | None:
+        g, n = groups[i], level[i]
+        if n + 1 >= len(ST_LEVELS):
+            return None
+        extra = field_bytes(g.uv, ST_LEVELS[n + 1], g.slabs) - g.bytes
+        gain = (g.loss[n] - g.loss[n + 1]) / extra
+        return (-gain, i, extra) if gain > 0 else None
+
+    # A step that does not fit now never will (the bytes used only grow): it is dropped.
+    heap = [s for s in map(step, level) if s is not None]
+    heapq.heapify(heap)
+    while heap:
+        _, i, extra = heapq.heappop(heap)
+        if used + extra > budget:
+            continue
+        used += extra
+        level[i] += 1
+        groups[i].st = ST_LEVELS[level[i]]
+        nxt = step(i)
+        if nxt is not None:
+            heapq.heappush(heap, nxt)
+    return True
+
+
+def _groups(scene: Scene, uv: int | None) -> list[Allocation]:
+    """The scene's objects grouped by the fields they share, in scene order, with their loss."""
+    groups: dict[tuple, Allocation] = {}
+    meshes: dict[tuple, tuple[ObjectMesh, list[int]]] = {}
+    weight: dict[tuple, float] = {}
+    for obj in scene.objects:
+        ident = bake_identity(load_object_mesh(obj))
+        n_uv = obj.bake.uv if uv is None else uv
+        slabs = sorted({SLAB_NAMES.index(s) for s in obj.bake.slabs})
+        fixed = obj.bake.st_given
+        key = (ident.hash, n_uv, tuple(slabs), obj.bake.st if fixed else None)
+        if key not in groups:
+            groups[key] = Allocation([], n_uv, len(slabs), None, obj.bake.st, fixed)
+            meshes[key] = (ident.mesh, slabs)
+            weight[key] = 0.0
+        groups[key].names.append(obj.name)
+        weight[key] += 1.0  # each instance can be seen as closely as the others
+    for key, g in groups.items():
+        if not g.fixed:
+            g.loss = silhouette_loss(*meshes[key]) * weight[key]
+    return list(groups.values())
+
+
+def fit_budget(
+    scene: Scene, budget_mib: float | None, *, uv: int | None = None
+) -> tuple[Scene, list[Allocation] | None]:
+    """``scene`` with each object's ``st`` chosen under ``budget_mib`` (the module doc), and the
+    allocation (None when nothing was chosen: no budget given and the settings fit
+    ``DEFAULT_BUDGET_MIB``)."""
+    if budget_mib is not None and not budget_mib > 0:
+        raise LightslabError(f"--budget: expected a number of MiB > 0, got {budget_mib}")
+    if budget_mib is None:
+        total, seen = 0, set()
+        for obj in scene.objects:
+            mesh = load_object_mesh(obj)
+            n_uv = obj.bake.uv if uv is None else uv
+            key = (bake_identity(mesh).hash, n_uv, obj.bake.st, obj.bake.slabs)
+            if key not in seen:
+                seen.add(key)
+                total += field_bytes(n_uv, obj.bake.st, len(obj.bake.slabs))
+        if total <= DEFAULT_BUDGET_MIB * 2**20:
+            return scene, None
+        budget_mib = DEFAULT_BUDGET_MIB
+    groups = _groups(scene, uv)
+    budget = int(budget_mib * 2**20)
+    target = budget
+    # The packed atlas is larger than the fields: aim the fields lower until it fits, by the
+    # excess or at least 1/64 of the budget a step.
+    for _ in range(48):
+        fits = allocate(groups, target)
+        packed = atlas_bytes(groups)
+        if packed <= budget or not fits:  # not fits: every group at its lowest level
+            break
+        target -= max(packed - budget, budget // 64)
+    else:
+        allocate(groups, 0)  # the lowest levels
+        packed = atlas_bytes(groups)
+    if packed > budget:
+        lowest = ", ".join(f"{g.names[0]} at st {g.st}" for g in groups)
+        raise LightslabError(
+            f"--budget {budget_mib:,.0f} MiB: the fields need at least {packed / 2**20:,.1f} MiB "
+            f"on the GPU ({lowest}); raise the budget, lower --uv, or bake fewer slabs"
+        )
+    st = {n: g.st for g in groups for n in g.names}
+    objects = [dataclasses.replace(o, bake=dataclasses.replace(o.bake, st=st[o.name])) for o in scene.objects]
+    return dataclasses.replace(scene, objects=objects), groups
+
+
+def budget_table(groups: list[Allocation], budget_mib: float) -> str:
+    """What the budget chose: per group of objects, uv, st, MiB; and the total."""
+    head = f"{'objects':<32} {'uv':>4} {'st':>5} {'MiB':>9}"
+    lines = [head, "-" * len(head)]
+    for g in groups:
+        names = ", ".join(g.names)
+        names = names if len(names) <= 32 else names[:29] + "..."
+        mark = " (set)" if g.fixed else ""
+        lines.append(f"{names:<32} {g.uv:>4} {g.st:>5} {g.bytes / 2**20:>9.1f}{mark}")
+    total = sum(g.bytes for g in groups) / 2**20
+    lines.append(
+        f"{'total':<32} {'':>4} {'':>5} {total:>9.1f}, {atlas_bytes(groups) / 2**20:.1f} packed on the GPU, "
+        f"of a {budget_mib:,.0f} MiB budget"
+    )
+    return "\n".join(lines)

@@ -1,0 +1,223 @@
+"""``lightslab bake --budget MiB``: each object's focal-plane resolution chosen from its
+geometry under a GPU-memory budget (bake/budget.py).
+
+The parts are checked against independent definitions (a brute-force point-in-triangle test,
+SciPy's morphology); the allocation on the close-up scene's meshes (a chair on wire legs, a
+fence of 3 mm wires, a gear, a bracket, a floor), whose wires vanish from fields of too few
+texels; and the whole path through the command line, with the bundle's bytes on the GPU.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from lightslab.bake import budget as B
+from lightslab.bench import closeup_scenes as C
+from lightslab.cli import main
+from lightslab.core.errors import LightslabError
+from lightslab.core.mesh import load_object_mesh
+from lightslab.core.scene import ObjectDesc, Primitive
+from lightslab.core.scene_save import save_scene
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    return C.closeup_scene(tmp_path_factory.mktemp("meshes"))
+
+
+def _at(scene, **bake):
+    """The scene with every object's bake settings replaced."""
+    return dataclasses.replace(
+        scene,
+        objects=[dataclasses.replace(o, bake=dataclasses.replace(o.bake, **bake)) for o in scene.objects],
+    )
+
+
+def _uniform_mib(scene, st: int) -> float:
+    return sum(B.field_bytes(o.bake.uv, st, len(o.bake.slabs)) for o in scene.objects) / 2**20
+
+
+def test_silhouette_is_the_pixel_centres_inside_the_triangles():
+    rng = np.random.default_rng(3)
+    tri = rng.random((400, 3, 2)) * [70.0, 50.0] - 5.0  # some reach past the edges
+    tri[:40] = np.round(tri[:40]) + 0.5  # vertices on pixel centres: edges through them
+    tri[40:45, 2] = tri[40:45, 1]  # degenerate: no area
+    mask = B.silhouette(tri, 64, 48)
+    y, x = np.mgrid[0:48, 0:64] + 0.5
+    ref = np.zeros((48, 64), dtype=bool)
+    for t in tri:
+        e = [(t[b, 0] - t[a, 0]) * (y - t[a, 1]) - (t[b, 1] - t[a, 1]) * (x - t[a, 0])
+             for a, b in ((0, 1), (1, 2), (2, 0))]  # fmt: skip
+        area = (t[1, 0] - t[0, 0]) * (t[2, 1] - t[0, 1]) - (t[2, 0] - t[0, 0]) * (t[1, 1] - t[0, 1])
+        if area != 0:
+            ref |= np.all([v >= 0 for v in e], axis=0) | np.all([v <= 0 for v in e], axis=0)
+    assert ref.sum() > 1000
+    assert np.array_equal(mask, ref)
+
+
+@pytest.mark.parametrize("k", [2, 3, 4, 7, 8])
+def test_opening_is_scipys(k):
+    rng = np.random.default_rng(k)
+    mask = ndimage.binary_dilation(rng.random((90, 80)) < 0.01, iterations=4) | (rng.random((90, 80)) < 0.05)
+    square = np.ones((k, k), dtype=bool)
+    opened = ndimage.binary_opening(np.pad(mask, k), structure=square)[k:-k, k:-k]
+    closed = ndimage.binary_closing(np.pad(mask, 2 * k), structure=square)[2 * k : -2 * k, 2 * k : -2 * k]
+    assert np.array_equal(B.opening(mask, k), opened)
+    assert np.array_equal(~B.opening(~mask, k, outside=True), closed)
+    assert (mask & ~opened).any() and (closed & ~mask).any()
+
+
+def test_thin_parts_lose_more_than_round_shapes(scene):
+    ball = ObjectDesc("ball", primitive=Primitive("sphere", {"radius": 0.3}))
+    loss = {o.name: B.silhouette_loss(load_object_mesh(o), range(6)) for o in [*scene.objects, ball]}
+    for name, curve in loss.items():
+        print(name, np.round(curve, 4))
+        assert np.all(np.diff(curve) <= 0) and curve[-1] > 0, name
+    at64 = B.ST_LEVELS.index(64)
+    # a ball's (and the floor's) loss is its blurred rim alone: a quarter texel along the edge
+    assert loss["ball"][at64] < 0.03 and loss["floor"][at64] < 0.03
+    # at 64 texels the fence's 6 mm wires and the chair's 12 mm legs are under a texel wide
+    assert loss["fence"][at64] > 10 * loss["ball"][at64]
+    assert loss["chair"][at64] > 5 * loss["ball"][at64]
+    # at the finest level every wire is wider than a texel: little but rims is left
+    assert loss["fence"][-1] < loss["fence"][at64] / 20
+
+
+def test_the_budget_goes_where_the_detail_is(scene):
+    small = _at(scene, uv=8)
+    budget = _uniform_mib(small, 64)
+    fitted, groups = B.fit_budget(small, budget)
+    st = {o.name: o.bake.st for o in fitted.objects}
+    print(B.budget_table(groups, budget))
+    assert B.atlas_bytes(groups) <= budget * 2**20
+    assert B.atlas_bytes(groups) >= 0.8 * budget * 2**20  # the budget is spent
+    assert st["fence"] > st["gear"] and st["fence"] > st["floor"]
+    assert st["chair"] > st["floor"] and st["chair"] >= st["bracket"]
+    # the same scene gives the same choice
+    assert [o.bake.st for o in B.fit_budget(small, budget)[0].objects] == list(st.values())
+    # smaller budgets: no object gains, and each budget is spent, packed on the GPU
+    for part in (0.5, 0.3, 0.15):
+        less, groups = B.fit_budget(small, budget * part)
+        assert all(o.bake.st <= st[o.name] for o in less.objects)
+        assert 0.85 * budget * part * 2**20 <= B.atlas_bytes(groups) <= budget * part * 2**20, part
+
+
+def test_instances_move_together_and_set_resolutions_stay(scene):
+    small = _at(scene, uv=8)
+    fence = next(o for o in small.objects if o.name == "fence")
+    twin = dataclasses.replace(fence, name="fence2", albedo=(0.9, 0.1, 0.1), translation=(0.0, 0.0, 1.0))
+    floor = next(o for o in small.objects if o.name == "floor")
+    fixed = dataclasses.replace(floor, bake=dataclasses.replace(floor.bake, st=40, st_given=True))
+    s = dataclasses.replace(small, objects=[fixed if o is floor else o for o in small.objects] + [twin])
+    budget = _uniform_mib(small, 64)
+    fitted, groups = B.fit_budget(s, budget)
+    st = {o.name: o.bake.st for o in fitted.objects}
+    assert st["fence2"] == st["fence"]  # one mesh in two uniform colours: one bake
+    assert st["floor"] == 40
+    assert sum(g.names == ["fence", "fence2"] for g in groups) == 1
+    assert B.atlas_bytes(groups) <= budget * 2**20
+
+
+def test_a_budget_too_small_says_what_it_needs(scene):
+    with pytest.raises(
+        LightslabError, match=r"--budget 1 MiB: the fields need at least [0-9.]+ MiB on the GPU \(floor at st 8"
+    ):
+        B.fit_budget(scene, 1)
+
+
+def test_without_a_budget_settings_stay_unless_they_exceed_the_default(scene, monkeypatch):
+    same, groups = B.fit_budget(scene, None)
+    assert groups is None and same is scene
+    monkeypatch.setattr(B, "DEFAULT_BUDGET_MIB", _uniform_mib(scene, 64) / 2)
+    fitted, groups = B.fit_budget(scene, None)
+    assert groups is not None and B.atlas_bytes(groups) <= B.DEFAULT_BUDGET_MIB * 2**20
+
+
+def test_a_saved_scene_keeps_whether_st_was_set(scene, tmp_path):
+    from lightslab.core.scene_load import load_scene
+
+    floor = scene.objects[0]
+    s = dataclasses.replace(
+        scene, objects=[dataclasses.replace(floor, bake=dataclasses.replace(floor.bake, st=64, st_given=True))]
+        + list(scene.objects[1:]),
+    )  # fmt: skip
+    save_scene(s, tmp_path / "s.toml")
+    back = load_scene(tmp_path / "s.toml")
+    assert [o.bake.st_given for o in back.objects] == [True] + [False] * (len(scene.objects) - 1)
+
+
+def test_bake_budget_on_the_command_line(scene, tmp_path, capsys):
+    from lightslab.bake.bundle_read import read_bundle
+    from lightslab.gl.context import headless_context
+    from lightslab.render.field_atlas import FieldAtlas
+
+    path = tmp_path / "scene.toml"
+    two = dataclasses.replace(scene, objects=[o for o in scene.objects if o.name in ("fence", "bracket")])
+    save_scene(two, path)
+    out = tmp_path / "b.lsb"
+    assert main(["bake", str(path), "-o", str(out), "--uv", "4", "--budget", "6"]) == 0
+    err = capsys.readouterr().err
+    print(err)
+    assert "of a 6 MiB budget" in err
+    manifest = json.loads((out / "manifest.json").read_text())
+    st = {e["name"]: e["st"] for e in manifest["objects"]}
+    assert st["fence"] > st["bracket"]
+    atlas = FieldAtlas(headless_context(), read_bundle(out).objects)
+    print(f"GPU: {atlas.gpu_bytes / 2**20:.2f} MiB")
+    assert atlas.gpu_bytes <= 6 * 2**20
+    atlas.release()
+    for bad, says in (
+        (["--budget", "6", "--st", "32"], "--budget and --st: give one"),
+        (["--budget", "6", "--vq", "256"], "--budget sizes uncompressed fields"),
+    ):
+        assert main(["bake", str(path), "-o", str(tmp_path / "x.lsb"), *bad]) == 2
+        assert says in capsys.readouterr().err
+    assert not (tmp_path / "x.lsb").exists()
+    assert main(["bake", str(path), "--budget", "-3"]) == 2
+    assert "expected a positive number" in capsys.readouterr().err
+
+
+def test_at_equal_memory_the_budget_shows_more_of_the_wires(scene, ctx):
+    """The close-up scene at uv 8, rendered from its fields alone (no meshes for close
+    objects): the fence's thin pixels in the overview, and the overview's PSNR, for a
+    uniform bake at st 64 and for ``--budget`` of the same GPU memory."""
+    from lightslab.bake.baker import bake_scene
+    from lightslab.bench import closeup as CB
+    from lightslab.image import detail
+    from lightslab.image.metrics import psnr
+    from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
+    from lightslab.render.truth import TruthRenderer
+
+    small = C.view(_at(scene, uv=8), "overview")
+    uniform = _at(small, st=64)
+    fitted, groups = B.fit_budget(small, _uniform_mib(small, 64))
+    print(B.budget_table(groups, _uniform_mib(small, 64)))
+    truth = TruthRenderer()
+    size = C.OVERVIEW
+    gone = CB.without(small, "fence")
+    exact = truth.render(small, *size)
+    fence = truth.render_buffers(small, *size, outputs=("object",))["object"] == [
+        o.name for o in small.objects
+    ].index("fence")
+    thin = detail.thin_mask(fence)
+    exact_c = detail.contrast(exact, truth.render(gone, *size))
+    shown, gpu = {}, {}
+    for label, s in (("uniform", uniform), ("budget", fitted)):
+        r = LightFieldRenderer(ctx, bake_scene(s, ctx=ctx, progress=False))
+        r.options = LightFieldOptions(mesh_closeups=False)
+        img = r.render(s, *size)
+        test_c = detail.contrast(img, r.render(CB.without(s, "fence"), *size))
+        shown[label] = (detail.thin_shown(test_c, exact_c, thin)[0], psnr(exact, img))
+        gpu[label] = r.atlas.gpu_bytes / 2**20
+        r.release()
+    print({k: f"{a:.3f} of the thin pixels, {p:.2f} dB, {gpu[k]:.1f} MiB" for k, (a, p) in shown.items()})
+    # measured on llvmpipe: 0.266 / 27.79 dB / 123.0 MiB uniform, 0.335 / 27.63 dB / 119.6 MiB
+    # with the budget (the fence at st 96, the floor and the bracket at 32)
+    assert gpu["budget"] <= gpu["uniform"]
+    assert shown["budget"][0] >= shown["uniform"][0] + 0.04
+    assert shown["budget"][1] >= shown["uniform"][1] - 0.3
