@@ -125,7 +125,8 @@ def test_instances_move_together_and_set_resolutions_stay(scene):
 
 def test_a_budget_too_small_says_what_it_needs(scene):
     with pytest.raises(
-        LightslabError, match=r"--budget 1 MiB: the fields need at least [0-9.]+ MiB on the GPU \(floor at st 8"
+        LightslabError,
+        match=r"--budget 1 MiB: the fields need at least [0-9.]+ MiB on the GPU \(floor at st 8",
     ):
         B.fit_budget(scene, 1)
 
