@@ -54,6 +54,7 @@ __all__ = [
     "fit_budget",
     "silhouette",
     "silhouette_loss",
+    "thin_resolution",
 ]
 
 ST_LEVELS = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384)
@@ -189,6 +190,33 @@ def silhouette_loss(mesh: ObjectMesh, slabs: Iterable[int], levels=ST_LEVELS) ->
                 lost += np.count_nonzero(~opening(~mask, side, outside=True) & ~mask)  # gaps
             loss[i] += (THIN_WEIGHT * lost + EDGE_BAND * k * length) / area
     return loss / max(views, 1)
+
+
+THIN_SHARE = 0.02
+"""Share of a view's silhouette that a part must make up to count as the mesh's thin part."""
+
+_THIN_SIDES = (2, 3, 4, 6, 8, 12, 16, 24, 32, 48)
+_thin_cache: dict[tuple, int] = {}
+
+
+def thin_resolution(mesh: ObjectMesh, slabs: Iterable[int]) -> int:
+    """The focal-plane resolution below which the mesh's thinnest parts are narrower than a
+    texel: GRID / k for the least square side k whose opening removes ``THIN_SHARE`` of some
+    view's silhouette (0 when no square up to ``GRID`` / 8 does). A field baked coarser loses
+    those parts (a wire, a chair's legs) at any distance. Kept per mesh geometry."""
+    key = (bake_identity(mesh).hash, tuple(sorted({k // 2 for k in slabs})))
+    if key not in _thin_cache:
+        least = None
+        for mask in _views(mesh, slabs):
+            area = np.count_nonzero(mask)
+            for k in _THIN_SIDES:
+                if least is not None and k >= least:
+                    break
+                if area and np.count_nonzero(mask & ~opening(mask, k)) >= THIN_SHARE * area:
+                    least = k
+                    break
+        _thin_cache[key] = 0 if least is None else GRID // least
+    return _thin_cache[key]
 
 
 @dataclass

@@ -11,7 +11,9 @@ compares the light field and the raster baseline with the exact renderer:
 - silhouettes at 4x magnification: the overview's camera with a quarter of its field of view,
   aimed at the gear, the chair and the bracket, each alone against the background; the
   fraction of the exact silhouette within 1 pixel of the test's;
-- flicker on a slow fly-by (``closeup_scenes.flyby``) against the exact renderer's.
+- flicker on a slow fly-by (``closeup_scenes.flyby``) against the exact renderer's;
+- a far crowd of the same objects (``measure_far``): PSNR, FLIP, the chairs' and fences' thin
+  pixels shown and the fly-by's flicker.
 
 Each figure is given for the light field (its defaults: close objects drawn as meshes, their
 shadows from shadow maps of the meshes), the same with those shadows from the fields
@@ -183,6 +185,48 @@ def measure(fields, scene: Scene, images: Path | None = None, log=print,
     return res
 
 
+FAR_TESTED = {"lightfield": LightFieldOptions(), "thin_from_fields": LightFieldOptions(mesh_thin_parts=False)}
+"""The far crowd's light-field variants: the defaults, and thin parts left to the fields."""
+
+
+def measure_far(scene: Scene, log=print) -> dict:
+    """The far crowd (``closeup_scenes.far_crowd``): PSNR and FLIP at 640x480, the thin pixels of
+    the chairs and fences shown, and the flicker of its fly-by, for the light field (defaults,
+    and ``--no-mesh-thin-parts``) and raster, against the exact renderer."""
+    ctx = headless_context()
+    far = C.far_crowd(scene)
+    lf = LightFieldRenderer(ctx, bake_scene(far, ctx=ctx, progress=False))
+    raster, truth = RasterRenderer(ctx), TruthRenderer()
+    size = C.OVERVIEW
+    thin_names = [o.name for o in far.objects if o.name.rstrip("0123456789") in THIN_OBJECTS]
+    gone = dataclasses.replace(far, objects=[o for o in far.objects if o.name not in thin_names])
+    names = [o.name for o in far.objects]
+    index = truth.render_buffers(far, *size, outputs=("object",))["object"]
+    thin = detail.thin_mask(np.isin(index, [names.index(n) for n in thin_names]))
+
+    def render(kind: str, s: Scene) -> np.ndarray:
+        if kind == "raster":
+            return raster.render(s, *size)
+        lf.options = FAR_TESTED[kind]
+        return lf.render(s, *size)
+
+    ref = truth.render(far, *size)
+    exact = detail.contrast(ref, truth.render(gone, *size))
+    base = detail.flicker([truth.render(s, *size) for s in C.far_flyby(far)])
+    res = {}
+    for kind in (*FAR_TESTED, "raster"):
+        img = render(kind, far)
+        shown, n = detail.thin_shown(detail.contrast(img, render(kind, gone)), exact, thin)
+        ratio = detail.flicker([render(kind, s) for s in C.far_flyby(far)]) / base
+        res[kind] = {"psnr": psnr(ref, img), "flip": flip(ref, img), "thin_shown": shown, "thin_pixels": n,
+                     "flicker_ratio": ratio}  # fmt: skip
+        log(f"far crowd {kind:16s} {res[kind]['psnr']:.2f} dB FLIP {res[kind]['flip']:.4f} thin {shown:.3f} "
+            f"of {n} px, flicker x{ratio:.2f}")  # fmt: skip
+    lf.release()
+    raster.release()
+    return res
+
+
 def markdown(res: dict) -> str:
     """closeup.md: each figure for the light field, the fields alone and raster."""
     gl = res["gl"]
@@ -225,6 +269,25 @@ def markdown(res: dict) -> str:
         + " | ".join(f"×{f[k]['ratio_to_exact']:.2f}" for k in TESTED)
         + " |"
     )
+    far = res.get("far")
+    if far:
+        lines += [
+            "",
+            "Far crowd (`closeup_scenes.far_crowd`: 64 chairs, fences, gears and brackets seen from 25 m, "
+            '640×480). "Thin parts from fields" is `--no-mesh-thin-parts`.',
+            "",
+            "| figure | light field | thin parts from fields | raster |",
+            "|---|---|---|---|",
+            "| PSNR dB / FLIP | "
+            + " | ".join(f"{far[k]['psnr']:.2f} / {far[k]['flip']:.4f}" for k in (*FAR_TESTED, "raster"))
+            + " |",
+            f"| chairs' and fences' thin pixels shown ({far['lightfield']['thin_pixels']} px) | "
+            + " | ".join(f"{far[k]['thin_shown']:.3f}" for k in (*FAR_TESTED, "raster"))
+            + " |",
+            "| fly-by flicker, × the exact renderer's | "
+            + " | ".join(f"×{far[k]['flicker_ratio']:.2f}" for k in (*FAR_TESTED, "raster"))
+            + " |",
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -258,6 +321,7 @@ def main(argv: list[str] | None = None) -> int:
         if a.images:
             a.images.mkdir(parents=True, exist_ok=True)
         res = measure(fields, scene, a.images)
+        res["far"] = measure_far(scene)
         res["bake_seconds"] = bake_s
         res["field_bytes"] = int(sum(f.raw_bytes for f in fields.values()))
     (a.out / "closeup.json").write_text(json.dumps(res, indent=1, default=float))

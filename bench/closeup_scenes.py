@@ -229,3 +229,41 @@ def flyby(scene: Scene, frames: int = 24) -> list[Scene]:
         cam = Camera(position=(x, 0.9, 1.6), target=(x - 0.05, 0.35, -0.2), fov_y_deg=45.0)
         out.append(dataclasses.replace(scene, camera=cam))
     return out
+
+
+def far_crowd(scene: Scene, rows: int = 8, spacing: float = 2.0, seed: int = 1) -> Scene:
+    """``rows`` x ``rows`` copies of the chair, the fence, the gear and the bracket of
+    ``closeup_scene``, in turn, in uniform colours, on a jittered grid over a floor five times
+    as large, under the key light four times as far (and 16 times as bright), seen from
+    ``FAR_DISTANCE``: the objects span 10 to 25 pixels at 640x480, the wires a fraction of one."""
+    rng = np.random.default_rng(seed)
+    proto = {o.name: o for o in scene.objects}
+    objects = [dataclasses.replace(proto["floor"], scale=5.0)]
+    kinds = ("chair", "fence", "gear", "bracket")
+    half = (rows - 1) * spacing / 2
+    for k in range(rows * rows):
+        p = proto[kinds[k % len(kinds)]]
+        i, j = divmod(k, rows)
+        x, z = -half + spacing * i + rng.uniform(-0.3, 0.3), -half + spacing * j + rng.uniform(-0.3, 0.3)
+        colour = tuple(float(c) for c in rng.uniform(0.2, 0.9, 3))
+        objects.append(
+            dataclasses.replace(p, name=f"{p.name}{k}", translation=(x, p.translation[1], z), albedo=colour)
+        )
+    key = scene.lights[0]
+    light = dataclasses.replace(
+        key, position=tuple(4.0 * np.asarray(key.position)), intensity=16.0 * key.intensity
+    )
+    return dataclasses.replace(scene, objects=objects, lights=[light], camera=far_camera(0))
+
+
+FAR_DISTANCE = 25.0
+
+
+def far_camera(frame: int) -> Camera:
+    """The far crowd's camera, moving sideways 2.5 cm a frame (about a pixel at the crowd)."""
+    x = -0.5 + 0.025 * frame
+    return Camera(position=(x, 0.35 * FAR_DISTANCE, FAR_DISTANCE), target=(x, 0.0, 0.0), fov_y_deg=30.0)
+
+
+def far_flyby(scene: Scene, frames: int = 10) -> list[Scene]:
+    return [dataclasses.replace(scene, camera=far_camera(k)) for k in range(frames)]

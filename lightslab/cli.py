@@ -205,6 +205,7 @@ def _lf_options(args: argparse.Namespace):
 
     opts = LightFieldOptions.paper() if args.paper else LightFieldOptions()
     opts.mesh_closeups = opts.mesh_closeups and not args.no_mesh_closeups
+    opts.mesh_thin_parts = opts.mesh_thin_parts and not args.no_mesh_thin_parts
     opts.mesh_shadows = opts.mesh_shadows and not args.no_mesh_shadows
     if args.debug and args.debug != "difference":
         opts.debug = args.debug
@@ -344,6 +345,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="lightfield: draw every object from its fields, however close (default: objects whose "
         "field texels span more than 2 pixels dissolve into their meshes; --debug mesh shows them)",
+    )
+    r.add_argument(
+        "--no-mesh-thin-parts",
+        action="store_true",
+        help="lightfield: objects whose thin parts are narrower than a texel of their fields stay fields "
+        "when far (default: drawn as their meshes at every distance, so wires never vanish)",
     )
     r.add_argument(
         "--no-mesh-shadows",

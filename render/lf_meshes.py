@@ -21,8 +21,10 @@ from dataclasses import dataclass
 import moderngl
 import numpy as np
 
+from lightslab.bake.budget import thin_resolution
 from lightslab.bake.fields import ObjectFields
 from lightslab.core.errors import LightslabError
+from lightslab.core.mesh import load_object_mesh
 from lightslab.core.scene import Camera, Scene
 from lightslab.gl.gpu_mesh import GpuMeshCache
 from lightslab.gl.shaders import ShaderCache
@@ -93,6 +95,25 @@ class MeshPass:
         self.meshes = GpuMeshCache(ctx)
         self._missing: set[str] = set()
         """Objects whose mesh could not be loaded (``usable``)."""
+        self._thin: dict[tuple[str, int], float] = {}
+        """Per object and field: 1 when the field is too coarse for the mesh's thin parts."""
+
+    def thin_parts(self, scene: Scene, fields: dict[str, ObjectFields]) -> np.ndarray:
+        """(n,) 1.0 for each object whose field's focal plane is coarser than its mesh's thin
+        parts (``thin_resolution``): drawn as its mesh however far, else 0."""
+        out = np.zeros(len(scene.objects))
+        for j, o in enumerate(scene.objects):
+            f = fields[o.name]
+            key = (o.name, id(f))
+            if key not in self._thin:
+                try:
+                    mesh = load_object_mesh(o)
+                except LightslabError:
+                    self._thin[key] = 0.0  # no mesh to draw: ``usable`` says so if it is asked
+                else:
+                    self._thin[key] = float(f.st < thin_resolution(mesh, f.slabs))
+            out[j] = self._thin[key]
+        return out
 
     def program(self, defines: dict[str, object]) -> moderngl.Program:
         keep = {k: v for k, v in defines.items() if k.startswith("MAX_")}  # the blocks' sizes

@@ -97,6 +97,10 @@ class LightFieldOptions:
     """Light whose shadow mask the "shadow" debug output shows."""
     mesh_closeups: bool = True
     """Draw objects whose field texels span several pixels as their meshes (``lf_meshes``)."""
+    mesh_thin_parts: bool = True
+    """With ``mesh_closeups``: objects whose fields are too coarse for their thin parts (a
+    part narrower than a focal-plane texel, ``bake.budget.thin_resolution``) are drawn as
+    their meshes at every distance, so wires and legs never vanish."""
     mesh_start_px: float = 2.0
     """Texel footprint on screen (pixels) where an object starts to dissolve into its mesh."""
     mesh_full_px: float = 4.0
@@ -336,6 +340,8 @@ class LightFieldRenderer:
         share = MeshCloseups(o.mesh_closeups, o.mesh_start_px, o.mesh_full_px).share(
             texel_pixels(cam, height, placed.centres_w, placed.radii_w, placed.texels_w)
         )
+        if o.mesh_closeups and o.mesh_thin_parts:
+            share = np.maximum(share, self.mesh_pass.thin_parts(scene, self.fields))
         share = self.mesh_pass.usable(scene, share)
         cast = np.zeros(len(share), dtype=bool)
         if defines["MESH_SHADOWS"] and scene.lights:

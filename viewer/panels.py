@@ -33,6 +33,12 @@ MESH_SWITCHES = (
         "(lighting stays the fields'); debug output 'mesh' tints them.",
     ),
     (
+        "mesh_thin_parts",
+        "meshes for thin parts",
+        "Objects whose wires or legs are thinner than a texel of their fields are drawn\n"
+        "as their meshes at every distance, so thin parts never vanish.",
+    ),
+    (
         "mesh_shadows",
         "their shadows from their meshes",
         "Objects drawn as their meshes cast their shadows through shadow maps of the\n"

@@ -36,6 +36,9 @@ class ViewSettings:
     mesh_closeups: bool = True
     """Draw objects whose field texels span several pixels as their meshes (the "mesh" debug
     output tints those pixels)."""
+    mesh_thin_parts: bool = True
+    """Objects whose fields are too coarse for their thin parts are drawn as their meshes at
+    every distance."""
     mesh_shadows: bool = True
     """Objects drawn as their meshes cast their shadows from their meshes (shadow maps)."""
     heat_map: bool = False

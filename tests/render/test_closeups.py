@@ -81,7 +81,8 @@ def test_a_dissolving_caster_keeps_its_shadows(closeups, truth):
     s = C.view(scene, "closeup_chair")
     chair = [o.name for o in s.objects].index("chair")
     fp = float(scene_texel_pixels(s, fields, C.CLOSEUP[1])[chair])
-    half = LightFieldOptions(mesh_start_px=fp - 1.0, mesh_full_px=fp + 1.0)
+    # (the chair's legs are thinner than its field's texels: held at share 1 by default)
+    half = LightFieldOptions(mesh_start_px=fp - 1.0, mesh_full_px=fp + 1.0, mesh_thin_parts=False)
     gone = B.without(s, "chair")
     floor = truth.render_buffers(s, *C.CLOSEUP, outputs=("object",))["object"] == 0
     exact = _shadowed(truth.render(s, *C.CLOSEUP), truth.render(gone, *C.CLOSEUP)) & floor
@@ -200,3 +201,53 @@ def test_an_object_without_its_mesh_file_stays_a_field(ctx, tmp_path, capsys):
     assert err.count("bracket stays drawn from its fields") == 1
     assert r.last_stats["mesh_objects"] == 0
     assert np.array_equal(img, again) and np.any(img != np.float32(s.background))
+
+
+@pytest.fixture(scope="module")
+def far(ctx, closeups):
+    scene = C.far_crowd(closeups[0])
+    r = LightFieldRenderer(ctx, bake_scene(scene, ctx=ctx, progress=False))
+    yield scene, r
+    r.release()
+
+
+def test_a_far_crowd_keeps_its_wires(far, truth):
+    """64 chairs, fences, gears and brackets seen from 25 m (C.far_crowd): the fences' 6 mm
+    wires and the chairs' legs are a fraction of a pixel wide and a fraction of a texel of
+    their fields. Those objects are drawn from their meshes at any distance
+    (``mesh_thin_parts``), so their thin pixels show as in the exact image; without it they
+    vanish. The fly-by's flicker stays within the bound of the close-up fly-by."""
+    scene, r = far
+    size = C.OVERVIEW
+    thin_kinds = [o.name for o in scene.objects if o.name.startswith(("fence", "chair"))]
+    index = truth.render_buffers(scene, *size, outputs=("object",))["object"]
+    names = [o.name for o in scene.objects]
+    mask = np.isin(index, [names.index(n) for n in thin_kinds])
+    thin = detail.thin_mask(mask)
+    gone = dataclasses.replace(scene, objects=[o for o in scene.objects if o.name not in thin_kinds])
+    ref = truth.render(scene, *size)
+    exact = detail.contrast(ref, truth.render(gone, *size))
+    shown = {}
+    for label, opts in (
+        ("default", LightFieldOptions()),
+        ("fields", LightFieldOptions(mesh_thin_parts=False)),
+    ):
+        img = _lf(r, scene, size, opts)
+        meshes = r.last_stats["mesh_objects"]
+        test = detail.contrast(img, _lf(r, gone, size, opts))
+        shown[label] = (detail.thin_shown(test, exact, thin)[0], flip(ref, img), psnr(ref, img), meshes)
+    frames = {"exact": [], "lf": []}
+    for s in C.far_flyby(scene):
+        frames["exact"].append(truth.render(s, *size))
+        frames["lf"].append(_lf(r, s, size))
+    ratio = detail.flicker(frames["lf"]) / detail.flicker(frames["exact"])
+    print({k: f"{a:.3f} of {int(thin.sum())} thin px, FLIP {f:.4f}, {p:.2f} dB, {m} meshes" for k, (a, f, p, m) in shown.items()},
+          f"flicker x{ratio:.2f} of exact")  # fmt: skip
+    # measured: 0.997 of 2993 thin pixels, FLIP 0.0072, 37.6 dB, flicker x0.91; from the fields
+    # (the negative control) 0.583, FLIP 0.0145, 32.2 dB
+    assert thin.sum() > 1000
+    assert shown["default"][3] >= len(thin_kinds)  # and the floor, whose texels are large
+    assert shown["default"][0] >= 0.9
+    assert shown["default"][1] <= 0.015 and shown["default"][2] >= 35.0
+    assert shown["fields"][0] < 0.8 and shown["fields"][2] < 35.0
+    assert ratio <= 1.5
