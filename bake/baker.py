@@ -493,6 +493,7 @@ def bake_scene(
     supersample: int | None = None,
     ctx: moderngl.Context | None = None,
     progress: bool = True,
+    summary_table: bool = True,
 ) -> dict[str, ObjectFields]:
     """Fields of every object of ``scene`` (or of the named ``objects``), by object name.
 
@@ -502,7 +503,8 @@ def bake_scene(
     one uniform colour is baked white and gets its colour as ``ObjectFields.tint``, so objects
     of one geometry in any uniform colours share one bake; a textured object keeps its own
     ambient field and shares identical geometry arrays (``bake.sharing``). With ``progress`` a
-    bar and a summary table (object, rays, raw bytes, bake seconds) go to stderr.
+    bar and, with ``summary_table``, a table (object, rays, raw bytes, bake seconds) go to
+    stderr.
     """
     names = [o.name for o in scene.objects]
     if objects is not None:
@@ -550,6 +552,6 @@ def bake_scene(
             done[key] = out[obj.name] = fields
         f = out[obj.name]
         rows.append((obj.name, f.ray_count, f.raw_bytes, f.bake_seconds, shared))
-    if bar is not None:
+    if bar is not None and summary_table:
         bar.note(summary(rows))
     return out

@@ -10,10 +10,11 @@ is already baked, bakes the rest and writes the manifest once at the end:
 - Resume: a bake that stopped (Ctrl-C, a killed driver) leaves its finished objects in the
   staging folder beside OUT (``cluster_store``) and OUT as it was; the next bake keeps the
   staged objects whose key matches and whose container verifies.
-- In this process (``pool=None``): one ``bake_scene`` call for everything to bake, with its
-  progress bar and table, then the containers. On Ray (``cluster_ray.RayPool``): one task per
-  group, each on its own worker with its own GL context, writing its own containers; a line per
-  object as tasks finish and a total. The containers are the same bytes either way: the same
+- In this process (``pool=None``, ``LocalPool``): the groups' tasks one after another in scene
+  order, each with the baker's progress bar, each group's containers staged as it ends. On Ray
+  (``cluster_ray.RayPool``): one task per group, each on its own worker with its own GL
+  context, writing its own containers. Either way a line per object as its task ends, and a
+  table and a total at the end. The containers are the same bytes either way: the same
   functions on the same inputs, and the manifest lists the objects in scene order whatever
   order the tasks finish in.
 """
@@ -30,7 +31,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 
-from lightslab.bake.baker import DEFAULT_SUPERSAMPLE, bake_scene
+from lightslab.bake.bake_progress import summary
+from lightslab.bake.baker import DEFAULT_SUPERSAMPLE
 from lightslab.bake.bundle_format import parse_manifest, read_manifest_bytes
 from lightslab.bake.cluster_store import (
     KEY_FIELD,
@@ -40,11 +42,10 @@ from lightslab.bake.cluster_store import (
     open_staging,
     staged_entries,
     verify_container,
-    write_objects,
 )
-from lightslab.bake.cluster_task import CRASH_ONCE_ENV, vq_row
+from lightslab.bake.cluster_task import CRASH_ONCE_ENV, bake_group
 from lightslab.bake.sharing import bake_identity
-from lightslab.bake.vq import compress_fields, vq_summary
+from lightslab.bake.vq import vq_summary
 from lightslab.bake.vq_train import VQSettings
 from lightslab.core.errors import BundleError, SceneError
 from lightslab.core.mesh import load_object_mesh
@@ -161,16 +162,6 @@ def _tinted(entry: dict, tint: list[float]) -> dict:
     return dict(entry, tint=tint)
 
 
-def _table(rows: list[tuple[str, int, int, float, str | None]]) -> str:
-    """Per object: rays, raw bytes, bake seconds (as the one-process bake prints it)."""
-    head = f"{'object':<20} {'rays':>12} {'raw bytes':>14} {'bake s':>8}"
-    lines = [head, "-" * len(head)]
-    for name, rays, nbytes, secs, note in rows:
-        when = f"{secs:>8.2f}" if note is None else f"  {note}"
-        lines.append(f"{name:<20} {rays:>12,} {nbytes:>14,} {when}")
-    return "\n".join(lines)
-
-
 def bake_bundle(
     scene: Scene,
     out: str | os.PathLike[str],
@@ -235,10 +226,8 @@ def bake_bundle(
         for name in report.resumed:
             say(f"bake {name}: baked by an earlier, unfinished bake, kept")
         if todo:
-            if pool is None:
-                _bake_here(scene, todo, opts, staging, entries, report, on_object)
-            else:
-                _bake_on_pool(pool, scene, todo, opts, staging, entries, report, say, on_object)
+            here = pool or LocalPool(progress)
+            _bake_on_pool(here, scene, todo, opts, staging, entries, report, say, on_object)
         report.baked = [p.obj.name for p in todo]
         fresh = set(report.baked) | set(report.resumed)
         final = _order(entries, chosen, committed, partial)
@@ -257,32 +246,30 @@ def bake_bundle(
     return report
 
 
-def _bake_here(scene, todo, opts, staging, entries, report, on_object) -> None:
-    names = [p.obj.name for p in todo]
-    fields = bake_scene(scene, objects=names, uv=opts.uv, st=opts.st, supersample=opts.supersample)
-    if opts.vq is not None:
-        fields = compress_fields(fields, settings=opts.vq, progress=sys.stderr)
-        report.vq = {n: vq_row(fields[n]) for n in names}
-    written = write_objects(
-        staging, [fields[n] for n in names], {p.obj.name: p.key for p in todo}, opts.encoding, opts.zstd_level
-    )
-    seen: set[str] = set()
-    for p, e in zip(todo, written, strict=True):
-        entries[p.obj.name] = e
-        if p.key not in seen:
-            report.rays += e["rays"]
-            seen.add(p.key)
-        if on_object is not None:
-            on_object(p.obj.name)
+class LocalPool:
+    """The one-process bake, as a pool: each task (``cluster_task.bake_group``) runs here, one
+    after another in scene order, with the baker's progress bar. Its objects are staged as
+    its task ends, so an interrupted bake resumes from them as one on Ray does."""
+
+    cpus = None
+
+    def __init__(self, progress: bool = True) -> None:
+        self.progress = progress
+
+    def run(self, calls, on_done) -> None:
+        for i, kw in enumerate(calls):
+            on_done(i, bake_group(**kw, progress=self.progress))
 
 
 def _bake_on_pool(pool, scene, todo, opts, staging, entries, report, say, on_object) -> None:
     groups: dict[str, list[_Planned]] = {}
     for p in todo:
         groups.setdefault(p.key, []).append(p)
-    # Longest first: the last tasks to start are the short ones (better balance).
-    order = sorted(groups.values(), key=lambda g: -g[0].cost)
-    crash_dir = os.environ.get(CRASH_ONCE_ENV) or None
+    order = list(groups.values())  # in this process: scene order
+    local = isinstance(pool, LocalPool)
+    if not local:  # longest first: the last tasks to start are the short ones (balance)
+        order.sort(key=lambda g: -g[0].cost)
+    crash_dir = None if local else os.environ.get(CRASH_ONCE_ENV) or None
     calls = [
         {
             "scene": scene,
@@ -317,13 +304,13 @@ def _bake_on_pool(pool, scene, todo, opts, staging, entries, report, say, on_obj
         for name, (rays, nbytes, secs) in result["rows"].items():
             done += 1
             shared = None if first else order[i][0].obj.name
-            rows[name] = (name, rays, nbytes, secs, None if first else f"shares {shared}")
+            rows[name] = (name, rays, nbytes, secs, shared)
             if first:
                 report.rays += rays
             say(
                 f"bake {name}: {done}/{total} done, {secs:.1f} s"
                 + (f" (same bake as {shared})" if shared else "")
-                + f" [{result['worker']}]"
+                + ("" if local else f" [{result['worker']}]")
             )
             first = False
             if on_object is not None:
@@ -331,7 +318,7 @@ def _bake_on_pool(pool, scene, todo, opts, staging, entries, report, say, on_obj
         report.vq.update(result["vq"])
 
     pool.run(calls, finished)
-    say(_table([rows[p.obj.name] for p in todo]))
+    say(summary([rows[p.obj.name] for p in todo]))
 
 
 def vq_table(report: BakeReport) -> str:

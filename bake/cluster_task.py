@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import socket
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -62,15 +63,19 @@ def bake_group(
     encoding: str,
     zstd_level: int,
     crash_dir: str | None = None,
+    progress: bool = False,
 ) -> dict:
-    """Bake ``names`` (one group) of ``scene`` and write them into the staging folder ``root``.
+    """Bake ``names`` (one group) of ``scene`` and write them into the staging folder ``root``;
+    ``progress``: the baker's bar (and VQ's lines) on stderr, as the one-process bake shows them.
 
     Returns {"entries", "rows", "vq", "worker", "seconds"}."""
     start = time.perf_counter()
-    fields = bake_scene(scene, objects=names, uv=uv, st=st, supersample=supersample, progress=False)
+    fields = bake_scene(
+        scene, objects=names, uv=uv, st=st, supersample=supersample, progress=progress, summary_table=False
+    )
     vq_rows = {}
     if vq is not None:
-        fields = compress_fields(fields, settings=vq)
+        fields = compress_fields(fields, settings=vq, progress=sys.stderr if progress else None)
         vq_rows = {n: vq_row(fields[n]) for n in names}
     path = Path(root)
     if crash_dir:

@@ -214,6 +214,34 @@ def test_an_interrupted_bake_keeps_the_bundle_and_resumes(
     assert not (tmp_path / ".out.lsb.partial").exists()
 
 
+def test_an_interrupted_one_process_bake_resumes(scene_file, one_process, tmp_path, capsys) -> None:
+    """The same without Ray: the one-process bake stages each object as it is baked, so Ctrl-C
+    after the first one leaves OUT as it was and the next bake bakes only the others."""
+    from lightslab.bake.cluster import BakeOptions, bake_bundle
+    from lightslab.core.scene_load import load_scene
+
+    out = tmp_path / "out.lsb"
+    shutil.copytree(one_process, out)
+    before = _sums(out)
+
+    def stop(name: str) -> None:
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        bake_bundle(load_scene(scene_file), out, options=BakeOptions(uv=5, st=16), on_object=stop)
+    assert _sums(out) == before
+    assert len(list((tmp_path / ".out.lsb.partial" / "done").glob("*.json"))) == 1
+    capsys.readouterr()
+    assert main(["bake", str(scene_file), "-o", str(out), "--uv", "5", "--st", "16"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("baked by an earlier, unfinished bake, kept") == 1
+    assert _baked(err) == len(OBJECTS) - 1
+    clean = tmp_path / "clean.lsb"
+    assert main(["bake", str(scene_file), "-o", str(clean), "--uv", "5", "--st", "16", "--force"]) == 0
+    assert _sums(out) == _sums(clean)
+    assert not (tmp_path / ".out.lsb.partial").exists()
+
+
 def test_a_driver_killed_mid_bake_leaves_the_bundle_and_resumes(scene_file, one_process, ray_head, tmp_path):
     """SIGKILL of the ``lightslab bake --ray`` process once a first object is finished (no
     cleanup runs): the earlier bundle at OUT is whole and unchanged, and the next bake keeps
