@@ -63,6 +63,8 @@ def measure(ctx, bundle, sizes: list[tuple[int, int]], rounds: int, log=print) -
                 for mode in ("still", "moving"):
                     for name, opts in VARIANTS.items():
                         r.options = opts
+                        if mode == "still":  # the variant before changed the shares: maps anew
+                            r.render(poses[0].scene, w, h)
                         ctx.finish()
                         t0 = time.perf_counter()
                         for i in range(3):

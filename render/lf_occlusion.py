@@ -80,9 +80,7 @@ class OcclusionPass:
         return max(1, min(self.draw_buffers, -(-n_lights // 4)))
 
     def programs(self, defines: dict[str, object]) -> tuple[moderngl.Program, ...]:
-        """The occlusion programs with the lookup from P's end, and without (``near_light``),
-        and with MESH_SHADOWS the one that tests P against the mesh casters' shadow maps
-        (``lf_mesh_shadows``)."""
+        """The occlusion programs with the lookup from P's end, and without (``near_light``)."""
         dv = {
             **defines,
             "VOLUME_WIDTH": VOLUME_WIDTH,
@@ -93,12 +91,7 @@ class OcclusionPass:
         occl_far = self.shaders.program(
             vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines={**dv, "REVERSE_LOOKUP": 0}
         )
-        if not defines.get("MESH_SHADOWS"):
-            return occl, occl_far
-        mesh = self.shaders.program(
-            vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines={**dv, "MESH_TEST": 1}
-        )
-        return occl, occl_far, mesh
+        return occl, occl_far
 
     def list_pairs(
         self,
@@ -117,9 +110,9 @@ class OcclusionPass:
         draws by visibility target group, program and field mesh, and written to the pair
         texture. ``volumes``: extrude each occluder's k-DOP ("kdop"), its box ("box"), or the
         boxes from ``BOX_VOLUMES_FROM`` drawn pairs on ("auto"). ``mesh_pairs``: per (light,
-        object), whether the pair casts from the object's mesh (``lf_mesh_shadows``: drawn
-        again by the map-test program); ``mesh_only``: of those, the ones with no field
-        pixels left (the object drawn as its mesh alone: no field lookup)."""
+        object), whether the pair casts from the object's mesh (``lf_mesh_shadows``: the
+        lighting pass tests the light's map); ``mesh_only``: of those, the ones with no field
+        pixels left (the object drawn as its mesh alone), which draw no volume here."""
         if volumes not in ("auto", "kdop", "box"):
             raise LightslabError(f"unknown shadow volumes {volumes!r}; expected 'auto', 'kdop' or 'box'")
         table, inverse = placed.table, placed.inverse
@@ -154,15 +147,14 @@ class OcclusionPass:
         per_group = 4 * self.targets_for(n_l)
         fields = meshes.field_of
         self.boxes = volumes == "box" or (volumes == "auto" and int(drawn.sum()) >= BOX_VOLUMES_FROM)
-        # kinds: 0 and 1 volumes without and with the lookup from P's end, 2 full-screen, 3 and
-        # 4 the map test's volumes and full-screen
+        # kinds: 0 and 1 volumes without and with the lookup from P's end, 2 full-screen
         parts = []
-        for select, kinds in ((drawn & field, None), (full & field, 2), (drawn & mesh, 3), (full & mesh, 4)):
+        for select, kinds in ((drawn & field, None), (full & field, 2)):
             li_, oj_ = np.nonzero(select)
             kind_ = (
                 near[li_, oj_].astype(np.int64) if kinds is None else np.full(len(li_), kinds, dtype=np.int64)
             )
-            if kinds in (2, 4):
+            if kinds == 2:
                 fi_ = np.zeros(len(li_), dtype=np.int64)
             else:  # the mesh extruded; the boxes all in one draw (``_box_pairs``)
                 fi_ = np.full(len(li_), meshes.n_fields) if self.boxes else fields[oj_]
@@ -183,7 +175,7 @@ class OcclusionPass:
         self.pair_caps = caps[li, oj]
         self.segments = []
         if len(li):
-            code = ((group * 5 + kind) * n_meshes + fi) * 256 + mask
+            code = ((group * 3 + kind) * n_meshes + fi) * 256 + mask
             starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]])
             counts = np.diff(np.r_[starts, len(code)])
             self.segments = [
@@ -216,12 +208,10 @@ class OcclusionPass:
     ) -> None:
         """Shadow volumes of every listed pair into the visibility targets, instanced: the
         pairs whose light is far outside the occluder's box by the program without the lookup
-        from P's end, the rest, and the pairs drawn full-screen, by the one with it; the pairs
-        that cast from the occluder's mesh by the map-test program (``programs``' third).
+        from P's end, the rest, and the pairs drawn full-screen, by the one with it.
         ``textures``: what the programs read (fields, G-buffer, bound meshes) by unit; the
         pair texture is added."""
-        prog, far_prog = progs[:2]
-        mesh_prog = progs[2] if len(progs) > 2 else None
+        prog, far_prog = progs
         n_targets = -(-len(scene.lights) // 4)
         self._targets(n_targets, self.targets_for(len(scene.lights)), width, height, depth)
         for vfbo in self.groups:
@@ -237,9 +227,7 @@ class OcclusionPass:
         # it has a code (stencil_plan), else discarded by their object index
         for p in progs:
             set_uniform(p, "u_pairs", Unit.PAIRS)
-        textures = {**textures, Unit.PAIRS: self._pairs}
-        field_progs = (prog, far_prog)
-        using = None  # the programs whose textures are bound: the lookups' or the map test's
+        units.use(progs, {**textures, Unit.PAIRS: self._pairs})
         current = -1
         for group, kind, field, mask, first, count in self.segments:
             self.stencil.test("!=", STENCIL_BACKGROUND, mask)  # and the occluders' own pixels
@@ -249,13 +237,9 @@ class OcclusionPass:
                 self.groups[group].use()
                 self.ctx.viewport = (0, 0, width, height)
                 current = group
-            p = far_prog if kind == 0 else mesh_prog if kind >= 3 else prog
-            wanted = (mesh_prog,) if kind >= 3 else field_progs
-            if wanted is not using:
-                units.use(wanted, textures)
-                using = wanted
+            p = far_prog if kind == 0 else prog
             set_uniform(p, "u_pair_base", first)
-            if kind in (2, 4):
+            if kind == 2:
                 set_uniform(p, "u_fullscreen", 1)
                 fullscreen.get(p).render(moderngl.TRIANGLES, vertices=3, instances=count)
             elif field >= meshes.n_fields:  # boxes: every pair's vertices in one index list
@@ -325,7 +309,7 @@ class OcclusionPass:
             "shadow_volumes": self.n_pairs - self.n_fullscreen,
             "near_volumes": self.n_near,
             "fullscreen_volumes": self.n_fullscreen,
-            "mesh_volumes": self.n_mesh,
+            "mesh_pairs": self.n_mesh,
             "box_volumes": int(self.boxes),
         }
 

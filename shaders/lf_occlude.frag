@@ -15,17 +15,10 @@
 #ifndef MESH_SHADOWS
 #define MESH_SHADOWS 0
 #endif
-#ifndef MESH_TEST
-#define MESH_TEST 0
-#endif
 // MESH_SHADOWS 1: an occluder that casts from its mesh does so at the pixels where its mesh
 // would be drawn (lf_dither.glsl), for the lights with a tile in the shadow maps of
-// render/lf_mesh_shadows.py: this program skips those pixels, and the program with
-// MESH_TEST 1, drawn over the same pairs' volumes, tests P against the light's map there.
-#if MESH_TEST
-#include "mesh_shadow.glsl"
-uniform sampler2D u_gnormal;
-#endif
+// render/lf_mesh_shadows.py: this program skips those pixels, and the lighting pass tests
+// every pixel against the light's map (lf_shade.frag).
 
 #ifndef REVERSE_LOOKUP
 #define REVERSE_LOOKUP 1
@@ -103,14 +96,6 @@ void main() {
     vec4 gp = LF_FETCH_SCREEN(u_gposition, px, 0);
     int obj = int(gp.w + 0.5);
     if (obj == v_occluder) discard;   // the occluder itself (the background is culled: stencil)
-#if MESH_TEST
-    // The pairs of an occluder that casts from its mesh, for a light with a tile: P against
-    // the light's map where the dither draws the occluder's mesh.
-    float thr = lf_dither_threshold(gl_FragCoord.xy);
-    if (!(thr < object_mesh_cast(v_occluder))) discard;   // the field's pixels (the other draw)
-    vec3 n = LF_FETCH_SCREEN(u_gnormal, px, 0).xyz;
-    float v = mesh_visibility(v_light, gp.xyz, n / max(length(n), 1e-30), thr);
-#else
 #if MESH_SHADOWS
     if (mesh_light(v_light) && lf_dither_mesh(gl_FragCoord.xy, object_mesh_cast(v_occluder))) discard;
 #endif
@@ -213,7 +198,6 @@ void main() {
     bool reverse = first < 1e29 && first <= r.o.x + u_bias_scale * texel;
     float unused;
     float v = light_lookup(oj, reverse ? pj : lj, reverse ? lj : pj, false, 0.0, false, unused);
-#endif
 #endif
     if (v >= 1.0) discard;   // lit: MIN with 1 changes nothing, skip the blend
     write_visibility(v);

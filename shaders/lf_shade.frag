@@ -8,8 +8,8 @@
 // (loop bound), HAS_SPOT, SHADOWS (0 none, 1 self, 2 self + other objects), DEPTH_CORRECTION,
 // NORMAL_FIELD (diffuse from the normal field at P, else the paper's diffuse field along the
 // light ray), SOFT_SHADOWS (per-corner comparison),
-// MESH_SHADOWS (an object that casts from its mesh shadows itself through its mesh's shadow
-// map where the dither draws its mesh: render/lf_mesh_shadows.py),
+// MESH_SHADOWS (the objects that cast from their meshes shadow every pixel, their own where
+// the dither draws their meshes, through the lights' shadow maps: render/lf_mesh_shadows.py),
 // DEBUG_MODE (0 shaded, 1 albedo, 2 direct light, 3 one light's shadow mask, 4 distance,
 // 5 slab, 6 normal, 8 the pixels drawn as mesh tinted green).
 #define LF_PASS_INDEX 2             // lf_fetch.glsl
@@ -141,17 +141,23 @@ void main() {
         vec3 l_obj = (ob.world_to_obj * vec4(lt.position_type.xyz, 1.0)).xyz;
 #if (SHADOWS >= 1 && SELF_SHADOW_LOOKUP) || NORMAL_FIELD == 0
 #if MESH_SHADOWS && SELF_SHADOW_LOOKUP && NORMAL_FIELD
-        if (mesh_self && mesh_light(l))
-            vis = mesh_visibility(l, p_w, n_w, mesh_thr);   // through its mesh's map
-        else
+        if (!(mesh_self && mesh_light(l)))   // else its own shadow is its mesh's, in the map below
 #endif
         vis = light_lookup(ob, l_obj, p_obj, true, tan_theta, want_diffuse, paper_d);
 #if SHADOWS == 0 || !SELF_SHADOW_LOOKUP
         vis = 1.0;
 #endif
 #if MESH_SHADOWS && SELF_SHADOW_LOOKUP && !NORMAL_FIELD
-        if (mesh_self && mesh_light(l)) vis = mesh_visibility(l, p_w, n_w, mesh_thr);   // (D: the field's)
+        if (mesh_self && mesh_light(l)) vis = 1.0;   // (D: the field's; the shadow: the map below)
 #endif
+#endif
+#if MESH_SHADOWS && SHADOWS == 2
+        // The objects that cast from their meshes, this one among them where its mesh draws
+        // it: P against the light's map (each map texel counts where its caster's mesh is
+        // drawn at this pixel's dither threshold), once per pixel and light.
+        if (mesh_light(l)) vis = min(vis, mesh_visibility(l, p_w, n_w, mesh_thr));
+#elif MESH_SHADOWS && SELF_SHADOW_LOOKUP && SHADOWS == 1
+        if (mesh_self && mesh_light(l)) vis = min(vis, mesh_visibility(l, p_w, n_w, mesh_thr));
 #endif
 #if SHADOWS == 2
         vis = min(vis, vis_other[l / 4][l % 4]);   // from the occlusion passes (lf_occlude.frag)
