@@ -55,6 +55,7 @@ __all__ = [
     "silhouette",
     "silhouette_loss",
     "thin_resolution",
+    "too_coarse_for_thin_parts",
 ]
 
 ST_LEVELS = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384)
@@ -197,6 +198,7 @@ THIN_SHARE = 0.02
 
 _THIN_SIDES = (2, 3, 4, 6, 8, 12, 16, 24, 32, 48)
 _thin_cache: dict[tuple, int] = {}
+_coarse_cache: dict[tuple, bool] = {}
 
 
 def thin_resolution(mesh: ObjectMesh, slabs: Iterable[int]) -> int:
@@ -217,6 +219,25 @@ def thin_resolution(mesh: ObjectMesh, slabs: Iterable[int]) -> int:
                     break
         _thin_cache[key] = 0 if least is None else GRID // least
     return _thin_cache[key]
+
+
+def too_coarse_for_thin_parts(mesh: ObjectMesh, slabs: Iterable[int], st: int) -> bool:
+    """``st < thin_resolution(mesh, slabs)``, with one opening per view: the largest side k
+    of ``_THIN_SIDES`` with GRID // k > st (an opening removes the more the larger its
+    square). Kept per mesh geometry and resolution."""
+    key = (bake_identity(mesh).hash, tuple(sorted({k // 2 for k in slabs})), int(st))
+    if key not in _coarse_cache:
+        sides = [k for k in _THIN_SIDES if GRID // k > st]
+        coarse = False
+        if sides:
+            k = sides[-1]
+            for mask in _views(mesh, slabs):
+                area = np.count_nonzero(mask)
+                if area and np.count_nonzero(mask & ~opening(mask, k)) >= THIN_SHARE * area:
+                    coarse = True
+                    break
+        _coarse_cache[key] = coarse
+    return _coarse_cache[key]
 
 
 @dataclass

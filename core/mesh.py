@@ -222,6 +222,21 @@ def _split_node(mesh_path: Path) -> tuple[Path, str | None]:
     return mesh_path, None
 
 
+@functools.lru_cache(maxsize=16)
+def _read_scene(path: str, mtime: float) -> trimesh.Scene:
+    """The file as trimesh reads it, parsed once for every node and albedo taken from it (the
+    parts copy what they use)."""
+    # trimesh's processing silently drops NaN vertices (and their faces): look at the raw file
+    # first, so that such a mesh is refused instead of rendered with holes.
+    raw = trimesh.load(path, force="scene", process=False)
+    for gname, geom in raw.geometry.items():
+        v = np.asarray(getattr(geom, "vertices", np.zeros((0, 3))), dtype=np.float64)
+        if v.size and not np.all(np.isfinite(v)):
+            bad = int(np.count_nonzero(~np.all(np.isfinite(v), axis=1)))
+            raise MeshError(f"{path}: {bad} vertices of {gname!r} are NaN or infinite")
+    return trimesh.load(path, force="scene")
+
+
 @functools.lru_cache(maxsize=64)
 def _load_file_cached(path: str, mtime: float, node: str | None, albedo: tuple) -> list[MeshPart]:
     where = path if node is None else f"{path}#{node}"
@@ -231,15 +246,7 @@ def _load_file_cached(path: str, mtime: float, node: str | None, albedo: tuple) 
 
             loaded = load_gltf_node(path, node)
         else:
-            # trimesh's processing silently drops NaN vertices (and their faces): look at the
-            # raw file first, so that such a mesh is refused instead of rendered with holes.
-            raw = trimesh.load(path, force="scene", process=False)
-            for gname, geom in raw.geometry.items():
-                v = np.asarray(getattr(geom, "vertices", np.zeros((0, 3))), dtype=np.float64)
-                if v.size and not np.all(np.isfinite(v)):
-                    bad = int(np.count_nonzero(~np.all(np.isfinite(v), axis=1)))
-                    raise MeshError(f"{where}: {bad} vertices of {gname!r} are NaN or infinite")
-            loaded = trimesh.load(path, force="scene")
+            loaded = _read_scene(path, mtime)
     except MeshError:
         raise
     except Exception as e:  # trimesh raises many types for unreadable files

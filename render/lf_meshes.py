@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import moderngl
 import numpy as np
 
-from lightslab.bake.budget import thin_resolution
+from lightslab.bake.budget import too_coarse_for_thin_parts
 from lightslab.bake.fields import ObjectFields
 from lightslab.core.errors import LightslabError
 from lightslab.core.mesh import load_object_mesh
@@ -97,10 +97,12 @@ class MeshPass:
         """Objects whose mesh could not be loaded (``usable``)."""
         self._thin: dict[tuple[str, int], float] = {}
         """Per object and field: 1 when the field is too coarse for the mesh's thin parts."""
+        self._thin_of_mesh: dict[tuple, tuple[object, float]] = {}
+        """The same per mesh (kept with it, so that its id stays its own) and resolution."""
 
     def thin_parts(self, scene: Scene, fields: dict[str, ObjectFields]) -> np.ndarray:
         """(n,) 1.0 for each object whose field's focal plane is coarser than its mesh's thin
-        parts (``thin_resolution``): drawn as its mesh however far, else 0."""
+        parts (``too_coarse_for_thin_parts``): drawn as its mesh however far, else 0."""
         out = np.zeros(len(scene.objects))
         for j, o in enumerate(scene.objects):
             f = fields[o.name]
@@ -111,7 +113,13 @@ class MeshPass:
                 except LightslabError:
                     self._thin[key] = 0.0  # no mesh to draw: ``usable`` says so if it is asked
                 else:
-                    self._thin[key] = float(f.st < thin_resolution(mesh, f.slabs))
+                    mkey = (id(mesh), f.st, tuple(sorted(f.slabs)))
+                    if mkey not in self._thin_of_mesh:
+                        self._thin_of_mesh[mkey] = (
+                            mesh,
+                            float(too_coarse_for_thin_parts(mesh, f.slabs, f.st)),
+                        )
+                    self._thin[key] = self._thin_of_mesh[mkey][1]
             out[j] = self._thin[key]
         return out
 

@@ -222,3 +222,17 @@ def test_at_equal_memory_the_budget_shows_more_of_the_wires(scene, ctx):
     assert gpu["budget"] <= gpu["uniform"]
     assert shown["budget"][0] >= shown["uniform"][0] + 0.04
     assert shown["budget"][1] >= shown["uniform"][1] - 0.3
+
+
+def test_the_renderers_quick_thin_check_is_thin_resolution(scene):
+    """``too_coarse_for_thin_parts`` (one opening per view, what the renderer asks once per
+    mesh) says ``st < thin_resolution`` for every mesh and resolution."""
+    seen = []
+    for o in scene.objects:
+        mesh = load_object_mesh(o)
+        need = B.thin_resolution(mesh, range(6))
+        seen.append((o.name, need))
+        for st in (8, 16, 24, 32, 48, 64, 96, 128, 192, 256):
+            assert B.too_coarse_for_thin_parts(mesh, range(6), st) == (st < need), (o.name, st)
+    print(seen)
+    assert dict(seen) == {"floor": 0, "chair": 128, "fence": 192, "gear": 16, "bracket": 64}
