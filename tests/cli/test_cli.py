@@ -307,3 +307,50 @@ def test_bake_zstd_renders_as_the_raw_bundle(tiny_bundle, tmp_path: Path) -> Non
     assert main(["render", str(scene), "-o", str(a), "--bundle", str(raw), "--size", "64x48"]) == 0
     assert main(["render", str(scene), "-o", str(b), "--bundle", str(packed), "--size", "64x48"]) == 0
     np.testing.assert_array_equal(np.load(a), np.load(b))
+
+
+def test_no_mesh_thin_parts_leaves_far_wires_to_their_fields(tmp_path: Path) -> None:
+    """A fence of 3 mm wires seen from afar, baked at st 64 (its wires need 192): by default it
+    is drawn from its mesh; --no-mesh-thin-parts gives the image of
+    LightFieldOptions(mesh_thin_parts=False), the wires from the field, and --debug mesh
+    shows which pixels the mesh drew."""
+    import dataclasses
+
+    from lightslab.bake.bundle_read import read_bundle
+    from lightslab.bench import closeup_scenes as C
+    from lightslab.core.scene import Camera
+    from lightslab.core.scene_load import load_scene
+    from lightslab.core.scene_save import save_scene
+    from lightslab.gl.context import headless_context
+    from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
+
+    base = C.closeup_scene(tmp_path / "meshes")
+    far = Camera(position=(0.35, 3.0, 8.0), target=(0.35, 0.3, -0.55), fov_y_deg=30.0)
+    scene = dataclasses.replace(
+        base, objects=[o for o in base.objects if o.name in ("floor", "fence")], camera=far
+    )
+    path, bundle = tmp_path / "fence.toml", tmp_path / "fence.lsb"
+    save_scene(scene, path)
+    assert main(["bake", str(path), "-o", str(bundle), "--uv", "4", "--st", "64"]) == 0
+    out = {}
+    for label, extra in (
+        ("default", []),
+        ("fields", ["--no-mesh-thin-parts"]),
+        ("marked", ["--debug", "mesh"]),
+    ):
+        npy = tmp_path / f"{label}.npy"
+        argv = ["render", str(path), "-o", str(npy), "--bundle", str(bundle), "--size", "320x240", *extra]
+        assert main(argv) == 0
+        out[label] = np.load(npy)
+    r = LightFieldRenderer(
+        headless_context(), read_bundle(bundle), options=LightFieldOptions(mesh_thin_parts=False)
+    )
+    try:
+        direct = r.render(load_scene(path), 320, 240)
+    finally:
+        r.release()
+    assert np.abs(out["fields"] - direct).max() < 1e-6
+    changed = np.any(np.abs(out["default"] - out["fields"]) > 1e-3, axis=-1).mean()
+    tinted = np.any(np.abs(out["marked"] - out["default"]) > 1e-3, axis=-1).mean()
+    print(f"{changed:.4f} of the pixels change, {tinted:.4f} drawn as meshes (the fence, the near floor)")
+    assert changed > 0.002 and tinted > 0.002
