@@ -16,6 +16,10 @@ measured from its mesh alone, before any ray is baked:
   its silhouette's area: a user frames what they look at, so an object is judged at its own
   size on screen, and a floor's soft rim does not outweigh a chair's vanished legs. The
   views' mean is summed over the objects that share the mesh's fields.
+- **Texture detail.** A textured part adds the share of its texture's luminance variance
+  (from its power spectrum) finer than what a texel resolves, a texel spanning so many
+  texture pixels as the part's surface and texture-coordinate areas say, weighted by the
+  part's share of the surface (``texture_loss``).
 - **Allocation.** Every object starts at the lowest level of ``ST_LEVELS``; the step with the
   largest loss saved per byte is taken while it fits the budget. Objects that share fields
   move together; an object whose ``[objects.bake]`` sets ``st`` keeps it and its bytes count
@@ -29,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import heapq
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -54,6 +59,7 @@ __all__ = [
     "fit_budget",
     "silhouette",
     "silhouette_loss",
+    "texture_loss",
     "thin_resolution",
     "too_coarse_for_thin_parts",
 ]
@@ -193,6 +199,62 @@ def silhouette_loss(mesh: ObjectMesh, slabs: Iterable[int], levels=ST_LEVELS) ->
     return loss / max(views, 1)
 
 
+TEXTURE_WEIGHT = 1.0
+"""Weight of texture detail lost (as a share of the texture's luminance variance, over the
+textured share of the surface) against the silhouette's losses."""
+
+TEXTURE_SIDE = 1024
+"""Textures larger than this are box-filtered to it before their spectrum is taken."""
+
+
+def _triangle_areas(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    p = np.asarray(points, dtype=np.float64)[np.asarray(faces, dtype=np.int64)]
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    if p.shape[-1] == 2:
+        return 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+
+
+def texture_loss(mesh: ObjectMesh, slabs: Iterable[int], levels=ST_LEVELS) -> np.ndarray:
+    """(len(levels),) the share of the mesh's texture detail finer than a focal-plane texel at
+    each resolution: per textured part, the luminance variance (its power spectrum) above the
+    frequency a texel resolves, where a texel spans (its object-space size) / (the object-space
+    size of a texture pixel, from the part's surface and texture-coordinate areas) texture
+    pixels; weighted by the part's share of the surface, times ``TEXTURE_WEIGHT``. Zero for an
+    untextured mesh."""
+    loss = np.zeros(len(levels))
+    center, half = S.padded_box(mesh.bounds)
+    axes = sorted({k // 2 for k in slabs})
+    if not axes:
+        return loss
+    windows = np.mean([2.0 * max(S.windows(half, 2 * a, 0.0, 0.0)) for a in axes])
+    surface = sum(float(_triangle_areas(p.positions, p.faces).sum()) for p in mesh.parts)
+    for p in mesh.parts:
+        if p.texture is None or p.uvs is None or not len(p.faces) or not surface > 0:
+            continue
+        area = float(_triangle_areas(p.positions, p.faces).sum())
+        uv_area = float(_triangle_areas(p.uvs, p.faces).sum())
+        lum = np.asarray(p.texture, dtype=np.float64)[..., :3].mean(axis=-1)
+        h, w = lum.shape
+        if not (area > 0 and uv_area > 0) or h < 2 or w < 2:
+            continue
+        pixel = math.sqrt(area / (uv_area * w * h))  # object units per texture pixel
+        b = max(1, math.ceil(max(h, w) / TEXTURE_SIDE))
+        if b > 1:
+            lum = lum[: h // b * b, : w // b * b].reshape(h // b, b, w // b, b).mean(axis=(1, 3))
+            pixel *= b
+        power = np.abs(np.fft.fft2(lum - lum.mean())) ** 2
+        fy, fx = np.meshgrid(np.fft.fftfreq(lum.shape[0]), np.fft.fftfreq(lum.shape[1]), indexing="ij")
+        freq = np.hypot(fx, fy)  # cycles per texture pixel
+        total = float(power.sum())
+        if not total > 0:
+            continue
+        for i, st in enumerate(levels):
+            span = (windows / st) / pixel  # texture pixels per focal-plane texel
+            loss[i] += area / surface * float(power[freq > 0.5 / span].sum()) / total
+    return TEXTURE_WEIGHT * loss
+
+
 THIN_SHARE = 0.02
 """Share of a view's silhouette that a part must make up to count as the mesh's thin part."""
 
@@ -314,7 +376,7 @@ def _groups(scene: Scene, uv: int | None) -> list[Allocation]:
         weight[key] += 1.0  # each instance can be seen as closely as the others
     for key, g in groups.items():
         if not g.fixed:
-            g.loss = silhouette_loss(*meshes[key]) * weight[key]
+            g.loss = (silhouette_loss(*meshes[key]) + texture_loss(*meshes[key])) * weight[key]
     return list(groups.values())
 
 

@@ -20,7 +20,7 @@ from lightslab.bake import budget as B
 from lightslab.bench import closeup_scenes as C
 from lightslab.cli import main
 from lightslab.core.errors import LightslabError
-from lightslab.core.mesh import load_object_mesh
+from lightslab.core.mesh import MeshPart, ObjectMesh, load_object_mesh
 from lightslab.core.scene import ObjectDesc, Primitive
 from lightslab.core.scene_save import save_scene
 
@@ -236,3 +236,34 @@ def test_the_renderers_quick_thin_check_is_thin_resolution(scene):
             assert B.too_coarse_for_thin_parts(mesh, range(6), st) == (st < need), (o.name, st)
     print(seen)
     assert dict(seen) == {"floor": 0, "chair": 128, "fence": 192, "gear": 16, "bracket": 64}
+
+
+def _quad(texture: np.ndarray | None) -> ObjectMesh:
+    """A unit square in the xy plane, its texture over it once."""
+
+    pos = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float32)
+    part = MeshPart(
+        positions=pos,
+        normals=np.tile(np.float32([0, 0, 1]), (4, 1)),
+        uvs=None if texture is None else pos[:, :2].copy(),
+        colors=np.ones((4, 3), dtype=np.float32),
+        faces=np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32),
+        texture=texture,
+    )
+    return ObjectMesh(name="quad", parts=[part], bounds=np.array([[0, 0, 0], [1, 1, 0]], dtype=np.float64))
+
+
+def test_texture_detail_asks_for_texels():
+    """A checkerboard of 4-pixel squares over a 512² texture loses most of its detail below
+    st 128 and none from 512 on; a smooth gradient loses little; no texture, nothing."""
+    j, i = np.mgrid[0:512, 0:512]
+    checker = np.repeat((((i // 4) + (j // 4)) % 2).astype(np.float32)[..., None], 3, axis=-1)
+    gradient = np.repeat((i / 511.0).astype(np.float32)[..., None], 3, axis=-1)
+    fine = B.texture_loss(_quad(checker), range(6))
+    smooth = B.texture_loss(_quad(gradient), range(6))
+    print(np.round(fine, 3), np.round(smooth, 3))
+    assert np.all(np.diff(fine) <= 1e-12) and np.all(np.diff(smooth) <= 1e-12)
+    at = B.ST_LEVELS.index
+    assert fine[at(64)] > 0.5 and fine[at(384)] < fine[at(64)] / 2
+    assert smooth[at(64)] < 0.05
+    assert not B.texture_loss(_quad(None), range(6)).any()
