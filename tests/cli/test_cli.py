@@ -205,29 +205,40 @@ def test_no_mesh_closeups_draws_every_object_from_its_fields(tiny_bundle, tmp_pa
     assert tinted.mean() > 0.1
 
 
+def _cli_and_direct(scene, bundle, tmp_path: Path, size: str, variants: dict, options):
+    """Each variant's image through ``lightslab render`` (label -> extra flags), and the image
+    that ``options`` give when rendered directly from the bundle."""
+    from lightslab.bake.bundle_read import read_bundle
+    from lightslab.core.scene_load import load_scene
+    from lightslab.gl.context import headless_context
+    from lightslab.render.lightfield import LightFieldRenderer
+
+    out = {}
+    for label, extra in variants.items():
+        npy = tmp_path / f"{label}.npy"
+        argv = ["render", str(scene), "-o", str(npy), "--bundle", str(bundle), "--size", size, *extra]
+        assert main(argv) == 0
+        out[label] = np.load(npy)
+    w, h = (int(x) for x in size.split("x"))
+    r = LightFieldRenderer(headless_context(), read_bundle(bundle), options=options)
+    try:
+        direct = r.render(load_scene(scene), w, h)
+    finally:
+        r.release()
+    return out, direct
+
+
 def test_no_mesh_shadows_renders_the_fields_shadows(tiny_bundle, tmp_path: Path) -> None:
     """--no-mesh-shadows gives the image of LightFieldOptions(mesh_shadows=False): the objects
     drawn as meshes cast through their fields; the ball, seen from near, casts from its mesh
     by default, so the two images differ in its shadow."""
-    from lightslab.bake.bundle_read import read_bundle
-    from lightslab.core.scene_load import load_scene
-    from lightslab.gl.context import headless_context
-    from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
+    from lightslab.render.lightfield import LightFieldOptions
 
     scene, bundle = tiny_bundle
-    out = {}
-    for label, extra in (("maps", []), ("fields", ["--no-mesh-shadows"])):
-        path = tmp_path / f"{label}.npy"
-        argv = ["render", str(scene), "-o", str(path), "--bundle", str(bundle), "--size", "160x120", *extra]
-        assert main(argv) == 0
-        out[label] = np.load(path)
-    r = LightFieldRenderer(
-        headless_context(), read_bundle(bundle), options=LightFieldOptions(mesh_shadows=False)
-    )
-    try:
-        direct = r.render(load_scene(scene), 160, 120)
-    finally:
-        r.release()
+    out, direct = _cli_and_direct(
+        scene, bundle, tmp_path, "160x120", {"maps": [], "fields": ["--no-mesh-shadows"]},
+        LightFieldOptions(mesh_shadows=False),
+    )  # fmt: skip
     changed = np.any(np.abs(out["maps"] - out["fields"]) > 1e-3, axis=-1).mean()
     print(f"{changed:.4f} of the pixels change with the mesh shadows")
     assert np.abs(out["fields"] - direct).max() < 1e-6
@@ -316,13 +327,10 @@ def test_no_mesh_thin_parts_leaves_far_wires_to_their_fields(tmp_path: Path) -> 
     shows which pixels the mesh drew."""
     import dataclasses
 
-    from lightslab.bake.bundle_read import read_bundle
     from lightslab.bench import closeup_scenes as C
     from lightslab.core.scene import Camera
-    from lightslab.core.scene_load import load_scene
     from lightslab.core.scene_save import save_scene
-    from lightslab.gl.context import headless_context
-    from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
+    from lightslab.render.lightfield import LightFieldOptions
 
     base = C.closeup_scene(tmp_path / "meshes")
     far = Camera(position=(0.35, 3.0, 8.0), target=(0.35, 0.3, -0.55), fov_y_deg=30.0)
@@ -332,23 +340,10 @@ def test_no_mesh_thin_parts_leaves_far_wires_to_their_fields(tmp_path: Path) -> 
     path, bundle = tmp_path / "fence.toml", tmp_path / "fence.lsb"
     save_scene(scene, path)
     assert main(["bake", str(path), "-o", str(bundle), "--uv", "4", "--st", "64"]) == 0
-    out = {}
-    for label, extra in (
-        ("default", []),
-        ("fields", ["--no-mesh-thin-parts"]),
-        ("marked", ["--debug", "mesh"]),
-    ):
-        npy = tmp_path / f"{label}.npy"
-        argv = ["render", str(path), "-o", str(npy), "--bundle", str(bundle), "--size", "320x240", *extra]
-        assert main(argv) == 0
-        out[label] = np.load(npy)
-    r = LightFieldRenderer(
-        headless_context(), read_bundle(bundle), options=LightFieldOptions(mesh_thin_parts=False)
+    variants = {"default": [], "fields": ["--no-mesh-thin-parts"], "marked": ["--debug", "mesh"]}
+    out, direct = _cli_and_direct(
+        path, bundle, tmp_path, "320x240", variants, LightFieldOptions(mesh_thin_parts=False)
     )
-    try:
-        direct = r.render(load_scene(path), 320, 240)
-    finally:
-        r.release()
     assert np.abs(out["fields"] - direct).max() < 1e-6
     changed = np.any(np.abs(out["default"] - out["fields"]) > 1e-3, axis=-1).mean()
     tinted = np.any(np.abs(out["marked"] - out["default"]) > 1e-3, axis=-1).mean()
