@@ -120,6 +120,14 @@ def ray_head():
         shutil.rmtree(temp, ignore_errors=True)
 
 
+def _records(done: Path) -> list[Path]:
+    """The finished done records (not the temporary files a record is written through: a
+    worker killed with the driver can leave one, and a bake does not resume from it)."""
+    from lightslab.bake.bundle import TMP_PREFIX
+
+    return [p for p in done.glob("*.json") if not p.name.startswith(TMP_PREFIX)]
+
+
 def _baked(err: str) -> int:
     """Objects baked now, from the total line."""
     line = next(x for x in err.splitlines() if x.startswith("bake total:"))
@@ -200,8 +208,7 @@ def test_an_interrupted_bake_keeps_the_bundle_and_resumes(
         bake_bundle(load_scene(scene_file), out, options=BakeOptions(uv=5, st=16), pool=pool, on_object=stop)
     assert _sums(out) == before
     read_bundle(out)
-    staged = list((tmp_path / ".out.lsb.partial" / "done").glob("*.json"))
-    assert staged  # the finished object's record
+    assert _records(tmp_path / ".out.lsb.partial" / "done")  # the finished object's record
 
     capsys.readouterr()
     assert main(["bake", str(scene_file), "-o", str(out), "--uv", "5", "--st", "16", "--ray", ray_head]) == 0
@@ -230,7 +237,7 @@ def test_an_interrupted_one_process_bake_resumes(scene_file, one_process, tmp_pa
     with pytest.raises(KeyboardInterrupt):
         bake_bundle(load_scene(scene_file), out, options=BakeOptions(uv=5, st=16), on_object=stop)
     assert _sums(out) == before
-    assert len(list((tmp_path / ".out.lsb.partial" / "done").glob("*.json"))) == 1
+    assert len(_records(tmp_path / ".out.lsb.partial" / "done")) == 1
     capsys.readouterr()
     assert main(["bake", str(scene_file), "-o", str(out), "--uv", "5", "--st", "16"]) == 0
     err = capsys.readouterr().err
@@ -254,7 +261,7 @@ def test_a_driver_killed_mid_bake_leaves_the_bundle_and_resumes(scene_file, one_
            "--ray", ray_head]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
-    while proc.poll() is None and not list(done.glob("*.json")) and time.monotonic() < deadline:
+    while proc.poll() is None and not _records(done) and time.monotonic() < deadline:
         time.sleep(0.05)
     killed = proc.poll() is None
     proc.kill()
@@ -262,7 +269,7 @@ def test_a_driver_killed_mid_bake_leaves_the_bundle_and_resumes(scene_file, one_
     assert killed, f"the bake ended before it could be killed:\n{err[-2000:]}"
     assert _sums(out) == before
     read_bundle(out)  # every checksum of the earlier bundle verifies
-    assert list(done.glob("*.json"))
+    assert _records(done)
 
     rerun = subprocess.run(
         [*cmd[:-2], "--ray", ray_head], capture_output=True, text=True, timeout=300, env=dict(os.environ)
