@@ -44,7 +44,7 @@ from lightslab.bake.sharing import bake_identity
 from lightslab.core import slab as S
 from lightslab.core.errors import LightslabError
 from lightslab.core.mesh import ObjectMesh, load_object_mesh
-from lightslab.core.packing import pack_layers
+from lightslab.core.packing import ATLAS_BYTES_PER_TEXEL, pack_layers
 from lightslab.core.scene import SLAB_NAMES, Scene
 
 __all__ = [
@@ -83,9 +83,6 @@ EDGE_BAND = 0.25
 DEFAULT_BUDGET_MIB = 4096
 """The budget a bake without ``--budget`` fits a scene into when its settings exceed it."""
 
-GPU_BYTES_PER_TEXEL = 16
-"""Bytes of one focal-plane texel of one camera-plane sample on the GPU (two RGBA16 arrays)."""
-
 
 ATLAS_LIMITS = (16384, 2048)
 """GL_MAX_TEXTURE_SIZE and GL_MAX_ARRAY_TEXTURE_LAYERS the budget packs the atlas for: what
@@ -100,13 +97,13 @@ def atlas_bytes(groups: list[Allocation]) -> int:
         sides += [g.uv * g.st] * g.slabs + [g.st] * g.slabs
     sides.sort(reverse=True)
     size, _, layers, height = pack_layers(sides, *ATLAS_LIMITS)
-    return size * height * layers * GPU_BYTES_PER_TEXEL
+    return size * height * layers * ATLAS_BYTES_PER_TEXEL
 
 
 def field_bytes(uv: int, st: int, slabs: int) -> int:
     """GPU bytes of one object's fields: per slab the uv² tiles of st² texels and the union tile
     (``render/field_atlas.py``), before the atlas packs them into layers."""
-    return slabs * (uv * uv + 1) * st * st * GPU_BYTES_PER_TEXEL
+    return slabs * (uv * uv + 1) * st * st * ATLAS_BYTES_PER_TEXEL
 
 
 def silhouette(tri: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -263,20 +260,29 @@ _thin_cache: dict[tuple, int] = {}
 _coarse_cache: dict[tuple, bool] = {}
 
 
+def _thin_key(mesh: ObjectMesh, slabs: Iterable[int]) -> tuple:
+    return (bake_identity(mesh).hash, tuple(sorted({k // 2 for k in slabs})))
+
+
+def _removes_thin(mask: np.ndarray, k: int) -> bool:
+    """Whether an opening with a k x k square removes ``THIN_SHARE`` of the silhouette."""
+    area = np.count_nonzero(mask)
+    return bool(area) and np.count_nonzero(mask & ~opening(mask, k)) >= THIN_SHARE * area
+
+
 def thin_resolution(mesh: ObjectMesh, slabs: Iterable[int]) -> int:
     """The focal-plane resolution below which the mesh's thinnest parts are narrower than a
     texel: GRID / k for the least square side k whose opening removes ``THIN_SHARE`` of some
     view's silhouette (0 when no square up to ``GRID`` / 8 does). A field baked coarser loses
     those parts (a wire, a chair's legs) at any distance. Kept per mesh geometry."""
-    key = (bake_identity(mesh).hash, tuple(sorted({k // 2 for k in slabs})))
+    key = _thin_key(mesh, slabs)
     if key not in _thin_cache:
         least = None
         for mask in _views(mesh, slabs):
-            area = np.count_nonzero(mask)
             for k in _THIN_SIDES:
                 if least is not None and k >= least:
                     break
-                if area and np.count_nonzero(mask & ~opening(mask, k)) >= THIN_SHARE * area:
+                if _removes_thin(mask, k):
                     least = k
                     break
         _thin_cache[key] = 0 if least is None else GRID // least
@@ -287,18 +293,10 @@ def too_coarse_for_thin_parts(mesh: ObjectMesh, slabs: Iterable[int], st: int) -
     """``st < thin_resolution(mesh, slabs)``, with one opening per view: the largest side k
     of ``_THIN_SIDES`` with GRID // k > st (an opening removes the more the larger its
     square). Kept per mesh geometry and resolution."""
-    key = (bake_identity(mesh).hash, tuple(sorted({k // 2 for k in slabs})), int(st))
+    key = (*_thin_key(mesh, slabs), int(st))
     if key not in _coarse_cache:
         sides = [k for k in _THIN_SIDES if GRID // k > st]
-        coarse = False
-        if sides:
-            k = sides[-1]
-            for mask in _views(mesh, slabs):
-                area = np.count_nonzero(mask)
-                if area and np.count_nonzero(mask & ~opening(mask, k)) >= THIN_SHARE * area:
-                    coarse = True
-                    break
-        _coarse_cache[key] = coarse
+        _coarse_cache[key] = bool(sides) and any(_removes_thin(m, sides[-1]) for m in _views(mesh, slabs))
     return _coarse_cache[key]
 
 

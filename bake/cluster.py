@@ -252,6 +252,8 @@ class LocalPool:
     its task ends, so an interrupted bake resumes from them as one on Ray does."""
 
     cpus = None
+    in_process = True
+    """Tasks run here, in scene order (``RayPool``: on workers)."""
 
     def __init__(self, progress: bool = True) -> None:
         self.progress = progress
@@ -266,7 +268,7 @@ def _bake_on_pool(pool, scene, todo, opts, staging, entries, report, say, on_obj
     for p in todo:
         groups.setdefault(p.key, []).append(p)
     order = list(groups.values())  # in this process: scene order
-    local = isinstance(pool, LocalPool)
+    local = pool.in_process
     if not local:  # longest first: the last tasks to start are the short ones (balance)
         order.sort(key=lambda g: -g[0].cost)
     crash_dir = None if local else os.environ.get(CRASH_ONCE_ENV) or None

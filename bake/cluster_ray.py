@@ -105,6 +105,9 @@ def _check_reachable(address: str) -> None:
 class RayPool:
     """A Ray cluster for one bake: ``with RayPool(workers=2) as pool: pool.run(...)``."""
 
+    in_process = False
+    """Tasks run on workers: started longest first, each line names its worker."""
+
     def __init__(self, *, workers: int | None = None, address: str | None = None) -> None:
         if (workers is None) == (address is None):
             raise LightslabError("give either --workers N or --ray ADDRESS")

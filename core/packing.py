@@ -3,7 +3,10 @@
 
 from __future__ import annotations
 
-__all__ = ["LAYER_STEP", "pack_layers", "shelf_pack"]
+__all__ = ["ATLAS_BYTES_PER_TEXEL", "LAYER_STEP", "pack_layers", "shelf_pack"]
+
+ATLAS_BYTES_PER_TEXEL = 8 + 8
+"""Bytes of one texel of the light-field atlas: its two RGBA16 arrays (ambient, geometry)."""
 
 
 def shelf_pack(rects: list[tuple[int, int]], layer_size: int) -> list[tuple[int, int, int]]:

@@ -27,10 +27,8 @@ from scipy.ndimage import maximum_filter
 from lightslab.bake.fields import ObjectFields, SlabFields, unorm, unorm16
 from lightslab.core import slab as slabmath
 from lightslab.core.errors import GLLimitError
-from lightslab.core.packing import pack_layers
+from lightslab.core.packing import ATLAS_BYTES_PER_TEXEL, pack_layers
 from lightslab.gl.context import GLLimits, gl_limits
-
-BYTES_PER_TEXEL = 8 + 8
 
 
 @dataclass
@@ -165,14 +163,14 @@ class FieldAtlas:
                 self.places[(fid, k)] = SlabPlace(layer, x0, y0, side, ul, ux, uy)
         for name, f in fields.items():
             self.bytes_by_object[name] = sum(
-                (self.places[(rep[name], k)].side ** 2 + f.st**2) * BYTES_PER_TEXEL for k in f.slabs
+                (self.places[(rep[name], k)].side ** 2 + f.st**2) * ATLAS_BYTES_PER_TEXEL for k in f.slabs
             )
         self._ids = rep
 
     @property
     def gpu_bytes(self) -> int:
         w, h, n = self.size
-        return w * h * n * BYTES_PER_TEXEL
+        return w * h * n * ATLAS_BYTES_PER_TEXEL
 
     def place(self, name: str, slab: int) -> SlabPlace | None:
         return self.places.get((self._ids[name], slab))

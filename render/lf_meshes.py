@@ -96,9 +96,8 @@ class MeshPass:
         self._missing: set[str] = set()
         """Objects whose mesh could not be loaded (``usable``)."""
         self._thin: dict[tuple[str, int], float] = {}
-        """Per object and field: 1 when the field is too coarse for the mesh's thin parts."""
-        self._thin_of_mesh: dict[tuple, tuple[object, float]] = {}
-        """The same per mesh (kept with it, so that its id stays its own) and resolution."""
+        """Per object and field: 1 when the field is too coarse for the mesh's thin parts
+        (asked once, so the frame loads no mesh for it)."""
 
     def thin_parts(self, scene: Scene, fields: dict[str, ObjectFields]) -> np.ndarray:
         """(n,) 1.0 for each object whose field's focal plane is coarser than its mesh's thin
@@ -113,13 +112,7 @@ class MeshPass:
                 except LightslabError:
                     self._thin[key] = 0.0  # no mesh to draw: ``usable`` says so if it is asked
                 else:
-                    mkey = (id(mesh), f.st, tuple(sorted(f.slabs)))
-                    if mkey not in self._thin_of_mesh:
-                        self._thin_of_mesh[mkey] = (
-                            mesh,
-                            float(too_coarse_for_thin_parts(mesh, f.slabs, f.st)),
-                        )
-                    self._thin[key] = self._thin_of_mesh[mkey][1]
+                    self._thin[key] = float(too_coarse_for_thin_parts(mesh, f.slabs, f.st))
             out[j] = self._thin[key]
         return out
 
