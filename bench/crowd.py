@@ -158,13 +158,28 @@ def _bake(s: CrowdSettings, log: Log, ctx) -> tuple[dict[str, ObjectFields], dic
     return fields, info
 
 
-def _renderer(ctx, fields: Mapping[str, ObjectFields], scene):
+def _renderer(ctx, fields: Mapping[str, ObjectFields], scene, field_maps: str = "auto"):
     """The renderer of the fields alone: close objects are not drawn as meshes, so the sweep
     measures how the fields' passes scale (a 16-object crowd's objects are large enough on
-    screen that the default would draw them as meshes)."""
+    screen that the default would draw them as meshes). ``field_maps``: the shadows between
+    objects (``LightFieldOptions.field_maps``; "auto" the default)."""
     return LightFieldRenderer(
-        ctx, {o.name: fields[o.name] for o in scene.objects}, scene, LightFieldOptions(mesh_closeups=False)
+        ctx,
+        {o.name: fields[o.name] for o in scene.objects},
+        scene,
+        LightFieldOptions(mesh_closeups=False, field_maps=field_maps),
     )
+
+
+def _nudged(scene):
+    """The scene with its first object after the floor moved by a millimetre: frames
+    alternating between the two move an object every frame, so the lights' shadow maps are
+    drawn every frame (``lf_field_shadows``: kept only while nothing moves)."""
+    moved = scene.copy()
+    o = moved.objects[1]
+    moved.objects = [*moved.objects[:1], replace(o, translation=(o.translation[0] + 1e-3, *o.translation[1:])),
+                     *moved.objects[2:]]  # fmt: skip
+    return moved
 
 
 def _frame_stats(r) -> dict | None:
@@ -214,6 +229,7 @@ def measure(ctx, fields: Mapping[str, ObjectFields], n: int, lights: int, s: Cro
             cpu_ms=statistics.median(cpu) * 1000.0,
             draws=_median(draws),
             renderer_cpu_ms=_median(own_cpu),
+            field_map_lights=r.last_stats.get("field_map_lights"),
             atlas_bytes=getattr(r.atlas, "gpu_bytes", None),
             frames=len(wall),
         )
@@ -225,15 +241,31 @@ def measure(ctx, fields: Mapping[str, ObjectFields], n: int, lights: int, s: Cro
     return row
 
 
+VARIANTS = (("", "auto", False), ("moving_", "auto", True), ("volumes_", "off", False))
+"""The pair's variants: (key prefix, ``field_maps``, an object moving every frame)."""
+
+
 def measure_pair(ctx, fields: Mapping[str, ObjectFields], s: CrowdSettings, log: Log) -> dict[str, Any]:
-    """Few vs many objects under the same lights: interleaved frame times, FLIP against the exact image."""
+    """Few vs many objects under the same lights: interleaved frame times with the default
+    shadows (the scene still, and an object moving every frame) and with the shadow volumes
+    alone; FLIP of the default and of the volumes against the exact image."""
     few, many, lights = s.pair
     out: dict[str, Any] = {"few": few, "many": many, "lights": lights}
     scenes = [_scene(n, lights, s) for n in (few, many)]
-    renderers = []
+    renderers, draws = [], []
     try:
-        for sc in scenes:
-            renderers.append(_renderer(ctx, fields, sc))
+        for _, maps, moving in VARIANTS:
+            for sc in scenes:
+                r = _renderer(ctx, fields, sc, maps)
+                renderers.append(r)
+                frames = [sc, _nudged(sc)] if moving else [sc]
+                state = {"i": 0}
+
+                def draw(r=r, frames=frames, state=state):
+                    r.render_to(frames[state["i"] % len(frames)], target[0], s.width, s.height)
+                    state["i"] += 1
+
+                draws.append(draw)
     except LightslabError as e:
         for r in renderers:
             r.release()
@@ -241,27 +273,29 @@ def measure_pair(ctx, fields: Mapping[str, ObjectFields], s: CrowdSettings, log:
         return out
     target = offscreen_target(ctx, s.width, s.height)
     try:
-        draws = [
-            (lambda r=r, sc=sc: r.render_to(sc, target[0], s.width, s.height))
-            for r, sc in zip(renderers, scenes, strict=True)
-        ]
         t0 = time.perf_counter()
         for draw in draws:  # the first warm-up frame, timed for the budget
             draw()
             ctx.finish()
         warm = time.perf_counter() - t0
-        frames = min(s.frames, max(MIN_FRAMES, int(2 * s.row_seconds / max(warm, 1e-9))))
+        frames = min(s.frames, max(MIN_FRAMES, int(3 * s.row_seconds / max(warm, 1e-9))))
         secs = time_frames(ctx, draws, frames, max(0, s.warmup - 1))
         out["frames"] = frames
-        for label, r, sc, t in zip(("few", "many"), renderers, scenes, secs, strict=True):
-            out[f"{label}_frame_ms"] = statistics.median(t) * 1000.0
+        for v, (prefix, _, _) in enumerate(VARIANTS):
+            for k, label in enumerate(("few", "many")):
+                out[f"{label}_{prefix}frame_ms"] = statistics.median(secs[2 * v + k]) * 1000.0
+            out[f"{prefix}ratio"] = out[f"many_{prefix}frame_ms"] / out[f"few_{prefix}frame_ms"]
+        for k, (label, sc) in enumerate(zip(("few", "many"), scenes, strict=True)):
             start = time.perf_counter()
             exact = TruthRenderer().render(sc, s.width, s.height)
             log(
                 f"exact image of {len(sc.objects)} objects, {lights} lights: {time.perf_counter() - start:.1f} s"
             )
-            out[f"{label}_flip"] = image_metrics(exact, r.render(sc, s.width, s.height))["flip"]
-        out["ratio"] = out["many_frame_ms"] / out["few_frame_ms"]
+            out[f"{label}_flip"] = image_metrics(exact, renderers[k].render(sc, s.width, s.height))["flip"]
+            out[f"{label}_volumes_flip"] = image_metrics(
+                exact, renderers[4 + k].render(sc, s.width, s.height)
+            )["flip"]
+            out[f"{label}_field_map_lights"] = renderers[k].last_stats.get("field_map_lights")
     finally:
         release_target(ctx, target)
         for r in renderers:
@@ -328,22 +362,24 @@ def markdown(res: dict[str, Any]) -> str:
         + f"; bundle {b['bundle_bytes']:,} bytes in {b['containers']} containers "
         f"(manifest {b['manifest_bytes']:,} bytes, fields {b['field_bytes']:,} bytes).",
         "",
-        "| objects | lights | frame ms | min ms | CPU ms | draws | atlas MiB | note |",
-        "|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| objects | lights | frame ms | min ms | CPU ms | draws | atlas MiB | lights mapped | note |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in res["rows"]:
         if "refused" in r:
-            lines.append(f"| {r['objects']} | {r['lights']} | | | | | | refused: {r['refused']} |")
+            lines.append(f"| {r['objects']} | {r['lights']} | | | | | | | refused: {r['refused']} |")
             continue
         mib = None if r["atlas_bytes"] is None else r["atlas_bytes"] / 2**20
         lines.append(
             f"| {r['objects']} | {r['lights']} | {_fmt(r['frame_ms'])} | {_fmt(r['min_ms'])} | "
-            f"{_fmt(r['cpu_ms'], 2)} | {_fmt(r['draws'], 0)} | {_fmt(mib)} | |"
+            f"{_fmt(r['cpu_ms'], 2)} | {_fmt(r['draws'], 0)} | {_fmt(mib)} | {_fmt(r.get('field_map_lights'), 0)} | |"
         )
     lines += [
         "",
         "CPU ms: main-thread CPU time inside the frame's calls (on llvmpipe it includes vertex "
-        "processing and binning); draws: the renderer's own count (— where it does not count).",
+        "processing and binning); draws: the renderer's own count (— where it does not count); "
+        "lights mapped: lights whose shadows between objects come from their shadow maps of the "
+        "fields (the others' from per-pair volumes).",
         "",
         "Spread (max / min) of CPU ms and draws per frame:",
         "",
@@ -361,11 +397,22 @@ def markdown(res: dict[str, Any]) -> str:
                 f"Pair {p['few']} vs {p['many']} objects, {p['lights']} lights: refused: {p['refused']}"
             )
         else:
-            lines.append(
-                f"Pair, timed interleaved: {p['few']} objects {p['few_frame_ms']:.1f} ms (FLIP {_fmt(p['few_flip'], 4)}), "
-                f"{p['many']} objects {p['many_frame_ms']:.1f} ms (FLIP {_fmt(p['many_flip'], 4)}), "
-                f"{p['lights']} lights: ratio {p['ratio']:.2f}."
-            )
+            lines += [
+                f"Pair, {p['few']} against {p['many']} objects under {p['lights']} lights, timed interleaved "
+                f"({p['frames']} frames each):",
+                "",
+                f"| shadows between objects | {p['few']} objects ms | {p['many']} objects ms | ratio | FLIP {p['few']} / {p['many']} |",
+                "|---|---:|---:|---:|---|",
+                f"| default, still | {p['few_frame_ms']:.1f} | {p['many_frame_ms']:.1f} | {p['ratio']:.2f} | "
+                f"{_fmt(p['few_flip'], 4)} / {_fmt(p['many_flip'], 4)} |",
+                f"| default, an object moving every frame | {p['few_moving_frame_ms']:.1f} | "
+                f"{p['many_moving_frame_ms']:.1f} | {p['moving_ratio']:.2f} | |",
+                f'| volumes alone (`field_maps="off"`) | {p["few_volumes_frame_ms"]:.1f} | '
+                f"{p['many_volumes_frame_ms']:.1f} | {p['volumes_ratio']:.2f} | "
+                f"{_fmt(p['few_volumes_flip'], 4)} / {_fmt(p['many_volumes_flip'], 4)} |",
+                "",
+                f"Lights mapped by default: {p['few_field_map_lights']} and {p['many_field_map_lights']} of {p['lights']}.",
+            ]
     return "\n".join(lines) + "\n"
 
 

@@ -207,6 +207,7 @@ def _lf_options(args: argparse.Namespace):
     opts.mesh_closeups = opts.mesh_closeups and not args.no_mesh_closeups
     opts.mesh_thin_parts = opts.mesh_thin_parts and not args.no_mesh_thin_parts
     opts.mesh_shadows = opts.mesh_shadows and not args.no_mesh_shadows
+    opts.field_maps = args.field_maps
     if args.debug and args.debug != "difference":
         opts.debug = args.debug
         opts.debug_light = args.debug_light
@@ -357,6 +358,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="lightfield: objects drawn as their meshes cast their shadows from their fields (default: "
         "from their meshes, through shadow maps of the lights)",
+    )
+    r.add_argument(
+        "--field-maps",
+        choices=["auto", "on", "off"],
+        default="auto",
+        help="lightfield: shadows between objects through each light's shadow map of the fields (on), "
+        "per-pair shadow volumes (off), or maps once a frame has many (light, occluder) pairs (auto)",
     )
     r.set_defaults(func=cmd_render)
 

@@ -34,6 +34,10 @@ class Unit(IntEnum):
     """The lights' shadow maps of the objects drawn as meshes (``lf_mesh_shadows``)."""
     MESH_SHADOW_DRAWS = 7
     """Their instances: (caster, tile)."""
+    FIELD_SHADOW = 8
+    """The lights' shadow maps of the fields (``lf_field_shadows``)."""
+    FIELD_SHADOW_DRAWS = 9
+    """Their instances: (object, light, face, tile)."""
     VQ_INDEX = 12
     """VQ atlas: block indices."""
     VQ_UNION = 13

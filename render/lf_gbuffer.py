@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import moderngl
 import numpy as np
 
+from lightslab.core.errors import LightslabError
 from lightslab.gl.context import bind_default_framebuffer
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
@@ -194,6 +195,13 @@ class BoundMeshes:
             self._topology = lists[0] if same else None
             self._topology_key = self._key
         return self._topology
+
+    def box_triangles(self) -> np.ndarray:
+        """The boxes' triangles alone (the first indices of their one topology)."""
+        topology = self.box_topology()
+        if topology is None:
+            raise LightslabError("the fields' box volumes differ in topology (lf_geometry.box_polytope)")
+        return topology[: self.boxes[self._key[0]][2]]
 
     def vao(self, prog: moderngl.Program) -> moderngl.VertexArray:
         """``prog``'s vertex array on the volume index buffer (``bind``)."""

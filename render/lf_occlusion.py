@@ -102,6 +102,8 @@ class OcclusionPass:
         volumes: str = "auto",
         mesh_pairs: np.ndarray | None = None,
         mesh_only: np.ndarray | None = None,
+        occluders: np.ndarray | None = None,
+        map_only: np.ndarray | None = None,
     ) -> None:
         """The (light, occluder) pairs that may cast, culled by range and cone, for all lights
         at once; those whose segment camera -> light meets the occluder's box are drawn
@@ -112,7 +114,10 @@ class OcclusionPass:
         boxes from ``BOX_VOLUMES_FROM`` drawn pairs on ("auto"). ``mesh_pairs``: per (light,
         object), whether the pair casts from the object's mesh (``lf_mesh_shadows``: the
         lighting pass tests the light's map); ``mesh_only``: of those, the ones with no field
-        pixels left (the object drawn as its mesh alone), which draw no volume here."""
+        pixels left (the object drawn as its mesh alone), which draw no volume here.
+        ``occluders``: the frame's ``lf_geometry.occluder_mask``, when it has it; ``map_only``:
+        per (light, object), whether the pair's shadow comes from the light's map of the fields
+        alone (``lf_field_shadows``), which draws no volume either."""
         if volumes not in ("auto", "kdop", "box"):
             raise LightslabError(f"unknown shadow volumes {volumes!r}; expected 'auto', 'kdop' or 'box'")
         table, inverse = placed.table, placed.inverse
@@ -123,20 +128,25 @@ class OcclusionPass:
             may = full = near = np.zeros(shape, dtype=bool)
             caps = np.zeros((*shape, 4), dtype=np.float32)
         else:
-            may = np.broadcast_to(
-                lf_geometry.occluder_mask(scene.lights, placed.centres_w, placed.radii_w), shape
-            )
-            meets = lf_geometry.segment_meets_boxes(
-                scene.camera.position, positions, inverse, table.centres, table.halves
-            )
-            full = np.broadcast_to(meets, shape) & may
-            near = np.broadcast_to(
-                lf_geometry.near_light(
-                    positions, inverse, table.centres, table.halves, table.n_st, float(bias_scale)
-                ),
-                shape,
-            )
-            caps = lf_geometry.far_caps(positions, placed.centres_w, placed.halves_w)
+            if occluders is None:
+                occluders = lf_geometry.occluder_mask(scene.lights, placed.centres_w, placed.radii_w)
+            may = np.broadcast_to(occluders, shape)
+            if map_only is not None:
+                may = may & ~np.asarray(map_only, dtype=bool)
+            # the lights' per-pair figures, for the lights that draw volumes alone
+            lit = np.flatnonzero(may.any(axis=1))
+            meets, near = np.zeros(shape, dtype=bool), np.zeros(shape, dtype=bool)
+            caps = np.zeros((*shape, 4), dtype=np.float32)
+            if len(lit):
+                at = positions[lit]
+                meets[lit] = lf_geometry.segment_meets_boxes(
+                    scene.camera.position, at, inverse, table.centres, table.halves
+                )
+                near[lit] = lf_geometry.near_light(
+                    at, inverse, table.centres, table.halves, table.n_st, float(bias_scale)
+                )
+                caps[lit] = lf_geometry.far_caps(at, placed.centres_w, placed.halves_w)
+            full = meets & may
         mesh = np.zeros(shape, dtype=bool) if mesh_pairs is None else np.broadcast_to(mesh_pairs, shape) & may
         field = may if mesh_only is None else may & ~(mesh & np.broadcast_to(mesh_only, shape))
         drawn = may & ~full

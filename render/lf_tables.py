@@ -192,6 +192,8 @@ class SceneTables:
             self.field_rep.setdefault(key, name)
         self._tables: dict[tuple[str, ...], ObjectTable] = {}
         self._static_names: tuple[str, ...] | None = None
+        self._placed: tuple[tuple, Placed] | None = None
+        """The last frame's placements and what they gave (``upload_objects``)."""
 
     def check(self, n_objects: int, n_lights: int) -> None:
         """Refuse a scene beyond the blocks' rows, naming the limit."""
@@ -273,7 +275,9 @@ class SceneTables:
         return table
 
     def upload_objects(self, scene: Scene) -> Placed:
-        """The object tables (all the G-buffer pass reads of the scene)."""
+        """The object tables (all the G-buffer pass reads of the scene). A frame whose objects
+        stand where the last one's did keeps the last one's matrices (a still scene seen from
+        a moving camera)."""
         names = tuple(o.name for o in scene.objects)
         table = self.object_table(names)
         if names != self._static_names:
@@ -282,6 +286,9 @@ class SceneTables:
             self.instances.write(table.instances.tobytes())
             self._static_names = names
         n = len(names)
+        where = (names, tuple((o.translation, o.rotation, o.scale) for o in scene.objects))
+        if self._placed is not None and self._placed[0] == where:
+            return self._placed[1]  # (the blocks hold its matrices)
         if n:
             model = model_matrices(scene.objects)
             inverse = np.linalg.inv(model)
@@ -297,7 +304,9 @@ class SceneTables:
             model = inverse = np.zeros((0, 4, 4))
             centres_w, radii_w, halves_w = np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
             texels_w = np.zeros(0)
-        return Placed(table, model, inverse, centres_w, radii_w, halves_w, texels_w)
+        placed = Placed(table, model, inverse, centres_w, radii_w, halves_w, texels_w)
+        self._placed = (where, placed)
+        return placed
 
     def upload_lights(self, scene: Scene) -> np.ndarray:
         """The light table: position and type, radiance and range, spot cone. Returns the

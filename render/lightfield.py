@@ -21,6 +21,7 @@ when those change (``ShaderCache``).
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass
 from dataclasses import fields as dc_fields
@@ -48,6 +49,7 @@ from lightslab.render.lf_common import (
     Unit,
     set_uniform,
 )
+from lightslab.render.lf_field_shadows import FieldShadowPass
 from lightslab.render.lf_gbuffer import STENCIL_LOOKUP, STENCIL_SKIP, BoundMeshes, GBufferPass
 from lightslab.render.lf_mesh_shadows import MeshShadowPass
 from lightslab.render.lf_meshes import MeshCloseups, MeshPass, screen_radius, texel_pixels
@@ -111,6 +113,10 @@ class LightFieldOptions:
     mesh_shadow_triangles: int = 2_000_000
     """Triangles the shadow maps may draw per frame; the lights past it, in the order they
     light the close objects, keep the fields' shadows."""
+    field_maps: str = "auto"
+    """Shadows between objects through each light's shadow map of the fields ("on"), through
+    pass 2's per-pair volumes ("off"), or maps for the lights with many occluders ("auto":
+    ``lf_field_shadows.MAPS_FROM``)."""
 
     @classmethod
     def paper(cls) -> LightFieldOptions:
@@ -181,6 +187,7 @@ class LightFieldRenderer:
         self.shading = ShadingPass(ctx, self._shaders, stencil)
         self.mesh_pass = MeshPass(ctx, stencil)
         self.mesh_shadows = MeshShadowPass(ctx, self.mesh_pass.meshes)
+        self.field_shadows = FieldShadowPass(ctx, self.tables.capacity.objects)
         self.units = PassUnits(ctx)
         self._fullscreen = ProgramVaos(ctx)
         self._fbo: moderngl.Framebuffer | None = None
@@ -225,6 +232,7 @@ class LightFieldRenderer:
         self.bounds.drop(glos)
         self.mesh_pass.meshes.drop(glos)
         self.occlusion.drop(glos)
+        self.field_shadows.drop(glos)
 
     # ------------------------------------------------------------------ scene -> GPU state
     def check_scene(self, scene: Scene) -> None:
@@ -248,7 +256,7 @@ class LightFieldRenderer:
         """Lights this device can light with: the light block's rows, and the visibility
         targets the lighting pass can read beside its other samplers."""
         info = self.ctx.info
-        fragment = int(info.get("GL_MAX_TEXTURE_IMAGE_UNITS", 16)) - 8  # fields, G-buffer, VQ, mesh map
+        fragment = int(info.get("GL_MAX_TEXTURE_IMAGE_UNITS", 16)) - 9  # fields, G-buffer, VQ, maps
         combined = int(info.get("GL_MAX_COMBINED_TEXTURE_IMAGE_UNITS", 48)) - int(Unit.VISIBILITY)
         return min(self.tables.capacity.lights, 4 * max(0, min(MAX_VISIBILITY, fragment, combined)))
 
@@ -267,6 +275,7 @@ class LightFieldRenderer:
             "NORMAL_FIELD": o.normal_field,
             "SOFT_SHADOWS": o.soft_shadows,
             "MESH_SHADOWS": self._mesh_shadows(scene),
+            "FIELD_MAPS": int(o.shadows) == 2 and len(scene.objects) > 1 and o.field_maps != "off",
             "DEBUG_MODE": DEBUG_MODES[o.debug],
             **getattr(self.atlas, "defines", dict)(),  # COMPRESSED and the VQ layout
         }
@@ -360,6 +369,16 @@ class LightFieldRenderer:
             o.mesh_shadow_triangles,
         )
         self.tables.upload_mesh_share(share, cast)
+        mesh_pairs = shadow_plan.mapped[:, None] & cast[None, :]
+        occluders = lf_geometry.occluder_mask(scene.lights, placed.centres_w, placed.radii_w)
+        field_plan, field_key, volume = self.field_shadows.frame(
+            scene,
+            placed,
+            occluders,
+            o.field_maps if defines["FIELD_MAPS"] else "off",
+            mesh_pairs & (share >= 1.0),
+            2.0 * math.tan(math.radians(cam.fov_y_deg) / 2.0) / height,
+        )
         # pairs whose occluder casts from its mesh for a light with a tile test its map
         self.occlusion.list_pairs(
             scene,
@@ -367,8 +386,10 @@ class LightFieldRenderer:
             self.options.bias_scale,
             meshes,
             self.options.volumes,
-            mesh_pairs=shadow_plan.mapped[:, None] & cast[None, :],
+            mesh_pairs=mesh_pairs,
             mesh_only=share >= 1.0,
+            occluders=occluders,
+            map_only=field_plan.mapped[:, None] & (volume <= 0.0)[None, :],
         )
         # the occluders with the most own pixels in their volumes (screen size x volumes) get
         # stencil codes of their own
@@ -460,6 +481,29 @@ class LightFieldRenderer:
             self.last_stats["mesh_shadow_maps_kept"] = int(self.mesh_shadows.kept)
             read_tex.update(self.mesh_shadows.bind((*oprogs, *sprogs)))
 
+        # The lights' shadow maps of the fields (lf_field_shadows), for the lights pass 2 skips.
+        self.last_stats["field_map_lights"] = int(field_plan.mapped.sum())
+        self.last_stats["field_map_boxes"] = len(field_plan.instances)
+        if defines["FIELD_MAPS"]:
+            fprog = self.field_shadows.program({**defines, "VOLUME_WIDTH": lf_gbuffer.VOLUME_WIDTH})
+            self._common(fprog, scene)
+            self.field_shadows.draw(
+                field_plan,
+                field_key,
+                volume,
+                fprog,
+                placed.model,
+                self.bounds.box_triangles(),
+                meshes.rows,
+                meshes.n_fields,
+                self.units,
+                {**fields_tex, Unit.VOLUMES: self.bounds.texture},
+                counter,
+            )
+            self.last_stats["field_maps_kept"] = int(self.field_shadows.kept)
+            self.last_stats["field_map_tiles_drawn"] = self.field_shadows.redrawn
+            read_tex.update(self.field_shadows.bind((*oprogs, *sprogs), field_plan.cols))
+
         # Pass 2: shadows between objects, only where a (light, occluder) shadow volume covers.
         if defines["SHADOWS"] == 2 and scene.lights:
             self.occlusion.draw(
@@ -542,6 +586,7 @@ class LightFieldRenderer:
         self.shading.release()
         self.gbuffer.release()
         self.mesh_shadows.release()
+        self.field_shadows.release()
         self.mesh_pass.release()
         self.bounds.release()
         self.tables.release()

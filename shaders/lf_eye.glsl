@@ -1,4 +1,8 @@
-// Eye-ray lookup of the light-field renderer (docs/METHOD.md §5 steps 2-3).
+// Eye-ray lookup of the light-field renderer (docs/METHOD.md §5 steps 2-3). EYE_DEPTH_ONLY 1:
+// the surface point alone, no albedo or normal fetched.
+#ifndef EYE_DEPTH_ONLY
+#define EYE_DEPTH_ONLY 0
+#endif
 
 struct Surface {
     vec3 p_obj;      // object space
@@ -86,6 +90,11 @@ bool eye_lookup(ObjectRecord ob, vec3 o_obj, vec3 d_obj, out Surface s) {
     depth /= cov;
 #endif
     if (depth < r.o.x) return false;   // the first surface of the line lies behind the camera
+#if EYE_DEPTH_ONLY
+    // (the lights' shadow maps, lf_field_map.frag, need the point alone)
+    s.albedo = vec3(0.0);
+    s.n_obj = vec3(0.0);
+#else
     vec3 albedo = vec3(0.0);
     vec3 normal = vec3(0.0);
     float wsum = 0.0;
@@ -98,8 +107,9 @@ bool eye_lookup(ObjectRecord ob, vec3 o_obj, vec3 d_obj, out Surface s) {
         wsum += w;
     }
     s.albedo = lf_srgb_decode(albedo / wsum);
-    s.p_obj = slab_object_offset(k, lf_point(r, depth)) + ob.center_scale.xyz;
     s.n_obj = normalize(slab_object_dir(k, normal));
+#endif
+    s.p_obj = slab_object_offset(k, lf_point(r, depth)) + ob.center_scale.xyz;
     s.k = k;
     return true;
 }

@@ -20,6 +20,16 @@
 // render/lf_mesh_shadows.py: this program skips those pixels, and the lighting pass tests
 // every pixel against the light's map (lf_shade.frag).
 
+#ifndef FIELD_MAPS
+#define FIELD_MAPS 0
+#endif
+#if FIELD_MAPS
+#define FIELD_MAP_BLOCK_ONLY 1
+#include "field_shadow.glsl"
+#endif
+// FIELD_MAPS 1: the lights with a shadow map of the fields (render/lf_field_shadows.py) draw
+// volumes only for the occluders that cast from them at some pixels, and at those alone.
+
 #ifndef REVERSE_LOOKUP
 #define REVERSE_LOOKUP 1
 #endif
@@ -98,6 +108,11 @@ void main() {
     if (obj == v_occluder) discard;   // the occluder itself (the background is culled: stencil)
 #if MESH_SHADOWS
     if (mesh_light(v_light) && lf_dither_mesh(gl_FragCoord.xy, object_mesh_cast(v_occluder))) discard;
+#endif
+#if FIELD_MAPS
+    // a mapped light's occluder casts from its volume at the pixels of its volume share, from
+    // the light's map at the others (field_shadow.glsl)
+    if (field_map_light(v_light) && lf_dither_threshold(gl_FragCoord.xy) >= field_map_volume(v_occluder)) discard;
 #endif
     ObjectRecord oj = object_record(v_occluder);
     vec3 lj = v_light_obj;

@@ -8,6 +8,7 @@
 // (loop bound), HAS_SPOT, SHADOWS (0 none, 1 self, 2 self + other objects), DEPTH_CORRECTION,
 // NORMAL_FIELD (diffuse from the normal field at P, else the paper's diffuse field along the
 // light ray), SOFT_SHADOWS (per-corner comparison),
+// FIELD_MAPS (the lights' shadow maps of the fields: render/lf_field_shadows.py),
 // MESH_SHADOWS (the objects that cast from their meshes shadow every pixel, their own where
 // the dither draws their meshes, through the lights' shadow maps: render/lf_mesh_shadows.py),
 // DEBUG_MODE (0 shaded, 1 albedo, 2 direct light, 3 one light's shadow mask, 4 distance,
@@ -26,6 +27,12 @@
 #endif
 #if MESH_SHADOWS
 #include "mesh_shadow.glsl"
+#endif
+#ifndef FIELD_MAPS
+#define FIELD_MAPS 0
+#endif
+#if FIELD_MAPS && SHADOWS == 2
+#include "field_shadow.glsl"
 #endif
 
 #ifndef SELF_SHADOW_LOOKUP
@@ -161,6 +168,11 @@ void main() {
 #endif
 #if SHADOWS == 2
         vis = min(vis, vis_other[l / 4][l % 4]);   // from the occlusion passes (lf_occlude.frag)
+#if FIELD_MAPS
+        // the other objects through the light's map of the fields, where it has one (pass 2
+        // drew no volumes for it: render/lf_field_shadows.py)
+        if (field_map_light(l)) vis = min(vis, field_map_visibility(l, p_w, obj, lf_dither_threshold(gl_FragCoord.xy)));
+#endif
 #endif
 #if NORMAL_FIELD
         float lambert = max(ndotl, 0.0);

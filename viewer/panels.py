@@ -47,6 +47,9 @@ MESH_SWITCHES = (
 )
 """The light field's close-up switches: view setting, checkbox label, tooltip."""
 
+FIELD_MAP_MODES = (("auto", "auto"), ("on", "shadow maps"), ("off", "shadow volumes"))
+"""The choices of shadows between objects: ``LightFieldOptions.field_maps``, label."""
+
 
 class Panels:
     """Draws every panel each frame for one ``Viewer``."""
@@ -236,6 +239,18 @@ class Panels:
                     st.view_changed()
                 if imgui.is_item_hovered():
                     imgui.set_tooltip(tip)
+            modes = [m for m, _ in FIELD_MAP_MODES]
+            ch, idx = imgui.combo(
+                "shadows between objects", modes.index(view.field_maps), [lb for _, lb in FIELD_MAP_MODES]
+            )
+            if ch:
+                view.field_maps = modes[idx]
+                st.view_changed()
+            if imgui.is_item_hovered():
+                imgui.set_tooltip(
+                    "shadow maps: each light's map of the fields, a cost per pixel (crowds);\n"
+                    "shadow volumes: per (light, occluder) pair, softer; auto: maps for many pairs."
+                )
         ch, view.render_scale = imgui.slider_float("resolution", float(view.render_scale), 0.1, 1.0, "%.2f")
         ch2, view.adaptive = imgui.checkbox("lower it while moving", view.adaptive)
         if ch or ch2:

@@ -41,6 +41,9 @@ class ViewSettings:
     every distance."""
     mesh_shadows: bool = True
     """Objects drawn as their meshes cast their shadows from their meshes (shadow maps)."""
+    field_maps: str = "auto"
+    """Shadows between objects: "auto", "on" (the lights' shadow maps of the fields) or
+    "off" (per-pair shadow volumes): ``LightFieldOptions.field_maps``."""
     heat_map: bool = False
     """Show the FLIP error map of the main renderer against the exact image (when computed)."""
     render_scale: float = 1.0

@@ -245,6 +245,26 @@ def test_no_mesh_shadows_renders_the_fields_shadows(tiny_bundle, tmp_path: Path)
     assert changed > 0.001
 
 
+def test_field_maps_switch_the_shadows_between_objects(tiny_bundle, tmp_path: Path) -> None:
+    """--field-maps on gives the image of LightFieldOptions(field_maps="on"): the shadows
+    between objects through the lights' maps of the fields, which differ from the default's
+    volumes (the tiny scene is below the automatic crossover) where the shadows fall;
+    --field-maps off is the default here."""
+    from lightslab.render.lightfield import LightFieldOptions
+
+    scene, bundle = tiny_bundle
+    out, direct = _cli_and_direct(
+        scene, bundle, tmp_path, "160x120",
+        {"default": [], "on": ["--field-maps", "on"], "off": ["--field-maps", "off"]},
+        LightFieldOptions(field_maps="on"),
+    )  # fmt: skip
+    changed = np.any(np.abs(out["on"] - out["default"]) > 1e-3, axis=-1).mean()
+    print(f"{changed:.4f} of the pixels change with the field maps")
+    assert np.abs(out["on"] - direct).max() < 1e-6
+    assert np.array_equal(out["off"], out["default"])
+    assert changed > 0.001
+
+
 def test_a_new_uniform_colour_needs_no_new_bake(tiny_bundle, tmp_path: Path) -> None:
     """The ball's fields are baked white with its colour as a tint (docs/SCENE.md §3,
     Instances): the same bundle renders it in another colour as a bake of that colour does."""

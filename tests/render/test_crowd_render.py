@@ -44,30 +44,37 @@ def crowds(ctx):
 
 def test_a_thousand_objects_under_16_lights(gl_clean, crowds):
     """1,000 objects (the floor and 4 meshes in 8 colours: 5 distinct fields on the GPU) under
-    16 lights: mean FLIP against exact <= 0.06 (measured 0.0369 on llvmpipe), the shadow
-    volumes of the occluders' boxes (16,016 pairs, past the crossover), and the GL calls of
-    the fields' passes within 1.5x of the frame of 16 objects (measured 25 and 29 on
-    llvmpipe). The 16 larger objects are close enough to be drawn as their meshes, with
-    their shadow maps: those calls, a few per distinct mesh part, grow with the close
-    objects by design (measured 22 more)."""
+    16 lights: mean FLIP against exact <= 0.06, by default through the lights' shadow maps
+    of the fields (16,016 pairs, past ``MAPS_FROM``: no volume drawn) and with the shadow
+    volumes of the occluders' boxes; and the GL calls of the fields' passes within 1.5x of
+    the frame of 16 objects. The 16 larger objects are close enough to be drawn as their
+    meshes, with their shadow maps: those calls, a few per distinct mesh part, grow with
+    the close objects by design (measured 22 more)."""
     draws, mesh_draws = {}, {}
-    for n in (16, 1000):
+    exact = TruthRenderer().render(crowds[1000][0], W, H)
+    for n, maps in ((16, "auto"), (1000, "auto"), (1000, "off")):
         scene, fields = crowds[n]
-        r = LightFieldRenderer(gl_clean, fields, scene)
+        r = LightFieldRenderer(gl_clean, fields, scene, LightFieldOptions(field_maps=maps))
         try:
             img = r.render(scene, W, H)
-            draws[n] = r.last_frame_stats["draws"] - r.last_frame_stats["mesh_draws"]
-            mesh_draws[n] = r.last_frame_stats["mesh_draws"]
+            if maps == "auto":
+                draws[n] = r.last_frame_stats["draws"] - r.last_frame_stats["mesh_draws"]
+                mesh_draws[n] = r.last_frame_stats["mesh_draws"]
             table = r.tables.object_table(tuple(o.name for o in scene.objects))
             stats = dict(r.last_stats)
         finally:
             r.release()
         if n == 1000:
-            m = compare(TruthRenderer().render(scene, W, H), img)
-            print(f"1,000 objects x 16 lights: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}, {stats}")
+            m = compare(exact, img)
+            print(
+                f"1,000 objects x 16 lights, maps {maps}: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}, {stats}"
+            )
             assert m["flip"] <= 0.06
             assert len(table.field_names) == 5
-            assert stats["shadow_volumes"] > 16000 and stats["box_volumes"] == 1
+            if maps == "auto":
+                assert stats["field_map_lights"] == 16 and stats["shadow_volumes"] == 0
+            else:
+                assert stats["shadow_volumes"] > 16000 and stats["box_volumes"] == 1
     print(f"GL calls per frame of the fields' passes: {draws}; of the meshes: {mesh_draws}")
     assert max(draws.values()) <= 1.5 * min(draws.values())
     assert mesh_draws[16] <= 2 * 17 + 8  # per mesh object, and per distinct part of the maps

@@ -58,7 +58,7 @@ class Audit:
 
         def render(vao, *args, **kwargs):
             if self.stray is not None and self.draws == stray_at_draw:
-                self.stray.use(9)  # a unit no light-field program reads
+                self.stray.use(10)  # a unit no light-field program reads
             self.check(vao.program)
             self.draws += 1
             return original(vao, *args, **kwargs)
@@ -98,11 +98,18 @@ def test_units_hold_only_what_each_program_reads(ctx, ball, monkeypatch, fields)
         _stray_bindings(ctx)
         audit = Audit(ctx, monkeypatch)
         meshes = []
-        for pose, options in ((scene, FIELDS_ONLY), (near, LightFieldOptions()), (scene, FIELDS_ONLY)):
+        maps = dataclasses.replace(FIELDS_ONLY, field_maps="on")  # the lights' maps of the fields
+        for pose, options in (
+            (scene, FIELDS_ONLY),
+            (near, LightFieldOptions()),
+            (scene, maps),
+            (scene, FIELDS_ONLY),
+        ):
             r.options = options
             r.render(pose, W, H)
             meshes.append(r.last_stats["mesh_objects"])
         assert meshes[0] == 0 and meshes[1] > 0 and audit.draws > 10
+        assert r.last_stats["field_map_lights"] == 0  # (the last frame: volumes)
         assert not audit.problems, "\n".join(audit.problems[:20])
         assert ctx.default_texture_unit not in FRAME_UNITS
     finally:
@@ -117,7 +124,7 @@ def test_audit_sees_a_stray_binding(ctx, ball, monkeypatch):
         r.render(scene, W, H)
         audit = Audit(ctx, monkeypatch, stray_at_draw=1)
         r.render(scene, W, H)
-        assert any("unit 9 holds" in p for p in audit.problems)
+        assert any("unit 10 holds" in p for p in audit.problems)
     finally:
         r.release()
 

@@ -960,9 +960,12 @@ def test_depth_precision_over_a_large_box(gl_clean, bake):
 
 def test_maxima_objects_and_lights(gl_clean, bake):
     """MAX_OBJECTS objects (the floor and 1,023 balls sharing one bake) under MAX_LIGHTS (64)
-    lights, the renderer's maxima: finite, FLIP <= 0.027 against exact (measured 0.0145 on
-    llvmpipe), and the last light (the last channel of the last visibility target) lighting
-    the pixels the exact image lights on >= 98.7% of those facing it (measured 99.64%).
+    lights, the renderer's maxima, with the shadows between objects from per-pair volumes and
+    from the lights' maps of the fields (the default here: 65,536 pairs): finite, FLIP <=
+    0.027 against exact (measured 0.0145 and 0.0183 on llvmpipe), and the last light (the
+    last channel of the last visibility target; its map's 128-texel faces) lighting the pixels
+    the exact image lights on >= 98.7% (volumes, measured 99.64%) and >= 98.0% (maps, measured
+    98.37%) of those facing it.
 
     The last light's mask is read from the colour image: its part of the image (this image less the
     one with it at intensity 0, a uniform change) over what docs/SCENE.md §2 gives it unshadowed
@@ -981,28 +984,31 @@ def test_maxima_objects_and_lights(gl_clean, bake):
     shared = bake(b)  # one ObjectFields for every ball: the GPU holds their fields once
     fields = {"floor": bake(scene.objects[0]), **{o.name: shared for o in scene.objects[1:]}}
     tb = exact(scene)
-    r = FieldRenderer(gl_clean, fields, scene)
-    try:
-        color = r.render(scene, W, H)
-        part = color - r.render(without, W, H)
-    finally:
-        r.release()
     lt = scene.lights[li]
     w = np.asarray(lt.position, dtype=np.float64) - np.nan_to_num(tb["position"])
     d2 = np.maximum(np.einsum("hwc,hwc->hw", w, w), 1e-30)
     cos = np.maximum(np.einsum("hwc,hwc->hw", np.nan_to_num(tb["normal"]), w) / np.sqrt(d2), 0.0)
     unshadowed = np.nan_to_num(tb["albedo"]) * np.asarray(lt.color) * (lt.intensity * cos / d2)[..., None]
-    mask = part.sum(axis=-1) / np.maximum(unshadowed.sum(axis=-1), 1e-30)
-    m = compare(tb["color"], color)
-    # compared on every exact pixel facing the light (the exact object map stands in for the
-    # light field's: stricter than shadow_agreement's "same object" pixels)
     one = {k: (v[li : li + 1] if k == "shadow" else v) for k, v in tb.items()}
-    agree, n = shadow_agreement(one, mask[None], tb["object"], [lt.position])
-    print(f"{len(scene.objects)} objects x {len(scene.lights)} lights: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}, light {li} lighting the "
-          f"exact image's pixels on {100 * agree:.3f}% of {n} px")  # fmt: skip
-    assert np.isfinite(color).all() and color.min() >= 0
-    assert m["flip"] <= 0.027
-    assert agree >= 0.987, f"light {li}: {agree:.4f}"
+    for maps, bound in (("off", 0.987), ("auto", 0.980)):
+        r = FieldRenderer(gl_clean, fields, scene, dataclasses.replace(FieldOptions(), field_maps=maps))
+        try:
+            color = r.render(scene, W, H)
+            part = color - r.render(without, W, H)
+            mapped = r.last_stats["field_map_lights"]
+        finally:
+            r.release()
+        assert mapped == (0 if maps == "off" else MAX_LIGHTS)
+        mask = part.sum(axis=-1) / np.maximum(unshadowed.sum(axis=-1), 1e-30)
+        m = compare(tb["color"], color)
+        # compared on every exact pixel facing the light (the exact object map stands in for the
+        # light field's: stricter than shadow_agreement's "same object" pixels)
+        agree, n = shadow_agreement(one, mask[None], tb["object"], [lt.position])
+        print(f"{len(scene.objects)} objects x {len(scene.lights)} lights, maps {maps}: PSNR {m['psnr']:.2f} dB, "
+              f"FLIP {m['flip']:.4f}, light {li} lighting the exact image's pixels on {100 * agree:.3f}% of {n} px")  # fmt: skip
+        assert np.isfinite(color).all() and color.min() >= 0
+        assert m["flip"] <= 0.027
+        assert agree >= bound, f"maps {maps}, light {li}: {agree:.4f}"
 
 
 def test_zero_lights_and_zero_intensity(gl_clean, bake):

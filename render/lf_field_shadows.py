@@ -1,0 +1,501 @@
+"""Shadows between objects through the lights' shadow maps of the fields.
+
+Pass 2's shadow volumes cost a draw's vertices per (light, occluder) pair and a lookup per
+pixel a volume covers, so their cost grows with the occluders: a crowd of a thousand objects
+under sixteen lights covers the screen many times over. A light's shadow map of the fields
+costs the same for any number of objects: every object's box is drawn into the cube of six
+tiles around the light, and each texel runs the G-buffer's eye-ray lookup with the eye at the
+light (``lf_field_map.frag``, the paper's eye at the light), keeping the nearest surface the
+fields hold along its ray: its distance and its object. The lighting pass then tests each
+surface point against each mapped light's map, four texels (percentage-closer), once per
+pixel and light (``field_shadow.glsl``); a texel of the point's own object casts nothing
+there, as the object's own shadow is its field's.
+
+The maps depend on the lights and on where the objects are, not on the camera: they are
+drawn again only when a light or an object moves (``kept``), so a camera moving through a
+still crowd pays the test per pixel alone.
+
+Which lights get a map (``choose``): with ``"auto"``, every light once the frame has
+``MAPS_FROM`` (light, occluder) pairs after pass 2's culling (the crossover measured on the
+crowd bench, docs/METHOD.md §5), so small scenes keep the volumes' softer, per-pair shadows;
+``"on"`` every light, ``"off"`` none. A light inside an object's box keeps the volumes (its
+cube would have to see that box from inside). With ``"auto"``, an object near the camera,
+where a map texel spans several pixels, casts through pass 2's volumes instead, dissolving
+from the maps to them with the 4x4 dither (``volume_shares``); ``"on"`` keeps the maps alone.
+
+GL calls when the maps are drawn: a clear and one draw, whatever the numbers of objects and
+lights (the instances, every object in every face of every mapped light its bounding sphere
+meets, are one vertex stream of boxes); none when they are kept.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, field
+
+import moderngl
+import numpy as np
+
+from lightslab.core.errors import LightslabError
+from lightslab.core.scene import Scene
+from lightslab.core.slab import unpadded_half
+from lightslab.gl.shaders import ShaderCache
+from lightslab.render import lf_geometry
+from lightslab.render.lf_common import DrawCounter, PassUnits, ProgramVaos, Unit, row_texture, set_uniform
+
+MAPS_FROM = 256
+"""(light, occluder) pairs a frame needs, after culling, for ``"auto"`` to give its lights
+maps: where the maps, drawn again every frame, cost what the volumes do on the crowd bench
+(docs/METHOD.md §5). Drawing them costs about the same for any number of lights (their
+texels are ``MAP_TEXELS`` in all), the volumes a draw's vertices and fragments per pair."""
+MAP_TEXELS = 4096 * 1536
+"""Texels of all the maps together: 48 MiB with their depth (two 16-bit floats and a 24-bit
+depth each)."""
+MAX_FACE = 512
+"""Texels per side of a cube face at most (one or a few lights)."""
+MIN_FACE = 64
+"""... and at least; more lights than fit at this size keep the volumes."""
+ATLAS_WIDTH = 4096
+BLOCK_LIGHTS = 64
+"""Rows of ``FieldMapBlock`` (field_shadow.glsl): the renderer's most lights."""
+BLOCK_BINDING = 8
+"""Its binding point, after the mesh shadows' (``lf_mesh_shadows.BLOCK_BINDING``)."""
+DRAW_WIDTH = 4096
+"""Texels per row of the instance texture (one per object, light and face)."""
+CLEAR_DISTANCE = 60000.0
+"""A cleared texel's distance (below the 16-bit float's largest): nothing there."""
+RESTS_ON = 0.02
+"""A mesh's bounds dipping into a plane by less than this share of their half extent rest on
+it (an object standing on a floor: its part below lies inside the floor's solid)."""
+WIDE_OBJECTS = 8
+"""The widest objects tested for casting nothing onto the others (``casts_nothing``)."""
+VOLUME_FROM = 4.0
+"""Screen pixels a map texel spans at an object from which its shadows start to come from
+pass 2's volumes (``volume_shares``)..."""
+VOLUME_FULL = 8.0
+"""... and from which they come from the volumes alone."""
+MODES = ("auto", "on", "off")
+LIGHTING_DEFINES = frozenset(
+    {
+        "NUM_LIGHTS",
+        "HAS_SPOT",
+        "SHADOWS",
+        "NORMAL_FIELD",
+        "SOFT_SHADOWS",
+        "MESH_SHADOWS",
+        "FIELD_MAPS",
+        "DEBUG_MODE",
+    }
+)
+
+GL_CLIP_DISTANCE0 = 0x3000
+GL_DEPTH_CLAMP = 0x864F
+
+_SQRT2 = math.sqrt(2.0)
+
+
+def face_masks(rel: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """(L, n, 6): whether the sphere at ``rel`` ((L, n, 3), centre minus light) of radius
+    ``radii`` meets each cube face's pyramid (+x, -x, +y, -y, +z, -z): the face's axis
+    component is at least each other component's magnitude, within the radius."""
+    out = np.zeros((*rel.shape[:2], 6), dtype=bool)
+    slack = -np.asarray(radii, dtype=np.float64) * _SQRT2
+    for a in range(3):
+        b, c = (a + 1) % 3, (a + 2) % 3
+        for s in (0, 1):
+            along = rel[..., a] if s == 0 else -rel[..., a]
+            out[..., 2 * a + s] = (along - np.abs(rel[..., b]) >= slack) & (
+                along - np.abs(rel[..., c]) >= slack
+            )
+    return out
+
+
+def casts_nothing(
+    lights: np.ndarray, centres: np.ndarray, halves: np.ndarray, radii: np.ndarray
+) -> np.ndarray:
+    """(L, n): objects that cannot shadow another object for a light: one of the faces of the
+    world box around the object's mesh bounds (``centres``, ``halves``) has the light and
+    every other object's box on its outer side (a floor under lights and objects above it),
+    so no segment from another object to the light enters it. Asked of the ``WIDE_OBJECTS``
+    widest objects; a box dipping into the face by less than ``RESTS_ON`` of its own half
+    extent counts as resting on it."""
+    lights = np.asarray(lights, dtype=np.float64).reshape(-1, 3)
+    n = len(centres)
+    out = np.zeros((len(lights), n), dtype=bool)
+    if n < 2:
+        return out
+    for j in np.argsort(-np.asarray(radii), kind="stable")[:WIDE_OBJECTS]:
+        others = np.arange(n) != j
+        for a in range(3):
+            for s in (1.0, -1.0):
+                plane = centres[j, a] + s * halves[j, a]  # the face, outward along s
+                beyond = s * (centres[others, a] - plane) - halves[others, a]  # nearest point's side
+                if np.all(beyond >= -RESTS_ON * halves[others, a]):
+                    out[:, j] |= s * (lights[:, a] - plane) > 0.0
+    return out
+
+
+@dataclass
+class FieldMapPlan:
+    """A frame's maps: which lights have one, their tiles, and the instances drawn."""
+
+    mapped: np.ndarray
+    """Per light, whether it has a map (pass 2 draws no volumes for it)."""
+    rows: np.ndarray = field(default_factory=lambda: np.zeros((BLOCK_LIGHTS, 4), dtype=np.float32))
+    """``FieldMapBlock``: per light (first tile or -1, texels per side, near, far)."""
+    instances: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), dtype=np.float32))
+    """(object, light, face, tile) of every box drawn into a face."""
+    light_rows: np.ndarray = field(default_factory=lambda: np.zeros((0, 8), dtype=np.float32))
+    """Per mapped light in tile order: its position, index, and its ``rows`` row."""
+    face: int = 0
+    cols: int = 1
+    """Tiles per row of the atlas."""
+    height: int = 0
+    """Texel rows of the atlas the tiles use."""
+
+
+def choose(mode: str, may: np.ndarray, inside: np.ndarray) -> np.ndarray:
+    """Per light, whether it gets a map: ``mode`` (``MODES``) given the (light, object)
+    occluders left by culling (``may``) and whether the light lies in some object's box."""
+    if mode not in MODES:
+        raise LightslabError(f"unknown field maps {mode!r}; expected one of {', '.join(MODES)}")
+    if mode == "off":
+        return np.zeros(len(may), dtype=bool)
+    if mode == "on":
+        return ~inside
+    return np.full(len(may), int(may.sum()) >= MAPS_FROM) & ~inside
+
+
+def face_size(n_lights: int, max_size: int) -> tuple[int, int, int]:
+    """(texels per face side, tiles per atlas row, lights that fit) for ``n_lights`` maps:
+    ``MAX_FACE`` halved until they fit ``MAP_TEXELS`` and the device's ``max_size``, down
+    to ``MIN_FACE``."""
+    width = min(ATLAS_WIDTH, int(max_size))
+    height_max = min(MAP_TEXELS // width, int(max_size))
+    face = MAX_FACE
+    while True:
+        cols = max(width // face, 1)
+        fits = (height_max // face) * cols // 6
+        if face <= MIN_FACE or fits >= n_lights:
+            return face, cols, fits
+        face //= 2
+
+
+def volume_shares(lights: np.ndarray, centres: np.ndarray, radii: np.ndarray, face: int, camera: np.ndarray,
+                  pixel: float) -> np.ndarray:  # fmt: skip
+    """Per object, the share of pixels where its shadows come from pass 2's volumes rather
+    than from the maps of the ``lights`` (positions): 0 while a map texel at the object
+    (``face`` texels a 90-degree face, at the object's median distance from the lights) spans at most
+    ``VOLUME_FROM`` pixels on screen (``pixel``: a pixel's width per unit of distance from
+    the ``camera``, at the object's nearest point), 1 from ``VOLUME_FULL`` on, a ramp
+    between, so an object coming near dissolves its shadows from the maps to the volumes
+    (the 4x4 dither of lf_dither.glsl) instead of switching in one frame."""
+    if not len(lights):
+        return np.zeros(len(centres), dtype=np.float32)
+    far = np.median(np.linalg.norm(centres[None, :, :] - lights[:, None, :], axis=2), axis=0)
+    near = np.maximum(np.linalg.norm(centres - camera, axis=1) - radii, 1e-6)
+    texels_per_pixel = (2.0 * far / face) / (near * pixel)
+    return np.clip((texels_per_pixel - VOLUME_FROM) / (VOLUME_FULL - VOLUME_FROM), 0.0, 1.0).astype(
+        np.float32
+    )
+
+
+def plan(lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: np.ndarray, radii: np.ndarray,
+         max_size: int) -> FieldMapPlan:  # fmt: skip
+    """The maps of the ``mapped`` lights (``lights``: their positions) holding, per light, the
+    objects ``include`` flags ((L, n)), each drawn into the faces its bounding sphere meets;
+    faces of ``MAX_FACE`` texels halved until all fit ``MAP_TEXELS`` and the device's
+    ``max_size``, lights past the first ones that fit at ``MIN_FACE`` left to the volumes."""
+    mapped = np.asarray(mapped, dtype=bool).copy()
+    out = FieldMapPlan(mapped=mapped)
+    face, cols, fits = face_size(int(mapped.sum()), max_size)
+    if fits < 1:
+        mapped[:] = False
+    mapped[np.flatnonzero(mapped)[fits:]] = False
+    out.mapped, out.face, out.cols = mapped, face, cols
+    out.rows[:, 0] = -1.0
+    li = np.flatnonzero(mapped)
+    if not len(li):
+        return out
+    rel = centres[None, :, :] - lights[li][:, None, :]  # (Lm, n, 3)
+    dist = np.linalg.norm(rel, axis=2)
+    inc = include[li]
+    faces = face_masks(rel, radii) & inc[:, :, None]
+    out.light_rows = np.zeros((len(li), 8), dtype=np.float32)
+    for k, light in enumerate(li):
+        own = inc[k]
+        far = float(np.max(dist[k, own] + radii[own])) * 1.01 + 1e-6 if own.any() else 1.0
+        closest = float(np.min(dist[k, own] - radii[own])) if own.any() else far
+        near = max(0.5 * closest, 1e-4 * far)
+        # on a ladder of quarter octaves, so an object moving a little keeps the other tiles
+        near, far = 2.0 ** (math.floor(4 * math.log2(near)) / 4), 2.0 ** (math.ceil(4 * math.log2(far)) / 4)
+        out.rows[light] = (6 * k, face, near, far)
+        out.light_rows[k] = (*lights[light], light, *out.rows[light])
+    lk, oj, f = np.nonzero(faces)
+    out.instances = np.column_stack([oj, li[lk], f, 6 * lk + f]).astype(np.float32)
+    out.height = -(-6 * len(li) // cols) * face
+    return out
+
+
+_MIX = np.uint64(0x9E3779B97F4A7C15)
+
+
+def _mix(h: np.ndarray, words: np.ndarray) -> np.ndarray:
+    """A 64-bit hash of ``words`` folded into ``h`` (both uint64 arrays; wrapping)."""
+    with np.errstate(over="ignore"):
+        h = (h ^ words) * _MIX
+        return h ^ (h >> np.uint64(29))
+
+
+def tile_keys(p: FieldMapPlan, model: np.ndarray) -> np.ndarray:
+    """Per tile of plan ``p``, a 64-bit key of what it holds: its light's row (position in the
+    scene's light block is the light's own; its near, far and face size) and the objects drawn
+    into it with their matrices (``model``). Equal keys: the tile's texels are the same."""
+    n_tiles = 6 * int(p.mapped.sum())
+    words = (
+        np.ascontiguousarray(model, dtype=np.float32)
+        .reshape(len(model), 16)
+        .view(np.uint32)
+        .astype(np.uint64)
+    )
+    obj = np.full(len(model), np.uint64(len(model)), dtype=np.uint64)
+    for k in range(16):
+        obj = _mix(obj, words[:, k])
+    j = p.instances[:, 0].astype(np.int64)
+    t = p.instances[:, 3].astype(np.int64)
+    keys = np.zeros(n_tiles, dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        np.add.at(keys, t, _mix(obj[j], j.astype(np.uint64)))
+    light_rows = np.ascontiguousarray(p.light_rows, dtype=np.float32).view(np.uint32).astype(np.uint64)
+    per_light = np.zeros(len(light_rows), dtype=np.uint64)
+    for k in range(light_rows.shape[1]):
+        per_light = _mix(per_light, light_rows[:, k])
+    return _mix(keys, np.repeat(per_light, 6)[:n_tiles])
+
+
+class FieldShadowPass:
+    """The atlas of the lights' maps of the fields, their block and their draw."""
+
+    def __init__(self, ctx: moderngl.Context, max_objects: int) -> None:
+        self.ctx = ctx
+        self.max_objects = max_objects
+        """``FieldMapBlock``'s object rows (the scene tables' capacity: MAX_OBJECTS)."""
+        self._mapped: tuple[bytes, np.ndarray] | None = None
+        self.shaders = ShaderCache(ctx)
+        """Its own programs: the bench's fetch counter counts screen pixels, and the maps'
+        texels are none."""
+        self._plan: tuple[bytes, FieldMapPlan, bytes] | None = None
+        self.map: moderngl.Texture | None = None
+        self._depth: moderngl.Renderbuffer | None = None
+        self._fbo: moderngl.Framebuffer | None = None
+        self._block = ctx.buffer(reserve=BLOCK_LIGHTS * 16 + -(-max_objects // 4) * 16)
+        self._draws: moderngl.Texture | None = None
+        self._vaos: ProgramVaos | None = None
+        self._capacity = 0
+        self._topology = b""
+        self._key: bytes | None = None
+        self._placeholder: moderngl.Texture | None = None
+        self.kept = False
+        """Whether the last frame kept the maps of the one before."""
+        self.redrawn = 0
+        """Tiles the last frame cleared and drew again."""
+        self._tiles: tuple | None = None
+        """(layout, per-tile keys) of what the atlas holds (``tile_keys``)."""
+        self._clears: moderngl.Texture | None = None
+        self._clear_vao: ProgramVaos | None = None
+        self.max_size = int(ctx.info.get("GL_MAX_TEXTURE_SIZE", 4096))
+
+    def program(self, defines: dict[str, object]) -> moderngl.Program:
+        """The map program: the fields' and the tables' defines of ``defines``, not the
+        lighting's."""
+        keep = {k: v for k, v in defines.items() if k not in LIGHTING_DEFINES}
+        keep["CONSERVATIVE_DEPTH"] = int("GL_ARB_conservative_depth" in self.ctx.extensions)
+        return self.shaders.program(vertex="lf_field_map.vert", fragment="lf_field_map.frag", defines=keep)
+
+    def frame(self, scene: Scene, placed, may: np.ndarray, mode: str, excluded: np.ndarray,
+              pixel: float) -> tuple[FieldMapPlan, bytes, np.ndarray]:  # fmt: skip
+        """This frame's plan, the key of what its maps hold, and each object's volume share
+        (``volume_shares``; ``pixel``: a screen pixel's width per unit of distance from the
+        camera). The lights ``choose`` gives a map (``may``: pass 2's (light, object)
+        occluders; ``placed``: the objects where the frame puts them) hold their occluders
+        but those that cast nothing onto the others, those ``excluded`` ((L, n): cast from
+        their meshes' maps alone) and those that cast from their volumes alone. Kept from the
+        last frame when the lights and the objects are where they were."""
+        lights = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(-1, 3)
+        h = hashlib.sha256(mode.encode() + lights.tobytes() + np.ascontiguousarray(placed.model).tobytes())
+        h.update(np.ascontiguousarray(may).tobytes() + np.ascontiguousarray(excluded).tobytes())
+        h.update(repr(tuple(placed.table.field_names)).encode())
+        first = h.digest()
+        if self._mapped is None or self._mapped[0] != first:
+            inside = np.zeros(len(lights), dtype=bool)
+            if mode != "off" and len(lights) and len(placed.inverse):
+                p_obj = lf_geometry.in_object_spaces(lights, placed.inverse)  # (L, n, 3)
+                inside = (np.abs(p_obj - placed.table.centres) <= placed.table.halves).all(axis=2).any(axis=1)
+            self._mapped = (first, choose(mode, may, inside))
+        mapped = self._mapped[1]
+        face, _, _ = face_size(int(mapped.sum()), self.max_size)
+        camera = np.asarray(scene.camera.position, dtype=np.float64)
+        volume = np.zeros(len(placed.centres_w), dtype=np.float32)
+        if mode == "auto":  # ("on": the maps alone)
+            volume = volume_shares(lights[mapped], placed.centres_w, placed.radii_w, face, camera, pixel)
+        second = hashlib.sha256(first + (volume < 1.0).tobytes()).digest()
+        if self._plan is not None and self._plan[0] == second:
+            return self._plan[1], self._plan[2], volume
+        include = may & ~excluded & (volume < 1.0)[None, :]
+        if mapped.any():  # the boxes around the meshes' bounds, not the padded ones
+            bounds = np.einsum(
+                "nij,nj->ni", np.abs(placed.model[:, :3, :3]), unpadded_half(placed.table.halves)
+            )
+            include &= ~casts_nothing(lights, placed.centres_w, bounds, placed.radii_w)
+        p = plan(lights, mapped, include, placed.centres_w, placed.radii_w, self.max_size)
+        key = hashlib.sha256(second + p.rows.tobytes() + p.instances.tobytes()).digest()
+        self._plan = (second, p, key)
+        return p, key, volume
+
+    def gpu_bytes(self) -> int:
+        """The atlas' and its depth's bytes (0 before the first map)."""
+        return 0 if self.map is None else self.map.width * self.map.height * 8
+
+    def _target(self) -> moderngl.Framebuffer:
+        if self._fbo is None:
+            size = (
+                min(ATLAS_WIDTH, self.max_size),
+                min(MAP_TEXELS // min(ATLAS_WIDTH, self.max_size), self.max_size),
+            )
+            self.map = self.ctx.texture(size, 2, dtype="f2")
+            self.map.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            self._depth = self.ctx.depth_renderbuffer(size)
+            self._fbo = self.ctx.framebuffer([self.map], self._depth)
+        return self._fbo
+
+    def draw(self, p: FieldMapPlan, key: bytes, volume: np.ndarray, prog: moderngl.Program, model: np.ndarray,
+             topology: np.ndarray, rows: int, n_fields: int, units: PassUnits, textures: dict,
+             counter: DrawCounter) -> None:  # fmt: skip
+        """The maps of plan ``p`` into the atlas, its block bound for the lighting pass
+        (``bind``); kept from the last frame when ``key`` (what they depend on) is the same.
+        Otherwise only the tiles whose content changed (``tile_keys``: their lights, and the
+        objects in them with their matrices ``model``) are cleared and drawn again: an object
+        moving through a still crowd redraws the faces it leaves and enters, not the maps.
+        ``topology``: the boxes' triangles (indices into a box's ``rows`` distinct rows in the
+        bound meshes, after the ``n_fields`` k-DOPs); ``textures``: the fields and the bound
+        meshes by unit; ``volume``: each object's volume share, for the block."""
+        shares = np.zeros(-(-self.max_objects // 4) * 4, dtype=np.float32)
+        shares[: len(volume)] = volume
+        self._block.write(p.rows.tobytes() + shares.tobytes())
+        self._block.bind_to_uniform_block(BLOCK_BINDING)
+        self.kept = key == self._key and self._fbo is not None
+        self.redrawn = 0
+        if self.kept or not p.mapped.any():
+            return
+        fbo = self._target()
+        keys = tile_keys(p, model)
+        layout = (p.face, p.cols, len(keys))
+        whole = self._tiles is None or self._tiles[0] != layout
+        dirty = np.ones(len(keys), dtype=bool) if whole else keys != self._tiles[1]
+        whole = whole or dirty.sum() * 2 > len(keys)
+        instances = p.instances if whole else p.instances[dirty[p.instances[:, 3].astype(np.int64)]]
+        self.redrawn = int(dirty.sum())
+        fbo.use()
+        self.ctx.viewport = (0, 0, self.map.width, self.map.height)
+        self.ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
+        self.ctx.enable_direct(GL_DEPTH_CLAMP)
+        if whole:
+            fbo.clear(CLEAR_DISTANCE, -1.0, 0.0, 0.0, depth=1.0, viewport=(0, 0, self.map.width, p.height))
+        elif dirty.any():
+            self._clear_tiles(np.flatnonzero(dirty), p, units)
+        counter.add()
+        if len(instances):
+            self._draws = row_texture(self.ctx, self._draws, instances, DRAW_WIDTH)
+            vao = self._vao(prog, topology, rows, len(instances))
+            prog["FieldMapBlock"].binding = BLOCK_BINDING
+            set_uniform(prog, "u_draws", Unit.FIELD_SHADOW_DRAWS)
+            set_uniform(prog, "u_box_rows", rows)
+            set_uniform(prog, "u_volume_verts", rows)
+            set_uniform(prog, "u_volumes", Unit.VOLUMES)
+            set_uniform(prog, "u_mesh_offset", n_fields)
+            set_uniform(prog, "u_atlas_size", (float(self.map.width), float(self.map.height)))
+            set_uniform(prog, "u_field_map_cols", p.cols)
+            self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+            self.ctx.front_face = "ccw"
+            self.ctx.cull_face = "back"
+            self.ctx.depth_func = "<"
+            for i in range(4):
+                self.ctx.enable_direct(GL_CLIP_DISTANCE0 + i)  # each instance inside its tile
+            units.use((prog,), {**textures, Unit.FIELD_SHADOW_DRAWS: self._draws})
+            vao.render(moderngl.TRIANGLES, vertices=len(instances) * len(topology))
+            counter.add()
+            for i in range(4):
+                self.ctx.disable_direct(GL_CLIP_DISTANCE0 + i)
+        self.ctx.disable_direct(GL_DEPTH_CLAMP)
+        self.ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+        self.ctx.depth_func = "<="
+        self._key = key
+        self._tiles = (layout, keys)
+
+    def _clear_tiles(self, tiles: np.ndarray, p: FieldMapPlan, units: PassUnits) -> None:
+        """Clear these tiles (distance and depth) with one draw of a quad each."""
+        prog = self.shaders.program(vertex="field_map_clear.vert", fragment="field_map_clear.frag")
+        texels = np.zeros((len(tiles), 4), dtype=np.float32)
+        texels[:, 0] = tiles
+        self._clears = row_texture(self.ctx, self._clears, texels, DRAW_WIDTH)
+        set_uniform(prog, "u_tiles", Unit.FIELD_SHADOW_DRAWS)
+        set_uniform(prog, "u_cols", p.cols)
+        set_uniform(prog, "u_face", float(p.face))
+        set_uniform(prog, "u_atlas_size", (float(self.map.width), float(self.map.height)))
+        set_uniform(prog, "u_clear_distance", CLEAR_DISTANCE)
+        self.ctx.enable(moderngl.DEPTH_TEST)
+        self.ctx.depth_func = "1"  # always: the quads write the cleared depth
+        units.use((prog,), {Unit.FIELD_SHADOW_DRAWS: self._clears})
+        if self._clear_vao is None:
+            self._clear_vao = ProgramVaos(self.ctx)
+        self._clear_vao.get(prog).render(moderngl.TRIANGLES, vertices=6 * len(tiles))
+
+    def _vao(
+        self, prog: moderngl.Program, topology: np.ndarray, rows: int, instances: int
+    ) -> moderngl.VertexArray:
+        """The boxes' vertex stream for at least ``instances`` boxes: index p * rows + v for
+        instance p and index v of the boxes' triangles; grown by doubling."""
+        topo = np.asarray(topology, dtype=np.int64)
+        if (
+            self._vaos is None
+            or self._capacity < instances
+            or self._topology != topo.tobytes() + bytes([rows])
+        ):
+            capacity = max(instances, 2 * self._capacity, 256)
+            if self._vaos is not None:
+                self._vaos.release()
+            self._vaos = ProgramVaos(
+                self.ctx, (np.arange(capacity)[:, None] * rows + topo[None, :]).reshape(-1)
+            )
+            self._capacity = capacity
+            self._topology = topo.tobytes() + bytes([rows])
+        return self._vaos.get(prog)
+
+    def bind(self, progs, cols: int) -> dict[int, moderngl.Texture]:
+        """Point the lighting programs' tests at the maps' block and unit; returns the atlas by
+        unit (a 1x1 placeholder before the first map, so the sampler has a texture)."""
+        for prog in progs:
+            if "FieldMapBlock" in prog:
+                prog["FieldMapBlock"].binding = BLOCK_BINDING
+            set_uniform(prog, "u_field_map", Unit.FIELD_SHADOW)
+            set_uniform(prog, "u_field_map_cols", cols)
+        if self.map is None and self._placeholder is None:
+            self._placeholder = self.ctx.texture((1, 1), 2, dtype="f2")
+        return {Unit.FIELD_SHADOW: self.map if self.map is not None else self._placeholder}
+
+    def drop(self, glos: set[int]) -> None:
+        for vaos in (self._vaos, self._clear_vao):
+            if vaos is not None:
+                vaos.drop(glos)
+
+    def release(self) -> None:
+        for x in (self._fbo, self.map, self._depth, self._draws, self._block, self._placeholder, self._vaos,
+                  self._clears, self._clear_vao):  # fmt: skip
+            if x is not None:
+                x.release()
+        self._fbo = self.map = self._depth = self._draws = self._block = self._placeholder = self._vaos = None
+        self._clears = self._clear_vao = None
+        self._key = self._tiles = None
+        self._plan = self._mapped = None
+        self.shaders.release()

@@ -1,0 +1,291 @@
+"""The lights' shadow maps of the fields (render/lf_field_shadows.py): which faces a sphere
+meets, which objects cast nothing, the atlas' faces for any number of lights, the automatic
+choice, and the shadows themselves against the exact renderer and against the volumes."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from lightslab.bake.baker import bake_scene
+from lightslab.bench.crowd_scene import crowd_scene
+from lightslab.core.scene import Ambient, BakeSettings, Camera, Light, ObjectDesc, Primitive, Scene
+from lightslab.image.metrics import compare
+from lightslab.render import lf_field_shadows as F
+from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
+from lightslab.render.truth import TruthRenderer
+
+W, H = 256, 192
+FIELDS_ALONE = LightFieldOptions(mesh_closeups=False)
+
+
+def test_face_masks_hold_every_point_of_each_sphere():
+    """Every point of a sphere lies in a face (the major axis of its direction from the light)
+    that ``face_masks`` gives the sphere; spheres far off a face's pyramid are not given it."""
+    rng = np.random.default_rng(3)
+    rel = rng.normal(size=(2, 40, 3)) * 3.0
+    radii = rng.uniform(0.05, 1.0, size=40)
+    masks = F.face_masks(rel, radii)
+    dirs = rng.normal(size=(300, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    for li in range(2):
+        for j in range(40):
+            pts = rel[li, j] + radii[j] * dirs
+            axis = np.abs(pts).argmax(axis=1)
+            face = 2 * axis + (np.take_along_axis(pts, axis[:, None], axis=1)[:, 0] < 0)
+            assert masks[li, j, np.unique(face)].all()
+    # a small sphere straight along +x meets +x alone
+    one = F.face_masks(np.array([[[5.0, 0.0, 0.0]]]), np.array([0.1]))
+    assert one[0, 0].tolist() == [True, False, False, False, False, False]
+
+
+def test_a_floor_casts_nothing_onto_what_stands_on_it():
+    """The floor under lights and objects above it is left out of the maps; a roof over an
+    object is not, nor is the floor for a light beneath it."""
+    centres = np.array([[0.0, -0.05, 0.0], [0.0, 0.5, 0.0], [1.0, 0.3, 0.0], [0.0, 2.0, 0.0]])
+    halves = np.array([[4.0, 0.05, 4.0], [0.5, 0.5, 0.5], [0.3, 0.3, 0.3], [1.0, 0.05, 1.0]])
+    radii = np.linalg.norm(halves, axis=1)
+    lights = np.array([[0.0, 3.0, 0.0], [0.0, -2.0, 0.0]])
+    out = F.casts_nothing(lights, centres, halves, radii)
+    assert out[0].tolist() == [True, False, False, False]  # the roof (object 3) shades object 1
+    assert not out[1, 0]  # a light under the floor: the floor shades everything above it
+    # an object sunk into the floor by more than RESTS_ON of its half height keeps the floor
+    sunk = centres.copy()
+    sunk[1, 1] = 0.5 - 0.1
+    assert not F.casts_nothing(lights, sunk, halves, radii)[0, 0]
+
+
+def test_faces_shrink_so_that_every_light_fits():
+    """One light gets MAX_FACE texels a face; 16 and 64 lights share MAP_TEXELS; past what
+    MIN_FACE allows, the last lights keep the volumes."""
+    lights = np.array([[0.0, 3.0, 0.0]] * 64)
+    centres, radii = np.array([[0.0, 0.0, 0.0]]), np.array([0.5])
+    for n, face in ((1, F.MAX_FACE), (16, 256), (64, 128)):
+        mapped = np.arange(64) < n
+        p = F.plan(lights, mapped, np.ones((64, 1), dtype=bool), centres, radii, 16384)
+        assert p.face == face and p.mapped.sum() == n
+        assert 6 * n * face * face <= F.MAP_TEXELS and p.height <= F.MAP_TEXELS // F.ATLAS_WIDTH
+        first = p.rows[mapped, 0]
+        assert sorted(first.tolist()) == list(range(0, 6 * n, 6))
+        assert (p.instances[:, 3] == p.rows[p.instances[:, 1].astype(int), 0] + p.instances[:, 2]).all()
+    small = F.plan(lights, np.ones(64, dtype=bool), np.ones((64, 1), dtype=bool), centres, radii, 1024)
+    assert small.face == F.MIN_FACE and small.mapped.sum() == (1024 // F.MIN_FACE) ** 2 // 6
+    assert small.rows[~small.mapped, 0].max() == -1
+
+
+def _scene(light_at=(1.5, 3.0, 0.5), spot=False) -> Scene:
+    scene = Scene(
+        background=(0.02, 0.02, 0.03),
+        camera=Camera(position=(0.0, 3.2, 4.2), target=(0.0, 0.3, 0.0), fov_y_deg=40.0, near=0.05, far=30.0),
+        ambient=Ambient(color=(1.0, 1.0, 1.0), intensity=0.1),
+    )
+    scene.objects.append(
+        ObjectDesc(
+            name="floor",
+            primitive=Primitive("box", {"extents": [5.0, 0.1, 5.0]}),
+            translation=(0.0, -0.05, 0.0),
+            bake=BakeSettings(uv=8, st=64),
+        )
+    )
+    for i, (x, z) in enumerate(((-0.7, 0.0), (0.5, -0.4), (0.2, 0.8))):
+        scene.objects.append(
+            ObjectDesc(
+                name=f"ball{i}",
+                primitive=Primitive("sphere", {"radius": 0.35, "subdivisions": 3}),
+                albedo=(0.8, 0.3 + 0.2 * i, 0.2),
+                translation=(x, 0.6, z),
+                bake=BakeSettings(uv=8, st=32),
+            )
+        )
+    light = Light(name="key", type="spot" if spot else "point", position=light_at, intensity=14.0)
+    if spot:
+        light = dataclasses.replace(
+            light, direction=(-0.4, -1.0, -0.1), outer_cone_deg=25.0, inner_cone_deg=15.0
+        )
+    scene.lights.append(light)
+    return scene
+
+
+@pytest.fixture(scope="module")
+def balls(ctx):
+    scene = _scene()
+    return scene, dict(getattr(b := bake_scene(scene, ctx=ctx, progress=False), "objects", b))
+
+
+def _render(ctx, fields, scene, mode: str):
+    r = LightFieldRenderer(ctx, fields, scene, dataclasses.replace(FIELDS_ALONE, field_maps=mode))
+    try:
+        return r.render(scene, W, H), dict(r.last_stats)
+    finally:
+        r.release()
+
+
+@pytest.mark.parametrize("spot", [False, True])
+def test_maps_agree_with_the_exact_shadows(gl_clean, balls, spot):
+    """Balls floating over a floor under a point light and a spot light: the maps' image is as
+    close to the exact one as the volumes' (FLIP within 0.005 of theirs), and its shadowed
+    floor pixels (below half the floor's value without the balls) agree with the exact
+    image's on >= 90 % of them; without shadows between objects (the negative control) they
+    are gone."""
+    scene, fields = balls
+    if spot:
+        scene = _scene(spot=True)
+    exact = TruthRenderer().render(scene, W, H)
+    maps, stats = _render(gl_clean, fields, scene, "on")
+    volumes, vstats = _render(gl_clean, fields, scene, "off")
+    assert stats["field_map_lights"] == 1 and vstats["field_map_lights"] == 0 and stats["shadow_volumes"] == 0
+    fm, fv = compare(exact, maps)["flip"], compare(exact, volumes)["flip"]
+    print(f"spot={spot}: FLIP maps {fm:.4f}, volumes {fv:.4f}")
+    assert fm <= fv + 0.005 and fm <= 0.03
+    # the floor's shadowed pixels: below half the floor's exact value without the balls,
+    # where no ball is drawn
+    lum = lambda im: im[..., :3].mean(axis=-1)  # noqa: E731
+    truth = TruthRenderer()
+    floor = lum(truth.render(dataclasses.replace(scene, objects=scene.objects[:1]), W, H))
+    balls = lum(truth.render(dataclasses.replace(scene, objects=scene.objects[1:]), W, H))
+    on_floor = (floor > 0.1) & (balls < 0.05)
+
+    def shadowed(im):
+        return on_floor & (lum(im) < 0.5 * floor)
+
+    def agree(im):
+        a, b = shadowed(exact), shadowed(im)
+        return (a & b).sum() / max(a.sum(), b.sum())
+
+    print(
+        f"shadowed floor pixels: exact {shadowed(exact).sum()}, maps {shadowed(maps).sum()}, agree {agree(maps):.3f}"
+    )
+    assert shadowed(exact).sum() > 300 and agree(maps) >= 0.9
+    # the negative control: without shadows between objects they disagree
+    r = LightFieldRenderer(
+        gl_clean, fields, scene, dataclasses.replace(FIELDS_ALONE, field_maps="on", shadows=1)
+    )
+    try:
+        assert agree(r.render(scene, W, H)) < 0.5
+    finally:
+        r.release()
+
+
+def test_maps_are_kept_while_only_the_camera_moves(gl_clean, balls):
+    """A moved camera keeps the maps (no draw); a moved ball draws the tiles it left and
+    entered again, and the frame is the same as a fresh renderer's of the moved scene (all of
+    its maps drawn), byte for byte."""
+    scene, fields = balls
+    r = LightFieldRenderer(gl_clean, fields, scene, dataclasses.replace(FIELDS_ALONE, field_maps="on"))
+    try:
+        r.render(scene, W, H)
+        assert r.last_stats["field_maps_kept"] == 0
+        cam = dataclasses.replace(scene.camera, position=(0.5, 3.0, 4.4))
+        moved_cam = dataclasses.replace(scene, camera=cam)
+        r.render(moved_cam, W, H)
+        assert r.last_stats["field_maps_kept"] == 1
+        objects = list(scene.objects)
+        objects[1] = dataclasses.replace(objects[1], translation=(-0.2, 0.6, 0.3))
+        moved = dataclasses.replace(scene, objects=objects)
+        again = r.render(moved, W, H)
+        assert r.last_stats["field_maps_kept"] == 0
+        drawn = r.last_stats["field_map_tiles_drawn"]
+        assert 0 < drawn < 6, f"{drawn} of the 6 tiles drawn again"  # the faces the ball left and entered
+    finally:
+        r.release()
+    fresh, _ = _render(gl_clean, fields, moved, "on")
+    assert np.array_equal(again, fresh)
+
+
+def test_a_light_inside_a_box_keeps_the_volumes(gl_clean, balls):
+    """A light inside a ball's box has no map (its cube would see the box from inside): the
+    frame draws that light's volumes, with ``field_maps="on"`` too."""
+    scene, fields = balls
+    inside = dataclasses.replace(
+        scene, lights=[dataclasses.replace(scene.lights[0], position=(-0.7, 0.6, 0.0))]
+    )
+    _, stats = _render(gl_clean, fields, inside, "on")
+    assert stats["field_map_lights"] == 0 and stats["shadow_volumes"] > 0
+
+
+def test_auto_maps_crowds_not_small_scenes(gl_clean, ctx):
+    """``"auto"`` keeps the volumes below MAPS_FROM pairs (4 balls under one light) and maps
+    every light of a crowd past it (63 objects under 8 lights: 512 pairs)."""
+    scene = crowd_scene(63, 8, bake=BakeSettings(uv=4, st=8))
+    fields = dict(getattr(b := bake_scene(scene, ctx=ctx, progress=False), "objects", b))
+    _, stats = _render(gl_clean, fields, scene, "auto")
+    assert stats["field_map_lights"] == 8 and stats["shadow_volumes"] == 0
+    # one object moved through the crowd: the tiles it left and entered are drawn again, and
+    # the frame is a fresh renderer's
+    moved = scene.copy()
+    o = moved.objects[5]
+    moved.objects[5] = dataclasses.replace(o, translation=(o.translation[0] + 0.3, *o.translation[1:]))
+    r = LightFieldRenderer(gl_clean, fields, scene, FIELDS_ALONE)
+    try:
+        r.render(scene, W, H)
+        again = r.render(moved, W, H)
+        drawn = r.last_stats["field_map_tiles_drawn"]
+    finally:
+        r.release()
+    print(f"{drawn} of 48 tiles drawn again")
+    assert 0 < drawn <= 16
+    assert np.array_equal(again, _render(gl_clean, fields, moved, "auto")[0])
+    small = crowd_scene(3, 1, bake=BakeSettings(uv=4, st=8))
+    _, stats = _render(gl_clean, {o.name: fields[o.name] for o in small.objects}, small, "auto")
+    assert stats["field_map_lights"] == 0 and stats["shadow_volumes"] > 0
+
+
+def test_volume_shares_ramp_with_the_map_texels_on_screen():
+    """0 where a map texel spans at most VOLUME_FROM pixels at the object, 1 from VOLUME_FULL
+    on, linear between: near objects cast through the volumes, far ones through the maps."""
+    lights = np.array([[0.0, 4.0, 0.0]])
+    centres = np.array([[0.0, 0.0, d] for d in (1.0, 2.0, 4.0, 40.0)])
+    radii = np.zeros(4)
+    face, pixel = 256, 0.003  # a map texel 2 * 4 / 256 = 3.1 cm wide at 4 m from the light
+    v = F.volume_shares(lights, centres, radii, face, np.zeros(3), pixel)
+    q = (2 * np.linalg.norm(centres - lights, axis=1) / face) / (np.linalg.norm(centres, axis=1) * pixel)
+    expect = np.clip((q - F.VOLUME_FROM) / (F.VOLUME_FULL - F.VOLUME_FROM), 0, 1)
+    np.testing.assert_allclose(v, expect, rtol=1e-6)
+    assert v[0] == 1.0 and v[-1] == 0.0
+
+
+@pytest.mark.parametrize("share", [0.5, 1.0])
+def test_shadows_dissolve_between_maps_and_volumes(gl_clean, balls, monkeypatch, share):
+    """Balls casting half from the maps and half from the volumes (the 4x4 dither), or from
+    the volumes alone, shadow the floor as the exact image does (>= 90 % of its shadowed
+    pixels alike): every pixel takes each ball's shadow from one of the two. The negative
+    control: the volumes' half left out leaves the dither's holes (< 70 %)."""
+    scene, fields = balls
+    monkeypatch.setattr(
+        F, "volume_shares", lambda lights, centres, *a: np.full(len(centres), share, np.float32)
+    )
+    monkeypatch.setattr(F, "MAPS_FROM", 1)  # "auto" maps the light of these few balls
+    lum = lambda im: im[..., :3].mean(axis=-1)  # noqa: E731
+    truth = TruthRenderer()
+    floor = lum(truth.render(dataclasses.replace(scene, objects=scene.objects[:1]), W, H))
+    balls_only = lum(truth.render(dataclasses.replace(scene, objects=scene.objects[1:]), W, H))
+    on_floor = (floor > 0.1) & (balls_only < 0.05)
+    exact = on_floor & (lum(truth.render(scene, W, H)) < 0.5 * floor)
+
+    def agree(mode: str, skip_volumes: bool = False) -> float:
+        r = LightFieldRenderer(gl_clean, fields, scene, dataclasses.replace(FIELDS_ALONE, field_maps=mode))
+        if skip_volumes:  # pass 2 draws no volume for the mapped light: its pixels keep no shadow
+            list_pairs = r.occlusion.list_pairs
+
+            def maps_alone(*a, **k):
+                k["map_only"] = np.ones_like(k["map_only"])
+                return list_pairs(*a, **k)
+
+            monkeypatch.setattr(r.occlusion, "list_pairs", maps_alone)
+        try:
+            dark = on_floor & (lum(r.render(scene, W, H)) < 0.5 * floor)
+            stats = dict(r.last_stats)
+        finally:
+            r.release()
+        assert stats["field_map_lights"] == 1
+        return (exact & dark).sum() / max(exact.sum(), dark.sum())
+
+    a = agree("auto")
+    print(f"volume share {share}: agree {a:.3f}")
+    assert a >= 0.9
+    if share == 0.5:
+        holes = agree("auto", skip_volumes=True)
+        print(f"without the volumes: {holes:.3f}")
+        assert holes < 0.7
