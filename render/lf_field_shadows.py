@@ -182,18 +182,22 @@ def face_size(n_lights: int, max_size: int) -> tuple[int, int, int]:
         face //= 2
 
 
-def volume_shares(lights: np.ndarray, centres: np.ndarray, radii: np.ndarray, face: int, camera: np.ndarray,
+def light_distances(lights: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """Per object, its median distance from the ``lights`` (positions; 0 with none)."""
+    if not len(lights):
+        return np.zeros(len(centres))
+    return np.median(np.linalg.norm(centres[None, :, :] - lights[:, None, :], axis=2), axis=0)
+
+
+def volume_shares(far: np.ndarray, centres: np.ndarray, radii: np.ndarray, face: int, camera: np.ndarray,
                   pixel: float) -> np.ndarray:  # fmt: skip
     """Per object, the share of pixels where its shadows come from pass 2's volumes rather
-    than from the maps of the ``lights`` (positions): 0 while a map texel at the object
-    (``face`` texels a 90-degree face, at the object's median distance from the lights) spans at most
+    than from the lights' maps: 0 while a map texel at the object (``face`` texels a
+    90-degree face, at ``far``, its median distance from the lights) spans at most
     ``VOLUME_FROM`` pixels on screen (``pixel``: a pixel's width per unit of distance from
     the ``camera``, at the object's nearest point), 1 from ``VOLUME_FULL`` on, a ramp
     between, so an object coming near dissolves its shadows from the maps to the volumes
     (the 4x4 dither of lf_dither.glsl) instead of switching in one frame."""
-    if not len(lights):
-        return np.zeros(len(centres), dtype=np.float32)
-    far = np.median(np.linalg.norm(centres[None, :, :] - lights[:, None, :], axis=2), axis=0)
     near = np.maximum(np.linalg.norm(centres - camera, axis=1) - radii, 1e-6)
     texels_per_pixel = (2.0 * far / face) / (near * pixel)
     return np.clip((texels_per_pixel - VOLUME_FROM) / (VOLUME_FULL - VOLUME_FROM), 0.0, 1.0).astype(
@@ -281,7 +285,9 @@ class FieldShadowPass:
         self.ctx = ctx
         self.max_objects = max_objects
         """``FieldMapBlock``'s object rows (the scene tables' capacity: MAX_OBJECTS)."""
-        self._mapped: tuple[bytes, np.ndarray] | None = None
+        self._mapped: tuple[bytes, np.ndarray, np.ndarray] | None = None
+        """(key, mapped lights, each object's median distance from them) of the last
+        placements (``frame``)."""
         self.shaders = ShaderCache(ctx)
         """Its own programs: the bench's fetch counter counts screen pixels, and the maps'
         texels are none."""
@@ -332,13 +338,14 @@ class FieldShadowPass:
             if mode != "off" and len(lights) and len(placed.inverse):
                 p_obj = lf_geometry.in_object_spaces(lights, placed.inverse)  # (L, n, 3)
                 inside = (np.abs(p_obj - placed.table.centres) <= placed.table.halves).all(axis=2).any(axis=1)
-            self._mapped = (first, choose(mode, may, inside))
-        mapped = self._mapped[1]
+            mapped = choose(mode, may, inside)
+            self._mapped = (first, mapped, light_distances(lights[mapped], placed.centres_w))
+        mapped, far = self._mapped[1], self._mapped[2]
         face, _, _ = face_size(int(mapped.sum()), self.max_size)
         camera = np.asarray(scene.camera.position, dtype=np.float64)
         volume = np.zeros(len(placed.centres_w), dtype=np.float32)
         if mode == "auto":  # ("on": the maps alone)
-            volume = volume_shares(lights[mapped], placed.centres_w, placed.radii_w, face, camera, pixel)
+            volume = volume_shares(far, placed.centres_w, placed.radii_w, face, camera, pixel)
         second = hashlib.sha256(first + (volume < 1.0).tobytes()).digest()
         if self._plan is not None and self._plan[0] == second:
             return self._plan[1], self._plan[2], volume

@@ -23,7 +23,7 @@ from lightslab.core import slab as S
 from lightslab.core.errors import LightslabError
 from lightslab.core.scene import Scene
 from lightslab.render.field_atlas import FieldAtlas
-from lightslab.render.lf_geometry import model_matrices
+from lightslab.render.lf_geometry import model_matrices, occluder_mask
 from lightslab.render.vq_atlas import VQAtlas
 
 MAX_OBJECTS = 1024
@@ -193,6 +193,7 @@ class SceneTables:
         self._tables: dict[tuple[str, ...], ObjectTable] = {}
         self._static_names: tuple[str, ...] | None = None
         self._placed: tuple[tuple, Placed] | None = None
+        self._occluders: tuple | None = None
         """The last frame's placements and what they gave (``upload_objects``)."""
 
     def check(self, n_objects: int, n_lights: int) -> None:
@@ -307,6 +308,21 @@ class SceneTables:
         placed = Placed(table, model, inverse, centres_w, radii_w, halves_w, texels_w)
         self._placed = (where, placed)
         return placed
+
+    def occluders(self, scene: Scene, placed: Placed) -> np.ndarray:
+        """``lf_geometry.occluder_mask`` of the frame: (light, object) pairs that may cast,
+        kept while the objects (``placed``, kept while they stand still) and the lights stay."""
+        lights = tuple(
+            (lt.position, lt.range, lt.type, lt.direction, lt.outer_cone_deg) for lt in scene.lights
+        )
+        memo = self._occluders
+        if memo is None or memo[0] is not placed or memo[1] != lights:
+            memo = self._occluders = (
+                placed,
+                lights,
+                occluder_mask(scene.lights, placed.centres_w, placed.radii_w),
+            )
+        return memo[2]
 
     def upload_lights(self, scene: Scene) -> np.ndarray:
         """The light table: position and type, radiance and range, spot cone. Returns the

@@ -370,7 +370,7 @@ class LightFieldRenderer:
         )
         self.tables.upload_mesh_share(share, cast)
         mesh_pairs = shadow_plan.mapped[:, None] & cast[None, :]
-        occluders = lf_geometry.occluder_mask(scene.lights, placed.centres_w, placed.radii_w)
+        occluders = self.tables.occluders(scene, placed)
         field_plan, field_key, volume = self.field_shadows.frame(
             scene,
             placed,

@@ -239,7 +239,7 @@ def test_volume_shares_ramp_with_the_map_texels_on_screen():
     centres = np.array([[0.0, 0.0, d] for d in (1.0, 2.0, 4.0, 40.0)])
     radii = np.zeros(4)
     face, pixel = 256, 0.003  # a map texel 2 * 4 / 256 = 3.1 cm wide at 4 m from the light
-    v = F.volume_shares(lights, centres, radii, face, np.zeros(3), pixel)
+    v = F.volume_shares(F.light_distances(lights, centres), centres, radii, face, np.zeros(3), pixel)
     q = (2 * np.linalg.norm(centres - lights, axis=1) / face) / (np.linalg.norm(centres, axis=1) * pixel)
     expect = np.clip((q - F.VOLUME_FROM) / (F.VOLUME_FULL - F.VOLUME_FROM), 0, 1)
     np.testing.assert_allclose(v, expect, rtol=1e-6)
@@ -253,9 +253,7 @@ def test_shadows_dissolve_between_maps_and_volumes(gl_clean, balls, monkeypatch,
     pixels alike): every pixel takes each ball's shadow from one of the two. The negative
     control: the volumes' half left out leaves the dither's holes (< 70 %)."""
     scene, fields = balls
-    monkeypatch.setattr(
-        F, "volume_shares", lambda lights, centres, *a: np.full(len(centres), share, np.float32)
-    )
+    monkeypatch.setattr(F, "volume_shares", lambda far, centres, *a: np.full(len(centres), share, np.float32))
     monkeypatch.setattr(F, "MAPS_FROM", 1)  # "auto" maps the light of these few balls
     lum = lambda im: im[..., :3].mean(axis=-1)  # noqa: E731
     truth = TruthRenderer()
