@@ -28,6 +28,7 @@ from lightslab.core.errors import LightslabError
 from lightslab.gl.context import headless_context
 from lightslab.image.imageio import write_image
 from lightslab.image.metrics import difference_heatmap
+from lightslab.render.lf_field_shadows import MODES as FIELD_MAP_MODES
 from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
 from lightslab.render.raster import RasterRenderer
 from lightslab.render.truth import TruthRenderer
@@ -359,13 +360,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="lightfield: objects drawn as their meshes cast their shadows from their fields (default: "
         "from their meshes, through shadow maps of the lights)",
     )
-    r.add_argument(
-        "--field-maps",
-        choices=["auto", "on", "off"],
-        default="auto",
-        help="lightfield: shadows between objects through each light's shadow map of the fields (on), "
-        "per-pair shadow volumes (off), or maps once a frame has many (light, occluder) pairs (auto)",
+    maps_help = (
+        "lightfield: shadows between objects through each light's shadow map of the fields (on), "
+        "per-pair shadow volumes (off), or maps once a frame has many (light, occluder) pairs (auto)"
     )
+    r.add_argument("--field-maps", choices=FIELD_MAP_MODES, default="auto", help=maps_help)
     r.set_defaults(func=cmd_render)
 
     v = sub.add_parser("view", help="open the desktop viewer")
