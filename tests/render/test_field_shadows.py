@@ -287,3 +287,18 @@ def test_shadows_dissolve_between_maps_and_volumes(gl_clean, balls, monkeypatch,
         holes = agree("auto", skip_volumes=True)
         print(f"without the volumes: {holes:.3f}")
         assert holes < 0.7
+
+
+def test_an_unknown_mode_is_refused():
+    """A field-maps mode other than auto, on or off is refused, naming the modes."""
+    from lightslab.core.errors import LightslabError
+
+    with pytest.raises(LightslabError, match="unknown field maps 'maybe'; expected one of auto, on, off"):
+        F.choose("maybe", np.ones((1, 2), dtype=bool), np.zeros(1, dtype=bool))
+    may = np.ones((2, 300), dtype=bool)
+    assert F.choose("auto", may, np.array([False, True])).tolist() == [
+        True,
+        False,
+    ]  # 600 pairs; one light in a box
+    assert not F.choose("auto", may[:, :100], np.zeros(2, dtype=bool)).any()  # 200 pairs
+    assert F.choose("on", may[:, :1], np.zeros(2, dtype=bool)).all()
