@@ -13,7 +13,8 @@ there, as the object's own shadow is its field's.
 
 The maps depend on the lights and on where the objects are, not on the camera: they are
 drawn again only when a light or an object moves (``kept``), so a camera moving through a
-still crowd pays the test per pixel alone.
+still crowd pays the test per pixel alone, and then only the tiles whose content changed
+(``tile_keys``).
 
 Which lights get a map (``choose``): with ``"auto"``, every light once the frame has
 ``MAPS_FROM`` (light, occluder) pairs after pass 2's culling (the crossover measured on the
@@ -23,9 +24,10 @@ cube would have to see that box from inside). With ``"auto"``, an object near th
 where a map texel spans several pixels, casts through pass 2's volumes instead, dissolving
 from the maps to them with the 4x4 dither (``volume_shares``); ``"on"`` keeps the maps alone.
 
-GL calls when the maps are drawn: a clear and one draw, whatever the numbers of objects and
-lights (the instances, every object in every face of every mapped light its bounding sphere
-meets, are one vertex stream of boxes); none when they are kept.
+GL calls when the maps are drawn: a clear (of the whole atlas, or one draw of a quad per
+changed tile) and one draw, whatever the numbers of objects and lights (the instances, every
+object in every face of every mapped light its bounding sphere meets, are one vertex stream
+of boxes); none when they are kept.
 """
 
 from __future__ import annotations

@@ -133,7 +133,7 @@ class OcclusionPass:
             may = np.broadcast_to(occluders, shape)
             if map_only is not None:
                 may = may & ~np.asarray(map_only, dtype=bool)
-            # the lights' per-pair figures, for the lights that draw volumes alone
+            # the per-pair figures of the lights that draw volumes
             lit = np.flatnonzero(may.any(axis=1))
             meets, near = np.zeros(shape, dtype=bool), np.zeros(shape, dtype=bool)
             caps = np.zeros((*shape, 4), dtype=np.float32)
