@@ -22,8 +22,9 @@ from lightslab.bake.fields import ObjectFields
 from lightslab.core import slab as S
 from lightslab.core.errors import LightslabError
 from lightslab.core.scene import Scene
+from lightslab.render import lf_geometry
 from lightslab.render.field_atlas import FieldAtlas
-from lightslab.render.lf_geometry import model_matrices, occluder_mask
+from lightslab.render.lf_geometry import model_matrices
 from lightslab.render.vq_atlas import VQAtlas
 
 MAX_OBJECTS = 1024
@@ -320,7 +321,7 @@ class SceneTables:
             memo = self._occluders = (
                 placed,
                 lights,
-                occluder_mask(scene.lights, placed.centres_w, placed.radii_w),
+                lf_geometry.occluder_mask(scene.lights, placed.centres_w, placed.radii_w),
             )
         return memo[2]
 
