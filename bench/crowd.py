@@ -77,6 +77,9 @@ class CrowdSettings:
     """(few objects, many objects, lights): timed interleaved and compared with the exact image."""
     bake_meshes_alone: bool = True
     """Also bake the distinct meshes alone (the crowd's bake time against theirs)."""
+    crossover: tuple[tuple[int, int], ...] = ()
+    """(objects, lights) scenes timed with the volumes alone and with the maps alone, still
+    and redrawn every frame: where ``field_maps="auto"`` should switch."""
     row_seconds: float = 40.0
     """Timing budget of one row: a scene whose warm-up frame is slow gets fewer timed frames
     (at least ``MIN_FRAMES``; the row's ``frames`` says how many), so the full sweep stays
@@ -97,6 +100,7 @@ FULL = CrowdSettings(
     st=32,
     supersample=2,
     pair=(16, 1000, 16),
+    crossover=((4, 4), (16, 4), (63, 4), (16, 1), (63, 1), (16, 16), (1000, 64)),
 )
 QUICK = CrowdSettings(
     objects=(16, 250),
@@ -303,6 +307,45 @@ def measure_pair(ctx, fields: Mapping[str, ObjectFields], s: CrowdSettings, log:
     return out
 
 
+CROSSOVER_FRAMES = 5
+
+
+def measure_crossover(ctx, fields: Mapping[str, ObjectFields], s: CrowdSettings) -> list[dict[str, Any]]:
+    """Per ``s.crossover`` scene: its (light, occluder) pairs after culling, and frame ms with
+    the volumes alone, the maps alone with nothing moving, and the maps drawn again every
+    frame (an object moving), the three interleaved."""
+    out = []
+    for n, lights in s.crossover:
+        sc = _scene(n, lights, s)
+        row: dict[str, Any] = {"objects": n, "lights": lights}
+        renderers, draws = [], []
+        target = offscreen_target(ctx, s.width, s.height)
+        try:
+            for maps, moving in (("off", False), ("on", False), ("on", True)):
+                r = _renderer(ctx, fields, sc, maps)
+                renderers.append(r)
+                frames = [sc, _nudged(sc)] if moving else [sc]
+                state = {"i": 0}
+
+                def draw(r=r, frames=frames, state=state, target=target):
+                    r.render_to(frames[state["i"] % len(frames)], target[0], s.width, s.height)
+                    state["i"] += 1
+
+                draws.append(draw)
+            secs = time_frames(ctx, draws, CROSSOVER_FRAMES, 1)
+            row["pairs"] = renderers[0].occlusion.n_pairs
+            for key, t in zip(("volumes_ms", "maps_still_ms", "maps_moving_ms"), secs, strict=True):
+                row[key] = statistics.median(t) * 1000.0
+        except LightslabError as e:
+            row["refused"] = str(e)
+        finally:
+            release_target(ctx, target)
+            for r in renderers:
+                r.release()
+        out.append(row)
+    return out
+
+
 def _spread(rows: list[dict], key: str, axis: str, other: str) -> dict[str, float | None]:
     """max / min of ``key`` along ``axis`` at each value of ``other`` (rows that were measured)."""
     out: dict[str, float | None] = {}
@@ -334,6 +377,9 @@ def run_crowd(s: CrowdSettings, log: Log | None = None, ctx=None) -> dict[str, A
     }  # fmt: skip
     if s.pair is not None:
         res["pair"] = measure_pair(ctx, fields, s, log)
+    if s.crossover:
+        res["crossover"] = measure_crossover(ctx, fields, s)
+        log("crossover: " + ", ".join(f"{r['objects']}x{r['lights']}" for r in res["crossover"]))
     return res
 
 
@@ -413,6 +459,24 @@ def markdown(res: dict[str, Any]) -> str:
                 "",
                 f"Lights mapped by default: {p['few_field_map_lights']} and {p['many_field_map_lights']} of {p['lights']}.",
             ]
+    cross = res.get("crossover")
+    if cross:
+        lines += [
+            "",
+            f"Crossover of the shadows between objects ({CROSSOVER_FRAMES} frames each, the three interleaved; "
+            '`field_maps="auto"` maps every light from 256 pairs):',
+            "",
+            "| objects | lights | pairs | volumes ms | maps, still ms | maps, redrawn every frame ms |",
+            "|---:|---:|---:|---:|---:|---:|",
+        ]
+        for r in cross:
+            if "refused" in r:
+                lines.append(f"| {r['objects']} | {r['lights']} | | | | refused: {r['refused']} |")
+                continue
+            lines.append(
+                f"| {r['objects']} | {r['lights']} | {r['pairs']:,} | {_fmt(r['volumes_ms'])} | "
+                f"{_fmt(r['maps_still_ms'])} | {_fmt(r['maps_moving_ms'])} |"
+            )
     return "\n".join(lines) + "\n"
 
 

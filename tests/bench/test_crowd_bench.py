@@ -23,6 +23,7 @@ TINY = crowd.CrowdSettings(
     supersample=1,
     pair=(2, 3, 1),
     bake_meshes_alone=False,
+    crossover=((2, 1), (5, 1)),
 )
 LIMIT = 4
 """Scene objects (the floor included) the test's renderer draws: 5 objects and the floor are refused."""
@@ -72,3 +73,7 @@ def test_crowd_sweep_rows_and_refusals(ctx, monkeypatch, tmp_path) -> None:
     assert pair["few"] == 2 and pair["many"] == 3
     assert 0 <= pair["few_flip"] <= 1 and 0 <= pair["many_flip"] <= 1 and pair["ratio"] > 0
     assert "| objects | lights | frame ms |" in md
+    (small, refused) = res["crossover"]
+    assert small["pairs"] >= 1 and all(small[k] > 0 for k in ("volumes_ms", "maps_still_ms", "maps_moving_ms"))
+    assert refused["refused"].startswith("the test renderer draws at most 4 objects")
+    assert "| objects | lights | pairs | volumes ms |" in md
