@@ -207,7 +207,7 @@ def measure(ctx, fields: Mapping[str, ObjectFields], n: int, lights: int, s: Cro
         return row
     target = offscreen_target(ctx, s.width, s.height)
     fbo = target[0]
-    wall, cpu, draws, own_cpu = [], [], [], []
+    wall, cpu, draws, own_cpu, prep = [], [], [], [], []
     try:
         warm = 0.0
         for _ in range(s.warmup):
@@ -227,12 +227,14 @@ def measure(ctx, fields: Mapping[str, ObjectFields], n: int, lights: int, s: Cro
             stats = _frame_stats(r)
             draws.append(None if stats is None else stats.get("draws"))
             own_cpu.append(None if stats is None else stats.get("cpu_ms"))
+            prep.append(None if stats is None else stats.get("prep_ms"))
         row.update(
             frame_ms=statistics.median(wall) * 1000.0,
             min_ms=min(wall) * 1000.0,
             cpu_ms=statistics.median(cpu) * 1000.0,
             draws=_median(draws),
             renderer_cpu_ms=_median(own_cpu),
+            prep_ms=_median(prep),
             field_map_lights=r.last_stats.get("field_map_lights"),
             atlas_bytes=getattr(r.atlas, "gpu_bytes", None),
             frames=len(wall),
@@ -408,22 +410,23 @@ def markdown(res: dict[str, Any]) -> str:
         + f"; bundle {b['bundle_bytes']:,} bytes in {b['containers']} containers "
         f"(manifest {b['manifest_bytes']:,} bytes, fields {b['field_bytes']:,} bytes).",
         "",
-        "| objects | lights | frame ms | min ms | CPU ms | draws | atlas MiB | lights mapped | note |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| objects | lights | frame ms | min ms | CPU ms | prep ms | draws | atlas MiB | lights mapped | note |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in res["rows"]:
         if "refused" in r:
-            lines.append(f"| {r['objects']} | {r['lights']} | | | | | | | refused: {r['refused']} |")
+            lines.append(f"| {r['objects']} | {r['lights']} | | | | | | | | refused: {r['refused']} |")
             continue
         mib = None if r["atlas_bytes"] is None else r["atlas_bytes"] / 2**20
         lines.append(
             f"| {r['objects']} | {r['lights']} | {_fmt(r['frame_ms'])} | {_fmt(r['min_ms'])} | "
-            f"{_fmt(r['cpu_ms'], 2)} | {_fmt(r['draws'], 0)} | {_fmt(mib)} | {_fmt(r.get('field_map_lights'), 0)} | |"
+            f"{_fmt(r['cpu_ms'], 2)} | {_fmt(r.get('prep_ms'), 2)} | {_fmt(r['draws'], 0)} | {_fmt(mib)} | {_fmt(r.get('field_map_lights'), 0)} | |"
         )
     lines += [
         "",
         "CPU ms: main-thread CPU time inside the frame's calls (on llvmpipe it includes vertex "
-        "processing and binning); draws: the renderer's own count (— where it does not count); "
+        "processing and binning); prep ms: of it, the renderer's preparation before its first draw "
+        "(tables, culling, pair lists, the maps' plan); draws: the renderer's own count (— where it does not count); "
         "lights mapped: lights whose shadows between objects come from their shadow maps of the "
         "fields (the others' from per-pair volumes).",
         "",
