@@ -74,6 +74,8 @@ def test_crowd_sweep_rows_and_refusals(ctx, monkeypatch, tmp_path) -> None:
     assert 0 <= pair["few_flip"] <= 1 and 0 <= pair["many_flip"] <= 1 and pair["ratio"] > 0
     assert "| objects | lights | frame ms |" in md
     (small, refused) = res["crossover"]
-    assert small["pairs"] >= 1 and all(small[k] > 0 for k in ("volumes_ms", "maps_still_ms", "maps_moving_ms"))
+    assert small["pairs"] >= 1 and all(
+        small[k] > 0 for k in ("volumes_ms", "maps_still_ms", "maps_moving_ms")
+    )
     assert refused["refused"].startswith("the test renderer draws at most 4 objects")
     assert "| objects | lights | pairs | volumes ms |" in md
