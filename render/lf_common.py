@@ -201,6 +201,43 @@ class ProgramVaos:
             self.index_buffer = None
 
 
+class BoxStream:
+    """Boxes drawn without instancing, as one vertex stream: index p * rows + v for box p and
+    index v of the boxes' one ``topology`` (indices into a box's ``rows`` distinct rows), so
+    llvmpipe processes a draw's boxes as one stream (an instance costs it more than a box's
+    vertices). The index buffer is made for at least the boxes asked for, grown by doubling."""
+
+    def __init__(self, ctx: moderngl.Context) -> None:
+        self.ctx = ctx
+        self._vaos: ProgramVaos | None = None
+        self._capacity = 0
+        self._key = b""
+
+    def vao(
+        self, prog: moderngl.Program, topology: np.ndarray, rows: int, boxes: int
+    ) -> moderngl.VertexArray:
+        topo = np.asarray(topology, dtype=np.int64)
+        key = topo.tobytes() + int(rows).to_bytes(4, "little")
+        if self._vaos is None or self._capacity < boxes or self._key != key:
+            capacity = max(boxes, 2 * self._capacity, 256)
+            self.release()
+            self._vaos = ProgramVaos(
+                self.ctx, (np.arange(capacity)[:, None] * rows + topo[None, :]).reshape(-1)
+            )
+            self._capacity, self._key = capacity, key
+        return self._vaos.get(prog)
+
+    def drop(self, glos: set[int]) -> None:
+        if self._vaos is not None:
+            self._vaos.drop(glos)
+
+    def release(self) -> None:
+        if self._vaos is not None:
+            self._vaos.release()
+            self._vaos = None
+        self._capacity = 0
+
+
 def on_depth(
     ctx: moderngl.Context,
     stencil: StencilGL,

@@ -44,7 +44,15 @@ from lightslab.core.scene import Scene
 from lightslab.core.slab import unpadded_half
 from lightslab.gl.shaders import ShaderCache
 from lightslab.render import lf_geometry
-from lightslab.render.lf_common import DrawCounter, PassUnits, ProgramVaos, Unit, row_texture, set_uniform
+from lightslab.render.lf_common import (
+    BoxStream,
+    DrawCounter,
+    PassUnits,
+    ProgramVaos,
+    Unit,
+    row_texture,
+    set_uniform,
+)
 
 MAPS_FROM = 256
 """(light, occluder) pairs a frame needs, after culling, for ``"auto"`` to give its lights
@@ -299,9 +307,8 @@ class FieldShadowPass:
         self._fbo: moderngl.Framebuffer | None = None
         self._block = ctx.buffer(reserve=BLOCK_LIGHTS * 16 + -(-max_objects // 4) * 16)
         self._draws: moderngl.Texture | None = None
-        self._vaos: ProgramVaos | None = None
-        self._capacity = 0
-        self._topology = b""
+        self._boxes = BoxStream(ctx)
+        """The boxes' vertex stream (as pass 2's box volumes)."""
         self._key: bytes | None = None
         self._placeholder: moderngl.Texture | None = None
         self.kept = False
@@ -416,7 +423,7 @@ class FieldShadowPass:
         counter.add()
         if len(instances):
             self._draws = row_texture(self.ctx, self._draws, instances, DRAW_WIDTH)
-            vao = self._vao(prog, topology, rows, len(instances))
+            vao = self._boxes.vao(prog, topology, rows, len(instances))
             prog["FieldMapBlock"].binding = BLOCK_BINDING
             set_uniform(prog, "u_draws", Unit.FIELD_SHADOW_DRAWS)
             set_uniform(prog, "u_box_rows", rows)
@@ -460,27 +467,6 @@ class FieldShadowPass:
             self._clear_vao = ProgramVaos(self.ctx)
         self._clear_vao.get(prog).render(moderngl.TRIANGLES, vertices=6 * len(tiles))
 
-    def _vao(
-        self, prog: moderngl.Program, topology: np.ndarray, rows: int, instances: int
-    ) -> moderngl.VertexArray:
-        """The boxes' vertex stream for at least ``instances`` boxes: index p * rows + v for
-        instance p and index v of the boxes' triangles; grown by doubling."""
-        topo = np.asarray(topology, dtype=np.int64)
-        if (
-            self._vaos is None
-            or self._capacity < instances
-            or self._topology != topo.tobytes() + bytes([rows])
-        ):
-            capacity = max(instances, 2 * self._capacity, 256)
-            if self._vaos is not None:
-                self._vaos.release()
-            self._vaos = ProgramVaos(
-                self.ctx, (np.arange(capacity)[:, None] * rows + topo[None, :]).reshape(-1)
-            )
-            self._capacity = capacity
-            self._topology = topo.tobytes() + bytes([rows])
-        return self._vaos.get(prog)
-
     def bind(self, progs, cols: int) -> dict[int, moderngl.Texture]:
         """Point the lighting programs' tests at the maps' block and unit; returns the atlas by
         unit (a 1x1 placeholder before the first map, so the sampler has a texture)."""
@@ -494,16 +480,17 @@ class FieldShadowPass:
         return {Unit.FIELD_SHADOW: self.map if self.map is not None else self._placeholder}
 
     def drop(self, glos: set[int]) -> None:
-        for vaos in (self._vaos, self._clear_vao):
-            if vaos is not None:
-                vaos.drop(glos)
+        self._boxes.drop(glos)
+        if self._clear_vao is not None:
+            self._clear_vao.drop(glos)
 
     def release(self) -> None:
-        for x in (self._fbo, self.map, self._depth, self._draws, self._block, self._placeholder, self._vaos,
-                  self._clears, self._clear_vao):  # fmt: skip
+        for x in (self._fbo, self.map, self._depth, self._draws, self._block, self._placeholder, self._clears,
+                  self._clear_vao):  # fmt: skip
             if x is not None:
                 x.release()
-        self._fbo = self.map = self._depth = self._draws = self._block = self._placeholder = self._vaos = None
+        self._boxes.release()
+        self._fbo = self.map = self._depth = self._draws = self._block = self._placeholder = None
         self._clears = self._clear_vao = None
         self._key = self._tiles = None
         self._plan = self._mapped = None

@@ -24,6 +24,7 @@ from lightslab.gl.stencil import StencilGL
 from lightslab.render import lf_geometry
 from lightslab.render.lf_common import (
     MAX_VISIBILITY,
+    BoxStream,
     DrawCounter,
     PassUnits,
     ProgramVaos,
@@ -74,6 +75,8 @@ class OcclusionPass:
         self.n_near = 0
         self.n_fullscreen = 0
         self.n_mesh = 0
+        self._boxes = BoxStream(ctx)
+        """The box volumes' vertex stream."""
 
     def targets_for(self, n_lights: int) -> int:
         """Visibility targets one draw writes for this many lights."""
@@ -278,41 +281,17 @@ class OcclusionPass:
     def _box_pairs(
         self, bound: BoundMeshes, prog: moderngl.Program, pairs: int
     ) -> tuple[moderngl.VertexArray, int, int]:
-        """(vertex array, rows per box, indices per pair) of the box volumes drawn without
-        instancing: index p * rows + v for pair row p and vertex v of the boxes' one topology,
-        so llvmpipe processes a draw's pairs as one vertex stream (an instance costs it more
-        than a box's 24 vertices). Made for at least ``pairs`` pairs; grown by doubling."""
+        """(vertex array, rows per box, indices per pair) of the box volumes drawn as one
+        vertex stream (``BoxStream``), for at least ``pairs`` pairs."""
         topology = bound.box_topology()
         if topology is None:
             raise LightslabError("the fields' box volumes differ in topology (lf_geometry.box_polytope)")
         rows = int(topology.max()) + 1
-        if (
-            self._box_vaos is None
-            or self._box_capacity < pairs
-            or self._box_topology_key != topology.tobytes()
-        ):
-            capacity = max(pairs, 2 * self._box_capacity, 256)
-            index = np.arange(capacity, dtype=np.int64)[:, None] * rows + topology[None, :]
-            self._release_box()
-            self._box_vaos = ProgramVaos(self.ctx, index.reshape(-1))
-            self._box_capacity = capacity
-            self._box_topology_key = topology.tobytes()
-        return self._box_vaos.get(prog), rows, len(topology)
-
-    _box_vaos: ProgramVaos | None = None
-    _box_capacity = 0
-    _box_topology_key = b""
-
-    def _release_box(self) -> None:
-        if self._box_vaos is not None:
-            self._box_vaos.release()
-            self._box_vaos = None
-        self._box_capacity = 0
+        return self._boxes.vao(prog, topology, rows, pairs), rows, len(topology)
 
     def drop(self, glos: set[int]) -> None:
         """Release the vertex arrays of these programs (by GL name)."""
-        if self._box_vaos is not None:
-            self._box_vaos.drop(glos)
+        self._boxes.drop(glos)
 
     def stats(self) -> dict[str, int]:
         return {
@@ -365,7 +344,7 @@ class OcclusionPass:
     def release_all(self) -> None:
         """The targets and the pair texture."""
         self.release()
-        self._release_box()
+        self._boxes.release()
         if self._pairs is not None:
             self._pairs.release()
             self._pairs = None

@@ -120,6 +120,9 @@ void main() {
     vec4 vis_other[16];
     read_visibility(px, vis_other);
 #endif
+#if FIELD_MAPS && SHADOWS == 2
+    float map_thr = lf_dither_threshold(gl_FragCoord.xy);   // (once per pixel, not per light)
+#endif
 #if MESH_SHADOWS
     float mesh_thr = lf_dither_threshold(gl_FragCoord.xy);
     bool mesh_self = mesh_thr < object_mesh_cast(obj);   // shadows itself from its mesh's map
@@ -171,7 +174,7 @@ void main() {
 #if FIELD_MAPS
         // the other objects through the light's map of the fields, where it has one (pass 2
         // drew no volumes for it: render/lf_field_shadows.py)
-        if (field_map_light(l)) vis = min(vis, field_map_visibility(l, p_w, obj, lf_dither_threshold(gl_FragCoord.xy)));
+        if (field_map_light(l)) vis = min(vis, field_map_visibility(l, p_w, obj, map_thr));
 #endif
 #endif
 #if NORMAL_FIELD
