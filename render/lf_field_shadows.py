@@ -85,6 +85,10 @@ VOLUME_FROM = 4.0
 pass 2's volumes (``volume_shares``)..."""
 VOLUME_FULL = 8.0
 """... and from which they come from the volumes alone."""
+VOLUME_PAIRS = 512
+"""Volumes the near objects' shares may draw in a frame (``volume_shares``): the cost of pass 2
+stays bounded whatever the lights, as the maps' does."""
+
 MODES = ("auto", "on", "off")
 LIGHTING_DEFINES = frozenset(
     {
@@ -200,19 +204,30 @@ def light_distances(lights: np.ndarray, centres: np.ndarray) -> np.ndarray:
 
 
 def volume_shares(far: np.ndarray, centres: np.ndarray, radii: np.ndarray, face: int, camera: np.ndarray,
-                  pixel: float) -> np.ndarray:  # fmt: skip
+                  pixel: float, pairs: np.ndarray | None = None,
+                  budget: int | None = None) -> np.ndarray:  # fmt: skip
     """Per object, the share of pixels where its shadows come from pass 2's volumes rather
     than from the lights' maps: 0 while a map texel at the object (``face`` texels a
     90-degree face, at ``far``, its median distance from the lights) spans at most
     ``VOLUME_FROM`` pixels on screen (``pixel``: a pixel's width per unit of distance from
     the ``camera``, at the object's nearest point), 1 from ``VOLUME_FULL`` on, a ramp
     between, so an object coming near dissolves its shadows from the maps to the volumes
-    (the 4x4 dither of lf_dither.glsl) instead of switching in one frame."""
+    (the 4x4 dither of lf_dither.glsl) instead of switching in one frame.
+
+    ``pairs``: per object, the volumes it would draw (its mapped lights); ``budget``: the most
+    of them a frame draws. Past it the ramp moves up, to start at the footprint of the first
+    object (the largest footprints first) that would exceed the budget, and keeps its ratio,
+    so the nearest objects keep their volumes and the shares stay continuous in the camera."""
     near = np.maximum(np.linalg.norm(centres - camera, axis=1) - radii, 1e-6)
-    texels_per_pixel = (2.0 * far / face) / (near * pixel)
-    return np.clip((texels_per_pixel - VOLUME_FROM) / (VOLUME_FULL - VOLUME_FROM), 0.0, 1.0).astype(
-        np.float32
-    )
+    pixels = (2.0 * far / face) / (near * pixel)  # screen pixels per map texel
+    start = VOLUME_FROM
+    if pairs is not None and budget is not None and len(pixels):
+        order = np.argsort(-pixels, kind="stable")
+        over = np.flatnonzero(np.cumsum(np.asarray(pairs)[order]) > budget)
+        if len(over):
+            start = max(start, float(pixels[order[over[0]]]))
+    ratio = VOLUME_FULL / VOLUME_FROM
+    return np.clip((pixels / start - 1.0) / (ratio - 1.0), 0.0, 1.0).astype(np.float32)
 
 
 def plan(lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: np.ndarray, radii: np.ndarray,
@@ -302,6 +317,9 @@ class FieldShadowPass:
         """Its own programs: the bench's fetch counter counts screen pixels, and the maps'
         texels are none."""
         self._plan: tuple[bytes, FieldMapPlan, bytes] | None = None
+        self._inputs: tuple | None = None
+        """The last frame's placements, occluder mask, mode, lights and exclusions, and
+        their digest (``frame``)."""
         self.map: moderngl.Texture | None = None
         self._depth: moderngl.Renderbuffer | None = None
         self._fbo: moderngl.Framebuffer | None = None
@@ -338,10 +356,24 @@ class FieldShadowPass:
         their meshes' maps alone) and those that cast from their volumes alone. Kept from the
         last frame when the lights and the objects are where they were."""
         lights = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(-1, 3)
-        h = hashlib.sha256(mode.encode() + lights.tobytes() + np.ascontiguousarray(placed.model).tobytes())
-        h.update(np.ascontiguousarray(may).tobytes() + np.ascontiguousarray(excluded).tobytes())
-        h.update(repr(tuple(placed.table.field_names)).encode())
-        first = h.digest()
+        memo = self._inputs  # (the same placements and mask objects are kept while still)
+        if (
+            memo is not None
+            and memo[0] is placed
+            and memo[1] is may
+            and memo[2] == mode
+            and np.array_equal(memo[3], lights)
+            and np.array_equal(memo[4], excluded)
+        ):
+            first = memo[5]
+        else:
+            h = hashlib.sha256(
+                mode.encode() + lights.tobytes() + np.ascontiguousarray(placed.model).tobytes()
+            )
+            h.update(np.ascontiguousarray(may).tobytes() + np.ascontiguousarray(excluded).tobytes())
+            h.update(repr(tuple(placed.table.field_names)).encode())
+            first = h.digest()
+            self._inputs = (placed, may, mode, lights, np.array(excluded, dtype=bool), first)
         if self._mapped is None or self._mapped[0] != first:
             inside = np.zeros(len(lights), dtype=bool)
             if mode != "off" and len(lights) and len(placed.inverse):
@@ -354,7 +386,10 @@ class FieldShadowPass:
         camera = np.asarray(scene.camera.position, dtype=np.float64)
         volume = np.zeros(len(placed.centres_w), dtype=np.float32)
         if mode == "auto":  # ("on": the maps alone)
-            volume = volume_shares(far, placed.centres_w, placed.radii_w, face, camera, pixel)
+            pairs = (may & ~excluded)[mapped].sum(axis=0)
+            volume = volume_shares(
+                far, placed.centres_w, placed.radii_w, face, camera, pixel, pairs, VOLUME_PAIRS
+            )
         second = hashlib.sha256(first + (volume < 1.0).tobytes()).digest()
         if self._plan is not None and self._plan[0] == second:
             return self._plan[1], self._plan[2], volume
@@ -493,5 +528,5 @@ class FieldShadowPass:
         self._fbo = self.map = self._depth = self._draws = self._block = self._placeholder = None
         self._clears = self._clear_vao = None
         self._key = self._tiles = None
-        self._plan = self._mapped = None
+        self._plan = self._mapped = self._inputs = None
         self.shaders.release()

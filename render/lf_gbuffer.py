@@ -120,9 +120,14 @@ class BoundMeshes:
         self._vaos: ProgramVaos | None = None
         self._proxy_key: tuple = ()
         self._proxy_vaos: ProgramVaos | None = None
+        self._proxy_boxed: np.ndarray | None = None
+        self._both: list[np.ndarray] = []
+        """Per lighting class, (objects, k-DOP then box indices) of both proxies (``proxies``)."""
         self._proxy_pad = np.zeros((0, 0), dtype=np.int64)
-        self.proxy_counts: list[int] = []
-        """Indices of each lighting class's draw in the proxy index buffer (``proxies``)."""
+        self._box_pad = np.zeros((0, 0), dtype=np.int64)
+        self.proxy_starts: list[np.ndarray] = []
+        """Per lighting class, its objects' first indices in the proxy index buffer, and its
+        end (``proxies``)."""
         self._topology: np.ndarray | None = None
         self._topology_key: tuple | None = None
 
@@ -154,6 +159,11 @@ class BoundMeshes:
             self._proxy_pad = np.stack(
                 [np.pad(_by_corner(m, i[:proxy]), (0, width - proxy), mode="edge") for m, i, proxy in kdops]
             ).astype(np.int64)
+            boxes = meshes[len(key) :]
+            width = max(proxy for _, _, proxy in boxes)
+            self._box_pad = np.stack(
+                [np.pad(_by_corner(m, i[:proxy]), (0, width - proxy), mode="edge") for m, i, proxy in boxes]
+            ).astype(np.int64)
             self.meshes = Meshes(
                 rows=n,
                 stride=stride,
@@ -169,22 +179,48 @@ class BoundMeshes:
         """The bound meshes' texture (``bind``), read on ``Unit.VOLUMES``."""
         return self._tex
 
-    def proxies(self, classes: list[np.ndarray]) -> list[int]:
+    def proxies(self, classes: list[np.ndarray], boxed: np.ndarray) -> list[np.ndarray]:
         """The proxy index buffer for these lighting classes (objects, in order, of each): per
-        class, the triangles of its objects' bounds, each index j * rows + v (object j, vertex
-        v of its field's mesh: ``lightfield.vert``). Made anew only when the classes change;
-        returns each class's index count."""
+        class, each object's proxy triangles, its k-DOP's or, where ``boxed`` (per object)
+        flags it, its box's, each index (2 j + b) * rows + v (object j, b 1 for the box,
+        vertex v of that mesh: ``lightfield.vert``). Both proxies of every object are laid out
+        once per set of classes; a change of ``boxed`` (the camera moving) only selects and
+        rewrites the buffer's indices. Returns ``proxy_starts``."""
         meshes = self.meshes
+        boxed = np.asarray(boxed, dtype=bool)
         key = (self._key, *(c.tobytes() for c in classes), meshes.field_of.tobytes())
         if self._proxy_vaos is None or key != self._proxy_key:
-            parts = [
-                (j[:, None] * meshes.rows + self._proxy_pad[meshes.field_of[j]]).reshape(-1) for j in classes
+            width = self._proxy_pad.shape[1]
+            self._both = [
+                np.concatenate(
+                    [
+                        2 * j[:, None] * meshes.rows + self._proxy_pad[meshes.field_of[j]],
+                        (2 * j[:, None] + 1) * meshes.rows + self._box_pad[meshes.field_of[j]],
+                    ],
+                    axis=1,
+                )
+                for j in classes
             ]
             self._release_proxy()
-            self._proxy_vaos = ProgramVaos(self.ctx, np.concatenate(parts) if parts else np.zeros(0))
-            self._proxy_key = key
-            self.proxy_counts = [len(p) for p in parts]
-        return self.proxy_counts
+            longest = max(width, self._box_pad.shape[1])
+            self._proxy_vaos = ProgramVaos(self.ctx, np.zeros(max(1, sum(len(j) for j in classes) * longest)))
+            self._proxy_key, self._proxy_boxed = key, None
+        if self._proxy_boxed is None or not np.array_equal(boxed, self._proxy_boxed):
+            width = self._proxy_pad.shape[1]
+            pick = np.zeros(self._both[0].shape[1] if self._both else 0, dtype=bool)
+            parts, self.proxy_starts, base = [], [], 0
+            for j, both in zip(classes, self._both, strict=True):
+                rows = np.repeat(pick[None, :], len(j), axis=0)
+                rows[:, :width] = ~boxed[j, None]
+                rows[:, width:] = boxed[j, None]
+                parts.append(both[rows])
+                lengths = np.where(boxed[j], both.shape[1] - width, width)
+                self.proxy_starts.append(base + np.r_[0, np.cumsum(lengths)].astype(np.int64))
+                base += len(parts[-1])
+            if base:
+                self._proxy_vaos.index_buffer.write(np.concatenate(parts).astype(np.int32).tobytes())
+            self._proxy_boxed = boxed.copy()
+        return self.proxy_starts
 
     def box_topology(self) -> np.ndarray | None:
         """The one index list every bound field's box volume has (they are built alike:
@@ -221,7 +257,7 @@ class BoundMeshes:
         if self._proxy_vaos is not None:
             self._proxy_vaos.release()
             self._proxy_vaos = None
-        self._proxy_key = ()
+        self._proxy_key, self._proxy_boxed = (), None
 
     def release(self) -> None:
         self._release_proxy()
@@ -313,13 +349,15 @@ class GBufferPass:
         bound: BoundMeshes,
         plan: list[tuple[int, np.ndarray, np.ndarray]],
         inside: np.ndarray,
+        boxed: np.ndarray,
         width: int,
         height: int,
         counter: DrawCounter,
     ) -> None:
         """Clear depth and stencil, then draw the proxies of each lighting class of ``plan``
         (``stencil_plan``: its objects and their stencil values), a draw per run of objects
-        with one value (its class's bits and its own code or the overflow); the background
+        with one value (its class's bits and its own code or the overflow), each object by its
+        k-DOP or, where ``boxed`` flags it, its box; the background
         keeps ``STENCIL_BACKGROUND``. The later passes are culled to their pixels by the
         stencil test before their shaders run, and tell objects apart by the index in
         ``g_position.w``.
@@ -340,30 +378,28 @@ class GBufferPass:
         self.ctx.depth_func = "<="  # (surfaces stay below 1, the cleared depth: lf_gbuffer.frag)
         self.ctx.disable(moderngl.BLEND)
         self.ctx.front_face = "ccw"
-        counts = bound.proxies([members for _, members, _ in plan])
+        # each class's objects by stencil value: a run of them is one draw, of either proxy
+        orders = [np.argsort(values, kind="stable") for _, members, values in plan]
+        starts = bound.proxies([members[o] for (_, members, _), o in zip(plan, orders, strict=True)], boxed)
         for front, prog in ((True, front_prog), (False, back_prog)):
             if prog is None:
                 continue
             self.ctx.cull_face = "back" if front else "front"
             vao = None
-            first = 0
-            for (_, members, values), count in zip(plan, counts, strict=True):
-                per = count // max(len(members), 1)  # (every proxy is padded to one length)
-                # runs of objects with one stencil value (and, for the back faces, inside), in
-                # the class's order in the buffer
+            for (_, members, values), order, at in zip(plan, orders, starts, strict=True):
+                members, values = members[order], values[order]
+                # runs of objects with one stencil value (and, for the back faces, inside)
                 drawn = np.ones(len(members), dtype=bool) if front else inside[members]
                 key = np.where(drawn, values, -1)
-                starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else []
-                ends = np.r_[starts[1:], len(key)] if len(key) else []
-                for a, b in zip(starts, ends, strict=True):
+                runs = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else []
+                for a, b in zip(runs, np.r_[runs[1:], len(key)] if len(key) else [], strict=True):
                     if not drawn[a]:
                         continue
                     if vao is None:
                         vao = bound.proxy_vao(prog)
                     self.stencil.write(int(values[a]))
-                    vao.render(moderngl.TRIANGLES, vertices=int(b - a) * per, first=first + int(a) * per)
+                    vao.render(moderngl.TRIANGLES, vertices=int(at[b] - at[a]), first=int(at[a]))
                     counter.add()
-                first += count
         self.ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)
 
     def textures(self) -> dict[int, moderngl.Texture]:

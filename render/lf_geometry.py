@@ -195,18 +195,23 @@ def no_self_shadow(objects, camera, inverse: list, centres: list, halves: list) 
     two-sided shading lights the inner faces, which the solid does shadow)."""
     if not objects:
         return np.zeros(0, dtype=bool)
-    kinds = [ob.primitive.type if ob.primitive is not None else None for ob in objects]
+    kind = {"plane": 2, **dict.fromkeys(NO_SELF_SHADOW, 1)}
+    code = np.fromiter(
+        (0 if ob.primitive is None else kind.get(ob.primitive.type, 0) for ob in objects),
+        dtype=np.int8,
+        count=len(objects),
+    )
     outside = np.any(
         np.abs(in_object_spaces(camera, inverse) - np.asarray(centres)) > np.asarray(halves) * 1.001, axis=1
     )
-    return np.array(
-        [k == "plane" or (k in NO_SELF_SHADOW and bool(o)) for k, o in zip(kinds, outside, strict=True)]
-    )
+    return (code == 2) | ((code == 1) & outside)
 
 
-def far_caps(lights: np.ndarray, centres_w: np.ndarray, halves_w: np.ndarray) -> np.ndarray:
+def far_caps(lights: np.ndarray, centres_w: np.ndarray, halves_w: np.ndarray,
+             only: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
     """(n_lights, n_objects, 4) far-cap plane (n, d) of each (light, occluder) shadow volume,
-    world space; n = 0 where the volume has to reach infinity.
+    world space; n = 0 where the volume has to reach infinity. ``only``: the indices of the
+    occluders to find them for (the others' are left 0), all by default.
 
     Every receiver lies in the scene box (the world boxes around the objects' boxes, grown by
     ``CAP_MARGIN`` of its diagonal), so a volume may end at a plane that has the whole box on
@@ -234,7 +239,8 @@ def far_caps(lights: np.ndarray, centres_w: np.ndarray, halves_w: np.ndarray) ->
     # Along face normal +-e_a every corner of the occluder's world box runs towards the face
     # when its nearest corner does: the least n . (corner - L) over the corners, and the
     # farthest corner bounds every ray's length.
-    occ_lo, occ_hi = centres_w - halves_w, centres_w + halves_w  # (n, 3)
+    of = slice(None) if only is None else np.asarray(only, dtype=np.int64)
+    occ_lo, occ_hi = centres_w[of] - halves_w[of], centres_w[of] + halves_w[of]  # (n, 3)
     rel_lo = occ_lo[None] - light[:, None, :]  # (n_l, n, 3)
     rel_hi = occ_hi[None] - light[:, None, :]
     toward = np.concatenate([rel_lo, -rel_hi], axis=-1)  # (n_l, n, 6): least n . ray
@@ -244,8 +250,8 @@ def far_caps(lights: np.ndarray, centres_w: np.ndarray, halves_w: np.ndarray) ->
         reach = np.where(ok, ahead[:, None, :] / np.where(ok, toward, 1.0), np.inf)
     best = np.argmin(reach, axis=-1)  # (n_l, n)
     found = np.isfinite(np.take_along_axis(reach, best[..., None], axis=-1)[..., 0])
-    caps[..., :3] = np.where(found[..., None], normals[best], 0.0)
-    caps[..., 3] = np.where(found, dist[best], 0.0)
+    caps[:, of, :3] = np.where(found[..., None], normals[best], 0.0)
+    caps[:, of, 3] = np.where(found, dist[best], 0.0)
     return caps
 
 

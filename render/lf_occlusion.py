@@ -136,19 +136,20 @@ class OcclusionPass:
             may = np.broadcast_to(occluders, shape)
             if map_only is not None:
                 may = may & ~np.asarray(map_only, dtype=bool)
-            # the per-pair figures of the lights that draw volumes
-            lit = np.flatnonzero(may.any(axis=1))
+            # the per-pair figures of the lights and occluders that draw volumes
+            lit, cols = np.flatnonzero(may.any(axis=1)), np.flatnonzero(may.any(axis=0))
             meets, near = np.zeros(shape, dtype=bool), np.zeros(shape, dtype=bool)
             caps = np.zeros((*shape, 4), dtype=np.float32)
             if len(lit):
-                at = positions[lit]
-                meets[lit] = lf_geometry.segment_meets_boxes(
-                    scene.camera.position, at, inverse, table.centres, table.halves
+                at, block = positions[lit], np.ix_(lit, cols)
+                meets[block] = lf_geometry.segment_meets_boxes(
+                    scene.camera.position, at, inverse[cols], table.centres[cols], table.halves[cols]
                 )
-                near[lit] = lf_geometry.near_light(
-                    at, inverse, table.centres, table.halves, table.n_st, float(bias_scale)
-                )
-                caps[lit] = lf_geometry.far_caps(at, placed.centres_w, placed.halves_w)
+                near[block] = lf_geometry.near_light(
+                    at, inverse[cols], table.centres[cols], table.halves[cols], table.n_st[cols],
+                    float(bias_scale),
+                )  # fmt: skip
+                caps[lit] = lf_geometry.far_caps(at, placed.centres_w, placed.halves_w, cols)
             full = meets & may
         mesh = np.zeros(shape, dtype=bool) if mesh_pairs is None else np.broadcast_to(mesh_pairs, shape) & may
         field = may if mesh_only is None else may & ~(mesh & np.broadcast_to(mesh_only, shape))

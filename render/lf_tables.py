@@ -13,6 +13,7 @@ the placements and the lights, one buffer write each.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import moderngl
@@ -196,6 +197,8 @@ class SceneTables:
         self._placed: tuple[tuple, Placed] | None = None
         self._occluders: tuple | None = None
         """The last frame's placements and what they gave (``upload_objects``)."""
+        self._bound_programs: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
+        """Programs whose blocks ``bind_blocks`` has bound, by GL name."""
 
     def check(self, n_objects: int, n_lights: int) -> None:
         """Refuse a scene beyond the blocks' rows, naming the limit."""
@@ -354,9 +357,15 @@ class SceneTables:
         self.mesh_share.write(rows.tobytes())
 
     def bind_blocks(self, prog: moderngl.Program) -> None:
-        for binding, (name, buf) in enumerate(zip(self.BLOCKS, self._buffers, strict=True)):
-            if name in prog:
-                prog[name].binding = binding
+        """Bind the tables' buffers to their binding points, and ``prog``'s blocks to them
+        (once per program: a program keeps its blocks' bindings)."""
+        if self._bound_programs.get(prog.glo) is not prog:
+            for binding, name in enumerate(self.BLOCKS):
+                block = prog.get(name, None)  # (`name in prog` walks every member)
+                if block is not None:
+                    block.binding = binding
+            self._bound_programs[prog.glo] = prog
+        for binding, buf in enumerate(self._buffers):
             buf.bind_to_uniform_block(binding)
 
     def release(self) -> None:

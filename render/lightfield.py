@@ -117,6 +117,10 @@ class LightFieldOptions:
     """Shadows between objects through each light's shadow map of the fields ("on"), through
     pass 2's per-pair volumes ("off"), or maps for the lights with many occluders ("auto":
     ``lf_field_shadows.MAPS_FROM``)."""
+    box_proxy_px: float = 1.0
+    """Texel footprint on screen (pixels) up to which an object's G-buffer proxy is its box
+    instead of its k-DOP: a far crowd's vertex work drops eightfold, and the halo the box
+    lets through stays within a pixel."""
 
     @classmethod
     def paper(cls) -> LightFieldOptions:
@@ -346,9 +350,8 @@ class LightFieldRenderer:
         meshes = self.bounds.bind(placed.table.field_names, placed.table.field_of)
         self.tables.upload_lights(scene)
         o = self.options
-        share = MeshCloseups(o.mesh_closeups, o.mesh_start_px, o.mesh_full_px).share(
-            texel_pixels(cam, height, placed.centres_w, placed.radii_w, placed.texels_w)
-        )
+        footprint = texel_pixels(cam, height, placed.centres_w, placed.radii_w, placed.texels_w)
+        share = MeshCloseups(o.mesh_closeups, o.mesh_start_px, o.mesh_full_px).share(footprint)
         if o.mesh_closeups and o.mesh_thin_parts:
             share = np.maximum(share, self.mesh_pass.thin_parts(scene, self.fields))
         share = self.mesh_pass.usable(scene, share)
@@ -426,10 +429,13 @@ class LightFieldRenderer:
         for prog in (*gprogs, *oprogs):
             set_uniform(prog, "u_volumes", Unit.VOLUMES)
             set_uniform(prog, "u_volume_verts", meshes.rows)
+            set_uniform(prog, "u_mesh_offset", meshes.n_fields)
         counter.prep_ms = (time.thread_time() - prep) * 1e3
         self.units.begin()
         self.units.use(gprogs, {**fields_tex, Unit.VOLUMES: self.bounds.texture})
-        self.gbuffer.draw(gprog, gback, self.bounds, gdraws, inside, width, height, counter)
+        self.gbuffer.draw(
+            gprog, gback, self.bounds, gdraws, inside, footprint <= o.box_proxy_px, width, height, counter
+        )
         self.last_stats["mesh_objects"] = int(np.count_nonzero(share))
         self.last_stats["mesh_triangles"] = 0
         if share.any():

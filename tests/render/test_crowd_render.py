@@ -80,6 +80,39 @@ def test_a_thousand_objects_under_16_lights(gl_clean, crowds):
     assert mesh_draws[16] <= 2 * 17 + 8  # per mesh object, and per distinct part of the maps
 
 
+def test_far_objects_drawn_by_their_boxes(gl_clean, crowds):
+    """Objects whose field texel spans at most ``box_proxy_px`` on screen are drawn into the
+    G-buffer by their boxes (12 triangles) instead of their k-DOPs: the far crowd's proxies
+    take a fifth of the indices or fewer, and the image is the k-DOPs' within 1/255 on 99.9 %
+    of the pixels. A camera move that changes which objects are boxed rewrites the indices:
+    the frame equals a fresh renderer's."""
+    scene, fields = crowds[1000]
+    opts = LightFieldOptions(mesh_closeups=False)
+    images, indices = {}, {}
+    for px in (0.0, opts.box_proxy_px):
+        r = LightFieldRenderer(gl_clean, fields, scene, dataclasses.replace(opts, box_proxy_px=px))
+        try:
+            images[px] = r.render(scene, W, H)
+            indices[px] = sum(int(s[-1] - s[0]) for s in r.bounds.proxy_starts)
+            if px:
+                moved = scene.copy()
+                moved.camera = dataclasses.replace(scene.camera, position=(0.3, 1.0, 1.6))
+                again = r.render(moved, W, H)
+                changed = indices[px] != sum(int(s[-1] - s[0]) for s in r.bounds.proxy_starts)
+        finally:
+            r.release()
+    print(f"proxy indices, k-DOPs against boxes where far: {indices}")
+    assert indices[opts.box_proxy_px] * 5 <= indices[0.0]
+    diff = np.abs(images[0.0] - images[opts.box_proxy_px]).max(axis=2)
+    assert (diff > 1 / 255).mean() <= 0.001
+    assert changed
+    fresh = LightFieldRenderer(gl_clean, fields, moved, opts)
+    try:
+        assert np.array_equal(again, fresh.render(moved, W, H))
+    finally:
+        fresh.release()
+
+
 def test_64_lights(gl_clean, crowds):
     """16 objects under 64 lights (16 visibility targets, two draws' worth of eight) agree
     with exact (FLIP <= 0.06: measured 0.0312 on llvmpipe, the 16 objects close enough to

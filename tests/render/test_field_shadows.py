@@ -246,6 +246,53 @@ def test_volume_shares_ramp_with_the_map_texels_on_screen():
     assert v[0] == 1.0 and v[-1] == 0.0
 
 
+def test_volume_shares_keep_to_the_budget():
+    """With a budget of volumes, the ramp starts at the footprint of the first object (largest
+    footprints first) whose pairs would exceed it: the shares' objects draw at most the
+    budget, the nearest keep theirs, and a small camera move changes every share a little.
+    A budget nothing reaches leaves the shares as they are."""
+    rng = np.random.default_rng(3)
+    lights = rng.uniform(-4, 4, (64, 3)) + [0, 6, 0]
+    centres = np.column_stack([rng.uniform(-3, 3, 400), np.zeros(400), rng.uniform(-3, 3, 400)])
+    radii = np.full(400, 0.07)
+    pairs = rng.integers(1, 65, 400)
+    far = F.light_distances(lights, centres)
+    camera = np.array([0.0, 0.6, 3.5])
+    face, pixel = 128, 2 * np.tan(np.radians(25)) / 480
+    free = F.volume_shares(far, centres, radii, face, camera, pixel)
+    v = F.volume_shares(far, centres, radii, face, camera, pixel, pairs, 512)
+    assert int(pairs[free > 0].sum()) > 2 * 512  # (the budget binds)
+    assert 0 < int(pairs[v > 0].sum()) <= 512
+    near = np.linalg.norm(centres - camera, axis=1) - radii
+    nearest = np.argmax((2 * far / face) / (near * pixel))  # the largest footprint
+    assert v[nearest] > 0 and (v <= free).all()
+    np.testing.assert_array_equal(
+        F.volume_shares(far, centres, radii, face, camera, pixel, pairs, 10**9), free
+    )
+    moved = F.volume_shares(far, centres, radii, face, camera + [1e-3, 0, 0], pixel, pairs, 512)
+    assert np.abs(moved - v).max() < 0.05
+
+
+def test_volumes_keep_to_the_budget_under_many_lights(gl_clean, balls, monkeypatch):
+    """Under many lights the near objects' shadows draw at most ``VOLUME_PAIRS`` volumes for
+    the mapped lights, whatever the lights (here a budget of 12, the balls near enough for
+    volumes under all 8 lights)."""
+    scene, fields = balls
+    scene = dataclasses.replace(scene, lights=[dataclasses.replace(scene.lights[0], name=f"l{i}",
+                                position=(0.3 * i - 1.0, 2.0, 0.5)) for i in range(8)])  # fmt: skip
+    monkeypatch.setattr(F, "MAPS_FROM", 1)
+    monkeypatch.setattr(F, "VOLUME_FROM", 0.01)  # every ball near enough for its volumes
+    monkeypatch.setattr(F, "VOLUME_FULL", 0.02)
+    drawn = {}
+    for budget in (10**6, 12):
+        monkeypatch.setattr(F, "VOLUME_PAIRS", budget)
+        _, stats = _render(gl_clean, fields, scene, "auto")
+        assert stats["field_map_lights"] == 8
+        drawn[budget] = stats["shadow_volumes"]
+    print(f"volumes drawn with and without the budget: {drawn}")
+    assert drawn[10**6] > 12 and 0 < drawn[12] <= 12
+
+
 @pytest.mark.parametrize("share", [0.5, 1.0])
 def test_shadows_dissolve_between_maps_and_volumes(gl_clean, balls, monkeypatch, share):
     """Balls casting half from the maps and half from the volumes (the 4x4 dither), or from

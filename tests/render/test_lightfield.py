@@ -784,6 +784,9 @@ def test_volumes_end_at_the_scene_box(gl_clean, small_fields, monkeypatch):
     np.testing.assert_allclose(caps[0, 1], [0.0, -1.0, 0.0, -lo[1] + lf_geometry.CAP_MARGIN * np.linalg.norm(hi - lo)],
                                rtol=1e-5)  # fmt: skip
     assert not caps[1, 1, :3].any()  # the light inside the occluder: to infinity
+    some = lf_geometry.far_caps(lights, centres, halves, np.array([1]))  # one occluder's alone
+    np.testing.assert_array_equal(some[:, 1], caps[:, 1])
+    assert not some[:, 0].any()
     assert caps[2, 1, :3].tolist() == [-1.0, 0.0, 0.0]  # beside the box, level with it: its far side
     for li, light in enumerate(lights):
         for j in range(len(centres)):
@@ -800,7 +803,9 @@ def test_volumes_end_at_the_scene_box(gl_clean, small_fields, monkeypatch):
         capped = r.render(scene, W, H)
         assert any(any(c[:3]) for c in r.occlusion.pair_caps), "no drawn pair has a far cap"
         monkeypatch.setattr(
-            lf_geometry, "far_caps", lambda lights, c, h: np.zeros((len(lights), len(c), 4), np.float32)
+            lf_geometry,
+            "far_caps",
+            lambda lights, c, h, only=None: np.zeros((len(lights), len(c), 4), np.float32),
         )
         infinite = r.render(scene, W, H)
     finally:
