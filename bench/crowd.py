@@ -10,7 +10,8 @@ floor). Per scene, after warm-up, GPU-synchronous (``ctx.finish()`` before and a
 - frame ms: median and minimum wall time of the frame;
 - CPU ms: the main thread's CPU time (``time.thread_time``) inside the frame's calls, before
   the closing ``ctx.finish()`` (on llvmpipe this includes vertex processing and binning,
-  which Mesa runs on the calling thread);
+  which Mesa runs on the calling thread), and of it the time inside the GL draw and clear
+  calls (``DrawClock``) and the rest, the renderer's own;
 - draws: draw calls of the frame, from the renderer's ``last_frame_stats["draws"]`` (None
   when the renderer does not count them);
 - atlas bytes: GPU bytes of the field atlas.
@@ -39,6 +40,8 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
+
+import moderngl
 
 from lightslab.bake.baker import bake_scene
 from lightslab.bake.bundle import write_bundle
@@ -196,6 +199,38 @@ def _median(values: list) -> float | None:
     return statistics.median(known) if known else None
 
 
+class DrawClock:
+    """Main-thread CPU time inside the GL draw and clear calls (``VertexArray.render``,
+    ``Framebuffer.clear``) while it is entered: what a driver spends in them. On llvmpipe that
+    is the vertex processing and binning Mesa runs on the calling thread, which a GPU does
+    itself; the rest of a frame's CPU time is the renderer's own (Python, NumPy, state and
+    uniform calls)."""
+
+    def __init__(self) -> None:
+        self.seconds = 0.0
+        self._saved: list[tuple[type, str, Any]] = []
+
+    def __enter__(self) -> DrawClock:
+        for cls, name in ((moderngl.VertexArray, "render"), (moderngl.Framebuffer, "clear")):
+            original = getattr(cls, name)
+
+            def timed(*a, _original=original, **k):
+                start = time.thread_time()
+                try:
+                    return _original(*a, **k)
+                finally:
+                    self.seconds += time.thread_time() - start
+
+            self._saved.append((cls, name, original))
+            setattr(cls, name, timed)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for cls, name, original in reversed(self._saved):
+            setattr(cls, name, original)
+        self._saved.clear()
+
+
 def measure(ctx, fields: Mapping[str, ObjectFields], n: int, lights: int, s: CrowdSettings) -> dict[str, Any]:
     """One row of the sweep: frame ms, main-thread CPU ms, draws, atlas bytes (or refused)."""
     scene = _scene(n, lights, s)
@@ -207,7 +242,7 @@ def measure(ctx, fields: Mapping[str, ObjectFields], n: int, lights: int, s: Cro
         return row
     target = offscreen_target(ctx, s.width, s.height)
     fbo = target[0]
-    wall, cpu, draws, own_cpu, prep = [], [], [], [], []
+    wall, cpu, draws, own_cpu, prep, driver = [], [], [], [], [], []
     try:
         warm = 0.0
         for _ in range(s.warmup):
@@ -218,12 +253,14 @@ def measure(ctx, fields: Mapping[str, ObjectFields], n: int, lights: int, s: Cro
         frames = s.frames if warm <= 0 else min(s.frames, max(MIN_FRAMES, int(s.row_seconds / warm)))
         for _ in range(frames):
             ctx.finish()
-            t0, c0 = time.perf_counter(), time.thread_time()
-            r.render_to(scene, fbo, s.width, s.height)
-            c1 = time.thread_time()
+            with DrawClock() as clock:
+                t0, c0 = time.perf_counter(), time.thread_time()
+                r.render_to(scene, fbo, s.width, s.height)
+                c1 = time.thread_time()
             ctx.finish()
             wall.append(time.perf_counter() - t0)
             cpu.append(c1 - c0)
+            driver.append(clock.seconds)
             stats = _frame_stats(r)
             draws.append(None if stats is None else stats.get("draws"))
             own_cpu.append(None if stats is None else stats.get("cpu_ms"))
@@ -232,10 +269,13 @@ def measure(ctx, fields: Mapping[str, ObjectFields], n: int, lights: int, s: Cro
             frame_ms=statistics.median(wall) * 1000.0,
             min_ms=min(wall) * 1000.0,
             cpu_ms=statistics.median(cpu) * 1000.0,
+            draw_cpu_ms=statistics.median(driver) * 1000.0,
+            own_cpu_ms=statistics.median([c - d for c, d in zip(cpu, driver, strict=True)]) * 1000.0,
             draws=_median(draws),
             renderer_cpu_ms=_median(own_cpu),
             prep_ms=_median(prep),
             field_map_lights=r.last_stats.get("field_map_lights"),
+            volumes=r.last_stats.get("shadow_volumes"),
             atlas_bytes=getattr(r.atlas, "gpu_bytes", None),
             frames=len(wall),
         )
@@ -375,7 +415,7 @@ def run_crowd(s: CrowdSettings, log: Log | None = None, ctx=None) -> dict[str, A
     res["spread"] = {
         key: {"over_objects": _spread(measured, key, "objects", "lights"),
               "over_lights": _spread(measured, key, "lights", "objects")}
-        for key in ("cpu_ms", "draws", "frame_ms")
+        for key in ("cpu_ms", "own_cpu_ms", "draws", "frame_ms")
     }  # fmt: skip
     if s.pair is not None:
         res["pair"] = measure_pair(ctx, fields, s, log)
@@ -410,30 +450,36 @@ def markdown(res: dict[str, Any]) -> str:
         + f"; bundle {b['bundle_bytes']:,} bytes in {b['containers']} containers "
         f"(manifest {b['manifest_bytes']:,} bytes, fields {b['field_bytes']:,} bytes).",
         "",
-        "| objects | lights | frame ms | min ms | CPU ms | prep ms | draws | atlas MiB | lights mapped | note |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| objects | lights | frame ms | min ms | CPU ms | in draws ms | own CPU ms | prep ms | draws | volumes "
+        "| atlas MiB | lights mapped | note |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in res["rows"]:
         if "refused" in r:
-            lines.append(f"| {r['objects']} | {r['lights']} | | | | | | | | refused: {r['refused']} |")
+            lines.append(f"| {r['objects']} | {r['lights']} |" + " |" * 10 + f" refused: {r['refused']} |")
             continue
         mib = None if r["atlas_bytes"] is None else r["atlas_bytes"] / 2**20
         lines.append(
             f"| {r['objects']} | {r['lights']} | {_fmt(r['frame_ms'])} | {_fmt(r['min_ms'])} | "
-            f"{_fmt(r['cpu_ms'], 2)} | {_fmt(r.get('prep_ms'), 2)} | {_fmt(r['draws'], 0)} | {_fmt(mib)} | {_fmt(r.get('field_map_lights'), 0)} | |"
+            f"{_fmt(r['cpu_ms'], 2)} | {_fmt(r.get('draw_cpu_ms'), 2)} | {_fmt(r.get('own_cpu_ms'), 2)} | "
+            f"{_fmt(r.get('prep_ms'), 2)} | {_fmt(r['draws'], 0)} | {_fmt(r.get('volumes'), 0)} | {_fmt(mib)} | "
+            f"{_fmt(r.get('field_map_lights'), 0)} | |"
         )
     lines += [
         "",
-        "CPU ms: main-thread CPU time inside the frame's calls (on llvmpipe it includes vertex "
-        "processing and binning); prep ms: of it, the renderer's preparation before its first draw "
+        "CPU ms: main-thread CPU time inside the frame's calls; in draws ms: of it, the time inside "
+        "the GL draw and clear calls (on llvmpipe the vertex processing and binning, which a GPU "
+        "does itself); own CPU ms: the rest, the renderer's Python, NumPy, state and uniform calls; "
+        "prep ms: of that, the renderer's preparation before its first draw "
         "(tables, culling, pair lists, the maps' plan); draws: the renderer's own count (— where it does not count); "
+        "volumes: shadow volumes drawn in pass 2; "
         "lights mapped: lights whose shadows between objects come from their shadow maps of the "
         "fields (the others' from per-pair volumes).",
         "",
-        "Spread (max / min) of CPU ms and draws per frame:",
+        "Spread (max / min) of CPU ms, own CPU ms and draws per frame:",
         "",
     ]
-    for key in ("cpu_ms", "draws"):
+    for key in ("cpu_ms", "own_cpu_ms", "draws"):
         for axis in ("over_objects", "over_lights"):
             at = "lights" if axis == "over_objects" else "objects"
             vals = ", ".join(f"{at} {k}: {_fmt(v, 2)}" for k, v in res["spread"][key][axis].items())
