@@ -127,32 +127,39 @@ class OcclusionPass:
         n_l, n = len(scene.lights), len(scene.objects)
         positions = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(n_l, 3)
         shape = (n_l, n)
-        if n_l == 0 or n == 0:
-            may = full = near = np.zeros(shape, dtype=bool)
-            caps = np.zeros((*shape, 4), dtype=np.float32)
-        else:
+        lit = cols = np.zeros(0, dtype=np.int64)
+        may = np.zeros((0, 0), dtype=bool)
+        if n_l and n:
             if occluders is None:
                 occluders = lf_geometry.occluder_mask(scene.lights, placed.centres_w, placed.radii_w)
-            may = np.broadcast_to(occluders, shape)
+            every = np.broadcast_to(occluders, shape)
             if map_only is not None:
-                may = may & ~np.asarray(map_only, dtype=bool)
-            # the per-pair figures of the lights and occluders that draw volumes
-            lit, cols = np.flatnonzero(may.any(axis=1)), np.flatnonzero(may.any(axis=0))
-            meets, near = np.zeros(shape, dtype=bool), np.zeros(shape, dtype=bool)
-            caps = np.zeros((*shape, 4), dtype=np.float32)
-            if len(lit):
-                at, block = positions[lit], np.ix_(lit, cols)
-                meets[block] = lf_geometry.segment_meets_boxes(
-                    scene.camera.position, at, inverse[cols], table.centres[cols], table.halves[cols]
-                )
-                near[block] = lf_geometry.near_light(
-                    at, inverse[cols], table.centres[cols], table.halves[cols], table.n_st[cols],
-                    float(bias_scale),
-                )  # fmt: skip
-                caps[lit] = lf_geometry.far_caps(at, placed.centres_w, placed.halves_w, cols)
-            full = meets & may
-        mesh = np.zeros(shape, dtype=bool) if mesh_pairs is None else np.broadcast_to(mesh_pairs, shape) & may
-        field = may if mesh_only is None else may & ~(mesh & np.broadcast_to(mesh_only, shape))
+                every = every & ~np.asarray(map_only, dtype=bool)
+            # everything below on the block of the lights and occluders that draw volumes
+            lit, cols = np.flatnonzero(every.any(axis=1)), np.flatnonzero(every.any(axis=0))
+            may = every[np.ix_(lit, cols)]
+        block = np.ix_(lit, cols)
+        meets = near = np.zeros(may.shape, dtype=bool)
+        caps = np.zeros((*may.shape, 4), dtype=np.float32)
+        if may.size:
+            at = positions[lit]
+            meets = lf_geometry.segment_meets_boxes(
+                scene.camera.position, at, inverse[cols], table.centres[cols], table.halves[cols]
+            )
+            near = lf_geometry.near_light(
+                at,
+                inverse[cols],
+                table.centres[cols],
+                table.halves[cols],
+                table.n_st[cols],
+                float(bias_scale),
+            )
+            caps = lf_geometry.far_caps(at, placed.centres_w, placed.halves_w, cols)[:, cols]
+        full = meets & may
+        mesh = np.zeros(may.shape, dtype=bool)
+        if mesh_pairs is not None and may.size:
+            mesh = np.broadcast_to(mesh_pairs, shape)[block] & may
+        field = may if mesh_only is None or not may.size else may & ~(mesh & np.asarray(mesh_only)[cols])
         drawn = may & ~full
         self.n_pairs = int(may.sum())
         self.n_near = int((drawn & near).sum())
@@ -164,17 +171,18 @@ class OcclusionPass:
         # kinds: 0 and 1 volumes without and with the lookup from P's end, 2 full-screen
         parts = []
         for select, kinds in ((drawn & field, None), (full & field, 2)):
-            li_, oj_ = np.nonzero(select)
+            bi, bj = np.nonzero(select)
+            li_, oj_ = lit[bi], cols[bj]
             kind_ = (
-                near[li_, oj_].astype(np.int64) if kinds is None else np.full(len(li_), kinds, dtype=np.int64)
+                near[bi, bj].astype(np.int64) if kinds is None else np.full(len(li_), kinds, dtype=np.int64)
             )
             if kinds == 2:
                 fi_ = np.zeros(len(li_), dtype=np.int64)
             else:  # the mesh extruded; the boxes all in one draw (``_box_pairs``)
                 fi_ = np.full(len(li_), meshes.n_fields) if self.boxes else fields[oj_]
-            parts.append((li_, oj_, kind_, fi_))
-        li, oj, kind, fi = (np.concatenate([p[i] for p in parts]) for i in range(4))
-        self._listed = (li, oj, kind, fi, li // per_group, caps, 2 * meshes.n_fields)
+            parts.append((li_, oj_, kind_, fi_, caps[bi, bj]))
+        li, oj, kind, fi, cap = (np.concatenate([p[i] for p in parts]) for i in range(5))
+        self._listed = (li, oj, kind, fi, li // per_group, cap, 2 * meshes.n_fields)
         self.pairs_of = np.bincount(oj, minlength=n)
         """Per object, the pairs drawn with it as the occluder."""
 
@@ -186,7 +194,7 @@ class OcclusionPass:
         order = np.lexsort((oj, li, mask, fi, kind, group))
         li, oj, kind, fi, group, mask = (a[order] for a in (li, oj, kind, fi, group, mask))
         self.pair_rows = np.column_stack([li, oj])
-        self.pair_caps = caps[li, oj]
+        self.pair_caps = caps[order].reshape(-1, 4)
         self.segments = []
         if len(li):
             code = ((group * 3 + kind) * n_meshes + fi) * 256 + mask

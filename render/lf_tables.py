@@ -197,6 +197,8 @@ class SceneTables:
         self._placed: tuple[tuple, Placed] | None = None
         self._occluders: tuple | None = None
         """The last frame's placements and what they gave (``upload_objects``)."""
+        self._lights: tuple | None = None
+        """The last frame's lights and their rows (``upload_lights``)."""
         self._bound_programs: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
         """Programs whose blocks ``bind_blocks`` has bound, by GL name."""
 
@@ -330,23 +332,28 @@ class SceneTables:
 
     def upload_lights(self, scene: Scene) -> np.ndarray:
         """The light table: position and type, radiance and range, spot cone. Returns the
-        rows written ((n_lights,) LIGHT_DTYPE)."""
+        rows written ((n_lights,) LIGHT_DTYPE); a frame whose lights are the last one's keeps
+        them."""
         n = len(scene.lights)
+        key = np.array(
+            [(lt.type == "spot", *lt.position, *lt.color, lt.intensity, lt.range, *lt.direction,
+              lt.outer_cone_deg, lt.inner_cone_deg) for lt in scene.lights],
+            dtype=np.float64,
+        )  # fmt: skip
+        if self._lights is not None and np.array_equal(self._lights[0], key):
+            return self._lights[1]
         lights = np.zeros(n, dtype=LIGHT_DTYPE)
         if n:
-            d = np.array([lt.direction for lt in scene.lights], dtype=np.float64).reshape(n, 3)
+            spot, pos, rad = key[:, 0], key[:, 1:4], key[:, 4:7] * key[:, 7:8]
+            rng, d = key[:, 8], key[:, 9:12]
             d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-30)
-            pos = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(n, 3)
-            spot = np.array([lt.type == "spot" for lt in scene.lights], dtype=np.float64)
-            rad = np.array([np.asarray(lt.color) * lt.intensity for lt in scene.lights], dtype=np.float64)
-            rng = np.array([lt.range for lt in scene.lights], dtype=np.float64)
-            outer = np.cos(np.radians([lt.outer_cone_deg for lt in scene.lights]))
-            inner = np.cos(np.radians([lt.inner_cone_deg for lt in scene.lights]))
+            outer, inner = np.cos(np.radians(key[:, 12])), np.cos(np.radians(key[:, 13]))
             lights["position_type"] = np.column_stack([pos, spot])
-            lights["radiance_range"] = np.column_stack([rad.reshape(n, 3), rng])
+            lights["radiance_range"] = np.column_stack([rad, rng])
             lights["spot_dir_outer"] = np.column_stack([d, outer])
             lights["spot_inner"][:, 0] = inner
             self.lights.write(lights.tobytes())
+        self._lights = (key, lights)
         return lights
 
     def upload_mesh_share(self, share: np.ndarray, mesh_cast: np.ndarray | None = None) -> None:
