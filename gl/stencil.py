@@ -40,6 +40,7 @@ GL_STENCIL_ATTACHMENT = 0x8D20
 GL_FRAMEBUFFER_COMPLETE = 0x8CD5
 GL_STENCIL_TEST = 0x0B90
 GL_STENCIL_BUFFER_BIT = 0x0400
+GL_DEPTH_BUFFER_BIT = 0x0100
 GL_KEEP = 0x1E00
 GL_REPLACE = 0x1E01
 GL_TEXTURE_BINDING_2D = 0x8069
@@ -71,6 +72,8 @@ _SIGNATURES = {
     "glStencilMask": (None, _U),
     "glClearStencil": (None, _I),
     "glClear": (None, _U),
+    "glClearDepth": (None, ctypes.c_double),
+    "glDepthMask": (None, ctypes.c_ubyte),
 }
 
 
@@ -115,11 +118,17 @@ class StencilGL:
         if status != GL_FRAMEBUFFER_COMPLETE:
             raise GLUnavailableError(f"a depth-and-stencil framebuffer is incomplete (status 0x{status:04X})")
 
-    def clear(self, value: int = 0) -> None:
-        """Clear the bound framebuffer's stencil to ``value`` (every bit)."""
+    def clear(self, value: int = 0, depth: float | None = None) -> None:
+        """Clear the bound framebuffer's stencil to ``value`` (every bit), and its depth to
+        ``depth`` in the same call when given."""
         self._f["glStencilMask"](0xFF)
         self._f["glClearStencil"](value)
-        self._f["glClear"](GL_STENCIL_BUFFER_BIT)
+        bits = GL_STENCIL_BUFFER_BIT
+        if depth is not None:
+            self._f["glDepthMask"](1)
+            self._f["glClearDepth"](float(depth))
+            bits |= GL_DEPTH_BUFFER_BIT
+        self._f["glClear"](bits)
 
     def write(self, ref: int) -> None:
         """Test on, always passing; a fragment that passes the depth test writes ``ref``."""

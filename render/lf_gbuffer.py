@@ -369,9 +369,8 @@ class GBufferPass:
         surface, at the same depth)."""
         gbuf = self.framebuffer
         self._clear.use()
-        self._clear.clear(depth=1.0)
-        self.stencil.clear(STENCIL_BACKGROUND)
-        counter.add(2)
+        self.stencil.clear(STENCIL_BACKGROUND, depth=1.0)  # (one call: depth and stencil)
+        counter.add()
         gbuf.use()
         self.ctx.viewport = (0, 0, width, height)
         self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
