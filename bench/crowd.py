@@ -59,6 +59,7 @@ from lightslab.core.errors import LightslabError
 from lightslab.core.scene import BakeSettings
 from lightslab.gl.context import headless_context
 from lightslab.image.imageio import atomic_write
+from lightslab.render.lf_field_shadows import MAPS_FROM
 from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
 from lightslab.render.truth import TruthRenderer
 
@@ -513,7 +514,7 @@ def markdown(res: dict[str, Any]) -> str:
         lines += [
             "",
             f"Crossover of the shadows between objects ({CROSSOVER_FRAMES} frames each, the three interleaved; "
-            '`field_maps="auto"` maps every light from 256 pairs):',
+            f'`field_maps="auto"` maps every light from {MAPS_FROM} pairs):',
             "",
             "| objects | lights | pairs | volumes ms | maps, still ms | maps, redrawn every frame ms |",
             "|---:|---:|---:|---:|---:|---:|",

@@ -54,10 +54,10 @@ from lightslab.render.lf_common import (
     set_uniform,
 )
 
-MAPS_FROM = 256
+MAPS_FROM = 64
 """(light, occluder) pairs a frame needs, after culling, for ``"auto"`` to give its lights
 maps: where the maps, drawn again every frame, cost what the volumes do on the crowd bench
-(docs/METHOD.md §5). Drawing them costs about the same for any number of lights (their
+(docs/METHOD.md §5; kept still, they cost less from a few pairs on). Drawing them costs about the same for any number of lights (their
 texels are ``MAP_TEXELS`` in all), the volumes a draw's vertices and fragments per pair."""
 MAP_TEXELS = 4096 * 1536
 """Texels of all the maps together: 48 MiB with their depth (two 16-bit floats and a 24-bit

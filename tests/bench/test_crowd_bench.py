@@ -68,7 +68,8 @@ def test_crowd_sweep_rows_and_refusals(ctx, monkeypatch, tmp_path) -> None:
         assert 0 < r["min_ms"] <= r["frame_ms"] and r["cpu_ms"] > 0
         assert r["atlas_bytes"] > 0
         assert r["draws"] is None or r["draws"] >= 1
-    assert set(res["spread"]) == {"cpu_ms", "draws", "frame_ms"}
+        assert 0 <= r["draw_cpu_ms"] <= r["cpu_ms"] and 0 <= r["own_cpu_ms"] <= r["cpu_ms"]
+    assert set(res["spread"]) == {"cpu_ms", "own_cpu_ms", "draws", "frame_ms"}
     pair = res["pair"]
     assert pair["few"] == 2 and pair["many"] == 3
     assert 0 <= pair["few_flip"] <= 1 and 0 <= pair["many_flip"] <= 1 and pair["ratio"] > 0

@@ -347,5 +347,5 @@ def test_an_unknown_mode_is_refused():
         True,
         False,
     ]  # 600 pairs; one light in a box
-    assert not F.choose("auto", may[:, :100], np.zeros(2, dtype=bool)).any()  # 200 pairs
+    assert not F.choose("auto", may[:, : F.MAPS_FROM // 2 - 1], np.zeros(2, dtype=bool)).any()  # below
     assert F.choose("on", may[:, :1], np.zeros(2, dtype=bool)).all()
