@@ -5,7 +5,9 @@ under a ring of point lights; any count covers the same share of the floor), ove
 lights. The fields are baked once: the largest crowd's bake holds every smaller crowd's
 objects (object ``i`` has the same mesh and colour in every crowd), and its objects of one mesh
 share one bake (``bake.sharing``), so the whole sweep bakes five fields (four meshes and the
-floor). Per scene, after warm-up, GPU-synchronous (``ctx.finish()`` before and after):
+floor). Every scene's renderer is open at once, and after warm-up their frames are timed in
+turn, one frame of each scene after another, GPU-synchronous (``ctx.finish()`` before and
+after), so the machine's load falls on every row alike; per scene:
 
 - frame ms: median and minimum wall time of the frame;
 - CPU ms: the main thread's CPU time (``time.thread_time``) inside the frame's calls, before
@@ -37,7 +39,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -85,9 +87,9 @@ class CrowdSettings:
     """(objects, lights) scenes timed with the volumes alone and with the maps alone, still
     and redrawn every frame: where ``field_maps="auto"`` should switch."""
     row_seconds: float = 40.0
-    """Timing budget of one row: a scene whose warm-up frame is slow gets fewer timed frames
-    (at least ``MIN_FRAMES``; the row's ``frames`` says how many), so the full sweep stays
-    within about 20 minutes."""
+    """Timing budget of one row: slow warm-up frames give every row fewer timed frames (at
+    least ``MIN_FRAMES``; the rows' ``frames`` say how many), so the full sweep stays within
+    about 20 minutes."""
 
 
 MIN_FRAMES = 3
@@ -232,60 +234,99 @@ class DrawClock:
         self._saved.clear()
 
 
-def measure(ctx, fields: Mapping[str, ObjectFields], n: int, lights: int, s: CrowdSettings) -> dict[str, Any]:
-    """One row of the sweep: frame ms, main-thread CPU ms, draws, atlas bytes (or refused)."""
-    scene = _scene(n, lights, s)
-    row: dict[str, Any] = {"objects": n, "lights": lights, "scene_objects": len(scene.objects)}
+@dataclass
+class _Row:
+    """One scene of the sweep while it is timed: its renderer and target, and its samples."""
+
+    row: dict[str, Any]
+    scene: Any = None
+    renderer: Any = None
+    target: Any = None
+    samples: dict[str, list] = field(default_factory=lambda: {k: [] for k in SAMPLES})
+
+
+SAMPLES = ("wall", "cpu", "driver", "draws", "prep")
+
+
+def _frame(ctx, r: _Row, s: CrowdSettings) -> None:
+    """One timed frame of a row, GPU-synchronous."""
+    ctx.finish()
+    with DrawClock() as clock:
+        t0, c0 = time.perf_counter(), time.thread_time()
+        r.renderer.render_to(r.scene, r.target[0], s.width, s.height)
+        c1 = time.thread_time()
+    ctx.finish()
+    stats = _frame_stats(r.renderer) or {}
+    for key, v in zip(SAMPLES, (time.perf_counter() - t0, c1 - c0, clock.seconds, stats.get("draws"),
+                                stats.get("prep_ms")), strict=True):  # fmt: skip
+        r.samples[key].append(v)
+
+
+def measure_sweep(
+    ctx, fields: Mapping[str, ObjectFields], s: CrowdSettings, log: Log
+) -> list[dict[str, Any]]:
+    """Every (objects, lights) row of the sweep: frame ms, main-thread CPU ms (in the draw
+    calls and the rest), draws, atlas bytes, or refused. All rows are open at once and timed
+    frame by frame in turn, so a shared machine's load falls on all alike; the frames per row
+    fit ``row_seconds`` per row in all (at least ``MIN_FRAMES``)."""
+    rows: list[_Row] = []
     try:
-        r = _renderer(ctx, fields, scene)
-    except LightslabError as e:
-        row["refused"] = str(e)
-        return row
-    target = offscreen_target(ctx, s.width, s.height)
-    fbo = target[0]
-    wall, cpu, draws, own_cpu, prep, driver = [], [], [], [], [], []
-    try:
+        for n in s.objects:
+            for lights in s.lights:
+                scene = _scene(n, lights, s)
+                r = _Row({"objects": n, "lights": lights, "scene_objects": len(scene.objects)}, scene)
+                rows.append(r)
+                try:
+                    r.renderer = _renderer(ctx, fields, scene)
+                except LightslabError as e:
+                    r.row["refused"] = str(e)
+                    continue
+                r.target = offscreen_target(ctx, s.width, s.height)
+        live = [r for r in rows if r.renderer is not None]
         warm = 0.0
-        for _ in range(s.warmup):
-            t0 = time.perf_counter()
-            r.render_to(scene, fbo, s.width, s.height)
-            ctx.finish()
-            warm = time.perf_counter() - t0
-        frames = s.frames if warm <= 0 else min(s.frames, max(MIN_FRAMES, int(s.row_seconds / warm)))
-        for _ in range(frames):
-            ctx.finish()
-            with DrawClock() as clock:
-                t0, c0 = time.perf_counter(), time.thread_time()
-                r.render_to(scene, fbo, s.width, s.height)
-                c1 = time.thread_time()
-            ctx.finish()
-            wall.append(time.perf_counter() - t0)
-            cpu.append(c1 - c0)
-            driver.append(clock.seconds)
-            stats = _frame_stats(r)
-            draws.append(None if stats is None else stats.get("draws"))
-            own_cpu.append(None if stats is None else stats.get("cpu_ms"))
-            prep.append(None if stats is None else stats.get("prep_ms"))
-        row.update(
-            frame_ms=statistics.median(wall) * 1000.0,
-            min_ms=min(wall) * 1000.0,
-            cpu_ms=statistics.median(cpu) * 1000.0,
-            draw_cpu_ms=statistics.median(driver) * 1000.0,
-            own_cpu_ms=statistics.median([c - d for c, d in zip(cpu, driver, strict=True)]) * 1000.0,
-            draws=_median(draws),
-            renderer_cpu_ms=_median(own_cpu),
-            prep_ms=_median(prep),
-            field_map_lights=r.last_stats.get("field_map_lights"),
-            volumes=r.last_stats.get("shadow_volumes"),
-            atlas_bytes=getattr(r.atlas, "gpu_bytes", None),
-            frames=len(wall),
+        for r in list(live):
+            try:
+                for _ in range(s.warmup):
+                    t0 = time.perf_counter()
+                    r.renderer.render_to(r.scene, r.target[0], s.width, s.height)
+                    ctx.finish()
+                warm += time.perf_counter() - t0
+            except LightslabError as e:
+                r.row["refused"] = str(e)
+                live.remove(r)
+        frames = (
+            s.frames if warm <= 0 else min(s.frames, max(MIN_FRAMES, int(s.row_seconds * len(live) / warm)))
         )
-    except LightslabError as e:
-        row["refused"] = str(e)
+        for k in range(frames):
+            for r in live:
+                _frame(ctx, r, s)
+            log(f"sweep frame {k + 1} of {frames}: every row")
+        for r in live:
+            smp = r.samples
+            r.row.update(
+                frame_ms=statistics.median(smp["wall"]) * 1000.0,
+                min_ms=min(smp["wall"]) * 1000.0,
+                cpu_ms=statistics.median(smp["cpu"]) * 1000.0,
+                draw_cpu_ms=statistics.median(smp["driver"]) * 1000.0,
+                own_cpu_ms=statistics.median([c - d for c, d in zip(smp["cpu"], smp["driver"], strict=True)])
+                * 1000.0,
+                draws=_median(smp["draws"]),
+                prep_ms=_median(smp["prep"]),
+                field_map_lights=r.renderer.last_stats.get("field_map_lights"),
+                volumes=r.renderer.last_stats.get("shadow_volumes"),
+                atlas_bytes=getattr(r.renderer.atlas, "gpu_bytes", None),
+                frames=len(smp["wall"]),
+            )
     finally:
-        release_target(ctx, target)
-        r.release()
-    return row
+        for r in rows:
+            if r.target is not None:
+                release_target(ctx, r.target)
+            if r.renderer is not None:
+                r.renderer.release()
+    for r in rows:
+        log(f"{r.row['objects']} objects, {r.row['lights']} lights: "
+            + (r.row.get("refused") or f"{r.row['frame_ms']:.1f} ms"))  # fmt: skip
+    return [r.row for r in rows]
 
 
 VARIANTS = (("", "auto", False), ("moving_", "auto", True), ("volumes_", "off", False))
@@ -405,12 +446,7 @@ def run_crowd(s: CrowdSettings, log: Log | None = None, ctx=None) -> dict[str, A
     res: dict[str, Any] = {"settings": asdict(s), "environment": environment(ctx)}
     log(f"crowd sweep on {res['environment'].get('GL_RENDERER')}")
     fields, res["bake"] = _bake(s, log, ctx)
-    rows = []
-    for n in s.objects:
-        for lights in s.lights:
-            row = measure(ctx, fields, n, lights, s)
-            rows.append(row)
-            log(f"{n} objects, {lights} lights: " + (row.get("refused") or f"{row['frame_ms']:.1f} ms"))
+    rows = measure_sweep(ctx, fields, s, log)
     res["rows"] = rows
     measured = [r for r in rows if "refused" not in r]
     res["spread"] = {
@@ -438,7 +474,7 @@ def markdown(res: dict[str, Any]) -> str:
         "# Crowd sweep",
         "",
         f"GL_RENDERER: {env.get('GL_RENDERER')}; {env.get('cpu')} ({env.get('cpu_count')} CPUs); "
-        f"{s['width']}x{s['height']}, median of {s['frames']} frames after {s['warmup']} warm-up, "
+        f"{s['width']}x{s['height']}, median of {s['frames']} frames after {s['warmup']} warm-up, the rows timed in turn, "
         f"bake uv {s['uv']} st {s['st']} supersample {s['supersample']}; load average at the start "
         f"{_fmt((env.get('load_average_start') or [None])[0], 2)} (a shared machine: compare ratios).",
         "",
