@@ -85,7 +85,7 @@ VOLUME_FROM = 4.0
 pass 2's volumes (``volume_shares``)..."""
 VOLUME_FULL = 8.0
 """... and from which they come from the volumes alone."""
-VOLUME_PAIRS = 512
+VOLUME_PAIRS = 4096
 """Volumes the near objects' shares may draw in a frame (``volume_shares``): the cost of pass 2
 stays bounded whatever the lights, as the maps' does."""
 
@@ -201,6 +201,29 @@ def light_distances(lights: np.ndarray, centres: np.ndarray) -> np.ndarray:
     if not len(lights):
         return np.zeros(len(centres))
     return np.median(np.linalg.norm(centres[None, :, :] - lights[:, None, :], axis=2), axis=0)
+
+
+VIEW_MARGIN = 2.0
+"""How many times its bounding radius an object may lie outside the view and still count as
+in view (``in_view``): its shadow may reach into the image, and its share changes before it
+does."""
+
+
+def in_view(camera, aspect: float, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """(n,) whether each bounding sphere, grown ``VIEW_MARGIN`` times, meets the cone around the
+    camera's view frustum (through its corners; no far plane)."""
+    eye = np.asarray(camera.position, dtype=np.float64)
+    ahead = np.asarray(camera.target, dtype=np.float64) - eye
+    ahead /= max(float(np.linalg.norm(ahead)), 1e-30)
+    half = math.atan(math.tan(math.radians(camera.fov_y_deg) / 2.0) * math.sqrt(1.0 + aspect * aspect))
+    rel = np.asarray(centres, dtype=np.float64) - eye
+    dist = np.linalg.norm(rel, axis=1)
+    grown = VIEW_MARGIN * np.asarray(radii, dtype=np.float64)
+    inside = dist <= grown
+    with np.errstate(divide="ignore", invalid="ignore"):
+        angle = np.arccos(np.clip(rel @ ahead / np.maximum(dist, 1e-30), -1.0, 1.0))
+        spread = np.arcsin(np.clip(grown / np.maximum(dist, 1e-30), 0.0, 1.0))
+    return inside | (angle - spread <= half)
 
 
 def volume_shares(far: np.ndarray, centres: np.ndarray, radii: np.ndarray, face: int, camera: np.ndarray,
@@ -347,10 +370,9 @@ class FieldShadowPass:
         return self.shaders.program(vertex="lf_field_map.vert", fragment="lf_field_map.frag", defines=keep)
 
     def frame(self, scene: Scene, placed, may: np.ndarray, mode: str, excluded: np.ndarray,
-              pixel: float) -> tuple[FieldMapPlan, bytes, np.ndarray]:  # fmt: skip
+              size: tuple[int, int]) -> tuple[FieldMapPlan, bytes, np.ndarray]:  # fmt: skip
         """This frame's plan, the key of what its maps hold, and each object's volume share
-        (``volume_shares``; ``pixel``: a screen pixel's width per unit of distance from the
-        camera). The lights ``choose`` gives a map (``may``: pass 2's (light, object)
+        (``volume_shares``, for the objects ``in_view`` of the camera at this image ``size``). The lights ``choose`` gives a map (``may``: pass 2's (light, object)
         occluders; ``placed``: the objects where the frame puts them) hold their occluders
         but those that cast nothing onto the others, those ``excluded`` ((L, n): cast from
         their meshes' maps alone) and those that cast from their volumes alone. Kept from the
@@ -387,9 +409,13 @@ class FieldShadowPass:
         volume = np.zeros(len(placed.centres_w), dtype=np.float32)
         if mode == "auto":  # ("on": the maps alone)
             pairs = (may & ~excluded)[mapped].sum(axis=0)
+            cam = scene.camera
+            pixel = 2.0 * math.tan(math.radians(cam.fov_y_deg) / 2.0) / size[1]
+            seen = in_view(cam, size[0] / size[1], placed.centres_w, placed.radii_w)
             volume = volume_shares(
-                far, placed.centres_w, placed.radii_w, face, camera, pixel, pairs, VOLUME_PAIRS
+                far, placed.centres_w, placed.radii_w, face, camera, pixel, pairs * seen, VOLUME_PAIRS
             )
+            volume[~seen] = 0.0
         second = hashlib.sha256(first + (volume < 1.0).tobytes()).digest()
         if self._plan is not None and self._plan[0] == second:
             return self._plan[1], self._plan[2], volume

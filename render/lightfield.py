@@ -21,7 +21,6 @@ when those change (``ShaderCache``).
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from dataclasses import dataclass
 from dataclasses import fields as dc_fields
@@ -380,7 +379,7 @@ class LightFieldRenderer:
             occluders,
             o.field_maps if defines["FIELD_MAPS"] else "off",
             mesh_pairs & (share >= 1.0),
-            2.0 * math.tan(math.radians(cam.fov_y_deg) / 2.0) / height,
+            (width, height),
         )
         # pairs whose occluder casts from its mesh for a light with a tile test its map
         self.occlusion.list_pairs(
