@@ -86,6 +86,9 @@ class CrowdSettings:
     crossover: tuple[tuple[int, int], ...] = ()
     """(objects, lights) scenes timed with the volumes alone and with the maps alone, still
     and redrawn every frame: where ``field_maps="auto"`` should switch."""
+    closeup: tuple[int, int, int, int] | None = None
+    """(objects, lights, width, height): the crowd seen up close (``CLOSE_CAMERA``) with the
+    default shadows and with the volumes alone, against the exact image."""
     row_seconds: float = 40.0
     """Timing budget of one row: slow warm-up frames give every row fewer timed frames (at
     least ``MIN_FRAMES``; the rows' ``frames`` say how many), so the full sweep stays within
@@ -106,6 +109,7 @@ FULL = CrowdSettings(
     st=32,
     supersample=2,
     pair=(16, 1000, 16),
+    closeup=(1000, 16, 1280, 720),
     crossover=((4, 4), (16, 4), (63, 4), (16, 1), (63, 1), (16, 16), (1000, 64)),
 )
 QUICK = CrowdSettings(
@@ -391,6 +395,33 @@ def measure_pair(ctx, fields: Mapping[str, ObjectFields], s: CrowdSettings, log:
     return out
 
 
+CLOSE_CAMERA = ((0.4, 0.6, 1.2), (0.0, 0.05, 0.0))
+"""(position, target) of the close-up: 1.3 m from the crowd's centre, looking down on it."""
+
+
+def measure_closeup(ctx, fields: Mapping[str, ObjectFields], s: CrowdSettings, log: Log) -> dict[str, Any]:
+    """The crowd seen up close: PSNR and FLIP against the exact image, and the volumes drawn,
+    with the default renderer (meshes for the close objects, near objects' volumes within
+    their budget) and with the volumes alone."""
+    n, lights, width, height = s.closeup
+    scene = _scene(n, lights, s)
+    scene.camera = replace(scene.camera, position=CLOSE_CAMERA[0], target=CLOSE_CAMERA[1])
+    out: dict[str, Any] = {"objects": n, "lights": lights, "width": width, "height": height}
+    start = time.perf_counter()
+    exact = TruthRenderer().render(scene, width, height)
+    log(f"exact close-up of {n} objects, {lights} lights: {time.perf_counter() - start:.1f} s")
+    for key, maps in (("default", "auto"), ("volumes", "off")):
+        r = LightFieldRenderer(ctx, {o.name: fields[o.name] for o in scene.objects}, scene,
+                               LightFieldOptions(field_maps=maps))  # fmt: skip
+        try:
+            m = image_metrics(exact, r.render(scene, width, height))
+            out[key] = {"psnr": m["psnr"], "flip": m["flip"], "volumes": r.last_stats.get("shadow_volumes"),
+                        "mesh_objects": r.last_stats.get("mesh_objects")}  # fmt: skip
+        finally:
+            r.release()
+    return out
+
+
 CROSSOVER_FRAMES = 5
 
 
@@ -456,6 +487,8 @@ def run_crowd(s: CrowdSettings, log: Log | None = None, ctx=None) -> dict[str, A
     }  # fmt: skip
     if s.pair is not None:
         res["pair"] = measure_pair(ctx, fields, s, log)
+    if s.closeup is not None:
+        res["closeup"] = measure_closeup(ctx, fields, s, log)
     if s.crossover:
         res["crossover"] = measure_crossover(ctx, fields, s)
         log("crossover: " + ", ".join(f"{r['objects']}x{r['lights']}" for r in res["crossover"]))
@@ -545,6 +578,22 @@ def markdown(res: dict[str, Any]) -> str:
                 "",
                 f"Lights mapped by default: {p['few_field_map_lights']} and {p['many_field_map_lights']} of {p['lights']}.",
             ]
+    c = res.get("closeup")
+    if c is not None:
+        lines += [
+            "",
+            f"Close-up: the {c['objects']} objects under {c['lights']} lights from {CLOSE_CAMERA[0]}, "
+            f"{c['width']}x{c['height']}, the defaults (close objects drawn as meshes):",
+            "",
+            "| shadows between objects | PSNR dB | FLIP | volumes drawn | objects drawn as meshes |",
+            "|---|---:|---:|---:|---:|",
+        ]
+        for key, label in (("default", "default"), ("volumes", 'volumes alone (`field_maps="off"`)')):
+            v = c[key]
+            lines.append(
+                f"| {label} | {_fmt(v['psnr'], 2)} | {_fmt(v['flip'], 4)} | {_fmt(v['volumes'], 0)} | "
+                f"{_fmt(v['mesh_objects'], 0)} |"
+            )
     cross = res.get("crossover")
     if cross:
         lines += [

@@ -24,6 +24,7 @@ TINY = crowd.CrowdSettings(
     pair=(2, 3, 1),
     bake_meshes_alone=False,
     crossover=((2, 1), (5, 1)),
+    closeup=(3, 1, 40, 30),
 )
 LIMIT = 4
 """Scene objects (the floor included) the test's renderer draws: 5 objects and the floor are refused."""
@@ -70,6 +71,10 @@ def test_crowd_sweep_rows_and_refusals(ctx, monkeypatch, tmp_path) -> None:
         assert r["draws"] is None or r["draws"] >= 1
         assert 0 <= r["draw_cpu_ms"] <= r["cpu_ms"] and 0 <= r["own_cpu_ms"] <= r["cpu_ms"]
     assert set(res["spread"]) == {"cpu_ms", "own_cpu_ms", "draws", "frame_ms"}
+    close = res["closeup"]
+    for key in ("default", "volumes"):
+        assert 0 <= close[key]["flip"] <= 1 and close[key]["volumes"] >= 0
+    assert "Close-up: the 3 objects under 1 lights" in md
     pair = res["pair"]
     assert pair["few"] == 2 and pair["many"] == 3
     assert 0 <= pair["few_flip"] <= 1 and 0 <= pair["many_flip"] <= 1 and pair["ratio"] > 0
