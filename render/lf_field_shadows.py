@@ -204,26 +204,28 @@ def light_distances(lights: np.ndarray, centres: np.ndarray) -> np.ndarray:
 
 
 VIEW_MARGIN = 2.0
-"""How many times its bounding radius an object may lie outside the view and still count as
-in view (``in_view``): its shadow may reach into the image, and its share changes before it
-does."""
+"""How many times its bounding radius an object may lie outside the view and keep part of its
+volume share (``view_weight``): its shadow may reach into the image."""
 
 
-def in_view(camera, aspect: float, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """(n,) whether each bounding sphere, grown ``VIEW_MARGIN`` times, meets the cone around the
-    camera's view frustum (through its corners; no far plane)."""
+def view_weight(camera, aspect: float, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """(n,) per bounding sphere, 1 where it meets the cone around the camera's view frustum
+    (through its corners; no far plane), 0 where even grown ``VIEW_MARGIN`` times it misses
+    it, and a ramp in the angle between, so a share it scales changes smoothly as the camera
+    turns."""
     eye = np.asarray(camera.position, dtype=np.float64)
     ahead = np.asarray(camera.target, dtype=np.float64) - eye
     ahead /= max(float(np.linalg.norm(ahead)), 1e-30)
     half = math.atan(math.tan(math.radians(camera.fov_y_deg) / 2.0) * math.sqrt(1.0 + aspect * aspect))
     rel = np.asarray(centres, dtype=np.float64) - eye
-    dist = np.linalg.norm(rel, axis=1)
-    grown = VIEW_MARGIN * np.asarray(radii, dtype=np.float64)
-    inside = dist <= grown
-    with np.errstate(divide="ignore", invalid="ignore"):
-        angle = np.arccos(np.clip(rel @ ahead / np.maximum(dist, 1e-30), -1.0, 1.0))
-        spread = np.arcsin(np.clip(grown / np.maximum(dist, 1e-30), 0.0, 1.0))
-    return inside | (angle - spread <= half)
+    dist = np.maximum(np.linalg.norm(rel, axis=1), 1e-30)
+    r = np.asarray(radii, dtype=np.float64)
+    angle = np.arccos(np.clip(rel @ ahead / dist, -1.0, 1.0))
+    own = np.arcsin(np.clip(r / dist, 0.0, 1.0))
+    grown = np.arcsin(np.clip(VIEW_MARGIN * r / dist, 0.0, 1.0))
+    past = angle - own - half  # how far the sphere lies outside the cone (<= 0: it meets it)
+    weight = np.clip(1.0 - past / np.maximum(grown - own, 1e-9), 0.0, 1.0)
+    return np.where(dist <= VIEW_MARGIN * r, 1.0, weight)
 
 
 def volume_shares(far: np.ndarray, centres: np.ndarray, radii: np.ndarray, face: int, camera: np.ndarray,
@@ -372,7 +374,7 @@ class FieldShadowPass:
     def frame(self, scene: Scene, placed, may: np.ndarray, mode: str, excluded: np.ndarray,
               size: tuple[int, int]) -> tuple[FieldMapPlan, bytes, np.ndarray]:  # fmt: skip
         """This frame's plan, the key of what its maps hold, and each object's volume share
-        (``volume_shares``, for the objects ``in_view`` of the camera at this image ``size``). The lights ``choose`` gives a map (``may``: pass 2's (light, object)
+        (``volume_shares``, scaled by ``view_weight`` for the camera at this image ``size``). The lights ``choose`` gives a map (``may``: pass 2's (light, object)
         occluders; ``placed``: the objects where the frame puts them) hold their occluders
         but those that cast nothing onto the others, those ``excluded`` ((L, n): cast from
         their meshes' maps alone) and those that cast from their volumes alone. Kept from the
@@ -411,11 +413,11 @@ class FieldShadowPass:
             pairs = (may & ~excluded)[mapped].sum(axis=0)
             cam = scene.camera
             pixel = 2.0 * math.tan(math.radians(cam.fov_y_deg) / 2.0) / size[1]
-            seen = in_view(cam, size[0] / size[1], placed.centres_w, placed.radii_w)
+            seen = view_weight(cam, size[0] / size[1], placed.centres_w, placed.radii_w)
             volume = volume_shares(
-                far, placed.centres_w, placed.radii_w, face, camera, pixel, pairs * seen, VOLUME_PAIRS
+                far, placed.centres_w, placed.radii_w, face, camera, pixel, pairs * (seen > 0), VOLUME_PAIRS
             )
-            volume[~seen] = 0.0
+            volume = (volume * seen).astype(np.float32)
         second = hashlib.sha256(first + (volume < 1.0).tobytes()).digest()
         if self._plan is not None and self._plan[0] == second:
             return self._plan[1], self._plan[2], volume

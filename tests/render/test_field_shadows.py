@@ -274,17 +274,20 @@ def test_volume_shares_keep_to_the_budget():
 
 
 def test_objects_out_of_view_cast_from_the_maps():
-    """``in_view``: a sphere ahead of the camera, one just past the frustum's corner cone by
-    less than its grown radius, and the camera's own are in view; one behind the camera and
-    one far to the side are not (their shares are 0: their volumes would be drawn for no
-    pixel of the image, or would cover it)."""
+    """``view_weight``: 1 for a sphere ahead of the camera and for one holding the camera;
+    between 0 and 1 for one just past the frustum's corner cone by less than its grown
+    radius, falling as it moves out; 0 behind the camera and far to the side (their shares
+    are 0: their volumes would be drawn for no pixel of the image, or would cover it)."""
     cam = Camera(position=(0.0, 1.0, 4.0), target=(0.0, 1.0, 0.0), fov_y_deg=40.0)
     half = np.arctan(np.tan(np.radians(20.0)) * np.sqrt(1 + (4 / 3) ** 2))
     edge = 4.0 * np.tan(half)  # the corner cone's radius 4 m ahead
     centres = np.array([[0.0, 1.0, 0.0], [edge + 0.15, 1.0, 0.0], [0.0, 1.0, 4.05], [0.0, 1.0, 6.0],
                         [edge + 2.0, 1.0, 0.0]])  # fmt: skip
     radii = np.full(5, 0.1)
-    assert F.in_view(cam, 4 / 3, centres, radii).tolist() == [True, True, True, False, False]
+    w = F.view_weight(cam, 4 / 3, centres, radii)
+    assert w[0] == 1 and w[2] == 1 and w[3] == 0 and w[4] == 0 and 0 < w[1] < 1
+    further = F.view_weight(cam, 4 / 3, centres[1:2] + [0.02, 0, 0], radii[:1])
+    assert 0 < further[0] < w[1]
 
 
 def test_volumes_keep_to_the_budget_under_many_lights(gl_clean, balls, monkeypatch):
