@@ -240,30 +240,30 @@ class DrawClock:
 
 @dataclass
 class _Row:
-    """One scene of the sweep while it is timed: its renderer and target, and its samples."""
+    """One scene of the sweep while it is timed: its renderer and target, and the CPU
+    figures of each frame it drew (``draw``)."""
 
     row: dict[str, Any]
     scene: Any = None
     renderer: Any = None
     target: Any = None
+    size: tuple[int, int] = (0, 0)
     samples: dict[str, list] = field(default_factory=lambda: {k: [] for k in SAMPLES})
 
+    def draw(self) -> None:
+        """One frame: its main-thread CPU time, of it the time in draw calls, the renderer's
+        draws and preparation, recorded (the caller times its wall clock)."""
+        with DrawClock() as clock:
+            c0 = time.thread_time()
+            self.renderer.render_to(self.scene, self.target[0], *self.size)
+            c1 = time.thread_time()
+        stats = _frame_stats(self.renderer) or {}
+        for key, v in zip(SAMPLES, (c1 - c0, clock.seconds, stats.get("draws"), stats.get("prep_ms")),
+                          strict=True):  # fmt: skip
+            self.samples[key].append(v)
 
-SAMPLES = ("wall", "cpu", "driver", "draws", "prep")
 
-
-def _frame(ctx, r: _Row, s: CrowdSettings) -> None:
-    """One timed frame of a row, GPU-synchronous."""
-    ctx.finish()
-    with DrawClock() as clock:
-        t0, c0 = time.perf_counter(), time.thread_time()
-        r.renderer.render_to(r.scene, r.target[0], s.width, s.height)
-        c1 = time.thread_time()
-    ctx.finish()
-    stats = _frame_stats(r.renderer) or {}
-    for key, v in zip(SAMPLES, (time.perf_counter() - t0, c1 - c0, clock.seconds, stats.get("draws"),
-                                stats.get("prep_ms")), strict=True):  # fmt: skip
-        r.samples[key].append(v)
+SAMPLES = ("cpu", "driver", "draws", "prep")
 
 
 def measure_sweep(
@@ -271,8 +271,8 @@ def measure_sweep(
 ) -> list[dict[str, Any]]:
     """Every (objects, lights) row of the sweep: frame ms, main-thread CPU ms (in the draw
     calls and the rest), draws, atlas bytes, or refused. All rows are open at once and timed
-    frame by frame in turn, so a shared machine's load falls on all alike; the frames per row
-    fit ``row_seconds`` per row in all (at least ``MIN_FRAMES``)."""
+    frame by frame in turn (``time_frames``), so a shared machine's load falls on all alike;
+    the frames per row fit ``row_seconds`` per row in all (at least ``MIN_FRAMES``)."""
     rows: list[_Row] = []
     try:
         for n in s.objects:
@@ -285,31 +285,24 @@ def measure_sweep(
                 except LightslabError as e:
                     r.row["refused"] = str(e)
                     continue
-                r.target = offscreen_target(ctx, s.width, s.height)
-        live = [r for r in rows if r.renderer is not None]
-        warm = 0.0
-        for r in list(live):
+                r.target, r.size = offscreen_target(ctx, s.width, s.height), (s.width, s.height)
+        live, warm = [], 0.0
+        for r in (r for r in rows if r.renderer is not None):  # the first warm-up frame, timed
             try:
-                for _ in range(s.warmup):
-                    t0 = time.perf_counter()
-                    r.renderer.render_to(r.scene, r.target[0], s.width, s.height)
-                    ctx.finish()
-                warm += time.perf_counter() - t0
+                start = time.perf_counter()
+                r.draw()
+                ctx.finish()
+                warm += time.perf_counter() - start
+                live.append(r)
             except LightslabError as e:
                 r.row["refused"] = str(e)
-                live.remove(r)
-        frames = (
-            s.frames if warm <= 0 else min(s.frames, max(MIN_FRAMES, int(s.row_seconds * len(live) / warm)))
-        )
-        for k in range(frames):
-            for r in live:
-                _frame(ctx, r, s)
-            log(f"sweep frame {k + 1} of {frames}: every row")
-        for r in live:
-            smp = r.samples
+        frames = min(s.frames, max(MIN_FRAMES, int(s.row_seconds * len(live) / max(warm, 1e-9))))
+        secs = time_frames(ctx, [r.draw for r in live], frames, max(0, s.warmup - 1))
+        for r, wall in zip(live, secs, strict=True):
+            smp = {k: v[-frames:] for k, v in r.samples.items()}  # (the warm-up frames left out)
             r.row.update(
-                frame_ms=statistics.median(smp["wall"]) * 1000.0,
-                min_ms=min(smp["wall"]) * 1000.0,
+                frame_ms=statistics.median(wall) * 1000.0,
+                min_ms=min(wall) * 1000.0,
                 cpu_ms=statistics.median(smp["cpu"]) * 1000.0,
                 draw_cpu_ms=statistics.median(smp["driver"]) * 1000.0,
                 own_cpu_ms=statistics.median([c - d for c, d in zip(smp["cpu"], smp["driver"], strict=True)])
@@ -319,7 +312,7 @@ def measure_sweep(
                 field_map_lights=r.renderer.last_stats.get("field_map_lights"),
                 volumes=r.renderer.last_stats.get("shadow_volumes"),
                 atlas_bytes=getattr(r.renderer.atlas, "gpu_bytes", None),
-                frames=len(smp["wall"]),
+                frames=len(wall),
             )
     finally:
         for r in rows:

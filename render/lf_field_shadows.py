@@ -57,8 +57,9 @@ from lightslab.render.lf_common import (
 MAPS_FROM = 64
 """(light, occluder) pairs a frame needs, after culling, for ``"auto"`` to give its lights
 maps: where the maps, drawn again every frame, cost what the volumes do on the crowd bench
-(docs/METHOD.md §5; kept still, they cost less from a few pairs on). Drawing them costs about the same for any number of lights (their
-texels are ``MAP_TEXELS`` in all), the volumes a draw's vertices and fragments per pair."""
+(docs/METHOD.md §5; kept still, they cost less from a few pairs on). Drawing them costs
+about the same for any number of lights (their texels are ``MAP_TEXELS`` in all), the
+volumes a draw's vertices and fragments per pair."""
 MAP_TEXELS = 4096 * 1536
 """Texels of all the maps together: 48 MiB with their depth (two 16-bit floats and a 24-bit
 depth each)."""
@@ -374,8 +375,8 @@ class FieldShadowPass:
     def frame(self, scene: Scene, placed, may: np.ndarray, mode: str, excluded: np.ndarray,
               size: tuple[int, int]) -> tuple[FieldMapPlan, bytes, np.ndarray]:  # fmt: skip
         """This frame's plan, the key of what its maps hold, and each object's volume share
-        (``volume_shares``, scaled by ``view_weight`` for the camera at this image ``size``). The lights ``choose`` gives a map (``may``: pass 2's (light, object)
-        occluders; ``placed``: the objects where the frame puts them) hold their occluders
+        (``volume_shares``, scaled by ``view_weight`` for the camera at this image ``size``).
+        The lights ``choose`` gives a map (``may``: pass 2's (light, object) occluders; ``placed``: the objects where the frame puts them) hold their occluders
         but those that cast nothing onto the others, those ``excluded`` ((L, n): cast from
         their meshes' maps alone) and those that cast from their volumes alone. Kept from the
         last frame when the lights and the objects are where they were."""
@@ -407,15 +408,15 @@ class FieldShadowPass:
             self._mapped = (first, mapped, light_distances(lights[mapped], placed.centres_w))
         mapped, far = self._mapped[1], self._mapped[2]
         face, _, _ = face_size(int(mapped.sum()), self.max_size)
-        camera = np.asarray(scene.camera.position, dtype=np.float64)
         volume = np.zeros(len(placed.centres_w), dtype=np.float32)
         if mode == "auto":  # ("on": the maps alone)
             pairs = (may & ~excluded)[mapped].sum(axis=0)
             cam = scene.camera
             pixel = 2.0 * math.tan(math.radians(cam.fov_y_deg) / 2.0) / size[1]
             seen = view_weight(cam, size[0] / size[1], placed.centres_w, placed.radii_w)
+            eye = np.asarray(cam.position, dtype=np.float64)
             volume = volume_shares(
-                far, placed.centres_w, placed.radii_w, face, camera, pixel, pairs * (seen > 0), VOLUME_PAIRS
+                far, placed.centres_w, placed.radii_w, face, eye, pixel, pairs * (seen > 0), VOLUME_PAIRS
             )
             volume = (volume * seen).astype(np.float32)
         second = hashlib.sha256(first + (volume < 1.0).tobytes()).digest()

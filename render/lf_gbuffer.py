@@ -207,13 +207,10 @@ class BoundMeshes:
             self._proxy_key, self._proxy_boxed = key, None
         if self._proxy_boxed is None or not np.array_equal(boxed, self._proxy_boxed):
             width = self._proxy_pad.shape[1]
-            pick = np.zeros(self._both[0].shape[1] if self._both else 0, dtype=bool)
             parts, self.proxy_starts, base = [], [], 0
             for j, both in zip(classes, self._both, strict=True):
-                rows = np.repeat(pick[None, :], len(j), axis=0)
-                rows[:, :width] = ~boxed[j, None]
-                rows[:, width:] = boxed[j, None]
-                parts.append(both[rows])
+                box = boxed[j, None]  # each row: its k-DOP's indices, then its box's
+                parts.append(both[np.where(np.arange(both.shape[1]) < width, ~box, box)])
                 lengths = np.where(boxed[j], both.shape[1] - width, width)
                 self.proxy_starts.append(base + np.r_[0, np.cumsum(lengths)].astype(np.int64))
                 base += len(parts[-1])

@@ -145,7 +145,7 @@ class OcclusionPass:
             at = positions[lit]
             meets = lf_geometry.segment_meets_boxes(
                 scene.camera.position, at, inverse[cols], table.centres[cols], table.halves[cols]
-            ).reshape(may.shape)
+            )
             near = lf_geometry.near_light(
                 at,
                 inverse[cols],
@@ -153,7 +153,7 @@ class OcclusionPass:
                 table.halves[cols],
                 table.n_st[cols],
                 float(bias_scale),
-            ).reshape(may.shape)  # (a lone light or occluder may come back flat)
+            )
             caps = lf_geometry.far_caps(at, placed.centres_w, placed.halves_w, cols)[:, cols]
         full = meets & may
         mesh = np.zeros(may.shape, dtype=bool)

@@ -315,14 +315,12 @@ class SceneTables:
         self._placed = (where, placed)
         return placed
 
-    def occluders(self, scene: Scene, placed: Placed) -> np.ndarray:
+    def occluders(self, scene: Scene, placed: Placed, lights: np.ndarray) -> np.ndarray:
         """``lf_geometry.occluder_mask`` of the frame: (light, object) pairs that may cast,
-        kept while the objects (``placed``, kept while they stand still) and the lights stay."""
-        lights = tuple(
-            (lt.position, lt.range, lt.type, lt.direction, lt.outer_cone_deg) for lt in scene.lights
-        )
+        kept while the objects (``placed``, kept while they stand still) and the lights (the
+        rows ``upload_lights`` returned, the same array while they stay) stay."""
         memo = self._occluders
-        if memo is None or memo[0] is not placed or memo[1] != lights:
+        if memo is None or memo[0] is not placed or memo[1] is not lights:
             memo = self._occluders = (
                 placed,
                 lights,

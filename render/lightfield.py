@@ -118,8 +118,8 @@ class LightFieldOptions:
     ``lf_field_shadows.MAPS_FROM``)."""
     box_proxy_px: float = 1.0
     """Texel footprint on screen (pixels) up to which an object's G-buffer proxy is its box
-    instead of its k-DOP: a far crowd's vertex work drops eightfold, and the halo the box
-    lets through stays within a pixel."""
+    instead of its k-DOP: a far crowd's proxies drop from 92 triangles each to 12, and the
+    halo the box lets through stays within a pixel."""
 
     @classmethod
     def paper(cls) -> LightFieldOptions:
@@ -347,7 +347,7 @@ class LightFieldRenderer:
         else:
             classes = [(STENCIL_LOOKUP, np.arange(len(scene.objects)))]
         meshes = self.bounds.bind(placed.table.field_names, placed.table.field_of)
-        self.tables.upload_lights(scene)
+        light_rows = self.tables.upload_lights(scene)
         o = self.options
         footprint = texel_pixels(cam, height, placed.centres_w, placed.radii_w, placed.texels_w)
         share = MeshCloseups(o.mesh_closeups, o.mesh_start_px, o.mesh_full_px).share(footprint)
@@ -372,7 +372,7 @@ class LightFieldRenderer:
         )
         self.tables.upload_mesh_share(share, cast)
         mesh_pairs = shadow_plan.mapped[:, None] & cast[None, :]
-        occluders = self.tables.occluders(scene, placed)
+        occluders = self.tables.occluders(scene, placed, light_rows)
         field_plan, field_key, volume = self.field_shadows.frame(
             scene,
             placed,

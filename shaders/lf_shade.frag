@@ -120,12 +120,11 @@ void main() {
     vec4 vis_other[16];
     read_visibility(px, vis_other);
 #endif
-#if FIELD_MAPS && SHADOWS == 2
-    float map_thr = lf_dither_threshold(gl_FragCoord.xy);   // (once per pixel, not per light)
+#if MESH_SHADOWS || (FIELD_MAPS && SHADOWS == 2)
+    float dither_thr = lf_dither_threshold(gl_FragCoord.xy);   // (once per pixel, not per light)
 #endif
 #if MESH_SHADOWS
-    float mesh_thr = lf_dither_threshold(gl_FragCoord.xy);
-    bool mesh_self = mesh_thr < object_mesh_cast(obj);   // shadows itself from its mesh's map
+    bool mesh_self = dither_thr < object_mesh_cast(obj);   // shadows itself from its mesh's map
 #endif
     for (int l = 0; l < NUM_LIGHTS; ++l) {
         LightRecord lt = lights[l];
@@ -165,16 +164,16 @@ void main() {
         // The objects that cast from their meshes, this one among them where its mesh draws
         // it: P against the light's map (each map texel counts where its caster's mesh is
         // drawn at this pixel's dither threshold), once per pixel and light.
-        if (mesh_light(l)) vis = min(vis, mesh_visibility(l, p_w, n_w, mesh_thr));
+        if (mesh_light(l)) vis = min(vis, mesh_visibility(l, p_w, n_w, dither_thr));
 #elif MESH_SHADOWS && SELF_SHADOW_LOOKUP && SHADOWS == 1
-        if (mesh_self && mesh_light(l)) vis = min(vis, mesh_visibility(l, p_w, n_w, mesh_thr));
+        if (mesh_self && mesh_light(l)) vis = min(vis, mesh_visibility(l, p_w, n_w, dither_thr));
 #endif
 #if SHADOWS == 2
         vis = min(vis, vis_other[l / 4][l % 4]);   // from the occlusion passes (lf_occlude.frag)
 #if FIELD_MAPS
         // the other objects through the light's map of the fields, where it has one (pass 2
         // drew no volumes for it: render/lf_field_shadows.py)
-        if (field_map_light(l)) vis = min(vis, field_map_visibility(l, p_w, obj, map_thr));
+        if (field_map_light(l)) vis = min(vis, field_map_visibility(l, p_w, obj, dither_thr));
 #endif
 #endif
 #if NORMAL_FIELD

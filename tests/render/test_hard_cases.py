@@ -553,13 +553,19 @@ def test_pairs_drawn_without_the_reverse_lookup_render_the_same(gl_clean, bake, 
         stats = _renderer(gl_clean, fields).last_stats
         drawn_far += stats["shadow_volumes"] - stats["near_volumes"]
         with monkeypatch.context() as m:
-            m.setattr(lf_geometry, "near_light", lambda light, inverse, *a: np.ones(len(inverse), dtype=bool))
+            m.setattr(
+                lf_geometry,
+                "near_light",
+                lambda light, inverse, *a: np.ones((len(light), len(inverse)), dtype=bool),
+            )
             full = lf_image(gl_clean, fields, s)
         assert np.array_equal(split, full), f"light at {pos}: the split changed the image"
         if pos == grazing_top:
             with monkeypatch.context() as m:
                 m.setattr(
-                    lf_geometry, "near_light", lambda light, inverse, *a: np.zeros(len(inverse), dtype=bool)
+                    lf_geometry,
+                    "near_light",
+                    lambda light, inverse, *a: np.zeros((len(light), len(inverse)), dtype=bool),
                 )
                 assert not np.array_equal(lf_image(gl_clean, fields, s), split), (
                     "the case needs no reverse lookup"
