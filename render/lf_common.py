@@ -38,6 +38,8 @@ class Unit(IntEnum):
     """The lights' shadow maps of the fields (``lf_field_shadows``)."""
     FIELD_SHADOW_DRAWS = 9
     """Their instances: (object, light, face, tile)."""
+    VOLUME_CORNERS = 10
+    """The fields' k-DOP shadow volumes by corner (the occlusion pass)."""
     VQ_INDEX = 12
     """VQ atlas: block indices."""
     VQ_UNION = 13

@@ -9,7 +9,6 @@ draws as proxies and the occlusion pass extrudes into shadow volumes.
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 
 import moderngl
@@ -26,64 +25,25 @@ VOLUME_WIDTH = 1024
 
 STENCIL_BACKGROUND = 0
 """Stencil of a pixel with no surface after the G-buffer pass. A surface's is its lighting
-class (``STENCIL_SKIP`` or ``STENCIL_LOOKUP``) and its object's code (``stencil_plan``)."""
+class (``STENCIL_SKIP`` or ``STENCIL_LOOKUP``)."""
 
 
 STENCIL_CLASS_MASK, STENCIL_SKIP, STENCIL_LOOKUP = 0xC0, 0x80, 0x40
 """Lighting classes in the stencil: a surface lit without the self-shadow lookup (its object
 cannot shadow itself, ``lf_geometry.no_self_shadow``); any other surface."""
 
-STENCIL_OVERFLOW = 0x3F
-"""The low bits of an object without a code of its own (``stencil_plan``)."""
-
-CODES = [sum(1 << b for b in c) for c in itertools.combinations(range(6), 3)]
-"""The 20 six-bit values with three bits set: none has its set bits within another's."""
-
-CODED_OCCLUDERS = 6
-"""Occluders given a stencil code of their own each frame (``stencil_plan``)."""
-
-
-def stencil_plan(
-    classes: list[tuple[int, np.ndarray]], coded: np.ndarray, n: int
-) -> tuple[list[tuple[int, np.ndarray, np.ndarray]], np.ndarray]:
-    """Per lighting class (its stencil bits, its objects) each object's stencil value, and
-    each object's own-surface mask.
-
-    The objects in ``coded`` (at most 20) get a code of their own in the low six bits under
-    their class's bits; every other object of a class gets ``STENCIL_OVERFLOW``. A shadow
-    volume of occluder j is drawn with the stencil test ``(stencil & mask_j) != 0``: mask_j
-    = ~code_j for a coded occluder fails on the background (0) and on j's own pixels, which
-    its occlusion shader would discard, and passes on every other object's (no code's bits lie
-    within another's, nor within the overflow's or another class's); 0xFF for the others,
-    which only skips the background. So a bounded number of draws culls the own pixels of the
-    occluders that have the most (the renderer picks them; demo: 45 k of its volumes' 158 k
-    fragments), whatever the number of objects.
-    """
-    masks = np.full(n, 0xFF, dtype=np.int64)
-    code_of = {int(j): CODES[k] for k, j in enumerate(coded[: len(CODES)])}
-    plan = []
-    for value, members in classes:
-        values = np.full(len(members), value | STENCIL_OVERFLOW, dtype=np.int64)
-        for i, j in enumerate(members.tolist()):
-            if j in code_of:
-                values[i] = value | code_of[j]
-                masks[j] = ~values[i] & 0xFF
-        plan.append((value, members, values))
-    return plan, masks
-
 
 @dataclass
 class Meshes:
     """The scene's bound meshes as drawn (``BoundMeshes.bind``): the distinct fields' meshes,
-    field f's indices at ``f * stride`` in the volume index buffer."""
+    their k-DOPs then their boxes (mesh ``n_fields + f``) by distinct row; the k-DOPs'
+    shadow volumes by corner."""
 
     rows: int
     """Texture rows per mesh (u_volume_verts)."""
     stride: int
-    """Indices per mesh in the volume index buffer."""
-    volume: np.ndarray
-    """(2 n_fields,) all indices of each mesh (triangles and edge quads: the shadow volume):
-    the fields' k-DOPs, then their boxes (mesh ``n_fields + f``)."""
+    """Corners per k-DOP shadow volume (triangles and edge quads) in the corner texture
+    (u_corner_stride): the longest, the others padded by degenerate triangles."""
     n_fields: int
     """Distinct fields: the offset of the box meshes."""
     field_of: np.ndarray
@@ -116,8 +76,8 @@ class BoundMeshes:
         """name -> the same of the field's box (``lf_geometry.box_polytope``)."""
         self.meshes: Meshes | None = None
         self._tex: moderngl.Texture | None = None
+        self._corners: moderngl.Texture | None = None
         self._key: tuple = ()
-        self._vaos: ProgramVaos | None = None
         self._proxy_key: tuple = ()
         self._proxy_vaos: ProgramVaos | None = None
         self._proxy_boxed: np.ndarray | None = None
@@ -139,19 +99,25 @@ class BoundMeshes:
         if self._tex is None or self.meshes is None or key != self._key:
             meshes = [self.volumes[name] for name in key] + [self.boxes[name] for name in key]
             n = max(len(rows) for rows, _, _ in meshes)
-            stride = max(len(index) for _, index, _ in meshes)
             rows = np.concatenate(
                 [np.concatenate([m, np.repeat(m[-1:], n - len(m), axis=0)]) for m, _, _ in meshes]
             )
             texels = np.zeros((-(-2 * len(rows) // VOLUME_WIDTH) * VOLUME_WIDTH, 4), dtype=np.float32)
             texels[0 : 2 * len(rows) : 2, :3] = rows[:, :3]
             texels[1 : 2 * len(rows) : 2, :3] = rows[:, 3:]
-            index = np.concatenate([np.pad(i, (0, stride - len(i)), mode="edge") for _, i, _ in meshes])
             self.release()
-            size = (VOLUME_WIDTH, len(texels) // VOLUME_WIDTH)
-            self._tex = self.ctx.texture(size, 4, texels.tobytes(), dtype="f4")
-            self._tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
-            self._vaos = ProgramVaos(self.ctx, index)
+            self._tex = _mesh_texture(self.ctx, texels)
+            # the k-DOPs' volumes by corner, each padded to ``stride`` corners by repeats of
+            # its last (degenerate triangles): the occlusion pass's one vertex stream
+            kdop_volumes = meshes[: len(key)]
+            stride = max(len(index) for _, index, _ in kdop_volumes)
+            corners = np.concatenate(
+                [m[np.pad(i, (0, stride - len(i)), mode="edge")] for m, i, _ in kdop_volumes]
+            )
+            by_corner = np.zeros((-(-2 * len(corners) // VOLUME_WIDTH) * VOLUME_WIDTH, 4), dtype=np.float32)
+            by_corner[0 : 2 * len(corners) : 2, :3] = corners[:, :3]
+            by_corner[1 : 2 * len(corners) : 2, :3] = corners[:, 3:]
+            self._corners = _mesh_texture(self.ctx, by_corner)
             self._key = key
             # each field's proxy triangles, padded to one length by degenerate triangles
             kdops = meshes[: len(key)]
@@ -167,7 +133,6 @@ class BoundMeshes:
             self.meshes = Meshes(
                 rows=n,
                 stride=stride,
-                volume=np.array([len(index) for _, index, _ in meshes]),
                 field_of=field_of,
                 n_fields=len(key),
             )
@@ -178,6 +143,12 @@ class BoundMeshes:
     def texture(self) -> moderngl.Texture:
         """The bound meshes' texture (``bind``), read on ``Unit.VOLUMES``."""
         return self._tex
+
+    @property
+    def corners(self) -> moderngl.Texture:
+        """The k-DOPs' shadow volumes by corner (``bind``: ``Meshes.stride`` corners a field,
+        two texels each, ``bound_mesh.glsl`` corner_texel), read on ``Unit.VOLUME_CORNERS``."""
+        return self._corners
 
     def proxies(self, classes: list[np.ndarray], boxed: np.ndarray) -> list[np.ndarray]:
         """The proxy index buffer for these lighting classes (objects, in order, of each): per
@@ -236,19 +207,14 @@ class BoundMeshes:
             raise LightslabError("the fields' box volumes differ in topology (lf_geometry.box_polytope)")
         return topology[: self.boxes[self._key[0]][2]]
 
-    def vao(self, prog: moderngl.Program) -> moderngl.VertexArray:
-        """``prog``'s vertex array on the volume index buffer (``bind``)."""
-        return self._vaos.get(prog)
-
     def proxy_vao(self, prog: moderngl.Program) -> moderngl.VertexArray:
         """``prog``'s vertex array on the proxy index buffer (``proxies``)."""
         return self._proxy_vaos.get(prog)
 
     def drop(self, glos: set[int]) -> None:
         """Release the vertex arrays of these programs (by GL name)."""
-        for vaos in (self._vaos, self._proxy_vaos):
-            if vaos is not None:
-                vaos.drop(glos)
+        if self._proxy_vaos is not None:
+            self._proxy_vaos.drop(glos)
 
     def _release_proxy(self) -> None:
         if self._proxy_vaos is not None:
@@ -258,13 +224,18 @@ class BoundMeshes:
 
     def release(self) -> None:
         self._release_proxy()
-        if self._vaos is not None:
-            self._vaos.release()
-            self._vaos = None
-        if self._tex is not None:
-            self._tex.release()
-            self._tex = None
+        for tex in (self._tex, self._corners):
+            if tex is not None:
+                tex.release()
+        self._tex = self._corners = None
         self.meshes = None
+
+
+def _mesh_texture(ctx: moderngl.Context, texels: np.ndarray) -> moderngl.Texture:
+    """An RGBA32F texture of ``texels`` (VOLUME_WIDTH a row), nearest filtering."""
+    tex = ctx.texture((VOLUME_WIDTH, len(texels) // VOLUME_WIDTH), 4, texels.tobytes(), dtype="f4")
+    tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+    return tex
 
 
 def from_inside(
@@ -344,7 +315,7 @@ class GBufferPass:
         front_prog: moderngl.Program,
         back_prog: moderngl.Program | None,
         bound: BoundMeshes,
-        plan: list[tuple[int, np.ndarray, np.ndarray]],
+        plan: list[tuple[int, np.ndarray]],
         inside: np.ndarray,
         boxed: np.ndarray,
         width: int,
@@ -352,12 +323,10 @@ class GBufferPass:
         counter: DrawCounter,
     ) -> None:
         """Clear depth and stencil, then draw the proxies of each lighting class of ``plan``
-        (``stencil_plan``: its objects and their stencil values), a draw per run of objects
-        with one value (its class's bits and its own code or the overflow), each object by its
-        k-DOP or, where ``boxed`` flags it, its box; the background
-        keeps ``STENCIL_BACKGROUND``. The later passes are culled to their pixels by the
-        stencil test before their shaders run, and tell objects apart by the index in
-        ``g_position.w``.
+        (its stencil value, its objects) in one draw, each object by its k-DOP or, where
+        ``boxed`` flags it, its box; the background keeps ``STENCIL_BACKGROUND``. The later
+        passes are culled to their pixels by the stencil test before their shaders run, and
+        tell objects apart by the index in ``g_position.w``.
 
         Every proxy's front faces are drawn by ``front_prog``; then, by ``back_prog`` (None
         where ``inside`` flags no object), the back faces of the objects ``inside`` flags
@@ -374,26 +343,20 @@ class GBufferPass:
         self.ctx.depth_func = "<="  # (surfaces stay below 1, the cleared depth: lf_gbuffer.frag)
         self.ctx.disable(moderngl.BLEND)
         self.ctx.front_face = "ccw"
-        # each class's objects by stencil value: a run of them is one draw, of either proxy
-        orders = [np.argsort(values, kind="stable") for _, members, values in plan]
-        starts = bound.proxies([members[o] for (_, members, _), o in zip(plan, orders, strict=True)], boxed)
+        starts = bound.proxies([members for _, members in plan], boxed)
         for front, prog in ((True, front_prog), (False, back_prog)):
             if prog is None:
                 continue
             self.ctx.cull_face = "back" if front else "front"
             vao = None
-            for (_, members, values), order, at in zip(plan, orders, starts, strict=True):
-                members, values = members[order], values[order]
-                # runs of objects with one stencil value (and, for the back faces, inside)
+            for (value, members), at in zip(plan, starts, strict=True):
+                # the class in one draw; for the back faces, its runs of objects inside
                 drawn = np.ones(len(members), dtype=bool) if front else inside[members]
-                key = np.where(drawn, values, -1)
-                runs = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else []
-                for a, b in zip(runs, np.r_[runs[1:], len(key)] if len(key) else [], strict=True):
-                    if not drawn[a]:
-                        continue
+                runs = np.flatnonzero(np.diff(np.r_[False, drawn, False].astype(np.int8)))
+                for a, b in zip(runs[0::2], runs[1::2], strict=True):
                     if vao is None:
                         vao = bound.proxy_vao(prog)
-                    self.stencil.write(int(values[a]))
+                    self.stencil.write(int(value))
                     vao.render(moderngl.TRIANGLES, vertices=int(at[b] - at[a]), first=int(at[a]))
                     counter.add()
         self.ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)

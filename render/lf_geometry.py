@@ -96,27 +96,43 @@ def box_polytope(f: ObjectFields) -> tuple[np.ndarray, np.ndarray]:
     return corners, BOX_TRIANGLES.copy()
 
 
-def in_object_spaces(point, inverse: list) -> np.ndarray:
+def _last_max(x: np.ndarray) -> np.ndarray:
+    """``x.max(axis=-1)`` as elementwise maxima over the (short) last axis, which NumPy
+    reduces row by row, an order of magnitude slower on thousands of rows."""
+    out = x[..., 0]
+    for i in range(1, x.shape[-1]):
+        out = np.maximum(out, x[..., i])
+    return out
+
+
+def _last_min(x: np.ndarray) -> np.ndarray:
+    """``x.min(axis=-1)``, as ``_last_max``."""
+    return -_last_max(-x)
+
+
+def in_object_spaces(point, inverse: list, paired: bool = False) -> np.ndarray:
     """(n, 3) world point in each object's space (world -> object matrices); (L, n, 3) for
-    (L, 3) points."""
+    (L, 3) points; (n, 3) for (n, 3) points when ``paired``, point i in object i's space."""
     m = np.asarray(inverse, dtype=np.float64)  # (n, 4, 4)
     p = np.asarray(point, dtype=np.float64)
-    if p.ndim == 1:
-        return m[:, :3, :3] @ p + m[:, :3, 3]
+    if p.ndim == 1:  # (one matrix-vector product over all rows: the stacked product is slow)
+        return (m[:, :3, :].reshape(-1, 4) @ np.append(p, 1.0)).reshape(-1, 3)
+    if paired:
+        return np.einsum("nij,nj->ni", m[:, :3, :3], p) + m[:, :3, 3]
     return np.tensordot(p, m[:, :3, :3], axes=([1], [2])) + m[:, :3, 3]  # one product for all
 
 
-def segment_meets_boxes(a, b, inverse: list, centres: list, halves: list) -> np.ndarray:
+def segment_meets_boxes(a, b, inverse: list, centres: list, halves: list, paired: bool = False) -> np.ndarray:
     """For each object box (world -> object matrix, padded box centre and half extents),
     whether the world segment a -> b meets the box grown by 0.1 % (either end inside counts);
-    (L, n) for L ends b at once.
+    (L, n) for L ends b at once; (n,) for n ends b, end i with box i, when ``paired``.
 
     With a = the camera and b = a light: the camera lies in that occluder's shadow volume,
     whose front faces are then behind it, so the pair is drawn full-screen instead.
     """
     if len(inverse) == 0:
-        return np.zeros(np.shape(b)[:-1] + (0,), dtype=bool)
-    pa, pb = in_object_spaces(a, inverse), in_object_spaces(b, inverse)
+        return np.zeros(0 if paired else np.shape(b)[:-1] + (0,), dtype=bool)
+    pa, pb = in_object_spaces(a, inverse), in_object_spaces(b, inverse, paired)
     c = np.asarray(centres, dtype=np.float64)
     h = np.asarray(halves, dtype=np.float64) * 1.001 + 1e-9 * np.abs(c).max(initial=1.0)
     d = pb - pa
@@ -124,17 +140,18 @@ def segment_meets_boxes(a, b, inverse: list, centres: list, halves: list) -> np.
     with np.errstate(over="ignore"):
         t0 = (c - h - pa) / d
         t1 = (c + h - pa) / d
-    lo = np.max(np.minimum(t0, t1), axis=-1)
-    hi = np.min(np.maximum(t0, t1), axis=-1)
+    lo = _last_max(np.minimum(t0, t1))
+    hi = _last_min(np.maximum(t0, t1))
     return (lo <= hi) & (hi >= 0.0) & (lo <= 1.0)
 
 
 def near_light(
-    light, inverse: list, centres: list, halves: list, n_st: list, bias_scale: float
+    light, inverse: list, centres: list, halves: list, n_st: list, bias_scale: float, paired: bool = False
 ) -> np.ndarray:
     """For each object box, whether the occlusion lookup from P's end (lf_occlude.frag) could
-    be taken for this light: False only when it provably cannot, so those pairs are drawn by
-    the program without it (REVERSE_LOOKUP 0) and render the same.
+    be taken for this light: False only when it provably cannot, so those pairs are drawn
+    without it (their kind 0, ``lf_occlusion.list_pairs``) and render the same. (L, n) for L
+    lights at once; (n,) for n lights, light i with box i, when ``paired``.
 
     The lookup is taken when the nearest surface the light ray's samples see lies before the
     light or within ``bias`` of it, in the slab slab_of picks for the ray: the slab along the
@@ -147,15 +164,16 @@ def near_light(
     """
     if len(inverse) == 0:
         return np.zeros(0, dtype=bool)
-    q = np.abs(in_object_spaces(light, inverse) - np.asarray(centres))
+    q = np.abs(in_object_spaces(light, inverse, paired) - np.asarray(centres))
     h = np.asarray(halves, dtype=np.float64)
     outside = np.maximum(q - h, 0.0)
     reach = q + h
     near = np.zeros(q.shape[:-1], dtype=bool)
+    scale = 1e-9 * (_last_max(q) + _last_max(h))
     for a in range(3):
         b, e = (a + 1) % 3, (a + 2) % 3
         bias = max(bias_scale, 0.0) * 2.0 * (np.maximum(h[:, b], h[:, e]) + h[:, a]) / np.asarray(n_st)
-        clear = outside[..., a] > bias * 1.01 + 1e-9 * (q.max(axis=-1) + h.max(axis=-1))
+        clear = outside[..., a] > bias * 1.01 + scale
         dominated = reach[..., a] >= np.maximum(outside[..., b], outside[..., e])
         near |= ~clear & dominated
     return near
@@ -208,10 +226,10 @@ def no_self_shadow(objects, camera, inverse: list, centres: list, halves: list) 
 
 
 def far_caps(lights: np.ndarray, centres_w: np.ndarray, halves_w: np.ndarray,
-             only: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+             pairs: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:  # fmt: skip
     """(n_lights, n_objects, 4) far-cap plane (n, d) of each (light, occluder) shadow volume,
-    world space; n = 0 where the volume has to reach infinity. ``only``: the indices of the
-    occluders to find them for (the others' are left 0), all by default.
+    world space; n = 0 where the volume has to reach infinity. ``pairs``: (lights, occluders)
+    index arrays of the pairs to find them for instead, (n_pairs, 4).
 
     Every receiver lies in the scene box (the world boxes around the objects' boxes, grown by
     ``CAP_MARGIN`` of its diagonal), so a volume may end at a plane that has the whole box on
@@ -225,8 +243,12 @@ def far_caps(lights: np.ndarray, centres_w: np.ndarray, halves_w: np.ndarray,
     of those, the one reached soonest.
     """
     n_l, n = len(lights), len(centres_w)
-    caps = np.zeros((n_l, n, 4), dtype=np.float32)
-    if n_l == 0 or n == 0:
+    if pairs is None:
+        li, oj = (a.reshape(-1) for a in np.meshgrid(np.arange(n_l), np.arange(n), indexing="ij"))
+        return far_caps(lights, centres_w, halves_w, (li, oj)).reshape(n_l, n, 4)
+    li, oj = (np.asarray(a, dtype=np.int64) for a in pairs)
+    caps = np.zeros((len(li), 4), dtype=np.float32)
+    if len(li) == 0:
         return caps
     lo = (centres_w - halves_w).min(axis=0)
     hi = (centres_w + halves_w).max(axis=0)
@@ -234,24 +256,28 @@ def far_caps(lights: np.ndarray, centres_w: np.ndarray, halves_w: np.ndarray,
     lo, hi = lo - grow, hi + grow
     normals = np.concatenate([np.eye(3), -np.eye(3)])  # (6, 3) outward normals of the box faces
     dist = np.concatenate([hi, -lo])  # n . x <= d inside the box
-    light = np.asarray(lights, dtype=np.float64)
-    ahead = dist[None, :] - np.concatenate([light, -light], axis=1)  # (n_l, 6): n . L before each face
+    light = np.take(np.asarray(lights, dtype=np.float64).reshape(n_l, 3), li, axis=0)  # (P, 3)
     # Along face normal +-e_a every corner of the occluder's world box runs towards the face
     # when its nearest corner does: the least n . (corner - L) over the corners, and the
-    # farthest corner bounds every ray's length.
-    of = slice(None) if only is None else np.asarray(only, dtype=np.int64)
-    occ_lo, occ_hi = centres_w[of] - halves_w[of], centres_w[of] + halves_w[of]  # (n, 3)
-    rel_lo = occ_lo[None] - light[:, None, :]  # (n_l, n, 3)
-    rel_hi = occ_hi[None] - light[:, None, :]
-    toward = np.concatenate([rel_lo, -rel_hi], axis=-1)  # (n_l, n, 6): least n . ray
-    length = np.sqrt(np.sum(np.maximum(np.abs(rel_lo), np.abs(rel_hi)) ** 2, axis=-1, keepdims=True))
-    ok = (ahead[:, None, :] > 0.0) & (toward > 1e-6 * length)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        reach = np.where(ok, ahead[:, None, :] / np.where(ok, toward, 1.0), np.inf)
-    best = np.argmin(reach, axis=-1)  # (n_l, n)
-    found = np.isfinite(np.take_along_axis(reach, best[..., None], axis=-1)[..., 0])
-    caps[:, of, :3] = np.where(found[..., None], normals[best], 0.0)
-    caps[:, of, 3] = np.where(found, dist[best], 0.0)
+    # farthest corner bounds every ray's length. The faces one at a time, over all pairs.
+    c, h = np.take(centres_w, oj, axis=0), np.take(halves_w, oj, axis=0)  # (np.take: fast gathers)
+    rel_lo = c - h - light  # (P, 3)
+    rel_hi = c + h - light
+    far = np.maximum(np.abs(rel_lo), np.abs(rel_hi))
+    length = np.sqrt(far[:, 0] ** 2 + far[:, 1] ** 2 + far[:, 2] ** 2)
+    best, soonest = np.zeros(len(li), dtype=np.int64), np.full(len(li), np.inf)
+    for f in range(6):
+        a, sign = f % 3, 1.0 if f < 3 else -1.0
+        ahead = dist[f] - sign * light[:, a]  # n . L before the face
+        toward = rel_lo[:, a] if f < 3 else -rel_hi[:, a]  # least n . ray
+        ok = (ahead > 0.0) & (toward > 1e-6 * length)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            reach = np.where(ok, ahead / np.where(ok, toward, 1.0), np.inf)
+        best = np.where(reach < soonest, f, best)
+        soonest = np.minimum(soonest, reach)
+    caps[:, :3] = np.take(normals, best, axis=0)
+    caps[:, 3] = np.take(dist, best)
+    caps[~np.isfinite(soonest)] = 0.0
     return caps
 
 

@@ -65,9 +65,8 @@ class OcclusionPass:
         """The listed pairs (light, object), in the order of the pair texture."""
         self.pair_caps = np.zeros((0, 4), dtype=np.float32)
         """Far-cap plane (n, d) of each listed pair, n = 0: none."""
-        self.segments: list[tuple[int, int, int, int, int, int]] = []
-        """The draws: (group, program 0 far / 1 near / 2 full-screen, mesh, stencil mask of
-        the occluders, first row, count)."""
+        self.segments: list[tuple[int, bool, int, int]] = []
+        """The draws: (group, full-screen, first row, count)."""
         self.pairs_of = np.zeros(0, dtype=np.int64)
         self.boxes = False
         """Whether the last frame's volumes were the occluders' boxes (``list_pairs``)."""
@@ -76,6 +75,9 @@ class OcclusionPass:
         self.n_fullscreen = 0
         self.n_mesh = 0
         self._boxes = BoxStream(ctx)
+        self._per_pair: tuple | None = None
+        """(occluders, bias scale, per (light, object) kind near 1 / far 0 / unknown -1, far
+        cap): ``list_pairs``' memo."""
         """The box volumes' vertex stream."""
 
     def targets_for(self, n_lights: int) -> int:
@@ -83,25 +85,20 @@ class OcclusionPass:
         return max(1, min(self.draw_buffers, -(-n_lights // 4)))
 
     def programs(self, defines: dict[str, object]) -> tuple[moderngl.Program, ...]:
-        """The occlusion programs with the lookup from P's end, and without (``near_light``)."""
+        """The occlusion programs (one: each pair's kind picks its path, ``lf_occlude.vert``)."""
         dv = {
             **defines,
             "VOLUME_WIDTH": VOLUME_WIDTH,
             "PAIR_WIDTH": PAIR_WIDTH,
             "VIS_TARGETS": self.targets_for(int(defines["NUM_LIGHTS"])),
         }
-        occl = self.shaders.program(vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines=dv)
-        occl_far = self.shaders.program(
-            vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines={**dv, "REVERSE_LOOKUP": 0}
-        )
-        return occl, occl_far
+        return (self.shaders.program(vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines=dv),)
 
     def list_pairs(
         self,
         scene: Scene,
         placed: Placed,
         bias_scale: float,
-        meshes: Meshes,
         volumes: str = "auto",
         mesh_pairs: np.ndarray | None = None,
         mesh_only: np.ndarray | None = None,
@@ -109,11 +106,10 @@ class OcclusionPass:
         map_only: np.ndarray | None = None,
     ) -> None:
         """The (light, occluder) pairs that may cast, culled by range and cone, for all lights
-        at once; those whose segment camera -> light meets the occluder's box are drawn
-        full-screen (the camera is inside their volume), the rest as volumes, by program: with
-        the lookup from P's end (the light near the occluder's box) or without. Sorted into
-        draws by visibility target group, program and field mesh, and written to the pair
-        texture. ``volumes``: extrude each occluder's k-DOP ("kdop"), its box ("box"), or the
+        at once, each of a kind: 2 where the segment camera -> light meets the occluder's box
+        (the camera is inside its volume: drawn full-screen), else 1 where the lookup from P's
+        end may be taken (the light near the occluder's box), 0 where it provably cannot.
+        ``volumes``: extrude each occluder's k-DOP ("kdop"), its box ("box"), or the
         boxes from ``BOX_VOLUMES_FROM`` drawn pairs on ("auto"). ``mesh_pairs``: per (light,
         object), whether the pair casts from the object's mesh (``lf_mesh_shadows``: the
         lighting pass tests the light's map); ``mesh_only``: of those, the ones with no field
@@ -126,91 +122,84 @@ class OcclusionPass:
         table, inverse = placed.table, placed.inverse
         n_l, n = len(scene.lights), len(scene.objects)
         positions = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(n_l, 3)
-        shape = (n_l, n)
-        lit = cols = np.zeros(0, dtype=np.int64)
-        may = np.zeros((0, 0), dtype=bool)
+        li = oj = np.zeros(0, dtype=np.int64)
         if n_l and n:
             if occluders is None:
                 occluders = lf_geometry.occluder_mask(scene.lights, placed.centres_w, placed.radii_w)
-            every = np.broadcast_to(occluders, shape)
+            every = np.broadcast_to(occluders, (n_l, n))
             if map_only is not None:
                 every = every & ~np.asarray(map_only, dtype=bool)
-            # everything below on the block of the lights and occluders that draw volumes
-            lit, cols = np.flatnonzero(every.any(axis=1)), np.flatnonzero(every.any(axis=0))
-            may = every[np.ix_(lit, cols)]
-        block = np.ix_(lit, cols)
-        meets = near = np.zeros(may.shape, dtype=bool)
-        caps = np.zeros((*may.shape, 4), dtype=np.float32)
-        if may.size:
-            at = positions[lit]
-            meets = lf_geometry.segment_meets_boxes(
-                scene.camera.position, at, inverse[cols], table.centres[cols], table.halves[cols]
-            )
-            near = lf_geometry.near_light(
-                at,
-                inverse[cols],
-                table.centres[cols],
-                table.halves[cols],
-                table.n_st[cols],
-                float(bias_scale),
-            )
-            caps = lf_geometry.far_caps(at, placed.centres_w, placed.halves_w, cols)[:, cols]
-        full = meets & may
-        mesh = np.zeros(may.shape, dtype=bool)
-        if mesh_pairs is not None and may.size:
-            mesh = np.broadcast_to(mesh_pairs, shape)[block] & may
-        field = may if mesh_only is None or not may.size else may & ~(mesh & np.asarray(mesh_only)[cols])
-        drawn = may & ~full
-        self.n_pairs = int(may.sum())
-        self.n_near = int((drawn & near).sum())
-        self.n_fullscreen = int(full.sum())
+            li, oj = np.nonzero(every)  # everything below per pair that may cast
+        at, inv, c, h = (np.take(a, i, axis=0) for a, i in ((positions, li), (inverse, oj), (table.centres, oj), (table.halves, oj)))  # fmt: skip
+        meets = lf_geometry.segment_meets_boxes(scene.camera.position, at, inv, c, h, paired=True)
+        # a pair's kind near / far and its far cap follow the lights and the objects alone:
+        # found once per pair while they stay (the frame's ``occluders``, kept as long)
+        memo = self._per_pair
+        if (
+            memo is None
+            or memo[0] is not occluders
+            or memo[1] != float(bias_scale)
+            or memo[2].shape != (n_l, n)
+        ):
+            memo = self._per_pair = (
+                occluders, float(bias_scale), np.full((n_l, n), -1, dtype=np.int8), np.zeros((n_l, n, 4), np.float32)
+            )  # fmt: skip
+        known_near, known_caps = memo[2].reshape(-1), memo[3].reshape(-1, 4)
+        flat = li * n + oj
+        new = np.take(known_near, flat) < 0
+        if new.any():
+            pick = np.flatnonzero(new)
+            known_near[flat[pick]] = lf_geometry.near_light(
+                at[pick], inv[pick], c[pick], h[pick], np.take(table.n_st, oj[pick]), float(bias_scale), paired=True
+            )  # fmt: skip
+            known_caps[flat[pick]] = lf_geometry.far_caps(positions, placed.centres_w, placed.halves_w, (li[pick], oj[pick]))  # fmt: skip
+        near = np.take(known_near, flat).astype(bool)
+        caps = np.take(known_caps, flat, axis=0)
+        mesh = np.zeros(len(li), dtype=bool)
+        if mesh_pairs is not None:
+            mesh = np.broadcast_to(mesh_pairs, (n_l, n))[li, oj]
+        self.n_pairs = len(li)
+        self.n_fullscreen = int(meets.sum())
+        self.n_near = int((near & ~meets).sum())
         self.n_mesh = int(mesh.sum())
-        per_group = 4 * self.targets_for(n_l)
-        fields = meshes.field_of
-        self.boxes = volumes == "box" or (volumes == "auto" and int(drawn.sum()) >= BOX_VOLUMES_FROM)
+        self.boxes = volumes == "box" or (
+            volumes == "auto" and self.n_pairs - self.n_fullscreen >= BOX_VOLUMES_FROM
+        )
         # kinds: 0 and 1 volumes without and with the lookup from P's end, 2 full-screen
-        parts = []
-        for select, kinds in ((drawn & field, None), (full & field, 2)):
-            bi, bj = np.nonzero(select)
-            li_, oj_ = lit[bi], cols[bj]
-            kind_ = (
-                near[bi, bj].astype(np.int64) if kinds is None else np.full(len(li_), kinds, dtype=np.int64)
-            )
-            if kinds == 2:
-                fi_ = np.zeros(len(li_), dtype=np.int64)
-            else:  # the mesh extruded; the boxes all in one draw (``_box_pairs``)
-                fi_ = np.full(len(li_), meshes.n_fields) if self.boxes else fields[oj_]
-            parts.append((li_, oj_, kind_, fi_, caps[bi, bj]))
-        li, oj, kind, fi, cap = (np.concatenate([p[i] for p in parts]) for i in range(5))
-        self._listed = (li, oj, kind, fi, li // per_group, cap, 2 * meshes.n_fields)
+        kind = np.where(meets, 2, near.astype(np.int64))
+        listed = slice(None)
+        if mesh_only is not None and len(li):  # drawn as its mesh alone: casts from its mesh
+            listed = ~(mesh & np.asarray(mesh_only, dtype=bool)[oj])
+        li, oj, kind, caps = li[listed], oj[listed], kind[listed], caps[listed]
+        self._listed = (li, oj, kind, li // (4 * self.targets_for(n_l)), caps)
         self.pairs_of = np.bincount(oj, minlength=n)
         """Per object, the pairs drawn with it as the occluder."""
 
-    def arrange(self, own_masks: np.ndarray) -> None:
-        """Sort the listed pairs into draws by visibility group, program, mesh and the
-        occluder's stencil mask (``lf_gbuffer.stencil_plan``), and write the pair texture."""
-        li, oj, kind, fi, group, caps, n_meshes = self._listed
-        mask = own_masks[oj]
-        order = np.lexsort((oj, li, mask, fi, kind, group))
-        li, oj, kind, fi, group, mask = (a[order] for a in (li, oj, kind, fi, group, mask))
+    def arrange(self) -> None:
+        """Sort the listed pairs into draws: per visibility group, the volumes, then the
+        full-screen pairs; and write the pair texture."""
+        li, oj, kind, group, caps = self._listed
+        full = kind == 2
+        order = np.lexsort((oj, li, full, group))
+        li, oj, kind, group, full = (a[order] for a in (li, oj, kind, group, full))
         self.pair_rows = np.column_stack([li, oj])
         self.pair_caps = caps[order].reshape(-1, 4)
         self.segments = []
         if len(li):
-            code = ((group * 3 + kind) * n_meshes + fi) * 256 + mask
+            code = group * 2 + full
             starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]])
             counts = np.diff(np.r_[starts, len(code)])
             self.segments = [
-                (int(group[s]), int(kind[s]), int(fi[s]), int(mask[s]), int(s), int(c))
-                for s, c in zip(starts, counts, strict=True)
+                (int(group[s]), bool(full[s]), int(s), int(c)) for s, c in zip(starts, counts, strict=True)
             ]
-        self._upload(li, oj)
+        self._upload(li, oj, kind)
 
-    def _upload(self, li: np.ndarray, oj: np.ndarray) -> None:
-        """The pair texture: per pair (light, occluder) and its far-cap plane."""
+    def _upload(self, li: np.ndarray, oj: np.ndarray, kind: np.ndarray) -> None:
+        """The pair texture: per pair (light, occluder, kind) and its far-cap plane."""
         texels = np.zeros((max(len(li), 1), 2, 4), dtype=np.float32)
         texels[: len(li), 0, 0] = li
         texels[: len(li), 0, 1] = oj
+        texels[: len(li), 0, 2] = kind
         texels[: len(li), 1] = self.pair_caps
         self._pairs = row_texture(self.ctx, self._pairs, texels.reshape(-1, 4), PAIR_WIDTH, headroom=2)
 
@@ -228,12 +217,11 @@ class OcclusionPass:
         units: PassUnits,
         textures: dict[int, moderngl.Texture],
     ) -> None:
-        """Shadow volumes of every listed pair into the visibility targets, instanced: the
-        pairs whose light is far outside the occluder's box by the program without the lookup
-        from P's end, the rest, and the pairs drawn full-screen, by the one with it.
-        ``textures``: what the programs read (fields, G-buffer, bound meshes) by unit; the
-        pair texture is added."""
-        prog, far_prog = progs
+        """Shadow volumes of every listed pair into the visibility targets: per target group,
+        one draw of the volumes (by corner, or the boxes by index) and one of the full-screen
+        pairs. ``textures``: what the program reads (fields, G-buffer, bound meshes) by unit;
+        the pair texture and the volumes' corners are added."""
+        (prog,) = progs
         n_targets = -(-len(scene.lights) // 4)
         self._targets(n_targets, self.targets_for(len(scene.lights)), width, height, depth)
         for vfbo in self.groups:
@@ -245,41 +233,29 @@ class OcclusionPass:
         self.ctx.blend_func = moderngl.ONE, moderngl.ONE
         self.ctx.cull_face = "back"
         self.ctx.depth_func = "<"  # the volume's front face must lie in front of the receiver
-        # and a surface there: the occluder's own pixels are culled by the stencil test where
-        # it has a code (stencil_plan), else discarded by their object index
-        for p in progs:
-            set_uniform(p, "u_pairs", Unit.PAIRS)
-        units.use(progs, {**textures, Unit.PAIRS: self._pairs})
+        # and a surface there; the occluder's own pixels are discarded by their object index
+        self.stencil.test("!=", STENCIL_BACKGROUND, 0xFF)
+        set_uniform(prog, "u_pairs", Unit.PAIRS)
+        set_uniform(prog, "u_volume_corners", Unit.VOLUME_CORNERS)
+        set_uniform(prog, "u_mesh_offset", meshes.n_fields)
+        units.use(progs, {**textures, Unit.PAIRS: self._pairs, Unit.VOLUME_CORNERS: bound.corners})
         current = -1
-        for group, kind, field, mask, first, count in self.segments:
-            self.stencil.test("!=", STENCIL_BACKGROUND, mask)  # and the occluders' own pixels
+        for group, full, first, count in self.segments:
             if group >= len(self.groups):
                 continue  # (targets kept from a scene with more lights have nothing to draw)
             if group != current:
                 self.groups[group].use()
                 self.ctx.viewport = (0, 0, width, height)
                 current = group
-            p = far_prog if kind == 0 else prog
-            set_uniform(p, "u_pair_base", first)
-            if kind == 2:
-                set_uniform(p, "u_fullscreen", 1)
-                fullscreen.get(p).render(moderngl.TRIANGLES, vertices=3, instances=count)
-            elif field >= meshes.n_fields:  # boxes: every pair's vertices in one index list
-                set_uniform(p, "u_fullscreen", 0)
-                set_uniform(p, "u_mesh_offset", meshes.n_fields)
-                vao, rows, per_pair = self._box_pairs(bound, p, first + count)
-                set_uniform(p, "u_box_rows", rows)
+            if self.boxes and not full:  # every pair's box vertices in one index list
+                vao, rows, per_pair = self._box_pairs(bound, prog, first + count)
+                set_uniform(prog, "u_box_rows", rows)
                 vao.render(moderngl.TRIANGLES, vertices=count * per_pair, first=first * per_pair)
-            else:
-                set_uniform(p, "u_fullscreen", 0)
-                set_uniform(p, "u_mesh_offset", 0)
-                set_uniform(p, "u_box_rows", 0)
-                bound.vao(p).render(
-                    moderngl.TRIANGLES,
-                    vertices=int(meshes.volume[field]),
-                    first=field * meshes.stride,
-                    instances=count,
-                )
+            else:  # by corner: a full-screen pair's first three make its triangle
+                stride = 3 if full else meshes.stride
+                set_uniform(prog, "u_box_rows", 0)
+                set_uniform(prog, "u_corner_stride", stride)
+                fullscreen.get(prog).render(moderngl.TRIANGLES, vertices=count * stride, first=first * stride)
             counter.add()
         self.ctx.disable(moderngl.BLEND | moderngl.CULL_FACE | moderngl.DEPTH_TEST)
         self.stencil.off()

@@ -2,13 +2,12 @@
 any camera, drawn from the bundle alone.
 
 Three passes: the G-buffer pass draws every object's proxy, its k-DOP (all objects of a
-lighting class and stencil code in one draw), looks each eye ray up (``lf_gbuffer.frag``),
-writes each surface's object index, and its lighting class and code into the stencil (``gl/stencil.py``,
-``lf_gbuffer.stencil_plan``), which culls the later passes to their pixels; the occlusion pass
-draws the shadow volume of every (light, occluder) bound, instanced (a draw per visibility
-group, program, mesh and code), extruded on the GPU to the far side of the scene's box
-(``lf_geometry.far_caps``) or to infinity, depth-tested against the G-buffer and
-stencil-tested off the background and the own pixels of the coded occluders, and looks
+lighting class in one draw), looks each eye ray up (``lf_gbuffer.frag``), writes each
+surface's object index, and its lighting class into the stencil (``gl/stencil.py``), which
+culls the later passes to their pixels; the occlusion pass draws the shadow volume of every
+(light, occluder) bound as one vertex stream per visibility group, extruded on the GPU to the
+far side of the scene's box (``lf_geometry.far_caps``) or to infinity, depth-tested against
+the G-buffer and stencil-tested off the background, and looks
 the segment P -> light up in the occluder's field where a volume begins in front of P
 (``lf_occlude.frag``); the lighting pass shades every pixel with a surface once, with self
 shadows, a draw per lighting class (``lf_shade.frag``). All dynamic state — transforms,
@@ -386,25 +385,19 @@ class LightFieldRenderer:
             scene,
             placed,
             self.options.bias_scale,
-            meshes,
             self.options.volumes,
             mesh_pairs=mesh_pairs,
             mesh_only=share >= 1.0,
             occluders=occluders,
             map_only=field_plan.mapped[:, None] & (volume <= 0.0)[None, :],
         )
-        # the occluders with the most own pixels in their volumes (screen size x volumes) get
-        # stencil codes of their own
-        dist = np.linalg.norm(placed.centres_w - np.asarray(cam.position, dtype=np.float64), axis=1)
-        score = (placed.radii_w / np.maximum(dist, placed.radii_w + 1e-30)) ** 2 * self.occlusion.pairs_of
-        coded = np.argsort(-score, kind="stable")[: min(lf_gbuffer.CODED_OCCLUDERS, int((score > 0).sum()))]
-        gdraws, own_masks = lf_gbuffer.stencil_plan(classes, coded, len(scene.objects))
         stencil_of = np.zeros(len(scene.objects), dtype=np.int64)
-        for _, members, values in gdraws:
-            stencil_of[members] = values
+        for value, members in classes:
+            stencil_of[members] = value
+        gdraws = classes
         if (share >= 1.0).any():  # objects drawn as their meshes alone have no proxies
-            gdraws = [(v, m[share[m] < 1.0], x[share[m] < 1.0]) for v, m, x in gdraws]
-        self.occlusion.arrange(own_masks)
+            gdraws = [(v, m[share[m] < 1.0]) for v, m in classes]
+        self.occlusion.arrange()
         inside = lf_gbuffer.from_inside(
             np.asarray(cam.position, dtype=np.float64),
             lf_gbuffer.near_radius(cam.near, cam.fov_y_deg, width / height),

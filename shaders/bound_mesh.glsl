@@ -10,3 +10,13 @@ vec3 bound_texel(int field, int vertex, int which) {
     int t = 2 * (field * u_volume_verts + vertex) + which;
     return texelFetch(u_volumes, ivec2(t % VOLUME_WIDTH, t / VOLUME_WIDTH), 0).xyz;
 }
+
+// The k-DOPs' shadow volumes by corner (render/lf_gbuffer.py BoundMeshes.corners): corner k of
+// field f's volume at texels 2 (f u_corner_stride + k) and the next of u_volume_corners.
+uniform sampler2D u_volume_corners;
+uniform int u_corner_stride;
+
+vec3 corner_texel(int field, int corner, int which) {
+    int t = 2 * (field * u_corner_stride + corner) + which;
+    return texelFetch(u_volume_corners, ivec2(t % VOLUME_WIDTH, t / VOLUME_WIDTH), 0).xyz;
+}

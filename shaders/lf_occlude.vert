@@ -1,28 +1,29 @@
 #version 330 core
 // Light-field renderer, pass 2 proxy: the shadow volume of an occluder's convex bound (its
-// k-DOP, core/hull.py, or its box) for one light, extruded on the GPU. K-DOPs are instanced:
-// instance i is the pair at row u_pair_base + i of the pair texture (render/lf_occlusion.py
-// list_pairs: light, occluder, far-cap plane), all instances of a draw with the same field
-// mesh. Boxes, which share one topology, are one vertex stream: index p * u_box_rows + v is
-// vertex v of the box of the pair at row p. The bound's mesh has every
-// edge doubled by a degenerate quad (render/lf_geometry.py volume_mesh); faces turned away from
-// the light move along the rays from the light, to infinity (w = 0) or onto the pair's far-cap
-// plane, so the quads of the silhouette edges become the volume's sides. Drawn with depth
-// clamping (nothing is clipped at the far plane) and the depth test against the G-buffer's
-// depth: a receiver in front of the volume's front face cannot be inside it.
+// k-DOP, core/hull.py, or its box) for one light, extruded on the GPU. A draw is one vertex
+// stream over a run of rows of the pair texture (render/lf_occlusion.py list_pairs: light,
+// occluder, kind, far-cap plane), whatever their occluders' fields: k-DOPs are drawn by
+// corner, vertex p * u_corner_stride + k being corner k of the volume of the pair at row p;
+// boxes, which share one topology, by index, index p * u_box_rows + v being vertex v of the
+// box of the pair at row p. A pair of kind 2 (the camera inside its volume) is a full-screen
+// triangle, its other corners degenerate. The bound's mesh has every edge doubled by a
+// degenerate quad (render/lf_geometry.py volume_mesh); faces turned away from the light move
+// along the rays from the light, to infinity (w = 0) or onto the pair's far-cap plane, so the
+// quads of the silhouette edges become the volume's sides. Drawn with depth clamping (nothing
+// is clipped at the far plane) and the depth test against the G-buffer's depth: a receiver in
+// front of the volume's front face cannot be inside it.
 // Only the pixels it covers can be shadowed by that occluder, so the field lookups of
 // docs/METHOD.md §5 step 6 run there and nowhere else.
 #include "lf_scene.glsl"
 #include "bound_mesh.glsl"
 
 uniform mat4 u_view_proj;
-uniform sampler2D u_pairs;  // two texels a pair, PAIR_WIDTH a row: (light, occluder), cap (n, d)
-uniform int u_pair_base;    // this draw's first row of the pair texture
-uniform int u_fullscreen;   // 1: draw it as a full-screen triangle (the camera is in its volume)
-uniform int u_mesh_offset;  // 0: the occluders' k-DOPs; the number of fields: their boxes
-uniform int u_box_rows;     // > 0: not instanced, index = pair row * u_box_rows + box vertex
+uniform sampler2D u_pairs;  // two texels a pair, PAIR_WIDTH a row: (light, occluder, kind), cap (n, d)
+uniform int u_box_rows;     // > 0: boxes, index = pair row * u_box_rows + box vertex; else by corner
+uniform int u_mesh_offset;  // the number of fields: the boxes follow the k-DOPs
 flat out int v_occluder;
 flat out int v_light;
+flat out int v_reverse;      // 1: the lookup from P's end may be taken (kind 1, 2)
 flat out vec3 v_light_obj;   // the light in the occluder's object space (once per pair, not per pixel)
 
 vec4 pair_texel(int t) {
@@ -30,31 +31,42 @@ vec4 pair_texel(int t) {
 }
 
 void main() {
-    int row = u_pair_base + gl_InstanceID;
-    int vertex = gl_VertexID;
-    if (u_box_rows > 0 && u_fullscreen == 0) {
+    int row, vertex;
+    if (u_box_rows > 0) {
         row = gl_VertexID / u_box_rows;
         vertex = gl_VertexID - row * u_box_rows;
+    } else {
+        row = gl_VertexID / u_corner_stride;
+        vertex = gl_VertexID - row * u_corner_stride;
     }
     vec4 pair = pair_texel(2 * row);
     int l = int(pair.x);
     int j = int(pair.y);
+    int kind = int(pair.z);
     v_light = l;
     v_occluder = j;
+    v_reverse = kind == 0 ? 0 : 1;
     vec3 lp = lights[l].position_type.xyz;
     mat4 world_to_obj = world_to_obj_of[j];
     v_light_obj = (world_to_obj * vec4(lp, 1.0)).xyz;
-    if (u_fullscreen != 0) {
-        vec2 p = vec2(float((gl_VertexID & 1) * 4 - 1), float((gl_VertexID & 2) * 2 - 1));
-        gl_Position = gl_VertexID < 3 ? vec4(p, -1.0, 1.0) : vec4(2.0, 2.0, 2.0, 1.0);
+    if (kind == 2) {
+        vec2 p = vec2(float((vertex & 1) * 4 - 1), float((vertex & 2) * 2 - 1));
+        gl_Position = vertex < 3 ? vec4(p, -1.0, 1.0) : vec4(2.0, 2.0, 2.0, 1.0);
         return;
     }
     vec4 cap = pair_texel(2 * row + 1);   // far-cap plane (n, d), n = 0: none, at infinity
     mat4 obj_to_world = obj_to_world_of[j];
-    int f = object_field(j) + u_mesh_offset;
     // the occluder's convex bound (render/lf_geometry.py volume_mesh), object space
-    vec3 p_w = (obj_to_world * vec4(bound_texel(f, vertex, 0), 1.0)).xyz;
-    vec3 n_w = mat3(obj_to_world) * bound_texel(f, vertex, 1);   // rotation and uniform scale
+    vec3 p_o, n_o;
+    if (u_box_rows > 0) {
+        p_o = bound_texel(object_field(j) + u_mesh_offset, vertex, 0);
+        n_o = bound_texel(object_field(j) + u_mesh_offset, vertex, 1);
+    } else {
+        p_o = corner_texel(object_field(j), vertex, 0);
+        n_o = corner_texel(object_field(j), vertex, 1);
+    }
+    vec3 p_w = (obj_to_world * vec4(p_o, 1.0)).xyz;
+    vec3 n_w = mat3(obj_to_world) * n_o;   // rotation and uniform scale
     vec3 away = p_w - lp;
     // Faces turned from the light move along the rays from it: onto the pair's far-cap plane,
     // beyond which no receiver lies (render/lf_geometry.py far_caps), or to infinity.

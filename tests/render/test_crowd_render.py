@@ -117,7 +117,7 @@ def test_64_lights(gl_clean, crowds):
     """16 objects under 64 lights (16 visibility targets, two draws' worth of eight) agree
     with exact (FLIP <= 0.06: measured 0.0278 on llvmpipe, the 16 objects close enough to
     cast from their meshes for the lights that light them most, within the maps' budget),
-    and issue at most 1.5x the GL calls of one light (measured 41 and 32: one light's
+    and issue at most 1.5x the GL calls of one light (measured 30 and 32: one light's
     shadows are per-pair volumes, 64 lights' the maps')."""
     calls = {}
     base, fields = crowds[16]

@@ -536,8 +536,8 @@ def test_falloff_bound_fails_with_a_clamped_distance(gl_clean, bake, tmp_path):
 
 
 def test_pairs_drawn_without_the_reverse_lookup_render_the_same(gl_clean, bake, monkeypatch):
-    """Pairs whose light is far outside the occluder's box are drawn by the occlusion program
-    without the lookup from P's end (lf_geometry.near_light): every hard light position, and a
+    """Pairs whose light is far outside the occluder's box are drawn without the lookup from
+    P's end (their kind 0, lf_geometry.near_light): every hard light position, and a
     light above the ball, renders bit for bit as when every pair takes the full program; a
     light 2 cm above the ball needs that lookup (without it 4,848 pixels change)."""
 
@@ -546,6 +546,14 @@ def test_pairs_drawn_without_the_reverse_lookup_render_the_same(gl_clean, bake, 
     grazing_top = (0.0, 1.02, 0.0)  # within a texel of the ball's top: the reverse lookup's case
     positions = [p for p, _ in LIGHT_CASES.values()] + [(0.2, 3.0, 0.4), (3.0, 0.5, 0.0), grazing_top]
     drawn_far = 0
+
+    def fresh_image(s: Scene) -> np.ndarray:  # (a renderer keeps each pair's kind while nothing moves)
+        r = FieldRenderer(gl_clean, fields)
+        try:
+            return lf_image(gl_clean, fields, s, r=r)
+        finally:
+            r.release()
+
     for pos in positions:
         s = scene.copy()
         s.lights = [Light("l", position=tuple(float(x) for x in pos), intensity=8.0)]
@@ -556,21 +564,21 @@ def test_pairs_drawn_without_the_reverse_lookup_render_the_same(gl_clean, bake, 
             m.setattr(
                 lf_geometry,
                 "near_light",
-                lambda light, inverse, *a: np.ones((len(light), len(inverse)), dtype=bool),
+                lambda light, inverse, *a, paired: np.ones(len(inverse), dtype=bool),
             )
-            full = lf_image(gl_clean, fields, s)
+            full = fresh_image(s)
         assert np.array_equal(split, full), f"light at {pos}: the split changed the image"
         if pos == grazing_top:
             with monkeypatch.context() as m:
                 m.setattr(
                     lf_geometry,
                     "near_light",
-                    lambda light, inverse, *a: np.zeros((len(light), len(inverse)), dtype=bool),
+                    lambda light, inverse, *a, paired: np.zeros(len(inverse), dtype=bool),
                 )
-                assert not np.array_equal(lf_image(gl_clean, fields, s), split), (
+                assert not np.array_equal(fresh_image(s), split), (
                     "the case needs no reverse lookup"
                 )
-    assert drawn_far > 0, "no pair was drawn by the program without the reverse lookup"
+    assert drawn_far > 0, "no pair was drawn without the reverse lookup"
 
 
 # --------------------------------------------------------------------------- 4. acne and leaks
@@ -770,7 +778,7 @@ def test_camera_inside_a_shadow_volume(gl_clean, bake, monkeypatch):
     agree, n = agreement(tb, lb, scene)
 
     monkeypatch.setattr(
-        lf_geometry, "segment_meets_boxes", lambda a, b, inv, c, h: np.zeros(len(inv), dtype=bool)
+        lf_geometry, "segment_meets_boxes", lambda a, b, inv, c, h, paired: np.zeros(len(inv), dtype=bool)
     )
     broken, _ = agreement(tb, lf_buffers(gl_clean, fields, scene, depth=False), scene)
     print(f"camera in a shadow volume: full-screen pairs {lb['stats']['fullscreen_volumes']}, "

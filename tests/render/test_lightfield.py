@@ -24,7 +24,7 @@ from lightslab.core.errors import BundleError, GLLimitError, LightslabError
 from lightslab.core.geometry import quat_to_matrix
 from lightslab.core.scene import Camera, Light, ObjectDesc, Primitive, Scene
 from lightslab.image.metrics import compare, shadow_agreement
-from lightslab.render import lf_gbuffer, lf_geometry, lf_tables
+from lightslab.render import lf_geometry, lf_tables
 from lightslab.render.lightfield import MAX_LIGHTS, MAX_OBJECTS, LightFieldOptions, LightFieldRenderer
 from lightslab.render.truth import TruthRenderer
 
@@ -784,9 +784,8 @@ def test_volumes_end_at_the_scene_box(gl_clean, small_fields, monkeypatch):
     np.testing.assert_allclose(caps[0, 1], [0.0, -1.0, 0.0, -lo[1] + lf_geometry.CAP_MARGIN * np.linalg.norm(hi - lo)],
                                rtol=1e-5)  # fmt: skip
     assert not caps[1, 1, :3].any()  # the light inside the occluder: to infinity
-    some = lf_geometry.far_caps(lights, centres, halves, np.array([1]))  # one occluder's alone
-    np.testing.assert_array_equal(some[:, 1], caps[:, 1])
-    assert not some[:, 0].any()
+    li, oj = np.array([2, 0, 1]), np.array([1, 1, 0])  # some pairs alone
+    np.testing.assert_array_equal(lf_geometry.far_caps(lights, centres, halves, (li, oj)), caps[li, oj])
     assert caps[2, 1, :3].tolist() == [-1.0, 0.0, 0.0]  # beside the box, level with it: its far side
     for li, light in enumerate(lights):
         for j in range(len(centres)):
@@ -805,7 +804,7 @@ def test_volumes_end_at_the_scene_box(gl_clean, small_fields, monkeypatch):
         monkeypatch.setattr(
             lf_geometry,
             "far_caps",
-            lambda lights, c, h, only=None: np.zeros((len(lights), len(c), 4), np.float32),
+            lambda lights, c, h, pairs: np.zeros((len(pairs[0]), 4), np.float32),
         )
         infinite = r.render(scene, W, H)
     finally:
@@ -816,45 +815,27 @@ def test_volumes_end_at_the_scene_box(gl_clean, small_fields, monkeypatch):
 
 
 def test_volumes_leave_the_occluders_own_pixels(gl_clean, small_fields, monkeypatch):
-    """lf_gbuffer.stencil_plan: the stencil test of a coded occluder j's volumes, (stencil &
-    mask_j) != 0, fails on the background and on j's own pixels and passes on every other
-    object's, under either class, coded or not; so no occlusion shader runs on the ball's own
-    pixels when the ball is the only occluder (it is coded). Without codes the shader leaves
-    them by the object index: the same image, with its invocations there."""
-    for n_skip, n_lookup in ((12, 2), (25, 23), (0, 64), (64, 0)):
-        no_self = np.array([True] * n_skip + [False] * n_lookup)
-        classes = [
-            (lf_gbuffer.STENCIL_SKIP, np.flatnonzero(no_self)),
-            (lf_gbuffer.STENCIL_LOOKUP, np.flatnonzero(~no_self)),
-        ]
-        coded = np.array([j for j in (0, 13, 5, 40, 63, 30) if j < len(no_self)])
-        plan, masks = lf_gbuffer.stencil_plan(classes, coded, len(no_self))
-        values = np.zeros(len(no_self), dtype=np.int64)
-        for _, members, v in plan:
-            values[members] = v
-        assert (values > 0).all() and (values <= 0xFF).all()
-        passes = (values[None, :] & masks[:, None]) != 0  # [j, k]: j's volumes pass on k's pixels
-        assert not passes.diagonal()[coded].any()  # coded occluders' own pixels culled
-        assert passes[~np.eye(len(values), dtype=bool)].all()  # every other object's kept
-        assert ((lf_gbuffer.STENCIL_BACKGROUND & masks) == 0).all()  # the background culled
-        cls = values & lf_gbuffer.STENCIL_CLASS_MASK
-        assert (cls[no_self] == lf_gbuffer.STENCIL_SKIP).all() and (
-            cls[~no_self] == lf_gbuffer.STENCIL_LOOKUP
-        ).all()
-
+    """The occlusion shader leaves an occluder's own pixels by their object index (its field
+    shadows itself in the lighting pass): with the ball the only occluder, its volumes run the
+    shader on the ball's own pixels, write no visibility there, and shadow the floor."""
     scene = small_scene()
     ball = [o.name for o in scene.objects].index("ball")
-    monkeypatch.setattr(lf_geometry, "occluder_mask", lambda l, c, radii: np.arange(len(radii)) == ball)
-
-    def frame():
-        counts, obj, _, image = _counted_frame(gl_clean, small_fields, scene, image=True)
-        return counts[..., 1, 3], obj, image  # occlusion-shader invocations
-
-    occlude, obj, culled = frame()
-    assert (obj == ball).sum() > 1000 and occlude[obj == ball].max() == 0
-    assert occlude[obj != ball].sum() > 0
-    monkeypatch.setattr(lf_gbuffer, "CODED_OCCLUDERS", 0)
-    occlude_all, _, kept = frame()
-    print(f"ball's volumes: {occlude_all[obj == ball].sum()} invocations on the ball itself without a code")
-    assert occlude_all[obj == ball].sum() > 0
-    assert np.array_equal(culled, kept)
+    monkeypatch.setattr(
+        lf_geometry,
+        "occluder_mask",
+        lambda lights, c, radii: np.tile(np.arange(len(radii)) == ball, (len(lights), 1)),
+    )
+    counts, obj, _, _ = _counted_frame(gl_clean, small_fields, scene)
+    occlude = counts[..., 1, 3]  # occlusion-shader invocations
+    assert (obj == ball).sum() > 1000 and occlude[obj == ball].sum() > 0
+    r = FieldRenderer(gl_clean, small_fields, scene, FieldOptions(field_maps="off"))
+    try:
+        r.render(scene, W, H)
+        vis = np.frombuffer(r.occlusion.visibility[0].read(), dtype=np.uint8).reshape(H, W, 4)
+    finally:
+        r.release()
+    lit = vis[..., : len(scene.lights)].min(axis=2)
+    print(f"ball's volumes: {occlude[obj == ball].sum()} invocations on the ball, "
+          f"{int((lit[obj != ball] < 255).sum())} shadowed pixels elsewhere")  # fmt: skip
+    assert (lit[obj == ball] == 255).all()
+    assert (lit[(obj >= 0) & (obj != ball)] < 255).sum() > 500
