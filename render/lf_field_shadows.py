@@ -41,7 +41,6 @@ import numpy as np
 
 from lightslab.core.errors import LightslabError
 from lightslab.core.scene import Scene
-from lightslab.core.slab import unpadded_half
 from lightslab.gl.shaders import ShaderCache
 from lightslab.render import lf_geometry
 from lightslab.render.lf_common import (
@@ -76,11 +75,6 @@ DRAW_WIDTH = 4096
 """Texels per row of the instance texture (one per object, light and face)."""
 CLEAR_DISTANCE = 60000.0
 """A cleared texel's distance (below the 16-bit float's largest): nothing there."""
-RESTS_ON = 0.02
-"""A mesh's bounds dipping into a plane by less than this share of their half extent rest on
-it (an object standing on a floor: its part below lies inside the floor's solid)."""
-WIDE_OBJECTS = 8
-"""The widest objects tested for casting nothing onto the others (``casts_nothing``)."""
 VOLUME_FROM = 4.0
 """Screen pixels a map texel spans at an object from which its shadows start to come from
 pass 2's volumes (``volume_shares``)..."""
@@ -123,31 +117,6 @@ def face_masks(rel: np.ndarray, radii: np.ndarray) -> np.ndarray:
             out[..., 2 * a + s] = (along - np.abs(rel[..., b]) >= slack) & (
                 along - np.abs(rel[..., c]) >= slack
             )
-    return out
-
-
-def casts_nothing(
-    lights: np.ndarray, centres: np.ndarray, halves: np.ndarray, radii: np.ndarray
-) -> np.ndarray:
-    """(L, n): objects that cannot shadow another object for a light: one of the faces of the
-    world box around the object's mesh bounds (``centres``, ``halves``) has the light and
-    every other object's box on its outer side (a floor under lights and objects above it),
-    so no segment from another object to the light enters it. Asked of the ``WIDE_OBJECTS``
-    widest objects; a box dipping into the face by less than ``RESTS_ON`` of its own half
-    extent counts as resting on it."""
-    lights = np.asarray(lights, dtype=np.float64).reshape(-1, 3)
-    n = len(centres)
-    out = np.zeros((len(lights), n), dtype=bool)
-    if n < 2:
-        return out
-    for j in np.argsort(-np.asarray(radii), kind="stable")[:WIDE_OBJECTS]:
-        others = np.arange(n) != j
-        for a in range(3):
-            for s in (1.0, -1.0):
-                plane = centres[j, a] + s * halves[j, a]  # the face, outward along s
-                beyond = s * (centres[others, a] - plane) - halves[others, a]  # nearest point's side
-                if np.all(beyond >= -RESTS_ON * halves[others, a]):
-                    out[:, j] |= s * (lights[:, a] - plane) > 0.0
     return out
 
 
@@ -373,11 +342,12 @@ class FieldShadowPass:
         return self.shaders.program(vertex="lf_field_map.vert", fragment="lf_field_map.frag", defines=keep)
 
     def frame(self, scene: Scene, placed, may: np.ndarray, mode: str, excluded: np.ndarray,
-              size: tuple[int, int]) -> tuple[FieldMapPlan, bytes, np.ndarray]:  # fmt: skip
+              size: tuple[int, int], quiet: np.ndarray) -> tuple[FieldMapPlan, bytes, np.ndarray]:  # fmt: skip
         """This frame's plan, the key of what its maps hold, and each object's volume share
         (``volume_shares``, scaled by ``view_weight`` for the camera at this image ``size``).
         The lights ``choose`` gives a map (``may``: pass 2's (light, object) occluders; ``placed``: the objects where the frame puts them) hold their occluders
-        but those that cast nothing onto the others, those ``excluded`` ((L, n): cast from
+        but those that cast nothing onto the others (``quiet``: ``SceneTables.casts_nothing``,
+        which draw no volume either), those ``excluded`` ((L, n): cast from
         their meshes' maps alone) and those that cast from their volumes alone. Kept from the
         last frame when the lights and the objects are where they were."""
         lights = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(-1, 3)
@@ -410,7 +380,7 @@ class FieldShadowPass:
         face, _, _ = face_size(int(mapped.sum()), self.max_size)
         volume = np.zeros(len(placed.centres_w), dtype=np.float32)
         if mode == "auto":  # ("on": the maps alone)
-            pairs = (may & ~excluded)[mapped].sum(axis=0)
+            pairs = (may & ~excluded & ~quiet)[mapped].sum(axis=0)
             cam = scene.camera
             pixel = 2.0 * math.tan(math.radians(cam.fov_y_deg) / 2.0) / size[1]
             seen = view_weight(cam, size[0] / size[1], placed.centres_w, placed.radii_w)
@@ -423,11 +393,7 @@ class FieldShadowPass:
         if self._plan is not None and self._plan[0] == second:
             return self._plan[1], self._plan[2], volume
         include = may & ~excluded & (volume < 1.0)[None, :]
-        if mapped.any():  # the boxes around the meshes' bounds, not the padded ones
-            bounds = np.einsum(
-                "nij,nj->ni", np.abs(placed.model[:, :3, :3]), unpadded_half(placed.table.halves)
-            )
-            include &= ~casts_nothing(lights, placed.centres_w, bounds, placed.radii_w)
+        include &= ~quiet
         p = plan(lights, mapped, include, placed.centres_w, placed.radii_w, self.max_size)
         key = hashlib.sha256(second + p.rows.tobytes() + p.instances.tobytes()).digest()
         self._plan = (second, p, key)

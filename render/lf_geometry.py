@@ -281,6 +281,44 @@ def far_caps(lights: np.ndarray, centres_w: np.ndarray, halves_w: np.ndarray,
     return caps
 
 
+RESTS_ON = 0.02
+"""A mesh's bounds dipping into a plane by less than this share of their half extent rest on
+it (an object standing on a floor: its part below lies inside the floor's solid)."""
+WIDE_OBJECTS = 8
+"""The widest objects tested for casting nothing onto the others (``casts_nothing``)."""
+
+
+def casts_nothing(
+    lights: np.ndarray, centres: np.ndarray, halves: np.ndarray, radii: np.ndarray
+) -> np.ndarray:
+    """(L, n): objects that cannot shadow another object for a light: one of the faces of the
+    world box around the object's mesh bounds (``centres``, ``halves``) has the light and
+    every other object's box on its outer side (a floor under lights and objects above it),
+    so no segment from another object to the light enters it. Asked of the ``WIDE_OBJECTS``
+    widest objects; a box dipping into the face by less than ``RESTS_ON`` of its own half
+    extent counts as resting on it."""
+    lights = np.asarray(lights, dtype=np.float64).reshape(-1, 3)
+    n = len(centres)
+    out = np.zeros((len(lights), n), dtype=bool)
+    if n < 2:
+        return out
+    for j in np.argsort(-np.asarray(radii), kind="stable")[:WIDE_OBJECTS]:
+        others = np.arange(n) != j
+        for a in range(3):
+            for s in (1.0, -1.0):
+                plane = centres[j, a] + s * halves[j, a]  # the face, outward along s
+                beyond = s * (centres[others, a] - plane) - halves[others, a]  # nearest point's side
+                if np.all(beyond >= -RESTS_ON * halves[others, a]):
+                    out[:, j] |= s * (lights[:, a] - plane) > 0.0
+    return out
+
+
+def mesh_halves_w(model: np.ndarray, halves: np.ndarray) -> np.ndarray:
+    """(n, 3) half extents of the world boxes around the objects' mesh bounds (their padded
+    boxes' ``halves`` unpadded), under the (n, 4, 4) object -> world ``model`` matrices."""
+    return np.einsum("nij,nj->ni", np.abs(model[:, :3, :3]), unpadded_half(halves))
+
+
 def model_matrices(objects) -> np.ndarray:
     """(n, 4, 4) object -> world matrices of the scene's objects."""
     return trs_matrices(

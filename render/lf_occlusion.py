@@ -6,9 +6,10 @@ point P of another object, the segment P -> light is looked up in the occluder's
 (``lf_occlude.frag``). Visibility lands in RGBA8 targets, four lights each, by MIN blending,
 up to GL_MAX_DRAW_BUFFERS targets written by one draw.
 
-The pairs are culled for all lights and objects at once (NumPy over the (light, object)
-table), listed in a texture, and drawn instanced: a draw per (target group, program, field
-mesh), whatever the number of pairs.
+The pairs are culled for all lights and objects at once (NumPy over the pairs that may cast),
+listed in a texture, and drawn as one vertex stream per target group whatever the number of
+pairs and of distinct fields (the k-DOPs' volumes by corner, or the boxes by index), and one
+draw of the group's full-screen pairs.
 """
 
 from __future__ import annotations
@@ -65,8 +66,9 @@ class OcclusionPass:
         """The listed pairs (light, object), in the order of the pair texture."""
         self.pair_caps = np.zeros((0, 4), dtype=np.float32)
         """Far-cap plane (n, d) of each listed pair, n = 0: none."""
-        self.segments: list[tuple[int, bool, int, int]] = []
-        """The draws: (group, full-screen, first row, count)."""
+        self.segments: list[tuple[int, int, int, int]] = []
+        """The draws: (group, 0 kind-0 volumes / 1 the others / 2 full-screen pairs drawn
+        apart from box volumes, first row, count)."""
         self.pairs_of = np.zeros(0, dtype=np.int64)
         self.boxes = False
         """Whether the last frame's volumes were the occluders' boxes (``list_pairs``)."""
@@ -85,14 +87,20 @@ class OcclusionPass:
         return max(1, min(self.draw_buffers, -(-n_lights // 4)))
 
     def programs(self, defines: dict[str, object]) -> tuple[moderngl.Program, ...]:
-        """The occlusion programs (one: each pair's kind picks its path, ``lf_occlude.vert``)."""
+        """The occlusion programs with the lookup from P's end, and without (kind 0 pairs,
+        ``lf_geometry.near_light``): a SIMD machine runs a branch's body whenever one lane
+        takes it (llvmpipe whenever the branch is there), so it is compiled out for them."""
         dv = {
             **defines,
             "VOLUME_WIDTH": VOLUME_WIDTH,
             "PAIR_WIDTH": PAIR_WIDTH,
             "VIS_TARGETS": self.targets_for(int(defines["NUM_LIGHTS"])),
         }
-        return (self.shaders.program(vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines=dv),)
+        occl = self.shaders.program(vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines=dv)
+        occl_far = self.shaders.program(
+            vertex="lf_occlude.vert", fragment="lf_occlude.frag", defines={**dv, "REVERSE_LOOKUP": 0}
+        )
+        return occl, occl_far
 
     def list_pairs(
         self,
@@ -104,6 +112,7 @@ class OcclusionPass:
         mesh_only: np.ndarray | None = None,
         occluders: np.ndarray | None = None,
         map_only: np.ndarray | None = None,
+        quiet: np.ndarray | None = None,
     ) -> None:
         """The (light, occluder) pairs that may cast, culled by range and cone, for all lights
         at once, each of a kind: 2 where the segment camera -> light meets the occluder's box
@@ -116,22 +125,16 @@ class OcclusionPass:
         pixels left (the object drawn as its mesh alone), which draw no volume here.
         ``occluders``: the frame's ``lf_geometry.occluder_mask``, when it has it; ``map_only``:
         per (light, object), whether the pair's shadow comes from the light's map of the fields
-        alone (``lf_field_shadows``), which draws no volume either."""
+        alone (``lf_field_shadows``), which draws no volume either; ``quiet``: per (light,
+        object), whether the object casts onto no other (``SceneTables.casts_nothing``), which
+        draws none."""
         if volumes not in ("auto", "kdop", "box"):
             raise LightslabError(f"unknown shadow volumes {volumes!r}; expected 'auto', 'kdop' or 'box'")
         table, inverse = placed.table, placed.inverse
         n_l, n = len(scene.lights), len(scene.objects)
         positions = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(n_l, 3)
-        li = oj = np.zeros(0, dtype=np.int64)
-        if n_l and n:
-            if occluders is None:
-                occluders = lf_geometry.occluder_mask(scene.lights, placed.centres_w, placed.radii_w)
-            every = np.broadcast_to(occluders, (n_l, n))
-            if map_only is not None:
-                every = every & ~np.asarray(map_only, dtype=bool)
-            li, oj = np.nonzero(every)  # everything below per pair that may cast
-        at, inv, c, h = (np.take(a, i, axis=0) for a, i in ((positions, li), (inverse, oj), (table.centres, oj), (table.halves, oj)))  # fmt: skip
-        meets = lf_geometry.segment_meets_boxes(scene.camera.position, at, inv, c, h, paired=True)
+        if occluders is None:
+            occluders = lf_geometry.occluder_mask(scene.lights, placed.centres_w, placed.radii_w)
         # a pair's kind near / far and its far cap follow the lights and the objects alone:
         # found once per pair while they stay (the frame's ``occluders``, kept as long)
         memo = self._per_pair
@@ -144,6 +147,16 @@ class OcclusionPass:
             memo = self._per_pair = (
                 occluders, float(bias_scale), np.full((n_l, n), -1, dtype=np.int8), np.zeros((n_l, n, 4), np.float32)
             )  # fmt: skip
+        li = oj = np.zeros(0, dtype=np.int64)
+        if n_l and n:
+            every = np.broadcast_to(occluders, (n_l, n))
+            if quiet is not None:
+                every = every & ~quiet
+            if map_only is not None:
+                every = every & ~np.asarray(map_only, dtype=bool)
+            li, oj = np.nonzero(every)  # everything below per pair that may cast
+        at, inv, c, h = (np.take(a, i, axis=0) for a, i in ((positions, li), (inverse, oj), (table.centres, oj), (table.halves, oj)))  # fmt: skip
+        meets = lf_geometry.segment_meets_boxes(scene.camera.position, at, inv, c, h, paired=True)
         known_near, known_caps = memo[2].reshape(-1), memo[3].reshape(-1, 4)
         flat = li * n + oj
         new = np.take(known_near, flat) < 0
@@ -176,21 +189,23 @@ class OcclusionPass:
         """Per object, the pairs drawn with it as the occluder."""
 
     def arrange(self) -> None:
-        """Sort the listed pairs into draws: per visibility group, the volumes, then the
-        full-screen pairs; and write the pair texture."""
+        """Sort the listed pairs into draws, per visibility group: the pairs of kind 0 (the
+        program without the lookup from P's end), then the others, each a vertex stream; the
+        full-screen pairs among the others, but drawn apart where the volumes are boxes
+        (``segments``). Write the pair texture."""
         li, oj, kind, group, caps = self._listed
-        full = kind == 2
-        order = np.lexsort((oj, li, full, group))
-        li, oj, kind, group, full = (a[order] for a in (li, oj, kind, group, full))
+        draw = np.minimum(kind, 1) + ((kind == 2) & self.boxes)
+        order = np.lexsort((oj, li, kind, draw, group))
+        li, oj, kind, group, draw = (a[order] for a in (li, oj, kind, group, draw))
         self.pair_rows = np.column_stack([li, oj])
         self.pair_caps = caps[order].reshape(-1, 4)
         self.segments = []
         if len(li):
-            code = group * 2 + full
+            code = group * 3 + draw
             starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]])
             counts = np.diff(np.r_[starts, len(code)])
             self.segments = [
-                (int(group[s]), bool(full[s]), int(s), int(c)) for s, c in zip(starts, counts, strict=True)
+                (int(group[s]), int(draw[s]), int(s), int(c)) for s, c in zip(starts, counts, strict=True)
             ]
         self._upload(li, oj, kind)
 
@@ -218,10 +233,11 @@ class OcclusionPass:
         textures: dict[int, moderngl.Texture],
     ) -> None:
         """Shadow volumes of every listed pair into the visibility targets: per target group,
-        one draw of the volumes (by corner, or the boxes by index) and one of the full-screen
-        pairs. ``textures``: what the program reads (fields, G-buffer, bound meshes) by unit;
-        the pair texture and the volumes' corners are added."""
-        (prog,) = progs
+        a vertex stream of the kind-0 volumes and one of the others (by corner, or the boxes by
+        index), and where the volumes are boxes one of the full-screen pairs. ``textures``:
+        what the programs read (fields, G-buffer, bound meshes) by unit; the pair texture and
+        the volumes' corners are added."""
+        prog, far_prog = progs
         n_targets = -(-len(scene.lights) // 4)
         self._targets(n_targets, self.targets_for(len(scene.lights)), width, height, depth)
         for vfbo in self.groups:
@@ -235,27 +251,29 @@ class OcclusionPass:
         self.ctx.depth_func = "<"  # the volume's front face must lie in front of the receiver
         # and a surface there; the occluder's own pixels are discarded by their object index
         self.stencil.test("!=", STENCIL_BACKGROUND, 0xFF)
-        set_uniform(prog, "u_pairs", Unit.PAIRS)
-        set_uniform(prog, "u_volume_corners", Unit.VOLUME_CORNERS)
-        set_uniform(prog, "u_mesh_offset", meshes.n_fields)
+        for p in progs:
+            set_uniform(p, "u_pairs", Unit.PAIRS)
+            set_uniform(p, "u_volume_corners", Unit.VOLUME_CORNERS)
+            set_uniform(p, "u_mesh_offset", meshes.n_fields)
         units.use(progs, {**textures, Unit.PAIRS: self._pairs, Unit.VOLUME_CORNERS: bound.corners})
         current = -1
-        for group, full, first, count in self.segments:
+        for group, draw, first, count in self.segments:
             if group >= len(self.groups):
                 continue  # (targets kept from a scene with more lights have nothing to draw)
             if group != current:
                 self.groups[group].use()
                 self.ctx.viewport = (0, 0, width, height)
                 current = group
-            if self.boxes and not full:  # every pair's box vertices in one index list
-                vao, rows, per_pair = self._box_pairs(bound, prog, first + count)
-                set_uniform(prog, "u_box_rows", rows)
+            p = far_prog if draw == 0 else prog
+            if self.boxes and draw < 2:  # every pair's box vertices in one index list
+                vao, rows, per_pair = self._box_pairs(bound, p, first + count)
+                set_uniform(p, "u_box_rows", rows)
                 vao.render(moderngl.TRIANGLES, vertices=count * per_pair, first=first * per_pair)
             else:  # by corner: a full-screen pair's first three make its triangle
-                stride = 3 if full else meshes.stride
-                set_uniform(prog, "u_box_rows", 0)
-                set_uniform(prog, "u_corner_stride", stride)
-                fullscreen.get(prog).render(moderngl.TRIANGLES, vertices=count * stride, first=first * stride)
+                stride = 3 if draw == 2 else meshes.stride
+                set_uniform(p, "u_box_rows", 0)
+                set_uniform(p, "u_corner_stride", stride)
+                fullscreen.get(p).render(moderngl.TRIANGLES, vertices=count * stride, first=first * stride)
             counter.add()
         self.ctx.disable(moderngl.BLEND | moderngl.CULL_FACE | moderngl.DEPTH_TEST)
         self.stencil.off()

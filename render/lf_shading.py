@@ -39,7 +39,7 @@ class ShadingPass:
     def draws(self, defines: dict[str, object], full: moderngl.Program, no_self: np.ndarray) -> list[Draw]:
         """(program, stencil test, reference, mask) of each lighting draw. Where some objects
         cannot shadow themselves (``lf_geometry.no_self_shadow``) and the lighting has self
-        shadows to look up, their pixels (class ``STENCIL_SKIP`` in their stencil codes) get a
+        shadows to look up, their pixels (class ``STENCIL_SKIP`` in the stencil) get a
         draw without the lookup, the others' (``STENCIL_LOOKUP``) one with it; else one draw
         lights every surface (stencil not 0, the background)."""
         if not (defines["NORMAL_FIELD"] and defines["SHADOWS"] >= 1 and no_self.any()):

@@ -196,6 +196,7 @@ class SceneTables:
         self._static_names: tuple[str, ...] | None = None
         self._placed: tuple[tuple, Placed] | None = None
         self._occluders: tuple | None = None
+        self._quiet: tuple | None = None
         """The last frame's placements and what they gave (``upload_objects``)."""
         self._lights: tuple | None = None
         """The last frame's lights and their rows (``upload_lights``)."""
@@ -325,6 +326,21 @@ class SceneTables:
                 placed,
                 lights,
                 lf_geometry.occluder_mask(scene.lights, placed.centres_w, placed.radii_w),
+            )
+        return memo[2]
+
+    def casts_nothing(self, scene: Scene, placed: Placed, lights: np.ndarray) -> np.ndarray:
+        """``lf_geometry.casts_nothing`` of the frame: (light, object) pairs whose object casts
+        onto no other (a floor under its lights), on the boxes around the meshes' bounds; kept
+        as ``occluders`` is."""
+        memo = self._quiet
+        if memo is None or memo[0] is not placed or memo[1] is not lights:
+            positions = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(-1, 3)
+            halves = lf_geometry.mesh_halves_w(placed.model, placed.table.halves)
+            memo = self._quiet = (
+                placed,
+                lights,
+                lf_geometry.casts_nothing(positions, placed.centres_w, halves, placed.radii_w),
             )
         return memo[2]
 

@@ -372,6 +372,7 @@ class LightFieldRenderer:
         self.tables.upload_mesh_share(share, cast)
         mesh_pairs = shadow_plan.mapped[:, None] & cast[None, :]
         occluders = self.tables.occluders(scene, placed, light_rows)
+        quiet = self.tables.casts_nothing(scene, placed, light_rows)
         field_plan, field_key, volume = self.field_shadows.frame(
             scene,
             placed,
@@ -379,6 +380,7 @@ class LightFieldRenderer:
             o.field_maps if defines["FIELD_MAPS"] else "off",
             mesh_pairs & (share >= 1.0),
             (width, height),
+            quiet,
         )
         # pairs whose occluder casts from its mesh for a light with a tile test its map
         self.occlusion.list_pairs(
@@ -390,6 +392,7 @@ class LightFieldRenderer:
             mesh_only=share >= 1.0,
             occluders=occluders,
             map_only=field_plan.mapped[:, None] & (volume <= 0.0)[None, :],
+            quiet=quiet,
         )
         stencil_of = np.zeros(len(scene.objects), dtype=np.int64)
         for value, members in classes:

@@ -30,12 +30,17 @@
 // FIELD_MAPS 1: the lights with a shadow map of the fields (render/lf_field_shadows.py) draw
 // volumes only for the occluders that cast from them at some pixels, and at those alone.
 
+#ifndef REVERSE_LOOKUP
+#define REVERSE_LOOKUP 1
+#endif
+// REVERSE_LOOKUP 0: the program of the (light, occluder) pairs whose light lies provably far
+// outside the occluder's box (render/lightfield.py _near_light), where the depth-corrected
+// lookup's start from P's end below can never be taken. A SIMD machine runs an if's body
+// whenever one fragment of the group takes it, so the branch is compiled out for them.
+
 uniform sampler2D u_gposition;
 flat in int v_occluder;     // object index j
 flat in int v_light;        // light index l
-flat in int v_reverse;      // 0: the light lies provably far outside the occluder's box
-                            // (render/lf_geometry.py near_light), where the lookup's start
-                            // from P's end below can never be taken
 flat in vec3 v_light_obj;   // the light in j's object space
 
 #ifndef VIS_TARGETS
@@ -146,14 +151,15 @@ void main() {
     vec3 q = vec3(0.0, r.st);   // lf_point(r, aim)
     vec4 sums = vec4(0.0);      // reaim's
     float occluded = 0.0, cand = 1e30, first = 1e30;
-    bool may_reverse = v_reverse != 0;   // flat: one value over a volume's fragments
-    for (int pass = 0; pass < PASSES(4); ++pass) {
+    for (int pass = 0; pass < PASSES(3 + REVERSE_LOOKUP); ++pass) {
         for (int i = 0; i < 4; ++i) {   // a constant trip count: unrolled
             vec2 st_i;
             vec4 g;
             reaim_sample(sr, r, c[i], n_uv, n_st, q, aim, tol, st_i, g, sums);
             cand = first_after(cand, g, a_light);
+#if REVERSE_LOOKUP
             first = first_after(first, g, -1e30);   // the nearest surface the samples see
+#endif
 #if SOFT_SHADOWS
             occluded += occluded_sample(c[i], g, p_a, bias, a_light);
 #endif
@@ -163,7 +169,8 @@ void main() {
         sums = vec4(0.0);   // the next step's
         occluded = 0.0;
         if (stage == 0) {
-            if (may_reverse && !reverse && first < 1e29 && first <= a_light + bias) {
+#if REVERSE_LOOKUP
+            if (!reverse && first < 1e29 && first <= a_light + bias) {
                 // The first surface lies behind the light or within a texel of it (see
                 // above): the segment is looked up from P's end, its candidates next.
                 reverse = true;
@@ -181,6 +188,7 @@ void main() {
                 cand = 1e30;
                 continue;
             }
+#endif
             aim = cand;
             if (aim > 1e29 || aim >= p_a - bias) break;   // nothing before P: lit
             tol = 3.0 * texel + bias;

@@ -23,7 +23,6 @@ uniform int u_box_rows;     // > 0: boxes, index = pair row * u_box_rows + box v
 uniform int u_mesh_offset;  // the number of fields: the boxes follow the k-DOPs
 flat out int v_occluder;
 flat out int v_light;
-flat out int v_reverse;      // 1: the lookup from P's end may be taken (kind 1, 2)
 flat out vec3 v_light_obj;   // the light in the occluder's object space (once per pair, not per pixel)
 
 vec4 pair_texel(int t) {
@@ -45,7 +44,6 @@ void main() {
     int kind = int(pair.z);
     v_light = l;
     v_occluder = j;
-    v_reverse = kind == 0 ? 0 : 1;
     vec3 lp = lights[l].position_type.xyz;
     mat4 world_to_obj = world_to_obj_of[j];
     v_light_obj = (world_to_obj * vec4(lp, 1.0)).xyz;

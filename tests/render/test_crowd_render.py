@@ -74,7 +74,8 @@ def test_a_thousand_objects_under_16_lights(gl_clean, crowds):
             if maps == "auto":
                 assert stats["field_map_lights"] == 16 and stats["shadow_volumes"] == 0
             else:
-                assert stats["shadow_volumes"] > 16000 and stats["box_volumes"] == 1
+                # every object under every light, but the floor, which casts onto nothing
+                assert stats["shadow_volumes"] == 16000 and stats["box_volumes"] == 1
     print(f"GL calls per frame of the fields' passes: {draws}; of the meshes: {mesh_draws}")
     assert max(draws.values()) <= 1.5 * min(draws.values())
     assert mesh_draws[16] <= 2 * 17 + 8  # per mesh object, and per distinct part of the maps

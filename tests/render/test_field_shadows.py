@@ -14,6 +14,7 @@ from lightslab.bench.crowd_scene import crowd_scene
 from lightslab.core.scene import Ambient, BakeSettings, Camera, Light, ObjectDesc, Primitive, Scene
 from lightslab.image.metrics import compare
 from lightslab.render import lf_field_shadows as F
+from lightslab.render import lf_geometry
 from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
 from lightslab.render.truth import TruthRenderer
 
@@ -48,13 +49,13 @@ def test_a_floor_casts_nothing_onto_what_stands_on_it():
     halves = np.array([[4.0, 0.05, 4.0], [0.5, 0.5, 0.5], [0.3, 0.3, 0.3], [1.0, 0.05, 1.0]])
     radii = np.linalg.norm(halves, axis=1)
     lights = np.array([[0.0, 3.0, 0.0], [0.0, -2.0, 0.0]])
-    out = F.casts_nothing(lights, centres, halves, radii)
+    out = lf_geometry.casts_nothing(lights, centres, halves, radii)
     assert out[0].tolist() == [True, False, False, False]  # the roof (object 3) shades object 1
     assert not out[1, 0]  # a light under the floor: the floor shades everything above it
     # an object sunk into the floor by more than RESTS_ON of its half height keeps the floor
     sunk = centres.copy()
     sunk[1, 1] = 0.5 - 0.1
-    assert not F.casts_nothing(lights, sunk, halves, radii)[0, 0]
+    assert not lf_geometry.casts_nothing(lights, sunk, halves, radii)[0, 0]
 
 
 def test_faces_shrink_so_that_every_light_fits():

@@ -575,9 +575,7 @@ def test_pairs_drawn_without_the_reverse_lookup_render_the_same(gl_clean, bake, 
                     "near_light",
                     lambda light, inverse, *a, paired: np.zeros(len(inverse), dtype=bool),
                 )
-                assert not np.array_equal(fresh_image(s), split), (
-                    "the case needs no reverse lookup"
-                )
+                assert not np.array_equal(fresh_image(s), split), "the case needs no reverse lookup"
     assert drawn_far > 0, "no pair was drawn without the reverse lookup"
 
 
