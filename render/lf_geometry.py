@@ -133,6 +133,12 @@ def segment_meets_boxes(a, b, inverse: list, centres: list, halves: list, paired
     if len(inverse) == 0:
         return np.zeros(0 if paired else np.shape(b)[:-1] + (0,), dtype=bool)
     pa, pb = in_object_spaces(a, inverse), in_object_spaces(b, inverse, paired)
+    return object_segments_meet_boxes(pa, pb, centres, halves)
+
+
+def object_segments_meet_boxes(pa: np.ndarray, pb: np.ndarray, centres, halves) -> np.ndarray:
+    """``segment_meets_boxes`` with the segments' ends given in each box's object space:
+    (..., 3) ends against (..., 3) padded box centres and half extents."""
     c = np.asarray(centres, dtype=np.float64)
     h = np.asarray(halves, dtype=np.float64) * 1.001 + 1e-9 * np.abs(c).max(initial=1.0)
     d = pb - pa

@@ -79,7 +79,7 @@ class OcclusionPass:
         self._boxes = BoxStream(ctx)
         self._per_pair: tuple | None = None
         """(occluders, bias scale, per (light, object) kind near 1 / far 0 / unknown -1, far
-        cap): ``list_pairs``' memo."""
+        cap, the light in the object's space): ``list_pairs``' memo."""
         """The box volumes' vertex stream."""
 
     def targets_for(self, n_lights: int) -> int:
@@ -135,8 +135,9 @@ class OcclusionPass:
         positions = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(n_l, 3)
         if occluders is None:
             occluders = lf_geometry.occluder_mask(scene.lights, placed.centres_w, placed.radii_w)
-        # a pair's kind near / far and its far cap follow the lights and the objects alone:
-        # found once per pair while they stay (the frame's ``occluders``, kept as long)
+        # a pair's light in its occluder's object space, its kind near / far and its far cap
+        # follow the lights and the objects alone: found once per pair while they stay (the
+        # frame's ``occluders``, kept as long)
         memo = self._per_pair
         if (
             memo is None
@@ -145,7 +146,8 @@ class OcclusionPass:
             or memo[2].shape != (n_l, n)
         ):
             memo = self._per_pair = (
-                occluders, float(bias_scale), np.full((n_l, n), -1, dtype=np.int8), np.zeros((n_l, n, 4), np.float32)
+                occluders, float(bias_scale), np.full((n_l, n), -1, dtype=np.int8), np.zeros((n_l, n, 4), np.float32),
+                np.zeros((n_l, n, 3)),
             )  # fmt: skip
         li = oj = np.zeros(0, dtype=np.int64)
         if n_l and n:
@@ -155,22 +157,35 @@ class OcclusionPass:
             if map_only is not None:
                 every = every & ~np.asarray(map_only, dtype=bool)
             li, oj = np.nonzero(every)  # everything below per pair that may cast
-        at, inv, c, h = (np.take(a, i, axis=0) for a, i in ((positions, li), (inverse, oj), (table.centres, oj), (table.halves, oj)))  # fmt: skip
-        meets = lf_geometry.segment_meets_boxes(scene.camera.position, at, inv, c, h, paired=True)
-        known_near, known_caps = memo[2].reshape(-1), memo[3].reshape(-1, 4)
+        known_near, known_caps, known_light = (
+            memo[2].reshape(-1),
+            memo[3].reshape(-1, 4),
+            memo[4].reshape(-1, 3),
+        )
         flat = li * n + oj
         new = np.take(known_near, flat) < 0
         if new.any():
             pick = np.flatnonzero(new)
+            lp, op = li[pick], oj[pick]
+            at, inv = np.take(positions, lp, axis=0), np.take(inverse, op, axis=0)
+            known_light[flat[pick]] = lf_geometry.in_object_spaces(at, inv, paired=True)
             known_near[flat[pick]] = lf_geometry.near_light(
-                at[pick], inv[pick], c[pick], h[pick], np.take(table.n_st, oj[pick]), float(bias_scale), paired=True
+                at, inv, np.take(table.centres, op, axis=0), np.take(table.halves, op, axis=0),
+                np.take(table.n_st, op), float(bias_scale), paired=True,
             )  # fmt: skip
-            known_caps[flat[pick]] = lf_geometry.far_caps(positions, placed.centres_w, placed.halves_w, (li[pick], oj[pick]))  # fmt: skip
+            known_caps[flat[pick]] = lf_geometry.far_caps(
+                positions, placed.centres_w, placed.halves_w, (lp, op)
+            )
         near = np.take(known_near, flat).astype(bool)
         caps = np.take(known_caps, flat, axis=0)
+        eye = lf_geometry.in_object_spaces(scene.camera.position, inverse) if n else np.zeros((0, 3))
+        meets = lf_geometry.object_segments_meet_boxes(
+            np.take(eye, oj, axis=0), np.take(known_light, flat, axis=0),
+            np.take(table.centres, oj, axis=0), np.take(table.halves, oj, axis=0),
+        )  # fmt: skip
         mesh = np.zeros(len(li), dtype=bool)
         if mesh_pairs is not None:
-            mesh = np.broadcast_to(mesh_pairs, (n_l, n))[li, oj]
+            mesh = np.take(np.broadcast_to(mesh_pairs, (n_l, n)).reshape(-1), flat)
         self.n_pairs = len(li)
         self.n_fullscreen = int(meets.sum())
         self.n_near = int((near & ~meets).sum())
@@ -195,10 +210,11 @@ class OcclusionPass:
         (``segments``). Write the pair texture."""
         li, oj, kind, group, caps = self._listed
         draw = np.minimum(kind, 1) + ((kind == 2) & self.boxes)
-        order = np.lexsort((oj, li, kind, draw, group))
-        li, oj, kind, group, draw = (a[order] for a in (li, oj, kind, group, draw))
+        n_l, n = int(li.max(initial=0)) + 1, int(oj.max(initial=0)) + 1
+        order = np.argsort((((group * 3 + draw) * 3 + kind) * n_l + li) * n + oj)  # (each key once)
+        li, oj, kind, group, draw = (np.take(a, order) for a in (li, oj, kind, group, draw))
         self.pair_rows = np.column_stack([li, oj])
-        self.pair_caps = caps[order].reshape(-1, 4)
+        self.pair_caps = np.take(caps, order, axis=0).reshape(-1, 4)
         self.segments = []
         if len(li):
             code = group * 3 + draw

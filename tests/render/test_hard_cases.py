@@ -776,7 +776,7 @@ def test_camera_inside_a_shadow_volume(gl_clean, bake, monkeypatch):
     agree, n = agreement(tb, lb, scene)
 
     monkeypatch.setattr(
-        lf_geometry, "segment_meets_boxes", lambda a, b, inv, c, h, paired: np.zeros(len(inv), dtype=bool)
+        lf_geometry, "object_segments_meet_boxes", lambda pa, pb, c, h: np.zeros(len(pa), dtype=bool)
     )
     broken, _ = agreement(tb, lf_buffers(gl_clean, fields, scene, depth=False), scene)
     print(f"camera in a shadow volume: full-screen pairs {lb['stats']['fullscreen_volumes']}, "
