@@ -34,9 +34,10 @@
 #define REVERSE_LOOKUP 1
 #endif
 // REVERSE_LOOKUP 0: the program of the (light, occluder) pairs whose light lies provably far
-// outside the occluder's box (render/lightfield.py _near_light), where the depth-corrected
-// lookup's start from P's end below can never be taken. A SIMD machine runs an if's body
-// whenever one fragment of the group takes it, so the branch is compiled out for them.
+// outside the occluder's box (kind 0: render/lf_geometry.py near_light), where the
+// depth-corrected lookup's start from P's end below can never be taken. A SIMD machine runs an
+// if's body whenever one fragment of the group takes it (llvmpipe whenever it is there), so
+// the branch is compiled out for them.
 
 uniform sampler2D u_gposition;
 flat in int v_occluder;     // object index j
