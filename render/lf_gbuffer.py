@@ -59,9 +59,9 @@ def _by_corner(rows: np.ndarray, index: np.ndarray) -> np.ndarray:
 
 
 class BoundMeshes:
-    """The distinct fields' bound meshes in a texture and an index buffer (``bound_mesh.glsl``
-    pulls them by mesh and index): each field's k-DOP, then each field's box; and the proxy
-    index buffer of the G-buffer's draws (the k-DOPs' triangles)."""
+    """The distinct fields' bound meshes in a texture (``bound_mesh.glsl`` pulls them by mesh
+    and index): each field's k-DOP, then each field's box; the k-DOPs' shadow volumes by
+    corner in another; and the proxy index buffer of the G-buffer's draws."""
 
     def __init__(
         self,
@@ -93,8 +93,8 @@ class BoundMeshes:
 
     def bind(self, field_names: list[str], field_of: np.ndarray) -> Meshes:
         """Bind the bound meshes of these distinct fields: their distinct rows in the texture
-        (shorter lists end in repeats of their last row), their indices in the index buffer of
-        ``vao``; both, and their layout, made once per set of fields."""
+        (shorter lists end in repeats of their last row), the k-DOPs' shadow volumes by corner
+        in ``corners``, and the proxies' layout; made once per set of fields."""
         key = tuple(field_names)
         if self._tex is None or self.meshes is None or key != self._key:
             meshes = [self.volumes[name] for name in key] + [self.boxes[name] for name in key]
@@ -102,22 +102,14 @@ class BoundMeshes:
             rows = np.concatenate(
                 [np.concatenate([m, np.repeat(m[-1:], n - len(m), axis=0)]) for m, _, _ in meshes]
             )
-            texels = np.zeros((-(-2 * len(rows) // VOLUME_WIDTH) * VOLUME_WIDTH, 4), dtype=np.float32)
-            texels[0 : 2 * len(rows) : 2, :3] = rows[:, :3]
-            texels[1 : 2 * len(rows) : 2, :3] = rows[:, 3:]
             self.release()
-            self._tex = _mesh_texture(self.ctx, texels)
+            self._tex = _mesh_texture(self.ctx, rows)
             # the k-DOPs' volumes by corner, each padded to ``stride`` corners by repeats of
-            # its last (degenerate triangles): the occlusion pass's one vertex stream
+            # its last (degenerate triangles): the occlusion pass's vertex streams
             kdop_volumes = meshes[: len(key)]
             stride = max(len(index) for _, index, _ in kdop_volumes)
-            corners = np.concatenate(
-                [m[np.pad(i, (0, stride - len(i)), mode="edge")] for m, i, _ in kdop_volumes]
-            )
-            by_corner = np.zeros((-(-2 * len(corners) // VOLUME_WIDTH) * VOLUME_WIDTH, 4), dtype=np.float32)
-            by_corner[0 : 2 * len(corners) : 2, :3] = corners[:, :3]
-            by_corner[1 : 2 * len(corners) : 2, :3] = corners[:, 3:]
-            self._corners = _mesh_texture(self.ctx, by_corner)
+            corners = [m[np.pad(i, (0, stride - len(i)), mode="edge")] for m, i, _ in kdop_volumes]
+            self._corners = _mesh_texture(self.ctx, np.concatenate(corners))
             self._key = key
             # each field's proxy triangles, padded to one length by degenerate triangles
             kdops = meshes[: len(key)]
@@ -231,8 +223,12 @@ class BoundMeshes:
         self.meshes = None
 
 
-def _mesh_texture(ctx: moderngl.Context, texels: np.ndarray) -> moderngl.Texture:
-    """An RGBA32F texture of ``texels`` (VOLUME_WIDTH a row), nearest filtering."""
+def _mesh_texture(ctx: moderngl.Context, rows: np.ndarray) -> moderngl.Texture:
+    """An RGBA32F texture of mesh ``rows`` ((n, 6): corner, normal), two texels a row,
+    VOLUME_WIDTH texels a texture row, nearest filtering."""
+    texels = np.zeros((-(-2 * len(rows) // VOLUME_WIDTH) * VOLUME_WIDTH, 4), dtype=np.float32)
+    texels[0 : 2 * len(rows) : 2, :3] = rows[:, :3]
+    texels[1 : 2 * len(rows) : 2, :3] = rows[:, 3:]
     tex = ctx.texture((VOLUME_WIDTH, len(texels) // VOLUME_WIDTH), 4, texels.tobytes(), dtype="f4")
     tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
     return tex

@@ -7,9 +7,9 @@ point P of another object, the segment P -> light is looked up in the occluder's
 up to GL_MAX_DRAW_BUFFERS targets written by one draw.
 
 The pairs are culled for all lights and objects at once (NumPy over the pairs that may cast),
-listed in a texture, and drawn as one vertex stream per target group whatever the number of
-pairs and of distinct fields (the k-DOPs' volumes by corner, or the boxes by index), and one
-draw of the group's full-screen pairs.
+listed in a texture, and drawn, whatever the number of pairs and of distinct fields, as at
+most two vertex streams per target group, one per program (the k-DOPs' volumes by corner, or
+the boxes by index), and with box volumes one draw of the group's full-screen pairs.
 """
 
 from __future__ import annotations
