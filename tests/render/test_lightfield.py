@@ -814,6 +814,35 @@ def test_volumes_end_at_the_scene_box(gl_clean, small_fields, monkeypatch):
     assert differ <= 2
 
 
+def test_kept_pairs_follow_moved_objects_and_lights(gl_clean, small_fields):
+    """Pass 2 keeps each pair's kind, far cap and light in object space while the objects and
+    lights stay: after the ball moves and a light comes to 2 cm above its top (a pair that
+    needs the lookup from P's end), and after the light alone moves back, a kept renderer's
+    frame is a fresh renderer's, byte for byte."""
+    scene = small_scene()
+    opts = FieldOptions(field_maps="off")
+    ball = [o.name for o in scene.objects].index("ball")
+    moved = scene.copy()
+    moved.objects[ball].translation = (0.3, 0.6, -0.2)  # radius 0.5: its top at y = 1.1
+    moved.lights[0].position = (0.3, 1.12, -0.2)
+    back = moved.copy()
+    back.lights[0].position = scene.lights[0].position
+    kept = FieldRenderer(gl_clean, small_fields, scene, opts)
+    try:
+        first = kept.render(scene, W, H)
+        frames = [(s, kept.render(s, W, H), dict(kept.last_stats)) for s in (moved, back)]
+    finally:
+        kept.release()
+    assert frames[0][2]["shadow_volumes"] > 0
+    assert not np.array_equal(first, frames[0][1]), "the move changes nothing"
+    for s, image, _ in frames:
+        fresh = FieldRenderer(gl_clean, small_fields, s, opts)
+        try:
+            assert np.array_equal(image, fresh.render(s, W, H))
+        finally:
+            fresh.release()
+
+
 def test_volumes_leave_the_occluders_own_pixels(gl_clean, small_fields, monkeypatch):
     """The occlusion shader leaves an occluder's own pixels by their object index (its field
     shadows itself in the lighting pass): with the ball the only occluder, its volumes run the
