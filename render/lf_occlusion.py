@@ -69,7 +69,6 @@ class OcclusionPass:
         self.segments: list[tuple[int, int, int, int]] = []
         """The draws: (group, 0 kind-0 volumes / 1 the others / 2 full-screen pairs drawn
         apart from box volumes, first row, count)."""
-        self.pairs_of = np.zeros(0, dtype=np.int64)
         self.boxes = False
         """Whether the last frame's volumes were the occluders' boxes (``list_pairs``)."""
         self.n_pairs = 0
@@ -77,6 +76,8 @@ class OcclusionPass:
         self.n_fullscreen = 0
         self.n_mesh = 0
         self._boxes = BoxStream(ctx)
+        self._pair_bytes = b""
+        """What the pair texture holds (``_upload``)."""
         self._per_pair: tuple | None = None
         """(occluders, bias scale, per (light, object) kind near 1 / far 0 / unknown -1, far
         cap, the light in the object's space): ``list_pairs``' memo."""
@@ -200,8 +201,6 @@ class OcclusionPass:
             listed = ~(mesh & np.asarray(mesh_only, dtype=bool)[oj])
         li, oj, kind, caps = li[listed], oj[listed], kind[listed], caps[listed]
         self._listed = (li, oj, kind, li // (4 * self.targets_for(n_l)), caps)
-        self.pairs_of = np.bincount(oj, minlength=n)
-        """Per object, the pairs drawn with it as the occluder."""
 
     def arrange(self) -> None:
         """Sort the listed pairs into draws, per visibility group: the pairs of kind 0 (the
@@ -232,7 +231,11 @@ class OcclusionPass:
         texels[: len(li), 0, 1] = oj
         texels[: len(li), 0, 2] = kind
         texels[: len(li), 1] = self.pair_caps
+        data = texels.tobytes()
+        if self._pairs is not None and data == self._pair_bytes:
+            return  # (a still frame lists the same pairs: no upload)
         self._pairs = row_texture(self.ctx, self._pairs, texels.reshape(-1, 4), PAIR_WIDTH, headroom=2)
+        self._pair_bytes = data
 
     def draw(
         self,

@@ -196,7 +196,6 @@ class SceneTables:
         self._static_names: tuple[str, ...] | None = None
         self._placed: tuple[tuple, Placed] | None = None
         self._occluders: tuple | None = None
-        self._quiet: tuple | None = None
         """The last frame's placements and what they gave (``upload_objects``)."""
         self._lights: tuple | None = None
         """The last frame's lights and their rows (``upload_lights``)."""
@@ -320,29 +319,28 @@ class SceneTables:
         """``lf_geometry.occluder_mask`` of the frame: (light, object) pairs that may cast,
         kept while the objects (``placed``, kept while they stand still) and the lights (the
         rows ``upload_lights`` returned, the same array while they stay) stay."""
-        memo = self._occluders
-        if memo is None or memo[0] is not placed or memo[1] is not lights:
-            memo = self._occluders = (
-                placed,
-                lights,
-                lf_geometry.occluder_mask(scene.lights, placed.centres_w, placed.radii_w),
-            )
-        return memo[2]
+        return self._light_pairs(scene, placed, lights)[2]
 
     def casts_nothing(self, scene: Scene, placed: Placed, lights: np.ndarray) -> np.ndarray:
         """``lf_geometry.casts_nothing`` of the frame: (light, object) pairs whose object casts
         onto no other (a floor under its lights), on the boxes around the meshes' bounds; kept
-        as ``occluders`` is."""
-        memo = self._quiet
+        with ``occluders``."""
+        return self._light_pairs(scene, placed, lights)[3]
+
+    def _light_pairs(self, scene: Scene, placed: Placed, lights: np.ndarray) -> tuple:
+        """(placed, lights, occluders, casts nothing): both (light, object) masks, found
+        together once per placement and set of lights."""
+        memo = self._occluders
         if memo is None or memo[0] is not placed or memo[1] is not lights:
             positions = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(-1, 3)
             halves = lf_geometry.mesh_halves_w(placed.model, placed.table.halves)
-            memo = self._quiet = (
+            memo = self._occluders = (
                 placed,
                 lights,
+                lf_geometry.occluder_mask(scene.lights, placed.centres_w, placed.radii_w),
                 lf_geometry.casts_nothing(positions, placed.centres_w, halves, placed.radii_w),
             )
-        return memo[2]
+        return memo
 
     def upload_lights(self, scene: Scene) -> np.ndarray:
         """The light table: position and type, radiance and range, spot cone. Returns the
