@@ -349,6 +349,7 @@ def bake_object(
     uv: int | None = None,
     st: int | None = None,
     slabs: Iterable[str | int] | None = None,
+    slab_st: dict[int, int] | None = None,
     supersample: int = 1,
     progress: ProgressFn | None = None,
     memory_budget: int = BAKE_MEMORY_BUDGET,
@@ -356,14 +357,19 @@ def bake_object(
     """Bake the fields of one object (its mesh in object space; placement plays no part).
 
     ``uv``, ``st`` and ``slabs`` default to ``obj.bake``; ``slabs`` are names from
-    ``SLAB_NAMES`` or indices. Raises GLLimitError (naming the limit) when a tile does not fit
-    the device, LightslabError for a bad resolution.
+    ``SLAB_NAMES`` or indices. ``slab_st`` (slab index -> st) gives slabs their own focal-plane
+    resolution; by default ``obj.bake.slab_st`` unless ``st`` is given. Raises GLLimitError
+    (naming the limit) when a tile does not fit the device, LightslabError for a bad
+    resolution.
     """
     start = time.perf_counter()
     n_uv = _check_int("uv", obj.bake.uv if uv is None else uv, 2)
     n_st = _check_int("st", obj.bake.st if st is None else st, 1)
     ss = _check_int("supersample", supersample, 1)
     slab_ids = sorted({_slab_index(k) for k in (obj.bake.slabs if slabs is None else slabs)})
+    if slab_st is None:
+        slab_st = {} if st is not None else {SLAB_NAMES.index(s): v for s, v in obj.bake.slab_st}
+    st_of = {k: _check_int(f"st of slab {SLAB_NAMES[k]}", slab_st.get(k, n_st), 1) for k in slab_ids}
     limits = gl_limits(ctx)
     for value, name in (
         (limits.max_draw_buffers, "GL_MAX_DRAW_BUFFERS"),
@@ -371,8 +377,10 @@ def bake_object(
     ):
         if value < 2:
             raise GLLimitError(f"bake: needs 2 colour targets, {name} = {value}")
-    layout = _layout(n_uv * n_uv, n_st * ss, limits, int(memory_budget))
-    _check_memory(obj.name, len(slab_ids) * n_uv * n_uv * n_st * n_st * BYTES_PER_RAY)
+    layouts = {
+        t: _layout(n_uv * n_uv, t * ss, limits, int(memory_budget)) for t in sorted(set(st_of.values()))
+    }
+    _check_memory(obj.name, sum(n_uv * n_uv * t * t for t in st_of.values()) * BYTES_PER_RAY)
     center, half = S.padded_box(mesh.bounds)
     fields = ObjectFields(
         hull=dop_extents(mesh.merged()[0]),
@@ -393,7 +401,6 @@ def bake_object(
         program = cache.program(vertex="bake.vert", fragment="bake.frag")
         resolve = cache.program(vertex="fullscreen_triangle.vert", fragment="bake_resolve.frag")
         parts = [_GpuPart(ctx, program, p, center) for p in mesh.parts if len(p.faces)]
-        targets = _Targets(ctx, layout, ss)
         resolve_vao = ctx.vertex_array(resolve, [])
         resolve["u_albedo"].value = 0
         resolve["u_geometry"].value = 1
@@ -401,13 +408,22 @@ def bake_object(
         program["u_center"].value = (0.0, 0.0, 0.0)  # vertices are uploaded relative to it
         program["u_half"].value = tuple(float(x) for x in half)
         program["u_n_uv"].value = n_uv
-        program["u_columns"].value = layout.columns
-        program["u_tile_scale"].value = (1.0 / layout.columns, 1.0 / layout.rows)
         program["u_texture"].value = 0
-        for k in slab_ids:
-            fields.slabs[k] = _bake_slab(
-                ctx, program, resolve_vao, parts, targets, layout, k, n_uv, n_st, half, progress
-            )
+        for t, layout in layouts.items():  # slabs of one resolution share their targets
+            if targets is not None:  # (rebound first: a new framebuffer restores the bound one)
+                if previous_fbo is not None:
+                    previous_fbo.use()
+                targets.release()
+                targets = None
+            targets = _Targets(ctx, layout, ss)
+            program["u_columns"].value = layout.columns
+            program["u_tile_scale"].value = (1.0 / layout.columns, 1.0 / layout.rows)
+            for k in slab_ids:
+                if st_of[k] == t:
+                    fields.slabs[k] = _bake_slab(
+                        ctx, program, resolve_vao, parts, targets, layout, k, n_uv, t, half, progress
+                    )
+        fields.slabs = dict(sorted(fields.slabs.items()))
     finally:
         if resolve_vao is not None:
             resolve_vao.release()
@@ -529,8 +545,9 @@ def bake_scene(
         n_uv = obj.bake.uv if uv is None else uv
         n_st = obj.bake.st if st is None else st
         slab_ids = tuple(sorted({_slab_index(k) for k in obj.bake.slabs}))
+        slab_st = {} if st is not None else {SLAB_NAMES.index(s): v for s, v in obj.bake.slab_st}
         ident = bake_identity(mesh)  # a uniform colour is baked white and becomes the tint
-        key = (ident.hash, n_uv, n_st, slab_ids, ss)
+        key = (ident.hash, n_uv, n_st, slab_ids, ss, tuple(sorted(slab_st.items())))
         shared = done[key].name if key in done else None
         if shared is not None:
             first = done[key]  # same arrays, own dict: editing one object's slabs spares the other
@@ -543,7 +560,15 @@ def bake_scene(
             if bar is not None:
                 bar.start(obj.name)
             fields = bake_object(
-                ctx, obj, ident.mesh, uv=n_uv, st=n_st, slabs=slab_ids, supersample=ss, progress=bar
+                ctx,
+                obj,
+                ident.mesh,
+                uv=n_uv,
+                st=n_st,
+                slabs=slab_ids,
+                slab_st=slab_st,
+                supersample=ss,
+                progress=bar,
             )
             fields.tint = ident.tint
             geo_key = (ident.geometry, *key[1:])

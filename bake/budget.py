@@ -34,7 +34,7 @@ from __future__ import annotations
 import dataclasses
 import heapq
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,6 +57,7 @@ __all__ = [
     "budget_table",
     "field_bytes",
     "fit_budget",
+    "resolutions",
     "silhouette",
     "silhouette_loss",
     "texture_loss",
@@ -289,20 +290,30 @@ def thin_resolution(mesh: ObjectMesh, slabs: Iterable[int]) -> int:
     return _thin_cache[key]
 
 
-def too_coarse_for_thin_parts(mesh: ObjectMesh, slabs: Iterable[int], st: int) -> bool:
+def too_coarse_for_thin_parts(mesh: ObjectMesh, slabs: Iterable[int], st: int | Mapping[int, int]) -> bool:
     """``st < thin_resolution(mesh, slabs)``, with one opening per view: the largest side k
     of ``_THIN_SIDES`` with GRID // k > st (an opening removes the more the larger its
-    square). Kept per mesh geometry and resolution."""
-    key = (*_thin_key(mesh, slabs), int(st))
-    if key not in _coarse_cache:
-        sides = [k for k in _THIN_SIDES if GRID // k > st]
-        _coarse_cache[key] = bool(sides) and any(_removes_thin(m, sides[-1]) for m in _views(mesh, slabs))
-    return _coarse_cache[key]
+    square). ``st`` may give each slab its own (slab index -> st): then each slab axis is
+    judged at the coarsest of its slabs. Kept per mesh geometry, slab axis and resolution."""
+    slabs = sorted(set(slabs))
+    per = st if isinstance(st, Mapping) else dict.fromkeys(slabs, st)
+    for axis in sorted({k // 2 for k in slabs}):
+        axis_slabs = [k for k in slabs if k // 2 == axis]
+        coarsest = int(min(per[k] for k in axis_slabs))
+        key = (*_thin_key(mesh, axis_slabs), coarsest)
+        if key not in _coarse_cache:
+            sides = [k for k in _THIN_SIDES if GRID // k > coarsest]
+            views = _views(mesh, axis_slabs)
+            _coarse_cache[key] = bool(sides) and any(_removes_thin(m, sides[-1]) for m in views)
+        if _coarse_cache[key]:
+            return True
+    return False
 
 
 @dataclass
 class Allocation:
-    """One group of objects that share fields: its settings, loss curve and chosen level."""
+    """One unit of the allocation: the slabs of one slab axis (or all slabs) of a group of
+    objects that share fields, with its settings, loss curve and chosen level."""
 
     names: list[str]
     uv: int
@@ -311,10 +322,16 @@ class Allocation:
     """Loss per level of ``ST_LEVELS`` (None: the resolution is fixed)."""
     st: int
     fixed: bool
+    slab_ids: tuple[int, ...] = ()
+    """The slabs (indices into ``SLAB_NAMES``) that take this unit's ``st``."""
 
     @property
     def bytes(self) -> int:
         return field_bytes(self.uv, self.st, self.slabs)
+
+    @property
+    def label(self) -> str:
+        return " ".join(SLAB_NAMES[k] for k in self.slab_ids)
 
 
 def allocate(groups: list[Allocation], budget: int) -> bool:
@@ -355,35 +372,61 @@ def allocate(groups: list[Allocation], budget: int) -> bool:
     return True
 
 
-def _groups(scene: Scene, uv: int | None) -> list[Allocation]:
-    """The scene's objects grouped by the fields they share, in scene order, with their loss."""
-    groups: dict[tuple, Allocation] = {}
+def _groups(scene: Scene, uv: int | None, per_slab: bool = False) -> list[Allocation]:
+    """The scene's allocation units in scene order, with their loss: per group of objects that
+    share fields, one per slab axis (``per_slab``) or one for all its slabs. An object whose
+    ``[objects.bake]`` sets ``st`` or ``slab_st`` keeps them: one fixed unit per slab."""
+    groups: dict[tuple, list[Allocation]] = {}
     meshes: dict[tuple, tuple[ObjectMesh, list[int]]] = {}
     weight: dict[tuple, float] = {}
     for obj in scene.objects:
         ident = bake_identity(load_object_mesh(obj))
         n_uv = obj.bake.uv if uv is None else uv
         slabs = sorted({SLAB_NAMES.index(s) for s in obj.bake.slabs})
-        fixed = obj.bake.st_given
-        key = (ident.hash, n_uv, tuple(slabs), obj.bake.st if fixed else None)
+        fixed = obj.bake.st_given or bool(obj.bake.slab_st)
+        given = tuple(sorted(obj.bake.resolutions().items())) if fixed else None
+        key = (ident.hash, n_uv, tuple(slabs), given)
         if key not in groups:
-            groups[key] = Allocation([], n_uv, len(slabs), None, obj.bake.st, fixed)
+            if fixed:
+                parts = [((k,), obj.bake.resolutions()[k]) for k in slabs]
+            elif per_slab:
+                axes = sorted({k // 2 for k in slabs})
+                parts = [(tuple(k for k in slabs if k // 2 == a), obj.bake.st) for a in axes]
+            else:
+                parts = [(tuple(slabs), obj.bake.st)]
+            groups[key] = [Allocation([], n_uv, len(ids), None, st, fixed, ids) for ids, st in parts]
             meshes[key] = (ident.mesh, slabs)
             weight[key] = 0.0
-        groups[key].names.append(obj.name)
+        for g in groups[key]:
+            g.names.append(obj.name)
         weight[key] += 1.0  # each instance can be seen as closely as the others
-    for key, g in groups.items():
-        if not g.fixed:
-            g.loss = (silhouette_loss(*meshes[key]) + texture_loss(*meshes[key])) * weight[key]
-    return list(groups.values())
+    for key, units in groups.items():
+        mesh, slabs = meshes[key]
+        axes = len({k // 2 for k in slabs})
+        for g in units:
+            if not g.fixed:
+                share = len({k // 2 for k in g.slab_ids}) / axes  # of the object's mean over views
+                loss = silhouette_loss(mesh, g.slab_ids) + texture_loss(mesh, g.slab_ids)
+                g.loss = loss * share * weight[key]
+    return [g for units in groups.values() for g in units]
+
+
+def resolutions(groups: list[Allocation]) -> dict[str, dict[int, int]]:
+    """Object name -> slab index -> the focal-plane resolution the allocation chose."""
+    out: dict[str, dict[int, int]] = {}
+    for g in groups:
+        for n in g.names:
+            out.setdefault(n, {}).update(dict.fromkeys(g.slab_ids, g.st))
+    return out
 
 
 def fit_budget(
-    scene: Scene, budget_mib: float | None, *, uv: int | None = None
+    scene: Scene, budget_mib: float | None, *, uv: int | None = None, per_slab: bool = False
 ) -> tuple[Scene, list[Allocation] | None]:
-    """``scene`` with each object's ``st`` chosen under ``budget_mib`` (the module doc), and the
-    allocation (None when nothing was chosen: no budget given and the settings fit
-    ``DEFAULT_BUDGET_MIB``)."""
+    """``scene`` with each object's focal-plane resolutions chosen under ``budget_mib`` (the
+    module doc), per slab axis (``per_slab``) or one per object, and the allocation (None
+    when nothing was chosen: no budget given and the settings fit ``DEFAULT_BUDGET_MIB``).
+    An object's ``st`` becomes the largest of its slabs', ``slab_st`` the others."""
     if budget_mib is not None and not budget_mib > 0:
         raise LightslabError(f"--budget: expected a number of MiB > 0, got {budget_mib}")
     if budget_mib is None:
@@ -391,14 +434,15 @@ def fit_budget(
         for obj in scene.objects:
             mesh = load_object_mesh(obj)
             n_uv = obj.bake.uv if uv is None else uv
-            key = (bake_identity(mesh).hash, n_uv, obj.bake.st, obj.bake.slabs)
+            per = obj.bake.resolutions()
+            key = (bake_identity(mesh).hash, n_uv, tuple(per.items()))
             if key not in seen:
                 seen.add(key)
-                total += field_bytes(n_uv, obj.bake.st, len(obj.bake.slabs))
+                total += sum(field_bytes(n_uv, st, 1) for st in per.values())
         if total <= DEFAULT_BUDGET_MIB * 2**20:
             return scene, None
         budget_mib = DEFAULT_BUDGET_MIB
-    groups = _groups(scene, uv)
+    groups = _groups(scene, uv, per_slab)
     budget = int(budget_mib * 2**20)
     target = budget
     # The packed atlas is larger than the fields: aim the fields lower until it fits, by the
@@ -413,28 +457,33 @@ def fit_budget(
         allocate(groups, 0)  # the lowest levels
         packed = atlas_bytes(groups)
     if packed > budget:
-        lowest = ", ".join(f"{g.names[0]} at st {g.st}" for g in groups)
+        lowest = ", ".join(dict.fromkeys(f"{g.names[0]} at st {g.st}" for g in groups))
         raise LightslabError(
             f"--budget {budget_mib:,.0f} MiB: the fields need at least {packed / 2**20:,.1f} MiB "
             f"on the GPU ({lowest}); raise the budget, lower --uv, or bake fewer slabs"
         )
-    st = {n: g.st for g in groups for n in g.names}
-    objects = [dataclasses.replace(o, bake=dataclasses.replace(o.bake, st=st[o.name])) for o in scene.objects]
+    chosen = resolutions(groups)
+    objects = []
+    for o in scene.objects:
+        per = chosen[o.name]
+        st = max(per.values())
+        slab_st = tuple((SLAB_NAMES[k], v) for k, v in sorted(per.items()) if v != st)
+        objects.append(dataclasses.replace(o, bake=dataclasses.replace(o.bake, st=st, slab_st=slab_st)))
     return dataclasses.replace(scene, objects=objects), groups
 
 
 def budget_table(groups: list[Allocation], budget_mib: float) -> str:
-    """What the budget chose: per group of objects, uv, st, MiB; and the total."""
-    head = f"{'objects':<32} {'uv':>4} {'st':>5} {'MiB':>9}"
+    """What the budget chose: per unit (objects, slabs), uv, st, MiB; and the total."""
+    head = f"{'objects':<32} {'slabs':<17} {'uv':>4} {'st':>5} {'MiB':>9}"
     lines = [head, "-" * len(head)]
     for g in groups:
         names = ", ".join(g.names)
         names = names if len(names) <= 32 else names[:29] + "..."
         mark = " (set)" if g.fixed else ""
-        lines.append(f"{names:<32} {g.uv:>4} {g.st:>5} {g.bytes / 2**20:>9.1f}{mark}")
+        lines.append(f"{names:<32} {g.label:<17} {g.uv:>4} {g.st:>5} {g.bytes / 2**20:>9.1f}{mark}")
     total = sum(g.bytes for g in groups) / 2**20
     lines.append(
-        f"{'total':<32} {'':>4} {'':>5} {total:>9.1f}, {atlas_bytes(groups) / 2**20:.1f} packed on the GPU, "
-        f"of a {budget_mib:,.0f} MiB budget"
+        f"{'total':<32} {'':<17} {'':>4} {'':>5} {total:>9.1f}, {atlas_bytes(groups) / 2**20:.1f} packed on "
+        f"the GPU, of a {budget_mib:,.0f} MiB budget"
     )
     return "\n".join(lines)

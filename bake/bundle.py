@@ -62,6 +62,7 @@ from lightslab.bake.bundle_format import (
     OBJECT_NAME_RE,
     OBJECTS_DIR,
     SLAB_COMPONENTS,
+    SLAB_ST_FEATURE,
     Component,
     align,
     component_dtypes,
@@ -144,20 +145,24 @@ def _prepare(
     if not math.isfinite(seconds) or seconds < 0:
         raise ValueError(f"{where}: bake_seconds: expected a finite number >= 0")
     uv, st = int(fields.uv), int(fields.st)
-    shape = (uv, uv, st, st, 4)
     comps: list[Component] = []
     compressed = isinstance(fields, CompressedFields)
+    slab_st: dict[str, int] = {}
     for k in sorted(fields.slabs):
         sf = fields.slabs[k]
         if k not in range(len(SLAB_NAMES)) or sf.slab != k:
             raise ValueError(f"{where}: slab key {k!r} and SlabFields.slab {sf.slab!r} disagree")
+        st_k = st if compressed or np.ndim(sf.ambient) != 5 else int(np.shape(sf.ambient)[2])
+        if st_k != st:
+            slab_st[SLAB_NAMES[k]] = st_k
+        shape = (uv, uv, st_k, st_k, 4)
         for cname in () if compressed else SLAB_COMPONENTS:
             a = np.asarray(getattr(sf, cname))
             allowed = component_dtypes(cname)
             if a.shape != shape or a.dtype not in allowed:
                 raise ValueError(
                     f"{where}: slab {SLAB_NAMES[k]} {cname}: expected {' or '.join(map(str, allowed))} "
-                    f"{shape} (uv={uv}, st={st}), got {a.dtype} {a.shape}"
+                    f"{shape} (uv={uv}, st={st_k}), got {a.dtype} {a.shape}"
                 )
             comps.append(Component(cname, a, k, encoding))
     kinds = {c.array.dtype.str for c in comps if c.name == "ambient"}
@@ -221,6 +226,7 @@ def _prepare(
         "box_half": half,
         "uv": uv,
         "st": st,
+        **({"slab_st": slab_st} if slab_st else {}),
         "supersample": int(fields.supersample),
         "hull": _hull_entry(fields.hull, where),
         "slabs": [SLAB_NAMES[k] for k in sorted(fields.slabs)],
@@ -280,7 +286,9 @@ def new_manifest(entries: list[dict]) -> dict:
     return {
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
-        "features": ([vq.VQ_FEATURE] if any("vq" in e for e in entries) else []) + instance_features(entries),
+        "features": ([vq.VQ_FEATURE] if any("vq" in e for e in entries) else [])
+        + instance_features(entries)
+        + ([SLAB_ST_FEATURE] if any("slab_st" in e for e in entries) else []),
         "tool": {"name": "lightslab", "version": tool_version()},
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "objects": entries,

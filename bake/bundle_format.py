@@ -24,11 +24,13 @@ FORMAT_NAME = "lightslab-bundle"
 FORMAT_VERSION = 2
 """Bumped only when the meaning of existing keys or bytes changes; new components are not.
 2: each camera-plane sample's focal-plane texels span its own tight window (slab.windows)."""
-KNOWN_FEATURES: frozenset[str] = frozenset({"vq", "instances"})
+SLAB_ST_FEATURE = "slab_st"
+KNOWN_FEATURES: frozenset[str] = frozenset({"vq", "instances", SLAB_ST_FEATURE})
 """Features (manifest ``features``) this reader understands: "vq" = some objects are
 vector-quantised (an entry with a ``vq`` record; components in ``VQ_COMPONENTS``);
 "instances" = some objects have a ``tint`` other than 1 or a container not named for them
-(``bake.sharing``)."""
+(``bake.sharing``); "slab_st" = some objects have slabs at their own focal-plane resolution
+(an entry's ``slab_st``: slab name -> st, for the slabs whose differs from ``st``)."""
 MANIFEST = "manifest.json"
 OBJECTS_DIR = "objects"
 ALIGN = 64
@@ -197,6 +199,7 @@ _CONTAINER_KEYS = (
     "hull",
     "uv",
     "st",
+    "slab_st",
     "supersample",
     "slabs",
     "file",
@@ -250,6 +253,7 @@ def _check_entry(e: Any, where: str, instances: bool = False, checked: set | Non
     ok = all(isinstance(s, str) for s in slabs)
     if not ok or len(set(slabs)) != len(slabs) or not set(slabs) <= set(SLAB_NAMES):
         raise _Bad(f"{where}.slabs: expected distinct names from {SLAB_NAMES}, got {slabs!r}")
+    st_of = _slab_st(e, slabs, st, where)
     file_bytes = _int(e, "file_bytes", where, HEADER_SIZE)
     comps = _need(e, "components", list, where)
     end, keys = HEADER_SIZE, set()
@@ -264,11 +268,13 @@ def _check_entry(e: Any, where: str, instances: bool = False, checked: set | Non
     if end != file_bytes:
         raise _Bad(f"{where}.file_bytes: {file_bytes}, the components end at {end}")
     if "vq" in e:
+        if "slab_st" in e:
+            raise _Bad(f"{where}.slab_st: vector-quantised fields have one st for all slabs")
         _check_vq(e, comps, slabs, uv, st, where)
     else:
-        shape = [uv, uv, st, st, 4]
         ambient = set()
         for s in slabs:
+            shape = [uv, uv, st_of[s], st_of[s], 4]
             for cname in SLAB_COMPONENTS:
                 c = next((c for c in comps if c["slab"] == s and c["name"] == cname), None)
                 if c is None:
@@ -277,13 +283,13 @@ def _check_entry(e: Any, where: str, instances: bool = False, checked: set | Non
                 if c["shape"] != shape or c["dtype"] not in allowed:
                     raise _Bad(
                         f"{where}: slab {s} {cname} is {c['dtype']} {c['shape']}, inconsistent with "
-                        f"uv={uv}, st={st} (expected {' or '.join(allowed)} {shape})"
+                        f"uv={uv}, st={st_of[s]} (expected {' or '.join(allowed)} {shape})"
                     )
                 if cname == "ambient":
                     ambient.add(c["dtype"])
         if len(ambient) > 1:
             raise _Bad(f"{where}: the slabs' ambient components mix dtypes {sorted(ambient)}")
-    if _int(e, "rays", where) != len(slabs) * uv * uv * st * st:
+    if _int(e, "rays", where) != sum(uv * uv * st_of[s] ** 2 for s in slabs):
         raise _Bad(f"{where}.rays: does not match slabs, uv and st")
     if "vq" in e or not slabs:  # what the uncompressed fields take (or took, before 16-bit ambient)
         per_ray = [ray_bytes(d) for d in component_dtypes("ambient")]
@@ -293,6 +299,19 @@ def _check_entry(e: Any, where: str, instances: bool = False, checked: set | Non
         raise _Bad(f"{where}.raw_bytes: does not match rays × {' or '.join(map(str, per_ray))} bytes")
     if checked is not None:
         checked.add(key)
+
+
+def _slab_st(e: dict, slabs: list[str], st: int, where: str) -> dict[str, int]:
+    """Slab name -> focal-plane resolution: ``st``, or the entry's ``slab_st`` where it sets one."""
+    if "slab_st" not in e:
+        return dict.fromkeys(slabs, st)
+    per = _need(e, "slab_st", dict, where)
+    for s, v in per.items():
+        if s not in slabs:
+            raise _Bad(f"{where}.slab_st: {s!r} is not one of the baked slabs {slabs}")
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1 or v == st:
+            raise _Bad(f"{where}.slab_st.{s}: expected an integer >= 1 other than st = {st}, got {v!r}")
+    return {s: per.get(s, st) for s in slabs}
 
 
 def _check_vq(e: dict, comps: list, slabs: list[str], uv: int, st: int, where: str) -> None:
@@ -377,6 +396,8 @@ def parse_manifest(path: Path, data: bytes) -> dict:
         objects = _need(m, "objects", list, "manifest")
         if "vq" not in features and any(isinstance(e, dict) and "vq" in e for e in objects):
             raise _Bad("features: objects are vector-quantised but 'vq' is not listed")
+        if SLAB_ST_FEATURE not in features and any(isinstance(e, dict) and "slab_st" in e for e in objects):
+            raise _Bad(f"features: objects have slab_st but '{SLAB_ST_FEATURE}' is not listed")
         names: set[str] = set()
         checked: set[str] = set()
         for i, e in enumerate(objects):

@@ -106,6 +106,8 @@ def _plan_one(obj: ObjectDesc, opts: BakeOptions) -> _Planned:
     uv = obj.bake.uv if opts.uv is None else opts.uv
     st = obj.bake.st if opts.st is None else opts.st
     slabs = sorted({SLAB_NAMES.index(s) for s in obj.bake.slabs})
+    st_of = obj.bake.resolutions(opts.st)
+    slab_st = {k: v for k, v in st_of.items() if v != st}
     ss = DEFAULT_SUPERSAMPLE if opts.supersample is None else opts.supersample
     key = bake_key(
         ident.hash,
@@ -116,8 +118,9 @@ def _plan_one(obj: ObjectDesc, opts: BakeOptions) -> _Planned:
         encoding=opts.encoding,
         zstd_level=opts.zstd_level,
         vq=None if opts.vq is None else asdict(opts.vq),
+        slab_st=slab_st,
     )
-    rays = len(slabs) * uv * uv * st * st
+    rays = sum(uv * uv * t * t for t in st_of.values())
     textured = any(p.texture is not None and p.uvs is not None for p in ident.mesh.parts)
     triangles = sum(len(p.faces) for p in ident.mesh.parts)
     cost = rays * (1.0 + textured + triangles / COST_TRIANGLES)

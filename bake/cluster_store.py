@@ -77,6 +77,7 @@ def bake_key(
     encoding: str,
     zstd_level: int,
     vq: Mapping | None,
+    slab_st: Mapping[int, int] | None = None,
 ) -> str:
     """Digest of everything the bytes of one object's container depend on."""
     desc = {
@@ -91,6 +92,8 @@ def bake_key(
         "zstd_level": int(zstd_level) if encoding == "zstd" else None,
         "vq": None if vq is None else {k: list(v) if isinstance(v, tuple) else v for k, v in vq.items()},
     }
+    if slab_st:  # slabs with their own st (absent otherwise: the keys of earlier bakes hold)
+        desc["slab_st"] = {str(int(k)): int(v) for k, v in sorted(slab_st.items())}
     return hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()
 
 

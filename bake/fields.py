@@ -40,6 +40,11 @@ class SlabFields:
     geometry: np.ndarray
     """(N_uv, N_uv, N_st, N_st, 4) uint16 unorm: depth (zn+1)/2, normal oct x, oct y, diffuse D."""
 
+    @property
+    def st(self) -> int:
+        """This slab's focal-plane samples per side (slabs of one object may differ)."""
+        return int(self.ambient.shape[2])
+
 
 @dataclass
 class ObjectFields:
@@ -54,7 +59,8 @@ class ObjectFields:
     uv: int
     """Camera-plane (slope) samples per side, endpoints included."""
     st: int
-    """Focal-plane samples per side (texel centres)."""
+    """Focal-plane samples per side (texel centres) of the slabs that do not set their own
+    (``SlabFields.st``; ``st_of``)."""
     slabs: dict[int, SlabFields] = field(default_factory=dict)
     """Baked slabs by slab index; a missing slab has no entry."""
     supersample: int = 1
@@ -68,9 +74,20 @@ class ObjectFields:
     """Linear RGB factor the renderer applies to the decoded albedo of this object. Objects of one
     mesh whose material is a uniform colour share fields baked white, each with its colour here."""
 
+    def st_of(self, slab: int) -> int:
+        """Focal-plane samples per side of slab ``slab`` (compressed slabs, ``bake.vq``, have
+        the object's)."""
+        sf = self.slabs.get(slab)
+        return sf.st if isinstance(sf, SlabFields) else self.st
+
+    @property
+    def slab_st(self) -> dict[int, int]:
+        """Slab index -> its focal-plane resolution, for the slabs whose differs from ``st``."""
+        return {k: self.st_of(k) for k in sorted(self.slabs) if self.st_of(k) != self.st}
+
     @property
     def ray_count(self) -> int:
-        return len(self.slabs) * self.uv * self.uv * self.st * self.st
+        return sum(self.uv * self.uv * self.st_of(k) ** 2 for k in self.slabs)
 
     @property
     def raw_bytes(self) -> int:

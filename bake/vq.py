@@ -103,6 +103,8 @@ from lightslab.bake.vq_train import (
     probe_difficulty,
     reorder,
 )
+from lightslab.core.errors import LightslabError
+from lightslab.core.scene import SLAB_NAMES
 
 __all__ = [
     "compress_fields",
@@ -115,6 +117,12 @@ __all__ = [
 def compress_object(f: ObjectFields, settings: VQSettings | None = None) -> CompressedFields:
     """Vector-quantise one object's fields (see the module docstring)."""
     settings = settings or VQSettings()
+    if f.slab_st:
+        per = ", ".join(f"{SLAB_NAMES[k]} {v}" for k, v in f.slab_st.items())
+        raise LightslabError(
+            f"vq: object {f.name!r} has slabs of their own st ({per}; st {f.st}); vector "
+            "quantisation needs one st for all of an object's slabs"
+        )
     start = time.perf_counter()
     block = parse_block(settings.block)
     tw = texel_weights(block)

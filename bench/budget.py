@@ -1,8 +1,9 @@
 """Resolution where the detail is: ``--budget`` against a uniform bake of the same GPU memory.
 
 The close-up scene (``bench/closeup_scenes.py``: a chair on wire legs, a fence of 3 mm wires,
-a gear, a bracket, a floor) is baked four ways: every object at st 64 (the default) and at
-st 45, and with ``bake --budget`` set to each one's GPU memory (its packed atlas). Each bake is rendered from
+a gear, a bracket, a floor) is baked six ways: every object at st 64 (the default) and at
+st 45, and with ``bake --budget`` set to each one's GPU memory (its packed atlas), one st per
+object and one per slab axis (``--per-slab``). Each bake is rendered from
 its fields alone (no meshes for close objects, so the figures are the fields'), against the
 exact renderer: the overview and the three close-ups, the thin pixels of the chair and the
 fence shown in the overview, and the silhouettes at 4x magnification (``image/detail.py``).
@@ -26,6 +27,7 @@ from lightslab.bake import budget as B
 from lightslab.bake.baker import bake_scene
 from lightslab.bench import closeup as CB
 from lightslab.bench import closeup_scenes as C
+from lightslab.core.scene import SLAB_NAMES
 from lightslab.gl.context import gl_description, headless_context
 from lightslab.image import detail
 from lightslab.image.metrics import flip, psnr
@@ -59,11 +61,19 @@ class _Exact:
         return self.truth.render_buffers(scene, *size, outputs=("object",))["object"] == index
 
 
+def _resolution(f) -> str:
+    """An object's st, with the slabs that have their own: ``128 (+y -y 96)``."""
+    own: dict[int, list[str]] = {}
+    for k, st in f.slab_st.items():
+        own.setdefault(st, []).append(SLAB_NAMES[k])
+    return " ".join([str(f.st)] + [f"({' '.join(names)} {st})" for st, names in own.items()])
+
+
 def measure_bake(ctx, scene, exact: _Exact, log=print) -> dict:
     """Bake ``scene`` (its own settings) and measure it (the module doc)."""
     t0 = time.perf_counter()
     fields = bake_scene(scene, ctx=ctx, progress=False)
-    res: dict = {"bake_s": time.perf_counter() - t0, "st": {n: f.st for n, f in fields.items()}}
+    res: dict = {"bake_s": time.perf_counter() - t0, "st": {n: _resolution(f) for n, f in fields.items()}}
     r = LightFieldRenderer(ctx, fields)
     res["gpu_mib"] = r.atlas.gpu_bytes / 2**20
     r.options = FIELDS_ALONE
@@ -145,8 +155,10 @@ def main(argv: list[str] | None = None) -> int:
         for st in (64, 45):
             uniform = res["variants"][f"uniform st {st}"] = measure_bake(ctx, _uniform(scene, st), exact)
             mib = uniform["gpu_mib"]  # the budget: the uniform bake's atlas on the GPU
-            fitted, _ = B.fit_budget(scene, mib)
-            res["variants"][f"--budget {mib:.0f}"] = measure_bake(ctx, fitted, exact)
+            for per_slab in (False, True):
+                fitted, _ = B.fit_budget(scene, mib, per_slab=per_slab)
+                label = f"--budget {mib:.0f}" + (" --per-slab" if per_slab else "")
+                res["variants"][label] = measure_bake(ctx, fitted, exact)
     (a.out / "budget.json").write_text(json.dumps(res, indent=1))
     (a.out / "budget.md").write_text(markdown(res))
     print(markdown(res))

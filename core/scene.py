@@ -53,6 +53,18 @@ class BakeSettings:
     """Whether the scene file sets ``st`` (``lightslab bake --budget`` chooses it otherwise)."""
     slabs: tuple[str, ...] = SLAB_NAMES
     """Directions of travel (from ``SLAB_NAMES``) that get a slab."""
+    slab_st: tuple[tuple[str, int], ...] = ()
+    """Per-slab focal-plane resolutions that differ from ``st`` ((slab name, st) in
+    ``SLAB_NAMES`` order); ``lightslab bake --budget`` chooses them per slab axis."""
+
+    def st_of(self, slab: str) -> int:
+        """The focal-plane resolution of the slab named ``slab``."""
+        return dict(self.slab_st).get(slab, self.st)
+
+    def resolutions(self, st: int | None = None) -> dict[int, int]:
+        """Slab index -> focal-plane resolution of every baked slab; ``st`` (``bake --st``)
+        overrides them all."""
+        return {SLAB_NAMES.index(s): self.st_of(s) if st is None else st for s in self.slabs}
 
 
 @dataclass

@@ -456,6 +456,17 @@ def _bake(ck: _Checker, raw: Any, key: str) -> BakeSettings:
             if s in slabs[:j]:
                 raise ck.fail(f"{key}.slabs[{j}]", f"expected {what} ({s!r} repeats)")
         bake.slabs = tuple(s for s in SLAB_NAMES if s in slabs)  # canonical order = slab index
+    if "slab_st" in b:
+        per = b["slab_st"]
+        if not isinstance(per, dict):
+            raise ck.fail(f"{key}.slab_st", f"expected a table of slab name = st, got {_type_name(per)}")
+        for s in per:
+            if s not in bake.slabs:
+                raise ck.fail(
+                    f"{key}.slab_st", f"expected baked slab names from {list(bake.slabs)}, got {s!r}"
+                )
+        values = {s: ck.integer(per[s], f"{key}.slab_st.{s}", *ST_RANGE) for s in per}
+        bake.slab_st = tuple((s, values[s]) for s in SLAB_NAMES if s in values and values[s] != bake.st)
     return bake
 
 

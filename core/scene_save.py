@@ -129,6 +129,8 @@ def scene_to_toml(
         if o.bake.st_given or o.bake.st != BakeSettings.st:  # else --budget may choose it
             kv("st", int(o.bake.st))
         kv("slabs", list(o.bake.slabs))
+        if o.bake.slab_st:
+            lines.append("slab_st = { " + ", ".join(f'"{s}" = {int(v)}' for s, v in o.bake.slab_st) + " }")
     for lt in scene.lights:
         lines += ["", "[[lights]]"]
         kv("name", lt.name)

@@ -115,8 +115,17 @@ def cmd_bake(args: argparse.Namespace) -> int:
         raise LightslabError("--budget and --st: give one (--budget chooses each object's --st)")
     if args.budget is not None and args.vq:
         raise LightslabError("--budget sizes uncompressed fields: with --vq, choose the resolution with --st")
+    if args.per_slab and args.budget is None:
+        raise LightslabError("--per-slab: only meaningful with --budget MiB")
+    if args.vq and args.st is None:
+        own = [o.name for o in scene.objects if o.bake.slab_st]
+        if own:
+            raise LightslabError(
+                f"--vq: object {own[0]!r} sets slab_st in [objects.bake]; vector quantisation needs one "
+                "st for all of an object's slabs (give --st N, or remove slab_st)"
+            )
     if args.st is None and not args.vq:
-        scene, groups = fit_budget(scene, args.budget, uv=args.uv)
+        scene, groups = fit_budget(scene, args.budget, uv=args.uv, per_slab=args.per_slab)
         if groups is not None:
             budget = DEFAULT_BUDGET_MIB if args.budget is None else args.budget
             if args.budget is None:
@@ -262,6 +271,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="GPU memory for the fields: each object's st is chosen from its geometry to fit (objects "
         f"whose [objects.bake] sets st keep it); default: the scene's settings, fitted to {DEFAULT_BUDGET_MIB} "
         "MiB when they exceed it",
+    )
+    b.add_argument(
+        "--per-slab",
+        action="store_true",
+        help="with --budget: choose st for each slab axis of an object (+x -x, +y -y, +z -z) rather than one per object",
     )
     b.add_argument(
         "--supersample", type=_positive, help="samples per side in each focal-plane texel (default 2)"

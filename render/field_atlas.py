@@ -104,7 +104,7 @@ def _share_key(f: ObjectFields) -> tuple:
     """Objects with the same key have the same fields: the same arrays (bake_scene shares them
     between identical parts, read_bundle shares identical components) in the same box."""
     arrays = tuple((k, id(s.ambient), id(s.geometry)) for k, s in sorted(f.slabs.items()))
-    return (f.uv, f.st, tuple(f.box_center), tuple(f.box_half), arrays)
+    return (f.uv, f.st, tuple(f.box_center), tuple(f.box_half), arrays)  # (the arrays hold each slab's st)
 
 
 class FieldAtlas:
@@ -123,15 +123,17 @@ class FieldAtlas:
         rep = {name: id(first[_share_key(f)]) for name, f in fields.items()}
         items: list[tuple[int, int, int]] = []  # (side, id, slab); union tiles have slab + 6
         for fid, f in unique.items():
-            side = f.uv * f.st
-            if side > limits.max_texture_size:
-                raise GLLimitError(
-                    f"object {f.name!r}: a slab atlas of {f.uv}x{f.st} = {side} texels per side exceeds "
-                    f"GL_MAX_TEXTURE_SIZE {limits.max_texture_size} of {limits.renderer}; "
-                    "bake with smaller --uv/--st"
-                )
-            items += [(side, fid, k) for k in sorted(f.slabs)]
-            items += [(f.st, fid, k + 6) for k in sorted(f.slabs)]
+            for k in sorted(f.slabs):
+                st = f.st_of(k)
+                side = f.uv * st
+                if side > limits.max_texture_size:
+                    raise GLLimitError(
+                        f"object {f.name!r}: a slab atlas of {f.uv}x{st} = {side} texels per side exceeds "
+                        f"GL_MAX_TEXTURE_SIZE {limits.max_texture_size} of {limits.renderer}; "
+                        "bake with smaller --uv/--st"
+                    )
+                items.append((side, fid, k))
+            items += [(f.st_of(k), fid, k + 6) for k in sorted(f.slabs)]
         items.sort(key=lambda it: -it[0])
         layer_size, places, layers, height = pack_layers(
             [it[0] for it in items], limits.max_texture_size, limits.max_array_layers
@@ -152,18 +154,20 @@ class FieldAtlas:
         self.places: dict[tuple[int, int], SlabPlace] = {}
         self.bytes_by_object: dict[str, int] = {}
         for fid, f in unique.items():
-            side = f.uv * f.st
             for k in sorted(f.slabs):
-                amb, geo, union = _gpu_slab_images(f.slabs[k], f.uv, f.st, f.box_half)
+                st = f.st_of(k)
+                side = f.uv * st
+                amb, geo, union = _gpu_slab_images(f.slabs[k], f.uv, st, f.box_half)
                 layer, x0, y0 = at[(fid, k)]
                 self.ambient.write(amb.tobytes(), viewport=(x0, y0, layer, side, side, 1))
                 self.geometry.write(geo.tobytes(), viewport=(x0, y0, layer, side, side, 1))
                 ul, ux, uy = at[(fid, k + 6)]
-                self.geometry.write(union.tobytes(), viewport=(ux, uy, ul, f.st, f.st, 1))
+                self.geometry.write(union.tobytes(), viewport=(ux, uy, ul, st, st, 1))
                 self.places[(fid, k)] = SlabPlace(layer, x0, y0, side, ul, ux, uy)
         for name, f in fields.items():
             self.bytes_by_object[name] = sum(
-                (self.places[(rep[name], k)].side ** 2 + f.st**2) * ATLAS_BYTES_PER_TEXEL for k in f.slabs
+                (self.places[(rep[name], k)].side ** 2 + f.st_of(k) ** 2) * ATLAS_BYTES_PER_TEXEL
+                for k in f.slabs
             )
         self._ids = rep
 

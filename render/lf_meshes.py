@@ -112,7 +112,9 @@ class MeshPass:
                 except LightslabError:
                     self._thin[key] = 0.0  # no mesh to draw: ``usable`` says so if it is asked
                 else:
-                    self._thin[key] = float(too_coarse_for_thin_parts(mesh, f.slabs, f.st))
+                    self._thin[key] = float(
+                        too_coarse_for_thin_parts(mesh, f.slabs, {k: f.st_of(k) for k in f.slabs})
+                    )
             out[j] = self._thin[key]
         return out
 

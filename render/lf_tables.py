@@ -13,6 +13,7 @@ the placements and the lights, one buffer write each.
 
 from __future__ import annotations
 
+import operator
 import weakref
 from dataclasses import dataclass
 
@@ -98,7 +99,9 @@ def field_key(f: ObjectFields, atlas: FieldAtlas | VQAtlas, name: str) -> tuple:
                 p.layer,
                 p.x0,
                 p.y0,
-                getattr(p, "geometry_base", 0),
+                # w: the slab's own st (lf_slab_st); vector-quantised fields have one st for
+                # the object (FieldBlock) and hold their codebook base here
+                p.geometry_base if isinstance(atlas, VQAtlas) else f.st_of(k),
                 p.union_layer,
                 p.union_x0,
                 p.union_y0,
@@ -130,14 +133,21 @@ class ObjectTable:
     radii: np.ndarray
     """(n,) radius of each box's bounding sphere, object space."""
     n_st: np.ndarray
-    """(n,) focal-plane resolution."""
+    """(n,) focal-plane resolution, the coarsest of the object's slabs."""
     texels: np.ndarray
     """(n,) widest focal-plane texel of each object's field, object space (``field_texel``)."""
+    codes: np.ndarray | None = None
+    """(n,) ``lf_geometry.primitive_codes`` of the objects, found at the first frame that asks
+    (objects of these names have these fields, baked from these primitives)."""
+
+
+_NAME = operator.attrgetter("name")
+_PLACEMENT = operator.attrgetter("translation", "rotation", "scale")
 
 
 def field_texel(f: ObjectFields) -> float:
     """The widest focal-plane texel of an object's baked slabs, in object units."""
-    return max(float(np.max(S.texel_footprint(f.box_half, k, f.st))) for k in f.slabs)
+    return max(float(np.max(S.texel_footprint(f.box_half, k, f.st_of(k)))) for k in f.slabs)
 
 
 @dataclass
@@ -199,6 +209,9 @@ class SceneTables:
         """The last frame's placements and what they gave (``upload_objects``)."""
         self._lights: tuple | None = None
         """The last frame's lights and their rows (``upload_lights``)."""
+        self.light_positions = np.zeros((0, 3))
+        """(n_lights, 3) float64 world positions of the lights ``upload_lights`` wrote last, the
+        same (read-only) array while they stay."""
         self._bound_programs: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
         """Programs whose blocks ``bind_blocks`` has bound, by GL name."""
 
@@ -273,7 +286,9 @@ class SceneTables:
             centres=centres,
             halves=halves,
             radii=np.linalg.norm(halves, axis=1),
-            n_st=np.array([self.fields[name].st for name in names]),
+            n_st=np.array(
+                [min(map(self.fields[name].st_of, self.fields[name].slabs), default=1) for name in names]
+            ),
             texels=np.array([field_texel(self.fields[name]) for name in names], dtype=np.float64),
         )
         if len(self._tables) >= 8:
@@ -285,7 +300,7 @@ class SceneTables:
         """The object tables (all the G-buffer pass reads of the scene). A frame whose objects
         stand where the last one's did keeps the last one's matrices (a still scene seen from
         a moving camera)."""
-        names = tuple(o.name for o in scene.objects)
+        names = tuple(map(_NAME, scene.objects))
         table = self.object_table(names)
         if names != self._static_names:
             self.field_rows.write(table.fields)
@@ -293,7 +308,7 @@ class SceneTables:
             self.instances.write(table.instances.tobytes())
             self._static_names = names
         n = len(names)
-        where = (names, tuple((o.translation, o.rotation, o.scale) for o in scene.objects))
+        where = (names, tuple(map(_PLACEMENT, scene.objects)))
         if self._placed is not None and self._placed[0] == where:
             return self._placed[1]  # (the blocks hold its matrices)
         if n:
@@ -332,7 +347,7 @@ class SceneTables:
         together once per placement and set of lights."""
         memo = self._occluders
         if memo is None or memo[0] is not placed or memo[1] is not lights:
-            positions = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(-1, 3)
+            positions = self.light_positions
             halves = lf_geometry.mesh_halves_w(placed.model, placed.table.halves)
             memo = self._occluders = (
                 placed,
@@ -351,9 +366,12 @@ class SceneTables:
             [(lt.type == "spot", *lt.position, *lt.color, lt.intensity, lt.range, *lt.direction,
               lt.outer_cone_deg, lt.inner_cone_deg) for lt in scene.lights],
             dtype=np.float64,
-        )  # fmt: skip
+        ).reshape(n, 14)  # fmt: skip
         if self._lights is not None and np.array_equal(self._lights[0], key):
             return self._lights[1]
+        positions = np.ascontiguousarray(key[:, 1:4]).reshape(n, 3)
+        positions.flags.writeable = False
+        self.light_positions = positions
         lights = np.zeros(n, dtype=LIGHT_DTYPE)
         if n:
             spot, pos, rad = key[:, 0], key[:, 1:4], key[:, 4:7] * key[:, 7:8]

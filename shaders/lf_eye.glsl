@@ -19,7 +19,7 @@ bool eye_lookup(ObjectRecord ob, vec3 o_obj, vec3 d_obj, out Surface s) {
     // from those directions, never garbage).
     if (r.rec < 0 || !lf_inside_window(r.st, r.window)) return false;
     SlabRecord sr = slab_records[r.rec];
-    int n_uv = ob.slab_rec45.z, n_st = ob.slab_rec45.w;
+    int n_uv = ob.slab_rec45.z, n_st = lf_slab_st(ob, sr);
     Corner c[4];
     lf_corners(r.slope, n_uv, c);
     vec2 st[4];

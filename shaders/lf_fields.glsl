@@ -61,6 +61,17 @@ SlabRay lf_slab_ray(ObjectRecord ob, int k, vec3 o_obj, vec3 d_obj) {
     return r;
 }
 
+// Focal-plane samples per side of a slab: its own (slabs of one object may differ, written in
+// the slab record's w by render/lf_tables.py); vector-quantised fields have one for the object,
+// and their slab record's w is their codebook base.
+int lf_slab_st(ObjectRecord ob, SlabRecord sr) {
+#if COMPRESSED
+    return ob.slab_rec45.w;
+#else
+    return sr.place.w;
+#endif
+}
+
 // Local (A, B, E) of the point at depth A on the ray.
 vec3 lf_point(SlabRay r, float depth_a) {
     return vec3(depth_a, r.st + r.slope * depth_a);

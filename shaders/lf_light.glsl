@@ -85,7 +85,7 @@ float light_lookup(ObjectRecord ob, vec3 l_obj, vec3 p_obj, bool self_object, fl
     SlabRay r = lf_slab_ray(ob, k, l_obj, dir);
     if (r.rec < 0) return 1.0;      // not baked: casts no shadow (documented)
     SlabRecord sr = slab_records[r.rec];
-    int n_uv = ob.slab_rec45.z, n_st = ob.slab_rec45.w;
+    int n_uv = ob.slab_rec45.z, n_st = lf_slab_st(ob, sr);
     vec3 pl = slab_local(k, p_obj, ob.center_scale.xyz);
     float a_light = r.o.x;
     float texel = lf_texel(r, n_st);

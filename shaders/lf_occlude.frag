@@ -129,7 +129,7 @@ void main() {
     SlabRay r = lf_slab_ray(oj, k, lj, dir);
     if (r.rec < 0) discard;   // not baked: casts no shadow (documented)
     SlabRecord sr = slab_records[r.rec];
-    int n_uv = oj.slab_rec45.z, n_st = oj.slab_rec45.w;
+    int n_uv = oj.slab_rec45.z, n_st = lf_slab_st(oj, sr);
     // No sample of the object sees anything at the line's focal-plane point: nothing on it.
     if (lf_union(sr, r.st, r, n_uv, n_st) <= 0.0) discard;
     float texel = lf_texel(r, n_st);
@@ -180,6 +180,7 @@ void main() {
                 r = lf_slab_ray(oj, k, pj, -dir);
                 if (r.rec < 0) discard;
                 sr = slab_records[r.rec];
+                n_st = lf_slab_st(oj, sr);
                 texel = lf_texel(r, n_st);
                 bias = u_bias_scale * texel;
                 a_light = r.o.x;

@@ -9,11 +9,11 @@ struct ObjectRecord {
     vec4 center_scale;   // padded box centre (object space), w unused
     vec4 half_extent;    // padded box half extents (object space), w unused
     ivec4 slab_rec03;    // index into slab records for slabs 0..3, -1 = not baked
-    ivec4 slab_rec45;    // slabs 4, 5, then N_uv, N_st
+    ivec4 slab_rec45;    // slabs 4, 5, then N_uv, N_st (of slabs without their own)
 };
 
 struct SlabRecord {
-    ivec4 place;         // atlas layer, texel x0, texel y0, unused
+    ivec4 place;         // atlas layer, texel x0, texel y0, N_st (lf_slab_st)
     ivec4 union_place;   // union tile layer, texel x0, texel y0, unused
 };
 

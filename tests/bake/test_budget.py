@@ -183,6 +183,43 @@ def test_bake_budget_on_the_command_line(scene, tmp_path, capsys):
     assert "expected a positive number" in capsys.readouterr().err
 
 
+def test_bake_budget_per_slab_on_the_command_line(scene, tmp_path, capsys):
+    from lightslab.bake.bundle_read import read_bundle
+    from lightslab.gl.context import headless_context
+    from lightslab.render.field_atlas import FieldAtlas
+
+    path = tmp_path / "scene.toml"
+    two = dataclasses.replace(scene, objects=[o for o in scene.objects if o.name in ("fence", "bracket")])
+    save_scene(two, path)
+    out = tmp_path / "b.lsb"
+    assert main(["bake", str(path), "-o", str(out), "--uv", "4", "--budget", "10", "--per-slab"]) == 0
+    err = capsys.readouterr().err
+    print(err)
+    assert "fence" in err and "+x -x" in err and "of a 10 MiB budget" in err
+    bundle = read_bundle(out)
+    fitted = B.fit_budget(two, 10, uv=4, per_slab=True)[0]
+    for o in fitted.objects:  # the bundle holds what the allocation chose, slab by slab
+        f = bundle.objects[o.name]
+        assert {k: f.st_of(k) for k in f.slabs} == o.bake.resolutions()
+    assert any(bundle.objects[n].slab_st for n in ("fence", "bracket"))
+    atlas = FieldAtlas(headless_context(), bundle.objects)
+    assert atlas.gpu_bytes <= 10 * 2**20
+    atlas.release()
+    assert main(["bake", str(path), "-o", str(tmp_path / "x.lsb"), "--per-slab"]) == 2
+    assert "--per-slab: only meaningful with --budget MiB" in capsys.readouterr().err
+    own = dataclasses.replace(
+        two,
+        objects=[
+            dataclasses.replace(o, bake=dataclasses.replace(o.bake, slab_st=(("+x", 16),)))
+            for o in two.objects
+        ],
+    )
+    save_scene(own, path)
+    assert main(["bake", str(path), "-o", str(tmp_path / "x.lsb"), "--vq", "256"]) == 2
+    assert "--vq: object 'fence' sets slab_st in [objects.bake]" in capsys.readouterr().err
+    assert not (tmp_path / "x.lsb").exists()
+
+
 def test_at_equal_memory_the_budget_shows_more_of_the_wires(scene, ctx):
     """The close-up scene at uv 8, rendered from its fields alone (no meshes for close
     objects): the fence's thin pixels in the overview, and the overview's PSNR, for a
