@@ -213,18 +213,26 @@ NO_SELF_SHADOW = {"box", "sphere", "capsule", "cylinder"}
 segment from a point that faces the light to the light leaves the solid at once."""
 
 
-def no_self_shadow(objects, camera, inverse: list, centres: list, halves: list) -> np.ndarray:
-    """For each object, whether it provably casts no shadow on what the camera sees of it: a
-    plane, or a closed convex primitive with the camera outside its padded box (from inside,
-    two-sided shading lights the inner faces, which the solid does shadow)."""
-    if not objects:
-        return np.zeros(0, dtype=bool)
+def primitive_codes(objects) -> np.ndarray:
+    """(n,) int8 per object: 2 a plane, 1 a closed convex primitive (``NO_SELF_SHADOW``), 0
+    anything else."""
     kind = {"plane": 2, **dict.fromkeys(NO_SELF_SHADOW, 1)}
-    code = np.fromiter(
+    return np.fromiter(
         (0 if ob.primitive is None else kind.get(ob.primitive.type, 0) for ob in objects),
         dtype=np.int8,
         count=len(objects),
     )
+
+
+def no_self_shadow(objects, camera, inverse: list, centres: list, halves: list,
+                   codes: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """For each object, whether it provably casts no shadow on what the camera sees of it: a
+    plane, or a closed convex primitive with the camera outside its padded box (from inside,
+    two-sided shading lights the inner faces, which the solid does shadow). ``codes``: the
+    objects' ``primitive_codes``, when they are kept."""
+    if not objects:
+        return np.zeros(0, dtype=bool)
+    code = primitive_codes(objects) if codes is None else codes
     outside = np.any(
         np.abs(in_object_spaces(camera, inverse) - np.asarray(centres)) > np.asarray(halves) * 1.001, axis=1
     )

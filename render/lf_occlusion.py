@@ -114,6 +114,7 @@ class OcclusionPass:
         occluders: np.ndarray | None = None,
         map_only: np.ndarray | None = None,
         quiet: np.ndarray | None = None,
+        positions: np.ndarray | None = None,
     ) -> None:
         """The (light, occluder) pairs that may cast, culled by range and cone, for all lights
         at once, each of a kind: 2 where the segment camera -> light meets the occluder's box
@@ -128,12 +129,14 @@ class OcclusionPass:
         per (light, object), whether the pair's shadow comes from the light's map of the fields
         alone (``lf_field_shadows``), which draws no volume either; ``quiet``: per (light,
         object), whether the object casts onto no other (``SceneTables.casts_nothing``), which
-        draws none."""
+        draws none. ``positions``: the lights' (``SceneTables.light_positions``; from ``scene``
+        when not given)."""
         if volumes not in ("auto", "kdop", "box"):
             raise LightslabError(f"unknown shadow volumes {volumes!r}; expected 'auto', 'kdop' or 'box'")
         table, inverse = placed.table, placed.inverse
         n_l, n = len(scene.lights), len(scene.objects)
-        positions = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(n_l, 3)
+        if positions is None:
+            positions = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(n_l, 3)
         if occluders is None:
             occluders = lf_geometry.occluder_mask(scene.lights, placed.centres_w, placed.radii_w)
         # a pair's light in its occluder's object space, its kind near / far and its far cap

@@ -334,9 +334,12 @@ class LightFieldRenderer:
         # Pass 1: proxies (each object's convex bound) -> nearest surface per pixel. It needs
         # the objects alone.
         placed = self.tables.upload_objects(scene)
+        if placed.table.codes is None:
+            placed.table.codes = lf_geometry.primitive_codes(scene.objects)
         self.no_self = lf_geometry.no_self_shadow(
-            scene.objects, scene.camera.position, placed.inverse, placed.table.centres, placed.table.halves
-        )
+            scene.objects, scene.camera.position, placed.inverse, placed.table.centres, placed.table.halves,
+            placed.table.codes,
+        )  # fmt: skip
         shade_draws = self.shading.draws(defines, sfull, self.no_self)
         if len(shade_draws) > 1:  # (the classes' stencil values: ShadingPass.draws)
             classes = [
@@ -355,8 +358,9 @@ class LightFieldRenderer:
         share = self.mesh_pass.usable(scene, share)
         cast = np.zeros(len(share), dtype=bool)
         if defines["MESH_SHADOWS"] and scene.lights:
-            lights = np.array([lt.position for lt in scene.lights], dtype=np.float64)
-            cast = lf_mesh_shadows.mesh_casters(lights, share, placed.centres_w, placed.radii_w)
+            cast = lf_mesh_shadows.mesh_casters(
+                self.tables.light_positions, share, placed.centres_w, placed.radii_w
+            )
         triangles = np.zeros(len(share), dtype=np.int64)
         for j in np.flatnonzero(cast):
             triangles[j] = self.mesh_pass.meshes.for_object(scene.objects[j]).triangle_count
@@ -381,6 +385,7 @@ class LightFieldRenderer:
             mesh_pairs & (share >= 1.0),
             (width, height),
             quiet,
+            self.tables.light_positions,
         )
         # pairs whose occluder casts from its mesh for a light with a tile test its map
         self.occlusion.list_pairs(
@@ -393,6 +398,7 @@ class LightFieldRenderer:
             occluders=occluders,
             map_only=field_plan.mapped[:, None] & (volume <= 0.0)[None, :],
             quiet=quiet,
+            positions=self.tables.light_positions,
         )
         stencil_of = np.zeros(len(scene.objects), dtype=np.int64)
         for value, members in classes:
