@@ -4,6 +4,7 @@ writer for it, and the invalid variants with what their messages must name."""
 from __future__ import annotations
 
 import math
+import re
 
 BASE = {
     "background": [0.0, 0.0, 0.0],
@@ -53,6 +54,11 @@ BASE = {
 }
 
 
+def _key(k: str) -> str:
+    """A TOML key: bare when it may be (``+x`` may not)."""
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else _v(k)
+
+
 def _v(x) -> str:
     if isinstance(x, bool):
         return "true" if x else "false"
@@ -69,7 +75,7 @@ def _v(x) -> str:
     if isinstance(x, list):
         return "[" + ", ".join(_v(y) for y in x) + "]"
     if isinstance(x, dict):
-        return "{ " + ", ".join(f"{k} = {_v(y)}" for k, y in x.items()) + " }"
+        return "{ " + ", ".join(f"{_key(k)} = {_v(y)}" for k, y in x.items()) + " }"
     raise TypeError(x)
 
 

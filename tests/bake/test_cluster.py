@@ -153,6 +153,34 @@ def test_workers_2_give_the_bytes_of_one_process(scene_file, one_process, tmp_pa
     read_bundle(out)  # every checksum verifies
 
 
+def test_slabs_of_their_own_resolution_bake_alike_on_ray_and_resume(ray_head, tmp_path, capsys) -> None:
+    """Objects whose slabs have their own st (``slab_st``): a bake on Ray gives the bytes of
+    one process, and changing one object's ``slab_st`` re-bakes that object alone."""
+    _need_ray()
+
+    def scene(path: Path, crate_st: int) -> Path:
+        objects = [dict(o) for o in OBJECTS]
+        for o in objects:
+            o["bake"] = {"uv": 4, "st": 16}
+        objects[1]["bake"]["slab_st"] = {"+y": 24, "-y": 24}
+        objects[3]["bake"]["slab_st"] = {"+z": crate_st}
+        path.write_text(dump(dict(BASE, objects=objects)))
+        return path
+
+    first = scene(tmp_path / "own.toml", 32)
+    one, ray_out = tmp_path / "one.lsb", tmp_path / "ray.lsb"
+    assert main(["bake", str(first), "-o", str(one)]) == 0
+    assert main(["bake", str(first), "-o", str(ray_out), "--ray", ray_head]) == 0
+    assert _sums(ray_out) == _sums(one)
+    entries = {e["name"]: e for e in json.loads((one / "manifest.json").read_text())["objects"]}
+    assert entries["ball"]["slab_st"] == {"+y": 24, "-y": 24} and entries["crate"]["slab_st"] == {"+z": 32}
+    capsys.readouterr()
+    assert main(["bake", str(scene(tmp_path / "own2.toml", 8)), "-o", str(one), "--ray", ray_head]) == 0
+    err = capsys.readouterr().err
+    assert _baked(err) == 1 and "bake crate" in err and "bake ball slab" not in err, err
+    assert read_bundle(one).objects["crate"].slab_st == {4: 8}
+
+
 def test_local_workers_share_the_cores_between_their_rasterizers(monkeypatch) -> None:
     """Each local worker's llvmpipe gets cores // workers threads, at least one; a user's
     LP_NUM_THREADS is left alone."""
