@@ -5,6 +5,7 @@ and the per-pass clock."""
 from __future__ import annotations
 
 import time
+import weakref
 from collections.abc import Iterable, Mapping
 from enum import IntEnum
 
@@ -156,14 +157,32 @@ def row_texture(ctx: moderngl.Context, old: moderngl.Texture | None, texels: np.
     return old
 
 
+_HELD: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+"""Per program, the value each uniform was last given through ``set_uniform``."""
+_KEPT_TYPES = (int, float, bool, tuple, bytes)
+
+
 def set_uniform(prog: moderngl.Program, name: str, value: object, write: bool = False) -> None:
-    """Set ``name`` on ``prog`` when the program has it (the compiler drops unused ones)."""
+    """Set ``name`` on ``prog`` when the program has it (the compiler drops unused ones),
+    unless it holds that value already: the renderer sets its programs' uniforms through
+    here alone, so what each holds is known, and a frame that changes nothing makes no GL
+    call for it (most of a frame's hundred uniforms stay)."""
+    held = _HELD.get(prog)
+    if held is None:
+        held = _HELD[prog] = {}
+    last = held.get(name, held)  # (held itself: nothing kept)
+    if last is not held and type(last) is type(value) and last == value:
+        return
     member = prog.get(name, None)  # (`name in prog` walks every member)
     if member is not None:
         if write:
             member.write(value)
         else:
             member.value = value
+    if isinstance(value, _KEPT_TYPES):
+        held[name] = value
+    else:
+        held.pop(name, None)
 
 
 class ProgramVaos:

@@ -418,7 +418,7 @@ class LightFieldRenderer:
         gprogs = [gprog] if gback is None else [gprog, gback]
         for prog in gprogs:
             self._common(prog, scene)
-            prog["u_view_proj"].write(view_proj)
+            set_uniform(prog, "u_view_proj", view_proj, write=True)
         fields_tex = {Unit.AMBIENT: self.atlas.ambient, Unit.GEOMETRY: self.atlas.geometry}
         if isinstance(self.atlas, VQAtlas):
             fields_tex.update(self.atlas.textures())

@@ -37,7 +37,7 @@ from lightslab.core.errors import GLLimitError, LightslabError
 from lightslab.core.packing import shelf_pack
 from lightslab.gl.context import GLLimits, gl_limits
 from lightslab.render.field_atlas import union_coverage
-from lightslab.render.lf_common import Unit
+from lightslab.render.lf_common import Unit, set_uniform
 
 INDEX_UNIT = Unit.VQ_INDEX
 UNION_UNIT = Unit.VQ_UNION
@@ -231,8 +231,7 @@ class VQAtlas:
             "u_vq_tiles": (self.tiles_per_row, self.tiles_per_layer),
         }
         for name, value in values.items():
-            if name in prog:
-                prog[name].value = value
+            set_uniform(prog, name, value)
 
     def textures(self) -> dict[int, moderngl.Texture]:
         """The four textures by the units the programs read them on (``bind``)."""
