@@ -22,8 +22,9 @@ measured from its mesh alone, before any ray is baked:
   part's share of the surface (``texture_loss``).
 - **Allocation.** Every object starts at the lowest level of ``ST_LEVELS``; the step with the
   largest loss saved per byte is taken while it fits the budget. Objects that share fields
-  move together; an object whose ``[objects.bake]`` sets ``st`` keeps it and its bytes count
-  first. The camera-plane resolution ``uv`` stays as set.
+  move together; an object whose ``[objects.bake]`` sets ``st`` (or ``slab_st``) keeps it and
+  its bytes count first. The camera-plane resolution ``uv`` stays as set. With ``per_slab``
+  (``--per-slab``) each slab axis of an object is a unit of its own, with its views' loss.
 
 Without ``--budget``, objects keep their settings while the scene's fields fit
 ``DEFAULT_BUDGET_MIB``; a larger scene is fitted to it, and the command says so.
@@ -375,7 +376,7 @@ def allocate(groups: list[Allocation], budget: int) -> bool:
 def _groups(scene: Scene, uv: int | None, per_slab: bool = False) -> list[Allocation]:
     """The scene's allocation units in scene order, with their loss: per group of objects that
     share fields, one per slab axis (``per_slab``) or one for all its slabs. An object whose
-    ``[objects.bake]`` sets ``st`` or ``slab_st`` keeps them: one fixed unit per slab."""
+    ``[objects.bake]`` sets ``st`` or ``slab_st`` keeps them: a fixed unit per resolution."""
     groups: dict[tuple, list[Allocation]] = {}
     meshes: dict[tuple, tuple[ObjectMesh, list[int]]] = {}
     weight: dict[tuple, float] = {}
@@ -387,8 +388,12 @@ def _groups(scene: Scene, uv: int | None, per_slab: bool = False) -> list[Alloca
         given = tuple(sorted(obj.bake.resolutions().items())) if fixed else None
         key = (ident.hash, n_uv, tuple(slabs), given)
         if key not in groups:
-            if fixed:
-                parts = [((k,), obj.bake.resolutions()[k]) for k in slabs]
+            if fixed:  # one unit per resolution the object sets
+                per = obj.bake.resolutions()
+                parts = [
+                    (tuple(k for k in slabs if per[k] == st), st)
+                    for st in dict.fromkeys(per[k] for k in slabs)
+                ]
             elif per_slab:
                 axes = sorted({k // 2 for k in slabs})
                 parts = [(tuple(k for k in slabs if k // 2 == a), obj.bake.st) for a in axes]
