@@ -21,7 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
+from lightslab.bake.bundle_read import read_bundle
+from lightslab.bake.cache import DEMO, bundle_for_scene
 from lightslab.bake.fields import ObjectFields, SlabFields, unorm
+from lightslab.core.demo import load_demo_scene
 
 SMOOTH_TEXELS = 0.25
 """Depth error, in focal-plane texels, within which a tile counts as smooth."""
@@ -62,14 +65,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tile", type=int, default=8, help="tile side in focal-plane texels (even)")
     a = ap.parse_args(argv)
     if a.bundle is None:
-        from lightslab.bake.cache import DEMO, bundle_for_scene
-        from lightslab.core.demo import load_demo_scene
-
         bundle = bundle_for_scene(DEMO, load_demo_scene())
         label = "the demo"
     else:
-        from lightslab.bake.bundle_read import read_bundle
-
         bundle = read_bundle(Path(a.bundle))
         label = a.bundle
     shares = tile_shares(bundle.objects, a.tile)
