@@ -47,6 +47,13 @@ BOX_VOLUMES_FROM = 512
 k-DOPs (docs/METHOD.md §5, pass 2: why there)."""
 
 
+def _same(kept: np.ndarray | None, now) -> bool:
+    """Whether a mask ``now`` holds what the kept copy does (both None: the same)."""
+    if kept is None or now is None:
+        return kept is None and now is None
+    return kept.shape == np.shape(now) and np.array_equal(kept, now)
+
+
 class OcclusionPass:
     """The pairs of a frame, the visibility targets, and the volumes' draws."""
 
@@ -76,12 +83,17 @@ class OcclusionPass:
         self.n_fullscreen = 0
         self.n_mesh = 0
         self._boxes = BoxStream(ctx)
+        """The box volumes' vertex stream."""
         self._pair_bytes = b""
         """What the pair texture holds (``_upload``)."""
         self._per_pair: tuple | None = None
         """(occluders, bias scale, per (light, object) kind near 1 / far 0 / unknown -1, far
         cap, the light in the object's space): ``list_pairs``' memo."""
-        """The box volumes' vertex stream."""
+        self._arranged: tuple | None = None
+        """(boxes, the listed pairs, kinds and caps) that ``arrange`` last sorted."""
+        self._listing: tuple | None = None
+        """(that memo, the masks, the pairs they list): ``list_pairs``' listing, kept while
+        the masks hold the same values."""
 
     def targets_for(self, n_lights: int) -> int:
         """Visibility targets one draw writes for this many lights."""
@@ -153,14 +165,49 @@ class OcclusionPass:
                 occluders, float(bias_scale), np.full((n_l, n), -1, dtype=np.int8), np.zeros((n_l, n, 4), np.float32),
                 np.zeros((n_l, n, 3)),
             )  # fmt: skip
-        li = oj = np.zeros(0, dtype=np.int64)
+        every = np.zeros((n_l, n), dtype=bool)
         if n_l and n:
             every = np.broadcast_to(occluders, (n_l, n))
             if quiet is not None:
                 every = every & ~quiet
             if map_only is not None:
                 every = every & ~np.asarray(map_only, dtype=bool)
-            li, oj = np.nonzero(every)  # everything below per pair that may cast
+        # which pairs are listed, and their kind near / far, cap and mesh flags, follow the
+        # masks alone, not the camera: kept while the masks hold the same values
+        key = (every, mesh_pairs, mesh_only)
+        kept = self._listing
+        if kept is not None and kept[0] is memo and all(map(_same, kept[1], key)):
+            li, oj, flat, near, caps, mesh, listed = kept[2]
+        else:
+            li, oj, flat, near, caps, mesh, listed = self._list(memo, every, positions, placed, bias_scale,
+                                                                  mesh_pairs, mesh_only)  # fmt: skip
+            self._listing = (memo, tuple(None if a is None else np.array(a) for a in key),
+                             (li, oj, flat, near, caps, mesh, listed))  # fmt: skip
+        known_light = memo[4].reshape(-1, 3)
+        eye = lf_geometry.in_object_spaces(scene.camera.position, inverse) if n else np.zeros((0, 3))
+        meets = lf_geometry.object_segments_meet_boxes(
+            np.take(eye, oj, axis=0), np.take(known_light, flat, axis=0),
+            np.take(table.centres, oj, axis=0), np.take(table.halves, oj, axis=0),
+        )  # fmt: skip
+        self.n_pairs = len(li)
+        self.n_fullscreen = int(meets.sum())
+        self.n_near = int((near & ~meets).sum())
+        self.n_mesh = int(mesh.sum())
+        self.boxes = volumes == "box" or (
+            volumes == "auto" and self.n_pairs - self.n_fullscreen >= BOX_VOLUMES_FROM
+        )
+        # kinds: 0 and 1 volumes without and with the lookup from P's end, 2 full-screen
+        kind = np.where(meets, 2, near.astype(np.int64))
+        li, oj, kind, caps = li[listed], oj[listed], kind[listed], caps[listed]
+        self._listed = (li, oj, kind, li // (4 * self.targets_for(n_l)), caps)
+
+    def _list(self, memo: tuple, every: np.ndarray, positions: np.ndarray, placed: Placed, bias_scale: float,
+              mesh_pairs: np.ndarray | None, mesh_only: np.ndarray | None) -> tuple:  # fmt: skip
+        """The pairs ``every`` flags, with their kind near / far, far cap and mesh flag (found in
+        ``memo`` where a frame found them, else now and kept there) and which are listed."""
+        table, inverse = placed.table, placed.inverse
+        n_l, n = every.shape
+        li, oj = np.nonzero(every)  # everything below per pair that may cast
         known_near, known_caps, known_light = (
             memo[2].reshape(-1),
             memo[3].reshape(-1, 4),
@@ -182,28 +229,13 @@ class OcclusionPass:
             )
         near = np.take(known_near, flat).astype(bool)
         caps = np.take(known_caps, flat, axis=0)
-        eye = lf_geometry.in_object_spaces(scene.camera.position, inverse) if n else np.zeros((0, 3))
-        meets = lf_geometry.object_segments_meet_boxes(
-            np.take(eye, oj, axis=0), np.take(known_light, flat, axis=0),
-            np.take(table.centres, oj, axis=0), np.take(table.halves, oj, axis=0),
-        )  # fmt: skip
         mesh = np.zeros(len(li), dtype=bool)
         if mesh_pairs is not None:
             mesh = np.take(np.broadcast_to(mesh_pairs, (n_l, n)).reshape(-1), flat)
-        self.n_pairs = len(li)
-        self.n_fullscreen = int(meets.sum())
-        self.n_near = int((near & ~meets).sum())
-        self.n_mesh = int(mesh.sum())
-        self.boxes = volumes == "box" or (
-            volumes == "auto" and self.n_pairs - self.n_fullscreen >= BOX_VOLUMES_FROM
-        )
-        # kinds: 0 and 1 volumes without and with the lookup from P's end, 2 full-screen
-        kind = np.where(meets, 2, near.astype(np.int64))
-        listed = slice(None)
+        listed = np.ones(len(li), dtype=bool)
         if mesh_only is not None and len(li):  # drawn as its mesh alone: casts from its mesh
             listed = ~(mesh & np.asarray(mesh_only, dtype=bool)[oj])
-        li, oj, kind, caps = li[listed], oj[listed], kind[listed], caps[listed]
-        self._listed = (li, oj, kind, li // (4 * self.targets_for(n_l)), caps)
+        return li, oj, flat, near, caps, mesh, listed
 
     def arrange(self) -> None:
         """Sort the listed pairs into draws, per visibility group: the pairs of kind 0 (the
@@ -211,6 +243,18 @@ class OcclusionPass:
         full-screen pairs among the others, but drawn apart where the volumes are boxes
         (``segments``). Write the pair texture."""
         li, oj, kind, group, caps = self._listed
+        last = self._arranged
+        if (
+            last is not None
+            and self._pairs is not None
+            and last[0] == self.boxes
+            and all(
+                a.shape == b.shape and np.array_equal(a, b)
+                for a, b in zip(last[1], (li, oj, kind, caps), strict=True)
+            )
+        ):
+            return  # the same pairs of the same kinds: the same draws, the texture holds them
+        self._arranged = (self.boxes, (li, oj, kind, caps))
         draw = np.minimum(kind, 1) + ((kind == 2) & self.boxes)
         n_l, n = int(li.max(initial=0)) + 1, int(oj.max(initial=0)) + 1
         order = np.argsort((((group * 3 + draw) * 3 + kind) * n_l + li) * n + oj)  # (each key once)
