@@ -165,8 +165,8 @@ _KEPT_TYPES = (int, float, bool, tuple, bytes)
 def set_uniform(prog: moderngl.Program, name: str, value: object, write: bool = False) -> None:
     """Set ``name`` on ``prog`` when the program has it (the compiler drops unused ones),
     unless it holds that value already: the renderer sets its programs' uniforms through
-    here alone, so what each holds is known, and a frame that changes nothing makes no GL
-    call for it (most of a frame's hundred uniforms stay)."""
+    here alone, so what each holds is known, and a uniform a frame does not change costs no
+    GL call."""
     held = _HELD.get(prog)
     if held is None:
         held = _HELD[prog] = {}

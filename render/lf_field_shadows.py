@@ -343,7 +343,7 @@ class FieldShadowPass:
 
     def frame(self, scene: Scene, placed, may: np.ndarray, mode: str, excluded: np.ndarray,
               size: tuple[int, int], quiet: np.ndarray,
-              lights: np.ndarray | None = None) -> tuple[FieldMapPlan, bytes, np.ndarray]:  # fmt: skip
+              lights: np.ndarray) -> tuple[FieldMapPlan, bytes, np.ndarray]:  # fmt: skip
         """This frame's plan, the key of what its maps hold, and each object's volume share
         (``volume_shares``, scaled by ``view_weight`` for the camera at this image ``size``).
         The lights ``choose`` gives a map (``may``: pass 2's (light, object) occluders; ``placed``: the objects where the frame puts them) hold their occluders
@@ -351,9 +351,7 @@ class FieldShadowPass:
         which draw no volume either), those ``excluded`` ((L, n): cast from
         their meshes' maps alone) and those that cast from their volumes alone. Kept from the
         last frame when the lights and the objects are where they were. ``lights``: their
-        positions (``SceneTables.light_positions``; from ``scene`` when not given)."""
-        if lights is None:
-            lights = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(-1, 3)
+        positions (``SceneTables.light_positions``)."""
         memo = self._inputs  # (the same placements and mask objects are kept while still)
         if (
             memo is not None

@@ -84,8 +84,6 @@ class OcclusionPass:
         self.n_mesh = 0
         self._boxes = BoxStream(ctx)
         """The box volumes' vertex stream."""
-        self._pair_bytes = b""
-        """What the pair texture holds (``_upload``)."""
         self._per_pair: tuple | None = None
         """(occluders, bias scale, per (light, object) kind near 1 / far 0 / unknown -1, far
         cap, the light in the object's space): ``list_pairs``' memo."""
@@ -119,6 +117,7 @@ class OcclusionPass:
         self,
         scene: Scene,
         placed: Placed,
+        positions: np.ndarray,
         bias_scale: float,
         volumes: str = "auto",
         mesh_pairs: np.ndarray | None = None,
@@ -126,7 +125,6 @@ class OcclusionPass:
         occluders: np.ndarray | None = None,
         map_only: np.ndarray | None = None,
         quiet: np.ndarray | None = None,
-        positions: np.ndarray | None = None,
     ) -> None:
         """The (light, occluder) pairs that may cast, culled by range and cone, for all lights
         at once, each of a kind: 2 where the segment camera -> light meets the occluder's box
@@ -141,14 +139,11 @@ class OcclusionPass:
         per (light, object), whether the pair's shadow comes from the light's map of the fields
         alone (``lf_field_shadows``), which draws no volume either; ``quiet``: per (light,
         object), whether the object casts onto no other (``SceneTables.casts_nothing``), which
-        draws none. ``positions``: the lights' (``SceneTables.light_positions``; from ``scene``
-        when not given)."""
+        draws none. ``positions``: the lights' (``SceneTables.light_positions``)."""
         if volumes not in ("auto", "kdop", "box"):
             raise LightslabError(f"unknown shadow volumes {volumes!r}; expected 'auto', 'kdop' or 'box'")
         table, inverse = placed.table, placed.inverse
         n_l, n = len(scene.lights), len(scene.objects)
-        if positions is None:
-            positions = np.array([lt.position for lt in scene.lights], dtype=np.float64).reshape(n_l, 3)
         if occluders is None:
             occluders = lf_geometry.occluder_mask(scene.lights, placed.centres_w, placed.radii_w)
         # a pair's light in its occluder's object space, its kind near / far and its far cap
@@ -278,11 +273,7 @@ class OcclusionPass:
         texels[: len(li), 0, 1] = oj
         texels[: len(li), 0, 2] = kind
         texels[: len(li), 1] = self.pair_caps
-        data = texels.tobytes()
-        if self._pairs is not None and data == self._pair_bytes:
-            return  # (a still frame lists the same pairs: no upload)
         self._pairs = row_texture(self.ctx, self._pairs, texels.reshape(-1, 4), PAIR_WIDTH, headroom=2)
-        self._pair_bytes = data
 
     def draw(
         self,

@@ -137,8 +137,9 @@ class ObjectTable:
     texels: np.ndarray
     """(n,) widest focal-plane texel of each object's field, object space (``field_texel``)."""
     codes: np.ndarray | None = None
-    """(n,) ``lf_geometry.primitive_codes`` of the objects, found at the first frame that asks
-    (objects of these names have these fields, baked from these primitives)."""
+    """(n,) ``lf_geometry.primitive_codes`` of the objects, found by the first
+    ``upload_objects`` of these names (objects of these names have these fields, baked from
+    these primitives)."""
 
 
 _NAME = operator.attrgetter("name")
@@ -302,6 +303,8 @@ class SceneTables:
         a moving camera)."""
         names = tuple(map(_NAME, scene.objects))
         table = self.object_table(names)
+        if table.codes is None:
+            table.codes = lf_geometry.primitive_codes(scene.objects)
         if names != self._static_names:
             self.field_rows.write(table.fields)
             self.slabs.write(table.slabs)

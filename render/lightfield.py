@@ -334,8 +334,6 @@ class LightFieldRenderer:
         # Pass 1: proxies (each object's convex bound) -> nearest surface per pixel. It needs
         # the objects alone.
         placed = self.tables.upload_objects(scene)
-        if placed.table.codes is None:
-            placed.table.codes = lf_geometry.primitive_codes(scene.objects)
         self.no_self = lf_geometry.no_self_shadow(
             scene.objects, scene.camera.position, placed.inverse, placed.table.centres, placed.table.halves,
             placed.table.codes,
@@ -391,6 +389,7 @@ class LightFieldRenderer:
         self.occlusion.list_pairs(
             scene,
             placed,
+            self.tables.light_positions,
             self.options.bias_scale,
             self.options.volumes,
             mesh_pairs=mesh_pairs,
@@ -398,7 +397,6 @@ class LightFieldRenderer:
             occluders=occluders,
             map_only=field_plan.mapped[:, None] & (volume <= 0.0)[None, :],
             quiet=quiet,
-            positions=self.tables.light_positions,
         )
         stencil_of = np.zeros(len(scene.objects), dtype=np.int64)
         for value, members in classes:
