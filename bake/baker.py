@@ -358,7 +358,7 @@ def bake_object(
 
     ``uv``, ``st`` and ``slabs`` default to ``obj.bake``; ``slabs`` are names from
     ``SLAB_NAMES`` or indices. ``slab_st`` (slab index -> st) gives slabs their own focal-plane
-    resolution; by default ``obj.bake.slab_st`` unless ``st`` is given. Raises GLLimitError
+    resolution; by default ``obj.bake.resolutions(st)`` (its ``slab_st`` unless ``st`` is given). Raises GLLimitError
     (naming the limit) when a tile does not fit the device, LightslabError for a bad
     resolution.
     """
@@ -368,7 +368,7 @@ def bake_object(
     ss = _check_int("supersample", supersample, 1)
     slab_ids = sorted({_slab_index(k) for k in (obj.bake.slabs if slabs is None else slabs)})
     if slab_st is None:
-        slab_st = {} if st is not None else {SLAB_NAMES.index(s): v for s, v in obj.bake.slab_st}
+        slab_st = obj.bake.resolutions(st)
     st_of = {k: _check_int(f"st of slab {SLAB_NAMES[k]}", slab_st.get(k, n_st), 1) for k in slab_ids}
     limits = gl_limits(ctx)
     for value, name in (
@@ -545,7 +545,7 @@ def bake_scene(
         n_uv = obj.bake.uv if uv is None else uv
         n_st = obj.bake.st if st is None else st
         slab_ids = tuple(sorted({_slab_index(k) for k in obj.bake.slabs}))
-        slab_st = {} if st is not None else {SLAB_NAMES.index(s): v for s, v in obj.bake.slab_st}
+        slab_st = obj.bake.resolutions(st)
         ident = bake_identity(mesh)  # a uniform colour is baked white and becomes the tint
         key = (ident.hash, n_uv, n_st, slab_ids, ss, tuple(sorted(slab_st.items())))
         shared = done[key].name if key in done else None
