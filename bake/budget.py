@@ -26,6 +26,12 @@ measured from its mesh alone, before any ray is baked:
   its bytes count first. The camera-plane resolution ``uv`` stays as set. With ``per_slab``
   (``--per-slab``) each slab axis of an object is a unit of its own, with its views' loss.
 
+With VQ (``--budget MiB --vq CODEWORDS``) a unit costs what its compressed fields can take at
+most on the GPU (``vq_field_bytes``: a 32-bit word per block, the union tiles, and the largest
+codebooks the settings allow), so the same budget buys a finer focal plane; the bake holds
+each object's uncompressed fields while it compresses them, so a level is taken only while
+they stay within ``VQ_RAW_MIB``.
+
 Without ``--budget``, objects keep their settings while the scene's fields fit
 ``DEFAULT_BUDGET_MIB``; a larger scene is fitted to it, and the command says so.
 """
@@ -42,10 +48,11 @@ import numpy as np
 from scipy import ndimage
 
 from lightslab.bake.sharing import bake_identity
+from lightslab.bake.vq_train import VQSettings, ambient_cap
 from lightslab.core import slab as S
 from lightslab.core.errors import LightslabError
 from lightslab.core.mesh import ObjectMesh, load_object_mesh
-from lightslab.core.packing import ATLAS_BYTES_PER_TEXEL, pack_layers
+from lightslab.core.packing import ATLAS_BYTES_PER_TEXEL, book_layout, pack_layers, pack_rects
 from lightslab.core.scene import SLAB_NAMES, Scene
 
 __all__ = [
@@ -64,6 +71,7 @@ __all__ = [
     "texture_loss",
     "thin_resolution",
     "too_coarse_for_thin_parts",
+    "vq_field_bytes",
 ]
 
 ST_LEVELS = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384)
@@ -86,6 +94,10 @@ DEFAULT_BUDGET_MIB = 4096
 """The budget a bake without ``--budget`` fits a scene into when its settings exceed it."""
 
 
+VQ_RAW_MIB = 2048
+"""Largest uncompressed fields of one object the budget lets a VQ bake hold (the bake holds
+them while it compresses them; at uv 16 and three slabs, st 384 is 1.7 GiB)."""
+
 ATLAS_LIMITS = (16384, 2048)
 """GL_MAX_TEXTURE_SIZE and GL_MAX_ARRAY_TEXTURE_LAYERS the budget packs the atlas for: what
 desktop GPUs of the last decade report (the renderer packs for the device's own)."""
@@ -93,7 +105,10 @@ desktop GPUs of the last decade report (the renderer packs for the device's own)
 
 def atlas_bytes(groups: list[Allocation]) -> int:
     """GPU bytes of the atlas that holds the groups' fields, packed as ``render/field_atlas.py``
-    packs them (its layers waste some texels between squares of different sizes)."""
+    packs them (its layers waste some texels between squares of different sizes), or with VQ
+    as ``render/vq_atlas.py`` does (``vq_atlas_bytes``)."""
+    if any(g.vq is not None for g in groups):
+        return vq_atlas_bytes(groups)
     sides = []
     for g in groups:
         sides += [g.uv * g.st] * g.slabs + [g.st] * g.slabs
@@ -106,6 +121,49 @@ def field_bytes(uv: int, st: int, slabs: int) -> int:
     """GPU bytes of one object's fields: per slab the uv² tiles of st² texels and the union tile
     (``render/field_atlas.py``), before the atlas packs them into layers."""
     return slabs * (uv * uv + 1) * st * st * ATLAS_BYTES_PER_TEXEL
+
+
+def _vq_counts(uv: int, st: int, slabs: int, vq: VQSettings) -> tuple[int, int, int]:
+    """(blocks, most geometry codewords, most ambient codewords) of one object's VQ fields."""
+    bu, bv, bs, bt = vq.block
+    blocks = slabs * -(-uv // bu) * -(-uv // bv) * -(-st // bs) * -(-st // bt)
+    return blocks, min(vq.codewords, blocks + 1), min(ambient_cap(vq) + 1, blocks + 1)
+
+
+def vq_field_bytes(uv: int, st: int, slabs: int, vq: VQSettings) -> int:
+    """Most GPU bytes one object's VQ fields can take (``bake.vq_codec.gpu_bytes`` with the
+    largest codebooks ``vq`` allows): a 32-bit word per block, an R8 union tile per slab, and
+    RGBA8 geometry and RGBA16 ambient codeword tiles."""
+    bu, bv, bs, bt = vq.block
+    blocks, kg, ka = _vq_counts(uv, st, slabs, vq)
+    return blocks * 4 + slabs * st * st + bu * (bs + 1) * bv * (bt + 1) * (4 * kg + 8 * ka)
+
+
+def vq_atlas_bytes(groups: list[Allocation]) -> int:
+    """GPU bytes of the VQ atlas of the groups' fields at their largest codebooks, packed as
+    ``render/vq_atlas.py`` packs them: the word images and the union tiles shelf-packed, the
+    codebooks of every group in rows."""
+    words, unions, kg, ka = [], [], 0, 0
+    vq = next(g.vq for g in groups if g.vq is not None)
+    bu, bv, bs, bt = vq.block
+    for g in groups:
+        words += [(-(-g.uv // bu) * -(-g.st // bs), -(-g.uv // bv) * -(-g.st // bt))] * g.slabs
+        unions += [(g.st, g.st)] * g.slabs
+        _, g_kg, g_ka = _vq_counts(g.uv, g.st, g.slabs, vq)
+        kg, ka = kg + g_kg, ka + g_ka
+    total = 0
+    for rects, texel in ((words, 4), (unions, 1)):
+        rects = sorted(rects, key=lambda r: -r[1])
+        packed = pack_rects(rects, *ATLAS_LIMITS)
+        if packed is None:
+            return 2**62  # (more than any budget: the device could not hold it)
+        w, h, n = packed[1]
+        total += w * h * n * texel
+    tile = (bu * (bs + 1), bv * (bt + 1))
+    for count, texel in ((kg, 4), (ka, 8)):
+        w, h, n = book_layout(count, tile, ATLAS_LIMITS[0])[2]
+        total += w * h * n * texel
+    return total
 
 
 def silhouette(tri: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -325,10 +383,21 @@ class Allocation:
     fixed: bool
     slab_ids: tuple[int, ...] = ()
     """The slabs (indices into ``SLAB_NAMES``) that take this unit's ``st``."""
+    vq: VQSettings | None = None
+    """The VQ the fields will be compressed with (their bytes are ``vq_field_bytes``)."""
+
+    def bytes_at(self, st: int) -> int:
+        if self.vq is None:
+            return field_bytes(self.uv, st, self.slabs)
+        return vq_field_bytes(self.uv, st, self.slabs, self.vq)
+
+    def bakes_at(self, st: int) -> bool:
+        """Whether the bake can hold the fields at ``st`` (with VQ: ``VQ_RAW_MIB`` a unit)."""
+        return self.vq is None or field_bytes(self.uv, st, self.slabs) <= VQ_RAW_MIB * 2**20
 
     @property
     def bytes(self) -> int:
-        return field_bytes(self.uv, self.st, self.slabs)
+        return self.bytes_at(self.st)
 
     @property
     def label(self) -> str:
@@ -351,9 +420,9 @@ def allocate(groups: list[Allocation], budget: int) -> bool:
 
     def step(i: int) -> tuple[float, int, int] | None:
         g, n = groups[i], level[i]
-        if n + 1 >= len(ST_LEVELS):
+        if n + 1 >= len(ST_LEVELS) or not g.bakes_at(ST_LEVELS[n + 1]):
             return None
-        extra = field_bytes(g.uv, ST_LEVELS[n + 1], g.slabs) - g.bytes
+        extra = g.bytes_at(ST_LEVELS[n + 1]) - g.bytes
         gain = (g.loss[n] - g.loss[n + 1]) / extra
         return (-gain, i, extra) if gain > 0 else None
 
@@ -373,10 +442,13 @@ def allocate(groups: list[Allocation], budget: int) -> bool:
     return True
 
 
-def _groups(scene: Scene, uv: int | None, per_slab: bool = False) -> list[Allocation]:
+def _groups(
+    scene: Scene, uv: int | None, per_slab: bool = False, vq: VQSettings | None = None
+) -> list[Allocation]:
     """The scene's allocation units in scene order, with their loss: per group of objects that
     share fields, one per slab axis (``per_slab``) or one for all its slabs. An object whose
-    ``[objects.bake]`` sets ``st`` or ``slab_st`` keeps them: a fixed unit per resolution."""
+    ``[objects.bake]`` sets ``st`` or ``slab_st`` keeps them: a fixed unit per resolution.
+    ``vq``: the units' fields are compressed so."""
     groups: dict[tuple, list[Allocation]] = {}
     meshes: dict[tuple, tuple[ObjectMesh, list[int]]] = {}
     weight: dict[tuple, float] = {}
@@ -399,7 +471,7 @@ def _groups(scene: Scene, uv: int | None, per_slab: bool = False) -> list[Alloca
                 parts = [(tuple(k for k in slabs if k // 2 == a), obj.bake.st) for a in axes]
             else:
                 parts = [(tuple(slabs), obj.bake.st)]
-            groups[key] = [Allocation([], n_uv, len(ids), None, st, fixed, ids) for ids, st in parts]
+            groups[key] = [Allocation([], n_uv, len(ids), None, st, fixed, ids, vq) for ids, st in parts]
             meshes[key] = (ident.mesh, slabs)
             weight[key] = 0.0
         for g in groups[key]:
@@ -426,14 +498,33 @@ def resolutions(groups: list[Allocation]) -> dict[str, dict[int, int]]:
 
 
 def fit_budget(
-    scene: Scene, budget_mib: float | None, *, uv: int | None = None, per_slab: bool = False
+    scene: Scene,
+    budget_mib: float | None,
+    *,
+    uv: int | None = None,
+    per_slab: bool = False,
+    vq: VQSettings | None = None,
 ) -> tuple[Scene, list[Allocation] | None]:
     """``scene`` with each object's focal-plane resolutions chosen under ``budget_mib`` (the
     module doc), per slab axis (``per_slab``) or one per object, and the allocation (None
     when nothing was chosen: no budget given and the settings fit ``DEFAULT_BUDGET_MIB``).
-    An object's ``st`` becomes the largest of its slabs', ``slab_st`` the others."""
+    An object's ``st`` becomes the largest of its slabs', ``slab_st`` the others. With ``vq``
+    the budget holds the compressed fields, one ``st`` per object."""
     if budget_mib is not None and not budget_mib > 0:
         raise LightslabError(f"--budget: expected a number of MiB > 0, got {budget_mib}")
+    if vq is not None:
+        if per_slab:
+            raise LightslabError(
+                "--per-slab and --vq: vector quantisation needs one st for all of an object's slabs"
+            )
+        if budget_mib is None:
+            raise LightslabError("fit_budget: a VQ budget needs its MiB")
+        own = [o.name for o in scene.objects if o.bake.slab_st]
+        if own:
+            raise LightslabError(
+                f"--vq: object {own[0]!r} sets slab_st in [objects.bake]; vector quantisation needs one "
+                "st for all of an object's slabs (remove slab_st)"
+            )
     if budget_mib is None:
         total, seen = 0, set()
         for obj in scene.objects:
@@ -447,7 +538,7 @@ def fit_budget(
         if total <= DEFAULT_BUDGET_MIB * 2**20:
             return scene, None
         budget_mib = DEFAULT_BUDGET_MIB
-    groups = _groups(scene, uv, per_slab)
+    groups = _groups(scene, uv, per_slab, vq)
     budget = int(budget_mib * 2**20)
     target = budget
     # The packed atlas is larger than the fields: aim the fields lower until it fits, by the
@@ -478,8 +569,10 @@ def fit_budget(
 
 
 def budget_table(groups: list[Allocation], budget_mib: float) -> str:
-    """What the budget chose: per unit (objects, slabs), uv, st, MiB; and the total."""
-    head = f"{'objects':<32} {'slabs':<17} {'uv':>4} {'st':>5} {'MiB':>9}"
+    """What the budget chose: per unit (objects, slabs), uv, st, MiB (with VQ: at most); and
+    the total."""
+    vq = any(g.vq is not None for g in groups)
+    head = f"{'objects':<32} {'slabs':<17} {'uv':>4} {'st':>5} {'MiB':>9}" + (" (VQ, at most)" if vq else "")
     lines = [head, "-" * len(head)]
     for g in groups:
         names = ", ".join(g.names)

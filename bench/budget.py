@@ -1,9 +1,11 @@
 """Resolution where the detail is: ``--budget`` against a uniform bake of the same GPU memory.
 
 The close-up scene (``bench/closeup_scenes.py``: a chair on wire legs, a fence of 3 mm wires,
-a gear, a bracket, a floor) is baked six ways: every object at st 64 (the default) and at
+a gear, a bracket, a floor) is baked eight ways: every object at st 64 (the default) and at
 st 45, and with ``bake --budget`` set to each one's GPU memory (its packed atlas), one st per
-object and one per slab axis (``--per-slab``). Each bake is rendered from
+object and one per slab axis (``--per-slab``); and at a small budget (``VQ_BUDGET_MIB``)
+uncompressed and vector-quantised (``--budget 24 --vq 16384``: the budget holds the compressed
+fields, so it buys a finer focal plane). Each bake is rendered from
 its fields alone (no meshes for close objects, so the figures are the fields'), against the
 exact renderer: the overview and the three close-ups, the thin pixels of the chair and the
 fence shown in the overview, and the silhouettes at 4x magnification (``image/detail.py``).
@@ -25,6 +27,8 @@ import numpy as np
 
 from lightslab.bake import budget as B
 from lightslab.bake.baker import bake_scene
+from lightslab.bake.vq import compress_fields
+from lightslab.bake.vq_train import VQSettings
 from lightslab.bench import closeup as CB
 from lightslab.bench import closeup_scenes as C
 from lightslab.core.scene import SLAB_NAMES
@@ -35,6 +39,9 @@ from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
 from lightslab.render.truth import TruthRenderer
 
 FIELDS_ALONE = LightFieldOptions(mesh_closeups=False)
+VQ_BUDGET_MIB = 24
+"""The budget of the uncompressed and VQ bakes (small enough that the VQ bake's st fit
+this machine's minutes)."""
 
 
 def _uniform(scene, st: int):
@@ -69,11 +76,16 @@ def _resolution(f) -> str:
     return " ".join([str(f.st)] + [f"({' '.join(names)} {st})" for st, names in own.items()])
 
 
-def measure_bake(ctx, scene, exact: _Exact, log=print) -> dict:
-    """Bake ``scene`` (its own settings) and measure it (the module doc)."""
+def measure_bake(ctx, scene, exact: _Exact, log=print, vq: VQSettings | None = None) -> dict:
+    """Bake ``scene`` (its own settings), compressed with ``vq`` if given, and measure it (the
+    module doc)."""
     t0 = time.perf_counter()
     fields = bake_scene(scene, ctx=ctx, progress=False)
     res: dict = {"bake_s": time.perf_counter() - t0, "st": {n: _resolution(f) for n, f in fields.items()}}
+    if vq is not None:
+        t0 = time.perf_counter()
+        fields = compress_fields(fields, settings=vq)
+        res["train_s"] = time.perf_counter() - t0
     r = LightFieldRenderer(ctx, fields)
     res["gpu_mib"] = r.atlas.gpu_bytes / 2**20
     r.options = FIELDS_ALONE
@@ -116,6 +128,8 @@ ROWS = [
     ("chair's silhouette within 1 px at 4×", "silhouette_chair", "{:.3f}"),
     ("bracket's silhouette within 1 px at 4×", "silhouette_bracket", "{:.3f}"),
     ("overview with the defaults (meshes for close objects), dB", "default_overview", "{:.2f}"),
+    ("bake s (this machine)", "bake_s", "{:.1f}"),
+    ("VQ training s", "train_s", "{:.1f}"),
 ]
 
 
@@ -136,8 +150,11 @@ def markdown(res: dict) -> str:
     for label, key, fmt in ROWS:
         cells = []
         for c in cols:
-            v = res["variants"][c][key]
-            cells.append(f"{v['psnr']:.2f} / {v['flip']:.4f}" if fmt is None else fmt.format(v))
+            v = res["variants"][c].get(key)
+            if v is None:
+                cells.append("—")
+            else:
+                cells.append(f"{v['psnr']:.2f} / {v['flip']:.4f}" if fmt is None else fmt.format(v))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -159,6 +176,10 @@ def main(argv: list[str] | None = None) -> int:
                 fitted, _ = B.fit_budget(scene, mib, per_slab=per_slab)
                 label = f"--budget {mib:.0f}" + (" --per-slab" if per_slab else "")
                 res["variants"][label] = measure_bake(ctx, fitted, exact)
+        for vq in (None, VQSettings()):
+            fitted, _ = B.fit_budget(scene, VQ_BUDGET_MIB, vq=vq)
+            label = f"--budget {VQ_BUDGET_MIB}" + ("" if vq is None else f" --vq {vq.codewords}")
+            res["variants"][label] = measure_bake(ctx, fitted, exact, vq=vq)
     (a.out / "budget.json").write_text(json.dumps(res, indent=1))
     (a.out / "budget.md").write_text(markdown(res))
     print(markdown(res))

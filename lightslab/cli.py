@@ -113,10 +113,12 @@ def cmd_bake(args: argparse.Namespace) -> int:
         raise LightslabError("--workers and --ray: give one (--workers N starts a local Ray cluster)")
     if args.budget is not None and args.st is not None:
         raise LightslabError("--budget and --st: give one (--budget chooses each object's --st)")
-    if args.budget is not None and args.vq:
-        raise LightslabError("--budget sizes uncompressed fields: with --vq, choose the resolution with --st")
     if args.per_slab and args.budget is None:
         raise LightslabError("--per-slab: only meaningful with --budget MiB")
+    if args.per_slab and args.vq:
+        raise LightslabError(
+            "--per-slab and --vq: vector quantisation needs one st for all of an object's slabs"
+        )
     if args.vq and args.st is None:
         own = [o.name for o in scene.objects if o.bake.slab_st]
         if own:
@@ -124,8 +126,9 @@ def cmd_bake(args: argparse.Namespace) -> int:
                 f"--vq: object {own[0]!r} sets slab_st in [objects.bake]; vector quantisation needs one "
                 "st for all of an object's slabs (give --st N, or remove slab_st)"
             )
-    if args.st is None and not args.vq:
-        scene, groups = fit_budget(scene, args.budget, uv=args.uv, per_slab=args.per_slab)
+    if args.st is None and (args.budget is not None or not args.vq):  # (--vq alone: the scene's st)
+        vq = settings if args.budget is not None else None
+        scene, groups = fit_budget(scene, args.budget, uv=args.uv, per_slab=args.per_slab, vq=vq)
         if groups is not None:
             budget = DEFAULT_BUDGET_MIB if args.budget is None else args.budget
             if args.budget is None:
@@ -269,8 +272,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=_positive_float,
         metavar="MiB",
         help="GPU memory for the fields: each object's st is chosen from its geometry to fit (objects "
-        f"whose [objects.bake] sets st keep it); default: the scene's settings, fitted to {DEFAULT_BUDGET_MIB} "
-        "MiB when they exceed it",
+        "whose [objects.bake] sets st keep it; with --vq, the compressed fields fit); default: the scene's "
+        f"settings, fitted to {DEFAULT_BUDGET_MIB} MiB when they exceed it",
     )
     b.add_argument(
         "--per-slab",

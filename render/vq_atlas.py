@@ -34,7 +34,7 @@ from lightslab.bake import vq_codec as vq
 from lightslab.bake.fields import unorm16
 from lightslab.bake.vq_codec import CompressedFields
 from lightslab.core.errors import GLLimitError, LightslabError
-from lightslab.core.packing import shelf_pack
+from lightslab.core.packing import book_layout, pack_rects
 from lightslab.gl.context import GLLimits, gl_limits
 from lightslab.render.field_atlas import union_coverage
 from lightslab.render.lf_common import Unit, set_uniform
@@ -43,7 +43,6 @@ INDEX_UNIT = Unit.VQ_INDEX
 UNION_UNIT = Unit.VQ_UNION
 """Texture units of the index and union textures (0 and 1 hold the codebooks, as the
 uncompressed atlas's ambient and geometry; the renderer's G-buffer and visibility use 2..11)."""
-BOOK_WIDTH = 2048
 
 
 @dataclass
@@ -125,20 +124,17 @@ class VQAtlas:
             g_base[key], a_base[key] = ng, na
             ng += len(f.codebooks.geometry)
             na += len(f.codebooks.ambient)
-        width = min(BOOK_WIDTH, limits.max_texture_size)
-        self.tiles_per_row = width // self.tile[0]
-        rows_per_layer = min(limits.max_texture_size, BOOK_WIDTH) // self.tile[1]
-        self.tiles_per_layer = self.tiles_per_row * rows_per_layer
         sizes = []
         for count in (ng, na):
-            layers = -(-max(count, 1) // self.tiles_per_layer)
-            if layers > limits.max_array_layers:
+            self.tiles_per_row, self.tiles_per_layer, size = book_layout(
+                count, self.tile, limits.max_texture_size
+            )
+            if size[2] > limits.max_array_layers:
                 raise GLLimitError(
-                    f"{count} codewords need {layers} texture-array layers, more than "
+                    f"{count} codewords need {size[2]} texture-array layers, more than "
                     f"GL_MAX_ARRAY_TEXTURE_LAYERS {limits.max_array_layers} of {limits.renderer}"
                 )
-            rows = rows_per_layer if layers > 1 else -(-max(count, 1) // self.tiles_per_row)
-            sizes.append((self.tiles_per_row * self.tile[0], rows * self.tile[1], layers))
+            sizes.append(size)
         self.book_size, self.ambient_size = sizes
 
         self.index = ctx.texture_array(self.size, 1, dtype="u4")
@@ -271,23 +267,8 @@ def _content_key(f: CompressedFields) -> tuple:
 
 
 def _best_pack(rects: list[tuple[int, int]], limits: GLLimits, what: str):
-    """Shelf-pack (w, h) rectangles (sorted by height) into the layers of a texture array,
-    trying several layer widths and keeping the smallest area: (places, (w, h, layers))."""
-    biggest = max([max(w, h) for w, h in rects] + [1])  # layers are square: the taller side too
-    best = None
-    for width in sorted({min(limits.max_texture_size, x) for x in (256, 512, 1024, 1536, 2048, 3072, 4096)}):
-        if width < biggest:
-            continue
-        layer_size = width
-        packed = shelf_pack(rects, layer_size)
-        layers = (max(p[0] for p in packed) + 1) if packed else 1
-        used_h = max((p[2] + r[1] for p, r in zip(packed, rects, strict=True)), default=1)
-        used_w = max((p[1] + r[0] for p, r in zip(packed, rects, strict=True)), default=1)
-        size = (layer_size, layer_size, layers) if layers > 1 else (used_w, used_h, 1)
-        if layers > limits.max_array_layers:
-            continue
-        if best is None or size[0] * size[1] * size[2] < best[1][0] * best[1][1] * best[1][2]:
-            best = (packed, size)
+    """``pack_rects`` on this device, refused with the limits named when nothing fits."""
+    best = pack_rects(rects, limits.max_texture_size, limits.max_array_layers)
     if best is None:
         raise GLLimitError(
             f"the bundle's {what} do not fit GL_MAX_ARRAY_TEXTURE_LAYERS {limits.max_array_layers} "

@@ -174,13 +174,62 @@ def test_bake_budget_on_the_command_line(scene, tmp_path, capsys):
     atlas.release()
     for bad, says in (
         (["--budget", "6", "--st", "32"], "--budget and --st: give one"),
-        (["--budget", "6", "--vq", "256"], "--budget sizes uncompressed fields"),
+        (["--budget", "6", "--vq", "256", "--per-slab"], "--per-slab and --vq"),
     ):
         assert main(["bake", str(path), "-o", str(tmp_path / "x.lsb"), *bad]) == 2
         assert says in capsys.readouterr().err
     assert not (tmp_path / "x.lsb").exists()
     assert main(["bake", str(path), "--budget", "-3"]) == 2
     assert "expected a positive number" in capsys.readouterr().err
+
+
+def test_a_vq_budget_bounds_the_compressed_fields_and_buys_resolution(scene, tmp_path, capsys):
+    """``--budget MiB --vq``: the budget holds what the compressed fields take at most, so the
+    same memory buys a finer focal plane; the bundle's VQ atlas on the GPU stays within it, and
+    each object's compressed bytes within ``vq_field_bytes``."""
+    from lightslab.bake import vq_codec
+    from lightslab.bake.bundle_read import read_bundle
+    from lightslab.bake.vq_train import VQSettings
+    from lightslab.gl.context import headless_context
+    from lightslab.render.vq_atlas import VQAtlas
+
+    path = tmp_path / "scene.toml"
+    two = dataclasses.replace(scene, objects=[o for o in scene.objects if o.name in ("fence", "bracket")])
+    save_scene(two, path)
+    plain = {o.name: o.bake.st for o in B.fit_budget(two, 3, uv=4)[0].objects}
+    fitted, groups = B.fit_budget(two, 3, uv=4, vq=VQSettings(codewords=256))
+    chosen = {o.name: o.bake.st for o in fitted.objects}
+    print(plain, chosen)
+    assert all(chosen[n] >= 4 * plain[n] for n in plain)  # uncompressed 32 and 24
+    assert B.atlas_bytes(groups) <= 3 * 2**20
+    out = tmp_path / "v.lsb"
+    assert main(["bake", str(path), "-o", str(out), "--uv", "4", "--budget", "3", "--vq", "256"]) == 0
+    err = capsys.readouterr().err
+    print(err)
+    assert "(VQ, at most)" in err and "of a 3 MiB budget" in err
+    objects = read_bundle(out).objects
+    assert {n: f.st for n, f in objects.items()} == chosen
+    for n, f in objects.items():
+        assert vq_codec.gpu_bytes(f) <= B.vq_field_bytes(4, f.st, len(f.slabs), VQSettings(codewords=256)), n
+    atlas = VQAtlas(headless_context(), objects)
+    print(f"VQ atlas on the GPU: {atlas.gpu_bytes / 2**20:.2f} MiB")
+    assert atlas.gpu_bytes <= B.atlas_bytes(groups) <= 3 * 2**20
+    atlas.release()
+
+
+def test_a_vq_budget_keeps_each_bake_within_what_it_can_hold(scene, monkeypatch):
+    from lightslab.bake.vq_train import VQSettings
+
+    monkeypatch.setattr(B, "VQ_RAW_MIB", 8)
+    fitted, groups = B.fit_budget(scene, 1000, uv=8, vq=VQSettings())
+    for g in groups:
+        assert (
+            B.field_bytes(g.uv, g.st, g.slabs)
+            <= 8 * 2**20
+            < B.field_bytes(g.uv, B.ST_LEVELS[B.ST_LEVELS.index(g.st) + 1], g.slabs)
+        ), g.names
+    with pytest.raises(LightslabError, match="--per-slab and --vq"):
+        B.fit_budget(scene, 100, vq=VQSettings(), per_slab=True)
 
 
 def test_bake_budget_per_slab_on_the_command_line(scene, tmp_path, capsys):

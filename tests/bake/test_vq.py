@@ -20,7 +20,9 @@ from lightslab.bake.bundle import write_bundle
 from lightslab.bake.bundle_read import read_bundle
 from lightslab.core import slab as S
 from lightslab.core.errors import BundleError, LightslabError
+from lightslab.core.packing import pack_rects
 from lightslab.core.scene import Scene
+from lightslab.gl.context import gl_limits
 from lightslab.image.metrics import compare
 from lightslab.render.lightfield import LightFieldRenderer
 
@@ -499,10 +501,8 @@ def test_cli_bake_vq_then_render(tmp_path, capsys):
 def test_block_word_images_taller_than_wide_fit_their_layer(gl_clean):
     """Non-square blocks (--block 1x1x4x2) make word images taller than wide: the packer must
     pick square layers that hold their height too, not only their width."""
-    from lightslab.gl.context import gl_limits
-    from lightslab.render.vq_atlas import _best_pack
-
+    limits = gl_limits(gl_clean)
     rects = [(256, 512)] * 6
-    places, (w, h, layers) = _best_pack(rects, gl_limits(gl_clean), "block words")
+    places, (w, h, layers) = pack_rects(rects, limits.max_texture_size, limits.max_array_layers)
     for (layer, x0, y0), (rw, rh) in zip(places, rects, strict=True):
         assert layer < layers and x0 + rw <= w and y0 + rh <= h, (layer, x0, y0, w, h)
