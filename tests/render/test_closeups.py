@@ -236,18 +236,22 @@ def test_a_far_crowd_keeps_its_wires(far, truth):
         meshes = r.last_stats["mesh_objects"]
         test = detail.contrast(img, _lf(r, gone, size, opts))
         shown[label] = (detail.thin_shown(test, exact, thin)[0], flip(ref, img), psnr(ref, img), meshes)
-    frames = {"exact": [], "lf": []}
+    frames = {"exact": [], "lf": [], "fields": []}
+    alone = LightFieldOptions(mesh_closeups=False, mesh_thin_parts=False)
     for s in C.far_flyby(scene):
         frames["exact"].append(truth.render(s, *size))
         frames["lf"].append(_lf(r, s, size))
+        frames["fields"].append(_lf(r, s, size, alone))
     ratio = detail.flicker(frames["lf"]) / detail.flicker(frames["exact"])
+    # the fields alone, minified without mip levels: their supersampled bake is the prefilter
+    fields_ratio = detail.flicker(frames["fields"]) / detail.flicker(frames["exact"])
     print({k: f"{a:.3f} of {int(thin.sum())} thin px, FLIP {f:.4f}, {p:.2f} dB, {m} meshes" for k, (a, f, p, m) in shown.items()},
-          f"flicker x{ratio:.2f} of exact")  # fmt: skip
-    # measured: 0.997 of 2993 thin pixels, FLIP 0.0072, 37.6 dB, flicker x0.91; from the fields
-    # (the negative control) 0.583, FLIP 0.0145, 32.2 dB
+          f"flicker x{ratio:.2f} of exact, fields alone x{fields_ratio:.2f}")  # fmt: skip
+    # measured: 0.997 of 2993 thin pixels, FLIP 0.0077, 37.1 dB, flicker x0.90; from the fields
+    # (the negative control) 0.594, FLIP 0.0153, 31.9 dB; fields alone flicker x0.51
     assert thin.sum() > 1000
     assert shown["default"][3] >= len(thin_kinds)  # and the floor, whose texels are large
     assert shown["default"][0] >= 0.9
     assert shown["default"][1] <= 0.015 and shown["default"][2] >= 35.0
     assert shown["fields"][0] < 0.8 and shown["fields"][2] < 35.0
-    assert ratio <= 1.5
+    assert ratio <= 1.5 and fields_ratio <= 1.5
