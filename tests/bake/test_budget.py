@@ -17,12 +17,17 @@ import pytest
 from scipy import ndimage
 
 from lightslab.bake import budget as B
+from lightslab.bake.baker import bake_scene
+from lightslab.bench import closeup as CB
 from lightslab.bench import closeup_scenes as C
 from lightslab.cli import main
 from lightslab.core.errors import LightslabError
 from lightslab.core.mesh import MeshPart, ObjectMesh, load_object_mesh
 from lightslab.core.scene import ObjectDesc, Primitive
 from lightslab.core.scene_save import save_scene
+from lightslab.image import detail
+from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
+from lightslab.render.truth import TruthRenderer
 
 
 @pytest.fixture(scope="module")
@@ -211,10 +216,31 @@ def test_a_vq_budget_bounds_the_compressed_fields_and_buys_resolution(scene, tmp
     assert {n: f.st for n, f in objects.items()} == chosen
     for n, f in objects.items():
         assert vq_codec.gpu_bytes(f) <= B.vq_field_bytes(4, f.st, len(f.slabs), VQSettings(codewords=256)), n
-    atlas = VQAtlas(headless_context(), objects)
+    ctx = headless_context()
+    atlas = VQAtlas(ctx, objects)
     print(f"VQ atlas on the GPU: {atlas.gpu_bytes / 2**20:.2f} MiB")
     assert atlas.gpu_bytes <= B.atlas_bytes(groups) <= 3 * 2**20
     atlas.release()
+    # what the resolution buys, against the exact image: the fence's wires seen from the
+    # overview, drawn from the fields alone, compressed and uncompressed in the same budget
+    s = C.view(fitted, "overview")
+    gone = CB.without(s, "fence")
+    truth = TruthRenderer()
+    exact = detail.contrast(truth.render(s, *C.OVERVIEW), truth.render(gone, *C.OVERVIEW))
+    index = [o.name for o in s.objects].index("fence")
+    fence = truth.render_buffers(s, *C.OVERVIEW, outputs=("object",))["object"] == index
+    thin = detail.thin_mask(fence)
+    shown = {}
+    plain_fields = bake_scene(B.fit_budget(two, 3, uv=4)[0], ctx=ctx, uv=4, progress=False)
+    for label, fields in (("vq", objects), ("uncompressed", plain_fields)):
+        r = LightFieldRenderer(ctx, fields)
+        r.options = LightFieldOptions(mesh_closeups=False, mesh_thin_parts=False)
+        test = detail.contrast(r.render(s, *C.OVERVIEW), r.render(gone, *C.OVERVIEW))
+        shown[label] = detail.thin_shown(test, exact, thin)[0]
+        r.release()
+    print(f"the fence's thin pixels shown of {int(thin.sum())}: {shown}")
+    assert thin.sum() > 1000
+    assert shown["vq"] >= 0.6 and shown["uncompressed"] < 0.3  # measured 0.748 and 0.094
 
 
 def test_a_vq_budget_keeps_each_bake_within_what_it_can_hold(scene, monkeypatch):
