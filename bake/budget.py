@@ -555,7 +555,7 @@ def fit_budget(
     if packed > budget:
         lowest = ", ".join(dict.fromkeys(f"{g.names[0]} at st {g.st}" for g in groups))
         raise LightslabError(
-            f"--budget {budget_mib:,.0f} MiB: the fields need at least {packed / 2**20:,.1f} MiB "
+            f"--budget {budget_mib:,g} MiB: the fields need at least {packed / 2**20:,.1f} MiB "
             f"on the GPU ({lowest}); raise the budget, lower --uv, or bake fewer slabs"
         )
     chosen = resolutions(groups)
@@ -582,6 +582,6 @@ def budget_table(groups: list[Allocation], budget_mib: float) -> str:
     total = sum(g.bytes for g in groups) / 2**20
     lines.append(
         f"{'total':<32} {'':<17} {'':>4} {'':>5} {total:>9.1f}, {atlas_bytes(groups) / 2**20:.1f} packed on "
-        f"the GPU, of a {budget_mib:,.0f} MiB budget"
+        f"the GPU, of a {budget_mib:,g} MiB budget"
     )
     return "\n".join(lines)
