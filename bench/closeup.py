@@ -13,7 +13,10 @@ compares the light field and the raster baseline with the exact renderer:
   fraction of the exact silhouette within 1 pixel of the test's;
 - flicker on a slow fly-by (``closeup_scenes.flyby``) against the exact renderer's;
 - a far crowd of the same objects (``measure_far``): PSNR, FLIP, the chairs' and fences' thin
-  pixels shown and the fly-by's flicker.
+  pixels shown and the fly-by's flicker;
+- real meshes made by others up close (``measure_real``): each object of the assets scene
+  (``core/data/assets.toml``, default bakes) from two views at 1280x720
+  (``closeup_scenes.object_closeup``), PSNR and FLIP.
 
 Each figure is given for the light field (its defaults: close objects drawn as meshes, their
 shadows from shadow maps of the meshes), the same with those shadows from the fields
@@ -37,6 +40,7 @@ from lightslab.bake.baker import bake_scene
 from lightslab.bake.bundle import write_bundle
 from lightslab.bake.bundle_read import read_bundle
 from lightslab.bench import closeup_scenes as C
+from lightslab.core.demo import load_assets_scene
 from lightslab.core.scene import Camera, Scene
 from lightslab.gl.context import gl_description, headless_context
 from lightslab.image import detail
@@ -227,6 +231,38 @@ def measure_far(scene: Scene, log=print) -> dict:
     return res
 
 
+REAL_TESTED = {"lightfield": LightFieldOptions(), "field": FIELD_ONLY}
+
+
+def measure_real(log=print) -> dict:
+    """Each object of the assets scene up close at 1280x720 (``closeup_scenes.object_closeup``,
+    every view of ``OBJECT_VIEWS``): PSNR and FLIP of the light field (defaults, and the fields
+    alone) and raster against the exact renderer; and the bake's seconds."""
+    ctx = headless_context()
+    scene = load_assets_scene()
+    t0 = time.perf_counter()
+    lf = LightFieldRenderer(ctx, bake_scene(scene, ctx=ctx, progress=False))
+    res: dict = {"bake_seconds": time.perf_counter() - t0, "views": {}}
+    raster, truth = RasterRenderer(ctx), TruthRenderer()
+    for o in scene.objects:
+        if o.name == "floor":
+            continue
+        for view in range(len(C.OBJECT_VIEWS)):
+            s = C.object_closeup(scene, o.name, view)
+            ref = truth.render(s, *C.CLOSEUP)
+            imgs = {"raster": raster.render(s, *C.CLOSEUP)}
+            for kind, options in REAL_TESTED.items():
+                lf.options = options
+                imgs[kind] = lf.render(s, *C.CLOSEUP)
+            entry = {k: {"psnr": psnr(ref, v), "flip": flip(ref, v)} for k, v in imgs.items()}
+            res["views"][f"{o.name} {view}"] = entry
+            log(f"{o.name} view {view}: " + "  ".join(f"{k} {v['psnr']:.2f} dB FLIP {v['flip']:.4f}"
+                                                     for k, v in entry.items()))  # fmt: skip
+    lf.release()
+    raster.release()
+    return res
+
+
 def markdown(res: dict) -> str:
     """closeup.md: each figure for the light field, the fields alone and raster."""
     gl = res["gl"]
@@ -288,6 +324,22 @@ def markdown(res: dict) -> str:
             + " | ".join(f"×{far[k]['flicker_ratio']:.2f}" for k in (*FAR_TESTED, "raster"))
             + " |",
         ]
+    real = res.get("real")
+    if real:
+        kinds = (*REAL_TESTED, "raster")
+        lines += [
+            "",
+            "Real meshes made by others up close (the assets scene, default bakes, "
+            f"{real['bake_seconds']:.0f} s; each object from the views of `closeup_scenes.OBJECT_VIEWS` at "
+            "1280×720: 0 fills the frame from the front and above, 1 half of it from behind).",
+            "",
+            "| object, view: PSNR dB / FLIP | light field | fields alone | raster |",
+            "|---|---|---|---|",
+        ]
+        for name, v in real["views"].items():
+            lines.append(
+                f"| {name} | " + " | ".join(f"{v[k]['psnr']:.2f} / {v[k]['flip']:.4f}" for k in kinds) + " |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -322,6 +374,7 @@ def main(argv: list[str] | None = None) -> int:
             a.images.mkdir(parents=True, exist_ok=True)
         res = measure(fields, scene, a.images)
         res["far"] = measure_far(scene)
+        res["real"] = measure_real()
         res["bake_seconds"] = bake_s
         res["field_bytes"] = int(sum(f.raw_bytes for f in fields.values()))
     (a.out / "closeup.json").write_text(json.dumps(res, indent=1, default=float))

@@ -20,7 +20,9 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from lightslab.core.mesh import load_object_mesh
 from lightslab.core.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
+from lightslab.render.lf_geometry import model_matrices
 
 OVERVIEW = (640, 480)
 CLOSEUP = (1280, 720)
@@ -267,3 +269,36 @@ def far_camera(frame: int) -> Camera:
 
 def far_flyby(scene: Scene, frames: int = 10) -> list[Scene]:
     return [dataclasses.replace(scene, camera=far_camera(k)) for k in range(frames)]
+
+
+OBJECT_VIEWS = ((0.6, 0.5, 1.0), (2.4, 0.3, 0.5))
+"""Close-ups of one object (``object_closeup``): (azimuth, elevation in radians, share of the
+frame's height its bounding sphere fills): from the front and above, filling the frame; from
+behind and lower, at half of it."""
+
+
+def object_closeup(scene: Scene, name: str, view: int = 0) -> Scene:
+    """``scene`` seen up close on the object ``name`` at 1280x720 (``OBJECT_VIEWS[view]``): the
+    camera looks at the centre of its world box, at the distance where its bounding sphere
+    fills the given share of a 45° field of view."""
+    azimuth, elevation, fill = OBJECT_VIEWS[view]
+    index = [o.name for o in scene.objects].index(name)
+    lo, hi = load_object_mesh(scene.objects[index]).bounds
+    corners = np.array(
+        [[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+    )
+    world = (model_matrices([scene.objects[index]])[0] @ corners.T).T[:, :3]
+    centre = world.mean(axis=0)
+    radius = float(np.linalg.norm(world - centre, axis=1).max())
+    distance = radius / fill / math.tan(math.radians(22.5))
+    direction = np.array(
+        [
+            math.cos(elevation) * math.sin(azimuth),
+            math.sin(elevation),
+            math.cos(elevation) * math.cos(azimuth),
+        ]
+    )
+    eye = centre + distance * direction
+    camera = Camera(position=tuple(map(float, eye)), target=tuple(map(float, centre)), fov_y_deg=45.0,
+                    near=0.01, far=50.0)  # fmt: skip
+    return dataclasses.replace(scene, camera=camera)

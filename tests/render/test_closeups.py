@@ -255,3 +255,26 @@ def test_a_far_crowd_keeps_its_wires(far, truth):
     assert shown["default"][1] <= 0.015 and shown["default"][2] >= 35.0
     assert shown["fields"][0] < 0.8 and shown["fields"][2] < 35.0
     assert ratio <= 1.5 and fields_ratio <= 1.5
+
+
+@pytest.fixture(scope="module")
+def assets_lf(ctx, assets_bundle):
+    r = LightFieldRenderer(ctx, assets_bundle[1].objects)
+    yield assets_bundle[0], r
+    r.release()
+
+
+@pytest.mark.parametrize("name", ["duck", "bunny", "teapot", "knot", "fuze", "truck"])
+def test_real_meshes_up_close_at_1280x720(assets_lf, truth, name):
+    """Meshes made by others (the assets scene, default bakes), each filling the 1280x720 frame
+    (``C.object_closeup``): the same bounds as the close-up scene's."""
+    scene, r = assets_lf
+    s = C.object_closeup(scene, name)
+    img = _lf(r, s, C.CLOSEUP)
+    ref = truth.render(s, *C.CLOSEUP)
+    field = psnr(ref, _lf(r, s, C.CLOSEUP, FIELD_ONLY))
+    p, f = psnr(ref, img), flip(ref, img)
+    print(f"{name} up close: {p:.2f} dB, FLIP {f:.4f} (fields alone {field:.2f} dB)")
+    # measured 39.15 / 37.11 / 39.63 / 40.52 / 41.94 / 39.79 dB, FLIP 0.0052 to 0.0107
+    assert p >= 34.0 and f <= 0.03
+    assert field < 34.0  # the negative control: measured 26.4 to 30.2 dB
