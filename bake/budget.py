@@ -48,6 +48,7 @@ import numpy as np
 from scipy import ndimage
 
 from lightslab.bake.sharing import bake_identity
+from lightslab.bake.vq_codec import block_grid, codeword_tile, texture_bytes
 from lightslab.bake.vq_train import VQSettings, ambient_cap
 from lightslab.core import slab as S
 from lightslab.core.errors import LightslabError
@@ -125,18 +126,15 @@ def field_bytes(uv: int, st: int, slabs: int) -> int:
 
 def _vq_counts(uv: int, st: int, slabs: int, vq: VQSettings) -> tuple[int, int, int]:
     """(blocks, most geometry codewords, most ambient codewords) of one object's VQ fields."""
-    bu, bv, bs, bt = vq.block
-    blocks = slabs * -(-uv // bu) * -(-uv // bv) * -(-st // bs) * -(-st // bt)
+    blocks = slabs * math.prod(block_grid((uv, uv, st, st), vq.block))
     return blocks, min(vq.codewords, blocks + 1), min(ambient_cap(vq) + 1, blocks + 1)
 
 
 def vq_field_bytes(uv: int, st: int, slabs: int, vq: VQSettings) -> int:
-    """Most GPU bytes one object's VQ fields can take (``bake.vq_codec.gpu_bytes`` with the
-    largest codebooks ``vq`` allows): a 32-bit word per block, an R8 union tile per slab, and
-    RGBA8 geometry and RGBA16 ambient codeword tiles."""
-    bu, bv, bs, bt = vq.block
-    blocks, kg, ka = _vq_counts(uv, st, slabs, vq)
-    return blocks * 4 + slabs * st * st + bu * (bs + 1) * bv * (bt + 1) * (4 * kg + 8 * ka)
+    """Most GPU bytes one object's VQ fields can take: ``bake.vq_codec.texture_bytes`` with the
+    largest codebooks ``vq`` allows."""
+    blocks, geometry, ambient = _vq_counts(uv, st, slabs, vq)
+    return texture_bytes(blocks, slabs * st * st, vq.block, geometry, ambient)
 
 
 def vq_atlas_bytes(groups: list[Allocation]) -> int:
@@ -145,9 +143,9 @@ def vq_atlas_bytes(groups: list[Allocation]) -> int:
     codebooks of every group in rows."""
     words, unions, kg, ka = [], [], 0, 0
     vq = next(g.vq for g in groups if g.vq is not None)
-    bu, bv, bs, bt = vq.block
     for g in groups:
-        words += [(-(-g.uv // bu) * -(-g.st // bs), -(-g.uv // bv) * -(-g.st // bt))] * g.slabs
+        nu, nv, ns, nt = block_grid((g.uv, g.uv, g.st, g.st), vq.block)
+        words += [(nu * ns, nv * nt)] * g.slabs
         unions += [(g.st, g.st)] * g.slabs
         _, g_kg, g_ka = _vq_counts(g.uv, g.st, g.slabs, vq)
         kg, ka = kg + g_kg, ka + g_ka
@@ -159,9 +157,8 @@ def vq_atlas_bytes(groups: list[Allocation]) -> int:
             return 2**62  # (more than any budget: the device could not hold it)
         w, h, n = packed[1]
         total += w * h * n * texel
-    tile = (bu * (bs + 1), bv * (bt + 1))
     for count, texel in ((kg, 4), (ka, 8)):
-        w, h, n = book_layout(count, tile, ATLAS_LIMITS[0])[2]
+        w, h, n = book_layout(count, codeword_tile(vq.block), ATLAS_LIMITS[0])[2]
         total += w * h * n * texel
     return total
 

@@ -31,6 +31,7 @@ __all__ = [
     "VQCodebooks",
     "VQSlab",
     "block_grid",
+    "codeword_tile",
     "decode_channels",
     "decode_coverage",
     "decode_slab",
@@ -44,6 +45,7 @@ __all__ = [
     "slab_blocks",
     "slab_channels",
     "texel_weights",
+    "texture_bytes",
     "tile_texels",
 ]
 
@@ -393,13 +395,32 @@ def decode_coverage(f: CompressedFields, vs: VQSlab) -> np.ndarray:
 # --------------------------------------------------------------------------- sizes
 
 
+def codeword_tile(block: tuple[int, int, int, int]) -> tuple[int, int]:
+    """(w, h) texels of one codeword in the GPU's codebooks: per camera-plane sample of the
+    block, its focal-plane patch with one overlap row and column."""
+    bu, bv, bs, bt = block
+    return bu * (bs + 1), bv * (bt + 1)
+
+
+def texture_bytes(
+    blocks: int, union_texels: int, block: tuple[int, int, int, int], geometry: int, ambient: int
+) -> int:
+    """GPU texture bytes of VQ fields in ``render/vq_atlas.py``'s layout (packing slack
+    excluded): a 32-bit word per block, an R8 union texel, and ``geometry`` RGBA8 and
+    ``ambient`` RGBA16 codewords of BU·(BS+1) × BV·(BT+1) texels each."""
+    w, h = codeword_tile(block)
+    return blocks * 4 + union_texels + w * h * (4 * geometry + 8 * ambient)
+
+
 def gpu_bytes(f: CompressedFields) -> int:
-    """GPU texture bytes of one object in ``render/vq_atlas.py``'s layout (packing slack
-    excluded): a 32-bit word per block, RGBA8 geometry and RGBA16 ambient codeword texels, an R8
-    union tile (N_st²) per slab."""
+    """GPU texture bytes of one object (``texture_bytes`` of its blocks, union tiles (N_st² per
+    slab) and codebooks)."""
     assert f.codebooks is not None
-    bu, bv, bs, bt = f.codebooks.block
-    index = sum(int(np.prod(s.geometry_index.shape)) * 4 for s in f.slabs.values())
-    texels = bu * (bs + 1) * bv * (bt + 1)
-    unions = len(f.slabs) * f.st * f.st
-    return index + unions + texels * 4 * (len(f.codebooks.geometry) + 2 * len(f.codebooks.ambient))
+    blocks = sum(int(np.prod(s.geometry_index.shape)) for s in f.slabs.values())
+    return texture_bytes(
+        blocks,
+        len(f.slabs) * f.st * f.st,
+        f.codebooks.block,
+        len(f.codebooks.geometry),
+        len(f.codebooks.ambient),
+    )

@@ -78,8 +78,7 @@ class VQAtlas:
                 "re-bake them with one --block"
             )
         self.block = blocks.pop() if blocks else vq.DEFAULT_BLOCK
-        bu, bv, bs, bt = self.block
-        self.tile = (bu * (bs + 1), bv * (bt + 1))
+        self.tile = vq.codeword_tile(self.block)
         # Identical objects (same codebooks and indices) share GPU memory.
         unique: dict[tuple, CompressedFields] = {}
         self._keys: dict[str, tuple] = {}
@@ -99,7 +98,7 @@ class VQAtlas:
         # ---- block words: shelf-pack every slab's word image
         items: list[tuple[int, int, str, int]] = []  # (w, h, key, slab)
         for key, f in unique.items():
-            nu, nv, ns, nt = (-(-n // b) for n, b in zip((f.uv, f.uv, f.st, f.st), self.block, strict=True))
+            nu, nv, ns, nt = vq.block_grid((f.uv, f.uv, f.st, f.st), self.block)
             for k in sorted(f.slabs):
                 items.append((nu * ns, nv * nt, key, k))
         order = sorted(range(len(items)), key=lambda i: -items[i][1])

@@ -201,7 +201,8 @@ def test_a_vq_budget_bounds_the_compressed_fields_and_buys_resolution(scene, tmp
     path = tmp_path / "scene.toml"
     two = dataclasses.replace(scene, objects=[o for o in scene.objects if o.name in ("fence", "bracket")])
     save_scene(two, path)
-    plain = {o.name: o.bake.st for o in B.fit_budget(two, 3, uv=4)[0].objects}
+    plain_scene = B.fit_budget(two, 3, uv=4)[0]
+    plain = {o.name: o.bake.st for o in plain_scene.objects}
     fitted, groups = B.fit_budget(two, 3, uv=4, vq=VQSettings(codewords=256))
     chosen = {o.name: o.bake.st for o in fitted.objects}
     print(plain, chosen)
@@ -231,7 +232,7 @@ def test_a_vq_budget_bounds_the_compressed_fields_and_buys_resolution(scene, tmp
     fence = truth.render_buffers(s, *C.OVERVIEW, outputs=("object",))["object"] == index
     thin = detail.thin_mask(fence)
     shown = {}
-    plain_fields = bake_scene(B.fit_budget(two, 3, uv=4)[0], ctx=ctx, uv=4, progress=False)
+    plain_fields = bake_scene(plain_scene, ctx=ctx, uv=4, progress=False)
     for label, fields in (("vq", objects), ("uncompressed", plain_fields)):
         r = LightFieldRenderer(ctx, fields)
         r.options = LightFieldOptions(mesh_closeups=False, mesh_thin_parts=False)
