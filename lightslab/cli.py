@@ -127,8 +127,7 @@ def cmd_bake(args: argparse.Namespace) -> int:
                 "st for all of an object's slabs (give --st N, or remove slab_st)"
             )
     if args.st is None and (args.budget is not None or not args.vq):  # (--vq alone: the scene's st)
-        vq = settings if args.budget is not None else None
-        scene, groups = fit_budget(scene, args.budget, uv=args.uv, per_slab=args.per_slab, vq=vq)
+        scene, groups = fit_budget(scene, args.budget, uv=args.uv, per_slab=args.per_slab, vq=settings)
         if groups is not None:
             budget = DEFAULT_BUDGET_MIB if args.budget is None else args.budget
             if args.budget is None:
