@@ -218,7 +218,8 @@ def bake_bundle(
                 not opts.force
                 and half is not None
                 and half[KEY_FIELD] == p.key
-                and verify_container(staging, half)
+                # In ``out``: a commit that ended before its manifest had moved it there.
+                and (verify_container(staging, half) or verify_container(out, half))
             ):
                 entries[name] = _tinted(half, p.tint)
                 report.resumed.append(name)

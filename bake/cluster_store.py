@@ -13,7 +13,8 @@ a ``.tmp-*`` file. The bundle at ``NAME.lsb`` is not touched until ``commit``: t
 move into its ``objects/`` folder (content names never clash with different bytes) and its
 manifest is swapped once (``os.replace``, the commit point of ``bake.bundle``). An interrupted
 bake therefore leaves the earlier bundle readable, and the next bake of the same bundle finds
-the records and keeps every object whose key still matches and whose container verifies.
+the records and keeps every object whose key still matches and whose container verifies,
+in the staging folder or, where a commit ended before its manifest, in the bundle's folder.
 
 The bake key (``bake_key``) is a digest of everything an object's bytes depend on: the mesh
 and material (``ObjectMesh.content_hash``), uv, st, slabs, supersampling, encoding, VQ
@@ -238,7 +239,10 @@ def commit(out: Path, staging: Path, entries: list[dict], staged: set[str]) -> d
         moved: set[str] = set()
         for e in entries:
             if e["name"] in staged and e["file"] not in moved:
-                os.replace(staging / e["file"], out / e["file"])  # same name, same bytes
+                # Absent from staging: moved by a commit that ended before its manifest (the
+                # resume verified it in ``out``).
+                if (staging / e["file"]).exists() or not (out / e["file"]).exists():
+                    os.replace(staging / e["file"], out / e["file"])  # same name, same bytes
                 moved.add(e["file"])
         fsync_dir(out / OBJECTS_DIR)
         tmp = out / f".{MANIFEST}{TMP_PREFIX}{secrets.token_hex(4)}"

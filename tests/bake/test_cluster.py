@@ -277,16 +277,55 @@ def test_an_interrupted_one_process_bake_resumes(scene_file, one_process, tmp_pa
     assert not (tmp_path / ".out.lsb.partial").exists()
 
 
-def test_a_driver_killed_mid_bake_leaves_the_bundle_and_resumes(scene_file, one_process, ray_head, tmp_path):
+def test_a_commit_ended_before_its_manifest_resumes(scene_file, one_process, tmp_path, capsys, monkeypatch):
+    """A bake that ends in its commit, after the containers moved into OUT and before the
+    manifest write: OUT is the earlier bundle still, and the next bake keeps every object
+    (found in OUT's folder) and gives the bytes of a clean bake with no litter."""
+    import lightslab.bake.cluster_store as store
+
+    out = tmp_path / "out.lsb"
+    shutil.copytree(one_process, out)
+    before = _sums(out)
+    write = store.write_new_file
+
+    def no_manifest(path, pieces):
+        if path.name.startswith(".manifest.json"):
+            raise KeyboardInterrupt
+        return write(path, pieces)
+
+    monkeypatch.setattr(store, "write_new_file", no_manifest)
+    assert main(["bake", str(scene_file), "-o", str(out), "--uv", "5", "--st", "16"]) == 130
+    monkeypatch.undo()
+    assert _sums(out) == before
+    read_bundle(out)
+    staged = tmp_path / ".out.lsb.partial"
+    assert len(_records(staged / "done")) == len(OBJECTS) and not list((staged / "objects").glob("*.lsf"))
+
+    capsys.readouterr()
+    assert main(["bake", str(scene_file), "-o", str(out), "--uv", "5", "--st", "16"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("baked by an earlier, unfinished bake, kept") == len(OBJECTS) and _baked(err) == 0, err
+    clean = tmp_path / "clean.lsb"
+    assert main(["bake", str(scene_file), "-o", str(clean), "--uv", "5", "--st", "16"]) == 0
+    assert _sums(out) == _sums(clean)
+    assert {p.name for p in (out / "objects").iterdir()} == {Path(e[1]).name for e in _sums(out)}
+    assert not staged.exists()
+
+
+def test_a_driver_killed_mid_bake_leaves_the_bundle_and_resumes(one_process, ray_head, tmp_path):
     """SIGKILL of the ``lightslab bake --ray`` process once a first object is finished (no
     cleanup runs): the earlier bundle at OUT is whole and unchanged, and the next bake keeps
-    the finished objects and gives the bytes of a clean bake."""
+    the finished objects and gives the bytes of a clean bake. The crate's focal plane is fine
+    enough that its bake (started first: longest first) is still running at the kill."""
+    objects = [dict(o, bake={"uv": 5, "st": 16}) for o in OBJECTS]
+    objects[3]["bake"] = {"uv": 8, "st": 160}
+    scene_file = tmp_path / "heavy.toml"
+    scene_file.write_text(dump(dict(BASE, objects=objects)))
     out = tmp_path / "out.lsb"
     shutil.copytree(one_process, out)
     before = _sums(out)
     done = tmp_path / ".out.lsb.partial" / "done"
-    cmd = [sys.executable, "-m", "lightslab.cli", "bake", str(scene_file), "-o", str(out), "--uv", "5", "--st", "16",
-           "--ray", ray_head]  # fmt: skip
+    cmd = [sys.executable, "-m", "lightslab.cli", "bake", str(scene_file), "-o", str(out), "--ray", ray_head]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while proc.poll() is None and not _records(done) and time.monotonic() < deadline:
@@ -305,8 +344,9 @@ def test_a_driver_killed_mid_bake_leaves_the_bundle_and_resumes(scene_file, one_
     assert rerun.returncode == 0, rerun.stderr[-3000:]
     resumed = rerun.stderr.count("baked by an earlier, unfinished bake, kept")
     assert resumed >= 1 and _baked(rerun.stderr) == len(OBJECTS) - resumed
+    assert "bake crate: baked by an earlier" not in rerun.stderr  # it was killed mid-bake
     clean = tmp_path / "clean.lsb"
-    assert main(["bake", str(scene_file), "-o", str(clean), "--uv", "5", "--st", "16"]) == 0
+    assert main(["bake", str(scene_file), "-o", str(clean)]) == 0
     assert _sums(out) == _sums(clean)
     assert not (tmp_path / ".out.lsb.partial").exists()
 
