@@ -217,7 +217,10 @@ def volume_shares(far: np.ndarray, centres: np.ndarray, radii: np.ndarray, face:
     pixels = (2.0 * far / face) / (near * pixel)  # screen pixels per map texel
     start = VOLUME_FROM
     if pairs is not None and budget is not None and len(pixels):
-        order = np.argsort(-pixels, kind="stable")
+        # only objects past VOLUME_FROM can move the start: the budget's count over them,
+        # the largest footprints first, is the whole count's up to where it could
+        past = np.flatnonzero(pixels > VOLUME_FROM)
+        order = past[np.argsort(-pixels[past], kind="stable")]
         over = np.flatnonzero(np.cumsum(np.asarray(pairs)[order]) > budget)
         if len(over):
             start = max(start, float(pixels[order[over[0]]]))
@@ -315,6 +318,8 @@ class FieldShadowPass:
         self._inputs: tuple | None = None
         """The last frame's placements, occluder mask, mode, lights and exclusions, and
         their digest (``frame``)."""
+        self._pairs: tuple | None = None
+        """(digest, casts-nothing mask, per object its mapped pairs) of the last frame."""
         self.map: moderngl.Texture | None = None
         self._depth: moderngl.Renderbuffer | None = None
         self._fbo: moderngl.Framebuffer | None = None
@@ -381,7 +386,9 @@ class FieldShadowPass:
         face, _, _ = face_size(int(mapped.sum()), self.max_size)
         volume = np.zeros(len(placed.centres_w), dtype=np.float32)
         if mode == "auto":  # ("on": the maps alone)
-            pairs = (may & ~excluded & ~quiet)[mapped].sum(axis=0)
+            if self._pairs is None or self._pairs[0] != first or self._pairs[1] is not quiet:
+                self._pairs = (first, quiet, (may & ~excluded & ~quiet)[mapped].sum(axis=0))
+            pairs = self._pairs[2]  # (``quiet`` is the same array while its inputs stay)
             cam = scene.camera
             pixel = 2.0 * math.tan(math.radians(cam.fov_y_deg) / 2.0) / size[1]
             seen = view_weight(cam, size[0] / size[1], placed.centres_w, placed.radii_w)
@@ -524,5 +531,5 @@ class FieldShadowPass:
         self._fbo = self.map = self._depth = self._draws = self._block = self._placeholder = None
         self._clears = self._clear_vao = None
         self._key = self._tiles = None
-        self._plan = self._mapped = self._inputs = None
+        self._plan = self._mapped = self._inputs = self._pairs = None
         self.shaders.release()

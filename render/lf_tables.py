@@ -143,7 +143,7 @@ class ObjectTable:
 
 
 _NAME = operator.attrgetter("name")
-_PLACEMENT = operator.attrgetter("translation", "rotation", "scale")
+_PLACEMENT = operator.attrgetter("name", "translation", "rotation", "scale")
 
 
 def field_texel(f: ObjectFields) -> float:
@@ -301,6 +301,9 @@ class SceneTables:
         """The object tables (all the G-buffer pass reads of the scene). A frame whose objects
         stand where the last one's did keeps the last one's matrices (a still scene seen from
         a moving camera)."""
+        where = tuple(map(_PLACEMENT, scene.objects))
+        if self._placed is not None and self._placed[0] == where:
+            return self._placed[1]  # (the blocks hold its tables and matrices)
         names = tuple(map(_NAME, scene.objects))
         table = self.object_table(names)
         if table.codes is None:
@@ -311,9 +314,6 @@ class SceneTables:
             self.instances.write(table.instances.tobytes())
             self._static_names = names
         n = len(names)
-        where = (names, tuple(map(_PLACEMENT, scene.objects)))
-        if self._placed is not None and self._placed[0] == where:
-            return self._placed[1]  # (the blocks hold its matrices)
         if n:
             model = model_matrices(scene.objects)
             inverse = np.linalg.inv(model)
