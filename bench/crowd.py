@@ -13,7 +13,9 @@ after), so the machine's load falls on every row alike; per scene:
 - CPU ms: the main thread's CPU time (``time.thread_time``) inside the frame's calls, before
   the closing ``ctx.finish()`` (on llvmpipe this includes vertex processing and binning,
   which Mesa runs on the calling thread), and of it the time inside the GL draw and clear
-  calls (``DrawClock``) and the rest, the renderer's own;
+  calls (``DrawClock``) and the rest, the renderer's own; and, after the timed frames, the
+  main-thread CPU time of as many frames with the draw and clear calls skipped (the renderer's
+  own work with no rasterizer evicting its caches);
 - draws: draw calls of the frame, from the renderer's ``last_frame_stats["draws"]`` (None
   when the renderer does not count them);
 - atlas bytes: GPU bytes of the field atlas.
@@ -211,10 +213,15 @@ class DrawClock:
     ``Framebuffer.clear``) while it is entered: what a driver spends in them. On llvmpipe that
     is the vertex processing and binning Mesa runs on the calling thread, which a GPU does
     itself; the rest of a frame's CPU time is the renderer's own (Python, NumPy, state and
-    uniform calls)."""
+    uniform calls).
 
-    def __init__(self) -> None:
+    ``skip``: the draw and clear calls do nothing, so that a frame's CPU time is the
+    renderer's own with no GPU work done between its calls (on llvmpipe the rasterizer's work
+    on the same cores evicts the caches the renderer's Python and NumPy run from)."""
+
+    def __init__(self, skip: bool = False) -> None:
         self.seconds = 0.0
+        self.skip = skip
         self._saved: list[tuple[type, str, Any]] = []
 
     def __enter__(self) -> DrawClock:
@@ -224,7 +231,7 @@ class DrawClock:
             def timed(*a, _original=original, **k):
                 start = time.thread_time()
                 try:
-                    return _original(*a, **k)
+                    return None if self.skip else _original(*a, **k)
                 finally:
                     self.seconds += time.thread_time() - start
 
@@ -248,7 +255,7 @@ class _Row:
     renderer: Any = None
     target: Any = None
     size: tuple[int, int] = (0, 0)
-    samples: dict[str, list] = field(default_factory=lambda: {k: [] for k in SAMPLES})
+    samples: dict[str, list] = field(default_factory=lambda: {k: [] for k in (*SAMPLES, "alone")})
 
     def draw(self) -> None:
         """One frame: its main-thread CPU time, of it the time in draw calls, the renderer's
@@ -261,6 +268,15 @@ class _Row:
         for key, v in zip(SAMPLES, (c1 - c0, clock.seconds, stats.get("draws"), stats.get("prep_ms")),
                           strict=True):  # fmt: skip
             self.samples[key].append(v)
+
+    def draw_skipped(self) -> None:
+        """One frame with its draw and clear calls skipped (``DrawClock(skip=True)``): its
+        main-thread CPU time, recorded."""
+        with DrawClock(skip=True):
+            c0 = time.thread_time()
+            self.renderer.render_to(self.scene, self.target[0], *self.size)
+            c1 = time.thread_time()
+        self.samples["alone"].append(c1 - c0)
 
 
 SAMPLES = ("cpu", "driver", "draws", "prep")
@@ -298,6 +314,10 @@ def measure_sweep(
                 r.row["refused"] = str(e)
         frames = min(s.frames, max(MIN_FRAMES, int(s.row_seconds * len(live) / max(warm, 1e-9))))
         secs = time_frames(ctx, [r.draw for r in live], frames, max(0, s.warmup - 1))
+        for _ in range(frames):  # after the timed frames: these leave the targets undrawn
+            for r in live:
+                r.draw_skipped()
+                ctx.finish()
         for r, wall in zip(live, secs, strict=True):
             smp = {k: v[-frames:] for k, v in r.samples.items()}  # (the warm-up frames left out)
             r.row.update(
@@ -309,6 +329,7 @@ def measure_sweep(
                 * 1000.0,
                 draws=_median(smp["draws"]),
                 prep_ms=_median(smp["prep"]),
+                alone_cpu_ms=statistics.median(r.samples["alone"]) * 1000.0,
                 field_map_lights=r.renderer.last_stats.get("field_map_lights"),
                 volumes=r.renderer.last_stats.get("shadow_volumes"),
                 atlas_bytes=getattr(r.renderer.atlas, "gpu_bytes", None),
@@ -476,7 +497,7 @@ def run_crowd(s: CrowdSettings, log: Log | None = None, ctx=None) -> dict[str, A
     res["spread"] = {
         key: {"over_objects": _spread(measured, key, "objects", "lights"),
               "over_lights": _spread(measured, key, "lights", "objects")}
-        for key in ("cpu_ms", "own_cpu_ms", "draws", "frame_ms")
+        for key in ("cpu_ms", "own_cpu_ms", "alone_cpu_ms", "draws", "frame_ms")
     }  # fmt: skip
     if s.pair is not None:
         res["pair"] = measure_pair(ctx, fields, s, log)
@@ -513,19 +534,19 @@ def markdown(res: dict[str, Any]) -> str:
         + f"; bundle {b['bundle_bytes']:,} bytes in {b['containers']} containers "
         f"(manifest {b['manifest_bytes']:,} bytes, fields {b['field_bytes']:,} bytes).",
         "",
-        "| objects | lights | frame ms | min ms | CPU ms | in draws ms | own CPU ms | prep ms | draws | volumes "
-        "| atlas MiB | lights mapped | note |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| objects | lights | frame ms | min ms | CPU ms | in draws ms | own CPU ms | prep ms | CPU ms, draws skipped "
+        "| draws | volumes | atlas MiB | lights mapped | note |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in res["rows"]:
         if "refused" in r:
-            lines.append(f"| {r['objects']} | {r['lights']} |" + " |" * 10 + f" refused: {r['refused']} |")
+            lines.append(f"| {r['objects']} | {r['lights']} |" + " |" * 11 + f" refused: {r['refused']} |")
             continue
         mib = None if r["atlas_bytes"] is None else r["atlas_bytes"] / 2**20
         lines.append(
             f"| {r['objects']} | {r['lights']} | {_fmt(r['frame_ms'])} | {_fmt(r['min_ms'])} | "
             f"{_fmt(r['cpu_ms'], 2)} | {_fmt(r.get('draw_cpu_ms'), 2)} | {_fmt(r.get('own_cpu_ms'), 2)} | "
-            f"{_fmt(r.get('prep_ms'), 2)} | {_fmt(r['draws'], 0)} | {_fmt(r.get('volumes'), 0)} | {_fmt(mib)} | "
+            f"{_fmt(r.get('prep_ms'), 2)} | {_fmt(r.get('alone_cpu_ms'), 2)} | {_fmt(r['draws'], 0)} | {_fmt(r.get('volumes'), 0)} | {_fmt(mib)} | "
             f"{_fmt(r.get('field_map_lights'), 0)} | |"
         )
     lines += [
@@ -534,15 +555,18 @@ def markdown(res: dict[str, Any]) -> str:
         "the GL draw and clear calls (on llvmpipe the vertex processing and binning, which a GPU "
         "does itself); own CPU ms: the rest, the renderer's Python, NumPy, state and uniform calls; "
         "prep ms: of that, the renderer's preparation before its first draw "
-        "(tables, culling, pair lists, the maps' plan); draws: the renderer's own count (— where it does not count); "
+        "(tables, culling, pair lists, the maps' plan); CPU ms, draws skipped: the same frames' main-thread CPU "
+        "time with the draw and clear calls doing nothing, after the timed frames (the renderer's own work "
+        "with no rasterizer sharing the cores and their caches, as with a GPU); "
+        "draws: the renderer's own count (— where it does not count); "
         "volumes: shadow volumes drawn in pass 2; "
         "lights mapped: lights whose shadows between objects come from their shadow maps of the "
         "fields (the others' from per-pair volumes).",
         "",
-        "Spread (max / min) of CPU ms, own CPU ms and draws per frame:",
+        "Spread (max / min) of CPU ms, own CPU ms, CPU ms with the draws skipped and draws per frame:",
         "",
     ]
-    for key in ("cpu_ms", "own_cpu_ms", "draws"):
+    for key in ("cpu_ms", "own_cpu_ms", "alone_cpu_ms", "draws"):
         for axis in ("over_objects", "over_lights"):
             at = "lights" if axis == "over_objects" else "objects"
             vals = ", ".join(f"{at} {k}: {_fmt(v, 2)}" for k, v in res["spread"][key][axis].items())
