@@ -868,7 +868,8 @@ def test_interpenetrating_objects_z_order(gl_clean, bake):
         off = wrong & ~ring
         same = both & ~wrong & ~ring
         fp = np.array([footprint(fields[o.name], o) for o in scene.objects])
-        depth_bad = same & (np.abs(lb["depth"] - tb["depth"]) > fp[np.maximum(tb["object"], 0)])
+        with np.errstate(invalid="ignore"):  # (the background's depths are both infinite)
+            depth_bad = same & (np.abs(lb["depth"] - tb["depth"]) > fp[np.maximum(tb["object"], 0)])
         print(f"elbow from {eye}: wrong object {wrong.sum()} px ({off.sum()} off the ring = "
               f"{100 * off.sum() / off.size:.3f}%) of {both.sum()}; depth beyond 1 footprint {depth_bad.sum()}")  # fmt: skip
         assert (tb["object"] == 1).sum() > 200 and (tb["object"] == 0).sum() > 200
@@ -959,7 +960,7 @@ def test_depth_precision_over_a_large_box(gl_clean, bake):
     tb, lb = exact(scene), lf_buffers(gl_clean, {"floor": f}, scene)
     fp = footprint(f, floor)
     sel = (tb["object"] == 0) & (lb["object"] == 0) & ~silhouette_ring(tb)
-    err = np.abs(lb["depth"] - tb["depth"])[sel]
+    err = np.abs(lb["depth"][sel] - tb["depth"][sel])
     print(f"large box: depth error max {err.max():.4f} = {err.max() / fp:.4f} texel footprints ({fp:.3f}) "
           f"over {sel.sum()} px (depths {tb['depth'][sel].min():.1f}..{tb['depth'][sel].max():.1f}), "
           f"depth step {2 * max(f.box_half) / 65535:.5f}")  # fmt: skip
