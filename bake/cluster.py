@@ -41,6 +41,7 @@ from lightslab.bake.cluster_store import (
     committed_entries,
     open_staging,
     staged_entries,
+    staged_root,
     verify_container,
 )
 from lightslab.bake.cluster_task import CRASH_ONCE_ENV, bake_group
@@ -203,6 +204,7 @@ def bake_bundle(
         staged = staged_entries(staging)
         entries: dict[str, dict] = {}
         todo: list[_Planned] = []
+        in_place: set[str] = set()  # resumed, their containers already in ``out``
         for p in planned:
             name = p.obj.name
             old, half = previous.get(name), staged.get(name)
@@ -218,11 +220,12 @@ def bake_bundle(
                 not opts.force
                 and half is not None
                 and half[KEY_FIELD] == p.key
-                # In ``out``: a commit that ended before its manifest had moved it there.
-                and (verify_container(staging, half) or verify_container(out, half))
+                and (root := staged_root(staging, out, half)) is not None
             ):
                 entries[name] = _tinted(half, p.tint)
                 report.resumed.append(name)
+                if root == out:
+                    in_place.add(name)
             else:
                 todo.append(p)
         for name in report.kept:
@@ -239,7 +242,7 @@ def bake_bundle(
             report.manifest = parse_manifest(out, read_manifest_bytes(out))  # nothing to write
             shutil.rmtree(staging, ignore_errors=True)
         else:
-            report.manifest = commit(out, staging, final, fresh)
+            report.manifest = commit(out, staging, final, fresh - in_place)
     report.seconds = time.perf_counter() - start
     where = "in this process" if pool is None else f"on {pool.cpus} Ray CPUs"
     rate = f", {report.rays_per_second / 1e6:.2f} M rays/s" if report.rays else ""

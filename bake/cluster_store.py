@@ -179,6 +179,13 @@ def verify_container(root: Path, entry: Mapping) -> bool:
     return True
 
 
+def staged_root(staging: Path, out: Path, entry: Mapping) -> Path | None:
+    """Where the container of a done record's ``entry`` is whole: the staging folder, or the
+    bundle's folder ``out`` (where a commit that ended before its manifest had moved it);
+    None when in neither."""
+    return next((root for root in (staging, out) if verify_container(root, entry)), None)
+
+
 def staged_entries(staging: Path) -> dict[str, dict]:
     """Done records of an earlier, unfinished bake: object name -> entry (bake key inside)."""
     found: dict[str, dict] = {}
@@ -239,10 +246,7 @@ def commit(out: Path, staging: Path, entries: list[dict], staged: set[str]) -> d
         moved: set[str] = set()
         for e in entries:
             if e["name"] in staged and e["file"] not in moved:
-                # Absent from staging: moved by a commit that ended before its manifest (the
-                # resume verified it in ``out``).
-                if (staging / e["file"]).exists() or not (out / e["file"]).exists():
-                    os.replace(staging / e["file"], out / e["file"])  # same name, same bytes
+                os.replace(staging / e["file"], out / e["file"])  # same name, same bytes
                 moved.add(e["file"])
         fsync_dir(out / OBJECTS_DIR)
         tmp = out / f".{MANIFEST}{TMP_PREFIX}{secrets.token_hex(4)}"
