@@ -51,7 +51,7 @@ def _same(kept: np.ndarray | None, now) -> bool:
     """Whether a mask ``now`` holds what the kept copy does (both None: the same)."""
     if kept is None or now is None:
         return kept is None and now is None
-    return kept.shape == np.shape(now) and np.array_equal(kept, now)
+    return np.array_equal(kept, now)
 
 
 class OcclusionPass:
@@ -142,7 +142,7 @@ class OcclusionPass:
         draws none. ``positions``: the lights' (``SceneTables.light_positions``)."""
         if volumes not in ("auto", "kdop", "box"):
             raise LightslabError(f"unknown shadow volumes {volumes!r}; expected 'auto', 'kdop' or 'box'")
-        table, inverse = placed.table, placed.inverse
+        inverse = placed.inverse
         n_l, n = len(scene.lights), len(scene.objects)
         if occluders is None:
             occluders = lf_geometry.occluder_mask(scene.lights, placed.centres_w, placed.radii_w)
@@ -172,19 +172,14 @@ class OcclusionPass:
         key = (every, mesh_pairs, mesh_only)
         kept = self._listing
         if kept is not None and kept[0] is memo and all(map(_same, kept[1], key)):
-            li, oj, flat, near, caps, mesh, listed = kept[2]
+            pairs = kept[2]
         else:
-            li, oj, flat, near, caps, mesh, listed = self._list(memo, every, positions, placed, bias_scale,
-                                                                  mesh_pairs, mesh_only)  # fmt: skip
-            self._listing = (memo, tuple(None if a is None else np.array(a) for a in key),
-                             (li, oj, flat, near, caps, mesh, listed))  # fmt: skip
-        known_light = memo[4].reshape(-1, 3)
+            pairs = self._list(memo, every, positions, placed, bias_scale, mesh_pairs, mesh_only)
+            self._listing = (memo, tuple(None if a is None else np.array(a) for a in key), pairs)
+        oj, near, mesh, listed, light, centres, halves, shown = pairs
         eye = lf_geometry.in_object_spaces(scene.camera.position, inverse) if n else np.zeros((0, 3))
-        meets = lf_geometry.object_segments_meet_boxes(
-            np.take(eye, oj, axis=0), np.take(known_light, flat, axis=0),
-            np.take(table.centres, oj, axis=0), np.take(table.halves, oj, axis=0),
-        )  # fmt: skip
-        self.n_pairs = len(li)
+        meets = lf_geometry.object_segments_meet_boxes(np.take(eye, oj, axis=0), light, centres, halves)
+        self.n_pairs = len(oj)
         self.n_fullscreen = int(meets.sum())
         self.n_near = int((near & ~meets).sum())
         self.n_mesh = int(mesh.sum())
@@ -192,14 +187,16 @@ class OcclusionPass:
             volumes == "auto" and self.n_pairs - self.n_fullscreen >= BOX_VOLUMES_FROM
         )
         # kinds: 0 and 1 volumes without and with the lookup from P's end, 2 full-screen
-        kind = np.where(meets, 2, near.astype(np.int64))
-        li, oj, kind, caps = li[listed], oj[listed], kind[listed], caps[listed]
+        kind = np.where(meets, 2, near.astype(np.int64))[listed]
+        li, oj, caps = shown
         self._listed = (li, oj, kind, li // (4 * self.targets_for(n_l)), caps)
 
     def _list(self, memo: tuple, every: np.ndarray, positions: np.ndarray, placed: Placed, bias_scale: float,
               mesh_pairs: np.ndarray | None, mesh_only: np.ndarray | None) -> tuple:  # fmt: skip
-        """The pairs ``every`` flags, with their kind near / far, far cap and mesh flag (found in
-        ``memo`` where a frame found them, else now and kept there) and which are listed."""
+        """The pairs ``every`` flags, with what of them does not follow the camera: (per pair
+        its object, kind near / far and mesh flag (found in ``memo`` where a frame found them,
+        else now and kept there), which are listed, the light and the object's box in the
+        object's space; and the listed pairs' (light, object, far cap))."""
         table, inverse = placed.table, placed.inverse
         n_l, n = every.shape
         li, oj = np.nonzero(every)  # everything below per pair that may cast
@@ -230,7 +227,9 @@ class OcclusionPass:
         listed = np.ones(len(li), dtype=bool)
         if mesh_only is not None and len(li):  # drawn as its mesh alone: casts from its mesh
             listed = ~(mesh & np.asarray(mesh_only, dtype=bool)[oj])
-        return li, oj, flat, near, caps, mesh, listed
+        box = (np.take(table.centres, oj, axis=0), np.take(table.halves, oj, axis=0))
+        shown = (li[listed], oj[listed], caps[listed])
+        return oj, near, mesh, listed, np.take(known_light, flat, axis=0), *box, shown
 
     def arrange(self) -> None:
         """Sort the listed pairs into draws, per visibility group: the pairs of kind 0 (the
@@ -243,10 +242,7 @@ class OcclusionPass:
             last is not None
             and self._pairs is not None
             and last[0] == self.boxes
-            and all(
-                a.shape == b.shape and np.array_equal(a, b)
-                for a, b in zip(last[1], (li, oj, kind, caps), strict=True)
-            )
+            and all(map(_same, last[1], (li, oj, kind, caps)))
         ):
             return  # the same pairs of the same kinds: the same draws, the texture holds them
         self._arranged = (self.boxes, (li, oj, kind, caps))
