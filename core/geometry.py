@@ -7,6 +7,8 @@ matrix to GLSL (column-major) use ``gl_bytes(M)``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -100,15 +102,28 @@ def transform_points(m: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def look_at(eye, target, up) -> np.ndarray:
-    """World -> view matrix (camera looks down -z, +y up)."""
-    eye = np.asarray(eye, dtype=np.float64)
-    f = normalize(np.asarray(target, dtype=np.float64) - eye)
-    s = normalize(np.cross(f, np.asarray(up, dtype=np.float64)))
-    u = np.cross(s, f)
-    m = np.eye(4)
-    m[0, :3], m[1, :3], m[2, :3] = s, u, -f
-    m[:3, 3] = -m[:3, :3] @ eye
-    return m
+    """World -> view matrix (camera looks down -z, +y up). Computed on Python floats: it runs
+    every frame, on three vectors, where NumPy's cost per call would be most of its time."""
+    ex, ey, ez = (float(c) for c in eye)
+    tx, ty, tz = (float(c) for c in target)
+    ux, uy, uz = (float(c) for c in up)
+    fx, fy, fz = _unit(tx - ex, ty - ey, tz - ez)
+    sx, sy, sz = _unit(fy * uz - fz * uy, fz * ux - fx * uz, fx * uy - fy * ux)
+    ux, uy, uz = sy * fz - sz * fy, sz * fx - sx * fz, sx * fy - sy * fx
+    return np.array(
+        [
+            [sx, sy, sz, -(sx * ex + sy * ey + sz * ez)],
+            [ux, uy, uz, -(ux * ex + uy * ey + uz * ez)],
+            [-fx, -fy, -fz, fx * ex + fy * ey + fz * ez],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+
+
+def _unit(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """(x, y, z) scaled to length 1 (as ``normalize``: a zero vector stays zero)."""
+    n = math.sqrt(x * x + y * y + z * z)
+    return (x / n, y / n, z / n) if n > 0 else (x, y, z)
 
 
 def perspective(fov_y_deg: float, aspect: float, near: float, far: float) -> np.ndarray:

@@ -15,6 +15,34 @@ import numpy as np
 
 from lightslab.core.geometry import trs_matrix
 
+_EDITS = [0]
+"""Attribute sets on any ``ObjectDesc`` in this process (``object_edits``)."""
+
+
+def object_edits() -> int:
+    """A count of the attribute sets on every ``ObjectDesc`` in this process (its construction
+    included). Equal at two calls: no object was edited between them, so a caller that also
+    finds a scene's object list holding the same objects may keep what it derived from them."""
+    return _EDITS[0]
+
+
+class SeenObjects:
+    """Whether a list of objects is the one last seen (``see``): the same objects (or equal
+    ones) in the same order, with no object edited since (``object_edits``), so what was
+    derived from them still holds. The check costs a list comparison (identity first), not a
+    look at each object's fields."""
+
+    def __init__(self) -> None:
+        self._last: tuple[int, list] | None = None
+
+    def same(self, objects: list) -> bool:
+        last = self._last
+        return last is not None and last[0] == _EDITS[0] and last[1] == objects
+
+    def see(self, objects: list) -> None:
+        self._last = (_EDITS[0], list(objects))
+
+
 SLAB_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
 """Directions of travel that can get a slab; index in this tuple = slab index."""
 
@@ -91,6 +119,10 @@ class ObjectDesc:
     scale: float = 1.0
     """Uniform scale."""
     bake: BakeSettings = field(default_factory=BakeSettings)
+
+    def __setattr__(self, name: str, value: object) -> None:
+        object.__setattr__(self, name, value)
+        _EDITS[0] += 1
 
     def model_matrix(self) -> np.ndarray:
         """Object space -> world space."""

@@ -198,9 +198,17 @@ def view_weight(camera, aspect: float, centres: np.ndarray, radii: np.ndarray) -
     return np.where(dist <= VIEW_MARGIN * r, 1.0, weight)
 
 
+def map_pixels(far: np.ndarray, centres: np.ndarray, radii: np.ndarray, face: int, camera: np.ndarray,
+               pixel: float) -> np.ndarray:  # fmt: skip
+    """(n,) screen pixels a map texel spans at each object (``volume_shares``' arguments)."""
+    rel = centres - camera
+    near = np.maximum(np.sqrt(np.einsum("ij,ij->i", rel, rel)) - radii, 1e-6)
+    return (2.0 * far / face) / (near * pixel)
+
+
 def volume_shares(far: np.ndarray, centres: np.ndarray, radii: np.ndarray, face: int, camera: np.ndarray,
-                  pixel: float, pairs: np.ndarray | None = None,
-                  budget: int | None = None) -> np.ndarray:  # fmt: skip
+                  pixel: float, pairs: np.ndarray | None = None, budget: int | None = None,
+                  pixels: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
     """Per object, the share of pixels where its shadows come from pass 2's volumes rather
     than from the lights' maps: 0 while a map texel at the object (``face`` texels a
     90-degree face, at ``far``, its median distance from the lights) spans at most
@@ -212,9 +220,10 @@ def volume_shares(far: np.ndarray, centres: np.ndarray, radii: np.ndarray, face:
     ``pairs``: per object, the volumes it would draw (its mapped lights); ``budget``: the most
     of them a frame draws. Past it the ramp moves up, to start at the footprint of the first
     object (the largest footprints first) that would exceed the budget, and keeps its ratio,
-    so the nearest objects keep their volumes and the shares stay continuous in the camera."""
-    near = np.maximum(np.linalg.norm(centres - camera, axis=1) - radii, 1e-6)
-    pixels = (2.0 * far / face) / (near * pixel)  # screen pixels per map texel
+    so the nearest objects keep their volumes and the shares stay continuous in the camera.
+    ``pixels``: ``map_pixels`` of these arguments, when found."""
+    if pixels is None:
+        pixels = map_pixels(far, centres, radii, face, camera, pixel)
     start = VOLUME_FROM
     if pairs is not None and budget is not None and len(pixels):
         # only objects past VOLUME_FROM can move the start: the budget's count over them,
@@ -391,11 +400,15 @@ class FieldShadowPass:
             pairs = self._pairs[2]  # (``quiet`` is the same array while its inputs stay)
             cam = scene.camera
             pixel = 2.0 * math.tan(math.radians(cam.fov_y_deg) / 2.0) / size[1]
-            seen = view_weight(cam, size[0] / size[1], placed.centres_w, placed.radii_w)
             eye = np.asarray(cam.position, dtype=np.float64)
-            volume = volume_shares(
-                far, placed.centres_w, placed.radii_w, face, eye, pixel, pairs * (seen > 0), VOLUME_PAIRS
-            )
+            pixels = map_pixels(far, placed.centres_w, placed.radii_w, face, eye, pixel)
+            # the objects at most VOLUME_FROM have no share whatever they see: the view's
+            # weight (and with it, whether their pairs count) is found for the others alone
+            near = np.flatnonzero(pixels > VOLUME_FROM)
+            seen = np.zeros(len(pixels))
+            seen[near] = view_weight(cam, size[0] / size[1], placed.centres_w[near], placed.radii_w[near])
+            volume = volume_shares(far, placed.centres_w, placed.radii_w, face, eye, pixel, pairs * (seen > 0),
+                                   VOLUME_PAIRS, pixels)  # fmt: skip
             volume = (volume * seen).astype(np.float32)
         second = hashlib.sha256(first + (volume < 1.0).tobytes()).digest()
         if self._plan is not None and self._plan[0] == second:

@@ -243,8 +243,8 @@ def from_inside(
     proxy, and every point of the near plane's rectangle lies within ``reach``."""
     if len(centres_w) == 0:
         return np.zeros(0, dtype=bool)
-    gap = np.abs(np.asarray(camera_pos, dtype=np.float64) - centres_w) - halves_w
-    return np.linalg.norm(np.maximum(gap, 0.0), axis=1) <= reach * 1.001
+    gap = np.maximum(np.abs(np.asarray(camera_pos, dtype=np.float64) - centres_w) - halves_w, 0.0)
+    return np.einsum("ij,ij->i", gap, gap) <= (reach * 1.001) ** 2
 
 
 def near_radius(near: float, fov_y_deg: float, aspect: float) -> float:

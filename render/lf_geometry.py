@@ -233,10 +233,14 @@ def no_self_shadow(objects, camera, inverse: list, centres: list, halves: list,
     if not objects:
         return np.zeros(0, dtype=bool)
     code = primitive_codes(objects) if codes is None else codes
-    outside = np.any(
-        np.abs(in_object_spaces(camera, inverse) - np.asarray(centres)) > np.asarray(halves) * 1.001, axis=1
-    )
-    return (code == 2) | ((code == 1) & outside)
+    out = code == 2
+    convex = np.flatnonzero(code == 1)  # (the camera's place matters to these alone)
+    if len(convex):
+        eye = in_object_spaces(camera, np.asarray(inverse)[convex])
+        out[convex] = np.any(
+            np.abs(eye - np.asarray(centres)[convex]) > np.asarray(halves)[convex] * 1.001, axis=1
+        )
+    return out
 
 
 def far_caps(lights: np.ndarray, centres_w: np.ndarray, halves_w: np.ndarray,

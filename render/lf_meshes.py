@@ -32,7 +32,14 @@ from lightslab.gl.stencil import StencilGL
 from lightslab.render.lf_common import PassUnits, Unit, set_uniform
 from lightslab.render.lf_tables import field_texel
 
-__all__ = ["MeshCloseups", "MeshPass", "scene_texel_pixels", "texel_pixels"]
+__all__ = [
+    "MeshCloseups",
+    "MeshPass",
+    "pixels_per_unit",
+    "scene_texel_pixels",
+    "screen_radius",
+    "texel_pixels",
+]
 
 GL_DEPTH_CLAMP = 0x864F  # core since GL 3.2; moderngl has no flag for it
 
@@ -59,16 +66,22 @@ def texel_pixels(cam: Camera, height: int, centres: np.ndarray, radii: np.ndarra
     """(n,) each object's field texel on screen, in pixels, at the nearest point of its bounding
     sphere (world ``centres``, ``radii``; the camera's near distance where the camera is inside
     it). ``texels``: each object's widest field texel in world units (any world lengths)."""
-    per_unit = height / (2.0 * math.tan(math.radians(cam.fov_y_deg) / 2.0))  # pixels at distance 1
-    d = np.linalg.norm(
-        np.asarray(centres, dtype=np.float64) - np.asarray(cam.position, dtype=np.float64), axis=1
-    )
-    return np.asarray(texels, dtype=np.float64) * per_unit / np.maximum(d - radii, cam.near)
+    return np.asarray(texels, dtype=np.float64) * pixels_per_unit(cam, height, centres, radii)
 
 
 def screen_radius(cam: Camera, height: int, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
     """(n,) each object's bounding sphere's radius on screen, in pixels, at its nearest point."""
     return texel_pixels(cam, height, centres, radii, radii)
+
+
+def pixels_per_unit(cam: Camera, height: int, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """(n,) screen pixels a world unit spans at the nearest point of each bounding sphere (the
+    camera's near distance where the camera is inside it): ``texel_pixels`` per texel length,
+    found once for every length a frame measures."""
+    per_unit = height / (2.0 * math.tan(math.radians(cam.fov_y_deg) / 2.0))  # pixels at distance 1
+    rel = np.asarray(centres, dtype=np.float64) - np.asarray(cam.position, dtype=np.float64)
+    d = np.sqrt(np.einsum("ij,ij->i", rel, rel))
+    return per_unit / np.maximum(d - radii, cam.near)
 
 
 def scene_texel_pixels(scene: Scene, fields: dict[str, ObjectFields], height: int) -> np.ndarray:

@@ -23,7 +23,7 @@ import numpy as np
 from lightslab.bake.fields import ObjectFields
 from lightslab.core import slab as S
 from lightslab.core.errors import LightslabError
-from lightslab.core.scene import Scene
+from lightslab.core.scene import Scene, SeenObjects
 from lightslab.render import lf_geometry
 from lightslab.render.field_atlas import FieldAtlas
 from lightslab.render.lf_geometry import model_matrices
@@ -206,6 +206,7 @@ class SceneTables:
         self._tables: dict[tuple[str, ...], ObjectTable] = {}
         self._static_names: tuple[str, ...] | None = None
         self._placed: tuple[tuple, Placed] | None = None
+        self._unmoved = SeenObjects()
         self._occluders: tuple | None = None
         """The last frame's placements and what they gave (``upload_objects``)."""
         self._lights: tuple | None = None
@@ -301,9 +302,12 @@ class SceneTables:
         """The object tables (all the G-buffer pass reads of the scene). A frame whose objects
         stand where the last one's did keeps the last one's matrices (a still scene seen from
         a moving camera)."""
+        if self._placed is not None and self._unmoved.same(scene.objects):
+            return self._placed[1]  # (the blocks hold its tables and matrices)
         where = tuple(map(_PLACEMENT, scene.objects))
         if self._placed is not None and self._placed[0] == where:
-            return self._placed[1]  # (the blocks hold its tables and matrices)
+            self._unmoved.see(scene.objects)
+            return self._placed[1]
         names = tuple(map(_NAME, scene.objects))
         table = self.object_table(names)
         if table.codes is None:
@@ -331,6 +335,7 @@ class SceneTables:
             texels_w = np.zeros(0)
         placed = Placed(table, model, inverse, centres_w, radii_w, halves_w, texels_w)
         self._placed = (where, placed)
+        self._unmoved.see(scene.objects)
         return placed
 
     def occluders(self, scene: Scene, placed: Placed, lights: np.ndarray) -> np.ndarray:

@@ -32,7 +32,7 @@ from lightslab.bake.fields import ObjectFields
 from lightslab.bake.vq_codec import CompressedFields
 from lightslab.core.errors import BundleError, LightslabError
 from lightslab.core.geometry import look_at, perspective
-from lightslab.core.scene import Scene
+from lightslab.core.scene import Scene, SeenObjects
 from lightslab.gl.context import bind_default_framebuffer
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import stencil_gl
@@ -50,7 +50,7 @@ from lightslab.render.lf_common import (
 from lightslab.render.lf_field_shadows import FieldShadowPass
 from lightslab.render.lf_gbuffer import STENCIL_LOOKUP, STENCIL_SKIP, BoundMeshes, GBufferPass
 from lightslab.render.lf_mesh_shadows import MeshShadowPass
-from lightslab.render.lf_meshes import MeshCloseups, MeshPass, screen_radius, texel_pixels
+from lightslab.render.lf_meshes import MeshCloseups, MeshPass, pixels_per_unit
 from lightslab.render.lf_occlusion import OcclusionPass
 from lightslab.render.lf_shading import ShadingPass
 from lightslab.render.lf_tables import MAX_LIGHTS, MAX_OBJECTS, SceneTables
@@ -166,6 +166,8 @@ class LightFieldRenderer:
         self.atlas = make_atlas(ctx, self.fields)
         self._shaders = ShaderCache(ctx)
         self.tables = SceneTables(ctx, self.fields, self.atlas)
+        self._checked: int | None = None  # (check_scene: the lights' count it last passed)
+        self._checked_objects = SeenObjects()
         # one bound mesh per distinct field (objects sharing fields share it), by the name
         # that stands for it
         names = list(self.tables.field_rep.values())
@@ -238,6 +240,8 @@ class LightFieldRenderer:
 
     # ------------------------------------------------------------------ scene -> GPU state
     def check_scene(self, scene: Scene) -> None:
+        if self._checked == len(scene.lights) and self._checked_objects.same(scene.objects):
+            return  # (the objects and the number of lights last found fit)
         missing = [o.name for o in scene.objects if o.name not in self.fields]
         if missing:
             raise BundleError(
@@ -253,6 +257,8 @@ class LightFieldRenderer:
                 f"GL_MAX_COMBINED_TEXTURE_IMAGE_UNITS {info.get('GL_MAX_COMBINED_TEXTURE_IMAGE_UNITS')}: "
                 f"a visibility target of four lights each); the scene has {len(scene.lights)}"
             )
+        self._checked = len(scene.lights)
+        self._checked_objects.see(scene.objects)
 
     def max_lights(self) -> int:
         """Lights this device can light with: the light block's rows, and the visibility
@@ -349,7 +355,8 @@ class LightFieldRenderer:
         meshes = self.bounds.bind(placed.table.field_names, placed.table.field_of)
         light_rows = self.tables.upload_lights(scene)
         o = self.options
-        footprint = texel_pixels(cam, height, placed.centres_w, placed.radii_w, placed.texels_w)
+        per_unit = pixels_per_unit(cam, height, placed.centres_w, placed.radii_w)
+        footprint = placed.texels_w * per_unit  # (texel_pixels)
         share = MeshCloseups(o.mesh_closeups, o.mesh_start_px, o.mesh_full_px).share(footprint)
         if o.mesh_closeups and o.mesh_thin_parts:
             share = np.maximum(share, self.mesh_pass.thin_parts(scene, self.fields))
@@ -368,7 +375,7 @@ class LightFieldRenderer:
             placed.centres_w,
             placed.radii_w,
             triangles,
-            screen_radius(cam, height, placed.centres_w, placed.radii_w),
+            placed.radii_w * per_unit,  # (screen_radius)
             o.mesh_shadow_triangles,
         )
         self.tables.upload_mesh_share(share, cast)

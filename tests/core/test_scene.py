@@ -13,7 +13,7 @@ import pytest
 from scene_cases import BASE, INVALID, dump
 
 from lightslab.core.errors import SceneError
-from lightslab.core.scene import SLAB_NAMES, Primitive
+from lightslab.core.scene import SLAB_NAMES, ObjectDesc, Primitive, SeenObjects
 from lightslab.core.scene_load import load_scene
 from lightslab.core.scene_save import save_scene, scene_to_toml
 
@@ -346,3 +346,27 @@ def test_demo_parts_touch_and_stand(demo) -> None:
         assert abs(p[:, 1].min()) < 1e-3
     floor = boxes["floor"]
     assert abs(floor[1][1]) < 1e-9 and floor[1][0] - floor[0][0] == pytest.approx(6.0)
+
+
+def test_seen_objects_notice_edits_and_list_changes() -> None:
+    """``SeenObjects``: the same list of unedited objects is the same; an attribute set on any
+    of them, an object added, taken away, swapped for another or reordered is not."""
+    objects = [ObjectDesc(name=f"o{i}", primitive=Primitive("sphere")) for i in range(3)]
+    seen = SeenObjects()
+    assert not seen.same(objects)
+    seen.see(objects)
+    assert seen.same(objects) and seen.same(list(objects))
+    objects[1].translation = (1.0, 0.0, 0.0)
+    assert not seen.same(objects)
+    seen.see(objects)
+    for changed in (
+        objects[:2],
+        [*objects, ObjectDesc(name="o3")],
+        objects[::-1],
+        [objects[0], dataclasses.replace(objects[1], name="x"), objects[2]],
+    ):
+        seen.see(objects)
+        assert not seen.same(changed)
+    seen.see(objects)
+    objects[2].scale = 2.0  # (an edit after the list was seen, of an object in it)
+    assert not seen.same(objects)

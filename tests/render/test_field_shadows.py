@@ -319,6 +319,8 @@ def test_shadows_dissolve_between_maps_and_volumes(gl_clean, balls, monkeypatch,
     control: the volumes' half left out leaves the dither's holes (< 70 %)."""
     scene, fields = balls
     monkeypatch.setattr(F, "volume_shares", lambda far, centres, *a: np.full(len(centres), share, np.float32))
+    # every ball's map texels large on screen: the frame weighs each share by its view
+    monkeypatch.setattr(F, "map_pixels", lambda far, centres, *a: np.full(len(centres), 1e9))
     monkeypatch.setattr(F, "MAPS_FROM", 1)  # "auto" maps the light of these few balls
     lum = lambda im: im[..., :3].mean(axis=-1)  # noqa: E731
     truth = TruthRenderer()

@@ -843,6 +843,34 @@ def test_kept_pairs_follow_moved_objects_and_lights(gl_clean, small_fields):
             fresh.release()
 
 
+def test_an_object_edited_in_place_is_followed(gl_clean, small_fields):
+    """The renderer keeps what it derived from the objects while the scene's list holds the
+    same objects unedited (``SeenObjects``): an attribute set on an object of the same list
+    is seen by the next frame, which is a fresh renderer's, byte for byte, and setting it back
+    gives the first frame again."""
+    scene = small_scene()
+    ball = scene.objects[[o.name for o in scene.objects].index("ball")]
+    start = ball.translation
+    kept = FieldRenderer(gl_clean, small_fields, scene, FieldOptions())
+    try:
+        first = kept.render(scene, W, H)
+        assert np.array_equal(first, kept.render(scene, W, H))
+        ball.translation = (start[0] + 0.3, start[1], start[2] - 0.2)
+        moved = kept.render(scene, W, H)
+        ball.translation = start
+        back = kept.render(scene, W, H)
+        ball.translation = (start[0] + 0.3, start[1], start[2] - 0.2)
+    finally:
+        kept.release()
+    assert not np.array_equal(first, moved), "the edit changes nothing"
+    assert np.array_equal(first, back)
+    fresh = FieldRenderer(gl_clean, small_fields, scene, FieldOptions())
+    try:
+        assert np.array_equal(moved, fresh.render(scene, W, H))
+    finally:
+        fresh.release()
+
+
 def test_volumes_leave_the_occluders_own_pixels(gl_clean, small_fields, monkeypatch):
     """The occlusion shader leaves an occluder's own pixels by their object index (its field
     shadows itself in the lighting pass): with the ball the only occluder, its volumes run the
