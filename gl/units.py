@@ -7,8 +7,11 @@ visibility targets). GL allows it as long as no sampler of the program reads the
 drivers differ on how they check it, so the light-field renderer unbinds what a pass does not
 read (``render/lf_common.py`` ``PassUnits``).
 
-Entry points come from the loader moderngl uses for the context (``gl/loader.py``); the calls
-are core since GL 1.3.
+Entry points come from the loader moderngl uses for the context (``gl/loader.py``). Where
+the GL has ``glBindTextures`` (core since 4.4, or ARB_multi_bind) a run of units is unbound
+in one call that leaves the active unit alone; otherwise each unit is made active and
+unbound (core since GL 1.3), and the active unit, asked of the GL first, is made active again
+(a glGet, which a threaded driver answers only after the calls queued before it).
 """
 
 from __future__ import annotations
@@ -59,10 +62,15 @@ _SIGNATURES = {
 }
 
 
-class TextureUnits:
-    """Unbind and query texture units of one GL (use it while its context is current)."""
+_BIND_TEXTURES = (None, _U, _I, ctypes.POINTER(_U))
+"""glBindTextures(first, count, textures)."""
 
-    def __init__(self, ctx: moderngl.Context) -> None:
+
+class TextureUnits:
+    """Unbind and query texture units of one GL (use it while its context is current).
+    ``multi_bind``: False to unbind unit by unit even where the GL has ``glBindTextures``."""
+
+    def __init__(self, ctx: moderngl.Context, multi_bind: bool = True) -> None:
         load = gl_loader(ctx)
         self._f = {}
         for name, (res, *args) in _SIGNATURES.items():
@@ -70,6 +78,11 @@ class TextureUnits:
             if not address:
                 raise GLUnavailableError(f"the GL driver has no {name} (core since GL 1.3)")
             self._f[name] = _FUNCTYPE(res, *args)(address)
+        self._bind_textures = None
+        if multi_bind and (ctx.version_code >= 440 or "GL_ARB_multi_bind" in ctx.extensions):
+            address = load("glBindTextures")
+            if address:
+                self._bind_textures = _FUNCTYPE(*_BIND_TEXTURES)(address)
 
     def _get(self, pname: int) -> int:
         value = _I(0)
@@ -78,8 +91,18 @@ class TextureUnits:
 
     def unbind(self, units: Iterable[int]) -> None:
         """Bind no texture to either target on each of ``units``; the active unit stays."""
-        units = list(units)
+        units = sorted(set(units))
         if not units:
+            return
+        if self._bind_textures is not None:
+            first = prev = units[0]
+            for unit in (*units[1:], None):  # one call per run of consecutive units
+                if unit is not None and unit == prev + 1:
+                    prev = unit
+                    continue
+                self._bind_textures(first, prev - first + 1, None)  # (NULL: no texture, any target)
+                if unit is not None:
+                    first = prev = unit
             return
         f = self._f
         active = self._get(GL_ACTIVE_TEXTURE)

@@ -93,7 +93,7 @@ class PassUnits:
     def begin(self) -> None:
         """Start a frame: unbind every unit of the frame (other code may have bound any since
         the last frame: the viewer's, the raster renderer's)."""
-        self.gl.unbind(sorted(set(FRAME_UNITS) | {self.ctx.default_texture_unit}))
+        self.gl.unbind({*FRAME_UNITS, self.ctx.default_texture_unit})
         self.bound = set()
 
     def reads(self, prog: moderngl.Program) -> frozenset[int]:
@@ -110,7 +110,7 @@ class PassUnits:
         of ``textures`` (unit -> texture) that they do."""
         reads = frozenset().union(*(self.reads(p) for p in progs))
         default = self.ctx.default_texture_unit
-        self.gl.unbind(sorted((self.bound - reads) | ({default} - reads)))
+        self.gl.unbind((self.bound - reads) | ({default} - reads))
         self.bound &= reads
         for unit, tex in textures.items():
             if unit in reads:

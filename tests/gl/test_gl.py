@@ -25,6 +25,7 @@ from lightslab.gl.shaders import (
     default_source,
     run_fragment_test,
 )
+from lightslab.gl.units import GL_ACTIVE_TEXTURE, GL_TEXTURE0, TextureUnits
 from lightslab.image.imageio import srgb_decode, srgb_encode
 
 TEST_SHADERS = Path(__file__).resolve().parents[1] / "shaders"
@@ -291,3 +292,33 @@ def test_glsl_srgb_matches_numpy(run_fragment, gl_clean, rng) -> None:
     assert err_dec <= 4e-7  # measured 3.19e-7
     assert err_vec == 0.0
     assert np.all(out[..., 3] == np.float32(1e-6))
+
+
+@pytest.mark.parametrize("multi_bind", [True, False])
+def test_units_unbind_leaves_the_others_and_the_active_unit(gl_clean, multi_bind) -> None:
+    """``TextureUnits.unbind``, by runs of units (``glBindTextures``, which llvmpipe has) and
+    unit by unit: the units named hold no texture of either target afterwards, every other
+    unit keeps its own, and the active unit is the one active before."""
+    units = TextureUnits(gl_clean, multi_bind=multi_bind)
+    assert (units._bind_textures is not None) == (multi_bind and gl_clean.version_code >= 440)
+    flat = gl_clean.texture((2, 2), 4)
+    layers = gl_clean.texture_array((2, 2, 2), 4)
+    try:
+        for unit in range(12):
+            (flat if unit % 2 else layers).use(unit)
+        flat.use(13)
+        layers.use(13)
+        units._f["glActiveTexture"](GL_TEXTURE0 + 5)
+        gone = {1, 2, 3, 7, 9, 10, 13}
+        units.unbind(gone)
+        assert units._get(GL_ACTIVE_TEXTURE) == GL_TEXTURE0 + 5
+        for unit in range(14):
+            held = units.bound(unit)
+            if unit in gone or unit == 12:
+                assert held == {}, unit
+            else:
+                expect = {"2d": flat.glo} if unit % 2 else {"2d_array": layers.glo}
+                assert held == expect, unit
+    finally:
+        flat.release()
+        layers.release()
