@@ -16,31 +16,32 @@ import numpy as np
 from lightslab.core.geometry import trs_matrix
 
 _EDITS = [0]
-"""Attribute sets on any ``ObjectDesc`` in this process (``object_edits``)."""
+"""Attribute sets on any ``ObjectDesc`` or ``Light`` in this process (``scene_edits``)."""
 
 
-def object_edits() -> int:
-    """A count of the attribute sets on every ``ObjectDesc`` in this process (its construction
-    included). Equal at two calls: no object was edited between them, so a caller that also
-    finds a scene's object list holding the same objects may keep what it derived from them."""
+def scene_edits() -> int:
+    """A count of the attribute sets on every ``ObjectDesc`` and ``Light`` in this process
+    (their construction included). Equal at two calls: no object or light was edited between
+    them, so a caller that also finds a scene's list holding the same items may keep what it
+    derived from them."""
     return _EDITS[0]
 
 
-class SeenObjects:
-    """Whether a list of objects is the one last seen (``see``): the same objects (or equal
-    ones) in the same order, with no object edited since (``object_edits``), so what was
+class SeenList:
+    """Whether a list of objects or lights is the one last seen (``see``): the same items (or
+    equal ones) in the same order, with none edited since (``scene_edits``), so what was
     derived from them still holds. The check costs a list comparison (identity first), not a
-    look at each object's fields."""
+    look at each item's fields."""
 
     def __init__(self) -> None:
         self._last: tuple[int, list] | None = None
 
-    def same(self, objects: list) -> bool:
+    def same(self, items: list) -> bool:
         last = self._last
-        return last is not None and last[0] == _EDITS[0] and last[1] == objects
+        return last is not None and last[0] == _EDITS[0] and last[1] == items
 
-    def see(self, objects: list) -> None:
-        self._last = (_EDITS[0], list(objects))
+    def see(self, items: list) -> None:
+        self._last = (_EDITS[0], list(items))
 
 
 SLAB_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
@@ -143,6 +144,10 @@ class Light:
     """Spot only: unit direction the spot points to."""
     inner_cone_deg: float = 20.0
     outer_cone_deg: float = 30.0
+
+    def __setattr__(self, name: str, value: object) -> None:
+        object.__setattr__(self, name, value)
+        _EDITS[0] += 1
 
 
 @dataclass

@@ -188,7 +188,7 @@ def view_weight(camera, aspect: float, centres: np.ndarray, radii: np.ndarray) -
     ahead /= max(float(np.linalg.norm(ahead)), 1e-30)
     half = math.atan(math.tan(math.radians(camera.fov_y_deg) / 2.0) * math.sqrt(1.0 + aspect * aspect))
     rel = np.asarray(centres, dtype=np.float64) - eye
-    dist = np.maximum(np.linalg.norm(rel, axis=1), 1e-30)
+    dist = np.maximum(np.sqrt(np.einsum("ij,ij->i", rel, rel)), 1e-30)
     r = np.asarray(radii, dtype=np.float64)
     angle = np.arccos(np.clip(rel @ ahead / dist, -1.0, 1.0))
     own = np.arcsin(np.clip(r / dist, 0.0, 1.0))

@@ -23,7 +23,7 @@ import numpy as np
 from lightslab.bake.fields import ObjectFields
 from lightslab.core import slab as S
 from lightslab.core.errors import LightslabError
-from lightslab.core.scene import Scene, SeenObjects
+from lightslab.core.scene import Scene, SeenList
 from lightslab.render import lf_geometry
 from lightslab.render.field_atlas import FieldAtlas
 from lightslab.render.lf_geometry import model_matrices
@@ -206,7 +206,8 @@ class SceneTables:
         self._tables: dict[tuple[str, ...], ObjectTable] = {}
         self._static_names: tuple[str, ...] | None = None
         self._placed: tuple[tuple, Placed] | None = None
-        self._unmoved = SeenObjects()
+        self._unmoved = SeenList()
+        self._unlit = SeenList()  # (the lights' upload_lights last wrote)
         self._occluders: tuple | None = None
         """The last frame's placements and what they gave (``upload_objects``)."""
         self._lights: tuple | None = None
@@ -369,6 +370,8 @@ class SceneTables:
         """The light table: position and type, radiance and range, spot cone. Returns the
         rows written ((n_lights,) LIGHT_DTYPE); a frame whose lights are the last one's keeps
         them."""
+        if self._lights is not None and self._unlit.same(scene.lights):
+            return self._lights[1]
         n = len(scene.lights)
         key = np.array(
             [(lt.type == "spot", *lt.position, *lt.color, lt.intensity, lt.range, *lt.direction,
@@ -376,6 +379,7 @@ class SceneTables:
             dtype=np.float64,
         ).reshape(n, 14)  # fmt: skip
         if self._lights is not None and np.array_equal(self._lights[0], key):
+            self._unlit.see(scene.lights)
             return self._lights[1]
         positions = np.ascontiguousarray(key[:, 1:4]).reshape(n, 3)
         positions.flags.writeable = False
@@ -392,6 +396,7 @@ class SceneTables:
             lights["spot_inner"][:, 0] = inner
             self.lights.write(lights.tobytes())
         self._lights = (key, lights)
+        self._unlit.see(scene.lights)
         return lights
 
     def upload_mesh_share(self, share: np.ndarray, mesh_cast: np.ndarray | None = None) -> None:

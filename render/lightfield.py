@@ -32,7 +32,7 @@ from lightslab.bake.fields import ObjectFields
 from lightslab.bake.vq_codec import CompressedFields
 from lightslab.core.errors import BundleError, LightslabError
 from lightslab.core.geometry import look_at, perspective
-from lightslab.core.scene import Scene, SeenObjects
+from lightslab.core.scene import Scene, SeenList
 from lightslab.gl.context import bind_default_framebuffer
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import stencil_gl
@@ -167,7 +167,7 @@ class LightFieldRenderer:
         self._shaders = ShaderCache(ctx)
         self.tables = SceneTables(ctx, self.fields, self.atlas)
         self._checked: int | None = None  # (check_scene: the lights' count it last passed)
-        self._checked_objects = SeenObjects()
+        self._checked_objects = SeenList()
         # one bound mesh per distinct field (objects sharing fields share it), by the name
         # that stands for it
         names = list(self.tables.field_rep.values())

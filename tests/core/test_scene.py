@@ -13,7 +13,7 @@ import pytest
 from scene_cases import BASE, INVALID, dump
 
 from lightslab.core.errors import SceneError
-from lightslab.core.scene import SLAB_NAMES, ObjectDesc, Primitive, SeenObjects
+from lightslab.core.scene import SLAB_NAMES, Light, ObjectDesc, Primitive, SeenList
 from lightslab.core.scene_load import load_scene
 from lightslab.core.scene_save import save_scene, scene_to_toml
 
@@ -348,11 +348,12 @@ def test_demo_parts_touch_and_stand(demo) -> None:
     assert abs(floor[1][1]) < 1e-9 and floor[1][0] - floor[0][0] == pytest.approx(6.0)
 
 
-def test_seen_objects_notice_edits_and_list_changes() -> None:
-    """``SeenObjects``: the same list of unedited objects is the same; an attribute set on any
-    of them, an object added, taken away, swapped for another or reordered is not."""
+def test_seen_lists_notice_edits_and_list_changes() -> None:
+    """``SeenList``: the same list of unedited objects is the same; an attribute set on any
+    of them, an object added, taken away, swapped for another or reordered is not; nor is a
+    list of lights after one of them is edited."""
     objects = [ObjectDesc(name=f"o{i}", primitive=Primitive("sphere")) for i in range(3)]
-    seen = SeenObjects()
+    seen = SeenList()
     assert not seen.same(objects)
     seen.see(objects)
     assert seen.same(objects) and seen.same(list(objects))
@@ -370,3 +371,8 @@ def test_seen_objects_notice_edits_and_list_changes() -> None:
     seen.see(objects)
     objects[2].scale = 2.0  # (an edit after the list was seen, of an object in it)
     assert not seen.same(objects)
+    lights = [Light(name="a"), Light(name="b")]
+    seen.see(lights)
+    assert seen.same(lights)
+    lights[1].intensity = 2.0
+    assert not seen.same(lights)

@@ -843,32 +843,39 @@ def test_kept_pairs_follow_moved_objects_and_lights(gl_clean, small_fields):
             fresh.release()
 
 
-def test_an_object_edited_in_place_is_followed(gl_clean, small_fields):
-    """The renderer keeps what it derived from the objects while the scene's list holds the
-    same objects unedited (``SeenObjects``): an attribute set on an object of the same list
-    is seen by the next frame, which is a fresh renderer's, byte for byte, and setting it back
-    gives the first frame again."""
+def test_objects_and_lights_edited_in_place_are_followed(gl_clean, small_fields):
+    """The renderer keeps what it derived from the objects and the lights while the scene's
+    lists hold the same items unedited (``SeenList``): an attribute set on an object or a
+    light of the same list is seen by the next frame, which is a fresh renderer's, byte for
+    byte, and setting it back gives the first frame again."""
     scene = small_scene()
     ball = scene.objects[[o.name for o in scene.objects].index("ball")]
-    start = ball.translation
-    kept = FieldRenderer(gl_clean, small_fields, scene, FieldOptions())
-    try:
-        first = kept.render(scene, W, H)
-        assert np.array_equal(first, kept.render(scene, W, H))
-        ball.translation = (start[0] + 0.3, start[1], start[2] - 0.2)
-        moved = kept.render(scene, W, H)
-        ball.translation = start
-        back = kept.render(scene, W, H)
-        ball.translation = (start[0] + 0.3, start[1], start[2] - 0.2)
-    finally:
-        kept.release()
-    assert not np.array_equal(first, moved), "the edit changes nothing"
-    assert np.array_equal(first, back)
-    fresh = FieldRenderer(gl_clean, small_fields, scene, FieldOptions())
-    try:
-        assert np.array_equal(moved, fresh.render(scene, W, H))
-    finally:
-        fresh.release()
+    light = scene.lights[0]
+    edits = [
+        (ball, "translation", (ball.translation[0] + 0.3, ball.translation[1], ball.translation[2] - 0.2)),
+        (light, "position", (light.position[0] + 0.5, light.position[1], light.position[2])),
+    ]
+    for item, name, value in edits:
+        start = getattr(item, name)
+        kept = FieldRenderer(gl_clean, small_fields, scene, FieldOptions())
+        try:
+            first = kept.render(scene, W, H)
+            assert np.array_equal(first, kept.render(scene, W, H))
+            setattr(item, name, value)
+            edited = kept.render(scene, W, H)
+            setattr(item, name, start)
+            back = kept.render(scene, W, H)
+            setattr(item, name, value)
+        finally:
+            kept.release()
+        assert not np.array_equal(first, edited), f"the {name} edit changes nothing"
+        assert np.array_equal(first, back), name
+        fresh = FieldRenderer(gl_clean, small_fields, scene, FieldOptions())
+        try:
+            assert np.array_equal(edited, fresh.render(scene, W, H)), name
+        finally:
+            fresh.release()
+        setattr(item, name, start)
 
 
 def test_volumes_leave_the_occluders_own_pixels(gl_clean, small_fields, monkeypatch):
