@@ -115,11 +115,7 @@ def cmd_bake(args: argparse.Namespace) -> int:
         raise LightslabError("--budget and --st: give one (--budget chooses each object's --st)")
     if args.per_slab and args.budget is None:
         raise LightslabError("--per-slab: only meaningful with --budget MiB")
-    if args.per_slab and args.vq:
-        raise LightslabError(
-            "--per-slab and --vq: vector quantisation needs one st for all of an object's slabs"
-        )
-    if args.vq and args.st is None:
+    if args.vq and args.st is None and args.budget is None:  # (with --budget: fit_budget refuses)
         own = [o.name for o in scene.objects if o.bake.slab_st]
         if own:
             raise LightslabError(

@@ -124,10 +124,8 @@ class VQAtlas:
             ng += len(f.codebooks.geometry)
             na += len(f.codebooks.ambient)
         sizes = []
-        for count in (ng, na):
-            self.tiles_per_row, self.tiles_per_layer, size = book_layout(
-                count, self.tile, limits.max_texture_size
-            )
+        for count in (ng, na):  # (tiles per row and per layer: the tile's and the device's alone)
+            per_row, per_layer, size = book_layout(count, self.tile, limits.max_texture_size)
             if size[2] > limits.max_array_layers:
                 raise GLLimitError(
                     f"{count} codewords need {size[2]} texture-array layers, more than "
@@ -135,6 +133,7 @@ class VQAtlas:
                 )
             sizes.append(size)
         self.book_size, self.ambient_size = sizes
+        self.tiles_per_row, self.tiles_per_layer = per_row, per_layer
 
         self.index = ctx.texture_array(self.size, 1, dtype="u4")
         self.geometry = ctx.texture_array(self.book_size, 4, dtype="f1")

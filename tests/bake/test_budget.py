@@ -292,7 +292,11 @@ def test_bake_budget_per_slab_on_the_command_line(scene, tmp_path, capsys):
     )
     save_scene(own, path)
     assert main(["bake", str(path), "-o", str(tmp_path / "x.lsb"), "--vq", "256"]) == 2
-    assert "--vq: object 'fence' sets slab_st in [objects.bake]" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--vq: object 'fence' sets slab_st in [objects.bake]" in err and "(give --st N, or" in err
+    assert main(["bake", str(path), "-o", str(tmp_path / "x.lsb"), "--vq", "256", "--budget", "10"]) == 2
+    err = capsys.readouterr().err
+    assert "sets slab_st in [objects.bake]" in err and "(remove slab_st)" in err and "--st" not in err
     assert not (tmp_path / "x.lsb").exists()
 
 
