@@ -407,14 +407,19 @@ class SceneTables:
         self.mesh_share.write(rows.tobytes())
 
     def bind_blocks(self, prog: moderngl.Program) -> None:
-        """Bind the tables' buffers to their binding points, and ``prog``'s blocks to them
-        (once per program: a program keeps its blocks' bindings)."""
+        """Bind ``prog``'s blocks to the tables' binding points (once per program: a program
+        keeps its blocks' bindings; ``bind_buffers`` puts the tables there)."""
         if self._bound_programs.get(prog.glo) is not prog:
             for binding, name in enumerate(self.BLOCKS):
                 block = prog.get(name, None)  # (`name in prog` walks every member)
                 if block is not None:
                     block.binding = binding
             self._bound_programs[prog.glo] = prog
+
+    def bind_buffers(self) -> None:
+        """Bind the tables' buffers to their binding points: once a frame, before its first
+        draw (other code may have bound others there since the last one; nothing of the
+        frame binds any there)."""
         for binding, buf in enumerate(self._buffers):
             buf.bind_to_uniform_block(binding)
 

@@ -437,6 +437,7 @@ class LightFieldRenderer:
             set_uniform(prog, "u_volume_verts", meshes.rows)
             set_uniform(prog, "u_mesh_offset", meshes.n_fields)
         counter.prep_ms = (time.thread_time() - prep) * 1e3
+        self.tables.bind_buffers()
         self.units.begin()
         self.units.use(gprogs, {**fields_tex, Unit.VOLUMES: self.bounds.texture})
         self.gbuffer.draw(

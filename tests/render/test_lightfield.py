@@ -878,6 +878,24 @@ def test_objects_and_lights_edited_in_place_are_followed(gl_clean, small_fields)
         setattr(item, name, start)
 
 
+def test_blocks_bound_elsewhere_between_frames_are_bound_again(gl_clean, small_fields):
+    """The tables' uniform buffers are bound once a frame (``SceneTables.bind_buffers``): a
+    buffer that other code binds to their binding points between two frames changes no
+    pixel of the second."""
+    scene = small_scene()
+    r = FieldRenderer(gl_clean, small_fields, scene, FieldOptions())
+    junk = gl_clean.buffer(b"\xff" * 65536)
+    try:
+        first = r.render(scene, W, H)
+        assert first.mean() > 0.1, "the scene is not drawn"
+        for binding in range(len(lf_tables.SceneTables.BLOCKS) + 2):
+            junk.bind_to_uniform_block(binding)
+        assert np.array_equal(first, r.render(scene, W, H))
+    finally:
+        junk.release()
+        r.release()
+
+
 def test_volumes_leave_the_occluders_own_pixels(gl_clean, small_fields, monkeypatch):
     """The occlusion shader leaves an occluder's own pixels by their object index (its field
     shadows itself in the lighting pass): with the ball the only occluder, its volumes run the
