@@ -411,12 +411,15 @@ def measure_pair(ctx, fields: Mapping[str, ObjectFields], s: CrowdSettings, log:
 
 CLOSE_CAMERA = ((0.4, 0.6, 1.2), (0.0, 0.05, 0.0))
 """(position, target) of the close-up: 1.3 m from the crowd's centre, looking down on it."""
+CLOSE_FRAMES = 5
+"""Frames of the close-up timed with their draws skipped (after its measured one)."""
 
 
 def measure_closeup(ctx, fields: Mapping[str, ObjectFields], s: CrowdSettings, log: Log) -> dict[str, Any]:
-    """The crowd seen up close: PSNR and FLIP against the exact image, and the volumes drawn,
-    with the default renderer (meshes for the close objects, near objects' volumes within
-    their budget) and with the volumes alone."""
+    """The crowd seen up close: PSNR and FLIP against the exact image, the volumes drawn, the
+    draws (of them the meshes') and the median main-thread CPU ms of ``CLOSE_FRAMES`` more
+    frames with their draws skipped, with the default renderer (meshes for the close
+    objects, near objects' volumes within their budget) and with the volumes alone."""
     n, lights, width, height = s.closeup
     scene = _scene(n, lights, s)
     scene.camera = replace(scene.camera, position=CLOSE_CAMERA[0], target=CLOSE_CAMERA[1])
@@ -430,7 +433,15 @@ def measure_closeup(ctx, fields: Mapping[str, ObjectFields], s: CrowdSettings, l
         try:
             m = image_metrics(exact, r.render(scene, width, height))
             out[key] = {"psnr": m["psnr"], "flip": m["flip"], "volumes": r.last_stats.get("shadow_volumes"),
-                        "mesh_objects": r.last_stats.get("mesh_objects")}  # fmt: skip
+                        "mesh_objects": r.last_stats.get("mesh_objects"),
+                        "draws": r.last_frame_stats["draws"], "mesh_draws": r.last_frame_stats["mesh_draws"]}  # fmt: skip
+            cpu = []
+            for _ in range(CLOSE_FRAMES):
+                with DrawClock(skip=True):
+                    c0 = time.thread_time()
+                    r.render(scene, width, height)
+                    cpu.append(time.thread_time() - c0)
+            out[key]["alone_cpu_ms"] = statistics.median(cpu) * 1000.0
         finally:
             r.release()
     return out
@@ -602,14 +613,15 @@ def markdown(res: dict[str, Any]) -> str:
             f"Close-up: the {c['objects']} objects under {c['lights']} lights from {CLOSE_CAMERA[0]}, "
             f"{c['width']}x{c['height']}, the defaults (close objects drawn as meshes):",
             "",
-            "| shadows between objects | PSNR dB | FLIP | volumes drawn | objects drawn as meshes |",
-            "|---|---:|---:|---:|---:|",
+            "| shadows between objects | PSNR dB | FLIP | volumes drawn | objects drawn as meshes | draws (meshes') "
+            "| CPU ms, draws skipped |",
+            "|---|---:|---:|---:|---:|---:|---:|",
         ]
         for key, label in (("default", "default"), ("volumes", 'volumes alone (`field_maps="off"`)')):
             v = c[key]
             lines.append(
                 f"| {label} | {_fmt(v['psnr'], 2)} | {_fmt(v['flip'], 4)} | {_fmt(v['volumes'], 0)} | "
-                f"{_fmt(v['mesh_objects'], 0)} |"
+                f"{_fmt(v['mesh_objects'], 0)} | {v['draws']} ({v['mesh_draws']}) | {_fmt(v['alone_cpu_ms'], 2)} |"
             )
     cross = res.get("crossover")
     if cross:

@@ -41,6 +41,8 @@ class Unit(IntEnum):
     """Their instances: (object, light, face, tile)."""
     VOLUME_CORNERS = 10
     """The fields' k-DOP shadow volumes by corner (the occlusion pass)."""
+    MESH_DRAWS = 11
+    """The instances of the objects drawn as meshes into the G-buffer: object (``lf_meshes``)."""
     VQ_INDEX = 12
     """VQ atlas: block indices."""
     VQ_UNION = 13

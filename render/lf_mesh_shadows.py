@@ -38,9 +38,9 @@ import numpy as np
 
 from lightslab.core.geometry import look_at, perspective
 from lightslab.core.scene import Scene
-from lightslab.gl.gpu_mesh import GpuMeshCache, object_key
 from lightslab.gl.shaders import ShaderCache
 from lightslab.render.lf_common import DrawCounter, PassUnits, Unit, row_texture, set_uniform
+from lightslab.render.lf_meshes import MeshPass
 from lightslab.render.raster import CUBE_FACES
 
 ATLAS = (4096, 2048)
@@ -281,8 +281,9 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
 class MeshShadowPass:
     """The atlas of the lights' maps of the mesh-drawn casters, and the block of their tiles."""
 
-    def __init__(self, ctx: moderngl.Context, meshes: GpuMeshCache) -> None:
+    def __init__(self, ctx: moderngl.Context, meshes: MeshPass) -> None:
         self.ctx, self.meshes = ctx, meshes
+        """The mesh pass, whose meshes the casters draw (``MeshPass.mesh_index``)."""
         self.shaders = ShaderCache(ctx)
         """Its own programs (as ``MeshPass``: they fetch no fields)."""
         self.map: moderngl.Texture | None = None
@@ -329,25 +330,33 @@ class MeshShadowPass:
         map_prog["MeshShadowBlock"].binding = BLOCK_BINDING
         # one draw per distinct geometry (objects of one mesh in other colours share it: only
         # positions are drawn), its instances every (caster, tile) of that geometry
-        casters = np.unique(p.instances[:, 0])
-        geometry = {int(j): object_key(scene.objects[j])[:-1] for j in casters}
-        order = sorted(range(len(p.instances)), key=lambda i: (repr(geometry[int(p.instances[i, 0])]), i))
-        instances, draws = [], []
-        for i in order:
-            j = int(p.instances[i, 0])
-            if not draws or draws[-1][0] != geometry[j]:
-                draws.append([geometry[j], self.meshes.for_object(scene.objects[j]), len(instances), 0])
-            instances.append((*p.instances[i], 0, 0))
-            draws[-1][3] += 1
+        casters = np.unique(p.instances[:, 0]).astype(np.int64)
+        rows = self.meshes.mesh_index(scene, casters)  # (the casters' meshes load: ``usable``)
+        names = sorted({repr(self.meshes.geometry[r]) for r in rows})
+        geometry = np.zeros(len(share), dtype=np.int64)
+        geometry[casters] = [names.index(repr(self.meshes.geometry[r])) for r in rows]
+        caster = p.instances[:, 0].astype(np.int64)
+        order = np.lexsort((np.arange(len(caster)), geometry[caster]))
+        instances = np.column_stack([p.instances[order], np.zeros((len(order), 2))])
+        kinds = geometry[caster[order]]
+        starts = np.flatnonzero(np.r_[True, kinds[1:] != kinds[:-1]])
+        counts = np.diff(np.r_[starts, len(order)])
+        draws = [
+            (
+                names[kinds[s]],
+                self.meshes.gpus[rows[np.searchsorted(casters, caster[order[s]])]],
+                int(s),
+                int(c),
+            )
+            for s, c in zip(starts, counts, strict=True)
+        ]
         key = hashlib.sha256(
             block + p.instances.tobytes() + model[casters].tobytes() + share[casters].tobytes()
             + repr([d[0] for d in draws]).encode()
         ).digest()  # fmt: skip
         self.kept = key == self._key and self._fbo is not None
         if not self.kept:
-            self._draws = row_texture(
-                self.ctx, self._draws, np.array(instances, dtype=np.float32), DRAW_WIDTH
-            )
+            self._draws = row_texture(self.ctx, self._draws, instances.astype(np.float32), DRAW_WIDTH)
             set_uniform(map_prog, "u_draws", Unit.MESH_SHADOW_DRAWS)
             set_uniform(map_prog, "u_atlas_size", tuple(float(x) for x in ATLAS))
             self._drawn_triangles = self._draw_maps(p, map_prog, draws, units, counter)

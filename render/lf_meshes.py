@@ -15,6 +15,7 @@ the nearest point of its bounding sphere, in pixels. Between ``MeshCloseups.star
 from __future__ import annotations
 
 import math
+import operator
 import sys
 from dataclasses import dataclass
 
@@ -25,11 +26,11 @@ from lightslab.bake.budget import too_coarse_for_thin_parts
 from lightslab.bake.fields import ObjectFields
 from lightslab.core.errors import LightslabError
 from lightslab.core.mesh import load_object_mesh
-from lightslab.core.scene import Camera, Scene
-from lightslab.gl.gpu_mesh import GpuMeshCache
+from lightslab.core.scene import Camera, Scene, SeenList
+from lightslab.gl.gpu_mesh import GpuMesh, GpuMeshCache, object_key
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
-from lightslab.render.lf_common import PassUnits, Unit, set_uniform
+from lightslab.render.lf_common import PassUnits, Unit, row_texture, set_uniform
 from lightslab.render.lf_tables import field_texel
 
 __all__ = [
@@ -42,6 +43,12 @@ __all__ = [
 ]
 
 GL_DEPTH_CLAMP = 0x864F  # core since GL 3.2; moderngl has no flag for it
+DRAW_WIDTH = 4096
+"""Texels per row of the instance texture (one per object drawn; mesh_gbuffer.vert)."""
+NO_MESH = -2
+"""``MeshPass.mesh_index`` of an object whose mesh cannot be loaded."""
+_LOOK = operator.attrgetter("name", "mesh", "primitive", "albedo")
+"""What decides an object's mesh and field (``MeshPass``), not its placement."""
 
 
 @dataclass
@@ -98,7 +105,11 @@ def scene_texel_pixels(scene: Scene, fields: dict[str, ObjectFields], height: in
 
 
 class MeshPass:
-    """The meshes of the objects drawn as such, uploaded on first need (``GpuMeshCache``)."""
+    """The meshes of the objects drawn as such, uploaded on first need (``GpuMeshCache``), and
+    which object draws which (``mesh_index``), kept while the objects' names, meshes,
+    primitives and albedos stay (``_current``): a frame that moves objects looks no mesh up
+    again, nor its file on disk (a mesh file changed on disk is read again once an object's
+    mesh or the list of objects changes)."""
 
     def __init__(self, ctx: moderngl.Context, stencil: StencilGL) -> None:
         self.ctx, self.stencil = ctx, stencil
@@ -106,19 +117,83 @@ class MeshPass:
         """Its own programs: they fetch no fields, so the bench's fetch counter, which swaps the
         other passes' cache (``LightFieldRenderer.shaders``), leaves them alone."""
         self.meshes = GpuMeshCache(ctx)
+        self.gpus: list[GpuMesh] = []
+        """The distinct meshes ``mesh_index`` has given objects, in the order it met them."""
+        self.geometry: list[tuple] = []
+        """Per row of ``gpus``, its geometry: ``object_key`` but the albedo (the meshes of one
+        geometry in other colours have the same positions)."""
+        self._gpu_rows: dict[str, int] = {}
+        """Their rows in ``gpus``, by content hash."""
+        self._index = np.zeros(0, dtype=np.int64)
+        """Per object of the last scene: its row in ``gpus``, -1 not asked yet, ``NO_MESH``."""
+        self._seen = SeenList()
+        self._looks: tuple | None = None
+        """Per object of the last scene, what decides its mesh (``_LOOK``)."""
         self._missing: set[str] = set()
         """Objects whose mesh could not be loaded (``usable``)."""
-        self._thin: dict[tuple[str, int], float] = {}
-        """Per object and field: 1 when the field is too coarse for the mesh's thin parts
-        (asked once, so the frame loads no mesh for it)."""
+        self._thin: dict[tuple, float] = {}
+        """Per mesh geometry (``object_key`` but the albedo) and field: 1 when the field is too
+        coarse for the mesh's thin parts (asked once, so the frame loads no mesh for it)."""
+        self._thin_of: tuple[int, np.ndarray] | None = None
+        """(id of the fields, per object of the last scene its ``thin_parts``)."""
+        self._draws: moderngl.Texture | None = None
+
+    def _current(self, scene: Scene) -> None:
+        """Forget what was derived from the objects' meshes when they changed: the list of
+        objects, or an object's name, mesh, primitive or albedo (not its placement)."""
+        if self._seen.same(scene.objects):
+            return
+        looks = tuple(map(_LOOK, scene.objects))
+        if looks != self._looks:
+            self._index = np.full(len(scene.objects), -1, dtype=np.int64)
+            self._thin_of = None
+            self._looks = looks
+        self._seen.see(scene.objects)
+
+    def mesh_index(self, scene: Scene, which: np.ndarray) -> np.ndarray:
+        """(len(which),) the row in ``gpus`` of the mesh of each object ``which`` names, or
+        ``NO_MESH`` where it cannot be loaded (stderr says so once per object)."""
+        self._current(scene)
+        which = np.asarray(which, dtype=np.int64)
+        index = self._index
+        for j in which[index[which] == -1]:  # (each object once while the objects stay)
+            o = scene.objects[j]
+            try:
+                gpu = self.meshes.for_object(o)
+            except LightslabError as e:
+                index[j] = NO_MESH
+                if o.name not in self._missing:
+                    self._missing.add(o.name)
+                    print(
+                        f"lightslab: {o.name} stays drawn from its fields in close-ups: {e}", file=sys.stderr
+                    )
+                continue
+            row = self._gpu_rows.get(gpu.content_hash)
+            if row is None:
+                row = self._gpu_rows[gpu.content_hash] = len(self.gpus)
+                self.gpus.append(gpu)
+                self.geometry.append(object_key(o)[:-1])
+            index[j] = row
+        return index[which]
+
+    def triangle_counts(self, scene: Scene, which: np.ndarray) -> np.ndarray:
+        """(len(which),) the triangles of each named object's mesh (0 where it has none)."""
+        rows = self.mesh_index(scene, which)
+        counts = np.array([g.triangle_count for g in self.gpus] + [0], dtype=np.int64)
+        return counts[np.where(rows >= 0, rows, len(self.gpus))]
 
     def thin_parts(self, scene: Scene, fields: dict[str, ObjectFields]) -> np.ndarray:
         """(n,) 1.0 for each object whose field's focal plane is coarser than its mesh's thin
-        parts (``too_coarse_for_thin_parts``): drawn as its mesh however far, else 0."""
+        parts (``too_coarse_for_thin_parts``): drawn as its mesh however far, else 0. Asked
+        once per mesh and field (the instances of a mesh share the answer), and kept per
+        object while the objects stay."""
+        self._current(scene)
+        if self._thin_of is not None and self._thin_of[0] == id(fields):
+            return self._thin_of[1]
         out = np.zeros(len(scene.objects))
         for j, o in enumerate(scene.objects):
             f = fields[o.name]
-            key = (o.name, id(f))
+            key = (object_key(o)[:-1], id(f))  # (the mesh's geometry, not its albedo)
             if key not in self._thin:
                 try:
                     mesh = load_object_mesh(o)
@@ -129,56 +204,64 @@ class MeshPass:
                         too_coarse_for_thin_parts(mesh, f.slabs, {k: f.st_of(k) for k in f.slabs})
                     )
             out[j] = self._thin[key]
+        out.flags.writeable = False
+        self._thin_of = (id(fields), out)
         return out
 
     def program(self, defines: dict[str, object]) -> moderngl.Program:
         keep = {k: v for k, v in defines.items() if k.startswith("MAX_")}  # the blocks' sizes
-        return self.shaders.program(vertex="raster.vert", fragment="mesh_gbuffer.frag", defines=keep)
+        return self.shaders.program(vertex="mesh_gbuffer.vert", fragment="mesh_gbuffer.frag", defines=keep)
 
     def usable(self, scene: Scene, share: np.ndarray) -> np.ndarray:
         """``share`` with 0 for the objects whose mesh cannot be loaded (a bundle rendered
         without its mesh files): those stay fields, and stderr says so once per object."""
         out = share.copy()
-        for j in np.flatnonzero(share > 0.0):
-            o = scene.objects[j]
-            if o.name in self._missing:
-                out[j] = 0.0
-                continue
-            try:
-                self.meshes.for_object(o)
-            except LightslabError as e:
-                self._missing.add(o.name)
-                out[j] = 0.0
-                print(f"lightslab: {o.name} stays drawn from its fields in close-ups: {e}", file=sys.stderr)
+        which = np.flatnonzero(share > 0.0)
+        out[which[self.mesh_index(scene, which) == NO_MESH]] = 0.0
         return out
 
-    def draw(self, prog: moderngl.Program, scene: Scene, model: np.ndarray, share: np.ndarray,
-             stencil_of: np.ndarray, view_proj: bytes, units: PassUnits, counter) -> int:  # fmt: skip
+    def draw(self, prog: moderngl.Program, scene: Scene, share: np.ndarray, stencil_of: np.ndarray,
+             view_proj: bytes, units: PassUnits, counter) -> int:  # fmt: skip
         """Draw every object with a mesh share into the bound G-buffer, each writing its stencil
-        value (``stencil_of``: the G-buffer pass's, per object), placed by its matrix of
-        ``model`` (the frame's object -> world matrices), each part's albedo texture bound
-        through ``units``. Returns the triangles drawn."""
-        triangles = 0
+        value (``stencil_of``: the G-buffer pass's, per object), placed by its row of the
+        scene's model block: one instanced draw per stencil value, distinct mesh and part (the
+        objects of one mesh and albedo together, in their scene order), each part's albedo
+        texture bound through ``units``. Returns the triangles drawn."""
+        which = np.flatnonzero(share > 0.0)
+        rows = self.mesh_index(scene, which)
+        which, rows = which[rows >= 0], rows[rows >= 0]
+        if not len(which):
+            return 0
+        stencil = np.asarray(stencil_of, dtype=np.int64)[which]
+        order = np.lexsort((which, rows, stencil))
+        which, rows, stencil = which[order], rows[order], stencil[order]
+        starts = np.flatnonzero(np.r_[True, (rows[1:] != rows[:-1]) | (stencil[1:] != stencil[:-1])])
+        ends = np.r_[starts[1:], len(which)]
+        self._draws = row_texture(self.ctx, self._draws, np.column_stack([which, np.zeros((len(which), 3))]),
+                                  DRAW_WIDTH, headroom=2)  # fmt: skip
         set_uniform(prog, "u_view_proj", view_proj, write=True)
         set_uniform(prog, "u_cam_pos", tuple(float(x) for x in scene.camera.position))
         set_uniform(prog, "u_albedo_texture", Unit.MESH_ALBEDO)
+        set_uniform(prog, "u_draws", Unit.MESH_DRAWS)
         self.ctx.enable(moderngl.DEPTH_TEST)
         self.ctx.depth_func = "<="
         self.ctx.disable(moderngl.CULL_FACE)  # two-sided, as the exact renderer
         # No near-plane clipping: a surface in front of the near plane stays at depth 0, drawn,
         # as the proxies' lookup keeps it (lf_gbuffer.frag) and the exact renderer shows it.
         self.ctx.enable_direct(GL_DEPTH_CLAMP)
-        for j in np.flatnonzero(share > 0.0):
-            o = scene.objects[j]
-            gpu = self.meshes.for_object(o)
-            self.stencil.write(int(stencil_of[j]))
-            set_uniform(prog, "u_model", model[j].astype(np.float32).T.tobytes(), write=True)
-            set_uniform(prog, "u_draw_object", int(j))
+        triangles = 0
+        for start, end in zip(starts.tolist(), ends.tolist(), strict=True):
+            gpu = self.gpus[int(rows[start])]
+            self.stencil.write(int(stencil[start]))
+            set_uniform(prog, "u_draw_base", start)
             for part in gpu.parts:
-                units.use((prog,), {Unit.MESH_ALBEDO: part.texture or self.meshes.white})
-                part.vertex_array(self.ctx, prog).render(moderngl.TRIANGLES)
+                units.use(
+                    (prog,),
+                    {Unit.MESH_ALBEDO: part.texture or self.meshes.white, Unit.MESH_DRAWS: self._draws},
+                )
+                part.vertex_array(self.ctx, prog).render(moderngl.TRIANGLES, instances=end - start)
                 counter.add(mesh=True)
-            triangles += gpu.triangle_count
+            triangles += gpu.triangle_count * (end - start)
         self.ctx.disable_direct(GL_DEPTH_CLAMP)
         self.ctx.disable(moderngl.DEPTH_TEST)
         return triangles
@@ -187,5 +270,8 @@ class MeshPass:
         self.meshes.forget_program(prog)
 
     def release(self) -> None:
+        if self._draws is not None:
+            self._draws.release()
+            self._draws = None
         self.meshes.release()
         self.shaders.release()

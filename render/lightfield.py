@@ -190,7 +190,7 @@ class LightFieldRenderer:
         self.occlusion = OcclusionPass(ctx, self._shaders, stencil)
         self.shading = ShadingPass(ctx, self._shaders, stencil)
         self.mesh_pass = MeshPass(ctx, stencil)
-        self.mesh_shadows = MeshShadowPass(ctx, self.mesh_pass.meshes)
+        self.mesh_shadows = MeshShadowPass(ctx, self.mesh_pass)
         self.field_shadows = FieldShadowPass(ctx, self.tables.capacity.objects)
         self.units = PassUnits(ctx)
         self._fullscreen = ProgramVaos(ctx)
@@ -367,8 +367,7 @@ class LightFieldRenderer:
                 self.tables.light_positions, share, placed.centres_w, placed.radii_w
             )
         triangles = np.zeros(len(share), dtype=np.int64)
-        for j in np.flatnonzero(cast):
-            triangles[j] = self.mesh_pass.meshes.for_object(scene.objects[j]).triangle_count
+        triangles[cast] = self.mesh_pass.triangle_counts(scene, np.flatnonzero(cast))
         shadow_plan = lf_mesh_shadows.plan(
             scene,
             cast,
@@ -449,7 +448,7 @@ class LightFieldRenderer:
             mprog = self.mesh_pass.program(defines)
             self.tables.bind_blocks(mprog)
             self.last_stats["mesh_triangles"] = self.mesh_pass.draw(
-                mprog, scene, placed.model, share, stencil_of, view_proj, self.units, counter
+                mprog, scene, share, stencil_of, view_proj, self.units, counter
             )
 
         sprogs = [p for p, _, _, _ in shade_draws]

@@ -9,6 +9,7 @@ The bakes are tiny (objects at uv 4, st 16; the floor at uv 8, st 64), the image
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 
 import numpy as np
@@ -18,6 +19,7 @@ from lightslab.bake.baker import bake_scene
 from lightslab.bench.crowd_scene import crowd_scene
 from lightslab.core.errors import LightslabError
 from lightslab.core.scene import BakeSettings
+from lightslab.gl.gpu_mesh import GpuMeshCache
 from lightslab.image.metrics import compare
 from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
 from lightslab.render.truth import TruthRenderer
@@ -223,3 +225,47 @@ def test_frame_timer_reads_results_without_waiting(gl_clean, crowds):
     finally:
         r.release()
         timer.release()
+
+
+def test_close_objects_drawn_as_meshes_share_instanced_draws(gl_clean, crowds, monkeypatch):
+    """Seen up close, the crowd's objects drawn as meshes take one instanced draw per distinct
+    mesh (and albedo), part and stencil class, not one each; a frame that moves an object
+    looks no mesh up again and is a fresh renderer's, byte for byte; an albedo changed looks
+    the drawn objects' meshes up again."""
+    scene, fields = crowds[1000]
+    scene = scene.copy()
+    scene.camera = dataclasses.replace(scene.camera, position=(0.4, 0.6, 1.2), target=(0.0, 0.05, 0.0))
+    looked = []
+    real = GpuMeshCache.for_object
+
+    def counted(self, obj):
+        looked.append(obj.name)
+        return real(self, obj)
+
+    monkeypatch.setattr(GpuMeshCache, "for_object", counted)
+    r = LightFieldRenderer(gl_clean, fields, scene)
+    try:
+        r.render(scene, W, H)
+        stats = dict(r.last_frame_stats)
+        drawn = r.last_stats["mesh_objects"]
+        kinds = {(o.mesh, o.primitive and o.primitive.type, o.albedo) for o in scene.objects}
+        print(f"{drawn} objects drawn as meshes in {stats['mesh_draws']} draws ({len(kinds)} meshes)")
+        assert drawn >= 100 and 1 <= stats["mesh_draws"] <= 2 * len(kinds)
+        assert max(collections.Counter(looked).values()) <= 2  # (the mesh pass, its shadows' draw)
+        looked.clear()
+        o = scene.objects[5]
+        o.translation = (o.translation[0] + 0.02, o.translation[1], o.translation[2])
+        moved = r.render(scene, W, H)
+        assert looked == [], "a move looked meshes up again"
+        o.albedo = (0.9, 0.1, 0.1)
+        r.render(scene, W, H)
+        assert looked, "an albedo changed looked no mesh up"
+    finally:
+        r.release()
+    fresh_scene = scene.copy()
+    fresh_scene.objects[5].albedo = crowds[1000][0].objects[5].albedo
+    fresh = LightFieldRenderer(gl_clean, fields, fresh_scene)
+    try:
+        assert np.array_equal(moved, fresh.render(fresh_scene, W, H))
+    finally:
+        fresh.release()
