@@ -436,11 +436,15 @@ def measure_closeup(ctx, fields: Mapping[str, ObjectFields], s: CrowdSettings, l
                         "mesh_objects": r.last_stats.get("mesh_objects"),
                         "draws": r.last_frame_stats["draws"], "mesh_draws": r.last_frame_stats["mesh_draws"]}  # fmt: skip
             cpu = []
-            for _ in range(CLOSE_FRAMES):
-                with DrawClock(skip=True):
-                    c0 = time.thread_time()
-                    r.render(scene, width, height)
-                    cpu.append(time.thread_time() - c0)
+            target = offscreen_target(ctx, width, height)
+            try:
+                for _ in range(CLOSE_FRAMES):  # (into a target: no image read back)
+                    with DrawClock(skip=True):
+                        c0 = time.thread_time()
+                        r.render_to(scene, target[0], width, height)
+                        cpu.append(time.thread_time() - c0)
+            finally:
+                release_target(ctx, target)
             out[key]["alone_cpu_ms"] = statistics.median(cpu) * 1000.0
         finally:
             r.release()
