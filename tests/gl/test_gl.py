@@ -296,11 +296,12 @@ def test_glsl_srgb_matches_numpy(run_fragment, gl_clean, rng) -> None:
 
 @pytest.mark.parametrize("multi_bind", [True, False])
 def test_units_unbind_leaves_the_others_and_the_active_unit(gl_clean, multi_bind) -> None:
-    """``TextureUnits.unbind``, by runs of units (``glBindTextures``, which llvmpipe has) and
-    unit by unit: the units named hold no texture of either target afterwards, every other
+    """``TextureUnits.unbind``, by runs of units (``glBindTextures``, which llvmpipe has, as
+    ARB_multi_bind in a 4.1 context too) and unit by unit: the units named hold no texture of either target afterwards, every other
     unit keeps its own, and the active unit is the one active before."""
     units = TextureUnits(gl_clean, multi_bind=multi_bind)
-    assert (units._bind_textures is not None) == (multi_bind and gl_clean.version_code >= 440)
+    has = gl_clean.version_code >= 440 or "GL_ARB_multi_bind" in gl_clean.extensions
+    assert (units._bind_textures is not None) == (multi_bind and has)
     flat = gl_clean.texture((2, 2), 4)
     layers = gl_clean.texture_array((2, 2, 2), 4)
     try:
