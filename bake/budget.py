@@ -66,6 +66,7 @@ __all__ = [
     "budget_table",
     "field_bytes",
     "fit_budget",
+    "refuse_slab_st_for_vq",
     "resolutions",
     "silhouette",
     "silhouette_loss",
@@ -494,6 +495,17 @@ def resolutions(groups: list[Allocation]) -> dict[str, dict[int, int]]:
     return out
 
 
+def refuse_slab_st_for_vq(scene: Scene, hint: str) -> None:
+    """Refuse VQ for a scene whose objects set their own slabs' st (``slab_st``): it needs
+    one st for all of an object's slabs. ``hint``: what the message tells the user to do."""
+    own = [o.name for o in scene.objects if o.bake.slab_st]
+    if own:
+        raise LightslabError(
+            f"--vq: object {own[0]!r} sets slab_st in [objects.bake]; vector quantisation needs one "
+            f"st for all of an object's slabs ({hint})"
+        )
+
+
 def fit_budget(
     scene: Scene,
     budget_mib: float | None,
@@ -516,12 +528,7 @@ def fit_budget(
             )
         if budget_mib is None:
             raise LightslabError("fit_budget: a VQ budget needs its MiB")
-        own = [o.name for o in scene.objects if o.bake.slab_st]
-        if own:
-            raise LightslabError(
-                f"--vq: object {own[0]!r} sets slab_st in [objects.bake]; vector quantisation needs one "
-                "st for all of an object's slabs (remove slab_st)"
-            )
+        refuse_slab_st_for_vq(scene, "remove slab_st")
     if budget_mib is None:
         total, seen = 0, set()
         for obj in scene.objects:

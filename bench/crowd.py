@@ -245,6 +245,15 @@ class DrawClock:
         self._saved.clear()
 
 
+def skipped_cpu(renderer, scene, fbo, size: tuple[int, int]) -> float:
+    """Main-thread CPU seconds of one frame of ``renderer`` into ``fbo`` with its draw and
+    clear calls skipped (``DrawClock(skip=True)``)."""
+    with DrawClock(skip=True):
+        start = time.thread_time()
+        renderer.render_to(scene, fbo, *size)
+        return time.thread_time() - start
+
+
 @dataclass
 class _Row:
     """One scene of the sweep while it is timed: its renderer and target, and the CPU
@@ -270,13 +279,9 @@ class _Row:
             self.samples[key].append(v)
 
     def draw_skipped(self) -> None:
-        """One frame with its draw and clear calls skipped (``DrawClock(skip=True)``): its
-        main-thread CPU time, recorded."""
-        with DrawClock(skip=True):
-            c0 = time.thread_time()
-            self.renderer.render_to(self.scene, self.target[0], *self.size)
-            c1 = time.thread_time()
-        self.samples["alone"].append(c1 - c0)
+        """One frame with its draw and clear calls skipped (``skipped_cpu``): its main-thread
+        CPU time, recorded."""
+        self.samples["alone"].append(skipped_cpu(self.renderer, self.scene, self.target[0], self.size))
 
 
 SAMPLES = ("cpu", "driver", "draws", "prep")
@@ -435,14 +440,9 @@ def measure_closeup(ctx, fields: Mapping[str, ObjectFields], s: CrowdSettings, l
             out[key] = {"psnr": m["psnr"], "flip": m["flip"], "volumes": r.last_stats.get("shadow_volumes"),
                         "mesh_objects": r.last_stats.get("mesh_objects"),
                         "draws": r.last_frame_stats["draws"], "mesh_draws": r.last_frame_stats["mesh_draws"]}  # fmt: skip
-            cpu = []
             target = offscreen_target(ctx, width, height)
-            try:
-                for _ in range(CLOSE_FRAMES):  # (into a target: no image read back)
-                    with DrawClock(skip=True):
-                        c0 = time.thread_time()
-                        r.render_to(scene, target[0], width, height)
-                        cpu.append(time.thread_time() - c0)
+            try:  # (into a target: no image read back)
+                cpu = [skipped_cpu(r, scene, target[0], (width, height)) for _ in range(CLOSE_FRAMES)]
             finally:
                 release_target(ctx, target)
             out[key]["alone_cpu_ms"] = statistics.median(cpu) * 1000.0

@@ -14,7 +14,7 @@ import traceback
 from pathlib import Path
 from types import SimpleNamespace
 
-from lightslab.bake.budget import DEFAULT_BUDGET_MIB, budget_table, fit_budget
+from lightslab.bake.budget import DEFAULT_BUDGET_MIB, budget_table, fit_budget, refuse_slab_st_for_vq
 from lightslab.bake.cache import bundle_for_scene, default_bundle_path
 from lightslab.bake.cluster import BakeOptions, bake_bundle, plan_in_background, vq_table
 from lightslab.bake.cluster_ray import RayPool
@@ -116,12 +116,7 @@ def cmd_bake(args: argparse.Namespace) -> int:
     if args.per_slab and args.budget is None:
         raise LightslabError("--per-slab: only meaningful with --budget MiB")
     if args.vq and args.st is None and args.budget is None:  # (with --budget: fit_budget refuses)
-        own = [o.name for o in scene.objects if o.bake.slab_st]
-        if own:
-            raise LightslabError(
-                f"--vq: object {own[0]!r} sets slab_st in [objects.bake]; vector quantisation needs one "
-                "st for all of an object's slabs (give --st N, or remove slab_st)"
-            )
+        refuse_slab_st_for_vq(scene, "give --st N, or remove slab_st")
     if args.st is None and (args.budget is not None or not args.vq):  # (--vq alone: the scene's st)
         scene, groups = fit_budget(scene, args.budget, uv=args.uv, per_slab=args.per_slab, vq=settings)
         if groups is not None:

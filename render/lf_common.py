@@ -142,6 +142,17 @@ class DrawCounter:
             self.mesh_calls += n
 
 
+def runs(*keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(starts, counts) of the runs of equal rows in ``keys`` (equal-length arrays, sorted so
+    that equal rows are together): a draw per run."""
+    n = len(keys[0])
+    change = np.zeros(max(n - 1, 0), dtype=bool)
+    for k in keys:
+        change |= k[1:] != k[:-1]
+    starts = np.flatnonzero(np.r_[n > 0, change])
+    return starts, np.diff(np.r_[starts, n])
+
+
 def row_texture(ctx: moderngl.Context, old: moderngl.Texture | None, texels: np.ndarray, width: int,
                 headroom: int = 1) -> moderngl.Texture:  # fmt: skip
     """An RGBA32F texture of ``texels`` ((n, 4), ``width`` a row, nearest filtering): ``old``

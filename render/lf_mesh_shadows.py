@@ -39,7 +39,7 @@ import numpy as np
 from lightslab.core.geometry import look_at, perspective
 from lightslab.core.scene import Scene
 from lightslab.gl.shaders import ShaderCache
-from lightslab.render.lf_common import DrawCounter, PassUnits, Unit, row_texture, set_uniform
+from lightslab.render.lf_common import DrawCounter, PassUnits, Unit, row_texture, runs, set_uniform
 from lightslab.render.lf_meshes import MeshPass
 from lightslab.render.raster import CUBE_FACES
 
@@ -330,24 +330,21 @@ class MeshShadowPass:
         map_prog["MeshShadowBlock"].binding = BLOCK_BINDING
         # one draw per distinct geometry (objects of one mesh in other colours share it: only
         # positions are drawn), its instances every (caster, tile) of that geometry
-        casters = np.unique(p.instances[:, 0]).astype(np.int64)
-        rows = self.meshes.mesh_index(scene, casters)  # (the casters' meshes load: ``usable``)
-        names = sorted({repr(self.meshes.geometry[r]) for r in rows})
-        geometry = np.zeros(len(share), dtype=np.int64)
-        geometry[casters] = [names.index(repr(self.meshes.geometry[r])) for r in rows]
         caster = p.instances[:, 0].astype(np.int64)
-        order = np.lexsort((np.arange(len(caster)), geometry[caster]))
+        casters = np.unique(caster)
+        # per instance its caster's mesh (the casters' meshes load: ``usable``), and the rank
+        # of that mesh's geometry among the casters' (the draws in the order of their names)
+        mesh = self.meshes.mesh_index(scene, casters)[np.searchsorted(casters, caster)]
+        rows = np.unique(mesh)
+        names = sorted({self.meshes.geometry[r] for r in rows})
+        rank = np.zeros(len(self.meshes.gpus), dtype=np.int64)
+        rank[rows] = [names.index(self.meshes.geometry[r]) for r in rows]
+        geometry = rank[mesh]
+        order = np.lexsort((np.arange(len(caster)), geometry))
         instances = np.column_stack([p.instances[order], np.zeros((len(order), 2))])
-        kinds = geometry[caster[order]]
-        starts = np.flatnonzero(np.r_[True, kinds[1:] != kinds[:-1]])
-        counts = np.diff(np.r_[starts, len(order)])
+        starts, counts = runs(geometry[order])
         draws = [
-            (
-                names[kinds[s]],
-                self.meshes.gpus[rows[np.searchsorted(casters, caster[order[s]])]],
-                int(s),
-                int(c),
-            )
+            (names[geometry[order[s]]], self.meshes.gpus[mesh[order[s]]], int(s), int(c))
             for s, c in zip(starts, counts, strict=True)
         ]
         key = hashlib.sha256(

@@ -30,7 +30,7 @@ from lightslab.core.scene import Camera, Scene, SeenList
 from lightslab.gl.gpu_mesh import GpuMesh, GpuMeshCache, object_key
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
-from lightslab.render.lf_common import PassUnits, Unit, row_texture, set_uniform
+from lightslab.render.lf_common import PassUnits, Unit, row_texture, runs, set_uniform
 from lightslab.render.lf_tables import field_texel
 
 __all__ = [
@@ -119,9 +119,9 @@ class MeshPass:
         self.meshes = GpuMeshCache(ctx)
         self.gpus: list[GpuMesh] = []
         """The distinct meshes ``mesh_index`` has given objects, in the order it met them."""
-        self.geometry: list[tuple] = []
-        """Per row of ``gpus``, its geometry: ``object_key`` but the albedo (the meshes of one
-        geometry in other colours have the same positions)."""
+        self.geometry: list[str] = []
+        """Per row of ``gpus``, its geometry: the repr of ``object_key`` but the albedo (the
+        meshes of one geometry in other colours have the same positions)."""
         self._gpu_rows: dict[str, int] = {}
         """Their rows in ``gpus``, by content hash."""
         self._index = np.zeros(0, dtype=np.int64)
@@ -137,6 +137,8 @@ class MeshPass:
         self._thin_of: tuple[int, np.ndarray] | None = None
         """(id of the fields, per object of the last scene its ``thin_parts``)."""
         self._draws: moderngl.Texture | None = None
+        self._drawn: np.ndarray | None = None
+        """The objects ``_draws`` holds, in its order."""
 
     def _current(self, scene: Scene) -> None:
         """Forget what was derived from the objects' meshes when they changed: the list of
@@ -172,7 +174,7 @@ class MeshPass:
             if row is None:
                 row = self._gpu_rows[gpu.content_hash] = len(self.gpus)
                 self.gpus.append(gpu)
-                self.geometry.append(object_key(o)[:-1])
+                self.geometry.append(repr(object_key(o)[:-1]))
             index[j] = row
         return index[which]
 
@@ -235,10 +237,11 @@ class MeshPass:
         stencil = np.asarray(stencil_of, dtype=np.int64)[which]
         order = np.lexsort((which, rows, stencil))
         which, rows, stencil = which[order], rows[order], stencil[order]
-        starts = np.flatnonzero(np.r_[True, (rows[1:] != rows[:-1]) | (stencil[1:] != stencil[:-1])])
-        ends = np.r_[starts[1:], len(which)]
-        self._draws = row_texture(self.ctx, self._draws, np.column_stack([which, np.zeros((len(which), 3))]),
-                                  DRAW_WIDTH, headroom=2)  # fmt: skip
+        starts, counts = runs(rows, stencil)
+        if self._drawn is None or not np.array_equal(self._drawn, which):  # (else the texture holds them)
+            self._draws = row_texture(self.ctx, self._draws, np.column_stack([which, np.zeros((len(which), 3))]),
+                                      DRAW_WIDTH, headroom=2)  # fmt: skip
+            self._drawn = which
         set_uniform(prog, "u_view_proj", view_proj, write=True)
         set_uniform(prog, "u_cam_pos", tuple(float(x) for x in scene.camera.position))
         set_uniform(prog, "u_albedo_texture", Unit.MESH_ALBEDO)
@@ -250,7 +253,7 @@ class MeshPass:
         # as the proxies' lookup keeps it (lf_gbuffer.frag) and the exact renderer shows it.
         self.ctx.enable_direct(GL_DEPTH_CLAMP)
         triangles = 0
-        for start, end in zip(starts.tolist(), ends.tolist(), strict=True):
+        for start, count in zip(starts.tolist(), counts.tolist(), strict=True):
             gpu = self.gpus[int(rows[start])]
             self.stencil.write(int(stencil[start]))
             set_uniform(prog, "u_draw_base", start)
@@ -259,9 +262,9 @@ class MeshPass:
                     (prog,),
                     {Unit.MESH_ALBEDO: part.texture or self.meshes.white, Unit.MESH_DRAWS: self._draws},
                 )
-                part.vertex_array(self.ctx, prog).render(moderngl.TRIANGLES, instances=end - start)
+                part.vertex_array(self.ctx, prog).render(moderngl.TRIANGLES, instances=count)
                 counter.add(mesh=True)
-            triangles += gpu.triangle_count * (end - start)
+            triangles += gpu.triangle_count * count
         self.ctx.disable_direct(GL_DEPTH_CLAMP)
         self.ctx.disable(moderngl.DEPTH_TEST)
         return triangles
@@ -272,6 +275,6 @@ class MeshPass:
     def release(self) -> None:
         if self._draws is not None:
             self._draws.release()
-            self._draws = None
+            self._draws = self._drawn = None
         self.meshes.release()
         self.shaders.release()

@@ -32,6 +32,7 @@ from lightslab.render.lf_common import (
     Unit,
     on_depth,
     row_texture,
+    runs,
     set_uniform,
 )
 from lightslab.render.lf_gbuffer import STENCIL_BACKGROUND, VOLUME_WIDTH, BoundMeshes, Meshes
@@ -254,9 +255,7 @@ class OcclusionPass:
         self.pair_caps = np.take(caps, order, axis=0).reshape(-1, 4)
         self.segments = []
         if len(li):
-            code = group * 3 + draw
-            starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]])
-            counts = np.diff(np.r_[starts, len(code)])
+            starts, counts = runs(group, draw)
             self.segments = [
                 (int(group[s]), int(draw[s]), int(s), int(c)) for s, c in zip(starts, counts, strict=True)
             ]
