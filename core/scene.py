@@ -19,6 +19,19 @@ _EDITS = [0]
 """Attribute sets on any ``ObjectDesc`` or ``Light`` in this process (``scene_edits``)."""
 
 
+def _plain(names: frozenset[str], name: str, value: object) -> object:
+    """``value`` as stored: a NumPy array set on one of the vector fields ``names`` becomes a
+    tuple of Python floats, so that items compare by value (``SeenList``, dataclass equality)
+    whatever array a script assigns each frame."""
+    if name in names and isinstance(value, np.ndarray):
+        return tuple(np.asarray(value, dtype=np.float64).reshape(-1).tolist())
+    return value
+
+
+_OBJECT_VECTORS = frozenset({"albedo", "translation", "rotation"})
+_LIGHT_VECTORS = frozenset({"position", "color", "direction"})
+
+
 def scene_edits() -> int:
     """A count of the attribute sets on every ``ObjectDesc`` and ``Light`` in this process
     (their construction included). Equal at two calls: no object or light was edited between
@@ -122,7 +135,7 @@ class ObjectDesc:
     bake: BakeSettings = field(default_factory=BakeSettings)
 
     def __setattr__(self, name: str, value: object) -> None:
-        object.__setattr__(self, name, value)
+        object.__setattr__(self, name, _plain(_OBJECT_VECTORS, name, value))
         _EDITS[0] += 1
 
     def model_matrix(self) -> np.ndarray:
@@ -146,7 +159,7 @@ class Light:
     outer_cone_deg: float = 30.0
 
     def __setattr__(self, name: str, value: object) -> None:
-        object.__setattr__(self, name, value)
+        object.__setattr__(self, name, _plain(_LIGHT_VECTORS, name, value))
         _EDITS[0] += 1
 
 

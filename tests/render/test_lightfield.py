@@ -878,6 +878,33 @@ def test_objects_and_lights_edited_in_place_are_followed(gl_clean, small_fields)
         setattr(item, name, start)
 
 
+def test_placements_given_as_arrays_each_frame_render_as_tuples(gl_clean, small_fields):
+    """A script that gives the objects and lights NumPy arrays each frame (new items or set
+    in place) renders what the same values as tuples render, byte for byte."""
+    scene = small_scene()
+    r = FieldRenderer(gl_clean, small_fields, scene, FieldOptions())
+    try:
+        first = r.render(scene, W, H)
+        for _ in range(2):
+            scene.objects = [
+                dataclasses.replace(o, translation=np.array(o.translation)) for o in scene.objects
+            ]
+            scene.lights[0].position = np.array(scene.lights[0].position, dtype=np.float32)
+            assert np.array_equal(first, r.render(scene, W, H))
+        ball = scene.objects[[o.name for o in scene.objects].index("ball")]
+        ball.translation = np.asarray(ball.translation) + np.array([0.3, 0.0, -0.2])
+        assert isinstance(ball.translation, tuple)
+        moved = r.render(scene, W, H)
+    finally:
+        r.release()
+    assert not np.array_equal(first, moved), "the move changes nothing"
+    fresh = FieldRenderer(gl_clean, small_fields, scene, FieldOptions())
+    try:
+        assert np.array_equal(moved, fresh.render(scene, W, H))
+    finally:
+        fresh.release()
+
+
 def test_blocks_bound_elsewhere_between_frames_are_bound_again(gl_clean, small_fields):
     """The tables' uniform buffers are bound once a frame (``SceneTables.bind_buffers``): a
     buffer that other code binds to their binding points between two frames changes no
