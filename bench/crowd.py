@@ -264,7 +264,7 @@ class _Row:
     renderer: Any = None
     target: Any = None
     size: tuple[int, int] = (0, 0)
-    samples: dict[str, list] = field(default_factory=lambda: {k: [] for k in (*SAMPLES, "alone")})
+    samples: dict[str, list] = field(default_factory=lambda: {k: [] for k in (*SAMPLES, "alone", "moving")})
 
     def draw(self) -> None:
         """One frame: its main-thread CPU time, of it the time in draw calls, the renderer's
@@ -282,6 +282,12 @@ class _Row:
         """One frame with its draw and clear calls skipped (``skipped_cpu``): its main-thread
         CPU time, recorded."""
         self.samples["alone"].append(skipped_cpu(self.renderer, self.scene, self.target[0], self.size))
+
+    def draw_moving(self, frame: int) -> None:
+        """As ``draw_skipped``, of a frame that moves an object (``_nudged`` and back in
+        turn), recorded."""
+        scene = _nudged(self.scene) if frame % 2 == 0 else self.scene
+        self.samples["moving"].append(skipped_cpu(self.renderer, scene, self.target[0], self.size))
 
 
 SAMPLES = ("cpu", "driver", "draws", "prep")
@@ -323,6 +329,10 @@ def measure_sweep(
             for r in live:
                 r.draw_skipped()
                 ctx.finish()
+        for k in range(frames + 1):  # (the first: the move from the still frames)
+            for r in live:
+                r.draw_moving(k)
+                ctx.finish()
         for r, wall in zip(live, secs, strict=True):
             smp = {k: v[-frames:] for k, v in r.samples.items()}  # (the warm-up frames left out)
             r.row.update(
@@ -335,6 +345,7 @@ def measure_sweep(
                 draws=_median(smp["draws"]),
                 prep_ms=_median(smp["prep"]),
                 alone_cpu_ms=statistics.median(r.samples["alone"]) * 1000.0,
+                moving_cpu_ms=statistics.median(r.samples["moving"][1:]) * 1000.0,
                 field_map_lights=r.renderer.last_stats.get("field_map_lights"),
                 volumes=r.renderer.last_stats.get("shadow_volumes"),
                 atlas_bytes=getattr(r.renderer.atlas, "gpu_bytes", None),
@@ -512,7 +523,7 @@ def run_crowd(s: CrowdSettings, log: Log | None = None, ctx=None) -> dict[str, A
     res["spread"] = {
         key: {"over_objects": _spread(measured, key, "objects", "lights"),
               "over_lights": _spread(measured, key, "lights", "objects")}
-        for key in ("cpu_ms", "own_cpu_ms", "alone_cpu_ms", "draws", "frame_ms")
+        for key in ("cpu_ms", "own_cpu_ms", "alone_cpu_ms", "moving_cpu_ms", "draws", "frame_ms")
     }  # fmt: skip
     if s.pair is not None:
         res["pair"] = measure_pair(ctx, fields, s, log)
@@ -550,18 +561,19 @@ def markdown(res: dict[str, Any]) -> str:
         f"(manifest {b['manifest_bytes']:,} bytes, fields {b['field_bytes']:,} bytes).",
         "",
         "| objects | lights | frame ms | min ms | CPU ms | in draws ms | own CPU ms | prep ms | CPU ms, draws skipped "
-        "| draws | volumes | atlas MiB | lights mapped | note |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| moving, draws skipped | draws | volumes | atlas MiB | lights mapped | note |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in res["rows"]:
         if "refused" in r:
-            lines.append(f"| {r['objects']} | {r['lights']} |" + " |" * 11 + f" refused: {r['refused']} |")
+            lines.append(f"| {r['objects']} | {r['lights']} |" + " |" * 12 + f" refused: {r['refused']} |")
             continue
         mib = None if r["atlas_bytes"] is None else r["atlas_bytes"] / 2**20
         lines.append(
             f"| {r['objects']} | {r['lights']} | {_fmt(r['frame_ms'])} | {_fmt(r['min_ms'])} | "
             f"{_fmt(r['cpu_ms'], 2)} | {_fmt(r.get('draw_cpu_ms'), 2)} | {_fmt(r.get('own_cpu_ms'), 2)} | "
-            f"{_fmt(r.get('prep_ms'), 2)} | {_fmt(r.get('alone_cpu_ms'), 2)} | {_fmt(r['draws'], 0)} | {_fmt(r.get('volumes'), 0)} | {_fmt(mib)} | "
+            f"{_fmt(r.get('prep_ms'), 2)} | {_fmt(r.get('alone_cpu_ms'), 2)} | {_fmt(r.get('moving_cpu_ms'), 2)} | "
+            f"{_fmt(r['draws'], 0)} | {_fmt(r.get('volumes'), 0)} | {_fmt(mib)} | "
             f"{_fmt(r.get('field_map_lights'), 0)} | |"
         )
     lines += [
@@ -572,16 +584,18 @@ def markdown(res: dict[str, Any]) -> str:
         "prep ms: of that, the renderer's preparation before its first draw "
         "(tables, culling, pair lists, the maps' plan); CPU ms, draws skipped: the same frames' main-thread CPU "
         "time with the draw and clear calls doing nothing, after the timed frames (the renderer's own work "
-        "with no rasterizer sharing the cores and their caches, as with a GPU); "
+        "with no rasterizer sharing the cores and their caches, as with a GPU); moving, draws skipped: "
+        "the same, of frames that each move an object (the lights' maps and the pairs found again); "
         "draws: the renderer's own count (— where it does not count); "
         "volumes: shadow volumes drawn in pass 2; "
         "lights mapped: lights whose shadows between objects come from their shadow maps of the "
         "fields (the others' from per-pair volumes).",
         "",
-        "Spread (max / min) of CPU ms, own CPU ms, CPU ms with the draws skipped and draws per frame:",
+        "Spread (max / min) of CPU ms, own CPU ms, CPU ms with the draws skipped (still, and moving) and draws "
+        "per frame:",
         "",
     ]
-    for key in ("cpu_ms", "own_cpu_ms", "alone_cpu_ms", "draws"):
+    for key in ("cpu_ms", "own_cpu_ms", "alone_cpu_ms", "moving_cpu_ms", "draws"):
         for axis in ("over_objects", "over_lights"):
             at = "lights" if axis == "over_objects" else "objects"
             vals = ", ".join(f"{at} {k}: {_fmt(v, 2)}" for k, v in res["spread"][key][axis].items())

@@ -108,15 +108,14 @@ def face_masks(rel: np.ndarray, radii: np.ndarray) -> np.ndarray:
     """(L, n, 6): whether the sphere at ``rel`` ((L, n, 3), centre minus light) of radius
     ``radii`` meets each cube face's pyramid (+x, -x, +y, -y, +z, -z): the face's axis
     component is at least each other component's magnitude, within the radius."""
-    out = np.zeros((*rel.shape[:2], 6), dtype=bool)
-    slack = -np.asarray(radii, dtype=np.float64) * _SQRT2
-    for a in range(3):
-        b, c = (a + 1) % 3, (a + 2) % 3
-        for s in (0, 1):
-            along = rel[..., a] if s == 0 else -rel[..., a]
-            out[..., 2 * a + s] = (along - np.abs(rel[..., b]) >= slack) & (
-                along - np.abs(rel[..., c]) >= slack
-            )
+    out = np.empty((*rel.shape[:-1], 6), dtype=bool)
+    slack = (-np.asarray(radii, dtype=np.float64) * _SQRT2)[..., None]
+    size = np.abs(rel)
+    # a face's axis component less the larger other magnitude: the smaller of the two
+    # differences the test asks of each, exactly
+    others = np.maximum(size[..., [1, 2, 0]], size[..., [2, 0, 1]])
+    out[..., 0::2] = rel - others >= slack
+    out[..., 1::2] = -rel - others >= slack
     return out
 
 
@@ -130,6 +129,8 @@ class FieldMapPlan:
     """``FieldMapBlock``: per light (first tile or -1, texels per side, near, far)."""
     instances: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), dtype=np.float32))
     """(object, light, face, tile) of every box drawn into a face."""
+    tiles: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """Their tiles, as integers."""
     light_rows: np.ndarray = field(default_factory=lambda: np.zeros((0, 8), dtype=np.float32))
     """Per mapped light in tile order: its position, index, and its ``rows`` row."""
     face: int = 0
@@ -170,7 +171,7 @@ def light_distances(lights: np.ndarray, centres: np.ndarray) -> np.ndarray:
     """Per object, its median distance from the ``lights`` (positions; 0 with none)."""
     if not len(lights):
         return np.zeros(len(centres))
-    return np.median(np.linalg.norm(centres[None, :, :] - lights[:, None, :], axis=2), axis=0)
+    return np.median(lf_geometry.distances(lights, centres), axis=0)
 
 
 VIEW_MARGIN = 2.0
@@ -237,12 +238,77 @@ def volume_shares(far: np.ndarray, centres: np.ndarray, radii: np.ndarray, face:
     return np.clip((pixels / start - 1.0) / (ratio - 1.0), 0.0, 1.0).astype(np.float32)
 
 
+MOVED_SHARE = 4
+"""``PairGeometry`` finds the columns of the objects that moved alone while at most one
+object in this many did."""
+
+
+class PairGeometry:
+    """Per (light, object) pair, the distance from the light to the object's centre and the
+    cube faces of the light its bounding sphere meets (``face_masks``), and per object its
+    median distance from a set of lights (``light_distances``). Kept while the lights stay:
+    a frame in which a few objects moved finds their columns alone, the values that finding
+    every pair gives (each pair's arithmetic is its own)."""
+
+    def __init__(self) -> None:
+        self._lights: bytes | None = None
+        self.centres = np.zeros((0, 3))
+        self.radii = np.zeros(0)
+        self.dist = np.zeros((0, 0))
+        """(L, n) distances."""
+        self.faces = np.zeros((0, 0, 6), dtype=bool)
+        """(L, n, 6) faces met."""
+        self._median: tuple[bytes, np.ndarray, np.ndarray] | None = None
+        """(lights asked, medians, columns moved since)."""
+
+    def update(self, lights: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> PairGeometry:
+        """The pairs of ``lights`` ((L, 3) positions) and the spheres (``centres``, ``radii``)."""
+        lights = np.ascontiguousarray(lights, dtype=np.float64).reshape(-1, 3)
+        key = lights.tobytes()
+        n = len(centres)
+        if key == self._lights and len(self.centres) == n:
+            moved = np.flatnonzero((centres != self.centres).any(axis=1) | (radii != self.radii))
+            if not len(moved):
+                return self
+            if len(moved) * MOVED_SHARE <= n:
+                self.centres[moved], self.radii[moved] = centres[moved], radii[moved]
+                self.dist[:, moved] = lf_geometry.distances(lights, centres[moved])
+                self.faces[:, moved] = face_masks(
+                    centres[moved][None, :, :] - lights[:, None, :], radii[moved]
+                )
+                if self._median is not None:
+                    self._median[2][moved] = True
+                return self
+        self._lights = key
+        self.centres, self.radii = np.array(centres, dtype=np.float64), np.array(radii, dtype=np.float64)
+        self.dist = lf_geometry.distances(lights, centres)
+        self.faces = face_masks(self.centres[None, :, :] - lights[:, None, :], self.radii)
+        self._median = None
+        return self
+
+    def light_distances(self, which: np.ndarray) -> np.ndarray:
+        """``light_distances`` of the lights ``which`` flags: per object, its median distance
+        from them."""
+        which = np.asarray(which, dtype=bool)
+        kept = self._median
+        if kept is None or kept[0] != which.tobytes():
+            out = np.median(self.dist[which], axis=0) if which.any() else np.zeros(self.dist.shape[1])
+            self._median = (which.tobytes(), out, np.zeros(len(out), dtype=bool))
+            return out
+        moved = np.flatnonzero(kept[2])
+        if len(moved) and which.any():
+            kept[1][moved] = np.median(self.dist[which][:, moved], axis=0)
+            kept[2][:] = False
+        return kept[1]
+
+
 def plan(lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: np.ndarray, radii: np.ndarray,
-         max_size: int) -> FieldMapPlan:  # fmt: skip
+         max_size: int, pairs: PairGeometry | None = None) -> FieldMapPlan:  # fmt: skip
     """The maps of the ``mapped`` lights (``lights``: their positions) holding, per light, the
     objects ``include`` flags ((L, n)), each drawn into the faces its bounding sphere meets;
     faces of ``MAX_FACE`` texels halved until all fit ``MAP_TEXELS`` and the device's
-    ``max_size``, lights past the first ones that fit at ``MIN_FACE`` left to the volumes."""
+    ``max_size``, lights past the first ones that fit at ``MIN_FACE`` left to the volumes.
+    ``pairs``: the lights' and the spheres' ``PairGeometry``, when kept."""
     mapped = np.asarray(mapped, dtype=bool).copy()
     out = FieldMapPlan(mapped=mapped)
     face, cols, fits = face_size(int(mapped.sum()), max_size)
@@ -254,22 +320,35 @@ def plan(lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: n
     li = np.flatnonzero(mapped)
     if not len(li):
         return out
-    rel = centres[None, :, :] - lights[li][:, None, :]  # (Lm, n, 3)
-    dist = np.linalg.norm(rel, axis=2)
-    inc = include[li]
-    faces = face_masks(rel, radii) & inc[:, :, None]
+    if pairs is None:
+        pairs = PairGeometry().update(lights, centres, radii)
+    every = len(li) == len(lights)  # (no copies of the pairs' arrays)
+    dist = pairs.dist if every else pairs.dist[li]
+    inc = include if every else include[li]
+    # per light, the farthest and the nearest of its objects' spheres
+    has = inc.any(axis=1)
+    farthest = np.where(inc, dist + radii, -np.inf).max(axis=1)
+    nearest = np.where(inc, dist - radii, np.inf).min(axis=1)
     out.light_rows = np.zeros((len(li), 8), dtype=np.float32)
-    for k, light in enumerate(li):
-        own = inc[k]
-        far = float(np.max(dist[k, own] + radii[own])) * 1.01 + 1e-6 if own.any() else 1.0
-        closest = float(np.min(dist[k, own] - radii[own])) if own.any() else far
+    for k, light in enumerate(li.tolist()):
+        far = float(farthest[k]) * 1.01 + 1e-6 if has[k] else 1.0
+        closest = float(nearest[k]) if has[k] else far
         near = max(0.5 * closest, 1e-4 * far)
         # on a ladder of quarter octaves, so an object moving a little keeps the other tiles
         near, far = 2.0 ** (math.floor(4 * math.log2(near)) / 4), 2.0 ** (math.ceil(4 * math.log2(far)) / 4)
         out.rows[light] = (6 * k, face, near, far)
         out.light_rows[k] = (*lights[light], light, *out.rows[light])
-    lk, oj, f = np.nonzero(faces)
-    out.instances = np.column_stack([oj, li[lk], f, 6 * lk + f]).astype(np.float32)
+    faces = pairs.faces if every else pairs.faces[li]
+    hit = np.flatnonzero(faces & inc[:, :, None])  # light-major, then object, then face
+    n6 = 6 * len(centres)
+    lk, rest = hit // n6, hit % n6
+    f = rest % 6
+    out.tiles = 6 * lk + f
+    out.instances = np.empty((len(hit), 4), dtype=np.float32)
+    out.instances[:, 0] = rest // 6
+    out.instances[:, 1] = np.take(li, lk)
+    out.instances[:, 2] = f
+    out.instances[:, 3] = out.tiles
     out.height = -(-6 * len(li) // cols) * face
     return out
 
@@ -299,10 +378,14 @@ def tile_keys(p: FieldMapPlan, model: np.ndarray) -> np.ndarray:
     for k in range(16):
         obj = _mix(obj, words[:, k])
     j = p.instances[:, 0].astype(np.int64)
-    t = p.instances[:, 3].astype(np.int64)
-    keys = np.zeros(n_tiles, dtype=np.uint64)
+    t = p.tiles
+    # the sum (wrapping) of each tile's words: of their low and high halves, each exact in a
+    # float64 (at most 2^32 times the objects), then joined
+    each = _mix(obj[j], j.astype(np.uint64))
+    low = np.bincount(t, weights=(each & np.uint64(0xFFFFFFFF)).astype(np.float64), minlength=n_tiles)
+    high = np.bincount(t, weights=(each >> np.uint64(32)).astype(np.float64), minlength=n_tiles)
     with np.errstate(over="ignore"):
-        np.add.at(keys, t, _mix(obj[j], j.astype(np.uint64)))
+        keys = (high.astype(np.uint64) << np.uint64(32)) + low.astype(np.uint64)
     light_rows = np.ascontiguousarray(p.light_rows, dtype=np.float32).view(np.uint32).astype(np.uint64)
     per_light = np.zeros(len(light_rows), dtype=np.uint64)
     for k in range(light_rows.shape[1]):
@@ -317,9 +400,11 @@ class FieldShadowPass:
         self.ctx = ctx
         self.max_objects = max_objects
         """``FieldMapBlock``'s object rows (the scene tables' capacity: MAX_OBJECTS)."""
-        self._mapped: tuple[bytes, np.ndarray, np.ndarray] | None = None
-        """(key, mapped lights, each object's median distance from them) of the last
-        placements (``frame``)."""
+        self._mapped: tuple | None = None
+        """(key, mapped lights, each object's median distance from them, the pairs'
+        geometry or None) of the last placements (``frame``)."""
+        self.geometry = PairGeometry()
+        """The (light, object) pairs' geometry of the last placements the maps were asked of."""
         self.shaders = ShaderCache(ctx)
         """Its own programs: the bench's fetch counter counts screen pixels, and the maps'
         texels are none."""
@@ -386,12 +471,23 @@ class FieldShadowPass:
             self._inputs = (placed, may, mode, lights, np.array(excluded, dtype=bool), first)
         if self._mapped is None or self._mapped[0] != first:
             inside = np.zeros(len(lights), dtype=bool)
+            geometry = None
             if mode != "off" and len(lights) and len(placed.inverse):
-                p_obj = lf_geometry.in_object_spaces(lights, placed.inverse)  # (L, n, 3)
-                inside = (np.abs(p_obj - placed.table.centres) <= placed.table.halves).all(axis=2).any(axis=1)
+                geometry = self.geometry.update(lights, placed.centres_w, placed.radii_w)
+                # a light in an object's box lies in the sphere around the box (its radius is
+                # the box's half diagonal): only those pairs are tested in the object's space
+                lk, oj = np.nonzero(geometry.dist <= placed.radii_w * (1.0 + 1e-6) + 1e-9)
+                if len(lk):
+                    p_obj = lf_geometry.in_object_spaces(lights[lk], placed.inverse[oj], paired=True)
+                    box = np.abs(p_obj - placed.table.centres[oj]) <= placed.table.halves[oj]
+                    inside[lk[box.all(axis=1)]] = True
             mapped = choose(mode, may, inside)
-            self._mapped = (first, mapped, light_distances(lights[mapped], placed.centres_w))
-        mapped, far = self._mapped[1], self._mapped[2]
+            if geometry is None:
+                far = light_distances(lights[mapped], placed.centres_w)
+            else:
+                far = geometry.light_distances(mapped)
+            self._mapped = (first, mapped, far, geometry)
+        mapped, far, geometry = self._mapped[1:]
         face, _, _ = face_size(int(mapped.sum()), self.max_size)
         volume = np.zeros(len(placed.centres_w), dtype=np.float32)
         if mode == "auto":  # ("on": the maps alone)
@@ -415,10 +511,9 @@ class FieldShadowPass:
             return self._plan[1], self._plan[2], volume
         include = may & ~excluded & (volume < 1.0)[None, :]
         include &= ~quiet
-        p = plan(lights, mapped, include, placed.centres_w, placed.radii_w, self.max_size)
-        key = hashlib.sha256(second + p.rows.tobytes() + p.instances.tobytes()).digest()
-        self._plan = (second, p, key)
-        return p, key, volume
+        p = plan(lights, mapped, include, placed.centres_w, placed.radii_w, self.max_size, geometry)
+        self._plan = (second, p, second)  # (what the plan is made from: its key)
+        return p, second, volume
 
     def gpu_bytes(self) -> int:
         """The atlas' and its depth's bytes (0 before the first map)."""
@@ -461,7 +556,7 @@ class FieldShadowPass:
         whole = self._tiles is None or self._tiles[0] != layout
         dirty = np.ones(len(keys), dtype=bool) if whole else keys != self._tiles[1]
         whole = whole or dirty.sum() * 2 > len(keys)
-        instances = p.instances if whole else p.instances[dirty[p.instances[:, 3].astype(np.int64)]]
+        instances = p.instances if whole else p.instances[dirty[p.tiles]]
         self.redrawn = int(dirty.sum())
         fbo.use()
         self.ctx.viewport = (0, 0, self.map.width, self.map.height)
@@ -545,4 +640,5 @@ class FieldShadowPass:
         self._clears = self._clear_vao = None
         self._key = self._tiles = None
         self._plan = self._mapped = self._inputs = self._pairs = None
+        self.geometry = PairGeometry()
         self.shaders.release()

@@ -122,6 +122,21 @@ def in_object_spaces(point, inverse: list, paired: bool = False) -> np.ndarray:
     return np.tensordot(p, m[:, :3, :3], axes=([1], [2])) + m[:, :3, 3]  # one product for all
 
 
+def distances(points, centres) -> np.ndarray:
+    """(L, n) distance from each of (L, 3) ``points`` to each of (n, 3) ``centres``: the
+    values of ``np.linalg.norm`` of their differences (the same sum order), without its
+    (L, n, 3) temporaries."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    c = np.asarray(centres, dtype=np.float64).reshape(-1, 3).T
+    out = c[0][None, :] - p[:, 0:1]
+    out *= out
+    for a in (1, 2):
+        d = c[a][None, :] - p[:, a : a + 1]
+        d *= d
+        out += d
+    return np.sqrt(out, out=out)
+
+
 def segment_meets_boxes(a, b, inverse: list, centres: list, halves: list, paired: bool = False) -> np.ndarray:
     """For each object box (world -> object matrix, padded box centre and half extents),
     whether the world segment a -> b meets the box grown by 0.1 % (either end inside counts);
@@ -189,14 +204,21 @@ def occluder_mask(lights: list, centres: np.ndarray, radii: np.ndarray) -> np.nd
     """(L, n): objects that may shadow something for each light (world bounding spheres):
     culls those out of range or outside the cone, all pairs at once."""
     n_l = len(lights)
-    pos = np.array([lt.position for lt in lights], dtype=np.float64).reshape(n_l, 3)
-    v = np.asarray(centres, dtype=np.float64).reshape(1, -1, 3) - pos[:, None, :]  # (L, n, 3)
-    dist = np.linalg.norm(v, axis=-1)
-    may = np.ones(dist.shape, dtype=bool)
+    may = np.ones((n_l, len(centres)), dtype=bool)
     rng = np.array([lt.range for lt in lights], dtype=np.float64).reshape(n_l, 1)
-    may &= ~((rng > 0) & (dist - radii > rng))
     spot = np.array([lt.type == "spot" for lt in lights], dtype=bool)
+    culls = np.flatnonzero((rng[:, 0] > 0) | spot)
+    if not len(culls):  # point lights of unlimited range: every pair may cast
+        return may
+    if len(culls) < n_l:  # the pairs of the others may all cast
+        sub = occluder_mask([lights[i] for i in culls], centres, radii)
+        may[culls] = sub
+        return may
+    pos = np.array([lt.position for lt in lights], dtype=np.float64).reshape(n_l, 3)
+    dist = distances(pos, centres)
+    may &= ~((rng > 0) & (dist - radii > rng))
     if spot.any():
+        v = np.asarray(centres, dtype=np.float64).reshape(1, -1, 3) - pos[:, None, :]  # (L, n, 3)
         d = np.array([lt.direction for lt in lights], dtype=np.float64).reshape(n_l, 3)
         d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-30)
         outer = np.radians([lt.outer_cone_deg for lt in lights]).reshape(n_l, 1)
@@ -322,12 +344,13 @@ def casts_nothing(
         return out
     for j in np.argsort(-np.asarray(radii), kind="stable")[:WIDE_OBJECTS]:
         others = np.arange(n) != j
-        for a in range(3):
-            for s in (1.0, -1.0):
-                plane = centres[j, a] + s * halves[j, a]  # the face, outward along s
-                beyond = s * (centres[others, a] - plane) - halves[others, a]  # nearest point's side
-                if np.all(beyond >= -RESTS_ON * halves[others, a]):
-                    out[:, j] |= s * (lights[:, a] - plane) > 0.0
+        c, h = centres[others], halves[others]
+        rests = -RESTS_ON * h
+        for s in (1.0, -1.0):
+            plane = centres[j] + s * halves[j]  # the faces, outward along s on each axis
+            beyond = s * (c - plane) - h  # the nearest points' sides
+            for a in np.flatnonzero((beyond >= rests).all(axis=0)):
+                out[:, j] |= s * (lights[:, a] - plane[a]) > 0.0
     return out
 
 

@@ -170,6 +170,44 @@ class Placed:
     """(n,) widest field texel of each object, world units."""
 
 
+MOVED_SHARE = 4
+"""A frame in which at most one object in this many moved places those alone (``_moved``)."""
+
+
+_PLACED = ("model", "inverse", "centres_w", "radii_w", "halves_w", "texels_w")
+"""``Placed``'s arrays, one row per object."""
+
+
+def _placed(table: ObjectTable, objects: list, rows: np.ndarray | None = None) -> Placed:
+    """The ``objects`` (those of ``table``, or of its ``rows``) where they stand."""
+    if rows is None:
+        rows = slice(None)
+    if not objects:
+        model = np.zeros((0, 4, 4))
+        return Placed(table, model, model, np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros(0))
+    model = model_matrices(objects)
+    scales = np.array([ob.scale for ob in objects], dtype=np.float64)
+    return Placed(
+        table,
+        model,
+        np.linalg.inv(model),
+        np.einsum("nij,nj->ni", model[:, :3, :3], table.centres[rows]) + model[:, :3, 3],
+        table.radii[rows] * scales,
+        np.einsum("nij,nj->ni", np.abs(model[:, :3, :3]), table.halves[rows]),
+        table.texels[rows] * scales,
+    )
+
+
+def _moved(last: Placed, objects: list, rows: np.ndarray) -> Placed:
+    """``last`` with the ``objects`` at ``rows`` placed again: the same values as placing
+    every object (each row's arithmetic is its own)."""
+    out = Placed(last.table, *(np.array(getattr(last, name)) for name in _PLACED))
+    sub = _placed(last.table, objects, rows)
+    for name in _PLACED:
+        getattr(out, name)[rows] = getattr(sub, name)
+    return out
+
+
 class SceneTables:
     """The uniform blocks and the cache of the objects' static rows."""
 
@@ -319,22 +357,17 @@ class SceneTables:
             self.instances.write(table.instances.tobytes())
             self._static_names = names
         n = len(names)
-        if n:
-            model = model_matrices(scene.objects)
-            inverse = np.linalg.inv(model)
-            scales = np.array([ob.scale for ob in scene.objects], dtype=np.float64)
-            # column-major mat4 rows of std140 arrays
-            self.inverse.write(inverse.transpose(0, 2, 1).astype(np.float32).tobytes())
-            self.model.write(model.transpose(0, 2, 1).astype(np.float32).tobytes())
-            centres_w = np.einsum("nij,nj->ni", model[:, :3, :3], table.centres) + model[:, :3, 3]
-            radii_w = table.radii * scales
-            texels_w = table.texels * scales
-            halves_w = np.einsum("nij,nj->ni", np.abs(model[:, :3, :3]), table.halves)
+        last = self._placed
+        moved = None
+        if last is not None and last[1].table is table:  # the same objects: those that moved
+            moved = [i for i, (a, b) in enumerate(zip(where, last[0], strict=True)) if a != b]
+        if moved is not None and len(moved) * MOVED_SHARE <= n:
+            placed = _moved(last[1], [scene.objects[i] for i in moved], np.array(moved, dtype=np.int64))
         else:
-            model = inverse = np.zeros((0, 4, 4))
-            centres_w, radii_w, halves_w = np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
-            texels_w = np.zeros(0)
-        placed = Placed(table, model, inverse, centres_w, radii_w, halves_w, texels_w)
+            placed = _placed(table, scene.objects)
+        if n:  # column-major mat4 rows of std140 arrays
+            self.inverse.write(placed.inverse.transpose(0, 2, 1).astype(np.float32).tobytes())
+            self.model.write(placed.model.transpose(0, 2, 1).astype(np.float32).tobytes())
         self._placed = (where, placed)
         self._unmoved.see(scene.objects)
         return placed

@@ -269,3 +269,42 @@ def test_close_objects_drawn_as_meshes_share_instanced_draws(gl_clean, crowds, m
         assert np.array_equal(moved, fresh.render(fresh_scene, W, H))
     finally:
         fresh.release()
+
+
+def test_objects_moving_through_a_crowd_are_followed_by_their_columns(gl_clean, crowds):
+    """Frames in which a few of the 1,000 objects move (or turn, or grow) place those alone and find their (light,
+    object) pairs' geometry alone (``lf_tables.MOVED_SHARE``, ``lf_field_shadows.PairGeometry``):
+    the tables hold what placing every object gives, value for value, and each frame is a
+    fresh renderer's, byte for byte; a frame that moves most objects places them all."""
+    scene, fields = crowds[1000]
+    scene = scene.copy()
+    scene.objects = [dataclasses.replace(o) for o in scene.objects]
+    r = LightFieldRenderer(gl_clean, fields, scene)
+    steps = [[3], [3, 500], list(range(1, 1000, 2))]  # the last: half of them
+    try:
+        first = r.render(scene, W, H)
+        for step in steps:
+            for i in step:
+                o = scene.objects[i]
+                o.translation = (o.translation[0] + 0.01, o.translation[1], o.translation[2] - 0.01)
+            if len(step) == 2:  # one turned and grown too
+                o = scene.objects[500]
+                o.rotation, o.scale = (0.0, 0.38268343, 0.0, 0.92387953), o.scale * 1.2
+            kept = r.render(scene, W, H)
+            placed = r.tables.upload_objects(scene)
+            fresh = LightFieldRenderer(gl_clean, fields, scene)
+            try:
+                image = fresh.render(scene, W, H)
+                again = fresh.tables.upload_objects(scene)
+                for name in ("model", "inverse", "centres_w", "radii_w", "halves_w", "texels_w"):
+                    assert np.array_equal(getattr(placed, name), getattr(again, name)), name
+                geometry, whole = r.field_shadows.geometry, fresh.field_shadows.geometry
+                assert np.array_equal(geometry.dist, whole.dist) and np.array_equal(
+                    geometry.faces, whole.faces
+                )
+                assert np.array_equal(kept, image), f"moving {len(step)} objects"
+            finally:
+                fresh.release()
+    finally:
+        r.release()
+    assert not np.array_equal(first, kept), "the moves change nothing"

@@ -42,6 +42,57 @@ def test_face_masks_hold_every_point_of_each_sphere():
     assert one[0, 0].tolist() == [True, False, False, False, False, False]
 
 
+def test_pair_geometry_kept_through_moves_is_found_again():
+    """``PairGeometry`` updated through moves of a few objects, of most, and a change of the
+    lights holds, value for value, what finding every pair again gives: the distances (those
+    of ``np.linalg.norm``), the faces met (``face_masks``) and the median distances from a
+    set of lights; and a plan made from it is the plan made without it."""
+    rng = np.random.default_rng(7)
+    lights = rng.uniform(-3.0, 3.0, (9, 3))
+    centres, radii = rng.uniform(-2.0, 2.0, (40, 3)), rng.uniform(0.05, 0.4, 40)
+    which = np.arange(9) % 3 != 0
+    kept = F.PairGeometry().update(lights, centres, radii)
+    kept.light_distances(which)
+    for moved in ([4], [0, 17, 39], list(range(0, 40, 2)), None):
+        if moved is None:
+            lights = lights + 0.25
+        else:
+            centres[moved] += rng.normal(0.0, 0.2, (len(moved), 3))
+            radii[moved[:1]] *= 1.5
+        kept.update(lights, centres, radii)
+        whole = F.PairGeometry().update(lights, centres, radii)
+        assert np.array_equal(kept.dist, np.linalg.norm(centres[None] - lights[:, None], axis=2))
+        assert np.array_equal(kept.faces, F.face_masks(centres[None] - lights[:, None], radii))
+        assert np.array_equal(kept.dist, whole.dist) and np.array_equal(kept.faces, whole.faces)
+        assert np.array_equal(kept.light_distances(which), F.light_distances(lights[which], centres))
+    include = rng.random((9, 40)) < 0.7
+    for mapped in (np.ones(9, dtype=bool), which):
+        a = F.plan(lights, mapped, include, centres, radii, 16384, kept)
+        b = F.plan(lights, mapped, include, centres, radii, 16384)
+        assert np.array_equal(a.rows, b.rows) and np.array_equal(a.instances, b.instances)
+        assert len(a.instances) >= include[mapped].sum()  # every included sphere meets a face
+
+
+def test_occluders_culled_per_light_in_a_mixed_set():
+    """``occluder_mask`` of point lights of unlimited range, of limited range and of spots,
+    mixed: each light's row is what it gets alone (its range and cone cull; the others keep
+    every object)."""
+    rng = np.random.default_rng(3)
+    centres, radii = rng.uniform(-4.0, 4.0, (30, 3)), rng.uniform(0.1, 0.5, 30)
+    lights = [
+        Light(name="a", position=(0.0, 3.0, 0.0)),
+        Light(name="b", position=(1.0, 2.0, 0.0), range=2.5),
+        Light(
+            name="c", type="spot", position=(0.0, 4.0, 1.0), direction=(0.0, -1.0, 0.0), outer_cone_deg=25.0
+        ),
+        Light(name="d", position=(-2.0, 1.0, 0.0)),
+    ]
+    mixed = lf_geometry.occluder_mask(lights, centres, radii)
+    for i, light in enumerate(lights):
+        assert np.array_equal(mixed[i], lf_geometry.occluder_mask([light], centres, radii)[0]), light.name
+    assert mixed[[0, 3]].all() and not mixed[1].all() and not mixed[2].all()
+
+
 def test_a_floor_casts_nothing_onto_what_stands_on_it():
     """The floor under lights and objects above it is left out of the maps; a roof over an
     object is not, nor is the floor for a light beneath it."""
