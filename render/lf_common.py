@@ -153,6 +153,12 @@ def runs(*keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return starts, np.diff(np.r_[starts, n])
 
 
+DRAW_WIDTH = 4096
+"""Texels per row of the instanced passes' instance textures (shaders/draw_rows.glsl): one
+per instance, an object drawn as its mesh, a (caster, tile) of the mesh shadows, an (object,
+light, face) of the fields' maps, a tile cleared."""
+
+
 def row_texture(ctx: moderngl.Context, old: moderngl.Texture | None, texels: np.ndarray, width: int,
                 headroom: int = 1) -> moderngl.Texture:  # fmt: skip
     """An RGBA32F texture of ``texels`` ((n, 4), ``width`` a row, nearest filtering): ``old``

@@ -44,6 +44,7 @@ from lightslab.core.scene import Scene
 from lightslab.gl.shaders import ShaderCache
 from lightslab.render import lf_geometry
 from lightslab.render.lf_common import (
+    DRAW_WIDTH,
     BoxStream,
     DrawCounter,
     PassUnits,
@@ -71,8 +72,6 @@ BLOCK_LIGHTS = 64
 """Rows of ``FieldMapBlock`` (field_shadow.glsl): the renderer's most lights."""
 BLOCK_BINDING = 8
 """Its binding point, after the mesh shadows' (``lf_mesh_shadows.BLOCK_BINDING``)."""
-DRAW_WIDTH = 4096
-"""Texels per row of the instance texture (one per object, light and face)."""
 CLEAR_DISTANCE = 60000.0
 """A cleared texel's distance (below the 16-bit float's largest): nothing there."""
 VOLUME_FROM = 4.0

@@ -39,7 +39,15 @@ import numpy as np
 from lightslab.core.geometry import look_at, perspective
 from lightslab.core.scene import Scene
 from lightslab.gl.shaders import ShaderCache
-from lightslab.render.lf_common import DrawCounter, PassUnits, Unit, row_texture, runs, set_uniform
+from lightslab.render.lf_common import (
+    DRAW_WIDTH,
+    DrawCounter,
+    PassUnits,
+    Unit,
+    row_texture,
+    runs,
+    set_uniform,
+)
 from lightslab.render.lf_meshes import MeshPass
 from lightslab.render.raster import CUBE_FACES
 
@@ -76,8 +84,6 @@ BLOCK_BYTES = MAX_TILES * TILE_ROWS * 16 + BLOCK_LIGHTS * 16
 """``MeshShadowBlock`` (mesh_shadow.glsl): 10 KiB, within GL's 16 KiB minimum block size."""
 BLOCK_BINDING = 7
 """Its binding point, after the scene's blocks (``SceneTables.BLOCKS``)."""
-DRAW_WIDTH = 4096
-"""Texels per row of the instance texture (one per caster and tile)."""
 
 GL_CLIP_DISTANCE0 = 0x3000
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import operator
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import moderngl
 import numpy as np
@@ -30,7 +30,7 @@ from lightslab.core.scene import Camera, Scene, SeenList
 from lightslab.gl.gpu_mesh import GpuMesh, GpuMeshCache, object_key
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
-from lightslab.render.lf_common import PassUnits, Unit, row_texture, runs, set_uniform
+from lightslab.render.lf_common import DRAW_WIDTH, PassUnits, Unit, row_texture, runs, set_uniform
 from lightslab.render.lf_tables import field_texel
 
 __all__ = [
@@ -43,9 +43,9 @@ __all__ = [
 ]
 
 GL_DEPTH_CLAMP = 0x864F  # core since GL 3.2; moderngl has no flag for it
-DRAW_WIDTH = 4096
-"""Texels per row of the instance texture (one per object drawn; mesh_gbuffer.vert)."""
 NO_MESH = -2
+WHITE = (1.0, 1.0, 1.0)
+"""The albedo the meshes are uploaded with (their instances carry their own)."""
 """``MeshPass.mesh_index`` of an object whose mesh cannot be loaded."""
 _LOOK = operator.attrgetter("name", "mesh", "primitive", "albedo")
 """What decides an object's mesh and field (``MeshPass``), not its placement."""
@@ -106,8 +106,8 @@ def scene_texel_pixels(scene: Scene, fields: dict[str, ObjectFields], height: in
 
 class MeshPass:
     """The meshes of the objects drawn as such, uploaded on first need (``GpuMeshCache``), and
-    which object draws which (``mesh_index``), kept while the objects' names, meshes,
-    primitives and albedos stay (``_current``): a frame that moves objects looks no mesh up
+    which object draws which (``mesh_index``), kept while the objects' names, meshes and
+    primitives stay (``_current``): a frame that moves or recolours objects looks no mesh up
     again, nor its file on disk (a mesh file changed on disk is read again once an object's
     mesh or the list of objects changes)."""
 
@@ -128,7 +128,10 @@ class MeshPass:
         """Per object of the last scene: its row in ``gpus``, -1 not asked yet, ``NO_MESH``."""
         self._seen = SeenList()
         self._looks: tuple | None = None
-        """Per object of the last scene, what decides its mesh (``_LOOK``)."""
+        """Per object of the last scene, what decides its mesh and its colour (``_LOOK``)."""
+        self._albedo = np.zeros((0, 3), dtype=np.float32)
+        """Per object of the last scene, its albedo: the meshes are drawn white, each instance
+        tinted by its object's albedo (``mesh_gbuffer.vert``)."""
         self._missing: set[str] = set()
         """Objects whose mesh could not be loaded (``usable``)."""
         self._thin: dict[tuple, float] = {}
@@ -138,17 +141,25 @@ class MeshPass:
         """(id of the fields, per object of the last scene its ``thin_parts``)."""
         self._draws: moderngl.Texture | None = None
         self._drawn: np.ndarray | None = None
-        """The objects ``_draws`` holds, in its order."""
+        """What ``_draws`` holds: per instance, its object and albedo."""
 
     def _current(self, scene: Scene) -> None:
         """Forget what was derived from the objects' meshes when they changed: the list of
-        objects, or an object's name, mesh, primitive or albedo (not its placement)."""
+        objects, or an object's name, mesh or primitive (not its placement); take the albedos
+        again when one changed."""
         if self._seen.same(scene.objects):
             return
         looks = tuple(map(_LOOK, scene.objects))
         if looks != self._looks:
-            self._index = np.full(len(scene.objects), -1, dtype=np.int64)
-            self._thin_of = None
+            last = self._looks
+            if (
+                last is None
+                or len(last) != len(looks)
+                or any(a[:3] != b[:3] for a, b in zip(looks, last, strict=True))
+            ):
+                self._index = np.full(len(scene.objects), -1, dtype=np.int64)
+                self._thin_of = None
+            self._albedo = np.array([look[3] for look in looks], dtype=np.float32).reshape(-1, 3)
             self._looks = looks
         self._seen.see(scene.objects)
 
@@ -161,7 +172,7 @@ class MeshPass:
         for j in which[index[which] == -1]:  # (each object once while the objects stay)
             o = scene.objects[j]
             try:
-                gpu = self.meshes.for_object(o)
+                gpu = self.meshes.for_object(replace(o, albedo=WHITE))
             except LightslabError as e:
                 index[j] = NO_MESH
                 if o.name not in self._missing:
@@ -226,9 +237,10 @@ class MeshPass:
              view_proj: bytes, units: PassUnits, counter) -> int:  # fmt: skip
         """Draw every object with a mesh share into the bound G-buffer, each writing its stencil
         value (``stencil_of``: the G-buffer pass's, per object), placed by its row of the
-        scene's model block: one instanced draw per stencil value, distinct mesh and part (the
-        objects of one mesh and albedo together, in their scene order), each part's albedo
-        texture bound through ``units``. Returns the triangles drawn."""
+        scene's model block and tinted by its albedo: one instanced draw per stencil value,
+        distinct mesh and part (the objects of one mesh together, whatever their colours, in
+        their scene order), each part's albedo texture bound through ``units``. Returns the
+        triangles drawn."""
         which = np.flatnonzero(share > 0.0)
         rows = self.mesh_index(scene, which)
         which, rows = which[rows >= 0], rows[rows >= 0]
@@ -238,10 +250,10 @@ class MeshPass:
         order = np.lexsort((which, rows, stencil))
         which, rows, stencil = which[order], rows[order], stencil[order]
         starts, counts = runs(rows, stencil)
-        if self._drawn is None or not np.array_equal(self._drawn, which):  # (else the texture holds them)
-            self._draws = row_texture(self.ctx, self._draws, np.column_stack([which, np.zeros((len(which), 3))]),
-                                      DRAW_WIDTH, headroom=2)  # fmt: skip
-            self._drawn = which
+        drawn = np.column_stack([which, self._albedo[which]]).astype(np.float32)
+        if self._drawn is None or not np.array_equal(self._drawn, drawn):  # (else the texture holds them)
+            self._draws = row_texture(self.ctx, self._draws, drawn, DRAW_WIDTH, headroom=2)
+            self._drawn = drawn
         set_uniform(prog, "u_view_proj", view_proj, write=True)
         set_uniform(prog, "u_cam_pos", tuple(float(x) for x in scene.camera.position))
         set_uniform(prog, "u_albedo_texture", Unit.MESH_ALBEDO)

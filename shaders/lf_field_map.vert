@@ -7,6 +7,7 @@
 //
 // Defines: MAX_OBJECTS, MAX_FIELDS, MAX_SLABS, MAX_LIGHTS (uniform block rows), VOLUME_WIDTH.
 #include "lf_scene.glsl"
+#include "draw_rows.glsl"
 #include "bound_mesh.glsl"
 #define FIELD_MAP_BLOCK_ONLY 1
 #include "field_shadow.glsl"
@@ -21,12 +22,10 @@ flat out int v_obj;
 flat out int v_light;
 flat out int v_face;
 
-const int DRAW_WIDTH = 4096;
-
 void main() {
     int i = gl_VertexID / u_box_rows;
     int vertex = gl_VertexID - i * u_box_rows;
-    vec4 d = texelFetch(u_draws, ivec2(i % DRAW_WIDTH, i / DRAW_WIDTH), 0);
+    vec4 d = draw_row(u_draws, i);
     int j = int(d.x + 0.5), l = int(d.y + 0.5), f = int(d.z + 0.5), t = int(d.w + 0.5);
     v_obj = j;
     v_light = l;

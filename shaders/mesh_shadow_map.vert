@@ -5,6 +5,7 @@
 //
 // Defines: MAX_OBJECTS, MAX_FIELDS, MAX_SLABS, MAX_LIGHTS (uniform block rows).
 #include "lf_scene.glsl"
+#include "draw_rows.glsl"
 #define MESH_SHADOW_BLOCK_ONLY 1
 #include "mesh_shadow.glsl"
 
@@ -18,11 +19,9 @@ flat out vec3 v_light;
 flat out vec2 v_range;       // near, far of the tile
 flat out float v_share;      // the caster's mesh share
 
-const int DRAW_WIDTH = 4096;
-
 void main() {
     int i = u_draw_base + gl_InstanceID;
-    vec4 d = texelFetch(u_draws, ivec2(i % DRAW_WIDTH, i / DRAW_WIDTH), 0);
+    vec4 d = draw_row(u_draws, i);
     int j = int(d.x + 0.5), t = int(d.y + 0.5);
     mat4 vp = tile_vp[t];
     vec4 rect = tile_rect[t];

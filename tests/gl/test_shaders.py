@@ -26,6 +26,7 @@ from lightslab.gl.shaders import (
     load_source,
     shader_folder,
 )
+from lightslab.render.lf_common import DRAW_WIDTH
 
 
 def write(root: Path, files: dict[str, str]) -> ShaderSource:
@@ -252,6 +253,15 @@ def test_package_loader_common_glsl() -> None:
     assert text.startswith(f"#version 330 core\n#line {LINE_BASE + 1} 1\n#define UNUSED 1\n#line 2 0\n")
     with pytest.raises(ShaderSourceError, match="common.glsl:1: expected '#version"):
         load_source("common.glsl")
+
+
+def test_instance_rows_are_as_wide_in_the_shaders_as_in_python() -> None:
+    """The instanced passes' shaders read their instance textures DRAW_WIDTH texels a row
+    (draw_rows.glsl), as ``lf_common.row_texture`` writes them; each includes it."""
+    text = load_source("mesh_gbuffer.vert")
+    assert re.search(rf"const int DRAW_WIDTH = {DRAW_WIDTH};", text)
+    for name in ("mesh_gbuffer.vert", "mesh_shadow_map.vert", "lf_field_map.vert", "field_map_clear.vert"):
+        assert "draw_row(" in load_source(name), name
 
 
 def test_hot_reload_rereads_after_clear(tmp_path: Path) -> None:

@@ -229,12 +229,15 @@ def test_frame_timer_reads_results_without_waiting(gl_clean, crowds):
 
 def test_close_objects_drawn_as_meshes_share_instanced_draws(gl_clean, crowds, monkeypatch):
     """Seen up close, the crowd's objects drawn as meshes take one instanced draw per distinct
-    mesh (and albedo), part and stencil class, not one each; a frame that moves an object
-    looks no mesh up again and is a fresh renderer's, byte for byte; an albedo changed looks
-    the drawn objects' meshes up again."""
+    mesh (whatever the colours: each instance carries its albedo), part and stencil class,
+    not one each; a frame that moves an object or changes an albedo looks no mesh up again
+    and is a fresh renderer's, byte for byte."""
     scene, fields = crowds[1000]
     scene = scene.copy()
     scene.camera = dataclasses.replace(scene.camera, position=(0.4, 0.6, 1.2), target=(0.0, 0.05, 0.0))
+    near = 1 + int(
+        np.argmin([np.linalg.norm(np.subtract(o.translation, (0.0, 0.05, 0.4))) for o in scene.objects[1:]])
+    )
     looked = []
     real = GpuMeshCache.for_object
 
@@ -244,31 +247,34 @@ def test_close_objects_drawn_as_meshes_share_instanced_draws(gl_clean, crowds, m
 
     monkeypatch.setattr(GpuMeshCache, "for_object", counted)
     r = LightFieldRenderer(gl_clean, fields, scene)
+    frames = []
     try:
         r.render(scene, W, H)
         stats = dict(r.last_frame_stats)
         drawn = r.last_stats["mesh_objects"]
-        kinds = {(o.mesh, o.primitive and o.primitive.type, o.albedo) for o in scene.objects}
+        kinds = {(o.mesh, o.primitive and o.primitive.type) for o in scene.objects}
+        colours = {(o.mesh, o.primitive and o.primitive.type, o.albedo) for o in scene.objects}
         print(f"{drawn} objects drawn as meshes in {stats['mesh_draws']} draws ({len(kinds)} meshes)")
+        assert len(colours) > 2 * len(kinds)  # (so one draw per colour would fail below)
         assert drawn >= 100 and 1 <= stats["mesh_draws"] <= 2 * len(kinds)
         assert max(collections.Counter(looked).values()) <= 2  # (the mesh pass, its shadows' draw)
         looked.clear()
-        o = scene.objects[5]
+        o = scene.objects[near]  # (in view, drawn as its mesh)
         o.translation = (o.translation[0] + 0.02, o.translation[1], o.translation[2])
-        moved = r.render(scene, W, H)
-        assert looked == [], "a move looked meshes up again"
+        frames.append((r.render(scene, W, H), scene.copy()))
+        assert r.last_stats["mesh_objects"] == drawn
         o.albedo = (0.9, 0.1, 0.1)
-        r.render(scene, W, H)
-        assert looked, "an albedo changed looked no mesh up"
+        frames.append((r.render(scene, W, H), scene.copy()))
+        assert looked == [], "a move or an albedo looked meshes up again"
     finally:
         r.release()
-    fresh_scene = scene.copy()
-    fresh_scene.objects[5].albedo = crowds[1000][0].objects[5].albedo
-    fresh = LightFieldRenderer(gl_clean, fields, fresh_scene)
-    try:
-        assert np.array_equal(moved, fresh.render(fresh_scene, W, H))
-    finally:
-        fresh.release()
+    assert not np.array_equal(frames[0][0], frames[1][0]), "the albedo changes nothing"
+    for image, seen in frames:
+        fresh = LightFieldRenderer(gl_clean, fields, seen)
+        try:
+            assert np.array_equal(image, fresh.render(seen, W, H))
+        finally:
+            fresh.release()
 
 
 def test_objects_moving_through_a_crowd_are_followed_by_their_columns(gl_clean, crowds):
