@@ -454,7 +454,7 @@ class FrameDrawing:
             "fps": 1.0 / float(np.mean(ft)) if ft and np.mean(ft) > 0 else None,
             "render_ms": 1000 * float(np.median(rt)) if rt else None,
             "gpu_ms": 1000 * float(np.median(list(self.gpu_times)[-30:])) if self.gpu_times else None,
-            "field_bytes": int(sum(self.lf.gpu_bytes_per_object().values())) if self.lf is not None else 0,
+            "field_bytes": int(self.lf.atlas.gpu_bytes) if self.lf is not None else 0,  # (shared fields once)
             "eye_rays": pixels,
             "shadow_rays": pixels * len(scene.lights),
             "size": size,

@@ -42,6 +42,20 @@ class ScenePanel:
         if imgui.is_item_deactivated():
             self.v.state.end_interaction()
 
+    def _rows(self, imgui, kind: str, items: list, label) -> None:
+        """A selectable row per item (``label``: its text), the selected one highlighted; only
+        the rows in view are submitted (a list clipper), so a crowd of 1,000 objects costs
+        the GUI frame what a screenful does."""
+        st = self.v.state
+        chosen = st.selection.name if st.selection is not None and st.selection.kind == kind else None
+        clipper = imgui.ListClipper()
+        clipper.begin(len(items))
+        while clipper.step():
+            for item in items[clipper.display_start : clipper.display_end]:
+                clicked, _ = imgui.selectable(label(item), item.name == chosen)
+                if clicked:
+                    st.select(kind, item.name)
+
     def draw(self, pos: tuple[float, float], size: tuple[float, float]) -> None:
         """The window, placed at ``pos`` with ``size`` (pixels) until the user moves it."""
         # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
@@ -54,22 +68,10 @@ class ScenePanel:
         scene = st.scene
         flags = imgui.TreeNodeFlags_.default_open
         if imgui.tree_node_ex(f"Objects ({len(scene.objects)})", flags):
-            for o in scene.objects:
-                sel = (
-                    st.selection is not None and st.selection.kind == "object" and st.selection.name == o.name
-                )
-                clicked, _ = imgui.selectable(f"{o.name}##obj", sel)
-                if clicked:
-                    st.select("object", o.name)
+            self._rows(imgui, "object", scene.objects, lambda o: f"{o.name}##obj")
             imgui.tree_pop()
         if imgui.tree_node_ex(f"Lights ({len(scene.lights)})", flags):
-            for lt in scene.lights:
-                sel = (
-                    st.selection is not None and st.selection.kind == "light" and st.selection.name == lt.name
-                )
-                clicked, _ = imgui.selectable(f"{lt.name} ({lt.type})##light", sel)
-                if clicked:
-                    st.select("light", lt.name)
+            self._rows(imgui, "light", scene.lights, lambda lt: f"{lt.name} ({lt.type})##light")
             if imgui.button("Add point"):
                 st.add_light("point")
             imgui.same_line()

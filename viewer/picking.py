@@ -21,7 +21,7 @@ import math
 import moderngl
 import numpy as np
 
-from lightslab.core.geometry import gl_bytes
+from lightslab.core.geometry import gl_bytes, trs_matrices
 from lightslab.core.scene import Scene
 from lightslab.gl.context import bind_default_framebuffer
 from lightslab.gl.gpu_mesh import GpuMeshCache
@@ -78,6 +78,8 @@ class Picker:
         self._sphere = ctx.buffer(uv_sphere().tobytes())
         self._sphere_vao: moderngl.VertexArray | None = None
         self._program: moderngl.Program | None = None
+        self.drawn = 0
+        """Objects the last ``id_window`` drew."""
 
     def _prog(self) -> moderngl.Program:
         program = self.shaders.program("pick.vert", "pick.frag")
@@ -90,10 +92,51 @@ class Picker:
             self._program = program
         return program
 
+    @staticmethod
+    def _meet_window(scene: Scene, meshes: list, models: np.ndarray, width: int, height: int, x: float,
+                     y: float) -> np.ndarray:  # fmt: skip
+        """(n,) whether each object's world bounding sphere meets the cone around the ray
+        through window pixel (x, y) that holds the ``WINDOW``-pixel square around it (its
+        half-diagonal, with a quarter to spare): those alone can write the ID window."""
+        cam = scene.camera
+        view, proj = view_proj(cam, width, height)
+        inv = np.linalg.inv(proj @ view)
+        ndc = np.array(
+            [(math.floor(x) + 0.5) / width * 2.0 - 1.0, 1.0 - (math.floor(y) + 0.5) / height * 2.0]
+        )
+        far = inv @ np.array([ndc[0], ndc[1], 1.0, 1.0])
+        eye = np.asarray(cam.position, dtype=np.float64)
+        ray = far[:3] / far[3] - eye
+        ray /= max(float(np.linalg.norm(ray)), 1e-30)
+        # a pixel spans at most this per unit of distance along any ray (its depth is no more)
+        spread = (
+            1.25
+            * (WINDOW / 2.0)
+            * math.sqrt(2.0)
+            * 2.0
+            * math.tan(math.radians(cam.fov_y_deg) / 2.0)
+            / height
+        )
+        centres = np.array([m.center for m in meshes], dtype=np.float64).reshape(-1, 3)
+        centres = np.einsum("nij,nj->ni", models[:, :3, :3], centres) + models[:, :3, 3]
+        scales = np.linalg.norm(models[:, :3, 0], axis=1)
+        radii = np.array([m.radius for m in meshes], dtype=np.float64) * scales
+        rel = centres - eye
+        along = rel @ ray
+        across = np.linalg.norm(rel - along[:, None] * ray, axis=1)
+        inside = np.einsum("ij,ij->i", rel, rel) <= radii * radii
+        return inside | (
+            (along > -radii)
+            & (across <= radii * math.sqrt(1.0 + spread * spread) + np.maximum(along, 0.0) * spread)
+        )
+
     def id_window(
-        self, scene: Scene, width: int, height: int, x: float, y: float, marker_px: float = MARKER_PX
-    ) -> np.ndarray:
-        """The (WINDOW, WINDOW) float32 ids around window pixel (x, y), row 0 at the top."""
+        self, scene: Scene, width: int, height: int, x: float, y: float, marker_px: float = MARKER_PX,
+        cull: bool = True,
+    ) -> np.ndarray:  # fmt: skip
+        """The (WINDOW, WINDOW) float32 ids around window pixel (x, y), row 0 at the top.
+        ``cull``: draw only the objects whose bounding spheres can reach the window (a click
+        in a crowd of 1,000 draws the few under the cursor); ``drawn`` counts them."""
         ctx = self.ctx
         program = self._prog()
         view, proj = view_proj(scene.camera, width, height)
@@ -107,11 +150,19 @@ class Picker:
             ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
             ctx.enable(moderngl.DEPTH_TEST)
             ctx.depth_func = "<"
-            for i, obj in enumerate(scene.objects):
-                mesh = self.meshes.for_object(obj)
-                program["u_model"].write(gl_bytes(obj.model_matrix()))
+            meshes = [self.meshes.for_object(obj) for obj in scene.objects]
+            models = trs_matrices(
+                [o.translation for o in scene.objects], [o.rotation for o in scene.objects],
+                [o.scale for o in scene.objects],
+            )  # fmt: skip
+            drawn = np.arange(len(meshes))
+            if cull:
+                drawn = np.flatnonzero(self._meet_window(scene, meshes, models, width, height, x, y))
+            self.drawn = len(drawn)
+            for i in drawn.tolist():
+                program["u_model"].write(gl_bytes(models[i]))
                 program["u_id"].value = float(i + 1)
-                for part in mesh.parts:
+                for part in meshes[i].parts:
                     part.vertex_array(ctx, program).render(moderngl.TRIANGLES)
             ctx.disable(moderngl.DEPTH_TEST)
             cam = scene.camera

@@ -112,6 +112,36 @@ def test_picker_finds_objects_and_lights(gl_clean):
         meshes.release()
 
 
+def test_a_click_in_a_crowd_draws_the_objects_under_the_cursor(gl_clean):
+    """The ID pass draws only the objects whose bounding spheres reach the window around the
+    cursor: in the crowd of 1,000 a few dozen at most, and the same ids as drawing all."""
+    from lightslab.bench.crowd_scene import crowd_scene
+    from lightslab.gl.gpu_mesh import GpuMeshCache
+    from lightslab.gl.shaders import ShaderCache
+    from lightslab.viewer.picking import Picker
+
+    ctx = gl_clean
+    scene = crowd_scene(1000, 1)
+    meshes, shaders = GpuMeshCache(ctx), ShaderCache(ctx)
+    picker = Picker(ctx, meshes, shaders)
+    w, h = 640, 360
+    try:
+        hits = set()
+        for x, y in ((320, 180), (100, 300), (600, 40), (321.5, 250.2), (5, 5)):
+            culled = picker.id_window(scene, w, h, x, y)
+            drawn = picker.drawn
+            every = picker.id_window(scene, w, h, x, y, cull=False)
+            assert picker.drawn == len(scene.objects)
+            assert np.array_equal(culled, every), (x, y)
+            assert drawn <= 60, (x, y, drawn)
+            hits |= set(np.unique(culled).tolist())
+        assert len(hits - {0.0, 1.0}) >= 3, "the clicks hit no crowd object"  # (1: the floor)
+    finally:
+        picker.release()
+        shaders.release()
+        meshes.release()
+
+
 # --------------------------------------------------------------------------- the real viewer
 
 
