@@ -265,6 +265,15 @@ def no_self_shadow(objects, camera, inverse: list, centres: list, halves: list,
     return out
 
 
+def scene_box(centres_w: np.ndarray, halves_w: np.ndarray) -> np.ndarray:
+    """(2, 3) the box every receiver lies in (``far_caps``): the world boxes around the
+    objects' boxes, grown by ``CAP_MARGIN`` of its diagonal."""
+    lo = (centres_w - halves_w).min(axis=0)
+    hi = (centres_w + halves_w).max(axis=0)
+    grow = CAP_MARGIN * float(np.linalg.norm(hi - lo)) + 1e-9 * float(np.abs(np.concatenate([lo, hi])).max())
+    return np.stack([lo - grow, hi + grow])
+
+
 def far_caps(lights: np.ndarray, centres_w: np.ndarray, halves_w: np.ndarray,
              pairs: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:  # fmt: skip
     """(n_lights, n_objects, 4) far-cap plane (n, d) of each (light, occluder) shadow volume,
@@ -290,10 +299,7 @@ def far_caps(lights: np.ndarray, centres_w: np.ndarray, halves_w: np.ndarray,
     caps = np.zeros((len(li), 4), dtype=np.float32)
     if len(li) == 0:
         return caps
-    lo = (centres_w - halves_w).min(axis=0)
-    hi = (centres_w + halves_w).max(axis=0)
-    grow = CAP_MARGIN * float(np.linalg.norm(hi - lo)) + 1e-9 * float(np.abs(np.concatenate([lo, hi])).max())
-    lo, hi = lo - grow, hi + grow
+    lo, hi = scene_box(centres_w, halves_w)
     normals = np.concatenate([np.eye(3), -np.eye(3)])  # (6, 3) outward normals of the box faces
     dist = np.concatenate([hi, -lo])  # n . x <= d inside the box
     light = np.take(np.asarray(lights, dtype=np.float64).reshape(n_l, 3), li, axis=0)  # (P, 3)
@@ -342,14 +348,13 @@ def casts_nothing(
     out = np.zeros((len(lights), n), dtype=bool)
     if n < 2:
         return out
+    rests = -RESTS_ON * halves
     for j in np.argsort(-np.asarray(radii), kind="stable")[:WIDE_OBJECTS]:
-        others = np.arange(n) != j
-        c, h = centres[others], halves[others]
-        rests = -RESTS_ON * h
         for s in (1.0, -1.0):
             plane = centres[j] + s * halves[j]  # the faces, outward along s on each axis
-            beyond = s * (c - plane) - h  # the nearest points' sides
-            for a in np.flatnonzero((beyond >= rests).all(axis=0)):
+            beyond = s * (centres - plane) - halves >= rests  # the nearest points' sides
+            beyond[j] = True  # (of the others)
+            for a in np.flatnonzero(beyond.all(axis=0)):
                 out[:, j] |= s * (lights[:, a] - plane[a]) > 0.0
     return out
 

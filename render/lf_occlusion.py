@@ -14,6 +14,8 @@ the boxes by index), and with box volumes one draw of the group's full-screen pa
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import moderngl
 import numpy as np
 
@@ -55,6 +57,27 @@ def _same(kept: np.ndarray | None, now) -> bool:
     return np.array_equal(kept, now)
 
 
+@dataclass
+class _PairMemo:
+    """What a pair's volume needs of the lights and placements ``OcclusionPass._memo`` keeps
+    it for."""
+
+    lights: np.ndarray
+    bias: float
+    table: object
+    box: np.ndarray
+    model: np.ndarray
+    """The placements its values are of, per object."""
+    near: np.ndarray
+    """(L, n) kind near 1 / far 0 / unknown -1."""
+    caps: np.ndarray
+    """(L, n, 4) far-cap planes."""
+    light: np.ndarray
+    """(L, n, 3) the light in the object's space."""
+    version: int = 0
+    """Counts the objects' moves it has forgotten pairs for."""
+
+
 class OcclusionPass:
     """The pairs of a frame, the visibility targets, and the volumes' draws."""
 
@@ -85,14 +108,13 @@ class OcclusionPass:
         self.n_mesh = 0
         self._boxes = BoxStream(ctx)
         """The box volumes' vertex stream."""
-        self._per_pair: tuple | None = None
-        """(occluders, bias scale, per (light, object) kind near 1 / far 0 / unknown -1, far
-        cap, the light in the object's space): ``list_pairs``' memo."""
+        self._per_pair: _PairMemo | None = None
+        """``list_pairs``' memo of what each pair's volume needs (``_memo``)."""
         self._arranged: tuple | None = None
         """(boxes, the listed pairs, kinds and caps) that ``arrange`` last sorted."""
         self._listing: tuple | None = None
-        """(that memo, the masks, the pairs they list): ``list_pairs``' listing, kept while
-        the masks hold the same values."""
+        """(that memo and its version, the masks, the pairs they list): ``list_pairs``'
+        listing, kept while the memo and the masks hold the same values."""
 
     def targets_for(self, n_lights: int) -> int:
         """Visibility targets one draw writes for this many lights."""
@@ -147,20 +169,7 @@ class OcclusionPass:
         n_l, n = len(scene.lights), len(scene.objects)
         if occluders is None:
             occluders = lf_geometry.occluder_mask(scene.lights, placed.centres_w, placed.radii_w)
-        # a pair's light in its occluder's object space, its kind near / far and its far cap
-        # follow the lights and the objects alone: found once per pair while they stay (the
-        # frame's ``occluders``, kept as long)
-        memo = self._per_pair
-        if (
-            memo is None
-            or memo[0] is not occluders
-            or memo[1] != float(bias_scale)
-            or memo[2].shape != (n_l, n)
-        ):
-            memo = self._per_pair = (
-                occluders, float(bias_scale), np.full((n_l, n), -1, dtype=np.int8), np.zeros((n_l, n, 4), np.float32),
-                np.zeros((n_l, n, 3)),
-            )  # fmt: skip
+        memo = self._memo(positions, placed, float(bias_scale), n_l, n)
         every = np.zeros((n_l, n), dtype=bool)
         if n_l and n:
             every = np.broadcast_to(occluders, (n_l, n))
@@ -172,11 +181,16 @@ class OcclusionPass:
         # masks alone, not the camera: kept while the masks hold the same values
         key = (every, mesh_pairs, mesh_only)
         kept = self._listing
-        if kept is not None and kept[0] is memo and all(map(_same, kept[1], key)):
-            pairs = kept[2]
+        if kept is not None and kept[0] is memo and kept[1] == memo.version and all(map(_same, kept[2], key)):
+            pairs = kept[3]
         else:
             pairs = self._list(memo, every, positions, placed, bias_scale, mesh_pairs, mesh_only)
-            self._listing = (memo, tuple(None if a is None else np.array(a) for a in key), pairs)
+            self._listing = (
+                memo,
+                memo.version,
+                tuple(None if a is None else np.array(a) for a in key),
+                pairs,
+            )
         oj, near, mesh, listed, light, centres, halves, shown = pairs
         eye = lf_geometry.in_object_spaces(scene.camera.position, inverse) if n else np.zeros((0, 3))
         meets = lf_geometry.object_segments_meet_boxes(np.take(eye, oj, axis=0), light, centres, halves)
@@ -192,7 +206,34 @@ class OcclusionPass:
         li, oj, caps = shown
         self._listed = (li, oj, kind, li // (4 * self.targets_for(n_l)), caps)
 
-    def _list(self, memo: tuple, every: np.ndarray, positions: np.ndarray, placed: Placed, bias_scale: float,
+    def _memo(self, positions: np.ndarray, placed: Placed, bias: float, n_l: int, n: int) -> _PairMemo:
+        """The per-pair memo of these lights and placements. A pair's light in its occluder's
+        object space, its kind near / far and its far cap follow the light, the occluder's
+        placement and the scene's box (``lf_geometry.scene_box``, where the far caps lie):
+        kept while they stay, and forgotten for the objects that moved alone."""
+        box = lf_geometry.scene_box(placed.centres_w, placed.halves_w)
+        memo = self._per_pair
+        if (
+            memo is None
+            or memo.near.shape != (n_l, n)
+            or memo.bias != bias
+            or memo.table is not placed.table
+            or not np.array_equal(memo.lights, positions)
+            or not np.array_equal(memo.box, box)
+        ):
+            memo = self._per_pair = _PairMemo(
+                np.array(positions), bias, placed.table, box, np.array(placed.model),
+                np.full((n_l, n), -1, dtype=np.int8), np.zeros((n_l, n, 4), np.float32), np.zeros((n_l, n, 3)),
+            )  # fmt: skip
+        elif memo.model is not placed.model:
+            moved = np.flatnonzero((placed.model != memo.model).reshape(n, 16).any(axis=1))
+            if len(moved):
+                memo.near[:, moved] = -1
+                memo.model[moved] = placed.model[moved]
+                memo.version += 1
+        return memo
+
+    def _list(self, memo: _PairMemo, every: np.ndarray, positions: np.ndarray, placed: Placed, bias_scale: float,
               mesh_pairs: np.ndarray | None, mesh_only: np.ndarray | None) -> tuple:  # fmt: skip
         """The pairs ``every`` flags, with what of them does not follow the camera: (per pair
         its object, kind near / far and mesh flag (found in ``memo`` where a frame found them,
@@ -202,9 +243,9 @@ class OcclusionPass:
         n_l, n = every.shape
         li, oj = np.nonzero(every)  # everything below per pair that may cast
         known_near, known_caps, known_light = (
-            memo[2].reshape(-1),
-            memo[3].reshape(-1, 4),
-            memo[4].reshape(-1, 3),
+            memo.near.reshape(-1),
+            memo.caps.reshape(-1, 4),
+            memo.light.reshape(-1, 3),
         )
         flat = li * n + oj
         new = np.take(known_near, flat) < 0

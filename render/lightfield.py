@@ -20,6 +20,7 @@ when those change (``ShaderCache``).
 from __future__ import annotations
 
 import dataclasses
+import operator
 import time
 from dataclasses import dataclass
 from dataclasses import fields as dc_fields
@@ -57,6 +58,8 @@ from lightslab.render.lf_tables import MAX_LIGHTS, MAX_OBJECTS, SceneTables
 from lightslab.render.vq_atlas import VQAtlas
 
 __all__ = ["DEBUG_MODES", "MAX_LIGHTS", "MAX_OBJECTS", "LightFieldOptions", "LightFieldRenderer"]
+
+_NAME = operator.attrgetter("name")
 
 DEBUG_MODES = {
     None: 0,
@@ -242,8 +245,8 @@ class LightFieldRenderer:
     def check_scene(self, scene: Scene) -> None:
         if self._checked == len(scene.lights) and self._checked_objects.same(scene.objects):
             return  # (the objects and the number of lights last found fit)
-        missing = [o.name for o in scene.objects if o.name not in self.fields]
-        if missing:
+        if not self.fields.keys() >= set(map(_NAME, scene.objects)):  # (a set test: an object moved)
+            missing = [o.name for o in scene.objects if o.name not in self.fields]
             raise BundleError(
                 f"the bundle holds no fields for object(s) {', '.join(missing)}: bake them (lightslab bake --objects {','.join(missing)})"
             )

@@ -314,3 +314,46 @@ def test_objects_moving_through_a_crowd_are_followed_by_their_columns(gl_clean, 
     finally:
         r.release()
     assert not np.array_equal(first, kept), "the moves change nothing"
+
+
+def test_shadow_volumes_follow_objects_moving_through_the_crowd(gl_clean, crowds):
+    """The volumes' per-pair memo (the light in the occluder's space, near / far, far cap) is
+    kept through moves and forgotten for the objects that moved (one moved up under a light,
+    which changes its pairs' kind and far cap): 16 objects casting through
+    volumes alone, and the 1,000 seen up close, where the near ones cast through volumes
+    under the maps, render each move as a fresh renderer does, byte for byte."""
+    close = dict(position=(0.4, 0.6, 1.2), target=(0.0, 0.05, 0.0))
+    for n, maps, camera in ((16, "off", None), (1000, "auto", close)):
+        scene, fields = crowds[n]
+        scene = scene.copy()
+        if camera is not None:
+            scene.camera = dataclasses.replace(scene.camera, **camera)
+        # (the fields alone for the 16: the pairs' masks stay, and the listing with them)
+        opts = LightFieldOptions(field_maps=maps, mesh_closeups=camera is not None)
+        r = LightFieldRenderer(gl_clean, fields, scene, opts)
+        try:
+            first = r.render(scene, W, H)
+            assert r.last_stats["shadow_volumes"] > 0
+            order = np.argsort(
+                [np.linalg.norm(np.subtract(o.translation, (0.0, 0.05, 0.4))) for o in scene.objects[1:]]
+            )
+            a, b = scene.objects[1 + int(order[0])], scene.objects[1 + int(order[1])]
+            up = [lt.position for lt in scene.lights[:2]]
+            for step in range(5):
+                a.translation = (a.translation[0] + 0.02, a.translation[1], a.translation[2] + 0.01)
+                if step == 2:  # up under a light: the scene's box grows (every pair found again)
+                    a.translation = (up[0][0], up[0][1] - 0.25, up[0][2])
+                if step == 3:  # another under a light, in the box: its pairs' kind changes
+                    b.translation = (up[1][0], up[1][1] - 0.4, up[1][2])
+                if step == 4:
+                    light = scene.lights[0]
+                    light.position = (light.position[0], light.position[1] + 0.2, light.position[2])
+                kept = r.render(scene, W, H)
+                fresh = LightFieldRenderer(gl_clean, fields, scene, opts)
+                try:
+                    assert np.array_equal(kept, fresh.render(scene, W, H)), (n, step)
+                finally:
+                    fresh.release()
+        finally:
+            r.release()
+        assert not np.array_equal(first, kept), f"the moves change nothing ({n})"
