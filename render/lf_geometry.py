@@ -349,13 +349,25 @@ def casts_nothing(
     if n < 2:
         return out
     rests = -RESTS_ON * halves
-    for j in np.argsort(-np.asarray(radii), kind="stable")[:WIDE_OBJECTS]:
-        for s in (1.0, -1.0):
-            plane = centres[j] + s * halves[j]  # the faces, outward along s on each axis
-            beyond = s * (centres - plane) - halves >= rests  # the nearest points' sides
-            beyond[j] = True  # (of the others)
-            for a in np.flatnonzero(beyond.all(axis=0)):
-                out[:, j] |= s * (lights[:, a] - plane[a]) > 0.0
+    wide = np.argsort(-np.asarray(radii), kind="stable")[:WIDE_OBJECTS]
+    slack = 1e-9 * (float(np.abs(centres).max()) + float(halves.max()) + 1.0)
+    for s in (1.0, -1.0):
+        planes = centres[wide] + s * halves[wide]  # (W, 3) their faces, outward along s
+        # Each other box lies beyond a face when its nearest side, (1 - RESTS_ON) of its half
+        # extent in from its centre, does. The nearest sides' extreme over the others decides
+        # at once where it clears the face by more than rounding; the test of every box
+        # decides the rest.
+        side = s * centres - (1.0 - RESTS_ON) * halves  # (n, 3)
+        two = np.partition(side, 1, axis=0)[:2]  # the two least per axis
+        # (W, 3) the least over the others: the second least where a wide object is the least
+        least = np.where(np.argmin(side, axis=0)[None] == wide[:, None], two[1], two[0])
+        margin = least - s * planes
+        for k, a in zip(*np.nonzero(np.abs(margin) <= slack), strict=True):  # near the face: exactly
+            others = np.arange(n) != wide[k]
+            near = s * (centres[others, a] - planes[k, a]) - halves[others, a] >= rests[others, a]
+            margin[k, a] = 1.0 if near.all() else -1.0
+        for k, a in zip(*np.nonzero(margin > 0.0), strict=True):
+            out[:, wide[k]] |= s * (lights[:, a] - planes[k, a]) > 0.0
     return out
 
 

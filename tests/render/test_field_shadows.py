@@ -109,6 +109,40 @@ def test_a_floor_casts_nothing_onto_what_stands_on_it():
     assert not lf_geometry.casts_nothing(lights, sunk, halves, radii)[0, 0]
 
 
+def test_casts_nothing_is_the_test_of_every_box():
+    """``casts_nothing``, which decides most faces from the others' extreme side, gives what
+    testing every other box against every face of the widest objects gives: random scenes,
+    half of them a floor with objects resting on it, some at the tolerance exactly."""
+    rng = np.random.default_rng(11)
+
+    def every_box(lights, centres, halves, radii):
+        out = np.zeros((len(lights), len(centres)), dtype=bool)
+        for j in np.argsort(-radii, kind="stable")[: lf_geometry.WIDE_OBJECTS]:
+            others = np.arange(len(centres)) != j
+            for a in range(3):
+                for s in (1.0, -1.0):
+                    plane = centres[j, a] + s * halves[j, a]
+                    beyond = s * (centres[others, a] - plane) - halves[others, a]
+                    if np.all(beyond >= -lf_geometry.RESTS_ON * halves[others, a]):
+                        out[:, j] |= s * (lights[:, a] - plane) > 0.0
+        return out
+
+    found = 0
+    for t in range(400):
+        n = int(rng.integers(2, 30))
+        centres, halves = rng.uniform(-3.0, 3.0, (n, 3)), rng.uniform(0.05, 1.0, (n, 3))
+        if t % 2 == 0:
+            centres[0], halves[0] = (0.0, -0.05, 0.0), (5.0, 0.05, 5.0)
+            sink = rng.choice([1.0, 0.99, 0.97, 1.0 - lf_geometry.RESTS_ON], n - 1)
+            centres[1:, 1] = halves[1:, 1] * sink
+        lights = rng.uniform(-4.0, 4.0, (int(rng.integers(1, 6)), 3))
+        radii = np.linalg.norm(halves, axis=1)
+        want = every_box(lights, centres, halves, radii)
+        assert np.array_equal(lf_geometry.casts_nothing(lights, centres, halves, radii), want), t
+        found += int(want.any())
+    assert found > 50  # (scenes where some object casts nothing)
+
+
 def test_faces_shrink_so_that_every_light_fits():
     """One light gets MAX_FACE texels a face; 16 and 64 lights share MAP_TEXELS; past what
     MIN_FACE allows, the last lights keep the volumes."""
