@@ -76,6 +76,8 @@ class _PairMemo:
     """(L, n, 3) the light in the object's space."""
     version: int = 0
     """Counts the objects' moves it has forgotten pairs for."""
+    seen: tuple = (None, None)
+    """The placements and the light positions (the frame's arrays) it was last brought to."""
 
 
 class OcclusionPass:
@@ -211,8 +213,10 @@ class OcclusionPass:
         object space, its kind near / far and its far cap follow the light, the occluder's
         placement and the scene's box (``lf_geometry.scene_box``, where the far caps lie):
         kept while they stay, and forgotten for the objects that moved alone."""
-        box = lf_geometry.scene_box(placed.centres_w, placed.halves_w)
         memo = self._per_pair
+        if memo is not None and memo.seen[0] is placed and memo.seen[1] is positions and memo.bias == bias:
+            return memo  # (the placements and light positions of the last frame: the same arrays)
+        box = lf_geometry.scene_box(placed.centres_w, placed.halves_w)
         if (
             memo is None
             or memo.near.shape != (n_l, n)
@@ -225,12 +229,13 @@ class OcclusionPass:
                 np.array(positions), bias, placed.table, box, np.array(placed.model),
                 np.full((n_l, n), -1, dtype=np.int8), np.zeros((n_l, n, 4), np.float32), np.zeros((n_l, n, 3)),
             )  # fmt: skip
-        elif memo.model is not placed.model:
+        else:
             moved = np.flatnonzero((placed.model != memo.model).reshape(n, 16).any(axis=1))
             if len(moved):
                 memo.near[:, moved] = -1
                 memo.model[moved] = placed.model[moved]
                 memo.version += 1
+        memo.seen = (placed, positions)
         return memo
 
     def _list(self, memo: _PairMemo, every: np.ndarray, positions: np.ndarray, placed: Placed, bias_scale: float,
