@@ -246,8 +246,10 @@ def bake_bundle(
     report.seconds = time.perf_counter() - start
     where = "in this process" if pool is None else f"on {pool.cpus} Ray CPUs"
     rate = f", {report.rays_per_second / 1e6:.2f} M rays/s" if report.rays else ""
+    shared = len({p.key for p in todo}) if todo else 0
+    bakes = f" ({shared} distinct bake{'s' * (shared != 1)})" if shared < len(todo) else ""
     say(
-        f"bake total: {len(report.baked)} baked {where}, {len(report.kept) + len(report.resumed)} kept, "
+        f"bake total: {len(report.baked)} baked {where}{bakes}, {len(report.kept) + len(report.resumed)} kept, "
         f"{report.rays:,} rays, {report.seconds:.1f} s{rate}"
     )
     return report

@@ -216,6 +216,19 @@ def test_geometry_is_shared_when_only_the_colours_differ(ctx, tmp_path) -> None:
         assert fa.slabs[k].ambient is not fb.slabs[k].ambient
 
 
+def test_the_bake_total_counts_the_distinct_bakes(tmp_path, capsys) -> None:
+    """``lightslab bake``'s total line says how many distinct bakes its objects took."""
+    from lightslab.bake.cluster import bake_bundle
+
+    balls = [
+        dataclasses.replace(_ball(albedo=c), name=f"ball_{i}")
+        for i, c in enumerate(((0.8, 0.3, 0.2), (0.2, 0.3, 0.8), (0.8, 0.3, 0.2)))
+    ]
+    bake_bundle(_scene(*balls), tmp_path / "balls.lsb")
+    total = next(x for x in capsys.readouterr().err.splitlines() if x.startswith("bake total:"))
+    assert total.startswith("bake total: 3 baked in this process (1 distinct bake), 0 kept"), total
+
+
 def test_a_bundle_without_tints_reads_as_tint_1(ctx, tmp_path) -> None:
     scene = _scene(_ball())
     path = tmp_path / "old.lsb"
