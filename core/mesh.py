@@ -274,8 +274,8 @@ def _load_file_cached(path: str, mtime: float, node: str | None, albedo: tuple) 
     return parts
 
 
-def _mesh_key(obj: ObjectDesc) -> tuple:
-    albedo = tuple(float(a) for a in obj.albedo)
+def _mesh_key(obj: ObjectDesc, albedo=None) -> tuple:
+    albedo = tuple(float(a) for a in (obj.albedo if albedo is None else albedo))
     if obj.mesh is not None:
         file, node = _split_node(Path(obj.mesh))
         if not file.is_file():
@@ -304,14 +304,14 @@ def _load_uncached(key: tuple, prim: Primitive | None) -> ObjectMesh:
     return ObjectMesh(name=str(key[1]), parts=list(parts), bounds=bounds)
 
 
-def load_object_mesh(obj: ObjectDesc) -> ObjectMesh:
-    """The object's mesh in its own frame.
+def load_object_mesh(obj: ObjectDesc, albedo=None) -> ObjectMesh:
+    """The object's mesh in its own frame (``albedo``: in place of the object's, when given).
 
     Cached per file (path, mtime, node) or primitive, and albedo: every renderer calls this
     every frame, and the same ``ObjectMesh`` (treat it as read-only) comes back, so its
     ``content_hash`` is computed once.
     """
-    key = _mesh_key(obj)
+    key = _mesh_key(obj, albedo)
     mesh = _MESH_CACHE.get(key)
     if mesh is None:
         if len(_MESH_CACHE) >= 128:

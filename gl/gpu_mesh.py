@@ -175,12 +175,13 @@ class GpuMesh:
         self.parts.clear()
 
 
-def object_key(obj: ObjectDesc) -> tuple:
-    """What decides an object's mesh (file + mtime or primitive, and albedo), not its placement.
+def object_key(obj: ObjectDesc, albedo=None) -> tuple:
+    """What decides an object's mesh (file + mtime or primitive, and albedo: ``albedo`` in
+    place of the object's, when given), not its placement.
 
     Lets a renderer skip ``load_object_mesh`` and its content hash on every frame.
     """
-    albedo = tuple(float(a) for a in obj.albedo)
+    albedo = tuple(float(a) for a in (obj.albedo if albedo is None else albedo))
     if obj.mesh is not None:
         path = str(obj.mesh)
         file = path.rsplit("#", 1)[0]
@@ -218,13 +219,14 @@ class GpuMeshCache:
             gpu = self._by_hash[key] = GpuMesh(self.ctx, mesh, mipmaps=self.mipmaps)
         return gpu
 
-    def for_object(self, obj: ObjectDesc) -> GpuMesh:
-        """The uploaded mesh of a scene object; loads it (MeshError on bad files) when new."""
-        key = object_key(obj)
+    def for_object(self, obj: ObjectDesc, albedo=None) -> GpuMesh:
+        """The uploaded mesh of a scene object (``albedo``: in place of its own, when given);
+        loads it (MeshError on bad files) when new."""
+        key = object_key(obj, albedo)
         h = self._by_key.get(key)
         if h is not None and h in self._by_hash:
             return self._by_hash[h]
-        gpu = self.get(load_object_mesh(obj))
+        gpu = self.get(load_object_mesh(obj, albedo))
         self._by_key[key] = gpu.content_hash
         return gpu
 

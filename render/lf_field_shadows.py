@@ -53,6 +53,7 @@ from lightslab.render.lf_common import (
     row_texture,
     set_uniform,
 )
+from lightslab.render.lf_tables import MOVED_SHARE
 
 MAPS_FROM = 64
 """(light, occluder) pairs a frame needs, after culling, for ``"auto"`` to give its lights
@@ -237,17 +238,12 @@ def volume_shares(far: np.ndarray, centres: np.ndarray, radii: np.ndarray, face:
     return np.clip((pixels / start - 1.0) / (ratio - 1.0), 0.0, 1.0).astype(np.float32)
 
 
-MOVED_SHARE = 4
-"""``PairGeometry`` finds the columns of the objects that moved alone while at most one
-object in this many did."""
-
-
 class PairGeometry:
     """Per (light, object) pair, the distance from the light to the object's centre and the
     cube faces of the light its bounding sphere meets (``face_masks``), and per object its
     median distance from a set of lights (``light_distances``). Kept while the lights stay:
-    a frame in which a few objects moved finds their columns alone, the values that finding
-    every pair gives (each pair's arithmetic is its own)."""
+    a frame in which a few objects moved (at most one in ``MOVED_SHARE``) finds their columns
+    alone, the values that finding every pair gives (each pair's arithmetic is its own)."""
 
     def __init__(self) -> None:
         self._lights: bytes | None = None
@@ -407,7 +403,7 @@ class FieldShadowPass:
         self.shaders = ShaderCache(ctx)
         """Its own programs: the bench's fetch counter counts screen pixels, and the maps'
         texels are none."""
-        self._plan: tuple[bytes, FieldMapPlan, bytes] | None = None
+        self._plan: tuple[bytes, FieldMapPlan] | None = None
         self._inputs: tuple | None = None
         """The last frame's placements, occluder mask, mode, lights and exclusions, and
         their digest (``frame``)."""
@@ -507,11 +503,11 @@ class FieldShadowPass:
             volume = (volume * seen).astype(np.float32)
         second = hashlib.sha256(first + (volume < 1.0).tobytes()).digest()
         if self._plan is not None and self._plan[0] == second:
-            return self._plan[1], self._plan[2], volume
+            return self._plan[1], second, volume
         include = may & ~excluded & (volume < 1.0)[None, :]
         include &= ~quiet
         p = plan(lights, mapped, include, placed.centres_w, placed.radii_w, self.max_size, geometry)
-        self._plan = (second, p, second)  # (what the plan is made from: its key)
+        self._plan = (second, p)  # (what the plan is made from is its key)
         return p, second, volume
 
     def gpu_bytes(self) -> int:

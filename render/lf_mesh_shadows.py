@@ -287,8 +287,8 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
 class MeshShadowPass:
     """The atlas of the lights' maps of the mesh-drawn casters, and the block of their tiles."""
 
-    def __init__(self, ctx: moderngl.Context, meshes: MeshPass) -> None:
-        self.ctx, self.meshes = ctx, meshes
+    def __init__(self, ctx: moderngl.Context, mesh_pass: MeshPass) -> None:
+        self.ctx, self.mesh_pass = ctx, mesh_pass
         """The mesh pass, whose meshes the casters draw (``MeshPass.mesh_index``)."""
         self.shaders = ShaderCache(ctx)
         """Its own programs (as ``MeshPass``: they fetch no fields)."""
@@ -340,17 +340,17 @@ class MeshShadowPass:
         casters = np.unique(caster)
         # per instance its caster's mesh (the casters' meshes load: ``usable``), and the rank
         # of that mesh's geometry among the casters' (the draws in the order of their names)
-        mesh = self.meshes.mesh_index(scene, casters)[np.searchsorted(casters, caster)]
+        mesh = self.mesh_pass.mesh_index(scene, casters)[np.searchsorted(casters, caster)]
         rows = np.unique(mesh)
-        names = sorted({self.meshes.geometry[r] for r in rows})
-        rank = np.zeros(len(self.meshes.gpus), dtype=np.int64)
-        rank[rows] = [names.index(self.meshes.geometry[r]) for r in rows]
+        names = sorted({self.mesh_pass.geometry[r] for r in rows})
+        rank = np.zeros(len(self.mesh_pass.gpus), dtype=np.int64)
+        rank[rows] = [names.index(self.mesh_pass.geometry[r]) for r in rows]
         geometry = rank[mesh]
         order = np.lexsort((np.arange(len(caster)), geometry))
         instances = np.column_stack([p.instances[order], np.zeros((len(order), 2))])
         starts, counts = runs(geometry[order])
         draws = [
-            (names[geometry[order[s]]], self.meshes.gpus[mesh[order[s]]], int(s), int(c))
+            (names[geometry[order[s]]], self.mesh_pass.gpus[mesh[order[s]]], int(s), int(c))
             for s, c in zip(starts, counts, strict=True)
         ]
         key = hashlib.sha256(

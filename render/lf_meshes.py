@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import operator
 import sys
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import moderngl
 import numpy as np
@@ -44,9 +44,9 @@ __all__ = [
 
 GL_DEPTH_CLAMP = 0x864F  # core since GL 3.2; moderngl has no flag for it
 NO_MESH = -2
+"""``MeshPass.mesh_index`` of an object whose mesh cannot be loaded."""
 WHITE = (1.0, 1.0, 1.0)
 """The albedo the meshes are uploaded with (their instances carry their own)."""
-"""``MeshPass.mesh_index`` of an object whose mesh cannot be loaded."""
 _LOOK = operator.attrgetter("name", "mesh", "primitive", "albedo")
 """What decides an object's mesh and field (``MeshPass``), not its placement."""
 
@@ -172,7 +172,7 @@ class MeshPass:
         for j in which[index[which] == -1]:  # (each object once while the objects stay)
             o = scene.objects[j]
             try:
-                gpu = self.meshes.for_object(replace(o, albedo=WHITE))
+                gpu = self.meshes.for_object(o, albedo=WHITE)
             except LightslabError as e:
                 index[j] = NO_MESH
                 if o.name not in self._missing:

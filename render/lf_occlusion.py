@@ -38,7 +38,7 @@ from lightslab.render.lf_common import (
     set_uniform,
 )
 from lightslab.render.lf_gbuffer import STENCIL_BACKGROUND, VOLUME_WIDTH, BoundMeshes, Meshes
-from lightslab.render.lf_tables import Placed
+from lightslab.render.lf_tables import ObjectTable, Placed
 
 GL_DEPTH_CLAMP = 0x864F  # core since GL 3.2; moderngl has no flag for it
 
@@ -64,7 +64,7 @@ class _PairMemo:
 
     lights: np.ndarray
     bias: float
-    table: object
+    table: ObjectTable
     box: np.ndarray
     model: np.ndarray
     """The placements its values are of, per object."""

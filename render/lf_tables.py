@@ -171,7 +171,8 @@ class Placed:
 
 
 MOVED_SHARE = 4
-"""A frame in which at most one object in this many moved places those alone (``_moved``)."""
+"""A frame in which at most one object in this many moved places those alone (``_moved``),
+and finds their (light, object) pairs alone (``lf_field_shadows.PairGeometry``)."""
 
 
 _PLACED = ("model", "inverse", "centres_w", "radii_w", "halves_w", "texels_w")

@@ -20,7 +20,6 @@ when those change (``ShaderCache``).
 from __future__ import annotations
 
 import dataclasses
-import operator
 import time
 from dataclasses import dataclass
 from dataclasses import fields as dc_fields
@@ -58,8 +57,6 @@ from lightslab.render.lf_tables import MAX_LIGHTS, MAX_OBJECTS, SceneTables
 from lightslab.render.vq_atlas import VQAtlas
 
 __all__ = ["DEBUG_MODES", "MAX_LIGHTS", "MAX_OBJECTS", "LightFieldOptions", "LightFieldRenderer"]
-
-_NAME = operator.attrgetter("name")
 
 DEBUG_MODES = {
     None: 0,
@@ -245,7 +242,7 @@ class LightFieldRenderer:
     def check_scene(self, scene: Scene) -> None:
         if self._checked == len(scene.lights) and self._checked_objects.same(scene.objects):
             return  # (the objects and the number of lights last found fit)
-        if not self.fields.keys() >= set(map(_NAME, scene.objects)):  # (a set test: an object moved)
+        if not self.fields.keys() >= {o.name for o in scene.objects}:  # (one set test)
             missing = [o.name for o in scene.objects if o.name not in self.fields]
             raise BundleError(
                 f"the bundle holds no fields for object(s) {', '.join(missing)}: bake them (lightslab bake --objects {','.join(missing)})"

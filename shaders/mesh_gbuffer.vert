@@ -1,8 +1,8 @@
 #version 330 core
 // Light-field renderer, pass 1 for the objects drawn as their meshes (render/lf_meshes.py),
 // instanced: one draw per mesh part and stencil value, each instance one object (u_draws),
-// placed by its row of the scene's model block and tinted by its albedo. gl_Position is that of raster.vert for the
-// same matrix (the same products in the same order).
+// placed by its row of the scene's model block and tinted by its albedo. gl_Position is that
+// of raster.vert for the same matrix (the same products in the same order).
 //
 // Defines: MAX_OBJECTS, MAX_FIELDS, MAX_SLABS, MAX_LIGHTS (uniform block rows).
 #include "lf_scene.glsl"

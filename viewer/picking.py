@@ -21,11 +21,12 @@ import math
 import moderngl
 import numpy as np
 
-from lightslab.core.geometry import gl_bytes, trs_matrices
+from lightslab.core.geometry import gl_bytes
 from lightslab.core.scene import Scene
 from lightslab.gl.context import bind_default_framebuffer
 from lightslab.gl.gpu_mesh import GpuMeshCache
 from lightslab.gl.shaders import ShaderCache
+from lightslab.render.lf_geometry import model_matrices
 from lightslab.viewer.camera_control import view_proj
 
 __all__ = ["Picker", "pick_matrix", "uv_sphere"]
@@ -93,42 +94,32 @@ class Picker:
         return program
 
     @staticmethod
-    def _meet_window(scene: Scene, meshes: list, models: np.ndarray, width: int, height: int, x: float,
-                     y: float) -> np.ndarray:  # fmt: skip
+    def _meet_window(cam, meshes: list, models: np.ndarray, view_proj_m: np.ndarray, width: int, height: int,
+                     x: float, y: float) -> np.ndarray:  # fmt: skip
         """(n,) whether each object's world bounding sphere meets the cone around the ray
         through window pixel (x, y) that holds the ``WINDOW``-pixel square around it (its
-        half-diagonal, with a quarter to spare): those alone can write the ID window."""
-        cam = scene.camera
-        view, proj = view_proj(cam, width, height)
-        inv = np.linalg.inv(proj @ view)
-        ndc = np.array(
-            [(math.floor(x) + 0.5) / width * 2.0 - 1.0, 1.0 - (math.floor(y) + 0.5) / height * 2.0]
-        )
-        far = inv @ np.array([ndc[0], ndc[1], 1.0, 1.0])
+        half-diagonal, with a quarter to spare): those alone can write the ID window.
+        ``view_proj_m``: the camera's world -> clip matrix."""
+        ndc_x = (math.floor(x) + 0.5) / width * 2.0 - 1.0
+        ndc_y = 1.0 - (math.floor(y) + 0.5) / height * 2.0
+        far = np.linalg.inv(view_proj_m) @ np.array([ndc_x, ndc_y, 1.0, 1.0])
         eye = np.asarray(cam.position, dtype=np.float64)
         ray = far[:3] / far[3] - eye
         ray /= max(float(np.linalg.norm(ray)), 1e-30)
         # a pixel spans at most this per unit of distance along any ray (its depth is no more)
-        spread = (
-            1.25
-            * (WINDOW / 2.0)
-            * math.sqrt(2.0)
-            * 2.0
-            * math.tan(math.radians(cam.fov_y_deg) / 2.0)
-            / height
-        )
+        per_px = 2.0 * math.tan(math.radians(cam.fov_y_deg) / 2.0) / max(height, 1)
+        spread = 1.25 * (WINDOW / 2.0) * math.sqrt(2.0) * per_px
         centres = np.array([m.center for m in meshes], dtype=np.float64).reshape(-1, 3)
         centres = np.einsum("nij,nj->ni", models[:, :3, :3], centres) + models[:, :3, 3]
-        scales = np.linalg.norm(models[:, :3, 0], axis=1)
-        radii = np.array([m.radius for m in meshes], dtype=np.float64) * scales
+        radii = np.array([m.radius for m in meshes], dtype=np.float64) * np.linalg.norm(
+            models[:, :3, 0], axis=1
+        )
         rel = centres - eye
         along = rel @ ray
         across = np.linalg.norm(rel - along[:, None] * ray, axis=1)
-        inside = np.einsum("ij,ij->i", rel, rel) <= radii * radii
-        return inside | (
-            (along > -radii)
-            & (across <= radii * math.sqrt(1.0 + spread * spread) + np.maximum(along, 0.0) * spread)
-        )
+        # (an eye inside a sphere has |along| and across within its radius: it passes too)
+        reach = radii * math.sqrt(1.0 + spread * spread) + np.maximum(along, 0.0) * spread
+        return (along >= -radii) & (across <= reach)
 
     def id_window(
         self, scene: Scene, width: int, height: int, x: float, y: float, marker_px: float = MARKER_PX,
@@ -151,13 +142,11 @@ class Picker:
             ctx.enable(moderngl.DEPTH_TEST)
             ctx.depth_func = "<"
             meshes = [self.meshes.for_object(obj) for obj in scene.objects]
-            models = trs_matrices(
-                [o.translation for o in scene.objects], [o.rotation for o in scene.objects],
-                [o.scale for o in scene.objects],
-            )  # fmt: skip
+            models = model_matrices(scene.objects)
             drawn = np.arange(len(meshes))
             if cull:
-                drawn = np.flatnonzero(self._meet_window(scene, meshes, models, width, height, x, y))
+                meet = self._meet_window(scene.camera, meshes, models, proj @ view, width, height, x, y)
+                drawn = np.flatnonzero(meet)
             self.drawn = len(drawn)
             for i in drawn.tolist():
                 program["u_model"].write(gl_bytes(models[i]))

@@ -241,9 +241,9 @@ def test_close_objects_drawn_as_meshes_share_instanced_draws(gl_clean, crowds, m
     looked = []
     real = GpuMeshCache.for_object
 
-    def counted(self, obj):
+    def counted(self, obj, *args, **kwargs):
         looked.append(obj.name)
-        return real(self, obj)
+        return real(self, obj, *args, **kwargs)
 
     monkeypatch.setattr(GpuMeshCache, "for_object", counted)
     r = LightFieldRenderer(gl_clean, fields, scene)
