@@ -127,10 +127,10 @@ class FieldMapPlan:
     """Per light, whether it has a map (pass 2 draws no volumes for it)."""
     rows: np.ndarray = field(default_factory=lambda: np.zeros((BLOCK_LIGHTS, 4), dtype=np.float32))
     """``FieldMapBlock``: per light (first tile or -1, texels per side, near, far)."""
-    instances: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), dtype=np.float32))
-    """(object, light, face, tile) of every box drawn into a face."""
-    tiles: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    """Their tiles, as integers."""
+    order: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """Every box drawn into a face, as tile * objects + object, ascending: by tile, then
+    object, so a tile's instances are one run (tiles do not overlap, so the order between
+    tiles draws the same texels)."""
     light_rows: np.ndarray = field(default_factory=lambda: np.zeros((0, 8), dtype=np.float32))
     """Per mapped light in tile order: its position, index, and its ``rows`` row."""
     face: int = 0
@@ -138,6 +138,41 @@ class FieldMapPlan:
     """Tiles per row of the atlas."""
     height: int = 0
     """Texel rows of the atlas the tiles use."""
+    objects: int = 0
+    """The objects it was planned for."""
+    sums: np.ndarray | None = None
+    """Per tile, the wrapping sum of its instances' words (``instance_words``): ``tile_keys``
+    without the light rows. None when planned without the objects' matrices."""
+    made_of: tuple | None = None
+    """What ``update`` needs to plan the next frame from this one: the mapped lights asked,
+    their positions, the device's size, the spheres, the include mask of the mapped lights,
+    the matrices, the objects' hashes (``object_hashes``), and per mapped light its
+    farthest and nearest sphere's reach and the objects that give them."""
+
+    @property
+    def tiles(self) -> np.ndarray:
+        """Each instance's tile, as integers."""
+        return self.order // max(self.objects, 1)
+
+    @property
+    def instances(self) -> np.ndarray:
+        """(object, light, face, tile) of every instance (``instance_rows``)."""
+        return self.instance_rows(self.order)
+
+    def instance_rows(self, order: np.ndarray) -> np.ndarray:
+        """(object, light, face, tile) float32 rows of the instances of these ``order`` keys."""
+        n = max(self.objects, 1)
+        return _instances(np.flatnonzero(self.mapped), order // n, order % n)
+
+    def runs(self, tiles: np.ndarray) -> np.ndarray:
+        """The rows of the instances of these ``tiles`` (ascending), in their order."""
+        n = max(self.objects, 1)
+        tiles = np.asarray(tiles, dtype=np.int64)
+        first = np.searchsorted(self.order, tiles * n)
+        last = np.searchsorted(self.order, (tiles + 1) * n)
+        length = last - first
+        start = np.cumsum(length) - length
+        return np.arange(int(length.sum())) + np.repeat(first - start, length)
 
 
 def choose(mode: str, may: np.ndarray, inside: np.ndarray) -> np.ndarray:
@@ -251,8 +286,8 @@ class PairGeometry:
         self.radii = np.zeros(0)
         self.dist = np.zeros((0, 0))
         """(L, n) distances."""
-        self.faces = np.zeros((0, 0, 6), dtype=bool)
-        """(L, n, 6) faces met."""
+        self.faces = np.zeros((0, 6, 0), dtype=bool)
+        """(L, 6, n) faces met (``face_masks``, a light's faces in turn: the maps' tile order)."""
         self._median: tuple[bytes, np.ndarray, np.ndarray] | None = None
         """(lights asked, medians, columns moved since)."""
 
@@ -268,16 +303,17 @@ class PairGeometry:
             if len(moved) * MOVED_SHARE <= n:
                 self.centres[moved], self.radii[moved] = centres[moved], radii[moved]
                 self.dist[:, moved] = lf_geometry.distances(lights, centres[moved])
-                self.faces[:, moved] = face_masks(
+                self.faces[:, :, moved] = face_masks(
                     centres[moved][None, :, :] - lights[:, None, :], radii[moved]
-                )
+                ).transpose(0, 2, 1)
                 if self._median is not None:
                     self._median[2][moved] = True
                 return self
         self._lights = key
         self.centres, self.radii = np.array(centres, dtype=np.float64), np.array(radii, dtype=np.float64)
         self.dist = lf_geometry.distances(lights, centres)
-        self.faces = face_masks(self.centres[None, :, :] - lights[:, None, :], self.radii)
+        rel = self.centres[None, :, :] - lights[:, None, :]
+        self.faces = np.ascontiguousarray(face_masks(rel, self.radii).transpose(0, 2, 1))
         self._median = None
         return self
 
@@ -292,59 +328,212 @@ class PairGeometry:
             return out
         moved = np.flatnonzero(kept[2])
         if len(moved) and which.any():
-            kept[1][moved] = np.median(self.dist[which][:, moved], axis=0)
+            kept[1][moved] = np.median(self.dist[:, moved][which], axis=0)
             kept[2][:] = False
         return kept[1]
 
 
+def _light_row(out: FieldMapPlan, k: int, light: int, lights: np.ndarray, farthest: float,
+               nearest: float) -> None:  # fmt: skip
+    """Mapped light ``k`` (scene light ``light``)'s rows of ``out``: its tiles and its near
+    and far from its objects' spheres' reach (``farthest`` -inf: none)."""
+    has = farthest > -np.inf
+    far = farthest * 1.01 + 1e-6 if has else 1.0
+    closest = nearest if has else far
+    near = max(0.5 * closest, 1e-4 * far)
+    # on a ladder of quarter octaves, so an object moving a little keeps the other tiles
+    near, far = 2.0 ** (math.floor(4 * math.log2(near)) / 4), 2.0 ** (math.ceil(4 * math.log2(far)) / 4)
+    out.rows[light] = (6 * k, out.face, near, far)
+    out.light_rows[k] = (*lights[light], light, *out.rows[light])
+
+
+def object_hashes(model: np.ndarray, objects: int) -> np.ndarray:
+    """(k,) uint64: a 64-bit hash of each matrix of ``model`` ((k, 4, 4), as float32), of a
+    scene of these many ``objects``."""
+    words = (
+        np.ascontiguousarray(model, dtype=np.float32)
+        .reshape(len(model), 16)
+        .view(np.uint32)
+        .astype(np.uint64)
+    )
+    obj = np.full(len(model), np.uint64(objects), dtype=np.uint64)
+    for k in range(16):
+        obj = _mix(obj, words[:, k])
+    return obj
+
+
+def instance_words(hashes: np.ndarray, objects: np.ndarray) -> np.ndarray:
+    """(k,) uint64: the words of instances of these ``objects`` (their ``object_hashes``)."""
+    return _mix(hashes[objects], objects.astype(np.uint64))
+
+
+def tile_sums(tiles: np.ndarray, words: np.ndarray, n_tiles: int) -> np.ndarray:
+    """Per tile, the wrapping 64-bit sum of its instances' ``words``: the sums of their low
+    and high halves, each exact in a float64 (at most 2^32 times the instances), joined."""
+    low = np.bincount(tiles, weights=(words & np.uint64(0xFFFFFFFF)).astype(np.float64), minlength=n_tiles)
+    high = np.bincount(tiles, weights=(words >> np.uint64(32)).astype(np.float64), minlength=n_tiles)
+    with np.errstate(over="ignore"):
+        return (high.astype(np.uint64) << np.uint64(32)) + low.astype(np.uint64)
+
+
 def plan(lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: np.ndarray, radii: np.ndarray,
-         max_size: int, pairs: PairGeometry | None = None) -> FieldMapPlan:  # fmt: skip
+         max_size: int, pairs: PairGeometry | None = None, model: np.ndarray | None = None,
+         last: FieldMapPlan | None = None) -> FieldMapPlan:  # fmt: skip
     """The maps of the ``mapped`` lights (``lights``: their positions) holding, per light, the
     objects ``include`` flags ((L, n)), each drawn into the faces its bounding sphere meets;
     faces of ``MAX_FACE`` texels halved until all fit ``MAP_TEXELS`` and the device's
     ``max_size``, lights past the first ones that fit at ``MIN_FACE`` left to the volumes.
-    ``pairs``: the lights' and the spheres' ``PairGeometry``, when kept."""
-    mapped = np.asarray(mapped, dtype=bool).copy()
-    out = FieldMapPlan(mapped=mapped)
-    face, cols, fits = face_size(int(mapped.sum()), max_size)
-    if fits < 1:
-        mapped[:] = False
-    mapped[np.flatnonzero(mapped)[fits:]] = False
-    out.mapped, out.face, out.cols = mapped, face, cols
-    out.rows[:, 0] = -1.0
-    li = np.flatnonzero(mapped)
-    if not len(li):
-        return out
+    ``pairs``: the lights' and the spheres' ``PairGeometry``, when kept. ``model``: the
+    objects' matrices, for the tiles' ``sums``. ``last``: the plan of the frame before, which
+    is updated where the lights are the same and at most one object in ``MOVED_SHARE``
+    changed (moved, turned, or came into or out of a light's include): the same plan as
+    planning it whole."""
+    mapped = np.asarray(mapped, dtype=bool)
     if pairs is None:
         pairs = PairGeometry().update(lights, centres, radii)
+    if last is not None and model is not None:
+        out = _update(last, lights, mapped, include, centres, radii, max_size, pairs, model)
+        if out is not None:
+            return out
+    out = FieldMapPlan(mapped=mapped.copy())
+    face, cols, fits = face_size(int(mapped.sum()), max_size)
+    on = out.mapped
+    if fits < 1:
+        on[:] = False
+    on[np.flatnonzero(on)[fits:]] = False
+    out.face, out.cols, out.objects = face, cols, len(centres)
+    out.rows[:, 0] = -1.0
+    li = np.flatnonzero(on)
+    if not len(li):
+        out.sums = None if model is None else np.zeros(0, dtype=np.uint64)
+        return out
     every = len(li) == len(lights)  # (no copies of the pairs' arrays)
     dist = pairs.dist if every else pairs.dist[li]
     inc = include if every else include[li]
     # per light, the farthest and the nearest of its objects' spheres
-    has = inc.any(axis=1)
-    farthest = np.where(inc, dist + radii, -np.inf).max(axis=1)
-    nearest = np.where(inc, dist - radii, np.inf).min(axis=1)
+    far_of = np.where(inc, dist + radii, -np.inf)
+    near_of = np.where(inc, dist - radii, np.inf)
+    arg_far, arg_near = far_of.argmax(axis=1), near_of.argmin(axis=1)
+    rows = np.arange(len(li))
+    farthest, nearest = far_of[rows, arg_far], near_of[rows, arg_near]
     out.light_rows = np.zeros((len(li), 8), dtype=np.float32)
     for k, light in enumerate(li.tolist()):
-        far = float(farthest[k]) * 1.01 + 1e-6 if has[k] else 1.0
-        closest = float(nearest[k]) if has[k] else far
-        near = max(0.5 * closest, 1e-4 * far)
-        # on a ladder of quarter octaves, so an object moving a little keeps the other tiles
-        near, far = 2.0 ** (math.floor(4 * math.log2(near)) / 4), 2.0 ** (math.ceil(4 * math.log2(far)) / 4)
-        out.rows[light] = (6 * k, face, near, far)
-        out.light_rows[k] = (*lights[light], light, *out.rows[light])
+        _light_row(out, k, light, lights, float(farthest[k]), float(nearest[k]))
     faces = pairs.faces if every else pairs.faces[li]
-    hit = np.flatnonzero(faces & inc[:, :, None])  # light-major, then object, then face
-    n6 = 6 * len(centres)
-    lk, rest = hit // n6, hit % n6
-    f = rest % 6
-    out.tiles = 6 * lk + f
-    out.instances = np.empty((len(hit), 4), dtype=np.float32)
-    out.instances[:, 0] = rest // 6
-    out.instances[:, 1] = np.take(li, lk)
-    out.instances[:, 2] = f
-    out.instances[:, 3] = out.tiles
+    n = len(centres)
+    out.order = np.flatnonzero(faces & inc[:, None, :])  # tile (6 per light), then object
+    tiles, objects = out.order // n, out.order % n
     out.height = -(-6 * len(li) // cols) * face
+    if model is not None:
+        hashes = object_hashes(model, n)
+        out.sums = tile_sums(tiles, instance_words(hashes, objects), 6 * len(li))
+        out.made_of = (
+            mapped.copy(), np.array(lights, dtype=np.float64), max_size, np.array(centres, dtype=np.float64),
+            np.array(radii, dtype=np.float64), np.array(inc, dtype=bool), np.array(model), hashes,
+            (farthest, arg_far, nearest, arg_near),
+        )  # fmt: skip
+    return out
+
+
+def _instances(li: np.ndarray, tiles: np.ndarray, objects: np.ndarray) -> np.ndarray:
+    """(object, light, face, tile) rows of these instances (``li``: the mapped lights)."""
+    out = np.empty((len(tiles), 4), dtype=np.float32)
+    out[:, 0] = objects
+    out[:, 1] = np.take(li, tiles // 6)
+    out[:, 2] = tiles % 6
+    out[:, 3] = tiles
+    return out
+
+
+def _update(last: FieldMapPlan, lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: np.ndarray,
+            radii: np.ndarray, max_size: int, pairs: PairGeometry, model: np.ndarray) -> FieldMapPlan | None:  # fmt: skip
+    """``last`` updated to this frame (``plan``), or None where it must be planned whole: the
+    changed objects' instances taken out and put in again at their place in the order, their
+    words out of and into the tiles' sums, and the lights' near and far found again where a
+    changed object was or is their farthest or nearest."""
+    if last.made_of is None:
+        return None
+    asked, old_lights, old_size, old_centres, old_radii, old_inc, old_model, old_hashes, reach = last.made_of
+    n = len(centres)
+    if (
+        n != last.objects
+        or max_size != old_size
+        or not np.array_equal(asked, mapped)
+        or not np.array_equal(old_lights, lights)
+    ):
+        return None
+    li = np.flatnonzero(last.mapped)
+    if not len(li):
+        return None
+    inc = include if len(li) == len(lights) else include[li]
+    changed = (centres != old_centres).any(axis=1) | (radii != old_radii) | (inc != old_inc).any(axis=0)
+    changed |= (model != old_model).reshape(n, -1).any(axis=1)
+    moved = np.flatnonzero(changed)
+    if len(moved) * MOVED_SHARE > n:
+        return None
+    out = FieldMapPlan(mapped=last.mapped, face=last.face, cols=last.cols, height=last.height, objects=n)
+    out.rows, out.light_rows = last.rows.copy(), last.light_rows.copy()
+    farthest, arg_far, nearest, arg_near = (a.copy() for a in reach)
+    hashes = old_hashes.copy()
+    if len(moved):
+        hashes[moved] = object_hashes(model[moved], n)
+        # the changed objects' instances out (found again from where they were: each pair's
+        # faces are its own arithmetic), and in again where they now fall
+        was = face_masks(old_centres[moved][None, :, :] - lights[li][:, None, :], old_radii[moved])
+        was = was.transpose(0, 2, 1) & old_inc[:, None, moved]
+        tile, col = np.nonzero(was.reshape(6 * len(li), len(moved)))
+        out_order = np.sort(tile * n + moved[col])
+        at = np.searchsorted(last.order, out_order)
+        if len(out_order) and (at.max() >= len(last.order) or not np.array_equal(last.order[at], out_order)):
+            return None
+        sums = last.sums.copy()
+        np.subtract.at(sums, out_order // n, instance_words(old_hashes, out_order % n))
+        faces = pairs.faces[:, :, moved][li]
+        tile, col = np.nonzero((faces & inc[:, None, moved]).reshape(6 * len(li), len(moved)))
+        objects = moved[col]
+        new_order = tile * n + objects
+        np.add.at(sums, tile, instance_words(hashes, objects))
+        kept_order = np.delete(last.order, at)
+        out.order = _merge(kept_order, np.searchsorted(kept_order, new_order), new_order)
+        out.sums = sums
+        # the lights whose farthest or nearest sphere changed, or may have
+        dist = pairs.dist[:, moved][li]
+        far_new = np.where(inc[:, moved], dist + radii[moved], -np.inf)
+        near_new = np.where(inc[:, moved], dist - radii[moved], np.inf)
+        again = np.flatnonzero(changed[arg_far] | changed[arg_near])
+        for k in again.tolist():  # their extreme object changed: the whole row
+            row_far = np.where(inc[k], pairs.dist[li[k]] + radii, -np.inf)
+            row_near = np.where(inc[k], pairs.dist[li[k]] - radii, np.inf)
+            arg_far[k], arg_near[k] = row_far.argmax(), row_near.argmin()
+            farthest[k], nearest[k] = row_far[arg_far[k]], row_near[arg_near[k]]
+        rest = np.ones(len(li), dtype=bool)
+        rest[again] = False
+        best_far, best_near = far_new.argmax(axis=1), near_new.argmin(axis=1)
+        rows = np.arange(len(li))
+        up = rest & (far_new[rows, best_far] > farthest)
+        farthest[up], arg_far[up] = far_new[up, best_far[up]], moved[best_far[up]]
+        down = rest & (near_new[rows, best_near] < nearest)
+        nearest[down], arg_near[down] = near_new[down, best_near[down]], moved[best_near[down]]
+        for k in np.flatnonzero((farthest != reach[0]) | (nearest != reach[2])).tolist():
+            _light_row(out, k, int(li[k]), lights, float(farthest[k]), float(nearest[k]))
+    else:
+        out.order, out.sums = last.order, last.sums
+    out.made_of = (
+        asked, old_lights, max_size, np.array(centres, dtype=np.float64), np.array(radii, dtype=np.float64),
+        np.array(inc, dtype=bool), np.array(model), hashes, (farthest, arg_far, nearest, arg_near),
+    )  # fmt: skip
+    return out
+
+
+def _merge(kept: np.ndarray, at: np.ndarray, new: np.ndarray) -> np.ndarray:
+    """``kept`` with ``new`` put in before the positions ``at`` (non-decreasing; several at one
+    position in their order)."""
+    out = np.empty(len(kept) + len(new), dtype=kept.dtype)
+    place = at + np.arange(len(new))
+    rest = np.ones(len(out), dtype=bool)
+    rest[place] = False
+    out[place] = new
+    out[rest] = kept
     return out
 
 
@@ -358,34 +547,22 @@ def _mix(h: np.ndarray, words: np.ndarray) -> np.ndarray:
         return h ^ (h >> np.uint64(29))
 
 
-def tile_keys(p: FieldMapPlan, model: np.ndarray) -> np.ndarray:
+def tile_keys(p: FieldMapPlan, model: np.ndarray | None = None) -> np.ndarray:
     """Per tile of plan ``p``, a 64-bit key of what it holds: its light's row (position in the
     scene's light block is the light's own; its near, far and face size) and the objects drawn
-    into it with their matrices (``model``). Equal keys: the tile's texels are the same."""
+    into it with their matrices (``model``; without, those ``p`` was planned with: its
+    ``sums``). Equal keys: the tile's texels are the same."""
     n_tiles = 6 * int(p.mapped.sum())
-    words = (
-        np.ascontiguousarray(model, dtype=np.float32)
-        .reshape(len(model), 16)
-        .view(np.uint32)
-        .astype(np.uint64)
-    )
-    obj = np.full(len(model), np.uint64(len(model)), dtype=np.uint64)
-    for k in range(16):
-        obj = _mix(obj, words[:, k])
-    j = p.instances[:, 0].astype(np.int64)
-    t = p.tiles
-    # the sum (wrapping) of each tile's words: of their low and high halves, each exact in a
-    # float64 (at most 2^32 times the objects), then joined
-    each = _mix(obj[j], j.astype(np.uint64))
-    low = np.bincount(t, weights=(each & np.uint64(0xFFFFFFFF)).astype(np.float64), minlength=n_tiles)
-    high = np.bincount(t, weights=(each >> np.uint64(32)).astype(np.float64), minlength=n_tiles)
-    with np.errstate(over="ignore"):
-        keys = (high.astype(np.uint64) << np.uint64(32)) + low.astype(np.uint64)
+    if model is None and p.sums is not None:
+        sums = p.sums
+    else:
+        objects = p.order % max(p.objects, 1)
+        sums = tile_sums(p.tiles, instance_words(object_hashes(model, len(model)), objects), n_tiles)
     light_rows = np.ascontiguousarray(p.light_rows, dtype=np.float32).view(np.uint32).astype(np.uint64)
     per_light = np.zeros(len(light_rows), dtype=np.uint64)
     for k in range(light_rows.shape[1]):
         per_light = _mix(per_light, light_rows[:, k])
-    return _mix(keys, np.repeat(per_light, 6)[:n_tiles])
+    return _mix(sums, np.repeat(per_light, 6)[:n_tiles])
 
 
 class FieldShadowPass:
@@ -405,8 +582,11 @@ class FieldShadowPass:
         texels are none."""
         self._plan: tuple[bytes, FieldMapPlan] | None = None
         self._inputs: tuple | None = None
-        """The last frame's placements, occluder mask, mode, lights and exclusions, and
-        their digest (``frame``)."""
+        """The last frame's placements, occluder mask, mode, lights and exclusions, the count
+        that stands for their values, and copies of the matrices, the mask and the fields'
+        names (``frame``)."""
+        self._inputs_seen = 0
+        """Counts the distinct inputs ``frame`` was given: its key of them."""
         self._pairs: tuple | None = None
         """(digest, casts-nothing mask, per object its mapped pairs) of the last frame."""
         self.map: moderngl.Texture | None = None
@@ -457,13 +637,22 @@ class FieldShadowPass:
         ):
             first = memo[5]
         else:
-            h = hashlib.sha256(
-                mode.encode() + lights.tobytes() + np.ascontiguousarray(placed.model).tobytes()
+            same = (
+                memo is not None
+                and memo[2] == mode
+                and memo[8] == placed.table.field_names
+                and np.array_equal(memo[3], lights)
+                and np.array_equal(memo[4], excluded)
+                and np.array_equal(memo[6], placed.model)
+                and np.array_equal(memo[7], may)
             )
-            h.update(np.ascontiguousarray(may).tobytes() + np.ascontiguousarray(excluded).tobytes())
-            h.update(repr(tuple(placed.table.field_names)).encode())
-            first = h.digest()
-            self._inputs = (placed, may, mode, lights, np.array(excluded, dtype=bool), first)
+            if not same:
+                self._inputs_seen += 1
+            first = self._inputs_seen.to_bytes(8, "little")
+            self._inputs = (
+                placed, may, mode, np.array(lights), np.array(excluded, dtype=bool), first, np.array(placed.model),
+                np.array(may, dtype=bool), tuple(placed.table.field_names),
+            )  # fmt: skip
         if self._mapped is None or self._mapped[0] != first:
             inside = np.zeros(len(lights), dtype=bool)
             geometry = None
@@ -506,7 +695,9 @@ class FieldShadowPass:
             return self._plan[1], second, volume
         include = may & ~excluded & (volume < 1.0)[None, :]
         include &= ~quiet
-        p = plan(lights, mapped, include, placed.centres_w, placed.radii_w, self.max_size, geometry)
+        last = self._plan[1] if self._plan is not None else None
+        p = plan(lights, mapped, include, placed.centres_w, placed.radii_w, self.max_size, geometry,
+                 placed.model, last)  # fmt: skip
         self._plan = (second, p)  # (what the plan is made from is its key)
         return p, second, volume
 
@@ -526,13 +717,12 @@ class FieldShadowPass:
             self._fbo = self.ctx.framebuffer([self.map], self._depth)
         return self._fbo
 
-    def draw(self, p: FieldMapPlan, key: bytes, volume: np.ndarray, prog: moderngl.Program, model: np.ndarray,
-             topology: np.ndarray, rows: int, n_fields: int, units: PassUnits, textures: dict,
-             counter: DrawCounter) -> None:  # fmt: skip
+    def draw(self, p: FieldMapPlan, key: bytes, volume: np.ndarray, prog: moderngl.Program, topology: np.ndarray,
+             rows: int, n_fields: int, units: PassUnits, textures: dict, counter: DrawCounter) -> None:  # fmt: skip
         """The maps of plan ``p`` into the atlas, its block bound for the lighting pass
         (``bind``); kept from the last frame when ``key`` (what they depend on) is the same.
         Otherwise only the tiles whose content changed (``tile_keys``: their lights, and the
-        objects in them with their matrices ``model``) are cleared and drawn again: an object
+        objects in them with the matrices it was planned with) are cleared and drawn again: an object
         moving through a still crowd redraws the faces it leaves and enters, not the maps.
         ``topology``: the boxes' triangles (indices into a box's ``rows`` distinct rows in the
         bound meshes, after the ``n_fields`` k-DOPs); ``textures``: the fields and the bound
@@ -546,12 +736,12 @@ class FieldShadowPass:
         if self.kept or not p.mapped.any():
             return
         fbo = self._target()
-        keys = tile_keys(p, model)
+        keys = tile_keys(p)
         layout = (p.face, p.cols, len(keys))
         whole = self._tiles is None or self._tiles[0] != layout
         dirty = np.ones(len(keys), dtype=bool) if whole else keys != self._tiles[1]
         whole = whole or dirty.sum() * 2 > len(keys)
-        instances = p.instances if whole else p.instances[dirty[p.tiles]]
+        instances = p.instance_rows(p.order if whole else p.order[p.runs(np.flatnonzero(dirty))])
         self.redrawn = int(dirty.sum())
         fbo.use()
         self.ctx.viewport = (0, 0, self.map.width, self.map.height)

@@ -361,9 +361,9 @@ class SceneTables:
         last = self._placed
         moved = None
         if last is not None and last[1].table is table:  # the same objects: those that moved
-            moved = [i for i, (a, b) in enumerate(zip(where, last[0], strict=True)) if a != b]
+            moved = np.flatnonzero(np.fromiter(map(operator.ne, where, last[0]), dtype=bool, count=n))
         if moved is not None and len(moved) * MOVED_SHARE <= n:
-            placed = _moved(last[1], [scene.objects[i] for i in moved], np.array(moved, dtype=np.int64))
+            placed = _moved(last[1], [scene.objects[i] for i in moved.tolist()], moved)
         else:
             placed = _placed(table, scene.objects)
         if n:  # column-major mat4 rows of std140 arrays

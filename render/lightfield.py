@@ -495,7 +495,7 @@ class LightFieldRenderer:
 
         # The lights' shadow maps of the fields (lf_field_shadows), for the lights pass 2 skips.
         self.last_stats["field_map_lights"] = int(field_plan.mapped.sum())
-        self.last_stats["field_map_boxes"] = len(field_plan.instances)
+        self.last_stats["field_map_boxes"] = len(field_plan.order)
         if defines["FIELD_MAPS"]:
             fprog = self.field_shadows.program({**defines, "VOLUME_WIDTH": lf_gbuffer.VOLUME_WIDTH})
             self._common(fprog, scene)
@@ -504,7 +504,6 @@ class LightFieldRenderer:
                 field_key,
                 volume,
                 fprog,
-                placed.model,
                 self.bounds.box_triangles(),
                 meshes.rows,
                 meshes.n_fields,

@@ -62,7 +62,9 @@ def test_pair_geometry_kept_through_moves_is_found_again():
         kept.update(lights, centres, radii)
         whole = F.PairGeometry().update(lights, centres, radii)
         assert np.array_equal(kept.dist, np.linalg.norm(centres[None] - lights[:, None], axis=2))
-        assert np.array_equal(kept.faces, F.face_masks(centres[None] - lights[:, None], radii))
+        assert np.array_equal(
+            kept.faces, F.face_masks(centres[None] - lights[:, None], radii).transpose(0, 2, 1)
+        )
         assert np.array_equal(kept.dist, whole.dist) and np.array_equal(kept.faces, whole.faces)
         assert np.array_equal(kept.light_distances(which), F.light_distances(lights[which], centres))
     include = rng.random((9, 40)) < 0.7
@@ -71,6 +73,63 @@ def test_pair_geometry_kept_through_moves_is_found_again():
         b = F.plan(lights, mapped, include, centres, radii, 16384)
         assert np.array_equal(a.rows, b.rows) and np.array_equal(a.instances, b.instances)
         assert len(a.instances) >= include[mapped].sum()  # every included sphere meets a face
+
+
+def test_plans_updated_through_changes_are_planned_whole():
+    """A plan updated from the frame before's (``plan``'s ``last``) through objects moving,
+    turning, and coming into or out of a light's include, a few at a time or many, is
+    value for value the plan made whole: its rows, instances, tile sums and keys."""
+    rng = np.random.default_rng(5)
+    updated = 0
+
+    def matrices(c):
+        m = np.tile(np.eye(4), (len(c), 1, 1))
+        m[:, :3, 3] = c
+        return m
+
+    for trial in range(30):
+        n_l, n = int(rng.integers(1, 12)), int(rng.integers(8, 60))
+        lights = rng.uniform(-3.0, 3.0, (n_l, 3))
+        centres, radii = rng.uniform(-2.0, 2.0, (n, 3)), rng.uniform(0.05, 0.4, n)
+        model = matrices(centres)
+        mapped = rng.random(n_l) < 0.8
+        include = rng.random((n_l, n)) < 0.7
+        geometry = F.PairGeometry().update(lights, centres, radii)
+        last = F.plan(lights, mapped, include, centres, radii, 16384, geometry, model)
+        for step in range(12):
+            kind = int(rng.integers(0, 5))
+            if kind == 0:  # a few move
+                m = rng.choice(n, size=max(1, n // 8), replace=False)
+                centres[m] += rng.normal(0.0, 0.3, (len(m), 3))
+                model = matrices(centres)
+            elif kind == 1:  # one turns in place
+                model = model.copy()
+                model[rng.integers(n), 0, 1] += 0.1
+            elif kind == 2:  # one leaves or joins some lights' maps
+                include = include.copy()
+                include[:, rng.integers(n)] = rng.random(n_l) < 0.5
+            elif kind == 3:  # the farthest object of a light comes near it
+                j = int(np.where(include[0], geometry.dist[0] + radii, -np.inf).argmax())
+                centres[j] = lights[0] + 0.3
+                model = matrices(centres)
+            else:  # half of them move
+                centres[rng.choice(n, size=n // 2, replace=False)] += 0.01
+                model = matrices(centres)
+            geometry.update(lights, centres, radii)
+            a = F.plan(lights, mapped, include, centres, radii, 16384, geometry, model, last)
+            b = F.plan(lights, mapped, include, centres, radii, 16384, None, model)
+            updated += (
+                F._update(last, lights, mapped, include, centres, radii, 16384, geometry, model) is not None
+            )
+            for name in ("mapped", "rows", "light_rows", "order", "instances", "sums"):
+                assert np.array_equal(getattr(a, name), getattr(b, name)), (trial, step, name)
+            assert (a.face, a.cols, a.height, a.objects) == (b.face, b.cols, b.height, b.objects)
+            assert np.array_equal(F.tile_keys(a), F.tile_keys(b, model))
+            assert np.array_equal(
+                a.instance_rows(a.order[a.runs([1, 2])]), a.instances[np.isin(a.tiles, [1, 2])]
+            )
+            last = a
+    assert updated > 150  # (most steps were updates, not whole plans)
 
 
 def test_occluders_culled_per_light_in_a_mixed_set():
