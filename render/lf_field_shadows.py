@@ -146,8 +146,8 @@ class FieldMapPlan:
     made_of: tuple | None = None
     """What ``update`` needs to plan the next frame from this one: the mapped lights asked,
     their positions, the device's size, the spheres, the include mask of the mapped lights,
-    the matrices, the objects' hashes (``object_hashes``), and per mapped light its
-    farthest and nearest sphere's reach and the objects that give them."""
+    the matrices, the objects' hashes (``object_hashes``), per mapped light its farthest
+    and nearest sphere's reach and the objects that give them, and the field rows."""
 
     @property
     def tiles(self) -> np.ndarray:
@@ -347,9 +347,10 @@ def _light_row(out: FieldMapPlan, k: int, light: int, lights: np.ndarray, farthe
     out.light_rows[k] = (*lights[light], light, *out.rows[light])
 
 
-def object_hashes(model: np.ndarray, objects: int) -> np.ndarray:
-    """(k,) uint64: a 64-bit hash of each matrix of ``model`` ((k, 4, 4), as float32), of a
-    scene of these many ``objects``."""
+def object_hashes(model: np.ndarray, objects: int, fields: np.ndarray | None = None) -> np.ndarray:
+    """(k,) uint64: a 64-bit hash of each object's field row (``fields``, ``ObjectTable.field_of``;
+    none: 0) and matrix (``model``, (k, 4, 4), as float32): what a map texel of it depends on,
+    of a scene of these many ``objects``."""
     words = (
         np.ascontiguousarray(model, dtype=np.float32)
         .reshape(len(model), 16)
@@ -357,6 +358,8 @@ def object_hashes(model: np.ndarray, objects: int) -> np.ndarray:
         .astype(np.uint64)
     )
     obj = np.full(len(model), np.uint64(objects), dtype=np.uint64)
+    if fields is not None:
+        obj = _mix(obj, np.asarray(fields, dtype=np.int64).astype(np.uint64))
     for k in range(16):
         obj = _mix(obj, words[:, k])
     return obj
@@ -378,21 +381,21 @@ def tile_sums(tiles: np.ndarray, words: np.ndarray, n_tiles: int) -> np.ndarray:
 
 def plan(lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: np.ndarray, radii: np.ndarray,
          max_size: int, pairs: PairGeometry | None = None, model: np.ndarray | None = None,
-         last: FieldMapPlan | None = None) -> FieldMapPlan:  # fmt: skip
+         last: FieldMapPlan | None = None, fields: np.ndarray | None = None) -> FieldMapPlan:  # fmt: skip
     """The maps of the ``mapped`` lights (``lights``: their positions) holding, per light, the
     objects ``include`` flags ((L, n)), each drawn into the faces its bounding sphere meets;
     faces of ``MAX_FACE`` texels halved until all fit ``MAP_TEXELS`` and the device's
     ``max_size``, lights past the first ones that fit at ``MIN_FACE`` left to the volumes.
     ``pairs``: the lights' and the spheres' ``PairGeometry``, when kept. ``model``: the
-    objects' matrices, for the tiles' ``sums``. ``last``: the plan of the frame before, which
-    is updated where the lights are the same and at most one object in ``MOVED_SHARE``
-    changed (moved, turned, or came into or out of a light's include): the same plan as
-    planning it whole."""
+    objects' matrices, and ``fields`` their field rows, for the tiles' ``sums``. ``last``: the
+    plan of the frame before, which is updated where the lights are the same and at most one
+    object in ``MOVED_SHARE`` changed (moved, turned, took another field, or came into or out
+    of a light's include): the same plan as planning it whole."""
     mapped = np.asarray(mapped, dtype=bool)
     if pairs is None:
         pairs = PairGeometry().update(lights, centres, radii)
     if last is not None and model is not None:
-        out = _update(last, lights, mapped, include, centres, radii, max_size, pairs, model)
+        out = _update(last, lights, mapped, include, centres, radii, max_size, pairs, model, fields)
         if out is not None:
             return out
     out = FieldMapPlan(mapped=mapped.copy())
@@ -425,12 +428,12 @@ def plan(lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: n
     tiles, objects = out.order // n, out.order % n
     out.height = -(-6 * len(li) // cols) * face
     if model is not None:
-        hashes = object_hashes(model, n)
+        hashes = object_hashes(model, n, fields)
         out.sums = tile_sums(tiles, instance_words(hashes, objects), 6 * len(li))
         out.made_of = (
             mapped.copy(), np.array(lights, dtype=np.float64), max_size, np.array(centres, dtype=np.float64),
             np.array(radii, dtype=np.float64), np.array(inc, dtype=bool), np.array(model), hashes,
-            (farthest, arg_far, nearest, arg_near),
+            (farthest, arg_far, nearest, arg_near), None if fields is None else np.array(fields),
         )  # fmt: skip
     return out
 
@@ -446,20 +449,24 @@ def _instances(li: np.ndarray, tiles: np.ndarray, objects: np.ndarray) -> np.nda
 
 
 def _update(last: FieldMapPlan, lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: np.ndarray,
-            radii: np.ndarray, max_size: int, pairs: PairGeometry, model: np.ndarray) -> FieldMapPlan | None:  # fmt: skip
+            radii: np.ndarray, max_size: int, pairs: PairGeometry, model: np.ndarray,
+            fields: np.ndarray | None = None) -> FieldMapPlan | None:  # fmt: skip
     """``last`` updated to this frame (``plan``), or None where it must be planned whole: the
     changed objects' instances taken out and put in again at their place in the order, their
     words out of and into the tiles' sums, and the lights' near and far found again where a
     changed object was or is their farthest or nearest."""
     if last.made_of is None:
         return None
-    asked, old_lights, old_size, old_centres, old_radii, old_inc, old_model, old_hashes, reach = last.made_of
+    asked, old_lights, old_size, old_centres, old_radii, old_inc, old_model, old_hashes, reach, old_fields = (
+        last.made_of
+    )
     n = len(centres)
     if (
         n != last.objects
         or max_size != old_size
         or not np.array_equal(asked, mapped)
         or not np.array_equal(old_lights, lights)
+        or (old_fields is None) != (fields is None)
     ):
         return None
     li = np.flatnonzero(last.mapped)
@@ -468,6 +475,8 @@ def _update(last: FieldMapPlan, lights: np.ndarray, mapped: np.ndarray, include:
     inc = include if len(li) == len(lights) else include[li]
     changed = (centres != old_centres).any(axis=1) | (radii != old_radii) | (inc != old_inc).any(axis=0)
     changed |= (model != old_model).reshape(n, -1).any(axis=1)
+    if fields is not None:
+        changed |= fields != old_fields
     moved = np.flatnonzero(changed)
     if len(moved) * MOVED_SHARE > n:
         return None
@@ -476,7 +485,7 @@ def _update(last: FieldMapPlan, lights: np.ndarray, mapped: np.ndarray, include:
     farthest, arg_far, nearest, arg_near = (a.copy() for a in reach)
     hashes = old_hashes.copy()
     if len(moved):
-        hashes[moved] = object_hashes(model[moved], n)
+        hashes[moved] = object_hashes(model[moved], n, None if fields is None else fields[moved])
         # the changed objects' instances out (found again from where they were: each pair's
         # faces are its own arithmetic), and in again where they now fall
         was = face_masks(old_centres[moved][None, :, :] - lights[li][:, None, :], old_radii[moved])
@@ -521,6 +530,7 @@ def _update(last: FieldMapPlan, lights: np.ndarray, mapped: np.ndarray, include:
     out.made_of = (
         asked, old_lights, max_size, np.array(centres, dtype=np.float64), np.array(radii, dtype=np.float64),
         np.array(inc, dtype=bool), np.array(model), hashes, (farthest, arg_far, nearest, arg_near),
+        None if fields is None else np.array(fields),
     )  # fmt: skip
     return out
 
@@ -547,17 +557,19 @@ def _mix(h: np.ndarray, words: np.ndarray) -> np.ndarray:
         return h ^ (h >> np.uint64(29))
 
 
-def tile_keys(p: FieldMapPlan, model: np.ndarray | None = None) -> np.ndarray:
+def tile_keys(
+    p: FieldMapPlan, model: np.ndarray | None = None, fields: np.ndarray | None = None
+) -> np.ndarray:
     """Per tile of plan ``p``, a 64-bit key of what it holds: its light's row (position in the
     scene's light block is the light's own; its near, far and face size) and the objects drawn
-    into it with their matrices (``model``; without, those ``p`` was planned with: its
-    ``sums``). Equal keys: the tile's texels are the same."""
+    into it with their field rows and matrices (``fields``, ``model``; without, those ``p``
+    was planned with: its ``sums``). Equal keys: the tile's texels are the same."""
     n_tiles = 6 * int(p.mapped.sum())
     if model is None and p.sums is not None:
         sums = p.sums
     else:
         objects = p.order % max(p.objects, 1)
-        sums = tile_sums(p.tiles, instance_words(object_hashes(model, len(model)), objects), n_tiles)
+        sums = tile_sums(p.tiles, instance_words(object_hashes(model, len(model), fields), objects), n_tiles)
     light_rows = np.ascontiguousarray(p.light_rows, dtype=np.float32).view(np.uint32).astype(np.uint64)
     per_light = np.zeros(len(light_rows), dtype=np.uint64)
     for k in range(light_rows.shape[1]):
@@ -583,8 +595,8 @@ class FieldShadowPass:
         self._plan: tuple[bytes, FieldMapPlan] | None = None
         self._inputs: tuple | None = None
         """The last frame's placements, occluder mask, mode, lights and exclusions, the count
-        that stands for their values, and copies of the matrices, the mask and the fields'
-        names (``frame``)."""
+        that stands for their values, copies of the matrices and the mask, and the objects'
+        table (``frame``)."""
         self._inputs_seen = 0
         """Counts the distinct inputs ``frame`` was given: its key of them."""
         self._pairs: tuple | None = None
@@ -640,7 +652,7 @@ class FieldShadowPass:
             same = (
                 memo is not None
                 and memo[2] == mode
-                and memo[8] == placed.table.field_names
+                and memo[8] is placed.table
                 and np.array_equal(memo[3], lights)
                 and np.array_equal(memo[4], excluded)
                 and np.array_equal(memo[6], placed.model)
@@ -651,7 +663,7 @@ class FieldShadowPass:
             first = self._inputs_seen.to_bytes(8, "little")
             self._inputs = (
                 placed, may, mode, np.array(lights), np.array(excluded, dtype=bool), first, np.array(placed.model),
-                np.array(may, dtype=bool), tuple(placed.table.field_names),
+                np.array(may, dtype=bool), placed.table,
             )  # fmt: skip
         if self._mapped is None or self._mapped[0] != first:
             inside = np.zeros(len(lights), dtype=bool)
@@ -697,7 +709,7 @@ class FieldShadowPass:
         include &= ~quiet
         last = self._plan[1] if self._plan is not None else None
         p = plan(lights, mapped, include, placed.centres_w, placed.radii_w, self.max_size, geometry,
-                 placed.model, last)  # fmt: skip
+                 placed.model, last, placed.table.field_of)  # fmt: skip
         self._plan = (second, p)  # (what the plan is made from is its key)
         return p, second, volume
 

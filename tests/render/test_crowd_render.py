@@ -311,6 +311,18 @@ def test_objects_moving_through_a_crowd_are_followed_by_their_columns(gl_clean, 
                 assert np.array_equal(kept, image), f"moving {len(step)} objects"
             finally:
                 fresh.release()
+        # two objects of other meshes swap names in place (their fields: the whole table
+        # again), and one is replaced by an equal copy (changed, not moved)
+        a, b = scene.objects[10], scene.objects[11]
+        assert fields[a.name] is not fields[b.name]
+        a.name, b.name = b.name, a.name
+        scene.objects[12] = dataclasses.replace(scene.objects[12])
+        swapped = r.render(scene, W, H)
+        fresh = LightFieldRenderer(gl_clean, fields, scene)
+        try:
+            assert np.array_equal(swapped, fresh.render(scene, W, H)), "names swapped"
+        finally:
+            fresh.release()
     finally:
         r.release()
     assert not np.array_equal(first, kept), "the moves change nothing"

@@ -77,8 +77,9 @@ def test_pair_geometry_kept_through_moves_is_found_again():
 
 def test_plans_updated_through_changes_are_planned_whole():
     """A plan updated from the frame before's (``plan``'s ``last``) through objects moving,
-    turning, and coming into or out of a light's include, a few at a time or many, is
-    value for value the plan made whole: its rows, instances, tile sums and keys."""
+    turning, taking another field, and coming into or out of a light's include, a few at a
+    time or many, is value for value the plan made whole: its rows, instances, tile sums and
+    keys."""
     rng = np.random.default_rng(5)
     updated = 0
 
@@ -92,12 +93,13 @@ def test_plans_updated_through_changes_are_planned_whole():
         lights = rng.uniform(-3.0, 3.0, (n_l, 3))
         centres, radii = rng.uniform(-2.0, 2.0, (n, 3)), rng.uniform(0.05, 0.4, n)
         model = matrices(centres)
+        fields = rng.integers(0, 3, n)
         mapped = rng.random(n_l) < 0.8
         include = rng.random((n_l, n)) < 0.7
         geometry = F.PairGeometry().update(lights, centres, radii)
-        last = F.plan(lights, mapped, include, centres, radii, 16384, geometry, model)
+        last = F.plan(lights, mapped, include, centres, radii, 16384, geometry, model, fields=fields)
         for step in range(12):
-            kind = int(rng.integers(0, 5))
+            kind = int(rng.integers(0, 6))
             if kind == 0:  # a few move
                 m = rng.choice(n, size=max(1, n // 8), replace=False)
                 centres[m] += rng.normal(0.0, 0.3, (len(m), 3))
@@ -112,19 +114,21 @@ def test_plans_updated_through_changes_are_planned_whole():
                 j = int(np.where(include[0], geometry.dist[0] + radii, -np.inf).argmax())
                 centres[j] = lights[0] + 0.3
                 model = matrices(centres)
+            elif kind == 4:  # one takes another field where it stands
+                fields = fields.copy()
+                fields[rng.integers(n)] += 1
             else:  # half of them move
                 centres[rng.choice(n, size=n // 2, replace=False)] += 0.01
                 model = matrices(centres)
             geometry.update(lights, centres, radii)
-            a = F.plan(lights, mapped, include, centres, radii, 16384, geometry, model, last)
-            b = F.plan(lights, mapped, include, centres, radii, 16384, None, model)
-            updated += (
-                F._update(last, lights, mapped, include, centres, radii, 16384, geometry, model) is not None
-            )
+            a = F.plan(lights, mapped, include, centres, radii, 16384, geometry, model, last, fields)
+            b = F.plan(lights, mapped, include, centres, radii, 16384, None, model, fields=fields)
+            again = F._update(last, lights, mapped, include, centres, radii, 16384, geometry, model, fields)
+            updated += again is not None
             for name in ("mapped", "rows", "light_rows", "order", "instances", "sums"):
                 assert np.array_equal(getattr(a, name), getattr(b, name)), (trial, step, name)
             assert (a.face, a.cols, a.height, a.objects) == (b.face, b.cols, b.height, b.objects)
-            assert np.array_equal(F.tile_keys(a), F.tile_keys(b, model))
+            assert np.array_equal(F.tile_keys(a), F.tile_keys(b, model, fields))
             assert np.array_equal(
                 a.instance_rows(a.order[a.runs([1, 2])]), a.instances[np.isin(a.tiles, [1, 2])]
             )
