@@ -8,6 +8,7 @@ mesh/primitive and albedo (see ``ObjectMesh.content_hash`` in mesh.py).
 from __future__ import annotations
 
 import dataclasses
+import operator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,7 +17,9 @@ import numpy as np
 from lightslab.core.geometry import trs_matrix
 
 _EDITS = [0]
-"""Attribute sets on any ``ObjectDesc`` or ``Light`` in this process (``scene_edits``)."""
+"""Attribute sets on any ``ObjectDesc`` or ``Light`` in this process (``scene_edits``). Each
+item also keeps the count of its own last set as ``_edit`` (``SeenList.changed``)."""
+_STAMP = operator.attrgetter("_edit")
 
 
 def _plain(names: frozenset[str], name: str, value: object) -> object:
@@ -55,6 +58,18 @@ class SeenList:
 
     def see(self, items: list) -> None:
         self._last = (_EDITS[0], list(items))
+
+    def changed(self, items: list) -> np.ndarray | None:
+        """The indices of the items that are not the ones last seen at their places, or were
+        edited since (``see``); None when no list was seen, or one of another length. Two
+        passes in C over the list, so that a caller can look at the few that changed."""
+        last = self._last
+        if last is None or len(last[1]) != len(items):
+            return None
+        n = len(items)
+        other = np.fromiter(map(operator.is_not, items, last[1]), dtype=bool, count=n)
+        edited = np.fromiter(map(_STAMP, items), dtype=np.int64, count=n) > last[0]
+        return np.flatnonzero(other | edited)
 
 
 SLAB_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
@@ -137,6 +152,7 @@ class ObjectDesc:
     def __setattr__(self, name: str, value: object) -> None:
         object.__setattr__(self, name, _plain(_OBJECT_VECTORS, name, value))
         _EDITS[0] += 1
+        object.__setattr__(self, "_edit", _EDITS[0])
 
     def model_matrix(self) -> np.ndarray:
         """Object space -> world space."""
@@ -161,6 +177,7 @@ class Light:
     def __setattr__(self, name: str, value: object) -> None:
         object.__setattr__(self, name, _plain(_LIGHT_VECTORS, name, value))
         _EDITS[0] += 1
+        object.__setattr__(self, "_edit", _EDITS[0])
 
 
 @dataclass

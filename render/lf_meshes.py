@@ -149,6 +149,23 @@ class MeshPass:
         again when one changed."""
         if self._seen.same(scene.objects):
             return
+        changed = self._seen.changed(scene.objects) if self._looks is not None else None
+        if changed is not None:  # (the same number of objects: those that changed alone)
+            looks = list(self._looks)
+            reset = False
+            for j in changed.tolist():
+                look = _LOOK(scene.objects[j])
+                reset = reset or look[:3] != looks[j][:3]
+                looks[j] = look
+            if reset:
+                self._index = np.full(len(scene.objects), -1, dtype=np.int64)
+                self._thin_of = None
+            if len(changed):
+                self._albedo = self._albedo.copy()
+                self._albedo[changed] = np.array([looks[j][3] for j in changed.tolist()], dtype=np.float32)
+            self._looks = tuple(looks)
+            self._seen.see(scene.objects)
+            return
         looks = tuple(map(_LOOK, scene.objects))
         if looks != self._looks:
             last = self._looks

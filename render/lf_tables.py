@@ -344,6 +344,10 @@ class SceneTables:
         a moving camera)."""
         if self._placed is not None and self._unmoved.same(scene.objects):
             return self._placed[1]  # (the blocks hold its tables and matrices)
+        if self._placed is not None:
+            placed = self._few_moved(scene)
+            if placed is not None:
+                return placed
         where = tuple(map(_PLACEMENT, scene.objects))
         if self._placed is not None and self._placed[0] == where:
             self._unmoved.see(scene.objects)
@@ -366,12 +370,39 @@ class SceneTables:
             placed = _moved(last[1], [scene.objects[i] for i in moved.tolist()], moved)
         else:
             placed = _placed(table, scene.objects)
-        if n:  # column-major mat4 rows of std140 arrays
-            self.inverse.write(placed.inverse.transpose(0, 2, 1).astype(np.float32).tobytes())
-            self.model.write(placed.model.transpose(0, 2, 1).astype(np.float32).tobytes())
+        self._write_matrices(placed)
         self._placed = (where, placed)
         self._unmoved.see(scene.objects)
         return placed
+
+    def _few_moved(self, scene: Scene) -> Placed | None:
+        """``upload_objects`` of a list of the objects last placed where at most one in
+        ``MOVED_SHARE`` changed (``SeenList.changed``) and none changed its name: those are
+        compared and the ones that moved placed again; None for the whole comparison."""
+        where, last = self._placed
+        n = len(where)
+        changed = self._unmoved.changed(scene.objects)
+        if changed is None or len(changed) * MOVED_SHARE > n:
+            return None
+        now = [_PLACEMENT(scene.objects[j]) for j in changed.tolist()]
+        if any(a[0] != where[j][0] for a, j in zip(now, changed.tolist(), strict=True)):
+            return None
+        moved = [(j, a) for a, j in zip(now, changed.tolist(), strict=True) if a != where[j]]
+        if moved:
+            rows = np.array([j for j, _ in moved], dtype=np.int64)
+            last = _moved(last, [scene.objects[j] for j, _ in moved], rows)
+            self._write_matrices(last)
+            where = list(where)
+            for j, a in moved:
+                where[j] = a
+            self._placed = (tuple(where), last)
+        self._unmoved.see(scene.objects)
+        return last
+
+    def _write_matrices(self, placed: Placed) -> None:
+        if len(placed.model):  # column-major mat4 rows of std140 arrays
+            self.inverse.write(placed.inverse.transpose(0, 2, 1).astype(np.float32).tobytes())
+            self.model.write(placed.model.transpose(0, 2, 1).astype(np.float32).tobytes())
 
     def occluders(self, scene: Scene, placed: Placed, lights: np.ndarray) -> np.ndarray:
         """``lf_geometry.occluder_mask`` of the frame: (light, object) pairs that may cast,

@@ -240,8 +240,13 @@ class LightFieldRenderer:
 
     # ------------------------------------------------------------------ scene -> GPU state
     def check_scene(self, scene: Scene) -> None:
-        if self._checked == len(scene.lights) and self._checked_objects.same(scene.objects):
-            return  # (the objects and the number of lights last found fit)
+        if self._checked == len(scene.lights):
+            if self._checked_objects.same(scene.objects):
+                return  # (the objects and the number of lights last found fit)
+            changed = self._checked_objects.changed(scene.objects)
+            if changed is not None and all(scene.objects[j].name in self.fields for j in changed.tolist()):
+                self._checked_objects.see(scene.objects)
+                return  # (as many objects as were found to fit; those that changed have fields)
         if not self.fields.keys() >= {o.name for o in scene.objects}:  # (one set test)
             missing = [o.name for o in scene.objects if o.name not in self.fields]
             raise BundleError(

@@ -376,3 +376,27 @@ def test_seen_lists_notice_edits_and_list_changes() -> None:
     assert seen.same(lights)
     lights[1].intensity = 2.0
     assert not seen.same(lights)
+
+
+def test_seen_lists_name_the_items_that_changed() -> None:
+    """``SeenList.changed``: the indices of the items edited since the list was seen, or not
+    the same items at their places (an equal copy included); none for the same list; None
+    before any list was seen, or for a list of another length."""
+    objects = [ObjectDesc(name=f"o{i}", primitive=Primitive("sphere")) for i in range(6)]
+    seen = SeenList()
+    assert seen.changed(objects) is None
+    seen.see(objects)
+    assert seen.changed(objects).tolist() == [] and seen.changed(list(objects)).tolist() == []
+    objects[4].translation = (1.0, 0.0, 0.0)
+    objects[1].albedo = objects[1].albedo  # (an edit, even to the same value)
+    now = list(objects)
+    now[2] = dataclasses.replace(objects[2])  # equal, but another object
+    assert seen.changed(now).tolist() == [1, 2, 4]
+    assert seen.changed(objects[:5]) is None
+    seen.see(now)
+    assert seen.changed(now).tolist() == []
+    assert seen.changed(objects).tolist() == [2]  # (the object that was swapped back)
+    lights = [Light(name="a"), Light(name="b")]
+    seen.see(lights)
+    lights[0].position = (0.0, 5.0, 0.0)
+    assert seen.changed(lights).tolist() == [0]
