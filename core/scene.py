@@ -18,8 +18,17 @@ from lightslab.core.geometry import trs_matrix
 
 _EDITS = [0]
 """Attribute sets on any ``ObjectDesc`` or ``Light`` in this process (``scene_edits``). Each
-item also keeps the count of its own last set as ``_edit`` (``SeenList.changed``)."""
+item also keeps the count of its own last set as ``_edit``: its version. ``Scene.copy`` gives
+each copy its original's, so two items of one version hold the same values
+(``SeenList.changed``)."""
 _STAMP = operator.attrgetter("_edit")
+
+
+def _copied(item):
+    """A copy of an ``ObjectDesc`` or ``Light``, of its version."""
+    out = dataclasses.replace(item)
+    object.__setattr__(out, "_edit", item._edit)
+    return out
 
 
 def _plain(names: frozenset[str], name: str, value: object) -> object:
@@ -51,6 +60,7 @@ class SeenList:
 
     def __init__(self) -> None:
         self._last: tuple[int, list] | None = None
+        self._versions: np.ndarray | None = None
 
     def same(self, items: list) -> bool:
         last = self._last
@@ -58,18 +68,18 @@ class SeenList:
 
     def see(self, items: list) -> None:
         self._last = (_EDITS[0], list(items))
+        self._versions = np.fromiter(map(_STAMP, items), dtype=np.int64, count=len(items))
 
     def changed(self, items: list) -> np.ndarray | None:
-        """The indices of the items that are not the ones last seen at their places, or were
-        edited since (``see``); None when no list was seen, or one of another length. Two
-        passes in C over the list, so that a caller can look at the few that changed."""
+        """The indices of the items whose version (``_EDITS``) is not that of the item last
+        seen at their place: edited since, or another item that is not an unedited copy of it
+        (``Scene.copy``); None when no list was seen, or one of another length. A pass in C
+        over the list, so that a caller can look at the few that changed."""
         last = self._last
         if last is None or len(last[1]) != len(items):
             return None
-        n = len(items)
-        other = np.fromiter(map(operator.is_not, items, last[1]), dtype=bool, count=n)
-        edited = np.fromiter(map(_STAMP, items), dtype=np.int64, count=n) > last[0]
-        return np.flatnonzero(other | edited)
+        now = np.fromiter(map(_STAMP, items), dtype=np.int64, count=len(items))
+        return np.flatnonzero(now != self._versions)
 
 
 SLAB_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
@@ -205,12 +215,14 @@ class Scene:
     animation: list[AnimationKey] = field(default_factory=list)
 
     def copy(self) -> Scene:
+        """A copy whose lists, objects and lights can be edited apart from this scene's (its
+        objects and lights of their originals' versions: ``SeenList.changed``)."""
         return dataclasses.replace(
             self,
             camera=dataclasses.replace(self.camera),
             ambient=dataclasses.replace(self.ambient),
-            objects=[dataclasses.replace(o) for o in self.objects],
-            lights=[dataclasses.replace(lt) for lt in self.lights],
+            objects=[_copied(o) for o in self.objects],
+            lights=[_copied(lt) for lt in self.lights],
             animation=list(self.animation),
         )
 

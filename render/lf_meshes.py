@@ -31,7 +31,7 @@ from lightslab.gl.gpu_mesh import GpuMesh, GpuMeshCache, object_key
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
 from lightslab.render.lf_common import DRAW_WIDTH, PassUnits, Unit, row_texture, runs, set_uniform
-from lightslab.render.lf_tables import field_texel
+from lightslab.render.lf_tables import MOVED_SHARE, field_texel
 
 __all__ = [
     "MeshCloseups",
@@ -150,7 +150,7 @@ class MeshPass:
         if self._seen.same(scene.objects):
             return
         changed = self._seen.changed(scene.objects) if self._looks is not None else None
-        if changed is not None:  # (the same number of objects: those that changed alone)
+        if changed is not None and len(changed) * MOVED_SHARE <= len(scene.objects):  # (those alone)
             looks = list(self._looks)
             reset = False
             for j in changed.tolist():

@@ -53,7 +53,7 @@ from lightslab.render.lf_mesh_shadows import MeshShadowPass
 from lightslab.render.lf_meshes import MeshCloseups, MeshPass, pixels_per_unit
 from lightslab.render.lf_occlusion import OcclusionPass
 from lightslab.render.lf_shading import ShadingPass
-from lightslab.render.lf_tables import MAX_LIGHTS, MAX_OBJECTS, SceneTables
+from lightslab.render.lf_tables import MAX_LIGHTS, MAX_OBJECTS, MOVED_SHARE, SceneTables
 from lightslab.render.vq_atlas import VQAtlas
 
 __all__ = ["DEBUG_MODES", "MAX_LIGHTS", "MAX_OBJECTS", "LightFieldOptions", "LightFieldRenderer"]
@@ -244,7 +244,8 @@ class LightFieldRenderer:
             if self._checked_objects.same(scene.objects):
                 return  # (the objects and the number of lights last found fit)
             changed = self._checked_objects.changed(scene.objects)
-            if changed is not None and all(scene.objects[j].name in self.fields for j in changed.tolist()):
+            few = changed is not None and len(changed) * MOVED_SHARE <= len(scene.objects)
+            if few and all(scene.objects[j].name in self.fields for j in changed.tolist()):
                 self._checked_objects.see(scene.objects)
                 return  # (as many objects as were found to fit; those that changed have fields)
         if not self.fields.keys() >= {o.name for o in scene.objects}:  # (one set test)

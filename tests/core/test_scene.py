@@ -13,7 +13,7 @@ import pytest
 from scene_cases import BASE, INVALID, dump
 
 from lightslab.core.errors import SceneError
-from lightslab.core.scene import SLAB_NAMES, Light, ObjectDesc, Primitive, SeenList
+from lightslab.core.scene import SLAB_NAMES, Light, ObjectDesc, Primitive, Scene, SeenList
 from lightslab.core.scene_load import load_scene
 from lightslab.core.scene_save import save_scene, scene_to_toml
 
@@ -380,8 +380,9 @@ def test_seen_lists_notice_edits_and_list_changes() -> None:
 
 def test_seen_lists_name_the_items_that_changed() -> None:
     """``SeenList.changed``: the indices of the items edited since the list was seen, or not
-    the same items at their places (an equal copy included); none for the same list; None
-    before any list was seen, or for a list of another length."""
+    the same items at their places (an equal object made anew included); none for the same
+    list, nor for a ``Scene.copy`` of it; None before any list was seen, or for a list of
+    another length."""
     objects = [ObjectDesc(name=f"o{i}", primitive=Primitive("sphere")) for i in range(6)]
     seen = SeenList()
     assert seen.changed(objects) is None
@@ -400,3 +401,11 @@ def test_seen_lists_name_the_items_that_changed() -> None:
     seen.see(lights)
     lights[0].position = (0.0, 5.0, 0.0)
     assert seen.changed(lights).tolist() == [0]
+    scene = Scene(objects=list(objects), lights=lights)
+    copy = scene.copy()
+    seen.see(scene.objects)
+    assert seen.changed(copy.objects).tolist() == []  # (unedited copies)
+    copy.objects[3].scale = 3.0
+    scene.objects[5].translation = (0.0, 2.0, 0.0)  # the original edited after it was copied
+    seen.see(scene.objects)
+    assert seen.changed(copy.objects).tolist() == [3, 5]
