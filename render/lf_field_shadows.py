@@ -120,6 +120,32 @@ def face_masks(rel: np.ndarray, radii: np.ndarray) -> np.ndarray:
 
 
 @dataclass
+class PlanInputs:
+    """What a ``FieldMapPlan`` was made of, for ``plan`` to update it to the next frame."""
+
+    asked: np.ndarray
+    """Per light, whether it was asked for a map (before the atlas' fit)."""
+    lights: np.ndarray
+    max_size: int
+    centres: np.ndarray
+    radii: np.ndarray
+    include: np.ndarray
+    """(mapped lights, n) the include mask of the mapped lights."""
+    model: np.ndarray
+    fields: np.ndarray | None
+    hashes: np.ndarray
+    """Per object, its ``object_hashes``."""
+    farthest: np.ndarray
+    """Per mapped light, the farthest reach of its objects' spheres (-inf: none) ..."""
+    arg_far: np.ndarray
+    """... the object that gives it ..."""
+    nearest: np.ndarray
+    """... the nearest ..."""
+    arg_near: np.ndarray
+    """... and the object that gives that."""
+
+
+@dataclass
 class FieldMapPlan:
     """A frame's maps: which lights have one, their tiles, and the instances drawn."""
 
@@ -143,11 +169,8 @@ class FieldMapPlan:
     sums: np.ndarray | None = None
     """Per tile, the wrapping sum of its instances' words (``instance_words``): ``tile_keys``
     without the light rows. None when planned without the objects' matrices."""
-    made_of: tuple | None = None
-    """What ``update`` needs to plan the next frame from this one: the mapped lights asked,
-    their positions, the device's size, the spheres, the include mask of the mapped lights,
-    the matrices, the objects' hashes (``object_hashes``), per mapped light its farthest
-    and nearest sphere's reach and the objects that give them, and the field rows."""
+    made_of: PlanInputs | None = None
+    """What it was made of (None when planned without the matrices)."""
 
     @property
     def tiles(self) -> np.ndarray:
@@ -430,10 +453,10 @@ def plan(lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: n
     if model is not None:
         hashes = object_hashes(model, n, fields)
         out.sums = tile_sums(tiles, instance_words(hashes, objects), 6 * len(li))
-        out.made_of = (
+        out.made_of = PlanInputs(
             mapped.copy(), np.array(lights, dtype=np.float64), max_size, np.array(centres, dtype=np.float64),
-            np.array(radii, dtype=np.float64), np.array(inc, dtype=bool), np.array(model), hashes,
-            (farthest, arg_far, nearest, arg_near), None if fields is None else np.array(fields),
+            np.array(radii, dtype=np.float64), np.array(inc, dtype=bool), np.array(model),
+            None if fields is None else np.array(fields), hashes, farthest, arg_far, nearest, arg_near,
         )  # fmt: skip
     return out
 
@@ -455,48 +478,47 @@ def _update(last: FieldMapPlan, lights: np.ndarray, mapped: np.ndarray, include:
     changed objects' instances taken out and put in again at their place in the order, their
     words out of and into the tiles' sums, and the lights' near and far found again where a
     changed object was or is their farthest or nearest."""
-    if last.made_of is None:
-        return None
-    asked, old_lights, old_size, old_centres, old_radii, old_inc, old_model, old_hashes, reach, old_fields = (
-        last.made_of
-    )
+    was = last.made_of
     n = len(centres)
     if (
-        n != last.objects
-        or max_size != old_size
-        or not np.array_equal(asked, mapped)
-        or not np.array_equal(old_lights, lights)
-        or (old_fields is None) != (fields is None)
+        was is None
+        or n != last.objects
+        or max_size != was.max_size
+        or not np.array_equal(was.asked, mapped)
+        or not np.array_equal(was.lights, lights)
+        or (was.fields is None) != (fields is None)
     ):
         return None
     li = np.flatnonzero(last.mapped)
     if not len(li):
         return None
     inc = include if len(li) == len(lights) else include[li]
-    changed = (centres != old_centres).any(axis=1) | (radii != old_radii) | (inc != old_inc).any(axis=0)
-    changed |= (model != old_model).reshape(n, -1).any(axis=1)
+    changed = (centres != was.centres).any(axis=1) | (radii != was.radii) | (inc != was.include).any(axis=0)
+    changed |= (model != was.model).reshape(n, -1).any(axis=1)
     if fields is not None:
-        changed |= fields != old_fields
+        changed |= fields != was.fields
     moved = np.flatnonzero(changed)
     if len(moved) * MOVED_SHARE > n:
         return None
     out = FieldMapPlan(mapped=last.mapped, face=last.face, cols=last.cols, height=last.height, objects=n)
     out.rows, out.light_rows = last.rows.copy(), last.light_rows.copy()
-    farthest, arg_far, nearest, arg_near = (a.copy() for a in reach)
-    hashes = old_hashes.copy()
+    farthest, arg_far, nearest, arg_near = (
+        a.copy() for a in (was.farthest, was.arg_far, was.nearest, was.arg_near)
+    )
+    hashes = was.hashes.copy()
     if len(moved):
         hashes[moved] = object_hashes(model[moved], n, None if fields is None else fields[moved])
         # the changed objects' instances out (found again from where they were: each pair's
         # faces are its own arithmetic), and in again where they now fall
-        was = face_masks(old_centres[moved][None, :, :] - lights[li][:, None, :], old_radii[moved])
-        was = was.transpose(0, 2, 1) & old_inc[:, None, moved]
-        tile, col = np.nonzero(was.reshape(6 * len(li), len(moved)))
+        before = face_masks(was.centres[moved][None, :, :] - lights[li][:, None, :], was.radii[moved])
+        before = before.transpose(0, 2, 1) & was.include[:, None, moved]
+        tile, col = np.nonzero(before.reshape(6 * len(li), len(moved)))
         out_order = np.sort(tile * n + moved[col])
         at = np.searchsorted(last.order, out_order)
         if len(out_order) and (at.max() >= len(last.order) or not np.array_equal(last.order[at], out_order)):
             return None
         sums = last.sums.copy()
-        np.subtract.at(sums, out_order // n, instance_words(old_hashes, out_order % n))
+        np.subtract.at(sums, out_order // n, instance_words(was.hashes, out_order % n))
         faces = pairs.faces[:, :, moved][li]
         tile, col = np.nonzero((faces & inc[:, None, moved]).reshape(6 * len(li), len(moved)))
         objects = moved[col]
@@ -523,14 +545,14 @@ def _update(last: FieldMapPlan, lights: np.ndarray, mapped: np.ndarray, include:
         farthest[up], arg_far[up] = far_new[up, best_far[up]], moved[best_far[up]]
         down = rest & (near_new[rows, best_near] < nearest)
         nearest[down], arg_near[down] = near_new[down, best_near[down]], moved[best_near[down]]
-        for k in np.flatnonzero((farthest != reach[0]) | (nearest != reach[2])).tolist():
+        for k in np.flatnonzero((farthest != was.farthest) | (nearest != was.nearest)).tolist():
             _light_row(out, k, int(li[k]), lights, float(farthest[k]), float(nearest[k]))
     else:
         out.order, out.sums = last.order, last.sums
-    out.made_of = (
-        asked, old_lights, max_size, np.array(centres, dtype=np.float64), np.array(radii, dtype=np.float64),
-        np.array(inc, dtype=bool), np.array(model), hashes, (farthest, arg_far, nearest, arg_near),
-        None if fields is None else np.array(fields),
+    out.made_of = PlanInputs(
+        was.asked, was.lights, max_size, np.array(centres, dtype=np.float64), np.array(radii, dtype=np.float64),
+        np.array(inc, dtype=bool), np.array(model), None if fields is None else np.array(fields), hashes,
+        farthest, arg_far, nearest, arg_near,
     )  # fmt: skip
     return out
 
