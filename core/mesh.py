@@ -274,7 +274,7 @@ def _load_file_cached(path: str, mtime: float, node: str | None, albedo: tuple) 
     return parts
 
 
-def _mesh_key(obj: ObjectDesc, albedo=None) -> tuple:
+def _mesh_key(obj: ObjectDesc, albedo: tuple[float, float, float] | None = None) -> tuple:
     albedo = tuple(float(a) for a in (obj.albedo if albedo is None else albedo))
     if obj.mesh is not None:
         file, node = _split_node(Path(obj.mesh))
@@ -304,7 +304,7 @@ def _load_uncached(key: tuple, prim: Primitive | None) -> ObjectMesh:
     return ObjectMesh(name=str(key[1]), parts=list(parts), bounds=bounds)
 
 
-def load_object_mesh(obj: ObjectDesc, albedo=None) -> ObjectMesh:
+def load_object_mesh(obj: ObjectDesc, albedo: tuple[float, float, float] | None = None) -> ObjectMesh:
     """The object's mesh in its own frame (``albedo``: in place of the object's, when given).
 
     Cached per file (path, mtime, node) or primitive, and albedo: every renderer calls this

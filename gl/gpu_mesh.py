@@ -175,7 +175,7 @@ class GpuMesh:
         self.parts.clear()
 
 
-def object_key(obj: ObjectDesc, albedo=None) -> tuple:
+def object_key(obj: ObjectDesc, albedo: tuple[float, float, float] | None = None) -> tuple:
     """What decides an object's mesh (file + mtime or primitive, and albedo: ``albedo`` in
     place of the object's, when given), not its placement.
 
@@ -219,7 +219,7 @@ class GpuMeshCache:
             gpu = self._by_hash[key] = GpuMesh(self.ctx, mesh, mipmaps=self.mipmaps)
         return gpu
 
-    def for_object(self, obj: ObjectDesc, albedo=None) -> GpuMesh:
+    def for_object(self, obj: ObjectDesc, albedo: tuple[float, float, float] | None = None) -> GpuMesh:
         """The uploaded mesh of a scene object (``albedo``: in place of its own, when given);
         loads it (MeshError on bad files) when new."""
         key = object_key(obj, albedo)

@@ -53,7 +53,7 @@ from lightslab.render.lf_common import (
     row_texture,
     set_uniform,
 )
-from lightslab.render.lf_tables import MOVED_SHARE
+from lightslab.render.lf_tables import MOVED_SHARE, ObjectTable, Placed
 
 MAPS_FROM = 64
 """(light, occluder) pairs a frame needs, after culling, for ``"auto"`` to give its lights
@@ -599,6 +599,41 @@ def tile_keys(
     return _mix(sums, np.repeat(per_light, 6)[:n_tiles])
 
 
+@dataclass
+class _FrameInputs:
+    """What ``FieldShadowPass.frame`` was last given, and the key that stands for it."""
+
+    placed: Placed
+    may: np.ndarray
+    """The frame's arrays (the same objects are passed again while nothing moves) ..."""
+    mode: str
+    lights: np.ndarray
+    excluded: np.ndarray
+    model: np.ndarray
+    may_values: np.ndarray
+    """... and copies of their values."""
+    table: ObjectTable
+    key: bytes
+
+    def holds(
+        self, placed: Placed, may: np.ndarray, mode: str, lights: np.ndarray, excluded: np.ndarray
+    ) -> bool:
+        """Whether these inputs have the values kept: the same arrays, or equal ones."""
+        if (
+            mode != self.mode
+            or not np.array_equal(self.lights, lights)
+            or not np.array_equal(self.excluded, excluded)
+        ):
+            return False
+        if placed is self.placed and may is self.may:
+            return True
+        return (
+            placed.table is self.table
+            and np.array_equal(self.model, placed.model)
+            and np.array_equal(self.may_values, may)
+        )
+
+
 class FieldShadowPass:
     """The atlas of the lights' maps of the fields, their block and their draw."""
 
@@ -615,12 +650,9 @@ class FieldShadowPass:
         """Its own programs: the bench's fetch counter counts screen pixels, and the maps'
         texels are none."""
         self._plan: tuple[bytes, FieldMapPlan] | None = None
-        self._inputs: tuple | None = None
-        """The last frame's placements, occluder mask, mode, lights and exclusions, the count
-        that stands for their values, copies of the matrices and the mask, and the objects'
-        table (``frame``)."""
+        self._inputs: _FrameInputs | None = None
         self._inputs_seen = 0
-        """Counts the distinct inputs ``frame`` was given: its key of them."""
+        """Counts the distinct inputs ``frame`` was given: their keys."""
         self._pairs: tuple | None = None
         """(digest, casts-nothing mask, per object its mapped pairs) of the last frame."""
         self.map: moderngl.Texture | None = None
@@ -660,33 +692,16 @@ class FieldShadowPass:
         their meshes' maps alone) and those that cast from their volumes alone. Kept from the
         last frame when the lights and the objects are where they were. ``lights``: their
         positions (``SceneTables.light_positions``)."""
-        memo = self._inputs  # (the same placements and mask objects are kept while still)
-        if (
-            memo is not None
-            and memo[0] is placed
-            and memo[1] is may
-            and memo[2] == mode
-            and np.array_equal(memo[3], lights)
-            and np.array_equal(memo[4], excluded)
-        ):
-            first = memo[5]
+        memo = self._inputs
+        if memo is not None and memo.holds(placed, may, mode, lights, excluded):
+            memo.placed, memo.may = placed, may  # (the next frame's arrays may be these)
         else:
-            same = (
-                memo is not None
-                and memo[2] == mode
-                and memo[8] is placed.table
-                and np.array_equal(memo[3], lights)
-                and np.array_equal(memo[4], excluded)
-                and np.array_equal(memo[6], placed.model)
-                and np.array_equal(memo[7], may)
-            )
-            if not same:
-                self._inputs_seen += 1
-            first = self._inputs_seen.to_bytes(8, "little")
-            self._inputs = (
-                placed, may, mode, np.array(lights), np.array(excluded, dtype=bool), first, np.array(placed.model),
-                np.array(may, dtype=bool), placed.table,
+            self._inputs_seen += 1
+            memo = self._inputs = _FrameInputs(
+                placed, may, mode, np.array(lights), np.array(excluded, dtype=bool), np.array(placed.model),
+                np.array(may, dtype=bool), placed.table, self._inputs_seen.to_bytes(8, "little"),
             )  # fmt: skip
+        first = memo.key
         if self._mapped is None or self._mapped[0] != first:
             inside = np.zeros(len(lights), dtype=bool)
             geometry = None

@@ -149,36 +149,32 @@ class MeshPass:
         again when one changed."""
         if self._seen.same(scene.objects):
             return
-        changed = self._seen.changed(scene.objects) if self._looks is not None else None
-        if changed is not None and len(changed) * MOVED_SHARE <= len(scene.objects):  # (those alone)
-            looks = list(self._looks)
-            reset = False
-            for j in changed.tolist():
-                look = _LOOK(scene.objects[j])
-                reset = reset or look[:3] != looks[j][:3]
-                looks[j] = look
-            if reset:
-                self._index = np.full(len(scene.objects), -1, dtype=np.int64)
+        objects, last = scene.objects, self._looks
+        changed = self._seen.changed(objects) if last is not None else None
+        if changed is not None and len(changed) * MOVED_SHARE <= len(objects):  # (those alone)
+            rows = changed.tolist()
+            looks = list(last)
+            for j in rows:
+                looks[j] = _LOOK(objects[j])
+            looks = tuple(looks)
+            pairs = [(looks[j], last[j]) for j in rows]
+            differ = any(a != b for a, b in pairs)
+        else:
+            rows = None
+            looks = tuple(map(_LOOK, objects))
+            pairs = zip(looks, last or (), strict=False)
+            differ = looks != last
+        if differ:
+            if last is None or len(last) != len(looks) or any(a[:3] != b[:3] for a, b in pairs):
+                self._index = np.full(len(objects), -1, dtype=np.int64)
                 self._thin_of = None
-            if len(changed):
+            if rows is None:
+                self._albedo = np.array([look[3] for look in looks], dtype=np.float32).reshape(-1, 3)
+            else:
                 self._albedo = self._albedo.copy()
-                self._albedo[changed] = np.array([looks[j][3] for j in changed.tolist()], dtype=np.float32)
-            self._looks = tuple(looks)
-            self._seen.see(scene.objects)
-            return
-        looks = tuple(map(_LOOK, scene.objects))
-        if looks != self._looks:
-            last = self._looks
-            if (
-                last is None
-                or len(last) != len(looks)
-                or any(a[:3] != b[:3] for a, b in zip(looks, last, strict=True))
-            ):
-                self._index = np.full(len(scene.objects), -1, dtype=np.int64)
-                self._thin_of = None
-            self._albedo = np.array([look[3] for look in looks], dtype=np.float32).reshape(-1, 3)
+                self._albedo[rows] = np.array([looks[j][3] for j in rows], dtype=np.float32).reshape(-1, 3)
             self._looks = looks
-        self._seen.see(scene.objects)
+        self._seen.see(objects)
 
     def mesh_index(self, scene: Scene, which: np.ndarray) -> np.ndarray:
         """(len(which),) the row in ``gpus`` of the mesh of each object ``which`` names, or

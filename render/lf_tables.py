@@ -341,68 +341,72 @@ class SceneTables:
     def upload_objects(self, scene: Scene) -> Placed:
         """The object tables (all the G-buffer pass reads of the scene). A frame whose objects
         stand where the last one's did keeps the last one's matrices (a still scene seen from
-        a moving camera)."""
-        if self._placed is not None and self._unmoved.same(scene.objects):
-            return self._placed[1]  # (the blocks hold its tables and matrices)
-        if self._placed is not None:
-            placed = self._few_moved(scene)
-            if placed is not None:
-                return placed
-        where = tuple(map(_PLACEMENT, scene.objects))
-        if self._placed is not None and self._placed[0] == where:
-            self._unmoved.see(scene.objects)
-            return self._placed[1]
-        names = tuple(map(_NAME, scene.objects))
-        table = self.object_table(names)
-        if table.codes is None:
-            table.codes = lf_geometry.primitive_codes(scene.objects)
-        if names != self._static_names:
-            self.field_rows.write(table.fields)
-            self.slabs.write(table.slabs)
-            self.instances.write(table.instances.tobytes())
-            self._static_names = names
-        n = len(names)
+        a moving camera); one in which at most one object in ``MOVED_SHARE`` moved places
+        those alone and writes their rows of the matrix blocks."""
         last = self._placed
-        moved = None
-        if last is not None and last[1].table is table:  # the same objects: those that moved
-            moved = np.flatnonzero(np.fromiter(map(operator.ne, where, last[0]), dtype=bool, count=n))
-        if moved is not None and len(moved) * MOVED_SHARE <= n:
+        if last is not None and self._unmoved.same(scene.objects):
+            return last[1]  # (the blocks hold its tables and matrices)
+        few = self._few_changed(scene) if last is not None else None
+        if few is not None:
+            where, moved = few
+            table = last[1].table
+        else:
+            where = tuple(map(_PLACEMENT, scene.objects))
+            names = tuple(map(_NAME, scene.objects))
+            table = self.object_table(names)
+            if table.codes is None:
+                table.codes = lf_geometry.primitive_codes(scene.objects)
+            if names != self._static_names:
+                self.field_rows.write(table.fields)
+                self.slabs.write(table.slabs)
+                self.instances.write(table.instances.tobytes())
+                self._static_names = names
+            moved = None
+            if last is not None and last[1].table is table:  # the same objects: those that moved
+                moved = np.flatnonzero(
+                    np.fromiter(map(operator.ne, where, last[0]), dtype=bool, count=len(where))
+                )
+        if moved is not None and not len(moved):
+            placed = last[1]
+        elif moved is not None and len(moved) * MOVED_SHARE <= len(where):
             placed = _moved(last[1], [scene.objects[i] for i in moved.tolist()], moved)
+            self._write_matrices(placed, int(moved.min()), int(moved.max()) + 1)
         else:
             placed = _placed(table, scene.objects)
-        self._write_matrices(placed)
+            self._write_matrices(placed, 0, len(where))
         self._placed = (where, placed)
         self._unmoved.see(scene.objects)
         return placed
 
-    def _few_moved(self, scene: Scene) -> Placed | None:
-        """``upload_objects`` of a list of the objects last placed where at most one in
-        ``MOVED_SHARE`` changed (``SeenList.changed``) and none changed its name: those are
-        compared and the ones that moved placed again; None for the whole comparison."""
-        where, last = self._placed
-        n = len(where)
+    def _few_changed(self, scene: Scene) -> tuple[tuple, np.ndarray] | None:
+        """The placements (``_PLACEMENT``) and the rows that moved of a list of the objects last
+        placed where at most one in ``MOVED_SHARE`` changed (``SeenList.changed``) and none
+        changed its name, found from those alone; None where every object is compared."""
+        where = self._placed[0]
         changed = self._unmoved.changed(scene.objects)
-        if changed is None or len(changed) * MOVED_SHARE > n:
+        if changed is None or len(changed) * MOVED_SHARE > len(where):
             return None
-        now = [_PLACEMENT(scene.objects[j]) for j in changed.tolist()]
-        if any(a[0] != where[j][0] for a, j in zip(now, changed.tolist(), strict=True)):
+        rows = changed.tolist()
+        now = [_PLACEMENT(scene.objects[j]) for j in rows]
+        if any(a[0] != where[j][0] for a, j in zip(now, rows, strict=True)):
             return None
-        moved = [(j, a) for a, j in zip(now, changed.tolist(), strict=True) if a != where[j]]
+        moved = [j for a, j in zip(now, rows, strict=True) if a != where[j]]
         if moved:
-            rows = np.array([j for j, _ in moved], dtype=np.int64)
-            last = _moved(last, [scene.objects[j] for j, _ in moved], rows)
-            self._write_matrices(last)
             where = list(where)
-            for j, a in moved:
+            for a, j in zip(now, rows, strict=True):
                 where[j] = a
-            self._placed = (tuple(where), last)
-        self._unmoved.see(scene.objects)
-        return last
+            where = tuple(where)
+        return where, np.array(moved, dtype=np.int64)
 
-    def _write_matrices(self, placed: Placed) -> None:
-        if len(placed.model):  # column-major mat4 rows of std140 arrays
-            self.inverse.write(placed.inverse.transpose(0, 2, 1).astype(np.float32).tobytes())
-            self.model.write(placed.model.transpose(0, 2, 1).astype(np.float32).tobytes())
+    def _write_matrices(self, placed: Placed, first: int, end: int) -> None:
+        """Rows ``first`` to ``end`` of the matrix blocks (column-major mat4 rows of std140
+        arrays)."""
+        if end > first:
+            offset = first * MATRIX_BYTES
+            self.inverse.write(
+                placed.inverse[first:end].transpose(0, 2, 1).astype(np.float32).tobytes(), offset
+            )
+            self.model.write(placed.model[first:end].transpose(0, 2, 1).astype(np.float32).tobytes(), offset)
 
     def occluders(self, scene: Scene, placed: Placed, lights: np.ndarray) -> np.ndarray:
         """``lf_geometry.occluder_mask`` of the frame: (light, object) pairs that may cast,
