@@ -52,34 +52,46 @@ def scene_edits() -> int:
     return _EDITS[0]
 
 
+def versions(items: list) -> np.ndarray:
+    """(len(items),) int64: each item's version (``_edit``), in one pass in C over the list."""
+    return np.fromiter(map(_STAMP, items), dtype=np.int64, count=len(items))
+
+
 class SeenList:
     """Whether a list of objects or lights is the one last seen (``see``): the same items (or
     equal ones) in the same order, with none edited since (``scene_edits``), so what was
     derived from them still holds. The check costs a list comparison (identity first), not a
-    look at each item's fields."""
+    look at each item's fields. ``track``: ``see`` also keeps the items' versions, for
+    ``changed``."""
 
-    def __init__(self) -> None:
+    def __init__(self, track: bool = True) -> None:
         self._last: tuple[int, list] | None = None
         self._versions: np.ndarray | None = None
+        self._track = track
 
     def same(self, items: list) -> bool:
         last = self._last
         return last is not None and last[0] == _EDITS[0] and last[1] == items
 
-    def see(self, items: list) -> None:
+    def see(self, items: list, now: np.ndarray | None = None) -> None:
+        """``items`` seen; ``now``: their ``versions``, where the caller read them (for
+        ``changed``) with no edit since."""
         self._last = (_EDITS[0], list(items))
-        self._versions = np.fromiter(map(_STAMP, items), dtype=np.int64, count=len(items))
+        if self._track:
+            self._versions = versions(items) if now is None else now
 
-    def changed(self, items: list) -> np.ndarray | None:
-        """The indices of the items whose version (``_EDITS``) is not that of the item last
-        seen at their place: edited since, or another item that is not an unedited copy of it
-        (``Scene.copy``); None when no list was seen, or one of another length. A pass in C
-        over the list, so that a caller can look at the few that changed."""
+    def changed(self, items: list, now: np.ndarray | None = None) -> np.ndarray | None:
+        """The indices of the items whose version (``versions``; ``now``, where the caller read
+        them) is not that of the item last seen at their place: edited since, or another item
+        that is not an unedited copy of it (``Scene.copy``); None when no list was seen, or one
+        of another length. A pass in C over the list, so that a caller can look at the few that
+        changed."""
+        if not self._track:
+            raise ValueError("SeenList.changed: this list was made with track=False")
         last = self._last
         if last is None or len(last[1]) != len(items):
             return None
-        now = np.fromiter(map(_STAMP, items), dtype=np.int64, count=len(items))
-        return np.flatnonzero(now != self._versions)
+        return np.flatnonzero((versions(items) if now is None else now) != self._versions)
 
 
 SLAB_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")

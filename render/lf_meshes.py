@@ -26,7 +26,7 @@ from lightslab.bake.budget import too_coarse_for_thin_parts
 from lightslab.bake.fields import ObjectFields
 from lightslab.core.errors import LightslabError
 from lightslab.core.mesh import load_object_mesh
-from lightslab.core.scene import Camera, Scene, SeenList
+from lightslab.core.scene import Camera, Scene, SeenList, versions
 from lightslab.gl.gpu_mesh import GpuMesh, GpuMeshCache, object_key
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
@@ -150,7 +150,8 @@ class MeshPass:
         if self._seen.same(scene.objects):
             return
         objects, last = scene.objects, self._looks
-        changed = self._seen.changed(objects) if last is not None else None
+        now = versions(objects)
+        changed = self._seen.changed(objects, now) if last is not None else None
         if changed is not None and len(changed) * MOVED_SHARE <= len(objects):  # (those alone)
             rows = changed.tolist()
             looks = list(last)
@@ -174,7 +175,7 @@ class MeshPass:
                 self._albedo = self._albedo.copy()
                 self._albedo[rows] = np.array([looks[j][3] for j in rows], dtype=np.float32).reshape(-1, 3)
             self._looks = looks
-        self._seen.see(objects)
+        self._seen.see(objects, now)
 
     def mesh_index(self, scene: Scene, which: np.ndarray) -> np.ndarray:
         """(len(which),) the row in ``gpus`` of the mesh of each object ``which`` names, or

@@ -23,7 +23,7 @@ import numpy as np
 from lightslab.bake.fields import ObjectFields
 from lightslab.core import slab as S
 from lightslab.core.errors import LightslabError
-from lightslab.core.scene import Scene, SeenList
+from lightslab.core.scene import Scene, SeenList, versions
 from lightslab.render import lf_geometry
 from lightslab.render.field_atlas import FieldAtlas
 from lightslab.render.lf_geometry import model_matrices
@@ -246,7 +246,7 @@ class SceneTables:
         self._static_names: tuple[str, ...] | None = None
         self._placed: tuple[tuple, Placed] | None = None
         self._unmoved = SeenList()
-        self._unlit = SeenList()  # (the lights' upload_lights last wrote)
+        self._unlit = SeenList(track=False)  # (the lights' upload_lights last wrote)
         self._occluders: tuple | None = None
         """The last frame's placements and what they gave (``upload_objects``)."""
         self._lights: tuple | None = None
@@ -346,7 +346,8 @@ class SceneTables:
         last = self._placed
         if last is not None and self._unmoved.same(scene.objects):
             return last[1]  # (the blocks hold its tables and matrices)
-        few = self._few_changed(scene) if last is not None else None
+        now = versions(scene.objects)
+        few = self._few_changed(scene, now) if last is not None else None
         if few is not None:
             where, moved = few
             table = last[1].table
@@ -375,15 +376,16 @@ class SceneTables:
             placed = _placed(table, scene.objects)
             self._write_matrices(placed, 0, len(where))
         self._placed = (where, placed)
-        self._unmoved.see(scene.objects)
+        self._unmoved.see(scene.objects, now)
         return placed
 
-    def _few_changed(self, scene: Scene) -> tuple[tuple, np.ndarray] | None:
+    def _few_changed(self, scene: Scene, now: np.ndarray) -> tuple[tuple, np.ndarray] | None:
         """The placements (``_PLACEMENT``) and the rows that moved of a list of the objects last
-        placed where at most one in ``MOVED_SHARE`` changed (``SeenList.changed``) and none
-        changed its name, found from those alone; None where every object is compared."""
+        placed where at most one in ``MOVED_SHARE`` changed (``SeenList.changed``; ``now``: the
+        objects' versions) and none changed its name, found from those alone; None where every
+        object is compared."""
         where = self._placed[0]
-        changed = self._unmoved.changed(scene.objects)
+        changed = self._unmoved.changed(scene.objects, now)
         if changed is None or len(changed) * MOVED_SHARE > len(where):
             return None
         rows = changed.tolist()

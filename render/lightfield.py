@@ -32,7 +32,7 @@ from lightslab.bake.fields import ObjectFields
 from lightslab.bake.vq_codec import CompressedFields
 from lightslab.core.errors import BundleError, LightslabError
 from lightslab.core.geometry import look_at, perspective
-from lightslab.core.scene import Scene, SeenList
+from lightslab.core.scene import Scene, SeenList, versions
 from lightslab.gl.context import bind_default_framebuffer
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import stencil_gl
@@ -243,10 +243,11 @@ class LightFieldRenderer:
         if self._checked == len(scene.lights):
             if self._checked_objects.same(scene.objects):
                 return  # (the objects and the number of lights last found fit)
-            changed = self._checked_objects.changed(scene.objects)
+            now = versions(scene.objects)
+            changed = self._checked_objects.changed(scene.objects, now)
             few = changed is not None and len(changed) * MOVED_SHARE <= len(scene.objects)
             if few and all(scene.objects[j].name in self.fields for j in changed.tolist()):
-                self._checked_objects.see(scene.objects)
+                self._checked_objects.see(scene.objects, now)
                 return  # (as many objects as were found to fit; those that changed have fields)
         if not self.fields.keys() >= {o.name for o in scene.objects}:  # (one set test)
             missing = [o.name for o in scene.objects if o.name not in self.fields]

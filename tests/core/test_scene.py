@@ -13,7 +13,7 @@ import pytest
 from scene_cases import BASE, INVALID, dump
 
 from lightslab.core.errors import SceneError
-from lightslab.core.scene import SLAB_NAMES, Light, ObjectDesc, Primitive, Scene, SeenList
+from lightslab.core.scene import SLAB_NAMES, Light, ObjectDesc, Primitive, Scene, SeenList, versions
 from lightslab.core.scene_load import load_scene
 from lightslab.core.scene_save import save_scene, scene_to_toml
 
@@ -409,3 +409,13 @@ def test_seen_lists_name_the_items_that_changed() -> None:
     scene.objects[5].translation = (0.0, 2.0, 0.0)  # the original edited after it was copied
     seen.see(scene.objects)
     assert seen.changed(copy.objects).tolist() == [3, 5]
+    # the versions read once by the caller, for both calls; a list that keeps none refuses
+    now = versions(copy.objects)
+    assert seen.changed(copy.objects, now).tolist() == [3, 5]
+    seen.see(copy.objects, now)
+    assert seen.changed(copy.objects).tolist() == []
+    untracked = SeenList(track=False)
+    untracked.see(lights)
+    assert untracked.same(lights)
+    with pytest.raises(ValueError, match="track=False"):
+        untracked.changed(lights)
