@@ -18,7 +18,7 @@ import pytest
 from lightslab.bake.baker import bake_scene
 from lightslab.bench.crowd_scene import crowd_scene
 from lightslab.core.errors import LightslabError
-from lightslab.core.scene import BakeSettings
+from lightslab.core.scene import BakeSettings, Light
 from lightslab.gl.gpu_mesh import GpuMeshCache
 from lightslab.image.metrics import compare
 from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
@@ -369,3 +369,103 @@ def test_shadow_volumes_follow_objects_moving_through_the_crowd(gl_clean, crowds
         finally:
             r.release()
         assert not np.array_equal(first, kept), f"the moves change nothing ({n})"
+
+
+def _random_edit(scene, rng) -> str:
+    """One random edit of ``scene`` as a script makes them between frames; returns its kind."""
+    objects, lights = scene.objects, scene.lights
+
+    def some() -> int:
+        return int(rng.integers(1, len(objects)))  # (not the floor)
+
+    def nudge(o, d: float) -> None:
+        t = o.translation
+        o.translation = (t[0] + float(rng.uniform(-d, d)), t[1], t[2] + float(rng.uniform(-d, d)))
+
+    kind = str(rng.choice([
+        "move", "move some", "move all", "turn", "grow", "tint", "swap names", "reorder", "remove",
+        "move light", "dim light", "spot", "add light", "drop light", "camera",
+    ]))  # fmt: skip
+    if kind == "move":
+        nudge(objects[some()], 0.05)
+    elif kind == "move some":
+        for _ in range(len(objects) // 8):
+            nudge(objects[some()], 0.05)
+    elif kind == "move all":
+        for o in objects[1:]:
+            nudge(o, 0.01)
+    elif kind == "turn":
+        a = float(rng.uniform(0.0, 2 * np.pi))
+        objects[some()].rotation = (0.0, float(np.sin(a / 2)), 0.0, float(np.cos(a / 2)))
+    elif kind == "grow":
+        o = objects[some()]
+        o.scale *= float(rng.uniform(0.7, 1.4))
+    elif kind == "tint":
+        objects[some()].albedo = tuple(float(x) for x in rng.uniform(0.0, 1.0, 3))
+    elif kind == "swap names":
+        a, b = objects[some()], objects[some()]
+        a.name, b.name = b.name, a.name
+    elif kind == "reorder":
+        objects.insert(some(), objects.pop(some()))
+    elif kind == "remove":
+        objects.pop(some())
+    elif kind in ("move light", "dim light", "spot"):
+        light = lights[int(rng.integers(0, len(lights)))]
+        if kind == "move light":
+            p = light.position
+            light.position = (
+                p[0] + float(rng.uniform(-0.3, 0.3)),
+                p[1],
+                p[2] + float(rng.uniform(-0.3, 0.3)),
+            )
+        elif kind == "dim light":
+            light.intensity *= float(rng.uniform(0.5, 2.0))
+        elif light.type == "point":
+            light.type, light.direction = (
+                "spot",
+                tuple(-np.asarray(light.position) / np.linalg.norm(light.position)),
+            )
+        else:
+            light.type = "point"
+    elif kind == "add light":
+        at = (float(rng.uniform(-2.0, 2.0)), 3.0, float(rng.uniform(-2.0, 2.0)))
+        lights.append(Light(name=f"added_{len(lights)}", position=at, intensity=1.0))
+    elif kind == "drop light" and len(lights) > 1:
+        lights.pop(int(rng.integers(0, len(lights))))
+    elif kind == "camera":
+        c = scene.camera
+        c.position = (c.position[0] + float(rng.uniform(-0.3, 0.3)), c.position[1], c.position[2])
+    return kind
+
+
+def test_random_edits_render_as_a_fresh_renderer(gl_clean, crowds):
+    """A renderer kept through a sequence of random edits (``_random_edit``: objects moved,
+    turned, grown, tinted, renamed, reordered and removed; lights moved, dimmed, turned to
+    spots and back, added and dropped; the camera moved; every other frame a ``Scene.copy``,
+    as ``scene_at`` makes them) renders each frame as a fresh renderer does, byte for byte:
+    all it keeps from frame to frame (tables, pairs, the maps' plan and tiles, the volumes'
+    memo) holds what finding it again gives. Seen from afar under the maps, then up close
+    with the near objects' volumes and meshes."""
+    _, fields = crowds[1000]
+    rng = np.random.default_rng(7)
+    scene = crowd(250, 16)
+    r = LightFieldRenderer(gl_clean, fields, scene)
+    kinds = collections.Counter()
+    try:
+        for step in range(24):
+            if step == 12:
+                scene.camera.position, scene.camera.target = (0.4, 0.6, 1.2), (0.0, 0.05, 0.0)
+            if step % 2:
+                scene = scene.copy()
+            kind = _random_edit(scene, rng)
+            kinds[kind] += 1
+            kept = r.render(scene, W, H)
+            fresh = LightFieldRenderer(gl_clean, fields, scene)
+            try:
+                assert np.array_equal(kept, fresh.render(scene, W, H)), f"step {step}: {kind}"
+            finally:
+                fresh.release()
+    finally:
+        r.release()
+    print(f"edits: {dict(kinds)}")
+    assert len(kinds) >= 10
