@@ -225,11 +225,21 @@ def face_size(n_lights: int, max_size: int) -> tuple[int, int, int]:
         face //= 2
 
 
+def column_medians(a: np.ndarray) -> np.ndarray:
+    """``np.median(a, axis=0)`` of a (k >= 1, m) array without NaNs, the same values, in a
+    few calls (a frame asks it of a column or two)."""
+    half = a.shape[0] // 2
+    if a.shape[0] % 2:
+        return np.partition(a, half, axis=0)[half]
+    p = np.partition(a, (half - 1, half), axis=0)
+    return (p[half - 1] + p[half]) / 2.0
+
+
 def light_distances(lights: np.ndarray, centres: np.ndarray) -> np.ndarray:
     """Per object, its median distance from the ``lights`` (positions; 0 with none)."""
     if not len(lights):
         return np.zeros(len(centres))
-    return np.median(lf_geometry.distances(lights, centres), axis=0)
+    return column_medians(lf_geometry.distances(lights, centres))
 
 
 VIEW_MARGIN = 2.0
@@ -296,6 +306,12 @@ def volume_shares(far: np.ndarray, centres: np.ndarray, radii: np.ndarray, face:
     return np.clip((pixels / start - 1.0) / (ratio - 1.0), 0.0, 1.0).astype(np.float32)
 
 
+def _within(dist: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Whether each light lies in each sphere, at ``dist`` from its centre, grown by a margin
+    for rounding."""
+    return dist <= radii * (1.0 + 1e-6) + 1e-9
+
+
 class PairGeometry:
     """Per (light, object) pair, the distance from the light to the object's centre and the
     cube faces of the light its bounding sphere meets (``face_masks``), and per object its
@@ -311,6 +327,10 @@ class PairGeometry:
         """(L, n) distances."""
         self.faces = np.zeros((0, 6, 0), dtype=bool)
         """(L, 6, n) faces met (``face_masks``, a light's faces in turn: the maps' tile order)."""
+        self.within = np.zeros((0, 0), dtype=bool)
+        """(L, n) whether the light lies in the sphere (grown by rounding's margin) ..."""
+        self.any_within = np.zeros(0, dtype=bool)
+        """... and per object, whether one does."""
         self._median: tuple[bytes, np.ndarray, np.ndarray] | None = None
         """(lights asked, medians, columns moved since)."""
 
@@ -329,6 +349,8 @@ class PairGeometry:
                 self.faces[:, :, moved] = face_masks(
                     centres[moved][None, :, :] - lights[:, None, :], radii[moved]
                 ).transpose(0, 2, 1)
+                self.within[:, moved] = _within(self.dist[:, moved], self.radii[moved])
+                self.any_within[moved] = self.within[:, moved].any(axis=0)
                 if self._median is not None:
                     self._median[2][moved] = True
                 return self
@@ -337,8 +359,17 @@ class PairGeometry:
         self.dist = lf_geometry.distances(lights, centres)
         rel = self.centres[None, :, :] - lights[:, None, :]
         self.faces = np.ascontiguousarray(face_masks(rel, self.radii).transpose(0, 2, 1))
+        self.within = _within(self.dist, self.radii)
+        self.any_within = self.within.any(axis=0)
         self._median = None
         return self
+
+    def lights_within(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lights, objects) of the pairs whose light lies in the object's sphere (``within``),
+        as ``np.nonzero`` of the mask gives them: looked for in the objects with one alone."""
+        cols = np.flatnonzero(self.any_within)
+        lk, at = np.nonzero(self.within[:, cols])
+        return lk, cols[at]
 
     def light_distances(self, which: np.ndarray) -> np.ndarray:
         """``light_distances`` of the lights ``which`` flags: per object, its median distance
@@ -346,12 +377,12 @@ class PairGeometry:
         which = np.asarray(which, dtype=bool)
         kept = self._median
         if kept is None or kept[0] != which.tobytes():
-            out = np.median(self.dist[which], axis=0) if which.any() else np.zeros(self.dist.shape[1])
+            out = column_medians(self.dist[which]) if which.any() else np.zeros(self.dist.shape[1])
             self._median = (which.tobytes(), out, np.zeros(len(out), dtype=bool))
             return out
         moved = np.flatnonzero(kept[2])
         if len(moved) and which.any():
-            kept[1][moved] = np.median(self.dist[:, moved][which], axis=0)
+            kept[1][moved] = column_medians(self.dist[:, moved][which])
             kept[2][:] = False
         return kept[1]
 
@@ -398,8 +429,7 @@ def tile_sums(tiles: np.ndarray, words: np.ndarray, n_tiles: int) -> np.ndarray:
     and high halves, each exact in a float64 (at most 2^32 times the instances), joined."""
     low = np.bincount(tiles, weights=(words & np.uint64(0xFFFFFFFF)).astype(np.float64), minlength=n_tiles)
     high = np.bincount(tiles, weights=(words >> np.uint64(32)).astype(np.float64), minlength=n_tiles)
-    with np.errstate(over="ignore"):
-        return (high.astype(np.uint64) << np.uint64(32)) + low.astype(np.uint64)
+    return (high.astype(np.uint64) << np.uint64(32)) + low.astype(np.uint64)  # (arrays: wrapping)
 
 
 def plan(lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: np.ndarray, radii: np.ndarray,
@@ -573,10 +603,10 @@ _MIX = np.uint64(0x9E3779B97F4A7C15)
 
 
 def _mix(h: np.ndarray, words: np.ndarray) -> np.ndarray:
-    """A 64-bit hash of ``words`` folded into ``h`` (both uint64 arrays; wrapping)."""
-    with np.errstate(over="ignore"):
-        h = (h ^ words) * _MIX
-        return h ^ (h >> np.uint64(29))
+    """A 64-bit hash of ``words`` folded into ``h`` (both uint64 arrays, not scalars: NumPy
+    wraps integer arrays' overflow without a check)."""
+    h = (h ^ words) * _MIX
+    return h ^ (h >> np.uint64(29))
 
 
 def tile_keys(
@@ -709,7 +739,7 @@ class FieldShadowPass:
                 geometry = self.geometry.update(lights, placed.centres_w, placed.radii_w)
                 # a light in an object's box lies in the sphere around the box (its radius is
                 # the box's half diagonal): only those pairs are tested in the object's space
-                lk, oj = np.nonzero(geometry.dist <= placed.radii_w * (1.0 + 1e-6) + 1e-9)
+                lk, oj = geometry.lights_within()
                 if len(lk):
                     p_obj = lf_geometry.in_object_spaces(lights[lk], placed.inverse[oj], paired=True)
                     box = np.abs(p_obj - placed.table.centres[oj]) <= placed.table.halves[oj]

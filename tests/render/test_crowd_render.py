@@ -305,9 +305,8 @@ def test_objects_moving_through_a_crowd_are_followed_by_their_columns(gl_clean, 
                 for name in ("model", "inverse", "centres_w", "radii_w", "halves_w", "texels_w"):
                     assert np.array_equal(getattr(placed, name), getattr(again, name)), name
                 geometry, whole = r.field_shadows.geometry, fresh.field_shadows.geometry
-                assert np.array_equal(geometry.dist, whole.dist) and np.array_equal(
-                    geometry.faces, whole.faces
-                )
+                for name in ("dist", "faces", "within", "any_within"):
+                    assert np.array_equal(getattr(geometry, name), getattr(whole, name)), name
                 assert np.array_equal(kept, image), f"moving {len(step)} objects"
             finally:
                 fresh.release()
