@@ -32,6 +32,7 @@ of boxes); none when they are kept.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 from dataclasses import dataclass, field
@@ -68,6 +69,9 @@ MAX_FACE = 512
 """Texels per side of a cube face at most (one or a few lights)."""
 MIN_FACE = 64
 """... and at least; more lights than fit at this size keep the volumes."""
+FACE_STEP = 8
+"""Faces are the largest multiple of this many texels with which every light fits: one more
+light makes every face a little smaller, not half the size at a power of two."""
 ATLAS_WIDTH = 4096
 BLOCK_LIGHTS = 64
 """Rows of ``FieldMapBlock`` (field_shadow.glsl): the renderer's most lights."""
@@ -210,10 +214,11 @@ def choose(mode: str, may: np.ndarray, inside: np.ndarray) -> np.ndarray:
     return np.full(len(may), int(may.sum()) >= MAPS_FROM) & ~inside
 
 
+@functools.lru_cache(maxsize=128)
 def face_size(n_lights: int, max_size: int) -> tuple[int, int, int]:
     """(texels per face side, tiles per atlas row, lights that fit) for ``n_lights`` maps:
-    ``MAX_FACE`` halved until they fit ``MAP_TEXELS`` and the device's ``max_size``, down
-    to ``MIN_FACE``."""
+    the largest face from ``MAX_FACE`` down, ``FACE_STEP`` texels at a time, whose tiles fit
+    ``MAP_TEXELS`` and the device's ``max_size``; at least ``MIN_FACE``."""
     width = min(ATLAS_WIDTH, int(max_size))
     height_max = min(MAP_TEXELS // width, int(max_size))
     face = MAX_FACE
@@ -222,7 +227,7 @@ def face_size(n_lights: int, max_size: int) -> tuple[int, int, int]:
         fits = (height_max // face) * cols // 6
         if face <= MIN_FACE or fits >= n_lights:
             return face, cols, fits
-        face //= 2
+        face = max(face - FACE_STEP, MIN_FACE)
 
 
 def column_medians(a: np.ndarray) -> np.ndarray:
@@ -437,8 +442,8 @@ def plan(lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: n
          last: FieldMapPlan | None = None, fields: np.ndarray | None = None) -> FieldMapPlan:  # fmt: skip
     """The maps of the ``mapped`` lights (``lights``: their positions) holding, per light, the
     objects ``include`` flags ((L, n)), each drawn into the faces its bounding sphere meets;
-    faces of ``MAX_FACE`` texels halved until all fit ``MAP_TEXELS`` and the device's
-    ``max_size``, lights past the first ones that fit at ``MIN_FACE`` left to the volumes.
+    faces as large as all fit ``MAP_TEXELS`` and the device's ``max_size`` (``face_size``),
+    lights past the first ones that fit at ``MIN_FACE`` left to the volumes.
     ``pairs``: the lights' and the spheres' ``PairGeometry``, when kept. ``model``: the
     objects' matrices, and ``fields`` their field rows, for the tiles' ``sums``. ``last``: the
     plan of the frame before, which is updated where the lights are the same and at most one

@@ -207,11 +207,19 @@ def test_casts_nothing_is_the_test_of_every_box():
 
 
 def test_faces_shrink_so_that_every_light_fits():
-    """One light gets MAX_FACE texels a face; 16 and 64 lights share MAP_TEXELS; past what
-    MIN_FACE allows, the last lights keep the volumes."""
+    """One light gets MAX_FACE texels a face; 16, 20, 32 and 64 lights share MAP_TEXELS, each
+    count with the largest face (by FACE_STEP) that fits, so faces shrink a little with each
+    light rather than by halves; past what MIN_FACE allows, the last lights keep the volumes."""
+    width, rows = F.ATLAS_WIDTH, F.MAP_TEXELS // F.ATLAS_WIDTH
+    for n in range(1, 65):
+        face, cols, fits = F.face_size(n, 16384)
+        assert face % F.FACE_STEP == 0 and cols == width // face and fits >= n
+        assert 6 * n <= (width // face) * (rows // face)
+        bigger = face + F.FACE_STEP
+        assert face == F.MAX_FACE or (width // bigger) * (rows // bigger) < 6 * n, n
     lights = np.array([[0.0, 3.0, 0.0]] * 64)
     centres, radii = np.array([[0.0, 0.0, 0.0]]), np.array([0.5])
-    for n, face in ((1, F.MAX_FACE), (16, 256), (64, 128)):
+    for n, face in ((1, F.MAX_FACE), (16, 256), (20, 216), (32, 168), (64, 128)):
         mapped = np.arange(64) < n
         p = F.plan(lights, mapped, np.ones((64, 1), dtype=bool), centres, radii, 16384)
         assert p.face == face and p.mapped.sum() == n
