@@ -83,6 +83,24 @@ def test_a_thousand_objects_under_16_lights(gl_clean, crowds):
     assert mesh_draws[16] <= 2 * 17 + 8  # per mesh object, and per distinct part of the maps
 
 
+def test_twenty_lights_keep_fine_maps(gl_clean, crowds):
+    """Under 20 lights the maps' faces shrink to what fits (``face_size``: 216 texels), not
+    to the 128 of 64 lights: the 1,000 objects come within FLIP 0.039 of the exact image
+    (measured 0.0365; with the faces halved at powers of two, 0.0419)."""
+    _, fields = crowds[1000]
+    scene = crowd(1000, 20)
+    exact = TruthRenderer().render(scene, W, H)
+    r = LightFieldRenderer(gl_clean, fields, scene)
+    try:
+        m = compare(exact, r.render(scene, W, H))
+        stats = dict(r.last_stats)
+    finally:
+        r.release()
+    print(f"1,000 objects x 20 lights: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}")
+    assert stats["field_map_lights"] == 20
+    assert m["flip"] <= 0.039
+
+
 def test_far_objects_drawn_by_their_boxes(gl_clean, crowds):
     """Objects whose field texel spans at most ``box_proxy_px`` on screen are drawn into the
     G-buffer by their boxes (12 triangles) instead of their k-DOPs: the far crowd's proxies
