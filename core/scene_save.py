@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from lightslab.core.errors import SceneError
+from lightslab.core.files import publish
 from lightslab.core.scene import BakeSettings, Scene
 from lightslab.core.scene_keys import ANIM_PROPS, ASSETS_PREFIX
 
@@ -175,7 +176,7 @@ def save_scene(
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, dest)
+        publish(tmp, dest)
     except OSError as e:
         Path(tmp).unlink(missing_ok=True)
         raise SceneError(str(dest), "(file)", f"expected a writable file path ({e.strerror})") from None

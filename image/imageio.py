@@ -27,6 +27,7 @@ from PIL import Image, UnidentifiedImageError
 
 from lightslab.core.color import srgb_decode, srgb_encode
 from lightslab.core.errors import LightslabError
+from lightslab.core.files import publish
 
 __all__ = [
     "IMAGE_EXTENSIONS",
@@ -69,14 +70,6 @@ def to_png8(linear: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- files
 
 
-def _publish(tmp: str, path: Path) -> None:
-    """Give a finished temp file ordinary permissions (mkstemp makes 0600), then rename it."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
-    os.replace(tmp, path)
-
-
 def atomic_write(path: Path, write: Callable[[BinaryIO], None] | bytes) -> None:
     """Write through a temp file in the same folder, then rename over ``path``: ``write`` is
     the bytes, or a function writing them to the open file. Nothing is left half-written."""
@@ -90,7 +83,7 @@ def atomic_write(path: Path, write: Callable[[BinaryIO], None] | bytes) -> None:
                 write(fh)
             fh.flush()
             os.fsync(fh.fileno())
-        _publish(tmp, path)
+        publish(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -122,7 +115,7 @@ def write_exr(path: str | os.PathLike[str], linear_rgb: np.ndarray, half: bool =
     try:
         with OpenEXR.File(header, {"RGB": pixels}) as f:
             f.write(tmp)
-        _publish(tmp, p)
+        publish(tmp, p)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)

@@ -6,6 +6,8 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import os
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -200,6 +202,21 @@ def test_save_is_atomic_on_failure(scene_dir: Path) -> None:
         save_scene(s, out)
     assert out.read_text() == "old contents\n"
     assert sorted(p.name for p in scene_dir.iterdir()) == ["keep.toml", "mesh.ply", "scene.toml"]
+
+
+def test_saved_files_get_a_new_file_s_permissions(scene_dir: Path) -> None:
+    """A saved scene (written through a temp file, which ``mkstemp`` makes 0600) is readable
+    as any new file is under the process's umask: 0644 under 022, 0640 under 027."""
+    s = load_scene(write(scene_dir, BASE))
+    old = os.umask(0o022)
+    try:
+        for umask, mode in ((0o022, 0o644), (0o027, 0o640)):
+            os.umask(umask)
+            out = scene_dir / f"saved_{umask:o}.toml"
+            save_scene(s, out)
+            assert stat.S_IMODE(out.stat().st_mode) == mode, oct(out.stat().st_mode)
+    finally:
+        os.umask(old)
 
 
 def test_save_to_bad_place(scene_dir: Path) -> None:
