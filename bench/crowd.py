@@ -349,6 +349,7 @@ def measure_sweep(
                 field_map_lights=r.renderer.last_stats.get("field_map_lights"),
                 volumes=r.renderer.last_stats.get("shadow_volumes"),
                 atlas_bytes=getattr(r.renderer.atlas, "gpu_bytes", None),
+                gpu_bytes=r.renderer.gpu_bytes(),
                 frames=len(wall),
             )
     finally:
@@ -457,6 +458,7 @@ def measure_closeup(ctx, fields: Mapping[str, ObjectFields], s: CrowdSettings, l
             finally:
                 release_target(ctx, target)
             out[key]["alone_cpu_ms"] = statistics.median(cpu) * 1000.0
+            out[key]["gpu_bytes"] = r.gpu_bytes()
         finally:
             r.release()
     return out
@@ -561,7 +563,7 @@ def markdown(res: dict[str, Any]) -> str:
         f"(manifest {b['manifest_bytes']:,} bytes, fields {b['field_bytes']:,} bytes).",
         "",
         "| objects | lights | frame ms | min ms | CPU ms | in draws ms | own CPU ms | prep ms | CPU ms, draws skipped "
-        "| moving, draws skipped | draws | volumes | atlas MiB | lights mapped | note |",
+        "| moving, draws skipped | draws | volumes | GPU MiB (fields) | lights mapped | note |",
         "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in res["rows"]:
@@ -569,11 +571,13 @@ def markdown(res: dict[str, Any]) -> str:
             lines.append(f"| {r['objects']} | {r['lights']} |" + " |" * 12 + f" refused: {r['refused']} |")
             continue
         mib = None if r["atlas_bytes"] is None else r["atlas_bytes"] / 2**20
+        gpu = r.get("gpu_bytes", {}).get("total")
+        memory = _fmt(mib) if gpu is None else f"{_fmt(gpu / 2**20)} ({_fmt(mib)})"
         lines.append(
             f"| {r['objects']} | {r['lights']} | {_fmt(r['frame_ms'])} | {_fmt(r['min_ms'])} | "
             f"{_fmt(r['cpu_ms'], 2)} | {_fmt(r.get('draw_cpu_ms'), 2)} | {_fmt(r.get('own_cpu_ms'), 2)} | "
             f"{_fmt(r.get('prep_ms'), 2)} | {_fmt(r.get('alone_cpu_ms'), 2)} | {_fmt(r.get('moving_cpu_ms'), 2)} | "
-            f"{_fmt(r['draws'], 0)} | {_fmt(r.get('volumes'), 0)} | {_fmt(mib)} | "
+            f"{_fmt(r['draws'], 0)} | {_fmt(r.get('volumes'), 0)} | {memory} | "
             f"{_fmt(r.get('field_map_lights'), 0)} | |"
         )
     lines += [
@@ -588,6 +592,8 @@ def markdown(res: dict[str, Any]) -> str:
         "the same, of frames that each move an object (the lights' maps and the pairs found again); "
         "draws: the renderer's own count (— where it does not count); "
         "volumes: shadow volumes drawn in pass 2; "
+        "GPU MiB: the textures and buffers the renderer holds after the row's frames "
+        "(`LightFieldRenderer.gpu_bytes`, the sizes their formats give), of it the fields'; "
         "lights mapped: lights whose shadows between objects come from their shadow maps of the "
         "fields (the others' from per-pair volumes).",
         "",
@@ -632,15 +638,22 @@ def markdown(res: dict[str, Any]) -> str:
             f"{c['width']}x{c['height']}, the defaults (close objects drawn as meshes):",
             "",
             "| shadows between objects | PSNR dB | FLIP | volumes drawn | objects drawn as meshes | draws (meshes') "
-            "| CPU ms, draws skipped |",
-            "|---|---:|---:|---:|---:|---:|---:|",
+            "| CPU ms, draws skipped | GPU MiB |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for key, label in (("default", "default"), ("volumes", 'volumes alone (`field_maps="off"`)')):
             v = c[key]
+            gpu = v.get("gpu_bytes", {}).get("total")
             lines.append(
                 f"| {label} | {_fmt(v['psnr'], 2)} | {_fmt(v['flip'], 4)} | {_fmt(v['volumes'], 0)} | "
-                f"{_fmt(v['mesh_objects'], 0)} | {v['draws']} ({v['mesh_draws']}) | {_fmt(v['alone_cpu_ms'], 2)} |"
+                f"{_fmt(v['mesh_objects'], 0)} | {v['draws']} ({v['mesh_draws']}) | {_fmt(v['alone_cpu_ms'], 2)} | "
+                f"{_fmt(None if gpu is None else gpu / 2**20)} |"
             )
+        parts = c["default"].get("gpu_bytes")
+        if parts:
+            lines += ["", "Its GPU memory by part, MiB: " + ", ".join(
+                f"{k} {v / 2**20:.1f}" for k, v in parts.items() if k != "total" and v
+            ) + "."]  # fmt: skip
     cross = res.get("crossover")
     if cross:
         lines += [

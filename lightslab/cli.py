@@ -174,6 +174,8 @@ def cmd_render(args: argparse.Namespace) -> int:
             image = r.render(scene, w, h)
             if args.repeat:
                 _print_frame_times(ctx, lambda fbo: r.render_to(scene, fbo, w, h), w, h, args.repeat)
+                if isinstance(r, LightFieldRenderer):
+                    print(gpu_line(r.gpu_bytes()))
         finally:
             r.release()
         if args.debug == "difference":
@@ -202,6 +204,15 @@ def _print_frame_times(ctx, draw, w: int, h: int, frames: int) -> None:
             release_target(ctx, target)
     ms = sorted(s * 1000.0 for s in seconds)
     print(f"frame ms: median {statistics.median(ms):.2f}, min {ms[0]:.2f}, over {len(ms)} frames")
+
+
+def gpu_line(parts: dict[str, int]) -> str:
+    """``render --repeat``'s second line: the light-field renderer's GPU memory
+    (``LightFieldRenderer.gpu_bytes``) in MiB, its parts largest first."""
+    shown = sorted(((v, k) for k, v in parts.items() if k != "total" and v), reverse=True)
+    return (
+        f"GPU MiB: {parts['total'] / 2**20:.1f} (" + ", ".join(f"{k} {v / 2**20:.1f}" for v, k in shown) + ")"
+    )
 
 
 def _lf_options(args: argparse.Namespace):
@@ -333,7 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=_positive,
         metavar="N",
         help="after the image, time N more frames (after a warm-up, GPU-synchronous) and print "
-        "'frame ms: median M, min m, over N frames'",
+        "'frame ms: median M, min m, over N frames' (and, for the light field, its GPU memory)",
     )
     r.add_argument(
         "--debug",

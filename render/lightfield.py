@@ -34,6 +34,7 @@ from lightslab.core.errors import BundleError, LightslabError
 from lightslab.core.geometry import look_at, perspective
 from lightslab.core.scene import Scene, SeenList, versions
 from lightslab.gl.context import bind_default_framebuffer
+from lightslab.gl.resources import resources_by_part
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import stencil_gl
 from lightslab.render import lf_gbuffer, lf_geometry, lf_mesh_shadows
@@ -596,6 +597,30 @@ class LightFieldRenderer:
 
     def gpu_bytes_per_object(self) -> dict[str, int]:
         return dict(self.atlas.bytes_by_object)
+
+    def gpu_bytes(self) -> dict[str, int]:
+        """The GPU memory the renderer holds now, by part (``gl.resources``: the sizes its
+        textures' and buffers' formats give): the fields, the lights' maps of the fields, the
+        meshes' shadow maps, the G-buffer, pass 2's visibility targets and pair rows, the
+        lighting pass, the close-up meshes, the scene tables, the bound meshes; ``other``: what
+        the renderer keeps itself (``render``'s target); ``total``, their sum. Targets are made
+        at the first frame that needs them, so it grows with what the frames drew."""
+        out = resources_by_part(
+            {
+                "other": self,
+                "fields": self.atlas,
+                "field_maps": self.field_shadows,
+                "mesh_shadows": self.mesh_shadows,
+                "gbuffer": self.gbuffer,
+                "pass2": self.occlusion,
+                "shading": self.shading,
+                "meshes": self.mesh_pass,
+                "tables": self.tables,
+                "bounds": self.bounds,
+            }
+        )
+        out["total"] = sum(out.values())
+        return out
 
     def release(self) -> None:
         self._fullscreen.release()

@@ -68,6 +68,9 @@ def test_crowd_sweep_rows_and_refusals(ctx, monkeypatch, tmp_path) -> None:
         assert r["frames"] == TINY.frames
         assert 0 < r["min_ms"] <= r["frame_ms"] and r["cpu_ms"] > 0
         assert r["atlas_bytes"] > 0
+        gpu = r["gpu_bytes"]  # the fields, the G-buffer, the lighting targets at least
+        assert gpu["fields"] == r["atlas_bytes"] and gpu["gbuffer"] > 0
+        assert gpu["total"] == sum(v for k, v in gpu.items() if k != "total") > gpu["fields"]
         assert r["draws"] is None or r["draws"] >= 1
         assert 0 <= r["draw_cpu_ms"] <= r["cpu_ms"] and 0 <= r["own_cpu_ms"] <= r["cpu_ms"]
         assert r["alone_cpu_ms"] > 0 and r["moving_cpu_ms"] > 0

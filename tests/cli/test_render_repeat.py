@@ -1,6 +1,7 @@
 """``lightslab render --repeat N`` (docs/SCENE.md §3): after the image, N frames timed after a
-warm-up, one line ``frame ms: median M, min m, over N frames`` on stdout. What is checked is
-the line's form and the number of frames drawn, not the times."""
+warm-up, one line ``frame ms: median M, min m, over N frames`` on stdout, and for the light
+field a second, ``GPU MiB: T (part p, ...)``. What is checked is the lines' form and the
+number of frames drawn, not the times."""
 
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ SCENE = {
 }  # fmt: skip
 
 LINE = re.compile(r"^frame ms: median (\d+\.\d\d), min (\d+\.\d\d), over (\d+) frames$")
+GPU_LINE = re.compile(r"^GPU MiB: (\d+\.\d) \(((?:\w+ \d+\.\d(?:, )?)+)\)$")
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +61,12 @@ def test_repeat_prints_the_frame_times_of_n_frames(baked, tmp_path, capsys, monk
     print(cap.out, cap.err)
     assert rc == 0 and out.is_file()
     lines = cap.out.strip().splitlines()
-    assert len(lines) == 1, lines
+    assert len(lines) == (2 if renderer == "lightfield" else 1), lines
+    if renderer == "lightfield":  # its GPU memory: the total, then its parts
+        g = GPU_LINE.match(lines[1])
+        assert g, lines[1]
+        parts = dict((k, float(v)) for k, v in re.findall(r"(\w+) (\d+\.\d)", g[2]))
+        assert {"fields", "gbuffer"} <= parts.keys() and float(g[1]) >= sum(parts.values()) - 0.1 * len(parts)
     m = LINE.match(lines[0])
     assert m, lines[0]
     median, low, frames = float(m[1]), float(m[2]), int(m[3])

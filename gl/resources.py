@@ -1,0 +1,95 @@
+"""The GPU memory a renderer holds: its textures, renderbuffers and buffers, found by walking
+what it keeps, so a pass's new target is counted without being listed anywhere.
+
+GL has no portable query of the memory an object takes; this is the size its format gives
+(width x height x layers x components x bytes a component, a third more where its filter
+reads mipmaps, times its samples). Drivers pad and compress, so the figure is what the
+renderer asked for, not what the driver spent.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable, Mapping
+
+import moderngl
+import numpy as np
+
+__all__ = ["resource_bytes", "resources_by_part"]
+
+_MIPMAP_FILTERS = frozenset(
+    {
+        moderngl.NEAREST_MIPMAP_NEAREST,
+        moderngl.LINEAR_MIPMAP_NEAREST,
+        moderngl.NEAREST_MIPMAP_LINEAR,
+        moderngl.LINEAR_MIPMAP_LINEAR,
+    }
+)
+_TEXTURES = (moderngl.Texture, moderngl.TextureArray, moderngl.Texture3D, moderngl.TextureCube)
+_MAX_DEPTH = 8
+"""How deep ``resources_by_part`` follows attributes, containers and framebuffers."""
+
+
+def resource_bytes(obj: object) -> int:
+    """The bytes of one texture, renderbuffer or buffer (0 for anything else, and for one
+    released)."""
+    if isinstance(getattr(obj, "mglo", None), moderngl.InvalidObject):
+        return 0
+    if isinstance(obj, moderngl.Buffer):
+        return int(obj.size)
+    if not isinstance(obj, (*_TEXTURES, moderngl.Renderbuffer)):
+        return 0
+    texel = int(obj.components) * int(str(obj.dtype)[-1])
+    count = int(obj.width) * int(obj.height)
+    if isinstance(obj, moderngl.TextureArray):
+        count *= int(obj.layers)
+    elif isinstance(obj, moderngl.Texture3D):
+        count *= int(obj.depth)
+    elif isinstance(obj, moderngl.TextureCube):
+        count *= 6
+    count *= max(int(getattr(obj, "samples", 0) or 0), 1)
+    out = count * texel
+    if isinstance(obj, _TEXTURES) and obj.filter[0] in _MIPMAP_FILTERS:
+        out += out // 3
+    return out
+
+
+def resources_by_part(parts: Mapping[str, object]) -> dict[str, int]:
+    """Per named part (a pass, a cache, a table), the bytes of the GL resources reachable from
+    it through its attributes, dataclass fields, containers and framebuffers' attachments,
+    not through another part (a part that keeps another's object counts none of it); a
+    resource two parts reach is counted once, in the first. Contexts, programs, vertex arrays
+    and the CPU-side data of ``lightslab.core`` and ``lightslab.bake`` are not followed."""
+    seen: set[int] = set()
+    roots = {id(part) for part in parts.values()}
+    return {name: _walk(part, seen, roots - {id(part)}, 0) for name, part in parts.items()}
+
+
+_CPU_MODULES = ("lightslab.core.", "lightslab.bake.")
+
+
+def _walk(obj: object, seen: set[int], stop: set[int], depth: int) -> int:
+    """The bytes under ``obj`` not yet ``seen`` (which it adds to), not through ``stop``."""
+    if obj is None or isinstance(obj, (str, bytes, int, float, bool, np.ndarray, np.generic)):
+        return 0
+    if id(obj) in seen or id(obj) in stop or type(obj).__module__.startswith(_CPU_MODULES):
+        return 0
+    seen.add(id(obj))
+    if isinstance(obj, (moderngl.Buffer, moderngl.Renderbuffer, *_TEXTURES)):
+        return resource_bytes(obj)
+    if depth >= _MAX_DEPTH or isinstance(
+        obj, (moderngl.Context, moderngl.Program, moderngl.VertexArray, moderngl.Sampler)
+    ):
+        return 0
+    if isinstance(obj, moderngl.Framebuffer):
+        return sum(_walk(a, seen, stop, depth + 1) for a in (*obj.color_attachments, obj.depth_attachment))
+    if isinstance(obj, Mapping):
+        return sum(_walk(v, seen, stop, depth + 1) for v in obj.values())
+    if isinstance(obj, (list, tuple, set, frozenset)):
+        return sum(_walk(v, seen, stop, depth + 1) for v in obj)
+    if dataclasses.is_dataclass(obj) or type(obj).__module__.startswith("lightslab."):
+        values: Iterable[object] = vars(obj).values() if hasattr(obj, "__dict__") else ()
+        slots = getattr(type(obj), "__slots__", ())
+        values = [*values, *(getattr(obj, s, None) for s in ([slots] if isinstance(slots, str) else slots))]
+        return sum(_walk(v, seen, stop, depth + 1) for v in values)
+    return 0
