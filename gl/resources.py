@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Iterable, Mapping
+from pathlib import PurePath
 
 import moderngl
 import numpy as np
@@ -68,9 +69,13 @@ def resources_by_part(parts: Mapping[str, object]) -> dict[str, int]:
 _CPU_MODULES = ("lightslab.core.", "lightslab.bake.")
 
 
+_PLAIN = (str, bytes, int, float, bool, type(None), np.ndarray, np.generic, PurePath)
+"""Values that hold no GL resource."""
+
+
 def _walk(obj: object, seen: set[int], stop: set[int], depth: int) -> int:
     """The bytes under ``obj`` not yet ``seen`` (which it adds to), not through ``stop``."""
-    if obj is None or isinstance(obj, (str, bytes, int, float, bool, np.ndarray, np.generic)):
+    if isinstance(obj, _PLAIN):
         return 0
     if id(obj) in seen or id(obj) in stop or type(obj).__module__.startswith(_CPU_MODULES):
         return 0
@@ -86,6 +91,8 @@ def _walk(obj: object, seen: set[int], stop: set[int], depth: int) -> int:
     if isinstance(obj, Mapping):
         return sum(_walk(v, seen, stop, depth + 1) for v in obj.values())
     if isinstance(obj, (list, tuple, set, frozenset)):
+        if all(isinstance(v, _PLAIN) for v in obj):  # (keys, placements: no recursion)
+            return 0
         return sum(_walk(v, seen, stop, depth + 1) for v in obj)
     if dataclasses.is_dataclass(obj) or type(obj).__module__.startswith("lightslab."):
         values: Iterable[object] = vars(obj).values() if hasattr(obj, "__dict__") else ()
