@@ -525,3 +525,15 @@ def test_an_unknown_mode_is_refused():
     ]  # 600 pairs; one light in a box
     assert not F.choose("auto", may[:, : F.MAPS_FROM // 2 - 1], np.zeros(2, dtype=bool)).any()  # below
     assert F.choose("on", may[:, :1], np.zeros(2, dtype=bool)).all()
+
+
+def test_column_medians_are_numpy_s():
+    """``column_medians``: np.median over axis 0, value for value (odd and even counts, ties,
+    one row, one column, scales from 1e-3 to 1e3)."""
+    rng = np.random.default_rng(5)
+    for trial in range(300):
+        k, m = int(rng.integers(1, 70)), int(rng.integers(1, 40))
+        a = rng.uniform(0.0, 10.0, (k, m)) * 10.0 ** rng.uniform(-3, 3)
+        if trial % 3 == 0:
+            a = np.round(a, 1)  # ties
+        assert np.array_equal(F.column_medians(a), np.median(a, axis=0)), (k, m)
