@@ -73,6 +73,11 @@ _PLAIN = (str, bytes, int, float, bool, type(None), np.ndarray, np.generic, Pure
 """Values that hold no GL resource."""
 
 
+def _plain(v: object) -> bool:
+    """Whether ``v`` is a plain value, or a tuple of them (a key, a placement)."""
+    return isinstance(v, _PLAIN) or (type(v) is tuple and all(map(_plain, v)))
+
+
 def _walk(obj: object, seen: set[int], stop: set[int], depth: int) -> int:
     """The bytes under ``obj`` not yet ``seen`` (which it adds to), not through ``stop``."""
     if isinstance(obj, _PLAIN):
@@ -91,7 +96,7 @@ def _walk(obj: object, seen: set[int], stop: set[int], depth: int) -> int:
     if isinstance(obj, Mapping):
         return sum(_walk(v, seen, stop, depth + 1) for v in obj.values())
     if isinstance(obj, (list, tuple, set, frozenset)):
-        if all(isinstance(v, _PLAIN) for v in obj):  # (keys, placements: no recursion)
+        if all(map(_plain, obj)):  # (keys, placements: no recursion)
             return 0
         return sum(_walk(v, seen, stop, depth + 1) for v in obj)
     if dataclasses.is_dataclass(obj) or type(obj).__module__.startswith("lightslab."):
