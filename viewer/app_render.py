@@ -38,12 +38,15 @@ from lightslab.image.imageio import atomic_write, srgb_encode
 from lightslab.render.frame_timer import FrameTimer
 from lightslab.viewer.background import ExactJob, ExactResult, HeatJob, HeatResult
 
-__all__ = ["IDLE_REFINE_SECONDS", "MIN_ADAPTIVE_SCALE", "FrameDrawing", "Slot"]
+__all__ = ["GPU_RECOUNT_S", "IDLE_REFINE_SECONDS", "MIN_ADAPTIVE_SCALE", "FrameDrawing", "Slot"]
 
 MIN_ADAPTIVE_SCALE = 0.35
 """Lowest resolution scale the adaptive mode uses while the scene changes."""
 IDLE_REFINE_SECONDS = 0.3
 """After this long without a change, a frame drawn at a reduced scale is redrawn in full."""
+GPU_RECOUNT_S = 1.0
+"""After this long without a change, the stats panel's GPU memory is counted again (when
+what the light-field renderer allocates may have changed)."""
 
 
 class _Target:
@@ -137,6 +140,8 @@ class FrameDrawing:
         self._dyn_scale = 1.0
         self._last_change = time.perf_counter()
         self._last_version: object = None
+        self._gpu_memory: tuple[tuple, int] | None = None
+        """(what the light-field renderer held, its GPU bytes) at the last count (``gpu_total``)."""
 
     def release_frames(self) -> None:
         """Free the render targets, images and the blit's vertex array."""
@@ -455,10 +460,33 @@ class FrameDrawing:
             "render_ms": 1000 * float(np.median(rt)) if rt else None,
             "gpu_ms": 1000 * float(np.median(list(self.gpu_times)[-30:])) if self.gpu_times else None,
             "field_bytes": int(self.lf.atlas.gpu_bytes) if self.lf is not None else 0,  # (shared fields once)
+            "gpu_bytes": self.gpu_total(),
             "eye_rays": pixels,
             "shadow_rays": pixels * len(scene.lights),
             "size": size,
         }
+
+    def gpu_total(self) -> int | None:
+        """The light-field renderer's GPU memory (``LightFieldRenderer.gpu_bytes``), counted
+        again once the view has been still for ``GPU_RECOUNT_S`` after what the renderer
+        allocates may have changed (its targets' size, the lights, its maps' atlases, its
+        close-up meshes): the count walks the renderer, tens of ms for a crowd, so not while
+        the view moves. None before the light field has drawn."""
+        lf = self.lf
+        if lf is None or lf.gbuffer.framebuffer is None:
+            return None
+        key = (
+            id(lf),
+            tuple(lf.gbuffer.framebuffer.size),
+            len(self.state.display_scene().lights),
+            lf.field_shadows.map is not None,
+            lf.mesh_shadows.map is not None,
+            len(lf.mesh_pass.gpus),
+        )
+        kept = self._gpu_memory
+        if kept is None or (kept[0] != key and self.seconds_since_change() >= GPU_RECOUNT_S):
+            kept = self._gpu_memory = (key, int(lf.gpu_bytes()["total"]))
+        return kept[1]
 
     def compute_heat_map(self) -> None:
         """FLIP of the main renderer's current frame against the exact image, in the worker."""

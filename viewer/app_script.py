@@ -181,6 +181,8 @@ class ScriptedSession:
             "undo_label": st.undo_label,
             "renderer": st.view.renderer,
             "lightfield": self.lf is not None,
+            "field_bytes": int(self.lf.atlas.gpu_bytes) if self.lf is not None else 0,
+            "gpu_bytes": self.gpu_total(),
             "dirty": st.dirty,
             "path": None if st.path is None else str(st.path),
         }

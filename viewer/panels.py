@@ -289,6 +289,8 @@ class Panels:
             imgui.text(f"render {s['render_ms']:.1f} ms (GPU-synchronous{gpu})")
         imgui.text(f"render size {s['size'][0]} x {s['size'][1]}")
         imgui.text(f"light fields on the GPU: {s['field_bytes'] / 2**20:.1f} MiB")
+        if s.get("gpu_bytes") is not None:
+            imgui.text(f"GPU memory in all: {s['gpu_bytes'] / 2**20:.1f} MiB")
         imgui.text(f"rays/frame: {s['eye_rays']:,} eye + {s['shadow_rays']:,} shadow")
         if v.ctx is not None:
             imgui.text_disabled(str(v.ctx.info.get("GL_RENDERER", "")))

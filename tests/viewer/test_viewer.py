@@ -268,6 +268,9 @@ def test_viewer_scripted_session_matches_headless_render(baked, tmp_path, ctx, d
     assert any("bad.toml" in t and "brightness" in t for t in errors)
     assert any("other.lsb" in t or "light fields unavailable" in t for t in errors)
     assert final["lightfield"] and sorted(final["objects"]) == ["ball", "crate", "floor"]
+    # the stats panel's GPU memory: the fields and the rest the renderer holds
+    print("GPU bytes:", final["gpu_bytes"], "of them the fields':", final["field_bytes"])
+    assert final["gpu_bytes"] > final["field_bytes"] > 0
     assert final["path"] == str((out / "edited.toml").resolve()) and not final["dirty"]
 
     # the screenshot is the headless renderer's image of the saved scene
@@ -463,3 +466,34 @@ def test_viewer_exact_progressive_split_and_heat_map(baked, tmp_path, ctx):
     assert mean == pytest.approx(flip(truth_f, lf_f), abs=5e-4)
     heat = read_png8(out / "heat.png")
     assert np.abs(heat.astype(int) - exact.astype(int)).mean() > 10  # the heat map is shown, not the image
+
+
+def test_gpu_memory_is_counted_again_only_once_the_view_is_still(baked, gl_clean):
+    """The stats panel's GPU memory (``FrameDrawing.gpu_total``) walks the renderer, so it is
+    kept while the view changes, even when the targets grew, and counted again once the view
+    has been still for ``GPU_RECOUNT_S``; nothing before the light field has drawn."""
+    from types import SimpleNamespace
+
+    from lightslab.bake.bundle_read import read_bundle
+    from lightslab.core.scene_load import load_scene
+    from lightslab.render.lightfield import LightFieldRenderer
+    from lightslab.viewer.app_render import GPU_RECOUNT_S, FrameDrawing
+
+    scene = load_scene(baked / "scene.toml")
+    lf = LightFieldRenderer(gl_clean, read_bundle(baked / "scene.lsb"), scene)
+    try:
+        view = FrameDrawing.__new__(FrameDrawing)  # (the panel's state alone, no window)
+        still = [0.0]
+        view._gpu_memory, view.lf = None, lf
+        view.state = SimpleNamespace(display_scene=lambda: scene)
+        view.seconds_since_change = lambda: still[0]
+        assert view.gpu_total() is None
+        lf.render(scene, 64, 48)
+        first = view.gpu_total()
+        assert first == lf.gpu_bytes()["total"] > 0
+        lf.render(scene, 256, 192)  # larger targets while the view moves: the count is kept
+        assert view.gpu_total() == first
+        still[0] = GPU_RECOUNT_S
+        assert view.gpu_total() == lf.gpu_bytes()["total"] > first
+    finally:
+        lf.release()
