@@ -62,6 +62,7 @@ from lightslab.bench.timing import (
 from lightslab.core.errors import LightslabError
 from lightslab.core.scene import BakeSettings
 from lightslab.gl.context import headless_context
+from lightslab.gl.resources import in_mib
 from lightslab.image.imageio import atomic_write
 from lightslab.render.lf_field_shadows import MAPS_FROM
 from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
@@ -651,9 +652,7 @@ def markdown(res: dict[str, Any]) -> str:
             )
         parts = c["default"].get("gpu_bytes")
         if parts:
-            lines += ["", "Its GPU memory by part, MiB: " + ", ".join(
-                f"{k} {v / 2**20:.1f}" for k, v in parts.items() if k != "total" and v
-            ) + "."]  # fmt: skip
+            lines += ["", f"Its GPU memory, MiB: {in_mib(parts)}."]
     cross = res.get("crossover")
     if cross:
         lines += [

@@ -57,6 +57,21 @@ def versions(items: list) -> np.ndarray:
     return np.fromiter(map(_STAMP, items), dtype=np.int64, count=len(items))
 
 
+def refreshed(last: tuple, items: list, rows: list[int], derive) -> tuple[tuple, list[int]]:
+    """``last`` (a value ``derive``d from each item) with the values of the items at ``rows``
+    (``SeenList.changed``) derived again, and those of the rows whose value differs from
+    ``last``'s: what was derived from a list, kept up to date from the few items that
+    changed."""
+    fresh = [derive(items[j]) for j in rows]
+    differ = [j for value, j in zip(fresh, rows, strict=True) if value != last[j]]
+    if not differ:
+        return last, []
+    out = list(last)
+    for value, j in zip(fresh, rows, strict=True):
+        out[j] = value
+    return tuple(out), differ
+
+
 class SeenList:
     """Whether a list of objects or lights is the one last seen (``see``): the same items (or
     equal ones) in the same order, with none edited since (``scene_edits``), so what was

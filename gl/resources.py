@@ -16,7 +16,7 @@ from pathlib import PurePath
 import moderngl
 import numpy as np
 
-__all__ = ["resource_bytes", "resources_by_part"]
+__all__ = ["in_mib", "resource_bytes", "resources_by_part"]
 
 _MIPMAP_FILTERS = frozenset(
     {
@@ -64,6 +64,13 @@ def resources_by_part(parts: Mapping[str, object]) -> dict[str, int]:
     seen: set[int] = set()
     roots = {id(part) for part in parts.values()}
     return {name: _walk(part, seen, roots - {id(part)}, 0) for name, part in parts.items()}
+
+
+def in_mib(parts: Mapping[str, int]) -> str:
+    """``resources_by_part``'s bytes with their ``total`` as text: ``T (part p, ...)`` in
+    MiB, the parts largest first, the empty ones left out."""
+    shown = sorted(((v, k) for k, v in parts.items() if k != "total" and v), reverse=True)
+    return f"{parts['total'] / 2**20:.1f} (" + ", ".join(f"{k} {v / 2**20:.1f}" for v, k in shown) + ")"
 
 
 _CPU_MODULES = ("lightslab.core.", "lightslab.bake.")

@@ -26,6 +26,7 @@ from lightslab.core.animation import scene_at
 from lightslab.core.demo import load_any_scene
 from lightslab.core.errors import LightslabError
 from lightslab.gl.context import headless_context
+from lightslab.gl.resources import in_mib
 from lightslab.image.imageio import write_image
 from lightslab.image.metrics import difference_heatmap
 from lightslab.render.lf_field_shadows import MODES as FIELD_MAP_MODES
@@ -174,8 +175,8 @@ def cmd_render(args: argparse.Namespace) -> int:
             image = r.render(scene, w, h)
             if args.repeat:
                 _print_frame_times(ctx, lambda fbo: r.render_to(scene, fbo, w, h), w, h, args.repeat)
-                if isinstance(r, LightFieldRenderer):
-                    print(gpu_line(r.gpu_bytes()))
+                if isinstance(r, LightFieldRenderer):  # its GPU memory, by part
+                    print(f"GPU MiB: {in_mib(r.gpu_bytes())}")
         finally:
             r.release()
         if args.debug == "difference":
@@ -204,15 +205,6 @@ def _print_frame_times(ctx, draw, w: int, h: int, frames: int) -> None:
             release_target(ctx, target)
     ms = sorted(s * 1000.0 for s in seconds)
     print(f"frame ms: median {statistics.median(ms):.2f}, min {ms[0]:.2f}, over {len(ms)} frames")
-
-
-def gpu_line(parts: dict[str, int]) -> str:
-    """``render --repeat``'s second line: the light-field renderer's GPU memory
-    (``LightFieldRenderer.gpu_bytes``) in MiB, its parts largest first."""
-    shown = sorted(((v, k) for k, v in parts.items() if k != "total" and v), reverse=True)
-    return (
-        f"GPU MiB: {parts['total'] / 2**20:.1f} (" + ", ".join(f"{k} {v / 2**20:.1f}" for v, k in shown) + ")"
-    )
 
 
 def _lf_options(args: argparse.Namespace):

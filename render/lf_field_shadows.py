@@ -471,12 +471,7 @@ def plan(lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: n
     every = len(li) == len(lights)  # (no copies of the pairs' arrays)
     dist = pairs.dist if every else pairs.dist[li]
     inc = include if every else include[li]
-    # per light, the farthest and the nearest of its objects' spheres
-    far_of = np.where(inc, dist + radii, -np.inf)
-    near_of = np.where(inc, dist - radii, np.inf)
-    arg_far, arg_near = far_of.argmax(axis=1), near_of.argmin(axis=1)
-    rows = np.arange(len(li))
-    farthest, nearest = far_of[rows, arg_far], near_of[rows, arg_near]
+    farthest, arg_far, nearest, arg_near = _extremes(inc, dist, radii)
     out.light_rows = np.zeros((len(li), 8), dtype=np.float32)
     for k, light in enumerate(li.tolist()):
         _light_row(out, k, light, lights, float(farthest[k]), float(nearest[k]))
@@ -494,6 +489,17 @@ def plan(lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: n
             None if fields is None else np.array(fields), hashes, farthest, arg_far, nearest, arg_near,
         )  # fmt: skip
     return out
+
+
+def _extremes(inc: np.ndarray, dist: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Per row (a light) of the (k, m) ``inc`` mask and the distances ``dist`` from it to the
+    spheres of ``radii``: the farthest reach of its spheres (-inf: none) and the column that
+    gives it, the nearest (inf: none) and its column."""
+    far_of = np.where(inc, dist + radii, -np.inf)
+    near_of = np.where(inc, dist - radii, np.inf)
+    arg_far, arg_near = far_of.argmax(axis=1), near_of.argmin(axis=1)
+    rows = np.arange(len(inc))
+    return far_of[rows, arg_far], arg_far, near_of[rows, arg_near], arg_near
 
 
 def _instances(li: np.ndarray, tiles: np.ndarray, objects: np.ndarray) -> np.ndarray:
@@ -562,24 +568,22 @@ def _update(last: FieldMapPlan, lights: np.ndarray, mapped: np.ndarray, include:
         kept_order = np.delete(last.order, at)
         out.order = _merge(kept_order, np.searchsorted(kept_order, new_order), new_order)
         out.sums = sums
-        # the lights whose farthest or nearest sphere changed, or may have
-        dist = pairs.dist[:, moved][li]
-        far_new = np.where(inc[:, moved], dist + radii[moved], -np.inf)
-        near_new = np.where(inc[:, moved], dist - radii[moved], np.inf)
+        # the lights whose extreme object changed: their whole rows again; the others: the
+        # changed objects against their extremes
         again = np.flatnonzero(changed[arg_far] | changed[arg_near])
-        for k in again.tolist():  # their extreme object changed: the whole row
-            row_far = np.where(inc[k], pairs.dist[li[k]] + radii, -np.inf)
-            row_near = np.where(inc[k], pairs.dist[li[k]] - radii, np.inf)
-            arg_far[k], arg_near[k] = row_far.argmax(), row_near.argmin()
-            farthest[k], nearest[k] = row_far[arg_far[k]], row_near[arg_near[k]]
+        if len(again):
+            farthest[again], arg_far[again], nearest[again], arg_near[again] = _extremes(
+                inc[again], pairs.dist[li[again]], radii
+            )
         rest = np.ones(len(li), dtype=bool)
         rest[again] = False
-        best_far, best_near = far_new.argmax(axis=1), near_new.argmin(axis=1)
-        rows = np.arange(len(li))
-        up = rest & (far_new[rows, best_far] > farthest)
-        farthest[up], arg_far[up] = far_new[up, best_far[up]], moved[best_far[up]]
-        down = rest & (near_new[rows, best_near] < nearest)
-        nearest[down], arg_near[down] = near_new[down, best_near[down]], moved[best_near[down]]
+        far_new, best_far, near_new, best_near = _extremes(
+            inc[:, moved], pairs.dist[:, moved][li], radii[moved]
+        )
+        up = rest & (far_new > farthest)
+        farthest[up], arg_far[up] = far_new[up], moved[best_far[up]]
+        down = rest & (near_new < nearest)
+        nearest[down], arg_near[down] = near_new[down], moved[best_near[down]]
         for k in np.flatnonzero((farthest != was.farthest) | (nearest != was.nearest)).tolist():
             _light_row(out, k, int(li[k]), lights, float(farthest[k]), float(nearest[k]))
     else:
@@ -784,10 +788,6 @@ class FieldShadowPass:
                  placed.model, last, placed.table.field_of)  # fmt: skip
         self._plan = (second, p)  # (what the plan is made from is its key)
         return p, second, volume
-
-    def gpu_bytes(self) -> int:
-        """The atlas' and its depth's bytes (0 before the first map)."""
-        return 0 if self.map is None else self.map.width * self.map.height * 8
 
     def _target(self) -> moderngl.Framebuffer:
         if self._fbo is None:

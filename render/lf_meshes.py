@@ -26,7 +26,7 @@ from lightslab.bake.budget import too_coarse_for_thin_parts
 from lightslab.bake.fields import ObjectFields
 from lightslab.core.errors import LightslabError
 from lightslab.core.mesh import load_object_mesh
-from lightslab.core.scene import Camera, Scene, SeenList, versions
+from lightslab.core.scene import Camera, Scene, SeenList, refreshed, versions
 from lightslab.gl.gpu_mesh import GpuMesh, GpuMeshCache, object_key
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
@@ -153,13 +153,9 @@ class MeshPass:
         now = versions(objects)
         changed = self._seen.changed(objects, now) if last is not None else None
         if changed is not None and len(changed) * MOVED_SHARE <= len(objects):  # (those alone)
-            rows = changed.tolist()
-            looks = list(last)
-            for j in rows:
-                looks[j] = _LOOK(objects[j])
-            looks = tuple(looks)
+            looks, rows = refreshed(last, objects, changed.tolist(), _LOOK)
             pairs = [(looks[j], last[j]) for j in rows]
-            differ = any(a != b for a, b in pairs)
+            differ = bool(rows)
         else:
             rows = None
             looks = tuple(map(_LOOK, objects))

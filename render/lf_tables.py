@@ -23,7 +23,7 @@ import numpy as np
 from lightslab.bake.fields import ObjectFields
 from lightslab.core import slab as S
 from lightslab.core.errors import LightslabError
-from lightslab.core.scene import Scene, SeenList, versions
+from lightslab.core.scene import Scene, SeenList, refreshed, versions
 from lightslab.render import lf_geometry
 from lightslab.render.field_atlas import FieldAtlas
 from lightslab.render.lf_geometry import model_matrices
@@ -384,20 +384,13 @@ class SceneTables:
         placed where at most one in ``MOVED_SHARE`` changed (``SeenList.changed``; ``now``: the
         objects' versions) and none changed its name, found from those alone; None where every
         object is compared."""
-        where = self._placed[0]
+        last = self._placed[0]
         changed = self._unmoved.changed(scene.objects, now)
-        if changed is None or len(changed) * MOVED_SHARE > len(where):
+        if changed is None or len(changed) * MOVED_SHARE > len(last):
             return None
-        rows = changed.tolist()
-        now = [_PLACEMENT(scene.objects[j]) for j in rows]
-        if any(a[0] != where[j][0] for a, j in zip(now, rows, strict=True)):
+        where, moved = refreshed(last, scene.objects, changed.tolist(), _PLACEMENT)
+        if any(where[j][0] != last[j][0] for j in moved):  # (a name: the table changes)
             return None
-        moved = [j for a, j in zip(now, rows, strict=True) if a != where[j]]
-        if moved:
-            where = list(where)
-            for a, j in zip(now, rows, strict=True):
-                where[j] = a
-            where = tuple(where)
         return where, np.array(moved, dtype=np.int64)
 
     def _write_matrices(self, placed: Placed, first: int, end: int) -> None:

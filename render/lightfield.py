@@ -598,6 +598,21 @@ class LightFieldRenderer:
     def gpu_bytes_per_object(self) -> dict[str, int]:
         return dict(self.atlas.bytes_by_object)
 
+    def gpu_layout(self) -> tuple | None:
+        """A cheap key of what the renderer has allocated on the GPU: its targets' size, the
+        lights it last drew (their visibility targets), whether its maps' atlases are made,
+        its close-up meshes. Equal keys, the same ``gpu_bytes`` but for row textures grown
+        with their rows; None before its first frame."""
+        if self.gbuffer.framebuffer is None:
+            return None
+        return (
+            tuple(self.gbuffer.size),
+            self._checked,
+            self.field_shadows.map is not None,
+            self.mesh_shadows.map is not None,
+            len(self.mesh_pass.gpus),
+        )
+
     def gpu_bytes(self) -> dict[str, int]:
         """The GPU memory the renderer holds now, by part (``gl.resources``: the sizes its
         textures' and buffers' formats give): the fields, the lights' maps of the fields, the

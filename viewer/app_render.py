@@ -469,20 +469,13 @@ class FrameDrawing:
     def gpu_total(self) -> int | None:
         """The light-field renderer's GPU memory (``LightFieldRenderer.gpu_bytes``), counted
         again once the view has been still for ``GPU_RECOUNT_S`` after what the renderer
-        allocates may have changed (its targets' size, the lights, its maps' atlases, its
-        close-up meshes): the count walks the renderer, tens of ms for a crowd, so not while
-        the view moves. None before the light field has drawn."""
+        allocates may have changed (``gpu_layout``): the count walks the renderer, tens of ms
+        for a crowd, so not while the view moves. None before the light field has drawn."""
         lf = self.lf
-        if lf is None or lf.gbuffer.framebuffer is None:
+        layout = None if lf is None else lf.gpu_layout()
+        if layout is None:
             return None
-        key = (
-            id(lf),
-            tuple(lf.gbuffer.framebuffer.size),
-            len(self.state.display_scene().lights),
-            lf.field_shadows.map is not None,
-            lf.mesh_shadows.map is not None,
-            len(lf.mesh_pass.gpus),
-        )
+        key = (id(lf), layout)
         kept = self._gpu_memory
         if kept is None or (kept[0] != key and self.seconds_since_change() >= GPU_RECOUNT_S):
             kept = self._gpu_memory = (key, int(lf.gpu_bytes()["total"]))
