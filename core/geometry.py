@@ -83,9 +83,29 @@ def quat_slerp(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
 def trs_matrices(translations, rotations, scales) -> np.ndarray:
     """(n, 4, 4) model matrices T * R * S (uniform scale) of n placements at once: object
     space -> world space (the renderers place every object every frame)."""
+    return _trs(translations, quat_to_matrices(rotations), scales)
+
+
+def trs_and_inverses(translations, rotations, scales) -> tuple[np.ndarray, np.ndarray]:
+    """``trs_matrices`` of n placements and their inverses (world space -> object space), the
+    latter in closed form, S^-1 * R^T * T^-1 (a rotation's inverse is its transpose), from
+    one conversion of the quaternions. Scales must be nonzero."""
+    r = quat_to_matrices(rotations)
+    s = np.asarray(scales, dtype=np.float64).reshape(-1, 1, 1)
+    inverse = np.zeros((len(r), 4, 4))
+    inverse[:, :3, :3] = r.transpose(0, 2, 1) / s
+    inverse[:, :3, 3] = -np.einsum(
+        "nij,nj->ni", inverse[:, :3, :3], np.asarray(translations, dtype=np.float64).reshape(-1, 3)
+    )
+    inverse[:, 3, 3] = 1.0
+    return _trs(translations, r, scales), inverse
+
+
+def _trs(translations, r: np.ndarray, scales) -> np.ndarray:
+    """T * R * S of the (n, 3, 3) rotation matrices ``r``."""
     t = np.asarray(translations, dtype=np.float64).reshape(-1, 3)
     m = np.zeros((len(t), 4, 4))
-    m[:, :3, :3] = quat_to_matrices(rotations) * np.asarray(scales, dtype=np.float64).reshape(-1, 1, 1)
+    m[:, :3, :3] = r * np.asarray(scales, dtype=np.float64).reshape(-1, 1, 1)
     m[:, :3, 3] = t
     m[:, 3, 3] = 1.0
     return m

@@ -16,6 +16,7 @@ from __future__ import annotations
 import operator
 import weakref
 from dataclasses import dataclass
+from itertools import chain
 
 import moderngl
 import numpy as np
@@ -23,10 +24,10 @@ import numpy as np
 from lightslab.bake.fields import ObjectFields
 from lightslab.core import slab as S
 from lightslab.core.errors import LightslabError
-from lightslab.core.scene import Scene, SeenList, refreshed, versions
+from lightslab.core.geometry import trs_and_inverses
+from lightslab.core.scene import Scene, SeenList, versions
 from lightslab.render import lf_geometry
 from lightslab.render.field_atlas import FieldAtlas
-from lightslab.render.lf_geometry import model_matrices
 from lightslab.render.vq_atlas import VQAtlas
 
 MAX_OBJECTS = 1024
@@ -136,6 +137,8 @@ class ObjectTable:
     """(n,) focal-plane resolution, the coarsest of the object's slabs."""
     texels: np.ndarray
     """(n,) widest focal-plane texel of each object's field, object space (``field_texel``)."""
+    names: tuple[str, ...] = ()
+    """The objects' names (what the table is cached by)."""
     codes: np.ndarray | None = None
     """(n,) ``lf_geometry.primitive_codes`` of the objects, found by the first
     ``upload_objects`` of these names (objects of these names have these fields, baked from
@@ -143,7 +146,44 @@ class ObjectTable:
 
 
 _NAME = operator.attrgetter("name")
-_PLACEMENT = operator.attrgetter("name", "translation", "rotation", "scale")
+_TRANSLATION = operator.attrgetter("translation")
+_ROTATION = operator.attrgetter("rotation")
+_SCALE = operator.attrgetter("scale")
+
+
+def poses(objects: list) -> np.ndarray:
+    """(n, 8) float64: per object its translation, rotation (x, y, z, w) and scale, read a
+    field at a time over the list in C (no Python loop per object). Raises ``LightslabError``
+    naming the first object whose placement is not 3, 4 and 1 finite numbers or whose scale
+    is not > 0."""
+    n = len(objects)
+    out = np.full((n, 8), np.nan)
+    try:
+        t, q = list(map(_TRANSLATION, objects)), list(map(_ROTATION, objects))
+        if (np.fromiter(map(len, t), np.intp, n) == 3).all() and (
+            np.fromiter(map(len, q), np.intp, n) == 4
+        ).all():
+            out[:, :3] = np.fromiter(chain.from_iterable(t), np.float64, 3 * n).reshape(n, 3)
+            out[:, 3:7] = np.fromiter(chain.from_iterable(q), np.float64, 4 * n).reshape(n, 4)
+            out[:, 7] = np.fromiter(map(_SCALE, objects), np.float64, n)
+    except (TypeError, ValueError):
+        pass
+    if not np.isfinite(out).all():  # a placement that is not numbers: which
+        for i, ob in enumerate(objects):
+            try:
+                out[i, :3] = np.asarray(ob.translation, dtype=np.float64).reshape(3)
+                out[i, 3:7] = np.asarray(ob.rotation, dtype=np.float64).reshape(4)
+                out[i, 7] = float(ob.scale)
+            except (TypeError, ValueError):
+                out[i] = np.nan
+    bad = np.flatnonzero(~np.isfinite(out).all(axis=1) | ~(out[:, 7] > 0))
+    if len(bad):
+        ob = objects[int(bad[0])]
+        raise LightslabError(
+            f"object {getattr(ob, 'name', bad[0])!r}: translation {ob.translation!r}, rotation {ob.rotation!r} "
+            f"and scale {ob.scale!r} must be 3, 4 and 1 finite numbers, the scale > 0"
+        )
+    return out
 
 
 def field_texel(f: ObjectFields) -> float:
@@ -168,6 +208,8 @@ class Placed:
     """(n, 3) half extents of the world boxes around the objects' boxes."""
     texels_w: np.ndarray
     """(n,) widest field texel of each object, world units."""
+    poses: np.ndarray
+    """(n, 8) what they were placed from (``poses``)."""
 
 
 MOVED_SHARE = 4
@@ -175,35 +217,33 @@ MOVED_SHARE = 4
 and finds their (light, object) pairs alone (``lf_field_shadows.PairGeometry``)."""
 
 
-_PLACED = ("model", "inverse", "centres_w", "radii_w", "halves_w", "texels_w")
+_PLACED = ("model", "inverse", "centres_w", "radii_w", "halves_w", "texels_w", "poses")
 """``Placed``'s arrays, one row per object."""
 
 
-def _placed(table: ObjectTable, objects: list, rows: np.ndarray | None = None) -> Placed:
-    """The ``objects`` (those of ``table``, or of its ``rows``) where they stand."""
+def _placed(table: ObjectTable, at: np.ndarray, rows: np.ndarray | None = None) -> Placed:
+    """The objects (those of ``table``, or of its ``rows``) placed at ``at`` (``poses``)."""
     if rows is None:
         rows = slice(None)
-    if not objects:
-        model = np.zeros((0, 4, 4))
-        return Placed(table, model, model, np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros(0))
-    model = model_matrices(objects)
-    scales = np.array([ob.scale for ob in objects], dtype=np.float64)
+    scales = at[:, 7]
+    model, inverse = trs_and_inverses(at[:, :3], at[:, 3:7], scales)
     return Placed(
         table,
         model,
-        np.linalg.inv(model),
+        inverse,
         np.einsum("nij,nj->ni", model[:, :3, :3], table.centres[rows]) + model[:, :3, 3],
         table.radii[rows] * scales,
         np.einsum("nij,nj->ni", np.abs(model[:, :3, :3]), table.halves[rows]),
         table.texels[rows] * scales,
+        at,
     )
 
 
-def _moved(last: Placed, objects: list, rows: np.ndarray) -> Placed:
-    """``last`` with the ``objects`` at ``rows`` placed again: the same values as placing
-    every object (each row's arithmetic is its own)."""
+def _moved(last: Placed, at: np.ndarray, rows: np.ndarray) -> Placed:
+    """``last`` with the objects at ``rows`` placed at ``at`` again: the same values as
+    placing every object (each row's arithmetic is its own)."""
     out = Placed(last.table, *(np.array(getattr(last, name)) for name in _PLACED))
-    sub = _placed(last.table, objects, rows)
+    sub = _placed(last.table, at, rows)
     for name in _PLACED:
         getattr(out, name)[rows] = getattr(sub, name)
     return out
@@ -244,7 +284,7 @@ class SceneTables:
             self.field_rep.setdefault(key, name)
         self._tables: dict[tuple[str, ...], ObjectTable] = {}
         self._static_names: tuple[str, ...] | None = None
-        self._placed: tuple[tuple, Placed] | None = None
+        self._placed: Placed | None = None
         self._unmoved = SeenList()
         self._unlit = SeenList(track=False)  # (the lights' upload_lights last wrote)
         self._occluders: tuple | None = None
@@ -320,6 +360,7 @@ class SceneTables:
         centres = np.array([self.fields[name].box_center for name in names], dtype=np.float64).reshape(n, 3)
         halves = np.array([self.fields[name].box_half for name in names], dtype=np.float64).reshape(n, 3)
         table = ObjectTable(
+            names=names,
             field_of=field_of,
             field_names=field_names,
             instances=instances,
@@ -345,14 +386,12 @@ class SceneTables:
         those alone and writes their rows of the matrix blocks."""
         last = self._placed
         if last is not None and self._unmoved.same(scene.objects):
-            return last[1]  # (the blocks hold its tables and matrices)
+            return last  # (the blocks hold its tables and matrices)
         now = versions(scene.objects)
         few = self._few_changed(scene, now) if last is not None else None
         if few is not None:
-            where, moved = few
-            table = last[1].table
+            moved, at = few
         else:
-            where = tuple(map(_PLACEMENT, scene.objects))
             names = tuple(map(_NAME, scene.objects))
             table = self.object_table(names)
             if table.codes is None:
@@ -362,36 +401,40 @@ class SceneTables:
                 self.slabs.write(table.slabs)
                 self.instances.write(table.instances.tobytes())
                 self._static_names = names
+            every = poses(scene.objects)
             moved = None
-            if last is not None and last[1].table is table:  # the same objects: those that moved
-                moved = np.flatnonzero(
-                    np.fromiter(map(operator.ne, where, last[0]), dtype=bool, count=len(where))
-                )
+            if last is not None and last.table is table:  # the same objects: those that moved
+                moved = np.flatnonzero((every != last.poses).any(axis=1))
+                at = every[moved]
         if moved is not None and not len(moved):
-            placed = last[1]
-        elif moved is not None and len(moved) * MOVED_SHARE <= len(where):
-            placed = _moved(last[1], [scene.objects[i] for i in moved.tolist()], moved)
+            placed = last
+        elif moved is not None and len(moved) * MOVED_SHARE <= len(scene.objects):
+            placed = _moved(last, at, moved)
             self._write_matrices(placed, int(moved.min()), int(moved.max()) + 1)
         else:
-            placed = _placed(table, scene.objects)
-            self._write_matrices(placed, 0, len(where))
-        self._placed = (where, placed)
+            placed = _placed(table, every)
+            self._write_matrices(placed, 0, len(every))
+        self._placed = placed
         self._unmoved.see(scene.objects, now)
         return placed
 
-    def _few_changed(self, scene: Scene, now: np.ndarray) -> tuple[tuple, np.ndarray] | None:
-        """The placements (``_PLACEMENT``) and the rows that moved of a list of the objects last
-        placed where at most one in ``MOVED_SHARE`` changed (``SeenList.changed``; ``now``: the
-        objects' versions) and none changed its name, found from those alone; None where every
-        object is compared."""
-        last = self._placed[0]
+    def _few_changed(self, scene: Scene, now: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The rows that moved of a list of the objects last placed where at most one in
+        ``MOVED_SHARE`` changed (``SeenList.changed``; ``now``: the objects' versions) and none
+        changed its name, and their ``poses``, found from those alone; None where every object
+        is read."""
+        last = self._placed
         changed = self._unmoved.changed(scene.objects, now)
-        if changed is None or len(changed) * MOVED_SHARE > len(last):
+        if changed is None or len(changed) * MOVED_SHARE > len(last.poses):
             return None
-        where, moved = refreshed(last, scene.objects, changed.tolist(), _PLACEMENT)
-        if any(where[j][0] != last[j][0] for j in moved):  # (a name: the table changes)
-            return None
-        return where, np.array(moved, dtype=np.int64)
+        rows = changed.tolist()
+        objects = [scene.objects[j] for j in rows]
+        names = last.table.names
+        if any(ob.name != names[j] for ob, j in zip(objects, rows, strict=True)):
+            return None  # (a name: the table changes)
+        at = poses(objects)
+        differ = (at != last.poses[changed]).any(axis=1)
+        return changed[differ], at[differ]
 
     def _write_matrices(self, placed: Placed, first: int, end: int) -> None:
         """Rows ``first`` to ``end`` of the matrix blocks (column-major mat4 rows of std140

@@ -320,7 +320,7 @@ def test_objects_moving_through_a_crowd_are_followed_by_their_columns(gl_clean, 
             try:
                 image = fresh.render(scene, W, H)
                 again = fresh.tables.upload_objects(scene)
-                for name in ("model", "inverse", "centres_w", "radii_w", "halves_w", "texels_w"):
+                for name in ("model", "inverse", "centres_w", "radii_w", "halves_w", "texels_w", "poses"):
                     assert np.array_equal(getattr(placed, name), getattr(again, name)), name
                 geometry, whole = r.field_shadows.geometry, fresh.field_shadows.geometry
                 for name in ("dist", "faces", "within", "any_within"):

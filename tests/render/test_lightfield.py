@@ -428,6 +428,30 @@ def test_refusals(gl_clean, small_fields, monkeypatch):
     ]
     with pytest.raises(LightslabError, match=f"at most {n_objects} objects.*the scene has {n_objects + 1}"):
         r.render(s, 32, 32)
+    # placements that are not numbers, or a scale that is not > 0: the object named, whether
+    # every object is placed or one edited since the last frame
+    edited = scene.copy()
+    edited.objects = [
+        dataclasses.replace(scene.objects[0], translation=(i * 0.3, 0.5, 0.0)) for i in range(8)
+    ]
+    r.render(edited, 32, 32)
+    fresh = FieldRenderer(gl_clean, small_fields, edited)
+    try:
+        for field, value in (
+            ("scale", 0.0),
+            ("translation", (0.0, float("nan"), 0.0)),
+            ("rotation", (0.0, 1.0)),
+        ):
+            o = edited.objects[5]
+            kept = getattr(o, field)
+            setattr(o, field, value)
+            for renderer in (r, fresh):  # (r: the one object edited since its last frame)
+                with pytest.raises(LightslabError, match=f"object '{o.name}'.*scale > 0"):
+                    renderer.render(edited, 32, 32)
+            setattr(o, field, kept)
+        assert np.array_equal(r.render(edited, 32, 32), fresh.render(edited, 32, 32))
+    finally:
+        fresh.release()
     r.release()
     # a device at GL's smallest uniform blocks (16 KiB): 256 objects, the limit named
     monkeypatch.setattr(lf_tables, "capacity", lambda ctx: lf_tables.capacity_for(16384))
