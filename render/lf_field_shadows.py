@@ -60,13 +60,18 @@ MAPS_FROM = 64
 """(light, occluder) pairs a frame needs, after culling, for ``"auto"`` to give its lights
 maps: where the maps, drawn again every frame, cost what the volumes do on the crowd bench
 (docs/METHOD.md §5; kept still, they cost less from a few pairs on). Drawing them costs
-about the same for any number of lights (their texels are ``MAP_TEXELS`` in all), the
-volumes a draw's vertices and fragments per pair."""
+the same for any number of objects (their texels are ``MAP_TEXELS`` in all up to 16 lights,
+``KEEP_FACE`` a face each past that), the volumes a draw's vertices and fragments per pair."""
 MAP_TEXELS = 4096 * 1536
-"""Texels of all the maps together: 48 MiB with their depth (two 16-bit floats and a 24-bit
-depth each)."""
+"""Texels the maps share while their faces are larger than ``KEEP_FACE`` (up to 16 lights):
+48 MiB with their depth (two 16-bit floats and a 24-bit depth each)."""
 MAX_FACE = 512
 """Texels per side of a cube face at most (one or a few lights)."""
+KEEP_FACE = 256
+"""... and at least while the device's texture size allows: past the lights that fit
+``MAP_TEXELS`` at this size, the atlas grows by a light's six faces (3 MiB) a light instead
+of every light's shadows coarsening, as a shadow's size on screen does not depend on how
+many other lights there are (docs/METHOD.md §5)."""
 MIN_FACE = 64
 """... and at least; more lights than fit at this size keep the volumes."""
 FACE_STEP = 8
@@ -214,13 +219,21 @@ def choose(mode: str, may: np.ndarray, inside: np.ndarray) -> np.ndarray:
     return np.full(len(may), int(may.sum()) >= MAPS_FROM) & ~inside
 
 
+def atlas_height(n_lights: int, max_size: int) -> int:
+    """Rows of texels the maps of ``n_lights`` may take: ``MAP_TEXELS``' rows, or as many as
+    give every light ``KEEP_FACE`` texels a face, within the device's ``max_size``."""
+    width = min(ATLAS_WIDTH, int(max_size))
+    keep = -(-6 * n_lights // max(width // KEEP_FACE, 1)) * KEEP_FACE
+    return min(max(MAP_TEXELS // width, keep), int(max_size))
+
+
 @functools.lru_cache(maxsize=128)
 def face_size(n_lights: int, max_size: int) -> tuple[int, int, int]:
     """(texels per face side, tiles per atlas row, lights that fit) for ``n_lights`` maps:
     the largest face from ``MAX_FACE`` down, ``FACE_STEP`` texels at a time, whose tiles fit
-    ``MAP_TEXELS`` and the device's ``max_size``; at least ``MIN_FACE``."""
+    ``atlas_height`` rows and the device's ``max_size`` columns; at least ``MIN_FACE``."""
     width = min(ATLAS_WIDTH, int(max_size))
-    height_max = min(MAP_TEXELS // width, int(max_size))
+    height_max = atlas_height(n_lights, max_size)
     face = MAX_FACE
     while True:
         cols = max(width // face, 1)
@@ -789,12 +802,19 @@ class FieldShadowPass:
         self._plan = (second, p)  # (what the plan is made from is its key)
         return p, second, volume
 
-    def _target(self) -> moderngl.Framebuffer:
+    def _target(self, height: int) -> moderngl.Framebuffer:
+        """The atlas's framebuffer, made for ``height`` rows of tiles at least: ``MAP_TEXELS``'
+        rows, or more where the lights' faces need them (``atlas_height``); made again, its
+        tiles to be drawn whole, when that changes."""
+        width = min(ATLAS_WIDTH, self.max_size)
+        height = max(min(MAP_TEXELS // width, self.max_size), height)
+        if self._fbo is not None and self.map.height != height:
+            for x in (self._fbo, self.map, self._depth):
+                x.release()
+            self._fbo = self.map = self._depth = None
+            self._tiles = None
         if self._fbo is None:
-            size = (
-                min(ATLAS_WIDTH, self.max_size),
-                min(MAP_TEXELS // min(ATLAS_WIDTH, self.max_size), self.max_size),
-            )
+            size = (width, height)
             self.map = self.ctx.texture(size, 2, dtype="f2")
             self.map.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self._depth = self.ctx.depth_renderbuffer(size)
@@ -819,7 +839,7 @@ class FieldShadowPass:
         self.redrawn = 0
         if self.kept or not p.mapped.any():
             return
-        fbo = self._target()
+        fbo = self._target(p.height)
         keys = tile_keys(p)
         layout = (p.face, p.cols, len(keys))
         whole = self._tiles is None or self._tiles[0] != layout

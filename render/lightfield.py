@@ -504,6 +504,7 @@ class LightFieldRenderer:
         # The lights' shadow maps of the fields (lf_field_shadows), for the lights pass 2 skips.
         self.last_stats["field_map_lights"] = int(field_plan.mapped.sum())
         self.last_stats["field_map_boxes"] = len(field_plan.order)
+        self.last_stats["field_map_face"] = int(field_plan.face) if field_plan.mapped.any() else 0
         if defines["FIELD_MAPS"]:
             fprog = self.field_shadows.program({**defines, "VOLUME_WIDTH": lf_gbuffer.VOLUME_WIDTH})
             self._common(fprog, scene)

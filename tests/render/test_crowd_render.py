@@ -83,12 +83,14 @@ def test_a_thousand_objects_under_16_lights(gl_clean, crowds):
     assert mesh_draws[16] <= 2 * 17 + 8  # per mesh object, and per distinct part of the maps
 
 
-def test_twenty_lights_keep_fine_maps(gl_clean, crowds):
-    """Under 20 lights the maps' faces shrink to what fits (``face_size``: 216 texels), not
-    to the 128 of 64 lights: the 1,000 objects come within FLIP 0.039 of the exact image
-    (measured 0.0365; with the faces halved at powers of two, 0.0419)."""
+def test_many_lights_keep_fine_maps(gl_clean, crowds):
+    """Under 64 lights every light's map keeps the faces of 16 lights (``KEEP_FACE``, the
+    atlas growing), not a quarter of their texels: 1,000 objects seen from 6 m come within
+    FLIP 0.07 of the exact image (measured 0.0630; with the faces shrunk to share the 16
+    lights' atlas, 128 texels, 0.0795)."""
     _, fields = crowds[1000]
-    scene = crowd(1000, 20)
+    scene = crowd(1000, 64)
+    scene.camera = dataclasses.replace(scene.camera, position=(0.2, 3.6, 4.6), target=(0.0, 0.0, 0.0))
     exact = TruthRenderer().render(scene, W, H)
     r = LightFieldRenderer(gl_clean, fields, scene)
     try:
@@ -96,9 +98,9 @@ def test_twenty_lights_keep_fine_maps(gl_clean, crowds):
         stats = dict(r.last_stats)
     finally:
         r.release()
-    print(f"1,000 objects x 20 lights: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}")
-    assert stats["field_map_lights"] == 20
-    assert m["flip"] <= 0.039
+    print(f"1,000 objects x 64 lights from 6 m: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}")
+    assert stats["field_map_lights"] == 64 and stats["field_map_face"] == 256
+    assert m["flip"] <= 0.07
 
 
 def test_far_objects_drawn_by_their_boxes(gl_clean, crowds):

@@ -207,23 +207,34 @@ def test_casts_nothing_is_the_test_of_every_box():
 
 
 def test_faces_shrink_so_that_every_light_fits():
-    """One light gets MAX_FACE texels a face; 16, 20, 32 and 64 lights share MAP_TEXELS, each
-    count with the largest face (by FACE_STEP) that fits, so faces shrink a little with each
-    light rather than by halves; past what MIN_FACE allows, the last lights keep the volumes."""
-    width, rows = F.ATLAS_WIDTH, F.MAP_TEXELS // F.ATLAS_WIDTH
-    for n in range(1, 65):
-        face, cols, fits = F.face_size(n, 16384)
-        assert face % F.FACE_STEP == 0 and cols == width // face and fits >= n
-        assert 6 * n <= (width // face) * (rows // face)
-        bigger = face + F.FACE_STEP
-        assert face == F.MAX_FACE or (width // bigger) * (rows // bigger) < 6 * n, n
+    """One light gets MAX_FACE texels a face; up to 16 lights share MAP_TEXELS, each count
+    with the largest face (by FACE_STEP) that fits, so faces shrink a little with each light
+    rather than by halves; from 16 lights on every light keeps KEEP_FACE and the atlas grows
+    (``atlas_height``) while the device's texture size allows; past that the faces shrink
+    again, and past what MIN_FACE allows, the last lights keep the volumes."""
+    width = F.ATLAS_WIDTH
+    for max_size in (16384, 4096):
+        for n in range(1, 65):
+            rows = F.atlas_height(n, max_size)
+            assert rows == max(F.MAP_TEXELS // width, -(-6 * n // (width // F.KEEP_FACE)) * F.KEEP_FACE) or (
+                rows == max_size
+            )
+            face, cols, fits = F.face_size(n, max_size)
+            assert face % F.FACE_STEP == 0 and cols == width // face and fits >= n
+            assert 6 * n <= (width // face) * (rows // face) and rows <= max_size
+            bigger = face + F.FACE_STEP
+            assert face == F.MAX_FACE or (width // bigger) * (rows // bigger) < 6 * n, n
+            if max_size == 16384:
+                assert face >= F.KEEP_FACE and (n <= 16 or face == F.KEEP_FACE)
+                assert rows == F.MAP_TEXELS // width if n <= 16 else rows > F.MAP_TEXELS // width
+    assert F.face_size(64, 4096)[0] < F.KEEP_FACE  # (the device's texture size first)
     lights = np.array([[0.0, 3.0, 0.0]] * 64)
     centres, radii = np.array([[0.0, 0.0, 0.0]]), np.array([0.5])
-    for n, face in ((1, F.MAX_FACE), (16, 256), (20, 216), (32, 168), (64, 128)):
+    for n, face in ((1, F.MAX_FACE), (8, 336), (16, 256), (20, 256), (64, 256)):
         mapped = np.arange(64) < n
         p = F.plan(lights, mapped, np.ones((64, 1), dtype=bool), centres, radii, 16384)
         assert p.face == face and p.mapped.sum() == n
-        assert 6 * n * face * face <= F.MAP_TEXELS and p.height <= F.MAP_TEXELS // F.ATLAS_WIDTH
+        assert p.height == -(-6 * n // p.cols) * face <= F.atlas_height(n, 16384)
         first = p.rows[mapped, 0]
         assert sorted(first.tolist()) == list(range(0, 6 * n, 6))
         assert (p.instances[:, 3] == p.rows[p.instances[:, 1].astype(int), 0] + p.instances[:, 2]).all()
