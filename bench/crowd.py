@@ -199,6 +199,16 @@ def _nudged(scene):
     return moved
 
 
+def _all_moved(scene):
+    """The scene with every object after the floor moved by a millimetre: a crowd that walks
+    (every placement, pair and map tile found again each frame)."""
+    moved = scene.copy()
+    moved.objects = [moved.objects[0]] + [
+        replace(o, translation=(o.translation[0] + 1e-3, *o.translation[1:])) for o in moved.objects[1:]
+    ]
+    return moved
+
+
 def _frame_stats(r) -> dict | None:
     stats = getattr(r, "last_frame_stats", None)
     return dict(stats) if isinstance(stats, Mapping) else None
@@ -265,7 +275,9 @@ class _Row:
     renderer: Any = None
     target: Any = None
     size: tuple[int, int] = (0, 0)
-    samples: dict[str, list] = field(default_factory=lambda: {k: [] for k in (*SAMPLES, "alone", "moving")})
+    samples: dict[str, list] = field(
+        default_factory=lambda: {k: [] for k in (*SAMPLES, "alone", "moving", "walking")}
+    )
 
     def draw(self) -> None:
         """One frame: its main-thread CPU time, of it the time in draw calls, the renderer's
@@ -289,6 +301,12 @@ class _Row:
         turn), recorded."""
         scene = _nudged(self.scene) if frame % 2 == 0 else self.scene
         self.samples["moving"].append(skipped_cpu(self.renderer, scene, self.target[0], self.size))
+
+    def draw_walking(self, frame: int) -> None:
+        """As ``draw_moving``, of frames that each move every object (``_all_moved`` and back in
+        turn), recorded."""
+        scene = _all_moved(self.scene) if frame % 2 == 0 else self.scene
+        self.samples["walking"].append(skipped_cpu(self.renderer, scene, self.target[0], self.size))
 
 
 SAMPLES = ("cpu", "driver", "draws", "prep")
@@ -334,6 +352,10 @@ def measure_sweep(
             for r in live:
                 r.draw_moving(k)
                 ctx.finish()
+        for k in range(frames + 1):
+            for r in live:
+                r.draw_walking(k)
+                ctx.finish()
         for r, wall in zip(live, secs, strict=True):
             smp = {k: v[-frames:] for k, v in r.samples.items()}  # (the warm-up frames left out)
             r.row.update(
@@ -347,6 +369,7 @@ def measure_sweep(
                 prep_ms=_median(smp["prep"]),
                 alone_cpu_ms=statistics.median(r.samples["alone"]) * 1000.0,
                 moving_cpu_ms=statistics.median(r.samples["moving"][1:]) * 1000.0,
+                walking_cpu_ms=statistics.median(r.samples["walking"][1:]) * 1000.0,
                 field_map_lights=r.renderer.last_stats.get("field_map_lights"),
                 volumes=r.renderer.last_stats.get("shadow_volumes"),
                 atlas_bytes=getattr(r.renderer.atlas, "gpu_bytes", None),
@@ -526,7 +549,7 @@ def run_crowd(s: CrowdSettings, log: Log | None = None, ctx=None) -> dict[str, A
     res["spread"] = {
         key: {"over_objects": _spread(measured, key, "objects", "lights"),
               "over_lights": _spread(measured, key, "lights", "objects")}
-        for key in ("cpu_ms", "own_cpu_ms", "alone_cpu_ms", "moving_cpu_ms", "draws", "frame_ms")
+        for key in ("cpu_ms", "own_cpu_ms", "alone_cpu_ms", "moving_cpu_ms", "walking_cpu_ms", "draws", "frame_ms")
     }  # fmt: skip
     if s.pair is not None:
         res["pair"] = measure_pair(ctx, fields, s, log)
@@ -564,12 +587,13 @@ def markdown(res: dict[str, Any]) -> str:
         f"(manifest {b['manifest_bytes']:,} bytes, fields {b['field_bytes']:,} bytes).",
         "",
         "| objects | lights | frame ms | min ms | CPU ms | in draws ms | own CPU ms | prep ms | CPU ms, draws skipped "
-        "| moving, draws skipped | draws | volumes | GPU MiB (fields) | lights mapped | note |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| moving, draws skipped | all moving, draws skipped | draws | volumes | GPU MiB (fields) | lights mapped "
+        "| note |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in res["rows"]:
         if "refused" in r:
-            lines.append(f"| {r['objects']} | {r['lights']} |" + " |" * 12 + f" refused: {r['refused']} |")
+            lines.append(f"| {r['objects']} | {r['lights']} |" + " |" * 13 + f" refused: {r['refused']} |")
             continue
         mib = None if r["atlas_bytes"] is None else r["atlas_bytes"] / 2**20
         gpu = r.get("gpu_bytes", {}).get("total")
@@ -578,6 +602,7 @@ def markdown(res: dict[str, Any]) -> str:
             f"| {r['objects']} | {r['lights']} | {_fmt(r['frame_ms'])} | {_fmt(r['min_ms'])} | "
             f"{_fmt(r['cpu_ms'], 2)} | {_fmt(r.get('draw_cpu_ms'), 2)} | {_fmt(r.get('own_cpu_ms'), 2)} | "
             f"{_fmt(r.get('prep_ms'), 2)} | {_fmt(r.get('alone_cpu_ms'), 2)} | {_fmt(r.get('moving_cpu_ms'), 2)} | "
+            f"{_fmt(r.get('walking_cpu_ms'), 2)} | "
             f"{_fmt(r['draws'], 0)} | {_fmt(r.get('volumes'), 0)} | {memory} | "
             f"{_fmt(r.get('field_map_lights'), 0)} | |"
         )
@@ -591,6 +616,7 @@ def markdown(res: dict[str, Any]) -> str:
         "time with the draw and clear calls doing nothing, after the timed frames (the renderer's own work "
         "with no rasterizer sharing the cores and their caches, as with a GPU); moving, draws skipped: "
         "the same, of frames that each move an object (the lights' maps and the pairs found again); "
+        "all moving, draws skipped: the same, of frames that each move every object (a crowd that walks); "
         "draws: the renderer's own count (— where it does not count); "
         "volumes: shadow volumes drawn in pass 2; "
         "GPU MiB: the textures and buffers the renderer holds after the row's frames "
@@ -598,11 +624,12 @@ def markdown(res: dict[str, Any]) -> str:
         "lights mapped: lights whose shadows between objects come from their shadow maps of the "
         "fields (the others' from per-pair volumes).",
         "",
-        "Spread (max / min) of CPU ms, own CPU ms, CPU ms with the draws skipped (still, and moving) and draws "
+        "Spread (max / min) of CPU ms, own CPU ms, CPU ms with the draws skipped (still, one moving, all moving) "
+        "and draws "
         "per frame:",
         "",
     ]
-    for key in ("cpu_ms", "own_cpu_ms", "alone_cpu_ms", "moving_cpu_ms", "draws"):
+    for key in ("cpu_ms", "own_cpu_ms", "alone_cpu_ms", "moving_cpu_ms", "walking_cpu_ms", "draws"):
         for axis in ("over_objects", "over_lights"):
             at = "lights" if axis == "over_objects" else "objects"
             vals = ", ".join(f"{at} {k}: {_fmt(v, 2)}" for k, v in res["spread"][key][axis].items())

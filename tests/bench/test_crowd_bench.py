@@ -73,12 +73,13 @@ def test_crowd_sweep_rows_and_refusals(ctx, monkeypatch, tmp_path) -> None:
         assert gpu["total"] == sum(v for k, v in gpu.items() if k != "total") > gpu["fields"]
         assert r["draws"] is None or r["draws"] >= 1
         assert 0 <= r["draw_cpu_ms"] <= r["cpu_ms"] and 0 <= r["own_cpu_ms"] <= r["cpu_ms"]
-        assert r["alone_cpu_ms"] > 0 and r["moving_cpu_ms"] > 0
+        assert r["alone_cpu_ms"] > 0 and r["moving_cpu_ms"] > 0 and r["walking_cpu_ms"] > 0
     assert set(res["spread"]) == {
         "cpu_ms",
         "own_cpu_ms",
         "alone_cpu_ms",
         "moving_cpu_ms",
+        "walking_cpu_ms",
         "draws",
         "frame_ms",
     }
