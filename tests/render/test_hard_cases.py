@@ -975,10 +975,10 @@ def test_maxima_objects_and_lights(gl_clean, bake):
     """MAX_OBJECTS objects (the floor and 1,023 balls sharing one bake) under MAX_LIGHTS (64)
     lights, the renderer's maxima, with the shadows between objects from per-pair volumes and
     from the lights' maps of the fields (the default here: 65,536 pairs): finite, FLIP <=
-    0.027 against exact (measured 0.0145 and 0.0183 on llvmpipe), and the last light (the
-    last channel of the last visibility target; its map's 128-texel faces) lighting the pixels
-    the exact image lights on >= 98.7% (volumes, measured 99.64%) and >= 98.0% (maps, measured
-    98.37%) of those facing it.
+    0.027 against exact (measured 0.0145 and 0.0152 on llvmpipe), and the last light (the
+    last channel of the last visibility target; its map's 256-texel faces) lighting the pixels
+    the exact image lights on >= 98.7% (volumes, measured 99.64%) and >= 98.5% (maps, measured
+    98.69%; 98.37% with the 128-texel faces of a shared atlas) of those facing it.
 
     The last light's mask is read from the colour image: its part of the image (this image less the
     one with it at intensity 0, a uniform change) over what docs/SCENE.md §2 gives it unshadowed
@@ -1003,7 +1003,7 @@ def test_maxima_objects_and_lights(gl_clean, bake):
     cos = np.maximum(np.einsum("hwc,hwc->hw", np.nan_to_num(tb["normal"]), w) / np.sqrt(d2), 0.0)
     unshadowed = np.nan_to_num(tb["albedo"]) * np.asarray(lt.color) * (lt.intensity * cos / d2)[..., None]
     one = {k: (v[li : li + 1] if k == "shadow" else v) for k, v in tb.items()}
-    for maps, bound in (("off", 0.987), ("auto", 0.980)):
+    for maps, bound in (("off", 0.987), ("auto", 0.985)):
         r = FieldRenderer(gl_clean, fields, scene, dataclasses.replace(FieldOptions(), field_maps=maps))
         try:
             color = r.render(scene, W, H)
