@@ -113,18 +113,24 @@ GL_DEPTH_CLAMP = 0x864F
 _SQRT2 = math.sqrt(2.0)
 
 
-def face_masks(rel: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """(L, n, 6): whether the sphere at ``rel`` ((L, n, 3), centre minus light) of radius
-    ``radii`` meets each cube face's pyramid (+x, -x, +y, -y, +z, -z): the face's axis
-    component is at least each other component's magnitude, within the radius."""
-    out = np.empty((*rel.shape[:-1], 6), dtype=bool)
-    slack = (-np.asarray(radii, dtype=np.float64) * _SQRT2)[..., None]
-    size = np.abs(rel)
-    # a face's axis component less the larger other magnitude: the smaller of the two
-    # differences the test asks of each, exactly
-    others = np.maximum(size[..., [1, 2, 0]], size[..., [2, 0, 1]])
-    out[..., 0::2] = rel - others >= slack
-    out[..., 1::2] = -rel - others >= slack
+def face_masks(lights: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """(L, 6, n): whether the sphere at each of ``centres`` ((n, 3)) of radius ``radii`` meets
+    each cube face's pyramid of each of ``lights`` ((L, 3)), a light's faces in turn (+x,
+    -x, +y, -y, +z, -z): the face's axis component of the centre less the light is at least
+    each other component's magnitude, within the radius. Found a component at a time over
+    (L, n) planes, written where the maps' tile order wants them."""
+    lights = np.asarray(lights, dtype=np.float64).reshape(-1, 3)
+    centres = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+    slack = -np.asarray(radii, dtype=np.float64) * _SQRT2
+    rel = [centres[:, a][None, :] - lights[:, a][:, None] for a in range(3)]
+    size = [np.abs(r) for r in rel]
+    out = np.empty((len(lights), 6, len(centres)), dtype=bool)
+    for a in range(3):
+        # the axis component less the larger other magnitude: the smaller of the two
+        # differences the test asks of each, exactly; -x's, -(x + others), compared negated
+        others = np.maximum(size[(a + 1) % 3], size[(a + 2) % 3])
+        np.greater_equal(rel[a] - others, slack, out=out[:, 2 * a])
+        np.less_equal(rel[a] + others, -slack, out=out[:, 2 * a + 1])
     return out
 
 
@@ -364,9 +370,7 @@ class PairGeometry:
             if len(moved) * MOVED_SHARE <= n:
                 self.centres[moved], self.radii[moved] = centres[moved], radii[moved]
                 self.dist[:, moved] = lf_geometry.distances(lights, centres[moved])
-                self.faces[:, :, moved] = face_masks(
-                    centres[moved][None, :, :] - lights[:, None, :], radii[moved]
-                ).transpose(0, 2, 1)
+                self.faces[:, :, moved] = face_masks(lights, centres[moved], radii[moved])
                 self.within[:, moved] = _within(self.dist[:, moved], self.radii[moved])
                 self.any_within[moved] = self.within[:, moved].any(axis=0)
                 if self._median is not None:
@@ -375,8 +379,7 @@ class PairGeometry:
         self._lights = key
         self.centres, self.radii = np.array(centres, dtype=np.float64), np.array(radii, dtype=np.float64)
         self.dist = lf_geometry.distances(lights, centres)
-        rel = self.centres[None, :, :] - lights[:, None, :]
-        self.faces = np.ascontiguousarray(face_masks(rel, self.radii).transpose(0, 2, 1))
+        self.faces = face_masks(lights, self.centres, self.radii)
         self.within = _within(self.dist, self.radii)
         self.any_within = self.within.any(axis=0)
         self._median = None
@@ -564,8 +567,7 @@ def _update(last: FieldMapPlan, lights: np.ndarray, mapped: np.ndarray, include:
         hashes[moved] = object_hashes(model[moved], n, None if fields is None else fields[moved])
         # the changed objects' instances out (found again from where they were: each pair's
         # faces are its own arithmetic), and in again where they now fall
-        before = face_masks(was.centres[moved][None, :, :] - lights[li][:, None, :], was.radii[moved])
-        before = before.transpose(0, 2, 1) & was.include[:, None, moved]
+        before = face_masks(lights[li], was.centres[moved], was.radii[moved]) & was.include[:, None, moved]
         tile, col = np.nonzero(before.reshape(6 * len(li), len(moved)))
         out_order = np.sort(tile * n + moved[col])
         at = np.searchsorted(last.order, out_order)

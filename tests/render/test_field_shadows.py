@@ -26,9 +26,10 @@ def test_face_masks_hold_every_point_of_each_sphere():
     """Every point of a sphere lies in a face (the major axis of its direction from the light)
     that ``face_masks`` gives the sphere; spheres far off a face's pyramid are not given it."""
     rng = np.random.default_rng(3)
-    rel = rng.normal(size=(2, 40, 3)) * 3.0
+    lights, centres = rng.normal(size=(2, 3)), rng.normal(size=(40, 3)) * 3.0
+    rel = centres[None] - lights[:, None]
     radii = rng.uniform(0.05, 1.0, size=40)
-    masks = F.face_masks(rel, radii)
+    masks = F.face_masks(lights, centres, radii).transpose(0, 2, 1)
     dirs = rng.normal(size=(300, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     for li in range(2):
@@ -38,8 +39,8 @@ def test_face_masks_hold_every_point_of_each_sphere():
             face = 2 * axis + (np.take_along_axis(pts, axis[:, None], axis=1)[:, 0] < 0)
             assert masks[li, j, np.unique(face)].all()
     # a small sphere straight along +x meets +x alone
-    one = F.face_masks(np.array([[[5.0, 0.0, 0.0]]]), np.array([0.1]))
-    assert one[0, 0].tolist() == [True, False, False, False, False, False]
+    one = F.face_masks(np.array([[1.0, 2.0, 3.0]]), np.array([[6.0, 2.0, 3.0]]), np.array([0.1]))
+    assert one[0, :, 0].tolist() == [True, False, False, False, False, False]
 
 
 def test_pair_geometry_kept_through_moves_is_found_again():
@@ -62,9 +63,7 @@ def test_pair_geometry_kept_through_moves_is_found_again():
         kept.update(lights, centres, radii)
         whole = F.PairGeometry().update(lights, centres, radii)
         assert np.array_equal(kept.dist, np.linalg.norm(centres[None] - lights[:, None], axis=2))
-        assert np.array_equal(
-            kept.faces, F.face_masks(centres[None] - lights[:, None], radii).transpose(0, 2, 1)
-        )
+        assert np.array_equal(kept.faces, F.face_masks(lights, centres, radii))
         assert np.array_equal(kept.dist, whole.dist) and np.array_equal(kept.faces, whole.faces)
         assert np.array_equal(kept.light_distances(which), F.light_distances(lights[which], centres))
     include = rng.random((9, 40)) < 0.7
