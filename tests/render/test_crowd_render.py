@@ -21,6 +21,7 @@ from lightslab.core.errors import LightslabError
 from lightslab.core.scene import BakeSettings, Light
 from lightslab.gl.gpu_mesh import GpuMeshCache
 from lightslab.image.metrics import compare
+from lightslab.render import lf_field_shadows as F
 from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
 from lightslab.render.truth import TruthRenderer
 
@@ -138,9 +139,9 @@ def test_far_objects_drawn_by_their_boxes(gl_clean, crowds):
 
 def test_64_lights(gl_clean, crowds):
     """16 objects under 64 lights (16 visibility targets, two draws' worth of eight) agree
-    with exact (FLIP <= 0.06: measured 0.0278 on llvmpipe, the 16 objects close enough to
+    with exact (FLIP <= 0.06: measured 0.0277 on llvmpipe, the 16 objects close enough to
     cast from their meshes for the lights that light them most, within the maps' budget),
-    and issue at most 1.5x the GL calls of one light (measured 30 and 32: one light's
+    and issue at most 1.5x the GL calls of one light (measured 18 and 20: one light's
     shadows are per-pair volumes, 64 lights' the maps')."""
     calls = {}
     base, fields = crowds[16]
@@ -157,6 +158,39 @@ def test_64_lights(gl_clean, crowds):
     print(f"16 objects x 64 lights: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}; GL calls {calls}")
     assert m["flip"] <= 0.06
     assert max(calls.values()) <= 1.5 * min(calls.values())
+
+
+def test_maps_atlas_follows_the_lights(gl_clean, crowds):
+    """One renderer taken from 16 lights to 40, 64 and back to 16: past 16 lights the maps'
+    atlas grows by a light's faces (``atlas_height``: every light keeps ``KEEP_FACE``, 3 MiB a
+    light with its depth), and shrinks back; each frame is a fresh renderer's, byte for
+    byte."""
+    base, fields = crowds[16]
+    scene = base.copy()
+    r = LightFieldRenderer(gl_clean, fields, scene)
+    rows, sizes = [], []
+    try:
+        for n_lights in (16, 40, 64, 16):
+            scene.lights = crowd(16, n_lights).lights
+            image = r.render(scene, W, H)
+            assert (
+                r.last_stats["field_map_lights"] == n_lights and r.last_stats["field_map_face"] == F.KEEP_FACE
+            )
+            rows.append(r.field_shadows.map.height)
+            sizes.append(r.gpu_bytes()["field_maps"] / 2**20)
+            fresh = LightFieldRenderer(gl_clean, fields, scene)
+            try:
+                assert np.array_equal(image, fresh.render(scene, W, H)), f"{n_lights} lights"
+            finally:
+                fresh.release()
+    finally:
+        r.release()
+    print(f"maps' atlas rows at 16, 40, 64, 16 lights: {rows}; GPU MiB {[round(m, 1) for m in sizes]}")
+    assert rows == [1536, 3840, 6144, 1536] == [F.atlas_height(n, 16384) for n in (16, 40, 64, 16)]
+    assert sizes[1] - sizes[0] == pytest.approx(24 * 3, abs=1) and sizes[2] - sizes[0] == pytest.approx(
+        48 * 3, abs=1
+    )
+    assert sizes[3] == pytest.approx(sizes[0], abs=1)
 
 
 def test_instances_share_fields_with_a_tint(gl_clean, crowds):
