@@ -34,6 +34,15 @@ def crowd(n: int, lights: int):
     return scene
 
 
+def assert_as_fresh(ctx, fields, scene, image, what="", options=None) -> None:
+    """``image`` (a kept renderer's frame of ``scene``) is a fresh renderer's, byte for byte."""
+    fresh = LightFieldRenderer(ctx, fields, scene, options)
+    try:
+        assert np.array_equal(image, fresh.render(scene, W, H)), what
+    finally:
+        fresh.release()
+
+
 @pytest.fixture(scope="module")
 def crowds(ctx):
     """(scene, fields) of 1,000 and of 16 objects over the same floor, under 16 lights."""
@@ -130,11 +139,7 @@ def test_far_objects_drawn_by_their_boxes(gl_clean, crowds):
     diff = np.abs(images[0.0] - images[opts.box_proxy_px]).max(axis=2)
     assert (diff > 1 / 255).mean() <= 0.001
     assert changed
-    fresh = LightFieldRenderer(gl_clean, fields, moved, opts)
-    try:
-        assert np.array_equal(again, fresh.render(moved, W, H))
-    finally:
-        fresh.release()
+    assert_as_fresh(gl_clean, fields, moved, again, options=opts)
 
 
 def test_64_lights(gl_clean, crowds):
@@ -178,11 +183,7 @@ def test_maps_atlas_follows_the_lights(gl_clean, crowds):
             )
             rows.append(r.field_shadows.map.height)
             sizes.append(r.gpu_bytes()["field_maps"] / 2**20)
-            fresh = LightFieldRenderer(gl_clean, fields, scene)
-            try:
-                assert np.array_equal(image, fresh.render(scene, W, H)), f"{n_lights} lights"
-            finally:
-                fresh.release()
+            assert_as_fresh(gl_clean, fields, scene, image, f"{n_lights} lights")
     finally:
         r.release()
     print(f"maps' atlas rows at 16, 40, 64, 16 lights: {rows}; GPU MiB {[round(m, 1) for m in sizes]}")
@@ -324,11 +325,7 @@ def test_close_objects_drawn_as_meshes_share_instanced_draws(gl_clean, crowds, m
         r.release()
     assert not np.array_equal(frames[0][0], frames[1][0]), "the albedo changes nothing"
     for image, seen in frames:
-        fresh = LightFieldRenderer(gl_clean, fields, seen)
-        try:
-            assert np.array_equal(image, fresh.render(seen, W, H))
-        finally:
-            fresh.release()
+        assert_as_fresh(gl_clean, fields, seen, image)
 
 
 def test_objects_moving_through_a_crowd_are_followed_by_their_columns(gl_clean, crowds):
@@ -371,11 +368,7 @@ def test_objects_moving_through_a_crowd_are_followed_by_their_columns(gl_clean, 
         a.name, b.name = b.name, a.name
         scene.objects[12] = dataclasses.replace(scene.objects[12])
         swapped = r.render(scene, W, H)
-        fresh = LightFieldRenderer(gl_clean, fields, scene)
-        try:
-            assert np.array_equal(swapped, fresh.render(scene, W, H)), "names swapped"
-        finally:
-            fresh.release()
+        assert_as_fresh(gl_clean, fields, scene, swapped, "names swapped")
     finally:
         r.release()
     assert not np.array_equal(first, kept), "the moves change nothing"
@@ -414,11 +407,7 @@ def test_shadow_volumes_follow_objects_moving_through_the_crowd(gl_clean, crowds
                     light = scene.lights[0]
                     light.position = (light.position[0], light.position[1] + 0.2, light.position[2])
                 kept = r.render(scene, W, H)
-                fresh = LightFieldRenderer(gl_clean, fields, scene, opts)
-                try:
-                    assert np.array_equal(kept, fresh.render(scene, W, H)), (n, step)
-                finally:
-                    fresh.release()
+                assert_as_fresh(gl_clean, fields, scene, kept, f"{n} objects, step {step}", opts)
         finally:
             r.release()
         assert not np.array_equal(first, kept), f"the moves change nothing ({n})"
@@ -513,11 +502,7 @@ def test_random_edits_render_as_a_fresh_renderer(gl_clean, crowds):
             kind = _random_edit(scene, rng)
             kinds[kind] += 1
             kept = r.render(scene, W, H)
-            fresh = LightFieldRenderer(gl_clean, fields, scene)
-            try:
-                assert np.array_equal(kept, fresh.render(scene, W, H)), f"step {step}: {kind}"
-            finally:
-                fresh.release()
+            assert_as_fresh(gl_clean, fields, scene, kept, f"step {step}: {kind}")
     finally:
         r.release()
     print(f"edits: {dict(kinds)}")
