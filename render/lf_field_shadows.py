@@ -446,11 +446,14 @@ def instance_words(hashes: np.ndarray, objects: np.ndarray) -> np.ndarray:
 
 
 def tile_sums(tiles: np.ndarray, words: np.ndarray, n_tiles: int) -> np.ndarray:
-    """Per tile, the wrapping 64-bit sum of its instances' ``words``: the sums of their low
-    and high halves, each exact in a float64 (at most 2^32 times the instances), joined."""
-    low = np.bincount(tiles, weights=(words & np.uint64(0xFFFFFFFF)).astype(np.float64), minlength=n_tiles)
-    high = np.bincount(tiles, weights=(words >> np.uint64(32)).astype(np.float64), minlength=n_tiles)
-    return (high.astype(np.uint64) << np.uint64(32)) + low.astype(np.uint64)  # (arrays: wrapping)
+    """Per tile, the wrapping 64-bit sum of its instances' ``words``, the instances' ``tiles``
+    non-decreasing (a plan's order is by tile): one ``reduceat`` over each tile's run, in
+    uint64, where NumPy's sums wrap."""
+    out = np.zeros(n_tiles, dtype=np.uint64)
+    if len(tiles):
+        starts = np.flatnonzero(np.concatenate(([True], tiles[1:] != tiles[:-1])))
+        out[tiles[starts]] = np.add.reduceat(np.asarray(words, dtype=np.uint64), starts)
+    return out
 
 
 def plan(lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: np.ndarray, radii: np.ndarray,

@@ -205,6 +205,21 @@ def test_casts_nothing_is_the_test_of_every_box():
     assert found > 50  # (scenes where some object casts nothing)
 
 
+def test_tile_sums_wrap_per_tile():
+    """``tile_sums`` of sorted tiles (some empty, some with one instance) and large words is,
+    per tile, the sum of its words modulo 2**64."""
+    rng = np.random.default_rng(11)
+    for n_tiles, count in ((1, 1), (6, 40), (384, 20000)):
+        tiles = np.sort(rng.integers(0, n_tiles, count))
+        tiles = tiles[tiles != n_tiles // 2] if n_tiles > 1 else tiles
+        words = rng.integers(0, 2**64 - 1, len(tiles), dtype=np.uint64, endpoint=True)
+        want = [0] * n_tiles
+        for t, w in zip(tiles.tolist(), words.tolist(), strict=True):
+            want[t] = (want[t] + w) % 2**64
+        assert F.tile_sums(tiles, words, n_tiles).tolist() == want
+    assert F.tile_sums(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.uint64), 3).tolist() == [0, 0, 0]
+
+
 def test_faces_shrink_so_that_every_light_fits():
     """One light gets MAX_FACE texels a face; up to 16 lights share MAP_TEXELS, each count
     with the largest face (by FACE_STEP) that fits, so faces shrink a little with each light
