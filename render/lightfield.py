@@ -20,6 +20,7 @@ when those change (``ShaderCache``).
 from __future__ import annotations
 
 import dataclasses
+import operator
 import time
 from dataclasses import dataclass
 from dataclasses import fields as dc_fields
@@ -58,6 +59,8 @@ from lightslab.render.lf_tables import MAX_LIGHTS, MAX_OBJECTS, MOVED_SHARE, Sce
 from lightslab.render.vq_atlas import VQAtlas
 
 __all__ = ["DEBUG_MODES", "MAX_LIGHTS", "MAX_OBJECTS", "LightFieldOptions", "LightFieldRenderer"]
+
+_NAME = operator.attrgetter("name")
 
 DEBUG_MODES = {
     None: 0,
@@ -250,7 +253,7 @@ class LightFieldRenderer:
             if few and all(scene.objects[j].name in self.fields for j in changed.tolist()):
                 self._checked_objects.see(scene.objects, now)
                 return  # (as many objects as were found to fit; those that changed have fields)
-        if not self.fields.keys() >= {o.name for o in scene.objects}:  # (one set test)
+        if not self.fields.keys() >= set(map(_NAME, scene.objects)):  # (one set test, in C)
             missing = [o.name for o in scene.objects if o.name not in self.fields]
             raise BundleError(
                 f"the bundle holds no fields for object(s) {', '.join(missing)}: bake them (lightslab bake --objects {','.join(missing)})"
