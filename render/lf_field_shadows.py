@@ -808,9 +808,9 @@ class FieldShadowPass:
         return p, second, volume
 
     def _target(self, height: int) -> moderngl.Framebuffer:
-        """The atlas's framebuffer, made for ``height`` rows of tiles at least: ``MAP_TEXELS``'
-        rows, or more where the lights' faces need them (``atlas_height``); made again, its
-        tiles to be drawn whole, when that changes."""
+        """The atlas's framebuffer, ``height`` rows of texels (the plan's) or ``MAP_TEXELS``'
+        rows where those are more; made again, its tiles to be drawn whole, when that
+        changes (lights past 16 that keep ``KEEP_FACE``: ``atlas_height``)."""
         width = min(ATLAS_WIDTH, self.max_size)
         height = max(min(MAP_TEXELS // width, self.max_size), height)
         if self._fbo is not None and self.map.height != height:
