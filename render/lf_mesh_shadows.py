@@ -303,6 +303,43 @@ class MeshShadowPass:
         self.kept = False
         """Whether the last frame kept the maps of the one before."""
         self._draws: moderngl.Texture | None = None
+        self._casters: tuple | None = None
+        self._plan: tuple | None = None
+        """(inputs, what they gave) of the last ``casters`` and ``planned``."""
+
+    def casters(
+        self, lights: np.ndarray, share: np.ndarray, centres: np.ndarray, radii: np.ndarray
+    ) -> np.ndarray:
+        """``mesh_casters`` of these, kept while the same ``lights``, ``centres`` and ``radii``
+        arrays come with equal shares (a still scene: the scene tables keep their arrays)."""
+        kept = self._casters
+        if kept is not None and kept[0] is lights and kept[1] is centres and kept[2] is radii:
+            if np.array_equal(kept[3], share):
+                return kept[4]
+        out = mesh_casters(lights, share, centres, radii)
+        out.flags.writeable = False  # (handed out again while kept)
+        self._casters = (lights, centres, radii, np.array(share), out)
+        return out
+
+    def planned(self, scene: Scene, lights: np.ndarray, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
+                triangles: np.ndarray, screen_radius: np.ndarray, budget: int) -> MeshShadowPlan:  # fmt: skip
+        """``plan`` of these, kept while the same ``lights`` (the light table's rows, the same
+        array while the lights stay), ``centres`` and ``radii`` arrays come with equal casts,
+        triangles, screen radii and budget: a still scene seen from a still camera."""
+        kept = self._plan
+        arrays = (cast, triangles, screen_radius)
+        if (
+            kept is not None
+            and kept[0] is lights
+            and kept[1] is centres
+            and kept[2] is radii
+            and kept[3] == budget
+            and all(np.array_equal(a, b) for a, b in zip(kept[4], arrays, strict=True))
+        ):
+            return kept[5]
+        out = plan(scene, cast, centres, radii, triangles, screen_radius, budget)
+        self._plan = (lights, centres, radii, budget, tuple(np.array(a) for a in arrays), out)
+        return out
 
     def program(self, defines: dict[str, object]) -> moderngl.Program:
         """The map program (the scene blocks sized by ``defines``' MAX_ values)."""
@@ -413,5 +450,5 @@ class MeshShadowPass:
             if x is not None:
                 x.release()
         self._fbo = self.map = self._depth = self._draws = self._block = self._placeholder = None
-        self._key = None
+        self._key = self._casters = self._plan = None
         self.shaders.release()

@@ -38,7 +38,7 @@ from lightslab.gl.context import bind_default_framebuffer
 from lightslab.gl.resources import resources_by_part
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import stencil_gl
-from lightslab.render import lf_gbuffer, lf_geometry, lf_mesh_shadows
+from lightslab.render import lf_gbuffer, lf_geometry
 from lightslab.render.field_atlas import FieldAtlas
 from lightslab.render.lf_common import (
     MAX_VISIBILITY,
@@ -374,13 +374,14 @@ class LightFieldRenderer:
         share = self.mesh_pass.usable(scene, share)
         cast = np.zeros(len(share), dtype=bool)
         if defines["MESH_SHADOWS"] and scene.lights:
-            cast = lf_mesh_shadows.mesh_casters(
+            cast = self.mesh_shadows.casters(
                 self.tables.light_positions, share, placed.centres_w, placed.radii_w
             )
         triangles = np.zeros(len(share), dtype=np.int64)
         triangles[cast] = self.mesh_pass.triangle_counts(scene, np.flatnonzero(cast))
-        shadow_plan = lf_mesh_shadows.plan(
+        shadow_plan = self.mesh_shadows.planned(
             scene,
+            light_rows,
             cast,
             placed.centres_w,
             placed.radii_w,

@@ -19,6 +19,7 @@ from lightslab.bench import closeup as B
 from lightslab.bench import closeup_scenes as C
 from lightslab.image import detail
 from lightslab.image.metrics import flip, psnr
+from lightslab.render import lf_mesh_shadows as M
 from lightslab.render.lf_meshes import MeshCloseups, scene_texel_pixels
 from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
 from lightslab.render.truth import TruthRenderer
@@ -64,6 +65,36 @@ def test_closeup_at_1280x720(closeups, truth, name):
     assert p >= 34.0
     assert mesh_objects >= 1 and shadow_tris > 0
     assert pf < 34.0  # the negative control: measured 31.1 / 30.1 / 32.4 dB
+
+
+def test_mesh_shadow_plan_kept_while_still(closeups, monkeypatch):
+    """The mesh casters' shadow plan is made once while the scene and camera stand still,
+    again when the camera or a light moves; each frame is a fresh renderer's, byte for
+    byte."""
+    scene, fields, r = closeups
+    made = []
+    plan = M.plan
+    monkeypatch.setattr(M, "plan", lambda *a, **k: made.append(1) or plan(*a, **k))
+    s = C.view(scene, "closeup_gear")
+    size = (320, 180)
+    frames = []
+    for step in ("first", "still", "camera", "light"):
+        if step == "camera":
+            s.camera = dataclasses.replace(
+                s.camera, position=tuple(np.add(s.camera.position, (0.05, 0.0, 0.0)))
+            )
+        if step == "light":
+            light = s.lights[0]
+            light.position = (light.position[0], light.position[1] + 0.1, light.position[2])
+        before = len(made)
+        frames.append((_lf(r, s, size), len(made) - before))
+        assert r.last_stats["mesh_shadow_lights"] >= 1
+        fresh = LightFieldRenderer(r.ctx, fields, s)
+        try:
+            assert np.array_equal(frames[-1][0], fresh.render(s, *size)), step
+        finally:
+            fresh.release()
+    assert [n for _, n in frames] == [1, 0, 1, 1]  # (plans made by the kept renderer's frames)
 
 
 def _shadowed(with_obj: np.ndarray, without: np.ndarray) -> np.ndarray:
