@@ -49,6 +49,7 @@ from lightslab.render.lf_common import (
     set_uniform,
 )
 from lightslab.render.lf_meshes import MeshPass
+from lightslab.render.lf_tables import MOVED_SHARE
 from lightslab.render.raster import CUBE_FACES
 
 ATLAS = (4096, 2048)
@@ -224,6 +225,8 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
         return out
     c, r = centres[casters], radii[casters]
     tri = np.asarray(triangles, dtype=np.int64)[casters]
+    if int(tri.sum()) > budget:
+        return out  # (every caster meets one of a light's tiles at least: no light fits)
     on_screen = np.asarray(screen_radius, dtype=np.float64)[casters]
     pos = np.array([lt.position for lt in scene.lights], dtype=np.float64)
     power = np.array([lt.intensity * max(lt.color) for lt in scene.lights], dtype=np.float64)
@@ -311,12 +314,23 @@ class MeshShadowPass:
         self, lights: np.ndarray, share: np.ndarray, centres: np.ndarray, radii: np.ndarray
     ) -> np.ndarray:
         """``mesh_casters`` of these, kept while the same ``lights``, ``centres`` and ``radii``
-        arrays come with equal shares (a still scene: the scene tables keep their arrays)."""
+        arrays come with equal shares (a still scene: the scene tables keep their arrays),
+        and found for the objects that changed alone where they are at most one in
+        ``MOVED_SHARE`` (each object's test is its own)."""
         kept = self._casters
-        if kept is not None and kept[0] is lights and kept[1] is centres and kept[2] is radii:
-            if np.array_equal(kept[3], share):
+        share = np.asarray(share)
+        out = None
+        if kept is not None and kept[0] is lights and len(kept[1]) == len(centres):
+            if kept[1] is centres and kept[2] is radii and np.array_equal(kept[3], share):
                 return kept[4]
-        out = mesh_casters(lights, share, centres, radii)
+            changed = np.flatnonzero(
+                (centres != kept[1]).any(axis=1) | (radii != kept[2]) | (share != kept[3])
+            )
+            if len(changed) * MOVED_SHARE <= len(centres):
+                out = kept[4].copy()
+                out[changed] = mesh_casters(lights, share[changed], centres[changed], radii[changed])
+        if out is None:
+            out = mesh_casters(lights, share, centres, radii)
         out.flags.writeable = False  # (handed out again while kept)
         self._casters = (lights, centres, radii, np.array(share), out)
         return out

@@ -103,6 +103,23 @@ def test_lights_get_tiles_brightest_first_within_the_triangle_budget():
         assert not any(_overlap(a, b) for b in rects[i + 1 :])
 
 
+def test_a_light_draws_every_caster_once_at_least():
+    """Each of a light's tiles holds the casters its frustum meets, and every caster meets one
+    at least, fitted frustum or cube (inside a caster's sphere too): a light costs at least all
+    the casters' triangles, so ``plan`` maps no light when they exceed the budget."""
+    rng = np.random.default_rng(5)
+    for trial in range(200):
+        n = int(rng.integers(1, 12))
+        centres = rng.normal(size=(n, 3)) * rng.uniform(0.2, 3.0)
+        radii = rng.uniform(0.01, 0.5, n)
+        light = rng.normal(size=3) * 2.0 if trial % 4 else centres[0] + 0.5 * radii[0] * rng.normal(size=3)
+        faces, *_ = M.light_frustums(light, centres, radii)
+        met = np.zeros(n, dtype=bool)
+        for vp in faces:
+            met |= M.spheres_in(vp, centres, radii)
+        assert met.all(), trial
+
+
 def test_many_lights_share_the_atlas_in_smaller_tiles():
     centres = np.array([[0.0, 0.3, 0.0]])
     p = M.plan(_scene(16), np.array([True]), centres, np.array([0.3]), np.array([10]), np.array([1000.0]))
