@@ -188,25 +188,28 @@ def _renderer(ctx, fields: Mapping[str, ObjectFields], scene, field_maps: str = 
     )
 
 
+def _moved(scene, rows: slice):
+    """The scene with its objects at ``rows`` moved by a millimetre along x."""
+    moved = scene.copy()
+    objects = list(moved.objects)
+    objects[rows] = [
+        replace(o, translation=(o.translation[0] + 1e-3, *o.translation[1:])) for o in objects[rows]
+    ]
+    moved.objects = objects
+    return moved
+
+
 def _nudged(scene):
     """The scene with its first object after the floor moved by a millimetre: frames
     alternating between the two move an object every frame, so the lights' shadow maps are
     drawn every frame (``lf_field_shadows``: kept only while nothing moves)."""
-    moved = scene.copy()
-    o = moved.objects[1]
-    moved.objects = [*moved.objects[:1], replace(o, translation=(o.translation[0] + 1e-3, *o.translation[1:])),
-                     *moved.objects[2:]]  # fmt: skip
-    return moved
+    return _moved(scene, slice(1, 2))
 
 
 def _all_moved(scene):
     """The scene with every object after the floor moved by a millimetre: a crowd that walks
     (every placement, pair and map tile found again each frame)."""
-    moved = scene.copy()
-    moved.objects = [moved.objects[0]] + [
-        replace(o, translation=(o.translation[0] + 1e-3, *o.translation[1:])) for o in moved.objects[1:]
-    ]
-    return moved
+    return _moved(scene, slice(1, None))
 
 
 def _frame_stats(r) -> dict | None:
@@ -275,9 +278,9 @@ class _Row:
     renderer: Any = None
     target: Any = None
     size: tuple[int, int] = (0, 0)
-    samples: dict[str, list] = field(
-        default_factory=lambda: {k: [] for k in (*SAMPLES, "alone", "moving", "walking")}
-    )
+    samples: dict[str, list] = field(default_factory=lambda: {k: [] for k in (*SAMPLES, "alone", *MOVES)})
+    moved: dict[str, Any] = field(default_factory=dict)
+    """Per ``MOVES`` sample, its moved scene."""
 
     def draw(self) -> None:
         """One frame: its main-thread CPU time, of it the time in draw calls, the renderer's
@@ -296,20 +299,18 @@ class _Row:
         CPU time, recorded."""
         self.samples["alone"].append(skipped_cpu(self.renderer, self.scene, self.target[0], self.size))
 
-    def draw_moving(self, frame: int) -> None:
-        """As ``draw_skipped``, of a frame that moves an object (``_nudged`` and back in
-        turn), recorded."""
-        scene = _nudged(self.scene) if frame % 2 == 0 else self.scene
-        self.samples["moving"].append(skipped_cpu(self.renderer, scene, self.target[0], self.size))
-
-    def draw_walking(self, frame: int) -> None:
-        """As ``draw_moving``, of frames that each move every object (``_all_moved`` and back in
-        turn), recorded."""
-        scene = _all_moved(self.scene) if frame % 2 == 0 else self.scene
-        self.samples["walking"].append(skipped_cpu(self.renderer, scene, self.target[0], self.size))
+    def draw_moved(self, frame: int, sample: str) -> None:
+        """As ``draw_skipped``, of a frame that moves objects: the scene ``MOVES[sample]`` makes of
+        it (made once) on even frames, the scene itself on odd ones, recorded as ``sample``."""
+        if sample not in self.moved:
+            self.moved[sample] = MOVES[sample](self.scene)
+        scene = self.moved[sample] if frame % 2 == 0 else self.scene
+        self.samples[sample].append(skipped_cpu(self.renderer, scene, self.target[0], self.size))
 
 
 SAMPLES = ("cpu", "driver", "draws", "prep")
+MOVES = {"moving": _nudged, "walking": _all_moved}
+"""The samples of frames that move objects, and the scenes they alternate with the row's."""
 
 
 def measure_sweep(
@@ -348,14 +349,11 @@ def measure_sweep(
             for r in live:
                 r.draw_skipped()
                 ctx.finish()
-        for k in range(frames + 1):  # (the first: the move from the still frames)
-            for r in live:
-                r.draw_moving(k)
-                ctx.finish()
-        for k in range(frames + 1):
-            for r in live:
-                r.draw_walking(k)
-                ctx.finish()
+        for sample in MOVES:
+            for k in range(frames + 1):  # (the first: the move from the still frames)
+                for r in live:
+                    r.draw_moved(k, sample)
+                    ctx.finish()
         for r, wall in zip(live, secs, strict=True):
             smp = {k: v[-frames:] for k, v in r.samples.items()}  # (the warm-up frames left out)
             r.row.update(

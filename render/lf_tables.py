@@ -180,7 +180,7 @@ def poses(objects: list) -> np.ndarray:
     if len(bad):
         ob = objects[int(bad[0])]
         raise LightslabError(
-            f"object {getattr(ob, 'name', bad[0])!r}: translation {ob.translation!r}, rotation {ob.rotation!r} "
+            f"object {ob.name!r}: translation {ob.translation!r}, rotation {ob.rotation!r} "
             f"and scale {ob.scale!r} must be 3, 4 and 1 finite numbers, the scale > 0"
         )
     return out

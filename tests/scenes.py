@@ -1,5 +1,6 @@
 """Small scenes and fields shared by the tests: a ball on a 3 x 3 floor (the light-field, VQ
-and hard-case tests'), and random fields in the bundle layout (the bundle and hull tests')."""
+and hard-case tests'), random fields in the bundle layout (the bundle and hull tests'), and
+the check that a kept renderer's frame is a fresh renderer's (``assert_as_fresh``)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import numpy as np
 
 from lightslab.bake.fields import ObjectFields, SlabFields
 from lightslab.core.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
+from lightslab.render.lightfield import LightFieldRenderer
 
 
 def ball_on_floor(spot: bool = True) -> Scene:
@@ -60,3 +62,14 @@ def make_fields(
         supersample=2,
         bake_seconds=1.25 + seed,
     )
+
+
+def assert_as_fresh(ctx, fields, scene: Scene, image: np.ndarray, size: tuple[int, int], what: str = "",
+                    options=None) -> None:  # fmt: skip
+    """``image`` (a kept renderer's frame of ``scene`` at ``size``) is a fresh renderer's, byte
+    for byte: all the kept one carried from frame to frame holds what finding it again gives."""
+    fresh = LightFieldRenderer(ctx, fields, scene, options)
+    try:
+        assert np.array_equal(image, fresh.render(scene, *size)), what
+    finally:
+        fresh.release()

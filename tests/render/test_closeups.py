@@ -13,6 +13,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from scenes import assert_as_fresh
 
 from lightslab.bake.baker import bake_scene
 from lightslab.bench import closeup as B
@@ -89,11 +90,7 @@ def test_mesh_shadow_plan_kept_while_still(closeups, monkeypatch):
         before = len(made)
         frames.append((_lf(r, s, size), len(made) - before))
         assert r.last_stats["mesh_shadow_lights"] >= 1
-        fresh = LightFieldRenderer(r.ctx, fields, s)
-        try:
-            assert np.array_equal(frames[-1][0], fresh.render(s, *size)), step
-        finally:
-            fresh.release()
+        assert_as_fresh(r.ctx, fields, s, frames[-1][0], size, step)
     assert [n for _, n in frames] == [1, 0, 1, 1]  # (plans made by the kept renderer's frames)
 
 

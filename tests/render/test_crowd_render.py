@@ -14,6 +14,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from scenes import assert_as_fresh
 
 from lightslab.bake.baker import bake_scene
 from lightslab.bench.crowd_scene import crowd_scene
@@ -32,15 +33,6 @@ def crowd(n: int, lights: int):
     scene = crowd_scene(n, lights, bake=BakeSettings(uv=4, st=16))
     scene.objects[0].bake = BakeSettings(uv=8, st=64)  # the floor: 8 m across
     return scene
-
-
-def assert_as_fresh(ctx, fields, scene, image, what="", options=None) -> None:
-    """``image`` (a kept renderer's frame of ``scene``) is a fresh renderer's, byte for byte."""
-    fresh = LightFieldRenderer(ctx, fields, scene, options)
-    try:
-        assert np.array_equal(image, fresh.render(scene, W, H)), what
-    finally:
-        fresh.release()
 
 
 @pytest.fixture(scope="module")
@@ -139,7 +131,7 @@ def test_far_objects_drawn_by_their_boxes(gl_clean, crowds):
     diff = np.abs(images[0.0] - images[opts.box_proxy_px]).max(axis=2)
     assert (diff > 1 / 255).mean() <= 0.001
     assert changed
-    assert_as_fresh(gl_clean, fields, moved, again, options=opts)
+    assert_as_fresh(gl_clean, fields, moved, again, (W, H), options=opts)
 
 
 def test_64_lights(gl_clean, crowds):
@@ -183,7 +175,7 @@ def test_maps_atlas_follows_the_lights(gl_clean, crowds):
             )
             rows.append(r.field_shadows.map.height)
             sizes.append(r.gpu_bytes()["field_maps"] / 2**20)
-            assert_as_fresh(gl_clean, fields, scene, image, f"{n_lights} lights")
+            assert_as_fresh(gl_clean, fields, scene, image, (W, H), f"{n_lights} lights")
     finally:
         r.release()
     print(f"maps' atlas rows at 16, 40, 64, 16 lights: {rows}; GPU MiB {[round(m, 1) for m in sizes]}")
@@ -325,7 +317,7 @@ def test_close_objects_drawn_as_meshes_share_instanced_draws(gl_clean, crowds, m
         r.release()
     assert not np.array_equal(frames[0][0], frames[1][0]), "the albedo changes nothing"
     for image, seen in frames:
-        assert_as_fresh(gl_clean, fields, seen, image)
+        assert_as_fresh(gl_clean, fields, seen, image, (W, H))
 
 
 def test_objects_moving_through_a_crowd_are_followed_by_their_columns(gl_clean, crowds):
@@ -368,7 +360,7 @@ def test_objects_moving_through_a_crowd_are_followed_by_their_columns(gl_clean, 
         a.name, b.name = b.name, a.name
         scene.objects[12] = dataclasses.replace(scene.objects[12])
         swapped = r.render(scene, W, H)
-        assert_as_fresh(gl_clean, fields, scene, swapped, "names swapped")
+        assert_as_fresh(gl_clean, fields, scene, swapped, (W, H), "names swapped")
     finally:
         r.release()
     assert not np.array_equal(first, kept), "the moves change nothing"
@@ -407,7 +399,7 @@ def test_shadow_volumes_follow_objects_moving_through_the_crowd(gl_clean, crowds
                     light = scene.lights[0]
                     light.position = (light.position[0], light.position[1] + 0.2, light.position[2])
                 kept = r.render(scene, W, H)
-                assert_as_fresh(gl_clean, fields, scene, kept, f"{n} objects, step {step}", opts)
+                assert_as_fresh(gl_clean, fields, scene, kept, (W, H), f"{n} objects, step {step}", opts)
         finally:
             r.release()
         assert not np.array_equal(first, kept), f"the moves change nothing ({n})"
@@ -502,7 +494,7 @@ def test_random_edits_render_as_a_fresh_renderer(gl_clean, crowds):
             kind = _random_edit(scene, rng)
             kinds[kind] += 1
             kept = r.render(scene, W, H)
-            assert_as_fresh(gl_clean, fields, scene, kept, f"step {step}: {kind}")
+            assert_as_fresh(gl_clean, fields, scene, kept, (W, H), f"step {step}: {kind}")
     finally:
         r.release()
     print(f"edits: {dict(kinds)}")
