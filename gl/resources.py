@@ -16,7 +16,9 @@ from pathlib import PurePath
 import moderngl
 import numpy as np
 
-__all__ = ["in_mib", "resource_bytes", "resources_by_part"]
+from lightslab.core.errors import GLLimitError, LightslabError
+
+__all__ = ["check_made", "in_mib", "resource_bytes", "resources_by_part"]
 
 _MIPMAP_FILTERS = frozenset(
     {
@@ -53,6 +55,27 @@ def resource_bytes(obj: object) -> int:
     if isinstance(obj, _TEXTURES) and obj.filter[0] in _MIPMAP_FILTERS:
         out += out // 3
     return out
+
+
+def check_made(ctx: moderngl.Context, what: str, made: Iterable[object], hint: str = "") -> None:
+    """Raise where the GL objects just ``made`` for ``what`` were refused, after releasing
+    them, so that nothing half-made is kept: GL_OUT_OF_MEMORY as a ``GLLimitError`` giving
+    their bytes and ``hint`` (how to ask for less); any other error (this call's or an earlier
+    one's: GL keeps the first until it is read) as a ``LightslabError`` naming it. moderngl
+    reports neither, and an allocation the driver refuses would otherwise draw black."""
+    error = ctx.error
+    if error == "GL_NO_ERROR":
+        return
+    made = [ob for ob in made if ob is not None]
+    mib = sum(map(resource_bytes, made)) / 2**20
+    for ob in made:
+        ob.release()
+    renderer = ctx.info.get("GL_RENDERER", "the GL device")
+    if error == "GL_OUT_OF_MEMORY":
+        raise GLLimitError(f"{what}: {renderer} could not allocate {mib:.1f} MiB (GL_OUT_OF_MEMORY){hint}")
+    raise LightslabError(
+        f"{what} ({mib:.1f} MiB): GL error {error} on {renderer}, by this allocation or before it"
+    )
 
 
 def resources_by_part(parts: Mapping[str, object]) -> dict[str, int]:

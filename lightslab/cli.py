@@ -214,6 +214,7 @@ def _lf_options(args: argparse.Namespace):
     opts.mesh_thin_parts = opts.mesh_thin_parts and not args.no_mesh_thin_parts
     opts.mesh_shadows = opts.mesh_shadows and not args.no_mesh_shadows
     opts.field_maps = args.field_maps
+    opts.field_map_mib = args.field_map_mib
     if args.debug and args.debug != "difference":
         opts.debug = args.debug
         opts.debug_light = args.debug_light
@@ -375,6 +376,12 @@ def build_parser() -> argparse.ArgumentParser:
         "per-pair shadow volumes (off), or maps once a frame has many (light, occluder) pairs (auto)"
     )
     r.add_argument("--field-maps", choices=FIELD_MAP_MODES, default="auto", help=maps_help)
+    r.add_argument(
+        "--field-map-mib",
+        type=_positive_float,
+        help="lightfield: GPU memory the lights' shadow maps of the fields may take, MiB (default: what "
+        "the lights need, 48 MiB up to 16 lights, 3 MiB more a light past that); their faces shrink to fit",
+    )
     r.set_defaults(func=cmd_render)
 
     v = sub.add_parser("view", help="open the desktop viewer")

@@ -29,6 +29,7 @@ from lightslab.core import slab as slabmath
 from lightslab.core.errors import GLLimitError
 from lightslab.core.packing import ATLAS_BYTES_PER_TEXEL, pack_layers
 from lightslab.gl.context import GLLimits, gl_limits
+from lightslab.gl.resources import check_made
 
 
 @dataclass
@@ -147,6 +148,8 @@ class FieldAtlas:
         self.size = (layer_size, height, layers)
         self.ambient = ctx.texture_array(self.size, 4, dtype="nu2")
         self.geometry = ctx.texture_array(self.size, 4, dtype="nu2")
+        check_made(ctx, f"the fields' atlas of {layers} layers of {layer_size}x{height}", (self.ambient, self.geometry),
+                   "; bake smaller fields (lightslab bake --budget)")  # fmt: skip
         for tex in (self.ambient, self.geometry):
             tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
             tex.repeat_x = tex.repeat_y = False

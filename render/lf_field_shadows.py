@@ -42,6 +42,7 @@ import numpy as np
 
 from lightslab.core.errors import LightslabError
 from lightslab.core.scene import Scene
+from lightslab.gl.resources import check_made
 from lightslab.gl.shaders import ShaderCache
 from lightslab.render import lf_geometry
 from lightslab.render.lf_common import (
@@ -78,6 +79,8 @@ FACE_STEP = 8
 """Faces are the largest multiple of this many texels with which every light fits: one more
 light makes every face a little smaller, not half the size at a power of two."""
 ATLAS_WIDTH = 4096
+MAP_TEXEL_BYTES = 8
+"""GPU bytes of an atlas texel: two 16-bit floats and a depth (24 bits, kept in 4 bytes)."""
 BLOCK_LIGHTS = 64
 """Rows of ``FieldMapBlock`` (field_shadow.glsl): the renderer's most lights."""
 BLOCK_BINDING = 8
@@ -142,6 +145,8 @@ class PlanInputs:
     """Per light, whether it was asked for a map (before the atlas' fit)."""
     lights: np.ndarray
     max_size: int
+    rows: int | None
+    """The cap on the atlas's rows (``map_rows``)."""
     centres: np.ndarray
     radii: np.ndarray
     include: np.ndarray
@@ -225,21 +230,33 @@ def choose(mode: str, may: np.ndarray, inside: np.ndarray) -> np.ndarray:
     return np.full(len(may), int(may.sum()) >= MAPS_FROM) & ~inside
 
 
-def atlas_height(n_lights: int, max_size: int) -> int:
-    """Rows of texels the maps of ``n_lights`` may take: ``MAP_TEXELS``' rows, or as many as
-    give every light ``KEEP_FACE`` texels a face, within the device's ``max_size``."""
+def map_rows(mib: float | None, max_size: int) -> int:
+    """Rows of atlas texels the maps may take: those that fit ``mib`` MiB of GPU memory
+    (``LightFieldOptions.field_map_mib``; None: no cap), within the device's ``max_size``."""
+    if mib is None:
+        return int(max_size)
     width = min(ATLAS_WIDTH, int(max_size))
+    return min(int(mib * 2**20) // (width * MAP_TEXEL_BYTES), int(max_size))
+
+
+def atlas_height(n_lights: int, max_size: int, rows: int | None = None) -> int:
+    """Rows of texels the maps of ``n_lights`` may take: ``MAP_TEXELS``' rows, or as many as
+    give every light ``KEEP_FACE`` texels a face, within the device's ``max_size`` and
+    ``rows`` (``map_rows``: a cap on their memory)."""
+    width = min(ATLAS_WIDTH, int(max_size))
+    top = int(max_size) if rows is None else min(int(rows), int(max_size))
     keep = -(-6 * n_lights // max(width // KEEP_FACE, 1)) * KEEP_FACE
-    return min(max(MAP_TEXELS // width, keep), int(max_size))
+    return min(max(MAP_TEXELS // width, keep), top)
 
 
 @functools.lru_cache(maxsize=128)
-def face_size(n_lights: int, max_size: int) -> tuple[int, int, int]:
+def face_size(n_lights: int, max_size: int, rows: int | None = None) -> tuple[int, int, int]:
     """(texels per face side, tiles per atlas row, lights that fit) for ``n_lights`` maps:
     the largest face from ``MAX_FACE`` down, ``FACE_STEP`` texels at a time, whose tiles fit
-    ``atlas_height`` rows and the device's ``max_size`` columns; at least ``MIN_FACE``."""
+    ``atlas_height`` rows (``rows``: its cap) and the device's ``max_size`` columns; at least
+    ``MIN_FACE``, at which fewer lights may fit (none below ``MIN_FACE`` rows)."""
     width = min(ATLAS_WIDTH, int(max_size))
-    height_max = atlas_height(n_lights, max_size)
+    height_max = atlas_height(n_lights, max_size, rows)
     face = MAX_FACE
     while True:
         cols = max(width // face, 1)
@@ -458,11 +475,13 @@ def tile_sums(tiles: np.ndarray, words: np.ndarray, n_tiles: int) -> np.ndarray:
 
 def plan(lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: np.ndarray, radii: np.ndarray,
          max_size: int, pairs: PairGeometry | None = None, model: np.ndarray | None = None,
-         last: FieldMapPlan | None = None, fields: np.ndarray | None = None) -> FieldMapPlan:  # fmt: skip
+         last: FieldMapPlan | None = None, fields: np.ndarray | None = None,
+         rows: int | None = None) -> FieldMapPlan:  # fmt: skip
     """The maps of the ``mapped`` lights (``lights``: their positions) holding, per light, the
     objects ``include`` flags ((L, n)), each drawn into the faces its bounding sphere meets;
-    faces as large as all fit ``MAP_TEXELS`` and the device's ``max_size`` (``face_size``),
-    lights past the first ones that fit at ``MIN_FACE`` left to the volumes.
+    faces as large as all fit ``MAP_TEXELS`` and the device's ``max_size`` (``face_size``;
+    ``rows``: the cap on the atlas's rows), lights past the first ones that fit at ``MIN_FACE``
+    left to the volumes.
     ``pairs``: the lights' and the spheres' ``PairGeometry``, when kept. ``model``: the
     objects' matrices, and ``fields`` their field rows, for the tiles' ``sums``. ``last``: the
     plan of the frame before, which is updated where the lights are the same and at most one
@@ -472,11 +491,11 @@ def plan(lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: n
     if pairs is None:
         pairs = PairGeometry().update(lights, centres, radii)
     if last is not None and model is not None:
-        out = _update(last, lights, mapped, include, centres, radii, max_size, pairs, model, fields)
+        out = _update(last, lights, mapped, include, centres, radii, max_size, pairs, model, fields, rows)
         if out is not None:
             return out
     out = FieldMapPlan(mapped=mapped.copy())
-    face, cols, fits = face_size(int(mapped.sum()), max_size)
+    face, cols, fits = face_size(int(mapped.sum()), max_size, rows)
     on = out.mapped
     if fits < 1:
         on[:] = False
@@ -503,7 +522,7 @@ def plan(lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: n
         hashes = object_hashes(model, n, fields)
         out.sums = tile_sums(tiles, instance_words(hashes, objects), 6 * len(li))
         out.made_of = PlanInputs(
-            mapped.copy(), np.array(lights, dtype=np.float64), max_size, np.array(centres, dtype=np.float64),
+            mapped.copy(), np.array(lights, dtype=np.float64), max_size, rows, np.array(centres, dtype=np.float64),
             np.array(radii, dtype=np.float64), np.array(inc, dtype=bool), np.array(model),
             None if fields is None else np.array(fields), hashes, farthest, arg_far, nearest, arg_near,
         )  # fmt: skip
@@ -533,7 +552,7 @@ def _instances(li: np.ndarray, tiles: np.ndarray, objects: np.ndarray) -> np.nda
 
 def _update(last: FieldMapPlan, lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: np.ndarray,
             radii: np.ndarray, max_size: int, pairs: PairGeometry, model: np.ndarray,
-            fields: np.ndarray | None = None) -> FieldMapPlan | None:  # fmt: skip
+            fields: np.ndarray | None = None, rows: int | None = None) -> FieldMapPlan | None:  # fmt: skip
     """``last`` updated to this frame (``plan``), or None where it must be planned whole: the
     changed objects' instances taken out and put in again at their place in the order, their
     words out of and into the tiles' sums, and the lights' near and far found again where a
@@ -544,6 +563,7 @@ def _update(last: FieldMapPlan, lights: np.ndarray, mapped: np.ndarray, include:
         was is None
         or n != last.objects
         or max_size != was.max_size
+        or rows != was.rows
         or not np.array_equal(was.asked, mapped)
         or not np.array_equal(was.lights, lights)
         or (was.fields is None) != (fields is None)
@@ -607,8 +627,8 @@ def _update(last: FieldMapPlan, lights: np.ndarray, mapped: np.ndarray, include:
     else:
         out.order, out.sums = last.order, last.sums
     out.made_of = PlanInputs(
-        was.asked, was.lights, max_size, np.array(centres, dtype=np.float64), np.array(radii, dtype=np.float64),
-        np.array(inc, dtype=bool), np.array(model), None if fields is None else np.array(fields), hashes,
+        was.asked, was.lights, max_size, rows, np.array(centres, dtype=np.float64),
+        np.array(radii, dtype=np.float64), np.array(inc, dtype=bool), np.array(model), None if fields is None else np.array(fields), hashes,
         farthest, arg_far, nearest, arg_near,
     )  # fmt: skip
     return out
@@ -730,6 +750,9 @@ class FieldShadowPass:
         self._clears: moderngl.Texture | None = None
         self._clear_vao: ProgramVaos | None = None
         self.max_size = int(ctx.info.get("GL_MAX_TEXTURE_SIZE", 4096))
+        self.rows = self.max_size
+        """The rows the atlas may take (``map_rows``: the device's size, or the cap on the
+        maps' memory the last frame asked for)."""
 
     def program(self, defines: dict[str, object]) -> moderngl.Program:
         """The map program: the fields' and the tables' defines of ``defines``, not the
@@ -739,8 +762,8 @@ class FieldShadowPass:
         return self.shaders.program(vertex="lf_field_map.vert", fragment="lf_field_map.frag", defines=keep)
 
     def frame(self, scene: Scene, placed, may: np.ndarray, mode: str, excluded: np.ndarray,
-              size: tuple[int, int], quiet: np.ndarray,
-              lights: np.ndarray) -> tuple[FieldMapPlan, bytes, np.ndarray]:  # fmt: skip
+              size: tuple[int, int], quiet: np.ndarray, lights: np.ndarray,
+              memory_mib: float | None = None) -> tuple[FieldMapPlan, bytes, np.ndarray]:  # fmt: skip
         """This frame's plan, the key of what its maps hold, and each object's volume share
         (``volume_shares``, scaled by ``view_weight`` for the camera at this image ``size``).
         The lights ``choose`` gives a map (``may``: pass 2's (light, object) occluders; ``placed``: the objects where the frame puts them) hold their occluders
@@ -748,7 +771,8 @@ class FieldShadowPass:
         which draw no volume either), those ``excluded`` ((L, n): cast from
         their meshes' maps alone) and those that cast from their volumes alone. Kept from the
         last frame when the lights and the objects are where they were. ``lights``: their
-        positions (``SceneTables.light_positions``)."""
+        positions (``SceneTables.light_positions``). ``memory_mib``: the cap on the maps' GPU
+        memory (``map_rows``; None: as the lights need)."""
         memo = self._inputs
         if memo is not None and memo.holds(placed, may, mode, lights, excluded):
             memo.placed, memo.may = placed, may  # (the next frame's arrays may be these)
@@ -778,7 +802,10 @@ class FieldShadowPass:
                 far = geometry.light_distances(mapped)
             self._mapped = (first, mapped, far, geometry)
         mapped, far, geometry = self._mapped[1:]
-        face, _, _ = face_size(int(mapped.sum()), self.max_size)
+        self.rows = map_rows(memory_mib, self.max_size)
+        if self.map is not None and self.map.height > self.rows:
+            self._drop_target()  # (a cap below what it holds: given back at once)
+        face, _, _ = face_size(int(mapped.sum()), self.max_size, self.rows)
         volume = np.zeros(len(placed.centres_w), dtype=np.float32)
         if mode == "auto":  # ("on": the maps alone)
             if self._pairs is None or self._pairs[0] != first or self._pairs[1] is not quiet:
@@ -796,35 +823,52 @@ class FieldShadowPass:
             volume = volume_shares(far, placed.centres_w, placed.radii_w, face, eye, pixel, pairs * (seen > 0),
                                    VOLUME_PAIRS, pixels)  # fmt: skip
             volume = (volume * seen).astype(np.float32)
-        second = hashlib.sha256(first + (volume < 1.0).tobytes()).digest()
+        second = hashlib.sha256(first + self.rows.to_bytes(8, "little") + (volume < 1.0).tobytes()).digest()
         if self._plan is not None and self._plan[0] == second:
             return self._plan[1], second, volume
         include = may & ~excluded & (volume < 1.0)[None, :]
         include &= ~quiet
         last = self._plan[1] if self._plan is not None else None
         p = plan(lights, mapped, include, placed.centres_w, placed.radii_w, self.max_size, geometry,
-                 placed.model, last, placed.table.field_of)  # fmt: skip
+                 placed.model, last, placed.table.field_of, self.rows)  # fmt: skip
         self._plan = (second, p)  # (what the plan is made from is its key)
         return p, second, volume
 
     def _target(self, height: int) -> moderngl.Framebuffer:
         """The atlas's framebuffer, ``height`` rows of texels (the plan's) or ``MAP_TEXELS``'
-        rows where those are more; made again, its tiles to be drawn whole, when that
-        changes (lights past 16 that keep ``KEEP_FACE``: ``atlas_height``)."""
+        rows where those are more (within ``rows``); made again, its tiles to be drawn whole,
+        when that changes (lights past 16 that keep ``KEEP_FACE``: ``atlas_height``; a cap on
+        the maps' memory). An atlas the device has no memory for is refused, naming the cap
+        that would fit it (``check_made``)."""
         width = min(ATLAS_WIDTH, self.max_size)
-        height = max(min(MAP_TEXELS // width, self.max_size), height)
+        height = max(min(MAP_TEXELS // width, self.rows), height)
         if self._fbo is not None and self.map.height != height:
-            for x in (self._fbo, self.map, self._depth):
-                x.release()
-            self._fbo = self.map = self._depth = None
-            self._tiles = None
+            self._drop_target()
         if self._fbo is None:
             size = (width, height)
             self.map = self.ctx.texture(size, 2, dtype="f2")
-            self.map.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self._depth = self.ctx.depth_renderbuffer(size)
+            try:
+                check_made(
+                    self.ctx,
+                    f"the shadow maps of the fields' {width}x{height} atlas",
+                    (self.map, self._depth),
+                    "; cap their memory (LightFieldOptions.field_map_mib, lightslab render "
+                    "--field-map-mib) and their faces shrink to fit",
+                )
+            except LightslabError:
+                self.map = self._depth = None
+                raise
+            self.map.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self._fbo = self.ctx.framebuffer([self.map], self._depth)
         return self._fbo
+
+    def _drop_target(self) -> None:
+        """Release the atlas (its tiles to be drawn whole in the next one)."""
+        for x in (self._fbo, self.map, self._depth):
+            x.release()
+        self._fbo = self.map = self._depth = None
+        self._tiles = None
 
     def draw(self, p: FieldMapPlan, key: bytes, volume: np.ndarray, prog: moderngl.Program, topology: np.ndarray,
              rows: int, n_fields: int, units: PassUnits, textures: dict, counter: DrawCounter) -> None:  # fmt: skip

@@ -16,6 +16,7 @@ import numpy as np
 
 from lightslab.core.errors import LightslabError
 from lightslab.gl.context import bind_default_framebuffer
+from lightslab.gl.resources import check_made
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
 from lightslab.render.lf_common import DrawCounter, ProgramVaos, Unit
@@ -291,6 +292,9 @@ class GBufferPass:
             for t in targets:
                 t.filter = (moderngl.NEAREST, moderngl.NEAREST)
             depth = self.ctx.depth_texture((width, height))
+            check_made(
+                self.ctx, f"the {width}x{height} G-buffer", (*targets, depth), "; render a smaller --size"
+            )
             self.stencil.make_depth_stencil(depth)  # each pixel's lighting class (render_to)
             self.framebuffer = self.ctx.framebuffer(targets, depth)
             self.stencil.attach(self.framebuffer, depth)

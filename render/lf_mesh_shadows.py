@@ -36,8 +36,10 @@ from dataclasses import dataclass, field
 import moderngl
 import numpy as np
 
+from lightslab.core.errors import LightslabError
 from lightslab.core.geometry import look_at, perspective
 from lightslab.core.scene import Scene
+from lightslab.gl.resources import check_made
 from lightslab.gl.shaders import ShaderCache
 from lightslab.render.lf_common import (
     DRAW_WIDTH,
@@ -365,8 +367,14 @@ class MeshShadowPass:
     def _target(self) -> moderngl.Framebuffer:
         if self._fbo is None:
             self.map = self.ctx.texture(ATLAS, 2, dtype="nu2")
-            self.map.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self._depth = self.ctx.depth_renderbuffer(ATLAS)
+            try:
+                check_made(self.ctx, "the meshes' shadow maps", (self.map, self._depth),
+                           " (lightfield: --no-mesh-shadows draws none)")  # fmt: skip
+            except LightslabError:
+                self.map = self._depth = None
+                raise
+            self.map.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self._fbo = self.ctx.framebuffer([self.map], self._depth)
         return self._fbo
 

@@ -20,6 +20,7 @@ when those change (``ShaderCache``).
 from __future__ import annotations
 
 import dataclasses
+import math
 import operator
 import time
 from dataclasses import dataclass
@@ -119,6 +120,11 @@ class LightFieldOptions:
     """Shadows between objects through each light's shadow map of the fields ("on"), through
     pass 2's per-pair volumes ("off"), or maps for the lights with many occluders ("auto":
     ``lf_field_shadows.MAPS_FROM``)."""
+    field_map_mib: float | None = None
+    """GPU memory the lights' shadow maps of the fields may take, MiB (None: what their lights
+    need, 48 MiB up to 16 lights and 3 MiB a light past that, within the device's texture
+    size): under a cap their faces shrink to fit, and lights that do not fit at
+    ``lf_field_shadows.MIN_FACE`` texels a face keep the volumes."""
     box_proxy_px: float = 1.0
     """Texel footprint on screen (pixels) up to which an object's G-buffer proxy is its box
     instead of its k-DOP: a far crowd's proxies drop from 92 triangles each to 12, and the
@@ -285,6 +291,12 @@ class LightFieldRenderer:
             raise LightslabError(
                 f"unknown debug output {o.debug!r}; expected one of {[k for k in DEBUG_MODES if k]}"
             )
+        cap = o.field_map_mib
+        if cap is not None and (isinstance(cap, bool) or not isinstance(cap, (int, float)) or not cap > 0
+                                or not math.isfinite(cap)):  # fmt: skip
+            raise LightslabError(
+                f"field_map_mib must be a number of MiB > 0, or None for no cap; got {cap!r}"
+            )
         return {
             **self.tables.capacity.defines(),
             "NUM_LIGHTS": len(scene.lights),
@@ -402,6 +414,7 @@ class LightFieldRenderer:
             (width, height),
             quiet,
             self.tables.light_positions,
+            o.field_map_mib,
         )
         # pairs whose occluder casts from its mesh for a light with a tile test its map
         self.occlusion.list_pairs(

@@ -36,6 +36,7 @@ from lightslab.bake.vq_codec import CompressedFields
 from lightslab.core.errors import GLLimitError, LightslabError
 from lightslab.core.packing import book_layout, pack_rects
 from lightslab.gl.context import GLLimits, gl_limits
+from lightslab.gl.resources import check_made
 from lightslab.render.field_atlas import union_coverage
 from lightslab.render.lf_common import Unit, set_uniform
 
@@ -139,6 +140,8 @@ class VQAtlas:
         self.geometry = ctx.texture_array(self.book_size, 4, dtype="f1")
         self.ambient = ctx.texture_array(self.ambient_size, 4, dtype="nu2")
         self.union = ctx.texture_array(self.union_size, 1, dtype="f1")
+        check_made(ctx, "the compressed fields' atlas", (self.index, self.geometry, self.ambient, self.union),
+                   "; bake smaller fields (lightslab bake --budget)")  # fmt: skip
         self.index.filter = (moderngl.NEAREST, moderngl.NEAREST)
         for tex in (self.geometry, self.ambient, self.union):
             tex.filter = (moderngl.LINEAR, moderngl.LINEAR)

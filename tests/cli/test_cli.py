@@ -77,6 +77,7 @@ def test_bad_arguments_exit_status_2(scene_dir: Path, capsys) -> None:
     path.write_text(dump(BASE))
     for argv in (["render", str(path), "-o", "x.png", "--size", "0x7"],
                  ["render", str(path), "-o", "x.png", "--renderer", "pathtracer"],
+                 ["render", str(path), "-o", "x.png", "--field-map-mib", "0"],
                  ["bake", str(path), "--uv", "-3"]):  # fmt: skip
         rc = main(argv)
         err = capsys.readouterr().err
@@ -249,7 +250,7 @@ def test_field_maps_switch_the_shadows_between_objects(tiny_bundle, tmp_path: Pa
     """--field-maps on gives the image of LightFieldOptions(field_maps="on"): the shadows
     between objects through the lights' maps of the fields, which differ from the default's
     volumes (the tiny scene is below the automatic crossover) where the shadows fall;
-    --field-maps off is the default here."""
+    --field-maps off is the default here; --field-map-mib gives ``field_map_mib``'s image."""
     from lightslab.render.lightfield import LightFieldOptions
 
     scene, bundle = tiny_bundle
@@ -263,6 +264,13 @@ def test_field_maps_switch_the_shadows_between_objects(tiny_bundle, tmp_path: Pa
     assert np.abs(out["on"] - direct).max() < 1e-6
     assert np.array_equal(out["off"], out["default"])
     assert changed > 0.001
+    # --field-map-mib: the maps' faces shrink to the cap's 64 rows of texels
+    capped, direct = _cli_and_direct(
+        scene, bundle, tmp_path, "160x120", {"capped": ["--field-maps", "on", "--field-map-mib", "2"]},
+        LightFieldOptions(field_maps="on", field_map_mib=2),
+    )  # fmt: skip
+    assert np.abs(capped["capped"] - direct).max() < 1e-6
+    assert not np.array_equal(capped["capped"], out["on"])
 
 
 def test_a_new_uniform_colour_needs_no_new_bake(tiny_bundle, tmp_path: Path) -> None:

@@ -12,13 +12,14 @@ from __future__ import annotations
 import collections
 import dataclasses
 
+import moderngl
 import numpy as np
 import pytest
 from scenes import assert_as_fresh
 
 from lightslab.bake.baker import bake_scene
 from lightslab.bench.crowd_scene import crowd_scene
-from lightslab.core.errors import LightslabError
+from lightslab.core.errors import GLLimitError, LightslabError
 from lightslab.core.scene import BakeSettings, Light
 from lightslab.gl.gpu_mesh import GpuMeshCache
 from lightslab.image.metrics import compare
@@ -184,6 +185,86 @@ def test_maps_atlas_follows_the_lights(gl_clean, crowds):
         48 * 3, abs=1
     )
     assert sizes[3] == pytest.approx(sizes[0], abs=1)
+
+
+def test_a_cap_on_the_maps_memory_shrinks_their_faces(gl_clean, crowds):
+    """``field_map_mib`` caps the maps' atlas: 16 objects under 64 lights with 64 and 24 MiB
+    keep every light's map, on smaller faces, within the cap, and stay near the exact image;
+    1 MiB holds no face of ``MIN_FACE`` texels, so every light casts from the volumes, and
+    the atlas held before is given back. Each frame is a fresh renderer's, byte for byte,
+    and lifting the cap gives the uncapped frame again."""
+    base, fields = crowds[16]
+    scene = base.copy()
+    scene.lights = crowd(16, 64).lights
+    exact = TruthRenderer().render(scene, W, H)
+    r = LightFieldRenderer(gl_clean, fields, scene)
+    seen = {}
+    try:
+        free = r.render(scene, W, H)
+        seen[None] = (
+            r.last_stats["field_map_face"],
+            r.gpu_bytes()["field_maps"],
+            compare(exact, free)["flip"],
+        )
+        for cap in (64, 24, 1, None):
+            r.options.field_map_mib = cap
+            image = r.render(scene, W, H)
+            atlas = (
+                0 if r.field_shadows.map is None else r.field_shadows.map.width * r.field_shadows.map.height
+            )
+            seen[cap] = (
+                r.last_stats["field_map_face"],
+                atlas * F.MAP_TEXEL_BYTES,
+                compare(exact, image)["flip"],
+            )
+            assert r.last_stats["field_map_lights"] == (0 if cap == 1 else 64), cap
+            assert_as_fresh(
+                gl_clean, fields, scene, image, (W, H), f"cap {cap}", dataclasses.replace(r.options)
+            )
+    finally:
+        r.release()
+    print("cap MiB: (face, atlas bytes, FLIP) " + ", ".join(f"{k}: {v}" for k, v in seen.items()))
+    assert np.array_equal(image, free)
+    assert seen[None][0] == F.KEEP_FACE > seen[64][0] > seen[24][0] >= F.MIN_FACE and seen[1][:2] == (0, 0)
+    for cap in (64, 24):
+        assert seen[cap][1] <= cap * 2**20 and seen[cap][2] <= 0.04, cap
+    assert seen[1][2] <= 0.04  # (the volumes)
+
+
+def test_an_allocation_the_device_refuses_is_named(gl_clean, crowds, monkeypatch):
+    """A driver out of memory (GL_OUT_OF_MEMORY, which moderngl does not report) for the
+    maps' grown atlas: the frame is refused with the atlas, its MiB and the cap that would fit
+    it named, nothing half-made is kept, and the next frame is a fresh renderer's."""
+    base, fields = crowds[16]
+    scene = base.copy()
+    r = LightFieldRenderer(gl_clean, fields, scene)
+    try:
+        r.render(scene, W, H)
+        scene.lights = crowd(16, 64).lights
+        made, error = moderngl.Context.texture, moderngl.Context.error
+        refused = []
+
+        def texture(ctx, size, *a, **k):
+            refused.append(tuple(size) == (F.ATLAS_WIDTH, 6144))
+            return made(ctx, size, *a, **k)
+
+        monkeypatch.setattr(moderngl.Context, "texture", texture)
+        monkeypatch.setattr(
+            moderngl.Context,
+            "error",
+            property(lambda ctx: "GL_OUT_OF_MEMORY" if refused[-1:] == [True] else error.fget(ctx)),
+        )
+        with pytest.raises(
+            GLLimitError, match=r"shadow maps.*4096x6144.*192\.0 MiB \(GL_OUT_OF_MEMORY\).*field_map_mib"
+        ):
+            r.render(scene, W, H)
+        monkeypatch.undo()
+        assert r.field_shadows.map is None
+        image = r.render(scene, W, H)
+        assert r.field_shadows.map.height == 6144
+        assert_as_fresh(gl_clean, fields, scene, image, (W, H))
+    finally:
+        r.release()
 
 
 def test_instances_share_fields_with_a_tint(gl_clean, crowds):

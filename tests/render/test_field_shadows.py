@@ -257,6 +257,35 @@ def test_faces_shrink_so_that_every_light_fits():
     assert small.rows[~small.mapped, 0].max() == -1
 
 
+def test_a_cap_on_the_maps_memory_bounds_their_rows():
+    """``map_rows``: the rows of atlas texels (``MAP_TEXEL_BYTES`` each) a cap in MiB holds,
+    within the device's size; ``face_size`` under it keeps every light that fits at
+    ``MIN_FACE``, on the largest faces the rows hold, and none below ``MIN_FACE`` rows; a plan
+    made under one cap is not updated to another (``plan``'s ``last``)."""
+    width = F.ATLAS_WIDTH
+    assert F.map_rows(None, 16384) == 16384 and F.map_rows(10**6, 4096) == 4096
+    for mib in (1, 8, 24, 48, 64, 100):
+        rows = F.map_rows(mib, 16384)
+        assert rows * width * F.MAP_TEXEL_BYTES <= mib * 2**20 < (rows + 1) * width * F.MAP_TEXEL_BYTES
+        for n in (1, 16, 64):
+            face, cols, fits = F.face_size(n, 16384, rows)
+            top = F.atlas_height(n, 16384, rows)
+            assert top == min(F.atlas_height(n, 16384), rows)
+            assert fits == (top // face) * cols // 6 and (fits >= n or face == F.MIN_FACE), (mib, n)
+            assert face <= F.face_size(n, 16384)[0]
+            if rows < F.MIN_FACE:
+                assert fits == 0
+    lights = np.array([[0.0, 3.0, 0.0]] * 64)
+    centres, radii, model = np.array([[0.0, 0.0, 0.0]]), np.array([0.5]), np.eye(4)[None]
+    every, include = np.ones(64, dtype=bool), np.ones((64, 1), dtype=bool)
+    free = F.plan(lights, every, include, centres, radii, 16384, model=model)
+    capped = F.plan(
+        lights, every, include, centres, radii, 16384, model=model, last=free, rows=F.map_rows(24, 16384)
+    )
+    alone = F.plan(lights, every, include, centres, radii, 16384, model=model, rows=F.map_rows(24, 16384))
+    assert capped.face == alone.face < free.face and capped.height == alone.height <= F.map_rows(24, 16384)
+
+
 def _scene(light_at=(1.5, 3.0, 0.5), spot=False) -> Scene:
     scene = Scene(
         background=(0.02, 0.02, 0.03),

@@ -14,6 +14,7 @@ import dataclasses
 import os
 from pathlib import Path
 
+import moderngl
 import numpy as np
 import pytest
 from conftest import in_ci
@@ -452,6 +453,11 @@ def test_refusals(gl_clean, small_fields, monkeypatch):
         assert np.array_equal(r.render(edited, 32, 32), fresh.render(edited, 32, 32))
     finally:
         fresh.release()
+    for bad in (0, -1.0, float("nan"), float("inf"), "64", True):  # a cap on the maps' memory
+        r.options.field_map_mib = bad
+        with pytest.raises(LightslabError, match=f"field_map_mib must be a number of MiB > 0.*got {bad!r}"):
+            r.render(edited, 32, 32)
+    r.options.field_map_mib = None
     r.release()
     # a device at GL's smallest uniform blocks (16 KiB): 256 objects, the limit named
     monkeypatch.setattr(lf_tables, "capacity", lambda ctx: lf_tables.capacity_for(16384))
@@ -477,6 +483,17 @@ def test_refusals(gl_clean, small_fields, monkeypatch):
     monkeypatch.setattr(fa, "gl_limits", lambda ctx: few)
     with pytest.raises(GLLimitError, match="GL_MAX_ARRAY_TEXTURE_LAYERS"):
         FieldRenderer(gl_clean, small_fields, scene)
+    monkeypatch.undo()
+    # a driver that refuses the fields' textures (GL_OUT_OF_MEMORY, which moderngl does not
+    # report), or has an error of an earlier call: refused with the atlas and its MiB named
+    for error, kind, match in (
+        ("GL_OUT_OF_MEMORY", GLLimitError, r"the fields' atlas .*MiB \(GL_OUT_OF_MEMORY\); bake smaller"),
+        ("GL_INVALID_OPERATION", LightslabError, r"the fields' atlas .*MiB\): GL error GL_INVALID_OPERATION"),
+    ):
+        monkeypatch.setattr(moderngl.Context, "error", property(lambda ctx, e=error: e))
+        with pytest.raises(kind, match=match):
+            FieldRenderer(gl_clean, small_fields, scene)
+        monkeypatch.undo()
 
 
 def test_atlas_layers_are_sized_to_the_fields():
