@@ -425,18 +425,22 @@ class PairGeometry:
         return kept[1]
 
 
-def _light_row(out: FieldMapPlan, k: int, light: int, lights: np.ndarray, farthest: float,
-               nearest: float) -> None:  # fmt: skip
-    """Mapped light ``k`` (scene light ``light``)'s rows of ``out``: its tiles and its near
-    and far from its objects' spheres' reach (``farthest`` -inf: none)."""
-    has = farthest > -np.inf
-    far = farthest * 1.01 + 1e-6 if has else 1.0
-    closest = nearest if has else far
-    near = max(0.5 * closest, 1e-4 * far)
+def _light_rows(out: FieldMapPlan, ks: np.ndarray, li: np.ndarray, lights: np.ndarray, farthest: np.ndarray,
+                nearest: np.ndarray) -> None:  # fmt: skip
+    """Mapped lights ``ks``' rows of ``out`` (scene lights ``li[ks]``): their tiles and their
+    near and far from their objects' spheres' reach (``farthest`` -inf: none), all at once."""
+    ks = np.asarray(ks, dtype=np.int64)
+    rows = li[ks]
+    reach, least = farthest[ks], nearest[ks]
+    has = reach > -np.inf
+    far = np.where(has, reach * 1.01 + 1e-6, 1.0)
+    near = np.maximum(0.5 * np.where(has, least, far), 1e-4 * far)
     # on a ladder of quarter octaves, so an object moving a little keeps the other tiles
-    near, far = 2.0 ** (math.floor(4 * math.log2(near)) / 4), 2.0 ** (math.ceil(4 * math.log2(far)) / 4)
-    out.rows[light] = (6 * k, out.face, near, far)
-    out.light_rows[k] = (*lights[light], light, *out.rows[light])
+    near, far = 2.0 ** (np.floor(4 * np.log2(near)) / 4), 2.0 ** (np.ceil(4 * np.log2(far)) / 4)
+    out.rows[rows, 0], out.rows[rows, 1], out.rows[rows, 2], out.rows[rows, 3] = 6 * ks, out.face, near, far
+    out.light_rows[ks, :3] = lights[rows]
+    out.light_rows[ks, 3] = rows
+    out.light_rows[ks, 4:] = out.rows[rows]
 
 
 def object_hashes(model: np.ndarray, objects: int, fields: np.ndarray | None = None) -> np.ndarray:
@@ -511,8 +515,7 @@ def plan(lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: n
     inc = include if every else include[li]
     farthest, arg_far, nearest, arg_near = _extremes(inc, dist, radii)
     out.light_rows = np.zeros((len(li), 8), dtype=np.float32)
-    for k, light in enumerate(li.tolist()):
-        _light_row(out, k, light, lights, float(farthest[k]), float(nearest[k]))
+    _light_rows(out, np.arange(len(li)), li, lights, farthest, nearest)
     faces = pairs.faces if every else pairs.faces[li]
     n = len(centres)
     out.order = np.flatnonzero(faces & inc[:, None, :])  # tile (6 per light), then object
@@ -622,8 +625,8 @@ def _update(last: FieldMapPlan, lights: np.ndarray, mapped: np.ndarray, include:
         farthest[up], arg_far[up] = far_new[up], moved[best_far[up]]
         down = rest & (near_new < nearest)
         nearest[down], arg_near[down] = near_new[down], moved[best_near[down]]
-        for k in np.flatnonzero((farthest != was.farthest) | (nearest != was.nearest)).tolist():
-            _light_row(out, k, int(li[k]), lights, float(farthest[k]), float(nearest[k]))
+        _light_rows(out, np.flatnonzero((farthest != was.farthest) | (nearest != was.nearest)), li, lights,
+                    farthest, nearest)  # fmt: skip
     else:
         out.order, out.sums = last.order, last.sums
     out.made_of = PlanInputs(
