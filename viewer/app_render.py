@@ -202,7 +202,8 @@ class FrameDrawing:
 
     def _lf_options_key(self) -> tuple:
         v = self.state.view
-        return (v.debug, v.debug_light, v.mesh_closeups, v.mesh_thin_parts, v.mesh_shadows, v.field_maps)
+        return (v.debug, v.debug_light, v.mesh_closeups, v.mesh_thin_parts, v.mesh_shadows, v.field_maps,
+                v.field_map_mib)  # fmt: skip
 
     def frame_key(self, renderer: str, size: tuple[int, int]) -> tuple:
         """Everything a frame depends on: an unchanged key is not rendered again."""
@@ -286,6 +287,8 @@ class FrameDrawing:
                     self.lf.options.mesh_thin_parts = bool(self.state.view.mesh_thin_parts)
                     self.lf.options.mesh_shadows = bool(self.state.view.mesh_shadows)
                     self.lf.options.field_maps = str(self.state.view.field_maps)
+                    cap = self.state.view.field_map_mib
+                    self.lf.options.field_map_mib = None if cap == 0 else cap  # (checked by the renderer)
                     self.lf.render_to(scene, slot.back.fbo, rw, rh)
                 else:
                     self.raster.render_to(scene, slot.back.fbo, rw, rh)

@@ -183,6 +183,11 @@ class ScriptedSession:
             "lightfield": self.lf is not None,
             "field_bytes": int(self.lf.atlas.gpu_bytes) if self.lf is not None else 0,
             "gpu_bytes": self.gpu_total(),
+            "lightfield_stats": {
+                k: v
+                for k, v in (self.lf.last_stats if self.lf is not None else {}).items()
+                if type(v) in (int, float)
+            },
             "dirty": st.dirty,
             "path": None if st.path is None else str(st.path),
         }

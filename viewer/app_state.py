@@ -161,7 +161,10 @@ class AppState:
             self._content_version = self.version
 
     def log(self, level: str, text: str) -> None:
-        """Add a message for the GUI's message panel (errors stay until dismissed)."""
+        """Add a message for the GUI's message panel (errors stay until dismissed); one that
+        repeats the last (a frame refused again each frame) is not added again."""
+        if self.messages and (self.messages[-1].level, self.messages[-1].text) == (level, text):
+            return
         self.messages.append(Message(level, text))
         del self.messages[:-50]
 

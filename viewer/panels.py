@@ -251,6 +251,15 @@ class Panels:
                     "shadow maps: each light's map of the fields, a cost per pixel (crowds);\n"
                     "shadow volumes: per (light, occluder) pair, softer; auto: maps for many pairs."
                 )
+            ch, cap = imgui.input_float("maps' MiB", float(view.field_map_mib), 16.0, 64.0, "%.0f")
+            if ch:
+                view.field_map_mib = max(0.0, cap)
+                st.view_changed()
+            if imgui.is_item_hovered():
+                imgui.set_tooltip(
+                    "GPU memory the lights' shadow maps may take (0: what the lights need,\n"
+                    "48 MiB to 16 lights, 3 MiB more a light); under it their faces shrink."
+                )
         ch, view.render_scale = imgui.slider_float("resolution", float(view.render_scale), 0.1, 1.0, "%.2f")
         ch2, view.adaptive = imgui.checkbox("lower it while moving", view.adaptive)
         if ch or ch2:

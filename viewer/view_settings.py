@@ -44,6 +44,9 @@ class ViewSettings:
     field_maps: str = "auto"
     """Shadows between objects: "auto", "on" (the lights' shadow maps of the fields) or
     "off" (per-pair shadow volumes): ``LightFieldOptions.field_maps``."""
+    field_map_mib: float = 0.0
+    """The GPU memory those maps may take, MiB, 0 for what the lights need:
+    ``LightFieldOptions.field_map_mib``."""
     heat_map: bool = False
     """Show the FLIP error map of the main renderer against the exact image (when computed)."""
     render_scale: float = 1.0

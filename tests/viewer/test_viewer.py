@@ -183,7 +183,7 @@ def test_viewer_scripted_session_matches_headless_render(baked, tmp_path, ctx, d
     from lightslab.core.scene_load import load_scene
     from lightslab.image.imageio import read_png8, to_png8
     from lightslab.image.metrics import flip
-    from lightslab.render.lightfield import LightFieldRenderer
+    from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
     from lightslab.viewer import camera_control as cc
 
     prefix = _xvfb_prefix()
@@ -217,6 +217,18 @@ def test_viewer_scripted_session_matches_headless_render(baked, tmp_path, ctx, d
         {"wait": 2},
         {"dump_state": str(out / "final.json")},
         {"screenshot": str(out / "with_panels.png"), "gui": True},
+        # the lights' maps, then under a cap too small for any face (every light keeps its
+        # volumes), then a cap the renderer refuses
+        {"view": {"field_maps": "on"}},
+        {"wait": 2},
+        {"dump_state": str(out / "maps.json")},
+        {"view": {"field_map_mib": 1}},
+        {"wait": 2},
+        {"screenshot": str(out / "capped.png")},
+        {"dump_state": str(out / "capped.json")},
+        {"view": {"field_map_mib": -1}},
+        {"wait": 3},
+        {"dump_state": str(out / "refused.json")},
         {"exit": True},
     ]
     (out / "script.json").write_text(json.dumps(script))
@@ -297,6 +309,26 @@ def test_viewer_scripted_session_matches_headless_render(baked, tmp_path, ctx, d
     assert _max_lsb(shot, before) > 10 * MAX_LSB
     gui = read_png8(out / "with_panels.png")
     assert gui.shape == shot.shape and np.mean(np.any(gui != shot, axis=2)) > 0.2  # panels drawn on top
+    # the view's cap is the renderer's (LightFieldOptions.field_map_mib), and a bad one is
+    # one message, the frame before it kept
+    maps = {}
+    for cap in (1, None):
+        r = LightFieldRenderer(ctx, bundle, edited, LightFieldOptions(field_maps="on", field_map_mib=cap))
+        try:
+            maps[cap] = to_png8(r.render(edited, WIDTH, HEIGHT))
+        finally:
+            r.release()
+    capped = read_png8(out / "capped.png")
+    stats = [json.loads((out / f"{k}.json").read_text())["lightfield_stats"] for k in ("maps", "capped")]
+    print(f"capped maps: max |diff| {_max_lsb(capped, maps[1])}; lights mapped, face: "
+          f"{[(s['field_map_lights'], s['field_map_face']) for s in stats]}")  # fmt: skip
+    assert _max_lsb(capped, maps[1]) <= MAX_LSB
+    assert (stats[0]["field_map_lights"], stats[0]["field_map_face"]) == (2, 512)
+    assert (stats[1]["field_map_lights"], stats[1]["field_map_face"]) == (0, 0)
+    refused = [t for lvl, t in json.loads((out / "refused.json").read_text())["messages"] if lvl == "error"]
+    print("after a cap of -1 MiB:", refused[-1])
+    assert refused[-1] == "field_map_mib must be a number of MiB > 0, or None for no cap; got -1"
+    assert refused.count(refused[-1]) == 1
 
 
 # --------------------------------------------------------------------------- errors keep the last good state
