@@ -45,9 +45,10 @@ def test_face_masks_hold_every_point_of_each_sphere():
 
 def test_pair_geometry_kept_through_moves_is_found_again():
     """``PairGeometry`` updated through moves of a few objects, of most, and a change of the
-    lights holds, value for value, what finding every pair again gives: the distances (those
-    of ``np.linalg.norm``), the faces met (``face_masks``) and the median distances from a
-    set of lights; and a plan made from it is the plan made without it."""
+    lights (and of the number of objects) holds, value for value, what finding every pair
+    again gives: the distances (those of ``np.linalg.norm``), the faces met (``face_masks``)
+    and the median distances from a set of lights; and a plan made from it is the plan made
+    without it."""
     rng = np.random.default_rng(7)
     lights = rng.uniform(-3.0, 3.0, (9, 3))
     centres, radii = rng.uniform(-2.0, 2.0, (40, 3)), rng.uniform(0.05, 0.4, 40)
@@ -66,6 +67,10 @@ def test_pair_geometry_kept_through_moves_is_found_again():
         assert np.array_equal(kept.faces, F.face_masks(lights, centres, radii))
         assert np.array_equal(kept.dist, whole.dist) and np.array_equal(kept.faces, whole.faces)
         assert np.array_equal(kept.light_distances(which), F.light_distances(lights[which], centres))
+    for count in (25, 40):  # fewer objects and back: its work planes take the new shape
+        kept.update(lights, centres[:count], radii[:count])
+        assert np.array_equal(kept.dist, np.linalg.norm(centres[None, :count] - lights[:, None], axis=2))
+        assert np.array_equal(kept.faces, F.face_masks(lights, centres[:count], radii[:count]))
     include = rng.random((9, 40)) < 0.7
     for mapped in (np.ones(9, dtype=bool), which):
         a = F.plan(lights, mapped, include, centres, radii, 16384, kept)
