@@ -165,14 +165,20 @@ def row_texture(ctx: moderngl.Context, old: moderngl.Texture | None, texels: np.
     rewritten when it is tall enough, else a new one ``headroom`` times the rows needed (the
     old one released)."""
     rows = max(1, -(-len(texels) // width))
-    flat = np.zeros((rows * width, 4), dtype=np.float32)
-    flat[: len(texels)] = texels
     if old is None or old.size[1] < rows or old.size[0] != width:
         if old is not None:
             old.release()
         old = ctx.texture((width, headroom * rows), 4, dtype="f4")
         old.filter = (moderngl.NEAREST, moderngl.NEAREST)
-    old.write(flat.tobytes(), viewport=(0, 0, width, rows))
+    # the whole rows straight from the texels (no padded copy of them all), the last one padded
+    texels = np.ascontiguousarray(texels, dtype=np.float32).reshape(-1, 4)
+    full = len(texels) // width
+    if full:
+        old.write(texels[: full * width], viewport=(0, 0, width, full))
+    if full < rows:
+        last = np.zeros((width, 4), dtype=np.float32)
+        last[: len(texels) - full * width] = texels[full * width :]
+        old.write(last, viewport=(0, full, width, 1))
     return old
 
 

@@ -16,7 +16,7 @@ from lightslab.bake import vq, vq_train
 from lightslab.gl.shaders import load_source
 from lightslab.gl.units import SAMPLER_TARGETS, TextureUnits
 from lightslab.render import lf_gbuffer
-from lightslab.render.lf_common import FRAME_UNITS, Unit, samplers
+from lightslab.render.lf_common import DRAW_WIDTH, FRAME_UNITS, Unit, row_texture, samplers
 from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
 from lightslab.render.truth import TruthRenderer
 
@@ -184,3 +184,22 @@ def test_conservative_depth_changes_no_pixel(ctx, ball):
     assert np.array_equal(declared, plain_depth)
     src = load_source("lf_gbuffer.frag", defines={"FRONT_FACES": 1, "CONSERVATIVE_DEPTH": 1})
     assert "layout(depth_greater) out float gl_FragDepth;" in src
+
+
+def test_row_texture_holds_the_rows_and_pads_the_last(gl_clean):
+    """``row_texture``: the texels ``DRAW_WIDTH`` a row, the last row padded with zeros, for
+    counts of none, part of a row, whole rows and more; rewritten in place while tall enough,
+    made anew when not."""
+    rng = np.random.default_rng(2)
+    tex = None
+    for count in (0, 7, DRAW_WIDTH, 3 * DRAW_WIDTH + 5, 2 * DRAW_WIDTH):
+        texels = rng.random((count, 4)).astype(np.float32)
+        before = tex
+        tex = row_texture(gl_clean, tex, texels, DRAW_WIDTH)
+        rows = max(1, -(-count // DRAW_WIDTH))
+        assert (tex is before) == (before is not None and before.height >= rows)
+        got = np.frombuffer(tex.read(), dtype=np.float32).reshape(-1, DRAW_WIDTH * 4)[:rows].reshape(-1, 4)
+        want = np.zeros((rows * DRAW_WIDTH, 4), dtype=np.float32)
+        want[:count] = texels
+        assert np.array_equal(got, want), count
+    tex.release()
