@@ -22,6 +22,7 @@ import numpy as np
 from lightslab.core.errors import LightslabError
 from lightslab.core.scene import Scene
 from lightslab.gl.context import bind_default_framebuffer
+from lightslab.gl.resources import check_made
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
 from lightslab.render import lf_geometry
@@ -424,6 +425,12 @@ class OcclusionPass:
             tex = self.ctx.texture((width, height), 4, dtype="f1")
             tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self.visibility.append(tex)
+        try:
+            check_made(self.ctx, f"{n} {width}x{height} visibility targets (four lights each)", self.visibility,
+                       "; render a smaller --size, or with fewer lights")  # fmt: skip
+        except LightslabError:
+            self.visibility = []
+            raise
         for g in range(0, n, per_group):
             self.groups.append(on_depth(self.ctx, self.stencil, self.visibility[g : g + per_group], depth))
         self._vis_depth = depth

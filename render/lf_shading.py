@@ -9,6 +9,7 @@ import moderngl
 import numpy as np
 
 from lightslab.gl.context import bind_default_framebuffer
+from lightslab.gl.resources import check_made
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
 from lightslab.render.lf_common import DrawCounter, ProgramVaos, on_depth
@@ -107,9 +108,11 @@ class ShadingPass:
             return fb
         if self.own is None or self.own.depth_attachment is not depth:
             self._release_own()
-            self.own = on_depth(
-                self.ctx, self.stencil, self.ctx.texture((width, height), 4, dtype="f4"), depth
+            color = self.ctx.texture((width, height), 4, dtype="f4")
+            check_made(
+                self.ctx, f"the {width}x{height} lighting target", (color,), "; render a smaller --size"
             )
+            self.own = on_depth(self.ctx, self.stencil, color, depth)
         return self.own
 
     def _release_own(self) -> None:

@@ -36,7 +36,7 @@ from lightslab.core.errors import BundleError, LightslabError
 from lightslab.core.geometry import look_at, perspective
 from lightslab.core.scene import Scene, SeenList, versions
 from lightslab.gl.context import bind_default_framebuffer
-from lightslab.gl.resources import resources_by_part
+from lightslab.gl.resources import check_made, resources_by_part
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import stencil_gl
 from lightslab.render import lf_gbuffer, lf_geometry
@@ -570,6 +570,7 @@ class LightFieldRenderer:
             self._release_fbo()
             color = self.ctx.texture((width, height), 4, dtype="f4")
             depth = self.ctx.depth_texture((width, height))
+            check_made(self.ctx, f"the {width}x{height} image", (color, depth), "; render a smaller --size")
             self._fbo = self.ctx.framebuffer([color], depth)
             self._fbo_size = (width, height)
         return self._fbo

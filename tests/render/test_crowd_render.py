@@ -231,29 +231,35 @@ def test_a_cap_on_the_maps_memory_shrinks_their_faces(gl_clean, crowds):
     assert seen[1][2] <= 0.04  # (the volumes)
 
 
+def _refuse(monkeypatch, which) -> None:
+    """A driver out of memory (GL_OUT_OF_MEMORY, which moderngl does not report) just after
+    making a texture ``which(size, dtype)`` picks."""
+    made, error = moderngl.Context.texture, moderngl.Context.error
+    refused = []
+
+    def texture(ctx, size, *a, **k):
+        refused.append(which(tuple(size), k.get("dtype", "f1")))
+        return made(ctx, size, *a, **k)
+
+    monkeypatch.setattr(moderngl.Context, "texture", texture)
+    monkeypatch.setattr(
+        moderngl.Context,
+        "error",
+        property(lambda ctx: "GL_OUT_OF_MEMORY" if refused[-1:] == [True] else error.fget(ctx)),
+    )
+
+
 def test_an_allocation_the_device_refuses_is_named(gl_clean, crowds, monkeypatch):
-    """A driver out of memory (GL_OUT_OF_MEMORY, which moderngl does not report) for the
-    maps' grown atlas: the frame is refused with the atlas, its MiB and the cap that would fit
-    it named, nothing half-made is kept, and the next frame is a fresh renderer's."""
+    """A driver out of memory for the maps' grown atlas, then for pass 2's visibility
+    targets at a new size: each frame is refused with what it made, its MiB and how to ask
+    for less named, nothing half-made is kept, and the next frame is a fresh renderer's."""
     base, fields = crowds[16]
     scene = base.copy()
     r = LightFieldRenderer(gl_clean, fields, scene)
     try:
         r.render(scene, W, H)
         scene.lights = crowd(16, 64).lights
-        made, error = moderngl.Context.texture, moderngl.Context.error
-        refused = []
-
-        def texture(ctx, size, *a, **k):
-            refused.append(tuple(size) == (F.ATLAS_WIDTH, 6144))
-            return made(ctx, size, *a, **k)
-
-        monkeypatch.setattr(moderngl.Context, "texture", texture)
-        monkeypatch.setattr(
-            moderngl.Context,
-            "error",
-            property(lambda ctx: "GL_OUT_OF_MEMORY" if refused[-1:] == [True] else error.fget(ctx)),
-        )
+        _refuse(monkeypatch, lambda size, dtype: size == (F.ATLAS_WIDTH, 6144))
         with pytest.raises(
             GLLimitError, match=r"shadow maps.*4096x6144.*192\.0 MiB \(GL_OUT_OF_MEMORY\).*field_map_mib"
         ):
@@ -263,6 +269,15 @@ def test_an_allocation_the_device_refuses_is_named(gl_clean, crowds, monkeypatch
         image = r.render(scene, W, H)
         assert r.field_shadows.map.height == 6144
         assert_as_fresh(gl_clean, fields, scene, image, (W, H))
+        wide = (W + 64, H)
+        _refuse(monkeypatch, lambda size, dtype: size == wide and dtype == "f1")
+        with pytest.raises(
+            GLLimitError, match=rf"16 {wide[0]}x{H} visibility targets.*MiB \(GL_OUT_OF_MEMORY\).*fewer"
+        ):
+            r.render(scene, *wide)
+        monkeypatch.undo()
+        assert not r.occlusion.visibility
+        assert_as_fresh(gl_clean, fields, scene, r.render(scene, *wide), wide)
     finally:
         r.release()
 
