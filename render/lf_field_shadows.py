@@ -124,47 +124,17 @@ def face_masks(lights: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np
     (L, n) planes, written where the maps' tile order wants them."""
     lights = np.asarray(lights, dtype=np.float64).reshape(-1, 3)
     centres = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
-    out = np.empty((len(lights), 6, len(centres)), dtype=bool)
-    _write_faces(_relative(lights, centres), radii, out)
-    return out
-
-
-def _relative(lights: np.ndarray, centres: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """(3, L, n): each centre less each light, a component at a time."""
-    return np.subtract(centres.T[:, None, :], lights.T[:, :, None], out=out)
-
-
-def _write_faces(
-    rel: np.ndarray, radii: np.ndarray, out: np.ndarray, scratch: _Scratch | None = None
-) -> None:
-    """``face_masks`` into ``out`` from ``rel`` (``_relative``), its (L, n) work planes from
-    ``scratch`` (None: new ones)."""
-    plane = rel.shape[1:]
-    work = (lambda name: np.empty(plane)) if scratch is None else (lambda name: scratch.get(name, plane))
     slack = -np.asarray(radii, dtype=np.float64) * _SQRT2
-    size = [np.abs(rel[a], out=work(f"size{a}")) for a in range(3)]
-    others, t = work("others"), work("t")
+    rel = [centres[:, a][None, :] - lights[:, a][:, None] for a in range(3)]
+    size = [np.abs(r) for r in rel]
+    out = np.empty((len(lights), 6, len(centres)), dtype=bool)
     for a in range(3):
         # the axis component less the larger other magnitude: the smaller of the two
         # differences the test asks of each, exactly; -x's, -(x + others), compared negated
-        np.maximum(size[(a + 1) % 3], size[(a + 2) % 3], out=others)
-        np.greater_equal(np.subtract(rel[a], others, out=t), slack, out=out[:, 2 * a])
-        np.less_equal(np.add(rel[a], others, out=t), -slack, out=out[:, 2 * a + 1])
-
-
-class _Scratch:
-    """Work arrays kept from frame to frame: a large temporary made anew is memory the system
-    maps anew (its page faults cost more than the arithmetic), one kept is not."""
-
-    def __init__(self) -> None:
-        self._arrays: dict[str, np.ndarray] = {}
-
-    def get(self, name: str, shape: tuple[int, ...]) -> np.ndarray:
-        """The float64 array ``name`` of this ``shape`` (its values are left over)."""
-        a = self._arrays.get(name)
-        if a is None or a.shape != shape:
-            a = self._arrays[name] = np.empty(shape)
-        return a
+        others = np.maximum(size[(a + 1) % 3], size[(a + 2) % 3])
+        np.greater_equal(rel[a] - others, slack, out=out[:, 2 * a])
+        np.less_equal(rel[a] + others, -slack, out=out[:, 2 * a + 1])
+    return out
 
 
 @dataclass
@@ -404,7 +374,6 @@ class PairGeometry:
         """... and per object, whether one does."""
         self._median: tuple[bytes, np.ndarray, np.ndarray] | None = None
         """(lights asked, medians, columns moved since)."""
-        self._scratch = _Scratch()
 
     def update(self, lights: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> PairGeometry:
         """The pairs of ``lights`` ((L, 3) positions) and the spheres (``centres``, ``radii``)."""
@@ -426,16 +395,8 @@ class PairGeometry:
                 return self
         self._lights = key
         self.centres, self.radii = np.array(centres, dtype=np.float64), np.array(radii, dtype=np.float64)
-        # every pair: the centres less the lights once, for the distances (``distances``' sums,
-        # in its order) and the faces, in work planes kept between frames
-        rel = _relative(lights, self.centres, self._scratch.get("rel", (3, len(lights), n)))
-        self.dist = np.multiply(rel[0], rel[0])
-        sq = self._scratch.get("t", self.dist.shape)
-        for a in (1, 2):
-            self.dist += np.multiply(rel[a], rel[a], out=sq)
-        np.sqrt(self.dist, out=self.dist)
-        self.faces = np.empty((len(lights), 6, n), dtype=bool)
-        _write_faces(rel, self.radii, self.faces, self._scratch)
+        self.dist = lf_geometry.distances(lights, centres)
+        self.faces = face_masks(lights, self.centres, self.radii)
         self.within = _within(self.dist, self.radii)
         self.any_within = self.within.any(axis=0)
         self._median = None
