@@ -148,8 +148,12 @@ class FieldAtlas:
         self.size = (layer_size, height, layers)
         self.ambient = ctx.texture_array(self.size, 4, dtype="nu2")
         self.geometry = ctx.texture_array(self.size, 4, dtype="nu2")
-        check_made(ctx, f"the fields' atlas of {layers} layers of {layer_size}x{height}", (self.ambient, self.geometry),
-                   "; bake smaller fields (lightslab bake --budget)")  # fmt: skip
+        check_made(
+            ctx,
+            f"the fields' atlas of {layers} layers of {layer_size}x{height}",
+            (self.ambient, self.geometry),
+            "; bake smaller fields (lightslab bake --budget)",
+        )
         for tex in (self.ambient, self.geometry):
             tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
             tex.repeat_x = tex.repeat_y = False

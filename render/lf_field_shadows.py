@@ -525,9 +525,10 @@ def plan(lights: np.ndarray, mapped: np.ndarray, include: np.ndarray, centres: n
         hashes = object_hashes(model, n, fields)
         out.sums = tile_sums(tiles, instance_words(hashes, objects), 6 * len(li))
         out.made_of = PlanInputs(
-            mapped.copy(), np.array(lights, dtype=np.float64), max_size, rows, np.array(centres, dtype=np.float64),
-            np.array(radii, dtype=np.float64), np.array(inc, dtype=bool), np.array(model),
-            None if fields is None else np.array(fields), hashes, farthest, arg_far, nearest, arg_near,
+            mapped.copy(), np.array(lights, dtype=np.float64), max_size, rows,
+            np.array(centres, dtype=np.float64), np.array(radii, dtype=np.float64), np.array(inc, dtype=bool),
+            np.array(model), None if fields is None else np.array(fields), hashes, farthest, arg_far,
+            nearest, arg_near,
         )  # fmt: skip
     return out
 
@@ -631,8 +632,8 @@ def _update(last: FieldMapPlan, lights: np.ndarray, mapped: np.ndarray, include:
         out.order, out.sums = last.order, last.sums
     out.made_of = PlanInputs(
         was.asked, was.lights, max_size, rows, np.array(centres, dtype=np.float64),
-        np.array(radii, dtype=np.float64), np.array(inc, dtype=bool), np.array(model), None if fields is None else np.array(fields), hashes,
-        farthest, arg_far, nearest, arg_near,
+        np.array(radii, dtype=np.float64), np.array(inc, dtype=bool), np.array(model),
+        None if fields is None else np.array(fields), hashes, farthest, arg_far, nearest, arg_near,
     )  # fmt: skip
     return out
 

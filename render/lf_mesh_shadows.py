@@ -369,8 +369,12 @@ class MeshShadowPass:
             self.map = self.ctx.texture(ATLAS, 2, dtype="nu2")
             self._depth = self.ctx.depth_renderbuffer(ATLAS)
             try:
-                check_made(self.ctx, "the meshes' shadow maps", (self.map, self._depth),
-                           " (lightfield: --no-mesh-shadows draws none)")  # fmt: skip
+                check_made(
+                    self.ctx,
+                    "the meshes' shadow maps",
+                    (self.map, self._depth),
+                    "; --no-mesh-shadows draws none",
+                )
             except LightslabError:
                 self.map = self._depth = None
                 raise

@@ -426,8 +426,12 @@ class OcclusionPass:
             tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self.visibility.append(tex)
         try:
-            check_made(self.ctx, f"{n} {width}x{height} visibility targets (four lights each)", self.visibility,
-                       "; render a smaller --size, or with fewer lights")  # fmt: skip
+            check_made(
+                self.ctx,
+                f"{n} {width}x{height} visibility targets (four lights each)",
+                self.visibility,
+                "; render a smaller --size, or with fewer lights",
+            )
         except LightslabError:
             self.visibility = []
             raise

@@ -140,8 +140,12 @@ class VQAtlas:
         self.geometry = ctx.texture_array(self.book_size, 4, dtype="f1")
         self.ambient = ctx.texture_array(self.ambient_size, 4, dtype="nu2")
         self.union = ctx.texture_array(self.union_size, 1, dtype="f1")
-        check_made(ctx, "the compressed fields' atlas", (self.index, self.geometry, self.ambient, self.union),
-                   "; bake smaller fields (lightslab bake --budget)")  # fmt: skip
+        check_made(
+            ctx,
+            "the compressed fields' atlas",
+            (self.index, self.geometry, self.ambient, self.union),
+            "; bake smaller fields (lightslab bake --budget)",
+        )
         self.index.filter = (moderngl.NEAREST, moderngl.NEAREST)
         for tex in (self.geometry, self.ambient, self.union):
             tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
