@@ -619,15 +619,16 @@ class LightFieldRenderer:
 
     def gpu_layout(self) -> tuple | None:
         """A cheap key of what the renderer has allocated on the GPU: its targets' size, the
-        lights it last drew (their visibility targets), whether its maps' atlases are made,
-        its close-up meshes. Equal keys, the same ``gpu_bytes`` but for row textures grown
-        with their rows; None before its first frame."""
+        lights it last drew (their visibility targets), the rows of the lights' maps' atlas
+        (0: none), whether the meshes' maps' atlas is made, its close-up meshes. Equal keys,
+        the same ``gpu_bytes`` but for row textures grown with their rows; None before its
+        first frame."""
         if self.gbuffer.framebuffer is None:
             return None
         return (
             tuple(self.gbuffer.size),
             self._checked,
-            self.field_shadows.map is not None,
+            0 if self.field_shadows.map is None else self.field_shadows.map.height,
             self.mesh_shadows.map is not None,
             len(self.mesh_pass.gpus),
         )

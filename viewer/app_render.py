@@ -140,8 +140,9 @@ class FrameDrawing:
         self._dyn_scale = 1.0
         self._last_change = time.perf_counter()
         self._last_version: object = None
-        self._gpu_memory: tuple[tuple, int] | None = None
-        """(what the light-field renderer held, its GPU bytes) at the last count (``gpu_total``)."""
+        self._gpu_memory: tuple[tuple, dict[str, int]] | None = None
+        """(what the light-field renderer held, its GPU bytes by part) at the last count
+        (``gpu_total``)."""
 
     def release_frames(self) -> None:
         """Free the render targets, images and the blit's vertex array."""
@@ -464,6 +465,7 @@ class FrameDrawing:
             "gpu_ms": 1000 * float(np.median(list(self.gpu_times)[-30:])) if self.gpu_times else None,
             "field_bytes": int(self.lf.atlas.gpu_bytes) if self.lf is not None else 0,  # (shared fields once)
             "gpu_bytes": self.gpu_total(),
+            "field_map_bytes": (self.gpu_parts() or {}).get("field_maps", 0),
             "eye_rays": pixels,
             "shadow_rays": pixels * len(scene.lights),
             "size": size,
@@ -474,6 +476,11 @@ class FrameDrawing:
         again once the view has been still for ``GPU_RECOUNT_S`` after what the renderer
         allocates may have changed (``gpu_layout``): the count walks the renderer, tens of ms
         for a crowd, so not while the view moves. None before the light field has drawn."""
+        parts = self.gpu_parts()
+        return None if parts is None else parts["total"]
+
+    def gpu_parts(self) -> dict[str, int] | None:
+        """``gpu_total``'s count by part (``LightFieldRenderer.gpu_bytes``)."""
         lf = self.lf
         layout = None if lf is None else lf.gpu_layout()
         if layout is None:
@@ -481,7 +488,7 @@ class FrameDrawing:
         key = (id(lf), layout)
         kept = self._gpu_memory
         if kept is None or (kept[0] != key and self.seconds_since_change() >= GPU_RECOUNT_S):
-            kept = self._gpu_memory = (key, int(lf.gpu_bytes()["total"]))
+            kept = self._gpu_memory = (key, {k: int(v) for k, v in lf.gpu_bytes().items()})
         return kept[1]
 
     def compute_heat_map(self) -> None:

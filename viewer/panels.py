@@ -258,7 +258,8 @@ class Panels:
             if imgui.is_item_hovered():
                 imgui.set_tooltip(
                     "GPU memory the lights' shadow maps may take (0: what the lights need,\n"
-                    "48 MiB to 16 lights, 3 MiB more a light); under it their faces shrink."
+                    "48 MiB to 16 lights, 3 MiB more a light); under it their faces shrink.\n"
+                    "The stats panel shows what they take."
                 )
         ch, view.render_scale = imgui.slider_float("resolution", float(view.render_scale), 0.1, 1.0, "%.2f")
         ch2, view.adaptive = imgui.checkbox("lower it while moving", view.adaptive)
@@ -300,6 +301,8 @@ class Panels:
         imgui.text(f"light fields on the GPU: {s['field_bytes'] / 2**20:.1f} MiB")
         if s.get("gpu_bytes") is not None:
             imgui.text(f"GPU memory in all: {s['gpu_bytes'] / 2**20:.1f} MiB")
+            if s.get("field_map_bytes"):
+                imgui.text(f"of it the lights' shadow maps: {s['field_map_bytes'] / 2**20:.1f} MiB")
         imgui.text(f"rays/frame: {s['eye_rays']:,} eye + {s['shadow_rays']:,} shadow")
         if v.ctx is not None:
             imgui.text_disabled(str(v.ctx.info.get("GL_RENDERER", "")))

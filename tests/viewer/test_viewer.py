@@ -527,5 +527,15 @@ def test_gpu_memory_is_counted_again_only_once_the_view_is_still(baked, gl_clean
         assert view.gpu_total() == first
         still[0] = GPU_RECOUNT_S
         assert view.gpu_total() == lf.gpu_bytes()["total"] > first
+        # the lights' maps made, then capped (a smaller atlas): counted again, by part
+        held = []
+        for cap in (None, 8):
+            lf.options.field_maps, lf.options.field_map_mib = "on", cap
+            lf.render(scene, 256, 192)
+            assert view.gpu_parts() == lf.gpu_bytes()
+            held.append(view.gpu_parts()["field_maps"])
+        print(f"the lights' maps: {held[0]:,} bytes, capped at 8 MiB: {held[1]:,} bytes")
+        rest = held[0] - 48 * 2**20  # (the atlas 48 MiB; its block and rows the same in both)
+        assert 0 < rest < 2**20 and 0 < held[1] - rest <= 8 * 2**20
     finally:
         lf.release()
