@@ -850,21 +850,17 @@ class FieldShadowPass:
             self._drop_target()
         if self._fbo is None:
             size = (width, height)
-            self.map = self.ctx.texture(size, 2, dtype="f2")
-            self._depth = self.ctx.depth_renderbuffer(size)
-            try:
-                check_made(
-                    self.ctx,
-                    f"the shadow maps of the fields' {width}x{height} atlas",
-                    (self.map, self._depth),
-                    "; cap their memory (LightFieldOptions.field_map_mib, lightslab render "
-                    "--field-map-mib) and their faces shrink to fit",
-                )
-            except LightslabError:
-                self.map = self._depth = None
-                raise
-            self.map.filter = (moderngl.NEAREST, moderngl.NEAREST)
-            self._fbo = self.ctx.framebuffer([self.map], self._depth)
+            atlas, depth = self.ctx.texture(size, 2, dtype="f2"), self.ctx.depth_renderbuffer(size)
+            check_made(
+                self.ctx,
+                f"the shadow maps of the fields' {width}x{height} atlas",
+                (atlas, depth),
+                "; cap their memory (LightFieldOptions.field_map_mib, lightslab render "
+                "--field-map-mib) and their faces shrink to fit",
+            )
+            atlas.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            self.map, self._depth = atlas, depth
+            self._fbo = self.ctx.framebuffer([atlas], depth)
         return self._fbo
 
     def _drop_target(self) -> None:

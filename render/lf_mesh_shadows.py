@@ -36,7 +36,6 @@ from dataclasses import dataclass, field
 import moderngl
 import numpy as np
 
-from lightslab.core.errors import LightslabError
 from lightslab.core.geometry import look_at, perspective
 from lightslab.core.scene import Scene
 from lightslab.gl.resources import check_made
@@ -366,20 +365,11 @@ class MeshShadowPass:
 
     def _target(self) -> moderngl.Framebuffer:
         if self._fbo is None:
-            self.map = self.ctx.texture(ATLAS, 2, dtype="nu2")
-            self._depth = self.ctx.depth_renderbuffer(ATLAS)
-            try:
-                check_made(
-                    self.ctx,
-                    "the meshes' shadow maps",
-                    (self.map, self._depth),
-                    "; --no-mesh-shadows draws none",
-                )
-            except LightslabError:
-                self.map = self._depth = None
-                raise
-            self.map.filter = (moderngl.NEAREST, moderngl.NEAREST)
-            self._fbo = self.ctx.framebuffer([self.map], self._depth)
+            atlas, depth = self.ctx.texture(ATLAS, 2, dtype="nu2"), self.ctx.depth_renderbuffer(ATLAS)
+            check_made(self.ctx, "the meshes' shadow maps", (atlas, depth), "; --no-mesh-shadows draws none")
+            atlas.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            self.map, self._depth = atlas, depth
+            self._fbo = self.ctx.framebuffer([atlas], depth)
         return self._fbo
 
     def draw(self, scene: Scene, p: MeshShadowPlan, share: np.ndarray, model: np.ndarray,

@@ -421,20 +421,16 @@ class OcclusionPass:
         if len(self.visibility) >= n and self._vis_depth is depth and self._per_group == per_group:
             return
         self.release()
-        for _ in range(n):
-            tex = self.ctx.texture((width, height), 4, dtype="f1")
+        made = [self.ctx.texture((width, height), 4, dtype="f1") for _ in range(n)]
+        check_made(
+            self.ctx,
+            f"{n} {width}x{height} visibility targets (four lights each)",
+            made,
+            "; render a smaller --size, or with fewer lights",
+        )
+        for tex in made:
             tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
-            self.visibility.append(tex)
-        try:
-            check_made(
-                self.ctx,
-                f"{n} {width}x{height} visibility targets (four lights each)",
-                self.visibility,
-                "; render a smaller --size, or with fewer lights",
-            )
-        except LightslabError:
-            self.visibility = []
-            raise
+        self.visibility = made
         for g in range(0, n, per_group):
             self.groups.append(on_depth(self.ctx, self.stencil, self.visibility[g : g + per_group], depth))
         self._vis_depth = depth

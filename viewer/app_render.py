@@ -458,14 +458,15 @@ class FrameDrawing:
         slot = self.slots["a"]
         size = slot.front.size if (slot.front is not None and slot.renderer != "exact") else self.fb_size
         pixels = size[0] * size[1]
+        parts = self.gpu_parts()
         return {
             "frame_ms": 1000 * float(np.mean(ft)) if ft else None,
             "fps": 1.0 / float(np.mean(ft)) if ft and np.mean(ft) > 0 else None,
             "render_ms": 1000 * float(np.median(rt)) if rt else None,
             "gpu_ms": 1000 * float(np.median(list(self.gpu_times)[-30:])) if self.gpu_times else None,
             "field_bytes": int(self.lf.atlas.gpu_bytes) if self.lf is not None else 0,  # (shared fields once)
-            "gpu_bytes": self.gpu_total(),
-            "field_map_bytes": (self.gpu_parts() or {}).get("field_maps", 0),
+            "gpu_bytes": None if parts is None else parts["total"],
+            "field_map_bytes": 0 if parts is None else parts.get("field_maps", 0),
             "eye_rays": pixels,
             "shadow_rays": pixels * len(scene.lights),
             "size": size,
