@@ -86,7 +86,19 @@ class SeenList:
 
     def same(self, items: list) -> bool:
         last = self._last
-        return last is not None and last[0] == _EDITS[0] and last[1] == items
+        if last is None or last[0] != _EDITS[0] or len(last[1]) != len(items):
+            return False
+        seen = last[1]
+        if not items or seen[0] is items[0]:
+            return seen == items  # (the same items: compared by identity, in C)
+        # Other items, as a script's ``Scene.copy`` each frame gives: of the same versions,
+        # they hold the same values (a pass in C); else compared field by field. Equal ones
+        # are kept in place of the last, so that the next frame's check is by identity.
+        now = versions(items) if self._track else None
+        if not ((now is not None and np.array_equal(now, self._versions)) or seen == items):
+            return False
+        self.see(items, now)
+        return True
 
     def see(self, items: list, now: np.ndarray | None = None) -> None:
         """``items`` seen; ``now``: their ``versions``, where the caller read them (for

@@ -395,6 +395,34 @@ def test_seen_lists_notice_edits_and_list_changes() -> None:
     assert not seen.same(lights)
 
 
+def test_seen_lists_compare_copies_by_version_once(monkeypatch) -> None:
+    """``SeenList.same`` of equal items that are other objects: a ``Scene.copy``'s (of the
+    same versions) is found the same without comparing any two items field by field, an
+    equal list made anew (other versions) by comparing them once; either is then kept, so
+    that the next check is by identity. Neither is the same after an edit."""
+    scene = Scene(objects=[ObjectDesc(name=f"o{i}", primitive=Primitive("sphere")) for i in range(5)])
+    copy = scene.copy()
+    anew = [dataclasses.replace(o) for o in scene.objects]
+    other = [*anew[:4], dataclasses.replace(anew[4], name="x")]
+    lights = [Light(name="a")], [Light(name="a")], [Light(name="b")]
+    compared = []
+    field_by_field = ObjectDesc.__eq__
+    monkeypatch.setattr(ObjectDesc, "__eq__", lambda a, b: compared.append(1) or field_by_field(a, b))
+    seen = SeenList()
+    seen.see(scene.objects)
+    assert seen.same(copy.objects) and not compared
+    assert seen.same(copy.objects) and not compared
+    assert seen.same(anew) and len(compared) == 5
+    assert seen.same(anew) and len(compared) == 5
+    assert seen.changed(anew).tolist() == []
+    assert not seen.same(other)
+    anew[3].scale = 2.0
+    assert not seen.same(anew) and not seen.same(copy.objects)
+    unlit = SeenList(track=False)
+    unlit.see(lights[0])
+    assert unlit.same(lights[1]) and not unlit.same(lights[2])
+
+
 def test_seen_lists_name_the_items_that_changed() -> None:
     """``SeenList.changed``: the indices of the items edited since the list was seen, or not
     the same items at their places (an equal object made anew included); none for the same
