@@ -52,6 +52,7 @@ from lightslab.core.hull import dop_extents
 from lightslab.core.mesh import MeshPart, ObjectMesh, load_object_mesh
 from lightslab.core.scene import SLAB_NAMES, ObjectDesc, Scene
 from lightslab.gl.context import gl_limits, headless_context
+from lightslab.gl.resources import check_made
 from lightslab.gl.shaders import ShaderCache
 
 __all__ = [
@@ -278,9 +279,16 @@ class _Targets:
         for tex in (self.albedo, self.geometry):
             tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self.depth = ctx.depth_renderbuffer(self.size)
-        self.fbo = ctx.framebuffer([self.albedo, self.geometry], self.depth)
         self.out_albedo = ctx.renderbuffer(self.resolved_size, 4, dtype="f4")
         self.out_geometry = ctx.renderbuffer(self.resolved_size, 4, dtype="f4")
+        w, h = self.size
+        check_made(
+            ctx,
+            f"the bake's {w}x{h} sample atlas",
+            (self.albedo, self.geometry, self.depth, self.out_albedo, self.out_geometry),
+            "; bake with a smaller --st or --uv, or --supersample 1",
+        )
+        self.fbo = ctx.framebuffer([self.albedo, self.geometry], self.depth)
         self.out_fbo = ctx.framebuffer([self.out_albedo, self.out_geometry])
 
     def read(self, attachment: int) -> np.ndarray:

@@ -50,6 +50,7 @@ from lightslab.core.geometry import gl_bytes, look_at, normalize, perspective
 from lightslab.core.scene import Light, ObjectDesc, Scene
 from lightslab.gl.context import gl_limits, gpu_timer
 from lightslab.gl.gpu_mesh import GpuMesh, GpuMeshCache
+from lightslab.gl.resources import check_made
 from lightslab.gl.shaders import ShaderCache
 
 __all__ = ["CUBE_FACES", "RasterRenderer", "RasterStats", "ShadowBias"]
@@ -443,7 +444,12 @@ class RasterRenderer:
         proj = perspective(fov, 1.0, near, far)
 
         if self._atlas is None:
-            self._atlas = ctx.depth_texture((3 * size, 2 * size))
+            atlas = ctx.depth_texture((3 * size, 2 * size))
+            check_made(
+                ctx, f"the raster renderer's {3 * size}x{2 * size} shadow atlas", (atlas,),
+                "; give a smaller shadow_size (lightslab render --shadow-size)",
+            )  # fmt: skip
+            self._atlas = atlas
             self._atlas.compare_func = ""  # raw depths through texelFetch
             self._atlas.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self._atlas_fbo = ctx.framebuffer(depth_attachment=self._atlas)
@@ -518,6 +524,12 @@ class RasterRenderer:
             color = self.ctx.texture((width, height), 4, dtype="f4")
             color.filter = (moderngl.NEAREST, moderngl.NEAREST)
             depth = self.ctx.depth_renderbuffer((width, height))
+            check_made(
+                self.ctx,
+                f"the raster renderer's {width}x{height} image",
+                (color, depth),
+                "; render a smaller --size",
+            )
             fbo = self.ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
             self._target = (color, depth, fbo)
             self._target_size = (width, height)

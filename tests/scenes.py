@@ -4,6 +4,7 @@ the check that a kept renderer's frame is a fresh renderer's (``assert_as_fresh`
 
 from __future__ import annotations
 
+import moderngl
 import numpy as np
 
 from lightslab.bake.fields import ObjectFields, SlabFields
@@ -73,3 +74,35 @@ def assert_as_fresh(ctx, fields, scene: Scene, image: np.ndarray, size: tuple[in
         assert np.array_equal(image, fresh.render(scene, *size)), what
     finally:
         fresh.release()
+
+
+ALLOCATIONS = ("texture", "depth_texture", "renderbuffer", "depth_renderbuffer")
+"""The ``moderngl.Context`` methods that allocate images (``refuse_allocations``)."""
+
+
+def refuse_allocations(monkeypatch, which) -> list[tuple]:
+    """A driver out of memory (GL_OUT_OF_MEMORY, which moderngl does not report) just after an
+    image allocation that ``which(method, size, dtype)`` picks (``ALLOCATIONS``' methods):
+    ``ctx.error`` reads it once, as GL's error flag. Returns the (method, size) refused."""
+    refused: list[tuple] = []
+    pending = [False]
+    error = moderngl.Context.error
+    for method in ALLOCATIONS:
+        made = getattr(moderngl.Context, method)
+
+        def allocate(ctx, size, *a, _made=made, _method=method, **k):
+            if which(_method, tuple(size), k.get("dtype", "f1")):
+                pending[0] = True  # (until read: GL keeps the first error)
+                refused.append((_method, tuple(size)))
+            return _made(ctx, size, *a, **k)
+
+        monkeypatch.setattr(moderngl.Context, method, allocate)
+
+    def read(ctx):
+        if pending[0]:
+            pending[0] = False
+            return "GL_OUT_OF_MEMORY"
+        return error.fget(ctx)
+
+    monkeypatch.setattr(moderngl.Context, "error", property(read))
+    return refused

@@ -33,6 +33,7 @@ from PIL import Image
 
 from lightslab.core.scene import Scene
 from lightslab.gl.context import bind_default_framebuffer, gl_description, gpu_timer
+from lightslab.gl.resources import check_made
 from lightslab.gl.shaders import FULLSCREEN_VERTEX, ShaderError
 from lightslab.image.imageio import atomic_write, srgb_encode
 from lightslab.render.frame_timer import FrameTimer
@@ -58,6 +59,9 @@ class _Target:
         self.color = ctx.texture((width, height), 4, dtype="f4")
         self.color.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self.depth = ctx.depth_renderbuffer((width, height))
+        check_made(
+            ctx, f"the viewer's {width}x{height} frame", (self.color, self.depth), "; make the window smaller"
+        )
         self.fbo = ctx.framebuffer(color_attachments=[self.color], depth_attachment=self.depth)
 
     def read(self) -> np.ndarray:
@@ -278,6 +282,7 @@ class FrameDrawing:
             if slot.back is not None:
                 self._unbind()
                 slot.back.release()
+                slot.back = None  # (until the new one is made: the device may refuse it)
             slot.back = _Target(self.ctx, rw, rh)
         try:
             with self._frame_clock(renderer) as t:
@@ -413,11 +418,21 @@ class FrameDrawing:
             self._save_screen(path, (0, 0, w, h))
 
     def _save_screen(self, path: str, rect: tuple[int, int, int, int]) -> None:
-        """Read the window's back buffer (what is about to be shown) and write it as PNG."""
+        """Read the window's back buffer (what is about to be shown) and write it as PNG.
 
+        Through a copy into a framebuffer of its own: moderngl's read of the window's
+        framebuffer selects a colour attachment it does not have, which reads the right pixels
+        but leaves GL_INVALID_OPERATION for the next check (``check_made``) to find."""
         x, y, w, h = rect
-        H = self.fb_size[1]
-        data = self.ctx.screen.read(viewport=(x, H - y - h, w, h), components=3, alignment=1)
+        W, H = self.fb_size
+        copy = self.ctx.simple_framebuffer((W, H), components=4)
+        try:
+            self.ctx.copy_framebuffer(copy, self.ctx.screen)
+            data = copy.read(viewport=(x, H - y - h, w, h), components=3, alignment=1)
+        finally:
+            self._unbind()
+            copy.color_attachments[0].release()
+            copy.release()
         img = np.frombuffer(data, dtype=np.uint8).reshape(h, w, 3)[::-1]
         pil = Image.fromarray(np.ascontiguousarray(img))
         atomic_write(Path(path), lambda fh: pil.save(fh, format="PNG"))

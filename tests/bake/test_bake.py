@@ -10,6 +10,7 @@ import moderngl
 import numpy as np
 import pytest
 import trimesh
+from scenes import refuse_allocations
 from trimesh.ray.ray_pyembree import RayMeshIntersector
 
 from lightslab.bake import baker
@@ -382,6 +383,28 @@ def test_gl_limits_are_enforced(gl_clean, monkeypatch) -> None:
     for bad in ({"uv": 1}, {"st": 0}, {"supersample": 0}):
         with pytest.raises(LightslabError, match=next(iter(bad))):
             bake_object(gl_clean, obj, mesh, **{"uv": 4, "st": 16, **bad})
+
+
+def test_an_allocation_the_device_refuses_is_named(gl_clean, monkeypatch) -> None:
+    """A driver out of memory for the bake's sample atlas: the bake is refused with the
+    atlas's size, its MiB and how to ask for less, what it made is released, and the next
+    bake gives the same fields as one before."""
+    obj = ObjectDesc(name="ball", primitive=Primitive("sphere", {"radius": 1.0, "subdivisions": 2}))
+    mesh = load_object_mesh(obj)
+    kw = dict(uv=4, st=16, slabs=["+y"], supersample=2)
+    before = bake_object(gl_clean, obj, mesh, **kw)
+    refused = refuse_allocations(monkeypatch, lambda method, size, dtype: method == "depth_renderbuffer")
+    with pytest.raises(
+        GLLimitError,
+        match=r"the bake's \d+x\d+ sample atlas: .* MiB \(GL_OUT_OF_MEMORY\); bake with a smaller --st",
+    ):
+        bake_object(gl_clean, obj, mesh, **kw)
+    monkeypatch.undo()
+    assert len(refused) == 1
+    after = bake_object(gl_clean, obj, mesh, **kw)
+    for k, slab in before.slabs.items():
+        assert np.array_equal(slab.ambient, after.slabs[k].ambient)
+        assert np.array_equal(slab.geometry, after.slabs[k].geometry)
 
 
 def test_batches_and_atlases_give_the_same_fields(gl_clean, monkeypatch) -> None:

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 from lightslab.bench import crowd
 from lightslab.bench.crowd_scene import crowd_scene
 from lightslab.core.errors import LightslabError
@@ -73,11 +75,14 @@ def test_crowd_sweep_rows_and_refusals(ctx, monkeypatch, tmp_path) -> None:
         assert gpu["total"] == sum(v for k, v in gpu.items() if k != "total") > gpu["fields"]
         assert r["draws"] is None or r["draws"] >= 1
         assert 0 <= r["draw_cpu_ms"] <= r["cpu_ms"] and 0 <= r["own_cpu_ms"] <= r["cpu_ms"]
-        assert r["alone_cpu_ms"] > 0 and r["moving_cpu_ms"] > 0 and r["walking_cpu_ms"] > 0
+        for key in ("alone", "idle", "orbiting", "moving", "walking"):
+            assert r[f"{key}_cpu_ms"] > 0
     assert set(res["spread"]) == {
         "cpu_ms",
         "own_cpu_ms",
         "alone_cpu_ms",
+        "idle_cpu_ms",
+        "orbiting_cpu_ms",
         "moving_cpu_ms",
         "walking_cpu_ms",
         "draws",
@@ -98,3 +103,16 @@ def test_crowd_sweep_rows_and_refusals(ctx, monkeypatch, tmp_path) -> None:
     )
     assert refused["refused"].startswith("the test renderer draws at most 4 objects")
     assert "| objects | lights | pairs | volumes ms |" in md
+
+
+def test_orbiting_frames_turn_the_camera_alone() -> None:
+    """``_orbited``: the camera turned by ``ORBIT_DEG`` about its target's vertical (the same
+    height, the same distance from the target), the objects and lights the same lists."""
+    scene = crowd_scene(5, 2)
+    turned = crowd._orbited(scene)
+    assert turned.objects is scene.objects and turned.lights is scene.lights
+    before = np.subtract(scene.camera.position, scene.camera.target)
+    after = np.subtract(turned.camera.position, turned.camera.target)
+    assert after[1] == before[1] and np.isclose(np.linalg.norm(after), np.linalg.norm(before))
+    cos = np.dot(before[[0, 2]], after[[0, 2]]) / np.dot(before[[0, 2]], before[[0, 2]])
+    assert np.isclose(np.degrees(np.arccos(min(cos, 1.0))), crowd.ORBIT_DEG, rtol=1e-3)

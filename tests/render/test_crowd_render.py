@@ -12,10 +12,9 @@ from __future__ import annotations
 import collections
 import dataclasses
 
-import moderngl
 import numpy as np
 import pytest
-from scenes import assert_as_fresh
+from scenes import assert_as_fresh, refuse_allocations
 
 from lightslab.bake.baker import bake_scene
 from lightslab.bench.crowd_scene import crowd_scene
@@ -231,24 +230,6 @@ def test_a_cap_on_the_maps_memory_shrinks_their_faces(gl_clean, crowds):
     assert seen[1][2] <= 0.04  # (the volumes)
 
 
-def _refuse(monkeypatch, which) -> None:
-    """A driver out of memory (GL_OUT_OF_MEMORY, which moderngl does not report) just after
-    making a texture ``which(size, dtype)`` picks."""
-    made, error = moderngl.Context.texture, moderngl.Context.error
-    refused = []
-
-    def texture(ctx, size, *a, **k):
-        refused.append(which(tuple(size), k.get("dtype", "f1")))
-        return made(ctx, size, *a, **k)
-
-    monkeypatch.setattr(moderngl.Context, "texture", texture)
-    monkeypatch.setattr(
-        moderngl.Context,
-        "error",
-        property(lambda ctx: "GL_OUT_OF_MEMORY" if refused[-1:] == [True] else error.fget(ctx)),
-    )
-
-
 def test_an_allocation_the_device_refuses_is_named(gl_clean, crowds, monkeypatch):
     """A driver out of memory for the maps' grown atlas, then for pass 2's visibility
     targets at a new size: each frame is refused with what it made, its MiB and how to ask
@@ -259,7 +240,7 @@ def test_an_allocation_the_device_refuses_is_named(gl_clean, crowds, monkeypatch
     try:
         r.render(scene, W, H)
         scene.lights = crowd(16, 64).lights
-        _refuse(monkeypatch, lambda size, dtype: size == (F.ATLAS_WIDTH, 6144))
+        refuse_allocations(monkeypatch, lambda method, size, dtype: size == (F.ATLAS_WIDTH, 6144))
         with pytest.raises(
             GLLimitError, match=r"shadow maps.*4096x6144.*192\.0 MiB \(GL_OUT_OF_MEMORY\).*field_map_mib"
         ):
@@ -270,7 +251,9 @@ def test_an_allocation_the_device_refuses_is_named(gl_clean, crowds, monkeypatch
         assert r.field_shadows.map.height == 6144
         assert_as_fresh(gl_clean, fields, scene, image, (W, H))
         wide = (W + 64, H)
-        _refuse(monkeypatch, lambda size, dtype: size == wide and dtype == "f1")
+        refuse_allocations(
+            monkeypatch, lambda method, size, dtype: (method, size, dtype) == ("texture", wide, "f1")
+        )
         with pytest.raises(
             GLLimitError, match=rf"16 {wide[0]}x{H} visibility targets.*MiB \(GL_OUT_OF_MEMORY\).*fewer"
         ):

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scenes import refuse_allocations
 
 from lightslab.core.errors import GLLimitError, LightslabError
 from lightslab.core.scene import Ambient, Camera, Light, ObjectDesc, Primitive, Scene
@@ -487,6 +488,34 @@ def test_shadow_size_over_limit(ctx) -> None:  # noqa: ANN001
     with pytest.raises(LightslabError, match="pcf"):
         RasterRenderer(ctx, pcf=-1)
     assert ctx.error == "GL_NO_ERROR"
+
+
+def test_an_allocation_the_device_refuses_is_named(gl_clean, monkeypatch) -> None:  # noqa: ANN001
+    """A driver out of memory for the shadow atlas, then for the image at a new size: each
+    frame is refused with what it made, its MiB and how to ask for less, nothing half-made is
+    kept, and the next frame is a fresh renderer's."""
+    scene = _ball_scene()
+    r = RasterRenderer(gl_clean, shadow_size=256)
+    fresh = RasterRenderer(gl_clean, shadow_size=256)
+    try:
+        refused = refuse_allocations(monkeypatch, lambda method, size, dtype: size == (768, 512))
+        with pytest.raises(
+            GLLimitError, match=r"768x512 shadow atlas: .* 1\.5 MiB \(GL_OUT_OF_MEMORY\); .*--shadow-size"
+        ):
+            r.render(scene, W, H)
+        monkeypatch.undo()
+        assert refused == [("depth_texture", (768, 512))] and r._atlas is None
+        assert np.array_equal(r.render(scene, W, H), fresh.render(scene, W, H))
+        wide = (W + 8, H)
+        refuse_allocations(monkeypatch, lambda method, size, dtype: size == wide and method == "texture")
+        with pytest.raises(GLLimitError, match=rf"{wide[0]}x{H} image: .*MiB \(GL_OUT_OF_MEMORY\); .*--size"):
+            r.render(scene, *wide)
+        monkeypatch.undo()
+        assert r._target is None
+        assert np.array_equal(r.render(scene, *wide), fresh.render(scene, *wide))
+    finally:
+        r.release()
+        fresh.release()
 
 
 def test_release_frees_everything(ctx) -> None:  # noqa: ANN001

@@ -383,6 +383,48 @@ def test_shader_error_keeps_the_last_good_frame(gl_clean, tmp_path, monkeypatch)
         viewer.shaders.release()
 
 
+def test_a_frame_the_device_has_no_memory_for_keeps_the_last(gl_clean, tmp_path, monkeypatch):
+    """A driver out of memory for the frame's target at a new window size: the frame is
+    refused with the target's size, its MiB and how to ask for less, the last good frame stays
+    on screen, nothing half-made is kept, and the next frame at that size draws."""
+    from scenes import refuse_allocations
+
+    from lightslab.core.errors import GLLimitError
+    from lightslab.gl.gpu_mesh import GpuMeshCache
+    from lightslab.gl.shaders import ShaderCache
+    from lightslab.render.raster import RasterRenderer
+    from lightslab.viewer.app import Viewer, ViewerOptions
+    from lightslab.viewer.app_render import Slot
+    from lightslab.viewer.recent import RecentFiles
+
+    ctx = gl_clean
+    viewer = Viewer(small_scene(), options=ViewerOptions(recent=RecentFiles(tmp_path / "recent.json")))
+    viewer.ctx = ctx
+    viewer.shaders = ShaderCache(ctx)
+    viewer.meshes = GpuMeshCache(ctx)
+    viewer.raster = RasterRenderer(ctx, meshes=viewer.meshes, shaders=viewer.shaders)
+    slot = Slot()
+    scene = viewer.state.display_scene()
+    try:
+        viewer.render_slot(slot, "raster", scene, 64, 36, 1.0)
+        viewer.render_slot(slot, "raster", scene, 80, 45, 1.0)  # (a back target of each size)
+        good, image = slot.front, slot.front.read()
+        refuse_allocations(monkeypatch, lambda method, size, dtype: size == (96, 54) and method == "texture")
+        with pytest.raises(
+            GLLimitError, match=r"the viewer's 96x54 frame: .* MiB \(GL_OUT_OF_MEMORY\); make"
+        ):
+            viewer.render_slot(slot, "raster", scene, 96, 54, 1.0)
+        monkeypatch.undo()
+        assert slot.front is good and np.array_equal(good.read(), image) and slot.back is None
+        viewer.render_slot(slot, "raster", scene, 96, 54, 1.0)
+        assert slot.front.size == (96, 54) and slot.front.read().mean() > 0.05
+    finally:
+        slot.release()
+        viewer.raster.release()
+        viewer.meshes.release()
+        viewer.shaders.release()
+
+
 def test_demo_without_a_display_renders_headless(assets_dir, tmp_path, monkeypatch, ctx):
     """``lightslab demo`` without a display writes demo.png: the light-field renderer's image
     of the demo scene from its cached bake, as rendered here from the same bundle."""
@@ -487,6 +529,9 @@ def test_viewer_exact_progressive_split_and_heat_map(baked, tmp_path, ctx):
     }
     state = json.loads((out / "state.json").read_text())
     heat_lines = [t for lvl, t in state["messages"] if t.startswith("FLIP of lightfield vs exact")]
+    # no frame refused (moderngl's read of the window leaves a GL error that the next
+    # allocation's check would take for its own: FrameDrawing._save_screen reads a copy)
+    assert [t for lvl, t in state["messages"] if lvl == "error"] == []
     for what, lsb in got.items():
         print(f"{what}: max |diff| {lsb}")
     print("heat map:", heat_lines, f"; FLIP of the headless images {flip(truth_f, lf_f):.4f}")
