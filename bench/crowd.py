@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import sys
 import tempfile
@@ -212,6 +213,26 @@ def _all_moved(scene):
     return _moved(scene, slice(1, None))
 
 
+ORBIT_DEG = 0.1
+"""How far the camera turns about its target's vertical each orbiting frame."""
+
+
+def _orbited(scene):
+    """The scene seen from a camera turned by ``ORBIT_DEG`` about its target's vertical, the
+    objects and lights the same: frames alternating between the two turn the camera every
+    frame, as the viewer's frames while the user orbits (it draws no frame while nothing
+    changes)."""
+    cam = scene.camera
+    (x, y, z), (tx, _, tz) = cam.position, cam.target
+    c, s = math.cos(math.radians(ORBIT_DEG)), math.sin(math.radians(ORBIT_DEG))
+    eye = (tx + (x - tx) * c - (z - tz) * s, y, tz + (x - tx) * s + (z - tz) * c)
+    return replace(scene, camera=replace(cam, position=eye))
+
+
+IDLE_SECONDS = 0.05
+"""The wait before each idle frame (``_Row.draw_idle``): about a drawn frame's own."""
+
+
 def _frame_stats(r) -> dict | None:
     stats = getattr(r, "last_frame_stats", None)
     return dict(stats) if isinstance(stats, Mapping) else None
@@ -278,7 +299,9 @@ class _Row:
     renderer: Any = None
     target: Any = None
     size: tuple[int, int] = (0, 0)
-    samples: dict[str, list] = field(default_factory=lambda: {k: [] for k in (*SAMPLES, "alone", *MOVES)})
+    samples: dict[str, list] = field(
+        default_factory=lambda: {k: [] for k in (*SAMPLES, "alone", "idle", *MOVES)}
+    )
     moved: dict[str, Any] = field(default_factory=dict)
     """Per ``MOVES`` sample, its moved scene."""
 
@@ -299,6 +322,14 @@ class _Row:
         CPU time, recorded."""
         self.samples["alone"].append(skipped_cpu(self.renderer, self.scene, self.target[0], self.size))
 
+    def draw_idle(self) -> None:
+        """As ``draw_skipped``, of a frame that follows ``IDLE_SECONDS`` of sleep, recorded as
+        "idle": the renderer's own work when it starts with the caches as a wait leaves them
+        (a drawn frame's starts after the last frame's GPU work, on llvmpipe the rasterizer's
+        threads on the same cores)."""
+        time.sleep(IDLE_SECONDS)
+        self.samples["idle"].append(skipped_cpu(self.renderer, self.scene, self.target[0], self.size))
+
     def draw_moved(self, frame: int, sample: str) -> None:
         """As ``draw_skipped``, of a frame that moves objects: the scene ``MOVES[sample]`` makes of
         it (made once) on even frames, the scene itself on odd ones, recorded as ``sample``."""
@@ -309,7 +340,7 @@ class _Row:
 
 
 SAMPLES = ("cpu", "driver", "draws", "prep")
-MOVES = {"moving": _nudged, "walking": _all_moved}
+MOVES = {"orbiting": _orbited, "moving": _nudged, "walking": _all_moved}
 """The samples of frames that move objects, and the scenes they alternate with the row's."""
 
 
@@ -349,6 +380,9 @@ def measure_sweep(
             for r in live:
                 r.draw_skipped()
                 ctx.finish()
+        for _ in range(frames):
+            for r in live:
+                r.draw_idle()
         for sample in MOVES:
             for k in range(frames + 1):  # (the first: the move from the still frames)
                 for r in live:
@@ -366,6 +400,8 @@ def measure_sweep(
                 draws=_median(smp["draws"]),
                 prep_ms=_median(smp["prep"]),
                 alone_cpu_ms=statistics.median(r.samples["alone"]) * 1000.0,
+                idle_cpu_ms=statistics.median(r.samples["idle"]) * 1000.0,
+                orbiting_cpu_ms=statistics.median(r.samples["orbiting"][1:]) * 1000.0,
                 moving_cpu_ms=statistics.median(r.samples["moving"][1:]) * 1000.0,
                 walking_cpu_ms=statistics.median(r.samples["walking"][1:]) * 1000.0,
                 field_map_lights=r.renderer.last_stats.get("field_map_lights"),
@@ -534,6 +570,10 @@ def _spread(rows: list[dict], key: str, axis: str, other: str) -> dict[str, floa
     return out
 
 
+SPREAD_KEYS = ("cpu_ms", "own_cpu_ms", "alone_cpu_ms", "idle_cpu_ms", "orbiting_cpu_ms", "moving_cpu_ms",
+               "walking_cpu_ms", "draws", "frame_ms")  # fmt: skip
+
+
 def run_crowd(s: CrowdSettings, log: Log | None = None, ctx=None) -> dict[str, Any]:
     """Bake once, then measure every (objects, lights) of ``s`` and the pair."""
     log = log or Log()
@@ -547,7 +587,7 @@ def run_crowd(s: CrowdSettings, log: Log | None = None, ctx=None) -> dict[str, A
     res["spread"] = {
         key: {"over_objects": _spread(measured, key, "objects", "lights"),
               "over_lights": _spread(measured, key, "lights", "objects")}
-        for key in ("cpu_ms", "own_cpu_ms", "alone_cpu_ms", "moving_cpu_ms", "walking_cpu_ms", "draws", "frame_ms")
+        for key in SPREAD_KEYS
     }  # fmt: skip
     if s.pair is not None:
         res["pair"] = measure_pair(ctx, fields, s, log)
@@ -585,13 +625,13 @@ def markdown(res: dict[str, Any]) -> str:
         f"(manifest {b['manifest_bytes']:,} bytes, fields {b['field_bytes']:,} bytes).",
         "",
         "| objects | lights | frame ms | min ms | CPU ms | in draws ms | own CPU ms | prep ms | CPU ms, draws skipped "
-        "| moving, draws skipped | all moving, draws skipped | draws | volumes | GPU MiB (fields) | lights mapped "
+        "| after a wait | orbiting | moving | all moving | draws | volumes | GPU MiB (fields) | lights mapped "
         "| note |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in res["rows"]:
         if "refused" in r:
-            lines.append(f"| {r['objects']} | {r['lights']} |" + " |" * 13 + f" refused: {r['refused']} |")
+            lines.append(f"| {r['objects']} | {r['lights']} |" + " |" * 15 + f" refused: {r['refused']} |")
             continue
         mib = None if r["atlas_bytes"] is None else r["atlas_bytes"] / 2**20
         gpu = r.get("gpu_bytes", {}).get("total")
@@ -599,7 +639,8 @@ def markdown(res: dict[str, Any]) -> str:
         lines.append(
             f"| {r['objects']} | {r['lights']} | {_fmt(r['frame_ms'])} | {_fmt(r['min_ms'])} | "
             f"{_fmt(r['cpu_ms'], 2)} | {_fmt(r.get('draw_cpu_ms'), 2)} | {_fmt(r.get('own_cpu_ms'), 2)} | "
-            f"{_fmt(r.get('prep_ms'), 2)} | {_fmt(r.get('alone_cpu_ms'), 2)} | {_fmt(r.get('moving_cpu_ms'), 2)} | "
+            f"{_fmt(r.get('prep_ms'), 2)} | {_fmt(r.get('alone_cpu_ms'), 2)} | {_fmt(r.get('idle_cpu_ms'), 2)} | "
+            f"{_fmt(r.get('orbiting_cpu_ms'), 2)} | {_fmt(r.get('moving_cpu_ms'), 2)} | "
             f"{_fmt(r.get('walking_cpu_ms'), 2)} | "
             f"{_fmt(r['draws'], 0)} | {_fmt(r.get('volumes'), 0)} | {memory} | "
             f"{_fmt(r.get('field_map_lights'), 0)} | |"
@@ -612,9 +653,12 @@ def markdown(res: dict[str, Any]) -> str:
         "prep ms: of that, the renderer's preparation before its first draw "
         "(tables, culling, pair lists, the maps' plan); CPU ms, draws skipped: the same frames' main-thread CPU "
         "time with the draw and clear calls doing nothing, after the timed frames (the renderer's own work "
-        "with no rasterizer sharing the cores and their caches, as with a GPU); moving, draws skipped: "
-        "the same, of frames that each move an object (the lights' maps and the pairs found again); "
-        "all moving, draws skipped: the same, of frames that each move every object (a crowd that walks); "
+        "with no rasterizer sharing the cores and their caches, as with a GPU, the frames back to back); "
+        f"after a wait: the same, each frame after {IDLE_SECONDS * 1000:.0f} ms of sleep (the caches as a "
+        "wait leaves them, as a drawn frame finds them after the last one's GPU work); orbiting: the same, "
+        f"of frames that each turn the camera by {ORBIT_DEG} degrees (the viewer's frames while the user "
+        "orbits); moving: of frames that each move an object (the lights' maps and the pairs found again); "
+        "all moving: of frames that each move every object (a crowd that walks); "
         "draws: the renderer's own count (— where it does not count); "
         "volumes: shadow volumes drawn in pass 2; "
         "GPU MiB: the textures and buffers the renderer holds after the row's frames "
@@ -622,12 +666,13 @@ def markdown(res: dict[str, Any]) -> str:
         "lights mapped: lights whose shadows between objects come from their shadow maps of the "
         "fields (the others' from per-pair volumes).",
         "",
-        "Spread (max / min) of CPU ms, own CPU ms, CPU ms with the draws skipped (still, one moving, all moving) "
+        "Spread (max / min) of CPU ms, own CPU ms, CPU ms with the draws skipped (still, after a wait, orbiting, "
+        "one moving, all moving) "
         "and draws "
         "per frame:",
         "",
     ]
-    for key in ("cpu_ms", "own_cpu_ms", "alone_cpu_ms", "moving_cpu_ms", "walking_cpu_ms", "draws"):
+    for key in SPREAD_KEYS[:-1]:
         for axis in ("over_objects", "over_lights"):
             at = "lights" if axis == "over_objects" else "objects"
             vals = ", ".join(f"{at} {k}: {_fmt(v, 2)}" for k, v in res["spread"][key][axis].items())
