@@ -12,6 +12,7 @@ from enum import IntEnum
 import moderngl
 import numpy as np
 
+from lightslab.gl.resources import check_made
 from lightslab.gl.stencil import StencilGL
 from lightslab.gl.units import SAMPLER_TARGETS, TextureUnits
 
@@ -163,12 +164,15 @@ def row_texture(ctx: moderngl.Context, old: moderngl.Texture | None, texels: np.
                 headroom: int = 1) -> moderngl.Texture:  # fmt: skip
     """An RGBA32F texture of ``texels`` ((n, 4), ``width`` a row, nearest filtering): ``old``
     rewritten when it is tall enough, else a new one ``headroom`` times the rows needed (the
-    old one released)."""
+    old one released once the new one is made: one the device refuses leaves ``old`` as it
+    was, ``check_made``)."""
     rows = max(1, -(-len(texels) // width))
     if old is None or old.size[1] < rows or old.size[0] != width:
+        new = ctx.texture((width, headroom * rows), 4, dtype="f4")
+        check_made(ctx, f"a {width}x{headroom * rows} texture of draw rows", (new,), "; draw fewer objects")
         if old is not None:
             old.release()
-        old = ctx.texture((width, headroom * rows), 4, dtype="f4")
+        old = new
         old.filter = (moderngl.NEAREST, moderngl.NEAREST)
     # the whole rows straight from the texels (no padded copy of them all), the last one padded
     texels = np.ascontiguousarray(texels, dtype=np.float32).reshape(-1, 4)

@@ -10,9 +10,10 @@ import moderngl
 import numpy as np
 import pytest
 from conftest import need
-from scenes import ball_on_floor
+from scenes import ball_on_floor, refuse_allocations
 
 from lightslab.bake import vq, vq_train
+from lightslab.core.errors import GLLimitError
 from lightslab.gl.shaders import load_source
 from lightslab.gl.units import SAMPLER_TARGETS, TextureUnits
 from lightslab.render import lf_gbuffer
@@ -203,3 +204,23 @@ def test_row_texture_holds_the_rows_and_pads_the_last(gl_clean):
         want[:count] = texels
         assert np.array_equal(got, want), count
     tex.release()
+
+
+def test_a_row_texture_the_device_refuses_leaves_the_last(gl_clean, monkeypatch):
+    """``row_texture`` grown where the driver is out of memory: refused with its size and MiB,
+    and the texture it was to replace still holds its rows, to be grown by the next call."""
+    texels = np.arange(8 * 4, dtype=np.float32).reshape(8, 4)
+    tex = row_texture(gl_clean, None, texels, DRAW_WIDTH)
+    more = np.ones((2 * DRAW_WIDTH, 4), dtype=np.float32)
+    refuse_allocations(monkeypatch, lambda method, size, dtype: size == (DRAW_WIDTH, 2))
+    with pytest.raises(
+        GLLimitError, match=rf"a {DRAW_WIDTH}x2 texture of draw rows: .* 0\.1 MiB \(GL_OUT_OF_MEMORY\)"
+    ):
+        row_texture(gl_clean, tex, more, DRAW_WIDTH)
+    monkeypatch.undo()
+    assert np.array_equal(np.frombuffer(tex.read(), dtype=np.float32).reshape(-1, 4)[:8], texels)
+    grown = row_texture(gl_clean, tex, more, DRAW_WIDTH)
+    assert grown.height == 2 and np.array_equal(
+        np.frombuffer(grown.read(), dtype=np.float32).reshape(-1, 4), more
+    )
+    grown.release()
