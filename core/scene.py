@@ -83,8 +83,11 @@ class SeenList:
         self._last: tuple[int, list] | None = None
         self._versions: np.ndarray | None = None
         self._track = track
+        self._read: tuple[list, int, np.ndarray] | None = None
+        """(list, edit count, its versions) the last ``same`` read and found other."""
 
     def same(self, items: list) -> bool:
+        self._read = None  # (kept only from one call to the caller's next look)
         last = self._last
         if last is None or last[0] != _EDITS[0] or len(last[1]) != len(items):
             return False
@@ -96,9 +99,18 @@ class SeenList:
         # are kept in place of the last, so that the next frame's check is by identity.
         now = versions(items) if self._track else None
         if not ((now is not None and np.array_equal(now, self._versions)) or seen == items):
+            self._read = None if now is None else (items, _EDITS[0], now)
             return False
         self.see(items, now)
         return True
+
+    def versions(self, items: list) -> np.ndarray:
+        """``versions(items)``: those the last ``same`` read of this very list, where it
+        found it other with no edit since (the caller's look that follows), else read now."""
+        read = self._read
+        if read is not None and read[0] is items and read[1] == _EDITS[0] and len(read[2]) == len(items):
+            return read[2]
+        return versions(items)
 
     def see(self, items: list, now: np.ndarray | None = None) -> None:
         """``items`` seen; ``now``: their ``versions``, where the caller read them (for

@@ -26,7 +26,7 @@ from lightslab.bake.budget import too_coarse_for_thin_parts
 from lightslab.bake.fields import ObjectFields
 from lightslab.core.errors import LightslabError
 from lightslab.core.mesh import load_object_mesh
-from lightslab.core.scene import Camera, Scene, SeenList, refreshed, versions
+from lightslab.core.scene import Camera, Scene, SeenList, refreshed
 from lightslab.gl.gpu_mesh import GpuMesh, GpuMeshCache, object_key
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
@@ -150,7 +150,7 @@ class MeshPass:
         if self._seen.same(scene.objects):
             return
         objects, last = scene.objects, self._looks
-        now = versions(objects)
+        now = self._seen.versions(objects)
         changed = self._seen.changed(objects, now) if last is not None else None
         if changed is not None and len(changed) * MOVED_SHARE <= len(objects):  # (those alone)
             looks, rows = refreshed(last, objects, changed.tolist(), _LOOK)

@@ -25,7 +25,7 @@ from lightslab.bake.fields import ObjectFields
 from lightslab.core import slab as S
 from lightslab.core.errors import LightslabError
 from lightslab.core.geometry import trs_and_inverses
-from lightslab.core.scene import Scene, SeenList, versions
+from lightslab.core.scene import Scene, SeenList
 from lightslab.render import lf_geometry
 from lightslab.render.field_atlas import FieldAtlas
 from lightslab.render.vq_atlas import VQAtlas
@@ -387,7 +387,7 @@ class SceneTables:
         last = self._placed
         if last is not None and self._unmoved.same(scene.objects):
             return last  # (the blocks hold its tables and matrices)
-        now = versions(scene.objects)
+        now = self._unmoved.versions(scene.objects)
         few = self._few_changed(scene, now) if last is not None else None
         if few is not None:
             moved, at = few

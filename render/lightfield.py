@@ -34,7 +34,7 @@ from lightslab.bake.fields import ObjectFields
 from lightslab.bake.vq_codec import CompressedFields
 from lightslab.core.errors import BundleError, LightslabError
 from lightslab.core.geometry import look_at, perspective
-from lightslab.core.scene import Scene, SeenList, versions
+from lightslab.core.scene import Scene, SeenList
 from lightslab.gl.context import bind_default_framebuffer
 from lightslab.gl.resources import check_made, resources_by_part
 from lightslab.gl.shaders import ShaderCache
@@ -253,7 +253,7 @@ class LightFieldRenderer:
         if self._checked == len(scene.lights):
             if self._checked_objects.same(scene.objects):
                 return  # (the objects and the number of lights last found fit)
-            now = versions(scene.objects)
+            now = self._checked_objects.versions(scene.objects)
             changed = self._checked_objects.changed(scene.objects, now)
             few = changed is not None and len(changed) * MOVED_SHARE <= len(scene.objects)
             if few and all(scene.objects[j].name in self.fields for j in changed.tolist()):

@@ -423,6 +423,26 @@ def test_seen_lists_compare_copies_by_version_once(monkeypatch) -> None:
     assert unlit.same(lights[1]) and not unlit.same(lights[2])
 
 
+def test_seen_lists_read_the_versions_once_a_look() -> None:
+    """``SeenList.versions``: the versions the last ``same`` read of a list it found other,
+    for the caller's look that follows; read again after another check, even of the same list
+    with one of its items replaced (no edit counted)."""
+    scene = Scene(objects=[ObjectDesc(name=f"o{i}", primitive=Primitive("sphere")) for i in range(5)])
+    moved = scene.copy().objects
+    moved[2] = dataclasses.replace(moved[2], scale=3.0)
+    other = dataclasses.replace(moved[4], scale=4.0)
+    seen = SeenList()
+    seen.see(scene.objects)
+    assert not seen.same(moved)
+    now = seen.versions(moved)
+    assert np.array_equal(now, versions(moved)) and seen.versions(moved) is now
+    assert seen.changed(moved, now).tolist() == [2]
+    seen.see(moved, now)
+    moved[4] = other
+    assert not seen.same(moved)
+    assert np.array_equal(seen.versions(moved), versions(moved)) and seen.changed(moved).tolist() == [4]
+
+
 def test_seen_lists_name_the_items_that_changed() -> None:
     """``SeenList.changed``: the indices of the items edited since the list was seen, or not
     the same items at their places (an equal object made anew included); none for the same
