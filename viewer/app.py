@@ -89,10 +89,7 @@ class Viewer(ScriptedSession, InputHandling, FileActions, FrameDrawing):
         self.options = options or ViewerOptions()
         self.spec = spec
         self.state = AppState(scene, None if spec == "@demo" else scene.path)
-        for k, v in self.options.view.items():
-            if not hasattr(self.state.view, k):
-                raise LightslabError(f"unknown view setting {k!r}")
-            setattr(self.state.view, k, v)
+        self.state.view.update(self.options.view)
         self.state.playing = bool(self.options.play and scene.animation)
         self.bundle = bundle
         self.recent = self.options.recent if self.options.recent is not None else RecentFiles()
@@ -176,9 +173,24 @@ class Viewer(ScriptedSession, InputHandling, FileActions, FrameDrawing):
     # ------------------------------------------------------------------ per frame
     def show_gui(self) -> None:
         """Runner callback: input, animation, background results, panels."""
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
+        from imgui_bundle import imgui
+
         t0 = time.perf_counter()
+        stack = imgui.internal.ErrorRecoveryState()
+        imgui.internal.error_recovery_store_state(stack)
         try:
             self._show_gui()
+        except Exception:
+            # an error inside a window (a panel's bug): close what it left open, so that the
+            # frame ends and the guard reports it instead of ImGui's "Missing End()" abort
+            io = imgui.get_io()
+            asserts, io.config_error_recovery_enable_assert = io.config_error_recovery_enable_assert, False
+            try:
+                imgui.internal.error_recovery_try_to_recover_state(stack)
+            finally:
+                io.config_error_recovery_enable_assert = asserts
+            raise
         finally:
             self.gui_seconds = time.perf_counter() - t0
 

@@ -98,8 +98,7 @@ class ScriptedSession:
                 if "edit" in a:
                     getattr(self.state, a["edit"])(*a.get("args", []), **a.get("kwargs", {}))
                 elif "view" in a:
-                    for k, v in a["view"].items():
-                        setattr(self.state.view, k, v)
+                    self.state.view.update(a["view"])
                     self.state.view_changed()
                 elif "call" in a:
                     a["call"](self)
@@ -122,6 +121,9 @@ class ScriptedSession:
             except EditError as exc:
                 self.state.log("error", str(exc))
                 self.internal_errors.append(f"script edit failed: {exc}")
+            except LightslabError as exc:  # (a bad view setting, an unknown action)
+                self.state.log("error", str(exc))
+                self.internal_errors.append(f"script action failed: {exc}")
 
     def step_script_wait(self) -> None:
         """After a frame: end a ``wait_exact`` / ``wait_idle`` when the background work is
@@ -180,6 +182,7 @@ class ScriptedSession:
             "messages": [[m.level, m.text] for m in st.messages],
             "undo_label": st.undo_label,
             "renderer": st.view.renderer,
+            "compare": st.view.compare,
             "lightfield": self.lf is not None,
             "field_bytes": int(self.lf.atlas.gpu_bytes) if self.lf is not None else 0,
             "gpu_bytes": self.gpu_total(),

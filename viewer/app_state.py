@@ -78,6 +78,10 @@ class _UndoEntry:
     selection: Selection | None
 
 
+REPEATS = 8
+"""Recent messages an error is not added again after (``AppState.log``)."""
+
+
 class AppState:
     """Everything the viewer edits, with undo. ``scene`` is the document (unanimated)."""
 
@@ -162,8 +166,10 @@ class AppState:
 
     def log(self, level: str, text: str) -> None:
         """Add a message for the GUI's message panel (errors stay until dismissed); one that
-        repeats the last (a frame refused again each frame) is not added again."""
-        if self.messages and (self.messages[-1].level, self.messages[-1].text) == (level, text):
+        repeats the last, or an error one of the last ``REPEATS`` (a frame refused again each
+        frame, with another message between), is not added again."""
+        recent = self.messages[-REPEATS:] if level == "error" else self.messages[-1:]
+        if any((m.level, m.text) == (level, text) for m in recent):
             return
         self.messages.append(Message(level, text))
         del self.messages[:-50]

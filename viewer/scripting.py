@@ -44,7 +44,8 @@ class ScriptDriver:
       name: "f", "delete", "space", "f12", "z", ...).
     - ``{"edit": "method", "args": [...], "kwargs": {...}}``: call ``AppState.method`` (what
       a panel field does).
-    - ``{"view": {"renderer": "raster", ...}}``: set view settings.
+    - ``{"view": {"renderer": "raster", ...}}``: set view settings (``ViewSettings.update``: a
+      bad one is refused by name, and none of the action's is set).
     - ``{"call": fn}``: ``fn(viewer)`` on the GUI thread.
     - ``{"screenshot": "out.png", "gui": false}``: viewport only (default) or with panels.
     - ``{"save_scene": "out.toml"}``, ``{"open_scene": path}``, ``{"open_bundle": path}``,

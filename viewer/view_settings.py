@@ -3,7 +3,12 @@ and the choices each takes."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+
+from lightslab.core.errors import LightslabError
+from lightslab.render.lf_field_shadows import MODES as FIELD_MAP_MODES
 
 __all__ = ["COMPARE_MODES", "DEBUG_OUTPUTS", "GIZMO_MODES", "RENDERERS", "ViewSettings"]
 
@@ -15,6 +20,24 @@ DEBUG_OUTPUTS = (None, "ambient", "diffuse", "shadow", "depth", "slab", "normal"
 """The light-field renderer's debug outputs (``lightfield.DEBUG_MODES``)."""
 GIZMO_MODES = ("translate", "rotate", "off")
 """What the gizmo does to the selection (lights only translate)."""
+
+CHOICES = {
+    "renderer": RENDERERS,
+    "compare": COMPARE_MODES,
+    "compare_renderer": RENDERERS,
+    "debug": DEBUG_OUTPUTS,
+    "field_maps": FIELD_MAP_MODES,
+    "gizmo": GIZMO_MODES,
+}
+"""The settings that take one of a few values, and those values."""
+RANGES = {
+    "split": (0.0, 1.0),
+    "debug_light": (0, math.inf),
+    "field_map_mib": (0.0, math.inf),
+    "render_scale": (0.1, 1.0),
+    "target_ms": (1.0, math.inf),
+}
+"""The numeric settings' ranges (the panel's own bounds)."""
 
 
 @dataclass
@@ -62,3 +85,38 @@ class ViewSettings:
     """One of GIZMO_MODES."""
     panels: bool = True
     """Show the GUI panels (F1 hides them)."""
+
+    def update(self, changes: Mapping[str, object]) -> None:
+        """Set the settings ``changes`` names (a script's or ``--view``'s), each checked
+        against its type, its choices (``CHOICES``) or its range (``RANGES``) first, so that
+        a bad one is refused by name and none is set."""
+        kinds = {f.name: f.type for f in fields(self)}
+        checked = {}
+        for name, value in changes.items():
+            if name not in kinds:
+                raise LightslabError(f"unknown view setting {name!r}; expected one of {sorted(kinds)}")
+            checked[name] = _checked(name, kinds[name], value)
+        for name, value in checked.items():
+            setattr(self, name, value)
+
+
+def _checked(name: str, kind: str, value: object) -> object:
+    """``value`` for the setting ``name`` of annotation ``kind``, or a ``LightslabError``
+    saying what it takes."""
+    if name in CHOICES:
+        if value not in CHOICES[name] or isinstance(value, bool):
+            choices = ", ".join("null" if c is None else repr(c) for c in CHOICES[name])
+            raise LightslabError(f"view setting {name!r}: expected one of {choices}; got {value!r}")
+        return value
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise LightslabError(f"view setting {name!r}: expected true or false; got {value!r}")
+        return value
+    lo, hi = RANGES[name]
+    whole = kind == "int"
+    number = isinstance(value, int) if whole else isinstance(value, (int, float))
+    if isinstance(value, bool) or not number or not lo <= value <= hi:
+        what = "a whole number" if whole else "a number"
+        to = "" if hi == math.inf else f" to {hi:g}"
+        raise LightslabError(f"view setting {name!r}: expected {what} from {lo:g}{to}; got {value!r}")
+    return int(value) if whole else float(value)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import threading
 import time
 
@@ -16,15 +17,17 @@ import numpy as np
 import pytest
 
 from lightslab.core.animation import scene_at
+from lightslab.core.errors import LightslabError
 from lightslab.core.scene import Ambient, AnimationKey, Camera, Light, ObjectDesc, Primitive, Scene
 from lightslab.core.scene_load import load_scene
 from lightslab.core.scene_save import save_scene
 from lightslab.viewer import camera_control as cc
-from lightslab.viewer.app_state import AppState, Selection, pick_id_of
+from lightslab.viewer.app_state import REPEATS, AppState, Selection, pick_id_of
 from lightslab.viewer.background import ExactJob, ExactResult, ExactWorker, levels_for
 from lightslab.viewer.edit_values import EditError, euler_deg_from_quat, quat_from_euler_deg
 from lightslab.viewer.recent import RecentFiles
 from lightslab.viewer.scripting import ScriptDriver
+from lightslab.viewer.view_settings import ViewSettings
 
 
 def make_scene() -> Scene:
@@ -256,6 +259,56 @@ def test_animation_time_and_display_scene():
     still = AppState(Scene())
     still.toggle_play()  # no key frames: a message, no playing
     assert not still.playing and still.messages
+
+
+def test_repeated_messages_are_shown_once():
+    """A message equal to the last is not added again, nor an error equal to one of the last
+    ``REPEATS`` (two errors each frame); an error from further back, or an info message
+    after another, is."""
+    st = AppState(Scene())
+    for _ in range(5):
+        st.log("error", "a frame refused")
+        st.log("error", "a panel failed")
+    for text in ("screenshot x.png", "screenshot x.png", "saved", "screenshot x.png"):
+        st.log("info", text)
+    assert [m.text for m in st.messages] == [
+        "a frame refused", "a panel failed", "screenshot x.png", "saved", "screenshot x.png"
+    ]  # fmt: skip
+    for k in range(REPEATS):
+        st.log("info", f"step {k}")
+    st.log("error", "a frame refused")
+    assert st.messages[-1].text == "a frame refused" and len(st.messages) == 5 + REPEATS + 1
+
+
+def test_view_settings_are_checked_before_any_is_set():
+    """``ViewSettings.update`` (``--view``, a script's "view"): each setting checked against
+    its choices, type or range, a bad one refused by name with what it takes, none set."""
+    view = ViewSettings()
+    view.update({"renderer": "raster", "debug": "shadow", "split": 1, "debug_light": 2, "adaptive": False})
+    assert (view.renderer, view.debug, view.split, view.debug_light, view.adaptive) == (
+        "raster",
+        "shadow",
+        1.0,
+        2,
+        False,
+    )
+    assert isinstance(view.split, float)
+    view.update({"debug": None})
+    assert view.debug is None
+    for bad, said in (
+        ({"debug": ""}, "view setting 'debug': expected one of null, 'ambient'"),
+        ({"renderer": "truth"}, "'renderer': expected one of 'lightfield', 'raster', 'exact'; got 'truth'"),
+        ({"field_maps": True}, "'field_maps': expected one of 'auto', 'on', 'off'"),
+        ({"split": 1.5}, "'split': expected a number from 0 to 1; got 1.5"),
+        ({"render_scale": "half"}, "'render_scale': expected a number from 0.1 to 1"),
+        ({"target_ms": float("nan")}, "'target_ms': expected a number from 1; got nan"),
+        ({"debug_light": 1.5}, "'debug_light': expected a whole number from 0; got 1.5"),
+        ({"markers": 1}, "'markers': expected true or false; got 1"),
+        ({"shadows": "on"}, "unknown view setting 'shadows'"),
+    ):
+        with pytest.raises(LightslabError, match=re.escape(said)):
+            view.update({"compare": "side", **bad})
+        assert view.compare == "off"
 
 
 def test_unique_names_share_one_namespace():

@@ -226,9 +226,6 @@ def test_viewer_scripted_session_matches_headless_render(baked, tmp_path, ctx, d
         {"wait": 2},
         {"screenshot": str(out / "capped.png")},
         {"dump_state": str(out / "capped.json")},
-        {"view": {"field_map_mib": -1}},
-        {"wait": 3},
-        {"dump_state": str(out / "refused.json")},
         {"exit": True},
     ]
     (out / "script.json").write_text(json.dumps(script))
@@ -325,10 +322,6 @@ def test_viewer_scripted_session_matches_headless_render(baked, tmp_path, ctx, d
     assert _max_lsb(capped, maps[1]) <= MAX_LSB
     assert (stats[0]["field_map_lights"], stats[0]["field_map_face"]) == (2, 512)
     assert (stats[1]["field_map_lights"], stats[1]["field_map_face"]) == (0, 0)
-    refused = [t for lvl, t in json.loads((out / "refused.json").read_text())["messages"] if lvl == "error"]
-    print("after a cap of -1 MiB:", refused[-1])
-    assert refused[-1] == "field_map_mib must be a number of MiB > 0, or None for no cap; got -1"
-    assert refused.count(refused[-1]) == 1
 
 
 # --------------------------------------------------------------------------- errors keep the last good state
@@ -423,6 +416,72 @@ def test_a_frame_the_device_has_no_memory_for_keeps_the_last(gl_clean, tmp_path,
         viewer.raster.release()
         viewer.meshes.release()
         viewer.shaders.release()
+
+
+def test_a_bad_view_setting_is_refused_at_the_start(tmp_path):
+    """``--view`` settings are checked as a script's are (``ViewSettings.update``): a bad one
+    is refused by name before the viewer opens."""
+    from lightslab.core.errors import LightslabError
+    from lightslab.viewer.app import Viewer, ViewerOptions
+    from lightslab.viewer.recent import RecentFiles
+
+    recent = RecentFiles(tmp_path / "recent.json")
+    with pytest.raises(LightslabError, match="view setting 'debug': expected one of null, 'ambient'"):
+        Viewer(small_scene(), options=ViewerOptions(view={"debug": ""}, recent=recent))
+    assert (
+        Viewer(small_scene(), options=ViewerOptions(view={"debug": "depth"}, recent=recent)).state.view.debug
+        == "depth"
+    )
+
+
+PANEL_FAULT = """
+import json, sys
+from pathlib import Path
+from lightslab.viewer.app import ViewerOptions
+from lightslab.viewer.launch import run_viewer
+from lightslab.viewer.recent import RecentFiles
+
+scene, bundle, out = sys.argv[1:4]
+
+
+def bad(viewer):
+    viewer.state.view.debug = ""  # (past ViewSettings.update: the render panel's combo raises)
+
+
+def good(viewer):
+    viewer.state.view.debug = None
+
+
+script = [{"wait": 2}, {"view": {"compare": "side", "debug": "nope"}}, {"wait": 1}, {"call": bad}, {"wait": 3},
+          {"call": good}, {"wait": 2},
+          {"dump_state": str(Path(out) / "state.json")}, {"exit": True}]
+options = ViewerOptions(size=(320, 180), script=script, recent=RecentFiles(Path(out) / "recent.json"))
+sys.exit(run_viewer(scene, bundle, options=options))
+"""
+
+
+def test_an_error_inside_a_panel_is_reported_and_the_viewer_goes_on(baked, tmp_path):
+    """A script's bad view setting is refused by name, none of its settings set. A panel that
+    raises inside its window (a bug, here a view setting set past its check) is reported
+    once, as an internal error, and ImGui's window stack is recovered: the viewer runs its
+    script to the end and exits 1 (an internal error), not on ImGui's abort."""
+    driver = tmp_path / "drive.py"
+    driver.write_text(PANEL_FAULT)
+    cmd = _xvfb_prefix() + [sys.executable, str(driver), str(baked / "scene.toml"), str(baked / "scene.lsb"),
+                            str(tmp_path)]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+    print(proc.stderr[-2000:])
+    assert proc.returncode == 1 and "Missing End" not in proc.stderr
+    state = json.loads((tmp_path / "state.json").read_text())
+    errors = [t for lvl, t in state["messages"] if lvl == "error"]
+    assert state["compare"] == "off"  # (the bad setting's neighbour not set either)
+    assert errors == [
+        "view setting 'debug': expected one of null, 'ambient', 'diffuse', 'shadow', 'depth', 'slab', 'normal', "
+        "'mesh'; got 'nope'",
+        "internal error in gui: ValueError: tuple.index(x): x not in tuple",
+        "unknown debug output ''; expected one of ['ambient', 'diffuse', 'shadow', 'depth', 'slab', 'normal', "
+        "'cost', 'mesh']",
+    ]
 
 
 def test_demo_without_a_display_renders_headless(assets_dir, tmp_path, monkeypatch, ctx):
