@@ -12,6 +12,7 @@ within MAX_LSB), and differ clearly from the unedited scene.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -327,25 +328,39 @@ def test_viewer_scripted_session_matches_headless_render(baked, tmp_path, ctx, d
 # --------------------------------------------------------------------------- errors keep the last good state
 
 
-def test_shader_error_keeps_the_last_good_frame(gl_clean, tmp_path, monkeypatch):
-    """A shader that stops compiling (hot reload during development) must leave the last good
-    frame on screen and a message, and be retried only when the shader files change."""
+@contextlib.contextmanager
+def raster_viewer(ctx, tmp_path):
+    """A ``Viewer`` of the small scene with its raster renderer on ``ctx`` and no window, and
+    a ``Slot`` to draw into; released after."""
     from lightslab.gl.gpu_mesh import GpuMeshCache
-    from lightslab.gl.shaders import ShaderCache, ShaderCompileError
+    from lightslab.gl.shaders import ShaderCache
     from lightslab.render.raster import RasterRenderer
     from lightslab.viewer.app import Viewer, ViewerOptions
     from lightslab.viewer.app_render import Slot
     from lightslab.viewer.recent import RecentFiles
 
-    ctx = gl_clean
     viewer = Viewer(small_scene(), options=ViewerOptions(recent=RecentFiles(tmp_path / "recent.json")))
     viewer.ctx = ctx
     viewer.shaders = ShaderCache(ctx)
     viewer.meshes = GpuMeshCache(ctx)
     viewer.raster = RasterRenderer(ctx, meshes=viewer.meshes, shaders=viewer.shaders)
     slot = Slot()
-    scene = viewer.state.display_scene()
     try:
+        yield viewer, slot
+    finally:
+        slot.release()
+        viewer.raster.release()
+        viewer.meshes.release()
+        viewer.shaders.release()
+
+
+def test_shader_error_keeps_the_last_good_frame(gl_clean, tmp_path, monkeypatch):
+    """A shader that stops compiling (hot reload during development) must leave the last good
+    frame on screen and a message, and be retried only when the shader files change."""
+    from lightslab.gl.shaders import ShaderCompileError
+
+    with raster_viewer(gl_clean, tmp_path) as (viewer, slot):
+        scene = viewer.state.display_scene()
         viewer.render_slot(slot, "raster", scene, 64, 36, 1.0)
         good = slot.front
         image = good.read()
@@ -369,11 +384,6 @@ def test_shader_error_keeps_the_last_good_frame(gl_clean, tmp_path, monkeypatch)
         viewer.render_slot(slot, "raster", scene, 64, 36, 1.0)
         assert viewer.shader_error is None and slot.front is not good
         assert not np.array_equal(slot.front.read(), image)
-    finally:
-        slot.release()
-        viewer.raster.release()
-        viewer.meshes.release()
-        viewer.shaders.release()
 
 
 def test_a_frame_the_device_has_no_memory_for_keeps_the_last(gl_clean, tmp_path, monkeypatch):
@@ -383,22 +393,9 @@ def test_a_frame_the_device_has_no_memory_for_keeps_the_last(gl_clean, tmp_path,
     from scenes import refuse_allocations
 
     from lightslab.core.errors import GLLimitError
-    from lightslab.gl.gpu_mesh import GpuMeshCache
-    from lightslab.gl.shaders import ShaderCache
-    from lightslab.render.raster import RasterRenderer
-    from lightslab.viewer.app import Viewer, ViewerOptions
-    from lightslab.viewer.app_render import Slot
-    from lightslab.viewer.recent import RecentFiles
 
-    ctx = gl_clean
-    viewer = Viewer(small_scene(), options=ViewerOptions(recent=RecentFiles(tmp_path / "recent.json")))
-    viewer.ctx = ctx
-    viewer.shaders = ShaderCache(ctx)
-    viewer.meshes = GpuMeshCache(ctx)
-    viewer.raster = RasterRenderer(ctx, meshes=viewer.meshes, shaders=viewer.shaders)
-    slot = Slot()
-    scene = viewer.state.display_scene()
-    try:
+    with raster_viewer(gl_clean, tmp_path) as (viewer, slot):
+        scene = viewer.state.display_scene()
         viewer.render_slot(slot, "raster", scene, 64, 36, 1.0)
         viewer.render_slot(slot, "raster", scene, 80, 45, 1.0)  # (a back target of each size)
         good, image = slot.front, slot.front.read()
@@ -411,11 +408,6 @@ def test_a_frame_the_device_has_no_memory_for_keeps_the_last(gl_clean, tmp_path,
         assert slot.front is good and np.array_equal(good.read(), image) and slot.back is None
         viewer.render_slot(slot, "raster", scene, 96, 54, 1.0)
         assert slot.front.size == (96, 54) and slot.front.read().mean() > 0.05
-    finally:
-        slot.release()
-        viewer.raster.release()
-        viewer.meshes.release()
-        viewer.shaders.release()
 
 
 def test_a_bad_view_setting_is_refused_at_the_start(tmp_path):
