@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 
+from lightslab.core.errors import LightslabError
 from lightslab.core.geometry import quat_slerp, quat_to_matrix
 from lightslab.core.scene import AnimationKey, Scene
 
@@ -67,7 +68,7 @@ def scene_at(scene: Scene, t: float) -> Scene:
     """
     t = float(t)
     if not math.isfinite(t):
-        raise ValueError(f"animation time must be finite, got {t}")
+        raise LightslabError(f"animation time must be a finite number of seconds, got {t}")
     out = scene.copy()
     if not scene.animation:
         return out

@@ -81,6 +81,16 @@ def _positive(text: str) -> int:
     return n
 
 
+def _finite(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(x):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return x
+
+
 def _positive_float(text: str) -> float:
     try:
         x = float(text)
@@ -330,7 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--bundle", help="light fields to render from (default: the per-scene cache, baked when missing)"
     )
-    r.add_argument("--time", type=float, help="animation time in seconds")
+    r.add_argument("--time", type=_finite, help="animation time in seconds")
     r.add_argument("--shadow-size", type=_positive, default=1024, help="raster: cube shadow map size")
     r.add_argument(
         "--repeat",

@@ -291,6 +291,10 @@ class LightFieldRenderer:
             raise LightslabError(
                 f"unknown debug output {o.debug!r}; expected one of {[k for k in DEBUG_MODES if k]}"
             )
+        if o.debug == "shadow" and not 0 <= o.debug_light < max(1, len(scene.lights)):
+            raise LightslabError(
+                f"debug_light {o.debug_light}: no such light (the scene has {len(scene.lights)}, from 0)"
+            )
         cap = o.field_map_mib
         if cap is not None and (isinstance(cap, bool) or not isinstance(cap, (int, float)) or not cap > 0
                                 or not math.isfinite(cap)):  # fmt: skip

@@ -288,7 +288,8 @@ class FrameDrawing:
             with self._frame_clock(renderer) as t:
                 if renderer == "lightfield":
                     self.lf.options.debug = self.state.view.debug
-                    self.lf.options.debug_light = int(self.state.view.debug_light)
+                    last = max(len(scene.lights) - 1, 0)  # (the light shown may have been removed)
+                    self.lf.options.debug_light = min(int(self.state.view.debug_light), last)
                     self.lf.options.mesh_closeups = bool(self.state.view.mesh_closeups)
                     self.lf.options.mesh_thin_parts = bool(self.state.view.mesh_thin_parts)
                     self.lf.options.mesh_shadows = bool(self.state.view.mesh_shadows)

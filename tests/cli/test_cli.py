@@ -78,6 +78,7 @@ def test_bad_arguments_exit_status_2(scene_dir: Path, capsys) -> None:
     for argv in (["render", str(path), "-o", "x.png", "--size", "0x7"],
                  ["render", str(path), "-o", "x.png", "--renderer", "pathtracer"],
                  ["render", str(path), "-o", "x.png", "--field-map-mib", "0"],
+                 ["render", str(path), "-o", "x.png", "--time", "nan"],
                  ["bake", str(path), "--uv", "-3"]):  # fmt: skip
         rc = main(argv)
         err = capsys.readouterr().err

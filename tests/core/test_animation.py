@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lightslab.core.animation import animation_duration, scene_at
+from lightslab.core.errors import LightslabError
 from lightslab.core.scene import AnimationKey, Light, ObjectDesc, Primitive, Scene
 
 
@@ -104,8 +105,9 @@ def test_light_keys() -> None:
 
 
 def test_bad_time() -> None:
-    with pytest.raises(ValueError):
-        scene_at(_scene([]), math.nan)
+    for t in (math.nan, math.inf):
+        with pytest.raises(LightslabError, match="animation time must be a finite number of seconds"):
+            scene_at(_scene([]), t)
 
 
 @settings(max_examples=60, deadline=None)

@@ -458,6 +458,16 @@ def test_refusals(gl_clean, small_fields, monkeypatch):
         with pytest.raises(LightslabError, match=f"field_map_mib must be a number of MiB > 0.*got {bad!r}"):
             r.render(edited, 32, 32)
     r.options.field_map_mib = None
+    r.options.debug = "shadow"  # the shadow mask of a light the scene does not have
+    for bad in (len(edited.lights), -1):
+        r.options.debug_light = bad
+        with pytest.raises(
+            LightslabError, match=rf"debug_light {bad}: no such light \(the scene has {len(edited.lights)}"
+        ):
+            r.render(edited, 32, 32)
+    r.options.debug_light = len(edited.lights) - 1
+    assert np.isfinite(r.render(edited, 32, 32)).all()
+    r.options.debug, r.options.debug_light = None, 0
     r.release()
     # a device at GL's smallest uniform blocks (16 KiB): 256 objects, the limit named
     monkeypatch.setattr(lf_tables, "capacity", lambda ctx: lf_tables.capacity_for(16384))

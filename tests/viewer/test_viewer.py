@@ -410,6 +410,38 @@ def test_a_frame_the_device_has_no_memory_for_keeps_the_last(gl_clean, tmp_path,
         assert slot.front.size == (96, 54) and slot.front.read().mean() > 0.05
 
 
+def test_the_shadow_mask_of_a_removed_light_shows_the_last(baked, gl_clean, tmp_path):
+    """The "shadow" debug output of a light the user then removes shows the last light's mask
+    (the renderer refuses a light the scene does not have), with no message."""
+    from lightslab.bake.bundle_read import read_bundle
+    from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
+
+    with raster_viewer(gl_clean, tmp_path) as (viewer, slot):
+        viewer.state.add_light("point", position=(-1.5, 2.5, 1.0))
+        scene = viewer.state.display_scene()
+        viewer.lf = LightFieldRenderer(gl_clean, read_bundle(baked / "scene.lsb"), scene)
+        try:
+            viewer.state.view.update({"debug": "shadow", "debug_light": 1})
+            viewer.render_slot(slot, "lightfield", scene, 64, 36, 1.0)
+            second = slot.front.read()
+            viewer.state.remove_light(scene.lights[1].name)
+            scene = viewer.state.display_scene()
+            viewer.render_slot(slot, "lightfield", scene, 64, 36, 1.0)
+            first = LightFieldRenderer(
+                gl_clean,
+                read_bundle(baked / "scene.lsb"),
+                scene,
+                LightFieldOptions(debug="shadow", debug_light=0),
+            )
+            try:
+                assert np.array_equal(slot.front.read(), first.render(scene, 64, 36))
+            finally:
+                first.release()
+            assert not np.array_equal(slot.front.read(), second) and not viewer.state.messages
+        finally:
+            viewer.lf.release()
+
+
 def test_a_bad_view_setting_is_refused_at_the_start(tmp_path):
     """``--view`` settings are checked as a script's are (``ViewSettings.update``): a bad one
     is refused by name before the viewer opens."""
