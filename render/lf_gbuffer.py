@@ -334,9 +334,7 @@ class GBufferPass:
         camera is inside the proxy or the near plane cuts it (elsewhere both find the same
         surface, at the same depth)."""
         gbuf = self.framebuffer
-        self._clear.use()
-        self.stencil.clear(STENCIL_BACKGROUND, depth=1.0)  # (one call: depth and stencil)
-        counter.add()
+        self.clear(counter)
         gbuf.use()
         self.ctx.viewport = (0, 0, width, height)
         self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
@@ -360,6 +358,12 @@ class GBufferPass:
                     vao.render(moderngl.TRIANGLES, vertices=int(at[b] - at[a]), first=int(at[a]))
                     counter.add()
         self.ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)
+
+    def clear(self, counter: DrawCounter) -> None:
+        """Depth 1 and ``STENCIL_BACKGROUND`` everywhere: no surface yet (``targets`` made)."""
+        self._clear.use()
+        self.stencil.clear(STENCIL_BACKGROUND, depth=1.0)  # (one call: depth and stencil)
+        counter.add()
 
     def textures(self) -> dict[int, moderngl.Texture]:
         """The G-buffer's colour targets by the units the later passes read them on."""

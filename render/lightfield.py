@@ -354,6 +354,9 @@ class LightFieldRenderer:
     ) -> None:
         self.check_scene(scene)
         defines = self._defines(scene)
+        if not scene.objects:  # the background alone: no surface to draw or light
+            self._background(scene, fbo, width, height, counter)
+            return
         gprog = self.gbuffer.program(defines)
         oprogs = self.occlusion.programs(defines)
         sfull = self.shading.program(defines)
@@ -568,6 +571,24 @@ class LightFieldRenderer:
         self.units.use(sprogs, read_tex)
         self.shading.draw(shade_draws, self._fullscreen, fbo, depth, scene.background, width, height, counter)
         clock.lap("shade_ms")
+
+    def _background(
+        self, scene: Scene, fbo: moderngl.Framebuffer, width: int, height: int, counter: DrawCounter
+    ) -> None:
+        """A frame of no objects: ``fbo`` cleared to the background, the G-buffer to no
+        surface (``render_buffers`` reads it), every count of drawn things 0."""
+        if self.gbuffer.resized(width, height):
+            self.occlusion.release()
+            self.shading.release()
+        self.gbuffer.targets(width, height)
+        self.gbuffer.clear(counter)
+        fbo.use()
+        self.ctx.viewport = (0, 0, width, height)
+        fbo.clear(*(float(x) for x in scene.background), 1.0)
+        counter.add()
+        for key in ("mesh_objects", "mesh_triangles", "mesh_shadow_triangles", "mesh_shadow_lights",
+                    "field_map_lights", "field_map_boxes", "field_map_face", "shadow_volumes"):  # fmt: skip
+            self.last_stats[key] = 0
 
     def _target(self, width: int, height: int) -> moderngl.Framebuffer:
         if self._fbo is None or self._fbo_size != (width, height):

@@ -18,7 +18,7 @@ import moderngl
 import numpy as np
 import pytest
 from conftest import in_ci
-from scenes import ball_on_floor
+from scenes import assert_as_fresh, ball_on_floor
 
 from lightslab.core.animation import scene_at
 from lightslab.core.errors import BundleError, GLLimitError, LightslabError
@@ -408,6 +408,26 @@ def test_camera_inside_a_box(gl_clean, small_fields):
     m = compare(ref, img)
     print(f"camera inside the floor's box: PSNR {m['psnr']:.2f} dB, FLIP {m['flip']:.4f}")
     assert m["psnr"] >= 21.0 and m["flip"] <= 0.070  # measured 22.57 dB, 0.0560 on llvmpipe
+
+
+def test_a_scene_of_no_objects_shows_its_background(gl_clean, small_fields):
+    """A scene whose objects are all gone (a script's, a viewer user's) is its background:
+    every pixel the background colour, no object in the buffers, no GL error; with its objects
+    back, the next frame is a fresh renderer's."""
+    scene = small_scene()
+    r = LightFieldRenderer(gl_clean, small_fields, scene)
+    try:
+        r.render(scene, 40, 30)
+        empty = scene.copy()
+        empty.objects = []
+        empty.background = (0.1, 0.2, 0.3)
+        out = r.render_buffers(empty, 48, 36)
+        assert np.allclose(out["color"], np.float32(empty.background)) and (out["object"] == -1).all()
+        assert r.last_stats["mesh_objects"] == 0 and r.last_stats["shadow_volumes"] == 0
+        assert gl_clean.error == "GL_NO_ERROR"
+        assert_as_fresh(gl_clean, small_fields, scene, r.render(scene, 48, 36), (48, 36))
+    finally:
+        r.release()
 
 
 def test_refusals(gl_clean, small_fields, monkeypatch):
