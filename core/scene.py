@@ -8,12 +8,14 @@ mesh/primitive and albedo (see ``ObjectMesh.content_hash`` in mesh.py).
 from __future__ import annotations
 
 import dataclasses
+import math
 import operator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from lightslab.core.errors import SceneError
 from lightslab.core.geometry import trs_matrix
 
 _EDITS = [0]
@@ -151,6 +153,47 @@ class Camera:
     """Near clip distance (GL renderers)."""
     far: float = 100.0
     """Far clip distance (GL renderers)."""
+
+
+def camera_problem(cam: Camera) -> tuple[str, str] | None:
+    """The first thing about ``cam`` that no renderer can draw from, as (its key, what is
+    expected), or None: a non-finite vector or number, a target at the eye, an up along the
+    view, a field of view outside (0, 180) degrees, a near plane not past the eye or a far
+    plane not past it."""
+    for key in ("position", "target", "up"):
+        v = getattr(cam, key)
+        if len(v) != 3 or not all(math.isfinite(float(x)) for x in v):
+            return f"camera.{key}", f"expected 3 finite numbers, got {list(v)}"
+    for key in ("fov_y_deg", "near", "far"):
+        if not math.isfinite(float(getattr(cam, key))):
+            return f"camera.{key}", f"expected a finite number, got {getattr(cam, key)}"
+    view = [t - p for t, p in zip(cam.target, cam.position, strict=True)]
+    view_len = math.sqrt(sum(v * v for v in view))
+    if view_len < 1e-9:
+        return "camera.target", f"expected a target different from position {list(cam.position)}"
+    up_len = math.sqrt(sum(u * u for u in cam.up))
+    cross = (
+        view[1] * cam.up[2] - view[2] * cam.up[1],
+        view[2] * cam.up[0] - view[0] * cam.up[2],
+        view[0] * cam.up[1] - view[1] * cam.up[0],
+    )
+    if math.sqrt(sum(x * x for x in cross)) < 1e-6 * view_len * up_len:
+        return "camera.up", "expected an up vector not parallel to the view direction"
+    if not 0 < cam.fov_y_deg < 180:
+        return "camera.fov_y_deg", f"expected degrees in (0, 180), got {cam.fov_y_deg}"
+    if cam.near <= 0:
+        return "camera.near", f"expected a distance > 0, got {cam.near}"
+    if cam.far <= cam.near:
+        return "camera.far", f"expected far > near ({cam.near}), got {cam.far}"
+    return None
+
+
+def check_camera(cam: Camera, where: str = "the scene") -> None:
+    """Raise a ``SceneError`` naming ``camera_problem``'s key, for a camera set in code (the
+    loader checks a file's): a renderer refuses it rather than draw a black image."""
+    problem = camera_problem(cam)
+    if problem is not None:
+        raise SceneError(where, *problem)
 
 
 @dataclass

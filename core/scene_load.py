@@ -47,6 +47,7 @@ from lightslab.core.scene import (
     ObjectDesc,
     Primitive,
     Scene,
+    camera_problem,
 )
 from lightslab.core.scene_keys import (
     AMBIENT_KEYS,
@@ -388,24 +389,9 @@ def _camera(ck: _Checker, raw: Any) -> Camera:
         cam.near = ck.number(c["near"], "camera.near")
     if "far" in c:
         cam.far = ck.number(c["far"], "camera.far")
-    view = [t - p for t, p in zip(cam.target, cam.position, strict=True)]
-    view_len = math.sqrt(sum(v * v for v in view))
-    if view_len < 1e-9:
-        raise ck.fail("camera.target", f"expected a target different from position {list(cam.position)}")
-    up_len = math.sqrt(sum(u * u for u in cam.up))
-    cross = (
-        view[1] * cam.up[2] - view[2] * cam.up[1],
-        view[2] * cam.up[0] - view[0] * cam.up[2],
-        view[0] * cam.up[1] - view[1] * cam.up[0],
-    )
-    if math.sqrt(sum(x * x for x in cross)) < 1e-6 * view_len * up_len:
-        raise ck.fail("camera.up", "expected an up vector not parallel to the view direction")
-    if not 0 < cam.fov_y_deg < 180:
-        raise ck.fail("camera.fov_y_deg", f"expected degrees in (0, 180), got {cam.fov_y_deg}")
-    if cam.near <= 0:
-        raise ck.fail("camera.near", f"expected a distance > 0, got {cam.near}")
-    if cam.far <= cam.near:
-        raise ck.fail("camera.far", f"expected far > near ({cam.near}), got {cam.far}")
+    problem = camera_problem(cam)
+    if problem is not None:
+        raise ck.fail(*problem)
     return cam
 
 

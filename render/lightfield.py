@@ -34,7 +34,7 @@ from lightslab.bake.fields import ObjectFields
 from lightslab.bake.vq_codec import CompressedFields
 from lightslab.core.errors import BundleError, LightslabError
 from lightslab.core.geometry import look_at, perspective
-from lightslab.core.scene import Scene, SeenList
+from lightslab.core.scene import Scene, SeenList, check_camera
 from lightslab.gl.context import bind_default_framebuffer
 from lightslab.gl.resources import check_made, resources_by_part
 from lightslab.gl.shaders import ShaderCache
@@ -353,6 +353,7 @@ class LightFieldRenderer:
         self, scene: Scene, fbo: moderngl.Framebuffer, width: int, height: int, counter: DrawCounter
     ) -> None:
         self.check_scene(scene)
+        check_camera(scene.camera)
         defines = self._defines(scene)
         if not scene.objects:  # the background alone: no surface to draw or light
             self._background(scene, fbo, width, height, counter)

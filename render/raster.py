@@ -47,7 +47,7 @@ import numpy as np
 
 from lightslab.core.errors import GLLimitError, LightslabError
 from lightslab.core.geometry import gl_bytes, look_at, normalize, perspective
-from lightslab.core.scene import Light, ObjectDesc, Scene
+from lightslab.core.scene import Light, ObjectDesc, Scene, check_camera
 from lightslab.gl.context import gl_limits, gpu_timer
 from lightslab.gl.gpu_mesh import GpuMesh, GpuMeshCache
 from lightslab.gl.resources import check_made
@@ -280,6 +280,7 @@ class RasterRenderer:
 
     def _draw(self, scene: Scene, fbo: moderngl.Framebuffer, width: int, height: int) -> None:
         ctx = self.ctx
+        check_camera(scene.camera)
         stats = RasterStats(shadow_map_bytes=self.shadow_map_bytes)
         cam = scene.camera
         view = look_at(cam.position, cam.target, cam.up)

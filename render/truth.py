@@ -32,7 +32,7 @@ from embreex.mesh_construction import TriangleMesh
 
 from lightslab.core.geometry import pixel_rays
 from lightslab.core.mesh import ObjectMesh, load_object_mesh
-from lightslab.core.scene import Light, Scene
+from lightslab.core.scene import Light, Scene, check_camera
 
 SHADOW_OFFSET_OBJECT = 1e-5
 """Shadow-ray origin offset, relative to the diagonal of the hit object's world bounds."""
@@ -194,6 +194,7 @@ class TruthRenderer:
         for name in wanted:
             if name not in BUFFER_NAMES:
                 raise ValueError(f"unknown truth buffer {name!r} (known: {BUFFER_NAMES})")
+        check_camera(scene.camera)
         world = self._world(scene)
         origins, dirs = pixel_rays(scene.camera, width, height)
         origins = origins.reshape(-1, 3)

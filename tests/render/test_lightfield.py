@@ -21,12 +21,13 @@ from conftest import in_ci
 from scenes import assert_as_fresh, ball_on_floor
 
 from lightslab.core.animation import scene_at
-from lightslab.core.errors import BundleError, GLLimitError, LightslabError
+from lightslab.core.errors import BundleError, GLLimitError, LightslabError, SceneError
 from lightslab.core.geometry import quat_to_matrix
 from lightslab.core.scene import Camera, Light, ObjectDesc, Primitive, Scene
 from lightslab.image.metrics import compare, shadow_agreement
 from lightslab.render import lf_geometry, lf_tables
 from lightslab.render.lightfield import MAX_LIGHTS, MAX_OBJECTS, LightFieldOptions, LightFieldRenderer
+from lightslab.render.raster import RasterRenderer
 from lightslab.render.truth import TruthRenderer
 
 
@@ -428,6 +429,39 @@ def test_a_scene_of_no_objects_shows_its_background(gl_clean, small_fields):
         assert_as_fresh(gl_clean, small_fields, scene, r.render(scene, 48, 36), (48, 36))
     finally:
         r.release()
+
+
+@pytest.mark.parametrize(
+    "camera, said",
+    [
+        ({"target": (0.0, 1.2, 4.0)}, "camera.target: expected a target different from position"),
+        (
+            {"position": (0.0, 3.0, 0.0), "target": (0.0, 0.0, 0.0)},
+            "camera.up: expected an up vector not parallel",
+        ),
+        ({"fov_y_deg": 0.0}, r"camera.fov_y_deg: expected degrees in \(0, 180\), got 0.0"),
+        ({"near": 0.0}, "camera.near: expected a distance > 0"),
+        ({"far": 0.01}, r"camera.far: expected far > near \(0.05\)"),
+        ({"position": (float("nan"), 1.2, 4.0)}, r"camera.position: expected 3 finite numbers, got \[nan"),
+        ({"up": (0.0, float("inf"), 0.0)}, "camera.up: expected 3 finite numbers"),
+    ],
+)
+def test_a_camera_no_renderer_can_draw_from_is_refused(gl_clean, small_fields, camera, said):
+    """A camera set in code (the loader refuses a file's) that no image can be drawn from is
+    refused by each renderer with its key and what it takes, not drawn black or raised from
+    NumPy; the same renderer then draws a good camera's frame as a fresh one does."""
+    scene = small_scene()
+    scene.camera = Camera(position=(0.0, 1.2, 4.0), target=(0.0, 0.8, 0.0))
+    bad = dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, **camera))
+    lf, raster = LightFieldRenderer(gl_clean, small_fields, scene), RasterRenderer(gl_clean)
+    try:
+        for r in (lf, raster, TruthRenderer()):
+            with pytest.raises(SceneError, match="the scene: " + said):
+                r.render(bad, 24, 18)
+        assert_as_fresh(gl_clean, small_fields, scene, lf.render(scene, 24, 18), (24, 18))
+    finally:
+        lf.release()
+        raster.release()
 
 
 def test_refusals(gl_clean, small_fields, monkeypatch):
