@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import operator
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -194,6 +195,125 @@ def check_camera(cam: Camera, where: str = "the scene") -> None:
     problem = camera_problem(cam)
     if problem is not None:
         raise SceneError(where, *problem)
+
+
+def _numbers(v: object, n: int) -> bool:
+    """Whether ``v`` is ``n`` finite numbers."""
+    try:
+        return len(v) == n and all(math.isfinite(float(x)) for x in v)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return False
+
+
+def _colour(v: object) -> bool:
+    return _numbers(v, 3) and min(float(x) for x in v) >= 0  # type: ignore[union-attr]
+
+
+def _amount(v: object) -> bool:
+    """Whether ``v`` is a finite number >= 0."""
+    return _numbers((v,), 1) and float(v) >= 0  # type: ignore[arg-type]
+
+
+COLOUR = "expected a linear RGB colour of 3 finite numbers >= 0"
+AMOUNT = "expected a finite number >= 0"
+
+
+def light_problem(light: Light) -> tuple[str, str] | None:
+    """The first value of ``light`` that no renderer can light with, as (its key, what is
+    expected), or None: the rules of a scene file's lights (docs/SCENE.md), for a light set
+    in code."""
+    if light.type not in ("point", "spot"):
+        return "type", f'expected "point" or "spot", got {light.type!r}'
+    if not _numbers(light.position, 3):
+        return "position", f"expected 3 finite numbers, got {light.position!r}"
+    for key, ok, expected in (
+        ("color", _colour, COLOUR),
+        ("intensity", _amount, AMOUNT),
+        ("range", _amount, AMOUNT),
+    ):
+        if not ok(getattr(light, key)):
+            return key, f"{expected}, got {getattr(light, key)!r}"
+    if light.type == "spot":
+        d = light.direction
+        if not _numbers(d, 3) or math.sqrt(sum(float(c) ** 2 for c in d)) < 1e-9:
+            return "direction", f"expected a non-zero direction of 3 finite numbers, got {d!r}"
+        outer, inner = light.outer_cone_deg, light.inner_cone_deg
+        if not (_numbers((outer,), 1) and 0 < outer <= 90):
+            return "outer_cone_deg", f"expected degrees in (0, 90], got {outer!r}"
+        if not (_numbers((inner,), 1) and 0 <= inner <= outer):
+            return "inner_cone_deg", f"expected degrees in [0, outer_cone_deg = {outer}], got {inner!r}"
+    return None
+
+
+def check_lights(lights: list, rows: Iterable[int] | None = None, where: str = "the scene") -> None:
+    """Raise a ``SceneError`` naming the first light (of ``rows``; None: all) with a
+    ``light_problem``."""
+    for i in range(len(lights)) if rows is None else rows:
+        problem = light_problem(lights[i])
+        if problem is not None:
+            raise SceneError(where, f"lights[{i}] ({lights[i].name!r}).{problem[0]}", problem[1])
+
+
+def check_looks(scene: Scene, where: str = "the scene") -> None:
+    """Raise a ``SceneError`` where the ambient light or the background is not a colour (and
+    an intensity) a renderer can draw with."""
+    amb = scene.ambient
+    for key, value, ok, expected in (
+        ("ambient.color", amb.color, _colour, COLOUR),
+        ("ambient.intensity", amb.intensity, _amount, AMOUNT),
+        ("background", scene.background, _colour, COLOUR),
+    ):
+        if not ok(value):
+            raise SceneError(where, key, f"{expected}, got {value!r}")
+
+
+def check_objects(objects: list, rows: Iterable[int] | None = None, where: str = "the scene") -> None:
+    """Raise a ``SceneError`` naming the first object (of ``rows``; None: all) whose placement
+    (3, 4 and 1 finite numbers, a non-zero rotation, a scale > 0) or albedo (a colour) no
+    renderer can draw."""
+    for i in range(len(objects)) if rows is None else rows:
+        ob = objects[i]
+        at = f"objects[{i}] ({ob.name!r})"
+        if not _numbers(ob.translation, 3):
+            raise SceneError(where, f"{at}.translation", f"expected 3 finite numbers, got {ob.translation!r}")
+        if not _numbers(ob.rotation, 4) or not any(float(c) for c in ob.rotation):
+            raise SceneError(
+                where, f"{at}.rotation", f"expected a quaternion of 4 finite numbers, got {ob.rotation!r}"
+            )
+        if not (_numbers((ob.scale,), 1) and float(ob.scale) > 0):
+            raise SceneError(where, f"{at}.scale", f"expected a finite number > 0, got {ob.scale!r}")
+        if not _colour(ob.albedo):
+            raise SceneError(where, f"{at}.albedo", f"{COLOUR}, got {ob.albedo!r}")
+
+
+class SceneChecks:
+    """The checks of the values a renderer draws from, frame by frame: the camera, ambient
+    light and background every frame (``check_camera``, ``check_looks``); the lights and,
+    with ``objects``, the objects that changed since the last frame (``check_lights``,
+    ``check_objects``), found by their versions, so that a still scene costs a list
+    comparison."""
+
+    def __init__(self, objects: bool = True) -> None:
+        self._lights = SeenList()
+        self._objects = SeenList() if objects else None
+
+    def check(self, scene: Scene) -> None:
+        check_camera(scene.camera)
+        check_looks(scene)
+        _check_changed(self._lights, scene.lights, check_lights)
+        if self._objects is not None:
+            _check_changed(self._objects, scene.objects, check_objects)
+
+
+def _check_changed(seen: SeenList, items: list, check) -> None:
+    """``check(items, rows)`` of the rows of ``items`` that changed since ``seen`` saw them
+    (all where it saw none, or a list of another length); then seen."""
+    if seen.same(items):
+        return
+    now = seen.versions(items)
+    changed = seen.changed(items, now)
+    check(items, None if changed is None else changed.tolist())
+    seen.see(items, now)
 
 
 @dataclass

@@ -24,9 +24,9 @@ import numpy as np
 
 from lightslab.bake.budget import too_coarse_for_thin_parts
 from lightslab.bake.fields import ObjectFields
-from lightslab.core.errors import LightslabError
+from lightslab.core.errors import LightslabError, SceneError
 from lightslab.core.mesh import load_object_mesh
-from lightslab.core.scene import Camera, Scene, SeenList, refreshed
+from lightslab.core.scene import COLOUR, Camera, Scene, SeenList, check_objects, refreshed
 from lightslab.gl.gpu_mesh import GpuMesh, GpuMeshCache, object_key
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
@@ -165,11 +165,22 @@ class MeshPass:
             if last is None or len(last) != len(looks) or any(a[:3] != b[:3] for a, b in pairs):
                 self._index = np.full(len(objects), -1, dtype=np.int64)
                 self._thin_of = None
+            taken = range(len(looks)) if rows is None else rows
+            try:
+                albedo = np.array([looks[j][3] for j in taken], dtype=np.float64).reshape(-1, 3)
+            except (TypeError, ValueError):  # not colours: which one
+                check_objects(objects, taken)
+                raise
+            bad = np.flatnonzero(~(np.isfinite(albedo) & (albedo >= 0)).all(axis=1))
+            if len(bad):
+                j = taken[int(bad[0])]
+                raise SceneError("the scene", f"objects[{j}] ({objects[j].name!r}).albedo",
+                                 f"{COLOUR}, got {objects[j].albedo!r}")  # fmt: skip
             if rows is None:
-                self._albedo = np.array([look[3] for look in looks], dtype=np.float32).reshape(-1, 3)
+                self._albedo = albedo.astype(np.float32)
             else:
                 self._albedo = self._albedo.copy()
-                self._albedo[rows] = np.array([looks[j][3] for j in rows], dtype=np.float32).reshape(-1, 3)
+                self._albedo[rows] = albedo
             self._looks = looks
         self._seen.see(objects, now)
 

@@ -154,8 +154,8 @@ _SCALE = operator.attrgetter("scale")
 def poses(objects: list) -> np.ndarray:
     """(n, 8) float64: per object its translation, rotation (x, y, z, w) and scale, read a
     field at a time over the list in C (no Python loop per object). Raises ``LightslabError``
-    naming the first object whose placement is not 3, 4 and 1 finite numbers or whose scale
-    is not > 0."""
+    naming the first object whose placement is not 3, 4 and 1 finite numbers, whose rotation
+    is 0 or whose scale is not > 0."""
     n = len(objects)
     out = np.full((n, 8), np.nan)
     try:
@@ -176,12 +176,12 @@ def poses(objects: list) -> np.ndarray:
                 out[i, 7] = float(ob.scale)
             except (TypeError, ValueError):
                 out[i] = np.nan
-    bad = np.flatnonzero(~np.isfinite(out).all(axis=1) | ~(out[:, 7] > 0))
+    bad = np.flatnonzero(~np.isfinite(out).all(axis=1) | ~(out[:, 7] > 0) | ~out[:, 3:7].any(axis=1))
     if len(bad):
         ob = objects[int(bad[0])]
         raise LightslabError(
             f"object {ob.name!r}: translation {ob.translation!r}, rotation {ob.rotation!r} "
-            f"and scale {ob.scale!r} must be 3, 4 and 1 finite numbers, the scale > 0"
+            f"and scale {ob.scale!r} must be 3, 4 and 1 finite numbers, the rotation not 0, the scale > 0"
         )
     return out
 

@@ -34,7 +34,7 @@ from lightslab.bake.fields import ObjectFields
 from lightslab.bake.vq_codec import CompressedFields
 from lightslab.core.errors import BundleError, LightslabError
 from lightslab.core.geometry import look_at, perspective
-from lightslab.core.scene import Scene, SeenList, check_camera
+from lightslab.core.scene import Scene, SceneChecks, SeenList
 from lightslab.gl.context import bind_default_framebuffer
 from lightslab.gl.resources import check_made, resources_by_part
 from lightslab.gl.shaders import ShaderCache
@@ -178,6 +178,10 @@ class LightFieldRenderer:
         self.tables = SceneTables(ctx, self.fields, self.atlas)
         self._checked: int | None = None  # (check_scene: the lights' count it last passed)
         self._checked_objects = SeenList()
+        self._checks = SceneChecks(objects=False)
+        """The camera, ambient light, background and lights set in code that no frame can be
+        drawn with refused (the objects' placements are checked where they are read,
+        ``poses``, their albedos where the close-ups take them, ``MeshPass``)."""
         # one bound mesh per distinct field (objects sharing fields share it), by the name
         # that stands for it
         names = list(self.tables.field_rep.values())
@@ -353,7 +357,7 @@ class LightFieldRenderer:
         self, scene: Scene, fbo: moderngl.Framebuffer, width: int, height: int, counter: DrawCounter
     ) -> None:
         self.check_scene(scene)
-        check_camera(scene.camera)
+        self._checks.check(scene)
         defines = self._defines(scene)
         if not scene.objects:  # the background alone: no surface to draw or light
             self._background(scene, fbo, width, height, counter)

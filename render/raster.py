@@ -47,7 +47,7 @@ import numpy as np
 
 from lightslab.core.errors import GLLimitError, LightslabError
 from lightslab.core.geometry import gl_bytes, look_at, normalize, perspective
-from lightslab.core.scene import Light, ObjectDesc, Scene, check_camera
+from lightslab.core.scene import Light, ObjectDesc, Scene, SceneChecks
 from lightslab.gl.context import gl_limits, gpu_timer
 from lightslab.gl.gpu_mesh import GpuMesh, GpuMeshCache
 from lightslab.gl.resources import check_made
@@ -195,6 +195,8 @@ class RasterRenderer:
         self.meshes = meshes if meshes is not None else GpuMeshCache(ctx, mipmaps=mipmaps)
         self.shaders = shaders if shaders is not None else ShaderCache(ctx)
         self.stats = RasterStats()
+        self._checks = SceneChecks()
+        """Values set in code that no image can be drawn from refused (``core.scene``)."""
         self._programs: dict[str, moderngl.Program] = {}
         self._atlas: moderngl.Texture | None = None
         self._atlas_fbo: moderngl.Framebuffer | None = None
@@ -280,7 +282,7 @@ class RasterRenderer:
 
     def _draw(self, scene: Scene, fbo: moderngl.Framebuffer, width: int, height: int) -> None:
         ctx = self.ctx
-        check_camera(scene.camera)
+        self._checks.check(scene)
         stats = RasterStats(shadow_map_bytes=self.shadow_map_bytes)
         cam = scene.camera
         view = look_at(cam.position, cam.target, cam.up)

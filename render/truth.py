@@ -32,7 +32,7 @@ from embreex.mesh_construction import TriangleMesh
 
 from lightslab.core.geometry import pixel_rays
 from lightslab.core.mesh import ObjectMesh, load_object_mesh
-from lightslab.core.scene import Light, Scene, check_camera
+from lightslab.core.scene import Light, Scene, SceneChecks
 
 SHADOW_OFFSET_OBJECT = 1e-5
 """Shadow-ray origin offset, relative to the diagonal of the hit object's world bounds."""
@@ -152,6 +152,8 @@ class TruthRenderer:
     def __init__(self, cache_size: int = 64) -> None:
         self._cache: dict[str, _ObjectData] = {}
         self._cache_size = cache_size
+        self._checks = SceneChecks()
+        """Values set in code that no image can be drawn from refused (``core.scene``)."""
 
     # -- public -----------------------------------------------------------------------------
 
@@ -194,7 +196,7 @@ class TruthRenderer:
         for name in wanted:
             if name not in BUFFER_NAMES:
                 raise ValueError(f"unknown truth buffer {name!r} (known: {BUFFER_NAMES})")
-        check_camera(scene.camera)
+        self._checks.check(scene)
         world = self._world(scene)
         origins, dirs = pixel_rays(scene.camera, width, height)
         origins = origins.reshape(-1, 3)

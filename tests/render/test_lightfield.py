@@ -464,6 +464,56 @@ def test_a_camera_no_renderer_can_draw_from_is_refused(gl_clean, small_fields, c
         raster.release()
 
 
+NAN = float("nan")
+BAD_VALUES = [
+    (
+        lambda s: setattr(s.lights[0], "position", (NAN, 3.0, 2.0)),
+        r"lights\[0\] \('key'\).position: expected 3 finite",
+    ),
+    (
+        lambda s: setattr(s.lights[0], "intensity", -1.0),
+        r"lights\[0\] \('key'\).intensity: expected a finite number >= 0",
+    ),
+    (
+        lambda s: setattr(s.lights[0], "color", (1.0, NAN, 1.0)),
+        r"lights\[0\] \('key'\).color: expected a linear RGB",
+    ),
+    (
+        lambda s: setattr(s.lights[0], "type", "area"),
+        r"lights\[0\] \('key'\).type: expected \"point\" or \"spot\"",
+    ),
+    (
+        lambda s: setattr(s.ambient, "intensity", NAN),
+        "ambient.intensity: expected a finite number >= 0, got nan",
+    ),
+    (lambda s: setattr(s, "background", (0.1, -1.0, 0.1)), "background: expected a linear RGB colour"),
+    (
+        lambda s: setattr(s.objects[1], "albedo", (NAN, 0.5, 0.5)),
+        r"objects\[1\] \('floor'\).albedo: expected a linear RGB",
+    ),
+]
+
+
+@pytest.mark.parametrize("edit, said", BAD_VALUES)
+def test_a_light_or_colour_no_renderer_can_draw_is_refused(gl_clean, small_fields, edit, said):
+    """A light, ambient light, background or albedo set in code (the loader refuses a
+    file's) that is not a number a renderer can draw with is refused by each renderer, by
+    key, not drawn as NaN; the light-field renderer, edited back, draws a fresh one's frame."""
+    scene = small_scene()
+    r, raster = LightFieldRenderer(gl_clean, small_fields, scene), RasterRenderer(gl_clean)
+    try:
+        good = r.render(scene, 24, 18)
+        bad = scene.copy()
+        edit(bad)
+        for renderer in (r, raster, TruthRenderer()):
+            with pytest.raises(SceneError, match="the scene: " + said):
+                renderer.render(bad, 24, 18)
+        assert np.array_equal(r.render(scene, 24, 18), good)
+    finally:
+        r.release()
+        raster.release()
+
+
 def test_refusals(gl_clean, small_fields, monkeypatch):
     scene = small_scene()
     with pytest.raises(BundleError, match="ghost"):
@@ -496,6 +546,7 @@ def test_refusals(gl_clean, small_fields, monkeypatch):
             ("scale", 0.0),
             ("translation", (0.0, float("nan"), 0.0)),
             ("rotation", (0.0, 1.0)),
+            ("rotation", (0.0, 0.0, 0.0, 0.0)),
         ):
             o = edited.objects[5]
             kept = getattr(o, field)
