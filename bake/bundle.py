@@ -317,14 +317,17 @@ def _write_objects(root: Path, prepared: list[_Prepared], temps: list[Path], mad
 
 def _write_fresh(path: Path, prepared: list[_Prepared]) -> dict:
     parent = path.parent
-    parent.mkdir(parents=True, exist_ok=True)
-    while True:
-        staging = parent / f".{path.name}{_TMP}{secrets.token_hex(4)}"
-        try:
-            os.mkdir(staging)
-            break
-        except FileExistsError:  # pragma: no cover - 32 random bits collided
-            continue
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        while True:
+            staging = parent / f".{path.name}{_TMP}{secrets.token_hex(4)}"
+            try:
+                os.mkdir(staging)
+                break
+            except FileExistsError:  # pragma: no cover - 32 random bits collided
+                continue
+    except OSError as e:  # (a folder that cannot hold it: not a folder, not writable)
+        raise BundleError(f"{path}: cannot write the bundle there ({e.strerror}: {e.filename})") from None
     share_containers(prepared)
     try:
         (staging / OBJECTS_DIR).mkdir()

@@ -106,8 +106,11 @@ def staging_path(out: Path) -> Path:
 def open_staging(out: Path) -> Iterator[Path]:
     """The staging folder of ``out`` (made when missing), held exclusively while in use."""
     staging = staging_path(out)
-    (staging / OBJECTS_DIR).mkdir(parents=True, exist_ok=True)
-    (staging / DONE_DIR).mkdir(exist_ok=True)
+    try:
+        (staging / OBJECTS_DIR).mkdir(parents=True, exist_ok=True)
+        (staging / DONE_DIR).mkdir(exist_ok=True)
+    except OSError as e:  # (a folder that cannot hold it: not a folder, not writable)
+        raise BundleError(f"{out}: cannot write the bundle there ({e.strerror}: {e.filename})") from None
     fd = os.open(staging, os.O_RDONLY)
     try:
         if fcntl is not None:

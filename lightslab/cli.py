@@ -105,8 +105,12 @@ def cmd_bake(args: argparse.Namespace) -> int:
 
     scene = load_any_scene(args.scene)
     objects = None
-    if args.objects:
+    if args.objects is not None:
         objects = [s for s in args.objects.split(",") if s]
+        if not objects:
+            raise LightslabError(
+                f"--objects: no names given (objects: {', '.join(o.name for o in scene.objects)})"
+            )
         known = {o.name for o in scene.objects}
         unknown = [n for n in objects if n not in known]
         if unknown:

@@ -86,6 +86,29 @@ def test_bad_arguments_exit_status_2(scene_dir: Path, capsys) -> None:
         assert rc == 2 and "Traceback" not in err
 
 
+def test_a_bundle_that_cannot_be_written_there_is_refused(scene_dir: Path, capsys) -> None:
+    """``lightslab bake -o`` into a path under a file (no folder can be made there), or with
+    ``--objects`` naming no object: status 2 and the path or the flag named, no traceback,
+    nothing left beside the file."""
+    path = scene_dir / "scene.toml"
+    path.write_text(
+        "[ambient]\ncolor = [1.0, 1.0, 1.0]\nintensity = 0.2\n"
+        "[camera]\nposition = [0.0, 1.0, 3.0]\ntarget = [0.0, 0.0, 0.0]\nfov_y_deg = 45.0\n"
+        '[[objects]]\nname = "ball"\nprimitive = { type = "sphere", radius = 0.5 }\n'
+    )
+    blocker = scene_dir / "a_file"
+    blocker.write_text("not a folder")
+    for argv, said in (
+        (["bake", str(path), "-o", str(blocker / "x.lsb")], f"{blocker / 'x.lsb'}: cannot write the bundle there (Not a directory"),
+        (["bake", str(path), "-o", str(scene_dir / "y.lsb"), "--objects", ","], "--objects: no names given (objects: ball)"),
+    ):  # fmt: skip
+        rc = main(argv)
+        err = capsys.readouterr().err
+        print(f"{argv[2:]}: exit {rc}: {err.strip().splitlines()[-1]}")
+        assert rc == 2 and said in err and "Traceback" not in err
+    assert sorted(p.name for p in scene_dir.iterdir()) == ["a_file", "mesh.ply", "scene.toml"]
+
+
 def test_console_script_subprocess(scene_dir: Path) -> None:
     """The installed ``lightslab`` command on an invalid scene: the shell sees exit status 2,
     the message on stderr, no traceback, no image."""
