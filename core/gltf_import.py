@@ -266,6 +266,10 @@ def import_gltf_scene(path: str | Path) -> Scene:
     except GltfError as e:
         why = str(e).removeprefix(f"{path}: ")
         raise SceneError(str(path), "(glTF)", f"expected a usable glTF 2.0 scene ({why})") from None
+    except (IndexError, KeyError, TypeError, ValueError, AttributeError) as e:  # a file's own structure
+        raise SceneError(
+            str(path), "(glTF)", f"expected a usable glTF 2.0 scene (malformed: {type(e).__name__}: {e})"
+        ) from None
 
 
 def _import(path: Path) -> Scene:
@@ -281,6 +285,12 @@ def _import(path: Path) -> Scene:
         if "mesh" not in node:
             continue
         mesh_index = node["mesh"]
+        if (
+            isinstance(mesh_index, bool)
+            or not isinstance(mesh_index, int)
+            or not 0 <= mesh_index < len(meshes)
+        ):
+            raise GltfError(f"node {i} names mesh {mesh_index!r}; the file has {len(meshes)}")
         try:
             t, q, s, residual = split_placement(worlds[i])
         except GltfError:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -240,6 +241,30 @@ def test_import_refuses_unusable_file(tmp_path: Path) -> None:
         import_gltf_scene(bad)
     print(info.value)
     assert info.value.file == str(bad.resolve())
+
+
+MALFORMED = [
+    ({"nodes": [{"mesh": 5}]}, "node 0 names mesh 5; the file has 0"),
+    ({"nodes": [{"mesh": "0"}], "meshes": [{"primitives": []}]}, "node 0 names mesh '0'; the file has 1"),
+    ({"nodes": [{"mesh": 0, "matrix": [1, 2]}], "meshes": [{"primitives": []}]}, "malformed: ValueError"),
+    (
+        {"scenes": [{"nodes": [3]}], "nodes": [{"mesh": 0}], "meshes": [{"primitives": []}]},
+        "malformed: IndexError",
+    ),
+]
+
+
+@pytest.mark.parametrize("parts, said", MALFORMED)
+def test_import_refuses_a_malformed_file_by_name(tmp_path: Path, parts: dict, said: str) -> None:
+    """A glTF whose references or arrays do not fit its own lists (a mesh index past its
+    meshes, a matrix of 2 numbers, a scene naming a node it lacks) is a ``SceneError`` naming
+    the file, not an IndexError from the import."""
+    header = {"asset": {"version": "2.0"}, "scenes": [{"nodes": [0]}], "scene": 0, **parts}
+    path = tmp_path / "malformed.gltf"
+    path.write_text(json.dumps(header))
+    with pytest.raises(SceneError, match=re.escape(said)) as info:
+        import_gltf_scene(path)
+    assert info.value.file == str(path.resolve())
 
 
 def test_mesh_loader_uses_node_own_geometry(assets_dir: Path) -> None:
