@@ -257,6 +257,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
 
+    if args.out is not None:  # (refused before the benchmark's minutes, not after)
+        try:
+            Path(args.out).mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise LightslabError(f"--out {args.out}: cannot make the folder there ({e.strerror})") from None
     return bench_main(quick=args.quick, out=args.out)
 
 

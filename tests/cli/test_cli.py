@@ -87,9 +87,9 @@ def test_bad_arguments_exit_status_2(scene_dir: Path, capsys) -> None:
 
 
 def test_a_bundle_that_cannot_be_written_there_is_refused(scene_dir: Path, capsys) -> None:
-    """``lightslab bake -o`` into a path under a file (no folder can be made there), or with
-    ``--objects`` naming no object: status 2 and the path or the flag named, no traceback,
-    nothing left beside the file."""
+    """``lightslab bake -o`` (or ``bench --out``) into a path under a file (no folder can be
+    made there), or with ``--objects`` naming no object: status 2 and the path or the flag
+    named, no traceback, nothing left beside the file."""
     path = scene_dir / "scene.toml"
     path.write_text(
         "[ambient]\ncolor = [1.0, 1.0, 1.0]\nintensity = 0.2\n"
@@ -101,6 +101,7 @@ def test_a_bundle_that_cannot_be_written_there_is_refused(scene_dir: Path, capsy
     for argv, said in (
         (["bake", str(path), "-o", str(blocker / "x.lsb")], f"{blocker / 'x.lsb'}: cannot write the bundle there (Not a directory"),
         (["bake", str(path), "-o", str(scene_dir / "y.lsb"), "--objects", ","], "--objects: no names given (objects: ball)"),
+        (["bench", "--quick", "--out", str(blocker / "results")], f"--out {blocker / 'results'}: cannot make the folder there"),
     ):  # fmt: skip
         rc = main(argv)
         err = capsys.readouterr().err
