@@ -10,7 +10,7 @@ from dataclasses import dataclass, fields
 from lightslab.core.errors import LightslabError
 from lightslab.render.lf_field_shadows import MODES as FIELD_MAP_MODES
 
-__all__ = ["COMPARE_MODES", "DEBUG_OUTPUTS", "GIZMO_MODES", "RENDERERS", "ViewSettings"]
+__all__ = ["CHOICES", "COMPARE_MODES", "DEBUG_OUTPUTS", "GIZMO_MODES", "RANGES", "RENDERERS", "ViewSettings"]
 
 RENDERERS = ("lightfield", "raster", "exact")
 """Renderers the viewer can show (docs/SCENE.md §3: lightfield, raster, truth = exact)."""
