@@ -56,14 +56,15 @@ class ScenePanel:
                 if clicked:
                     st.select(kind, item.name)
 
-    def draw(self, pos: tuple[float, float], size: tuple[float, float]) -> None:
-        """The window, placed at ``pos`` with ``size`` (pixels) until the user moves it."""
+    def draw(self, pos: tuple[float, float], size: tuple[float, float], place: int) -> None:
+        """The window, placed at ``pos`` with ``size`` (pixels) under the ImGui condition
+        ``place`` (``Panels.placement``)."""
         # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import ImVec2, imgui
 
         st = self.v.state
-        imgui.set_next_window_pos(ImVec2(*pos), imgui.Cond_.first_use_ever)
-        imgui.set_next_window_size(ImVec2(*size), imgui.Cond_.first_use_ever)
+        imgui.set_next_window_pos(ImVec2(*pos), place)
+        imgui.set_next_window_size(ImVec2(*size), place)
         imgui.begin("Scene")
         scene = st.scene
         flags = imgui.TreeNodeFlags_.default_open

@@ -20,6 +20,9 @@ __all__ = ["Panels"]
 LEFT_W = 290.0
 RIGHT_W = 300.0
 TIMELINE_H = 64.0
+LAYOUT_PREF = "panels_placed_for"
+"""The user preference (hello_imgui's, in the viewer's ini) that holds the layout key the
+saved panel layout was placed for (``Panels.placement``)."""
 MENU_H = 22.0
 _RENDERER_LABELS = {"lightfield": "light field", "raster": "raster", "exact": "exact (ray traced)"}
 _COMPARE_LABELS = {"off": "single view", "split": "split slider", "side": "side by side"}
@@ -62,6 +65,11 @@ class Panels:
         self._path_text = ""
         self._show_messages = False
         self._seen_messages = 0
+        self._saved_layout: str | None = None
+        """The layout key (``_layout_key``) the layout saved by the last session was placed
+        for: the windows not placed in this one yet keep it where it is this one's."""
+        self._placed: dict[str, str] = {}
+        """Per docked window, the layout key it was last placed for."""
 
     # ------------------------------------------------------------------ helpers
     def open_path_popup(self, what: str) -> None:
@@ -76,6 +84,30 @@ class Panels:
         else:
             self._path_text = ""
 
+    def _layout_key(self) -> str:
+        """What the docked panels' places follow: the window's size, and whether the scene has
+        a timeline."""
+        w, h = self.v.fb_size
+        return f"{w}x{h}" + (" timeline" if self.v.state.scene.animation else "")
+
+    def placement(self, window: str) -> int:
+        """The ImGui condition that places the docked ``window`` this frame: always where the
+        window's size (or the timeline) differs from what it was placed for, in this session
+        or in the saved layout (``LAYOUT_PREF``), so that no panel is left off the window or
+        over another; else on first use alone, so that the user's moves stay."""
+        # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
+        from imgui_bundle import hello_imgui, imgui
+
+        if self._saved_layout is None:
+            self._saved_layout = hello_imgui.load_user_pref(LAYOUT_PREF)
+        key = self._layout_key()
+        if self._placed.get(window, self._saved_layout) == key:
+            return imgui.Cond_.first_use_ever
+        if key not in self._placed.values():
+            hello_imgui.save_user_pref(LAYOUT_PREF, key)
+        self._placed[window] = key
+        return imgui.Cond_.always
+
     def _panel_height(self) -> float:
         h = self.v.fb_size[1]
         return h - MENU_H - (TIMELINE_H if self.v.state.scene.animation else 0.0)
@@ -83,7 +115,7 @@ class Panels:
     # ------------------------------------------------------------------ frame
     def draw(self) -> None:
         self._menu_bar()
-        self.scene_panel.draw((0.0, MENU_H), (LEFT_W, self._panel_height()))
+        self.scene_panel.draw((0.0, MENU_H), (LEFT_W, self._panel_height()), self.placement("Scene"))
         self._render_window()
         self._timeline_window()
         self._messages_window()
@@ -189,8 +221,9 @@ class Panels:
         v, st = self.v, self.v.state
         view = st.view
         w = v.fb_size[0]
-        imgui.set_next_window_pos(ImVec2(w - RIGHT_W, MENU_H), imgui.Cond_.first_use_ever)
-        imgui.set_next_window_size(ImVec2(RIGHT_W, self._panel_height()), imgui.Cond_.first_use_ever)
+        place = self.placement("Render")
+        imgui.set_next_window_pos(ImVec2(w - RIGHT_W, MENU_H), place)
+        imgui.set_next_window_size(ImVec2(RIGHT_W, self._panel_height()), place)
         imgui.begin("Render")
         imgui.separator_text("renderer")
         for i, name in enumerate(RENDERERS):
@@ -314,10 +347,11 @@ class Panels:
 
         v, st = self.v, self.v.state
         w, h = v.fb_size
-        imgui.set_next_window_pos(ImVec2(0, h - TIMELINE_H), imgui.Cond_.first_use_ever)
-        imgui.set_next_window_size(ImVec2(w, TIMELINE_H), imgui.Cond_.first_use_ever)
         if not st.scene.animation:
             return
+        place = self.placement("Timeline")
+        imgui.set_next_window_pos(ImVec2(0, h - TIMELINE_H), place)
+        imgui.set_next_window_size(ImVec2(w, TIMELINE_H), place)
         imgui.begin("Timeline")
         if imgui.button("Pause" if st.playing else "Play", ImVec2(60, 0)):
             st.toggle_play()
@@ -352,10 +386,9 @@ class Panels:
             return
         w, h = self.v.fb_size
         bottom = h - (TIMELINE_H if st.scene.animation else 0)
-        imgui.set_next_window_pos(ImVec2(LEFT_W + 10, bottom - 120), imgui.Cond_.first_use_ever)
-        imgui.set_next_window_size(
-            ImVec2(max(w - LEFT_W - RIGHT_W - 20, 200), 110), imgui.Cond_.first_use_ever
-        )
+        place = self.placement("Messages")
+        imgui.set_next_window_pos(ImVec2(LEFT_W + 10, bottom - 120), place)
+        imgui.set_next_window_size(ImVec2(max(w - LEFT_W - RIGHT_W - 20, 200), 110), place)
         _, keep = imgui.begin("Messages", True)
         colors = {"error": ImVec4(1.0, 0.45, 0.4, 1.0), "warning": ImVec4(1.0, 0.8, 0.3, 1.0)}
         for m in st.messages[-12:][::-1]:

@@ -508,6 +508,33 @@ def test_an_error_inside_a_panel_is_reported_and_the_viewer_goes_on(baked, tmp_p
     ]
 
 
+def test_the_panels_follow_a_window_of_another_size(baked, tmp_path):
+    """The panels' places are saved with the window's layout, and a session whose window has
+    another size places them again for it (the render panel on the right edge, the scene
+    panel down to the bottom) instead of where the last session's size had them."""
+    from lightslab.viewer.panels import LEFT_W, MENU_H, RIGHT_W
+
+    env = dict(os.environ, XDG_CONFIG_HOME=str(tmp_path / "config"), XDG_CACHE_HOME=str(tmp_path / "cache"))
+    (tmp_path / "script.json").write_text(json.dumps([{"wait": 3}, {"exit": True}]))
+    ini = tmp_path / "config" / "lightslab" / "viewer.ini"
+    for w, h in ((480, 270), (640, 360)):
+        cmd = _xvfb_prefix() + [sys.executable, "-m", "lightslab.cli", "view", str(baked / "scene.toml"),
+                                "--bundle", str(baked / "scene.lsb"), "--script", str(tmp_path / "script.json"),
+                                "--size", f"{w}x{h}", "--recent", str(tmp_path / "recent.json")]  # fmt: skip
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=env)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        windows, name = {}, None
+        for line in ini.read_text().splitlines():
+            if line.startswith("[Window]["):
+                name = line[len("[Window][") : -1]
+            elif name and line.startswith(("Pos=", "Size=")):
+                key, value = line.split("=")
+                windows.setdefault(name, {})[key] = tuple(int(v) for v in value.split(","))
+        print(f"{w}x{h}: {windows.get('Render')}, {windows.get('Scene')}")
+        assert windows["Render"]["Pos"] == (w - RIGHT_W, MENU_H)
+        assert windows["Scene"]["Pos"] == (0, MENU_H) and windows["Scene"]["Size"] == (LEFT_W, h - MENU_H)
+
+
 def test_demo_without_a_display_renders_headless(assets_dir, tmp_path, monkeypatch, ctx):
     """``lightslab demo`` without a display writes demo.png: the light-field renderer's image
     of the demo scene from its cached bake, as rendered here from the same bundle."""
