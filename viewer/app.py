@@ -113,6 +113,10 @@ class Viewer(ScriptedSession, InputHandling, FileActions, FrameDrawing):
         self.gui_seconds = 0.0
         """Seconds the last ``show_gui`` took (frame statistics)."""
         self.fb_size = self.options.size
+        """The window's framebuffer, pixels: what the renderers draw and screenshots read."""
+        self.ui_size = self.options.size
+        """The window in ImGui's units (points where the framebuffer is denser, macOS's
+        Retina screens; pixels elsewhere): what the panels, overlays, gizmo and mouse use."""
 
     # ------------------------------------------------------------------ errors
     def guard(self, fn: Callable[[], None], where: str) -> Callable[[], None]:
@@ -205,6 +209,7 @@ class Viewer(ScriptedSession, InputHandling, FileActions, FrameDrawing):
             max(1, int(round(io.display_size.x * scale.x))),
             max(1, int(round(io.display_size.y * scale.y))),
         )
+        self.ui_size = (max(1, int(round(io.display_size.x))), max(1, int(round(io.display_size.y))))
         gizmo.begin_frame()
         self.run_script_calls()
         dt = self.options.fixed_dt if self.options.fixed_dt is not None else io.delta_time

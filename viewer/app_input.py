@@ -34,7 +34,7 @@ class InputHandling:
     are set up there)."""
 
     state: Any
-    fb_size: tuple[int, int]
+    ui_size: tuple[int, int]
     picker: Any
     meshes: Any
     panels: Any
@@ -60,7 +60,7 @@ class InputHandling:
         # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import ImVec2, imgui
 
-        w, h = self.fb_size
+        w, h = self.ui_size
         flags = (
             imgui.WindowFlags_.no_decoration
             | imgui.WindowFlags_.no_background
@@ -87,8 +87,8 @@ class InputHandling:
 
     def view_rect(self) -> tuple[int, int, int, int]:
         """(x, y, w, h) of the view the camera, picking and gizmo refer to (the left half in
-        side-by-side mode), window pixels."""
-        w, h = self.fb_size
+        side-by-side mode), in ImGui's units (``ui_size``), as the mouse's."""
+        w, h = self.ui_size
         if self.state.view.compare == "side":
             return (0, 0, max(1, w // 2), h)
         return (0, 0, w, h)

@@ -87,7 +87,7 @@ class Panels:
     def _layout_key(self) -> str:
         """What the docked panels' places follow: the window's size, and whether the scene has
         a timeline."""
-        w, h = self.v.fb_size
+        w, h = self.v.ui_size
         return f"{w}x{h}" + (" timeline" if self.v.state.scene.animation else "")
 
     def placement(self, window: str) -> int:
@@ -109,7 +109,7 @@ class Panels:
         return imgui.Cond_.always
 
     def _panel_height(self) -> float:
-        h = self.v.fb_size[1]
+        h = self.v.ui_size[1]
         return h - MENU_H - (TIMELINE_H if self.v.state.scene.animation else 0.0)
 
     # ------------------------------------------------------------------ frame
@@ -220,7 +220,7 @@ class Panels:
 
         v, st = self.v, self.v.state
         view = st.view
-        w = v.fb_size[0]
+        w = v.ui_size[0]
         place = self.placement("Render")
         imgui.set_next_window_pos(ImVec2(w - RIGHT_W, MENU_H), place)
         imgui.set_next_window_size(ImVec2(RIGHT_W, self._panel_height()), place)
@@ -346,7 +346,7 @@ class Panels:
         from imgui_bundle import ImVec2, imgui
 
         v, st = self.v, self.v.state
-        w, h = v.fb_size
+        w, h = v.ui_size
         if not st.scene.animation:
             return
         place = self.placement("Timeline")
@@ -384,7 +384,7 @@ class Panels:
             self._seen_messages = len(st.messages)
         if not st.messages or not self._show_messages:
             return
-        w, h = self.v.fb_size
+        w, h = self.v.ui_size
         bottom = h - (TIMELINE_H if st.scene.animation else 0)
         place = self.placement("Messages")
         imgui.set_next_window_pos(ImVec2(LEFT_W + 10, bottom - 120), place)
@@ -420,7 +420,7 @@ class Panels:
                     )
         front = v.slots["a"].front
         if front is not None and v.slots["a"].renderer != "exact":
-            full = v.view_rect()[2]
+            full = v.fb_size[0] // (2 if v.state.view.compare == "side" else 1)  # (pixels, as the target's)
             if front.size[0] < full:
                 parts.append(f"resolution {100 * front.size[0] / full:.0f} %")
         if v.shader_error:
@@ -430,7 +430,7 @@ class Panels:
         text = "   ".join(parts)
         dl = imgui.get_foreground_draw_list()
         size = imgui.calc_text_size(text)
-        x = (v.fb_size[0] - size.x) / 2
+        x = (v.ui_size[0] - size.x) / 2
         y = MENU_H + 8
         dl.add_rect_filled(ImVec2(x - 6, y - 3), ImVec2(x + size.x + 6, y + size.y + 3), 0xB0000000)
         dl.add_text(ImVec2(x, y), 0xFF40D0FF, text)
