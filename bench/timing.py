@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from lightslab.gl.context import bind_default_framebuffer, gl_description
+from lightslab.gl.resources import image_target
 from lightslab.image.metrics import compare
 
 __all__ = [
@@ -109,9 +110,8 @@ def image_metrics(ref: np.ndarray, img: np.ndarray) -> dict[str, float | None]:
 
 def offscreen_target(ctx: Any, width: int, height: int):
     """A float colour + depth framebuffer and its attachments (``release_target`` frees them)."""
-    color = ctx.texture((width, height), 4, dtype="f4")
-    depth = ctx.depth_texture((width, height))
-    return ctx.framebuffer([color], depth), (color, depth)
+    fbo, color, depth = image_target(ctx, width, height, f"the bench's {width}x{height} target")
+    return fbo, (color, depth)
 
 
 def release_target(ctx: Any, target) -> None:

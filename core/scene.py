@@ -162,11 +162,10 @@ def camera_problem(cam: Camera) -> tuple[str, str] | None:
     view, a field of view outside (0, 180) degrees, a near plane not past the eye or a far
     plane not past it."""
     for key in ("position", "target", "up"):
-        v = getattr(cam, key)
-        if len(v) != 3 or not all(math.isfinite(float(x)) for x in v):
-            return f"camera.{key}", f"expected 3 finite numbers, got {list(v)}"
+        if not _numbers(getattr(cam, key), 3):
+            return f"camera.{key}", f"expected 3 finite numbers, got {list(getattr(cam, key))}"
     for key in ("fov_y_deg", "near", "far"):
-        if not math.isfinite(float(getattr(cam, key))):
+        if not _numbers((getattr(cam, key),), 1):
             return f"camera.{key}", f"expected a finite number, got {getattr(cam, key)}"
     view = [t - p for t, p in zip(cam.target, cam.position, strict=True)]
     view_len = math.sqrt(sum(v * v for v in view))
@@ -221,7 +220,7 @@ AMOUNT = "expected a finite number >= 0"
 def light_problem(light: Light) -> tuple[str, str] | None:
     """The first value of ``light`` that no renderer can light with, as (its key, what is
     expected), or None: the rules of a scene file's lights (docs/SCENE.md), for a light set
-    in code."""
+    in code and for the loader's cones."""
     if light.type not in ("point", "spot"):
         return "type", f'expected "point" or "spot", got {light.type!r}'
     if not _numbers(light.position, 3):
@@ -239,9 +238,12 @@ def light_problem(light: Light) -> tuple[str, str] | None:
             return "direction", f"expected a non-zero direction of 3 finite numbers, got {d!r}"
         outer, inner = light.outer_cone_deg, light.inner_cone_deg
         if not (_numbers((outer,), 1) and 0 < outer <= 90):
-            return "outer_cone_deg", f"expected degrees in (0, 90], got {outer!r}"
+            return "outer_cone_deg", f"expected degrees in (0, 90], got {outer}"
         if not (_numbers((inner,), 1) and 0 <= inner <= outer):
-            return "inner_cone_deg", f"expected degrees in [0, outer_cone_deg = {outer}], got {inner!r}"
+            return "inner_cone_deg", (
+                f"expected degrees in [0, outer_cone_deg = {outer}]: the inner cone must not be "
+                f"wider than the outer, got {inner}"
+            )
     return None
 
 

@@ -48,6 +48,7 @@ from lightslab.core.scene import (
     Primitive,
     Scene,
     camera_problem,
+    light_problem,
 )
 from lightslab.core.scene_keys import (
     AMBIENT_KEYS,
@@ -479,14 +480,9 @@ def _light(ck: _Checker, raw: dict, key: str) -> Light:
         light.inner_cone_deg = ck.number(lt["inner_cone_deg"], f"{key}.inner_cone_deg")
     if "outer_cone_deg" in lt:
         light.outer_cone_deg = ck.number(lt["outer_cone_deg"], f"{key}.outer_cone_deg")
-    if not 0 < light.outer_cone_deg <= 90:
-        raise ck.fail(f"{key}.outer_cone_deg", f"expected degrees in (0, 90], got {light.outer_cone_deg}")
-    if not 0 <= light.inner_cone_deg <= light.outer_cone_deg:
-        raise ck.fail(
-            f"{key}.inner_cone_deg",
-            f"expected degrees in [0, outer_cone_deg = {light.outer_cone_deg}]: the inner cone "
-            f"must not be wider than the outer, got {light.inner_cone_deg}",
-        )
+    problem = light_problem(light)  # (the cones: the rest is checked above)
+    if problem is not None:
+        raise ck.fail(f"{key}.{problem[0]}", problem[1])
     return light
 
 

@@ -57,6 +57,20 @@ def resource_bytes(obj: object) -> int:
     return out
 
 
+def image_target(ctx: moderngl.Context, width: int, height: int, what: str, hint: str = "",
+                 depth_texture: bool = True) -> tuple[moderngl.Framebuffer, moderngl.Texture, object]:  # fmt: skip
+    """A framebuffer of a float RGBA colour texture (nearest filtering) and a depth texture
+    (or, without ``depth_texture``, a depth renderbuffer) of ``width`` x ``height``, refused
+    as ``what`` (``check_made``, with ``hint``) where the device cannot hold them: (the
+    framebuffer, its colour, its depth)."""
+    color = ctx.texture((width, height), 4, dtype="f4")
+    color.filter = (moderngl.NEAREST, moderngl.NEAREST)
+    size = (width, height)
+    depth = ctx.depth_texture(size) if depth_texture else ctx.depth_renderbuffer(size)
+    check_made(ctx, what, (color, depth), hint)
+    return ctx.framebuffer(color_attachments=[color], depth_attachment=depth), color, depth
+
+
 def check_made(ctx: moderngl.Context, what: str, made: Iterable[object], hint: str = "") -> None:
     """Raise where the GL objects just ``made`` for ``what`` were refused, after releasing
     them, so that nothing half-made is kept: GL_OUT_OF_MEMORY as a ``GLLimitError`` giving

@@ -24,9 +24,9 @@ import numpy as np
 
 from lightslab.bake.budget import too_coarse_for_thin_parts
 from lightslab.bake.fields import ObjectFields
-from lightslab.core.errors import LightslabError, SceneError
+from lightslab.core.errors import LightslabError
 from lightslab.core.mesh import load_object_mesh
-from lightslab.core.scene import COLOUR, Camera, Scene, SeenList, check_objects, refreshed
+from lightslab.core.scene import Camera, Scene, SeenList, check_objects, refreshed
 from lightslab.gl.gpu_mesh import GpuMesh, GpuMeshCache, object_key
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import StencilGL
@@ -172,10 +172,8 @@ class MeshPass:
                 check_objects(objects, taken)
                 raise
             bad = np.flatnonzero(~(np.isfinite(albedo) & (albedo >= 0)).all(axis=1))
-            if len(bad):
-                j = taken[int(bad[0])]
-                raise SceneError("the scene", f"objects[{j}] ({objects[j].name!r}).albedo",
-                                 f"{COLOUR}, got {objects[j].albedo!r}")  # fmt: skip
+            if len(bad):  # (found vectorised; named by the objects' own check)
+                check_objects(objects, [taken[int(bad[0])]])
             if rows is None:
                 self._albedo = albedo.astype(np.float32)
             else:

@@ -36,7 +36,7 @@ from lightslab.core.errors import BundleError, LightslabError
 from lightslab.core.geometry import look_at, perspective
 from lightslab.core.scene import Scene, SceneChecks, SeenList
 from lightslab.gl.context import bind_default_framebuffer
-from lightslab.gl.resources import check_made, resources_by_part
+from lightslab.gl.resources import image_target, resources_by_part
 from lightslab.gl.shaders import ShaderCache
 from lightslab.gl.stencil import stencil_gl
 from lightslab.render import lf_gbuffer, lf_geometry
@@ -463,11 +463,7 @@ class LightFieldRenderer:
         fields_tex = {Unit.AMBIENT: self.atlas.ambient, Unit.GEOMETRY: self.atlas.geometry}
         if isinstance(self.atlas, VQAtlas):
             fields_tex.update(self.atlas.textures())
-        if self.gbuffer.resized(width, height):
-            self.occlusion.release()
-            self.shading.release()
-        self.gbuffer.targets(width, height)
-        depth = self.gbuffer.framebuffer.depth_attachment
+        depth = self._gbuffer_targets(width, height).depth_attachment
         for prog in (*gprogs, *oprogs):
             set_uniform(prog, "u_volumes", Unit.VOLUMES)
             set_uniform(prog, "u_volume_verts", meshes.rows)
@@ -582,10 +578,7 @@ class LightFieldRenderer:
     ) -> None:
         """A frame of no objects: ``fbo`` cleared to the background, the G-buffer to no
         surface (``render_buffers`` reads it), every count of drawn things 0."""
-        if self.gbuffer.resized(width, height):
-            self.occlusion.release()
-            self.shading.release()
-        self.gbuffer.targets(width, height)
+        self._gbuffer_targets(width, height)
         self.gbuffer.clear(counter)
         fbo.use()
         self.ctx.viewport = (0, 0, width, height)
@@ -595,13 +588,20 @@ class LightFieldRenderer:
                     "field_map_lights", "field_map_boxes", "field_map_face", "shadow_volumes"):  # fmt: skip
             self.last_stats[key] = 0
 
+    def _gbuffer_targets(self, width: int, height: int) -> moderngl.Framebuffer:
+        """The G-buffer at this size; a new one (a new depth) drops the passes' targets made on
+        the old depth."""
+        if self.gbuffer.resized(width, height):
+            self.occlusion.release()
+            self.shading.release()
+        return self.gbuffer.targets(width, height)
+
     def _target(self, width: int, height: int) -> moderngl.Framebuffer:
         if self._fbo is None or self._fbo_size != (width, height):
             self._release_fbo()
-            color = self.ctx.texture((width, height), 4, dtype="f4")
-            depth = self.ctx.depth_texture((width, height))
-            check_made(self.ctx, f"the {width}x{height} image", (color, depth), "; render a smaller --size")
-            self._fbo = self.ctx.framebuffer([color], depth)
+            self._fbo = image_target(
+                self.ctx, width, height, f"the {width}x{height} image", "; render a smaller --size"
+            )[0]
             self._fbo_size = (width, height)
         return self._fbo
 

@@ -50,7 +50,7 @@ from lightslab.core.geometry import gl_bytes, look_at, normalize, perspective
 from lightslab.core.scene import Light, ObjectDesc, Scene, SceneChecks
 from lightslab.gl.context import gl_limits, gpu_timer
 from lightslab.gl.gpu_mesh import GpuMesh, GpuMeshCache
-from lightslab.gl.resources import check_made
+from lightslab.gl.resources import check_made, image_target
 from lightslab.gl.shaders import ShaderCache
 
 __all__ = ["CUBE_FACES", "RasterRenderer", "RasterStats", "ShadowBias"]
@@ -524,16 +524,10 @@ class RasterRenderer:
             )
         if self._target is None or self._target_size != (width, height):
             self._release_target()
-            color = self.ctx.texture((width, height), 4, dtype="f4")
-            color.filter = (moderngl.NEAREST, moderngl.NEAREST)
-            depth = self.ctx.depth_renderbuffer((width, height))
-            check_made(
-                self.ctx,
-                f"the raster renderer's {width}x{height} image",
-                (color, depth),
-                "; render a smaller --size",
-            )
-            fbo = self.ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
+            fbo, color, depth = image_target(
+                self.ctx, width, height, f"the raster renderer's {width}x{height} image", "; render a smaller --size",
+                depth_texture=False,
+            )  # fmt: skip
             self._target = (color, depth, fbo)
             self._target_size = (width, height)
         return self._target[2]

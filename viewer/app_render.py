@@ -33,7 +33,7 @@ from PIL import Image
 
 from lightslab.core.scene import Scene
 from lightslab.gl.context import bind_default_framebuffer, gl_description, gpu_timer
-from lightslab.gl.resources import check_made
+from lightslab.gl.resources import image_target
 from lightslab.gl.shaders import FULLSCREEN_VERTEX, ShaderError
 from lightslab.image.imageio import atomic_write, srgb_encode
 from lightslab.render.frame_timer import FrameTimer
@@ -56,13 +56,14 @@ class _Target:
     def __init__(self, ctx: Any, width: int, height: int) -> None:
 
         self.size = (width, height)
-        self.color = ctx.texture((width, height), 4, dtype="f4")
-        self.color.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        self.depth = ctx.depth_renderbuffer((width, height))
-        check_made(
-            ctx, f"the viewer's {width}x{height} frame", (self.color, self.depth), "; make the window smaller"
+        self.fbo, self.color, self.depth = image_target(
+            ctx,
+            width,
+            height,
+            f"the viewer's {width}x{height} frame",
+            "; make the window smaller",
+            depth_texture=False,
         )
-        self.fbo = ctx.framebuffer(color_attachments=[self.color], depth_attachment=self.depth)
 
     def read(self) -> np.ndarray:
         w, h = self.size

@@ -66,8 +66,9 @@ class Panels:
         self._show_messages = False
         self._seen_messages = 0
         self._saved_layout: str | None = None
-        """The layout key (``_layout_key``) the layout saved by the last session was placed
-        for: the windows not placed in this one yet keep it where it is this one's."""
+        """The layout key (``_layout_key``) the saved layout (the viewer's ini) was placed for:
+        a window not placed since the viewer opened keeps its saved place where the key is
+        the window's now."""
         self._placed: dict[str, str] = {}
         """Per docked window, the layout key it was last placed for."""
 
@@ -92,9 +93,9 @@ class Panels:
 
     def placement(self, window: str) -> int:
         """The ImGui condition that places the docked ``window`` this frame: always where the
-        window's size (or the timeline) differs from what it was placed for, in this session
-        or in the saved layout (``LAYOUT_PREF``), so that no panel is left off the window or
-        over another; else on first use alone, so that the user's moves stay."""
+        window's size (or the timeline) differs from what it was placed for, since the viewer
+        opened or in the saved layout (``LAYOUT_PREF``), so that no panel is left off the
+        window or over another; else on first use alone, so that the user's moves stay."""
         # imgui-bundle loads only with the GUI (heavy; it brings its own GLFW)
         from imgui_bundle import hello_imgui, imgui
 

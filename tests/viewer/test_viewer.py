@@ -509,9 +509,9 @@ def test_an_error_inside_a_panel_is_reported_and_the_viewer_goes_on(baked, tmp_p
 
 
 def test_the_panels_follow_a_window_of_another_size(baked, tmp_path):
-    """The panels' places are saved with the window's layout, and a session whose window has
-    another size places them again for it (the render panel on the right edge, the scene
-    panel down to the bottom) instead of where the last session's size had them."""
+    """The panels' places are saved with the window's layout, and a window opened at another
+    size than the saved layout's places them again for it (the render panel on the right
+    edge, the scene panel down to the bottom), not where the saved size had them."""
     from lightslab.viewer.panels import LEFT_W, MENU_H, RIGHT_W
 
     env = dict(os.environ, XDG_CONFIG_HOME=str(tmp_path / "config"), XDG_CACHE_HOME=str(tmp_path / "cache"))
