@@ -210,15 +210,42 @@ def tile_size(screen_radius: np.ndarray, radii: np.ndarray, distance: np.ndarray
     return int(min(base, max(MIN_TILE, 2 ** math.ceil(math.log2(max(need, 1.0))))))
 
 
+def shadows_seen(view_proj: np.ndarray, lights: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """(lights, spheres): whether the shadow the sphere casts from each light may fall in the
+    frustum of ``view_proj`` (conservative). A sphere's shadow lies on the rays from the light
+    through it, beyond its first point; it misses the frustum when the sphere lies outside
+    one of its planes and every such ray leaves that plane further (each one's direction
+    within the sphere's half angle from the light)."""
+    planes = frustum_planes(view_proj)
+    centres = np.asarray(centres, dtype=np.float64)
+    radii = np.asarray(radii, dtype=np.float64)
+    rel = centres[None, :, :] - np.asarray(lights, dtype=np.float64).reshape(-1, 1, 3)
+    d = np.linalg.norm(rel, axis=2)
+    sin_t = np.clip(radii[None, :] / np.maximum(d, 1e-30), 0.0, 1.0)
+    cos_t = np.sqrt(1.0 - sin_t**2)
+    axis = rel / np.maximum(d, 1e-30)[..., None]
+    na = axis @ planes[:, :3].T  # (lights, spheres, planes): cos of the axis' angle to each normal
+    reach = na * cos_t[..., None] + np.sqrt(np.maximum(1.0 - na**2, 0.0)) * sin_t[..., None]
+    outside = (centres @ planes[:, :3].T + planes[:, 3]) < -radii[:, None]
+    missed = (outside[None] & (reach <= 0.0)).any(axis=2)
+    return ~missed | (d <= radii[None, :])
+
+
 def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray, triangles: np.ndarray,
-         screen_radius: np.ndarray, budget: int = 2_000_000) -> MeshShadowPlan:  # fmt: skip
+         screen_radius: np.ndarray, budget: int = 2_000_000,
+         view_proj: np.ndarray | None = None) -> MeshShadowPlan:  # fmt: skip
     """The tiles of a frame: lights in the order they light the casters (``cast``) most, a
     fitted frustum or a cube each, while the casters' ``triangles`` drawn into the tiles they
     meet stay within ``budget`` (at most ``MAX_MAPPED_LIGHTS`` lights); each tile as fine as
     its casters are on screen (``screen_radius``: each object's bounding sphere's radius in
     pixels, ``tile_size``), all shrunk by halves until they share the atlas (the least bright
     lights left out when even ``SHARED_MIN_TILE`` does not fit). Lights past the budget keep
-    the fields' shadows."""
+    the fields' shadows.
+
+    With ``view_proj`` (the camera's world -> clip matrix) a light's map holds only the
+    casters whose shadows may fall in view (``shadows_seen``): a close-up's maps are fitted
+    to what it shows, and a light whose casters' shadows all fall out of view has no tile
+    yet counts as mapped (nothing it shows is shadowed by them)."""
     n_l = len(scene.lights)
     casters = np.flatnonzero(cast)
     out = MeshShadowPlan(mapped=np.zeros(n_l, dtype=bool), light_tiles=np.zeros((n_l, 4), dtype=np.float32))
@@ -226,24 +253,32 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
         return out
     c, r = centres[casters], radii[casters]
     tri = np.asarray(triangles, dtype=np.int64)[casters]
-    if int(tri.sum()) > budget:
-        return out  # (every caster meets one of a light's tiles at least: no light fits)
-    on_screen = np.asarray(screen_radius, dtype=np.float64)[casters]
     pos = np.array([lt.position for lt in scene.lights], dtype=np.float64)
+    seen = np.ones((n_l, len(casters)), dtype=bool)
+    if view_proj is not None:
+        seen = shadows_seen(view_proj, pos, c, r)
+    if int((tri * seen).sum(axis=1).min()) > budget:
+        return out  # (every caster seen meets one of its light's tiles at least: no light fits)
+    on_screen = np.asarray(screen_radius, dtype=np.float64)[casters]
     power = np.array([lt.intensity * max(lt.color) for lt in scene.lights], dtype=np.float64)
     d2 = np.maximum(((pos[:, None, :] - c[None, :, :]) ** 2).sum(axis=2), 1e-12)
+    unseen = np.flatnonzero(~seen.any(axis=1))
     chosen, frusta, spent = [], [], 0
-    for li in np.argsort(-(power[:, None] / d2).sum(axis=1), kind="stable"):
-        faces, near, far, tan_half = light_frustums(pos[li], c, r)
-        meets = [spheres_in(vp, c, r) for vp in faces]
+    for li in np.argsort(-(seen * power[:, None] / d2).sum(axis=1), kind="stable"):
+        if not seen[li].any():
+            continue
+        m_seen = seen[li]
+        faces, near, far, tan_half = light_frustums(pos[li], c[m_seen], r[m_seen])
+        meets = [spheres_in(vp, c, r) & m_seen for vp in faces]
         cost = int(sum(tri[m].sum() for m in meets))
         if spent + cost > budget or len(chosen) == MAX_MAPPED_LIGHTS:
             break
         spent += cost
         chosen.append(int(li))
-        dist = np.linalg.norm(c - pos[li], axis=1)
+        dist = np.linalg.norm(c[m_seen] - pos[li], axis=1)
         base = FIT if len(faces) == 1 else FACE
-        frusta.append((faces, near, far, tan_half, meets, tile_size(on_screen, r, dist, tan_half, base)))
+        size = tile_size(on_screen[m_seen], r[m_seen], dist, tan_half, base)
+        frusta.append((faces, near, far, tan_half, meets, size))
     # share the atlas: every tile halved until all fit, down to SHARED_MIN_TILE; past that the
     # least bright lights give their tiles up
     while chosen:
@@ -263,6 +298,7 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
             break
         spent -= int(sum(tri[m].sum() for m in frusta[-1][4]))
         chosen, frusta = chosen[:-1], frusta[:-1]
+    out.mapped[unseen] = True  # (no tile: light_tiles' count stays 0)
     if not chosen:
         return out
     chosen, frusta = lights_in, frusta_in
@@ -337,12 +373,15 @@ class MeshShadowPass:
         return out
 
     def planned(self, scene: Scene, lights: np.ndarray, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
-                triangles: np.ndarray, screen_radius: np.ndarray, budget: int) -> MeshShadowPlan:  # fmt: skip
-        """``plan`` of these, kept while the same ``lights`` (the light table's rows, the same
-        array while the lights stay), ``centres`` and ``radii`` arrays come with equal casts,
-        triangles, screen radii and budget: a still scene seen from a still camera."""
+                triangles: np.ndarray, screen_radius: np.ndarray, budget: int,
+                view_proj: np.ndarray) -> MeshShadowPlan:  # fmt: skip
+        """``plan`` of these, its maps fitted to what the camera's ``view_proj`` shows, kept
+        while the same ``lights`` (the light table's rows, the same array while the lights
+        stay), ``centres`` and ``radii`` arrays come with equal casts, triangles, screen radii,
+        budget and, where any object casts, view: a still scene seen from a still camera."""
         kept = self._plan
-        arrays = (cast, triangles, screen_radius)
+        view = np.asarray(view_proj, dtype=np.float64) if cast.any() else np.zeros((4, 4))
+        arrays = (cast, triangles, screen_radius, view)
         if (
             kept is not None
             and kept[0] is lights
@@ -352,7 +391,7 @@ class MeshShadowPass:
             and all(np.array_equal(a, b) for a, b in zip(kept[4], arrays, strict=True))
         ):
             return kept[5]
-        out = plan(scene, cast, centres, radii, triangles, screen_radius, budget)
+        out = plan(scene, cast, centres, radii, triangles, screen_radius, budget, view_proj=view)
         self._plan = (lights, centres, radii, budget, tuple(np.array(a) for a in arrays), out)
         return out
 
@@ -383,7 +422,7 @@ class MeshShadowPass:
         self._block.write(block)
         self._block.bind_to_uniform_block(BLOCK_BINDING)
         self.kept = False
-        if not p.mapped.any():
+        if not len(p.instances):  # (no light, or no caster whose shadow is in view)
             return 0
         bind_blocks(map_prog)
         map_prog["MeshShadowBlock"].binding = BLOCK_BINDING

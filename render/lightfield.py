@@ -368,7 +368,8 @@ class LightFieldRenderer:
         cam = scene.camera
         view = look_at(cam.position, cam.target, cam.up)
         proj = perspective(cam.fov_y_deg, width / height, cam.near, cam.far)
-        view_proj = _gl_mat(proj @ view).tobytes()
+        world_to_clip = proj @ view
+        view_proj = _gl_mat(world_to_clip).tobytes()
         clock = PassClock(self.ctx, self.last_stats if self.time_passes else None)
         prep = time.thread_time()
 
@@ -412,6 +413,7 @@ class LightFieldRenderer:
             triangles,
             placed.radii_w * per_unit,  # (screen_radius)
             o.mesh_shadow_triangles,
+            world_to_clip,
         )
         self.tables.upload_mesh_share(share, cast)
         mesh_pairs = shadow_plan.mapped[:, None] & cast[None, :]

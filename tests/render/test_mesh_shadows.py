@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from lightslab.core.geometry import look_at, perspective
 from lightslab.core.scene import Light, Scene
 from lightslab.render import lf_mesh_shadows as M
 
@@ -147,3 +148,70 @@ def test_sixteen_cubes_share_the_atlas():
     for i, a in enumerate(rects):
         assert a[0] + a[2] <= M.ATLAS[0] and a[1] + a[2] <= M.ATLAS[1]
         assert not any(_overlap(a, b) for b in rects[i + 1 :])
+
+
+def _view(position, target, aspect=16 / 9):
+    return perspective(40.0, aspect, 0.05, 100.0) @ look_at(np.array(position, float), np.array(target, float),
+                                                            np.array([0.0, 1.0, 0.0]))  # fmt: skip
+
+
+def test_a_shadow_seen_is_never_culled():
+    """``shadows_seen`` is conservative: a sphere whose shadow (points on rays from the light
+    through it, beyond it) has a point in the camera's frustum is kept; and it culls."""
+    rng = np.random.default_rng(11)
+    culled = 0
+    for trial in range(300):
+        vp = _view(rng.normal(size=3) * 3.0, rng.normal(size=3))
+        n = 6
+        centres = rng.normal(size=(n, 3)) * 3.0
+        radii = rng.uniform(0.05, 0.6, n)
+        lights = rng.normal(size=(2, 3)) * 3.0
+        seen = M.shadows_seen(vp, lights, centres, radii)
+        culled += int((~seen).sum())
+        for li, light in enumerate(lights):
+            for j in range(n):
+                if seen[li, j]:
+                    continue
+                # points of the sphere, then along the ray from the light through each
+                q = centres[j] + radii[j] * rng.uniform(0, 1, size=(200, 1)) ** (1 / 3) * _unit(rng, 200)
+                u = (q - light) / np.linalg.norm(q - light, axis=1, keepdims=True)
+                pts = (q[:, None, :] + u[:, None, :] * np.geomspace(1e-3, 200.0, 40)[None, :, None]).reshape(-1, 3)
+                clip = np.c_[pts, np.ones(len(pts))] @ vp.T
+                inside = (np.abs(clip[:, :3]) <= clip[:, 3:4]).all(axis=1) & (clip[:, 3] > 0)
+                assert not inside.any(), (trial, li, j)
+    assert culled > 100
+
+
+def _unit(rng, n):
+    v = rng.normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def test_maps_hold_only_the_casters_whose_shadows_are_in_view():
+    """With the camera's matrix a light's tiles hold the casters whose shadows may fall in view
+    (the map fitted to them); a light all of whose casters' shadows fall out of view is
+    mapped with no tile."""
+    centres = np.array([[0.0, 0.3, 0.0], [0.0, 0.3, 8.0]])
+    radii = np.array([0.3, 0.3])
+    lights = [Light("front", position=(0.0, 2.0, 1.0)), Light("behind", position=(0.0, 0.3, 6.0), intensity=0.1)]
+    scene = Scene(objects=[], lights=lights)
+    cast, tris = np.array([True, True]), np.array([1000, 3000])
+
+    def casters_of(p, light):
+        return sorted(p.instances[p.tiles[p.instances[:, 1], 5, 3] == light, 0].tolist())
+
+    everything = M.plan(scene, cast, centres, radii, tris, SCREEN)
+    assert everything.mapped.all() and all(casters_of(everything, li) == [0, 1] for li in (0, 1))
+    # looking down -z at the first caster: the second lies behind the camera, its shadows
+    # from both lights falling further behind; the first's fall in view
+    toward = M.plan(scene, cast, centres, radii, tris, SCREEN, view_proj=_view((0.0, 1.0, 3.0), (0.0, 0.3, 0.0)))
+    assert toward.mapped.all() and all(casters_of(toward, li) == [0] for li in (0, 1))
+    assert toward.triangles == 2 * 1000 < everything.triangles
+    # turned round (+z): the first one's shadows fall behind, the second is in view
+    away = _view((0.0, 1.0, 3.0), (0.0, 1.0, 4.0))
+    turned = M.plan(scene, cast, centres, radii, tris, SCREEN, view_proj=away)
+    assert turned.mapped.all() and all(casters_of(turned, li) == [1] for li in (0, 1))
+    # the first caster alone, seen from there: mapped, no tile, nothing drawn
+    alone = M.plan(scene, cast[:1], centres[:1], radii[:1], tris[:1], SCREEN[:1], view_proj=away)
+    assert alone.mapped.all() and len(alone.tiles) == 0 and len(alone.instances) == 0
+    assert alone.block()[-64 * 16 :] == bytes(64 * 16)  # (every light: first tile 0, count 0)
