@@ -210,7 +210,9 @@ def tile_size(screen_radius: np.ndarray, radii: np.ndarray, distance: np.ndarray
     return int(min(base, max(MIN_TILE, 2 ** math.ceil(math.log2(max(need, 1.0))))))
 
 
-def shadows_seen(view_proj: np.ndarray, lights: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+def shadows_seen(
+    view_proj: np.ndarray, lights: np.ndarray, centres: np.ndarray, radii: np.ndarray
+) -> np.ndarray:
     """(lights, spheres): whether the shadow the sphere casts from each light may fall in the
     frustum of ``view_proj`` (conservative). A sphere's shadow lies on the rays from the light
     through it, beyond its first point; it misses the frustum when the sphere lies outside

@@ -175,7 +175,9 @@ def test_a_shadow_seen_is_never_culled():
                 # points of the sphere, then along the ray from the light through each
                 q = centres[j] + radii[j] * rng.uniform(0, 1, size=(200, 1)) ** (1 / 3) * _unit(rng, 200)
                 u = (q - light) / np.linalg.norm(q - light, axis=1, keepdims=True)
-                pts = (q[:, None, :] + u[:, None, :] * np.geomspace(1e-3, 200.0, 40)[None, :, None]).reshape(-1, 3)
+                pts = (q[:, None, :] + u[:, None, :] * np.geomspace(1e-3, 200.0, 40)[None, :, None]).reshape(
+                    -1, 3
+                )
                 clip = np.c_[pts, np.ones(len(pts))] @ vp.T
                 inside = (np.abs(clip[:, :3]) <= clip[:, 3:4]).all(axis=1) & (clip[:, 3] > 0)
                 assert not inside.any(), (trial, li, j)
@@ -193,7 +195,10 @@ def test_maps_hold_only_the_casters_whose_shadows_are_in_view():
     mapped with no tile."""
     centres = np.array([[0.0, 0.3, 0.0], [0.0, 0.3, 8.0]])
     radii = np.array([0.3, 0.3])
-    lights = [Light("front", position=(0.0, 2.0, 1.0)), Light("behind", position=(0.0, 0.3, 6.0), intensity=0.1)]
+    lights = [
+        Light("front", position=(0.0, 2.0, 1.0)),
+        Light("behind", position=(0.0, 0.3, 6.0), intensity=0.1),
+    ]
     scene = Scene(objects=[], lights=lights)
     cast, tris = np.array([True, True]), np.array([1000, 3000])
 
@@ -204,7 +209,9 @@ def test_maps_hold_only_the_casters_whose_shadows_are_in_view():
     assert everything.mapped.all() and all(casters_of(everything, li) == [0, 1] for li in (0, 1))
     # looking down -z at the first caster: the second lies behind the camera, its shadows
     # from both lights falling further behind; the first's fall in view
-    toward = M.plan(scene, cast, centres, radii, tris, SCREEN, view_proj=_view((0.0, 1.0, 3.0), (0.0, 0.3, 0.0)))
+    toward = M.plan(
+        scene, cast, centres, radii, tris, SCREEN, view_proj=_view((0.0, 1.0, 3.0), (0.0, 0.3, 0.0))
+    )
     assert toward.mapped.all() and all(casters_of(toward, li) == [0] for li in (0, 1))
     assert toward.triangles == 2 * 1000 < everything.triangles
     # turned round (+z): the first one's shadows fall behind, the second is in view
