@@ -487,13 +487,14 @@ def measure_pair(ctx, fields: Mapping[str, ObjectFields], s: CrowdSettings, log:
 CLOSE_CAMERA = ((0.4, 0.6, 1.2), (0.0, 0.05, 0.0))
 """(position, target) of the close-up: 1.3 m from the crowd's centre, looking down on it."""
 CLOSE_FRAMES = 5
-"""Frames of the close-up timed with their draws skipped (after its measured one)."""
+"""Frames of the close-up timed, GPU-synchronously after a warm-up, and with their draws
+skipped (after its measured one)."""
 
 
 def measure_closeup(ctx, fields: Mapping[str, ObjectFields], s: CrowdSettings, log: Log) -> dict[str, Any]:
     """The crowd seen up close: PSNR and FLIP against the exact image, the volumes drawn, the
-    draws (of them the meshes') and the median main-thread CPU ms of ``CLOSE_FRAMES`` more
-    frames with their draws skipped, with the default renderer (meshes for the close
+    draws (of them the meshes'), and the median frame ms of ``CLOSE_FRAMES`` more frames and
+    main-thread CPU ms of as many with their draws skipped, with the default renderer (meshes for the close
     objects, near objects' volumes within their budget) and with the volumes alone."""
     n, lights, width, height = s.closeup
     scene = _scene(n, lights, s)
@@ -512,9 +513,12 @@ def measure_closeup(ctx, fields: Mapping[str, ObjectFields], s: CrowdSettings, l
                         "draws": r.last_frame_stats["draws"], "mesh_draws": r.last_frame_stats["mesh_draws"]}  # fmt: skip
             target = offscreen_target(ctx, width, height)
             try:  # (into a target: no image read back)
+                secs = time_frames(ctx, [lambda r=r, t=target: r.render_to(scene, t[0], width, height)],
+                                   CLOSE_FRAMES, 1)[0]  # fmt: skip
                 cpu = [skipped_cpu(r, scene, target[0], (width, height)) for _ in range(CLOSE_FRAMES)]
             finally:
                 release_target(ctx, target)
+            out[key]["frame_ms"] = statistics.median(secs) * 1000.0
             out[key]["alone_cpu_ms"] = statistics.median(cpu) * 1000.0
             out[key]["gpu_bytes"] = r.gpu_bytes()
         finally:
@@ -709,15 +713,16 @@ def markdown(res: dict[str, Any]) -> str:
             f"{c['width']}x{c['height']}, the defaults (close objects drawn as meshes):",
             "",
             "| shadows between objects | PSNR dB | FLIP | volumes drawn | objects drawn as meshes | draws (meshes') "
-            "| CPU ms, draws skipped | GPU MiB |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|",
+            "| frame ms | CPU ms, draws skipped | GPU MiB |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for key, label in (("default", "default"), ("volumes", 'volumes alone (`field_maps="off"`)')):
             v = c[key]
             gpu = v.get("gpu_bytes", {}).get("total")
             lines.append(
                 f"| {label} | {_fmt(v['psnr'], 2)} | {_fmt(v['flip'], 4)} | {_fmt(v['volumes'], 0)} | "
-                f"{_fmt(v['mesh_objects'], 0)} | {v['draws']} ({v['mesh_draws']}) | {_fmt(v['alone_cpu_ms'], 2)} | "
+                f"{_fmt(v['mesh_objects'], 0)} | {v['draws']} ({v['mesh_draws']}) | {_fmt(v.get('frame_ms'))} | "
+                f"{_fmt(v['alone_cpu_ms'], 2)} | "
                 f"{_fmt(None if gpu is None else gpu / 2**20)} |"
             )
         parts = c["default"].get("gpu_bytes")

@@ -92,6 +92,7 @@ def test_crowd_sweep_rows_and_refusals(ctx, monkeypatch, tmp_path) -> None:
     for key in ("default", "volumes"):
         assert 0 <= close[key]["flip"] <= 1 and close[key]["volumes"] >= 0
         assert 0 <= close[key]["mesh_draws"] <= close[key]["draws"] and close[key]["alone_cpu_ms"] > 0
+        assert close[key]["frame_ms"] > 0
     assert "Close-up: the 3 objects under 1 lights" in md
     pair = res["pair"]
     assert pair["few"] == 2 and pair["many"] == 3
