@@ -180,3 +180,26 @@ def pixel_rays(camera, width: int, height: int) -> tuple[np.ndarray, np.ndarray]
 def gl_bytes(m: np.ndarray) -> bytes:
     """Bytes of a 4x4 (or 3x3) matrix in GLSL's column-major order, float32."""
     return np.ascontiguousarray(np.asarray(m, dtype=np.float32).T).tobytes()
+
+
+def frustum_planes(view_proj: np.ndarray) -> np.ndarray:
+    """(6, 4) inward planes (unit normal n, offset w: n·x + w >= 0 inside) of a world -> clip
+    matrix (Gribb & Hartmann): left, right, bottom, top, near, far."""
+    m = np.asarray(view_proj, dtype=np.float64)
+    planes = np.array([m[3] + m[0], m[3] - m[0], m[3] + m[1], m[3] - m[1], m[3] + m[2], m[3] - m[2]])
+    return planes / np.linalg.norm(planes[:, :3], axis=1, keepdims=True)
+
+
+NO_NEAR = np.array([0, 1, 2, 3, 5])
+"""The planes of ``frustum_planes`` but the near one: the frustum of a draw with depth
+clamping, which draws what lies in front of the near plane at depth 0."""
+
+
+def spheres_in(view_proj: np.ndarray, centres: np.ndarray, radii: np.ndarray, planes: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """Per sphere, whether it meets the frustum of ``view_proj`` (conservative: inside or
+    across each plane), or its ``planes`` alone (indices into ``frustum_planes``')."""
+    p = frustum_planes(view_proj)
+    if planes is not None:
+        p = p[planes]
+    dist = np.asarray(centres, dtype=np.float64).reshape(-1, 3) @ p[:, :3].T + p[:, 3]
+    return (dist >= -np.asarray(radii, dtype=np.float64).reshape(-1)[:, None]).all(axis=1)

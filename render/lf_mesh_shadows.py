@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import moderngl
 import numpy as np
 
-from lightslab.core.geometry import look_at, perspective
+from lightslab.core.geometry import frustum_planes, look_at, perspective, spheres_in
 from lightslab.core.scene import Scene
 from lightslab.gl.resources import check_made
 from lightslab.gl.shaders import ShaderCache
@@ -74,6 +74,11 @@ CASTER_HALF_ANGLE_DEG = 35.0
 """An object casts from its mesh only where its bounding sphere fits this half angle seen
 from every light (a floor or a wall around the lights keeps its field's shadows: a plane's
 field is exact), so the tiles stay sharp for the objects in front of the camera."""
+FIELD_TEXELS = 2.0
+"""Map texels a light's tiles must hold across each of its casters' field texels (their
+median) once the atlas is shared, or the light keeps the fields' shadows: a map's lookup
+gives up one to two of its texels (its normal offset and bias), so a map only as fine as the
+field is the blurrier of the two."""
 MAX_MAPPED_LIGHTS = 16
 """Lights with a tile at most (the lights past it cast through the fields)."""
 TILE_ROWS = 6
@@ -185,20 +190,6 @@ class MeshShadowPlan:
         return v & 0xFFFFFFFF, (v >> 32) & 0xFFFFFFFF
 
 
-def frustum_planes(view_proj: np.ndarray) -> np.ndarray:
-    """(6, 4) inward planes (normal, offset; unit normals) of a world -> clip matrix."""
-    m = np.asarray(view_proj, dtype=np.float64)
-    planes = np.array([m[3] + m[0], m[3] - m[0], m[3] + m[1], m[3] - m[1], m[3] + m[2], m[3] - m[2]])
-    return planes / np.linalg.norm(planes[:, :3], axis=1, keepdims=True)
-
-
-def spheres_in(view_proj: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """Per sphere, whether it meets the frustum of ``view_proj`` (conservative)."""
-    planes = frustum_planes(view_proj)
-    dist = np.asarray(centres, dtype=np.float64) @ planes[:, :3].T + planes[:, 3]
-    return (dist >= -np.asarray(radii, dtype=np.float64)[:, None]).all(axis=1)
-
-
 def tile_size(screen_radius: np.ndarray, radii: np.ndarray, distance: np.ndarray, tan_half: float,
               base: int) -> int:  # fmt: skip
     """Texels per side of a tile whose frustum (half angle atan ``tan_half``) gives each of its
@@ -211,17 +202,25 @@ def tile_size(screen_radius: np.ndarray, radii: np.ndarray, distance: np.ndarray
 
 
 def shadows_seen(
-    view_proj: np.ndarray, lights: np.ndarray, centres: np.ndarray, radii: np.ndarray
+    view_proj: np.ndarray,
+    lights: np.ndarray,
+    centres: np.ndarray,
+    radii: np.ndarray,
+    box: np.ndarray | None = None,
 ) -> np.ndarray:
     """(lights, spheres): whether the shadow the sphere casts from each light may fall in the
     frustum of ``view_proj`` (conservative). A sphere's shadow lies on the rays from the light
-    through it, beyond its first point; it misses the frustum when the sphere lies outside
-    one of its planes and every such ray leaves that plane further (each one's direction
-    within the sphere's half angle from the light)."""
+    through it (each one's direction within the sphere's half angle of its centre's), beyond
+    its first point, and, with ``box`` ((2, 3): the box every receiver lies in), within the
+    box. It misses the frustum where, for one of its planes, the sphere lies outside and
+    every such ray leaves the plane further; or where the part of that cone the rays can
+    cross before they leave the box (up to an axial distance bounded by the box's faces the
+    whole cone moves toward) lies outside."""
     planes = frustum_planes(view_proj)
     centres = np.asarray(centres, dtype=np.float64)
     radii = np.asarray(radii, dtype=np.float64)
-    rel = centres[None, :, :] - np.asarray(lights, dtype=np.float64).reshape(-1, 1, 3)
+    light = np.asarray(lights, dtype=np.float64).reshape(-1, 1, 3)
+    rel = centres[None, :, :] - light
     d = np.linalg.norm(rel, axis=2)
     sin_t = np.clip(radii[None, :] / np.maximum(d, 1e-30), 0.0, 1.0)
     cos_t = np.sqrt(1.0 - sin_t**2)
@@ -230,12 +229,36 @@ def shadows_seen(
     reach = na * cos_t[..., None] + np.sqrt(np.maximum(1.0 - na**2, 0.0)) * sin_t[..., None]
     outside = (centres @ planes[:, :3].T + planes[:, 3]) < -radii[:, None]
     missed = (outside[None] & (reach <= 0.0)).any(axis=2)
+    if box is not None:
+        lo, hi = np.asarray(box, dtype=np.float64)
+        corners = np.array(
+            [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+        )
+        far = np.linalg.norm(corners[None, :, :] - light[:, 0:1, :], axis=2).max(axis=1)  # (lights,)
+        reach_end = np.broadcast_to(
+            far[:, None], d.shape
+        ).copy()  # the farthest distance a ray stays in the box
+        off = np.sqrt(np.maximum(1.0 - axis**2, 0.0)) * sin_t[..., None]
+        for sign, face in ((1.0, hi), (-1.0, lo)):
+            least = sign * axis * cos_t[..., None] - off  # the least speed of the cone toward each face
+            room = sign * (face[None, None, :] - light)  # (lights, 1, 3): the light's distance to that face
+            with np.errstate(divide="ignore", invalid="ignore"):
+                end = np.where(least > 0.0, np.maximum(room, 0.0) / np.where(least > 0.0, least, 1.0), np.inf)
+            reach_end = np.minimum(reach_end, end.min(axis=2))
+        tan_t = sin_t / np.maximum(cos_t, 1e-30)
+        t0 = np.maximum(d - radii[None, :], 0.0) * cos_t  # the axial distances the shadow spans
+        t1 = reach_end
+        ends = []
+        for t in (t0, t1):  # a ball at each end, of the cone's radius there, holds the cone between
+            at = light + axis * t[..., None]
+            ends.append(at @ planes[:, :3].T + planes[:, 3] + (t * tan_t)[..., None])
+        missed |= (np.maximum(ends[0], ends[1]) < 0.0).any(axis=2) | (t1 < t0)
     return ~missed | (d <= radii[None, :])
 
 
 def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray, triangles: np.ndarray,
-         screen_radius: np.ndarray, budget: int = 2_000_000,
-         view_proj: np.ndarray | None = None) -> MeshShadowPlan:  # fmt: skip
+         screen_radius: np.ndarray, budget: int = 2_000_000, view_proj: np.ndarray | None = None,
+         texels: np.ndarray | None = None, box: np.ndarray | None = None) -> MeshShadowPlan:  # fmt: skip
     """The tiles of a frame: lights in the order they light the casters (``cast``) most, a
     fitted frustum or a cube each, while the casters' ``triangles`` drawn into the tiles they
     meet stay within ``budget`` (at most ``MAX_MAPPED_LIGHTS`` lights); each tile as fine as
@@ -245,9 +268,16 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
     the fields' shadows.
 
     With ``view_proj`` (the camera's world -> clip matrix) a light's map holds only the
-    casters whose shadows may fall in view (``shadows_seen``): a close-up's maps are fitted
+    casters whose shadows may fall in view (``shadows_seen``, within the receivers' ``box``
+    where it is given): a close-up's maps are fitted
     to what it shows, and a light whose casters' shadows all fall out of view has no tile
-    yet counts as mapped (nothing it shows is shadowed by them)."""
+    yet counts as mapped (nothing it shows is shadowed by them).
+
+    With ``texels`` (per object, its fields' texel in world units) a light keeps its tiles
+    only where, once the atlas is shared, its tiles hold ``FIELD_TEXELS`` map texels across
+    each of its casters' field texels (their median): coarser, the fields' shadows are the
+    sharper, and the light keeps them (its tiles go to the others, the least bright such
+    light first)."""
     n_l = len(scene.lights)
     casters = np.flatnonzero(cast)
     out = MeshShadowPlan(mapped=np.zeros(n_l, dtype=bool), light_tiles=np.zeros((n_l, 4), dtype=np.float32))
@@ -258,14 +288,15 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
     pos = np.array([lt.position for lt in scene.lights], dtype=np.float64)
     seen = np.ones((n_l, len(casters)), dtype=bool)
     if view_proj is not None:
-        seen = shadows_seen(view_proj, pos, c, r)
+        seen = shadows_seen(view_proj, pos, c, r, box)
     if int((tri * seen).sum(axis=1).min()) > budget:
         return out  # (every caster seen meets one of its light's tiles at least: no light fits)
     on_screen = np.asarray(screen_radius, dtype=np.float64)[casters]
     power = np.array([lt.intensity * max(lt.color) for lt in scene.lights], dtype=np.float64)
     d2 = np.maximum(((pos[:, None, :] - c[None, :, :]) ** 2).sum(axis=2), 1e-12)
     unseen = np.flatnonzero(~seen.any(axis=1))
-    chosen, frusta, spent = [], [], 0
+    field_texel = None if texels is None else np.asarray(texels, dtype=np.float64)[casters]
+    chosen, frusta, spent, fine_from = [], [], 0, {}
     for li in np.argsort(-(seen * power[:, None] / d2).sum(axis=1), kind="stable"):
         if not seen[li].any():
             continue
@@ -281,6 +312,10 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
         base = FIT if len(faces) == 1 else FACE
         size = tile_size(on_screen[m_seen], r[m_seen], dist, tan_half, base)
         frusta.append((faces, near, far, tan_half, meets, size))
+        if field_texel is not None:  # the tile size whose texel at the casters is their fields'
+            fine_from[int(li)] = float(
+                np.median(2.0 * tan_half * dist / np.maximum(field_texel[m_seen], 1e-12))
+            )
     # share the atlas: every tile halved until all fit, down to SHARED_MIN_TILE; past that the
     # least bright lights give their tiles up
     while chosen:
@@ -296,10 +331,19 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
             if corners is not None or max(sizes) <= SHARED_MIN_TILE:
                 break
             scale *= 2
+        drop = len(chosen) - 1
         if corners is not None:
-            break
-        spent -= int(sum(tri[m].sum() for m in frusta[-1][4]))
-        chosen, frusta = chosen[:-1], frusta[:-1]
+            first = np.r_[0, np.cumsum([len(f[0]) for f in frusta_in])]
+            coarse = [
+                li
+                for li, t in zip(lights_in, first, strict=False)
+                if sizes[t] < FIELD_TEXELS * fine_from.get(li, 0.0)
+            ]
+            if not coarse:
+                break
+            drop = max(chosen.index(li) for li in coarse)  # the least bright of them
+        spent -= int(sum(tri[m].sum() for m in frusta[drop][4]))
+        chosen, frusta = chosen[:drop] + chosen[drop + 1 :], frusta[:drop] + frusta[drop + 1 :]
     out.mapped[unseen] = True  # (no tile: light_tiles' count stays 0)
     if not chosen:
         return out
@@ -376,11 +420,12 @@ class MeshShadowPass:
 
     def planned(self, scene: Scene, lights: np.ndarray, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
                 triangles: np.ndarray, screen_radius: np.ndarray, budget: int,
-                view_proj: np.ndarray) -> MeshShadowPlan:  # fmt: skip
+                view_proj: np.ndarray, texels: np.ndarray, box: np.ndarray | None = None) -> MeshShadowPlan:  # fmt: skip
         """``plan`` of these, its maps fitted to what the camera's ``view_proj`` shows, kept
         while the same ``lights`` (the light table's rows, the same array while the lights
-        stay), ``centres`` and ``radii`` arrays come with equal casts, triangles, screen radii,
-        budget and, where any object casts, view: a still scene seen from a still camera."""
+        stay), ``centres``, ``radii`` and ``texels`` arrays come with equal casts, triangles,
+        screen radii, budget and, where any object casts, view: a still scene seen from a
+        still camera."""
         kept = self._plan
         view = np.asarray(view_proj, dtype=np.float64) if cast.any() else np.zeros((4, 4))
         arrays = (cast, triangles, screen_radius, view)
@@ -389,12 +434,14 @@ class MeshShadowPass:
             and kept[0] is lights
             and kept[1] is centres
             and kept[2] is radii
+            and kept[6] is texels
             and kept[3] == budget
             and all(np.array_equal(a, b) for a, b in zip(kept[4], arrays, strict=True))
         ):
             return kept[5]
-        out = plan(scene, cast, centres, radii, triangles, screen_radius, budget, view_proj=view)
-        self._plan = (lights, centres, radii, budget, tuple(np.array(a) for a in arrays), out)
+        out = plan(scene, cast, centres, radii, triangles, screen_radius, budget, view_proj=view, texels=texels,
+                   box=box)  # fmt: skip
+        self._plan = (lights, centres, radii, budget, tuple(np.array(a) for a in arrays), out, texels)
         return out
 
     def program(self, defines: dict[str, object]) -> moderngl.Program:

@@ -33,7 +33,7 @@ import numpy as np
 from lightslab.bake.fields import ObjectFields
 from lightslab.bake.vq_codec import CompressedFields
 from lightslab.core.errors import BundleError, LightslabError
-from lightslab.core.geometry import look_at, perspective
+from lightslab.core.geometry import NO_NEAR, look_at, perspective, spheres_in
 from lightslab.core.scene import Scene, SceneChecks, SeenList
 from lightslab.gl.context import bind_default_framebuffer
 from lightslab.gl.resources import image_target, resources_by_part
@@ -414,6 +414,8 @@ class LightFieldRenderer:
             placed.radii_w * per_unit,  # (screen_radius)
             o.mesh_shadow_triangles,
             world_to_clip,
+            placed.texels_w,
+            lf_geometry.scene_box(placed.centres_w, placed.halves_w) if cast.any() else None,
         )
         self.tables.upload_mesh_share(share, cast)
         mesh_pairs = shadow_plan.mapped[:, None] & cast[None, :]
@@ -477,13 +479,18 @@ class LightFieldRenderer:
         self.gbuffer.draw(
             gprog, gback, self.bounds, gdraws, inside, footprint <= o.box_proxy_px, width, height, counter
         )
-        self.last_stats["mesh_objects"] = int(np.count_nonzero(share))
+        self.last_stats["mesh_objects"] = 0
         self.last_stats["mesh_triangles"] = 0
         if share.any():
+            # the meshes of the objects in view (their sides and far plane: the pass clamps
+            # depth, so what lies before the near plane is drawn); the others draw no pixel
+            seen = spheres_in(world_to_clip, placed.centres_w, placed.radii_w, NO_NEAR)
+            drawn = np.where(seen, share, 0.0)
+            self.last_stats["mesh_objects"] = int(np.count_nonzero(drawn))
             mprog = self.mesh_pass.program(defines)
             self.tables.bind_blocks(mprog)
             self.last_stats["mesh_triangles"] = self.mesh_pass.draw(
-                mprog, scene, share, stencil_of, view_proj, self.units, counter
+                mprog, scene, drawn, stencil_of, view_proj, self.units, counter
             )
 
         sprogs = [p for p, _, _, _ in shade_draws]

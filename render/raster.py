@@ -46,7 +46,7 @@ import moderngl
 import numpy as np
 
 from lightslab.core.errors import GLLimitError, LightslabError
-from lightslab.core.geometry import gl_bytes, look_at, normalize, perspective
+from lightslab.core.geometry import frustum_planes, gl_bytes, look_at, normalize, perspective
 from lightslab.core.scene import Light, ObjectDesc, Scene, SceneChecks
 from lightslab.gl.context import gl_limits, gpu_timer
 from lightslab.gl.gpu_mesh import GpuMesh, GpuMeshCache
@@ -125,13 +125,6 @@ class _Placed:
     center: np.ndarray
     radius: float
     bounds: np.ndarray
-
-
-def _frustum_planes(view_proj: np.ndarray) -> np.ndarray:
-    """(6, 4) normalised planes (n, w) with n·x + w >= 0 inside (Gribb & Hartmann)."""
-    m = view_proj
-    planes = np.array([m[3] + m[0], m[3] - m[0], m[3] + m[1], m[3] - m[1], m[3] + m[2], m[3] - m[2]])
-    return planes / np.linalg.norm(planes[:, :3], axis=1, keepdims=True)
 
 
 def _sphere_visible(planes: np.ndarray, center: np.ndarray, radius: float) -> bool:
@@ -288,7 +281,7 @@ class RasterRenderer:
         view = look_at(cam.position, cam.target, cam.up)
         proj = perspective(cam.fov_y_deg, width / height, cam.near, cam.far)
         view_proj = proj @ view
-        planes = _frustum_planes(view_proj)
+        planes = frustum_planes(view_proj)
         placed = [self._place(obj) for obj in scene.objects]
         stats.mesh_bytes = self.meshes.byte_size
         visible = [p for p in placed if _sphere_visible(planes, p.center, p.radius)]
@@ -478,7 +471,7 @@ class RasterRenderer:
                 if _angle_deg(forward, spot_dir) > reach:
                     continue  # the cone cannot reach this face (masked off: lit, S = 0)
             face_vp = proj @ view
-            planes = _frustum_planes(face_vp)
+            planes = frustum_planes(face_vp)
             inside = [p for p in casters if _sphere_visible(planes, p.center, p.radius)]
             if not inside:
                 continue

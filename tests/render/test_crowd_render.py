@@ -382,7 +382,7 @@ def test_close_objects_drawn_as_meshes_share_instanced_draws(gl_clean, crowds, m
         colours = {(o.mesh, o.primitive and o.primitive.type, o.albedo) for o in scene.objects}
         print(f"{drawn} objects drawn as meshes in {stats['mesh_draws']} draws ({len(kinds)} meshes)")
         assert len(colours) > 2 * len(kinds)  # (so one draw per colour would fail below)
-        assert drawn >= 100 and 1 <= stats["mesh_draws"] <= 2 * len(kinds)
+        assert drawn >= 50 and 1 <= stats["mesh_draws"] <= 2 * len(kinds)
         assert max(collections.Counter(looked).values()) <= 2  # (the mesh pass, its shadows' draw)
         looked.clear()
         o = scene.objects[near]  # (in view, drawn as its mesh)

@@ -155,9 +155,11 @@ def _view(position, target, aspect=16 / 9):
                                                             np.array([0.0, 1.0, 0.0]))  # fmt: skip
 
 
-def test_a_shadow_seen_is_never_culled():
+@pytest.mark.parametrize("boxed", [False, True])
+def test_a_shadow_seen_is_never_culled(boxed):
     """``shadows_seen`` is conservative: a sphere whose shadow (points on rays from the light
-    through it, beyond it) has a point in the camera's frustum is kept; and it culls."""
+    through it, beyond it, and within the receivers' box where one is given) has a point in
+    the camera's frustum is kept; and it culls, the more with the box."""
     rng = np.random.default_rng(11)
     culled = 0
     for trial in range(300):
@@ -166,7 +168,12 @@ def test_a_shadow_seen_is_never_culled():
         centres = rng.normal(size=(n, 3)) * 3.0
         radii = rng.uniform(0.05, 0.6, n)
         lights = rng.normal(size=(2, 3)) * 3.0
-        seen = M.shadows_seen(vp, lights, centres, radii)
+        box = None
+        if boxed:  # around the spheres' centres, less or more
+            lo, hi = centres.min(axis=0), centres.max(axis=0)
+            grow = rng.uniform(-0.3, 1.0, size=3) * (hi - lo)
+            box = np.stack([lo - grow, hi + grow])
+        seen = M.shadows_seen(vp, lights, centres, radii, box)
         culled += int((~seen).sum())
         for li, light in enumerate(lights):
             for j in range(n):
@@ -175,13 +182,15 @@ def test_a_shadow_seen_is_never_culled():
                 # points of the sphere, then along the ray from the light through each
                 q = centres[j] + radii[j] * rng.uniform(0, 1, size=(200, 1)) ** (1 / 3) * _unit(rng, 200)
                 u = (q - light) / np.linalg.norm(q - light, axis=1, keepdims=True)
-                pts = (q[:, None, :] + u[:, None, :] * np.geomspace(1e-3, 200.0, 40)[None, :, None]).reshape(
-                    -1, 3
-                )
+                steps = np.geomspace(1e-3, 200.0, 40)
+                pts = (q[:, None, :] + u[:, None, :] * steps[None, :, None]).reshape(-1, 3)
+                pts = np.concatenate([q, pts])
+                if box is not None:
+                    pts = pts[((pts >= box[0]) & (pts <= box[1])).all(axis=1)]
                 clip = np.c_[pts, np.ones(len(pts))] @ vp.T
                 inside = (np.abs(clip[:, :3]) <= clip[:, 3:4]).all(axis=1) & (clip[:, 3] > 0)
                 assert not inside.any(), (trial, li, j)
-    assert culled > 100
+    assert culled > (300 if boxed else 100)
 
 
 def _unit(rng, n):
@@ -222,3 +231,44 @@ def test_maps_hold_only_the_casters_whose_shadows_are_in_view():
     alone = M.plan(scene, cast[:1], centres[:1], radii[:1], tris[:1], SCREEN[:1], view_proj=away)
     assert alone.mapped.all() and len(alone.tiles) == 0 and len(alone.instances) == 0
     assert alone.block()[-64 * 16 :] == bytes(64 * 16)  # (every light: first tile 0, count 0)
+
+
+@pytest.mark.parametrize("texel", [1.0, 0.05, 0.02, 1e-4])
+def test_a_light_keeps_its_tiles_where_they_are_finer_than_the_fields(texel):
+    """With the casters' field texels, a light whose shared tiles would hold fewer than
+    ``FIELD_TEXELS`` map texels per field texel at its casters keeps the fields' shadows,
+    the least bright first, and its share of the atlas goes to the others."""
+    centres = np.array([[3.0 * np.cos(i), 2.0, 3.0 * np.sin(i)] for i in range(16)])  # at the lights: cubes
+    n = len(centres)
+    args = (_scene(16), np.ones(n, bool), centres, np.full(n, 0.3), np.full(n, 10), np.full(n, 500.0))
+    p = M.plan(*args, texels=np.full(n, texel))
+    lights = np.array([lt.position for lt in _scene(16).lights])
+    for li in np.flatnonzero(p.mapped):
+        first, count = (int(v) for v in p.light_tiles[li, :2])
+        assert count == 6
+        size = p.tiles[first, 4, 2]
+        dist = np.linalg.norm(centres - lights[li], axis=1)
+        assert size >= M.FIELD_TEXELS * np.median(2.0 * dist / texel)
+    kept = int(p.mapped.sum())
+    assert kept == 16 if texel == 1.0 else kept == 0 if texel == 1e-4 else 0 < kept < 16
+    if 0 < kept < 16:  # the brightest kept (intensity 1 + i), each with larger tiles than 16 share
+        assert p.mapped.tolist() == [False] * (16 - kept) + [True] * kept
+        assert p.tiles[0, 4, 2] > M.plan(*args).tiles[0, 4, 2]
+
+
+def test_the_receivers_box_bounds_the_shadows_seen():
+    """Shadows end where the receivers' box does: a row of casters under a high light, seen
+    from above one end of it, maps the casters near what the view shows, not the whole row
+    (whose shadows' rays, unbounded, would all cross the frustum below them)."""
+    xs = np.linspace(-20.0, 20.0, 81)
+    centres = np.c_[xs, np.full_like(xs, 0.3), np.zeros_like(xs)]
+    n = len(xs)
+    scene = Scene(objects=[], lights=[Light("sun", position=(0.0, 30.0, 0.0))])
+    args = (scene, np.ones(n, bool), centres, np.full(n, 0.2), np.full(n, 10), np.full(n, 50.0))
+    view = _view((15.0, 6.0, 1.0), (15.0, 0.3, 0.0))
+    box = np.array([[-20.5, 0.0, -0.5], [20.5, 0.6, 0.5]])
+    unbounded = M.plan(*args, view_proj=view)
+    bounded = M.plan(*args, view_proj=view, box=box)
+    near = set(np.flatnonzero(np.abs(xs - 15.0) < 2.0).tolist())
+    held = set(bounded.instances[:, 0].tolist())
+    assert near <= held and len(held) < n // 4 < len(set(unbounded.instances[:, 0].tolist()))
