@@ -258,7 +258,8 @@ def shadows_seen(
 
 def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray, triangles: np.ndarray,
          screen_radius: np.ndarray, budget: int = 2_000_000, view_proj: np.ndarray | None = None,
-         texels: np.ndarray | None = None, box: np.ndarray | None = None) -> MeshShadowPlan:  # fmt: skip
+         texels: np.ndarray | None = None, box: np.ndarray | None = None,
+         may_cast: np.ndarray | None = None) -> MeshShadowPlan:  # fmt: skip
     """The tiles of a frame: lights in the order they light the casters (``cast``) most, a
     fitted frustum or a cube each, while the casters' ``triangles`` drawn into the tiles they
     meet stay within ``budget`` (at most ``MAX_MAPPED_LIGHTS`` lights); each tile as fine as
@@ -271,7 +272,9 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
     casters whose shadows may fall in view (``shadows_seen``, within the receivers' ``box``
     where it is given): a close-up's maps are fitted
     to what it shows, and a light whose casters' shadows all fall out of view has no tile
-    yet counts as mapped (nothing it shows is shadowed by them).
+    yet counts as mapped (nothing it shows is shadowed by them). ``may_cast`` ((lights,
+    objects), ``lf_geometry.occluder_mask``: within range and the spots' cones) leaves out
+    the casters a light does not reach, so a spot's map is fitted to its cone.
 
     With ``texels`` (per object, its fields' texel in world units) a light keeps its tiles
     only where, once the atlas is shared, its tiles hold ``FIELD_TEXELS`` map texels across
@@ -287,6 +290,8 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
     tri = np.asarray(triangles, dtype=np.int64)[casters]
     pos = np.array([lt.position for lt in scene.lights], dtype=np.float64)
     seen = np.ones((n_l, len(casters)), dtype=bool)
+    if may_cast is not None:
+        seen &= np.asarray(may_cast, dtype=bool)[:, casters]
     if view_proj is not None:
         seen = shadows_seen(view_proj, pos, c, r, box)
     if int((tri * seen).sum(axis=1).min()) > budget:
@@ -420,7 +425,8 @@ class MeshShadowPass:
 
     def planned(self, scene: Scene, lights: np.ndarray, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
                 triangles: np.ndarray, screen_radius: np.ndarray, budget: int,
-                view_proj: np.ndarray, texels: np.ndarray, box: np.ndarray | None = None) -> MeshShadowPlan:  # fmt: skip
+                view_proj: np.ndarray, texels: np.ndarray, box: np.ndarray | None = None,
+                may_cast: np.ndarray | None = None) -> MeshShadowPlan:  # fmt: skip
         """``plan`` of these, its maps fitted to what the camera's ``view_proj`` shows, kept
         while the same ``lights`` (the light table's rows, the same array while the lights
         stay), ``centres``, ``radii`` and ``texels`` arrays come with equal casts, triangles,
@@ -435,13 +441,23 @@ class MeshShadowPass:
             and kept[1] is centres
             and kept[2] is radii
             and kept[6] is texels
+            and kept[7] is may_cast
             and kept[3] == budget
             and all(np.array_equal(a, b) for a, b in zip(kept[4], arrays, strict=True))
         ):
             return kept[5]
         out = plan(scene, cast, centres, radii, triangles, screen_radius, budget, view_proj=view, texels=texels,
-                   box=box)  # fmt: skip
-        self._plan = (lights, centres, radii, budget, tuple(np.array(a) for a in arrays), out, texels)
+                   box=box, may_cast=may_cast)  # fmt: skip
+        self._plan = (
+            lights,
+            centres,
+            radii,
+            budget,
+            tuple(np.array(a) for a in arrays),
+            out,
+            texels,
+            may_cast,
+        )
         return out
 
     def program(self, defines: dict[str, object]) -> moderngl.Program:

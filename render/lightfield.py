@@ -402,6 +402,7 @@ class LightFieldRenderer:
             cast = self.mesh_shadows.casters(
                 self.tables.light_positions, share, placed.centres_w, placed.radii_w
             )
+        occluders = self.tables.occluders(scene, placed, light_rows)
         triangles = np.zeros(len(share), dtype=np.int64)
         triangles[cast] = self.mesh_pass.triangle_counts(scene, np.flatnonzero(cast))
         shadow_plan = self.mesh_shadows.planned(
@@ -416,10 +417,10 @@ class LightFieldRenderer:
             world_to_clip,
             placed.texels_w,
             lf_geometry.scene_box(placed.centres_w, placed.halves_w) if cast.any() else None,
+            occluders,
         )
         self.tables.upload_mesh_share(share, cast)
         mesh_pairs = shadow_plan.mapped[:, None] & cast[None, :]
-        occluders = self.tables.occluders(scene, placed, light_rows)
         quiet = self.tables.casts_nothing(scene, placed, light_rows)
         field_plan, field_key, volume = self.field_shadows.frame(
             scene,

@@ -9,6 +9,7 @@ import pytest
 from lightslab.core.geometry import look_at, perspective
 from lightslab.core.scene import Light, Scene
 from lightslab.render import lf_mesh_shadows as M
+from lightslab.render.lf_geometry import occluder_mask
 
 
 def _overlap(a, b) -> bool:
@@ -272,3 +273,19 @@ def test_the_receivers_box_bounds_the_shadows_seen():
     near = set(np.flatnonzero(np.abs(xs - 15.0) < 2.0).tolist())
     held = set(bounded.instances[:, 0].tolist())
     assert near <= held and len(held) < n // 4 < len(set(unbounded.instances[:, 0].tolist()))
+
+
+def test_a_spots_tiles_hold_the_casters_in_its_cone():
+    """With the occluders' mask (range and cone), a spot's tiles are fitted to the casters in
+    its cone: a caster behind the spot, which would make it a cube, is left out."""
+    centres = np.array([[0.0, 0.3, 0.0], [0.0, 0.3, 6.0]])
+    radii = np.array([0.3, 0.3])
+    spot = Light(
+        "spot", type="spot", position=(0.0, 2.0, 3.0), direction=(0.0, -2.0, -3.0), outer_cone_deg=25.0
+    )
+    scene = Scene(objects=[], lights=[spot])
+    args = (scene, np.array([True, True]), centres, radii, np.array([100, 100]), np.full(2, 400.0))
+    everything = M.plan(*args)
+    coned = M.plan(*args, may_cast=occluder_mask(scene.lights, centres, radii))
+    assert int(everything.light_tiles[0, 1]) == 6 and int(coned.light_tiles[0, 1]) == 1
+    assert coned.instances[:, 0].tolist() == [0] and coned.triangles == 100
