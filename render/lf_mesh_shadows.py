@@ -234,10 +234,10 @@ def shadows_seen(
         corners = np.array(
             [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
         )
-        far = np.linalg.norm(corners[None, :, :] - light[:, 0:1, :], axis=2).max(axis=1)  # (lights,)
-        reach_end = np.broadcast_to(
-            far[:, None], d.shape
-        ).copy()  # the farthest distance a ray stays in the box
+        # the farthest a ray can be from the light within the box: past its farthest corner,
+        # or past where the whole cone has crossed a face it moves toward
+        far = np.linalg.norm(corners[None, :, :] - light[:, 0:1, :], axis=2).max(axis=1)
+        reach_end = np.repeat(far[:, None], d.shape[1], axis=1)
         off = np.sqrt(np.maximum(1.0 - axis**2, 0.0)) * sin_t[..., None]
         for sign, face in ((1.0, hi), (-1.0, lo)):
             least = sign * axis * cos_t[..., None] - off  # the least speed of the cone toward each face
@@ -293,7 +293,7 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
     if may_cast is not None:
         seen &= np.asarray(may_cast, dtype=bool)[:, casters]
     if view_proj is not None:
-        seen = shadows_seen(view_proj, pos, c, r, box)
+        seen &= shadows_seen(view_proj, pos, c, r, box)
     if int((tri * seen).sum(axis=1).min()) > budget:
         return out  # (every caster seen meets one of its light's tiles at least: no light fits)
     on_screen = np.asarray(screen_radius, dtype=np.float64)[casters]

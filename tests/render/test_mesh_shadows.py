@@ -286,6 +286,8 @@ def test_a_spots_tiles_hold_the_casters_in_its_cone():
     scene = Scene(objects=[], lights=[spot])
     args = (scene, np.array([True, True]), centres, radii, np.array([100, 100]), np.full(2, 400.0))
     everything = M.plan(*args)
-    coned = M.plan(*args, may_cast=occluder_mask(scene.lights, centres, radii))
+    view = _view((0.0, 3.0, 9.0), (0.0, 0.3, 3.0))  # (both casters' shadows may fall in view)
+    assert M.plan(*args, view_proj=view).light_tiles[0, 1] == 6
+    coned = M.plan(*args, may_cast=occluder_mask(scene.lights, centres, radii), view_proj=view)
     assert int(everything.light_tiles[0, 1]) == 6 and int(coned.light_tiles[0, 1]) == 1
     assert coned.instances[:, 0].tolist() == [0] and coned.triangles == 100
