@@ -429,35 +429,23 @@ class MeshShadowPass:
                 may_cast: np.ndarray | None = None) -> MeshShadowPlan:  # fmt: skip
         """``plan`` of these, its maps fitted to what the camera's ``view_proj`` shows, kept
         while the same ``lights`` (the light table's rows, the same array while the lights
-        stay), ``centres``, ``radii`` and ``texels`` arrays come with equal casts, triangles,
-        screen radii, budget and, where any object casts, view: a still scene seen from a
-        still camera."""
+        stay), ``centres``, ``radii``, ``texels`` and ``may_cast`` arrays come with equal casts,
+        triangles, screen radii, budget and, where any object casts, view: a still scene seen
+        from a still camera."""
         kept = self._plan
         view = np.asarray(view_proj, dtype=np.float64) if cast.any() else np.zeros((4, 4))
-        arrays = (cast, triangles, screen_radius, view)
+        same = (lights, centres, radii, texels, may_cast)  # (kept arrays: compared by identity)
+        equal = (cast, triangles, screen_radius, view)
         if (
             kept is not None
-            and kept[0] is lights
-            and kept[1] is centres
-            and kept[2] is radii
-            and kept[6] is texels
-            and kept[7] is may_cast
-            and kept[3] == budget
-            and all(np.array_equal(a, b) for a, b in zip(kept[4], arrays, strict=True))
+            and all(a is b for a, b in zip(kept[0], same, strict=True))
+            and kept[1] == budget
+            and all(np.array_equal(a, b) for a, b in zip(kept[2], equal, strict=True))
         ):
-            return kept[5]
+            return kept[3]
         out = plan(scene, cast, centres, radii, triangles, screen_radius, budget, view_proj=view, texels=texels,
                    box=box, may_cast=may_cast)  # fmt: skip
-        self._plan = (
-            lights,
-            centres,
-            radii,
-            budget,
-            tuple(np.array(a) for a in arrays),
-            out,
-            texels,
-            may_cast,
-        )
+        self._plan = (same, budget, tuple(np.array(a) for a in equal), out)
         return out
 
     def program(self, defines: dict[str, object]) -> moderngl.Program:

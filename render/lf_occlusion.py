@@ -217,7 +217,7 @@ class OcclusionPass:
         memo = self._per_pair
         if memo is not None and memo.seen[0] is placed and memo.seen[1] is positions and memo.bias == bias:
             return memo  # (the placements and light positions of the last frame: the same arrays)
-        box = lf_geometry.scene_box(placed.centres_w, placed.halves_w)
+        box = placed.box
         if (
             memo is None
             or memo.near.shape != (n_l, n)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import operator
 import weakref
 from dataclasses import dataclass
+from functools import cached_property
 from itertools import chain
 
 import moderngl
@@ -210,6 +211,12 @@ class Placed:
     """(n,) widest field texel of each object, world units."""
     poses: np.ndarray
     """(n, 8) what they were placed from (``poses``)."""
+
+    @cached_property
+    def box(self) -> np.ndarray:
+        """(2, 3) the box every receiver lies in (``lf_geometry.scene_box``), found once per
+        placement (a still scene's frames share theirs)."""
+        return lf_geometry.scene_box(self.centres_w, self.halves_w)
 
 
 MOVED_SHARE = 4

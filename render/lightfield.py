@@ -416,7 +416,7 @@ class LightFieldRenderer:
             o.mesh_shadow_triangles,
             world_to_clip,
             placed.texels_w,
-            lf_geometry.scene_box(placed.centres_w, placed.halves_w) if cast.any() else None,
+            placed.box,
             occluders,
         )
         self.tables.upload_mesh_share(share, cast)

@@ -46,7 +46,7 @@ import moderngl
 import numpy as np
 
 from lightslab.core.errors import GLLimitError, LightslabError
-from lightslab.core.geometry import frustum_planes, gl_bytes, look_at, normalize, perspective
+from lightslab.core.geometry import gl_bytes, look_at, normalize, perspective, spheres_in
 from lightslab.core.scene import Light, ObjectDesc, Scene, SceneChecks
 from lightslab.gl.context import gl_limits, gpu_timer
 from lightslab.gl.gpu_mesh import GpuMesh, GpuMeshCache
@@ -127,10 +127,6 @@ class _Placed:
     bounds: np.ndarray
 
 
-def _sphere_visible(planes: np.ndarray, center: np.ndarray, radius: float) -> bool:
-    return bool(np.all(planes[:, :3] @ center + planes[:, 3] >= -radius))
-
-
 def _aabb_distance(point: np.ndarray, bounds: np.ndarray) -> float:
     return float(np.linalg.norm(np.maximum(0.0, np.maximum(bounds[0] - point, point - bounds[1]))))
 
@@ -138,6 +134,15 @@ def _aabb_distance(point: np.ndarray, bounds: np.ndarray) -> float:
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     c = float(np.dot(normalize(a), normalize(b)))
     return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+
+
+def _meeting(view_proj: np.ndarray, placed: list[_Placed]) -> list[_Placed]:
+    """Those of ``placed`` whose bounding spheres meet the frustum of ``view_proj``
+    (``spheres_in``)."""
+    if not placed:
+        return []
+    meets = spheres_in(view_proj, [p.center for p in placed], [p.radius for p in placed])
+    return [p for p, m in zip(placed, meets.tolist(), strict=True) if m]
 
 
 class RasterRenderer:
@@ -281,10 +286,9 @@ class RasterRenderer:
         view = look_at(cam.position, cam.target, cam.up)
         proj = perspective(cam.fov_y_deg, width / height, cam.near, cam.far)
         view_proj = proj @ view
-        planes = frustum_planes(view_proj)
         placed = [self._place(obj) for obj in scene.objects]
         stats.mesh_bytes = self.meshes.byte_size
-        visible = [p for p in placed if _sphere_visible(planes, p.center, p.radius)]
+        visible = _meeting(view_proj, placed)
         stats.objects_drawn = len(visible)
 
         previous_fbo = ctx.fbo  # bound again at the end: the caller's binding survives a frame
@@ -471,8 +475,7 @@ class RasterRenderer:
                 if _angle_deg(forward, spot_dir) > reach:
                     continue  # the cone cannot reach this face (masked off: lit, S = 0)
             face_vp = proj @ view
-            planes = frustum_planes(face_vp)
-            inside = [p for p in casters if _sphere_visible(planes, p.center, p.radius)]
+            inside = _meeting(face_vp, casters)
             if not inside:
                 continue
             tile = ((f % 3) * size, (f // 3) * size, size, size)
