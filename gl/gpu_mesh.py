@@ -27,6 +27,7 @@ import numpy as np
 
 from lightslab.core.mesh import MeshPart, ObjectMesh, load_object_mesh
 from lightslab.core.scene import ObjectDesc
+from lightslab.gl.resources import check_made
 
 __all__ = ["ATTRIBUTES", "GpuMesh", "GpuMeshCache", "GpuPart", "object_key"]
 
@@ -107,13 +108,15 @@ class GpuMesh:
         """Object-space radius of the bounding sphere around ``center`` (tight over vertices)."""
         self.parts: list[GpuPart] = []
         try:
-            for part in mesh.parts:
-                self.parts.append(self._upload(part, mipmaps))
+            for index, part in enumerate(mesh.parts):
+                self.parts.append(self._upload(index, part, mipmaps))
         except BaseException:
             self.release()
             raise
 
-    def _upload(self, part: MeshPart, mipmaps: bool) -> GpuPart:
+    def _upload(self, index: int, part: MeshPart, mipmaps: bool) -> GpuPart:
+        """Part ``index``'s vertices, triangles and texture on the GPU; refused by name and
+        size where the device has no memory for them (``check_made``: nothing of it kept)."""
         n = len(part.positions)
         data = np.empty((n, _STRIDE_FLOATS), dtype=np.float32)
         data[:, 0:3] = part.positions
@@ -136,6 +139,11 @@ class GpuMesh:
             else:
                 texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
                 tex_bytes = w * h * 6
+        what = f"the mesh {self.name!r}, part {index} ({n:,} vertices, {len(part.faces):,} triangles"
+        what += (
+            f", a {part.texture.shape[1]}x{part.texture.shape[0]} texture)" if texture is not None else ")"
+        )
+        check_made(self.ctx, what, (vbo, ibo, texture), "; simplify it (fewer triangles, a smaller texture)")
         return GpuPart(
             vbo=vbo,
             ibo=ibo,

@@ -81,15 +81,18 @@ def check_made(ctx: moderngl.Context, what: str, made: Iterable[object], hint: s
     if error == "GL_NO_ERROR":
         return
     made = [ob for ob in made if ob is not None]
-    mib = sum(map(resource_bytes, made)) / 2**20
+    size = _size(sum(map(resource_bytes, made)))
     for ob in made:
         ob.release()
     renderer = ctx.info.get("GL_RENDERER", "the GL device")
     if error == "GL_OUT_OF_MEMORY":
-        raise GLLimitError(f"{what}: {renderer} could not allocate {mib:.1f} MiB (GL_OUT_OF_MEMORY){hint}")
-    raise LightslabError(
-        f"{what} ({mib:.1f} MiB): GL error {error} on {renderer}, by this allocation or before it"
-    )
+        raise GLLimitError(f"{what}: {renderer} could not allocate {size} (GL_OUT_OF_MEMORY){hint}")
+    raise LightslabError(f"{what} ({size}): GL error {error} on {renderer}, by this allocation or before it")
+
+
+def _size(nbytes: int) -> str:
+    """Bytes as MiB to a tenth, or as KiB where that would read 0.0 MiB (a small buffer's)."""
+    return f"{nbytes / 2**20:.1f} MiB" if nbytes >= 0.05 * 2**20 else f"{nbytes / 2**10:.1f} KiB"
 
 
 def resources_by_part(parts: Mapping[str, object]) -> dict[str, int]:

@@ -231,6 +231,7 @@ def _mesh_texture(ctx: moderngl.Context, rows: np.ndarray) -> moderngl.Texture:
     texels[0 : 2 * len(rows) : 2, :3] = rows[:, :3]
     texels[1 : 2 * len(rows) : 2, :3] = rows[:, 3:]
     tex = ctx.texture((VOLUME_WIDTH, len(texels) // VOLUME_WIDTH), 4, texels.tobytes(), dtype="f4")
+    check_made(ctx, f"the fields' bounds ({len(rows):,} mesh rows)", (tex,))
     tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
     return tex
 

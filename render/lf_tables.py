@@ -27,6 +27,7 @@ from lightslab.core import slab as S
 from lightslab.core.errors import LightslabError
 from lightslab.core.geometry import trs_and_inverses
 from lightslab.core.scene import Scene, SeenList
+from lightslab.gl.resources import check_made
 from lightslab.render import lf_geometry
 from lightslab.render.field_atlas import FieldAtlas
 from lightslab.render.vq_atlas import VQAtlas
@@ -284,6 +285,7 @@ class SceneTables:
         self._buffers = (
             self.inverse, self.model, self.instances, self.field_rows, self.slabs, self.lights, self.mesh_share
         )  # fmt: skip
+        check_made(ctx, f"the scene's tables ({cap.objects:,} objects, {cap.lights} lights)", self._buffers)
         self.field_keys = {name: field_key(f, atlas, name) for name, f in fields.items()}
         self.field_rep: dict[tuple, str] = {}
         """Per distinct field, the first name in ``fields`` that has it (its bound meshes')."""

@@ -174,6 +174,14 @@ class LightFieldRenderer:
         self.fields: dict[str, ObjectFields] = dict(getattr(fields, "objects", fields))
         self.options = options or LightFieldOptions()
         self.atlas = make_atlas(ctx, self.fields)
+        try:
+            self._make(ctx, scene)
+        except BaseException:  # (a device that refuses a part, a scene refused: nothing is kept)
+            self.release()
+            raise
+
+    def _make(self, ctx: moderngl.Context, scene: Scene | None) -> None:
+        """The renderer's parts after its atlas, then ``scene``'s check where it is given."""
         self._shaders = ShaderCache(ctx)
         self.tables = SceneTables(ctx, self.fields, self.atlas)
         self._checked: int | None = None  # (check_scene: the lights' count it last passed)
@@ -698,15 +706,12 @@ class LightFieldRenderer:
         return out
 
     def release(self) -> None:
-        self._fullscreen.release()
-        self._release_fbo()
-        self.occlusion.release_all()
-        self.shading.release()
-        self.gbuffer.release()
-        self.mesh_shadows.release()
-        self.field_shadows.release()
-        self.mesh_pass.release()
-        self.bounds.release()
-        self.tables.release()
-        self.shaders.release()
-        self.atlas.release()
+        """Free the GL objects of every part (those made, where the making was refused)."""
+        made = self.__dict__
+        if "_fbo" in made:
+            self._release_fbo()
+        for name in ("_fullscreen", "occlusion", "shading", "gbuffer", "mesh_shadows", "field_shadows",
+                     "mesh_pass", "bounds", "tables", "_shaders", "atlas"):  # fmt: skip
+            part = made.get(name)
+            if part is not None:
+                (part.release_all if name == "occlusion" else part.release)()

@@ -82,8 +82,9 @@ ALLOCATIONS = ("texture", "depth_texture", "renderbuffer", "depth_renderbuffer")
 
 def refuse_allocations(monkeypatch, which) -> list[tuple]:
     """A driver out of memory (GL_OUT_OF_MEMORY, which moderngl does not report) just after an
-    image allocation that ``which(method, size, dtype)`` picks (``ALLOCATIONS``' methods):
-    ``ctx.error`` reads it once, as GL's error flag. Returns the (method, size) refused."""
+    image allocation that ``which(method, size, dtype)`` picks (``ALLOCATIONS``' methods), or
+    a buffer's (``which("buffer", (bytes,), None)``): ``ctx.error`` reads it once, as GL's
+    error flag. Returns the (method, size) refused."""
     refused: list[tuple] = []
     pending = [False]
     error = moderngl.Context.error
@@ -97,6 +98,16 @@ def refuse_allocations(monkeypatch, which) -> list[tuple]:
             return _made(ctx, size, *a, **k)
 
         monkeypatch.setattr(moderngl.Context, method, allocate)
+    made_buffer = moderngl.Context.buffer
+
+    def buffer(ctx, data=None, *a, **k):
+        size = (len(memoryview(data).cast("B")) if data is not None else int(k.get("reserve", 0)),)
+        if which("buffer", size, None):
+            pending[0] = True
+            refused.append(("buffer", size))
+        return made_buffer(ctx, data, *a, **k)
+
+    monkeypatch.setattr(moderngl.Context, "buffer", buffer)
 
     def read(ctx):
         if pending[0]:

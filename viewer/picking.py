@@ -25,6 +25,7 @@ from lightslab.core.geometry import gl_bytes
 from lightslab.core.scene import Scene
 from lightslab.gl.context import bind_default_framebuffer
 from lightslab.gl.gpu_mesh import GpuMeshCache
+from lightslab.gl.resources import check_made
 from lightslab.gl.shaders import ShaderCache
 from lightslab.render.lf_geometry import model_matrices
 from lightslab.viewer.camera_control import view_proj
@@ -75,8 +76,9 @@ class Picker:
         self.shaders = shaders
         self._color = ctx.texture((WINDOW, WINDOW), 1, dtype="f4")
         self._depth = ctx.depth_renderbuffer((WINDOW, WINDOW))
-        self._fbo = ctx.framebuffer(color_attachments=[self._color], depth_attachment=self._depth)
         self._sphere = ctx.buffer(uv_sphere().tobytes())
+        check_made(ctx, "the viewer's picking window", (self._color, self._depth, self._sphere))
+        self._fbo = ctx.framebuffer(color_attachments=[self._color], depth_attachment=self._depth)
         self._sphere_vao: moderngl.VertexArray | None = None
         self._program: moderngl.Program | None = None
         self.drawn = 0

@@ -1,12 +1,22 @@
-"""``gl.resources``: the bytes a texture, renderbuffer or buffer's format gives, and the GPU
-memory of named parts found by walking what they keep."""
+"""``gl.resources``: the bytes a texture, renderbuffer or buffer's format gives, the GPU
+memory of named parts found by walking what they keep, and allocations the device refuses."""
 
 from __future__ import annotations
 
 import dataclasses
+import re
+from pathlib import Path
 
-from lightslab.core.scene import Scene
+import pytest
+from scenes import refuse_allocations
+
+from lightslab.core.errors import GLLimitError
+from lightslab.core.mesh import load_object_mesh
+from lightslab.core.scene import ObjectDesc, Scene
+from lightslab.gl.gpu_mesh import GpuMeshCache
 from lightslab.gl.resources import resource_bytes, resources_by_part
+
+ASSETS = Path(__file__).resolve().parents[2] / "lightslab" / "assets"
 
 
 @dataclasses.dataclass
@@ -57,3 +67,34 @@ def test_parts_count_what_they_reach_once(gl_clean):
     finally:
         for obj in (fbo, color, depth, shared, inner.kept[0]):
             obj.release()
+
+
+def test_a_mesh_the_device_has_no_memory_for_is_refused_whole(gl_clean, monkeypatch):
+    """A driver out of memory for a textured mesh's texture: the upload is refused naming the
+    mesh, its part, its sizes and MiB, and nothing of it stays (the parts before it, the
+    part's buffers); with memory again the same cache uploads it."""
+    truck = ObjectDesc(name="truck", mesh=ASSETS / "CesiumMilkTruck.glb")
+    mesh = load_object_mesh(truck)
+    textured = next(i for i, p in enumerate(mesh.parts) if p.texture is not None)
+    h, w = mesh.parts[textured].texture.shape[:2]
+    cache = GpuMeshCache(gl_clean)
+    before = gl_clean.info  # (the context stays usable)
+    try:
+        refused = refuse_allocations(
+            monkeypatch, lambda method, size, dtype: size == (w, h) and dtype == "f2"
+        )
+        with pytest.raises(GLLimitError) as e:
+            cache.for_object(truck)
+        assert refused == [("texture", (w, h))]
+        assert re.search(
+            rf"the mesh '[^']*CesiumMilkTruck\.glb', part {textured} \([\d,]+ vertices, [\d,]+ triangles, a {w}x{h} "
+            r"texture\): .* \d+\.\d MiB \(GL_OUT_OF_MEMORY\); simplify it",
+            str(e.value),
+        ), str(e.value)
+        assert len(cache) == 0 and cache.byte_size == 0
+        monkeypatch.undo()
+        assert gl_clean.error == "GL_NO_ERROR" and gl_clean.info == before
+        gpu = cache.for_object(truck)
+        assert len(gpu.parts) == len(mesh.parts) and gpu.parts[textured].texture is not None
+    finally:
+        cache.release()

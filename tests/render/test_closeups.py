@@ -10,14 +10,16 @@ beyond the figure measured on llvmpipe (Mesa 22.3), and the bounds the fallback 
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
-from scenes import assert_as_fresh
+from scenes import assert_as_fresh, refuse_allocations
 
 from lightslab.bake.baker import bake_scene
 from lightslab.bench import closeup as B
 from lightslab.bench import closeup_scenes as C
+from lightslab.core.mesh import load_object_mesh
 from lightslab.image import detail
 from lightslab.image.metrics import flip, psnr
 from lightslab.render import lf_mesh_shadows as M
@@ -229,6 +231,41 @@ def test_an_object_without_its_mesh_file_stays_a_field(ctx, tmp_path, capsys):
     assert err.count("bracket stays drawn from its fields") == 1
     assert r.last_stats["mesh_objects"] == 0
     assert np.array_equal(img, again) and np.any(img != np.float32(s.background))
+
+
+def test_an_object_whose_mesh_the_device_refuses_stays_a_field(ctx, tmp_path, capsys, monkeypatch):
+    """A driver out of memory for a close object's mesh: that object is drawn from its
+    fields, stderr naming the mesh, its part and its size, and nothing of it is kept on the
+    GPU; with memory again, a fresh renderer draws the mesh."""
+    scene = C.closeup_scene(tmp_path / "meshes")
+    scene = dataclasses.replace(scene, objects=[o for o in scene.objects if o.name == "bracket"])
+    fields = bake_scene(scene, ctx=ctx, uv=4, st=16, progress=False)
+    s = B.magnified(scene, "bracket")
+    vertices = len(load_object_mesh(scene.objects[0]).parts[0].positions)
+    refused = refuse_allocations(
+        monkeypatch, lambda method, size, dtype: method == "buffer" and size == (vertices * 44,)
+    )
+    r = LightFieldRenderer(ctx, fields)
+    try:
+        img = r.render(s, 160, 120)
+        assert refused and r.last_stats["mesh_objects"] == 0 and len(r.mesh_pass.meshes) == 0
+        monkeypatch.undo()
+        assert np.array_equal(img, r.render(s, 160, 120))  # (the object stays a field while it stays)
+    finally:
+        r.release()
+    err = capsys.readouterr().err
+    assert err.count("bracket stays drawn from its fields") == 1
+    assert re.search(
+        r"the mesh '[^']*bracket\.ply', part 0 \([\d,]+ vertices, [\d,]+ triangles\): .* KiB \(GL_OUT_OF_MEMORY\); simplify",
+        err,
+    )
+    assert np.any(img != np.float32(s.background))
+    fresh = LightFieldRenderer(ctx, fields)
+    try:
+        fresh.render(s, 160, 120)
+        assert fresh.last_stats["mesh_objects"] == 1
+    finally:
+        fresh.release()
 
 
 @pytest.fixture(scope="module")

@@ -21,8 +21,11 @@ from lightslab.bench.crowd_scene import crowd_scene
 from lightslab.core.errors import GLLimitError, LightslabError
 from lightslab.core.scene import BakeSettings, Light
 from lightslab.gl.gpu_mesh import GpuMeshCache
+from lightslab.gl.resources import resources_by_part
 from lightslab.image.metrics import compare
 from lightslab.render import lf_field_shadows as F
+from lightslab.render import lightfield
+from lightslab.render.lf_tables import capacity
 from lightslab.render.lightfield import LightFieldOptions, LightFieldRenderer
 from lightslab.render.truth import TruthRenderer
 
@@ -228,6 +231,44 @@ def test_a_cap_on_the_maps_memory_shrinks_their_faces(gl_clean, crowds):
     for cap in (64, 24):
         assert seen[cap][1] <= cap * 2**20 and seen[cap][2] <= 0.04, cap
     assert seen[1][2] <= 0.04  # (the volumes)
+
+
+def test_tables_the_device_has_no_memory_for_are_refused(gl_clean, crowds, monkeypatch):
+    """A driver out of memory for the scene's tables (uniform blocks sized from the device):
+    the renderer is refused, naming them and their rows, and what it had made (the fields'
+    atlas) is released; so is it for a scene refused at the making."""
+    base, fields = crowds[16]
+    atlases = []
+
+    def atlas(*a, **k):
+        atlases.append(make(*a, **k))
+        return atlases[-1]
+
+    make = lightfield.make_atlas
+    monkeypatch.setattr(lightfield, "make_atlas", atlas)
+    rows = capacity(gl_clean).objects
+    refused = refuse_allocations(monkeypatch, lambda method, size, dtype: size == (rows * 64,))
+    with pytest.raises(
+        GLLimitError,
+        match=rf"the scene's tables \({rows:,} objects, \d+ lights\): .*MiB \(GL_OUT_OF_MEMORY\)",
+    ):
+        LightFieldRenderer(gl_clean, fields, base)
+    assert refused and refused[0] == ("buffer", (rows * 64,))
+    assert resources_by_part({"atlas": atlases[0]})["atlas"] == 0
+    monkeypatch.undo()  # (memory again)
+    monkeypatch.setattr(lightfield, "make_atlas", atlas)
+    bad = base.copy()
+    bad.objects = [*bad.objects, dataclasses.replace(bad.objects[-1], name="unbaked")]
+    with pytest.raises(LightslabError, match="no fields for object.s. unbaked"):
+        LightFieldRenderer(gl_clean, fields, bad)
+    assert len(atlases) == 2 and resources_by_part({"atlas": atlases[1]})["atlas"] == 0
+    monkeypatch.undo()
+    assert gl_clean.error == "GL_NO_ERROR"
+    r = LightFieldRenderer(gl_clean, fields, base)
+    try:
+        assert_as_fresh(gl_clean, fields, base, r.render(base, W, H), (W, H))
+    finally:
+        r.release()
 
 
 def test_an_allocation_the_device_refuses_is_named(gl_clean, crowds, monkeypatch):
