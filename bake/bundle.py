@@ -315,6 +315,12 @@ def _write_objects(root: Path, prepared: list[_Prepared], temps: list[Path], mad
             made.append(final)
 
 
+def unwritable(path: Path, e: OSError) -> BundleError:
+    """The error for a bundle folder ``path`` that cannot be made or written (not a folder,
+    not writable), naming what the OS refused."""
+    return BundleError(f"{path}: cannot write the bundle there ({e.strerror}: {e.filename})")
+
+
 def _write_fresh(path: Path, prepared: list[_Prepared]) -> dict:
     parent = path.parent
     try:
@@ -326,8 +332,8 @@ def _write_fresh(path: Path, prepared: list[_Prepared]) -> dict:
                 break
             except FileExistsError:  # pragma: no cover - 32 random bits collided
                 continue
-    except OSError as e:  # (a folder that cannot hold it: not a folder, not writable)
-        raise BundleError(f"{path}: cannot write the bundle there ({e.strerror}: {e.filename})") from None
+    except OSError as e:
+        raise unwritable(path, e) from None
     share_containers(prepared)
     try:
         (staging / OBJECTS_DIR).mkdir()

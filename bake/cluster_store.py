@@ -43,6 +43,7 @@ from lightslab.bake.bundle import (
     prepare_objects,
     publish_staging,
     tool_version,
+    unwritable,
     write_new_file,
 )
 from lightslab.bake.bundle_format import (
@@ -109,8 +110,8 @@ def open_staging(out: Path) -> Iterator[Path]:
     try:
         (staging / OBJECTS_DIR).mkdir(parents=True, exist_ok=True)
         (staging / DONE_DIR).mkdir(exist_ok=True)
-    except OSError as e:  # (a folder that cannot hold it: not a folder, not writable)
-        raise BundleError(f"{out}: cannot write the bundle there ({e.strerror}: {e.filename})") from None
+    except OSError as e:
+        raise unwritable(out, e) from None
     fd = os.open(staging, os.O_RDONLY)
     try:
         if fcntl is not None:
