@@ -70,6 +70,14 @@ SCREEN_DENSITY = 4.0
 receivers at a slant: a margin over 1)."""
 FIT_HALF_ANGLE_DEG = 60.0
 """Casters within this half angle of one axis from the light get a fitted frustum."""
+SPLIT_DENSITY = 4.0
+"""A light's casters that need within this factor of the most map texels per radian that any
+of them needs may get a tile of their own (``near_split``)..."""
+SPLIT_MOST = 8
+"""... at most this many of them (the most that fit, ``SPLIT_GAIN``)..."""
+SPLIT_GAIN = 2.0
+"""... where they fit a frustum of at most half the angle of the light's whole one (a cube's
+face: 45 degrees), in a tile at least twice as fine there."""
 CASTER_HALF_ANGLE_DEG = 35.0
 """An object casts from its mesh only where its bounding sphere fits this half angle seen
 from every light (a floor or a wall around the lights keeps its field's shadows: a plane's
@@ -84,11 +92,12 @@ MAX_MAPPED_LIGHTS = 16
 TILE_ROWS = 6
 """vec4 rows per tile: view-projection columns, rect, (near, far, texel per unit distance,
 light index)."""
-MAX_TILES = 6 * MAX_MAPPED_LIGHTS
+MAX_TILES = 7 * MAX_MAPPED_LIGHTS
+"""A cube's faces and a frustum of its finest casters (``near_split``) a light."""
 BLOCK_LIGHTS = 64
 """Lights the block's per-light rows cover (the renderer's most: ``MAX_VISIBILITY`` x 4)."""
 BLOCK_BYTES = MAX_TILES * TILE_ROWS * 16 + BLOCK_LIGHTS * 16
-"""``MeshShadowBlock`` (mesh_shadow.glsl): 10 KiB, within GL's 16 KiB minimum block size."""
+"""``MeshShadowBlock`` (mesh_shadow.glsl): 11.5 KiB, within GL's 16 KiB minimum block size."""
 BLOCK_BINDING = 7
 """Its binding point, after the scene's blocks (``SceneTables.BLOCKS``)."""
 
@@ -166,7 +175,9 @@ class MeshShadowPlan:
     """Per light, whether it has a tile (its mesh casters skip the field lookups)."""
     tiles: np.ndarray = field(default_factory=lambda: np.zeros((0, TILE_ROWS, 4), dtype=np.float32))
     light_tiles: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), dtype=np.float32))
-    """Per light: (first tile, number of tiles: 0, 1 or 6)."""
+    """Per light: (first tile, number of tiles: 0, 1 or 6) of its tile group, then those of
+    its finest casters' own frustum where they have one (``near_split``; else 0, 0): each
+    caster is in one group."""
     instances: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
     """(caster, tile) of every caster drawn into a tile it meets."""
     triangles: int = 0
@@ -352,27 +363,90 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
     out.mapped[unseen] = True  # (no tile: light_tiles' count stays 0)
     if not chosen:
         return out
+    brightest = list(chosen)
     chosen, frusta = lights_in, frusta_in
+    # per light its tile groups: (faces, near, far, tan_half, meets, texels a side)
+    groups, t = {}, 0
+    for li, (faces, near, far, tan_half, meets, _) in zip(chosen, frusta, strict=True):
+        groups[li] = [(faces, near, far, tan_half, meets, sizes[t])]
+        t += len(faces)
+    for li in brightest:  # the finest casters' own tiles, where the atlas has room left
+        split = near_split(pos[li], c, r, on_screen, seen[li], groups[li][0], sizes)
+        if split is not None:
+            groups[li], sizes = split
+    sizes = [g[5] for li in chosen for g in groups[li] for _ in g[0]]
+    rank = np.argsort(-np.array(sizes), kind="stable")
+    corners = pack_squares([sizes[i] for i in rank])
     place = [(0, 0)] * len(sizes)
     for k, i in enumerate(rank):
         place[i] = corners[k]
     tiles = np.zeros((len(sizes), TILE_ROWS, 4), dtype=np.float32)
     instances = []
     t = 0
-    for li, (faces, near, far, tan_half, meets, _) in zip(chosen, frusta, strict=True):
-        out.light_tiles[li] = (t, len(faces), 0, 0)
-        for vp, m in zip(faces, meets, strict=True):
-            s = sizes[t]
-            tiles[t, 0:4] = np.asarray(vp, dtype=np.float64).T  # columns
-            tiles[t, 4] = (*place[t], s, s)
-            tiles[t, 5] = (near, far, 2.0 * tan_half / s, li)
-            instances += [(int(j), t) for j in casters[m]]
-            t += 1
+    for li in chosen:
+        row = []
+        for faces, near, far, tan_half, meets, s in groups[li]:
+            row += [t, len(faces)]
+            for vp, m in zip(faces, meets, strict=True):
+                tiles[t, 0:4] = np.asarray(vp, dtype=np.float64).T  # columns
+                tiles[t, 4] = (*place[t], s, s)
+                tiles[t, 5] = (near, far, 2.0 * tan_half / s, li)
+                instances += [(int(j), t) for j in casters[m]]
+                t += 1
+        out.light_tiles[li] = (row + [0, 0])[:4]
     out.mapped[chosen] = True
     out.tiles = tiles
     out.instances = np.array(instances, dtype=np.int64).reshape(-1, 2)
-    out.triangles = spent
+    out.triangles = int(sum(tri[m].sum() for li in chosen for g in groups[li] for m in g[4]))
     return out
+
+
+def near_split(light: np.ndarray, centres: np.ndarray, radii: np.ndarray, screen_radius: np.ndarray,
+               members: np.ndarray, whole: tuple, sizes: list[int]) -> tuple[list[tuple], list[int]] | None:  # fmt: skip
+    """A light's tile group ``whole`` ((faces, near, far, tan_half, meets, texels a side),
+    over its casters ``members``) split in two where that is finer for its finest casters
+    and coarser for none: (the two groups, the atlas' tile sizes with the new tile's), else
+    None. The casters are ranked by the map texels per radian they need (``SCREEN_DENSITY``
+    texels per pixel they span on screen); of the first of them, within ``SPLIT_DENSITY`` of
+    the first's need and at most ``SPLIT_MOST``, the most that fit a frustum of at most
+    1 / ``SPLIT_GAIN`` of the whole one's angle get a tile of their own, at least
+    ``SPLIT_GAIN`` times as fine as the whole one there, where it fits in what the atlas'
+    ``sizes`` leave free; the others keep the whole one's texels, on a frustum fitted to
+    them alone where that is one of as many faces and no wider. A close-up's near object gets a tile of
+    its own, its texels many times finer, while the crowd around it keeps its share."""
+    faces, near, far, tan_half, meets, size = whole
+    held = np.flatnonzero(members)
+    if len(held) < 2:
+        return None
+    light = np.asarray(light, dtype=np.float64)
+    d = np.linalg.norm(centres[held] - light, axis=1)
+    angle = np.arcsin(np.clip(radii[held] / np.maximum(d, 1e-12), 0.0, 1.0))
+    density = screen_radius[held] / np.maximum(angle, 1e-9)
+    rank = np.argsort(-density, kind="stable")
+    first = min(int((density * SPLIT_DENSITY >= density.max()).sum()), SPLIT_MOST, len(held) - 1)
+    for k in range(first, 0, -1):
+        fine = np.zeros(len(members), dtype=bool)
+        fine[held[rank[:k]]] = True
+        f_faces, f_near, f_far, f_tan = light_frustums(light, centres[fine], radii[fine])
+        if len(f_faces) != 1 or SPLIT_GAIN * math.atan(f_tan) > math.atan(tan_half):
+            continue
+        dist = np.linalg.norm(centres[fine] - light, axis=1)
+        s = tile_size(screen_radius[fine], radii[fine], dist, f_tan, FIT)
+        least = SPLIT_GAIN * size * math.atan(f_tan) / math.atan(tan_half)  # texels as fine as asked
+        while s >= max(least, SHARED_MIN_TILE):
+            grown = [*sizes, s]
+            if pack_squares(sorted(grown, reverse=True)) is not None:
+                rest = members & ~fine
+                r_faces, r_near, r_far, r_tan = light_frustums(light, centres[rest], radii[rest])
+                if len(r_faces) != len(faces) or r_tan > tan_half:  # (the whole one's holds them too)
+                    r_faces, r_near, r_far, r_tan = faces, near, far, tan_half
+                r_meets = [spheres_in(vp, centres, radii) & rest for vp in r_faces]
+                f_meets = [spheres_in(f_faces[0], centres, radii) & fine]
+                return [(r_faces, r_near, r_far, r_tan, r_meets, size),
+                        (f_faces, f_near, f_far, f_tan, f_meets, s)], grown  # fmt: skip
+            s //= 2
+        return None
+    return None
 
 
 class MeshShadowPass:

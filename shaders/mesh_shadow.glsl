@@ -5,9 +5,10 @@
 // The tiles, one std140 block (MeshShadowPlan.block): per tile its world -> clip matrix, its
 // rect in the atlas (x, y, width, height in texels) and (near, far, a map texel's width per
 // unit of distance, light index); per light its first tile and number of tiles (0: none,
-// 1: a fitted frustum, 6: a cube).
+// 1: a fitted frustum, 6: a cube), then those of its finest casters' own frustum (0 tiles:
+// none), which hold other casters than the first group's.
 
-#define MESH_SHADOW_TILES 96
+#define MESH_SHADOW_TILES 112
 #define MESH_SHADOW_LIGHTS 64
 
 layout(std140) uniform MeshShadowBlock {
@@ -23,18 +24,13 @@ uniform sampler2D u_mesh_map;   // per texel: the nearest caster's distance in i
 const float MESH_NORMAL_OFFSET = 1.5;  // map texels P moves along its normal at grazing light (no acne)
 const float MESH_DEPTH_BIAS = 1.0;     // and map texels of distance it gives up
 
-// Visibility of P (world; nf its unit normal, moved along it toward the light) from light l
-// through the mesh casters' map, percentage-closer over the four nearest map texels; a texel
-// counts where the dither threshold thr (lf_dither.glsl) draws its caster's mesh. 1 when the
-// light has no tile or P lies outside it.
-float mesh_visibility(int l, vec3 p, vec3 nf, float thr) {
-    if (l >= NUM_LIGHTS) return 1.0;
-    ivec4 lt = light_tiles[l];
-    int n = lt.y;
+// Visibility of P (world; nf its unit normal, moved along it toward the light) through the
+// casters of tile group (t, n) of the light at `light`, percentage-closer over the four
+// nearest map texels; a texel counts where the dither threshold thr (lf_dither.glsl) draws
+// its caster's mesh. 1 where the group has no tile or P lies outside it.
+float mesh_group_visibility(int t, int n, vec3 light, vec3 p, vec3 nf, float thr) {
     if (n == 0) return 1.0;
-    vec3 light = lights[l].position_type.xyz;
     vec3 d = p - light;
-    int t = lt.x;
     if (n == 6) {   // cube faces in CUBE_FACES order: +x, -x, +y, -y, +z, -z
         vec3 a = abs(d);
         t += a.x >= a.y && a.x >= a.z ? (d.x >= 0.0 ? 0 : 1) : (a.y >= a.z ? (d.y >= 0.0 ? 2 : 3) : (d.z >= 0.0 ? 4 : 5));
@@ -65,5 +61,16 @@ float mesh_visibility(int l, vec3 p, vec3 nf, float thr) {
     vec4 hit = step(dist, vec4(ref)) * vec4(greaterThan(share, vec4(thr)));
     vec4 w = vec4((1.0 - fr.x) * (1.0 - fr.y), fr.x * (1.0 - fr.y), (1.0 - fr.x) * fr.y, fr.x * fr.y);
     return 1.0 - dot(hit, w);
+}
+
+// Visibility of P from light l through the mesh casters' maps: the darker of its two tile
+// groups' (each caster is in one). 1 when the light has no tile.
+float mesh_visibility(int l, vec3 p, vec3 nf, float thr) {
+    if (l >= NUM_LIGHTS) return 1.0;
+    ivec4 lt = light_tiles[l];
+    if (lt.y == 0) return 1.0;
+    vec3 light = lights[l].position_type.xyz;
+    float vis = mesh_group_visibility(lt.x, lt.y, light, p, nf, thr);
+    return lt.w == 0 ? vis : min(vis, mesh_group_visibility(lt.z, lt.w, light, p, nf, thr));
 }
 #endif

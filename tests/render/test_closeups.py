@@ -70,6 +70,30 @@ def test_closeup_at_1280x720(closeups, truth, name):
     assert pf < 34.0  # the negative control: measured 31.1 / 30.1 / 32.4 dB
 
 
+@pytest.mark.parametrize("name", ["gear", "bracket"])
+def test_a_near_object_under_one_light_gets_a_shadow_tile_of_its_own(closeups, truth, monkeypatch, name):
+    """Seen close under one light, with the atlas' room to spare, the near object's shadows
+    come from a tile of its own (``near_split``), as fine as it needs, and come closer to
+    the exact renderer's than from the light's one tile around every caster."""
+    scene, _, r = closeups
+    s = dataclasses.replace(C.object_closeup(scene, name), lights=scene.lights[:1])
+    size = (640, 360)
+    ref = truth.render(s, *size)
+    split = _lf(r, s, size)
+    held = r.mesh_shadows._plan[3]
+    monkeypatch.setattr(M, "SPLIT_MOST", 0)
+    r.mesh_shadows._plan = None  # (the plan is kept while its inputs stay)
+    whole = _lf(r, s, size)
+    assert held.light_tiles[0, 3] == 1 and r.mesh_shadows._plan[3].light_tiles[0, 3] == 0
+    r.mesh_shadows._plan = None
+    a, b = flip(ref, split), flip(ref, whole)
+    print(
+        f"{name}: FLIP {a:.4f} with its own tile, {b:.4f} without; {psnr(ref, split):.2f} / {psnr(ref, whole):.2f} dB"
+    )
+    # measured 0.0070 / 0.0081 (gear), 0.0057 / 0.0065 (bracket) at 640x360
+    assert a <= 0.95 * b and psnr(ref, split) >= psnr(ref, whole) + 0.5
+
+
 def test_mesh_shadow_plan_kept_while_still(closeups, monkeypatch):
     """The mesh casters' shadow plan is made once while the scene and camera stand still,
     again when the camera or a light moves; each frame is a fresh renderer's, byte for

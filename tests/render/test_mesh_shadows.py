@@ -143,9 +143,11 @@ def test_sixteen_cubes_share_the_atlas():
     centres = np.array([[3.0 * np.cos(i), 2.0, 3.0 * np.sin(i)] for i in range(16)])  # at the lights
     n = len(centres)
     p = M.plan(_scene(16), np.ones(n, bool), centres, np.full(n, 0.3), np.full(n, 10), np.full(n, 500.0))
-    assert p.mapped.all() and len(p.tiles) == 96
+    assert p.mapped.all() and (p.light_tiles[:, 1] == 6).all()
+    assert len(p.tiles) == 96 + p.light_tiles[:, 3].sum()  # (and their finest casters' where room is left)
     rects = [tuple(int(v) for v in t[4][[0, 1, 2]]) for t in p.tiles]
-    assert max(r[2] for r in rects) <= 256 and min(r[2] for r in rects) >= M.SHARED_MIN_TILE
+    cubes = [int(t) + k for t in p.light_tiles[:, 0] for k in range(6)]
+    assert max(rects[t][2] for t in cubes) <= 256 and min(r[2] for r in rects) >= M.SHARED_MIN_TILE
     for i, a in enumerate(rects):
         assert a[0] + a[2] <= M.ATLAS[0] and a[1] + a[2] <= M.ATLAS[1]
         assert not any(_overlap(a, b) for b in rects[i + 1 :])
@@ -291,3 +293,71 @@ def test_a_spots_tiles_hold_the_casters_in_its_cone():
     coned = M.plan(*args, may_cast=occluder_mask(scene.lights, centres, radii), view_proj=view)
     assert int(everything.light_tiles[0, 1]) == 6 and int(coned.light_tiles[0, 1]) == 1
     assert coned.instances[:, 0].tolist() == [0] and coned.triangles == 100
+
+
+def _near_and_crowd():
+    """A light over a near caster large on screen and a ring of small far ones around it
+    (a wide frustum): (scene, casts, centres, radii, triangles, screen radii)."""
+    ring = [
+        [4.0 * np.cos(a), 0.3, 4.0 * np.sin(a)] for a in np.linspace(0.0, 2.0 * np.pi, 12, endpoint=False)
+    ]
+    centres = np.array([[0.5, 0.3, 0.5], *ring])
+    n = len(centres)
+    radii = np.full(n, 0.3)
+    screen = np.r_[1500.0, np.full(n - 1, 20.0)]
+    scene = Scene(objects=[], lights=[Light("sun", position=(0.0, 3.0, 0.0))])
+    return scene, np.ones(n, bool), centres, radii, np.full(n, 100), screen
+
+
+def test_the_finest_casters_get_a_tile_of_their_own_where_the_atlas_has_room():
+    """A near caster needing far finer texels than the crowd around it gets a fitted frustum
+    of its own (``near_split``), at least ``SPLIT_GAIN`` times as fine there, drawn into that
+    tile alone; the others keep their tile's size on a frustum of theirs; nothing is drawn
+    twice, and without the split the plan is the whole one."""
+    args = _near_and_crowd()
+    whole = M.plan(*args)
+    monkey_most = M.SPLIT_MOST
+    try:
+        M.SPLIT_MOST = 0
+        off = M.plan(*args)
+    finally:
+        M.SPLIT_MOST = monkey_most
+    assert off.light_tiles[0].tolist()[2:] == [0, 0]
+    first, count, fine, fines = (int(v) for v in whole.light_tiles[0])
+    assert fines == 1 and count == int(off.light_tiles[0, 1])
+    held = whole.instances[whole.instances[:, 1] == fine, 0].tolist()
+    assert held == [0] and 0 not in whole.instances[whole.instances[:, 1] != fine, 0]
+    light = np.array(args[0].lights[0].position)
+    d0 = np.linalg.norm(args[2][0] - light)
+    texel = lambda p, t: p.tiles[t, 5, 2] * d0  # noqa: E731 (a map texel's width at the caster)
+    was = [t for t in range(len(off.tiles)) if 0 in off.instances[off.instances[:, 1] == t, 0]]
+    assert texel(whole, fine) * M.SPLIT_GAIN <= min(texel(off, t) for t in was)
+    assert [int(s) for s in whole.tiles[first : first + count, 4, 2]] == [int(s) for s in off.tiles[:, 4, 2]]
+    assert whole.triangles <= off.triangles and len(np.unique(whole.instances, axis=0)) == len(
+        whole.instances
+    )
+    rects = [tuple(int(v) for v in t[4][[0, 1, 2]]) for t in whole.tiles]
+    for i, a in enumerate(rects):
+        assert not any(_overlap(a, b) for b in rects[i + 1 :])
+
+
+def test_a_full_atlas_keeps_one_tile_group_a_light():
+    """Where the lights' tiles fill the atlas (two fitted frustums of ``FIT`` texels), no light
+    splits: the plan is the one without splits (the atlas' texels are not taken from the
+    other casters)."""
+    grid = [[x, 0.3, z] for x in (-1.5, -0.5, 0.5, 1.5) for z in (-1.5, 0.0, 1.5)]
+    centres = np.array([[0.2, 0.3, 0.2], *grid])
+    n = len(centres)
+    screen = np.r_[3000.0, np.full(n - 1, 400.0)]
+    scene = Scene(objects=[], lights=[Light(f"l{i}", position=(0.5 * i, 4.0, 0.0)) for i in range(2)])
+    args = (scene, np.ones(n, bool), centres, np.full(n, 0.3), np.full(n, 100), screen)
+    p = M.plan(*args)
+    monkey_most = M.SPLIT_MOST
+    try:
+        M.SPLIT_MOST = 0
+        off = M.plan(*args)
+    finally:
+        M.SPLIT_MOST = monkey_most
+    assert [int(t[4][2]) for t in off.tiles] == [M.FIT, M.FIT] and p.mapped.all()
+    assert np.array_equal(p.tiles, off.tiles) and np.array_equal(p.instances, off.instances)
+    assert np.array_equal(p.light_tiles, off.light_tiles)
