@@ -94,6 +94,20 @@ def test_a_near_object_under_one_light_gets_a_shadow_tile_of_its_own(closeups, t
     assert a <= 0.95 * b and psnr(ref, split) >= psnr(ref, whole) + 0.5
 
 
+def test_the_mesh_shadow_block_is_the_size_its_shaders_declare(closeups):
+    """``MeshShadowPlan.block``'s bytes (``BLOCK_BYTES``: ``MAX_TILES`` tiles and
+    ``BLOCK_LIGHTS`` lights) are the size of mesh_shadow.glsl's block as the GL lays it out."""
+    scene, _, r = closeups
+    s = C.view(scene, "closeup_gear")
+    _lf(r, s, (160, 90))
+    prog = r.mesh_shadows.program(r._defines(s))
+    assert (
+        prog["MeshShadowBlock"].size
+        == M.BLOCK_BYTES
+        == len(M.MeshShadowPlan(mapped=np.zeros(1, bool)).block())
+    )
+
+
 def test_mesh_shadow_plan_kept_while_still(closeups, monkeypatch):
     """The mesh casters' shadow plan is made once while the scene and camera stand still,
     again when the camera or a light moves; each frame is a fresh renderer's, byte for
