@@ -309,19 +309,15 @@ def _near_and_crowd():
     return scene, np.ones(n, bool), centres, radii, np.full(n, 100), screen
 
 
-def test_the_finest_casters_get_a_tile_of_their_own_where_the_atlas_has_room():
+def test_the_finest_casters_get_a_tile_of_their_own_where_the_atlas_has_room(monkeypatch):
     """A near caster needing far finer texels than the crowd around it gets a fitted frustum
     of its own (``near_split``), at least ``SPLIT_GAIN`` times as fine there, drawn into that
     tile alone; the others keep their tile's size on a frustum of theirs; nothing is drawn
     twice, and without the split the plan is the whole one."""
     args = _near_and_crowd()
     whole = M.plan(*args)
-    monkey_most = M.SPLIT_MOST
-    try:
-        M.SPLIT_MOST = 0
-        off = M.plan(*args)
-    finally:
-        M.SPLIT_MOST = monkey_most
+    monkeypatch.setattr(M, "SPLIT_MOST", 0)
+    off = M.plan(*args)
     assert off.light_tiles[0].tolist()[2:] == [0, 0]
     first, count, fine, fines = (int(v) for v in whole.light_tiles[0])
     assert fines == 1 and count == int(off.light_tiles[0, 1])
@@ -341,7 +337,7 @@ def test_the_finest_casters_get_a_tile_of_their_own_where_the_atlas_has_room():
         assert not any(_overlap(a, b) for b in rects[i + 1 :])
 
 
-def test_a_full_atlas_keeps_one_tile_group_a_light():
+def test_a_full_atlas_keeps_one_tile_group_a_light(monkeypatch):
     """Where the lights' tiles fill the atlas (two fitted frustums of ``FIT`` texels), no light
     splits: the plan is the one without splits (the atlas' texels are not taken from the
     other casters)."""
@@ -352,12 +348,8 @@ def test_a_full_atlas_keeps_one_tile_group_a_light():
     scene = Scene(objects=[], lights=[Light(f"l{i}", position=(0.5 * i, 4.0, 0.0)) for i in range(2)])
     args = (scene, np.ones(n, bool), centres, np.full(n, 0.3), np.full(n, 100), screen)
     p = M.plan(*args)
-    monkey_most = M.SPLIT_MOST
-    try:
-        M.SPLIT_MOST = 0
-        off = M.plan(*args)
-    finally:
-        M.SPLIT_MOST = monkey_most
+    monkeypatch.setattr(M, "SPLIT_MOST", 0)
+    off = M.plan(*args)
     assert [int(t[4][2]) for t in off.tiles] == [M.FIT, M.FIT] and p.mapped.all()
     assert np.array_equal(p.tiles, off.tiles) and np.array_equal(p.instances, off.instances)
     assert np.array_equal(p.light_tiles, off.light_tiles)
