@@ -412,8 +412,9 @@ def near_split(light: np.ndarray, centres: np.ndarray, radii: np.ndarray, screen
     1 / ``SPLIT_GAIN`` of the whole one's angle get a tile of their own, at least
     ``SPLIT_GAIN`` times as fine as the whole one there, where it fits in what the atlas'
     ``sizes`` leave free; the others keep the whole one's texels, on a frustum fitted to
-    them alone where that is one of as many faces and no wider. A close-up's near object gets a tile of
-    its own, its texels many times finer, while the crowd around it keeps its share."""
+    them alone where that is one of as many faces and no wider. A close-up's near object
+    gets a tile of its own, its texels many times finer, while the crowd around it keeps
+    its share."""
     faces, near, far, tan_half, meets, size = whole
     held = np.flatnonzero(members)
     if len(held) < 2:
