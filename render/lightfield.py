@@ -159,6 +159,12 @@ def _gl_mat(m: np.ndarray) -> np.ndarray:
     return np.asarray(m, dtype=np.float32).T.reshape(16)
 
 
+FRAME_COUNTS = ("mesh_objects", "mesh_triangles", "mesh_shadow_triangles", "mesh_shadow_lights",
+                "field_map_lights", "field_map_boxes", "field_map_face", "shadow_volumes")  # fmt: skip
+"""Counts of drawn things ``last_stats`` holds after any frame, a frame of no objects too
+(which sets every count it holds, these and the last frame's, to 0)."""
+
+
 class LightFieldRenderer:
     """Renders scenes whose objects are in ``fields`` (a Bundle or a dict name -> ObjectFields):
     the three passes (``gbuffer``, ``occlusion``, ``shading``) over the scene's tables."""
@@ -602,9 +608,9 @@ class LightFieldRenderer:
         self.ctx.viewport = (0, 0, width, height)
         fbo.clear(*(float(x) for x in scene.background), 1.0)
         counter.add()
-        for key in ("mesh_objects", "mesh_triangles", "mesh_shadow_triangles", "mesh_shadow_lights",
-                    "field_map_lights", "field_map_boxes", "field_map_face", "shadow_volumes"):  # fmt: skip
-            self.last_stats[key] = 0
+        for key in {*self.last_stats, *FRAME_COUNTS}:  # (the last frame's counts: none left stale)
+            if not key.endswith("_ms"):
+                self.last_stats[key] = 0
 
     def _gbuffer_targets(self, width: int, height: int) -> moderngl.Framebuffer:
         """The G-buffer at this size; a new one (a new depth) drops the passes' targets made on

@@ -418,13 +418,19 @@ def test_a_scene_of_no_objects_shows_its_background(gl_clean, small_fields):
     scene = small_scene()
     r = LightFieldRenderer(gl_clean, small_fields, scene)
     try:
+        r.options = LightFieldOptions(field_maps="on")  # (counts the default frame leaves 0)
         r.render(scene, 40, 30)
+        r.render(scene, 40, 30)
+        assert r.last_stats["field_maps_kept"] == 1
+        r.options = LightFieldOptions()
         empty = scene.copy()
         empty.objects = []
         empty.background = (0.1, 0.2, 0.3)
         out = r.render_buffers(empty, 48, 36)
         assert np.allclose(out["color"], np.float32(empty.background)) and (out["object"] == -1).all()
-        assert r.last_stats["mesh_objects"] == 0 and r.last_stats["shadow_volumes"] == 0
+        counts = {k: v for k, v in r.last_stats.items() if not k.endswith("_ms")}
+        assert counts and not any(counts.values()), counts  # (every count of drawn things, none stale)
+        assert {"mesh_objects", "shadow_volumes", "near_volumes", "field_map_lights"} <= counts.keys()
         assert gl_clean.error == "GL_NO_ERROR"
         assert_as_fresh(gl_clean, small_fields, scene, r.render(scene, 48, 36), (48, 36))
     finally:
