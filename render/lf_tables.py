@@ -26,7 +26,7 @@ from lightslab.bake.fields import ObjectFields
 from lightslab.core import slab as S
 from lightslab.core.errors import LightslabError
 from lightslab.core.geometry import trs_and_inverses
-from lightslab.core.scene import Scene, SeenList
+from lightslab.core.scene import Scene, SeenList, check_objects
 from lightslab.gl.resources import check_made
 from lightslab.render import lf_geometry
 from lightslab.render.field_atlas import FieldAtlas
@@ -153,11 +153,13 @@ _ROTATION = operator.attrgetter("rotation")
 _SCALE = operator.attrgetter("scale")
 
 
-def poses(objects: list) -> np.ndarray:
-    """(n, 8) float64: per object its translation, rotation (x, y, z, w) and scale, read a
-    field at a time over the list in C (no Python loop per object). Raises ``LightslabError``
-    naming the first object whose placement is not 3, 4 and 1 finite numbers, whose rotation
-    is 0 or whose scale is not > 0."""
+def poses(scene_objects: list, rows: list[int] | None = None) -> np.ndarray:
+    """(n, 8) float64: per object (of ``rows``; None: all) its translation, rotation (x, y,
+    z, w) and scale, read a field at a time over the list in C (no Python loop per object).
+    The first object whose placement is not 3, 4 and 1 finite numbers, whose rotation is 0
+    or whose scale is not > 0 is refused by ``check_objects`` (its index in the scene, name,
+    field and value)."""
+    objects = scene_objects if rows is None else [scene_objects[j] for j in rows]
     n = len(objects)
     out = np.full((n, 8), np.nan)
     try:
@@ -180,11 +182,9 @@ def poses(objects: list) -> np.ndarray:
                 out[i] = np.nan
     bad = np.flatnonzero(~np.isfinite(out).all(axis=1) | ~(out[:, 7] > 0) | ~out[:, 3:7].any(axis=1))
     if len(bad):
+        check_objects(scene_objects, [int(bad[0]) if rows is None else rows[int(bad[0])]])  # (the same rules)
         ob = objects[int(bad[0])]
-        raise LightslabError(
-            f"object {ob.name!r}: translation {ob.translation!r}, rotation {ob.rotation!r} "
-            f"and scale {ob.scale!r} must be 3, 4 and 1 finite numbers, the rotation not 0, the scale > 0"
-        )
+        raise LightslabError(f"object {ob.name!r}: a placement no renderer can draw")
     return out
 
 
@@ -437,11 +437,10 @@ class SceneTables:
         if changed is None or len(changed) * MOVED_SHARE > len(last.poses):
             return None
         rows = changed.tolist()
-        objects = [scene.objects[j] for j in rows]
         names = last.table.names
-        if any(ob.name != names[j] for ob, j in zip(objects, rows, strict=True)):
+        if any(scene.objects[j].name != names[j] for j in rows):
             return None  # (a name: the table changes)
-        at = poses(objects)
+        at = poses(scene.objects, rows)
         differ = (at != last.poses[changed]).any(axis=1)
         return changed[differ], at[differ]
 

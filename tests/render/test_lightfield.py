@@ -558,7 +558,7 @@ def test_refusals(gl_clean, small_fields, monkeypatch):
             kept = getattr(o, field)
             setattr(o, field, value)
             for renderer in (r, fresh):  # (r: the one object edited since its last frame)
-                with pytest.raises(LightslabError, match=f"object '{o.name}'.*scale > 0"):
+                with pytest.raises(LightslabError, match=rf"objects\[5\] \('{o.name}'\)\.{field}: expected"):
                     renderer.render(edited, 32, 32)
             setattr(o, field, kept)
         assert np.array_equal(r.render(edited, 32, 32), fresh.render(edited, 32, 32))
