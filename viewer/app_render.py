@@ -234,6 +234,17 @@ class FrameDrawing:
         step = min(max(math.sqrt(target / seconds), 0.8), 1.15)
         self._dyn_scale = min(1.0, max(MIN_ADAPTIVE_SCALE, scale * step))
 
+    def slot_rects(self) -> dict[str, tuple[int, int, int, int]]:
+        """(x, y, w, h) in framebuffer pixels of each slot the view shows: "a" alone, or "a"
+        and "b" side by side or both over the whole window (the split slider's)."""
+        w, h = self.fb_size
+        compare = self.state.view.compare
+        if compare == "side":
+            return {"a": (0, 0, w // 2, h), "b": (w // 2, 0, w - w // 2, h)}
+        if compare == "split":
+            return {"a": (0, 0, w, h), "b": (0, 0, w, h)}
+        return {"a": (0, 0, w, h)}
+
     def custom_background(self) -> None:
         """Runner callback before the GUI is drawn: render the views and show them."""
         w, h = self.fb_size
@@ -245,12 +256,7 @@ class FrameDrawing:
             self._last_change = now
         changing = now - self._last_change < IDLE_REFINE_SECONDS
         scale = self.render_scale(changing)
-        if view.compare == "side":
-            rects = {"a": (0, 0, w // 2, h), "b": (w // 2, 0, w - w // 2, h)}
-        elif view.compare == "split":
-            rects = {"a": (0, 0, w, h), "b": (0, 0, w, h)}
-        else:
-            rects = {"a": (0, 0, w, h)}
+        rects = self.slot_rects()
         scene = st.display_scene()
         self._rendered_this_frame = {}
         renderers = {"a": view.renderer, "b": view.compare_renderer}

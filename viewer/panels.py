@@ -421,7 +421,7 @@ class Panels:
                     )
         front = v.slots["a"].front
         if front is not None and v.slots["a"].renderer != "exact":
-            full = v.fb_size[0] // (2 if v.state.view.compare == "side" else 1)  # (pixels, as the target's)
+            full = v.slot_rects()["a"][2]  # (pixels, as the target's)
             if front.size[0] < full:
                 parts.append(f"resolution {100 * front.size[0] / full:.0f} %")
         if v.shader_error:
