@@ -353,3 +353,50 @@ def test_a_full_atlas_keeps_one_tile_group_a_light(monkeypatch):
     assert [int(t[4][2]) for t in off.tiles] == [M.FIT, M.FIT] and p.mapped.all()
     assert np.array_equal(p.tiles, off.tiles) and np.array_equal(p.instances, off.instances)
     assert np.array_equal(p.light_tiles, off.light_tiles)
+
+
+def test_random_splits_keep_every_caster_once_and_the_tiles_apart(monkeypatch):
+    """Over random crowds, lights and screen sizes: each light's casters are each in one of
+    its groups (a caster's instances of one light all in one group's tiles), every tile lies
+    in the atlas apart from the others, no tile of the plan without splits is smaller with
+    them, and a light that splits gives its finest casters a tile at least ``SPLIT_GAIN``
+    times as fine as before."""
+    rng = np.random.default_rng(11)
+    split_seen = 0
+    for trial in range(60):
+        n = int(rng.integers(2, 30))
+        centres = np.c_[rng.uniform(-4, 4, n), rng.uniform(0.1, 1.0, n), rng.uniform(-4, 4, n)]
+        radii = rng.uniform(0.05, 0.5, n)
+        screen = rng.uniform(5.0, 3000.0, n) ** rng.uniform(0.5, 1.0)
+        lights = [Light(f"l{i}", position=(*rng.uniform(-3, 3, 1), 3.0 + i * 0.1, *rng.uniform(-3, 3, 1)))
+                  for i in range(int(rng.integers(1, 6)))]  # fmt: skip
+        args = (Scene(objects=[], lights=lights), np.ones(n, bool), centres, radii, np.full(n, 50), screen)
+        p = M.plan(*args)
+        with monkeypatch.context() as m:
+            m.setattr(M, "SPLIT_MOST", 0)
+            off = M.plan(*args)
+        assert np.array_equal(p.mapped, off.mapped), trial
+        rects = [tuple(int(v) for v in t[4][[0, 1, 2]]) for t in p.tiles]
+        for i, a in enumerate(rects):
+            assert a[0] + a[2] <= M.ATLAS[0] and a[1] + a[2] <= M.ATLAS[1], trial
+            assert not any(_overlap(a, b) for b in rects[i + 1 :]), trial
+        for li in np.flatnonzero(p.mapped):
+            first, count, fine, fines = (int(v) for v in p.light_tiles[li])
+            o_first, o_count = (int(v) for v in off.light_tiles[li, :2])
+            assert count == o_count and p.tiles[first, 4, 2] >= off.tiles[o_first, 4, 2], trial
+            assert p.tiles[first, 5, 2] <= off.tiles[o_first, 5, 2] * (1 + 1e-6), trial  # (no coarser)
+            of_light = p.instances[
+                np.isin(p.instances[:, 1], np.r_[first : first + count, fine : fine + fines])
+            ]
+            where = {}
+            for j, t in of_light.tolist():
+                in_fine = fines > 0 and fine <= t < fine + fines
+                assert where.setdefault(j, in_fine) == in_fine, trial  # (one group a caster)
+            if fines:
+                split_seen += 1
+                light = np.array(lights[li].position)
+                for j in of_light[of_light[:, 1] == fine, 0]:
+                    d = np.linalg.norm(centres[j] - light)
+                    was = off.tiles[o_first, 5, 2] * d
+                    assert p.tiles[fine, 5, 2] * d * M.SPLIT_GAIN <= was * (1 + 1e-6), trial
+    assert split_seen >= 5
