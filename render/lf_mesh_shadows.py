@@ -425,28 +425,45 @@ def near_split(light: np.ndarray, centres: np.ndarray, radii: np.ndarray, screen
     density = screen_radius[held] / np.maximum(angle, 1e-9)
     rank = np.argsort(-density, kind="stable")
     first = min(int((density * SPLIT_DENSITY >= density.max()).sum()), SPLIT_MOST, len(held) - 1)
-    for k in range(first, 0, -1):
-        fine = np.zeros(len(members), dtype=bool)
-        fine[held[rank[:k]]] = True
-        f_faces, f_near, f_far, f_tan = light_frustums(light, centres[fine], radii[fine])
-        if len(f_faces) != 1 or SPLIT_GAIN * math.atan(f_tan) > math.atan(tan_half):
-            continue
-        dist = np.linalg.norm(centres[fine] - light, axis=1)
-        s = tile_size(screen_radius[fine], radii[fine], dist, f_tan, FIT)
-        least = SPLIT_GAIN * size * math.atan(f_tan) / math.atan(tan_half)  # texels as fine as asked
-        while s >= max(least, SHARED_MIN_TILE):
-            grown = [*sizes, s]
-            if pack_squares(sorted(grown, reverse=True)) is not None:
-                rest = members & ~fine
-                r_faces, r_near, r_far, r_tan = light_frustums(light, centres[rest], radii[rest])
-                if len(r_faces) != len(faces) or r_tan > tan_half:  # (the whole one's holds them too)
-                    r_faces, r_near, r_far, r_tan = faces, near, far, tan_half
-                r_meets = [spheres_in(vp, centres, radii) & rest for vp in r_faces]
-                f_meets = [spheres_in(f_faces[0], centres, radii) & fine]
-                return [(r_faces, r_near, r_far, r_tan, r_meets, size),
-                        (f_faces, f_near, f_far, f_tan, f_meets, s)], grown  # fmt: skip
-            s //= 2
+    free = ATLAS[0] * ATLAS[1] - sum(t * t for t in sizes)
+    if first < 1 or free < SHARED_MIN_TILE**2:
         return None
+    # the half angle of ``light_frustums``' fitted frustum around each first k of them, at once
+    top = held[rank[:first]]
+    u = (centres[top] - light) / d[rank[:first], None]
+    axes = np.cumsum(u, axis=0)
+    axes /= np.maximum(np.linalg.norm(axes, axis=1, keepdims=True), 1e-300)
+    spread = np.arccos(np.clip(axes @ u.T, -1.0, 1.0)) + angle[rank[:first]]
+    half = np.max(np.where(np.tri(first, dtype=bool), spread, -np.inf), axis=1)
+    clear = np.minimum.accumulate(d[rank[:first]] - radii[top]) > 0.0  # (no light inside a sphere)
+    fits = clear & (half <= math.radians(FIT_HALF_ANGLE_DEG))
+    fits &= SPLIT_GAIN * np.arctan(np.tan(half * 1.02 + 1e-4)) <= math.atan(tan_half)
+    if not fits.any():
+        return None
+    k = int(np.flatnonzero(fits)[-1])  # (the most that fit)
+    smallest = max(SPLIT_GAIN * size * (half[k] * 1.02 + 1e-4) / math.atan(tan_half), SHARED_MIN_TILE)
+    if (2 ** math.ceil(math.log2(smallest))) ** 2 > free:
+        return None  # (no tile as fine as asked fits in what is left)
+    fine = np.zeros(len(members), dtype=bool)
+    fine[top[: k + 1]] = True
+    f_faces, f_near, f_far, f_tan = light_frustums(light, centres[fine], radii[fine])
+    if len(f_faces) != 1 or SPLIT_GAIN * math.atan(f_tan) > math.atan(tan_half):
+        return None  # (the same test, for that prefix alone: it differs at most by rounding)
+    dist = np.linalg.norm(centres[fine] - light, axis=1)
+    s = tile_size(screen_radius[fine], radii[fine], dist, f_tan, FIT)
+    least = SPLIT_GAIN * size * math.atan(f_tan) / math.atan(tan_half)  # texels as fine as asked
+    while s >= max(least, SHARED_MIN_TILE):
+        grown = [*sizes, s]
+        if s * s <= free and pack_squares(sorted(grown, reverse=True)) is not None:
+            rest = members & ~fine
+            r_faces, r_near, r_far, r_tan = light_frustums(light, centres[rest], radii[rest])
+            if len(r_faces) != len(faces) or r_tan > tan_half:  # (the whole one's holds them too)
+                r_faces, r_near, r_far, r_tan = faces, near, far, tan_half
+            r_meets = [spheres_in(vp, centres, radii) & rest for vp in r_faces]
+            f_meets = [spheres_in(f_faces[0], centres, radii) & fine]
+            return [(r_faces, r_near, r_far, r_tan, r_meets, size),
+                    (f_faces, f_near, f_far, f_tan, f_meets, s)], grown  # fmt: skip
+        s //= 2
     return None
 
 
