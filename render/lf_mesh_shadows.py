@@ -32,6 +32,7 @@ from __future__ import annotations
 import hashlib
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import moderngl
 import numpy as np
@@ -113,6 +114,26 @@ def mesh_casters(lights: np.ndarray, share: np.ndarray, centres: np.ndarray, rad
     return (np.asarray(share) > 0.0) & fits.all(axis=0)
 
 
+def _padded(half: float | np.ndarray) -> float | np.ndarray:
+    """A fitted frustum's half angle around casters spanning ``half`` (radians): a margin, so
+    that no caster's edge falls on the tile's border."""
+    return half * 1.02 + 1e-4
+
+
+class TileGroup(NamedTuple):
+    """A light's tiles for some of its casters: one fitted frustum or a cube's six faces."""
+
+    faces: list[np.ndarray]
+    """World -> clip matrices (``light_frustums``)."""
+    near: float
+    far: float
+    tan_half: float
+    meets: list[np.ndarray]
+    """Per face, the casters its frustum meets (masks over the plan's casters)."""
+    size: int
+    """Texels per side of its tiles."""
+
+
 def light_frustums(light: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> tuple[list[np.ndarray], float, float, float]:  # fmt: skip
     """A light's map around the casters' bounding spheres: (world -> clip matrices: one fitted
     frustum, or six cube faces in ``CUBE_FACES`` order; near; far; the tangent of the
@@ -130,7 +151,7 @@ def light_frustums(light: np.ndarray, centres: np.ndarray, radii: np.ndarray) ->
             cos_c = np.clip((rel @ axis) / d, -1.0, 1.0)
             half = float(np.max(np.arccos(cos_c) + np.arcsin(np.clip(radii / d, 0.0, 1.0))))
             if half <= math.radians(FIT_HALF_ANGLE_DEG):
-                half = half * 1.02 + 1e-4
+                half = _padded(half)
                 up = (0.0, 1.0, 0.0) if abs(axis[1]) < 0.9 else (1.0, 0.0, 0.0)
                 view = look_at(light, light + axis, up)
                 near = 0.5 * closest
@@ -327,7 +348,7 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
         dist = np.linalg.norm(c[m_seen] - pos[li], axis=1)
         base = FIT if len(faces) == 1 else FACE
         size = tile_size(on_screen[m_seen], r[m_seen], dist, tan_half, base)
-        frusta.append((faces, near, far, tan_half, meets, size))
+        frusta.append(TileGroup(faces, near, far, tan_half, meets, size))
         if field_texel is not None:  # the tile size whose texel at the casters is their fields'
             fine_from[int(li)] = float(
                 np.median(2.0 * tan_half * dist / np.maximum(field_texel[m_seen], 1e-12))
@@ -340,8 +361,8 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
         scale = 1
         while True:
             sizes = []
-            for faces, *_, size in frusta_in:
-                sizes += [max(SHARED_MIN_TILE, size // scale)] * len(faces)
+            for g in frusta_in:
+                sizes += [max(SHARED_MIN_TILE, g.size // scale)] * len(g.faces)
             rank = np.argsort(-np.array(sizes), kind="stable")
             corners = pack_squares([sizes[i] for i in rank])
             if corners is not None or max(sizes) <= SHARED_MIN_TILE:
@@ -349,7 +370,7 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
             scale *= 2
         drop = len(chosen) - 1
         if corners is not None:
-            first = np.r_[0, np.cumsum([len(f[0]) for f in frusta_in])]
+            first = np.r_[0, np.cumsum([len(g.faces) for g in frusta_in])]
             coarse = [
                 li
                 for li, t in zip(lights_in, first, strict=False)
@@ -358,23 +379,22 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
             if not coarse:
                 break
             drop = max(chosen.index(li) for li in coarse)  # the least bright of them
-        spent -= int(sum(tri[m].sum() for m in frusta[drop][4]))
+        spent -= int(sum(tri[m].sum() for m in frusta[drop].meets))
         chosen, frusta = chosen[:drop] + chosen[drop + 1 :], frusta[:drop] + frusta[drop + 1 :]
     out.mapped[unseen] = True  # (no tile: light_tiles' count stays 0)
     if not chosen:
         return out
     brightest = list(chosen)
     chosen, frusta = lights_in, frusta_in
-    # per light its tile groups: (faces, near, far, tan_half, meets, texels a side)
-    groups, t = {}, 0
-    for li, (faces, near, far, tan_half, meets, _) in zip(chosen, frusta, strict=True):
-        groups[li] = [(faces, near, far, tan_half, meets, sizes[t])]
-        t += len(faces)
+    groups, t = {}, 0  # per light its tile groups, at their shared sizes
+    for li, g in zip(chosen, frusta, strict=True):
+        groups[li] = [g._replace(size=sizes[t])]
+        t += len(g.faces)
     for li in brightest:  # the finest casters' own tiles, where the atlas has room left
         split = near_split(pos[li], c, r, on_screen, seen[li], groups[li][0], sizes)
         if split is not None:
             groups[li], sizes = split
-    sizes = [g[5] for li in chosen for g in groups[li] for _ in g[0]]
+    sizes = [g.size for li in chosen for g in groups[li] for _ in g.faces]
     rank = np.argsort(-np.array(sizes), kind="stable")
     corners = pack_squares([sizes[i] for i in rank])
     place = [(0, 0)] * len(sizes)
@@ -397,25 +417,25 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
     out.mapped[chosen] = True
     out.tiles = tiles
     out.instances = np.array(instances, dtype=np.int64).reshape(-1, 2)
-    out.triangles = int(sum(tri[m].sum() for li in chosen for g in groups[li] for m in g[4]))
+    out.triangles = int(sum(tri[m].sum() for li in chosen for g in groups[li] for m in g.meets))
     return out
 
 
 def near_split(light: np.ndarray, centres: np.ndarray, radii: np.ndarray, screen_radius: np.ndarray,
-               members: np.ndarray, whole: tuple, sizes: list[int]) -> tuple[list[tuple], list[int]] | None:  # fmt: skip
-    """A light's tile group ``whole`` ((faces, near, far, tan_half, meets, texels a side),
-    over its casters ``members``) split in two where that is finer for its finest casters
-    and coarser for none: (the two groups, the atlas' tile sizes with the new tile's), else
-    None. The casters are ranked by the map texels per radian they need (``SCREEN_DENSITY``
-    texels per pixel they span on screen); of the first of them, within ``SPLIT_DENSITY`` of
-    the first's need and at most ``SPLIT_MOST``, the most that fit a frustum of at most
-    1 / ``SPLIT_GAIN`` of the whole one's angle get a tile of their own, at least
-    ``SPLIT_GAIN`` times as fine as the whole one there, where it fits in what the atlas'
-    ``sizes`` leave free; the others keep the whole one's texels, on a frustum fitted to
-    them alone where that is one of as many faces and no wider. A close-up's near object
-    gets a tile of its own, its texels many times finer, while the crowd around it keeps
-    its share."""
-    faces, near, far, tan_half, meets, size = whole
+               members: np.ndarray, whole: TileGroup, sizes: list[int]) -> tuple[list[TileGroup], list[int]] | None:  # fmt: skip
+    """A light's tile group ``whole`` over its casters ``members`` split in two where that is
+    finer for its finest casters and coarser for none: (the two groups, the atlas' tile
+    sizes with the new tile's), else None. The casters are ranked by the map texels per
+    radian they need (``SCREEN_DENSITY`` texels per pixel they span on screen); of the first
+    of them, within ``SPLIT_DENSITY`` of the first's need and at most ``SPLIT_MOST``, the
+    most that fit a frustum of at most 1 / ``SPLIT_GAIN`` of the whole one's angle get a
+    tile of their own, at least ``SPLIT_GAIN`` times as fine as the whole one there, where
+    it fits in what the atlas' ``sizes`` leave free; the others keep the whole one's
+    texels, on a frustum fitted to them alone where that is one of as many faces and no
+    wider. A close-up's near object gets a tile of its own, its texels many times finer,
+    while the crowd around it keeps its share. The prefixes' half angles are found at once,
+    by ``light_frustums``' fit."""
+    faces, near, far, tan_half, _, size = whole
     held = np.flatnonzero(members)
     if len(held) < 2:
         return None
@@ -437,22 +457,22 @@ def near_split(light: np.ndarray, centres: np.ndarray, radii: np.ndarray, screen
     half = np.max(np.where(np.tri(first, dtype=bool), spread, -np.inf), axis=1)
     clear = np.minimum.accumulate(d[rank[:first]] - radii[top]) > 0.0  # (no light inside a sphere)
     fits = clear & (half <= math.radians(FIT_HALF_ANGLE_DEG))
-    fits &= SPLIT_GAIN * np.arctan(np.tan(half * 1.02 + 1e-4)) <= math.atan(tan_half)
+    fits &= SPLIT_GAIN * _padded(half) <= math.atan(tan_half)
     if not fits.any():
         return None
     k = int(np.flatnonzero(fits)[-1])  # (the most that fit)
-    smallest = max(SPLIT_GAIN * size * (half[k] * 1.02 + 1e-4) / math.atan(tan_half), SHARED_MIN_TILE)
-    if (2 ** math.ceil(math.log2(smallest))) ** 2 > free:
-        return None  # (no tile as fine as asked fits in what is left)
+    # the fewest texels a side as fine as asked there (its half angle is ``_padded(half[k])``)
+    least = max(SPLIT_GAIN * size * _padded(half[k]) / math.atan(tan_half), SHARED_MIN_TILE)
+    if (2 ** math.ceil(math.log2(least))) ** 2 > free:
+        return None  # (no such tile fits in what is left)
     fine = np.zeros(len(members), dtype=bool)
     fine[top[: k + 1]] = True
     f_faces, f_near, f_far, f_tan = light_frustums(light, centres[fine], radii[fine])
-    if len(f_faces) != 1 or SPLIT_GAIN * math.atan(f_tan) > math.atan(tan_half):
-        return None  # (the same test, for that prefix alone: it differs at most by rounding)
+    if len(f_faces) != 1:
+        return None  # (the same fit, for that prefix alone: it differs at most by rounding)
     dist = np.linalg.norm(centres[fine] - light, axis=1)
     s = tile_size(screen_radius[fine], radii[fine], dist, f_tan, FIT)
-    least = SPLIT_GAIN * size * math.atan(f_tan) / math.atan(tan_half)  # texels as fine as asked
-    while s >= max(least, SHARED_MIN_TILE):
+    while s >= least:
         grown = [*sizes, s]
         if s * s <= free and pack_squares(sorted(grown, reverse=True)) is not None:
             rest = members & ~fine
@@ -461,8 +481,8 @@ def near_split(light: np.ndarray, centres: np.ndarray, radii: np.ndarray, screen
                 r_faces, r_near, r_far, r_tan = faces, near, far, tan_half
             r_meets = [spheres_in(vp, centres, radii) & rest for vp in r_faces]
             f_meets = [spheres_in(f_faces[0], centres, radii) & fine]
-            return [(r_faces, r_near, r_far, r_tan, r_meets, size),
-                    (f_faces, f_near, f_far, f_tan, f_meets, s)], grown  # fmt: skip
+            return [TileGroup(r_faces, r_near, r_far, r_tan, r_meets, size),
+                    TileGroup(f_faces, f_near, f_far, f_tan, f_meets, s)], grown  # fmt: skip
         s //= 2
     return None
 
