@@ -161,8 +161,8 @@ def _gl_mat(m: np.ndarray) -> np.ndarray:
 
 FRAME_COUNTS = ("mesh_objects", "mesh_triangles", "mesh_shadow_triangles", "mesh_shadow_lights",
                 "field_map_lights", "field_map_boxes", "field_map_face", "shadow_volumes")  # fmt: skip
-"""Counts of drawn things ``last_stats`` holds after any frame, a frame of no objects too
-(which sets every count it holds, these and the last frame's, to 0)."""
+"""Counts of drawn things ``last_stats`` holds from the start; every frame sets each count it
+holds to 0 before its passes set theirs (a pass a frame skips leaves none stale)."""
 
 
 class LightFieldRenderer:
@@ -227,7 +227,7 @@ class LightFieldRenderer:
         self.no_self = np.zeros(0, dtype=bool)
         """Per object of the last frame, whether it provably casts no shadow on what the camera
         sees of it (``lf_geometry.no_self_shadow``): its pixels skip the self-shadow lookup."""
-        self.last_stats: dict[str, float] = {}
+        self.last_stats: dict[str, float] = dict.fromkeys(FRAME_COUNTS, 0)
         self.last_frame_stats: dict[str, float] = {}
         """Of the last ``render_to``: "draws", the GL draw and clear calls it issued (flat in
         objects and lights: a draw per lighting class, per visibility group and program and
@@ -372,6 +372,10 @@ class LightFieldRenderer:
     ) -> None:
         self.check_scene(scene)
         self._checks.check(scene)
+        stats = self.last_stats
+        for key in stats:  # (every count the last frame left, 0 until this one sets it again)
+            if not key.endswith("_ms"):
+                stats[key] = 0
         defines = self._defines(scene)
         if not scene.objects:  # the background alone: no surface to draw or light
             self._background(scene, fbo, width, height, counter)
@@ -494,8 +498,6 @@ class LightFieldRenderer:
         self.gbuffer.draw(
             gprog, gback, self.bounds, gdraws, inside, footprint <= o.box_proxy_px, width, height, counter
         )
-        self.last_stats["mesh_objects"] = 0
-        self.last_stats["mesh_triangles"] = 0
         if share.any():
             # the meshes of the objects in view (their sides and far plane: the pass clamps
             # depth, so what lies before the near plane is drawn); the others draw no pixel
@@ -533,9 +535,7 @@ class LightFieldRenderer:
         clock.lap("gbuffer_ms")
 
         # The shadow maps of the objects that cast from their meshes (lf_mesh_shadows).
-        self.last_stats["mesh_shadow_triangles"] = 0
         self.last_stats["mesh_shadow_lights"] = int(shadow_plan.mapped.sum())
-        self.last_stats["mesh_shadow_maps_kept"] = 0
         if defines["MESH_SHADOWS"]:
             self.last_stats["mesh_shadow_triangles"] = self.mesh_shadows.draw(
                 scene,
@@ -601,16 +601,14 @@ class LightFieldRenderer:
         self, scene: Scene, fbo: moderngl.Framebuffer, width: int, height: int, counter: DrawCounter
     ) -> None:
         """A frame of no objects: ``fbo`` cleared to the background, the G-buffer to no
-        surface (``render_buffers`` reads it), every count of drawn things 0."""
+        surface (``render_buffers`` reads it); every count of drawn things stays the 0 the
+        frame starts it at."""
         self._gbuffer_targets(width, height)
         self.gbuffer.clear(counter)
         fbo.use()
         self.ctx.viewport = (0, 0, width, height)
         fbo.clear(*(float(x) for x in scene.background), 1.0)
         counter.add()
-        for key in {*self.last_stats, *FRAME_COUNTS}:  # (the last frame's counts: none left stale)
-            if not key.endswith("_ms"):
-                self.last_stats[key] = 0
 
     def _gbuffer_targets(self, width: int, height: int) -> moderngl.Framebuffer:
         """The G-buffer at this size; a new one (a new depth) drops the passes' targets made on
