@@ -115,6 +115,16 @@ class SeenList:
             return read[2]
         return versions(items)
 
+    def look(self, items: list, share: int = 1) -> tuple[np.ndarray, np.ndarray | None]:
+        """The caller's look at a list ``same`` found other: (the items' ``versions``, the
+        indices of those ``changed``), the indices None where no list was seen, one of another
+        length, or more than one item in ``share`` changed (the caller then reads them all)."""
+        now = self.versions(items)
+        changed = self.changed(items, now)
+        if changed is not None and len(changed) * share > len(items):
+            changed = None
+        return now, changed
+
     def see(self, items: list, now: np.ndarray | None = None) -> None:
         """``items`` seen; ``now``: their ``versions``, where the caller read them (for
         ``changed``) with no edit since."""
@@ -312,8 +322,7 @@ def _check_changed(seen: SeenList, items: list, check) -> None:
     (all where it saw none, or a list of another length); then seen."""
     if seen.same(items):
         return
-    now = seen.versions(items)
-    changed = seen.changed(items, now)
+    now, changed = seen.look(items)
     check(items, None if changed is None else changed.tolist())
     seen.see(items, now)
 

@@ -150,9 +150,8 @@ class MeshPass:
         if self._seen.same(scene.objects):
             return
         objects, last = scene.objects, self._looks
-        now = self._seen.versions(objects)
-        changed = self._seen.changed(objects, now) if last is not None else None
-        if changed is not None and len(changed) * MOVED_SHARE <= len(objects):  # (those alone)
+        now, changed = self._seen.look(objects, MOVED_SHARE)
+        if changed is not None and last is not None:  # (those alone)
             looks, rows = refreshed(last, objects, changed.tolist(), _LOOK)
             pairs = [(looks[j], last[j]) for j in rows]
             differ = bool(rows)

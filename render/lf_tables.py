@@ -396,8 +396,8 @@ class SceneTables:
         last = self._placed
         if last is not None and self._unmoved.same(scene.objects):
             return last  # (the blocks hold its tables and matrices)
-        now = self._unmoved.versions(scene.objects)
-        few = self._few_changed(scene, now) if last is not None else None
+        now, changed = self._unmoved.look(scene.objects, MOVED_SHARE)
+        few = self._few_changed(scene, changed) if last is not None and changed is not None else None
         if few is not None:
             moved, at = few
         else:
@@ -427,15 +427,11 @@ class SceneTables:
         self._unmoved.see(scene.objects, now)
         return placed
 
-    def _few_changed(self, scene: Scene, now: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """The rows that moved of a list of the objects last placed where at most one in
-        ``MOVED_SHARE`` changed (``SeenList.changed``; ``now``: the objects' versions) and none
-        changed its name, and their ``poses``, found from those alone; None where every object
-        is read."""
+    def _few_changed(self, scene: Scene, changed: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The rows that moved of the objects last placed, of the few that ``changed``
+        (``SeenList.look``) where none changed its name, and their ``poses``, found from those
+        alone; None where every object is read."""
         last = self._placed
-        changed = self._unmoved.changed(scene.objects, now)
-        if changed is None or len(changed) * MOVED_SHARE > len(last.poses):
-            return None
         rows = changed.tolist()
         names = last.table.names
         if any(scene.objects[j].name != names[j] for j in rows):

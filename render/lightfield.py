@@ -271,10 +271,8 @@ class LightFieldRenderer:
         if self._checked == len(scene.lights):
             if self._checked_objects.same(scene.objects):
                 return  # (the objects and the number of lights last found fit)
-            now = self._checked_objects.versions(scene.objects)
-            changed = self._checked_objects.changed(scene.objects, now)
-            few = changed is not None and len(changed) * MOVED_SHARE <= len(scene.objects)
-            if few and all(scene.objects[j].name in self.fields for j in changed.tolist()):
+            now, changed = self._checked_objects.look(scene.objects, MOVED_SHARE)
+            if changed is not None and all(scene.objects[j].name in self.fields for j in changed.tolist()):
                 self._checked_objects.see(scene.objects, now)
                 return  # (as many objects as were found to fit; those that changed have fields)
         if not self.fields.keys() >= set(map(_NAME, scene.objects)):  # (one set test, in C)
