@@ -44,12 +44,12 @@ import numpy as np
 
 from lightslab.bake.bake_progress import NOTE_EACH_SHARED, ProgressBar, summary
 from lightslab.bake.fields import BYTES_PER_RAY, ObjectFields, SlabFields
-from lightslab.bake.sharing import bake_identity, share_equal_geometry
+from lightslab.bake.sharing import object_identity, share_equal_geometry
 from lightslab.core import slab as S
 from lightslab.core.color import srgb_encode
 from lightslab.core.errors import GLLimitError, LightslabError, SceneError
 from lightslab.core.hull import dop_extents
-from lightslab.core.mesh import MeshPart, ObjectMesh, load_object_mesh
+from lightslab.core.mesh import MeshPart, ObjectMesh
 from lightslab.core.scene import SLAB_NAMES, ObjectDesc, Scene
 from lightslab.gl.context import gl_limits, headless_context
 from lightslab.gl.resources import check_made
@@ -525,8 +525,9 @@ def bake_scene(
     to ``DEFAULT_SUPERSAMPLE``. Objects with the same mesh content (geometry and material) and
     the same bake settings are baked once and share the arrays (two identical arms). A mesh of
     one uniform colour is baked white and gets its colour as ``ObjectFields.tint``, so objects
-    of one geometry in any uniform colours share one bake; a textured object keeps its own
-    ambient field and shares identical geometry arrays (``bake.sharing``). With ``progress`` a
+    of one geometry in any uniform colours share one bake; a textured or vertex-coloured mesh
+    is baked with its ``albedo`` key at 1, the key its tint, so its objects in any albedo share
+    one bake; different bakes share identical geometry arrays (``bake.sharing``). With ``progress`` a
     bar and, with ``summary_table``, a table (object, rays, raw bytes, bake seconds) go to
     stderr.
     """
@@ -549,12 +550,11 @@ def bake_scene(
     out: dict[str, ObjectFields] = {}
     rows: list[tuple[str, int, int, float, str | None]] = []
     for obj in chosen:
-        mesh = load_object_mesh(obj)
         n_uv = obj.bake.uv if uv is None else uv
         n_st = obj.bake.st if st is None else st
         slab_ids = tuple(sorted({_slab_index(k) for k in obj.bake.slabs}))
         slab_st = obj.bake.resolutions(st)
-        ident = bake_identity(mesh)  # a uniform colour is baked white and becomes the tint
+        ident = object_identity(obj)  # baked white or with its albedo at 1, which is the tint
         key = (ident.hash, n_uv, n_st, slab_ids, ss, tuple(sorted(slab_st.items())))
         shared = done[key].name if key in done else None
         if shared is not None:

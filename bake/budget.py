@@ -47,12 +47,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from lightslab.bake.sharing import bake_identity
+from lightslab.bake.sharing import bake_identity, object_identity
 from lightslab.bake.vq_codec import block_grid, codeword_tile, texture_bytes
 from lightslab.bake.vq_train import VQSettings, ambient_cap
 from lightslab.core import slab as S
 from lightslab.core.errors import LightslabError
-from lightslab.core.mesh import ObjectMesh, load_object_mesh
+from lightslab.core.mesh import ObjectMesh
 from lightslab.core.packing import ATLAS_BYTES_PER_TEXEL, book_layout, pack_layers, pack_rects
 from lightslab.core.scene import SLAB_NAMES, Scene
 
@@ -451,7 +451,7 @@ def _groups(
     meshes: dict[tuple, tuple[ObjectMesh, list[int]]] = {}
     weight: dict[tuple, float] = {}
     for obj in scene.objects:
-        ident = bake_identity(load_object_mesh(obj))
+        ident = object_identity(obj)
         n_uv = obj.bake.uv if uv is None else uv
         slabs = sorted({SLAB_NAMES.index(s) for s in obj.bake.slabs})
         fixed = obj.bake.st_given or bool(obj.bake.slab_st)
@@ -532,10 +532,9 @@ def fit_budget(
     if budget_mib is None:
         total, seen = 0, set()
         for obj in scene.objects:
-            mesh = load_object_mesh(obj)
             n_uv = obj.bake.uv if uv is None else uv
             per = obj.bake.resolutions()
-            key = (bake_identity(mesh).hash, n_uv, tuple(per.items()))
+            key = (object_identity(obj).hash, n_uv, tuple(per.items()))
             if key not in seen:
                 seen.add(key)
                 total += sum(field_bytes(n_uv, st, 1) for st in per.values())

@@ -45,11 +45,10 @@ from lightslab.bake.cluster_store import (
     verify_container,
 )
 from lightslab.bake.cluster_task import CRASH_ONCE_ENV, bake_group
-from lightslab.bake.sharing import bake_identity
+from lightslab.bake.sharing import object_identity
 from lightslab.bake.vq import vq_summary
 from lightslab.bake.vq_train import VQSettings
 from lightslab.core.errors import BundleError, SceneError
-from lightslab.core.mesh import load_object_mesh
 from lightslab.core.scene import SLAB_NAMES, ObjectDesc, Scene
 
 COST_TRIANGLES = 10_000
@@ -102,8 +101,7 @@ class BakeReport:
 
 
 def _plan_one(obj: ObjectDesc, opts: BakeOptions) -> _Planned:
-    mesh = load_object_mesh(obj)
-    ident = bake_identity(mesh)  # a uniform colour: baked white, tinted
+    ident = object_identity(obj)  # baked white or with its albedo at 1, tinted
     uv = obj.bake.uv if opts.uv is None else opts.uv
     st = obj.bake.st if opts.st is None else opts.st
     slabs = sorted({SLAB_NAMES.index(s) for s in obj.bake.slabs})

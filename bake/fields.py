@@ -51,7 +51,9 @@ class ObjectFields:
     name: str
     mesh_hash: str
     """ObjectMesh.content_hash of the mesh the fields were baked from (geometry + material); for
-    fields baked white (a uniform colour, carried by ``tint``) ``bake.sharing.geometry_hash``."""
+    fields baked white (a uniform colour, carried by ``tint``) ``bake.sharing.geometry_hash``,
+    for a textured or vertex-coloured mesh baked with its albedo key at 1 (the key carried by
+    ``tint``) ``bake.sharing.TINTED_PREFIX`` + that mesh's content hash."""
     box_center: np.ndarray
     """(3,) float64: centre of the padded object-space box."""
     box_half: np.ndarray

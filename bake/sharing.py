@@ -12,13 +12,18 @@ kinds of sharing follow:
   white, the stored albedo is exactly 1 on every hit texel (supersampled silhouettes average
   hits only, and dilation spreads hit values), so tint × decoded albedo is the colour to the
   16-bit quantisation of the coloured bake.
-- **Same geometry, own albedo.** A textured or vertex-coloured object keeps its own ambient
-  field (tint 1); its geometry arrays are shared with any other bake of the same geometry and
-  settings whose geometry came out identical (``share_equal_geometry``), in memory.
+- **Textures and vertex colours, any albedo.** The albedo of a textured or vertex-coloured
+  object is its ``albedo`` key × texture × vertex colour, linear in the key. Such a mesh is
+  baked with the key at 1 (``load_object_mesh(obj, WHITE)``), and the key becomes the tint:
+  objects of one textured mesh in any albedo share one bake (``object_identity``). Its
+  geometry arrays are shared with any other bake of the same geometry and settings whose
+  geometry came out identical (``share_equal_geometry``), in memory: a vertex-coloured mesh
+  and the uniform one of its geometry bake their ambient fields apart, their geometry once.
 
-The identity of a white-baked field is ``geometry_hash`` (prefixed ``white-``, so it never
-equals an ``ObjectMesh.content_hash``); ``entry_tint`` tells whether a bundle entry with such
-a hash fits a scene object and with which tint.
+The identity of a white-baked field is ``geometry_hash`` (prefixed ``white-``), that of a
+textured or vertex-coloured one the content hash of its mesh with the key at 1 (prefixed
+``tinted-``), so neither equals an ``ObjectMesh.content_hash``; ``entry_tint`` tells whether
+a bundle entry with such a hash fits a scene object and with which tint.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ from lightslab.core.scene import ObjectDesc
 
 __all__ = [
     "INSTANCES_FEATURE",
+    "TINTED_PREFIX",
     "WHITE",
     "WHITE_PREFIX",
     "BakeIdentity",
@@ -42,6 +48,7 @@ __all__ = [
     "entry_tint",
     "geometry_hash",
     "instance_features",
+    "object_identity",
     "share_containers",
     "share_equal_geometry",
     "uniform_color",
@@ -49,6 +56,10 @@ __all__ = [
 
 WHITE_PREFIX = "white-"
 """Prefix of the mesh hash of fields baked white (tinted per object)."""
+
+TINTED_PREFIX = "tinted-"
+"""Prefix of the mesh hash of a textured or vertex-coloured mesh's fields baked with the
+object's ``albedo`` key at 1 (tinted per object by that key)."""
 
 WHITE = (1.0, 1.0, 1.0)
 
@@ -100,6 +111,13 @@ class BakeIdentity:
 _IDENTITIES: dict[str, BakeIdentity] = {}
 
 
+def _keyed(mesh: ObjectMesh, key: str) -> ObjectMesh:
+    """``mesh``'s parts under another identity: what ``bake_object`` records as its mesh_hash."""
+    keyed = ObjectMesh(name=mesh.name, parts=mesh.parts, bounds=mesh.bounds)
+    keyed.__dict__["content_hash"] = key
+    return keyed
+
+
 def _white(mesh: ObjectMesh, key: str) -> ObjectMesh:
     parts = [
         MeshPart(
@@ -112,9 +130,7 @@ def _white(mesh: ObjectMesh, key: str) -> ObjectMesh:
         )
         for p in mesh.parts
     ]
-    white = ObjectMesh(name=mesh.name, parts=parts, bounds=mesh.bounds)
-    white.__dict__["content_hash"] = key  # its identity: what bake_object records as mesh_hash
-    return white
+    return _keyed(ObjectMesh(name=mesh.name, parts=parts, bounds=mesh.bounds), key)
 
 
 def bake_identity(mesh: ObjectMesh) -> BakeIdentity:
@@ -134,12 +150,32 @@ def bake_identity(mesh: ObjectMesh) -> BakeIdentity:
     return ident
 
 
+def object_identity(obj: ObjectDesc) -> BakeIdentity:
+    """How scene object ``obj`` is baked and keyed: a uniform colour baked white, the colour
+    its tint (``bake_identity``); a textured or vertex-coloured mesh baked with its ``albedo``
+    key at 1, the key its tint, so that its objects in any albedo share one bake."""
+    mesh = load_object_mesh(obj)
+    ident = bake_identity(mesh)
+    if ident.hash != mesh.content_hash:
+        return ident  # (a uniform colour)
+    plain = load_object_mesh(obj, WHITE)
+    key = TINTED_PREFIX + plain.content_hash
+    found = _IDENTITIES.get(key)
+    if found is None:
+        found = BakeIdentity(key, WHITE, _keyed(plain, key), ident.geometry)
+        if len(_IDENTITIES) >= 1024:
+            _IDENTITIES.pop(next(iter(_IDENTITIES)))
+        _IDENTITIES[key] = found
+    return replace(found, tint=tuple(float(a) for a in obj.albedo))
+
+
 def entry_tint(mesh_hash: str, obj: ObjectDesc) -> tuple[float, float, float] | None:
-    """The tint under which fields baked white with ``mesh_hash`` render scene object ``obj``,
-    or None when they do not fit it (another geometry, or a colour that is not uniform)."""
-    if not mesh_hash.startswith(WHITE_PREFIX):
+    """The tint under which fields baked white or with the albedo key at 1 (``mesh_hash``)
+    render scene object ``obj``, or None when they do not fit it (another geometry, another
+    texture or vertex colours, or one and not the other)."""
+    if not mesh_hash.startswith((WHITE_PREFIX, TINTED_PREFIX)):
         return None
-    ident = bake_identity(load_object_mesh(obj))
+    ident = object_identity(obj)
     return ident.tint if ident.hash == mesh_hash else None
 
 

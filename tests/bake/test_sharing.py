@@ -1,6 +1,7 @@
 """Instances (bake/sharing.py, docs/SCENE.md §3 Bundles): objects of one mesh in uniform
-colours share one white bake with a tint each; the bundle stores each distinct field once; a
-colour change is a tint change; a white bake tinted renders as the coloured bake."""
+colours share one white bake with a tint each, objects of one textured mesh in any albedo
+one bake with the albedo at 1; the bundle stores each distinct field once; a colour change
+is a tint change; a bake tinted renders as the coloured bake."""
 
 from __future__ import annotations
 
@@ -18,7 +19,14 @@ from lightslab.bake.bundle import write_bundle
 from lightslab.bake.bundle_read import check_bundle_against_scene, read_bundle
 from lightslab.bake.cache import mesh_hashes, open_bundle
 from lightslab.bake.fields import unorm
-from lightslab.bake.sharing import INSTANCES_FEATURE, WHITE_PREFIX, bake_identity, uniform_color
+from lightslab.bake.sharing import (
+    INSTANCES_FEATURE,
+    TINTED_PREFIX,
+    WHITE_PREFIX,
+    bake_identity,
+    object_identity,
+    uniform_color,
+)
 from lightslab.bench.crowd_scene import CROWD_COLORS, crowd_scene
 from lightslab.core.color import srgb_decode
 from lightslab.core.errors import BundleError
@@ -110,6 +118,25 @@ def test_uniform_colour_detection(assets_dir: Path) -> None:
     assert bake_identity(duck).hash == duck.content_hash and bake_identity(duck).tint == (1.0, 1.0, 1.0)
     other = load_object_mesh(_ball(albedo=(0.1, 0.9, 0.1)))
     assert bake_identity(ball).hash == bake_identity(other).hash != ball.content_hash
+    assert object_identity(_ball()) == bake_identity(ball)
+    # a textured object: baked with its albedo at 1, the albedo its tint
+    ducks = [
+        ObjectDesc("duck", mesh=assets_dir / "Duck.glb", albedo=a) for a in ((0.2, 0.5, 0.9), (1.0, 1.0, 1.0))
+    ]
+    red, white = map(object_identity, ducks)
+    assert red.hash == white.hash == TINTED_PREFIX + duck_white_hash(assets_dir)
+    assert red.tint == (0.2, 0.5, 0.9) and white.tint == (1.0, 1.0, 1.0)
+    assert red.mesh.content_hash == red.hash
+    assert all(
+        np.array_equal(p.colors, q.colors)
+        for p, q in zip(red.mesh.parts, load_object_mesh(ducks[1]).parts, strict=True)
+    )
+
+
+def duck_white_hash(assets_dir: Path) -> str:
+    return load_object_mesh(
+        ObjectDesc("duck", mesh=assets_dir / "Duck.glb", albedo=(1.0, 1.0, 1.0))
+    ).content_hash
 
 
 def _coloured_bake(ctx, scene: Scene, ss: int) -> dict:
@@ -175,6 +202,73 @@ def test_light_field_renders_of_both_bakes_agree(ctx) -> None:
     assert m["flip"] <= 1e-3 and off <= 1e-3
 
 
+def _ducks(assets_dir: Path, albedos) -> list[ObjectDesc]:
+    return [
+        ObjectDesc(
+            f"duck_{i}",
+            mesh=assets_dir / "Duck.glb",
+            albedo=a,
+            scale=0.004,
+            translation=(0.5 * i - 0.5, 0.0, 0.0),
+            bake=TINY,
+        )  # fmt: skip
+        for i, a in enumerate(albedos)
+    ]
+
+
+def test_textured_objects_in_any_albedo_share_one_bake(ctx, tmp_path, assets_dir, monkeypatch) -> None:
+    """Three ducks in three albedos: one bake with the albedo at 1, one container; its
+    decoded albedo x each tint is the bake of that duck's own albedo, to 16-bit steps."""
+    ducks = _ducks(assets_dir, ((0.9, 0.4, 0.3), (0.2, 0.6, 0.9), (1.0, 1.0, 1.0)))
+    scene = _scene(*ducks)
+    baked = []
+    real = baker.bake_object
+    monkeypatch.setattr(baker, "bake_object", lambda *a, **k: (baked.append(a[1].name), real(*a, **k))[1])
+    fields = bake_scene(scene, ctx=ctx, supersample=1, progress=False)
+    monkeypatch.setattr(baker, "bake_object", real)
+    assert baked == ["duck_0"] and _distinct(fields) == 1
+    for o in ducks:
+        assert fields[o.name].tint == o.albedo and fields[o.name].mesh_hash.startswith(TINTED_PREFIX)
+    manifest = write_bundle(tmp_path / "d.lsb", fields)
+    assert len({e["file"] for e in manifest["objects"]}) == 1 and INSTANCES_FEATURE in manifest["features"]
+    back = open_bundle(tmp_path / "d.lsb", scene)
+    assert [back.objects[o.name].tint for o in ducks] == [o.albedo for o in ducks]
+    coloured = _coloured_bake(ctx, scene, 1)
+    worst = 0.0
+    for o in ducks:
+        for k, sw in fields[o.name].slabs.items():
+            sc = coloured[o.name].slabs[k]
+            assert np.array_equal(sw.geometry, sc.geometry)
+            held = np.any(sc.ambient[..., :3] > 0, axis=-1)
+            a = srgb_decode(unorm(sw.ambient[..., :3]).astype(np.float64))[held] * np.asarray(o.albedo)
+            b = srgb_decode(unorm(sc.ambient[..., :3]).astype(np.float64))[held]
+            worst = max(worst, float(np.abs(a - b).max()))
+    print(f"largest albedo difference: {worst:.2e}")
+    assert worst <= 1e-4
+
+
+def test_light_field_renders_of_textured_instances_agree(ctx, assets_dir) -> None:
+    """Ducks in two albedos rendered from their shared bake with tints and from bakes of
+    their own albedos."""
+    floor = ObjectDesc("floor", primitive=Primitive("box", {"extents": [2.0, 0.1, 2.0]}),
+                       translation=(0, -0.05, 0), bake=TINY)  # fmt: skip
+    scene = _scene(floor, *_ducks(assets_dir, ((0.9, 0.4, 0.3), (0.2, 0.6, 0.9))))
+    tinted = bake_scene(scene, ctx=ctx, supersample=2, progress=False)
+    assert all(sf.ambient is tinted["duck_1"].slabs[k].ambient for k, sf in tinted["duck_0"].slabs.items())
+    coloured = _coloured_bake(ctx, scene, 2)
+    images = []
+    for fields in (tinted, coloured):
+        r = LightFieldRenderer(ctx, fields, scene)
+        try:
+            images.append(r.render(scene, 96, 72))
+        finally:
+            r.release()
+    m = compare(images[1], images[0])
+    off = float(np.mean(np.abs(images[0] - images[1]).max(axis=-1) > 1e-2))
+    print(f"tinted vs coloured: FLIP {m['flip']:.5f}, pixels off by > 0.01: {off:.4%}")
+    assert m["flip"] <= 1e-3 and off <= 1e-3
+
+
 def test_a_colour_change_is_a_tint_change_not_a_bake(ctx, tmp_path, assets_dir) -> None:
     duck = ObjectDesc("duck", mesh=assets_dir / "Duck.glb", scale=0.004, bake=TINY)
     scene = _scene(_ball(), duck)
@@ -182,22 +276,23 @@ def test_a_colour_change_is_a_tint_change_not_a_bake(ctx, tmp_path, assets_dir) 
     write_bundle(path, bake_scene(scene, ctx=ctx, supersample=1, progress=False))
     recoloured = scene.copy()
     recoloured.objects[0].albedo = (0.1, 0.9, 0.1)
+    recoloured.objects[1].albedo = (0.5, 0.25, 1.0)
     b = open_bundle(path, recoloured)
     assert b.objects["ball"].tint == pytest.approx((0.1, 0.9, 0.1))
-    assert b.objects["duck"].tint == (1.0, 1.0, 1.0)  # textured: its own ambient field
-    for change in ({"albedo": (0.5, 0.5, 0.5)}, None):
+    assert b.objects["duck"].tint == (0.5, 0.25, 1.0)  # textured: its albedo is its tint too
+    for other_mesh in (
+        lambda s: s.objects.__setitem__(0, _ball(radius=0.3)),  # another geometry
+        lambda s: s.objects.__setitem__(1, dataclasses.replace(s.objects[1], mesh=assets_dir / "fuze.obj")),
+    ):
         other = scene.copy()
-        if change is None:  # another geometry
-            other.objects[0] = _ball(radius=0.3)
-        else:  # a textured object's albedo is in its ambient field
-            other.objects[1] = dataclasses.replace(other.objects[1], **change)
+        other_mesh(other)
         with pytest.raises(BundleError, match="another mesh or albedo"):
             check_bundle_against_scene(read_bundle(path), other, mesh_hashes(other))
 
 
 def test_geometry_is_shared_when_only_the_colours_differ(ctx, tmp_path) -> None:
-    """A vertex-coloured mesh keeps its own ambient field but shares the geometry arrays of
-    the uniform one of the same geometry."""
+    """A vertex-coloured mesh bakes its own ambient field (with its albedo at 1, the albedo
+    its tint) but shares the geometry arrays of the uniform one of the same geometry."""
     m = trimesh.creation.icosphere(subdivisions=2, radius=0.4)
     plain, painted = tmp_path / "plain.ply", tmp_path / "painted.ply"
     m.export(plain)
@@ -210,7 +305,8 @@ def test_geometry_is_shared_when_only_the_colours_differ(ctx, tmp_path) -> None:
     assert uniform_color(b) is None and np.array_equal(a.parts[0].positions, b.parts[0].positions)
     fields = bake_scene(scene, ctx=ctx, supersample=1, progress=False)
     fa, fb = fields["plain"], fields["painted"]
-    assert fb.tint == (1.0, 1.0, 1.0) and fa.tint != (1.0, 1.0, 1.0)
+    assert fb.tint == pytest.approx((0.8, 0.8, 0.8)) and fa.tint == pytest.approx((0.8, 0.8, 0.8))
+    assert fb.mesh_hash.startswith(TINTED_PREFIX) and fa.mesh_hash.startswith(WHITE_PREFIX)
     for k in fa.slabs:
         assert fa.slabs[k].geometry is fb.slabs[k].geometry
         assert fa.slabs[k].ambient is not fb.slabs[k].ambient
