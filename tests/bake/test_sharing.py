@@ -177,28 +177,37 @@ def test_light_field_renders_of_both_bakes_agree(ctx) -> None:
         scale=4.0,
         bake=TINY,
     )
-    floor = ObjectDesc(
+    scene = _scene(_floor(), _ball(), bunny)
+    tinted = bake_scene(scene, ctx=ctx, supersample=2, progress=False)
+    assert all(f.tint != (1.0, 1.0, 1.0) for f in tinted.values())
+    # measured FLIP 0, no pixel off on llvmpipe (the demo at 640x360: FLIP 1.7e-5, 2 pixels
+    # of 230,400, where an edge test falls the other way in another atlas layout)
+    _renders_agree(ctx, scene, tinted, (64, 48))
+
+
+def _floor() -> ObjectDesc:
+    return ObjectDesc(
         "floor",
         primitive=Primitive("box", {"extents": [2.0, 0.1, 2.0]}),
         translation=(0, -0.05, 0),
         bake=TINY,
     )
-    scene = _scene(floor, _ball(), bunny)
-    tinted = bake_scene(scene, ctx=ctx, supersample=2, progress=False)
-    assert all(f.tint != (1.0, 1.0, 1.0) for f in tinted.values())
+
+
+def _renders_agree(ctx, scene: Scene, tinted: dict, size: tuple[int, int]) -> None:
+    """The light-field image of ``scene`` from the ``tinted`` bake and from each object's bake
+    in its own colour: FLIP at most 1e-3, at most 0.1 % of the pixels off by more than 0.01."""
     coloured = _coloured_bake(ctx, scene, 2)
     images = []
     for fields in (tinted, coloured):
         r = LightFieldRenderer(ctx, fields, scene)
         try:
-            images.append(r.render(scene, 64, 48))
+            images.append(r.render(scene, *size))
         finally:
             r.release()
     m = compare(images[1], images[0])
     off = float(np.mean(np.abs(images[0] - images[1]).max(axis=-1) > 1e-2))
     print(f"tinted vs coloured: FLIP {m['flip']:.5f}, pixels off by > 0.01: {off:.4%}")
-    # measured FLIP 0, no pixel off on llvmpipe (the demo at 640x360: FLIP 1.7e-5, 2 pixels
-    # of 230,400, where an edge test falls the other way in another atlas layout)
     assert m["flip"] <= 1e-3 and off <= 1e-3
 
 
@@ -250,23 +259,10 @@ def test_textured_objects_in_any_albedo_share_one_bake(ctx, tmp_path, assets_dir
 def test_light_field_renders_of_textured_instances_agree(ctx, assets_dir) -> None:
     """Ducks in two albedos rendered from their shared bake with tints and from bakes of
     their own albedos."""
-    floor = ObjectDesc("floor", primitive=Primitive("box", {"extents": [2.0, 0.1, 2.0]}),
-                       translation=(0, -0.05, 0), bake=TINY)  # fmt: skip
-    scene = _scene(floor, *_ducks(assets_dir, ((0.9, 0.4, 0.3), (0.2, 0.6, 0.9))))
+    scene = _scene(_floor(), *_ducks(assets_dir, ((0.9, 0.4, 0.3), (0.2, 0.6, 0.9))))
     tinted = bake_scene(scene, ctx=ctx, supersample=2, progress=False)
     assert all(sf.ambient is tinted["duck_1"].slabs[k].ambient for k, sf in tinted["duck_0"].slabs.items())
-    coloured = _coloured_bake(ctx, scene, 2)
-    images = []
-    for fields in (tinted, coloured):
-        r = LightFieldRenderer(ctx, fields, scene)
-        try:
-            images.append(r.render(scene, 96, 72))
-        finally:
-            r.release()
-    m = compare(images[1], images[0])
-    off = float(np.mean(np.abs(images[0] - images[1]).max(axis=-1) > 1e-2))
-    print(f"tinted vs coloured: FLIP {m['flip']:.5f}, pixels off by > 0.01: {off:.4%}")
-    assert m["flip"] <= 1e-3 and off <= 1e-3
+    _renders_agree(ctx, scene, tinted, (96, 72))
 
 
 def test_a_colour_change_is_a_tint_change_not_a_bake(ctx, tmp_path, assets_dir) -> None:
