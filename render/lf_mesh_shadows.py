@@ -390,13 +390,16 @@ def plan(scene: Scene, cast: np.ndarray, centres: np.ndarray, radii: np.ndarray,
     for li, g in zip(chosen, frusta, strict=True):
         groups[li] = [g._replace(size=sizes[t])]
         t += len(g.faces)
+    split_any = False
     for li in brightest:  # the finest casters' own tiles, where the atlas has room left
         split = near_split(pos[li], c, r, on_screen, seen[li], groups[li][0], sizes)
         if split is not None:
             groups[li], sizes = split
-    sizes = [g.size for li in chosen for g in groups[li] for _ in g.faces]
-    rank = np.argsort(-np.array(sizes), kind="stable")
-    corners = pack_squares([sizes[i] for i in rank])
+            split_any = True
+    if split_any:  # (else the tiles are those the sharing packed)
+        sizes = [g.size for li in chosen for g in groups[li] for _ in g.faces]
+        rank = np.argsort(-np.array(sizes), kind="stable")
+        corners = pack_squares([sizes[i] for i in rank])
     place = [(0, 0)] * len(sizes)
     for k, i in enumerate(rank):
         place[i] = corners[k]
